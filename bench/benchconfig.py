@@ -1,0 +1,74 @@
+"""Bench config: which instruments, on which ports, with which limits (schema-validated YAML)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from bench.schema import F, OneOf, Schema, load_validated, load_yaml, validate
+
+BENCH_SCHEMA = Schema({
+    "name": F("str", default="bench"),
+    "chamber": F(Schema({
+        "transport": F("str", required=True, choices=("tcp", "rtu")),
+        "host": F("str", default="127.0.0.1"),
+        "port": F(OneOf([F("int", min=1, max=65535), F("str")]), required=True,
+                  doc="TCP port for tcp, serial device for rtu"),
+        "unit": F("int", default=None, min=0, max=247),
+        "map": F("str", default="watlow_f4", doc="watlow_f4 | ezt570i | path to a map YAML"),
+        "baudrate": F("int", default=9600, choices=(1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200)),
+        "parity": F("str", default="N", choices=("N", "E", "O")),
+        "stopbits": F("int", default=1, choices=(1, 2)),
+        "timeout": F("duration", default=1.0, min=0.05, max=30),
+        "retries": F("int", default=3, min=0, max=10),
+        "safe_setpoint_c": F("float", default=25.0, min=-40, max=60),
+        "limits": F(Schema({
+            "min_c": F("float", default=-40.0),
+            "max_c": F("float", default=85.0),
+            "heat_rate_c_per_min": F("float", default=3.0, min=0.01, max=100),
+            "cool_rate_c_per_min": F("float", default=2.0, min=0.01, max=100),
+            "settle_tau_s": F("float", default=240.0, min=1, max=1e5, doc="first-order time constant near setpoint"),
+        }, name="chamber limits")),
+    }, name="chamber"), required=True),
+    "rate_table": F(Schema({
+        "port": F("str", required=True, doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://host:port"),
+        "baudrate": F("int", default=9600),
+        "timeout": F("duration", default=1.0, min=0.05, max=30),
+        "retries": F("int", default=3, min=0, max=10),
+        "max_rate_dps": F("float", default=300.0, min=1),
+        "max_accel_dps2": F("float", default=100.0, min=0.1),
+        "watchdog": F("duration", default=0.0, min=0, doc="table stops if the controller is silent this long (0: off)"),
+    }, name="rate_table"), required=True),
+    "daq": F(Schema({
+        "port": F("str", required=True),
+        "baudrate": F("int", default=921600),
+        "timeout": F("duration", default=2.0, min=0.05, max=60),
+        "retries": F("int", default=3, min=0, max=10),
+        "adc_full_scale_mv": F("float", default=5000.0, min=1),
+        "temp_offset_mv": F("float", default=500.0),
+        "temp_slope_mv_per_c": F("float", default=10.0, min=0.01),
+        "watchdog": F("duration", default=0.0, min=0, doc="DUT power off if the controller is silent this long (0: off)"),
+    }, name="daq"), required=True),
+    "engine": F(Schema({
+        "monitor_interval": F("duration", default=30.0, min=0.01, max=600),
+        "dut_thermal_tau_s": F("float", default=600.0, min=1, doc="for duration estimates of stability soaks"),
+    }, name="engine")),
+}, name="bench config")
+
+
+def load_bench(path: str | Path) -> dict:
+    data, _ = load_validated(path, BENCH_SCHEMA, "bench config")
+    return data
+
+
+def bench_from_dict(data: dict, source: str = "<generated bench config>") -> dict:
+    """Validate an in-memory bench config (e.g. the simulated bench's) through the same schema."""
+    return validate(load_yaml(yaml.safe_dump(data, sort_keys=False), source), BENCH_SCHEMA)
+
+
+def default_limits() -> dict:
+    """Bench limits used by ``plan`` when no bench config is given."""
+    return validate(load_yaml(yaml.safe_dump({"chamber": {"transport": "tcp", "port": 502},
+                                              "rate_table": {"port": "loop://"}, "daq": {"port": "loop://"}}),
+                              "<default bench limits>"), BENCH_SCHEMA)

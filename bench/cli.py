@@ -1,0 +1,585 @@
+"""``bench``: the command line. Input errors print their place and exit with code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import yaml
+from rich.console import Console
+from rich.table import Table
+
+from bench import __version__
+from bench.errors import BenchError, InputError, Place
+
+EXIT_OK = 0
+EXIT_ABORTED = 4
+EXIT_FAILED = 5
+
+console = Console(stderr=True)
+out = Console()
+
+
+def _safe_name(name: str) -> str:
+    cleaned = "".join(c if c.isalnum() or c in "-_." else "-" for c in name).strip(".-")
+    if not cleaned:
+        raise InputError("--name", "name", name, "letters, digits, '-', '_' and '.'", "not a usable run name")
+    return cleaned
+
+
+# ---------------------------------------------------------------------------------------------
+# plan
+# ---------------------------------------------------------------------------------------------
+
+def cmd_plan(args) -> int:
+    from bench.benchconfig import default_limits, load_bench
+    from bench.estimate import estimate
+    from bench.procedure import check_against_bench, load_procedure
+    from bench.engine import describe
+
+    plan = load_procedure(args.procedure)
+    bench = load_bench(args.bench) if args.bench else default_limits()
+    check_against_bench(plan, bench)
+    est = estimate(plan, bench)
+    summary = {
+        "procedure": plan.name, "file": args.procedure, "sha256": plan.sha256,
+        "temperatures_c": plan.temperatures, "stages": len(plan.temperatures),
+        "dwells": len(plan.dwells), "recorded_dwells": len(plan.recorded_dwells),
+        "dwells_per_stage": len(plan.dwells) // max(len(plan.temperatures), 1),
+        "steps": len(plan.steps), "estimated_duration_s": est["duration_s"],
+        "estimated_samples": est["samples"], "estimated_store_bytes": est["store_bytes"],
+        "channels": list(plan.channels), "sample_rate_hz": plan.settings["sample_rate_hz"],
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return EXIT_OK
+    t = Table(title=f"plan: {plan.name}  ({args.procedure})")
+    t.add_column("#", justify="right")
+    t.add_column("step")
+    t.add_column("expected", justify="right")
+    collapsed = []
+    for s, d in zip(plan.steps, est["step_durations_s"]):
+        if collapsed and s.kind == "dwell" and collapsed[-1][0] == "dwell":
+            collapsed[-1][1].append((s, d))
+        else:
+            collapsed.append((s.kind, [(s, d)]))
+    for kind, items in collapsed:
+        if kind == "dwell" and len(items) > 1:
+            rates = [s.rate_dps for s, _ in items]
+            t.add_row(f"{items[0][0].index}–{items[-1][0].index}",
+                      f"{len(items)} dwells {rates[0]:+g} … {rates[-1]:+g} °/s at {items[0][0].temperature_c:g} °C",
+                      f"{sum(d for _, d in items) / 60:.1f} min")
+        else:
+            for s, d in items:
+                t.add_row(str(s.index), describe(s), f"{d / 60:.1f} min")
+    out.print(t)
+    out.print(f"temperatures: {', '.join(f'{x:g}' for x in plan.temperatures)} °C  ({len(plan.temperatures)})")
+    out.print(f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), recorded: {len(plan.recorded_dwells)}")
+    out.print(f"estimated duration: {est['duration_s'] / 3600:.2f} h of bench time")
+    out.print(f"estimated data: {est['samples']:,} samples per channel, about {est['store_bytes'] / 1e6:.1f} MB in the run store")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# run / resume
+# ---------------------------------------------------------------------------------------------
+
+class _Signals:
+    """First SIGINT/SIGTERM: abort through the safe state. A second one does not skip it."""
+
+    def __init__(self, engine):
+        self.engine = engine
+        self.count = 0
+
+    def __enter__(self):
+        self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+    def _handle(self, signum, frame):
+        self.count += 1
+        if self.count == 1:
+            console.print(f"[yellow]{signal.Signals(signum).name}: aborting through the safe state…[/]")
+        else:
+            console.print("[yellow]safe state in progress; it will not be skipped[/]")
+        self.engine.request_abort()
+
+
+def _display(args, title: str, virtual: bool):
+    from bench.display import JsonDisplay, QuietDisplay, RichDisplay
+
+    if getattr(args, "json", False):
+        return JsonDisplay()
+    if getattr(args, "quiet", False) or not sys.stderr.isatty() and not os.environ.get("BENCH_FORCE_LIVE"):
+        return QuietDisplay()
+    return RichDisplay(title, virtual)
+
+
+def _execute(plan, bench: dict, clock, store, sim, args) -> int:
+    from bench.engine import Engine, open_instruments
+
+    engine = None
+    faults_before = []
+
+    def fault(kind, msg):
+        if engine is not None:
+            engine.on_fault(kind, msg)
+        else:
+            faults_before.append((kind, msg))
+
+    instruments = open_instruments(bench, clock, fault)
+    try:
+        ident = {"chamber": instruments.chamber.identify(), "rate_table": instruments.table.identify(),
+                 "daq": instruments.daq.identify()}
+        store.set_meta("instruments", ident)
+        engine = Engine(plan, bench, clock, store, instruments)
+        display = _display(args, f"bench run: {plan.name}", clock.is_virtual)
+        engine.on_progress = display
+        t0 = time.monotonic()
+        with display, _Signals(engine):
+            status = engine.run()
+        wall = time.monotonic() - t0
+    finally:
+        instruments.close()
+    store.set_meta("wall_s", (store.meta("wall_s", 0.0) or 0.0) + wall)
+    if sim is not None:
+        store.set_meta("sim_state_at_end", sim.state())
+        store.set_meta("faults_injected", sim.faults.injected)
+    bench_s = clock.now()
+    result = {"run": str(store.dir), "status": status, "message": store.meta("status_message"),
+              "bench_time_s": bench_s, "wall_s": wall, "sim_to_wall": bench_s / wall if wall > 0 else None,
+              "dwells": len(store.dwells()), "store_bytes": store.size_bytes(), "faults": engine.faults}
+    if getattr(args, "json", False):
+        print(json.dumps({"type": "result", **result}))
+    else:
+        console.print(f"run {status}: {store.dir}  ({result['dwells']} dwells, {bench_s / 3600:.2f} h bench time in "
+                      f"{wall:.1f} s wall" + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "") +
+                      f", store {result['store_bytes'] / 1e6:.1f} MB, {engine.faults} faults)")
+        if result["message"]:
+            console.print(f"  {result['message']}")
+    return {"completed": EXIT_OK, "stopped": EXIT_OK, "aborted": EXIT_ABORTED}.get(status, EXIT_FAILED)
+
+
+def _start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None):
+    from bench.simconfig import load_sim_config
+    from drivers.simbench import SimulatedBench
+
+    cfg = load_sim_config(sim_config_path)
+    if seed is not None:
+        cfg.seed = seed
+    if fault_setups:
+        cfg.faults["setups"] = list(cfg.faults.get("setups") or []) + list(fault_setups)
+    if fault_rate:
+        cfg.faults["random_rate_per_h"] = fault_rate
+    from drivers.faults import NAMED_SETUPS
+
+    for name in cfg.faults.get("setups") or []:
+        if name not in NAMED_SETUPS:
+            raise InputError("--fault", "faults.setups", name, ", ".join(NAMED_SETUPS), "unknown fault setup")
+    return cfg, SimulatedBench(cfg, clock)
+
+
+def cmd_run(args) -> int:
+    from bench.benchconfig import bench_from_dict, load_bench
+    from bench.clock import VirtualClock, WallClock
+    from bench.procedure import check_against_bench, load_procedure
+    from bench.store import RunStore
+
+    if bool(args.sim) == bool(args.bench):
+        raise InputError("command line", "--sim/--bench", "both" if args.sim else "neither",
+                         "exactly one of --sim (dry run on the simulators) or --bench BENCH.yaml (hardware)")
+    plan = load_procedure(args.procedure)
+    bench_file = load_bench(args.bench) if args.bench else None
+    if bench_file is not None:
+        check_against_bench(plan, bench_file)
+    runs = Path(args.runs)
+    name = _safe_name(args.name) if args.name else \
+        f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{_safe_name(plan.name)}"
+    run_dir = runs / name
+    if run_dir.exists():
+        if not args.replace:
+            raise InputError(str(run_dir), "--name", name, "a new run name, or --replace", "run directory exists")
+        shutil.rmtree(run_dir)
+    sim = None
+    if args.sim:
+        clock = VirtualClock()
+        simcfg, sim = _start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate)
+        overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
+        bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(overrides)))
+        check_against_bench(plan, bench)
+    else:
+        clock = WallClock()
+        bench = bench_file
+    store = RunStore.create(run_dir)
+    try:
+        store.set_meta("procedure_text", plan.text)
+        store.set_meta("procedure_file", str(args.procedure))
+        store.set_meta("procedure_sha256", plan.sha256)
+        store.set_meta("bench_config", bench)
+        store.set_meta("mode", "sim" if sim else "hardware")
+        if sim is not None:
+            store.set_meta("sim_config", simcfg.to_dict())
+            store.set_meta("seed", simcfg.seed)
+        store.set_meta("status", "running")
+        return _execute(plan, bench, clock, store, sim, args)
+    finally:
+        store.close()
+        if sim is not None:
+            sim.close()
+
+
+def _limits_from(bench: dict | None) -> dict:
+    if not bench:
+        return {}
+    return {"chamber": {"limits": bench["chamber"]["limits"], "safe_setpoint_c": bench["chamber"]["safe_setpoint_c"]}}
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
+    return out
+
+
+def cmd_resume(args) -> int:
+    from bench.benchconfig import bench_from_dict
+    from bench.clock import VirtualClock, WallClock
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+    from bench.simconfig import sim_config_from_dict
+    from bench.store import RunStore
+    from drivers.simbench import SimulatedBench
+
+    store = RunStore.open(args.run)
+    try:
+        status = store.meta("status")
+        if status == "completed":
+            console.print(f"run {args.run} already completed")
+            return EXIT_OK
+        plan = compile_procedure(load_yaml(store.meta("procedure_text"), store.meta("procedure_file") or "procedure"))
+        mode = store.meta("mode")
+        sim = None
+        if mode == "sim":
+            events = store.events()
+            last_t = max([e["t_bench"] for e in events] + [0.0])
+            downtime = args.downtime
+            clock = VirtualClock(start=last_t + downtime)
+            cfg = sim_config_from_dict(_sim_dict(store.meta("sim_config")), "run store")
+            cfg.seed = int(store.meta("seed", 1)) + 1000 * (len(store.events("resume")) + 1)
+            sim = SimulatedBench(cfg, clock, start_c=_last_chamber_temp(store))
+            bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(store.meta("bench_config"))))
+        else:
+            clock = WallClock()
+            bench = store.meta("bench_config")
+        store.event(clock.now(), "resume_request", f"resume after status {status}")
+        return _execute(plan, bench, clock, store, sim, args)
+    finally:
+        store.close()
+        if sim is not None:
+            sim.close()
+
+
+def _sim_dict(d: dict) -> dict:
+    g = dict(d.get("gyro", {}))
+    g["effects"] = {k: {p: v for p, v in params.items() if not p.startswith("_")} for k, params in (g.get("effects") or {}).items()}
+    return dict(d, gyro=g)
+
+
+def _last_chamber_temp(store) -> float | None:
+    rows = store.monitor_rows()
+    return float(rows[-1, 2]) if len(rows) else None
+
+
+# ---------------------------------------------------------------------------------------------
+# status / export
+# ---------------------------------------------------------------------------------------------
+
+def cmd_status(args) -> int:
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+    from bench.store import RunStore
+
+    store = RunStore.open(args.run)
+    try:
+        meta = store.all_meta()
+        plan = compile_procedure(load_yaml(meta["procedure_text"], meta.get("procedure_file") or "procedure"))
+        dwells = store.dwells()
+        events = store.events()
+        faults = [e for e in events if e["kind"] in ("fault", "interlock", "error")]
+        info = {"run": str(store.dir), "status": meta.get("status"), "message": meta.get("status_message"),
+                "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
+                "bench_time_s": meta.get("t_bench_end"), "faults": len(faults), "store_bytes": store.size_bytes(),
+                "lost_frames": sum(d.lost_frames for d in dwells), "samples": sum(d.n_samples for d in dwells),
+                "software_version": meta.get("software_version"), "instruments": meta.get("instruments")}
+        if args.json:
+            print(json.dumps(info, indent=2, default=str))
+            return EXIT_OK
+        t = Table(title=f"run {store.dir}", show_header=False)
+        for k, v in info.items():
+            t.add_row(k, str(v))
+        out.print(t)
+        for e in faults[-10:]:
+            out.print(f"  [{e['kind']}] t={e['t_bench']:.0f} s: {e['message']}")
+        return EXIT_OK
+    finally:
+        store.close()
+
+
+def cmd_export(args) -> int:
+    from bench.recording import recording_from_store, write_csv
+    from bench.store import RunStore
+
+    target = Path(args.csv)
+    store = RunStore.open(args.run)
+    try:
+        rec = recording_from_store(store)
+    finally:
+        store.close()
+    n = write_csv(rec, target)
+    console.print(f"wrote {n:,} rows to {target}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# sim / check
+# ---------------------------------------------------------------------------------------------
+
+def cmd_sim(args) -> int:
+    from bench.clock import WallClock
+
+    clock = WallClock(speed=args.speed)
+    cfg, sim = _start_sim(args.sim_config, clock, args.seed, args.fault, None)
+    try:
+        if args.transport == "rtu":
+            from drivers.chamber.sim import ChamberDouble
+
+            rtu = ChamberDouble(sim.chamber_model, sim.chamber.map, transport="rtu", faults=sim.faults)
+        else:
+            rtu = None
+        bench = sim.bench_config()
+        info = {"modbus_tcp": f"127.0.0.1:{sim.chamber.port}", "modbus_rtu_pty": rtu.path if rtu else None,
+                "rate_table_pty": sim.table.path, "daq_pty": sim.daq.path, "speed": args.speed,
+                "unit": sim.chamber.unit, "register_map": sim.chamber.map.name}
+        if args.write_bench:
+            Path(args.write_bench).write_text(yaml.safe_dump(bench, sort_keys=False))
+            info["bench_config"] = args.write_bench
+        print(json.dumps(info), flush=True)
+        console.print(f"simulated bench running (physics ×{args.speed}); Ctrl-C stops it")
+        stop = {"flag": False}
+
+        def handler(signum, frame):
+            stop["flag"] = True
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+        while not stop["flag"]:
+            time.sleep(0.1)
+        if rtu:
+            rtu.close()
+    finally:
+        sim.close()
+    return EXIT_OK
+
+
+def cmd_check(args) -> int:
+    from bench.benchconfig import load_bench
+    from bench.clock import WallClock
+    from bench.engine import open_instruments
+
+    bench = load_bench(args.bench)
+    clock = WallClock()
+    t = Table(title=f"bench check: {args.bench}")
+    for c in ("instrument", "address", "identity", "state"):
+        t.add_column(c)
+    problems = []
+    from drivers.chamber.driver import ChamberDriver
+    from drivers.daq.driver import DaqDriver
+    from drivers.ratetable.driver import RateTableDriver
+
+    c = bench["chamber"]
+    checks = [
+        ("chamber", f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
+         lambda: ChamberDriver(c["map"], transport=c["transport"], host=c["host"], port=c["port"], unit=c["unit"],
+                               baudrate=c["baudrate"], parity=c["parity"], stopbits=c["stopbits"],
+                               timeout_s=c["timeout"], retries=1),
+         lambda d: (d.identify(), (lambda s: f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, status {s.status}, alarms {s.alarms or 'none'}")(d.status()))),
+        ("rate table", bench["rate_table"]["port"],
+         lambda: RateTableDriver(bench["rate_table"]["port"], baudrate=bench["rate_table"]["baudrate"],
+                                 timeout_s=bench["rate_table"]["timeout"], retries=1),
+         lambda d: (d.identify(), f"{d.rate():.4f} °/s, status {d.status()}")),
+        ("DAQ", bench["daq"]["port"],
+         lambda: DaqDriver(bench["daq"]["port"], baudrate=bench["daq"]["baudrate"], timeout_s=bench["daq"]["timeout"], retries=1),
+         lambda d: (d.identify(), str(d.status()))),
+    ]
+    for name, address, make, probe in checks:
+        drv = None
+        try:
+            drv = make()
+            drv.open()
+            ident, state = probe(drv)
+            t.add_row(name, address, ident, state)
+        except BenchError as exc:
+            problems.append(f"{name} at {address}: {exc}")
+            t.add_row(name, address, "[red]FAILED[/]", str(exc))
+        finally:
+            if drv is not None:
+                drv.close()
+    out.print(t)
+    if problems:
+        for p in problems:
+            console.print(f"[red]error:[/] {p}")
+        return 2
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# analysis verbs
+# ---------------------------------------------------------------------------------------------
+
+def cmd_fit(args) -> int:
+    from bench.analysis.pipeline import analyse, print_fit
+
+    result = analyse(args.input, kalman=args.kalman)
+    print_fit(result, out)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
+        console.print(f"wrote {args.json}")
+    if args.header:
+        from reports.render import write_c_header
+
+        write_c_header(result, Path(args.header))
+        console.print(f"wrote {args.header}")
+    return EXIT_OK
+
+
+def cmd_report(args) -> int:
+    from bench.analysis.pipeline import analyse
+    from reports.render import write_report
+
+    result = analyse(args.input, kalman=args.kalman)
+    paths = write_report(result, Path(args.output))
+    for p in paths:
+        console.print(f"wrote {p}")
+    print(str(Path(args.output) / "report.html"))
+    return EXIT_OK
+
+
+def cmd_diagnose(args) -> int:
+    from bench.diagnosis.diagnose import diagnose_path, print_diagnosis
+
+    result = diagnose_path(args.input, model=args.model)
+    print_diagnosis(result, out)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result["json"], indent=2))
+        console.print(f"wrote {args.json}")
+    if args.save_model:
+        Path(args.save_model).write_text(yaml.safe_dump(result["augmented_sim_config"], sort_keys=False))
+        console.print(f"wrote {args.save_model}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bench", description="Gyro calibration bench controller")
+    p.add_argument("--version", action="version", version=f"bench {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("plan", help="validate a procedure and show its steps, counts, duration and data volume")
+    s.add_argument("procedure")
+    s.add_argument("--bench", help="bench config whose instrument limits the procedure must respect")
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.set_defaults(func=cmd_plan)
+
+    s = sub.add_parser("run", help="run a procedure (dry run on the simulators with --sim, or on hardware)")
+    s.add_argument("procedure")
+    s.add_argument("--sim", action="store_true", help="start the simulated doubles and run on a virtual clock")
+    s.add_argument("--sim-config", help="physics and faults of the simulated bench (YAML)")
+    s.add_argument("--sim-bench", help="bench config whose limits apply to a dry run")
+    s.add_argument("--bench", help="bench config of real instruments (runs on the wall clock)")
+    s.add_argument("--runs", default="runs", help="directory of run stores (default: runs/)")
+    s.add_argument("--name", help="run name (default: timestamp and procedure name)")
+    s.add_argument("--replace", action="store_true", help="overwrite an existing run of that name")
+    s.add_argument("--seed", type=int, help="override the sim config seed")
+    s.add_argument("--fault", action="append", help="named fault setup for the simulators (repeatable)")
+    s.add_argument("--fault-rate", type=float, help="random transient faults per hour of bench time")
+    s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
+    s.add_argument("--quiet", action="store_true", help="no live display")
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("resume", help="continue an interrupted run from its last completed dwell")
+    s.add_argument("run")
+    s.add_argument("--downtime", type=float, default=60.0, help="dry runs: simulated seconds the bench was left alone")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_resume)
+
+    s = sub.add_parser("status", help="summary of a run store")
+    s.add_argument("run")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_status)
+
+    s = sub.add_parser("export", help="export a run's samples as a recording CSV")
+    s.add_argument("run")
+    s.add_argument("--csv", required=True, help="output file (.csv or .csv.gz)")
+    s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("sim", help="start the three simulated instruments as standalone servers on the wall clock")
+    s.add_argument("--speed", type=float, default=1.0, help="physics runs this many times faster than real time")
+    s.add_argument("--sim-config")
+    s.add_argument("--seed", type=int)
+    s.add_argument("--fault", action="append")
+    s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp", help="also serve Modbus RTU on a pty with rtu")
+    s.add_argument("--write-bench", help="write a bench config pointing at the doubles to this file")
+    s.set_defaults(func=cmd_sim)
+
+    s = sub.add_parser("check", help="open, identify and read every instrument of a bench config")
+    s.add_argument("bench")
+    s.set_defaults(func=cmd_check)
+
+    for name, func, helptext in (("fit", cmd_fit, "fit the scale-factor models"),
+                                 ("report", cmd_report, "write the HTML/Markdown/JSON calibration report")):
+        s = sub.add_parser(name, help=helptext + " (INPUT: run store, recording CSV or summary table)")
+        s.add_argument("input")
+        s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
+        if name == "fit":
+            s.add_argument("--json", help="write the fit as JSON")
+            s.add_argument("--header", help="write a C header with the d matrix")
+        else:
+            s.add_argument("-o", "--output", required=True, help="output directory")
+        s.set_defaults(func=func)
+
+    s = sub.add_parser("diagnose", help="locate and explain a mismatch between the model and a recording")
+    s.add_argument("input")
+    s.add_argument("--json")
+    s.add_argument("--model", help="sim config of the baseline model")
+    s.add_argument("--save-model", help="write the augmented sim config")
+    s.set_defaults(func=cmd_diagnose)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as exc:
+        console.print(f"[red]error:[/] {exc}", highlight=False)
+        return 2
+    except BenchError as exc:
+        console.print(f"[red]error:[/] {exc}", highlight=False)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,272 @@
+"""Procedures: YAML (safe-loaded, schema-validated) compiled to a plan of typed steps.
+
+The format is declarative and every quantity carries its unit in the key (``_c``, ``_dps``) or in
+the value (durations: ``'5 min'``). See docs/procedure-format.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Union
+
+from bench.errors import InputError
+from bench.schema import Document, F, ListOf, OneOf, Schema, load_yaml, read_text, validate
+
+RANGE = Schema({"start": F("float", required=True), "stop": F("float", required=True),
+                "step": F("float", required=True)}, name="range (start, stop, step)")
+
+
+def _values_field(unit_doc: str) -> F:
+    return F(OneOf([F(ListOf(F("float"), min_len=1)), F(Schema({"range": F(RANGE, required=True)}, name="range"))]),
+             required=True, doc=unit_doc)
+
+
+SOAK = Schema({
+    "mode": F("str", default="fixed", choices=("fixed", "stable", "adaptive")),
+    "duration": F("duration", default=None, min=0, doc="fixed soak time"),
+    "signal": F("str", default="dut", choices=("dut", "chamber"),
+                doc="what the stability criterion watches (dut powers the DUT during the soak)"),
+    "band_c": F("float", default=0.1, min=0.001, max=10),
+    "slope_c_per_min": F("float", default=0.005, min=1e-5, max=10),
+    "window": F("duration", default=600.0, min=10),
+    "min": F("duration", default=600.0, min=0),
+    "max": F("duration", default=10800.0, min=60, doc="time-out of the stability criterion"),
+    "residual_c": F("float", default=0.05, min=0.001, max=10, doc="adaptive: predicted residual error bound"),
+    "on_timeout": F("str", default="continue", choices=("continue", "abort")),
+}, name="soak")
+
+SWEEP = Schema({
+    "rates_dps": _values_field("°/s"),
+    "settle": F("duration", default=30.0, min=0),
+    "dwell": F("duration", required=True, min=1),
+    "record": F("bool", default=True),
+}, name="sweep")
+
+STAGE = Schema({
+    "temperature_c": F("float", required=True),
+    "soak": F(SOAK, default=None),
+    "sweep": F(SWEEP, default=None),
+    "stand": F("duration", default=None, min=0),
+    "record": F("bool", default=None),
+}, name="stage")
+
+PROCEDURE_SCHEMA = Schema({
+    "procedure": F("str", required=True, doc="a name"),
+    "description": F("str", default=""),
+    "sample_rate_hz": F("int", default=10, min=1, max=1000),
+    "dut": F(Schema({"channels": F(ListOf(F("int", choices=(1, 2)), min_len=1, max_len=2), default=lambda: [1])},
+                    name="dut")),
+    "table": F(Schema({"acceleration_dps2": F("float", default=10.0, min=0.01),
+                       "rate_tolerance_dps": F("float", default=0.05, min=1e-4, max=10),
+                       "at_rate_timeout": F("duration", default=120.0, min=1)}, name="table")),
+    "chamber": F(Schema({"tolerance_c": F("float", default=0.5, min=0.01, max=10),
+                         "reach_timeout": F("duration", default=14400.0, min=60)}, name="chamber")),
+    "temperatures_c": _values_field("°C"),
+    "soak": F(SOAK),
+    "sweep": F(SWEEP, required=True),
+    "after_sweep": F(Schema({"stand": F("duration", default=0.0, min=0)}, name="after_sweep")),
+    "stages": F(ListOf(F(STAGE)), default=None, doc="per-temperature overrides, replaces temperatures_c"),
+    "return_to_c": F("float", default=None, doc="a final reference temperature"),
+    "policy": F(Schema({
+        "max_lost_frames_per_dwell": F("int", default=5, min=0),
+        "remeasure_attempts": F("int", default=2, min=0, max=10),
+        "interlock_action": F("str", default="abort", choices=("abort", "pause")),
+        "pause_timeout": F("duration", default=3600.0, min=1),
+    }, name="policy")),
+    "interlocks": F(Schema({
+        "chamber_deviation_c": F("float", default=5.0, min=0.1, doc="after the setpoint was reached"),
+        "table_rate_deviation_dps": F("float", default=0.5, min=0.001),
+        "dut_temp_min_c": F("float", default=-45.0),
+        "dut_temp_max_c": F("float", default=90.0),
+        "comm_loss": F("duration", default=120.0, min=1),
+    }, name="interlocks")),
+}, name="procedure")
+
+MAX_STEPS_IN_RANGE = 10000
+
+
+# ---------------------------------------------------------------------------------------------
+# Steps
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SetTemperature:
+    index: int
+    temperature_c: float
+    tolerance_c: float
+    timeout_s: float
+    kind: str = "set_temperature"
+
+
+@dataclass(frozen=True)
+class Soak:
+    index: int
+    temperature_c: float
+    mode: str
+    duration_s: float | None
+    criterion: dict
+    kind: str = "soak"
+
+
+@dataclass(frozen=True)
+class DutPower:
+    index: int
+    on: bool
+    channels: tuple[int, ...]
+    kind: str = "dut_power"
+
+
+@dataclass(frozen=True)
+class Dwell:
+    index: int
+    stage: int
+    temperature_c: float
+    rate_dps: float
+    settle_s: float
+    dwell_s: float
+    record: bool
+    kind: str = "dwell"
+
+
+@dataclass(frozen=True)
+class TableStop:
+    index: int
+    kind: str = "table_stop"
+
+
+@dataclass(frozen=True)
+class Stand:
+    index: int
+    duration_s: float
+    kind: str = "stand"
+
+
+Step = Union[SetTemperature, Soak, DutPower, Dwell, TableStop, Stand]
+
+
+@dataclass
+class Plan:
+    name: str
+    source: str
+    text: str
+    settings: dict
+    steps: list[Step]
+    temperatures: list[float]
+    doc: Document | None = None
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    @property
+    def dwells(self) -> list[Dwell]:
+        return [s for s in self.steps if isinstance(s, Dwell)]
+
+    @property
+    def recorded_dwells(self) -> list[Dwell]:
+        return [s for s in self.dwells if s.record]
+
+    @property
+    def channels(self) -> tuple[int, ...]:
+        return tuple(self.settings["dut"]["channels"])
+
+
+def _expand(doc: Document, value, path: tuple) -> list[float]:
+    if isinstance(value, list):
+        return [float(v) for v in value]
+    r = value["range"]
+    start, stop, step = r["start"], r["stop"], r["step"]
+    where = doc.place(path + ("range", "step"))
+    if step == 0:
+        raise InputError(where, ".".join(map(str, path)) + ".range.step", 0, "a non-zero step", "empty range")
+    if (stop - start) * step < 0:
+        raise InputError(where, ".".join(map(str, path)) + ".range.step", step,
+                         f"a step of sign {'+' if stop >= start else '-'} from {start} to {stop}", "empty range")
+    n = int(math.floor((stop - start) / step + 1e-9)) + 1
+    if n > MAX_STEPS_IN_RANGE:
+        raise InputError(where, ".".join(map(str, path)) + ".range", f"{n} values", f"at most {MAX_STEPS_IN_RANGE}",
+                         "range too long")
+    return [round(start + i * step, 9) for i in range(n)]
+
+
+def compile_procedure(doc: Document) -> Plan:
+    """Validate a loaded procedure and compile it into a plan of steps."""
+    cfg = validate(doc, PROCEDURE_SCHEMA)
+    base_soak = cfg["soak"]
+    if base_soak["mode"] == "fixed" and base_soak["duration"] is None:
+        raise InputError(doc.place(("soak",)), "soak.duration", "no duration", "a duration such as '60 min'",
+                         "a fixed soak needs a duration")
+    if base_soak["min"] > base_soak["max"]:
+        raise InputError(doc.place(("soak", "min")), "soak.min", base_soak["min"], f"≤ soak.max ({base_soak['max']} s)",
+                         "minimum soak longer than its time-out")
+    stages = []
+    if cfg["stages"]:
+        if "temperatures_c" in (doc.data or {}):
+            raise InputError(doc.place(("stages",)), "stages", "both stages and temperatures_c",
+                             "one of them", "ambiguous temperature list")
+        for i, st in enumerate(cfg["stages"]):
+            soak = dict(base_soak, **{k: v for k, v in (doc.data["stages"][i].get("soak") or {}).items()}) \
+                if st["soak"] else base_soak
+            if st["soak"]:
+                soak = validate(doc, SOAK, soak, ("stages", i, "soak"))
+            sweep_raw = st["sweep"] or cfg["sweep"]
+            rates = _expand(doc, sweep_raw["rates_dps"], ("stages", i, "sweep", "rates_dps") if st["sweep"] else ("sweep", "rates_dps"))
+            stand = st["stand"] if st["stand"] is not None else cfg["after_sweep"]["stand"]
+            record = sweep_raw["record"] if st["record"] is None else st["record"]
+            stages.append((st["temperature_c"], soak, sweep_raw, rates, stand, record))
+    else:
+        temps = _expand(doc, cfg["temperatures_c"], ("temperatures_c",))
+        rates = _expand(doc, cfg["sweep"]["rates_dps"], ("sweep", "rates_dps"))
+        stages = [(t, base_soak, cfg["sweep"], rates, cfg["after_sweep"]["stand"], cfg["sweep"]["record"]) for t in temps]
+
+    steps: list[Step] = []
+    channels = tuple(cfg["dut"]["channels"])
+
+    def add(cls, *args, **kw):
+        steps.append(cls(len(steps), *args, **kw))
+
+    for stage_i, (temp, soak, sweep, rates, stand, record) in enumerate(stages):
+        add(SetTemperature, temp, cfg["chamber"]["tolerance_c"], cfg["chamber"]["reach_timeout"])
+        add(Soak, temp, soak["mode"], soak["duration"], dict(soak))
+        add(DutPower, True, channels)
+        for r in rates:
+            add(Dwell, stage_i, temp, r, sweep["settle"], sweep["dwell"], record)
+        add(TableStop)
+        add(DutPower, False, channels)
+        if stand:
+            add(Stand, stand)
+    if cfg["return_to_c"] is not None:
+        add(SetTemperature, cfg["return_to_c"], cfg["chamber"]["tolerance_c"], cfg["chamber"]["reach_timeout"])
+    return Plan(cfg["procedure"], doc.file, doc.text, cfg, steps, [s[0] for s in stages], doc)
+
+
+def load_procedure(path: str | Path) -> Plan:
+    text = read_text(path, "procedure")
+    return compile_procedure(load_yaml(text, str(path)))
+
+
+def check_against_bench(plan: Plan, bench: dict) -> None:
+    """Refuse a plan that exceeds the bench's instrument limits, naming the procedure line."""
+    doc = plan.doc
+    lim = bench["chamber"]["limits"]
+    for i, t in enumerate(plan.temperatures + ([plan.settings["return_to_c"]] if plan.settings["return_to_c"] is not None else [])):
+        if not lim["min_c"] <= t <= lim["max_c"]:
+            key = ("stages", i, "temperature_c") if plan.settings["stages"] else ("temperatures_c",)
+            raise InputError(doc.place(key), ".".join(map(str, key)), f"{t} °C",
+                             f"[{lim['min_c']}, {lim['max_c']}] °C (bench chamber limits)", "temperature outside the chamber's range")
+    tl = bench["rate_table"]
+    for d in plan.dwells:
+        if abs(d.rate_dps) > tl["max_rate_dps"]:
+            raise InputError(doc.place(("sweep", "rates_dps")), "sweep.rates_dps", f"{d.rate_dps} °/s",
+                             f"|rate| ≤ {tl['max_rate_dps']} °/s (bench table limit)", "rate beyond the table's limit")
+    acc = plan.settings["table"]["acceleration_dps2"]
+    if acc > tl["max_accel_dps2"]:
+        raise InputError(doc.place(("table", "acceleration_dps2")), "table.acceleration_dps2", acc,
+                         f"≤ {tl['max_accel_dps2']} °/s² (bench table limit)", "acceleration beyond the table's limit")
+    il = plan.settings["interlocks"]
+    if il["dut_temp_min_c"] >= il["dut_temp_max_c"]:
+        raise InputError(doc.place(("interlocks", "dut_temp_min_c")), "interlocks.dut_temp_min_c", il["dut_temp_min_c"],
+                         f"< dut_temp_max_c ({il['dut_temp_max_c']})", "empty DUT temperature range")

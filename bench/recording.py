@@ -1,0 +1,206 @@
+"""The recording CSV: the interchange format (docs/recording-csv.md).
+
+One row per sample (per DUT) while a DUT is powered, columns in this order:
+``time_s, chamber_setpoint_c, chamber_temp_c, rate_cmd_dps, gyro_mv, gyro_temp_c`` then optional
+extras (``dut``, ``in_dwell``, ``raw_rate``, ``raw_temp``, ``step``). A gap in ``time_s`` longer
+than the sample interval marks a DUT power cycle. ``.csv.gz`` is accepted wherever a CSV is read.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import math
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import InputError, Place
+from bench.physics import AdcSpec, TempSensorSpec
+from bench.store import RunStore
+
+REQUIRED = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
+OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step"]
+MAX_ROWS = 20_000_000
+
+
+@dataclass
+class Recording:
+    """Columns of a recording as float arrays (one DUT at a time after ``for_dut``)."""
+
+    columns: dict[str, np.ndarray]
+    source: str
+    sample_rate_hz: float = field(default=0.0)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.columns[key]
+
+    def __len__(self) -> int:
+        return len(self.columns["time_s"])
+
+    def duts(self) -> list[int]:
+        if "dut" not in self.columns:
+            return [1]
+        return sorted(int(d) for d in np.unique(self.columns["dut"]))
+
+    def for_dut(self, dut: int) -> "Recording":
+        if "dut" not in self.columns:
+            return self
+        sel = self.columns["dut"] == dut
+        return Recording({k: v[sel] for k, v in self.columns.items()}, self.source, self.sample_rate_hz)
+
+
+# ---------------------------------------------------------------------------------------------
+# export from a run store
+# ---------------------------------------------------------------------------------------------
+
+def recording_from_store(store: RunStore) -> Recording:
+    """Every recorded sample of a run store as a Recording (rows in time order, per DUT)."""
+    meta = store.all_meta()
+    bench = meta.get("bench_config") or {}
+    daq = bench.get("daq", {})
+    adc = AdcSpec(daq.get("adc_full_scale_mv", 5000.0))
+    sensor = TempSensorSpec(daq.get("temp_offset_mv", 500.0), daq.get("temp_slope_mv_per_c", 10.0))
+    mon = store.monitor_rows()
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in REQUIRED + OPTIONAL}
+    rate_hz = 0.0
+    for rec, seq, raw, _status in store.iter_samples():
+        if len(seq) == 0:
+            continue
+        rate_hz = rec.sample_rate_hz
+        t = rec.stream_t0 + seq / rec.sample_rate_hz
+        for ch in (1, 2):
+            if not rec.channel_mask & (1 << (ch - 1)):
+                continue
+            n = len(t)
+            cols["time_s"].append(t)
+            cols["chamber_setpoint_c"].append(np.full(n, rec.temperature_sp_c))
+            cols["chamber_temp_c"].append(np.interp(t, mon[:, 0], mon[:, 2]) if len(mon) else np.full(n, np.nan))
+            cols["rate_cmd_dps"].append(np.full(n, rec.rate_cmd_dps))
+            cols["gyro_mv"].append(adc.to_mv(raw[:, 2 * (ch - 1)]))
+            cols["gyro_temp_c"].append(sensor.to_c(adc.to_mv(raw[:, 2 * (ch - 1) + 1])))
+            cols["dut"].append(np.full(n, ch, dtype=float))
+            cols["in_dwell"].append((t >= rec.t_dwell_start - 1e-9).astype(float))
+            cols["raw_rate"].append(raw[:, 2 * (ch - 1)].astype(float))
+            cols["raw_temp"].append(raw[:, 2 * (ch - 1) + 1].astype(float))
+            cols["step"].append(np.full(n, rec.step, dtype=float))
+    out = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in cols.items()}
+    if len(out["time_s"]):
+        order = np.lexsort((out["time_s"], out["dut"]))
+        out = {k: v[order] for k, v in out.items()}
+    return Recording(out, str(store.dir), rate_hz)
+
+
+def write_csv(rec: Recording, path: str | Path) -> int:
+    """Write a recording CSV (gzip if the name ends in .gz); return the number of rows."""
+    path = Path(path)
+    names = REQUIRED + [c for c in OPTIONAL if c in rec.columns]
+    fmt = {"time_s": "%.3f", "chamber_setpoint_c": "%.2f", "chamber_temp_c": "%.3f", "rate_cmd_dps": "%.4f",
+           "gyro_mv": "%.4f", "gyro_temp_c": "%.4f", "dut": "%d", "in_dwell": "%d", "raw_rate": "%d",
+           "raw_temp": "%d", "step": "%d"}
+    data = np.column_stack([rec.columns[c] for c in names]) if len(rec) else np.zeros((0, len(names)))
+    buf = io.StringIO()
+    np.savetxt(buf, data, delimiter=",", fmt=[fmt[c] for c in names], header=",".join(names), comments="")
+    text = buf.getvalue()
+    if path.suffix == ".gz":
+        with gzip.open(path, "wt", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+    else:
+        path.write_text(text)
+    return len(rec)
+
+
+# ---------------------------------------------------------------------------------------------
+# reading, with errors that name the line and column
+# ---------------------------------------------------------------------------------------------
+
+def _open_text(path: Path) -> str:
+    if not path.exists():
+        raise InputError(Place(str(path)), None, "no such file", "an existing recording CSV (.csv or .csv.gz)")
+    raw = path.read_bytes()
+    if path.suffix == ".gz" or raw[:2] == b"\x1f\x8b":
+        try:
+            raw = gzip.decompress(raw)
+        except (EOFError, OSError, zlib.error) as exc:
+            raise InputError(Place(str(path)), None, f"corrupt or truncated gzip ({exc})", "a complete gzip file") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(Place(str(path)), None, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "UTF-8 text") from None
+
+
+def read_csv(path: str | Path) -> Recording:
+    """Read and check a recording CSV; any fault is an InputError naming line and column."""
+    path = Path(path)
+    text = _open_text(path)
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise InputError(Place(str(path), 1), None, "an empty file", "a header row: " + ",".join(REQUIRED)) from None
+    except csv.Error as exc:
+        raise InputError(Place(str(path), 1), None, str(exc), "CSV text") from None
+    header = [h.strip() for h in header]
+    for i, name in enumerate(REQUIRED):
+        if i >= len(header) or header[i] != name:
+            found = header[i] if i < len(header) else "nothing"
+            raise InputError(Place(str(path), 1, i + 1), name, found,
+                             "the columns " + ", ".join(REQUIRED) + " in that order, then optional " + ", ".join(OPTIONAL),
+                             f"column {i + 1} must be {name}")
+    for j, name in enumerate(header[len(REQUIRED):], start=len(REQUIRED)):
+        if name in header[:j]:
+            raise InputError(Place(str(path), 1, j + 1), name, "a duplicate column", "each column once")
+    width = len(header)
+    body = text.split("\n", 1)[1] if "\n" in text else ""
+    data = None
+    try:  # fast path (C parser); on any problem the checked path below names the line and column
+        data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float)
+        if data.shape[1] != width or not np.isfinite(data[:, :len(REQUIRED)]).all():
+            data = None
+    except ValueError:
+        data = None
+    rows: list[list[float]] = []
+    if data is not None and len(data):
+        reader = iter(())
+    try:
+        for lineno, row in enumerate(reader, start=2):
+            if not row:
+                continue
+            if len(row) != width:
+                raise InputError(Place(str(path), lineno), None, f"{len(row)} fields", f"{width} fields as in the header")
+            vals = []
+            for j, cell in enumerate(row):
+                try:
+                    v = float(cell)
+                except ValueError:
+                    raise InputError(Place(str(path), lineno, j + 1), header[j], repr(cell), "a number") from None
+                if j < len(REQUIRED) and not math.isfinite(v):
+                    raise InputError(Place(str(path), lineno, j + 1), header[j], cell, "a finite number (no NaN/inf)")
+                vals.append(v)
+            rows.append(vals)
+            if len(rows) > MAX_ROWS:
+                raise InputError(Place(str(path), lineno), None, f"more than {MAX_ROWS} rows", f"at most {MAX_ROWS}")
+    except csv.Error as exc:
+        raise InputError(Place(str(path), reader.line_num), None, str(exc), "CSV text") from None
+    if data is None or not len(data):
+        if not rows:
+            raise InputError(Place(str(path), 2), None, "no data rows", "at least one sample row")
+        data = np.array(rows, dtype=float)
+    cols = {name: data[:, j] for j, name in enumerate(header)}
+    rec = Recording(cols, str(path))
+    # time must go forward within each DUT
+    for dut in rec.duts():
+        sel = np.flatnonzero(cols["dut"] == dut) if "dut" in cols else np.arange(len(data))
+        t = cols["time_s"][sel]
+        back = np.flatnonzero(np.diff(t) <= 0)
+        if len(back):
+            line = int(sel[back[0] + 1]) + 2
+            raise InputError(Place(str(path), line, 1), "time_s", f"{t[back[0] + 1]} after {t[back[0]]}",
+                             "strictly increasing time within each DUT", "time going backwards")
+    dt = np.diff(cols["time_s"][: min(len(data), 1000)])
+    dt = dt[dt > 0]
+    rec.sample_rate_hz = float(1.0 / np.median(dt)) if len(dt) else 0.0
+    return rec

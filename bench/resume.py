@@ -1,0 +1,33 @@
+"""Crash resume rules.
+
+How much of an interrupted soak still counts (docs/run-store.md, "Resume"): the DUT was left
+unpowered or unobserved while the controller was down, so the soak is re-checked.
+
+* If the chamber was outside the setpoint tolerance when the run resumed, or no monitor reading
+  exists for the stage, the soak is redone in full.
+* Otherwise the chamber held its setpoint (it regulates on its own), and the DUT only lost its
+  self-heating equilibrium: the re-soak is max(10 min, the downtime), capped at the full soak.
+* A stability or adaptive soak is bounded the same way, with its own maximum as the full soak.
+"""
+
+from __future__ import annotations
+
+from bench.procedure import Soak
+from bench.store import RunStore
+
+MIN_RESOAK_S = 600.0
+
+
+def resoak_seconds(store: RunStore, soak: Soak, now: float, settings: dict, pv_at_resume: float | None = None,
+                   setpoint_c: float | None = None) -> float:
+    full = soak.duration_s if soak.mode == "fixed" else soak.criterion["max"]
+    full = float(full or 0.0)
+    rows = store.monitor_rows()
+    tol = settings["chamber"]["tolerance_c"]
+    if len(rows) == 0:
+        return full
+    if pv_at_resume is not None and setpoint_c is not None and abs(pv_at_resume - setpoint_c) > tol:
+        return full
+    last_t = float(rows[-1, 0])
+    downtime = max(now - last_t, 0.0)
+    return min(full, max(MIN_RESOAK_S, downtime))

@@ -1,0 +1,132 @@
+"""Sim config: the physics and faults of the simulated bench (paper-like defaults)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bench.effects import EFFECTS
+from bench.errors import InputError
+from bench.physics import PAPER_LIKE_D, GyroParams, TableParams, ThermalParams
+from bench.schema import F, ListOf, Schema, load_validated, load_yaml, validate
+
+_effect_fields = {
+    name: F(Schema({p.name: F("float") for p in e.params}, name=f"{name} parameters"), doc=e.physics)
+    for name, e in EFFECTS.items()
+}
+
+FAULT_SCHEMA = Schema({
+    "setups": F(ListOf(F("str")), default=list, doc="named fault setups (see docs/faults.md)"),
+    "random_rate_per_h": F("float", default=0.0, min=0.0, max=1000.0),
+    "seed": F("int", default=None),
+    "events": F(ListOf(F(Schema({
+        "at": F("duration", required=True),
+        "kind": F("str", required=True),
+        "duration": F("duration", default=None),
+        "count": F("int", default=1, min=1, max=100000),
+    }, name="fault event"))), default=list),
+}, name="faults")
+
+SIM_SCHEMA = Schema({
+    "seed": F("int", default=1, min=0),
+    "gyro": F(Schema({
+        "d": F(ListOf(F(ListOf(F("float"), 3, 3)), 3, 3), default=None, doc="3×3 matrix of eq. (13), mV/(°/s)"),
+        "v0_mv": F("float", default=2500.0, min=0.0, max=5000.0),
+        "noise_mv": F("float", default=2.0, min=0.0, max=500.0),
+        "effects": F(Schema(_effect_fields, name="effects"), default=None),
+    }, name="gyro")),
+    "gyro2_scale": F("float", default=1.02, min=0.1, max=10.0, doc="channel 2 DUT's d matrix relative to channel 1"),
+    "thermal": F(Schema({
+        "ambient_c": F("float", default=23.0, min=-40, max=60),
+        "chamber_tau_s": F("float", default=240.0, min=1, max=1e5),
+        "heat_rate_c_per_min": F("float", default=3.0, min=0.01, max=100),
+        "cool_rate_c_per_min": F("float", default=2.0, min=0.01, max=100),
+        "die_tau_s": F("float", default=600.0, min=1, max=1e5),
+        "self_heating_c": F("float", default=1.5, min=0, max=50),
+        "self_heating_tau_s": F("float", default=180.0, min=1, max=1e5),
+    }, name="thermal")),
+    "table": F(Schema({
+        "max_rate_dps": F("float", default=300.0, min=1, max=10000),
+        "max_accel_dps2": F("float", default=100.0, min=0.1, max=10000),
+        "rate_noise_dps": F("float", default=0.002, min=0, max=10),
+    }, name="table")),
+    "daq": F(Schema({
+        "temp_noise_c": F("float", default=0.03, min=0, max=10),
+    }, name="daq")),
+    "faults": F(FAULT_SCHEMA),
+}, name="sim config")
+
+
+@dataclass
+class SimConfig:
+    seed: int = 1
+    gyro: GyroParams = field(default_factory=GyroParams)
+    gyro2_scale: float = 1.02
+    thermal: ThermalParams = field(default_factory=ThermalParams)
+    table: TableParams = field(default_factory=TableParams)
+    temp_noise_c: float = 0.03
+    faults: dict = field(default_factory=lambda: {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []})
+    source: str = "<defaults>"
+
+    def to_dict(self) -> dict:
+        t = self.thermal
+        return {
+            "seed": self.seed,
+            "gyro": self.gyro.to_dict(),
+            "gyro2_scale": self.gyro2_scale,
+            "thermal": {k: getattr(t, k) for k in ("ambient_c", "chamber_tau_s", "heat_rate_c_per_min",
+                                                   "cool_rate_c_per_min", "die_tau_s", "self_heating_c",
+                                                   "self_heating_tau_s")},
+            "table": {"max_rate_dps": self.table.max_rate_dps, "max_accel_dps2": self.table.max_accel_dps2,
+                      "rate_noise_dps": self.table.rate_noise_dps},
+            "daq": {"temp_noise_c": self.temp_noise_c},
+            "faults": self.faults,
+        }
+
+
+def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
+    gyro = data.get("gyro") or {}
+    effects = {k: v for k, v in (gyro.get("effects") or {}).items() if v is not None}
+    for name, params in effects.items():
+        full = EFFECTS[name].defaults()
+        full.update({k: v for k, v in params.items() if v is not None})
+        effects[name] = full
+    th = {k: v for k, v in (data.get("thermal") or {}).items() if v is not None}
+    tb = {k: v for k, v in (data.get("table") or {}).items() if v is not None}
+    return SimConfig(
+        seed=int(data.get("seed") if data.get("seed") is not None else 1),
+        gyro=GyroParams(
+            d=np.array(gyro["d"], dtype=float) if gyro.get("d") is not None else PAPER_LIKE_D.copy(),
+            v0_mv=float(gyro.get("v0_mv") if gyro.get("v0_mv") is not None else 2500.0),
+            noise_mv=float(gyro.get("noise_mv") if gyro.get("noise_mv") is not None else 2.0),
+            effects=effects,
+        ),
+        gyro2_scale=float(data.get("gyro2_scale") or 1.02),
+        thermal=ThermalParams(**th),
+        table=TableParams(**tb),
+        temp_noise_c=float(((data.get("daq") or {}).get("temp_noise_c")) if (data.get("daq") or {}).get("temp_noise_c") is not None else 0.03),
+        faults=data.get("faults") or {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []},
+        source=source,
+    )
+
+
+def load_sim_config(path: str | Path | None) -> SimConfig:
+    """Load and validate a sim config file (None: the paper-like defaults)."""
+    if path is None:
+        doc = load_yaml("{}", "<defaults>")
+        return sim_config_from_dict(validate(doc, SIM_SCHEMA), "<defaults>")
+    data, _ = load_validated(path, SIM_SCHEMA, "sim config")
+    return sim_config_from_dict(data, str(path))
+
+
+def validate_sim_dict(data: dict, source: str) -> SimConfig:
+    """Validate a sim config already in memory (e.g. written by diagnosis)."""
+    import yaml
+
+    doc = load_yaml(yaml.safe_dump(data), source)
+    try:
+        return sim_config_from_dict(validate(doc, SIM_SCHEMA), source)
+    except InputError:
+        raise

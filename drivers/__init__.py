@@ -1,0 +1,1 @@
+"""Instrument drivers, each with its simulated double beside it."""

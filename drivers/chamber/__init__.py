@@ -1,0 +1,1 @@
+"""Temperature chamber over Modbus (RTU and TCP): register maps as data, driver, simulated double."""

@@ -1,0 +1,211 @@
+"""Chamber driver: Modbus TCP or RTU through pymodbus, registers from a declared map.
+
+Every access goes through the map: reads are scaled (implied decimals or a fixed scale) and typed;
+writes are refused before anything is sent unless the map declares the register writable and the
+value fits its limits. Transient communication errors are retried with backoff and reconnection.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+from pymodbus.client import ModbusSerialClient, ModbusTcpClient
+from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
+
+from bench.errors import CommTimeout, InputError, InstrumentError, ProtocolError
+from drivers.chamber.registermap import Register, RegisterMap, load_map
+
+logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
+
+MODBUS_EXCEPTIONS = {1: "illegal function", 2: "illegal data address", 3: "illegal data value",
+                     4: "device failure", 5: "acknowledge", 6: "device busy", 10: "gateway path unavailable",
+                     11: "gateway target failed to respond"}
+TRANSIENT_EXCEPTIONS = {5, 6, 10, 11}
+
+
+@dataclass
+class ChamberReading:
+    temperature_c: float
+    setpoint_c: float
+    status: str
+    alarms: list[str]
+
+
+class ChamberDriver:
+    """A Modbus temperature chamber. ``transport`` is ``tcp`` (host, port) or ``rtu`` (serial port)."""
+
+    name = "chamber"
+
+    def __init__(self, register_map: str | RegisterMap = "watlow_f4", transport: str = "tcp", host: str = "127.0.0.1",
+                 port: int | str = 502, unit: int | None = None, baudrate: int = 9600, parity: str = "N",
+                 stopbits: int = 1, timeout_s: float = 1.0, retries: int = 3,
+                 backoff: Callable[[float], None] | None = None, on_fault: Callable[[str, str], None] | None = None):
+        self.map = register_map if isinstance(register_map, RegisterMap) else load_map(register_map)
+        self.transport = transport
+        self.unit = self.map.default_unit if unit is None else unit
+        self.retries = retries
+        self.backoff = backoff or (lambda s: None)
+        self.on_fault = on_fault or (lambda kind, msg: None)
+        self.decimals: int | None = None
+        self.units_c = True
+        self.comm_faults = 0
+        if transport == "tcp":
+            self.endpoint = f"{host}:{port}"
+            self.client = ModbusTcpClient(host, port=int(port), timeout=timeout_s, retries=0)
+        elif transport == "rtu":
+            self.endpoint = str(port)
+            self.client = ModbusSerialClient(str(port), baudrate=baudrate, parity=parity, stopbits=stopbits,
+                                             timeout=timeout_s, retries=0)
+        else:
+            raise InputError("bench config", "chamber.transport", transport, "tcp | rtu")
+
+    # -- connection ---------------------------------------------------------------------------
+    def open(self) -> "ChamberDriver":
+        if not self.client.connect():
+            raise InstrumentError(self.name, f"cannot connect to {self.transport} {self.endpoint}")
+        self.read_configuration()
+        return self
+
+    def close(self) -> None:
+        try:
+            self.client.close()
+        except Exception:
+            pass
+
+    # -- raw access with retries ------------------------------------------------------------------
+    def _call(self, what: str, fn: Callable[[], object]):
+        last = ""
+        for attempt in range(self.retries + 1):
+            try:
+                if not self.client.connected:
+                    self.client.connect()
+                rr = fn()
+            except (ModbusIOException, ConnectionException, ModbusException, OSError) as exc:
+                last = str(exc).strip() or type(exc).__name__
+                self.comm_faults += 1
+                self.on_fault("chamber_comm", f"{what}: {last} (attempt {attempt + 1})")
+                self.client.close()
+                self.backoff(min(0.5 * 2 ** attempt, 5.0))
+                continue
+            if rr.isError():
+                code = getattr(rr, "exception_code", None)
+                text = MODBUS_EXCEPTIONS.get(code, f"code {code}")
+                if code in TRANSIENT_EXCEPTIONS:
+                    last = f"exception {code} ({text})"
+                    self.comm_faults += 1
+                    self.on_fault("chamber_exception", f"{what}: {last} (attempt {attempt + 1})")
+                    self.backoff(min(0.5 * 2 ** attempt, 5.0))
+                    continue
+                raise ProtocolError(self.name, f"{what} answered Modbus exception {code}", text)
+            return rr
+        raise CommTimeout(self.name, f"{what} failed after {self.retries + 1} attempts", last)
+
+    def read_word(self, reg: Register) -> int:
+        rr = self._call(f"read register {reg.address} ({reg.name})",
+                        lambda: self.client.read_holding_registers(reg.address, count=1, device_id=self.unit))
+        if len(rr.registers) != 1:
+            raise ProtocolError(self.name, f"read of register {reg.address}", f"{len(rr.registers)} values, expected 1")
+        return RegisterMap.from_word(reg, rr.registers[0])
+
+    def read(self, name: str) -> float:
+        """Read a register by name, in the map's physical units (°C for temperatures)."""
+        reg = self._reg(name)
+        raw = self.read_word(reg)
+        scale = self.map.scale_of(reg, self.decimals)
+        value = round(raw * scale, 6)
+        if reg.units == "temperature" and not self.units_c:
+            value = (value - 32.0) * 5.0 / 9.0
+        return value
+
+    def write(self, name: str, value: float) -> None:
+        """Write a register by name; refused unless the map declares it writable and in range."""
+        reg = self._reg(name)
+        if not reg.writable:
+            writable = ", ".join(n for n, r in self.map.registers.items() if r.writable)
+            raise InputError(f"register map {self.map.name}", name, f"register {reg.address} (read-only)", writable,
+                             "write refused: register not declared writable")
+        if reg.units == "temperature" and not self.units_c:
+            value = value * 9.0 / 5.0 + 32.0
+        if reg.limits:
+            lo, hi = (self.read(x) if isinstance(x, str) else float(x) for x in reg.limits)
+            if not lo <= value <= hi:
+                raise InputError(f"register map {self.map.name}", name, value, f"[{lo}, {hi}]",
+                                 "write refused: outside the instrument's range")
+        raw = round(value / self.map.scale_of(reg, self.decimals))
+        try:
+            word = RegisterMap.to_word(reg, raw)
+        except ValueError as exc:
+            raise InputError(f"register map {self.map.name}", name, value, str(exc), "does not fit the register") from None
+        self._call(f"write register {reg.address} ({reg.name})",
+                   lambda: self.client.write_register(reg.address, word, device_id=self.unit))
+
+    def _reg(self, name: str) -> Register:
+        try:
+            return self.map.registers[name]
+        except KeyError:
+            raise InputError(f"register map {self.map.name}", name, name, ", ".join(self.map.registers),
+                             "unknown register") from None
+
+    # -- operations ---------------------------------------------------------------------------
+    def read_configuration(self) -> dict:
+        """Identify: read the map's configuration registers (decimals and units first)."""
+        info: dict[str, object] = {"map": self.map.name, "transport": self.transport, "endpoint": self.endpoint,
+                                   "unit": self.unit}
+        dec = self.map.role("decimals")
+        if dec is not None:
+            d = self.read_word(dec)
+            if not 0 <= d <= 3:
+                raise ProtocolError(self.name, f"register {dec.address} (decimals)", f"value {d}, allowed 0..3")
+            self.decimals = d
+        units = self.map.role("units")
+        if units is not None:
+            u = self.read_word(units)
+            if u not in (0, 1):
+                raise ProtocolError(self.name, f"register {units.address} (units)", f"value {u}, allowed 0 (°F) or 1 (°C)")
+            self.units_c = u == 1
+        for name in self.map.identify:
+            reg = self.map.registers[name]
+            try:
+                info[name] = self.read(name) if reg.units == "temperature" else self.read_word(reg)
+            except ProtocolError as exc:
+                info[name] = f"unavailable ({exc.detail})"
+        info["units"] = "°C" if self.units_c else "°F (converted to °C)"
+        return info
+
+    def identify(self) -> str:
+        info = self.read_configuration()
+        return f"{self.map.name} unit {self.unit} at {self.transport}://{self.endpoint} " + \
+            ", ".join(f"{k}={v}" for k, v in info.items() if k not in ("map", "transport", "endpoint", "unit"))
+
+    def temperature(self) -> float:
+        return self.read(self.map.roles["temperature"])
+
+    def setpoint(self) -> float:
+        return self.read(self.map.roles["setpoint"])
+
+    def set_setpoint(self, celsius: float) -> None:
+        self.write(self.map.roles["setpoint"], celsius)
+
+    def status(self) -> ChamberReading:
+        status_reg = self.map.role("status")
+        status = "n/a"
+        if status_reg is not None:
+            word = self.read_word(status_reg)
+            status = str((status_reg.values or {}).get(str(word), word))
+        alarms: list[str] = []
+        alarm_reg = self.map.role("alarms")
+        if alarm_reg is not None:
+            word = self.read_word(alarm_reg)
+            if alarm_reg.bits:
+                alarms = [name for bit, name in alarm_reg.bits.items() if word & (1 << int(bit))]
+            elif word:
+                alarms = [f"{alarm_reg.name}={word}"]
+        return ChamberReading(self.temperature(), self.setpoint(), status, alarms)
+
+    def stop(self, safe_setpoint_c: float) -> None:
+        """Standby: run the map's stop sequence, then hold the chamber at a safe setpoint."""
+        for name, value in self.map.stop_sequence:
+            self.write(name, value)
+        self.set_setpoint(safe_setpoint_c)

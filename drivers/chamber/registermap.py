@@ -1,0 +1,149 @@
+"""Chamber register maps, declared once as data (``maps/*.yaml``) and validated on load.
+
+Each register has an address, a 16-bit type, a scale (a number, or ``decimals`` meaning "implied
+decimals read from the map's decimals register"), units and access. Only registers declared
+``rw`` may be written, by the driver and by the simulated double alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench.errors import InputError
+from bench.schema import F, ListOf, OneOf, Schema, load_validated
+
+MAPS_DIR = Path(__file__).parent / "maps"
+
+REGISTER_SCHEMA = Schema({
+    "address": F("int", required=True, min=0, max=65535),
+    "type": F("str", required=True, choices=("int16", "uint16")),
+    "scale": F(OneOf([F("float", min=1e-6), F("str", choices=("decimals",))]), required=True),
+    "units": F("str", required=True),
+    "access": F("str", required=True, choices=("r", "rw")),
+    "doc": F("str", default=""),
+    "values": F("any", default=None),
+    "bits": F("any", default=None),
+    "limits": F(ListOf(F(OneOf([F("float"), F("str")])), 2, 2), default=None),
+}, name="register")
+
+MAP_SCHEMA = Schema({
+    "name": F("str", required=True),
+    "description": F("str", default=""),
+    "default_unit": F("int", default=1, min=0, max=247),
+    "min_message_gap_s": F("float", default=0.0, min=0.0, max=5.0),
+    "identify": F(ListOf(F("str")), default=list),
+    "registers": F(Schema({}, name="register table", extra=True), required=True),
+    "roles": F(Schema({
+        "temperature": F("str", required=True), "setpoint": F("str", required=True),
+        "status": F("str", default=None), "decimals": F("str", default=None), "units": F("str", default=None),
+        "alarms": F("str", default=None),
+    }, name="roles"), required=True),
+    "stop_sequence": F(ListOf(F(Schema({"register": F("str", required=True), "value": F("int", required=True)},
+                                         name="write"))), default=list),
+}, name="register map")
+
+
+@dataclass(frozen=True)
+class Register:
+    name: str
+    address: int
+    type: str
+    scale: float | str
+    units: str
+    access: str
+    doc: str = ""
+    values: dict | None = None
+    bits: dict | None = None
+    limits: tuple | None = None
+
+    @property
+    def writable(self) -> bool:
+        return self.access == "rw"
+
+    @property
+    def signed(self) -> bool:
+        return self.type == "int16"
+
+
+@dataclass
+class RegisterMap:
+    name: str
+    description: str
+    default_unit: int
+    registers: dict[str, Register]
+    roles: dict[str, str | None]
+    stop_sequence: list[tuple[str, int]]
+    identify: list[str] = field(default_factory=list)
+    min_message_gap_s: float = 0.0
+
+    def role(self, role: str) -> Register | None:
+        name = self.roles.get(role)
+        return self.registers[name] if name else None
+
+    def by_address(self, address: int) -> Register | None:
+        for r in self.registers.values():
+            if r.address == address:
+                return r
+        return None
+
+    # -- value codecs -----------------------------------------------------------------------
+    @staticmethod
+    def to_word(reg: Register, raw: int) -> int:
+        if reg.signed:
+            if not -32768 <= raw <= 32767:
+                raise ValueError(f"{raw} outside int16")
+            return raw & 0xFFFF
+        if not 0 <= raw <= 65535:
+            raise ValueError(f"{raw} outside uint16")
+        return raw
+
+    @staticmethod
+    def from_word(reg: Register, word: int) -> int:
+        if reg.signed and word >= 0x8000:
+            return word - 0x10000
+        return word
+
+    def scale_of(self, reg: Register, decimals: int | None) -> float:
+        if reg.scale == "decimals":
+            if decimals is None:
+                raise ValueError(f"register {reg.name} needs the decimals register")
+            return 10.0 ** (-decimals)
+        return float(reg.scale)
+
+
+def load_map(name_or_path: str) -> RegisterMap:
+    """Load a map by name (``watlow_f4``, ``ezt570i``) or from a YAML path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = MAPS_DIR / f"{name_or_path}.yaml"
+        if not path.exists():
+            known = ", ".join(sorted(p.stem for p in MAPS_DIR.glob("*.yaml")))
+            raise InputError(name_or_path, "map", name_or_path, known, "unknown register map")
+    data, doc = load_validated(path, MAP_SCHEMA, "register map")
+    from bench.schema import validate
+
+    registers: dict[str, Register] = {}
+    seen: dict[int, str] = {}
+    for name, spec in data["registers"].items():
+        r = validate(doc, REGISTER_SCHEMA, spec, ("registers", name))
+        if r["address"] in seen:
+            raise InputError(doc.place(("registers", name, "address")), f"registers.{name}.address", r["address"],
+                             "an address not used by another register", f"already used by {seen[r['address']]}")
+        seen[r["address"]] = name
+        registers[name] = Register(name, r["address"], r["type"], r["scale"], r["units"], r["access"], r["doc"],
+                                   r["values"], r["bits"], tuple(r["limits"]) if r["limits"] else None)
+    for role, reg in data["roles"].items():
+        if reg is not None and reg not in registers:
+            raise InputError(doc.place(("roles", role)), f"roles.{role}", reg, ", ".join(registers), "unknown register")
+    stop = []
+    for i, w in enumerate(data["stop_sequence"]):
+        if w["register"] not in registers or not registers[w["register"]].writable:
+            raise InputError(doc.place(("stop_sequence", i)), f"stop_sequence[{i}].register", w["register"],
+                             ", ".join(n for n, r in registers.items() if r.writable), "not a writable register")
+        stop.append((w["register"], w["value"]))
+    if not registers[data["roles"]["setpoint"]].writable:
+        raise InputError(doc.place(("roles", "setpoint")), "roles.setpoint", data["roles"]["setpoint"],
+                         "a register declared access: rw", "the setpoint must be writable")
+    return RegisterMap(data["name"], data["description"], data["default_unit"], registers, dict(data["roles"]),
+                       stop, list(data["identify"]), data["min_message_gap_s"])

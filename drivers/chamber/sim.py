@@ -1,0 +1,215 @@
+"""Simulated chamber: a thermal model, and a real pymodbus server serving its register map.
+
+The server (TCP on 127.0.0.1, or RTU over a pty) answers from the same map the driver uses. On
+every request the model is advanced to the clock's time, the registers are refreshed from it, and
+writes are applied to it; registers the map does not declare writable are refused by the server.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+
+from pymodbus.constants import ExcCodes
+from pymodbus.framer import FramerType
+from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+from pymodbus.simulator import SimData, SimDevice
+from pymodbus.simulator.simutils import DataType
+
+from bench.clock import Clock
+from bench.physics import ThermalPlant
+from drivers.chamber.registermap import RegisterMap, load_map
+from drivers.ptyport import PtyBridge
+
+logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
+
+
+class ChamberModel:
+    """The chamber as its controller sees it: setpoint, air temperature, outputs, profile state."""
+
+    def __init__(self, plant: ThermalPlant, clock: Clock, low_c: float = -70.0, high_c: float = 180.0):
+        self.plant = plant
+        self.clock = clock
+        self.low_c = low_c
+        self.high_c = high_c
+        self.profile_state = 0
+        self.operating = 1
+        self.writes: list[tuple[float, str, float]] = []  # (time, register, value): what the bench wrote
+        self.lock = threading.Lock()
+
+    def update(self) -> None:
+        self.plant.advance_to(self.clock.now())
+
+    def set_setpoint(self, celsius: float) -> None:
+        self.update()
+        self.plant.setpoint_c = celsius
+
+
+class ChamberRegisterImage:
+    """Translates between a register map and a ChamberModel (codec for the server)."""
+
+    def __init__(self, model: ChamberModel, register_map: RegisterMap, decimals: int = 1):
+        self.model = model
+        self.map = register_map
+        self.decimals = decimals if register_map.role("decimals") is not None else None
+
+    def value_of(self, name: str) -> float:
+        m, p = self.model, self.model.plant
+        role = {v: k for k, v in self.map.roles.items() if v}.get(name)
+        if role == "temperature":
+            return p.air_c
+        if role == "setpoint":
+            return p.setpoint_c
+        if role == "decimals":
+            return float(self.decimals or 0)
+        if role == "units":
+            return 1.0
+        if role == "status":
+            return float(m.profile_state)
+        return {"heat_power": p.heat_output * 100.0, "cool_power": p.cool_output * 100.0,
+                "setpoint_low": m.low_c, "setpoint_high": m.high_c, "loop2_setpoint": 0.0,
+                "operating_mode": float(m.operating), "input_error": 0.0, "alarm_status_57": 0.0}.get(name, 0.0)
+
+    def word_of(self, name: str) -> int:
+        reg = self.map.registers[name]
+        raw = round(self.value_of(name) / self.map.scale_of(reg, self.decimals))
+        lo, hi = (-32768, 32767) if reg.signed else (0, 65535)
+        return RegisterMap.to_word(reg, min(max(raw, lo), hi))
+
+    def apply_write(self, name: str, word: int) -> int | None:
+        """Apply a write to the model; return a Modbus exception code to refuse it."""
+        reg = self.map.registers[name]
+        value = RegisterMap.from_word(reg, word) * self.map.scale_of(reg, self.decimals)
+        role = {v: k for k, v in self.map.roles.items() if v}.get(name)
+        if role == "setpoint":
+            if not self.model.low_c <= value <= self.model.high_c:
+                return int(ExcCodes.ILLEGAL_VALUE)
+            self.model.set_setpoint(value)
+        elif name in ("profile_terminate", "profile_control"):
+            self.model.profile_state = 0
+        elif name == "profile_hold" and word == 1:
+            self.model.profile_state = 3
+        elif name == "profile_resume" and word == 1:
+            self.model.profile_state = 2
+        elif name == "operating_mode":
+            self.model.operating = word
+        self.model.writes.append((self.model.clock.now(), name, value))
+        return None
+
+
+class ChamberDouble:
+    """Runs a pymodbus server (TCP or RTU over a pty) for a ChamberModel in its own thread."""
+
+    def __init__(self, model: ChamberModel, register_map: str | RegisterMap = "watlow_f4", transport: str = "tcp",
+                 host: str = "127.0.0.1", port: int = 0, unit: int | None = None, faults=None):
+        self.map = register_map if isinstance(register_map, RegisterMap) else load_map(register_map)
+        self.model = model
+        self.image = ChamberRegisterImage(model, self.map)
+        self.transport = transport
+        self.unit = self.map.default_unit if unit is None else unit
+        self.faults = faults
+        self.host = host
+        self.port = port
+        self.path: str | None = None
+        self._bridge: PtyBridge | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._server = None
+        self.requests = 0
+        ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(ready,), name=f"chamber-{transport}", daemon=True)
+        self._thread.start()
+        ready.wait(10)
+        if self._error:
+            raise self._error
+
+    def _device(self) -> SimDevice:
+        by_address = {r.address: r for r in self.map.registers.values()}
+        data = [SimData(a, values=self.image.word_of(r.name), datatype=DataType.REGISTERS, readonly=not r.writable)
+                for a, r in sorted(by_address.items())]
+        return SimDevice(id=self.unit, simdata=data, action=self._action)
+
+    async def _action(self, func_code, start_address, address, count, registers, set_values):
+        self.requests += 1
+        with self.model.lock:
+            if self.faults is not None:
+                kind = self.faults.take("chamber", self.model.clock.now())
+                if kind == "modbus_exception":
+                    return ExcCodes.DEVICE_BUSY
+                if kind == "modbus_timeout":
+                    await asyncio.sleep(3.0)
+                    return ExcCodes.DEVICE_BUSY
+                if kind == "drop_connection":
+                    self._drop_connections()
+            self.model.update()
+            if set_values:
+                for i, word in enumerate(set_values):
+                    reg = self.map.by_address(address + i)
+                    if reg is None or not reg.writable:
+                        return ExcCodes.ILLEGAL_ADDRESS
+                    code = self.image.apply_write(reg.name, int(word))
+                    if code is not None:
+                        return ExcCodes(code)
+                return None
+            for i in range(count):
+                reg = self.map.by_address(address + i)
+                if reg is not None:
+                    registers[address + i - start_address] = self.image.word_of(reg.name)
+        return None
+
+    def _drop_connections(self) -> None:
+        server = self._server
+        for conn in list(getattr(server, "active_connections", {}).values()):
+            try:
+                conn.transport.close()
+            except Exception:
+                pass
+
+    def _run(self, ready: threading.Event) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        asyncio.set_event_loop(loop)
+
+        async def main():
+            if self.transport == "tcp":
+                self._server = ModbusTcpServer(self._device(), address=(self.host, self.port))
+            else:
+                self._bridge = PtyBridge("chamber-rtu")
+                self.path = self._bridge.client_path
+                self._server = ModbusSerialServer(self._device(), framer=FramerType.RTU, port=self._bridge.server_path,
+                                                  baudrate=9600, timeout=0.05, reconnect_delay=0.1)
+            await self._server.serve_forever(background=True)
+            if self.transport == "tcp":
+                self.port = self._server.transport.sockets[0].getsockname()[1]
+
+        try:
+            loop.run_until_complete(main())
+        except BaseException as exc:  # reported to the constructor
+            self._error = exc
+            ready.set()
+            return
+        ready.set()
+        loop.run_forever()
+
+    @property
+    def address(self) -> str:
+        return f"{self.host}:{self.port}" if self.transport == "tcp" else str(self.path)
+
+    def close(self) -> None:
+        loop = self._loop
+        if loop is None:
+            return
+
+        async def stop():
+            if self._server is not None:
+                await self._server.shutdown()
+
+        try:
+            asyncio.run_coroutine_threadsafe(stop(), loop).result(timeout=5)
+        except Exception:
+            pass
+        loop.call_soon_threadsafe(loop.stop)
+        self._thread.join(timeout=5)
+        if self._bridge is not None:
+            self._bridge.close()

@@ -1,0 +1,1 @@
+"""Two-channel DAQ box (the paper's DAS) over a serial line: protocol, driver, simulated double."""

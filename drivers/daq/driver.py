@@ -1,0 +1,216 @@
+"""Driver for the two-channel DAQ box (protocol v1, see PROTOCOL.md).
+
+A reader thread drains the serial port continuously (a 40-hour stream must never overflow the OS
+buffer) and parses frames as they arrive. Samples are handed out by sequence number: the caller
+asks for a range, receives what arrived in it, and is told how many frames were lost. Nothing is
+interpolated.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+import serial
+
+from bench.errors import CommTimeout, InstrumentError, ProtocolError
+from bench.physics import ADC_MAX, AdcSpec, TempSensorSpec
+from drivers.daq import protocol as P
+
+
+@dataclass
+class SampleBlock:
+    """Samples of one sequence range, in physical units, raw counts kept."""
+
+    seq: np.ndarray
+    raw: np.ndarray  # (n, 4) uint16: rate1, temp1, rate2, temp2
+    status: np.ndarray
+    expected: int
+    adc: AdcSpec = field(default_factory=AdcSpec)
+    sensor: TempSensorSpec = field(default_factory=TempSensorSpec)
+
+    @property
+    def lost(self) -> int:
+        return self.expected - len(self.seq)
+
+    def rate_mv(self, channel: int) -> np.ndarray:
+        return self.adc.to_mv(self.raw[:, 2 * (channel - 1)])
+
+    def temp_c(self, channel: int) -> np.ndarray:
+        return self.sensor.to_c(self.adc.to_mv(self.raw[:, 2 * (channel - 1) + 1]))
+
+    def clipped(self, channel: int) -> int:
+        col = self.raw[:, 2 * (channel - 1)]
+        return int(np.count_nonzero((col == 0) | (col >= ADC_MAX)))
+
+
+class DaqDriver:
+    """Serial driver of the DAQ box; ``port`` is any pyserial URL (device, pty path, socket://)."""
+
+    name = "daq"
+
+    def __init__(self, port: str, baudrate: int = 921600, timeout_s: float = 1.0, retries: int = 3,
+                 adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None):
+        self.port = port
+        self.baudrate = baudrate
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.adc = adc or AdcSpec()
+        self.sensor = sensor or TempSensorSpec()
+        self._ser: serial.SerialBase | None = None
+        self._parser = P.StreamParser()
+        self._cond = threading.Condition()
+        self._chunks: list[np.ndarray] = []
+        self._replies: list[P.Reply] = []
+        self._last_seq = -1
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._cmd_lock = threading.Lock()
+        self.comm_faults: list[str] = []
+
+    # -- connection ---------------------------------------------------------------------------
+    def open(self) -> "DaqDriver":
+        try:
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise InstrumentError(self.name, f"cannot open port {self.port}", str(exc)) from None
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._reader, name="daq-reader", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            except Exception:
+                pass
+        self._ser = None
+
+    def _reader(self) -> None:
+        ser = self._ser
+        while not self._stop.is_set() and ser is not None:
+            try:
+                waiting = ser.in_waiting
+                data = ser.read(max(waiting, 1) if waiting else 1)
+                if waiting == 0 and data:
+                    more = ser.in_waiting
+                    if more:
+                        data += ser.read(more)
+            except (serial.SerialException, OSError, TypeError):
+                if self._stop.is_set():
+                    return
+                with self._cond:
+                    self.comm_faults.append("serial read failed")
+                self._stop.wait(0.05)
+                continue
+            if not data:
+                continue
+            chunks, replies = self._parser.feed(data)
+            if chunks or replies:
+                with self._cond:
+                    for c in chunks:
+                        self._chunks.append(c)
+                        self._last_seq = max(self._last_seq, int(c["seq"][-1]))
+                    self._replies.extend(replies)
+                    self._cond.notify_all()
+
+    @property
+    def parse_stats(self) -> P.ParseStats:
+        return self._parser.stats
+
+    # -- commands -----------------------------------------------------------------------------
+    def command(self, cmd: int, arg: int = 0) -> bytes:
+        """Send a command frame and return the reply payload (retried on timeout or bad CRC)."""
+        if self._ser is None:
+            raise InstrumentError(self.name, "port not open")
+        name = P.COMMAND_NAMES.get(cmd, hex(cmd))
+        last = ""
+        for attempt in range(self.retries + 1):
+            with self._cmd_lock, self._cond:
+                self._replies = [r for r in self._replies if r.cmd != cmd]
+                try:
+                    self._ser.write(P.encode_command(cmd, arg))
+                    self._ser.flush()
+                except (serial.SerialException, OSError) as exc:
+                    raise InstrumentError(self.name, f"write of {name} failed", str(exc)) from None
+                ok = self._cond.wait_for(lambda: any(r.cmd == cmd for r in self._replies), timeout=self.timeout_s)
+                if not ok:
+                    last = "no reply"
+                    self.comm_faults.append(f"{name}: no reply (attempt {attempt + 1})")
+                    continue
+                reply = next(r for r in self._replies if r.cmd == cmd)
+                self._replies.remove(reply)
+            if reply.status == P.ST_BAD_CRC:
+                last = "device saw a bad CRC"
+                self.comm_faults.append(f"{name}: device reported bad CRC (attempt {attempt + 1})")
+                continue
+            if reply.status != P.ST_OK:
+                raise ProtocolError(self.name, f"{name} refused", P.STATUS_NAMES.get(reply.status, f"status {reply.status}"))
+            return reply.payload
+        raise CommTimeout(self.name, f"{name} failed after {self.retries + 1} attempts", last)
+
+    def identify(self) -> str:
+        return self.command(P.CMD_IDENT).decode("ascii", "replace")
+
+    def status(self) -> dict:
+        payload = self.command(P.CMD_STATUS)
+        if len(payload) != 8:
+            raise ProtocolError(self.name, "STATUS payload", f"{len(payload)} bytes, expected 8")
+        rate, power, streaming, sent = struct.unpack("<HBBI", payload)
+        return {"sample_rate_hz": rate, "power_ch1": bool(power & 1), "power_ch2": bool(power & 2),
+                "streaming": bool(streaming), "frames_sent": sent}
+
+    def set_sample_rate(self, hz: int) -> None:
+        self.command(P.CMD_SET_RATE, int(hz))
+
+    def set_power(self, ch1: bool, ch2: bool = False) -> None:
+        self.command(P.CMD_POWER, (1 if ch1 else 0) | (2 if ch2 else 0))
+
+    def set_watchdog(self, seconds: int) -> None:
+        """Ask the box to power the DUTs off if no command arrives for ``seconds`` (0 disables)."""
+        self.command(P.CMD_WATCHDOG, int(seconds))
+
+    def start(self) -> None:
+        """Start streaming; sequence numbers restart at 0 and all buffered samples are dropped."""
+        with self._cond:
+            self._chunks.clear()
+            self._last_seq = -1
+        self.command(P.CMD_START)
+
+    def stop(self) -> None:
+        self.command(P.CMD_STOP)
+
+    # -- samples ------------------------------------------------------------------------------
+    @property
+    def last_seq(self) -> int:
+        with self._cond:
+            return self._last_seq
+
+    def collect(self, seq_from: int, seq_to: int, timeout_s: float | None = None) -> SampleBlock:
+        """Samples with seq_from ≤ seq ≤ seq_to, waiting until seq_to (or a later frame) arrives."""
+        wait = self.timeout_s if timeout_s is None else timeout_s
+        with self._cond:
+            self._cond.wait_for(lambda: self._last_seq >= seq_to, timeout=wait)
+            chunks = self._chunks
+            keep = [c for c in chunks if int(c["seq"][-1]) > seq_to]
+            parts = [c for c in chunks if int(c["seq"][-1]) >= seq_from and int(c["seq"][0]) <= seq_to]
+            self._chunks = [c[c["seq"] > seq_to] if int(c["seq"][0]) <= seq_to else c for c in keep]
+        block = np.concatenate(parts) if parts else np.zeros(0, dtype=P.SAMPLE_DTYPE)
+        block = block[(block["seq"] >= seq_from) & (block["seq"] <= seq_to)]
+        if len(block) > 1:
+            _, unique = np.unique(block["seq"], return_index=True)
+            block = block[np.sort(unique)]
+        raw = np.stack([block["rate1"], block["temp1"], block["rate2"], block["temp2"]], axis=1) if len(block) \
+            else np.zeros((0, 4), dtype=np.uint16)
+        return SampleBlock(block["seq"].astype(np.int64), raw.astype(np.uint16), block["status"].copy(),
+                           seq_to - seq_from + 1, self.adc, self.sensor)
+
+    def discard_before(self, seq: int) -> None:
+        with self._cond:
+            self._chunks = [c[c["seq"] >= seq] for c in self._chunks if int(c["seq"][-1]) >= seq]

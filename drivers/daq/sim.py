@@ -1,0 +1,206 @@
+"""Simulated DAQ box: a DUT physics model, and the interface that speaks protocol v1 on a pty.
+
+The model is advanced by the clock; at each interval it produces exactly the sample frames that
+the interval holds (sample k of a stream taken at t_start + k / rate).
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bench.clock import Clock
+from bench.physics import (AdcSpec, GyroContext, GyroParams, TempSensorSpec, ThermalPlant, TableDynamics,
+                           gyro_mean_mv, gyro_noise_mv)
+from drivers.daq import protocol as P
+from drivers.ptyport import PtyEndpoint
+
+IDENT = "SIMDAQ-2CH,protocol=1,adc=14bit,channels=2"
+
+
+@dataclass
+class DutChannel:
+    params: GyroParams
+    powered: bool = False
+    power_on_t: float = -1e9
+    stuck_temp_counts: int | None = None  # fault: temperature sensor stuck
+
+
+@dataclass
+class DutModel:
+    """Two DUTs on the table inside the chamber, as the DAQ sees them."""
+
+    thermal: ThermalPlant
+    table: TableDynamics
+    channels: list[DutChannel]
+    rng: np.random.Generator
+    table_rate_noise_dps: float = 0.002
+    temp_noise_c: float = 0.03
+    adc: AdcSpec = field(default_factory=AdcSpec)
+    sensor: TempSensorSpec = field(default_factory=TempSensorSpec)
+
+    def set_power(self, t: float, ch1: bool, ch2: bool) -> None:
+        for ch, on in zip(self.channels, (ch1, ch2)):
+            if on and not ch.powered:
+                ch.power_on_t = t
+            ch.powered = on
+        self.thermal.powered = any(c.powered for c in self.channels)
+
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Raw counts (n, 4) and status flags for samples at ``times`` (sorted, already reached)."""
+        n = len(times)
+        self.thermal.advance_to(float(times[-1]))
+        omega = self.table.rate_at(times) + self.rng.normal(0.0, self.table_rate_noise_dps, n)
+        die = self.thermal.die_at(times)
+        dtdt = (die - self.thermal.die_at(times - 30.0)) / 30.0
+        raw = np.zeros((n, 4), dtype=np.uint16)
+        status = np.zeros(n, dtype=np.uint8)
+        branch = np.full(n, self.heating_branch, dtype=float)
+        for i, ch in enumerate(self.channels):
+            temp_out = die + self.rng.normal(0.0, self.temp_noise_c, n)
+            if not ch.powered:
+                continue
+            ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=die, since_power_s=times - ch.power_on_t,
+                              dtemp_dt_c_per_s=dtdt, heating_branch=branch)
+            mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, self.rng, n)
+            counts = self.adc.to_counts(mv)
+            raw[:, 2 * i] = counts
+            temp_counts = self.adc.to_counts(self.sensor.to_mv(temp_out))
+            if ch.stuck_temp_counts is not None:
+                temp_counts[:] = ch.stuck_temp_counts
+            raw[:, 2 * i + 1] = temp_counts
+            status |= np.uint8(P.FLAG_CH1_POWER if i == 0 else P.FLAG_CH2_POWER)
+            clip = (counts == 0) | (counts >= (1 << self.adc.bits) - 1)
+            status[clip] |= np.uint8(P.FLAG_CH1_CLIP if i == 0 else P.FLAG_CH2_CLIP)
+        return raw, status
+
+    heating_branch: float = 1.0
+
+
+class DaqDouble:
+    """The DAQ box's interface: protocol v1 over a pty, streaming from a DutModel on a clock."""
+
+    def __init__(self, model: DutModel, clock: Clock, faults=None):
+        self.model = model
+        self.clock = clock
+        self.faults = faults
+        self.rate_hz = 10
+        self.streaming = False
+        self._t_start = 0.0
+        self._next_k = 0
+        self.frames_sent = 0
+        self.frames_dropped = 0
+        self.watchdog_s = 0
+        self._last_cmd_t = 0.0
+        self.watchdog_tripped = False
+        self._lock = threading.RLock()
+        self._inbuf = bytearray()
+        self.endpoint = PtyEndpoint("daq", self._on_bytes)
+        self.path = self.endpoint.path
+        clock.subscribe(self._on_time)
+
+    # -- commands ------------------------------------------------------------------------------
+    def _on_bytes(self, data: bytes) -> None:
+        with self._lock:
+            self._inbuf += data
+            while True:
+                start = self._inbuf.find(P.SYNC)
+                if start < 0:
+                    self._inbuf.clear()
+                    return
+                del self._inbuf[:start]
+                if len(self._inbuf) < P.COMMAND_FRAME_LEN:
+                    return
+                frame = bytes(self._inbuf[:P.COMMAND_FRAME_LEN])
+                del self._inbuf[:P.COMMAND_FRAME_LEN]
+                try:
+                    cmd, arg = P.decode_command(frame)
+                except ValueError:
+                    cmd = frame[3] if len(frame) > 3 else 0
+                    self.endpoint.write(P.encode_reply(cmd, P.ST_BAD_CRC))
+                    continue
+                self.endpoint.write(self._handle(cmd, arg))
+
+    def _handle(self, cmd: int, arg: int) -> bytes:
+        t = self.clock.now()
+        self._last_cmd_t = t
+        if self.faults is not None:
+            kind = self.faults.take("daq", t)
+            if kind == "daq_no_reply":
+                return b""
+            if kind == "daq_bad_crc":
+                reply = bytearray(P.encode_reply(cmd, P.ST_OK, self._payload(cmd)))
+                reply[-1] ^= 0xFF
+                return bytes(reply)
+        if cmd == P.CMD_IDENT:
+            return P.encode_reply(cmd, P.ST_OK, IDENT.encode())
+        if cmd == P.CMD_START:
+            self.streaming = True
+            self._t_start = t
+            self._next_k = 0
+            return P.encode_reply(cmd, P.ST_OK)
+        if cmd == P.CMD_STOP:
+            self.streaming = False
+            return P.encode_reply(cmd, P.ST_OK)
+        if cmd == P.CMD_SET_RATE:
+            if not 1 <= arg <= 1000 or self.streaming:
+                return P.encode_reply(cmd, P.ST_BAD_ARG if not self.streaming else P.ST_BUSY)
+            self.rate_hz = arg
+            return P.encode_reply(cmd, P.ST_OK)
+        if cmd == P.CMD_POWER:
+            if arg > 3:
+                return P.encode_reply(cmd, P.ST_BAD_ARG)
+            self.model.set_power(t, bool(arg & 1), bool(arg & 2))
+            self.watchdog_tripped = False
+            return P.encode_reply(cmd, P.ST_OK)
+        if cmd == P.CMD_STATUS:
+            return P.encode_reply(cmd, P.ST_OK, self._payload(cmd))
+        if cmd == P.CMD_WATCHDOG:
+            self.watchdog_s = arg
+            return P.encode_reply(cmd, P.ST_OK)
+        return P.encode_reply(cmd, P.ST_UNKNOWN_CMD)
+
+    def _payload(self, cmd: int) -> bytes:
+        if cmd == P.CMD_STATUS:
+            power = (1 if self.model.channels[0].powered else 0) | (2 if self.model.channels[1].powered else 0)
+            return struct.pack("<HBBI", self.rate_hz, power, int(self.streaming), self.frames_sent & 0xFFFFFFFF)
+        if cmd == P.CMD_IDENT:
+            return IDENT.encode()
+        return b""
+
+    # -- time ----------------------------------------------------------------------------------
+    def _on_time(self, t0: float, t1: float) -> None:
+        with self._lock:
+            if self.watchdog_s and not self.watchdog_tripped and t1 - self._last_cmd_t > self.watchdog_s:
+                self.model.set_power(t1, False, False)
+                self.streaming = False
+                self.watchdog_tripped = True
+            if not self.streaming:
+                return
+            period = 1.0 / self.rate_hz
+            k_end = int(np.floor((t1 - self._t_start) / period + 1e-9))
+            if k_end < self._next_k:
+                return
+            ks = np.arange(self._next_k, k_end + 1)
+            self._next_k = k_end + 1
+        # generate in blocks to bound memory on long wall-clock gaps
+        for start in range(0, len(ks), 20000):
+            part = ks[start:start + 20000]
+            times = self._t_start + part * period
+            raw, status = self.model.sample(times)
+            keep = np.ones(len(part), dtype=bool)
+            if self.faults is not None:
+                keep = self.faults.frame_mask("daq", times, keep)
+            self.frames_dropped += int((~keep).sum())
+            data = P.encode_samples(part[keep].astype(np.uint32), raw[keep, 0], raw[keep, 1], raw[keep, 2],
+                                    raw[keep, 3], status[keep])
+            if self.faults is not None:
+                data = self.faults.corrupt_stream("daq", times, data)
+            self.frames_sent += int(keep.sum())
+            self.endpoint.write(data)
+
+    def close(self) -> None:
+        self.endpoint.close()

@@ -1,0 +1,166 @@
+"""Rate-table driver: Aerosmith-style ASCII over any pyserial URL (device, pty path, socket://).
+
+Each command is ``CMD<value>`` + CR LF; the controller answers an optional value line, then the
+``>`` prompt. Replies are checked (printable ASCII, numeric where a number is expected); garbled
+replies and timeouts are retried, controller errors (``?code text``) are raised at once.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import serial
+
+from bench.errors import CommTimeout, InputError, InstrumentError, ProtocolError
+from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, TERMINATOR
+
+
+class RateTableDriver:
+    """A single-axis rate table."""
+
+    name = "rate_table"
+
+    def __init__(self, port: str, baudrate: int = 9600, timeout_s: float = 1.0, retries: int = 3,
+                 max_rate_dps: float = 300.0, max_accel_dps2: float = 100.0,
+                 backoff: Callable[[float], None] | None = None, on_fault: Callable[[str, str], None] | None = None):
+        self.port = port
+        self.baudrate = baudrate
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.max_rate_dps = max_rate_dps
+        self.max_accel_dps2 = max_accel_dps2
+        self.backoff = backoff or (lambda s: None)
+        self.on_fault = on_fault or (lambda kind, msg: None)
+        self._ser: serial.SerialBase | None = None
+        self.comm_faults = 0
+
+    def open(self) -> "RateTableDriver":
+        try:
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise InstrumentError(self.name, f"cannot open port {self.port}", str(exc)) from None
+        self._ser.reset_input_buffer()
+        return self
+
+    def close(self) -> None:
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            except Exception:
+                pass
+        self._ser = None
+
+    # -- transactions -------------------------------------------------------------------------
+    def _transact_once(self, command: str) -> str:
+        ser = self._ser
+        ser.reset_input_buffer()
+        ser.write(command.encode("ascii") + TERMINATOR)
+        data = ser.read_until(PROMPT)
+        if not data.endswith(PROMPT):
+            raise CommTimeout(self.name, f"{command}: no prompt within {self.timeout_s} s", repr(data[-40:]))
+        body = data[:-1]
+        try:
+            text = body.decode("ascii")
+        except UnicodeDecodeError as exc:
+            raise ProtocolError(self.name, f"{command}: garbled reply", f"byte 0x{body[exc.start]:02x} at offset {exc.start}") from None
+        if any(not (c.isprintable() or c in "\r\n") for c in text):
+            raise ProtocolError(self.name, f"{command}: garbled reply", repr(text))
+        return text.strip()
+
+    def transact(self, command: str) -> str:
+        """Send one command; return its value line ('' for commands that answer only the prompt)."""
+        if self._ser is None:
+            raise InstrumentError(self.name, "port not open")
+        last = ""
+        for attempt in range(self.retries + 1):
+            try:
+                reply = self._transact_once(command)
+            except (CommTimeout, ProtocolError) as exc:
+                last = str(exc)
+                self.comm_faults += 1
+                self.on_fault("table_comm", f"{last} (attempt {attempt + 1})")
+                self.backoff(min(0.2 * 2 ** attempt, 2.0))
+                continue
+            except (serial.SerialException, OSError) as exc:
+                raise InstrumentError(self.name, f"{command}: serial error", str(exc)) from None
+            if reply.startswith("?"):
+                raise ProtocolError(self.name, f"{command} refused by controller", reply[1:])
+            return reply
+        raise CommTimeout(self.name, f"{command} failed after {self.retries + 1} attempts", last)
+
+    def _number(self, command: str) -> float:
+        text = ""
+        for attempt in range(self.retries + 1):
+            text = self.transact(command)
+            try:
+                return float(text)
+            except ValueError:
+                self.comm_faults += 1
+                self.on_fault("table_comm", f"{command}: non-numeric reply {text!r} (attempt {attempt + 1})")
+        raise ProtocolError(self.name, f"{command}: non-numeric reply", repr(text))
+
+    # -- operations ---------------------------------------------------------------------------
+    def identify(self) -> str:
+        return self.transact("VER")
+
+    def servo(self, on: bool) -> None:
+        self.transact(f"SRV{1 if on else 0}")
+
+    def set_acceleration(self, dps2: float) -> None:
+        if not 0 < dps2 <= self.max_accel_dps2:
+            raise InputError("rate table", "acceleration_dps2", dps2, f"(0, {self.max_accel_dps2}]",
+                             "outside the bench's table limit")
+        self.transact(f"ACL{dps2:.4f}")
+
+    def run(self, rate_dps: float) -> None:
+        """Rate mode at ``rate_dps`` (JOG)."""
+        if abs(rate_dps) > self.max_rate_dps:
+            raise InputError("rate table", "rate_dps", rate_dps, f"±{self.max_rate_dps}", "outside the bench's table limit")
+        self.transact(f"JOG{rate_dps:.4f}")
+
+    def stop(self) -> None:
+        self.transact("STO")
+
+    def rate(self) -> float:
+        return self._number("PVE")
+
+    def position(self) -> float:
+        return self._number("PPO")
+
+    def status_word(self) -> int:
+        value = self._number("STA")
+        if value != int(value) or value < 0:
+            raise ProtocolError(self.name, "STA: not a status word", repr(value))
+        return int(value)
+
+    def status(self) -> dict:
+        word = self.status_word()
+        out = {name: bool(word & bit) for bit, name in STATUS_BITS.items()}
+        out["word"] = word
+        return out
+
+    def motion_complete(self, tolerance_dps: float) -> bool:
+        return self.transact(f"MCO{tolerance_dps:.4f}") == "1"
+
+    def set_watchdog(self, seconds: float) -> None:
+        self.transact(f"WDT{seconds:.1f}")
+
+    def clear_fault(self) -> None:
+        self.transact("CLR")
+
+    def wait_at_rate(self, target_dps: float, tolerance_dps: float, timeout_s: float,
+                     sleep: Callable[[float], None], now: Callable[[], float], accel_dps2: float | None = None) -> float:
+        """Wait (on the engine's clock) until the table runs at ``target_dps``; return the time taken."""
+        start = now()
+        if accel_dps2:
+            sleep(min(abs(target_dps - self.rate()) / accel_dps2, timeout_s))
+        while True:
+            word = self.status_word()
+            if word & ST_FAULT:
+                raise InstrumentError(self.name, "table faulted while accelerating", f"status word {word}")
+            if word & ST_AT_RATE and abs(self.rate() - target_dps) <= tolerance_dps:
+                return now() - start
+            if now() - start >= timeout_s:
+                raise InstrumentError(self.name, f"not at {target_dps} °/s within {timeout_s} s",
+                                      f"rate {self.rate():.4f} °/s")
+            sleep(0.5)

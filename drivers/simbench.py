@@ -1,0 +1,92 @@
+"""The simulated bench: one physical world (chamber air, DUT die, table) and its three doubles.
+
+The doubles share the world because the DUTs sit on the table inside the chamber. What the engine
+gets back is an ordinary bench config pointing at the doubles' addresses: the engine and drivers
+cannot tell them from hardware.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from bench.clock import Clock
+from bench.physics import GyroParams, ThermalPlant
+from bench.simconfig import SimConfig
+from drivers.chamber.sim import ChamberDouble, ChamberModel
+from drivers.daq.sim import DaqDouble, DutChannel, DutModel
+from drivers.faults import FaultPlan
+from drivers.ratetable.sim import TableDouble, TableModel
+
+
+class SimulatedBench:
+    """Starts the chamber (Modbus TCP or RTU), rate table (pty) and DAQ (pty) doubles on a clock."""
+
+    def __init__(self, config: SimConfig, clock: Clock, chamber_transport: str = "tcp", register_map: str = "watlow_f4",
+                 tcp_port: int = 0, faults: FaultPlan | None = None, start_c: float | None = None):
+        self.config = config
+        self.clock = clock
+        seeds = np.random.SeedSequence(config.seed).spawn(3)
+        self.faults = faults if faults is not None else FaultPlan.from_config(config.faults, config.seed)
+        self.plant = ThermalPlant(config.thermal, start_c=start_c, start_t=clock.now())
+        self.chamber_model = ChamberModel(self.plant, clock)
+        self.table_model = TableModel(config.table, clock, np.random.default_rng(seeds[0]))
+        g2 = GyroParams(d=np.asarray(config.gyro.d) * config.gyro2_scale, v0_mv=config.gyro.v0_mv,
+                        noise_mv=config.gyro.noise_mv, effects=copy.deepcopy(config.gyro.effects))
+        self.dut_model = DutModel(self.plant, self.table_model.dyn,
+                                  [DutChannel(copy.deepcopy(config.gyro)), DutChannel(g2)],
+                                  np.random.default_rng(seeds[1]), config.table.rate_noise_dps, config.temp_noise_c)
+        for ch in self.dut_model.channels:
+            if "bias_instability" in ch.params.effects:
+                ch.params.effects["bias_instability"]["sample_period_s"] = 0.1
+        self.faults.attach(self)
+        self.chamber = ChamberDouble(self.chamber_model, register_map, transport=chamber_transport, port=tcp_port,
+                                     faults=self.faults)
+        self.table = TableDouble(self.table_model, clock, faults=self.faults)
+        self.daq = DaqDouble(self.dut_model, clock, faults=self.faults)
+        clock.subscribe(self._track_branch)
+
+    def _track_branch(self, t0: float, t1: float) -> None:
+        sp = self.plant.setpoint_c
+        last = getattr(self, "_last_sp", None)
+        if last is not None and sp != last:
+            self.dut_model.heating_branch = 1.0 if sp > last else -1.0
+        self._last_sp = sp
+
+    def bench_config(self) -> dict:
+        """A bench config (as ``bench.yaml`` would hold it) pointing at the doubles."""
+        ch = {"transport": self.chamber.transport, "map": self.chamber.map.name, "unit": self.chamber.unit}
+        if self.chamber.transport == "tcp":
+            ch.update(host=self.chamber.host, port=self.chamber.port)
+        else:
+            ch.update(port=self.chamber.path, baudrate=9600)
+        return {
+            "name": "simulated bench",
+            "chamber": ch,
+            "rate_table": {"port": self.table.path, "max_rate_dps": self.config.table.max_rate_dps,
+                           "max_accel_dps2": self.config.table.max_accel_dps2},
+            "daq": {"port": self.daq.path},
+        }
+
+    def state(self) -> dict:
+        """What the instruments are doing now (for safety checks in tests and the chaos run)."""
+        return {
+            "table_rate_dps": self.table_model.rate(noisy=False),
+            "table_target_dps": self.table_model.dyn.target,
+            "table_servo": self.table_model.servo,
+            "dut_powered": [c.powered for c in self.dut_model.channels],
+            "chamber_setpoint_c": self.plant.setpoint_c,
+            "chamber_air_c": self.plant.air_c,
+            "daq_streaming": self.daq.streaming,
+        }
+
+    def close(self) -> None:
+        for part in (self.daq, self.table, self.chamber):
+            try:
+                part.close()
+            except Exception:
+                pass
+        close = getattr(self.clock, "close", None)
+        if close:
+            close()
