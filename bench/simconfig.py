@@ -88,7 +88,9 @@ class SimConfig:
 
 def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
     gyro = data.get("gyro") or {}
-    effects = {k: v for k, v in (gyro.get("effects") or {}).items() if v is not None}
+    # an effect is on only when the config gives at least one of its parameters
+    effects = {k: v for k, v in (gyro.get("effects") or {}).items()
+               if isinstance(v, dict) and any(x is not None for x in v.values())}
     for name, params in effects.items():
         full = EFFECTS[name].defaults()
         full.update({k: v for k, v in params.items() if v is not None})

@@ -1,0 +1,1 @@
+"""Calibration analysis: dwell extraction, Kalman preprocessing, fits, compensation, IEEE-1431 figures."""

@@ -1,0 +1,82 @@
+"""Weighted linear least squares with uncertainties, fitted on centred/scaled columns.
+
+The design is re-expressed internally in a well-conditioned basis (each variable centred and
+scaled); the coefficients and covariance are mapped back exactly to the caller's basis, so results
+are reported in the paper's units and form.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class LsqResult:
+    coef: np.ndarray
+    cov: np.ndarray
+    names: list[str]
+    units: list[str]
+    dof: int
+    chi2: float
+    r2: float
+    cond_scaled: float
+    cond_raw: float
+    rms_residual: float
+    residuals: np.ndarray
+
+    @property
+    def se(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.cov))
+
+    def to_json(self) -> dict:
+        return {
+            "coefficients": [{"name": n, "value": float(v), "std_error": float(s), "unit": u}
+                             for n, v, s, u in zip(self.names, self.coef, self.se, self.units)],
+            "covariance": self.cov.tolist(), "dof": self.dof, "chi2": self.chi2,
+            "reduced_chi2": self.chi2 / self.dof if self.dof > 0 else None, "r2": self.r2,
+            "condition_number": self.cond_scaled, "condition_number_unscaled": self.cond_raw,
+            "rms_residual": self.rms_residual,
+        }
+
+
+def fit(X: np.ndarray, y: np.ndarray, sigma: np.ndarray | None, Z: np.ndarray | None = None,
+        names: list[str] | None = None, units: list[str] | None = None, scale_by_chi2: bool = True) -> LsqResult:
+    """Solve y ≈ X·β. ``Z`` spans the same space as ``X`` in a better-conditioned basis."""
+    X = np.asarray(X, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n, p = X.shape
+    w = np.ones(n) if sigma is None else 1.0 / np.asarray(sigma, dtype=float)
+    if Z is None:
+        Z = X / np.linalg.norm(X, axis=0)
+    # X = Z·A exactly (same column space): β_X = A⁻¹ β_Z
+    A, *_ = np.linalg.lstsq(Z, X, rcond=None)
+    Zw = Z * w[:, None]
+    yw = y * w
+    bz, *_ = np.linalg.lstsq(Zw, yw, rcond=None)
+    cov_z = np.linalg.inv(Zw.T @ Zw)
+    Ainv = np.linalg.inv(A)
+    coef = Ainv @ bz
+    resid = y - X @ coef
+    chi2 = float(np.sum((resid * w) ** 2))
+    dof = n - p
+    cov = Ainv @ cov_z @ Ainv.T
+    if scale_by_chi2 and dof > 0:
+        cov = cov * (chi2 / dof)
+    ss_tot = float(np.sum(((y - np.average(y, weights=w * w)) * w) ** 2))
+    r2 = 1.0 - chi2 / ss_tot if ss_tot > 0 else 1.0
+    return LsqResult(coef, cov, names or [f"c{i}" for i in range(p)], units or [""] * p, dof, chi2, r2,
+                     float(np.linalg.cond(Zw)), float(np.linalg.cond(X * w[:, None])),
+                     float(np.sqrt(np.mean(resid ** 2))), resid)
+
+
+def poly_basis(x: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Raw powers of x and the same space in a centred/scaled basis."""
+    x = np.asarray(x, dtype=float)
+    centre = float(np.mean(x))
+    scale = float(np.ptp(x) / 2) or 1.0
+    u = (x - centre) / scale
+    X = np.column_stack([x ** k for k in range(degree + 1)])
+    Z = np.column_stack([u ** k for k in range(degree + 1)])
+    return X, Z

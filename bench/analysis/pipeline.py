@@ -1,0 +1,311 @@
+"""From an input (run store, recording CSV or summary table) to a full analysis result."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bench import __version__
+from bench.analysis import models as M
+from bench.analysis.dwells import DwellStats, dwells_from_recording, dwells_from_store
+from bench.analysis.kalman import kalman_filter
+from bench.analysis.lsq import LsqResult
+from bench.errors import InputError, Place
+
+SUMMARY_KINDS = {
+    ("temperature_c", "direction", "scale_factor"): "k_of_t",
+    ("rate_dps", "scale_factor"): "k_of_omega",
+    ("temperature_c", "rate_dps", "scale_factor"): "k_of_omega_t",
+}
+
+
+@dataclass
+class AnalysisResult:
+    source: str
+    kind: str  # run_store | recording | summary
+    provenance: dict
+    dwells: list[DwellStats] = field(default_factory=list)
+    combined: LsqResult | None = None
+    k_of_t: dict[str, LsqResult] = field(default_factory=dict)
+    sf_points: list = field(default_factory=list)
+    k_of_omega: LsqResult | None = None
+    k_points: tuple | None = None
+    compensation: list[dict] = field(default_factory=list)
+    ieee: list[dict] = field(default_factory=list)
+    allan: list[dict] = field(default_factory=list)
+    kalman_example: dict | None = None
+    warnings: list[str] = field(default_factory=list)
+    summary_table: dict | None = None
+    dut: int = 1
+
+    def to_json(self) -> dict:
+        out: dict = {"source": self.source, "input_kind": self.kind, "provenance": self.provenance,
+                     "warnings": self.warnings, "dut": self.dut}
+        if self.combined is not None:
+            d, se, cov = M.d_matrix(self.combined)
+            out["combined"] = {"model": "V = c0 + c1·T + c2·T² + Ω·[1 Ω Ω²]·d·[1 T T²]ᵀ (eq. 13/17)",
+                               "d": d.tolist(), "d_std_error": se.tolist(), "d_covariance": cov.tolist(),
+                               "d_units": np.array(M.D_UNITS).reshape(3, 3).tolist(),
+                               "fit": self.combined.to_json()}
+        if self.k_of_t:
+            out["k_of_t"] = {k: {"model": "k = b0 + b1·T + b2·T² (eq. 12)", "fit": v.to_json()} for k, v in self.k_of_t.items()}
+        if self.k_of_omega is not None:
+            out["k_of_omega"] = {"model": "k = a0 + a1·Ω + a2·Ω² (eq. 11)", "fit": self.k_of_omega.to_json()}
+        if self.compensation:
+            out["compensation"] = self.compensation
+        if self.ieee:
+            out["ieee1431"] = self.ieee
+        if self.allan:
+            out["allan_deviation"] = self.allan
+        out["dwells"] = [{"dut": s.dut, "setpoint_c": s.temperature_sp_c, "rate_dps": s.rate_dps, "mean_mv": s.mean_mv,
+                          "se_mv": s.se_mv, "n": s.n, "tau_int": s.tau_int, "temp_c": s.temp_c, "flags": s.flags}
+                         for s in self.dwells]
+        return out
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    if path.is_dir():
+        from bench.store import RunStore
+
+        store = RunStore.open(path)
+        try:
+            h.update(str(store.meta("procedure_sha256")).encode())
+            for rec in store.dwells():
+                h.update(f"{rec.step}:{rec.n_samples}:{rec.t_end}".encode())
+        finally:
+            store.close()
+        return h.hexdigest()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _header(path: Path) -> list[str]:
+    import gzip
+
+    opener = gzip.open if path.suffix == ".gz" else open
+    try:
+        with opener(path, "rt", encoding="utf-8") as fh:
+            return [h.strip() for h in fh.readline().strip().split(",")]
+    except (OSError, EOFError, UnicodeDecodeError) as exc:
+        raise InputError(Place(str(path)), None, str(exc), "a readable CSV or .csv.gz") from None
+
+
+def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None) -> AnalysisResult:
+    path = Path(input_path)
+    if not path.exists():
+        raise InputError(Place(str(path)), None, "no such file or directory", "a run directory, recording CSV or summary table")
+    prov = {"input": str(path), "input_sha256": _sha256(path), "software_version": __version__, "kalman": kalman}
+    if path.is_dir():
+        from bench.store import RunStore
+
+        store = RunStore.open(path)
+        try:
+            stats = dwells_from_store(store, kalman)
+            prov.update({k: store.meta(k) for k in ("procedure_sha256", "procedure_file", "mode", "seed", "instruments",
+                                                    "software_version", "status")})
+            prov["run_software_version"] = prov.pop("software_version")
+            prov["software_version"] = __version__
+            zero = _zero_rate_samples_store(store)
+        finally:
+            store.close()
+        result = AnalysisResult(str(path), "run_store", prov)
+    else:
+        header = _header(path)
+        kind = SUMMARY_KINDS.get(tuple(header))
+        if kind:
+            return _analyse_summary(path, kind, prov)
+        from bench.recording import read_csv
+
+        rec = read_csv(path)
+        stats = dwells_from_recording(rec, kalman)
+        zero = _zero_rate_samples_recording(rec)
+        result = AnalysisResult(str(path), "recording", prov)
+    duts = sorted({s.dut for s in stats})
+    if not duts:
+        raise InputError(Place(str(path)), None, "no usable dwells", "recorded dwells with at least 3 samples")
+    result.dut = dut or duts[0]
+    stats = [s for s in stats if s.dut == result.dut]
+    result.dwells = stats
+    _fit_all(result, stats, zero)
+    return result
+
+
+def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> None:
+    flagged = [s for s in stats if s.flags]
+    if flagged:
+        result.warnings.append(f"{len(flagged)} dwell(s) flagged (lost frames or clipping): "
+                               + ", ".join(f"{s.rate_dps:+g} °/s at {s.temperature_sp_c:g} °C ({'; '.join(s.flags)})"
+                                           for s in flagged[:5]) + (" …" if len(flagged) > 5 else ""))
+    usable = [s for s in stats if not any(f.startswith("clipped") for f in s.flags)]
+    tab = M.DwellTable.from_stats(usable)
+    n_temps = len(np.unique(tab.sp))
+    if n_temps >= 3 and len(tab.v) >= 15:
+        result.combined = M.fit_combined(tab)
+    else:
+        result.warnings.append(f"only {n_temps} temperature(s): the combined k(Ω,T) fit needs at least 3")
+    result.sf_points = M.sf_per_temperature(tab)
+    for direction in ("forward", "opposite"):
+        r = M.fit_k_of_t(result.sf_points, direction)
+        if r is not None:
+            result.k_of_t[direction] = r
+    rate, temp, k, se = M.sf_per_dwell(tab)
+    if len(rate) >= 4:
+        result.k_of_omega = M.fit_k_of_omega(rate, k, se)
+        result.k_points = (rate, temp, k, se)
+    if n_temps >= 4:
+        result.compensation = M.compare_compensation(tab)
+    result.ieee = M.ieee_figures(tab)
+    result.allan = _allan(zero)
+    ex = next(iter(zero.values()), None)
+    if ex is not None:
+        x = ex[1][:3000]
+        result.kalman_example = {"setpoint_c": next(iter(zero)), "raw_mv": x.tolist(), "filtered_mv": kalman_filter(x).tolist(),
+                                 "sample_rate_hz": ex[0]}
+    if result.combined is not None:
+        rel = result.combined.residuals / np.maximum(np.abs(tab.v - result.combined.coef[0]), 1.0)
+        worst = float(np.max(np.abs(result.combined.residuals)))
+        if result.combined.dof > 0 and result.combined.chi2 / result.combined.dof > 4:
+            result.warnings.append(f"combined fit reduced χ² = {result.combined.chi2 / result.combined.dof:.1f}: the model "
+                                   f"leaves structure in the residuals (max {worst:.3f} mV); try `bench diagnose`")
+        del rel
+
+
+def _zero_rate_samples_store(store) -> dict:
+    from bench.physics import AdcSpec
+
+    adc = AdcSpec((store.meta("bench_config") or {}).get("daq", {}).get("adc_full_scale_mv", 5000.0))
+    out = {}
+    for rec in store.dwells():
+        if rec.rate_cmd_dps != 0 or "not_recorded" in rec.flags:
+            continue
+        seq, raw, _ = store.samples(rec.step)
+        t = rec.stream_t0 + seq / rec.sample_rate_hz
+        ch = 1 if rec.channel_mask & 1 else 2
+        out[rec.temperature_sp_c] = (rec.sample_rate_hz, adc.to_mv(raw[t >= rec.t_dwell_start, 2 * (ch - 1)]))
+    return out
+
+
+def _zero_rate_samples_recording(rec) -> dict:
+    r = rec.for_dut(rec.duts()[0])
+    out = {}
+    for sp in np.unique(r["chamber_setpoint_c"]):
+        m = (r["chamber_setpoint_c"] == sp) & (r["rate_cmd_dps"] == 0)
+        if "in_dwell" in r.columns:
+            m &= r["in_dwell"] > 0.5
+        if m.sum() > 100:
+            out[float(sp)] = (rec.sample_rate_hz or 10.0, r["gyro_mv"][m])
+    return out
+
+
+def _allan(zero: dict) -> list[dict]:
+    import allantools
+
+    rows = []
+    for sp, (rate, x) in sorted(zero.items()):
+        if len(x) < 50:
+            continue
+        taus, adev, err, n = allantools.oadev(np.asarray(x, float), rate=rate, data_type="freq", taus="octave")
+        rows.append({"setpoint_c": float(sp), "tau_s": taus.tolist(), "adev_mv": adev.tolist(), "adev_err_mv": err.tolist()})
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# summary tables (the paper's Table 1 and Table 2 kind)
+# ---------------------------------------------------------------------------------------------
+
+def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
+    import gzip
+
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt", encoding="utf-8") as fh:
+        text = fh.read()
+    reader = csv.reader(io.StringIO(text))
+    header = [h.strip() for h in next(reader)]
+    rows = []
+    for lineno, row in enumerate(reader, start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise InputError(Place(str(path), lineno), None, f"{len(row)} fields", f"{len(header)} fields: {','.join(header)}")
+        vals = {}
+        for j, (name, cell) in enumerate(zip(header, row)):
+            cell = cell.strip()
+            if name == "direction":
+                if cell not in ("forward", "opposite"):
+                    raise InputError(Place(str(path), lineno, j + 1), name, repr(cell), "forward | opposite")
+                vals[name] = cell
+                continue
+            try:
+                v = float(cell)
+            except ValueError:
+                raise InputError(Place(str(path), lineno, j + 1), name, repr(cell), "a number") from None
+            if not math.isfinite(v):
+                raise InputError(Place(str(path), lineno, j + 1), name, cell, "a finite number")
+            vals[name] = v
+        rows.append(vals)
+    if len(rows) < 3:
+        raise InputError(Place(str(path)), None, f"{len(rows)} data rows", "at least 3 rows for a quadratic fit")
+    result = AnalysisResult(str(path), "summary", prov)
+    result.summary_table = {"kind": kind, "rows": rows}
+    if kind == "k_of_t":
+        for direction in ("forward", "opposite"):
+            pts = [M.SFPoint(r["temperature_c"], r["scale_factor"], 0.0, direction) for r in rows if r["direction"] == direction]
+            result.sf_points += pts
+            r = M.fit_k_of_t(pts, direction)
+            if r is not None:
+                result.k_of_t[direction] = r
+    elif kind == "k_of_omega":
+        rate = np.array([r["rate_dps"] for r in rows])
+        k = np.array([r["scale_factor"] for r in rows])
+        result.k_of_omega = M.fit_k_of_omega(rate, k, None)
+        result.k_points = (rate, np.zeros_like(rate), k, np.zeros_like(rate))
+    else:
+        rate = np.array([r["rate_dps"] for r in rows])
+        temp = np.array([r["temperature_c"] for r in rows])
+        k = np.array([r["scale_factor"] for r in rows])
+        if len(rows) < 10:
+            raise InputError(Place(str(path)), None, f"{len(rows)} rows", "at least 10 rows for the 9-coefficient d matrix")
+        res = M.fit_k_of_omega_t(rate, temp, k, None)
+        res.names = [n for n in M.D_NAMES]
+        result.combined = res
+        result.warnings.append("combined fit on scale factors (no bias terms): a summary table has no voltages")
+    return result
+
+
+def print_fit(result: AnalysisResult, console) -> None:
+    from rich.table import Table
+
+    def table(title: str, res: LsqResult):
+        t = Table(title=title)
+        for c in ("coefficient", "value", "std error", "unit"):
+            t.add_column(c)
+        for n, v, s, u in zip(res.names, res.coef, res.se, res.units):
+            t.add_row(n, f"{v:.8g}", f"{s:.3g}", u)
+        t.caption = f"R² {res.r2:.6f}, dof {res.dof}, cond {res.cond_scaled:.3g} (unscaled {res.cond_raw:.3g})"
+        console.print(t)
+
+    console.print(f"[bold]input[/]: {result.source} ({result.kind}), {len(result.dwells)} dwells")
+    for direction, res in result.k_of_t.items():
+        table(f"k(T), {direction} direction (eq. 12)", res)
+    if result.k_of_omega is not None:
+        table("k(Ω) (eq. 11)", result.k_of_omega)
+    if result.combined is not None:
+        table("combined k(Ω,T) (eq. 13/17)", result.combined)
+    if result.compensation:
+        t = Table(title="compensation, leave-one-temperature-out rate error")
+        for c in ("method", "RMS °/s", "max °/s", "RMS %", "max %"):
+            t.add_column(c)
+        for r in result.compensation:
+            t.add_row(r["label"], f"{r['rms_dps']:.4f}", f"{r['max_dps']:.4f}", f"{r['rms_pct']:.3f}", f"{r['max_pct']:.3f}")
+        console.print(t)
+    for w in result.warnings:
+        console.print(f"[yellow]warning:[/] {w}")

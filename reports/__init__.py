@@ -1,0 +1,1 @@
+"""Report rendering: HTML, Markdown, JSON and the firmware C header."""
