@@ -218,7 +218,7 @@ def cmd_run(args) -> int:
         bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(overrides)))
         check_against_bench(plan, bench)
     else:
-        clock = WallClock()
+        clock = WallClock(speed=args.time_scale)
         bench = bench_file
     store = RunStore.create(run_dir)
     try:
@@ -513,6 +513,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="override the sim config seed")
     s.add_argument("--fault", action="append", help="named fault setup for the simulators (repeatable)")
     s.add_argument("--fault-rate", type=float, help="random transient faults per hour of bench time")
+    s.add_argument("--time-scale", type=float, default=1.0,
+                   help="hardware mode against `bench sim --speed N` only: bench time runs N times faster")
     s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
     s.add_argument("--quiet", action="store_true", help="no live display")
     s.set_defaults(func=cmd_run)

@@ -476,6 +476,12 @@ class Engine:
         self.on_progress(p)
 
     # -- safe state ------------------------------------------------------------------------------
+    def _wait_table_at_rest(self) -> None:
+        """After STO: wait (bounded) until the table reads zero rate, so 'stopped' is true, not hoped."""
+        acc = self.settings["table"]["acceleration_dps2"]
+        self.inst.table.wait_at_rate(0.0, self.settings["table"]["rate_tolerance_dps"], 300.0, self.clock.sleep,
+                                     self.clock.now, acc)
+
     def safe_state(self) -> None:
         """Table stopped, DUT unpowered, chamber at the safe setpoint. Each action tried on its own."""
         if self._safe_done:
@@ -483,6 +489,7 @@ class Engine:
         safe_sp = self.bench["chamber"]["safe_setpoint_c"]
         actions = [
             ("table stop", lambda: self.inst.table.stop()),
+            ("table at rest", self._wait_table_at_rest),
             ("table servo off", lambda: self.inst.table.servo(False)),
             ("DAQ stream stop", lambda: self.inst.daq.stop()),
             ("DUT power off", lambda: self.inst.daq.set_power(False, False)),

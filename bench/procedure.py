@@ -19,9 +19,9 @@ RANGE = Schema({"start": F("float", required=True), "stop": F("float", required=
                 "step": F("float", required=True)}, name="range (start, stop, step)")
 
 
-def _values_field(unit_doc: str) -> F:
+def _values_field(unit_doc: str, required: bool = True) -> F:
     return F(OneOf([F(ListOf(F("float"), min_len=1)), F(Schema({"range": F(RANGE, required=True)}, name="range"))]),
-             required=True, doc=unit_doc)
+             required=required, doc=unit_doc)
 
 
 SOAK = Schema({
@@ -64,7 +64,7 @@ PROCEDURE_SCHEMA = Schema({
                        "at_rate_timeout": F("duration", default=120.0, min=1)}, name="table")),
     "chamber": F(Schema({"tolerance_c": F("float", default=0.5, min=0.01, max=10),
                          "reach_timeout": F("duration", default=14400.0, min=60)}, name="chamber")),
-    "temperatures_c": _values_field("°C"),
+    "temperatures_c": _values_field("°C", required=False),
     "soak": F(SOAK),
     "sweep": F(SWEEP, required=True),
     "after_sweep": F(Schema({"stand": F("duration", default=0.0, min=0)}, name="after_sweep")),
@@ -208,16 +208,22 @@ def compile_procedure(doc: Document) -> Plan:
             raise InputError(doc.place(("stages",)), "stages", "both stages and temperatures_c",
                              "one of them", "ambiguous temperature list")
         for i, st in enumerate(cfg["stages"]):
-            soak = dict(base_soak, **{k: v for k, v in (doc.data["stages"][i].get("soak") or {}).items()}) \
-                if st["soak"] else base_soak
-            if st["soak"]:
-                soak = validate(doc, SOAK, soak, ("stages", i, "soak"))
-            sweep_raw = st["sweep"] or cfg["sweep"]
-            rates = _expand(doc, sweep_raw["rates_dps"], ("stages", i, "sweep", "rates_dps") if st["sweep"] else ("sweep", "rates_dps"))
+            raw_stage = doc.data["stages"][i]
+            soak = base_soak
+            if "soak" in raw_stage:
+                merged = dict(doc.data.get("soak") or {}, **(raw_stage.get("soak") or {}))
+                soak = validate(doc, SOAK, merged, ("stages", i, "soak"))
+            own_sweep = "sweep" in raw_stage
+            sweep_raw = st["sweep"] if own_sweep else cfg["sweep"]
+            rates = _expand(doc, sweep_raw["rates_dps"], ("stages", i, "sweep", "rates_dps") if own_sweep else ("sweep", "rates_dps"))
             stand = st["stand"] if st["stand"] is not None else cfg["after_sweep"]["stand"]
             record = sweep_raw["record"] if st["record"] is None else st["record"]
             stages.append((st["temperature_c"], soak, sweep_raw, rates, stand, record))
     else:
+        if not isinstance(cfg["temperatures_c"], (list, dict)):
+            raise InputError(doc.place(()), "temperatures_c", "neither temperatures_c nor stages",
+                             "temperatures_c: a list or range of °C, or stages: a list of per-temperature stages",
+                             "missing required key")
         temps = _expand(doc, cfg["temperatures_c"], ("temperatures_c",))
         rates = _expand(doc, cfg["sweep"]["rates_dps"], ("sweep", "rates_dps"))
         stages = [(t, base_soak, cfg["sweep"], rates, cfg["after_sweep"]["stand"], cfg["sweep"]["record"]) for t in temps]

@@ -102,7 +102,8 @@ class ChamberDouble:
     """Runs a pymodbus server (TCP or RTU over a pty) for a ChamberModel in its own thread."""
 
     def __init__(self, model: ChamberModel, register_map: str | RegisterMap = "watlow_f4", transport: str = "tcp",
-                 host: str = "127.0.0.1", port: int = 0, unit: int | None = None, faults=None):
+                 host: str = "127.0.0.1", port: int = 0, unit: int | None = None, faults=None,
+                 serial_port: str | None = None):
         self.map = register_map if isinstance(register_map, RegisterMap) else load_map(register_map)
         self.model = model
         self.image = ChamberRegisterImage(model, self.map)
@@ -112,6 +113,7 @@ class ChamberDouble:
         self.host = host
         self.port = port
         self.path: str | None = None
+        self._serial_port = serial_port
         self._bridge: PtyBridge | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server = None
@@ -175,9 +177,12 @@ class ChamberDouble:
             if self.transport == "tcp":
                 self._server = ModbusTcpServer(self._device(), address=(self.host, self.port))
             else:
-                self._bridge = PtyBridge("chamber-rtu")
-                self.path = self._bridge.client_path
-                self._server = ModbusSerialServer(self._device(), framer=FramerType.RTU, port=self._bridge.server_path,
+                if self._serial_port:
+                    server_port, self.path = self._serial_port, self._serial_port
+                else:
+                    self._bridge = PtyBridge("chamber-rtu")
+                    server_port, self.path = self._bridge.server_path, self._bridge.client_path
+                self._server = ModbusSerialServer(self._device(), framer=FramerType.RTU, port=server_port,
                                                   baudrate=9600, timeout=0.05, reconnect_delay=0.1)
             await self._server.serve_forever(background=True)
             if self.transport == "tcp":

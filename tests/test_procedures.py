@@ -1,0 +1,146 @@
+"""Procedure format, validation before anything moves, plan counts and the duration estimate."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from bench.benchconfig import default_limits
+from bench.errors import InputError
+from bench.estimate import estimate
+from bench.procedure import Dwell, SetTemperature, check_against_bench, compile_procedure, load_procedure
+from bench.schema import load_yaml
+from tests.conftest import ROOT, bench_cmd
+
+PAPER = ROOT / "procedures" / "paper-2014.yaml"
+
+
+def test_paper_plan_is_8_by_33_with_the_papers_timing():
+    plan = load_procedure(PAPER)
+    assert plan.temperatures == [-20, -10, 0, 10, 20, 30, 40, 50]
+    assert len(plan.dwells) == 8 * 33
+    rates = [d.rate_dps for d in plan.dwells[:33]]
+    assert rates == [-48 + 3 * i for i in range(33)]
+    assert {d.dwell_s for d in plan.dwells} == {300.0}
+    soaks = [s for s in plan.steps if s.kind == "soak"]
+    assert len(soaks) == 8 and {s.duration_s for s in soaks} == {3600.0}
+    stands = [s for s in plan.steps if s.kind == "stand"]
+    assert len(stands) == 8 and {s.duration_s for s in stands} == {3600.0}
+    est = estimate(plan, default_limits())
+    # 264 × (5 min + 30 s settle) + 8 × 2 h soak/stand + chamber ramps ≈ 42 h
+    assert 40 * 3600 < est["duration_s"] < 44 * 3600
+    assert est["samples"] == pytest.approx(264 * 330 * 10, rel=0.01)
+
+
+def test_order_and_return_to_reference_are_expressible():
+    text = """
+procedure: t
+temperatures_c: [40, -10, 25]
+soak: {mode: stable, signal: chamber, max: 1 h}
+sweep: {rates_dps: [10, -10, 0], dwell: 1 min}
+return_to_c: 25
+"""
+    plan = compile_procedure(load_yaml(text, "t.yaml"))
+    sets = [s.temperature_c for s in plan.steps if isinstance(s, SetTemperature)]
+    assert sets == [40, -10, 25, 25]
+    assert [d.rate_dps for d in plan.dwells[:3]] == [10, -10, 0]
+
+
+def test_stages_override_per_temperature():
+    text = """
+procedure: t
+soak: {duration: 30 min}
+sweep: {rates_dps: [1, 2], dwell: 1 min}
+stages:
+  - {temperature_c: 25, record: false}
+  - temperature_c: 50
+    sweep: {rates_dps: {range: {start: 0, stop: 9, step: 3}}, dwell: 2 min}
+"""
+    plan = compile_procedure(load_yaml(text, "t.yaml"))
+    assert [d.record for d in plan.dwells] == [False, False, True, True, True, True]
+    assert [d.rate_dps for d in plan.dwells[2:]] == [0, 3, 6, 9]
+
+
+BAD_PROCEDURES = {
+    "syntax": ("procedure: x\nsweep: [1, 2\n", r"x.yaml:\d+:\d+", "YAML syntax"),
+    "unknown_key": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min, dwel: 2}\n",
+                    r"x.yaml:4:\d+", "unknown key"),
+    "bare_number_duration": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 60}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+                             r"x.yaml:3:\d+", "unit"),
+    "unit_in_value": ("procedure: x\ntemperatures_c: [25 C]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+                      r"x.yaml:2:\d+", "unit"),
+    "empty_sweep": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [], dwell: 1 min}\n",
+                    r"x.yaml:4:\d+", "too few"),
+    "empty_range": ("procedure: x\ntemperatures_c: {range: {start: 0, stop: 10, step: -1}}\nsoak: {duration: 1 min}\n"
+                    "sweep: {rates_dps: [1], dwell: 1 min}\n", r"x.yaml:2:\d+", "empty range"),
+    "zero_step": ("procedure: x\ntemperatures_c: {range: {start: 0, stop: 10, step: 0}}\nsoak: {duration: 1 min}\n"
+                  "sweep: {rates_dps: [1], dwell: 1 min}\n", r"x.yaml:2:\d+", "empty range"),
+    "wrong_type": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min, record: yes please}\n",
+                   r"x.yaml:4:\d+", "wrong type"),
+    "missing_sweep": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n", r"x.yaml:1:\d+", "missing required key"),
+    "bad_channel": ("procedure: x\ndut: {channels: [3]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+                    r"x.yaml:2:\d+", "allowed"),
+    "yaml_tag": ("procedure: !!python/object:os.system x\ntemperatures_c: [1]\n", r"x.yaml:1:\d+", "tag"),
+    "negative_dwell": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: -1 min}\n",
+                       r"x.yaml:4:\d+", "duration"),
+    "duplicate_key": ("procedure: x\nprocedure: y\n", r"x.yaml:2:\d+", "duplicate"),
+    "nan": ("procedure: x\ntemperatures_c: [.nan]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+            r"x.yaml:2:\d+", "finite"),
+    "soak_min_gt_max": ("procedure: x\ntemperatures_c: [1]\nsoak: {mode: stable, min: 2 h, max: 1 h}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+                        r"x.yaml:3:\d+", "minimum soak"),
+    "fixed_without_duration": ("procedure: x\ntemperatures_c: [1]\nsoak: {mode: fixed}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+                               r"x.yaml:3:\d+", "needs a duration"),
+    "not_a_mapping": ("- just\n- a list\n", r"x.yaml", "wrong type"),
+    "empty": ("", r"x.yaml:1:1", "empty"),
+    "alias_bomb": ("a: &a [x,x,x,x,x,x,x,x,x,x]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b]\n"
+                   "d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\ne: &e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nf: [*e,*e,*e,*e,*e,*e,*e,*e,*e,*e]\n",
+                   r"x.yaml:\d+:\d+", "nodes"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_PROCEDURES))
+def test_bad_procedure_names_the_place(name):
+    text, where, what = BAD_PROCEDURES[name]
+    with pytest.raises(InputError) as exc:
+        compile_procedure(load_yaml(text, "x.yaml"))
+    msg = str(exc.value)
+    assert re.search(where, msg), msg
+    assert what in msg, msg
+    assert "allowed" in msg
+
+
+def test_limits_checked_against_the_bench():
+    bench = default_limits()
+    bench["chamber"]["limits"]["min_c"] = -10.0
+    plan = load_procedure(PAPER)
+    with pytest.raises(InputError) as exc:
+        check_against_bench(plan, bench)
+    assert "paper-2014.yaml:" in str(exc.value) and "-20" in str(exc.value)
+    bench = default_limits()
+    bench["rate_table"]["max_rate_dps"] = 40.0
+    with pytest.raises(InputError) as exc:
+        check_against_bench(plan, bench)
+    assert "rates_dps" in str(exc.value)
+
+
+@pytest.mark.parametrize("name", ["unknown_key", "syntax", "yaml_tag"])
+def test_cli_plan_and_run_exit_2_and_write_nothing(tmp_path, name):
+    bad = tmp_path / "x.yaml"
+    bad.write_text(BAD_PROCEDURES[name][0])
+    for args in (["plan", str(bad)], ["run", str(bad), "--sim", "--runs", str(tmp_path / "runs")]):
+        out = subprocess.run(bench_cmd() + args, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2, out.stderr
+        assert "x.yaml" in out.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_docs_procedure_example_plans(tmp_path):
+    doc = (ROOT / "docs" / "procedure-format.md").read_text()
+    blocks = re.findall(r"```yaml\n(.*?)```", doc, re.S)
+    assert blocks, "docs/procedure-format.md must contain a YAML example"
+    for i, block in enumerate(blocks):
+        plan = compile_procedure(load_yaml(block, f"docs-example-{i}.yaml"))
+        assert plan.dwells
