@@ -475,7 +475,12 @@ def cmd_report(args) -> int:
 
 
 def cmd_diagnose(args) -> int:
-    from bench.diagnosis.diagnose import diagnose_path, print_diagnosis
+    try:
+        from bench.diagnosis.diagnose import diagnose_path, print_diagnosis
+    except ImportError:
+        console.print("[red]error:[/] `bench diagnose` is not implemented yet (issue 5); the effect library it will "
+                      "fit is in bench/effects.py and the simulator already applies it")
+        return EXIT_FAILED
 
     result = diagnose_path(args.input, model=args.model)
     print_diagnosis(result, out)

@@ -1,0 +1,116 @@
+"""Analysis: the paper's tables reproduce eq. (14)–(16); dry-run coefficients are recovered within
+their reported uncertainties; the combined model has the lowest held-out error; reports render."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bench.analysis.pipeline import analyse
+from tests.conftest import ROOT
+
+TABLE1 = [(-20, 24.5186, 27.8501), (-10, 24.254, 27.855), (0, 24.029011, 27.835975), (10, 23.840285, 27.821645),
+          (20, 23.721757, 27.737495), (30, 23.576835, 27.688822), (40, 23.542188, 27.589236), (50, 23.5118, 27.4792)]
+TABLE2_SF = [2.169180, 2.238280, 2.140820, 2.019240, 2.205440, 2.293420, 2.346680, 2.351860, 2.577800, 2.838880,
+             2.859560, 3.073980, 3.167700, 3.380020, 3.586440, 3.834720]
+
+
+def test_table1_reproduces_eq14_and_eq15(tmp_path):
+    f = tmp_path / "table1.csv"
+    f.write_text("temperature_c,direction,scale_factor\n" + "".join(
+        f"{t},forward,{fw}\n{t},opposite,{op}\n" for t, fw, op in TABLE1))
+    r = analyse(f)
+    fw, op = r.k_of_t["forward"].coef, r.k_of_t["opposite"].coef
+    # eq. (15), opposite direction, matches to the printed digits
+    assert op == pytest.approx([27.840603, -0.00240428155, -0.000096473512], rel=1e-5)
+    # eq. (14): linear and quadratic terms match the print...
+    assert fw[1] == pytest.approx(-0.02042092381, rel=1e-5)
+    assert fw[2] == pytest.approx(0.00020126429, rel=1e-5)
+    # ...but the least-squares constant is 24.0297, not the printed 24.09276 (a discrepancy in the paper)
+    assert fw[0] == pytest.approx(24.0297, abs=1e-4)
+    assert abs(fw[0] - 24.09276) > 0.06
+
+
+def test_table2_reproduces_eq16(tmp_path):
+    f = tmp_path / "table2.csv"
+    f.write_text("rate_dps,scale_factor\n" + "".join(f"{3 * (i + 1)},{k}\n" for i, k in enumerate(TABLE2_SF)))
+    r = analyse(f)
+    assert r.k_of_omega.coef == pytest.approx([2.1764379, -0.01191166456578685, 0.00097452264], rel=1e-5)
+
+
+COVERAGE_PROC = """
+procedure: coverage
+temperatures_c: [-20, 0, 20, 35, 50]
+soak: {duration: 40 min}
+sweep:
+  rates_dps: {range: {start: -48, stop: 48, step: 8}}
+  settle: 10 s
+  dwell: 90 s
+"""
+
+
+def _dry_run(tmp_path, seed):
+    import subprocess
+
+    from tests.conftest import bench_cmd
+
+    proc = tmp_path / "coverage.yaml"
+    proc.write_text(COVERAGE_PROC)
+    out = subprocess.run(bench_cmd() + ["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", f"s{seed}",
+                                        "--seed", str(seed), "--quiet"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return tmp_path / f"s{seed}"
+
+
+def test_d_matrix_recovered_within_reported_uncertainty_coverage(tmp_path):
+    from bench.analysis.models import d_matrix
+    from bench.physics import PAPER_LIKE_D
+
+    inside, total = 0, 0
+    zscores = []
+    for seed in range(1, 9):
+        r = analyse(_dry_run(tmp_path, seed))
+        d, se, _ = d_matrix(r.combined)
+        z = (d - PAPER_LIKE_D) / se
+        zscores.append(z.ravel())
+        inside += int(np.sum(np.abs(z) <= 1.96))
+        total += 9
+        if seed == 1:
+            comp = {c["method"]: c["rms_dps"] for c in r.compensation}
+            assert comp["combined"] == min(comp.values())
+            assert comp["combined"] < 0.2 * comp["temperature"]
+    coverage = inside / total
+    assert 0.85 <= coverage <= 1.0, (coverage, np.round(np.array(zscores), 2))
+
+
+def test_report_renders_with_plots_and_header(tmp_path):
+    from reports.render import write_report
+
+    run = _dry_run(tmp_path, 3)
+    r = analyse(run)
+    paths = write_report(r, tmp_path / "report")
+    html = (tmp_path / "report" / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 6
+    for title in ("Combined model", "Compensation comparison", "IEEE 1431", "Provenance"):
+        assert title in html
+    fit = json.loads((tmp_path / "report" / "fit.json").read_text())
+    assert np.array(fit["combined"]["d"]).shape == (3, 3) and fit["provenance"]["input_sha256"]
+    header = (tmp_path / "report" / "scale_factor.h").read_text()
+    assert "GYRO_SF_D[3][3]" in header and "mV/(deg/s)" in header
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "| d0· |" in md
+
+
+def test_recording_csv_gives_the_same_fit_as_the_store(tmp_path):
+    from bench.recording import recording_from_store, write_csv
+    from bench.store import RunStore
+
+    run = _dry_run(tmp_path, 4)
+    store = RunStore.open(run)
+    csv = tmp_path / "rec.csv.gz"
+    write_csv(recording_from_store(store), csv)
+    store.close()
+    a, b = analyse(run), analyse(csv)
+    assert np.allclose(a.combined.coef, b.combined.coef, rtol=1e-4, atol=1e-9)
