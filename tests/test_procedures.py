@@ -144,3 +144,29 @@ def test_docs_procedure_example_plans(tmp_path):
     for i, block in enumerate(blocks):
         plan = compile_procedure(load_yaml(block, f"docs-example-{i}.yaml"))
         assert plan.dwells
+
+
+def test_docs_bench_config_and_sim_config_examples_validate(tmp_path):
+    from bench.benchconfig import load_bench
+    from bench.simconfig import load_sim_config
+
+    for doc, loader in (("bench-config.md", load_bench), ("effects.md", load_sim_config)):
+        blocks = re.findall(r"```yaml\n(.*?)```", (ROOT / "docs" / doc).read_text(), re.S)
+        assert blocks
+        f = tmp_path / f"{doc}.yaml"
+        f.write_text(blocks[0])
+        loaded = loader(f)
+        assert loaded
+    sim = load_sim_config(tmp_path / "effects.md.yaml")
+    assert set(sim.gyro.effects) == {"warmup_transient", "bias_temperature"}
+    assert load_sim_config(None).gyro.effects == {}  # the baseline is the paper's model only
+
+
+def test_bad_bench_config_names_the_key(tmp_path):
+    from bench.benchconfig import load_bench
+
+    f = tmp_path / "bench.yaml"
+    f.write_text("chamber: {transport: usb, port: 1}\nrate_table: {port: x}\ndaq: {port: y}\n")
+    with pytest.raises(InputError) as exc:
+        load_bench(f)
+    assert "bench.yaml:1:" in str(exc.value) and "tcp | rtu" in str(exc.value)
