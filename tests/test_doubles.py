@@ -151,3 +151,17 @@ def test_daq_refuses_bad_arguments(sim):
             drv.command(0x7F)
     finally:
         drv.close()
+
+
+def test_daq_missing_reply_is_retried(sim):
+    from drivers.faults import FaultEvent
+
+    sim.faults.events.append(FaultEvent("daq_no_reply", 0.0, None, 1))
+    sim.faults.events.append(FaultEvent("daq_bad_crc", 0.0, None, 1))
+    drv = DaqDriver(sim.daq.path, timeout_s=0.2, retries=3).open()
+    try:
+        assert drv.identify().startswith("SIMDAQ")
+        assert any("no reply" in f for f in drv.comm_faults)
+        assert sim.faults.injected == {"daq_no_reply": 1, "daq_bad_crc": 1}
+    finally:
+        drv.close()

@@ -196,3 +196,66 @@ def test_bench_check_missing_port_fails_clearly(tmp_path):
     out = subprocess.run(bench_cmd() + ["check", str(bench_yaml)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "/dev/does-not-exist" in out.stderr and "cannot" in out.stderr
+
+
+def test_pause_holds_between_steps_then_resumes(tmp_path):
+    ticks = {"paused": 0}
+
+    def arm(engine, sim):
+        orig = engine._monitor
+
+        def monitor(check_rate=False):
+            if engine.progress.dwells_done == 2 and ticks["paused"] == 0 and not engine._pause.is_set():
+                engine.pause()
+                ticks["paused"] = 1
+            elif engine._pause.is_set():
+                ticks["paused"] += 1
+                if ticks["paused"] > 10:  # ten monitor ticks on hold, then the operator resumes
+                    engine.resume()
+            return orig(check_rate)
+
+        engine._monitor = monitor
+
+    status, store, state, _ = run_smoke(tmp_path, "pause", before=arm)
+    assert status == "completed" and len(store.dwells()) == 10
+    kinds = [e["kind"] for e in store.events()]
+    assert "pause" in kinds and kinds.index("pause") < kinds.index("resume")
+    assert_safe(state)
+
+
+def test_resume_after_abort_keeps_every_dwell_exactly_once(tmp_path):
+    runs = tmp_path / "runs"
+    proc = subprocess.Popen(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "r", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    store_file = runs / "r" / "run.sqlite"
+    import sqlite3
+
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:  # polling another process's progress, not pacing the test
+        if store_file.exists():
+            try:
+                n = sqlite3.connect(store_file).execute("SELECT COUNT(*) FROM dwells").fetchone()[0]
+            except sqlite3.Error:
+                n = 0
+            if n >= 3:
+                break
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(60)
+    first = RunStore.open(runs / "r")
+    status = first.meta("status")
+    kept = {d.step: first.samples(d.step)[1].tobytes() for d in first.dwells()}
+    first.close()
+    if status == "completed":
+        pytest.skip("the run finished before the interrupt arrived")
+    assert status == "aborted" and 3 <= len(kept) < 10
+    out = subprocess.run(bench_cmd() + ["resume", str(runs / "r"), "--quiet"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    store = RunStore.open(runs / "r")
+    dwells = store.dwells()
+    assert store.meta("status") == "completed"
+    assert len(dwells) == 10 and len({d.step for d in dwells}) == 10
+    for step, raw in kept.items():  # dwells recorded before the interrupt are kept as they were
+        assert store.samples(step)[1].tobytes() == raw
+    assert any(e["kind"] == "resoak" for e in store.events()) or min(kept) > 100
+    store.close()

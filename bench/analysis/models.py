@@ -158,19 +158,10 @@ class Compensator:
     """Predicts V(Ω, T) from a fitted model and inverts it for Ω."""
 
     def __init__(self, kind: str, tab: DwellTable):
-        self.kind = kind
-        t, r = tab.temp, tab.rate
-        if kind == "none":
-            X = np.column_stack([np.ones_like(r), r])
-        elif kind == "temperature":
-            X = np.column_stack([np.ones_like(t), t, t * t, r, r * t, r * t * t])
-        elif kind == "rate":
-            X = np.column_stack([np.ones_like(r), r, r * r, r ** 3])
-        elif kind == "combined":
-            X = combined_design(t, r)
-        else:
+        if kind not in ("none", "temperature", "rate", "combined"):
             raise ValueError(kind)
-        self.res = fit(X, tab.v, tab.se, None, scale_by_chi2=False)
+        self.kind = kind
+        self.res = fit(self._design(tab.temp, tab.rate), tab.v, tab.se, None, scale_by_chi2=False)
 
     def _design(self, t, r):
         if self.kind == "none":
