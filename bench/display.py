@@ -53,7 +53,7 @@ class RichDisplay:
         t = Table(title=self.title, show_header=False, expand=False)
         t.add_column(style="bold")
         t.add_column()
-        done = p.step / max(p.steps, 1)
+        done = 1.0 if p.state == "completed" else p.step / max(p.steps, 1)
         bar = "█" * int(30 * done) + "░" * (30 - int(30 * done))
         t.add_row("progress", f"{bar} {100 * done:5.1f} %  step {p.step + 1}/{p.steps}")
         t.add_row("state", p.state)
