@@ -131,7 +131,6 @@ def test_chamber_that_cannot_cool_trips_to_safe_state(tmp_path):
 
     def arm(engine, sim):
         sim.faults.events.append(FaultEvent("cooling_failure", 0.0))
-        engine.plan.steps[0].__dict__  # noqa: B018
         object.__setattr__(engine.plan.steps[0], "temperature_c", 5.0)
         object.__setattr__(engine.plan.steps[0], "timeout_s", 1800.0)
 

@@ -72,7 +72,6 @@ def test_minimalmodbus_over_socat_pty_pair(sim):
 
 def test_driver_reads_a_pymodbustcp_server_with_an_f4_image():
     mod = pytest.importorskip("pyModbusTCP.server")
-    server = mod.ModbusServer(host="127.0.0.1", port=0, no_block=True)
     import socket
 
     s = socket.socket()

@@ -171,12 +171,10 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
         result.kalman_example = {"setpoint_c": next(iter(zero)), "raw_mv": x.tolist(), "filtered_mv": kalman_filter(x).tolist(),
                                  "sample_rate_hz": ex[0]}
     if result.combined is not None:
-        rel = result.combined.residuals / np.maximum(np.abs(tab.v - result.combined.coef[0]), 1.0)
         worst = float(np.max(np.abs(result.combined.residuals)))
         if result.combined.dof > 0 and result.combined.chi2 / result.combined.dof > 4:
             result.warnings.append(f"combined fit reduced χ² = {result.combined.chi2 / result.combined.dof:.1f}: the model "
                                    f"leaves structure in the residuals (max {worst:.3f} mV); try `bench diagnose`")
-        del rel
 
 
 def _zero_rate_samples_store(store) -> dict:
