@@ -475,22 +475,35 @@ def cmd_report(args) -> int:
 
 
 def cmd_diagnose(args) -> int:
-    try:
-        from bench.diagnosis.diagnose import diagnose_path, print_diagnosis
-    except ImportError:
-        console.print("[red]error:[/] `bench diagnose` is not implemented yet (issue 5); the effect library it will "
-                      "fit is in bench/effects.py and the simulator already applies it")
-        return EXIT_FAILED
+    from bench.diagnosis import diagnose_path
+    from bench.diagnosis.summary import print_diagnosis
 
-    result = diagnose_path(args.input, model=args.model)
-    print_diagnosis(result, out)
+    if args.save_model:
+        _refuse_overwrite_input(args.save_model, args.input)
+    result = diagnose_path(args.input, model=args.model, dut=args.dut)
+    if args.json_stdout:
+        out.print_json(json.dumps(result["json"]))
+    else:
+        print_diagnosis(result, out)
     if args.json:
         Path(args.json).write_text(json.dumps(result["json"], indent=2))
         console.print(f"wrote {args.json}")
     if args.save_model:
-        Path(args.save_model).write_text(yaml.safe_dump(result["augmented_sim_config"], sort_keys=False))
+        text = ("# Sim config written by `bench diagnose` from " + str(args.input) + ":\n"
+                "# the calibrated baseline plus every effect it found (docs/effects.md).\n")
+        Path(args.save_model).write_text(text + yaml.safe_dump(result["augmented_sim_config"], sort_keys=False))
         console.print(f"wrote {args.save_model}")
+    if args.report:
+        from reports.diagnosis import write_diagnosis_report
+
+        for p in write_diagnosis_report(result, Path(args.report)):
+            console.print(f"wrote {p}")
     return EXIT_OK
+
+
+def _refuse_overwrite_input(target: str, source: str) -> None:
+    if Path(target).resolve() == Path(source).resolve():
+        raise InputError(Place(target), "--save-model", target, "a path other than the input", "would overwrite the input")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -568,9 +581,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("diagnose", help="locate and explain a mismatch between the model and a recording")
     s.add_argument("input")
-    s.add_argument("--json")
-    s.add_argument("--model", help="sim config of the baseline model")
-    s.add_argument("--save-model", help="write the augmented sim config")
+    s.add_argument("--json", help="write the result (docs/effects.md: JSON contract) to this file")
+    s.add_argument("--json-stdout", action="store_true", help="print the JSON result instead of tables")
+    s.add_argument("--model", help="sim config whose physics is the baseline (default: the paper's model)")
+    s.add_argument("--save-model", help="write the augmented sim config (baseline + found effects)")
+    s.add_argument("--report", help="write diagnosis.html/.md/.json with plots into this directory")
+    s.add_argument("--dut", type=int, help="DUT channel to diagnose (default: the first in the recording)")
     s.set_defaults(func=cmd_diagnose)
     return p
 

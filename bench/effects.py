@@ -79,7 +79,14 @@ def _branch(ctx: "GyroContext") -> np.ndarray:
 
 
 def _softclip(x: np.ndarray, rail: float, sharp: float) -> np.ndarray:
-    return x / (1.0 + (np.abs(x) / rail) ** sharp) ** (1.0 / sharp)
+    """Smooth limiter: ≈x well inside the rail, → ±rail beyond it; written so large |x| cannot overflow."""
+    x = np.asarray(x, dtype=float)
+    u = np.abs(x) / rail
+    inside = u <= 1.0
+    with np.errstate(divide="ignore"):
+        mag = np.where(inside, np.abs(x) * (1.0 + np.minimum(u, 1.0) ** sharp) ** (-1.0 / sharp),
+                       rail * (1.0 + np.maximum(u, 1.0) ** (-sharp)) ** (-1.0 / sharp))
+    return np.sign(x) * mag
 
 
 # --- the library --------------------------------------------------------------------------

@@ -182,6 +182,7 @@ class ThermalPlant:
         self._hist_t = np.full(n, np.nan)
         self._hist_air = np.zeros(n)
         self._hist_die = np.zeros(n)
+        self._hist_heat = np.zeros(n)
         self._n = n
         self._i = 0
         self._record()
@@ -191,6 +192,7 @@ class ThermalPlant:
         self._hist_t[j] = self.t
         self._hist_air[j] = self.air_c
         self._hist_die[j] = self.die_c
+        self._hist_heat[j] = self.heat_c
         self._i += 1
 
     def advance_to(self, t: float) -> None:
@@ -227,6 +229,11 @@ class ThermalPlant:
 
     def die_at(self, times: np.ndarray) -> np.ndarray:
         return self._interp(self._hist_die, np.asarray(times, dtype=float))
+
+    def die_rate_at(self, times: np.ndarray) -> np.ndarray:
+        """dT/dt of the die in °C/s, from the plant's own equation (air + self-heating − die) / τ."""
+        t = np.asarray(times, dtype=float)
+        return (self._interp(self._hist_air, t) + self._interp(self._hist_heat, t) - self._interp(self._hist_die, t)) / self.p.die_tau_s
 
 
 # ---------------------------------------------------------------------------------------------

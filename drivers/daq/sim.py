@@ -55,7 +55,7 @@ class DutModel:
         self.thermal.advance_to(float(times[-1]))
         omega = self.table.rate_at(times) + self.rng.normal(0.0, self.table_rate_noise_dps, n)
         die = self.thermal.die_at(times)
-        dtdt = (die - self.thermal.die_at(times - 30.0)) / 30.0
+        dtdt = self.thermal.die_rate_at(times)
         raw = np.zeros((n, 4), dtype=np.uint16)
         status = np.zeros(n, dtype=np.uint8)
         branch = np.full(n, self.heating_branch, dtype=float)

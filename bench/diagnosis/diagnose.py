@@ -1,0 +1,355 @@
+"""`bench diagnose`: locate a mismatch between the model and a recording, name it, model it.
+
+Order of work (docs/effects.md):
+1. prepare the recording (settled samples, context, 10-s blocks);
+2. test the noise spectrum against white noise (model-free, within dwells);
+3. calibrate the baseline (the paper's model, or a given sim model) and locate its residuals;
+4. forward-select effects from the library by BIC and held-out error, noting confounded pairs;
+5. test correlated bias noise against the chosen deterministic model;
+6. locate again: what remains significant is reported as unexplained.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bench.diagnosis.data import DiagnosisData, prepare
+from bench.diagnosis.locate import bin_variables, locate, where_text
+from bench.diagnosis.noise import (NoiseModel, Z_CRIT, block_innovations, fit_noise, pooled_avar,
+                                   white_ratio_test)
+from bench.diagnosis.selection import (DELTA_BIC, DETERMINISTIC, Candidate, Fit, Problem, _effect_block_cols,
+                                       _make, forward_select, gyro_from_baseline, rms, shape_uncertainty)
+from bench.effects import EFFECTS
+from bench.errors import InputError, Place
+from bench.recording import Recording
+
+WARM_EXCLUDE_S = 1200.0  # dwells this soon after power-on are left out of the noise test
+
+PRIMARY_VARIABLE = {
+    "bias_temperature": "temperature",
+    "warmup_transient": "since_power_on",
+    "thermal_lag": "temperature_rate",
+    "temperature_rate_bias": "temperature_rate",
+    "sf_asymmetry": "rate_sign",
+    "saturation": "near_full_scale",
+    "bias_instability": "noise_spectrum",
+    "time_drift": "campaign_time",
+    "thermal_hysteresis": "thermal_branch",
+    "rate_high_order": "rate",
+    "temperature_high_order": "temperature",
+}
+
+SEPARATING_CHANGE = {
+    frozenset({"bias_temperature", "time_drift"}):
+        "Visit the temperatures in a non-monotonic order (e.g. −20, 50, 0, 30, 10, 40, 20, −10 °C) or repeat the "
+        "first temperature at the end, so that temperature and campaign time no longer rise together.",
+    frozenset({"temperature_high_order", "time_drift"}):
+        "Visit the temperatures in a non-monotonic order or repeat one at the end, so that temperature and "
+        "campaign time no longer rise together.",
+    frozenset({"thermal_hysteresis", "time_drift"}):
+        "Interleave heating and cooling visits (up, down, up again) so that the thermal branch is not tied to "
+        "campaign time.",
+    frozenset({"thermal_hysteresis", "bias_temperature"}):
+        "Visit each temperature on both branches (an up-and-down ladder) so that branch and temperature vary "
+        "independently.",
+    frozenset({"warmup_transient", "temperature_rate_bias"}):
+        "Separate power-on from temperature change: power the DUT before the soak, or hold it powered at zero rate "
+        "through a slow chamber ramp, so that dT/dt occurs away from power-on.",
+    frozenset({"warmup_transient", "thermal_lag"}):
+        "Start each sweep at zero rate or alternate the sweep direction between temperatures, so the transient after "
+        "power-on meets both signs and all sizes of rate.",
+    frozenset({"thermal_lag", "temperature_rate_bias"}):
+        "Sweep in both directions (alternate between temperatures) so the early, transient dwells cover both signs "
+        "of rate.",
+    frozenset({"saturation", "rate_high_order"}):
+        "Add dwells near full scale at several temperatures, and beyond the calibrated range if the table allows, so "
+        "compression tied to the output voltage separates from a pure rate polynomial.",
+    frozenset({"warmup_transient", "time_drift"}):
+        "Repeat dwells late in a power-on at the start's rate, so a transient after power-on separates from slow drift.",
+}
+
+
+def separating_change(a: str, b: str) -> str:
+    return SEPARATING_CHANGE.get(frozenset({a, b}), f"Vary what {a} and {b} depend on independently in the procedure "
+                                                    f"(see docs/effects.md).")
+
+
+def load_input(path: str | Path) -> Recording:
+    """A run store directory or a recording CSV (.csv or .csv.gz)."""
+    from bench.recording import read_csv, recording_from_store
+    from bench.store import RunStore
+
+    p = Path(path)
+    if p.is_dir():
+        store = RunStore.open(p)
+        try:
+            return recording_from_store(store)
+        finally:
+            store.close()
+    if not p.exists():
+        raise InputError(Place(str(p)), None, "no such file or run", "a run store directory or a recording CSV")
+    return read_csv(p)
+
+
+def _noise_analysis(data: DiagnosisData, select: np.ndarray | None):
+    avar, count = pooled_avar(data.v, data.dwell, select=select)
+    test = white_ratio_test(avar, count)
+    test["ratios"] = {m: dict(v, tau_s=m / data.rate_hz) for m, v in test["ratios"].items()}
+    return avar, count, test
+
+
+def _fixed_terms(problem: Problem, model: dict | None) -> list[Candidate]:
+    """A given sim model's effects, as terms always in the baseline (amplitudes refitted)."""
+    out = []
+    for name, params in ((model or {}).get("gyro", {}).get("effects") or {}).items():
+        eff = EFFECTS[name]
+        if eff.columns is None:
+            continue
+        shape = {p.name: float(params.get(p.name, p.default)) for p in eff.params if not p.linear}
+        cols = _effect_block_cols(problem, name, shape)
+        lin = tuple(k for k in cols if not k.startswith("_") and params.get(k))
+        c = _make(name, lin, shape, cols, 0)
+        if c is not None:
+            out.append(c)
+    return out
+
+
+def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | None = None) -> dict:
+    """Diagnose one DUT of a recording; returns the JSON-ready result and what the plots need."""
+    data = prepare(rec, dut)
+    problem = Problem.build(data)
+    fs = data.rate_hz
+
+    # 2. noise spectrum, model-free
+    first_since = np.full(data.dwell.max() + 1, np.inf)
+    np.minimum.at(first_since, data.dwell, data.since_power)
+    select = first_since >= WARM_EXCLUDE_S
+    if select.sum() < 10:
+        select = None
+    avar, count, noise_test = _noise_analysis(data, select)
+    white = NoiseModel(data.white_sigma_mv, dt_s=1.0 / fs)
+    correlated = noise_test["z"] > Z_CRIT
+    noise = fit_noise(avar, count, 1.0 / fs) if correlated else white
+    m = int(np.median(data.block_n))
+    problem.tau_int = noise.tau_int_blocks(m)
+
+    # 3. baseline
+    base0 = problem.fit([], with_cv=False)
+    problem.gyro = gyro_from_baseline(base0.coef, data.white_sigma_mv)
+    given = {n for n in ((model or {}).get("gyro", {}).get("effects") or {})}
+    problem.fixed = _fixed_terms(problem, model)
+    base = problem.fit([], with_cov=True)
+    problem.gyro = gyro_from_baseline(base.coef, data.white_sigma_mv)
+    bins = bin_variables(data)
+    located_before = locate(base.resid, data, noise, noise_test if "bias_instability" not in given else None, bins)
+
+    # 4. deterministic effects
+    pool = [e for e in DETERMINISTIC if e not in given]
+    terms, steps, confounded = forward_select(problem, pool)
+    final = problem.fit(terms, with_cov=True)
+    findings = []
+    for c in terms:
+        others = [t for t in terms if t is not c]
+        without = problem.fit(others)
+        findings.append(_finding(problem, c, others, final, without, located_before))
+
+    # 5. correlated bias noise, given the deterministic model
+    noise_finding = None
+    if correlated and "bias_instability" not in given:
+        noise_finding = _noise_finding(problem, data, final, noise, select, located_before, fs)
+        if noise_finding is not None:
+            findings.append(noise_finding)
+    findings.sort(key=lambda f: f["heldout_rms_before"] - f["heldout_rms_after"], reverse=True)
+
+    # 6. what is left
+    after_noise = noise if noise_finding is not None or "bias_instability" in given else white
+    located_after = locate(final.resid, data, after_noise,
+                           None if (noise_finding is not None or "bias_instability" in given) else noise_test, bins)
+    unexplained = [r for r in located_after if r["significant"]]
+
+    baseline = _baseline_summary(problem, data, base, model)
+    result = {
+        "mismatch": bool(findings or unexplained),
+        "source": data.source,
+        "dut": data.dut,
+        "baseline": baseline,
+        "findings": [{k: v for k, v in f.items() if not k.startswith("_")} for f in findings],
+        "confounded": [[a, b] for a, b in confounded],
+        "separating_changes": [{"effects": [a, b], "procedure_change": separating_change(a, b)} for a, b in confounded],
+        "unexplained": {
+            "present": bool(unexplained),
+            "note": ("nothing in the effect library explains these; shown where they are, nothing claimed"
+                     if unexplained else "nothing significant is left"),
+            "where": [{"variable": r["variable"], "where": where_text(r), "p_adjusted": r["p_adjusted"],
+                       "size_mv": r["size_mv"], "range": r["range"]} for r in unexplained],
+        },
+        "augmented": {"d": np.asarray(final.coef[:9]).reshape(3, 3).tolist(), "v0_mv": float(final.coef[9]),
+                      "note": "baseline coefficients refitted jointly with the findings (what --save-model writes)"},
+        "located": [_located_public(r) for r in located_before],
+        "model_selection": [{"step": i + 1, "chosen": s.chosen.effect, "delta_bic": s.delta_bic, "heldout_z": s.z,
+                             "passing": [{"effect": c.effect, "delta_bic": db, "heldout_z": z} for c, db, z in s.qualified]}
+                            for i, s in enumerate(steps)],
+        "thresholds": {"delta_bic": DELTA_BIC, "alpha": 0.01, "noise_z": Z_CRIT},
+    }
+    plot = {"data": data, "problem": problem, "base": base, "final": final, "bins": bins, "findings": findings,
+            "terms": terms, "located_before": located_before, "located_after": located_after,
+            "avar": avar, "avar_count": count, "noise": noise, "white": white}
+    return {"json": result, "augmented_sim_config": augmented_sim_config(result, model), "_plot": plot}
+
+
+def _located_public(r: dict) -> dict:
+    return {k: r[k] for k in ("variable", "description", "p", "p_adjusted", "significant", "worst_bin", "range",
+                              "size_mv", "se_mv", "z", "bins") if k in r} | {"where": where_text(r)}
+
+
+def _param_table(problem: Problem, c: Candidate, fit: Fit, others: list[Candidate]) -> dict:
+    # coefficients of c are the last len(c.params) columns of the design of others + [c] when c is last
+    eff = EFFECTS[c.effect]
+    units = {p.name: p.unit for p in eff.params}
+    order = others + [c]
+    fit_c = problem.fit(order, with_cv=False, with_cov=True)
+    k = len(c.params)
+    coef = fit_c.coef[len(fit_c.coef) - k:]
+    se = np.sqrt(np.diag(fit_c.cov))[len(fit_c.coef) - k:]
+    out = {}
+    for name, v, s in zip(c.params, coef, se):
+        out[name] = {"value": float(v), "se": float(s), "unit": units.get(name, "1")}
+    for p in eff.params:
+        if p.linear and p.name not in c.params and c.effect != "saturation":
+            out[p.name] = {"value": 0.0, "se": None, "unit": p.unit, "note": "not significant; fixed at 0"}
+    if c.shape:
+        su = shape_uncertainty(problem, c, others, fit_c)
+        for name, v in c.shape.items():
+            out[name] = {"value": float(v), "se": su.get(name), "unit": units.get(name, "1")}
+    return out
+
+
+def _finding(problem: Problem, c: Candidate, others: list[Candidate], final: Fit, without: Fit,
+             located: list[dict]) -> dict:
+    var = PRIMARY_VARIABLE.get(c.effect)
+    row = next((r for r in located if r["variable"] == var), None)
+    if row is None:
+        row = located[0]
+    w = problem.w
+    return {
+        "effect": c.effect,
+        "where": where_text(row),
+        "located": _located_public(row),
+        "physics": EFFECTS[c.effect].physics,
+        "params": _param_table(problem, c, final, others),
+        "rms_before": rms(without.resid, w),
+        "rms_after": rms(final.resid, w),
+        "heldout_rms_before": rms(without.cv_resid, w),
+        "heldout_rms_after": rms(final.cv_resid, w),
+        "delta_bic": float(final.bic - without.bic),
+        "_candidate": c,
+    }
+
+
+def _noise_finding(problem: Problem, data: DiagnosisData, final: Fit, noise: NoiseModel, select, located, fs) -> dict | None:
+    """bias_instability: correlated noise fitted to the Allan variance; its gain is one-step prediction."""
+    w = problem.w
+    nu, s = block_innovations(final.resid, data.block_dwell, data.block_n, noise)
+    white_var = float(np.sum(w * final.resid**2) / np.sum(w)) * np.mean(data.block_n) / data.block_n
+    ll_white = -0.5 * float(np.sum(np.log(2 * np.pi * white_var) + final.resid**2 / white_var))
+    ll_gm = -0.5 * float(np.sum(np.log(2 * np.pi * s) + nu**2 / s))
+    n = data.n_blocks
+    delta_bic = -2 * (ll_gm - ll_white) + 2 * np.log(n)
+    # held out: noise fitted on the other folds' dwells, applied to the held-out prediction errors
+    cv_nu = np.empty(n)
+    n_dw = data.dwell.max() + 1
+    fold_of_dwell = np.arange(n_dw) % 5
+    for f in range(5):
+        train = fold_of_dwell != f
+        sel = train & select if select is not None else train
+        av, ct = pooled_avar(data.v, data.dwell, select=sel)
+        nm = fit_noise(av, ct, 1.0 / fs)
+        test = problem.folds == f
+        nu_f, _ = block_innovations(final.resid[test], data.block_dwell[test], data.block_n[test], nm)
+        cv_nu[test] = nu_f
+    z, p = problem.heldout_gain(final.resid, cv_nu)
+    if not (delta_bic < DELTA_BIC and z > 0):
+        return None
+    row = next((r for r in located if r["variable"] == "noise_spectrum"), located[0])
+    return {
+        "effect": "bias_instability",
+        "where": where_text(row),
+        "located": _located_public(row),
+        "physics": EFFECTS["bias_instability"].physics,
+        "params": {"sigma_mv": {"value": noise.bi_sigma_mv, "se": None, "unit": "mV"},
+                   "tau_s": {"value": noise.bi_tau_s, "se": None, "unit": "s"},
+                   "white_noise_mv": {"value": noise.white_mv, "se": None, "unit": "mV"}},
+        "rms_before": rms(final.resid, w),
+        "rms_after": rms(nu, w),
+        "heldout_rms_before": rms(final.resid, w),
+        "heldout_rms_after": rms(cv_nu, w),
+        "delta_bic": float(delta_bic),
+    }
+
+
+def _baseline_summary(problem: Problem, data: DiagnosisData, base: Fit, model: dict | None) -> dict:
+    w = problem.w
+    y_sample_mean = float(np.mean(data.v))
+    ss_tot = float(np.sum((data.v - y_sample_mean) ** 2))
+    within = float(np.sum((data.v - data.block_of(problem.y)) ** 2))
+    ss_res = float(np.sum(data.block_n * base.resid**2)) + within
+    # dwell-level residuals relative to the reading (the output's departure from zero-rate)
+    g = data.block_dwell
+    n_g = np.bincount(g, weights=data.block_n)
+    r_g = np.bincount(g, weights=data.block_n * base.resid) / n_g
+    reading = np.abs(np.bincount(g, weights=data.block_n * problem.y) / n_g - base.coef[9])
+    big = reading > 20.0
+    pct = float(np.max(np.abs(r_g[big]) / reading[big]) * 100) if big.any() else 0.0
+    se = np.sqrt(np.diag(base.cov)) if base.cov is not None else np.full(len(base.coef), np.nan)
+    return {
+        "model": "paper eq. (1) with (13): V = Σ d_ij Ω^(i+1) T^j + V0, constant V0, white noise"
+                 + (" + " + ", ".join(sorted(((model or {}).get("gyro", {}).get("effects") or {}))) if model and
+                    (model.get("gyro", {}).get("effects")) else ""),
+        "d": np.asarray(base.coef[:9]).reshape(3, 3).tolist(),
+        "d_se": np.asarray(se[:9]).reshape(3, 3).tolist(),
+        "v0_mv": float(base.coef[9]),
+        "v0_se_mv": float(se[9]),
+        "white_noise_mv": data.white_sigma_mv,
+        "r2": 1.0 - ss_res / ss_tot if ss_tot > 0 else 0.0,
+        "residual_rms_sample_mv": float(np.sqrt(ss_res / len(data.v))),
+        "max_residual_percent_of_reading": pct,
+        "rms": rms(base.resid, w),
+        "heldout_rms": rms(base.cv_resid, w),
+        "bic": float(base.bic),
+        "n_samples": int(len(data.v)),
+        "n_blocks": int(data.n_blocks),
+        "n_dwells": int(data.dwell.max() + 1),
+        "rms_unit": "mV, RMS of 10-s block-mean residuals",
+    }
+
+
+def augmented_sim_config(result: dict, model: dict | None) -> dict:
+    """A sim config with the calibrated baseline and the found effects (for `bench run --sim-config`)."""
+    cfg = {k: v for k, v in (model or {}).items() if k not in ("gyro", "faults")}
+    base = result["baseline"]
+    effects = dict(((model or {}).get("gyro", {}).get("effects") or {}))
+    for f in result["findings"]:
+        params = {}
+        for name, p in f["params"].items():
+            if name in {q.name for q in EFFECTS[f["effect"]].params}:
+                params[name] = float(p["value"])
+        effects[f["effect"]] = params
+    cfg["seed"] = int(cfg.get("seed", 1))
+    joint = result["augmented"]
+    cfg["gyro"] = {"d": joint["d"], "v0_mv": joint["v0_mv"], "noise_mv": round(float(base["white_noise_mv"]), 4)}
+    if effects:
+        cfg["gyro"]["effects"] = effects
+    return cfg
+
+
+def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | None = None) -> dict:
+    """Diagnose a run store or recording CSV against the paper model or the sim config ``model``."""
+    model_dict = None
+    if model is not None:
+        from bench.simconfig import load_sim_config
+
+        model_dict = load_sim_config(model).to_dict()
+    rec = load_input(path)
+    return diagnose_recording(rec, model_dict, dut)

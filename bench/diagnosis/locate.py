@@ -1,0 +1,190 @@
+"""Locating a mismatch: block residuals tested against everything they could depend on.
+
+For each variable the blocks are binned; each bin's mean residual is compared with zero using
+the noise model's variance of a block mean (white noise, or white plus correlated bias noise,
+with the integrated autocorrelation time of the block means), and the bins' z-scores are summed
+into a χ² with one degree of freedom per bin. The p-values of all variables (and of the noise
+spectrum test) are corrected together with Holm's method; a variable is significant at a
+family-wise level of ``ALPHA``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from bench.diagnosis.data import DiagnosisData
+from bench.diagnosis.noise import NoiseModel
+
+ALPHA = 0.01
+
+VARIABLES = {
+    "temperature": ("°C", "DUT temperature"),
+    "rate": ("°/s", "table rate"),
+    "rate_sign": ("", "sign of the rate"),
+    "near_full_scale": ("", "|rate| near full scale (≥ 85 % of the largest)"),
+    "since_power_on": ("s", "time since DUT power-on"),
+    "time_in_dwell": ("s", "time within the dwell"),
+    "temperature_rate": ("°C/min", "dT/dt of the DUT temperature"),
+    "campaign_time": ("h", "campaign time"),
+    "thermal_branch": ("", "heating (+1) or cooling (−1) branch"),
+    "sequence_order": ("", "position of the dwell in its sweep"),
+}
+
+
+@dataclass
+class Binned:
+    variable: str
+    lo: np.ndarray
+    hi: np.ndarray
+    labels: list[str]
+    index: np.ndarray  # bin of each block
+
+
+def _levels(x: np.ndarray, max_levels: int) -> np.ndarray | None:
+    u = np.unique(np.round(x, 6))
+    return u if len(u) <= max_levels else None
+
+
+def _by_levels(name: str, x: np.ndarray, levels: np.ndarray, fmt: str) -> Binned:
+    idx = np.searchsorted(levels, np.round(x, 6))
+    return Binned(name, levels.astype(float), levels.astype(float), [fmt.format(v) for v in levels], idx)
+
+
+def _by_edges(name: str, x: np.ndarray, edges: np.ndarray, fmt: str) -> Binned:
+    idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+    lo, hi = edges[:-1], edges[1:]
+    return Binned(name, lo, hi, [f"{fmt.format(a)}…{fmt.format(b)}" for a, b in zip(lo, hi)], idx)
+
+
+def _quantiles(name: str, x: np.ndarray, n: int, fmt: str) -> Binned:
+    edges = np.unique(np.quantile(x, np.linspace(0, 1, n + 1)))
+    if len(edges) < 2:
+        edges = np.array([x.min(), x.max() + 1e-9])
+    edges[-1] += 1e-9
+    return _by_edges(name, x, edges, fmt)
+
+
+def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
+    """Every variable of VARIABLES binned over the blocks (variables that do not vary are left out)."""
+    bm = data.block_mean
+    temp = bm(data.temp)
+    omega = bm(data.omega)
+    out: dict[str, Binned] = {}
+    sp = bm(data.setpoint)
+    lv = _levels(sp, 15)
+    if lv is not None and len(lv) > 1:
+        b = _by_levels("temperature", sp, lv, "{:g} °C stage")
+        b.lo = np.array([temp[b.index == i].min() if np.any(b.index == i) else v for i, v in enumerate(lv)])
+        b.hi = np.array([temp[b.index == i].max() if np.any(b.index == i) else v for i, v in enumerate(lv)])
+        out["temperature"] = b
+    elif np.ptp(temp) > 0.5:
+        out["temperature"] = _quantiles("temperature", temp, 8, "{:.1f}")
+    lv = _levels(omega, 41)
+    if lv is not None and len(lv) > 1:
+        out["rate"] = _by_levels("rate", omega, lv, "{:+g} °/s")
+    elif np.ptp(omega) > 0:
+        out["rate"] = _quantiles("rate", omega, 10, "{:+.1f}")
+    nz = omega != 0
+    if np.any(omega > 0) and np.any(omega < 0):
+        out["rate_sign"] = Binned("rate_sign", np.array([-1.0, 0.0, 1.0]), np.array([-1.0, 0.0, 1.0]),
+                                  ["negative", "zero", "positive"], (np.sign(omega) + 1).astype(int))
+    a = np.abs(omega)
+    if np.any(nz):
+        near = a >= 0.85 * a.max()
+        if near.any() and (~near).any():
+            out["near_full_scale"] = Binned("near_full_scale", np.array([0.0, 0.85 * a.max()]),
+                                            np.array([0.85 * a.max(), a.max()]), ["below", "near full scale"],
+                                            near.astype(int))
+    sp_on = bm(data.since_power)
+    out["since_power_on"] = _by_edges("since_power_on", sp_on, np.array([0, 60, 180, 600, 1800, 1e12]), "{:g}")
+    tin = bm(data.in_dwell_t)
+    if np.ptp(tin) > 0:
+        out["time_in_dwell"] = _quantiles("time_in_dwell", tin, 5, "{:.0f}")
+    rate_c_min = bm(data.dtdt) * 60.0
+    if np.ptp(rate_c_min) > 0.005:
+        out["temperature_rate"] = _by_edges("temperature_rate", rate_c_min,
+                                            np.array([-1e9, -0.1, -0.02, -0.005, 0.005, 0.02, 0.1, 1e9]), "{:g}")
+    out["campaign_time"] = _quantiles("campaign_time", bm(data.t) / 3600.0, 8, "{:.1f}")
+    br = bm(data.branch)
+    if np.any(br > 0) and np.any(br < 0):
+        out["thermal_branch"] = Binned("thermal_branch", np.array([-1.0, 1.0]), np.array([-1.0, 1.0]),
+                                       ["cooling", "heating"], (br > 0).astype(int))
+    seq = bm(data.seq_in_sweep)
+    lv = _levels(seq, 10)
+    out["sequence_order"] = (_by_levels("sequence_order", seq, lv, "dwell {:g}") if lv is not None
+                             else _quantiles("sequence_order", seq, 5, "{:.0f}"))
+    # drop empty bins
+    for b in out.values():
+        used = np.unique(b.index)
+        remap = -np.ones(len(b.labels), dtype=int)
+        remap[used] = np.arange(len(used))
+        b.index = remap[b.index]
+        b.lo, b.hi = b.lo[used], b.hi[used]
+        b.labels = [b.labels[i] for i in used]
+    return out
+
+
+def bin_stats(resid: np.ndarray, b: Binned, data: DiagnosisData, noise: NoiseModel) -> dict:
+    """Mean residual per bin with its standard error under the noise model."""
+    m = int(np.median(data.block_n))
+    var_block = noise.block_variance(m) * m  # variance × samples, per block of n samples: var/n
+    tau = noise.tau_int_blocks(m)
+    nbin = len(b.labels)
+    n = np.bincount(b.index, weights=data.block_n, minlength=nbin)
+    s = np.bincount(b.index, weights=data.block_n * resid, minlength=nbin)
+    mean = s / np.maximum(n, 1)
+    se = np.sqrt(var_block * tau / np.maximum(n, 1))
+    z = mean / se
+    return {"mean": mean, "se": se, "z": z, "n": n}
+
+
+def locate(resid: np.ndarray, data: DiagnosisData, noise: NoiseModel, noise_test: dict | None = None,
+           bins: dict[str, Binned] | None = None) -> list[dict]:
+    """Every variable's test of the residuals, Holm-corrected, most significant first."""
+    bins = bins if bins is not None else bin_variables(data)
+    rows = []
+    for name, b in bins.items():
+        st = bin_stats(resid, b, data, noise)
+        chi2 = float(np.sum(st["z"] ** 2))
+        dof = len(b.labels)
+        p = float(stats.chi2.sf(chi2, dof)) if dof else 1.0
+        k = int(np.argmax(np.abs(st["z"]))) if dof else 0
+        unit, desc = VARIABLES[name]
+        rows.append({
+            "variable": name, "description": desc, "unit": unit, "chi2": chi2, "dof": dof, "p": p,
+            "worst_bin": b.labels[k], "range": [float(b.lo[k]), float(b.hi[k])],
+            "size_mv": float(st["mean"][k]), "se_mv": float(st["se"][k]), "z": float(st["z"][k]),
+            "bins": [{"label": lab, "mean_mv": float(mu), "se_mv": float(se), "n_samples": int(nn)}
+                     for lab, mu, se, nn in zip(b.labels, st["mean"], st["se"], st["n"])],
+        })
+    if noise_test is not None:
+        rows.append({"variable": "noise_spectrum", "description": "Allan variance against white noise", "unit": "",
+                     "chi2": float(noise_test["z"] ** 2), "dof": 1, "p": noise_test["p"],
+                     "worst_bin": "", "range": [0.0, 0.0], "size_mv": 0.0, "se_mv": 0.0, "z": noise_test["z"],
+                     "ratios": {str(k): v for k, v in noise_test["ratios"].items()}, "bins": []})
+    _holm(rows)
+    rows.sort(key=lambda r: r["p"])
+    return rows
+
+
+def _holm(rows: list[dict]) -> None:
+    order = sorted(range(len(rows)), key=lambda i: rows[i]["p"])
+    m = len(rows)
+    running = 0.0
+    for rank, i in enumerate(order):
+        adj = min(1.0, (m - rank) * rows[i]["p"])
+        running = max(running, adj)
+        rows[i]["p_adjusted"] = running
+        rows[i]["significant"] = running < ALPHA
+
+
+def where_text(row: dict) -> str:
+    if row["variable"] == "noise_spectrum":
+        r = row.get("ratios", {})
+        parts = [f"{int(k) / 10:g} s: ×{v['ratio']:.2f}" for k, v in r.items()]
+        return "Allan variance above white noise (" + ", ".join(parts) + f"), z = {row['z']:.1f}"
+    return (f"{row['description']} {row['worst_bin']}: {row['size_mv']:+.3f} ± {row['se_mv']:.3f} mV "
+            f"(p = {row['p_adjusted']:.1e})")

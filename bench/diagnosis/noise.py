@@ -1,0 +1,155 @@
+"""The noise model: white noise, or white plus first-order Gauss–Markov bias noise (bias_instability).
+
+The test uses the Allan variance of the settled samples within each dwell, pooled over dwells.
+Within a dwell the deterministic model is nearly constant, so the test does not depend on it, and
+the Allan variance ignores offsets and slow trends. For white noise of σ² per sample,
+m·AVAR(m)/σ² = 1 at every averaging length m; correlated bias noise raises it at m around its
+correlation time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize, stats
+
+M_GRID = (1, 2, 5, 10, 20, 50, 100, 200, 500)
+TEST_M = (50, 200)  # averaging lengths tested (5 s and 20 s at 10 Hz)
+TAU_GRID_S = tuple(float(x) for x in np.geomspace(1.0, 3000.0, 25))
+Z_CRIT = 5.0
+
+
+@dataclass
+class NoiseModel:
+    white_mv: float
+    bi_sigma_mv: float = 0.0
+    bi_tau_s: float = 0.0
+    dt_s: float = 0.1
+
+    @property
+    def correlated(self) -> bool:
+        return self.bi_sigma_mv > 0 and self.bi_tau_s > 0
+
+    def block_variance(self, m: int) -> float:
+        """Variance of the mean of m consecutive samples."""
+        return self.white_mv**2 / m + (_gm_mean_var(self.bi_sigma_mv, self.bi_tau_s, self.dt_s, m) if self.correlated else 0.0)
+
+    def block_corr(self, m: int) -> float:
+        """Correlation of consecutive m-sample means."""
+        if not self.correlated:
+            return 0.0
+        v = self.block_variance(m)
+        return _gm_lag_cov(self.bi_sigma_mv, self.bi_tau_s, self.dt_s, m) / v if v > 0 else 0.0
+
+    def tau_int_blocks(self, m: int) -> float:
+        """Integrated autocorrelation time of block means (1 for independent blocks)."""
+        rho = self.block_corr(m)
+        return float((1 + rho) / (1 - rho)) if rho < 0.999 else 1000.0
+
+
+def _gm_mean_var(sigma: float, tau: float, dt: float, m: int) -> float:
+    a = np.exp(-dt / tau)
+    h = np.arange(1, m)
+    return sigma**2 * (m + 2 * np.sum((m - h) * a**h)) / m**2
+
+
+def _gm_lag_cov(sigma: float, tau: float, dt: float, m: int) -> float:
+    a = np.exp(-dt / tau)
+    h = np.arange(-(m - 1), m)
+    return sigma**2 * float(np.sum((m - np.abs(h)) * a ** (h + m))) / m**2
+
+
+def gm_avar(sigma: float, tau: float, dt: float, m: int) -> float:
+    return _gm_mean_var(sigma, tau, dt, m) - _gm_lag_cov(sigma, tau, dt, m)
+
+
+def pooled_avar(resid: np.ndarray, dwell: np.ndarray, m_grid=M_GRID, select: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Allan variance of ``resid`` at each m, pooled over dwells; and the number of differences."""
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(dwell) != 0]))
+    ends = np.append(starts[1:], len(resid))
+    if select is not None:
+        keep = select[dwell[starts]]
+        starts, ends = starts[keep], ends[keep]
+    avar = np.zeros(len(m_grid))
+    count = np.zeros(len(m_grid))
+    for i, m in enumerate(m_grid):
+        ss, k = 0.0, 0
+        for a, b in zip(starts, ends):
+            nb = (b - a) // m
+            if nb < 2:
+                continue
+            means = resid[a:a + nb * m].reshape(nb, m).mean(axis=1)
+            d = np.diff(means)
+            ss += float(d @ d)
+            k += len(d)
+        avar[i] = ss / (2 * k) if k else np.nan
+        count[i] = k
+    return avar, count
+
+
+def white_ratio_test(avar: np.ndarray, count: np.ndarray, m_grid=M_GRID) -> dict:
+    """m·AVAR(m)/AVAR(1) against 1 (white noise) at the tested lengths: z-scores and a p-value."""
+    s2 = avar[0]
+    out = {}
+    for m in TEST_M:
+        i = m_grid.index(m)
+        if not count[i]:
+            continue
+        ratio = m * avar[i] / s2
+        # consecutive differences of block means share a block: Var(ratio) ≈ 3/K under white noise
+        z = (ratio - 1.0) / np.sqrt(3.0 / count[i])
+        out[m] = {"ratio": float(ratio), "z": float(z)}
+    zmax = max((v["z"] for v in out.values()), default=0.0)
+    p = float(min(1.0, len(out) * stats.norm.sf(zmax))) if out else 1.0
+    return {"ratios": out, "z": float(zmax), "p": p}
+
+
+def fit_noise(avar: np.ndarray, count: np.ndarray, dt: float, m_grid=M_GRID) -> NoiseModel:
+    """White + Gauss–Markov fitted to a pooled Allan variance curve (weighted, in relative terms)."""
+    ms = np.asarray(m_grid)
+    ok = count > 0
+    best = None
+    for tau in TAU_GRID_S:
+        g = np.array([gm_avar(1.0, tau, dt, int(m)) for m in ms])
+        A = np.column_stack([1.0 / ms, g])[ok]
+        w = 1.0 / avar[ok]  # relative errors
+        coef, _ = optimize.nnls(A * w[:, None], avar[ok] * w)
+        r = (A @ coef - avar[ok]) * w * np.sqrt(count[ok])
+        cost = float(r @ r)
+        if best is None or cost < best[0]:
+            best = (cost, tau, coef)
+    _, tau, coef = best
+    return NoiseModel(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), float(tau), dt)
+
+
+def block_innovations(r: np.ndarray, block_dwell: np.ndarray, block_n: np.ndarray, model: NoiseModel) -> tuple[np.ndarray, np.ndarray]:
+    """One-step-ahead prediction errors of block residuals under the noise model, and their variances.
+
+    Each dwell starts from the prior (nothing carried across dwells). With a white model the
+    prediction is zero and the innovations are the residuals themselves.
+    """
+    m = int(np.median(block_n))
+    vb = model.block_variance(m)
+    if not model.correlated:
+        return r.copy(), np.full(len(r), vb)
+    v_bias = vb - model.white_mv**2 / m
+    rho = model.block_corr(m) * vb / v_bias if v_bias > 0 else 0.0
+    rho = float(np.clip(rho, 0.0, 0.9999))
+    q = v_bias * (1 - rho**2)
+    nu = np.empty(len(r))
+    s = np.empty(len(r))
+    x, p = 0.0, v_bias
+    prev = -1
+    for j in range(len(r)):
+        if block_dwell[j] != prev:
+            x, p = 0.0, v_bias
+            prev = block_dwell[j]
+        rv = model.white_mv**2 / block_n[j]
+        s[j] = p + rv
+        nu[j] = r[j] - x
+        k = p / s[j]
+        x = x + k * nu[j]
+        p = (1 - k) * p
+        x, p = rho * x, rho * rho * p + q
+    return nu, s
