@@ -45,7 +45,16 @@ def cmd_plan(args) -> int:
     from bench.engine import describe
 
     plan = load_procedure(args.procedure)
-    bench = load_bench(args.bench) if args.bench else default_limits()
+    if args.bench:
+        bench = load_bench(args.bench)
+    elif args.sim_config:
+        from bench.benchconfig import bench_from_dict
+        from bench.simconfig import bench_limits, load_sim_config
+
+        bench = bench_from_dict(_merge({"chamber": {"transport": "tcp", "port": 502}, "rate_table": {"port": "loop://"},
+                                        "daq": {"port": "loop://"}}, bench_limits(load_sim_config(args.sim_config))))
+    else:
+        bench = default_limits()
     check_against_bench(plan, bench)
     est = estimate(plan, bench)
     summary = {
@@ -212,13 +221,14 @@ def cmd_run(args) -> int:
         shutil.rmtree(run_dir)
     sim = None
     if args.sim:
-        clock = VirtualClock()
+        # a dry run is as fast as the machine allows, or paced on the wall clock with --time-scale
+        clock = VirtualClock() if args.time_scale is None else WallClock(speed=args.time_scale)
         simcfg, sim = _start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate)
         overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
         bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(overrides)))
         check_against_bench(plan, bench)
     else:
-        clock = WallClock(speed=args.time_scale)
+        clock = WallClock(speed=args.time_scale or 1.0)
         bench = bench_file
     store = RunStore.create(run_dir)
     try:
@@ -273,13 +283,15 @@ def cmd_resume(args) -> int:
             events = store.events()
             last_t = max([e["t_bench"] for e in events] + [0.0])
             downtime = args.downtime
-            clock = VirtualClock(start=last_t + downtime)
+            clock = (VirtualClock(start=last_t + downtime) if args.time_scale is None
+                     else WallClock(speed=args.time_scale, start=last_t + downtime))
             cfg = sim_config_from_dict(_sim_dict(store.meta("sim_config")), "run store")
             cfg.seed = int(store.meta("seed", 1)) + 1000 * (len(store.events("resume")) + 1)
             sim = SimulatedBench(cfg, clock, start_c=_last_chamber_temp(store))
             bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(store.meta("bench_config"))))
         else:
-            clock = WallClock()
+            events = store.events()
+            clock = WallClock(start=max([e["t_bench"] for e in events] + [0.0]))
             bench = store.meta("bench_config")
         store.event(clock.now(), "resume_request", f"resume after status {status}")
         return _execute(plan, bench, clock, store, sim, args)
@@ -516,6 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("plan", help="validate a procedure and show its steps, counts, duration and data volume")
     s.add_argument("procedure")
     s.add_argument("--bench", help="bench config whose instrument limits the procedure must respect")
+    s.add_argument("--sim-config", help="estimate for this simulated bench (its chamber and DUT-mount constants)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=cmd_plan)
 
@@ -531,8 +544,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="override the sim config seed")
     s.add_argument("--fault", action="append", help="named fault setup for the simulators (repeatable)")
     s.add_argument("--fault-rate", type=float, help="random transient faults per hour of bench time")
-    s.add_argument("--time-scale", type=float, default=1.0,
-                   help="hardware mode against `bench sim --speed N` only: bench time runs N times faster")
+    s.add_argument("--time-scale", type=float, default=None,
+                   help="pace the run on the wall clock N times faster than real time: with --bench against "
+                        "`bench sim --speed N`; with --sim to watch a dry run (default: as fast as possible)")
     s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
     s.add_argument("--quiet", action="store_true", help="no live display")
     s.set_defaults(func=cmd_run)
@@ -540,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("resume", help="continue an interrupted run from its last completed dwell")
     s.add_argument("run")
     s.add_argument("--downtime", type=float, default=60.0, help="dry runs: simulated seconds the bench was left alone")
+    s.add_argument("--time-scale", type=float, default=None, help="dry runs: pace on the wall clock (as for run)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_resume)

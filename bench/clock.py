@@ -72,10 +72,11 @@ class WallClock:
 
     is_virtual = False
 
-    def __init__(self, speed: float = 1.0, tick: float = 0.02):
+    def __init__(self, speed: float = 1.0, tick: float = 0.02, start: float = 0.0):
         if speed <= 0:
             raise ValueError("speed must be positive")
         self.speed = speed
+        self.start = float(start)
         self.tick = tick
         self._t0 = time.monotonic()
         self._subscribers: list[Subscriber] = []
@@ -85,7 +86,7 @@ class WallClock:
         self._last = 0.0
 
     def now(self) -> float:
-        return (time.monotonic() - self._t0) * self.speed
+        return self.start + (time.monotonic() - self._t0) * self.speed
 
     def sleep(self, seconds: float) -> None:
         if seconds > 0:

@@ -129,6 +129,8 @@ class Engine:
         self.faults = 0
         self.last_dut_temp: float | None = None
         self._safe_done = False
+        self._silent_since: dict[str, float] = {}
+        self._soak_override: dict[int, float] = {}
 
     # -- requests from outside (signals, UI) ------------------------------------------------------
     def request_stop(self) -> None:
@@ -220,6 +222,17 @@ class Engine:
         first = pending[0]
         self.log("resume", f"resuming at step {first.index} ({first.kind})", first.index, steps_done=len(done))
         # a stage interrupted after its soak: re-enter it (temperature, re-soak by rule, power, stream)
+        if isinstance(first, Soak) and first.mode == "fixed" and first.index - 1 in done:
+            from bench.resume import remaining_soak_seconds
+
+            set_t = self.plan.steps[first.index - 1]
+            pv0 = self._read("chamber", self.inst.chamber.temperature)
+            left = remaining_soak_seconds(self.store, first, self.settings, set_t.temperature_c, pv0)
+            self._set_temperature(set_t)
+            self._soak_override[first.index] = left
+            self.log("resoak", f"soak at {first.temperature_c} °C was interrupted: {left:.0f} s of "
+                               f"{first.duration_s:.0f} s still to soak", first.index, seconds=left)
+            return
         stage_steps = self._stage_of(first)
         if stage_steps is None:
             return
@@ -273,7 +286,7 @@ class Engine:
     def _set_temperature(self, step: SetTemperature) -> None:
         self.setpoint = step.temperature_c
         self.setpoint_reached = False
-        self.inst.chamber.set_setpoint(step.temperature_c)
+        self._command("chamber", lambda: self.inst.chamber.set_setpoint(step.temperature_c))
         start = self.clock.now()
         while True:
             pv = self._monitor()
@@ -289,7 +302,7 @@ class Engine:
 
     def _soak(self, step: Soak) -> None:
         if step.mode == "fixed":
-            self._wait(step.duration_s or 0.0, "soak")
+            self._wait(self._soak_override.pop(step.index, step.duration_s or 0.0), "soak")
             return
         from bench.soak import run_stability_soak
 
@@ -413,16 +426,56 @@ class Engine:
             self._monitor(check_rate=check_rate)
             self._check_requests(between_steps=False)
 
+    def _command(self, instrument: str, action: Callable[[], object]) -> object:
+        """A command that must get through: retried on the bench clock until the comm-loss time-out."""
+        while True:
+            try:
+                result = action()
+            except InstrumentError:
+                if self._read(instrument, lambda: action()) is None:
+                    self._sleep(self.monitor_interval)
+                    continue
+                return None
+            self._silent_since.pop(instrument, None)
+            return result
+
+    def _read(self, instrument: str, read: Callable[[], float]) -> float | None:
+        """One monitored reading; a silent instrument is tolerated up to the comm-loss time-out.
+
+        The driver has already retried with backoff. Until the instrument has been silent for
+        ``interlocks.comm_loss`` of bench time the engine carries on (the outage is logged once, and
+        the interlocks that need the value skip it); beyond that the comm-loss interlock trips.
+        """
+        try:
+            value = read()
+        except InstrumentError as exc:
+            now = self.clock.now()
+            since = self._silent_since.setdefault(instrument, now)
+            limit = self.settings["interlocks"]["comm_loss"]
+            if since == now:
+                self.log("comm_loss", f"{instrument} not answering ({exc}); tolerated for {limit:.0f} s", self.progress.step,
+                         instrument=instrument)
+            if now - since >= limit:
+                self._silent_since.pop(instrument, None)
+                self._trip(f"comm loss: {instrument} silent for {now - since:.0f} s (limit {limit:.0f} s): {exc}")
+            return None
+        since = self._silent_since.pop(instrument, None)
+        if since is not None:
+            self.log("comm_restored", f"{instrument} answering again after {self.clock.now() - since:.0f} s",
+                     self.progress.step, instrument=instrument)
+        return value
+
     def _monitor(self, check_rate: bool = False) -> float | None:
         """Read the instruments' state, record it, check interlocks and publish progress."""
-        pv = self.inst.chamber.temperature()
-        rate = self.inst.table.rate() if check_rate else self.current_rate
+        pv = self._read("chamber", self.inst.chamber.temperature)
+        rate = self._read("rate table", self.inst.table.rate) if check_rate else self.current_rate
         self.progress.chamber_pv_c = pv
         self.progress.chamber_sp_c = self.setpoint
         self.progress.table_rate_dps = rate
         self.progress.dut_temp_c = self.last_dut_temp
         self.store.monitor(self.clock.now(), self.setpoint, pv, rate, self.last_dut_temp)
-        self._check_interlocks(pv, rate if check_rate else None)
+        if pv is not None:
+            self._check_interlocks(pv, rate if check_rate else None)
         self._publish()
         return pv
 

@@ -132,3 +132,15 @@ def validate_sim_dict(data: dict, source: str) -> SimConfig:
         return sim_config_from_dict(validate(doc, SIM_SCHEMA), source)
     except InputError:
         raise
+
+
+def bench_limits(config: SimConfig) -> dict:
+    """What a bench config would say about this simulated bench's chamber and DUT mount.
+
+    The dry run's ETA and `bench plan --sim-config` then estimate from the simulator's own thermal
+    constants, as a real bench's config would from its measured ones.
+    """
+    t = config.thermal
+    return {"chamber": {"limits": {"heat_rate_c_per_min": t.heat_rate_c_per_min, "cool_rate_c_per_min": t.cool_rate_c_per_min,
+                                   "settle_tau_s": t.chamber_tau_s}},
+            "engine": {"dut_thermal_tau_s": t.die_tau_s}}

@@ -24,6 +24,7 @@ FAULT_KINDS = {
     "stream_garbage": "daq",
     "silent_daq": "daq",
     "silent_table": "ratetable",
+    "unplugged_chamber": "chamber",
     "cooling_failure": "chamber",
     "stuck_temp_sensor": "daq",
 }
@@ -38,6 +39,7 @@ NAMED_SETUPS: dict[str, list[tuple[str, float, float | None, int]]] = {
     "table-trip": [("table_trip", 7300.0, None, 1)],
     "stuck-sensor": [("stuck_temp_sensor", 7300.0, None, 1)],
     "silent-daq": [("silent_daq", 7300.0, 1e9, 1)],
+    "unplugged-chamber": [("unplugged_chamber", 7300.0, 1e9, 1)],
 }
 
 REQUEST_KINDS = {"modbus_timeout", "modbus_exception", "drop_connection", "serial_garbage", "serial_no_reply",
@@ -109,6 +111,18 @@ class FaultPlan:
         e.fired += 1
         self._count(e.kind)
         return e.kind
+
+    def unplugged(self, instrument: str, t: float) -> bool:
+        """Whether ``instrument`` is cut off at time t (an event with a duration: from at to at + duration)."""
+        for e in self.events:
+            if e.at_s > t:
+                break
+            if e.kind == f"unplugged_{instrument}" and t < e.at_s + (e.duration_s or 1e12):
+                if not e.fired:
+                    e.fired = 1
+                    self._count(e.kind)
+                return True
+        return False
 
     def frame_mask(self, instrument: str, times: np.ndarray, keep: np.ndarray) -> np.ndarray:
         for e in self.events:

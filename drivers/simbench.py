@@ -61,8 +61,13 @@ class SimulatedBench:
             ch.update(host=self.chamber.host, port=self.chamber.port)
         else:
             ch.update(port=self.chamber.path, baudrate=9600)
+        from bench.simconfig import bench_limits
+
+        limits = bench_limits(self.config)
+        ch["limits"] = limits["chamber"]["limits"]
         return {
             "name": "simulated bench",
+            "engine": limits["engine"],
             "chamber": ch,
             "rate_table": {"port": self.table.path, "max_rate_dps": self.config.table.max_rate_dps,
                            "max_accel_dps2": self.config.table.max_accel_dps2},

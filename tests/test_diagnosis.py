@@ -168,6 +168,13 @@ def test_json_contract_and_cli_outputs(tmp_path):
     assert (tmp_path / "rep" / "figures" / "diagnosis_residual_warmup_transient.png").stat().st_size > 5000
     cfg = yaml.safe_load((tmp_path / "aug.yaml").read_text())
     assert cfg["gyro"]["effects"]["warmup_transient"]["tau_s"] == pytest.approx(200, rel=0.2)
+    # the contract example in docs/effects.md names only keys the tool writes
+    text = (ROOT / "docs" / "effects.md").read_text()
+    example = json.loads(text.split("```json\n", 1)[1].split("```", 1)[0])
+    assert set(example) <= set(data)
+    assert set(example["baseline"]) <= set(data["baseline"])
+    assert set(example["findings"][0]) <= set(f)
+    assert set(example["findings"][0]["params"]["tau_s"]) <= set(f["params"]["tau_s"])
 
 
 def test_null_json_says_no_mismatch(tmp_path):

@@ -136,6 +136,9 @@ class ChamberDouble:
         self.requests += 1
         with self.model.lock:
             if self.faults is not None:
+                if self.faults.unplugged("chamber", self.model.clock.now()):
+                    self._drop_connections()
+                    return ExcCodes.GATEWAY_NO_RESPONSE
                 kind = self.faults.take("chamber", self.model.clock.now())
                 if kind == "modbus_exception":
                     return ExcCodes.DEVICE_BUSY

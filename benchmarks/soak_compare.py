@@ -1,0 +1,106 @@
+"""Fixed-hour vs adaptive soak on fast, nominal and slow DUT mounts (issue 7's evidence).
+
+Each campaign is a full dry run through the engine, drivers and run store, on a simulator whose DUT
+mount has the stated thermal time constant. For each one this reports:
+- the campaign duration and the `bench plan` estimate of it;
+- the error of the fitted scale factor against the simulator's truth: the RMS over −20…50 °C ×
+  ±48 °/s of |k_fit − k_true| / k_true, in ppm, and the same in units of the fit's own standard
+  error;
+- each soak's length, and how far the DUT temperature moved during the sweep that followed (a
+  soak that ended early shows as drift).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+MOUNTS = {"fast": 150.0, "nominal": 600.0, "slow": 2400.0}
+PROCEDURES = {"fixed": "paper-2014.yaml", "adaptive": "paper-2014-adaptive.yaml"}
+
+
+def k_error_ppm(run: Path) -> tuple[float, float]:
+    from bench.analysis import models as M
+    from bench.analysis.pipeline import analyse
+    from bench.physics import PAPER_LIKE_D, scale_factor
+
+    r = analyse(run)
+    d, _se, cov = M.d_matrix(r.combined)
+    T, O = np.meshgrid(np.linspace(-20, 50, 15), np.concatenate([np.linspace(-48, -3, 16), np.linspace(3, 48, 16)]))
+    k_fit = scale_factor(d, O.ravel(), T.ravel())
+    k_true = scale_factor(PAPER_LIKE_D, O.ravel(), T.ravel())
+    rel = (k_fit - k_true) / k_true
+    # standard error of k at each grid point from the d covariance
+    J = np.stack([O.ravel() ** i * T.ravel() ** j for i in range(3) for j in range(3)], axis=1)
+    se = np.sqrt(np.einsum("ij,jk,ik->i", J, cov, J))
+    return float(np.sqrt(np.mean(rel**2)) * 1e6), float(np.sqrt(np.mean(((k_fit - k_true) / se) ** 2)))
+
+
+def soak_and_drift(run: Path) -> tuple[list[float], list[float]]:
+    from bench.recording import recording_from_store
+    from bench.store import RunStore
+
+    store = RunStore.open(run)
+    try:
+        soaks = [e["context"]["seconds"] / 60 for e in store.events("soak_end") if e["context"].get("seconds") is not None]
+        rec = recording_from_store(store)
+        drift = []
+        for sp in np.unique(rec["chamber_setpoint_c"]):
+            sel = (rec["chamber_setpoint_c"] == sp) & (rec["in_dwell"] > 0)
+            temp = rec["gyro_temp_c"][sel]
+            drift.append(float(abs(np.median(temp[-3000:]) - np.median(temp[:3000]))))
+    finally:
+        store.close()
+    return soaks, drift
+
+
+def run_one(tmp: Path, mount: str, kind: str) -> dict:
+    cfg = tmp / f"{mount}.yaml"
+    cfg.write_text(yaml.safe_dump({"seed": 3, "thermal": {"die_tau_s": MOUNTS[mount]}}))
+    name = f"{kind}-{mount}"
+    proc = ROOT / "procedures" / PROCEDURES[kind]
+    out = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(proc), "--sim", "--sim-config", str(cfg),
+                          "--runs", str(tmp), "--name", name, "--json"], capture_output=True, text=True, check=True, cwd=ROOT)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    plan = subprocess.run([sys.executable, "-m", "bench.cli", "plan", str(proc), "--sim-config", str(cfg), "--json"],
+                          capture_output=True, text=True, check=True, cwd=ROOT)
+    est = json.loads(plan.stdout)["estimated_duration_s"]
+    ppm, z = k_error_ppm(tmp / name)
+    soaks, drift = soak_and_drift(tmp / name)
+    return {"mount": mount, "kind": kind, "hours": result["bench_time_s"] / 3600, "estimate_h": est / 3600,
+            "k_err_ppm": ppm, "k_err_z": z, "soak_min": soaks, "max_drift_c": max(drift)}
+
+
+def compare() -> list[dict]:
+    with tempfile.TemporaryDirectory() as d:
+        return [run_one(Path(d), m, k) for m in MOUNTS for k in PROCEDURES]
+
+
+def main() -> None:
+    rows = compare()
+    print("| mount (die τ) | soak | campaign h | estimate h | k error ppm (RMS) | k error / SE | soaks (min) | DUT drift in sweep °C |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        soaks = f"{min(r['soak_min']):.0f}–{max(r['soak_min']):.0f}" if r["soak_min"] else "60 (fixed)"
+        print(f"| {r['mount']} ({MOUNTS[r['mount']]:.0f} s) | {r['kind']} | {r['hours']:.2f} | {r['estimate_h']:.2f} | "
+              f"{r['k_err_ppm']:.1f} | {r['k_err_z']:.2f} | {soaks} | {r['max_drift_c']:.3f} |")
+    by = {(r["mount"], r["kind"]): r for r in rows}
+    for m in MOUNTS:
+        f, a = by[(m, "fixed")], by[(m, "adaptive")]
+        print(f"{m}: adaptive saves {100 * (1 - a['hours'] / f['hours']):.1f} % of campaign time; "
+              f"k error ratio adaptive/fixed {a['k_err_ppm'] / f['k_err_ppm']:.2f}; "
+              f"estimate off by {100 * (a['estimate_h'] / a['hours'] - 1):+.1f} % (adaptive), "
+              f"{100 * (f['estimate_h'] / f['hours'] - 1):+.1f} % (fixed)")
+
+
+if __name__ == "__main__":
+    main()
