@@ -58,7 +58,23 @@ BENCH_SCHEMA = Schema({
 
 
 def load_bench(path: str | Path) -> dict:
-    data, _ = load_validated(path, BENCH_SCHEMA, "bench config")
+    """Load and validate a bench config; a register map given as a path is resolved next to it.
+
+    A map path must stay inside the bench config's folder (no absolute paths, no ``..`` out of it):
+    a config copied from elsewhere cannot make the controller read files it was not given.
+    """
+    data, doc = load_validated(path, BENCH_SCHEMA, "bench config")
+    m = data["chamber"]["map"]
+    if Path(m).suffix or "/" in m or "\\" in m:
+        base = Path(path).resolve().parent
+        target = (base / m).resolve()
+        if not target.is_relative_to(base):
+            from bench.errors import InputError
+
+            raise InputError(doc.place(("chamber", "map")), "chamber.map", m,
+                             "a built-in map name (watlow_f4, ezt570i) or a YAML path inside the bench config's folder",
+                             "path outside the bench config's folder")
+        data["chamber"]["map"] = str(target)
     return data
 
 

@@ -28,10 +28,19 @@ out = Console()
 
 
 def _safe_name(name: str) -> str:
+    """A run directory name made from free text (the procedure's name)."""
     cleaned = "".join(c if c.isalnum() or c in "-_." else "-" for c in name).strip(".-")
     if not cleaned:
         raise InputError("--name", "name", name, "letters, digits, '-', '_' and '.'", "not a usable run name")
     return cleaned
+
+
+def _run_name(name: str) -> str:
+    """A run name given on the command line is used as is or refused: never a path."""
+    if _safe_name(name) != name or ".." in name:
+        raise InputError("--name", "--name", name, "letters, digits, '-', '_' and '.' (not starting with '.' or '-', no '..')",
+                         "a run name, not a path")
+    return name
 
 
 # ---------------------------------------------------------------------------------------------
@@ -212,7 +221,7 @@ def cmd_run(args) -> int:
     if bench_file is not None:
         check_against_bench(plan, bench_file)
     runs = Path(args.runs)
-    name = _safe_name(args.name) if args.name else \
+    name = _run_name(args.name) if args.name else \
         f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{_safe_name(plan.name)}"
     run_dir = runs / name
     if run_dir.exists():

@@ -12,6 +12,7 @@ import csv
 import gzip
 import io
 import math
+import warnings
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ from bench.store import RunStore
 REQUIRED = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
 OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step"]
 MAX_ROWS = 20_000_000
+MAX_BYTES = 2_000_000_000  # text, after decompression: ~10 full paper campaigns
 
 
 @dataclass
@@ -121,12 +123,19 @@ def write_csv(rec: Recording, path: str | Path) -> int:
 def _open_text(path: Path) -> str:
     if not path.exists():
         raise InputError(Place(str(path)), None, "no such file", "an existing recording CSV (.csv or .csv.gz)")
+    size = path.stat().st_size
+    if size > MAX_BYTES:
+        raise InputError(Place(str(path)), None, f"{size:,} bytes", f"a recording of at most {MAX_BYTES:,} bytes")
     raw = path.read_bytes()
     if path.suffix == ".gz" or raw[:2] == b"\x1f\x8b":
         try:
-            raw = gzip.decompress(raw)
+            with gzip.GzipFile(fileobj=io.BytesIO(raw)) as gz:
+                raw = gz.read(MAX_BYTES + 1)  # bounded: a small gzip can expand without limit
         except (EOFError, OSError, zlib.error) as exc:
             raise InputError(Place(str(path)), None, f"corrupt or truncated gzip ({exc})", "a complete gzip file") from None
+        if len(raw) > MAX_BYTES:
+            raise InputError(Place(str(path)), None, f"more than {MAX_BYTES:,} bytes once decompressed",
+                             f"a recording of at most {MAX_BYTES:,} bytes")
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -158,7 +167,9 @@ def read_csv(path: str | Path) -> Recording:
     body = text.split("\n", 1)[1] if "\n" in text else ""
     data = None
     try:  # fast path (C parser); on any problem the checked path below names the line and column
-        data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float)
+        with warnings.catch_warnings():  # an empty body is reported below, with its line
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float)
         if data.shape[1] != width or not np.isfinite(data[:, :len(REQUIRED)]).all():
             data = None
     except ValueError:

@@ -59,9 +59,15 @@ def load_yaml(text: str, file: str) -> Document:
     """Parse YAML safely (no tags beyond the standard ones, no object construction)."""
     if len(text) > MAX_INPUT_BYTES:
         raise InputError(Place(file), None, f"{len(text)} characters", f"at most {MAX_INPUT_BYTES}")
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)
         root = loader.get_single_node()
+    except yaml.reader.ReaderError as exc:
+        line = text[: exc.position].count("\n") + 1
+        col = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
+        raise InputError(Place(file, line, col), None, f"character U+{exc.character:04X}", "printable text",
+                         "YAML cannot contain this character") from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line, col = (mark.line + 1, mark.column + 1) if mark else (None, None)
@@ -70,13 +76,27 @@ def load_yaml(text: str, file: str) -> Document:
     except yaml.YAMLError as exc:
         raise InputError(Place(file), None, str(exc), "valid YAML", "YAML error") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     if root is None:
         raise InputError(Place(file, 1, 1), None, "an empty document", "a YAML mapping")
     marks: Marks = {}
     counter = [0]
+    open_nodes: set[int] = set()  # collections being built: an alias back to one is a cycle
 
     def build(node: yaml.Node, path: tuple) -> Any:
+        if id(node) in open_nodes:
+            raise InputError(Place(file, node.start_mark.line + 1, node.start_mark.column + 1),
+                             ".".join(map(str, path)) or None, "an alias that contains itself", "a finite document")
+        if isinstance(node, (yaml.MappingNode, yaml.SequenceNode)):
+            open_nodes.add(id(node))
+            try:
+                return _build(node, path)
+            finally:
+                open_nodes.discard(id(node))
+        return _build(node, path)
+
+    def _build(node: yaml.Node, path: tuple) -> Any:
         counter[0] += 1
         if counter[0] > MAX_NODES:
             raise InputError(Place(file, node.start_mark.line + 1, node.start_mark.column + 1), ".".join(map(str, path)) or None,

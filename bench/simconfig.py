@@ -17,13 +17,15 @@ _effect_fields = {
     for name, e in EFFECTS.items()
 }
 
+from drivers.faults import FAULT_KINDS, NAMED_SETUPS  # noqa: E402  (the doubles' fault names)
+
 FAULT_SCHEMA = Schema({
-    "setups": F(ListOf(F("str")), default=list, doc="named fault setups (see docs/faults.md)"),
+    "setups": F(ListOf(F("str", choices=tuple(NAMED_SETUPS))), default=list, doc="named fault setups (see docs/faults.md)"),
     "random_rate_per_h": F("float", default=0.0, min=0.0, max=1000.0),
     "seed": F("int", default=None),
     "events": F(ListOf(F(Schema({
         "at": F("duration", required=True),
-        "kind": F("str", required=True),
+        "kind": F("str", required=True, choices=tuple(FAULT_KINDS)),
         "duration": F("duration", default=None),
         "count": F("int", default=1, min=1, max=100000),
     }, name="fault event"))), default=list),

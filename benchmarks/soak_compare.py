@@ -26,6 +26,10 @@ sys.path.insert(0, str(ROOT))
 
 MOUNTS = {"fast": 150.0, "nominal": 600.0, "slow": 2400.0}
 PROCEDURES = {"fixed": "paper-2014.yaml", "adaptive": "paper-2014-adaptive.yaml"}
+SEEDS = (3, 4, 5)
+# The second comparison: a DUT whose sense element lags its temperature output by a minute (the
+# thermal gradient a soak exists to remove), with low white noise so that systematic error shows.
+LAG_CASE = {"gyro": {"noise_mv": 0.3, "effects": {"thermal_lag": {"tau_s": 60.0}}}}
 
 
 def k_error_ppm(run: Path) -> tuple[float, float]:
@@ -63,10 +67,11 @@ def soak_and_drift(run: Path) -> tuple[list[float], list[float]]:
     return soaks, drift
 
 
-def run_one(tmp: Path, mount: str, kind: str) -> dict:
-    cfg = tmp / f"{mount}.yaml"
-    cfg.write_text(yaml.safe_dump({"seed": 3, "thermal": {"die_tau_s": MOUNTS[mount]}}))
-    name = f"{kind}-{mount}"
+def run_one(tmp: Path, mount: str, kind: str, seed: int = 3, case: str = "noise") -> dict:
+    name = f"{kind}-{mount}-{case}-{seed}"
+    cfg = tmp / f"{name}.yaml"
+    extra = LAG_CASE if case == "lag" else {}
+    cfg.write_text(yaml.safe_dump({"seed": seed, "thermal": {"die_tau_s": MOUNTS[mount]}, **extra}))
     proc = ROOT / "procedures" / PROCEDURES[kind]
     out = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(proc), "--sim", "--sim-config", str(cfg),
                           "--runs", str(tmp), "--name", name, "--json"], capture_output=True, text=True, check=True, cwd=ROOT)
@@ -76,28 +81,52 @@ def run_one(tmp: Path, mount: str, kind: str) -> dict:
     est = json.loads(plan.stdout)["estimated_duration_s"]
     ppm, z = k_error_ppm(tmp / name)
     soaks, drift = soak_and_drift(tmp / name)
-    return {"mount": mount, "kind": kind, "hours": result["bench_time_s"] / 3600, "estimate_h": est / 3600,
+    return {"mount": mount, "kind": kind, "seed": seed, "case": case,
+            "hours": result["bench_time_s"] / 3600, "estimate_h": est / 3600,
             "k_err_ppm": ppm, "k_err_z": z, "soak_min": soaks, "max_drift_c": max(drift)}
 
 
-def compare() -> list[dict]:
-    with tempfile.TemporaryDirectory() as d:
-        return [run_one(Path(d), m, k) for m in MOUNTS for k in PROCEDURES]
+def compare(seeds=SEEDS) -> list[dict]:
+    from concurrent.futures import ThreadPoolExecutor
+
+    jobs = [(m, k, s, "noise") for m in MOUNTS for k in PROCEDURES for s in seeds]
+    jobs += [(m, k, seeds[0], "lag") for m in MOUNTS for k in PROCEDURES]
+    with tempfile.TemporaryDirectory() as d, ThreadPoolExecutor(2) as pool:
+        return list(pool.map(lambda j: run_one(Path(d), *j), jobs))
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Per mount and procedure: mean over seeds (white-noise case) and the thermal-lag case."""
+    out = {}
+    for m in MOUNTS:
+        for k in PROCEDURES:
+            noise = [r for r in rows if r["mount"] == m and r["kind"] == k and r["case"] == "noise"]
+            lag = [r for r in rows if r["mount"] == m and r["kind"] == k and r["case"] == "lag"]
+            out[(m, k)] = {
+                "hours": float(np.mean([r["hours"] for r in noise])),
+                "estimate_h": float(np.mean([r["estimate_h"] for r in noise])),
+                "k_err_ppm": float(np.sqrt(np.mean([r["k_err_ppm"] ** 2 for r in noise]))),
+                "k_err_z": float(np.sqrt(np.mean([r["k_err_z"] ** 2 for r in noise]))),
+                "lag_k_err_ppm": lag[0]["k_err_ppm"] if lag else float("nan"),
+                "soak_min": [x for r in noise for x in r["soak_min"]],
+                "max_drift_c": max(r["max_drift_c"] for r in noise),
+            }
+    return out
 
 
 def main() -> None:
-    rows = compare()
-    print("| mount (die τ) | soak | campaign h | estimate h | k error ppm (RMS) | k error / SE | soaks (min) | DUT drift in sweep °C |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in rows:
+    summary = summarize(compare())
+    print(f"| mount (die τ) | soak | campaign h | estimate h | k error ppm, 2 mV noise (RMS over {len(SEEDS)} seeds) | "
+          "k error / SE | k error ppm, 1-min thermal lag, 0.3 mV noise | soaks (min) | DUT drift in sweep °C |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (m, k), r in summary.items():
         soaks = f"{min(r['soak_min']):.0f}–{max(r['soak_min']):.0f}" if r["soak_min"] else "60 (fixed)"
-        print(f"| {r['mount']} ({MOUNTS[r['mount']]:.0f} s) | {r['kind']} | {r['hours']:.2f} | {r['estimate_h']:.2f} | "
-              f"{r['k_err_ppm']:.1f} | {r['k_err_z']:.2f} | {soaks} | {r['max_drift_c']:.3f} |")
-    by = {(r["mount"], r["kind"]): r for r in rows}
+        print(f"| {m} ({MOUNTS[m]:.0f} s) | {k} | {r['hours']:.2f} | {r['estimate_h']:.2f} | {r['k_err_ppm']:.1f} | "
+              f"{r['k_err_z']:.2f} | {r['lag_k_err_ppm']:.1f} | {soaks} | {r['max_drift_c']:.3f} |")
     for m in MOUNTS:
-        f, a = by[(m, "fixed")], by[(m, "adaptive")]
-        print(f"{m}: adaptive saves {100 * (1 - a['hours'] / f['hours']):.1f} % of campaign time; "
-              f"k error ratio adaptive/fixed {a['k_err_ppm'] / f['k_err_ppm']:.2f}; "
+        f, a = summary[(m, "fixed")], summary[(m, "adaptive")]
+        print(f"{m}: adaptive saves {100 * (1 - a['hours'] / f['hours']):.1f} % of campaign time; k error adaptive/fixed "
+              f"{a['k_err_ppm'] / f['k_err_ppm']:.2f} (noise), {a['lag_k_err_ppm'] / f['lag_k_err_ppm']:.2f} (thermal lag); "
               f"estimate off by {100 * (a['estimate_h'] / a['hours'] - 1):+.1f} % (adaptive), "
               f"{100 * (f['estimate_h'] / f['hours'] - 1):+.1f} % (fixed)")
 

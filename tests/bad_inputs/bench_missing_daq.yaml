@@ -1,0 +1,2 @@
+chamber: {transport: tcp, port: 502}
+rate_table: {port: loop://}

@@ -1,0 +1,3 @@
+chamber: {transport: tcp, port: 70000}
+rate_table: {port: loop://}
+daq: {port: loop://}

@@ -1,0 +1,3 @@
+procedure: x
+soak:
+	duration: 1 min

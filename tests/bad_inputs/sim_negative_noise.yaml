@@ -1,0 +1,1 @@
+gyro: {noise_mv: -1}

@@ -1,0 +1,3 @@
+gyro:
+  effects:
+    flux_capacitor: {gain: 1}

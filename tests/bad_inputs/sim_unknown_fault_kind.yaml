@@ -1,0 +1,3 @@
+faults:
+  events:
+    - {at: 1 h, kind: gremlins}
