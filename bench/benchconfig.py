@@ -64,6 +64,7 @@ def load_bench(path: str | Path) -> dict:
     a config copied from elsewhere cannot make the controller read files it was not given.
     """
     data, doc = load_validated(path, BENCH_SCHEMA, "bench config")
+    check_watchdogs(data, doc)
     m = data["chamber"]["map"]
     if Path(m).suffix or "/" in m or "\\" in m:
         base = Path(path).resolve().parent
@@ -76,6 +77,20 @@ def load_bench(path: str | Path) -> dict:
                              "path outside the bench config's folder")
         data["chamber"]["map"] = str(target)
     return data
+
+
+def check_watchdogs(data: dict, doc=None) -> None:
+    """A watchdog shorter than three monitor intervals would trip while the controller is healthy."""
+    from bench.errors import InputError, Place
+
+    interval = data["engine"]["monitor_interval"]
+    for section in ("rate_table", "daq"):
+        wd = data[section]["watchdog"]
+        if wd and wd < 3 * interval:
+            place = doc.place((section, "watchdog")) if doc is not None else Place("bench config")
+            raise InputError(place, f"{section}.watchdog", f"{wd:g} s",
+                             f"0 (off) or at least 3 × engine.monitor_interval = {3 * interval:g} s",
+                             "watchdog shorter than the controller's polling")
 
 
 def bench_from_dict(data: dict, source: str = "<generated bench config>") -> dict:

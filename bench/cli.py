@@ -155,6 +155,12 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
         else:
             faults_before.append((kind, msg))
 
+    guardian = None
+    if sim is None and not getattr(args, "no_guard", False):
+        from bench.guardian import spawn
+
+        guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0)
+        store.event(clock.now(), "guardian", f"guardian process {guardian.pid} watches controller {os.getpid()}")
     instruments = open_instruments(bench, clock, fault)
     try:
         ident = {"chamber": instruments.chamber.identify(), "rate_table": instruments.table.identify(),
@@ -162,7 +168,7 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
         store.set_meta("instruments", ident)
         engine = Engine(plan, bench, clock, store, instruments)
         display = _display(args, f"bench run: {plan.name}", clock.is_virtual)
-        engine.on_progress = display
+        engine.on_progress = display if sim is None else _counting_faults(display, store, sim)
         t0 = time.monotonic()
         with display, _Signals(engine):
             status = engine.run()
@@ -171,8 +177,12 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
         instruments.close()
     store.set_meta("wall_s", (store.meta("wall_s", 0.0) or 0.0) + wall)
     if sim is not None:
-        store.set_meta("sim_state_at_end", sim.state())
-        store.set_meta("faults_injected", sim.faults.injected)
+        state = sim.state()
+        store.set_meta("sim_state_at_end", state)
+        _add_faults(store, sim.faults.injected)
+        store.set_meta("faults_injected_live", None)
+        store.event(clock.now(), "sim_state", f"simulated instruments at the end of this segment ({status})", None,
+                    status=status, **state)
     bench_s = clock.now()
     result = {"run": str(store.dir), "status": status, "message": store.meta("status_message"),
               "bench_time_s": bench_s, "wall_s": wall, "sim_to_wall": bench_s / wall if wall > 0 else None,
@@ -270,6 +280,34 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
+def _add_faults(store, counts: dict) -> None:
+    """Faults injected, summed over every segment of a run (resumes included)."""
+    injected = dict(store.meta("faults_injected") or {})
+    for k, v in (counts or {}).items():
+        injected[k] = injected.get(k, 0) + v
+    store.set_meta("faults_injected", injected)
+
+
+def _counting_faults(display, store, sim):
+    """Progress callback that also keeps the segment's injected-fault counts durable at each dwell.
+
+    A controller killed with -9 cannot write them at the end; the next resume adds what was kept.
+    """
+    live = store.meta("faults_injected_live")
+    if live:
+        _add_faults(store, live)
+        store.set_meta("faults_injected_live", None)
+    seen = {"dwells": -1}
+
+    def on_progress(p):
+        if p.dwells_done != seen["dwells"]:
+            seen["dwells"] = p.dwells_done
+            store.set_meta("faults_injected_live", dict(sim.faults.injected))
+        display(p)
+
+    return on_progress
+
+
 def cmd_resume(args) -> int:
     from bench.benchconfig import bench_from_dict
     from bench.clock import VirtualClock, WallClock
@@ -300,7 +338,7 @@ def cmd_resume(args) -> int:
             bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(store.meta("bench_config"))))
         else:
             events = store.events()
-            clock = WallClock(start=max([e["t_bench"] for e in events] + [0.0]))
+            clock = WallClock(speed=args.time_scale or 1.0, start=max([e["t_bench"] for e in events] + [0.0]))
             bench = store.meta("bench_config")
         store.event(clock.now(), "resume_request", f"resume after status {status}")
         return _execute(plan, bench, clock, store, sim, args)
@@ -405,6 +443,10 @@ def cmd_sim(args) -> int:
         signal.signal(signal.SIGTERM, handler)
         while not stop["flag"]:
             time.sleep(0.1)
+            if args.state_file:
+                tmp = Path(args.state_file + ".tmp")
+                tmp.write_text(json.dumps({"t_bench": clock.now(), **sim.state()}))
+                os.replace(tmp, args.state_file)
         if rtu:
             rtu.close()
     finally:
@@ -558,12 +600,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "`bench sim --speed N`; with --sim to watch a dry run (default: as fast as possible)")
     s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
     s.add_argument("--quiet", action="store_true", help="no live display")
+    s.add_argument("--no-guard", action="store_true",
+                   help="hardware mode: do not start the guardian that makes the bench safe if this process dies")
     s.set_defaults(func=cmd_run)
 
     s = sub.add_parser("resume", help="continue an interrupted run from its last completed dwell")
     s.add_argument("run")
     s.add_argument("--downtime", type=float, default=60.0, help="dry runs: simulated seconds the bench was left alone")
-    s.add_argument("--time-scale", type=float, default=None, help="dry runs: pace on the wall clock (as for run)")
+    s.add_argument("--time-scale", type=float, default=None, help="pace on the wall clock (as for run)")
+    s.add_argument("--no-guard", action="store_true", help="hardware mode: no guardian process")
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_resume)
@@ -585,6 +630,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fault", action="append")
     s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp", help="also serve Modbus RTU on a pty with rtu")
     s.add_argument("--write-bench", help="write a bench config pointing at the doubles to this file")
+    s.add_argument("--state-file", help="keep the instruments' state (table rate, DUT power, chamber setpoint) in "
+                                        "this JSON file, refreshed every 0.1 s")
     s.set_defaults(func=cmd_sim)
 
     s = sub.add_parser("check", help="open, identify and read every instrument of a bench config")

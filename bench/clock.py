@@ -106,7 +106,14 @@ class WallClock:
             with self._lock:
                 subscribers = list(self._subscribers)
             for callback in subscribers:
-                callback(self._last, t1)
+                try:
+                    callback(self._last, t1)
+                except Exception as exc:  # one failing instrument must not stop time for the others
+                    import sys
+                    import traceback
+
+                    print(f"clock subscriber {callback!r} failed: {exc}", file=sys.stderr)
+                    traceback.print_exc()
             self._last = t1
 
     def close(self) -> None:

@@ -26,6 +26,9 @@ from drivers.daq.driver import DaqDriver
 from drivers.ratetable.driver import RateTableDriver
 
 
+STUCK_SAMPLES = 200  # identical temperature readings in one dwell that mean a stuck sensor
+
+
 class Interrupted(Exception):
     """A stop or abort request reached a wait."""
 
@@ -203,6 +206,13 @@ class Engine:
             self.progress.last_message = message or status
             self._publish()
         return status
+
+    def _pet_watchdogs(self, table_already_asked: bool) -> None:
+        """Talk to instruments with a watchdog at least once per monitor interval, so it stays quiet."""
+        if self.bench["rate_table"]["watchdog"] and not table_already_asked:
+            self._read("rate table", self.inst.table.status_word)
+        if self.bench["daq"]["watchdog"]:
+            self._read("daq", self.inst.daq.status)
 
     def _arm_watchdogs(self) -> None:
         wd_t = self.bench["rate_table"]["watchdog"]
@@ -389,6 +399,7 @@ class Engine:
             temps = block.temp_c(self.plan.channels[0])
             self.last_dut_temp = float(np.median(temps[-50:]))
             self._check_dut_temperature()
+            self._check_sensor_alive(block)
         policy = self.settings["policy"]
         if block.lost > policy["max_lost_frames_per_dwell"] and attempt < policy["remeasure_attempts"]:
             return block.lost
@@ -469,6 +480,7 @@ class Engine:
         """Read the instruments' state, record it, check interlocks and publish progress."""
         pv = self._read("chamber", self.inst.chamber.temperature)
         rate = self._read("rate table", self.inst.table.rate) if check_rate else self.current_rate
+        self._pet_watchdogs(check_rate)
         self.progress.chamber_pv_c = pv
         self.progress.chamber_sp_c = self.setpoint
         self.progress.table_rate_dps = rate
@@ -504,6 +516,16 @@ class Engine:
         if t is not None and not il["dut_temp_min_c"] <= t <= il["dut_temp_max_c"]:
             self._trip(f"DUT temperature {t:.2f} °C outside [{il['dut_temp_min_c']}, {il['dut_temp_max_c']}] °C")
 
+    def _check_sensor_alive(self, block) -> None:
+        """A real temperature output always shows noise of about an LSB; a flat line is a stuck sensor."""
+        if len(block.seq) < STUCK_SAMPLES:
+            return
+        for ch in self.plan.channels:
+            counts = block.raw[:, 2 * (ch - 1) + 1]
+            if int(counts.max()) == int(counts.min()):
+                self._trip(f"DUT {ch} temperature sensor stuck at {float(block.temp_c(ch)[0]):.2f} °C "
+                           f"({len(counts)} identical readings)")
+
     def _check_requests(self, between_steps: bool) -> None:
         if self.request == "abort":
             raise Interrupted("abort")
@@ -529,38 +551,44 @@ class Engine:
         self.on_progress(p)
 
     # -- safe state ------------------------------------------------------------------------------
-    def _wait_table_at_rest(self) -> None:
-        """After STO: wait (bounded) until the table reads zero rate, so 'stopped' is true, not hoped."""
-        acc = self.settings["table"]["acceleration_dps2"]
-        self.inst.table.wait_at_rate(0.0, self.settings["table"]["rate_tolerance_dps"], 300.0, self.clock.sleep,
-                                     self.clock.now, acc)
-
     def safe_state(self) -> None:
         """Table stopped, DUT unpowered, chamber at the safe setpoint. Each action tried on its own."""
         if self._safe_done:
             return
-        safe_sp = self.bench["chamber"]["safe_setpoint_c"]
-        actions = [
-            ("table stop", lambda: self.inst.table.stop()),
-            ("table at rest", self._wait_table_at_rest),
-            ("table servo off", lambda: self.inst.table.servo(False)),
-            ("DAQ stream stop", lambda: self.inst.daq.stop()),
-            ("DUT power off", lambda: self.inst.daq.set_power(False, False)),
-            ("chamber to safe setpoint", lambda: self.inst.chamber.stop(safe_sp)),
-        ]
-        results = {}
-        for name, action in actions:
-            try:
-                action()
-                results[name] = "ok"
-            except Exception as exc:  # keep going: the other instruments must still be made safe
-                results[name] = f"FAILED: {exc}"
+        results = apply_safe_state(self.inst, self.bench, self.settings, self.clock.sleep, self.clock.now)
         self.streaming = False
         self._safe_done = True
         failed = {k: v for k, v in results.items() if v != "ok"}
         self.log("safe_state", "safe state: " + ("all actions ok" if not failed else
                                                   "; ".join(f"{k} {v}" for k, v in failed.items())),
                  None, **results)
+
+
+def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Callable[[float], None],
+                     now: Callable[[], float]) -> dict[str, str]:
+    """The safe state, shared by the engine and the guardian: every action is tried whatever fails.
+
+    The table is waited on (bounded) until it reads zero after STO, so 'stopped' is true, not hoped.
+    """
+    safe_sp = bench["chamber"]["safe_setpoint_c"]
+    acc = settings["table"]["acceleration_dps2"]
+    actions = [
+        ("table stop", lambda: inst.table.stop()),
+        ("table at rest", lambda: inst.table.wait_at_rate(0.0, settings["table"]["rate_tolerance_dps"], 300.0, sleep,
+                                                          now, acc)),
+        ("table servo off", lambda: inst.table.servo(False)),
+        ("DAQ stream stop", lambda: inst.daq.stop()),
+        ("DUT power off", lambda: inst.daq.set_power(False, False)),
+        ("chamber to safe setpoint", lambda: inst.chamber.stop(safe_sp)),
+    ]
+    results = {}
+    for name, action in actions:
+        try:
+            action()
+            results[name] = "ok"
+        except Exception as exc:  # keep going: the other instruments must still be made safe
+            results[name] = f"FAILED: {exc}"
+    return results
 
 
 def describe(step: Step) -> str:

@@ -63,7 +63,8 @@ class FaultPlan:
     bench: object = None
 
     @classmethod
-    def from_config(cls, cfg: dict | None, seed: int) -> "FaultPlan":
+    def from_config(cls, cfg: dict | None, seed: int, t_start: float = 0.0) -> "FaultPlan":
+        """The plan a sim config describes; on a resumed run, events before ``t_start`` already happened."""
         cfg = cfg or {}
         events: list[FaultEvent] = []
         for name in cfg.get("setups") or []:
@@ -85,6 +86,7 @@ class FaultPlan:
             for _ in range(n):
                 events.append(FaultEvent(str(rng.choice(transient)), float(rng.uniform(0, horizon_h * 3600)), None,
                                          int(rng.integers(1, 4))))
+        events = [e for e in events if e.at_s >= t_start or (e.duration_s and e.at_s + e.duration_s > t_start)]
         events.sort(key=lambda e: e.at_s)
         return cls(events, rng)
 

@@ -28,7 +28,7 @@ class SimulatedBench:
         self.config = config
         self.clock = clock
         seeds = np.random.SeedSequence(config.seed).spawn(3)
-        self.faults = faults if faults is not None else FaultPlan.from_config(config.faults, config.seed)
+        self.faults = faults if faults is not None else FaultPlan.from_config(config.faults, config.seed, clock.now())
         self.plant = ThermalPlant(config.thermal, start_c=start_c, start_t=clock.now())
         self.chamber_model = ChamberModel(self.plant, clock)
         self.table_model = TableModel(config.table, clock, np.random.default_rng(seeds[0]))

@@ -33,7 +33,7 @@ LINES = {
     "proc_rate_zero_hz.yaml": 5, "proc_bad_interlock_action.yaml": 5, "proc_python_tag.yaml": 1,
     "proc_temperatures_string.yaml": 2,
     "bench_port_out_of_range.yaml": 1, "bench_unknown_key.yaml": 1, "bench_map_outside.yaml": 1,
-    "bench_safe_setpoint_hot.yaml": 1, "bench_bad_parity.yaml": 1, "bench_yaml_tag.yaml": 2,
+    "bench_safe_setpoint_hot.yaml": 1, "bench_watchdog_too_short.yaml": 2, "bench_bad_parity.yaml": 1, "bench_yaml_tag.yaml": 2,
     "sim_unknown_effect.yaml": 3, "sim_negative_noise.yaml": 1, "sim_bad_matrix.yaml": 1,
     "rec_misordered.csv": 1, "rec_non_numeric.csv": 52, "rec_nan.csv": 52, "rec_inf.csv": 52,
     "rec_time_backwards.csv": 52, "rec_wrong_field_count.csv": 52, "rec_empty.csv": 1, "rec_header_only.csv": 2,

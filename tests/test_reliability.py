@@ -231,3 +231,94 @@ def test_named_fault_setups_from_the_command_line_are_logged_and_survived(tmp_pa
             assert store.events("remeasure"), "a dwell with too many lost frames is re-measured"
     finally:
         store.close()
+
+
+# --- the controller dies: watchdogs and the guardian -------------------------------------------------
+
+def _standalone_bench(tmp: Path, watchdogs: bool) -> tuple[subprocess.Popen, Path, Path]:
+    import json
+
+    bench_yaml, state = tmp / "bench.yaml", tmp / "state.json"
+    sim = subprocess.Popen(bench_cmd() + ["sim", "--speed", "50", "--write-bench", str(bench_yaml),
+                                          "--state-file", str(state)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    json.loads(sim.stdout.readline())
+    if watchdogs:
+        cfg = yaml.safe_load(bench_yaml.read_text())
+        cfg["rate_table"]["watchdog"] = "90 s"
+        cfg["daq"]["watchdog"] = "90 s"
+        bench_yaml.write_text(yaml.safe_dump(cfg))
+    return sim, bench_yaml, state
+
+
+def _state(path: Path) -> dict:
+    import json
+
+    for _ in range(50):
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            time.sleep(0.01)
+    raise AssertionError("no state file")
+
+
+def _wait_state(path: Path, ok, timeout: float = 20.0) -> dict:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = _state(path)
+        if ok(s):
+            return s
+        time.sleep(0.05)
+    return _state(path)
+
+
+def _kill_controller_mid_dwell(tmp: Path, bench_yaml: Path, state: Path, extra: list[str]) -> Path:
+    proc = tmp / "crash.yaml"
+    proc.write_text(PROC)
+    runs = tmp / "runs"
+    p = subprocess.Popen(bench_cmd() + ["run", str(proc), "--bench", str(bench_yaml), "--time-scale", "50", "--runs",
+                                        str(runs), "--name", "hw", "--quiet", *extra],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    s = _wait_state(state, lambda s: abs(s["table_rate_dps"]) > 5 and any(s["dut_powered"]), timeout=120)
+    time.sleep(0.3)  # into the dwell, past its commands
+    assert abs(s["table_rate_dps"]) > 5 and any(s["dut_powered"]), s
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait(10)
+    return runs / "hw"
+
+
+def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
+    sim, bench_yaml, state = _standalone_bench(tmp_path, watchdogs=False)
+    try:
+        run = _kill_controller_mid_dwell(tmp_path, bench_yaml, state, [])
+        safe = lambda s: s["table_rate_dps"] == 0 and not any(s["dut_powered"]) and s["chamber_setpoint_c"] == 25.0
+        s = _wait_state(state, safe)
+        assert safe(s), s
+        t0 = time.monotonic()
+        while not _query(run, "SELECT 1 FROM events WHERE kind = 'guardian_safe_state'") and time.monotonic() - t0 < 20:
+            time.sleep(0.05)
+        store = RunStore.open(run)
+        try:
+            g = store.events("guardian_safe_state")
+            assert g and "all actions ok" in g[-1]["message"]
+            assert store.meta("status") == "crashed"
+        finally:
+            store.close()
+    finally:
+        sim.send_signal(signal.SIGINT)
+        sim.wait(10)
+
+
+def test_instrument_watchdogs_act_when_the_controller_dies_without_a_guardian(tmp_path):
+    sim, bench_yaml, state = _standalone_bench(tmp_path, watchdogs=True)
+    try:
+        _kill_controller_mid_dwell(tmp_path, bench_yaml, state, ["--no-guard"])
+        t_kill = _state(state)["t_bench"]
+        s = _wait_state(state, lambda s: s["table_rate_dps"] == 0 and not any(s["dut_powered"]))
+        assert s["table_rate_dps"] == 0 and not any(s["dut_powered"]), s
+        assert s["t_bench"] - t_kill < 150  # within the 90-s watchdogs plus the table's deceleration
+        # the chamber has no watchdog: it keeps its last setpoint, which is why the guardian exists
+        assert s["chamber_setpoint_c"] in (25.0, 30.0, 35.0)
+    finally:
+        sim.send_signal(signal.SIGINT)
+        sim.wait(10)

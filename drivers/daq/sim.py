@@ -127,6 +127,7 @@ class DaqDouble:
     def _handle(self, cmd: int, arg: int) -> bytes:
         t = self.clock.now()
         self._last_cmd_t = t
+        self.watchdog_tripped = False  # any command re-arms the watchdog
         if self.faults is not None:
             kind = self.faults.take("daq", t)
             if kind == "daq_no_reply":

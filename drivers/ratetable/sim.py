@@ -26,6 +26,7 @@ class TableModel:
         self.servo = False
         self.fault = False
         self.watchdog_tripped = False
+        self.watchdog_latched = False  # status bit: set by a trip, cleared by CLR
         self.commands: list[tuple[float, str]] = []
 
     def rate(self, t: float | None = None, noisy: bool = True) -> float:
@@ -43,7 +44,7 @@ class TableModel:
             word |= ST_AT_RATE
         if self.fault:
             word |= ST_FAULT
-        if self.watchdog_tripped:
+        if self.watchdog_latched:
             word |= ST_WATCHDOG
         return word
 
@@ -73,6 +74,7 @@ class TableDouble:
         m = self.model
         if self.watchdog_s and not m.watchdog_tripped and t1 - self._last_cmd_t > self.watchdog_s:
             m.watchdog_tripped = True
+            m.watchdog_latched = True
             m.dyn.command(self._last_cmd_t + self.watchdog_s, 0.0)
             m.servo = False
         if not m.fault and abs(m.rate(t1, noisy=False)) > m.p.overspeed_dps:
@@ -95,6 +97,7 @@ class TableDouble:
         m = self.model
         t = self.clock.now()
         self._last_cmd_t = t
+        m.watchdog_tripped = False  # any command re-arms the watchdog (the status bit stays until CLR)
         if self.faults is not None:
             kind = self.faults.take("ratetable", t)
             if kind == "serial_no_reply":
@@ -153,7 +156,7 @@ class TableDouble:
                 return value_reply("1" if done else "0")
             if cmd == "CLR":
                 m.fault = False
-                m.watchdog_tripped = False
+                m.watchdog_latched = False
                 return PROMPT
             if cmd == "WDT":
                 s = number()
