@@ -26,6 +26,8 @@ from drivers.daq.driver import DaqDriver
 from drivers.ratetable.driver import RateTableDriver
 
 
+SAFE_ATTEMPTS = 5  # tries of each safe-state action (each with the driver's own retries)
+SAFE_RETRY_S = 2.0  # bench seconds between them, growing
 STUCK_SAMPLES = 200  # identical temperature readings in one dwell that mean a stuck sensor
 
 
@@ -558,7 +560,7 @@ class Engine:
         results = apply_safe_state(self.inst, self.bench, self.settings, self.clock.sleep, self.clock.now)
         self.streaming = False
         self._safe_done = True
-        failed = {k: v for k, v in results.items() if v != "ok"}
+        failed = {k: v for k, v in results.items() if not v.startswith("ok")}
         self.log("safe_state", "safe state: " + ("all actions ok" if not failed else
                                                   "; ".join(f"{k} {v}" for k, v in failed.items())),
                  None, **results)
@@ -572,10 +574,14 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
     """
     safe_sp = bench["chamber"]["safe_setpoint_c"]
     acc = settings["table"]["acceleration_dps2"]
+
+    def table_at_rest() -> None:
+        sleep(abs(inst.table.rate()) / acc if acc else 0.0)
+        inst.table.wait_at_rest(settings["table"]["rate_tolerance_dps"], 300.0, sleep, now)
+
     actions = [
         ("table stop", lambda: inst.table.stop()),
-        ("table at rest", lambda: inst.table.wait_at_rate(0.0, settings["table"]["rate_tolerance_dps"], 300.0, sleep,
-                                                          now, acc)),
+        ("table at rest", table_at_rest),
         ("table servo off", lambda: inst.table.servo(False)),
         ("DAQ stream stop", lambda: inst.daq.stop()),
         ("DUT power off", lambda: inst.daq.set_power(False, False)),
@@ -583,11 +589,15 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
     ]
     results = {}
     for name, action in actions:
-        try:
-            action()
-            results[name] = "ok"
-        except Exception as exc:  # keep going: the other instruments must still be made safe
-            results[name] = f"FAILED: {exc}"
+        # each action is retried beyond the driver's own retries: the safe state is worth persisting for
+        for attempt in range(SAFE_ATTEMPTS):
+            try:
+                action()
+                results[name] = "ok" if attempt == 0 else f"ok after {attempt + 1} attempts"
+                break
+            except Exception as exc:  # keep going: the other instruments must still be made safe
+                results[name] = f"FAILED: {exc}"
+                sleep(SAFE_RETRY_S * (attempt + 1))
     return results
 
 

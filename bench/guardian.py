@@ -82,7 +82,7 @@ def make_safe(run_dir: Path, time_scale: float) -> dict[str, str]:
             results = apply_safe_state(inst, bench, plan.settings, clock.sleep, clock.now)
         finally:
             inst.close()
-        failed = {k: v for k, v in results.items() if v != "ok"}
+        failed = {k: v for k, v in results.items() if not v.startswith("ok")}
         store.event(clock.now(), "guardian_safe_state",
                     "controller died; the guardian applied the safe state: " +
                     ("all actions ok" if not failed else "; ".join(f"{k} {v}" for k, v in failed.items())), None, **results)

@@ -42,6 +42,8 @@ NAMED_SETUPS: dict[str, list[tuple[str, float, float | None, int]]] = {
     "unplugged-chamber": [("unplugged_chamber", 7300.0, 1e9, 1)],
 }
 
+REQUEST_FAULT_WINDOW_S = 120.0  # a request fault hits requests within this long after its time, or none
+
 REQUEST_KINDS = {"modbus_timeout", "modbus_exception", "drop_connection", "serial_garbage", "serial_no_reply",
                  "table_trip", "daq_bad_crc", "daq_no_reply"}
 
@@ -53,6 +55,7 @@ class FaultEvent:
     duration_s: float | None = None
     count: int = 1
     fired: int = 0
+    random: bool = False  # a random glitch: it hits requests near its time or none
 
 
 @dataclass
@@ -85,7 +88,7 @@ class FaultPlan:
                          "daq_no_reply", "lost_frames", "stream_garbage"]
             for _ in range(n):
                 events.append(FaultEvent(str(rng.choice(transient)), float(rng.uniform(0, horizon_h * 3600)), None,
-                                         int(rng.integers(1, 4))))
+                                         int(rng.integers(1, 4)), random=True))
         events = [e for e in events if e.at_s >= t_start or (e.duration_s and e.at_s + e.duration_s > t_start)]
         events.sort(key=lambda e: e.at_s)
         return cls(events, rng)
@@ -102,6 +105,9 @@ class FaultPlan:
             if e.at_s > t:
                 break
             if e.fired < e.count and e.kind in kinds and FAULT_KINDS[e.kind] == instrument:
+                if e.random and t > e.at_s + REQUEST_FAULT_WINDOW_S:
+                    e.fired = e.count  # nobody asked while it lasted: a glitch does not wait to be seen
+                    continue
                 return e
         return None
 

@@ -134,19 +134,23 @@ class ChamberDouble:
 
     async def _action(self, func_code, start_address, address, count, registers, set_values):
         self.requests += 1
-        with self.model.lock:
-            if self.faults is not None:
+        kind = None
+        if self.faults is not None:
+            with self.model.lock:
                 if self.faults.unplugged("chamber", self.model.clock.now()):
                     self._drop_connections()
                     return ExcCodes.GATEWAY_NO_RESPONSE
                 kind = self.faults.take("chamber", self.model.clock.now())
-                if kind == "modbus_exception":
-                    return ExcCodes.DEVICE_BUSY
-                if kind == "modbus_timeout":
-                    await asyncio.sleep(3.0)
-                    return ExcCodes.DEVICE_BUSY
-                if kind == "drop_connection":
-                    self._drop_connections()
+            if kind == "modbus_exception":
+                return ExcCodes.DEVICE_BUSY
+            if kind == "modbus_timeout":
+                # answer too late for the client's time-out; never hold the lock across an await, or
+                # the next request on this event loop would block the loop for good
+                await asyncio.sleep(3.0)
+                return ExcCodes.DEVICE_BUSY
+            if kind == "drop_connection":
+                self._drop_connections()
+        with self.model.lock:
             self.model.update()
             if set_values:
                 for i, word in enumerate(set_values):

@@ -148,6 +148,19 @@ class RateTableDriver:
     def clear_fault(self) -> None:
         self.transact("CLR")
 
+    def wait_at_rest(self, tolerance_dps: float, timeout_s: float, sleep: Callable[[float], None],
+                     now: Callable[[], float]) -> float:
+        """Wait until the measured rate is within ``tolerance_dps`` of zero, whatever the servo or fault bits say.
+
+        A tripped or unpowered table reports no at-rate bit; stopped is a matter of the rate itself.
+        """
+        start = now()
+        while abs(self.rate()) > tolerance_dps:
+            if now() - start >= timeout_s:
+                raise InstrumentError(self.name, f"still turning after {timeout_s} s", f"rate {self.rate():.4f} °/s")
+            sleep(0.5)
+        return now() - start
+
     def wait_at_rate(self, target_dps: float, tolerance_dps: float, timeout_s: float,
                      sleep: Callable[[float], None], now: Callable[[], float], accel_dps2: float | None = None) -> float:
         """Wait (on the engine's clock) until the table runs at ``target_dps``; return the time taken."""
