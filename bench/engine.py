@@ -123,6 +123,12 @@ class Engine:
         self._pause = threading.Event()
         self.progress = Progress(steps=len(plan.steps), dwells_total=len(plan.dwells))
         self._durations = step_durations(plan, bench)
+        # expected time left after each step (the ETA), summed once instead of at every publish
+        tail = np.cumsum(np.asarray(self._durations[::-1], dtype=float))[::-1]
+        self._remaining_after = [float(x) for x in tail[1:]] + [0.0]
+        self._total_expected = float(tail[0]) if len(tail) else 0.0
+        self._step_t0 = clock.now()
+        self._skipped_expected = 0.0  # expected time of steps already done before a resume
         self._wall0 = time.monotonic()
         self._bench0 = clock.now()
         self.setpoint: float | None = None
@@ -174,6 +180,7 @@ class Engine:
                 if step.index in done:
                     if isinstance(step, Dwell):
                         self.progress.dwells_done += 1
+                    self._skipped_expected += self._durations[step.index]
                     continue
                 self._check_requests(between_steps=True)
                 self._run_step(step)
@@ -275,6 +282,7 @@ class Engine:
         return set_t, soak, power
 
     def _run_step(self, step: Step) -> None:
+        self._step_t0 = self.clock.now()
         self.progress.step = step.index
         self.progress.step_text = describe(step)
         self.progress.state = "running"
@@ -545,12 +553,30 @@ class Engine:
     def _publish(self) -> None:
         p = self.progress
         p.t_bench = self.clock.now()
-        remaining = sum(d for s, d in zip(self.plan.steps, self._durations) if s.index > p.step)
-        p.eta_bench_s = remaining
+        p.eta_bench_s = self._eta_bench()
         p.elapsed_wall_s = time.monotonic() - self._wall0
         done_bench = p.t_bench - self._bench0
-        p.eta_wall_s = remaining * p.elapsed_wall_s / done_bench if done_bench > 0 else None
+        p.eta_wall_s = p.eta_bench_s * p.elapsed_wall_s / done_bench if done_bench > 0 else None
         self.on_progress(p)
+
+    def _eta_bench(self) -> float:
+        """Bench time left: the plan's model (bench.estimate), corrected by what has been observed.
+
+        The steps after this one are scaled by how long the steps so far took against their
+        prediction (once an hour of them is in, bounded to ×0.5…×3); the current step counts what
+        its prediction leaves, or nothing once it has overrun.
+        """
+        p = self.progress
+        if p.step < 0 or p.step >= len(self._remaining_after):
+            return self._total_expected if p.step < 0 else 0.0
+        after = self._remaining_after[p.step]
+        current_left = max(self._durations[p.step] - (p.t_bench - self._step_t0), 0.0)
+        expected_before = self._total_expected - after - self._durations[p.step] - self._skipped_expected
+        actual_before = self._step_t0 - self._bench0
+        factor = 1.0
+        if expected_before > 3600.0 and actual_before > 0:
+            factor = min(max(actual_before / expected_before, 0.5), 3.0)
+        return after * factor + current_left
 
     # -- safe state ------------------------------------------------------------------------------
     def safe_state(self) -> None:

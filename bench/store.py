@@ -22,6 +22,7 @@ from bench.errors import InputError
 
 SCHEMA_VERSION = 1
 STORE_FILE = "run.sqlite"
+MONITOR_BATCH = 10
 
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -84,6 +85,7 @@ class RunStore:
         elif not self.file.exists():
             raise InputError(str(path), None, "no run store here", f"a run directory containing {STORE_FILE}")
         self.db = sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
+        self._monitor_buf: list[tuple] = []
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=FULL")
         self.db.executescript(DDL)
@@ -104,10 +106,14 @@ class RunStore:
         return cls(p, create=False)
 
     def close(self) -> None:
-        self.db.close()
+        try:
+            self.flush_monitor()
+        finally:
+            self.db.close()
 
     # -- meta --------------------------------------------------------------------------------
     def set_meta(self, key: str, value: Any) -> None:
+        self.flush_monitor()
         self.db.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, json.dumps(value)))
 
     def meta(self, key: str, default: Any = None) -> Any:
@@ -119,6 +125,7 @@ class RunStore:
 
     # -- events and progress --------------------------------------------------------------------
     def event(self, t_bench: float, kind: str, message: str, step: int | None = None, **context: Any) -> None:
+        self.flush_monitor()
         self.db.execute("INSERT INTO events(t_bench, t_wall, kind, step, message, context) VALUES (?,?,?,?,?,?)",
                         (t_bench, time.time(), kind, step, message, json.dumps(context, default=str) if context else None))
 
@@ -135,9 +142,27 @@ class RunStore:
         return {r[0]: r[1] for r in self.db.execute("SELECT step, t_end FROM steps_done")}
 
     def monitor(self, t: float, sp: float | None, pv: float | None, rate: float | None, dut: float | None) -> None:
-        self.db.execute("INSERT INTO monitor VALUES (?,?,?,?,?)", (t, sp, pv, rate, dut))
+        """Record a monitor reading; readings are committed in batches (see ``flush_monitor``)."""
+        self._monitor_buf.append((t, sp, pv, rate, dut))
+        if len(self._monitor_buf) >= MONITOR_BATCH:
+            self.flush_monitor()
+
+    def flush_monitor(self) -> None:
+        """Commit buffered monitor readings in one transaction.
+
+        A durable commit per reading cost a sixth of a dry run's time. Batching means a crash loses at
+        most MONITOR_BATCH readings (5 min of bench time at the default interval). Every other write
+        flushes first, so the readings before an event or a dwell are always on disk with it.
+        """
+        if not self._monitor_buf:
+            return
+        rows, self._monitor_buf = self._monitor_buf, []
+        with self.db:
+            self.db.execute("BEGIN")
+            self.db.executemany("INSERT INTO monitor VALUES (?,?,?,?,?)", rows)
 
     def monitor_rows(self) -> np.ndarray:
+        self.flush_monitor()
         rows = self.db.execute("SELECT t, chamber_sp_c, chamber_pv_c, table_rate_dps, dut_temp_c FROM monitor ORDER BY t").fetchall()
         return np.array(rows, dtype=float).reshape(-1, 5)
 
@@ -145,6 +170,7 @@ class RunStore:
     def add_dwell(self, rec: DwellRecord, seq: np.ndarray, raw: np.ndarray, status: np.ndarray) -> int:
         """Write a dwell's record and samples, and mark its step done, in one durable transaction."""
         cols = list(rec.__dataclass_fields__)
+        self.flush_monitor()
         with self.db:
             self.db.execute("BEGIN")
             self.db.execute(f"DELETE FROM samples WHERE dwell_id IN (SELECT id FROM dwells WHERE step = ?)", (rec.step,))

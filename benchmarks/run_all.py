@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT))  # noqa: E402 — benchmarks/ and tests/ import each other's helpers
 
 
 def campaign(tmp: Path) -> dict:
@@ -73,6 +73,27 @@ def fit_and_report(run: Path, out: Path) -> dict:
     return {"fit_s": t_fit, "fit_report_s": t_all, "peak_traced_mb": peak / 1e6,
             "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "samples": sum(d.n for d in r.dwells)}
+
+
+def diagnosis(run: Path) -> dict:
+    """`bench diagnose` on the campaign's run store, against fit alone on the same store."""
+    from bench.diagnosis import diagnose_path
+
+    t0 = time.perf_counter()
+    res = diagnose_path(run)
+    t = time.perf_counter() - t0
+    return {"diagnose_s": t, "samples": res["json"]["baseline"]["n_samples"], "mismatch": res["json"]["mismatch"]}
+
+
+def soak() -> dict:
+    """Adaptive vs fixed soak on the nominal DUT mount (one seed; benchmarks/soak_compare.py does all three)."""
+    from benchmarks.soak_compare import run_one
+
+    with tempfile.TemporaryDirectory() as d:
+        f = run_one(Path(d), "nominal", "fixed")
+        a = run_one(Path(d), "nominal", "adaptive")
+    return {"fixed_h": f["hours"], "adaptive_h": a["hours"], "se_ratio": a["k_se_ppm"] / f["k_se_ppm"],
+            "estimate_err": a["estimate_h"] / a["hours"] - 1}
 
 
 def transports() -> dict:
@@ -131,13 +152,20 @@ def main() -> None:
         c = campaign(tmp)
         base = in_process_baseline()
         fr = fit_and_report(tmp / "paper", tmp / "report")
+        dg = diagnosis(tmp / "paper")
     tr = transports()
+    sk = soak()
     rows = [
         ("paper campaign dry run: bench time / wall time", f"{c['ratio']:.0f}×", f"{c['bench_s'] / 3600:.1f} h in {c['engine_wall_s']:.1f} s"),
         ("paper campaign: wall time vs in-process generation", f"{c['engine_wall_s'] / base:.1f}×", f"{c['engine_wall_s']:.1f} s vs {base:.2f} s"),
         ("paper campaign: run store size", f"{c['store_mb']:.1f} MB", f"{c['dwells']} dwells"),
         ("fit, full campaign", f"{fr['fit_s']:.2f} s", f"{fr['samples']:,} samples"),
         ("fit + report, full campaign", f"{fr['fit_report_s']:.2f} s", f"peak traced {fr['peak_traced_mb']:.0f} MB, max RSS {fr['maxrss_mb']:.0f} MB"),
+        ("diagnosis, full campaign (run store)", f"{dg['diagnose_s']:.2f} s",
+         f"{dg['samples']:,} settled samples; {dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}"),
+        ("adaptive vs fixed soak, nominal mount: campaign time", f"{sk['adaptive_h'] / sk['fixed_h']:.2f}×",
+         f"{sk['adaptive_h']:.1f} h vs {sk['fixed_h']:.1f} h; plan estimate {100 * sk['estimate_err']:+.1f} %"),
+        ("adaptive vs fixed soak: scale-factor uncertainty", f"{sk['se_ratio']:.2f}×", "RMS SE of k over the calibrated range"),
         ("chamber register read (Modbus TCP)", f"{tr['chamber_read_ms']:.2f} ms", "round trip"),
         ("rate-table query (pty)", f"{tr['table_query_ms']:.2f} ms", "round trip"),
         ("DAQ stream over a pty", f"{tr['daq_frames_per_s']:,.0f} frames/s", "generation included"),

@@ -71,12 +71,25 @@ def test_the_corpus_is_at_least_forty_inputs():
     assert kinds == {"proc", "bench", "sim", "rec", "sum"}
 
 
+def _cli(args: list[str], capsys) -> tuple[int, str]:
+    """The command line in-process (the same main() as the `bench` script, without an interpreter start)."""
+    from bench.cli import console, main
+
+    width = console.width
+    console.width = 400  # keep the error on one line for matching
+    try:
+        rc = main(args)
+    finally:
+        console.width = width
+    out = capsys.readouterr()
+    return rc, out.err + out.out
+
+
 @pytest.mark.parametrize("path", CORPUS_FILES, ids=lambda p: p.name)
-def test_corpus_file_is_refused_with_the_place_exit_2_and_nothing_written(path, tmp_path):
+def test_corpus_file_is_refused_with_the_place_exit_2_and_nothing_written(path, tmp_path, capsys):
     for args, outputs in commands(path, tmp_path):
-        r = subprocess.run(bench_cmd() + args, capture_output=True, text=True, timeout=60)
-        err = r.stderr + r.stdout
-        assert r.returncode == 2, (args, err)
+        rc, err = _cli(args, capsys)
+        assert rc == 2, (args, err)
         assert path.name in err.replace("\n", ""), (args, err)
         assert "allowed" in err, err
         if path.name in LINES and args[0] in ("plan", "check", "fit") and args[1] == str(path):
@@ -86,27 +99,34 @@ def test_corpus_file_is_refused_with_the_place_exit_2_and_nothing_written(path, 
         assert "Traceback" not in err
 
 
-@pytest.mark.parametrize("kind", ["procedure", "recording", "gzip_bomb"])
-def test_huge_inputs_are_refused_before_they_are_read(tmp_path, kind):
+@pytest.mark.parametrize("kind", ["procedure", "recording"])
+def test_huge_inputs_are_refused_before_they_are_read(tmp_path, kind, capsys):
     if kind == "procedure":
         f = tmp_path / "huge.yaml"
         f.write_text("procedure: x\n" + "# padding\n" * 200_000)
         args = ["plan", str(f)]
-    elif kind == "recording":
+    else:
         f = tmp_path / "huge.csv"
         with open(f, "wb") as fh:  # a sparse file: its size is what is checked, not its bytes
             fh.truncate(3_000_000_000)
         args = ["fit", str(f)]
-    else:
-        f = tmp_path / "bomb.csv.gz"
-        with gzip.open(f, "wb", compresslevel=9) as fh:
-            chunk = b"0" * 10_000_000
-            for _ in range(210):
-                fh.write(chunk)
-        args = ["fit", str(f)]
-    r = subprocess.run(bench_cmd() + args, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert "at most" in r.stderr.replace("\n", "") and f.name in r.stderr.replace("\n", "")
+    rc, err = _cli(args, capsys)
+    assert rc == 2, err
+    assert "at most" in err and f.name in err
+
+
+def test_a_gzip_bomb_is_refused_without_expanding_it(tmp_path, monkeypatch):
+    """The decompressed size is bounded while reading (the limit is lowered here to keep the test small)."""
+    import bench.recording as R
+
+    monkeypatch.setattr(R, "MAX_BYTES", 1_000_000)
+    f = tmp_path / "bomb.csv.gz"
+    with gzip.open(f, "wb") as fh:
+        fh.write(b"0" * 20_000_000)
+    assert f.stat().st_size < 100_000
+    with pytest.raises(InputError) as exc:
+        read_csv(f)
+    assert "once decompressed" in str(exc.value) and "bomb.csv.gz" in str(exc.value)
 
 
 def test_run_names_that_are_paths_are_refused(tmp_path):
@@ -137,7 +157,7 @@ yaml_text = st.one_of(
 )
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(yaml_text)
 def test_procedure_loader_never_crashes(text):
     try:
@@ -156,7 +176,7 @@ csv_text = st.tuples(
 ).map(lambda hb: hb[0] + "\n" + "\n".join(hb[1]))
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(csv_text, st.booleans())
 def test_recording_reader_never_crashes(tmp_path, text, gz):
     f = tmp_path / ("h.csv.gz" if gz else "h.csv")

@@ -91,10 +91,14 @@ def _sha256(path: Path) -> str:
 def _header(path: Path) -> list[str]:
     import gzip
 
+    from bench.recording import MAX_BYTES
+
+    if path.exists() and path.is_file() and path.stat().st_size > MAX_BYTES:
+        raise InputError(Place(str(path)), None, f"{path.stat().st_size:,} bytes", f"a CSV of at most {MAX_BYTES:,} bytes")
     opener = gzip.open if path.suffix == ".gz" else open
     try:
         with opener(path, "rt", encoding="utf-8") as fh:
-            return [h.strip() for h in fh.readline().strip().split(",")]
+            return [h.strip() for h in fh.readline(65536).strip().split(",")]
     except (OSError, EOFError, UnicodeDecodeError) as exc:
         raise InputError(Place(str(path)), None, str(exc), "a readable CSV or .csv.gz") from None
 
@@ -103,6 +107,8 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
     path = Path(input_path)
     if not path.exists():
         raise InputError(Place(str(path)), None, "no such file or directory", "a run directory, recording CSV or summary table")
+    if path.is_file():
+        _header(path)  # size and readability first: nothing is hashed or parsed from a refused file
     prov = {"input": str(path), "input_sha256": _sha256(path), "software_version": __version__, "kalman": kalman}
     if path.is_dir():
         from bench.store import RunStore
