@@ -9,7 +9,7 @@ diagnosis adds a term, the simulator has it too.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
@@ -26,8 +26,7 @@ class Param:
     name: str
     unit: str
     default: float
-    linear: bool = True  # linear amplitude (fitted by least squares) or shape (searched on a grid)
-    grid: tuple[float, ...] = ()
+    linear: bool = True  # linear amplitude (fitted by least squares) or shape (searched, then refined)
 
 
 @dataclass(frozen=True)
@@ -37,20 +36,9 @@ class Effect:
     params: tuple[Param, ...]
     apply: Callable[[np.ndarray, "GyroContext", dict, "GyroParams"], np.ndarray]
     columns: Callable[["GyroContext", dict, "GyroParams"], dict[str, np.ndarray]] | None = None
-    needs: tuple[str, ...] = field(default=())
 
     def defaults(self) -> dict[str, float]:
         return {p.name: p.default for p in self.params}
-
-    def shape_grid(self) -> list[dict[str, float]]:
-        shapes = [p for p in self.params if not p.linear]
-        if not shapes:
-            return [{}]
-        grids = [[(p.name, g) for g in p.grid] for p in shapes]
-        out: list[dict[str, float]] = [{}]
-        for g in grids:
-            out = [dict(o, **{k: v}) for o in out for (k, v) in g]
-        return out
 
 
 def _k_nominal(gyro: "GyroParams", ctx: "GyroContext") -> np.ndarray:
@@ -223,7 +211,7 @@ EFFECTS: dict[str, Effect] = {
                _bias_t_apply, _bias_t_cols),
         Effect("warmup_transient", "After power-on the drive loop and die settle thermally and electrically, "
                "so the bias decays toward its steady value.",
-               (Param("amplitude_mv", "mV", 0.0), Param("tau_s", "s", 120.0, False, (30.0, 60.0, 120.0, 240.0, 480.0, 960.0))),
+               (Param("amplitude_mv", "mV", 0.0), Param("tau_s", "s", 120.0, False)),
                _warmup_apply, _warmup_cols),
         Effect("thermal_lag", "The sense element sits behind a thermal resistance from the temperature "
                "sensor, so during transients it is at an earlier temperature than the output says.",
@@ -235,8 +223,7 @@ EFFECTS: dict[str, Effect] = {
                "positive and negative rates.",
                (Param("asymmetry", "1", 0.0),), _asym_apply, _asym_cols),
         Effect("saturation", "The output amplifier compresses the signal as it approaches its rails.",
-               (Param("rail_mv", "mV", 1500.0, False, (1200.0, 1400.0, 1700.0, 2000.0, 2500.0)),
-                Param("sharpness", "1", 6.0, False, (4.0, 8.0))),
+               (Param("rail_mv", "mV", 1500.0, False), Param("sharpness", "1", 6.0, False)),
                _sat_apply, _sat_cols),
         Effect("bias_instability", "Flicker and slow charging processes add correlated bias noise beyond "
                "the white noise floor.",

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -452,12 +452,11 @@ class Engine:
         while True:
             try:
                 result = action()
-            except InstrumentError:
-                if self._read(instrument, lambda: action()) is None:
-                    self._sleep(self.monitor_interval)
-                    continue
-                return None
-            self._silent_since.pop(instrument, None)
+            except InstrumentError as exc:
+                self._note_silence(instrument, exc)  # trips once the outage exceeds the comm-loss time-out
+                self._sleep(self.monitor_interval)
+                continue
+            self._note_answer(instrument)
             return result
 
     def _read(self, instrument: str, read: Callable[[], float]) -> float | None:
@@ -470,21 +469,27 @@ class Engine:
         try:
             value = read()
         except InstrumentError as exc:
-            now = self.clock.now()
-            since = self._silent_since.setdefault(instrument, now)
-            limit = self.settings["interlocks"]["comm_loss"]
-            if since == now:
-                self.log("comm_loss", f"{instrument} not answering ({exc}); tolerated for {limit:.0f} s", self.progress.step,
-                         instrument=instrument)
-            if now - since >= limit:
-                self._silent_since.pop(instrument, None)
-                self._trip(f"comm loss: {instrument} silent for {now - since:.0f} s (limit {limit:.0f} s): {exc}")
+            self._note_silence(instrument, exc)
             return None
+        self._note_answer(instrument)
+        return value
+
+    def _note_silence(self, instrument: str, exc: Exception) -> None:
+        now = self.clock.now()
+        since = self._silent_since.setdefault(instrument, now)
+        limit = self.settings["interlocks"]["comm_loss"]
+        if since == now:
+            self.log("comm_loss", f"{instrument} not answering ({exc}); tolerated for {limit:.0f} s", self.progress.step,
+                     instrument=instrument)
+        if now - since >= limit:
+            self._silent_since.pop(instrument, None)
+            self._trip(f"comm loss: {instrument} silent for {now - since:.0f} s (limit {limit:.0f} s): {exc}")
+
+    def _note_answer(self, instrument: str) -> None:
         since = self._silent_since.pop(instrument, None)
         if since is not None:
             self.log("comm_restored", f"{instrument} answering again after {self.clock.now() - since:.0f} s",
                      self.progress.step, instrument=instrument)
-        return value
 
     def _monitor(self, check_rate: bool = False) -> float | None:
         """Read the instruments' state, record it, check interlocks and publish progress."""

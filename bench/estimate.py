@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from bench.procedure import Dwell, Plan, SetTemperature, Soak, Stand, Step
+from bench.procedure import Dwell, Plan, SetTemperature, Soak, Stand
 
 BYTES_PER_SAMPLE = 12  # seq (4) + 4 channels × 2 bytes in the run store
 

@@ -83,11 +83,12 @@ def make_safe(run_dir: Path, time_scale: float) -> dict[str, str]:
         finally:
             inst.close()
         failed = {k: v for k, v in results.items() if not v.startswith("ok")}
+        store.set_meta("status", "crashed")
+        store.set_meta("status_message", "controller died; made safe by the guardian; `bench resume` continues")
+        # the event last: whoever sees it also sees the status
         store.event(clock.now(), "guardian_safe_state",
                     "controller died; the guardian applied the safe state: " +
                     ("all actions ok" if not failed else "; ".join(f"{k} {v}" for k, v in failed.items())), None, **results)
-        store.set_meta("status", "crashed")
-        store.set_meta("status_message", "controller died; made safe by the guardian; `bench resume` continues")
         return results
     finally:
         store.close()

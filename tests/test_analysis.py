@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from bench.analysis.pipeline import analyse
-from tests.conftest import ROOT
 
 TABLE1 = [(-20, 24.5186, 27.8501), (-10, 24.254, 27.855), (0, 24.029011, 27.835975), (10, 23.840285, 27.821645),
           (20, 23.721757, 27.737495), (30, 23.576835, 27.688822), (40, 23.542188, 27.589236), (50, 23.5118, 27.4792)]

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import re
 import subprocess
-from pathlib import Path
 
 import pytest
 
 from bench.benchconfig import default_limits
 from bench.errors import InputError
 from bench.estimate import estimate
-from bench.procedure import Dwell, SetTemperature, check_against_bench, compile_procedure, load_procedure
+from bench.procedure import SetTemperature, check_against_bench, compile_procedure, load_procedure
 from bench.schema import load_yaml
 from tests.conftest import ROOT, bench_cmd
 
