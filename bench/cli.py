@@ -533,7 +533,12 @@ def cmd_report(args) -> int:
     from reports.render import write_report
 
     result = analyse(args.input, kalman=args.kalman)
-    paths = write_report(result, Path(args.output))
+    diagnosis = None
+    if getattr(args, "diagnose", False):
+        from bench.diagnosis import diagnose_path
+
+        diagnosis = diagnose_path(args.input)
+    paths = write_report(result, Path(args.output), diagnosis)
     for p in paths:
         console.print(f"wrote {p}")
     print(str(Path(args.output) / "report.html"))
@@ -651,6 +656,8 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--header", help="write a C header with the d matrix")
         else:
             s.add_argument("-o", "--output", required=True, help="output directory")
+            s.add_argument("--diagnose", action="store_true",
+                           help="add the mismatch diagnosis section (as `bench diagnose --report`)")
         s.set_defaults(func=func)
 
     s = sub.add_parser("diagnose", help="locate and explain a mismatch between the model and a recording")

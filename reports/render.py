@@ -154,7 +154,8 @@ def sections(r: AnalysisResult) -> list[tuple[str, list[tuple], list[str]]]:
     return out
 
 
-def write_report(r: AnalysisResult, outdir: Path) -> list[Path]:
+def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None) -> list[Path]:
+    """The calibration report; with ``diagnosis`` (a `bench diagnose` result) it gains that section too."""
     outdir.mkdir(parents=True, exist_ok=True)
     figs = figures(r)
     secs = sections(r)
@@ -162,8 +163,19 @@ def write_report(r: AnalysisResult, outdir: Path) -> list[Path]:
     for name, data in figs.items():
         (outdir / "figures" / f"{name}.png").write_bytes(base64.b64decode(data))
     paths = [outdir / "report.html", outdir / "report.md", outdir / "fit.json", outdir / "scale_factor.h"]
-    paths[0].write_text(_html(r, figs, secs))
-    paths[1].write_text(_markdown(r, figs, secs))
+    html_text, md_text = _html(r, figs, secs), _markdown(r, figs, secs)
+    if diagnosis is not None:
+        from reports.diagnosis import figures as diagnosis_figures, html_section, write_diagnosis_report
+        from bench.diagnosis.summary import markdown as diagnosis_markdown
+
+        paths += write_diagnosis_report(diagnosis, outdir)
+        dfigs = diagnosis_figures(diagnosis)
+        html_text = html_text.replace("</body></html>", "<h1>Mismatch diagnosis</h1>" + html_section(diagnosis, dfigs)
+                                      + "</body></html>")
+        md_text += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
+            f"\n![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in dfigs.items())
+    paths[0].write_text(html_text)
+    paths[1].write_text(md_text)
     paths[2].write_text(json.dumps(r.to_json(), indent=2))
     write_c_header(r, paths[3])
     return paths

@@ -168,6 +168,16 @@ def test_json_contract_and_cli_outputs(tmp_path):
     assert (tmp_path / "rep" / "figures" / "diagnosis_residual_warmup_transient.png").stat().st_size > 5000
     cfg = yaml.safe_load((tmp_path / "aug.yaml").read_text())
     assert cfg["gyro"]["effects"]["warmup_transient"]["tau_s"] == pytest.approx(200, rel=0.2)
+    # the calibration report's diagnosis section says what the terminal and diagnosis.md say
+    rep = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(csv), "-o", str(tmp_path / "cal"), "--diagnose"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert rep.returncode == 0, rep.stderr
+    from bench.diagnosis.summary import markdown
+
+    section = markdown(data)
+    assert section in (tmp_path / "cal" / "report.md").read_text()
+    assert section in md
+    assert "Mismatch diagnosis" in (tmp_path / "cal" / "report.html").read_text()
     # the contract example in docs/effects.md names only keys the tool writes
     text = (ROOT / "docs" / "effects.md").read_text()
     example = json.loads(text.split("```json\n", 1)[1].split("```", 1)[0])
