@@ -52,7 +52,9 @@ BENCH_SCHEMA = Schema({
     }, name="daq"), required=True),
     "engine": F(Schema({
         "monitor_interval": F("duration", default=30.0, min=0.01, max=600),
-        "dut_thermal_tau_s": F("float", default=600.0, min=1, doc="for duration estimates of stability soaks"),
+        "dut_thermal_tau_s": F("float", default=600.0, min=1, doc="DUT mount time constant, for duration estimates"),
+        "dut_self_heating_c": F("float", default=1.5, min=0, max=50, doc="DUT temperature rise when powered, for estimates"),
+        "dut_self_heating_tau_s": F("float", default=180.0, min=1, doc="time constant of that rise, for estimates"),
     }, name="engine")),
 }, name="bench config")
 

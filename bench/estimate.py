@@ -1,83 +1,108 @@
 """Campaign duration model, shared by ``bench plan`` and the live display's ETA.
 
-Chamber: rate-limited first-order approach (ramp at the heat/cool limit until the error is
-rate·τ, then exponential to the tolerance). Soaks: fixed time, or for stability criteria the time
-for a first-order DUT mount to come within the band, bounded by min/max. Dwells: acceleration,
-settle and dwell.
+The chamber and the DUT mount are simulated with the bench's own constants (the thermal plant of
+``bench.physics``: ramp-limited first-order chamber, DUT die lag, self-heating while powered), on
+a 1-s grid. Each step takes what it would take on that plant: a setpoint is reached when the air is
+within tolerance (checked at the monitor interval, as the engine does), and a stability or
+adaptive soak ends when the engine's own criteria (``bench.soak``) hold on the simulated DUT
+temperature. Dwells take their acceleration, settle and dwell times.
 """
 
 from __future__ import annotations
 
-import math
 
-from bench.procedure import Dwell, Plan, SetTemperature, Soak, Stand
+import numpy as np
+
+from bench.procedure import Dwell, DutPower, Plan, SetTemperature, Soak, Stand
 
 BYTES_PER_SAMPLE = 12  # seq (4) + 4 channels × 2 bytes in the run store
 
 
-def reach_time_s(t_from: float, t_to: float, limits: dict, tolerance_c: float) -> float:
-    err = abs(t_to - t_from)
-    if err <= tolerance_c:
-        return 0.0
-    rate = (limits["heat_rate_c_per_min"] if t_to > t_from else limits["cool_rate_c_per_min"]) / 60.0
-    tau = limits["settle_tau_s"]
-    knee = rate * tau
-    if err <= knee:
-        return tau * math.log(err / tolerance_c)
-    return (err - knee) / rate + tau * math.log(max(knee / tolerance_c, 1.0))
+def _plant(bench: dict, start_c: float):
+    from bench.physics import ThermalParams, ThermalPlant
+
+    lim = bench["chamber"]["limits"]
+    eng = bench["engine"]
+    params = ThermalParams(ambient_c=start_c, chamber_tau_s=lim["settle_tau_s"],
+                           heat_rate_c_per_min=lim["heat_rate_c_per_min"], cool_rate_c_per_min=lim["cool_rate_c_per_min"],
+                           die_tau_s=eng["dut_thermal_tau_s"], self_heating_c=eng["dut_self_heating_c"],
+                           self_heating_tau_s=eng["dut_self_heating_tau_s"])
+    return ThermalPlant(params, start_c=start_c, history_s=4 * 3600.0)
 
 
-def soak_time_s(step: Soak, step_error_c: float, dut_tau_s: float) -> float:
+def _reach(plant, step: SetTemperature, interval: float) -> float:
+    plant.setpoint_c = step.temperature_c
+    t0 = plant.t
+    while abs(plant.air_c - step.temperature_c) > step.tolerance_c and plant.t - t0 < step.timeout_s:
+        plant.advance_to(plant.t + interval)
+    return plant.t - t0
+
+
+def _soak(plant, step: Soak, interval: float, powered: bool) -> float:
     if step.mode == "fixed":
+        plant.advance_to(plant.t + (step.duration_s or 0.0))
         return float(step.duration_s or 0.0)
+    from bench.soak import predicted_residual, stable
+
     c = step.criterion
-    # a first-order mount: error e0·exp(−t/τ) inside band and slope below threshold, then the window
-    e0 = max(step_error_c, c["band_c"])
-    t_band = dut_tau_s * math.log(e0 / c["band_c"]) if e0 > c["band_c"] else 0.0
-    slope = c["slope_c_per_min"] / 60.0
-    t_slope = dut_tau_s * math.log(max(e0 / (slope * dut_tau_s), 1.0))
-    t = max(t_band, t_slope)
-    if step.mode == "adaptive":
-        t = dut_tau_s * math.log(max(e0 / c["residual_c"], 1.0)) + min(c["window"], 3 * dut_tau_s) / 3
-    else:
-        t += c["window"]
-    return min(max(t, c["min"]), c["max"])
+    use_dut = c["signal"] == "dut"
+    plant.powered = powered or use_dut
+    t0 = plant.t
+    times: list[float] = []
+    temps: list[float] = []
+    check_every = max(interval, 60.0)  # the criteria change slowly; checking each minute is enough here
+    next_check = t0 + c["min"]
+    while True:
+        plant.advance_to(plant.t + interval)
+        times.append(plant.t)
+        temps.append(plant.die_c if use_dut else plant.air_c)
+        elapsed = plant.t - t0
+        if elapsed >= c["max"]:
+            return elapsed
+        if plant.t < next_check:
+            continue
+        next_check = plant.t + check_every
+        t_arr, y_arr = np.array(times), np.array(temps)
+        if step.mode == "stable" and stable(t_arr, y_arr, c["band_c"], c["slope_c_per_min"], c["window"]):
+            return elapsed
+        if step.mode == "adaptive" and t_arr[-1] - t_arr[0] >= c["window"]:
+            residual, _tau, _inf = predicted_residual(t_arr[-int(3 * 3600 / interval):], y_arr[-int(3 * 3600 / interval):])
+            if residual <= c["residual_c"] and stable(t_arr, y_arr, c["band_c"], c["slope_c_per_min"],
+                                                      min(c["window"], elapsed)):
+                return elapsed
 
 
 def step_durations(plan: Plan, bench: dict, start_c: float = 23.0) -> list[float]:
     """Expected bench time of each step."""
-    limits = bench["chamber"]["limits"]
-    dut_tau = bench["engine"]["dut_thermal_tau_s"]
+    interval = float(bench["engine"]["monitor_interval"])
     accel = plan.settings["table"]["acceleration_dps2"]
+    plant = _plant(bench, start_c)
     out: list[float] = []
-    temp = start_c
-    last_error = 0.0
     rate = 0.0
+    powered = False
     for s in plan.steps:
         if isinstance(s, SetTemperature):
-            d = reach_time_s(temp, s.temperature_c, limits, s.tolerance_c)
-            last_error = abs(s.temperature_c - temp)
-            temp = s.temperature_c
+            d = _reach(plant, s, interval)
         elif isinstance(s, Soak):
-            d = soak_time_s(s, last_error * math.exp(-reach_time_seconds_guard(out) / dut_tau), dut_tau)
+            d = _soak(plant, s, interval, powered)
+            powered = plant.powered
+        elif isinstance(s, DutPower):
+            powered = s.on
+            plant.powered = s.on
+            d = 0.0
         elif isinstance(s, Dwell):
             d = abs(s.rate_dps - rate) / accel + s.settle_s + s.dwell_s
             rate = s.rate_dps
+            plant.advance_to(plant.t + d)
         elif isinstance(s, Stand):
             d = s.duration_s
-        else:
-            if s.kind == "table_stop":
-                d = abs(rate) / accel
-                rate = 0.0
-            else:
-                d = 0.0
-        out.append(d)
+            plant.advance_to(plant.t + d)
+        else:  # table stop
+            d = abs(rate) / accel
+            rate = 0.0
+            plant.advance_to(plant.t + d)
+        out.append(float(d))
     return out
-
-
-def reach_time_seconds_guard(durations: list[float]) -> float:
-    """Time the DUT has had to follow the chamber during the preceding ramp (the last step)."""
-    return durations[-1] if durations else 0.0
 
 
 def estimate(plan: Plan, bench: dict, start_c: float = 23.0) -> dict:
