@@ -56,7 +56,15 @@ def _by_levels(name: str, x: np.ndarray, levels: np.ndarray, fmt: str) -> Binned
 def _by_edges(name: str, x: np.ndarray, edges: np.ndarray, fmt: str) -> Binned:
     idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
     lo, hi = edges[:-1], edges[1:]
-    return Binned(name, lo, hi, [f"{fmt.format(a)}…{fmt.format(b)}" for a, b in zip(lo, hi)], idx)
+
+    def label(a: float, b: float) -> str:
+        if b >= 1e8:
+            return f"≥ {fmt.format(a)}"
+        if a <= -1e8:
+            return f"< {fmt.format(b)}"
+        return f"{fmt.format(a)}…{fmt.format(b)}"
+
+    return Binned(name, lo, hi, [label(a, b) for a, b in zip(lo, hi)], idx)
 
 
 def _quantiles(name: str, x: np.ndarray, n: int, fmt: str) -> Binned:
