@@ -12,7 +12,6 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
 import yaml
 from rich.console import Console
 from rich.table import Table
@@ -357,8 +356,7 @@ def _sim_dict(d: dict) -> dict:
 
 def _last_chamber_temp(store) -> float | None:
     """The last chamber reading (readings missed in a communication outage are skipped)."""
-    rows = store.monitor_rows()
-    rows = rows[np.isfinite(rows[:, 2])] if len(rows) else rows
+    rows = store.monitor_rows(with_chamber_reading=True)
     return float(rows[-1, 2]) if len(rows) else None
 
 

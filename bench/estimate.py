@@ -42,7 +42,7 @@ def _soak(plant, step: Soak, interval: float, powered: bool) -> float:
     if step.mode == "fixed":
         plant.advance_to(plant.t + (step.duration_s or 0.0))
         return float(step.duration_s or 0.0)
-    from bench.soak import predicted_residual, stable
+    from bench.soak import criterion_met
 
     c = step.criterion
     use_dut = c["signal"] == "dut"
@@ -62,14 +62,8 @@ def _soak(plant, step: Soak, interval: float, powered: bool) -> float:
         if plant.t < next_check:
             continue
         next_check = plant.t + check_every
-        t_arr, y_arr = np.array(times), np.array(temps)
-        if step.mode == "stable" and stable(t_arr, y_arr, c["band_c"], c["slope_c_per_min"], c["window"]):
+        if criterion_met(step.mode, c, np.array(times), np.array(temps), elapsed) is not None:
             return elapsed
-        if step.mode == "adaptive" and t_arr[-1] - t_arr[0] >= c["window"]:
-            residual, _tau, _inf = predicted_residual(t_arr[-int(3 * 3600 / interval):], y_arr[-int(3 * 3600 / interval):])
-            if residual <= c["residual_c"] and stable(t_arr, y_arr, c["band_c"], c["slope_c_per_min"],
-                                                      min(c["window"], elapsed)):
-                return elapsed
 
 
 def step_durations(plan: Plan, bench: dict, start_c: float = 23.0) -> list[float]:

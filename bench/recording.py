@@ -66,8 +66,7 @@ def recording_from_store(store: RunStore) -> Recording:
     daq = bench.get("daq", {})
     adc = AdcSpec(daq.get("adc_full_scale_mv", 5000.0))
     sensor = TempSensorSpec(daq.get("temp_offset_mv", 500.0), daq.get("temp_slope_mv_per_c", 10.0))
-    mon = store.monitor_rows()
-    mon = mon[np.isfinite(mon[:, 2])]  # readings missed during a communication outage
+    mon = store.monitor_rows(with_chamber_reading=True)  # not the readings missed in a comm outage
     cols: dict[str, list[np.ndarray]] = {k: [] for k in REQUIRED + OPTIONAL}
     rate_hz = 0.0
     for rec, seq, raw, _status in store.iter_samples():

@@ -50,6 +50,17 @@ def predicted_residual(times: np.ndarray, temps: np.ndarray) -> tuple[float, flo
     return best[0], best[1], best[2]
 
 
+def criterion_met(mode: str, c: dict, times: np.ndarray, temps: np.ndarray, elapsed: float) -> str | None:
+    """Why a stability or adaptive soak may end now (None: keep soaking). Shared by the engine and the estimate."""
+    if mode == "stable" and stable(times, temps, c["band_c"], c["slope_c_per_min"], c["window"]):
+        return "stable"
+    if mode == "adaptive" and times[-1] - times[0] >= c["window"]:
+        residual, tau, _t_inf = predicted_residual(times, temps)
+        if residual <= c["residual_c"] and stable(times, temps, c["band_c"], c["slope_c_per_min"], min(c["window"], elapsed)):
+            return f"predicted residual {residual:.3f} °C (τ {tau:.0f} s)"
+    return None
+
+
 def run_stability_soak(engine: "Engine", step: "Soak") -> None:
     """Soak until the criterion holds (or its time-out); watches the DUT or the chamber."""
     c = step.criterion
@@ -91,16 +102,10 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
             elapsed = now - start
             if elapsed < c["min"]:
                 continue
-            t_arr, y_arr = np.array(times), np.array(temps)
-            if step.mode == "stable" and stable(t_arr, y_arr, c["band_c"], c["slope_c_per_min"], c["window"]):
-                reason = "stable"
+            met = criterion_met(step.mode, c, np.array(times), np.array(temps), elapsed)
+            if met is not None:
+                reason = met
                 break
-            if step.mode == "adaptive" and t_arr[-1] - t_arr[0] >= c["window"]:
-                residual, tau, t_inf = predicted_residual(t_arr, y_arr)
-                slope_ok = stable(t_arr, y_arr, c["band_c"], c["slope_c_per_min"], min(c["window"], elapsed))
-                if residual <= c["residual_c"] and slope_ok:
-                    reason = f"predicted residual {residual:.3f} °C (τ {tau:.0f} s)"
-                    break
             if elapsed >= c["max"]:
                 if c["on_timeout"] == "abort":
                     raise SafetyTrip(f"soak at {step.temperature_c} °C not stable within {c['max'] / 60:.0f} min")

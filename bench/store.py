@@ -161,10 +161,12 @@ class RunStore:
             self.db.execute("BEGIN")
             self.db.executemany("INSERT INTO monitor VALUES (?,?,?,?,?)", rows)
 
-    def monitor_rows(self) -> np.ndarray:
+    def monitor_rows(self, with_chamber_reading: bool = False) -> np.ndarray:
+        """(t, setpoint, chamber pv, table rate, DUT temp) rows; optionally only those where the chamber answered."""
         self.flush_monitor()
         rows = self.db.execute("SELECT t, chamber_sp_c, chamber_pv_c, table_rate_dps, dut_temp_c FROM monitor ORDER BY t").fetchall()
-        return np.array(rows, dtype=float).reshape(-1, 5)
+        out = np.array(rows, dtype=float).reshape(-1, 5)
+        return out[np.isfinite(out[:, 2])] if with_chamber_reading else out
 
     # -- dwells --------------------------------------------------------------------------------
     def add_dwell(self, rec: DwellRecord, seq: np.ndarray, raw: np.ndarray, status: np.ndarray) -> int:

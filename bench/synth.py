@@ -13,11 +13,9 @@ come within tolerance before a fixed soak starts. Only fixed soaks are supported
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 
-from bench.physics import AdcSpec, GyroParams, TableDynamics, TempSensorSpec, ThermalPlant
+from bench.physics import AdcSpec, TableDynamics, TempSensorSpec, ThermalPlant
 from bench.procedure import Dwell, DutPower, Plan, SetTemperature, Soak, Stand, TableStop
 from bench.recording import Recording
 from bench.simconfig import SimConfig
@@ -25,26 +23,14 @@ from bench.simconfig import SimConfig
 REACH_POLL_S = 10.0
 
 
-def _dut_model(config: SimConfig, plant: ThermalPlant, table: TableDynamics, rng: np.random.Generator):
-    from drivers.daq.sim import DutChannel, DutModel
-
-    g1 = copy.deepcopy(config.gyro)
-    g2 = GyroParams(d=np.asarray(config.gyro.d) * config.gyro2_scale, v0_mv=config.gyro.v0_mv,
-                    noise_mv=config.gyro.noise_mv, effects=copy.deepcopy(config.gyro.effects))
-    model = DutModel(plant, table, [DutChannel(g1), DutChannel(g2)], rng, config.table.rate_noise_dps,
-                     config.temp_noise_c)
-    for ch in model.channels:
-        if "bias_instability" in ch.params.effects:
-            ch.params.effects["bias_instability"]["sample_period_s"] = 0.1
-    return model
-
-
 def synthesize(plan: Plan, config: SimConfig, seed: int | None = None) -> Recording:
     """The recording a dry run of ``plan`` on a simulator with ``config`` would produce."""
     seeds = np.random.SeedSequence(config.seed if seed is None else seed).spawn(3)
     plant = ThermalPlant(config.thermal)
     table = TableDynamics(config.table)
-    model = _dut_model(config, plant, table, np.random.default_rng(seeds[1]))
+    from drivers.daq.sim import dut_model_from_config
+
+    model = dut_model_from_config(config, plant, table, np.random.default_rng(seeds[1]))
     adc, sensor = AdcSpec(), TempSensorSpec()
     rate_hz = float(plan.settings["sample_rate_hz"])
     acc = float(plan.settings["table"]["acceleration_dps2"])

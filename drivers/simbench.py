@@ -7,15 +7,14 @@ cannot tell them from hardware.
 
 from __future__ import annotations
 
-import copy
 
 import numpy as np
 
 from bench.clock import Clock
-from bench.physics import GyroParams, ThermalPlant
+from bench.physics import ThermalPlant
 from bench.simconfig import SimConfig
 from drivers.chamber.sim import ChamberDouble, ChamberModel
-from drivers.daq.sim import DaqDouble, DutChannel, DutModel
+from drivers.daq.sim import DaqDouble, dut_model_from_config
 from drivers.faults import FaultPlan
 from drivers.ratetable.sim import TableDouble, TableModel
 
@@ -32,14 +31,7 @@ class SimulatedBench:
         self.plant = ThermalPlant(config.thermal, start_c=start_c, start_t=clock.now())
         self.chamber_model = ChamberModel(self.plant, clock)
         self.table_model = TableModel(config.table, clock, np.random.default_rng(seeds[0]))
-        g2 = GyroParams(d=np.asarray(config.gyro.d) * config.gyro2_scale, v0_mv=config.gyro.v0_mv,
-                        noise_mv=config.gyro.noise_mv, effects=copy.deepcopy(config.gyro.effects))
-        self.dut_model = DutModel(self.plant, self.table_model.dyn,
-                                  [DutChannel(copy.deepcopy(config.gyro)), DutChannel(g2)],
-                                  np.random.default_rng(seeds[1]), config.table.rate_noise_dps, config.temp_noise_c)
-        for ch in self.dut_model.channels:
-            if "bias_instability" in ch.params.effects:
-                ch.params.effects["bias_instability"]["sample_period_s"] = 0.1
+        self.dut_model = dut_model_from_config(config, self.plant, self.table_model.dyn, np.random.default_rng(seeds[1]))
         self.faults.attach(self)
         self.chamber = ChamberDouble(self.chamber_model, register_map, transport=chamber_transport, port=tcp_port,
                                      faults=self.faults)

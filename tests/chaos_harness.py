@@ -7,7 +7,6 @@ at random moments; every segment after an abort or a kill is continued with `ben
 
 from __future__ import annotations
 
-import hashlib
 import os
 import signal
 import subprocess
@@ -19,7 +18,7 @@ import numpy as np
 import yaml
 
 from bench.store import RunStore
-from tests.conftest import bench_cmd
+from tests.conftest import bench_cmd, store_query, stored_dwell_digests
 
 # scheduled faults, one of each kind that random transients do not cover, as fractions of the
 # campaign; the kills come at KILL_AT, away from them (a resume starts a minute after the last
@@ -70,19 +69,6 @@ class ChaosReport:
         ]
 
 
-def _digests(run: Path) -> dict[int, str]:
-    store = RunStore.open(run)
-    try:
-        out = {}
-        for rec, seq, raw, status in store.iter_samples():
-            if rec.step in out:
-                raise AssertionError(f"dwell {rec.step} stored twice")
-            out[rec.step] = hashlib.sha256(seq.tobytes() + raw.tobytes() + status.tobytes()).hexdigest()
-        return out
-    finally:
-        store.close()
-
-
 def sim_config(seed: int, fault_rate: float, horizon_h: float, with_faults: bool = True) -> dict:
     cfg: dict = {"seed": seed}
     if with_faults:
@@ -93,17 +79,8 @@ def sim_config(seed: int, fault_rate: float, horizon_h: float, with_faults: bool
 
 
 def _bench_time(run: Path) -> float:
-    import sqlite3
-
-    try:
-        con = sqlite3.connect(f"file:{run / 'run.sqlite'}?mode=ro", uri=True, timeout=0.5)
-        try:
-            row = con.execute("SELECT MAX(t) FROM monitor").fetchone()
-        finally:
-            con.close()
-        return float(row[0]) if row and row[0] is not None else 0.0
-    except sqlite3.OperationalError:
-        return 0.0
+    rows = store_query(run, "SELECT MAX(t) FROM monitor")
+    return float(rows[0][0]) if rows and rows[0][0] is not None else 0.0
 
 
 def run_chaos(tmp: Path, procedure: str, *, seed: int = 5, fault_rate: float = 30.0, time_scale: float = 600.0,
@@ -142,7 +119,7 @@ def run_chaos(tmp: Path, procedure: str, *, seed: int = 5, fault_rate: float = 3
             time.sleep(0.01)
         p.stderr.close()
         # what was stored before this segment must still be there, unchanged
-        now = _digests(run)
+        now = stored_dwell_digests(run)
         for step, digest in kept.items():
             if now.get(step) != digest:
                 raise AssertionError(f"dwell {step} changed or vanished after segment {segments}")

@@ -29,3 +29,37 @@ def bench_cmd() -> list[str]:
 
     exe = shutil.which("bench") or BENCH_EXE
     return [exe] if Path(exe).exists() else [sys.executable, "-m", "bench.cli"]
+
+
+def store_query(run: Path, sql: str, args=()) -> list[tuple]:
+    """Read a run store while a controller writes it (read-only; WAL allows a concurrent reader)."""
+    import sqlite3
+
+    db = run / "run.sqlite"
+    if not db.exists():
+        return []
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=0.5)
+        try:
+            return con.execute(sql, args).fetchall()
+        finally:
+            con.close()
+    except sqlite3.OperationalError:
+        return []
+
+
+def stored_dwell_digests(run: Path) -> dict[int, str]:
+    """step → digest of every sample stored for that dwell; a dwell stored twice fails."""
+    import hashlib
+
+    from bench.store import RunStore
+
+    store = RunStore.open(run)
+    try:
+        out = {}
+        for rec, seq, raw, status in store.iter_samples():
+            assert rec.step not in out, f"dwell {rec.step} stored twice"
+            out[rec.step] = hashlib.sha256(seq.tobytes() + raw.tobytes() + status.tobytes()).hexdigest()
+        return out
+    finally:
+        store.close()

@@ -7,10 +7,8 @@ a concurrent reader).
 
 from __future__ import annotations
 
-import hashlib
 import os
 import signal
-import sqlite3
 import subprocess
 import time
 from pathlib import Path
@@ -19,7 +17,7 @@ import pytest
 import yaml
 
 from bench.store import RunStore
-from tests.conftest import bench_cmd
+from tests.conftest import bench_cmd, store_query, stored_dwell_digests
 
 PROC = """\
 procedure: crash
@@ -36,20 +34,6 @@ sweep:
 after_sweep: {stand: 2 min}
 """
 N_DWELLS = 15
-
-
-def _query(run: Path, sql: str, args=()) -> list[tuple]:
-    db = run / "run.sqlite"
-    if not db.exists():
-        return []
-    try:
-        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=0.5)
-        try:
-            return con.execute(sql, args).fetchall()
-        finally:
-            con.close()
-    except sqlite3.OperationalError:
-        return []
 
 
 def _start(tmp: Path, name: str, scale: float = 300.0, extra=()) -> tuple[subprocess.Popen, Path]:
@@ -74,35 +58,21 @@ def _wait_for(run: Path, condition, p: subprocess.Popen, timeout: float = 60.0) 
 
 
 def _last_start(run: Path) -> tuple[int, str] | None:
-    rows = _query(run, "SELECT step, message FROM events WHERE kind = 'step_start' ORDER BY id DESC LIMIT 1")
+    rows = store_query(run, "SELECT step, message FROM events WHERE kind = 'step_start' ORDER BY id DESC LIMIT 1")
     return rows[0] if rows else None
-
-
-def _dwell_digests(run: Path) -> dict[int, str]:
-    """step → digest of every sample stored for that dwell."""
-    store = RunStore.open(run)
-    try:
-        out = {}
-        for rec, seq, raw, status in store.iter_samples():
-            h = hashlib.sha256(seq.tobytes() + raw.tobytes() + status.tobytes()).hexdigest()
-            assert rec.step not in out, f"dwell {rec.step} stored twice"
-            out[rec.step] = h
-        return out
-    finally:
-        store.close()
 
 
 def _kill_and_resume(run: Path, p: subprocess.Popen) -> dict[int, str]:
     os.kill(p.pid, signal.SIGKILL)
     p.wait(10)
-    before = _dwell_digests(run)
+    before = stored_dwell_digests(run)
     r = subprocess.run(bench_cmd() + ["resume", str(run), "--quiet"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr + r.stdout
     return before
 
 
 def _check_complete(run: Path, before: dict[int, str]) -> dict[int, str]:
-    after = _dwell_digests(run)
+    after = stored_dwell_digests(run)
     assert len(after) == N_DWELLS  # every dwell exactly once (_dwell_digests refuses duplicates)
     for step, digest in before.items():
         assert after[step] == digest, f"samples of completed dwell {step} changed"
@@ -118,7 +88,7 @@ def test_kill9_mid_dwell_resumes_and_redoes_only_that_dwell(tmp_path):
     p, run = _start(tmp_path, "mid-dwell")
 
     def in_fourth_dwell(r: Path) -> bool:
-        done = {row[0] for row in _query(r, "SELECT step FROM dwells")}
+        done = {row[0] for row in store_query(r, "SELECT step FROM dwells")}
         last = _last_start(r)
         return len(done) >= 3 and last is not None and last[1].startswith("dwell") and last[0] not in done
 
@@ -142,9 +112,9 @@ def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
         last = _last_start(r)
         if last is None or not last[1].startswith("soak at 30"):
             return False
-        t_start = _query(r, "SELECT t_bench FROM events WHERE kind='step_start' AND step=? ORDER BY id DESC LIMIT 1",
+        t_start = store_query(r, "SELECT t_bench FROM events WHERE kind='step_start' AND step=? ORDER BY id DESC LIMIT 1",
                          (last[0],))[0][0]
-        mon = _query(r, "SELECT MAX(t) FROM monitor")
+        mon = store_query(r, "SELECT MAX(t) FROM monitor")
         return bool(mon) and mon[0][0] is not None and mon[0][0] - t_start > 300
 
     _wait_for(run, deep_in_second_soak, p)
@@ -163,7 +133,7 @@ def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
 
 def test_sigint_twice_still_reaches_the_safe_state(tmp_path):
     p, run = _start(tmp_path, "sigint", scale=300.0)
-    _wait_for(run, lambda r: bool(_query(r, "SELECT COUNT(*) FROM dwells")[0][0] >= 1) if _query(r, "SELECT COUNT(*) FROM dwells") else False, p)
+    _wait_for(run, lambda r: bool(store_query(r, "SELECT COUNT(*) FROM dwells")[0][0] >= 1) if store_query(r, "SELECT COUNT(*) FROM dwells") else False, p)
     p.send_signal(signal.SIGINT)
     time.sleep(0.01)
     p.send_signal(signal.SIGINT)
@@ -295,7 +265,7 @@ def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
         s = _wait_state(state, safe)
         assert safe(s), s
         t0 = time.monotonic()
-        while not _query(run, "SELECT 1 FROM events WHERE kind = 'guardian_safe_state'") and time.monotonic() - t0 < 20:
+        while not store_query(run, "SELECT 1 FROM events WHERE kind = 'guardian_safe_state'") and time.monotonic() - t0 < 20:
             time.sleep(0.05)
         store = RunStore.open(run)
         try:

@@ -23,6 +23,11 @@ SETTLE_S_CSV = 30.0
 ACCEL_CSV_DPS2 = 10.0
 
 
+def csv_settle_s(rate_change_dps):
+    """Seconds dropped at a dwell's start when a recording has no ``in_dwell`` column (docs/report.md)."""
+    return SETTLE_S_CSV + abs(rate_change_dps) / ACCEL_CSV_DPS2
+
+
 @dataclass
 class DwellStats:
     dut: int
@@ -127,7 +132,7 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
             if "in_dwell" in r.columns:
                 sel = r["in_dwell"][a:b] > 0.5
             else:
-                drop = SETTLE_S_CSV + abs(cmd[a] - prev_rate) / ACCEL_CSV_DPS2
+                drop = csv_settle_s(cmd[a] - prev_rate)
                 sel = seg_t >= seg_t[0] + drop
             prev_rate = cmd[a]
             if sel.sum() < 3:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.analysis.dwells import ACCEL_CSV_DPS2, SETTLE_S_CSV
+from bench.analysis.dwells import csv_settle_s
 from bench.errors import InputError, Place
 from bench.physics import GyroContext
 from bench.recording import Recording
@@ -147,7 +147,7 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         d_start = np.flatnonzero(new_dwell)
         prev_cmd = np.concatenate([[0.0], cmd[d_start[:-1]]])
         prev_cmd[np.isin(d_start, seg_start)] = 0.0
-        drop = SETTLE_S_CSV + np.abs(cmd[d_start] - prev_cmd) / ACCEL_CSV_DPS2
+        drop = csv_settle_s(cmd[d_start] - prev_cmd)
         settled = t_all >= (t_all[d_start] + drop)[dwell_all]
 
     half = max(int(round(SMOOTH_S * rate_hz / 2)), 1)

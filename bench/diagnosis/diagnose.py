@@ -153,7 +153,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     for c in terms:
         others = [t for t in terms if t is not c]
         without = problem.fit(others)
-        findings.append(_finding(problem, c, others, final, without, located_before))
+        findings.append(_finding(problem, c, terms, final, without, located_before))
 
     # 5. correlated bias noise, given the deterministic model
     noise_finding = None
@@ -204,15 +204,13 @@ def _located_public(r: dict) -> dict:
                               "size_mv", "se_mv", "z", "bins") if k in r} | {"where": where_text(r)}
 
 
-def _param_table(problem: Problem, c: Candidate, fit: Fit, others: list[Candidate]) -> dict:
-    # coefficients of c are the last len(c.params) columns of the design of others + [c] when c is last
+def _param_table(problem: Problem, c: Candidate, final: Fit, terms: list[Candidate], others: list[Candidate]) -> dict:
+    """The fitted parameters of ``c`` in the final model, with standard errors and units."""
     eff = EFFECTS[c.effect]
     units = {p.name: p.unit for p in eff.params}
-    order = others + [c]
-    fit_c = problem.fit(order, with_cv=False, with_cov=True)
-    k = len(c.params)
-    coef = fit_c.coef[len(fit_c.coef) - k:]
-    se = np.sqrt(np.diag(fit_c.cov))[len(fit_c.coef) - k:]
+    cols = problem.columns_of(terms, c)
+    coef = final.coef[cols]
+    se = np.sqrt(np.diag(final.cov))[cols]
     out = {}
     for name, v, s in zip(c.params, coef, se):
         out[name] = {"value": float(v), "se": float(s), "unit": units.get(name, "1")}
@@ -220,14 +218,15 @@ def _param_table(problem: Problem, c: Candidate, fit: Fit, others: list[Candidat
         if p.linear and p.name not in c.params and c.effect != "saturation":
             out[p.name] = {"value": 0.0, "se": None, "unit": p.unit, "note": "not significant; fixed at 0"}
     if c.shape:
-        su = shape_uncertainty(problem, c, others, fit_c)
+        su = shape_uncertainty(problem, c, others, final)
         for name, v in c.shape.items():
             out[name] = {"value": float(v), "se": su.get(name), "unit": units.get(name, "1")}
     return out
 
 
-def _finding(problem: Problem, c: Candidate, others: list[Candidate], final: Fit, without: Fit,
+def _finding(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit, without: Fit,
              located: list[dict]) -> dict:
+    others = [t for t in terms if t is not c]
     var = PRIMARY_VARIABLE.get(c.effect)
     row = next((r for r in located if r["variable"] == var), None)
     if row is None:
@@ -238,7 +237,7 @@ def _finding(problem: Problem, c: Candidate, others: list[Candidate], final: Fit
         "where": where_text(row),
         "located": _located_public(row),
         "physics": EFFECTS[c.effect].physics,
-        "params": _param_table(problem, c, final, others),
+        "params": _param_table(problem, c, final, terms, others),
         "rms_before": rms(without.resid, w),
         "rms_after": rms(final.resid, w),
         "heldout_rms_before": rms(without.cv_resid, w),

@@ -126,6 +126,15 @@ class Problem:
         parts = [self.base] + [c.cols for c in self.fixed] + [c.cols for c in terms]
         return np.column_stack(parts)
 
+    def columns_of(self, terms: list[Candidate], term: Candidate) -> slice:
+        """Where ``term``'s amplitudes sit among the coefficients of a fit of ``terms``."""
+        start = self.base.shape[1] + sum(c.cols.shape[1] for c in self.fixed)
+        for t in terms:
+            if t is term:
+                return slice(start, start + t.cols.shape[1])
+            start += t.cols.shape[1]
+        raise ValueError(f"{term.key} is not among the terms")
+
     def n_params(self, terms: list[Candidate]) -> int:
         return self.base.shape[1] + sum(c.n_params for c in self.fixed) + sum(c.n_params for c in terms)
 

@@ -6,6 +6,7 @@ the interval holds (sample k of a stream taken at t_start + k / rate).
 
 from __future__ import annotations
 
+import copy
 import struct
 import threading
 from dataclasses import dataclass, field
@@ -78,6 +79,21 @@ class DutModel:
         return raw, status
 
     heating_branch: float = 1.0
+
+
+def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, rng: np.random.Generator) -> DutModel:
+    """The two DUTs a sim config describes (channel 2 is channel 1 scaled by ``gyro2_scale``).
+
+    One constructor for the simulated bench and the in-process synthesis, so both see the same DUTs.
+    """
+    g2 = GyroParams(d=np.asarray(config.gyro.d) * config.gyro2_scale, v0_mv=config.gyro.v0_mv,
+                    noise_mv=config.gyro.noise_mv, effects=copy.deepcopy(config.gyro.effects))
+    model = DutModel(thermal, table, [DutChannel(copy.deepcopy(config.gyro)), DutChannel(g2)], rng,
+                     config.table.rate_noise_dps, config.temp_noise_c)
+    for ch in model.channels:
+        if "bias_instability" in ch.params.effects:
+            ch.params.effects["bias_instability"]["sample_period_s"] = 0.1
+    return model
 
 
 class DaqDouble:
