@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 RUNS ?= runs
 REPORT ?= reports/out/paper-2014
 
-.PHONY: demo test bench install install-dev clean
+.PHONY: demo test test-fast bench install install-dev clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -24,6 +24,9 @@ demo: install
 
 test: install-dev
 	$(BIN)/python -m pytest
+
+test-fast: install-dev
+	$(BIN)/python -m pytest -m "not slow"
 
 bench: install-dev
 	$(BIN)/python benchmarks/run_all.py

@@ -144,7 +144,8 @@ def _display(args, title: str, virtual: bool):
 
 
 def _execute(plan, bench: dict, clock, store, sim, args) -> int:
-    from bench.engine import Engine, open_instruments
+    from bench.engine import Engine
+    from bench.instruments import open_instruments
 
     engine = None
     faults_before = []
@@ -458,7 +459,7 @@ def cmd_sim(args) -> int:
 def cmd_check(args) -> int:
     from bench.benchconfig import load_bench
     from bench.clock import WallClock
-    from bench.engine import open_instruments
+    from bench.instruments import open_instruments
 
     bench = load_bench(args.bench)
     clock = WallClock()

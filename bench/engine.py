@@ -19,15 +19,12 @@ import numpy as np
 from bench.clock import Clock
 from bench.errors import BenchError, InstrumentError, SafetyTrip
 from bench.estimate import step_durations
+from bench.instruments import Instruments
 from bench.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Stand, Step, TableStop
+from bench.safestate import apply_safe_state
 from bench.store import DwellRecord, RunStore
-from drivers.chamber.driver import ChamberDriver
-from drivers.daq.driver import DaqDriver
-from drivers.ratetable.driver import RateTableDriver
 
 
-SAFE_ATTEMPTS = 5  # tries of each safe-state action (each with the driver's own retries)
-SAFE_RETRY_S = 2.0  # bench seconds between them, growing
 STUCK_SAMPLES = 200  # identical temperature readings in one dwell that mean a stuck sensor
 
 
@@ -41,47 +38,6 @@ class Interrupted(Exception):
 
 class Redo(Exception):
     """The current dwell must be measured again (pause interlock cleared, too many lost frames)."""
-
-
-@dataclass
-class Instruments:
-    chamber: ChamberDriver
-    table: RateTableDriver
-    daq: DaqDriver
-
-    def close(self) -> None:
-        for inst in (self.daq, self.table, self.chamber):
-            try:
-                inst.close()
-            except Exception:
-                pass
-
-
-def open_instruments(bench: dict, clock: Clock, on_fault: Callable[[str, str], None]) -> Instruments:
-    """Open the three drivers named in a (validated) bench config."""
-    from bench.physics import AdcSpec, TempSensorSpec
-
-    c = bench["chamber"]
-    chamber = ChamberDriver(c["map"], transport=c["transport"], host=c["host"], port=c["port"], unit=c["unit"],
-                            baudrate=c["baudrate"], parity=c["parity"], stopbits=c["stopbits"], timeout_s=c["timeout"],
-                            retries=c["retries"], backoff=clock.sleep, on_fault=on_fault)
-    t = bench["rate_table"]
-    table = RateTableDriver(t["port"], baudrate=t["baudrate"], timeout_s=t["timeout"], retries=t["retries"],
-                            max_rate_dps=t["max_rate_dps"], max_accel_dps2=t["max_accel_dps2"], backoff=clock.sleep,
-                            on_fault=on_fault)
-    d = bench["daq"]
-    daq = DaqDriver(d["port"], baudrate=d["baudrate"], timeout_s=d["timeout"], retries=d["retries"],
-                    adc=AdcSpec(d["adc_full_scale_mv"]), sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]))
-    opened = []
-    try:
-        for inst in (chamber, table, daq):
-            inst.open()
-            opened.append(inst)
-    except BenchError:
-        for inst in opened:
-            inst.close()
-        raise
-    return Instruments(chamber, table, daq)
 
 
 @dataclass
@@ -595,41 +551,6 @@ class Engine:
         self.log("safe_state", "safe state: " + ("all actions ok" if not failed else
                                                   "; ".join(f"{k} {v}" for k, v in failed.items())),
                  None, **results)
-
-
-def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Callable[[float], None],
-                     now: Callable[[], float]) -> dict[str, str]:
-    """The safe state, shared by the engine and the guardian: every action is tried whatever fails.
-
-    The table is waited on (bounded) until it reads zero after STO, so 'stopped' is true, not hoped.
-    """
-    safe_sp = bench["chamber"]["safe_setpoint_c"]
-    acc = settings["table"]["acceleration_dps2"]
-
-    def table_at_rest() -> None:
-        sleep(abs(inst.table.rate()) / acc if acc else 0.0)
-        inst.table.wait_at_rest(settings["table"]["rate_tolerance_dps"], 300.0, sleep, now)
-
-    actions = [
-        ("table stop", lambda: inst.table.stop()),
-        ("table at rest", table_at_rest),
-        ("table servo off", lambda: inst.table.servo(False)),
-        ("DAQ stream stop", lambda: inst.daq.stop()),
-        ("DUT power off", lambda: inst.daq.set_power(False, False)),
-        ("chamber to safe setpoint", lambda: inst.chamber.stop(safe_sp)),
-    ]
-    results = {}
-    for name, action in actions:
-        # each action is retried beyond the driver's own retries: the safe state is worth persisting for
-        for attempt in range(SAFE_ATTEMPTS):
-            try:
-                action()
-                results[name] = "ok" if attempt == 0 else f"ok after {attempt + 1} attempts"
-                break
-            except Exception as exc:  # keep going: the other instruments must still be made safe
-                results[name] = f"FAILED: {exc}"
-                sleep(SAFE_RETRY_S * (attempt + 1))
-    return results
 
 
 def describe(step: Step) -> str:

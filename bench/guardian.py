@@ -59,7 +59,8 @@ def ended_safely(store) -> bool:
 def make_safe(run_dir: Path, time_scale: float) -> dict[str, str]:
     """Open the run's instruments and apply the safe state; record it in the run store."""
     from bench.clock import WallClock
-    from bench.engine import apply_safe_state, open_instruments
+    from bench.instruments import open_instruments
+    from bench.safestate import apply_safe_state
     from bench.procedure import compile_procedure
     from bench.schema import load_yaml
     from bench.store import RunStore

@@ -13,7 +13,8 @@ import pytest
 
 from bench.benchconfig import bench_from_dict
 from bench.clock import VirtualClock
-from bench.engine import Engine, open_instruments
+from bench.engine import Engine
+from bench.instruments import open_instruments
 from bench.procedure import load_procedure
 from bench.simconfig import load_sim_config
 from bench.store import RunStore
