@@ -63,6 +63,7 @@ def _dry_run(tmp_path, seed):
     return tmp_path / f"s{seed}"
 
 
+@pytest.mark.slow
 def test_d_matrix_recovered_within_reported_uncertainty_coverage(tmp_path):
     from bench.analysis.models import d_matrix
     from bench.physics import PAPER_LIKE_D
@@ -84,6 +85,7 @@ def test_d_matrix_recovered_within_reported_uncertainty_coverage(tmp_path):
     assert 0.85 <= coverage <= 1.0, (coverage, np.round(np.array(zscores), 2))
 
 
+@pytest.mark.slow
 def test_report_renders_with_plots_and_header(tmp_path):
     from reports.render import write_report
 
@@ -102,6 +104,7 @@ def test_report_renders_with_plots_and_header(tmp_path):
     assert "| d0· |" in md
 
 
+@pytest.mark.slow
 def test_recording_csv_gives_the_same_fit_as_the_store(tmp_path):
     from bench.recording import recording_from_store, write_csv
     from bench.store import RunStore

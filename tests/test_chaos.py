@@ -6,6 +6,8 @@ paper campaign with the same harness.
 
 from __future__ import annotations
 
+import pytest
+
 from tests.chaos_harness import run_chaos
 
 PROCEDURE = """\
@@ -25,6 +27,7 @@ policy: {max_lost_frames_per_dwell: 5, remeasure_attempts: 3, interlock_action: 
 """
 
 
+@pytest.mark.slow
 def test_chaos_campaign_completes_with_every_dwell_once_and_the_same_coefficients(tmp_path):
     r = run_chaos(tmp_path, PROCEDURE, seed=5, fault_rate=30.0, time_scale=600.0)
     print("\n".join(r.lines()))

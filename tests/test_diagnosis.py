@@ -77,6 +77,7 @@ def _concealed(result: dict) -> None:
     assert b["max_residual_percent_of_reading"] < 1.0, b["max_residual_percent_of_reading"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("effect", sorted(CONCEALED))
 def test_concealed_effect_is_named_first_and_improves_heldout(effect):
     procedure, params = CONCEALED[effect]
@@ -97,6 +98,7 @@ def test_concealed_effect_is_named_first_and_improves_heldout(effect):
             assert abs(p["value"] - true) < 4 * p["se"] + 0.15 * abs(true), (name, p, true)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pair", sorted(PAIRS))
 def test_two_concealed_effects_are_both_named(pair):
     effects = {e: dict(CONCEALED[e][1], **PAIR_OVERRIDES.get(e, {})) for e in pair}
@@ -108,6 +110,7 @@ def test_two_concealed_effects_are_both_named(pair):
         assert f["heldout_rms_after"] < f["heldout_rms_before"]
 
 
+@pytest.mark.slow
 def test_null_recordings_report_no_mismatch_in_at_least_19_of_20():
     false_positives = []
     for seed in NULL_SEEDS:
@@ -119,6 +122,7 @@ def test_null_recordings_report_no_mismatch_in_at_least_19_of_20():
     assert len(false_positives) <= 1, false_positives
 
 
+@pytest.mark.slow
 def test_time_drift_on_a_monotonic_campaign_is_confounded_with_temperature():
     res = diagnosed(PAPER, json.dumps({"time_drift": {"bias_mv_per_h": 0.01}}))
     assert res["mismatch"]
@@ -143,6 +147,7 @@ def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
     assert where[0]["size_mv"] == pytest.approx(0.6, abs=0.1)
 
 
+@pytest.mark.slow
 def test_json_contract_and_cli_outputs(tmp_path):
     rec = recording(PAPER, {"warmup_transient": CONCEALED["warmup_transient"][1]})
     csv = tmp_path / "rec.csv.gz"
@@ -192,6 +197,7 @@ def test_null_json_says_no_mismatch(tmp_path):
     assert res["mismatch"] is False and res["findings"] == [] and res["unexplained"]["where"] == []
 
 
+@pytest.mark.slow
 def test_diagnosing_against_the_augmented_model_finds_nothing_more(tmp_path):
     """--model: the baseline includes the given sim model's physics, so the effect is not reported again."""
     effects = {"sf_asymmetry": CONCEALED["sf_asymmetry"][1]}
@@ -232,6 +238,7 @@ def _dwell_means(run: Path) -> np.ndarray:
         store.close()
 
 
+@pytest.mark.slow
 def test_saved_model_reproduces_the_recording_through_the_real_bench(tmp_path):
     """Record through engine + drivers with an effect, diagnose, save the model, re-run with it."""
     proc = tmp_path / "rt.yaml"

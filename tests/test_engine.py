@@ -160,6 +160,7 @@ def test_bench_run_sim_cli_and_export_csv(tmp_path):
     assert json.loads(status.stdout)["dwells_done"] == 10
 
 
+@pytest.mark.slow
 def test_hardware_mode_against_bench_sim(tmp_path):
     """smoke.yaml through a bench config, on the wall clock, against `bench sim` in another process."""
     bench_yaml = tmp_path / "bench.yaml"

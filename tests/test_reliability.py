@@ -84,6 +84,7 @@ def _check_complete(run: Path, before: dict[int, str]) -> dict[int, str]:
     return after
 
 
+@pytest.mark.slow
 def test_kill9_mid_dwell_resumes_and_redoes_only_that_dwell(tmp_path):
     p, run = _start(tmp_path, "mid-dwell")
 
@@ -105,6 +106,7 @@ def test_kill9_mid_dwell_resumes_and_redoes_only_that_dwell(tmp_path):
         store.close()
 
 
+@pytest.mark.slow
 def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
     p, run = _start(tmp_path, "mid-soak")
 
@@ -131,6 +133,7 @@ def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
         store.close()
 
 
+@pytest.mark.slow
 def test_sigint_twice_still_reaches_the_safe_state(tmp_path):
     p, run = _start(tmp_path, "sigint", scale=300.0)
     _wait_for(run, lambda r: bool(store_query(r, "SELECT COUNT(*) FROM dwells")[0][0] >= 1) if store_query(r, "SELECT COUNT(*) FROM dwells") else False, p)
@@ -186,6 +189,7 @@ def test_comm_loss_beyond_the_timeout_trips_to_the_safe_state(tmp_path):
 
 @pytest.mark.parametrize("setup,kind", [("lossy-daq", "lost_frames"), ("noisy-serial", "serial_garbage"),
                                         ("flaky-modbus", "modbus_exception")])
+@pytest.mark.slow
 def test_named_fault_setups_from_the_command_line_are_logged_and_survived(tmp_path, setup, kind):
     proc = tmp_path / "crash.yaml"
     proc.write_text(PROC.replace("temperatures_c: [25, 30, 35]", "temperatures_c: [25, 30, 35, 40, 45, 50]"))
@@ -257,6 +261,7 @@ def _kill_controller_mid_dwell(tmp: Path, bench_yaml: Path, state: Path, extra: 
     return runs / "hw"
 
 
+@pytest.mark.slow
 def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
     sim, bench_yaml, state = _standalone_bench(tmp_path, watchdogs=False)
     try:
@@ -279,6 +284,7 @@ def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
         sim.wait(10)
 
 
+@pytest.mark.slow
 def test_instrument_watchdogs_act_when_the_controller_dies_without_a_guardian(tmp_path):
     sim, bench_yaml, state = _standalone_bench(tmp_path, watchdogs=True)
     try:

@@ -48,6 +48,7 @@ def _run(tmp, proc: str, die_tau: float, name: str) -> tuple[float, list[float],
     return bench_s, soaks, estimate
 
 
+@pytest.mark.slow
 def test_adaptive_soak_waits_longer_than_an_hour_on_a_slow_mount_and_less_on_a_fast_one(tmp_path):
     proc = _procedure(tmp_path, adaptive=True)
     _, slow, _ = _run(tmp_path, proc, 2400.0, "slow")
@@ -56,6 +57,7 @@ def test_adaptive_soak_waits_longer_than_an_hour_on_a_slow_mount_and_less_on_a_f
     assert max(fast) < 30 * 60, fast
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("adaptive", [False, True], ids=["fixed", "adaptive"])
 def test_plan_estimate_is_within_10_percent_of_the_dry_run(tmp_path, adaptive):
     bench_s, _, estimate = _run(tmp_path, _procedure(tmp_path, adaptive), 600.0, "nominal")
