@@ -186,6 +186,7 @@ class ThermalPlant:
         self._n = n
         self._i = 0
         self._record()
+        self.listeners: list = []  # called with (grid times, air °C) of each advance: the DUT plant's input
 
     def _record(self) -> None:
         j = self._i % self._n
@@ -203,6 +204,8 @@ class ThermalPlant:
         a_heat = 1.0 - math.exp(-dt / p.self_heating_tau_s)
         heat_max = p.heat_rate_c_per_min / 60.0 * dt
         cool_max = p.cool_rate_c_per_min / 60.0 * dt
+        new_t: list[float] | None = [] if self.listeners else None
+        new_air: list[float] = []
         while self.t < t:
             want = (self.setpoint_c - self.air_c) * (dt / p.chamber_tau_s)
             hi = heat_max if self.heating_ok else 0.0
@@ -218,6 +221,13 @@ class ThermalPlant:
             self.die_c += (self.air_c + self.heat_c - self.die_c) * a_die
             self.t += dt
             self._record()
+            if new_t is not None:
+                new_t.append(self.t)
+                new_air.append(self.air_c)
+        if new_t:
+            grid_t, air = np.array(new_t), np.array(new_air)
+            for listener in self.listeners:
+                listener(grid_t, air)
 
     def _interp(self, series: np.ndarray, times: np.ndarray) -> np.ndarray:
         m = min(self._i, self._n)

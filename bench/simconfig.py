@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from bench.effects import EFFECTS
-from bench.errors import InputError
+from bench.errors import InputError, Place
 from bench.physics import PAPER_LIKE_D, GyroParams, TableParams, ThermalParams
+from bench.plant import PlantConfig, check_plant, plant_config_from_dict, plant_schema
 from bench.schema import F, ListOf, Schema, load_validated, load_yaml, validate
 
 _effect_fields = {
@@ -38,6 +39,7 @@ SIM_SCHEMA = Schema({
         "v0_mv": F("float", default=2500.0, min=0.0, max=5000.0),
         "noise_mv": F("float", default=2.0, min=0.0, max=500.0),
         "effects": F(Schema(_effect_fields, name="effects"), default=None),
+        "plant": F(plant_schema(), default=None, doc="the high-fidelity DUT plant (docs/effects.md)"),
     }, name="gyro")),
     "gyro2_scale": F("float", default=1.02, min=0.1, max=10.0, doc="channel 2 DUT's d matrix relative to channel 1"),
     "thermal": F(Schema({
@@ -69,14 +71,18 @@ class SimConfig:
     thermal: ThermalParams = field(default_factory=ThermalParams)
     table: TableParams = field(default_factory=TableParams)
     temp_noise_c: float = 0.03
+    plant: PlantConfig = field(default_factory=PlantConfig)
     faults: dict = field(default_factory=lambda: {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []})
     source: str = "<defaults>"
 
     def to_dict(self) -> dict:
         t = self.thermal
+        gyro = self.gyro.to_dict()
+        if self.plant.enabled:
+            gyro["plant"] = self.plant.to_dict()
         return {
             "seed": self.seed,
-            "gyro": self.gyro.to_dict(),
+            "gyro": gyro,
             "gyro2_scale": self.gyro2_scale,
             "thermal": {k: getattr(t, k) for k in ("ambient_c", "chamber_tau_s", "heat_rate_c_per_min",
                                                    "cool_rate_c_per_min", "die_tau_s", "self_heating_c",
@@ -99,6 +105,11 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
         effects[name] = full
     th = {k: v for k, v in (data.get("thermal") or {}).items() if v is not None}
     tb = {k: v for k, v in (data.get("table") or {}).items() if v is not None}
+    plant = plant_config_from_dict(gyro.get("plant"))
+    problem = check_plant(plant)
+    if problem:
+        key, _, rest = problem.partition(" must ")
+        raise InputError(Place(source), f"gyro.plant.{key}", "inconsistent values", f"{key} {rest}")
     return SimConfig(
         seed=int(data.get("seed") if data.get("seed") is not None else 1),
         gyro=GyroParams(
@@ -110,6 +121,7 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
         gyro2_scale=float(data.get("gyro2_scale") or 1.02),
         thermal=ThermalParams(**th),
         table=TableParams(**tb),
+        plant=plant,
         temp_noise_c=float(((data.get("daq") or {}).get("temp_noise_c")) if (data.get("daq") or {}).get("temp_noise_c") is not None else 0.03),
         faults=data.get("faults") or {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []},
         source=source,

@@ -15,7 +15,8 @@ import numpy as np
 
 from bench.clock import Clock
 from bench.physics import (AdcSpec, GyroContext, GyroParams, TempSensorSpec, ThermalPlant, TableDynamics,
-                           gyro_mean_mv, gyro_noise_mv)
+                           gyro_mean_mv, gyro_noise_mv, scale_factor)
+from bench.plant import PlantChannel, table_angle_deg
 from drivers.daq import protocol as P
 from drivers.ptyport import PtyEndpoint
 
@@ -28,6 +29,7 @@ class DutChannel:
     powered: bool = False
     power_on_t: float = -1e9
     stuck_temp_counts: int | None = None  # fault: temperature sensor stuck
+    plant: PlantChannel | None = None  # the high-fidelity plant (gyro.plant), when configured
 
 
 @dataclass
@@ -47,6 +49,8 @@ class DutModel:
         for ch, on in zip(self.channels, (ch1, ch2)):
             if on and not ch.powered:
                 ch.power_on_t = t
+            if ch.plant is not None and on != ch.powered:
+                ch.plant.network.set_power(t, on)
             ch.powered = on
         self.thermal.powered = any(c.powered for c in self.channels)
 
@@ -61,12 +65,19 @@ class DutModel:
         status = np.zeros(n, dtype=np.uint8)
         branch = np.full(n, self.heating_branch, dtype=float)
         for i, ch in enumerate(self.channels):
-            temp_out = die + self.rng.normal(0.0, self.temp_noise_c, n)
+            if ch.plant is None:
+                temp_out = die + self.rng.normal(0.0, self.temp_noise_c, n)
+            else:
+                temps = ch.plant.temperatures(times)
+                temp_out = temps.die_c + self.rng.normal(0.0, self.temp_noise_c, n)
             if not ch.powered:
                 continue
-            ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=die, since_power_s=times - ch.power_on_t,
-                              dtemp_dt_c_per_s=dtdt, heating_branch=branch)
-            mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, self.rng, n)
+            if ch.plant is None:
+                ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=die, since_power_s=times - ch.power_on_t,
+                                  dtemp_dt_c_per_s=dtdt, heating_branch=branch)
+                mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, self.rng, n)
+            else:
+                mv = self._plant_mv(ch, times, omega, temps, dtdt, branch)
             counts = self.adc.to_counts(mv)
             raw[:, 2 * i] = counts
             temp_counts = self.adc.to_counts(self.sensor.to_mv(temp_out))
@@ -79,6 +90,19 @@ class DutModel:
         return raw, status
 
     heating_branch: float = 1.0
+
+    def _plant_mv(self, ch: DutChannel, times: np.ndarray, omega: np.ndarray, temps, dtdt: np.ndarray,
+                  branch: np.ndarray) -> np.ndarray:
+        """Output of a plant-modelled DUT: the paper's model at the sense element's temperature, the
+        plant's parts, white noise, then the output stage (the ADC quantises and clips after)."""
+        since = times - ch.power_on_t
+        ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=temps.die_c, since_power_s=since,
+                          sense_temp_c=temps.sense_c, dtemp_dt_c_per_s=dtdt, heating_branch=branch)
+        k_omega = scale_factor(ch.params.d, omega, temps.sense_c) * omega
+        angle = table_angle_deg(self.table, times) if "table_wobble" in ch.plant.parts else None
+        mv = gyro_mean_mv(ch.params, ctx) + ch.plant.extra_mv(times, omega, k_omega, since, angle)
+        mv = mv + gyro_noise_mv(ch.params, self.rng, len(times))
+        return ch.plant.output_stage(mv, ch.params.v0_mv)
 
 
 def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, rng: np.random.Generator) -> DutModel:
@@ -93,6 +117,12 @@ def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, r
     for ch in model.channels:
         if "bias_instability" in ch.params.effects:
             ch.params.effects["bias_instability"]["sample_period_s"] = 0.1
+    plant_cfg = getattr(config, "plant", None)
+    if plant_cfg is not None and plant_cfg.enabled:
+        for ch in model.channels:
+            ch.plant = PlantChannel(plant_cfg, thermal.air_c, thermal.t, thermal.p.grid_s,
+                                    np.random.default_rng(rng.integers(2**63)))
+            thermal.listeners.append(ch.plant.network.step)
     return model
 
 
