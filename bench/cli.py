@@ -18,6 +18,7 @@ from rich.table import Table
 
 from bench import __version__
 from bench.errors import BenchError, InputError, Place
+from bench.states import EventKind, RunStatus
 
 EXIT_OK = 0
 EXIT_ABORTED = 4
@@ -161,7 +162,7 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
         from bench.guardian import spawn
 
         guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0)
-        store.event(clock.now(), "guardian", f"guardian process {guardian.pid} watches controller {os.getpid()}")
+        store.event(clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}")
     instruments = open_instruments(bench, clock, fault)
     try:
         ident = {"chamber": instruments.chamber.identify(), "rate_table": instruments.table.identify(),
@@ -182,7 +183,7 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
         store.set_meta("sim_state_at_end", state)
         _add_faults(store, sim.faults.injected)
         store.set_meta("faults_injected_live", None)
-        store.event(clock.now(), "sim_state", f"simulated instruments at the end of this segment ({status})", None,
+        store.event(clock.now(), EventKind.SIM_STATE, f"simulated instruments at the end of this segment ({status})", None,
                     status=status, **state)
     bench_s = clock.now()
     result = {"run": str(store.dir), "status": status, "message": store.meta("status_message"),
@@ -196,7 +197,12 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
                       f", store {result['store_bytes'] / 1e6:.1f} MB, {engine.faults} faults)")
         if result["message"]:
             console.print(f"  {result['message']}")
-    return {"completed": EXIT_OK, "stopped": EXIT_OK, "aborted": EXIT_ABORTED}.get(status, EXIT_FAILED)
+    return _exit_code(status)
+
+
+def _exit_code(status: RunStatus) -> int:
+    """Completed and stopped runs exit 0, aborted ones 4, failed ones 5."""
+    return {RunStatus.COMPLETED: EXIT_OK, RunStatus.STOPPED: EXIT_OK, RunStatus.ABORTED: EXIT_ABORTED}.get(status, EXIT_FAILED)
 
 
 def _start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None):
@@ -260,7 +266,7 @@ def cmd_run(args) -> int:
         if sim is not None:
             store.set_meta("sim_config", simcfg.to_dict())
             store.set_meta("seed", simcfg.seed)
-        store.set_meta("status", "running")
+        store.set_meta("status", RunStatus.RUNNING)
         return _execute(plan, bench, clock, store, sim, args)
     finally:
         store.close()
@@ -321,7 +327,7 @@ def cmd_resume(args) -> int:
     store = RunStore.open(args.run)
     try:
         status = store.meta("status")
-        if status == "completed":
+        if status == RunStatus.COMPLETED:
             console.print(f"run {args.run} already completed")
             return EXIT_OK
         plan = compile_procedure(load_yaml(store.meta("procedure_text"), store.meta("procedure_file") or "procedure"))
@@ -334,14 +340,14 @@ def cmd_resume(args) -> int:
             clock = (VirtualClock(start=last_t + downtime) if args.time_scale is None
                      else WallClock(speed=args.time_scale, start=last_t + downtime))
             cfg = sim_config_from_dict(_sim_dict(store.meta("sim_config")), "run store")
-            cfg.seed = int(store.meta("seed", 1)) + 1000 * (len(store.events("resume")) + 1)
+            cfg.seed = int(store.meta("seed", 1)) + 1000 * (len(store.events(EventKind.RESUME)) + 1)
             sim = SimulatedBench(cfg, clock, start_c=_last_chamber_temp(store))
             bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(store.meta("bench_config"))))
         else:
             events = store.events()
             clock = WallClock(speed=args.time_scale or 1.0, start=max([e["t_bench"] for e in events] + [0.0]))
             bench = store.meta("bench_config")
-        store.event(clock.now(), "resume_request", f"resume after status {status}")
+        store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
         return _execute(plan, bench, clock, store, sim, args)
     finally:
         store.close()

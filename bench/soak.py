@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bench.errors import SafetyTrip
+from bench.states import EventKind
 
 if TYPE_CHECKING:
     from bench.engine import Engine
@@ -81,8 +82,7 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
     reason = "time-out"
     try:
         while True:
-            engine._sleep(engine.monitor_interval)
-            pv = engine._monitor()
+            pv = engine.tick()
             now = engine.clock.now()
             if use_dut:
                 seq_to = int(math.floor((now - t0) * rate))
@@ -92,13 +92,11 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
                 if len(block.seq) == 0:
                     continue
                 value = float(np.median(block.temp_c(channel)))
-                engine.last_dut_temp = value
-                engine._check_dut_temperature()
+                engine.check_dut_temperature(value)
             else:
                 value = pv
             times.append(now)
             temps.append(value)
-            engine._check_requests(between_steps=False)
             elapsed = now - start
             if elapsed < c["min"]:
                 continue
@@ -113,5 +111,5 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
     finally:
         if use_dut:
             daq.stop()
-    engine.log("soak_end", f"soak at {step.temperature_c} °C ended after {(engine.clock.now() - start) / 60:.1f} min: {reason}",
+    engine.log(EventKind.SOAK_END, f"soak at {step.temperature_c} °C ended after {(engine.clock.now() - start) / 60:.1f} min: {reason}",
                step.index, seconds=engine.clock.now() - start, reason=reason, last_temp_c=temps[-1] if temps else None)

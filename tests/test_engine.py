@@ -94,14 +94,14 @@ def test_same_seed_same_run_store_sample_for_sample(tmp_path):
 
 def test_abort_mid_dwell_leaves_hardware_safe(tmp_path):
     def arm(engine, sim):
-        orig = engine._monitor
+        orig = engine.monitor
 
         def monitor(check_rate=False):
             if engine.progress.dwells_done == 3 and check_rate:
                 engine.request_abort()
             return orig(check_rate)
 
-        engine._monitor = monitor
+        engine.monitor = monitor
 
     status, store, state, _ = run_smoke(tmp_path, "abort", before=arm)
     assert status == "aborted"
@@ -111,14 +111,14 @@ def test_abort_mid_dwell_leaves_hardware_safe(tmp_path):
 
 def test_stop_finishes_the_step_then_goes_safe(tmp_path):
     def arm(engine, sim):
-        orig = engine._monitor
+        orig = engine.monitor
 
         def monitor(check_rate=False):
             if engine.progress.dwells_done == 2:
                 engine.request_stop()
             return orig(check_rate)
 
-        engine._monitor = monitor
+        engine.monitor = monitor
 
     status, store, state, _ = run_smoke(tmp_path, "stop", before=arm)
     assert status == "stopped" and len(store.dwells()) == 3  # the dwell under way was finished
@@ -201,7 +201,7 @@ def test_pause_holds_between_steps_then_resumes(tmp_path):
     ticks = {"paused": 0}
 
     def arm(engine, sim):
-        orig = engine._monitor
+        orig = engine.monitor
 
         def monitor(check_rate=False):
             if engine.progress.dwells_done == 2 and ticks["paused"] == 0 and not engine._pause.is_set():
@@ -213,7 +213,7 @@ def test_pause_holds_between_steps_then_resumes(tmp_path):
                     engine.resume()
             return orig(check_rate)
 
-        engine._monitor = monitor
+        engine.monitor = monitor
 
     status, store, state, _ = run_smoke(tmp_path, "pause", before=arm)
     assert status == "completed" and len(store.dwells()) == 10

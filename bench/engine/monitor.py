@@ -1,0 +1,212 @@
+"""The engine's monitor: waiting on the bench clock, reading the instruments, comm-loss tracking,
+requests and the installed interlocks.
+
+It is a part of ``Engine`` (``bench.engine.runner``), kept apart so that the step logic reads on
+its own. Step handlers (``bench.engine.steps``, ``bench.soak``) use the public methods only:
+``tick``, ``wait``, ``command``, ``read``, ``check_samples``, ``check_requests``, ``log``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+from bench.engine.interlocks import Interlock, Readings, Silence, Trip
+from bench.errors import InstrumentError, SafetyTrip
+from bench.states import EventKind, InterlockAction, Phase, Request
+
+
+class Interrupted(Exception):
+    """A stop or abort request reached a wait."""
+
+    def __init__(self, kind: Request):
+        self.kind = Request(kind)
+        super().__init__(self.kind.value)
+
+
+class Redo(Exception):
+    """The current step must be done again (an interlock cleared, too many lost frames)."""
+
+
+class Monitor:
+    """Mixin of ``Engine``: everything that happens between two step actions."""
+
+    interlocks: list[Interlock]
+
+    # -- interlocks ------------------------------------------------------------------------------
+    def install(self, interlock: Interlock) -> Interlock:
+        """Install an interlock (a suspender): it is checked from now on, with its own action."""
+        self.interlocks.append(interlock)
+        return interlock
+
+    def remove(self, interlock: Interlock) -> None:
+        self.interlocks.remove(interlock)
+
+    def readings(self, **fresh) -> Readings:
+        """The engine's current knowledge, with ``fresh`` values read just now."""
+        r = Readings(t=self.clock.now(), setpoint_c=self.setpoint, setpoint_reached=self.setpoint_reached,
+                     table_cmd_dps=self.current_rate, channels=self.plan.channels, silent=dict(self._silent))
+        for k, v in fresh.items():
+            setattr(r, k, v)
+        return r
+
+    def check_interlocks(self, r: Readings) -> None:
+        """Evaluate every installed interlock; the first that trips acts."""
+        for interlock in list(self.interlocks):
+            trip = interlock.check(r)
+            if trip is not None:
+                self._act(trip)
+
+    def _act(self, trip: Trip) -> None:
+        self.interlock_trips += 1
+        self.progress.interlock_trips = self.interlock_trips
+        self.log(EventKind.INTERLOCK, trip.reason, self.progress.step, action=trip.action.value,
+                 interlock=trip.interlock.name, **trip.context)
+        if trip.action is InterlockAction.ABORT:
+            raise SafetyTrip(trip.reason)
+        raise Redo(f"interlock: {trip.reason}")
+
+    # -- waiting ---------------------------------------------------------------------------------
+    def sleep(self, seconds: float) -> None:
+        """Let bench time pass (no monitoring)."""
+        self.clock.sleep(seconds)
+        self.progress.t_bench = self.clock.now()
+
+    def tick(self, check_rate: bool = False) -> float | None:
+        """One monitor interval: sleep, monitor, honour an abort. Returns the chamber reading."""
+        self.sleep(self.monitor_interval)
+        pv = self.monitor(check_rate=check_rate)
+        self.check_requests(between_steps=False)
+        return pv
+
+    def wait(self, seconds: float, phase: str, check_rate: bool = False) -> None:
+        """Wait ``seconds`` of bench time, monitoring every interval."""
+        end = self.clock.now() + seconds
+        while True:
+            remaining = end - self.clock.now()
+            if remaining <= 1e-9:
+                return
+            self.sleep(min(remaining, self.monitor_interval))
+            self.monitor(check_rate=check_rate)
+            self.check_requests(between_steps=False)
+
+    # -- instrument access with comm-loss grace ----------------------------------------------------
+    def command(self, instrument: str, action: Callable[[], object]) -> object:
+        """A command that must get through: retried on the bench clock until the comm-loss time-out."""
+        while True:
+            try:
+                result = action()
+            except InstrumentError as exc:
+                self._note_silence(instrument, exc)  # trips once the outage exceeds the comm-loss time-out
+                self.sleep(self.monitor_interval)
+                continue
+            self._note_answer(instrument)
+            return result
+
+    def read(self, instrument: str, read: Callable[[], float]) -> float | None:
+        """One monitored reading; a silent instrument is tolerated up to the comm-loss time-out.
+
+        The driver has already retried with backoff. Until the instrument has been silent for
+        ``interlocks.comm_loss`` of bench time the engine carries on (the outage is logged once, and
+        the interlocks that need the value skip it); beyond that the comm-loss interlock trips.
+        """
+        try:
+            value = read()
+        except InstrumentError as exc:
+            self._note_silence(instrument, exc)
+            return None
+        self._note_answer(instrument)
+        return value
+
+    def _note_silence(self, instrument: str, exc: Exception) -> None:
+        now = self.clock.now()
+        s = self._silent.setdefault(instrument, Silence(now, str(exc)))
+        s.error = str(exc)
+        limit = self.settings["interlocks"]["comm_loss"]
+        if s.since == now:
+            self.log(EventKind.COMM_LOSS, f"{instrument} not answering ({exc}); tolerated for {limit:.0f} s",
+                     self.progress.step, instrument=instrument)
+        try:
+            self.check_interlocks(self.readings())
+        except (SafetyTrip, Redo):
+            self._silent.pop(instrument, None)
+            raise
+
+    def _note_answer(self, instrument: str) -> None:
+        s = self._silent.pop(instrument, None)
+        if s is not None:
+            self.log(EventKind.COMM_RESTORED, f"{instrument} answering again after {self.clock.now() - s.since:.0f} s",
+                     self.progress.step, instrument=instrument)
+
+    # -- monitoring ------------------------------------------------------------------------------
+    def monitor(self, check_rate: bool = False) -> float | None:
+        """Read the instruments' state, record it, check interlocks and publish progress."""
+        pv = self.read("chamber", self.inst.chamber.temperature)
+        rate = self.read("rate table", self.inst.table.rate) if check_rate else self.current_rate
+        self._pet_watchdogs(check_rate)
+        self.progress.chamber_pv_c = pv
+        self.progress.chamber_sp_c = self.setpoint
+        self.progress.table_rate_dps = rate
+        self.progress.dut_temp_c = self.last_dut_temp
+        self.store.monitor(self.clock.now(), self.setpoint, pv, rate, self.last_dut_temp)
+        if pv is not None:
+            self.check_interlocks(self.readings(chamber_c=pv, table_dps=rate if check_rate else None))
+        self.publish()
+        return pv
+
+    def check_samples(self, block) -> None:
+        """A block of DUT samples just collected: note the DUT temperature and check it."""
+        if len(block.seq) == 0:
+            return
+        import numpy as np
+
+        temps = block.temp_c(self.plan.channels[0])
+        self.last_dut_temp = float(np.median(temps[-50:]))
+        self.check_interlocks(self.readings(dut_temp_c=self.last_dut_temp, block=block))
+
+    def check_dut_temperature(self, value: float) -> None:
+        """A DUT temperature observed outside a dwell (a soak on the DUT signal)."""
+        self.last_dut_temp = value
+        self.check_interlocks(self.readings(dut_temp_c=value))
+
+    def _pet_watchdogs(self, table_already_asked: bool) -> None:
+        """Talk to instruments with a watchdog at least once per monitor interval, so it stays quiet."""
+        if self.bench["rate_table"]["watchdog"] and not table_already_asked:
+            self.read("rate table", self.inst.table.status_word)
+        if self.bench["daq"]["watchdog"]:
+            self.read("daq", self.inst.daq.status)
+
+    def _arm_watchdogs(self) -> None:
+        wd_t = self.bench["rate_table"]["watchdog"]
+        wd_d = self.bench["daq"]["watchdog"]
+        if wd_t:
+            self.inst.table.set_watchdog(wd_t)
+        if wd_d:
+            self.inst.daq.set_watchdog(int(math.ceil(wd_d)))
+
+    # -- requests --------------------------------------------------------------------------------
+    def check_requests(self, between_steps: bool) -> None:
+        """Honour an abort anywhere, a stop or a pause between steps."""
+        if self.request is Request.ABORT:
+            raise Interrupted(Request.ABORT)
+        if self.request is Request.STOP and between_steps:
+            raise Interrupted(Request.STOP)
+        if between_steps and self._pause.is_set():
+            self.log(EventKind.PAUSE, "paused by request", self.progress.step)
+            self.progress.state = Phase.PAUSED
+            self.publish()
+            while self._pause.is_set() and self.request is not Request.ABORT:
+                self.sleep(self.monitor_interval)
+                self.monitor()
+            self.log(EventKind.RESUME, "resumed", self.progress.step)
+
+    # -- progress --------------------------------------------------------------------------------
+    def publish(self) -> None:
+        p = self.progress
+        p.t_bench = self.clock.now()
+        p.eta_bench_s = self.eta.left(p.step, p.t_bench, self._step_t0)
+        p.elapsed_wall_s = time.monotonic() - self._wall0
+        done_bench = p.t_bench - self._bench0
+        p.eta_wall_s = p.eta_bench_s * p.elapsed_wall_s / done_bench if done_bench > 0 else None
+        self.on_progress(p)
