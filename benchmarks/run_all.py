@@ -96,6 +96,16 @@ def soak() -> dict:
             "estimate_err": a["estimate_h"] / a["hours"] - 1}
 
 
+def plant_matrix() -> dict:
+    """The quick subset of the diagnosis matrix on the high-fidelity plant (diagnosis_matrix.py runs all)."""
+    from benchmarks.diagnosis_matrix import QUICK, cases, run_case
+
+    t0 = time.perf_counter()
+    rows = [run_case(c) for c in cases() if c.name in QUICK]
+    return {"right": sum(r["right"] for r in rows), "n": len(rows), "wall_s": time.perf_counter() - t0,
+            "wrong": [r["name"] for r in rows if not r["right"]]}
+
+
 def transports() -> dict:
     from bench.clock import VirtualClock
     from bench.simconfig import load_sim_config
@@ -155,6 +165,7 @@ def main() -> None:
         dg = diagnosis(tmp / "paper")
     tr = transports()
     sk = soak()
+    pm = plant_matrix()
     rows = [
         ("paper campaign dry run: bench time / wall time", f"{c['ratio']:.0f}×", f"{c['bench_s'] / 3600:.1f} h in {c['engine_wall_s']:.1f} s"),
         ("paper campaign: wall time vs in-process generation", f"{c['engine_wall_s'] / base:.1f}×", f"{c['engine_wall_s']:.1f} s vs {base:.2f} s"),
@@ -166,6 +177,8 @@ def main() -> None:
         ("adaptive vs fixed soak, nominal mount: campaign time", f"{sk['adaptive_h'] / sk['fixed_h']:.2f}×",
          f"{sk['adaptive_h']:.1f} h vs {sk['fixed_h']:.1f} h; plan estimate {100 * sk['estimate_err']:+.1f} %"),
         ("adaptive vs fixed soak: scale-factor uncertainty", f"{sk['se_ratio']:.2f}×", "RMS SE of k over the calibrated range"),
+        ("diagnosis on the high-fidelity plant (quick matrix)", f"{pm['right']}/{pm['n']} right",
+         f"{pm['wall_s']:.0f} s; wrong: {', '.join(pm['wrong']) or 'none'} (diagnosis_matrix.py for all cases)"),
         ("chamber register read (Modbus TCP)", f"{tr['chamber_read_ms']:.2f} ms", "round trip"),
         ("rate-table query (pty)", f"{tr['table_query_ms']:.2f} ms", "round trip"),
         ("DAQ stream over a pty", f"{tr['daq_frames_per_s']:,.0f} frames/s", "generation included"),

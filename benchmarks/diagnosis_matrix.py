@@ -1,0 +1,285 @@
+"""The diagnosis scored on the high-fidelity plant: a matrix of concealed physics, strictly scored.
+
+Every recording comes from the plant (`bench/plant.py`), never from the effect library's `apply`,
+so the diagnosis is judged on shapes it did not generate. Cases: every plant part alone on the
+paper procedure and on the separating one; pairs; DUTs at 25 Hz and of other scale factors; 40
+nulls (the plant with white noise and quantisation only). Magnitudes keep the paper model's R²
+above 0.9999 (checked and printed per case): the mismatches a calibration engineer would not see
+in the fit's R², only in its residuals.
+
+Each case's truth is the set of library names its plant parts correspond to (``PlantPart.truth``,
+written once next to the parts). Scoring is strict: a case is right when the named findings equal
+the truth, or when a reported confounded set contains the truth and nothing outside it is named;
+any extra finding makes it wrong; a null is right only with no finding.
+
+Usage: python benchmarks/diagnosis_matrix.py [--quick] [--write-readme] [--json OUT] [--workers N]
+                                             [--only NAME ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from multiprocessing import Pool
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.plant import PARTS, truth_of  # noqa: E402
+
+PAPER = "paper-2014"
+SEPARATING = "paper-2014-separating"
+R2_FLOOR = 0.9999
+GOAL_RIGHT = 0.95
+README_START = "<!-- diagnosis-matrix:start -->"
+README_END = "<!-- diagnosis-matrix:end -->"
+
+# Magnitudes of each part in the matrix: well above the diagnosis' detection limits on the paper
+# campaign (benchmarks/README.md, "Diagnosis power"), small against the signal (R² > 0.9999).
+MAGNITUDES: dict[str, dict[str, float]] = {
+    "sense_lag": {"tau_s": 900.0},
+    "bias_arrhenius": {"amplitude_mv": 0.3, "activation_ev": 0.3},
+    "sf_mode_split": {"split_hz": 200.0, "split_tc_hz_per_c": 0.4},
+    "warmup": {"electrical_mv": 1.5, "electrical_tau_s": 40.0, "drive_mv": 1.0, "drive_tau_s": 600.0},
+    "output_stage": {"knee_mv": 1000.0, "soft_limit_mv": 1500.0, "rail_high_mv": 3640.0},
+    "flicker": {"sigma_mv": 0.3, "tau_min_s": 1.0, "tau_max_s": 1e4},
+    "random_walk": {"mv_per_sqrt_h": 0.15},
+    "aging": {"bias_mv": 0.3, "tau_s": 36000.0},
+    "sf_asymmetry": {"asymmetry": 1.5e-3, "transition_dps": 2.0},
+    "pickoff_gap": {"gap_rate_dps": 300.0},
+    "hysteresis": {"bias_mv": 0.3, "width_c": 3.0},
+    "gradient_stress": {"mv_per_c": 1.0},
+    "table_wobble": {"once_mv": 0.3, "twice_mv": 0.1, "phase_deg": 30.0},
+    "mount_slip": {"at_h": 20.0, "bias_mv": 0.5},
+}
+
+PAIRS: list[tuple[str, str, str]] = [
+    ("sense_lag", "bias_arrhenius", SEPARATING),
+    ("warmup", "aging", PAPER),
+    ("bias_arrhenius", "aging", SEPARATING),
+    ("output_stage", "pickoff_gap", PAPER),
+    ("hysteresis", "bias_arrhenius", SEPARATING),
+    ("sf_asymmetry", "sf_mode_split", PAPER),
+    ("flicker", "warmup", PAPER),
+    ("table_wobble", "bias_arrhenius", PAPER),
+    ("mount_slip", "sf_asymmetry", PAPER),
+    ("gradient_stress", "sense_lag", SEPARATING),
+    ("pickoff_gap", "sf_mode_split", SEPARATING),
+    ("warmup", "sense_lag", PAPER),
+]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One recording of the matrix: procedure, plant parts with magnitudes, seed, rate, DUT."""
+
+    name: str
+    procedure: str
+    parts: dict = field(default_factory=dict)
+    seed: int = 1
+    rate_hz: int = 10
+    sf_mv_per_dps: float = 24.0
+
+    @property
+    def truth(self) -> frozenset[str]:
+        return truth_of(list(self.parts))
+
+    def sim_config(self) -> dict:
+        """The sim config that makes this recording: the plant only, never ``gyro.effects``."""
+        import numpy as np
+
+        from bench.physics import PAPER_LIKE_D
+
+        gyro: dict = {"plant": {"enabled": True, **{k: dict(v) for k, v in self.parts.items()}}}
+        if self.sf_mv_per_dps != 24.0:
+            gyro["d"] = (np.asarray(PAPER_LIKE_D) * self.sf_mv_per_dps / 24.0).tolist()
+        return {"seed": self.seed, "gyro": gyro}
+
+
+def cases() -> list[Case]:
+    """The full matrix."""
+    out: list[Case] = []
+    seed = 100
+    for proc in (PAPER, SEPARATING):
+        for part in PARTS:
+            seed += 1
+            out.append(Case(f"{part} / {proc}", proc, {part: MAGNITUDES[part]}, seed))
+    for a, b, proc in PAIRS:
+        seed += 1
+        out.append(Case(f"{a} + {b} / {proc}", proc, {a: MAGNITUDES[a], b: MAGNITUDES[b]}, seed))
+    out.append(Case("mount_slip sf / paper-2014", PAPER, {"mount_slip": {"at_h": 15.0, "sf_ppm": 300.0}}, 301))
+    for part in ("warmup", "sense_lag", "output_stage", "flicker"):
+        out.append(Case(f"{part} / {PAPER} @25 Hz", PAPER, {part: MAGNITUDES[part]}, 310 + len(out), rate_hz=25))
+    for sf, parts in ((8.0, ("sense_lag", "pickoff_gap", "warmup")), (40.0, ("sf_asymmetry", "bias_arrhenius", "warmup"))):
+        for part in parts:
+            mag = dict(MAGNITUDES[part])
+            if part == "output_stage":
+                continue
+            out.append(Case(f"{part} / {PAPER} / {sf:g} mV/(°/s)", PAPER, {part: mag}, 330 + len(out), sf_mv_per_dps=sf))
+    for i in range(40):
+        proc = SEPARATING if i % 4 == 3 else PAPER
+        rate = 25 if i in (5, 17) else 10
+        sf = 8.0 if i == 9 else (40.0 if i == 21 else 24.0)
+        tag = (" @25 Hz" if rate == 25 else "") + (f" / {sf:g} mV/(°/s)" if sf != 24.0 else "")
+        out.append(Case(f"null {i} / {proc}{tag}", proc, {}, 1000 + i, rate_hz=rate, sf_mv_per_dps=sf))
+    return out
+
+
+QUICK = ("null 0 / paper-2014", "warmup / paper-2014", "sense_lag / paper-2014", "mount_slip / paper-2014",
+         "table_wobble / paper-2014", "warmup + aging / paper-2014")
+
+
+def plan_for(procedure: str, rate_hz: int):
+    """The procedure, at its own or another sample rate."""
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+
+    path = ROOT / "procedures" / f"{procedure}.yaml"
+    text = path.read_text()
+    if rate_hz != 10:
+        text = text.replace("sample_rate_hz: 10", f"sample_rate_hz: {rate_hz}")
+    return compile_procedure(load_yaml(text, str(path)))
+
+
+def recording(case: Case):
+    """The case's recording, synthesized from the plant (the same physics as a dry run)."""
+    from bench.simconfig import validate_sim_dict
+    from bench.synth import synthesize
+
+    return synthesize(plan_for(case.procedure, case.rate_hz), validate_sim_dict(case.sim_config(), case.name))
+
+
+def _confounded_sets(result: dict) -> list[frozenset[str]]:
+    out = []
+    for c in result.get("confounded") or []:
+        if isinstance(c, dict):
+            names = c.get("effects") or c.get("pair") or c.get("set") or []
+        else:
+            names = c
+        out.append(frozenset(str(n) for n in names))
+    return out
+
+
+def score(truth: frozenset[str], named: set[str] | frozenset[str], confounded: list[frozenset[str]]) -> bool:
+    """Strict: named == truth; or the truth lies in reported confounded sets and nothing else is named.
+
+    A confounded set counts only if it meets the truth (it is a statement about the truth's
+    causes). Then every true effect must be named or in such a set, and every named effect must be
+    true or in such a set. A null (empty truth) is right only with no finding.
+    """
+    named = frozenset(named)
+    if not truth:
+        return not named
+    if named == truth:
+        return True
+    relevant = frozenset().union(*[c for c in confounded if c & truth]) if confounded else frozenset()
+    if not relevant:
+        return False
+    return truth <= (named | relevant) and named <= (truth | relevant)
+
+
+def run_case(case: Case) -> dict:
+    """Synthesize, diagnose, score one case."""
+    from bench.diagnosis.diagnose import diagnose_recording
+
+    t0 = time.perf_counter()
+    rec = recording(case)
+    t_synth = time.perf_counter() - t0
+    res = diagnose_recording(rec)["json"]
+    t_diag = time.perf_counter() - t0 - t_synth
+    findings = res.get("findings") or []
+    named = [f["effect"] for f in findings]
+    gains = []
+    for f in findings:
+        before, after = f.get("heldout_rms_before"), f.get("heldout_rms_after")
+        gains.append(100.0 * (1.0 - after / before) if before else float("nan"))
+    conf = _confounded_sets(res)
+    return {"name": case.name, "procedure": case.procedure, "truth": sorted(case.truth), "named": named,
+            "confounded": [sorted(c) for c in conf], "heldout_gain_pct": gains,
+            "r2": float(res["baseline"]["r2"]), "right": score(case.truth, set(named), conf),
+            "null": not case.parts, "unexplained": bool((res.get("unexplained") or {}).get("present")),
+            "synth_s": t_synth, "diagnose_s": t_diag}
+
+
+def table(rows: list[dict]) -> str:
+    """The matrix as markdown."""
+    lines = ["| case | truth | named | confounded | held-out gain | R² ok | right |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        gain = ", ".join(f"{g:.1f} %" for g in r["heldout_gain_pct"]) or "–"
+        conf = "; ".join("{" + ", ".join(c) + "}" for c in r["confounded"]) or "–"
+        lines.append(f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {', '.join(r['named']) or '–'} | {conf} | "
+                     f"{gain} | {'yes' if r['r2'] > R2_FLOOR else 'NO (%.6f)' % r['r2']} | {'right' if r['right'] else 'WRONG'} |")
+    return "\n".join(lines)
+
+
+def summary(rows: list[dict], wall_s: float) -> str:
+    n = len(rows)
+    right = sum(r["right"] for r in rows)
+    nulls = [r for r in rows if r["null"]]
+    null_fp = sum(bool(r["named"]) for r in nulls)
+    effects = [r for r in rows if not r["null"]]
+    r2_bad = sum(r["r2"] <= R2_FLOOR for r in rows)
+    goal = right >= GOAL_RIGHT * n and null_fp == 0
+    return (f"**Score: {right}/{n} right ({100 * right / max(n, 1):.1f} %)**; effect cases "
+            f"{sum(r['right'] for r in effects)}/{len(effects)}; nulls with a finding {null_fp}/{len(nulls)}; "
+            f"cases with the paper model's R² ≤ {R2_FLOOR}: {r2_bad}. Goal (≥ {100 * GOAL_RIGHT:.0f} % right, "
+            f"no null with a finding): **{'met' if goal else 'not met'}**. Wall time {wall_s:.0f} s; "
+            f"diagnosis per case median {sorted(r['diagnose_s'] for r in rows)[n // 2]:.1f} s.")
+
+
+def write_readme(text: str, path: Path = ROOT / "benchmarks" / "README.md") -> None:
+    """Replace the marked matrix section of benchmarks/README.md (appended the first time)."""
+    body = path.read_text()
+    block = f"{README_START}\n{text}\n{README_END}"
+    if README_START in body and README_END in body:
+        head, rest = body.split(README_START, 1)
+        _, tail = rest.split(README_END, 1)
+        body = head + block + tail
+    else:
+        body = body.rstrip("\n") + "\n\n" + block + "\n"
+    path.write_text(body)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="a small subset")
+    ap.add_argument("--only", nargs="*", help="case names to run")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", help="write the rows as JSON here")
+    ap.add_argument("--write-readme", action="store_true", help="replace the matrix section of benchmarks/README.md")
+    args = ap.parse_args(argv)
+    todo = cases()
+    if args.quick:
+        todo = [c for c in todo if c.name in QUICK]
+    if args.only:
+        todo = [c for c in todo if c.name in set(args.only)]
+    t0 = time.perf_counter()
+    with Pool(max(args.workers, 1)) as pool:
+        rows = pool.map(run_case, todo, chunksize=1)
+    wall = time.perf_counter() - t0
+    text = table(rows) + "\n\n" + summary(rows, wall)
+    print(text)
+    wrong = [r for r in rows if not r["right"]]
+    if wrong:
+        print("\nWrong:")
+        for r in wrong:
+            print(f"- {r['name']}: truth {r['truth'] or '(null)'}, named {r['named']}, confounded {r['confounded']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    if args.write_readme:
+        stamp = time.strftime("%Y-%m-%d", time.gmtime())
+        head = (f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, {stamp})\n\n"
+                "Recordings from `bench/plant.py` only (no library `apply`); full paper-size campaigns, 2 mV white "
+                "noise. Truth: the library names of the plant parts (`PlantPart.truth`). Strict scoring: the named "
+                "set equals the truth, or a reported confounded set holds the truth and nothing outside it is "
+                "named. Held-out gain: 1 − held-out RMS after / before, per finding.\n")
+        write_readme(head + "\n" + text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
