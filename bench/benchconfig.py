@@ -8,6 +8,21 @@ import yaml
 
 from bench.schema import F, OneOf, Schema, load_validated, load_yaml, validate
 
+
+def _regex_problem(text: str) -> str | None:
+    import re
+
+    try:
+        re.compile(text)
+    except re.error as exc:
+        return f"not a regular expression ({exc})"
+    return None
+
+
+def _identity(what: str) -> F:
+    return F("str", default=None, check=_regex_problem,
+             doc=f"regular expression the {what} must match; unset: any well-formed answer")
+
 BENCH_SCHEMA = Schema({
     "name": F("str", default="bench"),
     "chamber": F(Schema({
@@ -23,6 +38,8 @@ BENCH_SCHEMA = Schema({
         "timeout": F("duration", default=1.0, min=0.05, max=30),
         "retries": F("int", default=3, min=0, max=10),
         "safe_setpoint_c": F("float", default=25.0, min=-40, max=60),
+        "identity": F(Schema({}, name="identity registers", extra=True),
+                      doc="identify registers of the map and the values they must read, e.g. {units: 1}"),
         "limits": F(Schema({
             "min_c": F("float", default=-40.0),
             "max_c": F("float", default=85.0),
@@ -39,6 +56,7 @@ BENCH_SCHEMA = Schema({
         "max_rate_dps": F("float", default=300.0, min=1),
         "max_accel_dps2": F("float", default=100.0, min=0.1),
         "watchdog": F("duration", default=0.0, min=0, doc="table stops if the controller is silent this long (0: off)"),
+        "identity": _identity("answer to VER"),
     }, name="rate_table"), required=True),
     "daq": F(Schema({
         "port": F("str", required=True),
@@ -49,6 +67,7 @@ BENCH_SCHEMA = Schema({
         "temp_offset_mv": F("float", default=500.0),
         "temp_slope_mv_per_c": F("float", default=10.0, min=0.01),
         "watchdog": F("duration", default=0.0, min=0, doc="DUT power off if the controller is silent this long (0: off)"),
+        "identity": _identity("answer to IDENT"),
     }, name="daq"), required=True),
     "engine": F(Schema({
         "monitor_interval": F("duration", default=30.0, min=0.01, max=600),
@@ -56,6 +75,12 @@ BENCH_SCHEMA = Schema({
         "dut_self_heating_c": F("float", default=1.5, min=0, max=50, doc="DUT temperature rise when powered, for estimates"),
         "dut_self_heating_tau_s": F("float", default=180.0, min=1, doc="time constant of that rise, for estimates"),
     }, name="engine")),
+    "simulator": F(Schema({
+        "pid": F("int", default=None, min=1, doc="process of `bench sim` that serves these ports"),
+        "host": F("str", default=None),
+        "start_ticks": F("int", default=None, min=0, doc="its start time (/proc), to tell a reused PID"),
+        "started": F("str", default=""),
+    }, name="simulator"), doc="written by `bench sim --write-bench`: the ports are valid only while it runs"),
 }, name="bench config")
 
 
@@ -78,7 +103,36 @@ def load_bench(path: str | Path) -> dict:
                              "a built-in map name (watlow_f4, ezt570i) or a YAML path inside the bench config's folder",
                              "path outside the bench config's folder")
         data["chamber"]["map"] = str(target)
+    check_chamber_writes(data, doc)
     return data
+
+
+def check_chamber_writes(data: dict, doc=None, decimals: int | None = None, units_c: bool = True,
+                         resolve=None) -> None:
+    """Every value the chamber will be sent fits its register: the map's stop sequence, the safe
+    setpoint and the limits the procedure's setpoints lie within (range of the register type, and
+    the register's own numeric limits). With ``decimals`` unknown (no instrument read yet) the
+    check is the one that holds for every decimals setting; ``bench check`` repeats it with the
+    instrument's own."""
+    from bench.errors import InputError, Place
+    from drivers.chamber.registermap import load_map, write_problem
+
+    c = data["chamber"]
+    rmap = load_map(c["map"])
+    where = (lambda key: doc.place(key)) if doc is not None else (lambda key: Place("bench config"))
+    sp = rmap.roles["setpoint"]
+    for key, value in ((("chamber", "safe_setpoint_c"), c["safe_setpoint_c"]),
+                       (("chamber", "limits", "min_c"), c["limits"]["min_c"]),
+                       (("chamber", "limits", "max_c"), c["limits"]["max_c"])):
+        problem = write_problem(rmap, sp, value, decimals, units_c, resolve)
+        if problem:
+            raise InputError(where(key), ".".join(key), value, problem[1],
+                             f"the chamber's setpoint register ({rmap.name} {sp}) cannot hold it: {problem[0]}")
+    for name, value in rmap.stop_sequence:
+        problem = write_problem(rmap, name, value, decimals, units_c, resolve)
+        if problem:
+            raise InputError(Place(f"register map {rmap.name}"), f"stop_sequence {name}", value, problem[1],
+                             f"the stop sequence writes a value its register cannot hold: {problem[0]}")
 
 
 def check_watchdogs(data: dict, doc=None) -> None:

@@ -21,6 +21,7 @@ from bench.errors import BenchError, InputError, Place
 from bench.states import EventKind, RunStatus
 
 EXIT_OK = 0
+EXIT_UNSAFE = 3  # the run's hardware is not verified safe (bench/guardian.py)
 EXIT_ABORTED = 4
 EXIT_FAILED = 5
 
@@ -144,7 +145,7 @@ def _display(args, title: str, virtual: bool):
     return RichDisplay(title, virtual)
 
 
-def _execute(plan, bench: dict, clock, store, sim, args) -> int:
+def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
     from bench.engine import Engine
     from bench.instruments import open_instruments
 
@@ -161,13 +162,11 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
     if sim is None and not getattr(args, "no_guard", False):
         from bench.guardian import spawn
 
-        guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0)
+        guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock)
         store.event(clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}")
     instruments = open_instruments(bench, clock, fault)
     try:
-        ident = {"chamber": instruments.chamber.identify(), "rate_table": instruments.table.identify(),
-                 "daq": instruments.daq.identify()}
-        store.set_meta("instruments", ident)
+        store.set_meta("instruments", instruments.identities)
         engine = Engine(plan, bench, clock, store, instruments)
         display = _display(args, f"bench run: {plan.name}", clock.is_virtual)
         engine.on_progress = display if sim is None else _counting_faults(display, store, sim)
@@ -201,8 +200,9 @@ def _execute(plan, bench: dict, clock, store, sim, args) -> int:
 
 
 def _exit_code(status: RunStatus) -> int:
-    """Completed and stopped runs exit 0, aborted ones 4, failed ones 5."""
-    return {RunStatus.COMPLETED: EXIT_OK, RunStatus.STOPPED: EXIT_OK, RunStatus.ABORTED: EXIT_ABORTED}.get(status, EXIT_FAILED)
+    """Completed and stopped runs exit 0, aborted ones 4, failed ones 5, not verified safe 3."""
+    return {RunStatus.COMPLETED: EXIT_OK, RunStatus.STOPPED: EXIT_OK, RunStatus.ABORTED: EXIT_ABORTED,
+            RunStatus.UNSAFE: EXIT_UNSAFE}.get(status, EXIT_FAILED)
 
 
 def _start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None):
@@ -244,6 +244,10 @@ def cmd_run(args) -> int:
     if run_dir.exists():
         if not args.replace:
             raise InputError(str(run_dir), "--name", name, "a new run name, or --replace", "run directory exists")
+        if (run_dir / "run.lock").exists():
+            from bench.runlock import RunLock
+
+            RunLock.acquire(run_dir, "run --replace", guardian_wait_s=0.0).release()  # refused while it is driven
         shutil.rmtree(run_dir)
     sim = None
     if args.sim:
@@ -256,8 +260,10 @@ def cmd_run(args) -> int:
     else:
         clock = WallClock(speed=args.time_scale or 1.0)
         bench = bench_file
-    store = RunStore.create(run_dir)
+    lock, store = None, None
     try:
+        lock = _lock_new_run(run_dir)
+        store = RunStore.create(run_dir)
         store.set_meta("procedure_text", plan.text)
         store.set_meta("procedure_file", str(args.procedure))
         store.set_meta("procedure_sha256", plan.sha256)
@@ -267,11 +273,39 @@ def cmd_run(args) -> int:
             store.set_meta("sim_config", simcfg.to_dict())
             store.set_meta("seed", simcfg.seed)
         store.set_meta("status", RunStatus.RUNNING)
-        return _execute(plan, bench, clock, store, sim, args)
+        return _execute(plan, bench, clock, store, sim, args, lock)
     finally:
-        store.close()
+        if store is not None:
+            store.close()
+        if lock is not None:
+            lock.release()
         if sim is not None:
             sim.close()
+
+
+def _lock_new_run(run_dir: Path):
+    """Create the run directory and take its lock before anything is written into it."""
+    from bench.runlock import RunLock
+
+    try:
+        run_dir.mkdir(parents=True)
+    except FileExistsError:
+        raise InputError(str(run_dir), "--name", run_dir.name, "a new run name, or --replace",
+                         "run directory exists (created by another `bench run` just now)") from None
+    return RunLock.acquire(run_dir, "run")
+
+
+def _lock_run(run: str, store, clock):
+    """Take the lock of an existing run (RunLocked, exit 2, if another controller drives it); a stale
+    record left by a killed holder is logged and ignored."""
+    from bench.runlock import RunLock
+
+    lock = RunLock.acquire(store.dir, "resume")
+    stale = lock.stale_text()
+    if stale:
+        console.print(f"[yellow]{stale}[/]", highlight=False)
+        store.event(clock.now() if clock else 0.0, EventKind.STALE_LOCK, stale)
+    return lock
 
 
 def _limits_from(bench: dict | None) -> dict:
@@ -325,14 +359,15 @@ def cmd_resume(args) -> int:
     from drivers.simbench import SimulatedBench
 
     store = RunStore.open(args.run)
+    sim = lock = None
     try:
+        lock = _lock_run(args.run, store, None)  # before anything is read or written: one controller per run
         status = store.meta("status")
         if status == RunStatus.COMPLETED:
             console.print(f"run {args.run} already completed")
             return EXIT_OK
         plan = compile_procedure(load_yaml(store.meta("procedure_text"), store.meta("procedure_file") or "procedure"))
         mode = store.meta("mode")
-        sim = None
         if mode == "sim":
             events = store.events()
             last_t = max([e["t_bench"] for e in events] + [0.0])
@@ -348,9 +383,11 @@ def cmd_resume(args) -> int:
             clock = WallClock(speed=args.time_scale or 1.0, start=max([e["t_bench"] for e in events] + [0.0]))
             bench = store.meta("bench_config")
         store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
-        return _execute(plan, bench, clock, store, sim, args)
+        return _execute(plan, bench, clock, store, sim, args, lock)
     finally:
         store.close()
+        if lock is not None:
+            lock.release()
         if sim is not None:
             sim.close()
 
@@ -433,7 +470,7 @@ def cmd_sim(args) -> int:
             rtu = ChamberDouble(sim.chamber_model, sim.chamber.map, transport="rtu", faults=sim.faults)
         else:
             rtu = None
-        bench = sim.bench_config()
+        bench = _with_simulator_record(sim.bench_config())
         info = {"modbus_tcp": f"127.0.0.1:{sim.chamber.port}", "modbus_rtu_pty": rtu.path if rtu else None,
                 "rate_table_pty": sim.table.path, "daq_pty": sim.daq.path, "speed": args.speed,
                 "unit": sim.chamber.unit, "register_map": sim.chamber.map.name}
@@ -462,53 +499,58 @@ def cmd_sim(args) -> int:
     return EXIT_OK
 
 
+def _with_simulator_record(bench: dict) -> dict:
+    """A bench config written by `bench sim` names this process: its pty paths are valid only while it runs."""
+    import socket
+
+    from bench.runlock import process_start_ticks
+
+    return {**bench, "simulator": {"pid": os.getpid(), "host": socket.gethostname(),
+                                   "start_ticks": process_start_ticks(os.getpid()),
+                                   "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}}
+
+
 def cmd_check(args) -> int:
-    from bench.benchconfig import load_bench
-    from bench.clock import WallClock
-    from bench.instruments import open_instruments
+    """Check the ports, then open and identify each instrument (read-only first), read its state, and
+    check every value the chamber will be written against its registers."""
+    from bench.benchconfig import check_chamber_writes, load_bench
+    from bench.instruments import check_ports, open_identified
 
     bench = load_bench(args.bench)
-    clock = WallClock()
+    check_ports(bench, args.bench)  # a stale simulator's ptys or someone's terminal: refused, nothing sent
     t = Table(title=f"bench check: {args.bench}")
     for c in ("instrument", "address", "identity", "state"):
         t.add_column(c)
     problems = []
-    from drivers.chamber.driver import ChamberDriver
-    from drivers.daq.driver import DaqDriver
-    from drivers.ratetable.driver import RateTableDriver
-
     c = bench["chamber"]
+
+    def chamber_state(d) -> str:
+        check_chamber_writes(bench, None, d.decimals, d.units_c, d.read)
+        s = d.status()
+        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, status {s.status}, alarms {s.alarms or 'none'}; "
+                "stop sequence, safe setpoint and limits fit the registers")
+
     checks = [
-        ("chamber", f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
-         lambda: ChamberDriver(c["map"], transport=c["transport"], host=c["host"], port=c["port"], unit=c["unit"],
-                               baudrate=c["baudrate"], parity=c["parity"], stopbits=c["stopbits"],
-                               timeout_s=c["timeout"], retries=1),
-         lambda d: (d.identify(), (lambda s: f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, status {s.status}, alarms {s.alarms or 'none'}")(d.status()))),
-        ("rate table", bench["rate_table"]["port"],
-         lambda: RateTableDriver(bench["rate_table"]["port"], baudrate=bench["rate_table"]["baudrate"],
-                                 timeout_s=bench["rate_table"]["timeout"], retries=1),
-         lambda d: (d.identify(), f"{d.rate():.4f} °/s, status {d.status()}")),
-        ("DAQ", bench["daq"]["port"],
-         lambda: DaqDriver(bench["daq"]["port"], baudrate=bench["daq"]["baudrate"], timeout_s=bench["daq"]["timeout"], retries=1),
-         lambda d: (d.identify(), str(d.status()))),
+        ("chamber", "chamber", f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
+         chamber_state),
+        ("rate table", "rate_table", bench["rate_table"]["port"], lambda d: f"{d.rate():.4f} °/s, status {d.status()}"),
+        ("DAQ", "daq", bench["daq"]["port"], lambda d: str(d.status())),
     ]
-    for name, address, make, probe in checks:
+    for label, name, address, probe in checks:
         drv = None
         try:
-            drv = make()
-            drv.open()
-            ident, state = probe(drv)
-            t.add_row(name, address, ident, state)
+            drv, ident = open_identified(name, bench, None, None, retries=1)
+            t.add_row(label, address, ident, probe(drv))
         except BenchError as exc:
-            problems.append(f"{name} at {address}: {exc}")
-            t.add_row(name, address, "[red]FAILED[/]", str(exc))
+            problems.append(f"{label} at {address}: {exc}")
+            t.add_row(label, address, "[red]FAILED[/]", str(exc))
         finally:
             if drv is not None:
                 drv.close()
     out.print(t)
     if problems:
         for p in problems:
-            console.print(f"[red]error:[/] {p}")
+            console.print(f"[red]error:[/] {p}", highlight=False)
         return 2
     return EXIT_OK
 
@@ -681,13 +723,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        code = args.func(args)
     except InputError as exc:
         console.print(f"[red]error:[/] {exc}", highlight=False)
-        return 2
+        code = 2
     except BenchError as exc:
         console.print(f"[red]error:[/] {exc}", highlight=False)
-        return exc.exit_code
+        code = exc.exit_code
+    return _unsafe_alarm(args, code)
+
+
+def _unsafe_alarm(args, code: int) -> int:
+    """A run left not verified safe is an alarm on every command that touches it (exit 3)."""
+    from bench.guardian import run_alarm
+
+    for attr in ("run", "input"):
+        target = getattr(args, attr, None)
+        alarm = run_alarm(target) if isinstance(target, str) else None
+        if alarm:
+            console.print(f"[bold red]ALARM:[/] run {target}: {alarm}", highlight=False)
+            return code if code not in (EXIT_OK,) else EXIT_UNSAFE
+    return code
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ class RunStatus(StrEnum):
     ABORTED = "aborted"  # abort request, signal or interlock: safe state at once
     FAILED = "failed"  # an instrument error or an engine bug
     CRASHED = "crashed"  # the controller died; the guardian applied the safe state
+    UNSAFE = "unsafe"  # alarm: the safe state was not verified by read-back; the guardian keeps trying
 
     @property
     def finished(self) -> bool:
@@ -79,4 +80,6 @@ class EventKind(StrEnum):
     SAFE_STATE = "safe_state"
     GUARDIAN = "guardian"
     GUARDIAN_SAFE_STATE = "guardian_safe_state"
+    SAFE_STATE_ALARM = "safe_state_alarm"  # the bench is not verified safe: a person must see it
+    STALE_LOCK = "stale_lock"  # a lock record left by a holder that died, reported and not trusted
     SIM_STATE = "sim_state"

@@ -7,6 +7,7 @@ cannot tell them from hardware.
 
 from __future__ import annotations
 
+import re
 
 import numpy as np
 
@@ -14,9 +15,9 @@ from bench.clock import Clock
 from bench.physics import ThermalPlant
 from bench.simconfig import SimConfig
 from drivers.chamber.sim import ChamberDouble, ChamberModel
-from drivers.daq.sim import DaqDouble, dut_model_from_config
+from drivers.daq.sim import IDENT as DAQ_IDENT, DaqDouble, dut_model_from_config
 from drivers.faults import FaultPlan
-from drivers.ratetable.sim import TableDouble, TableModel
+from drivers.ratetable.sim import IDENT as TABLE_IDENT, TableDouble, TableModel
 
 
 class SimulatedBench:
@@ -47,8 +48,9 @@ class SimulatedBench:
         self._last_sp = sp
 
     def bench_config(self) -> dict:
-        """A bench config (as ``bench.yaml`` would hold it) pointing at the doubles."""
-        ch = {"transport": self.chamber.transport, "map": self.chamber.map.name, "unit": self.chamber.unit}
+        """A bench config (as ``bench.yaml`` would hold it) pointing at the doubles, with their identities."""
+        ch = {"transport": self.chamber.transport, "map": self.chamber.map.name, "unit": self.chamber.unit,
+              "identity": self.chamber.identity()}
         if self.chamber.transport == "tcp":
             ch.update(host=self.chamber.host, port=self.chamber.port)
         else:
@@ -62,8 +64,9 @@ class SimulatedBench:
             "engine": limits["engine"],
             "chamber": ch,
             "rate_table": {"port": self.table.path, "max_rate_dps": self.config.table.max_rate_dps,
-                           "max_accel_dps2": self.config.table.max_accel_dps2},
-            "daq": {"port": self.daq.path},
+                           "max_accel_dps2": self.config.table.max_accel_dps2,
+                           "identity": "^" + re.escape(TABLE_IDENT) + "$"},
+            "daq": {"port": self.daq.path, "identity": "^" + re.escape(DAQ_IDENT) + "$"},
         }
 
     def state(self) -> dict:

@@ -145,7 +145,7 @@ def test_sigint_twice_still_reaches_the_safe_state(tmp_path):
     store = RunStore.open(run)
     try:
         safe = store.events("safe_state")
-        assert safe and safe[-1]["message"] == "safe state: all actions ok"
+        assert safe and safe[-1]["context"]["verified"], safe[-1]["message"]  # read back, not just attempted
         final = store.meta("sim_state_at_end")
         assert final["table_rate_dps"] == 0.0 and final["dut_powered"] == [False, False]
         assert final["chamber_setpoint_c"] == store.meta("bench_config")["chamber"]["safe_setpoint_c"]
@@ -178,9 +178,14 @@ def test_comm_loss_beyond_the_timeout_trips_to_the_safe_state(tmp_path):
     rc, store = _run_with_faults(tmp_path, "long", {"faults": {"events": [
         {"at": "20 min", "kind": "unplugged_chamber", "duration": "10 h"}]}})
     try:
-        assert rc == 4
+        # the chamber stays unplugged: its safe setpoint cannot be read back, so the run is an alarm (exit 3),
+        # not an ordinary abort; the table and the DUT power were still made safe and verified
+        assert rc == 3
+        assert store.meta("status") == "unsafe"
         trip = store.events("interlock")
         assert trip and "comm loss: chamber silent" in trip[-1]["message"]
+        actions = {a["name"]: a["verified"] for a in store.events("safe_state")[-1]["context"]["actions"]}
+        assert actions == {"table": True, "DUT power": True, "chamber": False}
         final = store.meta("sim_state_at_end")
         assert final["table_rate_dps"] == 0.0 and final["dut_powered"] == [False, False]
     finally:
@@ -275,7 +280,7 @@ def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
         store = RunStore.open(run)
         try:
             g = store.events("guardian_safe_state")
-            assert g and "all actions ok" in g[-1]["message"]
+            assert g and g[-1]["context"]["verified"], g[-1]["message"]
             assert store.meta("status") == "crashed"
         finally:
             store.close()

@@ -8,7 +8,6 @@ its own. Step handlers (``bench.engine.steps``, ``bench.soak``) use the public m
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Callable
 
@@ -178,12 +177,8 @@ class Monitor:
             self.read("daq", self.inst.daq.status)
 
     def _arm_watchdogs(self) -> None:
-        wd_t = self.bench["rate_table"]["watchdog"]
-        wd_d = self.bench["daq"]["watchdog"]
-        if wd_t:
-            self.inst.table.set_watchdog(wd_t)
-        if wd_d:
-            self.inst.daq.set_watchdog(int(math.ceil(wd_d)))
+        """Both watchdogs set explicitly, to the configured time or off: never left as an earlier run armed them."""
+        self.inst.arm_watchdogs(self.bench)
 
     # -- requests --------------------------------------------------------------------------------
     def check_requests(self, between_steps: bool) -> None:

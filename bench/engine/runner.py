@@ -23,7 +23,7 @@ from bench.errors import BenchError, InstrumentError, SafetyTrip
 from bench.estimate import step_durations
 from bench.instruments import Instruments
 from bench.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Stand, Step, TableStop
-from bench.safestate import apply_safe_state
+from bench.safestate import SafeStateOutcome, apply_safe_state
 from bench.states import EventKind, Phase, Request, RunStatus
 from bench.store import DwellRecord, RunStore
 
@@ -58,6 +58,7 @@ class Engine(Monitor):
         self.interlock_trips = 0
         self.last_dut_temp: float | None = None
         self._safe_done = False
+        self.safe_outcome: SafeStateOutcome | None = None
         self._silent: dict = {}
         self._soak_override: dict[int, float] = {}
         self.interlocks = default_interlocks(self.settings, bench)
@@ -127,6 +128,10 @@ class Engine(Monitor):
             raise
         finally:
             self.safe_state()
+            if not self.safe_outcome.verified:  # an alarm, not an ending: the guardian takes over
+                self.store.set_meta("status_before_alarm", status)
+                status = RunStatus.UNSAFE
+                message = f"safe state NOT verified ({self.safe_outcome.summary()})" + (f"; {message}" if message else "")
             self.store.set_meta("status", status)
             self.store.set_meta("status_message", message)
             self.store.set_meta("t_bench_end", self.clock.now())
@@ -334,16 +339,14 @@ class Engine(Monitor):
 
     # -- safe state ------------------------------------------------------------------------------
     def safe_state(self) -> None:
-        """Table stopped, DUT unpowered, chamber at the safe setpoint. Each action tried on its own."""
+        """Table stopped, DUT unpowered, chamber at the safe setpoint, each verified by read-back."""
         if self._safe_done:
             return
-        results = apply_safe_state(self.inst, self.bench, self.settings, self.clock.sleep, self.clock.now)
+        outcome = apply_safe_state(self.inst, self.bench, self.settings, self.clock.sleep, self.clock.now)
+        self.safe_outcome = outcome
         self.streaming = False
         self._safe_done = True
-        failed = {k: v for k, v in results.items() if not v.startswith("ok")}
-        self.log(EventKind.SAFE_STATE, "safe state: " + ("all actions ok" if not failed else
-                                                  "; ".join(f"{k} {v}" for k, v in failed.items())),
-                 None, **results)
+        self.log(EventKind.SAFE_STATE, "safe state " + outcome.summary(), None, **outcome.context())
 
 
 def describe(step: Step) -> str:

@@ -51,6 +51,7 @@ class ChamberDriver:
         self.decimals: int | None = None
         self.units_c = True
         self.comm_faults = 0
+        self.configuration: dict = {}
         if transport == "tcp":
             self.endpoint = f"{host}:{port}"
             self.client = ModbusTcpClient(host, port=int(port), timeout=timeout_s, retries=0)
@@ -65,7 +66,7 @@ class ChamberDriver:
     def open(self) -> "ChamberDriver":
         if not self.client.connect():
             raise InstrumentError(self.name, f"cannot connect to {self.transport} {self.endpoint}")
-        self.read_configuration()
+        self.configuration = self.read_configuration()  # read-only: identification comes before any write
         return self
 
     def close(self) -> None:
@@ -126,13 +127,13 @@ class ChamberDriver:
             writable = ", ".join(n for n, r in self.map.registers.items() if r.writable)
             raise InputError(f"register map {self.map.name}", name, f"register {reg.address} (read-only)", writable,
                              "write refused: register not declared writable")
-        if reg.units == "temperature" and not self.units_c:
-            value = value * 9.0 / 5.0 + 32.0
-        if reg.limits:
+        if reg.limits:  # in °C, as read() gives them: compared before any °F conversion
             lo, hi = (self.read(x) if isinstance(x, str) else float(x) for x in reg.limits)
             if not lo <= value <= hi:
                 raise InputError(f"register map {self.map.name}", name, value, f"[{lo}, {hi}]",
                                  "write refused: outside the instrument's range")
+        if reg.units == "temperature" and not self.units_c:
+            value = value * 9.0 / 5.0 + 32.0
         raw = round(value / self.map.scale_of(reg, self.decimals))
         try:
             word = RegisterMap.to_word(reg, raw)
@@ -171,11 +172,12 @@ class ChamberDriver:
                 info[name] = self.read(name) if reg.units == "temperature" else self.read_word(reg)
             except ProtocolError as exc:
                 info[name] = f"unavailable ({exc.detail})"
-        info["units"] = "°C" if self.units_c else "°F (converted to °C)"
+        info["temperature_units"] = "°C" if self.units_c else "°F (converted to °C)"
         return info
 
-    def identify(self) -> str:
-        info = self.read_configuration()
+    def identify(self, info: dict | None = None) -> str:
+        """Who answers: the map, unit, endpoint and identify registers (read now unless ``info`` is given)."""
+        info = self.read_configuration() if info is None else info
         return f"{self.map.name} unit {self.unit} at {self.transport}://{self.endpoint} " + \
             ", ".join(f"{k}={v}" for k, v in info.items() if k not in ("map", "transport", "endpoint", "unit"))
 
@@ -204,8 +206,26 @@ class ChamberDriver:
                 alarms = [f"{alarm_reg.name}={word}"]
         return ChamberReading(self.temperature(), self.setpoint(), status, alarms)
 
-    def stop(self, safe_setpoint_c: float) -> None:
-        """Standby: run the map's stop sequence, then hold the chamber at a safe setpoint."""
+    def setpoint_resolution_c(self) -> float:
+        """The setpoint register's step in °C: a read-back within it equals what was written."""
+        reg = self.map.registers[self.map.roles["setpoint"]]
+        step = self.map.scale_of(reg, self.decimals)
+        return step * 5.0 / 9.0 if reg.units == "temperature" and not self.units_c else step
+
+    def run_stop_sequence(self) -> list[str]:
+        """Write the map's stop sequence, each write on its own; return the refusals (empty if all went)."""
+        refused = []
         for name, value in self.map.stop_sequence:
-            self.write(name, value)
+            try:
+                self.write(name, value)
+            except Exception as exc:  # one refused write must not keep the next, or the setpoint, from going
+                refused.append(f"stop sequence {name}={value}: {exc}")
+        return refused
+
+    def stop(self, safe_setpoint_c: float) -> None:
+        """Standby: run the map's stop sequence, then hold the chamber at a safe setpoint (written even if
+        the sequence was refused; the refusal is raised afterwards)."""
+        refused = self.run_stop_sequence()
         self.set_setpoint(safe_setpoint_c)
+        if refused:
+            raise InstrumentError(self.name, "stop sequence refused", "; ".join(refused))

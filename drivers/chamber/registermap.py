@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from bench.errors import InputError
 from bench.schema import F, ListOf, OneOf, Schema, load_validated
@@ -33,6 +34,8 @@ MAP_SCHEMA = Schema({
     "default_unit": F("int", default=1, min=0, max=247),
     "min_message_gap_s": F("float", default=0.0, min=0.0, max=5.0),
     "identify": F(ListOf(F("str")), default=list),
+    "function_codes": F(ListOf(F("int", choices=(1, 2, 3, 4, 5, 6, 15, 16, 23)), 1, 9), default=lambda: [3, 6, 16],
+                        doc="Modbus functions the controller implements; others get exception 1 (illegal function)"),
     "registers": F(Schema({}, name="register table", extra=True), required=True),
     "roles": F(Schema({
         "temperature": F("str", required=True), "setpoint": F("str", required=True),
@@ -76,6 +79,7 @@ class RegisterMap:
     stop_sequence: list[tuple[str, int]]
     identify: list[str] = field(default_factory=list)
     min_message_gap_s: float = 0.0
+    function_codes: tuple[int, ...] = (3, 6, 16)
 
     def role(self, role: str) -> Register | None:
         name = self.roles.get(role)
@@ -112,6 +116,36 @@ class RegisterMap:
         return float(reg.scale)
 
 
+TYPE_RANGE = {"int16": (-32768, 32767), "uint16": (0, 65535)}
+DECIMALS_RANGE = (0, 3)  # implied decimals a controller may report (F4 register 606)
+
+
+def write_problem(rmap: RegisterMap, name: str, value: float, decimals: int | None = None,
+                  units_c: bool = True, resolve: Callable[[str], float] | None = None) -> tuple[str, str] | None:
+    """Why ``value`` (physical units, °C for temperatures) cannot be written to register ``name``, with
+    the allowed range; None if it can. The driver's own conversion is applied (°F, scale, rounding).
+
+    With implied decimals not yet known (``decimals`` None), the value must fit with the fewest
+    decimals; anything that fails there fails on every instrument. Limits that name registers are
+    checked only with ``resolve`` (which reads them from the instrument).
+    """
+    reg = rmap.registers[name]
+    if reg.limits and (resolve is not None or all(not isinstance(x, str) for x in reg.limits)):
+        lo, hi = (resolve(x) if isinstance(x, str) else float(x) for x in reg.limits)  # °C, as the driver reads
+        if not lo <= value <= hi:
+            return f"{value:g} outside the register's limits", f"{lo:g} … {hi:g}"
+    if reg.units == "temperature" and not units_c:
+        value = value * 9.0 / 5.0 + 32.0
+    lo_w, hi_w = TYPE_RANGE[reg.type]
+    dec = decimals if decimals is not None else DECIMALS_RANGE[0]
+    scale = rmap.scale_of(reg, dec)
+    raw = round(value / scale)
+    if not lo_w <= raw <= hi_w:
+        return (f"{value:g} at scale {scale:g} is {raw}, outside {reg.type}",
+                f"{lo_w * scale:g} … {hi_w * scale:g} ({reg.type} at scale {scale:g})")
+    return None
+
+
 def load_map(name_or_path: str) -> RegisterMap:
     """Load a map by name (``watlow_f4``, ``ezt570i``) or from a YAML path."""
     path = Path(name_or_path)
@@ -142,8 +176,14 @@ def load_map(name_or_path: str) -> RegisterMap:
             raise InputError(doc.place(("stop_sequence", i)), f"stop_sequence[{i}].register", w["register"],
                              ", ".join(n for n, r in registers.items() if r.writable), "not a writable register")
         stop.append((w["register"], w["value"]))
+    rmap_so_far = RegisterMap(data["name"], "", 1, registers, {}, [])
+    for i, (name, value) in enumerate(stop):
+        problem = write_problem(rmap_so_far, name, value)
+        if problem:
+            raise InputError(doc.place(("stop_sequence", i, "value")), f"stop_sequence[{i}].value", value, problem[1],
+                             f"register {name} cannot hold it: {problem[0]}")
     if not registers[data["roles"]["setpoint"]].writable:
         raise InputError(doc.place(("roles", "setpoint")), "roles.setpoint", data["roles"]["setpoint"],
                          "a register declared access: rw", "the setpoint must be writable")
     return RegisterMap(data["name"], data["description"], data["default_unit"], registers, dict(data["roles"]),
-                       stop, list(data["identify"]), data["min_message_gap_s"])
+                       stop, list(data["identify"]), data["min_message_gap_s"], tuple(data["function_codes"]))

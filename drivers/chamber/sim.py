@@ -134,6 +134,9 @@ class ChamberDouble:
 
     async def _action(self, func_code, start_address, address, count, registers, set_values):
         self.requests += 1
+        if func_code not in self.map.function_codes:
+            # e.g. FC05 (write coil) onto a holding register: a real F4 implements 03/06/16 only
+            return ExcCodes.ILLEGAL_FUNCTION
         kind = None
         if self.faults is not None:
             with self.model.lock:
@@ -203,6 +206,17 @@ class ChamberDouble:
             return
         ready.set()
         loop.run_forever()
+
+    def identity(self) -> dict:
+        """What the map's read-only identify registers read, for a bench config to pin (writable ones change)."""
+        out = {}
+        for name in self.map.identify:
+            reg = self.map.registers[name]
+            if reg.writable:
+                continue
+            raw = RegisterMap.from_word(reg, self.image.word_of(name))
+            out[name] = round(raw * self.map.scale_of(reg, self.image.decimals), 6) if reg.units == "temperature" else raw
+        return out
 
     @property
     def address(self) -> str:

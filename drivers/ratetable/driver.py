@@ -12,7 +12,7 @@ from typing import Callable
 import serial
 
 from bench.errors import CommTimeout, InputError, InstrumentError, ProtocolError
-from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, TERMINATOR
+from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, ST_SERVO, TERMINATOR
 
 
 class RateTableDriver:
@@ -105,6 +105,10 @@ class RateTableDriver:
 
     def servo(self, on: bool) -> None:
         self.transact(f"SRV{1 if on else 0}")
+
+    def servo_on(self) -> bool:
+        """Read back whether the servo is on (status word), for the safe state's verification."""
+        return bool(self.status_word() & ST_SERVO)
 
     def set_acceleration(self, dps2: float) -> None:
         if not 0 < dps2 <= self.max_accel_dps2:
