@@ -159,13 +159,13 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
             faults_before.append((kind, msg))
 
     guardian = None
-    if sim is None and not getattr(args, "no_guard", False):
-        from bench.guardian import spawn
-
-        guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock)
-        store.event(clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}")
-    instruments = open_instruments(bench, clock, fault)
+    instruments = open_instruments(bench, clock, fault)  # identified before anything is sent; a refusal sends nothing
     try:
+        if sim is None and not getattr(args, "no_guard", False):
+            from bench.guardian import spawn
+
+            guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock)
+            store.event(clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}")
         store.set_meta("instruments", instruments.identities)
         engine = Engine(plan, bench, clock, store, instruments)
         display = _display(args, f"bench run: {plan.name}", clock.is_virtual)
@@ -173,6 +173,7 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
         t0 = time.monotonic()
         with display, _Signals(engine):
             status = engine.run()
+            display.finish(engine.safe_outcome, status, store.meta("status_message") or "", store.dir)
         wall = time.monotonic() - t0
     finally:
         instruments.close()
@@ -195,7 +196,13 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
                       f"{wall:.1f} s wall" + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "") +
                       f", store {result['store_bytes'] / 1e6:.1f} MB, {engine.faults} faults)")
         if result["message"]:
-            console.print(f"  {result['message']}")
+            console.print(f"  {result['message']}", highlight=False)
+        from bench.display import RichDisplay, ending_lines
+
+        if not isinstance(display, RichDisplay):  # the live panel already ended with these lines
+            for k, v in ending_lines(engine.safe_outcome, status, "", store.dir):
+                if k != "ended":
+                    console.print(f"  {k}: {v}", highlight=False, soft_wrap=True)
     return _exit_code(status)
 
 

@@ -14,6 +14,30 @@ from rich.table import Table
 from bench.engine import Progress
 
 
+def ending_lines(outcome, status: str, reason: str, run_dir) -> list[tuple[str, str]]:
+    """What the operator must see when a run ends: the safe state as read back, why, and how to go on.
+
+    ``outcome`` is the engine's SafeStateOutcome (None if the safe state never ran).
+    """
+    rows: list[tuple[str, str]] = []
+    if outcome is None:
+        rows.append(("safe state", "NOT APPLIED: check the bench by hand"))
+    else:
+        rows.append(("safe state", "VERIFIED by read-back" if outcome.verified else
+                     "NOT VERIFIED: " + "; ".join(a.text() for a in outcome.failed())))
+        rows.append(("table rate", "unknown" if outcome.table_rate_dps is None else
+                     f"{outcome.table_rate_dps:.4f} °/s, servo " +
+                     ("unknown" if outcome.table_servo_on is None else ("on" if outcome.table_servo_on else "off"))))
+        rows.append(("DUT power", "unknown" if outcome.dut_power is None else
+                     ("off" if not any(outcome.dut_power) else "ON")))
+        rows.append(("chamber setpoint", "unknown" if outcome.chamber_setpoint_c is None else
+                     f"{outcome.chamber_setpoint_c:.2f} °C (safe {outcome.safe_setpoint_c:g} °C)"))
+    rows.append(("ended", f"{status}" + (f": {reason}" if reason else "")))
+    if status != "completed":
+        rows.append(("to continue", f"bench resume {run_dir}"))
+    return rows
+
+
 def _hms(seconds: float | None) -> str:
     if seconds is None:
         return "–"
@@ -48,6 +72,15 @@ class RichDisplay:
             return
         self._last = now
         self._live.update(self.render(p))
+
+    def finish(self, outcome, status: str, reason: str, run_dir) -> None:
+        """End the live panel with the verified safe state, the reason and the resume command."""
+        t = Table(title=f"{self.title}: {status}", show_header=False, expand=False)
+        t.add_column(style="bold")
+        t.add_column()
+        for k, v in ending_lines(outcome, status, reason, run_dir):
+            t.add_row(k, v, style="red" if k == "safe state" and not (outcome and outcome.verified) else None)
+        self._live.update(t, refresh=True)
 
     def render(self, p: Progress) -> Table:
         t = Table(title=self.title, show_header=False, expand=False)
@@ -92,6 +125,12 @@ class JsonDisplay:
         self.stream.write(json.dumps({"type": "progress", **asdict(p)}) + "\n")
         self.stream.flush()
 
+    def finish(self, outcome, status: str, reason: str, run_dir) -> None:
+        self.stream.write(json.dumps({"type": "safe_state", "status": status, "reason": reason,
+                                      "resume": f"bench resume {run_dir}" if status != "completed" else None,
+                                      **(outcome.context() if outcome else {"verified": False})}) + "\n")
+        self.stream.flush()
+
 
 class QuietDisplay:
     def __enter__(self):
@@ -101,4 +140,7 @@ class QuietDisplay:
         return False
 
     def __call__(self, p: Progress) -> None:
+        pass
+
+    def finish(self, outcome, status: str, reason: str, run_dir) -> None:
         pass

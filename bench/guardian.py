@@ -38,7 +38,7 @@ FINAL = {RunStatus.COMPLETED, RunStatus.STOPPED, RunStatus.ABORTED, RunStatus.FA
 UNSAFE = RunStatus.UNSAFE  # the alarm status: the bench is not verified safe
 EXIT_UNSAFE = 3  # exit code of any command on a run whose status is unsafe
 GIVE_UP_S = 24 * 3600.0  # wall seconds the guardian keeps trying before its last alarm
-ROUND_PAUSE_S = (1.0, 30.0)  # wall pause between rounds: first, growing to at most
+ROUND_PAUSE_S = (1.0, 10.0)  # wall pause between rounds: first, growing to at most
 
 
 def controller_alive(pid: int, start_ticks: int | None = None) -> bool:

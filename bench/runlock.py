@@ -24,7 +24,7 @@ from pathlib import Path
 from bench.errors import BenchError
 
 LOCK_FILE = "run.lock"
-GUARDIAN_WAIT_S = 10.0  # a guardian whose controller ended is given this long (wall) to let go
+GUARDIAN_WAIT_S = 5.0  # a guardian whose controller ended is given this long (wall) to let go
 POLL_S = 0.05
 
 
