@@ -117,7 +117,7 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
     Returns the last outcome (None if nothing had to be done, or no instrument could be opened).
     """
     from bench.clock import WallClock
-    from bench.instruments import open_instruments
+    from bench.instruments import SimulatorGone, open_instruments
     from bench.procedure import compile_procedure
     from bench.safestate import apply_safe_state
     from bench.schema import load_yaml
@@ -143,6 +143,9 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
             faults: list[str] = []
             try:
                 inst = open_instruments(bench, clock, lambda kind, msg: faults.append(msg), partial=True)
+            except SimulatorGone as exc:  # the simulated instruments no longer exist: nothing is left to make safe
+                store.event(clock.now(), EventKind.GUARDIAN, f"the guardian stops: {exc}", None)
+                return outcome
             except Exception as exc:  # e.g. the ports are no longer the instruments: nothing may be sent
                 inst, open_error = None, str(exc)
             else:

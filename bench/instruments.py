@@ -29,6 +29,10 @@ class IdentityMismatch(InstrumentError):
     """An instrument answered, but is not the one the bench config expects (exit 2)."""
 
 
+class SimulatorGone(InputError):
+    """The `bench sim` that served this bench config has ended: its ports are no instruments any more."""
+
+
 @dataclass
 class Instruments:
     """The three drivers; in the guardian's partial open, one that could not be opened is None."""
@@ -136,7 +140,7 @@ def check_ports(bench: dict, source: str = "bench config") -> None:
             raise InputError(source, "simulator.host", host, f"this host ({socket.gethostname()})",
                              "the bench config points at a simulator on another host; its ports are not here")
         if not process_alive(pid, sim.get("start_ticks")):
-            raise InputError(source, "simulator.pid", pid, "a running `bench sim`",
+            raise SimulatorGone(source, "simulator.pid", pid, "a running `bench sim`",
                              f"the simulator that wrote this bench config (PID {pid}, started {sim.get('started') or '?'}) "
                              "is no longer running; its pty paths may now belong to other terminals, so nothing was "
                              "sent. Start `bench sim --write-bench` again")

@@ -610,3 +610,12 @@ def test_stale_pty_paths_reused_by_terminals_get_no_bytes(tmp_path):
         for m, s in spare:
             os.close(m)
             os.close(s)
+
+
+def test_the_bench_config_example_in_the_docs_is_valid(tmp_path):
+    text = (ROOT / "docs" / "bench-config.md").read_text()
+    example = text.split("```yaml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "bench.yaml").write_text(example)
+    bench = load_bench(tmp_path / "bench.yaml")
+    assert bench["chamber"]["identity"] == {"units": 1} and bench["daq"]["identity"] == "protocol=1"
+    assert bench["rate_table"]["watchdog"] == 0 and bench["simulator"]["pid"] is None

@@ -347,6 +347,8 @@ class Engine(Monitor):
         self.streaming = False
         self._safe_done = True
         self.log(EventKind.SAFE_STATE, "safe state " + outcome.summary(), None, **outcome.context())
+        if not outcome.verified:
+            self.log(EventKind.SAFE_STATE_ALARM, "ALARM: the bench is NOT verified safe: " + outcome.summary(), None)
 
 
 def describe(step: Step) -> str:
