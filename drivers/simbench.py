@@ -20,6 +20,11 @@ from drivers.faults import FaultPlan
 from drivers.ratetable.sim import IDENT as TABLE_IDENT, TableDouble, TableModel
 
 
+def _exactly(text: str) -> str:
+    """A regular expression matching ``text`` alone, escaping only what must be (readable in YAML)."""
+    return "^" + re.sub(r"([.^$*+?{}\[\]\\|()])", r"\\\1", text) + "$"
+
+
 class SimulatedBench:
     """Starts the chamber (Modbus TCP or RTU), rate table (pty) and DAQ (pty) doubles on a clock."""
 
@@ -65,8 +70,8 @@ class SimulatedBench:
             "chamber": ch,
             "rate_table": {"port": self.table.path, "max_rate_dps": self.config.table.max_rate_dps,
                            "max_accel_dps2": self.config.table.max_accel_dps2,
-                           "identity": "^" + re.escape(TABLE_IDENT) + "$"},
-            "daq": {"port": self.daq.path, "identity": "^" + re.escape(DAQ_IDENT) + "$"},
+                           "identity": _exactly(TABLE_IDENT)},
+            "daq": {"port": self.daq.path, "identity": _exactly(DAQ_IDENT)},
         }
 
     def state(self) -> dict:

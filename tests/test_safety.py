@@ -100,6 +100,30 @@ def test_safe_state_is_read_back_from_the_instruments():
     assert again.verified and again.chamber_setpoint_c == 25.0
 
 
+@pytest.mark.parametrize("silent,action", [("table", "table"), ("daq", "DUT power")])
+def test_a_silent_instrument_does_not_keep_the_others_from_being_made_safe(silent, action):
+    clock, sim, bench = _bench()
+    for section in ("rate_table", "daq"):
+        bench[section].update(timeout=0.1, retries=0)
+    inst = open_instruments(bench, clock, lambda k, m: None)
+    try:
+        _drive_unsafe(inst, sim, clock)
+        getattr(sim, silent).endpoint.silent = True  # unplugged: neither reads nor answers
+        out = apply_safe_state(inst, bench, _plan().settings, clock.sleep, clock.now, attempts=2)
+        s = sim.state()
+    finally:
+        inst.close()
+        sim.close()
+    assert not out.verified and [a.name for a in out.failed()] == [action]
+    failed = out.failed()[0]
+    assert failed.attempts == 2 and failed.errors and "NOT VERIFIED" in out.summary()
+    assert s["chamber_setpoint_c"] == 25.0
+    if silent == "table":
+        assert s["dut_powered"] == [False, False] and out.table_rate_dps is None
+    else:
+        assert abs(s["table_rate_dps"]) < 0.05 and not s["table_servo"] and out.dut_power is None
+
+
 def _map_with_stop_sequence(folder: Path, writes: list[dict], extra_registers: str = "") -> Path:
     text = (MAPS_DIR / "watlow_f4.yaml").read_text()
     head, _ = text.split("stop_sequence:")
