@@ -16,9 +16,10 @@ working with blocks, and the noise of a block mean is close to Gaussian.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.signal import lfilter
 
 from bench.analysis.dwells import csv_settle_s
 from bench.errors import InputError, Place
@@ -30,6 +31,66 @@ BLOCK_S = 10.0
 SMOOTH_S = 10.0
 SLOPE_HALF_S = 60.0
 ROOM_C = 23.0
+LAG_GRID_S = 1.0
+DEFAULT_ACCEL_DPS2 = 10.0
+
+
+@dataclass
+class BlockContext(GyroContext):
+    """The context at block means, with what the effects' columns need beyond it.
+
+    Terms smooth over 10 s are exact at block means; for the others (a fast warm-up, the table's
+    periodic terms) the block means of the sample-level values are computed here, and a thermal
+    lag is an explicit first-order filter of the measured temperature over every recorded sample.
+    """
+
+    temp_step_c: np.ndarray | None = None  # signed setpoint step of each block's temperature stage
+    power_on: np.ndarray | None = None  # power-on (0…) of each block
+    dwell_start_s: np.ndarray | None = None  # campaign time at which each settled dwell starts
+    white_sigma_mv: float = 1.0
+    gyro: object = None  # the calibrated baseline GyroParams (set by the diagnosis)
+    data: "DiagnosisData | None" = None
+    cache: dict = field(default_factory=dict)
+
+    def block_exp(self, tau_s: float) -> np.ndarray:
+        """Exact block means of exp(−t_p/τ) (t_p: time since power-on) over each block's samples."""
+        key = ("exp", round(float(tau_s), 9))
+        if key not in self.cache:
+            d = self.data
+            s0 = d.since_power[d.block_start]
+            dt = 1.0 / d.rate_hz
+            r = np.exp(-dt / tau_s)
+            n = d.block_n
+            factor = np.where(n > 1, (1.0 - r**n) / (n * (1.0 - r)), 1.0) if r < 1 else np.ones(len(n))
+            self.cache[key] = np.exp(-s0 / tau_s) * factor
+        return self.cache[key]
+
+    def lagged_temp(self, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The measured temperature through a first-order lag τ, started equal at each power-on, at the
+        blocks; and exp(−t_p/τ), the decay of an unknown initial difference."""
+        key = ("lag", round(float(tau_s), 9))
+        if key not in self.cache:
+            d = self.data
+            a = np.exp(-LAG_GRID_S / tau_s)
+            out = np.empty(d.n_blocks)
+            tb = self.t_s
+            for k, (t0, grid) in enumerate(d.lag_grid):
+                sel = self.power_on == k
+                if not np.any(sel):
+                    continue
+                y, _ = lfilter([1.0 - a], [1.0, -a], grid, zi=np.array([a * grid[0]]))
+                out[sel] = np.interp(tb[sel], t0 + LAG_GRID_S * np.arange(len(grid)), y)
+            self.cache[key] = (out, np.exp(-np.asarray(self.since_power_s) / tau_s))
+        return self.cache[key]
+
+    def block_periodic(self, harmonic: int) -> tuple[np.ndarray, np.ndarray]:
+        """Block means of cos(hθ) and sin(hθ), θ the table angle reconstructed from the rate profile."""
+        key = ("per", harmonic)
+        if key not in self.cache:
+            d = self.data
+            th = np.radians(d.angle) * harmonic
+            self.cache[key] = (d.block_mean(np.cos(th)), d.block_mean(np.sin(th)))
+        return self.cache[key]
 
 
 @dataclass
@@ -54,6 +115,10 @@ class DiagnosisData:
     block_n: np.ndarray
     block_dwell: np.ndarray
     white_sigma_mv: float  # white-noise σ of one sample, from first differences
+    angle: np.ndarray | None = None  # table angle, °, reconstructed from the rate profile
+    temp_step: np.ndarray | None = None  # signed setpoint step of the stage, °C
+    lag_grid: list = field(default_factory=list)  # per power-on: (start time, smoothed temperature on a 1-s grid)
+    accel_dps2: float = DEFAULT_ACCEL_DPS2  # table acceleration used for the angle
 
     @property
     def n_blocks(self) -> int:
@@ -63,13 +128,17 @@ class DiagnosisData:
         return GyroContext(t_s=self.t, omega_dps=self.omega, temp_c=self.temp, since_power_s=self.since_power,
                            dtemp_dt_c_per_s=self.dtdt, heating_branch=self.branch)
 
-    def block_ctx(self) -> GyroContext:
+    def block_ctx(self) -> BlockContext:
         """The context at block means: exact for terms that are smooth over 10 s."""
         if getattr(self, "_block_ctx", None) is None:
             bm = self.block_mean
-            self._block_ctx = GyroContext(t_s=bm(self.t), omega_dps=bm(self.omega), temp_c=bm(self.temp),
-                                          since_power_s=bm(self.since_power), dtemp_dt_c_per_s=bm(self.dtdt),
-                                          heating_branch=bm(self.branch))
+            d_first = np.flatnonzero(np.concatenate([[True], np.diff(self.dwell) != 0]))
+            self._block_ctx = BlockContext(
+                t_s=bm(self.t), omega_dps=bm(self.omega), temp_c=bm(self.temp), since_power_s=bm(self.since_power),
+                dtemp_dt_c_per_s=bm(self.dtdt), heating_branch=bm(self.branch),
+                temp_step_c=bm(self.temp_step) if self.temp_step is not None else None,
+                power_on=self.block_power_on(), dwell_start_s=self.t[d_first], white_sigma_mv=self.white_sigma_mv,
+                data=self)
         return self._block_ctx
 
     def block_power_on(self) -> np.ndarray:
@@ -166,6 +235,21 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         branch_seg[i] = current
         prev = s
     branch = branch_seg[power_id]
+    step_seg = np.empty(len(seg_start))
+    prev, last_step = ROOM_C, 0.0
+    for i, s in enumerate(stage_sp):
+        if s != prev:
+            last_step = s - prev
+        step_seg[i] = last_step
+        prev = s
+    temp_step = step_seg[power_id]
+    lag_grid = []
+    for a, b in zip(seg_start, seg_end):
+        tg = np.arange(t_all[a], t_all[b - 1] + LAG_GRID_S, LAG_GRID_S)
+        lag_grid.append((float(t_all[a]), np.interp(tg, t_all[a:b], temp_s[a:b])))
+    d_start_all = np.flatnonzero(new_dwell)
+    accel = estimate_acceleration(t_all, cmd, r["gyro_mv"], d_start_all, seg_start, settled)
+    angle_all = table_angle(t_all, cmd, d_start_all, seg_start, accel)
 
     first_dwell_of_seg = dwell_all[seg_start][power_id]
     seq_in_sweep = (dwell_all - first_dwell_of_seg).astype(float)
@@ -204,4 +288,71 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         source=rec.source, dut=dut, rate_hz=rate_hz, t=t, v=v, omega=cmd[keep], temp=temp_s[keep], dtdt=dtdt[keep],
         since_power=since[keep], in_dwell_t=in_dwell_t, branch=branch[keep], setpoint=sp[keep], dwell=dwell,
         seq_in_sweep=seq_in_sweep[keep], block_start=block_start, block_n=block_n, block_dwell=block_dwell,
-        white_sigma_mv=max(white, 1e-6))
+        white_sigma_mv=max(white, 1e-6), angle=angle_all[keep], temp_step=temp_step[keep], lag_grid=lag_grid,
+        accel_dps2=accel)
+
+
+def estimate_acceleration(t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray,
+                          settled: np.ndarray) -> float:
+    """The table's acceleration from the output's rise at the first dwell of each power-on (from rest).
+
+    The rate reaches half its step at t½ = |Ω|/(2a) after the command (the first sample of the
+    dwell), and the output is linear in the rate, so t½ is where the output crosses half-way from
+    its first sample to its settled mean. Only steps of at least 10 °/s are used; the median over
+    power-ons is returned (the procedure's default 10 °/s² when none qualifies).
+    """
+    est = []
+    ends = np.append(d_start[1:], len(t))
+    for a in seg_start:
+        j = int(np.searchsorted(d_start, a))
+        if j >= len(d_start) or d_start[j] != a or abs(cmd[a]) < 10.0:
+            continue
+        b = ends[j]
+        done = np.flatnonzero(settled[a:b])
+        if len(done) < 10:
+            continue
+        v_end = float(np.mean(v[a + done[0]:b]))
+        v0 = float(v[a])
+        if abs(v_end - v0) < 1e-9:
+            continue
+        prog = (v[a:a + done[0]] - v0) / (v_end - v0)
+        k = np.flatnonzero(prog >= 0.5)
+        if len(k) == 0 or k[0] == 0:
+            continue
+        i = k[0]
+        frac = (0.5 - prog[i - 1]) / (prog[i] - prog[i - 1]) if prog[i] != prog[i - 1] else 0.0
+        t_half = t[a + i - 1] + frac * (t[a + i] - t[a + i - 1]) - t[a]
+        if t_half > 0:
+            est.append(abs(cmd[a]) / (2 * t_half))
+    return float(np.median(est)) if est else DEFAULT_ACCEL_DPS2
+
+
+def table_angle(t: np.ndarray, cmd: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray, accel: float) -> np.ndarray:
+    """The table angle (°) at each sample: the integral of the rate, commanded at each dwell's first
+    sample and reached at ``accel``; the table stops (at ``accel``) before each power-off and rests
+    until the next power-on."""
+    n_d = len(d_start)
+    t_c = t[d_start]
+    w_new = cmd[d_start]
+    first = np.isin(d_start, seg_start)
+    w_prev = np.concatenate([[0.0], w_new[:-1]])
+    w_prev[first] = 0.0
+    dw = w_new - w_prev
+    t_ramp = np.abs(dw) / accel
+
+    def advance(k: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        tr = np.minimum(tau, t_ramp[k])
+        return w_prev[k] * tr + 0.5 * np.sign(dw[k]) * accel * tr * tr + w_new[k] * np.maximum(tau - t_ramp[k], 0.0)
+
+    last = np.append(~first[1:], False)  # dwell followed by another of the same power-on
+    span = np.zeros(n_d)
+    idx = np.arange(n_d)
+    nxt = np.minimum(idx + 1, n_d - 1)
+    span[last] = advance(idx[last], (t_c[nxt] - t_c)[last])
+    ends = np.append(d_start[1:], len(t))
+    end_t = t[ends - 1]
+    stop = ~last
+    span[stop] = advance(idx[stop], (end_t - t_c)[stop]) + np.sign(w_new[stop]) * w_new[stop] ** 2 / (2 * accel)
+    theta0 = np.concatenate([[0.0], np.cumsum(span)[:-1]])
+    dwell = np.cumsum(np.isin(np.arange(len(t)), d_start)) - 1
+    return (theta0[dwell] + advance(dwell, t - t_c[dwell])) % 360.0

@@ -19,27 +19,14 @@ from bench.diagnosis.data import DiagnosisData, prepare
 from bench.diagnosis.locate import bin_variables, locate, where_text
 from bench.diagnosis.noise import (NoiseModel, Z_CRIT, block_innovations, fit_noise, pooled_avar,
                                    white_ratio_test)
-from bench.diagnosis.selection import (DELTA_BIC, DETERMINISTIC, Candidate, Fit, Problem, _effect_block_cols,
-                                       _make, forward_select, gyro_from_baseline, rms, shape_uncertainty)
+from bench.diagnosis.selection import (DELTA_BIC, DETERMINISTIC, HELDOUT_MIN_CHI2, HELDOUT_MIN_FRACTION, Candidate,
+                                       Fit, Problem, amplitude_names, effect_block_cols, eliminate, forward_select, gyro_from_baseline,
+                                       make_candidate, rms, shape_uncertainty)
 from bench.effects import EFFECTS
 from bench.errors import InputError, Place
 from bench.recording import Recording
 
 WARM_EXCLUDE_S = 1200.0  # dwells this soon after power-on are left out of the noise test
-
-PRIMARY_VARIABLE = {
-    "bias_temperature": "temperature",
-    "warmup_transient": "since_power_on",
-    "thermal_lag": "temperature_rate",
-    "temperature_rate_bias": "temperature_rate",
-    "sf_asymmetry": "rate_sign",
-    "saturation": "near_full_scale",
-    "bias_instability": "noise_spectrum",
-    "time_drift": "campaign_time",
-    "thermal_hysteresis": "thermal_branch",
-    "rate_high_order": "rate",
-    "temperature_high_order": "temperature",
-}
 
 SEPARATING_CHANGE = {
     frozenset({"bias_temperature", "time_drift"}):
@@ -68,12 +55,26 @@ SEPARATING_CHANGE = {
         "compression tied to the output voltage separates from a pure rate polynomial.",
     frozenset({"warmup_transient", "time_drift"}):
         "Repeat dwells late in a power-on at the start's rate, so a transient after power-on separates from slow drift.",
+    frozenset({"warmup_transient", "bias_temperature"}):
+        "Power the DUT before the soak, so the warm-up is over before the sweep, and visit the temperatures in a "
+        "non-monotonic order, so that a bias changing from stage to stage is not also changing with campaign time.",
+    frozenset({"step_change", "bias_temperature"}):
+        "Visit the temperatures in a non-monotonic order or repeat one at the end: a step in campaign time then no "
+        "longer lines up with a temperature boundary.",
+    frozenset({"step_change", "time_drift"}):
+        "Repeat the first temperature at the end of the campaign, so an abrupt change and a slow drift predict "
+        "different values there.",
 }
 
 
 def separating_change(a: str, b: str) -> str:
     return SEPARATING_CHANGE.get(frozenset({a, b}), f"Vary what {a} and {b} depend on independently in the procedure "
                                                     f"(see docs/effects.md).")
+
+
+def _separating(group: list[str]) -> list[dict]:
+    first = group[0]
+    return [{"effects": [first, other], "procedure_change": separating_change(first, other)} for other in group[1:]]
 
 
 def load_input(path: str | Path) -> Recording:
@@ -101,18 +102,25 @@ def _noise_analysis(data: DiagnosisData, select: np.ndarray | None):
 
 
 def _fixed_terms(problem: Problem, model: dict | None) -> list[Candidate]:
-    """A given sim model's effects, as terms always in the baseline (amplitudes refitted)."""
+    """A given sim model's effects, as terms always in the baseline (amplitudes refitted, shapes as given).
+
+    The form is the first whose amplitudes cover every amplitude the model sets."""
     out = []
     for name, params in ((model or {}).get("gyro", {}).get("effects") or {}).items():
         eff = EFFECTS[name]
         if eff.columns is None:
             continue
-        shape = {p.name: float(params.get(p.name, p.default)) for p in eff.params if not p.linear}
-        cols = _effect_block_cols(problem, name, shape)
-        lin = tuple(k for k in cols if not k.startswith("_") and params.get(k))
-        c = _make(name, lin, shape, cols, 0)
-        if c is not None:
-            out.append(c)
+        given = {k for k, v in params.items() if v and any(p.name == k and p.linear for p in eff.params)}
+        for form in eff.forms:
+            shape = {**form.fixed, **{s: float(params.get(s, eff.defaults().get(s, 0.0))) for s in form.shapes}}
+            cols = effect_block_cols(problem, name, shape)
+            names = amplitude_names(form, cols)
+            if not given <= set(names):
+                continue
+            c = make_candidate(name, form, tuple(a for a in names if a in given), shape, cols)
+            if c is not None:
+                out.append(c)
+            break
     return out
 
 
@@ -147,7 +155,10 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
 
     # 4. deterministic effects
     pool = [e for e in DETERMINISTIC if e not in given]
-    terms, steps, confounded = forward_select(problem, pool)
+    terms, steps, groups = forward_select(problem, pool)
+    terms, _ = eliminate(problem, terms)
+    named = {t.effect for t in terms}
+    groups = [g for g in groups if g[0] in named]
     final = problem.fit(terms, with_cov=True)
     findings = []
     for c in terms:
@@ -176,8 +187,8 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "dut": data.dut,
         "baseline": baseline,
         "findings": [{k: v for k, v in f.items() if not k.startswith("_")} for f in findings],
-        "confounded": [[a, b] for a, b in confounded],
-        "separating_changes": [{"effects": [a, b], "procedure_change": separating_change(a, b)} for a, b in confounded],
+        "confounded": [list(g) for g in groups],
+        "separating_changes": [s for g in groups for s in _separating(g)],
         "unexplained": {
             "present": bool(unexplained),
             "note": ("nothing in the effect library explains these; shown where they are, nothing claimed"
@@ -188,10 +199,13 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "augmented": {"d": np.asarray(final.coef[:9]).reshape(3, 3).tolist(), "v0_mv": float(final.coef[9]),
                       "note": "baseline coefficients refitted jointly with the findings (what --save-model writes)"},
         "located": [_located_public(r) for r in located_before],
-        "model_selection": [{"step": i + 1, "chosen": s.chosen.effect, "delta_bic": s.delta_bic, "heldout_z": s.z,
-                             "passing": [{"effect": c.effect, "delta_bic": db, "heldout_z": z} for c, db, z in s.qualified]}
+        "model_selection": [{"step": i + 1, "chosen": s.chosen.effect, "form": s.chosen.form, "delta_bic": s.delta_bic,
+                             "heldout_gain": s.z, "dropped": s.dropped,
+                             "passing": [{"effect": c.effect, "form": c.form, "delta_bic": db, "heldout_gain": z}
+                                         for c, db, z in s.qualified]}
                             for i, s in enumerate(steps)],
-        "thresholds": {"delta_bic": DELTA_BIC, "alpha": 0.01, "noise_z": Z_CRIT},
+        "thresholds": {"delta_bic": DELTA_BIC, "heldout_min_chi2": HELDOUT_MIN_CHI2,
+                       "heldout_min_fraction": HELDOUT_MIN_FRACTION, "alpha": 0.01, "noise_z": Z_CRIT},
     }
     plot = {"data": data, "problem": problem, "base": base, "final": final, "bins": bins, "findings": findings,
             "terms": terms, "located_before": located_before, "located_after": located_after,
@@ -207,33 +221,42 @@ def _located_public(r: dict) -> dict:
 def _param_table(problem: Problem, c: Candidate, final: Fit, terms: list[Candidate], others: list[Candidate]) -> dict:
     """The fitted parameters of ``c`` in the final model, with standard errors and units."""
     eff = EFFECTS[c.effect]
-    units = {p.name: p.unit for p in eff.params}
+    form = eff.form(c.form)
     cols = problem.columns_of(terms, c)
     coef = final.coef[cols]
-    se = np.sqrt(np.diag(final.cov))[cols]
+    cov = final.cov[cols, cols]
+    se = np.sqrt(np.diag(cov))
     out = {}
-    for name, v, s in zip(c.params, coef, se):
-        out[name] = {"value": float(v), "se": float(s), "unit": units.get(name, "1")}
-    for p in eff.params:
-        if p.linear and p.name not in c.params and c.effect != "saturation":
-            out[p.name] = {"value": 0.0, "se": None, "unit": p.unit, "note": "not significant; fixed at 0"}
-    if c.shape:
+    if eff.report is not None:
+        for name, (v, s) in eff.report(coef, cov, c.params).items():
+            out[name] = {"value": v, "se": s, "unit": eff.unit(name)}
+    else:
+        for name, v, s in zip(c.params, coef, se):
+            out[name] = {"value": float(v), "se": float(s), "unit": eff.unit(name.split("[")[0])}
+        for a in form.amplitudes:
+            if not a.endswith("[*]") and a not in c.params:
+                out[a] = {"value": 0.0, "se": None, "unit": eff.unit(a), "note": "not significant; fixed at 0"}
+    if form.shapes:
         su = shape_uncertainty(problem, c, others, final)
-        for name, v in c.shape.items():
-            out[name] = {"value": float(v), "se": su.get(name), "unit": units.get(name, "1")}
+        for name in form.shapes:
+            out[name] = {"value": float(c.shape[name]), "se": su.get(name), "unit": eff.unit(name)}
+    for name, v in form.fixed.items():
+        if any(p.name == name for p in eff.params):
+            out[name] = {"value": float(v), "se": None, "unit": eff.unit(name), "note": f"fixed by the form ({form.name})"}
     return out
 
 
 def _finding(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit, without: Fit,
              located: list[dict]) -> dict:
     others = [t for t in terms if t is not c]
-    var = PRIMARY_VARIABLE.get(c.effect)
+    var = EFFECTS[c.effect].variable
     row = next((r for r in located if r["variable"] == var), None)
     if row is None:
         row = located[0]
     w = problem.w
     return {
         "effect": c.effect,
+        "form": c.form,
         "where": where_text(row),
         "located": _located_public(row),
         "physics": EFFECTS[c.effect].physics,
@@ -242,6 +265,7 @@ def _finding(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit,
         "rms_after": rms(final.resid, w),
         "heldout_rms_before": rms(without.cv_resid, w),
         "heldout_rms_after": rms(final.cv_resid, w),
+        "heldout_gain": min(problem.heldout_gains(without, final)),
         "delta_bic": float(final.bic - without.bic),
         "_candidate": c,
     }
@@ -330,10 +354,11 @@ def augmented_sim_config(result: dict, model: dict | None) -> dict:
     base = result["baseline"]
     effects = dict(((model or {}).get("gyro", {}).get("effects") or {}))
     for f in result["findings"]:
-        params = {}
-        for name, p in f["params"].items():
-            if name in {q.name for q in EFFECTS[f["effect"]].params}:
-                params[name] = float(p["value"])
+        names = {q.name for q in EFFECTS[f["effect"]].params}
+        params = {name: float(p["value"]) for name, p in f["params"].items() if name in names}
+        per_power_on = [p["value"] for name, p in f["params"].items() if name.startswith("initial_offset_c[")]
+        if per_power_on and "initial_offset_c" in names:
+            params["initial_offset_c"] = float(np.mean(per_power_on))
         effects[f["effect"]] = params
     cfg["seed"] = int(cfg.get("seed", 1))
     joint = result["augmented"]

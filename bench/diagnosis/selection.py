@@ -1,17 +1,24 @@
 """Fitting candidate effects jointly with the baseline, and choosing among them.
 
 The baseline is the paper's model, V = Σ d_ij Ω^(i+1) T^j + V0 (eq. 1 with eq. 13), refitted with
-every candidate. A candidate is an effect from ``bench.effects`` with a subset of its amplitude
-parameters (fitted linearly) and its shape parameters (searched on a grid, then refined).
+every candidate. A candidate is one form of an effect (``bench.effects``: its amplitudes fitted
+linearly, its shape parameters searched on the form's grid, then refined).
 
-Selection is forward and greedy. A candidate is accepted only when both hold:
-- its information criterion improves by more than ``DELTA_BIC`` (BIC on block means, with the
-  effective number of independent blocks when the noise is correlated): for one parameter that
-  is a likelihood-ratio p below 1e-5, strict enough for a dozen candidates in several steps;
-- its held-out error improves in every scheme of ``heldout_schemes`` (whole rate levels held out;
-  whole temperature stages held out).
-Two candidates are reported as confounded when both pass, their criteria are within
-``CONFOUND_BIC`` of each other, and the second no longer passes once the first is in the model.
+Selection (docs/effects.md, "Order of work"):
+- forward: at each step every effect's best form is scored; it qualifies when its BIC improves by
+  more than ``DELTA_BIC`` and its held-out gain is material in every held-out scheme
+  (``material``); it must also qualify against the model whose earlier findings are refitted in
+  their most flexible forms, so that a leftover of one effect's form error is not new physics;
+- backward: after every acceptance each earlier finding is re-tested against the current model
+  (ΔBIC and materiality without it) and dropped when it fails;
+- confounding is measured, not listed: the best and a rival are confounded when the best adds
+  nothing material once the rival is in the model, or their fitted contributions (after the
+  rest of the model is projected out) are almost collinear.
+
+Speed: the baseline columns are orthonormalised once; candidates are scored by projecting their
+columns on the current model's orthonormal basis (no refit), and a full fit with both
+cross-validation schemes is made only for each effect's best candidate, from per-fold Gram
+matrices (one pass over the blocks per scheme).
 """
 
 from __future__ import annotations
@@ -23,19 +30,18 @@ import numpy as np
 from scipy import optimize, stats
 
 from bench.diagnosis.data import DiagnosisData
-from bench.effects import EFFECTS
+from bench.effects import EFFECTS, Effect, Form
 from bench.physics import GyroParams
 
 K_FOLDS = 5
 DELTA_BIC = -10.0
-CONFOUND_BIC = 10.0
+HELDOUT_MIN_CHI2 = 10.0  # held-out gain, in units of the noise floor of one block (see ``material``)
+HELDOUT_MIN_FRACTION = 0.25  # …and at least this fraction of the in-sample gain
+CONFOUND_CORR = 0.95
 MAX_EFFECTS = 6
+MAX_STEPS = 10
 
-SAMPLE_LEVEL = {"warmup_transient"}  # varies within a block; the others are evaluated at block means
 DETERMINISTIC = [name for name, e in EFFECTS.items() if e.columns is not None]
-WARMUP_TAU_GRID = tuple(float(x) for x in np.geomspace(10.0, 3000.0, 11))
-SAT_RAIL_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.25, 1.5, 2.0, 3.0)
-SAT_SHARPNESS = (2.0, 4.0, 8.0, 16.0)
 
 
 def wls(X: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -68,6 +74,7 @@ def gyro_from_baseline(coef: np.ndarray, noise_mv: float) -> GyroParams:
 @dataclass
 class Candidate:
     effect: str
+    form: str
     params: tuple[str, ...]  # fitted amplitude names
     shape: dict[str, float]
     cols: np.ndarray  # block means, one column per amplitude (may have no columns)
@@ -80,12 +87,12 @@ class Candidate:
 
     @property
     def key(self) -> str:
-        return f"{self.effect}[{','.join(self.params)}]"
+        return f"{self.effect}/{self.form}[{','.join(self.params)}]"
 
 
 @dataclass
 class Fit:
-    coef: np.ndarray
+    coef: np.ndarray  # in the original (unweighted, unscaled) columns: baseline first
     resid: np.ndarray
     rss: float
     bic: float
@@ -109,6 +116,7 @@ class Problem:
     gyro: GyroParams | None = None
     fixed: list[Candidate] = field(default_factory=list)  # terms of a given sim model, always in
     cache: dict = field(default_factory=dict)
+    sigma_floor2: float = 1.0  # weighted variance of a block residual from noise alone
 
     @classmethod
     def build(cls, data: DiagnosisData) -> "Problem":
@@ -116,15 +124,28 @@ class Problem:
         y = data.block_mean(data.v)
         w = data.block_n / np.mean(data.block_n)
         folds = data.block_dwell % K_FOLDS
-        return cls(data, y, w, base, names, folds, heldout_schemes(data))
+        p = cls(data, y, w, base, names, folds, heldout_schemes(data))
+        p.sw = np.sqrt(w)
+        bw = base * p.sw[:, None]
+        p.base_norms = np.linalg.norm(bw, axis=0)
+        p.base_norms[p.base_norms == 0] = 1.0
+        q, r = np.linalg.qr(bw / p.base_norms)
+        p.qb, p.rb = q, r
+        p.sigma_floor2 = data.white_sigma_mv**2 / float(np.mean(data.block_n))
+        p.fold_masks = [[s == f for f in np.unique(s)] for s in p.schemes]
+        return p
 
     @property
     def n_eff(self) -> float:
         return self.data.n_blocks / self.tau_int
 
+    # -- design ------------------------------------------------------------------------------------
+    def _extra(self, terms: list[Candidate]) -> np.ndarray:
+        parts = [c.cols for c in self.fixed] + [c.cols for c in terms]
+        return np.column_stack(parts) if parts and sum(p.shape[1] for p in parts) else np.zeros((len(self.y), 0))
+
     def design(self, terms: list[Candidate]) -> np.ndarray:
-        parts = [self.base] + [c.cols for c in self.fixed] + [c.cols for c in terms]
-        return np.column_stack(parts)
+        return np.column_stack([self.base, self._extra(terms)])
 
     def columns_of(self, terms: list[Candidate], term: Candidate) -> slice:
         """Where ``term``'s amplitudes sit among the coefficients of a fit of ``terms``."""
@@ -145,32 +166,54 @@ class Problem:
                 y = y - c.offset
         return y
 
-    def rss_of(self, terms: list[Candidate]) -> float:
-        X, y = self.design(terms), self.target(terms)
-        r = y - X @ wls(X, y, self.w)
-        return float(np.sum(self.w * r * r))
-
     def bic_from_rss(self, rss: float, k: int) -> float:
         n = self.data.n_blocks
-        return self.n_eff * np.log(rss / n) + k * np.log(self.n_eff)
+        return self.n_eff * np.log(max(rss, 1e-300) / n) + k * np.log(self.n_eff)
+
+    def chi2(self, delta_rss: float, rss: float) -> float:
+        """An RSS reduction in units of the noise: what BIC's likelihood term sees."""
+        return self.n_eff * delta_rss / max(rss, 1e-300)
+
+    # -- the whitened system: orthonormal baseline + scaled extra columns ---------------------------
+    def _system(self, terms: list[Candidate]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        E = self._extra(terms) * self.sw[:, None]
+        norms = np.linalg.norm(E, axis=0)
+        norms[norms == 0] = 1.0
+        Z = np.column_stack([self.qb, E / norms])
+        return Z, self.target(terms) * self.sw, norms
+
+    def _coef(self, beta: np.ndarray, enorms: np.ndarray) -> np.ndarray:
+        """Coefficients of the original columns from the whitened system's."""
+        nb = self.qb.shape[1]
+        cb = np.linalg.solve(self.rb, beta[:nb]) / self.base_norms
+        return np.concatenate([cb, beta[nb:] / enorms])
+
+    def rss_of(self, terms: list[Candidate]) -> float:
+        Z, yw, _ = self._system(terms)
+        beta = _solve(Z.T @ Z, Z.T @ yw)
+        r = yw - Z @ beta
+        return float(r @ r)
 
     def fit(self, terms: list[Candidate], with_cv: bool = True, with_cov: bool = False) -> Fit:
-        X, y = self.design(terms), self.target(terms)
-        coef = wls(X, y, self.w)
-        r = y - X @ coef
-        rss = float(np.sum(self.w * r * r))
+        Z, yw, enorms = self._system(terms)
+        G, b = Z.T @ Z, Z.T @ yw
+        beta = _solve(G, b)
+        rw = yw - Z @ beta
+        r = rw / self.sw
+        rss = float(rw @ rw)
         cvs = []
         if with_cv:
-            for folds in self.schemes:
+            for masks in self.fold_masks:
                 cv = np.empty_like(r)
-                for f in np.unique(folds):
-                    test = folds == f
-                    c = wls(X[~test], y[~test], self.w[~test])
-                    cv[test] = y[test] - X[test] @ c
+                for m in masks:
+                    Zf = Z[m]
+                    bf = _solve(G - Zf.T @ Zf, b - Zf.T @ yw[m])
+                    cv[m] = (yw[m] - Zf @ bf) / self.sw[m]
                 cvs.append(cv)
         else:
             cvs = [np.full_like(r, np.nan)]
-        cov = self._cluster_cov(X, r) if with_cov else None
+        coef = self._coef(beta, enorms)
+        cov = self._cluster_cov(self.design(terms), r) if with_cov else None
         return Fit(coef, r, rss, self.bic_from_rss(rss, self.n_params(terms)), cvs[0], cov, cvs[1:])
 
     def _cluster_cov(self, X: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -188,10 +231,37 @@ class Problem:
         cov_s = bread @ meat @ bread
         return cov_s / np.outer(norms, norms)
 
-    def heldout_gain_fits(self, before: Fit, after: Fit) -> tuple[float, float]:
-        """The weaker of the held-out gains over all schemes (an effect must predict in each)."""
+    # -- fast scoring: project candidates on the current model ---------------------------------------
+    def projector(self, terms: list[Candidate]) -> "Projector":
+        Z, yw, _ = self._system(terms)
+        q, _ = np.linalg.qr(Z)
+        r = yw - q @ (q.T @ yw)
+        return Projector(q, r, float(r @ r), self.n_params(terms))
+
+    def score(self, proj: "Projector", cand: Candidate) -> float:
+        """BIC of the current model plus ``cand``, without refitting it."""
+        r = proj.r
+        if cand.offset is not None:
+            ow = cand.offset * self.sw
+            r = r - (ow - proj.q @ (proj.q.T @ ow))
+        rss = float(r @ r)
+        if cand.cols.shape[1]:
+            C = cand.cols * self.sw[:, None]
+            C = C - proj.q @ (proj.q.T @ C)
+            nrm = np.linalg.norm(C, axis=0)
+            ok = nrm > 1e-9 * max(float(np.max(np.linalg.norm(cand.cols * self.sw[:, None], axis=0))), 1e-300)
+            if np.any(ok):
+                C = C[:, ok] / nrm[ok]
+                coef, *_ = np.linalg.lstsq(C, r, rcond=None)
+                rss = float(np.sum((r - C @ coef) ** 2))
+        return self.bic_from_rss(rss, proj.k + cand.n_params)
+
+    # -- held-out gains -------------------------------------------------------------------------------
+    def heldout_gains(self, before: Fit, after: Fit) -> list[float]:
+        """Held-out gain in each scheme: the reduction of the held-out weighted squared error, in units of
+        the noise floor of one block (a held-out Δχ², corrected for correlated noise)."""
         pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other))
-        return min((self.heldout_gain(a, b) for a, b in pairs), key=lambda zp: zp[0])
+        return [float(np.sum(self.w * (a * a - b * b))) / self.sigma_floor2 / self.tau_int for a, b in pairs]
 
     def heldout_gain(self, cv_before: np.ndarray, cv_after: np.ndarray) -> tuple[float, float]:
         """z-score of the per-dwell reduction in held-out squared error, and its one-sided p."""
@@ -202,6 +272,21 @@ class Problem:
             return 0.0, 1.0
         z = float(np.mean(d) / (np.std(d, ddof=1) / np.sqrt(len(d))))
         return z, float(stats.norm.sf(z))
+
+
+@dataclass
+class Projector:
+    q: np.ndarray
+    r: np.ndarray
+    rss: float
+    k: int
+
+
+def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(G, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(G, b, rcond=None)[0]
 
 
 def heldout_schemes(data: DiagnosisData) -> list[np.ndarray]:
@@ -229,66 +314,40 @@ def rms(x: np.ndarray, w: np.ndarray) -> float:
 
 # --- candidate columns --------------------------------------------------------------------------
 
-def _effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
+def effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
     """Block means of an effect's columns (cached: the baseline they depend on is fixed by then)."""
     key = (effect, tuple(sorted(shape.items())), id(problem.gyro))
     hit = problem.cache.get(key)
     if hit is not None:
         return hit
-    data = problem.data
-    if effect in SAMPLE_LEVEL:
-        cols = EFFECTS[effect].columns(data.ctx(), shape, problem.gyro)
-        out = {k: data.block_mean(v) for k, v in cols.items()}
-    else:
-        out = {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(data.block_ctx(), shape, problem.gyro).items()}
+    ctx = problem.data.block_ctx()
+    ctx.gyro = problem.gyro
+    out = {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(ctx, shape, problem.gyro).items()}
     problem.cache[key] = out
     return out
 
 
-def shape_grid(problem: Problem, effect: str) -> list[dict[str, float]]:
-    if effect == "warmup_transient":
-        return [{"tau_s": t} for t in WARMUP_TAU_GRID]
-    if effect == "saturation":
-        g = problem.gyro
-        x = np.abs(np.asarray(g.d)[0, 0] * problem.data.omega).max() if problem.data.n_blocks else 1.0
-        span = float(np.max(np.abs(problem.y - g.v0_mv)))
-        span = max(span, x)
-        return [{"rail_mv": f * span, "sharpness": s} for f in SAT_RAIL_FACTORS for s in SAT_SHARPNESS]
-    return [{}]
+def amplitude_names(form: Form, cols: dict[str, np.ndarray]) -> list[str]:
+    names = []
+    for a in form.amplitudes:
+        if a.endswith("[*]"):
+            names += [k for k in cols if k.startswith(a[:-3] + "[")]
+        else:
+            names.append(a)
+    return names
 
 
-def variants(effect: str) -> list[tuple[str, ...]]:
-    lin = [p.name for p in EFFECTS[effect].params if p.linear]
-    if effect == "saturation":
-        return [()]  # the compression follows from the rail and sharpness alone
-    return [c for k in range(1, len(lin) + 1) for c in itertools.combinations(lin, k)]
+def form_variants(form: Form, cols: dict[str, np.ndarray]) -> list[tuple[str, ...]]:
+    """The amplitude sets a form is tried with (every subset, or all together)."""
+    lin = amplitude_names(form, cols)
+    has_offset = any(k.startswith("_") for k in cols)
+    if not form.subsets:
+        return [tuple(lin)]
+    out = [c for k in range(1, len(lin) + 1) for c in itertools.combinations(lin, k)]
+    return ([()] if has_offset else []) + out
 
 
-def candidates_for(problem: Problem, effect: str, terms: list[Candidate]) -> Candidate | None:
-    """The best variant and shape of ``effect`` given the model so far (lowest BIC)."""
-    grid = shape_grid(problem, effect)
-    n_shape = len([p for p in EFFECTS[effect].params if not p.linear])
-    best: tuple[float, Candidate] | None = None
-    base_k = problem.n_params(terms)
-    for shape in grid:
-        cols = _effect_block_cols(problem, effect, shape)
-        for var in variants(effect):
-            c = _make(effect, var, shape, cols, n_shape)
-            if c is None:
-                continue
-            rss = problem.rss_of(terms + [c])
-            bic = problem.bic_from_rss(rss, base_k + c.n_params)
-            if best is None or bic < best[0]:
-                best = (bic, c)
-    if best is None:
-        return None
-    cand = best[1]
-    if n_shape:
-        cand = _refine_shape(problem, cand, terms)
-    return cand
-
-
-def _make(effect: str, var: tuple[str, ...], shape: dict, cols: dict[str, np.ndarray], n_shape: int) -> Candidate | None:
+def make_candidate(effect: str, form: Form, var: tuple[str, ...], shape: dict, cols: dict[str, np.ndarray]) -> Candidate | None:
     """A candidate from block columns; offsets (names starting with _) enter with a fixed amplitude of 1."""
     offset = None
     for k, v in cols.items():
@@ -302,48 +361,166 @@ def _make(effect: str, var: tuple[str, ...], shape: dict, cols: dict[str, np.nda
         if offset is None or not np.any(offset):
             return None
         mat = np.zeros((len(offset), 0))
-    return Candidate(effect, var, dict(shape), mat, n_shape, offset)
+    return Candidate(effect, form.name, var, dict(shape), mat, len(form.shapes), offset)
 
 
-def _refine_shape(problem: Problem, cand: Candidate, terms: list[Candidate]) -> Candidate:
-    names = sorted(cand.shape)
+def _shape_of(form: Form, s: dict) -> dict:
+    return {**form.fixed, **s}
+
+
+def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, start: Candidate | None) -> Candidate | None:
+    """The best variant and shape of one form, given the model (lowest projected BIC)."""
+    if form.grid is None:
+        grid = [{}]
+    elif start is not None and form.extends:
+        grid = [{**{k: v for k, v in start.shape.items() if k in form.shapes}, **g} for g in form.grid(problem.data.block_ctx())]
+    else:
+        ctx = problem.data.block_ctx()
+        ctx.gyro = problem.gyro
+        grid = form.grid(ctx)
+    best: tuple[float, Candidate] | None = None
+    for g in grid:
+        shape = _shape_of(form, g)
+        if any(k in form.shapes and k in shape and not np.isfinite(shape[k]) for k in shape):
+            continue
+        cols = effect_block_cols(problem, eff.name, shape)
+        for var in form_variants(form, cols):
+            c = make_candidate(eff.name, form, var, shape, cols)
+            if c is None:
+                continue
+            bic = problem.score(proj, c)
+            if best is None or bic < best[0]:
+                best = (bic, c)
+    if best is None:
+        return None
+    cand = best[1]
+    if form.shapes:
+        cand = refine_shape(problem, proj, eff, form, cand)
+    return cand
+
+
+def best_candidate(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
+                   forms: list[str] | None = None) -> Candidate | None:
+    """The best form, variant and shape of ``effect`` given the model so far (lowest BIC)."""
+    eff = EFFECTS[effect]
+    proj = proj or problem.projector(terms)
+    found: dict[str, Candidate] = {}
+    best: tuple[float, Candidate] | None = None
+    needed = None
+    if forms is not None:
+        needed = set(forms)
+        for f in reversed(eff.forms):
+            if f.name in needed and f.extends:
+                needed.add(f.extends)
+    for form in eff.forms:
+        if needed is not None and form.name not in needed:
+            continue
+        c = best_of_form(problem, proj, eff, form, found.get(form.extends) if form.extends else None)
+        if c is None:
+            continue
+        found[form.name] = c
+        if forms is not None and form.name not in forms:
+            continue
+        bic = problem.score(proj, c)
+        if best is None or bic < best[0]:
+            best = (bic, c)
+    return best[1] if best else None
+
+
+def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
+    """Continuous refinement of the shape parameters (log scale), or a finer search of a change time."""
+    names = [n for n in form.shapes]
+
+    def make(shape: dict) -> Candidate:
+        cols = effect_block_cols(problem, eff.name, shape)
+        wild = any(a.endswith("[*]") for a in form.amplitudes)
+        return make_candidate(eff.name, form, tuple(amplitude_names(form, cols)) if wild else cand.params,
+                              shape, cols) or cand
+
+    if form.refine == "steps":
+        t = problem.data.block_ctx().t_s
+        t0 = cand.shape[names[0]] * 3600.0
+        i = int(np.searchsorted(t, t0))
+        best = (problem.score(proj, cand), cand)
+        for j in range(max(i - 40, 1), min(i + 40, len(t))):
+            c = make({**cand.shape, names[0]: float(t[j]) / 3600.0})
+            b = problem.score(proj, c)
+            if b < best[0]:
+                best = (b, c)
+        return best[1]
+    if form.refine == "none":
+        return cand
     x0 = np.log([cand.shape[n] for n in names])
 
-    def make(x) -> Candidate:
-        shape = {n: float(np.exp(v)) for n, v in zip(names, x)}
-        cols = _effect_block_cols(problem, cand.effect, shape)
-        return _make(cand.effect, cand.params, shape, cols, cand.n_shape) or cand
+    def shaped(x) -> Candidate:
+        return make({**cand.shape, **{n: float(np.exp(v)) for n, v in zip(names, x)}})
 
     def cost(x) -> float:
-        return problem.rss_of(terms + [make(x)])
+        return problem.score(proj, shaped(x))
 
     if len(names) == 1:
         res = optimize.minimize_scalar(lambda v: cost([v]), bounds=(x0[0] - 0.7, x0[0] + 0.7), method="bounded",
                                        options={"xatol": 0.01, "maxiter": 25})
         x = [res.x]
     else:
-        res = optimize.minimize(cost, x0, method="Nelder-Mead", options={"xatol": 0.01, "fatol": 1e-6, "maxiter": 60})
+        res = optimize.minimize(cost, x0, method="Nelder-Mead",
+                                options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names)})
         x = res.x
-    best = make(x)
-    return best if cost(x) <= cost(x0) else cand
+    return shaped(x) if cost(x) <= cost(x0) else cand
 
 
 def shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Candidate], fit: Fit) -> dict[str, float]:
     """1-σ of each shape parameter from the curvature of the profile χ² (Δχ² = 1)."""
     out = {}
+    eff = EFFECTS[cand.effect]
+    form = eff.form(cand.form)
     dof = max(problem.data.n_blocks - problem.n_params(terms_without + [cand]), 1)
     s2 = fit.rss / dof * problem.tau_int
-    for name, val in cand.shape.items():
+    for name in form.shapes:
+        val = cand.shape[name]
         h = 0.05
         vals = []
         for f in (-h, 0.0, h):
             shape = dict(cand.shape, **{name: val * np.exp(f)})
-            cols = _effect_block_cols(problem, cand.effect, shape)
-            c = _make(cand.effect, cand.params, shape, cols, cand.n_shape) or cand
+            cols = effect_block_cols(problem, cand.effect, shape)
+            c = make_candidate(cand.effect, form, cand.params, shape, cols) or cand
             vals.append(problem.rss_of(terms_without + [c]))
         curv = (vals[0] - 2 * vals[1] + vals[2]) / h**2 / s2
         out[name] = float(val / np.sqrt(curv / 2)) if curv > 0 else float("inf")
     return out
+
+
+# --- the criteria ------------------------------------------------------------------------------------
+
+@dataclass
+class Verdict:
+    """How one candidate does against one model."""
+
+    cand: Candidate
+    fit: Fit
+    delta_bic: float
+    gains: list[float]  # held-out gain per scheme (noise-floor units)
+    chi2_in: float  # in-sample gain (noise units)
+
+    @property
+    def passes(self) -> bool:
+        return self.delta_bic < DELTA_BIC and material(self.gains, self.chi2_in)
+
+
+def material(gains: list[float], chi2_in: float) -> bool:
+    """The held-out gain is material: in every scheme at least HELDOUT_MIN_CHI2 noise-floor units (the
+    evidence BIC asks of one parameter, but on data the fit did not see), and at least
+    HELDOUT_MIN_FRACTION of the in-sample gain (an effect that is there predicts held-out data about
+    as well as it fits; a leftover that a flexible form absorbs in-sample does not)."""
+    g = min(gains) if gains else 0.0
+    return g >= HELDOUT_MIN_CHI2 and g >= HELDOUT_MIN_FRACTION * chi2_in
+
+
+def judge(problem: Problem, base_terms: list[Candidate], base_fit: Fit, cand: Candidate) -> Verdict:
+    f = problem.fit(base_terms + [cand])
+    gains = problem.heldout_gains(base_fit, f)
+    chi2_in = problem.chi2(base_fit.rss - f.rss, f.rss)
+    return Verdict(cand, f, f.bic - base_fit.bic, gains, chi2_in)
 
 
 @dataclass
@@ -351,56 +528,132 @@ class Step:
     chosen: Candidate
     fit: Fit
     delta_bic: float
-    z: float
-    p: float
-    qualified: list[tuple[Candidate, float, float]]  # (candidate, delta_bic, z) of every passing effect
+    gains: list[float]
+    qualified: list[tuple[Candidate, float, float]]  # (candidate, delta_bic, weakest held-out gain)
+    dropped: list[str] = field(default_factory=list)
+
+    @property
+    def z(self) -> float:
+        return min(self.gains) if self.gains else 0.0
 
 
-def passes(delta_bic: float, gain_z: float) -> bool:
-    """Significant (BIC) and better at predicting held-out dwells.
+def flexible(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
+    """The terms with each one refitted in its most flexible form, the others held."""
+    out = list(terms)
+    for i, t in enumerate(terms):
+        eff = EFFECTS[t.effect]
+        rich = eff.richest
+        if rich.name == t.form and not rich.shapes:
+            continue
+        others = out[:i] + out[i + 1:]
+        c = best_candidate(problem, t.effect, others, forms=[rich.name])
+        if c is not None:
+            out[i] = c
+    return out
 
-    The held-out gain is required to be positive, not tested against a level: an effect confined to
-    a few dwells (a warm-up) improves those a lot and the rest not at all, and a paired test across
-    all dwells would cap its z-score near the square root of their number.
-    """
-    return delta_bic < DELTA_BIC and gain_z > 0
+
+def reoptimise(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
+    """Each term's form and shape chosen again given the others (they were chosen before the others came)."""
+    out = list(terms)
+    for i, t in enumerate(terms):
+        others = out[:i] + out[i + 1:]
+        c = best_candidate(problem, t.effect, others)
+        if c is not None:
+            proj = problem.projector(others)
+            if problem.score(proj, c) < problem.score(proj, t):
+                out[i] = c
+    return out
 
 
-def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], list[Step], list[tuple[str, str]]]:
-    """Greedy forward selection; returns the accepted terms, the steps and the confounded pairs."""
+def _contribution(problem: Problem, proj: Projector, cand: Candidate) -> np.ndarray:
+    """The candidate's fitted contribution after the current model is projected out (whitened)."""
+    v = np.zeros(len(problem.y))
+    r = proj.r
+    if cand.offset is not None:
+        ow = cand.offset * problem.sw
+        v = ow - proj.q @ (proj.q.T @ ow)
+    if cand.cols.shape[1]:
+        C = cand.cols * problem.sw[:, None]
+        C = C - proj.q @ (proj.q.T @ C)
+        coef, *_ = np.linalg.lstsq(C, r - v, rcond=None)
+        v = v + C @ coef
+    return v
+
+
+def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], list[Step], list[list[str]]]:
+    """Forward selection with backward elimination; returns the accepted terms, the steps and the
+    confounded groups (each group: the finding first, then the alternatives that fit equally well)."""
     terms: list[Candidate] = []
     steps: list[Step] = []
-    confounded: list[tuple[str, str]] = []
+    groups: list[list[str]] = []
+    excluded: set[str] = set()
     current = problem.fit(terms)
-    remaining = list(pool)
-    while remaining and len(terms) < MAX_EFFECTS:
-        scored = []
-        for eff in remaining:
-            c = candidates_for(problem, eff, terms)
+    for _ in range(MAX_STEPS):
+        if len(terms) >= MAX_EFFECTS:
+            break
+        proj = problem.projector(terms)
+        flex = flexible(problem, terms) if terms else []
+        flex_fit = problem.fit(flex) if terms else current
+        flex_proj = problem.projector(flex) if terms else proj
+        verdicts: list[Verdict] = []
+        for eff in pool:
+            if eff in excluded or any(t.effect == eff for t in terms):
+                continue
+            c = best_candidate(problem, eff, terms, proj)
             if c is None:
                 continue
-            f = problem.fit(terms + [c])
-            dbic = f.bic - current.bic
-            z, p = problem.heldout_gain_fits(current, f)
-            scored.append((c, f, dbic, z, p))
-        ok = [s for s in scored if passes(s[2], s[3])]
-        if not ok:
-            break
-        ok.sort(key=lambda s: s[2])
-        c, f, dbic, z, p = ok[0]
-        steps.append(Step(c, f, dbic, z, p, [(s[0], s[2], s[3]) for s in ok]))
-        for other in ok[1:]:
-            if other[2] - dbic < CONFOUND_BIC:
-                c2 = candidates_for(problem, other[0].effect, terms + [c])
-                if c2 is None:
-                    confounded.append((c.effect, other[0].effect))
+            v = judge(problem, terms, current, c)
+            if not v.passes:
+                continue
+            if terms:  # must survive the earlier findings in their flexible forms
+                cf = best_candidate(problem, eff, flex, flex_proj)
+                if cf is None or not judge(problem, flex, flex_fit, cf).passes:
                     continue
-                f2 = problem.fit(terms + [c, c2])
-                z2, p2 = problem.heldout_gain_fits(f, f2)
-                if not passes(f2.bic - f.bic, z2):
-                    confounded.append((c.effect, other[0].effect))
-        terms.append(c)
-        current = f
-        remaining.remove(c.effect)
-        remaining = [e for e in remaining if (c.effect, e) not in confounded]
-    return terms, steps, confounded
+            verdicts.append(v)
+        if not verdicts:
+            break
+        verdicts.sort(key=lambda v: v.delta_bic)
+        best = verdicts[0]
+        group = [best.cand.effect]
+        cont_best = _contribution(problem, proj, best.cand)
+        for rival in verdicts[1:]:
+            cont = _contribution(problem, proj, rival.cand)
+            den = float(np.linalg.norm(cont) * np.linalg.norm(cont_best))
+            corr = abs(float(cont @ cont_best)) / den if den > 0 else 0.0
+            # with the rival in the model, does the best still add something material?
+            best_given = best_candidate(problem, best.cand.effect, terms + [rival.cand])
+            adds = best_given is not None and judge(problem, terms + [rival.cand], rival.fit, best_given).passes
+            if corr >= CONFOUND_CORR or not adds:
+                group.append(rival.cand.effect)
+        if len(group) > 1:
+            groups.append(group)
+            excluded.update(group[1:])
+        terms = reoptimise(problem, terms + [best.cand])
+        current = problem.fit(terms)
+        terms, dropped = eliminate(problem, terms)
+        excluded.update(dropped)
+        current = problem.fit(terms)
+        steps.append(Step(best.cand, current, best.delta_bic, best.gains,
+                          [(v.cand, v.delta_bic, min(v.gains)) for v in verdicts], dropped))
+    return terms, steps, groups
+
+
+def eliminate(problem: Problem, terms: list[Candidate]) -> tuple[list[Candidate], list[str]]:
+    """Backward elimination: every finding must keep ΔBIC < −10 and a material held-out gain in the
+    current model; the weakest that fails is dropped, and the rest re-tested."""
+    dropped = []
+    while terms:
+        full = problem.fit(terms)
+        worst = None
+        for t in terms:
+            others = [u for u in terms if u is not t]
+            without = problem.fit(others)
+            v = Verdict(t, full, full.bic - without.bic, problem.heldout_gains(without, full),
+                        problem.chi2(without.rss - full.rss, full.rss))
+            if not v.passes and (worst is None or v.delta_bic > worst[0]):
+                worst = (v.delta_bic, t)
+        if worst is None:
+            break
+        terms = [u for u in terms if u is not worst[1]]
+        dropped.append(worst[1].effect)
+    return terms, dropped
