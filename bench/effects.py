@@ -146,12 +146,12 @@ def _geom(lo: float, hi: float, n: int) -> list[float]:
 
 def _bias_t_apply(v, ctx, p, g):
     dt = np.asarray(ctx.temp_c) - T_REF_C
-    return v + p.get("b1_mv_per_c", 0.0) * dt + p.get("b2_mv_per_c2", 0.0) * dt * dt
+    return v + p.get("b1_mv_per_c", 0.0) * dt + p.get("b2_mv_per_c2", 0.0) * dt * dt + p.get("b3_mv_per_c3", 0.0) * dt**3
 
 
 def _bias_t_cols(ctx, p, g):
     dt = np.asarray(ctx.temp_c, dtype=float) - T_REF_C
-    return {"b1_mv_per_c": dt, "b2_mv_per_c2": dt * dt}
+    return {"b1_mv_per_c": dt, "b2_mv_per_c2": dt * dt, "b3_mv_per_c3": dt**3}
 
 
 # --- warmup_transient: a sum of up to three exponentials ---------------------------------------
@@ -205,14 +205,14 @@ def _lag_apply(v, ctx, p, g):
         state = (t[i], x, since[i])
         ts[i] = x
     p["_lag_state"] = state
-    return v + (ts - temp) * _dv_dt(g, ctx) + float(p.get("bias_mv_per_c", 0.0)) * (ts - temp)
+    return v + (ts - temp) * _dv_dt(g, ctx)
 
 
 def _lag_cols(ctx, p, g):
     filt, decay = ctx.lagged_temp(p["tau_s"])
     dvdt = _dv_dt(g, ctx)
     temp = np.asarray(ctx.temp_c, dtype=float)
-    out = {"_lag": (filt - temp) * dvdt, "bias_mv_per_c": filt - temp, "initial_offset_c": decay * dvdt}
+    out = {"_lag": (filt - temp) * dvdt, "initial_offset_c": decay * dvdt}
     if p.get("per_power_on"):
         for k in range(int(ctx.power_on.max()) + 1):
             out[f"initial_offset_c[{k}]"] = np.where(ctx.power_on == k, decay, 0.0) * dvdt
@@ -440,8 +440,8 @@ def _step_cols(ctx, p, g):
 
 
 def _step_grid(ctx) -> list[dict[str, float]]:
-    """Every dwell boundary (refined afterwards to the 10-s block)."""
-    return [{"t_h": float(t) / HOUR_S} for t in ctx.dwell_start_s[1:]]
+    """A start for the variants; the time itself is scanned over every block boundary."""
+    return [{"t_h": float(np.median(ctx.t_s)) / HOUR_S}]
 
 
 # --- the library ----------------------------------------------------------------------------------
@@ -455,8 +455,11 @@ EFFECTS: dict[str, Effect] = {
     for e in [
         Effect("bias_temperature", "The zero-rate output drifts with temperature because the sense and "
                "reference electronics' offsets are temperature dependent.",
-               (Param("b1_mv_per_c", "mV/°C", 0.0), Param("b2_mv_per_c2", "mV/°C²", 0.0)),
-               _bias_t_apply, _bias_t_cols, "temperature", _one("b1_mv_per_c", "b2_mv_per_c2")),
+               (Param("b1_mv_per_c", "mV/°C", 0.0), Param("b2_mv_per_c2", "mV/°C²", 0.0),
+                Param("b3_mv_per_c3", "mV/°C³", 0.0)),
+               _bias_t_apply, _bias_t_cols, "temperature",
+               (Form("polynomial", ("b1_mv_per_c", "b2_mv_per_c2")),
+                Form("cubic", ("b1_mv_per_c", "b2_mv_per_c2", "b3_mv_per_c3"), subsets=False))),
         Effect("warmup_transient", "After power-on the drive loop and die settle thermally and electrically, "
                "so the bias decays toward its steady value.",
                (Param("amplitude_mv", "mV", 0.0), Param("tau_s", "s", 120.0, False),
@@ -470,11 +473,10 @@ EFFECTS: dict[str, Effect] = {
                      _warm_grid(("tau_s", "tau2_s", "tau3_s")), subsets=False, extends="2 exponentials"))),
         Effect("thermal_lag", "The sense element sits behind a thermal resistance from the temperature "
                "sensor, so during transients it is at an earlier temperature than the output says.",
-               (Param("tau_s", "s", 0.0, False), Param("initial_offset_c", "°C", 0.0),
-                Param("bias_mv_per_c", "mV/°C", 0.0)),
+               (Param("tau_s", "s", 0.0, False), Param("initial_offset_c", "°C", 0.0)),
                _lag_apply, _lag_cols, "temperature_rate",
-               (Form("filter", ("initial_offset_c", "bias_mv_per_c"), ("tau_s",), _lag_grid),
-                Form("filter, state per power-on", ("initial_offset_c[*]", "bias_mv_per_c"), ("tau_s",), _lag_grid,
+               (Form("filter", ("initial_offset_c",), ("tau_s",), _lag_grid),
+                Form("filter, state per power-on", ("initial_offset_c[*]",), ("tau_s",), _lag_grid,
                      subsets=False, fixed={"per_power_on": 1.0}))),
         Effect("temperature_rate_bias", "Temperature gradients across the die while it heats or cools "
                "stress the suspension and add a bias proportional to dT/dt.",

@@ -36,8 +36,10 @@ from bench.physics import GyroParams
 K_FOLDS = 5
 DELTA_BIC = -10.0
 HELDOUT_MIN_CHI2 = 10.0  # held-out gain, in units of the noise floor of one block (see ``material``)
+HELDOUT_MIN_FLOOR = 0.01  # …at least this fraction of the noise floor of the held-out error
 HELDOUT_MIN_FRACTION = 0.25  # …and at least this fraction of the in-sample gain
 CONFOUND_CORR = 0.95
+RIVAL_FRACTION = 0.5  # a rival explaining less than this fraction of the best's gain cannot replace it
 MAX_EFFECTS = 6
 MAX_STEPS = 10
 
@@ -207,7 +209,7 @@ class Problem:
                 cv = np.empty_like(r)
                 for m in masks:
                     Zf = Z[m]
-                    bf = _solve(G - Zf.T @ Zf, b - Zf.T @ yw[m])
+                    bf = _solve_pinv(G - Zf.T @ Zf, b - Zf.T @ yw[m])
                     cv[m] = (yw[m] - Zf @ bf) / self.sw[m]
                 cvs.append(cv)
         else:
@@ -234,27 +236,43 @@ class Problem:
     # -- fast scoring: project candidates on the current model ---------------------------------------
     def projector(self, terms: list[Candidate]) -> "Projector":
         Z, yw, _ = self._system(terms)
-        q, _ = np.linalg.qr(Z)
+        q = _orthonormal(Z)
         r = yw - q @ (q.T @ yw)
         return Projector(q, r, float(r @ r), self.n_params(terms))
 
     def score(self, proj: "Projector", cand: Candidate) -> float:
         """BIC of the current model plus ``cand``, without refitting it."""
-        r = proj.r
-        if cand.offset is not None:
-            ow = cand.offset * self.sw
-            r = r - (ow - proj.q @ (proj.q.T @ ow))
-        rss = float(r @ r)
-        if cand.cols.shape[1]:
-            C = cand.cols * self.sw[:, None]
-            C = C - proj.q @ (proj.q.T @ C)
-            nrm = np.linalg.norm(C, axis=0)
-            ok = nrm > 1e-9 * max(float(np.max(np.linalg.norm(cand.cols * self.sw[:, None], axis=0))), 1e-300)
-            if np.any(ok):
-                C = C[:, ok] / nrm[ok]
-                coef, *_ = np.linalg.lstsq(C, r, rcond=None)
-                rss = float(np.sum((r - C @ coef) ** 2))
-        return self.bic_from_rss(rss, proj.k + cand.n_params)
+        return float(self.score_many(proj, [cand])[0])
+
+    def score_many(self, proj: "Projector", cands: list[Candidate]) -> np.ndarray:
+        """BIC of the current model plus each candidate (same number of amplitudes), in one batch:
+        the candidates' columns are projected on the model's orthonormal basis and the residual
+        regressed on what is left (Frisch–Waugh), so nothing is refitted."""
+        J = len(cands)
+        q, r = proj.q, proj.r
+        R = np.repeat(r[:, None], J, axis=1)
+        offs = [j for j, c in enumerate(cands) if c.offset is not None]
+        if offs:
+            O = np.column_stack([cands[j].offset * self.sw for j in offs])
+            R[:, offs] -= O - q @ (q.T @ O)
+        m = cands[0].cols.shape[1]
+        rss = np.einsum("ij,ij->j", R, R)
+        if m:
+            C = np.stack([c.cols for c in cands], axis=2) * self.sw[:, None, None]  # n × m × J
+            nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
+            nrm[nrm == 0] = 1.0
+            C = C / nrm[None]
+            flat = C.reshape(C.shape[0], -1)
+            flat = flat - q @ (q.T @ flat)
+            C = flat.reshape(C.shape)
+            G = np.einsum("imj,inj->jmn", C, C)
+            b = np.einsum("imj,ij->jm", C, R)
+            G = G + np.eye(m)[None] * 1e-10
+            coef = np.linalg.solve(G, b[..., None])[..., 0]
+            rss = rss - np.einsum("jm,jm->j", coef, b)
+        k = np.array([proj.k + c.n_params for c in cands])
+        n = self.data.n_blocks
+        return self.n_eff * np.log(np.maximum(rss, 1e-300) / n) + k * np.log(self.n_eff)
 
     # -- held-out gains -------------------------------------------------------------------------------
     def heldout_gains(self, before: Fit, after: Fit) -> list[float]:
@@ -280,6 +298,27 @@ class Projector:
     r: np.ndarray
     rss: float
     k: int
+
+
+def _orthonormal(Z: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the columns of Z (by Cholesky of the Gram matrix: Z is already well
+    conditioned, its baseline part orthonormal and the rest scaled, and this avoids a slow QR)."""
+    G = Z.T @ Z
+    try:
+        L = np.linalg.cholesky(G + np.eye(len(G)) * 1e-12 * np.trace(G) / len(G))
+        q = np.linalg.solve(L, Z.T).T
+        return q
+    except np.linalg.LinAlgError:
+        return np.linalg.qr(Z)[0]
+
+
+def _solve_pinv(G: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least-squares solution of a training fold's normal equations. A column the fold does not
+    support (a warm-up seen only at a held-out rate, one power-on's state) gets no weight, so the
+    held-out prediction says "unknown" (zero) instead of blowing up."""
+    # the columns are scaled on the whole recording, so a column the fold barely sees is a small
+    # singular value here and is cut (rescaling it per fold would extrapolate it instead)
+    return np.linalg.pinv(G, rcond=1e-8, hermitian=True) @ b
 
 
 def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -323,6 +362,7 @@ def effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, n
     ctx = problem.data.block_ctx()
     ctx.gyro = problem.gyro
     out = {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(ctx, shape, problem.gyro).items()}
+    out = {k: v for k, v in out.items() if k.startswith("_") or np.ptp(v) > 0}  # a constant is the baseline's V0
     problem.cache[key] = out
     return out
 
@@ -354,9 +394,9 @@ def make_candidate(effect: str, form: Form, var: tuple[str, ...], shape: dict, c
         if k.startswith("_"):
             offset = v if offset is None else offset + v
     if var:
+        if any(p not in cols for p in var):
+            return None  # a column that does not vary on this recording (left out by effect_block_cols)
         mat = np.column_stack([cols[p] for p in var])
-        if not np.any(np.ptp(mat, axis=0) > 0):
-            return None
     else:
         if offset is None or not np.any(offset):
             return None
@@ -373,24 +413,30 @@ def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, sta
     if form.grid is None:
         grid = [{}]
     elif start is not None and form.extends:
-        grid = [{**{k: v for k, v in start.shape.items() if k in form.shapes}, **g} for g in form.grid(problem.data.block_ctx())]
+        held = {k: v for k, v in start.shape.items() if k in form.shapes}
+        # a new shape within a factor of two of one already held would only duplicate its column
+        grid = [{**held, **g} for g in form.grid(problem.data.block_ctx())
+                if all(abs(np.log(v / h)) > np.log(2.0) for v in g.values() for h in held.values() if v > 0 and h > 0)]
     else:
         ctx = problem.data.block_ctx()
         ctx.gyro = problem.gyro
         grid = form.grid(ctx)
-    best: tuple[float, Candidate] | None = None
+    by_size: dict[int, list[Candidate]] = {}
     for g in grid:
         shape = _shape_of(form, g)
-        if any(k in form.shapes and k in shape and not np.isfinite(shape[k]) for k in shape):
-            continue
         cols = effect_block_cols(problem, eff.name, shape)
         for var in form_variants(form, cols):
-            c = make_candidate(eff.name, form, var, shape, cols)
-            if c is None:
+            if any(p not in cols for p in var):
                 continue
-            bic = problem.score(proj, c)
-            if best is None or bic < best[0]:
-                best = (bic, c)
+            c = make_candidate(eff.name, form, var, shape, cols)
+            if c is not None:
+                by_size.setdefault(c.cols.shape[1], []).append(c)
+    best: tuple[float, Candidate] | None = None
+    for group in by_size.values():
+        bics = problem.score_many(proj, group)
+        j = int(np.argmin(bics))
+        if best is None or bics[j] < best[0]:
+            best = (float(bics[j]), group[j])
     if best is None:
         return None
     cand = best[1]
@@ -402,10 +448,17 @@ def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, sta
 def best_candidate(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
                    forms: list[str] | None = None) -> Candidate | None:
     """The best form, variant and shape of ``effect`` given the model so far (lowest BIC)."""
+    found = form_candidates(problem, effect, terms, proj, forms)
+    return found[0] if found else None
+
+
+def form_candidates(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
+                    forms: list[str] | None = None) -> list[Candidate]:
+    """The best variant and shape of each form of ``effect`` given the model, best BIC first."""
     eff = EFFECTS[effect]
     proj = proj or problem.projector(terms)
     found: dict[str, Candidate] = {}
-    best: tuple[float, Candidate] | None = None
+    scored: list[tuple[float, Candidate]] = []
     needed = None
     if forms is not None:
         needed = set(forms)
@@ -421,10 +474,8 @@ def best_candidate(problem: Problem, effect: str, terms: list[Candidate], proj: 
         found[form.name] = c
         if forms is not None and form.name not in forms:
             continue
-        bic = problem.score(proj, c)
-        if best is None or bic < best[0]:
-            best = (bic, c)
-    return best[1] if best else None
+        scored.append((problem.score(proj, c), c))
+    return [c for _, c in sorted(scored, key=lambda x: x[0])]
 
 
 def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
@@ -438,16 +489,7 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
                               shape, cols) or cand
 
     if form.refine == "steps":
-        t = problem.data.block_ctx().t_s
-        t0 = cand.shape[names[0]] * 3600.0
-        i = int(np.searchsorted(t, t0))
-        best = (problem.score(proj, cand), cand)
-        for j in range(max(i - 40, 1), min(i + 40, len(t))):
-            c = make({**cand.shape, names[0]: float(t[j]) / 3600.0})
-            b = problem.score(proj, c)
-            if b < best[0]:
-                best = (b, c)
-        return best[1]
+        return scan_change_time(problem, proj, eff, form, cand)
     if form.refine == "none":
         return cand
     x0 = np.log([cand.shape[n] for n in names])
@@ -467,6 +509,40 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
                                 options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names)})
         x = res.x
     return shaped(x) if cost(x) <= cost(x0) else cand
+
+
+def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
+    """The best time of an abrupt change, at every block boundary, in one pass.
+
+    The form's columns are a template switched on at the change time (``columns`` at a time before
+    the recording gives the template). For a change at block i the columns are the template's rows
+    from i on, so every product the projected regression needs is a reverse cumulative sum over
+    the blocks: the whole scan costs one pass instead of one fit per block.
+    """
+    name = form.shapes[0]
+    tmpl = effect_block_cols(problem, eff.name, {**cand.shape, name: -1e9})
+    var = cand.params
+    if not var or any(p not in tmpl for p in var):
+        return cand
+    A = np.column_stack([tmpl[p] for p in var]) * problem.sw[:, None]
+    A = A / np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    q, r = proj.q, proj.r
+
+    def rev(x: np.ndarray) -> np.ndarray:
+        return np.cumsum(x[::-1], axis=0)[::-1]
+
+    qa = rev(q[:, :, None] * A[:, None, :])  # n × p × m: Qᵀ C_i
+    cc = rev(A[:, :, None] * A[:, None, :])  # n × m × m: C_iᵀ C_i
+    cr = rev(A * r[:, None])  # n × m: C_iᵀ r (Qᵀr = 0)
+    G = cc - np.einsum("ipm,ipn->imn", qa, qa) + np.eye(len(var))[None] * 1e-12
+    margin = 3
+    idx = np.arange(margin, len(r) - margin)
+    gain = np.einsum("im,im->i", cr[idx], np.linalg.solve(G[idx], cr[idx][..., None])[..., 0])
+    i = int(idx[int(np.argmax(gain))])
+    t = problem.data.block_ctx().t_s
+    t0 = 0.5 * (t[i - 1] + t[i]) / 3600.0
+    cols = effect_block_cols(problem, eff.name, {**cand.shape, name: t0})
+    return make_candidate(eff.name, form, var, {**cand.shape, name: t0}, cols) or cand
 
 
 def shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Candidate], fit: Fit) -> dict[str, float]:
@@ -501,26 +577,31 @@ class Verdict:
     delta_bic: float
     gains: list[float]  # held-out gain per scheme (noise-floor units)
     chi2_in: float  # in-sample gain (noise units)
+    n_eff: float = 1.0
 
     @property
     def passes(self) -> bool:
-        return self.delta_bic < DELTA_BIC and material(self.gains, self.chi2_in)
+        return self.delta_bic < DELTA_BIC and material(self.gains, self.chi2_in, self.n_eff)
 
 
-def material(gains: list[float], chi2_in: float) -> bool:
-    """The held-out gain is material: in every scheme at least HELDOUT_MIN_CHI2 noise-floor units (the
-    evidence BIC asks of one parameter, but on data the fit did not see), and at least
-    HELDOUT_MIN_FRACTION of the in-sample gain (an effect that is there predicts held-out data about
-    as well as it fits; a leftover that a flexible form absorbs in-sample does not)."""
+def material(gains: list[float], chi2_in: float, n_eff: float) -> bool:
+    """The held-out gain is material (docs/effects.md, "Materiality"). In every held-out scheme:
+    - the held-out mean squared error falls by at least HELDOUT_MIN_FLOOR of its noise floor (the
+      variance of a 10-s block mean from noise alone): the effect's out-of-sample RMS is at least a
+      tenth of the block noise, below which it changes no calibrated number;
+    - and by at least HELDOUT_MIN_CHI2 noise-floor units in total (the evidence BIC asks of one
+      parameter, on data the fit did not see);
+    - and by at least HELDOUT_MIN_FRACTION of the in-sample gain: an effect that is there predicts
+      held-out data about as well as it fits; a leftover that only fits does not."""
     g = min(gains) if gains else 0.0
-    return g >= HELDOUT_MIN_CHI2 and g >= HELDOUT_MIN_FRACTION * chi2_in
+    return g >= max(HELDOUT_MIN_CHI2, HELDOUT_MIN_FLOOR * n_eff) and g >= HELDOUT_MIN_FRACTION * chi2_in
 
 
 def judge(problem: Problem, base_terms: list[Candidate], base_fit: Fit, cand: Candidate) -> Verdict:
     f = problem.fit(base_terms + [cand])
     gains = problem.heldout_gains(base_fit, f)
     chi2_in = problem.chi2(base_fit.rss - f.rss, f.rss)
-    return Verdict(cand, f, f.bic - base_fit.bic, gains, chi2_in)
+    return Verdict(cand, f, f.bic - base_fit.bic, gains, chi2_in, problem.n_eff)
 
 
 @dataclass
@@ -580,6 +661,20 @@ def _contribution(problem: Problem, proj: Projector, cand: Candidate) -> np.ndar
     return v
 
 
+def _adds_to(problem: Problem, terms: list[Candidate], rival: Candidate, effect: str) -> bool:
+    """With the rival in the model (both refitted in their best forms), does ``effect`` still add
+    something material? If not, the recording cannot tell the two apart."""
+    c = best_candidate(problem, effect, terms + [rival])
+    if c is None:
+        return False
+    joint = reoptimise(problem, terms + [rival, c])
+    with_fit = problem.fit(joint)
+    without = problem.fit(joint[:-1])
+    v = Verdict(c, with_fit, with_fit.bic - without.bic, problem.heldout_gains(without, with_fit),
+                problem.chi2(without.rss - with_fit.rss, with_fit.rss), problem.n_eff)
+    return v.passes
+
+
 def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], list[Step], list[list[str]]]:
     """Forward selection with backward elimination; returns the accepted terms, the steps and the
     confounded groups (each group: the finding first, then the alternatives that fit equally well)."""
@@ -596,18 +691,20 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         flex_fit = problem.fit(flex) if terms else current
         flex_proj = problem.projector(flex) if terms else proj
         verdicts: list[Verdict] = []
+        near: list[Verdict] = []  # pass BIC but not the held-out checks: alternatives, not findings
         for eff in pool:
             if eff in excluded or any(t.effect == eff for t in terms):
                 continue
-            c = best_candidate(problem, eff, terms, proj)
-            if c is None:
+            judged = [judge(problem, terms, current, c) for c in form_candidates(problem, eff, terms, proj)]
+            ok = [v for v in judged if v.passes]
+            if not ok:
+                near += [v for v in judged[:1] if v.delta_bic < DELTA_BIC]
                 continue
-            v = judge(problem, terms, current, c)
-            if not v.passes:
-                continue
+            v = min(ok, key=lambda x: x.delta_bic)
             if terms:  # must survive the earlier findings in their flexible forms
-                cf = best_candidate(problem, eff, flex, flex_proj)
-                if cf is None or not judge(problem, flex, flex_fit, cf).passes:
+                flex_ok = any(judge(problem, flex, flex_fit, cf).passes
+                              for cf in form_candidates(problem, eff, flex, flex_proj))
+                if not flex_ok:
                     continue
             verdicts.append(v)
         if not verdicts:
@@ -616,14 +713,13 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         best = verdicts[0]
         group = [best.cand.effect]
         cont_best = _contribution(problem, proj, best.cand)
-        for rival in verdicts[1:]:
+        for rival in verdicts[1:] + near:
+            if rival.chi2_in < RIVAL_FRACTION * best.chi2_in:
+                continue  # explains too little of what the best explains to stand in for it
             cont = _contribution(problem, proj, rival.cand)
             den = float(np.linalg.norm(cont) * np.linalg.norm(cont_best))
             corr = abs(float(cont @ cont_best)) / den if den > 0 else 0.0
-            # with the rival in the model, does the best still add something material?
-            best_given = best_candidate(problem, best.cand.effect, terms + [rival.cand])
-            adds = best_given is not None and judge(problem, terms + [rival.cand], rival.fit, best_given).passes
-            if corr >= CONFOUND_CORR or not adds:
+            if corr >= CONFOUND_CORR or (rival.passes and not _adds_to(problem, terms, rival.cand, best.cand.effect)):
                 group.append(rival.cand.effect)
         if len(group) > 1:
             groups.append(group)
@@ -649,7 +745,7 @@ def eliminate(problem: Problem, terms: list[Candidate]) -> tuple[list[Candidate]
             others = [u for u in terms if u is not t]
             without = problem.fit(others)
             v = Verdict(t, full, full.bic - without.bic, problem.heldout_gains(without, full),
-                        problem.chi2(without.rss - full.rss, full.rss))
+                        problem.chi2(without.rss - full.rss, full.rss), problem.n_eff)
             if not v.passes and (worst is None or v.delta_bic > worst[0]):
                 worst = (v.delta_bic, t)
         if worst is None:
