@@ -600,12 +600,25 @@ def cmd_report(args) -> int:
 
 
 def cmd_diagnose(args) -> int:
-    from bench.diagnosis import diagnose_path
+    from bench.diagnosis.diagnose import diagnose_recording, load_input, load_model, save_model_text
     from bench.diagnosis.summary import print_diagnosis
 
     if args.save_model:
         _refuse_overwrite_input(args.save_model, args.input)
-    result = diagnose_path(args.input, model=args.model, dut=args.dut)
+    model = load_model(args.model) if args.model else None
+    rec = load_input(args.input)
+    if args.save_model:
+        from bench.analysis.dwells import dwells_from_recording
+        from bench.analysis.pipeline import data_sufficiency
+
+        stats = dwells_from_recording(rec)
+        dut = args.dut or (sorted({s.dut for s in stats}) or [1])[0]
+        problems = data_sufficiency([s for s in stats if s.dut == dut])
+        if problems:
+            raise InputError(Place(str(args.input)), "--save-model", "; ".join(problems),
+                             "a recording that determines the baseline model (the checks of `bench fit`)",
+                             "the saved model's coefficients would not be supported by the recording")
+    result = diagnose_recording(rec, model, args.dut)
     if args.json_stdout:
         out.print_json(json.dumps(result["json"]))
     else:
@@ -614,9 +627,9 @@ def cmd_diagnose(args) -> int:
         Path(args.json).write_text(json.dumps(result["json"], indent=2))
         console.print(f"wrote {args.json}")
     if args.save_model:
-        text = ("# Sim config written by `bench diagnose` from " + str(args.input) + ":\n"
-                "# the calibrated baseline plus every effect it found (docs/effects.md).\n")
-        Path(args.save_model).write_text(text + yaml.safe_dump(result["augmented_sim_config"], sort_keys=False))
+        Path(args.save_model).write_text(save_model_text(result, str(args.input)))
+        for line in result["json"].get("alternatives") or []:
+            console.print(f"[yellow]note:[/] {line}")
         console.print(f"wrote {args.save_model}")
     if args.report:
         from reports.diagnosis import write_diagnosis_report

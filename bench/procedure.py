@@ -36,6 +36,8 @@ SOAK = Schema({
     "max": F("duration", default=10800.0, min=60, doc="time-out of the stability criterion"),
     "residual_c": F("float", default=0.05, min=0.001, max=10, doc="adaptive: predicted residual error bound"),
     "on_timeout": F("str", default="continue", choices=("continue", "abort")),
+    "power_dut": F("bool", default=False, doc="fixed soak: power the DUT before the soak (its warm-up and "
+                                              "self-heating are over when the sweep starts)"),
 }, name="soak")
 
 SWEEP = Schema({
@@ -236,8 +238,12 @@ def compile_procedure(doc: Document) -> Plan:
 
     for stage_i, (temp, soak, sweep, rates, stand, record) in enumerate(stages):
         add(SetTemperature, temp, cfg["chamber"]["tolerance_c"], cfg["chamber"]["reach_timeout"])
-        add(Soak, temp, soak["mode"], soak["duration"], dict(soak))
-        add(DutPower, True, channels)
+        if soak.get("power_dut"):
+            add(DutPower, True, channels)
+            add(Soak, temp, soak["mode"], soak["duration"], dict(soak))
+        else:
+            add(Soak, temp, soak["mode"], soak["duration"], dict(soak))
+            add(DutPower, True, channels)
         for r in rates:
             add(Dwell, stage_i, temp, r, sweep["settle"], sweep["dwell"], record)
         add(TableStop)

@@ -1,12 +1,18 @@
-# The paper protocol rearranged so that effects the paper's order confounds can be told apart
-# (what `bench diagnose` proposes when it reports a confounded pair):
-# - temperatures in a non-monotonic order, so temperature and campaign time do not rise together
-#   and every temperature region is visited on both the heating and the cooling branch;
-# - the sweep direction alternates between temperatures, so the transient after power-on meets
-#   both signs of rate (thermal lag, which is odd in rate, separates from bias effects).
-# Same dwells, soak and stand as procedures/paper-2014.yaml, so the same campaign length.
+# The paper protocol rearranged so that effects the paper's order confounds can be told apart.
+# It applies every procedure change of the confounding table in docs/effects.md:
+# - temperatures in a non-monotonic order (10, −20, 0, −10, 40, 20, 50, 30 °C), so temperature and
+#   campaign time do not rise together, and both the cold and the hot half are visited on the
+#   heating and on the cooling branch, with steps of different sizes (−13 … +50 °C);
+# - the sweep direction alternates, and half the sweeps start at zero rate (0 → ±48, then the other
+#   sign), so the transient after power-on meets both signs and small as well as large rates;
+# - the DUT is powered before the soak at four temperatures (soak.power_dut), so there the warm-up
+#   and self-heating are over before the sweep. Which stages are powered, which start at zero and
+#   which are on the cooling branch are balanced against each other, so no two of them coincide;
+# - dwells beyond the calibrated range (±60 °/s) at four temperatures, so compression tied to the
+#   output voltage separates from a rate polynomial.
+# Same dwell, settle, soak and stand as procedures/paper-2014.yaml.
 procedure: paper-2014-separating
-description: Paper protocol, non-monotonic temperatures, alternating sweep direction
+description: Paper protocol, non-monotonic temperatures on both branches, zero-rate start, alternating sweeps, powered soaks
 sample_rate_hz: 10
 dut:
   channels: [1]
@@ -27,18 +33,26 @@ sweep:
 after_sweep:
   stand: 60 min
 stages:
-  - temperature_c: 20
-  - temperature_c: -20
-    sweep: {rates_dps: {range: {start: 48, stop: -48, step: -3}}, settle: 30 s, dwell: 5 min}
-  - temperature_c: 50
-  - temperature_c: 0
-    sweep: {rates_dps: {range: {start: 48, stop: -48, step: -3}}, settle: 30 s, dwell: 5 min}
-  - temperature_c: 40
-  - temperature_c: -10
-    sweep: {rates_dps: {range: {start: 48, stop: -48, step: -3}}, settle: 30 s, dwell: 5 min}
-  - temperature_c: 30
   - temperature_c: 10
-    sweep: {rates_dps: {range: {start: 48, stop: -48, step: -3}}, settle: 30 s, dwell: 5 min}
+    sweep: {rates_dps: [-48, -45, -42, -39, -36, -33, -30, -27, -24, -21, -18, -15, -12, -9, -6, -3, 0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48], settle: 30 s, dwell: 5 min}
+  - temperature_c: -20
+    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    sweep: {rates_dps: [0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, 60, -60], settle: 30 s, dwell: 5 min}
+  - temperature_c: 0
+    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    sweep: {rates_dps: [48, 45, 42, 39, 36, 33, 30, 27, 24, 21, 18, 15, 12, 9, 6, 3, 0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48], settle: 30 s, dwell: 5 min}
+  - temperature_c: -10
+    sweep: {rates_dps: [0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 60, -60], settle: 30 s, dwell: 5 min}
+  - temperature_c: 40
+    sweep: {rates_dps: [-48, -45, -42, -39, -36, -33, -30, -27, -24, -21, -18, -15, -12, -9, -6, -3, 0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, 60, -60], settle: 30 s, dwell: 5 min}
+  - temperature_c: 20
+    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    sweep: {rates_dps: [0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48], settle: 30 s, dwell: 5 min}
+  - temperature_c: 50
+    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    sweep: {rates_dps: [48, 45, 42, 39, 36, 33, 30, 27, 24, 21, 18, 15, 12, 9, 6, 3, 0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 60, -60], settle: 30 s, dwell: 5 min}
+  - temperature_c: 30
+    sweep: {rates_dps: [0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48], settle: 30 s, dwell: 5 min}
 policy:
   max_lost_frames_per_dwell: 5
   remeasure_attempts: 2

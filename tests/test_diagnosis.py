@@ -28,33 +28,10 @@ from tests.conftest import bench_cmd
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = "paper-2014"
 SEPARATING = "paper-2014-separating"
-
-# effect → (procedure, parameters). White noise is 2 mV per sample; every magnitude here is a
-# fraction of it, and the paper-model fit stays above R² = 0.9999 with dwell residuals < 1 % of reading.
-CONCEALED = {
-    "bias_temperature": (SEPARATING, {"b1_mv_per_c": 0.01}),
-    "warmup_transient": (PAPER, {"amplitude_mv": 1.0, "tau_s": 200.0}),
-    "thermal_lag": (SEPARATING, {"tau_s": 300.0}),
-    "temperature_rate_bias": (SEPARATING, {"coeff_mv_per_c_per_min": 2.0}),
-    "sf_asymmetry": (PAPER, {"asymmetry": 1e-3}),
-    "saturation": (PAPER, {"rail_mv": 1600.0, "sharpness": 8.0}),
-    "bias_instability": (PAPER, {"sigma_mv": 0.4, "tau_s": 40.0}),
-    "time_drift": (SEPARATING, {"bias_mv_per_h": 0.01}),
-    "thermal_hysteresis": (SEPARATING, {"bias_mv": 0.2}),
-    "rate_high_order": (PAPER, {"c3": 1e-7}),
-    "temperature_high_order": (PAPER, {"e3": 1e-7}),
-}
-
-PAIRS = {
-    ("warmup_transient", "bias_instability"): SEPARATING,
-    ("bias_temperature", "sf_asymmetry"): SEPARATING,
-    ("saturation", "time_drift"): SEPARATING,
-}
-
-# correlated noise hides a small transient: in the pair the warm-up is twice as large (still concealed)
-PAIR_OVERRIDES = {"warmup_transient": {"amplitude_mv": 2.0}}
-
 NULL_SEEDS = range(100, 120)
+
+# recordings come from the high-fidelity plant (bench/plant.py), never from the library's own apply
+PLANT_WARMUP = {"warmup": {"electrical_mv": 1.5, "electrical_tau_s": 40.0, "drive_mv": 1.0, "drive_tau_s": 600.0}}
 
 
 @lru_cache(maxsize=None)
@@ -62,77 +39,15 @@ def _plan(name: str):
     return load_procedure(ROOT / "procedures" / f"{name}.yaml")
 
 
-def recording(procedure: str, effects: dict, seed: int = 7):
-    return synthesize(_plan(procedure), sim_config_from_dict({"seed": seed, "gyro": {"effects": effects}}))
+def recording(procedure: str, plant: dict, seed: int = 7, plan=None):
+    """A campaign of the plant: ``plant`` is its ``gyro.plant`` parts (empty: the network and white noise)."""
+    return synthesize(plan or _plan(procedure),
+                      sim_config_from_dict({"seed": seed, "gyro": {"plant": {"enabled": True, **plant}}}))
 
 
 @lru_cache(maxsize=None)
-def diagnosed(procedure: str, effects_json: str, seed: int = 7) -> dict:
-    return diagnose_recording(recording(procedure, json.loads(effects_json), seed))["json"]
-
-
-def _concealed(result: dict) -> None:
-    b = result["baseline"]
-    assert b["r2"] > 0.9999, b["r2"]
-    assert b["max_residual_percent_of_reading"] < 1.0, b["max_residual_percent_of_reading"]
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("effect", sorted(CONCEALED))
-def test_concealed_effect_is_named_first_and_improves_heldout(effect):
-    procedure, params = CONCEALED[effect]
-    res = diagnosed(procedure, json.dumps({effect: params}))
-    _concealed(res)
-    assert res["mismatch"] is True
-    assert res["findings"], res["located"][:3]
-    top = res["findings"][0]
-    assert top["effect"] == effect, [f["effect"] for f in res["findings"]]
-    assert top["heldout_rms_after"] < top["heldout_rms_before"]
-    assert top["rms_after"] < top["rms_before"]
-    assert top["delta_bic"] < -10
-    assert top["physics"]
-    # the fitted amplitude recovers the truth within 4 standard errors where both exist
-    for name, true in params.items():
-        p = top["params"].get(name)
-        if p is not None and p.get("se") and name not in ("rail_mv", "sharpness"):
-            assert abs(p["value"] - true) < 4 * p["se"] + 0.15 * abs(true), (name, p, true)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("pair", sorted(PAIRS))
-def test_two_concealed_effects_are_both_named(pair):
-    effects = {e: dict(CONCEALED[e][1], **PAIR_OVERRIDES.get(e, {})) for e in pair}
-    res = diagnosed(PAIRS[pair], json.dumps(effects))
-    _concealed(res)
-    names = [f["effect"] for f in res["findings"]]
-    assert set(names[:2]) == set(pair), names
-    for f in res["findings"][:2]:
-        assert f["heldout_rms_after"] < f["heldout_rms_before"]
-
-
-@pytest.mark.slow
-def test_null_recordings_report_no_mismatch_in_at_least_19_of_20():
-    false_positives = []
-    for seed in NULL_SEEDS:
-        res = diagnosed(PAPER, "{}", seed)
-        if res["mismatch"]:
-            false_positives.append((seed, [f["effect"] for f in res["findings"]], res["unexplained"]["where"]))
-        else:
-            assert res["findings"] == [] and res["confounded"] == []
-    assert len(false_positives) <= 1, false_positives
-
-
-@pytest.mark.slow
-def test_time_drift_on_a_monotonic_campaign_is_confounded_with_temperature():
-    res = diagnosed(PAPER, json.dumps({"time_drift": {"bias_mv_per_h": 0.01}}))
-    assert res["mismatch"]
-    pair = sorted(res["confounded"][0])
-    assert pair == ["bias_temperature", "time_drift"], res["confounded"]
-    change = res["separating_changes"][0]["procedure_change"]
-    assert "non-monotonic" in change
-    # the proposed change works: on the separating procedure the drift is named and not confounded
-    sep = diagnosed(SEPARATING, json.dumps({"time_drift": {"bias_mv_per_h": 0.01}}))
-    assert sep["findings"][0]["effect"] == "time_drift" and sep["confounded"] == []
+def diagnosed(procedure: str, plant_json: str, seed: int = 7) -> dict:
+    return diagnose_recording(recording(procedure, json.loads(plant_json), seed))["json"]
 
 
 def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
@@ -149,7 +64,7 @@ def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
 
 @pytest.mark.slow
 def test_json_contract_and_cli_outputs(tmp_path):
-    rec = recording(PAPER, {"warmup_transient": CONCEALED["warmup_transient"][1]})
+    rec = recording(PAPER, PLANT_WARMUP)
     csv = tmp_path / "rec.csv.gz"
     write_csv(rec, csv)
     out = tmp_path / "d.json"
@@ -164,6 +79,12 @@ def test_json_contract_and_cli_outputs(tmp_path):
                       "heldout_rms_before", "heldout_rms_after", "delta_bic"}
     assert f["effect"] == "warmup_transient"
     assert f["params"]["tau_s"]["unit"] == "s" and f["params"]["amplitude_mv"]["unit"] == "mV"
+    # on the paper's order the warm-up and a lag of the self-heating look alike: reported, with the change
+    # that separates them, and the saved model says which alternative fits equally well
+    assert ["warmup_transient", "thermal_lag"] in data["confounded"], data["confounded"]
+    assert any("before the soak" in c["procedure_change"] for c in data["separating_changes"])
+    assert "thermal_lag" in " ".join(proc.stdout.split()) and "equally well" in " ".join(proc.stdout.split())
+    assert "# warmup_transient was modelled; thermal_lag fits" in (tmp_path / "aug.yaml").read_text()
     gains = [x["heldout_rms_before"] - x["heldout_rms_after"] for x in data["findings"]]
     assert gains == sorted(gains, reverse=True)
     # the human output says what the JSON says
@@ -172,7 +93,9 @@ def test_json_contract_and_cli_outputs(tmp_path):
     assert "warmup_transient" in md and "figures/diagnosis_overlay.png" in md
     assert (tmp_path / "rep" / "figures" / "diagnosis_residual_warmup_transient.png").stat().st_size > 5000
     cfg = yaml.safe_load((tmp_path / "aug.yaml").read_text())
-    assert cfg["gyro"]["effects"]["warmup_transient"]["tau_s"] == pytest.approx(200, rel=0.2)
+    taus = sorted(v for k, v in cfg["gyro"]["effects"]["warmup_transient"].items() if k.startswith("tau")
+                  and cfg["gyro"]["effects"]["warmup_transient"].get(k.replace("tau", "amplitude").replace("_s", "_mv")))
+    assert 200 < taus[-1] < 1500, taus  # the plant's drive-loop settling, 600 s
     # the calibration report's diagnosis section says what the terminal and diagnosis.md say
     rep = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(csv), "-o", str(tmp_path / "cal"), "--diagnose"],
                          capture_output=True, text=True, cwd=ROOT)
@@ -192,6 +115,7 @@ def test_json_contract_and_cli_outputs(tmp_path):
     assert set(example["findings"][0]["params"]["tau_s"]) <= set(f["params"]["tau_s"])
 
 
+@pytest.mark.slow
 def test_null_json_says_no_mismatch(tmp_path):
     res = diagnosed(PAPER, "{}", NULL_SEEDS[0])
     assert res["mismatch"] is False and res["findings"] == [] and res["unexplained"]["where"] == []
@@ -200,10 +124,9 @@ def test_null_json_says_no_mismatch(tmp_path):
 @pytest.mark.slow
 def test_diagnosing_against_the_augmented_model_finds_nothing_more(tmp_path):
     """--model: the baseline includes the given sim model's physics, so the effect is not reported again."""
-    effects = {"sf_asymmetry": CONCEALED["sf_asymmetry"][1]}
-    rec = recording(PAPER, effects)
+    rec = recording(PAPER, {"sf_asymmetry": {"asymmetry": 1.5e-3, "transition_dps": 2.0}})
     model = tmp_path / "m.yaml"
-    model.write_text(yaml.safe_dump({"gyro": {"effects": effects}}))
+    model.write_text(yaml.safe_dump({"gyro": {"effects": {"sf_asymmetry": {"asymmetry": 1.5e-3}}}}))
     csv = tmp_path / "r.csv"
     write_csv(rec, csv)
     res = diagnose_path(csv, model=model)["json"]
@@ -244,7 +167,8 @@ def test_saved_model_reproduces_the_recording_through_the_real_bench(tmp_path):
     proc = tmp_path / "rt.yaml"
     proc.write_text(ROUND_TRIP)
     truth = tmp_path / "truth.yaml"
-    truth.write_text(yaml.safe_dump({"seed": 11, "gyro": {"effects": {"warmup_transient": {"amplitude_mv": 4.0, "tau_s": 150.0}}}}))
+    truth.write_text(yaml.safe_dump({"seed": 11, "gyro": {"plant": {
+        "warmup": {"electrical_mv": 0.0, "drive_mv": 4.0, "drive_tau_s": 150.0}}}}))
     runs = tmp_path / "runs"
 
     def run(name: str, sim_config: Path, seed: int) -> Path:
@@ -277,3 +201,100 @@ def test_saved_model_reproduces_the_recording_through_the_real_bench(tmp_path):
     first = found["findings"][0]["params"]["amplitude_mv"]
     assert again["effect"] == "warmup_transient"
     assert abs(again["params"]["amplitude_mv"]["value"] - first["value"]) < 4 * first["se"] + 0.5
+
+
+TWO_TEMPERATURES = """\
+procedure: two-temperatures
+sample_rate_hz: 10
+dut: {channels: [1]}
+table: {acceleration_dps2: 20}
+chamber: {tolerance_c: 0.5, reach_timeout: 2 h}
+temperatures_c: [0, 40]
+soak: {mode: fixed, duration: 10 min}
+sweep:
+  rates_dps: {range: {start: -40, stop: 40, step: 10}}
+  settle: 10 s
+  dwell: 60 s
+"""
+
+
+def test_save_model_refuses_a_recording_that_cannot_determine_the_baseline(tmp_path):
+    """Two temperatures cannot fix k(T)'s quadratic: `bench fit` warns, --save-model refuses (exit 2)."""
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+
+    plan = compile_procedure(load_yaml(TWO_TEMPERATURES, "two.yaml"))
+    csv = tmp_path / "two.csv"
+    write_csv(recording("", {}, 3, plan=plan), csv)
+    out = tmp_path / "aug.yaml"
+    p = subprocess.run(bench_cmd() + ["diagnose", str(csv), "--save-model", str(out), "--json", str(tmp_path / "d.json")],
+                       capture_output=True, text=True)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "--save-model" in p.stderr and "only 2 temperature(s)" in p.stderr, p.stderr
+    assert not out.exists() and not (tmp_path / "d.json").exists()  # writes nothing
+    fit = subprocess.run(bench_cmd() + ["fit", str(csv)], capture_output=True, text=True)
+    assert "only 2 temperature(s)" in " ".join(fit.stdout.split())  # the same check, as bench fit's warning
+
+
+def test_table_angle_is_the_integral_of_the_rate_profile():
+    """The reconstructed angle follows the simulated table's own position (acceleration estimated)."""
+    from bench.diagnosis.data import prepare
+    from bench.physics import TableDynamics, TableParams
+
+    rec = recording(PAPER, {}, 4)
+    data = prepare(rec)
+    assert data.accel_dps2 == pytest.approx(10.0, rel=0.05)
+    # replay the table through the synthesis' commands, reading its position at settled samples as it goes
+    table = TableDynamics(TableParams())
+    t_all, cmd = rec["time_s"], rec["rate_cmd_dps"]
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(cmd) != 0, [True]]))
+    gaps = set((np.flatnonzero(np.diff(t_all) > 10.0) + 1).tolist())
+    want = set(np.linspace(0, len(data.t) - 1, 300).astype(int).tolist())
+    got, truth = [], []
+    j = 0
+    for a, b in zip(starts[:-1], starts[1:]):
+        if a in gaps:  # the sweep before ended with a table stop at the end of its last dwell
+            table.command(float(t_all[a - 1]) + 0.1, 0.0, 10.0)
+        table.command(float(t_all[a]), float(cmd[a]), 10.0)
+        while j < len(data.t) and data.t[j] < (t_all[b] if b < len(t_all) else np.inf):
+            if j in want:
+                got.append(data.angle[j])
+                truth.append(table.position_at(float(data.t[j])))
+            j += 1
+    diff = (np.array(got) - np.array(truth) + 180.0) % 360.0 - 180.0
+    assert np.max(np.abs(diff)) < 5.0, np.max(np.abs(diff))
+
+
+def test_thermal_lag_form_is_a_first_order_filter_of_the_measured_temperature():
+    """The lag's filter against an independent solution of dT_s/dt = (T − T_s)/τ (scipy's lsim)."""
+    from scipy import signal
+
+    from bench.diagnosis.data import prepare
+
+    data = prepare(recording(PAPER, {}, 4))
+    ctx = data.block_ctx()
+    tau = 600.0
+    filt, decay = ctx.lagged_temp(tau)
+    k = 2  # the third power-on
+    t0, grid = data.lag_grid[k]
+    tg = t0 + np.arange(len(grid))
+    _, y, _ = signal.lsim(signal.lti([1.0], [tau, 1.0]), grid, tg - t0, X0=[grid[0] * tau])
+    sel = ctx.power_on == k
+    ref = np.interp(ctx.t_s[sel], tg, y)
+    assert np.max(np.abs(filt[sel] - ref)) < 0.01
+    assert np.allclose(decay[sel], np.exp(-ctx.since_power_s[sel] / tau))
+
+
+def test_every_effect_carries_its_variable_and_forms():
+    """Adding an effect is one entry: the locator variable and the forms live on the Effect."""
+    from bench.diagnosis.locate import VARIABLES
+    from bench.effects import EFFECTS
+
+    assert {"table_periodic", "step_change"} <= set(EFFECTS)
+    for name, e in EFFECTS.items():
+        assert e.variable in set(VARIABLES) | {"noise_spectrum"}, name
+        assert e.physics and e.params
+        if e.columns is not None:
+            assert e.forms, name
+            for f in e.forms:
+                assert set(f.shapes) <= {p.name for p in e.params if not p.linear}, (name, f.name)

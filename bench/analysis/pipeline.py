@@ -145,6 +145,26 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
     return result
 
 
+MIN_TEMPERATURES = 3  # k(T) is quadratic in T (eq. 13)
+MIN_RATES = 3  # distinct non-zero rates per direction: k(Ω) is quadratic in Ω
+
+
+def data_sufficiency(stats: list[DwellStats]) -> list[str]:
+    """What the recording lacks to determine the paper model (temperatures, rates, directions).
+
+    One check for `bench fit` (its warnings) and `bench diagnose --save-model` (which refuses)."""
+    usable = [s for s in stats if not any(f.startswith("clipped") for f in s.flags)]
+    problems = []
+    temps = sorted({s.temperature_sp_c for s in usable})
+    if len(temps) < MIN_TEMPERATURES:
+        problems.append(f"only {len(temps)} temperature(s): the combined k(Ω,T) fit needs at least {MIN_TEMPERATURES}")
+    for name, sign in (("positive", 1.0), ("negative", -1.0)):
+        rates = {s.rate_dps for s in usable if s.rate_dps * sign > 0}
+        if len(rates) < MIN_RATES:
+            problems.append(f"only {len(rates)} {name} rate(s): k(Ω) in that direction needs at least {MIN_RATES}")
+    return problems
+
+
 def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> None:
     flagged = [s for s in stats if s.flags]
     if flagged:
@@ -154,10 +174,9 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
     usable = [s for s in stats if not any(f.startswith("clipped") for f in s.flags)]
     tab = M.DwellTable.from_stats(usable)
     n_temps = len(np.unique(tab.sp))
-    if n_temps >= 3 and len(tab.v) >= 15:
+    result.warnings += data_sufficiency(stats)
+    if n_temps >= MIN_TEMPERATURES and len(tab.v) >= 15:
         result.combined = M.fit_combined(tab)
-    else:
-        result.warnings.append(f"only {n_temps} temperature(s): the combined k(Ω,T) fit needs at least 3")
     result.sf_points = M.sf_per_temperature(tab)
     for direction in ("forward", "opposite"):
         r = M.fit_k_of_t(result.sf_points, direction)

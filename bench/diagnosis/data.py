@@ -249,7 +249,7 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         lag_grid.append((float(t_all[a]), np.interp(tg, t_all[a:b], temp_s[a:b])))
     d_start_all = np.flatnonzero(new_dwell)
     accel = estimate_acceleration(t_all, cmd, r["gyro_mv"], d_start_all, seg_start, settled)
-    angle_all = table_angle(t_all, cmd, d_start_all, seg_start, accel)
+    angle_all = table_angle(t_all, cmd, d_start_all, seg_start, accel, period)
 
     first_dwell_of_seg = dwell_all[seg_start][power_id]
     seq_in_sweep = (dwell_all - first_dwell_of_seg).astype(float)
@@ -296,10 +296,9 @@ def estimate_acceleration(t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start
                           settled: np.ndarray) -> float:
     """The table's acceleration from the output's rise at the first dwell of each power-on (from rest).
 
-    The rate reaches half its step at t½ = |Ω|/(2a) after the command (the first sample of the
-    dwell), and the output is linear in the rate, so t½ is where the output crosses half-way from
-    its first sample to its settled mean. Only steps of at least 10 °/s are used; the median over
-    power-ons is returned (the procedure's default 10 °/s² when none qualifies).
+    The output is linear in the rate, so its progress from the first sample of the dwell (the
+    command) to its settled mean is the rate's. Only steps of at least 10 °/s are used; the median
+    over power-ons is returned (the procedure's default 10 °/s² when none qualifies).
     """
     est = []
     ends = np.append(d_start[1:], len(t))
@@ -316,21 +315,20 @@ def estimate_acceleration(t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start
         if abs(v_end - v0) < 1e-9:
             continue
         prog = (v[a:a + done[0]] - v0) / (v_end - v0)
-        k = np.flatnonzero(prog >= 0.5)
-        if len(k) == 0 or k[0] == 0:
-            continue
-        i = k[0]
-        frac = (0.5 - prog[i - 1]) / (prog[i] - prog[i - 1]) if prog[i] != prog[i - 1] else 0.0
-        t_half = t[a + i - 1] + frac * (t[a + i] - t[a + i - 1]) - t[a]
-        if t_half > 0:
-            est.append(abs(cmd[a]) / (2 * t_half))
+        dt = float(np.median(np.diff(t[a:a + done[0] + 1])))
+        # the angle the ramp falls behind an instant step is |Ω|·∫(1 − progress)dt = Ω²/(2a):
+        # measured as that integral (left sums, less half a sample), robust to noise and exact for a ramp
+        deficit_s = float(np.sum(1.0 - prog)) * dt - 0.5 * dt
+        if deficit_s > 0:
+            est.append(abs(cmd[a]) / (2 * deficit_s))
     return float(np.median(est)) if est else DEFAULT_ACCEL_DPS2
 
 
-def table_angle(t: np.ndarray, cmd: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray, accel: float) -> np.ndarray:
+def table_angle(t: np.ndarray, cmd: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray, accel: float,
+                period: float = 0.0) -> np.ndarray:
     """The table angle (°) at each sample: the integral of the rate, commanded at each dwell's first
-    sample and reached at ``accel``; the table stops (at ``accel``) before each power-off and rests
-    until the next power-on."""
+    sample and reached at ``accel``; the table stops (at ``accel``) when the last dwell of a power-on
+    ends, a sample period after its last sample, and rests until the next power-on."""
     n_d = len(d_start)
     t_c = t[d_start]
     w_new = cmd[d_start]
@@ -350,7 +348,7 @@ def table_angle(t: np.ndarray, cmd: np.ndarray, d_start: np.ndarray, seg_start: 
     nxt = np.minimum(idx + 1, n_d - 1)
     span[last] = advance(idx[last], (t_c[nxt] - t_c)[last])
     ends = np.append(d_start[1:], len(t))
-    end_t = t[ends - 1]
+    end_t = t[ends - 1] + period
     stop = ~last
     span[stop] = advance(idx[stop], (end_t - t_c)[stop]) + np.sign(w_new[stop]) * w_new[stop] ** 2 / (2 * accel)
     theta0 = np.concatenate([[0.0], np.cumsum(span)[:-1]])

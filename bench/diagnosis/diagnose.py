@@ -189,6 +189,9 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "findings": [{k: v for k, v in f.items() if not k.startswith("_")} for f in findings],
         "confounded": [list(g) for g in groups],
         "separating_changes": [s for g in groups for s in _separating(g)],
+        "alternatives": [f"{g[0]} was modelled; {', '.join(g[1:])} fit{'s' if len(g) == 2 else ''} this recording "
+                         f"equally well (confounded on its design): {_separating(g)[0]['procedure_change']}"
+                         for g in groups],
         "unexplained": {
             "present": bool(unexplained),
             "note": ("nothing in the effect library explains these; shown where they are, nothing claimed"
@@ -368,12 +371,27 @@ def augmented_sim_config(result: dict, model: dict | None) -> dict:
     return cfg
 
 
+def load_model(path: str | Path) -> dict:
+    """A sim config (the baseline physics for ``--model``) as a plain mapping."""
+    from bench.simconfig import load_sim_config
+
+    return load_sim_config(path).to_dict()
+
+
+def save_model_text(result: dict, source: str) -> str:
+    """The ``--save-model`` file: the augmented sim config, and in its header which alternatives fit
+    the recording equally well (so whoever runs it knows what it could not tell apart)."""
+    import yaml
+
+    head = ["# Sim config written by `bench diagnose` from " + source + ":",
+            "# the calibrated baseline plus every effect it found (docs/effects.md)."]
+    for line in result["json"].get("alternatives") or []:
+        head.append("# " + line)
+    return "\n".join(head) + "\n" + yaml.safe_dump(result["augmented_sim_config"], sort_keys=False)
+
+
 def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | None = None) -> dict:
     """Diagnose a run store or recording CSV against the paper model or the sim config ``model``."""
-    model_dict = None
-    if model is not None:
-        from bench.simconfig import load_sim_config
-
-        model_dict = load_sim_config(model).to_dict()
+    model_dict = load_model(model) if model is not None else None
     rec = load_input(path)
     return diagnose_recording(rec, model_dict, dut)

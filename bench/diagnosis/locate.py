@@ -31,7 +31,9 @@ VARIABLES = {
     "campaign_time": ("h", "campaign time"),
     "thermal_branch": ("", "heating (+1) or cooling (−1) branch"),
     "sequence_order": ("", "position of the dwell in its sweep"),
+    "table_angle": ("°", "table angle (blocks turning less than 90°)"),
 }
+SLOW_TURN_DEG = 90.0  # a block locates a periodic residual in angle only if it turns less than this
 
 
 @dataclass
@@ -124,6 +126,14 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
     lv = _levels(seq, 10)
     out["sequence_order"] = (_by_levels("sequence_order", seq, lv, "dwell {:g}") if lv is not None
                              else _quantiles("sequence_order", seq, 5, "{:.0f}"))
+    if data.angle is not None:
+        mid = data.angle[data.block_start + data.block_n // 2]
+        slow = np.abs(omega) * data.block_n / data.rate_hz < SLOW_TURN_DEG
+        if np.count_nonzero(slow & (omega != 0)) >= 24:
+            idx = np.where(slow & (omega != 0), (mid // 30.0).astype(int), 12)
+            lo = np.append(np.arange(0.0, 360.0, 30.0), np.nan)
+            out["table_angle"] = Binned("table_angle", lo, lo + 30.0,
+                                        [f"{a:g}…{a + 30:g}°" for a in lo[:-1]] + ["turning ≥ 90° per block"], idx)
     # drop empty bins
     for b in out.values():
         used = np.unique(b.index)
