@@ -65,6 +65,8 @@ class RichDisplay:
 
     def __exit__(self, *exc):
         self._live.__exit__(*exc)
+        if not self.console.is_terminal:  # a terminal's live panel ends its own line
+            self.console.line()
 
     def __call__(self, p: Progress) -> None:
         now = time.monotonic()

@@ -643,3 +643,26 @@ def test_the_bench_config_example_in_the_docs_is_valid(tmp_path):
     bench = load_bench(tmp_path / "bench.yaml")
     assert bench["chamber"]["identity"] == {"units": 1} and bench["daq"]["identity"] == "protocol=1"
     assert bench["rate_table"]["watchdog"] == 0 and bench["simulator"]["pid"] is None
+
+
+def test_the_map_value_check_agrees_with_what_the_driver_would_send():
+    """write_problem (bench check, map loading) refuses exactly the values the driver's codec cannot encode."""
+    from hypothesis import given, settings, strategies as st
+
+    from drivers.chamber.registermap import Register, RegisterMap, write_problem
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.floats(-1e6, 1e6, allow_nan=False), st.sampled_from(["int16", "uint16"]),
+           st.sampled_from([1.0, 0.5, 0.1, 0.01, "decimals"]), st.integers(0, 3))
+    def check(value, kind, scale, decimals):
+        reg = Register("r", 10, kind, scale, "code", "rw")
+        rmap = RegisterMap("m", "", 1, {"r": reg}, {}, [])
+        problem = write_problem(rmap, "r", value, decimals)
+        try:
+            RegisterMap.to_word(reg, round(value / rmap.scale_of(reg, decimals)))
+            encodable = True
+        except ValueError:
+            encodable = False
+        assert (problem is None) == encodable, (value, kind, scale, decimals, problem)
+
+    check()
