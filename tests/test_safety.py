@@ -666,3 +666,39 @@ def test_the_map_value_check_agrees_with_what_the_driver_would_send():
         assert (problem is None) == encodable, (value, kind, scale, decimals, problem)
 
     check()
+
+
+def test_pymodbustcp_coil_write_is_refused_with_illegal_function(sim):
+    """An independent Modbus TCP client (pyModbusTCP, not pymodbus) sees the F4's exception."""
+    from pyModbusTCP.client import ModbusClient
+
+    sim.chamber_model.profile_state = 2
+    c = ModbusClient(host="127.0.0.1", port=sim.chamber.port, unit_id=1, timeout=2.0, auto_open=True)
+    try:
+        assert c.write_single_coil(1217, True) is False
+        assert c.last_except == 1  # EXP_ILLEGAL_FUNCTION
+        assert sim.chamber_model.profile_state == 2 and not sim.chamber_model.writes
+        assert c.write_single_register(1217, 1) is True and sim.chamber_model.profile_state == 0
+    finally:
+        c.close()
+
+
+def test_minimalmodbus_coil_write_over_rtu_is_refused(sim):
+    """And over RTU through a pty, as minimalmodbus (another independent client) sends it."""
+    import minimalmodbus
+
+    from drivers.chamber.sim import ChamberDouble
+
+    rtu = ChamberDouble(sim.chamber_model, sim.chamber.map, transport="rtu")
+    try:
+        inst = minimalmodbus.Instrument(rtu.path, 1)
+        inst.serial.timeout = 1.0
+        sim.chamber_model.profile_state = 2
+        with pytest.raises(minimalmodbus.IllegalRequestError):
+            inst.write_bit(1217, 1, functioncode=5)
+        assert sim.chamber_model.profile_state == 2 and not sim.chamber_model.writes
+        inst.write_register(1217, 1, functioncode=6)
+        assert sim.chamber_model.profile_state == 0
+        inst.serial.close()
+    finally:
+        rtu.close()

@@ -137,6 +137,8 @@ class ChamberDouble:
         if func_code not in self.map.function_codes:
             # e.g. FC05 (write coil) onto a holding register: a real F4 implements 03/06/16 only
             return ExcCodes.ILLEGAL_FUNCTION
+        if set_values is None and func_code in (5, 6, 15, 16):
+            return None  # pymodbus reads a written register back for the reply: that reply is an echo of the request
         kind = None
         if self.faults is not None:
             with self.model.lock:
