@@ -53,7 +53,7 @@ def cmd_plan(args) -> int:
     from bench.benchconfig import default_limits, load_bench
     from bench.estimate import estimate
     from bench.procedure import check_against_bench, load_procedure
-    from bench.engine import describe
+    from bench.steps import describe
 
     plan = load_procedure(args.procedure)
     if args.bench:

@@ -68,5 +68,14 @@ class CommTimeout(InstrumentError):
     """No reply in time."""
 
 
+class CommLost(CommTimeout):
+    """The port itself failed (EIO, unplugged cable, a vanished USB adapter): the instrument is unreachable."""
+
+
+def is_comm_failure(exc: BaseException) -> bool:
+    """A failure to talk (silence, garbled replies, a lost port) rather than an instrument refusing or faulting."""
+    return isinstance(exc, CommTimeout)
+
+
 class SafetyTrip(BenchError):
     """An interlock tripped with policy 'abort'."""

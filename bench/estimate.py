@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.procedure import Dwell, DutPower, Plan, SetTemperature, Soak, Stand
+from bench.procedure import Dwell, Plan, Soak
 
 BYTES_PER_SAMPLE = 12  # seq (4) + 4 channels × 2 bytes in the run store
 
@@ -30,73 +30,78 @@ def _plant(bench: dict, start_c: float):
     return ThermalPlant(params, start_c=start_c, history_s=4 * 3600.0)
 
 
-def _reach(plant, step: SetTemperature, interval: float) -> float:
-    plant.setpoint_c = step.temperature_c
-    t0 = plant.t
-    while abs(plant.air_c - step.temperature_c) > step.tolerance_c and plant.t - t0 < step.timeout_s:
-        plant.advance_to(plant.t + interval)
-    return plant.t - t0
+class DurationModel:
+    """The bench as the estimate sees it: the thermal plant, the table's rate, the DUT power.
 
+    The step handlers (``bench.steps``) say what each step does to it and how long that takes.
+    """
 
-def _soak(plant, step: Soak, interval: float, powered: bool) -> float:
-    if step.mode == "fixed":
-        plant.advance_to(plant.t + (step.duration_s or 0.0))
-        return float(step.duration_s or 0.0)
-    from bench.soak import criterion_met
+    def __init__(self, plan: Plan, bench: dict, start_c: float):
+        self.interval = float(bench["engine"]["monitor_interval"])
+        self.accel = plan.settings["table"]["acceleration_dps2"]
+        self.plant = _plant(bench, start_c)
+        self.rate = 0.0
+        self.powered = False
 
-    c = step.criterion
-    use_dut = c["signal"] == "dut"
-    plant.powered = powered or use_dut
-    t0 = plant.t
-    times: list[float] = []
-    temps: list[float] = []
-    check_every = max(interval, 60.0)  # the criteria change slowly; checking each minute is enough here
-    next_check = t0 + c["min"]
-    while True:
-        plant.advance_to(plant.t + interval)
-        times.append(plant.t)
-        temps.append(plant.die_c if use_dut else plant.air_c)
-        elapsed = plant.t - t0
-        if elapsed >= c["max"]:
-            return elapsed
-        if plant.t < next_check:
-            continue
-        next_check = plant.t + check_every
-        if criterion_met(step.mode, c, np.array(times), np.array(temps), elapsed) is not None:
-            return elapsed
+    def advance(self, seconds: float) -> None:
+        self.plant.advance_to(self.plant.t + seconds)
+
+    def reach(self, temperature_c: float, tolerance_c: float, timeout_s: float) -> float:
+        """Set the chamber and wait (checked at the monitor interval) until the air is within tolerance."""
+        plant = self.plant
+        plant.setpoint_c = temperature_c
+        t0 = plant.t
+        while abs(plant.air_c - temperature_c) > tolerance_c and plant.t - t0 < timeout_s:
+            plant.advance_to(plant.t + self.interval)
+        return plant.t - t0
+
+    def power(self, on: bool) -> None:
+        self.powered = on
+        self.plant.powered = on
+
+    def table_to(self, rate_dps: float) -> float:
+        """Seconds to accelerate to ``rate_dps``; the table is there afterwards."""
+        d = abs(rate_dps - self.rate) / self.accel
+        self.rate = rate_dps
+        return d
+
+    def soak(self, step: Soak) -> float:
+        """A fixed soak's time, or when the engine's own criterion (``bench.soak``) holds on the plant."""
+        plant = self.plant
+        if step.mode == "fixed":
+            plant.advance_to(plant.t + (step.duration_s or 0.0))
+            return float(step.duration_s or 0.0)
+        from bench.soak import criterion_met
+
+        c = step.criterion
+        use_dut = c["signal"] == "dut"
+        plant.powered = self.powered or use_dut
+        self.powered = plant.powered
+        t0 = plant.t
+        times: list[float] = []
+        temps: list[float] = []
+        check_every = max(self.interval, 60.0)  # the criteria change slowly; checking each minute is enough here
+        next_check = t0 + c["min"]
+        while True:
+            plant.advance_to(plant.t + self.interval)
+            times.append(plant.t)
+            temps.append(plant.die_c if use_dut else plant.air_c)
+            elapsed = plant.t - t0
+            if elapsed >= c["max"]:
+                return elapsed
+            if plant.t < next_check:
+                continue
+            next_check = plant.t + check_every
+            if criterion_met(step.mode, c, np.array(times), np.array(temps), elapsed) is not None:
+                return elapsed
 
 
 def step_durations(plan: Plan, bench: dict, start_c: float = 23.0) -> list[float]:
     """Expected bench time of each step."""
-    interval = float(bench["engine"]["monitor_interval"])
-    accel = plan.settings["table"]["acceleration_dps2"]
-    plant = _plant(bench, start_c)
-    out: list[float] = []
-    rate = 0.0
-    powered = False
-    for s in plan.steps:
-        if isinstance(s, SetTemperature):
-            d = _reach(plant, s, interval)
-        elif isinstance(s, Soak):
-            d = _soak(plant, s, interval, powered)
-            powered = plant.powered
-        elif isinstance(s, DutPower):
-            powered = s.on
-            plant.powered = s.on
-            d = 0.0
-        elif isinstance(s, Dwell):
-            d = abs(s.rate_dps - rate) / accel + s.settle_s + s.dwell_s
-            rate = s.rate_dps
-            plant.advance_to(plant.t + d)
-        elif isinstance(s, Stand):
-            d = s.duration_s
-            plant.advance_to(plant.t + d)
-        else:  # table stop
-            d = abs(rate) / accel
-            rate = 0.0
-            plant.advance_to(plant.t + d)
-        out.append(float(d))
-    return out
+    from bench.steps import handler_for
+
+    model = DurationModel(plan, bench, start_c)
+    return [float(handler_for(s).duration(model, s)) for s in plan.steps]
 
 
 def estimate(plan: Plan, bench: dict, start_c: float = 23.0) -> dict:

@@ -207,13 +207,15 @@ def table_driver(bench: dict, clock: Clock | None, on_fault: Callable[[str, str]
                            max_accel_dps2=t["max_accel_dps2"], backoff=clock.sleep if clock else None, on_fault=on_fault)
 
 
-def daq_driver(bench: dict, retries: int | None = None) -> DaqDriver:
+def daq_driver(bench: dict, retries: int | None = None,
+               on_fault: Callable[[str, str], None] | None = None) -> DaqDriver:
     from bench.physics import AdcSpec, TempSensorSpec
 
     d = bench["daq"]
     return DaqDriver(d["port"], baudrate=d["baudrate"], timeout_s=d["timeout"],
                      retries=d["retries"] if retries is None else retries,
-                     adc=AdcSpec(d["adc_full_scale_mv"]), sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]))
+                     adc=AdcSpec(d["adc_full_scale_mv"]), sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]),
+                     on_fault=on_fault)
 
 
 def open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retries: int | None = None):
@@ -223,7 +225,7 @@ def open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retri
     elif name == "rate_table":
         drv = table_driver(bench, clock, on_fault, retries)
     else:
-        drv = daq_driver(bench, retries)
+        drv = daq_driver(bench, retries, on_fault)
     try:
         drv.open()  # the chamber reads its configuration registers here; the others send nothing
         if name == "chamber":

@@ -69,7 +69,7 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
     times: list[float] = []
     temps: list[float] = []
     use_dut = c["signal"] == "dut"
-    daq = engine.inst.daq
+    daq = engine.daq  # every command through the engine's comm-loss path
     if use_dut:
         daq.set_sample_rate(engine.settings["sample_rate_hz"])
         daq.set_power(*[ch in engine.plan.channels for ch in (1, 2)])

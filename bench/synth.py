@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.physics import AdcSpec, TableDynamics, TempSensorSpec, ThermalPlant
-from bench.procedure import Dwell, DutPower, Plan, SetTemperature, Soak, Stand, TableStop
+from bench.procedure import Dwell, Plan
 from bench.recording import Recording
 from bench.simconfig import SimConfig
 
@@ -38,64 +38,85 @@ def synthesize(plan: Plan, config: SimConfig, seed: int | None = None) -> Record
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("time_s", "chamber_setpoint_c", "chamber_temp_c",
                                                         "rate_cmd_dps", "gyro_mv", "gyro_temp_c", "dut",
                                                         "in_dwell", "step")}
-    t = 0.0
-    last_sp = plant.setpoint_c
-    stream_t0 = 0.0
-    rate_now = 0.0
+    synth = Synthesis(plant, table, model, adc, sensor, rate_hz, acc, channels, out)
+    from bench.steps import handler_for
+
     for step in plan.steps:
-        if isinstance(step, SetTemperature):
-            if step.temperature_c != last_sp:
-                model.heating_branch = 1.0 if step.temperature_c > last_sp else -1.0
-            last_sp = plant.setpoint_c = step.temperature_c
-            start = t
-            while abs(float(plant.air_at(np.array([t]))[0]) - step.temperature_c) > step.tolerance_c:
-                if t - start > step.timeout_s:
-                    raise RuntimeError(f"chamber did not reach {step.temperature_c} °C")
-                t += REACH_POLL_S
-                plant.advance_to(t)
-        elif isinstance(step, Soak):
-            if step.mode != "fixed":
-                raise ValueError("synthesize() supports fixed soaks only; run adaptive soaks through the engine")
-            t = _advance(plant, t, step.duration_s or 0.0)
-        elif isinstance(step, DutPower):
-            mask = [c in step.channels for c in (1, 2)] if step.on else [False, False]
-            model.set_power(t, *mask)
-            stream_t0 = t
-        elif isinstance(step, Dwell):
-            t_cmd = t
-            table.command(t, step.rate_dps, acc)
-            t_dwell = t + abs(step.rate_dps - rate_now) / acc + step.settle_s
-            t_end = t_dwell + step.dwell_s
-            rate_now = step.rate_dps
-            k0 = int(np.ceil((t_cmd - stream_t0) * rate_hz - 1e-9))
-            k1 = int(np.ceil((t_end - stream_t0) * rate_hz - 1e-9))
-            times = stream_t0 + np.arange(k0, k1) / rate_hz
-            plant.advance_to(t_end)
-            raw, _status = model.sample(times)
-            if step.record:
-                for ch in channels:
-                    n = len(times)
-                    out["time_s"].append(times)
-                    out["chamber_setpoint_c"].append(np.full(n, step.temperature_c))
-                    out["chamber_temp_c"].append(plant.air_at(times))
-                    out["rate_cmd_dps"].append(np.full(n, step.rate_dps))
-                    out["gyro_mv"].append(adc.to_mv(raw[:, 2 * (ch - 1)]))
-                    out["gyro_temp_c"].append(sensor.to_c(adc.to_mv(raw[:, 2 * (ch - 1) + 1])))
-                    out["dut"].append(np.full(n, float(ch)))
-                    out["in_dwell"].append((times >= t_dwell - 1e-9).astype(float))
-                    out["step"].append(np.full(n, float(step.index)))
-            t = t_end
-        elif isinstance(step, TableStop):
-            table.command(t, 0.0, acc)
-            t = _advance(plant, t, abs(rate_now) / acc)
-            rate_now = 0.0
-        elif isinstance(step, Stand):
-            t = _advance(plant, t, step.duration_s)
+        handler_for(step).synthesize(synth, step)
     cols = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
     if len(cols["time_s"]):
         order = np.lexsort((cols["time_s"], cols["dut"]))
         cols = {k: v[order] for k, v in cols.items()}
     return Recording(cols, f"<synthesized {plan.name}, seed {config.seed if seed is None else seed}>", rate_hz)
+
+
+class Synthesis:
+    """The simulated bench walked by the step handlers (``bench.steps``): time, plant, table, DUT, samples."""
+
+    def __init__(self, plant: ThermalPlant, table: TableDynamics, model, adc: AdcSpec, sensor: TempSensorSpec,
+                 rate_hz: float, acc: float, channels: tuple[int, ...], out: dict[str, list[np.ndarray]]):
+        self.plant, self.table, self.model = plant, table, model
+        self.adc, self.sensor = adc, sensor
+        self.rate_hz, self.acc, self.channels, self.out = rate_hz, acc, channels, out
+        self.t = 0.0
+        self.last_sp = plant.setpoint_c
+        self.stream_t0 = 0.0
+        self.rate_now = 0.0
+
+    def advance(self, seconds: float) -> None:
+        self.t = _advance(self.plant, self.t, seconds)
+
+    def reach(self, temperature_c: float, tolerance_c: float, timeout_s: float) -> None:
+        """Set the chamber; poll until the air is within tolerance (the engine's rule)."""
+        plant = self.plant
+        if temperature_c != self.last_sp:
+            self.model.heating_branch = 1.0 if temperature_c > self.last_sp else -1.0
+        self.last_sp = plant.setpoint_c = temperature_c
+        start = self.t
+        while abs(float(plant.air_at(np.array([self.t]))[0]) - temperature_c) > tolerance_c:
+            if self.t - start > timeout_s:
+                raise RuntimeError(f"chamber did not reach {temperature_c} °C")
+            self.t += REACH_POLL_S
+            plant.advance_to(self.t)
+
+    def power(self, channels: tuple[int, ...]) -> None:
+        """Power these channels (none: off); the stream's time origin is now."""
+        self.model.set_power(self.t, *[c in channels for c in (1, 2)])
+        self.stream_t0 = self.t
+
+    def table_to(self, rate_dps: float) -> None:
+        self.table.command(self.t, rate_dps, self.acc)
+        seconds = abs(rate_dps - self.rate_now) / self.acc
+        self.rate_now = rate_dps
+        self.advance(seconds)
+
+    def dwell(self, step: Dwell) -> None:
+        """Samples from the rate command to the dwell's end (``in_dwell`` from the settle's end)."""
+        plant, out = self.plant, self.out
+        t, rate_hz = self.t, self.rate_hz
+        t_cmd = t
+        self.table.command(t, step.rate_dps, self.acc)
+        t_dwell = t + abs(step.rate_dps - self.rate_now) / self.acc + step.settle_s
+        t_end = t_dwell + step.dwell_s
+        self.rate_now = step.rate_dps
+        k0 = int(np.ceil((t_cmd - self.stream_t0) * rate_hz - 1e-9))
+        k1 = int(np.ceil((t_end - self.stream_t0) * rate_hz - 1e-9))
+        times = self.stream_t0 + np.arange(k0, k1) / rate_hz
+        plant.advance_to(t_end)
+        raw, _status = self.model.sample(times)
+        if step.record:
+            for ch in self.channels:
+                n = len(times)
+                out["time_s"].append(times)
+                out["chamber_setpoint_c"].append(np.full(n, step.temperature_c))
+                out["chamber_temp_c"].append(plant.air_at(times))
+                out["rate_cmd_dps"].append(np.full(n, step.rate_dps))
+                out["gyro_mv"].append(self.adc.to_mv(raw[:, 2 * (ch - 1)]))
+                out["gyro_temp_c"].append(self.sensor.to_c(self.adc.to_mv(raw[:, 2 * (ch - 1) + 1])))
+                out["dut"].append(np.full(n, float(ch)))
+                out["in_dwell"].append((times >= t_dwell - 1e-9).astype(float))
+                out["step"].append(np.full(n, float(step.index)))
+        self.t = t_end
 
 
 def _advance(plant: ThermalPlant, t: float, seconds: float) -> float:

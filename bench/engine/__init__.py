@@ -7,7 +7,8 @@ the interlock objects installed on an engine, ``progress`` what the display show
 from bench.engine.interlocks import Interlock, Readings, Trip, default_interlocks
 from bench.engine.monitor import Interrupted, Redo
 from bench.engine.progress import Progress
-from bench.engine.runner import Engine, describe
+from bench.engine.runner import Engine
+from bench.steps import describe
 
 __all__ = ["Engine", "Interlock", "Interrupted", "Progress", "Readings", "Redo", "Trip", "default_interlocks",
            "describe"]

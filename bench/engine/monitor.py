@@ -11,8 +11,8 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-from bench.engine.interlocks import Interlock, Readings, Silence, Trip
-from bench.errors import InstrumentError, SafetyTrip
+from bench.engine.interlocks import STUCK_SAMPLES, Interlock, Readings, Silence, Trip
+from bench.errors import InstrumentError, SafetyTrip, is_comm_failure
 from bench.states import EventKind, InterlockAction, Phase, Request
 
 
@@ -26,6 +26,31 @@ class Interrupted(Exception):
 
 class Redo(Exception):
     """The current step must be done again (an interlock cleared, too many lost frames)."""
+
+
+class Guarded:
+    """An instrument whose every command goes through the engine's one comm-loss path.
+
+    ``engine.table.run(5.0)`` is ``engine.command("rate table", lambda: table.run(5.0))``: the
+    driver retries with backoff, the engine keeps retrying on the bench clock while the outage is
+    shorter than ``interlocks.comm_loss``, and beyond it the comm-loss interlock acts.
+    """
+
+    def __init__(self, engine: "Monitor", name: str, driver: object):
+        self._engine = engine
+        self._name = name
+        self._driver = driver
+
+    def __getattr__(self, attr: str):
+        value = getattr(self._driver, attr)
+        if not callable(value):
+            return value
+
+        def call(*args, **kwargs):
+            return self._engine.command(self._name, lambda: value(*args, **kwargs))
+
+        call.__name__ = attr
+        return call
 
 
 class Monitor:
@@ -64,7 +89,57 @@ class Monitor:
                  interlock=trip.interlock.name, **trip.context)
         if trip.action is InterlockAction.ABORT:
             raise SafetyTrip(trip.reason)
-        raise Redo(f"interlock: {trip.reason}")
+        if trip.action is InterlockAction.PAUSE:
+            self._hold(trip)
+        raise Redo(f"interlock {trip.interlock.name}: {trip.reason}")
+
+    def _hold(self, trip: Trip) -> None:
+        """Hold until the interlock's condition clears, bounded by ``policy.pause_timeout``.
+
+        The chamber keeps regulating and the instruments keep their state; the engine keeps reading
+        them (the silent one included) every monitor interval. An abort request ends the hold; a
+        condition that has not cleared in time aborts the run.
+        """
+        timeout = float(self.settings["policy"]["pause_timeout"])
+        start = self.clock.now()
+        self.progress.state = Phase.HELD
+        self.publish()
+        self._holding = True
+        try:
+            while True:
+                if self.request is Request.ABORT:
+                    raise Interrupted(Request.ABORT)
+                held = self.clock.now() - start
+                if held >= timeout:
+                    raise SafetyTrip(f"{trip.reason}; not cleared within the pause timeout ({timeout:.0f} s)")
+                self.sleep(min(self.monitor_interval, timeout - held))
+                if trip.interlock.cleared(trip, self._hold_readings()):
+                    break
+        finally:
+            self._holding = False
+        self.log(EventKind.INTERLOCK_CLEAR, f"{trip.interlock.name} cleared after {self.clock.now() - start:.0f} s "
+                                            f"on hold; redoing the step", self.progress.step,
+                 interlock=trip.interlock.name, seconds=self.clock.now() - start)
+        self.progress.state = Phase.RUNNING
+
+    def _hold_readings(self) -> Readings:
+        """Fresh readings while held: every instrument asked, the silent ones included."""
+        pv = self.read("chamber", self.inst.chamber.temperature)
+        rate = self.read("rate table", self.inst.table.rate)
+        daq_ok = self.read("daq", self.inst.daq.status)
+        block, dut_c = None, None
+        if self.streaming and daq_ok is not None:
+            last = self.inst.daq.last_seq
+            if last >= 0:
+                block = self.inst.daq.collect(max(last - STUCK_SAMPLES + 1, 0), last, timeout_s=0.0)
+                if len(block.seq):
+                    import numpy as np
+
+                    dut_c = float(np.median(block.temp_c(self.plan.channels[0])[-50:]))
+        self.store.monitor(self.clock.now(), self.setpoint, pv, rate, dut_c if dut_c is not None else self.last_dut_temp)
+        self.progress.chamber_pv_c, self.progress.table_rate_dps = pv, rate
+        self.publish()
+        return self.readings(chamber_c=pv, table_dps=rate, dut_temp_c=dut_c, block=block)
 
     # -- waiting ---------------------------------------------------------------------------------
     def sleep(self, seconds: float) -> None:
@@ -92,13 +167,20 @@ class Monitor:
 
     # -- instrument access with comm-loss grace ----------------------------------------------------
     def command(self, instrument: str, action: Callable[[], object]) -> object:
-        """A command that must get through: retried on the bench clock until the comm-loss time-out."""
+        """A command that must get through: retried on the bench clock until the comm-loss time-out.
+
+        Only failures to talk are retried (silence, garbled replies, a lost port); an instrument
+        that refuses or faults raises at once.
+        """
         while True:
             try:
                 result = action()
             except InstrumentError as exc:
+                if not is_comm_failure(exc):
+                    raise
                 self._note_silence(instrument, exc)  # trips once the outage exceeds the comm-loss time-out
                 self.sleep(self.monitor_interval)
+                self.check_requests(between_steps=False)
                 continue
             self._note_answer(instrument)
             return result
@@ -126,6 +208,8 @@ class Monitor:
         if s.since == now:
             self.log(EventKind.COMM_LOSS, f"{instrument} not answering ({exc}); tolerated for {limit:.0f} s",
                      self.progress.step, instrument=instrument)
+        if self._holding:
+            return
         try:
             self.check_interlocks(self.readings())
         except (SafetyTrip, Redo):

@@ -17,14 +17,15 @@ from typing import Callable
 
 from bench.clock import Clock
 from bench.engine.interlocks import default_interlocks
-from bench.engine.monitor import Interrupted, Monitor, Redo
+from bench.engine.monitor import Guarded, Interrupted, Monitor, Redo
 from bench.engine.progress import Eta, Progress
-from bench.errors import BenchError, InstrumentError, SafetyTrip
+from bench.errors import BenchError, SafetyTrip
 from bench.estimate import step_durations
 from bench.instruments import Instruments
-from bench.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Stand, Step, TableStop
+from bench.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Step
 from bench.safestate import SafeStateOutcome, apply_safe_state
 from bench.states import EventKind, Phase, Request, RunStatus
+from bench.steps import describe, handler_for
 from bench.store import DwellRecord, RunStore
 
 
@@ -37,7 +38,11 @@ class Engine(Monitor):
         self.bench = bench
         self.clock = clock
         self.store = store
-        self.inst = instruments
+        self.inst = instruments  # raw drivers: monitored reads (tolerant of silence) and the safe state
+        # every command goes through the engine's comm-loss path
+        self.chamber = Guarded(self, "chamber", instruments.chamber)
+        self.table = Guarded(self, "rate table", instruments.table)
+        self.daq = Guarded(self, "daq", instruments.daq)
         self.on_progress = on_progress or (lambda p: None)
         self.settings = plan.settings
         self.monitor_interval = bench["engine"]["monitor_interval"]
@@ -53,14 +58,17 @@ class Engine(Monitor):
         self.current_rate: float | None = None
         self.stream_t0: float | None = None
         self.power_on_t: float = 0.0
+        self.dut_powered_since: float | None = None
         self.streaming = False
         self.faults = 0
         self.interlock_trips = 0
+        self.lost_frames = 0
         self.last_dut_temp: float | None = None
         self._safe_done = False
         self.safe_outcome: SafeStateOutcome | None = None
         self._silent: dict = {}
-        self._soak_override: dict[int, float] = {}
+        self._holding = False
+        self.soak_override: dict[int, float] = {}  # seconds still to soak, for a soak resumed after a crash
         self.interlocks = default_interlocks(self.settings, bench)
 
     # -- requests from outside (signals, UI) ------------------------------------------------------
@@ -95,7 +103,9 @@ class Engine(Monitor):
         message = ""
         try:
             self._arm_watchdogs()
-            self._prepare_resume(done)
+            first = next((s for s in self.plan.steps if s.index not in done), None)
+            if first is not None:
+                self._redoable(lambda attempt: self._prepare_resume(done), first)
             for step in self.plan.steps:
                 if step.index in done:
                     if isinstance(step, Dwell):
@@ -156,8 +166,8 @@ class Engine(Monitor):
             set_t = self.plan.steps[first.index - 1]
             pv0 = self.read("chamber", self.inst.chamber.temperature)
             left = remaining_soak_seconds(self.store, first, self.settings, set_t.temperature_c, pv0)
-            self._set_temperature(set_t)
-            self._soak_override[first.index] = left
+            handler_for(set_t).run(self, set_t, 0)
+            self.soak_override[first.index] = left
             self.log(EventKind.RESOAK, f"soak at {first.temperature_c} °C was interrupted: {left:.0f} s of "
                                f"{first.duration_s:.0f} s still to soak", first.index, seconds=left)
             return
@@ -168,14 +178,14 @@ class Engine(Monitor):
         if first.index > power.index:
             from bench.resume import resoak_seconds
 
-            pv0 = self.inst.chamber.temperature()
+            pv0 = self.read("chamber", self.inst.chamber.temperature)
             self.setpoint = set_t.temperature_c
-            self._set_temperature(set_t)
+            handler_for(set_t).run(self, set_t, 0)
             resoak = resoak_seconds(self.store, soak, self.clock.now(), self.settings, pv0, set_t.temperature_c)
             self.log(EventKind.RESOAK, f"re-soak {resoak:.0f} s at {set_t.temperature_c} °C before resuming", first.index,
                      seconds=resoak)
             self.wait(resoak, "re-soak")
-            self._power(DutPower(power.index, True, power.channels))
+            handler_for(power).run(self, DutPower(power.index, True, power.channels), 0)
 
     def _stage_of(self, step: Step):
         set_t = soak = power = None
@@ -197,127 +207,63 @@ class Engine(Monitor):
         self.progress.state = Phase.RUNNING
         self.store.event(self.clock.now(), EventKind.STEP_START, self.progress.step_text, step.index)
         self.publish()
-        if isinstance(step, SetTemperature):
-            self._set_temperature(step)
-        elif isinstance(step, Soak):
-            self._soak(step)
-        elif isinstance(step, DutPower):
-            self._power(step)
-        elif isinstance(step, Dwell):
-            self._dwell_with_policy(step)
-        elif isinstance(step, TableStop):
-            self._table_stop()
-        elif isinstance(step, Stand):
-            self.wait(step.duration_s, "stand")
+        handler = handler_for(step)
+        self._redoable(lambda attempt: handler.run(self, step, attempt), step)
         self.store.event(self.clock.now(), EventKind.STEP_END, self.progress.step_text, step.index)
 
-    # -- steps ---------------------------------------------------------------------------------
-    def _set_temperature(self, step: SetTemperature) -> None:
-        self.setpoint = step.temperature_c
-        self.setpoint_reached = False
-        self.command("chamber", lambda: self.inst.chamber.set_setpoint(step.temperature_c))
-        start = self.clock.now()
-        while True:
-            pv = self.monitor()
-            if pv is not None and abs(pv - step.temperature_c) <= step.tolerance_c:
-                break
-            if self.clock.now() - start > step.timeout_s:
-                raise SafetyTrip(f"chamber did not reach {step.temperature_c} °C within {step.timeout_s / 60:.0f} min "
-                                 f"(at {pv} °C): check cooling/heating")
-            self.sleep(self.monitor_interval)
-        self.setpoint_reached = True
-        self.log(EventKind.SETPOINT_REACHED, f"chamber at {pv:.2f} °C (setpoint {step.temperature_c} °C)", step.index,
-                 seconds=self.clock.now() - start)
+    def _redoable(self, action: Callable[[int], None], step: Step) -> None:
+        """Run ``action(attempt)``; a ``Redo`` (an interlock cleared, a dwell with lost frames) runs it again.
 
-    def _soak(self, step: Soak) -> None:
-        if step.mode == "fixed":
-            self.wait(self._soak_override.pop(step.index, step.duration_s or 0.0), "soak")
-            return
-        from bench.soak import run_stability_soak
+        Bounded by ``policy.remeasure_attempts``: a step that must be redone more often aborts the run.
+        """
+        attempts = self.settings["policy"]["remeasure_attempts"] + 1
+        for attempt in range(attempts):
+            try:
+                action(attempt)
+                return
+            except Redo as exc:
+                self.log(EventKind.REDO, f"{describe(step)} redone: {exc}", step.index, attempt=attempt)
+        raise SafetyTrip(f"{describe(step)} failed {attempts} times")
 
-        run_stability_soak(self, step)
+    # -- what the step handlers (bench.steps) use ---------------------------------------------------
+    def start_stream(self, channels: tuple[int, ...]) -> None:
+        """Power the DUT channels and start the DAQ stream (its time origin is now)."""
+        self.daq.set_sample_rate(self.settings["sample_rate_hz"])
+        self.daq.set_power(*[c in channels for c in (1, 2)])
+        since = self.dut_powered_since
+        self.power_on_t = since if since is not None else self.clock.now()
+        self.dut_powered_since = self.power_on_t
+        self.daq.start()
+        self.stream_t0 = self.clock.now()
+        self.streaming = True
 
-    def _power(self, step: DutPower) -> None:
-        daq = self.inst.daq
-        if step.on:
-            daq.set_sample_rate(self.settings["sample_rate_hz"])
-            mask = [c in step.channels for c in (1, 2)]
-            daq.set_power(*mask)
-            since = getattr(self, "dut_powered_since", None)
-            self.power_on_t = since if since is not None else self.clock.now()
-            self.dut_powered_since = self.power_on_t
-            daq.start()
-            self.stream_t0 = self.clock.now()
-            self.streaming = True
-            self.log(EventKind.DUT_POWER, f"DUT channel(s) {list(step.channels)} powered, streaming at "
-                                  f"{self.settings['sample_rate_hz']} Hz", step.index)
-        else:
-            self._stop_stream()
-            daq.set_power(False, False)
-            self.dut_powered_since = None
-            self.log(EventKind.DUT_POWER, "DUT power off", step.index)
-
-    def _stop_stream(self) -> None:
+    def stop_stream(self) -> None:
         if self.streaming:
-            self.inst.daq.stop()
+            self.daq.stop()
             self.streaming = False
 
-    def _table_stop(self) -> None:
-        tbl = self.inst.table
-        tbl.stop()
-        acc = self.settings["table"]["acceleration_dps2"]
-        tbl.wait_at_rate(0.0, self.settings["table"]["rate_tolerance_dps"], self.settings["table"]["at_rate_timeout"],
-                         self.sleep, self.clock.now, acc)
-        self.current_rate = 0.0
-
-    def _dwell_with_policy(self, step: Dwell) -> None:
-        policy = self.settings["policy"]
-        for attempt in range(policy["remeasure_attempts"] + 1):
-            try:
-                lost = self._dwell(step, attempt)
-            except Redo as exc:
-                self.log(EventKind.REDO, f"dwell {step.rate_dps:+g} °/s at {step.temperature_c} °C redone: {exc}", step.index,
-                         attempt=attempt)
-                continue
-            if lost is None:
-                return
-            self.log(EventKind.REMEASURE, f"dwell lost {lost} frames (> {policy['max_lost_frames_per_dwell']}): re-measuring",
-                     step.index, attempt=attempt, lost=lost)
-        raise SafetyTrip(f"dwell at {step.rate_dps:+g} °/s, {step.temperature_c} °C failed "
-                         f"{policy['remeasure_attempts'] + 1} times")
-
-    def _seq_at(self, t: float) -> int:
+    def seq_at(self, t: float) -> int:
+        """The DAQ sequence number of the first sample at or after bench time ``t``."""
         return int(math.ceil((t - self.stream_t0) * self.settings["sample_rate_hz"] - 1e-9))
 
-    def _dwell(self, step: Dwell, attempt: int) -> int | None:
-        """Measure one dwell; return None when stored, or the lost-frame count when it must be redone."""
-        if not self.streaming:
-            raise InstrumentError("daq", "dwell requested while the DAQ is not streaming")
-        tbl = self.inst.table
-        t_command = self.clock.now()
-        acc = self.settings["table"]["acceleration_dps2"]
-        if self.current_rate is None:
-            tbl.servo(True)
-            tbl.set_acceleration(acc)
-        tbl.run(step.rate_dps)
-        self.current_rate = step.rate_dps
-        tbl.wait_at_rate(step.rate_dps, self.settings["table"]["rate_tolerance_dps"],
-                         self.settings["table"]["at_rate_timeout"], self.sleep, self.clock.now, acc)
-        t_at_rate = self.clock.now()
-        pv_start = self.monitor(check_rate=True)
-        self.wait(step.settle_s, "settle", check_rate=True)
-        t_dwell_start = self.clock.now()
-        self.wait(step.dwell_s, "dwell", check_rate=True)
-        t_end = self.clock.now()
-        pv_end = self.monitor(check_rate=True)
-        rate_meas = tbl.rate()
-        seq_from, seq_to = self._seq_at(t_command), self._seq_at(t_end) - 1  # samples in [t_command, t_end)
+    def store_dwell(self, step: Dwell, attempt: int, t_command: float, t_at_rate: float, t_dwell_start: float,
+                    t_end: float, pv_start: float | None, pv_end: float | None, rate_meas: float) -> None:
+        """Collect the samples of [t_command, t_end), check them, and store the dwell.
+
+        Too many lost frames raise ``Redo`` while re-measure attempts are left; the last attempt is
+        stored with its losses flagged.
+        """
+        seq_from, seq_to = self.seq_at(t_command), self.seq_at(t_end) - 1
         block = self.inst.daq.collect(seq_from, seq_to)
         mask = sum(1 << (c - 1) for c in self.plan.channels)
+        self.lost_frames += block.lost
+        self.progress.lost_frames = self.lost_frames
         self.check_samples(block)
         policy = self.settings["policy"]
         if block.lost > policy["max_lost_frames_per_dwell"] and attempt < policy["remeasure_attempts"]:
-            return block.lost
+            self.log(EventKind.REMEASURE, f"dwell lost {block.lost} frames (> {policy['max_lost_frames_per_dwell']}): "
+                                          f"re-measuring", step.index, attempt=attempt, lost=block.lost)
+            raise Redo(f"{block.lost} frames lost")
         clipped = sum(block.clipped(c) for c in self.plan.channels)
         flags = []
         if block.lost:
@@ -335,7 +281,6 @@ class Engine(Monitor):
             self.store.add_dwell(rec, block.seq[:0], block.raw[:0], block.status[:0])
         self.inst.daq.discard_before(seq_to + 1)
         self.progress.dwells_done += 1
-        return None
 
     # -- safe state ------------------------------------------------------------------------------
     def safe_state(self) -> None:
@@ -350,18 +295,3 @@ class Engine(Monitor):
         if not outcome.verified:
             self.log(EventKind.SAFE_STATE_ALARM, "ALARM: the bench is NOT verified safe: " + outcome.summary(), None)
 
-
-def describe(step: Step) -> str:
-    if isinstance(step, SetTemperature):
-        return f"set chamber to {step.temperature_c:g} °C"
-    if isinstance(step, Soak):
-        return f"soak at {step.temperature_c:g} °C ({step.mode}" + (f", {step.duration_s / 60:g} min)" if step.duration_s else ")")
-    if isinstance(step, DutPower):
-        return f"DUT power {'on' if step.on else 'off'}"
-    if isinstance(step, Dwell):
-        return f"dwell {step.rate_dps:+g} °/s at {step.temperature_c:g} °C ({step.dwell_s / 60:g} min)"
-    if isinstance(step, TableStop):
-        return "stop the table"
-    if isinstance(step, Stand):
-        return f"stand {step.duration_s / 60:g} min"
-    return step.kind

@@ -4,20 +4,29 @@ A reader thread drains the serial port continuously (a 40-hour stream must never
 buffer) and parses frames as they arrive. Samples are handed out by sequence number: the caller
 asks for a range, receives what arrived in it, and is told how many frames were lost. Nothing is
 interpolated.
+
+Every command is retried (a timeout, a bad CRC, a failed write) and each retry is reported through
+``on_fault`` (on the caller's thread: the engine puts it in the event log); faults the reader
+thread meets are reported at the next command or collect. A port that fails (EIO from an
+unplugged adapter) is reopened on the next attempt; if it stays lost, ``CommLost`` is raised.
 """
 
 from __future__ import annotations
 
 import struct
+import termios
 import threading
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import serial
 
-from bench.errors import CommTimeout, InstrumentError, ProtocolError
+from bench.errors import CommLost, CommTimeout, InstrumentError, ProtocolError
 from bench.physics import ADC_MAX, AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
+
+PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 
 
 @dataclass
@@ -52,7 +61,8 @@ class DaqDriver:
     name = "daq"
 
     def __init__(self, port: str, baudrate: int = 921600, timeout_s: float = 1.0, retries: int = 3,
-                 adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None):
+                 adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None,
+                 on_fault: Callable[[str, str], None] | None = None):
         self.port = port
         self.baudrate = baudrate
         self.timeout_s = timeout_s
@@ -69,13 +79,19 @@ class DaqDriver:
         self._thread: threading.Thread | None = None
         self._cmd_lock = threading.Lock()
         self.comm_faults: list[str] = []
+        self.on_fault = on_fault or (lambda kind, msg: None)
+        self._reported = 0  # comm_faults already passed to on_fault
+        self.last_attempts = 0
+        self.identity: str | None = None
+        self._lost = False
 
     # -- connection ---------------------------------------------------------------------------
     def open(self) -> "DaqDriver":
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05)
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except (*PORT_ERRORS, ValueError) as exc:
             raise InstrumentError(self.name, f"cannot open port {self.port}", str(exc)) from None
+        self._lost = False
         self._stop.clear()
         self._thread = threading.Thread(target=self._reader, name="daq-reader", daemon=True)
         self._thread.start()
@@ -94,6 +110,7 @@ class DaqDriver:
 
     def _reader(self) -> None:
         ser = self._ser
+        failing = False
         while not self._stop.is_set() and ser is not None:
             try:
                 waiting = ser.in_waiting
@@ -102,13 +119,15 @@ class DaqDriver:
                     more = ser.in_waiting
                     if more:
                         data += ser.read(more)
-            except (serial.SerialException, OSError, TypeError):
+            except (*PORT_ERRORS, TypeError) as exc:
                 if self._stop.is_set():
                     return
-                with self._cond:
-                    self.comm_faults.append("serial read failed")
-                self._stop.wait(0.05)
+                if not failing:  # once per outage, not once per poll
+                    self._fault(f"serial read failed ({exc})")
+                failing = True
+                self._stop.wait(0.5)
                 continue
+            failing = False
             if not data:
                 continue
             chunks, replies = self._parser.feed(data)
@@ -124,39 +143,97 @@ class DaqDriver:
     def parse_stats(self) -> P.ParseStats:
         return self._parser.stats
 
+    # -- faults -------------------------------------------------------------------------------
+    def _fault(self, message: str) -> None:
+        with self._cond:
+            self.comm_faults.append(message)
+
+    def report_faults(self) -> None:
+        """Pass the faults not yet reported to ``on_fault`` (call on the thread that owns the event log)."""
+        with self._cond:
+            new = self.comm_faults[self._reported:]
+            self._reported = len(self.comm_faults)
+        for message in new:
+            self.on_fault("daq_comm", message)
+
+    def _port_failed(self) -> None:
+        self.close()
+        self._lost = True
+
     # -- commands -----------------------------------------------------------------------------
     def command(self, cmd: int, arg: int = 0) -> bytes:
-        """Send a command frame and return the reply payload (retried on timeout or bad CRC)."""
-        if self._ser is None:
+        """Send a command frame and return the reply payload (retried on timeout, bad CRC or a failed port)."""
+        if self._ser is None and not self._lost:
             raise InstrumentError(self.name, "port not open")
         name = P.COMMAND_NAMES.get(cmd, hex(cmd))
         last = ""
-        for attempt in range(self.retries + 1):
-            with self._cmd_lock, self._cond:
-                self._replies = [r for r in self._replies if r.cmd != cmd]
-                try:
-                    self._ser.write(P.encode_command(cmd, arg))
-                    self._ser.flush()
-                except (serial.SerialException, OSError) as exc:
-                    raise InstrumentError(self.name, f"write of {name} failed", str(exc)) from None
-                ok = self._cond.wait_for(lambda: any(r.cmd == cmd for r in self._replies), timeout=self.timeout_s)
-                if not ok:
-                    last = "no reply"
-                    self.comm_faults.append(f"{name}: no reply (attempt {attempt + 1})")
+        port_lost = False
+        try:
+            for attempt in range(self.retries + 1):
+                if self._lost:
+                    try:
+                        self.open()
+                    except InstrumentError as exc:
+                        last, port_lost = str(exc), True
+                        self._fault(f"{name}: port {self.port} lost ({exc}) (attempt {attempt + 1})")
+                        self._stop.wait(min(0.2 * 2 ** attempt, 2.0))
+                        continue
+                    self._same_instrument()
+                with self._cmd_lock, self._cond:
+                    self._replies = [r for r in self._replies if r.cmd != cmd]
+                    try:
+                        self._ser.write(P.encode_command(cmd, arg))
+                        self._ser.flush()
+                    except PORT_ERRORS as exc:
+                        last, port_lost = f"write failed: {exc}", True
+                        self.comm_faults.append(f"{name}: write failed, port {self.port} lost ({exc}) "
+                                                f"(attempt {attempt + 1})")
+                        reply = None
+                    else:
+                        port_lost = False
+                        ok = self._cond.wait_for(lambda: any(r.cmd == cmd for r in self._replies),
+                                                 timeout=self.timeout_s)
+                        if not ok:
+                            last = "no reply"
+                            self.comm_faults.append(f"{name}: no reply (attempt {attempt + 1})")
+                            continue
+                        reply = next(r for r in self._replies if r.cmd == cmd)
+                        self._replies.remove(reply)
+                if reply is None:
+                    self._port_failed()
                     continue
-                reply = next(r for r in self._replies if r.cmd == cmd)
-                self._replies.remove(reply)
-            if reply.status == P.ST_BAD_CRC:
-                last = "device saw a bad CRC"
-                self.comm_faults.append(f"{name}: device reported bad CRC (attempt {attempt + 1})")
-                continue
-            if reply.status != P.ST_OK:
-                raise ProtocolError(self.name, f"{name} refused", P.STATUS_NAMES.get(reply.status, f"status {reply.status}"))
-            return reply.payload
+                if reply.status == P.ST_BAD_CRC:
+                    last = "device saw a bad CRC"
+                    self._fault(f"{name}: device reported bad CRC (attempt {attempt + 1})")
+                    continue
+                if reply.status != P.ST_OK:
+                    raise ProtocolError(self.name, f"{name} refused",
+                                        P.STATUS_NAMES.get(reply.status, f"status {reply.status}"))
+                self.last_attempts = attempt + 1
+                return reply.payload
+        finally:
+            self.report_faults()
+        if port_lost:
+            raise CommLost(self.name, f"{name}: port lost after {self.retries + 1} attempts", last)
         raise CommTimeout(self.name, f"{name} failed after {self.retries + 1} attempts", last)
 
     def identify(self) -> str:
-        return self.command(P.CMD_IDENT).decode("ascii", "replace")
+        self.identity = self.command(P.CMD_IDENT).decode("ascii", "replace")
+        return self.identity
+
+    def _same_instrument(self) -> None:
+        """After a reopen, before any command: the port must still lead to the box identified first."""
+        if self.identity is None:
+            return
+        known, self.identity = self.identity, None
+        try:
+            answer = self.identify()
+        finally:
+            self.identity = known
+        if answer != known:
+            self._port_failed()
+            raise ProtocolError(self.name, f"a different instrument answers on {self.port} after reconnecting",
+                                f"{answer!r}, expected {known!r}")
 
     def status(self) -> dict:
         payload = self.command(P.CMD_STATUS)
@@ -177,11 +254,21 @@ class DaqDriver:
         self.command(P.CMD_WATCHDOG, int(seconds))
 
     def start(self) -> None:
-        """Start streaming; sequence numbers restart at 0 and all buffered samples are dropped."""
+        """Start streaming; sequence numbers restart at 0 and all buffered samples are dropped.
+
+        If START had to be sent again, the box may have started on an earlier copy whose reply was
+        lost: what arrived before the last reply is dropped too, so no sample is attributed to the
+        wrong start.
+        """
+        self._clear_stream()
+        self.command(P.CMD_START)
+        if self.last_attempts > 1:
+            self._clear_stream()
+
+    def _clear_stream(self) -> None:
         with self._cond:
             self._chunks.clear()
             self._last_seq = -1
-        self.command(P.CMD_START)
 
     def stop(self) -> None:
         self.command(P.CMD_STOP)
@@ -194,6 +281,7 @@ class DaqDriver:
 
     def collect(self, seq_from: int, seq_to: int, timeout_s: float | None = None) -> SampleBlock:
         """Samples with seq_from ≤ seq ≤ seq_to, waiting until seq_to (or a later frame) arrives."""
+        self.report_faults()
         wait = self.timeout_s if timeout_s is None else timeout_s
         with self._cond:
             self._cond.wait_for(lambda: self._last_seq >= seq_to, timeout=wait)

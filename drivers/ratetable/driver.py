@@ -2,17 +2,22 @@
 
 Each command is ``CMD<value>`` + CR LF; the controller answers an optional value line, then the
 ``>`` prompt. Replies are checked (printable ASCII, numeric where a number is expected); garbled
-replies and timeouts are retried, controller errors (``?code text``) are raised at once.
+replies and timeouts are retried, controller errors (``?code text``) are raised at once. A port
+that fails (EIO from an unplugged adapter, ``termios.error``) is closed and reopened on the next
+attempt; if it stays lost, ``CommLost`` is raised, for the engine's comm-loss interlock.
 """
 
 from __future__ import annotations
 
+import termios
 from typing import Callable
 
 import serial
 
-from bench.errors import CommTimeout, InputError, InstrumentError, ProtocolError
+from bench.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, ST_SERVO, TERMINATOR
+
+PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 
 
 class RateTableDriver:
@@ -32,15 +37,23 @@ class RateTableDriver:
         self.backoff = backoff or (lambda s: None)
         self.on_fault = on_fault or (lambda kind, msg: None)
         self._ser: serial.SerialBase | None = None
+        self._lost = False  # the port failed after it had been opened: reopen before the next attempt
+        self.identity: str | None = None
         self.comm_faults = 0
 
     def open(self) -> "RateTableDriver":
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s)
-        except (serial.SerialException, OSError, ValueError) as exc:
+            self._ser.reset_input_buffer()
+        except (*PORT_ERRORS, ValueError) as exc:
+            self._ser = None
             raise InstrumentError(self.name, f"cannot open port {self.port}", str(exc)) from None
-        self._ser.reset_input_buffer()
+        self._lost = False
         return self
+
+    def _port_failed(self) -> None:
+        self.close()
+        self._lost = True
 
     def close(self) -> None:
         if self._ser is not None:
@@ -69,23 +82,34 @@ class RateTableDriver:
 
     def transact(self, command: str) -> str:
         """Send one command; return its value line ('' for commands that answer only the prompt)."""
-        if self._ser is None:
+        if self._ser is None and not self._lost:
             raise InstrumentError(self.name, "port not open")
         last = ""
+        port_lost = False
         for attempt in range(self.retries + 1):
             try:
+                if self._lost:
+                    self.open()
+                    self._same_instrument()
                 reply = self._transact_once(command)
             except (CommTimeout, ProtocolError) as exc:
-                last = str(exc)
+                last, port_lost = str(exc), False
                 self.comm_faults += 1
                 self.on_fault("table_comm", f"{last} (attempt {attempt + 1})")
                 self.backoff(min(0.2 * 2 ** attempt, 2.0))
                 continue
-            except (serial.SerialException, OSError) as exc:
-                raise InstrumentError(self.name, f"{command}: serial error", str(exc)) from None
+            except (*PORT_ERRORS, InstrumentError) as exc:
+                last, port_lost = f"port {self.port}: {exc}", True
+                self._port_failed()
+                self.comm_faults += 1
+                self.on_fault("table_port", f"{command}: {last} (attempt {attempt + 1})")
+                self.backoff(min(0.2 * 2 ** attempt, 2.0))
+                continue
             if reply.startswith("?"):
                 raise ProtocolError(self.name, f"{command} refused by controller", reply[1:])
             return reply
+        if port_lost:
+            raise CommLost(self.name, f"{command}: port lost after {self.retries + 1} attempts", last)
         raise CommTimeout(self.name, f"{command} failed after {self.retries + 1} attempts", last)
 
     def _number(self, command: str) -> float:
@@ -101,7 +125,18 @@ class RateTableDriver:
 
     # -- operations ---------------------------------------------------------------------------
     def identify(self) -> str:
-        return self.transact("VER")
+        self.identity = self.transact("VER")
+        return self.identity
+
+    def _same_instrument(self) -> None:
+        """After a reopen, before any command: the port must still lead to the table identified first."""
+        if self.identity is None:
+            return
+        answer = self._transact_once("VER")
+        if answer != self.identity:
+            self.close()
+            raise ProtocolError(self.name, f"a different instrument answers on {self.port} after reconnecting",
+                                f"{answer!r}, expected {self.identity!r}")
 
     def servo(self, on: bool) -> None:
         self.transact(f"SRV{1 if on else 0}")
