@@ -375,6 +375,9 @@ def cmd_resume(args) -> int:
             return EXIT_OK
         plan = compile_procedure(load_yaml(store.meta("procedure_text"), store.meta("procedure_file") or "procedure"))
         mode = store.meta("mode")
+        if mode == "sim" and getattr(args, "bench", None):
+            raise InputError("--bench", "--bench", args.bench, "a hardware run (this one is a dry run on the simulators)",
+                             "a dry run has no bench config to replace")
         if mode == "sim":
             events = store.events()
             last_t = max([e["t_bench"] for e in events] + [0.0])
@@ -389,6 +392,11 @@ def cmd_resume(args) -> int:
             events = store.events()
             clock = WallClock(speed=args.time_scale or 1.0, start=max([e["t_bench"] for e in events] + [0.0]))
             bench = store.meta("bench_config")
+            if getattr(args, "bench", None):
+                bench = _replacement_bench(args.bench, bench, plan)
+                store.set_meta("bench_config", bench)  # the guardian and later resumes use the new ports
+                store.event(clock.now(), EventKind.RESUME_REQUEST, f"instruments now at the ports of {args.bench}",
+                            None, bench_file=str(args.bench), ports=_ports(bench))
         store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
         return _execute(plan, bench, clock, store, sim, args, lock)
     finally:
@@ -397,6 +405,29 @@ def cmd_resume(args) -> int:
             lock.release()
         if sim is not None:
             sim.close()
+
+
+def _ports(bench: dict) -> dict:
+    ch = bench["chamber"]
+    chamber = f"{ch['host']}:{ch['port']}" if ch.get("transport") == "tcp" else str(ch.get("port"))
+    return {"chamber": chamber, "rate_table": bench["rate_table"]["port"], "daq": bench["daq"]["port"]}
+
+
+def _replacement_bench(path: str, old: dict, plan) -> dict:
+    """A new bench config for a resumed hardware run: the same bench, its instruments on other ports.
+
+    Ports and addresses may change; the register map and the limits the run was planned against
+    may not (the procedure is re-checked against the new limits, and a different map is refused).
+    """
+    from bench.benchconfig import load_bench
+    from bench.procedure import check_against_bench
+
+    new = load_bench(path)
+    if new["chamber"]["map"] != old["chamber"]["map"]:
+        raise InputError(path, "chamber.map", new["chamber"]["map"], f"{old['chamber']['map']} (the run's register map)",
+                         "a resumed run continues on the same instruments")
+    check_against_bench(plan, new)
+    return new
 
 
 def _sim_dict(d: dict) -> dict:
@@ -682,6 +713,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("resume", help="continue an interrupted run from its last completed dwell")
     s.add_argument("run")
     s.add_argument("--downtime", type=float, default=60.0, help="dry runs: simulated seconds the bench was left alone")
+    s.add_argument("--bench", help="hardware runs: a bench config with the instruments' new ports (same map and limits)")
     s.add_argument("--time-scale", type=float, default=None, help="pace on the wall clock (as for run)")
     s.add_argument("--no-guard", action="store_true", help="hardware mode: no guardian process")
     s.add_argument("--json", action="store_true")

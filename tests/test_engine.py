@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from bench.benchconfig import bench_from_dict
 from bench.clock import VirtualClock
@@ -24,17 +25,26 @@ from tests.conftest import ROOT, bench_cmd
 SMOKE = ROOT / "procedures" / "smoke.yaml"
 
 
-def run_smoke(tmp_path: Path, name: str, seed: int = 1, before=None):
+def run_smoke(tmp_path: Path, name: str, seed: int = 1, before=None, settings: dict | None = None,
+              bench_overrides: dict | None = None):
+    """The smoke procedure on the simulated bench, in process; ``settings`` patch the procedure's sections."""
     plan = load_procedure(SMOKE)
+    for section, values in (settings or {}).items():
+        plan.settings[section].update(values)
     clock = VirtualClock()
     cfg = load_sim_config(None)
     cfg.seed = seed
     sim = SimulatedBench(cfg, clock)
-    bench = bench_from_dict(sim.bench_config())
+    raw = sim.bench_config()
+    for section, values in (bench_overrides or {}).items():
+        raw[section].update(values)
+    bench = bench_from_dict(raw)
     store = RunStore.create(tmp_path / name)
     store.set_meta("bench_config", bench)
-    inst = open_instruments(bench, clock, lambda k, m: None)
+    engines = []
+    inst = open_instruments(bench, clock, lambda k, m: engines and engines[0].on_fault(k, m))
     engine = Engine(plan, bench, clock, store, inst)
+    engines.append(engine)
     if before:
         before(engine, sim)
     try:
@@ -258,3 +268,211 @@ def test_resume_after_abort_keeps_every_dwell_exactly_once(tmp_path):
         assert store.samples(step)[1].tobytes() == raw
     assert any(e["kind"] == "resoak" for e in store.events()) or min(kept) > 100
     store.close()
+
+
+# -- interlocks, pause, comm loss (issue 12, items 6–8) ------------------------------------------
+
+PAUSE = {"policy": {"interlock_action": "pause", "pause_timeout": 900.0}, "interlocks": {"comm_loss": 30.0}}
+
+
+def _unplug_chamber(at_s: float, seconds: float):
+    from drivers.faults import FaultEvent
+
+    def arm(engine, sim):
+        sim.faults.events.append(FaultEvent("unplugged_chamber", at_s, seconds))
+        sim.faults.events.sort(key=lambda e: e.at_s)
+
+    return arm
+
+
+def _events(store, kind):
+    return [e for e in store.events() if e["kind"] == kind]
+
+
+def test_pause_interlock_holds_a_soak_until_the_chamber_answers_then_redoes_the_soak(tmp_path):
+    # the first soak runs from 330 s to 450 s; the chamber is cut off from 340 s for 200 s
+    status, store, state, engine = run_smoke(tmp_path, "p", before=_unplug_chamber(340.0, 200.0), settings=PAUSE)
+    assert status == "completed", store.meta("status_message")
+    trip = _events(store, "interlock")
+    assert len(trip) == 1 and trip[0]["context"]["action"] == "pause" and trip[0]["step"] == 1
+    assert "comm loss: chamber" in trip[0]["message"]
+    clear = _events(store, "interlock_clear")
+    assert len(clear) == 1 and clear[0]["t_bench"] >= 540.0  # held until the chamber came back, not at once
+    redo = _events(store, "redo")
+    assert [e["step"] for e in redo] == [1]
+    soak_end = [e for e in _events(store, "step_end") if e["step"] == 1][0]
+    assert soak_end["t_bench"] >= clear[0]["t_bench"] + 120.0 - 1e-6  # the whole 2-min soak done again
+    assert len(store.dwells()) == 10 and engine.interlock_trips == 1
+    assert_safe(state)
+
+
+def test_pause_interlock_in_a_dwell_holds_then_measures_the_dwell_again(tmp_path):
+    # dwells of the first stage run from 450 s to 580 s
+    status, store, state, _ = run_smoke(tmp_path, "d", before=_unplug_chamber(470.0, 150.0), settings=PAUSE)
+    assert status == "completed", store.meta("status_message")
+    clear = _events(store, "interlock_clear")
+    assert len(clear) == 1 and clear[0]["t_bench"] >= 620.0
+    trip = _events(store, "interlock")[0]
+    assert clear[0]["t_bench"] - trip["t_bench"] >= 100.0  # a hold, not an immediate retry
+    dwells = store.dwells()
+    assert len(dwells) == 10 and len({d.step for d in dwells}) == 10  # each dwell stored once
+    redone = [d for d in dwells if d.step == trip["step"]][0]
+    assert redone.t_command >= clear[0]["t_bench"]  # measured after the hold, from its rate command on
+    assert_safe(state)
+
+
+def test_pause_that_does_not_clear_within_pause_timeout_aborts_with_the_reason(tmp_path):
+    settings = {"policy": {"interlock_action": "pause", "pause_timeout": 300.0}, "interlocks": {"comm_loss": 30.0}}
+    status, store, state, _ = run_smoke(tmp_path, "t", before=_unplug_chamber(470.0, 1e6), settings=settings)
+    assert status == "aborted"
+    message = store.meta("status_message")
+    assert "comm loss: chamber" in message and "pause timeout (300 s)" in message
+    held = _events(store, "interlock")
+    assert held[-1]["t_bench"] - held[0]["t_bench"] >= 300.0 - 1e-6
+    assert state["dut_powered"] == [False, False] and abs(state["table_rate_dps"]) < 1e-6
+
+
+def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
+    from bench.engine import Interlock, Trip
+    from bench.states import InterlockAction
+
+    class OnceAtThirdDwell(Interlock):
+        name = "test_once"
+
+        def __init__(self):
+            super().__init__(InterlockAction.REDO)
+            self.fired = False
+
+        def check(self, r):
+            if r.block is not None and not self.fired and engine_ref[0].progress.dwells_done == 2:
+                self.fired = True
+                return Trip(self, "a test condition")
+            return None
+
+    engine_ref = []
+
+    def arm(engine, sim):
+        engine_ref.append(engine)
+        engine.install(OnceAtThirdDwell())
+
+    status, store, state, _ = run_smoke(tmp_path, "r", before=arm)
+    assert status == "completed"
+    trip = _events(store, "interlock")
+    assert len(trip) == 1 and trip[0]["context"] == {"action": "redo", "interlock": "test_once"}
+    assert [e["step"] for e in _events(store, "redo")] == [trip[0]["step"]]
+    dwells = store.dwells()
+    assert len(dwells) == 10 and [d.attempt for d in dwells if d.step == trip[0]["step"]] == [1]
+
+
+def test_daq_command_failures_are_retried_through_comm_loss_and_logged(tmp_path):
+    """Item 6: 'daq: STOP failed after 4 attempts' must not end a run: the engine retries, the log shows each try."""
+    from drivers.faults import FaultEvent
+
+    def arm(engine, sim):
+        # STOP (580 s) goes unanswered six times: more than the driver's four attempts
+        sim.faults.events.append(FaultEvent("daq_no_reply", 575.0, None, 6))
+        sim.faults.events.sort(key=lambda e: e.at_s)
+
+    status, store, state, engine = run_smoke(tmp_path, "q", before=arm, bench_overrides={"daq": {"timeout": "0.1 s"}})
+    assert status == "completed", store.meta("status_message")
+    daq_faults = [e for e in _events(store, "fault") if e["context"].get("fault") == "daq_comm"]
+    assert len(daq_faults) >= 6 and all("no reply" in e["message"] for e in daq_faults)
+    assert [e["context"]["instrument"] for e in _events(store, "comm_loss")] == ["daq"]
+    assert [e["context"]["instrument"] for e in _events(store, "comm_restored")] == ["daq"]
+    assert engine.faults >= 6
+    assert_safe(state)
+
+
+def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_internal_error(tmp_path):
+    """Item 7: the table's port vanishes mid-dwell (EIO); the run aborts through the comm-loss interlock."""
+    def arm(engine, sim):
+        orig = engine.monitor
+
+        def monitor(check_rate=False):
+            if engine.progress.dwells_done == 2 and sim.table.endpoint is not None and check_rate:
+                sim.table.endpoint.close()  # the USB adapter is gone: the port answers EIO
+                sim.table.endpoint = None
+            return orig(check_rate)
+
+        engine.monitor = monitor
+
+    status, store, state, _ = run_smoke(tmp_path, "u", before=arm, settings={"interlocks": {"comm_loss": 30.0}},
+                                        bench_overrides={"rate_table": {"timeout": "0.1 s"}})
+    assert status == "aborted"
+    message = store.meta("status_message")
+    assert message.startswith("comm loss: rate table silent") and "internal error" not in message
+    assert not [e for e in _events(store, "error")]
+    port_faults = [e for e in _events(store, "fault") if e["context"].get("fault") == "table_port"]
+    assert port_faults  # each failed attempt on the lost port is in the log
+    assert state["dut_powered"] == [False, False]
+
+
+def test_every_step_class_has_one_handler():
+    import typing
+
+    from bench.procedure import Step
+    from bench.steps import REGISTRY, handler_for
+
+    classes = typing.get_args(Step)
+    assert set(REGISTRY) == set(classes)
+    plan = load_procedure(SMOKE)
+    assert {type(handler_for(s)).__name__ for s in plan.steps} == \
+        {f"{c.__name__}Handler" for c in classes}
+
+
+@pytest.mark.slow
+def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_continues_on_new_ports(tmp_path):
+    """Item 7 end to end: the instruments vanish (kill -9 of `bench sim`), come back on other ports,
+    and `bench resume RUN --bench NEW.yaml` finishes the run there."""
+    def start_sim(path):
+        p = subprocess.Popen(bench_cmd() + ["sim", "--speed", "100", "--write-bench", str(path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        json.loads(p.stdout.readline())
+        return p
+
+    proc_file = tmp_path / "p.yaml"
+    proc_file.write_text(SMOKE.read_text().replace("return_to_c: 25", "return_to_c: 25\n"
+                                                   "interlocks: {comm_loss: 60 s}"))
+    a_yaml, b_yaml = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    sim_a = start_sim(a_yaml)
+    sim_b = None
+    runs = tmp_path / "runs"
+    try:
+        ctl = subprocess.Popen(bench_cmd() + ["run", str(proc_file), "--bench", str(a_yaml), "--time-scale", "100",
+                                              "--runs", str(runs), "--name", "hw", "--quiet", "--no-guard"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        store_file = runs / "hw" / "run.sqlite"
+        deadline = time.monotonic() + 60
+        from tests.conftest import store_query
+
+        while time.monotonic() < deadline:
+            if store_file.exists() and (store_query(runs / "hw", "SELECT COUNT(*) FROM dwells") or [[0]])[0][0] >= 2:
+                break
+            time.sleep(0.2)
+        sim_a.kill()
+        sim_a.wait(10)
+        out, err = ctl.communicate(timeout=120)
+        assert ctl.returncode == 4, err
+        store = RunStore.open(runs / "hw")
+        try:
+            assert store.meta("status") == "aborted"
+            assert store.meta("status_message").startswith("comm loss:"), store.meta("status_message")
+            assert not store.events("error")
+        finally:
+            store.close()
+        sim_b = start_sim(b_yaml)
+        r = subprocess.run(bench_cmd() + ["resume", str(runs / "hw"), "--bench", str(b_yaml), "--time-scale", "100",
+                                          "--quiet", "--no-guard"], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        store = RunStore.open(runs / "hw")
+        try:
+            assert store.meta("status") == "completed"
+            assert len({d.step for d in store.dwells()}) == 10
+            assert store.meta("bench_config")["daq"]["port"] == yaml.safe_load(b_yaml.read_text())["daq"]["port"]
+        finally:
+            store.close()
+    finally:
+        for p in (sim_a, sim_b):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(10)
