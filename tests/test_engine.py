@@ -323,7 +323,9 @@ def test_pause_interlock_in_a_dwell_holds_then_measures_the_dwell_again(tmp_path
 
 def test_pause_that_does_not_clear_within_pause_timeout_aborts_with_the_reason(tmp_path):
     settings = {"policy": {"interlock_action": "pause", "pause_timeout": 300.0}, "interlocks": {"comm_loss": 30.0}}
-    status, store, state, _ = run_smoke(tmp_path, "t", before=_unplug_chamber(470.0, 1e6), settings=settings)
+    # cut off from 470 s to 850 s: trips at 540 s (the next monitor tick past the limit), still silent when the
+    # hold ends at 840 s, back in time for the safe state's read-back
+    status, store, state, _ = run_smoke(tmp_path, "t", before=_unplug_chamber(470.0, 380.0), settings=settings)
     assert status == "aborted"
     message = store.meta("status_message")
     assert "comm loss: chamber" in message and "pause timeout (300 s)" in message
@@ -398,9 +400,10 @@ def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_int
 
     status, store, state, _ = run_smoke(tmp_path, "u", before=arm, settings={"interlocks": {"comm_loss": 30.0}},
                                         bench_overrides={"rate_table": {"timeout": "0.1 s"}})
-    assert status == "aborted"
+    # the table cannot be read back, so the safe state is not verified: an alarm, over the interlock's abort
+    assert status == "unsafe" and store.meta("status_before_alarm") == "aborted"
     message = store.meta("status_message")
-    assert message.startswith("comm loss: rate table silent") and "internal error" not in message
+    assert "comm loss: rate table silent" in message and "internal error" not in message
     assert not [e for e in _events(store, "error")]
     port_faults = [e for e in _events(store, "fault") if e["context"].get("fault") == "table_port"]
     assert port_faults  # each failed attempt on the lost port is in the log
@@ -452,11 +455,11 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_continues_
         sim_a.kill()
         sim_a.wait(10)
         out, err = ctl.communicate(timeout=120)
-        assert ctl.returncode == 4, err
+        assert ctl.returncode == 3, err  # nothing answers, so the safe state cannot be verified: the alarm
         store = RunStore.open(runs / "hw")
         try:
-            assert store.meta("status") == "aborted"
-            assert store.meta("status_message").startswith("comm loss:"), store.meta("status_message")
+            assert store.meta("status") == "unsafe" and store.meta("status_before_alarm") == "aborted"
+            assert "comm loss:" in store.meta("status_message"), store.meta("status_message")
             assert not store.events("error")
         finally:
             store.close()
