@@ -233,7 +233,7 @@ def _start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=
 
 def cmd_run(args) -> int:
     from bench.benchconfig import bench_from_dict, load_bench
-    from bench.clock import VirtualClock, WallClock
+    from bench.clock import WallClock, dry_run_clock
     from bench.procedure import check_against_bench, load_procedure
     from bench.store import RunStore
 
@@ -259,7 +259,7 @@ def cmd_run(args) -> int:
     sim = None
     if args.sim:
         # a dry run is as fast as the machine allows, or paced on the wall clock with --time-scale
-        clock = VirtualClock() if args.time_scale is None else WallClock(speed=args.time_scale)
+        clock = dry_run_clock(args.time_scale)
         simcfg, sim = _start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate)
         overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
         bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(overrides)))
@@ -358,7 +358,7 @@ def _counting_faults(display, store, sim):
 
 def cmd_resume(args) -> int:
     from bench.benchconfig import bench_from_dict
-    from bench.clock import VirtualClock, WallClock
+    from bench.clock import WallClock, dry_run_clock
     from bench.procedure import compile_procedure
     from bench.schema import load_yaml
     from bench.simconfig import sim_config_from_dict
@@ -382,8 +382,7 @@ def cmd_resume(args) -> int:
             events = store.events()
             last_t = max([e["t_bench"] for e in events] + [0.0])
             downtime = args.downtime
-            clock = (VirtualClock(start=last_t + downtime) if args.time_scale is None
-                     else WallClock(speed=args.time_scale, start=last_t + downtime))
+            clock = dry_run_clock(args.time_scale, start=last_t + downtime)
             cfg = sim_config_from_dict(_sim_dict(store.meta("sim_config")), "run store")
             cfg.seed = int(store.meta("seed", 1)) + 1000 * (len(store.events(EventKind.RESUME)) + 1)
             sim = SimulatedBench(cfg, clock, start_c=_last_chamber_temp(store))

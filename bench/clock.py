@@ -1,11 +1,17 @@
-"""Clocks: wall time on hardware, virtual time in dry runs.
+"""Clocks: wall time on hardware, virtual time in dry runs (paced to the wall or not).
 
 The engine owns time. Simulated doubles subscribe to the clock and are told about every interval
 that passes, so that each double produces exactly what that interval holds, whichever clock it is.
+
+A dry run's bench time is always virtual: it moves only when the engine sleeps, by exactly the
+time asked. ``--time-scale`` only holds those sleeps back to the wall clock (``PacedClock``), so a
+paced dry run records the same campaign as an unpaced one: the wall time that commands, replies
+and Python take never becomes bench time, whatever the scale.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Callable, Protocol
@@ -64,6 +70,45 @@ class VirtualClock:
             self.advance(seconds)
 
 
+def _check_speed(speed: float) -> float:
+    speed = float(speed)
+    if not (math.isfinite(speed) and speed > 0):
+        raise ValueError(f"time scale must be a finite number > 0, not {speed}")
+    return speed
+
+
+class PacedClock(VirtualClock):
+    """Virtual bench time that does not run ahead of the wall clock times ``speed``.
+
+    ``sleep(s)`` advances bench time by exactly ``s``, as on a ``VirtualClock`` (subscribers see
+    the same intervals), but first waits until the wall clock, scaled, has reached the new time.
+    Commands and replies between sleeps take wall time and no bench time. A process that falls
+    more than ``max_lag_wall_s`` behind (a slow machine, a driver time-out) is not made to race to
+    catch up: the pace restarts from where it is.
+    """
+
+    def __init__(self, speed: float = 1.0, start: float = 0.0, max_lag_wall_s: float = 1.0):
+        super().__init__(start)
+        self.speed = _check_speed(speed)
+        self.max_lag_wall_s = max_lag_wall_s
+        self._anchor_wall = time.monotonic()
+        self._anchor_bench = self._t
+        self.behind_wall_s = 0.0  # wall time the pace has had to give up (the machine was too slow)
+
+    def sleep(self, seconds: float) -> None:
+        if seconds <= 0:
+            return
+        due = self._anchor_wall + (self._t + seconds - self._anchor_bench) / self.speed
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        elif -delay > self.max_lag_wall_s:
+            self.behind_wall_s += -delay
+            self._anchor_wall = time.monotonic()
+            self._anchor_bench = self._t + seconds
+        self.advance(seconds)
+
+
 class WallClock:
     """Real time, optionally scaled (``speed`` > 1 runs simulated physics faster than real time).
 
@@ -73,9 +118,7 @@ class WallClock:
     is_virtual = False
 
     def __init__(self, speed: float = 1.0, tick: float = 0.02, start: float = 0.0):
-        if speed <= 0:
-            raise ValueError("speed must be positive")
-        self.speed = speed
+        self.speed = _check_speed(speed)
         self.start = float(start)
         self.tick = tick
         self._t0 = time.monotonic()
@@ -120,3 +163,8 @@ class WallClock:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
+
+
+def dry_run_clock(time_scale: float | None = None, start: float = 0.0) -> VirtualClock:
+    """The clock of a dry run: as fast as the machine allows, or paced ``time_scale`` × the wall clock."""
+    return VirtualClock(start) if time_scale is None else PacedClock(time_scale, start)

@@ -369,12 +369,15 @@ def _bi_apply(v, ctx, p, g):
     return v  # noise is added by gyro_noise_mv via correlated_noise
 
 
-def correlated_noise(rng: np.random.Generator, n: int, p: dict, sample_period_s: float | None = None) -> np.ndarray:
-    """First-order Gauss–Markov bias noise: std ``sigma_mv``, correlation time ``tau_s``."""
+def correlated_noise(rng: np.random.Generator, n: int, p: dict, sample_period_s: float) -> np.ndarray:
+    """First-order Gauss–Markov bias noise: std ``sigma_mv``, correlation time ``tau_s``.
+
+    ``sample_period_s`` is the spacing of the ``n`` samples, given by the stream that takes them:
+    the correlation per sample, exp(−dt/τ), depends on it.
+    """
     sigma = float(p["sigma_mv"])
     tau = float(p["tau_s"])
-    dt = float(sample_period_s if sample_period_s is not None else p.get("sample_period_s", 0.1))
-    a = np.exp(-dt / tau)
+    a = np.exp(-float(sample_period_s) / tau)
     w = rng.normal(0.0, sigma * np.sqrt(1 - a * a), n)
     from scipy.signal import lfilter
 

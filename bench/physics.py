@@ -128,14 +128,15 @@ def gyro_mean_mv(params: GyroParams, ctx: GyroContext) -> np.ndarray:
     return v
 
 
-def gyro_noise_mv(params: GyroParams, rng: np.random.Generator, n: int) -> np.ndarray:
-    """White noise plus, if configured, correlated bias noise (bias_instability)."""
+def gyro_noise_mv(params: GyroParams, rng: np.random.Generator, n: int, sample_period_s: float) -> np.ndarray:
+    """White noise plus, if configured, correlated bias noise (bias_instability) on samples
+    ``sample_period_s`` apart."""
     from bench import effects as fx
 
     noise = rng.normal(0.0, params.noise_mv, n)
     extra = params.effects.get("bias_instability")
     if extra:
-        noise = noise + fx.correlated_noise(rng, n, extra)
+        noise = noise + fx.correlated_noise(rng, n, extra, sample_period_s)
     return noise
 
 
@@ -318,15 +319,17 @@ class TableDynamics:
         """Noise-free rate at each time (times need not be sorted)."""
         times = np.asarray(times, dtype=float)
         out = np.empty_like(times)
-        starts = np.array([s.t0 for s in self._segments])
+        segments = self._segments  # one snapshot: command() may trim the list from another thread
+        starts = np.array([s.t0 for s in segments])
         which = np.searchsorted(starts, times, side="right") - 1
-        which = np.clip(which, 0, len(self._segments) - 1)
+        which = np.clip(which, 0, len(starts) - 1)
         for k in np.unique(which):
             mask = which == k
-            out[mask] = self._segment_rate(self._segments[k], times[mask])
+            out[mask] = self._segment_rate(segments[k], times[mask])
         return out
 
     def position_at(self, t: float) -> float:
-        starts = [s.t0 for s in self._segments]
+        segments = self._segments
+        starts = [s.t0 for s in segments]
         k = max(int(np.searchsorted(starts, t, side="right")) - 1, 0)
-        return self._segment_pos(self._segments[k], t) % 360.0
+        return self._segment_pos(segments[k], t) % 360.0

@@ -103,7 +103,7 @@ class Synthesis:
         k1 = int(np.ceil((t_end - self.stream_t0) * rate_hz - 1e-9))
         times = self.stream_t0 + np.arange(k0, k1) / rate_hz
         plant.advance_to(t_end)
-        raw, _status = self.model.sample(times)
+        raw, _status = self.model.sample(times, 1.0 / rate_hz)
         if step.record:
             for ch in self.channels:
                 n = len(times)

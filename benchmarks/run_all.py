@@ -53,7 +53,7 @@ def in_process_baseline() -> float:
             t += 330
             plant.advance_to(t)
             ctx = GyroContext(times, np.full(3300, float(rate)), plant.die_at(times), times)
-            adc.to_counts(gyro_mean_mv(g, ctx) + gyro_noise_mv(g, rng, 3300))
+            adc.to_counts(gyro_mean_mv(g, ctx) + gyro_noise_mv(g, rng, 3300, 0.1))
         t += 3600
     return time.perf_counter() - t0
 

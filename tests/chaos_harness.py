@@ -151,7 +151,10 @@ def _report(run: Path, proc: Path, cfg: Path, tmp: Path, status, kills, aborts, 
             if e["kind"] == "sim_state" and e["context"].get("status") != "completed":
                 c = e["context"]
                 safe_sp = store.meta("bench_config")["chamber"]["safe_setpoint_c"]
-                if c["table_rate_dps"] != 0.0 or any(c["dut_powered"]) or c["chamber_setpoint_c"] != safe_sp:
+                # at rest as the safe state's read-back defines it: bench time does not run on after the
+                # safe state, so a table braking through its last few m°/s is stopped, not turning
+                at_rest = abs(c["table_rate_dps"]) <= plan.settings["table"]["rate_tolerance_dps"]
+                if not at_rest or c["table_servo"] or any(c["dut_powered"]) or c["chamber_setpoint_c"] != safe_sp:
                     unsafe.append(c)
         lost_wire = sum(d.lost_frames for d in dwells)
         short = sum(max((d.seq_to - d.seq_from + 1) - d.lost_frames - d.n_samples, 0) for d in dwells)

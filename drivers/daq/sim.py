@@ -54,8 +54,9 @@ class DutModel:
             ch.powered = on
         self.thermal.powered = any(c.powered for c in self.channels)
 
-    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Raw counts (n, 4) and status flags for samples at ``times`` (sorted, already reached)."""
+    def sample(self, times: np.ndarray, sample_period_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Raw counts (n, 4) and status flags for samples at ``times`` (sorted, already reached),
+        taken every ``sample_period_s`` by the stream."""
         n = len(times)
         self.thermal.advance_to(float(times[-1]))
         omega = self.table.rate_at(times) + self.rng.normal(0.0, self.table_rate_noise_dps, n)
@@ -75,9 +76,9 @@ class DutModel:
             if ch.plant is None:
                 ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=die, since_power_s=times - ch.power_on_t,
                                   dtemp_dt_c_per_s=dtdt, heating_branch=branch)
-                mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, self.rng, n)
+                mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, self.rng, n, sample_period_s)
             else:
-                mv = self._plant_mv(ch, times, omega, temps, dtdt, branch)
+                mv = self._plant_mv(ch, times, omega, temps, dtdt, branch, sample_period_s)
             counts = self.adc.to_counts(mv)
             raw[:, 2 * i] = counts
             temp_counts = self.adc.to_counts(self.sensor.to_mv(temp_out))
@@ -92,7 +93,7 @@ class DutModel:
     heating_branch: float = 1.0
 
     def _plant_mv(self, ch: DutChannel, times: np.ndarray, omega: np.ndarray, temps, dtdt: np.ndarray,
-                  branch: np.ndarray) -> np.ndarray:
+                  branch: np.ndarray, sample_period_s: float) -> np.ndarray:
         """Output of a plant-modelled DUT: the paper's model at the sense element's temperature, the
         plant's parts, white noise, then the output stage (the ADC quantises and clips after)."""
         since = times - ch.power_on_t
@@ -101,7 +102,7 @@ class DutModel:
         k_omega = scale_factor(ch.params.d, omega, temps.sense_c) * omega
         angle = table_angle_deg(self.table, times) if "table_wobble" in ch.plant.parts else None
         mv = gyro_mean_mv(ch.params, ctx) + ch.plant.extra_mv(times, omega, k_omega, since, angle)
-        mv = mv + gyro_noise_mv(ch.params, self.rng, len(times))
+        mv = mv + gyro_noise_mv(ch.params, self.rng, len(times), sample_period_s)
         return ch.plant.output_stage(mv, ch.params.v0_mv)
 
 
@@ -114,9 +115,6 @@ def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, r
                     noise_mv=config.gyro.noise_mv, effects=copy.deepcopy(config.gyro.effects))
     model = DutModel(thermal, table, [DutChannel(copy.deepcopy(config.gyro)), DutChannel(g2)], rng,
                      config.table.rate_noise_dps, config.temp_noise_c)
-    for ch in model.channels:
-        if "bias_instability" in ch.params.effects:
-            ch.params.effects["bias_instability"]["sample_period_s"] = 0.1
     plant_cfg = getattr(config, "plant", None)
     if plant_cfg is not None and plant_cfg.enabled:
         for ch in model.channels:
@@ -219,35 +217,42 @@ class DaqDouble:
         return b""
 
     # -- time ----------------------------------------------------------------------------------
+    BLOCK = 20000  # samples generated at once, to bound memory on long gaps
+
     def _on_time(self, t0: float, t1: float) -> None:
+        """Send every sample frame whose time the interval (t0, t1] has reached.
+
+        Frame k of a stream is taken at t_start + k / rate, on the bench clock, however the clock
+        splits time into intervals. A frame counts as sent only once it has been generated, so a
+        failure while generating loses nothing: the next interval sends it.
+        """
         with self._lock:
             if self.watchdog_s and not self.watchdog_tripped and t1 - self._last_cmd_t > self.watchdog_s:
                 self.model.set_power(t1, False, False)
                 self.streaming = False
                 self.watchdog_tripped = True
-            if not self.streaming:
-                return
-            period = 1.0 / self.rate_hz
-            k_end = int(np.floor((t1 - self._t_start) / period + 1e-9))
-            if k_end < self._next_k:
-                return
-            ks = np.arange(self._next_k, k_end + 1)
-            self._next_k = k_end + 1
-        # generate in blocks to bound memory on long wall-clock gaps
-        for start in range(0, len(ks), 20000):
-            part = ks[start:start + 20000]
-            times = self._t_start + part * period
-            raw, status = self.model.sample(times)
-            keep = np.ones(len(part), dtype=bool)
-            if self.faults is not None:
-                keep = self.faults.frame_mask("daq", times, keep)
-            self.frames_dropped += int((~keep).sum())
-            data = P.encode_samples(part[keep].astype(np.uint32), raw[keep, 0], raw[keep, 1], raw[keep, 2],
-                                    raw[keep, 3], status[keep])
-            if self.faults is not None:
-                data = self.faults.corrupt_stream("daq", times, data)
-            self.frames_sent += int(keep.sum())
-            self.endpoint.write(data)
+            while self.streaming:
+                period = 1.0 / self.rate_hz
+                k_end = int(np.floor((t1 - self._t_start) / period + 1e-9))
+                if k_end < self._next_k:
+                    return
+                ks = np.arange(self._next_k, min(k_end, self._next_k + self.BLOCK - 1) + 1)
+                self.endpoint.write(self._frames(ks, self._t_start + ks * period, period))
+                self._next_k = int(ks[-1]) + 1
+
+    def _frames(self, ks: np.ndarray, times: np.ndarray, period: float) -> bytes:
+        """The encoded frames of samples ``ks`` taken at ``times`` (faults applied)."""
+        raw, status = self.model.sample(times, period)
+        keep = np.ones(len(ks), dtype=bool)
+        if self.faults is not None:
+            keep = self.faults.frame_mask("daq", times, keep)
+        data = P.encode_samples(ks[keep].astype(np.uint32), raw[keep, 0], raw[keep, 1], raw[keep, 2],
+                                raw[keep, 3], status[keep])
+        if self.faults is not None:
+            data = self.faults.corrupt_stream("daq", times, data)
+        self.frames_dropped += int((~keep).sum())
+        self.frames_sent += int(keep.sum())
+        return data
 
     def close(self) -> None:
         self.endpoint.close()
