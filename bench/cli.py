@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
-import shutil
 import signal
+import sqlite3
 import sys
 import time
 from datetime import datetime, timezone
@@ -255,7 +256,9 @@ def cmd_run(args) -> int:
             from bench.runlock import RunLock
 
             RunLock.acquire(run_dir, "run --replace", guardian_wait_s=0.0).release()  # refused while it is driven
-        shutil.rmtree(run_dir)
+        from bench.store import check_replaceable
+
+        check_replaceable(run_dir)  # deleted just before the new store is created, once all else is valid
     sim = None
     if args.sim:
         # a dry run is as fast as the machine allows, or paced on the wall clock with --time-scale
@@ -267,6 +270,10 @@ def cmd_run(args) -> int:
     else:
         clock = WallClock(speed=args.time_scale or 1.0)
         bench = bench_file
+    if run_dir.exists():
+        from bench.store import remove_run_store
+
+        remove_run_store(run_dir)
     lock, store = None, None
     try:
         lock = _lock_new_run(run_dir)
@@ -448,11 +455,13 @@ def _last_chamber_temp(store) -> float | None:
 def cmd_status(args) -> int:
     from bench.procedure import compile_procedure
     from bench.schema import load_yaml
-    from bench.store import RunStore
+    from bench.store import INTACT, RunStore
 
-    store = RunStore.open(args.run)
+    store = RunStore.open(args.run, readonly=True)
     try:
         meta = store.all_meta()
+        if not meta.get("procedure_text"):
+            raise InputError(str(store.file), None, "no procedure in the store", INTACT, "not a complete run store")
         plan = compile_procedure(load_yaml(meta["procedure_text"], meta.get("procedure_file") or "procedure"))
         dwells = store.dwells()
         events = store.events()
@@ -477,16 +486,19 @@ def cmd_status(args) -> int:
 
 
 def cmd_export(args) -> int:
+    from bench.outputs import Output, check_outputs
     from bench.recording import recording_from_store, write_csv
     from bench.store import RunStore
 
     target = Path(args.csv)
-    store = RunStore.open(args.run)
+    outputs = check_outputs([Output("--csv", target)], [args.run], args.overwrite)
+    store = RunStore.open(args.run, readonly=True)
     try:
         rec = recording_from_store(store)
     finally:
         store.close()
     n = write_csv(rec, target)
+    outputs.record(target)
     console.print(f"wrote {n:,} rows to {target}")
     return EXIT_OK
 
@@ -497,6 +509,10 @@ def cmd_export(args) -> int:
 
 def cmd_sim(args) -> int:
     from bench.clock import WallClock
+    from bench.outputs import Output, atomic_write_text, check_outputs
+
+    wanted = [Output(o, Path(p)) for o, p in (("--write-bench", args.write_bench), ("--state-file", args.state_file)) if p]
+    outputs = check_outputs(wanted, [args.sim_config] if args.sim_config else [], args.overwrite)
 
     clock = WallClock(speed=args.speed)
     cfg, sim = _start_sim(args.sim_config, clock, args.seed, args.fault, None)
@@ -512,7 +528,9 @@ def cmd_sim(args) -> int:
                 "rate_table_pty": sim.table.path, "daq_pty": sim.daq.path, "speed": args.speed,
                 "unit": sim.chamber.unit, "register_map": sim.chamber.map.name}
         if args.write_bench:
-            Path(args.write_bench).write_text(yaml.safe_dump(bench, sort_keys=False))
+            atomic_write_text(Path(args.write_bench), "# Bench config written by `bench sim`: the simulated doubles' ports.\n"
+                              + yaml.safe_dump(bench, sort_keys=False))
+            outputs.record(Path(args.write_bench))
             info["bench_config"] = args.write_bench
         print(json.dumps(info), flush=True)
         console.print(f"simulated bench running (physics ×{args.speed}); Ctrl-C stops it")
@@ -523,12 +541,18 @@ def cmd_sim(args) -> int:
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+        recorded = False
         while not stop["flag"]:
             time.sleep(0.1)
             if args.state_file:
                 tmp = Path(args.state_file + ".tmp")
                 tmp.write_text(json.dumps({"t_bench": clock.now(), **sim.state()}))
                 os.replace(tmp, args.state_file)
+                if not recorded:
+                    outputs.record(Path(args.state_file))
+                    recorded = True
+        if args.state_file and recorded:
+            outputs.record(Path(args.state_file))  # as last written, so the next `bench sim` may replace it
         if rtu:
             rtu.close()
     finally:
@@ -598,43 +622,75 @@ def cmd_check(args) -> int:
 
 def cmd_fit(args) -> int:
     from bench.analysis.pipeline import analyse, print_fit
+    from bench.outputs import Output, atomic_write_text, check_outputs
 
+    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header)) if p]
+    outputs = check_outputs(wanted, [args.input], args.overwrite)
     result = analyse(args.input, kalman=args.kalman)
     print_fit(result, out)
     if args.json:
-        Path(args.json).write_text(json.dumps(result.to_json(), indent=2))
+        atomic_write_text(Path(args.json), result.json_text())
+        outputs.record(Path(args.json))
         console.print(f"wrote {args.json}")
     if args.header:
         from reports.render import write_c_header
 
         write_c_header(result, Path(args.header))
+        outputs.record(Path(args.header))
         console.print(f"wrote {args.header}")
     return EXIT_OK
 
 
+REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h")
+DIAGNOSIS_FILES = ("diagnosis.html", "diagnosis.md", "diagnosis.json")
+
+
+def report_files(outdir: Path, diagnosis: bool) -> tuple[str, ...]:
+    """Every file a report (with its diagnosis section) may write in ``outdir``, relative to it."""
+    from reports.render import CAPTIONS
+
+    names = list(REPORT_FILES) + [f"figures/{n}.png" for n in CAPTIONS]
+    if diagnosis:
+        names += list(DIAGNOSIS_FILES) + diagnosis_figures(outdir)
+    return tuple(names)
+
+
+def diagnosis_figures(outdir: Path) -> list[str]:
+    """The diagnosis figures already in ``outdir`` (their names depend on what is found)."""
+    return sorted(f"figures/{p.name}" for p in (outdir / "figures").glob("diagnosis_*.png")) if outdir.is_dir() else []
+
+
 def cmd_report(args) -> int:
     from bench.analysis.pipeline import analyse
+    from bench.outputs import Output, check_outputs
     from reports.render import write_report
 
+    diagnose = getattr(args, "diagnose", False)
+    outdir = Path(args.output)
+    outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))], [args.input], args.overwrite)
     result = analyse(args.input, kalman=args.kalman)
     diagnosis = None
-    if getattr(args, "diagnose", False):
+    if diagnose:
         from bench.diagnosis import diagnose_path
 
         diagnosis = diagnose_path(args.input)
-    paths = write_report(result, Path(args.output), diagnosis)
+    paths = write_report(result, outdir, diagnosis)
+    outputs.record(*paths, *((outdir / f for f in diagnosis_figures(outdir)) if diagnose else ()))
     for p in paths:
         console.print(f"wrote {p}")
-    print(str(Path(args.output) / "report.html"))
+    print(str(outdir / "report.html"))
     return EXIT_OK
 
 
 def cmd_diagnose(args) -> int:
     from bench.diagnosis.diagnose import diagnose_recording, load_input, load_model, save_model_text
     from bench.diagnosis.summary import print_diagnosis
+    from bench.outputs import Output, atomic_write_text, check_outputs
 
-    if args.save_model:
-        _refuse_overwrite_input(args.save_model, args.input)
+    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--save-model", args.save_model)) if p]
+    if args.report:
+        wanted.append(Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report)))))
+    outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
     model = load_model(args.model) if args.model else None
     rec = load_input(args.input)
     if args.save_model:
@@ -654,24 +710,52 @@ def cmd_diagnose(args) -> int:
     else:
         print_diagnosis(result, out)
     if args.json:
-        Path(args.json).write_text(json.dumps(result["json"], indent=2))
+        atomic_write_text(Path(args.json), json.dumps(result["json"], indent=2))
+        outputs.record(Path(args.json))
         console.print(f"wrote {args.json}")
     if args.save_model:
-        Path(args.save_model).write_text(save_model_text(result, str(args.input)))
+        atomic_write_text(Path(args.save_model), save_model_text(result, str(args.input)))
+        outputs.record(Path(args.save_model))
         for line in result["json"].get("alternatives") or []:
             console.print(f"[yellow]note:[/] {line}")
         console.print(f"wrote {args.save_model}")
     if args.report:
         from reports.diagnosis import write_diagnosis_report
 
-        for p in write_diagnosis_report(result, Path(args.report)):
+        paths = write_diagnosis_report(result, Path(args.report))
+        outputs.record(*paths, *(Path(args.report) / f for f in diagnosis_figures(Path(args.report))))
+        for p in paths:
             console.print(f"wrote {p}")
     return EXIT_OK
 
 
-def _refuse_overwrite_input(target: str, source: str) -> None:
-    if Path(target).resolve() == Path(source).resolve():
-        raise InputError(Place(target), "--save-model", target, "a path other than the input", "would overwrite the input")
+
+# ---------------------------------------------------------------------------------------------
+# numeric options: every number on the command line has a range, refused by argparse (exit 2)
+# ---------------------------------------------------------------------------------------------
+
+MAX_SEED = 2**32 - 1
+TIME_SCALE_RANGE = (1.0, 10000.0)
+FAULT_RATE_RANGE = (0.0, 1000.0)  # the sim config's faults.random_rate_per_h range
+DOWNTIME_RANGE_S = (0.0, 2_592_000.0)  # 30 days
+
+
+def number(option: str, lo: float, hi: float, integer: bool = False):
+    """An argparse ``type`` for a finite number in [lo, hi]; the error names the option and the range."""
+    fmt = (lambda v: str(int(v))) if integer else (lambda v: f"{v:g}")
+    allowed = f"{'an integer' if integer else 'a number'} in [{fmt(lo)}, {fmt(hi)}]"
+
+    def parse(text: str):
+        try:
+            value = int(text, 10) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"found {text!r}; allowed: {allowed}") from None
+        if not math.isfinite(value) or not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text} is outside the allowed range; allowed: {allowed}")
+        return value
+
+    parse.__name__ = option  # argparse names the type in some messages
+    return parse
 
 
 # ---------------------------------------------------------------------------------------------
@@ -697,10 +781,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--runs", default="runs", help="directory of run stores (default: runs/)")
     s.add_argument("--name", help="run name (default: timestamp and procedure name)")
     s.add_argument("--replace", action="store_true", help="overwrite an existing run of that name")
-    s.add_argument("--seed", type=int, help="override the sim config seed")
+    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True), help="override the sim config seed")
     s.add_argument("--fault", action="append", help="named fault setup for the simulators (repeatable)")
-    s.add_argument("--fault-rate", type=float, help="random transient faults per hour of bench time")
-    s.add_argument("--time-scale", type=float, default=None,
+    s.add_argument("--fault-rate", type=number("--fault-rate", *FAULT_RATE_RANGE),
+                   help="random transient faults per hour of bench time (0 to 1000)")
+    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None,
                    help="pace the run on the wall clock N times faster than real time: with --bench against "
                         "`bench sim --speed N`; with --sim to watch a dry run (default: as fast as possible)")
     s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
@@ -711,9 +796,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("resume", help="continue an interrupted run from its last completed dwell")
     s.add_argument("run")
-    s.add_argument("--downtime", type=float, default=60.0, help="dry runs: simulated seconds the bench was left alone")
+    s.add_argument("--downtime", type=number("--downtime", *DOWNTIME_RANGE_S), default=60.0,
+                   help="dry runs: simulated seconds the bench was left alone (0 to 30 days)")
     s.add_argument("--bench", help="hardware runs: a bench config with the instruments' new ports (same map and limits)")
-    s.add_argument("--time-scale", type=float, default=None, help="pace on the wall clock (as for run)")
+    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None,
+                   help="pace on the wall clock (as for run)")
     s.add_argument("--no-guard", action="store_true", help="hardware mode: no guardian process")
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
@@ -727,17 +814,22 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("export", help="export a run's samples as a recording CSV")
     s.add_argument("run")
     s.add_argument("--csv", required=True, help="output file (.csv or .csv.gz)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files this tool did not write (never an input)")
     s.set_defaults(func=cmd_export)
 
     s = sub.add_parser("sim", help="start the three simulated instruments as standalone servers on the wall clock")
-    s.add_argument("--speed", type=float, default=1.0, help="physics runs this many times faster than real time")
+    s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0,
+                   help="physics runs this many times faster than real time (1 to 10000)")
     s.add_argument("--sim-config")
-    s.add_argument("--seed", type=int)
+    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True))
     s.add_argument("--fault", action="append")
     s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp", help="also serve Modbus RTU on a pty with rtu")
     s.add_argument("--write-bench", help="write a bench config pointing at the doubles to this file")
     s.add_argument("--state-file", help="keep the instruments' state (table rate, DUT power, chamber setpoint) in "
                                         "this JSON file, refreshed every 0.1 s")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files this tool did not write (never an input)")
     s.set_defaults(func=cmd_sim)
 
     s = sub.add_parser("check", help="open, identify and read every instrument of a bench config")
@@ -749,6 +841,8 @@ def build_parser() -> argparse.ArgumentParser:
         s = sub.add_parser(name, help=helptext + " (INPUT: run store, recording CSV or summary table)")
         s.add_argument("input")
         s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
+        s.add_argument("--overwrite", action="store_true",
+                       help="replace existing output files this tool did not write (never an input)")
         if name == "fit":
             s.add_argument("--json", help="write the fit as JSON")
             s.add_argument("--header", help="write a C header with the d matrix")
@@ -765,7 +859,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", help="sim config whose physics is the baseline (default: the paper's model)")
     s.add_argument("--save-model", help="write the augmented sim config (baseline + found effects)")
     s.add_argument("--report", help="write diagnosis.html/.md/.json with plots into this directory")
-    s.add_argument("--dut", type=int, help="DUT channel to diagnose (default: the first in the recording)")
+    s.add_argument("--dut", type=number("--dut", 1, 2, integer=True), help="DUT channel to diagnose (default: the first in the recording)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files this tool did not write (never an input)")
     s.set_defaults(func=cmd_diagnose)
     return p
 
@@ -781,6 +877,12 @@ def main(argv: list[str] | None = None) -> int:
     except BenchError as exc:
         console.print(f"[red]error:[/] {exc}", highlight=False)
         code = exc.exit_code
+    except sqlite3.DatabaseError as exc:  # a store damaged, full or read-only under a running command
+        from bench.store import store_error
+
+        where = getattr(args, "run", None) or getattr(args, "input", None) or "run store"
+        console.print(f"[red]error:[/] {store_error(Path(where), exc)}", highlight=False)
+        code = 2
     return _unsafe_alarm(args, code)
 
 

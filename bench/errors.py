@@ -44,7 +44,7 @@ class InputError(BenchError):
     def __str__(self) -> str:
         parts = [str(self.place)]
         if self.key:
-            parts.append(f"key '{self.key}'")
+            parts.append(f"option '{self.key}'" if self.key.startswith("-") else f"key '{self.key}'")
         text = ": ".join(parts)
         detail = self.message or "invalid value"
         found = repr(self.found) if not isinstance(self.found, str) else self.found

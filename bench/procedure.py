@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Union
 
 from bench.errors import InputError
-from bench.schema import Document, F, ListOf, OneOf, Schema, load_yaml, read_text, validate
+from bench.schema import MAX_CAMPAIGN_S, Document, F, ListOf, OneOf, Schema, load_yaml, read_text, validate
 
 RANGE = Schema({"start": F("float", required=True), "stop": F("float", required=True),
                 "step": F("float", required=True)}, name="range (start, stop, step)")
@@ -88,6 +88,7 @@ PROCEDURE_SCHEMA = Schema({
 }, name="procedure")
 
 MAX_STEPS_IN_RANGE = 10000
+MAX_STEPS = 100_000  # all steps of a procedure (the paper campaign has 313)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -230,6 +231,7 @@ def compile_procedure(doc: Document) -> Plan:
         rates = _expand(doc, cfg["sweep"]["rates_dps"], ("sweep", "rates_dps"))
         stages = [(t, base_soak, cfg["sweep"], rates, cfg["after_sweep"]["stand"], cfg["sweep"]["record"]) for t in temps]
 
+    _check_size(doc, cfg, stages)
     steps: list[Step] = []
     channels = tuple(cfg["dut"]["channels"])
 
@@ -255,6 +257,46 @@ def compile_procedure(doc: Document) -> Plan:
     return Plan(cfg["procedure"], doc.file, doc.text, cfg, steps, [s[0] for s in stages], doc)
 
 
+def _check_size(doc: Document, cfg: dict, stages: list) -> None:
+    """Refuse a procedure that asks for more steps or bench time than any campaign (docs/procedure-format.md, "Bounds")."""
+    where = ("stages",) if cfg["stages"] else ("temperatures_c",)
+    n_steps = sum(len(rates) + 5 + (1 if stand else 0) for _t, _soak, _sweep, rates, stand, _rec in stages) + 1
+    if n_steps > MAX_STEPS:
+        raise InputError(doc.place(where), where[0], f"{n_steps:,} steps ({len(stages):,} temperatures × their rates)",
+                         f"at most {MAX_STEPS:,} steps in a procedure", "procedure too large")
+    total = 0.0
+    for _t, soak, sweep, rates, stand, _rec in stages:
+        soak_s = soak["duration"] if soak["mode"] == "fixed" else soak["min"]
+        total += (soak_s or 0.0) + len(rates) * (sweep["settle"] + sweep["dwell"]) + (stand or 0.0)
+    if total > MAX_CAMPAIGN_S:
+        raise InputError(doc.place(where), where[0], f"at least {total / 86400:,.1f} days of soaks, settles, dwells and stands",
+                         f"a campaign of at most {MAX_CAMPAIGN_S / 86400:g} days of bench time", "procedure too long")
+
+
+def _check_reachable(plan: Plan, accel_dps2: float) -> None:
+    """Refuse a rate change the table cannot make within ``table.at_rate_timeout`` at the acceleration it will use."""
+    timeout = plan.settings["table"]["at_rate_timeout"]
+    reach = accel_dps2 * timeout  # the largest rate change possible before the engine gives up waiting
+    previous = 0.0
+    for step in plan.steps:
+        if isinstance(step, TableStop):
+            target = 0.0
+        elif isinstance(step, Dwell):
+            target = step.rate_dps
+        else:
+            continue
+        change = abs(target - previous)
+        if change > reach + 1e-9:
+            key = ("table", "acceleration_dps2") if "acceleration_dps2" in ((plan.doc.data or {}).get("table") or {}) \
+                else ("sweep", "rates_dps")
+            raise InputError(plan.doc.place(key), ".".join(key),
+                             f"{previous:+g} → {target:+g} °/s, {change / accel_dps2:,.0f} s at {accel_dps2:g} °/s²",
+                             f"rate changes of at most {reach:g} °/s (table.acceleration_dps2 × table.at_rate_timeout = "
+                             f"{accel_dps2:g} °/s² × {timeout:g} s), or a higher acceleration or time-out",
+                             "the table cannot reach this rate in time")
+        previous = target
+
+
 def load_procedure(path: str | Path) -> Plan:
     text = read_text(path, "procedure")
     return compile_procedure(load_yaml(text, str(path)))
@@ -278,6 +320,7 @@ def check_against_bench(plan: Plan, bench: dict) -> None:
     if acc > tl["max_accel_dps2"]:
         raise InputError(doc.place(("table", "acceleration_dps2")), "table.acceleration_dps2", acc,
                          f"≤ {tl['max_accel_dps2']} °/s² (bench table limit)", "acceleration beyond the table's limit")
+    _check_reachable(plan, min(acc, tl["max_accel_dps2"]))
     il = plan.settings["interlocks"]
     if il["dut_temp_min_c"] >= il["dut_temp_max_c"]:
         raise InputError(doc.place(("interlocks", "dut_temp_min_c")), "interlocks.dut_temp_min_c", il["dut_temp_min_c"],

@@ -20,11 +20,21 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError, Place
+from bench.outputs import atomic_write_bytes
 from bench.physics import AdcSpec, TempSensorSpec
 from bench.store import RunStore
 
 REQUIRED = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
 OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step"]
+# what a value of each column may be; outside it a recording is refused, since no fit of it can be trusted
+RANGES = {
+    "time_s": (0.0, 1e8, "s (about 3 years of bench time)"),
+    "chamber_setpoint_c": (-100.0, 300.0, "°C"), "chamber_temp_c": (-100.0, 300.0, "°C"),
+    "rate_cmd_dps": (-10000.0, 10000.0, "°/s"), "gyro_mv": (-100000.0, 100000.0, "mV"),
+    "gyro_temp_c": (-100.0, 300.0, "°C"), "raw_rate": (0.0, 65535.0, "ADC counts"),
+    "raw_temp": (0.0, 65535.0, "ADC counts"), "step": (0.0, 10_000_000.0, "plan step"),
+}
+CHOICES = {"dut": (1.0, 2.0), "in_dwell": (0.0, 1.0)}
 MAX_ROWS = 20_000_000
 MAX_BYTES = 2_000_000_000  # text, after decompression: ~10 full paper campaigns
 
@@ -106,12 +116,8 @@ def write_csv(rec: Recording, path: str | Path) -> int:
     data = np.column_stack([rec.columns[c] for c in names]) if len(rec) else np.zeros((0, len(names)))
     buf = io.StringIO()
     np.savetxt(buf, data, delimiter=",", fmt=[fmt[c] for c in names], header=",".join(names), comments="")
-    text = buf.getvalue()
-    if path.suffix == ".gz":
-        with gzip.open(path, "wt", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-    else:
-        path.write_text(text)
+    data = buf.getvalue().encode("utf-8")
+    atomic_write_bytes(path, gzip.compress(data, mtime=0) if path.suffix == ".gz" else data)
     return len(rec)
 
 
@@ -119,7 +125,8 @@ def write_csv(rec: Recording, path: str | Path) -> int:
 # reading, with errors that name the line and column
 # ---------------------------------------------------------------------------------------------
 
-def _open_text(path: Path) -> str:
+def open_text(path: Path) -> str:
+    """A CSV or .csv.gz as text: size-bounded, truncated gzip and non-UTF-8 bytes refused with their offset."""
     if not path.exists():
         raise InputError(Place(str(path)), None, "no such file", "an existing recording CSV (.csv or .csv.gz)")
     size = path.stat().st_size
@@ -144,7 +151,7 @@ def _open_text(path: Path) -> str:
 def read_csv(path: str | Path) -> Recording:
     """Read and check a recording CSV; any fault is an InputError naming line and column."""
     path = Path(path)
-    text = _open_text(path)
+    text = open_text(path)
     reader = csv.reader(io.StringIO(text))
     try:
         header = next(reader)
@@ -169,11 +176,12 @@ def read_csv(path: str | Path) -> Recording:
         with warnings.catch_warnings():  # an empty body is reported below, with its line
             warnings.simplefilter("ignore", UserWarning)
             data = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=float)
-        if data.shape[1] != width or not np.isfinite(data[:, :len(REQUIRED)]).all():
+        if data.shape[1] != width or not np.isfinite(data).all():
             data = None
     except ValueError:
         data = None
     rows: list[list[float]] = []
+    row_lines: list[int] = []
     if data is not None and len(data):
         reader = iter(())
     try:
@@ -188,10 +196,11 @@ def read_csv(path: str | Path) -> Recording:
                     v = float(cell)
                 except ValueError:
                     raise InputError(Place(str(path), lineno, j + 1), header[j], repr(cell), "a number") from None
-                if j < len(REQUIRED) and not math.isfinite(v):
+                if not math.isfinite(v):
                     raise InputError(Place(str(path), lineno, j + 1), header[j], cell, "a finite number (no NaN/inf)")
                 vals.append(v)
             rows.append(vals)
+            row_lines.append(lineno)
             if len(rows) > MAX_ROWS:
                 raise InputError(Place(str(path), lineno), None, f"more than {MAX_ROWS} rows", f"at most {MAX_ROWS}")
     except csv.Error as exc:
@@ -200,7 +209,11 @@ def read_csv(path: str | Path) -> Recording:
         if not rows:
             raise InputError(Place(str(path), 2), None, "no data rows", "at least one sample row")
         data = np.array(rows, dtype=float)
+        line_of = row_lines.__getitem__
+    else:
+        line_of = lambda i: _data_line(body, i)  # noqa: E731  (only computed for an error)
     cols = {name: data[:, j] for j, name in enumerate(header)}
+    _check_ranges(path, header, cols, line_of)
     rec = Recording(cols, str(path))
     # time must go forward within each DUT
     for dut in rec.duts():
@@ -208,10 +221,40 @@ def read_csv(path: str | Path) -> Recording:
         t = cols["time_s"][sel]
         back = np.flatnonzero(np.diff(t) <= 0)
         if len(back):
-            line = int(sel[back[0] + 1]) + 2
+            line = line_of(int(sel[back[0] + 1]))
             raise InputError(Place(str(path), line, 1), "time_s", f"{t[back[0] + 1]} after {t[back[0]]}",
                              "strictly increasing time within each DUT", "time going backwards")
     dt = np.diff(cols["time_s"][: min(len(data), 1000)])
     dt = dt[dt > 0]
     rec.sample_rate_hz = float(1.0 / np.median(dt)) if len(dt) else 0.0
     return rec
+
+
+def _data_line(body: str, index: int) -> int:
+    """File line number of data row ``index`` (the header is line 1; blank lines hold no row)."""
+    seen = -1
+    for lineno, ln in enumerate(body.split("\n"), start=2):
+        if ln.strip():
+            seen += 1
+            if seen == index:
+                return lineno
+    return index + 2
+
+
+def _check_ranges(path: Path, header: list[str], cols: dict[str, np.ndarray], line_of) -> None:
+    """Refuse values no instrument can produce (``1e308`` mV, DUT 0.5), naming the first line at fault."""
+    for j, name in enumerate(header):
+        v = cols[name]
+        if name in RANGES:
+            lo, hi, unit = RANGES[name]
+            bad = np.flatnonzero((v < lo) | (v > hi))
+            allowed = f"a number in [{lo:g}, {hi:g}] {unit}"
+        elif name in CHOICES:
+            bad = np.flatnonzero(~np.isin(v, CHOICES[name]))
+            allowed = " or ".join(f"{c:g}" for c in CHOICES[name])
+        else:
+            continue
+        if len(bad):
+            i = int(bad[0])
+            line = line_of(i)
+            raise InputError(Place(str(path), line, j + 1), name, f"{v[i]!r}", allowed, "value outside the allowed range")

@@ -18,6 +18,9 @@ from bench.errors import InputError, Place
 
 MAX_INPUT_BYTES = 1_000_000
 MAX_NODES = 200_000
+MAX_STEP_S = 7 * 86400.0  # the longest any one duration may be (a week): soak, dwell, stand, time-out
+MAX_CAMPAIGN_S = 90 * 86400.0  # the longest campaign a procedure may ask for (90 days of bench time)
+MAX_NUMBER = 1e15  # numbers beyond this are typing errors, not quantities (and lose float precision)
 
 Marks = dict[tuple, tuple[int, int]]
 
@@ -138,11 +141,23 @@ def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
         return None
     if node.tag == "tag:yaml.org,2002:bool":
         return node.value.lower() in ("true", "yes", "on")
+    if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and ":" in node.value:
+        raise InputError(place, _dotted(path) or None, node.value,
+                         "a plain number (YAML 1.1 reads digits with colons as base 60; write a list as [1, 30] "
+                         "or a range as {range: {start: 1, stop: 30, step: 1}})", "ambiguous number")
     if node.tag == "tag:yaml.org,2002:int":
+        digits = node.value.replace("_", "")
+        if len(digits.lstrip("+-")) > 30:
+            raise InputError(place, _dotted(path) or None, f"a number of {len(digits)} digits",
+                             f"a number of magnitude at most {MAX_NUMBER:g}", "number too large")
         try:
-            return int(node.value.replace("_", ""), 0)
+            return int(digits, 0)
         except ValueError:
-            return int(node.value.replace("_", ""))
+            try:
+                return int(digits)
+            except ValueError:
+                raise InputError(place, _dotted(path) or None, node.value, "a decimal, 0x hex or 0o octal integer",
+                                 "unreadable integer") from None
     if node.tag == "tag:yaml.org,2002:float":
         v = node.value.lower().replace("_", "")
         if v in (".inf", "+.inf"):
@@ -168,6 +183,13 @@ def _dotted(path: tuple) -> str:
 
 _DURATION = re.compile(r"^\s*([0-9]+(?:\.[0-9]*)?|\.[0-9]+)\s*(ms|s|sec|min|h|hr)\s*$")
 _UNIT_S = {"ms": 1e-3, "s": 1.0, "sec": 1.0, "min": 60.0, "h": 3600.0, "hr": 3600.0}
+
+
+def _human_s(seconds: float) -> str:
+    for unit, size in (("h", 3600.0), ("min", 60.0)):
+        if seconds >= size and seconds % size == 0:
+            return f"{seconds / size:g} {unit} ({seconds:g} s)"
+    return f"{seconds:g} s"
 
 
 def parse_duration(value: Any) -> float | None:
@@ -345,6 +367,9 @@ def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
             raise _fail(doc, path, _kind_name(value), f.allowed(), hint or "wrong type")
         if isinstance(value, float) and not math.isfinite(value):
             raise _fail(doc, path, value, f.allowed(), "not a finite number")
+        if abs(value) > MAX_NUMBER:
+            shown = value if isinstance(value, float) or abs(value) < 10**30 else f"a number of {len(str(abs(value)))} digits"
+            raise _fail(doc, path, shown, f.allowed() + f" (and of magnitude at most {MAX_NUMBER:g})", "number too large")
         if k == "int":
             if float(value) != int(value):
                 raise _fail(doc, path, value, f.allowed(), "not a whole number")
@@ -357,8 +382,9 @@ def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
             raise _fail(doc, path, _kind_name(value), f.allowed(), message)
         if f.min is not None and seconds < f.min:
             raise _fail(doc, path, value, f.allowed() + f", at least {f.min} s", "too short")
-        if f.max is not None and seconds > f.max:
-            raise _fail(doc, path, value, f.allowed() + f", at most {f.max} s", "too long")
+        longest = f.max if f.max is not None else MAX_STEP_S
+        if not math.isfinite(seconds) or seconds > longest:
+            raise _fail(doc, path, value, f.allowed() + f", at most {_human_s(longest)}", "too long")
         return seconds
     if k == "str":
         if not isinstance(value, str):

@@ -11,10 +11,30 @@ from bench.effects import EFFECTS
 from bench.errors import InputError, Place
 from bench.physics import PAPER_LIKE_D, GyroParams, TableParams, ThermalParams
 from bench.plant import PlantConfig, check_plant, plant_config_from_dict, plant_schema
-from bench.schema import F, ListOf, Schema, load_validated, load_yaml, validate
+from bench.schema import MAX_CAMPAIGN_S, MAX_STEP_S, F, ListOf, Schema, load_validated, load_yaml, validate
+
+# Effect parameters: a shape that divides (a time constant, a rail) must be positive; every other
+# parameter is an amplitude bounded only so the simulated output stays finite (docs/effects.md).
+AMPLITUDE_RANGE = (-1e6, 1e6)
+EFFECT_PARAM_RANGES = {
+    ("warmup_transient", "tau_s"): (1.0, 1e6),
+    ("thermal_lag", "tau_s"): (-3600.0, 3600.0),
+    ("sf_asymmetry", "asymmetry"): (-1.0, 1.0),
+    ("saturation", "rail_mv"): (1.0, 1e5),
+    ("saturation", "sharpness"): (0.1, 100.0),
+    ("bias_instability", "sigma_mv"): (0.0, 1e4),
+    ("bias_instability", "tau_s"): (0.01, 1e7),
+}
+
+
+def effect_param_range(effect: str, param: str) -> tuple[float, float]:
+    """The allowed [min, max] of one effect parameter in a sim config."""
+    return EFFECT_PARAM_RANGES.get((effect, param), AMPLITUDE_RANGE)
+
 
 _effect_fields = {
-    name: F(Schema({p.name: F("float") for p in e.params}, name=f"{name} parameters"), doc=e.physics)
+    name: F(Schema({p.name: F("float", min=effect_param_range(name, p.name)[0], max=effect_param_range(name, p.name)[1],
+                              doc=p.unit) for p in e.params}, name=f"{name} parameters"), doc=e.physics)
     for name, e in EFFECTS.items()
 }
 
@@ -23,19 +43,19 @@ from drivers.faults import FAULT_KINDS, NAMED_SETUPS  # noqa: E402  (the doubles
 FAULT_SCHEMA = Schema({
     "setups": F(ListOf(F("str", choices=tuple(NAMED_SETUPS))), default=list, doc="named fault setups (see docs/faults.md)"),
     "random_rate_per_h": F("float", default=0.0, min=0.0, max=1000.0),
-    "seed": F("int", default=None),
+    "seed": F("int", default=None, min=0, max=2**32 - 1),
     "events": F(ListOf(F(Schema({
-        "at": F("duration", required=True),
+        "at": F("duration", required=True, max=MAX_CAMPAIGN_S),
         "kind": F("str", required=True, choices=tuple(FAULT_KINDS)),
-        "duration": F("duration", default=None),
+        "duration": F("duration", default=None, max=MAX_STEP_S),
         "count": F("int", default=1, min=1, max=100000),
     }, name="fault event"))), default=list),
 }, name="faults")
 
 SIM_SCHEMA = Schema({
-    "seed": F("int", default=1, min=0),
+    "seed": F("int", default=1, min=0, max=2**32 - 1),
     "gyro": F(Schema({
-        "d": F(ListOf(F(ListOf(F("float"), 3, 3)), 3, 3), default=None, doc="3×3 matrix of eq. (13), mV/(°/s)"),
+        "d": F(ListOf(F(ListOf(F("float", min=-1e6, max=1e6), 3, 3)), 3, 3), default=None, doc="3×3 matrix of eq. (13), mV/(°/s)"),
         "v0_mv": F("float", default=2500.0, min=0.0, max=5000.0),
         "noise_mv": F("float", default=2.0, min=0.0, max=500.0),
         "effects": F(Schema(_effect_fields, name="effects"), default=None),

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
+import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -74,42 +75,93 @@ class DwellRecord:
     flags: str = ""
 
 
-class RunStore:
-    """One run's database. Open an existing run with ``RunStore.open(path)``."""
+TABLES = ("meta", "events", "steps_done", "dwells", "samples", "monitor")
+SQLITE_MAGIC = b"SQLite format 3\x00"
+INTACT = "an intact run store written by `bench run` (restore it from a backup, or start a new run)"
 
-    def __init__(self, path: Path, create: bool):
+
+class RunStore:
+    """One run's database. Open an existing run with ``RunStore.open(path)`` (``readonly=True`` to only read).
+
+    Opening an existing store checks that it is one: an SQLite file with the run-store tables
+    that passes SQLite's ``quick_check``. A truncated, empty or garbage file is an InputError
+    naming the file, and a read-only open never writes to it.
+    """
+
+    def __init__(self, path: Path, create: bool, readonly: bool = False):
         self.dir = path
         self.file = path / STORE_FILE
-        if create:
-            path.mkdir(parents=True, exist_ok=True)
-        elif not self.file.exists():
-            raise InputError(str(path), None, "no run store here", f"a run directory containing {STORE_FILE}")
-        self.db = sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
+        self.readonly = readonly
         self._monitor_buf: list[tuple] = []
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=FULL")
-        self.db.executescript(DDL)
+        self._dwells_since_checkpoint = 0
         if create:
-            self.set_meta("schema_version", SCHEMA_VERSION)
-            self.set_meta("software_version", __version__)
-            self.set_meta("created_wall", time.time())
+            if self.file.exists():
+                raise InputError(str(self.file), None, "an existing run store", "a new run directory", "run store exists")
+            try:
+                path.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise InputError(str(path), None, exc.strerror or str(exc), "a writable directory for the run store",
+                                 "cannot create the run directory") from None
+        else:
+            _check_store_file(self.file, path)
+        try:
+            self.db = self._connect()
+            if not create:
+                _check_schema(self.db, self.file)
+            if not readonly:
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA synchronous=FULL")
+                self.db.executescript(DDL)
+            if create:
+                self.set_meta("schema_version", SCHEMA_VERSION)
+                self.set_meta("software_version", __version__)
+                self.set_meta("created_wall", time.time())
+        except sqlite3.DatabaseError as exc:
+            raise store_error(self.file, exc) from None
+
+    def _connect(self) -> sqlite3.Connection:
+        if not self.readonly:
+            return sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
+        uri = "file:" + urllib.parse.quote(str(self.file.resolve())) + "?mode=ro"
+        db = sqlite3.connect(uri, uri=True, timeout=30, isolation_level=None, check_same_thread=False)
+        try:
+            db.execute("SELECT count(*) FROM sqlite_master").fetchone()
+            return db
+        except sqlite3.OperationalError:
+            # a WAL store in a read-only directory cannot get its -shm index; with no -wal file
+            # everything committed is in the main file, which is then read as immutable
+            db.close()
+            if Path(str(self.file) + "-wal").exists():
+                raise
+            return sqlite3.connect(uri + "&immutable=1", uri=True, isolation_level=None, check_same_thread=False)
 
     @classmethod
     def create(cls, path: str | Path) -> "RunStore":
         return cls(Path(path), create=True)
 
     @classmethod
-    def open(cls, path: str | Path) -> "RunStore":
+    def open(cls, path: str | Path, readonly: bool = False) -> "RunStore":
         p = Path(path)
         if p.is_file() and p.name == STORE_FILE:
             p = p.parent
-        return cls(p, create=False)
+        return cls(p, create=False, readonly=readonly)
 
     def close(self) -> None:
         try:
-            self.flush_monitor()
+            if not self.readonly:
+                self.flush_monitor()
         finally:
             self.db.close()
+
+    def checkpoint(self) -> bool:
+        """Copy committed transactions from the WAL into the main file; True if all of them went.
+
+        Called after every dwell, so a committed dwell lives in ``run.sqlite`` itself and a lost
+        ``-wal`` file can cost at most the events and monitor readings since the last dwell
+        (docs/run-store.md, "Durability"). A reader holding an old snapshot can delay it to the next dwell.
+        """
+        busy, log, done = self.db.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+        return not busy and (log <= 0 or done >= log)
 
     # -- meta --------------------------------------------------------------------------------
     def set_meta(self, key: str, value: Any) -> None:
@@ -189,6 +241,7 @@ class RunStore:
                                 (dwell_id, chunk, len(seq32[start:end]), seq32[start:end].tobytes(),
                                  raw16[start:end].tobytes(), st8[start:end].tobytes()))
             self.db.execute("INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (rec.step, "dwell", rec.t_end))
+        self.checkpoint()
         return int(dwell_id)
 
     def dwells(self) -> list[DwellRecord]:
@@ -217,3 +270,83 @@ class RunStore:
 
     def size_bytes(self) -> int:
         return sum(p.stat().st_size for p in self.dir.glob(STORE_FILE + "*"))
+
+
+def store_error(file: Path, exc: Exception) -> InputError:
+    """A damaged or unusable store as an InputError naming its file."""
+    text = str(exc)
+    if "readonly" in text or "read-only" in text:
+        return InputError(str(file), None, text, "a run store on a writable disk", "cannot write the run store")
+    if "full" in text:
+        return InputError(str(file), None, text, "a disk with free space for the run store", "cannot write the run store")
+    return InputError(str(file), None, f"a damaged database ({text})", INTACT, "not a usable run store")
+
+
+def _check_store_file(file: Path, directory: Path) -> None:
+    if not file.exists():
+        raise InputError(str(directory), None, "no run store here", f"a run directory containing {STORE_FILE}")
+    if not file.is_file():
+        raise InputError(str(file), None, "not a regular file", INTACT, "not a usable run store")
+    try:
+        with open(file, "rb") as fh:
+            head = fh.read(len(SQLITE_MAGIC))
+    except OSError as exc:
+        raise InputError(str(file), None, exc.strerror or str(exc), "a readable run store", "cannot read the run store") from None
+    if len(head) == 0:
+        raise InputError(str(file), None, "an empty file (0 bytes)", INTACT, "not a usable run store")
+    if head != SQLITE_MAGIC:
+        raise InputError(str(file), None, "not an SQLite database", INTACT, "not a usable run store")
+
+
+def _check_schema(db: sqlite3.Connection, file: Path) -> None:
+    names = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    missing = [t for t in TABLES if t not in names]
+    if missing:
+        raise InputError(str(file), None, f"an SQLite database without the table(s) {', '.join(missing)}", INTACT,
+                         "not a run store")
+    problems = [r[0] for r in db.execute("PRAGMA quick_check(5)")]
+    if problems != ["ok"]:
+        raise InputError(str(file), None, "a damaged database (" + "; ".join(problems) + ")", INTACT, "not a usable run store")
+    if db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() is None:
+        raise InputError(str(file), None, "no schema_version in its meta table", INTACT, "not a run store")
+
+
+def _store_owned(name: str) -> bool:
+    """Files the controller itself keeps in a run directory: the database, its WAL and index, its lock."""
+    return name.startswith(STORE_FILE) or name.endswith(".lock") or name == "lock"
+
+
+def remove_run_store(path: str | Path) -> None:
+    """Delete a run directory for ``bench run --replace``, only if it is a run store this tool created.
+
+    Only the store's own files are unlinked, then the empty directory is removed (never a
+    recursive delete). See ``check_replaceable`` for what is refused.
+    """
+    p = Path(path)
+    for e in check_replaceable(p):
+        e.unlink()
+    p.rmdir()
+
+
+def check_replaceable(path: str | Path) -> list[Path]:
+    """The files of a run directory that ``--replace`` may delete; InputError naming the path otherwise.
+
+    Refused: a file, a symlink, a directory without a valid ``run.sqlite``, or one holding any
+    file the controller does not write there (a user's folder is never a run store).
+    """
+    p = Path(path)
+    allowed = f"a run directory holding only {STORE_FILE} (and its -wal/-shm/lock files), as `bench run` creates it"
+    if p.is_symlink() or not p.is_dir():
+        raise InputError(str(p), "--replace", "a symlink" if p.is_symlink() else "not a directory", allowed,
+                         "refusing to delete what is not a run store")
+    entries = sorted(p.iterdir())
+    foreign = [e.name for e in entries if not _store_owned(e.name) or e.is_dir() or e.is_symlink()]
+    if foreign:
+        raise InputError(str(p), "--replace", f"{len(foreign)} other entr{'y' if len(foreign) == 1 else 'ies'} "
+                         f"({', '.join(foreign[:3])}{' …' if len(foreign) > 3 else ''})", allowed,
+                         "refusing to delete what is not a run store")
+    try:
+        RunStore.open(p, readonly=True).close()
+    except InputError as exc:
+        raise InputError(str(p), "--replace", str(exc), allowed, "refusing to delete what is not a run store") from None
+    return entries

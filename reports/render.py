@@ -15,7 +15,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.analysis import models as M  # noqa: E402
-from bench.analysis.pipeline import AnalysisResult  # noqa: E402
+from bench.analysis.pipeline import AnalysisResult, check_fits  # noqa: E402
+from bench.errors import InputError, Place  # noqa: E402
+from bench.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
 
 
 def _png(fig) -> str:
@@ -155,13 +157,23 @@ def sections(r: AnalysisResult) -> list[tuple[str, list[tuple], list[str]]]:
 
 
 def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None) -> list[Path]:
-    """The calibration report; with ``diagnosis`` (a `bench diagnose` result) it gains that section too."""
-    outdir.mkdir(parents=True, exist_ok=True)
+    """The calibration report; with ``diagnosis`` (a `bench diagnose` result) it gains that section too.
+
+    Returns every file written. Everything is computed (and a non-finite fit refused) before the
+    first file is written; each file is written atomically.
+    """
+    json_text, header_text = r.json_text(), c_header_text(r)
     figs = figures(r)
     secs = sections(r)
-    (outdir / "figures").mkdir(exist_ok=True)
+    try:
+        (outdir / "figures").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(Place(str(outdir)), "-o/--output", exc.strerror or str(exc), "a directory that can be created",
+                         "cannot create the report directory") from None
+    written = []
     for name, data in figs.items():
-        (outdir / "figures" / f"{name}.png").write_bytes(base64.b64decode(data))
+        written.append(outdir / "figures" / f"{name}.png")
+        atomic_write_bytes(written[-1], base64.b64decode(data))
     paths = [outdir / "report.html", outdir / "report.md", outdir / "fit.json", outdir / "scale_factor.h"]
     html_text, md_text = _html(r, figs, secs), _markdown(r, figs, secs)
     if diagnosis is not None:
@@ -174,11 +186,9 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
                                       + "</body></html>")
         md_text += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
             f"\n![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in dfigs.items())
-    paths[0].write_text(html_text)
-    paths[1].write_text(md_text)
-    paths[2].write_text(json.dumps(r.to_json(), indent=2))
-    write_c_header(r, paths[3])
-    return paths
+    for p, text in zip(paths, (html_text, md_text, json_text, header_text)):
+        atomic_write_text(p, text)
+    return paths + written
 
 
 CAPTIONS = {
@@ -240,9 +250,15 @@ def _markdown(r: AnalysisResult, figs: dict, secs: list) -> str:
 
 
 def write_c_header(r: AnalysisResult, path: Path) -> None:
+    """Write the firmware header (atomically); a non-finite coefficient is refused, never written."""
+    atomic_write_text(path, c_header_text(r))
+
+
+def c_header_text(r: AnalysisResult) -> str:
+    """The C header with the d matrix and bias; every number in it is finite (else InputError)."""
+    check_fits(r)
     if r.combined is None:
-        path.write_text("/* no combined k(Omega,T) fit: fewer than three temperatures */\n")
-        return
+        return "/* no combined k(Omega,T) fit: fewer than three temperatures */\n"
     d, se, _ = M.d_matrix(r.combined)
     bias = [r.combined.coef[r.combined.names.index(n)] for n in ("bias_t0", "bias_t1", "bias_t2")] \
         if "bias_t0" in r.combined.names else [0.0, 0.0, 0.0]
@@ -265,4 +281,6 @@ static const double GYRO_BIAS_MV[3] = {{{bias[0]:.10e}, {bias[1]:.10e}, {bias[2]
 
 #endif /* GYRO_SCALE_FACTOR_H */
 """
-    path.write_text(text)
+    if not (np.isfinite(d).all() and np.isfinite(bias).all()):
+        raise InputError(Place(r.source), "d", "a non-finite coefficient", "finite coefficients", "refusing to write the header")
+    return text

@@ -12,6 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 
+class FitError(ValueError):
+    """The data do not determine the fit (rank-deficient design, non-finite values); callers name the input."""
+
+
 @dataclass
 class LsqResult:
     coef: np.ndarray
@@ -48,15 +52,26 @@ def fit(X: np.ndarray, y: np.ndarray, sigma: np.ndarray | None, Z: np.ndarray | 
     y = np.asarray(y, dtype=float)
     n, p = X.shape
     w = np.ones(n) if sigma is None else 1.0 / np.asarray(sigma, dtype=float)
+    if not (np.isfinite(X).all() and np.isfinite(y).all() and np.isfinite(w).all()):
+        raise FitError("non-finite values in the data (or a zero uncertainty)")
     if Z is None:
-        Z = X / np.linalg.norm(X, axis=0)
+        norms = np.linalg.norm(X, axis=0)
+        if not np.all(norms > 0):
+            raise FitError(f"{int(np.sum(norms == 0))} model term(s) are zero at every point")
+        Z = X / norms
+    rank = np.linalg.matrix_rank(Z * w[:, None])
+    if n < p or rank < p:
+        raise FitError(f"{p} coefficients but the points determine only {min(rank, n)} of them")
     # X = Z·A exactly (same column space): β_X = A⁻¹ β_Z
     A, *_ = np.linalg.lstsq(Z, X, rcond=None)
     Zw = Z * w[:, None]
     yw = y * w
     bz, *_ = np.linalg.lstsq(Zw, yw, rcond=None)
-    cov_z = np.linalg.inv(Zw.T @ Zw)
-    Ainv = np.linalg.inv(A)
+    try:
+        cov_z = np.linalg.inv(Zw.T @ Zw)
+        Ainv = np.linalg.inv(A)
+    except np.linalg.LinAlgError as exc:
+        raise FitError(f"singular normal equations ({exc})") from None
     coef = Ainv @ bz
     resid = y - X @ coef
     chi2 = float(np.sum((resid * w) ** 2))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +16,7 @@ from bench import __version__
 from bench.analysis import models as M
 from bench.analysis.dwells import DwellStats, dwells_from_recording, dwells_from_store
 from bench.analysis.kalman import kalman_filter
-from bench.analysis.lsq import LsqResult
+from bench.analysis.lsq import FitError, LsqResult
 from bench.errors import InputError, Place
 
 SUMMARY_KINDS = {
@@ -44,8 +45,13 @@ class AnalysisResult:
     summary_table: dict | None = None
     dut: int = 1
 
+    def json_text(self) -> str:
+        """The JSON of ``to_json``: strict JSON (no NaN/Infinity); a non-finite coefficient is refused."""
+        check_fits(self)
+        return json.dumps(_finite_or_none(self.to_json()), indent=2, allow_nan=False)
+
     def to_json(self) -> dict:
-        out: dict = {"source": self.source, "input_kind": self.kind, "provenance": self.provenance,
+        out: dict = {"generator": f"gyrobench {__version__}", "source": self.source, "input_kind": self.kind, "provenance": self.provenance,
                      "warnings": self.warnings, "dut": self.dut}
         if self.combined is not None:
             d, se, cov = M.d_matrix(self.combined)
@@ -69,12 +75,23 @@ class AnalysisResult:
         return out
 
 
+def _finite_or_none(x):
+    """Secondary statistics that are undefined (an asymmetry without negative rates) become null."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite_or_none(v) for v in x]
+    return x
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     if path.is_dir():
         from bench.store import RunStore
 
-        store = RunStore.open(path)
+        store = RunStore.open(path, readonly=True)
         try:
             h.update(str(store.meta("procedure_sha256")).encode())
             for rec in store.dwells():
@@ -113,7 +130,7 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
     if path.is_dir():
         from bench.store import RunStore
 
-        store = RunStore.open(path)
+        store = RunStore.open(path, readonly=True)
         try:
             stats = dwells_from_store(store, kalman)
             prov.update({k: store.meta(k) for k in ("procedure_sha256", "procedure_file", "mode", "seed", "instruments",
@@ -141,7 +158,12 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
     result.dut = dut or duts[0]
     stats = [s for s in stats if s.dut == result.dut]
     result.dwells = stats
-    _fit_all(result, stats, zero)
+    try:
+        _fit_all(result, stats, zero)
+    except FitError as exc:
+        raise InputError(Place(str(path)), None, str(exc), "dwells that determine every coefficient of the model",
+                         "the fit is not determined by the data") from None
+    check_fits(result)
     return result
 
 
@@ -172,6 +194,11 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
                                + ", ".join(f"{s.rate_dps:+g} °/s at {s.temperature_sp_c:g} °C ({'; '.join(s.flags)})"
                                            for s in flagged[:5]) + (" …" if len(flagged) > 5 else ""))
     usable = [s for s in stats if not any(f.startswith("clipped") for f in s.flags)]
+    for s in usable:
+        if not all(math.isfinite(v) for v in (s.mean_mv, s.se_mv, s.temp_c)):
+            raise InputError(Place(result.source), "gyro_mv", f"dwell {s.rate_dps:+g} °/s at {s.temperature_sp_c:g} °C: mean "
+                             f"{s.mean_mv!r} ± {s.se_mv!r} mV", "samples whose mean and spread are finite",
+                             "the data overflow")
     tab = M.DwellTable.from_stats(usable)
     n_temps = len(np.unique(tab.sp))
     result.warnings += data_sufficiency(stats)
@@ -245,12 +272,14 @@ def _allan(zero: dict) -> list[dict]:
 # summary tables (the paper's Table 1 and Table 2 kind)
 # ---------------------------------------------------------------------------------------------
 
-def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
-    import gzip
+SUMMARY_RANGES = {"temperature_c": (-100.0, 300.0, "°C"), "rate_dps": (-10000.0, 10000.0, "°/s"),
+                  "scale_factor": (-1e6, 1e6, "mV/(°/s)")}
 
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt", encoding="utf-8") as fh:
-        text = fh.read()
+
+def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
+    from bench.recording import open_text
+
+    text = open_text(path)  # bounded; truncated gzip and non-UTF-8 bytes anywhere are refused with the offset
     reader = csv.reader(io.StringIO(text))
     header = [h.strip() for h in next(reader)]
     rows = []
@@ -271,37 +300,75 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
                 v = float(cell)
             except ValueError:
                 raise InputError(Place(str(path), lineno, j + 1), name, repr(cell), "a number") from None
-            if not math.isfinite(v):
-                raise InputError(Place(str(path), lineno, j + 1), name, cell, "a finite number")
+            lo, hi, unit = SUMMARY_RANGES[name]
+            if not math.isfinite(v) or not lo <= v <= hi:
+                raise InputError(Place(str(path), lineno, j + 1), name, cell, f"a finite number in [{lo:g}, {hi:g}] {unit}")
             vals[name] = v
         rows.append(vals)
     if len(rows) < 3:
         raise InputError(Place(str(path)), None, f"{len(rows)} data rows", "at least 3 rows for a quadratic fit")
     result = AnalysisResult(str(path), "summary", prov)
     result.summary_table = {"kind": kind, "rows": rows}
-    if kind == "k_of_t":
-        for direction in ("forward", "opposite"):
-            pts = [M.SFPoint(r["temperature_c"], r["scale_factor"], 0.0, direction) for r in rows if r["direction"] == direction]
-            result.sf_points += pts
-            r = M.fit_k_of_t(pts, direction)
-            if r is not None:
-                result.k_of_t[direction] = r
-    elif kind == "k_of_omega":
-        rate = np.array([r["rate_dps"] for r in rows])
-        k = np.array([r["scale_factor"] for r in rows])
-        result.k_of_omega = M.fit_k_of_omega(rate, k, None)
-        result.k_points = (rate, np.zeros_like(rate), k, np.zeros_like(rate))
-    else:
-        rate = np.array([r["rate_dps"] for r in rows])
-        temp = np.array([r["temperature_c"] for r in rows])
-        k = np.array([r["scale_factor"] for r in rows])
-        if len(rows) < 10:
-            raise InputError(Place(str(path)), None, f"{len(rows)} rows", "at least 10 rows for the 9-coefficient d matrix")
-        res = M.fit_k_of_omega_t(rate, temp, k, None)
-        res.names = [n for n in M.D_NAMES]
-        result.combined = res
-        result.warnings.append("combined fit on scale factors (no bias terms): a summary table has no voltages")
+
+    def distinct(column: str, values, need: int, what: str) -> None:
+        n = len(np.unique(np.asarray(values, float)))
+        if n < need:
+            raise InputError(Place(str(path)), column, f"{n} distinct value(s) of {column}",
+                             f"at least {need} distinct values of {column} {what}", "the fit is not determined by the table")
+
+    try:
+        if kind == "k_of_t":
+            for direction in ("forward", "opposite"):
+                pts = [M.SFPoint(r["temperature_c"], r["scale_factor"], 0.0, direction) for r in rows if r["direction"] == direction]
+                if len(pts) >= 3:
+                    distinct("temperature_c", [p.temp for p in pts], 3, f"in the {direction} rows (quadratic k(T), eq. 12)")
+                result.sf_points += pts
+                r = M.fit_k_of_t(pts, direction)
+                if r is not None:
+                    result.k_of_t[direction] = r
+            if not result.k_of_t:
+                raise InputError(Place(str(path)), "direction", "fewer than 3 rows in each direction",
+                                 "at least 3 rows of one direction (forward or opposite)", "the fit is not determined by the table")
+        elif kind == "k_of_omega":
+            rate = np.array([r["rate_dps"] for r in rows])
+            k = np.array([r["scale_factor"] for r in rows])
+            distinct("rate_dps", rate, 3, "(quadratic k(Ω), eq. 11)")
+            result.k_of_omega = M.fit_k_of_omega(rate, k, None)
+            result.k_points = (rate, np.zeros_like(rate), k, np.zeros_like(rate))
+        else:
+            rate = np.array([r["rate_dps"] for r in rows])
+            temp = np.array([r["temperature_c"] for r in rows])
+            k = np.array([r["scale_factor"] for r in rows])
+            if len(rows) < 10:
+                raise InputError(Place(str(path)), None, f"{len(rows)} rows", "at least 10 rows for the 9-coefficient d matrix")
+            distinct("temperature_c", temp, 3, "(the d matrix is quadratic in T, eq. 13)")
+            distinct("rate_dps", rate, 3, "(the d matrix is quadratic in Ω, eq. 13)")
+            res = M.fit_k_of_omega_t(rate, temp, k, None)
+            res.names = [n for n in M.D_NAMES]
+            result.combined = res
+            result.warnings.append("combined fit on scale factors (no bias terms): a summary table has no voltages")
+    except FitError as exc:
+        raise InputError(Place(str(path)), None, str(exc), "rows that determine every coefficient of the model",
+                         "the fit is not determined by the table") from None
+    check_fits(result)
     return result
+
+
+def check_fits(result: AnalysisResult) -> None:
+    """Refuse a result with a non-finite coefficient, standard error or covariance (never written anywhere)."""
+    fits = [("combined k(Ω,T)", result.combined), ("k(Ω)", result.k_of_omega)] + \
+        [(f"k(T) {d}", r) for d, r in result.k_of_t.items()]
+    for label, res in fits:
+        if res is None:
+            continue
+        for name, value, se in zip(res.names, res.coef, res.se):
+            if not (math.isfinite(value) and math.isfinite(se)):
+                raise InputError(Place(result.source), name, f"{label} {name} = {value!r} ± {se!r}",
+                                 "finite coefficients: data that determine the model, with values in the documented ranges",
+                                 "the fit gives a non-finite coefficient")
+        if not np.isfinite(res.cov).all():
+            raise InputError(Place(result.source), label, "a non-finite covariance", "finite uncertainties",
+                             "the fit gives a non-finite coefficient")
 
 
 def print_fit(result: AnalysisResult, console) -> None:
