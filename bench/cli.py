@@ -128,12 +128,16 @@ class _Signals:
             signal.signal(s, h)
 
     def _handle(self, signum, frame):
+        # only a flag and a raw write here: the handler can interrupt rich (or an import) in the main
+        # thread, and re-entering it there raised ImportError and turned an abort into "failed"
         self.count += 1
-        if self.count == 1:
-            console.print(f"[yellow]{signal.Signals(signum).name}: aborting through the safe state…[/]")
-        else:
-            console.print("[yellow]safe state in progress; it will not be skipped[/]")
         self.engine.request_abort()
+        text = (f"{signal.Signals(signum).name}: aborting through the safe state…" if self.count == 1
+                else "safe state in progress; it will not be skipped")
+        try:
+            os.write(2, (text + "\n").encode())
+        except OSError:
+            pass
 
 
 def _display(args, title: str, virtual: bool):
@@ -287,7 +291,11 @@ def cmd_run(args) -> int:
             store.set_meta("sim_config", simcfg.to_dict())
             store.set_meta("seed", simcfg.seed)
         store.set_meta("status", RunStatus.RUNNING)
-        return _execute(plan, bench, clock, store, sim, args, lock)
+        try:
+            return _execute(plan, bench, clock, store, sim, args, lock)
+        except BaseException as exc:
+            _record_not_started(store, exc)
+            raise
     finally:
         if store is not None:
             store.close()
@@ -320,6 +328,16 @@ def _lock_run(run: str, store, clock):
         console.print(f"[yellow]{stale}[/]", highlight=False)
         store.event(clock.now() if clock else 0.0, EventKind.STALE_LOCK, stale)
     return lock
+
+
+def _record_not_started(store, exc: BaseException) -> None:
+    """A run refused before its engine started says so, instead of staying ``running``."""
+    try:
+        if store.meta("status") == RunStatus.RUNNING and not store.events(EventKind.RUN_START):
+            store.set_meta("status", RunStatus.NOT_STARTED)
+            store.set_meta("status_message", f"never started: {exc}" if str(exc) else f"never started ({type(exc).__name__})")
+    except sqlite3.Error:
+        pass  # the store itself is unusable (full or read-only disk): its status is inferred when read
 
 
 def _limits_from(bench: dict | None) -> dict:
@@ -455,7 +473,7 @@ def _last_chamber_temp(store) -> float | None:
 def cmd_status(args) -> int:
     from bench.procedure import compile_procedure
     from bench.schema import load_yaml
-    from bench.store import INTACT, RunStore
+    from bench.store import INTACT, RunStore, observed_status
 
     store = RunStore.open(args.run, readonly=True)
     try:
@@ -466,7 +484,8 @@ def cmd_status(args) -> int:
         dwells = store.dwells()
         events = store.events()
         faults = [e for e in events if e["kind"] in ("fault", "interlock", "error")]
-        info = {"run": str(store.dir), "status": meta.get("status"), "message": meta.get("status_message"),
+        status, note = observed_status(store.dir, meta.get("status"))
+        info = {"run": str(store.dir), "status": status, "message": note or meta.get("status_message"),
                 "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
                 "bench_time_s": meta.get("t_bench_end"), "faults": len(faults), "store_bytes": store.size_bytes(),
                 "lost_frames": sum(d.lost_frames for d in dwells), "samples": sum(d.n_samples for d in dwells),

@@ -20,6 +20,7 @@ class RunStatus(StrEnum):
     FAILED = "failed"  # an instrument error or an engine bug
     CRASHED = "crashed"  # the controller died; the guardian applied the safe state
     UNSAFE = "unsafe"  # alarm: the safe state was not verified by read-back; the guardian keeps trying
+    NOT_STARTED = "not_started"  # refused before the engine started (an instrument unreachable, a bad config)
 
     @property
     def finished(self) -> bool:

@@ -350,3 +350,24 @@ def check_replaceable(path: str | Path) -> list[Path]:
     except InputError as exc:
         raise InputError(str(p), "--replace", str(exc), allowed, "refusing to delete what is not a run store") from None
     return entries
+
+
+INTERRUPTED = "interrupted"
+
+
+def observed_status(run_dir: str | Path, stored: str | None) -> tuple[str | None, str | None]:
+    """(status, note) as a reader should see it: a ``running`` store that nobody holds was interrupted.
+
+    The controller writes ``running`` when it starts and the final status when it ends. If it was
+    killed (kill -9, a power cut) or its disk filled or went read-only, the final write never
+    happened; the run lock (bench.runlock) tells the difference, since the kernel drops it with the
+    last holder.
+    """
+    if stored != "running":
+        return stored, None
+    from bench.runlock import holder
+
+    if holder(Path(run_dir)) is not None:
+        return stored, None
+    return INTERRUPTED, ("the store says running, but no controller or guardian holds the run: it was killed, or its "
+                         "disk filled or went read-only before the end was written; `bench resume` continues it")

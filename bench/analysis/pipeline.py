@@ -128,13 +128,14 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
         _header(path)  # size and readability first: nothing is hashed or parsed from a refused file
     prov = {"input": str(path), "input_sha256": _sha256(path), "software_version": __version__, "kalman": kalman}
     if path.is_dir():
-        from bench.store import RunStore
+        from bench.store import RunStore, observed_status
 
         store = RunStore.open(path, readonly=True)
         try:
             stats = dwells_from_store(store, kalman)
             prov.update({k: store.meta(k) for k in ("procedure_sha256", "procedure_file", "mode", "seed", "instruments",
                                                     "software_version", "status")})
+            prov["status"] = observed_status(path, prov.get("status"))[0]
             prov["run_software_version"] = prov.pop("software_version")
             prov["software_version"] = __version__
             zero = _zero_rate_samples_store(store)
