@@ -899,8 +899,13 @@ def main(argv: list[str] | None = None) -> int:
     except sqlite3.DatabaseError as exc:  # a store damaged, full or read-only under a running command
         from bench.store import store_error
 
-        where = getattr(args, "run", None) or getattr(args, "input", None) or "run store"
+        where = getattr(args, "run", None) or getattr(args, "input", None) or getattr(args, "runs", None) or "run store"
         console.print(f"[red]error:[/] {store_error(Path(where), exc)}", highlight=False)
+        code = 2
+    except OSError as exc:  # a path that cannot be created or written: read-only mount, full disk, permissions
+        where = exc.filename or getattr(args, "run", None) or getattr(args, "input", None) or "a file"
+        console.print(f"[red]error:[/] {where}: {exc.strerror or exc}; allowed: a path on a writable disk with free "
+                      "space", highlight=False)
         code = 2
     return _unsafe_alarm(args, code)
 

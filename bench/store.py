@@ -105,9 +105,18 @@ class RunStore:
         else:
             _check_store_file(self.file, path)
         try:
-            self.db = self._connect()
-            if not create:
-                _check_schema(self.db, self.file)
+            if not create:  # checked through a read-only connection first: a damaged store gains no file
+                self.readonly, writable = True, not readonly
+                probe = self._connect()
+                try:
+                    _check_schema(probe, self.file)
+                finally:
+                    self.readonly = not writable
+                    if writable:
+                        probe.close()
+                self.db = probe if readonly else self._connect()
+            else:
+                self.db = self._connect()
             if not readonly:
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA synchronous=FULL")
@@ -123,17 +132,11 @@ class RunStore:
         if not self.readonly:
             return sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
         uri = "file:" + urllib.parse.quote(str(self.file.resolve())) + "?mode=ro"
-        db = sqlite3.connect(uri, uri=True, timeout=30, isolation_level=None, check_same_thread=False)
-        try:
-            db.execute("SELECT count(*) FROM sqlite_master").fetchone()
-            return db
-        except sqlite3.OperationalError:
-            # a WAL store in a read-only directory cannot get its -shm index; with no -wal file
-            # everything committed is in the main file, which is then read as immutable
-            db.close()
-            if Path(str(self.file) + "-wal").exists():
-                raise
-            return sqlite3.connect(uri + "&immutable=1", uri=True, isolation_level=None, check_same_thread=False)
+        if not Path(str(self.file) + "-wal").exists():
+            # no WAL: everything committed is in the main file, read as immutable, so that not even
+            # the -shm index is created (a reader never adds a file to a store, nor to a damaged one)
+            uri += "&immutable=1"
+        return sqlite3.connect(uri, uri=True, timeout=30, isolation_level=None, check_same_thread=False)
 
     @classmethod
     def create(cls, path: str | Path) -> "RunStore":

@@ -8,9 +8,14 @@ in-code procedure cases of test_procedures.py this is the corpus the reliability
 from __future__ import annotations
 
 import gzip
+import json
+import math
 import re
+import shutil
 import subprocess
 from pathlib import Path
+
+import yaml
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -20,7 +25,7 @@ from bench.errors import InputError
 from bench.procedure import compile_procedure
 from bench.recording import read_csv
 from bench.schema import load_yaml
-from tests.conftest import ROOT, bench_cmd
+from tests.conftest import ROOT, bench_cmd, store_query
 from tests.test_procedures import BAD_PROCEDURES
 
 CORPUS = ROOT / "tests" / "bad_inputs"
@@ -38,6 +43,11 @@ LINES = {
     "rec_misordered.csv": 1, "rec_non_numeric.csv": 52, "rec_nan.csv": 52, "rec_inf.csv": 52,
     "rec_time_backwards.csv": 52, "rec_wrong_field_count.csv": 52, "rec_empty.csv": 1, "rec_header_only.csv": 2,
     "rec_missing_column.csv": 1, "rec_duplicate_column.csv": 1, "sum_bad_direction.csv": 3, "sum_non_numeric.csv": 3,
+    "proc_base60_rate.yaml": 4, "proc_400_digit_number.yaml": 4, "proc_huge_range.yaml": 2, "proc_dwell_too_long.yaml": 4,
+    "proc_campaign_too_long.yaml": 2, "proc_rate_unreachable.yaml": 2,
+    "sim_tau_zero.yaml": 3, "sim_rail_zero.yaml": 3, "sim_negative_seed.yaml": 1,
+    "rec_1e308.csv": 52, "rec_absurd_finite.csv": 52, "rec_nan_dut.csv": 52, "rec_dut_three.csv": 52,
+    "sum_absurd_value.csv": 3, "sum_infinity.csv": 3,
 }
 
 
@@ -54,21 +64,29 @@ def commands(path: Path, tmp: Path) -> list[tuple[list[str], list[Path]]]:
     if name.startswith("sim_"):
         return [(["run", str(SMOKE), "--sim", "--sim-config", str(path), "--runs", str(runs)], [runs]),
                 (["diagnose", str(CORPUS / "rec_nan.csv"), "--model", str(path), "--json", str(out)], [out])]
+    report, header = tmp / "report", tmp / "sf.h"
     if name.startswith("rec_"):
-        return [(["fit", str(path), "--json", str(out)], [out]),
+        return [(["fit", str(path), "--json", str(out), "--header", str(header)], [out, header]),
+                (["report", str(path), "-o", str(report)], [report]),
                 (["diagnose", str(path), "--json", str(out), "--save-model", str(tmp / "m.yaml")], [out, tmp / "m.yaml"])]
     if name.startswith("sum_"):
-        return [(["fit", str(path), "--json", str(out)], [out])]
+        return [(["fit", str(path), "--json", str(out), "--header", str(header)], [out, header]),
+                (["report", str(path), "-o", str(report)], [report])]
     raise AssertionError(f"no command for corpus file {name}")
 
 
 CORPUS_FILES = sorted(p for p in CORPUS.iterdir() if p.is_file() and p.name != "README.md")
 
 
+CORPUS_STORES = sorted(p for p in CORPUS.iterdir() if p.is_dir() and p.name.startswith("store_"))
+
+
 def test_the_corpus_is_at_least_forty_inputs():
     assert len(CORPUS_FILES) + len(BAD_PROCEDURES) >= 40
     kinds = {p.name.split("_")[0] for p in CORPUS_FILES}
     assert kinds == {"proc", "bench", "sim", "rec", "sum"}
+    assert {p.name for p in CORPUS_STORES} >= {"store_empty", "store_garbage", "store_truncated", "store_corrupt",
+                                               "store_not_a_run"}
 
 
 def _cli(args: list[str], capsys) -> tuple[int, str]:
@@ -186,3 +204,325 @@ def test_recording_reader_never_crashes(tmp_path, text, gz):
         read_csv(f)
     except InputError:
         pass
+
+
+# --- numeric command-line options: every number has a range, named with the option (exit 2) ----------
+
+NUMERIC_CASES = [
+    (["run", str(SMOKE), "--sim"], "--time-scale", v) for v in ("0", "-1", "nan", "1e-9", "inf", "1e9", "abc")
+] + [
+    (["run", str(SMOKE), "--sim"], "--fault-rate", v) for v in ("-5", "nan", "1e9", "inf")
+] + [
+    (["run", str(SMOKE), "--sim"], "--seed", v) for v in ("-1", "4294967296", "1.5", "nan")
+] + [
+    (["resume", "RUN"], "--downtime", v) for v in ("-1e12", "nan", "inf", "1e12")
+] + [
+    (["resume", "RUN"], "--time-scale", "0"), (["sim"], "--speed", "0"), (["sim"], "--speed", "nan"),
+    (["sim"], "--seed", "-1"), (["diagnose", "x.csv"], "--dut", "3"), (["diagnose", "x.csv"], "--dut", "0"),
+]
+
+
+@pytest.mark.parametrize("base,option,value", NUMERIC_CASES, ids=lambda x: str(x) if isinstance(x, str) else None)
+def test_numeric_option_out_of_range_exits_2_naming_option_and_range(base, option, value, tmp_path, capsys):
+    args = base + (["--runs", str(tmp_path / "runs")] if base[0] == "run" else []) + [f"{option}={value}"]
+    with pytest.raises(SystemExit) as exc:
+        _cli(args, capsys)
+    err = capsys.readouterr().err.replace("\n", " ")
+    assert exc.value.code == 2, err
+    assert option in err and "allowed" in err and re.search(r"in \[[-0-9.e+]+, [-0-9.e+]+\]", err), err
+    assert not (tmp_path / "runs").exists()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers().map(str), st.text(max_size=8)))
+def test_number_option_type_accepts_only_finite_values_in_range(text):
+    import argparse
+
+    from bench.cli import number
+
+    for integer in (False, True):
+        parse = number("--x", 1.0, 100.0, integer=integer)
+        try:
+            v = parse(text)
+        except argparse.ArgumentTypeError as exc:
+            assert "allowed" in str(exc)
+            continue
+        assert math.isfinite(v) and 1.0 <= v <= 100.0 and (not integer or isinstance(v, int))
+
+
+# --- damaged and foreign run stores: every command refuses them, naming the file, and changes nothing ---
+
+def _store_commands(run: Path, tmp: Path) -> list[tuple[list[str], list[Path]]]:
+    out = tmp / "o"
+    return [(["status", str(run)], []), (["status", str(run), "--json"], []), (["resume", str(run)], []),
+            (["report", str(run), "-o", str(out / "rep")], [out / "rep"]),
+            (["export", str(run), "--csv", str(out / "r.csv")], [out / "r.csv"]),
+            (["fit", str(run), "--json", str(out / "f.json")], [out / "f.json"]),
+            (["fit", str(run / "run.sqlite")], []),
+            (["diagnose", str(run), "--json", str(out / "d.json")], [out / "d.json"])]
+
+
+def _snapshot(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+@pytest.mark.parametrize("corpus_store", CORPUS_STORES, ids=lambda p: p.name)
+def test_damaged_store_is_refused_by_every_command_and_left_as_it_was(corpus_store, tmp_path, capsys):
+    run = tmp_path / corpus_store.name
+    shutil.copytree(corpus_store, run)
+    (tmp_path / "o").mkdir()
+    before = _snapshot(run)
+    for args, outputs in _store_commands(run, tmp_path):
+        rc, err = _cli(args, capsys)
+        flat = err.replace("\n", "")
+        assert rc == 2, (args, err)
+        assert "run.sqlite" in flat and "allowed" in flat and "Traceback" not in flat, (args, err)
+        assert _snapshot(run) == before, f"{args[0]} changed the damaged store"
+        for o in outputs:
+            assert not o.exists(), f"{args[0]} wrote {o}"
+
+
+def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path):
+    """Copy only run.sqlite while the writer still has it open (a crash, then a copy without -wal)."""
+    import numpy as np
+
+    from bench.store import DwellRecord, RunStore
+
+    store = RunStore.create(tmp_path / "run")
+    store.set_meta("procedure_text", "x")
+    for step in range(3):
+        rec = DwellRecord(step, 0, 1, 25.0, 10.0, 1, 0.0, 1.0, 2.0, 3.0, 0.0, 10.0, 0, 9, 10, 0, 0, 0.0, 25.0, 25.0, 10.0)
+        store.add_dwell(rec, np.arange(10), np.zeros((10, 4), np.uint16), np.zeros(10, np.uint8))
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    shutil.copy(tmp_path / "run" / "run.sqlite", copy / "run.sqlite")  # the -wal file stays behind
+    store.close()
+    reopened = RunStore.open(copy, readonly=True)
+    try:
+        assert [d.step for d in reopened.dwells()] == [0, 1, 2]
+    finally:
+        reopened.close()
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.integers(0, 40959), st.lists(st.tuples(st.integers(0, 40959), st.binary(min_size=1, max_size=64)), max_size=4))
+def test_a_randomly_damaged_store_is_read_or_refused_never_a_crash(tiny_store, tmp_path_factory, capsys, cut, patches):
+    run = tmp_path_factory.mktemp("damaged")
+    data = bytearray((tiny_store / "run.sqlite").read_bytes())
+    for at, junk in patches:
+        data[at:at + len(junk)] = junk
+    (run / "run.sqlite").write_bytes(bytes(data[: max(cut, 1)] if cut < len(data) // 2 else data))
+    before = _snapshot(run)
+    for args in (["status", str(run), "--json"], ["fit", str(run)]):
+        rc, err = _cli(args, capsys)
+        assert rc in (0, 2), (args, err)
+        assert _snapshot(run) == before
+
+
+@pytest.fixture(scope="module")
+def tiny_store(tmp_path_factory) -> Path:
+    """A real, complete run store of a two-dwell procedure (40 KB)."""
+    from bench.cli import main
+
+    d = tmp_path_factory.mktemp("tiny")
+    proc = d / "tiny.yaml"
+    proc.write_text("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+                    "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n")
+    assert main(["run", str(proc), "--sim", "--runs", str(d / "runs"), "--name", "t", "--quiet"]) == 0
+    return d / "runs" / "t"
+
+
+# --- nothing lost, nothing overwritten: --replace and every output option -------------------------------
+
+def test_replace_refuses_a_directory_that_is_not_a_run_store(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    docs = runs / "Documents"
+    docs.mkdir(parents=True)
+    (docs / "thesis.txt").write_text("years of work")
+    (runs / "afile").write_text("not a directory")
+    for name in ("Documents", "afile"):
+        rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", name, "--replace"], capsys)
+        assert rc == 2 and "--replace" in err and name in err and "allowed" in err, err
+    assert (docs / "thesis.txt").read_text() == "years of work" and (runs / "afile").read_text() == "not a directory"
+
+
+def test_replace_refuses_a_run_store_holding_a_users_file_and_replaces_a_plain_one(tmp_path, tiny_store, capsys):
+    runs = tmp_path / "runs"
+    shutil.copytree(tiny_store, runs / "mine")
+    (runs / "mine" / "notes.txt").write_text("my notes")
+    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    assert rc == 2 and "notes.txt" in err, err
+    assert (runs / "mine" / "notes.txt").exists() and (runs / "mine" / "run.sqlite").exists()
+    (runs / "mine" / "notes.txt").unlink()
+    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    assert rc == 0, err
+    from bench.store import RunStore
+
+    store = RunStore.open(runs / "mine", readonly=True)
+    try:
+        assert store.meta("procedure_file") == str(SMOKE)
+    finally:
+        store.close()
+
+
+def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, tiny_store, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_store, run)
+    before = _snapshot(run)
+    rec = tmp_path / "rec.csv"
+    assert _cli(["export", str(run), "--csv", str(rec)], capsys)[0] == 0
+    rec_bytes = rec.read_bytes()
+    cases = [["export", str(run), "--csv", str(run / "run.sqlite")], ["export", str(run), "--csv", str(run / "x.csv")],
+             ["export", str(run), "--csv", str(run / "run.sqlite"), "--overwrite"],
+             ["fit", str(rec), "--json", str(rec)], ["fit", str(rec), "--json", str(rec), "--overwrite"],
+             ["fit", str(rec), "--header", str(rec)], ["fit", str(run), "--json", str(run / "fit.json")],
+             ["report", str(run), "-o", str(run)], ["report", str(rec), "-o", str(run / "rep")],
+             ["diagnose", str(rec), "--json", str(rec)], ["diagnose", str(rec), "--save-model", str(rec), "--overwrite"]]
+    for args in cases:
+        rc, err = _cli(args, capsys)
+        assert rc == 2 and "allowed" in err, (args, err)
+        assert _snapshot(run) == before and rec.read_bytes() == rec_bytes, args
+
+
+def test_an_output_replaces_only_a_file_this_tool_wrote_unless_overwrite_says_so(tmp_path, tiny_store, capsys):
+    rec = tmp_path / "rec.csv"
+    assert _cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
+    theirs = tmp_path / "theirs.json"
+    theirs.write_text('{"mine": true}')
+    rc, err = _cli(["fit", str(rec), "--json", str(theirs)], capsys)
+    assert rc == 2 and "--overwrite" in err and theirs.read_text() == '{"mine": true}', err
+    ours = tmp_path / "fit.json"
+    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0
+    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0  # its own earlier output: replaced
+    ours.write_text(ours.read_text() + " ")  # edited by someone since: no longer replaced silently
+    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 2
+    assert _cli(["fit", str(rec), "--json", str(theirs), "--overwrite"], capsys)[0] == 0
+    assert json.loads(theirs.read_text())["generator"].startswith("gyrobench")
+
+
+def test_fit_writes_nothing_when_any_of_its_outputs_is_refused(tmp_path, tiny_store, capsys):
+    rec = tmp_path / "rec.csv"
+    assert _cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
+    header = tmp_path / "sf.h"
+    header.write_text("/* someone's header */")
+    rc, err = _cli(["fit", str(rec), "--json", str(tmp_path / "new.json"), "--header", str(header)], capsys)
+    assert rc == 2 and not (tmp_path / "new.json").exists() and header.read_text() == "/* someone's header */"
+
+
+# --- runs that never started, and runs killed: never left "running" ------------------------------------
+
+def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
+    from bench.clock import VirtualClock
+    from bench.simconfig import load_sim_config
+    from bench.store import RunStore
+    from drivers.simbench import SimulatedBench
+
+    sim = SimulatedBench(load_sim_config(None), VirtualClock())
+    cfg = sim.bench_config()
+    sim.close()  # the instruments are gone: unreachable
+    bench = tmp_path / "bench.yaml"
+    bench.write_text(yaml.safe_dump(cfg))
+    rc, err = _cli(["run", str(SMOKE), "--bench", str(bench), "--runs", str(tmp_path / "runs"), "--name", "r",
+                    "--no-guard", "--quiet"], capsys)
+    assert rc == 2, err
+    run = tmp_path / "runs" / "r"
+    if (run / "run.sqlite").exists():
+        store = RunStore.open(run, readonly=True)
+        try:
+            assert store.meta("status") == "not_started", store.meta("status")
+            assert "never started" in store.meta("status_message")
+        finally:
+            store.close()
+    rc, out = _cli(["status", str(run), "--json"], capsys) if run.exists() else (2, "")
+    assert "running" not in out
+
+
+def test_a_running_store_that_nobody_holds_reads_as_interrupted(tmp_path, tiny_store, capsys):
+    import sqlite3
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_store, run)
+    con = sqlite3.connect(run / "run.sqlite")  # what a controller killed with -9 leaves behind
+    con.execute("UPDATE meta SET value = ? WHERE key = 'status'", (json.dumps("running"),))
+    con.commit()
+    con.close()
+    rc, out = _cli(["status", str(run), "--json"], capsys)
+    info = json.loads(out[out.index("{"):])
+    assert rc == 0 and info["status"] == "interrupted" and "bench resume" in info["message"], out
+
+
+# --- full and read-only disks -----------------------------------------------------------------------
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    """A 320 KB tmpfs (root only); skipped, with the reason, where mounting is impossible."""
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=320k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or 'mount failed'}); covered by the RLIMIT_FSIZE test")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def _status_of(run: Path) -> str | None:
+    rows = store_query(run, "SELECT value FROM meta WHERE key = 'status'")
+    return json.loads(rows[0][0]) if rows else None
+
+
+def test_a_full_disk_is_a_clear_error_and_the_run_never_reads_as_running(small_tmpfs):
+    r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r",
+                                      "--quiet"], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+    assert "full" in r.stderr or "space" in r.stderr, r.stderr
+    s = subprocess.run(bench_cmd() + ["status", str(small_tmpfs / "runs" / "r"), "--json"], capture_output=True, text=True,
+                       timeout=60)
+    assert '"running"' not in s.stdout and "Traceback" not in s.stderr, (s.stdout, s.stderr)
+
+
+def test_outputs_on_a_full_disk_leave_no_partial_file(small_tmpfs, tiny_store, capsys):
+    filler = small_tmpfs / "filler"
+    with open(filler, "wb") as fh:
+        try:
+            fh.write(b"\0" * 400_000)
+        except OSError:
+            pass
+    rc, err = _cli(["export", str(tiny_store), "--csv", str(small_tmpfs / "r.csv")], capsys)
+    assert rc == 2 and "r.csv" in err and "allowed" in err, err
+    assert not (small_tmpfs / "r.csv").exists()
+    assert [p.name for p in small_tmpfs.iterdir()] == ["filler"]  # no temporary file left either
+
+
+def test_a_read_only_mount_is_refused_with_the_path(small_tmpfs, tiny_store, capsys):
+    shutil.copytree(tiny_store, small_tmpfs / "run")
+    r = subprocess.run(["mount", "-o", "remount,ro", str(small_tmpfs)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot remount read-only ({r.stderr.strip()})")
+    rc, out = _cli(["status", str(small_tmpfs / "run"), "--json"], capsys)
+    assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "completed", out  # reading needs no write
+    for args in (["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--quiet"],
+                 ["export", str(small_tmpfs / "run"), "--csv", str(small_tmpfs / "r.csv")],
+                 ["resume", str(small_tmpfs / "run")]):
+        rc, err = _cli(args, capsys)
+        assert rc in (0, 2) and "Traceback" not in err, (args, err)
+        if args[0] != "resume":  # a completed run has nothing to resume
+            assert rc == 2 and "allowed" in err, (args, err)
+
+
+def test_a_file_size_limit_is_a_clear_error_without_mounting(tmp_path):
+    """RLIMIT_FSIZE stands in for a full disk where no tmpfs can be mounted."""
+    import resource
+    import signal as sig
+
+    def limit():
+        sig.signal(sig.SIGXFSZ, sig.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(tmp_path / "runs"), "--name", "r", "--quiet"],
+                       capture_output=True, text=True, timeout=120, preexec_fn=limit)
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+    s = subprocess.run(bench_cmd() + ["status", str(tmp_path / "runs" / "r"), "--json"], capture_output=True, text=True,
+                       timeout=60)
+    assert '"running"' not in s.stdout and "Traceback" not in s.stderr, (s.stdout, s.stderr)

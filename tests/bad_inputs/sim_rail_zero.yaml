@@ -1,0 +1,3 @@
+gyro:
+  effects:
+    saturation: {rail_mv: 0}

@@ -1,0 +1,3 @@
+gyro:
+  effects:
+    warmup_transient: {amplitude_mv: 5, tau_s: 0}
