@@ -526,3 +526,87 @@ def test_a_file_size_limit_is_a_clear_error_without_mounting(tmp_path):
     s = subprocess.run(bench_cmd() + ["status", str(tmp_path / "runs" / "r"), "--json"], capture_output=True, text=True,
                        timeout=60)
     assert '"running"' not in s.stdout and "Traceback" not in s.stderr, (s.stdout, s.stderr)
+
+
+# --- property tests by class: huge and degenerate procedures, summary tables, extreme recordings ---------
+
+range_spec = st.fixed_dictionaries({"start": st.floats(-1e6, 1e6), "stop": st.floats(-1e6, 1e6),
+                                    "step": st.one_of(st.floats(-1e3, 1e3), st.sampled_from([1e-9, 1e-3, 0.01, 0.5]))})
+duration = st.one_of(st.sampled_from(["1 s", "5 min", "168 h", "169 h", "99999999999 h", "0 s", "1e400 s"]),
+                     st.tuples(st.integers(0, 10**12), st.sampled_from(["s", "min", "h"])).map(lambda t: f"{t[0]} {t[1]}"))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(range_spec, range_spec, duration, duration, duration)
+def test_any_size_of_procedure_is_compiled_within_the_bounds_or_refused(temps, rates, soak, dwell, stand):
+    from bench.procedure import MAX_STEPS
+    from bench.schema import MAX_CAMPAIGN_S
+
+    text = yaml.safe_dump({"procedure": "h", "temperatures_c": {"range": temps}, "soak": {"duration": soak},
+                           "sweep": {"rates_dps": {"range": rates}, "dwell": dwell}, "after_sweep": {"stand": stand}})
+    try:
+        plan = compile_procedure(load_yaml(text, "h.yaml"))
+    except InputError as exc:
+        assert "h.yaml" in str(exc) and "allowed" in str(exc)
+        return
+    assert len(plan.steps) <= MAX_STEPS
+    asked = sum(s.dwell_s + s.settle_s for s in plan.dwells) + sum(s.duration_s or 0 for s in plan.steps if s.kind in ("soak", "stand"))
+    assert asked <= MAX_CAMPAIGN_S
+
+
+summary_value = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 1e300, -1e300, 5e-324, 25.0]))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.sampled_from(["rate_dps,scale_factor", "temperature_c,direction,scale_factor", "temperature_c,rate_dps,scale_factor"]),
+       st.lists(st.tuples(st.sampled_from([-20.0, 25.0, 25.0, 50.0]), summary_value, summary_value,
+                          st.sampled_from(["forward", "opposite"])), min_size=0, max_size=14))
+def test_a_summary_table_is_fitted_to_finite_coefficients_or_refused(tmp_path, header, rows):
+    from bench.analysis.pipeline import analyse
+
+    f = tmp_path / "s.csv"
+    cols = header.split(",")
+    lines = []
+    for t, a, b, d in rows:
+        vals = {"temperature_c": t, "rate_dps": a, "scale_factor": b, "direction": d}
+        lines.append(",".join(repr(vals[c]) if c != "direction" else d for c in cols))
+    f.write_text(header + "\n" + "\n".join(lines) + "\n")
+    try:
+        result = analyse(f)
+    except InputError as exc:
+        assert "s.csv" in str(exc) and "allowed" in str(exc)
+        return
+    text = result.json_text()  # strict JSON: would raise on NaN/Infinity
+    assert "NaN" not in text and "Infinity" not in text
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.integers(0, 69), st.sampled_from(["gyro_mv", "gyro_temp_c", "time_s", "dut", "chamber_temp_c"]),
+                          st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e308, -1e308, 1e12, 2.0]))),
+                min_size=1, max_size=3))
+def test_a_recording_with_extreme_values_is_fitted_finitely_or_refused(tiny_recording, tmp_path, edits):
+    from bench.analysis.pipeline import analyse
+
+    header, *rows = tiny_recording.read_text().strip().split("\n")
+    names = header.split(",")
+    rows = [r.split(",") for r in rows]
+    for row, col, value in edits:
+        if col in names:
+            rows[row % len(rows)][names.index(col)] = repr(value)
+    f = tmp_path / "r.csv"
+    f.write_text(header + "\n" + "\n".join(",".join(r) for r in rows) + "\n")
+    try:
+        result = analyse(f)
+    except InputError as exc:
+        assert "r.csv" in str(exc) and "allowed" in str(exc)
+        return
+    json.loads(result.json_text())
+
+
+@pytest.fixture(scope="module")
+def tiny_recording(tiny_store, tmp_path_factory) -> Path:
+    from bench.cli import main
+
+    f = tmp_path_factory.mktemp("rec") / "tiny.csv"
+    assert main(["export", str(tiny_store), "--csv", str(f)]) == 0
+    return f
