@@ -9,6 +9,7 @@ dwell in progress (see docs/run-store.md).
 from __future__ import annotations
 
 import json
+import math
 import sqlite3
 import time
 import urllib.parse
@@ -47,6 +48,8 @@ CREATE TABLE IF NOT EXISTS monitor (
 """
 
 CHUNK = 65536
+CHECKPOINT_WALL_S = 2.0  # a committed dwell lives only in the WAL for at most this long (wall clock)
+_wall = time.monotonic
 
 
 @dataclass
@@ -93,7 +96,7 @@ class RunStore:
         self.file = path / STORE_FILE
         self.readonly = readonly
         self._monitor_buf: list[tuple] = []
-        self._dwells_since_checkpoint = 0
+        self._last_checkpoint = -math.inf  # the first dwell is checkpointed at once
         if create:
             if self.file.exists():
                 raise InputError(str(self.file), None, "an existing run store", "a new run directory", "run store exists")
@@ -159,10 +162,13 @@ class RunStore:
     def checkpoint(self) -> bool:
         """Copy committed transactions from the WAL into the main file; True if all of them went.
 
-        Called after every dwell, so a committed dwell lives in ``run.sqlite`` itself and a lost
-        ``-wal`` file can cost at most the events and monitor readings since the last dwell
-        (docs/run-store.md, "Durability"). A reader holding an old snapshot can delay it to the next dwell.
+        Called after a dwell once ``CHECKPOINT_WALL_S`` of wall time have passed since the last one
+        (every dwell of a hardware run; a dry run's dwells in 2-s batches, since a checkpoint per
+        dwell cost it 45 %). So a committed dwell lives in ``run.sqlite`` itself, and a lost ``-wal``
+        file costs at most the last seconds (docs/run-store.md). A reader holding an old snapshot
+        can delay it to the next dwell.
         """
+        self._last_checkpoint = _wall()
         busy, log, done = self.db.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
         return not busy and (log <= 0 or done >= log)
 
@@ -244,7 +250,8 @@ class RunStore:
                                 (dwell_id, chunk, len(seq32[start:end]), seq32[start:end].tobytes(),
                                  raw16[start:end].tobytes(), st8[start:end].tobytes()))
             self.db.execute("INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (rec.step, "dwell", rec.t_end))
-        self.checkpoint()
+        if _wall() - self._last_checkpoint >= CHECKPOINT_WALL_S:
+            self.checkpoint()
         return int(dwell_id)
 
     def dwells(self) -> list[DwellRecord]:

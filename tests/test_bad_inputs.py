@@ -282,24 +282,32 @@ def test_damaged_store_is_refused_by_every_command_and_left_as_it_was(corpus_sto
             assert not o.exists(), f"{args[0]} wrote {o}"
 
 
-def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path):
-    """Copy only run.sqlite while the writer still has it open (a crash, then a copy without -wal)."""
+def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path, monkeypatch):
+    """Copy only run.sqlite while the writer still has it open (a crash, then a copy without -wal).
+
+    Dwells are checkpointed once CHECKPOINT_WALL_S of wall time have passed; the wall clock is
+    stepped here by hand: 3 dwells 5 s apart (a hardware run), then 2 within the same second.
+    """
     import numpy as np
 
+    import bench.store as S
     from bench.store import DwellRecord, RunStore
 
+    now = [1000.0]
+    monkeypatch.setattr(S, "_wall", lambda: now[0])
     store = RunStore.create(tmp_path / "run")
     store.set_meta("procedure_text", "x")
-    for step in range(3):
+    for step in range(5):
         rec = DwellRecord(step, 0, 1, 25.0, 10.0, 1, 0.0, 1.0, 2.0, 3.0, 0.0, 10.0, 0, 9, 10, 0, 0, 0.0, 25.0, 25.0, 10.0)
         store.add_dwell(rec, np.arange(10), np.zeros((10, 4), np.uint16), np.zeros(10, np.uint8))
+        now[0] += 5.0 if step < 2 else 0.1
     copy = tmp_path / "copy"
     copy.mkdir()
     shutil.copy(tmp_path / "run" / "run.sqlite", copy / "run.sqlite")  # the -wal file stays behind
     store.close()
     reopened = RunStore.open(copy, readonly=True)
     try:
-        assert [d.step for d in reopened.dwells()] == [0, 1, 2]
+        assert [d.step for d in reopened.dwells()][:3] == [0, 1, 2]  # the last two may still be only in the WAL
     finally:
         reopened.close()
 
