@@ -729,7 +729,9 @@ def cmd_diagnose(args) -> int:
     else:
         print_diagnosis(result, out)
     if args.json:
-        atomic_write_text(Path(args.json), json.dumps(result["json"], indent=2))
+        from bench.analysis.pipeline import finite_or_none
+
+        atomic_write_text(Path(args.json), json.dumps(finite_or_none(result["json"]), indent=2, allow_nan=False))
         outputs.record(Path(args.json))
         console.print(f"wrote {args.json}")
     if args.save_model:

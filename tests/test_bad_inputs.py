@@ -618,3 +618,63 @@ def tiny_recording(tiny_store, tmp_path_factory) -> Path:
     f = tmp_path_factory.mktemp("rec") / "tiny.csv"
     assert main(["export", str(tiny_store), "--csv", str(f)]) == 0
     return f
+
+
+@pytest.mark.slow
+def test_a_dry_run_killed_with_sigkill_reads_as_interrupted(tmp_path):
+    import os
+    import signal as sig
+    import time
+
+    run = tmp_path / "runs" / "k"
+    proc = subprocess.Popen(bench_cmd() + ["run", str(ROOT / "procedures" / "paper-2014.yaml"), "--sim", "--runs",
+                                           str(tmp_path / "runs"), "--name", "k", "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and (store_query(run, "SELECT count(*) FROM dwells") or [(0,)])[0][0] < 1:
+            time.sleep(0.05)  # polls the subprocess (wall time), not the bench clock
+        rows = store_query(run, "SELECT count(*) FROM dwells")
+        assert rows and rows[0][0] > 0, "no dwell within 120 s"
+        os.kill(proc.pid, sig.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert _status_of(run) == "running"  # what the store says: the end was never written
+    s = subprocess.run(bench_cmd() + ["status", str(run), "--json"], capture_output=True, text=True, timeout=60)
+    assert json.loads(s.stdout)["status"] == "interrupted", s.stdout
+
+
+@pytest.mark.slow
+def test_two_sigterms_close_together_abort_through_the_safe_state(tmp_path):
+    import os
+    import signal as sig
+    import time
+
+    run = tmp_path / "runs" / "t"
+    proc = subprocess.Popen(bench_cmd() + ["run", str(ROOT / "procedures" / "paper-2014.yaml"), "--sim", "--runs",
+                                           str(tmp_path / "runs"), "--name", "t"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "BENCH_FORCE_LIVE": "1"})  # the live rich display, as at a terminal
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and (store_query(run, "SELECT count(*) FROM dwells") or [(0,)])[0][0] < 1:
+            time.sleep(0.05)
+        os.kill(proc.pid, sig.SIGTERM)
+        os.kill(proc.pid, sig.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 4 and "Traceback" not in err and "ImportError" not in err, err
+    assert _status_of(run) == "aborted"
+
+
+def test_resume_of_a_completed_run_says_so_and_changes_nothing(tmp_path, tiny_store, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_store, run)
+    before = (run / "run.sqlite").read_bytes()
+    rc, err = _cli(["resume", str(run)], capsys)
+    assert rc == 0 and "already completed" in err, err
+    assert (run / "run.sqlite").read_bytes() == before

@@ -48,7 +48,7 @@ class AnalysisResult:
     def json_text(self) -> str:
         """The JSON of ``to_json``: strict JSON (no NaN/Infinity); a non-finite coefficient is refused."""
         check_fits(self)
-        return json.dumps(_finite_or_none(self.to_json()), indent=2, allow_nan=False)
+        return json.dumps(finite_or_none(self.to_json()), indent=2, allow_nan=False)
 
     def to_json(self) -> dict:
         out: dict = {"generator": f"gyrobench {__version__}", "source": self.source, "input_kind": self.kind, "provenance": self.provenance,
@@ -75,14 +75,17 @@ class AnalysisResult:
         return out
 
 
-def _finite_or_none(x):
-    """Secondary statistics that are undefined (an asymmetry without negative rates) become null."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
+def finite_or_none(x):
+    """For strict JSON: undefined secondary statistics (an asymmetry without negative rates) become null.
+
+    Coefficients never get here non-finite: ``check_fits`` refuses them first.
+    """
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
     if isinstance(x, dict):
-        return {k: _finite_or_none(v) for k, v in x.items()}
+        return {k: finite_or_none(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_finite_or_none(v) for v in x]
+        return [finite_or_none(v) for v in x]
     return x
 
 

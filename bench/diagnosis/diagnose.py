@@ -84,7 +84,7 @@ def load_input(path: str | Path) -> Recording:
 
     p = Path(path)
     if p.is_dir():
-        store = RunStore.open(p)
+        store = RunStore.open(p, readonly=True)  # a reader never writes to a store
         try:
             return recording_from_store(store)
         finally:
