@@ -151,6 +151,7 @@ def _display(args, title: str, virtual: bool):
 
 
 def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
+    from bench.display import RichDisplay, ending_lines, run_counts
     from bench.engine import Engine
     from bench.instruments import open_instruments
 
@@ -178,7 +179,7 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
         t0 = time.monotonic()
         with display, _Signals(engine):
             status = engine.run()
-            display.finish(engine.safe_outcome, status, store.meta("status_message") or "", store.dir)
+            display.finish(engine.safe_outcome, status, store.meta("status_message") or "", store.dir, run_counts(store))
         wall = time.monotonic() - t0
     finally:
         instruments.close()
@@ -202,10 +203,8 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
                       f", store {result['store_bytes'] / 1e6:.1f} MB, {engine.faults} faults)")
         if result["message"]:
             console.print(f"  {result['message']}", highlight=False)
-        from bench.display import RichDisplay, ending_lines
-
         if not isinstance(display, RichDisplay):  # the live panel already ended with these lines
-            for k, v in ending_lines(engine.safe_outcome, status, "", store.dir):
+            for k, v in ending_lines(engine.safe_outcome, status, "", store.dir, run_counts(store)):
                 if k != "ended":
                     console.print(f"  {k}: {v}", highlight=False, soft_wrap=True)
     return _exit_code(status)

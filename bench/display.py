@@ -14,7 +14,17 @@ from rich.table import Table
 from bench.engine import Progress
 
 
-def ending_lines(outcome, status: str, reason: str, run_dir) -> list[tuple[str, str]]:
+def run_counts(store) -> dict[str, int]:
+    """Faults, lost frames and interlock trips of the whole run, counted from its store (resumes included)."""
+    from bench.states import EventKind
+
+    events = store.events()
+    return {"faults": sum(e["kind"] == EventKind.FAULT for e in events),
+            "lost frames": sum(d.lost_frames for d in store.dwells()),
+            "interlock trips": sum(e["kind"] == EventKind.INTERLOCK for e in events)}
+
+
+def ending_lines(outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None) -> list[tuple[str, str]]:
     """What the operator must see when a run ends: the safe state as read back, why, and how to go on.
 
     ``outcome`` is the engine's SafeStateOutcome (None if the safe state never ran).
@@ -33,6 +43,8 @@ def ending_lines(outcome, status: str, reason: str, run_dir) -> list[tuple[str, 
         rows.append(("chamber setpoint", "unknown" if outcome.chamber_setpoint_c is None else
                      f"{outcome.chamber_setpoint_c:.2f} °C (safe {outcome.safe_setpoint_c:g} °C)"))
     rows.append(("ended", f"{status}" + (f": {reason}" if reason else "")))
+    if counts is not None:
+        rows.append(("run so far", ", ".join(f"{v} {k}" for k, v in counts.items())))
     if status != "completed":
         rows.append(("to continue", f"bench resume {run_dir}"))
     return rows
@@ -75,12 +87,12 @@ class RichDisplay:
         self._last = now
         self._live.update(self.render(p))
 
-    def finish(self, outcome, status: str, reason: str, run_dir) -> None:
-        """End the live panel with the verified safe state, the reason and the resume command."""
+    def finish(self, outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None) -> None:
+        """End the live panel with the verified safe state, the reason, the counts and the resume command."""
         t = Table(title=f"{self.title}: {status}", show_header=False, expand=False)
         t.add_column(style="bold")
         t.add_column()
-        for k, v in ending_lines(outcome, status, reason, run_dir):
+        for k, v in ending_lines(outcome, status, reason, run_dir, counts):
             t.add_row(k, v, style="red" if k == "safe state" and not (outcome and outcome.verified) else None)
         self._live.update(t, refresh=True)
 
@@ -127,8 +139,8 @@ class JsonDisplay:
         self.stream.write(json.dumps({"type": "progress", **asdict(p)}) + "\n")
         self.stream.flush()
 
-    def finish(self, outcome, status: str, reason: str, run_dir) -> None:
-        self.stream.write(json.dumps({"type": "safe_state", "status": status, "reason": reason,
+    def finish(self, outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None) -> None:
+        self.stream.write(json.dumps({"type": "safe_state", "status": status, "reason": reason, "counts": counts,
                                       "resume": f"bench resume {run_dir}" if status != "completed" else None,
                                       **(outcome.context() if outcome else {"verified": False})}) + "\n")
         self.stream.flush()
@@ -144,5 +156,5 @@ class QuietDisplay:
     def __call__(self, p: Progress) -> None:
         pass
 
-    def finish(self, outcome, status: str, reason: str, run_dir) -> None:
+    def finish(self, outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None) -> None:
         pass

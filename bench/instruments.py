@@ -227,7 +227,13 @@ def open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retri
     else:
         drv = daq_driver(bench, retries, on_fault)
     try:
-        drv.open()  # the chamber reads its configuration registers here; the others send nothing
+        try:
+            drv.open()  # the chamber reads its configuration registers here; the others send nothing
+        except InstrumentError as exc:
+            if "exclusively lock" in str(exc):  # pyserial's flock on the device: one controller per bench
+                raise InstrumentError(name, f"port {getattr(drv, 'port', '?')} is in use by another program "
+                                            "(another controller on this bench?); nothing was sent") from None
+            raise
         if name == "chamber":
             check_chamber_identity(drv.configuration, bench["chamber"].get("identity") or {}, drv.map.name)
             ident = drv.identify(drv.configuration)

@@ -247,9 +247,10 @@ def test_the_display_ends_with_the_verified_safe_state_the_reason_and_the_resume
         sim.close()
     buf = StringIO()
     with RichDisplay("bench run: short", True, Console(file=buf, width=200, force_terminal=False)) as d:
-        d.finish(out, "aborted", "interlock: chamber deviates", tmp_path / "r")
+        d.finish(out, "aborted", "interlock: chamber deviates", tmp_path / "r",
+                 {"faults": 3, "lost frames": 12, "interlock trips": 1})
     text = buf.getvalue()
-    for piece in ("VERIFIED by read-back", "table rate", "°/s, servo off", "DUT power", "off",
+    for piece in ("3 faults, 12 lost frames, 1 interlock trips", "VERIFIED by read-back", "table rate", "°/s, servo off", "DUT power", "off",
                   "chamber setpoint", "25.00 °C", "aborted: interlock: chamber deviates", f"bench resume {tmp_path / 'r'}"):
         assert piece in text, (piece, text)
 
@@ -328,6 +329,19 @@ def test_swapped_or_silent_ports_are_refused(tmp_path):
         (tmp_path / "b.yaml").write_text(yaml.safe_dump(cfg))
         assert main(["check", str(tmp_path / "b.yaml")]) == 2
     finally:
+        sim.close()
+
+
+def test_a_second_controller_on_the_same_bench_cannot_open_its_serial_instruments():
+    """Another run on the same bench config: the table and DAQ ports are locked by the first (flock)."""
+    clock, sim, bench = _bench()
+    first = open_instruments(bench, clock, lambda k, m: None)
+    try:
+        with pytest.raises(InstrumentError) as e:
+            open_instruments(bench, clock, lambda k, m: None)
+        assert "in use by another program" in str(e.value) and e.value.exit_code == 2
+    finally:
+        first.close()
         sim.close()
 
 
@@ -481,7 +495,7 @@ def test_a_second_controller_on_a_driven_run_is_refused_and_names_the_first(tmp_
     assert p.returncode == 4, err
     # the controller's last words: the verified safe state, the reason, and how to continue
     for piece in ("safe state: VERIFIED by read-back", "table rate: 0.0", "DUT power: off", "chamber setpoint: 25.00 °C",
-                  f"to continue: bench resume {run}"):
+                  "run so far: 0 faults, 0 lost frames, 0 interlock trips", f"to continue: bench resume {run}"):
         assert piece in err, (piece, err)
     starts = store_query(run, "SELECT COUNT(*) FROM events WHERE kind = 'run_start'")[0][0]
     assert starts == 1

@@ -88,7 +88,7 @@ class DaqDriver:
     # -- connection ---------------------------------------------------------------------------
     def open(self) -> "DaqDriver":
         try:
-            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05)
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05, exclusive=True)
         except (*PORT_ERRORS, ValueError) as exc:
             raise InstrumentError(self.name, f"cannot open port {self.port}", str(exc)) from None
         self._lost = False

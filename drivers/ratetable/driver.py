@@ -43,7 +43,7 @@ class RateTableDriver:
 
     def open(self) -> "RateTableDriver":
         try:
-            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s)
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s, exclusive=True)
             self._ser.reset_input_buffer()
         except (*PORT_ERRORS, ValueError) as exc:
             self._ser = None
