@@ -6,12 +6,22 @@ would open ``/dev/ttyUSB0``.
 
 from __future__ import annotations
 
+import itertools
 import os
 import select
 import termios
 import threading
 import tty
 from typing import Callable
+
+
+_DOUBLES = itertools.count(1)
+
+
+def serial_number() -> str:
+    """A serial number unique to this double (process and instance), as a real instrument has one:
+    a driver that reopens a port, or a guardian, can tell this double from another one like it."""
+    return f"{os.getpid()}-{next(_DOUBLES)}"
 
 
 class PtyEndpoint:

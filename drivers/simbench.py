@@ -15,9 +15,9 @@ from bench.clock import Clock
 from bench.physics import ThermalPlant
 from bench.simconfig import SimConfig
 from drivers.chamber.sim import ChamberDouble, ChamberModel
-from drivers.daq.sim import IDENT as DAQ_IDENT, DaqDouble, dut_model_from_config
+from drivers.daq.sim import DaqDouble, dut_model_from_config
 from drivers.faults import FaultPlan
-from drivers.ratetable.sim import IDENT as TABLE_IDENT, TableDouble, TableModel
+from drivers.ratetable.sim import TableDouble, TableModel
 
 
 def _exactly(text: str) -> str:
@@ -70,8 +70,8 @@ class SimulatedBench:
             "chamber": ch,
             "rate_table": {"port": self.table.path, "max_rate_dps": self.config.table.max_rate_dps,
                            "max_accel_dps2": self.config.table.max_accel_dps2,
-                           "identity": _exactly(TABLE_IDENT)},
-            "daq": {"port": self.daq.path, "identity": _exactly(DAQ_IDENT)},
+                           "identity": _exactly(self.table.ident)},
+            "daq": {"port": self.daq.path, "identity": _exactly(self.daq.ident)},
         }
 
     def state(self) -> dict:

@@ -18,7 +18,7 @@ from bench.physics import (AdcSpec, GyroContext, GyroParams, TempSensorSpec, The
                            gyro_mean_mv, gyro_noise_mv, scale_factor)
 from bench.plant import PlantChannel, table_angle_deg
 from drivers.daq import protocol as P
-from drivers.ptyport import PtyEndpoint
+from drivers.ptyport import PtyEndpoint, serial_number
 
 IDENT = "SIMDAQ-2CH,protocol=1,adc=14bit,channels=2"
 
@@ -142,6 +142,7 @@ class DaqDouble:
         self.watchdog_tripped = False
         self._lock = threading.RLock()
         self._inbuf = bytearray()
+        self.ident = f"{IDENT},sn={serial_number()}"
         self.endpoint = PtyEndpoint("daq", self._on_bytes)
         self.path = self.endpoint.path
         clock.subscribe(self._on_time)
@@ -181,7 +182,7 @@ class DaqDouble:
                 reply[-1] ^= 0xFF
                 return bytes(reply)
         if cmd == P.CMD_IDENT:
-            return P.encode_reply(cmd, P.ST_OK, IDENT.encode())
+            return P.encode_reply(cmd, P.ST_OK, self.ident.encode())
         if cmd == P.CMD_START:
             self.streaming = True
             self._t_start = t
@@ -213,7 +214,7 @@ class DaqDouble:
             power = (1 if self.model.channels[0].powered else 0) | (2 if self.model.channels[1].powered else 0)
             return struct.pack("<HBBI", self.rate_hz, power, int(self.streaming), self.frames_sent & 0xFFFFFFFF)
         if cmd == P.CMD_IDENT:
-            return IDENT.encode()
+            return self.ident.encode()
         return b""
 
     # -- time ----------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ import numpy as np
 
 from bench.clock import Clock
 from bench.physics import TableDynamics, TableParams
-from drivers.ptyport import PtyEndpoint
+from drivers.ptyport import PtyEndpoint, serial_number
 from drivers.ratetable.protocol import (ST_AT_RATE, ST_FAULT, ST_MOVING, ST_SERVO, ST_WATCHDOG, PROMPT,
                                         error_reply, value_reply)
 
@@ -66,6 +66,7 @@ class TableDouble:
         self._last_cmd_t = 0.0
         self._buf = bytearray()
         self._lock = threading.Lock()
+        self.ident = f"{IDENT},sn={serial_number()}"
         self.endpoint = PtyEndpoint("ratetable", self._on_bytes)
         self.path = self.endpoint.path
         clock.subscribe(self._on_time)
@@ -117,7 +118,7 @@ class TableDouble:
 
         try:
             if cmd == "VER":
-                return value_reply(IDENT)
+                return value_reply(self.ident)
             if cmd == "SRV":
                 if arg not in ("0", "1"):
                     return error_reply(3, "SRV takes 0 or 1")
