@@ -19,7 +19,7 @@ install-dev: $(BIN)/python
 
 demo: install
 	$(BIN)/bench run procedures/paper-2014.yaml --sim --runs $(RUNS) --name demo-paper-2014 --replace
-	$(BIN)/bench report $(RUNS)/demo-paper-2014 -o $(REPORT)
+	$(BIN)/bench report $(RUNS)/demo-paper-2014 -o $(REPORT) --overwrite
 	@echo "Report written: $(REPORT)/report.html"
 
 test: install-dev

@@ -252,6 +252,9 @@ def cmd_run(args) -> int:
     name = _run_name(args.name) if args.name else \
         f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{_safe_name(plan.name)}"
     run_dir = runs / name
+    from bench.outputs import check_run_dir
+
+    check_run_dir(run_dir)
     if run_dir.exists():
         if not args.replace:
             raise InputError(str(run_dir), "--name", name, "a new run name, or --replace", "run directory exists")

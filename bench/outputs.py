@@ -173,3 +173,11 @@ def _unlink(p: str | None) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def check_run_dir(run_dir: Path) -> None:
+    """A new run directory may not be inside another run store (``--runs RUN``)."""
+    store = _enclosing_store(_resolve(Path(run_dir)).parent)
+    if store is not None:
+        raise InputError(Place(str(run_dir)), "--runs", f"a directory inside the run store {store}",
+                         "a directory of run stores outside every run store (e.g. runs/)", "run inside a run store")

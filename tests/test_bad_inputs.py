@@ -385,7 +385,8 @@ def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, ti
              ["fit", str(rec), "--json", str(rec)], ["fit", str(rec), "--json", str(rec), "--overwrite"],
              ["fit", str(rec), "--header", str(rec)], ["fit", str(run), "--json", str(run / "fit.json")],
              ["report", str(run), "-o", str(run)], ["report", str(rec), "-o", str(run / "rep")],
-             ["diagnose", str(rec), "--json", str(rec)], ["diagnose", str(rec), "--save-model", str(rec), "--overwrite"]]
+             ["diagnose", str(rec), "--json", str(rec)], ["diagnose", str(rec), "--save-model", str(rec), "--overwrite"],
+             ["run", str(SMOKE), "--sim", "--runs", str(run), "--name", "nested", "--quiet"]]
     for args in cases:
         rc, err = _cli(args, capsys)
         assert rc == 2 and "allowed" in err, (args, err)
