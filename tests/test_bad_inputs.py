@@ -481,14 +481,11 @@ def _status_of(run: Path) -> str | None:
     return json.loads(rows[0][0]) if rows else None
 
 
-def test_a_full_disk_is_a_clear_error_and_the_run_never_reads_as_running(small_tmpfs):
-    r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r",
-                                      "--quiet"], capture_output=True, text=True, timeout=120)
-    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
-    assert "full" in r.stderr or "space" in r.stderr, r.stderr
-    s = subprocess.run(bench_cmd() + ["status", str(small_tmpfs / "runs" / "r"), "--json"], capture_output=True, text=True,
-                       timeout=60)
-    assert '"running"' not in s.stdout and "Traceback" not in s.stderr, (s.stdout, s.stderr)
+def test_a_full_disk_is_a_clear_error_and_the_run_never_reads_as_running(small_tmpfs, capsys):
+    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r", "--quiet"], capsys)
+    assert rc == 2 and ("full" in err or "space" in err) and "allowed" in err, err
+    rc, out = _cli(["status", str(small_tmpfs / "runs" / "r"), "--json"], capsys)
+    assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "interrupted", out
 
 
 def test_outputs_on_a_full_disk_leave_no_partial_file(small_tmpfs, tiny_store, capsys):
@@ -520,6 +517,7 @@ def test_a_read_only_mount_is_refused_with_the_path(small_tmpfs, tiny_store, cap
             assert rc == 2 and "allowed" in err, (args, err)
 
 
+@pytest.mark.slow
 def test_a_file_size_limit_is_a_clear_error_without_mounting(tmp_path):
     """RLIMIT_FSIZE stands in for a full disk where no tmpfs can be mounted."""
     import resource

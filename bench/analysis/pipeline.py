@@ -125,6 +125,8 @@ def _header(path: Path) -> list[str]:
 
 def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None) -> AnalysisResult:
     path = Path(input_path)
+    if path.name == "run.sqlite" and path.is_file():
+        path = path.parent  # a run store named by its database file
     if not path.exists():
         raise InputError(Place(str(path)), None, "no such file or directory", "a run directory, recording CSV or summary table")
     if path.is_file():
