@@ -677,3 +677,32 @@ def test_resume_of_a_completed_run_says_so_and_changes_nothing(tmp_path, tiny_st
     rc, err = _cli(["resume", str(run)], capsys)
     assert rc == 0 and "already completed" in err, err
     assert (run / "run.sqlite").read_bytes() == before
+
+
+effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -1.0, 1e-300, 1e300]))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.dictionaries(st.sampled_from(sorted(__import__("bench.effects", fromlist=["EFFECTS"]).EFFECTS)),
+                       st.dictionaries(st.sampled_from(["tau_s", "rail_mv", "sharpness", "amplitude_mv", "sigma_mv",
+                                                        "asymmetry", "c3", "e4", "b1_mv_per_c"]), effect_param, max_size=3),
+                       max_size=3))
+def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
+    import numpy as np
+
+    from bench.physics import GyroContext, gyro_mean_mv, gyro_noise_mv
+    from bench.simconfig import load_sim_config
+
+    f = tmp_path / "s.yaml"
+    f.write_text(yaml.safe_dump({"gyro": {"effects": effects}}))
+    try:
+        cfg = load_sim_config(f)
+    except InputError as exc:
+        assert "s.yaml" in str(exc) and "allowed" in str(exc)
+        return
+    n = 50
+    ctx = GyroContext(np.linspace(0, 3600, n), np.linspace(-300, 300, n), np.linspace(-40, 85, n), np.linspace(0, 600, n),
+                      dtemp_dt_c_per_s=np.full(n, 0.05), heating_branch=np.where(np.arange(n) % 2, 1.0, -1.0))
+    with np.errstate(all="raise"):
+        v = gyro_mean_mv(cfg.gyro, ctx) + gyro_noise_mv(cfg.gyro, np.random.default_rng(1), n, 0.1)
+    assert np.isfinite(v).all()
