@@ -74,7 +74,7 @@ def compare(a: dict, b: dict) -> dict:
 
 
 def run(procedure: str, runs: Path, name: str, scale: float | None, seed: int | None, timeout_s: float) -> Path:
-    cmd = [str(ROOT / ".venv/bin/bench"), "run", procedure, "--sim", "--runs", str(runs), "--name", name, "--replace",
+    cmd = [sys.executable, "-m", "bench.cli", "run", procedure, "--sim", "--runs", str(runs), "--name", name, "--replace",
            "--quiet"]
     if scale is not None:
         cmd += ["--time-scale", str(scale)]
