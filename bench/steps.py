@@ -175,10 +175,9 @@ class DwellHandler(StepHandler):
                            engine.settings["table"]["at_rate_timeout"], engine.sleep, engine.clock.now, acc)
         t_at_rate = engine.clock.now()
         pv_start = engine.monitor(check_rate=True)
-        engine.wait(step.settle_s, "settle", check_rate=True)
-        t_dwell_start = engine.clock.now()
-        engine.wait(step.dwell_s, "dwell", check_rate=True)
-        t_end = engine.clock.now()
+        # the dwell is its scheduled window of the stream, however long the monitor reads took
+        t_dwell_start = engine.wait(step.settle_s, "settle", check_rate=True, start=t_at_rate)
+        t_end = engine.wait(step.dwell_s, "dwell", check_rate=True, start=t_dwell_start)
         pv_end = engine.monitor(check_rate=True)
         rate_meas = table.rate()
         engine.store_dwell(step, attempt, t_command, t_at_rate, t_dwell_start, t_end, pv_start, pv_end, rate_meas)

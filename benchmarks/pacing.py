@@ -39,6 +39,7 @@ def schedule(run_dir: str | Path) -> dict:
             dwells.append({"step": rec.step, "t_command": rec.t_command, "t_at_rate": rec.t_at_rate,
                            "t_dwell_start": rec.t_dwell_start, "t_end": rec.t_end, "n": rec.n_samples,
                            "lost": rec.lost_frames, "attempt": rec.attempt, "rate_hz": rec.sample_rate_hz,
+                           "stream_t0": rec.stream_t0,
                            "data": (seq, raw, status)})
         return {"steps": steps, "dwells": dwells, "bench_s": store.meta("t_bench_end"),
                 "status": store.meta("status"), "wall_s": store.meta("wall_s")}

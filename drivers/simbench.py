@@ -8,6 +8,7 @@ cannot tell them from hardware.
 from __future__ import annotations
 
 import re
+import threading
 
 import numpy as np
 
@@ -35,14 +36,16 @@ class SimulatedBench:
         seeds = np.random.SeedSequence(config.seed).spawn(3)
         self.faults = faults if faults is not None else FaultPlan.from_config(config.faults, config.seed, clock.now())
         self.plant = ThermalPlant(config.thermal, start_c=start_c, start_t=clock.now())
-        self.chamber_model = ChamberModel(self.plant, clock)
+        # one lock for the world the doubles share: on a wall clock they answer and advance in their own threads
+        self.world_lock = threading.RLock()
+        self.chamber_model = ChamberModel(self.plant, clock, lock=self.world_lock)
         self.table_model = TableModel(config.table, clock, np.random.default_rng(seeds[0]))
         self.dut_model = dut_model_from_config(config, self.plant, self.table_model.dyn, np.random.default_rng(seeds[1]))
         self.faults.attach(self)
         self.chamber = ChamberDouble(self.chamber_model, register_map, transport=chamber_transport, port=tcp_port,
                                      faults=self.faults)
-        self.table = TableDouble(self.table_model, clock, faults=self.faults)
-        self.daq = DaqDouble(self.dut_model, clock, faults=self.faults)
+        self.table = TableDouble(self.table_model, clock, faults=self.faults, world_lock=self.world_lock)
+        self.daq = DaqDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
         clock.subscribe(self._track_branch)
 
     def _track_branch(self, t0: float, t1: float) -> None:

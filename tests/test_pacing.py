@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from bench.benchconfig import bench_from_dict
-from bench.clock import PacedClock, VirtualClock, dry_run_clock
+from bench.clock import PacedClock, VirtualClock, WallClock, dry_run_clock
 from bench.effects import correlated_noise
 from bench.engine import Engine
 from bench.instruments import open_instruments
@@ -220,3 +220,22 @@ def test_bench_run_with_time_scale_records_the_unpaced_run_store(tmp_path):
     assert results["x3000"]["wall_s"] >= results["x3000"]["bench_time_s"] / 3000
     diff = compare(schedule(runs / "unpaced"), schedule(runs / "x3000"))
     assert diff["max_step_dt_s"] == 0.0 and diff["max_dwell_dt_s"] == 0.0 and diff["dwell_data_identical"]
+
+
+def test_on_a_wall_clock_every_dwell_is_its_scheduled_window_of_the_stream(tmp_path):
+    """Hardware, or `bench sim` in another process: bench time is the wall clock, and each monitor
+    read takes real time (here ×600 of it). The dwells still hold exactly their settle and dwell."""
+    clock = WallClock(speed=600.0)
+    try:
+        run = run_in_process(tmp_path, "wall", clock)
+    finally:
+        clock.close()
+    got = schedule(run)
+    assert len(got["dwells"]) == 3
+    for d in got["dwells"]:
+        assert d["t_dwell_start"] - d["t_at_rate"] == pytest.approx(5.0, abs=1e-9)
+        assert d["t_end"] - d["t_dwell_start"] == pytest.approx(20.0, abs=1e-9)
+        seq = d["data"][0]
+        assert d["lost"] == 0 and np.array_equal(seq, np.arange(seq[0], seq[0] + d["n"]))
+        t = d["stream_t0"] + seq / d["rate_hz"]
+        assert np.count_nonzero((t >= d["t_dwell_start"] - 1e-9) & (t < d["t_end"] - 1e-9)) == 200  # 20 s at 10 Hz

@@ -154,13 +154,17 @@ class Monitor:
         self.check_requests(between_steps=False)
         return pv
 
-    def wait(self, seconds: float, phase: str, check_rate: bool = False) -> None:
-        """Wait ``seconds`` of bench time, monitoring every interval."""
-        end = self.clock.now() + seconds
+    def wait(self, seconds: float, phase: str, check_rate: bool = False, start: float | None = None) -> float:
+        """Wait until ``seconds`` of bench time after ``start`` (default: now), monitoring every interval.
+
+        Returns that deadline. On a wall clock each monitor read takes real time, so the wait ends a
+        little after it; phases chained on the returned deadline keep their scheduled lengths.
+        """
+        end = (self.clock.now() if start is None else start) + seconds
         while True:
             remaining = end - self.clock.now()
             if remaining <= 1e-9:
-                return
+                return end
             self.sleep(min(remaining, self.monitor_interval))
             self.monitor(check_rate=check_rate)
             self.check_requests(between_steps=False)

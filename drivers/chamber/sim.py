@@ -28,7 +28,8 @@ logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 class ChamberModel:
     """The chamber as its controller sees it: setpoint, air temperature, outputs, profile state."""
 
-    def __init__(self, plant: ThermalPlant, clock: Clock, low_c: float = -70.0, high_c: float = 180.0):
+    def __init__(self, plant: ThermalPlant, clock: Clock, low_c: float = -70.0, high_c: float = 180.0,
+                 lock: threading.RLock | None = None):
         self.plant = plant
         self.clock = clock
         self.low_c = low_c
@@ -36,7 +37,7 @@ class ChamberModel:
         self.profile_state = 0
         self.operating = 1
         self.writes: list[tuple[float, str, float]] = []  # (time, register, value): what the bench wrote
-        self.lock = threading.Lock()
+        self.lock = lock if lock is not None else threading.RLock()  # the world's, when the plant is shared
 
     def update(self) -> None:
         self.plant.advance_to(self.clock.now())

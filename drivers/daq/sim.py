@@ -127,7 +127,7 @@ def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, r
 class DaqDouble:
     """The DAQ box's interface: protocol v1 over a pty, streaming from a DutModel on a clock."""
 
-    def __init__(self, model: DutModel, clock: Clock, faults=None):
+    def __init__(self, model: DutModel, clock: Clock, faults=None, world_lock: threading.RLock | None = None):
         self.model = model
         self.clock = clock
         self.faults = faults
@@ -140,7 +140,10 @@ class DaqDouble:
         self.watchdog_s = 0
         self._last_cmd_t = 0.0
         self.watchdog_tripped = False
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # the stream and commands, in order
+        # the physical world the model reads (chamber air, table), shared with the other doubles; taken
+        # after ``_lock``, never before it
+        self._world = world_lock if world_lock is not None else threading.RLock()
         self._inbuf = bytearray()
         self.ident = f"{IDENT},sn={serial_number()}"
         self.endpoint = PtyEndpoint("daq", self._on_bytes)
@@ -199,7 +202,8 @@ class DaqDouble:
         if cmd == P.CMD_POWER:
             if arg > 3:
                 return P.encode_reply(cmd, P.ST_BAD_ARG)
-            self.model.set_power(t, bool(arg & 1), bool(arg & 2))
+            with self._world:
+                self.model.set_power(t, bool(arg & 1), bool(arg & 2))
             self.watchdog_tripped = False
             return P.encode_reply(cmd, P.ST_OK)
         if cmd == P.CMD_STATUS:
@@ -229,7 +233,8 @@ class DaqDouble:
         """
         with self._lock:
             if self.watchdog_s and not self.watchdog_tripped and t1 - self._last_cmd_t > self.watchdog_s:
-                self.model.set_power(t1, False, False)
+                with self._world:
+                    self.model.set_power(t1, False, False)
                 self.streaming = False
                 self.watchdog_tripped = True
             while self.streaming:
@@ -243,7 +248,8 @@ class DaqDouble:
 
     def _frames(self, ks: np.ndarray, times: np.ndarray, period: float) -> bytes:
         """The encoded frames of samples ``ks`` taken at ``times`` (faults applied)."""
-        raw, status = self.model.sample(times, period)
+        with self._world:
+            raw, status = self.model.sample(times, period)
         keep = np.ones(len(ks), dtype=bool)
         if self.faults is not None:
             keep = self.faults.frame_mask("daq", times, keep)

@@ -58,20 +58,25 @@ class TableModel:
 class TableDouble:
     """The rate table's ASCII interface on a pty."""
 
-    def __init__(self, model: TableModel, clock: Clock, faults=None):
+    def __init__(self, model: TableModel, clock: Clock, faults=None, world_lock: threading.RLock | None = None):
         self.model = model
         self.clock = clock
         self.faults = faults
         self.watchdog_s = 0.0
         self._last_cmd_t = 0.0
         self._buf = bytearray()
-        self._lock = threading.Lock()
+        # held while the table's profile changes or is read for time passing: the DAQ reads it from another thread
+        self._lock = world_lock if world_lock is not None else threading.RLock()
         self.ident = f"{IDENT},sn={serial_number()}"
         self.endpoint = PtyEndpoint("ratetable", self._on_bytes)
         self.path = self.endpoint.path
         clock.subscribe(self._on_time)
 
     def _on_time(self, t0: float, t1: float) -> None:
+        with self._lock:
+            self._process(t1)
+
+    def _process(self, t1: float) -> None:
         m = self.model
         if self.watchdog_s and not m.watchdog_tripped and t1 - self._last_cmd_t > self.watchdog_s:
             m.watchdog_tripped = True
