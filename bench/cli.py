@@ -487,6 +487,9 @@ def cmd_status(args) -> int:
         events = store.events()
         faults = [e for e in events if e["kind"] in ("fault", "interlock", "error")]
         status, note = observed_status(store.dir, meta.get("status"))
+        if store.lost_dwells:
+            note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
+                    "`bench resume` measures them again") + (f"; {note}" if note else "")
         info = {"run": str(store.dir), "status": status, "message": note or meta.get("status_message"),
                 "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
                 "bench_time_s": meta.get("t_bench_end"), "faults": len(faults), "store_bytes": store.size_bytes(),

@@ -188,10 +188,12 @@ def _expand(doc: Document, value, path: tuple) -> list[float]:
     if (stop - start) * step < 0:
         raise InputError(where, ".".join(map(str, path)) + ".range.step", step,
                          f"a step of sign {'+' if stop >= start else '-'} from {start} to {stop}", "empty range")
-    n = int(math.floor((stop - start) / step + 1e-9)) + 1
-    if n > MAX_STEPS_IN_RANGE:
-        raise InputError(where, ".".join(map(str, path)) + ".range", f"{n} values", f"at most {MAX_STEPS_IN_RANGE}",
+    count = (stop - start) / step
+    if not math.isfinite(count) or count + 1 > MAX_STEPS_IN_RANGE:
+        shown = f"{count + 1:,.0f} values" if math.isfinite(count) else f"a step of {step} (too many values)"
+        raise InputError(where, ".".join(map(str, path)) + ".range", shown, f"at most {MAX_STEPS_IN_RANGE} values",
                          "range too long")
+    n = int(math.floor(count + 1e-9)) + 1
     return [round(start + i * step, 9) for i in range(n)]
 
 

@@ -71,6 +71,7 @@ class Recording:
 
 def recording_from_store(store: RunStore) -> Recording:
     """Every recorded sample of a run store as a Recording (rows in time order, per DUT)."""
+    store.require_complete()
     meta = store.all_meta()
     bench = meta.get("bench_config") or {}
     daq = bench.get("daq", {})

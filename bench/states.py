@@ -84,3 +84,4 @@ class EventKind(StrEnum):
     SAFE_STATE_ALARM = "safe_state_alarm"  # the bench is not verified safe: a person must see it
     STALE_LOCK = "stale_lock"  # a lock record left by a holder that died, reported and not trusted
     SIM_STATE = "sim_state"
+    STORE_DAMAGE = "store_damage"  # committed dwells found missing (their -wal file was lost); measured again

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sqlite3
 import time
 import urllib.parse
@@ -48,6 +49,7 @@ CREATE TABLE IF NOT EXISTS monitor (
 """
 
 CHUNK = 65536
+COMMITTED_FILE = STORE_FILE + ".committed"  # how many dwells were committed, written after each commit
 CHECKPOINT_WALL_S = 2.0  # a committed dwell lives only in the WAL for at most this long (wall clock)
 _wall = time.monotonic
 
@@ -128,8 +130,48 @@ class RunStore:
                 self.set_meta("schema_version", SCHEMA_VERSION)
                 self.set_meta("software_version", __version__)
                 self.set_meta("created_wall", time.time())
+            self.lost_dwells = 0 if create else self._check_committed()
         except sqlite3.DatabaseError as exc:
             raise store_error(self.file, exc) from None
+
+    def _dwell_count(self) -> int:
+        return int(self.db.execute("SELECT count(*) FROM dwells").fetchone()[0])
+
+    def _check_committed(self) -> int:
+        """Dwells committed (says ``run.sqlite.committed``) but absent: their ``-wal`` file was lost.
+
+        Opened for writing (resume), the loss is logged once and the count reset, and those dwells
+        are measured again; ``meta.dwells_lost_with_wal`` keeps the total for every later reader.
+        """
+        try:
+            expected = int(json.loads((self.dir / COMMITTED_FILE).read_text())["dwells"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return 0
+        lost = max(expected - self._dwell_count(), 0)
+        if lost and not self.readonly:
+            self.set_meta("dwells_lost_with_wal", int(self.meta("dwells_lost_with_wal", 0) or 0) + lost)
+            from bench.states import EventKind
+
+            self.event(max([e["t_bench"] for e in self.events()] + [0.0]), EventKind.STORE_DAMAGE,
+                       f"{lost} committed dwell(s) were lost with the store's -wal file; they are measured again")
+            self._write_committed()
+        return lost
+
+    def _write_committed(self) -> None:
+        try:  # never fails a dwell: the count only serves to detect a lost -wal file later
+            tmp = self.dir / (COMMITTED_FILE + ".tmp")
+            tmp.write_text(json.dumps({"dwells": self._dwell_count()}))
+            os.replace(tmp, self.dir / COMMITTED_FILE)
+        except OSError:
+            pass
+
+    def require_complete(self) -> None:
+        """Refuse to analyse or export a store that lost committed dwells with its ``-wal`` file."""
+        lost = self.lost_dwells
+        if lost:
+            raise InputError(str(self.file) + "-wal", None, f"{lost} committed dwell(s) missing: the -wal file that held "
+                             "them is gone", "the store with its -wal file (restore it), or `bench resume RUN` to "
+                             "measure them again", "incomplete run store")
 
     def _connect(self) -> sqlite3.Connection:
         if not self.readonly:
@@ -252,6 +294,7 @@ class RunStore:
             self.db.execute("INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (rec.step, "dwell", rec.t_end))
         if _wall() - self._last_checkpoint >= CHECKPOINT_WALL_S:
             self.checkpoint()
+        self._write_committed()
         return int(dwell_id)
 
     def dwells(self) -> list[DwellRecord]:

@@ -303,13 +303,25 @@ def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path
         now[0] += 5.0 if step < 2 else 0.1
     copy = tmp_path / "copy"
     copy.mkdir()
-    shutil.copy(tmp_path / "run" / "run.sqlite", copy / "run.sqlite")  # the -wal file stays behind
+    for name in ("run.sqlite", "run.sqlite.committed"):  # the -wal file is lost
+        shutil.copy(tmp_path / "run" / name, copy / name)
     store.close()
     reopened = RunStore.open(copy, readonly=True)
     try:
-        assert [d.step for d in reopened.dwells()][:3] == [0, 1, 2]  # the last two may still be only in the WAL
+        steps = [d.step for d in reopened.dwells()]
+        assert steps[:3] == [0, 1, 2]  # checkpointed: in run.sqlite itself
+        assert reopened.lost_dwells == 5 - len(steps) > 0  # the last two lived only in the WAL: detected
+        with pytest.raises(InputError) as exc:
+            reopened.require_complete()
+        assert "run.sqlite-wal" in str(exc.value) and "bench resume" in str(exc.value)
     finally:
         reopened.close()
+    resumed = RunStore.open(copy)  # what `bench resume` does: log the loss once, then measure them again
+    try:
+        assert resumed.events("store_damage") and resumed.meta("dwells_lost_with_wal") == 5 - len(steps)
+    finally:
+        resumed.close()
+    assert RunStore.open(copy, readonly=True).lost_dwells == 0
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])

@@ -137,6 +137,7 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
 
         store = RunStore.open(path, readonly=True)
         try:
+            store.require_complete()
             stats = dwells_from_store(store, kalman)
             prov.update({k: store.meta(k) for k in ("procedure_sha256", "procedure_file", "mode", "seed", "instruments",
                                                     "software_version", "status")})
