@@ -123,6 +123,8 @@ def _check_one(option: str, target: Path, inputs: list[Path], overwrite: bool, n
                          "output inside a run store")
     if r.is_dir():
         raise InputError(Place(str(target)), option, "an existing directory", "a file path", "not a file")
+    if r.exists() and not r.is_file():  # a device, FIFO or socket is never replaced by a renamed file
+        raise InputError(Place(str(target)), option, "a device, FIFO or socket", "a regular file path", "not a regular file")
     if r.exists() and not overwrite and not written_by_us(r):
         raise InputError(Place(str(target)), option, "an existing file this tool did not write (or that changed since)",
                          f"a new path, or {option} with --overwrite to replace it", "refusing to overwrite")

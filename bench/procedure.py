@@ -89,6 +89,8 @@ PROCEDURE_SCHEMA = Schema({
 
 MAX_STEPS_IN_RANGE = 10000
 MAX_STEPS = 100_000  # all steps of a procedure (the paper campaign has 313)
+MAX_SAMPLES_PER_DWELL = 5_000_000  # a dwell's samples are held in memory until it commits (~70 MB)
+MAX_SAMPLES = 200_000_000  # the whole campaign's samples: a run store of about 3 GB
 
 
 # ---------------------------------------------------------------------------------------------
@@ -266,6 +268,19 @@ def _check_size(doc: Document, cfg: dict, stages: list) -> None:
     if n_steps > MAX_STEPS:
         raise InputError(doc.place(where), where[0], f"{n_steps:,} steps ({len(stages):,} temperatures × their rates)",
                          f"at most {MAX_STEPS:,} steps in a procedure", "procedure too large")
+    rate_hz = cfg["sample_rate_hz"]
+    samples = 0.0
+    for i, (_t, _soak, sweep, rates, _stand, _rec) in enumerate(stages):
+        per_dwell = (sweep["settle"] + sweep["dwell"] + 60.0) * rate_hz  # with up to a minute of acceleration
+        key = ("stages", i, "sweep", "dwell") if cfg["stages"] and "sweep" in doc.data["stages"][i] else ("sweep", "dwell")
+        if per_dwell > MAX_SAMPLES_PER_DWELL:
+            raise InputError(doc.place(key), ".".join(map(str, key)), f"about {per_dwell:,.0f} samples a dwell at {rate_hz} Hz",
+                             f"at most {MAX_SAMPLES_PER_DWELL:,} samples a dwell (settle + dwell + acceleration, × sample_rate_hz)",
+                             "dwell too long for its sample rate")
+        samples += per_dwell * len(rates)
+    if samples > MAX_SAMPLES:
+        raise InputError(doc.place(where), where[0], f"about {samples:,.0f} samples", f"at most {MAX_SAMPLES:,} samples "
+                         "in a campaign (a run store of about 3 GB)", "procedure records too much")
     total = 0.0
     for _t, soak, sweep, rates, stand, _rec in stages:
         soak_s = soak["duration"] if soak["mode"] == "fixed" else soak["min"]

@@ -44,7 +44,7 @@ LINES = {
     "rec_time_backwards.csv": 52, "rec_wrong_field_count.csv": 52, "rec_empty.csv": 1, "rec_header_only.csv": 2,
     "rec_missing_column.csv": 1, "rec_duplicate_column.csv": 1, "sum_bad_direction.csv": 3, "sum_non_numeric.csv": 3,
     "proc_base60_rate.yaml": 4, "proc_400_digit_number.yaml": 4, "proc_huge_range.yaml": 2, "proc_dwell_too_long.yaml": 4,
-    "proc_campaign_too_long.yaml": 2, "proc_rate_unreachable.yaml": 2,
+    "proc_campaign_too_long.yaml": 2, "proc_rate_unreachable.yaml": 2, "proc_dwell_too_many_samples.yaml": 5,
     "sim_tau_zero.yaml": 3, "sim_rail_zero.yaml": 3, "sim_negative_seed.yaml": 1,
     "rec_1e308.csv": 52, "rec_absurd_finite.csv": 52, "rec_nan_dut.csv": 52, "rec_dut_three.csv": 52,
     "sum_absurd_value.csv": 3, "sum_infinity.csv": 3,
@@ -398,7 +398,8 @@ def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, ti
              ["fit", str(rec), "--header", str(rec)], ["fit", str(run), "--json", str(run / "fit.json")],
              ["report", str(run), "-o", str(run)], ["report", str(rec), "-o", str(run / "rep")],
              ["diagnose", str(rec), "--json", str(rec)], ["diagnose", str(rec), "--save-model", str(rec), "--overwrite"],
-             ["run", str(SMOKE), "--sim", "--runs", str(run), "--name", "nested", "--quiet"]]
+             ["run", str(SMOKE), "--sim", "--runs", str(run), "--name", "nested", "--quiet"],
+             ["export", str(run), "--csv", "/dev/null", "--overwrite"]]
     for args in cases:
         rc, err = _cli(args, capsys)
         assert rc == 2 and "allowed" in err, (args, err)
