@@ -194,13 +194,17 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
     bench_s = clock.now()
     result = {"run": str(store.dir), "status": status, "message": store.meta("status_message"),
               "bench_time_s": bench_s, "wall_s": wall, "sim_to_wall": bench_s / wall if wall > 0 else None,
-              "dwells": len(store.dwells()), "store_bytes": store.size_bytes(), "faults": engine.faults}
+              "dwells": len(store.dwells()), "store_bytes": store.size_bytes(), "faults": engine.faults,
+              **_run_counts(store, instruments)}
     if getattr(args, "json", False):
         print(json.dumps({"type": "result", **result}))
     else:
         console.print(f"run {status}: {store.dir}  ({result['dwells']} dwells, {bench_s / 3600:.2f} h bench time in "
                       f"{wall:.1f} s wall" + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "") +
-                      f", store {result['store_bytes'] / 1e6:.1f} MB, {engine.faults} faults)")
+                      f", store {result['store_bytes'] / 1e6:.1f} MB)")
+        console.print(f"  run so far: {result['comm_faults']} communication faults retried, {result['lost_frames']} frames "
+                      f"lost ({result['stream_errors']} bad frames and {result['stream_garbage_bytes']} garbage bytes in this segment's stream), {result['interlock_trips']} interlock "
+                      f"trips, {result['redos']} steps redone", highlight=False)
         if result["message"]:
             console.print(f"  {result['message']}", highlight=False)
         if not isinstance(display, RichDisplay):  # the live panel already ended with these lines
@@ -208,6 +212,21 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
                 if k != "ended":
                     console.print(f"  {k}: {v}", highlight=False, soft_wrap=True)
     return _exit_code(status)
+
+
+def _run_counts(store, instruments) -> dict:
+    """Every fault, lost frame and interlock trip of the run (all segments), from its event log and dwells."""
+    events = store.events()
+    stored_lost = sum(d.lost_frames for d in store.dwells())
+    remeasured_lost = sum(int(e["context"].get("lost") or 0) for e in events if e["kind"] == EventKind.REMEASURE)
+    stats = instruments.daq.parse_stats
+    return {"comm_faults": sum(1 for e in events if e["kind"] == EventKind.FAULT),
+            "lost_frames": stored_lost + remeasured_lost,
+            "stream_errors": stats.crc_errors + stats.bad_values,  # frames dropped by the DAQ parser (this segment)
+            "stream_garbage_bytes": stats.garbage_bytes,
+            "interlock_trips": sum(1 for e in events if e["kind"] == EventKind.INTERLOCK and "interlock" in e["context"]),
+            "comm_losses": sum(1 for e in events if e["kind"] == EventKind.COMM_LOSS),
+            "redos": sum(1 for e in events if e["kind"] == EventKind.REDO)}
 
 
 def _exit_code(status: RunStatus) -> int:

@@ -479,3 +479,23 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_continues_
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGINT)
                 p.wait(10)
+
+
+def test_the_run_summary_counts_every_fault_lost_frame_and_redo(tmp_path):
+    cfg = tmp_path / "sim.yaml"
+    cfg.write_text(yaml.safe_dump({"faults": {"events": [
+        {"at": "460 s", "kind": "lost_frames", "count": 40},
+        {"at": "1 s", "kind": "modbus_exception", "count": 2}]}}))
+    out = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--sim-config", str(cfg), "--runs",
+                                        str(tmp_path / "runs"), "--name", "c", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    store = RunStore.open(tmp_path / "runs" / "c")
+    try:
+        assert result["comm_faults"] == len(store.events("fault")) >= 2
+        assert result["lost_frames"] >= 40  # the re-measured attempt's losses count too, not only the stored ones
+        assert result["redos"] == len(store.events("redo")) >= 1
+        assert result["interlock_trips"] == 0
+    finally:
+        store.close()
