@@ -499,3 +499,25 @@ def test_the_run_summary_counts_every_fault_lost_frame_and_redo(tmp_path):
         assert result["interlock_trips"] == 0
     finally:
         store.close()
+
+
+def test_resume_with_a_new_bench_config_is_refused_for_a_dry_run(tmp_path):
+    runs = tmp_path / "runs"
+    r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "d", "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    db = runs / "d" / "run.sqlite"
+    import sqlite3
+
+    con = sqlite3.connect(db)
+    con.execute("UPDATE meta SET value = ? WHERE key = 'status'", (json.dumps("aborted"),))
+    con.commit()
+    con.close()
+    before = db.read_bytes()
+    other = tmp_path / "other.yaml"
+    other.write_text("name: x\n")
+    r = subprocess.run(bench_cmd() + ["resume", str(runs / "d"), "--bench", str(other), "--quiet"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "--bench" in r.stderr and "dry run" in r.stderr
+    assert db.read_bytes() == before  # refused before anything was written

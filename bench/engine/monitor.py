@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 from typing import Callable
 
+import numpy as np
+
 from bench.engine.interlocks import STUCK_SAMPLES, Interlock, Readings, Silence, Trip
 from bench.errors import InstrumentError, SafetyTrip, is_comm_failure
 from bench.states import EventKind, InterlockAction, Phase, Request
@@ -133,8 +135,6 @@ class Monitor:
             if last >= 0:
                 block = self.inst.daq.collect(max(last - STUCK_SAMPLES + 1, 0), last, timeout_s=0.0)
                 if len(block.seq):
-                    import numpy as np
-
                     dut_c = float(np.median(block.temp_c(self.plan.channels[0])[-50:]))
         self.store.monitor(self.clock.now(), self.setpoint, pv, rate, dut_c if dut_c is not None else self.last_dut_temp)
         self.progress.chamber_pv_c, self.progress.table_rate_dps = pv, rate
@@ -246,8 +246,6 @@ class Monitor:
         """A block of DUT samples just collected: note the DUT temperature and check it."""
         if len(block.seq) == 0:
             return
-        import numpy as np
-
         temps = block.temp_c(self.plan.channels[0])
         self.last_dut_temp = float(np.median(temps[-50:]))
         self.check_interlocks(self.readings(dut_temp_c=self.last_dut_temp, block=block))
