@@ -521,3 +521,21 @@ def test_resume_with_a_new_bench_config_is_refused_for_a_dry_run(tmp_path):
     assert r.returncode == 2
     assert "--bench" in r.stderr and "dry run" in r.stderr
     assert db.read_bytes() == before  # refused before anything was written
+
+
+def test_a_lost_pty_is_never_reopened_a_device_node_is(tmp_path):
+    import os
+
+    from drivers.serialport import may_reopen
+
+    master, slave = os.openpty()
+    try:
+        assert not may_reopen(os.ttyname(slave))  # its number goes to the next program that asks
+    finally:
+        os.close(master)
+        os.close(slave)
+    link = tmp_path / "ttyLINK"
+    link.symlink_to("/dev/pts/7")
+    assert not may_reopen(str(link))  # a symlink to a pty is a pty
+    assert may_reopen("/dev/ttyUSB0") and may_reopen("/dev/serial/by-id/usb-FTDI_FT232R-if00-port0")
+    assert may_reopen("socket://192.168.1.20:4001") and not may_reopen("loop://")

@@ -8,13 +8,14 @@ interpolated.
 Every command is retried (a timeout, a bad CRC, a failed write) and each retry is reported through
 ``on_fault`` (on the caller's thread: the engine puts it in the event log); faults the reader
 thread meets are reported at the next command or collect. A port that fails (EIO from an
-unplugged adapter) is reopened on the next attempt; if it stays lost, ``CommLost`` is raised.
+unplugged adapter) is reopened on the next attempt if it is a device node, and the box identified
+again (``drivers.serialport.may_reopen``: a lost pty is never reopened); if it stays lost,
+``CommLost`` is raised.
 """
 
 from __future__ import annotations
 
 import struct
-import termios
 import threading
 from dataclasses import dataclass, field
 from typing import Callable
@@ -25,8 +26,7 @@ import serial
 from bench.errors import CommLost, CommTimeout, InstrumentError, ProtocolError
 from bench.physics import ADC_MAX, AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
-
-PORT_ERRORS = (serial.SerialException, OSError, termios.error)
+from drivers.serialport import PORT_ERRORS, may_reopen
 
 
 @dataclass
@@ -165,6 +165,9 @@ class DaqDriver:
         """Send a command frame and return the reply payload (retried on timeout, bad CRC or a failed port)."""
         if self._ser is None and not self._lost:
             raise InstrumentError(self.name, "port not open")
+        name0 = P.COMMAND_NAMES.get(cmd, hex(cmd))
+        if self._lost and not may_reopen(self.port):
+            raise CommLost(self.name, f"{name0}: port {self.port} lost", "a pseudo-terminal is never reopened")
         name = P.COMMAND_NAMES.get(cmd, hex(cmd))
         last = ""
         port_lost = False
@@ -201,6 +204,8 @@ class DaqDriver:
                         self._replies.remove(reply)
                 if reply is None:
                     self._port_failed()
+                    if not may_reopen(self.port):
+                        break
                     continue
                 if reply.status == P.ST_BAD_CRC:
                     last = "device saw a bad CRC"
@@ -214,7 +219,7 @@ class DaqDriver:
         finally:
             self.report_faults()
         if port_lost:
-            raise CommLost(self.name, f"{name}: port lost after {self.retries + 1} attempts", last)
+            raise CommLost(self.name, f"{name}: port {self.port} lost", last)
         raise CommTimeout(self.name, f"{name} failed after {self.retries + 1} attempts", last)
 
     def identify(self) -> str:

@@ -3,21 +3,21 @@
 Each command is ``CMD<value>`` + CR LF; the controller answers an optional value line, then the
 ``>`` prompt. Replies are checked (printable ASCII, numeric where a number is expected); garbled
 replies and timeouts are retried, controller errors (``?code text``) are raised at once. A port
-that fails (EIO from an unplugged adapter, ``termios.error``) is closed and reopened on the next
-attempt; if it stays lost, ``CommLost`` is raised, for the engine's comm-loss interlock.
+that fails (EIO from an unplugged adapter, ``termios.error``) is closed and, if it is a device node,
+reopened on the next attempt and the table identified again (``drivers.serialport.may_reopen``: a
+lost pty is never reopened); if it stays lost, ``CommLost`` is raised, for the engine's comm-loss
+interlock.
 """
 
 from __future__ import annotations
 
-import termios
 from typing import Callable
 
 import serial
 
 from bench.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
+from drivers.serialport import PORT_ERRORS, may_reopen
 from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, ST_SERVO, TERMINATOR
-
-PORT_ERRORS = (serial.SerialException, OSError, termios.error)
 
 
 class RateTableDriver:
@@ -84,6 +84,8 @@ class RateTableDriver:
         """Send one command; return its value line ('' for commands that answer only the prompt)."""
         if self._ser is None and not self._lost:
             raise InstrumentError(self.name, "port not open")
+        if self._lost and not may_reopen(self.port):
+            raise CommLost(self.name, f"{command}: port {self.port} lost", "a pseudo-terminal is never reopened")
         last = ""
         port_lost = False
         for attempt in range(self.retries + 1):
@@ -103,13 +105,15 @@ class RateTableDriver:
                 self._port_failed()
                 self.comm_faults += 1
                 self.on_fault("table_port", f"{command}: {last} (attempt {attempt + 1})")
+                if not may_reopen(self.port):
+                    break
                 self.backoff(min(0.2 * 2 ** attempt, 2.0))
                 continue
             if reply.startswith("?"):
                 raise ProtocolError(self.name, f"{command} refused by controller", reply[1:])
             return reply
         if port_lost:
-            raise CommLost(self.name, f"{command}: port lost after {self.retries + 1} attempts", last)
+            raise CommLost(self.name, f"{command}: port {self.port} lost", last)
         raise CommTimeout(self.name, f"{command} failed after {self.retries + 1} attempts", last)
 
     def _number(self, command: str) -> float:
