@@ -16,6 +16,7 @@ sample times the DAQ asks for.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -277,6 +278,7 @@ class ThermalNetwork:
             w = hysteresis["width_c"]
             self.widths = (0.5 * w, w, 2.0 * w)
             self.play = [float(start_c)] * 3
+        self._lock = threading.Lock()  # the chamber's server thread steps it, the DAQ's clock thread reads it
         cap = 4096
         self._t = np.full(cap, np.nan)
         self._hist = np.zeros((cap, 4))  # package, die, sense, hysteresis state (−1…1)
@@ -313,6 +315,10 @@ class ThermalNetwork:
         """Integrate over the chamber's new grid points (times ``grid_t``, air after each step)."""
         if len(grid_t) == 0:
             return
+        with self._lock:
+            self._step(grid_t, air_c)
+
+    def _step(self, grid_t: np.ndarray, air_c: np.ndarray) -> None:
         prev_t = np.concatenate([[self.t], grid_t[:-1]])
         u = np.vstack([air_c, self.power * self._powered_at(prev_t)])
         drive = self.g_modal @ u
@@ -347,8 +353,9 @@ class ThermalNetwork:
 
     def at(self, times: np.ndarray) -> np.ndarray:
         """(n, 4): package, die, sense temperature (°C) and hysteresis state at ``times``."""
-        t = self._t[:self._n]
-        return np.column_stack([np.interp(times, t, self._hist[:self._n, j]) for j in range(4)])
+        with self._lock:
+            t = self._t[:self._n]
+            return np.column_stack([np.interp(times, t, self._hist[:self._n, j]) for j in range(4)])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -96,6 +96,23 @@ def soak() -> dict:
             "estimate_err": a["estimate_h"] / a["hours"] - 1}
 
 
+def plant_synthesis() -> dict:
+    """A full paper campaign synthesized with every plant part on, against the paper model alone."""
+    from bench.procedure import load_procedure
+    from bench.simconfig import sim_config_from_dict
+    from bench.synth import synthesize
+    from benchmarks.diagnosis_matrix import MAGNITUDES
+
+    plan = load_procedure(ROOT / "procedures/paper-2014.yaml")
+    out = {}
+    for name, gyro in (("paper", {}), ("plant", {"plant": MAGNITUDES})):
+        t0 = time.perf_counter()
+        rec = synthesize(plan, sim_config_from_dict({"seed": 1, "gyro": gyro}))
+        out[name] = time.perf_counter() - t0
+    out["samples"] = len(rec)
+    return out
+
+
 def plant_matrix() -> dict:
     """The quick subset of the diagnosis matrix on the high-fidelity plant (diagnosis_matrix.py runs all)."""
     from benchmarks.diagnosis_matrix import QUICK, cases, run_case
@@ -165,6 +182,7 @@ def main() -> None:
         dg = diagnosis(tmp / "paper")
     tr = transports()
     sk = soak()
+    ps = plant_synthesis()
     pm = plant_matrix()
     rows = [
         ("paper campaign dry run: bench time / wall time", f"{c['ratio']:.0f}×", f"{c['bench_s'] / 3600:.1f} h in {c['engine_wall_s']:.1f} s"),
@@ -177,6 +195,8 @@ def main() -> None:
         ("adaptive vs fixed soak, nominal mount: campaign time", f"{sk['adaptive_h'] / sk['fixed_h']:.2f}×",
          f"{sk['adaptive_h']:.1f} h vs {sk['fixed_h']:.1f} h; plan estimate {100 * sk['estimate_err']:+.1f} %"),
         ("adaptive vs fixed soak: scale-factor uncertainty", f"{sk['se_ratio']:.2f}×", "RMS SE of k over the calibrated range"),
+        ("full campaign synthesized on the high-fidelity plant (all parts on)", f"{ps['plant']:.1f} s",
+         f"{ps['samples']:,} samples; {ps['plant'] / ps['paper']:.2f}× the paper model alone ({ps['paper']:.1f} s)"),
         ("diagnosis on the high-fidelity plant (quick matrix)", f"{pm['right']}/{pm['n']} right",
          f"{pm['wall_s']:.0f} s; wrong: {', '.join(pm['wrong']) or 'none'} (diagnosis_matrix.py for all cases)"),
         ("chamber register read (Modbus TCP)", f"{tr['chamber_read_ms']:.2f} ms", "round trip"),
