@@ -371,19 +371,24 @@ class GaussMarkovBank:
         self.t: float | None = None
 
     def sample(self, times: np.ndarray) -> np.ndarray:
+        """The sum at ``times`` (sorted, after the last call's; evenly spaced within a call).
+
+        The driving noise is drawn sample-major, one row of all processes per sample, so the result
+        depends only on the sample times, not on how they are split into calls.
+        """
         n = len(times)
-        out = np.zeros(n)
+        w = self.rng.normal(0.0, 1.0, (n, len(self.taus)))
         gap = 0.0 if self.t is None else max(float(times[0]) - self.t, 0.0)
         dt = (float(times[-1]) - float(times[0])) / (n - 1) if n > 1 else 0.0
+        out = np.zeros(n)
         for i, (tau, q) in enumerate(zip(self.taus, self.q)):
             ag = math.exp(-gap / tau)
-            x0 = ag * self.x[i] + math.sqrt(max(1 - ag * ag, 0.0)) * q * self.rng.normal()
+            x0 = ag * self.x[i] + math.sqrt(max(1 - ag * ag, 0.0)) * q * w[0, i]
             y = np.empty(n)
             y[0] = x0
             if n > 1:
                 a = math.exp(-dt / tau)
-                w = self.rng.normal(0.0, q * math.sqrt(1 - a * a), n - 1)
-                y[1:], _ = lfilter([1.0], [1.0, -a], w, zi=[a * x0])
+                y[1:], _ = lfilter([1.0], [1.0, -a], q * math.sqrt(1 - a * a) * w[1:, i], zi=[a * x0])
             self.x[i] = y[-1]
             out += y
         self.t = float(times[-1])
@@ -448,9 +453,10 @@ class PlantChannel:
         self.t0 = float(start_t)
         self.network = ThermalNetwork(cfg.network, self.parts.get("sense_lag"), start_c, start_t, grid_s,
                                       self.parts.get("hysteresis"))
-        self.flicker = flicker_bank(self.parts["flicker"], rng) if "flicker" in self.parts else None
+        rng_flicker, rng_walk = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(2))
+        self.flicker = flicker_bank(self.parts["flicker"], rng_flicker) if "flicker" in self.parts else None
         rw = self.parts.get("random_walk")
-        self.walk = RandomWalk(rw["mv_per_sqrt_h"] / 60.0, rng) if rw else None
+        self.walk = RandomWalk(rw["mv_per_sqrt_h"] / 60.0, rng_walk) if rw else None
 
     def temperatures(self, times: np.ndarray) -> PlantOutput:
         s = self.network.at(times)

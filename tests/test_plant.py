@@ -410,3 +410,20 @@ def test_docs_describe_every_part_and_their_example_validates(tmp_path):
     f = tmp_path / "plant.yaml"
     f.write_text(example)
     assert set(load_sim_config(f).plant.parts) == {"sense_lag", "warmup"}
+
+
+def test_plant_noise_does_not_depend_on_how_samples_are_requested():
+    """The DAQ asks in blocks that depend on its polling; the plant's noise must not."""
+    plant = {"flicker": {"sigma_mv": 0.5}, "random_walk": {"mv_per_sqrt_h": 5.0}}
+    times = 600.0 + np.arange(6000) / 10.0
+    outs = []
+    for cuts in ([6000], [1, 999, 2500, 6000], [3000, 3001, 6000]):
+        w = _powered(plant, seed=9)
+        ch = w.model.channels[0].plant
+        parts, start = [], 0
+        for end in cuts:
+            parts.append(ch.flicker.sample(times[start:end]) + ch.walk.sample(times[start:end]))
+            start = end
+        outs.append(np.concatenate(parts))
+    np.testing.assert_allclose(outs[1], outs[0], atol=1e-9)
+    np.testing.assert_allclose(outs[2], outs[0], atol=1e-9)
