@@ -13,7 +13,7 @@ the truth, or when a reported confounded set contains the truth and nothing outs
 any extra finding makes it wrong; a null is right only with no finding.
 
 Usage: python benchmarks/diagnosis_matrix.py [--quick] [--write-readme] [--json OUT] [--workers N]
-                                             [--only NAME ...]
+                                             [--only NAME ...] [--from-json OUT]
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ MAGNITUDES: dict[str, dict[str, float]] = {
     "random_walk": {"mv_per_sqrt_h": 0.15},
     "aging": {"bias_mv": 0.3, "tau_s": 36000.0},
     "sf_asymmetry": {"asymmetry": 1.5e-3, "transition_dps": 2.0},
-    "pickoff_gap": {"gap_rate_dps": 300.0},
+    "pickoff_gap": {"gap_rate_dps": 250.0},
     "hysteresis": {"bias_mv": 0.3, "width_c": 3.0},
     "gradient_stress": {"mv_per_c": 1.0},
     "table_wobble": {"once_mv": 0.3, "twice_mv": 0.1, "phase_deg": 30.0},
@@ -114,12 +114,14 @@ def cases() -> list[Case]:
     out.append(Case("mount_slip sf / paper-2014", PAPER, {"mount_slip": {"at_h": 15.0, "sf_ppm": 300.0}}, 301))
     for part in ("warmup", "sense_lag", "output_stage", "flicker"):
         out.append(Case(f"{part} / {PAPER} @25 Hz", PAPER, {part: MAGNITUDES[part]}, 310 + len(out), rate_hz=25))
-    for sf, parts in ((8.0, ("sense_lag", "pickoff_gap", "warmup")), (40.0, ("sf_asymmetry", "bias_arrhenius", "warmup"))):
-        for part in parts:
-            mag = dict(MAGNITUDES[part])
-            if part == "output_stage":
-                continue
-            out.append(Case(f"{part} / {PAPER} / {sf:g} mV/(°/s)", PAPER, {part: mag}, 330 + len(out), sf_mv_per_dps=sf))
+    # other DUTs: effects proportional to k shrink with it on an 8 mV/(°/s) DUT, so its gap is narrower
+    other = {8.0: {"warmup": MAGNITUDES["warmup"], "pickoff_gap": {"gap_rate_dps": 170.0},
+                   "mount_slip": MAGNITUDES["mount_slip"]},
+             40.0: {"sf_asymmetry": MAGNITUDES["sf_asymmetry"], "bias_arrhenius": MAGNITUDES["bias_arrhenius"],
+                    "warmup": MAGNITUDES["warmup"]}}
+    for sf, parts in other.items():
+        for part, mag in parts.items():
+            out.append(Case(f"{part} / {PAPER} / {sf:g} mV/(°/s)", PAPER, {part: dict(mag)}, 330 + len(out), sf_mv_per_dps=sf))
     for i in range(40):
         proc = SEPARATING if i % 4 == 3 else PAPER
         rate = 25 if i in (5, 17) else 10
@@ -182,6 +184,36 @@ def score(truth: frozenset[str], named: set[str] | frozenset[str], confounded: l
     return truth <= (named | relevant) and named <= (truth | relevant)
 
 
+def effect_size(case: Case, rec) -> tuple[float, float]:
+    """RMS and peak (mV) of what the plant parts add and the paper model cannot absorb.
+
+    The same seed without the parts gives the same white noise, so the difference of the two
+    recordings is the parts' contribution (with their own noise, for flicker and random walk).
+    Over 10-s block means of the settled samples, the paper model (V0 + Σ d_ij·Ω^(i+1)·T^j) is
+    fitted to it by least squares; the size is what is left.
+    """
+    import numpy as np
+
+    if not case.parts:
+        return 0.0, 0.0
+    null = recording(Case(case.name + " (null)", case.procedure, {}, case.seed, case.rate_hz, case.sf_mv_per_dps))
+    keep = np.asarray(rec["in_dwell"]) > 0.5
+    diff = (np.asarray(rec["gyro_mv"]) - np.asarray(null["gyro_mv"]))[keep]
+    omega = np.asarray(rec["rate_cmd_dps"])[keep]
+    temp = np.asarray(null["gyro_temp_c"])[keep]
+    block = 10 * case.rate_hz
+    n = len(diff) // block * block
+
+    def means(x):
+        return x[:n].reshape(-1, block).mean(1)
+
+    cols = [np.ones(n // block)] + [means(omega ** (i + 1) * temp**j) for i in range(3) for j in range(3)]
+    x = np.column_stack(cols)
+    y = means(diff)
+    resid = y - x @ np.linalg.lstsq(x, y, rcond=None)[0]
+    return float(np.sqrt(np.mean(resid**2))), float(np.abs(resid).max())
+
+
 def run_case(case: Case) -> dict:
     """Synthesize, diagnose, score one case."""
     from bench.diagnosis.diagnose import diagnose_recording
@@ -189,8 +221,10 @@ def run_case(case: Case) -> dict:
     t0 = time.perf_counter()
     rec = recording(case)
     t_synth = time.perf_counter() - t0
+    size = effect_size(case, rec)
+    t1 = time.perf_counter()
     res = diagnose_recording(rec)["json"]
-    t_diag = time.perf_counter() - t0 - t_synth
+    t_diag = time.perf_counter() - t1
     findings = res.get("findings") or []
     named = [f["effect"] for f in findings]
     gains = []
@@ -200,18 +234,20 @@ def run_case(case: Case) -> dict:
     conf = _confounded_sets(res)
     return {"name": case.name, "procedure": case.procedure, "truth": sorted(case.truth), "named": named,
             "confounded": [sorted(c) for c in conf], "heldout_gain_pct": gains,
-            "r2": float(res["baseline"]["r2"]), "right": score(case.truth, set(named), conf),
+            "r2": float(res["baseline"]["r2"]), "size_rms_mv": size[0], "size_peak_mv": size[1], "right": score(case.truth, set(named), conf),
             "null": not case.parts, "unexplained": bool((res.get("unexplained") or {}).get("present")),
             "synth_s": t_synth, "diagnose_s": t_diag}
 
 
 def table(rows: list[dict]) -> str:
     """The matrix as markdown."""
-    lines = ["| case | truth | named | confounded | held-out gain | R² ok | right |", "|---|---|---|---|---|---|---|"]
+    lines = ["| case | truth | left by the paper model, RMS / peak (mV) | named | confounded | held-out gain | R² ok | right |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         gain = ", ".join(f"{g:.1f} %" for g in r["heldout_gain_pct"]) or "–"
         conf = "; ".join("{" + ", ".join(c) + "}" for c in r["confounded"]) or "–"
-        lines.append(f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {', '.join(r['named']) or '–'} | {conf} | "
+        size = f"{r['size_rms_mv']:.3f} / {r['size_peak_mv']:.2f}" if r.get("size_rms_mv") else "–"
+        lines.append(f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {size} | {', '.join(r['named']) or '–'} | {conf} | "
                      f"{gain} | {'yes' if r['r2'] > R2_FLOOR else 'NO (%.6f)' % r['r2']} | {'right' if r['right'] else 'WRONG'} |")
     return "\n".join(lines)
 
@@ -250,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="*", help="case names to run")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", help="write the rows as JSON here")
+    ap.add_argument("--from-json", help="print (and --write-readme) the rows of an earlier --json run, without running")
     ap.add_argument("--write-readme", action="store_true", help="replace the matrix section of benchmarks/README.md")
     args = ap.parse_args(argv)
     todo = cases()
@@ -258,9 +295,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         todo = [c for c in todo if c.name in set(args.only)]
     t0 = time.perf_counter()
-    with Pool(max(args.workers, 1)) as pool:
-        rows = pool.map(run_case, todo, chunksize=1)
-    wall = time.perf_counter() - t0
+    if args.from_json:
+        saved = json.loads(Path(args.from_json).read_text())
+        rows = saved["rows"] if isinstance(saved, dict) else saved
+        wall = saved["wall_s"] if isinstance(saved, dict) else sum(r["synth_s"] + r["diagnose_s"] for r in rows) / 2
+    else:
+        rows = []
+        with Pool(max(args.workers, 1)) as pool:
+            for row in pool.imap(run_case, todo, chunksize=1):  # in order; progress on stderr
+                rows.append(row)
+                print(f"[{len(rows)}/{len(todo)}] {'right' if row['right'] else 'WRONG'}  {row['name']}: "
+                      f"named {row['named']}", file=sys.stderr, flush=True)
+        wall = time.perf_counter() - t0
     text = table(rows) + "\n\n" + summary(rows, wall)
     print(text)
     wrong = [r for r in rows if not r["right"]]
@@ -268,8 +314,8 @@ def main(argv: list[str] | None = None) -> int:
         print("\nWrong:")
         for r in wrong:
             print(f"- {r['name']}: truth {r['truth'] or '(null)'}, named {r['named']}, confounded {r['confounded']}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+    if args.json and not args.from_json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
     if args.write_readme:
         stamp = time.strftime("%Y-%m-%d", time.gmtime())
         head = (f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, {stamp})\n\n"
