@@ -215,6 +215,17 @@ def effect_size(case: Case, rec) -> tuple[float, float]:
 
 
 def run_case(case: Case) -> dict:
+    """Synthesize, diagnose, score one case; an exception is a wrong case that says what it was."""
+    try:
+        return _run_case(case)
+    except Exception as exc:  # noqa: BLE001 — the scoreboard records it and goes on
+        return {"name": case.name, "procedure": case.procedure, "truth": sorted(case.truth), "named": [],
+                "confounded": [], "heldout_gain_pct": [], "r2": float("nan"), "size_rms_mv": 0.0, "size_peak_mv": 0.0,
+                "right": False, "null": not case.parts, "unexplained": False, "synth_s": 0.0, "diagnose_s": 0.0,
+                "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _run_case(case: Case) -> dict:
     """Synthesize, diagnose, score one case."""
     from bench.diagnosis.diagnose import diagnose_recording
 
@@ -247,7 +258,8 @@ def table(rows: list[dict]) -> str:
         gain = ", ".join(f"{g:.1f} %" for g in r["heldout_gain_pct"]) or "–"
         conf = "; ".join("{" + ", ".join(c) + "}" for c in r["confounded"]) or "–"
         size = f"{r['size_rms_mv']:.3f} / {r['size_peak_mv']:.2f}" if r.get("size_rms_mv") else "–"
-        lines.append(f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {size} | {', '.join(r['named']) or '–'} | {conf} | "
+        named = ", ".join(r["named"]) or ("error: " + r["error"] if r.get("error") else "–")
+        lines.append(f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {size} | {named} | {conf} | "
                      f"{gain} | {'yes' if r['r2'] > R2_FLOOR else 'NO (%.6f)' % r['r2']} | {'right' if r['right'] else 'WRONG'} |")
     return "\n".join(lines)
 
@@ -258,7 +270,7 @@ def summary(rows: list[dict], wall_s: float) -> str:
     nulls = [r for r in rows if r["null"]]
     null_fp = sum(bool(r["named"]) for r in nulls)
     effects = [r for r in rows if not r["null"]]
-    r2_bad = sum(r["r2"] <= R2_FLOOR for r in rows)
+    r2_bad = sum(not r["r2"] > R2_FLOOR for r in rows)
     goal = right >= GOAL_RIGHT * n and null_fp == 0
     return (f"**Score: {right}/{n} right ({100 * right / max(n, 1):.1f} %)**; effect cases "
             f"{sum(r['right'] for r in effects)}/{len(effects)}; nulls with a finding {null_fp}/{len(nulls)}; "
@@ -313,7 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     if wrong:
         print("\nWrong:")
         for r in wrong:
-            print(f"- {r['name']}: truth {r['truth'] or '(null)'}, named {r['named']}, confounded {r['confounded']}")
+            print(f"- {r['name']}: truth {r['truth'] or '(null)'}, named {r['named']}, confounded {r['confounded']}"
+                  + (f", error {r['error']}" if r.get("error") else ""))
     if args.json and not args.from_json:
         Path(args.json).write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
     if args.write_readme:
