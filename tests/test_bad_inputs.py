@@ -719,3 +719,21 @@ def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
     with np.errstate(all="raise"):
         v = gyro_mean_mv(cfg.gyro, ctx) + gyro_noise_mv(cfg.gyro, np.random.default_rng(1), n, 0.1)
     assert np.isfinite(v).all()
+
+
+@pytest.mark.parametrize("scale", [1.0, 4e4], ids=["ordinary", "near-the-largest-allowed"])
+def test_the_c_header_of_any_accepted_fit_compiles(tmp_path, scale, capsys):
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler on this machine")
+    table = tmp_path / "t.csv"
+    table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
+        f"{t},{r},{scale * (24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r)}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
+    header = tmp_path / "sf.h"
+    rc, err = _cli(["fit", str(table), "--header", str(header)], capsys)
+    assert rc == 0, err
+    (tmp_path / "use.c").write_text('#include "sf.h"\nint main(void) { return GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')
+    r = subprocess.run([cc, "-Wall", "-Werror", "-o", str(tmp_path / "use"), str(tmp_path / "use.c")], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert subprocess.run([str(tmp_path / "use")], timeout=10).returncode == 0
