@@ -509,7 +509,8 @@ def cmd_status(args) -> int:
         if store.lost_dwells:
             note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
                     "`bench resume` measures them again") + (f"; {note}" if note else "")
-        info = {"run": str(store.dir), "status": status, "message": note or meta.get("status_message"),
+        info = {"run": str(store.dir), "status": status, "stored_status": meta.get("status"),
+                "message": note or meta.get("status_message"),
                 "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
                 "bench_time_s": meta.get("t_bench_end"), "faults": len(faults), "store_bytes": store.size_bytes(),
                 "lost_frames": sum(d.lost_frames for d in dwells), "samples": sum(d.n_samples for d in dwells),

@@ -258,4 +258,4 @@ def _check_ranges(path: Path, header: list[str], cols: dict[str, np.ndarray], li
         if len(bad):
             i = int(bad[0])
             line = line_of(i)
-            raise InputError(Place(str(path), line, j + 1), name, f"{v[i]!r}", allowed, "value outside the allowed range")
+            raise InputError(Place(str(path), line, j + 1), name, f"{float(v[i])!r}", allowed, "value outside the allowed range")
