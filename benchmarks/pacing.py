@@ -1,7 +1,7 @@
 """Paced runs against the unpaced run: same procedure and seed, compared schedule and dwell data.
 
     python benchmarks/pacing.py RUN_A RUN_B          # compare two existing run stores
-    python benchmarks/pacing.py --run PROC --scales 600 3000 [--seed N] [--runs DIR]
+    python benchmarks/pacing.py --run PROC --scales 600 3000 [--seed N] [--fault-rate F] [--runs DIR]
 
 The schedule of a run is every step's start and end on the bench clock and, per dwell, the
 command, at-rate, dwell-start and end times and the samples stored. The project promises the same
@@ -74,13 +74,16 @@ def compare(a: dict, b: dict) -> dict:
             "dwell_data_identical": same_data and set(da) == set(db), "wall_s": (a["wall_s"], b["wall_s"])}
 
 
-def run(procedure: str, runs: Path, name: str, scale: float | None, seed: int | None, timeout_s: float) -> Path:
+def run(procedure: str, runs: Path, name: str, scale: float | None, seed: int | None, timeout_s: float,
+        fault_rate: float | None = None) -> Path:
     cmd = [sys.executable, "-m", "bench.cli", "run", procedure, "--sim", "--runs", str(runs), "--name", name, "--replace",
            "--quiet"]
     if scale is not None:
         cmd += ["--time-scale", str(scale)]
     if seed is not None:
         cmd += ["--seed", str(seed)]
+    if fault_rate:
+        cmd += ["--fault-rate", str(fault_rate)]
     t0 = time.monotonic()
     subprocess.run(cmd, check=False, timeout=timeout_s)
     print(f"{name}: {time.monotonic() - t0:.1f} s wall", file=sys.stderr)
@@ -93,13 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", help="procedure to run unpaced and at each --scales")
     ap.add_argument("--scales", nargs="+", type=float, default=[600.0, 3000.0])
     ap.add_argument("--seed", type=int)
+    ap.add_argument("--fault-rate", type=float, help="random transient faults per hour, in every run")
     ap.add_argument("--runs", default="/tmp/pacing-runs")
     ap.add_argument("--timeout", type=float, default=1800.0, help="wall seconds allowed per run")
     args = ap.parse_args(argv)
     if args.run:
         runs = Path(args.runs)
-        base = run(args.run, runs, "unpaced", None, args.seed, args.timeout)
-        paths = [base] + [run(args.run, runs, f"x{s:g}", s, args.seed, args.timeout) for s in args.scales]
+        base = run(args.run, runs, "unpaced", None, args.seed, args.timeout, args.fault_rate)
+        paths = [base] + [run(args.run, runs, f"x{s:g}", s, args.seed, args.timeout, args.fault_rate)
+                          for s in args.scales]
     else:
         paths = [Path(p) for p in args.runs_to_compare]
     ref = schedule(paths[0])
