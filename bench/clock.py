@@ -84,20 +84,23 @@ class PacedClock(VirtualClock):
     the same intervals), but first waits until the wall clock, scaled, has reached the new time.
     Commands and replies between sleeps take wall time and no bench time. A process that falls
     more than ``max_lag_wall_s`` behind (a slow machine, a driver time-out) is not made to race to
-    catch up: the pace restarts from where it is.
+    catch up: the pace restarts from where it is. The pace starts at the first sleep, so the time
+    taken to start the doubles and open the instruments is not made up at full speed.
     """
 
     def __init__(self, speed: float = 1.0, start: float = 0.0, max_lag_wall_s: float = 1.0):
         super().__init__(start)
         self.speed = _check_speed(speed)
         self.max_lag_wall_s = max_lag_wall_s
-        self._anchor_wall = time.monotonic()
+        self._anchor_wall: float | None = None
         self._anchor_bench = self._t
         self.behind_wall_s = 0.0  # wall time the pace has had to give up (the machine was too slow)
 
     def sleep(self, seconds: float) -> None:
         if seconds <= 0:
             return
+        if self._anchor_wall is None:
+            self._anchor_wall, self._anchor_bench = time.monotonic(), self._t
         due = self._anchor_wall + (self._t + seconds - self._anchor_bench) / self.speed
         delay = due - time.monotonic()
         if delay > 0:

@@ -239,3 +239,13 @@ def test_on_a_wall_clock_every_dwell_is_its_scheduled_window_of_the_stream(tmp_p
         assert d["lost"] == 0 and np.array_equal(seq, np.arange(seq[0], seq[0] + d["n"]))
         t = d["stream_t0"] + seq / d["rate_hz"]
         assert np.count_nonzero((t >= d["t_dwell_start"] - 1e-9) & (t < d["t_end"] - 1e-9)) == 200  # 20 s at 10 Hz
+
+
+def test_the_pace_starts_at_the_first_sleep_not_when_the_clock_is_made(monkeypatch):
+    wall = [0.0]
+    monkeypatch.setattr(time, "monotonic", lambda: wall[0])
+    monkeypatch.setattr(time, "sleep", lambda s: wall.__setitem__(0, wall[0] + s))
+    clock = PacedClock(1.0)
+    wall[0] += 0.8  # starting the doubles, opening and identifying the instruments
+    clock.sleep(10.0)
+    assert wall[0] == pytest.approx(10.8)  # a full 10 s, not 9.2
