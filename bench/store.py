@@ -111,17 +111,17 @@ class RunStore:
             _check_store_file(self.file, path)
         try:
             if not create:  # checked through a read-only connection first: a damaged store gains no file
-                self.readonly, writable = True, not readonly
-                probe = self._connect()
+                probe = self._connect(readonly=True)
                 try:
                     _check_schema(probe, self.file)
-                finally:
-                    self.readonly = not writable
-                    if writable:
-                        probe.close()
-                self.db = probe if readonly else self._connect()
+                except BaseException:
+                    probe.close()
+                    raise
+                if not readonly:
+                    probe.close()
+                self.db = probe if readonly else self._connect(readonly=False)
             else:
-                self.db = self._connect()
+                self.db = self._connect(readonly=False)
             if not readonly:
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA synchronous=FULL")
@@ -173,8 +173,8 @@ class RunStore:
                              "them is gone", "the store with its -wal file (restore it), or `bench resume RUN` to "
                              "measure them again", "incomplete run store")
 
-    def _connect(self) -> sqlite3.Connection:
-        if not self.readonly:
+    def _connect(self, readonly: bool) -> sqlite3.Connection:
+        if not readonly:
             return sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
         uri = "file:" + urllib.parse.quote(str(self.file.resolve())) + "?mode=ro"
         if not Path(str(self.file) + "-wal").exists():
