@@ -19,6 +19,7 @@ and adaptive soaks re-check their own criterion from the start, which is their r
 from __future__ import annotations
 
 from bench.procedure import Soak
+from bench.states import EventKind
 from bench.store import RunStore
 
 MIN_RESOAK_S = 600.0
@@ -46,7 +47,7 @@ def remaining_soak_seconds(store: RunStore, soak: Soak, settings: dict, setpoint
     tol = settings["chamber"]["tolerance_c"]
     if pv_at_resume is None or abs(pv_at_resume - setpoint_c) > tol:
         return full
-    starts = [e["t_bench"] for e in store.events("step_start") if e["step"] == soak.index]
+    starts = [e["t_bench"] for e in store.events(EventKind.STEP_START) if e["step"] == soak.index]
     if not starts:
         return full
     t0 = starts[-1]

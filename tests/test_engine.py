@@ -539,3 +539,29 @@ def test_a_lost_pty_is_never_reopened_a_device_node_is(tmp_path):
     assert not may_reopen(str(link))  # a symlink to a pty is a pty
     assert may_reopen("/dev/ttyUSB0") and may_reopen("/dev/serial/by-id/usb-FTDI_FT232R-if00-port0")
     assert may_reopen("socket://192.168.1.20:4001") and not may_reopen("loop://")
+
+
+def test_a_hold_does_not_hide_a_condition_that_aborts(tmp_path):
+    from bench.engine import Interlock, Trip
+    from bench.states import InterlockAction
+
+    class ChamberTooWarmWhileHeld(Interlock):
+        name = "test_abort_while_held"
+
+        def __init__(self):
+            super().__init__(InterlockAction.ABORT)
+
+        def check(self, r):
+            held = engine_ref[0].progress.state == "held"
+            return Trip(self, "a condition that aborts") if held and r.chamber_c is not None else None
+
+    engine_ref = []
+
+    def arm(engine, sim):
+        engine_ref.append(engine)
+        engine.install(ChamberTooWarmWhileHeld())
+        _unplug_chamber(470.0, 150.0)(engine, sim)
+
+    status, store, state, _ = run_smoke(tmp_path, "h", before=arm, settings=PAUSE)
+    assert status == "aborted" and store.meta("status_message") == "a condition that aborts"
+    assert not store.events("interlock_clear")

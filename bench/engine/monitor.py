@@ -99,8 +99,9 @@ class Monitor:
         """Hold until the interlock's condition clears, bounded by ``policy.pause_timeout``.
 
         The chamber keeps regulating and the instruments keep their state; the engine keeps reading
-        them (the silent one included) every monitor interval. An abort request ends the hold; a
-        condition that has not cleared in time aborts the run.
+        them (the silent one included) every monitor interval, and an interlock whose action is abort
+        still aborts. An abort request ends the hold; a condition that has not cleared in time
+        aborts the run.
         """
         timeout = float(self.settings["policy"]["pause_timeout"])
         start = self.clock.now()
@@ -115,7 +116,12 @@ class Monitor:
                 if held >= timeout:
                     raise SafetyTrip(f"{trip.reason}; not cleared within the pause timeout ({timeout:.0f} s)")
                 self.sleep(min(self.monitor_interval, timeout - held))
-                if trip.interlock.cleared(trip, self._hold_readings()):
+                r = self._hold_readings()
+                for other in self.interlocks:  # a hold must not hide a condition that aborts
+                    worse = other.check(r) if other is not trip.interlock else None
+                    if worse is not None and worse.action is InterlockAction.ABORT:
+                        self._act(worse)
+                if trip.interlock.cleared(trip, r):
                     break
         finally:
             self._holding = False
