@@ -136,7 +136,7 @@ class Monitor:
         rate = self.read("rate table", self.inst.table.rate)
         daq_ok = self.read("daq", self.inst.daq.status)
         block, dut_c = None, None
-        if self.streaming and daq_ok is not None:
+        if daq_ok is not None and daq_ok.get("streaming"):  # a dwell's stream, or a soak's on the DUT signal
             last = self.inst.daq.last_seq
             if last >= 0:
                 block = self.inst.daq.collect(max(last - STUCK_SAMPLES + 1, 0), last, timeout_s=0.0)
