@@ -126,10 +126,16 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
         except Exception as exc:  # the servo is still switched off, and the read-back below decides
             by_name["table"].errors.append(f"at rest: {_err(exc)}")
         inst.table.servo(False)
+        start = now()
+        servo, moving = inst.table.status_flags()
+        while moving and now() - start < AT_REST_TIMEOUT_S:  # the last of the deceleration, below the tolerance
+            sleep(0.5)
+            servo, moving = inst.table.status_flags()
         out.table_rate_dps = inst.table.rate()
-        out.table_servo_on = inst.table.servo_on()
-        by_name["table"].readback = f"rate {out.table_rate_dps:.4f} °/s, servo {'on' if out.table_servo_on else 'off'}"
-        return abs(out.table_rate_dps) <= tol and not out.table_servo_on
+        out.table_servo_on = servo
+        by_name["table"].readback = (f"rate {out.table_rate_dps:.4f} °/s, servo {'on' if servo else 'off'}"
+                                     + (", still moving" if moving else ""))
+        return abs(out.table_rate_dps) <= tol and not servo and not moving
 
     def daq_command() -> None:
         errors = []

@@ -17,7 +17,7 @@ import serial
 
 from bench.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.serialport import PORT_ERRORS, may_reopen
-from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, ST_SERVO, TERMINATOR
+from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, ST_MOVING, ST_SERVO, TERMINATOR
 
 
 class RateTableDriver:
@@ -144,6 +144,11 @@ class RateTableDriver:
 
     def servo(self, on: bool) -> None:
         self.transact(f"SRV{1 if on else 0}")
+
+    def status_flags(self) -> tuple[bool, bool]:
+        """Read back (servo on, moving) from one status word, for the safe state's verification."""
+        word = self.status_word()
+        return bool(word & ST_SERVO), bool(word & ST_MOVING)
 
     def servo_on(self) -> bool:
         """Read back whether the servo is on (status word), for the safe state's verification."""
