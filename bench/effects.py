@@ -56,7 +56,8 @@ class Form:
     subsets: bool = True  # try every non-empty subset of the amplitudes
     fixed: dict[str, float] = field(default_factory=dict)  # shape values this form holds fixed
     extends: str | None = None  # search the new shapes from the best of this (simpler) form
-    refine: str = "log"  # "log": continuous refinement in log shape; "none"; or "steps" (time of a change)
+    refine: str = "log"  # "log": continuous refinement in log shape; "first": of the first shape only; "none";
+    # or "steps" (the time of a change, scanned)
 
 
 @dataclass(frozen=True)
@@ -253,17 +254,29 @@ SAT_SHARPNESS = (2.0, 4.0, 8.0, 16.0)
 
 def _sat_apply(v, ctx, p, g):
     x = v - g.v0_mv
-    return g.v0_mv + _softclip(x, p["rail_mv"], p["sharpness"])
+    if p.get("knee_mv", 1e9) < 1e8:
+        d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
+        out = v - np.sign(x) * (p.get("knee_quadratic_mv", 0.0) * d * d + p.get("knee_cubic_mv", 0.0) * d**3)
+        return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
+    out = g.v0_mv + _softclip(x, p["rail_mv"], p["sharpness"])
+    return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
 
 
 def _sat_cols(ctx, p, g):
     from bench.physics import GyroParams, gyro_mean_mv
 
+    if "knee_mv" in p:
+        return _sat_knee_cols(ctx, p, g)
     base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
     x = gyro_mean_mv(base, ctx) - g.v0_mv
     if p["sharpness"] >= HARD_SHARPNESS:
         return {"_compression": _hard_clip_mean(x, p["rail_mv"], ctx.white_sigma_mv) - x}
-    return {"_compression": _softclip(x, p["rail_mv"], p["sharpness"]) - x}
+    soft = _softclip(x, p["rail_mv"], p["sharpness"])
+    if "rail_high_mv" in p:  # supply rails, absolute and not symmetric about V0, after the soft compression
+        mid = 0.5 * (p["rail_high_mv"] + p["rail_low_mv"])
+        half = 0.5 * (p["rail_high_mv"] - p["rail_low_mv"])
+        soft = _hard_clip_mean(soft + g.v0_mv - mid, half, ctx.white_sigma_mv) + mid - g.v0_mv
+    return {"_compression": soft - x}
 
 
 def _span(ctx, g) -> float:
@@ -273,6 +286,38 @@ def _span(ctx, g) -> float:
 def _sat_soft_grid(ctx) -> list[dict[str, float]]:
     s = _span(ctx, ctx.gyro)
     return [{"rail_mv": f * s, "sharpness": k} for f in SAT_RAIL_FACTORS for k in SAT_SHARPNESS]
+
+
+def _sat_knee_cols(ctx, p, g):
+    """Linear up to a knee, then compressed by a quadratic and a cubic in the excess (the onset of any
+    smooth limiter), then clipped at the supply rails when they are within reach."""
+    from bench.physics import GyroParams, gyro_mean_mv
+
+    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
+    x = gyro_mean_mv(base, ctx) - g.v0_mv
+    d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
+    out = {"knee_quadratic_mv": -np.sign(x) * d * d, "knee_cubic_mv": -np.sign(x) * d**3}
+    if "rail_high_mv" in p:
+        mid = 0.5 * (p["rail_high_mv"] + p["rail_low_mv"])
+        half = 0.5 * (p["rail_high_mv"] - p["rail_low_mv"])
+        v = x + g.v0_mv
+        out["_rails"] = _hard_clip_mean(v - mid, half, ctx.white_sigma_mv) + mid - v
+    return out
+
+
+def _sat_knee_grid(ctx) -> list[dict[str, float]]:
+    s = _span(ctx, ctx.gyro)
+    y = ctx.data.block_mean(ctx.data.v)
+    hi, lo = float(np.max(y)), float(np.min(y))
+    rails = [{"rail_high_mv": hi + a, "rail_low_mv": lo - 500.0} for a in (0.0, 1.5, 500.0)]
+    return [{"knee_mv": f * s, **r} for f in (0.6, 0.7, 0.8, 0.87, 0.93) for r in rails]
+
+
+def _sat_rails_grid(ctx) -> list[dict[str, float]]:
+    """Rails at the extreme block means (a clipped dwell sits just inside its rail), or none."""
+    y = ctx.data.block_mean(ctx.data.v)
+    hi, lo = float(np.max(y)), float(np.min(y))
+    return [{"rail_high_mv": hi + a, "rail_low_mv": lo - b} for a in (0.0, 1.0, 2.0, 500.0) for b in (0.0, 1.0, 2.0, 500.0)]
 
 
 def _sat_hard_grid(ctx) -> list[dict[str, float]]:
@@ -489,10 +534,16 @@ EFFECTS: dict[str, Effect] = {
                "positive and negative rates.",
                (Param("asymmetry", "1", 0.0),), _asym_apply, _asym_cols, "rate_sign", _one("asymmetry")),
         Effect("saturation", "The output amplifier compresses the signal as it approaches its rails.",
-               (Param("rail_mv", "mV", 1500.0, False), Param("sharpness", "1", 6.0, False)),
+               (Param("rail_mv", "mV", 1500.0, False), Param("sharpness", "1", 6.0, False),
+                Param("rail_high_mv", "mV", 5000.0, False), Param("rail_low_mv", "mV", 0.0, False),
+                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0), Param("knee_cubic_mv", "mV", 0.0)),
                _sat_apply, _sat_cols, "near_full_scale",
                (Form("hard", (), ("rail_mv",), _sat_hard_grid, subsets=False, fixed={"sharpness": HARD_SHARPNESS}),
-                Form("soft", (), ("rail_mv", "sharpness"), _sat_soft_grid, subsets=False))),
+                Form("soft", (), ("rail_mv", "sharpness"), _sat_soft_grid, subsets=False),
+                Form("soft, with supply rails", (), ("rail_mv", "sharpness", "rail_high_mv", "rail_low_mv"),
+                     _sat_rails_grid, subsets=False, extends="soft", refine="none"),
+                Form("knee, with supply rails", ("knee_quadratic_mv", "knee_cubic_mv"),
+                     ("knee_mv", "rail_high_mv", "rail_low_mv"), _sat_knee_grid, refine="first"))),
         Effect("bias_instability", "Flicker and slow charging processes add correlated bias noise beyond "
                "the white noise floor.",
                (Param("sigma_mv", "mV", 0.0), Param("tau_s", "s", 60.0, False)), _bi_apply, None, "noise_spectrum"),

@@ -4,6 +4,10 @@ For each plant part, on full paper-size campaigns: its matrix magnitude (benchma
 is halved down to 1/8; at each step three seeds are diagnosed. The smallest magnitude at which the
 part's library name is among the findings (or in a reported confounded set) in all three is
 reported. Then the null false-positive rate on N seeds. Usage: python benchmarks/diagnosis_power.py [N]
+
+``--speed``: the time to diagnose one full paper campaign (a plant recording with a warm-up and
+a sense lag), with the library's flexible forms and with only each effect's simplest form: what
+the flexible forms cost.
 """
 
 from __future__ import annotations
@@ -47,7 +51,42 @@ def _null(seed: int) -> bool:
     return bool(row["named"])
 
 
+def speed() -> None:
+    """Diagnosis time of a full campaign with all forms, and with each effect's simplest form only."""
+    import dataclasses
+
+    from bench import effects
+    from bench.diagnosis.diagnose import diagnose_recording
+
+    case = matrix.Case("speed", matrix.PAPER, {"warmup": matrix.MAGNITUDES["warmup"],
+                                               "sense_lag": matrix.MAGNITUDES["sense_lag"]}, 7)
+    rec = matrix.recording(case)
+    full = dict(effects.EFFECTS)
+    times = {}
+    for label, lib in (("all forms", full),
+                       ("simplest forms", {k: dataclasses.replace(e, forms=e.forms[:1]) for k, e in full.items()})):
+        effects.EFFECTS.clear()
+        effects.EFFECTS.update(lib)
+        best = None
+        for _ in range(2):
+            t0 = time.perf_counter()
+            res = diagnose_recording(rec)["json"]
+            dt = time.perf_counter() - t0
+            best = dt if best is None else min(best, dt)
+        times[label] = (best, [f["effect"] for f in res["findings"]])
+    effects.EFFECTS.clear()
+    effects.EFFECTS.update(full)
+    n = res["baseline"]["n_samples"]
+    for label, (t, named) in times.items():
+        print(f"{label}: {t:.1f} s for {n:,} settled samples (named {named})")
+    print(f"the flexible forms cost {times['all forms'][0] - times['simplest forms'][0]:.1f} s "
+          f"({times['all forms'][0] / times['simplest forms'][0]:.2f}×)")
+
+
 def main() -> None:
+    if "--speed" in sys.argv:
+        speed()
+        return
     n_null = int(sys.argv[1]) if len(sys.argv) > 1 else 20
     t0 = time.perf_counter()
     parts = [p for p in matrix.MAGNITUDES if p not in AMPLITUDES]

@@ -5,12 +5,13 @@
 #   heating and on the cooling branch, with steps of different sizes (−13 … +50 °C);
 # - the sweep direction alternates, and half the sweeps start at zero rate (0 → ±48, then the other
 #   sign), so the transient after power-on meets both signs and small as well as large rates;
-# - the DUT is powered before the soak at four temperatures (soak.power_dut), so there the warm-up
-#   and self-heating are over before the sweep. Which stages are powered, which start at zero and
-#   which are on the cooling branch are balanced against each other, so no two of them coincide;
+# - the DUT is powered before the soak at four temperatures (soak.power_dut), a 30-min soak: there
+#   the warm-up is over before the sweep while the DUT is still settling to the chamber, so dT/dt
+#   occurs away from power-on. Which stages are powered, which start at zero and which are on the
+#   cooling branch are balanced against each other, so no two of them coincide;
 # - dwells beyond the calibrated range (±60 °/s) at four temperatures, so compression tied to the
 #   output voltage separates from a rate polynomial.
-# Same dwell, settle, soak and stand as procedures/paper-2014.yaml.
+# Same dwell, settle and stand as procedures/paper-2014.yaml, and its hour's soak where the DUT is powered after it.
 procedure: paper-2014-separating
 description: Paper protocol, non-monotonic temperatures on both branches, zero-rate start, alternating sweeps, powered soaks
 sample_rate_hz: 10
@@ -36,20 +37,20 @@ stages:
   - temperature_c: 10
     sweep: {rates_dps: [-48, -45, -42, -39, -36, -33, -30, -27, -24, -21, -18, -15, -12, -9, -6, -3, 0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48], settle: 30 s, dwell: 5 min}
   - temperature_c: -20
-    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    soak: {mode: fixed, duration: 30 min, power_dut: true}
     sweep: {rates_dps: [0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, 60, -60], settle: 30 s, dwell: 5 min}
   - temperature_c: 0
-    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    soak: {mode: fixed, duration: 30 min, power_dut: true}
     sweep: {rates_dps: [48, 45, 42, 39, 36, 33, 30, 27, 24, 21, 18, 15, 12, 9, 6, 3, 0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48], settle: 30 s, dwell: 5 min}
   - temperature_c: -10
     sweep: {rates_dps: [0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 60, -60], settle: 30 s, dwell: 5 min}
   - temperature_c: 40
     sweep: {rates_dps: [-48, -45, -42, -39, -36, -33, -30, -27, -24, -21, -18, -15, -12, -9, -6, -3, 0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, 60, -60], settle: 30 s, dwell: 5 min}
   - temperature_c: 20
-    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    soak: {mode: fixed, duration: 30 min, power_dut: true}
     sweep: {rates_dps: [0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48], settle: 30 s, dwell: 5 min}
   - temperature_c: 50
-    soak: {mode: fixed, duration: 60 min, power_dut: true}
+    soak: {mode: fixed, duration: 30 min, power_dut: true}
     sweep: {rates_dps: [48, 45, 42, 39, 36, 33, 30, 27, 24, 21, 18, 15, 12, 9, 6, 3, 0, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48, 60, -60], settle: 30 s, dwell: 5 min}
   - temperature_c: 30
     sweep: {rates_dps: [0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 36, 39, 42, 45, 48, -3, -6, -9, -12, -15, -18, -21, -24, -27, -30, -33, -36, -39, -42, -45, -48], settle: 30 s, dwell: 5 min}

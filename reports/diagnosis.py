@@ -87,7 +87,7 @@ def _overlay(plot: dict) -> str:
 def _allan(plot: dict) -> str:
     data, noise, avar = plot["data"], plot["noise"], plot["avar"]
     dt = 1.0 / data.rate_hz
-    ms = np.asarray(M_GRID)
+    ms = np.asarray(plot.get("avar_m", M_GRID))
     fig, ax = plt.subplots(figsize=(6, 3.8))
     ax.loglog(ms * dt, np.sqrt(avar), "o", label="recording")
     ax.loglog(ms * dt, noise.white_mv / np.sqrt(ms), "--", label="white noise")

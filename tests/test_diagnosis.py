@@ -77,14 +77,17 @@ def test_json_contract_and_cli_outputs(tmp_path):
     f = data["findings"][0]
     assert set(f) >= {"effect", "where", "located", "physics", "params", "rms_before", "rms_after",
                       "heldout_rms_before", "heldout_rms_after", "delta_bic"}
-    assert f["effect"] == "warmup_transient"
-    assert f["params"]["tau_s"]["unit"] == "s" and f["params"]["amplitude_mv"]["unit"] == "mV"
+    assert f["effect"] in ("warmup_transient", "thermal_lag")  # the confounded pair: either may be the finding
+    if f["effect"] == "warmup_transient":
+        assert f["params"]["tau_s"]["unit"] == "s" and f["params"]["amplitude_mv"]["unit"] == "mV"
     # on the paper's order the warm-up and a lag of the self-heating look alike: reported, with the change
     # that separates them, and the saved model says which alternative fits equally well
-    assert ["warmup_transient", "thermal_lag"] in data["confounded"], data["confounded"]
+    assert any(set(g) == {"warmup_transient", "thermal_lag"} for g in data["confounded"]), data["confounded"]
     assert any("before the soak" in c["procedure_change"] for c in data["separating_changes"])
-    assert "thermal_lag" in " ".join(proc.stdout.split()) and "equally well" in " ".join(proc.stdout.split())
-    assert "# warmup_transient was modelled; thermal_lag fits" in (tmp_path / "aug.yaml").read_text()
+    terminal = " ".join(proc.stdout.split())
+    assert "thermal_lag" in terminal and "equally well" in terminal
+    header = [line for line in (tmp_path / "aug.yaml").read_text().splitlines() if line.startswith("#")]
+    assert any("warmup_transient" in h and "thermal_lag" in h and "equally well" in h for h in header), header
     gains = [x["heldout_rms_before"] - x["heldout_rms_after"] for x in data["findings"]]
     assert gains == sorted(gains, reverse=True)
     # the human output says what the JSON says

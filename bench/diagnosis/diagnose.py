@@ -17,8 +17,8 @@ import numpy as np
 
 from bench.diagnosis.data import DiagnosisData, prepare
 from bench.diagnosis.locate import bin_variables, locate, where_text
-from bench.diagnosis.noise import (NoiseModel, Z_CRIT, block_innovations, fit_noise, pooled_avar,
-                                   white_ratio_test)
+from bench.diagnosis.noise import (NoiseModel, Z_CRIT, block_innovations, fit_noise, m_grid_for, pooled_avar,
+                                   test_lengths, white_ratio_test)
 from bench.diagnosis.selection import (DELTA_BIC, DETERMINISTIC, HELDOUT_MIN_CHI2, HELDOUT_MIN_FRACTION, Candidate,
                                        Fit, Problem, amplitude_names, effect_block_cols, eliminate, forward_select, gyro_from_baseline,
                                        make_candidate, rms, shape_uncertainty)
@@ -95,8 +95,9 @@ def load_input(path: str | Path) -> Recording:
 
 
 def _noise_analysis(data: DiagnosisData, select: np.ndarray | None):
-    avar, count = pooled_avar(data.v, data.dwell, select=select)
-    test = white_ratio_test(avar, count)
+    grid = m_grid_for(data.rate_hz)
+    avar, count = pooled_avar(data.v, data.dwell, m_grid=grid, select=select)
+    test = white_ratio_test(avar, count, grid, test_lengths(data.rate_hz))
     test["ratios"] = {m: dict(v, tau_s=m / data.rate_hz) for m, v in test["ratios"].items()}
     return avar, count, test
 
@@ -139,7 +140,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     avar, count, noise_test = _noise_analysis(data, select)
     white = NoiseModel(data.white_sigma_mv, dt_s=1.0 / fs)
     correlated = noise_test["z"] > Z_CRIT
-    noise = fit_noise(avar, count, 1.0 / fs) if correlated else white
+    noise = fit_noise(avar, count, 1.0 / fs, m_grid_for(fs)) if correlated else white
     m = int(np.median(data.block_n))
     problem.tau_int = noise.tau_int_blocks(m)
 
@@ -212,7 +213,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     }
     plot = {"data": data, "problem": problem, "base": base, "final": final, "bins": bins, "findings": findings,
             "terms": terms, "located_before": located_before, "located_after": located_after,
-            "avar": avar, "avar_count": count, "noise": noise, "white": white}
+            "avar": avar, "avar_count": count, "avar_m": m_grid_for(fs), "noise": noise, "white": white}
     return {"json": result, "augmented_sim_config": augmented_sim_config(result, model), "_plot": plot}
 
 
@@ -290,8 +291,8 @@ def _noise_finding(problem: Problem, data: DiagnosisData, final: Fit, noise: Noi
     for f in range(5):
         train = fold_of_dwell != f
         sel = train & select if select is not None else train
-        av, ct = pooled_avar(data.v, data.dwell, select=sel)
-        nm = fit_noise(av, ct, 1.0 / fs)
+        av, ct = pooled_avar(data.v, data.dwell, m_grid=m_grid_for(fs), select=sel)
+        nm = fit_noise(av, ct, 1.0 / fs, m_grid_for(fs))
         test = problem.folds == f
         nu_f, _ = block_innovations(final.resid[test], data.block_dwell[test], data.block_n[test], nm)
         cv_nu[test] = nu_f

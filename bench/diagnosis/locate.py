@@ -202,7 +202,7 @@ def _holm(rows: list[dict]) -> None:
 def where_text(row: dict) -> str:
     if row["variable"] == "noise_spectrum":
         r = row.get("ratios", {})
-        parts = [f"{int(k) / 10:g} s: ×{v['ratio']:.2f}" for k, v in r.items()]
+        parts = [f"{v.get('tau_s', int(k) / 10):g} s: ×{v['ratio']:.2f}" for k, v in r.items()]
         return "Allan variance above white noise (" + ", ".join(parts) + f"), z = {row['z']:.1f}"
     return (f"{row['description']} {row['worst_bin']}: {row['size_mv']:+.3f} ± {row['se_mv']:.3f} mV "
             f"(p = {row['p_adjusted']:.1e})")

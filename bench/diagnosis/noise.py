@@ -14,9 +14,21 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize, stats
 
-M_GRID = (1, 2, 5, 10, 20, 50, 100, 200, 500)
-TEST_M = (50, 200)  # averaging lengths tested (5 s and 20 s at 10 Hz)
+M_GRID = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)  # averaging lengths in samples at 10 Hz
+TEST_S = (5.0, 20.0)  # averaging times tested
+TEST_M = (50, 200)  # …as samples at 10 Hz
+
+
+def m_grid_for(rate_hz: float) -> tuple[int, ...]:
+    """The averaging lengths (samples) at a sample rate: the same averaging times as M_GRID at 10 Hz."""
+    return tuple(sorted({1} | {max(int(round(m * rate_hz / 10.0)), 1) for m in M_GRID}))
+
+
+def test_lengths(rate_hz: float) -> tuple[int, ...]:
+    return tuple(max(int(round(s * rate_hz)), 1) for s in TEST_S)
 TAU_GRID_S = tuple(float(x) for x in np.geomspace(1.0, 3000.0, 25))
+BANK_TAU_S = tuple(float(x) for x in np.geomspace(1.0, 3e4, 14))  # flicker: Gauss–Markov terms over decades
+FLICKER_HORIZON_S = 1500.0  # the bank is continued to about the length of a dwell block of a sweep, not beyond
 Z_CRIT = 5.0
 
 
@@ -26,14 +38,20 @@ class NoiseModel:
     bi_sigma_mv: float = 0.0
     bi_tau_s: float = 0.0
     dt_s: float = 0.1
+    bank: tuple[tuple[float, float], ...] = ()  # (σ, τ) of Gauss–Markov terms over decades (flicker), if fitted
 
     @property
     def correlated(self) -> bool:
         return self.bi_sigma_mv > 0 and self.bi_tau_s > 0
 
+    def _terms(self) -> tuple[tuple[float, float], ...]:
+        if self.bank:
+            return self.bank
+        return ((self.bi_sigma_mv, self.bi_tau_s),) if self.correlated else ()
+
     def block_variance(self, m: int) -> float:
         """Variance of the mean of m consecutive samples."""
-        return self.white_mv**2 / m + (_gm_mean_var(self.bi_sigma_mv, self.bi_tau_s, self.dt_s, m) if self.correlated else 0.0)
+        return self.white_mv**2 / m + sum(_gm_mean_var(s, t, self.dt_s, m) for s, t in self._terms())
 
     def block_corr(self, m: int) -> float:
         """Correlation of consecutive m-sample means."""
@@ -43,9 +61,16 @@ class NoiseModel:
         return _gm_lag_cov(self.bi_sigma_mv, self.bi_tau_s, self.dt_s, m) / v if v > 0 else 0.0
 
     def tau_int_blocks(self, m: int) -> float:
-        """Integrated autocorrelation time of block means (1 for independent blocks)."""
-        rho = self.block_corr(m)
-        return float((1 + rho) / (1 - rho)) if rho < 0.999 else 1000.0
+        """Integrated autocorrelation time of block means (1 for independent blocks): 1 + 2·Σ ρ(L) over
+        all lags, in closed form for each Gauss–Markov term (a flicker bank's slow terms count fully)."""
+        v = self.block_variance(m)
+        if v <= 0 or not self._terms():
+            return 1.0
+        total = 0.0
+        for s, t in self._terms():
+            a = np.exp(-self.dt_s / t)
+            total += s * s / m**2 * a * (1 - a**m) / (1 - a) ** 2
+        return float(min(1.0 + 2.0 * total / v, 1000.0))
 
 
 def _gm_mean_var(sigma: float, tau: float, dt: float, m: int) -> float:
@@ -88,11 +113,13 @@ def pooled_avar(resid: np.ndarray, dwell: np.ndarray, m_grid=M_GRID, select: np.
     return avar, count
 
 
-def white_ratio_test(avar: np.ndarray, count: np.ndarray, m_grid=M_GRID) -> dict:
+def white_ratio_test(avar: np.ndarray, count: np.ndarray, m_grid=M_GRID, test_m=TEST_M) -> dict:
     """m·AVAR(m)/AVAR(1) against 1 (white noise) at the tested lengths: z-scores and a p-value."""
     s2 = avar[0]
     out = {}
-    for m in TEST_M:
+    for m in test_m:
+        if m not in m_grid:
+            continue
         i = m_grid.index(m)
         if not count[i]:
             continue
@@ -120,7 +147,32 @@ def fit_noise(avar: np.ndarray, count: np.ndarray, dt: float, m_grid=M_GRID) -> 
         if best is None or cost < best[0]:
             best = (cost, tau, coef)
     _, tau, coef = best
-    return NoiseModel(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), float(tau), dt)
+    # the same curve as white + a bank of Gauss–Markov terms over decades: what the criteria use
+    cols = [1.0 / ms] + [np.array([gm_avar(1.0, t, dt, int(m)) for m in ms]) for t in BANK_TAU_S]
+    A = np.column_stack(cols)[ok]
+    w = 1.0 / avar[ok] * np.sqrt(count[ok] / count[ok].max())
+    cb, _ = optimize.nnls(A * w[:, None], avar[ok] * w)
+    bank = tuple((float(np.sqrt(c)), t) for c, t in zip(cb[1:], BANK_TAU_S) if c > 0)
+    bank = _extend_flicker(bank, avar, count, ms)
+    return NoiseModel(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), float(tau), dt, bank)
+
+
+def _extend_flicker(bank: tuple, avar: np.ndarray, count: np.ndarray, ms: np.ndarray) -> tuple:
+    """Flicker is scale-free: when the Allan variance still has a floor at the longest averaging time
+    a dwell allows (the correlated part flat, not falling), the same noise goes on at longer times,
+    where no dwell can see it. The bank is continued at the same variance per term out to the
+    campaign scale, so the criteria do not take slow 1/f wander for a deterministic effect."""
+    ok = np.flatnonzero(count > 20)
+    if len(ok) < 3 or not bank:
+        return bank
+    white = avar[ok[0]] * ms[ok[0]]
+    excess = avar[ok] - white / ms[ok]
+    if excess[-1] <= 0 or excess[-2] <= 0 or excess[-1] < 0.7 * excess[-2]:
+        return bank  # the excess falls off: a finite correlation time, already fitted
+    top = max(t for _, t in bank)
+    sig2 = float(np.mean([s * s for s, t in bank if t >= top / 30]))
+    extra = tuple((float(np.sqrt(sig2)), t) for t in BANK_TAU_S if top < t <= FLICKER_HORIZON_S)
+    return bank + extra
 
 
 def block_innovations(r: np.ndarray, block_dwell: np.ndarray, block_n: np.ndarray, model: NoiseModel) -> tuple[np.ndarray, np.ndarray]:
@@ -130,6 +182,7 @@ def block_innovations(r: np.ndarray, block_dwell: np.ndarray, block_n: np.ndarra
     prediction is zero and the innovations are the residuals themselves.
     """
     m = int(np.median(block_n))
+    model = NoiseModel(model.white_mv, model.bi_sigma_mv, model.bi_tau_s, model.dt_s)  # the single term
     vb = model.block_variance(m)
     if not model.correlated:
         return r.copy(), np.full(len(r), vb)

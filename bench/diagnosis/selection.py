@@ -314,11 +314,13 @@ def _orthonormal(Z: np.ndarray) -> np.ndarray:
 
 def _solve_pinv(G: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Least-squares solution of a training fold's normal equations. A column the fold does not
-    support (a warm-up seen only at a held-out rate, one power-on's state) gets no weight, so the
-    held-out prediction says "unknown" (zero) instead of blowing up."""
-    # the columns are scaled on the whole recording, so a column the fold barely sees is a small
-    # singular value here and is cut (rescaling it per fold would extrapolate it instead)
-    return np.linalg.pinv(G, rcond=1e-8, hermitian=True) @ b
+    support (a warm-up seen only at a held-out rate, one power-on's state: less than 0.1 % of its
+    norm on the whole recording, where every column has unit norm) gets no weight, so the held-out
+    prediction says "unknown" (zero) instead of extrapolating it."""
+    keep = np.diag(G) > 1e-6
+    out = np.zeros(len(b))
+    out[keep] = np.linalg.lstsq(G[np.ix_(keep, keep)], b[keep], rcond=None)[0]
+    return out
 
 
 def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -416,7 +418,8 @@ def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, sta
         held = {k: v for k, v in start.shape.items() if k in form.shapes}
         # a new shape within a factor of two of one already held would only duplicate its column
         grid = [{**held, **g} for g in form.grid(problem.data.block_ctx())
-                if all(abs(np.log(v / h)) > np.log(2.0) for v in g.values() for h in held.values() if v > 0 and h > 0)]
+                if form.refine != "log"
+                or all(abs(np.log(v / h)) > np.log(2.0) for v in g.values() for h in held.values() if v > 0 and h > 0)]
     else:
         ctx = problem.data.block_ctx()
         ctx.gyro = problem.gyro
@@ -480,7 +483,7 @@ def form_candidates(problem: Problem, effect: str, terms: list[Candidate], proj:
 
 def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
     """Continuous refinement of the shape parameters (log scale), or a finer search of a change time."""
-    names = [n for n in form.shapes]
+    names = list(form.shapes[:1]) if form.refine == "first" else list(form.shapes)
 
     def make(shape: dict) -> Candidate:
         cols = effect_block_cols(problem, eff.name, shape)
@@ -661,6 +664,19 @@ def _contribution(problem: Problem, proj: Projector, cand: Candidate) -> np.ndar
     return v
 
 
+def relinearise(problem: Problem, terms: list[Candidate], rounds: int = 2) -> list[Candidate]:
+    """Terms whose columns depend on the baseline's own prediction (saturation's compression, the lag's
+    ∂V/∂T) are computed from the baseline fitted without them; once one is in, the baseline is refitted
+    with it and the columns computed again, so a compression does not bias the k it compresses."""
+    if not any(t.offset is not None for t in terms):
+        return terms
+    for _ in range(rounds):
+        f = problem.fit(terms, with_cv=False)
+        problem.gyro = gyro_from_baseline(f.coef, problem.gyro.noise_mv)
+        terms = reoptimise(problem, terms)
+    return terms
+
+
 def _adds_to(problem: Problem, terms: list[Candidate], rival: Candidate, effect: str) -> bool:
     """With the rival in the model (both refitted in their best forms), does ``effect`` still add
     something material? If not, the recording cannot tell the two apart."""
@@ -725,6 +741,7 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
             groups.append(group)
             excluded.update(group[1:])
         terms = reoptimise(problem, terms + [best.cand])
+        terms = relinearise(problem, terms)
         current = problem.fit(terms)
         terms, dropped = eliminate(problem, terms)
         excluded.update(dropped)
