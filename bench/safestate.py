@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
+from bench.errors import CommTimeout
 from bench.instruments import Instruments
 
 SAFE_ATTEMPTS = 5  # tries of each safe-state action (each with the driver's own retries)
@@ -39,7 +40,7 @@ class ActionOutcome:
         if self.attempts > 1:
             head += f" after {self.attempts} attempts"
         if self.errors:
-            head += "; " + "; ".join(self.errors[-3:])
+            head += "; " + "; ".join(list(dict.fromkeys(self.errors))[-3:])  # each distinct error once
         return head
 
 
@@ -138,14 +139,11 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
         return abs(out.table_rate_dps) <= tol and not servo and not moving
 
     def daq_command() -> None:
-        errors = []
-        for what, fn in (("stream stop", inst.daq.stop), ("power off", lambda: inst.daq.set_power(False, False))):
-            try:
-                fn()
-            except Exception as exc:  # power off is tried even if the stream would not stop
-                errors.append(f"{what}: {_err(exc)}")
-        if errors:
-            raise RuntimeError("; ".join(errors))
+        try:
+            inst.daq.stop()
+        except Exception as exc:  # power off is tried even if the stream would not stop
+            by_name["DUT power"].errors.append(f"stream stop: {_err(exc)}")
+        inst.daq.set_power(False, False)
 
     def daq_verify() -> bool:
         st = inst.daq.status()
@@ -181,13 +179,19 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
             break
         if attempt:
             sleep(SAFE_RETRY_S * attempt)
+        silent = set()
         for a in pending:  # commands first, so one slow read-back does not delay another instrument's command
             a.attempts += 1
             try:
                 steps[a.name][0]()
             except Exception as exc:  # keep going: the read-back decides, and the others must still be tried
                 a.errors.append(f"command: {_err(exc)}")
+                if isinstance(exc, CommTimeout):
+                    silent.add(a.name)  # not answering at all: its read-back would only time out as well
         for a in pending:
+            if a.name in silent:
+                a.verified = False
+                continue
             try:
                 a.verified = steps[a.name][1]()
             except Exception as exc:
