@@ -289,7 +289,7 @@ class ThermalNetwork:
         rows = np.column_stack([x[:, 0], x[:, 1], x[:, 1] if self.tied else x[:, 2], h])
         need = self._n + len(t)
         if need > len(self._t):
-            keep = min(self._n, 8192)  # samples are asked for soon after the grid reaches them
+            keep = min(self._n, 16384)  # samples are asked for soon after the grid reaches them (4.5 h kept)
             self._t[:keep] = self._t[self._n - keep:self._n]
             self._hist[:keep] = self._hist[self._n - keep:self._n]
             self._n = keep

@@ -427,3 +427,17 @@ def test_plant_noise_does_not_depend_on_how_samples_are_requested():
         outs.append(np.concatenate(parts))
     np.testing.assert_allclose(outs[1], outs[0], atol=1e-9)
     np.testing.assert_allclose(outs[2], outs[0], atol=1e-9)
+
+
+def test_thermal_network_does_not_depend_on_how_often_it_is_polled():
+    plant = {"sense_lag": {"tau_s": 600.0}, "hysteresis": {"bias_mv": 1.0}}
+    coarse, fine = _powered(plant), _powered(plant)
+    for w, chunk in ((coarse, 1800.0), (fine, 7.3)):
+        w.thermal.setpoint_c = 40.0
+        end = w.t + 3 * 3600
+        while w.t < end:
+            w.t = min(w.t + chunk, end)
+            w.thermal.advance_to(w.t)
+    times = np.linspace(700.0, coarse.t - 10, 500)
+    np.testing.assert_allclose(coarse.model.channels[0].plant.network.at(times),
+                               fine.model.channels[0].plant.network.at(times), atol=1e-9)
