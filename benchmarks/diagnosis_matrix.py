@@ -100,6 +100,22 @@ class Case:
         return {"seed": self.seed, "gyro": gyro}
 
 
+def magnitude(part: str, procedure: str, sf_mv_per_dps: float = 24.0) -> dict[str, float]:
+    """A part's matrix magnitude on a procedure and DUT.
+
+    The output stage is set relative to the largest output the procedure drives (its largest rate
+    times the DUT's scale factor), so it compresses the top of every sweep by the same fraction and
+    the paper model's R² stays above the floor, whatever the procedure's full scale.
+    """
+    mag = dict(MAGNITUDES[part])
+    if part == "output_stage":
+        scale = max(abs(d.rate_dps) for d in plan_for(procedure, 10).dwells) / 48.0 * sf_mv_per_dps / 24.0
+        v0 = 2500.0
+        mag = {"knee_mv": mag["knee_mv"] * scale, "soft_limit_mv": mag["soft_limit_mv"] * scale,
+               "rail_high_mv": v0 + (mag["rail_high_mv"] - v0) * scale}
+    return mag
+
+
 def cases() -> list[Case]:
     """The full matrix."""
     out: list[Case] = []
@@ -107,13 +123,13 @@ def cases() -> list[Case]:
     for proc in (PAPER, SEPARATING):
         for part in PARTS:
             seed += 1
-            out.append(Case(f"{part} / {proc}", proc, {part: MAGNITUDES[part]}, seed))
+            out.append(Case(f"{part} / {proc}", proc, {part: magnitude(part, proc)}, seed))
     for a, b, proc in PAIRS:
         seed += 1
-        out.append(Case(f"{a} + {b} / {proc}", proc, {a: MAGNITUDES[a], b: MAGNITUDES[b]}, seed))
+        out.append(Case(f"{a} + {b} / {proc}", proc, {a: magnitude(a, proc), b: magnitude(b, proc)}, seed))
     out.append(Case("mount_slip sf / paper-2014", PAPER, {"mount_slip": {"at_h": 15.0, "sf_ppm": 300.0}}, 301))
     for part in ("warmup", "sense_lag", "output_stage", "flicker"):
-        out.append(Case(f"{part} / {PAPER} @25 Hz", PAPER, {part: MAGNITUDES[part]}, 310 + len(out), rate_hz=25))
+        out.append(Case(f"{part} / {PAPER} @25 Hz", PAPER, {part: magnitude(part, PAPER)}, 310 + len(out), rate_hz=25))
     # other DUTs: effects proportional to k shrink with it on an 8 mV/(°/s) DUT, so its gap is narrower
     other = {8.0: {"warmup": MAGNITUDES["warmup"], "pickoff_gap": {"gap_rate_dps": 170.0},
                    "mount_slip": MAGNITUDES["mount_slip"]},
