@@ -19,7 +19,7 @@ from typing import Callable
 from bench.errors import CommTimeout
 from bench.instruments import Instruments
 
-SAFE_ATTEMPTS = 5  # tries of each safe-state action (each with the driver's own retries)
+SAFE_ATTEMPTS = 3  # tries of each safe-state action (each with the driver's own retries); the guardian goes on
 SAFE_RETRY_S = 2.0  # bench seconds between them, growing
 AT_REST_TIMEOUT_S = 300.0  # bench seconds the table may take to reach rest after STO
 ACTIONS = ("table", "DUT power", "chamber")
@@ -139,11 +139,11 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
         return abs(out.table_rate_dps) <= tol and not servo and not moving
 
     def daq_command() -> None:
+        inst.daq.set_power(False, False)  # what matters first; a box that does not answer it is not asked more
         try:
             inst.daq.stop()
-        except Exception as exc:  # power off is tried even if the stream would not stop
+        except Exception as exc:  # the read-back shows whether the stream stopped
             by_name["DUT power"].errors.append(f"stream stop: {_err(exc)}")
-        inst.daq.set_power(False, False)
 
     def daq_verify() -> bool:
         st = inst.daq.status()
@@ -156,9 +156,8 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
 
     def chamber_command() -> None:
         refused = inst.chamber.run_stop_sequence()  # each write on its own; the setpoint is written regardless
+        by_name["chamber"].errors.extend(refused)
         inst.chamber.set_setpoint(safe_sp)
-        if refused:
-            by_name["chamber"].errors.extend(refused)
 
     def chamber_verify() -> bool:
         out.chamber_setpoint_c = inst.chamber.setpoint()
