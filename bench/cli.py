@@ -338,7 +338,7 @@ def _lock_new_run(run_dir: Path):
     return RunLock.acquire(run_dir, "run")
 
 
-def _lock_run(run: str, store, clock):
+def _lock_run(store):
     """Take the lock of an existing run (RunLocked, exit 2, if another controller drives it); a stale
     record left by a killed holder is logged and ignored."""
     from bench.runlock import RunLock
@@ -347,7 +347,8 @@ def _lock_run(run: str, store, clock):
     stale = lock.stale_text()
     if stale:
         console.print(f"[yellow]{stale}[/]", highlight=False)
-        store.event(clock.now() if clock else 0.0, EventKind.STALE_LOCK, stale)
+        last_t = max([e["t_bench"] for e in store.events()] + [0.0])  # logged where the run stopped
+        store.event(last_t, EventKind.STALE_LOCK, stale)
     return lock
 
 
@@ -414,7 +415,7 @@ def cmd_resume(args) -> int:
     store = RunStore.open(args.run)
     sim = lock = None
     try:
-        lock = _lock_run(args.run, store, None)  # before anything is read or written: one controller per run
+        lock = _lock_run(store)  # before anything is read or written: one controller per run
         status = store.meta("status")
         if status == RunStatus.COMPLETED:
             console.print(f"run {args.run} already completed")
