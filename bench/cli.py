@@ -202,9 +202,6 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
         console.print(f"run {status}: {store.dir}  ({result['dwells']} dwells, {bench_s / 3600:.2f} h bench time in "
                       f"{wall:.1f} s wall" + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "") +
                       f", store {result['store_bytes'] / 1e6:.1f} MB)")
-        console.print(f"  run so far: {result['comm_faults']} communication faults retried, {result['lost_frames']} frames "
-                      f"lost ({result['stream_errors']} bad frames and {result['stream_garbage_bytes']} garbage bytes in this segment's stream), {result['interlock_trips']} interlock "
-                      f"trips, {result['redos']} steps redone", highlight=False)
         if result["message"]:
             console.print(f"  {result['message']}", highlight=False)
         if not isinstance(display, RichDisplay):  # the live panel already ended with these lines
@@ -215,18 +212,15 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
 
 
 def _run_counts(store, instruments) -> dict:
-    """Every fault, lost frame and interlock trip of the run (all segments), from its event log and dwells."""
-    events = store.events()
-    stored_lost = sum(d.lost_frames for d in store.dwells())
-    remeasured_lost = sum(int(e["context"].get("lost") or 0) for e in events if e["kind"] == EventKind.REMEASURE)
+    """The run's counts (``bench.display.run_counts``, all segments) and this segment's DAQ stream errors."""
+    from bench.display import run_counts
+
+    c = run_counts(store)
     stats = instruments.daq.parse_stats
-    return {"comm_faults": sum(1 for e in events if e["kind"] == EventKind.FAULT),
-            "lost_frames": stored_lost + remeasured_lost,
-            "stream_errors": stats.crc_errors + stats.bad_values,  # frames dropped by the DAQ parser (this segment)
-            "stream_garbage_bytes": stats.garbage_bytes,
-            "interlock_trips": sum(1 for e in events if e["kind"] == EventKind.INTERLOCK and "interlock" in e["context"]),
-            "comm_losses": sum(1 for e in events if e["kind"] == EventKind.COMM_LOSS),
-            "redos": sum(1 for e in events if e["kind"] == EventKind.REDO)}
+    return {"comm_faults": c["faults"], "lost_frames": c["lost frames"], "interlock_trips": c["interlock trips"],
+            "redos": c["steps redone"],
+            "stream_errors": stats.crc_errors + stats.bad_values,  # frames the DAQ parser dropped (this segment)
+            "stream_garbage_bytes": stats.garbage_bytes}
 
 
 def _exit_code(status: RunStatus) -> int:

@@ -19,9 +19,13 @@ def run_counts(store) -> dict[str, int]:
     from bench.states import EventKind
 
     events = store.events()
+    remeasured = sum(int(e["context"].get("lost") or 0) for e in events if e["kind"] == EventKind.REMEASURE)
     return {"faults": sum(e["kind"] == EventKind.FAULT for e in events),
-            "lost frames": sum(d.lost_frames for d in store.dwells()),
-            "interlock trips": sum(e["kind"] == EventKind.INTERLOCK for e in events)}
+            # the stored dwells' losses and those of attempts measured again
+            "lost frames": sum(d.lost_frames for d in store.dwells()) + remeasured,
+            # a trip is logged with its interlock's name; an abort's closing event repeats the reason only
+            "interlock trips": sum(e["kind"] == EventKind.INTERLOCK and "interlock" in e["context"] for e in events),
+            "steps redone": sum(e["kind"] == EventKind.REDO for e in events)}
 
 
 def ending_lines(outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None) -> list[tuple[str, str]]:
