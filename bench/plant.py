@@ -442,6 +442,7 @@ class PlantOutput:
     die_c: np.ndarray
     sense_c: np.ndarray
     package_c: np.ndarray
+    hysteresis: np.ndarray  # play-operator state, −1…1
 
 
 class PlantChannel:
@@ -460,14 +461,16 @@ class PlantChannel:
 
     def temperatures(self, times: np.ndarray) -> PlantOutput:
         s = self.network.at(times)
-        return PlantOutput(die_c=s[:, 1], sense_c=s[:, 2], package_c=s[:, 0])
+        return PlantOutput(die_c=s[:, 1], sense_c=s[:, 2], package_c=s[:, 0], hysteresis=s[:, 3])
 
-    def extra_mv(self, times: np.ndarray, omega: np.ndarray, k_omega: np.ndarray, since_power_s: np.ndarray,
-                 table_deg: np.ndarray) -> np.ndarray:
-        """What the plant's parts add to k(Ω, T_sense)·Ω + V0 (deterministic and coloured noise), in mV."""
+    def extra_mv(self, times: np.ndarray, temps: PlantOutput, omega: np.ndarray, k_omega: np.ndarray,
+                 since_power_s: np.ndarray, table_deg: np.ndarray | None) -> np.ndarray:
+        """What the plant's parts add to k(Ω, T_sense)·Ω + V0 (deterministic and coloured noise), in mV.
+
+        ``temps`` is ``temperatures(times)``; ``table_deg`` the table angle (needed by ``table_wobble``).
+        """
         p = self.parts
-        st = self.network.at(times)
-        pkg, die, sense, hyst = st[:, 0], st[:, 1], st[:, 2], st[:, 3]
+        pkg, die, sense, hyst = temps.package_c, temps.die_c, temps.sense_c, temps.hysteresis
         n = len(times)
         sf = np.ones(n)        # multiplies k·Ω
         bias = np.zeros(n)

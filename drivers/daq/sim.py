@@ -101,7 +101,7 @@ class DutModel:
                           sense_temp_c=temps.sense_c, dtemp_dt_c_per_s=dtdt, heating_branch=branch)
         k_omega = scale_factor(ch.params.d, omega, temps.sense_c) * omega
         angle = table_angle_deg(self.table, times) if "table_wobble" in ch.plant.parts else None
-        mv = gyro_mean_mv(ch.params, ctx) + ch.plant.extra_mv(times, omega, k_omega, since, angle)
+        mv = gyro_mean_mv(ch.params, ctx) + ch.plant.extra_mv(times, temps, omega, k_omega, since, angle)
         mv = mv + gyro_noise_mv(ch.params, self.rng, len(times), sample_period_s)
         return ch.plant.output_stage(mv, ch.params.v0_mv)
 
