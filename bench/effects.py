@@ -256,7 +256,9 @@ def _sat_apply(v, ctx, p, g):
     x = v - g.v0_mv
     if p.get("knee_mv", 1e9) < 1e8:
         d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
-        out = v - np.sign(x) * (p.get("knee_quadratic_mv", 0.0) * d * d + p.get("knee_cubic_mv", 0.0) * d**3)
+        dt = (np.asarray(ctx.temp_c, dtype=float) - T_REF_C) / 10.0
+        out = v - np.sign(x) * (p.get("knee_quadratic_mv", 0.0) * d * d + p.get("knee_cubic_mv", 0.0) * d**3
+                                + p.get("knee_tc_per_10c", 0.0) * d * d * dt)
         return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
     out = g.v0_mv + _softclip(x, p["rail_mv"], p["sharpness"])
     return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
@@ -296,7 +298,9 @@ def _sat_knee_cols(ctx, p, g):
     base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
     x = gyro_mean_mv(base, ctx) - g.v0_mv
     d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
-    out = {"knee_quadratic_mv": -np.sign(x) * d * d, "knee_cubic_mv": -np.sign(x) * d**3}
+    dt = (np.asarray(ctx.temp_c, dtype=float) - T_REF_C) / 10.0
+    out = {"knee_quadratic_mv": -np.sign(x) * d * d, "knee_cubic_mv": -np.sign(x) * d**3,
+           "knee_tc_per_10c": -np.sign(x) * d * d * dt}
     if "rail_high_mv" in p:
         mid = 0.5 * (p["rail_high_mv"] + p["rail_low_mv"])
         half = 0.5 * (p["rail_high_mv"] - p["rail_low_mv"])
@@ -536,13 +540,14 @@ EFFECTS: dict[str, Effect] = {
         Effect("saturation", "The output amplifier compresses the signal as it approaches its rails.",
                (Param("rail_mv", "mV", 1500.0, False), Param("sharpness", "1", 6.0, False),
                 Param("rail_high_mv", "mV", 5000.0, False), Param("rail_low_mv", "mV", 0.0, False),
-                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0), Param("knee_cubic_mv", "mV", 0.0)),
+                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0), Param("knee_cubic_mv", "mV", 0.0),
+                Param("knee_tc_per_10c", "mV/(10 °C)", 0.0)),
                _sat_apply, _sat_cols, "near_full_scale",
                (Form("hard", (), ("rail_mv",), _sat_hard_grid, subsets=False, fixed={"sharpness": HARD_SHARPNESS}),
                 Form("soft", (), ("rail_mv", "sharpness"), _sat_soft_grid, subsets=False),
                 Form("soft, with supply rails", (), ("rail_mv", "sharpness", "rail_high_mv", "rail_low_mv"),
                      _sat_rails_grid, subsets=False, extends="soft", refine="none"),
-                Form("knee, with supply rails", ("knee_quadratic_mv", "knee_cubic_mv"),
+                Form("knee, with supply rails", ("knee_quadratic_mv", "knee_cubic_mv", "knee_tc_per_10c"),
                      ("knee_mv", "rail_high_mv", "rail_low_mv"), _sat_knee_grid, refine="first"))),
         Effect("bias_instability", "Flicker and slow charging processes add correlated bias noise beyond "
                "the white noise floor.",

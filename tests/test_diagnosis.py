@@ -83,7 +83,7 @@ def test_json_contract_and_cli_outputs(tmp_path):
     # on the paper's order the warm-up and a lag of the self-heating look alike: reported, with the change
     # that separates them, and the saved model says which alternative fits equally well
     assert any(set(g) == {"warmup_transient", "thermal_lag"} for g in data["confounded"]), data["confounded"]
-    assert any("before the soak" in c["procedure_change"] for c in data["separating_changes"])
+    assert any("soak.power_dut" in c["procedure_change"] for c in data["separating_changes"])
     terminal = " ".join(proc.stdout.split())
     assert "thermal_lag" in terminal and "equally well" in terminal
     header = [line for line in (tmp_path / "aug.yaml").read_text().splitlines() if line.startswith("#")]
@@ -146,7 +146,7 @@ chamber: {tolerance_c: 0.5, reach_timeout: 2 h}
 temperatures_c: [0, 40, 20]
 soak: {mode: fixed, duration: 10 min}
 sweep:
-  rates_dps: {range: {start: -40, stop: 40, step: 10}}
+  rates_dps: [0, 10, 20, 30, 40, -10, -20, -30, -40]
   settle: 10 s
   dwell: 90 s
 after_sweep: {stand: 20 min}
@@ -166,12 +166,16 @@ def _dwell_means(run: Path) -> np.ndarray:
 
 @pytest.mark.slow
 def test_saved_model_reproduces_the_recording_through_the_real_bench(tmp_path):
-    """Record through engine + drivers with an effect, diagnose, save the model, re-run with it."""
+    """Record through engine + drivers with an effect, diagnose, save the model, re-run with it.
+
+    This checks the saved model's mechanics (engine, drivers, run store, sim config), so the truth is
+    a library effect on the simulator's own thermal model: a plant recording would differ from any
+    saved model by the plant's thermal network, which is not an effect. That the diagnosis names
+    the right physics is proven on the plant (the tests above and benchmarks/diagnosis_matrix.py)."""
     proc = tmp_path / "rt.yaml"
     proc.write_text(ROUND_TRIP)
     truth = tmp_path / "truth.yaml"
-    truth.write_text(yaml.safe_dump({"seed": 11, "gyro": {"plant": {
-        "warmup": {"electrical_mv": 0.0, "drive_mv": 4.0, "drive_tau_s": 150.0}}}}))
+    truth.write_text(yaml.safe_dump({"seed": 11, "gyro": {"effects": {"warmup_transient": {"amplitude_mv": 4.0, "tau_s": 150.0}}}}))
     runs = tmp_path / "runs"
 
     def run(name: str, sim_config: Path, seed: int) -> Path:

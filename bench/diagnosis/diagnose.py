@@ -42,14 +42,15 @@ SEPARATING_CHANGE = {
         "Visit each temperature on both branches (an up-and-down ladder) so that branch and temperature vary "
         "independently.",
     frozenset({"warmup_transient", "temperature_rate_bias"}):
-        "Separate power-on from temperature change: power the DUT before the soak, or hold it powered at zero rate "
-        "through a slow chamber ramp, so that dT/dt occurs away from power-on.",
+        "Separate power-on from temperature change: power the DUT before a short soak (soak.power_dut), so that "
+        "dT/dt occurs away from power-on (procedures/paper-2014-separating.yaml).",
     frozenset({"warmup_transient", "thermal_lag"}):
-        "Start each sweep at zero rate or alternate the sweep direction between temperatures, so the transient after "
-        "power-on meets both signs and all sizes of rate.",
+        "Power the DUT before a short soak (soak.power_dut), so that the sense element's lag shows in dT/dt away from "
+        "power-on, and start sweeps at zero rate or alternate their direction, so the transient after power-on meets "
+        "both signs and all sizes of rate (procedures/paper-2014-separating.yaml).",
     frozenset({"thermal_lag", "temperature_rate_bias"}):
         "Sweep in both directions (alternate between temperatures) so the early, transient dwells cover both signs "
-        "of rate.",
+        "of rate; the lag is odd in rate, a dT/dt bias is not.",
     frozenset({"saturation", "rate_high_order"}):
         "Add dwells near full scale at several temperatures, and beyond the calibrated range if the table allows, so "
         "compression tied to the output voltage separates from a pure rate polynomial.",
