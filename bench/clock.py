@@ -24,7 +24,9 @@ class Clock(Protocol):
 
     def now(self) -> float: ...
 
-    def sleep(self, seconds: float) -> None: ...
+    def sleep(self, seconds: float, wake: threading.Event | None = None) -> None:
+        """Let ``seconds`` of bench time pass; a set ``wake`` event cuts short any wait on the wall clock."""
+        ...
 
     def subscribe(self, callback: Subscriber) -> None: ...
 
@@ -65,7 +67,7 @@ class VirtualClock:
             for callback in list(self._subscribers):
                 callback(t0, t1)
 
-    def sleep(self, seconds: float) -> None:
+    def sleep(self, seconds: float, wake: threading.Event | None = None) -> None:
         if seconds > 0:
             self.advance(seconds)
 
@@ -96,7 +98,8 @@ class PacedClock(VirtualClock):
         self._anchor_bench = self._t
         self.behind_wall_s = 0.0  # wall time the pace has had to give up (the machine was too slow)
 
-    def sleep(self, seconds: float) -> None:
+    def sleep(self, seconds: float, wake: threading.Event | None = None) -> None:
+        """Advance exactly ``seconds`` of bench time; a set ``wake`` releases the wall-clock hold, not the time."""
         if seconds <= 0:
             return
         if self._anchor_wall is None:
@@ -104,7 +107,10 @@ class PacedClock(VirtualClock):
         due = self._anchor_wall + (self._t + seconds - self._anchor_bench) / self.speed
         delay = due - time.monotonic()
         if delay > 0:
-            time.sleep(delay)
+            if wake is None:
+                time.sleep(delay)
+            elif wake.wait(delay):
+                self._anchor_wall = None  # released (an abort): the pace starts again at the next sleep
         elif -delay > self.max_lag_wall_s:
             self.behind_wall_s += -delay
             self._anchor_wall = time.monotonic()
@@ -134,9 +140,14 @@ class WallClock:
     def now(self) -> float:
         return self.start + (time.monotonic() - self._t0) * self.speed
 
-    def sleep(self, seconds: float) -> None:
-        if seconds > 0:
+    def sleep(self, seconds: float, wake: threading.Event | None = None) -> None:
+        """Real waiting; a set ``wake`` event (an abort) ends it at once."""
+        if seconds <= 0:
+            return
+        if wake is None:
             time.sleep(seconds / self.speed)
+        else:
+            wake.wait(seconds / self.speed)
 
     def subscribe(self, callback: Subscriber) -> None:
         with self._lock:

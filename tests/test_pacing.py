@@ -249,3 +249,43 @@ def test_the_pace_starts_at_the_first_sleep_not_when_the_clock_is_made(monkeypat
     wall[0] += 0.8  # starting the doubles, opening and identifying the instruments
     clock.sleep(10.0)
     assert wall[0] == pytest.approx(10.8)  # a full 10 s, not 9.2
+
+
+def test_an_abort_ends_a_wall_clock_wait_at_once_and_releases_a_pace_without_changing_bench_time(monkeypatch):
+    import threading
+
+    waited: list[float] = []
+    monkeypatch.setattr(time, "sleep", lambda s: waited.append(s))  # an unwoken wait would show here
+    aborted = threading.Event()
+    aborted.set()
+    wall = WallClock(speed=1.0)
+    t0 = time.monotonic()
+    wall.sleep(3600.0, wake=aborted)  # an hour's monitor wait on hardware, cut short by the abort
+    assert time.monotonic() - t0 < 1.0 and waited == []
+    paced = PacedClock(1.0)
+    paced.sleep(30.0, wake=aborted)
+    paced.sleep(30.0, wake=aborted)
+    assert paced.now() == 60.0 and waited == []  # bench time still moves exactly as asked
+
+
+def test_an_engine_abort_request_wakes_its_waits(sim, tmp_path):
+    """The request sets the event every monitoring wait is given, so Ctrl-C on hardware acts within the wait."""
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY)
+    bench = bench_from_dict(sim.bench_config())
+    store = RunStore.create(tmp_path / "r")
+    inst = open_instruments(bench, sim.clock, lambda k, m: None)
+    seen: list = []
+    real_sleep = sim.clock.sleep
+    try:
+        engine = Engine(load_procedure(proc), bench, sim.clock, store, inst)
+        sim.clock.sleep = lambda s, wake=None: (seen.append(wake), real_sleep(s))  # type: ignore[method-assign]
+        engine.sleep(30.0)
+        assert seen[-1] is not None and not seen[-1].is_set()
+        engine.request_abort()
+        engine.sleep(30.0)
+        assert seen[-1].is_set()
+    finally:
+        sim.clock.sleep = real_sleep  # type: ignore[method-assign]
+        inst.close()
+        store.close()

@@ -149,8 +149,8 @@ class Monitor:
 
     # -- waiting ---------------------------------------------------------------------------------
     def sleep(self, seconds: float) -> None:
-        """Let bench time pass (no monitoring)."""
-        self.clock.sleep(seconds)
+        """Let bench time pass (no monitoring); an abort request ends a wait on the wall clock at once."""
+        self.clock.sleep(seconds, wake=self._abort_requested)
         self.progress.t_bench = self.clock.now()
 
     def tick(self, check_rate: bool = False) -> float | None:

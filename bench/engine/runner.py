@@ -48,6 +48,7 @@ class Engine(Monitor):
         self.monitor_interval = bench["engine"]["monitor_interval"]
         self.request: Request | None = None
         self._pause = threading.Event()
+        self._abort_requested = threading.Event()  # wakes the engine's waits (Monitor.sleep) on an abort
         self.progress = Progress(steps=len(plan.steps), dwells_total=len(plan.dwells))
         self.eta = Eta(step_durations(plan, bench), clock.now())
         self._step_t0 = clock.now()
@@ -77,6 +78,7 @@ class Engine(Monitor):
 
     def request_abort(self) -> None:
         self.request = Request.ABORT
+        self._abort_requested.set()
 
     def pause(self) -> None:
         self._pause.set()
