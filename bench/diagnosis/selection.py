@@ -637,11 +637,12 @@ def flexible(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
 
 
 def reoptimise(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
-    """Each term's form and shape chosen again given the others (they were chosen before the others came)."""
+    """Each term's shape chosen again given the others (they were chosen before the others came), in the
+    form it was accepted in: that form passed the held-out checks, a better-fitting one may not."""
     out = list(terms)
     for i, t in enumerate(terms):
         others = out[:i] + out[i + 1:]
-        c = best_candidate(problem, t.effect, others)
+        c = best_candidate(problem, t.effect, others, forms=[t.form])
         if c is not None:
             proj = problem.projector(others)
             if problem.score(proj, c) < problem.score(proj, t):
@@ -745,6 +746,9 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         current = problem.fit(terms)
         terms, dropped = eliminate(problem, terms)
         excluded.update(dropped)
+        for g in [g for g in groups if g[0] in dropped]:  # a dropped finding's alternatives are open again
+            groups.remove(g)
+            excluded.difference_update(x for x in g[1:] if x not in dropped)
         current = problem.fit(terms)
         steps.append(Step(best.cand, current, best.delta_bic, best.gains,
                           [(v.cand, v.delta_bic, min(v.gains)) for v in verdicts], dropped))
