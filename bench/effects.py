@@ -331,7 +331,7 @@ def _sat_hard_grid(ctx) -> list[dict[str, float]]:
 
 # --- time_drift: linear, or exponential settling ------------------------------------------------
 
-DRIFT_TAU_H = _geom(3.0, 60.0, 8)  # campaign-time settling: slower than one stage, or it is not drift
+DRIFT_TAU_H = _geom(0.5, 40.0, 9)
 
 
 def _drift_apply(v, ctx, p, g):

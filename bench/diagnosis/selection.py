@@ -637,16 +637,21 @@ def flexible(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
 
 
 def reoptimise(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
-    """Each term's shape chosen again given the others (they were chosen before the others came), in the
-    form it was accepted in: that form passed the held-out checks, a better-fitting one may not."""
+    """Each term's form and shape chosen again given the others (they were chosen before the others
+    came): the best-fitting form that still passes the held-out checks against the others, or else
+    the accepted form with its shape refitted."""
     out = list(terms)
     for i, t in enumerate(terms):
         others = out[:i] + out[i + 1:]
-        c = best_candidate(problem, t.effect, others, forms=[t.form])
-        if c is not None:
-            proj = problem.projector(others)
-            if problem.score(proj, c) < problem.score(proj, t):
-                out[i] = c
+        proj = problem.projector(others)
+        base = problem.fit(others)
+        chosen = None
+        for c in form_candidates(problem, t.effect, others, proj):
+            if c.form == t.form or judge(problem, others, base, c).passes:
+                chosen = c
+                break
+        if chosen is not None and problem.score(proj, chosen) < problem.score(proj, t):
+            out[i] = chosen
     return out
 
 
@@ -746,9 +751,9 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         current = problem.fit(terms)
         terms, dropped = eliminate(problem, terms)
         excluded.update(dropped)
-        for g in [g for g in groups if g[0] in dropped]:  # a dropped finding's alternatives are open again
-            groups.remove(g)
-            excluded.difference_update(x for x in g[1:] if x not in dropped)
+        for g in [g for g in groups if g[0] in dropped and len(g) > 1]:
+            groups.remove(g)  # a dropped finding's alternatives are offered again, all but the closest
+            excluded.difference_update(x for x in g[2:] if x not in dropped)
         current = problem.fit(terms)
         steps.append(Step(best.cand, current, best.delta_bic, best.gains,
                           [(v.cand, v.delta_bic, min(v.gains)) for v in verdicts], dropped))
