@@ -254,6 +254,25 @@ def write_c_header(r: AnalysisResult, path: Path) -> None:
     atomic_write_text(path, c_header_text(r))
 
 
+def c_text(value: object) -> str:
+    """``value`` as a C string literal that is also safe inside a C comment (a header's provenance).
+
+    Escaped: backslash, quote, ``?`` (no trigraph), every control or non-ASCII byte (UTF-8, as ``\\ooo`` octal),
+    and ``*`` (so no comment delimiter); so a hostile path or serial cannot close the comment,
+    splice a line or break the file's encoding. The result is pure printable ASCII on one line.
+    """
+    out = []
+    for b in str(value).encode("utf-8", "surrogateescape"):  # a file name's undecodable bytes come back as they were
+        ch = chr(b)
+        if ch in '\\"?':
+            out.append("\\" + ch)
+        elif 0x20 <= b < 0x7F and ch != "*":  # no "*": neither "/*" nor "*/" can form
+            out.append(ch)
+        else:
+            out.append(f"\\{b:03o}")  # octal: at most three digits, so the next character is never swallowed
+    return '"' + "".join(out) + '"'
+
+
 def c_header_text(r: AnalysisResult) -> str:
     """The C header with the d matrix and bias; every number in it is finite (else InputError)."""
     check_fits(r)
@@ -266,9 +285,9 @@ def c_header_text(r: AnalysisResult) -> str:
     text = f"""/* Scale-factor calibration: k(Omega,T) = [1 W W^2] * D * [1 T T^2]^T   (paper eq. 13)
  * Units: k in mV/(deg/s); W = rate in deg/s; T = DUT temperature output in deg C.
  * Rate output model: V = B0 + B1*T + B2*T^2 + W * k(W,T)   (V in mV)
- * Source: {r.source}
- * Input sha256: {r.provenance.get('input_sha256')}
- * Software: gyrobench {r.provenance.get('software_version')}
+ * Source: {c_text(r.source)}
+ * Input sha256: {c_text(r.provenance.get('input_sha256'))}
+ * Software: gyrobench {c_text(r.provenance.get('software_version'))}
  */
 #ifndef GYRO_SCALE_FACTOR_H
 #define GYRO_SCALE_FACTOR_H

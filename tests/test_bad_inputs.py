@@ -737,3 +737,32 @@ def test_the_c_header_of_any_accepted_fit_compiles(tmp_path, scale, capsys):
                        text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert subprocess.run([str(tmp_path / "use")], timeout=10).returncode == 0
+
+
+HOSTILE_NAMES = ["x*", "a\nb", "back\\", "tri??", "q\"uote", "dégradé €", "o/*pen"]
+
+
+@pytest.mark.parametrize("name", HOSTILE_NAMES, ids=["close-comment", "newline", "backslash", "trigraph", "quote",
+                                                     "non-ascii", "open-comment"])
+def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
+    """A path goes into the header's comment escaped: it can neither close the comment nor splice a line."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler on this machine")
+    d = tmp_path / name
+    d.mkdir(parents=True)
+    table = d / "r.csv"
+    table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
+        f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
+    header = tmp_path / "inj.h"
+    rc, err = _cli(["fit", str(table), "--header", str(header)], capsys)
+    assert rc == 0, err
+    text = header.read_text(encoding="ascii")  # pure ASCII whatever the path
+    assert text.count("*/") == text.count("/*") and len([ln for ln in text.splitlines() if "Source:" in ln]) == 1
+    from reports.render import c_text
+
+    (tmp_path / "use.c").write_text(f'#include "inj.h"\nstatic const char *src = {c_text(str(table))};\n'
+                                    'int main(void) { return src[0] && GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')
+    r = subprocess.run([cc, "-Wall", "-Werror", "-std=c99", "-fsyntax-only", str(tmp_path / "use.c")], capture_output=True,
+                       text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr + text
