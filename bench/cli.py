@@ -732,17 +732,6 @@ def cmd_diagnose(args) -> int:
     outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
     model = load_model(args.model) if args.model else None
     rec = load_input(args.input)
-    if args.save_model:
-        from bench.analysis.dwells import dwells_from_recording
-        from bench.analysis.pipeline import data_sufficiency
-
-        stats = dwells_from_recording(rec)
-        dut = args.dut or (sorted({s.dut for s in stats}) or [1])[0]
-        problems = data_sufficiency([s for s in stats if s.dut == dut])
-        if problems:
-            raise InputError(Place(str(args.input)), "--save-model", "; ".join(problems),
-                             "a recording that determines the baseline model (the checks of `bench fit`)",
-                             "the saved model's coefficients would not be supported by the recording")
     result = diagnose_recording(rec, model, args.dut)
     if args.json_stdout:
         out.print_json(json.dumps(result["json"]))

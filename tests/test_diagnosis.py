@@ -225,22 +225,37 @@ sweep:
 """
 
 
-def test_save_model_refuses_a_recording_that_cannot_determine_the_baseline(tmp_path):
-    """Two temperatures cannot fix k(T)'s quadratic: `bench fit` warns, --save-model refuses (exit 2)."""
+def test_diagnose_refuses_a_recording_that_cannot_determine_the_baseline(tmp_path):
+    """Two temperatures cannot fix k(T)'s quadratic: `bench fit` warns, `bench diagnose` refuses (exit 2),
+    with or without --save-model, writing nothing; so do one dwell and two dwells at one temperature."""
     from bench.procedure import compile_procedure
+    from bench.recording import read_csv
     from bench.schema import load_yaml
 
     plan = compile_procedure(load_yaml(TWO_TEMPERATURES, "two.yaml"))
     csv = tmp_path / "two.csv"
     write_csv(recording("", {}, 3, plan=plan), csv)
     out = tmp_path / "aug.yaml"
-    p = subprocess.run(bench_cmd() + ["diagnose", str(csv), "--save-model", str(out), "--json", str(tmp_path / "d.json")],
-                       capture_output=True, text=True)
-    assert p.returncode == 2, p.stdout + p.stderr
-    assert "--save-model" in p.stderr and "only 2 temperature(s)" in p.stderr, p.stderr
+    for extra in (["--save-model", str(out), "--json", str(tmp_path / "d.json")], ["--json-stdout"]):
+        p = subprocess.run(bench_cmd() + ["diagnose", str(csv)] + extra, capture_output=True, text=True)
+        assert p.returncode == 2, p.stdout + p.stderr
+        assert "only 2 temperature(s)" in " ".join(p.stderr.split()), p.stderr
+        assert "d_ij cannot be determined" in " ".join(p.stderr.split()), p.stderr
+        assert p.stdout == ""  # no claim, no JSON with an undetermined d
     assert not out.exists() and not (tmp_path / "d.json").exists()  # writes nothing
     fit = subprocess.run(bench_cmd() + ["fit", str(csv)], capture_output=True, text=True)
     assert "only 2 temperature(s)" in " ".join(fit.stdout.split())  # the same check, as bench fit's warning
+    # the first dwell alone, and the first two: refused by name (one dwell used to crash in the fit)
+    rec = read_csv(csv)
+    dwell_end = np.flatnonzero(np.diff(rec["rate_cmd_dps"]) != 0)
+    lines = csv.read_text().splitlines(keepends=True)
+    header = 0  # the column names
+    for k, name in ((0, "one.csv"), (2, "few.csv")):
+        part = tmp_path / name
+        part.write_text("".join(lines[: header + 1 + int(dwell_end[k]) + 1]))
+        p = subprocess.run(bench_cmd() + ["diagnose", str(part)], capture_output=True, text=True)
+        assert p.returncode == 2, p.stdout + p.stderr
+        assert "only 1 temperature(s)" in " ".join(p.stderr.split()) and "Traceback" not in p.stderr, p.stderr
 
 
 def test_table_angle_is_the_integral_of_the_rate_profile():

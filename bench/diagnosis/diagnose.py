@@ -126,8 +126,32 @@ def _fixed_terms(problem: Problem, model: dict | None) -> list[Candidate]:
     return out
 
 
+def require_determined_baseline(rec: Recording, dut: int | None = None) -> None:
+    """Refuse (InputError, exit 2) a recording whose design cannot determine the baseline model.
+
+    The checks are `bench fit`'s (`data_sufficiency`): a diagnosis on an undetermined baseline would
+    print meaningless d_ij and claim (or deny) mismatches it cannot support."""
+    from bench.analysis.dwells import dwells_from_recording
+    from bench.analysis.pipeline import data_sufficiency
+
+    duts = rec.duts()
+    which = duts[0] if dut is None and duts else dut
+    if which not in duts:
+        return  # prepare() names the missing DUT
+    stats = [s for s in dwells_from_recording(rec) if s.dut == which]
+    problems = data_sufficiency(stats) if stats else ["no complete dwell of that DUT"]
+    if problems:
+        raise InputError(Place(rec.source), None, "; ".join(problems),
+                         "a recording that determines the baseline model (the checks of `bench fit`: "
+                         "at least 3 temperatures, at least 3 distinct rates in each direction)",
+                         "the baseline d_ij cannot be determined from this design, so nothing is diagnosed")
+
+
 def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | None = None) -> dict:
-    """Diagnose one DUT of a recording; returns the JSON-ready result and what the plots need."""
+    """Diagnose one DUT of a recording; returns the JSON-ready result and what the plots need.
+
+    Refuses a recording that cannot determine the baseline (`require_determined_baseline`)."""
+    require_determined_baseline(rec, dut)
     data = prepare(rec, dut)
     problem = Problem.build(data)
     fs = data.rate_hz
