@@ -194,7 +194,7 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
     bench_s = clock.now()
     result = {"run": str(store.dir), "status": status, "message": store.meta("status_message"),
               "bench_time_s": bench_s, "wall_s": wall, "sim_to_wall": bench_s / wall if wall > 0 else None,
-              "dwells": len(store.dwells()), "store_bytes": store.size_bytes(), "faults": engine.faults,
+              "dwells": len(store.dwells()), "store_bytes": store.size_bytes(), "faults": run_counts(store)["faults"],
               **_run_counts(store, instruments)}
     if getattr(args, "json", False):
         print(json.dumps({"type": "result", **result}))
@@ -487,6 +487,7 @@ def _last_chamber_temp(store) -> float | None:
 # ---------------------------------------------------------------------------------------------
 
 def cmd_status(args) -> int:
+    from bench.display import run_counts
     from bench.procedure import compile_procedure
     from bench.schema import load_yaml
     from bench.store import INTACT, RunStore, observed_status
@@ -500,6 +501,7 @@ def cmd_status(args) -> int:
         dwells = store.dwells()
         events = store.events()
         faults = [e for e in events if e["kind"] in ("fault", "interlock", "error")]
+        counts = run_counts(store)  # the same counts as the run's summary
         status, note = observed_status(store.dir, meta.get("status"))
         if store.lost_dwells:
             note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
@@ -507,8 +509,9 @@ def cmd_status(args) -> int:
         info = {"run": str(store.dir), "status": status, "stored_status": meta.get("status"),
                 "message": note or meta.get("status_message"),
                 "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
-                "bench_time_s": meta.get("t_bench_end"), "faults": len(faults), "store_bytes": store.size_bytes(),
-                "lost_frames": sum(d.lost_frames for d in dwells), "samples": sum(d.n_samples for d in dwells),
+                "bench_time_s": meta.get("t_bench_end"), "store_bytes": store.size_bytes(),
+                "faults": counts["faults"], "lost_frames": counts["lost frames"],
+                "interlock_trips": counts["interlock trips"], "redos": counts["steps redone"], "samples": sum(d.n_samples for d in dwells),
                 "software_version": meta.get("software_version"), "instruments": meta.get("instruments")}
         if args.json:
             print(json.dumps(info, indent=2, default=str))

@@ -12,20 +12,7 @@ from rich.live import Live
 from rich.table import Table
 
 from bench.engine import Progress
-
-
-def run_counts(store) -> dict[str, int]:
-    """Faults, lost frames and interlock trips of the whole run, counted from its store (resumes included)."""
-    from bench.states import EventKind
-
-    events = store.events()
-    remeasured = sum(int(e["context"].get("lost") or 0) for e in events if e["kind"] == EventKind.REMEASURE)
-    return {"faults": sum(e["kind"] == EventKind.FAULT for e in events),
-            # the stored dwells' losses and those of attempts measured again
-            "lost frames": sum(d.lost_frames for d in store.dwells()) + remeasured,
-            # a trip is logged with its interlock's name; an abort's closing event repeats the reason only
-            "interlock trips": sum(e["kind"] == EventKind.INTERLOCK and "interlock" in e["context"] for e in events),
-            "steps redone": sum(e["kind"] == EventKind.REDO for e in events)}
+from bench.engine.progress import run_counts  # noqa: F401  (the run's counts, shown here and by `bench status`)
 
 
 def ending_lines(outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None) -> list[tuple[str, str]]:
@@ -116,7 +103,7 @@ class RichDisplay:
         t.add_row("table rate", _fmt(p.table_rate_dps, "°/s", 3))
         t.add_row("DUT temperature", _fmt(p.dut_temp_c, "°C"))
         t.add_row("dwells", f"{p.dwells_done}/{p.dwells_total}")
-        t.add_row("faults", str(p.faults))
+        t.add_row("faults", f"{p.faults}  (lost frames {p.lost_frames}, interlock trips {p.interlock_trips})")
         if p.last_message:
             t.add_row("last event", p.last_message[:100])
         return t

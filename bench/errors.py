@@ -78,4 +78,12 @@ def is_comm_failure(exc: BaseException) -> bool:
 
 
 class SafetyTrip(BenchError):
-    """An interlock tripped with policy 'abort'."""
+    """An interlock tripped with policy 'abort'.
+
+    ``logged`` is true when the trip is already in the event log (the monitor logs an interlock's trip
+    as it acts), so the engine's closing of the run does not log it a second time.
+    """
+
+    def __init__(self, *args, logged: bool = False):
+        super().__init__(*args)
+        self.logged = logged

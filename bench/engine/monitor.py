@@ -90,7 +90,7 @@ class Monitor:
         self.log(EventKind.INTERLOCK, trip.reason, self.progress.step, action=trip.action.value,
                  interlock=trip.interlock.name, **trip.context)
         if trip.action is InterlockAction.ABORT:
-            raise SafetyTrip(trip.reason)
+            raise SafetyTrip(trip.reason, logged=True)
         if trip.action is InterlockAction.PAUSE:
             self._hold(trip)
         raise Redo(f"interlock {trip.interlock.name}: {trip.reason}")

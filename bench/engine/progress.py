@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.states import Phase
+from bench.states import EventKind, Phase
 
 
 @dataclass
@@ -31,6 +31,21 @@ class Progress:
     interlock_trips: int = 0
     state: str = Phase.STARTING
     last_message: str = ""
+
+
+def run_counts(store) -> dict[str, int]:
+    """Faults, lost frames, interlock trips and redone steps of the whole run, from its store (resumes included).
+
+    The one count of each: the live panel, the end-of-run summary and ``bench status`` all show these.
+    Lost frames are the stored dwells' plus those of attempts measured again; an interlock trip is
+    one ``interlock`` event (the engine logs each trip once).
+    """
+    events = store.events()
+    remeasured = sum(int(e["context"].get("lost") or 0) for e in events if e["kind"] == EventKind.REMEASURE)
+    return {"faults": sum(e["kind"] == EventKind.FAULT for e in events),
+            "lost frames": sum(d.lost_frames for d in store.dwells()) + remeasured,
+            "interlock trips": sum(e["kind"] == EventKind.INTERLOCK for e in events),
+            "steps redone": sum(e["kind"] == EventKind.REDO for e in events)}
 
 
 class Eta:

@@ -18,7 +18,7 @@ from typing import Callable
 from bench.clock import Clock
 from bench.engine.interlocks import default_interlocks
 from bench.engine.monitor import Guarded, Interrupted, Monitor, Redo
-from bench.engine.progress import Eta, Progress
+from bench.engine.progress import Eta, Progress, run_counts
 from bench.errors import BenchError, SafetyTrip
 from bench.estimate import step_durations
 from bench.instruments import Instruments
@@ -61,9 +61,12 @@ class Engine(Monitor):
         self.power_on_t: float = 0.0
         self.dut_powered_since: float | None = None
         self.streaming = False
-        self.faults = 0
-        self.interlock_trips = 0
-        self.lost_frames = 0
+        counts = run_counts(store)  # a resumed run's live counts go on from its store's
+        self.faults = counts["faults"]
+        self.interlock_trips = counts["interlock trips"]
+        self.lost_frames = counts["lost frames"]
+        self.progress.faults, self.progress.interlock_trips = self.faults, self.interlock_trips
+        self.progress.lost_frames = self.lost_frames
         self.last_dut_temp: float | None = None
         self._safe_done = False
         self.safe_outcome: SafeStateOutcome | None = None
@@ -125,7 +128,10 @@ class Engine(Monitor):
         except SafetyTrip as exc:
             status = RunStatus.ABORTED
             message = str(exc)
-            self.log(EventKind.INTERLOCK, message, self.progress.step)
+            if not exc.logged:  # one trip, one interlock event: the monitor logged its own trips already
+                self.interlock_trips += 1
+                self.progress.interlock_trips = self.interlock_trips
+                self.log(EventKind.INTERLOCK, message, self.progress.step)
         except BenchError as exc:
             status = RunStatus.FAILED
             message = str(exc)
