@@ -545,7 +545,8 @@ def test_a_file_size_limit_is_a_clear_error_without_mounting(tmp_path):
     assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
     s = subprocess.run(bench_cmd() + ["status", str(tmp_path / "runs" / "r"), "--json"], capture_output=True, text=True,
                        timeout=60)
-    assert '"running"' not in s.stdout and "Traceback" not in s.stderr, (s.stdout, s.stderr)
+    assert "Traceback" not in s.stderr, s.stderr
+    assert json.loads(s.stdout)["status"] != "running", s.stdout  # the stored 'running' is shown, but not as the status
 
 
 # --- property tests by class: huge and degenerate procedures, summary tables, extreme recordings ---------
