@@ -43,3 +43,31 @@ def test_a_comm_loss_trip_is_one_event_and_summary_live_panel_and_status_agree(t
     assert info["stored_status"] == status
     assert (info["faults"], info["lost_frames"], info["interlock_trips"], info["redos"]) == \
         (counts["faults"], counts["lost frames"], counts["interlock trips"], counts["steps redone"])
+
+
+def test_a_table_refusing_motion_after_its_watchdog_tripped_says_the_watchdog_tripped(sim):
+    """A controller silent past the table's watchdog (a frozen controller): the refusal names the watchdog."""
+    import pytest
+
+    from bench.errors import ProtocolError
+    from drivers.ratetable.driver import RateTableDriver
+
+    drv = RateTableDriver(sim.table.path).open()
+    try:
+        drv.servo(True)
+        drv.set_watchdog(90.0)
+        drv.run(10.0)
+        sim.clock.advance(100.0)  # nothing sent for longer than the watchdog: servo off, watchdog bit latched
+        assert drv.status()["watchdog_tripped"] and not drv.status()["servo_on"]
+        with pytest.raises(ProtocolError, match="watchdog tripped") as exc:
+            drv.run(20.0)
+        assert "servo off" in str(exc.value)  # the table's own reply is kept
+        drv.clear_fault()
+        drv.servo(True)
+        drv.run(0.0)  # once cleared, an ordinary refusal names no watchdog
+        drv.servo(False)
+        with pytest.raises(ProtocolError) as plain:
+            drv.run(5.0)
+        assert "watchdog" not in str(plain.value)
+    finally:
+        drv.close()

@@ -17,7 +17,8 @@ import serial
 
 from bench.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.serialport import PORT_ERRORS, may_reopen
-from drivers.ratetable.protocol import PROMPT, STATUS_BITS, ST_AT_RATE, ST_FAULT, ST_MOVING, ST_SERVO, TERMINATOR
+from drivers.ratetable.protocol import (PROMPT, ST_AT_RATE, ST_FAULT, ST_MOVING, ST_SERVO, ST_WATCHDOG, STATUS_BITS,
+                                        TERMINATOR)
 
 
 class RateTableDriver:
@@ -110,11 +111,30 @@ class RateTableDriver:
                 self.backoff(min(0.2 * 2 ** attempt, 2.0))
                 continue
             if reply.startswith("?"):
-                raise ProtocolError(self.name, f"{command} refused by controller", reply[1:])
+                raise ProtocolError(self.name, f"{command} refused by controller" + self._why_refused(command), reply[1:])
             return reply
         if port_lost:
             raise CommLost(self.name, f"{command}: port {self.port} lost", last)
         raise CommTimeout(self.name, f"{command} failed after {self.retries + 1} attempts", last)
+
+    def _why_refused(self, command: str) -> str:
+        """Why the table refused ``command``, from its status word: a tripped watchdog or a drive fault, named.
+
+        A table whose watchdog tripped (the controller was silent too long) turns its servo off and then
+        refuses motion with 'servo off'; the operator must learn it was the watchdog. Empty if unknown.
+        """
+        if command.startswith("STA"):
+            return ""
+        try:
+            word = int(float(self._transact_once("STA")))
+        except (CommTimeout, ProtocolError, ValueError, *PORT_ERRORS, InstrumentError):
+            return ""
+        if word & ST_WATCHDOG:
+            return (f": the table's watchdog tripped (status word {word}): the controller sent nothing for longer "
+                    "than the watchdog time-out, so the table stopped and turned its servo off")
+        if word & ST_FAULT:
+            return f": the table's drive faulted (status word {word}), servo off"
+        return ""
 
     def _number(self, command: str) -> float:
         text = ""
