@@ -6,7 +6,8 @@
    directory the tool writes into keeps a small manifest (``.gyrobench-outputs.json``) of the
    files it wrote, with their size and modification time. ``--overwrite`` replaces any other
    existing file (still never an input).
-3. Every output of a command is checked before the first one is written, so a refused command
+3. Two output options of one command never name the same file (the second would replace the first).
+4. Every output of a command is checked before the first one is written, so a refused command
    writes nothing. Files are written to a temporary name and renamed into place, so a full disk
    leaves the previous file, not half a new one.
 """
@@ -98,6 +99,15 @@ def check_outputs(outputs: list[Output], inputs: list[str | Path], overwrite: bo
         if r.is_file() and r.name == STORE_FILE:
             r = r.parent  # a store named by its database file is the whole store
         ins.append(r)
+    claimed: dict[Path, str] = {}
+    for out in outputs:
+        for target in out.targets():
+            r = _resolve(target)
+            if r in claimed and claimed[r] != out.option:
+                raise InputError(Place(str(target)), out.option, f"{target}, also given to {claimed[r]}",
+                                 f"a different path for {claimed[r]} and {out.option}",
+                                 "two outputs on one path (the second would replace the first)")
+            claimed.setdefault(r, out.option)
     for out in outputs:
         if out.files is not None:
             base = _resolve(out.path)

@@ -767,3 +767,12 @@ def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     r = subprocess.run([cc, "-Wall", "-Werror", "-std=c99", "-fsyntax-only", str(tmp_path / "use.c")], capture_output=True,
                        text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 0, r.stderr + text
+
+
+def test_two_outputs_on_one_path_are_refused_naming_both_options(tmp_path, capsys):
+    table = tmp_path / "t.csv"
+    table.write_text("temperature_c,direction,scale_factor\n-20,forward,24.1\n25,forward,24.0\n70,forward,23.8\n")
+    same = tmp_path / "same.out"
+    rc, err = _cli(["fit", str(table), "--json", str(same), "--header", str(tmp_path / "." / "same.out")], capsys)
+    assert rc == 2 and "--json" in err and "--header" in err, err
+    assert not same.exists()
