@@ -320,3 +320,40 @@ def test_every_effect_carries_its_variable_and_forms():
             assert e.forms, name
             for f in e.forms:
                 assert set(f.shapes) <= {p.name for p in e.params if not p.linear}, (name, f.name)
+
+
+def test_spectrum_test_allows_for_an_adc_step_the_noise_does_not_dither():
+    """A DUT quieter than the ADC step: the quantised output follows the slow signal, which is no
+    correlated noise; given the step, the white test passes it, and a real excess still fails it."""
+    from bench.diagnosis.locate import locate  # noqa: F401  (the threshold below is the one locate uses)
+    from bench.diagnosis.noise import M_GRID, Z_CRIT, pooled_avar, white_ratio_test
+
+    rng = np.random.default_rng(5)
+    q, n_dwell, n = 0.305, 20, 600
+    t = np.arange(n) * 0.1
+    dwell = np.repeat(np.arange(n_dwell), n)
+    for sigma in (0.0, 0.05):
+        slow = np.concatenate([2500 + 0.03 * np.sin(2 * np.pi * t / (30 + 3 * k)) + rng.uniform(0, q) for k in range(n_dwell)])
+        v = q * np.round((slow + rng.normal(0, sigma, slow.size)) / q)
+        avar, count = pooled_avar(v, dwell, M_GRID)
+        assert white_ratio_test(avar, count, M_GRID, lsb_mv=0.0)["z"] > Z_CRIT  # the old test: "correlated"
+        assert white_ratio_test(avar, count, M_GRID, lsb_mv=q)["z"] < Z_CRIT, sigma
+    # bias noise well above the step is still found
+    walk = np.concatenate([np.cumsum(rng.normal(0, 0.05, n)) for _ in range(n_dwell)])
+    v = q * np.round((2500 + walk + rng.normal(0, 0.1, walk.size)) / q)
+    avar, count = pooled_avar(v, dwell, M_GRID)
+    assert white_ratio_test(avar, count, M_GRID, lsb_mv=q)["z"] > Z_CRIT
+
+
+def test_noise_spectrum_row_is_significant_only_above_the_documented_z():
+    """The located table marks the spectrum test significant at z > Z_CRIT (docs: z > 5), not at Holm's α."""
+    from bench.diagnosis.data import prepare
+    from bench.diagnosis.locate import locate
+    from bench.diagnosis.noise import Z_CRIT, NoiseModel
+
+    data = prepare(recording(PAPER, {}, 4))
+    for z, want in ((Z_CRIT - 1.5, False), (Z_CRIT + 1.0, True)):
+        test = {"z": z, "p": float(2 * __import__("scipy").stats.norm.sf(z)), "ratios": {}}
+        rows = locate(np.zeros(data.n_blocks), data, NoiseModel(data.white_sigma_mv, dt_s=0.1), test)
+        row = next(r for r in rows if r["variable"] == "noise_spectrum")
+        assert row["significant"] is want, (z, row["p_adjusted"])

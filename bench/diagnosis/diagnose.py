@@ -98,7 +98,11 @@ def load_input(path: str | Path) -> Recording:
 def _noise_analysis(data: DiagnosisData, select: np.ndarray | None):
     grid = m_grid_for(data.rate_hz)
     avar, count = pooled_avar(data.v, data.dwell, m_grid=grid, select=select)
-    test = white_ratio_test(avar, count, grid, test_lengths(data.rate_hz))
+    step = np.abs(np.diff(data.v))
+    step = step[step > 1e-3]  # the CSV's 4 decimals: smaller differences are rounding, not the ADC
+    lsb = float(step.min()) if len(step) else 0.0  # the ADC step: the smallest change of a quantised output
+    test = white_ratio_test(avar, count, grid, test_lengths(data.rate_hz), lsb_mv=lsb)
+    test["lsb_mv"] = lsb
     test["ratios"] = {m: dict(v, tau_s=m / data.rate_hz) for m, v in test["ratios"].items()}
     return avar, count, test
 

@@ -16,7 +16,7 @@ import numpy as np
 from scipy import stats
 
 from bench.diagnosis.data import DiagnosisData
-from bench.diagnosis.noise import NoiseModel
+from bench.diagnosis.noise import Z_CRIT, NoiseModel
 
 ALPHA = 0.01
 
@@ -184,6 +184,9 @@ def locate(resid: np.ndarray, data: DiagnosisData, noise: NoiseModel, noise_test
                      "worst_bin": "", "range": [0.0, 0.0], "size_mv": 0.0, "se_mv": 0.0, "z": noise_test["z"],
                      "ratios": {str(k): v for k, v in noise_test["ratios"].items()}, "bins": []})
     _holm(rows)
+    for r in rows:  # the spectrum test's documented threshold (z > Z_CRIT) is the one used
+        if r["variable"] == "noise_spectrum":
+            r["significant"] = bool(r["significant"] and r["z"] > Z_CRIT)
     rows.sort(key=lambda r: r["p"])
     return rows
 

@@ -113,9 +113,25 @@ def pooled_avar(resid: np.ndarray, dwell: np.ndarray, m_grid=M_GRID, select: np.
     return avar, count
 
 
-def white_ratio_test(avar: np.ndarray, count: np.ndarray, m_grid=M_GRID, test_m=TEST_M) -> dict:
-    """m·AVAR(m)/AVAR(1) against 1 (white noise) at the tested lengths: z-scores and a p-value."""
-    s2 = avar[0]
+def quantisation_allowance(white_mv: float, lsb_mv: float) -> float:
+    """Allan variance an ADC step can add at any averaging length when the noise does not dither it.
+
+    Undithered, the quantisation error follows the slow signal (not white); it is bounded, so its
+    Allan variance is at most q²/6 (twice its q²/12 variance). Gaussian noise of σ dithers it: the
+    error's dependence on the signal falls as exp(−2π²σ²/q²) (negligible once σ ≳ q/2)."""
+    if lsb_mv <= 0:
+        return 0.0
+    return float(lsb_mv**2 / 6.0 * np.exp(-2.0 * np.pi**2 * (white_mv / lsb_mv) ** 2))
+
+
+def white_ratio_test(avar: np.ndarray, count: np.ndarray, m_grid=M_GRID, test_m=TEST_M, lsb_mv: float = 0.0) -> dict:
+    """m·AVAR(m)/AVAR(1) against 1 (white noise) at the tested lengths: z-scores and a p-value.
+
+    ``lsb_mv`` (the ADC step) adds q²/12 to the white floor and allows for undithered quantisation
+    (`quantisation_allowance`), so a DUT quieter than the ADC step is not taken for correlated noise."""
+    white2 = avar[0]
+    s2 = white2 + lsb_mv**2 / 12.0
+    allow = quantisation_allowance(float(np.sqrt(max(white2, 0.0))), lsb_mv)
     out = {}
     for m in test_m:
         if m not in m_grid:
@@ -123,7 +139,7 @@ def white_ratio_test(avar: np.ndarray, count: np.ndarray, m_grid=M_GRID, test_m=
         i = m_grid.index(m)
         if not count[i]:
             continue
-        ratio = m * avar[i] / s2
+        ratio = m * max(avar[i] - allow, 0.0) / s2 + (1.0 - white2 / s2)
         # consecutive differences of block means share a block: Var(ratio) ≈ 3/K under white noise
         z = (ratio - 1.0) / np.sqrt(3.0 / count[i])
         out[m] = {"ratio": float(ratio), "z": float(z)}
