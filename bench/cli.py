@@ -669,6 +669,8 @@ def cmd_fit(args) -> int:
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header)) if p]
     outputs = check_outputs(wanted, [args.input], args.overwrite)
     result = analyse(args.input, kalman=args.kalman)
+    if args.header:
+        refuse_incomplete(result, args)
     print_fit(result, out)
     if args.json:
         atomic_write_text(Path(args.json), result.json_text())
@@ -681,6 +683,14 @@ def cmd_fit(args) -> int:
         outputs.record(Path(args.header))
         console.print(f"wrote {args.header}")
     return EXIT_OK
+
+
+def refuse_incomplete(result, args) -> None:
+    """A firmware header from a run that did not complete needs --allow-incomplete (docs/report.md)."""
+    if result.incomplete and not args.allow_incomplete:
+        raise InputError(Place(str(args.input)), "--allow-incomplete", result.campaign["incomplete_reason"],
+                         "a completed run (`bench resume` it), or --allow-incomplete to write the header anyway "
+                         "(it then says the campaign was incomplete)", "refusing firmware output from an incomplete run")
 
 
 REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h")
@@ -711,6 +721,9 @@ def cmd_report(args) -> int:
     outdir = Path(args.output)
     outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))], [args.input], args.overwrite)
     result = analyse(args.input, kalman=args.kalman)
+    refuse_incomplete(result, args)  # a report always carries scale_factor.h
+    for w in result.warnings[:1] if result.incomplete else []:
+        console.print(f"[bold red]warning:[/] {w}")
     diagnosis = None
     if diagnose:
         from bench.diagnosis import diagnose_path
@@ -876,6 +889,8 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
         s.add_argument("--overwrite", action="store_true",
                        help="replace existing output files this tool did not write (never an input)")
+        s.add_argument("--allow-incomplete", action="store_true",
+                       help="write the firmware header of a run that did not complete (refused without it)")
         if name == "fit":
             s.add_argument("--json", help="write the fit as JSON")
             s.add_argument("--header", help="write a C header with the d matrix")

@@ -276,8 +276,15 @@ def c_text(value: object) -> str:
 def c_header_text(r: AnalysisResult) -> str:
     """The C header with the d matrix and bias; every number in it is finite (else InputError)."""
     check_fits(r)
+    campaign = ""
+    if r.campaign is not None:
+        c = r.campaign
+        campaign = (f" * Run status: {c_text(c['status'])}; dwells stored {c['dwells_stored']} of "
+                    f"{c['dwells_planned'] if c['dwells_planned'] is not None else 'unknown'} planned\n")
+        if r.incomplete:
+            campaign += " * WARNING: INCOMPLETE CAMPAIGN: the coefficients rest on part of the planned data\n"
     if r.combined is None:
-        return "/* no combined k(Omega,T) fit: fewer than three temperatures */\n"
+        return "/* no combined k(Omega,T) fit: fewer than three temperatures\n" + campaign + " */\n"
     d, se, _ = M.d_matrix(r.combined)
     bias = [r.combined.coef[r.combined.names.index(n)] for n in ("bias_t0", "bias_t1", "bias_t2")] \
         if "bias_t0" in r.combined.names else [0.0, 0.0, 0.0]
@@ -288,7 +295,7 @@ def c_header_text(r: AnalysisResult) -> str:
  * Source: {c_text(r.source)}
  * Input sha256: {c_text(r.provenance.get('input_sha256'))}
  * Software: gyrobench {c_text(r.provenance.get('software_version'))}
- */
+{campaign} */
 #ifndef GYRO_SCALE_FACTOR_H
 #define GYRO_SCALE_FACTOR_H
 

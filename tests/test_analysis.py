@@ -116,3 +116,30 @@ def test_recording_csv_gives_the_same_fit_as_the_store(tmp_path):
     store.close()
     a, b = analyse(run), analyse(csv)
     assert np.allclose(a.combined.coef, b.combined.coef, rtol=1e-4, atol=1e-9)
+
+
+def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp_path, capsys):
+    """A failed run's header is refused (exit 2 naming --allow-incomplete); with the flag it says the run was incomplete."""
+    import sqlite3
+
+    from tests.conftest import ROOT
+    from tests.test_bad_inputs import _cli
+
+    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(tmp_path), "--name", "f", "--quiet"],
+                   capsys)
+    assert rc == 0, err
+    db = sqlite3.connect(tmp_path / "f" / "run.sqlite")
+    db.execute("UPDATE meta SET value = ? WHERE key = 'status'", ('"failed"',))
+    db.commit()
+    db.close()
+    h, j = tmp_path / "sf.h", tmp_path / "fit.json"
+    for cmd in (["fit", str(tmp_path / "f"), "--header", str(h)], ["report", str(tmp_path / "f"), "-o", str(tmp_path / "rep")]):
+        rc, err = _cli(cmd, capsys)
+        assert rc == 2 and "--allow-incomplete" in err and "failed" in err, err
+    assert not h.exists() and not (tmp_path / "rep").exists()
+    rc, err = _cli(["fit", str(tmp_path / "f"), "--header", str(h), "--json", str(j), "--allow-incomplete"], capsys)
+    assert rc == 0 and "INCOMPLETE CAMPAIGN" in err, err
+    assert "INCOMPLETE CAMPAIGN" in h.read_text() and '"failed"' in h.read_text()
+    out = json.loads(j.read_text())
+    assert out["campaign"]["complete"] is False and out["campaign"]["status"] == "failed"
+    assert any("INCOMPLETE" in w for w in out["warnings"])

@@ -44,6 +44,12 @@ class AnalysisResult:
     warnings: list[str] = field(default_factory=list)
     summary_table: dict | None = None
     dut: int = 1
+    campaign: dict | None = None  # a run store's status and dwells stored vs planned (None: not a run store)
+
+    @property
+    def incomplete(self) -> bool:
+        """True for a run store whose run did not complete (failed, aborted, interrupted, dwells missing)."""
+        return self.campaign is not None and not self.campaign["complete"]
 
     def json_text(self) -> str:
         """The JSON of ``to_json``: strict JSON (no NaN/Infinity); a non-finite coefficient is refused."""
@@ -53,6 +59,8 @@ class AnalysisResult:
     def to_json(self) -> dict:
         out: dict = {"generator": f"gyrobench {__version__}", "source": self.source, "input_kind": self.kind, "provenance": self.provenance,
                      "warnings": self.warnings, "dut": self.dut}
+        if self.campaign is not None:
+            out["campaign"] = self.campaign
         if self.combined is not None:
             d, se, cov = M.d_matrix(self.combined)
             out["combined"] = {"model": "V = c0 + c1·T + c2·T² + Ω·[1 Ω Ω²]·d·[1 T T²]ᵀ (eq. 13/17)",
@@ -145,9 +153,14 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
             prov["run_software_version"] = prov.pop("software_version")
             prov["software_version"] = __version__
             zero = _zero_rate_samples_store(store)
+            campaign = _campaign(store, prov["status"])
         finally:
             store.close()
         result = AnalysisResult(str(path), "run_store", prov)
+        result.campaign = campaign
+        if campaign["incomplete_reason"]:
+            result.warnings.insert(0, f"INCOMPLETE CAMPAIGN: {campaign['incomplete_reason']}; the coefficients rest on "
+                                      "part of the planned data (`bench resume` completes the run)")
     else:
         header = _header(path)
         kind = SUMMARY_KINDS.get(tuple(header))
@@ -172,6 +185,24 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
                          "the fit is not determined by the data") from None
     check_fits(result)
     return result
+
+
+def _campaign(store, status: str | None) -> dict:
+    """The run's status and its dwells stored vs planned; ``incomplete_reason`` says why it is not complete."""
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+    from bench.states import RunStatus
+
+    text = store.meta("procedure_text")
+    planned = len(compile_procedure(load_yaml(text, store.meta("procedure_file") or "procedure")).dwells) if text else None
+    stored = len(store.dwells())
+    reasons = []
+    if status != RunStatus.COMPLETED:
+        reasons.append(f"run status {status}")
+    if planned is None or stored < planned:
+        reasons.append(f"{stored} of {planned if planned is not None else 'an unknown number of'} planned dwells stored")
+    return {"status": status, "dwells_stored": stored, "dwells_planned": planned, "complete": not reasons,
+            "incomplete_reason": "; ".join(reasons) or None}
 
 
 MIN_TEMPERATURES = 3  # k(T) is quadratic in T (eq. 13)
@@ -391,6 +422,8 @@ def print_fit(result: AnalysisResult, console) -> None:
         console.print(t)
 
     console.print(f"[bold]input[/]: {result.source} ({result.kind}), {len(result.dwells)} dwells")
+    if result.incomplete:
+        console.print(f"[bold red]warning:[/] {result.warnings[0]}")
     for direction, res in result.k_of_t.items():
         table(f"k(T), {direction} direction (eq. 12)", res)
     if result.k_of_omega is not None:
