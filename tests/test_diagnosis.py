@@ -357,3 +357,20 @@ def test_noise_spectrum_row_is_significant_only_above_the_documented_z():
         rows = locate(np.zeros(data.n_blocks), data, NoiseModel(data.white_sigma_mv, dt_s=0.1), test)
         row = next(r for r in rows if r["variable"] == "noise_spectrum")
         assert row["significant"] is want, (z, row["p_adjusted"])
+
+
+MEDIUM = TWO_TEMPERATURES.replace("[0, 40]", "[0, 40, 20]").replace(
+    "{range: {start: -40, stop: 40, step: 10}}", "[0, 20, 40, 60, -20, -40, -60]")
+
+
+@pytest.mark.parametrize("noise_mv", [0.0, 2.0])
+def test_a_white_dut_quieter_than_the_adc_step_is_no_mismatch(noise_mv):
+    """Noise at or below the ADC step: the quantised output follows the slow signal; neither the
+    spectrum test nor the deterministic tests take that for an effect (nor the ordinary 2-mV DUT)."""
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+
+    plan = compile_procedure(load_yaml(MEDIUM, "medium.yaml"))
+    rec = synthesize(plan, sim_config_from_dict({"seed": 3, "gyro": {"noise_mv": noise_mv}}))
+    res = diagnose_recording(rec)["json"]
+    assert not res["mismatch"], (res["findings"], res["unexplained"])

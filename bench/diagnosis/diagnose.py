@@ -11,13 +11,14 @@ Order of work (docs/effects.md):
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from bench.diagnosis.data import DiagnosisData, prepare
 from bench.diagnosis.locate import bin_variables, locate, where_text
-from bench.diagnosis.noise import (NoiseModel, Z_CRIT, block_innovations, fit_noise, m_grid_for, pooled_avar,
+from bench.diagnosis.noise import (NoiseModel, Z_CRIT, quantisation_allowance, block_innovations, fit_noise, m_grid_for, pooled_avar,
                                    test_lengths, white_ratio_test)
 from bench.diagnosis.selection import (DELTA_BIC, DETERMINISTIC, HELDOUT_MIN_CHI2, HELDOUT_MIN_FRACTION, Candidate,
                                        Fit, Problem, amplitude_names, effect_block_cols, eliminate, forward_select, gyro_from_baseline,
@@ -107,6 +108,18 @@ def _noise_analysis(data: DiagnosisData, select: np.ndarray | None):
     return avar, count, test
 
 
+def _with_quantisation(noise: NoiseModel, data: DiagnosisData, lsb_mv: float) -> NoiseModel:
+    """The noise model plus the ADC step's error when the noise does not dither it: that error follows
+    the slow signal, so it does not average down within a dwell (a Gauss–Markov term of about a dwell's
+    length, variance q²/12 scaled by the dither factor). Nil for a DUT noisier than about half a step."""
+    q2 = quantisation_allowance(data.white_sigma_mv, lsb_mv) / 2.0
+    if q2 <= 1e-6 * data.white_sigma_mv**2:
+        return noise
+    dwell_s = float(np.median(np.bincount(data.dwell))) / data.rate_hz
+    terms = noise.bank or (((noise.bi_sigma_mv, noise.bi_tau_s),) if noise.correlated else ())
+    return replace(noise, bank=terms + ((float(np.sqrt(q2)), dwell_s),))
+
+
 def _fixed_terms(problem: Problem, model: dict | None) -> list[Candidate]:
     """A given sim model's effects, as terms always in the baseline (amplitudes refitted, shapes as given).
 
@@ -170,6 +183,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     white = NoiseModel(data.white_sigma_mv, dt_s=1.0 / fs)
     correlated = noise_test["z"] > Z_CRIT
     noise = fit_noise(avar, count, 1.0 / fs, m_grid_for(fs)) if correlated else white
+    white, noise = (_with_quantisation(x, data, noise_test["lsb_mv"]) for x in (white, noise))
     m = int(np.median(data.block_n))
     problem.tau_int = noise.tau_int_blocks(m)
 
