@@ -92,6 +92,7 @@ def load_bench(path: str | Path) -> dict:
     """
     data, doc = load_validated(path, BENCH_SCHEMA, "bench config")
     check_watchdogs(data, doc)
+    check_ranges(data, doc)
     m = data["chamber"]["map"]
     if Path(m).suffix or "/" in m or "\\" in m:
         base = Path(path).resolve().parent
@@ -105,6 +106,22 @@ def load_bench(path: str | Path) -> dict:
         data["chamber"]["map"] = str(target)
     check_chamber_writes(data, doc)
     return data
+
+
+def check_ranges(data: dict, doc=None) -> None:
+    """The chamber's limits form a range (min below max) that holds the safe setpoint: an inverted
+    range would otherwise be accepted here and blamed on the procedure later."""
+    from bench.errors import InputError, Place
+
+    where = (lambda key: doc.place(key)) if doc is not None else (lambda key: Place("bench config"))
+    c = data["chamber"]
+    lo, hi = c["limits"]["min_c"], c["limits"]["max_c"]
+    if lo >= hi:
+        raise InputError(where(("chamber", "limits", "min_c")), "chamber.limits.min_c", lo,
+                         f"< chamber.limits.max_c ({hi})", "inverted chamber temperature range")
+    if not lo <= c["safe_setpoint_c"] <= hi:
+        raise InputError(where(("chamber", "safe_setpoint_c")), "chamber.safe_setpoint_c", c["safe_setpoint_c"],
+                         f"within chamber.limits [{lo}, {hi}] °C", "safe setpoint outside the chamber's range")
 
 
 def check_chamber_writes(data: dict, doc=None, decimals: int | None = None, units_c: bool = True,

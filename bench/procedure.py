@@ -59,7 +59,7 @@ PROCEDURE_SCHEMA = Schema({
     "procedure": F("str", required=True, doc="a name"),
     "description": F("str", default=""),
     "sample_rate_hz": F("int", default=10, min=1, max=1000),
-    "dut": F(Schema({"channels": F(ListOf(F("int", choices=(1, 2)), min_len=1, max_len=2), default=lambda: [1])},
+    "dut": F(Schema({"channels": F(ListOf(F("int", choices=(1, 2)), min_len=1, max_len=2, unique=True), default=lambda: [1])},
                     name="dut")),
     "table": F(Schema({"acceleration_dps2": F("float", default=10.0, min=0.01),
                        "rate_tolerance_dps": F("float", default=0.05, min=1e-4, max=10),
@@ -325,8 +325,15 @@ def check_against_bench(plan: Plan, bench: dict) -> None:
     lim = bench["chamber"]["limits"]
     for i, t in enumerate(plan.temperatures + ([plan.settings["return_to_c"]] if plan.settings["return_to_c"] is not None else [])):
         if not lim["min_c"] <= t <= lim["max_c"]:
-            key = ("stages", i, "temperature_c") if plan.settings["stages"] else ("temperatures_c",)
-            raise InputError(doc.place(key), ".".join(map(str, key)), f"{t} °C",
+            if i == len(plan.temperatures):
+                key, name = ("return_to_c",), "return_to_c"
+            elif plan.settings["stages"]:
+                key, name = ("stages", i, "temperature_c"), f"stages[{i}].temperature_c"
+            elif isinstance(doc.data.get("temperatures_c"), list):
+                key, name = ("temperatures_c", i), f"temperatures_c[{i}]"
+            else:
+                key, name = ("temperatures_c",), "temperatures_c"
+            raise InputError(doc.place(key), name, f"{t} °C",
                              f"[{lim['min_c']}, {lim['max_c']}] °C (bench chamber limits)", "temperature outside the chamber's range")
     tl = bench["rate_table"]
     for d in plan.dwells:

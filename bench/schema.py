@@ -133,6 +133,12 @@ _STANDARD_TAGS = {
 }
 
 
+# what docs/procedure-format.md calls a plain decimal; YAML 1.1 also resolves 0x10, 010, 0b1, 1_000
+# and 1:30 as numbers, which are typing slips in a procedure, so those are refused rather than read
+_PLAIN_NUMBER = re.compile(r"^[-+]?(0|[1-9][0-9]*)$|^[-+]?(0|[1-9][0-9]*)?\.[0-9]*([eE][-+]?[0-9]+)?$"
+                           r"|^[-+]?(0|[1-9][0-9]*)(\.[0-9]*)?[eE][-+]?[0-9]+$|^[-+]?\.(inf|Inf|INF)$|^\.(nan|NaN|NAN)$")
+
+
 def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
     place = Place(file, node.start_mark.line + 1, node.start_mark.column + 1)
     if node.tag not in _STANDARD_TAGS:
@@ -145,21 +151,18 @@ def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
         raise InputError(place, _dotted(path) or None, node.value,
                          "a plain number (YAML 1.1 reads digits with colons as base 60; write a list as [1, 30] "
                          "or a range as {range: {start: 1, stop: 30, step: 1}})", "ambiguous number")
+    if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and not _PLAIN_NUMBER.match(node.value):
+        raise InputError(place, _dotted(path) or None, node.value,
+                         "a plain decimal number such as 16, -40 or 0.5 (no 0x/0o/0b prefixes, leading zeros "
+                         "or digit-group underscores)", "not a plain decimal number")
     if node.tag == "tag:yaml.org,2002:int":
-        digits = node.value.replace("_", "")
+        digits = node.value
         if len(digits.lstrip("+-")) > 30:
             raise InputError(place, _dotted(path) or None, f"a number of {len(digits)} digits",
                              f"a number of magnitude at most {MAX_NUMBER:g}", "number too large")
-        try:
-            return int(digits, 0)
-        except ValueError:
-            try:
-                return int(digits)
-            except ValueError:
-                raise InputError(place, _dotted(path) or None, node.value, "a decimal, 0x hex or 0o octal integer",
-                                 "unreadable integer") from None
+        return int(digits)
     if node.tag == "tag:yaml.org,2002:float":
-        v = node.value.lower().replace("_", "")
+        v = node.value.lower()
         if v in (".inf", "+.inf"):
             return math.inf
         if v == "-.inf":
@@ -236,9 +239,11 @@ class ListOf:
     item: F
     min_len: int = 0
     max_len: int = 100_000
+    unique: bool = False  # each value at most once (a set written as a list: channels, named setups)
 
     def describe(self) -> str:
-        return f"a list of {self.item.allowed()}" + (f" (at least {self.min_len})" if self.min_len else "")
+        return (f"a list of {self.item.allowed()}" + (f" (at least {self.min_len})" if self.min_len else "")
+                + (", each at most once" if self.unique else ""))
 
 
 @dataclass
@@ -299,7 +304,13 @@ def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
             raise _fail(doc, path, f"{len(value)} items", kind.describe(), "too few items")
         if len(value) > kind.max_len:
             raise _fail(doc, path, f"{len(value)} items", f"at most {kind.max_len} items", "too many items")
-        return [_validate_value(doc, kind.item, v, path + (i,)) for i, v in enumerate(value)]
+        items = [_validate_value(doc, kind.item, v, path + (i,)) for i, v in enumerate(value)]
+        if kind.unique:
+            for i, v in enumerate(items):
+                if v in items[:i]:
+                    raise _fail(doc, path + (i,), f"{v!r} a second time", kind.describe(),
+                                f"duplicate value: each {'channel' if path and path[-1] == 'channels' else 'value'} at most once")
+        return items
     if isinstance(kind, OneOf):
         for option in kind.options:
             if _shape_matches(option, value):

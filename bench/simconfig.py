@@ -41,7 +41,7 @@ _effect_fields = {
 from drivers.faults import FAULT_KINDS, NAMED_SETUPS  # noqa: E402  (the doubles' fault names)
 
 FAULT_SCHEMA = Schema({
-    "setups": F(ListOf(F("str", choices=tuple(NAMED_SETUPS))), default=list, doc="named fault setups (see docs/faults.md)"),
+    "setups": F(ListOf(F("str", choices=tuple(NAMED_SETUPS)), unique=True), default=list, doc="named fault setups (see docs/faults.md)"),
     "random_rate_per_h": F("float", default=0.0, min=0.0, max=1000.0),
     "seed": F("int", default=None, min=0, max=2**32 - 1),
     "events": F(ListOf(F(Schema({

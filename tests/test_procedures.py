@@ -169,3 +169,37 @@ def test_bad_bench_config_names_the_key(tmp_path):
     with pytest.raises(InputError) as exc:
         load_bench(f)
     assert "bench.yaml:1:" in str(exc.value) and "tcp | rtu" in str(exc.value)
+
+
+def test_a_channel_listed_twice_is_refused_naming_the_key_and_the_rule():
+    text = "procedure: x\ndut: {channels: [1, 1]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n"
+    with pytest.raises(InputError) as exc:
+        compile_procedure(load_yaml(text, "x.yaml"))
+    msg = str(exc.value)
+    assert re.search(r"x.yaml:2:\d+", msg) and "dut.channels" in msg and "at most once" in msg and "1 | 2" in msg, msg
+
+
+@pytest.mark.parametrize("value", ["0x10", "1_000", "010", "0b11", "1_0.5"])
+def test_numbers_that_are_not_plain_decimals_are_refused(value):
+    text = f"procedure: x\ntemperatures_c: [1]\nsoak: {{duration: 1 min}}\nsample_rate_hz: {value}\nsweep: {{rates_dps: [1], dwell: 1 min}}\n"
+    with pytest.raises(InputError) as exc:
+        compile_procedure(load_yaml(text, "x.yaml"))
+    assert re.search(r"x.yaml:4:\d+", str(exc.value)) and "plain decimal" in str(exc.value)
+
+
+@pytest.mark.parametrize("value, expected", [("16", 16), ("-40", -40), ("0.5", 0.5), (".5", 0.5), ("1.5e-3", 1.5e-3), ("+3", 3), ("0", 0)])
+def test_plain_decimals_still_read(value, expected):
+    assert load_yaml(f"a: {value}\n", "x.yaml").data["a"] == expected
+
+
+def test_a_return_temperature_outside_the_chamber_names_return_to_c():
+    text = ("procedure: x\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n"
+            "return_to_c: -273\n")
+    plan = compile_procedure(load_yaml(text, "x.yaml"))
+    with pytest.raises(InputError) as exc:
+        check_against_bench(plan, default_limits())
+    assert re.search(r"x.yaml:5:\d+", str(exc.value)) and "return_to_c" in str(exc.value), str(exc.value)
+    text = text.replace("[25]", "[25, 200]").replace("-273", "25")
+    with pytest.raises(InputError) as exc:
+        check_against_bench(compile_procedure(load_yaml(text, "x.yaml")), default_limits())
+    assert "temperatures_c[1]" in str(exc.value) and "200" in str(exc.value), str(exc.value)
