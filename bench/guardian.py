@@ -95,7 +95,7 @@ def run_alarm(path: str | Path) -> str | None:
             rows = dict(con.execute("SELECT key, value FROM meta WHERE key IN ('status', 'status_message')").fetchall())
         finally:
             con.close()
-    except sqlite3.Error:
+    except (sqlite3.Error, UnicodeDecodeError):  # a damaged store: its own command reports the damage
         return None
     import json
 
@@ -125,7 +125,7 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
     from bench.schema import load_yaml
     from bench.store import RunStore
 
-    store = RunStore.open(run_dir)
+    store = RunStore.open(run_dir, complete=False)  # a half-created store still gets the safe state
     try:
         if ended_safely(store):
             return None

@@ -131,8 +131,14 @@ class RunStore:
                 self.set_meta("software_version", __version__)
                 self.set_meta("created_wall", time.time())
             self.lost_dwells = 0 if create else self._check_committed()
-        except sqlite3.DatabaseError as exc:
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:  # undecodable text in a damaged schema
+            if getattr(self, "db", None) is not None:
+                self.db.close()
             raise store_error(self.file, exc) from None
+        except InputError:
+            if getattr(self, "db", None) is not None:
+                self.db.close()
+            raise
 
     def _dwell_count(self) -> int:
         return int(self.db.execute("SELECT count(*) FROM dwells").fetchone()[0])
@@ -143,10 +149,22 @@ class RunStore:
         Opened for writing (resume), the loss is logged once and the count reset, and those dwells
         are measured again; ``meta.dwells_lost_with_wal`` keeps the total for every later reader.
         """
+        marker = self.dir / COMMITTED_FILE
         try:
-            expected = int(json.loads((self.dir / COMMITTED_FILE).read_text())["dwells"])
-        except (OSError, ValueError, KeyError, TypeError):
+            text = marker.read_text()
+        except FileNotFoundError:
             return 0
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(str(marker), None, f"an unreadable file ({exc})", INTACT + f" (its {COMMITTED_FILE} is "
+                             'the JSON {"dwells": N} this tool writes)', "damaged run store") from None
+        try:
+            expected = json.loads(text)["dwells"]
+            if isinstance(expected, bool) or not isinstance(expected, int) or expected < 0:
+                raise TypeError
+        except (ValueError, KeyError, TypeError):
+            raise InputError(str(marker), None, f"not the committed-dwell count ({text[:40]!r})",
+                             INTACT + f' (its {COMMITTED_FILE} is the JSON {{"dwells": N}} this tool writes)',
+                             "damaged run store: a lost -wal file could not be detected") from None
         lost = max(expected - self._dwell_count(), 0)
         if lost and not self.readonly:
             self.set_meta("dwells_lost_with_wal", int(self.meta("dwells_lost_with_wal", 0) or 0) + lost)
@@ -188,11 +206,25 @@ class RunStore:
         return cls(Path(path), create=True)
 
     @classmethod
-    def open(cls, path: str | Path, readonly: bool = False) -> "RunStore":
+    def open(cls, path: str | Path, readonly: bool = False, complete: bool = True) -> "RunStore":
+        """Open an existing store; with ``complete`` (every command but clean-up) it must hold its
+        procedure: a store whose ``bench run`` was stopped while creating it holds only its version
+        stamps, and is refused as incomplete rather than read as an empty run."""
         p = Path(path)
         if p.is_file() and p.name == STORE_FILE:
             p = p.parent
-        return cls(p, create=False, readonly=readonly)
+        store = cls(p, create=False, readonly=readonly)
+        if complete:
+            try:
+                procedure = store.meta("procedure_text")
+            except (sqlite3.DatabaseError, ValueError) as exc:
+                store.close()
+                raise store_error(store.file, exc) from None
+            if not procedure:
+                store.close()
+                raise InputError(str(store.file), None, "no procedure in the store (its `bench run` stopped while "
+                                 "creating it)", INTACT, "not a complete run store")
+        return store
 
     def close(self) -> None:
         try:
@@ -399,7 +431,7 @@ def check_replaceable(path: str | Path) -> list[Path]:
                          f"({', '.join(foreign[:3])}{' …' if len(foreign) > 3 else ''})", allowed,
                          "refusing to delete what is not a run store")
     try:
-        RunStore.open(p, readonly=True).close()
+        RunStore.open(p, readonly=True, complete=False).close()
     except InputError as exc:
         raise InputError(str(p), "--replace", str(exc), allowed, "refusing to delete what is not a run store") from None
     return entries

@@ -778,3 +778,35 @@ def test_two_outputs_on_one_path_are_refused_naming_both_options(tmp_path, capsy
     rc, err = _cli(["fit", str(table), "--json", str(same), "--header", str(tmp_path / "." / "same.out")], capsys)
     assert rc == 2 and "--json" in err and "--header" in err, err
     assert not same.exists()
+
+
+def _half_created(run: Path) -> None:
+    """The store `bench run` leaves when stopped while creating it: only its version stamps."""
+    from bench.store import RunStore
+
+    RunStore.create(run).close()
+
+
+def _bad_committed(run: Path, tiny: Path) -> None:
+    shutil.copytree(tiny, run)
+    (run / "run.sqlite.committed").write_text("not json {")
+
+
+@pytest.mark.parametrize("damage", ["half_created", "bad_committed"])
+def test_a_half_created_store_or_a_bad_commit_marker_is_refused_by_every_command(damage, tiny_store, tmp_path, capsys):
+    run = tmp_path / "run"
+    _half_created(run) if damage == "half_created" else _bad_committed(run, tiny_store)
+    (tmp_path / "o").mkdir()
+    before = _snapshot(run)
+    for args, outputs in _store_commands(run, tmp_path):
+        rc, err = _cli(args, capsys)
+        flat = err.replace("\n", "")
+        assert rc == 2, (args, err)
+        assert "Traceback" not in flat and "allowed" in flat, (args, err)
+        if damage == "half_created":
+            assert "not a complete run store" in flat and "no procedure" in flat, (args, err)
+        else:
+            assert "run.sqlite.committed" in flat and "damaged run store" in flat, (args, err)
+        assert _snapshot(run) == before, f"{args[0]} changed the store"
+        for o in outputs:
+            assert not o.exists(), f"{args[0]} wrote {o}"
