@@ -406,7 +406,7 @@ def cmd_resume(args) -> int:
     from bench.store import RunStore
     from drivers.simbench import SimulatedBench
 
-    store = RunStore.open(args.run)
+    store = RunStore.open(args.run, complete=True)
     sim = lock = None
     try:
         lock = _lock_run(store)  # before anything is read or written: one controller per run
@@ -492,7 +492,7 @@ def cmd_status(args) -> int:
     from bench.schema import load_yaml
     from bench.store import INTACT, RunStore, observed_status
 
-    store = RunStore.open(args.run, readonly=True)
+    store = RunStore.open(args.run, readonly=True, complete=True)
     try:
         meta = store.all_meta()
         if not meta.get("procedure_text"):
@@ -534,7 +534,7 @@ def cmd_export(args) -> int:
 
     target = Path(args.csv)
     outputs = check_outputs([Output("--csv", target)], [args.run], args.overwrite)
-    store = RunStore.open(args.run, readonly=True)
+    store = RunStore.open(args.run, readonly=True, complete=True)
     try:
         rec = recording_from_store(store)
     finally:

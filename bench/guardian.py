@@ -125,7 +125,7 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
     from bench.schema import load_yaml
     from bench.store import RunStore
 
-    store = RunStore.open(run_dir, complete=False)  # a half-created store still gets the safe state
+    store = RunStore.open(run_dir)
     try:
         if ended_safely(store):
             return None

@@ -206,8 +206,8 @@ class RunStore:
         return cls(Path(path), create=True)
 
     @classmethod
-    def open(cls, path: str | Path, readonly: bool = False, complete: bool = True) -> "RunStore":
-        """Open an existing store; with ``complete`` (every command but clean-up) it must hold its
+    def open(cls, path: str | Path, readonly: bool = False, complete: bool = False) -> "RunStore":
+        """Open an existing store; with ``complete`` (what every command asks) it must hold its
         procedure: a store whose ``bench run`` was stopped while creating it holds only its version
         stamps, and is refused as incomplete rather than read as an empty run."""
         p = Path(path)
@@ -431,7 +431,7 @@ def check_replaceable(path: str | Path) -> list[Path]:
                          f"({', '.join(foreign[:3])}{' …' if len(foreign) > 3 else ''})", allowed,
                          "refusing to delete what is not a run store")
     try:
-        RunStore.open(p, readonly=True, complete=False).close()
+        RunStore.open(p, readonly=True).close()
     except InputError as exc:
         raise InputError(str(p), "--replace", str(exc), allowed, "refusing to delete what is not a run store") from None
     return entries

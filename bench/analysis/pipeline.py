@@ -102,7 +102,7 @@ def _sha256(path: Path) -> str:
     if path.is_dir():
         from bench.store import RunStore
 
-        store = RunStore.open(path, readonly=True)
+        store = RunStore.open(path, readonly=True, complete=True)
         try:
             h.update(str(store.meta("procedure_sha256")).encode())
             for rec in store.dwells():
@@ -143,7 +143,7 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
     if path.is_dir():
         from bench.store import RunStore, observed_status
 
-        store = RunStore.open(path, readonly=True)
+        store = RunStore.open(path, readonly=True, complete=True)
         try:
             store.require_complete()
             stats = dwells_from_store(store, kalman)

@@ -86,7 +86,7 @@ def load_input(path: str | Path) -> Recording:
 
     p = Path(path)
     if p.is_dir():
-        store = RunStore.open(p, readonly=True)  # a reader never writes to a store
+        store = RunStore.open(p, readonly=True, complete=True)  # a reader never writes to a store
         try:
             return recording_from_store(store)
         finally:
