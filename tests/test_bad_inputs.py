@@ -810,3 +810,30 @@ def test_a_half_created_store_or_a_bad_commit_marker_is_refused_by_every_command
         assert _snapshot(run) == before, f"{args[0]} changed the store"
         for o in outputs:
             assert not o.exists(), f"{args[0]} wrote {o}"
+
+
+@pytest.mark.parametrize("header,rows,column", [
+    ("temperature_c,direction,scale_factor", ["-20,forward,24.1", "-20.0000001,forward,24.0", "-20.0000002,forward,23.9"],
+     "temperature_c"),
+    ("rate_dps,scale_factor", ["10,24.1", "10.00001,24.0", "10.00002,23.9", "50,23.8"], "rate_dps"),
+    ("temperature_c,rate_dps,scale_factor", [f"{-20 + 1e-7 * i},{r},{24 + 0.01 * i}" for i in range(4)
+                                              for r in (-40, -10, 10, 40)], "temperature_c"),
+], ids=["k_of_t", "k_of_omega", "combined"])
+def test_nearly_identical_temperatures_or_rates_are_refused(tmp_path, header, rows, column, capsys):
+    """Values closer than the physical resolution (0.5 °C, 0.1 °/s) are one value: the fit is refused, nothing written."""
+    table = tmp_path / "t.csv"
+    table.write_text(header + "\n" + "\n".join(rows) + "\n")
+    rc, err = _cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
+    assert rc == 2 and column in err and "apart" in err, err
+    assert not (tmp_path / "f.json").exists()
+
+
+def test_an_ill_conditioned_design_is_refused_by_the_fit():
+    import numpy as np
+
+    from bench.analysis.lsq import FitError, fit
+
+    x = np.array([0.0, 1.0, 2.0, 3.0])
+    X = np.column_stack([x, x + 1e-13 * np.array([1.0, -1.0, 1.0, -1.0])])
+    with pytest.raises(FitError, match="condition number"):
+        fit(X, x, None)

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 
+MAX_CONDITION = 1e10  # of the centred, scaled, weighted design; beyond it the coefficients are rounding noise
+
+
 class FitError(ValueError):
     """The data do not determine the fit (rank-deficient design, non-finite values); callers name the input."""
 
@@ -62,6 +65,10 @@ def fit(X: np.ndarray, y: np.ndarray, sigma: np.ndarray | None, Z: np.ndarray | 
     rank = np.linalg.matrix_rank(Z * w[:, None])
     if n < p or rank < p:
         raise FitError(f"{p} coefficients but the points determine only {min(rank, n)} of them")
+    cond = float(np.linalg.cond(Z * w[:, None]))
+    if not cond <= MAX_CONDITION:
+        raise FitError(f"the points nearly coincide: condition number {cond:.3g} of the centred, scaled design "
+                       f"(at most {MAX_CONDITION:.0e} determines the coefficients)")
     # X = Z·A exactly (same column space): β_X = A⁻¹ β_Z
     A, *_ = np.linalg.lstsq(Z, X, rcond=None)
     Zw = Z * w[:, None]

@@ -207,6 +207,14 @@ def _campaign(store, status: str | None) -> dict:
 
 MIN_TEMPERATURES = 3  # k(T) is quadratic in T (eq. 13)
 MIN_RATES = 3  # distinct non-zero rates per direction: k(Ω) is quadratic in Ω
+TEMPERATURE_RESOLUTION_C = 0.5  # temperatures closer than this are one temperature (chamber tolerance scale)
+RATE_RESOLUTION_DPS = 0.1  # rates closer than this are one rate (table rate accuracy scale)
+
+
+def distinct_count(values, resolution: float) -> int:
+    """How many physically distinct values: sorted, a new one starts only ``resolution`` or more above the last."""
+    v = np.sort(np.asarray(list(values), float))
+    return 0 if v.size == 0 else 1 + int(np.sum(np.diff(v) >= resolution))
 
 
 def data_sufficiency(stats: list[DwellStats]) -> list[str]:
@@ -215,13 +223,15 @@ def data_sufficiency(stats: list[DwellStats]) -> list[str]:
     One check for `bench fit` (its warnings) and `bench diagnose --save-model` (which refuses)."""
     usable = [s for s in stats if not any(f.startswith("clipped") for f in s.flags)]
     problems = []
-    temps = sorted({s.temperature_sp_c for s in usable})
-    if len(temps) < MIN_TEMPERATURES:
-        problems.append(f"only {len(temps)} temperature(s): the combined k(Ω,T) fit needs at least {MIN_TEMPERATURES}")
+    n_temps = distinct_count({s.temperature_sp_c for s in usable}, TEMPERATURE_RESOLUTION_C)
+    if n_temps < MIN_TEMPERATURES:
+        problems.append(f"only {n_temps} temperature(s) at least {TEMPERATURE_RESOLUTION_C:g} °C apart: the combined "
+                        f"k(Ω,T) fit needs at least {MIN_TEMPERATURES}")
     for name, sign in (("positive", 1.0), ("negative", -1.0)):
-        rates = {s.rate_dps for s in usable if s.rate_dps * sign > 0}
-        if len(rates) < MIN_RATES:
-            problems.append(f"only {len(rates)} {name} rate(s): k(Ω) in that direction needs at least {MIN_RATES}")
+        n_rates = distinct_count({s.rate_dps for s in usable if s.rate_dps * sign > 0}, RATE_RESOLUTION_DPS)
+        if n_rates < MIN_RATES:
+            problems.append(f"only {n_rates} {name} rate(s) at least {RATE_RESOLUTION_DPS:g} °/s apart: k(Ω) in that "
+                            f"direction needs at least {MIN_RATES}")
     return problems
 
 
@@ -238,7 +248,7 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
                              f"{s.mean_mv!r} ± {s.se_mv!r} mV", "samples whose mean and spread are finite",
                              "the data overflow")
     tab = M.DwellTable.from_stats(usable)
-    n_temps = len(np.unique(tab.sp))
+    n_temps = distinct_count(np.unique(tab.sp), TEMPERATURE_RESOLUTION_C)
     result.warnings += data_sufficiency(stats)
     if n_temps >= MIN_TEMPERATURES and len(tab.v) >= 15:
         result.combined = M.fit_combined(tab)
@@ -349,10 +359,12 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
     result.summary_table = {"kind": kind, "rows": rows}
 
     def distinct(column: str, values, need: int, what: str) -> None:
-        n = len(np.unique(np.asarray(values, float)))
+        res, unit = (TEMPERATURE_RESOLUTION_C, "°C") if column == "temperature_c" else (RATE_RESOLUTION_DPS, "°/s")
+        n = distinct_count(values, res)
         if n < need:
-            raise InputError(Place(str(path)), column, f"{n} distinct value(s) of {column}",
-                             f"at least {need} distinct values of {column} {what}", "the fit is not determined by the table")
+            raise InputError(Place(str(path)), column, f"{n} distinct value(s) of {column} (at least {res:g} {unit} apart)",
+                             f"at least {need} values of {column} at least {res:g} {unit} apart {what}",
+                             "the fit is not determined by the table")
 
     try:
         if kind == "k_of_t":
