@@ -257,18 +257,20 @@ def cmd_run(args) -> int:
     if bool(args.sim) == bool(args.bench):
         raise InputError("command line", "--sim/--bench", "both" if args.sim else "neither",
                          "exactly one of --sim (dry run on the simulators) or --bench BENCH.yaml (hardware)")
+    if not args.sim:
+        _refuse_sim_options(args)
     plan = load_procedure(args.procedure)
     bench_file = load_bench(args.bench) if args.bench else None
     if bench_file is not None:
         check_against_bench(plan, bench_file)
     runs = Path(args.runs)
-    name = _run_name(args.name) if args.name else \
-        f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{_safe_name(plan.name)}"
+    name = _run_name(args.name) if args.name else _default_run_name(runs, plan.name)
     run_dir = runs / name
     from bench.outputs import check_run_dir
 
     check_run_dir(run_dir)
-    if run_dir.exists():
+    replacing = bool(args.name) and run_dir.exists()  # a default name taken meanwhile moves on to a free suffix
+    if replacing:
         if not args.replace:
             raise InputError(str(run_dir), "--name", name, "a new run name, or --replace", "run directory exists")
         if (run_dir / "run.lock").exists():
@@ -289,13 +291,13 @@ def cmd_run(args) -> int:
     else:
         clock = WallClock(speed=args.time_scale or 1.0)
         bench = bench_file
-    if run_dir.exists():
+    if replacing and run_dir.exists():  # only what --replace was checked for; never a directory made since
         from bench.store import remove_run_store
 
         remove_run_store(run_dir)
     lock, store = None, None
     try:
-        lock = _lock_new_run(run_dir)
+        lock, run_dir = _lock_new_run(run_dir, default_name=not args.name)
         store = RunStore.create(run_dir)
         store.set_meta("procedure_text", plan.text)
         store.set_meta("procedure_file", str(args.procedure))
@@ -320,16 +322,52 @@ def cmd_run(args) -> int:
             sim.close()
 
 
-def _lock_new_run(run_dir: Path):
-    """Create the run directory and take its lock before anything is written into it."""
+def _lock_new_run(run_dir: Path, default_name: bool = False) -> tuple:
+    """Create the run directory and take its lock before anything is written into it; return both.
+
+    A default name taken meanwhile by another `bench run` (two started in the same second) moves on
+    to the next free suffix; a name the user gave is refused instead."""
     from bench.runlock import RunLock
 
-    try:
-        run_dir.mkdir(parents=True)
-    except FileExistsError:
-        raise InputError(str(run_dir), "--name", run_dir.name, "a new run name, or --replace",
-                         "run directory exists (created by another `bench run` just now)") from None
-    return RunLock.acquire(run_dir, "run")
+    base = run_dir
+    for n in range(2, 2 + MAX_NAME_SUFFIX):
+        try:
+            run_dir.mkdir(parents=True)
+            break
+        except FileExistsError:
+            if not default_name:
+                raise InputError(str(run_dir), "--name", run_dir.name, "a new run name, or --replace",
+                                 "run directory exists (created by another `bench run` just now)") from None
+            run_dir = base.with_name(f"{base.name}-{n}")
+    else:
+        raise InputError(str(base), "--name", f"{MAX_NAME_SUFFIX} runs of this name in one second", "a run name (--name)",
+                         "no free default run name")
+    return RunLock.acquire(run_dir, "run"), run_dir
+
+
+MAX_NAME_SUFFIX = 100  # default run names tried per second (timestamp-procedure, then -2, -3, …)
+
+
+def _default_run_name(runs: Path, procedure: str) -> str:
+    """Timestamp and procedure name, with the first free suffix if that run exists already."""
+    base = f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{_safe_name(procedure)}"
+    for n in range(1, 1 + MAX_NAME_SUFFIX):
+        name = base if n == 1 else f"{base}-{n}"
+        if not (runs / name).exists():
+            return name
+    return base  # all taken: _lock_new_run says so
+
+
+SIM_ONLY_OPTIONS = ("sim_config", "sim_bench", "seed", "fault", "fault_rate")
+
+
+def _refuse_sim_options(args) -> None:
+    """Options of the simulated bench mean nothing on hardware: refused rather than silently ignored."""
+    for dest in SIM_ONLY_OPTIONS:
+        if getattr(args, dest, None) is not None:
+            option = "--" + dest.replace("_", "-")
+            raise InputError("command line", option, f"{option} with --bench", "it only with --sim",
+                             f"option {option} is only for dry runs (--sim)")
 
 
 def _lock_run(store):

@@ -1,0 +1,63 @@
+"""Command-line options and run names: what a run refuses before it starts, and names that cannot collide."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.test_bad_inputs import _cli
+
+SMOKE = ROOT / "procedures" / "smoke.yaml"
+BENCH = ROOT / "tests" / "bad_inputs" / "bench_unknown_key.yaml"  # never read: the option is refused first
+
+
+@pytest.mark.parametrize("option", [["--fault", "lossy-daq"], ["--seed", "5"], ["--sim-config", "x.yaml"],
+                                    ["--fault-rate", "50"], ["--sim-bench", "x.yaml"]])
+def test_a_sim_only_option_on_a_hardware_run_is_refused_before_anything_is_written(option, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    rc, err = _cli(["run", str(SMOKE), "--bench", str(BENCH), "--runs", str(runs), *option], capsys)
+    assert rc == 2, err
+    assert f"option {option[0]} is only for dry runs (--sim)" in err, err
+    assert not runs.exists()
+
+
+def test_a_default_run_name_taken_meanwhile_moves_to_the_next_suffix(tmp_path):
+    from bench.cli import _lock_new_run
+
+    taken = tmp_path / "20260101T000000Z-smoke"
+    taken.mkdir()
+    (taken / "keep").write_text("another run's file")
+    lock, run_dir = _lock_new_run(taken, default_name=True)
+    try:
+        assert run_dir.name == "20260101T000000Z-smoke-2" and run_dir.is_dir()
+        assert (taken / "keep").read_text() == "another run's file"
+    finally:
+        lock.release()
+
+
+def test_a_given_run_name_taken_meanwhile_is_refused_without_mentioning_a_replace_nobody_asked_for(tmp_path):
+    from bench.cli import _lock_new_run
+    from bench.errors import InputError
+
+    taken = tmp_path / "mine"
+    taken.mkdir()
+    with pytest.raises(InputError) as exc:
+        _lock_new_run(taken, default_name=False)
+    assert "run directory exists" in str(exc.value)
+
+
+def test_two_dry_runs_with_the_default_name_in_one_second_both_complete(tmp_path, capsys, monkeypatch):
+    import bench.cli as cli
+
+    monkeypatch.setattr(cli, "_default_run_name", lambda runs, procedure: "same-second")
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+                    "sweep: {rates_dps: [0], settle: 1 s, dwell: 2 s}\n")
+    runs = tmp_path / "runs"
+    for _ in range(2):
+        rc, err = _cli(["run", str(proc), "--sim", "--runs", str(runs), "--quiet"], capsys)
+        assert rc == 0, err
+        assert "--replace" not in err
+    assert sorted(p.name for p in runs.iterdir()) == ["same-second", "same-second-2"]
