@@ -706,7 +706,7 @@ def cmd_fit(args) -> int:
 
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header)) if p]
     outputs = check_outputs(wanted, [args.input], args.overwrite)
-    result = analyse(args.input, kalman=args.kalman)
+    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
     if args.header:
         refuse_incomplete(result, args)
     print_fit(result, out)
@@ -758,7 +758,7 @@ def cmd_report(args) -> int:
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
     outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))], [args.input], args.overwrite)
-    result = analyse(args.input, kalman=args.kalman)
+    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
     refuse_incomplete(result, args)  # a report always carries scale_factor.h
     for w in result.warnings[:1] if result.incomplete else []:
         console.print(f"[bold red]warning:[/] {w}")
@@ -927,6 +927,8 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
         s.add_argument("--overwrite", action="store_true",
                        help="replace existing output files this tool did not write (never an input)")
+        s.add_argument("--dut", type=number("--dut", 1, 2, integer=True),
+                       help="DUT channel to fit (default: the only one; required when the input has two)")
         s.add_argument("--allow-incomplete", action="store_true",
                        help="write the firmware header of a run that did not complete (refused without it)")
         if name == "fit":

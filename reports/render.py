@@ -284,7 +284,8 @@ def c_header_text(r: AnalysisResult) -> str:
         if r.incomplete:
             campaign += " * WARNING: INCOMPLETE CAMPAIGN: the coefficients rest on part of the planned data\n"
     if r.combined is None:
-        return "/* no combined k(Omega,T) fit: fewer than three temperatures\n" + campaign + " */\n"
+        return (f"/* no combined k(Omega,T) fit: fewer than three temperatures\n * Source: {c_text(r.source)}\n"
+                f" * DUT: channel {r.dut} (serial not recorded)\n" + campaign + " */\n")
     d, se, _ = M.d_matrix(r.combined)
     bias = [r.combined.coef[r.combined.names.index(n)] for n in ("bias_t0", "bias_t1", "bias_t2")] \
         if "bias_t0" in r.combined.names else [0.0, 0.0, 0.0]
@@ -293,6 +294,7 @@ def c_header_text(r: AnalysisResult) -> str:
  * Units: k in mV/(deg/s); W = rate in deg/s; T = DUT temperature output in deg C.
  * Rate output model: V = B0 + B1*T + B2*T^2 + W * k(W,T)   (V in mV)
  * Source: {c_text(r.source)}
+ * DUT: channel {r.dut} (serial not recorded)
  * Input sha256: {c_text(r.provenance.get('input_sha256'))}
  * Software: gyrobench {c_text(r.provenance.get('software_version'))}
 {campaign} */

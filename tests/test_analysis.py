@@ -143,3 +143,23 @@ def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp
     out = json.loads(j.read_text())
     assert out["campaign"]["complete"] is False and out["campaign"]["status"] == "failed"
     assert any("INCOMPLETE" in w for w in out["warnings"])
+
+
+def test_a_two_dut_run_needs_dut_and_names_it_in_json_and_header(tmp_path, capsys):
+    """Two DUTs and no --dut: exit 2 listing them; with --dut 2 the JSON and header say channel 2."""
+    from tests.conftest import ROOT
+    from tests.test_bad_inputs import _cli
+
+    proc = tmp_path / "two.yaml"
+    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text().replace("channels: [1]", "channels: [1, 2]"))
+    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "two", "--quiet"], capsys)
+    assert rc == 0, err
+    run, h, j = tmp_path / "two", tmp_path / "sf.h", tmp_path / "fit.json"
+    for cmd in (["fit", str(run), "--header", str(h)], ["report", str(run), "-o", str(tmp_path / "rep")]):
+        rc, err = _cli(cmd, capsys)
+        assert rc == 2 and "--dut" in err and "1, 2" in err, err
+    assert not h.exists() and not (tmp_path / "rep").exists()
+    rc, err = _cli(["fit", str(run), "--dut", "2", "--header", str(h), "--json", str(j)], capsys)
+    assert rc == 0, err
+    assert json.loads(j.read_text())["dut"] == 2 and "DUT: channel 2" in h.read_text()
+    assert all(d["dut"] == 2 for d in json.loads(j.read_text())["dwells"])

@@ -58,7 +58,7 @@ class AnalysisResult:
 
     def to_json(self) -> dict:
         out: dict = {"generator": f"gyrobench {__version__}", "source": self.source, "input_kind": self.kind, "provenance": self.provenance,
-                     "warnings": self.warnings, "dut": self.dut}
+                     "warnings": self.warnings, "dut": self.dut, "dut_serial": None}  # no serial is recorded
         if self.campaign is not None:
             out["campaign"] = self.campaign
         if self.combined is not None:
@@ -147,12 +147,13 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
         try:
             store.require_complete()
             stats = dwells_from_store(store, kalman)
+            chosen = _choose_dut(path, stats, dut)
             prov.update({k: store.meta(k) for k in ("procedure_sha256", "procedure_file", "mode", "seed", "instruments",
                                                     "software_version", "status")})
             prov["status"] = observed_status(path, prov.get("status"))[0]
             prov["run_software_version"] = prov.pop("software_version")
             prov["software_version"] = __version__
-            zero = _zero_rate_samples_store(store)
+            zero = _zero_rate_samples_store(store, chosen)
             campaign = _campaign(store, prov["status"])
         finally:
             store.close()
@@ -170,12 +171,10 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
 
         rec = read_csv(path)
         stats = dwells_from_recording(rec, kalman)
-        zero = _zero_rate_samples_recording(rec)
+        chosen = _choose_dut(path, stats, dut)
+        zero = _zero_rate_samples_recording(rec, chosen)
         result = AnalysisResult(str(path), "recording", prov)
-    duts = sorted({s.dut for s in stats})
-    if not duts:
-        raise InputError(Place(str(path)), None, "no usable dwells", "recorded dwells with at least 3 samples")
-    result.dut = dut or duts[0]
+    result.dut = chosen
     stats = [s for s in stats if s.dut == result.dut]
     result.dwells = stats
     try:
@@ -203,6 +202,20 @@ def _campaign(store, status: str | None) -> dict:
         reasons.append(f"{stored} of {planned if planned is not None else 'an unknown number of'} planned dwells stored")
     return {"status": status, "dwells_stored": stored, "dwells_planned": planned, "complete": not reasons,
             "incomplete_reason": "; ".join(reasons) or None}
+
+
+def _choose_dut(path: Path, stats: list[DwellStats], dut: int | None) -> int:
+    """The DUT channel to fit: ``dut``, or the only one; several without ``--dut`` are refused (exit 2, listing them)."""
+    duts = sorted({s.dut for s in stats})
+    if not duts:
+        raise InputError(Place(str(path)), None, "no usable dwells", "recorded dwells with at least 3 samples")
+    if dut is None and len(duts) > 1:
+        raise InputError(Place(str(path)), "--dut", f"DUT channels {', '.join(map(str, duts))} in the input",
+                         f"--dut {' or --dut '.join(map(str, duts))} to say which one to fit", "several DUTs")
+    if dut is not None and dut not in duts:
+        raise InputError(Place(str(path)), "--dut", f"--dut {dut}", f"a DUT channel in the input: {', '.join(map(str, duts))}",
+                         "no such DUT")
+    return duts[0] if dut is None else dut
 
 
 MIN_TEMPERATURES = 3  # k(T) is quadratic in T (eq. 13)
@@ -277,7 +290,7 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
                                    f"leaves structure in the residuals (max {worst:.3f} mV); try `bench diagnose`")
 
 
-def _zero_rate_samples_store(store) -> dict:
+def _zero_rate_samples_store(store, dut: int) -> dict:
     from bench.physics import AdcSpec
 
     adc = AdcSpec((store.meta("bench_config") or {}).get("daq", {}).get("adc_full_scale_mv", 5000.0))
@@ -287,13 +300,15 @@ def _zero_rate_samples_store(store) -> dict:
             continue
         seq, raw, _ = store.samples(rec.step)
         t = rec.stream_t0 + seq / rec.sample_rate_hz
-        ch = 1 if rec.channel_mask & 1 else 2
+        if not rec.channel_mask & (1 << (dut - 1)):
+            continue
+        ch = dut
         out[rec.temperature_sp_c] = (rec.sample_rate_hz, adc.to_mv(raw[t >= rec.t_dwell_start, 2 * (ch - 1)]))
     return out
 
 
-def _zero_rate_samples_recording(rec) -> dict:
-    r = rec.for_dut(rec.duts()[0])
+def _zero_rate_samples_recording(rec, dut: int) -> dict:
+    r = rec.for_dut(dut)
     out = {}
     for sp in np.unique(r["chamber_setpoint_c"]):
         m = (r["chamber_setpoint_c"] == sp) & (r["rate_cmd_dps"] == 0)
