@@ -181,6 +181,6 @@ def _coefficient_z(a: Path, b: Path) -> float:
     from bench.analysis import models as M
     from bench.analysis.pipeline import analyse
 
-    da, sa, _ = M.d_matrix(analyse(a).combined)
-    db, sb, _ = M.d_matrix(analyse(b).combined)
+    da, sa, _ = M.d_matrix(analyse(a, dut=1).combined)
+    db, sb, _ = M.d_matrix(analyse(b, dut=1).combined)
     return float(np.max(np.abs(da - db) / np.sqrt(sa**2 + sb**2)))
