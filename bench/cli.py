@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -115,9 +116,21 @@ def cmd_plan(args) -> int:
 class _Signals:
     """First SIGINT/SIGTERM: abort through the safe state. A second one does not skip it."""
 
-    def __init__(self, engine):
+    def __init__(self, engine=None):
         self.engine = engine
         self.count = 0
+        self.signum = None
+
+    def attach(self, engine) -> None:
+        """Forward signals to this engine from now on; one that came before it aborts it at once."""
+        self.engine = engine
+        if self.count:
+            engine.request_abort()
+
+    def check(self, stage: str) -> None:
+        """Raise Interrupted if a signal came while the run was being set up (nothing moved yet)."""
+        if self.count:
+            raise Interrupted(self.signum, stage)
 
     def __enter__(self):
         self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -131,13 +144,25 @@ class _Signals:
         # only a flag and a raw write here: the handler can interrupt rich (or an import) in the main
         # thread, and re-entering it there raised ImportError and turned an abort into "failed"
         self.count += 1
-        self.engine.request_abort()
-        text = (f"{signal.Signals(signum).name}: aborting through the safe state…" if self.count == 1
-                else "safe state in progress; it will not be skipped")
+        self.signum = self.signum or signum
+        if self.engine is None:
+            text = f"{signal.Signals(signum).name}: stopping before the run starts…"
+        else:
+            self.engine.request_abort()
+            text = (f"{signal.Signals(signum).name}: aborting through the safe state…" if self.count == 1
+                    else "safe state in progress; it will not be skipped")
         try:
             os.write(2, (text + "\n").encode())
         except OSError:
             pass
+
+
+class Interrupted(BenchError):
+    """SIGINT/SIGTERM while a run was being set up: nothing was sent to the instruments (exit 128+N)."""
+
+    def __init__(self, signum: int, stage: str):
+        self.exit_code = 128 + int(signum)
+        super().__init__(f"{signal.Signals(signum).name} {stage}: the run did not start, nothing was sent to the instruments")
 
 
 def _display(args, title: str, virtual: bool):
@@ -150,7 +175,7 @@ def _display(args, title: str, virtual: bool):
     return RichDisplay(title, virtual)
 
 
-def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
+def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Signals | None = None) -> int:
     from bench.display import RichDisplay, ending_lines, run_counts
     from bench.engine import Engine
     from bench.instruments import open_instruments
@@ -177,7 +202,9 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None) -> int:
         display = _display(args, f"bench run: {plan.name}", clock.is_virtual)
         engine.on_progress = display if sim is None else _counting_faults(display, store, sim)
         t0 = time.monotonic()
-        with display, _Signals(engine):
+        if signals is not None:
+            signals.attach(engine)
+        with display, (contextlib.nullcontext() if signals is not None else _Signals(engine)):
             status = engine.run()
             display.finish(engine.safe_outcome, status, store.meta("status_message") or "", store.dir, run_counts(store))
         wall = time.monotonic() - t0
@@ -249,6 +276,13 @@ def _start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=
 
 
 def cmd_run(args) -> int:
+    """Installs its signal handlers before anything slow (imports, reading inputs, creating the store):
+    a signal then never leaves a traceback, and the exit code is the one of the status it stores."""
+    with _Signals() as signals:
+        return _cmd_run(args, signals)
+
+
+def _cmd_run(args, signals: _Signals) -> int:
     from bench.benchconfig import bench_from_dict, load_bench
     from bench.clock import WallClock, dry_run_clock
     from bench.procedure import check_against_bench, load_procedure
@@ -295,6 +329,7 @@ def cmd_run(args) -> int:
         from bench.store import remove_run_store
 
         remove_run_store(run_dir)
+    signals.check("while the run was being prepared")
     lock, store = None, None
     try:
         lock, run_dir = _lock_new_run(run_dir, default_name=not args.name)
@@ -309,7 +344,8 @@ def cmd_run(args) -> int:
             store.set_meta("seed", simcfg.seed)
         store.set_meta("status", RunStatus.RUNNING)
         try:
-            return _execute(plan, bench, clock, store, sim, args, lock)
+            signals.check("while the run store was being created")
+            return _execute(plan, bench, clock, store, sim, args, lock, signals)
         except BaseException as exc:
             _record_not_started(store, exc)
             raise
@@ -971,6 +1007,9 @@ def main(argv: list[str] | None = None) -> int:
         where = getattr(args, "run", None) or getattr(args, "input", None) or getattr(args, "runs", None) or "run store"
         console.print(f"[red]error:[/] {store_error(Path(where), exc)}", highlight=False)
         code = 2
+    except KeyboardInterrupt:  # Ctrl-C in a command without its own handlers: a clean message, no traceback
+        console.print("[red]interrupted[/]", highlight=False)
+        code = 128 + signal.SIGINT
     except OSError as exc:  # a path that cannot be created or written: read-only mount, full disk, permissions
         where = exc.filename or getattr(args, "run", None) or getattr(args, "input", None) or "a file"
         console.print(f"[red]error:[/] {where}: {exc.strerror or exc}; allowed: a path on a writable disk with free "

@@ -61,3 +61,74 @@ def test_two_dry_runs_with_the_default_name_in_one_second_both_complete(tmp_path
         assert rc == 0, err
         assert "--replace" not in err
     assert sorted(p.name for p in runs.iterdir()) == ["same-second", "same-second-2"]
+
+
+TINY = ("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [0], settle: 1 s, dwell: 2 s}\n")
+
+
+def _signal_during(monkeypatch, module, name, signum=None):
+    """Deliver a signal to this process from inside ``module.name`` (a step of `bench run`), then go on."""
+    import os
+    import signal
+
+    original = getattr(module, name)
+
+    def wrapped(*a, **k):
+        os.kill(os.getpid(), signum or signal.SIGINT)
+        return original(*a, **k)
+
+    monkeypatch.setattr(module, name, wrapped)
+
+
+@pytest.mark.parametrize("where", ["procedure", "store"])
+def test_a_signal_while_a_run_is_set_up_is_a_clean_stop_with_the_exit_code_of_its_status(where, tmp_path, capsys, monkeypatch):
+    import signal
+
+    import bench.procedure
+    from bench.store import RunStore
+
+    if where == "procedure":
+        _signal_during(monkeypatch, bench.procedure, "load_procedure", signal.SIGTERM)
+    else:
+        _signal_during(monkeypatch, RunStore, "set_meta")
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY)
+    runs = tmp_path / "runs"
+    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"], capsys)
+    assert "Traceback" not in err and "the run did not start" in err, err
+    if where == "procedure":
+        assert rc == 128 + signal.SIGTERM and not runs.exists()
+    else:
+        assert rc == 128 + signal.SIGINT
+        store = RunStore.open(runs / "r", readonly=True)
+        try:
+            assert store.meta("status") == "not_started" and "SIGINT" in store.meta("status_message")
+        finally:
+            store.close()
+
+
+def test_a_signal_after_the_run_completed_does_not_change_its_exit_code(tmp_path, capsys, monkeypatch):
+    import os
+    import signal
+
+    from bench.engine import Engine
+    from bench.store import RunStore
+
+    original = Engine.run
+
+    def run_then_signal(self):
+        status = original(self)
+        os.kill(os.getpid(), signal.SIGINT)
+        return status
+
+    monkeypatch.setattr(Engine, "run", run_then_signal)
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY)
+    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "r", "--quiet"], capsys)
+    store = RunStore.open(tmp_path / "runs" / "r", readonly=True)
+    try:
+        assert store.meta("status") == "completed"
+    finally:
+        store.close()
+    assert rc == 0 and "Traceback" not in err, err
