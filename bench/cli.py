@@ -27,8 +27,45 @@ EXIT_UNSAFE = 3  # the run's hardware is not verified safe (bench/guardian.py)
 EXIT_ABORTED = 4
 EXIT_FAILED = 5
 
+def _stdout_gone() -> None:
+    """stdout's reader left (``bench fit … | head -1``): later output goes nowhere, the command goes on."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass  # not a real file (a test's capture): its writes are dropped by _PipeSafeStdout
+
+
+class _PipeSafeStdout:
+    """sys.stdout (looked up at each write) that survives a closed pipe: the outputs a command was
+    asked for are still written, and it exits with its own code instead of a BrokenPipeError."""
+
+    gone = False
+
+    def write(self, text: str) -> int:
+        if not _PipeSafeStdout.gone:
+            try:
+                return sys.stdout.write(text)
+            except BrokenPipeError:
+                _PipeSafeStdout.gone = True
+                _stdout_gone()
+        return len(text)
+
+    def flush(self) -> None:
+        if not _PipeSafeStdout.gone:
+            try:
+                sys.stdout.flush()
+            except BrokenPipeError:
+                _PipeSafeStdout.gone = True
+                _stdout_gone()
+
+    def __getattr__(self, name: str):
+        return getattr(sys.stdout, name)
+
+
 console = Console(stderr=True)
-out = Console()
+out = Console(file=_PipeSafeStdout())
 
 
 def _safe_name(name: str) -> str:
@@ -1007,6 +1044,9 @@ def main(argv: list[str] | None = None) -> int:
         where = getattr(args, "run", None) or getattr(args, "input", None) or getattr(args, "runs", None) or "run store"
         console.print(f"[red]error:[/] {store_error(Path(where), exc)}", highlight=False)
         code = 2
+    except BrokenPipeError:  # stdout's reader left mid-way (a plain print): not an error of the command
+        _stdout_gone()
+        code = EXIT_OK
     except KeyboardInterrupt:  # Ctrl-C in a command without its own handlers: a clean message, no traceback
         console.print("[red]interrupted[/]", highlight=False)
         code = 128 + signal.SIGINT
@@ -1015,6 +1055,10 @@ def main(argv: list[str] | None = None) -> int:
         console.print(f"[red]error:[/] {where}: {exc.strerror or exc}; allowed: a path on a writable disk with free "
                       "space", highlight=False)
         code = 2
+    try:
+        sys.stdout.flush()  # here, not at interpreter exit where a closed pipe is an unhandled error
+    except BrokenPipeError:
+        _stdout_gone()
     return _unsafe_alarm(args, code)
 
 

@@ -132,3 +132,28 @@ def test_a_signal_after_the_run_completed_does_not_change_its_exit_code(tmp_path
     finally:
         store.close()
     assert rc == 0 and "Traceback" not in err, err
+
+
+def test_fit_into_a_closed_pipe_still_writes_its_outputs_and_exits_0(tmp_path, capsys, monkeypatch):
+    import sys
+
+    import bench.cli as cli
+
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def isatty(self):
+            return False
+
+    table = tmp_path / "r.csv"
+    table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
+        f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    monkeypatch.setattr(cli._PipeSafeStdout, "gone", False)
+    rc = cli.main(["fit", str(table), "--json", str(tmp_path / "f.json"), "--header", str(tmp_path / "sf.h")])
+    assert rc == 0
+    assert (tmp_path / "f.json").stat().st_size > 0 and (tmp_path / "sf.h").stat().st_size > 0
