@@ -273,6 +273,11 @@ def c_text(value: object) -> str:
     return '"' + "".join(out) + '"'
 
 
+def _dut_text(r: AnalysisResult) -> str:
+    """The DUT a header's coefficients belong to (a summary table names none)."""
+    return "not identified (summary table)" if r.kind == "summary" else f"channel {r.dut} (serial not recorded)"
+
+
 def c_header_text(r: AnalysisResult) -> str:
     """The C header with the d matrix and bias; every number in it is finite (else InputError)."""
     check_fits(r)
@@ -285,7 +290,7 @@ def c_header_text(r: AnalysisResult) -> str:
             campaign += " * WARNING: INCOMPLETE CAMPAIGN: the coefficients rest on part of the planned data\n"
     if r.combined is None:
         return (f"/* no combined k(Omega,T) fit: fewer than three temperatures\n * Source: {c_text(r.source)}\n"
-                f" * DUT: channel {r.dut} (serial not recorded)\n" + campaign + " */\n")
+                f" * DUT: {_dut_text(r)}\n" + campaign + " */\n")
     d, se, _ = M.d_matrix(r.combined)
     bias = [r.combined.coef[r.combined.names.index(n)] for n in ("bias_t0", "bias_t1", "bias_t2")] \
         if "bias_t0" in r.combined.names else [0.0, 0.0, 0.0]
@@ -294,7 +299,7 @@ def c_header_text(r: AnalysisResult) -> str:
  * Units: k in mV/(deg/s); W = rate in deg/s; T = DUT temperature output in deg C.
  * Rate output model: V = B0 + B1*T + B2*T^2 + W * k(W,T)   (V in mV)
  * Source: {c_text(r.source)}
- * DUT: channel {r.dut} (serial not recorded)
+ * DUT: {_dut_text(r)}
  * Input sha256: {c_text(r.provenance.get('input_sha256'))}
  * Software: gyrobench {c_text(r.provenance.get('software_version'))}
 {campaign} */

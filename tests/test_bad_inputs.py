@@ -761,6 +761,7 @@ def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     rc, err = _cli(["fit", str(table), "--header", str(header)], capsys)
     assert rc == 0, err
     text = header.read_text(encoding="ascii")  # pure ASCII whatever the path
+    assert "DUT: not identified (summary table)" in text  # a table names no DUT: none is invented
     assert text.count("*/") == text.count("/*") and len([ln for ln in text.splitlines() if "Source:" in ln]) == 1
     from reports.render import c_text
 
