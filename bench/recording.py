@@ -170,6 +170,9 @@ def read_csv(path: str | Path) -> Recording:
     for j, name in enumerate(header[len(REQUIRED):], start=len(REQUIRED)):
         if name in header[:j]:
             raise InputError(Place(str(path), 1, j + 1), name, "a duplicate column", "each column once")
+        if name not in OPTIONAL:  # docs/recording-csv.md lists the optional columns: another is a mistake, not data
+            raise InputError(Place(str(path), 1, j + 1), name, f"an unknown column '{name}'",
+                             "after the required columns only " + ", ".join(OPTIONAL), "unknown column")
     width = len(header)
     body = text.split("\n", 1)[1] if "\n" in text else ""
     data = None

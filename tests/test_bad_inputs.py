@@ -49,7 +49,7 @@ LINES = {
     "rec_1e308.csv": 52, "rec_absurd_finite.csv": 52, "rec_nan_dut.csv": 52, "rec_dut_three.csv": 52,
     "sum_absurd_value.csv": 3, "sum_infinity.csv": 3,
     "proc_duplicate_channel.yaml": 5, "proc_hex_rate.yaml": 4, "proc_underscore_number.yaml": 4,
-    "proc_hex_temperature.yaml": 2, "bench_inverted_limits.yaml": 4,
+    "proc_hex_temperature.yaml": 2, "bench_inverted_limits.yaml": 4, "rec_unknown_column.csv": 1,
 }
 
 
