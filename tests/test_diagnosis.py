@@ -50,6 +50,7 @@ def diagnosed(procedure: str, plant_json: str, seed: int = 7) -> dict:
     return diagnose_recording(recording(procedure, json.loads(plant_json), seed))["json"]
 
 
+@pytest.mark.slow
 def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
     """A resonance at one rate: no effect of the library has that shape."""
     rec = recording(PAPER, {}, seed=5)
@@ -225,6 +226,7 @@ sweep:
 """
 
 
+@pytest.mark.slow
 def test_diagnose_refuses_a_recording_that_cannot_determine_the_baseline(tmp_path):
     """Two temperatures cannot fix k(T)'s quadratic: `bench fit` warns, `bench diagnose` refuses (exit 2),
     with or without --save-model, writing nothing; so do one dwell and two dwells at one temperature."""

@@ -149,6 +149,7 @@ def test_chamber_that_cannot_cool_trips_to_safe_state(tmp_path):
     assert_safe(state)
 
 
+@pytest.mark.slow
 def test_bench_run_sim_cli_and_export_csv(tmp_path):
     runs = tmp_path / "runs"
     out = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "s", "--json"],
@@ -232,6 +233,7 @@ def test_pause_holds_between_steps_then_resumes(tmp_path):
     assert_safe(state)
 
 
+@pytest.mark.slow
 def test_resume_after_abort_keeps_every_dwell_exactly_once(tmp_path):
     runs = tmp_path / "runs"
     proc = subprocess.Popen(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "r", "--quiet"],
@@ -501,6 +503,7 @@ def test_the_run_summary_counts_every_fault_lost_frame_and_redo(tmp_path):
         store.close()
 
 
+@pytest.mark.slow
 def test_resume_with_a_new_bench_config_is_refused_for_a_dry_run(tmp_path):
     runs = tmp_path / "runs"
     r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "d", "--quiet"],
