@@ -268,20 +268,26 @@ def _snapshot(d: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
 
 
-@pytest.mark.parametrize("corpus_store", CORPUS_STORES, ids=lambda p: p.name)
-def test_damaged_store_is_refused_by_every_command_and_left_as_it_was(corpus_store, tmp_path, capsys):
-    run = tmp_path / corpus_store.name
-    shutil.copytree(corpus_store, run)
-    (tmp_path / "o").mkdir()
+def _every_store_command_refuses(run: Path, tmp_path: Path, capsys, *must_say: str) -> None:
+    """Every command that reads a store exits 2 naming the rule, says ``must_say``, writes nothing, leaves the store."""
     before = _snapshot(run)
     for args, outputs in _store_commands(run, tmp_path):
         rc, err = _cli(args, capsys)
         flat = err.replace("\n", "")
         assert rc == 2, (args, err)
-        assert "run.sqlite" in flat and "allowed" in flat and "Traceback" not in flat, (args, err)
-        assert _snapshot(run) == before, f"{args[0]} changed the damaged store"
+        assert "Traceback" not in flat and "allowed" in flat, (args, err)
+        assert all(text in flat for text in must_say), (args, err)
+        assert _snapshot(run) == before, f"{args[0]} changed the store"
         for o in outputs:
             assert not o.exists(), f"{args[0]} wrote {o}"
+
+
+@pytest.mark.parametrize("corpus_store", CORPUS_STORES, ids=lambda p: p.name)
+def test_damaged_store_is_refused_by_every_command_and_left_as_it_was(corpus_store, tmp_path, capsys):
+    run = tmp_path / corpus_store.name
+    shutil.copytree(corpus_store, run)
+    (tmp_path / "o").mkdir()
+    _every_store_command_refuses(run, tmp_path, capsys, "run.sqlite")
 
 
 def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path, monkeypatch):
@@ -798,19 +804,9 @@ def test_a_half_created_store_or_a_bad_commit_marker_is_refused_by_every_command
     run = tmp_path / "run"
     _half_created(run) if damage == "half_created" else _bad_committed(run, tiny_store)
     (tmp_path / "o").mkdir()
-    before = _snapshot(run)
-    for args, outputs in _store_commands(run, tmp_path):
-        rc, err = _cli(args, capsys)
-        flat = err.replace("\n", "")
-        assert rc == 2, (args, err)
-        assert "Traceback" not in flat and "allowed" in flat, (args, err)
-        if damage == "half_created":
-            assert "not a complete run store" in flat and "no procedure" in flat, (args, err)
-        else:
-            assert "run.sqlite.committed" in flat and "damaged run store" in flat, (args, err)
-        assert _snapshot(run) == before, f"{args[0]} changed the store"
-        for o in outputs:
-            assert not o.exists(), f"{args[0]} wrote {o}"
+    said = ("not a complete run store", "no procedure") if damage == "half_created" else \
+        ("run.sqlite.committed", "damaged run store")
+    _every_store_command_refuses(run, tmp_path, capsys, *said)
 
 
 @pytest.mark.parametrize("header,rows,column", [
