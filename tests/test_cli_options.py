@@ -24,12 +24,12 @@ def test_a_sim_only_option_on_a_hardware_run_is_refused_before_anything_is_writt
 
 
 def test_a_default_run_name_taken_meanwhile_moves_to_the_next_suffix(tmp_path):
-    from bench.cli import _lock_new_run
+    from bench.cli.run import lock_new_run
 
     taken = tmp_path / "20260101T000000Z-smoke"
     taken.mkdir()
     (taken / "keep").write_text("another run's file")
-    lock, run_dir = _lock_new_run(taken, default_name=True)
+    lock, run_dir = lock_new_run(taken, default_name=True)
     try:
         assert run_dir.name == "20260101T000000Z-smoke-2" and run_dir.is_dir()
         assert (taken / "keep").read_text() == "another run's file"
@@ -38,18 +38,18 @@ def test_a_default_run_name_taken_meanwhile_moves_to_the_next_suffix(tmp_path):
 
 
 def test_a_given_run_name_taken_meanwhile_is_refused_without_mentioning_a_replace_nobody_asked_for(tmp_path):
-    from bench.cli import _lock_new_run
+    from bench.cli.run import lock_new_run
     from bench.errors import InputError
 
     taken = tmp_path / "mine"
     taken.mkdir()
     with pytest.raises(InputError) as exc:
-        _lock_new_run(taken, default_name=False)
+        lock_new_run(taken, default_name=False)
     assert "run directory exists" in str(exc.value)
 
 
 def test_two_dry_runs_with_the_default_name_in_one_second_both_complete(tmp_path, capsys, monkeypatch):
-    import bench.cli as cli
+    import bench.cli.run as cli
 
     monkeypatch.setattr(cli, "_default_run_name", lambda runs, procedure: "same-second")
     proc = tmp_path / "tiny.yaml"
@@ -138,6 +138,7 @@ def test_fit_into_a_closed_pipe_still_writes_its_outputs_and_exits_0(tmp_path, c
     import sys
 
     import bench.cli as cli
+    from bench.cli.common import PipeSafeStdout
 
     class ClosedPipe:
         def write(self, text):
@@ -153,7 +154,7 @@ def test_fit_into_a_closed_pipe_still_writes_its_outputs_and_exits_0(tmp_path, c
     table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
         f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
     monkeypatch.setattr(sys, "stdout", ClosedPipe())
-    monkeypatch.setattr(cli._PipeSafeStdout, "gone", False)
+    monkeypatch.setattr(PipeSafeStdout, "gone", False)
     rc = cli.main(["fit", str(table), "--json", str(tmp_path / "f.json"), "--header", str(tmp_path / "sf.h")])
     assert rc == 0
     assert (tmp_path / "f.json").stat().st_size > 0 and (tmp_path / "sf.h").stat().st_size > 0

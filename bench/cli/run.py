@@ -1,11 +1,9 @@
-"""``bench``: the command line. Input errors print their place and exit with code 2."""
+"""``bench plan``, ``bench run`` and ``bench resume``: from a procedure to a run store."""
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
-import math
 import os
 import signal
 import sqlite3
@@ -14,79 +12,12 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-import yaml
-from rich.console import Console
 from rich.table import Table
 
-from bench import __version__
-from bench.errors import BenchError, InputError, Place
+from bench.errors import BenchError, InputError
 from bench.states import EventKind, RunStatus
+from bench.cli.common import DOWNTIME_RANGE_S, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name, safe_name
 
-EXIT_OK = 0
-EXIT_UNSAFE = 3  # the run's hardware is not verified safe (bench/guardian.py)
-EXIT_ABORTED = 4
-EXIT_FAILED = 5
-
-def _stdout_gone() -> None:
-    """stdout's reader left (``bench fit … | head -1``): later output goes nowhere, the command goes on."""
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
-    except (OSError, ValueError, AttributeError):
-        pass  # not a real file (a test's capture): its writes are dropped by _PipeSafeStdout
-
-
-class _PipeSafeStdout:
-    """sys.stdout (looked up at each write) that survives a closed pipe: the outputs a command was
-    asked for are still written, and it exits with its own code instead of a BrokenPipeError."""
-
-    gone = False
-
-    def write(self, text: str) -> int:
-        if not _PipeSafeStdout.gone:
-            try:
-                return sys.stdout.write(text)
-            except BrokenPipeError:
-                _PipeSafeStdout.gone = True
-                _stdout_gone()
-        return len(text)
-
-    def flush(self) -> None:
-        if not _PipeSafeStdout.gone:
-            try:
-                sys.stdout.flush()
-            except BrokenPipeError:
-                _PipeSafeStdout.gone = True
-                _stdout_gone()
-
-    def __getattr__(self, name: str):
-        return getattr(sys.stdout, name)
-
-
-console = Console(stderr=True)
-out = Console(file=_PipeSafeStdout())
-
-
-def _safe_name(name: str) -> str:
-    """A run directory name made from free text (the procedure's name)."""
-    cleaned = "".join(c if c.isalnum() or c in "-_." else "-" for c in name).strip(".-")
-    if not cleaned:
-        raise InputError("--name", "name", name, "letters, digits, '-', '_' and '.'", "not a usable run name")
-    return cleaned
-
-
-def _run_name(name: str) -> str:
-    """A run name given on the command line is used as is or refused: never a path."""
-    if _safe_name(name) != name or ".." in name:
-        raise InputError("--name", "--name", name, "letters, digits, '-', '_' and '.' (not starting with '.' or '-', no '..')",
-                         "a run name, not a path")
-    return name
-
-
-# ---------------------------------------------------------------------------------------------
-# plan
-# ---------------------------------------------------------------------------------------------
 
 def cmd_plan(args) -> int:
     from bench.benchconfig import default_limits, load_bench
@@ -149,6 +80,7 @@ def cmd_plan(args) -> int:
 # ---------------------------------------------------------------------------------------------
 # run / resume
 # ---------------------------------------------------------------------------------------------
+
 
 class _Signals:
     """First SIGINT/SIGTERM: abort through the safe state. A second one does not skip it."""
@@ -293,7 +225,7 @@ def _exit_code(status: RunStatus) -> int:
             RunStatus.UNSAFE: EXIT_UNSAFE}.get(status, EXIT_FAILED)
 
 
-def _start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None):
+def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None):
     from bench.simconfig import load_sim_config
     from drivers.simbench import SimulatedBench
 
@@ -335,7 +267,7 @@ def _cmd_run(args, signals: _Signals) -> int:
     if bench_file is not None:
         check_against_bench(plan, bench_file)
     runs = Path(args.runs)
-    name = _run_name(args.name) if args.name else _default_run_name(runs, plan.name)
+    name = run_name(args.name) if args.name else _default_run_name(runs, plan.name)
     run_dir = runs / name
     from bench.outputs import check_run_dir
 
@@ -355,7 +287,7 @@ def _cmd_run(args, signals: _Signals) -> int:
     if args.sim:
         # a dry run is as fast as the machine allows, or paced on the wall clock with --time-scale
         clock = dry_run_clock(args.time_scale)
-        simcfg, sim = _start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate)
+        simcfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate)
         overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
         bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(overrides)))
         check_against_bench(plan, bench)
@@ -369,7 +301,7 @@ def _cmd_run(args, signals: _Signals) -> int:
     signals.check("while the run was being prepared")
     lock, store = None, None
     try:
-        lock, run_dir = _lock_new_run(run_dir, default_name=not args.name)
+        lock, run_dir = lock_new_run(run_dir, default_name=not args.name)
         store = RunStore.create(run_dir)
         store.set_meta("procedure_text", plan.text)
         store.set_meta("procedure_file", str(args.procedure))
@@ -395,7 +327,7 @@ def _cmd_run(args, signals: _Signals) -> int:
             sim.close()
 
 
-def _lock_new_run(run_dir: Path, default_name: bool = False) -> tuple:
+def lock_new_run(run_dir: Path, default_name: bool = False) -> tuple:
     """Create the run directory and take its lock before anything is written into it; return both.
 
     A default name taken meanwhile by another `bench run` (two started in the same second) moves on
@@ -423,12 +355,12 @@ MAX_NAME_SUFFIX = 100  # default run names tried per second (timestamp-procedure
 
 def _default_run_name(runs: Path, procedure: str) -> str:
     """Timestamp and procedure name, with the first free suffix if that run exists already."""
-    base = f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{_safe_name(procedure)}"
+    base = f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{safe_name(procedure)}"
     for n in range(1, 1 + MAX_NAME_SUFFIX):
         name = base if n == 1 else f"{base}-{n}"
         if not (runs / name).exists():
             return name
-    return base  # all taken: _lock_new_run says so
+    return base  # all taken: lock_new_run says so
 
 
 SIM_ONLY_OPTIONS = ("sim_config", "sim_bench", "seed", "fault", "fault_rate")
@@ -593,335 +525,8 @@ def _last_chamber_temp(store) -> float | None:
     return float(rows[-1, 2]) if len(rows) else None
 
 
-# ---------------------------------------------------------------------------------------------
-# status / export
-# ---------------------------------------------------------------------------------------------
-
-def cmd_status(args) -> int:
-    from bench.display import run_counts
-    from bench.procedure import compile_procedure
-    from bench.schema import load_yaml
-    from bench.store import INTACT, RunStore, observed_status
-
-    store = RunStore.open(args.run, readonly=True, complete=True)
-    try:
-        meta = store.all_meta()
-        if not meta.get("procedure_text"):
-            raise InputError(str(store.file), None, "no procedure in the store", INTACT, "not a complete run store")
-        plan = compile_procedure(load_yaml(meta["procedure_text"], meta.get("procedure_file") or "procedure"))
-        dwells = store.dwells()
-        events = store.events()
-        faults = [e for e in events if e["kind"] in ("fault", "interlock", "error")]
-        counts = run_counts(store)  # the same counts as the run's summary
-        status, note = observed_status(store.dir, meta.get("status"))
-        if store.lost_dwells:
-            note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
-                    "`bench resume` measures them again") + (f"; {note}" if note else "")
-        info = {"run": str(store.dir), "status": status, "stored_status": meta.get("status"),
-                "message": note or meta.get("status_message"),
-                "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
-                "bench_time_s": meta.get("t_bench_end"), "store_bytes": store.size_bytes(),
-                "faults": counts["faults"], "lost_frames": counts["lost frames"],
-                "interlock_trips": counts["interlock trips"], "redos": counts["steps redone"], "samples": sum(d.n_samples for d in dwells),
-                "software_version": meta.get("software_version"), "instruments": meta.get("instruments")}
-        if args.json:
-            print(json.dumps(info, indent=2, default=str))
-            return EXIT_OK
-        t = Table(title=f"run {store.dir}", show_header=False)
-        for k, v in info.items():
-            t.add_row(k, str(v))
-        out.print(t)
-        for e in faults[-10:]:
-            out.print(f"  [{e['kind']}] t={e['t_bench']:.0f} s: {e['message']}")
-        return EXIT_OK
-    finally:
-        store.close()
-
-
-def cmd_export(args) -> int:
-    from bench.outputs import Output, check_outputs
-    from bench.recording import recording_from_store, write_csv
-    from bench.store import RunStore
-
-    target = Path(args.csv)
-    outputs = check_outputs([Output("--csv", target)], [args.run], args.overwrite)
-    store = RunStore.open(args.run, readonly=True, complete=True)
-    try:
-        rec = recording_from_store(store)
-    finally:
-        store.close()
-    n = write_csv(rec, target)
-    outputs.record(target)
-    console.print(f"wrote {n:,} rows to {target}")
-    return EXIT_OK
-
-
-# ---------------------------------------------------------------------------------------------
-# sim / check
-# ---------------------------------------------------------------------------------------------
-
-def cmd_sim(args) -> int:
-    from bench.clock import WallClock
-    from bench.outputs import Output, atomic_write_text, check_outputs
-
-    wanted = [Output(o, Path(p)) for o, p in (("--write-bench", args.write_bench), ("--state-file", args.state_file)) if p]
-    outputs = check_outputs(wanted, [args.sim_config] if args.sim_config else [], args.overwrite)
-
-    clock = WallClock(speed=args.speed)
-    cfg, sim = _start_sim(args.sim_config, clock, args.seed, args.fault, None)
-    try:
-        if args.transport == "rtu":
-            from drivers.chamber.sim import ChamberDouble
-
-            rtu = ChamberDouble(sim.chamber_model, sim.chamber.map, transport="rtu", faults=sim.faults)
-        else:
-            rtu = None
-        bench = _with_simulator_record(sim.bench_config())
-        info = {"modbus_tcp": f"127.0.0.1:{sim.chamber.port}", "modbus_rtu_pty": rtu.path if rtu else None,
-                "rate_table_pty": sim.table.path, "daq_pty": sim.daq.path, "speed": args.speed,
-                "unit": sim.chamber.unit, "register_map": sim.chamber.map.name}
-        if args.write_bench:
-            atomic_write_text(Path(args.write_bench), "# Bench config written by `bench sim`: the simulated doubles' ports.\n"
-                              + yaml.safe_dump(bench, sort_keys=False))
-            outputs.record(Path(args.write_bench))
-            info["bench_config"] = args.write_bench
-        print(json.dumps(info), flush=True)
-        console.print(f"simulated bench running (physics ×{args.speed}); Ctrl-C stops it")
-        stop = {"flag": False}
-
-        def handler(signum, frame):
-            stop["flag"] = True
-
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
-        recorded = False
-        while not stop["flag"]:
-            time.sleep(0.1)
-            if args.state_file:
-                tmp = Path(args.state_file + ".tmp")
-                tmp.write_text(json.dumps({"t_bench": clock.now(), **sim.state()}))
-                os.replace(tmp, args.state_file)
-                if not recorded:
-                    outputs.record(Path(args.state_file))
-                    recorded = True
-        if args.state_file and recorded:
-            outputs.record(Path(args.state_file))  # as last written, so the next `bench sim` may replace it
-        if rtu:
-            rtu.close()
-    finally:
-        sim.close()
-    return EXIT_OK
-
-
-def _with_simulator_record(bench: dict) -> dict:
-    """A bench config written by `bench sim` names this process: its pty paths are valid only while it runs."""
-    import socket
-
-    from bench.runlock import process_start_ticks
-
-    return {**bench, "simulator": {"pid": os.getpid(), "host": socket.gethostname(),
-                                   "start_ticks": process_start_ticks(os.getpid()),
-                                   "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}}
-
-
-def cmd_check(args) -> int:
-    """Check the ports, then open and identify each instrument (read-only first), read its state, and
-    check every value the chamber will be written against its registers."""
-    from bench.benchconfig import check_chamber_writes, load_bench
-    from bench.instruments import check_ports, open_identified
-
-    bench = load_bench(args.bench)
-    check_ports(bench, args.bench)  # a stale simulator's ptys or someone's terminal: refused, nothing sent
-    t = Table(title=f"bench check: {args.bench}")
-    for c in ("instrument", "address", "identity", "state"):
-        t.add_column(c)
-    problems = []
-    c = bench["chamber"]
-
-    def chamber_state(d) -> str:
-        check_chamber_writes(bench, None, d.decimals, d.units_c, d.read)
-        s = d.status()
-        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, status {s.status}, alarms {s.alarms or 'none'}; "
-                "stop sequence, safe setpoint and limits fit the registers")
-
-    checks = [
-        ("chamber", "chamber", f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
-         chamber_state),
-        ("rate table", "rate_table", bench["rate_table"]["port"], lambda d: f"{d.rate():.4f} °/s, status {d.status()}"),
-        ("DAQ", "daq", bench["daq"]["port"], lambda d: str(d.status())),
-    ]
-    for label, name, address, probe in checks:
-        drv = None
-        try:
-            drv, ident = open_identified(name, bench, None, None, retries=1)
-            t.add_row(label, address, ident, probe(drv))
-        except BenchError as exc:
-            problems.append(f"{label} at {address}: {exc}")
-            t.add_row(label, address, "[red]FAILED[/]", str(exc))
-        finally:
-            if drv is not None:
-                drv.close()
-    out.print(t)
-    if problems:
-        for p in problems:
-            console.print(f"[red]error:[/] {p}", highlight=False)
-        return 2
-    return EXIT_OK
-
-
-# ---------------------------------------------------------------------------------------------
-# analysis verbs
-# ---------------------------------------------------------------------------------------------
-
-def cmd_fit(args) -> int:
-    from bench.analysis.pipeline import analyse, print_fit
-    from bench.outputs import Output, atomic_write_text, check_outputs
-
-    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header)) if p]
-    outputs = check_outputs(wanted, [args.input], args.overwrite)
-    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
-    if args.header:
-        refuse_incomplete(result, args)
-    print_fit(result, out)
-    if args.json:
-        atomic_write_text(Path(args.json), result.json_text())
-        outputs.record(Path(args.json))
-        console.print(f"wrote {args.json}")
-    if args.header:
-        from reports.render import write_c_header
-
-        write_c_header(result, Path(args.header))
-        outputs.record(Path(args.header))
-        console.print(f"wrote {args.header}")
-    return EXIT_OK
-
-
-def refuse_incomplete(result, args) -> None:
-    """A firmware header from a run that did not complete needs --allow-incomplete (docs/report.md)."""
-    if result.incomplete and not args.allow_incomplete:
-        raise InputError(Place(str(args.input)), "--allow-incomplete", result.campaign["incomplete_reason"],
-                         "a completed run (`bench resume` it), or --allow-incomplete to write the header anyway "
-                         "(it then says the campaign was incomplete)", "refusing firmware output from an incomplete run")
-
-
-REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h")
-DIAGNOSIS_FILES = ("diagnosis.html", "diagnosis.md", "diagnosis.json")
-
-
-def report_files(outdir: Path, diagnosis: bool) -> tuple[str, ...]:
-    """Every file a report (with its diagnosis section) may write in ``outdir``, relative to it."""
-    from reports.render import CAPTIONS
-
-    names = list(REPORT_FILES) + [f"figures/{n}.png" for n in CAPTIONS]
-    if diagnosis:
-        names += list(DIAGNOSIS_FILES) + diagnosis_figures(outdir)
-    return tuple(names)
-
-
-def diagnosis_figures(outdir: Path) -> list[str]:
-    """The diagnosis figures already in ``outdir`` (their names depend on what is found)."""
-    return sorted(f"figures/{p.name}" for p in (outdir / "figures").glob("diagnosis_*.png")) if outdir.is_dir() else []
-
-
-def cmd_report(args) -> int:
-    from bench.analysis.pipeline import analyse
-    from bench.outputs import Output, check_outputs
-    from reports.render import write_report
-
-    diagnose = getattr(args, "diagnose", False)
-    outdir = Path(args.output)
-    outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))], [args.input], args.overwrite)
-    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
-    refuse_incomplete(result, args)  # a report always carries scale_factor.h
-    for w in result.warnings[:1] if result.incomplete else []:
-        console.print(f"[bold red]warning:[/] {w}")
-    diagnosis = None
-    if diagnose:
-        from bench.diagnosis import diagnose_path
-
-        diagnosis = diagnose_path(args.input)
-    paths = write_report(result, outdir, diagnosis)
-    outputs.record(*paths, *((outdir / f for f in diagnosis_figures(outdir)) if diagnose else ()))
-    for p in paths:
-        console.print(f"wrote {p}")
-    print(str(outdir / "report.html"))
-    return EXIT_OK
-
-
-def cmd_diagnose(args) -> int:
-    from bench.diagnosis.diagnose import diagnose_recording, load_input, load_model, save_model_text
-    from bench.diagnosis.summary import print_diagnosis
-    from bench.outputs import Output, atomic_write_text, check_outputs
-
-    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--save-model", args.save_model)) if p]
-    if args.report:
-        wanted.append(Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report)))))
-    outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
-    model = load_model(args.model) if args.model else None
-    rec = load_input(args.input)
-    result = diagnose_recording(rec, model, args.dut)
-    if args.json_stdout:
-        out.print_json(json.dumps(result["json"]))
-    else:
-        print_diagnosis(result, out)
-    if args.json:
-        from bench.analysis.pipeline import finite_or_none
-
-        atomic_write_text(Path(args.json), json.dumps(finite_or_none(result["json"]), indent=2, allow_nan=False))
-        outputs.record(Path(args.json))
-        console.print(f"wrote {args.json}")
-    if args.save_model:
-        atomic_write_text(Path(args.save_model), save_model_text(result, str(args.input)))
-        outputs.record(Path(args.save_model))
-        for line in result["json"].get("alternatives") or []:
-            console.print(f"[yellow]note:[/] {line}")
-        console.print(f"wrote {args.save_model}")
-    if args.report:
-        from reports.diagnosis import write_diagnosis_report
-
-        paths = write_diagnosis_report(result, Path(args.report))
-        outputs.record(*paths, *(Path(args.report) / f for f in diagnosis_figures(Path(args.report))))
-        for p in paths:
-            console.print(f"wrote {p}")
-    return EXIT_OK
-
-
-
-# ---------------------------------------------------------------------------------------------
-# numeric options: every number on the command line has a range, refused by argparse (exit 2)
-# ---------------------------------------------------------------------------------------------
-
-MAX_SEED = 2**32 - 1
-TIME_SCALE_RANGE = (1.0, 10000.0)
-FAULT_RATE_RANGE = (0.0, 1000.0)  # the sim config's faults.random_rate_per_h range
-DOWNTIME_RANGE_S = (0.0, 2_592_000.0)  # 30 days
-
-
-def number(option: str, lo: float, hi: float, integer: bool = False):
-    """An argparse ``type`` for a finite number in [lo, hi]; the error names the option and the range."""
-    fmt = (lambda v: str(int(v))) if integer else (lambda v: f"{v:g}")
-    allowed = f"{'an integer' if integer else 'a number'} in [{fmt(lo)}, {fmt(hi)}]"
-
-    def parse(text: str):
-        try:
-            value = int(text, 10) if integer else float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"found {text!r}; allowed: {allowed}") from None
-        if not math.isfinite(value) or not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{text} is outside the allowed range; allowed: {allowed}")
-        return value
-
-    parse.__name__ = option  # argparse names the type in some messages
-    return parse
-
-
-# ---------------------------------------------------------------------------------------------
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bench", description="Gyro calibration bench controller")
-    p.add_argument("--version", action="version", version=f"bench {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def register(sub) -> None:
+    """Add this module's subcommands to the ``bench`` parser."""
     s = sub.add_parser("plan", help="validate a procedure and show its steps, counts, duration and data volume")
     s.add_argument("procedure")
     s.add_argument("--bench", help="bench config whose instrument limits the procedure must respect")
@@ -962,118 +567,3 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_resume)
-
-    s = sub.add_parser("status", help="summary of a run store")
-    s.add_argument("run")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(func=cmd_status)
-
-    s = sub.add_parser("export", help="export a run's samples as a recording CSV")
-    s.add_argument("run")
-    s.add_argument("--csv", required=True, help="output file (.csv or .csv.gz)")
-    s.add_argument("--overwrite", action="store_true",
-                   help="replace existing output files this tool did not write (never an input)")
-    s.set_defaults(func=cmd_export)
-
-    s = sub.add_parser("sim", help="start the three simulated instruments as standalone servers on the wall clock")
-    s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0,
-                   help="physics runs this many times faster than real time (1 to 10000)")
-    s.add_argument("--sim-config")
-    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True))
-    s.add_argument("--fault", action="append")
-    s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp", help="also serve Modbus RTU on a pty with rtu")
-    s.add_argument("--write-bench", help="write a bench config pointing at the doubles to this file")
-    s.add_argument("--state-file", help="keep the instruments' state (table rate, DUT power, chamber setpoint) in "
-                                        "this JSON file, refreshed every 0.1 s")
-    s.add_argument("--overwrite", action="store_true",
-                   help="replace existing output files this tool did not write (never an input)")
-    s.set_defaults(func=cmd_sim)
-
-    s = sub.add_parser("check", help="open, identify and read every instrument of a bench config")
-    s.add_argument("bench")
-    s.set_defaults(func=cmd_check)
-
-    for name, func, helptext in (("fit", cmd_fit, "fit the scale-factor models"),
-                                 ("report", cmd_report, "write the HTML/Markdown/JSON calibration report")):
-        s = sub.add_parser(name, help=helptext + " (INPUT: run store, recording CSV or summary table)")
-        s.add_argument("input")
-        s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
-        s.add_argument("--overwrite", action="store_true",
-                       help="replace existing output files this tool did not write (never an input)")
-        s.add_argument("--dut", type=number("--dut", 1, 2, integer=True),
-                       help="DUT channel to fit (default: the only one; required when the input has two)")
-        s.add_argument("--allow-incomplete", action="store_true",
-                       help="write the firmware header of a run that did not complete (refused without it)")
-        if name == "fit":
-            s.add_argument("--json", help="write the fit as JSON")
-            s.add_argument("--header", help="write a C header with the d matrix")
-        else:
-            s.add_argument("-o", "--output", required=True, help="output directory")
-            s.add_argument("--diagnose", action="store_true",
-                           help="add the mismatch diagnosis section (as `bench diagnose --report`)")
-        s.set_defaults(func=func)
-
-    s = sub.add_parser("diagnose", help="locate and explain a mismatch between the model and a recording")
-    s.add_argument("input")
-    s.add_argument("--json", help="write the result (docs/effects.md: JSON contract) to this file")
-    s.add_argument("--json-stdout", action="store_true", help="print the JSON result instead of tables")
-    s.add_argument("--model", help="sim config whose physics is the baseline (default: the paper's model)")
-    s.add_argument("--save-model", help="write the augmented sim config (baseline + found effects)")
-    s.add_argument("--report", help="write diagnosis.html/.md/.json with plots into this directory")
-    s.add_argument("--dut", type=number("--dut", 1, 2, integer=True), help="DUT channel to diagnose (default: the first in the recording)")
-    s.add_argument("--overwrite", action="store_true",
-                   help="replace existing output files this tool did not write (never an input)")
-    s.set_defaults(func=cmd_diagnose)
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        code = args.func(args)
-    except InputError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False)
-        code = 2
-    except BenchError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False)
-        code = exc.exit_code
-    except sqlite3.DatabaseError as exc:  # a store damaged, full or read-only under a running command
-        from bench.store import store_error
-
-        where = getattr(args, "run", None) or getattr(args, "input", None) or getattr(args, "runs", None) or "run store"
-        console.print(f"[red]error:[/] {store_error(Path(where), exc)}", highlight=False)
-        code = 2
-    except BrokenPipeError:  # stdout's reader left mid-way (a plain print): not an error of the command
-        _stdout_gone()
-        code = EXIT_OK
-    except KeyboardInterrupt:  # Ctrl-C in a command without its own handlers: a clean message, no traceback
-        console.print("[red]interrupted[/]", highlight=False)
-        code = 128 + signal.SIGINT
-    except OSError as exc:  # a path that cannot be created or written: read-only mount, full disk, permissions
-        where = exc.filename or getattr(args, "run", None) or getattr(args, "input", None) or "a file"
-        console.print(f"[red]error:[/] {where}: {exc.strerror or exc}; allowed: a path on a writable disk with free "
-                      "space", highlight=False)
-        code = 2
-    try:
-        sys.stdout.flush()  # here, not at interpreter exit where a closed pipe is an unhandled error
-    except BrokenPipeError:
-        _stdout_gone()
-    return _unsafe_alarm(args, code)
-
-
-def _unsafe_alarm(args, code: int) -> int:
-    """A run left not verified safe is an alarm on every command that touches it (exit 3)."""
-    from bench.guardian import run_alarm
-
-    for attr in ("run", "input"):
-        target = getattr(args, attr, None)
-        alarm = run_alarm(target) if isinstance(target, str) else None
-        if alarm:
-            console.print(f"[bold red]ALARM:[/] run {target}: {alarm}", highlight=False)
-            return code if code not in (EXIT_OK,) else EXIT_UNSAFE
-    return code
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,163 @@
+"""``bench fit``, ``bench report`` and ``bench diagnose``: from a recording to coefficients and findings."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from bench.errors import InputError, Place
+from bench.cli.common import EXIT_OK, console, number, out
+
+
+def cmd_fit(args) -> int:
+    from bench.analysis.pipeline import analyse, print_fit
+    from bench.outputs import Output, atomic_write_text, check_outputs
+
+    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header)) if p]
+    outputs = check_outputs(wanted, [args.input], args.overwrite)
+    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
+    if args.header:
+        refuse_incomplete(result, args)
+    print_fit(result, out)
+    if args.json:
+        atomic_write_text(Path(args.json), result.json_text())
+        outputs.record(Path(args.json))
+        console.print(f"wrote {args.json}")
+    if args.header:
+        from reports.render import write_c_header
+
+        write_c_header(result, Path(args.header))
+        outputs.record(Path(args.header))
+        console.print(f"wrote {args.header}")
+    return EXIT_OK
+
+
+def refuse_incomplete(result, args) -> None:
+    """A firmware header from a run that did not complete needs --allow-incomplete (docs/report.md)."""
+    if result.incomplete and not args.allow_incomplete:
+        raise InputError(Place(str(args.input)), "--allow-incomplete", result.campaign["incomplete_reason"],
+                         "a completed run (`bench resume` it), or --allow-incomplete to write the header anyway "
+                         "(it then says the campaign was incomplete)", "refusing firmware output from an incomplete run")
+
+
+REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h")
+DIAGNOSIS_FILES = ("diagnosis.html", "diagnosis.md", "diagnosis.json")
+
+
+def report_files(outdir: Path, diagnosis: bool) -> tuple[str, ...]:
+    """Every file a report (with its diagnosis section) may write in ``outdir``, relative to it."""
+    from reports.render import CAPTIONS
+
+    names = list(REPORT_FILES) + [f"figures/{n}.png" for n in CAPTIONS]
+    if diagnosis:
+        names += list(DIAGNOSIS_FILES) + diagnosis_figures(outdir)
+    return tuple(names)
+
+
+def diagnosis_figures(outdir: Path) -> list[str]:
+    """The diagnosis figures already in ``outdir`` (their names depend on what is found)."""
+    return sorted(f"figures/{p.name}" for p in (outdir / "figures").glob("diagnosis_*.png")) if outdir.is_dir() else []
+
+
+def cmd_report(args) -> int:
+    from bench.analysis.pipeline import analyse
+    from bench.outputs import Output, check_outputs
+    from reports.render import write_report
+
+    diagnose = getattr(args, "diagnose", False)
+    outdir = Path(args.output)
+    outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))], [args.input], args.overwrite)
+    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
+    refuse_incomplete(result, args)  # a report always carries scale_factor.h
+    for w in result.warnings[:1] if result.incomplete else []:
+        console.print(f"[bold red]warning:[/] {w}")
+    diagnosis = None
+    if diagnose:
+        from bench.diagnosis import diagnose_path
+
+        diagnosis = diagnose_path(args.input)
+    paths = write_report(result, outdir, diagnosis)
+    outputs.record(*paths, *((outdir / f for f in diagnosis_figures(outdir)) if diagnose else ()))
+    for p in paths:
+        console.print(f"wrote {p}")
+    print(str(outdir / "report.html"))
+    return EXIT_OK
+
+
+def cmd_diagnose(args) -> int:
+    from bench.diagnosis.diagnose import diagnose_recording, load_input, load_model, save_model_text
+    from bench.diagnosis.summary import print_diagnosis
+    from bench.outputs import Output, atomic_write_text, check_outputs
+
+    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--save-model", args.save_model)) if p]
+    if args.report:
+        wanted.append(Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report)))))
+    outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
+    model = load_model(args.model) if args.model else None
+    rec = load_input(args.input)
+    result = diagnose_recording(rec, model, args.dut)
+    if args.json_stdout:
+        out.print_json(json.dumps(result["json"]))
+    else:
+        print_diagnosis(result, out)
+    if args.json:
+        from bench.analysis.pipeline import finite_or_none
+
+        atomic_write_text(Path(args.json), json.dumps(finite_or_none(result["json"]), indent=2, allow_nan=False))
+        outputs.record(Path(args.json))
+        console.print(f"wrote {args.json}")
+    if args.save_model:
+        atomic_write_text(Path(args.save_model), save_model_text(result, str(args.input)))
+        outputs.record(Path(args.save_model))
+        for line in result["json"].get("alternatives") or []:
+            console.print(f"[yellow]note:[/] {line}")
+        console.print(f"wrote {args.save_model}")
+    if args.report:
+        from reports.diagnosis import write_diagnosis_report
+
+        paths = write_diagnosis_report(result, Path(args.report))
+        outputs.record(*paths, *(Path(args.report) / f for f in diagnosis_figures(Path(args.report))))
+        for p in paths:
+            console.print(f"wrote {p}")
+    return EXIT_OK
+
+
+
+# ---------------------------------------------------------------------------------------------
+# numeric options: every number on the command line has a range, refused by argparse (exit 2)
+# ---------------------------------------------------------------------------------------------
+
+
+def register(sub) -> None:
+    """Add this module's subcommands to the ``bench`` parser."""
+    for name, func, helptext in (("fit", cmd_fit, "fit the scale-factor models"),
+                                 ("report", cmd_report, "write the HTML/Markdown/JSON calibration report")):
+        s = sub.add_parser(name, help=helptext + " (INPUT: run store, recording CSV or summary table)")
+        s.add_argument("input")
+        s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
+        s.add_argument("--overwrite", action="store_true",
+                       help="replace existing output files this tool did not write (never an input)")
+        s.add_argument("--dut", type=number("--dut", 1, 2, integer=True),
+                       help="DUT channel to fit (default: the only one; required when the input has two)")
+        s.add_argument("--allow-incomplete", action="store_true",
+                       help="write the firmware header of a run that did not complete (refused without it)")
+        if name == "fit":
+            s.add_argument("--json", help="write the fit as JSON")
+            s.add_argument("--header", help="write a C header with the d matrix")
+        else:
+            s.add_argument("-o", "--output", required=True, help="output directory")
+            s.add_argument("--diagnose", action="store_true",
+                           help="add the mismatch diagnosis section (as `bench diagnose --report`)")
+        s.set_defaults(func=func)
+
+    s = sub.add_parser("diagnose", help="locate and explain a mismatch between the model and a recording")
+    s.add_argument("input")
+    s.add_argument("--json", help="write the result (docs/effects.md: JSON contract) to this file")
+    s.add_argument("--json-stdout", action="store_true", help="print the JSON result instead of tables")
+    s.add_argument("--model", help="sim config whose physics is the baseline (default: the paper's model)")
+    s.add_argument("--save-model", help="write the augmented sim config (baseline + found effects)")
+    s.add_argument("--report", help="write diagnosis.html/.md/.json with plots into this directory")
+    s.add_argument("--dut", type=number("--dut", 1, 2, integer=True), help="DUT channel to diagnose (default: the first in the recording)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files this tool did not write (never an input)")
+    s.set_defaults(func=cmd_diagnose)

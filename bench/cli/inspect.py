@@ -1,0 +1,228 @@
+"""``bench status``, ``bench export``, ``bench sim`` and ``bench check``: looking at stores and instruments."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from rich.table import Table
+import yaml
+
+from bench.errors import BenchError, InputError
+from bench.cli.common import EXIT_OK, MAX_SEED, TIME_SCALE_RANGE, console, number, out
+from bench.cli.run import start_sim
+
+
+def cmd_status(args) -> int:
+    from bench.display import run_counts
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+    from bench.store import INTACT, RunStore, observed_status
+
+    store = RunStore.open(args.run, readonly=True, complete=True)
+    try:
+        meta = store.all_meta()
+        if not meta.get("procedure_text"):
+            raise InputError(str(store.file), None, "no procedure in the store", INTACT, "not a complete run store")
+        plan = compile_procedure(load_yaml(meta["procedure_text"], meta.get("procedure_file") or "procedure"))
+        dwells = store.dwells()
+        events = store.events()
+        faults = [e for e in events if e["kind"] in ("fault", "interlock", "error")]
+        counts = run_counts(store)  # the same counts as the run's summary
+        status, note = observed_status(store.dir, meta.get("status"))
+        if store.lost_dwells:
+            note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
+                    "`bench resume` measures them again") + (f"; {note}" if note else "")
+        info = {"run": str(store.dir), "status": status, "stored_status": meta.get("status"),
+                "message": note or meta.get("status_message"),
+                "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
+                "bench_time_s": meta.get("t_bench_end"), "store_bytes": store.size_bytes(),
+                "faults": counts["faults"], "lost_frames": counts["lost frames"],
+                "interlock_trips": counts["interlock trips"], "redos": counts["steps redone"], "samples": sum(d.n_samples for d in dwells),
+                "software_version": meta.get("software_version"), "instruments": meta.get("instruments")}
+        if args.json:
+            print(json.dumps(info, indent=2, default=str))
+            return EXIT_OK
+        t = Table(title=f"run {store.dir}", show_header=False)
+        for k, v in info.items():
+            t.add_row(k, str(v))
+        out.print(t)
+        for e in faults[-10:]:
+            out.print(f"  [{e['kind']}] t={e['t_bench']:.0f} s: {e['message']}")
+        return EXIT_OK
+    finally:
+        store.close()
+
+
+def cmd_export(args) -> int:
+    from bench.outputs import Output, check_outputs
+    from bench.recording import recording_from_store, write_csv
+    from bench.store import RunStore
+
+    target = Path(args.csv)
+    outputs = check_outputs([Output("--csv", target)], [args.run], args.overwrite)
+    store = RunStore.open(args.run, readonly=True, complete=True)
+    try:
+        rec = recording_from_store(store)
+    finally:
+        store.close()
+    n = write_csv(rec, target)
+    outputs.record(target)
+    console.print(f"wrote {n:,} rows to {target}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# sim / check
+# ---------------------------------------------------------------------------------------------
+
+
+def cmd_sim(args) -> int:
+    from bench.clock import WallClock
+    from bench.outputs import Output, atomic_write_text, check_outputs
+
+    wanted = [Output(o, Path(p)) for o, p in (("--write-bench", args.write_bench), ("--state-file", args.state_file)) if p]
+    outputs = check_outputs(wanted, [args.sim_config] if args.sim_config else [], args.overwrite)
+
+    clock = WallClock(speed=args.speed)
+    cfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, None)
+    try:
+        if args.transport == "rtu":
+            from drivers.chamber.sim import ChamberDouble
+
+            rtu = ChamberDouble(sim.chamber_model, sim.chamber.map, transport="rtu", faults=sim.faults)
+        else:
+            rtu = None
+        bench = _with_simulator_record(sim.bench_config())
+        info = {"modbus_tcp": f"127.0.0.1:{sim.chamber.port}", "modbus_rtu_pty": rtu.path if rtu else None,
+                "rate_table_pty": sim.table.path, "daq_pty": sim.daq.path, "speed": args.speed,
+                "unit": sim.chamber.unit, "register_map": sim.chamber.map.name}
+        if args.write_bench:
+            atomic_write_text(Path(args.write_bench), "# Bench config written by `bench sim`: the simulated doubles' ports.\n"
+                              + yaml.safe_dump(bench, sort_keys=False))
+            outputs.record(Path(args.write_bench))
+            info["bench_config"] = args.write_bench
+        print(json.dumps(info), flush=True)
+        console.print(f"simulated bench running (physics ×{args.speed}); Ctrl-C stops it")
+        stop = {"flag": False}
+
+        def handler(signum, frame):
+            stop["flag"] = True
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+        recorded = False
+        while not stop["flag"]:
+            time.sleep(0.1)
+            if args.state_file:
+                tmp = Path(args.state_file + ".tmp")
+                tmp.write_text(json.dumps({"t_bench": clock.now(), **sim.state()}))
+                os.replace(tmp, args.state_file)
+                if not recorded:
+                    outputs.record(Path(args.state_file))
+                    recorded = True
+        if args.state_file and recorded:
+            outputs.record(Path(args.state_file))  # as last written, so the next `bench sim` may replace it
+        if rtu:
+            rtu.close()
+    finally:
+        sim.close()
+    return EXIT_OK
+
+
+def _with_simulator_record(bench: dict) -> dict:
+    """A bench config written by `bench sim` names this process: its pty paths are valid only while it runs."""
+    import socket
+
+    from bench.runlock import process_start_ticks
+
+    return {**bench, "simulator": {"pid": os.getpid(), "host": socket.gethostname(),
+                                   "start_ticks": process_start_ticks(os.getpid()),
+                                   "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}}
+
+
+def cmd_check(args) -> int:
+    """Check the ports, then open and identify each instrument (read-only first), read its state, and
+    check every value the chamber will be written against its registers."""
+    from bench.benchconfig import check_chamber_writes, load_bench
+    from bench.instruments import check_ports, open_identified
+
+    bench = load_bench(args.bench)
+    check_ports(bench, args.bench)  # a stale simulator's ptys or someone's terminal: refused, nothing sent
+    t = Table(title=f"bench check: {args.bench}")
+    for c in ("instrument", "address", "identity", "state"):
+        t.add_column(c)
+    problems = []
+    c = bench["chamber"]
+
+    def chamber_state(d) -> str:
+        check_chamber_writes(bench, None, d.decimals, d.units_c, d.read)
+        s = d.status()
+        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, status {s.status}, alarms {s.alarms or 'none'}; "
+                "stop sequence, safe setpoint and limits fit the registers")
+
+    checks = [
+        ("chamber", "chamber", f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
+         chamber_state),
+        ("rate table", "rate_table", bench["rate_table"]["port"], lambda d: f"{d.rate():.4f} °/s, status {d.status()}"),
+        ("DAQ", "daq", bench["daq"]["port"], lambda d: str(d.status())),
+    ]
+    for label, name, address, probe in checks:
+        drv = None
+        try:
+            drv, ident = open_identified(name, bench, None, None, retries=1)
+            t.add_row(label, address, ident, probe(drv))
+        except BenchError as exc:
+            problems.append(f"{label} at {address}: {exc}")
+            t.add_row(label, address, "[red]FAILED[/]", str(exc))
+        finally:
+            if drv is not None:
+                drv.close()
+    out.print(t)
+    if problems:
+        for p in problems:
+            console.print(f"[red]error:[/] {p}", highlight=False)
+        return 2
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# analysis verbs
+# ---------------------------------------------------------------------------------------------
+
+
+def register(sub) -> None:
+    """Add this module's subcommands to the ``bench`` parser."""
+    s = sub.add_parser("status", help="summary of a run store")
+    s.add_argument("run")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_status)
+
+    s = sub.add_parser("export", help="export a run's samples as a recording CSV")
+    s.add_argument("run")
+    s.add_argument("--csv", required=True, help="output file (.csv or .csv.gz)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files this tool did not write (never an input)")
+    s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("sim", help="start the three simulated instruments as standalone servers on the wall clock")
+    s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0,
+                   help="physics runs this many times faster than real time (1 to 10000)")
+    s.add_argument("--sim-config")
+    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True))
+    s.add_argument("--fault", action="append")
+    s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp", help="also serve Modbus RTU on a pty with rtu")
+    s.add_argument("--write-bench", help="write a bench config pointing at the doubles to this file")
+    s.add_argument("--state-file", help="keep the instruments' state (table rate, DUT power, chamber setpoint) in "
+                                        "this JSON file, refreshed every 0.1 s")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files this tool did not write (never an input)")
+    s.set_defaults(func=cmd_sim)
+
+    s = sub.add_parser("check", help="open, identify and read every instrument of a bench config")
+    s.add_argument("bench")
+    s.set_defaults(func=cmd_check)
