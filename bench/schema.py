@@ -173,6 +173,14 @@ def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
     return node.value
 
 
+def did_you_mean(word: Any, known) -> str:
+    """' (did you mean 'x'?)' for the closest known word, or '' when none is close (difflib)."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), [str(k) for k in known], n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
 def _dotted(path: tuple) -> str:
     out = ""
     for p in path:
@@ -284,7 +292,8 @@ def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
         out = {}
         for key in value:
             if key not in kind.fields and not kind.extra:
-                raise _fail(doc, path + (key,), f"unknown key '{key}'", ", ".join(kind.fields), "unknown key")
+                raise _fail(doc, path + (key,), f"unknown key '{key}'", ", ".join(kind.fields),
+                            "unknown key" + did_you_mean(key, kind.fields))
         for key, sub in kind.fields.items():
             if key in value:
                 out[key] = _validate_value(doc, sub, value[key], path + (key,))
@@ -322,7 +331,7 @@ def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
         return _default(f)
     out = _scalar_value(doc, f, value, path)
     if f.choices is not None and out not in f.choices:
-        raise _fail(doc, path, repr(out), f.allowed(), "not an allowed value")
+        raise _fail(doc, path, repr(out), f.allowed(), "not an allowed value" + did_you_mean(out, f.choices))
     if isinstance(out, (int, float)) and not isinstance(out, bool):
         if f.min is not None and out < f.min:
             raise _fail(doc, path, out, f.allowed(), "below the allowed range")

@@ -12,26 +12,67 @@ from pathlib import Path
 
 from bench import __version__
 from bench.errors import BenchError, InputError
-from bench.cli.common import EXIT_OK, EXIT_UNSAFE, console, number, stdout_gone  # noqa: F401 (number, console: for callers)
+from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
 from bench.cli import analyse, inspect, run
 
 
 COMMANDS = (run, inspect, analyse)
 
 
+class BenchParser(argparse.ArgumentParser):
+    """argparse with a "did you mean" for a mistyped subcommand or choice."""
+
+    def error(self, message: str):
+        import re
+
+        from bench.schema import did_you_mean
+
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+        if m:
+            message += did_you_mean(m.group(1), re.findall(r"'([^']*)'", m.group(2)))
+        super().error(message)
+
+
+EXAMPLES = """\
+examples:
+  bench plan procedures/paper-2014.yaml          # steps, duration, data volume; validates the procedure
+  bench run procedures/smoke.yaml --sim          # a dry run on the simulators
+  bench status demo-paper-2014                   # one run (a bare name is looked up in runs/)
+  bench report demo-paper-2014 -o report/        # the calibration report
+  bench COMMAND --help                           # each command's options and examples
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bench", description="Gyro calibration bench controller")
+    p = BenchParser(prog="bench", description="Gyro calibration bench controller: procedures, dry runs on simulated "
+                    "instruments, hardware runs, fits, reports and mismatch diagnosis.",
+                    epilog=EXAMPLES + "\n" + EXIT_CODES_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"bench {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in COMMANDS:
         module.register(sub)
+    p.subcommands = sub.choices  # name -> its parser
     return p
+
+
+def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse the command line; an unknown option is refused by its subcommand, with a "did you mean"."""
+    from bench.schema import did_you_mean
+
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        sub = parser.subcommands[args.command]
+        known = [o for a in sub._actions for o in a.option_strings]  # argparse keeps no public list
+        hints = [f"{x}{did_you_mean(x.split('=')[0], known)}" if x.startswith("-") else x for x in extra]
+        sub.error(f"unrecognized arguments: {' '.join(hints)}")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     try:
+        resolve_run_argument(args)
         code = args.func(args)
     except InputError as exc:
         console.print(f"[red]error:[/] {exc}", highlight=False)
@@ -61,6 +102,13 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         stdout_gone()
     return _unsafe_alarm(args, code)
+
+
+def resolve_run_argument(args: argparse.Namespace) -> None:
+    """A bare run name (``bench status demo-paper-2014``) becomes its path in the runs directory."""
+    dest = getattr(args, "run_argument", None)
+    if dest and isinstance(getattr(args, dest, None), str):
+        setattr(args, dest, resolve_run(getattr(args, dest), args.runs, dest.upper()))
 
 
 def _unsafe_alarm(args, code: int) -> int:

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from bench.errors import InputError, Place
-from bench.cli.common import EXIT_OK, console, number, out
+from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, number, out
 
 
 def cmd_fit(args) -> int:
@@ -123,41 +123,53 @@ def cmd_diagnose(args) -> int:
 
 
 
-# ---------------------------------------------------------------------------------------------
-# numeric options: every number on the command line has a range, refused by argparse (exit 2)
-# ---------------------------------------------------------------------------------------------
+FIT_EXAMPLES = """
+bench fit demo-paper-2014                                   # a run name in runs/
+bench fit runs/my-dut --json fit.json --header scale_factor.h
+bench fit rec.csv.gz --dut 2 --kalman                        # a recording CSV, second DUT
+"""
+REPORT_EXAMPLES = """
+bench report demo-paper-2014 -o reports/out/demo
+bench report rec.csv.gz -o report/ --diagnose --overwrite
+"""
+DIAGNOSE_EXAMPLES = """
+bench diagnose demo-paper-2014
+bench diagnose rec.csv.gz --report diag/ --save-model dut.yaml
+bench diagnose runs/my-dut --model expected.yaml --json diag.json
+"""
+INPUT_WHAT = "a run store, a recording CSV (docs/recording-csv.md) or a summary table"
 
 
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
-    for name, func, helptext in (("fit", cmd_fit, "fit the scale-factor models"),
-                                 ("report", cmd_report, "write the HTML/Markdown/JSON calibration report")):
-        s = sub.add_parser(name, help=helptext + " (INPUT: run store, recording CSV or summary table)")
-        s.add_argument("input")
+    for name, func, helptext, examples in (
+            ("fit", cmd_fit, "fit the scale-factor models k(T), k(Ω) and k(Ω,T)", FIT_EXAMPLES),
+            ("report", cmd_report, "write the HTML/Markdown/JSON calibration report and C header", REPORT_EXAMPLES)):
+        s = add_command(sub, name, helptext, examples)
+        add_run_argument(s, "input", INPUT_WHAT)
         s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
-        s.add_argument("--overwrite", action="store_true",
-                       help="replace existing output files this tool did not write (never an input)")
+        s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
         s.add_argument("--dut", type=number("--dut", 1, 2, integer=True),
-                       help="DUT channel to fit (default: the only one; required when the input has two)")
+                       help="DUT channel to fit, 1 or 2 (default: the only one; required when the input has two)")
         s.add_argument("--allow-incomplete", action="store_true",
                        help="write the firmware header of a run that did not complete (refused without it)")
         if name == "fit":
-            s.add_argument("--json", help="write the fit as JSON")
-            s.add_argument("--header", help="write a C header with the d matrix")
+            s.add_argument("--json", metavar="FILE", help="write the fit as JSON")
+            s.add_argument("--header", metavar="FILE.h", help="write a C header with the d matrix")
         else:
-            s.add_argument("-o", "--output", required=True, help="output directory")
+            s.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created if needed)")
             s.add_argument("--diagnose", action="store_true",
                            help="add the mismatch diagnosis section (as `bench diagnose --report`)")
         s.set_defaults(func=func)
 
-    s = sub.add_parser("diagnose", help="locate and explain a mismatch between the model and a recording")
-    s.add_argument("input")
-    s.add_argument("--json", help="write the result (docs/effects.md: JSON contract) to this file")
+    s = add_command(sub, "diagnose", "locate and explain a mismatch between the model and a recording", DIAGNOSE_EXAMPLES)
+    add_run_argument(s, "input", INPUT_WHAT)
+    s.add_argument("--json", metavar="FILE", help="write the result (docs/effects.md: JSON contract) to this file")
     s.add_argument("--json-stdout", action="store_true", help="print the JSON result instead of tables")
-    s.add_argument("--model", help="sim config whose physics is the baseline (default: the paper's model)")
-    s.add_argument("--save-model", help="write the augmented sim config (baseline + found effects)")
-    s.add_argument("--report", help="write diagnosis.html/.md/.json with plots into this directory")
-    s.add_argument("--dut", type=number("--dut", 1, 2, integer=True), help="DUT channel to diagnose (default: the first in the recording)")
-    s.add_argument("--overwrite", action="store_true",
-                   help="replace existing output files this tool did not write (never an input)")
+    s.add_argument("--model", metavar="SIM.yaml", help="sim config whose physics is the baseline (default: the paper's model)")
+    s.add_argument("--save-model", metavar="SIM.yaml", help="write the augmented sim config (baseline + found effects)")
+    s.add_argument("--report", metavar="DIR", help="write diagnosis.html/.md/.json with plots into this directory")
+    s.add_argument("--dut", type=number("--dut", 1, 2, integer=True),
+                   help="DUT channel to diagnose, 1 or 2 (default: the first in the recording)")
+    s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_diagnose)

@@ -104,3 +104,115 @@ def number(option: str, lo: float, hi: float, integer: bool = False):
 
 
 # ---------------------------------------------------------------------------------------------
+
+
+# ---------------------------------------------------------------------------------------------
+# help: every subcommand says what it does, shows examples and lists the exit codes
+# ---------------------------------------------------------------------------------------------
+
+EXIT_CODES_HELP = """\
+exit codes:
+  0      done (a completed or stopped run; a DUT that fails its limits is still 0: the data is good)
+  2      bad input (procedure, config, recording, option, run store): the message names the file,
+         line, key or option and what is allowed; nothing was written
+  3      ALARM: the run's hardware is not verified safe (table stopped, DUT off, chamber at the safe
+         setpoint); the guardian keeps trying (docs/run-store.md)
+  4      the run was aborted (Ctrl-C, SIGTERM, an interlock with policy abort) and made safe
+  5      the run failed (an instrument stopped answering, a fault it could not ride out) and was made safe
+  128+N  stopped by signal N before or outside a run (130: Ctrl-C, 143: SIGTERM)
+  1      an internal error (a bug: the traceback says where; please report it)"""
+
+
+def add_command(sub, name: str, help: str, examples: str, description: str | None = None) -> argparse.ArgumentParser:
+    """A subcommand whose ``--help`` shows its description, examples and the exit codes, laid out as written."""
+    epilog = "examples:\n" + "\n".join("  " + line if line else "" for line in examples.strip("\n").splitlines())
+    return sub.add_parser(name, help=help, description=description or help[:1].upper() + help[1:] + ".",
+                          epilog=epilog + "\n\n" + EXIT_CODES_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+OVERWRITE_HELP = "replace existing output files this tool did not write (never an input, never a run store)"
+
+
+def fault_setups() -> dict[str, str]:
+    """Each named fault setup of the simulators and what it does, in words (drivers/faults.py, docs/faults.md)."""
+    from drivers.faults import NAMED_SETUPS
+
+    def event(kind: str, at_s: float, duration_s: float | None, count: int) -> str:
+        text = f"{kind.replace('_', ' ')} at {at_s:g} s"
+        if count > 1:
+            text += f" (×{count})"
+        if duration_s is not None:
+            text += " for the rest of the run" if duration_s >= 1e8 else f" for {duration_s:g} s"
+        return text
+
+    return {name: ", ".join(event(*e) for e in events) for name, events in NAMED_SETUPS.items()}
+
+
+class FaultOption(argparse.Action):
+    """``--fault NAME`` (repeatable) takes a named fault setup; ``--fault list`` prints them and exits 0."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        if value == "list":
+            setups = fault_setups()
+            width = max(map(len, setups))
+            sys.stdout.write("".join(f"{name:<{width}}  {what}\n" for name, what in setups.items())
+                             + "(times are bench time since the run started; docs/faults.md)\n")
+            parser.exit(0)
+        names = list(getattr(namespace, self.dest, None) or [])
+        setattr(namespace, self.dest, names + [value])
+
+
+def add_fault_option(s: argparse.ArgumentParser) -> None:
+    """The ``--fault`` option of the commands that start simulators."""
+    from drivers.faults import NAMED_SETUPS
+
+    s.add_argument("--fault", action=FaultOption, metavar="NAME",
+                   help=f"inject a named fault setup into the simulators (repeatable): {', '.join(NAMED_SETUPS)}; "
+                        "`--fault list` says what each does")
+
+
+
+# ---------------------------------------------------------------------------------------------
+# run arguments: a path, or a bare run name looked up in the runs directory
+# ---------------------------------------------------------------------------------------------
+
+DEFAULT_RUNS = "runs"
+
+
+def add_run_argument(s: argparse.ArgumentParser, dest: str = "run",
+                     what: str = "a run store directory") -> None:
+    """The RUN positional and the --runs directory its bare names are looked up in (``resolve_run``)."""
+    s.add_argument(dest, metavar=dest.upper(),
+                   help=f"{what}: a path, or a run name in --runs (its full name, or a unique start or "
+                        "procedure-name end of it: `demo-paper-2014`, `20261214T0630`, `paper-2014`)")
+    s.add_argument("--runs", default=DEFAULT_RUNS, metavar="DIR",
+                   help=f"directory where bare run names are looked up (default: {DEFAULT_RUNS}/)")
+    s.set_defaults(run_argument=dest)
+
+
+def resolve_run(text: str, runs: str | os.PathLike = DEFAULT_RUNS, option: str = "RUN") -> str:
+    """The path a RUN argument means: an existing path as given; else a bare name (no '/') looked up in
+    ``runs``: the directory of that name, or the one run whose name starts with it or ends with
+    '-' + it. No match, or several, is an input error that says what was tried (exit 2)."""
+    from pathlib import Path
+
+    if Path(text).exists() or os.sep in text or (os.altsep and os.altsep in text) or text in ("", ".", ".."):
+        return text  # a path: the command says what is wrong with it
+    runs_dir = Path(runs)
+    exact = runs_dir / text
+    if exact.exists():
+        return str(exact)
+    names = sorted(d.name for d in runs_dir.iterdir() if d.is_dir()) if runs_dir.is_dir() else []
+    matches = [n for n in names if n.startswith(text) or n.endswith("-" + text)]
+    if len(matches) == 1:
+        return str(runs_dir / matches[0])
+    tried = f"./{text}, {exact}, and run names in {runs_dir}/ starting with '{text}' or ending with '-{text}'"
+    if matches:
+        shown = ", ".join(matches[:8]) + (f" and {len(matches) - 8} more" if len(matches) > 8 else "")
+        raise InputError(text, option, f"{len(matches)} runs in {runs_dir}/: {shown}", "the full name (or a path) of one run",
+                         "ambiguous run name")
+    from bench.schema import did_you_mean
+
+    where = f"{runs_dir}/ holds no runs" if not names else f"runs in {runs_dir}/: `bench runs {runs_dir}` lists them"
+    raise InputError(text, option, f"nothing; tried {tried}", f"an existing run store or file ({where})",
+                     "no such run or file" + did_you_mean(text, names))

@@ -13,7 +13,8 @@ from rich.table import Table
 import yaml
 
 from bench.errors import BenchError, InputError
-from bench.cli.common import EXIT_OK, MAX_SEED, TIME_SCALE_RANGE, console, number, out
+from bench.cli.common import (EXIT_OK, MAX_SEED, OVERWRITE_HELP, TIME_SCALE_RANGE, add_command, add_fault_option,
+                              add_run_argument, console, number, out)
 from bench.cli.run import start_sim
 
 
@@ -197,32 +198,47 @@ def cmd_check(args) -> int:
 
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
-    s = sub.add_parser("status", help="summary of a run store")
-    s.add_argument("run")
-    s.add_argument("--json", action="store_true")
+    s = add_command(sub, "status", "summary of a run store: status, progress, times, faults, instruments", """
+bench status demo-paper-2014                   # a run name in runs/
+bench status runs/20261214T063000Z-paper-2014
+bench status my-dut --runs /data/runs --json   # as JSON, for scripts
+""")
+    add_run_argument(s)
+    s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=cmd_status)
 
-    s = sub.add_parser("export", help="export a run's samples as a recording CSV")
-    s.add_argument("run")
-    s.add_argument("--csv", required=True, help="output file (.csv or .csv.gz)")
-    s.add_argument("--overwrite", action="store_true",
-                   help="replace existing output files this tool did not write (never an input)")
+    s = add_command(sub, "export", "export a run's samples as a recording CSV (docs/recording-csv.md)", """
+bench export demo-paper-2014 --csv rec.csv.gz
+bench export runs/my-dut --csv my-dut.csv --overwrite
+""")
+    add_run_argument(s)
+    s.add_argument("--csv", required=True, metavar="FILE", help="output file (.csv, or .csv.gz to compress it)")
+    s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_export)
 
-    s = sub.add_parser("sim", help="start the three simulated instruments as standalone servers on the wall clock")
-    s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0,
-                   help="physics runs this many times faster than real time (1 to 10000)")
-    s.add_argument("--sim-config")
-    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True))
-    s.add_argument("--fault", action="append")
-    s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp", help="also serve Modbus RTU on a pty with rtu")
-    s.add_argument("--write-bench", help="write a bench config pointing at the doubles to this file")
-    s.add_argument("--state-file", help="keep the instruments' state (table rate, DUT power, chamber setpoint) in "
-                                        "this JSON file, refreshed every 0.1 s")
-    s.add_argument("--overwrite", action="store_true",
-                   help="replace existing output files this tool did not write (never an input)")
+    s = add_command(sub, "sim", "start the three simulated instruments as standalone servers on the wall clock", """
+bench sim --speed 100 --write-bench sim-bench.yaml     # then: bench run … --bench sim-bench.yaml --time-scale 100
+bench sim --transport rtu --fault noisy-serial         # also Modbus RTU on a pty, with serial noise
+bench sim --fault list                                 # the named fault setups
+""")
+    s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0, metavar="N",
+                   help="physics runs this many times faster than real time (1 to 10000; default 1)")
+    s.add_argument("--sim-config", metavar="SIM.yaml", help="physics and faults of the simulated bench (YAML)")
+    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True),
+                   help=f"override the sim config seed (0 to {MAX_SEED})")
+    add_fault_option(s)
+    s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp",
+                   help="Modbus TCP on 127.0.0.1 only (tcp, the default), or also Modbus RTU on a pty (rtu)")
+    s.add_argument("--write-bench", metavar="BENCH.yaml", help="write a bench config pointing at the doubles to this file")
+    s.add_argument("--state-file", metavar="FILE.json",
+                   help="keep the instruments' state (table rate, DUT power, chamber setpoint) in this JSON file, "
+                        "refreshed every 0.1 s")
+    s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_sim)
 
-    s = sub.add_parser("check", help="open, identify and read every instrument of a bench config")
-    s.add_argument("bench")
+    s = add_command(sub, "check", "open, identify and read every instrument of a bench config (sends no setpoint)", """
+bench check bench.yaml
+bench check sim-bench.yaml        # the config `bench sim --write-bench sim-bench.yaml` wrote
+""")
+    s.add_argument("bench", metavar="BENCH.yaml", help="bench config to check (docs/bench-config.md)")
     s.set_defaults(func=cmd_check)

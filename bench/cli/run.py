@@ -16,7 +16,7 @@ from rich.table import Table
 
 from bench.errors import BenchError, InputError
 from bench.states import EventKind, RunStatus
-from bench.cli.common import DOWNTIME_RANGE_S, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name, safe_name
+from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name, safe_name
 
 
 def cmd_plan(args) -> int:
@@ -236,11 +236,13 @@ def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=N
         cfg.faults["setups"] = list(cfg.faults.get("setups") or []) + list(fault_setups)
     if fault_rate:
         cfg.faults["random_rate_per_h"] = fault_rate
+    from bench.schema import did_you_mean
     from drivers.faults import NAMED_SETUPS
 
     for name in cfg.faults.get("setups") or []:
         if name not in NAMED_SETUPS:
-            raise InputError("--fault", "faults.setups", name, ", ".join(NAMED_SETUPS), "unknown fault setup")
+            raise InputError("--fault", "faults.setups", name, ", ".join(NAMED_SETUPS) + " (`--fault list` says what each does)",
+                             "unknown fault setup" + did_you_mean(name, NAMED_SETUPS))
     return cfg, SimulatedBench(cfg, clock)
 
 
@@ -527,28 +529,40 @@ def _last_chamber_temp(store) -> float | None:
 
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
-    s = sub.add_parser("plan", help="validate a procedure and show its steps, counts, duration and data volume")
-    s.add_argument("procedure")
-    s.add_argument("--bench", help="bench config whose instrument limits the procedure must respect")
-    s.add_argument("--sim-config", help="estimate for this simulated bench (its chamber and DUT-mount constants)")
+    s = add_command(sub, "plan", "validate a procedure and show its steps, counts, duration and data volume", """
+bench plan procedures/paper-2014.yaml                      # against the default limits
+bench plan procedures/paper-2014.yaml --bench bench.yaml   # against your instruments' limits
+bench plan procedures/smoke.yaml --json                    # the summary as JSON
+""")
+    s.add_argument("procedure", metavar="PROCEDURE", help="procedure YAML file (docs/procedure-format.md)")
+    s.add_argument("--bench", metavar="BENCH.yaml", help="bench config whose instrument limits the procedure must respect")
+    s.add_argument("--sim-config", metavar="SIM.yaml",
+                   help="estimate for this simulated bench (its chamber and DUT-mount constants)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=cmd_plan)
 
-    s = sub.add_parser("run", help="run a procedure (dry run on the simulators with --sim, or on hardware)")
-    s.add_argument("procedure")
+    s = add_command(sub, "run", "run a procedure (dry run on the simulators with --sim, or on hardware)", """
+bench run procedures/smoke.yaml --sim                                  # dry run, as fast as possible
+bench run procedures/paper-2014.yaml --sim --time-scale 600            # dry run paced to watch it
+bench run procedures/paper-2014.yaml --sim --fault lossy-daq --seed 7  # with an injected fault
+bench run procedures/paper-2014.yaml --bench bench.yaml --name dut42   # on the real instruments
+""")
+    s.add_argument("procedure", metavar="PROCEDURE", help="procedure YAML file (docs/procedure-format.md)")
     s.add_argument("--sim", action="store_true", help="start the simulated doubles and run on a virtual clock")
-    s.add_argument("--sim-config", help="physics and faults of the simulated bench (YAML)")
-    s.add_argument("--sim-bench", help="bench config whose limits apply to a dry run")
-    s.add_argument("--bench", help="bench config of real instruments (runs on the wall clock)")
-    s.add_argument("--runs", default="runs", help="directory of run stores (default: runs/)")
-    s.add_argument("--name", help="run name (default: timestamp and procedure name)")
-    s.add_argument("--replace", action="store_true", help="overwrite an existing run of that name")
-    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True), help="override the sim config seed")
-    s.add_argument("--fault", action="append", help="named fault setup for the simulators (repeatable)")
-    s.add_argument("--fault-rate", type=number("--fault-rate", *FAULT_RATE_RANGE),
+    s.add_argument("--sim-config", metavar="SIM.yaml", help="physics and faults of the simulated bench (YAML)")
+    s.add_argument("--sim-bench", metavar="BENCH.yaml", help="bench config whose limits apply to a dry run")
+    s.add_argument("--bench", metavar="BENCH.yaml", help="bench config of real instruments (runs on the wall clock)")
+    s.add_argument("--runs", default="runs", metavar="DIR", help="directory of run stores (default: runs/)")
+    s.add_argument("--name", help="run name, a directory in --runs (default: UTC timestamp and procedure name)")
+    s.add_argument("--replace", action="store_true",
+                   help="delete an existing run store of that name first (only a run store, never another folder)")
+    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True),
+                   help=f"override the sim config seed (0 to {MAX_SEED})")
+    add_fault_option(s)
+    s.add_argument("--fault-rate", type=number("--fault-rate", *FAULT_RATE_RANGE), metavar="PER_HOUR",
                    help="random transient faults per hour of bench time (0 to 1000)")
-    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None,
-                   help="pace the run on the wall clock N times faster than real time: with --bench against "
+    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None, metavar="N",
+                   help="pace the run on the wall clock N times faster than real time (1 to 10000): with --bench against "
                         "`bench sim --speed N`; with --sim to watch a dry run (default: as fast as possible)")
     s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
     s.add_argument("--quiet", action="store_true", help="no live display")
@@ -556,14 +570,19 @@ def register(sub) -> None:
                    help="hardware mode: do not start the guardian that makes the bench safe if this process dies")
     s.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("resume", help="continue an interrupted run from its last completed dwell")
-    s.add_argument("run")
-    s.add_argument("--downtime", type=number("--downtime", *DOWNTIME_RANGE_S), default=60.0,
-                   help="dry runs: simulated seconds the bench was left alone (0 to 30 days)")
-    s.add_argument("--bench", help="hardware runs: a bench config with the instruments' new ports (same map and limits)")
-    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None,
-                   help="pace on the wall clock (as for run)")
+    s = add_command(sub, "resume", "continue an interrupted run from its last completed dwell", """
+bench resume demo-paper-2014                       # a run name in runs/
+bench resume runs/20261214T063000Z-paper-2014 --downtime 3600
+bench resume my-dut --runs /data/runs --bench bench-new-ports.yaml
+""")
+    add_run_argument(s)
+    s.add_argument("--downtime", type=number("--downtime", *DOWNTIME_RANGE_S), default=60.0, metavar="SECONDS",
+                   help="dry runs: simulated seconds the bench was left alone (0 to 30 days; default 60)")
+    s.add_argument("--bench", metavar="BENCH.yaml",
+                   help="hardware runs: a bench config with the instruments' new ports (same map and limits)")
+    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None, metavar="N",
+                   help="pace on the wall clock N times faster than real time (as for run)")
     s.add_argument("--no-guard", action="store_true", help="hardware mode: no guardian process")
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
+    s.add_argument("--quiet", action="store_true", help="no live display")
     s.set_defaults(func=cmd_resume)
