@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Union
 
 from bench.errors import InputError
+from bench.spec import SPEC_SCHEMA, spec_from_document
 from bench.schema import MAX_CAMPAIGN_S, Document, F, ListOf, OneOf, Schema, load_yaml, read_text, validate
 
 RANGE = Schema({"start": F("float", required=True), "stop": F("float", required=True),
@@ -72,6 +73,7 @@ PROCEDURE_SCHEMA = Schema({
     "after_sweep": F(Schema({"stand": F("duration", default=0.0, min=0)}, name="after_sweep")),
     "stages": F(ListOf(F(STAGE)), default=None, doc="per-temperature overrides, replaces temperatures_c"),
     "return_to_c": F("float", default=None, doc="a final reference temperature"),
+    "spec": F(SPEC_SCHEMA, default=None, doc="the DUT's acceptance limits (docs/report.md)"),
     "policy": F(Schema({
         "max_lost_frames_per_dwell": F("int", default=5, min=0),
         "remeasure_attempts": F("int", default=2, min=0, max=10),
@@ -202,6 +204,8 @@ def _expand(doc: Document, value, path: tuple) -> list[float]:
 def compile_procedure(doc: Document) -> Plan:
     """Validate a loaded procedure and compile it into a plan of steps."""
     cfg = validate(doc, PROCEDURE_SCHEMA)
+    if isinstance(doc.data, dict) and doc.data.get("spec") is not None:
+        spec_from_document(doc, doc.data["spec"], ("spec",))  # its limits' consistency (min ≤ max), as fit will
     base_soak = cfg["soak"]
     if base_soak["mode"] == "fixed" and base_soak["duration"] is None:
         raise InputError(doc.place(("soak",)), "soak.duration", "no duration", "a duration such as '60 min'",

@@ -94,10 +94,10 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         fig, ax = plt.subplots(figsize=(6.4, 4))
         cmap = plt.get_cmap("coolwarm")
         for i, row in enumerate(r.allan):
-            ax.loglog(row["tau_s"], row["adev_mv"], marker=".", color=cmap(i / max(len(r.allan) - 1, 1)),
+            ax.loglog(row["tau_s"], row["adev_dps"], marker=".", color=cmap(i / max(len(r.allan) - 1, 1)),
                       label=f"{row['setpoint_c']:g} °C")
         ax.set_xlabel("τ (s)")
-        ax.set_ylabel("Allan deviation (mV)")
+        ax.set_ylabel("Allan deviation (°/s)")
         ax.set_title("Allan deviation of the zero-rate dwell")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7, ncol=2)

@@ -239,11 +239,21 @@ def ieee_figures(tab: DwellTable) -> list[dict]:
         rows.append({"setpoint_c": float(sp), "temp_c": float(np.mean(tab.temp[m])), "scale_factor_mv_per_dps": k,
                      "scale_factor_se": float(lin.se[1]), "bias_mv": float(v[r == 0].mean()) if (r == 0).any() else float(lin.coef[0]),
                      "nonlinearity_ppm_fs": nonlin_ppm, "asymmetry_ppm": float((kp - kn) / ((kp + kn) / 2) * 1e6)})
-    if len(rows) >= 2:
-        t = np.array([x["temp_c"] for x in rows])
-        k = np.array([x["scale_factor_mv_per_dps"] for x in rows])
-        slope = np.polyfit(t, k, 1)[0]
-        sens = float(slope / np.mean(k) * 1e6)
-        for x in rows:
-            x["temperature_sensitivity_ppm_per_c"] = sens
+    _temperature_sensitivity(rows)
     return rows
+
+
+def _temperature_sensitivity(rows: list[dict]) -> None:
+    """Per temperature, the local (dK/dT)/K in ppm/°C: from the quadratic K(T) through the per-temperature
+    scale factors with three or more temperatures, from their straight line with two (the same in every row;
+    ``temperature_sensitivity_basis`` says which)."""
+    if len(rows) < 2:
+        return
+    t = np.array([x["temp_c"] for x in rows])
+    k = np.array([x["scale_factor_mv_per_dps"] for x in rows])
+    degree = 2 if len(rows) >= 3 else 1
+    coef = np.polyfit(t, k, degree)
+    slope = np.polyval(np.polyder(coef), t)
+    for x, tt, s in zip(rows, t, slope):
+        x["temperature_sensitivity_ppm_per_c"] = float(s / np.polyval(coef, tt) * 1e6)
+        x["temperature_sensitivity_basis"] = "quadratic K(T), local slope" if degree == 2 else "line through two temperatures"

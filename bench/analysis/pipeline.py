@@ -14,10 +14,12 @@ import numpy as np
 
 from bench import __version__
 from bench.analysis import models as M
+from bench.analysis.allan import allan_rows
 from bench.analysis.dwells import DwellStats, dwells_from_recording, dwells_from_store
 from bench.analysis.kalman import kalman_filter
 from bench.analysis.lsq import FitError, LsqResult
 from bench.errors import InputError, Place
+from bench.spec import Measurement, Outcome, Spec, evaluate, spec_of_procedure_text, summary_line, verdict
 
 SUMMARY_KINDS = {
     ("temperature_c", "direction", "scale_factor"): "k_of_t",
@@ -45,6 +47,13 @@ class AnalysisResult:
     summary_table: dict | None = None
     dut: int = 1
     campaign: dict | None = None  # a run store's status and dwells stored vs planned (None: not a run store)
+    spec: Spec | None = None  # the acceptance limits judged (None: measured, not judged)
+    measurements: list[Measurement] = field(default_factory=list)  # bench.spec.evaluate of this result
+
+    @property
+    def verdict(self) -> Outcome:
+        """The DUT's acceptance verdict (a FAIL is a result: the commands still exit 0)."""
+        return verdict(self.measurements)
 
     @property
     def incomplete(self) -> bool:
@@ -77,6 +86,8 @@ class AnalysisResult:
             out["ieee1431"] = self.ieee
         if self.allan:
             out["allan_deviation"] = self.allan
+        out["acceptance"] = {"spec": self.spec.to_json() if self.spec is not None else None, "verdict": self.verdict.value,
+                             "measurements": [m.to_json() for m in self.measurements]}
         out["dwells"] = [{"dut": s.dut, "setpoint_c": s.temperature_sp_c, "rate_dps": s.rate_dps, "mean_mv": s.mean_mv,
                           "se_mv": s.se_mv, "n": s.n, "tau_int": s.tau_int, "temp_c": s.temp_c, "flags": s.flags}
                          for s in self.dwells]
@@ -131,7 +142,17 @@ def _header(path: Path) -> list[str]:
         raise InputError(Place(str(path)), None, str(exc), "a readable CSV or .csv.gz") from None
 
 
-def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None) -> AnalysisResult:
+def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None, spec: Spec | None = None) -> AnalysisResult:
+    """Fit every model the input determines and judge the DUT: against ``spec``, or when None against the
+    run's procedure ``spec:`` (a run store), or against nothing (measured, not judged)."""
+    result = _analyse(input_path, kalman, dut)
+    if spec is not None:
+        result.spec = spec
+    result.measurements = evaluate(result, result.spec)
+    return result
+
+
+def _analyse(input_path: str | Path, kalman: bool, dut: int | None) -> AnalysisResult:
     path = Path(input_path)
     if path.name == "run.sqlite" and path.is_file():
         path = path.parent  # a run store named by its database file
@@ -155,10 +176,13 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
             prov["software_version"] = __version__
             zero = _zero_rate_samples_store(store, chosen)
             campaign = _campaign(store, prov["status"])
+            procedure_text = store.meta("procedure_text")
         finally:
             store.close()
         result = AnalysisResult(str(path), "run_store", prov)
         result.campaign = campaign
+        if procedure_text:
+            result.spec = spec_of_procedure_text(procedure_text, prov.get("procedure_file") or "procedure")
         if campaign["incomplete_reason"]:
             result.warnings.insert(0, f"INCOMPLETE CAMPAIGN: {campaign['incomplete_reason']}; the coefficients rest on "
                                       "part of the planned data (`bench resume` completes the run)")
@@ -277,7 +301,7 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
     if n_temps >= 4:
         result.compensation = M.compare_compensation(tab)
     result.ieee = M.ieee_figures(tab)
-    result.allan = _allan(zero)
+    result.allan = allan_rows(zero, {x["setpoint_c"]: x["scale_factor_mv_per_dps"] for x in result.ieee})
     ex = next(iter(zero.values()), None)
     if ex is not None:
         x = ex[1][:3000]
@@ -317,18 +341,6 @@ def _zero_rate_samples_recording(rec, dut: int) -> dict:
         if m.sum() > 100:
             out[float(sp)] = (rec.sample_rate_hz or 10.0, r["gyro_mv"][m])
     return out
-
-
-def _allan(zero: dict) -> list[dict]:
-    import allantools
-
-    rows = []
-    for sp, (rate, x) in sorted(zero.items()):
-        if len(x) < 50:
-            continue
-        taus, adev, err, n = allantools.oadev(np.asarray(x, float), rate=rate, data_type="freq", taus="octave")
-        rows.append({"setpoint_c": float(sp), "tau_s": taus.tolist(), "adev_mv": adev.tolist(), "adev_err_mv": err.tolist()})
-    return rows
 
 
 # ---------------------------------------------------------------------------------------------
@@ -466,3 +478,22 @@ def print_fit(result: AnalysisResult, console) -> None:
         console.print(t)
     for w in result.warnings:
         console.print(f"[yellow]warning:[/] {w}")
+    print_acceptance(result, console)
+
+
+def print_acceptance(result: AnalysisResult, console) -> None:
+    """The measurements against the spec as a table, then the one-line verdict (last line of `bench fit`)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    colour = {Outcome.PASS: "green", Outcome.FAIL: "bold red", Outcome.NOT_MEASURED: "yellow", Outcome.NO_LIMIT: "dim"}
+    if result.spec is not None:
+        t = Table(title=f"acceptance: {result.spec.name or 'spec'} ({result.spec.source})")
+        for c in ("measurement", "value", "limits", "outcome", "where / how"):
+            t.add_column(c)
+        for m in result.measurements:
+            t.add_row(m.name, m.value_text(), m.limit.text(), f"[{colour[m.outcome]}]{m.outcome.value}[/]",
+                      escape(" ".join(x for x in (m.at, m.note) if x)))
+        console.print(t)
+    line = summary_line(result.measurements, result.spec)
+    console.print(f"[{colour[result.verdict]}]{escape(line)}[/]" if result.spec is not None else escape(line), soft_wrap=True)

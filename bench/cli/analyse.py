@@ -14,8 +14,8 @@ def cmd_fit(args) -> int:
     from bench.outputs import Output, atomic_write_text, check_outputs
 
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header)) if p]
-    outputs = check_outputs(wanted, [args.input], args.overwrite)
-    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
+    outputs = check_outputs(wanted, [args.input] + ([args.spec] if args.spec else []), args.overwrite)
+    result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
     if args.header:
         refuse_incomplete(result, args)
     print_fit(result, out)
@@ -30,6 +30,13 @@ def cmd_fit(args) -> int:
         outputs.record(Path(args.header))
         console.print(f"wrote {args.header}")
     return EXIT_OK
+
+
+def spec_option(args):
+    """The ``--spec`` file's limits, validated (exit 2 naming file, line and key), or None."""
+    from bench.spec import load_spec
+
+    return load_spec(args.spec) if getattr(args, "spec", None) else None
 
 
 def refuse_incomplete(result, args) -> None:
@@ -66,8 +73,9 @@ def cmd_report(args) -> int:
 
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
-    outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))], [args.input], args.overwrite)
-    result = analyse(args.input, kalman=args.kalman, dut=args.dut)
+    outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))],
+                            [args.input] + ([args.spec] if args.spec else []), args.overwrite)
+    result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
     refuse_incomplete(result, args)  # a report always carries scale_factor.h
     for w in result.warnings[:1] if result.incomplete else []:
         console.print(f"[bold red]warning:[/] {w}")
@@ -153,6 +161,9 @@ def register(sub) -> None:
                        help="DUT channel to fit, 1 or 2 (default: the only one; required when the input has two)")
         s.add_argument("--allow-incomplete", action="store_true",
                        help="write the firmware header of a run that did not complete (refused without it)")
+        s.add_argument("--spec", metavar="SPEC.yaml",
+                       help="acceptance limits to judge the DUT against (default: the procedure's spec: key); "
+                            "a failing DUT still exits 0 (docs/report.md)")
         if name == "fit":
             s.add_argument("--json", metavar="FILE", help="write the fit as JSON")
             s.add_argument("--header", metavar="FILE.h", help="write a C header with the d matrix")
