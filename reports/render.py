@@ -121,9 +121,25 @@ def _coef_rows(res) -> list[tuple[str, str, str, str]]:
     return [(n, f"{v:.8g}", f"{s:.3g}", u) for n, v, s, u in zip(res.names, res.coef, res.se, res.units)]
 
 
+def acceptance_section(r: AnalysisResult) -> tuple[str, list[tuple], list[str]]:
+    """Every measurement with its value, units, limits and outcome, and the DUT's verdict."""
+    from bench.spec import summary_line
+
+    title = (f"Acceptance: {r.verdict.value} against {r.spec.name or 'the spec'}" if r.spec is not None
+             else "Acceptance: no limits given (measured, not judged)")
+    rows = [("measurement", "value", "limits", "outcome", "where / how")] + [
+        (m.name, m.value_text(), m.limit.text(), m.outcome.value, " ".join(x for x in (m.at, m.note) if x))
+        for m in r.measurements]
+    notes = [summary_line(r.measurements, r.spec) + "."]
+    if r.spec is not None:
+        notes.append(f"Limits from {r.spec.source}. A FAIL is a finding about the DUT, not about the data: the "
+                     "coefficients below are still valid, and the command exited 0.")
+    return title, rows, notes
+
+
 def sections(r: AnalysisResult) -> list[tuple[str, list[tuple], list[str]]]:
     """(title, table rows, notes) shared by the HTML and Markdown renderings."""
-    out = []
+    out = [acceptance_section(r)]
     if r.combined is not None:
         d, se, _ = M.d_matrix(r.combined)
         rows = [(f"d{i}·", *[f"{d[i, j]:.6g} ± {1.96 * se[i, j]:.2g}" for j in range(3)]) for i in range(3)]

@@ -146,3 +146,20 @@ def test_the_spec_example_in_docs_report_md_loads_with_every_quantity(tmp_path):
     f.write_text(block)
     spec = load_spec(f)
     assert set(spec.limits) == set(Quantity) and spec.limits[Quantity.BIAS] == Limit(2400.0, 2600.0)
+
+
+def test_the_report_shows_each_measurement_with_limits_and_outcome(tmp_path, recording):
+    from bench.analysis.pipeline import analyse
+    from bench.spec import Spec
+    from reports.render import write_report
+
+    r = analyse(recording, spec=Spec("G", "test", {Quantity.SF_NONLINEARITY: Limit(None, 1.0), Quantity.ARW: Limit(None, 100.0)}))
+    write_report(r, tmp_path / "rep")
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "## Acceptance: FAIL against G" in md
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:6]] for line in md.splitlines()
+            if line.startswith("| ") and line.split("|")[1].strip() in {q.key for q in Quantity}}
+    assert set(rows) == {q.key for q in Quantity}
+    assert rows["sf_nonlinearity_ppm_fs"][1:3] == ["≤ 1", "FAIL"] and rows["arw_deg_per_sqrt_h"][1:3] == ["≤ 100", "PASS"]
+    assert rows["bias_mv"][2] == "NO LIMIT" and rows["arw_deg_per_sqrt_h"][0].endswith("°/√h")
+    assert "Acceptance: FAIL" in (tmp_path / "rep" / "report.html").read_text()
