@@ -5,12 +5,19 @@ so it works on a store that a controller is writing at the same time. The ETA is
 (``bench.engine.progress.Eta`` over the plan's expected step durations), taken from the store's
 events, and its wall-clock form uses the bench-to-wall speed observed in the current segment, so a
 paced dry run (``--time-scale N``) gets a wall ETA N times shorter than its bench ETA.
+
+`bench runs` and `bench status` show the same summary, so the CLI and the dashboard never disagree.
+The formats at the end (``format_mb``, ``format_duration``, ``format_time``) are the one way the CLI
+shows sizes, durations and times: the end-of-run line, `bench status`, `bench runs` and
+`bench plan` print a store's size with ``format_mb``.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
 from functools import lru_cache
 from pathlib import Path
 
@@ -52,6 +59,9 @@ class RunSummary:
     steps_redone: int = 0
     ended_by: str | None = None  # the event that ended a run that did not complete
     error: str | None = None
+    wall_s: float | None = None  # wall time the controller spent on it, all segments
+    store_bytes: int | None = None  # RunStore.size_bytes: the same during and after the run
+    instruments: dict = field(default_factory=dict)  # instrument -> identity string
 
     @property
     def running(self) -> bool:
@@ -95,8 +105,6 @@ def summarize(run_dir: str | Path, now: float | None = None) -> RunSummary:
 
 def read_run(run_dir: str | Path, now: float | None = None, with_data: bool = True) -> RunView:
     """Summary (and, ``with_data``, the readings, events and dwells) of one run, from one read-only open."""
-    import sqlite3
-
     from bench.store import RunStore
 
     run_dir = Path(run_dir)
@@ -107,12 +115,21 @@ def read_run(run_dir: str | Path, now: float | None = None, with_data: bool = Tr
         summary.error = str(exc)
         return RunView(summary)
     try:
+        return read_store(store, now, with_data, summary)
+    finally:
+        store.close()
+
+
+def read_store(store, now: float | None = None, with_data: bool = False, summary: RunSummary | None = None) -> RunView:
+    """``read_run`` of a store the caller opened (read-only) and closes itself: `bench status` checks it first."""
+    import sqlite3
+
+    summary = summary or RunSummary(name=Path(store.dir).name, path=str(store.dir))
+    try:
         return _read(store, summary, time.time() if now is None else now, with_data)
     except (sqlite3.DatabaseError, InputError, ValueError, KeyError, TypeError) as exc:
         summary.status, summary.error = "unreadable", f"{store.file}: {exc}"
         return RunView(summary)
-    finally:
-        store.close()
 
 
 @lru_cache(maxsize=64)
@@ -146,6 +163,11 @@ def _read(store, s: RunSummary, now: float, with_data: bool) -> RunView:
     monitor = store.monitor_rows()
     s.status, s.note = observed_status(store.dir, meta.get("status"))
     s.note = s.note or meta.get("status_message") or None
+    if store.lost_dwells:
+        s.note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
+                  "`bench resume` measures them again") + (f"; {s.note}" if s.note else "")
+    s.wall_s, s.store_bytes = meta.get("wall_s"), store.size_bytes()
+    s.instruments = dict(meta.get("instruments") or {})
     s.procedure, s.mode = plan.name, meta.get("mode") or ""
     s.steps_total, s.dwells_total = len(plan.steps), len(plan.dwells)
     s.steps_done, s.dwells_done = sum(1 for i in done if 0 <= i < len(plan.steps)), len(dwells)
@@ -247,3 +269,62 @@ def dut_power_intervals(plan, events: list[dict]) -> list[tuple[float, float | N
     if on_since is not None:
         out.append((on_since, None))
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# formats: one way each quantity is shown
+# ---------------------------------------------------------------------------------------------
+
+
+def format_mb(nbytes: float | None) -> str:
+    """A store size in MB (10^6 bytes): '12.1 MB', '0.09 MB', '<0.01 MB'; '?' when unknown."""
+    if nbytes is None or not math.isfinite(nbytes):
+        return "?"
+    mb = nbytes / 1e6
+    if mb >= 1 or mb == 0:
+        return f"{mb:.1f} MB"
+    return f"{mb:.2f} MB" if mb >= 0.01 else "<0.01 MB"
+
+
+def format_duration(seconds: float | None) -> str:
+    """'42 h 08 min', '34 min', '5 min 05 s', '3.2 s' (campaigns are counted in hours, not days); '?' when unknown."""
+    if seconds is None or not math.isfinite(seconds):
+        return "?"
+    if seconds < 60:
+        return f"{seconds:.1f} s" if seconds < 10 else f"{seconds:.0f} s"
+    total = int(round(seconds))
+    h, rest = divmod(total, 3600)
+    m, s = divmod(rest, 60)
+    if h:
+        return f"{h} h {m:02d} min"
+    return f"{m} min" if m >= 10 else f"{m} min {s:02d} s"
+
+
+def format_time(epoch: float | None) -> str:
+    """A wall-clock time in UTC as 'YYYY-MM-DD HH:MM:SS UTC'; '—' when unknown."""
+    return "—" if epoch is None else datetime.fromtimestamp(epoch, timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+def format_span(start: float | None, end: float | None) -> tuple[str, str]:
+    """(start, end) compactly in UTC: '12-14 06:36' and '08:12', the end's date only when it differs."""
+    def fmt(epoch: float, pattern: str) -> str:
+        return datetime.fromtimestamp(epoch, timezone.utc).strftime(pattern)
+
+    first = "—" if start is None else fmt(start, "%m-%d %H:%M")
+    if end is None:
+        return first, "—"
+    same_day = start is not None and fmt(start, "%Y%m%d") == fmt(end, "%Y%m%d")
+    return first, fmt(end, "%H:%M" if same_day else "%m-%d %H:%M")
+
+
+def iso_time(epoch: float | None) -> str | None:
+    """ISO 8601 UTC ('2026-12-14T06:36:01Z'), for JSON."""
+    return None if epoch is None else datetime.fromtimestamp(epoch, timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def format_progress(summary: RunSummary) -> str:
+    """Dwells stored of planned, and the steps' progress while not complete: '264/264', '120/264 45%'."""
+    if summary.error:
+        return "—"
+    done = f"{summary.dwells_done}/{summary.dwells_total}"
+    return done if summary.progress >= 1 else f"{done} {100 * summary.progress:.0f}%"

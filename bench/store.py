@@ -354,7 +354,12 @@ class RunStore:
             yield (rec, *self.samples(rec.step))
 
     def size_bytes(self) -> int:
-        return sum(p.stat().st_size for p in self.dir.glob(STORE_FILE + "*"))
+        """The store's size as its data fills it (pages in use, those still in the -wal file included).
+
+        The same number while a run writes it and after it closed (when the -wal file has been folded
+        into run.sqlite), so the completion line, `bench status` and `bench runs` agree."""
+        pages = self.db.execute("PRAGMA page_count").fetchone()[0]
+        return int(pages) * int(self.db.execute("PRAGMA page_size").fetchone()[0])
 
 
 def store_error(file: Path, exc: Exception) -> InputError:

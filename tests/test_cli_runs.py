@@ -68,3 +68,110 @@ def test_fit_and_status_of_an_unknown_name_exit_2_naming_what_was_tried(tiny_run
         assert rc == 2, err
         assert "no such run or file" in err and f"{tiny_runs}/beta" in err, err
     assert not (tiny_runs.parent / "x.csv").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# bench runs, bench status, and one store size everywhere
+# ---------------------------------------------------------------------------------------------
+
+def _tree(root) -> dict:
+    """Every file under root with its size and modification time: a reader must change none."""
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
+
+
+def test_runs_lists_each_run_with_status_progress_start_and_end_and_writes_nothing(tiny_runs, tmp_path, capsys):
+    import json
+    import shutil
+
+    runs = tmp_path / "runs"
+    shutil.copytree(tiny_runs, runs)
+    (runs / "broken").mkdir()
+    (runs / "broken" / "run.sqlite").write_text("not a database")
+    (runs / "notes").mkdir()  # not a run: not listed
+    before = _tree(runs)
+    rc, out = _cli(["runs", str(runs), "--json"], capsys)
+    assert rc == 0, out
+    listed = {r["name"]: r for r in json.loads(out)}
+    assert set(listed) == {"alpha-tiny", "broken"}
+    alpha = listed["alpha-tiny"]
+    assert alpha["status"] == "completed" and alpha["dwells_done"] == alpha["dwells_total"] == 2
+    assert alpha["progress"] == 1.0 and alpha["started_wall"] <= alpha["ended_wall"] and alpha["ended_iso"].endswith("Z")
+    assert alpha["store_bytes"] > 0 and set(alpha["instruments"]) == {"chamber", "rate_table", "daq"}
+    assert listed["broken"]["status"] == "unreadable" and "not an SQLite database" in listed["broken"]["error"]
+    rc, out = _cli(["runs", str(runs)], capsys)
+    assert rc == 0 and "alpha-tiny" in out and "completed" in out and "2/2" in out and "unreadable" in out, out
+    assert _tree(runs) == before
+
+
+def test_a_run_being_driven_shows_running_partial_progress_and_no_end(tmp_path):
+    from bench.runlock import RunLock
+    from bench.runsummary import summarize
+    from bench.store import RunStore
+
+    run = tmp_path / "live"
+    store = RunStore.create(run)
+    store.set_meta("procedure_text", TINY)
+    store.set_meta("status", "running")
+    lock = RunLock.acquire(run, "run")
+    try:
+        s = summarize(run)
+        assert (s.status, s.dwells_done, s.dwells_total, s.ended_wall) == ("running", 0, 2, None)
+        assert s.progress == 0.0 and s.started_wall is not None
+    finally:
+        lock.release()
+        store.close()
+    s = summarize(run)  # nobody holds it any more: the controller died
+    assert s.status == "interrupted" and "bench resume" in s.note
+
+
+def test_runs_of_a_missing_directory_is_exit_2_naming_it(tmp_path, capsys):
+    rc, err = _cli(["runs", str(tmp_path / "nowhere")], capsys)
+    assert rc == 2 and "nowhere" in err and "no such directory" in err
+
+
+def test_status_reads_as_times_durations_megabytes_and_an_instrument_table(tiny_runs, capsys):
+    rc, out = _cli(["status", str(tiny_runs / "alpha-tiny")], capsys)
+    assert rc == 0, out
+    assert "started" in out and "UTC" in out and " MB" in out and "of bench time" in out
+    assert "2 of 2 dwells" in out and "(100 %)" in out
+    assert "instruments" in out and "rate table" in out and "SIMDAQ" in out
+    assert "{'" not in out and "bench_time_s" not in out  # no Python dicts or raw keys for a person
+
+
+def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close_to_plan(tmp_path, capsys):
+    import json
+    import re
+
+    from tests.conftest import ROOT
+
+    runs = tmp_path / "runs"
+    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "s",
+                    "--quiet"], capsys)
+    assert rc == 0, err
+    completion = re.search(r"store ([0-9.<]+ MB)\)", err).group(1)
+    rc, status = _cli(["status", "s", "--runs", str(runs)], capsys)
+    assert re.search(r"store\s+([0-9.<]+ MB)", status).group(1) == completion, status
+    rc, listed = _cli(["runs", str(runs)], capsys)
+    assert completion in listed, listed
+    rc, plan = _cli(["plan", str(ROOT / "procedures" / "smoke.yaml")], capsys)
+    assert f"about {completion} in the run store" in plan, plan  # the estimate, in the same format
+    rc, info = _cli(["status", "s", "--runs", str(runs), "--json"], capsys)
+    rc, est = _cli(["plan", str(ROOT / "procedures" / "smoke.yaml"), "--json"], capsys)
+    actual, estimated = json.loads(info)["store_bytes"], json.loads(est)["estimated_store_bytes"]
+    assert abs(estimated - actual) <= 0.1 * actual, (estimated, actual)
+
+
+@pytest.mark.parametrize("nbytes, shown", [(12_136_448, "12.1 MB"), (90_112, "0.09 MB"), (4_000, "<0.01 MB"),
+                                           (0, "0.0 MB"), (None, "?")])
+def test_one_size_format(nbytes, shown):
+    from bench.runsummary import format_mb
+
+    assert format_mb(nbytes) == shown
+
+
+@pytest.mark.parametrize("seconds, shown", [(3.24, "3.2 s"), (305, "5 min 05 s"), (2033, "33 min"),
+                                            (151682, "42 h 08 min")])
+def test_one_duration_format(seconds, shown):
+    from bench.runsummary import format_duration
+
+    assert format_duration(seconds) == shown

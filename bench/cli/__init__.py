@@ -13,10 +13,10 @@ from pathlib import Path
 from bench import __version__
 from bench.errors import BenchError, InputError
 from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
-from bench.cli import analyse, inspect, run
+from bench.cli import analyse, inspect, run, runs
 
 
-COMMANDS = (run, inspect, analyse)
+COMMANDS = (run, inspect, runs, analyse)
 
 
 class BenchParser(argparse.ArgumentParser):
@@ -37,6 +37,7 @@ EXAMPLES = """\
 examples:
   bench plan procedures/paper-2014.yaml          # steps, duration, data volume; validates the procedure
   bench run procedures/smoke.yaml --sim          # a dry run on the simulators
+  bench runs                                     # the runs in runs/ with status and progress
   bench status demo-paper-2014                   # one run (a bare name is looked up in runs/)
   bench report demo-paper-2014 -o report/        # the calibration report
   bench COMMAND --help                           # each command's options and examples

@@ -16,47 +16,85 @@ from bench.errors import BenchError, InputError
 from bench.cli.common import (EXIT_OK, MAX_SEED, OVERWRITE_HELP, TIME_SCALE_RANGE, add_command, add_fault_option,
                               add_run_argument, console, number, out)
 from bench.cli.run import start_sim
+from bench.runsummary import format_duration, format_mb, format_time, iso_time
 
 
 def cmd_status(args) -> int:
-    from bench.display import run_counts
-    from bench.procedure import compile_procedure
-    from bench.schema import load_yaml
-    from bench.store import INTACT, RunStore, observed_status
+    from bench.runsummary import read_store
+    from bench.store import INTACT, RunStore
 
     store = RunStore.open(args.run, readonly=True, complete=True)
     try:
         meta = store.all_meta()
         if not meta.get("procedure_text"):
             raise InputError(str(store.file), None, "no procedure in the store", INTACT, "not a complete run store")
-        plan = compile_procedure(load_yaml(meta["procedure_text"], meta.get("procedure_file") or "procedure"))
+        run = read_store(store).summary
+        if run.error:
+            raise InputError(str(store.file), None, run.error, INTACT, "not a readable run store")
         dwells = store.dwells()
-        events = store.events()
-        faults = [e for e in events if e["kind"] in ("fault", "interlock", "error")]
-        counts = run_counts(store)  # the same counts as the run's summary
-        status, note = observed_status(store.dir, meta.get("status"))
-        if store.lost_dwells:
-            note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
-                    "`bench resume` measures them again") + (f"; {note}" if note else "")
-        info = {"run": str(store.dir), "status": status, "stored_status": meta.get("status"),
-                "message": note or meta.get("status_message"),
-                "procedure": plan.name, "dwells_done": len(dwells), "dwells_total": len(plan.dwells),
-                "bench_time_s": meta.get("t_bench_end"), "store_bytes": store.size_bytes(),
-                "faults": counts["faults"], "lost_frames": counts["lost frames"],
-                "interlock_trips": counts["interlock trips"], "redos": counts["steps redone"], "samples": sum(d.n_samples for d in dwells),
+        faults = [e for e in store.events() if e["kind"] in ("fault", "interlock", "error")]
+        info = {"run": str(store.dir), "status": run.status, "stored_status": meta.get("status"),
+                "message": run.note, "procedure": run.procedure, "dwells_done": run.dwells_done,
+                "dwells_total": run.dwells_total, "progress": run.progress, "started": iso_time(run.started_wall),
+                "ended": iso_time(run.ended_wall), "eta_bench_s": run.eta_bench_s, "ended_by": run.ended_by,
+                "bench_time_s": meta.get("t_bench_end"),
+                "wall_s": run.wall_s, "store_bytes": run.store_bytes, "store_mb": round(run.store_bytes / 1e6, 3),
+                "faults": run.faults, "lost_frames": run.lost_frames, "interlock_trips": run.interlock_trips,
+                "redos": run.steps_redone, "samples": sum(d.n_samples for d in dwells), "mode": run.mode,
+                "seed": meta.get("seed"), "procedure_file": meta.get("procedure_file"),
                 "software_version": meta.get("software_version"), "instruments": meta.get("instruments")}
         if args.json:
             print(json.dumps(info, indent=2, default=str))
             return EXIT_OK
-        t = Table(title=f"run {store.dir}", show_header=False)
-        for k, v in info.items():
-            t.add_row(k, str(v))
-        out.print(t)
+        _print_status(run, info)
         for e in faults[-10:]:
-            out.print(f"  [{e['kind']}] t={e['t_bench']:.0f} s: {e['message']}")
+            out.print(f"  [{e['kind']}] t={format_duration(e['t_bench'])}: {e['message']}", highlight=False)
+        if len(faults) > 10:
+            out.print(f"  ({len(faults) - 10} earlier fault events: `bench status --json` has the counts)")
         return EXIT_OK
     finally:
         store.close()
+
+
+def _print_status(run, info: dict) -> None:
+    """`bench status` for a person: times, durations and sizes in units, the instruments as a table."""
+    from bench.cli.runs import STATUS_STYLE
+
+    style = STATUS_STYLE.get(run.status, "")
+    mode = {"sim": f"dry run on the simulators (seed {info['seed']})", "hardware": "hardware run"}.get(run.mode or "", "")
+    ran = format_duration(run.t_bench_s) + " of bench time"
+    if run.wall_s:
+        ran += f" in {format_duration(run.wall_s)} wall"
+    rows = [("status", (f"[{style}]{run.status}[/]" if style else run.status)
+             + (f" (stored: {info['stored_status']})" if info["stored_status"] != run.status else "")),
+            ("message", run.note or ""),
+            ("ended by", run.ended_by or ""),
+            ("procedure", f"{run.procedure} ({info['procedure_file']})" + (f", {mode}" if mode else "")),
+            ("progress", f"{run.dwells_done} of {run.dwells_total} dwells, {run.steps_done} of {run.steps_total} steps "
+                         f"({100 * run.progress:.0f} %), {info['samples']:,} samples"),
+            ("started", format_time(run.started_wall)),
+            ("ended", format_time(run.ended_wall) if run.ended_wall else "—"),
+            ("ETA", "" if run.eta_bench_s is None else f"{format_duration(run.eta_bench_s)} of bench time left"
+                    + (f", about {format_time(run.finish_wall)}" if run.finish_wall else "")),
+            ("ran", ran),
+            ("store", f"{format_mb(run.store_bytes)}  ({run.path})"),
+            ("counts", f"{run.faults} faults, {run.lost_frames} lost frames, {run.interlock_trips} interlock trips, "
+                       f"{run.steps_redone} steps redone"),
+            ("software", f"gyrobench {info['software_version']}")]
+    t = Table(title=f"run {run.name}", show_header=False, box=None, padding=(0, 1), title_justify="left")
+    t.add_column(style="bold", no_wrap=True)
+    t.add_column()
+    for k, v in rows:
+        if v:
+            t.add_row(k, v)
+    out.print(t)
+    if run.instruments:
+        it = Table(title="instruments", title_justify="left")
+        it.add_column("instrument", no_wrap=True)
+        it.add_column("identity")
+        for name, identity in run.instruments.items():
+            it.add_row(name.replace("_", " "), str(identity))
+        out.print(it)
 
 
 def cmd_export(args) -> int:

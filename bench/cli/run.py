@@ -15,6 +15,7 @@ from pathlib import Path
 from rich.table import Table
 
 from bench.errors import BenchError, InputError
+from bench.runsummary import format_mb
 from bench.states import EventKind, RunStatus
 from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name, safe_name
 
@@ -73,7 +74,7 @@ def cmd_plan(args) -> int:
     out.print(f"temperatures: {', '.join(f'{x:g}' for x in plan.temperatures)} °C  ({len(plan.temperatures)})")
     out.print(f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), recorded: {len(plan.recorded_dwells)}")
     out.print(f"estimated duration: {est['duration_s'] / 3600:.2f} h of bench time")
-    out.print(f"estimated data: {est['samples']:,} samples per channel, about {est['store_bytes'] / 1e6:.1f} MB in the run store")
+    out.print(f"estimated data: {est['samples']:,} samples per channel, about {format_mb(est['store_bytes'])} in the run store")
     return EXIT_OK
 
 
@@ -197,7 +198,7 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
     else:
         console.print(f"run {status}: {store.dir}  ({result['dwells']} dwells, {bench_s / 3600:.2f} h bench time in "
                       f"{wall:.1f} s wall" + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "") +
-                      f", store {result['store_bytes'] / 1e6:.1f} MB)")
+                      f", store {format_mb(result['store_bytes'])})")
         if result["message"]:
             console.print(f"  {result['message']}", highlight=False)
         if not isinstance(display, RichDisplay):  # the live panel already ended with these lines

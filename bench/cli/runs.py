@@ -1,0 +1,72 @@
+"""``bench runs``: the runs in a runs directory, with status, progress, start and end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from rich.table import Table
+
+from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, out
+from bench.errors import InputError
+from bench.runsummary import format_duration, format_mb, format_progress, format_span, iso_time, list_runs
+
+STATUS_STYLE = {"completed": "green", "running": "cyan", "stopped": "yellow", "aborted": "yellow",
+                "interrupted": "yellow", "failed": "red", "crashed": "red", "unsafe": "bold red",
+                "not_started": "dim", "unreadable": "red"}
+
+
+def cmd_runs(args) -> int:
+    root = Path(args.dir)
+    if not root.is_dir():
+        raise InputError(str(root), "DIR", "no such directory" if not root.exists() else "not a directory",
+                         "a directory of run stores (`bench run --runs DIR` writes them; default runs/)")
+    runs = list_runs(root)
+    if args.json:
+        print(json.dumps([_json(r) for r in runs], indent=2))
+        return EXIT_OK
+    if not runs:
+        out.print(f"no runs in {root}/")
+        return EXIT_OK
+    t = Table(title=f"runs in {root}/ (newest first)", caption="dwells: stored / planned (and steps done, while not "
+              "complete); times UTC", box=None, padding=(0, 1),
+              pad_edge=False)
+    for c, justify in (("run", "left"), ("status", "left"), ("dwells", "right"), ("started", "left"),
+                       ("ended", "left"), ("bench time", "right"), ("store", "right")):
+        if c == "run":
+            t.add_column(c, min_width=12, overflow="fold")
+        else:
+            t.add_column(c, justify=justify, no_wrap=True)
+    for r in runs:
+        style = STATUS_STYLE.get(r.status, "")
+        started, ended = format_span(r.started_wall, r.ended_wall)
+        if r.running:
+            ended = f"ETA {format_span(r.started_wall, r.finish_wall)[1]}" if r.finish_wall else "…"
+        t.add_row(r.name, f"[{style}]{r.status}[/]" if style else r.status, format_progress(r), started, ended,
+                  format_duration(r.t_bench_s) if not r.error else "—", format_mb(r.store_bytes))
+    out.print(t)
+    for r in runs:
+        if r.error:
+            out.print(f"  [red]{r.name}[/]: {r.error}", highlight=False)
+    return EXIT_OK
+
+
+def _json(r) -> dict:
+    """A run's summary as JSON, with ISO times beside the POSIX ones."""
+    d = r.as_dict()
+    for key in ("started_wall", "updated_wall", "ended_wall", "finish_wall"):
+        d[key.replace("_wall", "_iso")] = iso_time(d[key])
+    return d
+
+
+def register(sub) -> None:
+    """Add ``bench runs`` to the ``bench`` parser."""
+    s = add_command(sub, "runs", "list the runs in a runs directory with status, progress, start and end", """
+bench runs                 # the runs in runs/
+bench runs /data/runs
+bench runs --json          # for scripts
+""")
+    s.add_argument("dir", nargs="?", default=DEFAULT_RUNS, metavar="DIR",
+                   help=f"directory of run stores (default: {DEFAULT_RUNS}/); stores are only read")
+    s.add_argument("--json", action="store_true", help="print the list as JSON (one object per run)")
+    s.set_defaults(func=cmd_runs)
