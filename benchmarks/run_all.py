@@ -142,6 +142,7 @@ def transports() -> dict:
         chamber_ms = (time.perf_counter() - t0) / 500 * 1e3
         ch.close()
         tb = RateTableDriver(sim.table.path).open()
+        tb.identify()
         t0 = time.perf_counter()
         for _ in range(500):
             tb.rate()

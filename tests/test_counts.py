@@ -53,6 +53,7 @@ def test_a_table_refusing_motion_after_its_watchdog_tripped_says_the_watchdog_tr
     from drivers.ratetable.driver import RateTableDriver
 
     drv = RateTableDriver(sim.table.path).open()
+    drv.identify()
     try:
         drv.servo(True)
         drv.set_watchdog(90.0)

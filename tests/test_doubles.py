@@ -68,6 +68,7 @@ def test_second_register_map_drives_the_same_model(sim):
 
 def test_table_accelerates_at_its_limit_and_integrates_position(sim):
     drv = RateTableDriver(sim.table.path).open()
+    drv.identify()
     try:
         drv.servo(True)
         drv.set_acceleration(10)
@@ -89,6 +90,7 @@ def test_table_accelerates_at_its_limit_and_integrates_position(sim):
 
 def test_table_trip_sets_fault_bit_and_stops(sim):
     drv = RateTableDriver(sim.table.path).open()
+    drv.identify()
     try:
         drv.servo(True)
         drv.run(50)

@@ -143,29 +143,35 @@ class ScriptedSerialPeer:
                 os.write(self.master, reply)
 
 
+IDENT = b"TABLE 1\r\n>"  # the identify answer every table exchange starts with (nothing else is sent before it)
+
+
 def test_table_commands_are_byte_exact():
-    peer = ScriptedSerialPeer([b">", b">", b"12.5000\r\n>", b"5\r\n>"])
+    peer = ScriptedSerialPeer([IDENT, b">", b">", b"12.5000\r\n>", b"5\r\n>"])
     drv = RateTableDriver(peer.path, timeout_s=0.5, retries=0).open()
+    drv.identify()
     drv.servo(True)
     drv.run(12.5)
     assert drv.rate() == 12.5
     assert drv.status()["at_rate"] is True
-    assert peer.received == [b"SRV1\r\n", b"JOG12.5000\r\n", b"PVE\r\n", b"STA\r\n"]
+    assert peer.received == [b"VER\r\n", b"SRV1\r\n", b"JOG12.5000\r\n", b"PVE\r\n", b"STA\r\n"]
     drv.close()
 
 
 def test_table_garbled_reply_is_retried():
     faults = []
-    peer = ScriptedSerialPeer([b"\xfe\x07#~\r\n>", b"3.0000\r\n>"])
+    peer = ScriptedSerialPeer([IDENT, b"\xfe\x07#~\r\n>", b"3.0000\r\n>"])
     drv = RateTableDriver(peer.path, timeout_s=0.5, retries=2, on_fault=lambda k, m: faults.append(m)).open()
+    drv.identify()
     assert drv.rate() == 3.0
     assert len(faults) == 1 and "garbled" in faults[0]
     drv.close()
 
 
 def test_table_controller_error_is_raised_not_retried():
-    peer = ScriptedSerialPeer([b"?4 rate outside \xc2\xb1300\r\n>".replace(b"\xc2\xb1", b"+-")])
+    peer = ScriptedSerialPeer([IDENT, b"?4 rate outside \xc2\xb1300\r\n>".replace(b"\xc2\xb1", b"+-")])
     drv = RateTableDriver(peer.path, timeout_s=0.5, retries=3).open()
+    drv.identify()
     with pytest.raises(ProtocolError) as exc:
         drv.run(10.0)
     assert "rate outside" in str(exc.value)
@@ -173,8 +179,9 @@ def test_table_controller_error_is_raised_not_retried():
 
 
 def test_table_missing_reply_times_out():
-    peer = ScriptedSerialPeer([None, None])
+    peer = ScriptedSerialPeer([IDENT, None, None])
     drv = RateTableDriver(peer.path, timeout_s=0.1, retries=1).open()
+    drv.identify()
     with pytest.raises(CommTimeout):
         drv.rate()
     drv.close()

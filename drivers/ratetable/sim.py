@@ -1,4 +1,9 @@
-"""Simulated rate table: acceleration-limited dynamics, and an Aerosmith-style ASCII interface on a pty."""
+"""Simulated rate table: acceleration-limited dynamics, and an ASCII interface on a pty that speaks a command map.
+
+The interface parses each line with the same map the driver builds its lines from
+(``drivers/ratetable/commandmap.py``): what a command means is coded here once, per role; its text,
+argument limits, reply format, refusal format and status bits come from the map.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +14,7 @@ import numpy as np
 from bench.clock import Clock
 from bench.physics import TableDynamics, TableParams
 from drivers.ptyport import PtyEndpoint, serial_number
-from drivers.ratetable.protocol import (ST_AT_RATE, ST_FAULT, ST_MOVING, ST_SERVO, ST_WATCHDOG, PROMPT,
-                                        error_reply, value_reply)
-
-IDENT = "SIM-RATE-TABLE 1-axis,fw=1.0"
+from drivers.ratetable.commandmap import DEFAULT_MAP, Command, CommandMap, ErrorStyle, load_command_map
 
 
 class TableModel:
@@ -34,19 +36,12 @@ class TableModel:
         r = float(self.dyn.rate_at(np.array([t]))[0])
         return r + (float(self.rng.normal(0.0, self.p.rate_noise_dps)) if noisy and r != 0.0 else 0.0)
 
-    def status_word(self) -> int:
-        t = self.clock.now()
-        r = self.rate(t, noisy=False)
-        word = ST_SERVO if self.servo else 0
-        if abs(r - self.dyn.target) > 1e-9:
-            word |= ST_MOVING
-        elif self.servo:
-            word |= ST_AT_RATE
-        if self.fault:
-            word |= ST_FAULT
-        if self.watchdog_latched:
-            word |= ST_WATCHDOG
-        return word
+    def flags(self) -> dict[str, bool]:
+        """The status word's flags now, by the names of a command map's ``status_bits``."""
+        r = self.rate(self.clock.now(), noisy=False)
+        moving = abs(r - self.dyn.target) > 1e-9
+        return {"servo_on": self.servo, "moving": moving, "at_rate": self.servo and not moving, "fault": self.fault,
+                "watchdog_tripped": self.watchdog_latched}
 
     def trip(self, reason: str = "overspeed") -> None:
         """A servo trip: the drive faults and the table coasts to a stop at once."""
@@ -55,19 +50,31 @@ class TableModel:
         self.dyn.halt(self.clock.now())
 
 
-class TableDouble:
-    """The rate table's ASCII interface on a pty."""
+class _Refused(Exception):
+    """A command the table refuses: the map's condition name and the detail text."""
 
-    def __init__(self, model: TableModel, clock: Clock, faults=None, world_lock: threading.RLock | None = None):
+    def __init__(self, condition: str, detail: str):
+        super().__init__(detail)
+        self.condition = condition
+        self.detail = detail
+
+
+class TableDouble:
+    """The rate table's ASCII interface on a pty, speaking ``command_map``."""
+
+    def __init__(self, model: TableModel, clock: Clock, faults=None, world_lock: threading.RLock | None = None,
+                 command_map: str | CommandMap = DEFAULT_MAP):
+        self.map = command_map if isinstance(command_map, CommandMap) else load_command_map(command_map)
         self.model = model
         self.clock = clock
         self.faults = faults
         self.watchdog_s = 0.0
         self._last_cmd_t = 0.0
         self._buf = bytearray()
+        self.error_queue: list[str] = []  # queue-style maps: refusals wait here for the error query
         # held while the table's profile changes or is read for time passing: the DAQ reads it from another thread
         self._lock = world_lock if world_lock is not None else threading.RLock()
-        self.ident = f"{IDENT},sn={serial_number()}"
+        self.ident = self.map.sim_identity.format(serial=serial_number())
         self.endpoint = PtyEndpoint("ratetable", self._on_bytes)
         self.path = self.endpoint.path
         clock.subscribe(self._on_time)
@@ -99,80 +106,139 @@ class TableDouble:
                 if reply is not None:
                     self.endpoint.write(reply)
 
+    # -- framing (from the map) ---------------------------------------------------------------------
+    def _frame(self, text: str | None) -> bytes:
+        """An answer as the map frames it: a value line (if any), then the prompt (if the map has one)."""
+        fr = self.map.framing
+        out = (text.encode("ascii") + fr.line_end) if text is not None else b""
+        return out + (fr.prompt or b"")
+
     def _handle(self, line: bytes) -> bytes | None:
         m = self.model
         t = self.clock.now()
         self._last_cmd_t = t
         m.watchdog_tripped = False  # any command re-arms the watchdog (the status bit stays until CLR)
+        m.commands.append((t, line.decode("ascii", "replace")))
         if self.faults is not None:
             kind = self.faults.take("ratetable", t)
             if kind == "serial_no_reply":
                 return None
             if kind == "serial_garbage":
-                return b"\xfe\x07#~\r\n>"
+                return b"\xfe\x07#~" + self.map.framing.line_end + (self.map.framing.prompt or b"")
             if kind == "table_trip":
                 m.trip("fault injected")
+        errors = self.map.errors
         try:
             text = line.decode("ascii")
         except UnicodeDecodeError:
-            return error_reply(1, "non-ASCII command")
-        cmd, arg = text[:3].upper(), text[3:].strip()
+            text = None
+        if errors.style is ErrorStyle.INLINE:
+            if text is None:
+                return self._frame(errors.render("non_ascii", "non-ASCII command"))
+            try:
+                return self._frame(self._execute(text, t))
+            except _Refused as exc:
+                return self._frame(errors.render(exc.condition, exc.detail))
+        if text is None:
+            self.error_queue.append(errors.render("non_ascii", "non-ASCII command"))
+            return None
+        answers = []
+        for part in text.split(self.map.framing.compound):
+            try:
+                value = self._execute(part.strip(), t)
+            except _Refused as exc:
+                self.error_queue.append(errors.render(exc.condition, exc.detail))
+                break  # the rest of a compound line is not executed after an error
+            if value is not None:
+                answers.append(value)
+        return self._frame(self.map.framing.compound.join(answers)) if answers else None
 
-        def number() -> float:
-            return float(arg)
+    # -- meaning (one handler per role) ----------------------------------------------------------------
+    def _execute(self, text: str, t: float) -> str | None:
+        """Carry out one command; return its reply value text (None for a setting)."""
+        found = self.map.match(text)
+        if found is None:
+            head = text.split()[0] if text.split() else text
+            if not self.map.framing.arg_separator:
+                head = head[:3].upper()
+            raise _Refused("unknown_command", f"unknown command '{head}'")
+        cmd, arg_text = found
+        values = self._arguments(cmd, arg_text)
+        value = getattr(self, f"_do_{cmd.name}")(t, *values)
+        return cmd.reply.encode(value) if cmd.is_query else None
 
-        try:
-            if cmd == "VER":
-                return value_reply(self.ident)
-            if cmd == "SRV":
-                if arg not in ("0", "1"):
-                    return error_reply(3, "SRV takes 0 or 1")
-                if arg == "1" and m.fault:
-                    return error_reply(5, "drive faulted: send CLR")
-                m.servo = arg == "1"
-                if not m.servo:
-                    m.dyn.command(t, 0.0)
-                return PROMPT
-            if cmd == "ACL":
-                a = number()
-                if not 0 < a <= m.p.max_accel_dps2:
-                    return error_reply(4, f"acceleration outside (0, {m.p.max_accel_dps2}]")
-                m.dyn.accel = a
-                return PROMPT
-            if cmd == "JOG":
-                r = number()
-                if not m.servo:
-                    return error_reply(6, "servo off")
-                if abs(r) > m.p.max_rate_dps:
-                    return error_reply(4, f"rate outside ±{m.p.max_rate_dps}")
-                m.dyn.command(t, r)
-                return PROMPT
-            if cmd == "STO":
-                m.dyn.command(t, 0.0)
-                return PROMPT
-            if cmd == "PVE":
-                return value_reply(f"{m.rate(t):.4f}")
-            if cmd == "PPO":
-                return value_reply(f"{m.dyn.position_at(t):.4f}")
-            if cmd == "STA":
-                return value_reply(str(m.status_word()))
-            if cmd == "MCO":
-                tol = number() if arg else 0.01
-                done = abs(m.rate(t, noisy=False) - m.dyn.target) <= tol
-                return value_reply("1" if done else "0")
-            if cmd == "CLR":
-                m.fault = False
-                m.watchdog_latched = False
-                return PROMPT
-            if cmd == "WDT":
-                s = number()
-                if s < 0:
-                    return error_reply(4, "watchdog seconds must be ≥ 0")
-                self.watchdog_s = s
-                return PROMPT
-        except ValueError:
-            return error_reply(3, f"bad number '{arg}'")
-        return error_reply(2, f"unknown command '{cmd}'")
+    def _arguments(self, cmd: Command, text: str) -> list:
+        parts = [p.strip() for p in text.split(",")] if text else []
+        values = []
+        for i, arg in enumerate(cmd.args):
+            if i >= len(parts) or not parts[i]:
+                if arg.default is None:
+                    raise _Refused("bad_argument", f"{cmd.header} needs {arg.name}")
+                values.append(arg.default)
+                continue
+            try:
+                value = arg.decode(parts[i])
+            except ValueError:
+                if arg.false_word is not None:
+                    raise _Refused("bad_argument", f"{cmd.header} takes {arg.false_word} or {arg.true_word}") from None
+                raise _Refused("bad_argument", f"bad number '{parts[i]}'") from None
+            problem = arg.problem(value)
+            if problem:
+                raise _Refused("out_of_range", f"{arg.name} {problem}")
+            values.append(value)
+        return values
+
+    def _do_identify(self, t: float) -> str:
+        return self.ident
+
+    def _do_error(self, t: float) -> str:
+        return self.error_queue.pop(0) if self.error_queue else self.map.errors.render_no_error()
+
+    def _do_servo(self, t: float, enabled: bool) -> None:
+        m = self.model
+        if enabled and m.fault:
+            raise _Refused("faulted", f"drive faulted: send {self.map['clear_fault'].header}")
+        m.servo = enabled
+        if not m.servo:
+            m.dyn.command(t, 0.0)
+
+    def _do_acceleration(self, t: float, a: float) -> None:
+        m = self.model
+        if not 0 < a <= m.p.max_accel_dps2:
+            raise _Refused("out_of_range", f"acceleration outside (0, {m.p.max_accel_dps2}]")
+        m.dyn.accel = a
+
+    def _do_rate_mode(self, t: float, r: float) -> None:
+        m = self.model
+        if not m.servo:
+            raise _Refused("servo_off", "servo off")
+        if abs(r) > m.p.max_rate_dps:
+            raise _Refused("out_of_range", f"rate outside +-{m.p.max_rate_dps}")
+        m.dyn.command(t, r)
+
+    def _do_stop(self, t: float) -> None:
+        self.model.dyn.command(t, 0.0)
+
+    def _do_rate(self, t: float) -> float:
+        return self.model.rate(t)
+
+    def _do_position(self, t: float) -> float:
+        return self.model.dyn.position_at(t)
+
+    def _do_status(self, t: float) -> int:
+        flags = self.model.flags()
+        return sum(bit for name, bit in self.map.status_bits.items() if flags[name])
+
+    def _do_motion_complete(self, t: float, tol: float) -> bool:
+        m = self.model
+        return abs(m.rate(t, noisy=False) - m.dyn.target) <= tol
+
+    def _do_clear_fault(self, t: float) -> None:
+        self.model.fault = False
+        self.model.watchdog_latched = False
+
+    def _do_watchdog(self, t: float, seconds: float) -> None:
+        self.watchdog_s = seconds
 
     def close(self) -> None:
         self.endpoint.close()
