@@ -1,0 +1,114 @@
+"""``bench serve``: the read-only web dashboard over a runs directory (docs/serve.md)."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import signal
+import sys
+from pathlib import Path
+
+from bench.errors import InputError
+from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, console, number
+
+TOKEN_ENV = "BENCH_SERVE_TOKEN"
+MIN_TOKEN_CHARS = 16
+DEFAULT_PORT = 8765
+
+
+def is_loopback(host: str) -> bool:
+    """True for an address only this machine reaches (127.0.0.0/8, ::1, ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to anything
+
+
+def access_token(token_file: str | None) -> str | None:
+    """The access token from ``--token-file`` or $BENCH_SERVE_TOKEN (None if neither); too short is refused."""
+    if token_file:
+        where = token_file
+        try:
+            text = Path(token_file).read_text().strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(token_file, "--token-file", f"an unreadable file ({exc})",
+                             "a text file holding the access token") from None
+    elif os.environ.get(TOKEN_ENV):
+        where, text = f"${TOKEN_ENV}", os.environ[TOKEN_ENV].strip()
+    else:
+        return None
+    if len(text) < MIN_TOKEN_CHARS or any(c.isspace() for c in text):
+        raise InputError(where, "--token-file" if token_file else TOKEN_ENV, f"a token of {len(text)} characters",
+                         f"at least {MIN_TOKEN_CHARS} characters without spaces (for example the output of "
+                         "`python3 -c 'import secrets; print(secrets.token_urlsafe())'`)", "access token too weak")
+    return text
+
+
+def cmd_serve(args) -> int:
+    from waitress import create_server
+
+    from bench.serve import create_app
+
+    runs = Path(args.runs_dir)
+    if not runs.is_dir():
+        raise InputError(str(runs), "RUNS", "not a directory" if runs.exists() else "no such directory",
+                         "the runs directory `bench run --runs` writes into")
+    for r in args.reports:
+        if not Path(r).is_dir():
+            raise InputError(r, "--reports", "not a directory", "a directory holding `bench report`/`bench diagnose` outputs")
+    token = access_token(args.token_file)
+    if not is_loopback(args.host) and token is None:
+        raise InputError(args.host, "--host", "a non-loopback address without an access token",
+                         f"127.0.0.1 (the default), or an access token in --token-file or ${TOKEN_ENV} "
+                         f"(at least {MIN_TOKEN_CHARS} characters)", "refusing to open the dashboard to the network")
+    app = create_app(runs, args.reports, token)
+    try:
+        server = create_server(app, host=args.host, port=args.port, threads=4, ident="gyrobench",
+                               clear_untrusted_proxy_headers=True)
+    except OSError as exc:
+        raise InputError(f"{args.host}:{args.port}", "--host/--port", exc.strerror or str(exc),
+                         "an address of this machine and a free port (0: any free port)", "cannot listen") from None
+    host = server.effective_host
+    url = f"http://{'[' + host + ']' if ':' in str(host) else host}:{server.effective_port}/"
+    print(url, flush=True)  # alone on stdout, for scripts
+    console.print(f"serving {runs}/ read-only at {url}" + (" (open it once as …/?token=TOKEN)" if token else "")
+                  + "; Ctrl-C stops", highlight=False)
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        server.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+    console.print("dashboard stopped")
+    return EXIT_OK
+
+
+def register(sub) -> None:
+    """Add ``bench serve`` to the ``bench`` parser."""
+    s = add_command(sub, "serve", "a read-only web dashboard of the runs: progress, ETA, plots, events, reports", """
+bench serve                                    # runs/ at http://127.0.0.1:8765/
+bench serve /data/runs --reports reports/out   # with links to the reports written there
+bench serve --host 0.0.0.0 --token-file ~/.bench-token   # for desks and phones: the token is required
+""", description="Serve a read-only web dashboard of a runs directory: each run's status, progress and ETA, "
+                 "chamber and DUT temperature and table rate plots, faults, lost frames, events and report links, "
+                 "updated live. It opens every run store read-only and writes nothing (docs/serve.md).")
+    s.add_argument("runs_dir", nargs="?", default=DEFAULT_RUNS, metavar="RUNS",
+                   help=f"the runs directory (default: {DEFAULT_RUNS}/)")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1, this machine only); any other needs an access token")
+    s.add_argument("--port", type=number("--port", 0, 65535, integer=True), default=DEFAULT_PORT,
+                   help=f"TCP port (0 to 65535; 0 picks a free one; default {DEFAULT_PORT})")
+    s.add_argument("--token-file", metavar="FILE",
+                   help=f"file holding the access token every request must carry (or set ${TOKEN_ENV}); "
+                        f"at least {MIN_TOKEN_CHARS} characters")
+    s.add_argument("--reports", action="append", default=[], metavar="DIR",
+                   help="directory of reports (`bench report -o`, `bench diagnose --report`) to link to their runs "
+                        "(repeatable)")
+    s.set_defaults(func=cmd_serve)

@@ -1,0 +1,159 @@
+"""What the dashboard's pages fetch: run summaries and one run's readings, events and reports, as JSON.
+
+Everything is read through ``bench.runsummary`` (``RunStore.open(readonly=True)``, one short read
+per request, so a controller's checkpoints are not held back), and the reports are found by the
+``source`` their ``fit.json`` / ``diagnosis.json`` name. Nothing here writes a file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.runsummary import RunSummary, list_runs, read_run
+
+# the events shown as faults (and their recovery) next to the plots
+FAULT_KINDS = ("fault", "comm_loss", "comm_restored", "interlock", "interlock_clear", "error", "remeasure", "redo",
+               "safe_state_alarm", "store_damage", "guardian_safe_state")
+REPORT_INDEXES = {"fit.json": ("report.html", "report.md", "fit.json", "scale_factor.h"),
+                  "diagnosis.json": ("diagnosis.html", "diagnosis.md", "diagnosis.json")}
+MAX_REPORT_DEPTH = 3  # folders below a --reports directory searched for reports
+MAX_REPORT_ENTRIES = 5000  # directory entries looked at per scan, so a huge tree cannot stall a page
+
+
+def _num(x) -> float | None:
+    """A float for JSON: NaN (a reading that did not come) becomes null."""
+    if x is None:
+        return None
+    x = float(x)
+    return None if math.isnan(x) or math.isinf(x) else round(x, 4)
+
+
+def summary_json(s: RunSummary) -> dict:
+    return s.as_dict()
+
+
+def runs_json(runs_dir: Path) -> list[dict]:
+    return [summary_json(s) for s in list_runs(runs_dir)]
+
+
+def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
+             reports: "ReportIndex | None" = None) -> dict:
+    """One run for its page: the summary, the monitor readings after ``since_t`` (bench s), the events
+    from index ``events_from`` on, the dwells that lost frames, DUT power and report links.
+
+    The DUT temperature is null outside the intervals the DUT was powered: the engine keeps the
+    last value it read, which is no reading of an unpowered DUT.
+    """
+    view = read_run(run_dir)
+    out: dict = {"summary": summary_json(view.summary), "monitor": {"t": [], "sp": [], "pv": [], "rate": [], "dut": []},
+                 "events": [], "events_total": 0, "lost_frames": [], "dut_power": [], "reports": []}
+    if view.summary.error:
+        return out
+    rows = view.monitor
+    if since_t is not None and len(rows):
+        rows = rows[rows[:, 0] > since_t]
+    powered = view.dut_power
+    mon = out["monitor"]
+    for t, sp, pv, rate, dut in rows.tolist():
+        on = any(a <= t and (b is None or t <= b) for a, b in powered)
+        mon["t"].append(_num(t))
+        mon["sp"].append(_num(sp))
+        mon["pv"].append(_num(pv))
+        mon["rate"].append(_num(rate))
+        mon["dut"].append(_num(dut) if on else None)
+    out["events_total"] = len(view.events)
+    out["events"] = [{"i": i, "t_bench": _num(e["t_bench"]), "t_wall": e["t_wall"], "kind": e["kind"], "step": e["step"],
+                      "message": e["message"], "fault": e["kind"] in FAULT_KINDS} for i, e in enumerate(view.events) if i >= events_from]
+    out["lost_frames"] = [{"step": d.step, "temperature_c": d.temperature_sp_c, "rate_dps": d.rate_cmd_dps,
+                           "lost_frames": d.lost_frames, "samples": d.n_samples}
+                          for d in view.dwells if d.lost_frames]
+    out["dut_power"] = [[_num(a), _num(b)] for a, b in powered]
+    if reports is not None:
+        out["reports"] = reports.for_run(Path(run_dir))
+    return out
+
+
+@dataclass(frozen=True)
+class ReportLink:
+    title: str
+    href: str
+
+
+class ReportIndex:
+    """Reports under the ``--reports`` directories, matched to runs by the ``source`` they name.
+
+    A report directory is served only if one of its index files (``fit.json``, ``diagnosis.json``)
+    names a run; only the files ``bench report`` / ``bench diagnose`` write there are linked.
+    """
+
+    def __init__(self, roots: list[Path]):
+        self.roots = [Path(r) for r in roots]
+
+    def _index_files(self):
+        seen = 0
+        for root in self.roots:
+            for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
+                depth = len(Path(dirpath).relative_to(root).parts)
+                seen += len(dirnames) + len(filenames)
+                if depth >= MAX_REPORT_DEPTH or seen > MAX_REPORT_ENTRIES:
+                    dirnames[:] = []
+                dirnames.sort()
+                for name in REPORT_INDEXES:
+                    if name in filenames:
+                        yield root, Path(dirpath), name
+                if seen > MAX_REPORT_ENTRIES:
+                    return
+
+    def for_run(self, run_dir: Path) -> list[dict]:
+        """Links to every report file of this run, as {"title", "href"} (href under ``/reports/``)."""
+        links = []
+        for i, (root, folder, index) in enumerate(self._index_files()):
+            try:
+                source = json.loads((folder / index).read_text()).get("source")
+            except (OSError, ValueError, AttributeError):
+                continue
+            if not isinstance(source, str) or not _same_run(source, run_dir):
+                continue
+            rel = folder.relative_to(root)
+            root_no = self.roots.index(root)
+            for name in REPORT_INDEXES[index]:
+                if (folder / name).is_file():
+                    href = f"/reports/{root_no}/" + "/".join((*rel.parts, name))
+                    links.append({"title": f"{rel.as_posix() if rel.parts else root.name}/{name}", "href": href})
+        return links
+
+    def file(self, root_no: int, rel: str) -> tuple[Path, str] | None:
+        """(folder, name) of a linkable report file, or None: only files a report index lists, beside it."""
+        if not 0 <= root_no < len(self.roots):
+            return None
+        root = self.roots[root_no]
+        parts = Path(rel).parts
+        if not parts or any(p in ("..", "") or p.startswith(".") for p in parts):
+            return None
+        folder, name = root.joinpath(*parts[:-1]), parts[-1]
+        for index, names in REPORT_INDEXES.items():
+            if name in names and (folder / index).is_file() and (folder / name).is_file():
+                return folder, name
+        if len(parts) >= 2 and parts[-2] == "figures" and name.endswith(".png"):  # a report's figures
+            parent = folder.parent
+            if any((parent / index).is_file() for index in REPORT_INDEXES) and (folder / name).is_file():
+                return folder, name
+        return None
+
+
+def _same_run(source: str, run_dir: Path) -> bool:
+    """A report's ``source`` is this run: the same directory (or its run.sqlite), or, for a relative
+    source that does not resolve from here, the same run name."""
+    p = Path(source)
+    if p.name == "run.sqlite":
+        p = p.parent
+    try:
+        if p.exists():
+            return p.resolve() == run_dir.resolve()
+    except OSError:
+        return False
+    return not p.is_absolute() and p.name == run_dir.name

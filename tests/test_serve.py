@@ -1,0 +1,195 @@
+"""``bench serve``: read-only over run stores (finished and being written), the access token, report links.
+
+The pages themselves, in a real browser over a paced dry run, are in test_serve_browser.py.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+
+from bench.cli import main
+from bench.serve import create_app
+from bench.store import RunStore
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "procedures" / "smoke.yaml"
+TOKEN = "s3cret-token-for-tests-0123456789"
+
+
+def _files(d: Path) -> dict[str, str]:
+    """Every file under d with the digest of its content."""
+    return {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """A runs directory with a completed smoke run, and a reports directory with its report's files."""
+    base = tmp_path_factory.mktemp("serve")
+    runs, reports = base / "runs", base / "reports"
+    assert main(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "done", "--quiet"]) == 0
+    rep = reports / "done"
+    rep.mkdir(parents=True)
+    (rep / "fit.json").write_text(json.dumps({"source": str(runs / "done")}))
+    (rep / "report.html").write_text("<html>the report</html>")
+    (rep / "notes.txt").write_text("not a report file")
+    other = reports / "other"
+    other.mkdir()
+    (other / "fit.json").write_text(json.dumps({"source": str(base / "elsewhere" / "done")}))
+    (other / "report.html").write_text("<html>another run's report</html>")
+    return runs, reports
+
+
+def _get(client, url: str, **kw):
+    resp = client.get(url, **kw)
+    assert resp.status_code == 200, (url, resp.status_code, resp.data[:200])
+    return resp
+
+
+def test_serving_every_page_of_a_finished_run_leaves_its_store_byte_identical_and_adds_no_file(site):
+    runs, reports = site
+    before = _files(runs)
+    assert not any(n.endswith(("-wal", "-shm")) for n in before)
+    client = create_app(runs, [reports]).test_client()
+    for _ in range(2):
+        for url in ("/", "/run/done", "/api/runs", "/api/runs/done", "/api/runs/done?since=600&events_from=10",
+                    "/static/uPlot.iife.min.js", "/static/run.js"):
+            _get(client, url)
+    assert _files(runs) == before  # same files, same bytes: no -wal, no -shm, nothing touched
+
+
+def test_the_run_api_gives_readings_events_and_counts_incrementally(site):
+    runs, _ = site
+    client = create_app(runs).test_client()
+    full = _get(client, "/api/runs/done").get_json()
+    store = RunStore.open(runs / "done", readonly=True)
+    try:
+        rows, events = store.monitor_rows(), store.events()
+    finally:
+        store.close()
+    mon = full["monitor"]
+    assert mon["t"] == pytest.approx(rows[:, 0].tolist()) and len(full["events"]) == full["events_total"] == len(events)
+    assert full["summary"]["status"] == "completed" and full["summary"]["progress"] == 1.0
+    # the DUT's temperature only while it is powered: the engine's stale value after power-off is not shown
+    powered = [any(a <= t and (b is None or t <= b) for a, b in full["dut_power"]) for t in mon["t"]]
+    assert all(d is None for d, on in zip(mon["dut"], powered) if not on)
+    stale = [r[4] for r, on in zip(rows, powered) if not on and r[4] == r[4]]  # what the store holds there
+    assert stale, "the smoke run's store keeps a DUT temperature after power-off: the case this hides"
+    shown = [d for d, on in zip(mon["dut"], powered) if on]
+    held = [None if r[4] != r[4] else pytest.approx(r[4], abs=1e-4) for r, on in zip(rows, powered) if on]
+    assert shown == held and any(d is not None for d in shown)
+    mid = mon["t"][len(mon["t"]) // 2]
+    part = _get(client, f"/api/runs/done?since={mid}&events_from=20").get_json()
+    assert part["monitor"]["t"] == [t for t in mon["t"] if t > mid]
+    assert [e["i"] for e in part["events"]] == list(range(20, len(events)))
+    assert client.get("/api/runs/done?since=soon").status_code == 400
+
+
+def test_unknown_runs_and_paths_outside_the_runs_directory_are_not_found(site):
+    runs, reports = site
+    client = create_app(runs, [reports]).test_client()
+    for url in ("/run/nope", "/api/runs/nope", "/api/runs/..", "/api/runs/%2E%2E%2Fdone", "/run/.hidden",
+                "/reports/0/done/notes.txt", "/reports/0/../runs/done/run.sqlite", "/reports/1/done/report.html",
+                "/reports/0/done/.gyrobench-outputs.json"):
+        assert client.get(url).status_code == 404, url
+
+
+def test_a_run_links_to_its_own_reports_only(site):
+    runs, reports = site
+    client = create_app(runs, [reports]).test_client()
+    links = _get(client, "/api/runs/done").get_json()["reports"]
+    assert sorted(link["href"] for link in links) == ["/reports/0/done/fit.json", "/reports/0/done/report.html"]
+    assert b"the report" in _get(client, "/reports/0/done/report.html").data
+    assert create_app(runs).test_client().get("/api/runs/done").get_json()["reports"] == []  # no --reports: none
+
+
+def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
+    """A controller holds the store open (WAL) and keeps writing: each poll sees what it committed."""
+    from bench.runlock import RunLock
+    from bench.estimate import estimate, step_durations
+    from bench.procedure import load_procedure
+    from bench.states import EventKind
+
+    runs, _ = site
+    done = RunStore.open(runs / "done", readonly=True)
+    bench = done.meta("bench_config")
+    done.close()
+    live_runs = tmp_path / "runs"
+    store = RunStore.create(live_runs / "live")
+    lock = RunLock.acquire(live_runs / "live", "test")
+    try:
+        store.set_meta("procedure_text", SMOKE.read_text())
+        store.set_meta("procedure_file", str(SMOKE))
+        store.set_meta("bench_config", bench)
+        store.set_meta("status", "running")
+        store.event(0.0, EventKind.RUN_START, "run of smoke started")
+        store.event(0.0, EventKind.STEP_START, "set chamber to 25 °C", 0)
+        for i in range(12):  # more than one monitor batch
+            store.monitor(30.0 * i, 25.0, 23.0 + 0.1 * i, None, None)
+        store.flush_monitor()
+        assert (live_runs / "live" / "run.sqlite-wal").exists()
+        before = set(p.name for p in (live_runs / "live").iterdir())
+        client = create_app(live_runs).test_client()
+        first = _get(client, "/api/runs/live").get_json()
+        s = first["summary"]
+        assert s["status"] == "running" and s["steps_done"] == 0 and first["monitor"]["t"][-1] == 330.0
+        plan = load_procedure(SMOKE)
+        first_step = step_durations(plan, bench)[0]
+        expected = estimate(plan, bench)["duration_s"]
+        # ETA in the first step: the plan's expected duration less what the first step has used of its own
+        assert s["eta_bench_s"] == pytest.approx(expected - min(330.0, first_step))
+        store.monitor(360.0, 25.0, 24.3, None, None)
+        store.event(360.0, EventKind.SETPOINT_REACHED, "chamber at 24.5 °C", 0)
+        store.mark_step_done(0, "set_temperature", 360.0)
+        nxt = _get(client, "/api/runs/live?since=330&events_from=2").get_json()
+        assert nxt["monitor"]["t"] == [360.0] and [e["kind"] for e in nxt["events"]] == ["setpoint_reached"]
+        assert nxt["summary"]["steps_done"] == 1 and 0 < nxt["summary"]["progress"] < 1
+        assert nxt["summary"]["eta_bench_s"] < s["eta_bench_s"]
+        assert set(p.name for p in (live_runs / "live").iterdir()) == before  # the server added no file
+    finally:
+        store.close()
+        lock.release()
+
+
+def test_with_a_token_every_request_must_carry_it(site):
+    runs, _ = site
+    client = create_app(runs, token=TOKEN).test_client()
+    for url in ("/", "/api/runs", "/run/done", "/static/run.js", f"/?token={TOKEN[:-1]}"):
+        assert client.get(url).status_code == 401, url
+    assert client.get("/api/runs", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+    first = client.get(f"/run/done?token={TOKEN}")
+    assert first.status_code == 303 and first.headers["Location"].endswith("/run/done")  # token out of the address
+    assert "HttpOnly" in first.headers["Set-Cookie"]
+    assert client.get("/api/runs").status_code == 200  # the cookie carries it from now on
+
+
+def _cli(capsys, *argv: str) -> tuple[int, str]:
+    code = main(["serve", *argv])
+    return code, capsys.readouterr().err
+
+
+def test_a_non_loopback_host_without_a_token_is_refused(site, tmp_path, capsys, monkeypatch):
+    runs, _ = site
+    monkeypatch.delenv("BENCH_SERVE_TOKEN", raising=False)
+    for host in ("0.0.0.0", "192.0.2.7", "bench-pc.example", "::"):
+        code, err = _cli(capsys, str(runs), "--host", host, "--port", "0")
+        assert code == 2 and "--host" in err and "token" in err, (host, err)
+    weak = tmp_path / "weak"
+    weak.write_text("short\n")
+    code, err = _cli(capsys, str(runs), "--host", "0.0.0.0", "--token-file", str(weak))
+    assert code == 2 and str(weak) in err and "at least 16" in err
+    monkeypatch.setenv("BENCH_SERVE_TOKEN", "tiny")
+    code, err = _cli(capsys, str(runs), "--host", "0.0.0.0")
+    assert code == 2 and "BENCH_SERVE_TOKEN" in err
+    code, err = _cli(capsys, str(tmp_path / "nowhere"))
+    assert code == 2 and "nowhere" in err and "RUNS" in err
+
+
+def test_loopback_addresses_need_no_token():
+    from bench.cli.serve import is_loopback
+
+    assert all(is_loopback(h) for h in ("127.0.0.1", "127.3.4.5", "::1", "[::1]", "localhost"))
+    assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "10.0.0.2", "bench-pc", "localhost.example"))
