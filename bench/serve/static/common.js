@@ -26,16 +26,17 @@ const bench = {
     for (const c of children) e.append(c);
     return e;
   },
-  setBar(bar, fraction) {
+  setBar(bar, fraction, status) {
     const pct = Math.max(0, Math.min(100, 100 * fraction));
+    bar.querySelector(".fill").className = "fill " + (status ? bench.statusClass(status) : "");
     bar.dataset.progress = pct.toFixed(1);
     bar.setAttribute("aria-valuenow", pct.toFixed(1));
     bar.querySelector(".fill").style.width = pct + "%";
     bar.querySelector(".pct").textContent = pct.toFixed(1) + " %";
   },
-  bar(fraction) {
+  bar(fraction, status) {
     const b = bench.el("div", {class: "bar small", role: "progressbar"}, bench.el("div", {class: "fill"}), bench.el("span", {class: "pct"}));
-    bench.setBar(b, fraction);
+    bench.setBar(b, fraction, status);
     return b;
   },
   // poll(url, every, onData): fetch JSON now and then every `every` ms (slower while the server is away)

@@ -6,13 +6,13 @@
   const every = Number(root.dataset.pollMs) || 2000;
   function row(s) {
     const link = bench.el("a", {href: root.dataset.runBase + encodeURIComponent(s.name), class: "runlink", text: s.name});
-    const name = bench.el("td", {}, link, bench.el("div", {class: "muted small", text: s.procedure + (s.mode === "sim" ? " · dry run" : "")}));
-    const status = bench.el("td", {}, bench.el("span", {class: "badge " + bench.statusClass(s.status), text: s.status}));
-    const prog = bench.el("td", {class: "wide"}, bench.bar(s.progress),
+    const name = bench.el("td", {class: "name"}, link, bench.el("div", {class: "muted small", text: s.procedure + (s.mode === "sim" ? " · dry run" : "")}));
+    const status = bench.el("td", {class: "status"}, bench.el("span", {class: "badge " + bench.statusClass(s.status), text: s.status}));
+    const prog = bench.el("td", {class: "wide"}, bench.bar(s.progress, s.status),
       bench.el("div", {class: "muted small", text: s.error ? s.error : `${s.dwells_done}/${s.dwells_total} dwells, step ${s.steps_done}/${s.steps_total}`}));
-    const started = bench.el("td", {text: bench.clock(s.started_wall)});
-    const end = bench.el("td", {text: s.status === "running" ? (s.finish_wall ? "≈ " + bench.clock(s.finish_wall) : "–") : bench.clock(s.ended_wall)});
-    const faults = bench.el("td", {class: "num", text: String(s.faults + s.interlock_trips)});
+    const started = bench.el("td", {class: "started", text: bench.clock(s.started_wall)});
+    const end = bench.el("td", {class: "ends", text: s.status === "running" ? (s.finish_wall ? "≈ " + bench.clock(s.finish_wall) : "–") : bench.clock(s.ended_wall)});
+    const faults = bench.el("td", {class: "num faults", text: String(s.faults + s.interlock_trips)});
     return bench.el("tr", {"data-run": s.name, "data-status": s.status, "data-progress": (100 * s.progress).toFixed(1)},
                     name, status, prog, started, end, faults);
   }

@@ -58,7 +58,7 @@
     const err = $("error");
     err.hidden = !s.error;
     err.textContent = s.error || "";
-    bench.setBar($("progress"), s.progress);
+    bench.setBar($("progress"), s.progress, s.status);
     $("step").textContent = `${s.steps_done}/${s.steps_total}` + (s.current_step ? `: ${s.current_step}` : "");
     $("dwells").textContent = `${s.dwells_done}/${s.dwells_total}`;
     if (s.status === "running") {
