@@ -193,3 +193,22 @@ def test_loopback_addresses_need_no_token():
 
     assert all(is_loopback(h) for h in ("127.0.0.1", "127.3.4.5", "::1", "[::1]", "localhost"))
     assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "10.0.0.2", "bench-pc", "localhost.example"))
+
+
+def test_the_docs_examples_parse_and_its_options_table_is_the_commands():
+    """docs/serve.md: every `bench serve` line parses, and its table lists exactly the command's options."""
+    import re
+    import shlex
+
+    from bench.cli import build_parser
+
+    text = (ROOT / "docs" / "serve.md").read_text()
+    lines = [line for line in re.findall(r"^(bench serve[^\n]*)$", text, flags=re.M)]
+    assert len(lines) >= 2
+    for line in lines:
+        args = build_parser().parse_args(shlex.split(line)[1:])
+        assert args.func.__name__ == "cmd_serve"
+    table = set(re.findall(r"^\| `(-[-\w]+)", text, flags=re.M))
+    sub = build_parser().subcommands["serve"]
+    options = {o for a in sub._actions for o in a.option_strings if o.startswith("--") and o != "--help"}
+    assert table == options
