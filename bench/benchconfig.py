@@ -6,7 +6,8 @@ from pathlib import Path
 
 import yaml
 
-from bench.schema import F, OneOf, Schema, load_validated, load_yaml, validate
+from bench.procedure import DUT_ITEM, MAX_CHANNELS, parse_duts
+from bench.schema import F, ListOf, OneOf, Schema, load_validated, load_yaml, validate
 
 
 def _regex_problem(text: str) -> str | None:
@@ -68,6 +69,9 @@ BENCH_SCHEMA = Schema({
         "temp_slope_mv_per_c": F("float", default=10.0, min=0.01),
         "watchdog": F("duration", default=0.0, min=0, doc="DUT power off if the controller is silent this long (0: off)"),
         "identity": _identity("answer to IDENT"),
+        "channels": F("int", default=2, min=1, max=MAX_CHANNELS, doc="the DAQ's DUT channels (the box reports its own)"),
+        "duts": F(ListOf(DUT_ITEM, max_len=MAX_CHANNELS), default=list,
+                  doc="the DUTs mounted on the fixture: {channel: N, serial: ID} each"),
     }, name="daq"), required=True),
     "engine": F(Schema({
         "monitor_interval": F("duration", default=30.0, min=0.01, max=600),
@@ -91,6 +95,7 @@ def load_bench(path: str | Path) -> dict:
     a config copied from elsewhere cannot make the controller read files it was not given.
     """
     data, doc = load_validated(path, BENCH_SCHEMA, "bench config")
+    check_duts(data, doc)
     check_watchdogs(data, doc)
     check_ranges(data, doc)
     m = data["chamber"]["map"]
@@ -106,6 +111,21 @@ def load_bench(path: str | Path) -> dict:
         data["chamber"]["map"] = str(target)
     check_chamber_writes(data, doc)
     return data
+
+
+def check_duts(data: dict, doc) -> None:
+    """The mounted DUTs: each channel and serial once, every channel within ``daq.channels``;
+    stored as ``{channel, serial}`` mappings in channel order."""
+    from bench.errors import InputError
+
+    slots = parse_duts(doc, data["daq"]["duts"], ("daq", "duts"))
+    box = data["daq"]["channels"]
+    for i, item in enumerate(data["daq"]["duts"]):
+        channel = item if isinstance(item, int) else item["channel"]
+        if channel > box:
+            raise InputError(doc.place(("daq", "duts", i)), f"daq.duts[{i}]", f"channel {channel}",
+                             f"channels 1–{box} (daq.channels)", "channel beyond the DAQ's channels")
+    data["daq"]["duts"] = [s.to_json() for s in slots]
 
 
 def check_ranges(data: dict, doc=None) -> None:

@@ -15,7 +15,8 @@ import numpy as np
 
 from bench.procedure import Dwell, Plan, Soak
 
-BYTES_PER_SAMPLE = 13  # seq (4) + 4 channels × 2 bytes + status (1) in the run store
+BYTES_PER_SAMPLE = 8  # seq (4) + status (4) in the run store, plus BYTES_PER_CHANNEL for each DUT recorded
+BYTES_PER_CHANNEL = 4  # rate and temperature counts, 2 bytes each
 # what else a store holds, measured on the smoke and paper-2014 dry runs (within 5 % of both; docs/run-store.md):
 STORE_FIXED_BYTES = 32_768  # schema, meta, procedure text: 8 pages of 4 KiB
 STORE_BYTES_PER_DWELL = 2_000  # its record, its step events, and the part-filled pages of its sample chunks
@@ -118,12 +119,13 @@ def estimate(plan: Plan, bench: dict, start_c: float = 23.0) -> dict:
         "step_durations_s": durations,
         "samples": samples,
         "store_bytes": expected_store_bytes(samples, len(plan.recorded_dwells), sum(durations),
-                                            float(bench["engine"]["monitor_interval"])),
+                                            float(bench["engine"]["monitor_interval"]), len(plan.channels)),
     }
 
 
-def expected_store_bytes(samples: int, dwells: int, duration_s: float, monitor_interval_s: float) -> int:
-    """The run store's size at the end of a run: what ``RunStore.size_bytes`` then reports."""
+def expected_store_bytes(samples: int, dwells: int, duration_s: float, monitor_interval_s: float,
+                         channels: int = 1) -> int:
+    """The run store's size at the end of a run of ``channels`` DUTs: what ``RunStore.size_bytes`` then reports."""
     monitor_rows = duration_s / monitor_interval_s if monitor_interval_s > 0 else 0.0
-    return int(STORE_FIXED_BYTES + samples * BYTES_PER_SAMPLE + dwells * STORE_BYTES_PER_DWELL
+    return int(STORE_FIXED_BYTES + samples * (BYTES_PER_SAMPLE + BYTES_PER_CHANNEL * channels) + dwells * STORE_BYTES_PER_DWELL
                + monitor_rows * STORE_BYTES_PER_MONITOR_ROW)

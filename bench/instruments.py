@@ -22,7 +22,7 @@ from drivers.chamber.driver import ChamberDriver
 from drivers.daq.driver import DaqDriver
 from drivers.ratetable.driver import RateTableDriver
 
-DAQ_PROTOCOL = r"protocol=1\b"  # the DAQ protocol this driver speaks (drivers/daq/PROTOCOL.md)
+DAQ_PROTOCOL = r"protocol=[12]\b"  # the DAQ protocol this driver speaks (drivers/daq/PROTOCOL.md)
 
 
 class IdentityMismatch(InstrumentError):
@@ -243,6 +243,10 @@ def open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retri
         else:
             ident = drv.identify()
             check_identity("daq", ident, bench["daq"].get("identity"), DAQ_PROTOCOL)
+            if drv.channels < bench["daq"].get("channels", 2):
+                raise IdentityMismatch("daq", f"identifies as {ident!r}: {drv.channels} DUT channels",
+                                       f"a box with the bench config's daq.channels = {bench['daq']['channels']}; "
+                                       "nothing else was sent")
     except BaseException:
         drv.close()
         raise

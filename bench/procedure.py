@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
 
 from bench.errors import InputError
 from bench.spec import SPEC_SCHEMA, spec_from_document
-from bench.schema import MAX_CAMPAIGN_S, Document, F, ListOf, OneOf, Schema, load_yaml, read_text, validate
+from bench.schema import MAX_CAMPAIGN_S, Document, F, ListOf, OneOf, Schema, dotted, load_yaml, read_text, validate
 
 RANGE = Schema({"start": F("float", required=True), "stop": F("float", required=True),
                 "step": F("float", required=True)}, name="range (start, stop, step)")
@@ -23,6 +24,54 @@ RANGE = Schema({"start": F("float", required=True), "stop": F("float", required=
 def _values_field(unit_doc: str, required: bool = True) -> F:
     return F(OneOf([F(ListOf(F("float"), min_len=1)), F(Schema({"range": F(RANGE, required=True)}, name="range"))]),
              required=required, doc=unit_doc)
+
+
+MAX_CHANNELS = 16  # DUT channels of one fixture (drivers/daq/PROTOCOL.md)
+SERIAL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")
+SERIAL_RULE = "1–32 characters A–Z a–z 0–9 . _ -, starting with a letter or digit"
+
+
+def _serial_problem(text: str) -> str | None:
+    return None if SERIAL_RE.match(text) else "not a serial number"
+
+
+CHANNEL = F("int", min=1, max=MAX_CHANNELS, doc="DAQ channel")
+DUT_ITEM = F(OneOf([CHANNEL, F(Schema({"channel": F("int", required=True, min=1, max=MAX_CHANNELS, doc="DAQ channel"),
+                                       "serial": F("str", default=None, check=_serial_problem, doc=SERIAL_RULE)},
+                                      name="DUT (channel, serial)"))]))
+
+
+@dataclass(frozen=True)
+class DutSlot:
+    """One DUT on the fixture: the DAQ channel it is wired to and its serial number (None: not given)."""
+
+    channel: int
+    serial: str | None = None
+
+    @property
+    def label(self) -> str:
+        """The serial, or ``ch05`` when none was given: a name safe for a folder."""
+        return self.serial or f"ch{self.channel:02d}"
+
+    def to_json(self) -> dict:
+        return {"channel": self.channel, "serial": self.serial}
+
+
+def parse_duts(doc: Document, items: list, path: tuple) -> tuple[DutSlot, ...]:
+    """DUT slots from validated ``channels`` items; a channel or serial given twice is refused naming its line."""
+    slots: list[DutSlot] = []
+    for i, item in enumerate(items):
+        slot = DutSlot(item, None) if isinstance(item, int) else DutSlot(item["channel"], item["serial"])
+        for other in slots:
+            if other.channel == slot.channel:
+                raise InputError(doc.place(path + (i,)), dotted(path + (i,)), f"channel {slot.channel} a second time",
+                                 f"each channel at most once (channels 1–{MAX_CHANNELS})", "duplicate value: each channel at most once")
+            if slot.serial is not None and other.serial == slot.serial:
+                raise InputError(doc.place(path + (i,) + ("serial",)), dotted(path + (i, "serial")),
+                                 f"serial {slot.serial} a second time (channel {other.channel} has it)",
+                                 "a different serial number on each DUT", "duplicate serial number")
+        slots.append(slot)
+    return tuple(sorted(slots, key=lambda s: s.channel))
 
 
 SOAK = Schema({
@@ -60,7 +109,8 @@ PROCEDURE_SCHEMA = Schema({
     "procedure": F("str", required=True, doc="a name"),
     "description": F("str", default=""),
     "sample_rate_hz": F("int", default=10, min=1, max=1000),
-    "dut": F(Schema({"channels": F(ListOf(F("int", choices=(1, 2)), min_len=1, max_len=2, unique=True), default=lambda: [1])},
+    "dut": F(Schema({"channels": F(ListOf(DUT_ITEM, min_len=1, max_len=MAX_CHANNELS), default=lambda: [1],
+                                   doc="DUT channels, each a channel number or {channel: N, serial: ID}")},
                     name="dut")),
     "table": F(Schema({"acceleration_dps2": F("float", default=10.0, min=0.01),
                        "rate_tolerance_dps": F("float", default=0.05, min=1e-4, max=10),
@@ -163,6 +213,7 @@ class Plan:
     steps: list[Step]
     temperatures: list[float]
     doc: Document | None = None
+    duts: tuple[DutSlot, ...] = ()
 
     @property
     def sha256(self) -> str:
@@ -178,7 +229,8 @@ class Plan:
 
     @property
     def channels(self) -> tuple[int, ...]:
-        return tuple(self.settings["dut"]["channels"])
+        """The DAQ channels of the DUTs, in increasing order."""
+        return tuple(s.channel for s in self.duts)
 
 
 def _expand(doc: Document, value, path: tuple) -> list[float]:
@@ -241,7 +293,8 @@ def compile_procedure(doc: Document) -> Plan:
 
     _check_size(doc, cfg, stages)
     steps: list[Step] = []
-    channels = tuple(cfg["dut"]["channels"])
+    duts = parse_duts(doc, cfg["dut"]["channels"], ("dut", "channels"))
+    channels = tuple(s.channel for s in duts)
 
     def add(cls, *args, **kw):
         steps.append(cls(len(steps), *args, **kw))
@@ -262,7 +315,7 @@ def compile_procedure(doc: Document) -> Plan:
             add(Stand, stand)
     if cfg["return_to_c"] is not None:
         add(SetTemperature, cfg["return_to_c"], cfg["chamber"]["tolerance_c"], cfg["chamber"]["reach_timeout"])
-    return Plan(cfg["procedure"], doc.file, doc.text, cfg, steps, [s[0] for s in stages], doc)
+    return Plan(cfg["procedure"], doc.file, doc.text, cfg, steps, [s[0] for s in stages], doc, duts)
 
 
 def _check_size(doc: Document, cfg: dict, stages: list) -> None:
@@ -326,6 +379,7 @@ def load_procedure(path: str | Path) -> Plan:
 def check_against_bench(plan: Plan, bench: dict) -> None:
     """Refuse a plan that exceeds the bench's instrument limits, naming the procedure line."""
     doc = plan.doc
+    plan.duts = resolve_duts(plan, bench)
     lim = bench["chamber"]["limits"]
     for i, t in enumerate(plan.temperatures + ([plan.settings["return_to_c"]] if plan.settings["return_to_c"] is not None else [])):
         if not lim["min_c"] <= t <= lim["max_c"]:
@@ -353,3 +407,34 @@ def check_against_bench(plan: Plan, bench: dict) -> None:
     if il["dut_temp_min_c"] >= il["dut_temp_max_c"]:
         raise InputError(doc.place(("interlocks", "dut_temp_min_c")), "interlocks.dut_temp_min_c", il["dut_temp_min_c"],
                          f"< dut_temp_max_c ({il['dut_temp_max_c']})", "empty DUT temperature range")
+
+
+def resolve_duts(plan: Plan, bench: dict) -> tuple[DutSlot, ...]:
+    """The plan's DUTs on this bench: each channel within the DAQ's ``daq.channels``, its serial from the
+    procedure or else from the bench config's ``daq.duts``; two different serials for one channel are refused."""
+    daq = bench.get("daq") or {}
+    box = daq.get("channels", MAX_CHANNELS)
+    mounted = {d["channel"]: d.get("serial") for d in (daq.get("duts") or []) if isinstance(d, dict)}
+    out = []
+    for i, slot in enumerate(plan.duts):
+        raw = ((plan.doc.data or {}).get("dut") or {}).get("channels") if plan.doc is not None else None
+        key = ("dut", "channels", i) if isinstance(raw, list) and i < len(raw) else ("dut", "channels")
+        place = plan.doc.place(key) if plan.doc is not None else plan.source
+        if slot.channel > box:
+            raise InputError(place, dotted(key), f"channel {slot.channel}",
+                             f"channels 1–{box} (bench config daq.channels: the DAQ's DUT channels)",
+                             "channel beyond the DAQ's channels")
+        serial = slot.serial
+        bench_serial = mounted.get(slot.channel)
+        if serial is not None and bench_serial is not None and serial != bench_serial:
+            raise InputError(place, dotted(key), f"serial {serial} on channel {slot.channel}",
+                             f"the bench config's serial for that channel ({bench_serial}), or no serial in the procedure",
+                             "two serial numbers for one DUT")
+        out.append(DutSlot(slot.channel, serial or bench_serial))
+    serials = [s.serial for s in out if s.serial]
+    for s in set(serials):
+        if serials.count(s) > 1:
+            raise InputError(plan.doc.place(("dut", "channels")) if plan.doc is not None else plan.source, "dut.channels",
+                             f"serial {s} on two channels (procedure and bench config daq.duts together)",
+                             "a different serial number on each DUT", "duplicate serial number")
+    return tuple(out)

@@ -22,7 +22,7 @@ import numpy as np
 from bench.errors import InputError, Place
 from bench.outputs import atomic_write_bytes
 from bench.physics import AdcSpec, TempSensorSpec
-from bench.store import RunStore
+from bench.store import RunStore, mask_channels
 
 REQUIRED = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
 OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step"]
@@ -34,7 +34,7 @@ RANGES = {
     "gyro_temp_c": (-100.0, 300.0, "°C"), "raw_rate": (0.0, 65535.0, "ADC counts"),
     "raw_temp": (0.0, 65535.0, "ADC counts"), "step": (0.0, 10_000_000.0, "plan step"),
 }
-CHOICES = {"dut": (1.0, 2.0), "in_dwell": (0.0, 1.0)}
+CHOICES = {"dut": tuple(float(c) for c in range(1, 17)), "in_dwell": (0.0, 1.0)}  # DUT channels 1…16
 MAX_ROWS = 20_000_000
 MAX_BYTES = 2_000_000_000  # text, after decompression: ~10 full paper campaigns
 
@@ -69,8 +69,9 @@ class Recording:
 # export from a run store
 # ---------------------------------------------------------------------------------------------
 
-def recording_from_store(store: RunStore) -> Recording:
-    """Every recorded sample of a run store as a Recording (rows in time order, per DUT)."""
+def recording_from_store(store: RunStore, channels=None) -> Recording:
+    """Every recorded sample of a run store as a Recording (rows in time order, per DUT); ``channels``:
+    only those DUT channels (None: all)."""
     store.require_complete()
     meta = store.all_meta()
     bench = meta.get("bench_config") or {}
@@ -85,20 +86,21 @@ def recording_from_store(store: RunStore) -> Recording:
             continue
         rate_hz = rec.sample_rate_hz
         t = rec.stream_t0 + seq / rec.sample_rate_hz
-        for ch in (1, 2):
-            if not rec.channel_mask & (1 << (ch - 1)):
+        for ch in mask_channels(rec.channel_mask):
+            if channels is not None and ch not in channels:
                 continue
+            rate_counts, temp_counts = store.channel_counts(rec, raw, ch)
             n = len(t)
             cols["time_s"].append(t)
             cols["chamber_setpoint_c"].append(np.full(n, rec.temperature_sp_c))
             cols["chamber_temp_c"].append(np.interp(t, mon[:, 0], mon[:, 2]) if len(mon) else np.full(n, np.nan))
             cols["rate_cmd_dps"].append(np.full(n, rec.rate_cmd_dps))
-            cols["gyro_mv"].append(adc.to_mv(raw[:, 2 * (ch - 1)]))
-            cols["gyro_temp_c"].append(sensor.to_c(adc.to_mv(raw[:, 2 * (ch - 1) + 1])))
+            cols["gyro_mv"].append(adc.to_mv(rate_counts))
+            cols["gyro_temp_c"].append(sensor.to_c(adc.to_mv(temp_counts)))
             cols["dut"].append(np.full(n, ch, dtype=float))
             cols["in_dwell"].append((t >= rec.t_dwell_start - 1e-9).astype(float))
-            cols["raw_rate"].append(raw[:, 2 * (ch - 1)].astype(float))
-            cols["raw_temp"].append(raw[:, 2 * (ch - 1) + 1].astype(float))
+            cols["raw_rate"].append(rate_counts.astype(float))
+            cols["raw_temp"].append(temp_counts.astype(float))
             cols["step"].append(np.full(n, rec.step, dtype=float))
     out = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in cols.items()}
     if len(out["time_s"]):

@@ -52,7 +52,7 @@ class SafeStateOutcome:
     safe_setpoint_c: float
     table_rate_dps: float | None = None
     table_servo_on: bool | None = None
-    dut_power: tuple[bool, bool] | None = None
+    dut_power: tuple[bool, ...] | None = None
     daq_streaming: bool | None = None
     chamber_setpoint_c: float | None = None
 
@@ -139,7 +139,7 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
         return abs(out.table_rate_dps) <= tol and not servo and not moving
 
     def daq_command() -> None:
-        inst.daq.set_power(False, False)  # what matters first; a box that does not answer it is not asked more
+        inst.daq.power(())  # what matters first; a box that does not answer it is not asked more
         try:
             inst.daq.stop()
         except Exception as exc:  # the read-back shows whether the stream stopped
@@ -147,10 +147,10 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
 
     def daq_verify() -> bool:
         st = inst.daq.status()
-        out.dut_power = (st["power_ch1"], st["power_ch2"])
+        out.dut_power = tuple(c in st["powered"] for c in range(1, st["channels"] + 1))
         out.daq_streaming = st["streaming"]
-        by_name["DUT power"].readback = (f"power ch1 {'on' if st['power_ch1'] else 'off'}, "
-                                         f"ch2 {'on' if st['power_ch2'] else 'off'}, "
+        on = ", ".join(f"ch{c}" for c in st["powered"])
+        by_name["DUT power"].readback = (f"power {'on: ' + on if on else 'off'} ({st['channels']} channels), "
                                          f"stream {'on' if st['streaming'] else 'off'}")
         return not any(out.dut_power) and not out.daq_streaming
 

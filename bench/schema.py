@@ -181,11 +181,15 @@ def did_you_mean(word: Any, known) -> str:
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def _dotted(path: tuple) -> str:
+def dotted(path: tuple) -> str:
+    """A key path as errors name it: ``dut.channels[3].serial``."""
     out = ""
     for p in path:
         out += f"[{p}]" if isinstance(p, int) else (("." if out else "") + str(p))
     return out
+
+
+_dotted = dotted
 
 
 # ---------------------------------------------------------------------------------------------

@@ -61,7 +61,18 @@ SIM_SCHEMA = Schema({
         "effects": F(Schema(_effect_fields, name="effects"), default=None),
         "plant": F(plant_schema(), default=None, doc="the high-fidelity DUT plant (docs/effects.md)"),
     }, name="gyro")),
-    "gyro2_scale": F("float", default=1.02, min=0.1, max=10.0, doc="channel 2 DUT's d matrix relative to channel 1"),
+    "gyro2_scale": F("float", default=1.0, min=0.1, max=10.0, doc="channel 2 DUT's d matrix relative to its lot draw (legacy)"),
+    "lot": F(Schema({
+        "scale_factor_sd": F("float", default=0.003, min=0.0, max=0.5, doc="relative spread of the scale factor (all of d)"),
+        "bias_sd_mv": F("float", default=5.0, min=0.0, max=1000.0, doc="spread of the zero-rate output V0, mV"),
+        "tempco_sd": F("float", default=0.05, min=0.0, max=1.0, doc="relative spread of d's temperature columns"),
+        "outlier": F(Schema({
+            "channel": F("int", required=True, min=1, max=16, doc="the DUT that is off the lot"),
+            "scale_factor": F("float", default=1.0, min=0.1, max=10.0, doc="× its d matrix"),
+            "bias_mv": F("float", default=0.0, min=-2500.0, max=2500.0, doc="+ its V0, mV"),
+            "tempco": F("float", default=1.0, min=-10.0, max=10.0, doc="× d's temperature columns"),
+        }, name="lot outlier"), default=None),
+    }, name="lot"), doc="channel 1 is the gyro above; every other DUT is drawn around it from the seed"),
     "thermal": F(Schema({
         "ambient_c": F("float", default=23.0, min=-40, max=60),
         "chamber_tau_s": F("float", default=240.0, min=1, max=1e5),
@@ -78,16 +89,65 @@ SIM_SCHEMA = Schema({
     }, name="table")),
     "daq": F(Schema({
         "temp_noise_c": F("float", default=0.03, min=0, max=10),
+        "channels": F("int", default=16, min=1, max=16, doc="DUT channels of the simulated DAQ box"),
     }, name="daq")),
     "faults": F(FAULT_SCHEMA),
 }, name="sim config")
 
 
 @dataclass
+class LotOutlier:
+    """One DUT off the lot's distribution (``lot.outlier``)."""
+
+    channel: int
+    scale_factor: float = 1.0
+    bias_mv: float = 0.0
+    tempco: float = 1.0
+
+
+@dataclass
+class LotSpread:
+    """How the DUTs of a simulated lot differ from the nominal gyro (docs/bench-config.md, "Lots")."""
+
+    scale_factor_sd: float = 0.003
+    bias_sd_mv: float = 5.0
+    tempco_sd: float = 0.05
+    outlier: LotOutlier | None = None
+
+    def to_dict(self) -> dict:
+        out = {"scale_factor_sd": self.scale_factor_sd, "bias_sd_mv": self.bias_sd_mv, "tempco_sd": self.tempco_sd}
+        if self.outlier is not None:
+            out["outlier"] = dict(vars(self.outlier))
+        return out
+
+    def draw(self, nominal: GyroParams, channel: int, seed: int) -> GyroParams:
+        """The DUT on ``channel``: channel 1 is ``nominal``; the others are drawn from their own stream of
+        ``seed`` (the same DUT whatever else is on the fixture); the outlier then departs from its draw."""
+        import copy
+
+        d = np.array(nominal.d, dtype=float)
+        v0 = nominal.v0_mv
+        if channel > 1:
+            rng = np.random.default_rng(np.random.SeedSequence([seed, 0x107, channel]))
+            sf, bias, tc = rng.standard_normal(3)
+            d = d * (1.0 + self.scale_factor_sd * sf)
+            d[:, 1:] *= 1.0 + self.tempco_sd * tc
+            v0 = v0 + self.bias_sd_mv * bias
+        o = self.outlier
+        if o is not None and o.channel == channel:
+            d = d * o.scale_factor
+            d[:, 1:] *= o.tempco
+            v0 = v0 + o.bias_mv
+        return GyroParams(d=d, v0_mv=float(v0), noise_mv=nominal.noise_mv, effects=copy.deepcopy(nominal.effects))
+
+
+@dataclass
 class SimConfig:
     seed: int = 1
     gyro: GyroParams = field(default_factory=GyroParams)
-    gyro2_scale: float = 1.02
+    gyro2_scale: float = 1.0
+    lot: LotSpread = field(default_factory=LotSpread)
+    daq_channels: int = 16
     thermal: ThermalParams = field(default_factory=ThermalParams)
     table: TableParams = field(default_factory=TableParams)
     temp_noise_c: float = 0.03
@@ -104,12 +164,13 @@ class SimConfig:
             "seed": self.seed,
             "gyro": gyro,
             "gyro2_scale": self.gyro2_scale,
+            "lot": self.lot.to_dict(),
             "thermal": {k: getattr(t, k) for k in ("ambient_c", "chamber_tau_s", "heat_rate_c_per_min",
                                                    "cool_rate_c_per_min", "die_tau_s", "self_heating_c",
                                                    "self_heating_tau_s")},
             "table": {"max_rate_dps": self.table.max_rate_dps, "max_accel_dps2": self.table.max_accel_dps2,
                       "rate_noise_dps": self.table.rate_noise_dps},
-            "daq": {"temp_noise_c": self.temp_noise_c},
+            "daq": {"temp_noise_c": self.temp_noise_c, "channels": self.daq_channels},
             "faults": self.faults,
         }
 
@@ -138,7 +199,9 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
             noise_mv=float(gyro.get("noise_mv") if gyro.get("noise_mv") is not None else 2.0),
             effects=effects,
         ),
-        gyro2_scale=float(data.get("gyro2_scale") or 1.02),
+        gyro2_scale=float(data.get("gyro2_scale") or 1.0),
+        lot=_lot_from_dict(data.get("lot") or {}),
+        daq_channels=int((data.get("daq") or {}).get("channels") or 16),
         thermal=ThermalParams(**th),
         table=TableParams(**tb),
         plant=plant,
@@ -146,6 +209,14 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
         faults=data.get("faults") or {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []},
         source=source,
     )
+
+
+def _lot_from_dict(lot: dict) -> LotSpread:
+    given = {k: float(v) for k, v in lot.items() if k != "outlier" and v is not None}
+    o = lot.get("outlier")
+    outlier = LotOutlier(int(o["channel"]), **{k: float(v) for k, v in o.items() if k != "channel" and v is not None}) \
+        if o and o.get("channel") is not None else None
+    return LotSpread(**given, outlier=outlier)
 
 
 def load_sim_config(path: str | Path | None) -> SimConfig:

@@ -72,7 +72,7 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
     daq = engine.daq  # every command through the engine's comm-loss path
     if use_dut:
         daq.set_sample_rate(engine.settings["sample_rate_hz"])
-        daq.set_power(*[ch in engine.plan.channels for ch in (1, 2)])
+        daq.power(engine.plan.channels)
         engine.dut_powered_since = engine.clock.now()
         daq.start()
         t0 = engine.clock.now()

@@ -139,7 +139,7 @@ class DutPowerHandler(StepHandler):
                                             f"{engine.settings['sample_rate_hz']} Hz", step.index)
         else:
             engine.stop_stream()
-            engine.daq.set_power(False, False)
+            engine.daq.power(())
             engine.dut_powered_since = None
             engine.log(EventKind.DUT_POWER, "DUT power off", step.index)
 

@@ -49,6 +49,11 @@ CREATE TABLE IF NOT EXISTS monitor (
 """
 
 CHUNK = 65536
+# How a dwell's samples are laid out (meta ``sample_layout``, docs/run-store.md):
+# 1 (stores without the key): raw (n, 4) u16 rate1, temp1, rate2, temp2; status u8 (v1 frame flags).
+# 2: raw (n, 2·k) u16, rate and temperature of each of the k channels in the dwell's channel_mask in
+#    increasing channel order; status u32 (power mask | clip mask << 16).
+SAMPLE_LAYOUT = 2
 COMMITTED_FILE = STORE_FILE + ".committed"  # how many dwells were committed, written after each commit
 CHECKPOINT_WALL_S = 2.0  # a committed dwell lives only in the WAL for at most this long (wall clock)
 _wall = time.monotonic
@@ -130,6 +135,7 @@ class RunStore:
                 self.set_meta("schema_version", SCHEMA_VERSION)
                 self.set_meta("software_version", __version__)
                 self.set_meta("created_wall", time.time())
+                self.set_meta("sample_layout", SAMPLE_LAYOUT)
             self.lost_dwells = 0 if create else self._check_committed()
         except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:  # undecodable text in a damaged schema
             if getattr(self, "db", None) is not None:
@@ -304,8 +310,41 @@ class RunStore:
         return out[np.isfinite(out[:, 2])] if with_chamber_reading else out
 
     # -- dwells --------------------------------------------------------------------------------
+    @property
+    def sample_layout(self) -> int:
+        """1 for stores written before N-channel fixtures, else ``SAMPLE_LAYOUT``."""
+        if not hasattr(self, "_layout"):
+            self._layout = int(self.meta("sample_layout", 1) or 1)
+        return self._layout
+
+    def _stored_columns(self, rec: DwellRecord, raw: np.ndarray, status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The box's samples (raw: channel c at columns 2(c-1), 2(c-1)+1; status: power | clip << 16) as this store keeps them."""
+        status = np.asarray(status, dtype=np.uint32)
+        if self.sample_layout == 1:
+            out = np.zeros((len(raw), 4), dtype=np.uint16)
+            out[:, :min(4, raw.shape[1])] = raw[:, :4]
+            return out, ((status & 0x3) | (((status >> 16) & 0x3) << 2)).astype(np.uint8)
+        cols = [j for c in mask_channels(rec.channel_mask) for j in (2 * (c - 1), 2 * (c - 1) + 1)]
+        return np.ascontiguousarray(raw[:, cols]), status
+
+    def channel_counts(self, rec: DwellRecord, raw: np.ndarray, channel: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rate counts, temperature counts) of ``channel`` in a dwell's stored ``raw``, whatever the layout."""
+        if self.sample_layout == 1:
+            j = 2 * (channel - 1)
+        else:
+            chans = mask_channels(rec.channel_mask)
+            if channel not in chans:
+                raise KeyError(f"channel {channel} was not recorded in dwell {rec.step}")
+            j = 2 * chans.index(channel)
+        return raw[:, j], raw[:, j + 1]
+
     def add_dwell(self, rec: DwellRecord, seq: np.ndarray, raw: np.ndarray, status: np.ndarray) -> int:
-        """Write a dwell's record and samples, and mark its step done, in one durable transaction."""
+        """Write a dwell's record and samples, and mark its step done, in one durable transaction.
+
+        ``raw`` and ``status`` are the box's (all its channels, see ``SampleBlock``); the store keeps
+        the channels of ``rec.channel_mask`` (``sample_layout``).
+        """
+        raw, status = self._stored_columns(rec, np.asarray(raw), status)
         cols = list(rec.__dataclass_fields__)
         self.flush_monitor()
         with self.db:
@@ -317,7 +356,7 @@ class RunStore:
             dwell_id = cur.lastrowid
             seq32 = np.ascontiguousarray(seq, dtype="<u4")
             raw16 = np.ascontiguousarray(raw, dtype="<u2")
-            st8 = np.ascontiguousarray(status, dtype="u1")
+            st8 = np.ascontiguousarray(status, dtype="u1" if self.sample_layout == 1 else "<u4")
             for chunk, start in enumerate(range(0, max(len(seq32), 1), CHUNK)):
                 end = start + CHUNK
                 self.db.execute("INSERT INTO samples VALUES (?,?,?,?,?,?)",
@@ -338,15 +377,19 @@ class RunStore:
         return [r[0] for r in self.db.execute("SELECT id FROM dwells ORDER BY t_command")]
 
     def samples(self, dwell_step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(seq, raw (n, 4), status) of one dwell, by its step number."""
+        """(seq, raw, status) of one dwell, by its step number, as stored (``sample_layout``;
+        ``channel_counts`` picks a channel's columns)."""
+        mask = self.db.execute("SELECT channel_mask FROM dwells WHERE step = ?", (dwell_step,)).fetchone()
+        width = 4 if self.sample_layout == 1 or mask is None else 2 * len(mask_channels(int(mask[0])))
+        st_type = "u1" if self.sample_layout == 1 else "<u4"
         rows = self.db.execute(
             "SELECT s.seq, s.raw, s.status FROM samples s JOIN dwells d ON d.id = s.dwell_id "
             "WHERE d.step = ? ORDER BY s.chunk", (dwell_step,)).fetchall()
         if not rows:
-            return np.zeros(0, np.int64), np.zeros((0, 4), np.uint16), np.zeros(0, np.uint8)
+            return np.zeros(0, np.int64), np.zeros((0, width), np.uint16), np.zeros(0, np.dtype(st_type))
         seq = np.concatenate([np.frombuffer(r[0], "<u4") for r in rows]).astype(np.int64)
-        raw = np.concatenate([np.frombuffer(r[1], "<u2") for r in rows]).reshape(-1, 4)
-        st = np.concatenate([np.frombuffer(r[2], "u1") for r in rows])
+        raw = np.concatenate([np.frombuffer(r[1], "<u2") for r in rows]).reshape(-1, width)
+        st = np.concatenate([np.frombuffer(r[2], st_type) for r in rows])
         return seq, raw, st
 
     def iter_samples(self) -> Iterator[tuple[DwellRecord, np.ndarray, np.ndarray, np.ndarray]]:
@@ -360,6 +403,11 @@ class RunStore:
         into run.sqlite), so the completion line, `bench status` and `bench runs` agree."""
         pages = self.db.execute("PRAGMA page_count").fetchone()[0]
         return int(pages) * int(self.db.execute("PRAGMA page_size").fetchone()[0])
+
+
+def mask_channels(mask: int) -> list[int]:
+    """The channels (1-based, increasing) of a channel mask."""
+    return [c for c in range(1, 33) if mask & (1 << (c - 1))]
 
 
 def store_error(file: Path, exc: Exception) -> InputError:

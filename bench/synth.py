@@ -81,7 +81,7 @@ class Synthesis:
 
     def power(self, channels: tuple[int, ...]) -> None:
         """Power these channels (none: off); the stream's time origin is now."""
-        self.model.set_power(self.t, *[c in channels for c in (1, 2)])
+        self.model.power(self.t, channels)
         self.stream_t0 = self.t
 
     def table_to(self, rate_dps: float) -> None:
@@ -103,7 +103,7 @@ class Synthesis:
         k1 = int(np.ceil((t_end - self.stream_t0) * rate_hz - 1e-9))
         times = self.stream_t0 + np.arange(k0, k1) / rate_hz
         plant.advance_to(t_end)
-        raw, _status = self.model.sample(times, 1.0 / rate_hz)
+        raw, _power, _clip = self.model.sample(times, 1.0 / rate_hz)
         if step.record:
             for ch in self.channels:
                 n = len(times)

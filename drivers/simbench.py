@@ -74,7 +74,7 @@ class SimulatedBench:
             "rate_table": {"port": self.table.path, "max_rate_dps": self.config.table.max_rate_dps,
                            "max_accel_dps2": self.config.table.max_accel_dps2,
                            "identity": _exactly(self.table.ident)},
-            "daq": {"port": self.daq.path, "identity": _exactly(self.daq.ident)},
+            "daq": {"port": self.daq.path, "identity": _exactly(self.daq.ident), "channels": len(self.dut_model.channels)},
         }
 
     def state(self) -> dict:

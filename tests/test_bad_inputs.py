@@ -46,7 +46,7 @@ LINES = {
     "proc_base60_rate.yaml": 4, "proc_400_digit_number.yaml": 4, "proc_huge_range.yaml": 2, "proc_dwell_too_long.yaml": 4,
     "proc_campaign_too_long.yaml": 2, "proc_rate_unreachable.yaml": 2, "proc_dwell_too_many_samples.yaml": 5,
     "sim_tau_zero.yaml": 3, "sim_rail_zero.yaml": 3, "sim_negative_seed.yaml": 1,
-    "rec_1e308.csv": 52, "rec_absurd_finite.csv": 52, "rec_nan_dut.csv": 52, "rec_dut_three.csv": 52,
+    "rec_1e308.csv": 52, "rec_absurd_finite.csv": 52, "rec_nan_dut.csv": 52, "rec_dut_seventeen.csv": 52,
     "sum_absurd_value.csv": 3, "sum_infinity.csv": 3,
     "proc_duplicate_channel.yaml": 5, "proc_hex_rate.yaml": 4, "proc_underscore_number.yaml": 4,
     "proc_hex_temperature.yaml": 2, "bench_inverted_limits.yaml": 4, "rec_unknown_column.csv": 1,
@@ -220,7 +220,7 @@ NUMERIC_CASES = [
     (["resume", "RUN"], "--downtime", v) for v in ("-1e12", "nan", "inf", "1e12")
 ] + [
     (["resume", "RUN"], "--time-scale", "0"), (["sim"], "--speed", "0"), (["sim"], "--speed", "nan"),
-    (["sim"], "--seed", "-1"), (["diagnose", "x.csv"], "--dut", "3"), (["diagnose", "x.csv"], "--dut", "0"),
+    (["sim"], "--seed", "-1"), (["diagnose", "x.csv"], "--dut", "17"), (["diagnose", "x.csv"], "--dut", "0"),
 ]
 
 

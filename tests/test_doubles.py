@@ -108,7 +108,8 @@ def test_table_trip_sets_fault_bit_and_stops(sim):
 def test_daq_stream_every_sample_in_order_with_physics(sim):
     drv = DaqDriver(sim.daq.path).open()
     try:
-        assert drv.identify().startswith("SIMDAQ-2CH")
+        ident = drv.identify()
+        assert "protocol=2" in ident and drv.channels == 16  # the simulated fixture box: 16 DUT channels
         drv.set_sample_rate(20)
         drv.set_power(True, False)
         drv.start()

@@ -58,7 +58,7 @@ def run_smoke(tmp_path: Path, name: str, seed: int = 1, before=None, settings: d
 
 def assert_safe(state):
     assert abs(state["table_rate_dps"]) < 1e-6 and state["table_target_dps"] == 0.0
-    assert state["dut_powered"] == [False, False]
+    assert not any(state["dut_powered"])
     assert state["chamber_setpoint_c"] == 25.0
     assert not state["daq_streaming"]
 
@@ -333,7 +333,7 @@ def test_pause_that_does_not_clear_within_pause_timeout_aborts_with_the_reason(t
     assert "comm loss: chamber" in message and "pause timeout (300 s)" in message
     held = _events(store, "interlock")
     assert held[-1]["t_bench"] - held[0]["t_bench"] >= 300.0 - 1e-6
-    assert state["dut_powered"] == [False, False] and abs(state["table_rate_dps"]) < 1e-6
+    assert not any(state["dut_powered"]) and abs(state["table_rate_dps"]) < 1e-6
 
 
 def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
@@ -409,7 +409,7 @@ def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_int
     assert not [e for e in _events(store, "error")]
     port_faults = [e for e in _events(store, "fault") if e["context"].get("fault") == "table_port"]
     assert port_faults  # each failed attempt on the lost port is in the log
-    assert state["dut_powered"] == [False, False]
+    assert not any(state["dut_powered"])
 
 
 def test_every_step_class_has_one_handler():

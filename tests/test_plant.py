@@ -54,7 +54,7 @@ class World:
         times = self.t + np.arange(int(seconds * rate_hz)) / rate_hz
         mv, temp = [], []
         for start in range(0, len(times), 20000):
-            raw, _ = self.model.sample(times[start:start + 20000], 1.0 / rate_hz)
+            raw, _power, _clip = self.model.sample(times[start:start + 20000], 1.0 / rate_hz)
             mv.append(ADC.to_mv(raw[:, 0]))
             temp.append(self.model.sensor.to_c(ADC.to_mv(raw[:, 1])))
         self.t = float(times[-1]) + 1.0 / rate_hz

@@ -80,7 +80,7 @@ BAD_PROCEDURES = {
     "wrong_type": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min, record: yes please}\n",
                    r"x.yaml:4:\d+", "wrong type"),
     "missing_sweep": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n", r"x.yaml:1:\d+", "missing required key"),
-    "bad_channel": ("procedure: x\ndut: {channels: [3]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+    "bad_channel": ("procedure: x\ndut: {channels: [17]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
                     r"x.yaml:2:\d+", "allowed"),
     "yaml_tag": ("procedure: !!python/object:os.system x\ntemperatures_c: [1]\n", r"x.yaml:1:\d+", "tag"),
     "negative_dwell": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: -1 min}\n",
@@ -176,7 +176,7 @@ def test_a_channel_listed_twice_is_refused_naming_the_key_and_the_rule():
     with pytest.raises(InputError) as exc:
         compile_procedure(load_yaml(text, "x.yaml"))
     msg = str(exc.value)
-    assert re.search(r"x.yaml:2:\d+", msg) and "dut.channels" in msg and "at most once" in msg and "1 | 2" in msg, msg
+    assert re.search(r"x.yaml:2:\d+", msg) and "dut.channels" in msg and "at most once" in msg and "1–16" in msg, msg
 
 
 @pytest.mark.parametrize("value", ["0x10", "1_000", "010", "0b11", "1_0.5"])

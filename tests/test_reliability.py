@@ -148,7 +148,7 @@ def test_sigint_twice_still_reaches_the_safe_state(tmp_path):
         safe = store.events("safe_state")
         assert safe and safe[-1]["context"]["verified"], safe[-1]["message"]  # read back, not just attempted
         final = store.meta("sim_state_at_end")
-        assert final["table_rate_dps"] == 0.0 and final["dut_powered"] == [False, False]
+        assert final["table_rate_dps"] == 0.0 and not any(final["dut_powered"])
         assert final["chamber_setpoint_c"] == store.meta("bench_config")["chamber"]["safe_setpoint_c"]
     finally:
         store.close()
@@ -188,7 +188,7 @@ def test_comm_loss_beyond_the_timeout_trips_to_the_safe_state(tmp_path):
         actions = {a["name"]: a["verified"] for a in store.events("safe_state")[-1]["context"]["actions"]}
         assert actions == {"table": True, "DUT power": True, "chamber": False}
         final = store.meta("sim_state_at_end")
-        assert final["table_rate_dps"] == 0.0 and final["dut_powered"] == [False, False]
+        assert final["table_rate_dps"] == 0.0 and not any(final["dut_powered"])
     finally:
         store.close()
 

@@ -75,7 +75,7 @@ def _drive_unsafe(inst, sim, clock) -> None:
     inst.chamber.set_setpoint(40.0)
     clock.sleep(5.0)
     s = sim.state()
-    assert abs(s["table_rate_dps"]) > 5 and all(s["dut_powered"]) and s["chamber_setpoint_c"] == 40.0
+    assert abs(s["table_rate_dps"]) > 5 and s["dut_powered"][:2] == [True, True] and s["chamber_setpoint_c"] == 40.0
 
 
 # --- the safe state, verified -------------------------------------------------------------------------
@@ -94,7 +94,7 @@ def test_safe_state_is_read_back_from_the_instruments():
     # what the outcome says was read back is what the doubles hold
     assert out.table_rate_dps == pytest.approx(s["table_rate_dps"], abs=0.01) and abs(s["table_rate_dps"]) < 0.05
     assert out.table_servo_on is False and s["table_servo"] is False
-    assert out.dut_power == (False, False) and s["dut_powered"] == [False, False] and not s["daq_streaming"]
+    assert not any(out.dut_power) and not any(s["dut_powered"]) and not s["daq_streaming"]
     assert out.chamber_setpoint_c == s["chamber_setpoint_c"] == 25.0
     again = SafeStateOutcome.from_context(json.loads(json.dumps(out.context())))
     assert again.verified and again.chamber_setpoint_c == 25.0
@@ -119,7 +119,7 @@ def test_a_silent_instrument_does_not_keep_the_others_from_being_made_safe(silen
     assert failed.attempts == 2 and failed.errors and "NOT VERIFIED" in out.summary()
     assert s["chamber_setpoint_c"] == 25.0
     if silent == "table":
-        assert s["dut_powered"] == [False, False] and out.table_rate_dps is None
+        assert not any(s["dut_powered"]) and out.table_rate_dps is None
     else:
         assert abs(s["table_rate_dps"]) < 0.05 and not s["table_servo"] and out.dut_power is None
 
@@ -156,7 +156,7 @@ def test_a_refused_stop_sequence_write_does_not_block_the_setpoint_or_the_others
     assert chamber.verified and s["chamber_setpoint_c"] == 25.0
     assert any("profile_setpoint=4000" in e for e in chamber.errors), chamber.errors  # reported, not hidden
     assert "profile_terminate" in written and "profile_setpoint" not in written
-    assert out.verified and s["dut_powered"] == [False, False] and abs(s["table_rate_dps"]) < 0.05
+    assert out.verified and not any(s["dut_powered"]) and abs(s["table_rate_dps"]) < 0.05
 
 
 def test_bench_check_refuses_a_map_value_that_does_not_fit_with_the_instruments_decimals(tmp_path, capsys):
@@ -225,7 +225,7 @@ def test_an_unverified_safe_state_is_an_alarm_not_an_ending(tmp_path, capsys):
     assert not engine.safe_outcome.verified
     failed = [a.name for a in engine.safe_outcome.failed()]
     assert failed == ["chamber"]
-    assert s["table_rate_dps"] == 0 and s["dut_powered"] == [False, False]  # the others were made safe anyway
+    assert s["table_rate_dps"] == 0 and not any(s["dut_powered"])  # the others were made safe anyway
     rc = main(["status", str(tmp_path / "r")])
     assert rc == 3 and "ALARM" in capsys.readouterr().err
 
@@ -656,7 +656,8 @@ def test_the_bench_config_example_in_the_docs_is_valid(tmp_path):
     example = text.split("```yaml\n", 1)[1].split("```", 1)[0]
     (tmp_path / "bench.yaml").write_text(example)
     bench = load_bench(tmp_path / "bench.yaml")
-    assert bench["chamber"]["identity"] == {"units": 1} and bench["daq"]["identity"] == "protocol=1"
+    assert bench["chamber"]["identity"] == {"units": 1} and bench["daq"]["identity"] == "protocol=2"
+    assert bench["daq"]["channels"] == 16 and [d["serial"] for d in bench["daq"]["duts"]] == ["GX-24-0001", "GX-24-0002"]
     assert bench["rate_table"]["watchdog"] == 0 and bench["simulator"]["pid"] is None
 
 

@@ -81,8 +81,10 @@ def dwell_stats(dut: int, sp: float, rate: float, t: np.ndarray, mv: np.ndarray,
                       float(t[0]), float(np.mean(t) - power_on_t), lost, clipped, flags)
 
 
-def dwells_from_store(store, kalman: bool = False) -> list[DwellStats]:
+def dwells_from_store(store, kalman: bool = False, channels=None) -> list[DwellStats]:
+    """Per-dwell statistics of a run store's DUTs (``channels``: only those; None: all)."""
     from bench.physics import AdcSpec, TempSensorSpec
+    from bench.store import mask_channels
 
     bench = store.meta("bench_config") or {}
     daq = bench.get("daq", {})
@@ -94,13 +96,14 @@ def dwells_from_store(store, kalman: bool = False) -> list[DwellStats]:
             continue
         t = rec.stream_t0 + seq / rec.sample_rate_hz
         sel = t >= rec.t_dwell_start - 1e-9
-        for ch in (1, 2):
-            if not rec.channel_mask & (1 << (ch - 1)):
+        for ch in mask_channels(rec.channel_mask):
+            if channels is not None and ch not in channels:
                 continue
-            counts = raw[sel, 2 * (ch - 1)]
+            rate_counts, temp_counts = store.channel_counts(rec, raw, ch)
+            counts = rate_counts[sel]
             clipped = int(np.count_nonzero((counts == 0) | (counts >= ADC_MAX)))
             s = dwell_stats(ch, rec.temperature_sp_c, rec.rate_cmd_dps, t[sel], adc.to_mv(counts),
-                            sensor.to_c(adc.to_mv(raw[sel, 2 * (ch - 1) + 1])), rec.power_on_t, rec.lost_frames,
+                            sensor.to_c(adc.to_mv(temp_counts[sel])), rec.power_on_t, rec.lost_frames,
                             clipped, kalman)
             if s is not None:
                 out.append(s)

@@ -46,6 +46,7 @@ class AnalysisResult:
     warnings: list[str] = field(default_factory=list)
     summary_table: dict | None = None
     dut: int = 1
+    dut_serial: str | None = None
     campaign: dict | None = None  # a run store's status and dwells stored vs planned (None: not a run store)
     spec: Spec | None = None  # the acceptance limits judged (None: measured, not judged)
     measurements: list[Measurement] = field(default_factory=list)  # bench.spec.evaluate of this result
@@ -67,7 +68,7 @@ class AnalysisResult:
 
     def to_json(self) -> dict:
         out: dict = {"generator": f"gyrobench {__version__}", "source": self.source, "input_kind": self.kind, "provenance": self.provenance,
-                     "warnings": self.warnings, "dut": self.dut, "dut_serial": None}  # no serial is recorded
+                     "warnings": self.warnings, "dut": self.dut, "dut_serial": self.dut_serial}
         if self.campaign is not None:
             out["campaign"] = self.campaign
         if self.combined is not None:
@@ -142,9 +143,11 @@ def _header(path: Path) -> list[str]:
         raise InputError(Place(str(path)), None, str(exc), "a readable CSV or .csv.gz") from None
 
 
-def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None, spec: Spec | None = None) -> AnalysisResult:
-    """Fit every model the input determines and judge the DUT: against ``spec``, or when None against the
-    run's procedure ``spec:`` (a run store), or against nothing (measured, not judged)."""
+def analyse(input_path: str | Path, kalman: bool = False, dut: int | str | None = None,
+            spec: Spec | None = None) -> AnalysisResult:
+    """Fit every model the input determines for one DUT (``dut``: its channel or serial; None: the only one)
+    and judge it: against ``spec``, or when None against the run's procedure ``spec:`` (a run store), or
+    against nothing (measured, not judged)."""
     result = _analyse(input_path, kalman, dut)
     if spec is not None:
         result.spec = spec
@@ -152,7 +155,9 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | None = None
     return result
 
 
-def _analyse(input_path: str | Path, kalman: bool, dut: int | None) -> AnalysisResult:
+def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> AnalysisResult:
+    from bench.fixture import choose_dut, recording_duts, store_duts
+
     path = Path(input_path)
     if path.name == "run.sqlite" and path.is_file():
         path = path.parent  # a run store named by its database file
@@ -167,8 +172,10 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | None) -> AnalysisR
         store = RunStore.open(path, readonly=True, complete=True)
         try:
             store.require_complete()
-            stats = dwells_from_store(store, kalman)
-            chosen = _choose_dut(path, stats, dut)
+            slot = choose_dut(path, store_duts(store), dut)
+            chosen = slot.channel
+            stats = dwells_from_store(store, kalman, channels=(chosen,))
+            _choose_dut(path, stats, chosen)
             prov.update({k: store.meta(k) for k in ("procedure_sha256", "procedure_file", "mode", "seed", "instruments",
                                                     "software_version", "status")})
             prov["status"] = observed_status(path, prov.get("status"))[0]
@@ -194,11 +201,15 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | None) -> AnalysisR
         from bench.recording import read_csv
 
         rec = read_csv(path)
+        slot = choose_dut(path, recording_duts(rec), dut)
+        chosen = slot.channel
+        rec = rec.for_dut(chosen)
         stats = dwells_from_recording(rec, kalman)
-        chosen = _choose_dut(path, stats, dut)
+        _choose_dut(path, stats, chosen)
         zero = _zero_rate_samples_recording(rec, chosen)
         result = AnalysisResult(str(path), "recording", prov)
     result.dut = chosen
+    result.dut_serial = slot.serial
     stats = [s for s in stats if s.dut == result.dut]
     result.dwells = stats
     try:
@@ -326,8 +337,8 @@ def _zero_rate_samples_store(store, dut: int) -> dict:
         t = rec.stream_t0 + seq / rec.sample_rate_hz
         if not rec.channel_mask & (1 << (dut - 1)):
             continue
-        ch = dut
-        out[rec.temperature_sp_c] = (rec.sample_rate_hz, adc.to_mv(raw[t >= rec.t_dwell_start, 2 * (ch - 1)]))
+        rate_counts, _ = store.channel_counts(rec, raw, dut)
+        out[rec.temperature_sp_c] = (rec.sample_rate_hz, adc.to_mv(rate_counts[t >= rec.t_dwell_start]))
     return out
 
 

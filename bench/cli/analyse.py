@@ -6,7 +6,8 @@ import json
 from pathlib import Path
 
 from bench.errors import InputError, Place
-from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, number, out
+from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out
+from bench.fixture import dut_option
 
 
 def cmd_fit(args) -> int:
@@ -93,7 +94,8 @@ def cmd_report(args) -> int:
 
 
 def cmd_diagnose(args) -> int:
-    from bench.diagnosis.diagnose import diagnose_recording, load_input, load_model, save_model_text
+    from bench.diagnosis.diagnose import diagnose_recording, load_model, save_model_text
+    from bench.fixture import dut_recording
     from bench.diagnosis.summary import print_diagnosis
     from bench.outputs import Output, atomic_write_text, check_outputs
 
@@ -102,8 +104,8 @@ def cmd_diagnose(args) -> int:
         wanted.append(Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report)))))
     outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
     model = load_model(args.model) if args.model else None
-    rec = load_input(args.input)
-    result = diagnose_recording(rec, model, args.dut)
+    rec, slot = dut_recording(args.input, args.dut)  # a run store is read for that DUT alone
+    result = diagnose_recording(rec, model, slot.channel)
     if args.json_stdout:
         out.print_json(json.dumps(result["json"]))
     else:
@@ -157,8 +159,9 @@ def register(sub) -> None:
         add_run_argument(s, "input", INPUT_WHAT)
         s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
         s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
-        s.add_argument("--dut", type=number("--dut", 1, 2, integer=True),
-                       help="DUT channel to fit, 1 or 2 (default: the only one; required when the input has two)")
+        s.add_argument("--dut", type=dut_option,
+                       help="DUT to fit: its channel (1–16) or serial number (default: the only one; "
+                            + ("required when the input has several)" if name == "fit" else "several: one report each and a lot summary)"))
         s.add_argument("--allow-incomplete", action="store_true",
                        help="write the firmware header of a run that did not complete (refused without it)")
         s.add_argument("--spec", metavar="SPEC.yaml",
@@ -180,7 +183,7 @@ def register(sub) -> None:
     s.add_argument("--model", metavar="SIM.yaml", help="sim config whose physics is the baseline (default: the paper's model)")
     s.add_argument("--save-model", metavar="SIM.yaml", help="write the augmented sim config (baseline + found effects)")
     s.add_argument("--report", metavar="DIR", help="write diagnosis.html/.md/.json with plots into this directory")
-    s.add_argument("--dut", type=number("--dut", 1, 2, integer=True),
-                   help="DUT channel to diagnose, 1 or 2 (default: the first in the recording)")
+    s.add_argument("--dut", type=dut_option,
+                   help="DUT to diagnose: its channel (1–16) or serial number (default: the first in the input)")
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_diagnose)

@@ -311,6 +311,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         store.set_meta("procedure_sha256", plan.sha256)
         store.set_meta("bench_config", bench)
         store.set_meta("mode", "sim" if sim else "hardware")
+        store.set_meta("duts", [d.to_json() for d in plan.duts])
         if sim is not None:
             store.set_meta("sim_config", simcfg.to_dict())
             store.set_meta("seed", simcfg.seed)

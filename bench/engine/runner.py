@@ -237,7 +237,7 @@ class Engine(Monitor):
     def start_stream(self, channels: tuple[int, ...]) -> None:
         """Power the DUT channels and start the DAQ stream (its time origin is now)."""
         self.daq.set_sample_rate(self.settings["sample_rate_hz"])
-        self.daq.set_power(*[c in channels for c in (1, 2)])
+        self.daq.power(channels)
         since = self.dut_powered_since
         self.power_on_t = since if since is not None else self.clock.now()
         self.dut_powered_since = self.power_on_t

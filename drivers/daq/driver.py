@@ -1,4 +1,4 @@
-"""Driver for the two-channel DAQ box (protocol v1, see PROTOCOL.md).
+"""Driver for the DAQ box (protocol v1: two channels; v2: 1…16 channels; see PROTOCOL.md).
 
 A reader thread drains the serial port continuously (a 40-hour stream must never overflow the OS
 buffer) and parses frames as they arrive. Samples are handed out by sequence number: the caller
@@ -15,6 +15,7 @@ again (``drivers.serialport.may_reopen``: a lost pty is never reopened); if it s
 
 from __future__ import annotations
 
+import re
 import struct
 import threading
 from dataclasses import dataclass, field
@@ -29,12 +30,19 @@ from drivers.daq import protocol as P
 from drivers.serialport import PORT_ERRORS, may_reopen
 
 
+STATUS_CLIP_SHIFT = 16  # a sample's status word: power mask in bits 0–15, clip mask in bits 16–31
+
+
 @dataclass
 class SampleBlock:
-    """Samples of one sequence range, in physical units, raw counts kept."""
+    """Samples of one sequence range, in physical units, raw counts kept.
+
+    ``raw`` holds the box's channels: (n, 2·channels) counts, rate then temperature of channel 1, 2, …;
+    ``status`` is one uint32 a sample: power mask | clip mask << 16.
+    """
 
     seq: np.ndarray
-    raw: np.ndarray  # (n, 4) uint16: rate1, temp1, rate2, temp2
+    raw: np.ndarray
     status: np.ndarray
     expected: int
     adc: AdcSpec = field(default_factory=AdcSpec)
@@ -53,6 +61,10 @@ class SampleBlock:
     def clipped(self, channel: int) -> int:
         col = self.raw[:, 2 * (channel - 1)]
         return int(np.count_nonzero((col == 0) | (col >= ADC_MAX)))
+
+    @property
+    def channels(self) -> int:
+        return self.raw.shape[1] // 2
 
 
 class DaqDriver:
@@ -83,6 +95,7 @@ class DaqDriver:
         self._reported = 0  # comm_faults already passed to on_fault
         self.last_attempts = 0
         self.identity: str | None = None
+        self.channels = 2  # DUT channels of the box: from its identity (``channels=N``), v1 boxes have two
         self._lost = False
 
     # -- connection ---------------------------------------------------------------------------
@@ -223,7 +236,11 @@ class DaqDriver:
         raise CommTimeout(self.name, f"{name} failed after {self.retries + 1} attempts", last)
 
     def identify(self) -> str:
+        """Ask the box who it is; its channel count (``channels=N`` in the answer) is taken from it."""
         self.identity = self.command(P.CMD_IDENT).decode("ascii", "replace")
+        m = re.search(r"\bchannels=(\d+)\b", self.identity)
+        if m and 1 <= int(m.group(1)) <= P.MAX_CHANNELS:
+            self.channels = int(m.group(1))
         return self.identity
 
     def _same_instrument(self) -> None:
@@ -241,18 +258,31 @@ class DaqDriver:
                                 f"{answer!r}, expected {known!r}")
 
     def status(self) -> dict:
+        """Sample rate, power mask (``powered``: the channels on), streaming and frames sent, as read back."""
         payload = self.command(P.CMD_STATUS)
-        if len(payload) != 8:
-            raise ProtocolError(self.name, "STATUS payload", f"{len(payload)} bytes, expected 8")
-        rate, power, streaming, sent = struct.unpack("<HBBI", payload)
-        return {"sample_rate_hz": rate, "power_ch1": bool(power & 1), "power_ch2": bool(power & 2),
+        if len(payload) == P.STATUS_V1_LEN:
+            rate, power, streaming, sent = struct.unpack("<HBBI", payload)
+            channels = 2
+        elif len(payload) == P.STATUS_V2_LEN:
+            rate, power, streaming, sent, channels = struct.unpack("<HHBIB", payload)
+        else:
+            raise ProtocolError(self.name, "STATUS payload", f"{len(payload)} bytes, expected "
+                                f"{P.STATUS_V1_LEN} (v1) or {P.STATUS_V2_LEN} (v2)")
+        powered = tuple(c for c in range(1, P.MAX_CHANNELS + 1) if power & (1 << (c - 1)))
+        return {"sample_rate_hz": rate, "power_mask": power, "powered": powered, "channels": channels,
+                "power_ch1": bool(power & 1), "power_ch2": bool(power & 2),
                 "streaming": bool(streaming), "frames_sent": sent}
 
     def set_sample_rate(self, hz: int) -> None:
         self.command(P.CMD_SET_RATE, int(hz))
 
-    def set_power(self, ch1: bool, ch2: bool = False) -> None:
-        self.command(P.CMD_POWER, (1 if ch1 else 0) | (2 if ch2 else 0))
+    def power(self, channels) -> None:
+        """Power exactly these DUT channels (an empty set: all off)."""
+        self.command(P.CMD_POWER, P.channel_mask(channels))
+
+    def set_power(self, *on: bool) -> None:
+        """Power channel 1, 2, … on or off by flag (``set_power(False)``: all off)."""
+        self.power([i + 1 for i, flag in enumerate(on) if flag])
 
     def set_watchdog(self, seconds: int) -> None:
         """Ask the box to power the DUTs off if no command arrives for ``seconds`` (0 disables)."""
@@ -294,15 +324,18 @@ class DaqDriver:
             keep = [c for c in chunks if int(c["seq"][-1]) > seq_to]
             parts = [c for c in chunks if int(c["seq"][-1]) >= seq_from and int(c["seq"][0]) <= seq_to]
             self._chunks = [c[c["seq"] > seq_to] if int(c["seq"][0]) <= seq_to else c for c in keep]
-        block = np.concatenate(parts) if parts else np.zeros(0, dtype=P.SAMPLE_DTYPE)
+        # the identified box's channel count (unidentified: what its frames carry); other frames are not this box's
+        dtype = P.samples_dtype(self.channels) if self.identity is not None or not parts else parts[-1].dtype
+        parts = [c for c in parts if c.dtype == dtype]
+        width = (dtype["raw"].shape or (4,))[0]
+        block = np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
         block = block[(block["seq"] >= seq_from) & (block["seq"] <= seq_to)]
         if len(block) > 1:
             _, unique = np.unique(block["seq"], return_index=True)
             block = block[np.sort(unique)]
-        raw = np.stack([block["rate1"], block["temp1"], block["rate2"], block["temp2"]], axis=1) if len(block) \
-            else np.zeros((0, 4), dtype=np.uint16)
-        return SampleBlock(block["seq"].astype(np.int64), raw.astype(np.uint16), block["status"].copy(),
-                           seq_to - seq_from + 1, self.adc, self.sensor)
+        status = block["power"].astype(np.uint32) | (block["clip"].astype(np.uint32) << STATUS_CLIP_SHIFT)
+        return SampleBlock(block["seq"].astype(np.int64), block["raw"].astype(np.uint16).reshape(len(block), width),
+                           status, seq_to - seq_from + 1, self.adc, self.sensor)
 
     def discard_before(self, seq: int) -> None:
         with self._cond:

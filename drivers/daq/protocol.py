@@ -1,7 +1,10 @@
-"""The DAQ box wire protocol (v1): framing, CRC and codecs shared by the driver and its double.
+"""The DAQ box wire protocol (v1 and v2): framing, CRC and codecs shared by the driver and its double.
 
 See ``drivers/daq/PROTOCOL.md`` for the specification. All multi-byte fields are little-endian.
-Sample frames are fixed-size so a chunk of them can be decoded and checked with numpy at once.
+Sample frames are fixed-size for a given channel count, so a run of them is decoded and checked
+with numpy at once. v1 boxes (two channels) send 18-byte frames of type 0x01; v2 boxes (1…16
+channels) send frames of type 0x02 that carry their channel count. The parser hands out both as
+one normalised record (``samples_dtype``): seq, 2·n raw counts, a power and a clip mask.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 SYNC = b"\xa5\x5a"
-TYPE_SAMPLE = 0x01
+TYPE_SAMPLE = 0x01  # v1: two channels
+TYPE_SAMPLE_N = 0x02  # v2: n channels (1…MAX_CHANNELS), n in the frame
+MAX_CHANNELS = 16
 TYPE_COMMAND = 0x10
 TYPE_REPLY = 0x20
 
@@ -34,6 +39,8 @@ COMMAND_NAMES = {
     CMD_IDENT: "IDENT", CMD_START: "START", CMD_STOP: "STOP", CMD_SET_RATE: "SET_RATE",
     CMD_POWER: "POWER", CMD_STATUS: "STATUS", CMD_WATCHDOG: "WATCHDOG",
 }
+STATUS_V1_LEN = 8  # rate u16 · power u8 · streaming u8 · frames u32
+STATUS_V2_LEN = 10  # rate u16 · power u16 · streaming u8 · frames u32 · channels u8
 
 # reply status codes
 ST_OK = 0
@@ -56,6 +63,41 @@ SAMPLE_DTYPE = np.dtype([
     ("status", "u1"), ("crc", "<u2"),
 ])
 assert SAMPLE_DTYPE.itemsize == SAMPLE_FRAME_LEN
+
+
+def sample_frame_len(n: int) -> int:
+    """Bytes of a v2 sample frame with ``n`` channels: sync, type, n, seq, n × (rate, temp), power, clip, CRC."""
+    return 14 + 4 * n
+
+
+_WIRE_DTYPES: dict[int, np.dtype] = {}
+_SAMPLES_DTYPES: dict[int, np.dtype] = {}
+
+
+def wire_dtype(n: int) -> np.dtype:
+    """The numpy layout of a v2 sample frame with ``n`` channels."""
+    if n not in _WIRE_DTYPES:
+        _WIRE_DTYPES[n] = np.dtype([("sync", "<u2"), ("type", "u1"), ("n", "u1"), ("seq", "<u4"),
+                                    ("raw", "<u2", (2 * n,)), ("power", "<u2"), ("clip", "<u2"), ("crc", "<u2")])
+        assert _WIRE_DTYPES[n].itemsize == sample_frame_len(n)
+    return _WIRE_DTYPES[n]
+
+
+def samples_dtype(n: int) -> np.dtype:
+    """What the parser hands out for a box of ``n`` channels: seq, raw (rate, temp of channel 1, 2, …), masks."""
+    if n not in _SAMPLES_DTYPES:
+        _SAMPLES_DTYPES[n] = np.dtype([("seq", "<u4"), ("raw", "<u2", (2 * n,)), ("power", "<u2"), ("clip", "<u2")])
+    return _SAMPLES_DTYPES[n]
+
+
+def channel_mask(channels) -> int:
+    """Bit c-1 for each channel c (the POWER argument and the frames' masks)."""
+    mask = 0
+    for c in channels:
+        if not 1 <= int(c) <= MAX_CHANNELS:
+            raise ValueError(f"channel {c} outside 1…{MAX_CHANNELS}")
+        mask |= 1 << (int(c) - 1)
+    return mask
 SYNC_WORD = 0x5AA5  # b"\xa5\x5a" read little-endian
 CRC_INIT = 0xFFFF
 
@@ -123,6 +165,42 @@ def encode_samples(seq: np.ndarray, rate1: np.ndarray, temp1: np.ndarray, rate2:
     return frames.tobytes()
 
 
+def encode_samples_n(seq: np.ndarray, raw: np.ndarray, power: np.ndarray, clip: np.ndarray) -> bytes:
+    """Encode v2 sample frames at once: ``raw`` is (k, 2n) counts (rate, temp per channel), masks per frame."""
+    k, width = raw.shape
+    n = width // 2
+    if not 1 <= n <= MAX_CHANNELS or width != 2 * n:
+        raise ValueError(f"{width} raw columns: 2 × 1…{MAX_CHANNELS} channels expected")
+    frames = np.zeros(k, dtype=wire_dtype(n))
+    frames["sync"] = SYNC_WORD
+    frames["type"] = TYPE_SAMPLE_N
+    frames["n"] = n
+    frames["seq"] = seq
+    frames["raw"] = raw
+    frames["power"] = power
+    frames["clip"] = clip
+    size = sample_frame_len(n)
+    view = frames.view(np.uint8).reshape(k, size)
+    frames["crc"] = crc16_rows(view[:, 2:size - 2])
+    return frames.tobytes()
+
+
+def _normalise_v1(frames: np.ndarray) -> np.ndarray:
+    out = np.zeros(len(frames), dtype=samples_dtype(2))
+    out["seq"] = frames["seq"]
+    out["raw"] = np.stack([frames["rate1"], frames["temp1"], frames["rate2"], frames["temp2"]], axis=1)
+    out["power"] = frames["status"] & 0x03
+    out["clip"] = (frames["status"] >> 2) & 0x03
+    return out
+
+
+def _normalise_v2(frames: np.ndarray, n: int) -> np.ndarray:
+    out = np.zeros(len(frames), dtype=samples_dtype(n))
+    for name in ("seq", "raw", "power", "clip"):
+        out[name] = frames[name]
+    return out
+
+
 @dataclass
 class Reply:
     cmd: int
@@ -138,7 +216,9 @@ class ParseStats:
 
 
 class StreamParser:
-    """Incremental parser of the DAQ byte stream: sample frames (vectorised) and reply frames.
+    """Incremental parser of the DAQ byte stream: sample frames (v1 and v2, vectorised) and reply frames.
+
+    Sample chunks come out normalised (``samples_dtype``), whatever frame type carried them.
 
     Garbage is skipped byte by byte until a sync word; frames with a bad CRC are dropped and
     counted (they show up as lost sequence numbers, never as invented samples).
@@ -167,19 +247,32 @@ class StreamParser:
             if pos + 3 > n:
                 break
             ftype = buf[pos + 2]
-            if ftype == TYPE_SAMPLE:
+            if ftype in (TYPE_SAMPLE, TYPE_SAMPLE_N):
+                if ftype == TYPE_SAMPLE:
+                    size, dtype, n_ch = SAMPLE_FRAME_LEN, SAMPLE_DTYPE, 2
+                else:
+                    if pos + 4 > n:
+                        break
+                    n_ch = buf[pos + 3]
+                    if not 1 <= n_ch <= MAX_CHANNELS:  # not a frame: a false sync inside garbage
+                        self.stats.garbage_bytes += 1
+                        pos += 1
+                        continue
+                    size, dtype = sample_frame_len(n_ch), wire_dtype(n_ch)
                 # decode the longest run of well-aligned sample frames in one go
-                count = (n - pos) // SAMPLE_FRAME_LEN
+                count = (n - pos) // size
                 if count == 0:
                     break
-                block = np.frombuffer(bytes(buf[pos:pos + count * SAMPLE_FRAME_LEN]), dtype=SAMPLE_DTYPE)
-                aligned = (block["sync"] == SYNC_WORD) & (block["type"] == TYPE_SAMPLE)
+                block = np.frombuffer(bytes(buf[pos:pos + count * size]), dtype=dtype)
+                aligned = (block["sync"] == SYNC_WORD) & (block["type"] == ftype)
+                if ftype == TYPE_SAMPLE_N:
+                    aligned &= block["n"] == n_ch
                 run = count if aligned.all() else int(np.argmin(aligned))
                 if run == 0:
                     run = 1  # the first looked aligned at the byte level; check it alone below
                 good = block[:run]
-                raw = good.view(np.uint8).reshape(run, SAMPLE_FRAME_LEN)
-                ok = crc16_rows(raw[:, 2:16]) == good["crc"]
+                raw = good.view(np.uint8).reshape(run, size)
+                ok = crc16_rows(raw[:, 2:size - 2]) == good["crc"]
                 if not ok.all():
                     bad = int((~ok).sum())
                     self.stats.crc_errors += bad
@@ -191,8 +284,8 @@ class StreamParser:
                         continue
                     good = good[ok]
                 if len(good):
-                    chunks.append(good.copy())
-                pos += run * SAMPLE_FRAME_LEN
+                    chunks.append(_normalise_v1(good) if ftype == TYPE_SAMPLE else _normalise_v2(good, n_ch))
+                pos += run * size
                 continue
             if ftype == TYPE_REPLY:
                 if pos + REPLY_HEADER_LEN > n:

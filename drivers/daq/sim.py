@@ -20,7 +20,9 @@ from bench.plant import PlantChannel, table_angle_deg
 from drivers.daq import protocol as P
 from drivers.ptyport import PtyEndpoint, serial_number
 
-IDENT = "SIMDAQ-2CH,protocol=1,adc=14bit,channels=2"
+def ident_for(channels: int) -> str:
+    """The simulated box's identity: protocol v2 for any channel count (drivers/daq/PROTOCOL.md)."""
+    return f"SIMDAQ-{channels}CH,protocol=2,adc=14bit,channels={channels}"
 
 
 @dataclass
@@ -30,11 +32,12 @@ class DutChannel:
     power_on_t: float = -1e9
     stuck_temp_counts: int | None = None  # fault: temperature sensor stuck
     plant: PlantChannel | None = None  # the high-fidelity plant (gyro.plant), when configured
+    rng: np.random.Generator = field(default_factory=np.random.default_rng)  # this DUT's own noise
 
 
 @dataclass
 class DutModel:
-    """Two DUTs on the table inside the chamber, as the DAQ sees them."""
+    """The DUTs on the table inside the chamber (one per DAQ channel), as the DAQ sees them."""
 
     thermal: ThermalPlant
     table: TableDynamics
@@ -45,8 +48,15 @@ class DutModel:
     adc: AdcSpec = field(default_factory=AdcSpec)
     sensor: TempSensorSpec = field(default_factory=TempSensorSpec)
 
-    def set_power(self, t: float, ch1: bool, ch2: bool) -> None:
-        for ch, on in zip(self.channels, (ch1, ch2)):
+    def power(self, t: float, channels) -> None:
+        """Power exactly these channels (1-based) at bench time ``t``."""
+        on = set(channels)
+        self.set_power(t, *[i + 1 in on for i in range(len(self.channels))])
+
+    def set_power(self, t: float, *on: bool) -> None:
+        """Power channel 1, 2, … by flag; channels without a flag are switched off."""
+        flags = list(on) + [False] * (len(self.channels) - len(on))
+        for ch, on in zip(self.channels, flags):
             if on and not ch.powered:
                 ch.power_on_t = t
             if ch.plant is not None and on != ch.powered:
@@ -55,28 +65,29 @@ class DutModel:
         self.thermal.powered = any(c.powered for c in self.channels)
 
     def sample(self, times: np.ndarray, sample_period_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Raw counts (n, 4) and status flags for samples at ``times`` (sorted, already reached),
-        taken every ``sample_period_s`` by the stream."""
+        """Raw counts (n, 2·channels) and power and clip masks (n,) for samples at ``times`` (sorted,
+        already reached), taken every ``sample_period_s`` by the stream. An unpowered channel reads 0."""
         n = len(times)
         self.thermal.advance_to(float(times[-1]))
         omega = self.table.rate_at(times) + self.rng.normal(0.0, self.table_rate_noise_dps, n)
         die = self.thermal.die_at(times)
         dtdt = self.thermal.die_rate_at(times)
-        raw = np.zeros((n, 4), dtype=np.uint16)
-        status = np.zeros(n, dtype=np.uint8)
+        raw = np.zeros((n, 2 * len(self.channels)), dtype=np.uint16)
+        power = np.zeros(n, dtype=np.uint16)
+        clip_mask = np.zeros(n, dtype=np.uint16)
         branch = np.full(n, self.heating_branch, dtype=float)
         for i, ch in enumerate(self.channels):
-            if ch.plant is None:
-                temp_out = die + self.rng.normal(0.0, self.temp_noise_c, n)
-            else:
-                temps = ch.plant.temperatures(times)
-                temp_out = temps.die_c + self.rng.normal(0.0, self.temp_noise_c, n)
             if not ch.powered:
                 continue
             if ch.plant is None:
+                temp_out = die + ch.rng.normal(0.0, self.temp_noise_c, n)
+            else:
+                temps = ch.plant.temperatures(times)
+                temp_out = temps.die_c + ch.rng.normal(0.0, self.temp_noise_c, n)
+            if ch.plant is None:
                 ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=die, since_power_s=times - ch.power_on_t,
                                   dtemp_dt_c_per_s=dtdt, heating_branch=branch)
-                mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, self.rng, n, sample_period_s)
+                mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, ch.rng, n, sample_period_s)
             else:
                 mv = self._plant_mv(ch, times, omega, temps, dtdt, branch, sample_period_s)
             counts = self.adc.to_counts(mv)
@@ -85,10 +96,10 @@ class DutModel:
             if ch.stuck_temp_counts is not None:
                 temp_counts[:] = ch.stuck_temp_counts
             raw[:, 2 * i + 1] = temp_counts
-            status |= np.uint8(P.FLAG_CH1_POWER if i == 0 else P.FLAG_CH2_POWER)
+            power |= np.uint16(1 << i)
             clip = (counts == 0) | (counts >= (1 << self.adc.bits) - 1)
-            status[clip] |= np.uint8(P.FLAG_CH1_CLIP if i == 0 else P.FLAG_CH2_CLIP)
-        return raw, status
+            clip_mask[clip] |= np.uint16(1 << i)
+        return raw, power, clip_mask
 
     heating_branch: float = 1.0
 
@@ -102,19 +113,27 @@ class DutModel:
         k_omega = scale_factor(ch.params.d, omega, temps.sense_c) * omega
         angle = table_angle_deg(self.table, times) if "table_wobble" in ch.plant.parts else None
         mv = gyro_mean_mv(ch.params, ctx) + ch.plant.extra_mv(times, temps, omega, k_omega, since, angle)
-        mv = mv + gyro_noise_mv(ch.params, self.rng, len(times), sample_period_s)
+        mv = mv + gyro_noise_mv(ch.params, ch.rng, len(times), sample_period_s)
         return ch.plant.output_stage(mv, ch.params.v0_mv)
 
 
 def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, rng: np.random.Generator) -> DutModel:
-    """The two DUTs a sim config describes (channel 2 is channel 1 scaled by ``gyro2_scale``).
+    """The DUTs a sim config describes, one per DAQ channel (``daq.channels``): channel 1 is the
+    configured gyro, the others are drawn around it from the seed (``lot``; channel 2 also scaled by
+    the legacy ``gyro2_scale``). Each DUT has its own noise stream, so a DUT's recording does not
+    depend on which others are powered.
 
     One constructor for the simulated bench and the in-process synthesis, so both see the same DUTs.
     """
-    g2 = GyroParams(d=np.asarray(config.gyro.d) * config.gyro2_scale, v0_mv=config.gyro.v0_mv,
-                    noise_mv=config.gyro.noise_mv, effects=copy.deepcopy(config.gyro.effects))
-    model = DutModel(thermal, table, [DutChannel(copy.deepcopy(config.gyro)), DutChannel(g2)], rng,
-                     config.table.rate_noise_dps, config.temp_noise_c)
+    channels = []
+    base = int(rng.integers(2**63))  # each DUT's noise stream: from this and its channel
+    for c in range(1, config.daq_channels + 1):
+        params = config.lot.draw(config.gyro, c, config.seed)
+        if c == 2:
+            params.d = params.d * config.gyro2_scale
+        noise = np.random.default_rng(np.random.SeedSequence([base, c]))
+        channels.append(DutChannel(params, rng=noise))
+    model = DutModel(thermal, table, channels, rng, config.table.rate_noise_dps, config.temp_noise_c)
     plant_cfg = getattr(config, "plant", None)
     if plant_cfg is not None and plant_cfg.enabled:
         for ch in model.channels:
@@ -145,7 +164,7 @@ class DaqDouble:
         # after ``_lock``, never before it
         self._world = world_lock if world_lock is not None else threading.RLock()
         self._inbuf = bytearray()
-        self.ident = f"{IDENT},sn={serial_number()}"
+        self.ident = f"{ident_for(len(model.channels))},sn={serial_number()}"
         self.endpoint = PtyEndpoint("daq", self._on_bytes)
         self.path = self.endpoint.path
         clock.subscribe(self._on_time)
@@ -200,10 +219,10 @@ class DaqDouble:
             self.rate_hz = arg
             return P.encode_reply(cmd, P.ST_OK)
         if cmd == P.CMD_POWER:
-            if arg > 3:
+            if arg >> len(self.model.channels):
                 return P.encode_reply(cmd, P.ST_BAD_ARG)
             with self._world:
-                self.model.set_power(t, bool(arg & 1), bool(arg & 2))
+                self.model.set_power(t, *[bool(arg & (1 << i)) for i in range(len(self.model.channels))])
             self.watchdog_tripped = False
             return P.encode_reply(cmd, P.ST_OK)
         if cmd == P.CMD_STATUS:
@@ -215,8 +234,9 @@ class DaqDouble:
 
     def _payload(self, cmd: int) -> bytes:
         if cmd == P.CMD_STATUS:
-            power = (1 if self.model.channels[0].powered else 0) | (2 if self.model.channels[1].powered else 0)
-            return struct.pack("<HBBI", self.rate_hz, power, int(self.streaming), self.frames_sent & 0xFFFFFFFF)
+            power = P.channel_mask(i + 1 for i, c in enumerate(self.model.channels) if c.powered)
+            return struct.pack("<HHBIB", self.rate_hz, power, int(self.streaming), self.frames_sent & 0xFFFFFFFF,
+                               len(self.model.channels))
         if cmd == P.CMD_IDENT:
             return self.ident.encode()
         return b""
@@ -234,7 +254,7 @@ class DaqDouble:
         with self._lock:
             if self.watchdog_s and not self.watchdog_tripped and t1 - self._last_cmd_t > self.watchdog_s:
                 with self._world:
-                    self.model.set_power(t1, False, False)
+                    self.model.set_power(t1)
                 self.streaming = False
                 self.watchdog_tripped = True
             while self.streaming:
@@ -249,12 +269,11 @@ class DaqDouble:
     def _frames(self, ks: np.ndarray, times: np.ndarray, period: float) -> bytes:
         """The encoded frames of samples ``ks`` taken at ``times`` (faults applied)."""
         with self._world:
-            raw, status = self.model.sample(times, period)
+            raw, power, clip = self.model.sample(times, period)
         keep = np.ones(len(ks), dtype=bool)
         if self.faults is not None:
             keep = self.faults.frame_mask("daq", times, keep)
-        data = P.encode_samples(ks[keep].astype(np.uint32), raw[keep, 0], raw[keep, 1], raw[keep, 2],
-                                raw[keep, 3], status[keep])
+        data = P.encode_samples_n(ks[keep].astype(np.uint32), raw[keep], power[keep], clip[keep])
         if self.faults is not None:
             data = self.faults.corrupt_stream("daq", times, data)
         self.frames_dropped += int((~keep).sum())

@@ -1,0 +1,89 @@
+"""The DUTs of a production fixture as the analysis sees them: which channels an input holds, their
+serial numbers, and which one ``--dut`` names (a channel number or a serial).
+
+A run store records its DUTs (meta ``duts``: channel and serial each, from the procedure and the
+bench config); older stores and recording CSVs give channels only.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bench.errors import InputError, Place
+from bench.procedure import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE, DutSlot
+
+
+def dut_option(text: str) -> str:
+    """argparse type of ``--dut``: a channel 1…16 or a serial number (refused with the rule: exit 2)."""
+    t = text.strip()
+    allowed = f"allowed: a DUT channel in [1, {MAX_CHANNELS}] or a serial number ({SERIAL_RULE})"
+    if t.isdigit():
+        if 1 <= int(t) <= MAX_CHANNELS:
+            return str(int(t))
+        raise argparse.ArgumentTypeError(f"{text} is outside the allowed range; {allowed}")
+    if SERIAL_RE.match(t):
+        return t
+    raise argparse.ArgumentTypeError(f"found {text!r}; {allowed}")
+
+
+def store_duts(store) -> list[DutSlot]:
+    """The DUTs a run store recorded: its ``duts`` meta, else the channels its dwells hold (no serials)."""
+    from bench.store import mask_channels
+
+    meta = store.meta("duts")
+    if meta:
+        return [DutSlot(int(d["channel"]), d.get("serial")) for d in meta]
+    mask = 0
+    for (m,) in store.db.execute("SELECT DISTINCT channel_mask FROM dwells"):
+        mask |= int(m)
+    return [DutSlot(c) for c in mask_channels(mask)]
+
+
+def recording_duts(rec) -> list[DutSlot]:
+    """The DUTs of a recording (channels from its ``dut`` column; a recording carries no serials)."""
+    return [DutSlot(c) for c in rec.duts()]
+
+
+def describe(duts: list[DutSlot]) -> str:
+    return ", ".join(f"{d.channel} ({d.serial})" if d.serial else str(d.channel) for d in duts)
+
+
+def choose_dut(source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "fit") -> DutSlot:
+    """The DUT ``--dut`` names (channel number or serial), or the only one; several DUTs without
+    ``--dut`` and a DUT not in the input are refused (exit 2) listing the input's DUTs."""
+    if not duts:
+        raise InputError(Place(str(source)), None, "no DUT channels", "recorded dwells of at least one DUT")
+    if wanted is None:
+        if len(duts) > 1:
+            raise InputError(Place(str(source)), "--dut", f"DUT channels {describe(duts)} in the input",
+                             f"--dut CHANNEL or --dut SERIAL to say which one to {what} (or `bench report` for all)",
+                             "several DUTs")
+        return duts[0]
+    text = str(wanted).strip()
+    for d in duts:
+        if (text.isdigit() and d.channel == int(text)) or (d.serial is not None and d.serial == text):
+            return d
+    raise InputError(Place(str(source)), "--dut", f"--dut {text}", f"a DUT of the input: channel {describe(duts)}",
+                     "no such DUT")
+
+
+def dut_recording(path: str | Path, dut: str | int | None):
+    """(recording of one DUT, its slot) from a run store or recording CSV; a store is read for that DUT only."""
+    from bench.recording import read_csv, recording_from_store
+    from bench.store import RunStore
+
+    p = Path(path)
+    if p.is_dir():
+        store = RunStore.open(p, readonly=True, complete=True)
+        try:
+            duts = store_duts(store)
+            slot = choose_dut(p, duts, dut, "diagnose") if dut is not None else duts[0]
+            return recording_from_store(store, channels=(slot.channel,)), slot
+        finally:
+            store.close()
+    if not p.exists():
+        raise InputError(Place(str(p)), None, "no such file or run", "a run store directory or a recording CSV")
+    rec = read_csv(p)
+    slot = choose_dut(p, recording_duts(rec), dut, "diagnose") if dut is not None else recording_duts(rec)[0]
+    return rec, slot

@@ -1,0 +1,255 @@
+"""A production fixture: N DUTs with serial numbers through procedure, DAQ protocol v2, run store, export and fit."""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+
+import numpy as np
+import pytest
+
+from bench.errors import InputError
+from bench.procedure import compile_procedure
+from bench.schema import load_yaml
+from drivers.daq import protocol as P
+from tests.test_bad_inputs import _cli
+
+BODY = ("temperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [-20, -10, 0, 10, 20], settle: 2 s, dwell: 10 s}\ntable: {acceleration_dps2: 50}\n")
+
+
+def _procedure(channels_yaml: str) -> str:
+    return "procedure: lot\ndut:\n  channels:\n" + channels_yaml + BODY
+
+
+def _slots(n: int, first: int = 1) -> str:
+    return "".join(f"    - {{channel: {c}, serial: SN-{c:04d}}}\n" for c in range(first, first + n))
+
+
+# -- the channel model --------------------------------------------------------------------------
+
+def test_sixteen_named_channels_compile_in_channel_order_with_their_serials():
+    text = _procedure("".join(f"    - {{channel: {c}, serial: SN-{c:04d}}}\n" for c in range(16, 0, -1)))
+    plan = compile_procedure(load_yaml(text, "lot.yaml"))
+    assert plan.channels == tuple(range(1, 17))
+    assert [d.serial for d in plan.duts] == [f"SN-{c:04d}" for c in range(1, 17)]
+    power = [s for s in plan.steps if s.kind == "dut_power"]
+    assert all(s.channels == tuple(range(1, 17)) for s in power)
+
+
+@pytest.mark.parametrize("channels, line, key, allowed", [
+    (_slots(17), r"lot.yaml:3", "dut.channels", "at most 16"),
+    ("    - {channel: 17, serial: A}\n", r"lot.yaml:4", "dut.channels[0].channel", r"\[1, 16\]"),
+    ("    - {channel: 3, serial: A}\n    - {channel: 3, serial: B}\n", r"lot.yaml:5", "dut.channels[1]", "each channel at most once"),
+    ("    - {channel: 1, serial: A}\n    - {channel: 2, serial: A}\n", r"lot.yaml:5", "dut.channels[1].serial", "a different serial"),
+    ("    - {channel: 1, serial: 'A/../../etc'}\n", r"lot.yaml:4", "dut.channels[0].serial", "A–Z a–z 0–9"),
+    ("    - {channel: 1, serial: ''}\n", r"lot.yaml:4", "dut.channels[0].serial", "1–32 characters"),
+    ("    - 0\n", r"lot.yaml:4", "dut.channels[0]", r"\[1, 16\]"),
+])
+def test_bad_fixture_channels_are_refused_naming_line_key_and_range(channels, line, key, allowed):
+    with pytest.raises(InputError) as exc:
+        compile_procedure(load_yaml(_procedure(channels), "lot.yaml"))
+    msg = str(exc.value)
+    assert re.search(line + r"\b", msg) and f"key '{key}'" in msg and re.search(allowed, msg), msg
+
+
+def _bench_yaml(daq_extra: str) -> str:
+    return ("chamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\n"
+            "daq:\n  port: 'loop://'\n" + daq_extra)
+
+
+@pytest.mark.parametrize("daq_extra, line, key, allowed", [
+    ("  channels: 17\n", r"bench.yaml:5", "daq.channels", r"\[1, 16\]"),
+    ("  channels: 4\n  duts:\n    - {channel: 5, serial: X1}\n", r"bench.yaml:7", "daq.duts[0]", "channels 1–4"),
+    ("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X1}\n", r"bench.yaml:8",
+     "daq.duts[1].serial", "a different serial"),
+    ("  channels: 4\n  duts:\n    - {channel: 1, serial: 'x y'}\n", r"bench.yaml:7", "daq.duts[0].serial", "A–Z"),
+])
+def test_bad_bench_fixture_is_refused_naming_line_key_and_range(tmp_path, daq_extra, line, key, allowed):
+    from bench.benchconfig import load_bench
+
+    f = tmp_path / "bench.yaml"
+    f.write_text(_bench_yaml(daq_extra))
+    with pytest.raises(InputError) as exc:
+        load_bench(f)
+    msg = str(exc.value)
+    assert re.search(line + r"\b", msg) and f"key '{key}'" in msg and re.search(allowed, msg), msg
+
+
+def test_bench_config_serials_fill_the_procedure_and_a_conflict_or_a_missing_channel_is_refused(tmp_path):
+    from bench.benchconfig import load_bench
+    from bench.procedure import check_against_bench
+
+    f = tmp_path / "bench.yaml"
+    f.write_text(_bench_yaml("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X2}\n"))
+    bench = load_bench(f)
+    plan = compile_procedure(load_yaml(_procedure("    - 1\n    - {channel: 2}\n    - {channel: 3, serial: P3}\n"), "lot.yaml"))
+    check_against_bench(plan, bench)
+    assert [(d.channel, d.serial) for d in plan.duts] == [(1, "X1"), (2, "X2"), (3, "P3")]
+    clash = compile_procedure(load_yaml(_procedure("    - {channel: 2, serial: OTHER}\n"), "lot.yaml"))
+    with pytest.raises(InputError, match=r"lot.yaml:4.*two serial numbers for one DUT.*X2"):
+        check_against_bench(clash, bench)
+    beyond = compile_procedure(load_yaml(_procedure("    - 1\n    - 5\n"), "lot.yaml"))
+    with pytest.raises(InputError, match=r"lot.yaml:5.*channel 5.*channels 1–4"):
+        check_against_bench(beyond, bench)
+
+
+# -- DAQ protocol v2 ----------------------------------------------------------------------------
+
+def test_v2_sample_frame_bytes_for_three_channels():
+    raw = np.array([[8504, 2000, 1, 2, 16383, 3]], dtype=np.uint16)
+    frame = P.encode_samples_n(np.array([7]), raw, np.array([0b101]), np.array([0b100]))
+    assert len(frame) == P.sample_frame_len(3) == 26
+    assert frame[:4] == b"\xa5\x5a\x02\x03"  # sync, type 0x02, three channels
+    assert struct.unpack("<I", frame[4:8]) == (7,)
+    assert struct.unpack("<6H", frame[8:20]) == (8504, 2000, 1, 2, 16383, 3)
+    assert struct.unpack("<HH", frame[20:24]) == (0b101, 0b100)
+    assert struct.unpack("<H", frame[24:26])[0] == P.crc16(frame[2:24])
+
+
+def test_parser_hands_out_v1_and_v2_frames_alike_through_garbage_and_corruption():
+    v1 = P.encode_samples(np.array([0]), np.array([10]), np.array([11]), np.array([12]), np.array([13]),
+                          np.array([P.FLAG_CH1_POWER | P.FLAG_CH2_POWER | P.FLAG_CH2_CLIP]))
+    parsed = P.StreamParser().feed(v1)[0][0]
+    assert parsed["raw"].tolist() == [[10, 11, 12, 13]] and parsed["power"][0] == 3 and parsed["clip"][0] == 2
+    seq = np.arange(40)
+    raw = np.stack([seq + j for j in range(32)], axis=1).astype(np.uint16)
+    data = bytearray(P.encode_samples_n(seq, raw, seq * 0 + 0xFFFF, seq * 0))
+    data[5 * P.sample_frame_len(16) + 30] ^= 0xFF  # a payload byte of frame 5
+    stream = b"\xa5\x5a\x02\x99junk" + bytes(data)  # a false sync with an impossible channel count first
+    whole = P.StreamParser()
+    rows = np.concatenate(whole.feed(stream)[0])
+    assert rows["seq"].tolist() == [s for s in range(40) if s != 5] and whole.stats.crc_errors == 1
+    assert np.array_equal(rows["raw"], raw[rows["seq"]])
+    split, got = P.StreamParser(), []
+    for i in range(0, len(stream), 13):  # arbitrary read boundaries
+        got += split.feed(stream[i:i + 13])[0]
+    assert np.concatenate(got)["seq"].tolist() == rows["seq"].tolist()
+
+
+def test_status_reads_back_each_channel_and_power_beyond_a_smaller_box_is_refused(sim):
+    from bench.clock import VirtualClock
+    from bench.errors import ProtocolError
+    from bench.simconfig import load_sim_config
+    from drivers.daq.driver import DaqDriver
+    from drivers.simbench import SimulatedBench
+
+    drv = DaqDriver(sim.daq.path).open()
+    try:
+        drv.identify()
+        assert drv.channels == len(sim.dut_model.channels) == 16
+        drv.power([2, 9, 16])
+        st = drv.status()
+        assert st["powered"] == (2, 9, 16) and st["channels"] == 16
+        assert [c.powered for c in sim.dut_model.channels] == [c in (2, 9, 16) for c in range(1, 17)]
+        drv.power(())
+        assert drv.status()["powered"] == ()
+    finally:
+        drv.close()
+    cfg = load_sim_config(None)
+    cfg.daq_channels = 4
+    small = SimulatedBench(cfg, VirtualClock())
+    drv = DaqDriver(small.daq.path).open()
+    try:
+        assert "channels=4" in drv.identify() and drv.channels == 4
+        with pytest.raises(ProtocolError, match="bad argument"):
+            drv.power([5])
+        assert not any(c.powered for c in small.dut_model.channels)
+    finally:
+        drv.close()
+        small.close()
+
+
+# -- the simulated lot --------------------------------------------------------------------------
+
+def test_lot_draws_are_reproducible_per_channel_and_spread_as_configured():
+    from bench.physics import GyroParams
+    from bench.simconfig import LotOutlier, LotSpread
+
+    nominal, lot = GyroParams(), LotSpread(scale_factor_sd=0.004, bias_sd_mv=6.0, tempco_sd=0.1)
+    assert np.array_equal(lot.draw(nominal, 1, 5).d, nominal.d) and lot.draw(nominal, 1, 5).v0_mv == nominal.v0_mv
+    a, b = lot.draw(nominal, 9, 5), lot.draw(nominal, 9, 5)
+    assert np.array_equal(a.d, b.d) and a.v0_mv == b.v0_mv  # the same DUT from the same seed
+    assert not np.array_equal(lot.draw(nominal, 9, 6).d, a.d)  # another seed, another lot
+    draws = [lot.draw(nominal, c, 5) for c in range(2, 602)]
+    sf = np.array([g.d[0, 0] / nominal.d[0, 0] - 1 for g in draws])
+    tc = np.array([g.d[0, 1] / nominal.d[0, 1] / (g.d[0, 0] / nominal.d[0, 0]) - 1 for g in draws])
+    bias = np.array([g.v0_mv - nominal.v0_mv for g in draws])
+    for x, sd in ((sf, 0.004), (tc, 0.1), (bias, 6.0)):
+        assert abs(np.mean(x)) < 4 * sd / np.sqrt(len(x)) and 0.85 * sd < np.std(x) < 1.15 * sd
+    odd = LotSpread(outlier=LotOutlier(channel=4, scale_factor=1.05, bias_mv=-30.0))
+    plain, off = LotSpread().draw(nominal, 4, 5), odd.draw(nominal, 4, 5)
+    assert np.allclose(off.d, plain.d * 1.05) and off.v0_mv == pytest.approx(plain.v0_mv - 30.0)
+
+
+def test_a_dut_records_the_same_whichever_other_duts_are_powered():
+    from bench.simconfig import load_sim_config
+    from bench.synth import synthesize
+
+    cfg = load_sim_config(None)
+    alone = synthesize(compile_procedure(load_yaml(_procedure("    - 3\n"), "a.yaml")), cfg).for_dut(3)
+    among = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n    - 16\n"), "b.yaml")), cfg).for_dut(3)
+    assert len(alone) > 500 and np.array_equal(alone["gyro_mv"], among["gyro_mv"])
+    other = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n"), "c.yaml")), cfg).for_dut(1)
+    assert not np.allclose(other["gyro_mv"], alone["gyro_mv"])  # each DUT its own parameters and noise
+
+
+# -- a lot through run, store, export and fit ---------------------------------------------------
+
+def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fit(tmp_path, capsys):
+    from bench.store import RunStore
+
+    proc, sim = tmp_path / "lot.yaml", tmp_path / "sim.yaml"
+    proc.write_text(_procedure("    - {channel: 7, serial: SN-0007}\n    - {channel: 1, serial: SN-0001}\n    - 2\n"))
+    sim.write_text("lot: {outlier: {channel: 7, scale_factor: 1.05}}\n")
+    rc, err = _cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
+                    "--quiet"], capsys)
+    assert rc == 0, err
+    run = tmp_path / "lot"
+    store = RunStore.open(run, readonly=True)
+    try:
+        assert store.meta("duts") == [{"channel": 1, "serial": "SN-0001"}, {"channel": 2, "serial": None},
+                                      {"channel": 7, "serial": "SN-0007"}]
+        rec = store.dwells()[0]
+        seq, raw, status = store.samples(rec.step)
+        assert raw.shape == (len(seq), 6)  # three DUTs × (rate, temperature): nothing stored for the 13 others
+        assert np.all(status & 0xFFFF == 0b1000011)  # channels 1, 2 and 7 powered
+    finally:
+        store.close()
+    csv = tmp_path / "lot.csv"
+    rc, err = _cli(["export", str(run), "--csv", str(csv)], capsys)
+    assert rc == 0, err
+    duts = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=6)
+    assert sorted(set(duts.tolist())) == [1.0, 2.0, 7.0] and np.sum(duts == 7) == np.sum(duts == 1)
+    fits = {}
+    for dut in ("SN-0007", "1", "2"):
+        out = tmp_path / f"fit-{dut}.json"
+        rc, err = _cli(["fit", str(run), "--dut", dut, "--json", str(out)], capsys)
+        assert rc == 0, err
+        fits[dut] = json.loads(out.read_text())
+    assert (fits["SN-0007"]["dut"], fits["SN-0007"]["dut_serial"]) == (7, "SN-0007")
+    assert (fits["2"]["dut"], fits["2"]["dut_serial"]) == (2, None)
+    a0 = {k: v["k_of_omega"]["fit"]["coefficients"][0]["value"] for k, v in fits.items()}
+    assert 1.03 < a0["SN-0007"] / a0["1"] < 1.07  # the outlier's +5 %, within the lot's spread
+    assert abs(a0["2"] / a0["1"] - 1) < 0.02
+    rc, err = _cli(["fit", str(run), "--dut", "SN-0003"], capsys)
+    assert rc == 2 and "no such DUT" in err and "1 (SN-0001), 2, 7 (SN-0007)" in err, err
+    rc, err = _cli(["fit", str(run)], capsys)
+    assert rc == 2 and "several DUTs" in err, err
+    with pytest.raises(SystemExit) as exc:
+        _cli(["fit", str(run), "--dut", "bad/serial"], capsys)
+    assert exc.value.code == 2 and "--dut" in capsys.readouterr().err
+
+
+def test_docs_lot_sim_config_example_loads_with_its_outlier(tmp_path):
+    from bench.simconfig import load_sim_config
+    from tests.conftest import ROOT
+
+    blocks = re.findall(r"```yaml\n(.*?)```", (ROOT / "docs" / "bench-config.md").read_text(), re.S)
+    lot = [b for b in blocks if b.startswith("lot:")]
+    assert lot, "docs/bench-config.md shows a sim config lot section"
+    f = tmp_path / "lot.yaml"
+    f.write_text(lot[0])
+    cfg = load_sim_config(f)
+    assert cfg.lot.outlier is not None and cfg.lot.outlier.channel == 7 and cfg.lot.outlier.scale_factor == 1.05
