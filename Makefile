@@ -4,6 +4,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 RUNS ?= runs
 REPORT ?= reports/out/paper-2014
+DEMO_PROCEDURE := procedures/paper-2014.yaml
+DEMO_STORE := $(RUNS)/demo-paper-2014/run.sqlite
+# installing again is needed only when pyproject.toml changes (the install is editable)
+INSTALLED := $(VENV)/.installed
+INSTALLED_DEV := $(VENV)/.installed-dev
+# what the demo's run and report are made from: a change to any of them makes them again
+SOURCES := $(shell find bench drivers reports -path reports/out -prune -o -name __pycache__ -prune -o -type f \
+             \( -name '*.py' -o -name '*.yaml' -o -name '*.html' -o -name '*.css' \) -print 2>/dev/null)
 
 .PHONY: demo test test-fast bench install install-dev clean
 
@@ -11,16 +19,28 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
-install: $(BIN)/python
+$(INSTALLED): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install -q -e .
+	@touch $@
 
-install-dev: $(BIN)/python
+$(INSTALLED_DEV): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install -q -e '.[dev]'
+	@touch $@ $(INSTALLED)
 
-demo: install
-	$(BIN)/bench run procedures/paper-2014.yaml --sim --runs $(RUNS) --name demo-paper-2014 --replace
-	$(BIN)/bench report $(RUNS)/demo-paper-2014 -o $(REPORT) --overwrite
-	@echo "Report written: $(REPORT)/report.html"
+install: $(INSTALLED)
+
+install-dev: $(INSTALLED_DEV)
+
+# quiet when nothing changed: the dry run and the report are made again only when their inputs did
+demo: $(REPORT)/report.html
+	@echo "Report: $(REPORT)/report.html"
+
+$(DEMO_STORE): $(DEMO_PROCEDURE) $(SOURCES) $(INSTALLED)
+	@echo "Dry-running $(DEMO_PROCEDURE) on the simulators (a 42-hour campaign; a minute or less)…"
+	@$(BIN)/bench run $(DEMO_PROCEDURE) --sim --runs $(RUNS) --name demo-paper-2014 --replace --quiet
+
+$(REPORT)/report.html: $(DEMO_STORE)
+	@$(BIN)/bench report $(RUNS)/demo-paper-2014 -o $(REPORT) --overwrite --quiet > /dev/null
 
 test: install-dev
 	$(BIN)/python -m pytest

@@ -87,7 +87,7 @@ def cmd_report(args) -> int:
         diagnosis = diagnose_path(args.input)
     paths = write_report(result, outdir, diagnosis)
     outputs.record(*paths, *((outdir / f for f in diagnosis_figures(outdir)) if diagnose else ()))
-    for p in paths:
+    for p in paths if not args.quiet else ():
         console.print(f"wrote {p}")
     print(str(outdir / "report.html"))
     return EXIT_OK
@@ -174,6 +174,8 @@ def register(sub) -> None:
             s.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created if needed)")
             s.add_argument("--diagnose", action="store_true",
                            help="add the mismatch diagnosis section (as `bench diagnose --report`)")
+            s.add_argument("--quiet", action="store_true",
+                           help="print only the report's path (not each file written); warnings and errors still show")
         s.set_defaults(func=func)
 
     s = add_command(sub, "diagnose", "locate and explain a mismatch between the model and a recording", DIAGNOSE_EXAMPLES)
