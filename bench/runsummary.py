@@ -189,7 +189,7 @@ def _read(store, s: RunSummary, now: float, with_data: bool) -> RunView:
     if not s.running:
         s.ended_wall = s.updated_wall
         if not completed:
-            s.ended_by = ending_event(_segment(events))
+            s.ended_by = ending_event(events)
 
     segment = _segment(events)
     if segment:
@@ -227,9 +227,9 @@ def _segment(events: list[dict]) -> list[dict]:
 
 
 def ending_event(events: list[dict]) -> str | None:
-    """The last event that ended a run: an interlock that aborted it, or an error (None: a stop,
-    a signal or a kill, which the status and its message tell)."""
-    for e in reversed(events):
+    """The event that ended a run's last segment: an interlock that aborted it, or an error (None: a
+    stop, a signal or a kill, which the status and its message tell). ``events``: the store's, in order."""
+    for e in reversed(_segment(events)):
         if e["kind"] in ENDING_KINDS and e["context"].get("action") in (None, "abort"):
             return f"{e['kind']}: {e['message']}"
     return None

@@ -147,6 +147,7 @@ def _display(args, title: str, virtual: bool):
 
 def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Signals | None = None) -> int:
     from bench.display import RichDisplay, ending_lines, run_counts
+    from bench.runsummary import ending_event
     from bench.engine import Engine
     from bench.instruments import open_instruments
 
@@ -176,7 +177,8 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
             signals.attach(engine)
         with display, (contextlib.nullcontext() if signals is not None else _Signals(engine)):
             status = engine.run()
-            display.finish(engine.safe_outcome, status, store.meta("status_message") or "", store.dir, run_counts(store))
+            display.finish(engine.safe_outcome, status, store.meta("status_message") or "", store.dir, run_counts(store),
+                           ending_event(store.events()))
         wall = time.monotonic() - t0
     finally:
         instruments.close()

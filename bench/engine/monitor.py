@@ -296,4 +296,5 @@ class Monitor:
         p.elapsed_wall_s = time.monotonic() - self._wall0
         done_bench = p.t_bench - self._bench0
         p.eta_wall_s = p.eta_bench_s * p.elapsed_wall_s / done_bench if done_bench > 0 else None
+        p.dut_powered = self.dut_powered_since is not None
         self.on_progress(p)

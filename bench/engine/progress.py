@@ -24,6 +24,7 @@ class Progress:
     chamber_sp_c: float | None = None
     table_rate_dps: float | None = None
     dut_temp_c: float | None = None
+    dut_powered: bool = False  # when False, dut_temp_c is the last reading before the DUT was switched off
     dwells_done: int = 0
     dwells_total: int = 0
     faults: int = 0
