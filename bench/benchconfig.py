@@ -24,8 +24,16 @@ def _identity(what: str) -> F:
     return F("str", default=None, check=_regex_problem,
              doc=f"regular expression the {what} must match; unset: any well-formed answer")
 
+def _serial_problem(text: str) -> str | None:
+    from bench.lot.records import SERIAL_ALLOWED, SERIAL_RE
+
+    return None if SERIAL_RE.match(text) else f"not a DUT serial (allowed: {SERIAL_ALLOWED})"
+
+
 BENCH_SCHEMA = Schema({
     "name": F("str", default="bench"),
+    "reference_dut": F("str", default=None, check=_serial_problem,
+                       doc="serial of the bench's reference DUT, recalibrated to watch the bench drift (docs/lot.md)"),
     "chamber": F(Schema({
         "transport": F("str", required=True, choices=("tcp", "rtu")),
         "host": F("str", default="127.0.0.1"),

@@ -13,10 +13,10 @@ from pathlib import Path
 from bench import __version__
 from bench.errors import BenchError, InputError
 from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
-from bench.cli import analyse, inspect, run, runs, serve
+from bench.cli import analyse, inspect, lot, run, runs, serve
 
 
-COMMANDS = (run, inspect, runs, analyse, serve)
+COMMANDS = (run, inspect, runs, analyse, serve, lot)
 
 
 class BenchParser(argparse.ArgumentParser):

@@ -102,16 +102,25 @@ def cmd_export(args) -> int:
     from bench.recording import recording_from_store, write_csv
     from bench.store import RunStore
 
-    target = Path(args.csv)
-    outputs = check_outputs([Output("--csv", target)], [args.run], args.overwrite)
+    wanted = [Output(o, Path(p)) for o, p in (("--csv", args.csv), ("--parquet", args.parquet)) if p]
+    if not wanted:
+        raise InputError(str(args.run), "--csv", "no output option", "--csv FILE (.csv or .csv.gz), --parquet FILE, or both",
+                         "nothing to export to")
+    outputs = check_outputs(wanted, [args.run], args.overwrite)
     store = RunStore.open(args.run, readonly=True, complete=True)
     try:
         rec = recording_from_store(store)
     finally:
         store.close()
-    n = write_csv(rec, target)
-    outputs.record(target)
-    console.print(f"wrote {n:,} rows to {target}")
+    for output in wanted:
+        if output.option == "--parquet":
+            from bench.lot.parquet import write_parquet
+
+            n = write_parquet(rec, output.path)
+        else:
+            n = write_csv(rec, output.path)
+        outputs.record(output.path)
+        console.print(f"wrote {n:,} rows to {output.path}")
     return EXIT_OK
 
 
@@ -245,12 +254,14 @@ bench status my-dut --runs /data/runs --json   # as JSON, for scripts
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=cmd_status)
 
-    s = add_command(sub, "export", "export a run's samples as a recording CSV (docs/recording-csv.md)", """
+    s = add_command(sub, "export", "export a run's samples as a recording CSV and/or Parquet (docs/recording-csv.md)", """
 bench export demo-paper-2014 --csv rec.csv.gz
 bench export runs/my-dut --csv my-dut.csv --overwrite
+bench export demo-paper-2014 --parquet rec.parquet    # the same columns as Parquet (docs/lot.md)
 """)
     add_run_argument(s)
-    s.add_argument("--csv", required=True, metavar="FILE", help="output file (.csv, or .csv.gz to compress it)")
+    s.add_argument("--csv", metavar="FILE", help="output file (.csv, or .csv.gz to compress it)")
+    s.add_argument("--parquet", metavar="FILE", help="output Parquet file: the CSV's columns at full precision (docs/lot.md)")
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_export)
 

@@ -1,0 +1,128 @@
+"""``bench lot add|report|reanalyse``: across runs and benches, one lot database (docs/lot.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bench.errors import InputError, Place
+from bench.cli.common import EXIT_FAILED, EXIT_OK, console, number
+
+MAX_WORKERS = 256
+
+
+def _serial(text: str) -> tuple[int, str]:
+    """``--serial CH=SERIAL``: a DUT channel and its serial."""
+    from bench.lot.records import SERIAL_ALLOWED, SERIAL_RE
+
+    ch, sep, serial = text.partition("=")
+    if not sep or not ch.strip().isdigit() or not 1 <= int(ch) <= 16 or not SERIAL_RE.match(serial):
+        raise argparse.ArgumentTypeError(f"found {text!r}; allowed: CH=SERIAL with CH a DUT channel 1 to 16 and "
+                                         f"SERIAL {SERIAL_ALLOWED}")
+    return int(ch), serial
+
+
+def cmd_add(args) -> int:
+    from bench.lot.db import add_runs
+    from bench.lot.records import AnalysisKind, check_label
+
+    serials = dict(args.serial or [])
+    if args.serial and len(args.run_paths) != 1:
+        raise InputError(Place("--serial"), "--serial", f"{len(args.run_paths)} runs", "--serial with exactly one RUN "
+                         "(each run holds its own DUTs)", "which run's DUT is meant")
+    if len(serials) != len(args.serial or []):
+        raise InputError(Place("--serial"), "--serial", "a channel given twice", "each DUT channel once")
+    lot = check_label(args.lot, "--lot") if args.lot else None
+    kinds = (AnalysisKind.FIT,) + ((AnalysisKind.DIAGNOSIS,) if args.diagnose else ())
+    counts = add_runs(args.db, args.run_paths, lot, serials, kinds)
+    console.print(f"{args.db}: {counts['added']} DUT-run(s) added, {counts['updated']} updated, "
+                  f"{counts['unchanged']} unchanged; {counts['analysed']} analysis result(s) written")
+    return EXIT_OK
+
+
+def cmd_report(args) -> int:
+    from bench.lot.report import REPORT_FILES, write_lot_report
+    from bench.outputs import Output, check_outputs
+
+    outdir = Path(args.output)
+    outputs = check_outputs([Output("-o/--output", outdir, REPORT_FILES)], [args.db] + ([args.bench] if args.bench else []),
+                            args.overwrite)
+    reference = None
+    if args.reference:
+        from bench.lot.records import check_label
+
+        reference = check_label(args.reference, "--reference")
+    elif args.bench:
+        from bench.benchconfig import load_bench
+
+        reference = load_bench(args.bench).get("reference_dut")
+    paths = write_lot_report(args.db, outdir, reference)
+    outputs.record(*paths)
+    for p in paths:
+        console.print(f"wrote {p}")
+    print(str(outdir / "report.html"))
+    return EXIT_OK
+
+
+def cmd_reanalyse(args) -> int:
+    from bench.lot.reanalyse import reanalyse
+    from bench.lot.records import AnalysisKind
+
+    kinds = tuple(k for k, on in ((AnalysisKind.FIT, args.fit), (AnalysisKind.DIAGNOSIS, args.diagnose)) if on)
+    summary = reanalyse(args.db, kinds or (AnalysisKind.FIT,), workers=args.workers, dask=args.dask,
+                        force=args.force, progress=lambda text: console.print(text, highlight=False))
+    for line in summary.problems[:20]:
+        console.print(f"[red]error:[/] {line}", highlight=False)
+    console.print(summary.text(), highlight=False)
+    return EXIT_FAILED if summary.store_errors else EXIT_OK
+
+
+def _db_errors(func):
+    """A lot database that fails under a running command (full disk, damage found late) is exit 2 naming it."""
+    import functools
+
+    @functools.wraps(func)
+    def run(args) -> int:
+        import duckdb
+
+        try:
+            return func(args)
+        except duckdb.Error as exc:
+            raise InputError(Place(str(args.db)), None, str(exc).splitlines()[0],
+                             "a lot database on a writable disk with free space", "lot database error") from None
+    return run
+
+
+def register(sub) -> None:
+    """Add ``bench lot`` and its subcommands to the ``bench`` parser."""
+    lot = sub.add_parser("lot", help="the lot database: add runs, SPC report, re-analysis (docs/lot.md)")
+    verbs = lot.add_subparsers(dest="lot_command", required=True)
+
+    s = verbs.add_parser("add", help="add runs to a lot database (created if absent): one row per DUT and run")
+    s.add_argument("db", help="lot database file (DuckDB)")
+    s.add_argument("run_paths", nargs="+", metavar="RUN", help="run store(s) written by `bench run`")
+    s.add_argument("--lot", help="the production lot these DUTs belong to")
+    s.add_argument("--serial", action="append", type=_serial, metavar="CH=SERIAL",
+                   help="serial of DUT channel CH, for a run that records none (one RUN only; repeat per channel)")
+    s.add_argument("--diagnose", action="store_true", help="also run the mismatch diagnosis (as `bench diagnose`)")
+    s.set_defaults(func=_db_errors(cmd_add))
+
+    s = verbs.add_parser("report", help="I-MR control charts, rule violations, yield per lot, reference-DUT trend")
+    s.add_argument("db")
+    s.add_argument("-o", "--output", required=True, help="output directory (report.html, lot.json)")
+    s.add_argument("--bench", help="bench config whose reference_dut is the reference DUT (else each run's own)")
+    s.add_argument("--reference", help="serial of the reference DUT (overrides the bench configs)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files this tool did not write (never an input)")
+    s.set_defaults(func=_db_errors(cmd_report))
+
+    s = verbs.add_parser("reanalyse", help="re-run the fit and/or diagnosis on every recording of the database")
+    s.add_argument("db")
+    s.add_argument("--fit", action="store_true", help="re-fit (the default when neither --fit nor --diagnose is given)")
+    s.add_argument("--diagnose", action="store_true", help="re-run the mismatch diagnosis")
+    s.add_argument("--workers", type=number("--workers", 1, MAX_WORKERS, integer=True),
+                   help="local worker processes (default: the machine's cores)")
+    s.add_argument("--dask", metavar="ADDRESS", help="run on the Dask distributed scheduler at ADDRESS (tcp://host:8786)")
+    s.add_argument("--force", action="store_true",
+                   help="analyse again even where this analysis version already has a result")
+    s.set_defaults(func=_db_errors(cmd_reanalyse))

@@ -1,0 +1,76 @@
+"""A recording as Parquet: the columns of the recording CSV (docs/recording-csv.md), typed and compressed.
+
+``bench export RUN --parquet FILE`` writes it beside (or instead of) the CSV. The columns, their
+names and order are the CSV's; measured values are float64 (the full precision, where the CSV
+rounds), ``dut``, ``in_dwell``, ``raw_rate``, ``raw_temp`` and ``step`` are integers. The file's
+key-value metadata holds the recording's source and sample rate.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import InputError, Place
+from bench.outputs import atomic_write_bytes
+from bench.recording import OPTIONAL, REQUIRED, Recording
+
+INTEGER_COLUMNS = {"dut": "int8", "in_dwell": "int8", "raw_rate": "int32", "raw_temp": "int32", "step": "int32"}
+COMPRESSION = "zstd"
+
+
+def recording_table(rec: Recording):
+    """The recording as a pyarrow Table with the CSV's columns, in the CSV's order."""
+    import pyarrow as pa
+
+    names = REQUIRED + [c for c in OPTIONAL if c in rec.columns]
+    arrays = []
+    for name in names:
+        values = np.asarray(rec.columns[name])
+        if name in INTEGER_COLUMNS:
+            values = np.rint(values).astype(INTEGER_COLUMNS[name])
+        else:
+            values = values.astype(np.float64)
+        arrays.append(pa.array(values))
+    meta = {b"gyrobench.source": rec.source.encode(), b"gyrobench.sample_rate_hz": repr(float(rec.sample_rate_hz)).encode(),
+            b"gyrobench.format": b"recording (docs/recording-csv.md columns)"}
+    return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata(meta)
+
+
+def write_parquet(rec: Recording, path: str | Path) -> int:
+    """Write ``rec`` as a Parquet file (atomically: a temporary file renamed into place); return the row count."""
+    import pyarrow.parquet as pq
+
+    buf = io.BytesIO()
+    pq.write_table(recording_table(rec), buf, compression=COMPRESSION)
+    atomic_write_bytes(Path(path), buf.getvalue())
+    return len(rec)
+
+
+def read_parquet(path: str | Path) -> Recording:
+    """Read a recording written by ``write_parquet``; columns other than the CSV's are refused, naming them."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise InputError(Place(str(path)), None, f"not a readable Parquet file ({exc})",
+                         "a recording written by `bench export RUN --parquet`") from None
+    names = table.column_names
+    allowed = "the columns " + ", ".join(REQUIRED) + " in that order, then optional " + ", ".join(OPTIONAL)
+    if names[:len(REQUIRED)] != REQUIRED:
+        raise InputError(Place(str(path)), "columns", ", ".join(names[:len(REQUIRED)]), allowed, "not a recording")
+    extra = [n for n in names[len(REQUIRED):] if n not in OPTIONAL]
+    if extra:
+        raise InputError(Place(str(path)), extra[0], f"an unknown column '{extra[0]}'", allowed, "unknown column")
+    cols = {n: table.column(n).to_numpy().astype(float) for n in names}
+    bad = [n for n, v in cols.items() if not np.isfinite(v).all()]
+    if bad:
+        raise InputError(Place(str(path)), bad[0], "NaN or infinite values", "finite numbers", "value outside the allowed range")
+    meta = table.schema.metadata or {}
+    rate = float(meta.get(b"gyrobench.sample_rate_hz", b"0") or 0)
+    return Recording(cols, str(path), rate)

@@ -1,0 +1,244 @@
+"""What the lot database holds about a run: one ``DutRun`` per DUT and run, and its ``Analysis`` results.
+
+Everything here is read from a run store opened read-only (``RunStore.open(readonly=True)``), so
+adding a run to a lot, or re-analysing it, never changes the run. The same functions serve
+``bench lot add`` (in process) and ``bench lot reanalyse`` (in worker processes, local or on a
+Dask cluster): a worker gets a ``RunTask`` and returns a ``RunOutcome``, both plain picklable data.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from enum import StrEnum
+from pathlib import Path
+
+from bench.errors import InputError, Place
+
+
+class AnalysisKind(StrEnum):
+    """What made an ``Analysis``: the paper-model fit (`bench fit`) or the mismatch diagnosis (`bench diagnose`)."""
+
+    FIT = "fit"
+    DIAGNOSIS = "diagnosis"
+
+
+class Outcome(StrEnum):
+    """How an analysis of one DUT ended."""
+
+    OK = "ok"
+    REFUSED = "refused"  # the analysis refused the data (exit 2 from `bench fit`/`diagnose`): the reason is kept
+    STORE_ERROR = "store_error"  # the run store could not be read as the one that was added (moved, damaged, changed)
+    ERROR = "error"  # the analysis itself failed (a defect): the message is kept, the batch goes on
+
+
+class Verdict(StrEnum):
+    """A DUT's overall result against its limits; absent (None) where no limits apply."""
+
+    PASS = "PASS"
+    FAIL = "FAIL"
+
+
+SERIAL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:/+-]{0,63}$")
+SERIAL_ALLOWED = "1 to 64 characters: letters, digits and . _ : / + - (starting with a letter or digit)"
+
+
+def check_label(text: str, option: str) -> str:
+    """A DUT serial or a lot name: short printable text, refused otherwise (exit 2 naming the option)."""
+    if not SERIAL_RE.match(text):
+        raise InputError(Place(option), option, repr(text), SERIAL_ALLOWED, "not a usable serial or lot name")
+    return text
+
+
+@dataclass(frozen=True)
+class Coefficient:
+    model: str  # combined | k_of_t.forward | k_of_t.opposite | k_of_omega
+    name: str
+    value: float
+    std_error: float
+    unit: str
+
+
+@dataclass(frozen=True)
+class Result:
+    """One measurement against its limits (PASS/FAIL); ``low``/``high`` None where a side is open."""
+
+    name: str
+    value: float | None
+    low: float | None
+    high: float | None
+    unit: str
+    outcome: Verdict
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One effect the diagnosis named and fitted (docs/effects.md)."""
+
+    effect: str
+    form: str
+    where: str
+    heldout_gain: float | None
+    delta_bic: float | None
+
+
+@dataclass(frozen=True)
+class DutRun:
+    """One DUT of one run: who, where, when, and where its run store lives."""
+
+    run_id: str
+    dut: int
+    serial: str | None
+    lot: str | None
+    run_name: str
+    bench: str
+    reference_dut: str | None  # the serial the run's bench config names as its reference DUT
+    procedure: str
+    procedure_sha256: str
+    mode: str | None
+    status: str | None
+    started_at: datetime
+    ended_at: datetime | None
+    store_path: str
+    store_fingerprint: str
+    run_software_version: str | None
+
+
+@dataclass
+class Analysis:
+    """One analysis of one DUT by one version of the analysis code."""
+
+    run_id: str
+    dut: int
+    kind: AnalysisKind
+    analysis_version: str
+    analysed_at: datetime
+    store_fingerprint: str
+    outcome: Outcome
+    error: str | None = None
+    coefficients: list[Coefficient] = field(default_factory=list)
+    results: list[Result] = field(default_factory=list)
+    verdict: Verdict | None = None
+    mismatch: bool | None = None
+    findings: list[Finding] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """A run store to analyse: where it is, what it must be, which DUTs and analyses."""
+
+    run_id: str
+    store_path: str
+    fingerprint: str
+    duts: tuple[int, ...]
+    kinds: tuple[AnalysisKind, ...]
+
+
+@dataclass
+class RunOutcome:
+    task: RunTask
+    analyses: list[Analysis]
+    seconds: float = 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# a run store's identity
+# ---------------------------------------------------------------------------------------------
+
+def _utc(t: float | None) -> datetime | None:
+    if t is None or not isinstance(t, (int, float)) or not math.isfinite(t):
+        return None
+    return datetime.fromtimestamp(float(t), tz=timezone.utc).replace(tzinfo=None)
+
+
+def open_run(path: str | Path):
+    """Open a run store read-only, refusing what is not a complete run store (InputError, exit 2)."""
+    from bench.store import STORE_FILE, RunStore
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(Place(str(p)), None, "no such file or directory", "a run directory written by `bench run`")
+    if p.is_dir() and not (p / STORE_FILE).is_file():
+        raise InputError(Place(str(p)), None, f"a directory without {STORE_FILE}", "a run directory written by `bench run`",
+                         "not a run store")
+    if p.is_file() and p.name != STORE_FILE:
+        raise InputError(Place(str(p)), None, "a file", f"a run directory written by `bench run` (or its {STORE_FILE})",
+                         "not a run store")
+    store = RunStore.open(p, readonly=True, complete=True)
+    try:
+        store.require_complete()
+    except InputError:
+        store.close()
+        raise
+    return store
+
+
+def store_fingerprint(store) -> str:
+    """What identifies a run store's content: procedure, status and every stored dwell (changes on resume)."""
+    h = hashlib.sha256()
+    h.update(json.dumps([store.meta("procedure_sha256"), store.meta("status")]).encode())
+    for rec in store.dwells():
+        h.update(f"{rec.step}:{rec.attempt}:{rec.n_samples}:{rec.t_end!r}".encode())
+    return h.hexdigest()[:32]
+
+
+def run_id_of(meta: dict) -> str:
+    """A run's identity, fixed when `bench run` created its store (it does not change on resume or move)."""
+    key = json.dumps([meta.get("created_wall"), meta.get("procedure_sha256"), meta.get("seed"),
+                      (meta.get("bench_config") or {}).get("name")])
+    return hashlib.sha256(key.encode()).hexdigest()[:20]
+
+
+def dut_channels(store, plan) -> dict[int, str | None]:
+    """DUT channel → serial as the run recorded it (None: the run names no serial)."""
+    return {ch: None for ch in plan.channels}
+
+
+def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, str] | None = None) -> list[DutRun]:
+    """One ``DutRun`` per DUT of the run store at ``path`` (refused with exit 2 if it is not a complete run store).
+
+    ``serials`` gives serials for channels the run itself names none for (a run recorded before the
+    bench named its DUTs); a serial that contradicts the one the run recorded is refused."""
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+    from bench.store import observed_status
+
+    import sqlite3
+
+    from bench.store import store_error
+
+    store = open_run(path)
+    try:
+        meta = store.all_meta()
+        plan = compile_procedure(load_yaml(meta["procedure_text"], meta.get("procedure_file") or "procedure"))
+        channels = dut_channels(store, plan)
+        fingerprint = store_fingerprint(store)
+        events = store.events()
+        run_dir = store.dir
+    except sqlite3.DatabaseError as exc:  # damage found past the store's own checks
+        raise store_error(store.file, exc) from None
+    finally:
+        store.close()
+    for ch, serial in (serials or {}).items():
+        if ch not in channels:
+            raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
+                             f"a DUT channel of this run: {', '.join(map(str, channels))}", "no such DUT channel")
+        if channels[ch] is not None and channels[ch] != serial:
+            raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
+                             f"the serial the run recorded for channel {ch} ({channels[ch]}), or no --serial",
+                             "contradicts the run's own serial")
+        channels[ch] = serial
+    bench = meta.get("bench_config") or {}
+    ended = max((e["t_wall"] for e in events), default=None)
+    return [DutRun(run_id=run_id_of(meta), dut=ch, serial=serial, lot=lot, run_name=run_dir.name,
+                   bench=str(bench.get("name") or "bench"), reference_dut=bench.get("reference_dut"),
+                   procedure=plan.name, procedure_sha256=str(meta.get("procedure_sha256")), mode=meta.get("mode"),
+                   status=observed_status(run_dir, meta.get("status"))[0],
+                   started_at=_utc(meta.get("created_wall")) or datetime(1970, 1, 1), ended_at=_utc(ended),
+                   store_path=str(run_dir.resolve()), store_fingerprint=fingerprint,
+                   run_software_version=meta.get("software_version"))
+            for ch, serial in sorted(channels.items())]

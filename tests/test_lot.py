@@ -1,0 +1,508 @@
+"""The lot database (issue 15): `bench lot add|report|reanalyse`, `bench export --parquet`, SPC rules.
+
+The control-chart rules are tested on hand-made series whose answer follows from the rule
+definitions (Nelson 1984), not from the code; coefficients in the database are compared with
+`bench fit --json` of the same run; idempotence, refusals and read-only access are checked on the
+files themselves.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.cli import main
+from bench.lot.spc import Rule, imr_chart, imr_limits, rule_violations
+
+TINY = """procedure: tiny-lot
+description: three temperatures, six rates, 4 s dwells (enough for every fit)
+sample_rate_hz: 10
+dut:
+  channels: [1, 2]
+table:
+  acceleration_dps2: 50
+temperatures_c: [15, 25, 35]
+soak: {mode: fixed, duration: 1 min}
+sweep: {rates_dps: [-30, -20, -10, 10, 20, 30], settle: 1 s, dwell: 4 s}
+return_to_c: 25
+"""
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> list[Path]:
+    """Two complete two-DUT dry runs of a tiny procedure (different seeds)."""
+    d = tmp_path_factory.mktemp("lot")
+    proc = d / "tiny.yaml"
+    proc.write_text(TINY)
+    out = []
+    for seed in (1, 2):
+        assert main(["run", str(proc), "--sim", "--runs", str(d / "runs"), "--name", f"r{seed}", "--seed", str(seed),
+                     "--quiet"]) == 0
+        out.append(d / "runs" / f"r{seed}")
+    return out
+
+
+@pytest.fixture(autouse=True)
+def wide_console():
+    """Errors on one line, for matching (rich wraps at the terminal's width)."""
+    from bench.cli import console
+
+    width = console.width
+    console.width = 1000
+    yield
+    console.width = width
+
+
+def exit_code(args: list[str]) -> int:
+    """``bench ARGS`` in process; argparse's refusals (SystemExit 2) count as the exit code they are."""
+    try:
+        return main(args)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def tree_digest(path: Path) -> dict[str, str]:
+    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def db_content(db: Path) -> tuple:
+    import duckdb
+
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        return (con.execute("SELECT * FROM dut_runs ORDER BY run_id, dut").fetchall(),
+                con.execute("SELECT * FROM analyses ORDER BY run_id, dut, kind, analysis_version").fetchall())
+    finally:
+        con.close()
+
+
+# --- SPC: limits and rules on hand-made series --------------------------------------------------------
+
+def test_imr_limits_by_hand():
+    # x = 1, 3, 2, 4: moving ranges 2, 1, 2, MR̄ = 5/3, x̄ = 2.5
+    lim = imr_limits([1.0, 3.0, 2.0, 4.0])
+    assert lim.centre == pytest.approx(2.5)
+    assert lim.mr_bar == pytest.approx(5 / 3)
+    assert lim.ucl == pytest.approx(2.5 + 2.66 * 5 / 3) and lim.lcl == pytest.approx(2.5 - 2.66 * 5 / 3)
+    assert lim.mr_ucl == pytest.approx(3.267 * 5 / 3)
+    assert lim.sigma == pytest.approx(2.66 * 5 / 3 / 3)
+    with pytest.raises(ValueError):
+        imr_limits([1.0])
+
+
+def fired(x, rule: Rule) -> list[int]:
+    """Where ``rule`` fires on ``x`` with centre 0 and sigma 1."""
+    return rule_violations(np.array(x, dtype=float), 0.0, 1.0)[rule]
+
+
+def test_rule_1_beyond_three_sigma():
+    assert fired([0, 0, 3.5, 0, -3.1, 0, 3.0], Rule.BEYOND_3_SIGMA) == [2, 4]  # exactly 3σ is not beyond
+
+
+def test_rule_2_nine_on_one_side():
+    assert fired([0.1] * 8, Rule.NINE_SAME_SIDE) == []
+    assert fired([0.1] * 9, Rule.NINE_SAME_SIDE) == [8]
+    assert fired([-0.2] * 10, Rule.NINE_SAME_SIDE) == [8, 9]
+    assert fired([0.1] * 4 + [0.0] + [0.1] * 8, Rule.NINE_SAME_SIDE) == []  # a point on the centre line breaks the run
+    assert fired([0.1] * 5 + [-0.1] * 5, Rule.NINE_SAME_SIDE) == []
+
+
+def test_rule_3_six_trending():
+    assert fired([0, 0.1, 0.2, 0.3, 0.4, 0.5], Rule.SIX_TRENDING) == [5]
+    assert fired([0.5, 0.4, 0.3, 0.2, 0.1, 0.0, -0.1], Rule.SIX_TRENDING) == [5, 6]
+    assert fired([0, 0.1, 0.2, 0.3, 0.4], Rule.SIX_TRENDING) == []  # five points
+    assert fired([0, 0.1, 0.2, 0.2, 0.3, 0.4], Rule.SIX_TRENDING) == []  # a tie is not an increase
+
+
+def test_rule_4_fourteen_alternating():
+    zigzag = [0.1, -0.1] * 7  # 14 points
+    assert fired(zigzag, Rule.FOURTEEN_ALTERNATING) == [13]
+    assert fired(zigzag[:13], Rule.FOURTEEN_ALTERNATING) == []
+    assert fired(zigzag + [-0.2], Rule.FOURTEEN_ALTERNATING) == [13]  # point 14 goes down after a down step
+
+
+def test_rule_5_two_of_three_beyond_two_sigma():
+    assert fired([2.5, 0, 2.5], Rule.TWO_OF_THREE_BEYOND_2_SIGMA) == [2]
+    assert fired([0, 2.5, 2.1, 0], Rule.TWO_OF_THREE_BEYOND_2_SIGMA) == [2]
+    assert fired([2.5, 0, 0, 2.5], Rule.TWO_OF_THREE_BEYOND_2_SIGMA) == []  # four points apart: not two of three
+    assert fired([2.5, 0, -2.5], Rule.TWO_OF_THREE_BEYOND_2_SIGMA) == []  # opposite sides
+
+
+def test_rule_6_four_of_five_beyond_one_sigma():
+    assert fired([1.5, 1.5, 0, 1.5, 1.5], Rule.FOUR_OF_FIVE_BEYOND_1_SIGMA) == [4]
+    assert fired([1.5, 1.5, 0, 1.5, 0], Rule.FOUR_OF_FIVE_BEYOND_1_SIGMA) == []
+    assert fired([-1.5, -1.5, -1.5, 1.5, -1.5], Rule.FOUR_OF_FIVE_BEYOND_1_SIGMA) == [4]
+
+
+def test_rule_7_fifteen_within_one_sigma():
+    hugging = [0.5, 0.4, 0.6, 0.3] * 4  # 16 points within 1σ, all on one side
+    assert fired(hugging[:14], Rule.FIFTEEN_WITHIN_1_SIGMA) == []
+    assert fired(hugging, Rule.FIFTEEN_WITHIN_1_SIGMA) == [14, 15]
+    assert fired(hugging[:7] + [1.2] + hugging[:8], Rule.FIFTEEN_WITHIN_1_SIGMA) == []
+
+
+def test_rule_8_eight_beyond_one_sigma_either_side():
+    mixed = [1.5, -1.5, 1.2, -1.8, 1.5, 1.5, -1.2, -1.5]
+    assert fired(mixed, Rule.EIGHT_BEYOND_1_SIGMA) == [7]
+    assert fired(mixed[:7], Rule.EIGHT_BEYOND_1_SIGMA) == []
+    assert fired(mixed[:4] + [0.5] + mixed[4:], Rule.EIGHT_BEYOND_1_SIGMA) == []
+
+
+def test_a_quiet_series_violates_nothing_and_a_shift_is_caught():
+    # alternating pairs: no run of 9, no trend of 6, no zigzag of 14; all within ±1σ? no: the σ comes from MR
+    base = [0.0, 1.0, 0.5, 1.5, 0.2, 0.8, 0.4, 1.2, 0.6, 0.9]
+    c = imr_chart(base)
+    assert c.flagged == [] and c.mr_violations == []
+    # one wild point: beyond 3σ of the series' own limits, and its moving ranges far above 3.267·MR̄
+    wild = base * 3 + [40.0] + base
+    c = imr_chart(wild)
+    assert c.violations[Rule.BEYOND_3_SIGMA] == [30]
+    assert 30 in c.mr_violations and 31 in c.mr_violations
+
+
+# --- bench export --parquet ----------------------------------------------------------------------------
+
+def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
+    import pyarrow.parquet as pq
+
+    from bench.lot.parquet import read_parquet
+    from bench.recording import read_csv
+
+    before = tree_digest(runs[0])
+    csv, pq_file = tmp_path / "rec.csv", tmp_path / "rec.parquet"
+    assert main(["export", str(runs[0]), "--csv", str(csv), "--parquet", str(pq_file)]) == 0
+    assert tree_digest(runs[0]) == before  # the run store was only read
+    header = csv.read_text().splitlines()[0].split(",")
+    assert pq.read_schema(pq_file).names == header
+    a, b = read_csv(csv), read_parquet(pq_file)
+    assert len(a) == len(b) > 0
+    tol = {"time_s": 5e-4, "chamber_setpoint_c": 5e-3, "chamber_temp_c": 5e-4, "rate_cmd_dps": 5e-5, "gyro_mv": 5e-5,
+           "gyro_temp_c": 5e-5}  # the CSV's rounding
+    for name in header:
+        np.testing.assert_allclose(b[name], a[name], rtol=0, atol=tol.get(name, 0.0), err_msg=name)
+    assert b.sample_rate_hz == pytest.approx(10.0)
+
+
+def test_export_needs_an_output_and_refuses_one_path_twice(runs, tmp_path, capsys):
+    assert main(["export", str(runs[0])]) == 2
+    assert "--csv" in capsys.readouterr().err
+    same = tmp_path / "x.out"
+    assert main(["export", str(runs[0]), "--csv", str(same), "--parquet", str(same)]) == 2
+    assert not same.exists()
+
+
+# --- bench lot add ---------------------------------------------------------------------------------------
+
+def test_lot_add_one_row_per_dut_and_run_with_the_fit_of_bench_fit(runs, tmp_path):
+    from bench.lot.db import LotDB
+
+    db = tmp_path / "lot.duckdb"
+    digests = [tree_digest(r) for r in runs]
+    assert main(["lot", "add", str(db), *map(str, runs[:2]), "--lot", "L-A"]) == 0
+    assert [tree_digest(r) for r in runs] == digests  # runs are opened read-only
+    with LotDB.open(db, readonly=True) as lot:
+        rows = lot.lot_rows()
+    assert sorted((r["run_name"], r["dut"]) for r in rows) == [("r1", 1), ("r1", 2), ("r2", 1), ("r2", 2)]
+    assert {r["lot"] for r in rows} == {"L-A"} and {r["procedure"] for r in rows} == {"tiny-lot"}
+    assert all(r["store_path"] == str(runs[int(r["run_name"][1]) - 1].resolve()) for r in rows)
+    assert all(r["started_at"] <= r["ended_at"] for r in rows)
+    # the stored coefficients are `bench fit`'s, with their standard errors
+    fit_json = tmp_path / "fit.json"
+    assert main(["fit", str(runs[1]), "--dut", "2", "--json", str(fit_json)]) == 0
+    fit = json.loads(fit_json.read_text())
+    stored = {(c["model"], c["name"]): c for c in next(r for r in rows if r["run_name"] == "r2" and r["dut"] == 2)["coefficients"]}
+    models = {"combined": fit["combined"]["fit"], **{f"k_of_t.{d}": v["fit"] for d, v in fit["k_of_t"].items()},
+              **({"k_of_omega": fit["k_of_omega"]["fit"]} if "k_of_omega" in fit else {})}
+    expected = {(m, c["name"]): c for m, f in models.items() for c in f["coefficients"]}
+    assert set(stored) == set(expected) and len(expected) >= 12 + 3
+    for key, c in expected.items():
+        assert stored[key]["value"] == pytest.approx(c["value"], rel=1e-12)
+        assert stored[key]["std_error"] == pytest.approx(c["std_error"], rel=1e-12)
+        assert stored[key]["unit"] == c["unit"]
+    assert all(r["fit_outcome"] == "ok" and r["verdict"] is None for r in rows)
+
+
+def test_lot_add_twice_changes_nothing(runs, tmp_path, capsys):
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0])]) == 0
+    first = db_content(db)
+    capsys.readouterr()
+    assert main(["lot", "add", str(db), str(runs[0]), str(runs[0])]) == 0
+    assert "0 DUT-run(s) added, 0 updated, 2 unchanged; 0 analysis" in capsys.readouterr().err
+    assert db_content(db) == first
+    assert main(["lot", "add", str(db), str(runs[1])]) == 0
+    assert len(db_content(db)[0]) == 4
+
+
+def test_lot_add_refuses_bad_inputs_and_writes_nothing(runs, tmp_path, capsys):
+    db = tmp_path / "lot.duckdb"
+    damaged = tmp_path / "damaged"
+    shutil.copytree(runs[0], damaged)
+    raw = bytearray((damaged / "run.sqlite").read_bytes())
+    raw[len(raw) // 2: len(raw) // 2 + 4096] = b"\x5a" * 4096
+    (damaged / "run.sqlite").write_bytes(bytes(raw))
+    damaged_digest = tree_digest(damaged)
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("not a run")
+    for bad in (damaged, folder, tmp_path / "missing", folder / "notes.txt"):
+        assert main(["lot", "add", str(db), str(runs[0]), str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert str(bad.name) in err and "allowed" in err, err
+        assert not db.exists()  # nothing created: the good run was not added either
+    assert tree_digest(damaged) == damaged_digest
+    # bad database paths: a directory, someone's file, a run store, inside a run store
+    mine = tmp_path / "thesis.txt"
+    mine.write_text("years of work")
+    for bad_db in (folder, mine, runs[0] / "run.sqlite", runs[0] / "lot.duckdb", tmp_path / "nodir" / "lot.duckdb"):
+        before = tree_digest(runs[0])
+        assert main(["lot", "add", str(bad_db), str(runs[1])]) == 2
+        err = capsys.readouterr().err
+        assert "allowed" in err, err
+        assert tree_digest(runs[0]) == before
+    assert mine.read_text() == "years of work"
+    assert main(["lot", "report", str(tmp_path / "none.duckdb"), "-o", str(tmp_path / "rep")]) == 2
+    assert not (tmp_path / "rep").exists()
+
+
+def test_lot_add_refuses_a_duckdb_file_that_is_not_a_lot(runs, tmp_path, capsys):
+    import duckdb
+
+    other = tmp_path / "other.duckdb"
+    con = duckdb.connect(str(other))
+    con.execute("CREATE TABLE inventory (item VARCHAR)")
+    con.close()
+    before = other.read_bytes()
+    assert main(["lot", "add", str(other), str(runs[0])]) == 2
+    assert "not a lot database" in capsys.readouterr().err
+    assert other.read_bytes() == before
+
+
+def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
+    from bench.lot.db import LotDB
+    from bench.lot.report import lot_summary
+
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-7", "--serial", "2=SN-0001", "--lot", "A"]) == 0
+    assert main(["lot", "add", str(db), str(runs[1]), "--serial", "1=REF-7", "--serial", "2=SN-0002", "--lot", "B"]) == 0
+    before = db_content(db)
+    for bad in (["--serial", "3=X"], ["--serial", "1=has space"], ["--serial", "1=A", "--serial", "1=B"],
+                ["--serial", "nonsense"], ["--serial", "17=X"]):
+        assert exit_code(["lot", "add", str(db), str(runs[0]), *bad]) == 2, bad
+        assert "--serial" in capsys.readouterr().err
+    assert main(["lot", "add", str(db), *map(str, runs[:2]), "--serial", "1=X"]) == 2  # which run's DUT?
+    assert db_content(db) == before
+    assert main(["lot", "add", str(db), *map(str, runs[:2])]) == 0  # labels not given again are kept
+    assert db_content(db) == before
+    with LotDB.open(db, readonly=True) as lot:
+        rows = lot.lot_rows()
+    summary, _ = lot_summary(rows, reference="REF-7")
+    assert summary["population_dut_runs"] == 2  # the reference DUT is not part of the production charts
+    trend = summary["reference_trend"][0]
+    assert trend["serial"] == "REF-7" and trend["calibrations"] == 2
+    d00 = next(c for c in trend["coefficients"] if c["coefficient"] == "combined.d00")
+    expected = [next(c["value"] for c in r["coefficients"] if c["name"] == "d00")
+                for r in rows if r["serial"] == "REF-7"]
+    assert [p["value"] for p in d00["points"]] == expected  # in time order
+    assert d00["ucl"] == pytest.approx(np.mean(expected) + 2.66 * np.mean(np.abs(np.diff(expected))))
+    lots = {y["lot"]: y for y in summary["yield_per_lot"]}
+    assert lots["A"]["dut_runs"] == 1 and lots["B"]["dut_runs"] == 1
+    assert lots["A"]["yield"] is None  # no limits: no PASS/FAIL
+
+
+def test_bench_config_reference_dut_is_validated(tmp_path):
+    from bench.benchconfig import load_bench
+    from bench.errors import InputError
+
+    base = "chamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\ndaq: {port: 'loop://'}\n"
+    good = tmp_path / "good.yaml"
+    good.write_text("reference_dut: GYR-REF-01\n" + base)
+    assert load_bench(good)["reference_dut"] == "GYR-REF-01"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(base + "reference_dut: 'two words'\n")
+    with pytest.raises(InputError) as exc:
+        load_bench(bad)
+    assert "reference_dut" in str(exc.value) and ":4:" in str(exc.value)
+
+
+# --- bench lot reanalyse ---------------------------------------------------------------------------------
+
+@pytest.mark.slow  # worker processes start (about 4 s)
+def test_reanalyse_on_local_workers_records_the_analysis_version(runs, tmp_path, capsys):
+    from bench.lot.db import LotDB
+    from bench.lot.records import AnalysisKind
+    from bench.lot.work import analysis_version
+
+    db = tmp_path / "lot.duckdb"
+    copies = []
+    for r in runs[:2]:
+        shutil.copytree(r, tmp_path / r.name)
+        copies.append(tmp_path / r.name)
+    assert main(["lot", "add", str(db), *map(str, copies)]) == 0
+    before = db_content(db)
+    capsys.readouterr()
+    assert main(["lot", "reanalyse", str(db), "--workers", "1"]) == 0  # every result is current: nothing to do
+    assert "nothing to do" in capsys.readouterr().err and db_content(db) == before
+    shutil.rmtree(copies[1])  # a store that moved away since it was added
+    assert main(["lot", "reanalyse", str(db), "--workers", "2", "--force"]) == 5
+    err = capsys.readouterr().err
+    assert "r2" in err and "no such file" in err
+    with LotDB.open(db, readonly=True) as lot:
+        rows = {(r["run_name"], r["dut"]): r for r in lot.lot_rows()}
+    version = analysis_version(AnalysisKind.FIT)
+    assert {r["fit_version"] for r in rows.values()} == {version}
+    assert rows[("r1", 1)]["fit_outcome"] == "ok" and rows[("r2", 1)]["fit_outcome"] == "store_error"
+    # the same coefficients as the fit made when the run was added
+    old = {(r[0], r[1]): r for r in before[1]}
+    assert [c["value"] for c in rows[("r1", 1)]["coefficients"]] == \
+        [c["value"] for c in old[(rows[("r1", 1)]["run_id"], 1)][8]]
+
+
+@pytest.mark.slow  # a Dask LocalCluster of two worker processes starts (about 5-10 s)
+def test_reanalyse_on_a_dask_cluster(runs, tmp_path, capsys):
+    import logging
+
+    from distributed import LocalCluster
+
+    from bench.lot.db import LotDB
+    from bench.lot.records import AnalysisKind
+    from bench.lot.work import analysis_version
+
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), *map(str, runs)]) == 0
+    with LotDB.open(db, readonly=True) as lot:
+        added = {(r["run_id"], r["dut"]): r["coefficients"] for r in lot.lot_rows()}
+    with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None,
+                      memory_limit="1GiB", silence_logs=logging.ERROR) as cluster:
+        capsys.readouterr()
+        assert main(["lot", "reanalyse", str(db), "--dask", cluster.scheduler_address, "--fit", "--diagnose",
+                     "--force"]) == 0
+        assert "Dask" in capsys.readouterr().err
+    with LotDB.open(db, readonly=True) as lot:
+        rows = lot.lot_rows()
+    assert len(rows) == 4
+    for r in rows:
+        assert r["fit_outcome"] == "ok" and r["fit_version"] == analysis_version(AnalysisKind.FIT)
+        assert r["coefficients"] == added[(r["run_id"], r["dut"])]  # the same fit, made on the cluster
+        assert r["diagnosis_outcome"] == "ok" and r["diagnosis_version"] == analysis_version(AnalysisKind.DIAGNOSIS)
+        assert r["mismatch"] in (True, False) and isinstance(r["findings"], list)
+    assert exit_code(["lot", "reanalyse", str(db), "--dask", "tcp://127.0.0.1:9", "--force"]) == 2
+    assert "--dask" in capsys.readouterr().err
+
+
+def synthetic_lot(db: Path, d00: list[float], lots: list[str]) -> None:
+    """A lot database of hand-made DUT-runs whose combined d00 is the series given (one run each, in time order)."""
+    from datetime import datetime, timedelta
+
+    from bench.lot.db import LotDB
+    from bench.lot.records import Analysis, AnalysisKind, Coefficient, DutRun, Outcome
+
+    t0 = datetime(2026, 1, 1)
+    with LotDB.open(db, create=True) as lot, lot.transaction():
+        for i, (v, name) in enumerate(zip(d00, lots)):
+            run_id = f"run{i:03d}"
+            lot.put_dut_run(DutRun(run_id, 1, f"SN{i:03d}", name, run_id, "lab-2", None, "paper-2014", "0" * 64, "hardware",
+                                   "completed", t0 + timedelta(hours=i), t0 + timedelta(hours=i, minutes=40),
+                                   f"/runs/{run_id}", "f" * 32, "0.1.0"))
+            lot.put_analysis(Analysis(run_id, 1, AnalysisKind.FIT, "test", t0, "f" * 32, Outcome.OK,
+                                      coefficients=[Coefficient("combined", "d00", v, 0.01, "mV/(°/s)")]))
+
+
+def test_lot_report_flags_a_hand_made_shift(tmp_path):
+    from bench.lot.db import LotDB
+    from bench.lot.report import lot_summary
+
+    # lot A: twelve DUTs alternating around 24.0; lot B: nine DUTs all above lot A's centre line
+    a = [24.0 + 0.05 * (-1) ** i for i in range(12)]
+    b = [24.06, 24.07, 24.06, 24.08, 24.07, 24.06, 24.07, 24.08, 24.06]
+    db = tmp_path / "lot.duckdb"
+    synthetic_lot(db, a + b, ["A"] * 12 + ["B"] * 9)
+    with LotDB.open(db, readonly=True) as lot:
+        summary, _ = lot_summary(lot.lot_rows())
+    chart = next(c for c in summary["charts"] if c["coefficient"] == "combined.d00")
+    x = np.array(a + b)
+    centre = x.mean()
+    assert chart["centre"] == pytest.approx(centre)
+    assert chart["ucl"] == pytest.approx(centre + 2.66 * np.abs(np.diff(x)).mean())
+    # by the rules' definitions (worked by hand): x̄ = 24.029, σ̂ = 2.66·MR̄/3 = 0.058. Lot B's nine points and
+    # nothing before them (lot A's last point, 23.95, is below x̄) lie above the centre line: rule 2 completes at
+    # index 20. Lot A alternates for 13 points (0-12; 12 → 13 is up after up): one short of rule 4. No point is
+    # beyond 3σ̂ (largest |x − x̄| is 0.079), none of lot B beyond 1σ̂: no other rule fires.
+    assert all(v > centre for v in b) and a[-1] < centre
+    violations = {v["rule"]: v["points"] for v in chart["violations"]}
+    assert violations == {2: [20]}
+    assert [w["serial"] for v in chart["violations"] if v["rule"] == 2 for w in v["where"]] == ["SN020"]
+    spread = summary["spread_per_lot"]["combined.d00"]
+    assert spread["A"]["std"] == pytest.approx(np.std(a, ddof=1)) and spread["B"]["std"] == pytest.approx(np.std(b, ddof=1))
+    assert spread["B"]["std"] < spread["A"]["std"]
+
+
+@pytest.mark.slow  # renders about twenty charts (3-5 s)
+def test_lot_report_writes_html_and_json_and_only_reads_the_database(runs, tmp_path, capsys):
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-1", "--serial", "2=SN-1", "--lot", "A"]) == 0
+    assert main(["lot", "add", str(db), str(runs[1]), "--serial", "1=REF-1", "--serial", "2=SN-2", "--lot", "B"]) == 0
+    bench_yaml = tmp_path / "bench.yaml"
+    bench_yaml.write_text("reference_dut: REF-1\nchamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\n"
+                          "daq: {port: 'loop://'}\n")
+    before = db.read_bytes()
+    out = tmp_path / "report"
+    assert main(["lot", "report", str(db), "-o", str(out), "--bench", str(bench_yaml)]) == 0
+    assert db.read_bytes() == before
+    data = json.loads((out / "lot.json").read_text())
+    assert data["reference_duts"] == ["REF-1"] and data["reference_trend"][0]["calibrations"] == 2
+    assert {y["lot"] for y in data["yield_per_lot"]} == {"A", "B"}
+    page = (out / "report.html").read_text()
+    drawn = [c for c in data["charts"] if "ucl" in c]  # one I-MR chart each, and one trend figure of the reference
+    assert drawn and page.count("<img") == len(drawn) + 1
+    assert "Reference DUT trend" in page and "Yield per lot" in page
+    (out / "lot.json").write_text("mine")  # a file of the user's in the way is refused
+    assert main(["lot", "report", str(db), "-o", str(out)]) == 2
+    assert (out / "lot.json").read_text() == "mine"
+
+
+def test_the_sql_examples_of_docs_lot_md_run(tmp_path):
+    import re
+
+    import duckdb
+
+    from tests.conftest import ROOT
+
+    blocks = re.findall(r"```sql\n(.*?)```", (ROOT / "docs" / "lot.md").read_text(), re.S)
+    assert len(blocks) == 2
+    db = tmp_path / "lot.duckdb"
+    values = [24.0, 24.1, 23.9, 24.2]
+    synthetic_lot(db, values, ["L2612", "L2612", "L2612", "L2701"])
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        first = con.execute(blocks[0]).fetchall()
+        assert [r[2] for r in first] == values[:3] and [r[0] for r in first] == ["SN000", "SN001", "SN002"]
+        spread = {r[0]: r for r in con.execute(blocks[1]).fetchall()}
+        assert spread["L2612"][1] == 3 and spread["L2612"][3] == pytest.approx(np.std(values[:3], ddof=1))
+    finally:
+        con.close()
+
+
+def test_a_second_writer_is_refused_naming_the_database(runs, tmp_path, capsys):
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0])]) == 0
+    capsys.readouterr()
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen([sys.executable, "-c", "import duckdb, sys; c = duckdb.connect(sys.argv[1]); "
+                               "print('open', flush=True); sys.stdin.read()", str(db)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "open"
+        assert main(["lot", "add", str(db), str(runs[1])]) == 2
+        assert "lot database in use" in capsys.readouterr().err
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
