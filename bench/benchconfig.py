@@ -25,9 +25,9 @@ def _identity(what: str) -> F:
              doc=f"regular expression the {what} must match; unset: any well-formed answer")
 
 def _serial_problem(text: str) -> str | None:
-    from bench.lot.records import SERIAL_ALLOWED, SERIAL_RE
+    from bench.procedure import SERIAL_RE, SERIAL_RULE
 
-    return None if SERIAL_RE.match(text) else f"not a DUT serial (allowed: {SERIAL_ALLOWED})"
+    return None if SERIAL_RE.match(text) else f"not a serial number ({SERIAL_RULE})"
 
 
 BENCH_SCHEMA = Schema({

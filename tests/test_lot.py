@@ -31,16 +31,23 @@ soak: {mode: fixed, duration: 1 min}
 sweep: {rates_dps: [-30, -20, -10, 10, 20, 30], settle: 1 s, dwell: 4 s}
 return_to_c: 25
 """
+SPEC = """spec:
+  name: tiny acceptance
+  bias_mv: {min: 0, max: 5000}
+  sf_asymmetry_ppm: {max: 1}
+"""
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> list[Path]:
-    """Two complete two-DUT dry runs of a tiny procedure (different seeds)."""
+    """Two complete two-DUT dry runs of a tiny procedure (different seeds); the second one's procedure names
+    its DUTs' serials (REF-7 on channel 1, SN-0002 on channel 2) and acceptance limits, the first neither."""
     d = tmp_path_factory.mktemp("lot")
-    proc = d / "tiny.yaml"
-    proc.write_text(TINY)
     out = []
     for seed in (1, 2):
+        proc = d / f"tiny{seed}.yaml"
+        proc.write_text(TINY if seed == 1 else TINY.replace(
+            "channels: [1, 2]", "channels: [{channel: 1, serial: REF-7}, {channel: 2, serial: SN-0002}]") + SPEC)
         assert main(["run", str(proc), "--sim", "--runs", str(d / "runs"), "--name", f"r{seed}", "--seed", str(seed),
                      "--quiet"]) == 0
         out.append(d / "runs" / f"r{seed}")
@@ -225,7 +232,18 @@ def test_lot_add_one_row_per_dut_and_run_with_the_fit_of_bench_fit(runs, tmp_pat
         assert stored[key]["value"] == pytest.approx(c["value"], rel=1e-12)
         assert stored[key]["std_error"] == pytest.approx(c["std_error"], rel=1e-12)
         assert stored[key]["unit"] == c["unit"]
-    assert all(r["fit_outcome"] == "ok" and r["verdict"] is None for r in rows)
+    assert all(r["fit_outcome"] == "ok" for r in rows)
+    # PASS/FAIL: the first run has no spec (nothing judged), the second is judged as `bench fit` judges it
+    assert all(r["verdict"] is None for r in rows if r["run_name"] == "r1")
+    judged = next(r for r in rows if r["run_name"] == "r2" and r["dut"] == 2)
+    acceptance = fit["acceptance"]
+    assert judged["verdict"] == acceptance["verdict"] and judged["verdict"] in ("PASS", "FAIL", "NOT MEASURED")
+    assert [(m["name"], m["value"], m["low"], m["high"], m["unit"], m["outcome"]) for m in judged["results"]] == \
+        [(m["name"], m["value"], m["limits"]["min"], m["limits"]["max"], m["units"], m["outcome"])
+         for m in acceptance["measurements"]]
+    assert {m["outcome"] for m in judged["results"] if m["name"] == "bias_mv"} == {"PASS"}
+    assert {m["outcome"] for m in judged["results"] if m["name"] == "sf_asymmetry_ppm"} == {"FAIL"}  # 1 ppm: no DUT
+    assert judged["verdict"] == "FAIL"
 
 
 def test_lot_add_twice_changes_nothing(runs, tmp_path, capsys):
@@ -290,10 +308,13 @@ def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
 
     db = tmp_path / "lot.duckdb"
     assert main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-7", "--serial", "2=SN-0001", "--lot", "A"]) == 0
-    assert main(["lot", "add", str(db), str(runs[1]), "--serial", "1=REF-7", "--serial", "2=SN-0002", "--lot", "B"]) == 0
+    assert main(["lot", "add", str(db), str(runs[1]), "--lot", "B"]) == 0  # the run's own serials
     before = db_content(db)
+    assert sorted((r[1], r[2]) for r in before[0]) == [(1, "REF-7"), (1, "REF-7"), (2, "SN-0001"), (2, "SN-0002")]
+    assert main(["lot", "add", str(db), str(runs[1]), "--serial", "2=SN-0009"]) == 2  # contradicts the run's serial
+    assert "SN-0002" in capsys.readouterr().err
     for bad in (["--serial", "3=X"], ["--serial", "1=has space"], ["--serial", "1=A", "--serial", "1=B"],
-                ["--serial", "nonsense"], ["--serial", "17=X"]):
+                ["--serial", "nonsense"], ["--serial", "17=X"], ["--serial", "1=X", "--serial", "2=X"]):
         assert exit_code(["lot", "add", str(db), str(runs[0]), *bad]) == 2, bad
         assert "--serial" in capsys.readouterr().err
     assert main(["lot", "add", str(db), *map(str, runs[:2]), "--serial", "1=X"]) == 2  # which run's DUT?
@@ -396,7 +417,7 @@ def test_reanalyse_on_a_dask_cluster(runs, tmp_path, capsys):
     assert "--dask" in capsys.readouterr().err
 
 
-def synthetic_lot(db: Path, d00: list[float], lots: list[str]) -> None:
+def synthetic_lot(db: Path, d00: list[float], lots: list[str], verdicts: list[str | None] | None = None) -> None:
     """A lot database of hand-made DUT-runs whose combined d00 is the series given (one run each, in time order)."""
     from datetime import datetime, timedelta
 
@@ -411,7 +432,8 @@ def synthetic_lot(db: Path, d00: list[float], lots: list[str]) -> None:
                                    "completed", t0 + timedelta(hours=i), t0 + timedelta(hours=i, minutes=40),
                                    f"/runs/{run_id}", "f" * 32, "0.1.0"))
             lot.put_analysis(Analysis(run_id, 1, AnalysisKind.FIT, "test", t0, "f" * 32, Outcome.OK,
-                                      coefficients=[Coefficient("combined", "d00", v, 0.01, "mV/(°/s)")]))
+                                      coefficients=[Coefficient("combined", "d00", v, 0.01, "mV/(°/s)")],
+                                      verdict=verdicts[i] if verdicts else None))
 
 
 def test_lot_report_flags_a_hand_made_shift(tmp_path):
@@ -422,9 +444,13 @@ def test_lot_report_flags_a_hand_made_shift(tmp_path):
     a = [24.0 + 0.05 * (-1) ** i for i in range(12)]
     b = [24.06, 24.07, 24.06, 24.08, 24.07, 24.06, 24.07, 24.08, 24.06]
     db = tmp_path / "lot.duckdb"
-    synthetic_lot(db, a + b, ["A"] * 12 + ["B"] * 9)
+    verdicts = ["PASS"] * 9 + ["FAIL", "FAIL", "NOT MEASURED"] + ["PASS"] * 9
+    synthetic_lot(db, a + b, ["A"] * 12 + ["B"] * 9, verdicts)
     with LotDB.open(db, readonly=True) as lot:
         summary, _ = lot_summary(lot.lot_rows())
+    yields = {y["lot"]: y for y in summary["yield_per_lot"]}
+    assert (yields["A"]["passed"], yields["A"]["failed"], yields["A"]["not_measured"]) == (9, 2, 1)
+    assert yields["A"]["yield"] == pytest.approx(9 / 12) and yields["B"]["yield"] == 1.0
     chart = next(c for c in summary["charts"] if c["coefficient"] == "combined.d00")
     x = np.array(a + b)
     centre = x.mean()
@@ -446,17 +472,17 @@ def test_lot_report_flags_a_hand_made_shift(tmp_path):
 @pytest.mark.slow  # renders about twenty charts (3-5 s)
 def test_lot_report_writes_html_and_json_and_only_reads_the_database(runs, tmp_path, capsys):
     db = tmp_path / "lot.duckdb"
-    assert main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-1", "--serial", "2=SN-1", "--lot", "A"]) == 0
-    assert main(["lot", "add", str(db), str(runs[1]), "--serial", "1=REF-1", "--serial", "2=SN-2", "--lot", "B"]) == 0
+    assert main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-7", "--serial", "2=SN-1", "--lot", "A"]) == 0
+    assert main(["lot", "add", str(db), str(runs[1]), "--lot", "B"]) == 0
     bench_yaml = tmp_path / "bench.yaml"
-    bench_yaml.write_text("reference_dut: REF-1\nchamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\n"
+    bench_yaml.write_text("reference_dut: REF-7\nchamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\n"
                           "daq: {port: 'loop://'}\n")
     before = db.read_bytes()
     out = tmp_path / "report"
     assert main(["lot", "report", str(db), "-o", str(out), "--bench", str(bench_yaml)]) == 0
     assert db.read_bytes() == before
     data = json.loads((out / "lot.json").read_text())
-    assert data["reference_duts"] == ["REF-1"] and data["reference_trend"][0]["calibrations"] == 2
+    assert data["reference_duts"] == ["REF-7"] and data["reference_trend"][0]["calibrations"] == 2
     assert {y["lot"] for y in data["yield_per_lot"]} == {"A", "B"}
     page = (out / "report.html").read_text()
     drawn = [c for c in data["charts"] if "ucl" in c]  # one I-MR chart each, and one trend figure of the reference

@@ -39,7 +39,7 @@ CREATE TABLE IF NOT EXISTS analyses (
   outcome VARCHAR NOT NULL CHECK (outcome IN ('ok', 'refused', 'store_error', 'error')), error VARCHAR,
   coefficients STRUCT(model VARCHAR, name VARCHAR, value DOUBLE, std_error DOUBLE, unit VARCHAR)[],
   results STRUCT(name VARCHAR, value DOUBLE, low DOUBLE, high DOUBLE, unit VARCHAR, outcome VARCHAR)[],
-  verdict VARCHAR CHECK (verdict IS NULL OR verdict IN ('PASS', 'FAIL')),
+  verdict VARCHAR CHECK (verdict IS NULL OR verdict IN ('PASS', 'FAIL', 'NOT MEASURED')),
   mismatch BOOLEAN,
   findings STRUCT(effect VARCHAR, form VARCHAR, "where" VARCHAR, heldout_gain DOUBLE, delta_bic DOUBLE)[],
   PRIMARY KEY (run_id, dut, kind, analysis_version));
@@ -215,8 +215,6 @@ class LotDB:
         """Record one analysis (replacing the same run, DUT, kind and version)."""
         row = dataclasses.asdict(a)
         row["kind"], row["outcome"] = str(a.kind), str(a.outcome)
-        row["verdict"] = str(a.verdict) if a.verdict is not None else None
-        row["results"] = [{**r, "outcome": str(r["outcome"])} for r in row["results"]]
         self.con.execute(f"INSERT OR REPLACE INTO analyses ({', '.join(ANALYSIS_COLUMNS)}) VALUES "
                          f"({', '.join('?' * len(ANALYSIS_COLUMNS))})", [row[c] for c in ANALYSIS_COLUMNS])
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from enum import StrEnum
@@ -36,21 +35,12 @@ class Outcome(StrEnum):
     ERROR = "error"  # the analysis itself failed (a defect): the message is kept, the batch goes on
 
 
-class Verdict(StrEnum):
-    """A DUT's overall result against its limits; absent (None) where no limits apply."""
-
-    PASS = "PASS"
-    FAIL = "FAIL"
-
-
-SERIAL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:/+-]{0,63}$")
-SERIAL_ALLOWED = "1 to 64 characters: letters, digits and . _ : / + - (starting with a letter or digit)"
-
-
 def check_label(text: str, option: str) -> str:
-    """A DUT serial or a lot name: short printable text, refused otherwise (exit 2 naming the option)."""
+    """A DUT serial or a lot name: the serial-number rule of the procedure format, refused otherwise (exit 2)."""
+    from bench.procedure import SERIAL_RE, SERIAL_RULE
+
     if not SERIAL_RE.match(text):
-        raise InputError(Place(option), option, repr(text), SERIAL_ALLOWED, "not a usable serial or lot name")
+        raise InputError(Place(option), option, repr(text), SERIAL_RULE, "not a usable serial or lot name")
     return text
 
 
@@ -65,14 +55,15 @@ class Coefficient:
 
 @dataclass(frozen=True)
 class Result:
-    """One measurement against its limits (PASS/FAIL); ``low``/``high`` None where a side is open."""
+    """One acceptance measurement (``bench.spec.Measurement``) as stored: ``low``/``high`` None where open;
+    ``outcome`` a ``bench.spec.Outcome`` value (PASS, FAIL, NOT MEASURED, NO LIMIT)."""
 
     name: str
     value: float | None
     low: float | None
     high: float | None
     unit: str
-    outcome: Verdict
+    outcome: str
 
 
 @dataclass(frozen=True)
@@ -122,7 +113,7 @@ class Analysis:
     error: str | None = None
     coefficients: list[Coefficient] = field(default_factory=list)
     results: list[Result] = field(default_factory=list)
-    verdict: Verdict | None = None
+    verdict: str | None = None  # bench.spec verdict: PASS, FAIL or NOT MEASURED; None when nothing was judged
     mismatch: bool | None = None
     findings: list[Finding] = field(default_factory=list)
 
@@ -193,16 +184,12 @@ def run_id_of(meta: dict) -> str:
     return hashlib.sha256(key.encode()).hexdigest()[:20]
 
 
-def dut_channels(store, plan) -> dict[int, str | None]:
-    """DUT channel → serial as the run recorded it (None: the run names no serial)."""
-    return {ch: None for ch in plan.channels}
-
-
 def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, str] | None = None) -> list[DutRun]:
     """One ``DutRun`` per DUT of the run store at ``path`` (refused with exit 2 if it is not a complete run store).
 
     ``serials`` gives serials for channels the run itself names none for (a run recorded before the
     bench named its DUTs); a serial that contradicts the one the run recorded is refused."""
+    from bench.fixture import store_duts
     from bench.procedure import compile_procedure
     from bench.schema import load_yaml
     from bench.store import observed_status
@@ -215,7 +202,7 @@ def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, st
     try:
         meta = store.all_meta()
         plan = compile_procedure(load_yaml(meta["procedure_text"], meta.get("procedure_file") or "procedure"))
-        channels = dut_channels(store, plan)
+        channels = {slot.channel: slot.serial for slot in store_duts(store)}
         fingerprint = store_fingerprint(store)
         events = store.events()
         run_dir = store.dir
@@ -231,6 +218,9 @@ def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, st
             raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
                              f"the serial the run recorded for channel {ch} ({channels[ch]}), or no --serial",
                              "contradicts the run's own serial")
+        if serial in channels.values() and channels.get(ch) != serial:
+            raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
+                             "a different serial on each DUT of the run", "duplicate serial number")
         channels[ch] = serial
     bench = meta.get("bench_config") or {}
     ended = max((e["t_wall"] for e in events), default=None)

@@ -24,6 +24,8 @@ from bench import __version__
 from bench.lot.spc import Chart, imr_chart
 
 REPORT_FILES = ("report.html", "lot.json")
+# a DUT-run's verdict (bench.spec) → its count; yield = PASS / all judged (a limit not measured is no pass)
+VERDICT_COUNTS = {"PASS": "passed", "FAIL": "failed", "NOT MEASURED": "not_measured"}
 NO_LOT = "(no lot)"
 
 
@@ -80,22 +82,23 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
     lots: dict[str, dict] = {}
     for r in population:
         lot = lots.setdefault(r["lot"] or NO_LOT, {"lot": r["lot"], "dut_runs": 0, "duts": set(), "with_verdict": 0,
-                                                     "passed": 0, "failed": 0, "fit_refused": 0,
+                                                     "passed": 0, "failed": 0, "not_measured": 0, "fit_refused": 0,
                                                      "first": r["started_at"], "last": r["started_at"]})
         lot["dut_runs"] += 1
         lot["duts"].add(r["serial"] or f"{r['run_id']}/{r['dut']}")
         lot["last"] = max(lot["last"], r["started_at"])
         lot["fit_refused"] += r.get("fit_outcome") in ("refused", "store_error", "error")
-        if r.get("verdict") in ("PASS", "FAIL"):
+        judged = VERDICT_COUNTS.get(r.get("verdict"))
+        if judged:
             lot["with_verdict"] += 1
-            lot["passed" if r["verdict"] == "PASS" else "failed"] += 1
+            lot[judged] += 1
     yields = []
     for name, lot in lots.items():
         lot["duts"] = len(lot["duts"])
         lot["yield"] = lot["passed"] / lot["with_verdict"] if lot["with_verdict"] else None
         lot["first"], lot["last"] = _iso(lot["first"]), _iso(lot["last"])
         if not lot["with_verdict"]:
-            lot["note"] = "no PASS/FAIL results recorded (no limits applied to these fits)"
+            lot["note"] = "no PASS/FAIL results recorded (no spec: the procedures set no acceptance limits)"
         yields.append(lot)
 
     spread: dict[str, dict] = {}
@@ -234,11 +237,11 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
              f"{esc(', '.join(summary['fit_versions']) or 'none')}. Control limits {esc(summary['control_limits'])}; "
              f"rules: {esc(summary['rules'])}.</p>",
              "<h2>Yield per lot</h2><table><tr><th>lot</th><th>DUT-runs</th><th>DUTs</th><th>PASS</th><th>FAIL</th>"
-             "<th>yield</th><th>fit refused</th><th>first</th><th>last</th></tr>"]
+             "<th>not measured</th><th>yield</th><th>fit refused</th><th>first</th><th>last</th></tr>"]
     for y in summary["yield_per_lot"]:
         yv = f"{100 * y['yield']:.1f} %" if y["yield"] is not None else "— (no limits)"
         parts.append(f"<tr><td>{esc(y['lot'] or NO_LOT)}</td><td>{y['dut_runs']}</td><td>{y['duts']}</td><td>{y['passed']}</td>"
-                     f"<td>{y['failed']}</td><td>{yv}</td><td>{y['fit_refused']}</td><td>{esc(str(y['first']))}</td>"
+                     f"<td>{y['failed']}</td><td>{y['not_measured']}</td><td>{yv}</td><td>{y['fit_refused']}</td><td>{esc(str(y['first']))}</td>"
                      f"<td>{esc(str(y['last']))}</td></tr>")
     parts.append("</table>")
     d = summary["diagnosis"]

@@ -19,14 +19,14 @@ from pathlib import Path
 
 from bench import __version__
 from bench.errors import InputError
-from bench.lot.records import (Analysis, AnalysisKind, Coefficient, Finding, Outcome, RunOutcome, RunTask, open_run,
-                               run_id_of, store_fingerprint)
+from bench.lot.records import (Analysis, AnalysisKind, Coefficient, Finding, Outcome, Result, RunOutcome, RunTask,
+                               open_run, run_id_of, store_fingerprint)
 
 # the code each kind of result depends on, relative to the bench package: a change to any of it is a new version
 _SOURCES = {
-    AnalysisKind.FIT: ("analysis", "recording.py", "store.py", "lot/work.py"),
-    AnalysisKind.DIAGNOSIS: ("analysis", "recording.py", "store.py", "lot/work.py", "diagnosis", "effects.py",
-                             "physics.py"),
+    AnalysisKind.FIT: ("analysis", "spec.py", "fixture.py", "recording.py", "store.py", "lot/work.py"),
+    AnalysisKind.DIAGNOSIS: ("analysis", "spec.py", "fixture.py", "recording.py", "store.py", "lot/work.py",
+                             "diagnosis", "effects.py", "physics.py"),
 }
 
 
@@ -67,7 +67,13 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
         if kind is AnalysisKind.FIT:
             from bench.analysis.pipeline import analyse
 
-            out.coefficients = fit_coefficients(analyse(path, dut=dut))
+            from bench.spec import Outcome as Judged
+
+            result = analyse(path, dut=dut)  # judged against the run's own spec (its procedure's spec:), if any
+            out.coefficients = fit_coefficients(result)
+            out.results = [Result(m.name, m.value, m.limit.low, m.limit.high, m.units, m.outcome.value)
+                           for m in result.measurements]
+            out.verdict = None if result.verdict is Judged.NO_LIMIT else result.verdict.value
         else:
             from bench.diagnosis import diagnose_path
 
