@@ -19,6 +19,8 @@ from drivers.chamber.sim import ChamberDouble, ChamberModel
 from drivers.daq.sim import DaqDouble, dut_model_from_config
 from drivers.faults import FaultPlan
 from drivers.ratetable.sim import TableDouble, TableModel
+from drivers.scpi.scanner_sim import ScannerDouble
+from drivers.scpi.supply_sim import SupplyDouble
 
 
 def _exactly(text: str) -> str:
@@ -27,7 +29,8 @@ def _exactly(text: str) -> str:
 
 
 class SimulatedBench:
-    """Starts the chamber (Modbus TCP or RTU), rate table (pty) and DAQ (pty) doubles on a clock."""
+    """Starts the chamber (Modbus TCP or RTU), rate table (pty), DAQ box (pty), SCPI scanner and SCPI
+    supply (TCP) doubles on a clock."""
 
     def __init__(self, config: SimConfig, clock: Clock, chamber_transport: str = "tcp", register_map: str = "watlow_f4",
                  tcp_port: int = 0, faults: FaultPlan | None = None, start_c: float | None = None):
@@ -46,6 +49,9 @@ class SimulatedBench:
                                      faults=self.faults)
         self.table = TableDouble(self.table_model, clock, faults=self.faults, world_lock=self.world_lock)
         self.daq = DaqDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
+        # the SCPI scanner and supply: the same DUTs, read and powered the way a lab's own instruments do
+        self.scanner = ScannerDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
+        self.supply = SupplyDouble(self.dut_model, clock, world_lock=self.world_lock)
         clock.subscribe(self._track_branch)
 
     def _track_branch(self, t0: float, t1: float) -> None:
@@ -86,11 +92,11 @@ class SimulatedBench:
             "dut_powered": [c.powered for c in self.dut_model.channels],
             "chamber_setpoint_c": self.plant.setpoint_c,
             "chamber_air_c": self.plant.air_c,
-            "daq_streaming": self.daq.streaming,
+            "daq_streaming": self.daq.streaming or self.scanner.scanning,
         }
 
     def close(self) -> None:
-        for part in (self.daq, self.table, self.chamber):
+        for part in (self.supply, self.scanner, self.daq, self.table, self.chamber):
             try:
                 part.close()
             except Exception:

@@ -1,0 +1,271 @@
+"""The SCPI scanner and supply doubles through plain pyvisa + pyvisa-py, and their drivers."""
+
+from __future__ import annotations
+
+import copy
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import pyvisa
+
+from bench.errors import CommTimeout, InstrumentError, ProtocolError
+from tests.conftest import ROOT
+
+FAST_MS = 300  # pyvisa time-out for the cases that expect one
+
+
+@pytest.fixture
+def visa():
+    rm = pyvisa.ResourceManager("@py")
+    opened = []
+
+    def open_(resource: str, timeout_ms: int = 2000):
+        inst = rm.open_resource(resource, read_termination="\n", write_termination="\n", timeout=timeout_ms)
+        opened.append(inst)
+        return inst
+
+    yield open_
+    for inst in opened:
+        inst.close()
+
+
+def errors(inst) -> list[str]:
+    out = []
+    for _ in range(30):
+        e = inst.query("SYST:ERR?").strip()
+        out.append(e)
+        if e.startswith("+0"):
+            return out
+    return out
+
+
+# -- the SCPI layer of the doubles -----------------------------------------------------------------
+
+def test_idn_and_error_queue(sim, visa):
+    dmm = visa(sim.scanner.resource)
+    assert re.match(r"^[^,]+,[^,]*DAQ970A,[^,]+,[^,]+$", dmm.query("*IDN?").strip())
+    assert errors(dmm) == ['+0,"No error"']
+    dmm.write("CONF:VOLT:XX (@101)")          # no such header
+    dmm.write("CONFIG:VOLT:DC (@101)")       # neither the short nor the long form
+    dmm.write("TRIG:TIM 400000")             # beyond 359,999 s
+    dmm.write("CONF:VOLT:DC 10,(@999)")      # no such channel
+    assert errors(dmm) == ['-113,"Undefined header"', '-113,"Undefined header"', '-222,"Data out of range"',
+                           '-224,"Illegal parameter value"', '+0,"No error"']
+    for _ in range(25):
+        dmm.write("NOPE")
+    queue = errors(dmm)
+    assert len(queue) == 21 and queue[-2] == '-350,"Queue overflow"' and queue[-1] == '+0,"No error"'
+    dmm.write("NOPE")
+    dmm.write("*CLS")
+    assert errors(dmm) == ['+0,"No error"']
+    assert dmm.query("*OPC?").strip() == "1"
+
+
+def test_long_short_forms_compound_and_scan_list_readback(sim, visa):
+    dmm = visa(sim.scanner.resource)
+    dmm.write("configure:voltage:dc 10,(@101:103);:ROUTE:SCAN (@101,103)")
+    assert dmm.query("ROUT:SCAN?").strip() == "#210(@101,103)"  # definite-length block: #, digits of the length, length
+    assert dmm.query("ROUTe:SCAN:SIZE?").strip() == "2"
+    dmm.write("TRIGGER:TIMER 0.25")
+    assert float(dmm.query("TRIG:TIM?")) == 0.25
+    dmm.write("*RST")
+    assert dmm.query("ROUT:SCAN?").strip() == "#13(@)"
+    assert errors(dmm) == ['+0,"No error"']
+
+
+def test_query_with_no_answer_times_out_and_queues_an_error(sim, visa):
+    """DATA:REMove? asking for more readings than memory holds answers nothing (a pyvisa time-out)
+    and queues -222, as the manual says an error is generated."""
+    dmm = visa(sim.scanner.resource, FAST_MS)
+    assert dmm.query("DATA:POIN?").strip() == "0"
+    with pytest.raises(pyvisa.VisaIOError) as exc:
+        dmm.query("DATA:REM? 5")
+    assert exc.value.error_code == pyvisa.constants.StatusCode.error_timeout
+    assert errors(dmm)[0].startswith("-222,")
+
+
+def test_hung_instrument_is_a_visa_timeout(sim, visa):
+    psu = visa(sim.supply.resource, FAST_MS)
+    assert "E36312A" in psu.query("*IDN?")
+    sim.supply.hung = True
+    with pytest.raises(pyvisa.VisaIOError):
+        psu.query("*IDN?")
+
+
+def test_scan_readings_are_the_dut_models_on_the_timer(sim, visa):
+    """A timer-paced scan reads the DUT model (the DAQ box's physics) at t_init + k·TRIG:TIM: an
+    identical copy of the model sampled at those times gives the same values."""
+    twin = copy.deepcopy(sim.dut_model)
+    psu, dmm = visa(sim.supply.resource), visa(sim.scanner.resource)
+    psu.write("VOLT 5,(@1)")
+    psu.write("CURR 0.1,(@1)")
+    psu.write("OUTP ON,(@1)")
+    dmm.write("CONF:VOLT:DC 10,(@101:104)")
+    dmm.write("FORM:READ:TIME ON;:FORM:READ:CHAN ON")
+    dmm.write("TRIG:SOUR TIM;:TRIG:TIM 0.2;:TRIG:COUN 6")
+    dmm.write("INIT")
+    assert dmm.query("*OPC?").strip() == "1" and psu.query("*OPC?").strip() == "1"
+    t0 = sim.clock.now()
+    twin.set_power(t0, True, False)
+    sim.clock.advance(2.0)
+    assert dmm.query("STAT:OPER:COND?").strip() == "0"  # six sweeps done: the scan ended
+    f = dmm.query("FETC?").strip().split(",")
+    r = np.array(f, dtype=float).reshape(-1, 3)
+    assert len(r) == 24
+    assert list(r[:4, 2]) == [101, 102, 103, 104]
+    assert np.allclose(r[::4, 1], np.arange(6) * 0.2)
+    raw, _ = twin.sample(t0 + np.arange(6) * 0.2, 0.2)
+    expect = twin.adc.to_mv(raw) / 1000.0
+    assert np.allclose(r[:, 0].reshape(6, 4), expect, atol=1e-7)
+    assert np.all(r[2::4, 0] == 0.0)  # DUT 2 unpowered
+    assert float(dmm.query("DATA:POIN?")) == 24  # FETCh? does not erase
+
+
+def test_supply_powers_the_dut_model_and_reads_back(sim, visa):
+    psu = visa(sim.supply.resource)
+    psu.write("VOLT 5,(@1,2)")
+    psu.write("CURR 0.1,(@1,2)")
+    psu.write("OUTP ON,(@2)")
+    assert psu.query("OUTP? (@1,2)").strip() == "0,1"
+    assert [c.powered for c in sim.dut_model.channels] == [False, True]
+    assert float(psu.query("MEAS:VOLT? (@2)")) == pytest.approx(5.0)
+    assert float(psu.query("MEAS:CURR? (@2)")) == pytest.approx(5.0 / sim.supply.load_ohm)
+    psu.write("INST:NSEL 2")
+    psu.write("CURR 0.005")  # the limit folds the output back below what the DUT needs
+    assert float(psu.query("MEAS:VOLT?")) == pytest.approx(0.005 * sim.supply.load_ohm)
+    assert [c.powered for c in sim.dut_model.channels] == [False, False]
+    psu.write("VOLT 30,(@1)")  # output 1 is a 6 V output
+    assert errors(psu) == ['-222,"Data out of range"', '+0,"No error"']
+    psu.write("OUTP OFF,(@1:3)")
+    assert psu.query("OUTP? (@1:3)").strip() == "0,0,0"
+
+
+# -- the drivers ---------------------------------------------------------------------------------
+
+def scanner_driver(sim, **kw):
+    from drivers.scpi.scanner import ScanChannels, ScannerDriver
+
+    return ScannerDriver(sim.scanner.resource, [ScanChannels(1, 101, 102), ScanChannels(2, 103, 104)], **kw).open()
+
+
+def supply_driver(sim, **kw):
+    from drivers.scpi.supply import SupplyDriver
+
+    return SupplyDriver(sim.supply.resource, {1: 1, 2: 2}, **kw).open()
+
+
+def test_drivers_identify_first_and_send_only_declared_commands(sim):
+    from drivers.scpi.commands import SCANNER, SUPPLY
+    from drivers.scpi.front import DaqFront
+    from drivers.scpi.scpi import header_regex, parse_command
+
+    scan, psu = scanner_driver(sim), supply_driver(sim)
+    with pytest.raises(InstrumentError, match="before identification"):
+        scan.set_sample_rate(10) or scan.start()
+    assert sim.scanner.received == []
+    scan.identify(), psu.identify()
+    front = DaqFront(scan, psu)
+    front.set_sample_rate(10)
+    front.set_power(True, False)
+    front.start()
+    sim.clock.advance(3.0)
+    block = front.collect(0, 29)
+    front.stop()
+    front.set_power(False, False)
+    st = front.status()
+    assert not st["streaming"] and not st["power_ch1"] and not st["power_ch2"]
+    assert len(block.seq) == 30 and block.lost == 0 and list(block.seq) == list(range(30))
+    assert np.all(block.status == 1)  # channel 1 powered, nothing clipped
+    for double, declared in ((sim.scanner, SCANNER), (sim.supply, SUPPLY)):
+        assert double.received[0] == "*IDN?"
+        headers = [header_regex(c.template.split()[0].rstrip("?")) for c in declared]
+        for text in double.received:
+            assert any(h.fullmatch(parse_command(text).header) for h in headers), text
+    scan.close(), psu.close()
+
+
+def test_every_declared_command_is_accepted_by_the_double(sim, visa):
+    from drivers.scpi.commands import SCANNER, SUPPLY
+
+    examples = {"range_v": 10, "channels": [101, 102], "interval_s": 0.1, "count": 1,
+                "volts": 5, "amps": 0.1, "state": "OFF", "outputs": [1, 2]}
+    for double, declared in ((sim.scanner, SCANNER), (sim.supply, SUPPLY)):
+        inst = visa(double.resource, FAST_MS)
+        for c in declared:
+            if c.name in ("remove", "next_error"):
+                continue
+            text = c.render(**{a.name: examples[a.name] for a in c.args})
+            if c.query:
+                assert inst.query(text).strip() != "", text
+            else:
+                inst.write(text)
+            assert errors(inst) == ['+0,"No error"'], text
+
+
+def test_scanner_driver_counts_sweeps_lost_to_memory_overflow(sim, monkeypatch):
+    """Reading memory that overflows overwrites the oldest sweeps: they are lost samples, never filled in."""
+    import drivers.scpi.scanner_sim as S
+
+    monkeypatch.setattr(S, "MEMORY", 400)  # 100 sweeps of 4 channels
+    scan = scanner_driver(sim)
+    scan.identify()
+    scan.set_sample_rate(10)
+    scan.start()
+    sim.clock.advance(30.0)  # 301 sweeps taken, the last 100 kept
+    block = scan.collect(0, 300)
+    assert block.lost == 201 and list(block.seq) == list(range(201, 301))
+    scan.close()
+
+
+def test_driver_time_out_is_retried_then_comm_timeout(sim):
+    faults = []
+    psu = supply_driver(sim, timeout_s=0.2, retries=1, on_fault=lambda k, m: faults.append(m))
+    psu.identify()
+    sim.supply.hung = True
+    with pytest.raises(CommTimeout):
+        psu.readback()
+    assert len(faults) == 2 and "time-out" in faults[0]
+    sim.supply.hung = False
+    assert psu.readback()[1][0] is False  # a fresh connection, identified again, and it answers
+    psu.close()
+
+
+def test_drivers_refuse_out_of_range_before_sending(sim):
+    scan, psu = scanner_driver(sim), supply_driver(sim, voltage_v=80.0)
+    scan.identify(), psu.identify()
+    with pytest.raises(InstrumentError, match="1 ms resolution"):
+        scan.set_sample_rate(3)
+    n = len(sim.supply.received)
+    with pytest.raises(InstrumentError, match="refused before sending"):
+        psu.set_power(True)
+    assert len(sim.supply.received) == n + 1 and sim.supply.received[-1].startswith("OUTP OFF")
+    psu.voltage_v = 30.0  # within the driver's limits, beyond output 1's rating: the instrument says so
+    with pytest.raises(ProtocolError, match="-222"):
+        psu.set_power(True)
+    scan.close(), psu.close()
+
+
+def test_plain_pyvisa_script_reads_the_double():
+    """tests/interop/scpi_scan.py (written from the manual, no project imports) against the scanner
+    double on a wall clock, as `bench sim` serves it."""
+    from bench.clock import WallClock
+    from bench.simconfig import load_sim_config
+    from drivers.simbench import SimulatedBench
+
+    script = ROOT / "tests" / "interop" / "scpi_scan.py"
+    assert not re.search(r"^\s*(from|import)\s+(bench|drivers)\b", script.read_text(), re.M)
+    sim = SimulatedBench(load_sim_config(None), WallClock(speed=20.0))
+    try:
+        out = subprocess.run([sys.executable, str(script), sim.scanner.resource, "101,102", "5"],
+                             capture_output=True, text=True, timeout=60)
+    finally:
+        sim.close()
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert "DAQ970A" in lines[0] and lines[-1] == '+0,"No error"'
+    rows = [line.split() for line in lines[1:-1]]
+    assert [r[0] for r in rows] == ["101", "102"] * 5
+    assert [float(r[1]) for r in rows[::2]] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
