@@ -117,8 +117,8 @@ def test_scan_readings_are_the_dut_models_on_the_timer(sim, visa):
     assert len(r) == 24
     assert list(r[:4, 2]) == [101, 102, 103, 104]
     assert np.allclose(r[::4, 1], np.arange(6) * 0.2)
-    raw, _ = twin.sample(t0 + np.arange(6) * 0.2, 0.2)
-    expect = twin.adc.to_mv(raw) / 1000.0
+    raw = twin.sample(t0 + np.arange(6) * 0.2, 0.2)[0]
+    expect = twin.adc.to_mv(raw[:, :4]) / 1000.0
     assert np.allclose(r[:, 0].reshape(6, 4), expect, atol=1e-7)
     assert np.all(r[2::4, 0] == 0.0)  # DUT 2 unpowered
     assert float(dmm.query("DATA:POIN?")) == 24  # FETCh? does not erase
@@ -130,13 +130,13 @@ def test_supply_powers_the_dut_model_and_reads_back(sim, visa):
     psu.write("CURR 0.1,(@1,2)")
     psu.write("OUTP ON,(@2)")
     assert psu.query("OUTP? (@1,2)").strip() == "0,1"
-    assert [c.powered for c in sim.dut_model.channels] == [False, True]
+    assert [c.powered for c in sim.dut_model.channels[:3]] == [False, True, False]
     assert float(psu.query("MEAS:VOLT? (@2)")) == pytest.approx(5.0)
     assert float(psu.query("MEAS:CURR? (@2)")) == pytest.approx(5.0 / sim.supply.load_ohm)
     psu.write("INST:NSEL 2")
     psu.write("CURR 0.005")  # the limit folds the output back below what the DUT needs
     assert float(psu.query("MEAS:VOLT?")) == pytest.approx(0.005 * sim.supply.load_ohm)
-    assert [c.powered for c in sim.dut_model.channels] == [False, False]
+    assert not any(c.powered for c in sim.dut_model.channels)
     psu.write("VOLT 30,(@1)")  # output 1 is a 6 V output
     assert errors(psu) == ['-222,"Data out of range"', '+0,"No error"']
     psu.write("OUTP OFF,(@1:3)")
@@ -169,14 +169,14 @@ def test_drivers_identify_first_and_send_only_declared_commands(sim):
     scan.identify(), psu.identify()
     front = DaqFront(scan, psu)
     front.set_sample_rate(10)
-    front.set_power(True, False)
+    front.power({1})
     front.start()
     sim.clock.advance(3.0)
     block = front.collect(0, 29)
     front.stop()
-    front.set_power(False, False)
+    front.power(())
     st = front.status()
-    assert not st["streaming"] and not st["power_ch1"] and not st["power_ch2"]
+    assert not st["streaming"] and st["powered"] == () and st["power_mask"] == 0
     assert len(block.seq) == 30 and block.lost == 0 and list(block.seq) == list(range(30))
     assert np.all(block.status == 1)  # channel 1 powered, nothing clipped
     for double, declared in ((sim.scanner, SCANNER), (sim.supply, SUPPLY)):
@@ -240,11 +240,11 @@ def test_drivers_refuse_out_of_range_before_sending(sim):
         scan.set_sample_rate(3)
     n = len(sim.supply.received)
     with pytest.raises(InstrumentError, match="refused before sending"):
-        psu.set_power(True)
+        psu.power({1})
     assert len(sim.supply.received) == n + 1 and sim.supply.received[-1].startswith("OUTP OFF")
     psu.voltage_v = 30.0  # within the driver's limits, beyond output 1's rating: the instrument says so
     with pytest.raises(ProtocolError, match="-222"):
-        psu.set_power(True)
+        psu.power({1})
     scan.close(), psu.close()
 
 

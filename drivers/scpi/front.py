@@ -11,10 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.physics import ADC_MAX
-from drivers.daq import protocol as P
-
-POWER_FLAGS = (P.FLAG_CH1_POWER, P.FLAG_CH2_POWER)
-CLIP_FLAGS = (P.FLAG_CH1_CLIP, P.FLAG_CH2_CLIP)
+from drivers.daq.driver import STATUS_CLIP_SHIFT
 
 
 class DaqFront:
@@ -22,10 +19,11 @@ class DaqFront:
 
     name = "daq"
 
-    def __init__(self, sampler, power):
+    def __init__(self, sampler, power, channels: int = 2):
         self.sampler = sampler
-        self.power = power
-        self._commanded: tuple[bool, ...] = ()
+        self.power_device = power
+        self.channels = channels  # DUT channels of a sample (daq.channels)
+        self._commanded: frozenset[int] = frozenset()
 
     # the sample source's attributes the engine and CLI read
     @property
@@ -49,7 +47,7 @@ class DaqFront:
         return self.sampler.last_seq
 
     def close(self) -> None:
-        for part in (self.sampler, self.power):
+        for part in (self.sampler, self.power_device):
             try:
                 part.close()
             except Exception:
@@ -73,27 +71,34 @@ class DaqFront:
     def discard_before(self, seq: int) -> None:
         self.sampler.discard_before(seq)
 
+    def power(self, channels) -> None:
+        """Power exactly these DUT channels through the power device (a DAQ box sampling here keeps
+        its own switches as they are: off)."""
+        chosen = frozenset(int(c) for c in channels)
+        self._commanded = frozenset()  # unknown until the device has taken it
+        self.power_device.power(chosen)
+        self._commanded = chosen
+
     def set_power(self, *on: bool) -> None:
-        """DUT power through the power device (a DAQ box sampling here keeps its own switches off)."""
-        self.power.set_power(*on)
-        self._commanded = tuple(bool(x) for x in on)
+        self.power([i + 1 for i, flag in enumerate(on) if flag])
 
     def status(self) -> dict:
         """The sample source's status with the DUT power read back from the power device."""
         st = dict(self.sampler.status())
-        powered = self.power.powered()
-        for ch in (1, 2):
-            st[f"power_ch{ch}"] = bool(powered.get(ch, False))
-        st["dut_powered"] = {ch: bool(v) for ch, v in powered.items()}
+        powered = tuple(sorted(c for c, on in self.power_device.powered().items() if on))
+        mask = sum(1 << (c - 1) for c in powered)
+        st.update(powered=powered, power_mask=mask, channels=max(self.channels, *powered) if powered else self.channels,
+                  power_ch1=1 in powered, power_ch2=2 in powered)
         return st
 
     def collect(self, seq_from: int, seq_to: int, timeout_s: float | None = None):
+        """The sample source's samples, each marked with the powered channels and, of those, the clipped."""
         block = self.sampler.collect(seq_from, seq_to, timeout_s)
-        status = np.zeros(len(block.seq), dtype=np.uint8)
-        for i, on in enumerate(self._commanded[:2]):
-            if on:
-                status |= np.uint8(POWER_FLAGS[i])
-                col = block.raw[:, 2 * i]
-                status[(col == 0) | (col >= ADC_MAX)] |= np.uint8(CLIP_FLAGS[i])
+        power = sum(1 << (c - 1) for c in self._commanded)
+        status = np.full(len(block.seq), power, dtype=np.uint32)
+        for c in self._commanded:
+            if 2 * c <= block.raw.shape[1]:
+                col = block.raw[:, 2 * (c - 1)]
+                status[(col == 0) | (col >= ADC_MAX)] |= np.uint32(1 << (c - 1 + STATUS_CLIP_SHIFT))
         block.status = status
         return block

@@ -46,7 +46,7 @@ class ScannerDriver:
     name = "daq"
 
     def __init__(self, resource: str, channels: list[ScanChannels], timeout_s: float = 2.0, retries: int = 2,
-                 range_v: float = 10.0, adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None,
+                 range_v: float = 10.0, width_channels: int = 2, adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None,
                  on_fault: Callable[[str, str], None] | None = None):
         self.session = ScpiSession("daq", resource, SCANNER, timeout_s, retries, on_fault)
         self.resource = resource
@@ -57,12 +57,13 @@ class ScannerDriver:
         self.adc = adc or AdcSpec()
         self.sensor = sensor or TempSensorSpec()
         self.scan_list = [ch for c in self.channels for ch in (c.rate, c.temp)]
-        width = 2 * max([2] + [c.dut for c in self.channels])
+        width = 2 * max([width_channels] + [c.dut for c in self.channels])
         self._column = {}  # scanner channel → column of the raw sample (rate1, temp1, rate2, temp2, …)
         for c in self.channels:
             self._column[c.rate] = 2 * (c.dut - 1)
             self._column[c.temp] = 2 * (c.dut - 1) + 1
         self._width = width
+        self.channels_total = width // 2  # DUT channels a sample holds (the engine's daq.channels)
         self.rate_hz = 10
         self.streaming = False
         self.parse_stats = P.ParseStats()
@@ -93,7 +94,7 @@ class ScannerDriver:
         if seconds:
             raise InstrumentError(self.name, "the scanner has no watchdog", "daq.watchdog must be 0 with daq.kind: scpi")
 
-    def set_power(self, *on: bool) -> None:
+    def power(self, channels) -> None:
         raise InstrumentError(self.name, "the scanner switches no DUT power", "choose dut_power.kind: scpi")
 
     # -- scan -----------------------------------------------------------------------------------
@@ -221,9 +222,9 @@ class ScannerDriver:
         raw = np.concatenate([r for _, r in parts]) if parts else np.zeros((0, self._width), dtype=np.uint16)
         keep = (seq >= seq_from) & (seq <= seq_to)
         seq, raw = seq[keep], raw[keep]
-        status = np.zeros(len(seq), dtype=np.uint8)  # power and clip flags: the DUT power device's (front.py)
+        status = np.zeros(len(seq), dtype=np.uint32)  # power and clip masks: set by the front (front.py)
         self._chunks = [(s[s > seq_to], r[s > seq_to]) for s, r in self._chunks if len(s) and s[-1] > seq_to]
-        return SampleBlock(seq, raw[:, :4], status, seq_to - seq_from + 1, self.adc, self.sensor)
+        return SampleBlock(seq, raw, status, seq_to - seq_from + 1, self.adc, self.sensor)
 
     def discard_before(self, seq: int) -> None:
         self._chunks = [(s[s >= seq], r[s >= seq]) for s, r in self._chunks if len(s) and s[-1] >= seq]

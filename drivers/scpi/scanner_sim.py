@@ -278,7 +278,7 @@ class ScannerDouble(ScpiInstrument):
     def _scan(self, ks: np.ndarray, period: float) -> None:
         times = self._t_init + ks * period
         with self._world:
-            raw, _ = self.model.sample(times, period if period > 0 else 1.0)
+            raw = self.model.sample(times, period if period > 0 else 1.0)[0]
         keep = np.ones(len(ks), dtype=bool)
         if self.faults is not None:
             keep = self.faults.frame_mask("daq", times, keep)

@@ -56,10 +56,11 @@ class SupplyDriver:
         self.session.check("output settings")
         self._configured = True
 
-    def set_power(self, *on: bool) -> None:
-        """Power DUT channel i+1 if ``on[i]``; channels without an output must stay off."""
-        wanted = {ch: bool(on[ch - 1]) if ch - 1 < len(on) else False for ch in self.outputs}
-        extra = [i + 1 for i, v in enumerate(on) if v and i + 1 not in self.outputs]
+    def power(self, channels) -> None:
+        """Power exactly these DUT channels (an empty set: all off); a channel without an output is refused."""
+        chosen = {int(c) for c in channels}
+        wanted = {ch: ch in chosen for ch in self.outputs}
+        extra = sorted(chosen - set(self.outputs))
         if extra:
             raise InstrumentError(self.name, f"DUT channel(s) {extra} have no supply output",
                                   f"dut_power.outputs names {sorted(self.outputs)}")
