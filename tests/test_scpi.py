@@ -241,7 +241,7 @@ def test_drivers_refuse_out_of_range_before_sending(sim):
     n = len(sim.supply.received)
     with pytest.raises(InstrumentError, match="refused before sending"):
         psu.power({1})
-    assert len(sim.supply.received) == n + 1 and sim.supply.received[-1].startswith("OUTP OFF")
+    assert len(sim.supply.received) == n  # nothing sent
     psu.voltage_v = 30.0  # within the driver's limits, beyond output 1's rating: the instrument says so
     with pytest.raises(ProtocolError, match="-222"):
         psu.power({1})

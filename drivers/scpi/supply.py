@@ -51,6 +51,11 @@ class SupplyDriver:
     def configure(self) -> None:
         """Voltage and current limit of every DUT output (written, then the error queue checked)."""
         outs = list(self.outputs.values())
+        for name, value in (("voltage", {"volts": self.voltage_v}), ("current_limit", {"amps": self.current_limit_a})):
+            try:
+                SUPPLY[name].render(outputs=outs, **value)  # both checked before either is sent
+            except ValueError as exc:
+                raise InstrumentError(self.name, "command refused before sending", str(exc)) from None
         self.session.send("voltage", volts=self.voltage_v, outputs=outs)
         self.session.send("current_limit", amps=self.current_limit_a, outputs=outs)
         self.session.check("output settings")
@@ -64,13 +69,13 @@ class SupplyDriver:
         if extra:
             raise InstrumentError(self.name, f"DUT channel(s) {extra} have no supply output",
                                   f"dut_power.outputs names {sorted(self.outputs)}")
+        on_outs = [self.outputs[ch] for ch, v in wanted.items() if v]
+        if on_outs and not self._configured:
+            self.configure()  # voltage and limit before any output is switched on
         off = [self.outputs[ch] for ch, v in wanted.items() if not v]
         if off:
             self.session.send("output", state="OFF", outputs=off)
-        on_outs = [self.outputs[ch] for ch, v in wanted.items() if v]
         if on_outs:
-            if not self._configured:
-                self.configure()
             self.session.send("output", state="ON", outputs=on_outs)
         self.session.check("output switching")
 
