@@ -165,6 +165,8 @@ class RichDisplay:
         self.console = console or Console(stderr=True)
         self.wall_clock = wall_clock
         self.trend = Trend()
+        self._carried: float | None = None  # the DUT temperature held when the DUT was last seen unpowered
+        self._fresh = False  # a new DUT reading has come since it was powered
         self._live = Live(console=self.console, refresh_per_second=4, transient=False)
         self._last = 0.0
 
@@ -178,8 +180,20 @@ class RichDisplay:
             self.console.line()
 
     def observe(self, p: Progress) -> None:
-        """Keep what the trend needs from every update (the panel itself is redrawn less often)."""
-        self.trend.add(p.t_bench, p.chamber_pv_c, p.dut_temp_c if _powered(p) else None)
+        """Keep what the trend needs from every update (the panel itself is redrawn less often).
+
+        After power-on the engine still holds the DUT temperature it read before (the last stage's)
+        until the DUT's first samples arrive: that value is not shown as a reading.
+        """
+        if not _powered(p):
+            self._carried, self._fresh = p.dut_temp_c, False
+        elif not self._fresh and p.dut_temp_c is not None and p.dut_temp_c != self._carried:
+            self._fresh = True
+        self.trend.add(p.t_bench, p.chamber_pv_c, p.dut_temp_c if self._reading(p) else None)
+
+    def _reading(self, p: Progress) -> bool:
+        """The DUT temperature is a reading of the powered DUT (not a value carried over)."""
+        return _powered(p) and p.dut_temp_c is not None and (self._fresh or p.dut_temp_c != self._carried)
 
     def __call__(self, p: Progress) -> None:
         self.observe(p)
@@ -221,8 +235,10 @@ class RichDisplay:
             t.add_row("wall time", f"{p.elapsed_wall_s:.1f} s")
         t.add_row("chamber", f"{_fmt(p.chamber_pv_c, '°C')}  setpoint {_fmt(p.chamber_sp_c, '°C', 1)}")
         t.add_row("table rate", _fmt(p.table_rate_dps, "°/s", 3))
-        if _powered(p):
+        if self._reading(p):
             t.add_row("DUT temperature", _fmt(p.dut_temp_c, "°C"))
+        elif _powered(p):
+            t.add_row("DUT temperature", Text("–  (DUT powered, first samples to come)", style="dim"))
         else:
             t.add_row("DUT temperature", Text(f"{_fmt(p.dut_temp_c, '°C')}  (DUT unpowered: last reading)"
                                               if p.dut_temp_c is not None else "–  (DUT unpowered)", style="dim"))

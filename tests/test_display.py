@@ -72,6 +72,13 @@ def test_the_dut_temperature_is_greyed_out_while_the_dut_is_unpowered():
     off = _text(_display(), replace(RUNNING, dut_powered=False), styles=True)
     row = next(line for line in off.splitlines() if "DUT temperature" in line)
     assert f"{DIM}26.31 °C  (DUT unpowered: last reading)" in row
+    d = _display()  # switched on again: the value held from before is no reading until the first samples
+    d.observe(replace(RUNNING, dut_powered=False))
+    d.observe(RUNNING)
+    assert "first samples to come" in next(line for line in _text(d, RUNNING).splitlines() if "DUT temperature" in line)
+    d.observe(replace(RUNNING, dut_temp_c=26.40))
+    row = next(line for line in _text(d, replace(RUNNING, dut_temp_c=26.40)).splitlines() if "DUT temperature" in line)
+    assert "26.40 °C" in row and "first samples" not in row and "unpowered" not in row
     ended = _text(_display(), replace(RUNNING, state="completed"), styles=True)  # the safe state switched it off
     assert "unpowered" in next(line for line in ended.splitlines() if "DUT temperature" in line)
 
@@ -90,7 +97,8 @@ def test_the_trend_spans_the_whole_run_and_blanks_the_dut_while_unpowered():
     hours = 40
     for i in range(hours * 120 + 1):  # a 40-hour run, one update per 30 s: far more than the trend keeps
         t = 30.0 * i
-        d.observe(replace(RUNNING, t_bench=t, chamber_pv_c=-20.0 + 70.0 * t / (hours * 3600), dut_temp_c=0.0,
+        chamber = -20.0 + 70.0 * t / (hours * 3600)
+        d.observe(replace(RUNNING, t_bench=t, chamber_pv_c=chamber, dut_temp_c=chamber - 0.5,
                           dut_powered=t >= hours * 3600 / 2))
     assert len(d.trend.points) <= TREND_POINTS and d.trend.points[0][0] == 0.0
     assert d.trend.span_s() >= 0.99 * hours * 3600

@@ -73,14 +73,21 @@ def test_the_run_api_gives_readings_events_and_counts_incrementally(site):
     mon = full["monitor"]
     assert mon["t"] == pytest.approx(rows[:, 0].tolist()) and len(full["events"]) == full["events_total"] == len(events)
     assert full["summary"]["status"] == "completed" and full["summary"]["progress"] == 1.0
-    # the DUT's temperature only while it is powered: the engine's stale value after power-off is not shown
+    # the DUT's temperature only while it is powered: not the engine's stale value after power-off,
+    # nor the previous stage's value it still holds after power-on until the DUT's first samples
     powered = [any(a <= t and (b is None or t <= b) for a, b in full["dut_power"]) for t in mon["t"]]
     assert all(d is None for d, on in zip(mon["dut"], powered) if not on)
-    stale = [r[4] for r, on in zip(rows, powered) if not on and r[4] == r[4]]  # what the store holds there
-    assert stale, "the smoke run's store keeps a DUT temperature after power-off: the case this hides"
-    shown = [d for d, on in zip(mon["dut"], powered) if on]
-    held = [None if r[4] != r[4] else pytest.approx(r[4], abs=1e-4) for r, on in zip(rows, powered) if on]
-    assert shown == held and any(d is not None for d in shown)
+    stored = [None if r[4] != r[4] else float(r[4]) for r in rows]
+    assert any(v is not None for v, on in zip(stored, powered) if not on)  # the store does hold stale values there
+    carried_masked = 0
+    for a, b in full["dut_power"]:
+        inside = [i for i, t in enumerate(mon["t"]) if a <= t <= b]
+        carried = next((stored[i] for i in reversed(range(inside[0])) if stored[i] is not None), None)
+        first_fresh = next(i for i in inside if stored[i] is not None and stored[i] != carried)
+        assert all(mon["dut"][i] is None for i in inside if i < first_fresh)
+        assert all(mon["dut"][i] == pytest.approx(stored[i], abs=1e-4) for i in inside if i >= first_fresh)
+        carried_masked += sum(stored[i] is not None for i in inside if i < first_fresh)
+    assert carried_masked > 0  # the smoke run's second stage starts with the first one's DUT value
     mid = mon["t"][len(mon["t"]) // 2]
     part = _get(client, f"/api/runs/done?since={mid}&events_from=20").get_json()
     assert part["monitor"]["t"] == [t for t in mon["t"] if t > mid]
@@ -189,7 +196,7 @@ def test_a_non_loopback_host_without_a_token_is_refused(site, tmp_path, capsys, 
 
 
 def test_loopback_addresses_need_no_token():
-    from bench.cli.serve import is_loopback
+    from bench.serve import is_loopback
 
     assert all(is_loopback(h) for h in ("127.0.0.1", "127.3.4.5", "::1", "[::1]", "localhost"))
     assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "10.0.0.2", "bench-pc", "localhost.example"))
@@ -212,3 +219,13 @@ def test_the_docs_examples_parse_and_its_options_table_is_the_commands():
     sub = build_parser().subcommands["serve"]
     options = {o for a in sub._actions for o in a.option_strings if o.startswith("--") and o != "--help"}
     assert table == options
+
+
+def test_without_a_token_only_loopback_names_are_answered(site):
+    """A page elsewhere that rebinds its own name to 127.0.0.1 (DNS rebinding) gets nothing."""
+    runs, _ = site
+    client = create_app(runs).test_client()
+    for host in ("127.0.0.1:8765", "localhost:8765", "[::1]:8765", "127.0.0.1", "127.0.0.2:80"):
+        assert client.get("/api/runs", headers={"Host": host}).status_code == 200, host
+    for host in ("evil.example:8765", "evil.example", "10.1.2.3:8765"):
+        assert client.get("/api/runs", headers={"Host": host}).status_code == 403, host

@@ -12,6 +12,7 @@ import os
 import selectors
 import shutil
 import subprocess
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -161,6 +162,13 @@ def test_the_dashboard_follows_a_paced_dry_run_live(tmp_path, chrome, procs):
     assert run.wait(timeout=WAIT_S) == 0
     assert progress(chrome) == 100.0
     assert chrome.find_element(By.ID, "eta-label").text == "ended" and "≈" not in chrome.find_element(By.ID, "eta").text
+    # the real server over the finished store: every page read again changes no byte and adds no file
+    store_dir = runs / "live"
+    before = {p.name: p.read_bytes() for p in store_dir.iterdir()}
+    for path in ("", "run/live", "api/runs", "api/runs/live", "api/runs/live?since=100&events_from=3"):
+        with urllib.request.urlopen(url + path, timeout=WAIT_S) as resp:
+            assert resp.status == 200
+    assert {p.name: p.read_bytes() for p in store_dir.iterdir()} == before
     n_rows = chrome.execute_script("return window.benchDashboard.state.t.length")
     assert n_rows >= 10 and len(chrome.find_elements(By.CSS_SELECTOR, "#events-body tr")) >= 10
     shots = Path(os.environ.get("BENCH_SCREENSHOTS", tmp_path))

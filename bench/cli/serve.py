@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ipaddress
 import os
 import signal
 import sys
@@ -10,20 +9,11 @@ from pathlib import Path
 
 from bench.errors import InputError
 from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, console, number
+from bench.serve import is_loopback
 
 TOKEN_ENV = "BENCH_SERVE_TOKEN"
 MIN_TOKEN_CHARS = 16
 DEFAULT_PORT = 8765
-
-
-def is_loopback(host: str) -> bool:
-    """True for an address only this machine reaches (127.0.0.0/8, ::1, ``localhost``)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve to anything
 
 
 def access_token(token_file: str | None) -> str | None:

@@ -1,10 +1,28 @@
 """``bench serve``: a read-only web dashboard over a runs directory (docs/serve.md).
 
-``create_app`` (Flask) serves the runs list and each run's live page; ``bench.cli.serve`` runs it
-under waitress. Plots are drawn in the browser by uPlot, vendored in ``static/`` (MIT licence,
-``static/uPlot-LICENSE.txt``), so the page needs no network beyond the bench PC.
+``create_app`` (Flask, in ``app.py``) serves the runs list and each run's live page;
+``bench.cli.serve`` runs it under waitress. Plots are drawn in the browser by uPlot, vendored in
+``static/`` (MIT licence, ``static/uPlot-LICENSE.txt``), so the page needs no network beyond the
+bench PC. Flask is imported only when a dashboard is made, not by every ``bench`` command.
 """
 
-from bench.serve.app import create_app
+from __future__ import annotations
 
-__all__ = ["create_app"]
+import ipaddress
+
+
+def is_loopback(host: str) -> bool:
+    """True for an address only this machine reaches (127.0.0.0/8, ::1, ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to anything
+
+
+def create_app(*args, **kwargs):
+    """The Flask app (``bench.serve.app.create_app``)."""
+    from bench.serve.app import create_app as make
+
+    return make(*args, **kwargs)

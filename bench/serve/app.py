@@ -15,6 +15,7 @@ from pathlib import Path
 from flask import Flask, Response, abort, jsonify, redirect, render_template, request, send_from_directory
 
 from bench.runsummary import is_run_dir
+from bench.serve import is_loopback
 from bench.serve.data import ReportIndex, run_json, runs_json
 
 TOKEN_COOKIE = "bench_serve_token"
@@ -34,6 +35,12 @@ def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, to
     @app.before_request
     def require_token():
         if token is None:
+            # no token: loopback only, and by a loopback name, so that a web page elsewhere cannot
+            # rebind its own name to 127.0.0.1 and read the dashboard through the operator's browser
+            host = request.host.rsplit(":", 1)[0] if not request.host.endswith("]") else request.host
+            if not is_loopback(host):
+                return Response(f"this dashboard answers to 127.0.0.1 or localhost only, not {request.host}\n",
+                                status=403, mimetype="text/plain")
             return None
         given = request.args.get("token")
         if given is not None and hmac.compare_digest(given.encode(), token.encode()):

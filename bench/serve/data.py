@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 from bench.runsummary import RunSummary, list_runs, read_run
@@ -53,18 +52,16 @@ def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
                  "events": [], "events_total": 0, "lost_frames": [], "dut_power": [], "reports": []}
     if view.summary.error:
         return out
-    rows = view.monitor
-    if since_t is not None and len(rows):
-        rows = rows[rows[:, 0] > since_t]
     powered = view.dut_power
+    dut_shown = dut_readings(view.monitor, powered)
+    keep = slice(None) if since_t is None else view.monitor[:, 0] > since_t
     mon = out["monitor"]
-    for t, sp, pv, rate, dut in rows.tolist():
-        on = any(a <= t and (b is None or t <= b) for a, b in powered)
+    for (t, sp, pv, rate, _), dut in zip(view.monitor[keep].tolist(), dut_shown[keep].tolist()):
         mon["t"].append(_num(t))
         mon["sp"].append(_num(sp))
         mon["pv"].append(_num(pv))
         mon["rate"].append(_num(rate))
-        mon["dut"].append(_num(dut) if on else None)
+        mon["dut"].append(_num(dut))
     out["events_total"] = len(view.events)
     out["events"] = [{"i": i, "t_bench": _num(e["t_bench"]), "t_wall": e["t_wall"], "kind": e["kind"], "step": e["step"],
                       "message": e["message"], "fault": e["kind"] in FAULT_KINDS} for i, e in enumerate(view.events) if i >= events_from]
@@ -77,10 +74,28 @@ def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
     return out
 
 
-@dataclass(frozen=True)
-class ReportLink:
-    title: str
-    href: str
+def dut_readings(monitor, powered: list[tuple[float, float | None]]):
+    """The monitor's DUT temperatures that are readings of a powered DUT; NaN elsewhere.
+
+    The engine records the last DUT temperature it read with every monitor row, also after the
+    DUT was switched off, and again after it is switched on until its first samples arrive (the
+    value of the stage before). Both are masked: outside the powered intervals, and inside one
+    until the value first differs from the one carried in.
+    """
+    import numpy as np
+
+    t, dut = monitor[:, 0], monitor[:, 4].copy()
+    on = np.zeros(len(t), dtype=bool)
+    for a, b in powered:
+        inside = (t >= a) & ((t <= b) if b is not None else True)
+        before = np.flatnonzero(t < a)
+        carried = dut[before[-1]] if len(before) else np.nan
+        idx = np.flatnonzero(inside)
+        fresh = idx[dut[idx] != carried] if np.isfinite(carried) else idx
+        if len(fresh):
+            on[idx[idx >= fresh[0]]] = True
+    dut[~on] = np.nan
+    return dut
 
 
 class ReportIndex:

@@ -80,7 +80,15 @@
     const note = $("note");
     const noteText = s.note && !(s.ended_by || "").endsWith(s.note) ? s.note : "";  // not the ending event again
     note.hidden = !noteText;
-    note.textContent = noteText;
+    if (noteText.length > 240) {  // a long status message: its start, and the rest on request
+      const details = bench.el("details", {}, bench.el("summary", {text: noteText.slice(0, 200) + "…"}),
+                               bench.el("p", {text: noteText}));
+      if (note.firstChild && note.firstChild.open) details.open = true;
+      note.replaceChildren(details);
+    } else {
+      note.textContent = noteText;
+    }
+    $("alarm").hidden = s.status !== "unsafe";
     document.title = `${Math.round(100 * s.progress)} % ${root.dataset.name} · gyrobench`;
   }
 
