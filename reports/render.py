@@ -17,7 +17,8 @@ import numpy as np  # noqa: E402
 from bench.analysis import models as M  # noqa: E402
 from bench.analysis.pipeline import AnalysisResult, check_fits  # noqa: E402
 from bench.errors import InputError, Place  # noqa: E402
-from bench.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
+from bench.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
+from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, write_c_header  # noqa: E402,F401
 
 
 def _png(fig) -> str:
@@ -172,13 +173,24 @@ def sections(r: AnalysisResult) -> list[tuple[str, list[tuple], list[str]]]:
     return out
 
 
+FIRMWARE_FILES = ("scale_factor.h", "scale_factor.json")
+
+
+def firmware_texts(r: AnalysisResult) -> dict[str, str] | None:
+    """The report's firmware files (header and coefficient JSON), or None when the fit lacks the data for them."""
+    if r.combined is None:
+        return None
+    return {"scale_factor.h": c_header_text(r), "scale_factor.json": coefficients_json_text(r)}
+
+
 def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None) -> list[Path]:
     """The calibration report; with ``diagnosis`` (a `bench diagnose` result) it gains that section too.
 
     Returns every file written. Everything is computed (and a non-finite fit refused) before the
     first file is written; each file is written atomically.
     """
-    json_text, header_text = r.json_text(), c_header_text(r)
+    json_text = r.json_text()
+    firmware = firmware_texts(r)
     figs = figures(r)
     secs = sections(r)
     try:
@@ -190,8 +202,12 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
     for name, data in figs.items():
         written.append(outdir / "figures" / f"{name}.png")
         atomic_write_bytes(written[-1], base64.b64decode(data))
-    paths = [outdir / "report.html", outdir / "report.md", outdir / "fit.json", outdir / "scale_factor.h"]
-    html_text, md_text = _html(r, figs, secs), _markdown(r, figs, secs)
+    paths = [outdir / "report.html", outdir / "report.md", outdir / "fit.json"]
+    texts = [None, None, json_text]
+    for name, text in (firmware or {}).items():
+        paths.append(outdir / name)
+        texts.append(text)
+    html_text, md_text = _html(r, figs, secs, firmware is not None), _markdown(r, figs, secs, firmware is not None)
     if diagnosis is not None:
         from reports.diagnosis import figures as diagnosis_figures, html_section, write_diagnosis_report
         from bench.diagnosis.summary import markdown as diagnosis_markdown
@@ -202,8 +218,15 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
                                       + "</body></html>")
         md_text += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
             f"\n![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in dfigs.items())
-    for p, text in zip(paths, (html_text, md_text, json_text, header_text)):
-        atomic_write_text(p, text)
+    texts[0], texts[1] = html_text, md_text
+    for p, text in zip(paths, texts):
+        if text is not None:
+            atomic_write_text(p, text)
+    if firmware is None:
+        for name in FIRMWARE_FILES:  # an earlier report's firmware files would pass for this input's
+            stale = outdir / name
+            if stale.is_file() and written_by_us(stale):
+                stale.unlink()
     return paths + written
 
 
@@ -217,7 +240,17 @@ CAPTIONS = {
 }
 
 
-def _html(r: AnalysisResult, figs: dict, secs: list) -> str:
+def firmware_note(r: AnalysisResult, firmware: bool) -> str:
+    """What the report directory holds for firmware, or why it holds none."""
+    if firmware:
+        return ("Firmware export: scale_factor.h (the model in double and float, its valid range and "
+                "sf_rate_dps(v_mv, temp_c)), scale_factor.json (the same coefficients with units); "
+                "machine-readable results: fit.json.")
+    return ("No firmware export: the combined k(Ω,T) model needs at least 3 temperatures and 3 rates in each "
+            "direction, so no scale_factor.h or scale_factor.json was written. Machine-readable results: fit.json.")
+
+
+def _html(r: AnalysisResult, figs: dict, secs: list, firmware: bool = True) -> str:
     esc = html.escape
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>Scale-factor calibration report</title>"
              "<style>body{font-family:system-ui,sans-serif;max-width:980px;margin:2em auto;color:#222}"
@@ -246,12 +279,12 @@ def _html(r: AnalysisResult, figs: dict, secs: list) -> str:
         parts.append("</table>")
         for n in notes:
             parts.append(f"<p>{esc(n)}</p>")
-    parts.append("<p>Firmware export: <code>scale_factor.h</code>; machine-readable results: <code>fit.json</code>.</p>")
+    parts.append(f"<p>{esc(firmware_note(r, firmware))}</p>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
-def _markdown(r: AnalysisResult, figs: dict, secs: list) -> str:
+def _markdown(r: AnalysisResult, figs: dict, secs: list, firmware: bool = True) -> str:
     lines = ["# Scale-factor calibration report", "", f"Input: `{r.source}` ({r.kind}), DUT {r.dut}, {len(r.dwells)} dwells.", ""]
     if r.warnings:
         lines += ["## Warnings", ""] + [f"- {w}" for w in r.warnings] + [""]
@@ -262,74 +295,5 @@ def _markdown(r: AnalysisResult, figs: dict, secs: list) -> str:
         lines += [f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(row) + " |" for row in body]
         lines += [""] + notes + [""]
+    lines += [firmware_note(r, firmware), ""]
     return "\n".join(lines)
-
-
-def write_c_header(r: AnalysisResult, path: Path) -> None:
-    """Write the firmware header (atomically); a non-finite coefficient is refused, never written."""
-    atomic_write_text(path, c_header_text(r))
-
-
-def c_text(value: object) -> str:
-    """``value`` as a C string literal that is also safe inside a C comment (a header's provenance).
-
-    Escaped: backslash, quote, ``?`` (no trigraph), every control or non-ASCII byte (UTF-8, as ``\\ooo`` octal),
-    and ``*`` (so no comment delimiter); so a hostile path or serial cannot close the comment,
-    splice a line or break the file's encoding. The result is pure printable ASCII on one line.
-    """
-    out = []
-    for b in str(value).encode("utf-8", "surrogateescape"):  # a file name's undecodable bytes come back as they were
-        ch = chr(b)
-        if ch in '\\"?':
-            out.append("\\" + ch)
-        elif 0x20 <= b < 0x7F and ch != "*":  # no "*": neither "/*" nor "*/" can form
-            out.append(ch)
-        else:
-            out.append(f"\\{b:03o}")  # octal: at most three digits, so the next character is never swallowed
-    return '"' + "".join(out) + '"'
-
-
-def _dut_text(r: AnalysisResult) -> str:
-    """The DUT a header's coefficients belong to (a summary table names none)."""
-    return "not identified (summary table)" if r.kind == "summary" else f"channel {r.dut} (serial not recorded)"
-
-
-def c_header_text(r: AnalysisResult) -> str:
-    """The C header with the d matrix and bias; every number in it is finite (else InputError)."""
-    check_fits(r)
-    campaign = ""
-    if r.campaign is not None:
-        c = r.campaign
-        campaign = (f" * Run status: {c_text(c['status'])}; dwells stored {c['dwells_stored']} of "
-                    f"{c['dwells_planned'] if c['dwells_planned'] is not None else 'unknown'} planned\n")
-        if r.incomplete:
-            campaign += " * WARNING: INCOMPLETE CAMPAIGN: the coefficients rest on part of the planned data\n"
-    if r.combined is None:
-        return (f"/* no combined k(Omega,T) fit: fewer than three temperatures\n * Source: {c_text(r.source)}\n"
-                f" * DUT: {_dut_text(r)}\n" + campaign + " */\n")
-    d, se, _ = M.d_matrix(r.combined)
-    bias = [r.combined.coef[r.combined.names.index(n)] for n in ("bias_t0", "bias_t1", "bias_t2")] \
-        if "bias_t0" in r.combined.names else [0.0, 0.0, 0.0]
-    rows = ",\n".join("    {" + ", ".join(f"{v:.10e}" for v in d[i]) + "}" for i in range(3))
-    text = f"""/* Scale-factor calibration: k(Omega,T) = [1 W W^2] * D * [1 T T^2]^T   (paper eq. 13)
- * Units: k in mV/(deg/s); W = rate in deg/s; T = DUT temperature output in deg C.
- * Rate output model: V = B0 + B1*T + B2*T^2 + W * k(W,T)   (V in mV)
- * Source: {c_text(r.source)}
- * DUT: {_dut_text(r)}
- * Input sha256: {c_text(r.provenance.get('input_sha256'))}
- * Software: gyrobench {c_text(r.provenance.get('software_version'))}
-{campaign} */
-#ifndef GYRO_SCALE_FACTOR_H
-#define GYRO_SCALE_FACTOR_H
-
-static const double GYRO_SF_D[3][3] = {{
-{rows}
-}};
-
-static const double GYRO_BIAS_MV[3] = {{{bias[0]:.10e}, {bias[1]:.10e}, {bias[2]:.10e}}};
-
-#endif /* GYRO_SCALE_FACTOR_H */
-"""
-    if not (np.isfinite(d).all() and np.isfinite(bias).all()):
-        raise InputError(Place(r.source), "d", "a non-finite coefficient", "finite coefficients", "refusing to write the header")
-    return text

@@ -125,8 +125,9 @@ def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp
     from tests.conftest import ROOT
     from tests.test_bad_inputs import _cli
 
-    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(tmp_path), "--name", "f", "--quiet"],
-                   capsys)
+    proc = tmp_path / "three.yaml"  # three temperatures: the least a firmware header is written from
+    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text().replace("[25, 30]", "[20, 25, 30]"))
+    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "f", "--quiet"], capsys)
     assert rc == 0, err
     db = sqlite3.connect(tmp_path / "f" / "run.sqlite")
     db.execute("UPDATE meta SET value = ? WHERE key = 'status'", ('"failed"',))
@@ -151,7 +152,8 @@ def test_a_two_dut_run_needs_dut_and_names_it_in_json_and_header(tmp_path, capsy
     from tests.test_bad_inputs import _cli
 
     proc = tmp_path / "two.yaml"
-    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text().replace("channels: [1]", "channels: [1, 2]"))
+    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text().replace("channels: [1]", "channels: [1, 2]")
+                    .replace("[25, 30]", "[20, 25, 30]"))  # three temperatures: the least a header is written from
     rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "two", "--quiet"], capsys)
     assert rc == 0, err
     run, h, j = tmp_path / "two", tmp_path / "sf.h", tmp_path / "fit.json"

@@ -29,6 +29,59 @@ SUMMARY_KINDS = {
 
 
 @dataclass
+class RunInfo:
+    """Who calibrated what, when and on which bench: the report's run table and the header's provenance.
+
+    ``None`` is "not recorded" (a recording CSV or a summary table carries none of it)."""
+
+    started_utc: str | None = None  # ISO 8601, the run's start on the wall clock
+    ended_utc: str | None = None
+    bench_time_s: float | None = None  # the campaign's duration in bench time (virtual in a dry run)
+    wall_time_s: float | None = None
+    mode: str | None = None  # sim | hardware
+    bench: str | None = None  # the bench config's name
+    procedure: str | None = None
+    instruments: dict[str, str] = field(default_factory=dict)  # role → identity string as the instrument answered
+    operator: str | None = None
+
+    @property
+    def date(self) -> str | None:
+        """The calibration date (UTC), from the run's start."""
+        return self.started_utc[:10] if self.started_utc else None
+
+    def to_json(self) -> dict:
+        return {"started_utc": self.started_utc, "ended_utc": self.ended_utc, "bench_time_s": self.bench_time_s,
+                "wall_time_s": self.wall_time_s, "mode": self.mode, "bench": self.bench, "procedure": self.procedure,
+                "instruments": dict(self.instruments), "operator": self.operator}
+
+
+def _utc(t_wall: float | None) -> str | None:
+    import datetime as dt
+
+    if t_wall is None or not math.isfinite(t_wall):
+        return None
+    return dt.datetime.fromtimestamp(t_wall, dt.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+
+
+def _run_info(store) -> RunInfo:
+    """What the run store records about the run (its events' wall times, bench config, instruments, operator)."""
+    from bench.store import store_error
+
+    try:
+        events = store.events()
+    except ValueError as exc:  # an event's context that is not JSON: store damage, refused like any other
+        raise store_error(Path(store.dir), exc) from None
+    start = next((e["t_wall"] for e in events if e["kind"] == "run_start"), events[0]["t_wall"] if events else None)
+    end = events[-1]["t_wall"] if events else None
+    bench = store.meta("bench_config") or {}
+    t_end = store.meta("t_bench_end")
+    return RunInfo(_utc(start), _utc(end), float(t_end) if isinstance(t_end, (int, float)) else None,
+                   store.meta("wall_s"), store.meta("mode"), bench.get("name") if isinstance(bench, dict) else None,
+                   store.meta("procedure_file"), {str(k): str(v) for k, v in (store.meta("instruments") or {}).items()},
+                   store.meta("operator"))
+
+
+@dataclass
 class AnalysisResult:
     source: str
     kind: str  # run_store | recording | summary
@@ -48,6 +101,7 @@ class AnalysisResult:
     dut: int = 1
     dut_serial: str | None = None
     campaign: dict | None = None  # a run store's status and dwells stored vs planned (None: not a run store)
+    run: RunInfo = field(default_factory=RunInfo)
     spec: Spec | None = None  # the acceptance limits judged (None: measured, not judged)
     measurements: list[Measurement] = field(default_factory=list)  # bench.spec.evaluate of this result
 
@@ -68,7 +122,7 @@ class AnalysisResult:
 
     def to_json(self) -> dict:
         out: dict = {"generator": f"gyrobench {__version__}", "source": self.source, "input_kind": self.kind, "provenance": self.provenance,
-                     "warnings": self.warnings, "dut": self.dut, "dut_serial": self.dut_serial}
+                     "warnings": self.warnings, "dut": self.dut, "dut_serial": self.dut_serial, "run": self.run.to_json()}
         if self.campaign is not None:
             out["campaign"] = self.campaign
         if self.combined is not None:
@@ -184,10 +238,12 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
             zero = _zero_rate_samples_store(store, chosen)
             campaign = _campaign(store, prov["status"])
             procedure_text = store.meta("procedure_text")
+            run_info = _run_info(store)
         finally:
             store.close()
         result = AnalysisResult(str(path), "run_store", prov)
         result.campaign = campaign
+        result.run = run_info
         if procedure_text:
             result.spec = spec_of_procedure_text(procedure_text, prov.get("procedure_file") or "procedure")
         if campaign["incomplete_reason"]:

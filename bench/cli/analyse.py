@@ -14,23 +14,55 @@ def cmd_fit(args) -> int:
     from bench.analysis.pipeline import analyse, print_fit
     from bench.outputs import Output, atomic_write_text, check_outputs
 
-    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header)) if p]
+    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header),
+                                              ("--coefficients", args.coefficients)) if p]
     outputs = check_outputs(wanted, [args.input] + ([args.spec] if args.spec else []), args.overwrite)
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
-    if args.header:
-        refuse_incomplete(result, args)
-    print_fit(result, out)
+    identify(result, args)
+    texts = {}
     if args.json:
-        atomic_write_text(Path(args.json), result.json_text())
-        outputs.record(Path(args.json))
-        console.print(f"wrote {args.json}")
-    if args.header:
-        from reports.render import write_c_header
+        texts[args.json] = result.json_text()
+    if args.header or args.coefficients:
+        from reports.header import c_header_text, coefficients_json_text
 
-        write_c_header(result, Path(args.header))
-        outputs.record(Path(args.header))
-        console.print(f"wrote {args.header}")
+        refuse_incomplete(result, args)
+        if args.header:  # a fit that lacks data for the model is refused here (exit 2): nothing is written
+            texts[args.header] = c_header_text(result)
+        if args.coefficients:
+            texts[args.coefficients] = coefficients_json_text(result)
+    print_fit(result, out)
+    for path, text in texts.items():
+        atomic_write_text(Path(path), text)
+        outputs.record(Path(path))
+        console.print(f"wrote {path}")
     return EXIT_OK
+
+
+def identify(result, args) -> None:
+    """``--serial`` and ``--operator`` name the DUT and the operator where the run store records neither.
+
+    A ``--serial`` that contradicts the serial the input records for that DUT is refused (exit 2)."""
+    if getattr(args, "serial", None):
+        if result.dut_serial and result.dut_serial != args.serial:
+            raise InputError(Place(str(args.input)), "--serial", f"--serial {args.serial}",
+                             f"the serial the input records for DUT {result.dut}: {result.dut_serial} (or no --serial)",
+                             "a serial that contradicts the run's")
+        result.dut_serial = args.serial
+    if getattr(args, "operator", None):
+        result.run.operator = args.operator
+
+
+def label(option: str, max_len: int = 64):
+    """An argparse ``type`` for a short printable label (a serial number, a name): no control characters."""
+    import argparse
+
+    def parse(text: str) -> str:
+        if not text.strip() or len(text) > max_len or not text.isprintable():
+            raise argparse.ArgumentTypeError(f"found {text!r}; allowed: 1 to {max_len} printable characters")
+        return text.strip()
+
+    parse.__name__ = option
+    return parse
 
 
 def spec_option(args):
@@ -48,7 +80,7 @@ def refuse_incomplete(result, args) -> None:
                          "(it then says the campaign was incomplete)", "refusing firmware output from an incomplete run")
 
 
-REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h")
+REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h", "scale_factor.json")
 DIAGNOSIS_FILES = ("diagnosis.html", "diagnosis.md", "diagnosis.json")
 
 
@@ -77,7 +109,9 @@ def cmd_report(args) -> int:
     outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))],
                             [args.input] + ([args.spec] if args.spec else []), args.overwrite)
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
-    refuse_incomplete(result, args)  # a report always carries scale_factor.h
+    identify(result, args)
+    if result.combined is not None:
+        refuse_incomplete(result, args)  # the report then carries scale_factor.h
     for w in result.warnings[:1] if result.incomplete else []:
         console.print(f"[bold red]warning:[/] {w}")
     diagnosis = None
@@ -167,9 +201,17 @@ def register(sub) -> None:
         s.add_argument("--spec", metavar="SPEC.yaml",
                        help="acceptance limits to judge the DUT against (default: the procedure's spec: key); "
                             "a failing DUT still exits 0 (docs/report.md)")
+        s.add_argument("--serial", type=label("--serial"), metavar="TEXT",
+                       help="the DUT's serial number, for the report, JSON and header (where the run store has none)")
+        s.add_argument("--operator", type=label("--operator"), metavar="NAME",
+                       help="who ran the calibration, for the report and JSON (where the run store has none)")
         if name == "fit":
             s.add_argument("--json", metavar="FILE", help="write the fit as JSON")
-            s.add_argument("--header", metavar="FILE.h", help="write a C header with the d matrix")
+            s.add_argument("--header", metavar="FILE.h",
+                           help="write the firmware header: the model in double and float, its valid range and "
+                                "sf_rate_dps(v_mv, temp_c); exit 2 when the fit lacks the data for it")
+            s.add_argument("--coefficients", metavar="FILE.json",
+                           help="write the header's coefficients as JSON with units")
         else:
             s.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created if needed)")
             s.add_argument("--diagnose", action="store_true",
