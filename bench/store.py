@@ -259,10 +259,17 @@ class RunStore:
 
     def meta(self, key: str, default: Any = None) -> Any:
         row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
-        return json.loads(row[0]) if row else default
+        return self._json(row[0]) if row else default
 
     def all_meta(self) -> dict:
-        return {k: json.loads(v) for k, v in self.db.execute("SELECT key, value FROM meta")}
+        return {k: self._json(v) for k, v in self.db.execute("SELECT key, value FROM meta")}
+
+    def _json(self, text: str) -> Any:
+        """A stored JSON value; one that does not decode is store damage (InputError naming the file), not a crash."""
+        try:
+            return json.loads(text)
+        except (ValueError, TypeError) as exc:
+            raise store_error(self.file, exc) from None
 
     # -- events and progress --------------------------------------------------------------------
     def event(self, t_bench: float, kind: str, message: str, step: int | None = None, **context: Any) -> None:
@@ -274,7 +281,7 @@ class RunStore:
         q = "SELECT t_bench, t_wall, kind, step, message, context FROM events"
         rows = self.db.execute(q + (" WHERE kind = ?" if kind else "") + " ORDER BY id", (kind,) if kind else ())
         return [{"t_bench": r[0], "t_wall": r[1], "kind": r[2], "step": r[3], "message": r[4],
-                 "context": json.loads(r[5]) if r[5] else {}} for r in rows]
+                 "context": self._json(r[5]) if r[5] else {}} for r in rows]
 
     def mark_step_done(self, step: int, kind: str, t_end: float) -> None:
         self.db.execute("INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (step, kind, t_end))
