@@ -65,12 +65,7 @@ def _utc(t_wall: float | None) -> str | None:
 
 def _run_info(store) -> RunInfo:
     """What the run store records about the run (its events' wall times, bench config, instruments, operator)."""
-    from bench.store import store_error
-
-    try:
-        events = store.events()
-    except ValueError as exc:  # an event's context that is not JSON: store damage, refused like any other
-        raise store_error(Path(store.dir), exc) from None
+    events = store.events()
     start = next((e["t_wall"] for e in events if e["kind"] == "run_start"), events[0]["t_wall"] if events else None)
     end = events[-1]["t_wall"] if events else None
     bench = store.meta("bench_config") or {}
