@@ -13,10 +13,10 @@ from pathlib import Path
 from bench import __version__
 from bench.errors import BenchError, InputError
 from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
-from bench.cli import analyse, inspect, lot, run, runs, serve
+from bench.cli import analyse, importer, inspect, lot, run, runs, serve
 
 
-COMMANDS = (run, inspect, runs, analyse, serve, lot)
+COMMANDS = (run, inspect, runs, importer, analyse, serve, lot)
 
 
 class BenchParser(argparse.ArgumentParser):
@@ -40,6 +40,7 @@ examples:
   bench runs                                     # the runs in runs/ with status and progress
   bench status demo-paper-2014                   # one run (a bare name is looked up in runs/)
   bench report demo-paper-2014 -o report/        # the calibration report
+  bench import log.csv --map docs/import/psim-tvc.yaml -o rec.csv.gz   # a foreign recording
   bench COMMAND --help                           # each command's options and examples
 """
 

@@ -1,0 +1,49 @@
+"""``bench import``: a recording from another set-up, through a mapping, into the recording CSV."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, console
+
+
+def cmd_import(args) -> int:
+    from bench.importer import import_recording, load_mapping
+    from bench.outputs import Output, check_outputs
+    from bench.recording import Recording, write_csv
+
+    target = Path(args.output)
+    mapping = load_mapping(args.map)
+    log = args.log or (str(Path(args.source).parent / mapping.log["file"]) if mapping.log else None)
+    inputs = [args.source, args.map] + ([log] if log else [])
+    outputs = check_outputs([Output("-o/--output", target)], inputs, args.overwrite)
+    result = import_recording(args.source, mapping, args.log)  # everything is checked before anything is written
+    rec = Recording(result.columns, str(args.source))
+    n = write_csv(rec, target)
+    outputs.record(target)
+    for note in result.notes:
+        console.print(f"note: {note}", highlight=False)
+    if result.pairing:
+        console.print(result.pairing, highlight=False)
+    t = result.columns["time_s"]
+    console.print(f"wrote {n:,} rows ({t[-1] - t[0]:.0f} s of recording) to {target}", highlight=False)
+    return EXIT_OK
+
+
+def register(sub) -> None:
+    """Add ``bench import`` to the ``bench`` parser."""
+    s = add_command(sub, "import", "convert a recording from another set-up into the recording CSV, through a mapping", """
+bench import TVCtest3_7_20.csv --map docs/import/psim-tvc.yaml -o psim.csv.gz
+bench import labview.csv --map my-rig.yaml -o rec.csv --log chamber-log.csv
+""", description="Convert a recording from another set-up (LabVIEW, flight software, a hand log) into the "
+                 "recording CSV that `bench fit`, `report` and `diagnose` read. The mapping (docs/import.md) names "
+                 "the columns, their units and the time format, and how an optional second log pairs with it. "
+                 "A mapping that does not fit the file exits 2 naming the file, line and key, and writes nothing.")
+    s.add_argument("source", metavar="SRC", help="the foreign recording (delimited text, .gz allowed); only read")
+    s.add_argument("--map", required=True, metavar="MAP.yaml", help="the mapping (docs/import.md)")
+    s.add_argument("-o", "--output", required=True, metavar="REC.csv[.gz]",
+                   help="the recording CSV to write (.csv.gz compresses it); never one of the inputs")
+    s.add_argument("--log", metavar="FILE", help="the second log, instead of the mapping's log.file (which is "
+                                                  "looked up beside SRC)")
+    s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    s.set_defaults(func=cmd_import)

@@ -1,0 +1,228 @@
+"""`bench import`: a foreign recording, through a typed mapping, into the recording CSV.
+
+Proven on a real recording made outside this project (tests/data/psim-tvc: a static MEMS gyro in a
+cooling thermal-vacuum chamber with a hand log), checked value by value against the source read
+independently here, and on mappings that do not fit their file (exit 2, nothing written)."""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import hashlib
+import io
+import math
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT
+from tests.test_bad_inputs import _cli
+
+DATA = ROOT / "tests" / "data" / "psim-tvc"
+MAPPING = ROOT / "docs" / "import" / "psim-tvc.yaml"
+SHARED = Path("/work/shared/realdata/psim-tvc/raw")
+
+
+@pytest.fixture
+def psim(tmp_path) -> Path:
+    """The psim recording and its hand log side by side in a scratch folder; returns the recording."""
+    for name in ("TVCtest3_7_20.csv.gz", "ETUColdTest3_7_20.csv"):
+        shutil.copy(DATA / name, tmp_path / name)
+    return tmp_path / "TVCtest3_7_20.csv.gz"
+
+
+def _digest(folder: Path) -> dict:
+    """Every file directly in ``folder`` and its hash (sub-folders are where outputs go)."""
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="the shared copy is not on this machine")
+def test_the_test_copy_is_the_shared_recording_byte_for_byte():
+    assert gzip.decompress((DATA / "TVCtest3_7_20.csv.gz").read_bytes()) == (SHARED / "TVCtest3_7_20.csv").read_bytes()
+    assert (DATA / "ETUColdTest3_7_20.csv").read_bytes() == (SHARED / "ETUColdTest3_7_20.csv").read_bytes()
+
+
+def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_path, capsys):
+    from bench.recording import read_csv
+
+    out = tmp_path / "out" / "psim.csv.gz"
+    out.parent.mkdir()
+    before = _digest(psim.parent)
+    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(out)], capsys)
+    assert rc == 0, err
+    assert _digest(psim.parent) == before  # inputs untouched, nothing added beside them
+    rec = read_csv(out)  # the project's own reader accepts it
+
+    # the source, read independently: unit clock in ms, gyro X in rad/s written twice too large
+    rows = list(csv.reader(io.StringIO(gzip.decompress(psim.read_bytes()).decode())))[1:]
+    t_ms = np.array([float(r[0]) for r in rows])
+    gx = np.array([float(r[4]) for r in rows])
+    count = np.array([float(r[7]) for r in rows])
+    kept = gx >= -0.08  # the hand-removed spikes (the README says two; the file holds three)
+    assert int(np.sum(~kept)) == 3 and "dropped 3 row(s)" in err
+    assert len(rec) == int(kept.sum())
+    np.testing.assert_allclose(rec["time_s"], (t_ms[kept] - t_ms[0]) / 1000, atol=5e-4)
+    np.testing.assert_allclose(rec["gyro_mv"], gx[kept] * 0.5 * 180 / math.pi, atol=6e-5)  # °/s at 1 mV/(°/s)
+    np.testing.assert_array_equal(rec["raw_temp"], count[kept])
+    assert np.all(rec["rate_cmd_dps"] == 0) and np.all(rec["in_dwell"] == 1)
+
+    # the pairing: said, with its evidence, and applied to every burst
+    m = re.search(r"filled row (\d+)\+i of ETUColdTest3_7_20.csv", err.replace("\n", " "))
+    assert m and "|r| =" in err and "next best" in err, err
+    first = int(m.group(1)) - 1
+    log = [r for r in csv.reader(io.StringIO((psim.parent / "ETUColdTest3_7_20.csv").read_text(encoding="utf-8-sig")))][1:]
+    filled = [r for r in log if r[3].strip() and r[4].strip()]
+    burst = np.concatenate([[0], np.cumsum(np.diff(t_ms) > 60_000)])[kept]
+    assert burst[-1] + 1 == 25
+    for b in (0, 12, 24):
+        row = filled[first + b]
+        sel = burst == b
+        np.testing.assert_allclose(rec["chamber_temp_c"][sel], (float(row[3]) - 32) / 1.8, atol=1e-3)
+        np.testing.assert_allclose(rec["gyro_temp_c"][sel], float(row[4]), atol=1e-4)
+    # the evidence decides it: the unit's own temperature count follows C1 best at the chosen row
+    means = np.array([count[kept][burst == b].mean() for b in range(25)])
+    r = [abs(np.corrcoef([float(filled[j + b][4]) for b in range(25)], means)[0, 1]) for j in range(len(filled) - 24)]
+    assert first == int(np.argmax(r))
+
+
+def test_the_psim_import_through_a_fixed_pairing_matches_the_automatic_one(psim, tmp_path, capsys):
+    auto, fixed = tmp_path / "auto.csv", tmp_path / "fixed.csv"
+    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(auto)], capsys)
+    first = re.search(r"filled row (\d+)\+i", err.replace("\n", " ")).group(1)
+    mapping = tmp_path / "fixed.yaml"
+    mapping.write_text(MAPPING.read_text().replace("first_row: auto", f"first_row: {first}"))
+    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(fixed),
+                    "--log", str(psim.parent / "ETUColdTest3_7_20.csv")], capsys)
+    assert rc == 0 and "first_row given in the mapping" in err, err
+    assert auto.read_bytes() == fixed.read_bytes()
+
+
+# ---------------------------------------------------------------------------------------------
+# a mapping that does not fit its file: exit 2, the place named, nothing written
+# ---------------------------------------------------------------------------------------------
+
+BAD = [
+    # (edit of the psim mapping, what the error must say)
+    (('column: "gyrox rad/s"', 'column: "gyrox rad/S"'), [r"psim-bad.yaml:\d+", "columns.gyro", "no such column",
+                                                           "did you mean 'gyrox rad/s'"]),
+    (("unit: rad/s", "unit: rad/sec"), [r"psim-bad.yaml:\d+", "columns.gyro.unit", "rad/s | °/s"]),
+    (("{log: \"F4 (F)\", unit: °F}\n  chamber_setpoint", "{log: \"F4 (F)\", unit: K}\n  chamber_setpoint"),
+     [r"TVCtest3_7_20.csv.gz:2\b", "chamber_temp_c", "columns.chamber_temp", "[-100, 300]"]),
+    (("first_row: auto", "first_row: 20"), ["log.pairing.first_row", "does not cover"]),
+    (("mv_per_dps: 1 ", "mv_per_dps: 1\n    zero: 8192\n    scale_unit: mV "), ["columns.gyro.scale_unit", "only with unit: counts"]),
+    (("gap_s: 60", "gap_s: 60\n    offset_s: 5"), ["log.pairing.offset_s", "not used with by: bursts"]),
+    (("settle_s: 0", "setle_s: 0"), ["unknown key", "did you mean 'settle_s'"]),
+    (('evidence: {column: temp, log: "C1 (C)"}', 'evidence: {column: temp, log: "C9 (C)"}'), ["C9 (C)", "no such column"]),
+]
+
+
+@pytest.mark.parametrize("edit, expected", BAD, ids=[e[1][1] for e in BAD])
+def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_nothing(edit, expected, psim, tmp_path,
+                                                                                  capsys):
+    text = MAPPING.read_text()
+    assert edit[0] in text
+    mapping = tmp_path / "psim-bad.yaml"
+    mapping.write_text(text.replace(edit[0], edit[1]))
+    out = tmp_path / "out.csv"
+    before = _digest(tmp_path)
+    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
+    flat = err.replace("\n", "")
+    assert rc == 2, err
+    for e in expected:
+        assert re.search(e, flat) if e.startswith("psim") or e.startswith("TVC") else e in flat, (e, err)
+    assert not out.exists() and _digest(tmp_path) == before
+
+
+def test_import_never_writes_onto_its_input(psim, capsys):
+    before = _digest(psim.parent)
+    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(psim), "--overwrite"], capsys)
+    assert rc == 2 and "input" in err, err
+    assert _digest(psim.parent) == before
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_counts_with_a_scale_fahrenheit_a_time_of_day_and_a_log_joined_by_time(tmp_path, capsys):
+    """A LabVIEW-style file: ADC counts, °F, HH:MM:SS; chamber readings from a log joined by nearest time."""
+    from bench.recording import read_csv
+
+    src = _write(tmp_path / "lv.csv", "Time;ADC;TempF;Rate\n" + "".join(
+        f"10:00:{s:02d};{8192 + 10 * s};{77 + s * 0.1:.1f};{5 if s >= 30 else 0}\n" for s in range(60)))
+    _write(tmp_path / "chamber.csv", "t,chamber_F\n09:59:50,68\n10:00:20,70\n10:00:50,72\n")
+    mapping = _write(tmp_path / "lv.yaml", """
+delimiter: ";"
+time: {column: Time, format: clock}
+columns:
+  gyro: {column: ADC, unit: counts, zero: 8192, scale: 0.5, scale_unit: mV}
+  gyro_temp: {column: TempF, unit: °F}
+  rate: {column: Rate, unit: °/s}
+  chamber_temp: {log: chamber_F, unit: °F}
+  chamber_setpoint: {constant: 20, unit: °C}
+  raw_rate: {column: ADC, unit: counts}
+settle_s: 10
+log:
+  file: chamber.csv
+  time: {column: t, format: clock}
+  pairing: {by: time, offset_s: 10}
+""")
+    out = tmp_path / "rec.csv"
+    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(out)], capsys)
+    assert rc == 0, err
+    rec = read_csv(out)
+    s = np.arange(60)
+    np.testing.assert_allclose(rec["gyro_mv"], 10 * s * 0.5)
+    np.testing.assert_allclose(rec["gyro_temp_c"], ((77 + s * 0.1) - 32) / 1.8, atol=1e-3)
+    np.testing.assert_array_equal(rec["in_dwell"], ((s < 30) & (s >= 10)) | (s >= 40))  # 10 s after each rate change
+    # recording second s is log time 10 + s after the log's first row: nearest rows at 0, 30, 60 s
+    expected_f = np.where(10 + s <= 15, 68, np.where(10 + s <= 45, 70, 72))
+    np.testing.assert_allclose(rec["chamber_temp_c"], (expected_f - 32) / 1.8, atol=1e-3)
+    assert "nearest in time" in err
+
+
+def test_a_cell_that_is_not_a_number_is_refused_with_its_line_and_column(tmp_path, capsys):
+    src = _write(tmp_path / "s.csv", "t,w,temp\n0,0.1,25\n1,oops,25\n")
+    mapping = _write(tmp_path / "m.yaml", """
+time: {column: t, format: s}
+columns:
+  gyro: {column: w, unit: °/s}
+  gyro_temp: {column: temp, unit: °C}
+  chamber_temp: {column: temp, unit: °C}
+  chamber_setpoint: {column: temp, unit: °C}
+  rate: {constant: 0, unit: °/s}
+""")
+    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
+    assert rc == 2 and "s.csv:3:2" in err and "'oops'" in err and "columns.gyro" in err, err
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_time_going_backwards_is_refused_with_its_line(tmp_path, capsys):
+    src = _write(tmp_path / "s.csv", "t,w\n2024-01-01T00:00:01,0.1\n2024-01-01T00:00:00,0.1\n")
+    mapping = _write(tmp_path / "m.yaml", """
+time: {column: t, format: iso}
+columns:
+  gyro: {column: w, unit: °/s}
+  gyro_temp: {constant: 25, unit: °C}
+  chamber_temp: {constant: 25, unit: °C}
+  chamber_setpoint: {constant: 25, unit: °C}
+  rate: {constant: 0, unit: °/s}
+""")
+    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
+    assert rc == 2 and "s.csv:3" in err and "time going backwards" in err, err
+
+
+def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
+    import shlex
+
+    text = (ROOT / "docs" / "import.md").read_text()
+    line = next(ln for ln in text.splitlines() if ln.startswith("bench import "))
+    argv = shlex.split(line)[1:]
+    argv[argv.index("-o") + 1] = str(tmp_path / "psim.csv.gz")
+    monkeypatch.chdir(ROOT)
+    rc, err = _cli(argv, capsys)
+    assert rc == 0 and "wrote 6,247 rows" in err, err
