@@ -202,5 +202,6 @@ def bench_from_dict(data: dict, source: str = "<generated bench config>") -> dic
 def default_limits() -> dict:
     """Bench limits used by ``plan`` when no bench config is given."""
     return validate(load_yaml(yaml.safe_dump({"chamber": {"transport": "tcp", "port": 502},
-                                              "rate_table": {"port": "loop://"}, "daq": {"port": "loop://"}}),
+                                              "rate_table": {"port": "loop://"},
+                                              "daq": {"port": "loop://", "channels": MAX_CHANNELS}}),
                               "<default bench limits>"), BENCH_SCHEMA)

@@ -248,5 +248,6 @@ def bench_limits(config: SimConfig) -> dict:
     t = config.thermal
     return {"chamber": {"limits": {"heat_rate_c_per_min": t.heat_rate_c_per_min, "cool_rate_c_per_min": t.cool_rate_c_per_min,
                                    "settle_tau_s": t.chamber_tau_s}},
+            "daq": {"channels": config.daq_channels},
             "engine": {"dut_thermal_tau_s": t.die_tau_s, "dut_self_heating_c": t.self_heating_c,
                        "dut_self_heating_tau_s": t.self_heating_tau_s}}

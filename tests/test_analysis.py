@@ -157,10 +157,9 @@ def test_a_two_dut_run_needs_dut_and_names_it_in_json_and_header(tmp_path, capsy
     rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "two", "--quiet"], capsys)
     assert rc == 0, err
     run, h, j = tmp_path / "two", tmp_path / "sf.h", tmp_path / "fit.json"
-    for cmd in (["fit", str(run), "--header", str(h)], ["report", str(run), "-o", str(tmp_path / "rep")]):
-        rc, err = _cli(cmd, capsys)
-        assert rc == 2 and "--dut" in err and "1, 2" in err, err
-    assert not h.exists() and not (tmp_path / "rep").exists()
+    rc, err = _cli(["fit", str(run), "--header", str(h)], capsys)
+    assert rc == 2 and "--dut" in err and "1, 2" in err, err
+    assert not h.exists()
     rc, err = _cli(["fit", str(run), "--dut", "2", "--header", str(h), "--json", str(j)], capsys)
     assert rc == 0, err
     assert json.loads(j.read_text())["dut"] == 2 and "DUT: channel 2" in h.read_text()

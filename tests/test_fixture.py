@@ -253,3 +253,103 @@ def test_docs_lot_sim_config_example_loads_with_its_outlier(tmp_path):
     f.write_text(lot[0])
     cfg = load_sim_config(f)
     assert cfg.lot.outlier is not None and cfg.lot.outlier.channel == 7 and cfg.lot.outlier.scale_factor == 1.05
+
+
+# -- the lot summary ----------------------------------------------------------------------------
+
+def _summary(i: int, d00: float, d00_se: float = 0.01, d22: float = 0.0, d22_se: float = 1.0, verdict: str = "PASS"):
+    from reports.lot import DutSummary
+
+    return DutSummary(i, f"SN-{i:02d}", f"SN-{i:02d}", f"SN-{i:02d}/report.html", verdict, "combined",
+                      {"d00": {"value": d00, "std_error": d00_se, "unit": "mV/(°/s)"},
+                       "d22": {"value": d22, "std_error": d22_se, "unit": "mV/(°/s)³/°C²"}},
+                      {"bias_mv": {"value": 1.0 + 0.1 * i, "units": "mV", "outcome": verdict}})
+
+
+def test_outliers_are_the_duts_far_outside_the_lot_and_a_normal_lot_is_rarely_flagged():
+    from reports.lot import LOT_ALPHA, MIN_LOT, outliers
+
+    rng = np.random.default_rng(3)
+    false_alarms, trials = 0, 150
+    for _ in range(trials):  # lots of 16 normal DUTs, two coefficients each: any flag is a false alarm
+        lot = [_summary(i + 1, 24.0 * (1 + 0.003 * rng.standard_normal()), d22=rng.standard_normal())
+               for i in range(16)]
+        false_alarms += any(outliers(lot).values())
+    assert false_alarms / trials < 2 * LOT_ALPHA
+    for _ in range(30):  # one DUT 5 % off a lot spread of 0.3 %: always found, and only it
+        d00 = 24.0 * (1 + 0.003 * rng.standard_normal(16))
+        d00[6] *= 1.05
+        flags = outliers([_summary(i + 1, d00[i], d22=rng.standard_normal()) for i in range(16)])
+        assert list(flags["SN-07"]) == ["d00"] and flags["SN-07"]["d00"]["R"] > flags["SN-07"]["d00"]["critical"]
+        assert sum(bool(v) for v in flags.values()) <= 2  # at most a rare false flag besides
+    d00 = np.array([24.0, 24.01, 23.99, 24.02, 30.0])
+    assert any(outliers([_summary(i + 1, d00[i]) for i in range(MIN_LOT)]).values())
+    assert not any(outliers([_summary(i + 1, d00[i]) for i in range(1, MIN_LOT)]).values())  # too few DUTs to judge
+
+
+def test_lot_report_lists_duts_in_channel_order_with_verdicts_distributions_and_flags(tmp_path):
+    from reports.lot import write_lot_report
+
+    lot = [_summary(i, 24.0 + 0.01 * (i % 3), verdict="FAIL" if i == 4 else "PASS") for i in range(1, 9)]
+    lot[4].coefficients["d00"]["value"] = 30.0
+    paths = write_lot_report(lot, tmp_path, "runs/lot")
+    names = sorted(p.relative_to(tmp_path).as_posix() for p in paths)
+    assert names == ["figures/lot_coefficients.png", "figures/lot_measurements.png", "lot.html", "lot.json", "lot.md"]
+    data = json.loads((tmp_path / "lot.json").read_text())
+    assert [d["channel"] for d in data["dut_list"]] == list(range(1, 9))
+    assert data["verdicts"] == {"FAIL": 1, "PASS": 7}
+    assert [d["serial"] for d in data["dut_list"] if d["outlier"]] == ["SN-05"]
+    assert data["coefficient_statistics"]["d00"]["n"] == 8
+    md = (tmp_path / "lot.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| 5 |"))
+    assert "OUTLIER" in row and "d00" in row and "| SN-05 | PASS |" in row
+    assert "| 4 | SN-04 | FAIL |" in md and "(SN-04/report.html)" in md
+    assert (tmp_path / "figures" / "lot_coefficients.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+LOT_PROCEDURE = ("procedure: lot\ndut:\n  channels:\n" + _slots(8) + "temperatures_c: [0, 25, 50]\nsoak: {duration: 1 min}\n"
+                 "sweep: {rates_dps: [-30, -20, -10, 0, 10, 20, 30], settle: 2 s, dwell: 8 s}\n"
+                 "table: {acceleration_dps2: 50}\n")
+
+
+@pytest.mark.slow
+def test_bench_report_of_a_lot_writes_each_dut_and_the_summary_deterministically(tmp_path, capsys):
+    proc, sim = tmp_path / "lot.yaml", tmp_path / "sim.yaml"
+    proc.write_text(LOT_PROCEDURE)
+    sim.write_text("lot: {outlier: {channel: 4, scale_factor: 1.05}}\n")
+    rc, err = _cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
+                    "--quiet"], capsys)
+    assert rc == 0, err
+    out = tmp_path / "rep"
+    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(out)], capsys)
+    assert rc == 0, err
+    for c in range(1, 9):
+        fit = json.loads((out / f"SN-{c:04d}" / "fit.json").read_text())
+        assert (fit["dut"], fit["dut_serial"]) == (c, f"SN-{c:04d}")
+        assert (out / f"SN-{c:04d}" / "report.html").exists() and (out / f"SN-{c:04d}" / "scale_factor.h").exists()
+    lot = json.loads((out / "lot.json").read_text())
+    assert [d["serial"] for d in lot["dut_list"]] == [f"SN-{c:04d}" for c in range(1, 9)]
+    assert [d["serial"] for d in lot["dut_list"] if d["outlier"]] == ["SN-0004"]
+    assert "d00" in lot["dut_list"][3]["outlier_coefficients"]
+    assert not [p for p in out.iterdir() if p.name.startswith(".staging")]
+    first = {p.relative_to(out): p.read_bytes() for p in out.rglob("*.json") if p.name != ".gyrobench-outputs.json"}
+    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(out)], capsys)  # again, over its own output
+    assert rc == 0, err
+    again = {p.relative_to(out): p.read_bytes() for p in out.rglob("*.json") if p.name != ".gyrobench-outputs.json"}
+    assert again == first  # the same files, byte for byte, however the processes finished
+
+
+@pytest.mark.slow
+def test_a_lot_report_refused_for_one_reason_writes_nothing(tmp_path, capsys):
+    from bench.store import RunStore
+
+    proc = tmp_path / "lot.yaml"
+    proc.write_text(LOT_PROCEDURE)
+    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
+    assert rc == 0, err
+    store = RunStore.open(tmp_path / "lot")
+    store.set_meta("status", "aborted")  # as if stopped after its last dwell: every DUT's report is refused
+    store.close()
+    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(tmp_path / "rep")], capsys)
+    assert rc == 2 and "--allow-incomplete" in err, err
+    assert not (tmp_path / "rep").exists()

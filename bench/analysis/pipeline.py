@@ -177,6 +177,11 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def read_header(path: Path) -> list[str]:
+    """The header row of a CSV or .csv.gz (size-checked; an unreadable file is an InputError)."""
+    return _header(path)
+
+
 def _header(path: Path) -> list[str]:
     import gzip
 

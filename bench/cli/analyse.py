@@ -106,6 +106,10 @@ def cmd_report(args) -> int:
 
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
+    if args.dut is None:
+        duts = input_duts(args.input)
+        if len(duts) > 1:
+            return report_lot(args, duts)
     outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))],
                             [args.input] + ([args.spec] if args.spec else []), args.overwrite)
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
@@ -124,6 +128,145 @@ def cmd_report(args) -> int:
     for p in paths if not args.quiet else ():
         console.print(f"wrote {p}")
     print(str(outdir / "report.html"))
+    return EXIT_OK
+
+
+def input_duts(path: str | Path) -> list:
+    """The DUTs of a run store or recording CSV (one for a summary table, or an input refused later)."""
+    from bench.fixture import recording_duts, store_duts
+
+    p = Path(path)
+    if p.name == "run.sqlite" and p.is_file():
+        p = p.parent
+    if p.is_dir():
+        from bench.store import RunStore
+
+        store = RunStore.open(p, readonly=True, complete=True)
+        try:
+            return store_duts(store)
+        finally:
+            store.close()
+    if p.is_file() and p.suffix in (".csv", ".gz"):
+        from bench.analysis.pipeline import SUMMARY_KINDS, read_header
+        from bench.recording import read_csv
+
+        if tuple(read_header(p)) not in SUMMARY_KINDS:
+            return recording_duts(read_csv(p))
+    return []
+
+
+# -- a lot: one report per DUT, in parallel processes, then the lot summary ----------------------
+
+def _job(func, *args):
+    """Run ``func`` in a worker; an InputError comes back as its fields (it does not pickle), anything else as is."""
+    try:
+        return "ok", func(*args)
+    except InputError as exc:
+        return "input_error", (str(exc.place), exc.key, exc.found, exc.allowed, exc.message)
+
+
+def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, diagnose: bool,
+               allow_incomplete: bool, stage: Path):
+    """Worker: one DUT's fit, diagnosis and report, written into ``stage/label``; returns its lot-summary
+    row, the files written (relative to ``stage``) and the incomplete-campaign warning, if any."""
+    from types import SimpleNamespace
+
+    from bench.analysis.pipeline import analyse
+    from reports.lot import dut_summary
+    from reports.render import write_report
+
+    result = analyse(input_path, kalman=kalman, dut=channel, spec=spec)
+    refuse_incomplete(result, SimpleNamespace(input=input_path, allow_incomplete=allow_incomplete))
+    diagnosis = None
+    if diagnose:
+        from bench.diagnosis.diagnose import diagnose_recording
+        from bench.fixture import dut_recording
+
+        rec, slot = dut_recording(input_path, channel)
+        diagnosis = diagnose_recording(rec, None, slot.channel)
+    outdir = stage / label
+    paths = write_report(result, outdir, diagnosis)
+    paths += [outdir / f for f in diagnosis_figures(outdir)] if diagnose else []
+    warning = result.warnings[0] if result.incomplete else None
+    return dut_summary(result, label, f"{label}/report.html"), [str(p.relative_to(stage)) for p in paths], warning
+
+
+def _pool_map(pool, func, jobs: list[tuple]) -> list:
+    """Results of ``func(*job)`` for each job, in job order; the first refusal is raised as the InputError it was."""
+    futures = [pool.submit(_job, func, *job) for job in jobs]
+    out = []
+    for f in futures:
+        kind, value = f.result()
+        if kind == "input_error":
+            for other in futures:
+                other.cancel()
+            raise InputError(*value)
+        out.append(value)
+    return out
+
+
+LOT_WORKERS = None  # None: one per CPU (os.cpu_count()), at most one per DUT
+
+
+def report_lot(args, duts: list) -> int:
+    """`bench report` of a multi-DUT input: ``OUTDIR/<serial or chNN>/`` for each DUT and the lot summary
+    in OUTDIR. The DUTs are fitted, diagnosed and reported in parallel processes into a staging folder
+    inside OUTDIR, moved into place only once every DUT succeeded: a refusal of any DUT writes nothing.
+    The output lists DUTs in channel order, however the processes finish."""
+    import multiprocessing
+    import os
+    import shutil
+    from concurrent.futures import ProcessPoolExecutor
+
+    from bench.outputs import Output, check_outputs
+    from reports.lot import LOT_FILES, write_lot_report
+    import reports.render  # noqa: F401  (imported before the workers fork: they start warm)
+
+    diagnose = getattr(args, "diagnose", False)
+    outdir = Path(args.output)
+    files = list(LOT_FILES)
+    for d in duts:
+        files += [f"{d.label}/{f}" for f in report_files(outdir / d.label, diagnose)]
+    outputs = check_outputs([Output("-o/--output", outdir, tuple(files))],
+                            [args.input] + ([args.spec] if args.spec else []), args.overwrite)
+    spec = spec_option(args)
+    workers = min(LOT_WORKERS or os.cpu_count() or 1, len(duts))
+    created = not outdir.exists()
+    stage = outdir / f".staging-{os.getpid()}"
+    try:
+        stage.mkdir(parents=True)
+    except OSError as exc:
+        raise InputError(Place(str(outdir)), "-o/--output", exc.strerror or str(exc), "a directory that can be created",
+                         "cannot create the report directory") from None
+    jobs = [(str(args.input), d.channel, d.label, args.kalman, spec, diagnose, args.allow_incomplete, stage) for d in duts]
+    try:
+        # fork: the workers inherit the imported analysis and matplotlib (no second start-up of each)
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            done = _pool_map(pool, report_dut, jobs)
+        moved = []
+        for _summary, rel_paths, _warning in done:
+            for rel in rel_paths:
+                (outdir / rel).parent.mkdir(parents=True, exist_ok=True)
+                os.replace(stage / rel, outdir / rel)
+                moved.append(outdir / rel)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created:
+            shutil.rmtree(outdir, ignore_errors=True)  # it held nothing but the staging folder
+        raise
+    shutil.rmtree(stage, ignore_errors=True)
+    outputs.record(*moved)
+    warning = next((w for _s, _p, w in done if w), None)
+    if warning:
+        console.print(f"[bold red]warning:[/] {warning}")
+    summaries = [s for s, _p, _w in done]
+    for s, (_, rel_paths, _) in zip(summaries, done):
+        console.print(f"wrote {outdir / s.label}/: {len(rel_paths)} files, verdict {s.verdict}")
+    lot_paths = write_lot_report(summaries, outdir, str(args.input))
+    outputs.record(*lot_paths)
+    for p in lot_paths:
+        console.print(f"wrote {p}")
+    print(str(outdir / "lot.html"))
     return EXIT_OK
 
 
