@@ -120,9 +120,11 @@ def cmd_report(args) -> int:
         console.print(f"[bold red]warning:[/] {w}")
     diagnosis = None
     if diagnose:
-        from bench.diagnosis import diagnose_path
+        from bench.diagnosis.diagnose import diagnose_recording
+        from bench.fixture import dut_recording
 
-        diagnosis = diagnose_path(args.input)
+        rec, slot = dut_recording(args.input, args.dut)  # the DUT fitted (a run store read for it alone)
+        diagnosis = diagnose_recording(rec, None, slot.channel)
     paths = write_report(result, outdir, diagnosis)
     outputs.record(*paths, *((outdir / f for f in diagnosis_figures(outdir)) if diagnose else ()))
     for p in paths if not args.quiet else ():
@@ -260,12 +262,13 @@ def report_lot(args, duts: list) -> int:
     if warning:
         console.print(f"[bold red]warning:[/] {warning}")
     summaries = [s for s, _p, _w in done]
-    for s, (_, rel_paths, _) in zip(summaries, done):
-        console.print(f"wrote {outdir / s.label}/: {len(rel_paths)} files, verdict {s.verdict}")
     lot_paths = write_lot_report(summaries, outdir, str(args.input))
     outputs.record(*lot_paths)
-    for p in lot_paths:
-        console.print(f"wrote {p}")
+    if not args.quiet:
+        for s, (_, rel_paths, _) in zip(summaries, done):
+            console.print(f"wrote {outdir / s.label}/: {len(rel_paths)} files, verdict {s.verdict}")
+        for p in lot_paths:
+            console.print(f"wrote {p}")
     print(str(outdir / "lot.html"))
     return EXIT_OK
 
