@@ -18,6 +18,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 
@@ -89,12 +90,16 @@ def is_run_dir(path: Path) -> bool:
     return path.is_dir() and not path.is_symlink() and (path / STORE_FILE).is_file()
 
 
-def list_runs(runs_dir: str | Path, now: float | None = None) -> list[RunSummary]:
-    """Every run under ``runs_dir`` (one level), newest first; an unreadable store is listed with its error."""
+def list_runs(runs_dir: str | Path, now: float | None = None,
+              read: "Callable[[Path], RunSummary] | None" = None) -> list[RunSummary]:
+    """Every run under ``runs_dir`` (one level), newest first; an unreadable store is listed with its error.
+
+    ``read`` summarizes one run directory (default ``summarize``; the dashboard passes its cache)."""
     root = Path(runs_dir)
     if not root.is_dir():
         raise InputError(str(root), None, "not a directory", "a runs directory (where `bench run --runs` writes)")
-    out = [summarize(p, now) for p in sorted(root.iterdir()) if is_run_dir(p)]
+    read = read or (lambda p: summarize(p, now))
+    out = [read(p) for p in sorted(root.iterdir()) if is_run_dir(p)]
     return sorted(out, key=lambda s: (s.started_wall or 0.0, s.name), reverse=True)
 
 

@@ -229,3 +229,25 @@ def test_without_a_token_only_loopback_names_are_answered(site):
         assert client.get("/api/runs", headers={"Host": host}).status_code == 200, host
     for host in ("evil.example:8765", "evil.example", "10.1.2.3:8765"):
         assert client.get("/api/runs", headers={"Host": host}).status_code == 403, host
+
+
+def test_the_runs_list_reads_a_finished_store_again_only_when_its_files_change(site, tmp_path, monkeypatch):
+    """A runs directory of many campaigns is not read in full at every poll; a changed store is."""
+    import shutil
+
+    import bench.runsummary as runsummary
+    from bench.serve.data import SummaryCache
+
+    runs, _ = site
+    mine = tmp_path / "runs"
+    shutil.copytree(runs / "done", mine / "done")
+    reads: list[str] = []
+    real = runsummary.summarize
+    monkeypatch.setattr(runsummary, "summarize", lambda p, now=None: reads.append(Path(p).name) or real(p, now))
+    cache = SummaryCache()
+    first = cache.runs(mine)
+    assert cache.runs(mine) == first and reads == ["done"]  # the second poll read nothing
+    shutil.copytree(runs / "done", mine / "again")
+    (mine / "done" / "run.sqlite.committed").write_text('{"dwells": 10}\n')  # its files changed
+    names = [s.name for s in cache.runs(mine)]
+    assert sorted(names) == ["again", "done"] and sorted(reads) == ["again", "done", "done"]

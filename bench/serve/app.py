@@ -16,7 +16,7 @@ from flask import Flask, Response, abort, jsonify, redirect, render_template, re
 
 from bench.runsummary import is_run_dir
 from bench.serve import is_loopback
-from bench.serve.data import ReportIndex, run_json, runs_json
+from bench.serve.data import ReportIndex, SummaryCache, run_json, runs_json
 
 TOKEN_COOKIE = "bench_serve_token"
 POLL_MS = 2000  # how often an open page asks for news
@@ -31,6 +31,7 @@ def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, to
     app.config["RUNS_DIR"] = Path(runs_dir)
     app.json.sort_keys = False
     index = ReportIndex([Path(r) for r in reports or []])
+    summaries = SummaryCache()
 
     @app.before_request
     def require_token():
@@ -84,7 +85,7 @@ def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, to
 
     @app.get("/api/runs")
     def api_runs():
-        return jsonify(runs_json(app.config["RUNS_DIR"]))
+        return jsonify(runs_json(app.config["RUNS_DIR"], summaries))
 
     @app.get("/api/runs/<name>")
     def api_run(name: str):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 from pathlib import Path
 
 from bench.runsummary import RunSummary, list_runs, read_run
@@ -35,8 +36,58 @@ def summary_json(s: RunSummary) -> dict:
     return s.as_dict()
 
 
-def runs_json(runs_dir: Path) -> list[dict]:
-    return [summary_json(s) for s in list_runs(runs_dir)]
+class SummaryCache:
+    """Run summaries for the runs list, each store read again only when it may have changed.
+
+    A runs directory collects dozens of finished campaigns; reading each one every 2 s would cost
+    a second a poll. A summary is kept while its store's files (database, WAL, committed count,
+    lock) keep their size and modification time and the run is not running; a running run is read
+    at every poll (its ETA moves with the clock).
+    """
+
+    def __init__(self):
+        self._kept: dict[Path, tuple[tuple, RunSummary]] = {}
+        self._lock = threading.Lock()  # the server answers from several threads
+
+    @staticmethod
+    def _key(run_dir: Path) -> tuple:
+        from bench.runlock import LOCK_FILE
+        from bench.store import COMMITTED_FILE, STORE_FILE
+
+        out = []
+        for name in (STORE_FILE, STORE_FILE + "-wal", COMMITTED_FILE, LOCK_FILE):
+            try:
+                st = (run_dir / name).stat()
+                out.append((name, st.st_size, st.st_mtime_ns, st.st_ino))
+            except OSError:
+                out.append((name, None))
+        return tuple(out)
+
+    def summary(self, run_dir: Path) -> RunSummary:
+        """The summary of one run directory, from the cache while its files have not changed."""
+        from bench.runsummary import summarize
+
+        key = self._key(run_dir)
+        with self._lock:
+            kept = self._kept.get(run_dir)
+        if kept is not None and kept[0] == key and kept[1].status != "running":
+            return kept[1]
+        s = summarize(run_dir)
+        with self._lock:
+            self._kept[run_dir] = (key, s)
+        return s
+
+    def runs(self, runs_dir: Path) -> list[RunSummary]:
+        out = list_runs(runs_dir, read=self.summary)
+        listed = {Path(s.path) for s in out}
+        with self._lock:
+            for gone in set(self._kept) - listed:
+                del self._kept[gone]
+        return out
+
+
+def runs_json(runs_dir: Path, cache: SummaryCache | None = None) -> list[dict]:
+    return [summary_json(s) for s in (cache.runs(runs_dir) if cache else list_runs(runs_dir))]
 
 
 def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
