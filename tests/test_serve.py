@@ -251,3 +251,15 @@ def test_the_runs_list_reads_a_finished_store_again_only_when_its_files_change(s
     (mine / "done" / "run.sqlite.committed").write_text('{"dwells": 10}\n')  # its files changed
     names = [s.name for s in cache.runs(mine)]
     assert sorted(names) == ["again", "done"] and sorted(reads) == ["again", "done", "done"]
+
+
+def test_a_port_in_use_is_refused_with_exit_2(site, capsys):
+    import socket
+
+    runs, _ = site
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        code, err = _cli(capsys, str(runs), "--port", str(port))
+    assert code == 2 and f"127.0.0.1:{port}" in err and "cannot listen" in err

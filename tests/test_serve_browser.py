@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import selectors
 import shutil
+import signal
 import subprocess
 import urllib.request
 from pathlib import Path
@@ -181,3 +182,5 @@ def test_the_dashboard_follows_a_paced_dry_run_live(tmp_path, chrome, procs):
     chrome.get(url)
     wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, 'tr[data-run="live"][data-status="completed"]'))
     chrome.save_screenshot(str(shots / "serve-runs-phone.png"))
+    server.send_signal(signal.SIGTERM)  # how a service manager stops it: cleanly
+    assert server.wait(timeout=WAIT_S) == 0

@@ -60,17 +60,16 @@ def cmd_serve(args) -> int:
     except OSError as exc:
         raise InputError(f"{args.host}:{args.port}", "--host/--port", exc.strerror or str(exc),
                          "an address of this machine and a free port (0: any free port)", "cannot listen") from None
-    host = server.effective_host
-    url = f"http://{'[' + host + ']' if ':' in str(host) else host}:{server.effective_port}/"
-    print(url, flush=True)  # alone on stdout, for scripts
-    console.print(f"serving {runs}/ read-only at {url}" + (" (open it once as …/?token=TOKEN)" if token else "")
-                  + "; Ctrl-C stops", highlight=False)
-
     def stop(signum, frame):
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
-    try:
+    try:  # Ctrl-C or SIGTERM, as soon as the address is out, stop the dashboard (exit 0)
+        host = server.effective_host
+        url = f"http://{'[' + host + ']' if ':' in str(host) else host}:{server.effective_port}/"
+        print(url, flush=True)  # alone on stdout, for scripts
+        console.print(f"serving {runs}/ read-only at {url}" + (" (open it once as …/?token=TOKEN)" if token else "")
+                      + "; Ctrl-C stops", highlight=False)
         server.run()
     except KeyboardInterrupt:
         pass
