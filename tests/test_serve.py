@@ -104,6 +104,18 @@ def test_unknown_runs_and_paths_outside_the_runs_directory_are_not_found(site):
         assert client.get(url).status_code == 404, url
 
 
+def test_a_report_folder_with_an_awkward_name_is_linked_and_served(site, tmp_path):
+    runs, _ = site
+    reports = tmp_path / "reports"
+    rep = reports / "DUT #7 (cold)"
+    rep.mkdir(parents=True)
+    (rep / "fit.json").write_text(json.dumps({"source": str(runs / "done")}))
+    client = create_app(runs, [reports]).test_client()
+    links = _get(client, "/api/runs/done").get_json()["reports"]
+    assert [link["href"] for link in links] == ["/reports/0/DUT%20%237%20%28cold%29/fit.json"]
+    assert json.loads(_get(client, links[0]["href"]).data)["source"] == str(runs / "done")
+
+
 def test_a_run_links_to_its_own_reports_only(site):
     runs, reports = site
     client = create_app(runs, [reports]).test_client()

@@ -12,6 +12,7 @@ import math
 import os
 import threading
 from pathlib import Path
+from urllib.parse import quote
 
 from bench.runsummary import RunSummary, list_runs, read_run
 
@@ -188,7 +189,7 @@ class ReportIndex:
             root_no = self.roots.index(root)
             for name in REPORT_INDEXES[index]:
                 if (folder / name).is_file():
-                    href = f"/reports/{root_no}/" + "/".join((*rel.parts, name))
+                    href = f"/reports/{root_no}/" + "/".join(quote(part) for part in (*rel.parts, name))
                     links.append({"title": f"{rel.as_posix() if rel.parts else root.name}/{name}", "href": href})
         return links
 
