@@ -8,6 +8,9 @@ import yaml
 
 from bench.procedure import DUT_ITEM, MAX_CHANNELS, parse_duts
 from bench.schema import F, ListOf, OneOf, Schema, load_validated, load_yaml, validate
+from drivers.ratetable.commandmap import DEFAULT_MAP as DEFAULT_TABLE_MAP
+from drivers.ratetable.commandmap import MAP_OPTION_DOC as TABLE_MAP_DOC
+from drivers.ratetable.commandmap import map_option_problem as table_map_problem
 
 
 def _regex_problem(text: str) -> str | None:
@@ -65,7 +68,8 @@ BENCH_SCHEMA = Schema({
         "max_rate_dps": F("float", default=300.0, min=1),
         "max_accel_dps2": F("float", default=100.0, min=0.1),
         "watchdog": F("duration", default=0.0, min=0, doc="table stops if the controller is silent this long (0: off)"),
-        "identity": _identity("answer to VER"),
+        "map": F("str", default=DEFAULT_TABLE_MAP, check=table_map_problem, doc=TABLE_MAP_DOC),
+        "identity": _identity("answer to the map's identify command"),
     }, name="rate_table"), required=True),
     "daq": F(Schema({
         "port": F("str", required=True),
@@ -118,6 +122,7 @@ def load_bench(path: str | Path) -> dict:
                              "path outside the bench config's folder")
         data["chamber"]["map"] = str(target)
     check_chamber_writes(data, doc)
+    check_table_map(data, doc, Path(path).resolve().parent)
     return data
 
 
@@ -134,6 +139,24 @@ def check_duts(data: dict, doc) -> None:
             raise InputError(doc.place(("daq", "duts", i)), f"daq.duts[{i}]", f"channel {channel}",
                              f"channels 1–{box} (daq.channels)", "channel beyond the DAQ's channels")
     data["daq"]["duts"] = [s.to_json() for s in slots]
+
+
+def check_table_map(data: dict, doc, base: Path) -> None:
+    """The rate table's command map loads (a path resolved inside the bench config's folder, as the
+    chamber's), and the table limits the config sets are values that map's table accepts."""
+    from bench.errors import InputError
+    from drivers.ratetable.commandmap import bench_limit_problems, load_command_map
+
+    t = data["rate_table"]
+    if Path(t["map"]).suffix or "/" in t["map"] or "\\" in t["map"]:
+        target = (base / t["map"]).resolve()
+        if not target.is_relative_to(base):
+            raise InputError(doc.place(("rate_table", "map")), "rate_table.map", t["map"], TABLE_MAP_DOC,
+                             "path outside the bench config's folder")
+        t["map"] = str(target)
+    for key, value, allowed in bench_limit_problems(load_command_map(t["map"]), t):
+        raise InputError(doc.place(("rate_table", key)), f"rate_table.{key}", value, allowed,
+                         "beyond what the rate table's command map accepts")
 
 
 def check_ranges(data: dict, doc=None) -> None:

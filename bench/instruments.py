@@ -1,7 +1,7 @@
 """The bench's instruments as one object, opened from a validated bench config.
 
 Opening is also identification: before anything else is sent, each instrument is asked who it is
-(read-only: the chamber's identify registers, the table's ``VER``, the DAQ's ``IDENT``) and the
+(read-only: the chamber's identify registers, the table's identify command from its map, the DAQ's ``IDENT``) and the
 answer is checked against the bench config's ``identity``. A wrong or silent device is refused.
 Before even that, serial ports are checked: a bench config written by ``bench sim`` is valid only
 while that simulator runs, and a pseudo-terminal that is someone's terminal is never written to.
@@ -204,7 +204,8 @@ def table_driver(bench: dict, clock: Clock | None, on_fault: Callable[[str, str]
     t = bench["rate_table"]
     return RateTableDriver(t["port"], baudrate=t["baudrate"], timeout_s=t["timeout"],
                            retries=t["retries"] if retries is None else retries, max_rate_dps=t["max_rate_dps"],
-                           max_accel_dps2=t["max_accel_dps2"], backoff=clock.sleep if clock else None, on_fault=on_fault)
+                           max_accel_dps2=t["max_accel_dps2"], backoff=clock.sleep if clock else None, on_fault=on_fault,
+                           command_map=t["map"])
 
 
 def daq_driver(bench: dict, retries: int | None = None,

@@ -12,6 +12,8 @@ from bench.errors import InputError, Place
 from bench.physics import PAPER_LIKE_D, GyroParams, TableParams, ThermalParams
 from bench.plant import PlantConfig, check_plant, plant_config_from_dict, plant_schema
 from bench.schema import MAX_CAMPAIGN_S, MAX_STEP_S, F, ListOf, Schema, load_validated, load_yaml, validate
+from drivers.ratetable.commandmap import DEFAULT_MAP as DEFAULT_TABLE_MAP
+from drivers.ratetable.commandmap import builtin_maps
 
 # Effect parameters: a shape that divides (a time constant, a rail) must be positive; every other
 # parameter is an amplitude bounded only so the simulated output stays finite (docs/effects.md).
@@ -86,6 +88,8 @@ SIM_SCHEMA = Schema({
         "max_rate_dps": F("float", default=300.0, min=1, max=10000),
         "max_accel_dps2": F("float", default=100.0, min=0.1, max=10000),
         "rate_noise_dps": F("float", default=0.002, min=0, max=10),
+        "map": F("str", default=DEFAULT_TABLE_MAP, choices=tuple(builtin_maps()),
+                 doc="the command map the simulated table speaks (drivers/ratetable/maps)"),
     }, name="table")),
     "daq": F(Schema({
         "temp_noise_c": F("float", default=0.03, min=0, max=10),
@@ -150,6 +154,7 @@ class SimConfig:
     daq_channels: int = 16
     thermal: ThermalParams = field(default_factory=ThermalParams)
     table: TableParams = field(default_factory=TableParams)
+    table_map: str = DEFAULT_TABLE_MAP
     temp_noise_c: float = 0.03
     plant: PlantConfig = field(default_factory=PlantConfig)
     faults: dict = field(default_factory=lambda: {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []})
@@ -169,7 +174,7 @@ class SimConfig:
                                                    "cool_rate_c_per_min", "die_tau_s", "self_heating_c",
                                                    "self_heating_tau_s")},
             "table": {"max_rate_dps": self.table.max_rate_dps, "max_accel_dps2": self.table.max_accel_dps2,
-                      "rate_noise_dps": self.table.rate_noise_dps},
+                      "rate_noise_dps": self.table.rate_noise_dps, "map": self.table_map},
             "daq": {"temp_noise_c": self.temp_noise_c, "channels": self.daq_channels},
             "faults": self.faults,
         }
@@ -186,6 +191,7 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
         effects[name] = full
     th = {k: v for k, v in (data.get("thermal") or {}).items() if v is not None}
     tb = {k: v for k, v in (data.get("table") or {}).items() if v is not None}
+    table_map = tb.pop("map", DEFAULT_TABLE_MAP)
     plant = plant_config_from_dict(gyro.get("plant"))
     problem = check_plant(plant)
     if problem:
@@ -204,6 +210,7 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
         daq_channels=int((data.get("daq") or {}).get("channels") or 16),
         thermal=ThermalParams(**th),
         table=TableParams(**tb),
+        table_map=table_map,
         plant=plant,
         temp_noise_c=float(((data.get("daq") or {}).get("temp_noise_c")) if (data.get("daq") or {}).get("temp_noise_c") is not None else 0.03),
         faults=data.get("faults") or {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []},

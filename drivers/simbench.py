@@ -47,7 +47,8 @@ class SimulatedBench:
         self.faults.attach(self)
         self.chamber = ChamberDouble(self.chamber_model, register_map, transport=chamber_transport, port=tcp_port,
                                      faults=self.faults)
-        self.table = TableDouble(self.table_model, clock, faults=self.faults, world_lock=self.world_lock)
+        self.table = TableDouble(self.table_model, clock, faults=self.faults, world_lock=self.world_lock,
+                                 command_map=config.table_map)
         self.daq = DaqDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
         # the SCPI scanner and supply: the same DUTs, read and powered the way a lab's own instruments do
         self.scanner = ScannerDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
@@ -77,7 +78,7 @@ class SimulatedBench:
             "name": "simulated bench",
             "engine": limits["engine"],
             "chamber": ch,
-            "rate_table": {"port": self.table.path, "max_rate_dps": self.config.table.max_rate_dps,
+            "rate_table": {"port": self.table.path, "map": self.table.map.name, "max_rate_dps": self.config.table.max_rate_dps,
                            "max_accel_dps2": self.config.table.max_accel_dps2,
                            "identity": _exactly(self.table.ident)},
             "daq": {"port": self.daq.path, "identity": _exactly(self.daq.ident), "channels": len(self.dut_model.channels)},

@@ -19,7 +19,7 @@ from bench.physics import TableParams
 from drivers.ratetable.commandmap import builtin_maps, load_command_map
 from drivers.ratetable.driver import RateTableDriver
 from drivers.ratetable.sim import TableDouble, TableModel
-from test_drivers_protocol import ScriptedSerialPeer
+from tests.test_drivers_protocol import ScriptedSerialPeer
 
 import numpy as np
 
@@ -72,7 +72,7 @@ def test_aerosmith_driver_session_is_byte_exact():
     assert out["done"] is True
 
 
-@pytest.mark.parametrize("name", ["aerosmith"])
+@pytest.mark.parametrize("name", ["aerosmith", "scpi_table"])
 def test_nothing_but_identify_is_sent_before_identification(name):
     peer = ScriptedSerialPeer([b">"])
     drv = RateTableDriver(peer.path, timeout_s=0.2, retries=0, command_map=name).open()
@@ -86,7 +86,7 @@ def test_nothing_but_identify_is_sent_before_identification(name):
         drv.close()
 
 
-@pytest.mark.parametrize("name", ["aerosmith"])
+@pytest.mark.parametrize("name", ["aerosmith", "scpi_table"])
 def test_values_outside_the_map_are_refused_before_sending(name):
     peer = ScriptedSerialPeer([b"T\r\n>" if name == "aerosmith" else b"T\n"])
     drv = RateTableDriver(peer.path, timeout_s=0.5, retries=0, max_rate_dps=1e6, max_accel_dps2=1e6,
@@ -104,6 +104,62 @@ def test_values_outside_the_map_are_refused_before_sending(name):
         assert peer.received == sent
     finally:
         drv.close()
+
+
+SCPI_SESSION = [  # settings are joined to the error query; the answer is the queue's head
+    (b"*IDN?\n", b"ACME,RT-1,42,2.1\n"),
+    (b"SYST:COMM:WDOG 0.0;:SYST:ERR?\n", b'0,"No error"\n'),
+    (b"OUTP:STAT ON;:SYST:ERR?\n", b'+0,"No error"\n'),
+    (b"SOUR:ACC 20.0000;:SYST:ERR?\n", b'0,"No error"\n'),
+    (b"SOUR:RATE -12.5000;:SYST:ERR?\n", b'0,"No error"\n'),
+    (b"MEAS:RATE?\n", b"-12.4990\n"),
+    (b"MEAS:POS?\n", b"181.2500\n"),
+    (b"STAT:OPER:COND?\n", b"5\n"),
+    (b"SOUR:RATE:SETT? 0.0500\n", b"1\n"),
+    (b"ABOR;:SYST:ERR?\n", b'0,"No error"\n'),
+    (b"OUTP:STAT OFF;:SYST:ERR?\n", b'0,"No error"\n'),
+    (b"OUTP:PROT:CLE;:SYST:ERR?\n", b'0,"No error"\n'),
+]
+
+
+def test_scpi_driver_session_is_byte_exact():
+    peer = ScriptedSerialPeer([reply for _, reply in SCPI_SESSION])
+    drv = RateTableDriver(peer.path, timeout_s=0.5, retries=0, command_map="scpi_table").open()
+    try:
+        out = _drive_session(drv)
+    finally:
+        drv.close()
+    assert peer.received == [sent for sent, _ in SCPI_SESSION]
+    assert out["identity"] == "ACME,RT-1,42,2.1" and out["rate"] == -12.499 and out["position"] == 181.25
+    assert out["status"]["at_rate"] and out["status"]["servo_on"] and not out["status"]["moving"]
+    assert out["done"] is True
+
+
+def test_scpi_refusal_from_the_error_queue_is_raised_with_the_reason_named():
+    peer = ScriptedSerialPeer([b"ACME,RT-1,42,2.1\n", b'-221,"Settings conflict;servo off"\n', b"24\n"])
+    drv = RateTableDriver(peer.path, timeout_s=0.5, retries=3, command_map="scpi_table").open()
+    try:
+        drv.identify()
+        with pytest.raises(ProtocolError) as e:
+            drv.run(5.0)
+    finally:
+        drv.close()
+    assert "-221 Settings conflict;servo off" in str(e.value) and "watchdog tripped (status word 24)" in str(e.value)
+    assert peer.received[1:] == [b"SOUR:RATE 5.0000;:SYST:ERR?\n", b"STAT:OPER:COND?\n"]  # refused once, not retried
+
+
+def test_scpi_setting_answered_by_something_else_is_retried_as_garbled():
+    faults = []
+    peer = ScriptedSerialPeer([b"ACME\n", b"12.0\n", b'0,"No error"\n'])
+    drv = RateTableDriver(peer.path, timeout_s=0.5, retries=2, command_map="scpi_table",
+                          on_fault=lambda k, m: faults.append(m)).open()
+    try:
+        drv.identify()
+        drv.stop()
+    finally:
+        drv.close()
+    assert len(faults) == 1 and "not an error-queue answer" in faults[0]
+    assert peer.received[1:] == [b"ABOR;:SYST:ERR?\n"] * 2
 
 
 # -- the double: what it answers, byte for byte --------------------------------------------------------
@@ -148,6 +204,37 @@ def test_aerosmith_double_answers_byte_exact():
         port.close()
         double.close()
     assert [line for _, line in double.model.commands][:3] == ["VER", "JOG5", "SRV2"]
+
+
+SCPI_DOUBLE = [  # (sent, answered); None: a setting without the error query answers nothing
+    (b"SOUR:RATE 5;:SYST:ERR?\n", b'-221,"Settings conflict;servo off"\n'),
+    (b"OUTP:STAT 2;:SYST:ERR?\n", None),  # a command error: the rest of the line is not executed
+    (b"SYST:ERR?\n", b'-104,"Data type error;OUTP:STAT takes OFF or ON"\n'),
+    (b"outp:stat on\n", None),
+    (b"SYST:ERR?\n", b'0,"No error"\n'),
+    (b"SOUR:RATE 400;:SYST:ERR?\n", b'-222,"Data out of range;rate outside +-300.0"\n'),
+    (b"SOUR:ACC 10;:SOUR:RATE 5;:SYST:ERR?\n", b'0,"No error"\n'),
+    (b"STAT:OPER:COND?;MEAS:POS?\n", b"3;0.0000\n"),
+    (b"SOUR:RATE:SETT?\n", b"0\n"),
+    (b"FOO:BAR 1;:SYST:ERR?\n", None),
+    (b"SYST:ERR?\n", b'-113,"Undefined header;unknown command \'FOO:BAR\'"\n'),
+    (b"SYST:COMM:WDOG -1;:SYST:ERR?\n", b'-222,"Data out of range;seconds -1 outside [0, 86400]"\n'),
+    (b"ABOR;:SYST:ERR?\n", b'0,"No error"\n'),
+]
+
+
+def test_scpi_double_answers_byte_exact_and_keeps_its_error_queue():
+    clock = VirtualClock()
+    double = _double("scpi_table", clock)
+    port = serial.serial_for_url(double.path, timeout=0.2)
+    try:
+        assert _exchange(port, b"*IDN?\n", b"\n") == double.ident.encode() + b"\n"
+        got = [(sent, _exchange(port, sent, b"\n") or None) for sent, _ in SCPI_DOUBLE]
+    finally:
+        port.close()
+        double.close()
+    assert got == SCPI_DOUBLE
+    assert double.ident.startswith("GYROBENCH,SIM-RATE-TABLE-SCPI,")
 
 
 # -- the loader: maps are validated, errors name the place ------------------------------------------------
@@ -196,3 +283,126 @@ def test_a_map_missing_a_command_names_it(tmp_path):
     with pytest.raises(InputError) as e:
         load_command_map(str(path))
     assert "no clear_fault" in str(e.value) and "key 'commands'" in str(e.value)
+
+
+# -- the same driver and double run a full smoke dry run with either map ---------------------------------
+
+def _smoke(tmp_path, name: str):
+    from bench.benchconfig import bench_from_dict
+    from bench.engine import Engine
+    from bench.instruments import open_instruments
+    from bench.procedure import load_procedure
+    from bench.simconfig import load_sim_config
+    from bench.store import RunStore
+    from drivers.simbench import SimulatedBench
+    from tests.conftest import ROOT
+
+    clock = VirtualClock()
+    cfg = load_sim_config(None)
+    cfg.table_map = name
+    sim = SimulatedBench(cfg, clock)
+    bench = bench_from_dict(sim.bench_config())
+    store = RunStore.create(tmp_path / name)
+    engines: list = []
+    inst = open_instruments(bench, clock, lambda k, m: engines and engines[0].on_fault(k, m))
+    engine = Engine(load_procedure(ROOT / "procedures" / "smoke.yaml"), bench, clock, store, inst)
+    engines.append(engine)
+    try:
+        status = engine.run()
+        state = sim.state()
+    finally:
+        inst.close()
+        sim.close()
+    return status, store.dwells(), state, [line for _, line in sim.table_model.commands], sim.table.map
+
+
+@pytest.mark.slow
+def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tmp_path):
+    runs = {name: _smoke(tmp_path, name) for name in ("aerosmith", "scpi_table")}
+    for name, (status, dwells, state, lines, cmap) in runs.items():
+        assert status == "completed", name
+        assert abs(state["table_rate_dps"]) < 1e-6 and not state["table_servo"]
+        assert lines[0] == cmap.line("identify")  # identified before anything else was sent
+        parts = [p for line in lines for p in (line.split(cmap.framing.compound) if cmap.framing.compound else [line])]
+        undeclared = [p for p in parts if cmap.match(p.strip()) is None]
+        assert undeclared == [], name
+        roles = {cmap.match(p.strip())[0].name for p in parts}
+        assert {"identify", "servo", "acceleration", "rate_mode", "stop", "rate", "status", "watchdog"} <= roles
+        safe = lines[lines.index(cmap.setting_line("servo", False)) - 10:]
+        assert all(line in safe for line in (cmap.setting_line(r, *a.values()) for r, a in cmap.stop_sequence))
+    (_, a, _, a_lines, _), (_, b, _, b_lines, _) = runs["aerosmith"], runs["scpi_table"]
+    assert a_lines != b_lines  # two command styles on the wire …
+    strip = lambda d: (d.temperature_sp_c, d.rate_cmd_dps, d.n_samples, d.lost_frames, d.table_rate_meas_dps)
+    assert [strip(d) for d in a] == [strip(d) for d in b]  # … and the same campaign recorded
+
+
+@pytest.mark.slow
+def test_a_dry_run_on_the_scpi_table_from_the_command_line(tmp_path, capsys):
+    from tests.test_bad_inputs import _cli
+    from tests.conftest import ROOT
+
+    sim_yaml = tmp_path / "sim.yaml"
+    sim_yaml.write_text("table:\n  map: scpi_table\n")
+    rc, out = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--sim-config", str(sim_yaml),
+                    "--runs", str(tmp_path / "runs"), "--name", "s", "--quiet"], capsys)
+    assert rc == 0 and "VERIFIED by read-back" in out, out
+    from bench.store import RunStore
+
+    meta = RunStore.open(tmp_path / "runs" / "s").meta("bench_config")
+    assert meta["rate_table"]["map"] == "scpi_table"
+
+
+# -- bench config and sim config select the map by name ----------------------------------------------------
+
+BENCH = "chamber: {transport: tcp, port: 502}\nrate_table: {port: /dev/ttyUSB0%s}\ndaq: {port: /dev/ttyUSB1}\n"
+
+
+@pytest.mark.parametrize("extra,key,allowed", [
+    (", map: acutrol", "rate_table.map", "aerosmith | scpi_table"),
+    (", map: ../elsewhere/table.yaml", "rate_table.map", "aerosmith | scpi_table"),
+    (", map: scpi_table, max_rate_dps: 20000", "rate_table.max_rate_dps", "[-10000, 10000] (map scpi_table"),
+    (", watchdog: 48 h", "rate_table.watchdog", "[0, 86400] (map aerosmith"),
+])
+def test_bench_config_refuses_a_bad_table_map_naming_the_key_and_allowed(tmp_path, extra, key, allowed):
+    from bench.benchconfig import load_bench
+
+    path = tmp_path / "bench.yaml"
+    path.write_text(BENCH % extra)
+    with pytest.raises(InputError) as e:
+        load_bench(path)
+    text = str(e.value)
+    assert f"{path}:2:" in text and f"key '{key}'" in text and allowed in text, text
+
+
+def test_bench_config_selects_a_map_by_name_or_by_a_path_beside_it(tmp_path):
+    from bench.benchconfig import load_bench
+
+    path = tmp_path / "bench.yaml"
+    path.write_text(BENCH % ", map: scpi_table")
+    assert load_bench(path)["rate_table"]["map"] == "scpi_table"
+    path.write_text(BENCH % "")
+    assert load_bench(path)["rate_table"]["map"] == "aerosmith"
+    own = tmp_path / "maps" / "ours.yaml"
+    own.parent.mkdir()
+    own.write_text(open(load_command_map("scpi_table").source).read().replace("name: scpi_table", "name: ours"))
+    path.write_text(BENCH % ", map: maps/ours.yaml")
+    loaded = load_bench(path)["rate_table"]["map"]
+    assert loaded == str(own) and load_command_map(loaded).name == "ours"
+    own.write_text(own.read_text().replace("header: \"ABOR\"", "header: \"AB OR\""))
+    with pytest.raises(InputError, match=r"ours.yaml:\d+:\d+: key 'commands.stop.header'"):
+        load_bench(path)
+
+
+# -- the protocol doc is the maps -----------------------------------------------------------------------
+
+def test_protocol_doc_is_generated_from_the_maps():
+    from drivers.ratetable.docgen import render
+    from tests.conftest import ROOT
+
+    doc = (ROOT / "docs" / "ratetable-protocol.md").read_text()
+    assert doc == render(), "docs/ratetable-protocol.md is stale: python -m drivers.ratetable.docgen > docs/ratetable-protocol.md"
+    for name in builtin_maps():
+        cmap = load_command_map(name)
+        assert f"## `{name}`" in doc
+        for cmd in cmap.commands.values():
+            assert f"`{cmd.header}" in doc

@@ -1,1 +1,1 @@
-"""Single-axis rate table, Aerosmith-style ASCII over serial: driver and simulated double."""
+"""Single-axis rate table over serial: a driver and a simulated double that both speak a declared command map (maps/*.yaml)."""

@@ -276,7 +276,7 @@ class ErrorSpec:
         return self.format.format(code=c.code, text=text)
 
     def render_no_error(self) -> str:
-        return self.format.format(code=self.no_error.code, text=self.no_error.text)
+        return self.format.format(code=self.no_error.code, text=self.no_error.title)
 
 
 @dataclass
@@ -487,3 +487,27 @@ def builtin_maps() -> list[str]:
 def stop_lines(cmap: CommandMap) -> list[str]:
     """The lines the safe state's stop sequence sends, in order."""
     return [cmap.setting_line(role, *(args[a.name] for a in cmap[role].args)) for role, args in cmap.stop_sequence]
+
+
+MAP_OPTION_DOC = " | ".join(builtin_maps()) + " | path to a command map YAML inside the bench config's folder"
+
+
+def map_option_problem(value: str) -> str | None:
+    """Why ``value`` cannot name a command map in a config (a built-in name, or a path to a YAML file)."""
+    if Path(value).suffix or "/" in value or "\\" in value:
+        return None
+    return None if value in builtin_maps() else "unknown rate-table command map"
+
+
+def bench_limit_problems(cmap: CommandMap, rate_table: dict) -> list[tuple[str, float, str]]:
+    """(key, value, allowed) for each of a bench config's ``rate_table`` limits the map's table would refuse,
+    so that a config is refused when it is loaded rather than when the limit is first sent."""
+    out = []
+    for key, role, value in (("max_rate_dps", "rate_mode", rate_table["max_rate_dps"]),
+                             ("max_accel_dps2", "acceleration", rate_table["max_accel_dps2"]),
+                             ("watchdog", "watchdog", rate_table["watchdog"] or 0.0)):
+        arg = cmap[role].args[0]
+        bad = arg.problem(value) or (role == "rate_mode" and arg.problem(-value))
+        if bad:
+            out.append((key, value, f"{arg.range_text()} (map {cmap.name}, commands.{role}.{arg.name})"))
+    return out

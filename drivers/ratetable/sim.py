@@ -50,6 +50,9 @@ class TableModel:
         self.dyn.halt(self.clock.now())
 
 
+COMMAND_ERRORS = ("non_ascii", "unknown_command", "bad_argument")  # the line itself is wrong, not its effect
+
+
 class _Refused(Exception):
     """A command the table refuses: the map's condition name and the detail text."""
 
@@ -148,7 +151,9 @@ class TableDouble:
                 value = self._execute(part.strip(), t)
             except _Refused as exc:
                 self.error_queue.append(errors.render(exc.condition, exc.detail))
-                break  # the rest of a compound line is not executed after an error
+                if exc.condition in COMMAND_ERRORS:
+                    break  # the parser gives up on the rest of the line; after an execution error it goes on
+                continue
             if value is not None:
                 answers.append(value)
         return self._frame(self.map.framing.compound.join(answers)) if answers else None
