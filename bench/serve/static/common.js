@@ -7,10 +7,12 @@ const bench = {
     const h = Math.floor(s / 3600), m = Math.floor((s % 3600) / 60), sec = s % 60;
     return `${h}:${String(m).padStart(2, "0")}:${String(sec).padStart(2, "0")}`;
   },
-  clock(t) {  // POSIX seconds -> local date and time, short
+  clock(t) {  // POSIX seconds -> local date and time, short; with seconds when it is within the hour
     if (!t) return "–";
     const d = new Date(t * 1000), now = new Date();
-    const time = d.toLocaleTimeString([], {hour: "2-digit", minute: "2-digit"});
+    const near = Math.abs(d - now) < 3600e3;
+    const time = d.toLocaleTimeString([], near ? {hour: "2-digit", minute: "2-digit", second: "2-digit"}
+                                              : {hour: "2-digit", minute: "2-digit"});
     return d.toDateString() === now.toDateString() ? time : `${d.toLocaleDateString([], {month: "short", day: "numeric"})} ${time}`;
   },
   statusClass(status) {
