@@ -275,3 +275,12 @@ def test_a_port_in_use_is_refused_with_exit_2(site, capsys):
         port = taken.getsockname()[1]
         code, err = _cli(capsys, str(runs), "--port", str(port))
     assert code == 2 and f"127.0.0.1:{port}" in err and "cannot listen" in err
+
+
+def test_a_run_with_many_events_sends_only_the_latest(site, monkeypatch):
+    import bench.serve.data as data
+
+    runs, _ = site
+    monkeypatch.setattr(data, "MAX_EVENTS", 5)
+    d = _get(create_app(runs).test_client(), "/api/runs/done").get_json()
+    assert [e["i"] for e in d["events"]] == list(range(d["events_total"] - 5, d["events_total"]))

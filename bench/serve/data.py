@@ -21,6 +21,7 @@ FAULT_KINDS = ("fault", "comm_loss", "comm_restored", "interlock", "interlock_cl
                "safe_state_alarm", "store_damage", "guardian_safe_state")
 REPORT_INDEXES = {"fit.json": ("report.html", "report.md", "fit.json", "scale_factor.h"),
                   "diagnosis.json": ("diagnosis.html", "diagnosis.md", "diagnosis.json")}
+MAX_EVENTS = 2000  # events sent at most per request (the latest)
 MAX_REPORT_DEPTH = 3  # folders below a --reports directory searched for reports
 MAX_REPORT_ENTRIES = 5000  # directory entries looked at per scan, so a huge tree cannot stall a page
 
@@ -114,9 +115,11 @@ def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
         mon["pv"].append(_num(pv))
         mon["rate"].append(_num(rate))
         mon["dut"].append(_num(dut))
-    out["events_total"] = len(view.events)
+    out["events_total"] = total = len(view.events)
+    first = max(events_from, total - MAX_EVENTS)  # the page shows the latest; a flaky bus can log tens of thousands
     out["events"] = [{"i": i, "t_bench": _num(e["t_bench"]), "t_wall": e["t_wall"], "kind": e["kind"], "step": e["step"],
-                      "message": e["message"], "fault": e["kind"] in FAULT_KINDS} for i, e in enumerate(view.events) if i >= events_from]
+                      "message": e["message"], "fault": e["kind"] in FAULT_KINDS}
+                     for i, e in enumerate(view.events[first:], start=first)]
     out["lost_frames"] = [{"step": d.step, "temperature_c": d.temperature_sp_c, "rate_dps": d.rate_cmd_dps,
                            "lost_frames": d.lost_frames, "samples": d.n_samples}
                           for d in view.dwells if d.lost_frames]

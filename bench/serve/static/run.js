@@ -107,6 +107,7 @@
     }
     if (d.events.length) {
       state.events.push(...d.events);
+      if (state.events.length > 4000) state.events = state.events.slice(-2000);  // the page shows the latest only
       state.eventsFrom = d.events_total;
       const recent = state.events.slice(-200).reverse();
       $("events-body").replaceChildren(...recent.map(eventRow));
