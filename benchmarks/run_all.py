@@ -3,7 +3,8 @@
 Not part of `make test`. Figures: full paper campaign dry run (simulated/wall ratio, and wall time
 relative to generating the same samples in-process with no transport), fit + report time and
 peak memory on that campaign, DAQ stream throughput over a pty, run-store write rate, and the
-round-trip latency of a chamber register read and a rate-table query.
+round-trip latency of a chamber register read and a rate-table query, and a 16-DUT fixture's dry run
+and lot report against one DUT's (benchmarks/fixture.py).
 """
 
 from __future__ import annotations
@@ -185,6 +186,10 @@ def main() -> None:
     sk = soak()
     ps = plant_synthesis()
     pm = plant_matrix()
+    from benchmarks.fixture import measure as fixture_measure, rows as fixture_rows
+
+    with tempfile.TemporaryDirectory() as d:
+        fx = fixture_measure(Path(d))
     rows = [
         ("paper campaign dry run: bench time / wall time", f"{c['ratio']:.0f}×", f"{c['bench_s'] / 3600:.1f} h in {c['engine_wall_s']:.1f} s"),
         ("paper campaign: wall time vs in-process generation", f"{c['engine_wall_s'] / base:.1f}×", f"{c['engine_wall_s']:.1f} s vs {base:.2f} s"),
@@ -204,6 +209,7 @@ def main() -> None:
         ("rate-table query (pty)", f"{tr['table_query_ms']:.2f} ms", "round trip"),
         ("DAQ stream over a pty", f"{tr['daq_frames_per_s']:,.0f} frames/s", "generation included"),
         ("run-store write", f"{tr['store_samples_per_s']:,.0f} samples/s", "durable transactions"),
+        *fixture_rows(fx),
     ]
     w = max(len(r[0]) for r in rows)
     print(f"{'measure'.ljust(w)} | value | detail")
