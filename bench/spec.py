@@ -192,6 +192,7 @@ class Measurement:
     outcome: Outcome
     at: str = ""
     note: str = ""
+    uncertainty: float | None = None  # standard uncertainty of the value, where the analysis gives one
 
     @property
     def name(self) -> str:
@@ -203,25 +204,31 @@ class Measurement:
 
     def value_text(self) -> str:
         """The value with its units in the report's number format ('—' when not measured)."""
-        from bench.analysis.numbers import fmt
+        from bench.analysis.numbers import fmt, pm
 
-        return "—" if self.value is None else f"{fmt(self.value)} {self.units}"
+        if self.value is None:
+            return "—"
+        return f"{pm(self.value, self.uncertainty) if self.uncertainty else fmt(self.value)} {self.units}"
 
     def to_json(self) -> dict:
-        return {"name": self.name, "value": self.value, "units": self.units,
+        return {"name": self.name, "value": self.value, "uncertainty": self.uncertainty, "units": self.units,
                 "limits": {"min": self.limit.low, "max": self.limit.high}, "outcome": self.outcome.value,
                 "at": self.at or None, "note": self.note or None, "description": self.quantity.description}
 
 
-def judge(q: Quantity, value: float | None, limit: Limit | None, at: str = "", note: str = "") -> Measurement:
-    """A measurement of ``q`` judged against ``limit`` (None or unbounded: recorded, not judged)."""
+def judge(q: Quantity, value: float | None, limit: Limit | None, at: str = "", note: str = "",
+          uncertainty: float | None = None) -> Measurement:
+    """A measurement of ``q`` judged against ``limit`` (None or unbounded: recorded, not judged).
+
+    The value itself is judged (as OpenHTF does); its uncertainty is reported beside it, not folded in."""
     limit = limit or Limit()
     if value is None or not math.isfinite(value):
         outcome = Outcome.NO_LIMIT if limit == Limit() else Outcome.NOT_MEASURED
         return Measurement(q, None, limit, outcome, "", note)
+    u = float(uncertainty) if uncertainty is not None and math.isfinite(uncertainty) and uncertainty > 0 else None
     if limit == Limit():
-        return Measurement(q, float(value), limit, Outcome.NO_LIMIT, at, note)
-    return Measurement(q, float(value), limit, Outcome.PASS if limit.holds(value) else Outcome.FAIL, at, note)
+        return Measurement(q, float(value), limit, Outcome.NO_LIMIT, at, note, u)
+    return Measurement(q, float(value), limit, Outcome.PASS if limit.holds(value) else Outcome.FAIL, at, note, u)
 
 
 def verdict(measurements: Iterable[Measurement]) -> Outcome:
@@ -265,8 +272,8 @@ def evaluate(result: "AnalysisResult", spec: Spec | None) -> list[Measurement]:
     ieee = result.ieee or []
     out = []
 
-    def add(q: Quantity, value, at: str = "", note: str = "") -> None:
-        out.append(judge(q, value, limits.get(q), at, note))
+    def add(q: Quantity, value, at: str = "", note: str = "", uncertainty: float | None = None) -> None:
+        out.append(judge(q, value, limits.get(q), at, note, uncertainty))
 
     v, at = _worst([(x.get("nonlinearity_ppm_fs"), _at(x["setpoint_c"])) for x in ieee])
     add(Quantity.SF_NONLINEARITY, v, at, "" if v is not None else "needs three non-zero rates at a temperature")
@@ -285,30 +292,32 @@ def evaluate(result: "AnalysisResult", spec: Spec | None) -> list[Measurement]:
     else:
         add(Quantity.RESIDUAL, None, "", "needs the combined k(Ω,T) fit (three or more temperatures)")
 
-    bias = [(x["bias_mv"], _at(x["setpoint_c"])) for x in ieee if x.get("bias_mv") is not None]
+    bias = [(x["bias_mv"], _at(x["setpoint_c"]), x.get("bias_se_mv")) for x in ieee if x.get("bias_mv") is not None]
     lim = limits.get(Quantity.BIAS)
     if bias and lim is not None and lim.low is not None and lim.high is not None:
         mid = (lim.low + lim.high) / 2  # the temperature nearest a limit (or beyond it)
-        v, at = max(bias, key=lambda r: abs(r[0] - mid))
+        v, at, u = max(bias, key=lambda r: abs(r[0] - mid))
     elif bias and lim is not None and lim.low is not None:
-        v, at = min(bias)
+        v, at, u = min(bias, key=lambda r: r[0])
     else:
-        v, at = max(bias) if bias else (None, "")
-    add(Quantity.BIAS, v, at, "" if bias else "needs a zero-rate dwell")
+        v, at, u = max(bias, key=lambda r: r[0]) if bias else (None, "", None)
+    add(Quantity.BIAS, v, at, "" if bias else "needs a zero-rate dwell", u)
     if len(bias) >= 2:
         k = abs(sum(x["scale_factor_mv_per_dps"] for x in ieee) / len(ieee))
-        spread = (max(b for b, _ in bias) - min(b for b, _ in bias)) / k if k > 0 else None
+        spread = (max(b[0] for b in bias) - min(b[0] for b in bias)) / k if k > 0 else None
         add(Quantity.BIAS_VARIATION, spread, f"over {len(bias)} temperatures")
     else:
         add(Quantity.BIAS_VARIATION, None, "", "needs zero-rate dwells at two temperatures")
 
     allan = result.allan or []
-    v, at = _worst([(a.get("arw_deg_per_sqrt_h"), _at(a["setpoint_c"])) for a in allan])
-    add(Quantity.ARW, v, at, "" if v is not None else "needs a zero-rate dwell long enough for the Allan deviation")
-    rows = [(a.get("bias_instability_deg_per_h"), _at(a["setpoint_c"])) for a in allan]
-    v, at = _worst(rows)
-    bound = any(a.get("bias_instability_is_bound") for a in allan if _at(a["setpoint_c"]) == at)
-    add(Quantity.BIAS_INSTABILITY, v, at,
-        ("an upper bound: the Allan deviation still falls at the longest τ" if bound else "")
-        if v is not None else "needs a zero-rate dwell long enough for the Allan deviation")
+    for q, key, missing in ((Quantity.ARW, "arw", ""), (Quantity.BIAS_INSTABILITY, "bias_instability", "")):
+        unit_key = "deg_per_sqrt_h" if q is Quantity.ARW else "deg_per_h"
+        rows = [a for a in allan if a.get(f"{key}_{unit_key}") is not None]
+        if not rows:
+            add(q, None, "", "needs a zero-rate dwell long enough for the Allan deviation")
+            continue
+        worst = max(rows, key=lambda a: a[f"{key}_{unit_key}"])
+        note = ("an upper bound: the Allan deviation still falls at the longest τ"
+                if q is Quantity.BIAS_INSTABILITY and worst.get("bias_instability_is_bound") else "")
+        add(q, worst[f"{key}_{unit_key}"], _at(worst["setpoint_c"]), note, worst.get(f"{key}_uncertainty_{unit_key}"))
     return out

@@ -6,6 +6,8 @@ import base64
 import html
 import io
 import json
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
@@ -15,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.analysis import models as M  # noqa: E402
+from bench.analysis.numbers import fmt, fmt_unc, pm  # noqa: E402
 from bench.analysis.pipeline import AnalysisResult, check_fits  # noqa: E402
 from bench.errors import InputError, Place  # noqa: E402
 from bench.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
@@ -95,11 +98,14 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         fig, ax = plt.subplots(figsize=(6.4, 4))
         cmap = plt.get_cmap("coolwarm")
         for i, row in enumerate(r.allan):
-            ax.loglog(row["tau_s"], row["adev_dps"], marker=".", color=cmap(i / max(len(r.allan) - 1, 1)),
-                      label=f"{row['setpoint_c']:g} °C")
+            colour = cmap(i / max(len(r.allan) - 1, 1))
+            ax.loglog(row["tau_s"], row["adev_dps"], marker=".", color=colour, label=f"{row['setpoint_c']:g} °C")
+            if row.get("arw_deg_per_sqrt_h"):  # the −1/2-slope line ARW is read from (at τ = 1 s)
+                tau = np.array(row["tau_s"])
+                ax.loglog(tau, row["arw_deg_per_sqrt_h"] / 60.0 / np.sqrt(tau), ls=":", lw=0.8, color=colour)
         ax.set_xlabel("τ (s)")
         ax.set_ylabel("Allan deviation (°/s)")
-        ax.set_title("Allan deviation of the zero-rate dwell")
+        ax.set_title("Allan deviation of the zero-rate dwell (dotted: ARW line)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7, ncol=2)
         figs["allan"] = _png(fig)
@@ -118,59 +124,173 @@ def figures(r: AnalysisResult) -> dict[str, str]:
     return figs
 
 
-def _coef_rows(res) -> list[tuple[str, str, str, str]]:
-    return [(n, f"{v:.8g}", f"{s:.3g}", u) for n, v, s, u in zip(res.names, res.coef, res.se, res.units)]
+@dataclass
+class Section:
+    """One table of the report, shared by the HTML and Markdown renderings: the first row is the header.
+
+    ``kind`` "kv" is a two-column item/value table (left-aligned); "data" a table of numbers."""
+
+    title: str
+    rows: list[tuple[str, ...]]
+    notes: list[str] = field(default_factory=list)
+    kind: str = "data"
 
 
-def acceptance_section(r: AnalysisResult) -> tuple[str, list[tuple], list[str]]:
+COEF_HEAD = ("coefficient", "value", "std error", "unit")
+
+
+def _coef_rows(res) -> list[tuple[str, ...]]:
+    """Each coefficient with value and standard error to the same decimal place (numbers.fmt_unc)."""
+    return [(n, *fmt_unc(float(v), float(e)), u) for n, v, e, u in zip(res.names, res.coef, res.se, res.units)]
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "not recorded"
+    return f"{seconds / 3600:.2f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.1f} s"
+
+
+def _utc_text(iso: str | None) -> str:
+    return "not recorded" if not iso else iso.replace("T", " ").replace("Z", " UTC")
+
+
+def dut_label(r: AnalysisResult) -> str:
+    """The DUT as the report names it: channel and serial (a summary table names none)."""
+    if r.kind == "summary":
+        return "not identified (summary table)"
+    return f"channel {r.dut}, serial {r.dut_serial}" if r.dut_serial else f"channel {r.dut} (serial not recorded)"
+
+
+def run_section(r: AnalysisResult) -> Section:
+    """Who, what, when and where: DUT, operator, run dates and duration, bench, procedure, campaign."""
+    run = r.run
+    nr = "not recorded"
+    rows = [("item", "value"), ("DUT", dut_label(r)), ("Operator", run.operator or nr),
+            ("Run started", _utc_text(run.started_utc)), ("Run ended", _utc_text(run.ended_utc))]
+    if run.bench_time_s is not None:
+        wall = f"; {_duration(run.wall_time_s)} on the wall clock" if run.wall_time_s is not None else ""
+        rows.append(("Duration", f"{_duration(run.bench_time_s)} bench time{wall}"))
+    else:
+        rows.append(("Duration", nr))
+    mode = {"sim": "dry run on the simulated instruments", "hardware": "hardware"}.get(run.mode or "", run.mode or nr)
+    rows += [("Mode", mode), ("Bench", run.bench or nr), ("Procedure", run.procedure or nr)]
+    if r.campaign is not None:
+        c = r.campaign
+        planned = c["dwells_planned"] if c["dwells_planned"] is not None else "unknown"
+        rows.append(("Campaign", f"{c['status']}, {c['dwells_stored']} of {planned} planned dwells stored"))
+    rows.append(("Input", f"{r.source} ({r.kind.replace('_', ' ')}), {len(r.dwells)} dwells"))
+    notes = [] if r.kind == "run_store" else ["A recording or summary table carries no run dates or instruments."]
+    return Section("Run", rows, notes, "kv")
+
+
+def instruments_section(r: AnalysisResult) -> Section | None:
+    """Each instrument's identity as it answered at the start of the run."""
+    if not r.run.instruments:
+        return None
+    names = {"chamber": "Temperature chamber", "rate_table": "Rate table", "daq": "DAQ"}
+    rows = [("instrument", "identity")] + [(names.get(k, k.replace("_", " ")), v) for k, v in r.run.instruments.items()]
+    return Section("Instruments", rows, [], "kv")
+
+
+def acceptance_section(r: AnalysisResult) -> Section:
     """Every measurement with its value, units, limits and outcome, and the DUT's verdict."""
     from bench.spec import summary_line
 
-    title = (f"Acceptance: {r.verdict.value} against {r.spec.name or 'the spec'}" if r.spec is not None
-             else "Acceptance: no limits given (measured, not judged)")
+    if r.spec is None:  # nothing to judge: the measurements alone
+        rows = [("measurement", "value", "where / how")] + [
+            (m.name, m.value_text(), " ".join(x for x in (m.at, m.note) if x)) for m in r.measurements]
+        return Section("Measurements (no acceptance limits given)", rows, [summary_line(r.measurements, r.spec) + "."])
+    title = f"Acceptance: {r.verdict.value} against {r.spec.name or 'the spec'}"
     rows = [("measurement", "value", "limits", "outcome", "where / how")] + [
         (m.name, m.value_text(), m.limit.text(), m.outcome.value, " ".join(x for x in (m.at, m.note) if x))
         for m in r.measurements]
-    notes = [summary_line(r.measurements, r.spec) + "."]
-    if r.spec is not None:
-        notes.append(f"Limits from {r.spec.source}. A FAIL is a finding about the DUT, not about the data: the "
-                     "coefficients below are still valid, and the command exited 0.")
-    return title, rows, notes
+    notes = [summary_line(r.measurements, r.spec) + ".",
+             f"Limits from {r.spec.source}. A FAIL is a finding about the DUT, not about the data: the "
+             "coefficients below are still valid, and the command exited 0."]
+    return Section(title, rows, notes)
 
 
-def sections(r: AnalysisResult) -> list[tuple[str, list[tuple], list[str]]]:
-    """(title, table rows, notes) shared by the HTML and Markdown renderings."""
-    out = [acceptance_section(r)]
+def allan_section(r: AnalysisResult) -> Section | None:
+    """ARW and bias instability per temperature, read off the Allan deviation (IEEE Std 952)."""
+    if not r.allan:
+        return None
+    rows = [("setpoint °C", "samples", "duration s", "ARW °/√h", "bias instability °/h", "note")]
+    for a in r.allan:
+        arw = a.get("arw_deg_per_sqrt_h")
+        bi = a.get("bias_instability_deg_per_h")
+        note = f"upper bound: still falling at τ = {fmt(a['tau_s'][-1], 3)} s" if a.get("bias_instability_is_bound") else ""
+        rows.append((f"{a['setpoint_c']:g}", str(a["n_samples"]), f"{a['duration_s']:g}",
+                     "—" if arw is None else pm(arw, a.get("arw_uncertainty_deg_per_sqrt_h") or 0.0),
+                     "—" if bi is None else pm(bi, a.get("bias_instability_uncertainty_deg_per_h") or 0.0), note))
+    return Section("Noise: Allan deviation of the zero-rate dwells (IEEE Std 952)", rows, [
+        "Overlapping Allan deviation of the zero-rate output in °/s (the mV series divided by that temperature's "
+        "scale factor), octave-spaced τ. ARW N: a line of slope −1/2 through the white-noise part of the curve, "
+        "read at τ = 1 s, in °/√h. Bias instability B: the curve's minimum / 0.664, in °/h; when the curve still "
+        "falls at the longest τ the dwell was too short to reach the flat region and B is an upper bound. "
+        "Uncertainties from the Allan deviation's error bars."])
+
+
+def _ieee_section(r: AnalysisResult) -> Section:
+    basis = r.ieee[0].get("temperature_sensitivity_basis")
+    if basis and basis.startswith("quadratic"):
+        sens = "from the quadratic through the per-temperature scale factors (so it differs per row)."
+    elif basis:
+        sens = "from the straight line through the two temperatures, so the same in every row."
+    else:
+        sens = "not available from one temperature."
+    rows = [("setpoint °C", "SF mV/(°/s)", "bias mV", "nonlinearity ppm FS", "asymmetry ppm", "T sens. ppm/°C")]
+    rows += [(f"{x['setpoint_c']:g}", pm(x["scale_factor_mv_per_dps"], x["scale_factor_se"]),
+              pm(x["bias_mv"], x.get("bias_se_mv") or 0.0), fmt(x["nonlinearity_ppm_fs"]),
+              fmt(x["asymmetry_ppm"]), fmt(x.get("temperature_sensitivity_ppm_per_c"))) for x in r.ieee]
+    return Section("IEEE 1431-style figures per temperature", rows, [
+        "SF: least-squares slope of V over every rate at that temperature (± standard error); bias: the zero-rate "
+        "output (± standard error); nonlinearity: largest deviation from that line, ppm of full-scale output; "
+        "asymmetry: (K+ − K−)/K̄. T sens.: the local (dK/dT)/K at that temperature, " + sens])
+
+
+def sections(r: AnalysisResult) -> list[Section]:
+    """Every table of the report, in reading order."""
+    out = [run_section(r)]
+    instruments = instruments_section(r)
+    if instruments is not None:
+        out.append(instruments)
+    out.append(acceptance_section(r))
     if r.combined is not None:
         d, se, _ = M.d_matrix(r.combined)
-        rows = [(f"d{i}·", *[f"{d[i, j]:.6g} ± {1.96 * se[i, j]:.2g}" for j in range(3)]) for i in range(3)]
-        out.append(("Combined model k(Ω,T), eq. (13)/(17): d matrix (±95 %)",
-                    [("", "T⁰", "T¹ (/°C)", "T² (/°C²)")] + rows,
-                    [f"k(Ω,T) = [1 Ω Ω²]·d·[1 T T²]ᵀ in mV/(°/s); Ω in °/s, T = DUT temperature output in °C. "
-                     f"R² {r.combined.r2:.7f}, reduced χ² {r.combined.chi2 / max(r.combined.dof, 1):.2f}, "
-                     f"condition number {r.combined.cond_scaled:.3g} in the fitted (centred, scaled) basis."]))
-        out.append(("Combined model, all coefficients", [("coefficient", "value", "std error", "unit")] + _coef_rows(r.combined), []))
+        rows = [(f"d{i}·", *[pm(float(d[i, j]), float(1.96 * se[i, j])) for j in range(3)]) for i in range(3)]
+        out.append(Section("Combined model k(Ω,T), eq. (13)/(17): d matrix (±95 %)",
+                           [("", "T⁰", "T¹ (/°C)", "T² (/°C²)")] + rows,
+                           [f"k(Ω,T) = [1 Ω Ω²]·d·[1 T T²]ᵀ in mV/(°/s); row i multiplies Ωⁱ (units mV/(°/s)·(°/s)⁻ⁱ·°C⁻ʲ); "
+                            f"Ω in °/s, T = DUT temperature output in °C. R² {r.combined.r2:.7f}, reduced χ² "
+                            f"{fmt(r.combined.chi2 / max(r.combined.dof, 1), 3)}, condition number "
+                            f"{fmt(r.combined.cond_scaled, 3)} in the fitted (centred, scaled) basis."]))
+        out.append(Section("Combined model, all coefficients", [COEF_HEAD] + _coef_rows(r.combined)))
     for direction, res in r.k_of_t.items():
-        out.append((f"k(T), {direction} direction, eq. (12)", [("coefficient", "value", "std error", "unit")] + _coef_rows(res),
-                    [f"R² {res.r2:.6f}"]))
+        out.append(Section(f"k(T), {direction} direction, eq. (12)", [COEF_HEAD] + _coef_rows(res), [f"R² {res.r2:.6f}"]))
     if r.k_of_omega is not None:
-        out.append(("k(Ω), eq. (11)", [("coefficient", "value", "std error", "unit")] + _coef_rows(r.k_of_omega),
-                    [f"R² {r.k_of_omega.r2:.6f}"]))
+        out.append(Section("k(Ω), eq. (11)", [COEF_HEAD] + _coef_rows(r.k_of_omega), [f"R² {r.k_of_omega.r2:.6f}"]))
     if r.compensation:
-        out.append(("Compensation comparison (leave-one-temperature-out)",
-                    [("method", "RMS °/s", "max °/s", "RMS %", "max %")] +
-                    [(c["label"], f"{c['rms_dps']:.4f}", f"{c['max_dps']:.4f}", f"{c['rms_pct']:.3f}", f"{c['max_pct']:.3f}")
-                     for c in r.compensation],
-                    ["Each temperature is predicted by a model fitted on the others; % is of the applied rate (Ω ≠ 0)."]))
+        out.append(Section("Compensation comparison (leave-one-temperature-out)",
+                           [("method", "RMS °/s", "max °/s", "RMS %", "max %")] +
+                           [(c["label"], fmt(c["rms_dps"]), fmt(c["max_dps"]), fmt(c["rms_pct"]), fmt(c["max_pct"]))
+                            for c in r.compensation],
+                           ["Each temperature is predicted by a model fitted on the others; % is of the applied rate (Ω ≠ 0)."]))
     if r.ieee:
-        out.append(("IEEE 1431-style figures per temperature",
-                    [("setpoint °C", "SF mV/(°/s)", "bias mV", "nonlinearity ppm FS", "asymmetry ppm", "T sens. ppm/°C")] +
-                    [(f"{x['setpoint_c']:g}", f"{x['scale_factor_mv_per_dps']:.5f}", f"{x['bias_mv']:.3f}",
-                      f"{x['nonlinearity_ppm_fs']:.0f}", f"{x['asymmetry_ppm']:.0f}",
-                      f"{x.get('temperature_sensitivity_ppm_per_c', float('nan')):.1f}") for x in r.ieee], []))
+        out.append(_ieee_section(r))
+    allan = allan_section(r)
+    if allan is not None:
+        out.append(allan)
     prov = r.provenance
-    out.append(("Provenance", [("item", "value")] + [(k, str(v)) for k, v in prov.items() if v is not None], []))
+    items = [("Input sha256", prov.get("input_sha256")), ("Procedure sha256", prov.get("procedure_sha256")),
+             ("Simulator seed", prov.get("seed")), ("Recorded by", _software(prov.get("run_software_version"))),
+             ("Analysed by", _software(prov.get("software_version"))),
+             ("Kalman filter", "on (§4.1)" if prov.get("kalman") else "off")]
+    out.append(Section("Provenance", [("item", "value")] + [(k, str(v)) for k, v in items if v is not None], [], "kv"))
     return out
+
+
+def _software(version) -> str | None:
+    return None if version is None else f"gyrobench {version}"
 
 
 FIRMWARE_FILES = ("scale_factor.h", "scale_factor.json")
@@ -231,13 +351,25 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
 
 
 CAPTIONS = {
-    "k_vs_t": "Scale factor per temperature and direction with its quadratic fit.",
+    "k_vs_t": "Scale factor per temperature and direction.",
     "k_vs_omega": "Scale factor of every non-zero dwell against rate, coloured by temperature.",
     "residual_map": "Residuals of the combined model at every dwell.",
     "compensation": "Held-out rate error of each compensation method (log scale).",
-    "allan": "Allan deviation of the zero-rate dwell at each temperature.",
+    "allan": "Allan deviation (°/s) of the zero-rate dwell at each temperature.",
     "kalman": "One dwell before and after the Kalman filter (§4.1).",
 }
+
+
+def caption(r: AnalysisResult, name: str) -> str:
+    """A figure's caption, saying only what the figure draws."""
+    if name == "k_vs_t":
+        drawn = [d for d in ("forward", "opposite") if d in r.k_of_t]
+        if drawn:
+            return (f"Scale factor per temperature and direction (95 % bars), with the quadratic k(T) fit of eq. (12) "
+                    f"drawn for the {' and '.join(drawn)} direction{'s' if len(drawn) > 1 else ''}.")
+        return ("Scale factor per temperature and direction (95 % bars); no k(T) fit is drawn: the quadratic of "
+                "eq. (12) needs three temperatures.")
+    return CAPTIONS.get(name, name)
 
 
 def firmware_note(r: AnalysisResult, firmware: bool) -> str:
@@ -250,50 +382,85 @@ def firmware_note(r: AnalysisResult, firmware: bool) -> str:
             "direction, so no scale_factor.h or scale_factor.json was written. Machine-readable results: fit.json.")
 
 
-def _html(r: AnalysisResult, figs: dict, secs: list, firmware: bool = True) -> str:
+def _css() -> str:
+    return (Path(__file__).parent / "templates" / "report.css").read_text(encoding="utf-8")
+
+
+def _outcome_class(text: str) -> str:
+    return text.replace(" ", "-")
+
+
+NUMERIC = re.compile(r"^[-+(≤≥]?\s?[0-9]|^—$")  # a cell that is a number (right-aligned): value, range, limit
+
+
+def _html_table(sec: Section) -> list[str]:
+    """A section as an HTML table: numbers right-aligned in tabular figures, text left, outcomes as badges."""
     esc = html.escape
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>Scale-factor calibration report</title>"
-             "<style>body{font-family:system-ui,sans-serif;max-width:980px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px;"
-             "font-size:13px;text-align:right}td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}"
-             ".warn{background:#fff4d6;border-left:4px solid #e0a800;padding:6px 10px;margin:6px 0}"
-             "figure{display:inline-block;margin:0 10px 16px 0;width:46%;vertical-align:top}figure img{width:100%}"
-             "figcaption{font-size:12px;color:#555}</style></head><body>",
+    head, *body = sec.rows
+    outcome_col = head.index("outcome") if "outcome" in head else None
+
+    def cls(j: int, c: str) -> str:
+        if j == outcome_col:
+            return "text"
+        return "num" if sec.kind != "kv" and j > 0 and NUMERIC.match(c) else "text"
+
+    first = body[0] if body else head
+    out = [f"<div class='scroll'><table{' class=kv' if sec.kind == 'kv' else ''}><thead><tr>"
+           + "".join(f"<th class='{cls(j, c)}'>{esc(h)}</th>" for j, (h, c) in enumerate(zip(head, first)))
+           + "</tr></thead><tbody>"]
+    for row in body:
+        cells = []
+        for j, c in enumerate(row):
+            inner = f"<span class='verdict {_outcome_class(c)}'>{esc(c)}</span>" if j == outcome_col else esc(c)
+            cells.append(f"<td class='{cls(j, c)}'>{inner}</td>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out.append("</tbody></table></div>")
+    out += [f"<p class='note'>{esc(n)}</p>" for n in sec.notes]
+    return out
+
+
+def _html(r: AnalysisResult, figs: dict, secs: list[Section], firmware: bool = True) -> str:
+    esc = html.escape
+    verdict = r.verdict.value
+    parts = ["<!doctype html><html lang='en'><head><meta charset='utf-8'>"
+             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+             f"<title>Scale-factor calibration report</title><style>{_css()}</style></head><body>",
              "<h1>Scale-factor calibration report</h1>",
-             f"<p>Input: <code>{esc(r.source)}</code> ({esc(r.kind)}), DUT {r.dut}, {len(r.dwells)} dwells.</p>"]
+             f"<p>DUT {esc(dut_label(r))} · {len(r.dwells)} dwells · "
+             + (f"acceptance <span class='verdict {_outcome_class(verdict)}'>{esc(verdict)}</span>"
+                if r.spec is not None else "no acceptance limits given") + "</p>"]
     if r.warnings:
         parts.append("<h2>Warnings</h2>" + "".join(f"<div class='warn'>{esc(w)}</div>" for w in r.warnings))
     else:
-        parts.append("<p>No warnings: no dwell lost frames or clipped, and the model fits within its noise.</p>")
-    if figs:
-        parts.append("<h2>Plots</h2>")
-        for name, data in figs.items():
-            parts.append(f"<figure><img alt='{name}' src='data:image/png;base64,{data}'><figcaption>"
-                         f"{esc(CAPTIONS.get(name, name))}</figcaption></figure>")
-    for title, rows, notes in secs:
-        parts.append(f"<h2>{esc(title)}</h2><table>")
-        head, *body = rows
-        parts.append("<tr>" + "".join(f"<th>{esc(c)}</th>" for c in head) + "</tr>")
-        for row in body:
-            parts.append("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in row) + "</tr>")
-        parts.append("</table>")
-        for n in notes:
-            parts.append(f"<p>{esc(n)}</p>")
+        parts.append("<p class='note'>No warnings: no dwell lost frames or clipped, and the model fits within its noise.</p>")
+    for sec in secs:
+        if sec.title == "Provenance" and figs:
+            parts.append("<h2>Plots</h2><div class='figures'>")
+            for name, data in figs.items():
+                parts.append(f"<figure><img alt='{esc(name)}' src='data:image/png;base64,{data}'><figcaption>"
+                             f"{esc(caption(r, name))}</figcaption></figure>")
+            parts.append("</div>")
+        parts.append(f"<h2>{esc(sec.title)}</h2>")
+        parts += _html_table(sec)
     parts.append(f"<p>{esc(firmware_note(r, firmware))}</p>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
-def _markdown(r: AnalysisResult, figs: dict, secs: list, firmware: bool = True) -> str:
-    lines = ["# Scale-factor calibration report", "", f"Input: `{r.source}` ({r.kind}), DUT {r.dut}, {len(r.dwells)} dwells.", ""]
+def _markdown(r: AnalysisResult, figs: dict, secs: list[Section], firmware: bool = True) -> str:
+    lines = ["# Scale-factor calibration report", "",
+             f"DUT {dut_label(r)} · {len(r.dwells)} dwells · "
+             + (f"acceptance **{r.verdict.value}**" if r.spec is not None else "no acceptance limits given"), ""]
     if r.warnings:
         lines += ["## Warnings", ""] + [f"- {w}" for w in r.warnings] + [""]
-    for name in figs:
-        lines += [f"![{CAPTIONS.get(name, name)}](figures/{name}.png)", ""]
-    for title, rows, notes in secs:
-        head, *body = rows
-        lines += [f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(row) + " |" for row in body]
-        lines += [""] + notes + [""]
+    for sec in secs:
+        if sec.title == "Provenance" and figs:
+            lines += ["## Plots", ""]
+            for name in figs:
+                lines += [f"![{caption(r, name)}](figures/{name}.png)", ""]
+        head, *body = sec.rows
+        lines += [f"## {sec.title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in body]
+        lines += [""] + sec.notes + [""]
     lines += [firmware_note(r, firmware), ""]
     return "\n".join(lines)

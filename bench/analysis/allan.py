@@ -12,39 +12,48 @@ import math
 import numpy as np
 
 BI_FACTOR = 0.664  # σ_min = sqrt(2 ln 2 / π) · B for flicker (bias-instability) noise, IEEE 952 C.3
-WHITE_SLOPE_BAND = (-0.75, -0.25)  # local log-log slopes counted as the −1/2 (white rate noise) region
+WHITE_SLOPE_BANDS = ((-0.6, -0.4), (-0.75, -0.25))  # local log-log slopes counted as the −1/2 (white rate noise)
+# region: the tight band first (the knee into the flat part biases N up), the wide one when the tight has no two points
 MIN_SAMPLES = 50
 
 
-def read_arw(tau: np.ndarray, adev: np.ndarray) -> float | None:
-    """N in °/√s from the −1/2-slope fit: the points of the curve's white-noise region (local slope within
-    ``WHITE_SLOPE_BAND``), a line of slope −1/2 through them in log-log, read at τ = 1 s. None if no region."""
+def read_arw(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None) -> tuple[float | None, float | None]:
+    """(N in °/√s, its uncertainty) from the −1/2-slope fit: the points of the curve's white-noise region (local
+    slope within ``WHITE_SLOPE_BANDS``), a line of slope −1/2 through them in log-log, read at τ = 1 s. The
+    uncertainty is N times the mean relative error of those points (not divided down: they are correlated).
+    (None, None) if there is no such region."""
     tau, adev = np.asarray(tau, float), np.asarray(adev, float)
+    err = np.zeros_like(adev) if err is None else np.asarray(err, float)
     ok = (tau > 0) & (adev > 0) & np.isfinite(adev)
-    tau, adev = tau[ok], adev[ok]
+    tau, adev, err = tau[ok], adev[ok], err[ok]
     if tau.size < 2:
-        return None
+        return None, None
     lt, la = np.log10(tau), np.log10(adev)
     slopes = np.diff(la) / np.diff(lt)
-    lo, hi = WHITE_SLOPE_BAND
-    in_band = (slopes >= lo) & (slopes <= hi)
-    pts = np.zeros(tau.size, bool)
-    pts[:-1] |= in_band
-    pts[1:] |= in_band
-    if pts.sum() < 2:
-        return None
-    return float(10 ** np.mean(la[pts] + 0.5 * lt[pts]))
+    for lo, hi in WHITE_SLOPE_BANDS:
+        in_band = (slopes >= lo) & (slopes <= hi)
+        pts = np.zeros(tau.size, bool)
+        pts[:-1] |= in_band
+        pts[1:] |= in_band
+        if pts.sum() >= 2:
+            break
+    else:
+        return None, None
+    n = float(10 ** np.mean(la[pts] + 0.5 * lt[pts]))
+    return n, float(n * np.mean(err[pts] / adev[pts]))
 
 
-def read_bias_instability(tau: np.ndarray, adev: np.ndarray) -> tuple[float | None, bool]:
-    """(B in °/s, is_bound): the curve's minimum / 0.664. ``is_bound`` when the minimum is the longest τ
-    (the curve still falls: the flat region was not reached, so B is at most this)."""
+def read_bias_instability(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None
+                          ) -> tuple[float | None, float | None, bool]:
+    """(B in °/s, its uncertainty, is_bound): the curve's minimum / 0.664. ``is_bound`` when the minimum is the
+    longest τ (the curve still falls: the flat region was not reached, so B is at most this)."""
     adev = np.asarray(adev, float)
+    err = np.zeros_like(adev) if err is None else np.asarray(err, float)
     ok = np.isfinite(adev) & (adev > 0)
     if not ok.any():
-        return None, False
+        return None, None, False
     i = int(np.argmin(np.where(ok, adev, np.inf)))
-    return float(adev[i] / BI_FACTOR), i == int(np.flatnonzero(ok)[-1])
+    return float(adev[i] / BI_FACTOR), float(err[i] / BI_FACTOR), i == int(np.flatnonzero(ok)[-1])
 
 
 def allan_rows(zero: dict[float, tuple[float, np.ndarray]], scale_factor: dict[float, float]) -> list[dict]:
@@ -59,12 +68,14 @@ def allan_rows(zero: dict[float, tuple[float, np.ndarray]], scale_factor: dict[f
         if len(x) < MIN_SAMPLES or k is None or not math.isfinite(k) or k == 0:
             continue
         taus, adev, err, _ = allantools.oadev(x / abs(k), rate=rate_hz, data_type="freq", taus="octave")
-        arw = read_arw(taus, adev)
-        bi, bound = read_bias_instability(taus, adev)
+        arw, arw_u = read_arw(taus, adev, err)
+        bi, bi_u, bound = read_bias_instability(taus, adev, err)
         rows.append({"setpoint_c": float(sp), "sample_rate_hz": float(rate_hz), "n_samples": int(len(x)),
                      "duration_s": float(len(x) / rate_hz), "scale_factor_mv_per_dps": float(k),
                      "tau_s": taus.tolist(), "adev_dps": adev.tolist(), "adev_err_dps": err.tolist(),
                      "arw_deg_per_sqrt_h": None if arw is None else arw * 60.0,
+                     "arw_uncertainty_deg_per_sqrt_h": None if arw_u is None else arw_u * 60.0,
                      "bias_instability_deg_per_h": None if bi is None else bi * 3600.0,
+                     "bias_instability_uncertainty_deg_per_h": None if bi_u is None else bi_u * 3600.0,
                      "bias_instability_is_bound": bound})
     return rows

@@ -238,6 +238,7 @@ def ieee_figures(tab: DwellTable) -> list[dict]:
                  np.append(v[neg], v[r == 0].mean() if (r == 0).any() else lin.coef[0]), None).coef[1] if neg.sum() > 1 else np.nan
         rows.append({"setpoint_c": float(sp), "temp_c": float(np.mean(tab.temp[m])), "scale_factor_mv_per_dps": k,
                      "scale_factor_se": float(lin.se[1]), "bias_mv": float(v[r == 0].mean()) if (r == 0).any() else float(lin.coef[0]),
+                     "bias_se_mv": float(np.sqrt(np.sum(se[r == 0] ** 2)) / (r == 0).sum()) if (r == 0).any() else float(lin.se[0]),
                      "nonlinearity_ppm_fs": nonlin_ppm, "asymmetry_ppm": float((kp - kn) / ((kp + kn) / 2) * 1e6)})
     _temperature_sensitivity(rows)
     return rows
@@ -246,7 +247,7 @@ def ieee_figures(tab: DwellTable) -> list[dict]:
 def _temperature_sensitivity(rows: list[dict]) -> None:
     """Per temperature, the local (dK/dT)/K in ppm/°C: from the quadratic K(T) through the per-temperature
     scale factors with three or more temperatures, from their straight line with two (the same in every row;
-    ``temperature_sensitivity_basis`` says which)."""
+    ``temperature_sensitivity_basis`` says which; the line's slope is over the mean K)."""
     if len(rows) < 2:
         return
     t = np.array([x["temp_c"] for x in rows])
@@ -254,6 +255,7 @@ def _temperature_sensitivity(rows: list[dict]) -> None:
     degree = 2 if len(rows) >= 3 else 1
     coef = np.polyfit(t, k, degree)
     slope = np.polyval(np.polyder(coef), t)
-    for x, tt, s in zip(rows, t, slope):
-        x["temperature_sensitivity_ppm_per_c"] = float(s / np.polyval(coef, tt) * 1e6)
+    norm = np.polyval(coef, t) if degree == 2 else np.full_like(t, np.mean(k))  # a line: one figure, over the mean K
+    for x, s, kk in zip(rows, slope, norm):
+        x["temperature_sensitivity_ppm_per_c"] = float(s / kk * 1e6)
         x["temperature_sensitivity_basis"] = "quadratic K(T), local slope" if degree == 2 else "line through two temperatures"

@@ -518,13 +518,15 @@ def check_fits(result: AnalysisResult) -> None:
 def print_fit(result: AnalysisResult, console) -> None:
     from rich.table import Table
 
+    from bench.analysis.numbers import fmt, fmt_unc
+
     def table(title: str, res: LsqResult):
         t = Table(title=title)
         for c in ("coefficient", "value", "std error", "unit"):
             t.add_column(c)
         for n, v, s, u in zip(res.names, res.coef, res.se, res.units):
-            t.add_row(n, f"{v:.8g}", f"{s:.3g}", u)
-        t.caption = f"R² {res.r2:.6f}, dof {res.dof}, cond {res.cond_scaled:.3g} (unscaled {res.cond_raw:.3g})"
+            t.add_row(n, *fmt_unc(float(v), float(s)), u)
+        t.caption = f"R² {res.r2:.6f}, dof {res.dof}, cond {fmt(res.cond_scaled, 3)} (unscaled {fmt(res.cond_raw, 3)})"
         console.print(t)
 
     console.print(f"[bold]input[/]: {result.source} ({result.kind}), {len(result.dwells)} dwells")
@@ -541,7 +543,7 @@ def print_fit(result: AnalysisResult, console) -> None:
         for c in ("method", "RMS °/s", "max °/s", "RMS %", "max %"):
             t.add_column(c)
         for r in result.compensation:
-            t.add_row(r["label"], f"{r['rms_dps']:.4f}", f"{r['max_dps']:.4f}", f"{r['rms_pct']:.3f}", f"{r['max_pct']:.3f}")
+            t.add_row(r["label"], fmt(r["rms_dps"]), fmt(r["max_dps"]), fmt(r["rms_pct"]), fmt(r["max_pct"]))
         console.print(t)
     for w in result.warnings:
         console.print(f"[yellow]warning:[/] {w}")
