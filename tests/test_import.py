@@ -226,3 +226,83 @@ def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
     rc, err = _cli(argv, capsys)
     assert rc == 0 and "wrote 6,247 rows" in err, err
+
+
+# ---------------------------------------------------------------------------------------------
+# what fit, report and diagnose do with a static recording
+# ---------------------------------------------------------------------------------------------
+
+@pytest.fixture
+def psim_rec(psim, tmp_path, capsys) -> Path:
+    out = tmp_path / "rec" / "psim.csv.gz"
+    out.parent.mkdir()
+    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(out)], capsys)
+    assert rc == 0, err
+    return out
+
+
+def test_fit_of_a_static_recording_reports_bias_against_temperature_and_noise_and_what_it_cannot(psim_rec, capsys):
+    import json
+
+    from bench.recording import read_csv
+
+    js = psim_rec.parent / "static.json"
+    rc, out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
+    assert rc == 0, out
+    flat = " ".join(out.split())
+    assert "bias (zero-rate output) against DUT temperature" in flat and "angle random walk" in flat
+    assert "not determined: scale factor" in flat and "commands no rate" in flat
+    result = json.loads(js.read_text())
+    assert result["kind"] == "static" and any("scale factor" in x for x in result["not_determined"])
+
+    # recomputed here from the recording: each dwell's bias is its samples' mean, the noise their spread,
+    # and the bias(T) slope a weighted straight line through the dwells
+    rec = read_csv(psim_rec)
+    t = rec["time_s"]
+    seg = np.concatenate([[0], np.cumsum(np.diff(t) > 1.5 / 50)])
+    means = [rec["gyro_mv"][seg == k].mean() for k in np.unique(seg)]
+    stds = [rec["gyro_mv"][seg == k].std(ddof=1) for k in np.unique(seg)]
+    np.testing.assert_allclose([d["bias_mv"] for d in result["dwells"]], means, rtol=1e-9)
+    assert result["noise"]["std_mv_median"] == pytest.approx(float(np.median(stds)), rel=1e-9)
+    temps = [d["temperature_c"] for d in result["dwells"]]
+    w = [1 / d["bias_se_mv"] for d in result["dwells"]]
+    slope = np.polyfit(temps, [d["bias_mv"] for d in result["dwells"]], 1, w=w)[0]
+    b1 = result["bias_vs_temperature"]["linear"]["coefficients"][1]
+    assert b1["value"] == pytest.approx(slope, rel=1e-6) and b1["unit"] == "mV/°C"
+    assert b1["value"] > 5 * b1["std_error"]  # the bias does follow temperature in this recording
+    # white noise: the ARW read off the Allan deviation agrees with σ/√fs (within the 5-s bursts' scatter)
+    arw = result["noise"]["arw_mv_per_sqrt_s"]
+    assert arw == pytest.approx(result["noise"]["std_mv_median"] / np.sqrt(50), rel=0.3)
+
+
+@pytest.mark.parametrize("command", [["fit", "--header", "{d}/sf.h"], ["fit", "--coefficients", "{d}/c.json"],
+                                     ["report", "-o", "{d}/report"], ["diagnose", "--report", "{d}/diag"]])
+def test_outputs_that_need_a_scale_factor_are_refused_for_a_static_recording(command, psim_rec, tmp_path, capsys):
+    d = tmp_path / "outs"
+    d.mkdir()
+    argv = [command[0], str(psim_rec)] + [a.format(d=d) for a in command[1:]]
+    rc, err = _cli(argv, capsys)
+    flat = " ".join(err.split())
+    assert rc == 2, err
+    assert "static recording" in flat and "scale factor" in flat and "bias against temperature and noise" in flat
+    assert list(d.iterdir()) == []  # nothing written
+
+
+def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psim_rec, capsys):
+    import json
+
+    js = psim_rec.parent / "static.json"
+    rc, out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
+    result = json.loads(js.read_text())
+    doc = " ".join((ROOT / "docs" / "import.md").read_text().split())
+    slope, slope_se = re.search(r"bias rises by ([0-9.]+) ± ([0-9.]+) °/s per °C", doc).groups()
+    b1 = result["bias_vs_temperature"]["linear"]["coefficients"][1]
+    assert f"{b1['value']:.4f}" == slope and f"{b1['std_error']:.4f}" == slope_se
+    assert f"{b1['value'] * 3600:.0f} °/h per °C" in doc
+    chi2 = float(re.search(r"reduced χ² of about ([0-9]+)", doc).group(1))
+    assert abs(result["bias_vs_temperature"]["linear"]["reduced_chi2"] - chi2) < 1
+    assert f"{result['noise']['std_mv_median']:.4f} °/s rms" in doc
+    assert f"angle random walk of {result['noise']['arw_if_mv_is_dps_deg_per_sqrt_h']:.2f} °/√h" in doc
+    assert f"{len(result['dwells'])} dwells" in doc
+    lo, hi = result["temperature_range_c"]
+    assert f"between {lo:.1f} and {hi:.1f} °C" in doc

@@ -17,6 +17,8 @@ def cmd_fit(args) -> int:
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header),
                                               ("--coefficients", args.coefficients)) if p]
     outputs = check_outputs(wanted, [args.input] + ([args.spec] if args.spec else []), args.overwrite)
+    if is_static(args.input):
+        return fit_static(args, outputs)
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
     identify(result, args)
     texts = {}
@@ -36,6 +38,47 @@ def cmd_fit(args) -> int:
         outputs.record(Path(path))
         console.print(f"wrote {path}")
     return EXIT_OK
+
+
+def is_static(path) -> bool:
+    """A recording without commanded rates (bench/analysis/static.py): no scale factor in it."""
+    from bench.analysis.static import is_static_recording
+
+    return is_static_recording(path)
+
+
+def fit_static(args, outputs) -> int:
+    """`bench fit` of a static recording: bias against temperature and noise, and what it cannot determine.
+
+    Firmware outputs need a scale factor: asked for, they are refused (exit 2) and nothing is written."""
+    from bench.analysis.static import NOT_DETERMINED, analyse_static, print_static
+    from bench.outputs import atomic_write_text
+
+    for option in ("header", "coefficients"):
+        if getattr(args, option, None):
+            raise InputError(Place(str(args.input)), f"--{option}", "a static recording (no commanded rate)",
+                             "a recording with commanded rates, or `bench fit` without --header/--coefficients for "
+                             "what it does determine: bias against temperature and noise",
+                             f"no scale factor to write: {NOT_DETERMINED}")
+    result = analyse_static(args.input, args.dut)
+    print_static(result, out)
+    if args.json:
+        atomic_write_text(Path(args.json), result.json_text())
+        outputs.record(Path(args.json))
+        console.print(f"wrote {args.json}")
+    return EXIT_OK
+
+
+def refuse_static(args, command: str) -> None:
+    """`bench report` and `bench diagnose` need the scale-factor model: a static recording is refused (exit 2)
+    naming what it does determine and where to get it."""
+    from bench.analysis.static import NOT_DETERMINED
+
+    if is_static(args.input):
+        raise InputError(Place(str(args.input)), None, "a static recording (no commanded rate)",
+                         f"a recording with commanded rates for `bench {command}`; for a static one, "
+                         f"`bench fit {args.input}` reports what it determines: bias against temperature and noise",
+                         f"`bench {command}` needs the scale-factor model, which it cannot determine: {NOT_DETERMINED}")
 
 
 def identify(result, args) -> None:
@@ -112,6 +155,7 @@ def cmd_report(args) -> int:
             return report_lot(args, duts)
     outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))],
                             [args.input] + ([args.spec] if args.spec else []), args.overwrite)
+    refuse_static(args, "report")
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
     identify(result, args)
     if result.combined is not None:
@@ -283,6 +327,7 @@ def cmd_diagnose(args) -> int:
     if args.report:
         wanted.append(Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report)))))
     outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
+    refuse_static(args, "diagnose")
     model = load_model(args.model) if args.model else None
     rec, slot = dut_recording(args.input, args.dut)  # a run store is read for that DUT alone
     result = diagnose_recording(rec, model, slot.channel)

@@ -1,0 +1,197 @@
+"""What a static recording determines: bias against temperature and noise, and what it cannot.
+
+A recording whose commanded rate is zero throughout (a gyro sitting still in a chamber, such as
+docs/import/psim-tvc.yaml) holds the zero-rate output at each temperature and its noise, but no
+scale factor: k(T), k(Ω), the d matrix, nonlinearity and asymmetry need commanded rates. `bench fit`
+reports this analysis for such a recording instead of refusing it; `bench report` and `bench
+diagnose`, which need the scale-factor model, refuse it with the same explanation.
+
+Units are the recording's: ``gyro_mv`` in mV. A rate output imported with ``mv_per_dps: 1``
+(docs/import.md) holds °/s there, so its mV read as °/s and the noise converts to an angle random
+walk directly; an analog output needs its sensitivity, which this recording cannot give.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bench.errors import InputError, Place
+
+NOT_DETERMINED = (
+    "scale factor k, k(T) and k(Ω), the d matrix of the combined model, nonlinearity and asymmetry: "
+    "the recording commands no rate (record at least 3 rates in each direction at 3 or more temperatures; "
+    "procedures/paper-2014.yaml does)")
+MIN_SAMPLES_ALLAN = 50
+
+
+@dataclass
+class StaticResult:
+    """Bias against DUT temperature, noise per dwell, and what is not determined."""
+
+    source: str
+    dut: int
+    dwells: list = field(default_factory=list)  # DwellStats (one per burst or dwell)
+    bias_fit: dict | None = None  # linear bias(T): coefficients with standard errors
+    bias_fit_quadratic: dict | None = None
+    noise: dict = field(default_factory=dict)
+    not_determined: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"kind": "static", "source": self.source, "dut": self.dut,
+                "temperature_range_c": [min(d.temp_c for d in self.dwells), max(d.temp_c for d in self.dwells)],
+                "dwells": [{"temperature_c": d.temp_c, "chamber_c": d.temperature_sp_c, "bias_mv": d.mean_mv,
+                            "bias_se_mv": d.se_mv, "std_mv": d.std_mv, "n": d.n, "t_start_s": d.t_start_s}
+                           for d in self.dwells],
+                "bias_vs_temperature": {"linear": self.bias_fit, "quadratic": self.bias_fit_quadratic},
+                "noise": self.noise, "not_determined": self.not_determined, "warnings": self.warnings}
+
+    def json_text(self) -> str:
+        from bench.analysis.pipeline import finite_or_none
+
+        return json.dumps(finite_or_none(self.to_json()), indent=2, allow_nan=False)
+
+
+def is_static_recording(path: str | Path) -> bool:
+    """A recording CSV (not a run store, not a summary table) whose commanded rate is zero on every row.
+
+    Streams the rate column and stops at the first non-zero rate, so an ordinary recording costs a
+    few lines; anything unreadable is left to the fit's own reader, which names what is wrong."""
+    import csv
+    import gzip
+
+    from bench.recording import REQUIRED
+
+    p = Path(path)
+    if not p.is_file() or p.name == "run.sqlite":
+        return False
+    column = REQUIRED.index("rate_cmd_dps")
+    try:
+        with p.open("rb") as fh:
+            gz = fh.read(2) == b"\x1f\x8b"
+        opener = gzip.open if gz else open
+        with opener(p, "rt", encoding="utf-8", newline="") as fh:
+            reader = csv.reader(fh)
+            header = [h.strip() for h in next(reader, [])]
+            if header[: len(REQUIRED)] != REQUIRED:
+                return False
+            rows = 0
+            for row in reader:
+                if not row:
+                    continue
+                if float(row[column]) != 0.0:
+                    return False
+                rows += 1
+            return rows > 0
+    except (OSError, EOFError, UnicodeDecodeError, ValueError, IndexError, csv.Error):
+        return False
+
+
+def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResult:
+    """Bias against DUT temperature (weighted least squares over the dwells) and noise of a static recording."""
+    from bench.analysis.dwells import dwells_from_recording
+    from bench.analysis.lsq import FitError, fit, poly_basis
+    from bench.fixture import choose_dut, recording_duts
+    from bench.recording import read_csv
+
+    rec = read_csv(path)
+    slot = choose_dut(path, recording_duts(rec), dut)
+    rec = rec.for_dut(slot.channel)
+    stats = [s for s in dwells_from_recording(rec) if s.dut == slot.channel]
+    if not stats:
+        raise InputError(Place(str(path)), None, "no dwell of at least 3 samples",
+                         "a static recording with dwells (an in_dwell column, or 30 s of settle per segment)")
+    result = StaticResult(str(path), slot.channel, stats, not_determined=[NOT_DETERMINED])
+    temps = np.array([s.temp_c for s in stats])
+    bias = np.array([s.mean_mv for s in stats])
+    se = np.array([max(s.se_mv, 1e-12) for s in stats])
+    for degree, attr in ((1, "bias_fit"), (2, "bias_fit_quadratic")):
+        if len(stats) < degree + 2:
+            continue
+        X, Z = poly_basis(temps, degree)
+        try:
+            r = fit(X, bias, se, Z, names=[f"b{k}" for k in range(degree + 1)],
+                    units=["mV"] + [f"mV/°C^{k}" if k > 1 else "mV/°C" for k in range(1, degree + 1)])
+        except FitError as exc:
+            result.warnings.append(f"bias against temperature, degree {degree}: {exc}")
+            continue
+        setattr(result, attr, {"form": "bias = " + " + ".join(["b0"] + [f"b{k}·T" + (f"^{k}" if k > 1 else "")
+                                                                          for k in range(1, degree + 1)]),
+                               **r.to_json()})
+    if len(np.unique(np.round(temps, 1))) < 2:
+        result.not_determined.append("bias against temperature: the recording holds one DUT temperature")
+    result.noise = _noise(rec, stats)
+    longest = max(s.n / (rec.sample_rate_hz or 1.0) for s in stats)
+    result.not_determined.append(f"bias instability beyond the longest dwell ({longest:.0f} s): the Allan "
+                                 "deviation ends there")
+    return result
+
+
+def _noise(rec, stats) -> dict:
+    """Per-sample standard deviation, white-noise density and the Allan deviation over the dwells."""
+    import allantools
+
+    from bench.analysis.allan import read_arw
+
+    fs = float(rec.sample_rate_hz or 0.0)
+    std = float(np.median([s.std_mv for s in stats]))
+    out = {"sample_rate_hz": fs, "std_mv_median": std, "std_mv_range": [min(s.std_mv for s in stats),
+                                                                        max(s.std_mv for s in stats)],
+           "density_mv_per_sqrt_hz": std / math.sqrt(fs / 2) if fs > 0 else None}
+    t, mv = rec["time_s"], rec["gyro_mv"]
+    sel = rec["in_dwell"] > 0.5 if "in_dwell" in rec.columns else np.ones(len(t), bool)
+    period = 1.0 / fs if fs > 0 else 1.0
+    segment = np.concatenate([[0], np.cumsum(np.diff(t) > 1.5 * period)])
+    curves = []
+    for seg in np.unique(segment):
+        x = mv[(segment == seg) & sel]
+        if len(x) < MIN_SAMPLES_ALLAN or fs <= 0:
+            continue
+        taus, adev, _, _ = allantools.oadev(x, rate=fs, data_type="freq", taus="octave")
+        curves.append(dict(zip(np.round(taus, 9), adev)))
+    if curves:
+        common = sorted(set.intersection(*(set(c) for c in curves)))
+        tau = np.array(common)
+        adev = np.sqrt(np.mean([[c[k] ** 2 for k in common] for c in curves], axis=0))  # mean Allan variance
+        n = read_arw(tau, adev)
+        out.update({"allan_tau_s": tau.tolist(), "allan_dev_mv": adev.tolist(), "segments": len(curves),
+                    "arw_mv_per_sqrt_s": n, "arw_if_mv_is_dps_deg_per_sqrt_h": None if n is None else n * 60.0})
+    return out
+
+
+def print_static(result: StaticResult, console) -> None:
+    """The static analysis for a person, and what it cannot determine."""
+    from rich.table import Table
+
+    temps = [d.temp_c for d in result.dwells]
+    console.print(f"[bold]static recording[/] {result.source} (DUT {result.dut}): no commanded rates; "
+                  f"{len(result.dwells)} dwells, DUT {min(temps):.1f} … {max(temps):.1f} °C", highlight=False)
+    t = Table(title="bias (zero-rate output) against DUT temperature")
+    for c in ("DUT °C", "chamber °C", "bias mV", "± mV", "std mV", "n"):
+        t.add_column(c, justify="right")
+    for d in result.dwells:
+        t.add_row(f"{d.temp_c:.2f}", f"{d.temperature_sp_c:.1f}", f"{d.mean_mv:.5f}", f"{d.se_mv:.5f}",
+                  f"{d.std_mv:.5f}", str(d.n))
+    console.print(t)
+    for name, f in (("linear", result.bias_fit), ("quadratic", result.bias_fit_quadratic)):
+        if f:
+            coefs = ", ".join(f"{c['name']} = {c['value']:.6g} ± {c['std_error']:.2g} {c['unit']}" for c in f["coefficients"])
+            red = f" (reduced χ² {f['reduced_chi2']:.1f})" if f.get("reduced_chi2") is not None else ""
+            console.print(f"bias(T) {name}: {coefs}{red}", highlight=False)
+    n = result.noise
+    line = (f"noise: {n['std_mv_median']:.5f} mV rms per sample (median over dwells; {n['std_mv_range'][0]:.5f} … "
+            f"{n['std_mv_range'][1]:.5f}) at {n['sample_rate_hz']:g} Hz")
+    if n.get("arw_mv_per_sqrt_s") is not None:
+        line += (f"; angle random walk {n['arw_mv_per_sqrt_s']:.5f} mV·√s from the Allan deviation "
+                 f"({n['arw_if_mv_is_dps_deg_per_sqrt_h']:.3f} °/√h if gyro_mv holds °/s, as a rate output imported "
+                 "with mv_per_dps: 1 does)")
+    console.print(line, highlight=False)
+    for w in result.warnings:
+        console.print(f"[yellow]warning:[/] {w}", highlight=False)
+    for item in result.not_determined:
+        console.print(f"[bold]not determined:[/] {item}", highlight=False)
