@@ -158,9 +158,10 @@ def _noise(rec, stats) -> dict:
         common = sorted(set.intersection(*(set(c) for c in curves)))
         tau = np.array(common)
         adev = np.sqrt(np.mean([[c[k] ** 2 for k in common] for c in curves], axis=0))  # mean Allan variance
-        n = read_arw(tau, adev)
+        n, n_err = read_arw(tau, adev)
         out.update({"allan_tau_s": tau.tolist(), "allan_dev_mv": adev.tolist(), "segments": len(curves),
-                    "arw_mv_per_sqrt_s": n, "arw_if_mv_is_dps_deg_per_sqrt_h": None if n is None else n * 60.0})
+                    "arw_mv_per_sqrt_s": n, "arw_se_mv_per_sqrt_s": n_err,
+                    "arw_if_mv_is_dps_deg_per_sqrt_h": None if n is None else n * 60.0})
     return out
 
 
