@@ -406,3 +406,130 @@ def test_protocol_doc_is_generated_from_the_maps():
         assert f"## `{name}`" in doc
         for cmd in cmap.commands.values():
             assert f"`{cmd.header}" in doc
+
+
+# -- faults, wrong maps, and an independent client ------------------------------------------------------
+
+class _OneFault:
+    """A fault plan that injects ``kind`` into the table's next request, once."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+
+    def take(self, instrument: str, t: float):
+        kind, self.kind = self.kind, None
+        return kind
+
+
+@pytest.mark.parametrize("name", ["aerosmith", "scpi_table"])
+@pytest.mark.parametrize("fault", ["serial_garbage", "serial_no_reply"])
+def test_a_garbled_or_lost_answer_is_retried_with_either_map(name, fault):
+    clock = VirtualClock()
+    double = _double(name, clock)
+    seen = []
+    drv = RateTableDriver(double.path, timeout_s=0.2, retries=2, command_map=name,
+                          on_fault=lambda k, m: seen.append(m)).open()
+    try:
+        drv.identify()
+        double.faults = _OneFault(fault)
+        drv.servo(True)
+        assert drv.status()["servo_on"]
+    finally:
+        drv.close()
+        double.close()
+    assert len(seen) == 1 and ("garbled" in seen[0] or "within" in seen[0]), seen
+
+
+@pytest.mark.parametrize("configured,spoken", [("aerosmith", "scpi_table"), ("scpi_table", "aerosmith")])
+def test_a_table_speaking_another_map_is_never_driven(configured, spoken):
+    clock = VirtualClock()
+    double = _double(spoken, clock)
+    drv = RateTableDriver(double.path, timeout_s=0.2, retries=1, command_map=configured).open()
+    try:
+        with pytest.raises(InstrumentError):
+            drv.identify()
+            drv.servo(True)  # an answer that passed for an identity: the first setting still fails
+    finally:
+        drv.close()
+        double.close()
+    assert not double.model.servo
+
+
+def test_wrong_identity_on_the_scpi_table_is_refused_after_idn_alone():
+    from bench.benchconfig import bench_from_dict
+    from bench.instruments import IdentityMismatch, open_instruments
+    from bench.simconfig import load_sim_config
+    from drivers.simbench import SimulatedBench
+
+    clock = VirtualClock()
+    cfg = load_sim_config(None)
+    cfg.table_map = "scpi_table"
+    sim = SimulatedBench(cfg, clock)
+    try:
+        raw = sim.bench_config()
+        raw["rate_table"]["identity"] = "^ACUTROL"
+        with pytest.raises(IdentityMismatch) as e:
+            open_instruments(bench_from_dict(raw), clock, lambda k, m: None)
+        assert "SIM-RATE-TABLE-SCPI" in str(e.value)
+        assert [line for _, line in sim.table_model.commands] == ["*IDN?"]
+    finally:
+        sim.close()
+
+
+def test_a_plain_pyvisa_client_drives_the_scpi_table_double():
+    """pyvisa with pyvisa-py over the pty, written from SCPI conventions alone: the double is a real
+    SCPI-style instrument, not one that only our driver understands."""
+    pyvisa = pytest.importorskip("pyvisa")
+    clock = VirtualClock()
+    double = _double("scpi_table", clock)
+    rm = pyvisa.ResourceManager("@py")
+    inst = rm.open_resource(f"ASRL{double.path}::INSTR", write_termination="\n", read_termination="\n", timeout=1000)
+    try:
+        maker, model, serial_no, firmware = inst.query("*IDN?").split(",")
+        assert (maker, model) == ("GYROBENCH", "SIM-RATE-TABLE-SCPI")
+        inst.write("SOUR:RATE 10")
+        assert inst.query("SYST:ERR?") == '-221,"Settings conflict;servo off"'
+        assert inst.query("SYST:ERR?") == '0,"No error"'
+        inst.write(":OUTP:STAT ON;:SOUR:ACC 10;:SOUR:RATE 20")
+        assert inst.query("SYST:ERR?") == '0,"No error"'
+        clock.advance(1.0)
+        assert inst.query_ascii_values("MEAS:RATE?")[0] == pytest.approx(10.0, abs=0.01)
+        assert int(inst.query("STAT:OPER:COND?")) & 3 == 3  # servo on, moving
+        inst.write("ABOR")
+        assert inst.query("SYST:ERR?") == '0,"No error"'  # answered: the abort has been carried out
+        clock.advance(3.0)
+        assert inst.query("SOUR:RATE:SETT? 0.01") == "1"
+    finally:
+        inst.close()
+        rm.close()
+        double.close()
+
+
+# -- what the driver writes, the double reads back ---------------------------------------------------------
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(name=st.sampled_from(["aerosmith", "scpi_table"]), data=st.data())
+def test_every_value_within_the_map_reads_back_as_sent(name, data):
+    cmap = load_command_map(name)
+    role = data.draw(st.sampled_from([r for r, c in cmap.commands.items() if c.args]))
+    values = []
+    for a in cmap[role].args:
+        if a.true_word:
+            values.append(data.draw(st.booleans()))
+        else:
+            values.append(data.draw(st.floats(a.min, a.max, exclude_min=a.min_open, allow_nan=False)))
+    line = cmap.setting_line(role, *values)
+    parts = line.split(cmap.framing.compound) if cmap.framing.compound else [line]
+    cmd, arg_text = cmap.match(parts[0].strip())
+    assert cmd.name == role
+    back = [a.decode(t) for a, t in zip(cmd.args, arg_text.split(","))]
+    for a, sent, got in zip(cmd.args, values, back):
+        if a.true_word:
+            assert got is sent
+        else:
+            digits = int(a.format.strip(".f"))
+            assert got == pytest.approx(sent, abs=0.5 * 10 ** -digits + 1e-9)
+    assert all(cmap.match(p.strip()) is not None for p in parts[1:])

@@ -179,7 +179,15 @@ class RateTableDriver:
     # -- operations ---------------------------------------------------------------------------
     def identify(self) -> str:
         """Ask the table who it is (the first command sent, and read-only)."""
-        self.identity = self.command("identify")
+        try:
+            answer = self.command("identify")
+        except CommLost:
+            raise
+        except CommTimeout as exc:  # a table that speaks another command set stays silent or answers garbage
+            raise CommTimeout(self.name, f"no answer to the identify command {self.map.line('identify')!r} of command "
+                                         f"map {self.map.name}: is rate_table.map the table's command set?",
+                              exc.detail or str(exc)) from None
+        self.identity = answer
         return self.identity
 
     def _same_instrument(self) -> None:
