@@ -271,6 +271,8 @@ def evaluate(result: "AnalysisResult", spec: Spec | None) -> list[Measurement]:
     limits = spec.limits if spec is not None else {}
     ieee = result.ieee or []
     out = []
+    if result.kind == "summary":  # scale factors only: no voltages, no dwells, no noise
+        return [judge(q, None, limits.get(q), "", "not in a summary table (it holds scale factors only)") for q in Quantity]
 
     def add(q: Quantity, value, at: str = "", note: str = "", uncertainty: float | None = None) -> None:
         out.append(judge(q, value, limits.get(q), at, note, uncertainty))

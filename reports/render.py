@@ -161,6 +161,11 @@ def dut_label(r: AnalysisResult) -> str:
     return f"channel {r.dut}, serial {r.dut_serial}" if r.dut_serial else f"channel {r.dut} (serial not recorded)"
 
 
+def _count(r: AnalysisResult) -> str:
+    """How much data the fit rests on: dwells, or a summary table's rows."""
+    return f"{len(r.summary_table['rows'])} rows" if r.kind == "summary" and r.summary_table else f"{len(r.dwells)} dwells"
+
+
 def run_section(r: AnalysisResult) -> Section:
     """Who, what, when and where: DUT, operator, run dates and duration, bench, procedure, campaign."""
     run = r.run
@@ -178,7 +183,7 @@ def run_section(r: AnalysisResult) -> Section:
         c = r.campaign
         planned = c["dwells_planned"] if c["dwells_planned"] is not None else "unknown"
         rows.append(("Campaign", f"{c['status']}, {c['dwells_stored']} of {planned} planned dwells stored"))
-    rows.append(("Input", f"{r.source} ({r.kind.replace('_', ' ')}), {len(r.dwells)} dwells"))
+    rows.append(("Input", f"{r.source} ({r.kind.replace('_', ' ')}), {_count(r)}"))
     notes = [] if r.kind == "run_store" else ["A recording or summary table carries no run dates or instruments."]
     return Section("Run", rows, notes, "kv")
 
@@ -227,7 +232,8 @@ def allan_section(r: AnalysisResult) -> Section | None:
         "scale factor), octave-spaced τ. ARW N: a line of slope −1/2 through the white-noise part of the curve, "
         "read at τ = 1 s, in °/√h. Bias instability B: the curve's minimum / 0.664, in °/h; when the curve still "
         "falls at the longest τ the dwell was too short to reach the flat region and B is an upper bound. "
-        "Uncertainties from the Allan deviation's error bars."])
+        "Uncertainties: the Allan deviation's percentage error 1/√(2(N/n − 1)) for clusters of n of the N samples "
+        "(IEEE Std 952, annex C), at τ = 1 s for ARW and at the minimum for B."])
 
 
 def _ieee_section(r: AnalysisResult) -> Section:
@@ -426,7 +432,7 @@ def _html(r: AnalysisResult, figs: dict, secs: list[Section], firmware: bool = T
              "<meta name='viewport' content='width=device-width, initial-scale=1'>"
              f"<title>Scale-factor calibration report</title><style>{_css()}</style></head><body>",
              "<h1>Scale-factor calibration report</h1>",
-             f"<p>DUT {esc(dut_label(r))} · {len(r.dwells)} dwells · "
+             f"<p>DUT {esc(dut_label(r))} · {esc(_count(r))} · "
              + (f"acceptance <span class='verdict {_outcome_class(verdict)}'>{esc(verdict)}</span>"
                 if r.spec is not None else "no acceptance limits given") + "</p>"]
     if r.warnings:
@@ -449,7 +455,7 @@ def _html(r: AnalysisResult, figs: dict, secs: list[Section], firmware: bool = T
 
 def _markdown(r: AnalysisResult, figs: dict, secs: list[Section], firmware: bool = True) -> str:
     lines = ["# Scale-factor calibration report", "",
-             f"DUT {dut_label(r)} · {len(r.dwells)} dwells · "
+             f"DUT {dut_label(r)} · {_count(r)} · "
              + (f"acceptance **{r.verdict.value}**" if r.spec is not None else "no acceptance limits given"), ""]
     if r.warnings:
         lines += ["## Warnings", ""] + [f"- {w}" for w in r.warnings] + [""]

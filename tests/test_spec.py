@@ -163,3 +163,16 @@ def test_the_report_shows_each_measurement_with_limits_and_outcome(tmp_path, rec
     assert rows["sf_nonlinearity_ppm_fs"][1:3] == ["≤ 1", "FAIL"] and rows["arw_deg_per_sqrt_h"][1:3] == ["≤ 100", "PASS"]
     assert rows["bias_mv"][2] == "NO LIMIT" and rows["arw_deg_per_sqrt_h"][0].endswith("°/√h")
     assert "Acceptance: FAIL" in (tmp_path / "rep" / "report.html").read_text()
+
+
+def test_a_summary_table_is_not_judged_on_what_it_cannot_hold(tmp_path):
+    """Scale factors alone give no bias, noise or nonlinearity: a limit on them is NOT MEASURED, never PASS."""
+    from bench.analysis.pipeline import analyse
+    from bench.spec import Spec
+
+    f = tmp_path / "t.csv"
+    f.write_text("temperature_c,direction,scale_factor\n" + "".join(
+        f"{t},forward,{24 - 0.02 * t}\n{t},opposite,{27.8 - 0.002 * t}\n" for t in (-20, 0, 20, 50)))
+    r = analyse(f, spec=Spec("G", "test", {Quantity.ARW: Limit(None, 1.0)}))
+    assert all(m.value is None and "summary table" in m.note for m in r.measurements)
+    assert r.verdict is Outcome.NOT_MEASURED

@@ -20,7 +20,7 @@ MIN_SAMPLES = 50
 def read_arw(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None) -> tuple[float | None, float | None]:
     """(N in °/√s, its uncertainty) from the −1/2-slope fit: the points of the curve's white-noise region (local
     slope within ``WHITE_SLOPE_BANDS``), a line of slope −1/2 through them in log-log, read at τ = 1 s. The
-    uncertainty is N times the mean relative error of those points (not divided down: they are correlated).
+    uncertainty is N times the relative error of the used point nearest τ = 1 s.
     (None, None) if there is no such region."""
     tau, adev = np.asarray(tau, float), np.asarray(adev, float)
     err = np.zeros_like(adev) if err is None else np.asarray(err, float)
@@ -40,7 +40,8 @@ def read_arw(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None) -
     else:
         return None, None
     n = float(10 ** np.mean(la[pts] + 0.5 * lt[pts]))
-    return n, float(n * np.mean(err[pts] / adev[pts]))
+    nearest = np.flatnonzero(pts)[np.argmin(np.abs(lt[pts]))]  # the used point nearest τ = 1 s, where N is read
+    return n, float(n * err[nearest] / adev[nearest])
 
 
 def read_bias_instability(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None
@@ -56,6 +57,14 @@ def read_bias_instability(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | N
     return float(adev[i] / BI_FACTOR), float(err[i] / BI_FACTOR), i == int(np.flatnonzero(ok)[-1])
 
 
+def relative_error(tau: np.ndarray, rate_hz: float, n_samples: int) -> np.ndarray:
+    """The Allan deviation's percentage error 1/√(2(N/n − 1)) for clusters of n = τ·rate of N samples
+    (IEEE Std 952, annex C): about 50 % at τ a third of the record, a few % at short τ."""
+    n = np.maximum(np.round(np.asarray(tau, float) * rate_hz), 1.0)
+    ratio = np.maximum(n_samples / n - 1.0, 0.5)
+    return 1.0 / np.sqrt(2.0 * ratio)
+
+
 def allan_rows(zero: dict[float, tuple[float, np.ndarray]], scale_factor: dict[float, float]) -> list[dict]:
     """Per temperature setpoint: the Allan deviation of the zero-rate output in °/s (the mV series divided by
     that temperature's scale factor), ARW in °/√h and bias instability in °/h."""
@@ -67,7 +76,8 @@ def allan_rows(zero: dict[float, tuple[float, np.ndarray]], scale_factor: dict[f
         x = np.asarray(x, float)
         if len(x) < MIN_SAMPLES or k is None or not math.isfinite(k) or k == 0:
             continue
-        taus, adev, err, _ = allantools.oadev(x / abs(k), rate=rate_hz, data_type="freq", taus="octave")
+        taus, adev, _, _ = allantools.oadev(x / abs(k), rate=rate_hz, data_type="freq", taus="octave")
+        err = adev * relative_error(taus, rate_hz, len(x))
         arw, arw_u = read_arw(taus, adev, err)
         bi, bi_u, bound = read_bias_instability(taus, adev, err)
         rows.append({"setpoint_c": float(sp), "sample_rate_hz": float(rate_hz), "n_samples": int(len(x)),
