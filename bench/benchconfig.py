@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 
 import yaml
@@ -20,6 +22,16 @@ def _regex_problem(text: str) -> str | None:
         re.compile(text)
     except re.error as exc:
         return f"not a regular expression ({exc})"
+    return None
+
+
+def _resource_problem(text: str) -> str | None:
+    import pyvisa.rname
+
+    try:
+        pyvisa.rname.parse_resource_name(text)
+    except pyvisa.rname.InvalidResourceName as exc:
+        return f"not a VISA resource name ({exc})"
     return None
 
 
@@ -72,7 +84,23 @@ BENCH_SCHEMA = Schema({
         "identity": _identity("answer to the map's identify command"),
     }, name="rate_table"), required=True),
     "daq": F(Schema({
-        "port": F("str", required=True),
+        "kind": F("str", default="box", choices=("box", "scpi"),
+                  doc="box: the DAQ box on daq.port; scpi: a SCPI scanner (DAQ970A style) on daq.scpi.resource"),
+        "port": F("str", default=None, doc="the DAQ box's pyserial URL (daq.kind: box)"),
+        "scpi": F(Schema({
+            "resource": F("str", default=None, check=_resource_problem,
+                          doc="VISA resource, e.g. TCPIP::192.168.1.20::5025::SOCKET"),
+            "timeout": F("duration", default=2.0, min=0.05, max=60),
+            "retries": F("int", default=2, min=0, max=10),
+            "identity": _identity("answer to *IDN?"),
+            "range_v": F("float", default=10.0, choices=(0.1, 1.0, 10.0, 100.0, 300.0), doc="DC volts range"),
+            "channels": F(ListOf(F(Schema({
+                "dut": F("int", required=True, min=1, max=MAX_CHANNELS),
+                "rate": F("int", required=True, min=101, max=340, doc="scanner channel of the rate output"),
+                "temp": F("int", required=True, min=101, max=340, doc="scanner channel of the temperature output"),
+            }, name="scan channels")), max_len=MAX_CHANNELS), default=list,
+                doc="{dut, rate, temp} per DUT channel; unset: DUT n on channels 100+2n-1 and 100+2n, 20 to a slot"),
+        }, name="daq.scpi")),
         "baudrate": F("int", default=921600),
         "timeout": F("duration", default=2.0, min=0.05, max=60),
         "retries": F("int", default=3, min=0, max=10),
@@ -85,6 +113,23 @@ BENCH_SCHEMA = Schema({
         "duts": F(ListOf(DUT_ITEM, max_len=MAX_CHANNELS), default=list,
                   doc="the DUTs mounted on the fixture: {channel: N, serial: ID} each"),
     }, name="daq"), required=True),
+    "dut_power": F(Schema({
+        "kind": F("str", default="daq", choices=("daq", "scpi"),
+                  doc="daq: the DAQ box's power switches; scpi: a SCPI supply (E36xx style) on dut_power.resource"),
+        "resource": F("str", default=None, check=_resource_problem, doc="VISA resource of the supply"),
+        "timeout": F("duration", default=2.0, min=0.05, max=60),
+        "retries": F("int", default=2, min=0, max=10),
+        "identity": _identity("answer to *IDN?"),
+        "voltage_v": F("float", default=5.0, min=0.0, max=60.0, doc="DUT supply voltage"),
+        "current_limit_a": F("float", default=0.1, min=0.001, max=10.0, doc="current limit of each output"),
+        "off_below_v": F("float", default=0.5, min=0.01, max=5.0,
+                         doc="an output counts as off when it says so and measures below this"),
+        "outputs": F(ListOf(F(Schema({
+            "dut": F("int", required=True, min=1, max=MAX_CHANNELS),
+            "output": F("int", required=True, min=1, max=16),
+        }, name="supply outputs")), max_len=MAX_CHANNELS), default=list,
+            doc="{dut, output} per DUT channel; unset: DUT n on output n"),
+    }, name="dut_power")),
     "engine": F(Schema({
         "monitor_interval": F("duration", default=30.0, min=0.01, max=600),
         "dut_thermal_tau_s": F("float", default=600.0, min=1, doc="DUT mount time constant, for duration estimates"),
@@ -108,6 +153,7 @@ def load_bench(path: str | Path) -> dict:
     """
     data, doc = load_validated(path, BENCH_SCHEMA, "bench config")
     check_duts(data, doc)
+    instrument_choice(data, doc)
     check_watchdogs(data, doc)
     check_ranges(data, doc)
     m = data["chamber"]["map"]
@@ -219,7 +265,168 @@ def check_watchdogs(data: dict, doc=None) -> None:
 
 def bench_from_dict(data: dict, source: str = "<generated bench config>") -> dict:
     """Validate an in-memory bench config (e.g. the simulated bench's) through the same schema."""
-    return validate(load_yaml(yaml.safe_dump(data, sort_keys=False), source), BENCH_SCHEMA)
+    doc = load_yaml(yaml.safe_dump(data, sort_keys=False), source)
+    out = validate(doc, BENCH_SCHEMA)
+    instrument_choice(out, doc)
+    return out
+
+
+# -- which instruments: typed ------------------------------------------------------------------------
+
+class DaqKind(str, Enum):
+    """Where the DUT samples come from."""
+
+    BOX = "box"
+    SCPI = "scpi"
+
+
+class PowerKind(str, Enum):
+    """What switches the DUTs' power."""
+
+    DAQ = "daq"
+    SCPI = "scpi"
+
+
+def scanner_channel(column: int) -> int:
+    """Scanner channel of DUT output column c (rate 1, temp 1, rate 2 …): 101…120, then 201…"""
+    return 100 * (1 + column // 20) + column % 20 + 1
+
+
+@dataclass(frozen=True)
+class ScanWiring:
+    """The scanner channels of one DUT channel's rate and temperature outputs."""
+
+    dut: int
+    rate: int
+    temp: int
+
+
+@dataclass(frozen=True)
+class ScannerConfig:
+    resource: str
+    timeout_s: float
+    retries: int
+    identity: str | None
+    range_v: float
+    channels: tuple[ScanWiring, ...]
+
+
+@dataclass(frozen=True)
+class SupplyConfig:
+    resource: str
+    timeout_s: float
+    retries: int
+    identity: str | None
+    voltage_v: float
+    current_limit_a: float
+    off_below_v: float
+    outputs: dict[int, int]  # DUT channel → supply output
+
+
+@dataclass(frozen=True)
+class InstrumentChoice:
+    """The bench config's sample source and DUT power device, with their settings."""
+
+    daq: DaqKind
+    power: PowerKind
+    scanner: ScannerConfig | None = None
+    supply: SupplyConfig | None = None
+
+    @property
+    def uses_scpi(self) -> bool:
+        return self.daq is DaqKind.SCPI or self.power is PowerKind.SCPI
+
+    def unwired(self, channels) -> tuple[str, int] | None:
+        """The first DUT channel of ``channels`` the chosen instruments cannot read or power: (key, channel)."""
+        for c in channels:
+            if self.scanner is not None and c not in {w.dut for w in self.scanner.channels}:
+                return "daq.scpi.channels", c
+            if self.supply is not None and c not in self.supply.outputs:
+                return "dut_power.outputs", c
+        return None
+
+
+def instrument_choice(bench: dict, doc=None) -> InstrumentChoice:
+    """The typed instrument choice of a validated bench config; a contradiction is refused naming its key.
+
+    Older run stores' bench configs (without ``daq.kind`` or ``dut_power``) are the DAQ box for both.
+    """
+    from bench.errors import InputError, Place
+
+    def place(*key):
+        return doc.place(key) if doc is not None else Place("bench config")
+
+    d = bench["daq"]
+    p = bench.get("dut_power") or {}
+    n_channels = d.get("channels", 2)
+    daq = DaqKind(d.get("kind") or "box")
+    power = PowerKind(p.get("kind") or "daq")
+    if daq is DaqKind.BOX and not d.get("port"):
+        raise InputError(place("daq"), "daq.port", "no port", "the DAQ box's serial port (or daq.kind: scpi)",
+                         "missing required key")
+    if power is PowerKind.DAQ and daq is DaqKind.SCPI:
+        raise InputError(place("dut_power", "kind") if p else place("daq", "kind"), "dut_power.kind", "daq",
+                         "scpi (a SCPI supply) with daq.kind: scpi", "a SCPI scanner has no DUT power switches")
+    if (daq is DaqKind.SCPI or power is PowerKind.SCPI) and d.get("watchdog"):
+        raise InputError(place("daq", "watchdog"), "daq.watchdog", d["watchdog"], "0 with a SCPI scanner or supply",
+                         "the DAQ box's watchdog cannot switch off a SCPI supply's outputs")
+    scanner = supply = None
+    if daq is DaqKind.SCPI:
+        sc = d.get("scpi") or {}
+        if not sc.get("resource"):
+            raise InputError(place("daq", "scpi"), "daq.scpi.resource", "no resource",
+                             "the scanner's VISA resource, e.g. TCPIP::host::5025::SOCKET", "missing required key")
+        items = sc.get("channels") or [{"dut": c, "rate": scanner_channel(2 * c - 2), "temp": scanner_channel(2 * c - 1)}
+                                       for c in range(1, n_channels + 1)]
+        seen_dut, seen_ch = set(), set()
+        for i, item in enumerate(items):
+            key = ("daq", "scpi", "channels", i)
+            if item["dut"] in seen_dut or item["dut"] > n_channels:
+                raise InputError(place(*key, "dut"), f"daq.scpi.channels[{i}].dut", item["dut"],
+                                 f"each DUT channel 1–{n_channels} (daq.channels) once",
+                                 "DUT channel given twice" if item["dut"] in seen_dut else "beyond daq.channels")
+            seen_dut.add(item["dut"])
+            for what in ("rate", "temp"):
+                ch = item[what]
+                if ch in seen_ch or not 1 <= ch % 100 <= 40 or not 1 <= ch // 100 <= 3:
+                    raise InputError(place(*key, what), f"daq.scpi.channels[{i}].{what}", ch,
+                                     "a scanner channel sNN (slot 1–3, channel 01–40), each once",
+                                     "scanner channel given twice" if ch in seen_ch else "no such scanner channel")
+                seen_ch.add(ch)
+        scanner = ScannerConfig(sc["resource"], float(sc.get("timeout", 2.0)), int(sc.get("retries", 2)),
+                                sc.get("identity"), float(sc.get("range_v", 10.0)),
+                                tuple(ScanWiring(i["dut"], i["rate"], i["temp"]) for i in items))
+    if power is PowerKind.SCPI:
+        if not p.get("resource"):
+            raise InputError(place("dut_power"), "dut_power.resource", "no resource",
+                             "the supply's VISA resource, e.g. TCPIP::host::5025::SOCKET", "missing required key")
+        items = p.get("outputs") or [{"dut": c, "output": c} for c in range(1, min(n_channels, 16) + 1)]
+        outputs: dict[int, int] = {}
+        for i, item in enumerate(items):
+            for what, taken in (("dut", outputs.keys()), ("output", outputs.values())):
+                if item[what] in taken or (what == "dut" and item["dut"] > n_channels):
+                    raise InputError(place("dut_power", "outputs", i, what), f"dut_power.outputs[{i}].{what}",
+                                     item[what], f"each {'DUT channel 1–' + str(n_channels) if what == 'dut' else 'output'} once",
+                                     f"{what} given twice" if item[what] in taken else "beyond daq.channels")
+            outputs[item["dut"]] = item["output"]
+        supply = SupplyConfig(p["resource"], float(p.get("timeout", 2.0)), int(p.get("retries", 2)), p.get("identity"),
+                              float(p.get("voltage_v", 5.0)), float(p.get("current_limit_a", 0.1)),
+                              float(p.get("off_below_v", 0.5)), outputs)
+    return InstrumentChoice(daq, power, scanner, supply)
+
+
+def check_wiring(plan, bench: dict) -> None:
+    """Every DUT channel the procedure uses can be read and powered by the chosen instruments (exit 2
+    before anything moves, not when the DUT is first powered hours into the run)."""
+    from bench.errors import InputError
+
+    gap = instrument_choice(bench).unwired([s.channel for s in plan.duts])
+    if gap is not None:
+        key, channel = gap
+        raise InputError(plan.doc.place(("dut", "channels")) if plan.doc is not None else plan.source, "dut.channels",
+                         f"channel {channel}", f"channels the bench config's {key} names",
+                         f"the bench has no {'scanner channels' if key.startswith('daq') else 'supply output'} "
+                         f"for DUT channel {channel}")
 
 
 def default_limits() -> dict:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from bench.benchconfig import DaqKind, InstrumentChoice, instrument_choice
 from bench.clock import Clock
 from bench.errors import BenchError, InputError, InstrumentError
 from drivers.chamber.driver import ChamberDriver
@@ -39,7 +40,7 @@ class Instruments:
 
     chamber: ChamberDriver | None
     table: RateTableDriver | None
-    daq: DaqDriver | None
+    daq: DaqDriver | None  # or a DaqFront (drivers/scpi/front.py): SCPI scanner and/or supply
     identities: dict[str, str] = field(default_factory=dict)
     open_errors: dict[str, str] = field(default_factory=dict)
 
@@ -115,7 +116,9 @@ def pty_masters_of(pid: int) -> set[int]:
 
 def serial_ports(bench: dict) -> list[tuple[str, str]]:
     """(key, path) of every serial device the bench config names."""
-    ports = [("rate_table.port", bench["rate_table"]["port"]), ("daq.port", bench["daq"]["port"])]
+    ports = [("rate_table.port", bench["rate_table"]["port"])]
+    if bench["daq"].get("port") and instrument_choice(bench).daq is DaqKind.BOX:
+        ports.append(("daq.port", bench["daq"]["port"]))
     if bench["chamber"]["transport"] == "rtu":
         ports.append(("chamber.port", str(bench["chamber"]["port"])))
     return ports
@@ -220,7 +223,61 @@ def daq_driver(bench: dict, retries: int | None = None,
 
 
 def open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retries: int | None = None):
-    """Open one instrument and identify it (read-only) before anything else; return (driver, identity)."""
+    """Open one instrument and identify it (read-only) before anything else; return (driver, identity).
+
+    ``daq`` is the engine's DAQ: the DAQ box, or (``daq.kind`` / ``dut_power.kind``: scpi) a SCPI
+    scanner and/or supply behind one ``DaqFront``, each identified before anything else is sent to it.
+    """
+    if name == "daq":
+        choice = instrument_choice(bench)
+        if choice.uses_scpi:
+            return open_scpi_daq(bench, choice, on_fault, retries)
+    return _open_identified(name, bench, clock, on_fault, retries)
+
+
+SCANNER_IDENTITY = r"\b(DAQ97[03]A|3497[02]A)\b"  # the scanners whose SCPI subset the driver speaks
+SUPPLY_IDENTITY = r"\bE36\d{2,3}A\b"  # the supplies (E36312A, E3631A, E3646A …)
+
+
+def open_scpi_daq(bench: dict, choice: InstrumentChoice, on_fault, retries: int | None = None):
+    """The sample source (box or scanner) and the DUT power (box or supply), opened and identified in
+    turn, as one ``DaqFront``; a failure closes what was opened."""
+    from bench.physics import AdcSpec, TempSensorSpec
+    from drivers.scpi.front import DaqFront
+    from drivers.scpi.scanner import ScanChannels, ScannerDriver
+    from drivers.scpi.supply import SupplyDriver
+
+    d = bench["daq"]
+    opened: list = []
+    try:
+        if choice.scanner is None:
+            sampler, ident = _open_identified("daq", bench, None, on_fault, retries)
+            opened.append(sampler)
+        else:
+            sc = choice.scanner
+            sampler = ScannerDriver(sc.resource, [ScanChannels(w.dut, w.rate, w.temp) for w in sc.channels],
+                                    timeout_s=sc.timeout_s, retries=sc.retries if retries is None else retries,
+                                    range_v=sc.range_v, width_channels=d.get("channels", 2),
+                                    adc=AdcSpec(d["adc_full_scale_mv"]),
+                                    sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]), on_fault=on_fault)
+            opened.append(sampler.open())
+            ident = sampler.identify()
+            check_identity("daq", ident, sc.identity, SCANNER_IDENTITY)
+        su = choice.supply
+        supply = SupplyDriver(su.resource, su.outputs, su.voltage_v, su.current_limit_a, su.off_below_v,
+                              timeout_s=su.timeout_s, retries=su.retries if retries is None else retries,
+                              on_fault=on_fault)
+        opened.append(supply.open())
+        power_ident = supply.identify()
+        check_identity("dut_power", power_ident, su.identity, SUPPLY_IDENTITY)
+    except BaseException:
+        for drv in opened:
+            drv.close()
+        raise
+    return DaqFront(sampler, supply, d.get("channels", 2)), f"{ident}; DUT power: {power_ident}"
+
+
+def _open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retries: int | None = None):
     if name == "chamber":
         drv = chamber_driver(bench, clock, on_fault, retries)
     elif name == "rate_table":

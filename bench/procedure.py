@@ -380,6 +380,9 @@ def check_against_bench(plan: Plan, bench: dict) -> None:
     """Refuse a plan that exceeds the bench's instrument limits, naming the procedure line."""
     doc = plan.doc
     plan.duts = resolve_duts(plan, bench)
+    from bench.benchconfig import check_wiring
+
+    check_wiring(plan, bench)  # the chosen scanner and supply reach every DUT channel
     lim = bench["chamber"]["limits"]
     for i, t in enumerate(plan.temperatures + ([plan.settings["return_to_c"]] if plan.settings["return_to_c"] is not None else [])):
         if not lim["min_c"] <= t <= lim["max_c"]:

@@ -62,8 +62,12 @@ class SimulatedBench:
             self.dut_model.heating_branch = 1.0 if sp > last else -1.0
         self._last_sp = sp
 
-    def bench_config(self) -> dict:
-        """A bench config (as ``bench.yaml`` would hold it) pointing at the doubles, with their identities."""
+    def bench_config(self, daq: str = "box", dut_power: str = "daq") -> dict:
+        """A bench config (as ``bench.yaml`` would hold it) pointing at the doubles, with their identities.
+
+        ``daq`` (box | scpi) and ``dut_power`` (daq | scpi) choose, as the bench config's ``daq.kind``
+        and ``dut_power.kind`` do, which doubles the engine drives: the same DUTs either way.
+        """
         ch = {"transport": self.chamber.transport, "map": self.chamber.map.name, "unit": self.chamber.unit,
               "identity": self.chamber.identity()}
         if self.chamber.transport == "tcp":
@@ -81,8 +85,27 @@ class SimulatedBench:
             "rate_table": {"port": self.table.path, "map": self.table.map.name, "max_rate_dps": self.config.table.max_rate_dps,
                            "max_accel_dps2": self.config.table.max_accel_dps2,
                            "identity": _exactly(self.table.ident)},
-            "daq": {"port": self.daq.path, "identity": _exactly(self.daq.ident), "channels": len(self.dut_model.channels)},
+            "daq": self._daq_section(daq, dut_power),
+            "dut_power": self._power_section(dut_power),
         }
+
+    def _daq_section(self, kind: str, dut_power: str) -> dict:
+        section = {"kind": kind, "channels": len(self.dut_model.channels)}
+        if kind == "box":
+            section.update(port=self.daq.path, identity=_exactly(self.daq.ident))
+        else:
+            section["scpi"] = {"resource": self.scanner.resource, "identity": _exactly(self.scanner.identity)}
+        return section
+
+    def _power_section(self, kind: str) -> dict:
+        if kind == "daq":
+            return {"kind": "daq"}
+        return {"kind": "scpi", "resource": self.supply.resource, "identity": _exactly(self.supply.identity),
+                "outputs": [{"dut": dut + 1, "output": out} for out, dut in sorted(self.supply.wiring.items())]}
+
+    def addresses(self) -> dict:
+        """Where each double listens: the SCPI ones as VISA resource strings (for ``bench sim``)."""
+        return {"scpi_scanner": self.scanner.resource, "scpi_supply": self.supply.resource}
 
     def state(self) -> dict:
         """What the instruments are doing now (for safety checks in tests and the chaos run)."""

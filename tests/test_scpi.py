@@ -249,23 +249,30 @@ def test_drivers_refuse_out_of_range_before_sending(sim):
 
 
 def test_plain_pyvisa_script_reads_the_double():
-    """tests/interop/scpi_scan.py (written from the manual, no project imports) against the scanner
-    double on a wall clock, as `bench sim` serves it."""
+    """tests/interop/scpi_scan.py (written from the manuals, no project imports) against the scanner
+    and supply doubles on a wall clock, as `bench sim` serves them: the powered DUT's outputs read back."""
     from bench.clock import WallClock
     from bench.simconfig import load_sim_config
     from drivers.simbench import SimulatedBench
 
     script = ROOT / "tests" / "interop" / "scpi_scan.py"
-    assert not re.search(r"^\s*(from|import)\s+(bench|drivers)\b", script.read_text(), re.M)
+    assert not re.search(r"^\s*(from|import)\s+(bench|drivers|reports)\b", script.read_text(), re.M)
     sim = SimulatedBench(load_sim_config(None), WallClock(speed=20.0))
     try:
-        out = subprocess.run([sys.executable, str(script), sim.scanner.resource, "101,102", "5"],
-                             capture_output=True, text=True, timeout=60)
+        out = subprocess.run([sys.executable, str(script), sim.scanner.resource, "--supply", sim.supply.resource,
+                              "--channels", "101,102,103", "--sweeps", "5"], capture_output=True, text=True, timeout=60)
+        left_on = sim.supply.outputs[1].on
     finally:
         sim.close()
     assert out.returncode == 0, out.stderr
     lines = out.stdout.strip().splitlines()
-    assert "DAQ970A" in lines[0] and lines[-1] == '+0,"No error"'
-    rows = [line.split() for line in lines[1:-1]]
-    assert [r[0] for r in rows] == ["101", "102"] * 5
-    assert [float(r[1]) for r in rows[::2]] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+    assert "E36312A" in lines[0] and "DAQ970A" in lines[2] and lines[-1] == '+0,"No error" +0,"No error"'
+    assert lines[1].startswith("supply output 1: 5.000 V, 25.0 mA")
+    rows = [line.split() for line in lines[3:-1]]
+    assert [r[0] for r in rows] == ["101", "102", "103"] * 5
+    assert [float(r[1]) for r in rows[::3]] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+    volts = {ch: [float(r[3]) for r in rows if r[0] == ch] for ch in ("101", "102", "103")}
+    assert all(2.3 < v < 2.7 for v in volts["101"])  # DUT 1 at rest: about its 2.5 V zero-rate output
+    assert all(0.6 < v < 0.9 for v in volts["102"])  # its temperature output, 500 mV + 10 mV/°C near 23 °C
+    assert volts["103"] == [0.0] * 5  # DUT 2 is not powered
+    assert not left_on

@@ -145,16 +145,18 @@ def cmd_sim(args) -> int:
             rtu = ChamberDouble(sim.chamber_model, sim.chamber.map, transport="rtu", faults=sim.faults)
         else:
             rtu = None
-        bench = _with_simulator_record(sim.bench_config())
+        bench = _with_simulator_record(sim.bench_config(daq=args.daq, dut_power=args.dut_power))
         info = {"modbus_tcp": f"127.0.0.1:{sim.chamber.port}", "modbus_rtu_pty": rtu.path if rtu else None,
                 "rate_table_pty": sim.table.path, "daq_pty": sim.daq.path, "speed": args.speed,
-                "unit": sim.chamber.unit, "register_map": sim.chamber.map.name}
+                "unit": sim.chamber.unit, "register_map": sim.chamber.map.name, **sim.addresses()}
         if args.write_bench:
             atomic_write_text(Path(args.write_bench), "# Bench config written by `bench sim`: the simulated doubles' ports.\n"
                               + yaml.safe_dump(bench, sort_keys=False))
             outputs.record(Path(args.write_bench))
             info["bench_config"] = args.write_bench
         print(json.dumps(info), flush=True)
+        console.print(f"SCPI scanner (DAQ970A style): {sim.scanner.resource}\n"
+                      f"SCPI supply (E36312A style): {sim.supply.resource}", highlight=False)
         console.print(f"simulated bench running (physics ×{args.speed}); Ctrl-C stops it")
         stop = {"flag": False}
 
@@ -193,6 +195,15 @@ def _with_simulator_record(bench: dict) -> dict:
                                    "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}}
 
 
+def _daq_address(bench: dict) -> str:
+    """Where the DAQ (and, if it is a separate instrument, the DUT power) is: port or VISA resources."""
+    from bench.benchconfig import instrument_choice
+
+    choice = instrument_choice(bench)
+    address = choice.scanner.resource if choice.scanner is not None else str(bench["daq"]["port"])
+    return address + (f" + power {choice.supply.resource}" if choice.supply is not None else "")
+
+
 def cmd_check(args) -> int:
     """Check the ports, then open and identify each instrument (read-only first), read its state, and
     check every value the chamber will be written against its registers."""
@@ -217,7 +228,7 @@ def cmd_check(args) -> int:
         ("chamber", "chamber", f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
          chamber_state),
         ("rate table", "rate_table", bench["rate_table"]["port"], lambda d: f"{d.rate():.4f} °/s, status {d.status()}"),
-        ("DAQ", "daq", bench["daq"]["port"], lambda d: str(d.status())),
+        ("DAQ", "daq", _daq_address(bench), lambda d: str(d.status())),
     ]
     for label, name, address, probe in checks:
         drv = None
@@ -268,6 +279,7 @@ bench export demo-paper-2014 --parquet rec.parquet    # the same columns as Parq
     s = add_command(sub, "sim", "start the three simulated instruments as standalone servers on the wall clock", """
 bench sim --speed 100 --write-bench sim-bench.yaml     # then: bench run … --bench sim-bench.yaml --time-scale 100
 bench sim --transport rtu --fault noisy-serial         # also Modbus RTU on a pty, with serial noise
+bench sim --daq scpi --dut-power scpi --write-bench scpi-bench.yaml   # the bench config names the SCPI scanner and supply
 bench sim --fault list                                 # the named fault setups
 """)
     s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0, metavar="N",
@@ -279,6 +291,10 @@ bench sim --fault list                                 # the named fault setups
     s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp",
                    help="Modbus TCP on 127.0.0.1 only (tcp, the default), or also Modbus RTU on a pty (rtu)")
     s.add_argument("--write-bench", metavar="BENCH.yaml", help="write a bench config pointing at the doubles to this file")
+    s.add_argument("--daq", choices=("box", "scpi"), default="box",
+                   help="the sample source the written bench config names: the DAQ box or the SCPI scanner")
+    s.add_argument("--dut-power", choices=("daq", "scpi"), default="daq",
+                   help="the DUT power the written bench config names: the DAQ box's switches or the SCPI supply")
     s.add_argument("--state-file", metavar="FILE.json",
                    help="keep the instruments' state (table rate, DUT power, chamber setpoint) in this JSON file, "
                         "refreshed every 0.1 s")

@@ -294,7 +294,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         clock = dry_run_clock(args.time_scale)
         simcfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate)
         overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
-        bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(overrides)))
+        bench = bench_from_dict(_merge(sim.bench_config(**_instruments_from(overrides)), _limits_from(overrides)))
         check_against_bench(plan, bench)
     else:
         clock = WallClock(speed=args.time_scale or 1.0)
@@ -405,6 +405,15 @@ def _record_not_started(store, exc: BaseException) -> None:
         pass  # the store itself is unusable (full or read-only disk): its status is inferred when read
 
 
+def _instruments_from(bench: dict | None) -> dict:
+    """The sample source and DUT power a bench config chooses (daq.kind, dut_power.kind), for the
+    simulated bench to serve: a dry run drives the same kinds of instrument as the bench will."""
+    if not bench:
+        return {}
+    return {"daq": (bench.get("daq") or {}).get("kind") or "box",
+            "dut_power": (bench.get("dut_power") or {}).get("kind") or "daq"}
+
+
 def _limits_from(bench: dict | None) -> dict:
     if not bench:
         return {}
@@ -476,7 +485,8 @@ def cmd_resume(args) -> int:
             cfg = sim_config_from_dict(_sim_dict(store.meta("sim_config")), "run store")
             cfg.seed = int(store.meta("seed", 1)) + 1000 * (len(store.events(EventKind.RESUME)) + 1)
             sim = SimulatedBench(cfg, clock, start_c=_last_chamber_temp(store))
-            bench = bench_from_dict(_merge(sim.bench_config(), _limits_from(store.meta("bench_config"))))
+            stored = store.meta("bench_config")
+            bench = bench_from_dict(_merge(sim.bench_config(**_instruments_from(stored)), _limits_from(stored)))
         else:
             events = store.events()
             clock = WallClock(speed=args.time_scale or 1.0, start=max([e["t_bench"] for e in events] + [0.0]))

@@ -50,6 +50,7 @@ class SupplyDouble(ScpiInstrument):
         self.identity = IDENT.format(sn=serial)
         self.outputs = outputs()
         self.selected = 1
+        self.stuck_on: set[int] = set()  # a fault: outputs whose relay no longer opens (OUTP OFF has no effect)
         for pattern, handler, query in (
                 ("INSTrument[:SELect]", self._inst_select, None),
                 ("INSTrument:NSELect", self._inst_nselect, None),
@@ -148,7 +149,7 @@ class SupplyDouble(ScpiInstrument):
         (value,), chans = self._targets(m, 1)
         on = boolean(value)
         for c in chans:
-            self.outputs[c].on = on
+            self.outputs[c].on = on or (c in self.stuck_on and self.outputs[c].on)
         self._apply()
         return None
 
