@@ -3,8 +3,9 @@
 Not part of `make test`. Figures: full paper campaign dry run (simulated/wall ratio, and wall time
 relative to generating the same samples in-process with no transport), fit + report time and
 peak memory on that campaign, DAQ stream throughput over a pty, run-store write rate, and the
-round-trip latency of a chamber register read and a rate-table query, and a 16-DUT fixture's dry run
-and lot report against one DUT's (benchmarks/fixture.py).
+round-trip latency of a chamber register read and a rate-table query, a 16-DUT fixture's dry run
+and lot report against one DUT's (benchmarks/fixture.py), and lot re-analysis throughput and
+speed-up and a campaign as Parquet vs CSV.gz (benchmarks/lot.py).
 """
 
 from __future__ import annotations
@@ -182,6 +183,9 @@ def main() -> None:
         base = in_process_baseline()
         fr = fit_and_report(tmp / "paper", tmp / "report")
         dg = diagnosis(tmp / "paper")
+        from benchmarks.lot import rows as lot_rows
+
+        lot = lot_rows(200, tmp / "paper")  # re-analysis of 200 short runs; this campaign as Parquet vs CSV.gz
     tr = transports()
     sk = soak()
     ps = plant_synthesis()
@@ -210,6 +214,7 @@ def main() -> None:
         ("DAQ stream over a pty", f"{tr['daq_frames_per_s']:,.0f} frames/s", "generation included"),
         ("run-store write", f"{tr['store_samples_per_s']:,.0f} samples/s", "durable transactions"),
         *fixture_rows(fx),
+        *lot,
     ]
     w = max(len(r[0]) for r in rows)
     print(f"{'measure'.ljust(w)} | value | detail")

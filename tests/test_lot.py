@@ -532,3 +532,59 @@ def test_a_second_writer_is_refused_naming_the_database(runs, tmp_path, capsys):
     finally:
         holder.stdin.close()
         holder.wait(timeout=30)
+
+
+def test_the_reference_dut_named_by_a_runs_bench_config(runs, tmp_path):
+    """A hardware run's store keeps its bench config; one naming ``reference_dut`` makes that DUT the reference."""
+    import sqlite3
+
+    from bench.lot.db import LotDB
+    from bench.lot.report import lot_summary
+
+    hw = tmp_path / "hw"
+    shutil.copytree(runs[1], hw)  # REF-7 on channel 1
+    con = sqlite3.connect(hw / "run.sqlite")
+    bench = json.loads(con.execute("SELECT value FROM meta WHERE key = 'bench_config'").fetchone()[0])
+    con.execute("UPDATE meta SET value = ? WHERE key = 'bench_config'", (json.dumps({**bench, "reference_dut": "REF-7"}),))
+    con.commit()
+    con.close()
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(hw)]) == 0
+    with LotDB.open(db, readonly=True) as lot:
+        rows = lot.lot_rows()
+    assert {r["reference_dut"] for r in rows} == {"REF-7"}
+    summary, _ = lot_summary(rows)
+    assert summary["reference_duts"] == ["REF-7"] and summary["population_dut_runs"] == 1
+    assert summary["reference_trend"][0]["calibrations"] == 1
+
+
+def test_a_store_that_changed_since_it_was_added_is_noticed_and_re_added(runs, tmp_path, capsys):
+    """A resumed run has new content (here: its status, as `bench resume` rewrites it): re-analysis refuses to
+    stamp the old row with the new content, and adding it again updates the row and its fit."""
+    import sqlite3
+
+    from bench.lot.db import LotDB
+
+    run = tmp_path / "r1"
+    shutil.copytree(runs[0], run)
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(run)]) == 0
+    con = sqlite3.connect(run / "run.sqlite")
+    con.execute("UPDATE meta SET value = '\"stopped\"' WHERE key = 'status'")
+    con.commit()
+    con.close()
+    capsys.readouterr()
+    from bench.lot.reanalyse import plan_tasks
+    from bench.lot.records import AnalysisKind, Outcome
+    from bench.lot.work import analyse_run
+
+    with LotDB.open(db, readonly=True) as lot:
+        tasks, _ = plan_tasks(lot, (AnalysisKind.FIT,), force=True)
+    outcome = analyse_run(tasks[0])  # what a worker of `bench lot reanalyse` returns
+    assert [a.outcome for a in outcome.analyses] == [Outcome.STORE_ERROR] * 2
+    assert "changed since it was added" in outcome.analyses[0].error
+    assert main(["lot", "add", str(db), str(run)]) == 0
+    assert "0 DUT-run(s) added, 2 updated, 0 unchanged; 2 analysis result(s) written" in capsys.readouterr().err
+    with LotDB.open(db, readonly=True) as lot:
+        rows = lot.lot_rows()
+    assert {r["status"] for r in rows} == {"stopped"} and {r["fit_outcome"] for r in rows} == {"ok"}

@@ -71,33 +71,29 @@ def check_db_path(path: str | Path, create: bool) -> bool:
 
     p = Path(path)
     if p.is_dir():
-        return _raise(_refuse(p, "a directory", "not a lot database"))
+        raise _refuse(p, "a directory", "not a lot database")
     for d in [p.parent.resolve()] + list(p.parent.resolve().parents):
         if (d / STORE_FILE).is_file():
-            return _raise(_refuse(p, f"a path inside the run store {d}", "a lot database never lives in a run store"))
+            raise _refuse(p, f"a path inside the run store {d}", "a lot database never lives in a run store")
     if p.name.startswith(STORE_FILE):
-        return _raise(_refuse(p, "a run store's database file", "not a lot database"))
+        raise _refuse(p, "a run store's database file", "not a lot database")
     if not p.exists():
         if not create:
-            return _raise(_refuse(p, "no such file", "no lot database"))
+            raise _refuse(p, "no such file", "no lot database")
         if not p.parent.is_dir():
-            return _raise(InputError(Place(str(p)), None, f"no directory {p.parent}", "a path in an existing directory",
-                                     "no such directory"))
+            raise InputError(Place(str(p)), None, f"no directory {p.parent}", "a path in an existing directory",
+                             "no such directory")
         return False
     if not p.is_file():
-        return _raise(_refuse(p, "a device, FIFO or socket", "not a lot database"))
+        raise _refuse(p, "a device, FIFO or socket", "not a lot database")
     try:
         with open(p, "rb") as fh:
             head = fh.read(16)
     except OSError as exc:
-        return _raise(_refuse(p, exc.strerror or str(exc), "unreadable lot database"))
+        raise _refuse(p, exc.strerror or str(exc), "unreadable lot database") from None
     if head[8:12] != DUCKDB_MAGIC:
-        return _raise(_refuse(p, "a file that is not a DuckDB database", "not a lot database"))
+        raise _refuse(p, "a file that is not a DuckDB database", "not a lot database")
     return True
-
-
-def _raise(exc: Exception):
-    raise exc
 
 
 class LotDB:
@@ -228,10 +224,6 @@ class LotDB:
         cur = self.con.execute("SELECT * FROM lot ORDER BY started_at, run_id, dut")
         names = [d[0] for d in cur.description]
         return [dict(zip(names, r)) for r in cur.fetchall()]
-
-    def count(self, table: str) -> int:
-        assert table in ("dut_runs", "analyses")
-        return int(self.con.execute(f"SELECT count(*) FROM {table}").fetchone()[0])
 
 
 class _Transaction:

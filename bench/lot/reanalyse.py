@@ -37,7 +37,8 @@ class Summary:
     versions: set[str] = field(default_factory=set)
     problems: list[str] = field(default_factory=list)
     wall_s: float = 0.0
-    worker_s: float = 0.0
+    worker_s: float = 0.0  # wall seconds the analyses took in their workers, summed
+    worker_cpu_s: float = 0.0  # CPU seconds they took there, summed
     workers: int = 0
     where: str = ""
 
@@ -158,6 +159,7 @@ def _commit(db, outcomes: list[RunOutcome], summary: Summary) -> None:
     with db.transaction():
         for o in outcomes:
             summary.worker_s += o.seconds
+            summary.worker_cpu_s += o.cpu_seconds
             for a in o.analyses:
                 db.put_analysis(a)
                 summary.outcomes[str(a.outcome)] = summary.outcomes.get(str(a.outcome), 0) + 1

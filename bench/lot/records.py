@@ -131,9 +131,12 @@ class RunTask:
 
 @dataclass
 class RunOutcome:
+    """What a worker returns: the analyses, and the wall and CPU seconds they took in that worker."""
+
     task: RunTask
     analyses: list[Analysis]
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
 
 
 # ---------------------------------------------------------------------------------------------

@@ -99,7 +99,7 @@ def _number(x) -> float | None:
 
 def analyse_run(task: RunTask) -> RunOutcome:
     """Analyse the DUTs of one run store (the unit of work sent to a worker)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         store = open_run(task.store_path)
         try:
@@ -116,6 +116,6 @@ def analyse_run(task: RunTask) -> RunOutcome:
     except InputError as exc:
         return RunOutcome(task, [Analysis(task.run_id, d, k, analysis_version(k), _now(), task.fingerprint,
                                           Outcome.STORE_ERROR, str(exc)) for d in task.duts for k in task.kinds],
-                          time.perf_counter() - t0)
+                          time.perf_counter() - t0, time.process_time() - c0)
     analyses = [analyse_dut(task.store_path, d, k, task.run_id, fingerprint) for d in task.duts for k in task.kinds]
-    return RunOutcome(task, analyses, time.perf_counter() - t0)
+    return RunOutcome(task, analyses, time.perf_counter() - t0, time.process_time() - c0)
