@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +17,7 @@ import numpy as np  # noqa: E402
 
 from bench.analysis import models as M  # noqa: E402
 from bench.analysis.numbers import fmt, fmt_unc, pm  # noqa: E402
-from bench.analysis.pipeline import AnalysisResult, check_fits  # noqa: E402
+from bench.analysis.pipeline import AnalysisResult  # noqa: E402
 from bench.errors import InputError, Place  # noqa: E402
 from bench.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
 from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, write_c_header  # noqa: E402,F401
