@@ -68,7 +68,9 @@ MAPPING_SCHEMA = Schema({
     "header_line": F("int", min=1, max=1000, default=1, doc="the line of the column names"),
     "time": TIME,
     "columns": F(Schema({
-        "gyro": GYRO, "gyro_temp": TEMP, "chamber_temp": TEMP,
+        "gyro": F(OneOf([GYRO, F(ListOf(GYRO, 1, 16))]),
+                  doc="one gyro output, or a list of them (DUT channels 1, 2, …: the axes of an IMU)"),
+        "gyro_temp": TEMP, "chamber_temp": TEMP,
         "chamber_setpoint": TEMP, "rate": RATE, "raw_rate": RAW, "raw_temp": RAW,
     }, "columns"), required=True),
     "settle_s": F("float", min=0.0, max=86400.0, doc="samples this long after a rate change are not dwell samples"),
@@ -230,6 +232,7 @@ class Mapping:
     log: dict | None = None
     pairing: Pairing | None = None
     doc: object = field(default=None, repr=False)
+    gyros: list[ValueSpec] = field(default_factory=list)  # one per DUT channel (gyros[0] is values["gyro"])
 
 
 REQUIRED_VALUES = ("gyro", "gyro_temp", "chamber_temp", "chamber_setpoint", "rate")
@@ -238,32 +241,17 @@ REQUIRED_VALUES = ("gyro", "gyro_temp", "chamber_temp", "chamber_setpoint", "rat
 def load_mapping(path: str | Path) -> Mapping:
     """Read and check a mapping file; every fault names its line and key (exit 2)."""
     data, doc = load_validated(path, MAPPING_SCHEMA, "import mapping")
-    values = {}
+    values: dict[str, ValueSpec] = {}
+    gyros: list[ValueSpec] = []
     for name, spec in data["columns"].items():
-        key = f"columns.{name}"
-        place = doc.place(("columns", name))
-        if spec is None or not any(spec.get(k) is not None for k in ("column", "log", "constant")):
-            if name in REQUIRED_VALUES:
-                raise InputError(place, key, "nothing", "one of column, log or constant, and its unit",
-                                 f"the recording CSV needs {name}")
+        if name == "gyro" and isinstance(spec, list):
+            gyros = [_value_spec(doc, name, item, f"columns.gyro[{i}]", ("columns", name, i)) for i, item in enumerate(spec)]
+            values[name] = gyros[0]
             continue
-        given = [k for k in ("column", "log", "constant") if spec[k] is not None]
-        if len(given) > 1:
-            raise InputError(place, key, " and ".join(given), "exactly one of column, log or constant",
-                             "two sources for one column")
-        if spec["unit"] == COUNTS and name not in ("raw_rate", "raw_temp"):
-            if spec["scale"] is None or spec.get("scale_unit") is None:
-                raise InputError(place, key, "unit counts without " + ("scale" if spec["scale"] is None else "scale_unit"),
-                                 "scale (the unit per count) and scale_unit (what scale × counts is)", "counts need a scale")
-        elif spec.get("scale_unit") is not None:
-            raise InputError(doc.place(("columns", name, "scale_unit")), f"{key}.scale_unit", spec["scale_unit"],
-                             "scale_unit only with unit: counts", "not used with this unit")
-        valid = spec.get("valid")
-        values[name] = ValueSpec(key, place, spec["column"], spec["log"], spec["constant"], spec["unit"],
-                                 1.0 if spec["scale"] is None else spec["scale"], spec["zero"], spec.get("scale_unit"),
-                                 spec.get("mv_per_dps", 1.0),
-                                 (valid["min"], valid["max"]) if valid and (valid["min"] is not None or valid["max"] is not None)
-                                 else None)
+        v = _value_spec(doc, name, spec, f"columns.{name}", ("columns", name))
+        if v is not None:
+            values[name] = v
+    gyros = gyros or [values["gyro"]]
     log = data["log"] if data["log"] and data["log"].get("file") else None
     pairing = None
     if log is not None:
@@ -285,7 +273,34 @@ def load_mapping(path: str | Path) -> Mapping:
         raise InputError(values[uses_log[0].split(".")[1]].place, uses_log[0], "a log column but no log",
                          "a log: section naming the file and its pairing, or a column of the recording", "no log to join")
     return Mapping(str(path), data["description"], data["delimiter"], data["header_line"], data["time"], values,
-                   data["settle_s"], log, pairing, doc)
+                   data["settle_s"], log, pairing, doc, gyros)
+
+
+def _value_spec(doc, name: str, spec: dict | None, key: str, path: tuple) -> ValueSpec | None:
+    """One checked column source (None for an optional column the mapping leaves out)."""
+    place = doc.place(path)
+    if spec is None or not any(spec.get(k) is not None for k in ("column", "log", "constant")):
+        if name in REQUIRED_VALUES:
+            raise InputError(place, key, "nothing", "one of column, log or constant, and its unit",
+                             f"the recording CSV needs {name}")
+        return None
+    given = [k for k in ("column", "log", "constant") if spec[k] is not None]
+    if len(given) > 1:
+        raise InputError(place, key, " and ".join(given), "exactly one of column, log or constant",
+                         "two sources for one column")
+    if spec["unit"] == COUNTS and name not in ("raw_rate", "raw_temp"):
+        if spec["scale"] is None or spec.get("scale_unit") is None:
+            raise InputError(place, key, "unit counts without " + ("scale" if spec["scale"] is None else "scale_unit"),
+                             "scale (the unit per count) and scale_unit (what scale × counts is)", "counts need a scale")
+    elif spec.get("scale_unit") is not None:
+        raise InputError(doc.place(path + ("scale_unit",)), f"{key}.scale_unit", spec["scale_unit"],
+                         "scale_unit only with unit: counts", "not used with this unit")
+    valid = spec.get("valid")
+    return ValueSpec(key, place, spec["column"], spec["log"], spec["constant"], spec["unit"],
+                     1.0 if spec["scale"] is None else spec["scale"], spec["zero"], spec.get("scale_unit"),
+                     spec.get("mv_per_dps", 1.0),
+                     (valid["min"], valid["max"]) if valid and (valid["min"] is not None or valid["max"] is not None)
+                     else None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -305,7 +320,7 @@ def convert(spec: ValueSpec, x: np.ndarray) -> np.ndarray:
     """A source column in the recording's unit for that column (°/s, mV, °C, counts)."""
     y = (x - spec.zero) * spec.scale
     unit = spec.scale_unit if spec.unit == COUNTS and spec.scale_unit else spec.unit
-    if spec.key == "columns.gyro":
+    if spec.key == "columns.gyro" or spec.key.startswith("columns.gyro["):
         if unit in RATE_UNITS:
             return y * RATE_UNITS[unit] * spec.mv_per_dps
         if unit in VOLT_UNITS:
@@ -343,44 +358,56 @@ def import_recording(src: str | Path, mapping: Mapping, log_path: str | Path | N
         i = int(back[0]) + 1
         raise InputError(Place(table.file, table.lines[i]), mapping.time["column"], f"{t[i]:g} s after {t[i - 1]:g} s",
                          "time increasing strictly from row to row", "time going backwards")
-    keep = np.ones(len(t), bool)
     raw: dict[str, np.ndarray] = {}
     for name, spec in mapping.values.items():
         if spec.column is not None:
             raw[name] = table.numbers(spec.column, spec.place, spec.key)
-            if spec.valid is not None:
-                lo, hi = spec.valid
-                bad = ((raw[name] < lo) if lo is not None else False) | ((raw[name] > hi) if hi is not None else False)
-                if np.any(bad):
-                    shown = ", ".join(str(table.lines[i]) for i in np.flatnonzero(bad)[:5])
-                    notes.append(f"dropped {int(np.sum(bad))} row(s) of {src.name} with {spec.column} outside "
-                                 f"{spec.key}.valid [{lo}, {hi}] (line {shown})")
-                    keep &= ~bad
+    gyro_out, keeps = [], []
+    for spec in mapping.gyros:
+        x = raw["gyro"] if spec is mapping.values["gyro"] else (
+            table.numbers(spec.column, spec.place, spec.key) if spec.column is not None else None)
+        keep = np.ones(len(t), bool)
+        if x is not None and spec.valid is not None:
+            lo, hi = spec.valid
+            bad = ((x < lo) if lo is not None else False) | ((x > hi) if hi is not None else False)
+            if np.any(bad):
+                shown = ", ".join(str(table.lines[i]) for i in np.flatnonzero(bad)[:5])
+                notes.append(f"dropped {int(np.sum(bad))} row(s) of {src.name} with {spec.column} outside "
+                             f"{spec.key}.valid [{lo}, {hi}] (line {shown})")
+                keep = ~bad
+        gyro_out.append((spec, x))
+        keeps.append(keep)
     log_rows = None
     pairing_text = None
     if mapping.log is not None:
         log_rows, pairing_text = _join(src, table, t, raw, mapping, log_path)
-    out: dict[str, np.ndarray] = {}
-    for name, spec in mapping.values.items():
+    def source(spec: ValueSpec, x: np.ndarray | None) -> np.ndarray:
         if spec.constant is not None:
-            x = np.full(len(t), spec.constant)
-        elif spec.column is not None:
-            x = raw[name]
-        else:
-            x = log_rows[spec.log]
-        out[name] = convert(spec, x)
+            return convert(spec, np.full(len(t), spec.constant))
+        return convert(spec, x if spec.column is not None else log_rows[spec.log])
+
+    out = {name: source(spec, raw.get(name)) for name, spec in mapping.values.items() if name != "gyro"}
     rec_t = t - t[0]
-    cols = {"time_s": rec_t, "chamber_setpoint_c": out["chamber_setpoint"], "chamber_temp_c": out["chamber_temp"],
-            "rate_cmd_dps": out["rate"], "gyro_mv": out["gyro"], "gyro_temp_c": out["gyro_temp"]}
+    common = {"time_s": rec_t, "chamber_setpoint_c": out["chamber_setpoint"], "chamber_temp_c": out["chamber_temp"],
+              "rate_cmd_dps": out["rate"], "gyro_temp_c": out["gyro_temp"]}
     if mapping.settle_s is not None:
-        cols["in_dwell"] = _in_dwell(rec_t, out["rate"], out["chamber_setpoint"], mapping.settle_s)
+        common["in_dwell"] = _in_dwell(rec_t, out["rate"], out["chamber_setpoint"], mapping.settle_s)
     for name in ("raw_rate", "raw_temp"):
         if name in out:
-            cols[name] = out[name]
-    cols = {k: v[keep] for k, v in cols.items()}
-    lines = lines[keep]
-    _check_ranges(mapping, cols, lines, table.file)
-    return ImportResult(cols, lines, notes, pairing_text)
+            common[name] = out[name]
+    parts, part_lines = [], []
+    for channel, ((spec, x), keep) in enumerate(zip(gyro_out, keeps), start=1):
+        cols = {**common, "gyro_mv": source(spec, x)}
+        if len(mapping.gyros) > 1:
+            cols["dut"] = np.full(len(t), float(channel))
+        cols = {k: v[keep] for k, v in cols.items()}
+        _check_ranges(mapping, cols, lines[keep], table.file, spec)
+        parts.append(cols)
+        part_lines.append(lines[keep])
+    names = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"] + \
+        [c for c in ("dut", "in_dwell", "raw_rate", "raw_temp") if c in parts[0]]  # the recording CSV's order
+    cols = {k: np.concatenate([p[k] for p in parts]) for k in names}
+    return ImportResult(cols, np.concatenate(part_lines), notes, pairing_text)
 
 
 def _in_dwell(t: np.ndarray, rate: np.ndarray, sp: np.ndarray, settle_s: float) -> np.ndarray:
@@ -394,7 +421,8 @@ COLUMN_KEYS = {"chamber_setpoint_c": "chamber_setpoint", "chamber_temp_c": "cham
                "gyro_mv": "gyro", "gyro_temp_c": "gyro_temp", "raw_rate": "raw_rate", "raw_temp": "raw_temp"}
 
 
-def _check_ranges(mapping: Mapping, cols: dict[str, np.ndarray], lines: np.ndarray, src: str) -> None:
+def _check_ranges(mapping: Mapping, cols: dict[str, np.ndarray], lines: np.ndarray, src: str,
+                  gyro: ValueSpec | None = None) -> None:
     """What the recording CSV reader would refuse is refused here, naming the source line and the mapping key."""
     from bench.recording import RANGES
 
@@ -408,7 +436,7 @@ def _check_ranges(mapping: Mapping, cols: dict[str, np.ndarray], lines: np.ndarr
         if len(bad):
             i = int(bad[0])
             key = COLUMN_KEYS.get(name)
-            spec = mapping.values.get(key) if key else None
+            spec = gyro if name == "gyro_mv" and gyro is not None else mapping.values.get(key) if key else None
             where = f"mapping {spec.key} (line {spec.place.line} of {mapping.file})" if spec else "time"
             raise InputError(Place(src, int(lines[i])), name, f"{v[i]:g} {unit} after {where}",
                              f"{name} in [{lo:g}, {hi:g}] {unit}" + (" (whole counts)" if name.startswith("raw_") else "")

@@ -306,3 +306,29 @@ def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psi
     assert f"{len(result['dwells'])} dwells" in doc
     lo, hi = result["temperature_range_c"]
     assert f"between {lo:.1f} and {hi:.1f} °C" in doc
+
+
+def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path, capsys):
+    from bench.recording import read_csv
+
+    mapping = tmp_path / "xyz.yaml"
+    text = MAPPING.read_text()
+    gyro = text[text.index("  gyro:\n"):text.index("  rate:")]
+    axes = "  gyro:\n" + "".join(
+        f'    - {{column: "gyro{a} rad/s", unit: rad/s, scale: 0.5{", valid: {min: -0.08}" if a == "x" else ""}}}\n'
+        for a in "xyz")
+    mapping.write_text(text.replace(gyro, axes))
+    out = tmp_path / "xyz.csv"
+    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
+    assert rc == 0, err
+    rec = read_csv(out)
+    assert rec.duts() == [1, 2, 3]
+    rows = list(csv.reader(io.StringIO(gzip.decompress(psim.read_bytes()).decode())))[1:]
+    for dut, col in ((2, 5), (3, 6)):  # y and z keep every row; x loses its spikes
+        np.testing.assert_allclose(rec.for_dut(dut)["gyro_mv"], [float(r[col]) * 0.5 * 180 / math.pi for r in rows],
+                                   atol=6e-5)
+    assert len(rec.for_dut(1)) == len(rows) - 3
+    rc, out_text = _cli(["fit", str(out)], capsys)
+    assert rc == 2 and "--dut" in out_text  # three DUTs: say which
+    rc, out_text = _cli(["fit", str(out), "--dut", "3"], capsys)
+    assert rc == 0 and "DUT 3" in out_text and "not determined: scale factor" in " ".join(out_text.split())

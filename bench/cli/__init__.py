@@ -46,8 +46,10 @@ examples:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = BenchParser(prog="bench", description="Gyro calibration bench controller: procedures, dry runs on simulated "
-                    "instruments, hardware runs, fits, reports and mismatch diagnosis.",
+    import textwrap
+
+    p = BenchParser(prog="bench", description=textwrap.fill("Gyro calibration bench controller: procedures, dry runs on "
+                    "simulated instruments, hardware runs, fits, reports and mismatch diagnosis.", 100),
                     epilog=EXAMPLES + "\n" + EXIT_CODES_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"bench {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")

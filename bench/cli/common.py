@@ -125,8 +125,11 @@ exit codes:
 
 def add_command(sub, name: str, help: str, examples: str, description: str | None = None) -> argparse.ArgumentParser:
     """A subcommand whose ``--help`` shows its description, examples and the exit codes, laid out as written."""
+    import textwrap
+
     epilog = "examples:\n" + "\n".join("  " + line if line else "" for line in examples.strip("\n").splitlines())
-    return sub.add_parser(name, help=help, description=description or help[:1].upper() + help[1:] + ".",
+    text = "\n\n".join(textwrap.fill(p, 100) for p in (description or help[:1].upper() + help[1:] + ".").split("\n\n"))
+    return sub.add_parser(name, help=help, description=text,
                           epilog=epilog + "\n\n" + EXIT_CODES_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
 
 

@@ -1,7 +1,8 @@
 # Mapping for the psim-tvc recording (shared/realdata/psim-tvc, its README says what is in it):
 #   bench import raw/TVCtest3_7_20.csv --map docs/import/psim-tvc.yaml -o psim-x.csv.gz
 # A CubeSat ETU gyro in a cooling thermal-vacuum chamber, static: bias against temperature and
-# noise only. docs/import.md explains every key.
+# noise only. docs/import.md explains every key. Gyro Y and Z: a list under gyro (one DUT channel
+# each), e.g. - {column: "gyroy rad/s", unit: rad/s, scale: 0.5}.
 description: psim ETU gyro X, TVC cooling test 2020-03-07, chamber and thermocouples from the hand log
 time: {column: "time (ms)", format: ms}          # the unit's own clock
 columns:
