@@ -93,7 +93,8 @@ SIM_SCHEMA = Schema({
     }, name="table")),
     "daq": F(Schema({
         "temp_noise_c": F("float", default=0.03, min=0, max=10),
-        "channels": F("int", default=16, min=1, max=16, doc="DUT channels of the simulated DAQ box"),
+        "channels": F("int", default=None, min=1, max=16, doc="DUT channels of the simulated DAQ box "
+                      "(unset: a dry run's box has the procedure's highest channel, at least 2; `bench sim`'s 16)"),
     }, name="daq")),
     "faults": F(FAULT_SCHEMA),
 }, name="sim config")
@@ -151,7 +152,7 @@ class SimConfig:
     gyro: GyroParams = field(default_factory=GyroParams)
     gyro2_scale: float = 1.0
     lot: LotSpread = field(default_factory=LotSpread)
-    daq_channels: int = 16
+    daq_channels: int | None = None  # None: sized by the dry run's procedure (at least 2), `bench sim`: 16
     thermal: ThermalParams = field(default_factory=ThermalParams)
     table: TableParams = field(default_factory=TableParams)
     table_map: str = DEFAULT_TABLE_MAP
@@ -207,7 +208,7 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
         ),
         gyro2_scale=float(data.get("gyro2_scale") or 1.0),
         lot=_lot_from_dict(data.get("lot") or {}),
-        daq_channels=int((data.get("daq") or {}).get("channels") or 16),
+        daq_channels=(data.get("daq") or {}).get("channels"),
         thermal=ThermalParams(**th),
         table=TableParams(**tb),
         table_map=table_map,
@@ -255,6 +256,6 @@ def bench_limits(config: SimConfig) -> dict:
     t = config.thermal
     return {"chamber": {"limits": {"heat_rate_c_per_min": t.heat_rate_c_per_min, "cool_rate_c_per_min": t.cool_rate_c_per_min,
                                    "settle_tau_s": t.chamber_tau_s}},
-            "daq": {"channels": config.daq_channels},
+            "daq": {"channels": config.daq_channels or 16},
             "engine": {"dut_thermal_tau_s": t.die_tau_s, "dut_self_heating_c": t.self_heating_c,
                        "dut_self_heating_tau_s": t.self_heating_tau_s}}

@@ -30,7 +30,8 @@ def synthesize(plan: Plan, config: SimConfig, seed: int | None = None) -> Record
     table = TableDynamics(config.table)
     from drivers.daq.sim import dut_model_from_config
 
-    model = dut_model_from_config(config, plant, table, np.random.default_rng(seeds[1]))
+    model = dut_model_from_config(config, plant, table, np.random.default_rng(seeds[1]),
+                                  config.daq_channels or max(2, *plan.channels))
     adc, sensor = AdcSpec(), TempSensorSpec()
     rate_hz = float(plan.settings["sample_rate_hz"])
     acc = float(plan.settings["table"]["acceleration_dps2"])

@@ -183,16 +183,21 @@ def test_lot_draws_are_reproducible_per_channel_and_spread_as_configured():
     assert np.allclose(off.d, plain.d * 1.05) and off.v0_mv == pytest.approx(plain.v0_mv - 30.0)
 
 
-def test_a_dut_records_the_same_whichever_other_duts_are_powered():
+def test_a_dut_records_the_same_whichever_dut_channels_3_to_16_are_powered_besides():
+    """Channels 3–16 have their own noise; channels 1–2 keep the two-channel box's shared stream
+    (with the table's rate noise), so that one- and two-DUT runs reproduce earlier ones."""
     from bench.simconfig import load_sim_config
     from bench.synth import synthesize
 
     cfg = load_sim_config(None)
-    alone = synthesize(compile_procedure(load_yaml(_procedure("    - 3\n"), "a.yaml")), cfg).for_dut(3)
-    among = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n    - 16\n"), "b.yaml")), cfg).for_dut(3)
+    alone = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n"), "a.yaml")), cfg).for_dut(3)
+    among = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n    - 9\n    - 16\n"), "b.yaml")),
+                       cfg).for_dut(3)
     assert len(alone) > 500 and np.array_equal(alone["gyro_mv"], among["gyro_mv"])
-    other = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n"), "c.yaml")), cfg).for_dut(1)
-    assert not np.allclose(other["gyro_mv"], alone["gyro_mv"])  # each DUT its own parameters and noise
+    first = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n"), "c.yaml")), cfg).for_dut(1)
+    assert not np.allclose(first["gyro_mv"], alone["gyro_mv"])  # each DUT its own parameters and noise
+    one = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n"), "d.yaml")), cfg).for_dut(1)
+    assert np.array_equal(one["gyro_mv"], first["gyro_mv"])  # channel 1 as before the fixture
 
 
 # -- a lot through run, store, export and fit ---------------------------------------------------

@@ -228,11 +228,14 @@ def _exit_code(status: RunStatus) -> int:
             RunStatus.UNSAFE: EXIT_UNSAFE}.get(status, EXIT_FAILED)
 
 
-def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None):
+def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None, channels=None):
+    """The simulated bench of a sim config; its DAQ box has the config's ``daq.channels``, else ``channels``."""
     from bench.simconfig import load_sim_config
     from drivers.simbench import SimulatedBench
 
     cfg = load_sim_config(sim_config_path)
+    if cfg.daq_channels is None and channels is not None:
+        cfg.daq_channels = channels  # stored with the sim config: a resume builds the same box
     if seed is not None:
         cfg.seed = seed
     if fault_setups:
@@ -292,7 +295,8 @@ def _cmd_run(args, signals: _Signals) -> int:
     if args.sim:
         # a dry run is as fast as the machine allows, or paced on the wall clock with --time-scale
         clock = dry_run_clock(args.time_scale)
-        simcfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate)
+        simcfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate,
+                                channels=max(2, *plan.channels))  # the fixture the procedure needs
         overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
         bench = bench_from_dict(_merge(sim.bench_config(**_instruments_from(overrides)), _limits_from(overrides)))
         check_against_bench(plan, bench)

@@ -32,7 +32,7 @@ class DutChannel:
     power_on_t: float = -1e9
     stuck_temp_counts: int | None = None  # fault: temperature sensor stuck
     plant: PlantChannel | None = None  # the high-fidelity plant (gyro.plant), when configured
-    rng: np.random.Generator = field(default_factory=np.random.default_rng)  # this DUT's own noise
+    rng: np.random.Generator | None = None  # this DUT's own noise (None: the box's shared stream, channels 1–2)
 
 
 @dataclass
@@ -77,19 +77,24 @@ class DutModel:
         clip_mask = np.zeros(n, dtype=np.uint16)
         branch = np.full(n, self.heating_branch, dtype=float)
         for i, ch in enumerate(self.channels):
+            rng = self.rng if ch.rng is None else ch.rng
+            if not ch.powered and ch.rng is not None:
+                continue
+            # channels 1 and 2 draw from the box's stream in the two-channel box's order (the temperature
+            # noise even while unpowered), so runs of one or two DUTs reproduce those of earlier versions
+            if ch.plant is None:
+                temp_out = die + rng.normal(0.0, self.temp_noise_c, n)
+            else:
+                temps = ch.plant.temperatures(times)
+                temp_out = temps.die_c + rng.normal(0.0, self.temp_noise_c, n)
             if not ch.powered:
                 continue
             if ch.plant is None:
-                temp_out = die + ch.rng.normal(0.0, self.temp_noise_c, n)
-            else:
-                temps = ch.plant.temperatures(times)
-                temp_out = temps.die_c + ch.rng.normal(0.0, self.temp_noise_c, n)
-            if ch.plant is None:
                 ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=die, since_power_s=times - ch.power_on_t,
                                   dtemp_dt_c_per_s=dtdt, heating_branch=branch)
-                mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, ch.rng, n, sample_period_s)
+                mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, rng, n, sample_period_s)
             else:
-                mv = self._plant_mv(ch, times, omega, temps, dtdt, branch, sample_period_s)
+                mv = self._plant_mv(ch, times, omega, temps, dtdt, branch, sample_period_s, rng)
             counts = self.adc.to_counts(mv)
             raw[:, 2 * i] = counts
             temp_counts = self.adc.to_counts(self.sensor.to_mv(temp_out))
@@ -104,7 +109,7 @@ class DutModel:
     heating_branch: float = 1.0
 
     def _plant_mv(self, ch: DutChannel, times: np.ndarray, omega: np.ndarray, temps, dtdt: np.ndarray,
-                  branch: np.ndarray, sample_period_s: float) -> np.ndarray:
+                  branch: np.ndarray, sample_period_s: float, rng: np.random.Generator) -> np.ndarray:
         """Output of a plant-modelled DUT: the paper's model at the sense element's temperature, the
         plant's parts, white noise, then the output stage (the ADC quantises and clips after)."""
         since = times - ch.power_on_t
@@ -113,34 +118,43 @@ class DutModel:
         k_omega = scale_factor(ch.params.d, omega, temps.sense_c) * omega
         angle = table_angle_deg(self.table, times) if "table_wobble" in ch.plant.parts else None
         mv = gyro_mean_mv(ch.params, ctx) + ch.plant.extra_mv(times, temps, omega, k_omega, since, angle)
-        mv = mv + gyro_noise_mv(ch.params, ch.rng, len(times), sample_period_s)
+        mv = mv + gyro_noise_mv(ch.params, rng, len(times), sample_period_s)
         return ch.plant.output_stage(mv, ch.params.v0_mv)
 
 
-def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, rng: np.random.Generator) -> DutModel:
+def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, rng: np.random.Generator,
+                          channels: int | None = None) -> DutModel:
     """The DUTs a sim config describes, one per DAQ channel (``daq.channels``): channel 1 is the
     configured gyro, the others are drawn around it from the seed (``lot``; channel 2 also scaled by
-    the legacy ``gyro2_scale``). Each DUT has its own noise stream, so a DUT's recording does not
-    depend on which others are powered.
+    the legacy ``gyro2_scale``). Channels 3–16 each have their own noise stream (a child of ``rng``'s
+    seed; nothing is drawn from ``rng``), so such a DUT's recording does not depend on which others
+    are powered; channels 1 and 2 keep the two-channel box's shared stream, so that one- and two-DUT
+    runs reproduce those recorded before the fixture.
 
-    One constructor for the simulated bench and the in-process synthesis, so both see the same DUTs.
+    ``channels``: how many (default the config's ``daq.channels``, else 16). One constructor for the
+    simulated bench and the in-process synthesis, so both see the same DUTs.
     """
+    count = channels or config.daq_channels or P.MAX_CHANNELS
     channels = []
-    base = int(rng.integers(2**63))  # each DUT's noise stream: from this and its channel
-    for c in range(1, config.daq_channels + 1):
+    for c in range(1, count + 1):
         params = config.lot.draw(config.gyro, c, config.seed)
         if c == 2:
             params.d = params.d * config.gyro2_scale
-        noise = np.random.default_rng(np.random.SeedSequence([base, c]))
-        channels.append(DutChannel(params, rng=noise))
+        channels.append(DutChannel(params, rng=None if c <= 2 else np.random.default_rng(_child_seed(rng, 0xD07, c))))
     model = DutModel(thermal, table, channels, rng, config.table.rate_noise_dps, config.temp_noise_c)
     plant_cfg = getattr(config, "plant", None)
     if plant_cfg is not None and plant_cfg.enabled:
-        for ch in model.channels:
-            ch.plant = PlantChannel(plant_cfg, thermal.air_c, thermal.t, thermal.p.grid_s,
-                                    np.random.default_rng(rng.integers(2**63)))
+        for c, ch in enumerate(model.channels, start=1):
+            seed = rng.integers(2**63) if c <= 2 else _child_seed(rng, 0x9A7, c)
+            ch.plant = PlantChannel(plant_cfg, thermal.air_c, thermal.t, thermal.p.grid_s, np.random.default_rng(seed))
             thermal.listeners.append(ch.plant.network.step)
     return model
+
+
+def _child_seed(rng: np.random.Generator, purpose: int, channel: int) -> np.random.SeedSequence:
+    """A seed for one channel's stream, derived from ``rng``'s seed without drawing from ``rng``."""
+    ss = rng.bit_generator.seed_seq
+    return np.random.SeedSequence(entropy=ss.entropy, spawn_key=tuple(ss.spawn_key) + (purpose, channel))
 
 
 class DaqDouble:
