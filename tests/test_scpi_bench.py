@@ -183,3 +183,21 @@ def test_bench_sim_serves_scpi_for_check_run_and_a_plain_script(tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(10)
+
+
+def test_docs_example_config_validates_and_every_declared_command_is_documented(tmp_path):
+    import re
+
+    from drivers.scpi.commands import SCANNER, SUPPLY
+
+    doc = (ROOT / "docs" / "scpi-instruments.md").read_text()
+    block = re.findall(r"```yaml\n(.*?)```", doc, re.S)[0]
+    (tmp_path / "bench.yaml").write_text(block)
+    choice = instrument_choice(load_bench(tmp_path / "bench.yaml"))
+    assert choice.daq is DaqKind.SCPI and choice.power is PowerKind.SCPI
+    assert choice.scanner.resource == "TCPIP::192.168.1.20::5025::SOCKET" and choice.supply.outputs == {1: 1, 2: 2}
+    for command in list(SCANNER) + list(SUPPLY):
+        head = command.template.split("{")[0].strip()
+        assert f"`{head}" in doc, f"docs/scpi-instruments.md does not list {head}"
+    readme = (ROOT / "README.md").read_text()
+    assert "tests/interop/scpi_scan.py" in readme and "--daq scpi --dut-power scpi" in readme

@@ -276,7 +276,7 @@ bench export demo-paper-2014 --parquet rec.parquet    # the same columns as Parq
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_export)
 
-    s = add_command(sub, "sim", "start the three simulated instruments as standalone servers on the wall clock", """
+    s = add_command(sub, "sim", "start the simulated instruments (chamber, table, DAQ box, SCPI scanner and supply) as standalone servers on the wall clock", """
 bench sim --speed 100 --write-bench sim-bench.yaml     # then: bench run … --bench sim-bench.yaml --time-scale 100
 bench sim --transport rtu --fault noisy-serial         # also Modbus RTU on a pty, with serial noise
 bench sim --daq scpi --dut-power scpi --write-bench scpi-bench.yaml   # the bench config names the SCPI scanner and supply
