@@ -49,7 +49,7 @@ def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, to
             args = [(k, v) for k, v in request.args.items(multi=True) if k != "token"]
             target = request.path + ("?" + urlencode(args) if args else "")
             resp = redirect(target, code=303)
-            resp.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="Strict")
+            resp.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="Lax")  # every route only reads
             return resp
         header = request.headers.get("Authorization", "")
         offered = header[7:] if header.startswith("Bearer ") else request.cookies.get(TOKEN_COOKIE, "")
