@@ -358,3 +358,21 @@ def test_a_lot_report_refused_for_one_reason_writes_nothing(tmp_path, capsys):
     rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(tmp_path / "rep")], capsys)
     assert rc == 2 and "--allow-incomplete" in err, err
     assert not (tmp_path / "rep").exists()
+
+
+@pytest.mark.slow
+def test_a_lot_report_with_diagnose_diagnoses_every_dut_in_its_own_folder(tmp_path, capsys):
+    proc = tmp_path / "lot.yaml"
+    proc.write_text(LOT_PROCEDURE.replace(_slots(8), _slots(5)))
+    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
+    assert rc == 0, err
+    out = tmp_path / "rep"
+    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(out), "--diagnose"], capsys)
+    assert rc == 0, err
+    for c in range(1, 6):
+        diag = json.loads((out / f"SN-{c:04d}" / "diagnosis.json").read_text())
+        assert diag["dut"] == c  # each DUT's own recording, not the first one's
+        assert "Mismatch diagnosis" in (out / f"SN-{c:04d}" / "report.html").read_text()
+    rc, err = _cli(["diagnose", str(tmp_path / "lot"), "--dut", "SN-0003", "--json", str(tmp_path / "d3.json")], capsys)
+    assert rc == 0, err
+    assert json.loads((tmp_path / "d3.json").read_text())["dut"] == 3
