@@ -142,3 +142,21 @@ def test_a_fit_that_lacks_data_exits_2_and_writes_no_header(tmp_path, recording)
     assert out.returncode == 0, out.stderr
     assert not (rep / "scale_factor.h").exists() and not (rep / "scale_factor.json").exists()
     assert "No firmware export" in (rep / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_a_serial_that_contradicts_the_run_is_refused_and_the_recorded_one_is_reported(tmp_path):
+    from tests.conftest import ROOT
+
+    proc = tmp_path / "sn.yaml"
+    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text()
+                    .replace("channels: [1]", "channels: [{channel: 1, serial: SN-0042}]"))
+    assert _run("run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "r", "--quiet").returncode == 0
+    out = _run("fit", str(tmp_path / "r"), "--serial", "SN-9999", "--json", str(tmp_path / "fit.json"))
+    assert out.returncode == 2 and "--serial" in out.stderr and "SN-0042" in out.stderr, out.stderr
+    assert not (tmp_path / "fit.json").exists()
+    out = _run("report", str(tmp_path / "r"), "-o", str(tmp_path / "rep"), "--operator", "A. Tester")
+    assert out.returncode == 0, out.stderr
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| DUT | channel 1, serial SN-0042 |" in md and "| Operator | A. Tester |" in md
+    assert json.loads((tmp_path / "rep" / "fit.json").read_text())["run"]["operator"] == "A. Tester"
