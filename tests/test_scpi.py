@@ -276,3 +276,21 @@ def test_plain_pyvisa_script_reads_the_double():
     assert all(0.6 < v < 0.9 for v in volts["102"])  # its temperature output, 500 mV + 10 mV/°C near 23 °C
     assert volts["103"] == [0.0] * 5  # DUT 2 is not powered
     assert not left_on
+
+
+def test_collect_from_a_scanner_that_stops_answering_counts_the_samples_lost(sim):
+    """Like a silent DAQ box: what was read is kept, the rest is lost (counted), the fault reported."""
+    faults = []
+    scan = scanner_driver(sim, timeout_s=0.2, retries=0)
+    scan.session.on_fault = lambda k, m: faults.append(m)
+    scan.identify()
+    scan.set_sample_rate(10)
+    scan.start()
+    sim.clock.advance(1.95)
+    first = scan.last_seq  # sweeps 0…19 read
+    sim.scanner.hung = True
+    sim.clock.advance(1.0)
+    block = scan.collect(0, 29, timeout_s=0.0)
+    assert first == 19 and list(block.seq) == list(range(20)) and block.lost == 10
+    assert any("reading memory not read" in m for m in faults)
+    scan.close()

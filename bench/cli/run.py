@@ -513,7 +513,11 @@ def cmd_resume(args) -> int:
 def _ports(bench: dict) -> dict:
     ch = bench["chamber"]
     chamber = f"{ch['host']}:{ch['port']}" if ch.get("transport") == "tcp" else str(ch.get("port"))
-    return {"chamber": chamber, "rate_table": bench["rate_table"]["port"], "daq": bench["daq"]["port"]}
+    daq = bench["daq"].get("port") if (bench["daq"].get("kind") or "box") == "box" else bench["daq"]["scpi"]["resource"]
+    ports = {"chamber": chamber, "rate_table": bench["rate_table"]["port"], "daq": daq}
+    if (bench.get("dut_power") or {}).get("kind") == "scpi":
+        ports["dut_power"] = bench["dut_power"]["resource"]
+    return ports
 
 
 def _replacement_bench(path: str, old: dict, plan) -> dict:

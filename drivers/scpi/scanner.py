@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from bench.errors import InstrumentError, ProtocolError
+from bench.errors import CommTimeout, InstrumentError, ProtocolError
 from bench.physics import AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
 from drivers.daq.driver import SampleBlock
@@ -145,6 +145,14 @@ class ScannerDriver:
         self._last_seq = -1
 
     # -- readings -------------------------------------------------------------------------------
+    def _drain_tolerant(self) -> None:
+        """Drain, but a scanner that does not answer leaves the samples missing (counted as lost by
+        the caller, reported as a fault), as a silent DAQ box does: collecting never raises."""
+        try:
+            self._drain()
+        except (CommTimeout, ProtocolError) as exc:
+            self.session.on_fault("daq_comm", f"daq: reading memory not read ({exc})")
+
     def _drain(self) -> None:
         """Move every reading in the instrument's memory into sweeps (bounded reads)."""
         if not self.streaming:
@@ -206,17 +214,17 @@ class ScannerDriver:
 
     @property
     def last_seq(self) -> int:
-        self._drain()
+        self._drain_tolerant()
         return self._last_seq
 
     def collect(self, seq_from: int, seq_to: int, timeout_s: float | None = None) -> SampleBlock:
         """Sweeps with seq_from ≤ seq ≤ seq_to, waiting (wall clock) until seq_to or a later one arrives."""
         wait = self.timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + wait
-        self._drain()
+        self._drain_tolerant()
         while self._last_seq < seq_to and time.monotonic() < deadline and self.streaming:
             time.sleep(POLL_S)
-            self._drain()
+            self._drain_tolerant()
         parts = [(s, r) for s, r in self._chunks if len(s) and s[-1] >= seq_from and s[0] <= seq_to]
         seq = np.concatenate([s for s, _ in parts]) if parts else np.zeros(0, dtype=np.int64)
         raw = np.concatenate([r for _, r in parts]) if parts else np.zeros((0, self._width), dtype=np.uint16)
