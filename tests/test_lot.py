@@ -371,14 +371,17 @@ def test_reanalyse_on_local_workers_records_the_analysis_version(runs, tmp_path,
     assert main(["lot", "reanalyse", str(db), "--workers", "1"]) == 0  # every result is current: nothing to do
     assert "nothing to do" in capsys.readouterr().err and db_content(db) == before
     shutil.rmtree(copies[1])  # a store that moved away since it was added
-    assert main(["lot", "reanalyse", str(db), "--workers", "2", "--force"]) == 5
+    assert main(["lot", "reanalyse", str(db), "--workers", "2", "--force", "--fit", "--diagnose"]) == 5
     err = capsys.readouterr().err
     assert "r2" in err and "no such file" in err
     with LotDB.open(db, readonly=True) as lot:
         rows = {(r["run_name"], r["dut"]): r for r in lot.lot_rows()}
     version = analysis_version(AnalysisKind.FIT)
     assert {r["fit_version"] for r in rows.values()} == {version}
-    assert rows[("r1", 1)]["fit_outcome"] == "ok" and rows[("r2", 1)]["fit_outcome"] == "store_error"
+    # the unreadable store keeps the result it gave (a store error is recorded only where there is none)
+    assert rows[("r1", 1)]["fit_outcome"] == "ok" and rows[("r2", 1)]["fit_outcome"] == "ok"
+    assert rows[("r2", 1)]["diagnosis_outcome"] == "store_error" and "no such file" in rows[("r2", 1)]["diagnosis_error"]
+    assert rows[("r1", 1)]["diagnosis_outcome"] == "ok"
     # the same coefficients as the fit made when the run was added
     old = {(r[0], r[1]): r for r in before[1]}
     assert [c["value"] for c in rows[("r1", 1)]["coefficients"]] == \

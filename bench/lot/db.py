@@ -2,7 +2,7 @@
 
 ``dut_runs`` holds one row per DUT and run (who, where, when, which run store); ``analyses`` holds
 every analysis result, keyed by run, DUT, kind and the analysis version that made it; the view
-``lot`` joins each DUT and run with its latest fit and diagnosis: one row per DUT and run with its
+``lot`` joins each DUT and run with its latest fit and diagnosis (a result before a store error): one row per DUT and run with its
 coefficients, PASS/FAIL results and findings.
 
 A path given as a database is checked before anything is opened: it must be a lot database this
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Iterable
 
 from bench.errors import InputError, Place
-from bench.lot.records import Analysis, AnalysisKind, DutRun
+from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome
 
 SCHEMA_VERSION = 1
 DUCKDB_MAGIC = b"DUCK"  # at offset 8 of every DuckDB database file
@@ -46,7 +46,8 @@ CREATE TABLE IF NOT EXISTS analyses (
 CREATE OR REPLACE VIEW lot AS
 WITH latest AS (
   SELECT * FROM analyses
-  QUALIFY row_number() OVER (PARTITION BY run_id, dut, kind ORDER BY analysed_at DESC, analysis_version DESC) = 1)
+  QUALIFY row_number() OVER (PARTITION BY run_id, dut, kind
+                             ORDER BY outcome = 'store_error', analysed_at DESC, analysis_version DESC) = 1)
 SELECT r.*,
        f.analysis_version AS fit_version, f.outcome AS fit_outcome, f.error AS fit_error,
        f.coefficients, f.results, f.verdict,
@@ -208,10 +209,14 @@ class LotDB:
                                 [run_id, dut, str(kind), version, fingerprint]).fetchone()[0] > 0
 
     def put_analysis(self, a: Analysis) -> None:
-        """Record one analysis (replacing the same run, DUT, kind and version)."""
+        """Record one analysis (replacing the same run, DUT, kind and version).
+
+        A store that could not be read is no result: it is recorded only where there is none, so a
+        store unreachable for a while (a shared disk not mounted) never erases the results it gave."""
         row = dataclasses.asdict(a)
         row["kind"], row["outcome"] = str(a.kind), str(a.outcome)
-        self.con.execute(f"INSERT OR REPLACE INTO analyses ({', '.join(ANALYSIS_COLUMNS)}) VALUES "
+        verb = "INSERT OR IGNORE" if a.outcome is Outcome.STORE_ERROR else "INSERT OR REPLACE"
+        self.con.execute(f"{verb} INTO analyses ({', '.join(ANALYSIS_COLUMNS)}) VALUES "
                          f"({', '.join('?' * len(ANALYSIS_COLUMNS))})", [row[c] for c in ANALYSIS_COLUMNS])
 
     # -- reading ----------------------------------------------------------------------------------
