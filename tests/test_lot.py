@@ -591,3 +591,23 @@ def test_a_store_that_changed_since_it_was_added_is_noticed_and_re_added(runs, t
     with LotDB.open(db, readonly=True) as lot:
         rows = lot.lot_rows()
     assert {r["status"] for r in rows} == {"stopped"} and {r["fit_outcome"] for r in rows} == {"ok"}
+
+
+def test_lot_add_diagnose_records_the_findings_of_bench_diagnose(runs, tmp_path, capsys):
+    from bench.diagnosis import diagnose_path
+    from bench.lot.db import LotDB
+    from bench.lot.records import AnalysisKind
+    from bench.lot.work import analysis_version
+
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0]), "--diagnose"]) == 0
+    with LotDB.open(db, readonly=True) as lot:
+        rows = {r["dut"]: r for r in lot.lot_rows()}
+    for dut, row in rows.items():
+        expected = diagnose_path(runs[0], dut=dut)["json"]
+        assert row["diagnosis_outcome"] == "ok" and row["diagnosis_version"] == analysis_version(AnalysisKind.DIAGNOSIS)
+        assert row["mismatch"] == expected["mismatch"]
+        assert [f["effect"] for f in row["findings"]] == [f["effect"] for f in expected["findings"]]
+    capsys.readouterr()
+    assert main(["lot", "add", str(db), str(runs[0]), "--diagnose"]) == 0
+    assert "2 unchanged; 0 analysis result(s) written" in capsys.readouterr().err
