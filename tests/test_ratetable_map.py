@@ -533,3 +533,18 @@ def test_every_value_within_the_map_reads_back_as_sent(name, data):
             digits = int(a.format.strip(".f"))
             assert got == pytest.approx(sent, abs=0.5 * 10 ** -digits + 1e-9)
     assert all(cmap.match(p.strip()) is not None for p in parts[1:])
+
+
+def test_the_driver_cannot_send_a_command_its_map_does_not_declare():
+    peer = ScriptedSerialPeer([b"T\r\n>"])
+    drv = RateTableDriver(peer.path, timeout_s=0.2, retries=0).open()
+    try:
+        drv.identify()
+        with pytest.raises(InputError, match="not a command this map declares") as e:
+            drv.command("home")
+        assert "rate_mode" in str(e.value)
+        with pytest.raises(InputError, match="wrong number of arguments"):
+            drv.command("rate_mode")
+        assert peer.received == [b"VER\r\n"]
+    finally:
+        drv.close()

@@ -301,7 +301,7 @@ def test_a_wrong_identity_is_refused_before_anything_is_sent():
         with pytest.raises(IdentityMismatch) as e:
             open_instruments(bench, clock, lambda k, m: None)
         assert "SIM-RATE-TABLE" in str(e.value) and "/^ACUTROL/" in str(e.value) and e.value.exit_code == 2
-        sent = [line for _, line in sim.table_model.commands[len(commands_before):]]
+        sent = [line for _, line in list(sim.table_model.commands)[len(commands_before):]]
         assert sent == [sim.table.map.line("identify")]  # the identify query alone, read-only
         bench["rate_table"]["identity"] = None
         bench["chamber"]["identity"] = {"setpoint_high": 150.0}

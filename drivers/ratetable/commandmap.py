@@ -298,6 +298,9 @@ class CommandMap:
 
     def line(self, role: str, *values: float | bool) -> str:
         """The command line (without terminator) for ``role`` with ``values``; InputError if the map refuses one."""
+        if role not in self.commands:
+            raise InputError(f"command map {self.name}", "command", role, ", ".join(self.commands),
+                             "not a command this map declares; nothing was sent")
         cmd = self.commands[role]
         if len(values) != len(cmd.args):
             raise InputError(f"command map {self.name}", f"commands.{role}", f"{len(values)} values",

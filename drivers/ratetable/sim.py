@@ -8,6 +8,7 @@ argument limits, reply format, refusal format and status bits come from the map.
 from __future__ import annotations
 
 import threading
+from collections import deque
 
 import numpy as np
 
@@ -15,6 +16,8 @@ from bench.clock import Clock
 from bench.physics import TableDynamics, TableParams
 from drivers.ptyport import PtyEndpoint, serial_number
 from drivers.ratetable.commandmap import DEFAULT_MAP, Command, CommandMap, ErrorStyle, load_command_map
+
+COMMANDS_KEPT = 100_000  # lines the model remembers (tests read them; a long dry run must not grow without end)
 
 
 class TableModel:
@@ -29,7 +32,7 @@ class TableModel:
         self.fault = False
         self.watchdog_tripped = False
         self.watchdog_latched = False  # status bit: set by a trip, cleared by CLR
-        self.commands: list[tuple[float, str]] = []
+        self.commands: deque[tuple[float, str]] = deque(maxlen=COMMANDS_KEPT)
 
     def rate(self, t: float | None = None, noisy: bool = True) -> float:
         t = self.clock.now() if t is None else t
