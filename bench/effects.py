@@ -304,9 +304,25 @@ def _sat_knee_cols(ctx, p, g):
     if "rail_high_mv" in p:
         mid = 0.5 * (p["rail_high_mv"] + p["rail_low_mv"])
         half = 0.5 * (p["rail_high_mv"] - p["rail_low_mv"])
-        v = x + g.v0_mv
+        v = x + g.v0_mv + _knee_compression(ctx, x + g.v0_mv, out, mid, half)
         out["_rails"] = _hard_clip_mean(v - mid, half, ctx.white_sigma_mv) + mid - v
     return out
+
+
+def _knee_compression(ctx, v: np.ndarray, cols: dict[str, np.ndarray], mid: float, half: float) -> np.ndarray:
+    """The compression the rails act on: the supply clips the compressed output, not the linear one.
+    Its amplitudes are estimated from the blocks that stay clear of the rails (the final fit refits
+    them; the rails' offset only needs where the compressed signal meets the rails)."""
+    data = getattr(ctx, "data", None)
+    if data is None:
+        return np.zeros_like(v)
+    C = np.column_stack(list(cols.values()))
+    clear = np.abs(v - mid) < half - 3.0 * ctx.white_sigma_mv
+    if np.count_nonzero(clear) <= C.shape[1] or not np.any(C[clear]):
+        return np.zeros_like(v)
+    w = np.sqrt(data.block_n[clear])
+    a, *_ = np.linalg.lstsq(C[clear] * w[:, None], (data.block_mean(data.v)[clear] - v[clear]) * w, rcond=None)
+    return C @ a
 
 
 def _sat_knee_grid(ctx) -> list[dict[str, float]]:

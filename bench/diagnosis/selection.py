@@ -134,7 +134,8 @@ class Problem:
         q, r = np.linalg.qr(bw / p.base_norms)
         p.qb, p.rb = q, r
         p.sigma_floor2 = data.white_sigma_mv**2 / float(np.mean(data.block_n))
-        p.fold_masks = [[s == f for f in np.unique(s)] for s in p.schemes]
+        p.fold_masks = [[s == f for f in np.unique(s) if f >= 0] for s in p.schemes]
+        p.heldout_w = [np.where(s >= 0, w, 0.0) for s in p.schemes]
         return p
 
     @property
@@ -206,7 +207,7 @@ class Problem:
         cvs = []
         if with_cv:
             for masks in self.fold_masks:
-                cv = np.empty_like(r)
+                cv = r.copy()  # blocks never held out keep their in-sample residual (weight 0 in the gains)
                 for m in masks:
                     Zf = Z[m]
                     bf = _solve_pinv(G - Zf.T @ Zf, b - Zf.T @ yw[m])
@@ -279,7 +280,8 @@ class Problem:
         """Held-out gain in each scheme: the reduction of the held-out weighted squared error, in units of
         the noise floor of one block (a held-out Δχ², corrected for correlated noise)."""
         pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other))
-        return [float(np.sum(self.w * (a * a - b * b))) / self.sigma_floor2 / self.tau_int for a, b in pairs]
+        return [float(np.sum(w * (a * a - b * b))) / self.sigma_floor2 / self.tau_int
+                for w, (a, b) in zip(self.heldout_w, pairs)]
 
     def heldout_gain(self, cv_before: np.ndarray, cv_after: np.ndarray) -> tuple[float, float]:
         """z-score of the per-dwell reduction in held-out squared error, and its one-sided p."""
@@ -334,15 +336,23 @@ def heldout_schemes(data: DiagnosisData) -> list[np.ndarray]:
     """Fold labels per block for the held-out checks of effects.
 
     - by rate level: every dwell at one rate is held out together (a fifth of the levels per fold),
-      so structure peculiar to one rate cannot be learned from the same rate at other temperatures;
+      so structure peculiar to one rate cannot be learned from the same rate at other temperatures.
+      The lowest and the highest rate are never held out (label −1): the check is of interpolation
+      within the calibrated range; extrapolating an effect that lives at full scale (saturation)
+      past the last rate the fit saw would test the form's tail, not whether the effect is there;
     - by temperature stage (when there are three or more): leave one stage out, so structure
       peculiar to one stage (or one stretch of campaign time) cannot be learned either.
     An effect of the library that is really there predicts held-out data in both.
     """
     omega = data.block_mean(data.omega)
     levels, idx = np.unique(np.round(omega, 6), return_inverse=True)
-    k = min(K_FOLDS, len(levels))
-    schemes = [idx % k if k >= 2 else data.block_dwell % K_FOLDS]
+    inner = len(levels) - 2
+    k = min(K_FOLDS, inner)
+    if k >= 2:
+        rate_folds = np.where((idx == 0) | (idx == len(levels) - 1), -1, (idx - 1) % k)
+    else:
+        rate_folds = data.block_dwell % K_FOLDS
+    schemes = [rate_folds]
     stage = data.block_power_on()
     if stage.max() >= 2:
         schemes.append(stage)
@@ -704,12 +714,13 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
     steps: list[Step] = []
     groups: list[list[str]] = []
     excluded: set[str] = set()
+    absorbed: list[Candidate] = []  # rivals the findings absorbed: they may be present as well
     current = problem.fit(terms)
     for _ in range(MAX_STEPS):
         if len(terms) >= MAX_EFFECTS:
             break
         proj = problem.projector(terms)
-        flex = flexible(problem, terms) if terms else []
+        flex = flexible(problem, terms) + absorbed if terms else []
         flex_fit = problem.fit(flex) if terms else current
         flex_proj = problem.projector(flex) if terms else proj
         verdicts: list[Verdict] = []
@@ -743,21 +754,41 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
             corr = abs(float(cont @ cont_best)) / den if den > 0 else 0.0
             if corr >= CONFOUND_CORR or (rival.passes and not _adds_to(problem, terms, rival.cand, best.cand.effect)):
                 group.append(rival.cand.effect)
-        if len(group) > 1:
-            groups.append(group)
-            excluded.update(group[1:])
         terms = reoptimise(problem, terms + [best.cand])
         terms = relinearise(problem, terms)
         current = problem.fit(terms)
+        for rival in _absorbed_rivals(problem, terms, verdicts[1:], group):
+            group.append(rival.effect)
+            absorbed.append(rival)
+        if len(group) > 1:
+            groups.append(group)
+            excluded.update(group[1:])
         terms, dropped = eliminate(problem, terms)
         excluded.update(dropped)
         for g in [g for g in groups if g[0] in dropped and len(g) > 1]:
             groups.remove(g)  # a dropped finding's alternatives are offered again, all but the closest
             excluded.difference_update(x for x in g[2:] if x not in dropped)
+            absorbed = [a for a in absorbed if a.effect not in g]
         current = problem.fit(terms)
         steps.append(Step(best.cand, current, best.delta_bic, best.gains,
                           [(v.cand, v.delta_bic, min(v.gains)) for v in verdicts], dropped))
     return terms, steps, groups
+
+
+def _absorbed_rivals(problem: Problem, terms: list[Candidate], rivals: list[Verdict], group: list[str]) -> list[Candidate]:
+    """Rivals that were findings on their own at this step and add nothing material once the step's
+    finding is in: the finding's form absorbs them, so the recording cannot say whether they are
+    there too. They join the finding's confounded set, and a later finding must survive them as well
+    (it could be their leftover as much as the finding's)."""
+    current = problem.fit(terms)
+    proj = problem.projector(terms)
+    out = []
+    for rival in rivals:
+        if rival.cand.effect in group:
+            continue
+        if not any(judge(problem, terms, current, c).passes for c in form_candidates(problem, rival.cand.effect, terms, proj)):
+            out.append(rival.cand)
+    return out
 
 
 def eliminate(problem: Problem, terms: list[Candidate]) -> tuple[list[Candidate], list[str]]:
