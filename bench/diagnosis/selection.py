@@ -40,6 +40,7 @@ HELDOUT_MIN_FLOOR = 0.01  # …at least this fraction of the noise floor of the 
 HELDOUT_MIN_FRACTION = 0.25  # …and at least this fraction of the in-sample gain
 CONFOUND_CORR = 0.95
 RIVAL_FRACTION = 0.5  # a rival explaining less than this fraction of the best's gain cannot replace it
+ABSORB_CORR = 0.5  # a rival this alike in shape that the finding absorbs may be present as well
 MAX_EFFECTS = 6
 MAX_STEPS = 10
 
@@ -371,12 +372,16 @@ def effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, n
     hit = problem.cache.get(key)
     if hit is not None:
         return hit
-    ctx = problem.data.block_ctx()
-    ctx.gyro = problem.gyro
-    out = {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(ctx, shape, problem.gyro).items()}
+    out = _raw_block_cols(problem, effect, shape)
     out = {k: v for k, v in out.items() if k.startswith("_") or np.ptp(v) > 0}  # a constant is the baseline's V0
     problem.cache[key] = out
     return out
+
+
+def _raw_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
+    ctx = problem.data.block_ctx()
+    ctx.gyro = problem.gyro
+    return {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(ctx, shape, problem.gyro).items()}
 
 
 def amplitude_names(form: Form, cols: dict[str, np.ndarray]) -> list[str]:
@@ -533,8 +538,9 @@ def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form,
     the blocks: the whole scan costs one pass instead of one fit per block.
     """
     name = form.shapes[0]
-    tmpl = effect_block_cols(problem, eff.name, {**cand.shape, name: -1e9})
-    var = cand.params
+    tmpl = _raw_block_cols(problem, eff.name, {**cand.shape, name: -1e9})  # switched on throughout: a
+    # bias step's template is a constant, which the filtered columns would drop
+    var = tuple(amplitude_names(form, tmpl)) if form.subsets else cand.params
     if not var or any(p not in tmpl for p in var):
         return cand
     A = np.column_stack([tmpl[p] for p in var]) * problem.sw[:, None]
@@ -554,8 +560,18 @@ def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form,
     i = int(idx[int(np.argmax(gain))])
     t = problem.data.block_ctx().t_s
     t0 = 0.5 * (t[i - 1] + t[i]) / 3600.0
-    cols = effect_block_cols(problem, eff.name, {**cand.shape, name: t0})
-    return make_candidate(eff.name, form, var, {**cand.shape, name: t0}, cols) or cand
+    shape = {**cand.shape, name: t0}
+    cols = effect_block_cols(problem, eff.name, shape)
+    variants = [c for v in form_variants(form, cols) if all(p in cols for p in v)
+                for c in [make_candidate(eff.name, form, v, shape, cols)] if c is not None]
+    if not variants:
+        return cand
+    by_size: dict[int, list[Candidate]] = {}
+    for c in variants:
+        by_size.setdefault(c.cols.shape[1], []).append(c)
+    best = min(((float(b), c) for group in by_size.values() for b, c in zip(problem.score_many(proj, group), group)),
+               key=lambda x: x[0])
+    return best[1]
 
 
 def shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Candidate], fit: Fit) -> dict[str, float]:
@@ -749,15 +765,14 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         for rival in verdicts[1:] + near:
             if rival.chi2_in < RIVAL_FRACTION * best.chi2_in:
                 continue  # explains too little of what the best explains to stand in for it
-            cont = _contribution(problem, proj, rival.cand)
-            den = float(np.linalg.norm(cont) * np.linalg.norm(cont_best))
-            corr = abs(float(cont @ cont_best)) / den if den > 0 else 0.0
+            corr = _corr(_contribution(problem, proj, rival.cand), cont_best)
             if corr >= CONFOUND_CORR or (rival.passes and not _adds_to(problem, terms, rival.cand, best.cand.effect)):
                 group.append(rival.cand.effect)
         terms = reoptimise(problem, terms + [best.cand])
         terms = relinearise(problem, terms)
         current = problem.fit(terms)
-        for rival in _absorbed_rivals(problem, terms, verdicts[1:], group):
+        alike = [v for v in verdicts[1:] if _corr(_contribution(problem, proj, v.cand), cont_best) >= ABSORB_CORR]
+        for rival in _absorbed_rivals(problem, terms, alike, group):
             group.append(rival.effect)
             absorbed.append(rival)
         if len(group) > 1:
@@ -775,9 +790,15 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
     return terms, steps, groups
 
 
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    """|cos| of the angle between two fitted contributions."""
+    den = float(np.linalg.norm(a) * np.linalg.norm(b))
+    return abs(float(a @ b)) / den if den > 0 else 0.0
+
+
 def _absorbed_rivals(problem: Problem, terms: list[Candidate], rivals: list[Verdict], group: list[str]) -> list[Candidate]:
-    """Rivals that were findings on their own at this step and add nothing material once the step's
-    finding is in: the finding's form absorbs them, so the recording cannot say whether they are
+    """Rivals alike in shape (``ABSORB_CORR``) that were findings on their own at this step and add
+    nothing material once the step's finding is in: the finding's form absorbs them, so the recording cannot say whether they are
     there too. They join the finding's confounded set, and a later finding must survive them as well
     (it could be their leftover as much as the finding's)."""
     current = problem.fit(terms)
