@@ -23,6 +23,8 @@ from bench.diagnosis.noise import (NoiseModel, Z_CRIT, quantisation_allowance, b
 from bench.diagnosis.selection import (DELTA_BIC, DETERMINISTIC, HELDOUT_MIN_CHI2, HELDOUT_MIN_FRACTION, Candidate,
                                        Fit, Problem, amplitude_names, effect_block_cols, eliminate, forward_select, gyro_from_baseline,
                                        make_candidate, rms, shape_uncertainty)
+from bench.diagnosis.walk import HOUR_S, WalkVerdict
+from bench.diagnosis.walk import check as walk_check
 from bench.effects import EFFECTS
 from bench.errors import InputError, Place
 from bench.recording import Recording
@@ -201,8 +203,13 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     pool = [e for e in DETERMINISTIC if e not in given]
     terms, steps, groups = forward_select(problem, pool)
     terms, _ = eliminate(problem, terms)
+    walk = walk_check(problem, terms) if "bias_instability" not in given else None
+    if walk is not None and walk.replaced:
+        terms = [t for t in terms if all(t is not r for r in walk.replaced)]
     named = {t.effect for t in terms}
     groups = [g for g in groups if g[0] in named]
+    if walk is not None:
+        groups += [[effect, "bias_instability"] for effect in walk.confounded]
     final = problem.fit(terms, with_cov=True)
     findings = []
     for c in terms:
@@ -212,7 +219,10 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
 
     # 5. correlated bias noise, given the deterministic model
     noise_finding = None
-    if correlated and "bias_instability" not in given:
+    if walk is not None and walk.fit is not None:
+        noise_finding = _walk_finding(problem, walk, located_before)
+        findings.append(noise_finding)
+    elif correlated and "bias_instability" not in given:
         noise_finding = _noise_finding(problem, data, final, noise, select, located_before, fs)
         if noise_finding is not None:
             findings.append(noise_finding)
@@ -356,6 +366,34 @@ def _noise_finding(problem: Problem, data: DiagnosisData, final: Fit, noise: Noi
         "heldout_rms_before": rms(final.resid, w),
         "heldout_rms_after": rms(cv_nu, w),
         "delta_bic": float(delta_bic),
+    }
+
+
+def _walk_finding(problem: Problem, walk: WalkVerdict, located) -> dict:
+    """bias_instability as a random walk of the bias, in place of the slow findings it replaced. Its
+    held-out error is the walk's one-step prediction of each dwell from the dwells before it."""
+    fit = walk.fit
+    row = next((r for r in located if r["variable"] == "campaign_time"), located[0])
+    q = fit.walk_mv_per_sqrt_h
+    span_s = float(np.ptp(problem.data.block_ctx().t_s)) or HOUR_S
+    tau_s = 10.0 * span_s  # the sim config's Gauss–Markov noise with a correlation time far beyond the campaign
+    sigma = q * np.sqrt(tau_s / HOUR_S / 2.0)
+    ones = np.ones(len(walk.white.resid))
+    return {
+        "effect": "bias_instability",
+        "form": "random walk",
+        "where": where_text(row),
+        "located": _located_public(row),
+        "physics": EFFECTS["bias_instability"].physics,
+        "params": {"random_walk_mv_per_sqrt_h": {"value": q, "se": None, "unit": "mV/√h"},
+                   "sigma_mv": {"value": float(sigma), "se": None, "unit": "mV"},
+                   "tau_s": {"value": tau_s, "se": None, "unit": "s"}},
+        "replaces": [c.effect for c in walk.replaced],
+        "rms_before": rms(walk.white.resid, ones),
+        "rms_after": rms(fit.innovations, ones),
+        "heldout_rms_before": rms(walk.white.resid, ones),
+        "heldout_rms_after": rms(fit.innovations, ones),
+        "delta_bic": float(fit.bic - walk.white.bic),
     }
 
 
