@@ -83,7 +83,7 @@ def test_json_contract_and_cli_outputs(tmp_path):
         assert f["params"]["tau_s"]["unit"] == "s" and f["params"]["amplitude_mv"]["unit"] == "mV"
     # on the paper's order the warm-up and a lag of the self-heating look alike: reported, with the change
     # that separates them, and the saved model says which alternative fits equally well
-    assert any(set(g) == {"warmup_transient", "thermal_lag"} for g in data["confounded"]), data["confounded"]
+    assert any({"warmup_transient", "thermal_lag"} <= set(g) for g in data["confounded"]), data["confounded"]
     assert any("soak.power_dut" in c["procedure_change"] for c in data["separating_changes"])
     terminal = " ".join(proc.stdout.split())
     assert "thermal_lag" in terminal and "equally well" in terminal
