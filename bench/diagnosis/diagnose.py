@@ -256,6 +256,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "augmented": {"d": np.asarray(final.coef[:9]).reshape(3, 3).tolist(), "v0_mv": float(final.coef[9]),
                       "note": "baseline coefficients refitted jointly with the findings (what --save-model writes)"},
         "located": [_located_public(r) for r in located_before],
+        "walk_check": walk.public() if walk is not None else None,
         "model_selection": [{"step": i + 1, "chosen": s.chosen.effect, "form": s.chosen.form, "delta_bic": s.delta_bic,
                              "heldout_gain": s.z, "dropped": s.dropped,
                              "passing": [{"effect": c.effect, "form": c.form, "delta_bic": db, "heldout_gain": z}

@@ -53,8 +53,16 @@ class WalkVerdict:
 
     replaced: list[Candidate]
     confounded: list[str]
-    fit: WalkFit | None  # the walk model finally chosen, when the walk replaced a finding
+    fit: WalkFit | None  # the walk, when it replaced findings and is a wander (not stage-level leftovers)
     white: WalkFit  # the same model without the walk (its "before")
+    vs_stage_offsets: float | None = None  # BIC of the walk minus that of free offsets per power-on
+
+    def public(self) -> dict:
+        """What the JSON says of the check."""
+        return {"replaced": [c.effect for c in self.replaced], "confounded": list(self.confounded),
+                "named": self.fit is not None,
+                "walk_mv_per_sqrt_h": self.fit.walk_mv_per_sqrt_h if self.fit is not None else None,
+                "delta_bic_vs_stage_offsets": self.vs_stage_offsets}
 
 
 class DwellLevel:
@@ -85,9 +93,12 @@ class DwellLevel:
             return (np.bincount(self.index, weights=self.problem.w * x) / self.wsum)[self.order]
         return np.column_stack([self.mean(x[:, j]) for j in range(x.shape[1])])
 
-    def fit(self, terms: list[Candidate], walk: bool) -> WalkFit:
+    def fit(self, terms: list[Candidate], walk: bool, stage_offsets: bool = False) -> WalkFit:
         p = self.problem
         X = self.mean(p.design(terms))
+        if stage_offsets:  # a free offset per power-on: leftovers that sit on the stages, not a wander
+            stage = p.data.block_power_on()
+            X = np.column_stack([X] + [self.mean((stage == s).astype(float)) for s in np.unique(stage)[1:]])
         y = self.mean(p.target(terms))
         n = len(y)
         scale = np.linalg.norm(X, axis=0)
@@ -128,24 +139,40 @@ class DwellLevel:
 
 
 def check(problem: Problem, terms: list[Candidate]) -> WalkVerdict:
-    """Compare each finding with a random walk in its place (module docstring)."""
+    """Compare the findings with a random walk (module docstring).
+
+    The walk is considered only when the residual of the findings still wanders: a walk on top of
+    them must improve BIC by more than |ΔBIC|. Then each finding that the walk makes unnecessary
+    (dropping it, with the walk in, costs less than |ΔBIC|) is replaced, the weakest first. The walk
+    is named only when it also beats a free offset per power-on by more than |ΔBIC|: leftovers of a
+    form error sit on the stages, a wandering bias moves within them too; otherwise the replaced
+    findings are still dropped (they were not supported) and nothing is claimed for the wander. Without
+    a wandering residual, a finding is confounded with the walk when the walk in its place is
+    within |ΔBIC| of it."""
     level = DwellLevel(problem)
     kept = list(terms)
-    replaced: list[Candidate] = []
     white = level.fit(kept, walk=False)
-    current = white
-    while kept:
-        trials = [(level.fit([u for u in kept if u is not t], walk=True), t) for t in kept]
-        fit, t = min(trials, key=lambda x: x[0].bic)
-        if fit.bic - current.bic >= DELTA_BIC or fit.lam <= 0:
-            break
-        kept.remove(t)
-        replaced.append(t)
-        current = fit
-    walk_in = bool(replaced)
-    confounded = []
+    on_top = level.fit(kept, walk=True)
+    replaced: list[Candidate] = []
+    confounded: list[str] = []
+    if on_top.lam > 0 and on_top.bic - white.bic < DELTA_BIC:
+        current = on_top
+        while kept:
+            fit, t = min(((level.fit([u for u in kept if u is not t], walk=True), t) for t in kept),
+                         key=lambda x: x[0].bic)
+            if fit.bic - current.bic >= -DELTA_BIC:
+                break
+            kept.remove(t)
+            replaced.append(t)
+            current = fit
+        if not replaced:
+            return WalkVerdict([], [], None, white)
+        staged = level.fit(kept, walk=False, stage_offsets=True)
+        wander = current.bic - staged.bic < DELTA_BIC
+        return WalkVerdict(replaced, [], current if wander else None, level.fit(kept, walk=False),
+                           float(current.bic - staged.bic))
     for t in kept:
         alt = level.fit([u for u in kept if u is not t], walk=True)
-        if alt.lam > 0 and alt.bic - current.bic < -DELTA_BIC:
+        if alt.lam > 0 and alt.bic - white.bic < -DELTA_BIC:
             confounded.append(t.effect)
-    return WalkVerdict(replaced, confounded, current if walk_in else None, white)
+    return WalkVerdict([], confounded, None, white)
