@@ -736,7 +736,7 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         if len(terms) >= MAX_EFFECTS:
             break
         proj = problem.projector(terms)
-        flex = flexible(problem, terms) + absorbed if terms else []
+        flex = flexible(problem, terms) if terms else []
         flex_fit = problem.fit(flex) if terms else current
         flex_proj = problem.projector(flex) if terms else proj
         verdicts: list[Verdict] = []
@@ -760,7 +760,7 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
             break
         verdicts.sort(key=lambda v: v.delta_bic)
         best = verdicts[0]
-        group = [best.cand.effect]
+        group = [best.cand.effect] + _hidden_by(problem, flex, absorbed, best.cand.effect)
         cont_best = _contribution(problem, proj, best.cand)
         for rival in verdicts[1:] + near:
             if rival.chi2_in < RIVAL_FRACTION * best.chi2_in:
@@ -790,6 +790,19 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
     return terms, steps, groups
 
 
+def _hidden_by(problem: Problem, flex: list[Candidate], absorbed: list[Candidate], effect: str) -> list[str]:
+    """The absorbed rivals (possibly present, hidden by earlier findings) without which ``effect``
+    would not qualify: it cannot be told apart from them."""
+    out = []
+    for a in absorbed:
+        model = flex + [a]
+        fit = problem.fit(model)
+        proj = problem.projector(model)
+        if not any(judge(problem, model, fit, c).passes for c in form_candidates(problem, effect, model, proj)):
+            out.append(a.effect)
+    return out
+
+
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
     """|cos| of the angle between two fitted contributions."""
     den = float(np.linalg.norm(a) * np.linalg.norm(b))
@@ -799,8 +812,8 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
 def _absorbed_rivals(problem: Problem, terms: list[Candidate], rivals: list[Verdict], group: list[str]) -> list[Candidate]:
     """Rivals alike in shape (``ABSORB_CORR``) that were findings on their own at this step and add
     nothing material once the step's finding is in: the finding's form absorbs them, so the recording cannot say whether they are
-    there too. They join the finding's confounded set, and a later finding must survive them as well
-    (it could be their leftover as much as the finding's)."""
+    there too. They join the finding's confounded set, and a later finding that would not qualify
+    with one of them in the model is confounded with it (``_hidden_by``)."""
     current = problem.fit(terms)
     proj = problem.projector(terms)
     out = []
