@@ -81,7 +81,9 @@ def test_readme_section_is_replaced_not_duplicated(tmp_path):
                                   "sense_lag / paper-2014 @25 Hz", "sf_asymmetry / paper-2014 / 40 mV/(°/s)",
                                   "sense_lag / paper-2014", "mount_slip / paper-2014", "hysteresis / paper-2014",
                                   "flicker / paper-2014", "warmup + aging / paper-2014",
-                                  "hysteresis / paper-2014-separating"])
+                                  "hysteresis / paper-2014-separating", "random_walk / paper-2014",
+                                  "output_stage / paper-2014-separating", "mount_slip sf / paper-2014",
+                                  "output_stage + pickoff_gap / paper-2014"])
 def test_diagnosis_is_right_on_plant_cases(name):
     """What the diagnosis gets right today on the plant; the matrix holds the rest of the goal."""
     case = next(c for c in matrix.cases() if c.name == name)
