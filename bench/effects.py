@@ -369,7 +369,18 @@ def _drift_cols(ctx, p, g):
 
 
 def _drift_grid(ctx) -> list[dict[str, float]]:
-    return [{"settle_tau_h": t} for t in DRIFT_TAU_H]
+    """Settling times from half a power-on's length up: a drift is slow over the campaign; a settling
+    that is over within the first power-on is that power-on's transient (warm-up, lag), not aging."""
+    floor = DRIFT_TAU_H[0]
+    data = getattr(ctx, "data", None)
+    if data is not None:
+        stage = data.block_power_on()
+        t = np.asarray(ctx.t_s, dtype=float)
+        spans = [np.ptp(t[stage == s]) for s in np.unique(stage)]
+        if len(spans) >= 2:
+            floor = max(floor, 0.5 * float(np.median(spans)) / HOUR_S)
+    taus = [x for x in DRIFT_TAU_H if x >= floor]
+    return [{"settle_tau_h": x} for x in ([floor] if floor not in taus else []) + taus]
 
 
 # --- thermal_hysteresis: a branch offset growing with the size of the temperature step ----------

@@ -511,15 +511,17 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
     if form.refine == "none":
         return cand
     x0 = np.log([cand.shape[n] for n in names])
+    lo, hi = _grid_span(problem, form, names)  # the form's grid spans the shapes its physics allows
 
     def shaped(x) -> Candidate:
-        return make({**cand.shape, **{n: float(np.exp(v)) for n, v in zip(names, x)}})
+        return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
 
     def cost(x) -> float:
         return problem.score(proj, shaped(x))
 
     if len(names) == 1:
-        res = optimize.minimize_scalar(lambda v: cost([v]), bounds=(x0[0] - 0.7, x0[0] + 0.7), method="bounded",
+        res = optimize.minimize_scalar(lambda v: cost([v]), bounds=(max(x0[0] - 0.7, lo[0]), min(x0[0] + 0.7, hi[0])),
+                                       method="bounded",
                                        options={"xatol": 0.01, "maxiter": 25})
         x = [res.x]
     else:
@@ -527,6 +529,21 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
                                 options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names)})
         x = res.x
     return shaped(x) if cost(x) <= cost(x0) else cand
+
+
+def _grid_span(problem: Problem, form: Form, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Log bounds of each shape over the form's grid (unbounded without a grid)."""
+    lo, hi = np.full(len(names), -np.inf), np.full(len(names), np.inf)
+    if form.grid is None:
+        return lo, hi
+    ctx = problem.data.block_ctx()
+    ctx.gyro = problem.gyro
+    grid = form.grid(ctx)
+    for i, n in enumerate(names):
+        vals = [g[n] for g in grid if n in g and g[n] > 0]
+        if vals:
+            lo[i], hi[i] = np.log(min(vals)), np.log(max(vals))
+    return lo, hi
 
 
 def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
