@@ -24,7 +24,7 @@ from drivers.daq import protocol as P
 from drivers.daq.driver import SampleBlock
 from drivers.scpi.commands import SCANNER
 from drivers.scpi.scpi import parse_definite_block
-from drivers.scpi.visa import ScpiSession
+from drivers.scpi.visa import ScpiSession, SessionInstrument
 
 MAX_REMOVE = 50_000  # readings fetched by one DATA:REM? (a few MB of text at most)
 POLL_S = 0.05  # wall-clock pause between reads of reading memory while waiting for a sample
@@ -40,7 +40,7 @@ class ScanChannels:
     temp: int
 
 
-class ScannerDriver:
+class ScannerDriver(SessionInstrument):
     """The bench's sample source on a SCPI scanner; ``resource`` is a VISA resource string."""
 
     name = "daq"
@@ -73,20 +73,6 @@ class ScannerDriver:
         self._last_seq = -1
 
     # -- connection -----------------------------------------------------------------------------
-    @property
-    def identity(self) -> str | None:
-        return self.session.identity
-
-    def open(self) -> "ScannerDriver":
-        self.session.open()
-        return self
-
-    def close(self) -> None:
-        self.session.close()
-
-    def identify(self) -> str:
-        return self.session.identify()
-
     def report_faults(self) -> None:
         """Faults are reported as they happen (there is no reader thread)."""
 

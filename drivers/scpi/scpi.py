@@ -81,10 +81,11 @@ class Message:
     text: str
 
 
-def split_commands(line: str) -> list[str]:
-    """A program message split at ``;`` outside quotes and parentheses."""
+def _split(text: str, sep: str, strict: bool) -> list[str]:
+    """``text`` split at ``sep`` outside quotes and parentheses; ``strict``: unbalanced parentheses
+    or quotes are ``-102 Syntax error``."""
     out, cur, depth, quote = [], "", 0, None
-    for c in line:
+    for c in text:
         if quote:
             cur += c
             if c == quote:
@@ -96,13 +97,22 @@ def split_commands(line: str) -> list[str]:
             depth += 1
         elif c == ")":
             depth -= 1
-        elif c == ";" and depth == 0:
-            out.append(cur)
+            if strict and depth < 0:
+                raise ScpiError(-102)
+        elif c == sep and depth == 0:
+            out.append(cur.strip())
             cur = ""
             continue
         cur += c
-    out.append(cur)
-    return [s.strip() for s in out if s.strip()]
+    if strict and (depth != 0 or quote):
+        raise ScpiError(-102)
+    out.append(cur.strip())
+    return out
+
+
+def split_commands(line: str) -> list[str]:
+    """A program message split at ``;`` outside quotes and parentheses."""
+    return [s for s in _split(line, ";", strict=False) if s]
 
 
 HEADER = re.compile(r"^:?(\*[A-Za-z]+\??|[A-Za-z][A-Za-z0-9]*(?::[A-Za-z][A-Za-z0-9]*)*\??)(?:\s+(.*))?$", re.DOTALL)
@@ -120,29 +130,7 @@ def parse_command(text: str) -> Message:
 
 def split_params(text: str) -> list[str]:
     """Parameters split at commas outside parentheses and quotes."""
-    out, cur, depth, quote = [], "", 0, None
-    for c in text:
-        if quote:
-            cur += c
-            if c == quote:
-                quote = None
-            continue
-        if c in "\"'":
-            quote = c
-        elif c == "(":
-            depth += 1
-        elif c == ")":
-            depth -= 1
-            if depth < 0:
-                raise ScpiError(-102)
-        elif c == "," and depth == 0:
-            out.append(cur.strip())
-            cur = ""
-            continue
-        cur += c
-    if depth != 0 or quote:
-        raise ScpiError(-102)
-    out.append(cur.strip())
+    out = _split(text, ",", strict=True)
     if any(p == "" for p in out):
         raise ScpiError(-102)
     return out

@@ -14,10 +14,10 @@ from typing import Callable
 
 from bench.errors import InstrumentError, ProtocolError
 from drivers.scpi.commands import SUPPLY
-from drivers.scpi.visa import ScpiSession
+from drivers.scpi.visa import ScpiSession, SessionInstrument
 
 
-class SupplyDriver:
+class SupplyDriver(SessionInstrument):
     """DUT power on a SCPI supply; ``outputs`` maps DUT channel → supply output."""
 
     name = "dut_power"
@@ -33,20 +33,6 @@ class SupplyDriver:
         self.current_limit_a = current_limit_a
         self.off_below_v = off_below_v
         self._configured = False
-
-    @property
-    def identity(self) -> str | None:
-        return self.session.identity
-
-    def open(self) -> "SupplyDriver":
-        self.session.open()
-        return self
-
-    def close(self) -> None:
-        self.session.close()
-
-    def identify(self) -> str:
-        return self.session.identify()
 
     def configure(self) -> None:
         """Voltage and current limit of every DUT output (written, then the error queue checked)."""

@@ -141,3 +141,23 @@ class ScpiSession:
         if self._inst is None:
             raise InstrumentError(self.name, "not open")
         return self._inst.query(text)
+
+
+class SessionInstrument:
+    """An instrument driver over one ``ScpiSession`` (``self.session``): connection and identity."""
+
+    session: ScpiSession
+
+    @property
+    def identity(self) -> str | None:
+        return self.session.identity
+
+    def open(self):
+        self.session.open()
+        return self
+
+    def close(self) -> None:
+        self.session.close()
+
+    def identify(self) -> str:
+        return self.session.identify()
