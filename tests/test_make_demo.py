@@ -31,7 +31,9 @@ def tree(tmp_path):
 
 
 def _plan(tree) -> list[str]:
-    out = subprocess.run(["make", "-n", "demo"], cwd=tree, capture_output=True, text=True, timeout=30)
+    # run as a user would, not as a sub-make of `make test` (which would print "Entering directory")
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS", "MAKEOVERRIDES")}
+    out = subprocess.run(["make", "-n", "demo"], cwd=tree, capture_output=True, text=True, timeout=30, env=env)
     assert out.returncode == 0, out.stderr
     assert "Circular" not in out.stderr, out.stderr
     return out.stdout.splitlines()
