@@ -27,6 +27,8 @@ from bench.outputs import atomic_write_text
 NEWTON_ITERATIONS = 8  # cubic terms are ~1e-3 of the linear one: 3–4 steps reach double precision
 MODEL_FORM = "V = B0 + B1*T + B2*T^2 + W*[1 W W^2]*D*[1 T T^2]^T"
 BIAS_UNITS = ["mV", "mV/°C", "mV/°C²"]
+K0_SIGNIFICANCE = 5.0  # |k0(T)| must exceed this many of its standard errors: else the inversion divides by noise
+K0_FLOOR_MV_PER_DPS = 1e-6  # below any real gyro's scale factor (~0.1–100 mV/(°/s)): a dead or disconnected output
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,34 @@ class FirmwareModel:
         return self.bias @ tv + rate * k
 
 
+def dead_scale_factor(d: np.ndarray, cov: np.ndarray, temps: list[float]) -> str | None:
+    """Why the linear scale factor k0(T) = D00 + D01·T + D02·T² cannot be inverted, or None.
+
+    Checked at the lowest, middle and highest calibrated temperature: |k0| must exceed
+    ``K0_SIGNIFICANCE`` standard errors (from the fit's covariance of D00..D02) and the physical floor
+    ``K0_FLOOR_MV_PER_DPS``; a dead gyro (zero output) fits k0 ≈ 0 ± noise and would give w = dv / ~0.
+    """
+    for t in (min(temps), (min(temps) + max(temps)) / 2, max(temps)):
+        basis = np.array([1.0, t, t * t])
+        k0 = float(d[0] @ basis)
+        se = float(np.sqrt(max(basis @ cov[:3, :3] @ basis, 0.0)))
+        if not (abs(k0) > K0_SIGNIFICANCE * se and abs(k0) >= K0_FLOOR_MV_PER_DPS):
+            return (f"k0 = {k0:.3g} ± {se:.2g} mV/(°/s) at {t:.2f} °C: a scale factor not distinguishable from zero "
+                    "(a dead or disconnected rate output)")
+    return None
+
+
+def firmware_refusal(r: AnalysisResult) -> str | None:
+    """Why the input gives no firmware model (no combined fit, or a scale factor indistinguishable from zero), or None."""
+    if r.combined is None:
+        return "no combined k(Ω,T) fit"
+    try:
+        firmware_model(r)
+    except InputError as exc:
+        return exc.message + "; found " + str(exc.found)
+    return None
+
+
 def firmware_model(r: AnalysisResult) -> FirmwareModel:
     """The combined fit as a FirmwareModel; InputError (exit 2, nothing written) when the fit lacks data."""
     check_fits(r)
@@ -55,7 +85,7 @@ def firmware_model(r: AnalysisResult) -> FirmwareModel:
             "; ".join(w for w in r.warnings if w.startswith("only")) or "too few dwells") + ")",
             "an input with at least 3 temperatures and 3 rates in each direction (docs/report.md)",
             "the fit lacks the data for a firmware model")
-    d, _, _ = M.d_matrix(r.combined)
+    d, _, cov = M.d_matrix(r.combined)
     names = r.combined.names
     bias_removed = "bias_t0" not in names
     bias = np.zeros(3) if bias_removed else np.array([r.combined.coef[names.index(f"bias_t{j}")] for j in range(3)])
@@ -67,6 +97,12 @@ def firmware_model(r: AnalysisResult) -> FirmwareModel:
     else:
         used = [s for s in r.dwells if not any(f.startswith("clipped") for f in s.flags)]
         temps, rates = [s.temp_c for s in used], [s.rate_dps for s in used]
+    dead = dead_scale_factor(d, cov, temps)
+    if dead:
+        raise InputError(Place(r.source), "--header/--coefficients", dead,
+                         f"|k0| > {K0_SIGNIFICANCE:g} standard errors and >= {K0_FLOOR_MV_PER_DPS:g} mV/(°/s) over the "
+                         "calibrated temperatures (check the DUT's rate output and wiring)",
+                         "refusing firmware output for a dead scale factor")
     return FirmwareModel(d, bias, (float(min(temps)), float(max(temps))), (float(min(rates)), float(max(rates))),
                          bias_removed)
 

@@ -20,7 +20,7 @@ from bench.analysis.numbers import fmt, fmt_unc, pm  # noqa: E402
 from bench.analysis.pipeline import AnalysisResult  # noqa: E402
 from bench.errors import InputError, Place  # noqa: E402
 from bench.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
-from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, write_c_header  # noqa: E402,F401
+from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, firmware_refusal, write_c_header  # noqa: E402,F401
 
 
 def _png(fig) -> str:
@@ -303,7 +303,7 @@ FIRMWARE_FILES = ("scale_factor.h", "scale_factor.json")
 
 def firmware_texts(r: AnalysisResult) -> dict[str, str] | None:
     """The report's firmware files (header and coefficient JSON), or None when the fit lacks the data for them."""
-    if r.combined is None:
+    if firmware_refusal(r) is not None:
         return None
     return {"scale_factor.h": c_header_text(r), "scale_factor.json": coefficients_json_text(r)}
 
@@ -383,6 +383,9 @@ def firmware_note(r: AnalysisResult, firmware: bool) -> str:
         return ("Firmware export: scale_factor.h (the model in double and float, its valid range and "
                 "sf_rate_dps(v_mv, temp_c)), scale_factor.json (the same coefficients with units); "
                 "machine-readable results: fit.json.")
+    reason = firmware_refusal(r)
+    if r.combined is not None and reason:
+        return f"No firmware export (no scale_factor.h or scale_factor.json written): {reason}. Machine-readable results: fit.json."
     return ("No firmware export: the combined k(Ω,T) model needs at least 3 temperatures and 3 rates in each "
             "direction, so no scale_factor.h or scale_factor.json was written. Machine-readable results: fit.json.")
 

@@ -160,3 +160,28 @@ def test_a_serial_that_contradicts_the_run_is_refused_and_the_recorded_one_is_re
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "| DUT | channel 1, serial SN-0042 |" in md and "| Operator | A. Tester |" in md
     assert json.loads((tmp_path / "rep" / "fit.json").read_text())["run"]["operator"] == "A. Tester"
+
+
+def test_a_dead_gyro_gets_no_header_and_the_report_says_why(tmp_path):
+    """A zero scale factor (dead rate output) fits k0 ≈ 0 ± noise: `--header`/`--coefficients` exit 2 and write
+    nothing (the header would compute w = dv / ~0); `bench report` writes no firmware files and says why."""
+    from bench.procedure import load_procedure
+    from bench.recording import write_csv
+    from bench.simconfig import sim_config_from_dict
+    from bench.synth import synthesize
+
+    (tmp_path / "p.yaml").write_text(PROC.replace("[-20, 5, 30, 50]", "[0, 20, 40]").replace("40 min", "5 min"))
+    rec = tmp_path / "dead.csv"
+    dead = {"gyro": {"d": [[0, 0, 0], [0, 0, 0], [0, 0, 0]], "noise_mv": 0}}
+    write_csv(synthesize(load_procedure(tmp_path / "p.yaml"), sim_config_from_dict(dead), seed=3), rec)
+    outs = [tmp_path / "h.h", tmp_path / "f.json", tmp_path / "c.json"]
+    out = _run("fit", str(rec), "--header", str(outs[0]), "--json", str(outs[1]))
+    assert out.returncode == 2 and "k0 =" in out.stderr and "standard errors" in out.stderr, out.stderr
+    out = _run("fit", str(rec), "--coefficients", str(outs[2]))
+    assert out.returncode == 2, out.stderr
+    assert not any(p.exists() for p in outs)
+    rep = tmp_path / "rep"
+    out = _run("report", str(rec), "-o", str(rep))
+    assert out.returncode == 0, out.stderr
+    assert not (rep / "scale_factor.h").exists() and not (rep / "scale_factor.json").exists()
+    assert "not distinguishable from zero" in (rep / "report.md").read_text()
