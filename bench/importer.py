@@ -295,7 +295,13 @@ def _value_spec(doc, name: str, spec: dict | None, key: str, path: tuple) -> Val
     elif spec.get("scale_unit") is not None:
         raise InputError(doc.place(path + ("scale_unit",)), f"{key}.scale_unit", spec["scale_unit"],
                          "scale_unit only with unit: counts", "not used with this unit")
+    if spec["scale"] == 0:
+        raise InputError(doc.place(path + ("scale",)), f"{key}.scale", 0,
+                         "a non-zero number from -1e9 to 1e9 (the unit per count)", "a zero scale makes every value zero")
     valid = spec.get("valid")
+    if valid and valid["min"] is not None and valid["max"] is not None and not valid["min"] < valid["max"]:
+        raise InputError(doc.place(path + ("valid",)), f"{key}.valid", f"min {valid['min']:g}, max {valid['max']:g}",
+                         "min below max", "an inverted or empty valid range drops every row")
     return ValueSpec(key, place, spec["column"], spec["log"], spec["constant"], spec["unit"],
                      1.0 if spec["scale"] is None else spec["scale"], spec["zero"], spec.get("scale_unit"),
                      spec.get("mv_per_dps", 1.0),
@@ -375,6 +381,10 @@ def import_recording(src: str | Path, mapping: Mapping, log_path: str | Path | N
                 notes.append(f"dropped {int(np.sum(bad))} row(s) of {src.name} with {spec.column} outside "
                              f"{spec.key}.valid [{lo}, {hi}] (line {shown})")
                 keep = ~bad
+                if not keep.any():
+                    raise InputError(spec.place, f"{spec.key}.valid", f"[{lo}, {hi}], outside which every one of the "
+                                     f"{len(t)} rows of {src.name} lies", f"a range that keeps rows of {spec.column}",
+                                     "the valid range drops every row")
         gyro_out.append((spec, x))
         keeps.append(keep)
     log_rows = None
