@@ -162,9 +162,7 @@ def test_a_serial_that_contradicts_the_run_is_refused_and_the_recorded_one_is_re
     assert json.loads((tmp_path / "rep" / "fit.json").read_text())["run"]["operator"] == "A. Tester"
 
 
-def test_a_dead_gyro_gets_no_header_and_the_report_says_why(tmp_path):
-    """A zero scale factor (dead rate output) fits k0 ≈ 0 ± noise: `--header`/`--coefficients` exit 2 and write
-    nothing (the header would compute w = dv / ~0); `bench report` writes no firmware files and says why."""
+def _dead_recording(tmp_path):
     from bench.procedure import load_procedure
     from bench.recording import write_csv
     from bench.simconfig import sim_config_from_dict
@@ -174,6 +172,25 @@ def test_a_dead_gyro_gets_no_header_and_the_report_says_why(tmp_path):
     rec = tmp_path / "dead.csv"
     dead = {"gyro": {"d": [[0, 0, 0], [0, 0, 0], [0, 0, 0]], "noise_mv": 0}}
     write_csv(synthesize(load_procedure(tmp_path / "p.yaml"), sim_config_from_dict(dead), seed=3), rec)
+    return rec
+
+
+def test_a_dead_gyros_scale_factor_is_refused_for_firmware_but_a_live_ones_is_not(tmp_path, recording):
+    from bench.errors import InputError
+    from reports.header import c_header_text, coefficients_json_text, firmware_refusal
+
+    dead = analyse(_dead_recording(tmp_path))
+    for text in (c_header_text, coefficients_json_text):
+        with pytest.raises(InputError, match="not distinguishable from zero"):
+            text(dead)
+    assert firmware_refusal(analyse(recording)) is None
+
+
+@pytest.mark.slow
+def test_a_dead_gyro_gets_no_header_and_the_report_says_why(tmp_path):
+    """A zero scale factor (dead rate output) fits k0 ≈ 0 ± noise: `--header`/`--coefficients` exit 2 and write
+    nothing (the header would compute w = dv / ~0); `bench report` writes no firmware files and says why."""
+    rec = _dead_recording(tmp_path)
     outs = [tmp_path / "h.h", tmp_path / "f.json", tmp_path / "c.json"]
     out = _run("fit", str(rec), "--header", str(outs[0]), "--json", str(outs[1]))
     assert out.returncode == 2 and "k0 =" in out.stderr and "standard errors" in out.stderr, out.stderr
