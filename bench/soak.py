@@ -76,6 +76,7 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
         engine.dut_powered_since = engine.clock.now()
         daq.start()
         t0 = engine.clock.now()
+        engine.note_stream_start()
         seq_next = 0
     rate = engine.settings["sample_rate_hz"]
     channel = engine.plan.channels[0]
@@ -89,6 +90,7 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
                 block = daq.collect(seq_next, seq_to)
                 seq_next = seq_to + 1
                 daq.discard_before(seq_next)
+                engine.note_frames(t0 + float(block.seq[-1]) / rate if len(block.seq) else None)
                 if len(block.seq) == 0:
                     continue
                 value = float(np.median(block.temp_c(channel)))
@@ -111,5 +113,6 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
     finally:
         if use_dut:
             daq.stop()
+            engine.note_stream_stop()
     engine.log(EventKind.SOAK_END, f"soak at {step.temperature_c} °C ended after {(engine.clock.now() - start) / 60:.1f} min: {reason}",
                step.index, seconds=engine.clock.now() - start, reason=reason, last_temp_c=temps[-1] if temps else None)

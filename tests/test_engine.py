@@ -568,3 +568,36 @@ def test_a_hold_does_not_hide_a_condition_that_aborts(tmp_path):
     status, store, state, _ = run_smoke(tmp_path, "h", before=arm, settings=PAUSE)
     assert status == "aborted" and store.meta("status_message") == "a condition that aborts"
     assert not store.events("interlock_clear")
+
+
+def _silent_daq(at_s: float):
+    from drivers.faults import FaultEvent
+
+    def arm(engine, sim):
+        sim.faults.events.append(FaultEvent("silent_daq", at_s, 1e9))
+        sim.faults.events.sort(key=lambda e: e.at_s)
+
+    return arm
+
+
+@pytest.mark.parametrize("comm_loss", [30.0, 3600.0])
+def test_a_daq_that_goes_silent_ends_the_run_through_the_safe_state(tmp_path, comm_loss):
+    """The DAQ answers its commands but delivers no frame from 470 s on (dwells of stage 1 run 450-580 s).
+
+    A short time-out trips the comm-loss interlock; a long one still ends the run once a dwell has
+    lost all its frames in every re-measurement. Either way within a bounded bench time, counted.
+    """
+    status, store, state, engine = run_smoke(tmp_path, f"s{comm_loss:.0f}", before=_silent_daq(470.0),
+                                             settings={"interlocks": {"comm_loss": comm_loss}},
+                                             bench_overrides={"daq": {"timeout": "0.2 s"}})  # each empty collect waits it
+    assert status == "aborted", store.meta("status_message")
+    message = store.meta("status_message")
+    if comm_loss < 100:
+        assert "comm loss: daq stream silent" in message
+    else:
+        assert "all" in message and "frames lost" in message
+    assert store.meta("t_bench_end") < 470.0 + min(comm_loss, 3 * 40.0) + 60.0  # no run going on for hours
+    assert engine.faults >= 1 and engine.interlock_trips == 1
+    assert [e for e in _events(store, "fault") if e["context"].get("fault") == "daq_stream_silent"]
+    assert all(d.n_samples > 0 for d in store.dwells())  # no empty dwell stored as a measurement
+    assert_safe(state)

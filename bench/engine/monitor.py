@@ -26,6 +26,9 @@ class Interrupted(Exception):
         super().__init__(self.kind.value)
 
 
+STREAM = "daq stream"  # the DAQ's frames: a DAQ that answers commands may still deliver none
+
+
 class Redo(Exception):
     """The current step must be done again (an interlock cleared, too many lost frames)."""
 
@@ -224,6 +227,40 @@ class Monitor:
             self.check_interlocks(self.readings())
         except (SafetyTrip, Redo):
             self._silent.pop(instrument, None)
+            raise
+
+    def note_stream_start(self) -> None:
+        """A stream started now: no frame is due before this time."""
+        self._last_frame_t = self.clock.now()
+        self._silent.pop(STREAM, None)
+
+    def note_stream_stop(self) -> None:
+        """The stream stopped: its frames are no longer due."""
+        self._last_frame_t = None
+        self._silent.pop(STREAM, None)
+
+    def note_frames(self, newest_t: float | None) -> None:
+        """A block of the stream was collected; ``newest_t`` is the bench time of its newest frame (None: no frame).
+
+        Frames are the streaming DAQ's answer. A block without any is silence since the newest
+        frame received (or the stream's start), counted as one fault when it begins; beyond
+        ``interlocks.comm_loss`` the comm-loss interlock acts, however many dwells the silence spans.
+        """
+        if newest_t is not None:
+            self._last_frame_t = max(newest_t, self._last_frame_t or newest_t)
+            self._note_answer(STREAM)
+            return
+        since = self._last_frame_t if self._last_frame_t is not None else self.clock.now()
+        if STREAM not in self._silent:
+            message = f"daq delivers no frames (none since t = {since:.0f} s)"
+            self._silent[STREAM] = Silence(since, message)
+            self.on_fault("daq_stream_silent", message)
+            self.log(EventKind.COMM_LOSS, f"{message}; tolerated for {self.settings['interlocks']['comm_loss']:.0f} s",
+                     self.progress.step, instrument=STREAM)
+        try:
+            self.check_interlocks(self.readings())
+        except (SafetyTrip, Redo):
+            self._silent.pop(STREAM, None)
             raise
 
     def _note_answer(self, instrument: str) -> None:

@@ -71,6 +71,7 @@ class Engine(Monitor):
         self._safe_done = False
         self.safe_outcome: SafeStateOutcome | None = None
         self._silent: dict = {}
+        self._last_frame_t: float | None = None  # bench time of the newest DAQ frame received
         self._holding = False
         self.soak_override: dict[int, float] = {}  # seconds still to soak, for a soak resumed after a crash
         self.interlocks = default_interlocks(self.settings, bench)
@@ -244,11 +245,13 @@ class Engine(Monitor):
         self.daq.start()
         self.stream_t0 = self.clock.now()
         self.streaming = True
+        self.note_stream_start()
 
     def stop_stream(self) -> None:
         if self.streaming:
             self.daq.stop()
             self.streaming = False
+            self.note_stream_stop()
 
     def seq_at(self, t: float) -> int:
         """The DAQ sequence number of the first sample at or after bench time ``t``."""
@@ -266,8 +269,13 @@ class Engine(Monitor):
         mask = sum(1 << (c - 1) for c in self.plan.channels)
         self.lost_frames += block.lost
         self.progress.lost_frames = self.lost_frames
+        rate = float(self.settings["sample_rate_hz"])
+        self.note_frames(self.stream_t0 + float(block.seq[-1]) / rate if len(block.seq) else None)
         self.check_samples(block)
         policy = self.settings["policy"]
+        if not len(block.seq) and attempt >= policy["remeasure_attempts"]:
+            raise SafetyTrip(f"{describe(step)}: all {block.lost} frames lost, measured {attempt + 1} times: "
+                             f"the DAQ delivers no frames")
         if block.lost > policy["max_lost_frames_per_dwell"] and attempt < policy["remeasure_attempts"]:
             self.log(EventKind.REMEASURE, f"dwell lost {block.lost} frames (> {policy['max_lost_frames_per_dwell']}): "
                                           f"re-measuring", step.index, attempt=attempt, lost=block.lost)
