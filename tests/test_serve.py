@@ -277,6 +277,13 @@ def test_a_port_in_use_is_refused_with_exit_2(site, capsys):
     assert code == 2 and f"127.0.0.1:{port}" in err and "cannot listen" in err
 
 
+def test_a_host_that_is_no_address_of_this_machine_is_refused_with_exit_2(site, capsys, monkeypatch):
+    runs, _ = site
+    monkeypatch.setenv("BENCH_SERVE_TOKEN", "x" * 32)
+    code, err = _cli(capsys, str(runs), "--host", "bench.invalid", "--port", "0")  # .invalid never resolves (RFC 6761)
+    assert code == 2 and "bench.invalid:0" in err and "cannot listen" in err and "an address of this machine" in err, err
+
+
 def test_a_run_with_many_events_sends_only_the_latest(site, monkeypatch):
     import bench.serve.data as data
 

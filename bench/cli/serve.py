@@ -57,8 +57,8 @@ def cmd_serve(args) -> int:
     try:
         server = create_server(app, host=args.host, port=args.port, threads=4, ident="gyrobench",
                                clear_untrusted_proxy_headers=True)
-    except OSError as exc:
-        raise InputError(f"{args.host}:{args.port}", "--host/--port", exc.strerror or str(exc),
+    except (OSError, ValueError) as exc:  # waitress: ValueError "Invalid host/port specified." for a name it cannot resolve
+        raise InputError(f"{args.host}:{args.port}", "--host/--port", getattr(exc, "strerror", None) or str(exc),
                          "an address of this machine and a free port (0: any free port)", "cannot listen") from None
     def stop(signum, frame):
         raise KeyboardInterrupt
