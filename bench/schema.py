@@ -139,6 +139,15 @@ _PLAIN_NUMBER = re.compile(r"^[-+]?(0|[1-9][0-9]*)$|^[-+]?(0|[1-9][0-9]*)?\.[0-9
                            r"|^[-+]?(0|[1-9][0-9]*)(\.[0-9]*)?[eE][-+]?[0-9]+$|^[-+]?\.(inf|Inf|INF)$|^\.(nan|NaN|NAN)$")
 
 
+# YAML 1.1 resolves a float only with a dot: a plain ``1e6`` or ``2E-3`` is a string to it, though a number to
+# anyone writing it (and to YAML 1.2); such a plain scalar is kept as SciNumber, read as a number where one is expected
+_SCI_NO_DOT = re.compile(r"^[-+]?(0|[1-9][0-9]*)[eE][-+]?[0-9]+$")
+
+
+class SciNumber(str):
+    """A plain (unquoted) scalar in scientific notation without a dot: a string to YAML 1.1, a number to the schema."""
+
+
 def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
     place = Place(file, node.start_mark.line + 1, node.start_mark.column + 1)
     if node.tag not in _STANDARD_TAGS:
@@ -170,6 +179,8 @@ def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
         if v == ".nan":
             return math.nan
         return float(v)
+    if node.tag == "tag:yaml.org,2002:str" and node.style is None and _SCI_NO_DOT.match(node.value):
+        return SciNumber(node.value)
     return node.value
 
 
@@ -360,7 +371,7 @@ def _shape_matches(f: F, value: Any) -> bool:
     if isinstance(f.kind, ListOf):
         return isinstance(value, list)
     if f.kind in ("float", "int"):
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
+        return isinstance(value, (int, float, SciNumber)) and not isinstance(value, bool)
     if f.kind in ("str", "duration"):
         return isinstance(value, str)
     if f.kind == "bool":
@@ -384,6 +395,8 @@ def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
             raise _fail(doc, path, _kind_name(value), f.allowed(), "wrong type")
         return value
     if k in ("float", "int"):
+        if isinstance(value, SciNumber):
+            value = float(value)  # 1e308 then meets the magnitude check, 1e400 (inf) the finite one
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             hint = ""
             if isinstance(value, str) and re.match(r"^\s*-?[0-9.]+\s*[a-zA-Z°/%]+", value):

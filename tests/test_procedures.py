@@ -203,3 +203,34 @@ def test_a_return_temperature_outside_the_chamber_names_return_to_c():
     with pytest.raises(InputError) as exc:
         check_against_bench(compile_procedure(load_yaml(text, "x.yaml")), default_limits())
     assert "temperatures_c[1]" in str(exc.value) and "200" in str(exc.value), str(exc.value)
+
+
+def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tmp_path):
+    """YAML 1.1 reads a plain `1e6` as a string; where a number is expected it is read as one (then range-checked),
+    not refused as 'a unit in the value'. A quoted '1e3' stays a string."""
+    from bench.importer import load_mapping
+    from bench.simconfig import load_sim_config
+
+    sim = tmp_path / "sim.yaml"
+    sim.write_text("gyro: {d: [[1e0, 0, 0], [0, 0, 0], [0, 0, 0]], noise_mv: 0}\n")
+    assert load_sim_config(sim).gyro.d[0][0] == 1.0
+    sim.write_text("gyro: {d: [[1e7, 0, 0], [0, 0, 0], [0, 0, 0]]}\n")
+    with pytest.raises(InputError, match=r"gyro\.d.*1e\+?0?6|1e\+?0?6.*gyro\.d|1000000") as e:
+        load_sim_config(sim)
+    assert "unit in the value" not in str(e.value) and "sim.yaml:1" in str(e.value)
+    proc = tmp_path / "p.yaml"
+    base = "procedure: sci\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0, 10], settle: 1 s, dwell: 1 s}\n"
+    proc.write_text(base + "sample_rate_hz: 1e2\n")
+    assert load_procedure(proc).settings["sample_rate_hz"] == 100
+    proc.write_text(base + "sample_rate_hz: 1e9\n")
+    with pytest.raises(InputError, match="sample_rate_hz") as e:
+        load_procedure(proc)
+    assert "unit in the value" not in str(e.value) and "1000" in str(e.value)
+    mapping = ROOT / "docs" / "import" / "psim-tvc.yaml"
+    bad = tmp_path / "m.yaml"
+    bad.write_text(mapping.read_text().replace("settle_s: 0", "settle_s: 1e308"))
+    with pytest.raises(InputError, match="settle_s") as e:
+        load_mapping(bad)
+    assert "unit in the value" not in str(e.value) and "86400" in str(e.value)
+    proc.write_text(base.replace("procedure: sci", "procedure: '1e3'"))
+    assert load_procedure(proc).name == "1e3"
