@@ -1,7 +1,8 @@
 """Where a command may write: one rule for every output option (docs/run-store.md, "Outputs").
 
 1. An output never lands on one of the command's inputs, nor inside a run store (a directory
-   holding ``run.sqlite``), whatever the flags say.
+   holding ``run.sqlite``), nor as a directory of files beside run stores (the runs directory),
+   nor on a path named ``-`` (that is no file: standard output is not an output here), whatever the flags say.
 2. An existing file is replaced only if this tool wrote it and nobody changed it since: each
    directory the tool writes into keeps a small manifest (``.gyrobench-outputs.json``) of the
    files it wrote, with their size and modification time. ``--overwrite`` replaces any other
@@ -109,8 +110,17 @@ def check_outputs(outputs: list[Output], inputs: list[str | Path], overwrite: bo
                                  "two outputs on one path (the second would replace the first)")
             claimed.setdefault(r, out.option)
     for out in outputs:
+        if str(out.path) == "-":
+            raise InputError(Place("-"), out.option, "'-' (standard output is not supported)", "a file path",
+                             "would write a file literally named '-'")
         if out.files is not None:
             base = _resolve(out.path)
+            stores = sorted(d.name for d in base.iterdir() if (d / STORE_FILE).is_file()) if base.is_dir() else []
+            if stores:
+                raise InputError(Place(str(out.path)), out.option, f"a runs directory holding run stores ({', '.join(stores[:3])}"
+                                 + (", …" if len(stores) > 3 else "") + ")",
+                                 "a directory of its own (e.g. reports/NAME), not the runs directory",
+                                 "output among the run stores")
             if base.exists() and not base.is_dir():
                 raise InputError(Place(str(out.path)), out.option, "an existing file", "a directory (new or existing)",
                                  "not a directory")

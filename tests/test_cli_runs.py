@@ -175,3 +175,18 @@ def test_one_duration_format(seconds, shown):
     from bench.runsummary import format_duration
 
     assert format_duration(seconds) == shown
+
+
+def test_an_output_named_dash_and_a_report_into_the_runs_directory_are_refused(tiny_runs, tmp_path, monkeypatch, capsys):
+    """`--csv -` would write a file literally named '-'; `report -o runs/` would write among the run stores: both exit 2
+    and write nothing."""
+    from bench.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", str(tiny_runs / "alpha-tiny"), "--csv", "-"]) == 2
+    assert "'-'" in capsys.readouterr().err and not (tmp_path / "-").exists()
+    before = sorted(p.name for p in tiny_runs.iterdir())
+    assert main(["report", str(tiny_runs / "alpha-tiny"), "-o", str(tiny_runs)]) == 2
+    err = capsys.readouterr().err.replace("\n", "")
+    assert "-o/--output" in err and "run stores" in err and "alpha-tiny" in err, err
+    assert sorted(p.name for p in tiny_runs.iterdir()) == before
