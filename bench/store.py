@@ -54,6 +54,11 @@ CHUNK = 65536
 # 2: raw (n, 2·k) u16, rate and temperature of each of the k channels in the dwell's channel_mask in
 #    increasing channel order; status u32 (power mask | clip mask << 16).
 SAMPLE_LAYOUT = 2
+SAMPLE_LAYOUTS = (1, 2)  # the layouts this software reads
+# what a dwell row may hold (a row outside these is store damage, refused rather than analysed)
+SAMPLE_RATE_HZ = (1.0, 1000.0)  # the procedure's sample_rate_hz range
+MAX_ABS_RATE_DPS = 1e5
+TEMPERATURE_C = (-273.15, 1000.0)
 COMMITTED_FILE = STORE_FILE + ".committed"  # how many dwells were committed, written after each commit
 CHECKPOINT_WALL_S = 2.0  # a committed dwell lives only in the WAL for at most this long (wall clock)
 _wall = time.monotonic
@@ -230,7 +235,79 @@ class RunStore:
                 store.close()
                 raise InputError(str(store.file), None, "no procedure in the store (its `bench run` stopped while "
                                  "creating it)", INTACT, "not a complete run store")
+            try:
+                store.check_contents()
+            except BaseException:
+                store.close()
+                raise
         return store
+
+    def check_contents(self) -> None:
+        """Refuse a store whose rows pass SQLite's checks but not the run store's own rules.
+
+        The meta ``sample_layout`` and stored procedure, every dwell row (``dwells``) and the length
+        of every sample chunk (read through SQL ``length()``, without loading the samples): a damaged
+        value is an InputError naming the store, the table, column and dwell, rather than a crash or
+        an export its own reader rejects.
+        """
+        self.sample_layout
+        self._check_procedure()
+        recs = {rec.step: rec for rec in self.dwells()}
+        rows = self.db.execute("SELECT d.step, s.chunk, s.n, length(s.seq), length(s.raw), length(s.status) "
+                               "FROM samples s JOIN dwells d ON d.id = s.dwell_id").fetchall()
+        for step, chunk, n, *lengths in rows:
+            self._check_chunk(recs[step], chunk, n, *lengths)
+
+    def _damage(self, where: str, found: object, allowed: str) -> InputError:
+        return InputError(str(self.file), where, found, allowed + " (" + INTACT + ")", "damaged run store")
+
+    def _check_procedure(self) -> None:
+        from bench.procedure import compile_procedure
+        from bench.schema import load_yaml
+
+        text = self.meta("procedure_text")
+        try:
+            if not isinstance(text, str):
+                raise TypeError(f"a {type(text).__name__}")
+            compile_procedure(load_yaml(text, f"{self.file} meta.procedure_text"))
+        except (InputError, TypeError) as exc:
+            raise self._damage("meta.procedure_text", f"a procedure that does not compile ({exc})",
+                               "the procedure text `bench run` stored") from None
+
+    def _check_dwell(self, rec: DwellRecord) -> DwellRecord:
+        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and dwell."""
+        at = f"dwells.%s (dwell step {rec.step})"
+        limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
+        if isinstance(rec.channel_mask, bool) or not isinstance(rec.channel_mask, int) or not 0 < rec.channel_mask <= limit:
+            raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
+        ranges = {"sample_rate_hz": SAMPLE_RATE_HZ, "rate_cmd_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
+                  "temperature_sp_c": TEMPERATURE_C, "table_rate_meas_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
+                  "chamber_pv_start_c": TEMPERATURE_C, "chamber_pv_end_c": TEMPERATURE_C}
+        for col, (lo, hi) in ranges.items():
+            v = getattr(rec, col)
+            if v is None and col in ("table_rate_meas_dps", "chamber_pv_start_c", "chamber_pv_end_c"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:  # NaN fails too
+                raise self._damage(at % col, v, f"a finite number {lo:g} to {hi:g}")
+        for col in ("t_command", "t_at_rate", "t_dwell_start", "t_end", "stream_t0", "power_on_t"):
+            v = getattr(rec, col)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise self._damage(at % col, v, "a finite time in seconds")
+        return rec
+
+    def _width(self, rec: DwellRecord) -> int:
+        """u16 columns of a stored sample frame of dwell ``rec``."""
+        return 4 if self.sample_layout == 1 else 2 * len(mask_channels(rec.channel_mask))
+
+    def _check_chunk(self, rec: DwellRecord, chunk: int, n: Any, seq_len: Any, raw_len: Any, st_len: Any) -> None:
+        """A sample chunk's blobs hold ``n`` frames each: seq u32, raw ``_width`` u16, status u8/u32 (by layout)."""
+        st_size = 1 if self.sample_layout == 1 else 4
+        want = (4, 2 * self._width(rec), st_size)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0 or [seq_len, raw_len, st_len] != [n * w for w in want]:
+            raise self._damage(f"samples (dwell step {rec.step}, chunk {chunk})",
+                               f"n={n!r} with blobs seq/raw/status of {seq_len}/{raw_len}/{st_len} bytes",
+                               f"n frames of {want[0]}/{want[1]}/{want[2]} bytes each (channel_mask {rec.channel_mask}, "
+                               f"sample_layout {self.sample_layout})")
 
     def close(self) -> None:
         try:
@@ -321,7 +398,12 @@ class RunStore:
     def sample_layout(self) -> int:
         """1 for stores written before N-channel fixtures, else ``SAMPLE_LAYOUT``."""
         if not hasattr(self, "_layout"):
-            self._layout = int(self.meta("sample_layout", 1) or 1)
+            layout = self.meta("sample_layout", 1)
+            if layout not in SAMPLE_LAYOUTS or isinstance(layout, bool):
+                raise InputError(str(self.file), "meta.sample_layout", layout, f"one of {', '.join(map(str, SAMPLE_LAYOUTS))} "
+                                 "(the layouts this version reads; a newer one needs a newer gyrobench)",
+                                 "unknown run store sample layout")
+            self._layout = int(layout)
         return self._layout
 
     def _stored_columns(self, rec: DwellRecord, raw: np.ndarray, status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -378,7 +460,7 @@ class RunStore:
     def dwells(self) -> list[DwellRecord]:
         cols = list(DwellRecord.__dataclass_fields__)
         rows = self.db.execute(f"SELECT {', '.join(cols)} FROM dwells ORDER BY t_command").fetchall()
-        return [DwellRecord(*r) for r in rows]
+        return [self._check_dwell(DwellRecord(*r)) for r in rows]
 
     def dwell_ids(self) -> list[int]:
         return [r[0] for r in self.db.execute("SELECT id FROM dwells ORDER BY t_command")]
@@ -386,12 +468,17 @@ class RunStore:
     def samples(self, dwell_step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(seq, raw, status) of one dwell, by its step number, as stored (``sample_layout``;
         ``channel_counts`` picks a channel's columns)."""
-        mask = self.db.execute("SELECT channel_mask FROM dwells WHERE step = ?", (dwell_step,)).fetchone()
-        width = 4 if self.sample_layout == 1 or mask is None else 2 * len(mask_channels(int(mask[0])))
+        cols = list(DwellRecord.__dataclass_fields__)
+        row = self.db.execute(f"SELECT {', '.join(cols)} FROM dwells WHERE step = ?", (dwell_step,)).fetchone()
+        rec = None if row is None else self._check_dwell(DwellRecord(*row))
+        width = 4 if rec is None else self._width(rec)
         st_type = "u1" if self.sample_layout == 1 else "<u4"
         rows = self.db.execute(
-            "SELECT s.seq, s.raw, s.status FROM samples s JOIN dwells d ON d.id = s.dwell_id "
+            "SELECT s.seq, s.raw, s.status, s.chunk, s.n FROM samples s JOIN dwells d ON d.id = s.dwell_id "
             "WHERE d.step = ? ORDER BY s.chunk", (dwell_step,)).fetchall()
+        if rec is not None:
+            for r in rows:
+                self._check_chunk(rec, r[3], r[4], *(len(b) if isinstance(b, bytes) else None for b in r[:3]))
         if not rows:
             return np.zeros(0, np.int64), np.zeros((0, width), np.uint16), np.zeros(0, np.dtype(st_type))
         seq = np.concatenate([np.frombuffer(r[0], "<u4") for r in rows]).astype(np.int64)
@@ -452,8 +539,16 @@ def _check_schema(db: sqlite3.Connection, file: Path) -> None:
     problems = [r[0] for r in db.execute("PRAGMA quick_check(5)")]
     if problems != ["ok"]:
         raise InputError(str(file), None, "a damaged database (" + "; ".join(problems) + ")", INTACT, "not a usable run store")
-    if db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() is None:
+    row = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+    if row is None:
         raise InputError(str(file), None, "no schema_version in its meta table", INTACT, "not a run store")
+    try:
+        version = json.loads(row[0])
+    except (ValueError, TypeError):
+        version = row[0]
+    if version != SCHEMA_VERSION or isinstance(version, bool):
+        raise InputError(str(file), "meta.schema_version", version, f"{SCHEMA_VERSION} (the schema this version reads; "
+                         "a newer one needs a newer gyrobench)", "unknown run store schema")
 
 
 def _store_owned(name: str) -> bool:

@@ -290,6 +290,37 @@ def test_damaged_store_is_refused_by_every_command_and_left_as_it_was(corpus_sto
     _every_store_command_refuses(run, tmp_path, capsys, "run.sqlite")
 
 
+# a store that passes SQLite's checks but holds values `bench run` never writes: (SQL, what the error must name)
+INCONSISTENT_STORES = {
+    "raw_blob_short": ("UPDATE samples SET raw = x'00112233'", ("samples (dwell step", "chunk 0")),
+    "channel_mask_zero": ("UPDATE dwells SET channel_mask = 0", ("dwells.channel_mask", "dwell step")),
+    "sample_rate_zero": ("UPDATE dwells SET sample_rate_hz = 0", ("dwells.sample_rate_hz", "dwell step")),
+    "rate_cmd_infinite": ("UPDATE dwells SET rate_cmd_dps = 1e308 * 10", ("dwells.rate_cmd_dps", "inf")),
+    "temperature_infinite": ("UPDATE dwells SET temperature_sp_c = -1e308 * 10", ("dwells.temperature_sp_c", "-inf")),
+    "future_schema": ("UPDATE meta SET value = '99' WHERE key = 'schema_version'", ("meta.schema_version", "99")),
+    "unknown_layout": ("UPDATE meta SET value = '7' WHERE key = 'sample_layout'", ("meta.sample_layout", "7")),
+    "procedure_damaged": ("UPDATE meta SET value = '\"procedure: [x\"' WHERE key = 'procedure_text'",
+                          ("meta.procedure_text",)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(INCONSISTENT_STORES))
+def test_a_store_with_inconsistent_rows_is_refused_by_every_command_naming_the_column(case, tiny_store, tmp_path, capsys):
+    import sqlite3
+
+    sql, must_say = INCONSISTENT_STORES[case]
+    run = tmp_path / "run"
+    shutil.copytree(tiny_store, run)
+    with sqlite3.connect(run / "run.sqlite") as db:
+        assert db.execute(sql).rowcount > 0
+    db.close()
+    (tmp_path / "o").mkdir()
+    _every_store_command_refuses(run, tmp_path, capsys, "run.sqlite", *must_say)
+    if case == "procedure_damaged":  # the store is blamed, not the intact procedure file it was run from
+        rc, err = _cli(["fit", str(run)], capsys)
+        assert rc == 2 and "tiny.yaml" not in err.replace("\n", "")
+
+
 def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path, monkeypatch):
     """Copy only run.sqlite while the writer still has it open (a crash, then a copy without -wal).
 
