@@ -29,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+from bench.instrumentlock import InstrumentLocks
+from bench.instrumentlock import adopt as adopt_instrument_locks
 from bench.runlock import RunLock, adopt, process_alive, process_start_ticks
 from bench.safestate import SafeStateOutcome
 from bench.states import EventKind, RunStatus
@@ -47,15 +49,20 @@ def controller_alive(pid: int, start_ticks: int | None = None) -> bool:
 
 
 def spawn(run_dir: Path, time_scale: float, lock: RunLock | None = None,
-          give_up_s: float = GIVE_UP_S) -> subprocess.Popen:
-    """Start the guardian of this controller's run; it shares ``lock`` (inherits its descriptor)."""
+          give_up_s: float = GIVE_UP_S, instrument_locks: InstrumentLocks | None = None) -> subprocess.Popen:
+    """Start the guardian of this controller's run; it shares ``lock`` and the instrument locks
+    (inherits their descriptors), so the bench stays held until it has let go."""
     me = os.getpid()
+    extra = tuple(instrument_locks.fds.values()) if instrument_locks else ()
     argv = [sys.executable, "-m", "bench.guardian", str(run_dir), str(me), str(time_scale),
-            str(lock.fd if lock else -1), str(process_start_ticks(me) or 0), str(give_up_s)]
+            str(lock.fd if lock else -1), str(process_start_ticks(me) or 0), str(give_up_s),
+            ",".join(map(str, extra))]
     p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         start_new_session=True, pass_fds=(lock.fd,) if lock else ())
+                         start_new_session=True, pass_fds=((lock.fd,) if lock else ()) + extra)
     if lock is not None:
         lock.hand_to_guardian(p.pid)
+    if instrument_locks is not None:
+        instrument_locks.hand_to_guardian(p.pid)
     return p
 
 
@@ -191,6 +198,7 @@ def main(argv: list[str]) -> int:
     give_up_s = float(argv[5]) if len(argv) > 5 else GIVE_UP_S
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     lock = adopt(run_dir, fd) if fd >= 0 else None
+    adopt_instrument_locks([int(f) for f in argv[6].split(",") if f] if len(argv) > 6 else [])
     try:
         while controller_alive(pid, start_ticks):
             time.sleep(POLL_S)

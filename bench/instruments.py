@@ -19,6 +19,7 @@ from typing import Callable
 from bench.benchconfig import DaqKind, InstrumentChoice, instrument_choice
 from bench.clock import Clock
 from bench.errors import BenchError, InputError, InstrumentError
+from bench.instrumentlock import InstrumentLocks, addresses
 from drivers.chamber.driver import ChamberDriver
 from drivers.daq.driver import DaqDriver
 from drivers.ratetable.driver import RateTableDriver
@@ -43,6 +44,7 @@ class Instruments:
     daq: DaqDriver | None  # or a DaqFront (drivers/scpi/front.py): SCPI scanner and/or supply
     identities: dict[str, str] = field(default_factory=dict)
     open_errors: dict[str, str] = field(default_factory=dict)
+    locks: InstrumentLocks | None = None  # one controller per bench on this host (bench/instrumentlock.py)
 
     def close(self) -> None:
         for inst in (self.daq, self.table, self.chamber):
@@ -51,6 +53,8 @@ class Instruments:
                     inst.close()
             except Exception:
                 pass
+        if self.locks is not None:
+            self.locks.release()
 
     def arm_watchdogs(self, bench: dict) -> None:
         """Set both instrument watchdogs explicitly, to the configured time or off (0).
@@ -312,18 +316,31 @@ def _open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retr
 
 
 def open_instruments(bench: dict, clock: Clock, on_fault: Callable[[str, str], None],
-                     partial: bool = False) -> Instruments:
-    """Open and identify the three instruments named in a (validated) bench config.
+                     partial: bool = False, run: str | None = None) -> Instruments:
+    """Lock, open and identify the three instruments named in a (validated) bench config.
 
-    With ``partial`` (the guardian), an instrument that cannot be opened is left None and its error
-    kept, so the others can still be made safe; otherwise the first failure is raised.
+    Every instrument address is locked first (host-local, bench/instrumentlock.py): one held by
+    another controller is refused before anything is sent (exit 2). With ``partial`` (the
+    guardian, which inherited its controller's locks), an instrument that cannot be locked or
+    opened is left None and its error kept, so the others can still be made safe; otherwise the
+    first failure is raised.
     """
     check_ports(bench)
     opened: dict[str, object] = {}
     idents: dict[str, str] = {}
     errors: dict[str, str] = {}
+    locks = InstrumentLocks(run)
     try:
+        for name, address in addresses(bench):
+            try:
+                locks.acquire(name, address)
+            except BenchError as exc:
+                if not partial:
+                    raise
+                errors["daq" if name == "dut_power" else name] = str(exc)
         for name in ("chamber", "rate_table", "daq"):
+            if name in errors:
+                continue
             try:
                 opened[name], idents[name] = open_identified(name, bench, clock, on_fault)
             except BenchError as exc:
@@ -333,5 +350,6 @@ def open_instruments(bench: dict, clock: Clock, on_fault: Callable[[str, str], N
     except BaseException:
         for drv in opened.values():
             drv.close()
+        locks.release()
         raise
-    return Instruments(opened.get("chamber"), opened.get("rate_table"), opened.get("daq"), idents, errors)
+    return Instruments(opened.get("chamber"), opened.get("rate_table"), opened.get("daq"), idents, errors, locks)

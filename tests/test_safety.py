@@ -340,7 +340,7 @@ def test_a_second_controller_on_the_same_bench_cannot_open_its_serial_instrument
     try:
         with pytest.raises(InstrumentError) as e:
             open_instruments(bench, clock, lambda k, m: None)
-        assert "in use by another program" in str(e.value) and e.value.exit_code == 2
+        assert "in use by" in str(e.value) and e.value.exit_code == 2
     finally:
         first.close()
         sim.close()
@@ -718,3 +718,43 @@ def test_minimalmodbus_coil_write_over_rtu_is_refused(sim):
         inst.serial.close()
     finally:
         rtu.close()
+
+
+def test_a_second_controller_sharing_networked_instruments_is_refused_and_sends_nothing(tmp_path):
+    """Modbus TCP chamber and SCPI scanner/supply accept any client: the host-local instrument lock
+    refuses a second controller (another bench config sharing them, another process) with exit 2,
+    naming the address and the holder, before it sends anything."""
+    from bench.instrumentlock import BenchInUse, normalise
+
+    clock = VirtualClock()
+    a = SimulatedBench(load_sim_config(None), clock)
+    b = SimulatedBench(load_sim_config(None), clock)
+    try:
+        bench_a = bench_from_dict(a.bench_config(daq="scpi", dut_power="scpi"))
+        first = open_instruments(bench_a, clock, lambda k, m: None, run="runs/first")
+        try:
+            shared_scpi = b.bench_config(daq="scpi", dut_power="scpi")  # its own table, A's chamber and SCPI
+            for key in ("chamber", "daq", "dut_power"):
+                shared_scpi[key] = a.bench_config(daq="scpi", dut_power="scpi")[key]
+            chamber_only = b.bench_config()
+            chamber_only["chamber"] = a.bench_config()["chamber"]
+            sent = (a.chamber.requests, list(a.supply.received), list(a.scanner.received))
+            for i, cfg in enumerate((shared_scpi, chamber_only)):
+                with pytest.raises(BenchInUse) as e:
+                    open_instruments(bench_from_dict(cfg), clock, lambda k, m: None)
+                assert e.value.exit_code == 2 and f"PID {os.getpid()}" in str(e.value)
+                assert normalise(f"tcp:{cfg['chamber']['host']}:{cfg['chamber']['port']}") in str(e.value)
+                assert "runs/first" in str(e.value)
+                path = tmp_path / f"hybrid{i}.yaml"
+                path.write_text(yaml.safe_dump(cfg))
+                p = subprocess.run([*bench_cmd(), "check", str(path)], capture_output=True, text=True, timeout=60)
+                assert p.returncode == 2 and f"PID {os.getpid()}" in p.stderr + p.stdout, p.stderr
+            assert (a.chamber.requests, list(a.supply.received), list(a.scanner.received)) == sent
+            assert b.chamber.requests == 0 and not b.supply.received and not b.scanner.received
+        finally:
+            first.close()
+        again = open_instruments(bench_from_dict(shared_scpi), clock, lambda k, m: None)  # released: free again
+        again.close()
+    finally:
+        a.close()
+        b.close()

@@ -207,11 +207,21 @@ def _daq_address(bench: dict) -> str:
 def cmd_check(args) -> int:
     """Check the ports, then open and identify each instrument (read-only first), read its state, and
     check every value the chamber will be written against its registers."""
-    from bench.benchconfig import check_chamber_writes, load_bench
-    from bench.instruments import check_ports, open_identified
+    from bench.benchconfig import load_bench
+    from bench.instrumentlock import lock_bench
+    from bench.instruments import check_ports
 
     bench = load_bench(args.bench)
     check_ports(bench, args.bench)  # a stale simulator's ptys or someone's terminal: refused, nothing sent
+    with lock_bench(bench, run=None):  # a bench a run holds is refused (exit 2), nothing sent
+        return _check_instruments(args, bench)
+
+
+def _check_instruments(args, bench: dict) -> int:
+    """The body of `bench check`, with the bench's instrument locks held."""
+    from bench.benchconfig import check_chamber_writes
+    from bench.instruments import open_identified
+
     t = Table(title=f"bench check: {args.bench}")
     for c in ("instrument", "address", "identity", "state"):
         t.add_column(c)

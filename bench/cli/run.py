@@ -161,12 +161,13 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
             faults_before.append((kind, msg))
 
     guardian = None
-    instruments = open_instruments(bench, clock, fault)  # identified before anything is sent; a refusal sends nothing
+    instruments = open_instruments(bench, clock, fault, run=str(store.dir))  # locked and identified before anything is sent; a refusal sends nothing
     try:
         if sim is None and not getattr(args, "no_guard", False):
             from bench.guardian import spawn
 
-            guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock)
+            guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock,
+                             instrument_locks=instruments.locks)
             store.event(clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}")
         store.set_meta("instruments", instruments.identities)
         engine = Engine(plan, bench, clock, store, instruments)

@@ -1,0 +1,196 @@
+"""One controller per bench on this host: a host-local lock per instrument address.
+
+Serial ports are opened exclusively, but a chamber on Modbus TCP or a SCPI scanner/supply on the
+network accepts any number of clients. So every controller takes, before it identifies anything,
+an ``flock`` on one file per instrument address (``tcp:HOST:PORT`` with the host resolved, or the
+serial device's real path) in a shared lock directory, and writes its record (PID, host, command,
+run) into it for the refusal message. A second controller on this host is refused (exit 2) before
+it sends anything. The guardian inherits the descriptors (``pass_fds``) exactly like the run lock
+(bench/runlock.py), so the bench stays held until it has verified the safe state; in the guardian,
+``acquire`` finds the inherited lock and reuses it.
+
+Only this host is covered: a controller on another host can still reach a networked instrument.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import re
+import socket
+import stat
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from bench.benchconfig import DaqKind, instrument_choice
+from bench.errors import BenchError, InstrumentError
+from bench.runlock import GUARDIAN_WAIT_S, POLL_S, LockRecord, process_start_ticks
+
+LOCK_DIRS = (Path("/run/lock/gyrobench"), Path("/tmp/gyrobench-locks"))
+_INHERITED: dict[str, int] = {}  # lock file path -> fd the guardian inherited from its controller
+
+
+class BenchInUse(InstrumentError):
+    """Another controller on this host holds one of the bench's instruments: exit 2, nothing sent."""
+
+
+def normalise(address: str) -> str:
+    """``tcp:IP:PORT`` for a Modbus TCP endpoint or a VISA ``TCPIP…::SOCKET`` resource; a serial
+    device's real path; any other resource as written (upper-cased, as VISA compares them)."""
+    m = re.fullmatch(r"(?i)TCPIP\d*::([^:]+)::(\d+)::SOCKET", address.strip())
+    m = m or re.fullmatch(r"tcp:([^:]+):(\d+)", address.strip())
+    if m:
+        host = m.group(1).lower()
+        try:
+            host = socket.gethostbyname(host)
+        except OSError:
+            pass
+        return f"tcp:{host}:{int(m.group(2))}"
+    if address.startswith("/"):
+        return os.path.realpath(address)
+    return address.strip().upper()
+
+
+def addresses(bench: dict) -> list[tuple[str, str]]:
+    """(instrument, normalised address) of every instrument a controller of this bench talks to."""
+    c = bench["chamber"]
+    out = [("chamber", normalise(f"tcp:{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]))),
+           ("rate_table", normalise(str(bench["rate_table"]["port"])))]
+    choice = instrument_choice(bench)
+    if choice.scanner is not None:
+        out.append(("daq", normalise(choice.scanner.resource)))
+    elif choice.daq is DaqKind.BOX or bench["daq"].get("port"):
+        out.append(("daq", normalise(str(bench["daq"]["port"]))))
+    if choice.supply is not None:
+        out.append(("dut_power", normalise(choice.supply.resource)))
+    return list(dict.fromkeys(out))
+
+
+def lock_dir() -> Path:
+    """The shared lock directory (sticky, world-writable, like /tmp): the first one usable."""
+    for d in LOCK_DIRS:
+        try:
+            d.mkdir(mode=0o1777, exist_ok=True)
+            st = os.lstat(d)
+            if not stat.S_ISDIR(st.st_mode):
+                continue
+            if st.st_uid == os.getuid() and stat.S_IMODE(st.st_mode) != 0o1777:
+                os.chmod(d, 0o1777)
+            if os.access(d, os.W_OK | os.X_OK):
+                return d
+        except OSError:
+            continue
+    raise BenchError(f"no usable instrument lock directory ({', '.join(map(str, LOCK_DIRS))})")
+
+
+def lock_path(address: str) -> Path:
+    return lock_dir() / f"{hashlib.sha256(address.encode()).hexdigest()[:24]}.lock"
+
+
+def _read(fd: int) -> dict:
+    try:
+        return json.loads(os.pread(fd, 65536, 0).decode() or "{}")
+    except (OSError, ValueError):
+        return {}
+
+
+class InstrumentLocks:
+    """The locks of one controller's instruments; ``fds`` go to its guardian."""
+
+    def __init__(self, run: str | None):
+        self.run = run
+        self.fds: dict[str, int] = {}  # lock path -> fd
+        self.record = LockRecord(os.getpid(), socket.gethostname(), time.time(),
+                                 " ".join(sys.argv[1:2]) or "?", process_start_ticks(os.getpid()))
+
+    def acquire(self, name: str, address: str, guardian_wait_s: float = GUARDIAN_WAIT_S) -> None:
+        """Take the lock of one address, or raise BenchInUse naming address and holder."""
+        path = os.path.realpath(lock_path(address))
+        if path in self.fds:  # two keys naming one address: refused later, when the port is opened
+            return
+        if path in _INHERITED:  # the guardian: held since its controller took it
+            self.fds[path] = _INHERITED[path]
+            return
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
+        deadline = time.monotonic() + guardian_wait_s
+        try:
+            try:
+                os.fchmod(fd, 0o666)  # another user's controller must be able to lock it too
+            except OSError:
+                pass
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    data = _read(fd)
+                    try:
+                        rec = LockRecord(**data["holder"])
+                    except (KeyError, TypeError):
+                        rec = None
+                    guardian_only = rec is not None and not rec.controller_alive() and rec.guardian_alive()
+                    if not guardian_only or time.monotonic() >= deadline:
+                        who = rec.describe() if rec else "a process that left no record yet"
+                        run = f", run {data['run']}" if data.get("run") else ""
+                        raise BenchInUse(name, f"{address} is in use by {who}{run}; one controller per bench "
+                                               "on this host: nothing was sent (wait for that run to end)") from None
+                    time.sleep(POLL_S)
+        except BaseException:
+            os.close(fd)
+            raise
+        self.fds[path] = fd
+        self._write(fd, address)
+
+    def _write(self, fd: int, address: str) -> None:
+        data = json.dumps({"address": address, "run": self.run, "holder": asdict(self.record)}).encode()
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, data, 0)
+
+    def hand_to_guardian(self, pid: int) -> None:
+        """Record the guardian that inherited ``fds`` (a later controller waits for it, bounded)."""
+        self.record.guardian_pid = pid
+        self.record.guardian_start_ticks = process_start_ticks(pid)
+        for fd in self.fds.values():
+            self._write(fd, _read(fd).get("address", "?"))
+
+    def release(self) -> None:
+        """Let go (the lock stays held while a guardian still has the inherited descriptor)."""
+        for path, fd in self.fds.items():
+            if _INHERITED.get(path) == fd:
+                del _INHERITED[path]
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self.fds.clear()
+
+    def __enter__(self) -> "InstrumentLocks":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def lock_bench(bench: dict, run: str | None = None) -> InstrumentLocks:
+    """Take every instrument lock of this bench config, or raise BenchInUse (holding none)."""
+    locks = InstrumentLocks(run)
+    try:
+        for name, address in addresses(bench):
+            locks.acquire(name, address)
+    except BaseException:
+        locks.release()
+        raise
+    return locks
+
+
+def adopt(fds: list[int]) -> None:
+    """The guardian's side: register the instrument locks inherited from its controller."""
+    for fd in fds:
+        try:
+            _INHERITED[os.path.realpath(os.readlink(f"/proc/self/fd/{fd}"))] = fd
+        except OSError:
+            pass
