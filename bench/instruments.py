@@ -315,6 +315,26 @@ def _open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retr
     return drv, ident
 
 
+def identity_key(identity: str) -> str:
+    """The part of an identity that names the device (model and serial): not its port, not its firmware."""
+    key = re.sub(r" at \S+://\S+", "", identity)  # the chamber's identity says where it was reached
+    return re.sub(r",?\s*fw=[^,;]*", "", key)
+
+
+def check_same_instruments(recorded: dict[str, str], identities: dict[str, str]) -> None:
+    """A resumed run continues on the instruments it started on: raise ``IdentityMismatch`` for another one.
+
+    Called after identification and before anything else is sent; ``recorded`` are the identities
+    stored at the run's start.
+    """
+    for name, was in recorded.items():
+        now = identities.get(name)
+        if now is not None and identity_key(now) != identity_key(was):
+            raise IdentityMismatch(name, f"identifies as {now!r}, but the run started on {was!r}",
+                                   "a resumed run continues on the same instruments; nothing was sent after "
+                                   "identification")
+
+
 def open_instruments(bench: dict, clock: Clock, on_fault: Callable[[str, str], None],
                      partial: bool = False, run: str | None = None) -> Instruments:
     """Lock, open and identify the three instruments named in a (validated) bench config.

@@ -426,9 +426,10 @@ def test_every_step_class_has_one_handler():
 
 
 @pytest.mark.slow
-def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_continues_on_new_ports(tmp_path):
-    """Item 7 end to end: the instruments vanish (kill -9 of `bench sim`), come back on other ports,
-    and `bench resume RUN --bench NEW.yaml` finishes the run there."""
+def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_instruments_is_refused(tmp_path):
+    """Item 7 end to end: the instruments vanish (kill -9 of `bench sim`); another `bench sim` (other serial
+    numbers) is not the run's bench: `bench resume RUN --bench NEW.yaml` refuses it (exit 2) and the store
+    keeps the identities the run started on."""
     def start_sim(path):
         p = subprocess.Popen(bench_cmd() + ["sim", "--speed", "100", "--write-bench", str(path)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -460,6 +461,8 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_continues_
         assert ctl.returncode == 3, err  # nothing answers, so the safe state cannot be verified: the alarm
         store = RunStore.open(runs / "hw")
         try:
+            started_on = store.meta("instruments")
+            n_events = len(store.events())
             assert store.meta("status") == "unsafe" and store.meta("status_before_alarm") == "aborted"
             assert "comm loss:" in store.meta("status_message"), store.meta("status_message")
             assert not store.events("error")
@@ -468,12 +471,14 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_continues_
         sim_b = start_sim(b_yaml)
         r = subprocess.run(bench_cmd() + ["resume", str(runs / "hw"), "--bench", str(b_yaml), "--time-scale", "100",
                                           "--quiet", "--no-guard"], capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr
+        assert r.returncode == 2, r.stderr
+        assert "rate_table" in r.stderr and "nothing was sent" in r.stderr
         store = RunStore.open(runs / "hw")
         try:
-            assert store.meta("status") == "completed"
-            assert len({d.step for d in store.dwells()}) == 10
-            assert store.meta("bench_config")["daq"]["port"] == yaml.safe_load(b_yaml.read_text())["daq"]["port"]
+            assert started_on["rate_table"].split("sn=")[1] in r.stderr  # both identities named
+            assert store.meta("instruments") == started_on  # the originals stay
+            assert len(store.events()) == n_events and store.meta("status") == "unsafe"  # the refusal wrote nothing
+            assert store.meta("bench_config")["daq"]["port"] == yaml.safe_load(a_yaml.read_text())["daq"]["port"]
         finally:
             store.close()
     finally:

@@ -11,6 +11,7 @@ import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Callable
 
 from rich.table import Table
 
@@ -145,11 +146,13 @@ def _display(args, title: str, virtual: bool):
     return RichDisplay(title, virtual)
 
 
-def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Signals | None = None) -> int:
+def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Signals | None = None,
+             identified: Callable[[], None] | None = None) -> int:
+    """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are accepted."""
     from bench.display import RichDisplay, ending_lines, run_counts
     from bench.runsummary import ending_event
     from bench.engine import Engine
-    from bench.instruments import open_instruments
+    from bench.instruments import check_same_instruments, open_instruments
 
     engine = None
     faults_before = []
@@ -162,6 +165,15 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
 
     guardian = None
     instruments = open_instruments(bench, clock, fault, run=str(store.dir))  # locked and identified before anything is sent; a refusal sends nothing
+    recorded = store.meta("instruments")
+    try:
+        if sim is None and recorded:  # a hardware run resumed: on its own instruments only (a dry run's doubles are new)
+            check_same_instruments(recorded, instruments.identities)
+        if identified is not None:
+            identified()
+    except BaseException:
+        instruments.close()
+        raise
     try:
         if sim is None and not getattr(args, "no_guard", False):
             from bench.guardian import spawn
@@ -169,7 +181,10 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
             guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock,
                              instrument_locks=instruments.locks)
             store.event(clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}")
-        store.set_meta("instruments", instruments.identities)
+        if not recorded:  # the run's start: its instruments; a later segment's go alongside, never in their place
+            store.set_meta("instruments", instruments.identities)
+        store.set_meta("instrument_segments", (store.meta("instrument_segments") or []) +
+                       [{"t_bench": clock.now(), "instruments": instruments.identities}])
         engine = Engine(plan, bench, clock, store, instruments)
         display = _display(args, f"bench run: {plan.name}", clock.is_virtual)
         engine.on_progress = display if sim is None else _counting_faults(display, store, sim)
@@ -498,11 +513,15 @@ def cmd_resume(args) -> int:
             bench = store.meta("bench_config")
             if getattr(args, "bench", None):
                 bench = _replacement_bench(args.bench, bench, plan)
+
+        def identified() -> None:  # the instruments are the run's own: only now is the store written
+            if mode != "sim" and getattr(args, "bench", None):
                 store.set_meta("bench_config", bench)  # the guardian and later resumes use the new ports
                 store.event(clock.now(), EventKind.RESUME_REQUEST, f"instruments now at the ports of {args.bench}",
                             None, bench_file=str(args.bench), ports=_ports(bench))
-        store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
-        return _execute(plan, bench, clock, store, sim, args, lock)
+            store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
+
+        return _execute(plan, bench, clock, store, sim, args, lock, identified=identified)
     finally:
         store.close()
         if lock is not None:
