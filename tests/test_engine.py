@@ -606,3 +606,16 @@ def test_a_daq_that_goes_silent_ends_the_run_through_the_safe_state(tmp_path, co
     assert [e for e in _events(store, "fault") if e["context"].get("fault") == "daq_stream_silent"]
     assert all(d.n_samples > 0 for d in store.dwells())  # no empty dwell stored as a measurement
     assert_safe(state)
+
+
+def test_resumed_instruments_must_be_the_run_s_own_by_model_and_serial():
+    from bench.instruments import IdentityMismatch, check_same_instruments
+
+    started = {"chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:5020 decimals=1", "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
+               "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.0,sn=7-1"}
+    moved = {"chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:6020 decimals=1", "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
+             "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.1,sn=7-1"}
+    check_same_instruments(started, moved)  # other ports, newer firmware: the same instruments
+    with pytest.raises(IdentityMismatch) as exc:
+        check_same_instruments(started, {**moved, "daq": "SIMDAQ-2CH,protocol=2,sn=9-2"})
+    assert exc.value.instrument == "daq" and "sn=9-2" in str(exc.value) and "sn=7-2" in str(exc.value)
