@@ -65,19 +65,22 @@ def is_static_recording(path: str | Path) -> bool:
     import csv
     import gzip
 
-    from bench.recording import REQUIRED
+    from bench.recording import MAX_BYTES, REQUIRED
 
     p = Path(path)
-    if not p.is_file() or p.name == "run.sqlite":
-        return False
+    if not p.is_file() or p.name == "run.sqlite" or p.stat().st_size > MAX_BYTES:
+        return False  # too large: the fit's reader refuses it before reading it
     column = REQUIRED.index("rate_cmd_dps")
     try:
         with p.open("rb") as fh:
             gz = fh.read(2) == b"\x1f\x8b"
         opener = gzip.open if gz else open
         with opener(p, "rt", encoding="utf-8", newline="") as fh:
+            first = fh.readline(64 * 1024)  # a header is short: a file without one is not read through
+            if not first.endswith("\n"):
+                return False
+            header = [h.strip() for h in next(csv.reader([first]), [])]
             reader = csv.reader(fh)
-            header = [h.strip() for h in next(reader, [])]
             if header[: len(REQUIRED)] != REQUIRED:
                 return False
             rows = 0
