@@ -106,6 +106,7 @@ def _cli(args: list[str], capsys) -> tuple[int, str]:
 
 
 @pytest.mark.parametrize("path", CORPUS_FILES, ids=lambda p: p.name)
+@pytest.mark.slow
 def test_corpus_file_is_refused_with_the_place_exit_2_and_nothing_written(path, tmp_path, capsys):
     for args, outputs in commands(path, tmp_path):
         rc, err = _cli(args, capsys)
@@ -149,6 +150,7 @@ def test_a_gzip_bomb_is_refused_without_expanding_it(tmp_path, monkeypatch):
     assert "once decompressed" in str(exc.value) and "bomb.csv.gz" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_run_names_that_are_paths_are_refused(tmp_path):
     for name in ("../escape", "a/b", ".hidden", "x..y"):
         r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(tmp_path / "runs"), "--name", name],
@@ -157,6 +159,7 @@ def test_run_names_that_are_paths_are_refused(tmp_path):
     assert not (tmp_path / "runs").exists() and not (tmp_path / "escape").exists()
 
 
+@pytest.mark.slow
 def test_save_model_cannot_overwrite_its_input(tmp_path):
     f = tmp_path / "r.csv"
     f.write_text((CORPUS / "rec_nan.csv").read_text())

@@ -260,6 +260,7 @@ def test_diagnose_refuses_a_recording_that_cannot_determine_the_baseline(tmp_pat
         assert "only 1 temperature(s)" in " ".join(p.stderr.split()) and "Traceback" not in p.stderr, p.stderr
 
 
+@pytest.mark.slow
 def test_table_angle_is_the_integral_of_the_rate_profile():
     """The reconstructed angle follows the simulated table's own position (acceleration estimated)."""
     from bench.diagnosis.data import prepare
@@ -289,6 +290,7 @@ def test_table_angle_is_the_integral_of_the_rate_profile():
     assert np.max(np.abs(diff)) < 5.0, np.max(np.abs(diff))
 
 
+@pytest.mark.slow
 def test_thermal_lag_form_is_a_first_order_filter_of_the_measured_temperature():
     """The lag's filter against an independent solution of dT_s/dt = (T − T_s)/τ (scipy's lsim)."""
     from scipy import signal
@@ -347,6 +349,7 @@ def test_spectrum_test_allows_for_an_adc_step_the_noise_does_not_dither():
     assert white_ratio_test(avar, count, M_GRID, lsb_mv=q)["z"] > Z_CRIT
 
 
+@pytest.mark.slow
 def test_noise_spectrum_row_is_significant_only_above_the_documented_z():
     """The located table marks the spectrum test significant at z > Z_CRIT (docs: z > 5), not at Holm's α."""
     from bench.diagnosis.data import prepare

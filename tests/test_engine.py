@@ -92,6 +92,7 @@ def test_smoke_dry_run_end_to_end(tmp_path):
     assert mv.mean() == pytest.approx(expected, abs=0.2)  # 200 samples of 2 mV noise: SE ≈ 0.14 mV
 
 
+@pytest.mark.slow
 def test_same_seed_same_run_store_sample_for_sample(tmp_path):
     _, a, _, _ = run_smoke(tmp_path, "a", seed=5)
     _, b, _, _ = run_smoke(tmp_path, "b", seed=5)
@@ -368,6 +369,7 @@ def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
     assert len(dwells) == 10 and [d.attempt for d in dwells if d.step == trip[0]["step"]] == [1]
 
 
+@pytest.mark.slow
 def test_daq_command_failures_are_retried_through_comm_loss_and_logged(tmp_path):
     """Item 6: 'daq: STOP failed after 4 attempts' must not end a run: the engine retries, the log shows each try."""
     from drivers.faults import FaultEvent
@@ -488,6 +490,7 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_i
                 p.wait(10)
 
 
+@pytest.mark.slow
 def test_the_run_summary_counts_every_fault_lost_frame_and_redo(tmp_path):
     cfg = tmp_path / "sim.yaml"
     cfg.write_text(yaml.safe_dump({"faults": {"events": [
@@ -586,6 +589,7 @@ def _silent_daq(at_s: float):
 
 
 @pytest.mark.parametrize("comm_loss", [30.0, 3600.0])
+@pytest.mark.slow
 def test_a_daq_that_goes_silent_ends_the_run_through_the_safe_state(tmp_path, comm_loss):
     """The DAQ answers its commands but delivers no frame from 470 s on (dwells of stage 1 run 450-580 s).
 

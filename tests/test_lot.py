@@ -175,6 +175,7 @@ def test_a_quiet_series_violates_nothing_and_a_shift_is_caught():
 
 # --- bench export --parquet ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
     import pyarrow.parquet as pq
 

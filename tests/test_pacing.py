@@ -71,6 +71,7 @@ def unpaced(tmp_path_factory) -> dict:
 
 
 @pytest.mark.parametrize("scale", [600.0, 3000.0])
+@pytest.mark.slow
 def test_a_paced_dry_run_records_the_same_schedule_and_samples_as_an_unpaced_one(tmp_path, unpaced, scale):
     t0 = time.monotonic()
     paced = schedule(run_in_process(tmp_path, f"x{scale:g}", PacedClock(scale)))
@@ -170,6 +171,7 @@ def test_daq_frames_are_on_the_bench_clock_however_time_is_split(sim):
 
 
 @pytest.mark.parametrize("rate_hz", [5, 50])
+@pytest.mark.slow
 def test_correlated_noise_follows_the_stream_rate(rate_hz):
     """The bias noise correlates over seconds (tau_s), whatever the number of samples a second."""
     cfg = load_sim_config(None)

@@ -110,6 +110,7 @@ def test_config_errors_name_the_key_and_the_range(tmp_path):
 
 
 @pytest.mark.parametrize("part", sorted(PARTS))
+@pytest.mark.slow
 def test_each_part_alone_changes_the_recording(part):
     """Same seed, same schedule: only the part differs, and the recording differs."""
     params = {"flicker": {"sigma_mv": 1.0}, "random_walk": {"mv_per_sqrt_h": 20.0},
@@ -274,6 +275,7 @@ def test_mount_slip_steps_at_its_campaign_time():
     assert abs(t[step + 25] - 2 * 3600) < 10
 
 
+@pytest.mark.slow
 def test_hysteresis_offset_grows_with_the_size_of_the_step():
     """Heat to 20 °C, or overshoot and cool back to it by 1, 3 or 20 °C: offsets that grow and saturate."""
     plant = {"hysteresis": {"bias_mv": 2.0, "width_c": 3.0}}
@@ -364,6 +366,7 @@ def test_asymmetry_and_arrhenius_bias():
         assert bias[temp] - bias[25.0] == pytest.approx(want, abs=0.1)
 
 
+@pytest.mark.slow
 def test_dry_run_through_the_drivers_equals_synthesis(tmp_path):
     """`bench run --sim --sim-config` uses the plant, and gives what synthesize gives, within noise."""
     from bench.procedure import load_procedure
@@ -429,6 +432,7 @@ def test_plant_noise_does_not_depend_on_how_samples_are_requested():
     np.testing.assert_allclose(outs[2], outs[0], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_thermal_network_does_not_depend_on_how_often_it_is_polled():
     plant = {"sense_lag": {"tau_s": 600.0}, "hysteresis": {"bias_mv": 1.0}}
     coarse, fine = _powered(plant), _powered(plant)

@@ -126,6 +126,7 @@ def test_limits_checked_against_the_bench():
 
 
 @pytest.mark.parametrize("name", ["unknown_key", "syntax", "yaml_tag"])
+@pytest.mark.slow
 def test_cli_plan_and_run_exit_2_and_write_nothing(tmp_path, name):
     bad = tmp_path / "x.yaml"
     bad.write_text(BAD_PROCEDURES[name][0])

@@ -512,6 +512,7 @@ from hypothesis import given, settings, strategies as st  # noqa: E402
 
 @settings(max_examples=200, deadline=None)
 @given(name=st.sampled_from(["aerosmith", "scpi_table"]), data=st.data())
+@pytest.mark.slow
 def test_every_value_within_the_map_reads_back_as_sent(name, data):
     cmap = load_command_map(name)
     role = data.draw(st.sampled_from([r for r, c in cmap.commands.items() if c.args]))

@@ -164,6 +164,7 @@ def _run_with_faults(tmp: Path, name: str, sim: dict) -> tuple[int, RunStore]:
     return r.returncode, RunStore.open(tmp / "runs" / name)
 
 
+@pytest.mark.slow
 def test_comm_loss_within_the_timeout_is_ridden_out(tmp_path):
     rc, store = _run_with_faults(tmp_path, "short", {"faults": {"events": [
         {"at": "20 min", "kind": "unplugged_chamber", "duration": "90 s"}]}})
@@ -175,6 +176,7 @@ def test_comm_loss_within_the_timeout_is_ridden_out(tmp_path):
         store.close()
 
 
+@pytest.mark.slow
 def test_comm_loss_beyond_the_timeout_trips_to_the_safe_state(tmp_path):
     rc, store = _run_with_faults(tmp_path, "long", {"faults": {"events": [
         {"at": "20 min", "kind": "unplugged_chamber", "duration": "10 h"}]}})

@@ -178,6 +178,7 @@ def test_bench_check_refuses_a_map_value_that_does_not_fit_with_the_instruments_
 
 @pytest.mark.parametrize("reg,value,allowed", [("profile_terminate", 70000, "0 … 65535"),
                                                ("profile_terminate", -1, "0 … 65535")])
+@pytest.mark.slow
 def test_map_loading_refuses_a_stop_value_outside_its_register_type(tmp_path, reg, value, allowed):
     path = _map_with_stop_sequence(tmp_path, [{"register": reg, "value": value}])
     with pytest.raises(InputError) as e:
@@ -313,6 +314,7 @@ def test_a_wrong_identity_is_refused_before_anything_is_sent():
         sim.close()
 
 
+@pytest.mark.slow
 def test_swapped_or_silent_ports_are_refused(tmp_path):
     from bench.cli import main
 
@@ -699,6 +701,7 @@ def test_pymodbustcp_coil_write_is_refused_with_illegal_function(sim):
         c.close()
 
 
+@pytest.mark.slow
 def test_minimalmodbus_coil_write_over_rtu_is_refused(sim):
     """And over RTU through a pty, as minimalmodbus (another independent client) sends it."""
     import minimalmodbus
@@ -720,6 +723,7 @@ def test_minimalmodbus_coil_write_over_rtu_is_refused(sim):
         rtu.close()
 
 
+@pytest.mark.slow
 def test_a_second_controller_sharing_networked_instruments_is_refused_and_sends_nothing(tmp_path):
     """Modbus TCP chamber and SCPI scanner/supply accept any client: the host-local instrument lock
     refuses a second controller (another bench config sharing them, another process) with exit 2,

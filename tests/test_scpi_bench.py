@@ -80,6 +80,7 @@ def test_box_samples_with_the_supply_powering_the_duts(tmp_path):
     assert all(d.n_samples == d.seq_to - d.seq_from + 1 for d in store.dwells())
 
 
+@pytest.mark.slow
 def test_supply_output_that_stays_on_is_not_verified_safe(tmp_path):
     """The safe state reads the DUT power back from the supply: an output whose relay sticks is reported."""
     def stick(engine, sim):

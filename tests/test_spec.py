@@ -50,6 +50,7 @@ def _run(*args):
     ("name: x\nresidual_dps: {max: '0.1 dps'}\n", 2, "residual_dps.max", "a number"),
     ("name: x\n", 1, None, "at least one of"),
 ])
+@pytest.mark.slow
 def test_a_bad_spec_file_names_file_line_key_and_allowed_range(tmp_path, recording, text, line, key, allowed):
     f = tmp_path / "spec.yaml"
     f.write_text(text)
@@ -109,6 +110,7 @@ def test_measurements_follow_the_data_and_the_spec_judges_them(tmp_path, recordi
         assert all(o is Outcome.NO_LIMIT for q, o in outcomes.items() if q is not Quantity.ARW)
 
 
+@pytest.mark.slow
 def test_a_failing_dut_exits_0_with_every_measurement_in_json_and_the_summary_line(tmp_path, recording):
     spec = tmp_path / "spec.yaml"
     spec.write_text("name: G-100 acceptance\nsf_nonlinearity_ppm_fs: {max: 1}\nbias_mv: {min: 2400, max: 2600}\n"
