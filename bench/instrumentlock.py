@@ -14,7 +14,6 @@ Only this host is covered: a controller on another host can still reach a networ
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import os
@@ -28,7 +27,7 @@ from pathlib import Path
 
 from bench.benchconfig import DaqKind, instrument_choice
 from bench.errors import BenchError, InstrumentError
-from bench.runlock import GUARDIAN_WAIT_S, POLL_S, LockRecord, process_start_ticks
+from bench.runlock import GUARDIAN_WAIT_S, LockRecord, flock_unless_held, process_start_ticks
 
 LOCK_DIRS = (Path("/run/lock/gyrobench"), Path("/tmp/gyrobench-locks"))
 _INHERITED: dict[str, int] = {}  # lock file path -> fd the guardian inherited from its controller
@@ -98,6 +97,13 @@ def _read(fd: int) -> dict:
         return {}
 
 
+def _holder(data: dict) -> LockRecord | None:
+    try:
+        return LockRecord(**data["holder"])
+    except (KeyError, TypeError):
+        return None
+
+
 class InstrumentLocks:
     """The locks of one controller's instruments; ``fds`` go to its guardian."""
 
@@ -122,23 +128,14 @@ class InstrumentLocks:
                 os.fchmod(fd, 0o666)  # another user's controller must be able to lock it too
             except OSError:
                 pass
-            while True:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    data = _read(fd)
-                    try:
-                        rec = LockRecord(**data["holder"])
-                    except (KeyError, TypeError):
-                        rec = None
-                    guardian_only = rec is not None and not rec.controller_alive() and rec.guardian_alive()
-                    if not guardian_only or time.monotonic() >= deadline:
-                        who = rec.describe() if rec else "a process that left no record yet"
-                        run = f", run {data['run']}" if data.get("run") else ""
-                        raise BenchInUse(name, f"{address} is in use by {who}{run}; one controller per bench "
-                                               "on this host: nothing was sent (wait for that run to end)") from None
-                    time.sleep(POLL_S)
+            held = flock_unless_held(fd, lambda: _holder(_read(fd)), deadline)
+            if held is not None:
+                rec = held[0]
+                data = _read(fd)
+                who = rec.describe() if rec else "a process that left no record yet"
+                run = f", run {data['run']}" if data.get("run") else ""
+                raise BenchInUse(name, f"{address} is in use by {who}{run}; one controller per bench "
+                                       "on this host: nothing was sent (wait for that run to end)")
         except BaseException:
             os.close(fd)
             raise

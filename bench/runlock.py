@@ -20,6 +20,7 @@ import socket
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 from bench.errors import BenchError
 
@@ -90,6 +91,26 @@ class LockRecord:
         return f"PID {self.pid} now belongs to another process"
 
 
+def flock_unless_held(fd: int, holder: Callable[[], LockRecord | None],
+                      deadline: float) -> tuple[LockRecord | None, bool] | None:
+    """Take an exclusive ``flock`` on ``fd``: None when taken, else (holder, guardian_busy).
+
+    Only a guardian whose controller has ended is waited for, until ``deadline`` (monotonic): it
+    lets go as soon as it has seen the safe state verified. ``guardian_busy`` says the wait ran out."""
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return None
+        except BlockingIOError:
+            rec = holder()
+            guardian_only = rec is not None and not rec.controller_alive() and rec.guardian_alive()
+            if not guardian_only:
+                return rec, False
+            if time.monotonic() >= deadline:
+                return rec, True
+            time.sleep(POLL_S)
+
+
 class RunLocked(BenchError):
     """Another controller (or its guardian) holds the run: exit 2, naming the holder."""
 
@@ -151,19 +172,11 @@ class RunLock:
         fd = os.open(run_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         deadline = time.monotonic() + guardian_wait_s
         try:
-            while True:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    rec = read_record(run_dir)
-                    guardian_only = rec is not None and not rec.controller_alive() and rec.guardian_alive()
-                    if not guardian_only:
-                        raise RunLocked(run_dir, rec) from None
-                    if time.monotonic() >= deadline:
-                        raise RunLocked(run_dir, rec, f": its guardian is still making the bench safe after the "
-                                                      f"controller ended") from None
-                    time.sleep(POLL_S)
+            held = flock_unless_held(fd, lambda: read_record(run_dir), deadline)
+            if held is not None:
+                rec, guardian_busy = held
+                raise RunLocked(run_dir, rec, ": its guardian is still making the bench safe after the controller "
+                                              "ended" if guardian_busy else "")
             stale = read_record(run_dir)
             record = LockRecord(os.getpid(), socket.gethostname(), time.time(), command, process_start_ticks(os.getpid()))
             lock = cls(run_dir, fd, record, stale)
