@@ -20,11 +20,11 @@ from bench.diagnosis.data import DiagnosisData, prepare
 from bench.diagnosis.locate import bin_variables, locate, where_text
 from bench.diagnosis.noise import (NoiseModel, Z_CRIT, quantisation_allowance, block_innovations, fit_noise, m_grid_for, pooled_avar,
                                    test_lengths, white_ratio_test)
-from bench.diagnosis.selection import (DELTA_BIC, DETERMINISTIC, HELDOUT_MIN_CHI2, HELDOUT_MIN_FRACTION, Candidate,
-                                       Fit, Problem, amplitude_names, effect_block_cols, eliminate, forward_select, gyro_from_baseline,
-                                       make_candidate, rms, shape_uncertainty)
-from bench.diagnosis.walk import HOUR_S, WalkVerdict
-from bench.diagnosis.walk import check as walk_check
+from bench.diagnosis.gls import HOUR_S
+from bench.diagnosis.selection import (CONFOUND_MARGIN, DELTA_BIC, DETERMINISTIC, MATERIAL_GAIN, Candidate, Confounded,
+                                       Fit, Problem, amplitude_names, confirm_confounded, effect_block_cols, eliminate,
+                                       forward_select, gyro_from_baseline, make_candidate, rms, shape_uncertainty,
+                                       verdict)
 from bench.effects import EFFECTS
 from bench.errors import InputError, Place
 from bench.recording import Recording
@@ -186,8 +186,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     correlated = noise_test["z"] > Z_CRIT
     noise = fit_noise(avar, count, 1.0 / fs, m_grid_for(fs)) if correlated else white
     white, noise = (_with_quantisation(x, data, noise_test["lsb_mv"]) for x in (white, noise))
-    m = int(np.median(data.block_n))
-    problem.tau_int = noise.tau_int_blocks(m)
+    problem.set_noise(noise)  # the one noise model every likelihood below is computed under
 
     # 3. baseline
     base0 = problem.fit([], with_cv=False)
@@ -199,31 +198,27 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     bins = bin_variables(data)
     located_before = locate(base.resid, data, noise, noise_test if "bias_instability" not in given else None, bins)
 
-    # 4. deterministic effects
+    # 4. deterministic effects, under the noise model (its walk profiled in every fit)
     pool = [e for e in DETERMINISTIC if e not in given]
-    terms, steps, groups = forward_select(problem, pool)
-    terms, _ = eliminate(problem, terms)
-    walk = walk_check(problem, terms) if "bias_instability" not in given else None
-    if walk is not None and walk.replaced:
-        terms = [t for t in terms if all(t is not r for r in walk.replaced)]
-    named = {t.effect for t in terms}
-    groups = [g for g in groups if g[0] in named]
-    if walk is not None:
-        groups += [[effect, "bias_instability"] for effect in walk.confounded]
-    final = problem.fit(terms, with_cov=True)
+    supported, steps, groups = _select_with_walk(problem, pool)
+    walk = _walk_test(problem, supported)  # the noise model's walk, with every supported term in
+    final = problem.fit(supported, with_cov=True)
+    terms, _ = eliminate(problem, supported, claims=True)  # what is claimed: supported and material
+    immaterial = [_immaterial(problem, c, supported, final) for c in supported if all(c is not t for t in terms)]
+    groups = confirm_confounded(problem, terms, groups)
     findings = []
     for c in terms:
-        others = [t for t in terms if t is not c]
+        others = [t for t in supported if t is not c]
         without = problem.fit(others)
-        findings.append(_finding(problem, c, terms, final, without, located_before))
+        findings.append(_finding(problem, c, supported, final, without, located_before))
 
-    # 5. correlated bias noise, given the deterministic model
+    # 5. correlated bias noise: the noise model's own terms, reported when the likelihood needs them
     noise_finding = None
-    if walk is not None and walk.fit is not None:
-        noise_finding = _walk_finding(problem, walk, located_before)
-        findings.append(noise_finding)
-    elif correlated and "bias_instability" not in given:
-        noise_finding = _noise_finding(problem, data, final, noise, select, located_before, fs)
+    if "bias_instability" not in given:
+        if correlated:
+            noise_finding = _noise_finding(problem, data, final, noise, select, located_before, fs)
+        if walk["named"]:
+            noise_finding = _with_walk(noise_finding, problem, final, walk, located_before)
         if noise_finding is not None:
             findings.append(noise_finding)
     findings.sort(key=lambda f: f["heldout_rms_before"] - f["heldout_rms_after"], reverse=True)
@@ -241,11 +236,12 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "dut": data.dut,
         "baseline": baseline,
         "findings": [{k: v for k, v in f.items() if not k.startswith("_")} for f in findings],
-        "confounded": [list(g) for g in groups],
-        "separating_changes": [s for g in groups for s in _separating(g)],
-        "alternatives": [f"{g[0]} was modelled; {', '.join(g[1:])} fit{'s' if len(g) == 2 else ''} this recording "
-                         f"equally well (confounded on its design): {_separating(g)[0]['procedure_change']}"
-                         for g in groups],
+        "confounded": [list(g.effects) for g in groups],
+        "confounded_weights": [{"effects": list(g.effects), "bic": [float(b) for b in g.bic],
+                                "weights": dict(zip(g.effects, g.weights))} for g in groups],
+        "separating_changes": [s for g in groups for s in _separating(g.effects)],
+        "alternatives": [_alternative_text(g) for g in groups],
+        "below_materiality": immaterial,
         "unexplained": {
             "present": bool(unexplained),
             "note": ("nothing in the effect library explains these; shown where they are, nothing claimed"
@@ -256,14 +252,14 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "augmented": {"d": np.asarray(final.coef[:9]).reshape(3, 3).tolist(), "v0_mv": float(final.coef[9]),
                       "note": "baseline coefficients refitted jointly with the findings (what --save-model writes)"},
         "located": [_located_public(r) for r in located_before],
-        "walk_check": walk.public() if walk is not None else None,
+        "walk_check": walk,
         "model_selection": [{"step": i + 1, "chosen": s.chosen.effect, "form": s.chosen.form, "delta_bic": s.delta_bic,
                              "heldout_gain": s.z, "dropped": s.dropped,
                              "passing": [{"effect": c.effect, "form": c.form, "delta_bic": db, "heldout_gain": z}
                                          for c, db, z in s.qualified]}
                             for i, s in enumerate(steps)],
-        "thresholds": {"delta_bic": DELTA_BIC, "heldout_min_chi2": HELDOUT_MIN_CHI2,
-                       "heldout_min_fraction": HELDOUT_MIN_FRACTION, "alpha": 0.01, "noise_z": Z_CRIT},
+        "thresholds": {"delta_bic": DELTA_BIC, "material_gain": MATERIAL_GAIN, "confound_margin": CONFOUND_MARGIN,
+                       "alpha": 0.01, "noise_z": Z_CRIT},
     }
     plot = {"data": data, "problem": problem, "base": base, "final": final, "bins": bins, "findings": findings,
             "terms": terms, "located_before": located_before, "located_after": located_after,
@@ -370,32 +366,84 @@ def _noise_finding(problem: Problem, data: DiagnosisData, final: Fit, noise: Noi
     }
 
 
-def _walk_finding(problem: Problem, walk: WalkVerdict, located) -> dict:
-    """bias_instability as a random walk of the bias, in place of the slow findings it replaced. Its
-    held-out error is the walk's one-step prediction of each dwell from the dwells before it."""
-    fit = walk.fit
-    row = next((r for r in located if r["variable"] == "campaign_time"), located[0])
-    q = fit.walk_mv_per_sqrt_h
+WALK_ROUNDS = 3  # the walk and the findings estimated in turn; they agree within a factor 1.5 after two here
+
+
+def _select_with_walk(problem: Problem, pool: list[str]):
+    """The deterministic findings and the noise model's random walk, estimated in turn: the walk from
+    the wander within power-ons of the current model's residual, the findings under that walk, until
+    the walk no longer changes (a factor 1.5 in variance is within its own uncertainty)."""
+    terms: list[Candidate] = []
+    lam = problem.estimate_walk(terms)
+    for _ in range(WALK_ROUNDS):
+        problem.set_walk(lam)
+        terms, steps, groups = forward_select(problem, pool)
+        new = problem.estimate_walk(terms)
+        if abs(np.log((new + 1e-9) / (lam + 1e-9))) < np.log(1.5):
+            break
+        lam = new
+    problem.set_walk(lam)
+    return terms, steps, groups
+
+
+def _immaterial(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit) -> dict:
+    """A term the likelihood supports but too small to claim (docs/effects.md, "Materiality")."""
+    without = problem.fit([t for t in terms if t is not c])
+    v = verdict(problem, c, without, final)
+    return {"effect": c.effect, "form": c.form, "delta_bic": float(v.delta_bic),
+            "heldout_gain": float(min(v.gains)) if v.gains else 0.0, "largest_in_dwell_noise": float(v.size),
+            "note": f"supported by the likelihood, but it improves the held-out prediction by less than "
+                    f"{100 * MATERIAL_GAIN:g} % or changes no block by a dwell mean's noise: not claimed"}
+
+
+def _walk_test(problem: Problem, terms: list[Candidate]) -> dict:
+    """The noise model's random walk: its variance against none, on the wander within power-ons of
+    the final model's residual."""
+    lam = problem.estimate_walk(terms)
+    delta = problem.walk_evidence
+    k = float(np.sqrt(max(lam, 0.0)))
+    return {"replaced": [], "confounded": [], "named": bool(lam > 0 and delta < DELTA_BIC),
+            "walk_mv_per_sqrt_h": k, "delta_bic": delta,
+            "note": "the random walk is part of the noise model: its variance is fitted with every model, and it "
+                    "never replaces a deterministic finding"}
+
+
+def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: dict, located) -> dict:
+    """bias_instability with the noise model's random walk (and its within-dwell terms, when named)."""
+    q = walk["walk_mv_per_sqrt_h"]
     span_s = float(np.ptp(problem.data.block_ctx().t_s)) or HOUR_S
     tau_s = 10.0 * span_s  # the sim config's Gauss–Markov noise with a correlation time far beyond the campaign
     sigma = q * np.sqrt(tau_s / HOUR_S / 2.0)
-    ones = np.ones(len(walk.white.resid))
+    walk_params = {"random_walk_mv_per_sqrt_h": {"value": q, "se": None, "unit": "mV/√h"}}
+    if noise_finding is not None:
+        noise_finding["params"].update(walk_params)
+        noise_finding["form"] = "Gauss–Markov + random walk"
+        noise_finding["delta_bic"] = float(noise_finding["delta_bic"] + walk["delta_bic"])
+        return noise_finding
+    row = next((r for r in located if r["variable"] == "campaign_time"), located[0])
+    white = problem.dwell_mean(final.resid)
     return {
         "effect": "bias_instability",
         "form": "random walk",
         "where": where_text(row),
         "located": _located_public(row),
         "physics": EFFECTS["bias_instability"].physics,
-        "params": {"random_walk_mv_per_sqrt_h": {"value": q, "se": None, "unit": "mV/√h"},
-                   "sigma_mv": {"value": float(sigma), "se": None, "unit": "mV"},
+        "params": {**walk_params, "sigma_mv": {"value": float(sigma), "se": None, "unit": "mV"},
                    "tau_s": {"value": tau_s, "se": None, "unit": "s"}},
-        "replaces": [c.effect for c in walk.replaced],
-        "rms_before": rms(walk.white.resid, ones),
-        "rms_after": rms(fit.innovations, ones),
-        "heldout_rms_before": rms(walk.white.resid, ones),
-        "heldout_rms_after": rms(fit.innovations, ones),
-        "delta_bic": float(fit.bic - walk.white.bic),
+        "replaces": [],
+        "rms_before": rms(final.resid, problem.w),
+        "rms_after": rms(final.resid, problem.w),
+        "heldout_rms_before": float(np.sqrt(np.mean(white**2))),
+        "heldout_rms_after": float(np.sqrt(np.mean(white**2))),
+        "delta_bic": walk["delta_bic"],
     }
+
+
+def _alternative_text(g: Confounded) -> str:
+    others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:]))
+    return (f"{g.effects[0]} (weight {g.weights[0]:.2f}) was modelled; {others} fit{'s' if len(g.effects) == 2 else ''} "
+            f"this recording about as well (within {CONFOUND_MARGIN:g} in BIC; confounded on its design): "
+            f"{_separating(g.effects)[0]['procedure_change']}")
 
 
 def _baseline_summary(problem: Problem, data: DiagnosisData, base: Fit, model: dict | None) -> dict:

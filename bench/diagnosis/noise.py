@@ -32,6 +32,15 @@ FLICKER_HORIZON_S = 1500.0  # the bank is continued to about the length of a dwe
 Z_CRIT = 5.0
 
 
+@dataclass(frozen=True)
+class NoiseTerms:
+    """What a covariance needs of a noise model: white variance, (σ, τ) of each Gauss–Markov term, Δt."""
+
+    white2: float
+    gm: tuple[tuple[float, float], ...]
+    dt: float
+
+
 @dataclass
 class NoiseModel:
     white_mv: float
@@ -48,6 +57,11 @@ class NoiseModel:
         if self.bank:
             return self.bank
         return ((self.bi_sigma_mv, self.bi_tau_s),) if self.correlated else ()
+
+    def terms(self) -> "NoiseTerms | None":
+        """The white variance and the Gauss–Markov terms per sample (None: white noise only)."""
+        gm = tuple((s, t) for s, t in self._terms() if s > 0 and t > 0)
+        return NoiseTerms(self.white_mv**2, gm, self.dt_s) if gm else None
 
     def block_variance(self, m: int) -> float:
         """Variance of the mean of m consecutive samples."""

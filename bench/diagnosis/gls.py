@@ -1,0 +1,179 @@
+"""The recording's noise as one covariance of its 10-s block means, and the likelihood under it.
+
+Every decision of the diagnosis (which effect, which form, confounded or not, is there a random
+walk) compares Gaussian likelihoods under this one noise model (docs/effects.md, "One
+likelihood"). The noise of the block means y = Xβ + e has two parts:
+
+- **within a dwell**: white noise plus the correlated terms of the Allan fit (``NoiseModel``: a
+  Gauss–Markov term or a flicker bank, and undithered quantisation). Its covariance between the
+  blocks of one dwell is exact for Gauss–Markov terms; blocks of different dwells are independent
+  in this part. The factor is block-diagonal: ``within`` whitens a column dwell by dwell.
+- **between dwells**: a random walk of the bias in campaign time, λ·min(tᵢ, tⱼ) between dwell
+  offsets (a walk moves a bias by about a millivolt over a 40-h campaign and is invisible within
+  a dwell). λ is never fixed beforehand: every model's likelihood is maximised over it, so a walk
+  cannot stand in for a deterministic effect (its variance is paid for at every dwell) and a
+  deterministic effect cannot hide a walk.
+
+With the within-dwell part whitened, the dwell offsets span an orthonormal set Ũ (one column per
+dwell, disjoint supports), so the walk is a D×D problem: M = S^½·T·S^½ with T = min(tᵢ, tⱼ),
+diagonalised once, and every λ is a diagonal reweighting of the rotated dwell coordinates. A
+model's profile likelihood over λ costs a p×p solve per trial λ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from bench.diagnosis.noise import NoiseModel
+
+HOUR_S = 3600.0
+LOG_LAMBDA_RANGE = (-14.0, 6.0)  # walk variance in mV² per hour; e^-14 is far below any dwell's noise
+
+
+@dataclass
+class Likelihood:
+    """One model's profile likelihood: coefficients (of the within-whitened columns), λ, −2 log L."""
+
+    beta: np.ndarray
+    lam: float  # walk variance, mV² per hour (0: no walk)
+    m2ll: float  # −2 log L with the noise scale profiled (constants dropped)
+    quad: float  # the fully whitened residual sum of squares
+    m2ll_no_walk: float  # the same model with λ = 0
+
+
+class NoiseCovariance:
+    """The block-mean covariance of one recording: within-dwell factors and the dwell-level walk."""
+
+    def __init__(self, block_dwell: np.ndarray, block_start: np.ndarray, block_n: np.ndarray,
+                 block_t_s: np.ndarray, noise: NoiseModel):
+        self.n = len(block_dwell)
+        self.noise = noise
+        dwell_first = np.flatnonzero(np.concatenate([[True], np.diff(block_dwell) != 0]))
+        if np.any(np.diff(block_dwell) < 0):
+            raise ValueError("blocks must be in dwell order")
+        self.dwell_first = dwell_first
+        self.dwell_of = np.cumsum(np.concatenate([[0], (np.diff(block_dwell) != 0).astype(int)]))
+        bounds = np.append(dwell_first, self.n)
+        terms = noise.terms()
+        self.white_only = terms is None
+        if self.white_only:
+            self.diag = np.sqrt(block_n / noise.white_mv**2)  # 1 / σ of each block mean
+        else:
+            self.groups = self._factors(bounds, block_start, block_n, terms)
+        # dwell offsets after the within-dwell whitening: ũ on each dwell's rows, s = its squared norm
+        ones = self.within(np.ones(self.n))
+        self.s = np.add.reduceat(ones * ones, dwell_first)
+        self.u = ones / np.sqrt(self.s[self.dwell_of])
+        t_dw = np.add.reduceat(block_t_s * block_n, dwell_first) / np.add.reduceat(block_n.astype(float), dwell_first)
+        t_h = (t_dw - t_dw.min()) / HOUR_S
+        root = np.sqrt(self.s)
+        ev, self.v = np.linalg.eigh(np.minimum.outer(t_h, t_h) * root[:, None] * root[None, :])
+        self.ev = np.maximum(ev, 0.0)
+        self.dwell_noise_mv = 1.0 / root  # σ of each dwell's mean offset from the within-dwell noise
+
+    # -- the within-dwell factor ------------------------------------------------------------------
+    @staticmethod
+    def _factors(bounds, block_start, block_n, terms):
+        """Inverse Cholesky factors of each dwell's block covariance, grouped by dwell size."""
+        groups: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            m = block_n[a:b].astype(float)
+            off = (block_start[a:b] - block_start[a]).astype(float)
+            cov = np.diag(terms.white2 / m)
+            for s, tau in terms.gm:
+                q = np.exp(-terms.dt / tau)
+                g = (1.0 - q**m) / (1.0 - q) / m  # mean of q^k over a block: the end-to-start weights
+                lag = off[None, :] - (off[:, None] + m[:, None] - 1.0)  # start of j − end of i (samples)
+                c = s * s * np.where(lag >= 0, q ** np.maximum(lag, 0.0), 0.0) * g[:, None] * g[None, :]
+                c = np.triu(c, 1)
+                var = np.array([_gm_block_var(s, q, int(mm)) for mm in m])
+                cov += c + c.T + np.diag(var)
+            lo = np.linalg.cholesky(cov)
+            groups.setdefault(b - a, []).append((np.arange(a, b), np.linalg.inv(lo)))
+        out = []
+        for size, items in groups.items():
+            out.append((np.stack([i for i, _ in items]), np.stack([w for _, w in items])))
+        return out
+
+    def within(self, x: np.ndarray) -> np.ndarray:
+        """The within-dwell whitening of block-level columns (n or n × K)."""
+        x = np.asarray(x, dtype=float)
+        flat = x.reshape(self.n, -1)
+        if self.white_only:
+            return (flat * self.diag[:, None]).reshape(x.shape)
+        out = np.empty_like(flat)
+        for idx, winv in self.groups:
+            out[idx] = winv @ flat[idx]
+        return out.reshape(x.shape)
+
+    # -- the dwell-level walk -----------------------------------------------------------------------
+    def dwell_coords(self, xw: np.ndarray) -> np.ndarray:
+        """Rotated dwell coordinates Vᵀ·Ũᵀ·x of within-whitened columns (D or D × K)."""
+        if xw.ndim == 1:
+            return self.v.T @ np.add.reduceat(self.u * xw, self.dwell_first)
+        return self.v.T @ np.add.reduceat(self.u[:, None] * xw, self.dwell_first, axis=0)
+
+    def full(self, xw: np.ndarray, lam: float) -> np.ndarray:
+        """The complete whitening at walk variance λ of within-whitened columns."""
+        if lam <= 0:
+            return xw
+        d = 1.0 / np.sqrt(1.0 + lam * self.ev) - 1.0
+        keep = np.abs(d) > 1e-6  # the walk's eigenvalues fall as 1/k²: only the slow directions matter
+        v, d = self.v[:, keep], d[keep]
+        flat = xw.reshape(self.n, -1)
+        sums = np.add.reduceat(self.u[:, None] * flat, self.dwell_first, axis=0)
+        c = v @ (d[:, None] * (v.T @ sums))
+        return (flat + self.u[:, None] * c[self.dwell_of]).reshape(xw.shape)
+
+    def logdet(self, lam: float) -> float:
+        return float(np.sum(np.log1p(lam * self.ev))) if lam > 0 else 0.0
+
+    def profile(self, zw: np.ndarray, yw: np.ndarray, walk: bool | float = True) -> Likelihood:
+        """The model's likelihood maximised over the coefficients and the noise scale, at the walk
+        variance ``walk`` (a number), or maximised over it too (``True``), or without it (``False``)."""
+        n = self.n
+        G0, h0, yy0 = zw.T @ zw, zw.T @ yw, float(yw @ yw)
+        B, b = self.dwell_coords(zw), self.dwell_coords(yw)
+        ridge = np.eye(len(G0)) * 1e-12 * (np.trace(G0) / max(len(G0), 1))
+
+        def at(lam: float) -> tuple[float, float, np.ndarray]:
+            if lam > 0:
+                w = 1.0 / (1.0 + lam * self.ev) - 1.0
+                G = G0 + (B * w[:, None]).T @ B
+                h = h0 + B.T @ (w * b)
+                yy = yy0 + float(b @ (w * b))
+            else:
+                G, h, yy = G0, h0, yy0
+            beta = _solve(G + ridge, h)
+            quad = max(yy - float(h @ beta), 1e-300)
+            return n * np.log(quad / n) + self.logdet(lam), quad, beta
+
+        m2ll0, quad0, beta0 = at(0.0)
+        best = (m2ll0, quad0, beta0, 0.0)
+        if not isinstance(walk, bool):
+            m2ll, quad, beta = at(float(walk))
+            return Likelihood(beta, float(walk), m2ll, quad, m2ll0)
+        if walk:
+            res = optimize.minimize_scalar(lambda x: at(float(np.exp(x)))[0], bounds=LOG_LAMBDA_RANGE,
+                                           method="bounded", options={"xatol": 2e-2})
+            lam = float(np.exp(res.x))
+            m2ll, quad, beta = at(lam)
+            if m2ll < m2ll0:
+                best = (m2ll, quad, beta, lam)
+        return Likelihood(best[2], best[3], best[0], best[1], m2ll0)
+
+
+def _gm_block_var(s: float, q: float, m: int) -> float:
+    """Variance of the mean of m consecutive samples of a Gauss–Markov process (σ = s, lag-1 corr q)."""
+    h = np.arange(1, m)
+    return s * s * (m + 2.0 * float(np.sum((m - h) * q**h))) / (m * m)
+
+
+def _solve(G: np.ndarray, h: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(G, h)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(G, h, rcond=None)[0]

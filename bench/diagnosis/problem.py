@@ -1,0 +1,386 @@
+"""The diagnosis' regression problem: block means, the baseline, candidate terms and their likelihood.
+
+The baseline is the paper's model, V = Σ d_ij Ω^(i+1) T^j + V0 (eq. 1 with eq. 13), refitted with
+every candidate. A candidate is one form of an effect (``bench.effects``) with its shape fixed:
+block-mean columns whose amplitudes are fitted linearly. Every model is scored by one likelihood,
+that of the recording's noise model (``bench.diagnosis.gls``): white and correlated noise within
+dwells, and a random walk between them whose variance each model's fit maximises over.
+
+Speed: candidates are screened by projecting their whitened columns on the current model's
+orthonormal basis (no refit, the walk held at the current model's); the best of each effect is then
+fitted exactly, with the walk profiled and both cross-validation schemes from per-fold Gram
+matrices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from bench.diagnosis.data import DiagnosisData
+from bench.diagnosis.gls import NoiseCovariance
+from bench.diagnosis.noise import NoiseModel
+from bench.physics import GyroParams
+
+K_FOLDS = 5
+
+
+def baseline_columns(data: DiagnosisData) -> tuple[np.ndarray, list[str]]:
+    """Block means of Ω^(i+1)·T^j (i, j = 0…2) and 1: the paper model's columns."""
+    cols, names = [], []
+    for i in range(3):
+        for j in range(3):
+            cols.append(data.block_mean(data.omega ** (i + 1) * data.temp**j))
+            names.append(f"d{i}{j}")
+    cols.append(np.ones(data.n_blocks))
+    names.append("v0_mv")
+    return np.column_stack(cols), names
+
+
+def gyro_from_baseline(coef: np.ndarray, noise_mv: float) -> GyroParams:
+    d = np.asarray(coef[:9], dtype=float).reshape(3, 3)
+    return GyroParams(d=d, v0_mv=float(coef[9]), noise_mv=noise_mv, effects={})
+
+
+@dataclass
+class Candidate:
+    effect: str
+    form: str
+    params: tuple[str, ...]  # fitted amplitude names
+    shape: dict[str, float]
+    cols: np.ndarray  # block means, one column per amplitude (may have no columns)
+    n_shape: int = 0
+    offset: np.ndarray | None = None  # block means of a contribution with no free amplitude
+
+    @property
+    def n_params(self) -> int:
+        return len(self.params) + self.n_shape
+
+    @property
+    def key(self) -> str:
+        return f"{self.effect}/{self.form}[{','.join(self.params)}]"
+
+
+@dataclass
+class Fit:
+    coef: np.ndarray  # in the original (unscaled) columns: baseline first
+    resid: np.ndarray  # y − Xβ, mV (block means)
+    rss: float  # the fully whitened residual sum of squares
+    bic: float  # −2 log L (walk and noise scale profiled) + k·ln n
+    cv_resid: np.ndarray  # held-out residuals (mV), first scheme (rate levels)
+    cov: np.ndarray | None = None
+    cv_other: list[np.ndarray] = field(default_factory=list)  # the other schemes
+    walk: float = 0.0  # the profiled walk variance, mV² per hour
+    m2ll_no_walk: float = 0.0  # −2 log L of the same model without the walk
+    m2ll: float = 0.0  # −2 log L with the walk
+
+    @property
+    def walk_delta_bic(self) -> float:
+        """BIC of the model with its walk against the same model without (the walk's one parameter)."""
+        return float(self.m2ll - self.m2ll_no_walk + np.log(len(self.resid)))
+
+
+@dataclass
+class Projector:
+    q: np.ndarray
+    r: np.ndarray
+    rss: float
+    k: int
+
+
+@dataclass
+class Problem:
+    """Block-level data, the baseline columns, folds and the noise covariance every score uses."""
+
+    data: DiagnosisData
+    y: np.ndarray
+    w: np.ndarray  # relative weights of the blocks (their sample counts): for reported RMS values
+    base: np.ndarray
+    base_names: list[str]
+    folds: np.ndarray  # by dwell (used for the noise model's held-out check)
+    schemes: list[np.ndarray]  # held-out schemes for effects: by rate level, by temperature stage
+    gyro: GyroParams | None = None
+    fixed: list[Candidate] = field(default_factory=list)  # terms of a given sim model, always in
+    cache: dict = field(default_factory=dict)
+    walk: float = 0.0  # the noise model's walk variance, mV² per hour (``estimate_walk``)
+    walk_evidence: float = 0.0  # ΔBIC of the walk against none, where it was estimated
+
+    @classmethod
+    def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> "Problem":
+        base, names = baseline_columns(data)
+        y = data.block_mean(data.v)
+        w = data.block_n / np.mean(data.block_n)
+        folds = data.block_dwell % K_FOLDS
+        p = cls(data, y, w, base, names, folds, heldout_schemes(data))
+        p.fold_masks = [[s == f for f in np.unique(s) if f >= 0] for s in p.schemes]
+        p.heldout_w = [np.where(s >= 0, w, 0.0) for s in p.schemes]
+        p.set_noise(noise or NoiseModel(data.white_sigma_mv, dt_s=1.0 / data.rate_hz))
+        return p
+
+    def set_noise(self, noise: NoiseModel) -> None:
+        """The noise model every likelihood is computed under (estimated once, before any selection)."""
+        d = self.data
+        self.noise = noise
+        self.cov = NoiseCovariance(d.block_dwell, d.block_start, d.block_n, d.block_ctx().t_s, noise)
+        self.base_w = self.cov.within(self.base)
+        self.y_w = self.cov.within(self.y)
+        self.set_walk(0.0)
+
+    def estimate_walk(self, terms: list[Candidate]) -> float:
+        """The walk variance (mV² per hour) by maximum likelihood on the residual of ``terms`` with a
+        free offset per power-on: the walk is measured by how the bias wanders within power-ons, so
+        offsets between stages (a bias against temperature, a branch, a step) are never taken for a
+        walk, whatever the model lacks there."""
+        stage = self.data.block_power_on()
+        offsets = [(stage == s).astype(float) for s in np.unique(stage)[1:]]
+        X = np.column_stack([self.design(terms)] + offsets) if offsets else self.design(terms)
+        Xw = self.cov.within(X)
+        norms = np.linalg.norm(Xw, axis=0)
+        norms[norms == 0] = 1.0
+        lik = self.cov.profile(Xw / norms, self.cov.within(self.target(terms)), True)
+        self.walk_evidence = float(lik.m2ll - lik.m2ll_no_walk + np.log(self.n))  # ΔBIC of the walk
+        return lik.lam
+
+    def set_walk(self, lam: float) -> None:
+        """Every likelihood from now on is at this walk variance (mV² per hour)."""
+        self.walk = float(lam)
+        bw = self.cov.full(self.base_w, self.walk)
+        self.base_norms = np.linalg.norm(bw, axis=0)
+        self.base_norms[self.base_norms == 0] = 1.0
+        self.qb, self.rb = np.linalg.qr(bw / self.base_norms)
+
+    @property
+    def n(self) -> int:
+        return self.data.n_blocks
+
+    def whiten(self, x: np.ndarray) -> np.ndarray:
+        """Block-level columns whitened under the noise model at the screening walk."""
+        return self.cov.full(self.cov.within(x), self.walk)
+
+    def dwell_mean(self, x: np.ndarray) -> np.ndarray:
+        """Sample-weighted mean of block values per dwell."""
+        g = self.data.block_dwell
+        return np.bincount(g, weights=self.data.block_n * x) / np.maximum(np.bincount(g, weights=self.data.block_n), 1)
+
+    # -- design ------------------------------------------------------------------------------------
+    def _extra(self, terms: list[Candidate]) -> np.ndarray:
+        parts = [c.cols for c in self.fixed] + [c.cols for c in terms]
+        return np.column_stack(parts) if parts and sum(p.shape[1] for p in parts) else np.zeros((len(self.y), 0))
+
+    def design(self, terms: list[Candidate]) -> np.ndarray:
+        return np.column_stack([self.base, self._extra(terms)])
+
+    def columns_of(self, terms: list[Candidate], term: Candidate) -> slice:
+        """Where ``term``'s amplitudes sit among the coefficients of a fit of ``terms``."""
+        start = self.base.shape[1] + sum(c.cols.shape[1] for c in self.fixed)
+        for t in terms:
+            if t is term:
+                return slice(start, start + t.cols.shape[1])
+            start += t.cols.shape[1]
+        raise ValueError(f"{term.key} is not among the terms")
+
+    def n_params(self, terms: list[Candidate]) -> int:
+        return self.base.shape[1] + sum(c.n_params for c in self.fixed) + sum(c.n_params for c in terms)
+
+    def target(self, terms: list[Candidate]) -> np.ndarray:
+        y = self.y
+        for c in self.fixed + terms:
+            if c.offset is not None:
+                y = y - c.offset
+        return y
+
+    def bic_from_rss(self, rss: float, k: int) -> float:
+        """BIC at the screening walk from a whitened residual sum of squares."""
+        return self.n * np.log(max(rss, 1e-300) / self.n) + self.cov.logdet(self.walk) + k * np.log(self.n)
+
+    def chi2(self, delta_rss: float, rss: float) -> float:
+        """An RSS reduction in units of the noise: what the likelihood term sees."""
+        return self.n * delta_rss / max(rss, 1e-300)
+
+    # -- the whitened system at the screening walk ---------------------------------------------------
+    def _system(self, terms: list[Candidate]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        E = self.whiten(self._extra(terms))
+        norms = np.linalg.norm(E, axis=0)
+        norms[norms == 0] = 1.0
+        Z = np.column_stack([self.qb, E / norms])
+        return Z, self.whiten(self.target(terms)), norms
+
+    def rss_of(self, terms: list[Candidate]) -> float:
+        Z, yw, _ = self._system(terms)
+        beta = _solve(Z.T @ Z, Z.T @ yw)
+        r = yw - Z @ beta
+        return float(r @ r)
+
+    def fit(self, terms: list[Candidate], with_cv: bool = True, with_cov: bool = False) -> Fit:
+        """The model's exact fit: coefficients, the walk and the noise scale by maximum likelihood;
+        held-out residuals of each scheme under the within-dwell noise (folds hold out whole dwells)."""
+        X = self.design(terms)
+        Xw = self.cov.within(X)
+        norms = np.linalg.norm(Xw, axis=0)
+        norms[norms == 0] = 1.0
+        Z = Xw / norms
+        y = self.target(terms)
+        yw = self.cov.within(y)
+        lik = self.cov.profile(Z, yw, self.walk)
+        coef = lik.beta / norms
+        r = y - X @ coef
+        cvs = []
+        if with_cv:
+            G, b = Z.T @ Z, Z.T @ yw
+            for masks in self.fold_masks:
+                cv = r.copy()  # blocks never held out keep their in-sample residual (weight 0 in the gains)
+                for m in masks:
+                    Zf = Z[m]
+                    bf = _solve_pinv(G - Zf.T @ Zf, b - Zf.T @ yw[m])
+                    cv[m] = y[m] - X[m] @ (bf / norms)
+                cvs.append(cv)
+        else:
+            cvs = [np.full_like(r, np.nan)]
+        cov = self._cluster_cov(X, r) if with_cov else None
+        k = self.n_params(terms)
+        return Fit(coef, r, lik.quad, lik.m2ll + k * np.log(self.n), cvs[0], cov, cvs[1:], lik.lam, lik.m2ll_no_walk,
+                   lik.m2ll)
+
+    def _cluster_cov(self, X: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Cluster-robust (by dwell) covariance of the coefficients: honest under correlated noise."""
+        A = X * self.w[:, None]
+        norms = np.linalg.norm(X, axis=0)
+        norms[norms == 0] = 1.0
+        Xs = X / norms
+        bread = np.linalg.pinv((Xs * self.w[:, None]).T @ Xs)
+        g = self.data.block_dwell
+        scores = np.zeros((g.max() + 1, X.shape[1]))
+        np.add.at(scores, g, (A / norms) * r[:, None])
+        G = len(np.unique(g))
+        meat = scores.T @ scores * G / max(G - 1, 1)
+        cov_s = bread @ meat @ bread
+        return cov_s / np.outer(norms, norms)
+
+    # -- fast scoring: project candidates on the current model ---------------------------------------
+    def projector(self, terms: list[Candidate]) -> Projector:
+        Z, yw, _ = self._system(terms)
+        q = _orthonormal(Z)
+        r = yw - q @ (q.T @ yw)
+        return Projector(q, r, float(r @ r), self.n_params(terms))
+
+    def score(self, proj: Projector, cand: Candidate) -> float:
+        """BIC of the current model plus ``cand``, without refitting it."""
+        return float(self.score_many(proj, [cand])[0])
+
+    def score_many(self, proj: Projector, cands: list[Candidate]) -> np.ndarray:
+        """BIC of the current model plus each candidate (same number of amplitudes), in one batch:
+        the candidates' whitened columns are projected on the model's orthonormal basis and the
+        residual regressed on what is left (Frisch–Waugh), so nothing is refitted."""
+        J = len(cands)
+        q, r = proj.q, proj.r
+        R = np.repeat(r[:, None], J, axis=1)
+        offs = [j for j, c in enumerate(cands) if c.offset is not None]
+        if offs:
+            O = self.whiten(np.column_stack([cands[j].offset for j in offs]))
+            R[:, offs] -= O - q @ (q.T @ O)
+        m = cands[0].cols.shape[1]
+        rss = np.einsum("ij,ij->j", R, R)
+        if m:
+            C = self.whiten(np.stack([c.cols for c in cands], axis=2))  # n × m × J
+            nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
+            nrm[nrm == 0] = 1.0
+            C = C / nrm[None]
+            flat = C.reshape(C.shape[0], -1)
+            flat = flat - q @ (q.T @ flat)
+            C = flat.reshape(C.shape)
+            G = np.einsum("imj,inj->jmn", C, C)
+            b = np.einsum("imj,ij->jm", C, R)
+            G = G + np.eye(m)[None] * 1e-10
+            coef = np.linalg.solve(G, b[..., None])[..., 0]
+            rss = rss - np.einsum("jm,jm->j", coef, b)
+        k = np.array([proj.k + c.n_params for c in cands])
+        return self.n * np.log(np.maximum(rss, 1e-300) / self.n) + self.cov.logdet(self.walk) + k * np.log(self.n)
+
+    # -- materiality -----------------------------------------------------------------------------------
+    def heldout_gains(self, before: Fit, after: Fit) -> list[float]:
+        """The fall of the held-out RMS of the block means in each scheme, as a fraction of its value
+        without the term: how much better the model predicts 10-s means of data its fit has not seen."""
+        pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other))
+        out = []
+        for w, (a, b) in zip(self.heldout_w, pairs):
+            before_rms, after_rms = rms(a, w), rms(b, w)
+            out.append(1.0 - after_rms / before_rms if before_rms > 0 else 0.0)
+        return out
+
+    def heldout_gain(self, cv_before: np.ndarray, cv_after: np.ndarray) -> tuple[float, float]:
+        """z-score of the per-dwell reduction in held-out squared error, and its one-sided p."""
+        g = self.data.block_dwell
+        d = np.bincount(g, weights=self.w * (cv_before**2 - cv_after**2))
+        d = d[np.bincount(g) > 0]
+        if len(d) < 3 or np.std(d) == 0:
+            return 0.0, 1.0
+        z = float(np.mean(d) / (np.std(d, ddof=1) / np.sqrt(len(d))))
+        return z, float(stats.norm.sf(z))
+
+    def largest_contribution(self, before: Fit, after: Fit) -> float:
+        """What a term adds to the fitted block means, at its largest, in units of the noise of the
+        mean of the dwell it is in (the within-dwell noise model)."""
+        added = before.resid - after.resid
+        return float(np.max(np.abs(added) / self.cov.dwell_noise_mv[self.cov.dwell_of]))
+
+
+def _orthonormal(Z: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the columns of Z (by Cholesky of the Gram matrix: Z is already well
+    conditioned, its baseline part orthonormal and the rest scaled, and this avoids a slow QR)."""
+    G = Z.T @ Z
+    try:
+        L = np.linalg.cholesky(G + np.eye(len(G)) * 1e-12 * np.trace(G) / len(G))
+        return np.linalg.solve(L, Z.T).T
+    except np.linalg.LinAlgError:
+        return np.linalg.qr(Z)[0]
+
+
+def _solve_pinv(G: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least-squares solution of a training fold's normal equations. A column the fold does not
+    support (a warm-up seen only at a held-out rate, one power-on's state: less than 0.1 % of its
+    norm on the whole recording, where every column has unit norm) gets no weight, so the held-out
+    prediction says "unknown" (zero) instead of extrapolating it."""
+    keep = np.diag(G) > 1e-6
+    out = np.zeros(len(b))
+    out[keep] = np.linalg.lstsq(G[np.ix_(keep, keep)], b[keep], rcond=None)[0]
+    return out
+
+
+def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(G, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(G, b, rcond=None)[0]
+
+
+def heldout_schemes(data: DiagnosisData) -> list[np.ndarray]:
+    """Fold labels per block for the held-out checks of effects.
+
+    - by rate level: every dwell at one rate is held out together (a fifth of the levels per fold),
+      so structure peculiar to one rate cannot be learned from the same rate at other temperatures.
+      The lowest and the highest rate are never held out (label −1): the check is of interpolation
+      within the calibrated range; extrapolating an effect that lives at full scale (saturation)
+      past the last rate the fit saw would test the form's tail, not whether the effect is there;
+    - by temperature stage (when there are three or more): leave one stage out, so structure
+      peculiar to one stage (or one stretch of campaign time) cannot be learned either.
+    An effect of the library that is really there predicts held-out data in both.
+    """
+    omega = data.block_mean(data.omega)
+    levels, idx = np.unique(np.round(omega, 6), return_inverse=True)
+    inner = len(levels) - 2
+    k = min(K_FOLDS, inner)
+    if k >= 2:
+        rate_folds = np.where((idx == 0) | (idx == len(levels) - 1), -1, (idx - 1) % k)
+    else:
+        rate_folds = data.block_dwell % K_FOLDS
+    schemes = [rate_folds]
+    stage = data.block_power_on()
+    if stage.max() >= 2:
+        schemes.append(stage)
+    return schemes
+
+
+def rms(x: np.ndarray, w: np.ndarray) -> float:
+    return float(np.sqrt(np.sum(w * x * x) / np.sum(w)))

@@ -1,0 +1,260 @@
+"""Candidates of an effect: its block columns, every form and amplitude subset, shapes on the form's
+grid then refined, and the one-pass scan of a change time."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy import optimize
+
+from bench.diagnosis.problem import Candidate, Fit, Problem, Projector
+from bench.effects import EFFECTS, Effect, Form
+
+
+# --- candidate columns --------------------------------------------------------------------------
+
+def effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
+    """Block means of an effect's columns (cached: the baseline they depend on is fixed by then)."""
+    key = (effect, tuple(sorted(shape.items())), id(problem.gyro))
+    hit = problem.cache.get(key)
+    if hit is not None:
+        return hit
+    out = _raw_block_cols(problem, effect, shape)
+    out = {k: v for k, v in out.items() if k.startswith("_") or np.ptp(v) > 0}  # a constant is the baseline's V0
+    problem.cache[key] = out
+    return out
+
+
+def _raw_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
+    ctx = problem.data.block_ctx()
+    ctx.gyro = problem.gyro
+    return {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(ctx, shape, problem.gyro).items()}
+
+
+def amplitude_names(form: Form, cols: dict[str, np.ndarray]) -> list[str]:
+    names = []
+    for a in form.amplitudes:
+        if a.endswith("[*]"):
+            names += [k for k in cols if k.startswith(a[:-3] + "[")]
+        else:
+            names.append(a)
+    return names
+
+
+def form_variants(form: Form, cols: dict[str, np.ndarray]) -> list[tuple[str, ...]]:
+    """The amplitude sets a form is tried with (every subset, or all together)."""
+    lin = amplitude_names(form, cols)
+    has_offset = any(k.startswith("_") for k in cols)
+    if not form.subsets:
+        return [tuple(lin)]
+    out = [c for k in range(1, len(lin) + 1) for c in itertools.combinations(lin, k)]
+    return ([()] if has_offset else []) + out
+
+
+def make_candidate(effect: str, form: Form, var: tuple[str, ...], shape: dict, cols: dict[str, np.ndarray]) -> Candidate | None:
+    """A candidate from block columns; offsets (names starting with _) enter with a fixed amplitude of 1."""
+    offset = None
+    for k, v in cols.items():
+        if k.startswith("_"):
+            offset = v if offset is None else offset + v
+    if var:
+        if any(p not in cols for p in var):
+            return None  # a column that does not vary on this recording (left out by effect_block_cols)
+        mat = np.column_stack([cols[p] for p in var])
+    else:
+        if offset is None or not np.any(offset):
+            return None
+        mat = np.zeros((len(offset), 0))
+    return Candidate(effect, form.name, var, dict(shape), mat, len(form.shapes), offset)
+
+
+def _shape_of(form: Form, s: dict) -> dict:
+    return {**form.fixed, **s}
+
+
+def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, start: Candidate | None) -> Candidate | None:
+    """The best variant and shape of one form, given the model (lowest projected BIC)."""
+    if form.grid is None:
+        grid = [{}]
+    elif start is not None and form.extends:
+        held = {k: v for k, v in start.shape.items() if k in form.shapes}
+        # a new shape within a factor of two of one already held would only duplicate its column
+        grid = [{**held, **g} for g in form.grid(problem.data.block_ctx())
+                if form.refine != "log"
+                or all(abs(np.log(v / h)) > np.log(2.0) for v in g.values() for h in held.values() if v > 0 and h > 0)]
+    else:
+        ctx = problem.data.block_ctx()
+        ctx.gyro = problem.gyro
+        grid = form.grid(ctx)
+    by_size: dict[int, list[Candidate]] = {}
+    for g in grid:
+        shape = _shape_of(form, g)
+        cols = effect_block_cols(problem, eff.name, shape)
+        for var in form_variants(form, cols):
+            if any(p not in cols for p in var):
+                continue
+            c = make_candidate(eff.name, form, var, shape, cols)
+            if c is not None:
+                by_size.setdefault(c.cols.shape[1], []).append(c)
+    best: tuple[float, Candidate] | None = None
+    for group in by_size.values():
+        bics = problem.score_many(proj, group)
+        j = int(np.argmin(bics))
+        if best is None or bics[j] < best[0]:
+            best = (float(bics[j]), group[j])
+    if best is None:
+        return None
+    cand = best[1]
+    if form.shapes:
+        cand = refine_shape(problem, proj, eff, form, cand)
+    return cand
+
+
+def best_candidate(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
+                   forms: list[str] | None = None) -> Candidate | None:
+    """The best form, variant and shape of ``effect`` given the model so far (lowest BIC)."""
+    found = form_candidates(problem, effect, terms, proj, forms)
+    return found[0] if found else None
+
+
+def form_candidates(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
+                    forms: list[str] | None = None) -> list[Candidate]:
+    """The best variant and shape of each form of ``effect`` given the model, best BIC first."""
+    eff = EFFECTS[effect]
+    proj = proj or problem.projector(terms)
+    found: dict[str, Candidate] = {}
+    scored: list[tuple[float, Candidate]] = []
+    needed = None
+    if forms is not None:
+        needed = set(forms)
+        for f in reversed(eff.forms):
+            if f.name in needed and f.extends:
+                needed.add(f.extends)
+    for form in eff.forms:
+        if needed is not None and form.name not in needed:
+            continue
+        c = best_of_form(problem, proj, eff, form, found.get(form.extends) if form.extends else None)
+        if c is None:
+            continue
+        found[form.name] = c
+        if forms is not None and form.name not in forms:
+            continue
+        scored.append((problem.score(proj, c), c))
+    return [c for _, c in sorted(scored, key=lambda x: x[0])]
+
+
+def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
+    """Continuous refinement of the shape parameters (log scale), or a finer search of a change time."""
+    names = list(form.shapes[:1]) if form.refine == "first" else list(form.shapes)
+
+    def make(shape: dict) -> Candidate:
+        cols = effect_block_cols(problem, eff.name, shape)
+        wild = any(a.endswith("[*]") for a in form.amplitudes)
+        return make_candidate(eff.name, form, tuple(amplitude_names(form, cols)) if wild else cand.params,
+                              shape, cols) or cand
+
+    if form.refine == "steps":
+        return scan_change_time(problem, proj, eff, form, cand)
+    if form.refine == "none":
+        return cand
+    x0 = np.log([cand.shape[n] for n in names])
+    lo, hi = _grid_span(problem, form, names)  # the form's grid spans the shapes its physics allows
+
+    def shaped(x) -> Candidate:
+        return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
+
+    def cost(x) -> float:
+        return problem.score(proj, shaped(x))
+
+    if len(names) == 1:
+        res = optimize.minimize_scalar(lambda v: cost([v]), bounds=(max(x0[0] - 0.7, lo[0]), min(x0[0] + 0.7, hi[0])),
+                                       method="bounded",
+                                       options={"xatol": 0.01, "maxiter": 25})
+        x = [res.x]
+    else:
+        res = optimize.minimize(cost, x0, method="Nelder-Mead",
+                                options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names)})
+        x = res.x
+    return shaped(x) if cost(x) <= cost(x0) else cand
+
+
+def _grid_span(problem: Problem, form: Form, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Log bounds of each shape over the form's grid (unbounded without a grid)."""
+    lo, hi = np.full(len(names), -np.inf), np.full(len(names), np.inf)
+    if form.grid is None:
+        return lo, hi
+    ctx = problem.data.block_ctx()
+    ctx.gyro = problem.gyro
+    grid = form.grid(ctx)
+    for i, n in enumerate(names):
+        vals = [g[n] for g in grid if n in g and g[n] > 0]
+        if vals:
+            lo[i], hi[i] = np.log(min(vals)), np.log(max(vals))
+    return lo, hi
+
+
+def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
+    """The best time of an abrupt change, at every block boundary, in one pass.
+
+    The form's columns are a template switched on at the change time (``columns`` at a time before
+    the recording gives the template). For a change at block i the columns are the template's rows
+    from i on, so every product the projected regression needs is a reverse cumulative sum over
+    the blocks: the whole scan costs one pass instead of one fit per block.
+    """
+    name = form.shapes[0]
+    tmpl = _raw_block_cols(problem, eff.name, {**cand.shape, name: -1e9})  # switched on throughout: a
+    # bias step's template is a constant, which the filtered columns would drop
+    var = tuple(amplitude_names(form, tmpl)) if form.subsets else cand.params
+    if not var or any(p not in tmpl for p in var):
+        return cand
+    A = problem.whiten(np.column_stack([tmpl[p] for p in var]))  # rows from i on: exact at dwell starts
+    A = A / np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    q, r = proj.q, proj.r
+
+    def rev(x: np.ndarray) -> np.ndarray:
+        return np.cumsum(x[::-1], axis=0)[::-1]
+
+    qa = rev(q[:, :, None] * A[:, None, :])  # n × p × m: Qᵀ C_i
+    cc = rev(A[:, :, None] * A[:, None, :])  # n × m × m: C_iᵀ C_i
+    cr = rev(A * r[:, None])  # n × m: C_iᵀ r (Qᵀr = 0)
+    G = cc - np.einsum("ipm,ipn->imn", qa, qa) + np.eye(len(var))[None] * 1e-12
+    margin = 3
+    idx = np.arange(margin, len(r) - margin)
+    gain = np.einsum("im,im->i", cr[idx], np.linalg.solve(G[idx], cr[idx][..., None])[..., 0])
+    i = int(idx[int(np.argmax(gain))])
+    t = problem.data.block_ctx().t_s
+    t0 = 0.5 * (t[i - 1] + t[i]) / 3600.0
+    shape = {**cand.shape, name: t0}
+    cols = effect_block_cols(problem, eff.name, shape)
+    variants = [c for v in form_variants(form, cols) if all(p in cols for p in v)
+                for c in [make_candidate(eff.name, form, v, shape, cols)] if c is not None]
+    if not variants:
+        return cand
+    by_size: dict[int, list[Candidate]] = {}
+    for c in variants:
+        by_size.setdefault(c.cols.shape[1], []).append(c)
+    best = min(((float(b), c) for group in by_size.values() for b, c in zip(problem.score_many(proj, group), group)),
+               key=lambda x: x[0])
+    return best[1]
+
+
+def shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Candidate], fit: Fit) -> dict[str, float]:
+    """1-σ of each shape parameter from the curvature of the profile χ² (Δχ² = 1)."""
+    out = {}
+    eff = EFFECTS[cand.effect]
+    form = eff.form(cand.form)
+    dof = max(problem.data.n_blocks - problem.n_params(terms_without + [cand]), 1)
+    s2 = fit.rss / dof
+    for name in form.shapes:
+        val = cand.shape[name]
+        h = 0.05
+        vals = []
+        for f in (-h, 0.0, h):
+            shape = dict(cand.shape, **{name: val * np.exp(f)})
+            cols = effect_block_cols(problem, cand.effect, shape)
+            c = make_candidate(cand.effect, form, cand.params, shape, cols) or cand
+            vals.append(problem.rss_of(terms_without + [c]))
+        curv = (vals[0] - 2 * vals[1] + vals[2]) / h**2 / s2
+        out[name] = float(val / np.sqrt(curv / 2)) if curv > 0 else float("inf")
+    return out
