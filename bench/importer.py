@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -25,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError, Place
+from bench.inputs import PLAIN_DECIMAL_ALLOWED, plain_float
 from bench.schema import F, ListOf, OneOf, Schema, did_you_mean, load_validated
 
 # units, each to the recording's: rates to °/s, voltages to mV, temperatures to °C
@@ -75,7 +77,7 @@ MAPPING_SCHEMA = Schema({
     }, "columns"), required=True),
     "settle_s": F("float", min=0.0, max=86400.0, doc="samples this long after a rate change are not dwell samples"),
     "log": F(Schema({
-        "file": F("str", required=True, doc="path of the log, relative to the recording's folder"),
+        "file": F("str", required=True, doc="path of the log, relative to the mapping's folder and inside it"),
         "delimiter": F("str", default=",", choices=(",", ";", "\t", " ", "|")),
         "header_line": F("int", min=1, max=1000, default=1),
         "time": TIME,
@@ -119,22 +121,21 @@ class Table:
                 out[i] = math.nan
                 continue
             try:
-                out[i] = float(cell)
+                out[i] = plain_float(cell)
             except ValueError:
                 raise InputError(Place(self.file, self.lines[i], j + 1), name, repr(cell),
-                                 f"a number (mapping key {key})") from None
+                                 f"{PLAIN_DECIMAL_ALLOWED} (mapping key {key})", "not a plain decimal number") from None
             if not math.isfinite(out[i]):
                 raise InputError(Place(self.file, self.lines[i], j + 1), name, cell, "a finite number")
         return out
 
 
 def read_table(path: Path, delimiter: str, header_line: int) -> Table:
-    """Read a delimited text file (UTF-8, a byte-order mark allowed; .gz too) into a Table."""
+    """Read a delimited text file into a Table: a regular file of at most MAX_SOURCE_BYTES (.gz too,
+    bounded once decompressed), UTF-8 with an optional byte-order mark (bench.inputs)."""
     from bench.recording import open_text
 
-    if path.is_file() and path.stat().st_size > MAX_SOURCE_BYTES:
-        raise InputError(Place(str(path)), None, f"{path.stat().st_size:,} bytes", f"at most {MAX_SOURCE_BYTES:,} bytes")
-    text = open_text(path).lstrip("\ufeff")
+    text = open_text(path, MAX_SOURCE_BYTES, "delimited text file (.gz allowed)")
     reader = csv.reader(io.StringIO(text, newline=""), delimiter=delimiter)
     header: list[str] | None = None
     rows, lines = [], []
@@ -172,7 +173,7 @@ def parse_times(table: Table, spec: dict, place: Place, key: str) -> np.ndarray:
         cell = row[j].strip() if j < len(row) else ""
         where = Place(table.file, table.lines[i], j + 1)
         if fmt == "clock":
-            m = re.fullmatch(r"(\d{1,2}):(\d{2})(?::(\d{2}(?:\.\d*)?))?", cell)
+            m = re.fullmatch(r"([0-9]{1,2}):([0-9]{2})(?::([0-9]{2}(?:\.[0-9]*)?))?", cell)  # ASCII digits only
             if not m or int(m.group(1)) > 23 or int(m.group(2)) > 59 or float(m.group(3) or 0) >= 60:
                 raise InputError(where, spec["column"], repr(cell), "a time of day H:MM or HH:MM:SS (format: clock)")
             t = int(m.group(1)) * 3600 + int(m.group(2)) * 60 + float(m.group(3) or 0)
@@ -181,6 +182,8 @@ def parse_times(table: Table, spec: dict, place: Place, key: str) -> np.ndarray:
             out[i] = t + day
         else:
             try:
+                if not cell.isascii():  # fromisoformat takes other scripts' digits
+                    raise ValueError(cell)
                 out[i] = datetime.fromisoformat(cell.replace("Z", "+00:00")).timestamp()
             except ValueError:
                 raise InputError(where, spec["column"], repr(cell), "an ISO 8601 date and time (format: iso)") from None
@@ -274,6 +277,32 @@ def load_mapping(path: str | Path) -> Mapping:
                          "a log: section naming the file and its pairing, or a column of the recording", "no log to join")
     return Mapping(str(path), data["description"], data["delimiter"], data["header_line"], data["time"], values,
                    data["settle_s"], log, pairing, doc, gyros)
+
+
+def resolve_log(mapping: Mapping, given: str | Path | None = None, src: str | Path | None = None) -> Path | None:
+    """The second log's path: ``given`` (``--log FILE``: anywhere, the user named it), else the mapping's
+    ``log.file``, relative to the mapping's folder and inside it. A mapping names no file outside its
+    folder (``/etc/passwd``, ``../../x``, a symlink out of it): that is refused (exit 2) before anything is
+    read. ``src`` (the recording) only serves the hint when the log is beside it instead."""
+    if given:
+        return Path(given)
+    if mapping.log is None:
+        return None
+    name = mapping.log["file"]
+    path = Path(mapping.file).parent / name
+    folder = Path(os.path.abspath(Path(mapping.file).parent))  # as errors name it
+    place = mapping.doc.place(("log", "file"))
+    real_folder, real = Path(os.path.realpath(folder)), Path(os.path.realpath(path))  # symlinks followed
+    if real_folder not in real.parents:
+        raise InputError(place, "log.file", repr(name), f"a file in the mapping's folder {folder} or below it "
+                         "(a relative path), or --log FILE for a log elsewhere", "outside the mapping's folder")
+    if not path.exists():
+        beside = Path(src).parent / name if src is not None else None
+        hint = (f"; {beside} is beside the recording: give --log {beside}" if beside is not None and beside.exists()
+                else "")
+        raise InputError(place, "log.file", f"{name!r}: no {path}", f"a file in the mapping's folder {folder} "
+                         f"(log.file is relative to the mapping), or --log FILE{hint}", "no such log file")
+    return path
 
 
 def _value_spec(doc, name: str, spec: dict | None, key: str, path: tuple) -> ValueSpec | None:
@@ -461,7 +490,7 @@ def _check_ranges(mapping: Mapping, cols: dict[str, np.ndarray], lines: np.ndarr
 def _join(src: Path, table: Table, t: np.ndarray, raw: dict, mapping: Mapping, log_path) -> tuple[dict, str]:
     """Each recording row's log values (held from the paired log row), and a sentence saying which pairing."""
     log = mapping.log
-    path = Path(log_path) if log_path else src.parent / log["file"]
+    path = resolve_log(mapping, log_path, src)
     lt = read_table(path, log["delimiter"], log["header_line"])
     p = mapping.pairing
     needed = sorted({v.log for v in mapping.values.values() if v.log is not None}

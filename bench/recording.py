@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError, Place
+from bench.inputs import PLAIN_DECIMAL_ALLOWED, decode_utf8, plain_float, read_bounded
 from bench.outputs import atomic_write_bytes
 from bench.physics import AdcSpec, TempSensorSpec
 from bench.store import RunStore, mask_channels
@@ -128,27 +129,23 @@ def write_csv(rec: Recording, path: str | Path) -> int:
 # reading, with errors that name the line and column
 # ---------------------------------------------------------------------------------------------
 
-def open_text(path: Path) -> str:
-    """A CSV or .csv.gz as text: size-bounded, truncated gzip and non-UTF-8 bytes refused with their offset."""
-    if not path.exists():
-        raise InputError(Place(str(path)), None, "no such file", "an existing recording CSV (.csv or .csv.gz)")
-    size = path.stat().st_size
-    if size > MAX_BYTES:
-        raise InputError(Place(str(path)), None, f"{size:,} bytes", f"a recording of at most {MAX_BYTES:,} bytes")
-    raw = path.read_bytes()
+def open_text(path: Path, limit: int | None = None, what: str = "recording CSV (.csv or .csv.gz)") -> str:
+    """A CSV or .csv.gz as text (bench.inputs: a regular file, size-bounded, UTF-8 with an optional
+    byte-order mark, a bad byte named by line and column); a truncated gzip is refused, and a gzip
+    is bounded once decompressed too. ``limit``: bytes, MAX_BYTES unless given."""
+    limit = MAX_BYTES if limit is None else limit
+    path = Path(path)
+    raw = read_bounded(path, what, limit)
     if path.suffix == ".gz" or raw[:2] == b"\x1f\x8b":
         try:
             with gzip.GzipFile(fileobj=io.BytesIO(raw)) as gz:
-                raw = gz.read(MAX_BYTES + 1)  # bounded: a small gzip can expand without limit
+                raw = gz.read(limit + 1)  # bounded: a small gzip can expand without limit
         except (EOFError, OSError, zlib.error) as exc:
             raise InputError(Place(str(path)), None, f"corrupt or truncated gzip ({exc})", "a complete gzip file") from None
-        if len(raw) > MAX_BYTES:
-            raise InputError(Place(str(path)), None, f"more than {MAX_BYTES:,} bytes once decompressed",
-                             f"a recording of at most {MAX_BYTES:,} bytes")
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(Place(str(path)), None, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "UTF-8 text") from None
+        if len(raw) > limit:
+            raise InputError(Place(str(path)), None, f"more than {limit:,} bytes once decompressed",
+                             f"a {what} of at most {limit:,} bytes")
+    return decode_utf8(raw, str(path))
 
 
 def read_csv(path: str | Path) -> Recording:
@@ -199,9 +196,10 @@ def read_csv(path: str | Path) -> Recording:
             vals = []
             for j, cell in enumerate(row):
                 try:
-                    v = float(cell)
+                    v = plain_float(cell)
                 except ValueError:
-                    raise InputError(Place(str(path), lineno, j + 1), header[j], repr(cell), "a number") from None
+                    raise InputError(Place(str(path), lineno, j + 1), header[j], repr(cell), PLAIN_DECIMAL_ALLOWED,
+                                     "not a plain decimal number") from None
                 if not math.isfinite(v):
                     raise InputError(Place(str(path), lineno, j + 1), header[j], cell, "a finite number (no NaN/inf)")
                 vals.append(v)

@@ -15,6 +15,7 @@ from typing import Any, Callable
 import yaml
 
 from bench.errors import InputError, Place
+from bench.inputs import is_plain_decimal, read_bounded, decode_utf8
 
 MAX_INPUT_BYTES = 1_000_000
 MAX_NODES = 200_000
@@ -42,20 +43,8 @@ class Document:
 
 
 def read_text(path: str | Path, what: str) -> str:
-    """Read a small text input, refusing huge or binary files with a clear error."""
-    p = Path(path)
-    if not p.exists():
-        raise InputError(Place(str(p)), None, "no such file", f"an existing {what} file")
-    if not p.is_file():
-        raise InputError(Place(str(p)), None, "not a regular file", f"a {what} file")
-    size = p.stat().st_size
-    if size > MAX_INPUT_BYTES:
-        raise InputError(Place(str(p)), None, f"{size} bytes", f"a {what} of at most {MAX_INPUT_BYTES} bytes")
-    raw = p.read_bytes()
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(Place(str(p)), None, f"byte 0x{raw[exc.start]:02x} at offset {exc.start}", "UTF-8 text") from None
+    """Read a small text input (a regular file of at most MAX_INPUT_BYTES, UTF-8; bench.inputs)."""
+    return decode_utf8(read_bounded(path, f"{what} file", MAX_INPUT_BYTES), str(path))
 
 
 def load_yaml(text: str, file: str) -> Document:
@@ -133,10 +122,17 @@ _STANDARD_TAGS = {
 }
 
 
-# what docs/procedure-format.md calls a plain decimal; YAML 1.1 also resolves 0x10, 010, 0b1, 1_000
-# and 1:30 as numbers, which are typing slips in a procedure, so those are refused rather than read
-_PLAIN_NUMBER = re.compile(r"^[-+]?(0|[1-9][0-9]*)$|^[-+]?(0|[1-9][0-9]*)?\.[0-9]*([eE][-+]?[0-9]+)?$"
-                           r"|^[-+]?(0|[1-9][0-9]*)(\.[0-9]*)?[eE][-+]?[0-9]+$|^[-+]?\.(inf|Inf|INF)$|^\.(nan|NaN|NAN)$")
+# what docs/procedure-format.md calls a plain decimal is the rule every reader holds numbers to
+# (bench.inputs.PLAIN_DECIMAL); YAML 1.1 also resolves 0x10, 010, 0b1, 1_000 and 1:30 as numbers, which are
+# typing slips in a procedure, so those are refused rather than read: on top of the rule, YAML refuses a
+# leading zero (010 is octal to it), and spells its non-finite floats .inf and .nan
+_YAML_LEADING_ZERO = re.compile(r"[-+]?0[0-9]")
+_YAML_NON_FINITE = re.compile(r"[-+]?\.(inf|Inf|INF)|\.(nan|NaN|NAN)")
+
+
+def _plain_yaml_number(text: str) -> bool:
+    return (is_plain_decimal(text) and text == text.strip() and not _YAML_LEADING_ZERO.match(text)) \
+        or _YAML_NON_FINITE.fullmatch(text) is not None
 
 
 # YAML 1.1 resolves a float only with a dot: a plain ``1e6`` or ``2E-3`` is a string to it, though a number to
@@ -160,7 +156,7 @@ def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
         raise InputError(place, _dotted(path) or None, node.value,
                          "a plain number (YAML 1.1 reads digits with colons as base 60; write a list as [1, 30] "
                          "or a range as {range: {start: 1, stop: 30, step: 1}})", "ambiguous number")
-    if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and not _PLAIN_NUMBER.match(node.value):
+    if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and not _plain_yaml_number(node.value):
         raise InputError(place, _dotted(path) or None, node.value,
                          "a plain decimal number such as 16, -40 or 0.5 (no 0x/0o/0b prefixes, leading zeros "
                          "or digit-group underscores)", "not a plain decimal number")

@@ -28,9 +28,11 @@ SHARED = Path("/work/shared/realdata/psim-tvc/raw")
 
 @pytest.fixture
 def psim(tmp_path) -> Path:
-    """The psim recording and its hand log side by side in a scratch folder; returns the recording."""
+    """The psim recording, its hand log and the mapping side by side in a scratch folder (the mapping's
+    log.file is looked up beside the mapping); returns the recording."""
     for name in ("TVCtest3_7_20.csv.gz", "ETUColdTest3_7_20.csv"):
         shutil.copy(DATA / name, tmp_path / name)
+    shutil.copy(MAPPING, tmp_path / MAPPING.name)
     return tmp_path / "TVCtest3_7_20.csv.gz"
 
 
@@ -51,7 +53,7 @@ def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_
     out = tmp_path / "out" / "psim.csv.gz"
     out.parent.mkdir()
     before = _digest(psim.parent)
-    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(out)], capsys)
+    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
     assert rc == 0, err
     assert _digest(psim.parent) == before  # inputs untouched, nothing added beside them
     rec = read_csv(out)  # the project's own reader accepts it
@@ -90,7 +92,7 @@ def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_
 
 def test_the_psim_import_through_a_fixed_pairing_matches_the_automatic_one(psim, tmp_path, capsys):
     auto, fixed = tmp_path / "auto.csv", tmp_path / "fixed.csv"
-    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(auto)], capsys)
+    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(auto)], capsys)
     first = re.search(r"filled row (\d+)\+i", err.replace("\n", " ")).group(1)
     mapping = tmp_path / "fixed.yaml"
     mapping.write_text(MAPPING.read_text().replace("first_row: auto", f"first_row: {first}"))
@@ -143,7 +145,7 @@ def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_noth
 
 def test_import_never_writes_onto_its_input(psim, capsys):
     before = _digest(psim.parent)
-    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(psim), "--overwrite"], capsys)
+    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(psim), "--overwrite"], capsys)
     assert rc == 2 and "input" in err, err
     assert _digest(psim.parent) == before
 
@@ -224,7 +226,7 @@ columns:
 def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
     import shlex
 
-    text = (ROOT / "docs" / "import.md").read_text()
+    text = (ROOT / "docs" / "import.md").read_text().replace("\\\n", " ")  # continued lines joined
     line = next(ln for ln in text.splitlines() if ln.startswith("bench import "))
     argv = shlex.split(line)[1:]
     argv[argv.index("-o") + 1] = str(tmp_path / "psim.csv.gz")
@@ -241,7 +243,7 @@ def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
 def psim_rec(psim, tmp_path, capsys) -> Path:
     out = tmp_path / "rec" / "psim.csv.gz"
     out.parent.mkdir()
-    rc, err = _cli(["import", str(psim), "--map", str(MAPPING), "-o", str(out)], capsys)
+    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
     assert rc == 0, err
     return out
 

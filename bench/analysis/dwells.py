@@ -117,7 +117,7 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
         t = r["time_s"]
         cmd = r["rate_cmd_dps"]
         sp = r["chamber_setpoint_c"]
-        if len(t) == 0:
+        if len(t) < 2:  # one sample is no dwell, and has no sample interval
             continue
         period = 1.0 / r.sample_rate_hz if r.sample_rate_hz else np.median(np.diff(t))
         gap = np.diff(t) > 1.5 * period

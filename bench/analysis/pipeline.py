@@ -184,17 +184,22 @@ def read_header(path: Path) -> list[str]:
 
 def _header(path: Path) -> list[str]:
     import gzip
+    import zlib
 
+    from bench.inputs import decode_utf8, regular_file
     from bench.recording import MAX_BYTES
 
-    if path.exists() and path.is_file() and path.stat().st_size > MAX_BYTES:
-        raise InputError(Place(str(path)), None, f"{path.stat().st_size:,} bytes", f"a CSV of at most {MAX_BYTES:,} bytes")
-    opener = gzip.open if path.suffix == ".gz" else open
+    st = regular_file(path, "recording CSV or summary table (.csv or .csv.gz)")  # a FIFO or device is not read
+    if st.st_size > MAX_BYTES:
+        raise InputError(Place(str(path)), None, f"{st.st_size:,} bytes", f"a CSV of at most {MAX_BYTES:,} bytes")
     try:
-        with opener(path, "rt", encoding="utf-8") as fh:
-            return [h.strip() for h in fh.readline(65536).strip().split(",")]
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
+        with open(path, "rb") as fh:
+            gz = fh.read(2) == b"\x1f\x8b"
+        with (gzip.open if gz or path.suffix == ".gz" else open)(path, "rb") as fh:
+            first = fh.readline(65536)  # only the header: the reader checks the rest, naming line and column
+    except (OSError, EOFError, zlib.error) as exc:
         raise InputError(Place(str(path)), None, str(exc), "a readable CSV or .csv.gz") from None
+    return [h.strip() for h in decode_utf8(first, str(path)).strip().split(",")]
 
 
 def analyse(input_path: str | Path, kalman: bool = False, dut: int | str | None = None,
@@ -217,8 +222,8 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         path = path.parent  # a run store named by its database file
     if not path.exists():
         raise InputError(Place(str(path)), None, "no such file or directory", "a run directory, recording CSV or summary table")
-    if path.is_file():
-        _header(path)  # size and readability first: nothing is hashed or parsed from a refused file
+    if not path.is_dir():
+        _header(path)  # a regular file, its size and readability first: nothing is hashed or parsed from a refused file
     prov = {"input": str(path), "input_sha256": _sha256(path), "software_version": __version__, "kalman": kalman}
     if path.is_dir():
         from bench.store import RunStore, observed_status
@@ -254,6 +259,7 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         kind = SUMMARY_KINDS.get(tuple(header))
         if kind:
             return _analyse_summary(path, kind, prov)
+        _refuse_near_summary(path, header)
         from bench.recording import read_csv
 
         rec = read_csv(path)
@@ -418,10 +424,28 @@ SUMMARY_RANGES = {"temperature_c": (-100.0, 300.0, "°C"), "rate_dps": (-10000.0
                   "scale_factor": (-1e6, 1e6, "mV/(°/s)")}
 
 
+SUMMARY_COLUMNS = {c for kind in SUMMARY_KINDS for c in kind}
+
+
+def _refuse_near_summary(path: Path, header: list[str]) -> None:
+    """A header that is meant as a summary table (its columns, no ``time_s``) but matches none is refused
+    listing the summary tables' headers, not the recording CSV's columns."""
+    if "time_s" in header or not SUMMARY_COLUMNS & set(header):
+        return
+    from bench.schema import did_you_mean
+
+    kinds = " | ".join(",".join(k) for k in SUMMARY_KINDS)
+    shown = ",".join(header)
+    hint = did_you_mean(shown, [",".join(k) for k in SUMMARY_KINDS])
+    raise InputError(Place(str(path), 1), None, shown, f"a summary table's header, exactly one of: {kinds}",
+                     "not a summary table header" + hint)
+
+
 def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
+    from bench.inputs import PLAIN_DECIMAL_ALLOWED, plain_float
     from bench.recording import open_text
 
-    text = open_text(path)  # bounded; truncated gzip and non-UTF-8 bytes anywhere are refused with the offset
+    text = open_text(path, what="summary table")  # bounded; truncated gzip, non-UTF-8 bytes refused with line and column
     reader = csv.reader(io.StringIO(text))
     header = [h.strip() for h in next(reader)]
     rows = []
@@ -439,9 +463,10 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
                 vals[name] = cell
                 continue
             try:
-                v = float(cell)
+                v = plain_float(cell)
             except ValueError:
-                raise InputError(Place(str(path), lineno, j + 1), name, repr(cell), "a number") from None
+                raise InputError(Place(str(path), lineno, j + 1), name, repr(cell), PLAIN_DECIMAL_ALLOWED,
+                                 "not a plain decimal number") from None
             lo, hi, unit = SUMMARY_RANGES[name]
             if not math.isfinite(v) or not lo <= v <= hi:
                 raise InputError(Place(str(path), lineno, j + 1), name, cell, f"a finite number in [{lo:g}, {hi:g}] {unit}")

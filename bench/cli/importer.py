@@ -8,16 +8,16 @@ from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, console
 
 
 def cmd_import(args) -> int:
-    from bench.importer import import_recording, load_mapping
+    from bench.importer import import_recording, load_mapping, resolve_log
     from bench.outputs import Output, check_outputs
     from bench.recording import Recording, write_csv
 
     target = Path(args.output)
     mapping = load_mapping(args.map)
-    log = args.log or (str(Path(args.source).parent / mapping.log["file"]) if mapping.log else None)
+    log = resolve_log(mapping, args.log, args.source)  # the mapping's log.file: inside the mapping's folder
     inputs = [args.source, args.map] + ([log] if log else [])
     outputs = check_outputs([Output("-o/--output", target)], inputs, args.overwrite)
-    result = import_recording(args.source, mapping, args.log)  # everything is checked before anything is written
+    result = import_recording(args.source, mapping, log)  # everything is checked before anything is written
     rec = Recording(result.columns, str(args.source))
     n = write_csv(rec, target)
     outputs.record(target)
@@ -44,6 +44,6 @@ bench import labview.csv --map my-rig.yaml -o rec.csv --log chamber-log.csv
     s.add_argument("-o", "--output", required=True, metavar="REC.csv[.gz]",
                    help="the recording CSV to write (.csv.gz compresses it); never one of the inputs")
     s.add_argument("--log", metavar="FILE", help="the second log, instead of the mapping's log.file (which is "
-                                                  "looked up beside SRC)")
+                                                  "looked up in the mapping's folder, and may not leave it)")
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_import)

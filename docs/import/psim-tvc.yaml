@@ -1,5 +1,5 @@
 # Mapping for the psim-tvc recording (shared/realdata/psim-tvc, its README says what is in it):
-#   bench import raw/TVCtest3_7_20.csv --map docs/import/psim-tvc.yaml -o psim-x.csv.gz
+#   bench import raw/TVCtest3_7_20.csv --map docs/import/psim-tvc.yaml --log raw/ETUColdTest3_7_20.csv -o psim-x.csv.gz
 # A CubeSat ETU gyro in a cooling thermal-vacuum chamber, static: bias against temperature and
 # noise only. docs/import.md explains every key. Gyro Y and Z: a list under gyro (one DUT channel
 # each), e.g. - {column: "gyroy rad/s", unit: rad/s, scale: 0.5}.
@@ -19,7 +19,7 @@ columns:
   raw_temp: {column: temp, unit: counts}          # the unit's own temperature count, kept as evidence
 settle_s: 0             # nothing moved: every sample is a dwell sample
 log:
-  file: ETUColdTest3_7_20.csv                     # beside the recording (or --log FILE)
+  file: ETUColdTest3_7_20.csv                     # beside this mapping, or --log FILE (as docs/import.md does)
   time: {column: Time, format: clock}
   pairing:
     by: bursts          # burst i (250 samples every 305 s) ↔ filled log row first_row + i (every 5 min)
