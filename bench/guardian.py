@@ -95,9 +95,9 @@ def run_alarm(path: str | Path) -> str | None:
     if db.name != "run.sqlite" or not db.is_file():
         return None
     try:
-        # immutable without a -wal file: a reader must not add -wal/-shm files to a store (a damaged one included)
-        immutable = "" if Path(str(db) + "-wal").exists() else "&immutable=1"
-        con = sqlite3.connect(f"file:{db}?mode=ro{immutable}", uri=True, timeout=1.0)
+        from bench.store import readonly_uri  # escaped: a '?' or '#' in the path is no URI syntax
+
+        con = sqlite3.connect(readonly_uri(db), uri=True, timeout=1.0)
         try:
             rows = dict(con.execute("SELECT key, value FROM meta WHERE key IN ('status', 'status_message')").fetchall())
         finally:

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import codecs
 import json
 import os
 import tempfile
@@ -193,8 +194,27 @@ def _unlink(p: str | None) -> None:
         pass
 
 
+def _undecodable_as_escapes(exc: UnicodeError) -> tuple[str, int]:
+    """The ``encode`` error handler of text outputs: a byte of a file name that is not UTF-8 (held by
+    Python as a lone surrogate, U+DC80…U+DCFF) is written as ``\\xNN``, any other lone surrogate as ``\\uNNNN``."""
+    if not isinstance(exc, UnicodeEncodeError):
+        raise exc
+    bad = exc.object[exc.start:exc.end]
+    return "".join(f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF else f"\\u{ord(c):04x}" for c in bad), exc.end
+
+
+codecs.register_error("gyrobench-escape", _undecodable_as_escapes)
+
+
+def utf8(text: str) -> bytes:
+    """``text`` as the UTF-8 every output holds. A run directory whose name is not valid UTF-8 is
+    shown in reports, headers, CSVs and Parquet metadata with its odd bytes as ``\\xNN``."""
+    return text.encode("utf-8", "gyrobench-escape")
+
+
 def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
+    """``atomic_write_bytes`` of ``text`` as UTF-8 (``utf8``)."""
+    atomic_write_bytes(path, utf8(text))
 
 
 def check_run_dir(run_dir: Path) -> None:

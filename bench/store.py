@@ -13,7 +13,6 @@ import math
 import os
 import sqlite3
 import time
-import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -205,12 +204,8 @@ class RunStore:
     def _connect(self, readonly: bool) -> sqlite3.Connection:
         if not readonly:
             return sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
-        uri = "file:" + urllib.parse.quote(str(self.file.resolve())) + "?mode=ro"
-        if not Path(str(self.file) + "-wal").exists():
-            # no WAL: everything committed is in the main file, read as immutable, so that not even
-            # the -shm index is created (a reader never adds a file to a store, nor to a damaged one)
-            uri += "&immutable=1"
-        return sqlite3.connect(uri, uri=True, timeout=30, isolation_level=None, check_same_thread=False)
+        return sqlite3.connect(readonly_uri(self.file), uri=True, timeout=30, isolation_level=None,
+                               check_same_thread=False)
 
     @classmethod
     def create(cls, path: str | Path) -> "RunStore":
@@ -497,6 +492,22 @@ class RunStore:
         into run.sqlite), so the completion line, `bench status` and `bench runs` agree."""
         pages = self.db.execute("PRAGMA page_count").fetchone()[0]
         return int(pages) * int(self.db.execute("PRAGMA page_size").fetchone()[0])
+
+
+def readonly_uri(file: str | Path) -> str:
+    """The SQLite URI that opens ``file`` read-only: the one way every reader builds it.
+
+    ``Path.as_uri`` percent-escapes the path, so a ``?``, ``#`` or ``%`` in a run's name stays part of
+    the file name (unescaped, ``runs/ok?x`` opened ``runs/ok`` read-write and created it) and a name
+    that is not valid UTF-8 is escaped byte by byte. Without a ``-wal`` file everything committed is
+    in the main file, read as immutable, so that not even the ``-shm`` index is created (a reader never
+    adds a file to a store, nor to a damaged one).
+    """
+    path = Path(file).resolve()
+    uri = path.as_uri() + "?mode=ro"
+    if not Path(str(path) + "-wal").exists():
+        uri += "&immutable=1"
+    return uri
 
 
 def mask_channels(mask: int) -> list[int]:

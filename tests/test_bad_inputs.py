@@ -868,3 +868,44 @@ def test_an_ill_conditioned_design_is_refused_by_the_fit():
     X = np.column_stack([x, x + 1e-13 * np.array([1.0, -1.0, 1.0, -1.0])])
     with pytest.raises(FitError, match="condition number"):
         fit(X, x, None)
+
+
+# --- run names that are URI syntax or not UTF-8: read-only commands read them, and create nothing -------
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else b"") for p in sorted(root.rglob("*"))}
+
+
+@pytest.mark.parametrize("name", ["ok?x", "ok#x", "ok%3Fx", "ok?mode=rwc"])
+def test_read_only_commands_create_no_file_whatever_the_run_name(name, tiny_store, tmp_path, capsys):
+    """A '?' or '#' in the path was SQLite URI syntax: `bench status 'runs/ok?x'` created an empty runs/ok."""
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    shutil.copytree(tiny_store, runs / name)
+    before = _tree(tmp_path)
+    for args in (["status", str(runs / name)], ["status", str(runs / name), "--json"], ["fit", str(runs / name)],
+                 ["runs", str(runs)]):
+        rc, out = _cli(args, capsys)
+        assert rc == 0 and "Traceback" not in out, (args, out)
+        assert _tree(tmp_path) == before, f"{args[0]} created or changed a file"
+    rc, out = _cli(["status", str(runs / name), "--json"], capsys)
+    assert json.loads(out[out.index("{"):])["status"] == "completed"
+
+
+def test_a_run_directory_whose_name_is_not_utf8_is_read_and_its_outputs_are_utf8(tiny_store, tmp_path, capsys):
+    import os
+
+    name = os.fsdecode(b"r\xff")
+    run = tmp_path / "runs" / name
+    shutil.copytree(tiny_store, run)
+    out = tmp_path / "out"
+    out.mkdir()
+    commands = [["status", str(run)], ["status", str(run), "--json"],
+                ["fit", str(run), "--json", str(out / "f.json")], ["report", str(run), "-o", str(out / "rep")],
+                ["export", str(run), "--csv", str(out / "r.csv"), "--parquet", str(out / "r.parquet")]]
+    for args in commands:
+        rc, text = _cli(args, capsys)
+        assert rc == 0 and "Traceback" not in text and "UnicodeEncodeError" not in text, (args, text)
+    for f in [out / "f.json", out / "r.csv"] + sorted((out / "rep").glob("*.md")) + sorted((out / "rep").glob("*.html")):
+        f.read_bytes().decode("utf-8")  # every text output is UTF-8
+    assert "r\\xff" in (out / "rep" / "report.md").read_text()  # the odd byte shown, not dropped

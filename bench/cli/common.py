@@ -28,6 +28,31 @@ def stdout_gone() -> None:
         pass  # not a real file (a test's capture): its writes are dropped by PipeSafeStdout
 
 
+def _write_escaped(stream, text: str) -> int:
+    """``stream.write(text)``; a character the stream cannot encode (a byte of a run name that is not
+    UTF-8, on a UTF-8 terminal) is written as ``\\xNN`` instead of failing the command."""
+    try:
+        return stream.write(text)
+    except UnicodeEncodeError:
+        from bench.outputs import utf8
+
+        encoding = getattr(stream, "encoding", None) or "utf-8"
+        return stream.write(utf8(text).decode("utf-8").encode(encoding, "backslashreplace").decode(encoding))
+
+
+class EscapingStderr:
+    """sys.stderr (looked up at each write) that writes what it cannot encode as escapes (``_write_escaped``)."""
+
+    def write(self, text: str) -> int:
+        return _write_escaped(sys.stderr, text)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
+
+    def __getattr__(self, name: str):
+        return getattr(sys.stderr, name)
+
+
 class PipeSafeStdout:
     """sys.stdout (looked up at each write) that survives a closed pipe: the outputs a command was
     asked for are still written, and it exits with its own code instead of a BrokenPipeError."""
@@ -37,7 +62,7 @@ class PipeSafeStdout:
     def write(self, text: str) -> int:
         if not PipeSafeStdout.gone:
             try:
-                return sys.stdout.write(text)
+                return _write_escaped(sys.stdout, text)
             except BrokenPipeError:
                 PipeSafeStdout.gone = True
                 stdout_gone()
@@ -55,7 +80,7 @@ class PipeSafeStdout:
         return getattr(sys.stdout, name)
 
 
-console = Console(stderr=True)
+console = Console(file=EscapingStderr(), stderr=True)
 out = Console(file=PipeSafeStdout())
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.errors import InputError, Place
-from bench.outputs import atomic_write_bytes
+from bench.outputs import atomic_write_bytes, utf8
 from bench.recording import OPTIONAL, REQUIRED, Recording
 
 INTEGER_COLUMNS = {"dut": "int8", "in_dwell": "int8", "raw_rate": "int32", "raw_temp": "int32", "step": "int32"}
@@ -34,7 +34,7 @@ def recording_table(rec: Recording):
         else:
             values = values.astype(np.float64)
         arrays.append(pa.array(values))
-    meta = {b"gyrobench.source": rec.source.encode(), b"gyrobench.sample_rate_hz": repr(float(rec.sample_rate_hz)).encode(),
+    meta = {b"gyrobench.source": utf8(rec.source), b"gyrobench.sample_rate_hz": repr(float(rec.sample_rate_hz)).encode(),
             b"gyrobench.format": b"recording (docs/recording-csv.md columns)"}
     return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata(meta)
 
