@@ -77,6 +77,7 @@ def dut_recording(path: str | Path, dut: str | int | None):
     if p.is_dir():
         store = RunStore.open(p, readonly=True, complete=True)
         try:
+            store.require_complete()
             duts = store_duts(store)
             slot = choose_dut(p, duts, dut, "diagnose") if dut is not None else duts[0]
             return recording_from_store(store, channels=(slot.channel,)), slot

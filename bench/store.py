@@ -194,12 +194,17 @@ class RunStore:
             pass
 
     def require_complete(self) -> None:
-        """Refuse to analyse or export a store that lost committed dwells with its ``-wal`` file."""
+        """Refuse to analyse or export a store that lost committed dwells with its ``-wal`` file, or one
+        whose creation stopped before the run started (no status: ``not_started``, nothing measured)."""
         lost = self.lost_dwells
         if lost:
             raise InputError(str(self.file) + "-wal", None, f"{lost} committed dwell(s) missing: the -wal file that held "
                              "them is gone", "the store with its -wal file (restore it), or `bench resume RUN` to "
                              "measure them again", "incomplete run store")
+        if self.meta("status") is None:
+            status, note = observed_status(self.dir, None)
+            raise InputError(str(self.file), None, f"status {status}: {note}",
+                             "a run store that `bench run` created completely", "incomplete run store")
 
     def _connect(self, readonly: bool) -> sqlite3.Connection:
         if not readonly:
@@ -229,7 +234,8 @@ class RunStore:
             if not procedure:
                 store.close()
                 raise InputError(str(store.file), None, "no procedure in the store (its `bench run` stopped while "
-                                 "creating it)", INTACT, "not a complete run store")
+                                 "creating it, before the run started: status not_started, nothing to read)", INTACT,
+                                 "not a complete run store")
             try:
                 store.check_contents()
             except BaseException:
@@ -604,16 +610,26 @@ def check_replaceable(path: str | Path) -> list[Path]:
 
 
 INTERRUPTED = "interrupted"
+NO_STATUS_NOTE = ("the store holds no status: its `bench run` stopped while creating it (a full disk, a kill) before "
+                  "the run started; nothing was measured: start it again with `bench run` (--replace to reuse the name)")
 
 
 def observed_status(run_dir: str | Path, stored: str | None) -> tuple[str | None, str | None]:
-    """(status, note) as a reader should see it: a ``running`` store that nobody holds was interrupted.
+    """(status, note) as a reader should see it: a ``running`` store that nobody holds was interrupted,
+    and one without a status (its creation stopped before ``running`` was written) was not started.
 
     The controller writes ``running`` when it starts and the final status when it ends. If it was
     killed (kill -9, a power cut) or its disk filled or went read-only, the final write never
     happened; the run lock (bench.runlock) tells the difference, since the kernel drops it with the
     last holder.
     """
+    if stored is None:  # the store was being created when its disk filled (or the controller died)
+        from bench.runlock import holder
+        from bench.states import RunStatus
+
+        if holder(Path(run_dir)) is not None:
+            return RunStatus.RUNNING, "the store is being created"
+        return RunStatus.NOT_STARTED, NO_STATUS_NOTE
     if stored != "running":
         return stored, None
     from bench.runlock import holder

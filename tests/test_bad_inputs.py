@@ -909,3 +909,56 @@ def test_a_run_directory_whose_name_is_not_utf8_is_read_and_its_outputs_are_utf8
     for f in [out / "f.json", out / "r.csv"] + sorted((out / "rep").glob("*.md")) + sorted((out / "rep").glob("*.html")):
         f.read_bytes().decode("utf-8")  # every text output is UTF-8
     assert "r\\xff" in (out / "rep" / "report.md").read_text()  # the odd byte shown, not dropped
+
+
+# --- a store whose creation stopped (a full disk) before its status was written: not_started everywhere ----
+
+CREATION_ORDER = ("procedure_text", "procedure_file", "procedure_sha256", "bench_config", "mode", "duts",
+                  "sim_config", "seed")  # what `bench run` writes after the version stamps, before 'running'
+
+
+def _stopped_creation(run: Path, tiny: Path, keys: int) -> None:
+    """The store a full disk leaves after the first ``keys`` meta writes of `bench run` (no status)."""
+    from bench.store import RunStore
+
+    src = RunStore.open(tiny, readonly=True)
+    meta = src.all_meta()
+    src.close()
+    store = RunStore.create(run)
+    for k in CREATION_ORDER[:keys]:
+        store.set_meta(k, meta[k])
+    store.close()
+
+
+@pytest.mark.parametrize("keys", [3, 6, 8], ids=["after_procedure", "after_duts", "before_status"])
+def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(keys, tiny_store, tmp_path, capsys):
+    """A 160 KB tmpfs filled during `bench run` left a store with its procedure but no status: `status`
+    crashed (TypeError), `resume` too (AttributeError), `lot add` added nothing with exit 0, `runs` a blank."""
+    from bench.runsummary import summarize
+
+    runs = tmp_path / "runs"
+    run = runs / "r"
+    _stopped_creation(run, tiny_store, keys)
+    out = tmp_path / "o"
+    out.mkdir()
+    before = _snapshot(run)
+    rc, text = _cli(["status", str(run), "--json"], capsys)
+    info = json.loads(text[text.index("{"):])
+    assert rc == 0 and info["status"] == "not_started" and info["stored_status"] is None, text
+    assert "bench run" in info["message"]
+    rc, text = _cli(["status", str(run)], capsys)
+    assert rc == 0 and "not_started" in text and "Traceback" not in text, text
+    rc, text = _cli(["runs", str(runs)], capsys)
+    assert rc == 0 and "not_started" in text, text
+    assert summarize(run).status == "not_started"  # the dashboard's summary
+    refusing = [["lot", "add", str(out / "lot.duckdb"), str(run)],
+                ["fit", str(run), "--json", str(out / "f.json")], ["report", str(run), "-o", str(out / "rep")],
+                ["export", str(run), "--csv", str(out / "r.csv")], ["diagnose", str(run), "--json", str(out / "d.json")]]
+    if keys < 8:  # with everything but its status it resumes, as any not_started run does
+        refusing += [["resume", str(run)], ["resume", str(run), "--bench", str(tmp_path / "bench.yaml")]]
+    for args in refusing:
+        rc, text = _cli(args, capsys)
+        flat = " ".join(text.split())
+        assert rc == 2 and "not_started" in flat and "allowed" in flat and "Traceback" not in flat, (args, text)
+        assert _snapshot(run) == before, f"{args[0]} changed the store"
+    assert list(out.iterdir()) == []  # no lot database, no output

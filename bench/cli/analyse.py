@@ -189,6 +189,7 @@ def input_duts(path: str | Path) -> list:
 
         store = RunStore.open(p, readonly=True, complete=True)
         try:
+            store.require_complete()
             return store_duts(store)
         finally:
             store.close()

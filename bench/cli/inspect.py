@@ -66,7 +66,8 @@ def _print_status(run, info: dict) -> None:
     if run.wall_s:
         ran += f" in {format_duration(run.wall_s)} wall"
     rows = [("status", (f"[{style}]{run.status}[/]" if style else run.status)
-             + (f" (stored: {info['stored_status']})" if info["stored_status"] != run.status else "")),
+             + ("" if info["stored_status"] == run.status else " (no status stored)" if info["stored_status"] is None
+                else f" (stored: {info['stored_status']})")),
             ("message", run.note or ""),
             ("ended by", run.ended_by or ""),
             ("procedure", f"{run.procedure} ({info['procedure_file']})" + (f", {mode}" if mode else "")),

@@ -487,6 +487,7 @@ def cmd_resume(args) -> int:
     store = RunStore.open(args.run, complete=True)
     sim = lock = None
     try:
+        _refuse_half_created(store)  # read-only: a store whose creation stopped has nothing to resume from
         lock = _lock_run(store)  # before anything is read or written: one controller per run
         status = store.meta("status")
         if status == RunStatus.COMPLETED:
@@ -528,6 +529,27 @@ def cmd_resume(args) -> int:
             lock.release()
         if sim is not None:
             sim.close()
+
+
+RESUME_NEEDS = ("mode", "bench_config")  # what `bench run` stores before the run starts, and a resume reads
+SIM_RESUME_NEEDS = ("sim_config", "seed")
+
+
+def _refuse_half_created(store) -> None:
+    """A store whose `bench run` stopped while creating it (a full disk) lacks what a resume needs: refused,
+    exit 2, naming what is missing and saying the run is ``not_started``, before the store is touched."""
+    from bench.store import observed_status
+
+    meta = store.all_meta()
+    needs = RESUME_NEEDS + (SIM_RESUME_NEEDS if meta.get("mode") == "sim" else ())
+    missing = [k for k in needs if meta.get(k) is None]
+    if not missing:
+        return
+    status, _ = observed_status(store.dir, meta.get("status"))
+    raise InputError(str(store.file), None, f"status {status}: no {', '.join('meta.' + k for k in missing)} in the store "
+                     "(its `bench run` stopped while creating it, before the run started; nothing was measured)",
+                     "a run store that `bench run` created completely; start the run again with `bench run` "
+                     "(--replace to reuse the name)", "nothing to resume")
 
 
 def _ports(bench: dict) -> dict:

@@ -213,6 +213,11 @@ def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, st
         raise store_error(store.file, exc) from None
     finally:
         store.close()
+    if not channels:  # a store whose `bench run` stopped while creating it (a full disk): nothing to add
+        status = observed_status(run_dir, meta.get("status"))[0]
+        raise InputError(Place(str(path)), None, f"no DUT in the run store (status {status}: its `bench run` stopped "
+                         "before it recorded any)", "a run store that records its DUTs, as `bench run` writes it",
+                         "nothing to add")
     for ch, serial in (serials or {}).items():
         if ch not in channels:
             raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
