@@ -13,7 +13,6 @@ import math
 import os
 import sqlite3
 import time
-import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -195,22 +194,23 @@ class RunStore:
             pass
 
     def require_complete(self) -> None:
-        """Refuse to analyse or export a store that lost committed dwells with its ``-wal`` file."""
+        """Refuse to analyse or export a store that lost committed dwells with its ``-wal`` file, or one
+        whose creation stopped before the run started (no status: ``not_started``, nothing measured)."""
         lost = self.lost_dwells
         if lost:
             raise InputError(str(self.file) + "-wal", None, f"{lost} committed dwell(s) missing: the -wal file that held "
                              "them is gone", "the store with its -wal file (restore it), or `bench resume RUN` to "
                              "measure them again", "incomplete run store")
+        if self.meta("status") is None:
+            status, note = observed_status(self.dir, None)
+            raise InputError(str(self.file), None, f"status {status}: {note}",
+                             "a run store that `bench run` created completely", "incomplete run store")
 
     def _connect(self, readonly: bool) -> sqlite3.Connection:
         if not readonly:
             return sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
-        uri = "file:" + urllib.parse.quote(str(self.file.resolve())) + "?mode=ro"
-        if not Path(str(self.file) + "-wal").exists():
-            # no WAL: everything committed is in the main file, read as immutable, so that not even
-            # the -shm index is created (a reader never adds a file to a store, nor to a damaged one)
-            uri += "&immutable=1"
-        return sqlite3.connect(uri, uri=True, timeout=30, isolation_level=None, check_same_thread=False)
+        return sqlite3.connect(readonly_uri(self.file), uri=True, timeout=30, isolation_level=None,
+                               check_same_thread=False)
 
     @classmethod
     def create(cls, path: str | Path) -> "RunStore":
@@ -234,7 +234,8 @@ class RunStore:
             if not procedure:
                 store.close()
                 raise InputError(str(store.file), None, "no procedure in the store (its `bench run` stopped while "
-                                 "creating it)", INTACT, "not a complete run store")
+                                 "creating it, before the run started: status not_started, nothing to read)", INTACT,
+                                 "not a complete run store")
             try:
                 store.check_contents()
             except BaseException:
@@ -499,6 +500,22 @@ class RunStore:
         return int(pages) * int(self.db.execute("PRAGMA page_size").fetchone()[0])
 
 
+def readonly_uri(file: str | Path) -> str:
+    """The SQLite URI that opens ``file`` read-only: the one way every reader builds it.
+
+    ``Path.as_uri`` percent-escapes the path, so a ``?``, ``#`` or ``%`` in a run's name stays part of
+    the file name (unescaped, ``runs/ok?x`` opened ``runs/ok`` read-write and created it) and a name
+    that is not valid UTF-8 is escaped byte by byte. Without a ``-wal`` file everything committed is
+    in the main file, read as immutable, so that not even the ``-shm`` index is created (a reader never
+    adds a file to a store, nor to a damaged one).
+    """
+    path = Path(file).resolve()
+    uri = path.as_uri() + "?mode=ro"
+    if not Path(str(path) + "-wal").exists():
+        uri += "&immutable=1"
+    return uri
+
+
 def mask_channels(mask: int) -> list[int]:
     """The channels (1-based, increasing) of a channel mask."""
     return [c for c in range(1, 33) if mask & (1 << (c - 1))]
@@ -593,16 +610,26 @@ def check_replaceable(path: str | Path) -> list[Path]:
 
 
 INTERRUPTED = "interrupted"
+NO_STATUS_NOTE = ("the store holds no status: its `bench run` stopped while creating it (a full disk, a kill) before "
+                  "the run started; nothing was measured: start it again with `bench run` (--replace to reuse the name)")
 
 
 def observed_status(run_dir: str | Path, stored: str | None) -> tuple[str | None, str | None]:
-    """(status, note) as a reader should see it: a ``running`` store that nobody holds was interrupted.
+    """(status, note) as a reader should see it: a ``running`` store that nobody holds was interrupted,
+    and one without a status (its creation stopped before ``running`` was written) was not started.
 
     The controller writes ``running`` when it starts and the final status when it ends. If it was
     killed (kill -9, a power cut) or its disk filled or went read-only, the final write never
     happened; the run lock (bench.runlock) tells the difference, since the kernel drops it with the
     last holder.
     """
+    if stored is None:  # the store was being created when its disk filled (or the controller died)
+        from bench.runlock import holder
+        from bench.states import RunStatus
+
+        if holder(Path(run_dir)) is not None:
+            return RunStatus.RUNNING, "the store is being created"
+        return RunStatus.NOT_STARTED, NO_STATUS_NOTE
     if stored != "running":
         return stored, None
     from bench.runlock import holder
