@@ -175,7 +175,8 @@ def recording(case: Case):
     return synthesize(plan_for(case.procedure, case.rate_hz), validate_sim_dict(case.sim_config(), case.name))
 
 
-def _confounded_sets(result: dict) -> list[frozenset[str]]:
+def confounded_sets(result: dict) -> list[frozenset[str]]:
+    """The reported confounded sets of a diagnosis JSON."""
     out = []
     for c in result.get("confounded") or []:
         if isinstance(c, dict):
@@ -212,16 +213,24 @@ def effect_size(case: Case, rec) -> tuple[float, float]:
     Over 10-s block means of the settled samples, the paper model (V0 + Σ d_ij·Ω^(i+1)·T^j) is
     fitted to it by least squares; the size is what is left.
     """
-    import numpy as np
-
     if not case.parts:
         return 0.0, 0.0
     null = recording(Case(case.name + " (null)", case.procedure, {}, case.seed, case.rate_hz, case.sf_mv_per_dps))
+    return unabsorbed_size(rec, null, case.rate_hz)
+
+
+def unabsorbed_size(rec, null, rate_hz: int) -> tuple[float, float]:
+    """RMS and peak (mV) of ``rec − null`` left by the paper model, over 10-s block means of the settled samples.
+
+    ``null`` is the same design and seed without what is measured (so the same white noise).
+    """
+    import numpy as np
+
     keep = np.asarray(rec["in_dwell"]) > 0.5
     diff = (np.asarray(rec["gyro_mv"]) - np.asarray(null["gyro_mv"]))[keep]
     omega = np.asarray(rec["rate_cmd_dps"])[keep]
     temp = np.asarray(null["gyro_temp_c"])[keep]
-    block = 10 * case.rate_hz
+    block = 10 * rate_hz
     n = len(diff) // block * block
 
     def means(x):
@@ -247,12 +256,19 @@ def run_case(case: Case) -> dict:
 
 def _run_case(case: Case) -> dict:
     """Synthesize, diagnose, score one case."""
-    from bench.diagnosis.diagnose import diagnose_recording
-
     t0 = time.perf_counter()
     rec = recording(case)
     t_synth = time.perf_counter() - t0
-    size = effect_size(case, rec)
+    return diagnose_row(case, rec, effect_size(case, rec), t_synth)
+
+
+def diagnose_row(case, rec, size: tuple[float, float], t_synth: float = 0.0) -> dict:
+    """Diagnose a case's recording and score it: the matrix's row (``size``: RMS, peak left by the paper model).
+
+    ``case`` needs ``name``, ``procedure``, ``truth`` (a null has an empty truth).
+    """
+    from bench.diagnosis.diagnose import diagnose_recording
+
     t1 = time.perf_counter()
     res = diagnose_recording(rec)["json"]
     t_diag = time.perf_counter() - t1
@@ -262,11 +278,11 @@ def _run_case(case: Case) -> dict:
     for f in findings:
         before, after = f.get("heldout_rms_before"), f.get("heldout_rms_after")
         gains.append(100.0 * (1.0 - after / before) if before else float("nan"))
-    conf = _confounded_sets(res)
+    conf = confounded_sets(res)
     return {"name": case.name, "procedure": case.procedure, "truth": sorted(case.truth), "named": named,
             "confounded": [sorted(c) for c in conf], "heldout_gain_pct": gains,
             "r2": float(res["baseline"]["r2"]), "size_rms_mv": size[0], "size_peak_mv": size[1], "right": score(case.truth, set(named), conf),
-            "null": not case.parts, "unexplained": bool((res.get("unexplained") or {}).get("present")),
+            "null": not case.truth, "unexplained": bool((res.get("unexplained") or {}).get("present")),
             "synth_s": t_synth, "diagnose_s": t_diag}
 
 
@@ -299,13 +315,14 @@ def summary(rows: list[dict], wall_s: float) -> str:
             f"diagnosis per case median {sorted(r['diagnose_s'] for r in rows)[n // 2]:.1f} s.")
 
 
-def write_readme(text: str, path: Path = ROOT / "benchmarks" / "README.md") -> None:
-    """Replace the marked matrix section of benchmarks/README.md (appended the first time)."""
+def write_readme(text: str, path: Path = ROOT / "benchmarks" / "README.md", start: str = README_START,
+                 end: str = README_END) -> None:
+    """Replace the section of benchmarks/README.md between the markers ``start`` and ``end`` (appended the first time)."""
     body = path.read_text()
-    block = f"{README_START}\n{text}\n{README_END}"
-    if README_START in body and README_END in body:
-        head, rest = body.split(README_START, 1)
-        _, tail = rest.split(README_END, 1)
+    block = f"{start}\n{text}\n{end}"
+    if start in body and end in body:
+        head, rest = body.split(start, 1)
+        _, tail = rest.split(end, 1)
         body = head + block + tail
     else:
         body = body.rstrip("\n") + "\n\n" + block + "\n"
