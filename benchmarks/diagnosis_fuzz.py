@@ -7,7 +7,7 @@ the effect library's simulator forms (`bench/effects.py`, ``gyro.effects``), wit
 each parameter's documented range (docs/effects.md), and a random magnitude drawn log-uniformly over
 the detectable range (lower and upper bound per effect, justified at ``SOURCES``). Then each
 effect alone must leave, after the paper model, an RMS of at least ``FLOOR`` × the 10-s block
-noise (else its magnitude is raised), and the recording must keep the paper model's R² above
+noise (with the case's correlated bias noise counted in the noise; else its magnitude is raised), and the recording must keep the paper model's R² above
 0.9999 (else every magnitude is scaled down; if that puts an effect under the floor, the case is
 drawn again, deterministically). The plant is on in every recording (nulls: its thermal network
 only), library effects apply on top of it. Designs: three procedures (the paper's, the separating
@@ -74,7 +74,12 @@ NOISE_MV = 2.0  # the sim's white noise (its default), σ of one sample
 # baseline and the other findings absorb part of it and after the held-out split, and any method
 # with the same data could see it. (The matrix's smallest found effects sit at 0.24–0.4 × the
 # block noise: the floor is not at the edge of what the diagnosis finds today.)
+# When the case also holds correlated bias noise (NOISE_SOURCES), that noise is part of what a
+# deterministic effect must stand out from: its floor is FLOOR × √(block noise² + the noise
+# sources' own unabsorbed RMS²). (A bias random walk wanders between the stages as much as a slow
+# effect moves there; on one campaign no method tells a small temperature law from its realisation.)
 FLOOR = 0.5
+NOISE_SOURCES = frozenset({"plant:flicker", "plant:random_walk", "library:bias_instability"})
 R2_FLOOR = matrix.R2_FLOOR
 R2_TARGET = 0.99991  # on the samples with the raw temperature (agrees with the diagnosis JSON's baseline.r2 to ~1e-9): a small margin
 MAX_ATTEMPTS = 8  # draws of a case's forms and magnitudes (from attempt 3 on its effects are chosen again too)
@@ -404,6 +409,7 @@ class Drawn:
     shape: dict
     s: float
     size: tuple[float, float] = (0.0, 0.0)
+    floor: float = 0.0  # the RMS it must leave alone (mV)
 
     def params(self, design: Design) -> dict:
         return {k: float(v) for k, v in self.source.build(self.s, self.shape, design).items()}
@@ -483,23 +489,31 @@ def make_case(seed: int) -> Made:
             for e in drawn:
                 e.s *= f ** (1.0 / e.source.power)
                 e.size = _single_size(lay, design, e, null)
-            if any(e.size[0] < floor for e in drawn):
+            if any(e.size[0] < e.floor for e in drawn):
                 break  # the R² leaves no room for this draw on this design: draw again
     raise RuntimeError(f"seed {seed}: no draw within the floor and the R² target in {MAX_ATTEMPTS} attempts")
 
 
 def _raise_to_floor(lay: Layout, design: Design, drawn: list[Drawn], null, floor: float) -> bool:
-    """Raise each effect's magnitude until, alone, it leaves ``floor`` after the paper model (False if it cannot)."""
-    for e in drawn:
-        for _ in range(5):
-            e.size = _single_size(lay, design, e, null)
-            if e.size[0] >= floor:
-                break
-            if e.s >= e.source.cap:
+    """Raise each effect's magnitude until, alone, it leaves its floor after the paper model (False if it cannot).
+
+    Noise sources first, against ``floor`` (the white block noise's); then the deterministic effects,
+    against the floor of the white and the noise sources' RMS together.
+    """
+    noise = [e for e in drawn if e.source.key in NOISE_SOURCES]
+    rest = [e for e in drawn if e.source.key not in NOISE_SOURCES]
+    for group in (noise, rest):
+        for e in group:
+            e.floor = floor if e in noise else math.hypot(floor, FLOOR * math.hypot(*[n.size[0] for n in noise], 0.0))
+            for _ in range(5):
+                e.size = _single_size(lay, design, e, null)
+                if e.size[0] >= e.floor:
+                    break
+                if e.s >= e.source.cap:
+                    return False
+                e.s = min(e.s * (1.3 * e.floor / max(e.size[0], 1e-6 * e.floor)) ** (1.0 / e.source.power), e.source.cap)
+            else:
                 return False
-            e.s = min(e.s * (1.3 * floor / max(e.size[0], 1e-6 * floor)) ** (1.0 / e.source.power), e.source.cap)
-        else:
-            return False
     return True
 
 
@@ -524,7 +538,7 @@ def run_seed(seed: int) -> dict:
     row.update(base)
     row.update({"effects": [{"source": e.source.kind, "name": e.source.name, "truth": sorted(e.source.truth),
                              "magnitude": e.s, "params": e.params(design), "alone_rms_mv": e.size[0],
-                             "alone_peak_mv": e.size[1]} for e in made.drawn],
+                             "alone_peak_mv": e.size[1], "floor_mv": e.floor} for e in made.drawn],
                 "r2_check": made.r2, "attempts": made.attempts, "floor_mv": FLOOR * block_noise_mv(lay.rate_hz)})
     return row
 

@@ -76,7 +76,7 @@ def test_fuzz_seed_is_diagnosed_right(seed):
     row = fuzz.run_seed(seed)
     assert not row.get("error"), row["error"]
     assert row["r2"] > matrix.R2_FLOOR
-    assert all(e["alone_rms_mv"] >= row["floor_mv"] for e in row["effects"])
+    assert all(e["alone_rms_mv"] >= e["floor_mv"] >= row["floor_mv"] for e in row["effects"])
     assert row["right"], (f"seed {seed} ({row['procedure']}, {row['rate_hz']} Hz, {row['sf_mv_per_dps']:g} mV/(°/s)): "
                           f"truth {row['truth']}, named {row['named']}, confounded {row['confounded']}")
 
