@@ -645,7 +645,8 @@ def main(argv: list[str] | None = None) -> int:
         head = (f"## Randomised diagnosis proof (diagnosis_fuzz.py, {len(rows)} cases, {stamp})\n\n"
                 f"Seeds {min(r['seed'] for r in rows)}…{max(r['seed'] for r in rows)}: 0–3 effects each, from the "
                 "high-fidelity plant and the effect library, random forms and magnitudes (each effect alone ≥ "
-                f"{FLOOR:g} × the 10-s block noise after the paper model, R² > {R2_FLOOR}); procedures paper-2014, "
+                f"{FLOOR:g} × the 10-s block noise, with the case's correlated bias noise, after the paper model; "
+                f"R² > {R2_FLOOR}); procedures paper-2014, "
                 "paper-2014-separating, paper-2014-short; 10 and 25 Hz; 8, 24, 40 mV/(°/s). Strict scoring (the "
                 "matrix's). Per cell: right/total.\n")
         matrix.write_readme(head + "\n" + text + ("\n\nWrong:\n" + wrong if wrong else ""),
