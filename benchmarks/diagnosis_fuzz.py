@@ -330,6 +330,8 @@ SOURCES: dict[str, Source] = {s.key: s for s in [
            cap=1e4),
 ]}
 
+assert {s.name for s in SOURCES.values() if s.kind == "plant"} == set(PARTS), "every plant part is a source"
+
 
 # ---------------------------------------------------------------------------------------------
 # The layout of a case (cheap, from the seed) and its draw (synthesises to check the magnitudes)
