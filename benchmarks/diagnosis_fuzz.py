@@ -113,7 +113,7 @@ class Design:
     rate_hz: int
     sf: float
     fs_dps: float       # the largest rate the procedure drives (48 or 60 °/s)
-    fs_mv: float        # the largest |V − V0| of a settled sample mean at that rate, on the null
+    fs_mv: float        # the largest |V − V0| of a settled sample at that rate, on the null (V0 = 2500 mV; white noise included)
     campaign_h: float   # campaign length
 
 
