@@ -268,7 +268,8 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     plot = {"data": data, "problem": problem, "base": base, "final": final, "bins": bins, "findings": findings,
             "terms": terms, "located_before": located_before, "located_after": located_after,
             "avar": avar, "avar_count": count, "avar_m": m_grid_for(fs), "noise": noise, "white": white}
-    return {"json": result, "augmented_sim_config": augmented_sim_config(result, model), "_plot": plot}
+    from bench.diagnosis.userterms import add_user_terms  # °/s beside mV, where texts with units, the summary
+    return add_user_terms({"json": result, "augmented_sim_config": augmented_sim_config(result, model), "_plot": plot})
 
 
 def _located_public(r: dict) -> dict:

@@ -56,15 +56,19 @@ def _by_levels(name: str, x: np.ndarray, levels: np.ndarray, fmt: str) -> Binned
 
 
 def _by_edges(name: str, x: np.ndarray, edges: np.ndarray, fmt: str) -> Binned:
+    """Bins between ``edges``; each label is the range with the variable's unit (VARIABLES)."""
+    unit = VARIABLES[name][0]
     idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
     lo, hi = edges[:-1], edges[1:]
 
     def label(a: float, b: float) -> str:
         if b >= 1e8:
-            return f"≥ {fmt.format(a)}"
-        if a <= -1e8:
-            return f"< {fmt.format(b)}"
-        return f"{fmt.format(a)}…{fmt.format(b)}"
+            text = f"≥ {fmt.format(a)}"
+        elif a <= -1e8:
+            text = f"< {fmt.format(b)}"
+        else:
+            text = f"{fmt.format(a)}…{fmt.format(b)}"
+        return f"{text} {unit}" if unit else text
 
     return Binned(name, lo, hi, [label(a, b) for a, b in zip(lo, hi)], idx)
 
@@ -202,10 +206,14 @@ def _holm(rows: list[dict]) -> None:
         rows[i]["significant"] = running < ALPHA
 
 
-def where_text(row: dict) -> str:
+def where_text(row: dict, mv_per_dps: float | None = None) -> str:
+    """Where a located departure is largest, with its units; with the fitted scale factor
+    ``mv_per_dps`` (bench/diagnosis/userterms.py) its size also in °/s."""
     if row["variable"] == "noise_spectrum":
         r = row.get("ratios", {})
         parts = [f"{v.get('tau_s', int(k) / 10):g} s: ×{v['ratio']:.2f}" for k, v in r.items()]
         return "Allan variance above white noise (" + ", ".join(parts) + f"), z = {row['z']:.1f}"
-    return (f"{row['description']} {row['worst_bin']}: {row['size_mv']:+.3f} ± {row['se_mv']:.3f} mV "
-            f"(p = {row['p_adjusted']:.1e})")
+    size = f"{row['size_mv']:+.3f} ± {row['se_mv']:.3f} mV"
+    if mv_per_dps:
+        size += f" = {row['size_mv'] / mv_per_dps:+.3g} ± {row['se_mv'] / mv_per_dps:.2g} °/s"
+    return f"{row['description']} {row['worst_bin']}: {size} (p = {row['p_adjusted']:.1e})"

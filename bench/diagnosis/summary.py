@@ -9,9 +9,18 @@ Section = tuple[str, list[tuple[str, ...]], list[str]]
 
 
 def _fmt_param(p: dict) -> str:
+    dps = f" = {p['value_dps']:.3g} {p['unit_dps']}" if p.get("value_dps") is not None else ""
     if p.get("se") is None:
-        return f"{p['value']:.4g} {p['unit']}".strip() + (" (fixed)" if p.get("note") else "")
-    return f"{p['value']:.4g} ± {p['se']:.2g} {p['unit']}".strip()
+        return f"{p['value']:.4g} {p['unit']}".strip() + dps + (" (fixed)" if p.get("note") else "")
+    return f"{p['value']:.4g} ± {p['se']:.2g} {p['unit']}".strip() + dps
+
+
+def _before_after(f: dict, key: str, sf: dict | None) -> str:
+    text = f"{f[key + '_before']:.4f} → {f[key + '_after']:.4f}"
+    if sf:
+        k = sf["mv_per_dps"]
+        text += f"; {f[key + '_before'] / k:.3g} → {f[key + '_after'] / k:.3g}"
+    return text
 
 
 def sections(result: dict) -> list[Section]:
@@ -19,6 +28,9 @@ def sections(result: dict) -> list[Section]:
     b = result["baseline"]
     verdict = "MISMATCH" if result["mismatch"] else "no mismatch"
     out: list[Section] = []
+    if result.get("summary"):  # the plain-language summary opens the terminal output and the report
+        out.append((f"Summary (DUT {result['dut']}): {verdict}", [], [result["summary"]["text"]]))
+    sf = result.get("scale_factor")
     out.append(("Diagnosis: " + verdict, [
         ("quantity", "value"),
         ("input", f"{result['source']} (DUT {result['dut']})"),
@@ -27,16 +39,23 @@ def sections(result: dict) -> list[Section]:
         ("baseline R² (samples)", f"{b['r2']:.7f}"),
         ("baseline residual RMS (samples)", f"{b['residual_rms_sample_mv']:.3f} mV (white noise {b['white_noise_mv']:.3f} mV)"),
         ("largest dwell residual", f"{b['max_residual_percent_of_reading']:.3f} % of reading"),
-        ("baseline block RMS, in sample / held out", f"{b['rms']:.4f} / {b['heldout_rms']:.4f} mV"),
+        ("baseline block RMS, in sample / held out", f"{b['rms']:.4f} / {b['heldout_rms']:.4f} mV"
+                                                     + (f" = {b['rms'] / sf['mv_per_dps']:.3g} / "
+                                                        f"{b['heldout_rms'] / sf['mv_per_dps']:.3g} °/s" if sf else "")),
+        *([("fitted scale factor at zero rate (mV → °/s)",
+            f"{sf['mv_per_dps']:.4g} mV/(°/s) ({sf['min_mv_per_dps']:.4g}…{sf['max_mv_per_dps']:.4g} over "
+            f"{sf['temperature_c'][0]:.1f}…{sf['temperature_c'][1]:.1f} °C)")] if sf else []),
     ], [("The recording departs from the baseline model; findings below." if result["mismatch"] else
          "Nothing significant departs from the baseline model: no finding is claimed.")]))
     if result["findings"]:
-        rows = [("effect", "where", "parameters", "RMS before → after (mV)", "held-out before → after (mV)", "ΔBIC")]
+        unit = "mV; °/s" if sf else "mV"
+        rows = [("effect", "where", "parameters", f"RMS before → after ({unit})", f"held-out before → after ({unit})",
+                 "ΔBIC")]
         notes = []
         for f in result["findings"]:
             params = "; ".join(f"{k} = {_fmt_param(v)}" for k, v in f["params"].items() if not v.get("note"))
-            rows.append((f["effect"], f["where"], params, f"{f['rms_before']:.4f} → {f['rms_after']:.4f}",
-                         f"{f['heldout_rms_before']:.4f} → {f['heldout_rms_after']:.4f}", f"{f['delta_bic']:.1f}"))
+            rows.append((f["effect"], f["where"], params, _before_after(f, "rms", sf),
+                         _before_after(f, "heldout_rms", sf), f"{f['delta_bic']:.1f}"))
             notes.append(f"{f['effect']}: {f['physics']}")
         notes.append("RMS values are of 10-s block-mean residuals; held-out values come from 5-fold cross-validation "
                      "with whole dwells held out. Findings are ordered by held-out improvement.")
@@ -65,6 +84,12 @@ def print_diagnosis(result: dict, console: Console) -> None:
     """Rich rendering of ``sections``."""
     data = result["json"] if "json" in result else result
     for title, rows, notes in sections(data):
+        if not rows:  # a section in words only (the summary)
+            console.print(f"[bold]{title}[/]")
+            for n in notes:
+                console.print(n, highlight=False)
+            console.print()
+            continue
         table = Table(title=title, title_justify="left", show_lines=False)
         for h in rows[0]:
             table.add_column(h, overflow="fold")
@@ -79,6 +104,9 @@ def print_diagnosis(result: dict, console: Console) -> None:
 def markdown(result: dict) -> str:
     lines = []
     for title, rows, notes in sections(result):
+        if not rows:
+            lines += [f"## {title}", "", *notes, ""]
+            continue
         head, *body = rows
         lines += [f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in body]
