@@ -27,6 +27,19 @@ def dut_option(text: str) -> str:
     raise argparse.ArgumentTypeError(f"found {text!r}; {allowed}")
 
 
+ALL = "all"
+
+
+def dut_all_option(text: str) -> str:
+    """argparse type of ``bench diagnose --dut``: ``all`` (every DUT) or what `dut_option` allows."""
+    if text.strip().lower() == ALL:
+        return ALL
+    try:
+        return dut_option(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc}, or all") from None
+
+
 def store_duts(store) -> list[DutSlot]:
     """The DUTs a run store recorded: its ``duts`` meta, else the channels its dwells hold (no serials)."""
     from bench.store import mask_channels
@@ -49,27 +62,50 @@ def describe(duts: list[DutSlot]) -> str:
     return ", ".join(f"{d.channel} ({d.serial})" if d.serial else str(d.channel) for d in duts)
 
 
-def choose_dut(source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "fit") -> DutSlot:
+def choose_dut(source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "fit",
+               allow_all: bool = False) -> DutSlot:
     """The DUT ``--dut`` names (channel number or serial), or the only one; several DUTs without
-    ``--dut`` and a DUT not in the input are refused (exit 2) listing the input's DUTs."""
+    ``--dut`` and a DUT not in the input are refused (exit 2) listing the input's DUTs. With
+    ``allow_all`` the refusals also offer ``--dut all`` (see `choose_duts`)."""
     if not duts:
         raise InputError(Place(str(source)), None, "no DUT channels", "recorded dwells of at least one DUT")
     if wanted is None:
         if len(duts) > 1:
-            raise InputError(Place(str(source)), "--dut", f"DUT channels {describe(duts)} in the input",
-                             f"--dut CHANNEL or --dut SERIAL to say which one to {what} (or `bench report` for all)",
+            how = (f"--dut CHANNEL, --dut SERIAL or --dut {ALL} to say which one to {what} ({ALL}: every DUT)"
+                   if allow_all else f"--dut CHANNEL or --dut SERIAL to say which one to {what} (or `bench report` for all)")
+            raise InputError(Place(str(source)), "--dut", f"DUT channels {describe(duts)} in the input", how,
                              "several DUTs")
         return duts[0]
     text = str(wanted).strip()
     for d in duts:
         if (text.isdigit() and d.channel == int(text)) or (d.serial is not None and d.serial == text):
             return d
-    raise InputError(Place(str(source)), "--dut", f"--dut {text}", f"a DUT of the input: channel {describe(duts)}",
-                     "no such DUT")
+    raise InputError(Place(str(source)), "--dut", f"--dut {text}", f"a DUT of the input: channel {describe(duts)}"
+                     + (f", or {ALL}" if allow_all else ""), "no such DUT")
+
+
+def choose_duts(source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "diagnose") -> list[DutSlot]:
+    """Every DUT for ``--dut all``, else the one `choose_dut` picks (with the same refusals, offering ``all``)."""
+    if wanted is not None and str(wanted).strip().lower() == ALL:
+        if not duts:
+            raise InputError(Place(str(source)), None, "no DUT channels", "recorded dwells of at least one DUT")
+        return list(duts)
+    return [choose_dut(source, duts, wanted, what, allow_all=True)]
 
 
 def dut_recording(path: str | Path, dut: str | int | None):
-    """(recording of one DUT, its slot) from a run store or recording CSV; a store is read for that DUT only."""
+    """(recording of one DUT, its slot) from a run store or recording CSV; a store is read for that DUT only.
+    Several DUTs without ``dut`` are refused (exit 2, `choose_dut`)."""
+    rec, slots = duts_recording(path, dut)
+    if len(slots) > 1:
+        raise InputError(Place(str(path)), "--dut", f"--dut {dut}", f"one DUT of the input: channel {describe(slots)}",
+                         "one DUT's recording asked for")
+    return rec, slots[0]
+
+
+def duts_recording(path: str | Path, dut: str | int | None) -> tuple:
+    """(recording, slots): the DUTs ``dut`` names (a channel, a serial, ``all``, or None for the only one)
+    and one recording holding them, read once; a run store is read for those channels only."""
     from bench.recording import read_csv, recording_from_store
     from bench.store import RunStore
 
@@ -77,13 +113,11 @@ def dut_recording(path: str | Path, dut: str | int | None):
     if p.is_dir():
         store = RunStore.open(p, readonly=True, complete=True)
         try:
-            duts = store_duts(store)
-            slot = choose_dut(p, duts, dut, "diagnose") if dut is not None else duts[0]
-            return recording_from_store(store, channels=(slot.channel,)), slot
+            slots = choose_duts(p, store_duts(store), dut)
+            return recording_from_store(store, channels=tuple(s.channel for s in slots)), slots
         finally:
             store.close()
     if not p.exists():
         raise InputError(Place(str(p)), None, "no such file or run", "a run store directory or a recording CSV")
     rec = read_csv(p)
-    slot = choose_dut(p, recording_duts(rec), dut, "diagnose") if dut is not None else recording_duts(rec)[0]
-    return rec, slot
+    return rec, choose_duts(p, recording_duts(rec), dut)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from bench.errors import InputError, Place
 from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out
-from bench.fixture import dut_option
+from bench.fixture import dut_all_option, dut_option
 
 
 def cmd_fit(args) -> int:
@@ -319,28 +319,52 @@ def report_lot(args, duts: list) -> int:
 
 def cmd_diagnose(args) -> int:
     from bench.diagnosis.diagnose import diagnose_recording, load_model, save_model_text
-    from bench.fixture import dut_recording
+    from bench.diagnosis.many import split_by_dut
+    from bench.fixture import ALL, duts_recording
     from bench.diagnosis.summary import print_diagnosis
     from bench.outputs import Output, atomic_write_text, check_outputs
 
+    every = args.dut == ALL
+    for option, value in (("--report", args.report), ("--save-model", args.save_model)):
+        if every and value:  # one DUT's report or model: refused before anything is read or written
+            raise InputError(Place(str(args.input)), option, f"{option} with --dut all",
+                             f"--dut CHANNEL or --dut SERIAL with {option} (one DUT's), or --dut all with --json or "
+                             f"--json-stdout; `bench report INPUT -o DIR --diagnose` writes every DUT's report",
+                             f"{option} writes one DUT's file")
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--save-model", args.save_model)) if p]
     if args.report:
         wanted.append(Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report)))))
     outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
     refuse_static(args, "diagnose")
     model = load_model(args.model) if args.model else None
-    rec, slot = dut_recording(args.input, args.dut)  # a run store is read for that DUT alone
-    result = diagnose_recording(rec, model, slot.channel)
-    if args.json_stdout:
-        out.print_json(json.dumps(result["json"]))
+    rec, slots = duts_recording(args.input, args.dut)  # read once; a run store for those DUTs alone
+    parts = split_by_dut(rec, [s.channel for s in slots])
+    del rec
+    if every:
+        results = diagnose_every(parts, model, slots)
     else:
-        print_diagnosis(result, out)
+        results = [diagnose_recording(parts[slots[0].channel], model, slots[0].channel)]
+    for result, slot in zip(results, slots):
+        result["json"]["dut_serial"] = slot.serial
+    jsons = [r["json"] for r in results]
+    if args.json_stdout:
+        out.print_json(json.dumps(jsons if every else jsons[0]))
+    else:
+        if every:  # every DUT's summary first, then each DUT's diagnosis
+            for j in jsons:
+                name = f"DUT {j['dut']}" + (f" ({j['dut_serial']})" if j.get("dut_serial") else "")
+                out.print(f"[bold]{name}:[/] {j['summary']['text']}", highlight=False)
+            out.print()
+        for result in results:
+            print_diagnosis(result, out)
     if args.json:
         from bench.analysis.pipeline import finite_or_none
 
-        atomic_write_text(Path(args.json), json.dumps(finite_or_none(result["json"]), indent=2, allow_nan=False))
+        text = json.dumps(finite_or_none(jsons if every else jsons[0]), indent=2, allow_nan=False)
+        atomic_write_text(Path(args.json), text)
         outputs.record(Path(args.json))
         console.print(f"wrote {args.json}")
+    result = results[0]
     if args.save_model:
         atomic_write_text(Path(args.save_model), save_model_text(result, str(args.input)))
         outputs.record(Path(args.save_model))
@@ -357,6 +381,16 @@ def cmd_diagnose(args) -> int:
     return EXIT_OK
 
 
+def diagnose_every(parts: dict, model: dict | None, slots: list) -> list[dict]:
+    """`bench diagnose --dut all`: each DUT of the recording read once, in parallel processes (as `bench report`
+    of a lot: one per CPU, at most one per DUT), in channel order; the first refusal is raised (exit 2)."""
+    import os
+
+    from bench.diagnosis.many import diagnose_parts
+
+    workers = min(LOT_WORKERS or os.cpu_count() or 1, len(slots))
+    return diagnose_parts(parts, model, [s.channel for s in slots], workers, _pool_map)
+
 
 FIT_EXAMPLES = """
 bench fit demo-paper-2014                                   # a run name in runs/
@@ -371,6 +405,7 @@ DIAGNOSE_EXAMPLES = """
 bench diagnose demo-paper-2014
 bench diagnose rec.csv.gz --report diag/ --save-model dut.yaml
 bench diagnose runs/my-dut --model expected.yaml --json diag.json
+bench diagnose runs/lot --dut all --json diag.json           # every DUT of a fixture, one list
 """
 INPUT_WHAT = "a run store, a recording CSV (docs/recording-csv.md) or a summary table"
 
@@ -418,7 +453,8 @@ def register(sub) -> None:
     s.add_argument("--model", metavar="SIM.yaml", help="sim config whose physics is the baseline (default: the paper's model)")
     s.add_argument("--save-model", metavar="SIM.yaml", help="write the augmented sim config (baseline + found effects)")
     s.add_argument("--report", metavar="DIR", help="write diagnosis.html/.md/.json with plots into this directory")
-    s.add_argument("--dut", type=dut_option,
-                   help="DUT to diagnose: its channel (1–16) or serial number (default: the first in the input)")
+    s.add_argument("--dut", type=dut_all_option,
+                   help="DUT to diagnose: its channel (1–16) or serial number, or all (every DUT: the recording is "
+                        "read once; JSON: a list); default: the only one, required when the input has several")
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_diagnose)
