@@ -125,6 +125,9 @@ def html_section(result: dict, figs: dict, standalone: bool = False) -> str:
                      "font-size:13px;text-align:left}th{background:#f3f3f3}figure{margin:0 0 16px}figure img{max-width:100%}"
                      "figcaption{font-size:12px;color:#555}</style></head><body><h1>Mismatch diagnosis</h1>")
     for title, rows, notes in sections(result["json"]):
+        if not rows:  # a section in words only (the summary)
+            parts.append(f"<h2>{esc(title)}</h2>" + "".join(f"<p><strong>{esc(n)}</strong></p>" for n in notes))
+            continue
         head, *body = rows
         parts.append(f"<h2>{esc(title)}</h2><table><tr>" + "".join(f"<th>{esc(c)}</th>" for c in head) + "</tr>")
         parts += ["<tr>" + "".join(f"<td>{esc(c)}</td>" for c in row) + "</tr>" for row in body]

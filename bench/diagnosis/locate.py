@@ -128,8 +128,11 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
                                        ["cooling", "heating"], (br > 0).astype(int))
     seq = bm(data.seq_in_sweep)
     lv = _levels(seq, 10)
-    out["sequence_order"] = (_by_levels("sequence_order", seq, lv, "dwell {:g}") if lv is not None
-                             else _quantiles("sequence_order", seq, 5, "{:.0f}"))
+    if lv is not None:
+        out["sequence_order"] = _by_levels("sequence_order", seq, lv, "dwell {:g}")
+    else:
+        out["sequence_order"] = _quantiles("sequence_order", seq, 5, "{:.0f}")
+        out["sequence_order"].labels = ["dwells " + lab for lab in out["sequence_order"].labels]
     if data.angle is not None:
         mid = data.angle[data.block_start + data.block_n // 2]
         slow = np.abs(omega) * data.block_n / data.rate_hz < SLOW_TURN_DEG
