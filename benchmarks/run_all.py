@@ -4,7 +4,8 @@ Not part of `make test`. Figures: full paper campaign dry run (simulated/wall ra
 relative to generating the same samples in-process with no transport), fit + report time and
 peak memory on that campaign, DAQ stream throughput over a pty, run-store write rate, and the
 round-trip latency of a chamber register read and a rate-table query, a 16-DUT fixture's dry run
-and lot report against one DUT's (benchmarks/fixture.py), and lot re-analysis throughput and
+and lot report against one DUT's, its diagnosis of all 16 DUTs against one's (benchmarks/fixture.py),
+and lot re-analysis throughput and
 speed-up and a campaign as Parquet vs CSV.gz (benchmarks/lot.py).
 """
 

@@ -79,6 +79,15 @@ def test_dps_fields_are_mv_over_the_fitted_scale_factor_and_the_summary_says_it(
     f = res["findings"][0]
     assert f["heldout_rms_before_dps"] == pytest.approx(0.248 / k)
     assert "60…180 s" in f["where"] and f"{0.69 / k:+.3g} ± {0.02 / k:.2g} °/s" in f["where"]
+    # the JSON contract example in docs/effects.md names only °/s keys the tool writes
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "effects.md").read_text()
+    example = json.loads(doc.split("```json\n", 1)[1].split("```", 1)[0])
+    assert set(example["scale_factor"]) <= set(res["scale_factor"])
+    assert set(example["summary"]) <= set(res["summary"])
+    assert {k for k in example["findings"][0] if k.endswith("_dps")} <= set(f)
+    assert {k for k in example["baseline"] if k.endswith("_dps")} <= set(res["baseline"])
     text = res["summary"]["text"]
     assert text.startswith("Missing from the simulation: a warm-up transient after power-on")
     assert f"{0.69 / k:.3g} °/s" in text and f"{0.25 / k:.3g} °/s" in text and f"{0.203 / k:.3g} °/s" in text
