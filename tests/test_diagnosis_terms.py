@@ -12,6 +12,10 @@ import numpy as np
 import pytest
 from rich.console import Console
 
+import bench.analysis.pipeline  # noqa: F401  (what the CLI imports when it first runs: at collection, not in a test)
+import bench.analysis.static  # noqa: F401
+import bench.guardian  # noqa: F401
+import bench.outputs  # noqa: F401
 from bench.cli import main
 from bench.diagnosis.locate import VARIABLES
 from bench.diagnosis.userterms import add_user_terms, dps_key, fitted_scale_factor
@@ -163,6 +167,10 @@ def test_dut_all_reads_the_recording_once_and_diagnoses_every_dut(tmp_path, monk
     reads.clear()
     assert main(["diagnose", str(csv), "--dut", "2", "--json", str(out), "--json-stdout"]) == 0
     assert len(reads) == 1 and json.loads(out.read_text())["dut"] == 2  # one DUT: an object, as before
+    from bench.diagnosis import diagnose_path
+
+    reads.clear()
+    assert [r["json"]["dut"] for r in diagnose_path(csv, dut="all")] == [1, 2, 3] and len(reads) == 1
 
 
 # -- on a real diagnosis ----------------------------------------------------------------------

@@ -474,8 +474,16 @@ def save_model_text(result: dict, source: str) -> str:
     return "\n".join(head) + "\n" + yaml.safe_dump(result["augmented_sim_config"], sort_keys=False)
 
 
-def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | None = None) -> dict:
-    """Diagnose a run store or recording CSV against the paper model or the sim config ``model``."""
+def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | str | None = None) -> dict | list[dict]:
+    """Diagnose a run store or recording CSV against the paper model or the sim config ``model``.
+
+    ``dut``: a channel or serial (None: the only DUT; several are refused, exit 2), or ``"all"`` for a list
+    of every DUT's result. The input is read once (`bench.fixture.duts_recording`) and split by DUT once."""
+    from bench.diagnosis.many import split_by_dut
+    from bench.fixture import ALL, duts_recording
+
     model_dict = load_model(model) if model is not None else None
-    rec = load_input(path)
-    return diagnose_recording(rec, model_dict, dut)
+    rec, slots = duts_recording(path, dut)
+    parts = split_by_dut(rec, [s.channel for s in slots])
+    results = [diagnose_recording(parts[s.channel], model_dict, s.channel) for s in slots]
+    return results if dut == ALL else results[0]
