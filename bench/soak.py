@@ -87,7 +87,7 @@ def run_stability_soak(engine: "Engine", step: "Soak") -> None:
             now = engine.clock.now()
             if use_dut:
                 seq_to = int(math.floor((now - t0) * rate))
-                block = daq.collect(seq_next, seq_to)
+                block = engine.collect(seq_next, seq_to)
                 seq_next = seq_to + 1
                 daq.discard_before(seq_next)
                 engine.note_frames(t0 + float(block.seq[-1]) / rate if len(block.seq) else None)

@@ -26,9 +26,9 @@ SMOKE = ROOT / "procedures" / "smoke.yaml"
 
 
 def run_smoke(tmp_path: Path, name: str, seed: int = 1, before=None, settings: dict | None = None,
-              bench_overrides: dict | None = None):
+              bench_overrides: dict | None = None, procedure: Path = SMOKE):
     """The smoke procedure on the simulated bench, in process; ``settings`` patch the procedure's sections."""
-    plan = load_procedure(SMOKE)
+    plan = load_procedure(procedure)
     for section, values in (settings or {}).items():
         plan.settings[section].update(values)
     clock = VirtualClock()
@@ -117,6 +117,99 @@ def test_abort_mid_dwell_leaves_hardware_safe(tmp_path):
     status, store, state, _ = run_smoke(tmp_path, "abort", before=arm)
     assert status == "aborted"
     assert len(store.dwells()) == 3  # the interrupted dwell is not stored half-done
+    assert_safe(state)
+
+
+STABLE_SOAK = {"mode": "stable", "signal": "dut", "min": "1 min", "max": "10 min", "window": "2 min"}
+
+
+@pytest.mark.parametrize("soak, step, offset_s", [
+    (None, 11, 60.0),    # set_temperature: the chamber ramping from 25 to 30 °C
+    (None, 1, 45.0),     # soak (fixed)
+    (STABLE_SOAK, 1, 45.0),  # soak (stability criterion on the DUT signal: the engine collects its stream)
+    (None, 2, None),     # dut_power on
+    (None, 3, 0.5),      # dwell: the table accelerating
+    (None, 3, 12.0),     # dwell: settle and dwell
+    (None, 8, 0.5),      # table_stop: the table decelerating
+    (None, 9, None),     # dut_power off
+    (None, 10, 30.0),    # stand
+])
+def test_an_abort_during_any_step_begins_the_safe_state_within_one_monitor_interval(tmp_path, soak, step, offset_s):
+    """Item 1 of issue 20: the wait primitives raise the abort themselves, so no step can wait it out.
+
+    The abort comes ``offset_s`` of bench time into the step (None: as the step starts); the safe
+    state must begin within one monitor interval of bench time, with at most one monitor row between.
+    """
+    procedure = SMOKE
+    if soak is not None:
+        doc = yaml.safe_load(SMOKE.read_text())
+        doc["soak"] = soak
+        procedure = tmp_path / "stable.yaml"
+        procedure.write_text(yaml.safe_dump(doc))
+    seen: dict = {}
+
+    def arm(engine, sim):
+        event, safe_state = engine.store.event, engine.safe_state
+
+        def abort(t):
+            if "abort" not in seen:
+                seen["abort"] = t
+                engine.request_abort()
+
+        def on_event(t, kind, message, step_index=None, **ctx):
+            event(t, kind, message, step_index, **ctx)
+            if kind == "step_start" and step_index == step:
+                seen["start"] = t
+                if offset_s is None:
+                    abort(t)
+
+        def on_clock(t0, t1):
+            if offset_s is not None and "start" in seen and t1 >= seen["start"] + offset_s:
+                abort(t1)
+
+        def safe():
+            seen.setdefault("safe", engine.clock.now())
+            safe_state()
+
+        engine.store.event, engine.safe_state = on_event, safe
+        engine.clock.subscribe(on_clock)
+
+    status, store, state, engine = run_smoke(tmp_path, "abort", before=arm, procedure=procedure)
+    assert status == "aborted" and store.meta("status_message") == "abort requested"
+    assert "abort" in seen, "the abort was never sent: the step did not last that long"
+    assert 0.0 <= seen["safe"] - seen["abort"] <= engine.monitor_interval
+    rows_after = [r for r in store.monitor_rows() if r[0] > seen["abort"]]
+    assert len(rows_after) <= 1
+    assert not [e for e in store.events("step_start") if e["t_bench"] > seen["abort"]]  # no later step begins
+    assert_safe(state)
+
+
+def test_an_abort_while_paused_between_steps_starts_no_further_step(tmp_path):
+    """Paused before the set-temperature step, then aborted: the run goes safe; the step never starts."""
+    seen: dict = {}
+
+    def arm(engine, sim):
+        event = engine.store.event
+
+        def on_event(t, kind, message, step_index=None, **ctx):
+            event(t, kind, message, step_index, **ctx)
+            if kind == "step_end" and step_index == 10:
+                engine.pause()
+            if kind == "pause":
+                seen["paused"] = t
+
+        def on_clock(t0, t1):
+            if "paused" in seen and t1 >= seen["paused"] + 90.0 and "abort" not in seen:
+                seen["abort"] = t1
+                engine.request_abort()
+
+        engine.store.event = on_event
+        engine.clock.subscribe(on_clock)
+
+    status, store, state, _ = run_smoke(tmp_path, "abort-paused", before=arm)
+    assert status == "aborted" and "abort" in seen
+    assert not [e for e in store.events("step_start") if e["step"] == 11]
+    assert not store.events("resume")  # an abort is not a resume
     assert_safe(state)
 
 

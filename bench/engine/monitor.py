@@ -3,7 +3,12 @@ requests and the installed interlocks.
 
 It is a part of ``Engine`` (``bench.engine.runner``), kept apart so that the step logic reads on
 its own. Step handlers (``bench.engine.steps``, ``bench.soak``) use the public methods only:
-``tick``, ``wait``, ``command``, ``read``, ``check_samples``, ``check_requests``, ``log``.
+``tick``, ``wait``, ``sleep``, ``monitor``, ``collect``, ``command``, ``read``, ``check_samples``,
+``check_requests``, ``log``.
+
+An abort is raised by the wait primitives themselves (``sleep``, ``monitor``, ``collect``, and so
+everything built on them), as a RunEngine interrupts at every message: no step handler can keep
+a bench running after the operator asked to stop it, whatever loop it waits in.
 """
 
 from __future__ import annotations
@@ -113,8 +118,7 @@ class Monitor:
         self._holding = True
         try:
             while True:
-                if self.request is Request.ABORT:
-                    raise Interrupted(Request.ABORT)
+                self.honour_abort()
                 held = self.clock.now() - start
                 if held >= timeout:
                     raise SafetyTrip(f"{trip.reason}; not cleared within the pause timeout ({timeout:.0f} s)")
@@ -142,7 +146,7 @@ class Monitor:
         if daq_ok is not None and daq_ok.get("streaming"):  # a dwell's stream, or a soak's on the DUT signal
             last = self.inst.daq.last_seq
             if last >= 0:
-                block = self.inst.daq.collect(max(last - STUCK_SAMPLES + 1, 0), last, timeout_s=0.0)
+                block = self.collect(max(last - STUCK_SAMPLES + 1, 0), last, timeout_s=0.0)
                 if len(block.seq):
                     dut_c = float(np.median(block.temp_c(self.plan.channels[0])[-50:]))
         self.store.monitor(self.clock.now(), self.setpoint, pv, rate, dut_c if dut_c is not None else self.last_dut_temp)
@@ -151,10 +155,26 @@ class Monitor:
         return self.readings(chamber_c=pv, table_dps=rate, dut_temp_c=dut_c, block=block)
 
     # -- waiting ---------------------------------------------------------------------------------
+    def honour_abort(self) -> None:
+        """Raise ``Interrupted`` if an abort was requested (every wait primitive calls it)."""
+        if self.request is Request.ABORT:
+            raise Interrupted(Request.ABORT)
+
     def sleep(self, seconds: float) -> None:
-        """Let bench time pass (no monitoring); an abort request ends a wait on the wall clock at once."""
+        """Let bench time pass (no monitoring). An abort request ends the wait at once and raises
+        ``Interrupted``, before or after the clock's sleep."""
+        self.honour_abort()
         self.clock.sleep(seconds, wake=self._abort_requested)
         self.progress.t_bench = self.clock.now()
+        self.honour_abort()
+
+    def collect(self, seq_from: int, seq_to: int, timeout_s: float | None = None):
+        """The DAQ stream's samples ``seq_from``…``seq_to`` (waiting for them, bounded by the driver's
+        time-out or ``timeout_s``); an abort request raises ``Interrupted`` before and after the wait."""
+        self.honour_abort()
+        block = self.inst.daq.collect(seq_from, seq_to, timeout_s=timeout_s)
+        self.honour_abort()
+        return block
 
     def tick(self, check_rate: bool = False) -> float | None:
         """One monitor interval: sleep, monitor, honour an abort. Returns the chamber reading."""
@@ -271,7 +291,10 @@ class Monitor:
 
     # -- monitoring ------------------------------------------------------------------------------
     def monitor(self, check_rate: bool = False) -> float | None:
-        """Read the instruments' state, record it, check interlocks and publish progress."""
+        """Read the instruments' state, record it, check interlocks and publish progress.
+
+        An abort request raises ``Interrupted`` first: nothing is read or recorded after it."""
+        self.honour_abort()
         pv = self.read("chamber", self.inst.chamber.temperature)
         rate = self.read("rate table", self.inst.table.rate) if check_rate else self.current_rate
         self._pet_watchdogs(check_rate)
@@ -312,8 +335,7 @@ class Monitor:
     # -- requests --------------------------------------------------------------------------------
     def check_requests(self, between_steps: bool) -> None:
         """Honour an abort anywhere, a stop or a pause between steps."""
-        if self.request is Request.ABORT:
-            raise Interrupted(Request.ABORT)
+        self.honour_abort()
         if self.request is Request.STOP and between_steps:
             raise Interrupted(Request.STOP)
         if between_steps and self._pause.is_set():

@@ -265,7 +265,7 @@ class Engine(Monitor):
         stored with its losses flagged.
         """
         seq_from, seq_to = self.seq_at(t_command), self.seq_at(t_end) - 1
-        block = self.inst.daq.collect(seq_from, seq_to)
+        block = self.collect(seq_from, seq_to)
         mask = sum(1 << (c - 1) for c in self.plan.channels)
         self.lost_frames += block.lost
         self.progress.lost_frames = self.lost_frames
