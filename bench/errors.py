@@ -72,6 +72,10 @@ class CommLost(CommTimeout):
     """The port itself failed (EIO, unplugged cable, a vanished USB adapter): the instrument is unreachable."""
 
 
+class GarbledReply(CommTimeout):
+    """Replies that could not be decoded or parsed, however often asked: a failure to talk, as silence is."""
+
+
 def is_comm_failure(exc: BaseException) -> bool:
     """A failure to talk (silence, garbled replies, a lost port) rather than an instrument refusing or faulting."""
     return isinstance(exc, CommTimeout)

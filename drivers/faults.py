@@ -27,6 +27,8 @@ FAULT_KINDS = {
     "unplugged_chamber": "chamber",
     "cooling_failure": "chamber",
     "stuck_temp_sensor": "daq",
+    "psu_no_reply": "psu",
+    "psu_garbage": "psu",
 }
 
 # named setups: lists of (kind, at_s, duration_s, count)
@@ -45,7 +47,7 @@ NAMED_SETUPS: dict[str, list[tuple[str, float, float | None, int]]] = {
 REQUEST_FAULT_WINDOW_S = 120.0  # a request fault hits requests within this long after its time, or none
 
 REQUEST_KINDS = {"modbus_timeout", "modbus_exception", "drop_connection", "serial_garbage", "serial_no_reply",
-                 "table_trip", "daq_bad_crc", "daq_no_reply"}
+                 "table_trip", "daq_bad_crc", "daq_no_reply", "psu_no_reply", "psu_garbage"}
 
 
 @dataclass

@@ -52,7 +52,7 @@ class SimulatedBench:
         self.daq = DaqDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
         # the SCPI scanner and supply: the same DUTs, read and powered the way a lab's own instruments do
         self.scanner = ScannerDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
-        self.supply = SupplyDouble(self.dut_model, clock, world_lock=self.world_lock)
+        self.supply = SupplyDouble(self.dut_model, clock, world_lock=self.world_lock, faults=self.faults)
         clock.subscribe(self._track_branch)
 
     def _track_branch(self, t0: float, t1: float) -> None:

@@ -294,3 +294,35 @@ def test_collect_from_a_scanner_that_stops_answering_counts_the_samples_lost(sim
     assert first == 19 and list(block.seq) == list(range(20)) and block.lost == 10
     assert any("reading memory not read" in m for m in faults)
     scan.close()
+
+
+def test_a_reply_with_non_ascii_bytes_is_garbled_retried_then_a_comm_failure(sim):
+    """Item 3 of issue 20: a non-ASCII reply crashed the run (UnicodeDecodeError). It is a garbled
+    reply: asked again on a fresh connection, and if it stays garbled, a communication failure."""
+    from bench.errors import GarbledReply, is_comm_failure
+    from drivers.faults import FaultEvent
+
+    faults = []
+    sim.faults.events.append(FaultEvent("psu_garbage", 0.0, None, 1))
+    psu = supply_driver(sim, retries=2, on_fault=lambda k, m: faults.append(m))
+    assert "E36312A" in psu.identify()  # the garbled *IDN? answer was asked again
+    assert len(faults) == 1 and "garbled" in faults[0] and "0xb0" in faults[0]
+    sim.faults.events.append(FaultEvent("psu_garbage", 0.0, None, 10**6))
+    with pytest.raises(GarbledReply) as err:
+        psu.readback()
+    assert is_comm_failure(err.value) and len(faults) == 1 + 3
+    psu.close()
+
+
+def test_an_unreadable_answer_is_garbled_too(sim):
+    """Printable but malformed (an error-queue entry that is none, a count that is no number): retried."""
+    from bench.errors import GarbledReply
+
+    scan = scanner_driver(sim, retries=1)
+    scan.identify()
+    orig = sim.scanner.next_error
+    sim.scanner.next_error = lambda: "what?"
+    with pytest.raises(GarbledReply):
+        scan.session.check("test")
+    sim.scanner.next_error = orig
+    scan.close()

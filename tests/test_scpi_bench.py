@@ -202,3 +202,24 @@ def test_docs_example_config_validates_and_every_declared_command_is_documented(
         assert f"`{head}" in doc, f"docs/scpi-instruments.md does not list {head}"
     readme = (ROOT / "README.md").read_text()
     assert "tests/interop/scpi_scan.py" in readme and "--daq scpi --dut-power scpi" in readme
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("count, status", [(2, "completed"), (10**6, "unsafe")])
+def test_a_supply_answering_non_ascii_bytes_is_retried_then_comm_loss_never_a_crash(tmp_path, count, status):
+    """Item 3 of issue 20: a few garbled replies are retried (the run completes); a supply that only
+    answers garbage trips the comm-loss interlock, and its DUT power cannot be read back: unsafe (exit 3)."""
+    from drivers.faults import FaultEvent
+
+    def garble(engine, sim):
+        sim.faults.events.append(FaultEvent("psu_garbage", 600.0, None, count))
+    result, store, state, engine, _ = run_smoke(tmp_path, "garbled", "box", "scpi", before=garble)
+    assert result == status, store.meta("status_message")
+    faults = [e for e in store.events("fault") if "garbled" in e["message"]]
+    assert faults, [e["message"] for e in store.events("fault")][:5]
+    if status == "unsafe":
+        assert store.meta("status_before_alarm") == "aborted"
+        assert any("comm" in e["message"] for e in store.events("interlock"))
+        power = next(a for a in engine.safe_outcome.actions if a.name == "DUT power")
+        assert not power.verified
+        assert not [e for e in store.events("error") if "internal error" in e["message"]]

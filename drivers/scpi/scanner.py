@@ -24,7 +24,7 @@ from drivers.daq import protocol as P
 from drivers.daq.driver import SampleBlock
 from drivers.scpi.commands import SCANNER
 from drivers.scpi.scpi import parse_definite_block
-from drivers.scpi.visa import ScpiSession, SessionInstrument
+from drivers.scpi.visa import ScpiSession, SessionInstrument, integer
 
 MAX_REMOVE = 50_000  # readings fetched by one DATA:REM? (a few MB of text at most)
 POLL_S = 0.05  # wall-clock pause between reads of reading memory while waiting for a sample
@@ -105,7 +105,7 @@ class ScannerDriver(SessionInstrument):
         s.send("trigger_interval", interval_s=1.0 / self.rate_hz)
         s.send("endless_scan")
         s.check("scan configuration")
-        listed = parse_definite_block(s.ask("scan_list_query").strip())
+        listed = s.ask("scan_list_query", parse=lambda text: parse_definite_block(text.strip()))
         if listed != "(@" + ",".join(map(str, self.scan_list)) + ")":
             raise ProtocolError(self.name, f"scan list reads back {listed}", f"expected {self.scan_list}")
         self._clear_stream()
@@ -121,7 +121,7 @@ class ScannerDriver(SessionInstrument):
     def status(self) -> dict:
         """Whether a scan is in progress (read back from the instrument), the rate, the sweeps received."""
         self._drain()
-        condition = int(float(self.session.ask("operation_condition")))
+        condition = self.session.ask("operation_condition", parse=integer)
         return {"sample_rate_hz": self.rate_hz, "streaming": bool(condition & SCAN_IN_PROGRESS),
                 "frames_sent": self.scans_received}
 
@@ -144,24 +144,30 @@ class ScannerDriver(SessionInstrument):
         if not self.streaming:
             return
         for _ in range(100):
-            n = int(float(self.session.ask("points")))
+            n = self.session.ask("points", parse=integer)
             if n <= 0:
                 return
-            text = self.session.ask("remove", count=min(n, MAX_REMOVE))
-            self._add_readings(text)
+            self._add_readings(self.session.ask("remove", parse=self._readings, count=min(n, MAX_REMOVE)))
             if n <= MAX_REMOVE:
                 return
 
-    def _add_readings(self, text: str) -> None:
+    def _readings(self, text: str) -> np.ndarray:
+        """A ``DATA:REM?`` answer as (reading, time, channel) rows; ``ValueError`` (counted) if it is not one."""
         try:
             fields = np.array(text.strip().split(","), dtype=float)
+            if fields.size % 3:
+                raise ValueError(f"{fields.size} fields, expected reading,time,channel triples")
+            if not np.isfinite(fields).all():
+                raise ValueError("a field that is not a finite number")
+            r = fields.reshape(-1, 3)
+            if (r[:, 1] < 0).any() or (r[:, 1] > 1e9).any():
+                raise ValueError("a time stamp outside 0…1e9 s")
         except ValueError:
             self.parse_stats.bad_values += 1
-            raise ProtocolError(self.name, "DATA:REM? answer", f"not numbers: {text[:60]!r}") from None
-        if fields.size % 3:
-            self.parse_stats.bad_values += 1
-            raise ProtocolError(self.name, "DATA:REM? answer", f"{fields.size} fields, expected reading,time,channel triples")
-        r = fields.reshape(-1, 3)
+            raise
+        return r
+
+    def _add_readings(self, r: np.ndarray) -> None:
         period = 1.0 / self.rate_hz
         k = np.rint(r[:, 1] / period)
         readings = np.concatenate([self._pending, np.stack([k, r[:, 2], r[:, 0]], axis=1)])

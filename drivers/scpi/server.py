@@ -141,7 +141,8 @@ class _Handler(socketserver.StreamRequestHandler):
                     continue
                 answer = server.instrument.handle_line(text)
                 if answer is not None:
-                    self.wfile.write(answer.encode("ascii", "replace") + b"\n")
+                    # U+0080…U+00FF go out as those bytes: a double's fault may send non-ASCII bytes
+                    self.wfile.write(answer.encode("latin-1", "replace") + b"\n")
                     self.wfile.flush()
         except (ConnectionError, OSError):
             return

@@ -10,9 +10,10 @@ its terminals measure below ``off_below_v``.
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
-from bench.errors import InstrumentError, ProtocolError
+from bench.errors import InstrumentError
 from drivers.scpi.commands import SUPPLY
 from drivers.scpi.visa import ScpiSession, SessionInstrument
 
@@ -74,15 +75,14 @@ class SupplyDriver(SessionInstrument):
         return {ch: (bool(states[i]), volts[i], amps[i]) for i, ch in enumerate(self.outputs)}
 
     def _values(self, command: str, outs: list[int]) -> list[float]:
-        text = self.session.ask(command, outputs=outs)
-        try:
+        """One finite number per output (a garbled answer is asked again, then ``GarbledReply``)."""
+        def parse(text: str) -> list[float]:
             values = [float(x) for x in text.strip().split(",")]
-        except ValueError:
-            raise ProtocolError(self.name, f"{SUPPLY[command].template.split()[0]} answer", repr(text[:60])) from None
-        if len(values) != len(outs):
-            raise ProtocolError(self.name, f"{SUPPLY[command].template.split()[0]} answer",
-                                f"{len(values)} values for {len(outs)} outputs")
-        return values
+            if len(values) != len(outs) or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{len(values)} values for {len(outs)} outputs, or one not finite")
+            return values
+
+        return self.session.ask(command, parse=parse, outputs=outs)
 
     def powered(self) -> dict[int, bool]:
         """DUT channel → powered, as read back: on, or off but still measuring ``off_below_v`` or more."""

@@ -166,9 +166,14 @@ class SupplyDouble(ScpiInstrument):
         return m.params[0]
 
     def handle_line(self, line: str) -> str | None:
-        if self.faults is not None and self.faults.take("psu", self.clock.now()) == "psu_no_reply":
+        asks = "?" in line  # a reply fault hits a message that is answered
+        fault = self.faults.take("psu", self.clock.now()) if self.faults is not None and asks else None
+        if fault == "psu_no_reply":
             return None
-        return super().handle_line(line)
+        answer = super().handle_line(line)
+        if fault == "psu_garbage" and answer is not None:
+            return "\xb0\xff" + answer[1:]  # bytes 0xB0 0xFF: not ASCII (a noisy line, a wrong baud rate on a bridge)
+        return answer
 
     def close(self) -> None:
         self.server.close()

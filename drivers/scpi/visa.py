@@ -4,23 +4,63 @@ the error queue checked, time-outs retried on a fresh connection.
 After a time-out the connection is closed and opened again (a late answer must never be taken
 for the answer to the next query), and the instrument is identified again before the command is
 resent: a different instrument on the address is refused.
+
+A reply is bytes until this module has read it: one that is not printable ASCII, or that the
+query's parser (``ask(..., parse=...)``) cannot read, is a garbled reply, retried on a fresh
+connection like a time-out; still garbled after the retries, it is ``GarbledReply``, a
+communication failure (the engine's comm-loss path), never a crash.
 """
 
 from __future__ import annotations
 
+import math
 import re
-from typing import Callable
+from typing import Callable, TypeVar
 
 import pyvisa
 from pyvisa import constants
 
-from bench.errors import CommLost, CommTimeout, InstrumentError, ProtocolError
+from bench.errors import CommLost, CommTimeout, GarbledReply, InstrumentError, ProtocolError
 from drivers.scpi.commands import CommandSet
 
 BACKEND = "@py"  # pyvisa-py: pure Python, no vendor VISA library needed
 MAX_ERRORS = 32  # SYST:ERR? read at most this often in one check (the queue holds 20 on the DAQ970A)
 ERROR_ENTRY = re.compile(r'^\s*([+-]?\d+)\s*,\s*"(.*)"\s*$', re.DOTALL)
 _rm: pyvisa.ResourceManager | None = None
+T = TypeVar("T")
+
+
+class _Garbled(Exception):
+    """A reply this module cannot read (retried; ``GarbledReply`` once the retries are spent)."""
+
+
+def decode_reply(raw: bytes) -> str:
+    """The text of one reply line (terminator removed); ``ValueError`` unless it is printable ASCII."""
+    body = raw[:-1] if raw.endswith(b"\n") else raw
+    body = body[:-1] if body.endswith(b"\r") else body
+    try:
+        text = body.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"byte 0x{body[exc.start]:02x} at offset {exc.start}") from None
+    if not text.isprintable():
+        raise ValueError(f"control characters in {text[:60]!r}")
+    return text
+
+
+def integer(text: str) -> int:
+    """An NR1/NR3 answer (``+1.60000000E+01``) as an integer; ``ValueError`` if it is not a finite whole number."""
+    value = float(text)
+    if not math.isfinite(value) or value != int(value):
+        raise ValueError(f"not a whole number: {text[:40]!r}")
+    return int(value)
+
+
+def error_entry(text: str) -> tuple[int, str]:
+    """A ``SYST:ERR?`` answer (``-113,"Undefined header"``) as (code, message); ``ValueError`` otherwise."""
+    m = ERROR_ENTRY.match(text)
+    if not m:
+        raise ValueError(f'{text[:60]!r}, expected <code>,"<message>"')
+    return int(m.group(1)), m.group(2)
 
 
 def resource_manager() -> pyvisa.ResourceManager:
@@ -87,25 +127,26 @@ class ScpiSession:
         """Write a declared command (a set command: no answer)."""
         self._exchange(name, values)
 
-    def ask(self, name: str, **values) -> str:
-        """Write a declared query and return its answer line."""
-        return self._exchange(name, values)
+    def ask(self, name: str, parse: Callable[[str], T] | None = None, **values):
+        """Write a declared query and return its answer line, or what ``parse`` reads from it.
+
+        ``parse`` raises ``ValueError`` (or ``ProtocolError``) on an answer it cannot read: that
+        answer is garbled, and the query is asked again.
+        """
+        return self._exchange(name, values, parse=parse)
 
     def check(self, what: str) -> None:
         """Read the error queue until ``+0``; raise naming every error found (the queue is left empty)."""
         errors = []
         for _ in range(MAX_ERRORS):
-            entry = self.ask("next_error").strip()
-            m = ERROR_ENTRY.match(entry)
-            if not m:
-                raise ProtocolError(self.name, f"SYST:ERR? answer {entry[:60]!r}", 'expected <code>,"<message>"')
-            if int(m.group(1)) == 0:
+            code, message = self.ask("next_error", parse=lambda text: error_entry(text.strip()))
+            if code == 0:
                 break
-            errors.append(f"{int(m.group(1)):+d} {m.group(2)}")
+            errors.append(f"{code:+d} {message}")
         if errors:
             raise ProtocolError(self.name, f"{what}: the instrument reported an error", "; ".join(errors))
 
-    def _exchange(self, name: str, values: dict, identifying: bool = False) -> str:
+    def _exchange(self, name: str, values: dict, identifying: bool = False, parse: Callable[[str], object] | None = None):
         command = self.commands[name]  # KeyError: not a declared command
         if self.identity is None and not identifying:
             raise InstrumentError(self.name, f"{name} before identification", "nothing is sent before *IDN?")
@@ -116,31 +157,49 @@ class ScpiSession:
         if self._inst is None:
             raise InstrumentError(self.name, "not open")
         last = ""
+        garbled = False
         for attempt in range(self.retries + 1):
             try:
                 if attempt:
                     self._reconnect()
                 self.sent.append(text)
-                if command.query:
-                    return self._raw_query(text)
-                self._inst.write(text)
-                return ""
+                if not command.query:
+                    self._inst.write(text)
+                    return ""
+                answer = self._raw_query(text)
+                if parse is None:
+                    return answer
+                try:
+                    return parse(answer)
+                except (ValueError, ArithmeticError, ProtocolError) as exc:
+                    raise _Garbled(f"unreadable answer {answer[:60]!r} ({exc})") from None
+            except _Garbled as exc:
+                last, garbled = f"garbled reply: {exc}", True
             except pyvisa.VisaIOError as exc:
+                garbled = False
                 timeout = exc.error_code == constants.StatusCode.error_timeout
                 last = "no answer (time-out)" if timeout else str(exc)
             except ProtocolError:
                 raise
             except (pyvisa.Error, OSError, AttributeError, InstrumentError) as exc:  # closed socket, session gone
-                last = f"connection lost ({exc})"
+                last, garbled = f"connection lost ({exc})", False
             self.on_fault(f"{self.name}_comm", f"{self.name}: {text}: {last} (attempt {attempt + 1})")
+        if garbled:
+            raise GarbledReply(self.name, f"{text}: garbled reply, {self.retries + 1} times", last)
         if "connection lost" in last:
             raise CommLost(self.name, f"{text} failed after {self.retries + 1} attempts", last)
         raise CommTimeout(self.name, f"{text} failed after {self.retries + 1} attempts", last)
 
     def _raw_query(self, text: str) -> str:
+        """Write a query and read its answer line as bytes; ``_Garbled`` unless it is printable ASCII."""
         if self._inst is None:
             raise InstrumentError(self.name, "not open")
-        return self._inst.query(text)
+        self._inst.write(text)
+        raw = self._inst.read_raw()
+        try:
+            return decode_reply(raw)
+        except ValueError as exc:
+            raise _Garbled(str(exc)) from None
 
 
 class SessionInstrument:
