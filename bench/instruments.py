@@ -203,7 +203,7 @@ def chamber_driver(bench: dict, clock: Clock | None, on_fault: Callable[[str, st
     return ChamberDriver(c["map"], transport=c["transport"], host=c["host"], port=c["port"], unit=c["unit"],
                          baudrate=c["baudrate"], parity=c["parity"], stopbits=c["stopbits"], timeout_s=c["timeout"],
                          retries=c["retries"] if retries is None else retries,
-                         backoff=clock.sleep if clock else None, on_fault=on_fault)
+                         backoff=clock.sleep if clock else None, on_fault=on_fault, clock=clock)
 
 
 def table_driver(bench: dict, clock: Clock | None, on_fault: Callable[[str, str], None] | None,

@@ -50,7 +50,7 @@ def test_chamber_server_refuses_writes_to_undeclared_or_readonly_registers(sim):
 
 def test_second_register_map_drives_the_same_model(sim):
     double = ChamberDouble(sim.chamber_model, "ezt570i")
-    drv = ChamberDriver("ezt570i", port=double.port).open()
+    drv = ChamberDriver("ezt570i", port=double.port, clock=sim.clock).open()
     try:
         drv.set_setpoint(40.0)
         sim.clock.advance(3600)
@@ -61,6 +61,35 @@ def test_second_register_map_drives_the_same_model(sim):
         assert sim.plant.setpoint_c == 25.0 and sim.chamber_model.profile_state == 0
         with pytest.raises(InputError):
             drv.write("process_value", 1.0)
+        assert double.gap_violations == 0
+    finally:
+        drv.close()
+        double.close()
+
+
+def test_the_ezt570i_message_gap_is_kept_on_the_driver_s_clock(sim):
+    """Item 13 of issue 20: the map's 203 ms between messages, declared, is kept (on the virtual clock:
+    no real sleep), and the double rejects a message that comes sooner, as the controller does."""
+    double = ChamberDouble(sim.chamber_model, "ezt570i")
+    faults = []
+    drv = ChamberDriver("ezt570i", port=double.port, clock=sim.clock, retries=0,
+                        on_fault=lambda k, m: faults.append(m)).open()
+    try:
+        t0 = sim.clock.now()
+        for _ in range(5):
+            drv.temperature()
+        drv.set_setpoint(30.0)
+        sim.clock.advance(1.0)  # time that passed anyway counts towards the gap
+        drv.setpoint()
+        assert double.gap_violations == 0 and faults == []
+        # 7 messages: each waited the gap after the one before, but the one after the 1 s that passed
+        assert sim.clock.now() - t0 >= drv.map.min_message_gap_s * 6 + 1.0 - 1e-6
+        # a client that does not keep the gap is refused by the double
+        raw = ChamberDriver("ezt570i", port=double.port, retries=0)
+        raw.client.connect()
+        rr = raw.client.read_holding_registers(61, count=1, device_id=1)
+        assert rr.isError() and rr.exception_code == 6 and double.gap_violations == 1
+        raw.close()
     finally:
         drv.close()
         double.close()

@@ -3,17 +3,22 @@
 Every access goes through the map: reads are scaled (implied decimals or a fixed scale) and typed;
 writes are refused before anything is sent unless the map declares the register writable and the
 value fits its limits. Transient communication errors are retried with backoff and reconnection.
+A map's ``min_message_gap_s`` (the EZT-570i asks for 203 ms) is kept between the end of one
+message's reply and the next request, on the driver's clock (the bench clock: virtual in dry runs
+and tests; the wall clock when the driver has none).
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 from typing import Callable
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
+from bench.clock import Clock
 from bench.errors import CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.chamber.registermap import Register, RegisterMap, load_map
 
@@ -41,8 +46,12 @@ class ChamberDriver:
     def __init__(self, register_map: str | RegisterMap = "watlow_f4", transport: str = "tcp", host: str = "127.0.0.1",
                  port: int | str = 502, unit: int | None = None, baudrate: int = 9600, parity: str = "N",
                  stopbits: int = 1, timeout_s: float = 1.0, retries: int = 3,
-                 backoff: Callable[[float], None] | None = None, on_fault: Callable[[str, str], None] | None = None):
+                 backoff: Callable[[float], None] | None = None, on_fault: Callable[[str, str], None] | None = None,
+                 clock: Clock | None = None):
         self.map = register_map if isinstance(register_map, RegisterMap) else load_map(register_map)
+        self._now = clock.now if clock is not None else time.monotonic
+        self._wait = clock.sleep if clock is not None else time.sleep
+        self._last_message: float | None = None  # when the last reply (or failure) came, on that clock
         self.transport = transport
         self.unit = self.map.default_unit if unit is None else unit
         self.retries = retries
@@ -76,13 +85,25 @@ class ChamberDriver:
             pass
 
     # -- raw access with retries ------------------------------------------------------------------
+    def _keep_message_gap(self) -> None:
+        """Wait until the map's ``min_message_gap_s`` has passed since the last message ended."""
+        gap = self.map.min_message_gap_s
+        if gap and self._last_message is not None:
+            wait = self._last_message + gap - self._now()
+            if wait > 0:
+                self._wait(wait)
+
     def _call(self, what: str, fn: Callable[[], object]):
         last = ""
         for attempt in range(self.retries + 1):
             try:
                 if not self.client.connected:
                     self.client.connect()
-                rr = fn()
+                self._keep_message_gap()
+                try:
+                    rr = fn()
+                finally:
+                    self._last_message = self._now()
             except (ModbusIOException, ConnectionException, ModbusException, OSError) as exc:
                 last = str(exc).strip() or type(exc).__name__
                 self.comm_faults += 1

@@ -3,6 +3,9 @@
 The server (TCP on 127.0.0.1, or RTU over a pty) answers from the same map the driver uses. On
 every request the model is advanced to the clock's time, the registers are refreshed from it, and
 writes are applied to it; registers the map does not declare writable are refused by the server.
+A request that comes sooner than the map's ``min_message_gap_s`` after the previous one (on the
+clock) is rejected, as the real controller drops it: it is not executed, and is answered with
+exception 6 (busy) and counted in ``gap_violations``.
 """
 
 from __future__ import annotations
@@ -119,6 +122,8 @@ class ChamberDouble:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server = None
         self.requests = 0
+        self.gap_violations = 0
+        self._last_request_t: float | None = None
         ready = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, args=(ready,), name=f"chamber-{transport}", daemon=True)
@@ -140,6 +145,11 @@ class ChamberDouble:
             return ExcCodes.ILLEGAL_FUNCTION
         if set_values is None and func_code in (5, 6, 15, 16):
             return None  # pymodbus reads a written register back for the reply: that reply is an echo of the request
+        now = self.model.clock.now()
+        last, self._last_request_t = self._last_request_t, now
+        if last is not None and now - last < self.map.min_message_gap_s - 1e-9:
+            self.gap_violations += 1
+            return ExcCodes.DEVICE_BUSY
         kind = None
         if self.faults is not None:
             with self.model.lock:
