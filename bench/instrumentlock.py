@@ -2,19 +2,22 @@
 
 Serial ports are opened exclusively, but a chamber on Modbus TCP or a SCPI scanner/supply on the
 network accepts any number of clients. So every controller takes, before it identifies anything,
-an ``flock`` on one file per instrument address (``tcp:HOST:PORT`` with the host resolved, or the
-serial device's real path) in a shared lock directory, and writes its record (PID, host, command,
+an ``flock`` on one file per name of each instrument (``lock_keys``: every address of this host is
+one host, ``localhost``; a host name is each of its addresses; a serial device is its real path) in
+a shared lock directory, and writes its record (PID, host, command,
 run) into it for the refusal message. A second controller on this host is refused (exit 2) before
 it sends anything. The guardian inherits the descriptors (``pass_fds``) exactly like the run lock
 (bench/runlock.py), so the bench stays held until it has verified the safe state; in the guardian,
 ``acquire`` finds the inherited lock and reuses it.
 
-Only this host is covered: a controller on another host can still reach a networked instrument.
+Only this host is covered: a controller on another host can still reach a networked instrument
+(docs/faults.md, "One controller per bench").
 """
 
 from __future__ import annotations
 
 import hashlib
+import ipaddress
 import json
 import os
 import re
@@ -37,36 +40,79 @@ class BenchInUse(InstrumentError):
     """Another controller on this host holds one of the bench's instruments: exit 2, nothing sent."""
 
 
-def normalise(address: str) -> str:
-    """``tcp:IP:PORT`` for a Modbus TCP endpoint or a VISA ``TCPIP…::SOCKET`` resource; a serial
-    device's real path; any other resource as written (upper-cased, as VISA compares them)."""
-    m = re.fullmatch(r"(?i)TCPIP\d*::([^:]+)::(\d+)::SOCKET", address.strip())
-    m = m or re.fullmatch(r"tcp:([^:]+):(\d+)", address.strip())
+def _is_local(ip: str) -> bool:
+    """Whether ``ip`` is an address of this host: loopback, unspecified (0.0.0.0, ::), or one a socket binds to."""
+    try:
+        addr = ipaddress.ip_address(ip)
+    except ValueError:
+        return False
+    if isinstance(addr, ipaddress.IPv6Address) and addr.ipv4_mapped is not None:
+        addr = addr.ipv4_mapped
+    if addr.is_loopback or addr.is_unspecified:
+        return True
+    family = socket.AF_INET if addr.version == 4 else socket.AF_INET6
+    try:
+        with socket.socket(family, socket.SOCK_DGRAM) as s:
+            s.bind((str(addr), 0))  # only an address of one of this host's interfaces binds
+        return True
+    except OSError:
+        return False
+
+
+def host_keys(host: str) -> list[str]:
+    """The names of one host for a lock: ``localhost`` for every address of this host, else each address
+    the name resolves to (a name that does not resolve: itself, lower-cased)."""
+    host = host.strip().strip("[]").lower()
+    try:
+        ips = {info[4][0].split("%")[0] for info in socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)}
+    except (OSError, UnicodeError):
+        ips = {host}
+    return sorted({"localhost" if _is_local(ip) else ip for ip in ips})
+
+
+def lock_keys(address: str) -> list[str]:
+    """Every name under which a controller locks the instrument at ``address`` (one or more).
+
+    A Modbus TCP endpoint (``tcp:HOST:PORT``), a pyserial ``socket://`` or ``rfc2217://`` URL and a
+    VISA ``TCPIP…::SOCKET`` resource are ``tcp:H:PORT`` for each H of ``host_keys``; a VISA LAN
+    instrument (``TCPIP…::HOST::DEVICE::INSTR``) is ``lan:H:DEVICE``; a serial device (a path, or a VISA
+    ``ASRL/dev/…::INSTR``) is its real path, so that ``/dev/serial/by-id/…`` is its ``/dev/ttyUSB0``;
+    any other resource as written (upper-cased, as VISA compares them).
+    """
+    text = address.strip()
+    m = (re.fullmatch(r"(?i)TCPIP\d*::([^:]+|\[[^\]]+\])::(\d+)::SOCKET", text)
+         or re.fullmatch(r"tcp:(.+):(\d+)", text) or re.fullmatch(r"(?i)(?:socket|rfc2217)://([^/]+|\[[^\]]+\]):(\d+)/?", text))
     if m:
-        host = m.group(1).lower()
-        try:
-            host = socket.gethostbyname(host)
-        except OSError:
-            pass
-        return f"tcp:{host}:{int(m.group(2))}"
-    if address.startswith("/"):
-        return os.path.realpath(address)
-    return address.strip().upper()
+        return [f"tcp:{h}:{int(m.group(2))}" for h in host_keys(m.group(1))]
+    m = re.fullmatch(r"(?i)TCPIP\d*::([^:]+|\[[^\]]+\])(?:::([^:]+))?::INSTR", text)
+    if m:
+        return [f"lan:{h}:{(m.group(2) or 'inst0').lower()}" for h in host_keys(m.group(1))]
+    m = re.fullmatch(r"(?i)ASRL(/.+)::INSTR", text)
+    if m:
+        return [os.path.realpath(m.group(1))]
+    if text.startswith("/") or text.startswith("."):
+        return [os.path.realpath(text)]
+    return [text.upper()]
+
+
+def normalise(address: str) -> str:
+    """The first of ``lock_keys(address)``: how a refusal names the instrument."""
+    return lock_keys(address)[0]
 
 
 def addresses(bench: dict) -> list[tuple[str, str]]:
-    """(instrument, normalised address) of every instrument a controller of this bench talks to."""
+    """(instrument, lock key) of every instrument a controller of this bench talks to, each name of it."""
     c = bench["chamber"]
-    out = [("chamber", normalise(f"tcp:{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]))),
-           ("rate_table", normalise(str(bench["rate_table"]["port"])))]
+    configured = [("chamber", f"tcp:{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"])),
+                  ("rate_table", str(bench["rate_table"]["port"]))]
     choice = instrument_choice(bench)
     if choice.scanner is not None:
-        out.append(("daq", normalise(choice.scanner.resource)))
+        configured.append(("daq", choice.scanner.resource))
     elif choice.daq is DaqKind.BOX or bench["daq"].get("port"):
-        out.append(("daq", normalise(str(bench["daq"]["port"]))))
+        configured.append(("daq", str(bench["daq"]["port"])))
     if choice.supply is not None:
-        out.append(("dut_power", normalise(choice.supply.resource)))
-    return list(dict.fromkeys(out))
+        configured.append(("dut_power", choice.supply.resource))
+    return list(dict.fromkeys((name, key) for name, address in configured for key in lock_keys(address)))
 
 
 def lock_dir() -> Path:

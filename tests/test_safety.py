@@ -762,3 +762,39 @@ def test_a_second_controller_sharing_networked_instruments_is_refused_and_sends_
     finally:
         a.close()
         b.close()
+
+
+def test_every_name_of_one_instrument_takes_one_lock(tmp_path):
+    """Item 2 of issue 20: `0.0.0.0`, `127.0.0.1`, `localhost`, `::1` and this host's name are one host;
+    a symlink to a serial device (as /dev/serial/by-id/… is) is that device. A second controller
+    naming the instrument otherwise is refused all the same."""
+    import socket
+
+    from bench.instrumentlock import BenchInUse, InstrumentLocks, lock_keys
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # a port no one else's lock uses
+    names = [f"tcp:{h}:{port}" for h in ("127.0.0.1", "0.0.0.0", "localhost", "[::1]", socket.gethostname())]
+    names += [f"TCPIP0::0.0.0.0::{port}::SOCKET", f"socket://localhost:{port}"]
+    assert {tuple(lock_keys(n)) for n in names} == {(f"tcp:localhost:{port}",)}
+    assert lock_keys(f"tcp:192.0.2.7:{port}") == [f"tcp:192.0.2.7:{port}"]  # another host (TEST-NET-1)
+    device = tmp_path / "ttyUSB-fake"
+    device.write_text("")
+    by_id = tmp_path / "usb-FTDI_FT232R_A1B2C3-if00-port0"
+    by_id.symlink_to(device)
+    assert lock_keys(str(by_id)) == lock_keys(str(device)) == lock_keys(f"ASRL{by_id}::INSTR")
+
+    first = InstrumentLocks("runs/first")
+    try:
+        first.acquire("chamber", lock_keys(f"tcp:127.0.0.1:{port}")[0])
+        first.acquire("rate_table", lock_keys(str(device))[0])
+        for name, other in (("chamber", f"tcp:0.0.0.0:{port}"), ("rate_table", str(by_id))):
+            second = InstrumentLocks("runs/second")
+            try:
+                with pytest.raises(BenchInUse, match="runs/first"):
+                    second.acquire(name, lock_keys(other)[0], guardian_wait_s=0.0)
+            finally:
+                second.release()
+    finally:
+        first.release()
