@@ -271,7 +271,10 @@ def test_an_abort_ends_a_wall_clock_wait_at_once_and_releases_a_pace_without_cha
 
 
 def test_an_engine_abort_request_wakes_its_waits(sim, tmp_path):
-    """The request sets the event every monitoring wait is given, so Ctrl-C on hardware acts within the wait."""
+    """The request sets the event every monitoring wait is given, so Ctrl-C on hardware acts within the wait;
+    the wait then raises the abort itself, and no further wait begins."""
+    from bench.engine import Interrupted
+
     proc = tmp_path / "tiny.yaml"
     proc.write_text(TINY)
     bench = bench_from_dict(sim.bench_config())
@@ -285,8 +288,11 @@ def test_an_engine_abort_request_wakes_its_waits(sim, tmp_path):
         engine.sleep(30.0)
         assert seen[-1] is not None and not seen[-1].is_set()
         engine.request_abort()
-        engine.sleep(30.0)
-        assert seen[-1].is_set()
+        assert seen[-1].is_set()  # a wait in progress is woken
+        waits = len(seen)
+        with pytest.raises(Interrupted):
+            engine.sleep(30.0)
+        assert len(seen) == waits
     finally:
         sim.clock.sleep = real_sleep  # type: ignore[method-assign]
         inst.close()
