@@ -42,21 +42,25 @@ GOAL_RIGHT = 0.95
 README_START = "<!-- diagnosis-matrix:start -->"
 README_END = "<!-- diagnosis-matrix:end -->"
 
-# Magnitudes of each part in the matrix: well above the diagnosis' detection limits on the paper
-# campaign (benchmarks/README.md, "Diagnosis power"), small against the signal (R² > 0.9999).
+# Magnitudes of each part in the matrix: small against the signal (R² > 0.9999), and material by the
+# diagnosis' rule (docs/effects.md, "Materiality": a 5 % fall of the held-out RMS of the 10-s block
+# means), which needs what a part leaves after the paper model to be at least about half the 10-s
+# block noise (0.1 mV at 2 mV and 10 Hz), the floor diagnosis_fuzz.py draws from too. Parts that left
+# less on the paper procedure before issue 19 (sense_lag 0.060 mV, sf_mode_split 0.076, warmup 0.083,
+# aging 0.087, sf_asymmetry 0.066, pickoff_gap 0.085, gradient_stress 0.048) are scaled to that floor.
 MAGNITUDES: dict[str, dict[str, float]] = {
-    "sense_lag": {"tau_s": 900.0},
+    "sense_lag": {"tau_s": 1500.0},
     "bias_arrhenius": {"amplitude_mv": 0.3, "activation_ev": 0.3},
-    "sf_mode_split": {"split_hz": 200.0, "split_tc_hz_per_c": 0.4},
-    "warmup": {"electrical_mv": 1.5, "electrical_tau_s": 40.0, "drive_mv": 1.0, "drive_tau_s": 600.0},
+    "sf_mode_split": {"split_hz": 200.0, "split_tc_hz_per_c": 0.55},
+    "warmup": {"electrical_mv": 2.0, "electrical_tau_s": 40.0, "drive_mv": 1.4, "drive_tau_s": 600.0},
     "output_stage": {"knee_mv": 1000.0, "soft_limit_mv": 1500.0, "rail_high_mv": 3640.0},
     "flicker": {"sigma_mv": 0.3, "tau_min_s": 1.0, "tau_max_s": 1e4},
     "random_walk": {"mv_per_sqrt_h": 0.15},
-    "aging": {"bias_mv": 0.3, "tau_s": 36000.0},
-    "sf_asymmetry": {"asymmetry": 1.5e-3, "transition_dps": 2.0},
-    "pickoff_gap": {"gap_rate_dps": 250.0},
+    "aging": {"bias_mv": 0.4, "tau_s": 36000.0},
+    "sf_asymmetry": {"asymmetry": 2.4e-3, "transition_dps": 2.0},
+    "pickoff_gap": {"gap_rate_dps": 235.0},
     "hysteresis": {"bias_mv": 0.3, "width_c": 3.0},
-    "gradient_stress": {"mv_per_c": 1.0},
+    "gradient_stress": {"mv_per_c": 2.2},
     "table_wobble": {"once_mv": 0.3, "twice_mv": 0.1, "phase_deg": 30.0},
     "mount_slip": {"at_h": 20.0, "bias_mv": 0.5},
 }
