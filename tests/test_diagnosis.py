@@ -31,7 +31,8 @@ SEPARATING = "paper-2014-separating"
 NULL_SEEDS = range(100, 120)
 
 # recordings come from the high-fidelity plant (bench/plant.py), never from the library's own apply
-PLANT_WARMUP = {"warmup": {"electrical_mv": 1.5, "electrical_tau_s": 40.0, "drive_mv": 1.0, "drive_tau_s": 600.0}}
+# a material warm-up (docs/effects.md, "Materiality": it improves the held-out prediction by more than 5 %)
+PLANT_WARMUP = {"warmup": {"electrical_mv": 3.0, "electrical_tau_s": 40.0, "drive_mv": 2.0, "drive_tau_s": 600.0}}
 
 
 @lru_cache(maxsize=None)

@@ -22,7 +22,7 @@ from bench.diagnosis.noise import (NoiseModel, Z_CRIT, quantisation_allowance, b
                                    test_lengths, white_ratio_test)
 from bench.diagnosis.gls import HOUR_S
 from bench.diagnosis.selection import (CONFOUND_MARGIN, DELTA_BIC, DETERMINISTIC, MATERIAL_GAIN, Candidate, Confounded,
-                                       Fit, Problem, amplitude_names, confirm_confounded, effect_block_cols, eliminate,
+                                       Fit, Problem, amplitude_names, swap_and_confound, effect_block_cols, eliminate,
                                        forward_select, gyro_from_baseline, make_candidate, rms, shape_uncertainty,
                                        verdict)
 from bench.effects import EFFECTS
@@ -200,12 +200,13 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
 
     # 4. deterministic effects, under the noise model (its walk profiled in every fit)
     pool = [e for e in DETERMINISTIC if e not in given]
-    supported, steps, groups = _select_with_walk(problem, pool)
+    supported, steps, rivals = _select_with_walk(problem, pool)
+    supported, groups = swap_and_confound(problem, supported, rivals)
     walk = _walk_test(problem, supported)  # the noise model's walk, with every supported term in
     final = problem.fit(supported, with_cov=True)
     terms, _ = eliminate(problem, supported, claims=True)  # what is claimed: supported and material
     immaterial = [_immaterial(problem, c, supported, final) for c in supported if all(c is not t for t in terms)]
-    groups = confirm_confounded(problem, terms, groups)
+    groups = [g for g in groups if any(t.effect == g.effects[0] for t in terms)]
     findings = []
     for c in terms:
         others = [t for t in supported if t is not c]
@@ -225,7 +226,8 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
 
     # 6. what is left
     after_noise = noise if noise_finding is not None or "bias_instability" in given else white
-    located_after = locate(final.resid, data, after_noise,
+    claimed = problem.fit(terms, with_cv=False) if len(terms) < len(supported) else final
+    located_after = locate(claimed.resid, data, after_noise,
                            None if (noise_finding is not None or "bias_instability" in given) else noise_test, bins)
     unexplained = [r for r in located_after if r["significant"]]
 
@@ -378,13 +380,13 @@ def _select_with_walk(problem: Problem, pool: list[str]):
     lam = problem.estimate_walk(terms)
     for _ in range(WALK_ROUNDS):
         problem.set_walk(lam)
-        terms, steps, groups = forward_select(problem, pool)
+        terms, steps, rivals = forward_select(problem, pool)
         new = problem.estimate_walk(terms)
         if abs(np.log((new + 1e-9) / (lam + 1e-9))) < np.log(1.5):
             break
         lam = new
     problem.set_walk(lam)
-    return terms, steps, groups
+    return terms, steps, rivals
 
 
 def _immaterial(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit) -> dict:
@@ -443,7 +445,7 @@ def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: d
 def _alternative_text(g: Confounded) -> str:
     others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:]))
     return (f"{g.effects[0]} (weight {g.weights[0]:.2f}) was modelled; {others} fit{'s' if len(g.effects) == 2 else ''} "
-            f"this recording about as well (within {CONFOUND_MARGIN:g} in BIC; confounded on its design): "
+            f"this recording equally well (within {CONFOUND_MARGIN:g} in BIC; confounded on its design): "
             f"{_separating(g.effects)[0]['procedure_change']}")
 
 

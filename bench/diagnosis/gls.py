@@ -73,6 +73,7 @@ class NoiseCovariance:
         ev, self.v = np.linalg.eigh(np.minimum.outer(t_h, t_h) * root[:, None] * root[None, :])
         self.ev = np.maximum(ev, 0.0)
         self.dwell_noise_mv = 1.0 / root  # σ of each dwell's mean offset from the within-dwell noise
+        self.s_mean = float(np.mean(self.s))
 
     # -- the within-dwell factor ------------------------------------------------------------------
     @staticmethod
@@ -131,39 +132,68 @@ class NoiseCovariance:
     def logdet(self, lam: float) -> float:
         return float(np.sum(np.log1p(lam * self.ev))) if lam > 0 else 0.0
 
+    def _at(self, pre, lam: float, nugget: float = 0.0) -> tuple[float, float, np.ndarray]:
+        """−2 log L (scale profiled), the whitened quadratic form and β at walk λ and dwell nugget τ²
+        (independent dwell offsets of variance τ², taken at the median dwell's weight so that the
+        walk's eigenvectors serve both)."""
+        G0, h0, yy0, B, b, ridge = pre
+        extra = lam * self.ev + nugget * self.s_mean
+        if lam > 0 or nugget > 0:
+            w = 1.0 / (1.0 + extra) - 1.0
+            G = G0 + (B * w[:, None]).T @ B
+            h = h0 + B.T @ (w * b)
+            yy = yy0 + float(b @ (w * b))
+        else:
+            G, h, yy = G0, h0, yy0
+        beta = _solve(G + ridge, h)
+        quad = max(yy - float(h @ beta), 1e-300)
+        return self.n * np.log(quad / self.n) + float(np.sum(np.log1p(extra))), quad, beta
+
+    def _pre(self, zw: np.ndarray, yw: np.ndarray):
+        G0 = zw.T @ zw
+        ridge = np.eye(len(G0)) * 1e-12 * (np.trace(G0) / max(len(G0), 1))
+        return G0, zw.T @ yw, float(yw @ yw), self.dwell_coords(zw), self.dwell_coords(yw), ridge
+
     def profile(self, zw: np.ndarray, yw: np.ndarray, walk: bool | float = True) -> Likelihood:
         """The model's likelihood maximised over the coefficients and the noise scale, at the walk
         variance ``walk`` (a number), or maximised over it too (``True``), or without it (``False``)."""
-        n = self.n
-        G0, h0, yy0 = zw.T @ zw, zw.T @ yw, float(yw @ yw)
-        B, b = self.dwell_coords(zw), self.dwell_coords(yw)
-        ridge = np.eye(len(G0)) * 1e-12 * (np.trace(G0) / max(len(G0), 1))
-
-        def at(lam: float) -> tuple[float, float, np.ndarray]:
-            if lam > 0:
-                w = 1.0 / (1.0 + lam * self.ev) - 1.0
-                G = G0 + (B * w[:, None]).T @ B
-                h = h0 + B.T @ (w * b)
-                yy = yy0 + float(b @ (w * b))
-            else:
-                G, h, yy = G0, h0, yy0
-            beta = _solve(G + ridge, h)
-            quad = max(yy - float(h @ beta), 1e-300)
-            return n * np.log(quad / n) + self.logdet(lam), quad, beta
-
-        m2ll0, quad0, beta0 = at(0.0)
-        best = (m2ll0, quad0, beta0, 0.0)
+        pre = self._pre(zw, yw)
+        m2ll0, quad0, beta0 = self._at(pre, 0.0)
         if not isinstance(walk, bool):
-            m2ll, quad, beta = at(float(walk))
+            m2ll, quad, beta = self._at(pre, float(walk))
             return Likelihood(beta, float(walk), m2ll, quad, m2ll0)
+        best = (m2ll0, quad0, beta0, 0.0)
         if walk:
-            res = optimize.minimize_scalar(lambda x: at(float(np.exp(x)))[0], bounds=LOG_LAMBDA_RANGE,
+            res = optimize.minimize_scalar(lambda x: self._at(pre, float(np.exp(x)))[0], bounds=LOG_LAMBDA_RANGE,
                                            method="bounded", options={"xatol": 2e-2})
             lam = float(np.exp(res.x))
-            m2ll, quad, beta = at(lam)
+            m2ll, quad, beta = self._at(pre, lam)
             if m2ll < m2ll0:
                 best = (m2ll, quad, beta, lam)
         return Likelihood(best[2], best[3], best[0], best[1], m2ll0)
+
+    def walk_against_nugget(self, zw: np.ndarray, yw: np.ndarray) -> tuple[float, float]:
+        """The walk's variance by maximum likelihood with a nugget of independent dwell offsets beside
+        it, and its ΔBIC against the nugget alone. A deterministic leftover at single dwells (one rate,
+        one dwell) is a nugget, not a wander: a walk is named only for offsets that persist."""
+        pre = self._pre(zw, yw)
+
+        def nug_only(x: float) -> float:
+            return self._at(pre, 0.0, float(np.exp(x)))[0]
+
+        r0 = optimize.minimize_scalar(nug_only, bounds=LOG_LAMBDA_RANGE, method="bounded", options={"xatol": 2e-2})
+        m2ll_nug = min(float(r0.fun), self._at(pre, 0.0)[0])
+
+        def both(x: np.ndarray) -> float:
+            return self._at(pre, float(np.exp(x[0])), float(np.exp(x[1])))[0]
+
+        starts = [np.array([lw, r0.x]) for lw in (-8.0, -4.0, 0.0)]
+        res = min((optimize.minimize(both, x0, method="Nelder-Mead", options={"xatol": 2e-2, "fatol": 1e-3,
+                                                                                 "maxiter": 200}) for x0 in starts),
+                  key=lambda r: r.fun)
+        lo, hi = LOG_LAMBDA_RANGE
+        lam = float(np.exp(np.clip(res.x[0], lo, hi)))
+        return lam, float(res.fun - m2ll_nug + np.log(self.n))
 
 
 def _gm_block_var(s: float, q: float, m: int) -> float:

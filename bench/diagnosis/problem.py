@@ -130,18 +130,19 @@ class Problem:
 
     def estimate_walk(self, terms: list[Candidate]) -> float:
         """The walk variance (mV² per hour) by maximum likelihood on the residual of ``terms`` with a
-        free offset per power-on: the walk is measured by how the bias wanders within power-ons, so
-        offsets between stages (a bias against temperature, a branch, a step) are never taken for a
-        walk, whatever the model lacks there."""
+        free offset per power-on and independent dwell offsets (a nugget) beside it: the walk is
+        measured by how the bias wanders, persistently, within power-ons, so offsets between stages (a
+        bias against temperature, a branch, a step) and leftovers at single dwells are never taken for
+        a walk, whatever the model lacks there."""
         stage = self.data.block_power_on()
         offsets = [(stage == s).astype(float) for s in np.unique(stage)[1:]]
         X = np.column_stack([self.design(terms)] + offsets) if offsets else self.design(terms)
         Xw = self.cov.within(X)
         norms = np.linalg.norm(Xw, axis=0)
         norms[norms == 0] = 1.0
-        lik = self.cov.profile(Xw / norms, self.cov.within(self.target(terms)), True)
-        self.walk_evidence = float(lik.m2ll - lik.m2ll_no_walk + np.log(self.n))  # ΔBIC of the walk
-        return lik.lam
+        lam, evidence = self.cov.walk_against_nugget(Xw / norms, self.cov.within(self.target(terms)))
+        self.walk_evidence = evidence  # ΔBIC of the walk against independent dwell offsets
+        return lam
 
     def set_walk(self, lam: float) -> None:
         """Every likelihood from now on is at this walk variance (mV² per hour)."""

@@ -154,13 +154,12 @@ def _current(problem: Problem, terms: list[Candidate]) -> Fit:
     return problem.fit(terms)
 
 
-def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], list[Step], list[Confounded]]:
-    """Forward selection with backward elimination; returns the accepted terms, the steps and the
-    confounded sets (each: the finding first, then the effects that fit within the margin)."""
+def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], list[Step], dict[str, set[str]]]:
+    """Forward selection with backward elimination; returns the accepted terms, the steps and, for
+    each term, the other effects that were candidates at the step it was chosen (its rivals)."""
     terms: list[Candidate] = []
     steps: list[Step] = []
-    groups: list[Confounded] = []
-    excluded: set[str] = set()
+    rivals: dict[str, set[str]] = {}
     current = _current(problem, terms)
     for _ in range(MAX_STEPS):
         if len(terms) >= MAX_EFFECTS:
@@ -171,7 +170,7 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         flex_proj = problem.projector(flex) if terms else proj
         verdicts: list[Verdict] = []
         for eff in pool:
-            if eff in excluded or any(t.effect == eff for t in terms):
+            if any(t.effect == eff for t in terms):
                 continue
             judged = [judge(problem, terms, current, c) for c in form_candidates(problem, eff, terms, proj)]
             ok = [v for v in judged if v.passes]
@@ -186,47 +185,45 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
             break
         verdicts.sort(key=lambda v: v.delta_bic)
         best = verdicts[0]
-        rivals = [v for v in verdicts[1:] if v.fit.bic - best.fit.bic < CONFOUND_MARGIN]
-        if rivals:
-            groups.append(Confounded([best.cand.effect] + [v.cand.effect for v in rivals],
-                                     [best.fit.bic] + [v.fit.bic for v in rivals]))
-            excluded.update(v.cand.effect for v in rivals)
+        rivals[best.cand.effect] = {v.cand.effect for v in verdicts[1:]}
         terms = reoptimise(problem, terms + [best.cand])
         terms = relinearise(problem, terms)
         current = _current(problem, terms)
         terms, dropped = eliminate(problem, terms)
-        excluded.update(dropped)
-        for g in [g for g in groups if g.effects[0] in dropped]:
-            groups.remove(g)  # a dropped finding's alternatives are offered again
-            excluded.difference_update(x for x in g.effects[1:] if x not in dropped)
         current = _current(problem, terms)
         steps.append(Step(best.cand, current, best.delta_bic, best.gains,
                           [(v.cand, v.delta_bic, min(v.gains) if v.gains else 0.0) for v in verdicts], dropped))
-    return terms, steps, groups
+    return terms, steps, rivals
 
 
-def confirm_confounded(problem: Problem, terms: list[Candidate], groups: list[Confounded]) -> list[Confounded]:
-    """Each set judged again in the final model: a rival in its finding's place (refitted in its best
-    form, the other findings held) stays in the set when that model's BIC is within the margin."""
-    final = problem.fit(terms)
-    out = []
-    for g in groups:
-        finding = next((t for t in terms if t.effect == g.effects[0]), None)
-        if finding is None:
-            continue
-        others = [t for t in terms if t is not finding]
-        kept, bics = [finding.effect], [final.bic]
-        for rival in g.effects[1:]:
-            c = best_candidate(problem, rival, others)
-            if c is None:
-                continue
-            bic = problem.fit(others + [c], with_cv=False).bic
-            if bic - final.bic < CONFOUND_MARGIN:
-                kept.append(rival)
-                bics.append(bic)
-        if len(kept) > 1:
-            out.append(Confounded(kept, bics))
-    return out
+def swap_and_confound(problem: Problem, terms: list[Candidate], rivals: dict[str, set[str]]
+                      ) -> tuple[list[Candidate], list[Confounded]]:
+    """The final model judged against every swap: each finding replaced by each effect that was a
+    candidate at the step it was chosen (refitted in its best form, the other findings held). A swap
+    with a lower BIC is a better model and is made (a greedy forward path can take a term that
+    stands in for two: on the paper's order a drift with a scale-factor term absorbs a bias against
+    temperature and part of a warm-up); then every swap within the margin is a confounded rival."""
+    for _ in range(len(terms) + 1):
+        final = problem.fit(terms, with_cv=False)
+        scored: dict[str, list[tuple[float, Candidate]]] = {}
+        for finding in terms:
+            others = [t for t in terms if t is not finding]
+            for rival in sorted(rivals.get(finding.effect, set()) - {t.effect for t in terms}):
+                c = best_candidate(problem, rival, others)
+                if c is not None:
+                    scored.setdefault(finding.effect, []).append((problem.fit(others + [c], with_cv=False).bic, c))
+        best = min(((b, f, c) for f, lst in scored.items() for b, c in lst), key=lambda x: x[0], default=None)
+        if best is None or best[0] >= final.bic:
+            break
+        _, out, cand = best
+        terms = reoptimise(problem, [t for t in terms if t.effect != out] + [cand])
+        rivals[cand.effect] = rivals.pop(out, set()) | {out}
+    groups = []
+    for finding in terms:
+        near = sorted((b, c.effect) for b, c in scored.get(finding.effect, []) if b - final.bic < CONFOUND_MARGIN)
+        if near:
+            groups.append(Confounded([finding.effect] + [e for _, e in near], [final.bic] + [b for b, _ in near]))
+    return terms, groups
 
 
 def eliminate(problem: Problem, terms: list[Candidate], claims: bool = False) -> tuple[list[Candidate], list[str]]:
