@@ -291,3 +291,50 @@ def test_a_run_with_many_events_sends_only_the_latest(site, monkeypatch):
     monkeypatch.setattr(data, "MAX_EVENTS", 5)
     d = _get(create_app(runs).test_client(), "/api/runs/done").get_json()
     assert [e["i"] for e in d["events"]] == list(range(d["events_total"] - 5, d["events_total"]))
+
+
+def test_report_files_that_are_symlinks_out_of_the_reports_folder_are_not_served(site, tmp_path):
+    """A report file, index or folder that is a symlink is served only if its real path is inside --reports."""
+    import os
+
+    runs, _ = site
+    secret = tmp_path / "secret.txt"
+    secret.write_text("root:$6$hash")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "fit.json").write_text(json.dumps({"source": str(runs / "done")}))
+    (outside / "report.html").write_text("<html>outside</html>")
+    reports = tmp_path / "reports"
+    rep = reports / "done"
+    rep.mkdir(parents=True)
+    (rep / "fit.json").write_text(json.dumps({"source": str(runs / "done")}))
+    (rep / "report.html").symlink_to(secret)
+    (rep / "report.md").symlink_to(rep / "fit.json")  # a link that stays inside is served
+    (rep / "figures").mkdir()
+    (rep / "figures" / "a.png").symlink_to(secret)
+    (reports / "linked").symlink_to(outside, target_is_directory=True)
+    os.mkfifo(rep / "scale_factor.h")  # no regular file: never opened (a FIFO would block the reader)
+    client = create_app(runs, [reports]).test_client()
+    for url in ("/reports/0/done/report.html", "/reports/0/done/figures/a.png", "/reports/0/linked/report.html",
+                "/reports/0/linked/fit.json", "/reports/0/done/scale_factor.h"):
+        assert client.get(url).status_code == 404, url
+    links = _get(client, "/api/runs/done").get_json()["reports"]
+    assert sorted(link["href"] for link in links) == ["/reports/0/done/fit.json", "/reports/0/done/report.md"]
+    assert json.loads(_get(client, "/reports/0/done/report.md").data)["source"] == str(runs / "done")
+
+
+def test_a_relative_reports_folder_is_served(site, tmp_path, monkeypatch):
+    """`bench serve runs/ --reports reports/out` (docs/serve.md): relative to where it started, not to the package."""
+    runs, _ = site
+    rep = tmp_path / "reports" / "out" / "done"
+    rep.mkdir(parents=True)
+    (rep / "fit.json").write_text(json.dumps({"source": str(runs / "done")}))
+    (rep / "report.html").write_text("<html>the report</html>")
+    monkeypatch.chdir(tmp_path)
+    client = create_app(runs, ["reports/out"]).test_client()
+    links = _get(client, "/api/runs/done").get_json()["reports"]
+    assert len(links) == 2
+    for link in links:
+        _get(client, link["href"])
+    monkeypatch.chdir(ROOT)  # the app keeps serving the folder it started with
+    assert b"the report" in _get(client, "/reports/0/done/report.html").data

@@ -12,7 +12,7 @@ import hmac
 from urllib.parse import urlencode
 from pathlib import Path
 
-from flask import Flask, Response, abort, jsonify, redirect, render_template, request, send_from_directory
+from flask import Flask, Response, abort, jsonify, redirect, render_template, request, send_file
 
 from bench.runsummary import is_run_dir
 from bench.serve import is_loopback
@@ -101,6 +101,6 @@ def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, to
         found = index.file(root, rel)
         if found is None:
             abort(404)
-        return send_from_directory(found[0], found[1])
+        return send_file(found)
 
     return app

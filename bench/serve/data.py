@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import threading
 from pathlib import Path
 from urllib.parse import quote
@@ -161,11 +162,24 @@ class ReportIndex:
     """
 
     def __init__(self, roots: list[Path]):
-        self.roots = [Path(r) for r in roots]
+        # absolute: a relative --reports is the folder under the directory `bench serve` started in
+        self.roots = [Path(os.path.abspath(r)) for r in roots]
+        self._real_roots = [Path(os.path.realpath(r)) for r in self.roots]
+
+    def _servable(self, root_no: int, path: Path) -> Path | None:
+        """The real path of ``path`` if it is a regular file whose real path lies inside its served
+        folder (after every symlink, of the file or of a folder on the way); else None."""
+        real = Path(os.path.realpath(path))
+        if self._real_roots[root_no] not in real.parents:
+            return None
+        try:
+            return real if stat.S_ISREG(os.stat(real).st_mode) else None
+        except OSError:
+            return None
 
     def _index_files(self):
         seen = 0
-        for root in self.roots:
+        for root_no, root in enumerate(self.roots):
             for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
                 depth = len(Path(dirpath).relative_to(root).parts)
                 seen += len(dirnames) + len(filenames)
@@ -174,30 +188,34 @@ class ReportIndex:
                 dirnames.sort()
                 for name in REPORT_INDEXES:
                     if name in filenames:
-                        yield root, Path(dirpath), name
+                        yield root_no, Path(dirpath), name
                 if seen > MAX_REPORT_ENTRIES:
                     return
 
     def for_run(self, run_dir: Path) -> list[dict]:
         """Links to every report file of this run, as {"title", "href"} (href under ``/reports/``)."""
         links = []
-        for i, (root, folder, index) in enumerate(self._index_files()):
+        for root_no, folder, index in self._index_files():
+            real_index = self._servable(root_no, folder / index)
+            if real_index is None:
+                continue
             try:
-                source = json.loads((folder / index).read_text()).get("source")
+                source = json.loads(real_index.read_text()).get("source")
             except (OSError, ValueError, AttributeError):
                 continue
             if not isinstance(source, str) or not _same_run(source, run_dir):
                 continue
+            root = self.roots[root_no]
             rel = folder.relative_to(root)
-            root_no = self.roots.index(root)
             for name in REPORT_INDEXES[index]:
-                if (folder / name).is_file():
+                if self._servable(root_no, folder / name) is not None:
                     href = f"/reports/{root_no}/" + "/".join(quote(part) for part in (*rel.parts, name))
                     links.append({"title": f"{rel.as_posix() if rel.parts else root.name}/{name}", "href": href})
         return links
 
-    def file(self, root_no: int, rel: str) -> tuple[Path, str] | None:
-        """(folder, name) of a linkable report file, or None: only files a report index lists, beside it."""
+    def file(self, root_no: int, rel: str) -> Path | None:
+        """The real path of a linkable report file, or None: only files a report index lists, beside
+        it, each a regular file whose real path lies inside its ``--reports`` folder."""
         if not 0 <= root_no < len(self.roots):
             return None
         root = self.roots[root_no]
@@ -206,12 +224,12 @@ class ReportIndex:
             return None
         folder, name = root.joinpath(*parts[:-1]), parts[-1]
         for index, names in REPORT_INDEXES.items():
-            if name in names and (folder / index).is_file() and (folder / name).is_file():
-                return folder, name
+            if name in names and self._servable(root_no, folder / index) is not None:
+                return self._servable(root_no, folder / name)
         if len(parts) >= 2 and parts[-2] == "figures" and name.endswith(".png"):  # a report's figures
             parent = folder.parent
-            if any((parent / index).is_file() for index in REPORT_INDEXES) and (folder / name).is_file():
-                return folder, name
+            if any(self._servable(root_no, parent / index) is not None for index in REPORT_INDEXES):
+                return self._servable(root_no, folder / name)
         return None
 
 
