@@ -21,6 +21,8 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from bench.terminal import plain_console
+
 from bench.engine import Progress
 from bench.engine.progress import run_counts  # noqa: F401  (the run's counts, shown here and by `bench status`)
 
@@ -162,7 +164,7 @@ class RichDisplay:
                  wall_clock: Callable[[], float] = time.time):
         self.title = title
         self.virtual = virtual
-        self.console = console or Console(stderr=True)
+        self.console = console or plain_console(stderr=True)
         self.wall_clock = wall_clock
         self.trend = Trend()
         self._carried: float | None = None  # the DUT temperature held when the DUT was last seen unpowered

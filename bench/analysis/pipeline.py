@@ -517,8 +517,10 @@ def check_fits(result: AnalysisResult) -> None:
 
 def print_fit(result: AnalysisResult, console) -> None:
     from rich.table import Table
+    from rich.text import Text
 
     from bench.analysis.numbers import fmt, fmt_unc
+    from bench.terminal import labelled
 
     def table(title: str, res: LsqResult):
         t = Table(title=title)
@@ -529,9 +531,9 @@ def print_fit(result: AnalysisResult, console) -> None:
         t.caption = f"R² {res.r2:.6f}, dof {res.dof}, cond {fmt(res.cond_scaled, 3)} (unscaled {fmt(res.cond_raw, 3)})"
         console.print(t)
 
-    console.print(f"[bold]input[/]: {result.source} ({result.kind}), {len(result.dwells)} dwells")
+    console.print(Text("input", style="bold") + Text(f": {result.source} ({result.kind}), {len(result.dwells)} dwells"))
     if result.incomplete:
-        console.print(f"[bold red]warning:[/] {result.warnings[0]}")
+        console.print(labelled("warning:", "bold red", result.warnings[0]))
     for direction, res in result.k_of_t.items():
         table(f"k(T), {direction} direction (eq. 12)", res)
     if result.k_of_omega is not None:
@@ -546,14 +548,14 @@ def print_fit(result: AnalysisResult, console) -> None:
             t.add_row(r["label"], fmt(r["rms_dps"]), fmt(r["max_dps"]), fmt(r["rms_pct"]), fmt(r["max_pct"]))
         console.print(t)
     for w in result.warnings:
-        console.print(f"[yellow]warning:[/] {w}")
+        console.print(labelled("warning:", "yellow", w))
     print_acceptance(result, console)
 
 
 def print_acceptance(result: AnalysisResult, console) -> None:
     """The measurements against the spec as a table, then the one-line verdict (last line of `bench fit`)."""
-    from rich.markup import escape
     from rich.table import Table
+    from rich.text import Text
 
     colour = {Outcome.PASS: "green", Outcome.FAIL: "bold red", Outcome.NOT_MEASURED: "yellow", Outcome.NO_LIMIT: "dim"}
     if result.spec is not None:
@@ -561,8 +563,8 @@ def print_acceptance(result: AnalysisResult, console) -> None:
         for c in ("measurement", "value", "limits", "outcome", "where / how"):
             t.add_column(c)
         for m in result.measurements:
-            t.add_row(m.name, m.value_text(), m.limit.text(), f"[{colour[m.outcome]}]{m.outcome.value}[/]",
-                      escape(" ".join(x for x in (m.at, m.note) if x)))
+            t.add_row(m.name, m.value_text(), m.limit.text(), Text(m.outcome.value, style=colour[m.outcome]),
+                      " ".join(x for x in (m.at, m.note) if x))
         console.print(t)
     line = summary_line(result.measurements, result.spec)
-    console.print(f"[{colour[result.verdict]}]{escape(line)}[/]" if result.spec is not None else escape(line), soft_wrap=True)
+    console.print(Text(line, style=colour[result.verdict] if result.spec is not None else ""), soft_wrap=True)

@@ -172,9 +172,11 @@ def print_static(result: StaticResult, console) -> None:
     """The static analysis for a person, and what it cannot determine."""
     from rich.table import Table
 
+    from bench.terminal import labelled
+
     temps = [d.temp_c for d in result.dwells]
-    console.print(f"[bold]static recording[/] {result.source} (DUT {result.dut}): no commanded rates; "
-                  f"{len(result.dwells)} dwells, DUT {min(temps):.1f} … {max(temps):.1f} °C", highlight=False)
+    console.print(labelled("static recording", "bold", f"{result.source} (DUT {result.dut}): no commanded rates; "
+                           f"{len(result.dwells)} dwells, DUT {min(temps):.1f} … {max(temps):.1f} °C"), highlight=False)
     t = Table(title="bias (zero-rate output) against DUT temperature")
     for c in ("DUT °C", "chamber °C", "bias mV", "± mV", "std mV", "n"):
         t.add_column(c, justify="right")
@@ -196,6 +198,6 @@ def print_static(result: StaticResult, console) -> None:
                  "with mv_per_dps: 1 does)")
     console.print(line, highlight=False)
     for w in result.warnings:
-        console.print(f"[yellow]warning:[/] {w}", highlight=False)
+        console.print(labelled("warning:", "yellow", w), highlight=False)
     for item in result.not_determined:
-        console.print(f"[bold]not determined:[/] {item}", highlight=False)
+        console.print(labelled("not determined:", "bold", item), highlight=False)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from bench import __version__
 from bench.errors import BenchError, InputError
-from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
+from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, error, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
 from bench.cli import analyse, importer, inspect, lot, run, runs, serve
 
 
@@ -79,27 +79,26 @@ def main(argv: list[str] | None = None) -> int:
         resolve_run_argument(args)
         code = args.func(args)
     except InputError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False)
+        error(exc)
         code = 2
     except BenchError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False)
+        error(exc)
         code = exc.exit_code
     except sqlite3.DatabaseError as exc:  # a store damaged, full or read-only under a running command
         from bench.store import store_error
 
         where = getattr(args, "run", None) or getattr(args, "input", None) or getattr(args, "runs", None) or "run store"
-        console.print(f"[red]error:[/] {store_error(Path(where), exc)}", highlight=False)
+        error(store_error(Path(where), exc))
         code = 2
     except BrokenPipeError:  # stdout's reader left mid-way (a plain print): not an error of the command
         stdout_gone()
         code = EXIT_OK
     except KeyboardInterrupt:  # Ctrl-C in a command without its own handlers: a clean message, no traceback
-        console.print("[red]interrupted[/]", highlight=False)
+        console.print("interrupted", style="red", highlight=False)
         code = 128 + signal.SIGINT
     except OSError as exc:  # a path that cannot be created or written: read-only mount, full disk, permissions
         where = exc.filename or getattr(args, "run", None) or getattr(args, "input", None) or "a file"
-        console.print(f"[red]error:[/] {where}: {exc.strerror or exc}; allowed: a path on a writable disk with free "
-                      "space", highlight=False)
+        error(f"{where}: {exc.strerror or exc}; allowed: a path on a writable disk with free space")
         code = 2
     try:
         sys.stdout.flush()  # here, not at interpreter exit where a closed pipe is an unhandled error
@@ -123,7 +122,7 @@ def _unsafe_alarm(args, code: int) -> int:
         target = getattr(args, attr, None)
         alarm = run_alarm(target) if isinstance(target, str) else None
         if alarm:
-            console.print(f"[bold red]ALARM:[/] run {target}: {alarm}", highlight=False)
+            error(f"run {target}: {alarm}", "ALARM:", "bold red")
             return code if code not in (EXIT_OK,) else EXIT_UNSAFE
     return code
 

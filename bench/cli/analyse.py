@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from bench.errors import InputError, Place
-from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out
+from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out, warning
 from bench.fixture import dut_option
 
 
@@ -161,7 +161,7 @@ def cmd_report(args) -> int:
     if result.combined is not None:
         refuse_incomplete(result, args)  # the report then carries scale_factor.h
     for w in result.warnings[:1] if result.incomplete else []:
-        console.print(f"[bold red]warning:[/] {w}")
+        warning(w)
     diagnosis = None
     if diagnose:
         from bench.diagnosis.diagnose import diagnose_recording
@@ -302,9 +302,9 @@ def report_lot(args, duts: list) -> int:
         raise
     shutil.rmtree(stage, ignore_errors=True)
     outputs.record(*moved)
-    warning = next((w for _s, _p, w in done if w), None)
-    if warning:
-        console.print(f"[bold red]warning:[/] {warning}")
+    first_warning = next((w for _s, _p, w in done if w), None)
+    if first_warning:
+        warning(first_warning)
     summaries = [s for s, _p, _w in done]
     lot_paths = write_lot_report(summaries, outdir, str(args.input))
     outputs.record(*lot_paths)
@@ -345,7 +345,7 @@ def cmd_diagnose(args) -> int:
         atomic_write_text(Path(args.save_model), save_model_text(result, str(args.input)))
         outputs.record(Path(args.save_model))
         for line in result["json"].get("alternatives") or []:
-            console.print(f"[yellow]note:[/] {line}")
+            warning(line, "note:", "yellow")
         console.print(f"wrote {args.save_model}")
     if args.report:
         from reports.diagnosis import write_diagnosis_report

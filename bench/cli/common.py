@@ -7,9 +7,8 @@ import math
 import os
 import sys
 
-from rich.console import Console
-
 from bench.errors import InputError
+from bench.terminal import labelled, plain_console
 
 
 EXIT_OK = 0
@@ -55,8 +54,19 @@ class PipeSafeStdout:
         return getattr(sys.stdout, name)
 
 
-console = Console(stderr=True)
-out = Console(file=PipeSafeStdout())
+# user text (names, paths, keys, messages) is printed as written: no markup, no emoji codes (bench/terminal.py)
+console = plain_console(stderr=True)
+out = plain_console(file=PipeSafeStdout())
+
+
+def error(message: object, label: str = "error:", style: str = "red") -> None:
+    """An error (or another ``label``: ``ALARM:``) on stderr, the message exactly as written."""
+    console.print(labelled(label, style, message), highlight=False)
+
+
+def warning(message: object, label: str = "warning:", style: str = "bold red") -> None:
+    """A warning (or a ``note:``) on stderr, the message exactly as written."""
+    error(message, label, style)
 
 
 def safe_name(name: str) -> str:

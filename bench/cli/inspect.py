@@ -10,11 +10,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from rich.table import Table
+from rich.text import Text
 import yaml
 
 from bench.errors import BenchError, InputError
 from bench.cli.common import (EXIT_OK, MAX_SEED, OVERWRITE_HELP, TIME_SCALE_RANGE, add_command, add_fault_option,
-                              add_run_argument, console, number, out)
+                              add_run_argument, console, error, number, out)
 from bench.cli.run import start_sim
 from bench.runsummary import format_duration, format_mb, format_time, iso_time
 
@@ -65,7 +66,7 @@ def _print_status(run, info: dict) -> None:
     ran = format_duration(run.t_bench_s) + " of bench time"
     if run.wall_s:
         ran += f" in {format_duration(run.wall_s)} wall"
-    rows = [("status", (f"[{style}]{run.status}[/]" if style else run.status)
+    rows = [("status", Text(run.status, style=style)
              + (f" (stored: {info['stored_status']})" if info["stored_status"] != run.status else "")),
             ("message", run.note or ""),
             ("ended by", run.ended_by or ""),
@@ -247,14 +248,14 @@ def _check_instruments(args, bench: dict) -> int:
             t.add_row(label, address, ident, probe(drv))
         except BenchError as exc:
             problems.append(f"{label} at {address}: {exc}")
-            t.add_row(label, address, "[red]FAILED[/]", str(exc))
+            t.add_row(label, address, Text("FAILED", style="red"), str(exc))
         finally:
             if drv is not None:
                 drv.close()
     out.print(t)
     if problems:
         for p in problems:
-            console.print(f"[red]error:[/] {p}", highlight=False)
+            error(p)
         return 2
     return EXIT_OK
 

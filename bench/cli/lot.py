@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from bench.errors import InputError, Place
-from bench.cli.common import DEFAULT_RUNS, EXIT_FAILED, EXIT_OK, OVERWRITE_HELP, add_command, console, number, resolve_run
+from bench.cli.common import DEFAULT_RUNS, EXIT_FAILED, EXIT_OK, OVERWRITE_HELP, add_command, console, error, number, resolve_run
 
 MAX_WORKERS = 256
 
@@ -73,7 +73,7 @@ def cmd_reanalyse(args) -> int:
     summary = reanalyse(args.db, kinds or (AnalysisKind.FIT,), workers=args.workers, dask=args.dask,
                         force=args.force, progress=lambda text: console.print(text, highlight=False))
     for line in summary.problems[:20]:
-        console.print(f"[red]error:[/] {line}", highlight=False)
+        error(line)
     console.print(summary.text(), highlight=False)
     return EXIT_FAILED if summary.store_errors else EXIT_OK
 

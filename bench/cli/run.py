@@ -409,7 +409,7 @@ def _lock_run(store):
     lock = RunLock.acquire(store.dir, "resume")
     stale = lock.stale_text()
     if stale:
-        console.print(f"[yellow]{stale}[/]", highlight=False)
+        console.print(stale, style="yellow", highlight=False)
         last_t = max([e["t_bench"] for e in store.events()] + [0.0])  # logged where the run stopped
         store.event(last_t, EventKind.STALE_LOCK, stale)
     return lock

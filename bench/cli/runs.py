@@ -6,8 +6,10 @@ import json
 from pathlib import Path
 
 from rich.table import Table
+from rich.text import Text
 
 from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, out
+from bench.terminal import labelled
 from bench.errors import InputError
 from bench.runsummary import format_duration, format_mb, format_progress, format_span, iso_time, list_runs
 
@@ -42,12 +44,12 @@ def cmd_runs(args) -> int:
         started, ended = format_span(r.started_wall, r.ended_wall)
         if r.running:
             ended = f"ETA {format_span(r.started_wall, r.finish_wall)[1]}" if r.finish_wall else "…"
-        t.add_row(r.name, f"[{style}]{r.status}[/]" if style else r.status, format_progress(r), started, ended,
+        t.add_row(r.name, Text(r.status, style=style), format_progress(r), started, ended,
                   format_duration(r.t_bench_s) if not r.error else "—", format_mb(r.store_bytes))
     out.print(t)
     for r in runs:
         if r.error:
-            out.print(f"  [red]{r.name}[/]: {r.error}", highlight=False)
+            out.print(Text("  ") + labelled(r.name + ":", "red", r.error), highlight=False)
     return EXIT_OK
 
 
