@@ -30,6 +30,7 @@ import numpy as np  # noqa: E402
 from bench import __version__  # noqa: E402
 from bench.analysis.pipeline import finite_or_none  # noqa: E402
 from bench.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
+from reports import md_cell, md_text  # noqa: E402
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
 MIN_LOT = 5
@@ -222,10 +223,10 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
             f"{LOT_ALPHA:.0%} chance of any false flag in a normal lot"
             + ("" if data["outlier_rule"]["applied"] else f" (not applied: fewer than {MIN_LOT} DUTs)") + ".")
     model = duts[0].model if duts and all(d.model == duts[0].model for d in duts) else "per DUT (see its report)"
-    md = [f"# Lot summary: {len(duts)} DUTs", "", f"Source: `{source}`. Verdicts: {counts}. Coefficients: {model}.",
-          "", rule, "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    md += ["| " + " | ".join(r) + " |" for r in rows]
-    md += ["", "Each DUT's report: " + ", ".join(f"[{d.label}]({d.report})" for d in duts), ""]
+    md = [f"# Lot summary: {len(duts)} DUTs", "", f"Source: `{source}`. Verdicts: {counts}. Coefficients: {md_text(model)}.",
+          "", rule, "", "| " + " | ".join(map(md_cell, head)) + " |", "|" + "---|" * len(head)]
+    md += ["| " + " | ".join(map(md_cell, r)) + " |" for r in rows]
+    md += ["", "Each DUT's report: " + ", ".join(f"[{md_text(d.label)}]({d.report})" for d in duts), ""]
     md += [f"![{n}](figures/{n}.png)" for n in figs if figs[n] is not None]
     esc = html.escape
     cells = "".join(

@@ -20,6 +20,7 @@ from bench.analysis.numbers import fmt, fmt_unc, pm  # noqa: E402
 from bench.analysis.pipeline import AnalysisResult  # noqa: E402
 from bench.errors import InputError, Place  # noqa: E402
 from bench.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
+from reports import md_cell, md_text  # noqa: E402
 from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, firmware_refusal, write_c_header  # noqa: E402,F401
 
 
@@ -332,7 +333,7 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
     for name, text in (firmware or {}).items():
         paths.append(outdir / name)
         texts.append(text)
-    html_text, md_text = _html(r, figs, secs, firmware is not None), _markdown(r, figs, secs, firmware is not None)
+    html_text, md_page = _html(r, figs, secs, firmware is not None), _markdown(r, figs, secs, firmware is not None)
     if diagnosis is not None:
         from reports.diagnosis import figures as diagnosis_figures, html_section, write_diagnosis_report
         from bench.diagnosis.summary import markdown as diagnosis_markdown
@@ -341,9 +342,9 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
         dfigs = diagnosis_figures(diagnosis)
         html_text = html_text.replace("</body></html>", "<h1>Mismatch diagnosis</h1>" + html_section(diagnosis, dfigs)
                                       + "</body></html>")
-        md_text += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
+        md_page += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
             f"\n![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in dfigs.items())
-    texts[0], texts[1] = html_text, md_text
+    texts[0], texts[1] = html_text, md_page
     for p, text in zip(paths, texts):
         if text is not None:
             atomic_write_text(p, text)
@@ -457,18 +458,18 @@ def _html(r: AnalysisResult, figs: dict, secs: list[Section], firmware: bool = T
 
 def _markdown(r: AnalysisResult, figs: dict, secs: list[Section], firmware: bool = True) -> str:
     lines = ["# Scale-factor calibration report", "",
-             f"DUT {dut_label(r)} · {_count(r)} · "
+             f"DUT {md_text(dut_label(r))} · {md_text(_count(r))} · "
              + (f"acceptance **{r.verdict.value}**" if r.spec is not None else "no acceptance limits given"), ""]
     if r.warnings:
-        lines += ["## Warnings", ""] + [f"- {w}" for w in r.warnings] + [""]
+        lines += ["## Warnings", ""] + [f"- {md_text(w)}" for w in r.warnings] + [""]
     for sec in secs:
         if sec.title == "Provenance" and figs:
             lines += ["## Plots", ""]
             for name in figs:
-                lines += [f"![{caption(r, name)}](figures/{name}.png)", ""]
+                lines += [f"![{md_text(caption(r, name))}](figures/{name}.png)", ""]
         head, *body = sec.rows
-        lines += [f"## {sec.title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in body]
-        lines += [""] + sec.notes + [""]
-    lines += [firmware_note(r, firmware), ""]
+        lines += [f"## {md_text(sec.title)}", "", "| " + " | ".join(map(md_cell, head)) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(map(md_cell, row)) + " |" for row in body]
+        lines += [""] + [md_text(n) for n in sec.notes] + [""]
+    lines += [md_text(firmware_note(r, firmware)), ""]
     return "\n".join(lines)

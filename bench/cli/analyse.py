@@ -212,7 +212,7 @@ def _job(func, *args):
 
 
 def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, diagnose: bool,
-               allow_incomplete: bool, stage: Path):
+               allow_incomplete: bool, stage: Path, operator: str | None = None):
     """Worker: one DUT's fit, diagnosis and report, written into ``stage/label``; returns its lot-summary
     row, the files written (relative to ``stage``) and the incomplete-campaign warning, if any."""
     from types import SimpleNamespace
@@ -222,6 +222,7 @@ def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, di
     from reports.render import write_report
 
     result = analyse(input_path, kalman=kalman, dut=channel, spec=spec)
+    identify(result, SimpleNamespace(input=input_path, serial=None, operator=operator))
     refuse_incomplete(result, SimpleNamespace(input=input_path, allow_incomplete=allow_incomplete))
     diagnosis = None
     if diagnose:
@@ -270,6 +271,10 @@ def report_lot(args, duts: list) -> int:
 
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
+    if getattr(args, "serial", None):
+        raise InputError(Place(str(args.input)), "--serial", f"--serial {args.serial} for {len(duts)} DUTs",
+                         "--serial with --dut CHANNEL (one DUT's report), or no --serial (each DUT's report "
+                         "names the serial its run store records)", "one serial for several DUTs")
     files = list(LOT_FILES)
     for d in duts:
         files += [f"{d.label}/{f}" for f in report_files(outdir / d.label, diagnose)]
@@ -284,7 +289,8 @@ def report_lot(args, duts: list) -> int:
     except OSError as exc:
         raise InputError(Place(str(outdir)), "-o/--output", exc.strerror or str(exc), "a directory that can be created",
                          "cannot create the report directory") from None
-    jobs = [(str(args.input), d.channel, d.label, args.kalman, spec, diagnose, args.allow_incomplete, stage) for d in duts]
+    jobs = [(str(args.input), d.channel, d.label, args.kalman, spec, diagnose, args.allow_incomplete, stage,
+             getattr(args, "operator", None)) for d in duts]
     try:
         # fork: the workers inherit the imported analysis and matplotlib (no second start-up of each)
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:

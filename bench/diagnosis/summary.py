@@ -77,10 +77,13 @@ def print_diagnosis(result: dict, console: Console) -> None:
 
 
 def markdown(result: dict) -> str:
+    """``sections`` as Markdown: every cell and note shown as written (never read as HTML)."""
+    from reports import md_cell, md_text
+
     lines = []
     for title, rows, notes in sections(result):
         head, *body = rows
-        lines += [f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in body]
-        lines += [""] + notes + [""]
+        lines += [f"## {md_text(title)}", "", "| " + " | ".join(map(md_cell, head)) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(map(md_cell, row)) + " |" for row in body]
+        lines += [""] + [md_text(n) for n in notes] + [""]
     return "\n".join(lines)
