@@ -190,3 +190,32 @@ def test_an_output_named_dash_and_a_report_into_the_runs_directory_are_refused(t
     err = capsys.readouterr().err.replace("\n", "")
     assert "-o/--output" in err and "run stores" in err and "alpha-tiny" in err, err
     assert sorted(p.name for p in tiny_runs.iterdir()) == before
+
+
+def _unsafe_copy(tiny_runs, tmp_path):
+    import shutil
+
+    from bench.store import RunStore
+
+    run = tmp_path / "runs" / "unsafe-tiny"
+    shutil.copytree(tiny_runs / "alpha-tiny", run)
+    store = RunStore.open(run)
+    store.set_meta("status", "unsafe")
+    store.set_meta("status_message", "ALARM: the bench is NOT verified safe: table still turning")
+    store.close()
+    return run
+
+
+def test_resume_of_an_unsafe_run_the_guardian_holds_exits_3_with_the_alarm(tiny_runs, tmp_path, capsys):
+    """The guardian holds an unsafe run's lock while it retries: the refused resume is still the alarm (exit 3)."""
+    from bench.runlock import RunLock
+
+    run = _unsafe_copy(tiny_runs, tmp_path)
+    lock = RunLock.acquire(run, "guardian")
+    try:
+        rc, err = _cli(["resume", str(run)], capsys)
+    finally:
+        lock.release()
+    assert rc == 3 and "error:" in err and "ALARM:" in err and "table still turning" in err, err
+    rc, err = _cli(["resume", str(run), "--bench", str(tmp_path / "b.yaml")], capsys)  # refused: a dry run
+    assert rc == 3 and "--bench" in err and "ALARM:" in err, err

@@ -430,8 +430,8 @@ def test_every_step_class_has_one_handler():
 @pytest.mark.slow
 def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_instruments_is_refused(tmp_path):
     """Item 7 end to end: the instruments vanish (kill -9 of `bench sim`); another `bench sim` (other serial
-    numbers) is not the run's bench: `bench resume RUN --bench NEW.yaml` refuses it (exit 2) and the store
-    keeps the identities the run started on."""
+    numbers) is not the run's bench: `bench resume RUN --bench NEW.yaml` refuses it (exit 3: the run is still
+    an alarm) and the store keeps the identities the run started on."""
     def start_sim(path):
         p = subprocess.Popen(bench_cmd() + ["sim", "--speed", "100", "--write-bench", str(path)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -473,8 +473,8 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_i
         sim_b = start_sim(b_yaml)
         r = subprocess.run(bench_cmd() + ["resume", str(runs / "hw"), "--bench", str(b_yaml), "--time-scale", "100",
                                           "--quiet", "--no-guard"], capture_output=True, text=True, timeout=300)
-        assert r.returncode == 2, r.stderr
-        assert "rate_table" in r.stderr and "nothing was sent" in r.stderr
+        assert r.returncode == 3, r.stderr  # refused, and the run is still an alarm: exit 3 (docs/run-store.md)
+        assert "rate_table" in r.stderr and "nothing was sent" in r.stderr and "ALARM:" in r.stderr
         store = RunStore.open(runs / "hw")
         try:
             assert started_on["rate_table"].split("sn=")[1] in r.stderr  # both identities named

@@ -115,7 +115,8 @@ def resolve_run_argument(args: argparse.Namespace) -> None:
 
 
 def _unsafe_alarm(args, code: int) -> int:
-    """A run left not verified safe is an alarm on every command that touches it (exit 3)."""
+    """A run left not verified safe is an alarm on every command that touches it: exit 3, whatever the
+    command's own outcome (a `bench resume` refused while the guardian holds the run is still the alarm)."""
     from bench.guardian import run_alarm
 
     for attr in ("run", "input"):
@@ -123,7 +124,7 @@ def _unsafe_alarm(args, code: int) -> int:
         alarm = run_alarm(target) if isinstance(target, str) else None
         if alarm:
             error(f"run {target}: {alarm}", "ALARM:", "bold red")
-            return code if code not in (EXIT_OK,) else EXIT_UNSAFE
+            return EXIT_UNSAFE
     return code
 
 
