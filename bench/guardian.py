@@ -91,8 +91,11 @@ def run_alarm(path: str | Path) -> str | None:
     """The alarm of a run left unsafe (status ``unsafe``), for any command that touches it; else None."""
     import sqlite3
 
-    db = Path(path) / "run.sqlite" if Path(path).is_dir() else Path(path)
-    if db.name != "run.sqlite" or not db.is_file():
+    try:
+        db = Path(path) / "run.sqlite" if Path(path).is_dir() else Path(path)
+        if db.name != "run.sqlite" or not db.is_file():
+            return None
+    except (OSError, ValueError):  # a name too long, a NUL: no run there (the command said what is wrong with it)
         return None
     try:
         # immutable without a -wal file: a reader must not add -wal/-shm files to a store (a damaged one included)

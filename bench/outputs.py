@@ -197,9 +197,25 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+# SQLite's unix VFS opens no path longer than 512 bytes (MAX_PATHNAME, with its NUL), and a store's
+# longest file is its rollback journal; a default run name may gain a suffix (-2 … -101)
+SQLITE_MAX_PATH = 511
+LONGEST_STORE_FILE = STORE_FILE + "-journal"
+NAME_SUFFIX_RESERVE = len("-101")
+
+
 def check_run_dir(run_dir: Path) -> None:
-    """A new run directory may not be inside another run store (``--runs RUN``)."""
+    """A new run directory may not be inside another run store (``--runs RUN``), nor so deep that
+    SQLite cannot open its store (checked before the directory is made: a refused run leaves nothing)."""
     store = _enclosing_store(_resolve(Path(run_dir)).parent)
     if store is not None:
         raise InputError(Place(str(run_dir)), "--runs", f"a directory inside the run store {store}",
                          "a directory of run stores outside every run store (e.g. runs/)", "run inside a run store")
+    absolute = os.fsencode(os.path.abspath(run_dir))
+    longest = len(absolute) + NAME_SUFFIX_RESERVE + len(os.sep + LONGEST_STORE_FILE)
+    if longest > SQLITE_MAX_PATH:
+        room = SQLITE_MAX_PATH - NAME_SUFFIX_RESERVE - len(os.sep + LONGEST_STORE_FILE)
+        raise InputError(Place(os.fsdecode(absolute[:60]) + "…"), "--runs",
+                         f"a run directory path of {len(absolute)} bytes (absolute, with the run name)",
+                         f"--runs and --name with an absolute path of at most {room} bytes together "
+                         "(SQLite opens no longer store path)", "run directory path too long")

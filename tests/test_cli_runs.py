@@ -219,3 +219,36 @@ def test_resume_of_an_unsafe_run_the_guardian_holds_exits_3_with_the_alarm(tiny_
     assert rc == 3 and "error:" in err and "ALARM:" in err and "table still turning" in err, err
     rc, err = _cli(["resume", str(run), "--bench", str(tmp_path / "b.yaml")], capsys)  # refused: a dry run
     assert rc == 3 and "--bench" in err and "ALARM:" in err, err
+
+
+def test_a_400_byte_run_name_is_an_error_not_a_traceback(tmp_path, capsys):
+    rc, err = _cli(["status", "a" * 400], capsys)
+    assert rc == 2 and "File name too long" in err and "at most 255 bytes" in err and "Traceback" not in err, err
+
+
+def test_a_directory_given_as_an_input_file_is_told_a_file_is_allowed(tmp_path, capsys):
+    from tests.conftest import ROOT
+
+    folder, out = tmp_path / "log.csv", tmp_path / "rec.csv"
+    folder.mkdir()
+    rc, err = _cli(["import", str(folder), "--map", str(ROOT / "docs" / "import" / "psim-tvc.yaml"), "-o", str(out)],
+                   capsys)
+    assert rc == 2 and str(folder) in err and "allowed: a file, not a directory" in err and "writable" not in err, err
+    assert not out.exists()
+
+
+def test_a_runs_path_too_deep_for_the_store_is_refused_before_anything_is_made(tmp_path, capsys):
+    from tests.conftest import ROOT
+
+    top = tmp_path / "deep"
+    runs = top.joinpath(*["d" * 200] * 18)  # 3.6 kB: a directory can be made there, SQLite opens no store
+    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "x",
+                    "--quiet"], capsys)
+    assert rc == 2 and "--runs" in err and "too long" in err and "at most 488 bytes" in err, err
+    assert not top.exists()
+    left = 488 - len(str(tmp_path)) - len("/x") - 2  # the longest run directory allowed (488 bytes) still runs
+    shallow = tmp_path / ("e" * (left // 2)) / ("f" * (left - left // 2))
+    assert len(str(shallow / "x")) == 488
+    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(shallow), "--name", "x",
+                    "--quiet"], capsys)
+    assert rc == 0, err

@@ -5,6 +5,7 @@ Each subcommand group is a module here with a ``register(sub)``; ``COMMANDS`` li
 from __future__ import annotations
 
 import argparse
+import errno
 import signal
 import sqlite3
 import sys
@@ -96,15 +97,30 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # Ctrl-C in a command without its own handlers: a clean message, no traceback
         console.print("interrupted", style="red", highlight=False)
         code = 128 + signal.SIGINT
-    except OSError as exc:  # a path that cannot be created or written: read-only mount, full disk, permissions
+    except OSError as exc:  # a path that cannot be read, created or written: a directory, read-only mount, full disk
         where = exc.filename or getattr(args, "run", None) or getattr(args, "input", None) or "a file"
-        error(f"{where}: {exc.strerror or exc}; allowed: a path on a writable disk with free space")
+        error(f"{where}: {exc.strerror or exc}; allowed: {os_error_allowed(exc)}")
         code = 2
     try:
         sys.stdout.flush()  # here, not at interpreter exit where a closed pipe is an unhandled error
     except BrokenPipeError:
         stdout_gone()
     return _unsafe_alarm(args, code)
+
+
+OS_ERROR_ALLOWED = {
+    errno.EISDIR: "a file, not a directory",
+    errno.ENOTDIR: "a path whose every folder is a directory",
+    errno.ENOENT: "an existing file, or an output in an existing directory",
+    errno.ENAMETOOLONG: "a path with names of at most 255 bytes, 4096 bytes in all",
+    errno.EACCES: "a path this user may read (an input) or write (an output)",
+    errno.EPERM: "a path this user may read (an input) or write (an output)",
+}
+
+
+def os_error_allowed(exc: OSError) -> str:
+    """What is allowed instead of the path an OSError names (the default: a failed write)."""
+    return OS_ERROR_ALLOWED.get(exc.errno, "a path on a writable disk with free space")
 
 
 def resolve_run_argument(args: argparse.Namespace) -> None:
