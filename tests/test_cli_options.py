@@ -158,3 +158,18 @@ def test_fit_into_a_closed_pipe_still_writes_its_outputs_and_exits_0(tmp_path, c
     rc = cli.main(["fit", str(table), "--json", str(tmp_path / "f.json"), "--header", str(tmp_path / "sf.h")])
     assert rc == 0
     assert (tmp_path / "f.json").stat().st_size > 0 and (tmp_path / "sf.h").stat().st_size > 0
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["run", str(SMOKE), "--sim", "--runs", "{runs}", "--name", ""], "--name"),
+    (["lot", "add", "{db}", "{runs}", "--lot", ""], "--lot"),
+    (["lot", "report", "{db}", "-o", "{runs}", "--reference", " "], "--reference"),
+    (["fit", str(SMOKE), "--json", ""], "--json"),
+])
+def test_an_option_given_an_empty_value_is_refused_not_taken_as_left_out(argv, option, tmp_path, capsys):
+    runs, db = tmp_path / "runs", tmp_path / "lot.duckdb"
+    with pytest.raises(SystemExit) as exc:
+        _cli([a.format(runs=runs, db=db) for a in argv], capsys)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"argument {option}: found an empty value" in err and "allowed:" in err, err
+    assert not runs.exists() and not db.exists()

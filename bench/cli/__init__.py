@@ -61,15 +61,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
-    """Parse the command line; an unknown option is refused by its subcommand, with a "did you mean"."""
+    """Parse the command line; an unknown option is refused by its subcommand, with a "did you mean",
+    and so is an option given an empty value (``--name ""``, ``--lot ""``): it was never its default."""
     from bench.schema import did_you_mean
 
     args, extra = parser.parse_known_args(argv)
+    sub = parser.subcommands[args.command]
     if extra:
-        sub = parser.subcommands[args.command]
         known = [o for a in sub._actions for o in a.option_strings]  # argparse keeps no public list
         hints = [f"{x}{did_you_mean(x.split('=')[0], known)}" if x.startswith("-") else x for x in extra]
         sub.error(f"unrecognized arguments: {' '.join(hints)}")
+    while sub is not None:  # the subcommand's parser, then its verb's (`bench lot add`)
+        verb = None
+        for action in sub._actions:
+            if isinstance(action, argparse._SubParsersAction):  # argparse has no public type for it
+                verb = action.choices.get(getattr(args, action.dest, None))
+            value = getattr(args, action.dest, None) if action.option_strings else None
+            if any(isinstance(v, str) and not v.strip() for v in (value if isinstance(value, list) else [value])):
+                sub.error(f"argument {'/'.join(action.option_strings)}: found an empty value; allowed: a value that "
+                          "is not empty (leave the option out for its default)")
+        sub = verb
     return args
 
 

@@ -32,7 +32,7 @@ def cmd_add(args) -> int:
                          "(each run holds its own DUTs)", "which run's DUT is meant")
     if len(serials) != len(args.serial or []):
         raise InputError(Place("--serial"), "--serial", "a channel given twice", "each DUT channel once")
-    lot = check_label(args.lot, "--lot") if args.lot else None
+    lot = check_label(args.lot, "--lot") if args.lot is not None else None
     kinds = (AnalysisKind.FIT,) + ((AnalysisKind.DIAGNOSIS,) if args.diagnose else ())
     runs = [resolve_run(r, args.runs) for r in args.run_paths]
     counts = add_runs(args.db, runs, lot, serials, kinds)
@@ -49,7 +49,7 @@ def cmd_report(args) -> int:
     outputs = check_outputs([Output("-o/--output", outdir, REPORT_FILES)], [args.db] + ([args.bench] if args.bench else []),
                             args.overwrite)
     reference = None
-    if args.reference:
+    if args.reference is not None:
         from bench.lot.records import check_label
 
         reference = check_label(args.reference, "--reference")

@@ -291,12 +291,12 @@ def _cmd_run(args, signals: _Signals) -> int:
     if bench_file is not None:
         check_against_bench(plan, bench_file)
     runs = Path(args.runs)
-    name = run_name(args.name) if args.name else _default_run_name(runs, plan.name)
+    name = run_name(args.name) if args.name is not None else _default_run_name(runs, plan.name)
     run_dir = runs / name
     from bench.outputs import check_run_dir
 
     check_run_dir(run_dir)
-    replacing = bool(args.name) and run_dir.exists()  # a default name taken meanwhile moves on to a free suffix
+    replacing = args.name is not None and run_dir.exists()  # a default name taken meanwhile moves on to a free suffix
     if replacing:
         if not args.replace:
             raise InputError(str(run_dir), "--name", name, "a new run name, or --replace", "run directory exists")
@@ -326,7 +326,7 @@ def _cmd_run(args, signals: _Signals) -> int:
     signals.check("while the run was being prepared")
     lock, store = None, None
     try:
-        lock, run_dir = lock_new_run(run_dir, default_name=not args.name)
+        lock, run_dir = lock_new_run(run_dir, default_name=args.name is None)
         store = RunStore.create(run_dir)
         store.set_meta("procedure_text", plan.text)
         store.set_meta("procedure_file", str(args.procedure))
