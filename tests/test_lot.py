@@ -612,3 +612,40 @@ def test_lot_add_diagnose_records_the_findings_of_bench_diagnose(runs, tmp_path,
     capsys.readouterr()
     assert main(["lot", "add", str(db), str(runs[0]), "--diagnose"]) == 0
     assert "2 unchanged; 0 analysis result(s) written" in capsys.readouterr().err
+
+
+@pytest.fixture
+def read_only():
+    """Make a file read-only for this user, even for root (an immutable file); undone afterwards."""
+    import os
+    import subprocess
+
+    made: list[Path] = []
+
+    def make(p: Path) -> None:
+        if os.geteuid() == 0:
+            if subprocess.run(["chattr", "+i", str(p)], capture_output=True).returncode != 0:
+                pytest.skip("root, and no immutable files here (chattr +i)")
+        else:
+            p.chmod(0o444)
+        made.append(p)
+
+    yield make
+    for p in made:
+        if os.geteuid() == 0:
+            subprocess.run(["chattr", "-i", str(p)], capture_output=True)
+        p.chmod(0o644)
+
+
+def test_a_read_only_lot_database_is_refused_as_not_writable_and_still_reported(runs, tmp_path, capsys, read_only):
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0])]) == 0
+    before = db_content(db)
+    read_only(db)
+    capsys.readouterr()
+    assert main(["lot", "add", str(db), str(runs[1])]) == 2
+    err = capsys.readouterr().err
+    assert "lot database not writable" in err and "not a lot database" not in err and str(db) in err, err
+    assert "allowed: a lot database this user may write" in err
+    assert db_content(db) == before
+    assert main(["lot", "report", str(db), "-o", str(tmp_path / "rep")]) == 0  # reading it is fine

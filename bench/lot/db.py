@@ -13,6 +13,8 @@ DuckDB database, any other file) is refused with exit 2 and left as it was.
 from __future__ import annotations
 
 import dataclasses
+import errno
+import os
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable
@@ -97,6 +99,13 @@ def check_db_path(path: str | Path, create: bool) -> bool:
     return True
 
 
+def _not_writable(p: Path, error: str) -> bool:
+    """A lot database that failed to open for writing because it (or its directory) cannot be written:
+    permissions, an immutable file, a read-only mount."""
+    refused = any(os.strerror(e) in error for e in (errno.EACCES, errno.EPERM, errno.EROFS))
+    return refused or not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK)
+
+
 class LotDB:
     """An open lot database. ``LotDB.open(path)`` for an existing one, ``create=True`` to make it if absent."""
 
@@ -142,6 +151,10 @@ class LotDB:
             if "lock" in text.lower():
                 raise InputError(Place(str(p)), None, text, "a lot database no other process has open for writing "
                                  "(one `bench lot add`/`reanalyse` at a time)", "lot database in use") from None
+            if not readonly and _not_writable(p, text):
+                raise InputError(Place(str(p)), None, text, "a lot database this user may write, in a writable "
+                                 "directory, not on a read-only disk (`bench lot report` reads it as it is)",
+                                 "lot database not writable") from None
             raise _refuse(p, text, "not a lot database") from None
         except duckdb.Error as exc:
             raise _refuse(p, str(exc).splitlines()[0], "damaged lot database") from None
