@@ -649,3 +649,26 @@ def test_a_read_only_lot_database_is_refused_as_not_writable_and_still_reported(
     assert "allowed: a lot database this user may write" in err
     assert db_content(db) == before
     assert main(["lot", "report", str(db), "-o", str(tmp_path / "rep")]) == 0  # reading it is fine
+
+
+def test_a_run_still_running_is_refused_and_nothing_is_written(runs, tmp_path, capsys):
+    from bench.runlock import RunLock
+    from bench.store import RunStore
+
+    live = tmp_path / "live"
+    shutil.copytree(runs[0], live)
+    store = RunStore.open(live)
+    store.set_meta("status", "running")
+    store.close()
+    db = tmp_path / "lot.duckdb"
+    lock = RunLock.acquire(live, "run")  # its controller, still driving it
+    try:
+        capsys.readouterr()
+        assert main(["lot", "add", str(db), str(runs[1]), str(live)]) == 2
+        err = capsys.readouterr().err
+        assert "run still running" in err and str(live) in err and "allowed: a run that has ended" in err, err
+        assert not db.exists()
+    finally:
+        lock.release()
+    assert main(["lot", "add", str(db), str(live)]) == 0  # nobody holds it now: interrupted, added as it is
+    assert [r[10] for r in db_content(db)[0]] == ["interrupted", "interrupted"]

@@ -225,12 +225,17 @@ def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, st
             raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
                              "a different serial on each DUT of the run", "duplicate serial number")
         channels[ch] = serial
+    status = observed_status(run_dir, meta.get("status"))[0]
+    if status == "running":  # a controller (or its guardian) still holds it: its dwells and status will change
+        raise InputError(Place(str(path)), None, "a run still running (a controller holds its run.lock)",
+                         "a run that has ended (completed, stopped, aborted, failed or interrupted): add it once "
+                         "its `bench run` or `bench resume` is over", "run still running")
     bench = meta.get("bench_config") or {}
     ended = max((e["t_wall"] for e in events), default=None)
     return [DutRun(run_id=run_id_of(meta), dut=ch, serial=serial, lot=lot, run_name=run_dir.name,
                    bench=str(bench.get("name") or "bench"), reference_dut=bench.get("reference_dut"),
                    procedure=plan.name, procedure_sha256=str(meta.get("procedure_sha256")), mode=meta.get("mode"),
-                   status=observed_status(run_dir, meta.get("status"))[0],
+                   status=status,
                    started_at=_utc(meta.get("created_wall")) or datetime(1970, 1, 1), ended_at=_utc(ended),
                    store_path=str(run_dir.resolve()), store_fingerprint=fingerprint,
                    run_software_version=meta.get("software_version"))
