@@ -237,6 +237,7 @@ def test_a_directory_given_as_an_input_file_is_told_a_file_is_allowed(tmp_path, 
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_runs_path_too_deep_for_the_store_is_refused_before_anything_is_made(tmp_path, capsys):
     from tests.conftest import ROOT
 

@@ -637,6 +637,7 @@ def read_only():
         p.chmod(0o644)
 
 
+@pytest.mark.slow
 def test_a_read_only_lot_database_is_refused_as_not_writable_and_still_reported(runs, tmp_path, capsys, read_only):
     db = tmp_path / "lot.duckdb"
     assert main(["lot", "add", str(db), str(runs[0])]) == 0
@@ -651,6 +652,7 @@ def test_a_read_only_lot_database_is_refused_as_not_writable_and_still_reported(
     assert main(["lot", "report", str(db), "-o", str(tmp_path / "rep")]) == 0  # reading it is fine
 
 
+@pytest.mark.slow
 def test_a_run_still_running_is_refused_and_nothing_is_written(runs, tmp_path, capsys):
     from bench.runlock import RunLock
     from bench.store import RunStore
@@ -672,3 +674,17 @@ def test_a_run_still_running_is_refused_and_nothing_is_written(runs, tmp_path, c
         lock.release()
     assert main(["lot", "add", str(db), str(live)]) == 0  # nobody holds it now: interrupted, added as it is
     assert [r[10] for r in db_content(db)[0]] == ["interrupted", "interrupted"]
+
+
+@pytest.mark.parametrize("address", ["notaurl", "tcp://", "http://sched:8786", "sched:8786"])
+def test_reanalyse_refuses_a_dask_option_that_is_no_scheduler_address_even_with_nothing_to_do(tmp_path, capsys, address):
+    from bench.lot.db import LotDB
+
+    db = tmp_path / "lot.duckdb"
+    LotDB.open(db, create=True).close()  # no runs: nothing to re-analyse, no scheduler needed
+    before = db.read_bytes()
+    capsys.readouterr()
+    assert exit_code(["lot", "reanalyse", str(db), "--dask", address]) == 2
+    err = capsys.readouterr().err
+    assert "--dask" in err and repr(address) in err and "allowed: a scheduler address such as tcp://host:8786" in err
+    assert db.read_bytes() == before

@@ -22,6 +22,15 @@ def _serial(text: str) -> tuple[int, str]:
     return int(ch), serial
 
 
+def _dask_address(text: str) -> str:
+    """``--dask ADDRESS``: a scheduler address, checked before anything is read (even when nothing is to do)."""
+    from bench.lot.reanalyse import DASK_ADDRESS_RULE, is_dask_address
+
+    if not is_dask_address(text):
+        raise argparse.ArgumentTypeError(f"found {text!r}; allowed: {DASK_ADDRESS_RULE}")
+    return text
+
+
 def cmd_add(args) -> int:
     from bench.lot.db import add_runs
     from bench.lot.records import AnalysisKind, check_label
@@ -142,7 +151,7 @@ bench lot reanalyse lot.duckdb --fit --diagnose --dask tcp://sched:8786   # on a
     s.add_argument("--diagnose", action="store_true", help="re-run the mismatch diagnosis")
     s.add_argument("--workers", type=number("--workers", 1, MAX_WORKERS, integer=True), metavar="N",
                    help=f"local worker processes (1 to {MAX_WORKERS}; default: the machine's cores)")
-    s.add_argument("--dask", metavar="ADDRESS", help="run on the Dask distributed scheduler at ADDRESS (tcp://host:8786)")
+    s.add_argument("--dask", metavar="ADDRESS", type=_dask_address, help="run on the Dask distributed scheduler at ADDRESS (tcp://host:8786)")
     s.add_argument("--force", action="store_true",
                    help="analyse again even where this analysis version already has a result")
     s.set_defaults(func=_db_errors(cmd_reanalyse))

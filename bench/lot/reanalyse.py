@@ -82,15 +82,24 @@ def local_executor(workers: int) -> cf.Executor:
     return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
 
 
+DASK_SCHEMES = ("tcp", "tls", "ucx", "ws", "wss", "inproc")  # the address schemes of dask.distributed's comms
+DASK_ADDRESS_RULE = f"a scheduler address such as tcp://host:8786 ({', '.join(s + '://' for s in DASK_SCHEMES)})"
+
+
+def is_dask_address(address: str) -> bool:
+    """A Dask scheduler address: a comm scheme, ``://`` and a host (``tcp://sched:8786``)."""
+    scheme, sep, rest = address.partition("://")
+    return bool(sep) and scheme in DASK_SCHEMES and bool(rest.strip("/").strip())
+
+
 def dask_client(address: str):
     """A client of the Dask scheduler at ``address``; an unreachable one is exit 2 naming --dask."""
     try:
         from distributed import Client
     except ImportError:  # pragma: no cover - a dependency of the package
         raise InputError(Place("--dask"), "--dask", address, "dask[distributed] installed", "no Dask") from None
-    if "://" not in address:
-        raise InputError(Place("--dask"), "--dask", address, "a scheduler address such as tcp://host:8786",
-                         "not a scheduler address")
+    if not is_dask_address(address):
+        raise InputError(Place("--dask"), "--dask", address, DASK_ADDRESS_RULE, "not a scheduler address")
     try:
         return Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
