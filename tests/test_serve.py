@@ -199,7 +199,7 @@ def test_a_non_loopback_host_without_a_token_is_refused(site, tmp_path, capsys, 
     weak = tmp_path / "weak"
     weak.write_text("short\n")
     code, err = _cli(capsys, str(runs), "--host", "0.0.0.0", "--token-file", str(weak))
-    assert code == 2 and str(weak) in err and "at least 16" in err
+    assert code == 2 and str(weak) in err and "at least 128 bits" in err
     monkeypatch.setenv("BENCH_SERVE_TOKEN", "tiny")
     code, err = _cli(capsys, str(runs), "--host", "0.0.0.0")
     assert code == 2 and "BENCH_SERVE_TOKEN" in err
@@ -279,7 +279,7 @@ def test_a_port_in_use_is_refused_with_exit_2(site, capsys):
 
 def test_a_host_that_is_no_address_of_this_machine_is_refused_with_exit_2(site, capsys, monkeypatch):
     runs, _ = site
-    monkeypatch.setenv("BENCH_SERVE_TOKEN", "x" * 32)
+    monkeypatch.setenv("BENCH_SERVE_TOKEN", TOKEN)
     code, err = _cli(capsys, str(runs), "--host", "bench.invalid", "--port", "0")  # .invalid never resolves (RFC 6761)
     assert code == 2 and "bench.invalid:0" in err and "cannot listen" in err and "an address of this machine" in err, err
 
@@ -338,3 +338,29 @@ def test_a_relative_reports_folder_is_served(site, tmp_path, monkeypatch):
         _get(client, link["href"])
     monkeypatch.chdir(ROOT)  # the app keeps serving the folder it started with
     assert b"the report" in _get(client, "/reports/0/done/report.html").data
+
+
+@pytest.mark.parametrize("weak", ["a" * 16, "a" * 200, "ab" * 40, "0123456789abcdef"])
+def test_a_token_of_little_entropy_is_refused_for_the_network(site, tmp_path, capsys, monkeypatch, weak):
+    """At least 128 bits, estimated from length and variety: 16 times one letter is no secret."""
+    import waitress
+
+    def never_listen(*args, **kwargs):  # a weak token that got through must not start serving the test
+        raise OSError(98, "not listening in this test")
+
+    runs, _ = site
+    monkeypatch.setattr(waitress, "create_server", never_listen)
+    monkeypatch.delenv("BENCH_SERVE_TOKEN", raising=False)
+    token = tmp_path / "token"
+    token.write_text(weak + "\n")
+    code, err = _cli(capsys, str(runs), "--host", "0.0.0.0", "--port", "0", "--token-file", str(token))
+    assert code == 2 and str(token) in err and "access token too weak" in err and "at least 128 bits" in err, err
+
+
+def test_a_token_from_the_documented_command_is_strong_enough(site, tmp_path, capsys, monkeypatch):
+    import secrets
+
+    runs, _ = site
+    monkeypatch.setenv("BENCH_SERVE_TOKEN", secrets.token_urlsafe())  # what docs/serve.md tells to run
+    code, err = _cli(capsys, str(runs), "--host", "bench.invalid", "--port", "0")
+    assert code == 2 and "cannot listen" in err and "token" not in err, err  # the token passed; the host did not

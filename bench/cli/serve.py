@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -12,12 +13,22 @@ from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, console, number
 from bench.serve import is_loopback
 
 TOKEN_ENV = "BENCH_SERVE_TOKEN"
-MIN_TOKEN_CHARS = 16
+MIN_TOKEN_BITS = 128
+TOKEN_RULE = (f"a token of at least {MIN_TOKEN_BITS} bits without spaces, estimated as its length times log2 of the "
+              "number of different characters in it (for example the 43 characters of "
+              "`python3 -c 'import secrets; print(secrets.token_urlsafe())'`, 256 bits)")
 DEFAULT_PORT = 8765
 
 
+def token_bits(token: str) -> float:
+    """A generous estimate of a token's entropy: its length × log2 of how many different characters it
+    uses (a guessing attacker's alphabet). 16 times the same letter is 0 bits; 43 characters of
+    ``secrets.token_urlsafe()`` about 210."""
+    return len(token) * math.log2(len(set(token))) if token else 0.0
+
+
 def access_token(token_file: str | None) -> str | None:
-    """The access token from ``--token-file`` or $BENCH_SERVE_TOKEN (None if neither); too short is refused."""
+    """The access token from ``--token-file`` or $BENCH_SERVE_TOKEN (None if neither); a weak one is refused."""
     if token_file:
         where = token_file
         try:
@@ -29,10 +40,11 @@ def access_token(token_file: str | None) -> str | None:
         where, text = f"${TOKEN_ENV}", os.environ[TOKEN_ENV].strip()
     else:
         return None
-    if len(text) < MIN_TOKEN_CHARS or any(c.isspace() for c in text):
-        raise InputError(where, "--token-file" if token_file else TOKEN_ENV, f"a token of {len(text)} characters",
-                         f"at least {MIN_TOKEN_CHARS} characters without spaces (for example the output of "
-                         "`python3 -c 'import secrets; print(secrets.token_urlsafe())'`)", "access token too weak")
+    if any(c.isspace() for c in text) or token_bits(text) < MIN_TOKEN_BITS:
+        raise InputError(where, "--token-file" if token_file else TOKEN_ENV,
+                         f"a token of {len(text)} characters, {len(set(text))} different: about {token_bits(text):.0f} bits"
+                         + (" (with spaces)" if any(c.isspace() for c in text) else ""),
+                         TOKEN_RULE, "access token too weak")
     return text
 
 
@@ -52,7 +64,7 @@ def cmd_serve(args) -> int:
     if not is_loopback(args.host) and token is None:
         raise InputError(args.host, "--host", "a non-loopback address without an access token",
                          f"127.0.0.1 (the default), or an access token in --token-file or ${TOKEN_ENV} "
-                         f"(at least {MIN_TOKEN_CHARS} characters)", "refusing to open the dashboard to the network")
+                         f"(at least {MIN_TOKEN_BITS} bits)", "refusing to open the dashboard to the network")
     app = create_app(runs, args.reports, token)
     try:
         server = create_server(app, host=args.host, port=args.port, threads=4, ident="gyrobench",
@@ -96,7 +108,7 @@ bench serve --host 0.0.0.0 --token-file ~/.bench-token   # for desks and phones:
                    help=f"TCP port (0 to 65535; 0 picks a free one; default {DEFAULT_PORT})")
     s.add_argument("--token-file", metavar="FILE",
                    help=f"file holding the access token every request must carry (or set ${TOKEN_ENV}); "
-                        f"at least {MIN_TOKEN_CHARS} characters")
+                        f"at least {MIN_TOKEN_BITS} bits (e.g. 43 characters of secrets.token_urlsafe())")
     s.add_argument("--reports", action="append", default=[], metavar="DIR",
                    help="directory of reports (`bench report -o`, `bench diagnose --report`) to link to their runs "
                         "(repeatable)")
