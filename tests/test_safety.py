@@ -569,7 +569,8 @@ def test_the_guardian_does_not_accept_a_frozen_chamber_and_alarms_until_it_is_sa
         st = subprocess.run(bench_cmd() + ["status", str(run)], capture_output=True, text=True, timeout=60)
         assert st.returncode == 3 and "ALARM" in st.stderr, st.stderr
         r = subprocess.run(bench_cmd() + ["resume", str(run), "--quiet"], capture_output=True, text=True, timeout=60)
-        assert r.returncode == 2 and f"guardian PID {guardian}" in r.stderr, r.stderr  # it still holds the run
+        # it still holds the run: refused, and the run is still the alarm (exit 3, docs/run-store.md)
+        assert r.returncode == 3 and f"guardian PID {guardian}" in r.stderr and "ALARM" in r.stderr, r.stderr
         frozen = _state(state)
         assert frozen["chamber_setpoint_c"] == 30.0  # nothing got through while frozen
         sim.send_signal(signal.SIGCONT)
