@@ -74,7 +74,7 @@ def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.N
     while sub is not None:  # the subcommand's parser, then its verb's (`bench lot add`)
         verb = None
         for action in sub._actions:
-            if isinstance(action, argparse._SubParsersAction):  # argparse has no public type for it
+            if isinstance(action.choices, dict):  # the verbs of a subcommand: name -> parser
                 verb = action.choices.get(getattr(args, action.dest, None))
             value = getattr(args, action.dest, None) if action.option_strings else None
             if any(isinstance(v, str) and not v.strip() for v in (value if isinstance(value, list) else [value])):

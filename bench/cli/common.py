@@ -66,7 +66,7 @@ def error(message: object, label: str = "error:", style: str = "red") -> None:
 
 def warning(message: object, label: str = "warning:", style: str = "bold red") -> None:
     """A warning (or a ``note:``) on stderr, the message exactly as written."""
-    error(message, label, style)
+    console.print(labelled(label, style, message), highlight=False)
 
 
 def safe_name(name: str) -> str:
