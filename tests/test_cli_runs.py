@@ -190,3 +190,66 @@ def test_an_output_named_dash_and_a_report_into_the_runs_directory_are_refused(t
     err = capsys.readouterr().err.replace("\n", "")
     assert "-o/--output" in err and "run stores" in err and "alpha-tiny" in err, err
     assert sorted(p.name for p in tiny_runs.iterdir()) == before
+
+
+def _unsafe_copy(tiny_runs, tmp_path):
+    import shutil
+
+    from bench.store import RunStore
+
+    run = tmp_path / "runs" / "unsafe-tiny"
+    shutil.copytree(tiny_runs / "alpha-tiny", run)
+    store = RunStore.open(run)
+    store.set_meta("status", "unsafe")
+    store.set_meta("status_message", "ALARM: the bench is NOT verified safe: table still turning")
+    store.close()
+    return run
+
+
+def test_resume_of_an_unsafe_run_the_guardian_holds_exits_3_with_the_alarm(tiny_runs, tmp_path, capsys):
+    """The guardian holds an unsafe run's lock while it retries: the refused resume is still the alarm (exit 3)."""
+    from bench.runlock import RunLock
+
+    run = _unsafe_copy(tiny_runs, tmp_path)
+    lock = RunLock.acquire(run, "guardian")
+    try:
+        rc, err = _cli(["resume", str(run)], capsys)
+    finally:
+        lock.release()
+    assert rc == 3 and "error:" in err and "ALARM:" in err and "table still turning" in err, err
+    rc, err = _cli(["resume", str(run), "--bench", str(tmp_path / "b.yaml")], capsys)  # refused: a dry run
+    assert rc == 3 and "--bench" in err and "ALARM:" in err, err
+
+
+def test_a_400_byte_run_name_is_an_error_not_a_traceback(tmp_path, capsys):
+    rc, err = _cli(["status", "a" * 400], capsys)
+    assert rc == 2 and "File name too long" in err and "at most 255 bytes" in err and "Traceback" not in err, err
+
+
+def test_a_directory_given_as_an_input_file_is_told_a_file_is_allowed(tmp_path, capsys):
+    from tests.conftest import ROOT
+
+    folder, out = tmp_path / "log.csv", tmp_path / "rec.csv"
+    folder.mkdir()
+    rc, err = _cli(["import", str(folder), "--map", str(ROOT / "docs" / "import" / "psim-tvc.yaml"), "-o", str(out)],
+                   capsys)
+    assert rc == 2 and str(folder) in err and "allowed: a file, not a directory" in err and "writable" not in err, err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_runs_path_too_deep_for_the_store_is_refused_before_anything_is_made(tmp_path, capsys):
+    from tests.conftest import ROOT
+
+    top = tmp_path / "deep"
+    runs = top.joinpath(*["d" * 200] * 18)  # 3.6 kB: a directory can be made there, SQLite opens no store
+    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "x",
+                    "--quiet"], capsys)
+    assert rc == 2 and "--runs" in err and "too long" in err and "at most 488 bytes" in err, err
+    assert not top.exists()
+    left = 488 - len(str(tmp_path)) - len("/x") - 2  # the longest run directory allowed (488 bytes) still runs
+    shallow = tmp_path / ("e" * (left // 2)) / ("f" * (left - left // 2))
+    assert len(str(shallow / "x")) == 488
+    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(shallow), "--name", "x",
+                    "--quiet"], capsys)
+    assert rc == 0, err

@@ -612,3 +612,79 @@ def test_lot_add_diagnose_records_the_findings_of_bench_diagnose(runs, tmp_path,
     capsys.readouterr()
     assert main(["lot", "add", str(db), str(runs[0]), "--diagnose"]) == 0
     assert "2 unchanged; 0 analysis result(s) written" in capsys.readouterr().err
+
+
+@pytest.fixture
+def read_only():
+    """Make a file read-only for this user, even for root (an immutable file); undone afterwards."""
+    import os
+    import subprocess
+
+    made: list[Path] = []
+
+    def make(p: Path) -> None:
+        if os.geteuid() == 0:
+            if subprocess.run(["chattr", "+i", str(p)], capture_output=True).returncode != 0:
+                pytest.skip("root, and no immutable files here (chattr +i)")
+        else:
+            p.chmod(0o444)
+        made.append(p)
+
+    yield make
+    for p in made:
+        if os.geteuid() == 0:
+            subprocess.run(["chattr", "-i", str(p)], capture_output=True)
+        p.chmod(0o644)
+
+
+@pytest.mark.slow
+def test_a_read_only_lot_database_is_refused_as_not_writable_and_still_reported(runs, tmp_path, capsys, read_only):
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0])]) == 0
+    before = db_content(db)
+    read_only(db)
+    capsys.readouterr()
+    assert main(["lot", "add", str(db), str(runs[1])]) == 2
+    err = capsys.readouterr().err
+    assert "lot database not writable" in err and "not a lot database" not in err and str(db) in err, err
+    assert "allowed: a lot database this user may write" in err
+    assert db_content(db) == before
+    assert main(["lot", "report", str(db), "-o", str(tmp_path / "rep")]) == 0  # reading it is fine
+
+
+@pytest.mark.slow
+def test_a_run_still_running_is_refused_and_nothing_is_written(runs, tmp_path, capsys):
+    from bench.runlock import RunLock
+    from bench.store import RunStore
+
+    live = tmp_path / "live"
+    shutil.copytree(runs[0], live)
+    store = RunStore.open(live)
+    store.set_meta("status", "running")
+    store.close()
+    db = tmp_path / "lot.duckdb"
+    lock = RunLock.acquire(live, "run")  # its controller, still driving it
+    try:
+        capsys.readouterr()
+        assert main(["lot", "add", str(db), str(runs[1]), str(live)]) == 2
+        err = capsys.readouterr().err
+        assert "run still running" in err and str(live) in err and "allowed: a run that has ended" in err, err
+        assert not db.exists()
+    finally:
+        lock.release()
+    assert main(["lot", "add", str(db), str(live)]) == 0  # nobody holds it now: interrupted, added as it is
+    assert [r[10] for r in db_content(db)[0]] == ["interrupted", "interrupted"]
+
+
+@pytest.mark.parametrize("address", ["notaurl", "tcp://", "http://sched:8786", "sched:8786"])
+def test_reanalyse_refuses_a_dask_option_that_is_no_scheduler_address_even_with_nothing_to_do(tmp_path, capsys, address):
+    from bench.lot.db import LotDB
+
+    db = tmp_path / "lot.duckdb"
+    LotDB.open(db, create=True).close()  # no runs: nothing to re-analyse, no scheduler needed
+    before = db.read_bytes()
+    capsys.readouterr()
+    assert exit_code(["lot", "reanalyse", str(db), "--dask", address]) == 2
+    err = capsys.readouterr().err
+    assert "--dask" in err and repr(address) in err and "allowed: a scheduler address such as tcp://host:8786" in err
+    assert db.read_bytes() == before

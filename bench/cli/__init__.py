@@ -5,6 +5,7 @@ Each subcommand group is a module here with a ``register(sub)``; ``COMMANDS`` li
 from __future__ import annotations
 
 import argparse
+import errno
 import signal
 import sqlite3
 import sys
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from bench import __version__
 from bench.errors import BenchError, InputError
-from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
+from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, error, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
 from bench.cli import analyse, importer, inspect, lot, run, runs, serve
 
 
@@ -60,15 +61,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
-    """Parse the command line; an unknown option is refused by its subcommand, with a "did you mean"."""
+    """Parse the command line; an unknown option is refused by its subcommand, with a "did you mean",
+    and so is an option given an empty value (``--name ""``, ``--lot ""``): it was never its default."""
     from bench.schema import did_you_mean
 
     args, extra = parser.parse_known_args(argv)
+    sub = parser.subcommands[args.command]
     if extra:
-        sub = parser.subcommands[args.command]
         known = [o for a in sub._actions for o in a.option_strings]  # argparse keeps no public list
         hints = [f"{x}{did_you_mean(x.split('=')[0], known)}" if x.startswith("-") else x for x in extra]
         sub.error(f"unrecognized arguments: {' '.join(hints)}")
+    while sub is not None:  # the subcommand's parser, then its verb's (`bench lot add`)
+        verb = None
+        for action in sub._actions:
+            if isinstance(action.choices, dict):  # the verbs of a subcommand: name -> parser
+                verb = action.choices.get(getattr(args, action.dest, None))
+            value = getattr(args, action.dest, None) if action.option_strings else None
+            if any(isinstance(v, str) and not v.strip() for v in (value if isinstance(value, list) else [value])):
+                sub.error(f"argument {'/'.join(action.option_strings)}: found an empty value; allowed: a value that "
+                          "is not empty (leave the option out for its default)")
+        sub = verb
     return args
 
 
@@ -79,33 +91,47 @@ def main(argv: list[str] | None = None) -> int:
         resolve_run_argument(args)
         code = args.func(args)
     except InputError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False)
+        error(exc)
         code = 2
     except BenchError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False)
+        error(exc)
         code = exc.exit_code
     except sqlite3.DatabaseError as exc:  # a store damaged, full or read-only under a running command
         from bench.store import store_error
 
         where = getattr(args, "run", None) or getattr(args, "input", None) or getattr(args, "runs", None) or "run store"
-        console.print(f"[red]error:[/] {store_error(Path(where), exc)}", highlight=False)
+        error(store_error(Path(where), exc))
         code = 2
     except BrokenPipeError:  # stdout's reader left mid-way (a plain print): not an error of the command
         stdout_gone()
         code = EXIT_OK
     except KeyboardInterrupt:  # Ctrl-C in a command without its own handlers: a clean message, no traceback
-        console.print("[red]interrupted[/]", highlight=False)
+        console.print("interrupted", style="red", highlight=False)
         code = 128 + signal.SIGINT
-    except OSError as exc:  # a path that cannot be created or written: read-only mount, full disk, permissions
+    except OSError as exc:  # a path that cannot be read, created or written: a directory, read-only mount, full disk
         where = exc.filename or getattr(args, "run", None) or getattr(args, "input", None) or "a file"
-        console.print(f"[red]error:[/] {where}: {exc.strerror or exc}; allowed: a path on a writable disk with free "
-                      "space", highlight=False)
+        error(f"{where}: {exc.strerror or exc}; allowed: {os_error_allowed(exc)}")
         code = 2
     try:
         sys.stdout.flush()  # here, not at interpreter exit where a closed pipe is an unhandled error
     except BrokenPipeError:
         stdout_gone()
     return _unsafe_alarm(args, code)
+
+
+OS_ERROR_ALLOWED = {
+    errno.EISDIR: "a file, not a directory",
+    errno.ENOTDIR: "a path whose every folder is a directory",
+    errno.ENOENT: "an existing file, or an output in an existing directory",
+    errno.ENAMETOOLONG: "a path with names of at most 255 bytes, 4096 bytes in all",
+    errno.EACCES: "a path this user may read (an input) or write (an output)",
+    errno.EPERM: "a path this user may read (an input) or write (an output)",
+}
+
+
+def os_error_allowed(exc: OSError) -> str:
+    """What is allowed instead of the path an OSError names (the default: a failed write)."""
+    return OS_ERROR_ALLOWED.get(exc.errno, "a path on a writable disk with free space")
 
 
 def resolve_run_argument(args: argparse.Namespace) -> None:
@@ -116,15 +142,16 @@ def resolve_run_argument(args: argparse.Namespace) -> None:
 
 
 def _unsafe_alarm(args, code: int) -> int:
-    """A run left not verified safe is an alarm on every command that touches it (exit 3)."""
+    """A run left not verified safe is an alarm on every command that touches it: exit 3, whatever the
+    command's own outcome (a `bench resume` refused while the guardian holds the run is still the alarm)."""
     from bench.guardian import run_alarm
 
     for attr in ("run", "input"):
         target = getattr(args, attr, None)
         alarm = run_alarm(target) if isinstance(target, str) else None
         if alarm:
-            console.print(f"[bold red]ALARM:[/] run {target}: {alarm}", highlight=False)
-            return code if code not in (EXIT_OK,) else EXIT_UNSAFE
+            error(f"run {target}: {alarm}", "ALARM:", "bold red")
+            return EXIT_UNSAFE
     return code
 
 

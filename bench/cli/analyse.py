@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from rich.text import Text
+
 from bench.errors import InputError, Place
-from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out
+from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out, warning
 from bench.fixture import dut_all_option, dut_option
 
 
@@ -161,7 +163,7 @@ def cmd_report(args) -> int:
     if result.combined is not None:
         refuse_incomplete(result, args)  # the report then carries scale_factor.h
     for w in result.warnings[:1] if result.incomplete else []:
-        console.print(f"[bold red]warning:[/] {w}")
+        warning(w)
     diagnosis = None
     if diagnose:
         from bench.diagnosis.diagnose import diagnose_recording
@@ -213,7 +215,7 @@ def _job(func, *args):
 
 
 def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, diagnose: bool,
-               allow_incomplete: bool, stage: Path):
+               allow_incomplete: bool, stage: Path, operator: str | None = None):
     """Worker: one DUT's fit, diagnosis and report, written into ``stage/label``; returns its lot-summary
     row, the files written (relative to ``stage``) and the incomplete-campaign warning, if any."""
     from types import SimpleNamespace
@@ -223,6 +225,7 @@ def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, di
     from reports.render import write_report
 
     result = analyse(input_path, kalman=kalman, dut=channel, spec=spec)
+    identify(result, SimpleNamespace(input=input_path, serial=None, operator=operator))
     refuse_incomplete(result, SimpleNamespace(input=input_path, allow_incomplete=allow_incomplete))
     diagnosis = None
     if diagnose:
@@ -271,6 +274,10 @@ def report_lot(args, duts: list) -> int:
 
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
+    if getattr(args, "serial", None):
+        raise InputError(Place(str(args.input)), "--serial", f"--serial {args.serial} for {len(duts)} DUTs",
+                         "--serial with --dut CHANNEL (one DUT's report), or no --serial (each DUT's report "
+                         "names the serial its run store records)", "one serial for several DUTs")
     files = list(LOT_FILES)
     for d in duts:
         files += [f"{d.label}/{f}" for f in report_files(outdir / d.label, diagnose)]
@@ -285,7 +292,8 @@ def report_lot(args, duts: list) -> int:
     except OSError as exc:
         raise InputError(Place(str(outdir)), "-o/--output", exc.strerror or str(exc), "a directory that can be created",
                          "cannot create the report directory") from None
-    jobs = [(str(args.input), d.channel, d.label, args.kalman, spec, diagnose, args.allow_incomplete, stage) for d in duts]
+    jobs = [(str(args.input), d.channel, d.label, args.kalman, spec, diagnose, args.allow_incomplete, stage,
+             getattr(args, "operator", None)) for d in duts]
     try:
         # fork: the workers inherit the imported analysis and matplotlib (no second start-up of each)
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
@@ -303,9 +311,9 @@ def report_lot(args, duts: list) -> int:
         raise
     shutil.rmtree(stage, ignore_errors=True)
     outputs.record(*moved)
-    warning = next((w for _s, _p, w in done if w), None)
-    if warning:
-        console.print(f"[bold red]warning:[/] {warning}")
+    first_warning = next((w for _s, _p, w in done if w), None)
+    if first_warning:
+        warning(first_warning)
     summaries = [s for s, _p, _w in done]
     lot_paths = write_lot_report(summaries, outdir, str(args.input))
     outputs.record(*lot_paths)
@@ -354,7 +362,7 @@ def cmd_diagnose(args) -> int:
         if every:  # every DUT's summary first, then each DUT's diagnosis
             for j in jsons:
                 name = f"DUT {j['dut']}" + (f" ({j['dut_serial']})" if j.get("dut_serial") else "")
-                out.print(f"[bold]{name}:[/] {j['summary']['text']}", highlight=False)
+                out.print(Text(f"{name}:", style="bold") + Text(f" {j['summary']['text']}"), highlight=False)
             out.print()
         for result in results:
             print_diagnosis(result, out)
@@ -370,7 +378,7 @@ def cmd_diagnose(args) -> int:
         atomic_write_text(Path(args.save_model), save_model_text(result, str(args.input)))
         outputs.record(Path(args.save_model))
         for line in result["json"].get("alternatives") or []:
-            console.print(f"[yellow]note:[/] {line}")
+            warning(line, "note:", "yellow")
         console.print(f"wrote {args.save_model}")
     if args.report:
         from reports.diagnosis import write_diagnosis_report

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from bench.errors import InputError, Place
-from bench.cli.common import DEFAULT_RUNS, EXIT_FAILED, EXIT_OK, OVERWRITE_HELP, add_command, console, number, resolve_run
+from bench.cli.common import DEFAULT_RUNS, EXIT_FAILED, EXIT_OK, OVERWRITE_HELP, add_command, console, error, number, resolve_run
 
 MAX_WORKERS = 256
 
@@ -22,6 +22,15 @@ def _serial(text: str) -> tuple[int, str]:
     return int(ch), serial
 
 
+def _dask_address(text: str) -> str:
+    """``--dask ADDRESS``: a scheduler address, checked before anything is read (even when nothing is to do)."""
+    from bench.lot.reanalyse import DASK_ADDRESS_RULE, is_dask_address
+
+    if not is_dask_address(text):
+        raise argparse.ArgumentTypeError(f"found {text!r}; allowed: {DASK_ADDRESS_RULE}")
+    return text
+
+
 def cmd_add(args) -> int:
     from bench.lot.db import add_runs
     from bench.lot.records import AnalysisKind, check_label
@@ -32,7 +41,7 @@ def cmd_add(args) -> int:
                          "(each run holds its own DUTs)", "which run's DUT is meant")
     if len(serials) != len(args.serial or []):
         raise InputError(Place("--serial"), "--serial", "a channel given twice", "each DUT channel once")
-    lot = check_label(args.lot, "--lot") if args.lot else None
+    lot = check_label(args.lot, "--lot") if args.lot is not None else None
     kinds = (AnalysisKind.FIT,) + ((AnalysisKind.DIAGNOSIS,) if args.diagnose else ())
     runs = [resolve_run(r, args.runs) for r in args.run_paths]
     counts = add_runs(args.db, runs, lot, serials, kinds)
@@ -49,7 +58,7 @@ def cmd_report(args) -> int:
     outputs = check_outputs([Output("-o/--output", outdir, REPORT_FILES)], [args.db] + ([args.bench] if args.bench else []),
                             args.overwrite)
     reference = None
-    if args.reference:
+    if args.reference is not None:
         from bench.lot.records import check_label
 
         reference = check_label(args.reference, "--reference")
@@ -73,7 +82,7 @@ def cmd_reanalyse(args) -> int:
     summary = reanalyse(args.db, kinds or (AnalysisKind.FIT,), workers=args.workers, dask=args.dask,
                         force=args.force, progress=lambda text: console.print(text, highlight=False))
     for line in summary.problems[:20]:
-        console.print(f"[red]error:[/] {line}", highlight=False)
+        error(line)
     console.print(summary.text(), highlight=False)
     return EXIT_FAILED if summary.store_errors else EXIT_OK
 
@@ -142,7 +151,7 @@ bench lot reanalyse lot.duckdb --fit --diagnose --dask tcp://sched:8786   # on a
     s.add_argument("--diagnose", action="store_true", help="re-run the mismatch diagnosis")
     s.add_argument("--workers", type=number("--workers", 1, MAX_WORKERS, integer=True), metavar="N",
                    help=f"local worker processes (1 to {MAX_WORKERS}; default: the machine's cores)")
-    s.add_argument("--dask", metavar="ADDRESS", help="run on the Dask distributed scheduler at ADDRESS (tcp://host:8786)")
+    s.add_argument("--dask", metavar="ADDRESS", type=_dask_address, help="run on the Dask distributed scheduler at ADDRESS (tcp://host:8786)")
     s.add_argument("--force", action="store_true",
                    help="analyse again even where this analysis version already has a result")
     s.set_defaults(func=_db_errors(cmd_reanalyse))

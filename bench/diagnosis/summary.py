@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 Section = tuple[str, list[tuple[str, ...]], list[str]]
 
@@ -85,7 +86,7 @@ def print_diagnosis(result: dict, console: Console) -> None:
     data = result["json"] if "json" in result else result
     for title, rows, notes in sections(data):
         if not rows:  # a section in words only (the summary)
-            console.print(f"[bold]{title}[/]")
+            console.print(Text(title, style="bold"))
             for n in notes:
                 console.print(n, highlight=False)
             console.print()
@@ -102,13 +103,16 @@ def print_diagnosis(result: dict, console: Console) -> None:
 
 
 def markdown(result: dict) -> str:
+    """``sections`` as Markdown: every cell and note shown as written (never read as HTML)."""
+    from reports import md_cell, md_text
+
     lines = []
     for title, rows, notes in sections(result):
         if not rows:
             lines += [f"## {title}", "", *notes, ""]
             continue
         head, *body = rows
-        lines += [f"## {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in body]
-        lines += [""] + notes + [""]
+        lines += [f"## {md_text(title)}", "", "| " + " | ".join(map(md_cell, head)) + " |", "|" + "---|" * len(head)]
+        lines += ["| " + " | ".join(map(md_cell, row)) + " |" for row in body]
+        lines += [""] + [md_text(n) for n in notes] + [""]
     return "\n".join(lines)
