@@ -39,6 +39,11 @@ def cmd_plan(args) -> int:
     else:
         bench = default_limits()
     check_against_bench(plan, bench)
+    if args.noise_mv is not None and not args.separability:
+        raise InputError("--noise-mv", "--noise-mv", f"{args.noise_mv:g}", "--noise-mv together with --separability",
+                         "the DUT noise is only used by the separability table")
+    if args.separability:
+        return _plan_separability(args, plan)
     est = estimate(plan, bench)
     summary = {
         "procedure": plan.name, "file": args.procedure, "sha256": plan.sha256,
@@ -76,6 +81,44 @@ def cmd_plan(args) -> int:
     out.print(f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), recorded: {len(plan.recorded_dwells)}")
     out.print(f"estimated duration: {est['duration_s'] / 3600:.2f} h of bench time")
     out.print(f"estimated data: {est['samples']:,} samples per channel, about {format_mb(est['store_bytes'])} in the run store")
+    return EXIT_OK
+
+
+def _plan_separability(args, plan) -> int:
+    """How well the planned schedule separates every pair of library effects, and the smallest detected
+    amplitude of each (docs/effects.md, "Experiment design")."""
+    from bench.diagnosis.separability import planned_problem, separability
+    from bench.simconfig import load_sim_config
+
+    sim = load_sim_config(args.sim_config) if args.sim_config else None
+    result = {"procedure": plan.name, "file": args.procedure,
+              **separability(planned_problem(plan, sim, args.noise_mv))}
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return EXIT_OK
+    t = Table(title=f"smallest detected amplitude: {plan.name}  (white noise {result['noise_mv']:g} mV, "
+                    f"{result['n_blocks']} blocks, ΔBIC {result['delta_bic']:g})")
+    t.add_column("effect")
+    t.add_column("form")
+    t.add_column("parameter")
+    t.add_column("detected from", justify="right")
+    for e in result["effects"]:
+        t.add_row(e["effect"], e["form"] or "—", e["parameter"], f"{e['detection_amplitude']:.3g} {e['unit']}")
+    out.print(t)
+    t = Table(title=f"separability after the baseline: {plan.name}  (separated: correlation below the limit at "
+                    f"{result['interest']:g}× the detection amplitude, margin {result['confound_margin']:g})")
+    t.add_column("effect")
+    t.add_column("effect")
+    t.add_column("correlation", justify="right")
+    t.add_column("limit", justify="right")
+    t.add_column("separated")
+    t.add_column("table")
+    for p in sorted(result["pairs"], key=lambda p: -p["correlation"]):
+        t.add_row(p["effects"][0], p["effects"][1], f"{p['correlation']:.3f}", f"{p['limit']:.3f}",
+                  "yes" if p["separated"] else "[bold red]no[/]", "●" if p["confounding_table"] else "")
+    out.print(t)
+    bad = [p["effects"] for p in result["pairs"] if p["confounding_table"] and not p["separated"]]
+    out.print("confounding-table pairs not separated: " + (", ".join("/".join(b) for b in bad) if bad else "none"))
     return EXIT_OK
 
 
@@ -597,12 +640,19 @@ def register(sub) -> None:
 bench plan procedures/paper-2014.yaml                      # against the default limits
 bench plan procedures/paper-2014.yaml --bench bench.yaml   # against your instruments' limits
 bench plan procedures/smoke.yaml --json                    # the summary as JSON
+bench plan procedures/paper-2014.yaml --separability       # which library effects the schedule tells apart
 """)
     s.add_argument("procedure", metavar="PROCEDURE", help="procedure YAML file (docs/procedure-format.md)")
     s.add_argument("--bench", metavar="BENCH.yaml", help="bench config whose instrument limits the procedure must respect")
     s.add_argument("--sim-config", metavar="SIM.yaml",
                    help="estimate for this simulated bench (its chamber and DUT-mount constants)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.add_argument("--separability", action="store_true",
+                   help="for every pair of library effects, how well the schedule separates them after the baseline, "
+                        "and the smallest amplitude of each that the diagnosis would detect (docs/effects.md)")
+    s.add_argument("--noise-mv", type=number("--noise-mv", 0.001, 1000.0), default=None, metavar="MV",
+                   help="with --separability: the DUT's white noise per sample, mV (0.001 to 1000; default: the sim "
+                        "config's gyro.noise_mv, 2 mV)")
     s.set_defaults(func=cmd_plan)
 
     s = add_command(sub, "run", "run a procedure (dry run on the simulators with --sim, or on hardware)", """

@@ -104,7 +104,7 @@ def representative(problem: Problem, effect: str, t_h: float | None = None) -> R
         k = len(form.shapes)  # the filter alone: τ searched, no amplitude
     else:
         primary = form.amplitudes[0]
-        unit = eff.unit(primary)
+        unit = eff.unit(primary) if any(q.name == primary for q in eff.params) else ("mV" if primary.endswith("_mv") else "1")
         names = [a for a in form.amplitudes]
         k = 1 + len(form.shapes)
     mat = np.column_stack([cols[n] if n in cols else np.zeros(problem.n) for n in names])
