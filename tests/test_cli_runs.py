@@ -231,9 +231,11 @@ def test_a_directory_given_as_an_input_file_is_told_a_file_is_allowed(tmp_path, 
 
     folder, out = tmp_path / "log.csv", tmp_path / "rec.csv"
     folder.mkdir()
-    rc, err = _cli(["import", str(folder), "--map", str(ROOT / "docs" / "import" / "psim-tvc.yaml"), "-o", str(out)],
-                   capsys)
-    assert rc == 2 and str(folder) in err and "allowed: a file, not a directory" in err and "writable" not in err, err
+    rc, err = _cli(["import", str(folder), "--map", str(ROOT / "docs" / "import" / "psim-tvc.yaml"),
+                    "--log", str(folder), "-o", str(out)], capsys)
+    err = " ".join(err.split())
+    assert rc == 2 and str(folder) in err and "found a directory" in err and "allowed: a regular file" in err, err
+    assert "writable" not in err, err
     assert not out.exists()
 
 

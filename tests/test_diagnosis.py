@@ -64,6 +64,20 @@ def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
     assert where[0]["size_mv"] == pytest.approx(0.6, abs=0.1)
 
 
+def test_confounded_models_are_reported_with_their_weights_and_the_change_that_separates_them():
+    """A confounded set names each member's BIC weight, in the JSON text, the terminal and the saved model."""
+    from bench.diagnosis.diagnose import _alternative_text, save_model_text
+    from bench.diagnosis.selection import Confounded
+
+    g = Confounded(["time_drift", "bias_temperature"], [100.0, 104.0])
+    assert g.weights == pytest.approx([1 / (1 + np.exp(-2.0)), np.exp(-2.0) / (1 + np.exp(-2.0))])
+    text = _alternative_text(g)
+    assert "time_drift (weight 0.88)" in text and "bias_temperature (weight 0.12)" in text
+    assert "equally well" in text and "non-monotonic order" in text
+    saved = save_model_text({"json": {"alternatives": [text]}, "augmented_sim_config": {"seed": 1}}, "rec.csv")
+    assert any(line.startswith("#") and "bias_temperature (weight 0.12)" in line for line in saved.splitlines())
+
+
 @pytest.mark.slow
 def test_json_contract_and_cli_outputs(tmp_path):
     rec = recording(PAPER, PLANT_WARMUP)
@@ -79,17 +93,17 @@ def test_json_contract_and_cli_outputs(tmp_path):
     f = data["findings"][0]
     assert set(f) >= {"effect", "where", "located", "physics", "params", "rms_before", "rms_after",
                       "heldout_rms_before", "heldout_rms_after", "delta_bic"}
-    assert f["effect"] in ("warmup_transient", "thermal_lag")  # the confounded pair: either may be the finding
-    if f["effect"] == "warmup_transient":
-        assert f["params"]["tau_s"]["unit"] == "s" and f["params"]["amplitude_mv"]["unit"] == "mV"
-    # on the paper's order the warm-up and a lag of the self-heating look alike: reported, with the change
-    # that separates them, and the saved model says which alternative fits equally well
-    assert any({"warmup_transient", "thermal_lag"} <= set(g) for g in data["confounded"]), data["confounded"]
-    assert any("soak.power_dut" in c["procedure_change"] for c in data["separating_changes"])
-    terminal = " ".join(proc.stdout.split())
-    assert "thermal_lag" in terminal and "equally well" in terminal
+    assert f["effect"] == "warmup_transient"
+    assert f["params"]["tau_s"]["unit"] == "s" and f["params"]["amplitude_mv"]["unit"] == "mV"
+    # a lag of the self-heating also explains much of a warm-up on the paper's order, but at this size the
+    # likelihood tells them apart by far more than the confounding margin: the design separates them, so
+    # no pair is reported (docs/effects.md, "Confounding")
+    step = data["model_selection"][0]
+    lag = next(p for p in step["passing"] if p["effect"] == "thermal_lag")
+    assert lag["delta_bic"] - step["delta_bic"] > data["thresholds"]["confound_margin"]
+    assert data["confounded"] == [] and data["confounded_weights"] == []
     header = [line for line in (tmp_path / "aug.yaml").read_text().splitlines() if line.startswith("#")]
-    assert any("warmup_transient" in h and "thermal_lag" in h and "equally well" in h for h in header), header
+    assert not any("equally well" in h for h in header), header
     gains = [x["heldout_rms_before"] - x["heldout_rms_after"] for x in data["findings"]]
     assert gains == sorted(gains, reverse=True)
     # the human output says what the JSON says
