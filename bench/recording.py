@@ -2,8 +2,10 @@
 
 One row per sample (per DUT) while a DUT is powered, columns in this order:
 ``time_s, chamber_setpoint_c, chamber_temp_c, rate_cmd_dps, gyro_mv, gyro_temp_c`` then optional
-extras (``dut``, ``in_dwell``, ``raw_rate``, ``raw_temp``, ``step``). A gap in ``time_s`` longer
-than the sample interval marks a DUT power cycle. ``.csv.gz`` is accepted wherever a CSV is read.
+extras (``dut``, ``in_dwell``, ``raw_rate``, ``raw_temp``, ``step``, ``soak``). A gap in ``time_s``
+longer than the sample interval marks a DUT power cycle. ``soak`` 1 marks the samples of a powered
+soak (zero rate, not a dwell); the column is written only when there are such samples, and a
+recording without it has none. ``.csv.gz`` is accepted wherever a CSV is read.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from bench.physics import AdcSpec, TempSensorSpec
 from bench.store import RunStore, mask_channels
 
 REQUIRED = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
-OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step"]
+OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step", "soak"]
 # what a value of each column may be; outside it a recording is refused, since no fit of it can be trusted
 RANGES = {
     "time_s": (0.0, 1e8, "s (about 3 years of bench time)"),
@@ -35,7 +37,7 @@ RANGES = {
     "gyro_temp_c": (-100.0, 300.0, "°C"), "raw_rate": (0.0, 65535.0, "ADC counts"),
     "raw_temp": (0.0, 65535.0, "ADC counts"), "step": (0.0, 10_000_000.0, "plan step"),
 }
-CHOICES = {"dut": tuple(float(c) for c in range(1, 17)), "in_dwell": (0.0, 1.0)}  # DUT channels 1…16
+CHOICES = {"dut": tuple(float(c) for c in range(1, 17)), "in_dwell": (0.0, 1.0), "soak": (0.0, 1.0)}  # DUT channels 1…16
 MAX_ROWS = 20_000_000
 MAX_BYTES = 2_000_000_000  # text, after decompression: ~10 full paper campaigns
 
@@ -59,6 +61,12 @@ class Recording:
             return [1]
         return sorted(int(d) for d in np.unique(self.columns["dut"]))
 
+    def soak_mask(self) -> np.ndarray:
+        """True at the samples of a powered soak (``soak`` 1); all False without the column."""
+        if "soak" not in self.columns:
+            return np.zeros(len(self), dtype=bool)
+        return self.columns["soak"] > 0.5
+
     def for_dut(self, dut: int) -> "Recording":
         if "dut" not in self.columns:
             return self
@@ -72,7 +80,8 @@ class Recording:
 
 def recording_from_store(store: RunStore, channels=None) -> Recording:
     """Every recorded sample of a run store as a Recording (rows in time order, per DUT); ``channels``:
-    only those DUT channels (None: all)."""
+    only those DUT channels (None: all). The samples of powered soaks are rows with ``soak`` 1 (the
+    column only when the store holds any: a store without them exports as before)."""
     store.require_complete()
     meta = store.all_meta()
     bench = meta.get("bench_config") or {}
@@ -82,10 +91,8 @@ def recording_from_store(store: RunStore, channels=None) -> Recording:
     mon = store.monitor_rows(with_chamber_reading=True)  # not the readings missed in a comm outage
     cols: dict[str, list[np.ndarray]] = {k: [] for k in REQUIRED + OPTIONAL}
     rate_hz = 0.0
-    for rec, seq, raw, _status in store.iter_samples():
-        if len(seq) == 0:
-            continue
-        rate_hz = rec.sample_rate_hz
+
+    def add(rec, seq, raw, rate_cmd_dps: float, in_dwell_from: float, soak: bool) -> None:
         t = rec.stream_t0 + seq / rec.sample_rate_hz
         for ch in mask_channels(rec.channel_mask):
             if channels is not None and ch not in channels:
@@ -95,15 +102,27 @@ def recording_from_store(store: RunStore, channels=None) -> Recording:
             cols["time_s"].append(t)
             cols["chamber_setpoint_c"].append(np.full(n, rec.temperature_sp_c))
             cols["chamber_temp_c"].append(np.interp(t, mon[:, 0], mon[:, 2]) if len(mon) else np.full(n, np.nan))
-            cols["rate_cmd_dps"].append(np.full(n, rec.rate_cmd_dps))
+            cols["rate_cmd_dps"].append(np.full(n, rate_cmd_dps))
             cols["gyro_mv"].append(adc.to_mv(rate_counts))
             cols["gyro_temp_c"].append(sensor.to_c(adc.to_mv(temp_counts)))
             cols["dut"].append(np.full(n, ch, dtype=float))
-            cols["in_dwell"].append((t >= rec.t_dwell_start - 1e-9).astype(float))
+            cols["in_dwell"].append((t >= in_dwell_from - 1e-9).astype(float))
             cols["raw_rate"].append(rate_counts.astype(float))
             cols["raw_temp"].append(temp_counts.astype(float))
             cols["step"].append(np.full(n, rec.step, dtype=float))
+            cols["soak"].append(np.full(n, float(soak)))
+
+    for rec, seq, raw, _status in store.iter_samples():
+        if len(seq):
+            rate_hz = rec.sample_rate_hz
+            add(rec, seq, raw, rec.rate_cmd_dps, rec.t_dwell_start, False)
+    for piece, seq, raw, _status in store.iter_soak_samples():
+        if len(seq):
+            rate_hz = rate_hz or piece.sample_rate_hz
+            add(piece, seq, raw, 0.0, math.inf, True)  # the table at rest; never in a dwell
     out = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in cols.items()}
+    if not np.any(out["soak"]):
+        del out["soak"]
     if len(out["time_s"]):
         order = np.lexsort((out["time_s"], out["dut"]))
         out = {k: v[order] for k, v in out.items()}
@@ -116,7 +135,7 @@ def write_csv(rec: Recording, path: str | Path) -> int:
     names = REQUIRED + [c for c in OPTIONAL if c in rec.columns]
     fmt = {"time_s": "%.3f", "chamber_setpoint_c": "%.2f", "chamber_temp_c": "%.3f", "rate_cmd_dps": "%.4f",
            "gyro_mv": "%.4f", "gyro_temp_c": "%.4f", "dut": "%d", "in_dwell": "%d", "raw_rate": "%d",
-           "raw_temp": "%d", "step": "%d"}
+           "raw_temp": "%d", "step": "%d", "soak": "%d"}
     data = np.column_stack([rec.columns[c] for c in names]) if len(rec) else np.zeros((0, len(names)))
     buf = io.StringIO()
     np.savetxt(buf, data, delimiter=",", fmt=[fmt[c] for c in names], header=",".join(names), comments="")

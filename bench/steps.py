@@ -108,7 +108,11 @@ class SoakHandler(StepHandler):
 
     def run(self, engine: "Engine", step: Soak, attempt: int) -> None:
         if step.mode == "fixed":
-            engine.wait(engine.soak_override.pop(step.index, step.duration_s or 0.0), "soak")
+            seconds = engine.soak_override.pop(step.index, step.duration_s or 0.0)
+            if engine.streaming:  # soak.power_dut: the DUT's output during the soak is recorded
+                engine.powered_soak(step, attempt, seconds)
+            else:
+                engine.wait(seconds, "soak")
             return
         from bench.soak import run_stability_soak
 
@@ -120,7 +124,10 @@ class SoakHandler(StepHandler):
     def synthesize(self, synth: "Synthesis", step: Soak) -> None:
         if step.mode != "fixed":
             raise ValueError("synthesize() supports fixed soaks only; run adaptive soaks through the engine")
-        synth.advance(step.duration_s or 0.0)
+        if synth.powered:
+            synth.soak(step)
+        else:
+            synth.advance(step.duration_s or 0.0)
 
 
 @register

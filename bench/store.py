@@ -22,7 +22,10 @@ import numpy as np
 from bench import __version__
 from bench.errors import InputError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# 1: no soak tables. 2: adds ``soaks`` and ``soak_samples`` (the DUT's output during a powered soak);
+# a version-1 store is read as one without soak samples, and opened for writing (resume) gains the tables.
+SCHEMA_VERSIONS = (1, 2)
 STORE_FILE = "run.sqlite"
 MONITOR_BATCH = 10
 
@@ -45,6 +48,14 @@ CREATE TABLE IF NOT EXISTS samples (
   seq BLOB NOT NULL, raw BLOB NOT NULL, status BLOB NOT NULL, PRIMARY KEY (dwell_id, chunk));
 CREATE TABLE IF NOT EXISTS monitor (
   t REAL NOT NULL, chamber_sp_c REAL, chamber_pv_c REAL, table_rate_dps REAL, dut_temp_c REAL);
+CREATE TABLE IF NOT EXISTS soaks (
+  id INTEGER PRIMARY KEY, step INTEGER NOT NULL, stage INTEGER NOT NULL, attempt INTEGER NOT NULL,
+  temperature_sp_c REAL NOT NULL, channel_mask INTEGER NOT NULL, t_start REAL NOT NULL, t_end REAL NOT NULL,
+  stream_t0 REAL NOT NULL, sample_rate_hz REAL NOT NULL, seq_from INTEGER NOT NULL, seq_to INTEGER NOT NULL,
+  n_samples INTEGER NOT NULL, lost_frames INTEGER NOT NULL, clipped INTEGER NOT NULL, power_on_t REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS soak_samples (
+  soak_id INTEGER NOT NULL REFERENCES soaks(id), chunk INTEGER NOT NULL, n INTEGER NOT NULL,
+  seq BLOB NOT NULL, raw BLOB NOT NULL, status BLOB NOT NULL, PRIMARY KEY (soak_id, chunk));
 """
 
 CHUNK = 65536
@@ -89,7 +100,32 @@ class DwellRecord:
     flags: str = ""
 
 
+@dataclass
+class SoakRecord:
+    """One piece of a powered soak's samples (the table at rest, the DUT powered; not a dwell).
+
+    A soak is stored in pieces of at most ``SOAK_PIECE_S`` as it goes, each committed on its own,
+    so a crash loses at most the piece in progress and a long soak is never held in memory."""
+
+    step: int  # the soak step
+    stage: int
+    attempt: int
+    temperature_sp_c: float
+    channel_mask: int
+    t_start: float  # the piece covers [t_start, t_end)
+    t_end: float
+    stream_t0: float
+    sample_rate_hz: float
+    seq_from: int
+    seq_to: int
+    n_samples: int
+    lost_frames: int
+    clipped: int
+    power_on_t: float
+
+
 TABLES = ("meta", "events", "steps_done", "dwells", "samples", "monitor")
+SOAK_TABLES = ("soaks", "soak_samples")  # schema_version 2
 SQLITE_MAGIC = b"SQLite format 3\x00"
 INTACT = "an intact run store written by `bench run` (restore it from a backup, or start a new run)"
 
@@ -135,6 +171,8 @@ class RunStore:
                 self.db.execute("PRAGMA journal_mode=WAL")
                 self.db.execute("PRAGMA synchronous=FULL")
                 self.db.executescript(DDL)
+                if not create and self.meta("schema_version") != SCHEMA_VERSION:
+                    self.set_meta("schema_version", SCHEMA_VERSION)  # a v1 store resumed: DDL just added the soak tables
             if create:
                 self.set_meta("schema_version", SCHEMA_VERSION)
                 self.set_meta("software_version", __version__)
@@ -258,6 +296,15 @@ class RunStore:
                                "FROM samples s JOIN dwells d ON d.id = s.dwell_id").fetchall()
         for step, chunk, n, *lengths in rows:
             self._check_chunk(recs[step], chunk, n, *lengths)
+        pieces = {rid: rec for rid, rec in self.soak_pieces()}
+        if pieces:
+            rows = self.db.execute("SELECT soak_id, chunk, n, length(seq), length(raw), length(status) "
+                                   "FROM soak_samples").fetchall()
+            for rid, chunk, n, *lengths in rows:
+                if rid not in pieces:
+                    raise self._damage(f"soak_samples (soak piece {rid})", "samples of no soak piece",
+                                       "samples of a row of the soaks table")
+                self._check_chunk(pieces[rid], chunk, n, *lengths)
 
     def _damage(self, where: str, found: object, allowed: str) -> InputError:
         return InputError(str(self.file), where, found, allowed + " (" + INTACT + ")", "damaged run store")
@@ -296,16 +343,35 @@ class RunStore:
                 raise self._damage(at % col, v, "a finite time in seconds")
         return rec
 
-    def _width(self, rec: DwellRecord) -> int:
+    def _check_soak(self, rid: int, rec: SoakRecord) -> SoakRecord:
+        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and piece."""
+        at = f"soaks.%s (soak step {rec.step}, piece {rid})"
+        limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
+        if isinstance(rec.channel_mask, bool) or not isinstance(rec.channel_mask, int) or not 0 < rec.channel_mask <= limit:
+            raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
+        for col, (lo, hi) in {"sample_rate_hz": SAMPLE_RATE_HZ, "temperature_sp_c": TEMPERATURE_C}.items():
+            v = getattr(rec, col)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise self._damage(at % col, v, f"a finite number {lo:g} to {hi:g}")
+        for col in ("t_start", "t_end", "stream_t0", "power_on_t"):
+            v = getattr(rec, col)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise self._damage(at % col, v, "a finite time in seconds")
+        return rec
+
+    def _width(self, rec: DwellRecord | SoakRecord) -> int:
         """u16 columns of a stored sample frame of dwell ``rec``."""
         return 4 if self.sample_layout == 1 else 2 * len(mask_channels(rec.channel_mask))
 
-    def _check_chunk(self, rec: DwellRecord, chunk: int, n: Any, seq_len: Any, raw_len: Any, st_len: Any) -> None:
+    def _check_chunk(self, rec: DwellRecord | SoakRecord, chunk: int, n: Any, seq_len: Any, raw_len: Any,
+                     st_len: Any) -> None:
         """A sample chunk's blobs hold ``n`` frames each: seq u32, raw ``_width`` u16, status u8/u32 (by layout)."""
         st_size = 1 if self.sample_layout == 1 else 4
         want = (4, 2 * self._width(rec), st_size)
         if isinstance(n, bool) or not isinstance(n, int) or n < 0 or [seq_len, raw_len, st_len] != [n * w for w in want]:
-            raise self._damage(f"samples (dwell step {rec.step}, chunk {chunk})",
+            where = (f"samples (dwell step {rec.step}, chunk {chunk})" if isinstance(rec, DwellRecord)
+                     else f"soak_samples (soak step {rec.step}, chunk {chunk})")
+            raise self._damage(where,
                                f"n={n!r} with blobs seq/raw/status of {seq_len}/{raw_len}/{st_len} bytes",
                                f"n frames of {want[0]}/{want[1]}/{want[2]} bytes each (channel_mask {rec.channel_mask}, "
                                f"sample_layout {self.sample_layout})")
@@ -407,7 +473,7 @@ class RunStore:
             self._layout = int(layout)
         return self._layout
 
-    def _stored_columns(self, rec: DwellRecord, raw: np.ndarray, status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _stored_columns(self, rec: DwellRecord | SoakRecord, raw: np.ndarray, status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The box's samples (raw: channel c at columns 2(c-1), 2(c-1)+1; status: power | clip << 16) as this store keeps them."""
         status = np.asarray(status, dtype=np.uint32)
         if self.sample_layout == 1:
@@ -417,7 +483,7 @@ class RunStore:
         cols = [j for c in mask_channels(rec.channel_mask) for j in (2 * (c - 1), 2 * (c - 1) + 1)]
         return np.ascontiguousarray(raw[:, cols]), status
 
-    def channel_counts(self, rec: DwellRecord, raw: np.ndarray, channel: int) -> tuple[np.ndarray, np.ndarray]:
+    def channel_counts(self, rec: DwellRecord | SoakRecord, raw: np.ndarray, channel: int) -> tuple[np.ndarray, np.ndarray]:
         """(rate counts, temperature counts) of ``channel`` in a dwell's stored ``raw``, whatever the layout."""
         if self.sample_layout == 1:
             j = 2 * (channel - 1)
@@ -444,19 +510,82 @@ class RunStore:
             cur = self.db.execute(f"INSERT INTO dwells({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
                                   [getattr(rec, c) for c in cols])
             dwell_id = cur.lastrowid
-            seq32 = np.ascontiguousarray(seq, dtype="<u4")
-            raw16 = np.ascontiguousarray(raw, dtype="<u2")
-            st8 = np.ascontiguousarray(status, dtype="u1" if self.sample_layout == 1 else "<u4")
-            for chunk, start in enumerate(range(0, max(len(seq32), 1), CHUNK)):
-                end = start + CHUNK
-                self.db.execute("INSERT INTO samples VALUES (?,?,?,?,?,?)",
-                                (dwell_id, chunk, len(seq32[start:end]), seq32[start:end].tobytes(),
-                                 raw16[start:end].tobytes(), st8[start:end].tobytes()))
+            self._insert_chunks("samples", dwell_id, seq, raw, status)
             self.db.execute("INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (rec.step, "dwell", rec.t_end))
         if _wall() - self._last_checkpoint >= CHECKPOINT_WALL_S:
             self.checkpoint()
         self._write_committed()
         return int(dwell_id)
+
+    def _insert_chunks(self, table: str, row_id: int, seq: np.ndarray, raw: np.ndarray, status: np.ndarray) -> None:
+        """The chunked blobs of one dwell or soak piece (inside the caller's transaction)."""
+        seq32 = np.ascontiguousarray(seq, dtype="<u4")
+        raw16 = np.ascontiguousarray(raw, dtype="<u2")
+        st8 = np.ascontiguousarray(status, dtype="u1" if self.sample_layout == 1 else "<u4")
+        for chunk, start in enumerate(range(0, max(len(seq32), 1), CHUNK)):
+            end = start + CHUNK
+            self.db.execute(f"INSERT INTO {table} VALUES (?,?,?,?,?,?)",
+                            (row_id, chunk, len(seq32[start:end]), seq32[start:end].tobytes(),
+                             raw16[start:end].tobytes(), st8[start:end].tobytes()))
+
+    def _chunks(self, rec: DwellRecord | SoakRecord | None, rows: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(seq, raw, status) from chunk rows (seq, raw, status, chunk, n), each checked against ``rec``."""
+        width = 4 if rec is None else self._width(rec)
+        st_type = "u1" if self.sample_layout == 1 else "<u4"
+        if rec is not None:
+            for r in rows:
+                self._check_chunk(rec, r[3], r[4], *(len(b) if isinstance(b, bytes) else None for b in r[:3]))
+        if not rows:
+            return np.zeros(0, np.int64), np.zeros((0, width), np.uint16), np.zeros(0, np.dtype(st_type))
+        seq = np.concatenate([np.frombuffer(r[0], "<u4") for r in rows]).astype(np.int64)
+        raw = np.concatenate([np.frombuffer(r[1], "<u2") for r in rows]).reshape(-1, width)
+        st = np.concatenate([np.frombuffer(r[2], st_type) for r in rows])
+        return seq, raw, st
+
+    # -- soaks: the DUT's output while powered during a soak (schema_version 2) -------------------
+    @property
+    def has_soak_tables(self) -> bool:
+        """False for a version-1 store (read-only): it holds no soak samples."""
+        if not hasattr(self, "_soak_tables"):
+            names = {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            self._soak_tables = all(t in names for t in SOAK_TABLES)
+        return self._soak_tables
+
+    def add_soak_piece(self, rec: SoakRecord, seq: np.ndarray, raw: np.ndarray, status: np.ndarray) -> int:
+        """Write one piece of a powered soak's samples (``raw``/``status`` as for ``add_dwell``) in one transaction."""
+        raw, status = self._stored_columns(rec, np.asarray(raw), status)
+        cols = list(rec.__dataclass_fields__)
+        self.flush_monitor()
+        with self.db:
+            self.db.execute("BEGIN")
+            cur = self.db.execute(f"INSERT INTO soaks({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                                  [getattr(rec, c) for c in cols])
+            piece_id = int(cur.lastrowid)
+            self._insert_chunks("soak_samples", piece_id, seq, raw, status)
+        if _wall() - self._last_checkpoint >= CHECKPOINT_WALL_S:
+            self.checkpoint()
+        return piece_id
+
+    def soak_pieces(self) -> list[tuple[int, SoakRecord]]:
+        """(id, record) of every stored soak piece, in time order (none in a version-1 store)."""
+        if not self.has_soak_tables:
+            return []
+        cols = list(SoakRecord.__dataclass_fields__)
+        rows = self.db.execute(f"SELECT id, {', '.join(cols)} FROM soaks ORDER BY t_start, id").fetchall()
+        return [(int(r[0]), self._check_soak(int(r[0]), SoakRecord(*r[1:]))) for r in rows]
+
+    def soak_samples(self, piece_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(seq, raw, status) of one soak piece, by its id, as stored (like ``samples``)."""
+        cols = list(SoakRecord.__dataclass_fields__)
+        row = self.db.execute(f"SELECT {', '.join(cols)} FROM soaks WHERE id = ?", (piece_id,)).fetchone()
+        rec = None if row is None else self._check_soak(piece_id, SoakRecord(*row))
+        rows = self.db.execute("SELECT seq, raw, status, chunk, n FROM soak_samples WHERE soak_id = ? ORDER BY chunk",
+                               (piece_id,)).fetchall()
+        return self._chunks(rec, rows)
+
+    def iter_soak_samples(self) -> Iterator[tuple[SoakRecord, np.ndarray, np.ndarray, np.ndarray]]:
+        for rid, rec in self.soak_pieces():
+            yield (rec, *self.soak_samples(rid))
 
     def dwells(self) -> list[DwellRecord]:
         cols = list(DwellRecord.__dataclass_fields__)
@@ -472,20 +601,10 @@ class RunStore:
         cols = list(DwellRecord.__dataclass_fields__)
         row = self.db.execute(f"SELECT {', '.join(cols)} FROM dwells WHERE step = ?", (dwell_step,)).fetchone()
         rec = None if row is None else self._check_dwell(DwellRecord(*row))
-        width = 4 if rec is None else self._width(rec)
-        st_type = "u1" if self.sample_layout == 1 else "<u4"
         rows = self.db.execute(
             "SELECT s.seq, s.raw, s.status, s.chunk, s.n FROM samples s JOIN dwells d ON d.id = s.dwell_id "
             "WHERE d.step = ? ORDER BY s.chunk", (dwell_step,)).fetchall()
-        if rec is not None:
-            for r in rows:
-                self._check_chunk(rec, r[3], r[4], *(len(b) if isinstance(b, bytes) else None for b in r[:3]))
-        if not rows:
-            return np.zeros(0, np.int64), np.zeros((0, width), np.uint16), np.zeros(0, np.dtype(st_type))
-        seq = np.concatenate([np.frombuffer(r[0], "<u4") for r in rows]).astype(np.int64)
-        raw = np.concatenate([np.frombuffer(r[1], "<u2") for r in rows]).reshape(-1, width)
-        st = np.concatenate([np.frombuffer(r[2], st_type) for r in rows])
-        return seq, raw, st
+        return self._chunks(rec, rows)
 
     def iter_samples(self) -> Iterator[tuple[DwellRecord, np.ndarray, np.ndarray, np.ndarray]]:
         for rec in self.dwells():
@@ -563,9 +682,13 @@ def _check_schema(db: sqlite3.Connection, file: Path) -> None:
         version = json.loads(row[0])
     except (ValueError, TypeError):
         version = row[0]
-    if version != SCHEMA_VERSION or isinstance(version, bool):
-        raise InputError(str(file), "meta.schema_version", version, f"{SCHEMA_VERSION} (the schema this version reads; "
-                         "a newer one needs a newer gyrobench)", "unknown run store schema")
+    if version not in SCHEMA_VERSIONS or isinstance(version, bool):
+        raise InputError(str(file), "meta.schema_version", version, f"{' or '.join(map(str, SCHEMA_VERSIONS))} (the "
+                         "schemas this version reads; a newer one needs a newer gyrobench)", "unknown run store schema")
+    missing = [t for t in SOAK_TABLES if t not in names] if version >= 2 else []
+    if missing:
+        raise InputError(str(file), None, f"a schema_version {version} store without the table(s) {', '.join(missing)}",
+                         INTACT, "not a run store")
 
 
 def _store_owned(name: str) -> bool:

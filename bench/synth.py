@@ -8,7 +8,9 @@ false-positive rate, and the in-process baseline of the benchmarks.
 
 Timing follows the engine: the table accelerates at the procedure's limit, samples are recorded
 from each dwell's rate command to its end (``in_dwell`` from the settle's end), the chamber must
-come within tolerance before a fixed soak starts. Only fixed soaks are supported.
+come within tolerance before a fixed soak starts. Only fixed soaks are supported. A soak with the
+DUT powered (``soak.power_dut``) is recorded as the engine records it: every sample of the soak,
+at zero rate, ``in_dwell`` 0 and ``soak`` 1 (the column is present only when there are such samples).
 """
 
 from __future__ import annotations
@@ -38,13 +40,15 @@ def synthesize(plan: Plan, config: SimConfig, seed: int | None = None) -> Record
     channels = plan.channels
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("time_s", "chamber_setpoint_c", "chamber_temp_c",
                                                         "rate_cmd_dps", "gyro_mv", "gyro_temp_c", "dut",
-                                                        "in_dwell", "step")}
+                                                        "in_dwell", "step", "soak")}
     synth = Synthesis(plant, table, model, adc, sensor, rate_hz, acc, channels, out)
     from bench.steps import handler_for
 
     for step in plan.steps:
         handler_for(step).synthesize(synth, step)
     cols = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in out.items()}
+    if not np.any(cols["soak"]):
+        del cols["soak"]  # as the store's export: the column only when soak samples were recorded
     if len(cols["time_s"]):
         order = np.lexsort((cols["time_s"], cols["dut"]))
         cols = {k: v[order] for k, v in cols.items()}
@@ -63,6 +67,7 @@ class Synthesis:
         self.last_sp = plant.setpoint_c
         self.stream_t0 = 0.0
         self.rate_now = 0.0
+        self.powered = False
 
     def advance(self, seconds: float) -> None:
         self.t = _advance(self.plant, self.t, seconds)
@@ -84,6 +89,40 @@ class Synthesis:
         """Power these channels (none: off); the stream's time origin is now."""
         self.model.power(self.t, channels)
         self.stream_t0 = self.t
+        self.powered = bool(channels)
+
+    def _times(self, t_from: float, t_to: float) -> np.ndarray:
+        """The stream's sample times in [t_from, t_to) (the engine's ``seq_at`` rule)."""
+        k0 = int(np.ceil((t_from - self.stream_t0) * self.rate_hz - 1e-9))
+        k1 = int(np.ceil((t_to - self.stream_t0) * self.rate_hz - 1e-9))
+        return self.stream_t0 + np.arange(k0, k1) / self.rate_hz
+
+    def _emit(self, times: np.ndarray, raw: np.ndarray, setpoint_c: float, rate_dps: float, in_dwell: np.ndarray,
+              step: int, soak: bool) -> None:
+        out, n = self.out, len(times)
+        for ch in self.channels:
+            out["time_s"].append(times)
+            out["chamber_setpoint_c"].append(np.full(n, setpoint_c))
+            out["chamber_temp_c"].append(self.plant.air_at(times))
+            out["rate_cmd_dps"].append(np.full(n, rate_dps))
+            out["gyro_mv"].append(self.adc.to_mv(raw[:, 2 * (ch - 1)]))
+            out["gyro_temp_c"].append(self.sensor.to_c(self.adc.to_mv(raw[:, 2 * (ch - 1) + 1])))
+            out["dut"].append(np.full(n, float(ch)))
+            out["in_dwell"].append(in_dwell.astype(float))
+            out["step"].append(np.full(n, float(step)))
+            out["soak"].append(np.full(n, float(soak)))
+
+    def soak(self, step) -> None:
+        """A fixed soak with the DUT powered: every sample of it, at zero rate (the table at rest)."""
+        end = self.t + (step.duration_s or 0.0)
+        while self.t < end:
+            t_to = min(self.t + 1800.0, end)  # within the plant's history buffer
+            times = self._times(self.t, t_to)
+            self.plant.advance_to(t_to)
+            if len(times):
+                raw, _power, _clip = self.model.sample(times, 1.0 / self.rate_hz)
+                self._emit(times, raw, step.temperature_c, 0.0, np.zeros(len(times)), step.index, True)
+            self.t = t_to
 
     def table_to(self, rate_dps: float) -> None:
         self.table.command(self.t, rate_dps, self.acc)
@@ -100,23 +139,11 @@ class Synthesis:
         t_dwell = t + abs(step.rate_dps - self.rate_now) / self.acc + step.settle_s
         t_end = t_dwell + step.dwell_s
         self.rate_now = step.rate_dps
-        k0 = int(np.ceil((t_cmd - self.stream_t0) * rate_hz - 1e-9))
-        k1 = int(np.ceil((t_end - self.stream_t0) * rate_hz - 1e-9))
-        times = self.stream_t0 + np.arange(k0, k1) / rate_hz
+        times = self._times(t_cmd, t_end)
         plant.advance_to(t_end)
         raw, _power, _clip = self.model.sample(times, 1.0 / rate_hz)
         if step.record:
-            for ch in self.channels:
-                n = len(times)
-                out["time_s"].append(times)
-                out["chamber_setpoint_c"].append(np.full(n, step.temperature_c))
-                out["chamber_temp_c"].append(plant.air_at(times))
-                out["rate_cmd_dps"].append(np.full(n, step.rate_dps))
-                out["gyro_mv"].append(self.adc.to_mv(raw[:, 2 * (ch - 1)]))
-                out["gyro_temp_c"].append(self.sensor.to_c(self.adc.to_mv(raw[:, 2 * (ch - 1) + 1])))
-                out["dut"].append(np.full(n, float(ch)))
-                out["in_dwell"].append((times >= t_dwell - 1e-9).astype(float))
-                out["step"].append(np.full(n, float(step.index)))
+            self._emit(times, raw, step.temperature_c, step.rate_dps, times >= t_dwell - 1e-9, step.index, False)
         self.t = t_end
 
 

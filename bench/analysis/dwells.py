@@ -47,6 +47,85 @@ class DwellStats:
     flags: list[str] = field(default_factory=list)
 
 
+@dataclass
+class SoakStats:
+    """What a powered soak shows of one DUT at zero rate: the warm-up and the bias during the thermal transient.
+
+    Not a dwell: the output is still moving (the DUT warms up and follows the chamber), so it never
+    enters the dwell table nor the k(Ω,T) fit. ``end`` is the last ``SOAK_END_S`` of the soak, the
+    zero-rate bias at the sweep's start; ``first`` the first ``SOAK_FIRST_S`` after power-on."""
+
+    dut: int
+    step: int
+    temperature_sp_c: float
+    power_on_s: float  # bench time of the power-on (the soak's first sample)
+    duration_s: float
+    n: int
+    first_mv: float
+    end_mv: float
+    end_se_mv: float
+    change_mv: float  # end − first: warm-up and temperature together
+    temp_first_c: float
+    temp_end_c: float
+
+
+SOAK_FIRST_S = 60.0
+SOAK_END_S = 300.0
+
+
+def soak_stats(dut: int, step: int, sp: float, t: np.ndarray, mv: np.ndarray, temp: np.ndarray) -> SoakStats | None:
+    """The summary of one powered soak's samples (time order), or None if too short to say anything."""
+    if len(t) < 20:
+        return None
+    first = t <= t[0] + SOAK_FIRST_S
+    end = t >= t[-1] - SOAK_END_S
+    x = mv[end]
+    se = float(np.std(x, ddof=1) * np.sqrt(integrated_autocorr_time(x) / len(x))) if len(x) > 2 else float("nan")
+    return SoakStats(dut, step, sp, float(t[0]), float(t[-1] - t[0]), len(t), float(np.mean(mv[first])),
+                     float(np.mean(x)), se, float(np.mean(x) - np.mean(mv[first])), float(np.mean(temp[first])),
+                     float(np.mean(temp[end])))
+
+
+def soaks_from_store(store, dut: int) -> list[SoakStats]:
+    """The powered soaks of a run store for one DUT (none in a store without soak samples)."""
+    from bench.physics import AdcSpec, TempSensorSpec
+    from bench.store import mask_channels
+
+    daq = (store.meta("bench_config") or {}).get("daq", {})
+    adc = AdcSpec(daq.get("adc_full_scale_mv", 5000.0))
+    sensor = TempSensorSpec(daq.get("temp_offset_mv", 500.0), daq.get("temp_slope_mv_per_c", 10.0))
+    groups: dict[tuple, list] = {}
+    for rec, seq, raw, _status in store.iter_soak_samples():
+        if len(seq) == 0 or dut not in mask_channels(rec.channel_mask):
+            continue
+        rate_counts, temp_counts = store.channel_counts(rec, raw, dut)
+        g = groups.setdefault((rec.step, rec.power_on_t, rec.stream_t0), [rec.temperature_sp_c, [], [], []])
+        g[1].append(rec.stream_t0 + seq / rec.sample_rate_hz)
+        g[2].append(adc.to_mv(rate_counts))
+        g[3].append(sensor.to_c(adc.to_mv(temp_counts)))
+    out = [soak_stats(dut, key[0], g[0], *(np.concatenate(x) for x in g[1:])) for key, g in groups.items()]
+    return sorted((s for s in out if s is not None), key=lambda s: s.power_on_s)
+
+
+def soaks_from_recording(rec) -> list[SoakStats]:
+    """The powered soaks (rows with ``soak`` 1) of a one-DUT recording, split at power cycles and steps."""
+    soak = rec.soak_mask()
+    if not soak.any():
+        return []
+    t, mv, temp, sp = rec["time_s"], rec["gyro_mv"], rec["gyro_temp_c"], rec["chamber_setpoint_c"]
+    idx = np.flatnonzero(soak)
+    step = rec["step"][idx] if "step" in rec.columns else np.zeros(len(idx))
+    period = 1.0 / rec.sample_rate_hz if rec.sample_rate_hz else float(np.median(np.diff(t)))
+    cut = np.flatnonzero((np.diff(idx) != 1) | (np.diff(step) != 0) | (np.diff(t[idx]) > 1.5 * period)) + 1
+    dut = rec.duts()[0]
+    out = []
+    for part in np.split(idx, cut):
+        s = soak_stats(dut, int(step[np.searchsorted(idx, part[0])]), float(sp[part[0]]), t[part], mv[part], temp[part])
+        if s is not None:
+            out.append(s)
+    return out
+
+
 def integrated_autocorr_time(x: np.ndarray, max_lag: int = 200) -> float:
     x = np.asarray(x, dtype=float) - np.mean(x)
     n = len(x)
@@ -122,7 +201,8 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
         period = 1.0 / r.sample_rate_hz if r.sample_rate_hz else np.median(np.diff(t))
         gap = np.diff(t) > 1.5 * period
         power_cycle = np.concatenate([[0], np.cumsum(gap)])
-        change = np.concatenate([[True], (np.diff(cmd) != 0) | (np.diff(sp) != 0) | gap])
+        soak = r.soak_mask()  # a powered soak: the power-on is its first sample, but it is no dwell
+        change = np.concatenate([[True], (np.diff(cmd) != 0) | (np.diff(sp) != 0) | gap | (np.diff(soak) != 0)])
         seg_id = np.cumsum(change) - 1
         starts = np.flatnonzero(change)
         ends = np.append(starts[1:], len(t))
@@ -131,6 +211,9 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
             power_on[int(pc)] = float(t[np.argmax(power_cycle == pc)])
         prev_rate = 0.0
         for a, b in zip(starts, ends):
+            if soak[a]:
+                prev_rate = 0.0
+                continue
             seg_t = t[a:b]
             if "in_dwell" in r.columns:
                 sel = r["in_dwell"][a:b] > 0.5

@@ -15,7 +15,8 @@ import numpy as np
 from bench import __version__
 from bench.analysis import models as M
 from bench.analysis.allan import allan_rows
-from bench.analysis.dwells import DwellStats, dwells_from_recording, dwells_from_store
+from bench.analysis.dwells import (DwellStats, SoakStats, dwells_from_recording, dwells_from_store, soaks_from_recording,
+                                   soaks_from_store)
 from bench.analysis.kalman import kalman_filter
 from bench.analysis.lsq import FitError, LsqResult
 from bench.errors import InputError, Place
@@ -99,6 +100,7 @@ class AnalysisResult:
     run: RunInfo = field(default_factory=RunInfo)
     spec: Spec | None = None  # the acceptance limits judged (None: measured, not judged)
     measurements: list[Measurement] = field(default_factory=list)  # bench.spec.evaluate of this result
+    soaks: list[SoakStats] = field(default_factory=list)  # powered soaks: reported, never fitted (docs/report.md)
 
     @property
     def verdict(self) -> Outcome:
@@ -138,6 +140,12 @@ class AnalysisResult:
             out["allan_deviation"] = self.allan
         out["acceptance"] = {"spec": self.spec.to_json() if self.spec is not None else None, "verdict": self.verdict.value,
                              "measurements": [m.to_json() for m in self.measurements]}
+        if self.soaks:
+            out["powered_soaks"] = [{"step": s.step, "setpoint_c": s.temperature_sp_c, "power_on_s": s.power_on_s,
+                                     "duration_s": s.duration_s, "n": s.n, "first_minute_mv": s.first_mv,
+                                     "end_mv": s.end_mv, "end_se_mv": s.end_se_mv, "change_mv": s.change_mv,
+                                     "temp_first_minute_c": s.temp_first_c, "temp_end_c": s.temp_end_c}
+                                    for s in self.soaks]
         out["dwells"] = [{"dut": s.dut, "setpoint_c": s.temperature_sp_c, "rate_dps": s.rate_dps, "mean_mv": s.mean_mv,
                           "se_mv": s.se_mv, "n": s.n, "tau_int": s.tau_int, "temp_c": s.temp_c, "flags": s.flags}
                          for s in self.dwells]
@@ -241,6 +249,7 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
             prov["run_software_version"] = prov.pop("software_version")
             prov["software_version"] = __version__
             zero = _zero_rate_samples_store(store, chosen)
+            soaks = soaks_from_store(store, chosen)
             campaign = _campaign(store, prov["status"])
             procedure_text = store.meta("procedure_text")
             run_info = _run_info(store)
@@ -269,11 +278,13 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         stats = dwells_from_recording(rec, kalman)
         _choose_dut(path, stats, chosen)
         zero = _zero_rate_samples_recording(rec, chosen)
+        soaks = soaks_from_recording(rec)
         result = AnalysisResult(str(path), "recording", prov)
     result.dut = chosen
     result.dut_serial = slot.serial
     stats = [s for s in stats if s.dut == result.dut]
     result.dwells = stats
+    result.soaks = soaks
     try:
         _fit_all(result, stats, zero)
     except FitError as exc:
@@ -569,6 +580,14 @@ def print_fit(result: AnalysisResult, console) -> None:
             t.add_column(c)
         for r in result.compensation:
             t.add_row(r["label"], fmt(r["rms_dps"]), fmt(r["max_dps"]), fmt(r["rms_pct"]), fmt(r["max_pct"]))
+        console.print(t)
+    if result.soaks:
+        t = Table(title="powered soaks (zero rate; warm-up and thermal transient, not fitted)")
+        for c in ("setpoint °C", "min", "first min mV", "last 5 min mV", "change mV", "DUT °C first → last"):
+            t.add_column(c)
+        for s in result.soaks:
+            t.add_row(fmt(s.temperature_sp_c), fmt(s.duration_s / 60.0), fmt(s.first_mv), " ± ".join(fmt_unc(s.end_mv, s.end_se_mv)),
+                      fmt(s.change_mv), f"{fmt(s.temp_first_c)} → {fmt(s.temp_end_c)}")
         console.print(t)
     for w in result.warnings:
         console.print(f"[yellow]warning:[/] {w}")

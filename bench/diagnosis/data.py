@@ -1,8 +1,11 @@
 """From a recording to what the diagnosis tests against: per-sample context and 10-s blocks.
 
 Everything is derived from the recording's own columns, so a CSV from any source works:
-- power-on: the first sample after a gap of more than ``POWER_GAP_S`` in ``time_s``;
-- dwells: runs of constant ``rate_cmd_dps`` and ``chamber_setpoint_c`` within a power-on;
+- power-on: the first sample after a gap of more than ``POWER_GAP_S`` in ``time_s``: with a powered
+  soak recorded (``soak`` 1, docs/recording-csv.md) that is its first sample, the true power-on;
+- dwells: runs of constant ``rate_cmd_dps`` and ``chamber_setpoint_c`` within a power-on; the
+  samples of a powered soak are a zero-rate segment of their own, every sample of it kept (the
+  warm-up and the bias during the thermal transient are what it shows);
 - settled samples: the ``in_dwell`` column, or else the timing rule of the fits (docs/report.md);
 - the DUT temperature: ``gyro_temp_c`` smoothed over 10 s (the raw output is noisy and quantised);
   its rate of change as the least-squares slope over a centred 2-minute window;
@@ -110,7 +113,7 @@ class DiagnosisData:
     branch: np.ndarray  # +1 heating, −1 cooling
     setpoint: np.ndarray
     dwell: np.ndarray  # dwell number (0…)
-    seq_in_sweep: np.ndarray  # position of the dwell within its power-on
+    seq_in_sweep: np.ndarray  # position of the dwell within its sweep (a powered soak before it: −1)
     block_start: np.ndarray  # index of each block's first sample
     block_n: np.ndarray
     block_dwell: np.ndarray
@@ -119,6 +122,7 @@ class DiagnosisData:
     temp_step: np.ndarray | None = None  # signed setpoint step of the stage, °C
     lag_grid: list = field(default_factory=list)  # per power-on: (start time, smoothed temperature on a 1-s grid)
     accel_dps2: float = DEFAULT_ACCEL_DPS2  # table acceleration used for the angle
+    soak: np.ndarray | None = None  # True at the samples of a powered soak (zero rate, not a dwell)
 
     @property
     def n_blocks(self) -> int:
@@ -202,9 +206,10 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
     period = 1.0 / r.sample_rate_hz if r.sample_rate_hz else float(np.median(np.diff(t_all)))
     rate_hz = 1.0 / period
     cmd, sp = r["rate_cmd_dps"], r["chamber_setpoint_c"]
+    soak = r.soak_mask()
     gap = np.diff(t_all) > POWER_GAP_S
     power_id = np.concatenate([[0], np.cumsum(gap)])
-    new_dwell = np.concatenate([[True], (np.diff(cmd) != 0) | (np.diff(sp) != 0) | gap])
+    new_dwell = np.concatenate([[True], (np.diff(cmd) != 0) | (np.diff(sp) != 0) | gap | (np.diff(soak) != 0)])
     dwell_all = np.cumsum(new_dwell) - 1
     seg_start = np.flatnonzero(np.concatenate([[True], gap]))
     seg_end = np.append(seg_start[1:], len(t_all))
@@ -218,6 +223,7 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         prev_cmd[np.isin(d_start, seg_start)] = 0.0
         drop = csv_settle_s(cmd[d_start] - prev_cmd)
         settled = t_all >= (t_all[d_start] + drop)[dwell_all]
+    settled = settled | soak  # a powered soak: every sample (the table at rest from its start)
 
     half = max(int(round(SMOOTH_S * rate_hz / 2)), 1)
     temp_s = _moving_mean(r["gyro_temp_c"], seg_start, seg_end, half)
@@ -248,11 +254,15 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         tg = np.arange(t_all[a], t_all[b - 1] + LAG_GRID_S, LAG_GRID_S)
         lag_grid.append((float(t_all[a]), np.interp(tg, t_all[a:b], temp_s[a:b])))
     d_start_all = np.flatnonzero(new_dwell)
-    accel = estimate_acceleration(t_all, cmd, r["gyro_mv"], d_start_all, seg_start, settled)
+    # the table starts from rest at a power-on's first dwell, and at the first dwell after a powered soak
+    after_soak = np.zeros(len(d_start_all), dtype=bool)
+    after_soak[1:] = soak[d_start_all[1:] - 1] & ~soak[d_start_all[1:]]
+    from_rest = d_start_all[np.isin(d_start_all, seg_start) | after_soak]
+    accel = estimate_acceleration(t_all, cmd, r["gyro_mv"], d_start_all, from_rest, settled & ~soak)
     angle_all = table_angle(t_all, cmd, d_start_all, seg_start, accel, period)
 
     first_dwell_of_seg = dwell_all[seg_start][power_id]
-    seq_in_sweep = (dwell_all - first_dwell_of_seg).astype(float)
+    seq_in_sweep = (dwell_all - first_dwell_of_seg - soak[seg_start][power_id]).astype(float)
 
     keep = np.flatnonzero(settled)
     if len(keep) < 100:
@@ -289,12 +299,13 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         since_power=since[keep], in_dwell_t=in_dwell_t, branch=branch[keep], setpoint=sp[keep], dwell=dwell,
         seq_in_sweep=seq_in_sweep[keep], block_start=block_start, block_n=block_n, block_dwell=block_dwell,
         white_sigma_mv=max(white, 1e-6), angle=angle_all[keep], temp_step=temp_step[keep], lag_grid=lag_grid,
-        accel_dps2=accel)
+        accel_dps2=accel, soak=soak[keep])
 
 
 def estimate_acceleration(t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray,
                           settled: np.ndarray) -> float:
-    """The table's acceleration from the output's rise at the first dwell of each power-on (from rest).
+    """The table's acceleration from the output's rise at the dwells that start from rest (``seg_start``:
+    the first dwell of each power-on, and the first after a powered soak).
 
     The output is linear in the rate, so its progress from the first sample of the dwell (the
     command) to its settled mean is the rate's. Only steps of at least 10 °/s are used; the median

@@ -26,7 +26,9 @@ from bench.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Step
 from bench.safestate import SafeStateOutcome, apply_safe_state
 from bench.states import EventKind, Phase, Request, RunStatus
 from bench.steps import describe, handler_for
-from bench.store import DwellRecord, RunStore
+from bench.store import DwellRecord, RunStore, SoakRecord
+
+SOAK_PIECE_S = 600.0  # a powered soak's samples are stored in pieces of at most this much bench time
 
 
 class Engine(Monitor):
@@ -172,10 +174,14 @@ class Engine(Monitor):
         if isinstance(first, Soak) and first.mode == "fixed" and first.index - 1 in done:
             from bench.resume import remaining_soak_seconds
 
-            set_t = self.plan.steps[first.index - 1]
+            prev = self.plan.steps[first.index - 1]
+            power = prev if isinstance(prev, DutPower) and prev.on else None  # soak.power_dut: powered before the soak
+            set_t = self.plan.steps[first.index - (2 if power is not None else 1)]
             pv0 = self.read("chamber", self.inst.chamber.temperature)
             left = remaining_soak_seconds(self.store, first, self.settings, set_t.temperature_c, pv0)
             handler_for(set_t).run(self, set_t, 0)
+            if power is not None:
+                handler_for(power).run(self, power, 0)
             self.soak_override[first.index] = left
             self.log(EventKind.RESOAK, f"soak at {first.temperature_c} °C was interrupted: {left:.0f} s of "
                                f"{first.duration_s:.0f} s still to soak", first.index, seconds=left)
@@ -297,6 +303,37 @@ class Engine(Monitor):
             self.store.add_dwell(rec, block.seq[:0], block.raw[:0], block.status[:0])
         self.inst.daq.discard_before(seq_to + 1)
         self.progress.dwells_done += 1
+
+    def powered_soak(self, step: Soak, attempt: int, seconds: float) -> None:
+        """Soak ``seconds`` with the DUT powered and streaming (``soak.power_dut``), storing its output.
+
+        The table is at rest: the samples are zero-rate output during the warm-up and the thermal
+        transient. They are collected, checked (the DUT temperature interlocks) and stored in pieces
+        of at most ``SOAK_PIECE_S`` as the soak goes; the waits are the engine's, so an abort ends
+        the soak at once (the piece in progress is not stored)."""
+        stage = [s.index for s in self.plan.steps if isinstance(s, Soak)].index(step.index)
+        t = self.clock.now()
+        end = t + seconds
+        while end - t > 1e-9:
+            t_next = self.wait(min(SOAK_PIECE_S, end - t), "soak", start=t)
+            self._store_soak_piece(step, stage, attempt, t, t_next)
+            t = t_next
+
+    def _store_soak_piece(self, step: Soak, stage: int, attempt: int, t_from: float, t_to: float) -> None:
+        seq_from, seq_to = self.seq_at(t_from), self.seq_at(t_to) - 1
+        if seq_to < seq_from:
+            return
+        block = self.collect(seq_from, seq_to)
+        rate = float(self.settings["sample_rate_hz"])
+        self.note_frames(self.stream_t0 + float(block.seq[-1]) / rate if len(block.seq) else None)
+        self.check_samples(block)
+        if len(block.seq):
+            mask = sum(1 << (c - 1) for c in self.plan.channels)
+            clipped = sum(block.clipped(c) for c in self.plan.channels)
+            rec = SoakRecord(step.index, stage, attempt, step.temperature_c, mask, t_from, t_to, self.stream_t0, rate,
+                             seq_from, seq_to, len(block.seq), block.lost, clipped, self.power_on_t)
+            self.store.add_soak_piece(rec, block.seq, block.raw, block.status)
+        self.inst.daq.discard_before(seq_to + 1)
 
     # -- safe state ------------------------------------------------------------------------------
     def safe_state(self) -> None:

@@ -2,7 +2,7 @@
 
 ``bench export RUN --parquet FILE`` writes it beside (or instead of) the CSV. The columns, their
 names and order are the CSV's; measured values are float64 (the full precision, where the CSV
-rounds), ``dut``, ``in_dwell``, ``raw_rate``, ``raw_temp`` and ``step`` are integers. The file's
+rounds), ``dut``, ``in_dwell``, ``raw_rate``, ``raw_temp``, ``step`` and ``soak`` are integers. The file's
 key-value metadata holds the recording's source and sample rate.
 """
 
@@ -17,7 +17,7 @@ from bench.errors import InputError, Place
 from bench.outputs import atomic_write_bytes, utf8
 from bench.recording import OPTIONAL, REQUIRED, Recording
 
-INTEGER_COLUMNS = {"dut": "int8", "in_dwell": "int8", "raw_rate": "int32", "raw_temp": "int32", "step": "int32"}
+INTEGER_COLUMNS = {"dut": "int8", "in_dwell": "int8", "raw_rate": "int32", "raw_temp": "int32", "step": "int32", "soak": "int8"}
 COMPRESSION = "zstd"
 
 
