@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.procedure import Dwell, Plan, Soak
+from bench.procedure import DutPower, Dwell, Plan, Soak
 
 BYTES_PER_SAMPLE = 8  # seq (4) + status (4) in the run store, plus BYTES_PER_CHANNEL for each DUT recorded
 BYTES_PER_CHANNEL = 4  # rate and temperature counts, 2 bytes each
@@ -113,6 +113,8 @@ def estimate(plan: Plan, bench: dict, start_c: float = 23.0) -> dict:
     durations = step_durations(plan, bench, start_c)
     rate_hz = plan.settings["sample_rate_hz"]
     sampled_s = sum(d for s, d in zip(plan.steps, durations) if isinstance(s, Dwell) and s.record)
+    sampled_s += sum(d for prev, s, d in zip(plan.steps, plan.steps[1:], durations[1:])  # powered soaks are recorded
+                     if isinstance(s, Soak) and s.mode == "fixed" and isinstance(prev, DutPower) and prev.on)
     samples = int(sampled_s * rate_hz)
     return {
         "duration_s": sum(durations),

@@ -87,7 +87,8 @@ SOAK = Schema({
     "residual_c": F("float", default=0.05, min=0.001, max=10, doc="adaptive: predicted residual error bound"),
     "on_timeout": F("str", default="continue", choices=("continue", "abort")),
     "power_dut": F("bool", default=False, doc="fixed soak: power the DUT before the soak (its warm-up and "
-                                              "self-heating are over when the sweep starts)"),
+                                              "self-heating are over when the sweep starts); its output "
+                                              "during the soak is recorded"),
 }, name="soak")
 
 SWEEP = Schema({
@@ -327,7 +328,9 @@ def _check_size(doc: Document, cfg: dict, stages: list) -> None:
                          f"at most {MAX_STEPS:,} steps in a procedure", "procedure too large")
     rate_hz = cfg["sample_rate_hz"]
     samples = 0.0
-    for i, (_t, _soak, sweep, rates, _stand, _rec) in enumerate(stages):
+    for i, (_t, soak, sweep, rates, _stand, _rec) in enumerate(stages):
+        if soak.get("power_dut") and soak["mode"] == "fixed":
+            samples += (soak["duration"] or 0.0) * rate_hz  # a powered soak is recorded
         per_dwell = (sweep["settle"] + sweep["dwell"] + 60.0) * rate_hz  # with up to a minute of acceleration
         key = ("stages", i, "sweep", "dwell") if cfg["stages"] and "sweep" in doc.data["stages"][i] else ("sweep", "dwell")
         if per_dwell > MAX_SAMPLES_PER_DWELL:
