@@ -18,7 +18,7 @@ from bench.procedure import DutPower, Dwell, Plan, Soak
 BYTES_PER_SAMPLE = 8  # seq (4) + status (4) in the run store, plus BYTES_PER_CHANNEL for each DUT recorded
 BYTES_PER_CHANNEL = 4  # rate and temperature counts, 2 bytes each
 # what else a store holds, measured on the smoke and paper-2014 dry runs (within 5 % of both; docs/run-store.md):
-STORE_FIXED_BYTES = 32_768  # schema, meta, procedure text: 8 pages of 4 KiB
+STORE_FIXED_BYTES = 45_056  # schema, meta, procedure text, the (empty) soak tables and index: 11 pages of 4 KiB
 STORE_BYTES_PER_DWELL = 2_000  # its record, its step events, and the part-filled pages of its sample chunks
 STORE_BYTES_PER_MONITOR_ROW = 50  # five readings and the row header
 
