@@ -375,18 +375,24 @@ WALK_ROUNDS = 3  # the walk and the findings estimated in turn; they agree withi
 def _select_with_walk(problem: Problem, pool: list[str]):
     """The deterministic findings and the noise model's random walk, estimated in turn: the walk from
     the wander within power-ons of the current model's residual, the findings under that walk, until
-    the walk no longer changes (a factor 1.5 in variance is within its own uncertainty)."""
+    the walk no longer changes (a factor 1.5 in variance is within its own uncertainty). A walk the
+    likelihood does not support (ΔBIC against none above −10) is no part of the noise model."""
     terms: list[Candidate] = []
-    lam = problem.estimate_walk(terms)
+    lam = _supported_walk(problem, terms)
     for _ in range(WALK_ROUNDS):
         problem.set_walk(lam)
         terms, steps, rivals = forward_select(problem, pool)
-        new = problem.estimate_walk(terms)
-        if abs(np.log((new + 1e-9) / (lam + 1e-9))) < np.log(1.5):
+        new = _supported_walk(problem, terms)
+        if new == lam or (lam > 0 and new > 0 and abs(np.log(new / lam)) < np.log(1.5)):
             break
         lam = new
     problem.set_walk(lam)
     return terms, steps, rivals
+
+
+def _supported_walk(problem: Problem, terms: list[Candidate]) -> float:
+    lam = problem.estimate_walk(terms)
+    return lam if problem.walk_evidence < DELTA_BIC else 0.0
 
 
 def _immaterial(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit) -> dict:

@@ -69,12 +69,14 @@ class Verdict:
 
 
 def verdict(problem: Problem, cand: Candidate, without: Fit, with_: Fit) -> Verdict:
-    return Verdict(cand, with_, with_.bic - without.bic, problem.heldout_gains(without, with_),
-                   problem.largest_contribution(without, with_))
+    gains = problem.heldout_gains(without, with_) if with_.cv_other or not np.isnan(with_.cv_resid).all() else []
+    return Verdict(cand, with_, with_.bic - without.bic, gains, problem.largest_contribution(without, with_))
 
 
-def judge(problem: Problem, base_terms: list[Candidate], base_fit: Fit, cand: Candidate) -> Verdict:
-    return verdict(problem, cand, base_fit, problem.fit(base_terms + [cand]))
+def judge(problem: Problem, base_terms: list[Candidate], base_fit: Fit, cand: Candidate,
+          with_cv: bool = True) -> Verdict:
+    """The candidate against a model: the likelihood always, the held-out gains when asked for."""
+    return verdict(problem, cand, base_fit, problem.fit(base_terms + [cand], with_cv=with_cv))
 
 
 @dataclass
@@ -126,10 +128,10 @@ def reoptimise(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
     for i, t in enumerate(terms):
         others = out[:i] + out[i + 1:]
         proj = problem.projector(others)
-        base = problem.fit(others)
+        base = problem.fit(others, with_cv=False)
         chosen = None
         for c in form_candidates(problem, t.effect, others, proj):
-            if c.form == t.form or judge(problem, others, base, c).passes:
+            if c.form == t.form or judge(problem, others, base, c, with_cv=False).passes:
                 chosen = c
                 break
         if chosen is not None and problem.score(proj, chosen) < problem.score(proj, t):
@@ -150,47 +152,49 @@ def relinearise(problem: Problem, terms: list[Candidate], rounds: int = 2) -> li
     return terms
 
 
-def _current(problem: Problem, terms: list[Candidate]) -> Fit:
-    return problem.fit(terms)
-
-
 def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], list[Step], dict[str, set[str]]]:
     """Forward selection with backward elimination; returns the accepted terms, the steps and, for
     each term, the other effects that were candidates at the step it was chosen (its rivals)."""
     terms: list[Candidate] = []
     steps: list[Step] = []
     rivals: dict[str, set[str]] = {}
-    current = _current(problem, terms)
+    current = problem.fit(terms, with_cv=False)
     for _ in range(MAX_STEPS):
         if len(terms) >= MAX_EFFECTS:
             break
         proj = problem.projector(terms)
-        flex = flexible(problem, terms) if terms else []
-        flex_fit = problem.fit(flex) if terms else current
-        flex_proj = problem.projector(flex) if terms else proj
         verdicts: list[Verdict] = []
         for eff in pool:
             if any(t.effect == eff for t in terms):
                 continue
-            judged = [judge(problem, terms, current, c) for c in form_candidates(problem, eff, terms, proj)]
-            ok = [v for v in judged if v.passes]
-            if not ok:
-                continue
-            v = min(ok, key=lambda x: x.delta_bic)
-            if terms and not any(judge(problem, flex, flex_fit, cf).passes
-                                 for cf in form_candidates(problem, eff, flex, flex_proj)):
-                continue  # a leftover of an earlier finding's form, not new physics
-            verdicts.append(v)
-        if not verdicts:
-            break
+            forms = form_candidates(problem, eff, terms, proj)  # best BIC first (exact at the noise model)
+            if forms:
+                v = judge(problem, terms, current, forms[0], with_cv=False)
+                if v.passes:
+                    verdicts.append(v)
         verdicts.sort(key=lambda v: v.delta_bic)
-        best = verdicts[0]
+        # the best that survives the earlier terms in their richest forms (a leftover of an earlier
+        # term's form error is not new physics); the others are its rivals
+        best = None
+        if verdicts and terms:
+            flex = flexible(problem, terms)
+            flex_fit, flex_proj = problem.fit(flex, with_cv=False), problem.projector(flex)
+            for v in verdicts:
+                forms = form_candidates(problem, v.cand.effect, flex, flex_proj)
+                if forms and judge(problem, flex, flex_fit, forms[0], with_cv=False).passes:
+                    best = v
+                    break
+        elif verdicts:
+            best = verdicts[0]
+        if best is None:
+            break
+        best = judge(problem, terms, problem.fit(terms), best.cand)  # with its held-out gains, for the record
+        verdicts = [best] + [v for v in verdicts if v.cand.effect != best.cand.effect]
         rivals[best.cand.effect] = {v.cand.effect for v in verdicts[1:]}
         terms = reoptimise(problem, terms + [best.cand])
         terms = relinearise(problem, terms)
-        current = _current(problem, terms)
         terms, dropped = eliminate(problem, terms)
-        current = _current(problem, terms)
+        current = problem.fit(terms, with_cv=False)
         steps.append(Step(best.cand, current, best.delta_bic, best.gains,
                           [(v.cand, v.delta_bic, min(v.gains) if v.gains else 0.0) for v in verdicts], dropped))
     return terms, steps, rivals
@@ -231,10 +235,10 @@ def eliminate(problem: Problem, terms: list[Candidate], claims: bool = False) ->
     claims, be material); the weakest that fails is dropped, and the rest re-tested."""
     dropped = []
     while terms:
-        full = problem.fit(terms)
+        full = problem.fit(terms, with_cv=claims)
         worst = None
         for t in terms:
-            v = verdict(problem, t, problem.fit([u for u in terms if u is not t]), full)
+            v = verdict(problem, t, problem.fit([u for u in terms if u is not t], with_cv=claims), full)
             ok = v.claimed if claims else v.passes
             if not ok and (worst is None or v.delta_bic > worst[0]):
                 worst = (v.delta_bic, t)
