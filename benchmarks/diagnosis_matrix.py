@@ -47,7 +47,8 @@ README_END = "<!-- diagnosis-matrix:end -->"
 # means), which needs what a part leaves after the paper model to be at least about half the 10-s
 # block noise (0.1 mV at 2 mV and 10 Hz), the floor diagnosis_fuzz.py draws from too. Parts that left
 # less on the paper procedure before issue 19 (sense_lag 0.060 mV, sf_mode_split 0.076, warmup 0.083,
-# aging 0.087, sf_asymmetry 0.066, pickoff_gap 0.085, gradient_stress 0.048) are scaled to that floor.
+# aging 0.087, sf_asymmetry 0.066, gradient_stress 0.048) are scaled to that floor; pickoff_gap
+# (0.085) stays, since a wider one takes the output stage + pickoff gap pair past the R² floor.
 MAGNITUDES: dict[str, dict[str, float]] = {
     "sense_lag": {"tau_s": 1500.0},
     "bias_arrhenius": {"amplitude_mv": 0.3, "activation_ev": 0.3},
@@ -58,7 +59,7 @@ MAGNITUDES: dict[str, dict[str, float]] = {
     "random_walk": {"mv_per_sqrt_h": 0.15},
     "aging": {"bias_mv": 0.4, "tau_s": 36000.0},
     "sf_asymmetry": {"asymmetry": 2.4e-3, "transition_dps": 2.0},
-    "pickoff_gap": {"gap_rate_dps": 235.0},
+    "pickoff_gap": {"gap_rate_dps": 250.0},
     "hysteresis": {"bias_mv": 0.3, "width_c": 3.0},
     "gradient_stress": {"mv_per_c": 2.2},
     "table_wobble": {"once_mv": 0.3, "twice_mv": 0.1, "phase_deg": 30.0},

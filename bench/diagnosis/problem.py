@@ -75,6 +75,8 @@ class Fit:
     walk: float = 0.0  # the profiled walk variance, mV² per hour
     m2ll_no_walk: float = 0.0  # −2 log L of the same model without the walk
     m2ll: float = 0.0  # −2 log L with the walk
+    cv_judged: list[np.ndarray] = field(default_factory=list)  # per scheme: blocks whose training fold
+    # determines every coefficient (a fold without the only cooling stage cannot learn a branch term)
 
     @property
     def walk_delta_bic(self) -> float:
@@ -227,22 +229,25 @@ class Problem:
         lik = self.cov.profile(Z, yw, self.walk)
         coef = lik.beta / norms
         r = y - X @ coef
-        cvs = []
+        cvs, judged = [], []
         if with_cv:
             G, b = Z.T @ Z, Z.T @ yw
             for masks in self.fold_masks:
                 cv = r.copy()  # blocks never held out keep their in-sample residual (weight 0 in the gains)
+                ok = np.ones(len(r), dtype=bool)
                 for m in masks:
                     Zf = Z[m]
-                    bf = _solve_pinv(G - Zf.T @ Zf, b - Zf.T @ yw[m])
+                    bf, full_rank = _solve_pinv(G - Zf.T @ Zf, b - Zf.T @ yw[m])
                     cv[m] = y[m] - X[m] @ (bf / norms)
+                    ok[m] = full_rank
                 cvs.append(cv)
+                judged.append(ok)
         else:
             cvs = [np.full_like(r, np.nan)]
         cov = self._cluster_cov(X, r) if with_cov else None
         k = self.n_params(terms)
         return Fit(coef, r, lik.quad, lik.m2ll + k * np.log(self.n), cvs[0], cov, cvs[1:], lik.lam, lik.m2ll_no_walk,
-                   lik.m2ll)
+                   lik.m2ll, judged)
 
     def _cluster_cov(self, X: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Cluster-robust (by dwell) covariance of the coefficients: honest under correlated noise."""
@@ -305,7 +310,11 @@ class Problem:
         without the term: how much better the model predicts 10-s means of data its fit has not seen."""
         pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other))
         out = []
-        for w, (a, b) in zip(self.heldout_w, pairs):
+        for i, (w, (a, b)) in enumerate(zip(self.heldout_w, pairs)):
+            if i < len(after.cv_judged):
+                w = w * after.cv_judged[i]  # a fold that cannot learn the term cannot judge it
+            if not np.any(w > 0):
+                continue  # this scheme cannot judge the term at all (the other scheme does)
             before_rms, after_rms = rms(a, w), rms(b, w)
             out.append(1.0 - after_rms / before_rms if before_rms > 0 else 0.0)
         return out
@@ -338,15 +347,20 @@ def _orthonormal(Z: np.ndarray) -> np.ndarray:
         return np.linalg.qr(Z)[0]
 
 
-def _solve_pinv(G: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Least-squares solution of a training fold's normal equations. A column the fold does not
-    support (a warm-up seen only at a held-out rate, one power-on's state: less than 0.1 % of its
-    norm on the whole recording, where every column has unit norm) gets no weight, so the held-out
-    prediction says "unknown" (zero) instead of extrapolating it."""
+def _solve_pinv(G: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Least-squares solution of a training fold's normal equations, and whether the fold determines
+    every coefficient. A column the fold does not support (a warm-up seen only at a held-out rate,
+    one power-on's state: less than 0.1 % of its norm on the whole recording, where every column has
+    unit norm) gets no weight, so the held-out prediction says "unknown" (zero) instead of
+    extrapolating it; a fold whose columns are collinear (a branch term with the only cooling stage
+    held out is a constant) determines some coefficient only through others."""
     keep = np.diag(G) > 1e-6
     out = np.zeros(len(b))
-    out[keep] = np.linalg.lstsq(G[np.ix_(keep, keep)], b[keep], rcond=None)[0]
-    return out
+    sub = G[np.ix_(keep, keep)]
+    out[keep] = np.linalg.lstsq(sub, b[keep], rcond=None)[0]
+    d = np.sqrt(np.diag(sub))
+    ev = np.linalg.eigvalsh(sub / np.outer(d, d)) if len(sub) else np.ones(1)
+    return out, bool(keep.all() and ev.min() > 1e-9)
 
 
 def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray:

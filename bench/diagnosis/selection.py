@@ -5,7 +5,8 @@ Gaussian likelihood of the block means with white and correlated noise within dw
 walk between them, maximised over the walk's variance, plus ln n per parameter.
 
 - **Forward**: at each step every effect's best form is fitted jointly with the baseline and the
-  terms so far. It is a candidate when it lowers BIC by more than ``DELTA_BIC``, also when the
+  terms so far. It is a candidate when it lowers BIC by more than ``DELTA_BIC`` and predicts the
+  data its fit has not seen better in every held-out scheme that can judge it, also when the
   earlier terms are refitted in their richest forms (a leftover of one effect's form error is not
   new physics). The lowest BIC is taken.
 - **Backward**: after every acceptance each term is re-tested against the current model by the
@@ -59,8 +60,10 @@ class Verdict:
 
     @property
     def passes(self) -> bool:
-        """Evidence for the term in the model: the likelihood, with the BIC penalty."""
-        return self.delta_bic < DELTA_BIC
+        """Evidence for the term in the model: the likelihood, with the BIC penalty, and a better
+        prediction of the data its fit has not seen in every held-out scheme that can judge it (a term
+        that only fits what it was shown, such as a step placed to mimic a compression, does not)."""
+        return self.delta_bic < DELTA_BIC and all(g > 0 for g in self.gains)
 
     @property
     def claimed(self) -> bool:
@@ -128,10 +131,10 @@ def reoptimise(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
     for i, t in enumerate(terms):
         others = out[:i] + out[i + 1:]
         proj = problem.projector(others)
-        base = problem.fit(others, with_cv=False)
+        base = problem.fit(others)
         chosen = None
         for c in form_candidates(problem, t.effect, others, proj):
-            if c.form == t.form or judge(problem, others, base, c, with_cv=False).passes:
+            if c.form == t.form or judge(problem, others, base, c).passes:
                 chosen = c
                 break
         if chosen is not None and problem.score(proj, chosen) < problem.score(proj, t):
@@ -158,7 +161,7 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
     terms: list[Candidate] = []
     steps: list[Step] = []
     rivals: dict[str, set[str]] = {}
-    current = problem.fit(terms, with_cv=False)
+    current = problem.fit(terms)
     for _ in range(MAX_STEPS):
         if len(terms) >= MAX_EFFECTS:
             break
@@ -169,7 +172,7 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
                 continue
             forms = form_candidates(problem, eff, terms, proj)  # best BIC first (exact at the noise model)
             if forms:
-                v = judge(problem, terms, current, forms[0], with_cv=False)
+                v = judge(problem, terms, current, forms[0])
                 if v.passes:
                     verdicts.append(v)
         verdicts.sort(key=lambda v: v.delta_bic)
@@ -178,23 +181,22 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         best = None
         if verdicts and terms:
             flex = flexible(problem, terms)
-            flex_fit, flex_proj = problem.fit(flex, with_cv=False), problem.projector(flex)
+            flex_fit, flex_proj = problem.fit(flex), problem.projector(flex)
             for v in verdicts:
                 forms = form_candidates(problem, v.cand.effect, flex, flex_proj)
-                if forms and judge(problem, flex, flex_fit, forms[0], with_cv=False).passes:
+                if forms and judge(problem, flex, flex_fit, forms[0]).passes:
                     best = v
                     break
         elif verdicts:
             best = verdicts[0]
         if best is None:
             break
-        best = judge(problem, terms, problem.fit(terms), best.cand)  # with its held-out gains, for the record
         verdicts = [best] + [v for v in verdicts if v.cand.effect != best.cand.effect]
         rivals[best.cand.effect] = {v.cand.effect for v in verdicts[1:]}
         terms = reoptimise(problem, terms + [best.cand])
         terms = relinearise(problem, terms)
         terms, dropped = eliminate(problem, terms)
-        current = problem.fit(terms, with_cv=False)
+        current = problem.fit(terms)
         steps.append(Step(best.cand, current, best.delta_bic, best.gains,
                           [(v.cand, v.delta_bic, min(v.gains) if v.gains else 0.0) for v in verdicts], dropped))
     return terms, steps, rivals
@@ -235,10 +237,10 @@ def eliminate(problem: Problem, terms: list[Candidate], claims: bool = False) ->
     claims, be material); the weakest that fails is dropped, and the rest re-tested."""
     dropped = []
     while terms:
-        full = problem.fit(terms, with_cv=claims)
+        full = problem.fit(terms)
         worst = None
         for t in terms:
-            v = verdict(problem, t, problem.fit([u for u in terms if u is not t], with_cv=claims), full)
+            v = verdict(problem, t, problem.fit([u for u in terms if u is not t]), full)
             ok = v.claimed if claims else v.passes
             if not ok and (worst is None or v.delta_bic > worst[0]):
                 worst = (v.delta_bic, t)
