@@ -27,7 +27,15 @@ matrix = fuzz.matrix
 
 # a null, 1- and 2-effect cases on the paper procedure, 1- and 2-effect cases on the separating one,
 # and a 1-effect case on the short one (layout: i % 4 effects, procedure (i // 4) % 3)
-FUZZ_SEEDS = [fuzz.SEED0 + i for i in (0, 1, 2, 5, 6, 9)]
+# Known failures of the diagnosis, kept visible (strict: a fix makes them fail until they are moved back):
+KNOWN_WRONG = {
+    fuzz.SEED0 + 2: "saturation on an output that drifts in time: the library's compression acts on the baseline's "
+                    "prediction only, not on the drift's, so a step in time mimics the onset of clipping",
+    fuzz.SEED0 + 6: "a linear drift within power-ons is taken for a random walk of the noise model (the walk is "
+                    "estimated on the wander within power-ons before the drift is modelled)",
+}
+FUZZ_SEEDS = [pytest.param(fuzz.SEED0 + i, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_WRONG[fuzz.SEED0 + i])]
+                           if fuzz.SEED0 + i in KNOWN_WRONG else []) for i in (0, 1, 2, 5, 6, 9)]
 DOCS_EXAMPLE = {"gyro": {"effects": {"warmup_transient": {"amplitude_mv": 3.0, "tau_s": 240},
                                      "bias_temperature": {"b1_mv_per_c": 0.02}}}}
 

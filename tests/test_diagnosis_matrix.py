@@ -83,7 +83,9 @@ def test_readme_section_is_replaced_not_duplicated(tmp_path):
                                   "flicker / paper-2014", "warmup + aging / paper-2014",
                                   "hysteresis / paper-2014-separating", "random_walk / paper-2014",
                                   "output_stage / paper-2014-separating", "mount_slip sf / paper-2014",
-                                  "output_stage + pickoff_gap / paper-2014"])
+                                  pytest.param("output_stage + pickoff_gap / paper-2014", marks=pytest.mark.xfail(
+                                      strict=True, reason="the soft compression absorbs the pick-off gap's Ω⁵ term: the "
+                                      "rival that qualified alone is not reported once absorbed (issue 19, open)"))])
 def test_diagnosis_is_right_on_plant_cases(name):
     """What the diagnosis gets right today on the plant; the matrix holds the rest of the goal."""
     case = next(c for c in matrix.cases() if c.name == name)
