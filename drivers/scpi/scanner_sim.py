@@ -22,7 +22,7 @@ import numpy as np
 from bench.clock import Clock
 from drivers.daq.sim import DutModel
 from drivers.scpi.scpi import (INFINITY, Message, ScpiError, boolean, channel_list, definite_block, nr3, number)
-from drivers.scpi.server import ScpiInstrument, ScpiServer
+from drivers.scpi.server import Client, ScpiInstrument, ScpiServer
 
 IDENT = "gyrobench,SIM-DAQ970A,SIM{sn:06d},A.03.02-sim"
 SLOTS = (1, 2, 3)
@@ -45,6 +45,7 @@ class ScannerDouble(ScpiInstrument):
     """A DAQ970A-style scanner reading the DUT model's outputs; ``server.resource`` is its VISA address."""
 
     error_queue_size = 20
+    has_lock = True  # SYSTem:LOCK, as the DAQ970A has (drivers/scpi/server.py)
 
     def __init__(self, model: DutModel, clock: Clock, faults=None, world_lock: threading.RLock | None = None,
                  wiring: dict[int, int] | None = None, port: int = 0, serial: int = 1):
@@ -67,17 +68,18 @@ class ScannerDouble(ScpiInstrument):
                 ("INITiate[:IMMediate]", self._initiate, False),
                 ("ABORt", self._abort, False),
                 ("FETCh", self._fetch, True),
-                ("R", self._r, True),
                 ("DATA:POINts", lambda m: str(len(self.memory)), True),
-                ("DATA:REMove", self._data_remove, True),
                 ("FORMat:READing:TIME", lambda m: self._format_flag(m, "time"), None),
                 ("FORMat:READing:TIME:TYPE", self._time_type, None),
                 ("FORMat:READing:CHANnel", lambda m: self._format_flag(m, "channel"), None),
                 ("FORMat:READing:UNIT", lambda m: self._format_flag(m, "unit"), None),
                 ("FORMat:READing:ALARm", lambda m: self._format_flag(m, "alarm"), None),
-                ("STATus:OPERation:CONDition", lambda m: str(OPER_SCANNING if self.scanning else 0), True),
+                ("STATus:OPERation:CONDition",
+                 lambda m: str((OPER_SCANNING if self.scanning else 0) | self.locked_bit()), True),
                 ("STATus:QUEStionable[:EVENt]", self._questionable, True)):
             self.route(pattern, handler, query)
+        for pattern, handler in (("R", self._r), ("DATA:REMove", self._data_remove)):
+            self.route(pattern, handler, query=True, guard=True)  # they take readings out of memory
         self.server = ScpiServer(self, port)
         clock.subscribe(self._on_time)
 
@@ -251,10 +253,10 @@ class ScannerDouble(ScpiInstrument):
         return ",".join(parts)
 
     # -- requests arriving: faults ----------------------------------------------------------------
-    def handle_line(self, line: str) -> str | None:
+    def handle_line(self, line: str, client: Client | None = None) -> str | None:
         if self.faults is not None and self.faults.take("daq", self.clock.now()) == "daq_no_reply":
             return None
-        return super().handle_line(line)
+        return super().handle_line(line, client)
 
     # -- time -----------------------------------------------------------------------------------
     BLOCK = 20_000  # scans generated at once, to bound memory on long gaps

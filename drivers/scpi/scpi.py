@@ -33,6 +33,7 @@ STANDARD_ERRORS = {  # IEEE 488.2 / SCPI-99 numbers and texts, as the Keysight m
     -108: "Parameter not allowed",
     -109: "Missing parameter",
     -113: "Undefined header",
+    -203: "Command protected",
     -213: "Init ignored",
     -221: "Settings conflict",
     -222: "Data out of range",

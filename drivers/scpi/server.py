@@ -8,6 +8,14 @@ commands are separated by ``;``; the answers of its queries go back on one line,
 A header that matches no pattern is ``-113 Undefined header``; a query of a set-only command or a
 set of a query-only one is also -113, as on the Keysight instruments.
 
+Each connection is one I/O session (``Client``) with its own error queue, as on Keysight's LAN
+instruments. A double with ``has_lock`` also has ``SYSTem:LOCK`` (DAQ970A, 34980A, E36300 series):
+a session's ``SYST:LOCK:REQ?`` is granted (+1, nested: one ``SYST:LOCK:REL`` per grant) unless
+another session holds the lock (+0); while it is held, another session may query the state but
+every command that changes it (and a query that measures or takes readings: ``guard=True``) is
+refused with ``-203,"Command protected; ..."`` in that session's error queue, and has no effect.
+A connection that drops releases its lock, as the instruments release a LAN session's.
+
 The server is bounded: a listening socket on 127.0.0.1, a few connection threads (daemon), every
 connection closed by ``close()``. pyvisa with the pyvisa-py backend talks to it as
 ``TCPIP::127.0.0.1::PORT::SOCKET``.
@@ -19,6 +27,7 @@ import socket
 import socketserver
 import threading
 from collections import deque
+from dataclasses import dataclass, field
 from typing import Callable
 
 from drivers.scpi.scpi import NO_ERROR, Message, ScpiError, header_regex, parse_command, split_commands
@@ -26,21 +35,37 @@ from drivers.scpi.scpi import NO_ERROR, Message, ScpiError, header_regex, parse_
 Handler = Callable[[Message], "str | None"]
 MAX_LINE = 1 << 20  # a program message longer than this is refused (-102), not buffered without end
 MAX_CONNECTIONS = 4
+LOCKED_OUT = (-203, "Command protected; Instrument locked by another I/O session")
+OPER_LOCKED = 1 << 10  # Standard Operation register bit 10: the instrument is locked
+
+
+@dataclass(eq=False)
+class Client:
+    """One I/O session: its name (``SYST:LOCK:NAME?``, what ``SYST:LOCK:OWN?`` answers) and its error queue."""
+
+    name: str
+    errors: deque = field(default_factory=deque)
 
 
 class ScpiInstrument:
-    """Error queue, common commands and header dispatch; subclasses register their commands."""
+    """Error queues, common commands, the lock (``has_lock``) and header dispatch; subclasses register their commands."""
 
     identity = "gyrobench,SIM-SCPI,0,1.0"
     error_queue_size = 20
+    has_lock = False
 
     def __init__(self) -> None:
-        self.errors: deque[str] = deque()
+        self.local = Client("LOCAL")  # the session of a caller in this process (tests call handle_line)
+        self.client = self.local  # the session whose message is being executed
         self.lock = threading.RLock()  # commands and the clock's advance, in order
         self.hung = False  # a fault: the instrument reads commands and never answers (for time-out tests)
         self.received: list[str] = []  # every command, in order (tests check what a driver sent)
+        self.refused: list[str] = []  # commands refused because another session holds the lock
+        self.lock_owner: Client | None = None
+        self.lock_count = 0
+        self._lock_changed = threading.Condition(self.lock)
         self._esr = 0
-        self._routes: list[tuple[object, bool | None, Handler]] = []
+        self._routes: list[tuple[object, bool | None, Handler, bool | None]] = []
         self.route("*IDN", lambda m: self.identity, query=True)
         self.route("*RST", lambda m: self.reset(), query=False)
         self.route("*CLS", lambda m: self.clear_status(), query=False)
@@ -49,15 +74,33 @@ class ScpiInstrument:
         self.route("*STB", lambda m: str(self.status_byte()), query=True)
         self.route("SYSTem:ERRor[:NEXT]", lambda m: self.next_error(), query=True)
         self.route("SYSTem:VERSion", lambda m: "1999.0", query=True)
+        if self.has_lock:
+            self.route("SYSTem:LOCK:REQuest", self._lock_request, query=True, guard=False)
+            self.route("SYSTem:LOCK:RELease", self._lock_release, query=False, guard=False)
+            self.route("SYSTem:LOCK:OWNer", lambda m: _quoted(self.lock_owner.name if self.lock_owner else "NONE"),
+                       query=True, guard=False)
+            self.route("SYSTem:LOCK:NAME", lambda m: _quoted(self.client.name), query=True, guard=False)
+
+    @property
+    def errors(self) -> deque:
+        """The error queue of the session being served."""
+        return self.client.errors
 
     # -- registration and dispatch -------------------------------------------------------------
-    def route(self, pattern: str, handler: Handler, query: bool | None = None) -> None:
-        """``query``: True query-only, False set-only, None both (the handler reads ``m.query``)."""
-        self._routes.append((header_regex(pattern), query, handler))
+    def route(self, pattern: str, handler: Handler, query: bool | None = None, guard: bool | None = None) -> None:
+        """``query``: True query-only, False set-only, None both (the handler reads ``m.query``).
 
-    def handle_line(self, line: str) -> str | None:
-        """Execute one program message; the answer line (without terminator), or None if it asks nothing."""
+        ``guard``: whether another session's lock refuses it: None, a set command is refused and a
+        query is not; True, refused either way (measurements, readings taken out of memory);
+        False, never (the lock's own commands).
+        """
+        self._routes.append((header_regex(pattern), query, handler, guard))
+
+    def handle_line(self, line: str, client: Client | None = None) -> str | None:
+        """Execute one program message from ``client`` (None: this process's own session); the
+        answer line (without terminator), or None if it asks nothing."""
         with self.lock:
+            self.client = client or self.local
             answers = []
             for text in split_commands(line):
                 self.received.append(text)
@@ -74,23 +117,67 @@ class ScpiInstrument:
             return ";".join(answers) if answers else None
 
     def _dispatch(self, msg: Message) -> str | None:
-        for regex, query, handler in self._routes:
+        for regex, query, handler, guard in self._routes:
             if regex.fullmatch(msg.header):
                 if query is not None and query != msg.query:
                     raise ScpiError(-113)
+                if self._locked_out() and (guard if guard is not None else not msg.query):
+                    self.refused.append(msg.text)
+                    raise ScpiError(*LOCKED_OUT)
                 return handler(msg)
         raise ScpiError(-113)
 
+    # -- the lock ---------------------------------------------------------------------------------
+    def _locked_out(self) -> bool:
+        """Another session holds the lock."""
+        return self.lock_owner is not None and self.lock_owner is not self.client
+
+    def _lock_request(self, m: Message) -> str:
+        self.no_params(m)
+        if self._locked_out():
+            return "+0"
+        self.lock_owner, self.lock_count = self.client, self.lock_count + 1
+        return "+1"
+
+    def _lock_release(self, m: Message) -> None:
+        """One grant given back by its owner; from any other session it has no effect."""
+        self.no_params(m)
+        if self.lock_owner is self.client:
+            self.lock_count -= 1
+            if self.lock_count <= 0:
+                self._unlock()
+
+    def _unlock(self) -> None:
+        self.lock_owner, self.lock_count = None, 0
+        self._lock_changed.notify_all()
+
+    def disconnected(self, client: Client) -> None:
+        """A session's connection dropped: its lock is released (its error queue goes with it)."""
+        with self.lock:
+            if self.lock_owner is client:
+                self._unlock()
+
+    def wait_unlocked(self, timeout_s: float) -> bool:
+        """Whether no session holds the lock, waiting up to ``timeout_s`` for its release (the server
+        notices a dropped connection in its own thread)."""
+        with self._lock_changed:
+            return self._lock_changed.wait_for(lambda: self.lock_owner is None, timeout_s)
+
+    def locked_bit(self) -> int:
+        """``OPER_LOCKED`` while any session holds the lock."""
+        return OPER_LOCKED if self.lock_owner is not None else 0
+
     # -- error queue and status -----------------------------------------------------------------
-    def push_error(self, exc: ScpiError) -> None:
+    def push_error(self, exc: ScpiError, client: Client | None = None) -> None:
         if exc.code <= -100 and exc.code > -200:
             self._esr |= 0x20  # command error
         elif exc.code <= -200 and exc.code > -300:
             self._esr |= 0x10  # execution error
-        if len(self.errors) >= self.error_queue_size:
-            self.errors[-1] = ScpiError(-350).entry()  # the last place says the queue overflowed
+        errors = (client or self.client).errors
+        if len(errors) >= self.error_queue_size:
+            errors[-1] = ScpiError(-350).entry()  # the last place says the queue overflowed
             return
-        self.errors.append(exc.entry())
+        errors.append(exc.entry())
 
     def next_error(self) -> str:
         return self.errors.popleft() if self.errors else NO_ERROR
@@ -121,6 +208,10 @@ class ScpiInstrument:
             raise ScpiError(-108)
 
 
+def _quoted(text: str) -> str:
+    return '"' + text.replace('"', '""') + '"'
+
+
 class _Handler(socketserver.StreamRequestHandler):
     def handle(self) -> None:
         server: ScpiServer = self.server  # type: ignore[assignment]
@@ -128,18 +219,20 @@ class _Handler(socketserver.StreamRequestHandler):
             if len(server.connections) >= MAX_CONNECTIONS:
                 return
             server.connections.add(self.connection)
+        host, port = self.client_address[:2]
+        client = Client(f"LAN{host}:{port}")  # per connection: the double locks to a session, not a host
         try:
             while not server.closing.is_set():
                 line = self.rfile.readline(MAX_LINE + 1)
                 if not line:
                     return
                 if len(line) > MAX_LINE:
-                    server.instrument.push_error(ScpiError(-102))
+                    server.instrument.push_error(ScpiError(-102), client)
                     return
                 text = line.decode("ascii", "replace").strip("\r\n")
                 if not text.strip():
                     continue
-                answer = server.instrument.handle_line(text)
+                answer = server.instrument.handle_line(text, client)
                 if answer is not None:
                     # U+0080…U+00FF go out as those bytes: a double's fault may send non-ASCII bytes
                     self.wfile.write(answer.encode("latin-1", "replace") + b"\n")
@@ -147,6 +240,7 @@ class _Handler(socketserver.StreamRequestHandler):
         except (ConnectionError, OSError):
             return
         finally:
+            server.instrument.disconnected(client)
             with server.conn_lock:
                 server.connections.discard(self.connection)
 

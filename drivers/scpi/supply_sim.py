@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from bench.clock import Clock
 from drivers.daq.sim import DutModel
 from drivers.scpi.scpi import Message, ScpiError, boolean, channel_list, is_channel_list, nr3, number
-from drivers.scpi.server import ScpiInstrument, ScpiServer
+from drivers.scpi.server import Client, ScpiInstrument, ScpiServer
 
 IDENT = "gyrobench,SIM-E36312A,SIM{sn:06d},2.1.0-sim"
 
@@ -36,6 +36,8 @@ def outputs() -> dict[int, Output]:
 class SupplyDouble(ScpiInstrument):
     """An E36312A-style supply powering the DUT model; ``server.resource`` is its VISA address."""
 
+    has_lock = True  # SYSTem:LOCK (drivers/scpi/server.py)
+
     def __init__(self, model: DutModel, clock: Clock, world_lock: threading.RLock | None = None,
                  wiring: dict[int, int] | None = None, load_ohm: float = 200.0, dut_min_v: float = 2.7,
                  port: int = 0, serial: int = 2, faults=None):
@@ -56,10 +58,10 @@ class SupplyDouble(ScpiInstrument):
                 ("INSTrument:NSELect", self._inst_nselect, None),
                 ("[SOURce:]VOLTage[:LEVel][:IMMediate][:AMPLitude]", lambda m: self._level(m, "volts"), None),
                 ("[SOURce:]CURRent[:LEVel][:IMMediate][:AMPLitude]", lambda m: self._level(m, "amps"), None),
-                ("OUTPut[:STATe]", self._output, None),
-                ("MEASure[:SCALar]:VOLTage[:DC]", lambda m: self._measure(m, 0), True),
-                ("MEASure[:SCALar]:CURRent[:DC]", lambda m: self._measure(m, 1), True)):
+                ("OUTPut[:STATe]", self._output, None)):
             self.route(pattern, handler, query)
+        for pattern, index in (("MEASure[:SCALar]:VOLTage[:DC]", 0), ("MEASure[:SCALar]:CURRent[:DC]", 1)):
+            self.route(pattern, lambda m, i=index: self._measure(m, i), query=True, guard=True)  # a measurement
         self.server = ScpiServer(self, port)
 
     @property
@@ -165,12 +167,12 @@ class SupplyDouble(ScpiInstrument):
             raise ScpiError(-108)
         return m.params[0]
 
-    def handle_line(self, line: str) -> str | None:
+    def handle_line(self, line: str, client: Client | None = None) -> str | None:
         asks = "?" in line  # a reply fault hits a message that is answered
         fault = self.faults.take("psu", self.clock.now()) if self.faults is not None and asks else None
         if fault == "psu_no_reply":
             return None
-        answer = super().handle_line(line)
+        answer = super().handle_line(line, client)
         if fault == "psu_garbage" and answer is not None:
             return "\xb0\xff" + answer[1:]  # bytes 0xB0 0xFF: not ASCII (a noisy line, a wrong baud rate on a bridge)
         return answer
