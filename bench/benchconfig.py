@@ -93,6 +93,8 @@ BENCH_SCHEMA = Schema({
             "timeout": F("duration", default=2.0, min=0.05, max=60),
             "retries": F("int", default=2, min=0, max=10),
             "identity": _identity("answer to *IDN?"),
+            "lock": F("bool", default=True,
+                      doc="request the instrument's own lock (SYST:LOCK) where its model has one; false: never"),
             "range_v": F("float", default=10.0, choices=(0.1, 1.0, 10.0, 100.0, 300.0), doc="DC volts range"),
             "channels": F(ListOf(F(Schema({
                 "dut": F("int", required=True, min=1, max=MAX_CHANNELS),
@@ -120,6 +122,8 @@ BENCH_SCHEMA = Schema({
         "timeout": F("duration", default=2.0, min=0.05, max=60),
         "retries": F("int", default=2, min=0, max=10),
         "identity": _identity("answer to *IDN?"),
+        "lock": F("bool", default=True,
+                  doc="request the instrument's own lock (SYST:LOCK) where its model has one; false: never"),
         "voltage_v": F("float", default=5.0, min=0.0, max=60.0, doc="DUT supply voltage"),
         "current_limit_a": F("float", default=0.1, min=0.001, max=10.0, doc="current limit of each output"),
         "off_below_v": F("float", default=0.5, min=0.01, max=5.0,
@@ -309,6 +313,7 @@ class ScannerConfig:
     identity: str | None
     range_v: float
     channels: tuple[ScanWiring, ...]
+    lock: bool = True  # request the instrument's own lock where its model has one
 
 
 @dataclass(frozen=True)
@@ -321,6 +326,7 @@ class SupplyConfig:
     current_limit_a: float
     off_below_v: float
     outputs: dict[int, int]  # DUT channel → supply output
+    lock: bool = True  # request the instrument's own lock where its model has one
 
 
 @dataclass(frozen=True)
@@ -395,7 +401,7 @@ def instrument_choice(bench: dict, doc=None) -> InstrumentChoice:
                 seen_ch.add(ch)
         scanner = ScannerConfig(sc["resource"], float(sc.get("timeout", 2.0)), int(sc.get("retries", 2)),
                                 sc.get("identity"), float(sc.get("range_v", 10.0)),
-                                tuple(ScanWiring(i["dut"], i["rate"], i["temp"]) for i in items))
+                                tuple(ScanWiring(i["dut"], i["rate"], i["temp"]) for i in items), sc.get("lock") is not False)
     if power is PowerKind.SCPI:
         if not p.get("resource"):
             raise InputError(place("dut_power"), "dut_power.resource", "no resource",
@@ -411,7 +417,7 @@ def instrument_choice(bench: dict, doc=None) -> InstrumentChoice:
             outputs[item["dut"]] = item["output"]
         supply = SupplyConfig(p["resource"], float(p.get("timeout", 2.0)), int(p.get("retries", 2)), p.get("identity"),
                               float(p.get("voltage_v", 5.0)), float(p.get("current_limit_a", 0.1)),
-                              float(p.get("off_below_v", 0.5)), outputs)
+                              float(p.get("off_below_v", 0.5)), outputs, p.get("lock") is not False)
     return InstrumentChoice(daq, power, scanner, supply)
 
 

@@ -245,7 +245,9 @@ SUPPLY_IDENTITY = r"\bE36\d{2,3}A\b"  # the supplies (E36312A, E3631A, E3646A â€
 
 def open_scpi_daq(bench: dict, choice: InstrumentChoice, on_fault, retries: int | None = None):
     """The sample source (box or scanner) and the DUT power (box or supply), opened and identified in
-    turn, as one ``DaqFront``; a failure closes what was opened."""
+    turn, as one ``DaqFront``; each SCPI instrument's own lock is requested once its identity is
+    accepted (``InstrumentLocked``, exit 2, if another session holds it); a failure closes what was
+    opened (releasing a lock taken)."""
     from bench.physics import AdcSpec, TempSensorSpec
     from drivers.scpi.front import DaqFront
     from drivers.scpi.scanner import ScanChannels, ScannerDriver
@@ -263,17 +265,20 @@ def open_scpi_daq(bench: dict, choice: InstrumentChoice, on_fault, retries: int 
                                     timeout_s=sc.timeout_s, retries=sc.retries if retries is None else retries,
                                     range_v=sc.range_v, width_channels=d.get("channels", 2),
                                     adc=AdcSpec(d["adc_full_scale_mv"]),
-                                    sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]), on_fault=on_fault)
+                                    sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]), on_fault=on_fault,
+                                    lock=sc.lock)
             opened.append(sampler.open())
             ident = sampler.identify()
             check_identity("daq", ident, sc.identity, SCANNER_IDENTITY)
+            sampler.claim()  # its own lock (where the model has one): before anything else is written
         su = choice.supply
         supply = SupplyDriver(su.resource, su.outputs, su.voltage_v, su.current_limit_a, su.off_below_v,
                               timeout_s=su.timeout_s, retries=su.retries if retries is None else retries,
-                              on_fault=on_fault)
+                              on_fault=on_fault, lock=su.lock)
         opened.append(supply.open())
         power_ident = supply.identify()
         check_identity("dut_power", power_ident, su.identity, SUPPLY_IDENTITY)
+        supply.claim()
     except BaseException:
         for drv in opened:
             drv.close()

@@ -2,12 +2,15 @@
 arguments checked against their limits before anything is sent (like the chamber's register maps).
 
 A command is its text template, its arguments (kind, limits, unit) and whether it is a query.
+A command only some models of an instrument have (the ``SYSTem:LOCK`` commands) is declared with
+those models (``Model``): the driver sends it only once ``*IDN?`` has named one of them.
 ``docs/scpi-instruments.md`` lists the same commands; a test checks the two agree and that the
 double accepts every one of them.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 
@@ -59,18 +62,55 @@ class Command:
         return self.template.format(**{a.name: a.render(self.name, values[a.name]) for a in self.args})
 
 
-class CommandSet:
-    """The commands one driver may send, by name."""
+@dataclass(frozen=True)
+class Model:
+    """A family of instruments, known by its ``*IDN?`` answer (``pattern``), and the commands only it has."""
 
-    def __init__(self, instrument: str, commands: list[Command]):
+    name: str
+    pattern: str
+    extra: tuple[Command, ...] = ()
+
+    def matches(self, identity: str) -> bool:
+        return re.search(self.pattern, identity) is not None
+
+    def command(self, name: str) -> Command | None:
+        return next((c for c in self.extra if c.name == name), None)
+
+    @property
+    def lock(self) -> bool:
+        """Whether the model has its own lock (``SYSTem:LOCK:REQuest?``) for a controller to hold."""
+        return self.command("lock_request") is not None
+
+
+class CommandSet:
+    """The commands one driver may send, by name: those of every model, and each model's own."""
+
+    def __init__(self, instrument: str, commands: list[Command], models: tuple[Model, ...] = ()):
         self.instrument = instrument
         self.commands = {c.name: c for c in commands}
+        self.models = models
 
     def __getitem__(self, name: str) -> Command:
         return self.commands[name]
 
     def __iter__(self):
-        return iter(self.commands.values())
+        """Every command declared, each model's own included (once each): what the docs and doubles list."""
+        seen = dict(self.commands)
+        for m in self.models:
+            for c in m.extra:
+                seen.setdefault(c.name, c)
+        return iter(seen.values())
+
+    def model(self, identity: str) -> Model | None:
+        """The first declared model the ``*IDN?`` answer names (None: only the common commands)."""
+        return next((m for m in self.models if m.matches(identity)), None)
+
+    def command(self, name: str, model: Model | None) -> Command:
+        """A command every model has, or one of ``model``'s own; ``KeyError`` if it is neither."""
+        found = self.commands.get(name) or (model.command(name) if model is not None else None)
+        if found is None:
+            raise KeyError(f"{self.instrument}: {name} is not declared" + (f" for {model.name}" if model else ""))
+        return found
 
 
 COMMON = [
@@ -80,7 +120,29 @@ COMMON = [
     Command("operation_complete", "*OPC?", query=True, doc="1 once every command before it has completed"),
 ]
 
+# SYSTem:LOCK (Keysight DAQ970A/DAQ973A Programming Guide, SYSTem:LOCK subsystem; 34980A help): a
+# session's lock of the instrument. While it is held, other interfaces may query but not change
+# the state; a LAN (socket) session's lock is released when its connection drops.
+LOCK = (
+    Command("lock_request", "SYST:LOCK:REQ?", query=True,
+            doc="lock the instrument to this session: +1 granted, +0 another interface holds it"),
+    Command("lock_owner", "SYST:LOCK:OWN?", query=True,
+            doc="the interface holding the lock (\"LAN<address>\", \"USB\" …, NONE): named in a refusal"),
+    Command("lock_release", "SYST:LOCK:REL", doc="give the lock back, at close (after the safe state's writes)"),
+)
+
 SCAN_CHANNEL = Arg("channels", "channels", 101, 399)
+
+SCANNER_MODELS = (
+    Model("DAQ970A/DAQ973A", r"\bDAQ97[03]A\b", LOCK),
+    Model("34980A", r"\b34980A\b", LOCK),
+    Model("34970A/34972A", r"\b3497[02]A\b"),  # no SYSTem:LOCK in their guides: nothing is requested
+)
+
+SUPPLY_MODELS = (
+    Model("E36300 series", r"\bE363\d\dA\b", LOCK),
+    Model("E3631A/E364xA", r"\bE36\d\dA\b"),  # GPIB/RS-232 supplies without SYSTem:LOCK
+)
 
 SCANNER = CommandSet("scanner", COMMON + [
     Command("abort", "ABOR", doc="stop a scan in progress"),
@@ -101,7 +163,7 @@ SCANNER = CommandSet("scanner", COMMON + [
     Command("points", "DATA:POIN?", query=True, doc="readings in memory"),
     Command("remove", "DATA:REM? {count}", (Arg("count", "int", 1, 100_000),), query=True,
             doc="read and erase the oldest readings (error if fewer are in memory)"),
-])
+], SCANNER_MODELS)
 
 SUPPLY = CommandSet("supply", COMMON + [
     Command("voltage", "VOLT {volts},{outputs}", (Arg("volts", "float", 0.0, 60.0, unit="V"),
@@ -116,4 +178,4 @@ SUPPLY = CommandSet("supply", COMMON + [
             doc="voltage measured at each output"),
     Command("measure_current", "MEAS:CURR? {outputs}", (Arg("outputs", "channels", 1, 16),), query=True,
             doc="current measured at each output"),
-])
+], SUPPLY_MODELS)

@@ -47,8 +47,8 @@ class ScannerDriver(SessionInstrument):
 
     def __init__(self, resource: str, channels: list[ScanChannels], timeout_s: float = 2.0, retries: int = 2,
                  range_v: float = 10.0, width_channels: int = 2, adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None,
-                 on_fault: Callable[[str, str], None] | None = None):
-        self.session = ScpiSession("daq", resource, SCANNER, timeout_s, retries, on_fault)
+                 on_fault: Callable[[str, str], None] | None = None, lock: bool = True):
+        self.session = ScpiSession("daq", resource, SCANNER, timeout_s, retries, on_fault, lock)
         self.resource = resource
         self.port = resource  # what messages about "the port" name
         self.channels = sorted(channels, key=lambda c: c.dut)

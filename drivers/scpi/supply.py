@@ -25,8 +25,8 @@ class SupplyDriver(SessionInstrument):
 
     def __init__(self, resource: str, outputs: dict[int, int], voltage_v: float = 5.0, current_limit_a: float = 0.1,
                  off_below_v: float = 0.5, timeout_s: float = 2.0, retries: int = 2,
-                 on_fault: Callable[[str, str], None] | None = None):
-        self.session = ScpiSession("dut_power", resource, SUPPLY, timeout_s, retries, on_fault)
+                 on_fault: Callable[[str, str], None] | None = None, lock: bool = True):
+        self.session = ScpiSession("dut_power", resource, SUPPLY, timeout_s, retries, on_fault, lock)
         self.resource = resource
         self.port = resource
         self.outputs = dict(sorted(outputs.items()))

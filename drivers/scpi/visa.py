@@ -5,6 +5,13 @@ After a time-out the connection is closed and opened again (a late answer must n
 for the answer to the next query), and the instrument is identified again before the command is
 resent: a different instrument on the address is refused.
 
+Where the identified model declares its own lock (``SYSTem:LOCK``, drivers/scpi/commands.py) and
+the bench config does not turn it off, ``request_lock`` is the first thing sent after
+identification: a lock held by another controller is ``InstrumentLocked`` (exit 2) naming the
+owner, and nothing else is sent. A reconnection (the old connection's lock went with it) asks for
+it again right after re-identifying; ``close`` gives it back last, after whatever the caller
+wrote before closing (the safe state).
+
 A reply is bytes until this module has read it: one that is not printable ASCII, or that the
 query's parser (``ask(..., parse=...)``) cannot read, is a garbled reply, retried on a fresh
 connection like a time-out; still garbled after the retries, it is ``GarbledReply``, a
@@ -21,13 +28,17 @@ import pyvisa
 from pyvisa import constants
 
 from bench.errors import CommLost, CommTimeout, GarbledReply, InstrumentError, ProtocolError
-from drivers.scpi.commands import CommandSet
+from drivers.scpi.commands import Command, CommandSet, Model
 
 BACKEND = "@py"  # pyvisa-py: pure Python, no vendor VISA library needed
 MAX_ERRORS = 32  # SYST:ERR? read at most this often in one check (the queue holds 20 on the DAQ970A)
 ERROR_ENTRY = re.compile(r'^\s*([+-]?\d+)\s*,\s*"(.*)"\s*$', re.DOTALL)
 _rm: pyvisa.ResourceManager | None = None
 T = TypeVar("T")
+
+
+class InstrumentLocked(InstrumentError):
+    """The instrument's own lock is held by another session (another controller, perhaps on another PC)."""
 
 
 class _Garbled(Exception):
@@ -74,14 +85,17 @@ class ScpiSession:
     """A VISA session to one instrument; ``name`` is how errors and faults name it."""
 
     def __init__(self, name: str, resource: str, commands: CommandSet, timeout_s: float = 2.0, retries: int = 2,
-                 on_fault: Callable[[str, str], None] | None = None):
+                 on_fault: Callable[[str, str], None] | None = None, lock: bool = True):
         self.name = name
         self.resource = resource
         self.commands = commands
         self.timeout_s = timeout_s
         self.retries = retries
         self.on_fault = on_fault or (lambda kind, msg: None)
+        self.use_lock = lock  # the bench config's ``lock``: false, never request the instrument's lock
         self.identity: str | None = None
+        self.model: Model | None = None  # the declared model *IDN? named: which commands of its own it has
+        self.locked = False  # this session holds the instrument's own lock
         self._inst = None
         self.sent: list[str] = []  # every command text written, in order
 
@@ -98,6 +112,18 @@ class ScpiSession:
         return self
 
     def close(self) -> None:
+        """Give the instrument's lock back (if held: the last thing written), then close the connection."""
+        if self.locked and self._inst is not None:
+            text = self._command("lock_release").render()
+            try:
+                self.sent.append(text)
+                self._inst.write(text)
+            except Exception:
+                pass  # the connection is going anyway, and a dropped one releases the lock too
+        self.locked = False
+        self._disconnect()
+
+    def _disconnect(self) -> None:
         if self._inst is not None:
             try:
                 self._inst.close()
@@ -107,20 +133,68 @@ class ScpiSession:
 
     # -- identification -----------------------------------------------------------------------
     def identify(self) -> str:
-        """``*IDN?``: the first thing sent to the instrument."""
+        """``*IDN?``: the first thing sent to the instrument; it names the model (its own commands)."""
         self.identity = self._exchange("identify", {}, identifying=True).strip()
+        self.model = self.commands.model(self.identity)
         return self.identity
 
+    @property
+    def lockable(self) -> bool:
+        """Whether ``request_lock`` sends anything: the model has a lock and the bench config allows it."""
+        return self.use_lock and self.model is not None and self.model.lock
+
+    def request_lock(self) -> bool:
+        """Take the instrument's own lock, after identification and before anything else is written.
+
+        False (nothing sent) if the model has none or the bench config turns it off; True once
+        granted; ``InstrumentLocked`` naming the owner if another session holds it.
+        """
+        if not self.lockable:
+            return False
+        try:
+            granted = self.ask("lock_request", parse=integer)
+        except CommTimeout as exc:
+            raise InstrumentError(self.name, f"no answer to SYST:LOCK:REQ? at {self.resource}",
+                                  f"{exc}; if this {self.model.name} has no SYSTem:LOCK, set lock: false "
+                                  "for it in the bench config") from None
+        if granted != 1:
+            raise self._refused(self.ask("lock_owner"))
+        self.locked = True
+        return True
+
+    def _refused(self, owner: str) -> InstrumentLocked:
+        owner = owner.strip().strip('"') or "?"
+        return InstrumentLocked(self.name, f"{self.identity or 'the instrument'} at {self.resource} is locked by "
+                                f"another session (SYST:LOCK:OWN? says {owner})",
+                                "another controller on this bench, perhaps on another PC; nothing else was sent")
+
     def _reconnect(self) -> None:
+        """A fresh connection: identified again, and the lock asked for again if this session held it
+        (the old connection's lock went with it)."""
         known = self.identity
-        self.close()
+        self._disconnect()
         self.open()
         if known is not None:
             answer = self._raw_query(self.commands["identify"].render())
             if answer.strip() != known:
-                self.close()
+                self._disconnect()
                 raise ProtocolError(self.name, f"a different instrument answers at {self.resource} after reconnecting",
                                     f"{answer.strip()!r}, expected {known!r}")
+        if self.locked:
+            answer = self._raw_query(self._command("lock_request").render())
+            try:
+                granted = integer(answer)
+            except ValueError as exc:
+                raise _Garbled(f"unreadable answer {answer[:60]!r} to SYST:LOCK:REQ? ({exc})") from None
+            if granted != 1:
+                self.locked = False
+                owner = self._raw_query(self._command("lock_owner").render())
+                self._disconnect()
+                raise self._refused(owner)
+
+    def _command(self, name: str) -> Command:
+        """A declared command, of every model or of the identified one (``KeyError`` otherwise)."""
+        return self.commands.command(name, self.model)
 
     # -- commands -----------------------------------------------------------------------------
     def send(self, name: str, **values) -> None:
@@ -147,7 +221,7 @@ class ScpiSession:
             raise ProtocolError(self.name, f"{what}: the instrument reported an error", "; ".join(errors))
 
     def _exchange(self, name: str, values: dict, identifying: bool = False, parse: Callable[[str], object] | None = None):
-        command = self.commands[name]  # KeyError: not a declared command
+        command = self._command(name)  # KeyError: not a declared command (of this model)
         if self.identity is None and not identifying:
             raise InstrumentError(self.name, f"{name} before identification", "nothing is sent before *IDN?")
         try:
@@ -179,7 +253,7 @@ class ScpiSession:
                 garbled = False
                 timeout = exc.error_code == constants.StatusCode.error_timeout
                 last = "no answer (time-out)" if timeout else str(exc)
-            except ProtocolError:
+            except (ProtocolError, InstrumentLocked):
                 raise
             except (pyvisa.Error, OSError, AttributeError, InstrumentError) as exc:  # closed socket, session gone
                 last, garbled = f"connection lost ({exc})", False
@@ -220,3 +294,7 @@ class SessionInstrument:
 
     def identify(self) -> str:
         return self.session.identify()
+
+    def claim(self) -> bool:
+        """The instrument's own lock, once its identity is accepted (``ScpiSession.request_lock``)."""
+        return self.session.request_lock()
