@@ -39,6 +39,11 @@ def scpi_bench(sim, **section) -> dict:
     return bench_from_dict(cfg)
 
 
+def released(sim) -> bool:
+    """Both doubles unlocked, once their servers have read what the closed connections sent."""
+    return sim.scanner.wait_unlocked(2.0) and sim.supply.wait_unlocked(2.0)
+
+
 def other_pc(bench: dict):
     """A second controller as from another PC: the host-local flock is not taken (bypassed), so only
     the instruments themselves can refuse it."""
@@ -88,7 +93,7 @@ def test_a_second_controller_is_refused_by_the_instruments_lock_and_changes_noth
         run.daq.power(())
     finally:
         run.close()
-    assert sim.scanner.lock_owner is None and sim.supply.lock_owner is None
+    assert released(sim)
     assert sim.supply.received[-1] == "SYST:LOCK:REL"  # given back last, after the outputs went off
 
 
@@ -106,14 +111,14 @@ def test_a_plain_pyvisa_client_sees_the_lock_the_run_holds_until_it_ends(sim, vi
             assert other.query("SYST:ERR?").strip() == '+0,"No error"'
             other.write("SYST:LOCK:REL")  # not its lock: no effect
             assert double.lock_owner is not None
-            assert int(other.query("STAT:OPER:COND?")) & 1024 if double is sim.scanner else True
+        assert int(visa(sim.scanner.resource).query("STAT:OPER:COND?")) & 1024  # bit 10: locked
         run.daq.power({1})  # the run's own commands are unaffected
         assert sim.supply.outputs[1].on
         run.daq.power(())
     finally:
         run.close()
+    assert released(sim)
     for double in (sim.scanner, sim.supply):
-        assert double.lock_owner is None
         other = visa(double.resource)
         assert other.query("SYST:LOCK:REQ?").strip() == "+1"
         other.write("SYST:LOCK:REL")
@@ -176,6 +181,7 @@ def test_lock_false_or_a_model_without_a_lock_sends_nothing_of_it(sim):
         assert not run.daq.sampler.session.locked and run.daq.power_device.session.locked
     finally:
         run.close()
+    assert released(sim)
     assert not any(t.startswith("SYST:LOCK") for t in sim.scanner.received)
     assert [t for t in sim.supply.received if t.startswith("SYST:LOCK")] == ["SYST:LOCK:REQ?", "SYST:LOCK:REL"]
 
@@ -203,7 +209,7 @@ def test_bench_check_exits_2_naming_the_instrument_address_and_owner(sim, visa, 
     err = capsys.readouterr().err
     assert "dut_power" in err and sim.supply.resource in err and owner in err, err
     assert sim.supply.received[n:] == ["*IDN?", "SYST:LOCK:REQ?", "SYST:LOCK:OWN?"]
-    assert sim.scanner.lock_owner is None  # the scanner it had locked was given back
+    assert sim.scanner.wait_unlocked(2.0)  # the scanner it had locked was given back
 
 
 def test_the_safe_state_is_written_first_and_the_lock_given_back_last(sim):
@@ -221,8 +227,9 @@ def test_the_safe_state_is_written_first_and_the_lock_given_back_last(sim):
         outcome = apply_safe_state(inst, bench, plan.settings, sim.clock.sleep, sim.clock.now, attempts=2)
     finally:
         inst.close()
+    assert released(sim)
     assert outcome.verified and not any(o.on for o in sim.supply.outputs.values())
     sent = sim.supply.received
     assert sent[-1] == "SYST:LOCK:REL" and sent.count("SYST:LOCK:REL") == 1
     assert max(i for i, t in enumerate(sent) if t.startswith("OUTP OFF")) < len(sent) - 1
-    assert sim.scanner.received[-1] == "SYST:LOCK:REL" and sim.scanner.lock_owner is None
+    assert sim.scanner.received[-1] == "SYST:LOCK:REL"

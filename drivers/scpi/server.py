@@ -45,6 +45,7 @@ class Client:
 
     name: str
     errors: deque = field(default_factory=deque)
+    connected: Callable[[], bool] = lambda: True  # False once the peer has closed its end
 
 
 class ScpiInstrument:
@@ -129,7 +130,10 @@ class ScpiInstrument:
 
     # -- the lock ---------------------------------------------------------------------------------
     def _locked_out(self) -> bool:
-        """Another session holds the lock."""
+        """Another session holds the lock (one whose peer has closed its end has lost it: the
+        instrument sees the disconnect, even if its server thread has not got there yet)."""
+        if self.lock_owner is not None and self.lock_owner is not self.client and not self.lock_owner.connected():
+            self._unlock()
         return self.lock_owner is not None and self.lock_owner is not self.client
 
     def _lock_request(self, m: Message) -> str:
@@ -212,6 +216,16 @@ def _quoted(text: str) -> str:
     return '"' + text.replace('"', '""') + '"'
 
 
+def _peer_open(sock: socket.socket) -> bool:
+    """Whether the peer has not closed its end (no EOF waiting on the socket)."""
+    try:
+        return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) != b""
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+
+
 class _Handler(socketserver.StreamRequestHandler):
     def handle(self) -> None:
         server: ScpiServer = self.server  # type: ignore[assignment]
@@ -220,7 +234,8 @@ class _Handler(socketserver.StreamRequestHandler):
                 return
             server.connections.add(self.connection)
         host, port = self.client_address[:2]
-        client = Client(f"LAN{host}:{port}")  # per connection: the double locks to a session, not a host
+        conn = self.connection
+        client = Client(f"LAN{host}:{port}", connected=lambda: _peer_open(conn))  # per connection, not per host
         try:
             while not server.closing.is_set():
                 line = self.rfile.readline(MAX_LINE + 1)
