@@ -355,6 +355,7 @@ def _noise_finding(problem: Problem, data: DiagnosisData, final: Fit, noise: Noi
     row = next((r for r in located if r["variable"] == "noise_spectrum"), located[0])
     return {
         "effect": "bias_instability",
+        "form": "flicker bank" if noise.bank else "Gauss–Markov",
         "where": where_text(row),
         "located": _located_public(row),
         "physics": EFFECTS["bias_instability"].physics,
