@@ -401,6 +401,19 @@ class RunStore:
         self.flush_monitor()
         self.db.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, json.dumps(value)))
 
+    def mark_running(self) -> None:
+        """A controller drives the run from now on: status ``running``, no end, this segment's start.
+
+        The one way a run becomes ``running``: `bench run` at its start, `bench resume` once its
+        instruments are accepted and before anything else is sent to them. A reader then sees a live
+        run (and ``interrupted`` if the controller dies), and the guardian a controller that died."""
+        from bench.states import RunStatus
+
+        self.set_meta("status", RunStatus.RUNNING)
+        self.set_meta("status_message", "")
+        self.set_meta("t_bench_end", None)
+        self.set_meta("segment_started_wall", time.time())
+
     def meta(self, key: str, default: Any = None) -> Any:
         row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
         return self._json(row[0]) if row else default

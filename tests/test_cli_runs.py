@@ -255,3 +255,109 @@ def test_a_runs_path_too_deep_for_the_store_is_refused_before_anything_is_made(t
     rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(shallow), "--name", "x",
                     "--quiet"], capsys)
     assert rc == 0, err
+
+
+def _abort_after_dwells(monkeypatch, n: int, seen: list | None = None, run=None):
+    """Abort the engine (as Ctrl-C does) once ``n`` dwells of this segment are stored; with ``seen``, record
+    what a reader of ``run`` sees at each dwell of the segment."""
+    from bench.engine.runner import Engine
+    from bench.runsummary import summarize
+
+    orig = getattr(Engine.store_dwell, "original", Engine.store_dwell)
+    count = {"n": 0}
+
+    def store_dwell(self, *a, **k):
+        orig(self, *a, **k)
+        count["n"] += 1
+        if seen is not None:
+            s = summarize(run)
+            seen.append((s.status, s.ended_wall, s.note))
+        if n and count["n"] >= n:
+            self.request_abort()
+
+    store_dwell.original = orig
+    monkeypatch.setattr(Engine, "store_dwell", store_dwell)
+
+
+def test_a_resumed_run_is_running_while_it_is_driven_and_interrupted_if_it_dies(tmp_path, monkeypatch):
+    """A resume marks the store running (as a new run does) before it drives anything: readers see a live
+    run, not the previous outcome, and a controller that dies is seen as interrupted."""
+    from bench.cli import main
+    from bench.runsummary import summarize
+    from bench.store import RunStore
+
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY.replace("[0, 10]", "[0, 10, 20]"))
+    runs, run = tmp_path / "runs", tmp_path / "runs" / "r"
+    _abort_after_dwells(monkeypatch, 1)
+    assert main(["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"]) == 4
+    assert summarize(run).status == "aborted"
+    seen: list = []
+    _abort_after_dwells(monkeypatch, 0, seen, run)
+    assert main(["resume", str(run), "--quiet"]) == 0
+    assert seen and all(s == ("running", None, None) for s in seen), seen
+    store = RunStore.open(run)
+    try:
+        assert store.meta("status") == "completed" and store.meta("segment_started_wall") is not None
+        # the resumed controller killed mid-run: its store says running and nobody holds it
+        store.mark_running()
+    finally:
+        store.close()
+    s = summarize(run)
+    assert s.status == "interrupted" and s.ended_wall is not None
+
+
+def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_path, monkeypatch):
+    """The guardian sees a resumed run's dead controller as it sees a new run's: it makes the bench safe and
+    sets crashed (not the previous segment's aborted, nor a safe state that 'did not hold')."""
+    from bench import guardian
+    from bench.cli import main
+    from bench.store import RunStore
+
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY.replace("[0, 10]", "[0, 10, 20]"))
+    runs, run = tmp_path / "runs", tmp_path / "runs" / "r"
+    _abort_after_dwells(monkeypatch, 1)
+    assert main(["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"]) == 4
+    seen = {}
+
+    def dies(store):  # the resumed controller, killed as soon as it drives the run
+        seen["status"] = store.meta("status")
+        raise SystemExit(137)
+
+    import bench.cli.run as run_cli
+
+    orig_execute = run_cli._execute
+
+    def execute(plan, bench, clock, store, sim, args, lock=None, signals=None, identified=None):
+        def then_die():
+            identified()
+            dies(store)
+        return orig_execute(plan, bench, clock, store, sim, args, lock, signals, then_die)
+
+    monkeypatch.setattr(run_cli, "_execute", execute)
+    with pytest.raises(SystemExit):
+        main(["resume", str(run), "--quiet"])
+    assert seen["status"] == "running"
+    applied = []
+    monkeypatch.setattr("bench.safestate.apply_safe_state", lambda *a, **k: applied.append(1) or _verified())
+    monkeypatch.setattr("bench.instruments.open_instruments", lambda *a, **k: _NoInstruments())
+    guardian.make_safe(run, 1.0, give_up_s=0.0)
+    store = RunStore.open(run)
+    try:
+        assert applied and store.meta("status") == "crashed", store.meta("status")
+        g = store.events("guardian_safe_state")[-1]["message"]
+        assert g.startswith("controller died") and "did not hold" not in g, g
+    finally:
+        store.close()
+
+
+class _NoInstruments:
+    def close(self):
+        pass
+
+
+def _verified():
+    from bench.safestate import ACTIONS, ActionOutcome, SafeStateOutcome
+
+    return SafeStateOutcome([ActionOutcome(a, True, 1, "read back") for a in ACTIONS], 25.0, 0.0, False, (False,), False, 25.0)

@@ -380,7 +380,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         if sim is not None:
             store.set_meta("sim_config", simcfg.to_dict())
             store.set_meta("seed", simcfg.seed)
-        store.set_meta("status", RunStatus.RUNNING)
+        store.mark_running()
         try:
             signals.check("while the run store was being created")
             return _execute(plan, bench, clock, store, sim, args, lock, signals)
@@ -563,6 +563,7 @@ def cmd_resume(args) -> int:
                 store.set_meta("bench_config", bench)  # the guardian and later resumes use the new ports
                 store.event(clock.now(), EventKind.RESUME_REQUEST, f"instruments now at the ports of {args.bench}",
                             None, bench_file=str(args.bench), ports=_ports(bench))
+            store.mark_running()  # as a new run: a live run to readers, a dead controller to the guardian
             store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
 
         return _execute(plan, bench, clock, store, sim, args, lock, identified=identified)
