@@ -402,7 +402,8 @@ class RunStore:
         self.db.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)", (key, json.dumps(value)))
 
     def mark_running(self) -> None:
-        """A controller drives the run from now on: status ``running``, no end, this segment's start.
+        """A controller drives the run from now on: status ``running``, no message and no end of a
+        previous segment (the segment's start is its ``run_start`` or ``resume_request`` event).
 
         The one way a run becomes ``running``: `bench run` at its start, `bench resume` once its
         instruments are accepted and before anything else is sent to them. A reader then sees a live
@@ -410,9 +411,8 @@ class RunStore:
         from bench.states import RunStatus
 
         self.set_meta("status", RunStatus.RUNNING)
-        self.set_meta("status_message", "")
-        self.set_meta("t_bench_end", None)
-        self.set_meta("segment_started_wall", time.time())
+        self.flush_monitor()
+        self.db.execute("DELETE FROM meta WHERE key IN ('status_message', 't_bench_end')")
 
     def meta(self, key: str, default: Any = None) -> Any:
         row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()

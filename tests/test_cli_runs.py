@@ -298,7 +298,7 @@ def test_a_resumed_run_is_running_while_it_is_driven_and_interrupted_if_it_dies(
     assert seen and all(s == ("running", None, None) for s in seen), seen
     store = RunStore.open(run)
     try:
-        assert store.meta("status") == "completed" and store.meta("segment_started_wall") is not None
+        assert store.meta("status") == "completed"
         # the resumed controller killed mid-run: its store says running and nobody holds it
         store.mark_running()
     finally:
