@@ -364,3 +364,35 @@ def test_a_token_from_the_documented_command_is_strong_enough(site, tmp_path, ca
     monkeypatch.setenv("BENCH_SERVE_TOKEN", secrets.token_urlsafe())  # what docs/serve.md tells to run
     code, err = _cli(capsys, str(runs), "--host", "bench.invalid", "--port", "0")
     assert code == 2 and "cannot listen" in err and "token" not in err, err  # the token passed; the host did not
+
+
+@pytest.mark.parametrize("kind", ["device", "fifo", "directory", "big", "binary"])
+def test_a_token_file_that_is_not_a_small_regular_text_file_is_refused(site, tmp_path, capsys, monkeypatch, kind):
+    """--token-file is an input like any other (bench/inputs.py): /dev/zero would be read forever, a FIFO
+    would block; a token is a few dozen characters, so more than 1 kB is refused unread."""
+    import os
+    import waitress
+
+    def never_listen(*args, **kwargs):
+        raise AssertionError("a refused token file must not start serving")
+
+    runs, _ = site
+    monkeypatch.setattr(waitress, "create_server", never_listen)
+    monkeypatch.delenv("BENCH_SERVE_TOKEN", raising=False)
+    path = tmp_path / "token"
+    if kind == "device":
+        path = "/dev/zero"
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "directory":
+        path.mkdir()
+    elif kind == "big":
+        path.write_text(TOKEN * 40)
+    else:
+        path.write_bytes(b"\xff" + TOKEN.encode())
+    code, err = _cli(capsys, str(runs), "--host", "0.0.0.0", "--port", "0", "--token-file", str(path))
+    err = " ".join(err.split())
+    assert code == 2 and str(path) in err and "--token-file" in err, err
+    expected = {"device": "a device", "fifo": "FIFO", "directory": "a directory", "big": "at most 1,024 bytes",
+                "binary": "not UTF-8"}[kind]
+    assert expected in err, err

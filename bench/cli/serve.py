@@ -18,6 +18,7 @@ TOKEN_RULE = (f"a token of at least {MIN_TOKEN_BITS} bits without spaces, estima
               "number of different characters in it (for example the 43 characters of "
               "`python3 -c 'import secrets; print(secrets.token_urlsafe())'`, 256 bits)")
 DEFAULT_PORT = 8765
+TOKEN_FILE_LIMIT = 1024  # bytes: a token is a few dozen characters
 
 
 def token_bits(token: str) -> float:
@@ -30,12 +31,14 @@ def token_bits(token: str) -> float:
 def access_token(token_file: str | None) -> str | None:
     """The access token from ``--token-file`` or $BENCH_SERVE_TOKEN (None if neither); a weak one is refused."""
     if token_file:
+        from bench.inputs import decode_utf8, read_bounded
+
         where = token_file
-        try:
-            text = Path(token_file).read_text().strip()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputError(token_file, "--token-file", f"an unreadable file ({exc})",
-                             "a text file holding the access token") from None
+        try:  # a regular file, read bounded: /dev/zero never ends, a FIFO blocks (bench/inputs.py, rule 1)
+            text = decode_utf8(read_bounded(token_file, "text file holding the access token", TOKEN_FILE_LIMIT),
+                               token_file).strip()
+        except InputError as exc:
+            raise InputError(exc.place, "--token-file", exc.found, exc.allowed, exc.message) from None
     elif os.environ.get(TOKEN_ENV):
         where, text = f"${TOKEN_ENV}", os.environ[TOKEN_ENV].strip()
     else:
