@@ -716,3 +716,32 @@ def test_resumed_instruments_must_be_the_run_s_own_by_model_and_serial():
     with pytest.raises(IdentityMismatch) as exc:
         check_same_instruments(started, {**moved, "daq": "SIMDAQ-2CH,protocol=2,sn=9-2"})
     assert exc.value.instrument == "daq" and "sn=9-2" in str(exc.value) and "sn=7-2" in str(exc.value)
+
+
+def test_the_start_stops_a_stream_power_and_table_left_running_by_a_dead_controller(tmp_path):
+    """A controller killed without its guardian (or a power cut of the PC) leaves the DAQ streaming, the DUT
+    powered and the table turning: the engine's start reads them back and brings them to rest before it
+    configures anything (a streaming box refuses SET_RATE as busy)."""
+    def left_running(engine, sim):
+        daq, table = engine.inst.daq, engine.inst.table
+        daq.set_sample_rate(50)
+        daq.power((1,))
+        daq.start()
+        table.servo(True)
+        table.set_acceleration(20)
+        table.run(30.0)
+        engine.clock.sleep(5.0)
+        assert sim.state()["daq_streaming"] and abs(sim.state()["table_rate_dps"]) > 5
+
+    status, store, state, _ = run_smoke(tmp_path, "left", before=left_running)
+    assert status == "completed", store.meta("status_message")
+    known = store.events("known_state")
+    assert [e["message"].split()[0] for e in known] == ["daq", "rate"], known
+    assert known[0]["context"]["streaming"] and known[0]["context"]["powered"] == [1]
+    assert len(store.dwells()) == 10 and all(d.sample_rate_hz == 10 for d in store.dwells())
+    assert_safe(state)
+
+
+def test_the_start_sends_nothing_more_to_instruments_already_at_rest(tmp_path):
+    status, store, _, _ = run_smoke(tmp_path, "rest")
+    assert status == "completed" and not store.events("known_state")

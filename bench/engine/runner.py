@@ -110,6 +110,7 @@ class Engine(Monitor):
         status = RunStatus.FAILED
         message = ""
         try:
+            self._known_state()
             self._arm_watchdogs()
             first = next((s for s in self.plan.steps if s.index not in done), None)
             if first is not None:
@@ -160,6 +161,33 @@ class Engine(Monitor):
             self.progress.last_message = message or status
             self.publish()
         return status
+
+    def _known_state(self) -> None:
+        """Before anything is configured: the DAQ not streaming, the DUTs unpowered, the table at rest.
+
+        A controller that died (kill -9 with ``--no-guard``, a power cut of the PC) leaves the
+        instruments as they were: a box still streaming refuses SET_RATE (busy), a DUT still powered
+        would be taken for a cold one, a table still turning would spin through a soak. So the start
+        of every run and resume reads them back and stops what is running, as the safe state does
+        (the chamber is left regulating: a resume credits the setpoint it held). Each is a
+        ``known_state`` event."""
+        st = self.daq.status()
+        if st["streaming"] or st["powered"]:
+            self.daq.power(())
+            self.daq.stop()
+            on = ", ".join(f"ch{c}" for c in st["powered"])
+            self.log(EventKind.KNOWN_STATE, f"daq found {'streaming' if st['streaming'] else 'not streaming'}, DUT power "
+                                            f"{'on: ' + on if on else 'off'}: stream stopped and DUTs unpowered before "
+                                            "configuring it", None, streaming=st["streaming"], powered=list(st["powered"]))
+        tol = self.settings["table"]["rate_tolerance_dps"]
+        rate = self.table.rate()
+        _, moving = self.table.status_flags()
+        if moving or abs(rate) > tol:
+            acc = self.settings["table"]["acceleration_dps2"]
+            self.table.stop()
+            self.table.wait_at_rate(0.0, tol, self.settings["table"]["at_rate_timeout"], self.sleep, self.clock.now, acc)
+            self.log(EventKind.KNOWN_STATE, f"rate table found turning at {rate:+.3f} °/s: brought to rest before "
+                                            "configuring it", None, rate_dps=rate)
 
     def _prepare_resume(self, done: dict) -> None:
         if not done:
