@@ -361,3 +361,50 @@ def _verified():
     from bench.safestate import ACTIONS, ActionOutcome, SafeStateOutcome
 
     return SafeStateOutcome([ActionOutcome(a, True, 1, "read back") for a in ACTIONS], 25.0, 0.0, False, (False,), False, 25.0)
+
+
+@pytest.mark.parametrize("command", ["run", "resume"])
+def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeypatch, command, capsys):
+    """Ctrl-C three times during a dwell: the first aborts, the safe state is verified, and one that arrives
+    once the run has ended (on a fast virtual clock the safe state takes milliseconds) does not turn
+    "aborted, made safe" (exit 4) into 130. The handlers from before come back when the command returns."""
+    import os
+    import signal
+
+    import bench.cli.run as run_cli
+    from bench.cli import main
+    from bench.engine.runner import Engine
+    from bench.store import RunStore
+
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY.replace("[0, 10]", "[0, 10, 20]"))
+    runs, run = tmp_path / "runs", tmp_path / "runs" / "r"
+    if command == "resume":
+        _abort_after_dwells(monkeypatch, 1)
+        assert main(["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"]) == 4
+    orig_dwell = getattr(Engine.store_dwell, "original", Engine.store_dwell)
+
+    def store_dwell(self, *a, **k):  # Ctrl-C twice during the dwell
+        orig_dwell(self, *a, **k)
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(Engine, "store_dwell", store_dwell)
+    orig_exit = run_cli._Signals.__exit__
+
+    def exit_then_signal(self, *exc):  # the third, just after the run ended
+        out = orig_exit(self, *exc)
+        os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    monkeypatch.setattr(run_cli._Signals, "__exit__", exit_then_signal)
+    before = signal.getsignal(signal.SIGINT)
+    argv = ["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"] if command == "run" else \
+        ["resume", str(run), "--quiet"]
+    assert main(argv) == 4, capsys.readouterr().err
+    assert signal.getsignal(signal.SIGINT) is before
+    store = RunStore.open(run)
+    try:
+        assert store.meta("status") == "aborted" and store.events("safe_state")[-1]["context"]["verified"]
+    finally:
+        store.close()

@@ -116,7 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()  # here, not at interpreter exit where a closed pipe is an unhandled error
     except BrokenPipeError:
         stdout_gone()
-    return _unsafe_alarm(args, code)
+    code = _unsafe_alarm(args, code)
+    from bench.cli.run import restore_signal_handlers
+
+    restore_signal_handlers()  # a run's handlers stay until its exit code is decided (bench/cli/run.py)
+    return code
 
 
 OS_ERROR_ALLOWED = {

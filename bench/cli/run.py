@@ -151,8 +151,16 @@ class _Signals:
         return self
 
     def __exit__(self, *exc):
-        for s, h in self._old.items():
-            signal.signal(s, h)
+        if self.engine is None:
+            restore_signal_handlers(self._old)
+            return
+        # a run was driven: its status (and exit code) is decided. A signal from now on (the third of
+        # three Ctrl-C, arriving once the safe state is done) is told it came too late, instead of
+        # raising KeyboardInterrupt and turning "aborted, made safe" (exit 4) into 128+N. The handlers
+        # before the run come back when the command has returned its exit code (bench.cli.main).
+        _AFTER_RUN.append(self._old)
+        for s in self._old:
+            signal.signal(s, _after_run)
 
     def _handle(self, signum, frame):
         # only a flag and a raw write here: the handler can interrupt rich (or an import) in the main
@@ -169,6 +177,25 @@ class _Signals:
             os.write(2, (text + "\n").encode())
         except OSError:
             pass
+
+
+_AFTER_RUN: list[dict] = []  # the handlers to restore once the command that ran has returned
+
+
+def _after_run(signum, frame) -> None:
+    try:
+        os.write(2, f"{signal.Signals(signum).name}: the run has ended already; its outcome stands\n".encode())
+    except OSError:
+        pass
+
+
+def restore_signal_handlers(old: dict | None = None) -> None:
+    """Put back the handlers a run replaced: ``old``, or those kept after a run until its command returned."""
+    for handlers in ([old] if old is not None else reversed(_AFTER_RUN)):
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    if old is None:
+        _AFTER_RUN.clear()
 
 
 class Interrupted(BenchError):
@@ -519,6 +546,12 @@ def _counting_faults(display, store, sim):
 
 
 def cmd_resume(args) -> int:
+    """As ``cmd_run``: the signal handlers come first, so a signal's exit code is the one of what was done."""
+    with _Signals() as signals:
+        return _cmd_resume(args, signals)
+
+
+def _cmd_resume(args, signals: _Signals) -> int:
     from bench.benchconfig import bench_from_dict
     from bench.clock import WallClock, dry_run_clock
     from bench.procedure import compile_procedure
@@ -559,6 +592,7 @@ def cmd_resume(args) -> int:
                 bench = _replacement_bench(args.bench, bench, plan)
 
         def identified() -> None:  # the instruments are the run's own: only now is the store written
+            signals.check("while the instruments were being identified")  # only identification was sent
             if mode != "sim" and getattr(args, "bench", None):
                 store.set_meta("bench_config", bench)  # the guardian and later resumes use the new ports
                 store.event(clock.now(), EventKind.RESUME_REQUEST, f"instruments now at the ports of {args.bench}",
@@ -566,7 +600,8 @@ def cmd_resume(args) -> int:
             store.mark_running()  # as a new run: a live run to readers, a dead controller to the guardian
             store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
 
-        return _execute(plan, bench, clock, store, sim, args, lock, identified=identified)
+        signals.check("while the resume was being prepared")
+        return _execute(plan, bench, clock, store, sim, args, lock, signals, identified=identified)
     finally:
         store.close()
         if lock is not None:
