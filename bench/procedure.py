@@ -375,8 +375,19 @@ def _check_reachable(plan: Plan, accel_dps2: float) -> None:
 
 
 def load_procedure(path: str | Path) -> Plan:
+    """A procedure file, validated and compiled; its name must be a run name (``bench.names``): the
+    default run name is made of it. (A stored procedure is compiled without this check: a run made
+    before the rule stays readable.)"""
+    from bench.names import RUN_NAME_RULE, run_name_problem
+
     text = read_text(path, "procedure")
-    return compile_procedure(load_yaml(text, str(path)))
+    doc = load_yaml(text, str(path))
+    plan = compile_procedure(doc)
+    problem = run_name_problem(plan.name)
+    if problem:
+        shown = repr(plan.name) if len(plan.name) <= 60 else f"{plan.name[:40]!r}… ({len(plan.name)} characters)"
+        raise InputError(doc.place(("procedure",)), "procedure", shown, RUN_NAME_RULE, problem)
+    return plan
 
 
 def check_against_bench(plan: Plan, bench: dict) -> None:

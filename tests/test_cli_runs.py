@@ -408,3 +408,25 @@ def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeyp
         assert store.meta("status") == "aborted" and store.events("safe_state")[-1]["context"]["verified"]
     finally:
         store.close()
+
+
+@pytest.mark.parametrize("name, problem", [('"."', "not a run name"), ('""', "an empty name"), ("'a/b'", "not a run name"),
+                                           ("x" * 600, "600 bytes, too long")])
+def test_a_procedure_name_that_is_no_run_name_is_refused_where_it_is_written(tmp_path, capsys, name, problem):
+    """The procedure's name makes the default run name: it follows the run-name rule (bench.names), and a
+    procedure breaking it is refused when read, naming file:line and the key, by plan and run alike."""
+    proc = tmp_path / "p.yaml"
+    proc.write_text(TINY.replace("procedure: tiny", f"procedure: {name}"))
+    for argv in (["plan", str(proc)], ["run", str(proc), "--sim", "--runs", str(tmp_path / "runs")]):
+        rc, err = _cli(argv, capsys)
+        err = " ".join(err.split())
+        assert rc == 2 and f"{proc}:1:" in err and "key 'procedure'" in err and problem in err, err
+        assert "1 to 200 bytes" in err and "--name" not in err and "Traceback" not in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_run_name_follows_the_same_rule(tmp_path, capsys):
+    proc = tmp_path / "p.yaml"
+    proc.write_text(TINY)
+    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "y" * 201], capsys)
+    assert rc == 2 and "option '--name'" in err and "1 to 200 bytes" in " ".join(err.split()), err

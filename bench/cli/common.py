@@ -94,19 +94,14 @@ def warning(message: object, label: str = "warning:", style: str = "bold red") -
     console.print(labelled(label, style, message), highlight=False)
 
 
-def safe_name(name: str) -> str:
-    """A run directory name made from free text (the procedure's name)."""
-    cleaned = "".join(c if c.isalnum() or c in "-_." else "-" for c in name).strip(".-")
-    if not cleaned:
-        raise InputError("--name", "name", name, "letters, digits, '-', '_' and '.'", "not a usable run name")
-    return cleaned
-
-
 def run_name(name: str) -> str:
-    """A run name given on the command line is used as is or refused: never a path."""
-    if safe_name(name) != name or ".." in name:
-        raise InputError("--name", "--name", name, "letters, digits, '-', '_' and '.' (not starting with '.' or '-', no '..')",
-                         "a run name, not a path")
+    """A run name given on the command line is used as is or refused: never a path (``bench.names``, the
+    rule a procedure's name follows too)."""
+    from bench.names import RUN_NAME_RULE, run_name_problem
+
+    problem = run_name_problem(name)
+    if problem:
+        raise InputError("--name", "--name", name, RUN_NAME_RULE, problem)
     return name
 
 

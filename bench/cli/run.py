@@ -18,7 +18,7 @@ from rich.table import Table
 from bench.errors import BenchError, InputError
 from bench.runsummary import format_mb
 from bench.states import EventKind, RunStatus
-from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name, safe_name
+from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name
 
 
 def cmd_plan(args) -> int:
@@ -451,7 +451,7 @@ MAX_NAME_SUFFIX = 100  # default run names tried per second (timestamp-procedure
 
 def _default_run_name(runs: Path, procedure: str) -> str:
     """Timestamp and procedure name, with the first free suffix if that run exists already."""
-    base = f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{safe_name(procedure)}"
+    base = f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{run_name(procedure)}"  # checked when read
     for n in range(1, 1 + MAX_NAME_SUFFIX):
         name = base if n == 1 else f"{base}-{n}"
         if not (runs / name).exists():
