@@ -18,7 +18,7 @@ from rich.table import Table
 from bench.errors import BenchError, InputError
 from bench.runsummary import format_mb
 from bench.states import EventKind, RunStatus
-from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name, safe_name
+from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name
 
 
 def cmd_plan(args) -> int:
@@ -151,8 +151,16 @@ class _Signals:
         return self
 
     def __exit__(self, *exc):
-        for s, h in self._old.items():
-            signal.signal(s, h)
+        if self.engine is None:
+            restore_signal_handlers(self._old)
+            return
+        # a run was driven: its status (and exit code) is decided. A signal from now on (the third of
+        # three Ctrl-C, arriving once the safe state is done) is told it came too late, instead of
+        # raising KeyboardInterrupt and turning "aborted, made safe" (exit 4) into 128+N. The handlers
+        # before the run come back when the command has returned its exit code (bench.cli.main).
+        _AFTER_RUN.append(self._old)
+        for s in self._old:
+            signal.signal(s, _after_run)
 
     def _handle(self, signum, frame):
         # only a flag and a raw write here: the handler can interrupt rich (or an import) in the main
@@ -169,6 +177,25 @@ class _Signals:
             os.write(2, (text + "\n").encode())
         except OSError:
             pass
+
+
+_AFTER_RUN: list[dict] = []  # the handlers to restore once the command that ran has returned
+
+
+def _after_run(signum, frame) -> None:
+    try:
+        os.write(2, f"{signal.Signals(signum).name}: the run has ended already; its outcome stands\n".encode())
+    except OSError:
+        pass
+
+
+def restore_signal_handlers(old: dict | None = None) -> None:
+    """Put back the handlers a run replaced: ``old``, or those kept after a run until its command returned."""
+    for handlers in ([old] if old is not None else reversed(_AFTER_RUN)):
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    if old is None:
+        _AFTER_RUN.clear()
 
 
 class Interrupted(BenchError):
@@ -380,7 +407,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         if sim is not None:
             store.set_meta("sim_config", simcfg.to_dict())
             store.set_meta("seed", simcfg.seed)
-        store.set_meta("status", RunStatus.RUNNING)
+        store.mark_running()
         try:
             signals.check("while the run store was being created")
             return _execute(plan, bench, clock, store, sim, args, lock, signals)
@@ -424,7 +451,7 @@ MAX_NAME_SUFFIX = 100  # default run names tried per second (timestamp-procedure
 
 def _default_run_name(runs: Path, procedure: str) -> str:
     """Timestamp and procedure name, with the first free suffix if that run exists already."""
-    base = f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{safe_name(procedure)}"
+    base = f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{run_name(procedure)}"  # checked when read
     for n in range(1, 1 + MAX_NAME_SUFFIX):
         name = base if n == 1 else f"{base}-{n}"
         if not (runs / name).exists():
@@ -519,6 +546,12 @@ def _counting_faults(display, store, sim):
 
 
 def cmd_resume(args) -> int:
+    """As ``cmd_run``: the signal handlers come first, so a signal's exit code is the one of what was done."""
+    with _Signals() as signals:
+        return _cmd_resume(args, signals)
+
+
+def _cmd_resume(args, signals: _Signals) -> int:
     from bench.benchconfig import bench_from_dict
     from bench.clock import WallClock, dry_run_clock
     from bench.procedure import compile_procedure
@@ -559,13 +592,16 @@ def cmd_resume(args) -> int:
                 bench = _replacement_bench(args.bench, bench, plan)
 
         def identified() -> None:  # the instruments are the run's own: only now is the store written
+            signals.check("while the instruments were being identified")  # only identification was sent
             if mode != "sim" and getattr(args, "bench", None):
                 store.set_meta("bench_config", bench)  # the guardian and later resumes use the new ports
                 store.event(clock.now(), EventKind.RESUME_REQUEST, f"instruments now at the ports of {args.bench}",
                             None, bench_file=str(args.bench), ports=_ports(bench))
+            store.mark_running()  # as a new run: a live run to readers, a dead controller to the guardian
             store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
 
-        return _execute(plan, bench, clock, store, sim, args, lock, identified=identified)
+        signals.check("while the resume was being prepared")
+        return _execute(plan, bench, clock, store, sim, args, lock, signals, identified=identified)
     finally:
         store.close()
         if lock is not None:
