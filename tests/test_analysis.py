@@ -118,6 +118,7 @@ def test_recording_csv_gives_the_same_fit_as_the_store(tmp_path):
     assert np.allclose(a.combined.coef, b.combined.coef, rtol=1e-4, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp_path, capsys):
     """A failed run's header is refused (exit 2 naming --allow-incomplete); with the flag it says the run was incomplete."""
     import sqlite3
@@ -146,6 +147,7 @@ def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp
     assert any("INCOMPLETE" in w for w in out["warnings"])
 
 
+@pytest.mark.slow
 def test_a_two_dut_run_needs_dut_and_names_it_in_json_and_header(tmp_path, capsys):
     """Two DUTs and no --dut: exit 2 listing them; with --dut 2 the JSON and header say channel 2."""
     from tests.conftest import ROOT

@@ -201,6 +201,7 @@ csv_text = st.tuples(
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(csv_text, st.booleans())
+@pytest.mark.slow
 def test_recording_reader_never_crashes(tmp_path, text, gz):
     f = tmp_path / ("h.csv.gz" if gz else "h.csv")
     data = text.encode("utf-8", "surrogatepass") if not gz else gzip.compress(text.encode("utf-8", "surrogatepass"))
@@ -308,6 +309,7 @@ INCONSISTENT_STORES = {
 
 
 @pytest.mark.parametrize("case", sorted(INCONSISTENT_STORES))
+@pytest.mark.slow
 def test_a_store_with_inconsistent_rows_is_refused_by_every_command_naming_the_column(case, tiny_store, tmp_path, capsys):
     import sqlite3
 
@@ -368,6 +370,7 @@ def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(st.integers(0, 40959), st.lists(st.tuples(st.integers(0, 40959), st.binary(min_size=1, max_size=64)), max_size=4))
+@pytest.mark.slow
 def test_a_randomly_damaged_store_is_read_or_refused_never_a_crash(tiny_store, tmp_path_factory, capsys, cut, patches):
     run = tmp_path_factory.mktemp("damaged")
     data = bytearray((tiny_store / "run.sqlite").read_bytes())
@@ -601,6 +604,7 @@ duration = st.one_of(st.sampled_from(["1 s", "5 min", "168 h", "169 h", "9999999
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(range_spec, range_spec, duration, duration, duration)
+@pytest.mark.slow
 def test_any_size_of_procedure_is_compiled_within_the_bounds_or_refused(temps, rates, soak, dwell, stand):
     from bench.procedure import MAX_STEPS
     from bench.schema import MAX_CAMPAIGN_S
@@ -624,6 +628,7 @@ summary_value = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sam
 @given(st.sampled_from(["rate_dps,scale_factor", "temperature_c,direction,scale_factor", "temperature_c,rate_dps,scale_factor"]),
        st.lists(st.tuples(st.sampled_from([-20.0, 25.0, 25.0, 50.0]), summary_value, summary_value,
                           st.sampled_from(["forward", "opposite"])), min_size=0, max_size=14))
+@pytest.mark.slow
 def test_a_summary_table_is_fitted_to_finite_coefficients_or_refused(tmp_path, header, rows):
     from bench.analysis.pipeline import analyse
 
@@ -647,6 +652,7 @@ def test_a_summary_table_is_fitted_to_finite_coefficients_or_refused(tmp_path, h
 @given(st.lists(st.tuples(st.integers(0, 69), st.sampled_from(["gyro_mv", "gyro_temp_c", "time_s", "dut", "chamber_temp_c"]),
                           st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e308, -1e308, 1e12, 2.0]))),
                 min_size=1, max_size=3))
+@pytest.mark.slow
 def test_a_recording_with_extreme_values_is_fitted_finitely_or_refused(tiny_recording, tmp_path, edits):
     from bench.analysis.pipeline import analyse
 
@@ -743,6 +749,7 @@ effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.samp
                        st.dictionaries(st.sampled_from(["tau_s", "rail_mv", "sharpness", "amplitude_mv", "sigma_mv",
                                                         "asymmetry", "c3", "e4", "b1_mv_per_c"]), effect_param, max_size=3),
                        max_size=3))
+@pytest.mark.slow
 def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
     import numpy as np
 

@@ -36,6 +36,7 @@ def test_every_argument_and_option_of_every_subcommand_has_help():
 
 
 @pytest.mark.parametrize("name", sorted(_subcommands()))
+@pytest.mark.slow
 def test_each_subcommand_help_shows_examples_of_itself_that_parse_and_the_exit_codes(name, capsys):
     sub = _subcommands()[name]
     examples = _examples(sub)

@@ -48,6 +48,7 @@ def test_a_given_run_name_taken_meanwhile_is_refused_without_mentioning_a_replac
     assert "run directory exists" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_two_dry_runs_with_the_default_name_in_one_second_both_complete(tmp_path, capsys, monkeypatch):
     import bench.cli.run as cli
 

@@ -138,6 +138,7 @@ def test_status_reads_as_times_durations_megabytes_and_an_instrument_table(tiny_
     assert "{'" not in out and "bench_time_s" not in out  # no Python dicts or raw keys for a person
 
 
+@pytest.mark.slow
 def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close_to_plan(tmp_path, capsys):
     import json
     import re
@@ -279,6 +280,7 @@ def _abort_after_dwells(monkeypatch, n: int, seen: list | None = None, run=None)
     monkeypatch.setattr(Engine, "store_dwell", store_dwell)
 
 
+@pytest.mark.slow
 def test_a_resumed_run_is_running_while_it_is_driven_and_interrupted_if_it_dies(tmp_path, monkeypatch):
     """A resume marks the store running (as a new run does) before it drives anything: readers see a live
     run, not the previous outcome, and a controller that dies is seen as interrupted."""
@@ -307,6 +309,7 @@ def test_a_resumed_run_is_running_while_it_is_driven_and_interrupted_if_it_dies(
     assert s.status == "interrupted" and s.ended_wall is not None
 
 
+@pytest.mark.slow
 def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_path, monkeypatch):
     """The guardian sees a resumed run's dead controller as it sees a new run's: it makes the bench safe and
     sets crashed (not the previous segment's aborted, nor a safe state that 'did not hold')."""
@@ -364,6 +367,7 @@ def _verified():
 
 
 @pytest.mark.parametrize("command", ["run", "resume"])
+@pytest.mark.slow
 def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeypatch, command, capsys):
     """Ctrl-C three times during a dwell: the first aborts, the safe state is verified, and one that arrives
     once the run has ended (on a fast virtual clock the safe state takes milliseconds) does not turn

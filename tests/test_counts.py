@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from bench.cli import main
 from bench.display import ending_lines, run_counts
 from drivers.faults import FaultEvent
@@ -17,6 +19,7 @@ def _lost_frames_then_chamber_unplugged(engine, sim):
     sim.faults.events.sort(key=lambda e: e.at_s)
 
 
+@pytest.mark.slow
 def test_a_comm_loss_trip_is_one_event_and_summary_live_panel_and_status_agree(tmp_path, capsys):
     status, store, _, engine = run_smoke(tmp_path, "c", before=_lost_frames_then_chamber_unplugged,
                                          settings={"interlocks": {"comm_loss": 30.0}})

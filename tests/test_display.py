@@ -131,6 +131,7 @@ def test_bench_run_reports_the_interlock_that_aborted_it(tmp_path, capsys):
     assert end["status"] == "aborted" and end["ended_by"].startswith("interlock: DUT 1 temperature sensor stuck")
 
 
+@pytest.mark.slow
 def test_the_engine_says_whether_the_dut_is_powered_as_the_events_do(tmp_path):
     """The flag the panel greys out by agrees with the power intervals read back from the store's events."""
     from bench.procedure import load_procedure

@@ -13,6 +13,7 @@ from drivers.ratetable.driver import RateTableDriver
 
 
 @pytest.mark.parametrize("transport", ["tcp", "rtu"])
+@pytest.mark.slow
 def test_chamber_round_trip_follows_thermal_model(sim, transport):
     double = sim.chamber if transport == "tcp" else ChamberDouble(sim.chamber_model, "watlow_f4", transport="rtu")
     port = double.port if transport == "tcp" else double.path
@@ -134,6 +135,7 @@ def test_table_trip_sets_fault_bit_and_stops(sim):
         drv.close()
 
 
+@pytest.mark.slow
 def test_daq_stream_every_sample_in_order_with_physics(sim):
     drv = DaqDriver(sim.daq.path).open()
     try:
@@ -185,6 +187,7 @@ def test_daq_refuses_bad_arguments(sim):
         drv.close()
 
 
+@pytest.mark.slow
 def test_daq_missing_reply_is_retried(sim):
     from drivers.faults import FaultEvent
 

@@ -63,6 +63,7 @@ def assert_safe(state):
     assert not state["daq_streaming"]
 
 
+@pytest.mark.slow
 def test_smoke_dry_run_end_to_end(tmp_path):
     status, store, state, engine = run_smoke(tmp_path, "a")
     assert status == "completed"
@@ -134,6 +135,7 @@ STABLE_SOAK = {"mode": "stable", "signal": "dut", "min": "1 min", "max": "10 min
     (None, 9, None),     # dut_power off
     (None, 10, 30.0),    # stand
 ])
+@pytest.mark.slow
 def test_an_abort_during_any_step_begins_the_safe_state_within_one_monitor_interval(tmp_path, soak, step, offset_s):
     """Item 1 of issue 20: the wait primitives raise the abort themselves, so no step can wait it out.
 
@@ -293,6 +295,7 @@ def test_hardware_mode_against_bench_sim(tmp_path):
         proc.wait(10)
 
 
+@pytest.mark.slow
 def test_bench_check_missing_port_fails_clearly(tmp_path):
     bench_yaml = tmp_path / "bench.yaml"
     bench_yaml.write_text("chamber: {transport: tcp, port: 1}\nrate_table: {port: /dev/does-not-exist}\n"
@@ -302,6 +305,7 @@ def test_bench_check_missing_port_fails_clearly(tmp_path):
     assert "/dev/does-not-exist" in out.stderr and "cannot" in out.stderr
 
 
+@pytest.mark.slow
 def test_pause_holds_between_steps_then_resumes(tmp_path):
     ticks = {"paused": 0}
 
@@ -385,6 +389,7 @@ def _events(store, kind):
     return [e for e in store.events() if e["kind"] == kind]
 
 
+@pytest.mark.slow
 def test_pause_interlock_holds_a_soak_until_the_chamber_answers_then_redoes_the_soak(tmp_path):
     # the first soak runs from 330 s to 450 s; the chamber is cut off from 340 s for 200 s
     status, store, state, engine = run_smoke(tmp_path, "p", before=_unplug_chamber(340.0, 200.0), settings=PAUSE)
@@ -402,6 +407,7 @@ def test_pause_interlock_holds_a_soak_until_the_chamber_answers_then_redoes_the_
     assert_safe(state)
 
 
+@pytest.mark.slow
 def test_pause_interlock_in_a_dwell_holds_then_measures_the_dwell_again(tmp_path):
     # dwells of the first stage run from 450 s to 580 s
     status, store, state, _ = run_smoke(tmp_path, "d", before=_unplug_chamber(470.0, 150.0), settings=PAUSE)
@@ -417,6 +423,7 @@ def test_pause_interlock_in_a_dwell_holds_then_measures_the_dwell_again(tmp_path
     assert_safe(state)
 
 
+@pytest.mark.slow
 def test_pause_that_does_not_clear_within_pause_timeout_aborts_with_the_reason(tmp_path):
     settings = {"policy": {"interlock_action": "pause", "pause_timeout": 300.0}, "interlocks": {"comm_loss": 30.0}}
     # cut off from 470 s to 850 s: trips at 540 s (the next monitor tick past the limit), still silent when the
@@ -430,6 +437,7 @@ def test_pause_that_does_not_clear_within_pause_timeout_aborts_with_the_reason(t
     assert not any(state["dut_powered"]) and abs(state["table_rate_dps"]) < 1e-6
 
 
+@pytest.mark.slow
 def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
     from bench.engine import Interlock, Trip
     from bench.states import InterlockAction
@@ -645,6 +653,7 @@ def test_a_lost_pty_is_never_reopened_a_device_node_is(tmp_path):
     assert may_reopen("socket://192.168.1.20:4001") and not may_reopen("loop://")
 
 
+@pytest.mark.slow
 def test_a_hold_does_not_hide_a_condition_that_aborts(tmp_path):
     from bench.engine import Interlock, Trip
     from bench.states import InterlockAction
@@ -718,6 +727,7 @@ def test_resumed_instruments_must_be_the_run_s_own_by_model_and_serial():
     assert exc.value.instrument == "daq" and "sn=9-2" in str(exc.value) and "sn=7-2" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_the_start_stops_a_stream_power_and_table_left_running_by_a_dead_controller(tmp_path):
     """A controller killed without its guardian (or a power cut of the PC) leaves the DAQ streaming, the DUT
     powered and the table turning: the engine's start reads them back and brings them to rest before it
@@ -742,6 +752,7 @@ def test_the_start_stops_a_stream_power_and_table_left_running_by_a_dead_control
     assert_safe(state)
 
 
+@pytest.mark.slow
 def test_the_start_sends_nothing_more_to_instruments_already_at_rest(tmp_path):
     status, store, _, _ = run_smoke(tmp_path, "rest")
     assert status == "completed" and not store.events("known_state")

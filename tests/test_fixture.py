@@ -202,6 +202,7 @@ def test_a_dut_records_the_same_whichever_dut_channels_3_to_16_are_powered_besid
 
 # -- a lot through run, store, export and fit ---------------------------------------------------
 
+@pytest.mark.slow
 def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fit(tmp_path, capsys):
     from bench.store import RunStore
 
@@ -292,6 +293,7 @@ def test_outliers_are_the_duts_far_outside_the_lot_and_a_normal_lot_is_rarely_fl
     assert not any(outliers([_summary(i + 1, d00[i]) for i in range(1, MIN_LOT)]).values())  # too few DUTs to judge
 
 
+@pytest.mark.slow
 def test_lot_report_lists_duts_in_channel_order_with_verdicts_distributions_and_flags(tmp_path):
     from reports.lot import write_lot_report
 

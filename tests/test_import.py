@@ -127,6 +127,7 @@ BAD = [
 
 
 @pytest.mark.parametrize("edit, expected", BAD, ids=[e[1][1] for e in BAD])
+@pytest.mark.slow
 def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_nothing(edit, expected, psim, tmp_path,
                                                                                   capsys):
     text = MAPPING.read_text()
@@ -284,6 +285,7 @@ def test_fit_of_a_static_recording_reports_bias_against_temperature_and_noise_an
 
 @pytest.mark.parametrize("command", [["fit", "--header", "{d}/sf.h"], ["fit", "--coefficients", "{d}/c.json"],
                                      ["report", "-o", "{d}/report"], ["diagnose", "--report", "{d}/diag"]])
+@pytest.mark.slow
 def test_outputs_that_need_a_scale_factor_are_refused_for_a_static_recording(command, psim_rec, tmp_path, capsys):
     d = tmp_path / "outs"
     d.mkdir()
@@ -315,6 +317,7 @@ def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psi
     assert f"between {lo:.1f} and {hi:.1f} °C" in doc
 
 
+@pytest.mark.slow
 def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path, capsys):
     from bench.recording import read_csv
 

@@ -197,6 +197,7 @@ def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
     assert b.sample_rate_hz == pytest.approx(10.0)
 
 
+@pytest.mark.slow
 def test_export_needs_an_output_and_refuses_one_path_twice(runs, tmp_path, capsys):
     assert main(["export", str(runs[0])]) == 2
     assert "--csv" in capsys.readouterr().err
@@ -247,6 +248,7 @@ def test_lot_add_one_row_per_dut_and_run_with_the_fit_of_bench_fit(runs, tmp_pat
     assert judged["verdict"] == "FAIL"
 
 
+@pytest.mark.slow
 def test_lot_add_twice_changes_nothing(runs, tmp_path, capsys):
     db = tmp_path / "lot.duckdb"
     assert main(["lot", "add", str(db), str(runs[0])]) == 0
@@ -303,6 +305,7 @@ def test_lot_add_refuses_a_duckdb_file_that_is_not_a_lot(runs, tmp_path, capsys)
     assert other.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
     from bench.lot.db import LotDB
     from bench.lot.report import lot_summary
@@ -519,6 +522,7 @@ def test_the_sql_examples_of_docs_lot_md_run(tmp_path):
         con.close()
 
 
+@pytest.mark.slow
 def test_a_second_writer_is_refused_naming_the_database(runs, tmp_path, capsys):
     db = tmp_path / "lot.duckdb"
     assert main(["lot", "add", str(db), str(runs[0])]) == 0
@@ -562,6 +566,7 @@ def test_the_reference_dut_named_by_a_runs_bench_config(runs, tmp_path):
     assert summary["reference_trend"][0]["calibrations"] == 1
 
 
+@pytest.mark.slow
 def test_a_store_that_changed_since_it_was_added_is_noticed_and_re_added(runs, tmp_path, capsys):
     """A resumed run has new content (here: its status, as `bench resume` rewrites it): re-analysis refuses to
     stamp the old row with the new content, and adding it again updates the row and its fit."""
@@ -594,6 +599,7 @@ def test_a_store_that_changed_since_it_was_added_is_noticed_and_re_added(runs, t
     assert {r["status"] for r in rows} == {"stopped"} and {r["fit_outcome"] for r in rows} == {"ok"}
 
 
+@pytest.mark.slow
 def test_lot_add_diagnose_records_the_findings_of_bench_diagnose(runs, tmp_path, capsys):
     from bench.diagnosis import diagnose_path
     from bench.lot.db import LotDB

@@ -153,6 +153,7 @@ def test_daq_frames_survive_a_failure_while_generating_them(sim, monkeypatch):
         drv.close()
 
 
+@pytest.mark.slow
 def test_daq_frames_are_on_the_bench_clock_however_time_is_split(sim):
     drv = DaqDriver(sim.daq.path).open()
     try:
@@ -224,6 +225,7 @@ def test_bench_run_with_time_scale_records_the_unpaced_run_store(tmp_path):
     assert diff["max_step_dt_s"] == 0.0 and diff["max_dwell_dt_s"] == 0.0 and diff["dwell_data_identical"]
 
 
+@pytest.mark.slow
 def test_on_a_wall_clock_every_dwell_is_its_scheduled_window_of_the_stream(tmp_path):
     """Hardware, or `bench sim` in another process: bench time is the wall clock, and each monitor
     read takes real time (here ×600 of it). The dwells still hold exactly their settle and dwell."""

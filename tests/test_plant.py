@@ -309,6 +309,7 @@ def test_gradient_stress_shows_only_while_the_dut_heats():
     assert abs(settled_shift - (out[0][0] - out[1][0])) < 0.05  # and it relaxes once the gradient is gone
 
 
+@pytest.mark.slow
 def test_rate_and_temperature_laws_go_beyond_the_paper_model():
     """The gap law leaves Ω⁴, Ω⁶… in k beyond the quadratic; the mode-split law leaves T³… beyond T²."""
     rates = np.array([r for r in np.arange(-48.0, 49.0, 6.0) if r])

@@ -223,6 +223,7 @@ SCPI_DOUBLE = [  # (sent, answered); None: a setting without the error query ans
 ]
 
 
+@pytest.mark.slow
 def test_scpi_double_answers_byte_exact_and_keeps_its_error_queue():
     clock = VirtualClock()
     double = _double("scpi_table", clock)
@@ -423,6 +424,7 @@ class _OneFault:
 
 @pytest.mark.parametrize("name", ["aerosmith", "scpi_table"])
 @pytest.mark.parametrize("fault", ["serial_garbage", "serial_no_reply"])
+@pytest.mark.slow
 def test_a_garbled_or_lost_answer_is_retried_with_either_map(name, fault):
     clock = VirtualClock()
     double = _double(name, clock)

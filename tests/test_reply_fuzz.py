@@ -217,6 +217,7 @@ def test_daq_box_replies_of_random_bytes_raise_only_driver_errors(daq_server, no
 
 @settings(max_examples=300, deadline=None)
 @given(st.lists(st.binary(max_size=200), max_size=10))
+@pytest.mark.slow
 def test_daq_stream_parser_takes_any_bytes(chunks):
     parser = P.StreamParser()
     for chunk in chunks:

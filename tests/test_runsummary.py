@@ -33,6 +33,7 @@ def runs(tmp_path_factory) -> Path:
     return runs
 
 
+@pytest.mark.slow
 def test_a_completed_run_is_whole_with_no_eta_and_nothing_that_ended_it(runs):
     s = summarize(runs / "done")
     plan = load_procedure(SMOKE)

@@ -101,6 +101,7 @@ def test_safe_state_is_read_back_from_the_instruments():
 
 
 @pytest.mark.parametrize("silent,action", [("table", "table"), ("daq", "DUT power")])
+@pytest.mark.slow
 def test_a_silent_instrument_does_not_keep_the_others_from_being_made_safe(silent, action):
     clock, sim, bench = _bench()
     for section in ("rate_table", "daq"):
@@ -258,6 +259,7 @@ def test_the_display_ends_with_the_verified_safe_state_the_reason_and_the_resume
 
 # --- watchdogs ----------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_a_watchdog_armed_by_an_earlier_run_is_switched_off_by_the_next(tmp_path):
     clock, sim, bench = _bench()
     inst = open_instruments(bench, clock, lambda k, m: None)

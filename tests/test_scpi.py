@@ -187,6 +187,7 @@ def test_drivers_identify_first_and_send_only_declared_commands(sim):
     scan.close(), psu.close()
 
 
+@pytest.mark.slow
 def test_every_declared_command_is_accepted_by_the_double(sim, visa):
     from drivers.scpi.commands import SCANNER, SUPPLY
 
@@ -220,6 +221,7 @@ def test_scanner_driver_counts_sweeps_lost_to_memory_overflow(sim, monkeypatch):
     scan.close()
 
 
+@pytest.mark.slow
 def test_driver_time_out_is_retried_then_comm_timeout(sim):
     faults = []
     psu = supply_driver(sim, timeout_s=0.2, retries=1, on_fault=lambda k, m: faults.append(m))
@@ -248,6 +250,7 @@ def test_drivers_refuse_out_of_range_before_sending(sim):
     scan.close(), psu.close()
 
 
+@pytest.mark.slow
 def test_plain_pyvisa_script_reads_the_double():
     """tests/interop/scpi_scan.py (written from the manuals, no project imports) against the scanner
     and supply doubles on a wall clock, as `bench sim` serves them: the powered DUT's outputs read back."""

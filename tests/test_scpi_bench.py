@@ -69,6 +69,7 @@ def test_scpi_scanner_and_supply_record_the_box_runs_samples(tmp_path):
     assert power.readback.startswith("power off")
 
 
+@pytest.mark.slow
 def test_box_samples_with_the_supply_powering_the_duts(tmp_path):
     def watch(engine, sim):
         sim.clock.subscribe(lambda t0, t1: seen.add(sim.dut_model.channels[0].powered))
@@ -136,6 +137,7 @@ def test_contradictory_choice_is_refused_naming_the_key(tmp_path, text, key):
     assert "bench.yaml" in str(exc.value)
 
 
+@pytest.mark.slow
 def test_procedure_channel_without_a_supply_output_is_refused_by_plan(tmp_path):
     bench = tmp_path / "bench.yaml"
     bench.write_text(BASE + "daq: {port: /dev/ttyUSB1}\n"

@@ -50,6 +50,7 @@ def other_pc(bench: dict):
     return open_scpi_daq(bench, instrument_choice(bench), None, retries=0)
 
 
+@pytest.mark.slow
 def test_a_second_controller_is_refused_by_the_instruments_lock_and_changes_nothing(sim):
     bench = scpi_bench(sim)
     run = open_instruments(bench, sim.clock, lambda k, m: None)
@@ -124,6 +125,7 @@ def test_a_plain_pyvisa_client_sees_the_lock_the_run_holds_until_it_ends(sim, vi
         other.write("SYST:LOCK:REL")
 
 
+@pytest.mark.slow
 def test_a_dead_controllers_lock_goes_with_its_connection_and_a_reconnect_takes_it_again(sim, visa):
     bench = scpi_bench(sim)
     run = open_instruments(bench, sim.clock, lambda k, m: None)
@@ -188,6 +190,7 @@ def test_lock_false_or_a_model_without_a_lock_sends_nothing_of_it(sim):
 
 @pytest.mark.parametrize("where, value, key", [("scanner", "yes", "daq.scpi.lock"), ("supply", 1, "dut_power.lock"),
                                                ("supply", None, "dut_power.lokc")])
+@pytest.mark.slow
 def test_the_lock_switch_is_validated_like_every_key(sim, where, value, key):
     cfg = sim.bench_config(daq="scpi", dut_power="scpi")
     section = cfg["daq"]["scpi"] if where == "scanner" else cfg["dut_power"]

@@ -49,6 +49,7 @@ def _get(client, url: str, **kw):
     return resp
 
 
+@pytest.mark.slow
 def test_serving_every_page_of_a_finished_run_leaves_its_store_byte_identical_and_adds_no_file(site):
     runs, reports = site
     before = _files(runs)

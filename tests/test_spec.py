@@ -65,6 +65,7 @@ def test_a_bad_spec_file_names_file_line_key_and_allowed_range(tmp_path, recordi
     assert not (tmp_path / "fit.json").exists()
 
 
+@pytest.mark.slow
 def test_a_procedure_spec_is_validated_when_the_procedure_is_planned(tmp_path):
     f = tmp_path / "p.yaml"
     f.write_text(PROC + "spec:\n  name: G\n  bias_mv: {min: 2600, max: 2400}\n")
@@ -88,6 +89,7 @@ def test_judge_and_verdict_at_the_limits():
     assert verdict([judge(Quantity.ARW, 3.0, None)]) is Outcome.NO_LIMIT
 
 
+@pytest.mark.slow
 def test_measurements_follow_the_data_and_the_spec_judges_them(tmp_path, recording):
     """The measured ARW is the simulated white noise's (2 mV per sample at 10 Hz over ~24 mV/(°/s)),
     and moving a limit across the measured value flips that measurement alone."""
@@ -150,6 +152,7 @@ def test_the_spec_example_in_docs_report_md_loads_with_every_quantity(tmp_path):
     assert set(spec.limits) == set(Quantity) and spec.limits[Quantity.BIAS] == Limit(2400.0, 2600.0)
 
 
+@pytest.mark.slow
 def test_the_report_shows_each_measurement_with_limits_and_outcome(tmp_path, recording):
     from bench.analysis.pipeline import analyse
     from bench.spec import Spec
