@@ -154,23 +154,13 @@ class NoiseCovariance:
         ridge = np.eye(len(G0)) * 1e-12 * (np.trace(G0) / max(len(G0), 1))
         return G0, zw.T @ yw, float(yw @ yw), self.dwell_coords(zw), self.dwell_coords(yw), ridge
 
-    def profile(self, zw: np.ndarray, yw: np.ndarray, walk: bool | float = True) -> Likelihood:
+    def profile(self, zw: np.ndarray, yw: np.ndarray, walk: float) -> Likelihood:
         """The model's likelihood maximised over the coefficients and the noise scale, at the walk
-        variance ``walk`` (a number), or maximised over it too (``True``), or without it (``False``)."""
+        variance ``walk`` (mV² per hour; estimated by ``walk_against_nugget``)."""
         pre = self._pre(zw, yw)
-        m2ll0, quad0, beta0 = self._at(pre, 0.0)
-        if not isinstance(walk, bool):
-            m2ll, quad, beta = self._at(pre, float(walk))
-            return Likelihood(beta, float(walk), m2ll, quad, m2ll0)
-        best = (m2ll0, quad0, beta0, 0.0)
-        if walk:
-            res = optimize.minimize_scalar(lambda x: self._at(pre, float(np.exp(x)))[0], bounds=LOG_LAMBDA_RANGE,
-                                           method="bounded", options={"xatol": 2e-2})
-            lam = float(np.exp(res.x))
-            m2ll, quad, beta = self._at(pre, lam)
-            if m2ll < m2ll0:
-                best = (m2ll, quad, beta, lam)
-        return Likelihood(best[2], best[3], best[0], best[1], m2ll0)
+        m2ll0 = self._at(pre, 0.0)[0]
+        m2ll, quad, beta = self._at(pre, float(walk))
+        return Likelihood(beta, float(walk), m2ll, quad, m2ll0)
 
     def walk_against_nugget(self, zw: np.ndarray, yw: np.ndarray) -> tuple[float, float]:
         """The walk's variance by maximum likelihood with a nugget of independent dwell offsets beside

@@ -78,11 +78,6 @@ class Fit:
     cv_judged: list[np.ndarray] = field(default_factory=list)  # per scheme: blocks whose training fold
     # determines every coefficient (a fold without the only cooling stage cannot learn a branch term)
 
-    @property
-    def walk_delta_bic(self) -> float:
-        """BIC of the model with its walk against the same model without (the walk's one parameter)."""
-        return float(self.m2ll - self.m2ll_no_walk + np.log(len(self.resid)))
-
 
 @dataclass
 class Projector:
