@@ -1,8 +1,8 @@
 """Randomised proof of the mismatch diagnosis: recordings drawn at random, strictly scored.
 
 Each recording (a "case") is drawn from its seed alone (the same seed gives the same case): 0–3
-effects, each taken either from the high-fidelity plant (`bench/plant.py`, ``gyro.plant``) or from
-the effect library's simulator forms (`bench/effects.py`, ``gyro.effects``), with a random form
+effects, each taken either from the high-fidelity plant (`bench/physics/plant.py`, ``gyro.plant``) or from
+the effect library's simulator forms (`bench/physics/effects.py`, ``gyro.effects``), with a random form
 (time constants, number of exponentials, knee, phase, signs, optional scale-factor parts…) inside
 each parameter's documented range (docs/effects.md), and a random magnitude drawn log-uniformly over
 the detectable range (lower and upper bound per effect, justified at ``SOURCES``). Then each
@@ -16,7 +16,7 @@ data and the temperature still moving in-sweep), 10 or 25 Hz, DUTs of 8, 24 or 4
 
 Scoring is the matrix's (`benchmarks/diagnosis_matrix.py`, ``score``): right when the named set
 equals the truth, or a reported confounded set holds the truth and nothing outside it is named;
-a null is right only with no finding. The truth of a plant part is ``bench.plant.truth_of``, that
+a null is right only with no finding. The truth of a plant part is ``bench.physics.plant.truth_of``, that
 of a library effect its own name; two effects with the same truth are never drawn together.
 Goals (printed, not asserted): ≥ 95 % right overall, ≥ 90 % in every cell (number of effects ×
 procedure), ≤ 1 % of the nulls with a finding.
@@ -54,7 +54,7 @@ else:
     sys.modules["diagnosis_matrix"] = matrix
     _spec.loader.exec_module(matrix)
 
-from bench.plant import PARTS, truth_of  # noqa: E402
+from bench.physics.plant import PARTS, truth_of  # noqa: E402
 
 PAPER, SEPARATING, SHORT = matrix.PAPER, matrix.SEPARATING, "paper-2014-short"
 PROCEDURES = (PAPER, SEPARATING, SHORT)

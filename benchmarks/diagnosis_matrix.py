@@ -1,6 +1,6 @@
 """The diagnosis scored on the high-fidelity plant: a matrix of concealed physics, strictly scored.
 
-Every recording comes from the plant (`bench/plant.py`), never from the effect library's `apply`,
+Every recording comes from the plant (`bench/physics/plant.py`), never from the effect library's `apply`,
 so the diagnosis is judged on shapes it did not generate. Cases: every plant part alone on the
 paper procedure and on the separating one; pairs; DUTs at 25 Hz and of other scale factors; 40
 nulls (the plant with white noise and quantisation only). Magnitudes keep the paper model's R²
@@ -33,7 +33,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.plant import PARTS, truth_of  # noqa: E402
+from bench.physics.plant import PARTS, truth_of  # noqa: E402
 
 PAPER = "paper-2014"
 SEPARATING = "paper-2014-separating"
@@ -101,7 +101,7 @@ class Case:
         """The sim config that makes this recording: the plant only, never ``gyro.effects``."""
         import numpy as np
 
-        from bench.physics import PAPER_LIKE_D
+        from bench.physics.model import PAPER_LIKE_D
 
         gyro: dict = {"plant": {"enabled": True, **{k: dict(v) for k, v in self.parts.items()}}}
         if self.sf_mv_per_dps != 24.0:
@@ -162,8 +162,8 @@ QUICK = ("null 0 / paper-2014", "warmup / paper-2014", "sense_lag / paper-2014",
 
 def plan_for(procedure: str, rate_hz: int):
     """The procedure, at its own or another sample rate."""
-    from bench.procedure import compile_procedure
-    from bench.schema import load_yaml
+    from bench.config.procedure import compile_procedure
+    from bench.core.schema import load_yaml
 
     path = ROOT / "procedures" / f"{procedure}.yaml"
     text = path.read_text()
@@ -174,8 +174,8 @@ def plan_for(procedure: str, rate_hz: int):
 
 def recording(case: Case):
     """The case's recording, synthesized from the plant (the same physics as a dry run)."""
-    from bench.simconfig import validate_sim_dict
-    from bench.synth import synthesize
+    from bench.config.simconfig import validate_sim_dict
+    from bench.sim.synth import synthesize
 
     return synthesize(plan_for(case.procedure, case.rate_hz), validate_sim_dict(case.sim_config(), case.name))
 
@@ -374,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.write_readme:
         stamp = time.strftime("%Y-%m-%d", time.gmtime())
         head = (f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, {stamp})\n\n"
-                "Recordings from `bench/plant.py` only (no library `apply`); full paper-size campaigns, 2 mV white "
+                "Recordings from `bench/physics/plant.py` only (no library `apply`); full paper-size campaigns, 2 mV white "
                 "noise. Truth: the library names of the plant parts (`PlantPart.truth`). Strict scoring: the named "
                 "set equals the truth, or a reported confounded set holds the truth and nothing outside it is "
                 "named. Held-out gain: 1 − held-out RMS after / before, per finding.\n")

@@ -9,7 +9,7 @@
    (CPU time per recording does not depend on what else the machine runs; wall time does).
 2. One full paper campaign (a dry run, or the run store given with ``--campaign RUN``) exported
    as CSV.gz and as Parquet: size on disk, and the time to read each back into a checked
-   recording (``bench.recording.read_csv`` and ``bench.lot.parquet.read_parquet``).
+   recording (``bench.data.recording.read_csv`` and ``bench.lot.parquet.read_parquet``).
 
     python benchmarks/lot.py [--runs N] [--campaign RUN]
 
@@ -111,8 +111,8 @@ def campaign_formats(run: Path, tmp: Path) -> dict:
     import pyarrow.parquet  # noqa: F401  (imported before the clock starts, as the CSV reader's modules are)
 
     from bench.lot.parquet import read_parquet, write_parquet
-    from bench.recording import read_csv, recording_from_store, write_csv
-    from bench.store import RunStore
+    from bench.data.recording import read_csv, recording_from_store, write_csv
+    from bench.data.store import RunStore
 
     store = RunStore.open(run, readonly=True, complete=True)
     try:

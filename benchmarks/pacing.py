@@ -23,7 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # noqa: E402
 
-from bench.store import RunStore  # noqa: E402
+from bench.data.store import RunStore  # noqa: E402
 
 
 def schedule(run_dir: str | Path) -> dict:

@@ -36,7 +36,7 @@ def k_error_ppm(run: Path) -> tuple[float, float, float]:
     """(realised RMS error in ppm, the same in standard errors, the fit's predicted RMS error in ppm)."""
     from bench.analysis import models as M
     from bench.analysis.pipeline import analyse
-    from bench.physics import PAPER_LIKE_D, scale_factor
+    from bench.physics.model import PAPER_LIKE_D, scale_factor
 
     r = analyse(run)
     d, _se, cov = M.d_matrix(r.combined)
@@ -52,8 +52,8 @@ def k_error_ppm(run: Path) -> tuple[float, float, float]:
 
 
 def soak_and_drift(run: Path) -> tuple[list[float], list[float]]:
-    from bench.recording import recording_from_store
-    from bench.store import RunStore
+    from bench.data.recording import recording_from_store
+    from bench.data.store import RunStore
 
     store = RunStore.open(run)
     try:

@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 
 from bench.diagnosis.noise import M_GRID, gm_avar  # noqa: E402
 from bench.diagnosis.summary import markdown, sections  # noqa: E402
-from reports.render import _png  # noqa: E402
+from reports.figures import png  # noqa: E402
 
 
 def figures(result: dict) -> dict[str, tuple[str, str]]:
@@ -56,7 +56,7 @@ def _before_after(b: dict, a: dict, effect: str) -> str:
     ax.set_ylabel("mean residual (mV)")
     ax.set_xlabel(b["description"] + (f" ({b['unit']})" if b.get("unit") else ""))
     ax.legend(fontsize=8)
-    return _png(fig)
+    return png(fig)
 
 
 def _overlay(plot: dict) -> str:
@@ -81,7 +81,7 @@ def _overlay(plot: dict) -> str:
     a2.plot(tb, contrib[sel], "-", lw=1.2, color="tab:blue", label="augmented − baseline")
     a2.set_xlabel("minutes since power-on (power-on with the largest effect)")
     a2.legend(fontsize=8)
-    return _png(fig)
+    return png(fig)
 
 
 def _allan(plot: dict) -> str:
@@ -96,7 +96,7 @@ def _allan(plot: dict) -> str:
     ax.set_xlabel("averaging time (s)")
     ax.set_ylabel("Allan deviation (mV)")
     ax.legend(fontsize=8)
-    return _png(fig)
+    return png(fig)
 
 
 def write_diagnosis_report(result: dict, outdir: Path) -> list[Path]:

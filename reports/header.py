@@ -21,8 +21,8 @@ import numpy as np
 
 from bench.analysis import models as M
 from bench.analysis.pipeline import AnalysisResult, check_fits
-from bench.errors import InputError, Place
-from bench.outputs import atomic_write_text
+from bench.core.errors import InputError, Place
+from bench.data.outputs import atomic_write_text
 
 NEWTON_ITERATIONS = 8  # cubic terms are ~1e-3 of the linear one: 3–4 steps reach double precision
 MODEL_FORM = "V = B0 + B1*T + B2*T^2 + W*[1 W W^2]*D*[1 T T^2]^T"

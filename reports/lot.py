@@ -29,8 +29,8 @@ import numpy as np  # noqa: E402
 
 from bench import __version__  # noqa: E402
 from bench.analysis.pipeline import finite_or_none  # noqa: E402
-from bench.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
-from reports import md_cell, md_text  # noqa: E402
+from bench.data.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
+from bench.core.markdown import md_cell, md_text  # noqa: E402
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
 MIN_LOT = 5
@@ -45,7 +45,7 @@ class DutSummary:
     serial: str | None
     label: str
     report: str  # the DUT's report, relative to the lot summary
-    verdict: str  # its acceptance verdict (bench.spec.Outcome value)
+    verdict: str  # its acceptance verdict (bench.config.spec.Outcome value)
     model: str  # which fit the coefficients come from
     coefficients: dict[str, dict] = field(default_factory=dict)  # name → {value, std_error, unit}
     measurements: dict[str, dict] = field(default_factory=dict)  # name → {value, units, outcome}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,19 +15,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.analysis import models as M  # noqa: E402
-from bench.analysis.numbers import fmt, fmt_unc, pm  # noqa: E402
+from bench.core.numbers import fmt, fmt_unc, pm  # noqa: E402
 from bench.analysis.pipeline import AnalysisResult  # noqa: E402
-from bench.errors import InputError, Place  # noqa: E402
-from bench.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
-from reports import md_cell, md_text  # noqa: E402
+from bench.config.spec import summary_line  # noqa: E402
+from bench.core.errors import InputError, Place  # noqa: E402
+from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
+from bench.core.markdown import md_cell, md_text  # noqa: E402
+from bench.diagnosis.summary import markdown as diagnosis_markdown  # noqa: E402
+from reports.diagnosis import figures as diagnosis_figures, html_section, write_diagnosis_report  # noqa: E402
+from reports.figures import png  # noqa: E402
 from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, firmware_refusal, write_c_header  # noqa: E402,F401
-
-
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode()
 
 
 def figures(r: AnalysisResult) -> dict[str, str]:
@@ -52,7 +48,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Scale factor vs temperature, per direction")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        figs["k_vs_t"] = _png(fig)
+        figs["k_vs_t"] = png(fig)
     if r.k_points is not None and r.k_of_omega is not None:
         rate, temp, k, se = r.k_points
         fig, ax = plt.subplots(figsize=(6.4, 4))
@@ -67,7 +63,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Scale factor vs rate (all temperatures)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        figs["k_vs_omega"] = _png(fig)
+        figs["k_vs_omega"] = png(fig)
     if r.combined is not None and r.dwells and r.kind != "summary":
         tab = M.DwellTable.from_stats([s for s in r.dwells if not any(f.startswith("clipped") for f in s.flags)])
         res = r.combined.residuals
@@ -78,7 +74,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_xlabel("rate (°/s)")
         ax.set_ylabel("chamber setpoint (°C)")
         ax.set_title("Combined-model residuals over (T, Ω)")
-        figs["residual_map"] = _png(fig)
+        figs["residual_map"] = png(fig)
     if r.compensation:
         fig, ax = plt.subplots(figsize=(6.4, 3.6))
         labels = [row["method"] for row in r.compensation]
@@ -93,7 +89,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Compensation methods, leave-one-temperature-out")
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=8)
-        figs["compensation"] = _png(fig)
+        figs["compensation"] = png(fig)
     if r.allan:
         fig, ax = plt.subplots(figsize=(6.4, 4))
         cmap = plt.get_cmap("coolwarm")
@@ -108,7 +104,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Allan deviation of the zero-rate dwell (dotted: ARW line)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7, ncol=2)
-        figs["allan"] = _png(fig)
+        figs["allan"] = png(fig)
     if r.kalman_example:
         ex = r.kalman_example
         raw = np.array(ex["raw_mv"])
@@ -120,7 +116,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_ylabel("rate output (mV)")
         ax.set_title(f"Signal before/after the Kalman filter (zero-rate dwell, {ex['setpoint_c']:g} °C)")
         ax.legend(fontsize=8)
-        figs["kalman"] = _png(fig)
+        figs["kalman"] = png(fig)
     return figs
 
 
@@ -199,8 +195,6 @@ def instruments_section(r: AnalysisResult) -> Section | None:
 
 def acceptance_section(r: AnalysisResult) -> Section:
     """Every measurement with its value, units, limits and outcome, and the DUT's verdict."""
-    from bench.spec import summary_line
-
     if r.spec is None:  # nothing to judge: the measurements alone
         rows = [("measurement", "value", "where / how")] + [
             (m.name, m.value_text(), " ".join(x for x in (m.at, m.note) if x)) for m in r.measurements]
@@ -335,9 +329,6 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
         texts.append(text)
     html_text, md_page = _html(r, figs, secs, firmware is not None), _markdown(r, figs, secs, firmware is not None)
     if diagnosis is not None:
-        from reports.diagnosis import figures as diagnosis_figures, html_section, write_diagnosis_report
-        from bench.diagnosis.summary import markdown as diagnosis_markdown
-
         paths += write_diagnosis_report(diagnosis, outdir)
         dfigs = diagnosis_figures(diagnosis)
         html_text = html_text.replace("</body></html>", "<h1>Mismatch diagnosis</h1>" + html_section(diagnosis, dfigs)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bench.store import RunStore
+from bench.data.store import RunStore
 from tests.conftest import bench_cmd, store_query, stored_dwell_digests
 
 # scheduled faults, one of each kind that random transients do not cover, as fractions of the
@@ -139,7 +139,7 @@ def run_chaos(tmp: Path, procedure: str, *, seed: int = 5, fault_rate: float = 3
 
 
 def _report(run: Path, proc: Path, cfg: Path, tmp: Path, status, kills, aborts, segments, compare, seed, wall) -> ChaosReport:
-    from bench.procedure import load_procedure
+    from bench.config.procedure import load_procedure
 
     plan = load_procedure(proc)
     store = RunStore.open(run)

@@ -13,9 +13,9 @@ BENCH_EXE = str(Path(os.environ.get("VIRTUAL_ENV", ROOT / ".venv")) / "bin" / "b
 
 @pytest.fixture
 def sim():
-    from bench.clock import VirtualClock
-    from bench.simconfig import load_sim_config
-    from drivers.simbench import SimulatedBench
+    from bench.core.clock import VirtualClock
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.simbench import SimulatedBench
 
     clock = VirtualClock()
     bench = SimulatedBench(load_sim_config(None), clock)
@@ -52,7 +52,7 @@ def stored_dwell_digests(run: Path) -> dict[int, str]:
     """step → digest of every sample stored for that dwell; a dwell stored twice fails."""
     import hashlib
 
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     store = RunStore.open(run)
     try:

@@ -66,7 +66,7 @@ def _dry_run(tmp_path, seed):
 @pytest.mark.slow
 def test_d_matrix_recovered_within_reported_uncertainty_coverage(tmp_path):
     from bench.analysis.models import d_matrix
-    from bench.physics import PAPER_LIKE_D
+    from bench.physics.model import PAPER_LIKE_D
 
     inside, total = 0, 0
     zscores = []
@@ -106,8 +106,8 @@ def test_report_renders_with_plots_and_header(tmp_path):
 
 @pytest.mark.slow
 def test_recording_csv_gives_the_same_fit_as_the_store(tmp_path):
-    from bench.recording import recording_from_store, write_csv
-    from bench.store import RunStore
+    from bench.data.recording import recording_from_store, write_csv
+    from bench.data.store import RunStore
 
     run = _dry_run(tmp_path, 4)
     store = RunStore.open(run)

@@ -21,10 +21,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.errors import InputError
-from bench.procedure import compile_procedure
-from bench.recording import read_csv
-from bench.schema import load_yaml
+from bench.core.errors import InputError
+from bench.config.procedure import compile_procedure
+from bench.data.recording import read_csv
+from bench.core.schema import load_yaml
 from tests.conftest import ROOT, bench_cmd, store_query
 from tests.test_procedures import BAD_PROCEDURES
 
@@ -138,7 +138,7 @@ def test_huge_inputs_are_refused_before_they_are_read(tmp_path, kind, capsys):
 
 def test_a_gzip_bomb_is_refused_without_expanding_it(tmp_path, monkeypatch):
     """The decompressed size is bounded while reading (the limit is lowered here to keep the test small)."""
-    import bench.recording as R
+    import bench.data.recording as R
 
     monkeypatch.setattr(R, "MAX_BYTES", 1_000_000)
     f = tmp_path / "bomb.csv.gz"
@@ -334,8 +334,8 @@ def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path
     """
     import numpy as np
 
-    import bench.store as S
-    from bench.store import DwellRecord, RunStore
+    import bench.data.store as S
+    from bench.data.store import DwellRecord, RunStore
 
     now = [1000.0]
     monkeypatch.setattr(S, "_wall", lambda: now[0])
@@ -421,7 +421,7 @@ def test_replace_refuses_a_run_store_holding_a_users_file_and_replaces_a_plain_o
     (runs / "mine" / "notes.txt").unlink()
     rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
     assert rc == 0, err
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     store = RunStore.open(runs / "mine", readonly=True)
     try:
@@ -479,10 +479,10 @@ def test_fit_writes_nothing_when_any_of_its_outputs_is_refused(tmp_path, tiny_st
 # --- runs that never started, and runs killed: never left "running" ------------------------------------
 
 def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
-    from bench.clock import VirtualClock
-    from bench.simconfig import load_sim_config
-    from bench.store import RunStore
-    from drivers.simbench import SimulatedBench
+    from bench.core.clock import VirtualClock
+    from bench.config.simconfig import load_sim_config
+    from bench.data.store import RunStore
+    from bench.sim.simbench import SimulatedBench
 
     sim = SimulatedBench(load_sim_config(None), VirtualClock())
     cfg = sim.bench_config()
@@ -606,8 +606,8 @@ duration = st.one_of(st.sampled_from(["1 s", "5 min", "168 h", "169 h", "9999999
 @given(range_spec, range_spec, duration, duration, duration)
 @pytest.mark.slow
 def test_any_size_of_procedure_is_compiled_within_the_bounds_or_refused(temps, rates, soak, dwell, stand):
-    from bench.procedure import MAX_STEPS
-    from bench.schema import MAX_CAMPAIGN_S
+    from bench.config.procedure import MAX_STEPS
+    from bench.core.schema import MAX_CAMPAIGN_S
 
     text = yaml.safe_dump({"procedure": "h", "temperatures_c": {"range": temps}, "soak": {"duration": soak},
                            "sweep": {"rates_dps": {"range": rates}, "dwell": dwell}, "after_sweep": {"stand": stand}})
@@ -745,7 +745,7 @@ effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.samp
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.dictionaries(st.sampled_from(sorted(__import__("bench.effects", fromlist=["EFFECTS"]).EFFECTS)),
+@given(st.dictionaries(st.sampled_from(sorted(__import__("bench.physics.effects", fromlist=["EFFECTS"]).EFFECTS)),
                        st.dictionaries(st.sampled_from(["tau_s", "rail_mv", "sharpness", "amplitude_mv", "sigma_mv",
                                                         "asymmetry", "c3", "e4", "b1_mv_per_c"]), effect_param, max_size=3),
                        max_size=3))
@@ -753,8 +753,9 @@ effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.samp
 def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
     import numpy as np
 
-    from bench.physics import GyroContext, gyro_mean_mv, gyro_noise_mv
-    from bench.simconfig import load_sim_config
+    from bench.physics.gyro import gyro_mean_mv, gyro_noise_mv
+    from bench.physics.model import GyroContext
+    from bench.config.simconfig import load_sim_config
 
     f = tmp_path / "s.yaml"
     f.write_text(yaml.safe_dump({"gyro": {"effects": effects}}))
@@ -830,7 +831,7 @@ def test_two_outputs_on_one_path_are_refused_naming_both_options(tmp_path, capsy
 
 def _half_created(run: Path) -> None:
     """The store `bench run` leaves when stopped while creating it: only its version stamps."""
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     RunStore.create(run).close()
 
@@ -926,7 +927,7 @@ CREATION_ORDER = ("procedure_text", "procedure_file", "procedure_sha256", "bench
 
 def _stopped_creation(run: Path, tiny: Path, keys: int) -> None:
     """The store a full disk leaves after the first ``keys`` meta writes of `bench run` (no status)."""
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     src = RunStore.open(tiny, readonly=True)
     meta = src.all_meta()
@@ -941,7 +942,7 @@ def _stopped_creation(run: Path, tiny: Path, keys: int) -> None:
 def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(keys, tiny_store, tmp_path, capsys):
     """A 160 KB tmpfs filled during `bench run` left a store with its procedure but no status: `status`
     crashed (TypeError), `resume` too (AttributeError), `lot add` added nothing with exit 0, `runs` a blank."""
-    from bench.runsummary import summarize
+    from bench.control.runsummary import summarize
 
     runs = tmp_path / "runs"
     run = runs / "r"

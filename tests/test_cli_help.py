@@ -130,7 +130,7 @@ def test_an_unknown_procedure_key_gets_the_closest_known_key(text, typo, meant, 
 
 
 def test_did_you_mean_offers_nothing_for_a_word_unlike_any_key():
-    from bench.schema import did_you_mean
+    from bench.core.schema import did_you_mean
 
     assert did_you_mean("qqqq", ["settle", "dwell"]) == ""
     assert did_you_mean("dwel", ["settle", "dwell"]) == " (did you mean 'dwell'?)"

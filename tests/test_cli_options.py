@@ -39,7 +39,7 @@ def test_a_default_run_name_taken_meanwhile_moves_to_the_next_suffix(tmp_path):
 
 def test_a_given_run_name_taken_meanwhile_is_refused_without_mentioning_a_replace_nobody_asked_for(tmp_path):
     from bench.cli.run import lock_new_run
-    from bench.errors import InputError
+    from bench.core.errors import InputError
 
     taken = tmp_path / "mine"
     taken.mkdir()
@@ -86,11 +86,11 @@ def _signal_during(monkeypatch, module, name, signum=None):
 def test_a_signal_while_a_run_is_set_up_is_a_clean_stop_with_the_exit_code_of_its_status(where, tmp_path, capsys, monkeypatch):
     import signal
 
-    import bench.procedure
-    from bench.store import RunStore
+    import bench.config.procedure
+    from bench.data.store import RunStore
 
     if where == "procedure":
-        _signal_during(monkeypatch, bench.procedure, "load_procedure", signal.SIGTERM)
+        _signal_during(monkeypatch, bench.config.procedure, "load_procedure", signal.SIGTERM)
     else:
         _signal_during(monkeypatch, RunStore, "set_meta")
     proc = tmp_path / "tiny.yaml"
@@ -113,8 +113,8 @@ def test_a_signal_after_the_run_completed_does_not_change_its_exit_code(tmp_path
     import os
     import signal
 
-    from bench.engine import Engine
-    from bench.store import RunStore
+    from bench.control.engine import Engine
+    from bench.data.store import RunStore
 
     original = Engine.run
 

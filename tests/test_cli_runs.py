@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from bench.cli.common import resolve_run
-from bench.errors import InputError
+from bench.core.errors import InputError
 from tests.test_bad_inputs import _cli
 
 TINY = ("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
@@ -104,9 +104,9 @@ def test_runs_lists_each_run_with_status_progress_start_and_end_and_writes_nothi
 
 
 def test_a_run_being_driven_shows_running_partial_progress_and_no_end(tmp_path):
-    from bench.runlock import RunLock
-    from bench.runsummary import summarize
-    from bench.store import RunStore
+    from bench.data.runlock import RunLock
+    from bench.control.runsummary import summarize
+    from bench.data.store import RunStore
 
     run = tmp_path / "live"
     store = RunStore.create(run)
@@ -165,7 +165,7 @@ def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close
 @pytest.mark.parametrize("nbytes, shown", [(12_136_448, "12.1 MB"), (90_112, "0.09 MB"), (4_000, "<0.01 MB"),
                                            (0, "0.0 MB"), (None, "?")])
 def test_one_size_format(nbytes, shown):
-    from bench.runsummary import format_mb
+    from bench.control.runsummary import format_mb
 
     assert format_mb(nbytes) == shown
 
@@ -173,7 +173,7 @@ def test_one_size_format(nbytes, shown):
 @pytest.mark.parametrize("seconds, shown", [(3.24, "3.2 s"), (305, "5 min 05 s"), (2033, "33 min"),
                                             (151682, "42 h 08 min")])
 def test_one_duration_format(seconds, shown):
-    from bench.runsummary import format_duration
+    from bench.control.runsummary import format_duration
 
     assert format_duration(seconds) == shown
 
@@ -196,7 +196,7 @@ def test_an_output_named_dash_and_a_report_into_the_runs_directory_are_refused(t
 def _unsafe_copy(tiny_runs, tmp_path):
     import shutil
 
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     run = tmp_path / "runs" / "unsafe-tiny"
     shutil.copytree(tiny_runs / "alpha-tiny", run)
@@ -209,7 +209,7 @@ def _unsafe_copy(tiny_runs, tmp_path):
 
 def test_resume_of_an_unsafe_run_the_guardian_holds_exits_3_with_the_alarm(tiny_runs, tmp_path, capsys):
     """The guardian holds an unsafe run's lock while it retries: the refused resume is still the alarm (exit 3)."""
-    from bench.runlock import RunLock
+    from bench.data.runlock import RunLock
 
     run = _unsafe_copy(tiny_runs, tmp_path)
     lock = RunLock.acquire(run, "guardian")
@@ -261,8 +261,8 @@ def test_a_runs_path_too_deep_for_the_store_is_refused_before_anything_is_made(t
 def _abort_after_dwells(monkeypatch, n: int, seen: list | None = None, run=None):
     """Abort the engine (as Ctrl-C does) once ``n`` dwells of this segment are stored; with ``seen``, record
     what a reader of ``run`` sees at each dwell of the segment."""
-    from bench.engine.runner import Engine
-    from bench.runsummary import summarize
+    from bench.control.engine.runner import Engine
+    from bench.control.runsummary import summarize
 
     orig = getattr(Engine.store_dwell, "original", Engine.store_dwell)
     count = {"n": 0}
@@ -285,8 +285,8 @@ def test_a_resumed_run_is_running_while_it_is_driven_and_interrupted_if_it_dies(
     """A resume marks the store running (as a new run does) before it drives anything: readers see a live
     run, not the previous outcome, and a controller that dies is seen as interrupted."""
     from bench.cli import main
-    from bench.runsummary import summarize
-    from bench.store import RunStore
+    from bench.control.runsummary import summarize
+    from bench.data.store import RunStore
 
     proc = tmp_path / "tiny.yaml"
     proc.write_text(TINY.replace("[0, 10]", "[0, 10, 20]"))
@@ -313,9 +313,9 @@ def test_a_resumed_run_is_running_while_it_is_driven_and_interrupted_if_it_dies(
 def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_path, monkeypatch):
     """The guardian sees a resumed run's dead controller as it sees a new run's: it makes the bench safe and
     sets crashed (not the previous segment's aborted, nor a safe state that 'did not hold')."""
-    from bench import guardian
+    from bench.control import guardian
     from bench.cli import main
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     proc = tmp_path / "tiny.yaml"
     proc.write_text(TINY.replace("[0, 10]", "[0, 10, 20]"))
@@ -343,8 +343,8 @@ def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_pa
         main(["resume", str(run), "--quiet"])
     assert seen["status"] == "running"
     applied = []
-    monkeypatch.setattr("bench.safestate.apply_safe_state", lambda *a, **k: applied.append(1) or _verified())
-    monkeypatch.setattr("bench.instruments.open_instruments", lambda *a, **k: _NoInstruments())
+    monkeypatch.setattr("bench.control.safestate.apply_safe_state", lambda *a, **k: applied.append(1) or _verified())
+    monkeypatch.setattr("bench.control.instruments.open_instruments", lambda *a, **k: _NoInstruments())
     guardian.make_safe(run, 1.0, give_up_s=0.0)
     store = RunStore.open(run)
     try:
@@ -361,7 +361,7 @@ class _NoInstruments:
 
 
 def _verified():
-    from bench.safestate import ACTIONS, ActionOutcome, SafeStateOutcome
+    from bench.control.safestate import ACTIONS, ActionOutcome, SafeStateOutcome
 
     return SafeStateOutcome([ActionOutcome(a, True, 1, "read back") for a in ACTIONS], 25.0, 0.0, False, (False,), False, 25.0)
 
@@ -377,8 +377,8 @@ def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeyp
 
     import bench.cli.run as run_cli
     from bench.cli import main
-    from bench.engine.runner import Engine
-    from bench.store import RunStore
+    from bench.control.engine.runner import Engine
+    from bench.data.store import RunStore
 
     proc = tmp_path / "tiny.yaml"
     proc.write_text(TINY.replace("[0, 10]", "[0, 10, 20]"))
@@ -417,7 +417,7 @@ def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeyp
 @pytest.mark.parametrize("name, problem", [('"."', "not a run name"), ('""', "an empty name"), ("'a/b'", "not a run name"),
                                            ("x" * 600, "600 bytes, too long")])
 def test_a_procedure_name_that_is_no_run_name_is_refused_where_it_is_written(tmp_path, capsys, name, problem):
-    """The procedure's name makes the default run name: it follows the run-name rule (bench.names), and a
+    """The procedure's name makes the default run name: it follows the run-name rule (bench.core.names), and a
     procedure breaking it is refused when read, naming file:line and the key, by plan and run alike."""
     proc = tmp_path / "p.yaml"
     proc.write_text(TINY.replace("procedure: tiny", f"procedure: {name}"))

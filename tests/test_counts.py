@@ -7,7 +7,7 @@ import json
 import pytest
 
 from bench.cli import main
-from bench.display import ending_lines, run_counts
+from bench.cli.display import ending_lines, run_counts
 from drivers.faults import FaultEvent
 from tests.test_engine import SMOKE, run_smoke
 
@@ -52,7 +52,7 @@ def test_a_table_refusing_motion_after_its_watchdog_tripped_says_the_watchdog_tr
     """A controller silent past the table's watchdog (a frozen controller): the refusal names the watchdog."""
     import pytest
 
-    from bench.errors import ProtocolError
+    from bench.core.errors import ProtocolError
     from drivers.ratetable.driver import RateTableDriver
 
     drv = RateTableDriver(sim.table.path).open()

@@ -1,7 +1,7 @@
 """Proof of `bench diagnose`: concealed effects named first, pairs, confounding, nulls, the model round trip.
 
 Recordings are full paper-size campaigns synthesized in-process from the simulator's own physics
-(bench/synth.py: the same models the doubles use, without the wire), with one or two effects of
+(bench/sim/synth.py: the same models the doubles use, without the wire), with one or two effects of
 the library switched on at magnitudes where the paper-model fit still looks excellent. The
 round-trip test goes through the real engine, drivers and run store.
 """
@@ -19,10 +19,10 @@ import pytest
 import yaml
 
 from bench.diagnosis import diagnose_path, diagnose_recording
-from bench.procedure import load_procedure
-from bench.recording import write_csv
-from bench.simconfig import sim_config_from_dict
-from bench.synth import synthesize
+from bench.config.procedure import load_procedure
+from bench.data.recording import write_csv
+from bench.config.simconfig import sim_config_from_dict
+from bench.sim.synth import synthesize
 from tests.conftest import bench_cmd
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ PAPER = "paper-2014"
 SEPARATING = "paper-2014-separating"
 NULL_SEEDS = range(100, 120)
 
-# recordings come from the high-fidelity plant (bench/plant.py), never from the library's own apply
+# recordings come from the high-fidelity plant (bench/physics/plant.py), never from the library's own apply
 # a material warm-up (docs/effects.md, "Materiality": it improves the held-out prediction by more than 5 %)
 PLANT_WARMUP = {"warmup": {"electrical_mv": 3.0, "electrical_tau_s": 40.0, "drive_mv": 2.0, "drive_tau_s": 600.0}}
 
@@ -171,7 +171,7 @@ after_sweep: {stand: 20 min}
 
 def _dwell_means(run: Path) -> np.ndarray:
     from bench.analysis.dwells import dwells_from_store
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     store = RunStore.open(run)
     try:
@@ -245,9 +245,9 @@ sweep:
 def test_diagnose_refuses_a_recording_that_cannot_determine_the_baseline(tmp_path):
     """Two temperatures cannot fix k(T)'s quadratic: `bench fit` warns, `bench diagnose` refuses (exit 2),
     with or without --save-model, writing nothing; so do one dwell and two dwells at one temperature."""
-    from bench.procedure import compile_procedure
-    from bench.recording import read_csv
-    from bench.schema import load_yaml
+    from bench.config.procedure import compile_procedure
+    from bench.data.recording import read_csv
+    from bench.core.schema import load_yaml
 
     plan = compile_procedure(load_yaml(TWO_TEMPERATURES, "two.yaml"))
     csv = tmp_path / "two.csv"
@@ -279,7 +279,7 @@ def test_diagnose_refuses_a_recording_that_cannot_determine_the_baseline(tmp_pat
 def test_table_angle_is_the_integral_of_the_rate_profile():
     """The reconstructed angle follows the simulated table's own position (acceleration estimated)."""
     from bench.diagnosis.data import prepare
-    from bench.physics import TableDynamics, TableParams
+    from bench.physics.model import TableDynamics, TableParams
 
     rec = recording(PAPER, {}, 4)
     data = prepare(rec)
@@ -329,7 +329,7 @@ def test_thermal_lag_form_is_a_first_order_filter_of_the_measured_temperature():
 def test_every_effect_carries_its_variable_and_forms():
     """Adding an effect is one entry: the locator variable and the forms live on the Effect."""
     from bench.diagnosis.locate import VARIABLES
-    from bench.effects import EFFECTS
+    from bench.physics.effects import EFFECTS
 
     assert {"table_periodic", "step_change"} <= set(EFFECTS)
     for name, e in EFFECTS.items():
@@ -387,8 +387,8 @@ MEDIUM = TWO_TEMPERATURES.replace("[0, 40]", "[0, 40, 20]").replace(
 def test_a_white_dut_quieter_than_the_adc_step_is_no_mismatch(noise_mv):
     """Noise at or below the ADC step: the quantised output follows the slow signal; neither the
     spectrum test nor the deterministic tests take that for an effect (nor the ordinary 2-mV DUT)."""
-    from bench.procedure import compile_procedure
-    from bench.schema import load_yaml
+    from bench.config.procedure import compile_procedure
+    from bench.core.schema import load_yaml
 
     plan = compile_procedure(load_yaml(MEDIUM, "medium.yaml"))
     rec = synthesize(plan, sim_config_from_dict({"seed": 3, "gyro": {"noise_mv": noise_mv}}))

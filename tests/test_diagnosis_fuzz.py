@@ -62,7 +62,7 @@ def test_fuzz_seeds_are_its_own_and_cover_every_cell():
 
 
 def test_every_source_draws_valid_sim_configs():
-    from bench.simconfig import validate_sim_dict
+    from bench.config.simconfig import validate_sim_dict
 
     assert {s.name for s in fuzz.SOURCES.values() if s.kind == "plant"} == set(fuzz.PARTS)
     for proc, fs, sf in ((fuzz.PAPER, 48.0, 8.0), (fuzz.SEPARATING, 60.0, 40.0), (fuzz.SHORT, 48.0, 24.0)):
@@ -91,8 +91,8 @@ def test_fuzz_seed_is_diagnosed_right(seed):
 
 def _docs_example(procedure: str) -> dict:
     from bench.diagnosis.diagnose import diagnose_recording
-    from bench.simconfig import validate_sim_dict
-    from bench.synth import synthesize
+    from bench.config.simconfig import validate_sim_dict
+    from bench.sim.synth import synthesize
 
     rec = synthesize(matrix.plan_for(procedure, 10), validate_sim_dict(DOCS_EXAMPLE, "docs example"))
     return diagnose_recording(rec)["json"]

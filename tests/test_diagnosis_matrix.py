@@ -13,8 +13,8 @@ import sys
 
 import pytest
 
-from bench.effects import EFFECTS
-from bench.plant import PARTS
+from bench.physics.effects import EFFECTS
+from bench.physics.plant import PARTS
 
 from conftest import ROOT
 

@@ -14,13 +14,13 @@ from rich.console import Console
 
 import bench.analysis.pipeline  # noqa: F401  (what the CLI imports when it first runs: at collection, not in a test)
 import bench.analysis.static  # noqa: F401
-import bench.guardian  # noqa: F401
-import bench.outputs  # noqa: F401
+import bench.control.guardian  # noqa: F401
+import bench.data.outputs  # noqa: F401
 from bench.cli import main
 from bench.diagnosis.locate import VARIABLES
 from bench.diagnosis.userterms import add_user_terms, dps_key, fitted_scale_factor
-from bench.physics import scale_factor
-from bench.recording import Recording, write_csv
+from bench.physics.model import scale_factor
+from bench.data.recording import Recording, write_csv
 
 D = [[24.0, -0.0144, 2e-05], [-0.002, 1e-06, 0.0], [6e-05, -2e-07, 0.0]]
 
@@ -145,7 +145,7 @@ def test_dut_is_required_on_a_multi_dut_input(tmp_path, capsys):
 
 def test_dut_all_reads_the_recording_once_and_diagnoses_every_dut(tmp_path, monkeypatch, capsys):
     import bench.diagnosis.diagnose as diagnose
-    import bench.recording as recording
+    import bench.data.recording as recording
 
     csv = _multi_dut_csv(tmp_path / "lot.csv")
     reads = []

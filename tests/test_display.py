@@ -1,4 +1,4 @@
-"""The live terminal display of `bench run` (bench/display.py), rendered by rich's recording console.
+"""The live terminal display of `bench run` (bench/cli/display.py), rendered by rich's recording console.
 
 No real time: the panel is rendered from Progress values, its wall clock is the test's.
 """
@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from bench.display import TREND_POINTS, TREND_WIDTH, RichDisplay
-from bench.engine import Progress
+from bench.cli.display import TREND_POINTS, TREND_WIDTH, RichDisplay
+from bench.control.engine import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -134,8 +134,8 @@ def test_bench_run_reports_the_interlock_that_aborted_it(tmp_path, capsys):
 @pytest.mark.slow
 def test_the_engine_says_whether_the_dut_is_powered_as_the_events_do(tmp_path):
     """The flag the panel greys out by agrees with the power intervals read back from the store's events."""
-    from bench.procedure import load_procedure
-    from bench.runsummary import dut_power_intervals
+    from bench.config.procedure import load_procedure
+    from bench.control.runsummary import dut_power_intervals
     from tests.test_engine import run_smoke
 
     seen: list[tuple[float, bool, str]] = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.errors import InputError, ProtocolError
+from bench.core.errors import InputError, ProtocolError
 from drivers.chamber.driver import ChamberDriver
 from drivers.chamber.sim import ChamberDouble
 from drivers.daq.driver import DaqDriver

@@ -14,7 +14,7 @@ import tty
 
 import pytest
 
-from bench.errors import CommTimeout, InputError, ProtocolError
+from bench.core.errors import CommTimeout, InputError, ProtocolError
 from drivers.chamber.driver import ChamberDriver
 from drivers.ratetable.driver import RateTableDriver
 

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import yaml
 
-from bench.benchconfig import bench_from_dict
-from bench.clock import VirtualClock
-from bench.engine import Engine
-from bench.instruments import open_instruments
-from bench.procedure import load_procedure
-from bench.simconfig import load_sim_config
-from bench.store import RunStore
-from drivers.simbench import SimulatedBench
+from bench.config.benchconfig import bench_from_dict
+from bench.core.clock import VirtualClock
+from bench.control.engine import Engine
+from bench.control.instruments import open_instruments
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import load_sim_config
+from bench.data.store import RunStore
+from bench.sim.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd
 
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -87,7 +87,7 @@ def test_smoke_dry_run_end_to_end(tmp_path):
     sel = t >= d.t_dwell_start
     mv = raw[sel, 0].astype(float) * 5000 / 16383
     temp = (raw[sel, 1].astype(float) * 5000 / 16383 - 500) / 10
-    from bench.physics import PAPER_LIKE_D, scale_factor
+    from bench.physics.model import PAPER_LIKE_D, scale_factor
 
     expected = 2500 + 30 * scale_factor(PAPER_LIKE_D, np.array([30.0]), np.array([temp.mean()]))[0]
     assert mv.mean() == pytest.approx(expected, abs=0.2)  # 200 samples of 2 mV noise: SE ≈ 0.14 mV
@@ -256,7 +256,7 @@ def test_bench_run_sim_cli_and_export_csv(tmp_path):
     csv = tmp_path / "rec.csv.gz"
     out = subprocess.run(bench_cmd() + ["export", str(runs / "s"), "--csv", str(csv)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     rec = read_csv(csv)
     assert list(rec.columns)[:6] == ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
@@ -439,8 +439,8 @@ def test_pause_that_does_not_clear_within_pause_timeout_aborts_with_the_reason(t
 
 @pytest.mark.slow
 def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
-    from bench.engine import Interlock, Trip
-    from bench.states import InterlockAction
+    from bench.control.engine import Interlock, Trip
+    from bench.core.states import InterlockAction
 
     class OnceAtThirdDwell(Interlock):
         name = "test_once"
@@ -518,8 +518,8 @@ def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_int
 def test_every_step_class_has_one_handler():
     import typing
 
-    from bench.procedure import Step
-    from bench.steps import REGISTRY, handler_for
+    from bench.config.procedure import Step
+    from bench.control.steps import REGISTRY, handler_for
 
     classes = typing.get_args(Step)
     assert set(REGISTRY) == set(classes)
@@ -655,8 +655,8 @@ def test_a_lost_pty_is_never_reopened_a_device_node_is(tmp_path):
 
 @pytest.mark.slow
 def test_a_hold_does_not_hide_a_condition_that_aborts(tmp_path):
-    from bench.engine import Interlock, Trip
-    from bench.states import InterlockAction
+    from bench.control.engine import Interlock, Trip
+    from bench.core.states import InterlockAction
 
     class ChamberTooWarmWhileHeld(Interlock):
         name = "test_abort_while_held"
@@ -715,7 +715,7 @@ def test_a_daq_that_goes_silent_ends_the_run_through_the_safe_state(tmp_path, co
 
 
 def test_resumed_instruments_must_be_the_run_s_own_by_model_and_serial():
-    from bench.instruments import IdentityMismatch, check_same_instruments
+    from bench.control.instruments import IdentityMismatch, check_same_instruments
 
     started = {"chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:5020 decimals=1", "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
                "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.0,sn=7-1"}

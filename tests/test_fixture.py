@@ -9,9 +9,9 @@ import struct
 import numpy as np
 import pytest
 
-from bench.errors import InputError
-from bench.procedure import compile_procedure
-from bench.schema import load_yaml
+from bench.core.errors import InputError
+from bench.config.procedure import compile_procedure
+from bench.core.schema import load_yaml
 from drivers.daq import protocol as P
 from tests.test_bad_inputs import _cli
 
@@ -67,7 +67,7 @@ def _bench_yaml(daq_extra: str) -> str:
     ("  channels: 4\n  duts:\n    - {channel: 1, serial: 'x y'}\n", r"bench.yaml:7", "daq.duts[0].serial", "A–Z"),
 ])
 def test_bad_bench_fixture_is_refused_naming_line_key_and_range(tmp_path, daq_extra, line, key, allowed):
-    from bench.benchconfig import load_bench
+    from bench.config.benchconfig import load_bench
 
     f = tmp_path / "bench.yaml"
     f.write_text(_bench_yaml(daq_extra))
@@ -78,8 +78,8 @@ def test_bad_bench_fixture_is_refused_naming_line_key_and_range(tmp_path, daq_ex
 
 
 def test_bench_config_serials_fill_the_procedure_and_a_conflict_or_a_missing_channel_is_refused(tmp_path):
-    from bench.benchconfig import load_bench
-    from bench.procedure import check_against_bench
+    from bench.config.benchconfig import load_bench
+    from bench.config.benchconfig import check_against_bench
 
     f = tmp_path / "bench.yaml"
     f.write_text(_bench_yaml("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X2}\n"))
@@ -129,11 +129,11 @@ def test_parser_hands_out_v1_and_v2_frames_alike_through_garbage_and_corruption(
 
 
 def test_status_reads_back_each_channel_and_power_beyond_a_smaller_box_is_refused(sim):
-    from bench.clock import VirtualClock
-    from bench.errors import ProtocolError
-    from bench.simconfig import load_sim_config
+    from bench.core.clock import VirtualClock
+    from bench.core.errors import ProtocolError
+    from bench.config.simconfig import load_sim_config
     from drivers.daq.driver import DaqDriver
-    from drivers.simbench import SimulatedBench
+    from bench.sim.simbench import SimulatedBench
 
     drv = DaqDriver(sim.daq.path).open()
     try:
@@ -164,8 +164,8 @@ def test_status_reads_back_each_channel_and_power_beyond_a_smaller_box_is_refuse
 # -- the simulated lot --------------------------------------------------------------------------
 
 def test_lot_draws_are_reproducible_per_channel_and_spread_as_configured():
-    from bench.physics import GyroParams
-    from bench.simconfig import LotOutlier, LotSpread
+    from bench.physics.model import GyroParams
+    from bench.config.simconfig import LotOutlier, LotSpread
 
     nominal, lot = GyroParams(), LotSpread(scale_factor_sd=0.004, bias_sd_mv=6.0, tempco_sd=0.1)
     assert np.array_equal(lot.draw(nominal, 1, 5).d, nominal.d) and lot.draw(nominal, 1, 5).v0_mv == nominal.v0_mv
@@ -186,8 +186,8 @@ def test_lot_draws_are_reproducible_per_channel_and_spread_as_configured():
 def test_a_dut_records_the_same_whichever_dut_channels_3_to_16_are_powered_besides():
     """Channels 3–16 have their own noise; channels 1–2 keep the two-channel box's shared stream
     (with the table's rate noise), so that one- and two-DUT runs reproduce earlier ones."""
-    from bench.simconfig import load_sim_config
-    from bench.synth import synthesize
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.synth import synthesize
 
     cfg = load_sim_config(None)
     alone = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n"), "a.yaml")), cfg).for_dut(3)
@@ -204,7 +204,7 @@ def test_a_dut_records_the_same_whichever_dut_channels_3_to_16_are_powered_besid
 
 @pytest.mark.slow
 def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fit(tmp_path, capsys):
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     proc, sim = tmp_path / "lot.yaml", tmp_path / "sim.yaml"
     proc.write_text(_procedure("    - {channel: 7, serial: SN-0007}\n    - {channel: 1, serial: SN-0001}\n    - 2\n"))
@@ -249,7 +249,7 @@ def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fi
 
 
 def test_docs_lot_sim_config_example_loads_with_its_outlier(tmp_path):
-    from bench.simconfig import load_sim_config
+    from bench.config.simconfig import load_sim_config
     from tests.conftest import ROOT
 
     blocks = re.findall(r"```yaml\n(.*?)```", (ROOT / "docs" / "bench-config.md").read_text(), re.S)
@@ -348,7 +348,7 @@ def test_bench_report_of_a_lot_writes_each_dut_and_the_summary_deterministically
 
 @pytest.mark.slow
 def test_a_lot_report_refused_for_one_reason_writes_nothing(tmp_path, capsys):
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     proc = tmp_path / "lot.yaml"
     proc.write_text(LOT_PROCEDURE)

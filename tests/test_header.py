@@ -43,10 +43,10 @@ int main(void)
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
-    from bench.procedure import load_procedure
-    from bench.recording import write_csv
-    from bench.simconfig import load_sim_config
-    from bench.synth import synthesize
+    from bench.config.procedure import load_procedure
+    from bench.data.recording import write_csv
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.synth import synthesize
 
     d = tmp_path_factory.mktemp("header")
     (d / "p.yaml").write_text(PROC)
@@ -122,10 +122,10 @@ def test_the_header_compiles_and_inverts_the_model_in_double_and_float(tmp_path,
 @pytest.mark.slow
 def test_a_fit_that_lacks_data_exits_2_and_writes_no_header(tmp_path, recording):
     rec = tmp_path / "two.csv"
-    from bench.procedure import load_procedure
-    from bench.recording import write_csv
-    from bench.simconfig import load_sim_config
-    from bench.synth import synthesize
+    from bench.config.procedure import load_procedure
+    from bench.data.recording import write_csv
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.synth import synthesize
 
     (tmp_path / "p.yaml").write_text(PROC.replace("[-20, 5, 30, 50]", "[0, 40]").replace("40 min", "5 min"))
     write_csv(synthesize(load_procedure(tmp_path / "p.yaml"), load_sim_config(None), seed=2), rec)
@@ -163,10 +163,10 @@ def test_a_serial_that_contradicts_the_run_is_refused_and_the_recorded_one_is_re
 
 
 def _dead_recording(tmp_path):
-    from bench.procedure import load_procedure
-    from bench.recording import write_csv
-    from bench.simconfig import sim_config_from_dict
-    from bench.synth import synthesize
+    from bench.config.procedure import load_procedure
+    from bench.data.recording import write_csv
+    from bench.config.simconfig import sim_config_from_dict
+    from bench.sim.synth import synthesize
 
     (tmp_path / "p.yaml").write_text(PROC.replace("[-20, 5, 30, 50]", "[0, 20, 40]").replace("40 min", "5 min"))
     rec = tmp_path / "dead.csv"
@@ -176,7 +176,7 @@ def _dead_recording(tmp_path):
 
 
 def test_a_dead_gyros_scale_factor_is_refused_for_firmware_but_a_live_ones_is_not(tmp_path, recording):
-    from bench.errors import InputError
+    from bench.core.errors import InputError
     from reports.header import c_header_text, coefficients_json_text, firmware_refusal
 
     dead = analyse(_dead_recording(tmp_path))

@@ -48,7 +48,7 @@ def test_the_test_copy_is_the_shared_recording_byte_for_byte():
 
 
 def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     out = tmp_path / "out" / "psim.csv.gz"
     out.parent.mkdir()
@@ -158,7 +158,7 @@ def _write(path: Path, text: str) -> Path:
 
 def test_counts_with_a_scale_fahrenheit_a_time_of_day_and_a_log_joined_by_time(tmp_path, capsys):
     """A LabVIEW-style file: ADC counts, °F, HH:MM:SS; chamber readings from a log joined by nearest time."""
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     src = _write(tmp_path / "lv.csv", "Time;ADC;TempF;Rate\n" + "".join(
         f"10:00:{s:02d};{8192 + 10 * s};{77 + s * 0.1:.1f};{5 if s >= 30 else 0}\n" for s in range(60)))
@@ -252,7 +252,7 @@ def psim_rec(psim, tmp_path, capsys) -> Path:
 def test_fit_of_a_static_recording_reports_bias_against_temperature_and_noise_and_what_it_cannot(psim_rec, capsys):
     import json
 
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     js = psim_rec.parent / "static.json"
     rc, out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
@@ -319,7 +319,7 @@ def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psi
 
 @pytest.mark.slow
 def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     mapping = tmp_path / "xyz.yaml"
     text = MAPPING.read_text()

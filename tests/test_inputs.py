@@ -1,4 +1,4 @@
-"""How every reader takes an input file (bench/inputs.py, docs/recording-csv.md "Reading").
+"""How every reader takes an input file (bench/core/inputs.py, docs/recording-csv.md "Reading").
 
 A regular file only, bounded; UTF-8 with an optional byte-order mark, a bad byte named by line and
 column; plain decimal numbers; the import's log inside the mapping's folder. Each bad input exits 2
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.errors import InputError
+from bench.core.errors import InputError
 from tests.test_bad_inputs import _cli
 
 HEADER = "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c\n"
@@ -103,8 +103,8 @@ def test_a_fifo_is_refused_by_every_reader_without_blocking(tmp_path, capsys):
 
 
 def test_no_reader_holds_more_than_its_limit(tmp_path, monkeypatch):
-    from bench import inputs
-    from bench.recording import read_csv
+    from bench.core import inputs
+    from bench.data.recording import read_csv
 
     f = _recording(tmp_path / "r.csv", rows=50)
     with pytest.raises(InputError, match="at most 100 bytes"):
@@ -127,7 +127,7 @@ def test_no_reader_holds_more_than_its_limit(tmp_path, monkeypatch):
             return self.fh.read(n)
 
     monkeypatch.setattr(inputs.os, "fdopen", lambda fd, mode: Spy(real(fd, mode)))
-    monkeypatch.setattr("bench.recording.MAX_BYTES", 10_000)
+    monkeypatch.setattr("bench.data.recording.MAX_BYTES", 10_000)
     read_csv(f)
     assert read == [10_001]
 
@@ -136,7 +136,7 @@ def test_no_reader_holds_more_than_its_limit(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("cell", ["2_5.00", "0.0_5", "\u0662\u0665", "0x19", "1_000"])
 def test_a_cell_that_is_not_a_plain_decimal_is_refused_by_every_reader(cell, tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     with pytest.raises(InputError) as e:
         read_csv(_recording(tmp_path / "r.csv", cell=cell))
@@ -158,7 +158,7 @@ def test_a_cell_that_is_not_a_plain_decimal_is_refused_by_every_reader(cell, tmp
 
 
 def test_the_procedure_reader_holds_yaml_numbers_to_the_same_rule(tmp_path):
-    from bench.procedure import load_procedure
+    from bench.config.procedure import load_procedure
 
     base = "procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0, RATE], settle: 1 s, dwell: 1 s}\n"
     for bad in ("1_0", "0x10", "010"):
@@ -171,7 +171,7 @@ def test_the_procedure_reader_holds_yaml_numbers_to_the_same_rule(tmp_path):
 
 
 def test_a_byte_order_mark_is_accepted_by_every_reader(tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     rec = tmp_path / "bom.csv"
     rec.write_bytes(b"\xef\xbb\xbf" + _recording(tmp_path / "plain.csv").read_bytes())
@@ -183,7 +183,7 @@ def test_a_byte_order_mark_is_accepted_by_every_reader(tmp_path, capsys):
 
 
 def test_a_byte_that_is_not_utf8_is_named_by_line_and_column(tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     f = tmp_path / "r.csv"
     f.write_bytes(HEADER.encode() + b"0,25,25,0,2500,25\n1,25,25,0,25\xff0,25\n")
@@ -235,7 +235,7 @@ def test_a_mapping_may_not_name_a_log_outside_its_folder(name, tmp_path, capsys)
 
 
 def test_a_log_inside_the_mapping_folder_or_given_on_the_command_line_is_read(tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     src, log = _source(tmp_path)
     folder = tmp_path / "maps"

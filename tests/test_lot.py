@@ -180,7 +180,7 @@ def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
     import pyarrow.parquet as pq
 
     from bench.lot.parquet import read_parquet
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     before = tree_digest(runs[0])
     csv, pq_file = tmp_path / "rec.csv", tmp_path / "rec.parquet"
@@ -342,8 +342,8 @@ def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
 
 
 def test_bench_config_reference_dut_is_validated(tmp_path):
-    from bench.benchconfig import load_bench
-    from bench.errors import InputError
+    from bench.config.benchconfig import load_bench
+    from bench.core.errors import InputError
 
     base = "chamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\ndaq: {port: 'loop://'}\n"
     good = tmp_path / "good.yaml"
@@ -660,8 +660,8 @@ def test_a_read_only_lot_database_is_refused_as_not_writable_and_still_reported(
 
 @pytest.mark.slow
 def test_a_run_still_running_is_refused_and_nothing_is_written(runs, tmp_path, capsys):
-    from bench.runlock import RunLock
-    from bench.store import RunStore
+    from bench.data.runlock import RunLock
+    from bench.data.store import RunStore
 
     live = tmp_path / "live"
     shutil.copytree(runs[0], live)

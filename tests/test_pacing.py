@@ -14,17 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.benchconfig import bench_from_dict
-from bench.clock import PacedClock, VirtualClock, WallClock, dry_run_clock
-from bench.effects import correlated_noise
-from bench.engine import Engine
-from bench.instruments import open_instruments
-from bench.procedure import load_procedure
-from bench.simconfig import load_sim_config
-from bench.store import RunStore
+from bench.config.benchconfig import bench_from_dict
+from bench.core.clock import PacedClock, VirtualClock, WallClock, dry_run_clock
+from bench.physics.effects import correlated_noise
+from bench.control.engine import Engine
+from bench.control.instruments import open_instruments
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import load_sim_config
+from bench.data.store import RunStore
 from benchmarks.pacing import compare, schedule
 from drivers.daq.driver import DaqDriver
-from drivers.simbench import SimulatedBench
+from bench.sim.simbench import SimulatedBench
 from tests.conftest import bench_cmd
 
 TINY = """\
@@ -275,7 +275,7 @@ def test_an_abort_ends_a_wall_clock_wait_at_once_and_releases_a_pace_without_cha
 def test_an_engine_abort_request_wakes_its_waits(sim, tmp_path):
     """The request sets the event every monitoring wait is given, so Ctrl-C on hardware acts within the wait;
     the wait then raises the abort itself, and no further wait begins."""
-    from bench.engine import Interrupted
+    from bench.control.engine import Interrupted
 
     proc = tmp_path / "tiny.yaml"
     proc.write_text(TINY)

@@ -71,9 +71,9 @@ def test_the_command_prints_the_table_and_json(capsys):
 def _diagnosed_with(factor: float) -> tuple[set[str], float]:
     from bench.diagnosis.diagnose import diagnose_recording
     from bench.diagnosis.separability import separability_for
-    from bench.procedure import load_procedure
-    from bench.simconfig import validate_sim_dict
-    from bench.synth import synthesize
+    from bench.config.procedure import load_procedure
+    from bench.config.simconfig import validate_sim_dict
+    from bench.sim.synth import synthesize
 
     r = separability_for(str(SEPARATING))
     a = next(e for e in r["effects"] if e["effect"] == "bias_temperature")["detection_amplitude"]

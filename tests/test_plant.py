@@ -1,4 +1,4 @@
-"""The high-fidelity DUT plant (bench/plant.py): each part alone does what its physics says.
+"""The high-fidelity DUT plant (bench/physics/plant.py): each part alone does what its physics says.
 
 The plant is driven exactly as in a dry run: a chamber ``ThermalPlant`` on its grid, the table's
 dynamics, and the DAQ's ``DutModel`` (with its 14-bit ADC) sampled in blocks.
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit
 
-from bench.errors import InputError
-from bench.physics import PAPER_LIKE_D, AdcSpec, TableDynamics, ThermalPlant, scale_factor
-from bench.plant import PARTS, truth_of
-from bench.simconfig import load_sim_config, sim_config_from_dict
+from bench.core.errors import InputError
+from bench.physics.model import PAPER_LIKE_D, AdcSpec, TableDynamics, ThermalPlant, scale_factor
+from bench.physics.plant import PARTS, truth_of
+from bench.config.simconfig import load_sim_config, sim_config_from_dict
 from drivers.daq.sim import dut_model_from_config
 
 from conftest import ROOT, bench_cmd
@@ -370,9 +370,9 @@ def test_asymmetry_and_arrhenius_bias():
 @pytest.mark.slow
 def test_dry_run_through_the_drivers_equals_synthesis(tmp_path):
     """`bench run --sim --sim-config` uses the plant, and gives what synthesize gives, within noise."""
-    from bench.procedure import load_procedure
-    from bench.recording import read_csv as load_recording
-    from bench.synth import synthesize
+    from bench.config.procedure import load_procedure
+    from bench.data.recording import read_csv as load_recording
+    from bench.sim.synth import synthesize
 
     sim = tmp_path / "plant.yaml"
     sim.write_text("seed: 5\ngyro:\n  plant:\n    warmup: {electrical_mv: 30.0, electrical_tau_s: 60, drive_mv: 0}\n"

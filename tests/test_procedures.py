@@ -7,11 +7,11 @@ import subprocess
 
 import pytest
 
-from bench.benchconfig import default_limits
-from bench.errors import InputError
-from bench.estimate import estimate
-from bench.procedure import SetTemperature, check_against_bench, compile_procedure, load_procedure
-from bench.schema import load_yaml
+from bench.config.benchconfig import check_against_bench, default_limits
+from bench.core.errors import InputError
+from bench.control.estimate import estimate
+from bench.config.procedure import SetTemperature, compile_procedure, load_procedure
+from bench.core.schema import load_yaml
 from tests.conftest import ROOT, bench_cmd
 
 PAPER = ROOT / "procedures" / "paper-2014.yaml"
@@ -147,8 +147,8 @@ def test_docs_procedure_example_plans(tmp_path):
 
 
 def test_docs_bench_config_and_sim_config_examples_validate(tmp_path):
-    from bench.benchconfig import load_bench
-    from bench.simconfig import load_sim_config
+    from bench.config.benchconfig import load_bench
+    from bench.config.simconfig import load_sim_config
 
     for doc, loader in (("bench-config.md", load_bench), ("effects.md", load_sim_config)):
         blocks = re.findall(r"```yaml\n(.*?)```", (ROOT / "docs" / doc).read_text(), re.S)
@@ -163,7 +163,7 @@ def test_docs_bench_config_and_sim_config_examples_validate(tmp_path):
 
 
 def test_bad_bench_config_names_the_key(tmp_path):
-    from bench.benchconfig import load_bench
+    from bench.config.benchconfig import load_bench
 
     f = tmp_path / "bench.yaml"
     f.write_text("chamber: {transport: usb, port: 1}\nrate_table: {port: x}\ndaq: {port: y}\n")
@@ -209,8 +209,8 @@ def test_a_return_temperature_outside_the_chamber_names_return_to_c():
 def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tmp_path):
     """YAML 1.1 reads a plain `1e6` as a string; where a number is expected it is read as one (then range-checked),
     not refused as 'a unit in the value'. A quoted '1e3' stays a string."""
-    from bench.importer import load_mapping
-    from bench.simconfig import load_sim_config
+    from bench.data.importer import load_mapping
+    from bench.config.simconfig import load_sim_config
 
     sim = tmp_path / "sim.yaml"
     sim.write_text("gyro: {d: [[1e0, 0, 0], [0, 0, 0], [0, 0, 0]], noise_mv: 0}\n")

@@ -13,9 +13,9 @@ import time
 import pytest
 import serial
 
-from bench.clock import VirtualClock
-from bench.errors import InputError, InstrumentError, ProtocolError
-from bench.physics import TableParams
+from bench.core.clock import VirtualClock
+from bench.core.errors import InputError, InstrumentError, ProtocolError
+from bench.physics.model import TableParams
 from drivers.ratetable.commandmap import builtin_maps, load_command_map
 from drivers.ratetable.driver import RateTableDriver
 from drivers.ratetable.sim import TableDouble, TableModel
@@ -289,13 +289,13 @@ def test_a_map_missing_a_command_names_it(tmp_path):
 # -- the same driver and double run a full smoke dry run with either map ---------------------------------
 
 def _smoke(tmp_path, name: str):
-    from bench.benchconfig import bench_from_dict
-    from bench.engine import Engine
-    from bench.instruments import open_instruments
-    from bench.procedure import load_procedure
-    from bench.simconfig import load_sim_config
-    from bench.store import RunStore
-    from drivers.simbench import SimulatedBench
+    from bench.config.benchconfig import bench_from_dict
+    from bench.control.engine import Engine
+    from bench.control.instruments import open_instruments
+    from bench.config.procedure import load_procedure
+    from bench.config.simconfig import load_sim_config
+    from bench.data.store import RunStore
+    from bench.sim.simbench import SimulatedBench
     from tests.conftest import ROOT
 
     clock = VirtualClock()
@@ -347,7 +347,7 @@ def test_a_dry_run_on_the_scpi_table_from_the_command_line(tmp_path, capsys):
     rc, out = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--sim-config", str(sim_yaml),
                     "--runs", str(tmp_path / "runs"), "--name", "s", "--quiet"], capsys)
     assert rc == 0 and "VERIFIED by read-back" in out, out
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     meta = RunStore.open(tmp_path / "runs" / "s").meta("bench_config")
     assert meta["rate_table"]["map"] == "scpi_table"
@@ -365,7 +365,7 @@ BENCH = "chamber: {transport: tcp, port: 502}\nrate_table: {port: /dev/ttyUSB0%s
     (", watchdog: 48 h", "rate_table.watchdog", "[0, 86400] (map aerosmith"),
 ])
 def test_bench_config_refuses_a_bad_table_map_naming_the_key_and_allowed(tmp_path, extra, key, allowed):
-    from bench.benchconfig import load_bench
+    from bench.config.benchconfig import load_bench
 
     path = tmp_path / "bench.yaml"
     path.write_text(BENCH % extra)
@@ -376,7 +376,7 @@ def test_bench_config_refuses_a_bad_table_map_naming_the_key_and_allowed(tmp_pat
 
 
 def test_bench_config_selects_a_map_by_name_or_by_a_path_beside_it(tmp_path):
-    from bench.benchconfig import load_bench
+    from bench.config.benchconfig import load_bench
 
     path = tmp_path / "bench.yaml"
     path.write_text(BENCH % ", map: scpi_table")
@@ -458,10 +458,10 @@ def test_a_table_speaking_another_map_is_never_driven(configured, spoken):
 
 
 def test_wrong_identity_on_the_scpi_table_is_refused_after_idn_alone():
-    from bench.benchconfig import bench_from_dict
-    from bench.instruments import IdentityMismatch, open_instruments
-    from bench.simconfig import load_sim_config
-    from drivers.simbench import SimulatedBench
+    from bench.config.benchconfig import bench_from_dict
+    from bench.control.instruments import IdentityMismatch, open_instruments
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.simbench import SimulatedBench
 
     clock = VirtualClock()
     cfg = load_sim_config(None)

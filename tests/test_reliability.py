@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bench.store import RunStore
+from bench.data.store import RunStore
 from tests.conftest import bench_cmd, store_query, stored_dwell_digests
 
 PROC = """\

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench.analysis.allan import read_arw, read_bias_instability
-from bench.analysis.numbers import fmt, fmt_unc, pm
+from bench.core.numbers import fmt, fmt_unc, pm
 from tests.conftest import ROOT
 
 

@@ -1,4 +1,4 @@
-"""One run at a glance from its store (bench/runsummary.py): status, progress, what ended it, DUT power."""
+"""One run at a glance from its store (bench/control/runsummary.py): status, progress, what ended it, DUT power."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.procedure import DutPower, load_procedure
-from bench.runsummary import list_runs, read_run, summarize
-from bench.store import RunStore
+from bench.config.procedure import DutPower, load_procedure
+from bench.control.runsummary import list_runs, read_run, summarize
+from bench.data.store import RunStore
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "procedures" / "smoke.yaml"

@@ -25,19 +25,19 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bench.benchconfig import bench_from_dict, load_bench
-from bench.clock import VirtualClock
-from bench.engine import Engine
-from bench.errors import InputError, InstrumentError
-from bench.instruments import IdentityMismatch, open_instruments
-from bench.procedure import compile_procedure, load_procedure
-from bench.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
-from bench.safestate import SafeStateOutcome, apply_safe_state
-from bench.schema import load_yaml
-from bench.simconfig import load_sim_config
-from bench.store import RunStore
+from bench.config.benchconfig import bench_from_dict, load_bench
+from bench.core.clock import VirtualClock
+from bench.control.engine import Engine
+from bench.core.errors import InputError, InstrumentError
+from bench.control.instruments import IdentityMismatch, open_instruments
+from bench.config.procedure import compile_procedure, load_procedure
+from bench.data.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
+from bench.control.safestate import SafeStateOutcome, apply_safe_state
+from bench.core.schema import load_yaml
+from bench.config.simconfig import load_sim_config
+from bench.data.store import RunStore
 from drivers.chamber.registermap import MAPS_DIR, load_map
-from drivers.simbench import SimulatedBench
+from bench.sim.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd, store_query
 
 SHORT = """\
@@ -237,7 +237,7 @@ def test_the_display_ends_with_the_verified_safe_state_the_reason_and_the_resume
 
     from rich.console import Console
 
-    from bench.display import RichDisplay
+    from bench.cli.display import RichDisplay
 
     clock, sim, bench = _bench()
     inst = open_instruments(bench, clock, lambda k, m: None)
@@ -731,7 +731,7 @@ def test_a_second_controller_sharing_networked_instruments_is_refused_and_sends_
     """Modbus TCP chamber and SCPI scanner/supply accept any client: the host-local instrument lock
     refuses a second controller (another bench config sharing them, another process) with exit 2,
     naming the address and the holder, before it sends anything."""
-    from bench.instrumentlock import BenchInUse, normalise
+    from bench.control.instrumentlock import BenchInUse, normalise
 
     clock = VirtualClock()
     a = SimulatedBench(load_sim_config(None), clock)
@@ -773,7 +773,7 @@ def test_every_name_of_one_instrument_takes_one_lock(tmp_path):
     naming the instrument otherwise is refused all the same."""
     import socket
 
-    from bench.instrumentlock import BenchInUse, InstrumentLocks, lock_keys
+    from bench.control.instrumentlock import BenchInUse, InstrumentLocks, lock_keys
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

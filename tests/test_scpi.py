@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import pyvisa
 
-from bench.errors import CommTimeout, InstrumentError, ProtocolError
+from bench.core.errors import CommTimeout, InstrumentError, ProtocolError
 from tests.conftest import ROOT
 
 FAST_MS = 300  # pyvisa time-out for the cases that expect one
@@ -254,9 +254,9 @@ def test_drivers_refuse_out_of_range_before_sending(sim):
 def test_plain_pyvisa_script_reads_the_double():
     """tests/interop/scpi_scan.py (written from the manuals, no project imports) against the scanner
     and supply doubles on a wall clock, as `bench sim` serves them: the powered DUT's outputs read back."""
-    from bench.clock import WallClock
-    from bench.simconfig import load_sim_config
-    from drivers.simbench import SimulatedBench
+    from bench.core.clock import WallClock
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.simbench import SimulatedBench
 
     script = ROOT / "tests" / "interop" / "scpi_scan.py"
     assert not re.search(r"^\s*(from|import)\s+(bench|drivers|reports)\b", script.read_text(), re.M)
@@ -302,7 +302,7 @@ def test_collect_from_a_scanner_that_stops_answering_counts_the_samples_lost(sim
 def test_a_reply_with_non_ascii_bytes_is_garbled_retried_then_a_comm_failure(sim):
     """Item 3 of issue 20: a non-ASCII reply crashed the run (UnicodeDecodeError). It is a garbled
     reply: asked again on a fresh connection, and if it stays garbled, a communication failure."""
-    from bench.errors import GarbledReply, is_comm_failure
+    from bench.core.errors import GarbledReply, is_comm_failure
     from drivers.faults import FaultEvent
 
     faults = []
@@ -319,7 +319,7 @@ def test_a_reply_with_non_ascii_bytes_is_garbled_retried_then_a_comm_failure(sim
 
 def test_an_unreadable_answer_is_garbled_too(sim):
     """Printable but malformed (an error-queue entry that is none, a count that is no number): retried."""
-    from bench.errors import GarbledReply
+    from bench.core.errors import GarbledReply
 
     scan = scanner_driver(sim, retries=1)
     scan.identify()

@@ -9,15 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.benchconfig import InstrumentChoice, DaqKind, PowerKind, bench_from_dict, instrument_choice, load_bench
-from bench.clock import VirtualClock
-from bench.engine import Engine
-from bench.errors import InputError
-from bench.instruments import open_instruments
-from bench.procedure import load_procedure
-from bench.simconfig import load_sim_config
-from bench.store import RunStore
-from drivers.simbench import SimulatedBench
+from bench.config.benchconfig import InstrumentChoice, DaqKind, PowerKind, bench_from_dict, instrument_choice, load_bench
+from bench.core.clock import VirtualClock
+from bench.control.engine import Engine
+from bench.core.errors import InputError
+from bench.control.instruments import open_instruments
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import load_sim_config
+from bench.data.store import RunStore
+from bench.sim.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd
 
 SMOKE = ROOT / "procedures" / "smoke.yaml"

@@ -9,9 +9,9 @@ import pytest
 import pyvisa
 import yaml
 
-from bench.benchconfig import bench_from_dict, instrument_choice
-from bench.errors import InputError
-from bench.instruments import open_instruments, open_scpi_daq
+from bench.config.benchconfig import bench_from_dict, instrument_choice
+from bench.core.errors import InputError
+from bench.control.instruments import open_instruments, open_scpi_daq
 from drivers.scpi.visa import InstrumentLocked
 
 LOCK_COMMANDS = ("SYST:LOCK:REQ?", "SYST:LOCK:OWN?", "SYST:LOCK:REL")
@@ -218,8 +218,8 @@ def test_bench_check_exits_2_naming_the_instrument_address_and_owner(sim, visa, 
 def test_the_safe_state_is_written_first_and_the_lock_given_back_last(sim):
     """The guardian's path (and the engine's): open, lock, the safe state's writes and read-back, then
     the release at close: no window in which the bench is unlocked but not yet safe."""
-    from bench.procedure import load_procedure
-    from bench.safestate import apply_safe_state
+    from bench.config.procedure import load_procedure
+    from bench.control.safestate import apply_safe_state
     from tests.conftest import ROOT
 
     bench = scpi_bench(sim)

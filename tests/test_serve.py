@@ -13,7 +13,7 @@ import pytest
 
 from bench.cli import main
 from bench.serve import create_app
-from bench.store import RunStore
+from bench.data.store import RunStore
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -128,10 +128,10 @@ def test_a_run_links_to_its_own_reports_only(site):
 
 def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
     """A controller holds the store open (WAL) and keeps writing: each poll sees what it committed."""
-    from bench.runlock import RunLock
-    from bench.estimate import estimate, step_durations
-    from bench.procedure import load_procedure
-    from bench.states import EventKind
+    from bench.data.runlock import RunLock
+    from bench.control.estimate import estimate, step_durations
+    from bench.config.procedure import load_procedure
+    from bench.core.states import EventKind
 
     runs, _ = site
     done = RunStore.open(runs / "done", readonly=True)
@@ -209,7 +209,7 @@ def test_a_non_loopback_host_without_a_token_is_refused(site, tmp_path, capsys, 
 
 
 def test_loopback_addresses_need_no_token():
-    from bench.serve import is_loopback
+    from bench.serve.access import is_loopback
 
     assert all(is_loopback(h) for h in ("127.0.0.1", "127.3.4.5", "::1", "[::1]", "localhost"))
     assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "10.0.0.2", "bench-pc", "localhost.example"))
@@ -248,7 +248,7 @@ def test_the_runs_list_reads_a_finished_store_again_only_when_its_files_change(s
     """A runs directory of many campaigns is not read in full at every poll; a changed store is."""
     import shutil
 
-    import bench.runsummary as runsummary
+    import bench.control.runsummary as runsummary
     from bench.serve.data import SummaryCache
 
     runs, _ = site
@@ -369,7 +369,7 @@ def test_a_token_from_the_documented_command_is_strong_enough(site, tmp_path, ca
 
 @pytest.mark.parametrize("kind", ["device", "fifo", "directory", "big", "binary"])
 def test_a_token_file_that_is_not_a_small_regular_text_file_is_refused(site, tmp_path, capsys, monkeypatch, kind):
-    """--token-file is an input like any other (bench/inputs.py): /dev/zero would be read forever, a FIFO
+    """--token-file is an input like any other (bench/core/inputs.py): /dev/zero would be read forever, a FIFO
     would block; a token is a few dozen characters, so more than 1 kB is refused unread."""
     import os
     import waitress

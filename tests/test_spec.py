@@ -9,8 +9,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from bench.errors import InputError
-from bench.spec import Limit, Outcome, Quantity, judge, load_spec, verdict
+from bench.core.errors import InputError
+from bench.config.spec import Limit, Outcome, Quantity, judge, load_spec, verdict
 from tests.conftest import ROOT, bench_cmd
 
 PROC = """procedure: spec-test
@@ -26,10 +26,10 @@ sweep:
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     """A four-temperature recording of the default simulated DUT (white noise 2 mV per sample at 10 Hz)."""
-    from bench.procedure import load_procedure
-    from bench.recording import write_csv
-    from bench.simconfig import load_sim_config
-    from bench.synth import synthesize
+    from bench.config.procedure import load_procedure
+    from bench.data.recording import write_csv
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.synth import synthesize
 
     d = tmp_path_factory.mktemp("spec")
     (d / "p.yaml").write_text(PROC)
@@ -94,7 +94,7 @@ def test_measurements_follow_the_data_and_the_spec_judges_them(tmp_path, recordi
     """The measured ARW is the simulated white noise's (2 mV per sample at 10 Hz over ~24 mV/(°/s)),
     and moving a limit across the measured value flips that measurement alone."""
     from bench.analysis.pipeline import analyse
-    from bench.spec import Spec
+    from bench.config.spec import Spec
 
     r = analyse(recording)
     by = {m.quantity: m for m in r.measurements}
@@ -155,7 +155,7 @@ def test_the_spec_example_in_docs_report_md_loads_with_every_quantity(tmp_path):
 @pytest.mark.slow
 def test_the_report_shows_each_measurement_with_limits_and_outcome(tmp_path, recording):
     from bench.analysis.pipeline import analyse
-    from bench.spec import Spec
+    from bench.config.spec import Spec
     from reports.render import write_report
 
     r = analyse(recording, spec=Spec("G", "test", {Quantity.SF_NONLINEARITY: Limit(None, 1.0), Quantity.ARW: Limit(None, 100.0)}))
@@ -173,7 +173,7 @@ def test_the_report_shows_each_measurement_with_limits_and_outcome(tmp_path, rec
 def test_a_summary_table_is_not_judged_on_what_it_cannot_hold(tmp_path):
     """Scale factors alone give no bias, noise or nonlinearity: a limit on them is NOT MEASURED, never PASS."""
     from bench.analysis.pipeline import analyse
-    from bench.spec import Spec
+    from bench.config.spec import Spec
 
     f = tmp_path / "t.csv"
     f.write_text("temperature_c,direction,scale_factor\n" + "".join(

@@ -12,7 +12,7 @@ import subprocess
 import pytest
 import yaml
 
-from bench.store import RunStore
+from bench.data.store import RunStore
 from tests.conftest import ROOT, bench_cmd
 
 ADAPTIVE = (ROOT / "procedures" / "paper-2014-adaptive.yaml").read_text()

@@ -2,7 +2,7 @@
 
 A run path, a YAML key, a CSV column or an event message holding ``[/x]``, ``[bold]`` or ``:x:`` is
 printed as it is by the error path of every command (exit 2, no MarkupError traceback) and by the
-live panel (bench/terminal.py). The fixed cases run in the fast tier; the property tests over
+live panel (bench/core/terminal.py). The fixed cases run in the fast tier; the property tests over
 markup-like strings are slow.
 """
 
@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bench.cli import main
-from bench.terminal import printable
+from bench.core.terminal import printable
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -104,7 +104,7 @@ def test_property_any_unknown_recording_column_is_shown_as_written(capsys, tmp_p
 
 
 def test_the_live_panel_shows_the_procedure_name_and_events_as_written(capsys):
-    from bench.display import RichDisplay
+    from bench.cli.display import RichDisplay
     from tests.test_display import RUNNING
 
     d = RichDisplay("bench run: [/x] :x:", virtual=True, wall_clock=lambda: 0.0)  # the console every run gets

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.analysis.kalman import kalman_filter
-from bench.physics import ADC_MAX
+from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
+from bench.data.store import mask_channels
 
 SETTLE_S_CSV = 30.0
 ACCEL_CSV_DPS2 = 10.0
@@ -88,9 +89,6 @@ def soak_stats(dut: int, step: int, sp: float, t: np.ndarray, mv: np.ndarray, te
 
 def soaks_from_store(store, dut: int) -> list[SoakStats]:
     """The powered soaks of a run store for one DUT (none in a store without soak samples)."""
-    from bench.physics import AdcSpec, TempSensorSpec
-    from bench.store import mask_channels
-
     daq = (store.meta("bench_config") or {}).get("daq", {})
     adc = AdcSpec(daq.get("adc_full_scale_mv", 5000.0))
     sensor = TempSensorSpec(daq.get("temp_offset_mv", 500.0), daq.get("temp_slope_mv_per_c", 10.0))
@@ -162,9 +160,6 @@ def dwell_stats(dut: int, sp: float, rate: float, t: np.ndarray, mv: np.ndarray,
 
 def dwells_from_store(store, kalman: bool = False, channels=None) -> list[DwellStats]:
     """Per-dwell statistics of a run store's DUTs (``channels``: only those; None: all)."""
-    from bench.physics import AdcSpec, TempSensorSpec
-    from bench.store import mask_channels
-
     bench = store.meta("bench_config") or {}
     daq = bench.get("daq", {})
     adc = AdcSpec(daq.get("adc_full_scale_mv", 5000.0))

@@ -15,7 +15,7 @@ import numpy as np
 
 from bench.analysis.dwells import DwellStats
 from bench.analysis.lsq import LsqResult, fit, poly_basis
-from bench.physics import combined_design_row
+from bench.physics.model import combined_design_row
 
 D_NAMES = [f"d{i}{j}" for i in range(3) for j in range(3)]
 D_UNITS = [f"mV/(°/s){'' if i == 0 else '/(°/s)' if i == 1 else '/(°/s)²'}{'' if j == 0 else '/°C' if j == 1 else '/°C²'}"

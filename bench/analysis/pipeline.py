@@ -19,8 +19,18 @@ from bench.analysis.dwells import (DwellStats, SoakStats, dwells_from_recording,
                                    soaks_from_store)
 from bench.analysis.kalman import kalman_filter
 from bench.analysis.lsq import FitError, LsqResult
-from bench.errors import InputError, Place
-from bench.spec import Measurement, Outcome, Spec, evaluate, spec_of_procedure_text, summary_line, verdict
+from bench.core.errors import InputError, Place
+from bench.config.spec import Measurement, Outcome, Spec, evaluate, spec_of_procedure_text, summary_line, verdict
+from bench.config.procedure import compile_procedure
+from bench.core.inputs import PLAIN_DECIMAL_ALLOWED, decode_utf8, plain_float, regular_file
+from bench.core.numbers import fmt, fmt_unc
+from bench.core.schema import did_you_mean, load_yaml
+from bench.core.states import RunStatus
+from bench.core.terminal import labelled
+from bench.data.fixture import choose_dut, recording_duts, store_duts
+from bench.data.recording import MAX_BYTES, open_text, read_csv
+from bench.physics.model import AdcSpec
+from bench.data.store import RunStore, observed_status
 
 SUMMARY_KINDS = {
     ("temperature_c", "direction", "scale_factor"): "k_of_t",
@@ -99,7 +109,7 @@ class AnalysisResult:
     campaign: dict | None = None  # a run store's status and dwells stored vs planned (None: not a run store)
     run: RunInfo = field(default_factory=RunInfo)
     spec: Spec | None = None  # the acceptance limits judged (None: measured, not judged)
-    measurements: list[Measurement] = field(default_factory=list)  # bench.spec.evaluate of this result
+    measurements: list[Measurement] = field(default_factory=list)  # bench.config.spec.evaluate of this result
     soaks: list[SoakStats] = field(default_factory=list)  # powered soaks: reported, never fitted (docs/report.md)
 
     @property
@@ -169,8 +179,6 @@ def finite_or_none(x):
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     if path.is_dir():
-        from bench.store import RunStore
-
         store = RunStore.open(path, readonly=True, complete=True)
         try:
             h.update(str(store.meta("procedure_sha256")).encode())
@@ -194,8 +202,6 @@ def _header(path: Path) -> list[str]:
     import gzip
     import zlib
 
-    from bench.inputs import decode_utf8, regular_file
-    from bench.recording import MAX_BYTES
 
     st = regular_file(path, "recording CSV or summary table (.csv or .csv.gz)")  # a FIFO or device is not read
     if st.st_size > MAX_BYTES:
@@ -223,8 +229,6 @@ def analyse(input_path: str | Path, kalman: bool = False, dut: int | str | None 
 
 
 def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> AnalysisResult:
-    from bench.fixture import choose_dut, recording_duts, store_duts
-
     path = Path(input_path)
     if path.name == "run.sqlite" and path.is_file():
         path = path.parent  # a run store named by its database file
@@ -234,8 +238,6 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         _header(path)  # a regular file, its size and readability first: nothing is hashed or parsed from a refused file
     prov = {"input": str(path), "input_sha256": _sha256(path), "software_version": __version__, "kalman": kalman}
     if path.is_dir():
-        from bench.store import RunStore, observed_status
-
         store = RunStore.open(path, readonly=True, complete=True)
         try:
             store.require_complete()
@@ -269,7 +271,6 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         if kind:
             return _analyse_summary(path, kind, prov)
         _refuse_near_summary(path, header)
-        from bench.recording import read_csv
 
         rec = read_csv(path)
         slot = choose_dut(path, recording_duts(rec), dut)
@@ -296,10 +297,6 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
 
 def _campaign(store, status: str | None) -> dict:
     """The run's status and its dwells stored vs planned; ``incomplete_reason`` says why it is not complete."""
-    from bench.procedure import compile_procedure
-    from bench.schema import load_yaml
-    from bench.states import RunStatus
-
     text = store.meta("procedure_text")
     planned = len(compile_procedure(load_yaml(text, store.meta("procedure_file") or "procedure")).dwells) if text else None
     stored = len(store.dwells())
@@ -399,8 +396,6 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
 
 
 def _zero_rate_samples_store(store, dut: int) -> dict:
-    from bench.physics import AdcSpec
-
     adc = AdcSpec((store.meta("bench_config") or {}).get("daq", {}).get("adc_full_scale_mv", 5000.0))
     out = {}
     for rec in store.dwells():
@@ -443,7 +438,6 @@ def _refuse_near_summary(path: Path, header: list[str]) -> None:
     listing the summary tables' headers, not the recording CSV's columns."""
     if "time_s" in header or not SUMMARY_COLUMNS & set(header):
         return
-    from bench.schema import did_you_mean
 
     kinds = " | ".join(",".join(k) for k in SUMMARY_KINDS)
     shown = ",".join(header)
@@ -453,9 +447,6 @@ def _refuse_near_summary(path: Path, header: list[str]) -> None:
 
 
 def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
-    from bench.inputs import PLAIN_DECIMAL_ALLOWED, plain_float
-    from bench.recording import open_text
-
     text = open_text(path, what="summary table")  # bounded; truncated gzip, non-UTF-8 bytes refused with line and column
     reader = csv.reader(io.StringIO(text))
     header = [h.strip() for h in next(reader)]
@@ -555,8 +546,6 @@ def print_fit(result: AnalysisResult, console) -> None:
     from rich.table import Table
     from rich.text import Text
 
-    from bench.analysis.numbers import fmt, fmt_unc
-    from bench.terminal import labelled
 
     def table(title: str, res: LsqResult):
         t = Table(title=title)

@@ -20,7 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.errors import InputError, Place
+from bench.core.errors import InputError, Place
+from bench.analysis.allan import read_arw
+from bench.analysis.dwells import dwells_from_recording
+from bench.analysis.lsq import FitError, fit, poly_basis
+from bench.analysis.pipeline import finite_or_none
+from bench.core.terminal import labelled
+from bench.data.fixture import choose_dut, recording_duts
+from bench.data.recording import MAX_BYTES, REQUIRED, read_csv
 
 NOT_DETERMINED = (
     "scale factor k, k(T) and k(Ω), the d matrix of the combined model, nonlinearity and asymmetry: "
@@ -52,8 +59,6 @@ class StaticResult:
                 "noise": self.noise, "not_determined": self.not_determined, "warnings": self.warnings}
 
     def json_text(self) -> str:
-        from bench.analysis.pipeline import finite_or_none
-
         return json.dumps(finite_or_none(self.to_json()), indent=2, allow_nan=False)
 
 
@@ -65,7 +70,6 @@ def is_static_recording(path: str | Path) -> bool:
     import csv
     import gzip
 
-    from bench.recording import MAX_BYTES, REQUIRED
 
     p = Path(path)
     if not p.is_file() or p.name == "run.sqlite" or p.stat().st_size > MAX_BYTES:
@@ -97,11 +101,6 @@ def is_static_recording(path: str | Path) -> bool:
 
 def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResult:
     """Bias against DUT temperature (weighted least squares over the dwells) and noise of a static recording."""
-    from bench.analysis.dwells import dwells_from_recording
-    from bench.analysis.lsq import FitError, fit, poly_basis
-    from bench.fixture import choose_dut, recording_duts
-    from bench.recording import read_csv
-
     rec = read_csv(path)
     slot = choose_dut(path, recording_duts(rec), dut)
     rec = rec.for_dut(slot.channel)
@@ -139,7 +138,6 @@ def _noise(rec, stats) -> dict:
     """Per-sample standard deviation, white-noise density and the Allan deviation over the dwells."""
     import allantools
 
-    from bench.analysis.allan import read_arw
 
     fs = float(rec.sample_rate_hz or 0.0)
     std = float(np.median([s.std_mv for s in stats]))
@@ -172,7 +170,6 @@ def print_static(result: StaticResult, console) -> None:
     """The static analysis for a person, and what it cannot determine."""
     from rich.table import Table
 
-    from bench.terminal import labelled
 
     temps = [d.temp_c for d in result.dwells]
     console.print(labelled("static recording", "bold", f"{result.source} (DUT {result.dut}): no commanded rates; "

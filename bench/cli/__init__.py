@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from bench import __version__
-from bench.errors import BenchError, InputError
+from bench.core.errors import BenchError, InputError
 from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, error, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
 from bench.cli import analyse, importer, inspect, lot, run, runs, serve
 
@@ -26,7 +26,7 @@ class BenchParser(argparse.ArgumentParser):
     def error(self, message: str):
         import re
 
-        from bench.schema import did_you_mean
+        from bench.core.schema import did_you_mean
 
         m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
         if m:
@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
 def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
     """Parse the command line; an unknown option is refused by its subcommand, with a "did you mean",
     and so is an option given an empty value (``--name ""``, ``--lot ""``): it was never its default."""
-    from bench.schema import did_you_mean
+    from bench.core.schema import did_you_mean
 
     args, extra = parser.parse_known_args(argv)
     sub = parser.subcommands[args.command]
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         error(exc)
         code = exc.exit_code
     except sqlite3.DatabaseError as exc:  # a store damaged, full or read-only under a running command
-        from bench.store import store_error
+        from bench.data.store import store_error
 
         where = getattr(args, "run", None) or getattr(args, "input", None) or getattr(args, "runs", None) or "run store"
         error(store_error(Path(where), exc))
@@ -148,7 +148,7 @@ def resolve_run_argument(args: argparse.Namespace) -> None:
 def _unsafe_alarm(args, code: int) -> int:
     """A run left not verified safe is an alarm on every command that touches it: exit 3, whatever the
     command's own outcome (a `bench resume` refused while the guardian holds the run is still the alarm)."""
-    from bench.guardian import run_alarm
+    from bench.control.guardian import run_alarm
 
     for attr in ("run", "input"):
         target = getattr(args, attr, None)

@@ -7,14 +7,14 @@ from pathlib import Path
 
 from rich.text import Text
 
-from bench.errors import InputError, Place
+from bench.core.errors import InputError, Place
 from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out, warning
-from bench.fixture import dut_all_option, dut_option
+from bench.data.fixture import dut_all_option, dut_option
 
 
 def cmd_fit(args) -> int:
     from bench.analysis.pipeline import analyse, print_fit
-    from bench.outputs import Output, atomic_write_text, check_outputs
+    from bench.data.outputs import Output, atomic_write_text, check_outputs
 
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header),
                                               ("--coefficients", args.coefficients)) if p]
@@ -54,7 +54,7 @@ def fit_static(args, outputs) -> int:
 
     Firmware outputs need a scale factor: asked for, they are refused (exit 2) and nothing is written."""
     from bench.analysis.static import NOT_DETERMINED, analyse_static, print_static
-    from bench.outputs import atomic_write_text
+    from bench.data.outputs import atomic_write_text
 
     for option in ("header", "coefficients"):
         if getattr(args, option, None):
@@ -112,7 +112,7 @@ def label(option: str, max_len: int = 64):
 
 def spec_option(args):
     """The ``--spec`` file's limits, validated (exit 2 naming file, line and key), or None."""
-    from bench.spec import load_spec
+    from bench.config.spec import load_spec
 
     return load_spec(args.spec) if getattr(args, "spec", None) else None
 
@@ -146,7 +146,7 @@ def diagnosis_figures(outdir: Path) -> list[str]:
 
 def cmd_report(args) -> int:
     from bench.analysis.pipeline import analyse
-    from bench.outputs import Output, check_outputs
+    from bench.data.outputs import Output, check_outputs
     from reports.render import write_report
 
     diagnose = getattr(args, "diagnose", False)
@@ -167,7 +167,7 @@ def cmd_report(args) -> int:
     diagnosis = None
     if diagnose:
         from bench.diagnosis.diagnose import diagnose_recording
-        from bench.fixture import dut_recording
+        from bench.data.fixture import dut_recording
 
         rec, slot = dut_recording(args.input, args.dut)  # the DUT fitted (a run store read for it alone)
         diagnosis = diagnose_recording(rec, None, slot.channel)
@@ -181,13 +181,13 @@ def cmd_report(args) -> int:
 
 def input_duts(path: str | Path) -> list:
     """The DUTs of a run store or recording CSV (one for a summary table, or an input refused later)."""
-    from bench.fixture import recording_duts, store_duts
+    from bench.data.fixture import recording_duts, store_duts
 
     p = Path(path)
     if p.name == "run.sqlite" and p.is_file():
         p = p.parent
     if p.is_dir():
-        from bench.store import RunStore
+        from bench.data.store import RunStore
 
         store = RunStore.open(p, readonly=True, complete=True)
         try:
@@ -197,7 +197,7 @@ def input_duts(path: str | Path) -> list:
             store.close()
     if p.is_file() and p.suffix in (".csv", ".gz"):
         from bench.analysis.pipeline import SUMMARY_KINDS, read_header
-        from bench.recording import read_csv
+        from bench.data.recording import read_csv
 
         if tuple(read_header(p)) not in SUMMARY_KINDS:
             return recording_duts(read_csv(p))
@@ -230,7 +230,7 @@ def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, di
     diagnosis = None
     if diagnose:
         from bench.diagnosis.diagnose import diagnose_recording
-        from bench.fixture import dut_recording
+        from bench.data.fixture import dut_recording
 
         rec, slot = dut_recording(input_path, channel)
         diagnosis = diagnose_recording(rec, None, slot.channel)
@@ -268,7 +268,7 @@ def report_lot(args, duts: list) -> int:
     import shutil
     from concurrent.futures import ProcessPoolExecutor
 
-    from bench.outputs import Output, check_outputs
+    from bench.data.outputs import Output, check_outputs
     from reports.lot import LOT_FILES, write_lot_report
     import reports.render  # noqa: F401  (imported before the workers fork: they start warm)
 
@@ -329,9 +329,9 @@ def report_lot(args, duts: list) -> int:
 def cmd_diagnose(args) -> int:
     from bench.diagnosis.diagnose import diagnose_recording, load_model, save_model_text
     from bench.diagnosis.many import split_by_dut
-    from bench.fixture import ALL, duts_recording
+    from bench.data.fixture import ALL, duts_recording
     from bench.diagnosis.summary import print_diagnosis
-    from bench.outputs import Output, atomic_write_text, check_outputs
+    from bench.data.outputs import Output, atomic_write_text, check_outputs
 
     every = args.dut == ALL
     for option, value in (("--report", args.report), ("--save-model", args.save_model)):

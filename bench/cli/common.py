@@ -7,12 +7,12 @@ import math
 import os
 import sys
 
-from bench.errors import InputError
-from bench.terminal import labelled, plain_console
+from bench.core.errors import InputError
+from bench.core.terminal import labelled, plain_console
 
 
 EXIT_OK = 0
-EXIT_UNSAFE = 3  # the run's hardware is not verified safe (bench/guardian.py)
+EXIT_UNSAFE = 3  # the run's hardware is not verified safe (bench/control/guardian.py)
 EXIT_ABORTED = 4
 EXIT_FAILED = 5
 
@@ -33,7 +33,7 @@ def _write_escaped(stream, text: str) -> int:
     try:
         return stream.write(text)
     except UnicodeEncodeError:
-        from bench.outputs import utf8
+        from bench.data.outputs import utf8
 
         encoding = getattr(stream, "encoding", None) or "utf-8"
         return stream.write(utf8(text).decode("utf-8").encode(encoding, "backslashreplace").decode(encoding))
@@ -79,7 +79,7 @@ class PipeSafeStdout:
         return getattr(sys.stdout, name)
 
 
-# user text (names, paths, keys, messages) is printed as written: no markup, no emoji codes (bench/terminal.py)
+# user text (names, paths, keys, messages) is printed as written: no markup, no emoji codes (bench/core/terminal.py)
 console = plain_console(file=EscapingStderr(), stderr=True)
 out = plain_console(file=PipeSafeStdout())
 
@@ -95,9 +95,9 @@ def warning(message: object, label: str = "warning:", style: str = "bold red") -
 
 
 def run_name(name: str) -> str:
-    """A run name given on the command line is used as is or refused: never a path (``bench.names``, the
+    """A run name given on the command line is used as is or refused: never a path (``bench.core.names``, the
     rule a procedure's name follows too)."""
-    from bench.names import RUN_NAME_RULE, run_name_problem
+    from bench.core.names import RUN_NAME_RULE, run_name_problem
 
     problem = run_name_problem(name)
     if problem:
@@ -244,7 +244,7 @@ def resolve_run(text: str, runs: str | os.PathLike = DEFAULT_RUNS, option: str =
         shown = ", ".join(matches[:8]) + (f" and {len(matches) - 8} more" if len(matches) > 8 else "")
         raise InputError(text, option, f"{len(matches)} runs in {runs_dir}/: {shown}", "the full name (or a path) of one run",
                          "ambiguous run name")
-    from bench.schema import did_you_mean
+    from bench.core.schema import did_you_mean
 
     where = f"{runs_dir}/ holds no runs" if not names else f"runs in {runs_dir}/: `bench runs {runs_dir}` lists them"
     raise InputError(text, option, f"nothing; tried {tried}", f"an existing run store or file ({where})",

@@ -8,9 +8,9 @@ from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, console
 
 
 def cmd_import(args) -> int:
-    from bench.importer import import_recording, load_mapping, resolve_log
-    from bench.outputs import Output, check_outputs
-    from bench.recording import Recording, write_csv
+    from bench.data.importer import import_recording, load_mapping, resolve_log
+    from bench.data.outputs import Output, check_outputs
+    from bench.data.recording import Recording, write_csv
 
     target = Path(args.output)
     mapping = load_mapping(args.map)

@@ -13,16 +13,16 @@ from rich.table import Table
 from rich.text import Text
 import yaml
 
-from bench.errors import BenchError, InputError
+from bench.core.errors import BenchError, InputError
 from bench.cli.common import (EXIT_OK, MAX_SEED, OVERWRITE_HELP, TIME_SCALE_RANGE, add_command, add_fault_option,
                               add_run_argument, console, error, number, out)
 from bench.cli.run import start_sim
-from bench.runsummary import format_duration, format_mb, format_time, iso_time
+from bench.control.runsummary import format_duration, format_mb, format_time, iso_time
 
 
 def cmd_status(args) -> int:
-    from bench.runsummary import read_store
-    from bench.store import INTACT, RunStore
+    from bench.control.runsummary import read_store
+    from bench.data.store import INTACT, RunStore
 
     store = RunStore.open(args.run, readonly=True, complete=True)
     try:
@@ -100,9 +100,9 @@ def _print_status(run, info: dict) -> None:
 
 
 def cmd_export(args) -> int:
-    from bench.outputs import Output, check_outputs
-    from bench.recording import recording_from_store, write_csv
-    from bench.store import RunStore
+    from bench.data.outputs import Output, check_outputs
+    from bench.data.recording import recording_from_store, write_csv
+    from bench.data.store import RunStore
 
     wanted = [Output(o, Path(p)) for o, p in (("--csv", args.csv), ("--parquet", args.parquet)) if p]
     if not wanted:
@@ -132,8 +132,8 @@ def cmd_export(args) -> int:
 
 
 def cmd_sim(args) -> int:
-    from bench.clock import WallClock
-    from bench.outputs import Output, atomic_write_text, check_outputs
+    from bench.core.clock import WallClock
+    from bench.data.outputs import Output, atomic_write_text, check_outputs
 
     wanted = [Output(o, Path(p)) for o, p in (("--write-bench", args.write_bench), ("--state-file", args.state_file)) if p]
     outputs = check_outputs(wanted, [args.sim_config] if args.sim_config else [], args.overwrite)
@@ -190,7 +190,7 @@ def _with_simulator_record(bench: dict) -> dict:
     """A bench config written by `bench sim` names this process: its pty paths are valid only while it runs."""
     import socket
 
-    from bench.runlock import process_start_ticks
+    from bench.data.runlock import process_start_ticks
 
     return {**bench, "simulator": {"pid": os.getpid(), "host": socket.gethostname(),
                                    "start_ticks": process_start_ticks(os.getpid()),
@@ -199,7 +199,7 @@ def _with_simulator_record(bench: dict) -> dict:
 
 def _daq_address(bench: dict) -> str:
     """Where the DAQ (and, if it is a separate instrument, the DUT power) is: port or VISA resources."""
-    from bench.benchconfig import instrument_choice
+    from bench.config.benchconfig import instrument_choice
 
     choice = instrument_choice(bench)
     address = choice.scanner.resource if choice.scanner is not None else str(bench["daq"]["port"])
@@ -209,9 +209,9 @@ def _daq_address(bench: dict) -> str:
 def cmd_check(args) -> int:
     """Check the ports, then open and identify each instrument (read-only first), read its state, and
     check every value the chamber will be written against its registers."""
-    from bench.benchconfig import load_bench
-    from bench.instrumentlock import lock_bench
-    from bench.instruments import check_ports
+    from bench.config.benchconfig import load_bench
+    from bench.control.instrumentlock import lock_bench
+    from bench.control.instruments import check_ports
 
     bench = load_bench(args.bench)
     check_ports(bench, args.bench)  # a stale simulator's ptys or someone's terminal: refused, nothing sent
@@ -221,8 +221,8 @@ def cmd_check(args) -> int:
 
 def _check_instruments(args, bench: dict) -> int:
     """The body of `bench check`, with the bench's instrument locks held."""
-    from bench.benchconfig import check_chamber_writes
-    from bench.instruments import open_identified
+    from bench.config.benchconfig import check_chamber_writes
+    from bench.control.instruments import open_identified
 
     t = Table(title=f"bench check: {args.bench}")
     for c in ("instrument", "address", "identity", "state"):

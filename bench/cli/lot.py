@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.errors import InputError, Place
+from bench.core.errors import InputError, Place
 from bench.cli.common import DEFAULT_RUNS, EXIT_FAILED, EXIT_OK, OVERWRITE_HELP, add_command, console, error, number, resolve_run
 
 MAX_WORKERS = 256
@@ -13,7 +13,7 @@ MAX_WORKERS = 256
 
 def _serial(text: str) -> tuple[int, str]:
     """``--serial CH=SERIAL``: a DUT channel and its serial."""
-    from bench.procedure import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
+    from bench.config.procedure import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
 
     ch, sep, serial = text.partition("=")
     if not sep or not ch.strip().isdigit() or not 1 <= int(ch) <= MAX_CHANNELS or not SERIAL_RE.match(serial):
@@ -52,7 +52,7 @@ def cmd_add(args) -> int:
 
 def cmd_report(args) -> int:
     from bench.lot.report import REPORT_FILES, write_lot_report
-    from bench.outputs import Output, check_outputs
+    from bench.data.outputs import Output, check_outputs
 
     outdir = Path(args.output)
     outputs = check_outputs([Output("-o/--output", outdir, REPORT_FILES)], [args.db] + ([args.bench] if args.bench else []),
@@ -63,7 +63,7 @@ def cmd_report(args) -> int:
 
         reference = check_label(args.reference, "--reference")
     elif args.bench:
-        from bench.benchconfig import load_bench
+        from bench.config.benchconfig import load_bench
 
         reference = load_bench(args.bench).get("reference_dut")
     paths = write_lot_report(args.db, outdir, reference)

@@ -15,24 +15,25 @@ from typing import Callable
 
 from rich.table import Table
 
-from bench.errors import BenchError, InputError
-from bench.runsummary import format_mb
-from bench.states import EventKind, RunStatus
+from bench.core.errors import BenchError, InputError
+from bench.control.runsummary import format_mb
+from bench.core.states import EventKind, RunStatus
 from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name
 
 
 def cmd_plan(args) -> int:
-    from bench.benchconfig import default_limits, load_bench
-    from bench.estimate import estimate
-    from bench.procedure import check_against_bench, load_procedure
-    from bench.steps import describe
+    from bench.config.benchconfig import default_limits, load_bench
+    from bench.control.estimate import estimate
+    from bench.config.procedure import load_procedure
+    from bench.config.benchconfig import check_against_bench
+    from bench.control.steps import describe
 
     plan = load_procedure(args.procedure)
     if args.bench:
         bench = load_bench(args.bench)
     elif args.sim_config:
-        from bench.benchconfig import bench_from_dict
-        from bench.simconfig import bench_limits, load_sim_config
+        from bench.config.benchconfig import bench_from_dict
+        from bench.config.simconfig import bench_limits, load_sim_config
 
         bench = bench_from_dict(_merge({"chamber": {"transport": "tcp", "port": 502}, "rate_table": {"port": "loop://"},
                                         "daq": {"port": "loop://"}}, bench_limits(load_sim_config(args.sim_config))))
@@ -88,7 +89,7 @@ def _plan_separability(args, plan) -> int:
     """How well the planned schedule separates every pair of library effects, and the smallest detected
     amplitude of each (docs/effects.md, "Experiment design")."""
     from bench.diagnosis.separability import planned_problem, separability
-    from bench.simconfig import load_sim_config
+    from bench.config.simconfig import load_sim_config
 
     sim = load_sim_config(args.sim_config) if args.sim_config else None
     result = {"procedure": plan.name, "file": args.procedure,
@@ -207,7 +208,7 @@ class Interrupted(BenchError):
 
 
 def _display(args, title: str, virtual: bool):
-    from bench.display import JsonDisplay, QuietDisplay, RichDisplay
+    from bench.cli.display import JsonDisplay, QuietDisplay, RichDisplay
 
     if getattr(args, "json", False):
         return JsonDisplay()
@@ -219,10 +220,10 @@ def _display(args, title: str, virtual: bool):
 def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Signals | None = None,
              identified: Callable[[], None] | None = None) -> int:
     """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are accepted."""
-    from bench.display import RichDisplay, ending_lines, run_counts
-    from bench.runsummary import ending_event
-    from bench.engine import Engine
-    from bench.instruments import check_same_instruments, open_instruments
+    from bench.cli.display import RichDisplay, ending_lines, run_counts
+    from bench.control.runsummary import ending_event
+    from bench.control.engine import Engine
+    from bench.control.instruments import check_same_instruments, open_instruments
 
     engine = None
     faults_before = []
@@ -246,7 +247,7 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
         raise
     try:
         if sim is None and not getattr(args, "no_guard", False):
-            from bench.guardian import spawn
+            from bench.control.guardian import spawn
 
             guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock,
                              instrument_locks=instruments.locks)
@@ -297,8 +298,8 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
 
 
 def _run_counts(store, instruments) -> dict:
-    """The run's counts (``bench.display.run_counts``, all segments) and this segment's DAQ stream errors."""
-    from bench.display import run_counts
+    """The run's counts (``bench.cli.display.run_counts``, all segments) and this segment's DAQ stream errors."""
+    from bench.cli.display import run_counts
 
     c = run_counts(store)
     stats = instruments.daq.parse_stats
@@ -316,8 +317,8 @@ def _exit_code(status: RunStatus) -> int:
 
 def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None, channels=None):
     """The simulated bench of a sim config; its DAQ box has the config's ``daq.channels``, else ``channels``."""
-    from bench.simconfig import load_sim_config
-    from drivers.simbench import SimulatedBench
+    from bench.config.simconfig import load_sim_config
+    from bench.sim.simbench import SimulatedBench
 
     cfg = load_sim_config(sim_config_path)
     if cfg.daq_channels is None and channels is not None:
@@ -328,7 +329,7 @@ def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=N
         cfg.faults["setups"] = list(cfg.faults.get("setups") or []) + list(fault_setups)
     if fault_rate:
         cfg.faults["random_rate_per_h"] = fault_rate
-    from bench.schema import did_you_mean
+    from bench.core.schema import did_you_mean
     from drivers.faults import NAMED_SETUPS
 
     for name in cfg.faults.get("setups") or []:
@@ -346,10 +347,11 @@ def cmd_run(args) -> int:
 
 
 def _cmd_run(args, signals: _Signals) -> int:
-    from bench.benchconfig import bench_from_dict, load_bench
-    from bench.clock import WallClock, dry_run_clock
-    from bench.procedure import check_against_bench, load_procedure
-    from bench.store import RunStore
+    from bench.config.benchconfig import bench_from_dict, load_bench
+    from bench.core.clock import WallClock, dry_run_clock
+    from bench.config.procedure import load_procedure
+    from bench.config.benchconfig import check_against_bench
+    from bench.data.store import RunStore
 
     if bool(args.sim) == bool(args.bench):
         raise InputError("command line", "--sim/--bench", "both" if args.sim else "neither",
@@ -363,7 +365,7 @@ def _cmd_run(args, signals: _Signals) -> int:
     runs = Path(args.runs)
     name = run_name(args.name) if args.name is not None else _default_run_name(runs, plan.name)
     run_dir = runs / name
-    from bench.outputs import check_run_dir
+    from bench.data.outputs import check_run_dir
 
     check_run_dir(run_dir)
     replacing = args.name is not None and run_dir.exists()  # a default name taken meanwhile moves on to a free suffix
@@ -371,10 +373,10 @@ def _cmd_run(args, signals: _Signals) -> int:
         if not args.replace:
             raise InputError(str(run_dir), "--name", name, "a new run name, or --replace", "run directory exists")
         if (run_dir / "run.lock").exists():
-            from bench.runlock import RunLock
+            from bench.data.runlock import RunLock
 
             RunLock.acquire(run_dir, "run --replace", guardian_wait_s=0.0).release()  # refused while it is driven
-        from bench.store import check_replaceable
+        from bench.data.store import check_replaceable
 
         check_replaceable(run_dir)  # deleted just before the new store is created, once all else is valid
     sim = None
@@ -390,7 +392,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         clock = WallClock(speed=args.time_scale or 1.0)
         bench = bench_file
     if replacing and run_dir.exists():  # only what --replace was checked for; never a directory made since
-        from bench.store import remove_run_store
+        from bench.data.store import remove_run_store
 
         remove_run_store(run_dir)
     signals.check("while the run was being prepared")
@@ -428,7 +430,7 @@ def lock_new_run(run_dir: Path, default_name: bool = False) -> tuple:
 
     A default name taken meanwhile by another `bench run` (two started in the same second) moves on
     to the next free suffix; a name the user gave is refused instead."""
-    from bench.runlock import RunLock
+    from bench.data.runlock import RunLock
 
     base = run_dir
     for n in range(2, 2 + MAX_NAME_SUFFIX):
@@ -474,7 +476,7 @@ def _refuse_sim_options(args) -> None:
 def _lock_run(store):
     """Take the lock of an existing run (RunLocked, exit 2, if another controller drives it); a stale
     record left by a killed holder is logged and ignored."""
-    from bench.runlock import RunLock
+    from bench.data.runlock import RunLock
 
     lock = RunLock.acquire(store.dir, "resume")
     stale = lock.stale_text()
@@ -552,13 +554,13 @@ def cmd_resume(args) -> int:
 
 
 def _cmd_resume(args, signals: _Signals) -> int:
-    from bench.benchconfig import bench_from_dict
-    from bench.clock import WallClock, dry_run_clock
-    from bench.procedure import compile_procedure
-    from bench.schema import load_yaml
-    from bench.simconfig import sim_config_from_dict
-    from bench.store import RunStore
-    from drivers.simbench import SimulatedBench
+    from bench.config.benchconfig import bench_from_dict
+    from bench.core.clock import WallClock, dry_run_clock
+    from bench.config.procedure import compile_procedure
+    from bench.core.schema import load_yaml
+    from bench.config.simconfig import sim_config_from_dict
+    from bench.data.store import RunStore
+    from bench.sim.simbench import SimulatedBench
 
     store = RunStore.open(args.run, complete=True)
     sim = lock = None
@@ -617,7 +619,7 @@ SIM_RESUME_NEEDS = ("sim_config", "seed")
 def _refuse_half_created(store) -> None:
     """A store whose `bench run` stopped while creating it (a full disk) lacks what a resume needs: refused,
     exit 2, naming what is missing and saying the run is ``not_started``, before the store is touched."""
-    from bench.store import observed_status
+    from bench.data.store import observed_status
 
     meta = store.all_meta()
     needs = RESUME_NEEDS + (SIM_RESUME_NEEDS if meta.get("mode") == "sim" else ())
@@ -647,8 +649,8 @@ def _replacement_bench(path: str, old: dict, plan) -> dict:
     Ports and addresses may change; the register map and the limits the run was planned against
     may not (the procedure is re-checked against the new limits, and a different map is refused).
     """
-    from bench.benchconfig import load_bench
-    from bench.procedure import check_against_bench
+    from bench.config.benchconfig import load_bench
+    from bench.config.benchconfig import check_against_bench
 
     new = load_bench(path)
     if new["chamber"]["map"] != old["chamber"]["map"]:

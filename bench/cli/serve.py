@@ -8,9 +8,9 @@ import signal
 import sys
 from pathlib import Path
 
-from bench.errors import InputError
+from bench.core.errors import InputError
 from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, console, number
-from bench.serve import is_loopback
+from bench.serve.access import is_loopback
 
 TOKEN_ENV = "BENCH_SERVE_TOKEN"
 MIN_TOKEN_BITS = 128
@@ -31,10 +31,10 @@ def token_bits(token: str) -> float:
 def access_token(token_file: str | None) -> str | None:
     """The access token from ``--token-file`` or $BENCH_SERVE_TOKEN (None if neither); a weak one is refused."""
     if token_file:
-        from bench.inputs import decode_utf8, read_bounded
+        from bench.core.inputs import decode_utf8, read_bounded
 
         where = token_file
-        try:  # a regular file, read bounded: /dev/zero never ends, a FIFO blocks (bench/inputs.py, rule 1)
+        try:  # a regular file, read bounded: /dev/zero never ends, a FIFO blocks (bench/core/inputs.py, rule 1)
             text = decode_utf8(read_bounded(token_file, "text file holding the access token", TOKEN_FILE_LIMIT),
                                token_file).strip()
         except InputError as exc:

@@ -25,9 +25,9 @@ import numpy as np
 from scipy.signal import lfilter
 
 from bench.analysis.dwells import csv_settle_s
-from bench.errors import InputError, Place
-from bench.physics import GyroContext
-from bench.recording import Recording
+from bench.core.errors import InputError, Place
+from bench.physics.model import GyroContext
+from bench.data.recording import Recording
 
 POWER_GAP_S = 10.0
 BLOCK_S = 10.0

@@ -25,9 +25,9 @@ from bench.diagnosis.selection import (CONFOUND_MARGIN, DELTA_BIC, DETERMINISTIC
                                        Fit, Problem, amplitude_names, swap_and_confound, effect_block_cols, eliminate,
                                        forward_select, gyro_from_baseline, make_candidate, rms, shape_uncertainty,
                                        verdict)
-from bench.effects import EFFECTS
-from bench.errors import InputError, Place
-from bench.recording import Recording
+from bench.physics.effects import EFFECTS
+from bench.core.errors import InputError, Place
+from bench.data.recording import Recording
 
 WARM_EXCLUDE_S = 1200.0  # dwells this soon after power-on are left out of the noise test
 
@@ -83,8 +83,8 @@ def _separating(group: list[str]) -> list[dict]:
 
 def load_input(path: str | Path) -> Recording:
     """A run store directory or a recording CSV (.csv or .csv.gz)."""
-    from bench.recording import read_csv, recording_from_store
-    from bench.store import RunStore
+    from bench.data.recording import read_csv, recording_from_store
+    from bench.data.store import RunStore
 
     p = Path(path)
     if p.is_dir():
@@ -514,7 +514,7 @@ def augmented_sim_config(result: dict, model: dict | None) -> dict:
 
 def load_model(path: str | Path) -> dict:
     """A sim config (the baseline physics for ``--model``) as a plain mapping."""
-    from bench.simconfig import load_sim_config
+    from bench.config.simconfig import load_sim_config
 
     return load_sim_config(path).to_dict()
 
@@ -535,9 +535,9 @@ def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | 
     """Diagnose a run store or recording CSV against the paper model or the sim config ``model``.
 
     ``dut``: a channel or serial (None: the only DUT; several are refused, exit 2), or ``"all"`` for a list
-    of every DUT's result. The input is read once (`bench.fixture.duts_recording`) and split by DUT once."""
+    of every DUT's result. The input is read once (`bench.data.fixture.duts_recording`) and split by DUT once."""
     from bench.diagnosis.many import split_by_dut
-    from bench.fixture import ALL, duts_recording
+    from bench.data.fixture import ALL, duts_recording
 
     model_dict = load_model(model) if model is not None else None
     rec, slots = duts_recording(path, dut)

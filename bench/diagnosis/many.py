@@ -1,6 +1,6 @@
 """Many DUTs of one recording: read once, split once, each DUT diagnosed (in worker processes).
 
-The recording is read once (`bench.fixture.duts_recording`) and split by DUT once (`split_by_dut`:
+The recording is read once (`bench.data.fixture.duts_recording`) and split by DUT once (`split_by_dut`:
 the rows of a DUT are one contiguous run when the recording is sorted by DUT, as a run store's and
 `bench export`'s are, so each DUT's columns are views, not copies). The DUTs are then diagnosed in
 processes forked from the one that holds the recording, so no worker reads or receives it again.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.recording import Recording
+from bench.data.recording import Recording
 
 _SHARED: dict = {}  # set in the parent before the workers fork: {"parts": {channel: Recording}, "model": ...}
 

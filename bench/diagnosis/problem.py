@@ -1,7 +1,7 @@
 """The diagnosis' regression problem: block means, the baseline, candidate terms and their likelihood.
 
 The baseline is the paper's model, V = Σ d_ij Ω^(i+1) T^j + V0 (eq. 1 with eq. 13), refitted with
-every candidate. A candidate is one form of an effect (``bench.effects``) with its shape fixed:
+every candidate. A candidate is one form of an effect (``bench.physics.effects``) with its shape fixed:
 block-mean columns whose amplitudes are fitted linearly. Every model is scored by one likelihood,
 that of the recording's noise model (``bench.diagnosis.gls``): white and correlated noise within
 dwells, and a random walk between them whose variance each model's fit maximises over.
@@ -22,7 +22,7 @@ from scipy import stats
 from bench.diagnosis.data import DiagnosisData
 from bench.diagnosis.gls import NoiseCovariance
 from bench.diagnosis.noise import NoiseModel
-from bench.physics import GyroParams
+from bench.physics.model import GyroParams
 
 K_FOLDS = 5
 

@@ -9,7 +9,7 @@ import numpy as np
 from scipy import optimize
 
 from bench.diagnosis.problem import Candidate, Fit, Problem, Projector
-from bench.effects import EFFECTS, Effect, Form
+from bench.physics.effects import EFFECTS, Effect, Form
 
 
 # --- candidate columns --------------------------------------------------------------------------

@@ -33,7 +33,7 @@ from bench.diagnosis.problem import (Candidate, Fit, Problem, Projector, baselin
                                      heldout_schemes, rms)
 from bench.diagnosis.search import (amplitude_names, best_candidate, effect_block_cols, form_candidates,  # noqa: F401
                                     make_candidate, shape_uncertainty)
-from bench.effects import EFFECTS
+from bench.physics.effects import EFFECTS
 
 DELTA_BIC = -10.0  # "very strong" evidence (Kass & Raftery): a likelihood ratio of e⁵ ≈ 150 after the penalty
 CONFOUND_MARGIN = 10.0  # models this close in BIC are not told apart: the weaker keeps ≥ e⁻⁵ ≈ 0.7 % weight

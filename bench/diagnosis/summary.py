@@ -104,7 +104,7 @@ def print_diagnosis(result: dict, console: Console) -> None:
 
 def markdown(result: dict) -> str:
     """``sections`` as Markdown: every cell and note shown as written (never read as HTML)."""
-    from reports import md_cell, md_text
+    from bench.core.markdown import md_cell, md_text
 
     lines = []
     for title, rows, notes in sections(result):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.diagnosis.locate import where_text
-from bench.physics import scale_factor
+from bench.physics.model import scale_factor
 
 # what each effect is, in a few plain words (the library's `physics` says why)
 PLAIN = {

@@ -19,8 +19,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable
 
-from bench.errors import InputError, Place
-from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome
+from bench.core.errors import InputError, Place
+from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run
+from bench.data.store import STORE_FILE
+from bench.lot.work import analyse_run, analysis_version
 
 SCHEMA_VERSION = 1
 DUCKDB_MAGIC = b"DUCK"  # at offset 8 of every DuckDB database file
@@ -70,8 +72,6 @@ def _refuse(path: Path, found: str, message: str) -> InputError:
 
 def check_db_path(path: str | Path, create: bool) -> bool:
     """Refuse (exit 2) a path that is not a lot database (nor, with ``create``, a new file); True if it exists."""
-    from bench.store import STORE_FILE
-
     p = Path(path)
     if p.is_dir():
         raise _refuse(p, "a directory", "not a lot database")
@@ -265,9 +265,6 @@ def add_runs(db_path: str | Path, runs: Iterable[str | Path], lot: str | None = 
     A bad database path, a damaged store or a path that is not a run store is refused (exit 2)
     before the database is created or changed. Adding a run that is already there, unchanged,
     writes nothing."""
-    from bench.lot.records import RunTask, describe_run
-    from bench.lot.work import analyse_run, analysis_version
-
     runs = [str(r) for r in runs]
     check_db_path(db_path, create=True)
     described, seen = [], set()

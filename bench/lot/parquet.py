@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.errors import InputError, Place
-from bench.outputs import atomic_write_bytes, utf8
-from bench.recording import OPTIONAL, REQUIRED, Recording
+from bench.core.errors import InputError, Place
+from bench.data.outputs import atomic_write_bytes, utf8
+from bench.data.recording import OPTIONAL, REQUIRED, Recording
 
 INTEGER_COLUMNS = {"dut": "int8", "in_dwell": "int8", "raw_rate": "int32", "raw_temp": "int32", "step": "int32", "soak": "int8"}
 COMPRESSION = "zstd"

@@ -19,8 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from bench.errors import InputError, Place
+from bench.core.errors import InputError, Place
 from bench.lot.records import AnalysisKind, Outcome, RunOutcome, RunTask
+from bench.lot.db import LotDB
+from bench.lot.work import analyse_run, analysis_version
 
 BATCH = 50  # results committed together
 BATCH_S = 5.0  # or after this many seconds, whichever comes first
@@ -54,8 +56,6 @@ class Summary:
 
 def plan_tasks(db, kinds: tuple[AnalysisKind, ...], force: bool) -> tuple[list[RunTask], int]:
     """One task per run store with the analyses it still lacks at the current version; and how many are current."""
-    from bench.lot.work import analysis_version
-
     by_run: dict[str, list[dict]] = {}
     for r in db.dut_runs():
         by_run.setdefault(r["run_id"], []).append(r)
@@ -114,8 +114,6 @@ def reanalyse(db_path: str | Path, kinds: tuple[AnalysisKind, ...] = (AnalysisKi
 
     ``workers`` local processes (default: the machine's cores), or the Dask cluster at ``dask`` (or an
     open ``client``)."""
-    from bench.lot.db import LotDB
-
     t0 = time.perf_counter()
     summary = Summary()
     with LotDB.open(db_path) as db:
@@ -137,8 +135,6 @@ def reanalyse(db_path: str | Path, kinds: tuple[AnalysisKind, ...] = (AnalysisKi
             summary.where = f"{summary.workers} local worker process(es)"
         futures: list[cf.Future] = []
         try:
-            from bench.lot.work import analyse_run
-
             futures = [executor.submit(analyse_run, t) for t in tasks]
             pending: list[RunOutcome] = []
             last = time.monotonic()

@@ -16,7 +16,11 @@ from datetime import datetime, timezone
 from enum import StrEnum
 from pathlib import Path
 
-from bench.errors import InputError, Place
+from bench.core.errors import InputError, Place
+from bench.config.procedure import SERIAL_RE, SERIAL_RULE, compile_procedure
+from bench.core.schema import load_yaml
+from bench.data.fixture import store_duts
+from bench.data.store import RunStore, STORE_FILE, observed_status, store_error
 
 
 class AnalysisKind(StrEnum):
@@ -37,8 +41,6 @@ class Outcome(StrEnum):
 
 def check_label(text: str, option: str) -> str:
     """A DUT serial or a lot name: the serial-number rule of the procedure format, refused otherwise (exit 2)."""
-    from bench.procedure import SERIAL_RE, SERIAL_RULE
-
     if not SERIAL_RE.match(text):
         raise InputError(Place(option), option, repr(text), SERIAL_RULE, "not a usable serial or lot name")
     return text
@@ -55,8 +57,8 @@ class Coefficient:
 
 @dataclass(frozen=True)
 class Result:
-    """One acceptance measurement (``bench.spec.Measurement``) as stored: ``low``/``high`` None where open;
-    ``outcome`` a ``bench.spec.Outcome`` value (PASS, FAIL, NOT MEASURED, NO LIMIT)."""
+    """One acceptance measurement (``bench.config.spec.Measurement``) as stored: ``low``/``high`` None where open;
+    ``outcome`` a ``bench.config.spec.Outcome`` value (PASS, FAIL, NOT MEASURED, NO LIMIT)."""
 
     name: str
     value: float | None
@@ -113,7 +115,7 @@ class Analysis:
     error: str | None = None
     coefficients: list[Coefficient] = field(default_factory=list)
     results: list[Result] = field(default_factory=list)
-    verdict: str | None = None  # bench.spec verdict: PASS, FAIL or NOT MEASURED; None when nothing was judged
+    verdict: str | None = None  # bench.config.spec verdict: PASS, FAIL or NOT MEASURED; None when nothing was judged
     mismatch: bool | None = None
     findings: list[Finding] = field(default_factory=list)
 
@@ -151,8 +153,6 @@ def _utc(t: float | None) -> datetime | None:
 
 def open_run(path: str | Path):
     """Open a run store read-only, refusing what is not a complete run store (InputError, exit 2)."""
-    from bench.store import STORE_FILE, RunStore
-
     p = Path(path)
     if not p.exists():
         raise InputError(Place(str(p)), None, "no such file or directory", "a run directory written by `bench run`")
@@ -192,14 +192,8 @@ def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, st
 
     ``serials`` gives serials for channels the run itself names none for (a run recorded before the
     bench named its DUTs); a serial that contradicts the one the run recorded is refused."""
-    from bench.fixture import store_duts
-    from bench.procedure import compile_procedure
-    from bench.schema import load_yaml
-    from bench.store import observed_status
-
     import sqlite3
 
-    from bench.store import store_error
 
     store = open_run(path)
     try:

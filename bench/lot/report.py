@@ -22,9 +22,11 @@ import numpy as np
 
 from bench import __version__
 from bench.lot.spc import Chart, imr_chart
+from bench.data.outputs import atomic_write_text
+from bench.lot.db import LotDB
 
 REPORT_FILES = ("report.html", "lot.json")
-# a DUT-run's verdict (bench.spec) → its count; yield = PASS / all judged (a limit not measured is no pass)
+# a DUT-run's verdict (bench.config.spec) → its count; yield = PASS / all judged (a limit not measured is no pass)
 VERDICT_COUNTS = {"PASS": "passed", "FAIL": "failed", "NOT MEASURED": "not_measured"}
 NO_LOT = "(no lot)"
 
@@ -293,9 +295,6 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
 
 def write_lot_report(db_path: str | Path, outdir: Path, reference: str | None = None) -> list[Path]:
     """Read the lot database (read-only) and write ``report.html`` and ``lot.json`` into ``outdir``."""
-    from bench.lot.db import LotDB
-    from bench.outputs import atomic_write_text
-
     with LotDB.open(db_path, readonly=True) as db:
         rows = db.lot_rows()
     summary, draw = lot_summary(rows, reference)

@@ -18,7 +18,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from bench import __version__
-from bench.errors import InputError
+from bench.core.errors import InputError
 from bench.lot.records import (Analysis, AnalysisKind, Coefficient, Finding, Outcome, Result, RunOutcome, RunTask,
                                open_run, run_id_of, store_fingerprint)
 
@@ -65,9 +65,9 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
     out = Analysis(run_id, dut, kind, analysis_version(kind), _now(), fingerprint, Outcome.OK)
     try:
         if kind is AnalysisKind.FIT:
-            from bench.analysis.pipeline import analyse
+            from bench.analysis.pipeline import analyse  # lazy: a worker imports the analysis it runs (start-up time)
 
-            from bench.spec import Outcome as Judged
+            from bench.config.spec import Outcome as Judged  # lazy: with the analysis that judges
 
             result = analyse(path, dut=dut)  # judged against the run's own spec (its procedure's spec:), if any
             out.coefficients = fit_coefficients(result)
@@ -75,7 +75,7 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
                            for m in result.measurements]
             out.verdict = None if result.verdict is Judged.NO_LIMIT else result.verdict.value
         else:
-            from bench.diagnosis import diagnose_path
+            from bench.diagnosis import diagnose_path  # lazy: a worker imports the diagnosis it runs (start-up time)
 
             j = diagnose_path(path, dut=dut)["json"]
             out.mismatch = bool(j["mismatch"])

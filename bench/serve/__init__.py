@@ -8,21 +8,9 @@ bench PC. Flask is imported only when a dashboard is made, not by every ``bench`
 
 from __future__ import annotations
 
-import ipaddress
-
-
-def is_loopback(host: str) -> bool:
-    """True for an address only this machine reaches (127.0.0.0/8, ::1, ``localhost``)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve to anything
-
 
 def create_app(*args, **kwargs):
     """The Flask app (``bench.serve.app.create_app``)."""
-    from bench.serve.app import create_app as make
+    from bench.serve.app import create_app as make  # lazy: flask is imported only when a dashboard is made (start-up time)
 
     return make(*args, **kwargs)

@@ -1,7 +1,7 @@
 """The Flask application of ``bench serve``: pages, their JSON, the vendored plotting library, reports.
 
 Read-only by construction: every route is a GET that reads a run store through
-``bench.runsummary`` or a report file through ``ReportIndex``; no route writes. With an access
+``bench.control.runsummary`` or a report file through ``ReportIndex``; no route writes. With an access
 token, every request must carry it (``Authorization: Bearer``, the cookie set by a first
 ``?token=`` visit, or ``?token=`` itself).
 """
@@ -14,8 +14,8 @@ from pathlib import Path
 
 from flask import Flask, Response, abort, jsonify, redirect, render_template, request, send_file
 
-from bench.runsummary import is_run_dir
-from bench.serve import is_loopback
+from bench.control.runsummary import is_run_dir
+from bench.serve.access import is_loopback
 from bench.serve.data import ReportIndex, SummaryCache, run_json, runs_json
 
 TOKEN_COOKIE = "bench_serve_token"

@@ -1,6 +1,6 @@
 """What the dashboard's pages fetch: run summaries and one run's readings, events and reports, as JSON.
 
-Everything is read through ``bench.runsummary`` (``RunStore.open(readonly=True)``, one short read
+Everything is read through ``bench.control.runsummary`` (``RunStore.open(readonly=True)``, one short read
 per request, so a controller's checkpoints are not held back), and the reports are found by the
 ``source`` their ``fit.json`` / ``diagnosis.json`` name. Nothing here writes a file.
 """
@@ -15,7 +15,10 @@ import threading
 from pathlib import Path
 from urllib.parse import quote
 
-from bench.runsummary import RunSummary, list_runs, read_run
+from bench.control import runsummary
+from bench.control.runsummary import RunSummary, list_runs, read_run
+from bench.data.runlock import LOCK_FILE
+from bench.data.store import COMMITTED_FILE, STORE_FILE
 
 # the events shown as faults (and their recovery) next to the plots
 FAULT_KINDS = ("fault", "comm_loss", "comm_restored", "interlock", "interlock_clear", "error", "remeasure", "redo",
@@ -54,9 +57,6 @@ class SummaryCache:
 
     @staticmethod
     def _key(run_dir: Path) -> tuple:
-        from bench.runlock import LOCK_FILE
-        from bench.store import COMMITTED_FILE, STORE_FILE
-
         out = []
         for name in (STORE_FILE, STORE_FILE + "-wal", COMMITTED_FILE, LOCK_FILE):
             try:
@@ -68,14 +68,12 @@ class SummaryCache:
 
     def summary(self, run_dir: Path) -> RunSummary:
         """The summary of one run directory, from the cache while its files have not changed."""
-        from bench.runsummary import summarize
-
         key = self._key(run_dir)
         with self._lock:
             kept = self._kept.get(run_dir)
         if kept is not None and kept[0] == key and kept[1].status != "running":
             return kept[1]
-        s = summarize(run_dir)
+        s = runsummary.summarize(run_dir)
         with self._lock:
             self._kept[run_dir] = (key, s)
         return s

@@ -18,8 +18,8 @@ from typing import Callable
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
-from bench.clock import Clock
-from bench.errors import CommTimeout, InputError, InstrumentError, ProtocolError
+from bench.core.clock import Clock
+from bench.core.errors import CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.chamber.registermap import Register, RegisterMap, load_map
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)

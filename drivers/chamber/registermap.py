@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from bench.errors import InputError
-from bench.schema import F, ListOf, OneOf, Schema, load_validated
+from bench.core.errors import InputError
+from bench.core.schema import F, ListOf, OneOf, Schema, load_validated, validate
 
 MAPS_DIR = Path(__file__).parent / "maps"
 
@@ -155,7 +155,6 @@ def load_map(name_or_path: str) -> RegisterMap:
             known = ", ".join(sorted(p.stem for p in MAPS_DIR.glob("*.yaml")))
             raise InputError(name_or_path, "map", name_or_path, known, "unknown register map")
     data, doc = load_validated(path, MAP_SCHEMA, "register map")
-    from bench.schema import validate
 
     registers: dict[str, Register] = {}
     seen: dict[int, str] = {}

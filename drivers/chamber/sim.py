@@ -20,8 +20,8 @@ from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 from pymodbus.simulator import SimData, SimDevice
 from pymodbus.simulator.simutils import DataType
 
-from bench.clock import Clock
-from bench.physics import ThermalPlant
+from bench.core.clock import Clock
+from bench.physics.model import ThermalPlant
 from drivers.chamber.registermap import RegisterMap, load_map
 from drivers.ptyport import PtyBridge
 

@@ -24,8 +24,8 @@ from typing import Callable
 import numpy as np
 import serial
 
-from bench.errors import CommLost, CommTimeout, InstrumentError, ProtocolError
-from bench.physics import ADC_MAX, AdcSpec, TempSensorSpec
+from bench.core.errors import CommLost, CommTimeout, InstrumentError, ProtocolError
+from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
 from drivers.serialport import PORT_ERRORS, may_reopen
 

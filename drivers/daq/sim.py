@@ -13,10 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.clock import Clock
-from bench.physics import (AdcSpec, GyroContext, GyroParams, TempSensorSpec, ThermalPlant, TableDynamics,
-                           gyro_mean_mv, gyro_noise_mv, scale_factor)
-from bench.plant import PlantChannel, table_angle_deg
+from bench.core.clock import Clock
+from bench.physics.gyro import gyro_mean_mv, gyro_noise_mv
+from bench.physics.model import (AdcSpec, GyroContext, GyroParams, TempSensorSpec, ThermalPlant, TableDynamics,
+                                 scale_factor)
+from bench.physics.plant import PlantChannel, table_angle_deg
 from drivers.daq import protocol as P
 from drivers.ptyport import PtyEndpoint, serial_number
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
-from bench.errors import InputError, Place
-from bench.schema import Document, F, ListOf, OneOf, Schema, load_validated, validate
+from bench.core.errors import InputError, Place
+from bench.core.schema import Document, F, ListOf, OneOf, Schema, load_validated, validate
 
 MAPS_DIR = Path(__file__).parent / "maps"
 DEFAULT_MAP = "aerosmith"

@@ -16,7 +16,7 @@ from typing import Callable
 
 import serial
 
-from bench.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
+from bench.core.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.ratetable.commandmap import DEFAULT_MAP, CommandMap, ErrorStyle, load_command_map
 from drivers.serialport import PORT_ERRORS, may_reopen
 

@@ -12,8 +12,8 @@ from collections import deque
 
 import numpy as np
 
-from bench.clock import Clock
-from bench.physics import TableDynamics, TableParams
+from bench.core.clock import Clock
+from bench.physics.model import TableDynamics, TableParams
 from drivers.ptyport import PtyEndpoint, serial_number
 from drivers.ratetable.commandmap import DEFAULT_MAP, Command, CommandMap, ErrorStyle, load_command_map
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.physics import ADC_MAX
+from bench.physics.model import ADC_MAX
 from drivers.daq.driver import STATUS_CLIP_SHIFT
 
 

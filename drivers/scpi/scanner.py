@@ -18,8 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from bench.errors import CommTimeout, InstrumentError, ProtocolError
-from bench.physics import AdcSpec, TempSensorSpec
+from bench.core.errors import CommTimeout, InstrumentError, ProtocolError
+from bench.physics.model import AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
 from drivers.daq.driver import SampleBlock
 from drivers.scpi.commands import SCANNER

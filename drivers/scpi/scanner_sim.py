@@ -19,7 +19,7 @@ from collections import deque
 
 import numpy as np
 
-from bench.clock import Clock
+from bench.core.clock import Clock
 from drivers.daq.sim import DutModel
 from drivers.scpi.scpi import (INFINITY, Message, ScpiError, boolean, channel_list, definite_block, nr3, number)
 from drivers.scpi.server import Client, ScpiInstrument, ScpiServer

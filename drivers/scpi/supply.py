@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from bench.errors import InstrumentError
+from bench.core.errors import InstrumentError
 from drivers.scpi.commands import SUPPLY
 from drivers.scpi.visa import ScpiSession, SessionInstrument
 

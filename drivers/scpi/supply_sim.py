@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from bench.clock import Clock
+from bench.core.clock import Clock
 from drivers.daq.sim import DutModel
 from drivers.scpi.scpi import Message, ScpiError, boolean, channel_list, is_channel_list, nr3, number
 from drivers.scpi.server import Client, ScpiInstrument, ScpiServer

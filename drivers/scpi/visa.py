@@ -27,7 +27,7 @@ from typing import Callable, TypeVar
 import pyvisa
 from pyvisa import constants
 
-from bench.errors import CommLost, CommTimeout, GarbledReply, InstrumentError, ProtocolError
+from bench.core.errors import CommLost, CommTimeout, GarbledReply, InstrumentError, ProtocolError
 from drivers.scpi.commands import Command, CommandSet, Model
 
 BACKEND = "@py"  # pyvisa-py: pure Python, no vendor VISA library needed

@@ -1,0 +1,1 @@
+"""The foundation every layer builds on: errors, the clock, the input-file schema and readers, names, states, number format and the consoles."""

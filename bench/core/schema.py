@@ -1,0 +1,433 @@
+"""Safe YAML loading that keeps line/column of every key, and a small declarative schema.
+
+Procedures, bench configs and sim configs are all validated by the same mechanism, so every error
+names ``file:line:column``, the key, what was found and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+from bench.core.errors import InputError, Place
+from bench.core.inputs import is_plain_decimal, read_bounded, decode_utf8
+
+MAX_INPUT_BYTES = 1_000_000
+MAX_NODES = 200_000
+MAX_STEP_S = 7 * 86400.0  # the longest any one duration may be (a week): soak, dwell, stand, time-out
+MAX_CAMPAIGN_S = 90 * 86400.0  # the longest campaign a procedure may ask for (90 days of bench time)
+MAX_NUMBER = 1e15  # numbers beyond this are typing errors, not quantities (and lose float precision)
+
+Marks = dict[tuple, tuple[int, int]]
+
+
+@dataclass
+class Document:
+    """Loaded YAML data plus where each path came from."""
+
+    data: Any
+    marks: Marks
+    file: str
+    text: str
+
+    def place(self, path: tuple) -> Place:
+        while path and path not in self.marks:
+            path = path[:-1]
+        line, col = self.marks.get(path, (None, None))
+        return Place(self.file, line, col)
+
+
+def read_text(path: str | Path, what: str) -> str:
+    """Read a small text input (a regular file of at most MAX_INPUT_BYTES, UTF-8; bench.core.inputs)."""
+    return decode_utf8(read_bounded(path, f"{what} file", MAX_INPUT_BYTES), str(path))
+
+
+def load_yaml(text: str, file: str) -> Document:
+    """Parse YAML safely (no tags beyond the standard ones, no object construction)."""
+    if len(text) > MAX_INPUT_BYTES:
+        raise InputError(Place(file), None, f"{len(text)} characters", f"at most {MAX_INPUT_BYTES}")
+    loader = None
+    try:
+        loader = yaml.SafeLoader(text)
+        root = loader.get_single_node()
+    except yaml.reader.ReaderError as exc:
+        line = text[: exc.position].count("\n") + 1
+        col = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
+        raise InputError(Place(file, line, col), None, f"character U+{exc.character:04X}", "printable text",
+                         "YAML cannot contain this character") from None
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line, col = (mark.line + 1, mark.column + 1) if mark else (None, None)
+        raise InputError(Place(file, line, col), None, exc.problem or "unparseable text", "valid YAML",
+                         "YAML syntax error") from None
+    except yaml.YAMLError as exc:
+        raise InputError(Place(file), None, str(exc), "valid YAML", "YAML error") from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+    if root is None:
+        raise InputError(Place(file, 1, 1), None, "an empty document", "a YAML mapping")
+    marks: Marks = {}
+    counter = [0]
+    open_nodes: set[int] = set()  # collections being built: an alias back to one is a cycle
+
+    def build(node: yaml.Node, path: tuple) -> Any:
+        if id(node) in open_nodes:
+            raise InputError(Place(file, node.start_mark.line + 1, node.start_mark.column + 1),
+                             ".".join(map(str, path)) or None, "an alias that contains itself", "a finite document")
+        if isinstance(node, (yaml.MappingNode, yaml.SequenceNode)):
+            open_nodes.add(id(node))
+            try:
+                return _build(node, path)
+            finally:
+                open_nodes.discard(id(node))
+        return _build(node, path)
+
+    def _build(node: yaml.Node, path: tuple) -> Any:
+        counter[0] += 1
+        if counter[0] > MAX_NODES:
+            raise InputError(Place(file, node.start_mark.line + 1, node.start_mark.column + 1), ".".join(map(str, path)) or None,
+                             f"more than {MAX_NODES} nodes (alias expansion?)", "a document of ordinary size")
+        marks.setdefault(path, (node.start_mark.line + 1, node.start_mark.column + 1))
+        if isinstance(node, yaml.MappingNode):
+            out: dict = {}
+            for key_node, value_node in node.value:
+                if not isinstance(key_node, yaml.ScalarNode):
+                    raise InputError(Place(file, key_node.start_mark.line + 1, key_node.start_mark.column + 1),
+                                     None, "a complex key", "plain string keys")
+                key = _scalar(key_node, file, path)
+                if not isinstance(key, str):
+                    key = str(key)
+                if key in out:
+                    raise InputError(Place(file, key_node.start_mark.line + 1, key_node.start_mark.column + 1),
+                                     _dotted(path + (key,)), "a duplicate key", "each key once")
+                marks[path + (key,)] = (key_node.start_mark.line + 1, key_node.start_mark.column + 1)
+                out[key] = build(value_node, path + (key,))
+            return out
+        if isinstance(node, yaml.SequenceNode):
+            return [build(item, path + (i,)) for i, item in enumerate(node.value)]
+        return _scalar(node, file, path)
+
+    return Document(build(root, ()), marks, file, text)
+
+
+_STANDARD_TAGS = {
+    "tag:yaml.org,2002:str", "tag:yaml.org,2002:int", "tag:yaml.org,2002:float",
+    "tag:yaml.org,2002:bool", "tag:yaml.org,2002:null",
+}
+
+
+# what docs/procedure-format.md calls a plain decimal is the rule every reader holds numbers to
+# (bench.core.inputs.PLAIN_DECIMAL); YAML 1.1 also resolves 0x10, 010, 0b1, 1_000 and 1:30 as numbers, which are
+# typing slips in a procedure, so those are refused rather than read: on top of the rule, YAML refuses a
+# leading zero (010 is octal to it), and spells its non-finite floats .inf and .nan
+_YAML_LEADING_ZERO = re.compile(r"[-+]?0[0-9]")
+_YAML_NON_FINITE = re.compile(r"[-+]?\.(inf|Inf|INF)|\.(nan|NaN|NAN)")
+
+
+def _plain_yaml_number(text: str) -> bool:
+    return (is_plain_decimal(text) and text == text.strip() and not _YAML_LEADING_ZERO.match(text)) \
+        or _YAML_NON_FINITE.fullmatch(text) is not None
+
+
+# YAML 1.1 resolves a float only with a dot: a plain ``1e6`` or ``2E-3`` is a string to it, though a number to
+# anyone writing it (and to YAML 1.2); such a plain scalar is kept as SciNumber, read as a number where one is expected
+_SCI_NO_DOT = re.compile(r"^[-+]?(0|[1-9][0-9]*)[eE][-+]?[0-9]+$")
+
+
+class SciNumber(str):
+    """A plain (unquoted) scalar in scientific notation without a dot: a string to YAML 1.1, a number to the schema."""
+
+
+def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
+    place = Place(file, node.start_mark.line + 1, node.start_mark.column + 1)
+    if node.tag not in _STANDARD_TAGS:
+        raise InputError(place, _dotted(path) or None, f"tag {node.tag}", "plain scalars (no YAML tags)")
+    if node.tag == "tag:yaml.org,2002:null":
+        return None
+    if node.tag == "tag:yaml.org,2002:bool":
+        return node.value.lower() in ("true", "yes", "on")
+    if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and ":" in node.value:
+        raise InputError(place, _dotted(path) or None, node.value,
+                         "a plain number (YAML 1.1 reads digits with colons as base 60; write a list as [1, 30] "
+                         "or a range as {range: {start: 1, stop: 30, step: 1}})", "ambiguous number")
+    if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and not _plain_yaml_number(node.value):
+        raise InputError(place, _dotted(path) or None, node.value,
+                         "a plain decimal number such as 16, -40 or 0.5 (no 0x/0o/0b prefixes, leading zeros "
+                         "or digit-group underscores)", "not a plain decimal number")
+    if node.tag == "tag:yaml.org,2002:int":
+        digits = node.value
+        if len(digits.lstrip("+-")) > 30:
+            raise InputError(place, _dotted(path) or None, f"a number of {len(digits)} digits",
+                             f"a number of magnitude at most {MAX_NUMBER:g}", "number too large")
+        return int(digits)
+    if node.tag == "tag:yaml.org,2002:float":
+        v = node.value.lower()
+        if v in (".inf", "+.inf"):
+            return math.inf
+        if v == "-.inf":
+            return -math.inf
+        if v == ".nan":
+            return math.nan
+        return float(v)
+    if node.tag == "tag:yaml.org,2002:str" and node.style is None and _SCI_NO_DOT.match(node.value):
+        return SciNumber(node.value)
+    return node.value
+
+
+def did_you_mean(word: Any, known) -> str:
+    """' (did you mean 'x'?)' for the closest known word, or '' when none is close (difflib)."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), [str(k) for k in known], n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def dotted(path: tuple) -> str:
+    """A key path as errors name it: ``dut.channels[3].serial``."""
+    out = ""
+    for p in path:
+        out += f"[{p}]" if isinstance(p, int) else (("." if out else "") + str(p))
+    return out
+
+
+_dotted = dotted
+
+
+# ---------------------------------------------------------------------------------------------
+# Schema
+# ---------------------------------------------------------------------------------------------
+
+_DURATION = re.compile(r"^\s*([0-9]+(?:\.[0-9]*)?|\.[0-9]+)\s*(ms|s|sec|min|h|hr)\s*$")
+_UNIT_S = {"ms": 1e-3, "s": 1.0, "sec": 1.0, "min": 60.0, "h": 3600.0, "hr": 3600.0}
+
+
+def _human_s(seconds: float) -> str:
+    for unit, size in (("h", 3600.0), ("min", 60.0)):
+        if seconds >= size and seconds % size == 0:
+            return f"{seconds / size:g} {unit} ({seconds:g} s)"
+    return f"{seconds:g} s"
+
+
+def parse_duration(value: Any) -> float | None:
+    """'5 min' → 300.0; numbers are refused (a unit must be written); None when unparseable."""
+    if isinstance(value, bool) or not isinstance(value, str):
+        return None
+    m = _DURATION.match(value)
+    if not m:
+        return None
+    return float(m.group(1)) * _UNIT_S[m.group(2)]
+
+
+@dataclass
+class F:
+    """One field: its kind, bounds, default, and a short doc used in error messages."""
+
+    kind: str | "Schema" | "ListOf" | "OneOf"  # 'float' 'int' 'str' 'bool' 'duration' 'any'
+    required: bool = False
+    default: Any = None
+    min: float | None = None
+    max: float | None = None
+    choices: tuple | None = None
+    doc: str = ""
+    check: Callable[[Any], str | None] | None = None
+
+    def allowed(self) -> str:
+        if self.choices:
+            return " | ".join(map(str, self.choices))
+        if isinstance(self.kind, (Schema, ListOf, OneOf)):
+            return self.kind.describe()
+        base = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
+                "duration": "a duration with a unit, e.g. '30 s', '5 min', '1 h'", "any": "any value"}[self.kind]
+        if self.min is not None and self.max is not None:
+            base += f" in [{self.min}, {self.max}]"
+        elif self.min is not None:
+            base += f" ≥ {self.min}"
+        elif self.max is not None:
+            base += f" ≤ {self.max}"
+        return base + (f" ({self.doc})" if self.doc else "")
+
+
+@dataclass
+class ListOf:
+    item: F
+    min_len: int = 0
+    max_len: int = 100_000
+    unique: bool = False  # each value at most once (a set written as a list: channels, named setups)
+
+    def describe(self) -> str:
+        return (f"a list of {self.item.allowed()}" + (f" (at least {self.min_len})" if self.min_len else "")
+                + (", each at most once" if self.unique else ""))
+
+
+@dataclass
+class OneOf:
+    """The first alternative whose 'shape' matches is used (e.g. a number or a mapping)."""
+
+    options: list[F]
+
+    def describe(self) -> str:
+        return " or ".join(o.allowed() for o in self.options)
+
+
+@dataclass
+class Schema:
+    fields: dict[str, F]
+    name: str = "mapping"
+    extra: bool = False
+
+    def describe(self) -> str:
+        return f"a {self.name} with keys {', '.join(self.fields)}"
+
+
+def validate(doc: Document, schema: Schema, data: Any = None, path: tuple = ()) -> dict:
+    """Check ``data`` against ``schema``; return a plain dict with defaults filled in."""
+    data = doc.data if data is None and not path else data
+    return _validate_value(doc, F(schema, required=True), data, path)
+
+
+def _fail(doc: Document, path: tuple, found: Any, allowed: str, message: str = "") -> InputError:
+    return InputError(doc.place(path), _dotted(path) or None, found, allowed, message)
+
+
+def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
+    kind = f.kind
+    if isinstance(kind, Schema):
+        if not isinstance(value, dict):
+            raise _fail(doc, path, _kind_name(value), kind.describe(), "wrong type")
+        out = {}
+        for key in value:
+            if key not in kind.fields and not kind.extra:
+                raise _fail(doc, path + (key,), f"unknown key '{key}'", ", ".join(kind.fields),
+                            "unknown key" + did_you_mean(key, kind.fields))
+        for key, sub in kind.fields.items():
+            if key in value:
+                out[key] = _validate_value(doc, sub, value[key], path + (key,))
+            elif sub.required:
+                raise _fail(doc, path, f"no '{key}'", f"'{key}': {sub.allowed()}", "missing required key")
+            else:
+                out[key] = _default(sub)
+        if kind.extra:
+            for key in value:
+                if key not in kind.fields:
+                    out[key] = value[key]
+        return out
+    if isinstance(kind, ListOf):
+        if not isinstance(value, list):
+            raise _fail(doc, path, _kind_name(value), kind.describe(), "wrong type")
+        if len(value) < kind.min_len:
+            raise _fail(doc, path, f"{len(value)} items", kind.describe(), "too few items")
+        if len(value) > kind.max_len:
+            raise _fail(doc, path, f"{len(value)} items", f"at most {kind.max_len} items", "too many items")
+        items = [_validate_value(doc, kind.item, v, path + (i,)) for i, v in enumerate(value)]
+        if kind.unique:
+            for i, v in enumerate(items):
+                if v in items[:i]:
+                    raise _fail(doc, path + (i,), f"{v!r} a second time", kind.describe(),
+                                f"duplicate value: each {'channel' if path and path[-1] == 'channels' else 'value'} at most once")
+        return items
+    if isinstance(kind, OneOf):
+        for option in kind.options:
+            if _shape_matches(option, value):
+                return _validate_value(doc, option, value, path)
+        raise _fail(doc, path, _kind_name(value), kind.describe(), "wrong type")
+    if value is None:
+        if f.required:
+            raise _fail(doc, path, "nothing (null)", f.allowed(), "missing value")
+        return _default(f)
+    out = _scalar_value(doc, f, value, path)
+    if f.choices is not None and out not in f.choices:
+        raise _fail(doc, path, repr(out), f.allowed(), "not an allowed value" + did_you_mean(out, f.choices))
+    if isinstance(out, (int, float)) and not isinstance(out, bool):
+        if f.min is not None and out < f.min:
+            raise _fail(doc, path, out, f.allowed(), "below the allowed range")
+        if f.max is not None and out > f.max:
+            raise _fail(doc, path, out, f.allowed(), "above the allowed range")
+    if f.check is not None:
+        problem = f.check(out)
+        if problem:
+            raise _fail(doc, path, out, f.allowed(), problem)
+    return out
+
+
+def _default(f: F) -> Any:
+    if isinstance(f.kind, Schema):
+        return {k: _default(sub) for k, sub in f.kind.fields.items()}
+    return f.default() if callable(f.default) else f.default
+
+
+def _shape_matches(f: F, value: Any) -> bool:
+    if isinstance(f.kind, Schema):
+        return isinstance(value, dict)
+    if isinstance(f.kind, ListOf):
+        return isinstance(value, list)
+    if f.kind in ("float", "int"):
+        return isinstance(value, (int, float, SciNumber)) and not isinstance(value, bool)
+    if f.kind in ("str", "duration"):
+        return isinstance(value, str)
+    if f.kind == "bool":
+        return isinstance(value, bool)
+    return True
+
+
+def _kind_name(value: Any) -> str:
+    if value is None:
+        return "nothing (null)"
+    return {dict: "a mapping", list: "a list", str: f"the string {value!r}", bool: f"boolean {value}"}.get(
+        type(value), f"{type(value).__name__} {value!r}")
+
+
+def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
+    k = f.kind
+    if k == "any":
+        return value
+    if k == "bool":
+        if not isinstance(value, bool):
+            raise _fail(doc, path, _kind_name(value), f.allowed(), "wrong type")
+        return value
+    if k in ("float", "int"):
+        if isinstance(value, SciNumber):
+            value = float(value)  # 1e308 then meets the magnitude check, 1e400 (inf) the finite one
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            hint = ""
+            if isinstance(value, str) and re.match(r"^\s*-?[0-9.]+\s*[a-zA-Z°/%]+", value):
+                hint = "a unit in the value (the unit belongs to the key name, e.g. temperature_c: 25)"
+            raise _fail(doc, path, _kind_name(value), f.allowed(), hint or "wrong type")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise _fail(doc, path, value, f.allowed(), "not a finite number")
+        if abs(value) > MAX_NUMBER:
+            shown = value if isinstance(value, float) or abs(value) < 10**30 else f"a number of {len(str(abs(value)))} digits"
+            raise _fail(doc, path, shown, f.allowed() + f" (and of magnitude at most {MAX_NUMBER:g})", "number too large")
+        if k == "int":
+            if float(value) != int(value):
+                raise _fail(doc, path, value, f.allowed(), "not a whole number")
+            return int(value)
+        return float(value)
+    if k == "duration":
+        seconds = parse_duration(value)
+        if seconds is None:
+            message = "a bare number (write the unit: '30 s', '5 min')" if isinstance(value, (int, float)) else "unparseable duration"
+            raise _fail(doc, path, _kind_name(value), f.allowed(), message)
+        if f.min is not None and seconds < f.min:
+            raise _fail(doc, path, value, f.allowed() + f", at least {f.min} s", "too short")
+        longest = f.max if f.max is not None else MAX_STEP_S
+        if not math.isfinite(seconds) or seconds > longest:
+            raise _fail(doc, path, value, f.allowed() + f", at most {_human_s(longest)}", "too long")
+        return seconds
+    if k == "str":
+        if not isinstance(value, str):
+            raise _fail(doc, path, _kind_name(value), f.allowed(), "wrong type")
+        return value
+    raise AssertionError(f"unknown field kind {k}")
+
+
+def load_validated(path: str | Path, schema: Schema, what: str) -> tuple[dict, Document]:
+    """Read, parse and validate a YAML input file."""
+    text = read_text(path, what)
+    doc = load_yaml(text, str(path))
+    return validate(doc, schema), doc

@@ -1,0 +1,1 @@
+"""The simulated bench: the doubles wired to one physical world, and in-process recording synthesis."""
