@@ -29,8 +29,8 @@ import numpy as np  # noqa: E402
 
 from bench import __version__  # noqa: E402
 from bench.analysis.pipeline import finite_or_none  # noqa: E402
-from bench.data.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
 from bench.core.markdown import md_cell, md_text  # noqa: E402
+from bench.data.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
 MIN_LOT = 5
@@ -77,7 +77,7 @@ def dut_summary(result, label: str, report: str) -> DutSummary:
 def esd_outliers(values: np.ndarray, alpha: float, max_outliers: int | None = None) -> dict[int, tuple[float, float]]:
     """Generalized ESD (Rosner 1983) of ``values``: index → (its studentized deviate R, the critical value λ)
     of each outlier found at significance ``alpha``, testing up to ``max_outliers`` (default ⌊n/4⌋)."""
-    from scipy import stats
+    from scipy import stats  # lazy: start-up time (scipy.stats only for the outlier test)
 
     x = np.asarray(values, dtype=float)
     work = [i for i in range(len(x)) if np.isfinite(x[i])]

@@ -15,16 +15,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.analysis import models as M  # noqa: E402
-from bench.core.numbers import fmt, fmt_unc, pm  # noqa: E402
 from bench.analysis.pipeline import AnalysisResult  # noqa: E402
 from bench.config.spec import summary_line  # noqa: E402
 from bench.core.errors import InputError, Place  # noqa: E402
-from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
 from bench.core.markdown import md_cell, md_text  # noqa: E402
+from bench.core.numbers import fmt, fmt_unc, pm  # noqa: E402
+from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
 from bench.diagnosis.summary import markdown as diagnosis_markdown  # noqa: E402
-from reports.diagnosis import figures as diagnosis_figures, html_section, write_diagnosis_report  # noqa: E402
+from reports.diagnosis import figures as diagnosis_figures  # noqa: E402
+from reports.diagnosis import html_section, write_diagnosis_report
 from reports.figures import png  # noqa: E402
-from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, firmware_refusal, write_c_header  # noqa: E402,F401
+from reports.header import (  # noqa: E402,F401
+    c_header_text,
+    c_text,
+    coefficients_json_text,
+    firmware_model,
+    firmware_refusal,
+    write_c_header,
+)
 
 
 def figures(r: AnalysisResult) -> dict[str, str]:

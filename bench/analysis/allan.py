@@ -68,7 +68,7 @@ def relative_error(tau: np.ndarray, rate_hz: float, n_samples: int) -> np.ndarra
 def allan_rows(zero: dict[float, tuple[float, np.ndarray]], scale_factor: dict[float, float]) -> list[dict]:
     """Per temperature setpoint: the Allan deviation of the zero-rate output in °/s (the mV series divided by
     that temperature's scale factor), ARW in °/√h and bias instability in °/h."""
-    import allantools
+    import allantools  # lazy: start-up time (allantools and its scipy only when an Allan deviation is computed)
 
     rows = []
     for sp, (rate_hz, x) in sorted(zero.items()):

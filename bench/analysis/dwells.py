@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.analysis.kalman import kalman_filter
-from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
 from bench.data.store import mask_channels
+from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
 
 SETTLE_S_CSV = 30.0
 ACCEL_CSV_DPS2 = 10.0

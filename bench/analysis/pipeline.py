@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import csv
+import datetime as dt
+import gzip
 import hashlib
 import io
 import json
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,13 +18,19 @@ import numpy as np
 from bench import __version__
 from bench.analysis import models as M
 from bench.analysis.allan import allan_rows
-from bench.analysis.dwells import (DwellStats, SoakStats, dwells_from_recording, dwells_from_store, soaks_from_recording,
-                                   soaks_from_store)
+from bench.analysis.dwells import (
+    DwellStats,
+    SoakStats,
+    dwells_from_recording,
+    dwells_from_store,
+    soaks_from_recording,
+    soaks_from_store,
+)
 from bench.analysis.kalman import kalman_filter
 from bench.analysis.lsq import FitError, LsqResult
-from bench.core.errors import InputError, Place
-from bench.config.spec import Measurement, Outcome, Spec, evaluate, spec_of_procedure_text, summary_line, verdict
 from bench.config.procedure import compile_procedure
+from bench.config.spec import Measurement, Outcome, Spec, evaluate, spec_of_procedure_text, summary_line, verdict
+from bench.core.errors import InputError, Place
 from bench.core.inputs import PLAIN_DECIMAL_ALLOWED, decode_utf8, plain_float, regular_file
 from bench.core.numbers import fmt, fmt_unc
 from bench.core.schema import did_you_mean, load_yaml
@@ -29,8 +38,8 @@ from bench.core.states import RunStatus
 from bench.core.terminal import labelled
 from bench.data.fixture import choose_dut, recording_duts, store_duts
 from bench.data.recording import MAX_BYTES, open_text, read_csv
-from bench.physics.model import AdcSpec
 from bench.data.store import RunStore, observed_status
+from bench.physics.model import AdcSpec
 
 SUMMARY_KINDS = {
     ("temperature_c", "direction", "scale_factor"): "k_of_t",
@@ -67,8 +76,6 @@ class RunInfo:
 
 
 def _utc(t_wall: float | None) -> str | None:
-    import datetime as dt
-
     if t_wall is None or not math.isfinite(t_wall):
         return None
     return dt.datetime.fromtimestamp(t_wall, dt.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
@@ -199,9 +206,6 @@ def read_header(path: Path) -> list[str]:
 
 
 def _header(path: Path) -> list[str]:
-    import gzip
-    import zlib
-
 
     st = regular_file(path, "recording CSV or summary table (.csv or .csv.gz)")  # a FIFO or device is not read
     if st.st_size > MAX_BYTES:
@@ -543,8 +547,8 @@ def check_fits(result: AnalysisResult) -> None:
 
 
 def print_fit(result: AnalysisResult, console) -> None:
-    from rich.table import Table
-    from rich.text import Text
+    from rich.table import Table  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.text import Text  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
 
 
     def table(title: str, res: LsqResult):
@@ -587,8 +591,8 @@ def print_fit(result: AnalysisResult, console) -> None:
 
 def print_acceptance(result: AnalysisResult, console) -> None:
     """The measurements against the spec as a table, then the one-line verdict (last line of `bench fit`)."""
-    from rich.table import Table
-    from rich.text import Text
+    from rich.table import Table  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.text import Text  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
 
     colour = {Outcome.PASS: "green", Outcome.FAIL: "bold red", Outcome.NOT_MEASURED: "yellow", Outcome.NO_LIMIT: "dim"}
     if result.spec is not None:

@@ -13,6 +13,8 @@ walk directly; an analog output needs its sensitivity, which this recording cann
 
 from __future__ import annotations
 
+import csv
+import gzip
 import json
 import math
 from dataclasses import dataclass, field
@@ -20,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.core.errors import InputError, Place
 from bench.analysis.allan import read_arw
 from bench.analysis.dwells import dwells_from_recording
 from bench.analysis.lsq import FitError, fit, poly_basis
 from bench.analysis.pipeline import finite_or_none
+from bench.core.errors import InputError, Place
 from bench.core.terminal import labelled
 from bench.data.fixture import choose_dut, recording_duts
 from bench.data.recording import MAX_BYTES, REQUIRED, read_csv
@@ -67,9 +69,6 @@ def is_static_recording(path: str | Path) -> bool:
 
     Streams the rate column and stops at the first non-zero rate, so an ordinary recording costs a
     few lines; anything unreadable is left to the fit's own reader, which names what is wrong."""
-    import csv
-    import gzip
-
 
     p = Path(path)
     if not p.is_file() or p.name == "run.sqlite" or p.stat().st_size > MAX_BYTES:
@@ -136,7 +135,7 @@ def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResu
 
 def _noise(rec, stats) -> dict:
     """Per-sample standard deviation, white-noise density and the Allan deviation over the dwells."""
-    import allantools
+    import allantools  # lazy: start-up time (allantools and its scipy only when an Allan deviation is computed)
 
 
     fs = float(rec.sample_rate_hz or 0.0)
@@ -168,7 +167,7 @@ def _noise(rec, stats) -> dict:
 
 def print_static(result: StaticResult, console) -> None:
     """The static analysis for a person, and what it cannot determine."""
-    from rich.table import Table
+    from rich.table import Table  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
 
 
     temps = [d.temp_c for d in result.dwells]

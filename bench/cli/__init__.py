@@ -12,10 +12,12 @@ import sys
 from pathlib import Path
 
 from bench import __version__
-from bench.core.errors import BenchError, InputError
-from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, error, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
 from bench.cli import analyse, importer, inspect, lot, run, runs, serve
+from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, error, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
+from bench.core.errors import BenchError, InputError
 
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
 COMMANDS = (run, inspect, runs, importer, analyse, serve, lot)
 

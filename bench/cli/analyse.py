@@ -7,9 +7,12 @@ from pathlib import Path
 
 from rich.text import Text
 
-from bench.core.errors import InputError, Place
 from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out, warning
+from bench.core.errors import InputError, Place
 from bench.data.fixture import dut_all_option, dut_option
+
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
 
 def cmd_fit(args) -> int:
@@ -166,8 +169,8 @@ def cmd_report(args) -> int:
         warning(w)
     diagnosis = None
     if diagnose:
-        from bench.diagnosis.diagnose import diagnose_recording
         from bench.data.fixture import dut_recording
+        from bench.diagnosis.diagnose import diagnose_recording
 
         rec, slot = dut_recording(args.input, args.dut)  # the DUT fitted (a run store read for it alone)
         diagnosis = diagnose_recording(rec, None, slot.channel)
@@ -229,8 +232,8 @@ def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, di
     refuse_incomplete(result, SimpleNamespace(input=input_path, allow_incomplete=allow_incomplete))
     diagnosis = None
     if diagnose:
-        from bench.diagnosis.diagnose import diagnose_recording
         from bench.data.fixture import dut_recording
+        from bench.diagnosis.diagnose import diagnose_recording
 
         rec, slot = dut_recording(input_path, channel)
         diagnosis = diagnose_recording(rec, None, slot.channel)
@@ -268,9 +271,9 @@ def report_lot(args, duts: list) -> int:
     import shutil
     from concurrent.futures import ProcessPoolExecutor
 
+    import reports.render  # noqa: F401  (imported before the workers fork: they start warm)
     from bench.data.outputs import Output, check_outputs
     from reports.lot import LOT_FILES, write_lot_report
-    import reports.render  # noqa: F401  (imported before the workers fork: they start warm)
 
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
@@ -327,11 +330,11 @@ def report_lot(args, duts: list) -> int:
 
 
 def cmd_diagnose(args) -> int:
+    from bench.data.fixture import ALL, duts_recording
+    from bench.data.outputs import Output, atomic_write_text, check_outputs
     from bench.diagnosis.diagnose import diagnose_recording, load_model, save_model_text
     from bench.diagnosis.many import split_by_dut
-    from bench.data.fixture import ALL, duts_recording
     from bench.diagnosis.summary import print_diagnosis
-    from bench.data.outputs import Output, atomic_write_text, check_outputs
 
     every = args.dut == ALL
     for option, value in (("--report", args.report), ("--save-model", args.save_model)):

@@ -10,6 +10,8 @@ import sys
 from bench.core.errors import InputError
 from bench.core.terminal import labelled, plain_console
 
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
 EXIT_OK = 0
 EXIT_UNSAFE = 3  # the run's hardware is not verified safe (bench/control/guardian.py)

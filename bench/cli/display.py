@@ -21,10 +21,9 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from bench.core.terminal import plain_console
-
 from bench.control.engine import Progress
 from bench.control.engine.progress import run_counts  # noqa: F401  (the run's counts, shown here and by `bench status`)
+from bench.core.terminal import plain_console
 
 
 def ending_lines(outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None,

@@ -5,8 +5,21 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from bench.cli.common import (
+    DEFAULT_RUNS,
+    EXIT_FAILED,
+    EXIT_OK,
+    OVERWRITE_HELP,
+    add_command,
+    console,
+    error,
+    number,
+    resolve_run,
+)
 from bench.core.errors import InputError, Place
-from bench.cli.common import DEFAULT_RUNS, EXIT_FAILED, EXIT_OK, OVERWRITE_HELP, add_command, console, error, number, resolve_run
+
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
 MAX_WORKERS = 256
 
@@ -51,8 +64,8 @@ def cmd_add(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from bench.lot.report import REPORT_FILES, write_lot_report
     from bench.data.outputs import Output, check_outputs
+    from bench.lot.report import REPORT_FILES, write_lot_report
 
     outdir = Path(args.output)
     outputs = check_outputs([Output("-o/--output", outdir, REPORT_FILES)], [args.db] + ([args.bench] if args.bench else []),

@@ -15,17 +15,35 @@ from typing import Callable
 
 from rich.table import Table
 
-from bench.core.errors import BenchError, InputError
+from bench.cli.common import (
+    DOWNTIME_RANGE_S,
+    EXIT_ABORTED,
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_UNSAFE,
+    FAULT_RATE_RANGE,
+    MAX_SEED,
+    TIME_SCALE_RANGE,
+    add_command,
+    add_fault_option,
+    add_run_argument,
+    console,
+    number,
+    out,
+    run_name,
+)
 from bench.control.runsummary import format_mb
+from bench.core.errors import BenchError, InputError
 from bench.core.states import EventKind, RunStatus
-from bench.cli.common import DOWNTIME_RANGE_S, add_command, add_fault_option, add_run_argument, EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, FAULT_RATE_RANGE, MAX_SEED, TIME_SCALE_RANGE, console, number, out, run_name
+
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
 
 def cmd_plan(args) -> int:
-    from bench.config.benchconfig import default_limits, load_bench
-    from bench.control.estimate import estimate
+    from bench.config.benchconfig import check_against_bench, default_limits, load_bench
     from bench.config.procedure import load_procedure
-    from bench.config.benchconfig import check_against_bench
+    from bench.control.estimate import estimate
     from bench.control.steps import describe
 
     plan = load_procedure(args.procedure)
@@ -88,8 +106,8 @@ def cmd_plan(args) -> int:
 def _plan_separability(args, plan) -> int:
     """How well the planned schedule separates every pair of library effects, and the smallest detected
     amplitude of each (docs/effects.md, "Experiment design")."""
-    from bench.diagnosis.separability import planned_problem, separability
     from bench.config.simconfig import load_sim_config
+    from bench.diagnosis.separability import planned_problem, separability
 
     sim = load_sim_config(args.sim_config) if args.sim_config else None
     result = {"procedure": plan.name, "file": args.procedure,
@@ -221,9 +239,9 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
              identified: Callable[[], None] | None = None) -> int:
     """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are accepted."""
     from bench.cli.display import RichDisplay, ending_lines, run_counts
-    from bench.control.runsummary import ending_event
     from bench.control.engine import Engine
     from bench.control.instruments import check_same_instruments, open_instruments
+    from bench.control.runsummary import ending_event
 
     engine = None
     faults_before = []
@@ -347,10 +365,9 @@ def cmd_run(args) -> int:
 
 
 def _cmd_run(args, signals: _Signals) -> int:
-    from bench.config.benchconfig import bench_from_dict, load_bench
-    from bench.core.clock import WallClock, dry_run_clock
+    from bench.config.benchconfig import bench_from_dict, check_against_bench, load_bench
     from bench.config.procedure import load_procedure
-    from bench.config.benchconfig import check_against_bench
+    from bench.core.clock import WallClock, dry_run_clock
     from bench.data.store import RunStore
 
     if bool(args.sim) == bool(args.bench):
@@ -555,10 +572,10 @@ def cmd_resume(args) -> int:
 
 def _cmd_resume(args, signals: _Signals) -> int:
     from bench.config.benchconfig import bench_from_dict
-    from bench.core.clock import WallClock, dry_run_clock
     from bench.config.procedure import compile_procedure
-    from bench.core.schema import load_yaml
     from bench.config.simconfig import sim_config_from_dict
+    from bench.core.clock import WallClock, dry_run_clock
+    from bench.core.schema import load_yaml
     from bench.data.store import RunStore
     from bench.sim.simbench import SimulatedBench
 
@@ -649,8 +666,7 @@ def _replacement_bench(path: str, old: dict, plan) -> dict:
     Ports and addresses may change; the register map and the limits the run was planned against
     may not (the procedure is re-checked against the new limits, and a different map is refused).
     """
-    from bench.config.benchconfig import load_bench
-    from bench.config.benchconfig import check_against_bench
+    from bench.config.benchconfig import check_against_bench, load_bench
 
     new = load_bench(path)
     if new["chamber"]["map"] != old["chamber"]["map"]:

@@ -9,9 +9,9 @@ from rich.table import Table
 from rich.text import Text
 
 from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, out
-from bench.core.terminal import labelled
-from bench.core.errors import InputError
 from bench.control.runsummary import format_duration, format_mb, format_progress, format_span, iso_time, list_runs
+from bench.core.errors import InputError
+from bench.core.terminal import labelled
 
 STATUS_STYLE = {"completed": "green", "running": "cyan", "stopped": "yellow", "aborted": "yellow",
                 "interrupted": "yellow", "failed": "red", "crashed": "red", "unsafe": "bold red",

@@ -8,9 +8,12 @@ import signal
 import sys
 from pathlib import Path
 
-from bench.core.errors import InputError
 from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, console, number
+from bench.core.errors import InputError
 from bench.serve.access import is_loopback
+
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
 TOKEN_ENV = "BENCH_SERVE_TOKEN"
 MIN_TOKEN_BITS = 128

@@ -2,26 +2,33 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
 import yaml
 
-from bench.config.procedure import DUT_ITEM, MAX_CHANNELS, DutSlot, Plan, check_reachable, parse_duts
+from bench.config.procedure import (
+    DUT_ITEM,
+    MAX_CHANNELS,
+    SERIAL_RE,
+    SERIAL_RULE,
+    DutSlot,
+    Plan,
+    check_reachable,
+    parse_duts,
+)
+from bench.core.errors import InputError, Place
 from bench.core.schema import F, ListOf, OneOf, Schema, dotted, load_validated, load_yaml, validate
+from drivers.chamber.registermap import load_map, write_problem
 from drivers.ratetable.commandmap import DEFAULT_MAP as DEFAULT_TABLE_MAP
 from drivers.ratetable.commandmap import MAP_OPTION_DOC as TABLE_MAP_DOC
-from drivers.ratetable.commandmap import map_option_problem as table_map_problem
-from bench.config.procedure import SERIAL_RE, SERIAL_RULE
-from bench.core.errors import InputError, Place
-from drivers.chamber.registermap import load_map, write_problem
 from drivers.ratetable.commandmap import bench_limit_problems, load_command_map
+from drivers.ratetable.commandmap import map_option_problem as table_map_problem
 
 
 def _regex_problem(text: str) -> str | None:
-    import re
-
     try:
         re.compile(text)
     except re.error as exc:
@@ -30,7 +37,7 @@ def _regex_problem(text: str) -> str | None:
 
 
 def _resource_problem(text: str) -> str | None:
-    import pyvisa.rname
+    import pyvisa.rname  # lazy: start-up time (pyvisa only when a bench config names a VISA resource)
 
     try:
         pyvisa.rname.parse_resource_name(text)

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
 
-from bench.core.errors import InputError
 from bench.config.spec import SPEC_SCHEMA, spec_from_document
-from bench.core.schema import MAX_CAMPAIGN_S, Document, F, ListOf, OneOf, Schema, dotted, load_yaml, read_text, validate
+from bench.core.errors import InputError
 from bench.core.names import RUN_NAME_RULE, run_name_problem
+from bench.core.schema import MAX_CAMPAIGN_S, Document, F, ListOf, OneOf, Schema, dotted, load_yaml, read_text, validate
 
 RANGE = Schema({"start": F("float", required=True), "stop": F("float", required=True),
                 "step": F("float", required=True)}, name="range (start, stop, step)")

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-from bench.physics.effects import EFFECTS
 from bench.core.errors import InputError, Place
+from bench.core.schema import MAX_CAMPAIGN_S, MAX_STEP_S, F, ListOf, Schema, load_validated, load_yaml, validate
+from bench.physics.effects import EFFECTS
 from bench.physics.model import PAPER_LIKE_D, GyroParams, TableParams, ThermalParams
 from bench.physics.plant import PlantConfig, check_plant, plant_config_from_dict, plant_schema
-from bench.core.schema import MAX_CAMPAIGN_S, MAX_STEP_S, F, ListOf, Schema, load_validated, load_yaml, validate
 from drivers.ratetable.commandmap import DEFAULT_MAP as DEFAULT_TABLE_MAP
 from drivers.ratetable.commandmap import builtin_maps
 
@@ -128,8 +130,6 @@ class LotSpread:
     def draw(self, nominal: GyroParams, channel: int, seed: int) -> GyroParams:
         """The DUT on ``channel``: channel 1 is ``nominal``; the others are drawn from their own stream of
         ``seed`` (the same DUT whatever else is on the fixture); the outlier then departs from its draw."""
-        import copy
-
         d = np.array(nominal.d, dtype=float)
         v0 = nominal.v0_mv
         if channel > 1:
@@ -238,8 +238,6 @@ def load_sim_config(path: str | Path | None) -> SimConfig:
 
 def validate_sim_dict(data: dict, source: str) -> SimConfig:
     """Validate a sim config already in memory (e.g. written by diagnosis)."""
-    import yaml
-
     doc = load_yaml(yaml.safe_dump(data), source)
     try:
         return sim_config_from_dict(validate(doc, SIM_SCHEMA), source)

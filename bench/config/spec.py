@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Iterable
 
 from bench.core.errors import InputError, Place
-from bench.core.schema import Document, F, Schema, load_yaml, read_text, validate
 from bench.core.numbers import fmt, pm
+from bench.core.schema import Document, F, Schema, load_yaml, read_text, validate
 
 if TYPE_CHECKING:  # pragma: no cover
     from bench.analysis.pipeline import AnalysisResult

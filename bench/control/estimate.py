@@ -10,7 +10,6 @@ temperature. Dwells take their acceleration, settle and dwell times.
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from bench.config.procedure import DutPower, Dwell, Plan, Soak

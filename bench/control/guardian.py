@@ -22,22 +22,24 @@ the chamber, which has no such time-out.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from bench.config.procedure import compile_procedure
 from bench.control.instrumentlock import InstrumentLocks
 from bench.control.instrumentlock import adopt as adopt_instrument_locks
-from bench.data.runlock import RunLock, adopt, process_alive, process_start_ticks
-from bench.control.safestate import SafeStateOutcome, apply_safe_state
-from bench.core.states import EventKind, RunStatus
-from bench.config.procedure import compile_procedure
 from bench.control.instruments import SimulatorGone, open_instruments
+from bench.control.safestate import SafeStateOutcome, apply_safe_state
 from bench.core.clock import WallClock
 from bench.core.schema import load_yaml
+from bench.core.states import EventKind, RunStatus
+from bench.data.runlock import RunLock, adopt, process_alive, process_start_ticks
 from bench.data.store import RunStore, readonly_uri
 
 POLL_S = 0.2
@@ -94,8 +96,6 @@ def ended_safely(store) -> bool:
 
 def run_alarm(path: str | Path) -> str | None:
     """The alarm of a run left unsafe (status ``unsafe``), for any command that touches it; else None."""
-    import sqlite3
-
     try:
         db = Path(path) / "run.sqlite" if Path(path).is_dir() else Path(path)
         if db.name != "run.sqlite" or not db.is_file():
@@ -110,7 +110,6 @@ def run_alarm(path: str | Path) -> str | None:
             con.close()
     except (sqlite3.Error, UnicodeDecodeError):  # a damaged store: its own command reports the damage
         return None
-    import json
 
     if rows.get("status") != json.dumps(str(UNSAFE)):
         return None

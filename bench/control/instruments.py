@@ -9,6 +9,7 @@ while that simulator runs, and a pseudo-terminal that is someone's terminal is n
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import socket
@@ -17,14 +18,14 @@ from pathlib import Path
 from typing import Callable
 
 from bench.config.benchconfig import DaqKind, InstrumentChoice, instrument_choice
+from bench.control.instrumentlock import InstrumentLocks, addresses
 from bench.core.clock import Clock
 from bench.core.errors import BenchError, InputError, InstrumentError
-from bench.control.instrumentlock import InstrumentLocks, addresses
+from bench.data.runlock import process_alive
+from bench.physics.model import AdcSpec, TempSensorSpec
 from drivers.chamber.driver import ChamberDriver
 from drivers.daq.driver import DaqDriver
 from drivers.ratetable.driver import RateTableDriver
-from bench.data.runlock import process_alive
-from bench.physics.model import AdcSpec, TempSensorSpec
 from drivers.scpi.front import DaqFront
 from drivers.scpi.scanner import ScanChannels, ScannerDriver
 from drivers.scpi.supply import SupplyDriver
@@ -67,8 +68,6 @@ class Instruments:
         A watchdog armed by an earlier run stays armed in the instrument; a run that does not talk
         to it as often would be stopped by it.
         """
-        import math
-
         self.table.set_watchdog(float(bench["rate_table"]["watchdog"] or 0.0))
         self.daq.set_watchdog(int(math.ceil(bench["daq"]["watchdog"] or 0.0)))
 

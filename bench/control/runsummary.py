@@ -14,22 +14,24 @@ shows sizes, durations and times: the end-of-run line, `bench status`, `bench ru
 
 from __future__ import annotations
 
+import json
 import math
+import sqlite3
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
-from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 
-from bench.core.errors import InputError
-from bench.core.states import EventKind, RunStatus
 from bench.config.procedure import DutPower, Soak, compile_procedure
 from bench.control.engine.progress import Eta, run_counts
 from bench.control.estimate import step_durations
 from bench.control.steps import describe
+from bench.core.errors import InputError
 from bench.core.schema import load_yaml
-from bench.data.store import RunStore, STORE_FILE, observed_status
+from bench.core.states import EventKind, RunStatus
+from bench.data.store import STORE_FILE, RunStore, observed_status
 
 # events that end a run: shown as "what ended the run" (an interlock that only paused or redid does not)
 ENDING_KINDS = (EventKind.INTERLOCK, EventKind.ERROR)
@@ -129,8 +131,6 @@ def read_run(run_dir: str | Path, now: float | None = None, with_data: bool = Tr
 
 def read_store(store, now: float | None = None, with_data: bool = False, summary: RunSummary | None = None) -> RunView:
     """``read_run`` of a store the caller opened (read-only) and closes itself: `bench status` checks it first."""
-    import sqlite3
-
     summary = summary or RunSummary(name=Path(store.dir).name, path=str(store.dir))
     try:
         return _read(store, summary, time.time() if now is None else now, with_data)
@@ -142,8 +142,6 @@ def read_store(store, now: float | None = None, with_data: bool = False, summary
 @lru_cache(maxsize=64)
 def _plan_and_durations(procedure_text: str, procedure_file: str, bench_json: str):
     """The compiled plan and each step's expected duration (cached: a procedure's text does not change)."""
-    import json
-
 
     plan = compile_procedure(load_yaml(procedure_text, procedure_file))
     bench = json.loads(bench_json)
@@ -152,8 +150,6 @@ def _plan_and_durations(procedure_text: str, procedure_file: str, bench_json: st
 
 
 def _read(store, s: RunSummary, now: float, with_data: bool) -> RunView:
-    import json
-
 
     meta = store.all_meta()
     plan, durations = _plan_and_durations(meta["procedure_text"], meta.get("procedure_file") or "procedure",

@@ -16,8 +16,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
-from bench.core.errors import CommTimeout
 from bench.control.instruments import Instruments
+from bench.core.errors import CommTimeout
 
 SAFE_ATTEMPTS = 3  # tries of each safe-state action (each with the driver's own retries); the guardian goes on
 SAFE_RETRY_S = 2.0  # bench seconds between them, growing

@@ -14,13 +14,13 @@ from bench.core.errors import SafetyTrip
 from bench.core.states import EventKind
 
 if TYPE_CHECKING:
-    from bench.control.engine import Engine
     from bench.config.procedure import Soak
+    from bench.control.engine import Engine
 
 
 def filtered(values: np.ndarray, alpha: float = 0.3) -> np.ndarray:
     """A first-order low-pass (exponential smoothing) of the monitored temperature."""
-    from scipy.signal import lfilter
+    from scipy.signal import lfilter  # lazy: start-up time (scipy.signal only when a soak's temperature is filtered)
 
     if len(values) == 0:
         return values

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from bench.core.errors import InstrumentError, SafetyTrip
 from bench.config.procedure import DutPower, Dwell, SetTemperature, Soak, Stand, Step, TableStop
-from bench.core.states import EventKind
 from bench.control.soak import run_stability_soak
+from bench.core.errors import InstrumentError, SafetyTrip
+from bench.core.states import EventKind
 
 if TYPE_CHECKING:
     from bench.control.engine import Engine

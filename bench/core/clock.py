@@ -12,8 +12,10 @@ and Python take never becomes bench time, whatever the scale.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
+import traceback
 from typing import Callable, Protocol
 
 Subscriber = Callable[[float, float], None]
@@ -166,9 +168,6 @@ class WallClock:
                 try:
                     callback(self._last, t1)
                 except Exception as exc:  # one failing instrument must not stop time for the others
-                    import sys
-                    import traceback
-
                     print(f"clock subscriber {callback!r} failed: {exc}", file=sys.stderr)
                     traceback.print_exc()
             self._last = t1

@@ -6,6 +6,7 @@ names ``file:line:column``, the key, what was found and what is allowed.
 
 from __future__ import annotations
 
+import difflib
 import math
 import re
 from dataclasses import dataclass, field
@@ -15,7 +16,7 @@ from typing import Any, Callable
 import yaml
 
 from bench.core.errors import InputError, Place
-from bench.core.inputs import is_plain_decimal, read_bounded, decode_utf8
+from bench.core.inputs import decode_utf8, is_plain_decimal, read_bounded
 
 MAX_INPUT_BYTES = 1_000_000
 MAX_NODES = 200_000
@@ -182,8 +183,6 @@ def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
 
 def did_you_mean(word: Any, known) -> str:
     """' (did you mean 'x'?)' for the closest known word, or '' when none is close (difflib)."""
-    import difflib
-
     close = difflib.get_close_matches(str(word), [str(k) for k in known], n=1, cutoff=0.6)
     return f" (did you mean '{close[0]}'?)" if close else ""
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.core.errors import InputError, Place
 from bench.config.procedure import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE, DutSlot
+from bench.core.errors import InputError, Place
 from bench.data import recording
 from bench.data.recording import recording_from_store
 from bench.data.store import RunStore, mask_channels

@@ -24,8 +24,8 @@ import numpy as np
 from bench.core.errors import InputError, Place
 from bench.core.inputs import PLAIN_DECIMAL_ALLOWED, decode_utf8, plain_float, read_bounded
 from bench.data.outputs import atomic_write_bytes
-from bench.physics.model import AdcSpec, TempSensorSpec
 from bench.data.store import RunStore, mask_channels
+from bench.physics.model import AdcSpec, TempSensorSpec
 
 REQUIRED = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
 OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step", "soak"]

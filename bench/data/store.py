@@ -20,8 +20,8 @@ from typing import Any, Iterator
 import numpy as np
 
 from bench import __version__
-from bench.core.errors import InputError
 from bench.config.procedure import compile_procedure
+from bench.core.errors import InputError
 from bench.core.schema import load_yaml
 from bench.core.states import EventKind, RunStatus
 from bench.data.runlock import holder

@@ -21,13 +21,19 @@ from bench.diagnosis.locate import bin_variables, locate, where_text
 from bench.diagnosis.noise import (NoiseModel, Z_CRIT, quantisation_allowance, block_innovations, fit_noise, m_grid_for, pooled_avar,
                                    test_lengths, white_ratio_test)
 from bench.diagnosis.gls import HOUR_S
+from bench.diagnosis.userterms import add_user_terms
 from bench.diagnosis.selection import (CONFOUND_MARGIN, DELTA_BIC, DETERMINISTIC, MATERIAL_GAIN, Candidate, Confounded,
                                        Fit, Problem, amplitude_names, swap_and_confound, effect_block_cols, eliminate,
                                        forward_select, gyro_from_baseline, make_candidate, rms, shape_uncertainty,
                                        verdict)
 from bench.physics.effects import EFFECTS
 from bench.core.errors import InputError, Place
-from bench.data.recording import Recording
+from bench.data.recording import Recording, read_csv, recording_from_store
+from bench.analysis.dwells import dwells_from_recording
+from bench.analysis.pipeline import data_sufficiency
+from bench.config.simconfig import load_sim_config
+from bench.data.fixture import ALL, duts_recording
+from bench.data.store import RunStore
 
 WARM_EXCLUDE_S = 1200.0  # dwells this soon after power-on are left out of the noise test
 
@@ -83,9 +89,6 @@ def _separating(group: list[str]) -> list[dict]:
 
 def load_input(path: str | Path) -> Recording:
     """A run store directory or a recording CSV (.csv or .csv.gz)."""
-    from bench.data.recording import read_csv, recording_from_store
-    from bench.data.store import RunStore
-
     p = Path(path)
     if p.is_dir():
         store = RunStore.open(p, readonly=True, complete=True)  # a reader never writes to a store
@@ -150,9 +153,6 @@ def require_determined_baseline(rec: Recording, dut: int | None = None) -> None:
 
     The checks are `bench fit`'s (`data_sufficiency`): a diagnosis on an undetermined baseline would
     print meaningless d_ij and claim (or deny) mismatches it cannot support."""
-    from bench.analysis.dwells import dwells_from_recording
-    from bench.analysis.pipeline import data_sufficiency
-
     duts = rec.duts()
     which = duts[0] if dut is None and duts else dut
     if which not in duts:
@@ -266,7 +266,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     plot = {"data": data, "problem": problem, "base": base, "final": final, "bins": bins, "findings": findings,
             "terms": terms, "located_before": located_before, "located_after": located_after,
             "avar": avar, "avar_count": count, "avar_m": m_grid_for(fs), "noise": noise, "white": white}
-    from bench.diagnosis.userterms import add_user_terms  # °/s beside mV, where texts with units, the summary
+    # add_user_terms: °/s beside mV, where texts with units, the summary
     return add_user_terms({"json": result, "augmented_sim_config": augmented_sim_config(result, model), "_plot": plot})
 
 
@@ -514,15 +514,13 @@ def augmented_sim_config(result: dict, model: dict | None) -> dict:
 
 def load_model(path: str | Path) -> dict:
     """A sim config (the baseline physics for ``--model``) as a plain mapping."""
-    from bench.config.simconfig import load_sim_config
-
     return load_sim_config(path).to_dict()
 
 
 def save_model_text(result: dict, source: str) -> str:
     """The ``--save-model`` file: the augmented sim config, and in its header which alternatives fit
     the recording equally well (so whoever runs it knows what it could not tell apart)."""
-    import yaml
+    import yaml  # lazy: start-up time (with the rest of diagnose_path's inputs)
 
     head = ["# Sim config written by `bench diagnose` from " + source + ":",
             "# the calibrated baseline plus every effect it found (docs/effects.md)."]
@@ -536,8 +534,7 @@ def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | 
 
     ``dut``: a channel or serial (None: the only DUT; several are refused, exit 2), or ``"all"`` for a list
     of every DUT's result. The input is read once (`bench.data.fixture.duts_recording`) and split by DUT once."""
-    from bench.diagnosis.many import split_by_dut
-    from bench.data.fixture import ALL, duts_recording
+    from bench.diagnosis.many import split_by_dut  # lazy: a cycle with many.py (its workers run diagnose_recording) until diagnosis/ is split
 
     model_dict = load_model(model) if model is not None else None
     rec, slots = duts_recording(path, dut)

@@ -33,7 +33,7 @@ def split_by_dut(rec: Recording, channels: list[int] | None = None) -> dict[int,
 
 def diagnose_shared(channel: int) -> dict:
     """Worker: the diagnosis of one DUT of the shared recording, without what only plots need."""
-    from bench.diagnosis.diagnose import diagnose_recording
+    from bench.diagnosis.diagnose import diagnose_recording  # lazy: a cycle with diagnose.py (its diagnose_path splits by DUT here) until diagnosis/ is split
 
     result = diagnose_recording(_SHARED["parts"][channel], _SHARED["model"], channel)
     return {"json": result["json"], "augmented_sim_config": result["augmented_sim_config"]}
@@ -46,7 +46,7 @@ def diagnose_parts(parts: dict[int, Recording], model: dict | None, channels: li
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    import bench.diagnosis.diagnose  # noqa: F401  (imported before the workers fork: they start warm)
+    import bench.diagnosis.diagnose  # noqa: F401  (lazy: imported before the workers fork, so they start warm)
 
     _SHARED.update(parts=parts, model=model)
     try:

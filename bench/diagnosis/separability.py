@@ -33,10 +33,15 @@ from pathlib import Path
 import numpy as np
 
 from bench.diagnosis.noise import NoiseModel
-from bench.diagnosis.problem import Problem
+from bench.diagnosis.problem import Problem, gyro_from_baseline
 from bench.diagnosis.search import effect_block_cols
 from bench.diagnosis.selection import CONFOUND_MARGIN, DELTA_BIC, DETERMINISTIC
 from bench.physics.effects import EFFECTS, LAG_TAU_GRID
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import PlantConfig, validate_sim_dict
+from bench.diagnosis.data import prepare
+from bench.physics.model import GyroParams
+from bench.sim.synth import synthesize
 
 INTEREST = 3.0  # amplitudes of interest: this many times the detection amplitude (clearly detected)
 
@@ -177,9 +182,6 @@ def _lag_detection(problem: Problem, rep: Representative, thr: float) -> float:
 def null_config(sim_config=None, noise_mv: float | None = None):
     """The bench without any effect: the sim config's (or the default) chamber, table and DUT, its
     effects and plant removed."""
-    from bench.physics.model import GyroParams
-    from bench.config.simconfig import PlantConfig, validate_sim_dict
-
     cfg = sim_config if sim_config is not None else validate_sim_dict({"seed": 1}, "<null sim config>")
     g = cfg.gyro
     gyro = GyroParams(d=np.array(g.d, dtype=float), v0_mv=g.v0_mv,
@@ -190,10 +192,6 @@ def null_config(sim_config=None, noise_mv: float | None = None):
 def planned_problem(plan, sim_config=None, noise_mv: float | None = None) -> Problem:
     """The diagnosis' problem for the planned schedule, synthesised with no effect, under white noise
     of ``noise_mv`` (default: the DUT's ``gyro.noise_mv``)."""
-    from bench.diagnosis.data import prepare
-    from bench.diagnosis.problem import gyro_from_baseline
-    from bench.sim.synth import synthesize
-
     cfg = null_config(sim_config, noise_mv)
     rec = synthesize(plan, cfg)
     data = prepare(rec)
@@ -245,8 +243,6 @@ def separability(problem: Problem) -> dict:
 
 
 def separability_for(path: str, sim_config=None, noise_mv: float | None = None) -> dict:
-    from bench.config.procedure import load_procedure
-
     plan = load_procedure(path)
     out = separability(planned_problem(plan, sim_config, noise_mv))
     return {"procedure": plan.name, "file": path, **out}

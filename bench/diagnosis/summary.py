@@ -5,6 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 from rich.text import Text
+from bench.core.markdown import md_cell, md_text
 
 Section = tuple[str, list[tuple[str, ...]], list[str]]
 
@@ -104,8 +105,6 @@ def print_diagnosis(result: dict, console: Console) -> None:
 
 def markdown(result: dict) -> str:
     """``sections`` as Markdown: every cell and note shown as written (never read as HTML)."""
-    from bench.core.markdown import md_cell, md_text
-
     lines = []
     for title, rows, notes in sections(result):
         if not rows:

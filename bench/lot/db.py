@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Iterable
 
 from bench.core.errors import InputError, Place
-from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run
 from bench.data.store import STORE_FILE
+from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run
 from bench.lot.work import analyse_run, analysis_version
 
 SCHEMA_VERSION = 1
@@ -114,7 +114,7 @@ class LotDB:
 
     @classmethod
     def open(cls, path: str | Path, readonly: bool = False, create: bool = False) -> "LotDB":
-        import duckdb
+        import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
 
         p = Path(path)
         exists = check_db_path(p, create)
@@ -142,7 +142,7 @@ class LotDB:
 
     @staticmethod
     def _connect(p: Path, readonly: bool):
-        import duckdb
+        import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
 
         try:
             return duckdb.connect(str(p), read_only=readonly)
@@ -161,7 +161,7 @@ class LotDB:
 
     @staticmethod
     def _check_schema(con, p: Path) -> None:
-        import duckdb
+        import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
 
         try:
             tables = {r[0] for r in con.execute("SELECT table_name FROM information_schema.tables").fetchall()}

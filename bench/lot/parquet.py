@@ -23,7 +23,7 @@ COMPRESSION = "zstd"
 
 def recording_table(rec: Recording):
     """The recording as a pyarrow Table with the CSV's columns, in the CSV's order."""
-    import pyarrow as pa
+    import pyarrow as pa  # lazy: start-up time (pyarrow only when Parquet is read or written)
 
     names = REQUIRED + [c for c in OPTIONAL if c in rec.columns]
     arrays = []
@@ -41,7 +41,7 @@ def recording_table(rec: Recording):
 
 def write_parquet(rec: Recording, path: str | Path) -> int:
     """Write ``rec`` as a Parquet file (atomically: a temporary file renamed into place); return the row count."""
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # lazy: start-up time (pyarrow only when Parquet is read or written)
 
     buf = io.BytesIO()
     pq.write_table(recording_table(rec), buf, compression=COMPRESSION)
@@ -51,8 +51,8 @@ def write_parquet(rec: Recording, path: str | Path) -> int:
 
 def read_parquet(path: str | Path) -> Recording:
     """Read a recording written by ``write_parquet``; columns other than the CSV's are refused, naming them."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # lazy: start-up time (pyarrow only when Parquet is read or written)
+    import pyarrow.parquet as pq  # lazy: start-up time (pyarrow only when Parquet is read or written)
 
     path = Path(path)
     try:

@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Callable
 
 from bench.core.errors import InputError, Place
-from bench.lot.records import AnalysisKind, Outcome, RunOutcome, RunTask
 from bench.lot.db import LotDB
+from bench.lot.records import AnalysisKind, Outcome, RunOutcome, RunTask
 from bench.lot.work import analyse_run, analysis_version
 
 BATCH = 50  # results committed together
@@ -95,7 +95,7 @@ def is_dask_address(address: str) -> bool:
 def dask_client(address: str):
     """A client of the Dask scheduler at ``address``; an unreachable one is exit 2 naming --dask."""
     try:
-        from distributed import Client
+        from distributed import Client  # lazy: start-up time (dask only when a Dask scheduler is given)
     except ImportError:  # pragma: no cover - a dependency of the package
         raise InputError(Place("--dask"), "--dask", address, "dask[distributed] installed", "no Dask") from None
     if not is_dask_address(address):

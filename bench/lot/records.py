@@ -11,16 +11,17 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sqlite3
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from enum import StrEnum
 from pathlib import Path
 
-from bench.core.errors import InputError, Place
 from bench.config.procedure import SERIAL_RE, SERIAL_RULE, compile_procedure
+from bench.core.errors import InputError, Place
 from bench.core.schema import load_yaml
 from bench.data.fixture import store_duts
-from bench.data.store import RunStore, STORE_FILE, observed_status, store_error
+from bench.data.store import STORE_FILE, RunStore, observed_status, store_error
 
 
 class AnalysisKind(StrEnum):
@@ -192,8 +193,6 @@ def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, st
 
     ``serials`` gives serials for channels the run itself names none for (a run recorded before the
     bench named its DUTs); a serial that contradicts the one the run recorded is refused."""
-    import sqlite3
-
 
     store = open_run(path)
     try:

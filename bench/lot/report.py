@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from bench import __version__
-from bench.lot.spc import Chart, imr_chart
 from bench.data.outputs import atomic_write_text
 from bench.lot.db import LotDB
+from bench.lot.spc import Chart, imr_chart
 
 REPORT_FILES = ("report.html", "lot.json")
 # a DUT-run's verdict (bench.config.spec) → its count; yield = PASS / all judged (a limit not measured is no pass)
@@ -145,10 +145,10 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # lazy: start-up time (matplotlib only when a plot is drawn)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: start-up time (matplotlib only when a plot is drawn)
 
     return plt
 

@@ -19,8 +19,19 @@ from pathlib import Path
 
 from bench import __version__
 from bench.core.errors import InputError
-from bench.lot.records import (Analysis, AnalysisKind, Coefficient, Finding, Outcome, Result, RunOutcome, RunTask,
-                               open_run, run_id_of, store_fingerprint)
+from bench.lot.records import (
+    Analysis,
+    AnalysisKind,
+    Coefficient,
+    Finding,
+    Outcome,
+    Result,
+    RunOutcome,
+    RunTask,
+    open_run,
+    run_id_of,
+    store_fingerprint,
+)
 
 # the code each kind of result depends on, relative to the bench package: a change to any of it is a new version
 _SOURCES = {
@@ -66,7 +77,6 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
     try:
         if kind is AnalysisKind.FIT:
             from bench.analysis.pipeline import analyse  # lazy: a worker imports the analysis it runs (start-up time)
-
             from bench.config.spec import Outcome as Judged  # lazy: with the analysis that judges
 
             result = analyse(path, dut=dut)  # judged against the run's own spec (its procedure's spec:), if any

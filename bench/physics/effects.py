@@ -449,7 +449,7 @@ def correlated_noise(rng: np.random.Generator, n: int, p: dict, sample_period_s:
     tau = float(p["tau_s"])
     a = np.exp(-float(sample_period_s) / tau)
     w = rng.normal(0.0, sigma * np.sqrt(1 - a * a), n)
-    from scipy.signal import lfilter
+    from scipy.signal import lfilter  # lazy: start-up time (scipy.signal only when correlated noise is drawn)
 
     state = float(p.get("_state", 0.0))
     y, zf = lfilter([1.0], [1.0, -a], w, zi=np.array([a * state]))

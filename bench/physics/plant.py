@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import lfilter
+
 from bench.core.schema import F, Schema
 
 T_REF_C = 25.0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 def create_app(*args, **kwargs):
     """The Flask app (``bench.serve.app.create_app``)."""
-    from bench.serve.app import create_app as make  # lazy: flask is imported only when a dashboard is made (start-up time)
+    # lazy: start-up time (flask is imported only when a dashboard is made, not by every bench command)
+    from bench.serve.app import create_app as make
 
     return make(*args, **kwargs)

@@ -9,8 +9,8 @@ token, every request must carry it (``Authorization: Bearer``, the cookie set by
 from __future__ import annotations
 
 import hmac
-from urllib.parse import urlencode
 from pathlib import Path
+from urllib.parse import urlencode
 
 from flask import Flask, Response, abort, jsonify, redirect, render_template, request, send_file
 

@@ -136,7 +136,7 @@ def dut_readings(monitor, powered: list[tuple[float, float | None]]):
     value of the stage before). Both are masked: outside the powered intervals, and inside one
     until the value first differs from the one carried in.
     """
-    import numpy as np
+    import numpy as np  # lazy: start-up time (numpy only when a run's samples are served, not for the runs list)
 
     t, dut = monitor[:, 0], monitor[:, 4].copy()
     on = np.zeros(len(t), dtype=bool)

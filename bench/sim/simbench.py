@@ -12,9 +12,9 @@ import threading
 
 import numpy as np
 
+from bench.config.simconfig import SimConfig, bench_limits
 from bench.core.clock import Clock
 from bench.physics.model import ThermalPlant
-from bench.config.simconfig import SimConfig, bench_limits
 from drivers.chamber.sim import ChamberDouble, ChamberModel
 from drivers.daq.sim import DaqDouble, dut_model_from_config
 from drivers.faults import FaultPlan

@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.physics.model import AdcSpec, TableDynamics, TempSensorSpec, ThermalPlant
 from bench.config.procedure import Dwell, Plan
-from bench.data.recording import Recording
 from bench.config.simconfig import SimConfig
 from bench.control.steps import handler_for
+from bench.data.recording import Recording
+from bench.physics.model import AdcSpec, TableDynamics, TempSensorSpec, ThermalPlant
 from drivers.daq.sim import dut_model_from_config
 
 REACH_POLL_S = 10.0

@@ -29,7 +29,6 @@ from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
 from drivers.serialport import PORT_ERRORS, may_reopen
 
-
 STATUS_CLIP_SHIFT = 16  # a sample's status word: power mask in bits 0–15, clip mask in bits 16–31
 
 

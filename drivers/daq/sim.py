@@ -15,11 +15,19 @@ import numpy as np
 
 from bench.core.clock import Clock
 from bench.physics.gyro import gyro_mean_mv, gyro_noise_mv
-from bench.physics.model import (AdcSpec, GyroContext, GyroParams, TempSensorSpec, ThermalPlant, TableDynamics,
-                                 scale_factor)
+from bench.physics.model import (
+    AdcSpec,
+    GyroContext,
+    GyroParams,
+    TableDynamics,
+    TempSensorSpec,
+    ThermalPlant,
+    scale_factor,
+)
 from bench.physics.plant import PlantChannel, table_angle_deg
 from drivers.daq import protocol as P
 from drivers.ptyport import PtyEndpoint, serial_number
+
 
 def ident_for(channels: int) -> str:
     """The simulated box's identity: protocol v2 for any channel count (drivers/daq/PROTOCOL.md)."""

@@ -21,7 +21,7 @@ import numpy as np
 
 from bench.core.clock import Clock
 from drivers.daq.sim import DutModel
-from drivers.scpi.scpi import (INFINITY, Message, ScpiError, boolean, channel_list, definite_block, nr3, number)
+from drivers.scpi.scpi import INFINITY, Message, ScpiError, boolean, channel_list, definite_block, nr3, number
 from drivers.scpi.server import Client, ScpiInstrument, ScpiServer
 
 IDENT = "gyrobench,SIM-DAQ970A,SIM{sn:06d},A.03.02-sim"

@@ -14,20 +14,19 @@ import threading
 import time
 from typing import Callable
 
-
-from bench.core.clock import Clock
+from bench.config.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Step
 from bench.control.engine.interlocks import default_interlocks
 from bench.control.engine.monitor import Guarded, Interrupted, Monitor, Redo
 from bench.control.engine.progress import Eta, Progress, run_counts
-from bench.core.errors import BenchError, SafetyTrip
 from bench.control.estimate import step_durations
 from bench.control.instruments import Instruments
-from bench.config.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Step
-from bench.control.safestate import SafeStateOutcome, apply_safe_state
-from bench.core.states import EventKind, Phase, Request, RunStatus
-from bench.control.steps import describe, handler_for
-from bench.data.store import DwellRecord, RunStore, SoakRecord
 from bench.control.resume import remaining_soak_seconds, resoak_seconds
+from bench.control.safestate import SafeStateOutcome, apply_safe_state
+from bench.control.steps import describe, handler_for
+from bench.core.clock import Clock
+from bench.core.errors import BenchError, SafetyTrip
+from bench.core.states import EventKind, Phase, Request, RunStatus
+from bench.data.store import DwellRecord, RunStore, SoakRecord
 
 SOAK_PIECE_S = 600.0  # a powered soak's samples are stored in pieces of at most this much bench time
 
