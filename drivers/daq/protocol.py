@@ -126,9 +126,27 @@ def crc16_rows(rows: np.ndarray) -> np.ndarray:
     return crc
 
 
-def encode_command(cmd: int, arg: int = 0) -> bytes:
-    body = struct.pack("<BBH", TYPE_COMMAND, cmd, arg & 0xFFFF)
+def _frame(body: bytes) -> bytes:
+    """One frame: the sync word, ``body`` (from its type byte on) and the CRC of ``body``."""
     return SYNC + body + struct.pack("<H", crc16(body))
+
+
+def _frames(dtype: np.dtype, kind: int, **fields: np.ndarray) -> bytes:
+    """Sample frames at once, one per element of ``fields``' arrays: the sync word, the type byte ``kind``,
+    the fields, and each frame's CRC over everything between its sync word and its CRC (as ``_frame``)."""
+    k = len(fields["seq"])
+    frames = np.zeros(k, dtype=dtype)
+    frames["sync"] = SYNC_WORD
+    frames["type"] = kind
+    for name, values in fields.items():
+        frames[name] = values
+    size = dtype.itemsize
+    frames["crc"] = crc16_rows(frames.view(np.uint8).reshape(k, size)[:, 2:size - 2])
+    return frames.tobytes()
+
+
+def encode_command(cmd: int, arg: int = 0) -> bytes:
+    return _frame(struct.pack("<BBH", TYPE_COMMAND, cmd, arg & 0xFFFF))
 
 
 def decode_command(frame: bytes) -> tuple[int, int]:
@@ -143,26 +161,13 @@ def decode_command(frame: bytes) -> tuple[int, int]:
 
 
 def encode_reply(cmd: int, status: int, payload: bytes = b"") -> bytes:
-    body = struct.pack("<BBBB", TYPE_REPLY, cmd, status, len(payload)) + payload
-    return SYNC + body + struct.pack("<H", crc16(body))
+    return _frame(struct.pack("<BBBB", TYPE_REPLY, cmd, status, len(payload)) + payload)
 
 
 def encode_samples(seq: np.ndarray, rate1: np.ndarray, temp1: np.ndarray, rate2: np.ndarray, temp2: np.ndarray,
                    status: np.ndarray) -> bytes:
     """Encode n sample frames at once (all arguments are arrays of length n)."""
-    n = len(seq)
-    frames = np.zeros(n, dtype=SAMPLE_DTYPE)
-    frames["sync"] = SYNC_WORD
-    frames["type"] = TYPE_SAMPLE
-    frames["seq"] = seq
-    frames["rate1"] = rate1
-    frames["temp1"] = temp1
-    frames["rate2"] = rate2
-    frames["temp2"] = temp2
-    frames["status"] = status
-    raw = frames.view(np.uint8).reshape(n, SAMPLE_FRAME_LEN)
-    frames["crc"] = crc16_rows(raw[:, 2:16])
-    return frames.tobytes()
+    return _frames(SAMPLE_DTYPE, TYPE_SAMPLE, seq=seq, rate1=rate1, temp1=temp1, rate2=rate2, temp2=temp2, status=status)
 
 
 def encode_samples_n(seq: np.ndarray, raw: np.ndarray, power: np.ndarray, clip: np.ndarray) -> bytes:
@@ -171,18 +176,7 @@ def encode_samples_n(seq: np.ndarray, raw: np.ndarray, power: np.ndarray, clip: 
     n = width // 2
     if not 1 <= n <= MAX_CHANNELS or width != 2 * n:
         raise ValueError(f"{width} raw columns: 2 × 1…{MAX_CHANNELS} channels expected")
-    frames = np.zeros(k, dtype=wire_dtype(n))
-    frames["sync"] = SYNC_WORD
-    frames["type"] = TYPE_SAMPLE_N
-    frames["n"] = n
-    frames["seq"] = seq
-    frames["raw"] = raw
-    frames["power"] = power
-    frames["clip"] = clip
-    size = sample_frame_len(n)
-    view = frames.view(np.uint8).reshape(k, size)
-    frames["crc"] = crc16_rows(view[:, 2:size - 2])
-    return frames.tobytes()
+    return _frames(wire_dtype(n), TYPE_SAMPLE_N, n=n, seq=seq, raw=raw, power=power, clip=clip)
 
 
 def _normalise_v1(frames: np.ndarray) -> np.ndarray:
