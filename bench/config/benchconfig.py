@@ -20,6 +20,7 @@ from bench.config.procedure import (
     parse_duts,
 )
 from bench.core.errors import InputError, Place
+from bench.core.ranges import Range
 from bench.core.schema import F, ListOf, OneOf, Schema, dotted, load_validated, load_yaml, validate
 from drivers.chamber.registermap import load_map, write_problem
 from drivers.ratetable.commandmap import DEFAULT_MAP as DEFAULT_TABLE_MAP
@@ -220,7 +221,7 @@ def check_ranges(data: dict, doc=None) -> None:
     if lo >= hi:
         raise InputError(where(("chamber", "limits", "min_c")), "chamber.limits.min_c", lo,
                          f"< chamber.limits.max_c ({hi})", "inverted chamber temperature range")
-    if not lo <= c["safe_setpoint_c"] <= hi:
+    if c["safe_setpoint_c"] not in Range(lo, hi):
         raise InputError(where(("chamber", "safe_setpoint_c")), "chamber.safe_setpoint_c", c["safe_setpoint_c"],
                          f"within chamber.limits [{lo}, {hi}] °C", "safe setpoint outside the chamber's range")
 
@@ -441,7 +442,7 @@ def check_against_bench(plan: Plan, bench: dict) -> None:
     check_wiring(plan, bench)  # the chosen scanner and supply reach every DUT channel
     lim = bench["chamber"]["limits"]
     for i, t in enumerate(plan.temperatures + ([plan.settings["return_to_c"]] if plan.settings["return_to_c"] is not None else [])):
-        if not lim["min_c"] <= t <= lim["max_c"]:
+        if t not in Range(lim["min_c"], lim["max_c"]):
             if i == len(plan.temperatures):
                 key, name = ("return_to_c",), "return_to_c"
             elif plan.settings["stages"]:

@@ -16,6 +16,7 @@ from enum import Enum
 from pathlib import Path
 
 from bench.core.errors import InputError, Place
+from bench.core.ranges import Range
 from bench.core.schema import Document, F, ListOf, OneOf, Schema, load_validated, validate
 
 MAPS_DIR = Path(__file__).parent / "maps"
@@ -153,20 +154,20 @@ class Arg:
     default: float | None = None
     units: str = ""
 
+    @property
+    def range(self) -> Range:
+        return Range(self.min, self.max, self.min_open)
+
     def range_text(self) -> str:
         if self.type is ArgType.BOOL:
             return f"{self.false_word} or {self.true_word}"
-        lo = "-inf" if self.min is None else f"{self.min:g}"
-        hi = "inf" if self.max is None else f"{self.max:g}"
-        return f"{'(' if self.min_open else '['}{lo}, {hi}]"
+        return self.range.text()
 
     def problem(self, value: float | bool) -> str | None:
         """Why the table would refuse ``value``; None if it accepts it."""
         if self.type is ArgType.BOOL:
             return None if isinstance(value, bool) else f"{value!r} is not true or false"
-        v = float(value)
-        if v != v or (self.min is not None and (v < self.min or (self.min_open and v == self.min))) or \
-                (self.max is not None and v > self.max):
+        if value not in self.range:
             return f"{value:g} outside {self.range_text()}"
         return None
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from bench.core.ranges import Range
+
 
 @dataclass(frozen=True)
 class Arg:
@@ -28,7 +30,7 @@ class Arg:
     def render(self, command: str, value) -> str:
         if self.kind == "channels":
             chans = [int(c) for c in value]
-            if not chans or any(not (self.min or 0) <= c <= (self.max or 1e9) for c in chans):
+            if not chans or any(c not in Range(self.min or 0, self.max or 1e9) for c in chans):
                 raise ValueError(f"{command}: {self.name} {chans} outside {self.min}…{self.max}")
             return "(@" + ",".join(map(str, chans)) + ")"
         if self.kind == "word":
@@ -40,8 +42,7 @@ class Arg:
         if self.kind == "int":
             if number != int(number):
                 raise ValueError(f"{command}: {self.name} {value!r} is not an integer")
-        if not (number == number) or (self.min is not None and number < self.min) or \
-                (self.max is not None and number > self.max):
+        if number not in Range(self.min, self.max):
             raise ValueError(f"{command}: {self.name} {value!r} {self.unit} outside [{self.min}, {self.max}]")
         return str(int(number)) if self.kind == "int" else f"{number:.6g}"
 
