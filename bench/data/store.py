@@ -758,7 +758,6 @@ def observed_status(run_dir: str | Path, stored: str | None) -> tuple[str | None
     last holder.
     """
     if stored is None:  # the store was being created when its disk filled (or the controller died)
-
         if holder(Path(run_dir)) is not None:
             return RunStatus.RUNNING, "the store is being created"
         return RunStatus.NOT_STARTED, NO_STATUS_NOTE
