@@ -56,6 +56,8 @@ class NoiseCovariance:
             raise ValueError("blocks must be in dwell order")
         self.dwell_first = dwell_first
         self.dwell_of = np.cumsum(np.concatenate([[0], (np.diff(block_dwell) != 0).astype(int)]))
+        self.dwell_size = np.diff(np.append(dwell_first, self.n))  # blocks of each dwell (contiguous)
+        self._walk_at = None
         bounds = np.append(dwell_first, self.n)
         terms = noise.terms()
         self.white_only = terms is None
@@ -117,17 +119,25 @@ class NoiseCovariance:
             return self.v.T @ np.add.reduceat(self.u * xw, self.dwell_first)
         return self.v.T @ np.add.reduceat(self.u[:, None] * xw, self.dwell_first, axis=0)
 
+    def _walk_factor(self, lam: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The slow eigenvectors of the walk and their whitening weights at λ (kept for the last λ:
+        the selection scores thousands of columns at one walk)."""
+        if self._walk_at is None or self._walk_at[0] != lam:
+            d = 1.0 / np.sqrt(1.0 + lam * self.ev) - 1.0
+            keep = np.abs(d) > 1e-6  # the walk's eigenvalues fall as 1/k²: only the slow directions matter
+            v = self.v[:, keep]
+            self._walk_at = (lam, v, np.ascontiguousarray(v.T), d[keep][:, None])
+        return self._walk_at[1:]
+
     def full(self, xw: np.ndarray, lam: float) -> np.ndarray:
         """The complete whitening at walk variance λ of within-whitened columns."""
         if lam <= 0:
             return xw
-        d = 1.0 / np.sqrt(1.0 + lam * self.ev) - 1.0
-        keep = np.abs(d) > 1e-6  # the walk's eigenvalues fall as 1/k²: only the slow directions matter
-        v, d = self.v[:, keep], d[keep]
+        v, vt, d = self._walk_factor(lam)
         flat = xw.reshape(self.n, -1)
         sums = np.add.reduceat(self.u[:, None] * flat, self.dwell_first, axis=0)
-        c = v @ (d[:, None] * (v.T @ sums))
-        return (flat + self.u[:, None] * c[self.dwell_of]).reshape(xw.shape)
+        c = v @ (d * (vt @ sums))
+        return (flat + self.u[:, None] * np.repeat(c, self.dwell_size, axis=0)).reshape(xw.shape)
 
     def logdet(self, lam: float) -> float:
         return float(np.sum(np.log1p(lam * self.ev))) if lam > 0 else 0.0
