@@ -25,6 +25,7 @@ from bench.diagnosis.noise import NoiseModel
 from bench.physics import GyroParams
 
 K_FOLDS = 5
+WHITENED_CACHE = 1024  # whitened block columns kept (about 64 kB each on a full campaign)
 
 
 def baseline_columns(data: DiagnosisData) -> tuple[np.ndarray, list[str]]:
@@ -144,6 +145,7 @@ class Problem:
     def set_walk(self, lam: float) -> None:
         """Every likelihood from now on is at this walk variance (mV² per hour)."""
         self.walk = float(lam)
+        self._whitened = {}
         bw = self.cov.full(self.base_w, self.walk)
         self.base_norms = np.linalg.norm(bw, axis=0)
         self.base_norms[self.base_norms == 0] = 1.0
@@ -156,6 +158,21 @@ class Problem:
     def whiten(self, x: np.ndarray) -> np.ndarray:
         """Block-level columns whitened under the noise model at the screening walk."""
         return self.cov.full(self.cov.within(x), self.walk)
+
+    def whitened(self, cols: list[np.ndarray]) -> list[np.ndarray]:
+        """``whiten`` of each block-level column, remembered by the column's values at this noise
+        model and walk: the search scores the same grid columns (and the same terms) at every step
+        of the forward selection, and its optimisers revisit shapes."""
+        keys = [np.ascontiguousarray(c, dtype=float).tobytes() for c in cols]
+        cache = self._whitened
+        todo = [i for i, k in enumerate(keys) if k not in cache]
+        if todo:
+            if len(cache) + len(todo) > WHITENED_CACHE:
+                cache.clear()
+            done = self.whiten(np.column_stack([cols[i] for i in todo]))
+            for j, i in enumerate(todo):
+                cache[keys[i]] = done[:, j].copy()
+        return [cache[k] for k in keys]
 
     def dwell_mean(self, x: np.ndarray) -> np.ndarray:
         """Sample-weighted mean of block values per dwell."""
@@ -279,12 +296,13 @@ class Problem:
         R = np.repeat(r[:, None], J, axis=1)
         offs = [j for j, c in enumerate(cands) if c.offset is not None]
         if offs:
-            O = self.whiten(np.column_stack([cands[j].offset for j in offs]))
+            O = np.column_stack(self.whitened([cands[j].offset for j in offs]))
             R[:, offs] -= O - q @ (q.T @ O)
         m = cands[0].cols.shape[1]
         rss = np.einsum("ij,ij->j", R, R)
         if m:
-            C = self.whiten(np.stack([c.cols for c in cands], axis=2))  # n × m × J
+            wc = self.whitened([c.cols[:, i] for c in cands for i in range(m)])
+            C = np.stack(wc, axis=1).reshape(self.n, J, m).transpose(0, 2, 1)  # n × m × J
             nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
             nrm[nrm == 0] = 1.0
             C = C / nrm[None]
