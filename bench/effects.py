@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 if TYPE_CHECKING:
     from bench.diagnosis.data import BlockContext
@@ -128,13 +128,18 @@ def _softclip(x: np.ndarray, rail: float, sharp: float) -> np.ndarray:
     return np.sign(x) * mag
 
 
+def _norm_pdf(z: np.ndarray) -> np.ndarray:
+    """The standard normal density (scipy.stats.norm.pdf's formula, without its per-call overhead)."""
+    return np.exp(-z**2 / 2.0) / np.sqrt(2 * np.pi)
+
+
 def _hard_clip_mean(x: np.ndarray, rail: float, sigma: float) -> np.ndarray:
     """Mean of clip(x + n, ±rail) for white noise n of std σ: what a block mean of a hard clip shows."""
     s = max(sigma, 1e-6)
     out = np.asarray(x, dtype=float).copy()
     for sign in (1.0, -1.0):
         z = (sign * x - rail) / s
-        excess = s * stats.norm.pdf(z) + (sign * x - rail) * stats.norm.cdf(z)
+        excess = s * _norm_pdf(z) + (sign * x - rail) * special.ndtr(z)
         out -= sign * excess
     return out
 

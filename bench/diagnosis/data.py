@@ -63,8 +63,9 @@ class BlockContext(GyroContext):
             s0 = d.since_power[d.block_start]
             dt = 1.0 / d.rate_hz
             r = np.exp(-dt / tau_s)
-            n = d.block_n
-            factor = np.where(n > 1, (1.0 - r**n) / (n * (1.0 - r)), 1.0) if r < 1 else np.ones(len(n))
+            sizes, which = np.unique(d.block_n, return_inverse=True)  # a few block sizes: the factor once each
+            factor = (np.where(sizes > 1, (1.0 - r**sizes) / (sizes * (1.0 - r)), 1.0)[which] if r < 1
+                      else np.ones(len(which)))
             self.cache[key] = np.exp(-s0 / tau_s) * factor
         return self.cache[key]
 

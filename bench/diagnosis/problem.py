@@ -169,6 +169,7 @@ class Problem:
         if todo:
             if len(cache) + len(todo) > WHITENED_CACHE:
                 cache.clear()
+                todo = list(range(len(keys)))
             done = self.whiten(np.column_stack([cols[i] for i in todo]))
             for j, i in enumerate(todo):
                 cache[keys[i]] = done[:, j].copy()
