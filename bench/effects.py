@@ -43,6 +43,7 @@ class Param:
     unit: str
     default: float
     linear: bool = True  # linear amplitude (fitted by least squares) or shape (searched, then refined)
+    nonnegative: bool = False  # a linear amplitude its physics keeps ≥ 0 (an output stage compresses, never expands)
 
 
 @dataclass(frozen=True)
@@ -70,9 +71,14 @@ class Effect:
     variable: str = ""
     forms: tuple[Form, ...] = ()
     report: Callable[[np.ndarray, np.ndarray, tuple[str, ...]], dict[str, tuple[float, float | None]]] | None = None
+    on_output: bool = False  # acts on the whole predicted output (an output stage): its columns are computed
+    # about the prediction of the rest of the model (``BlockContext.prediction_mv``), not the baseline alone
 
     def defaults(self) -> dict[str, float]:
         return {p.name: p.default for p in self.params}
+
+    def nonnegative(self, name: str) -> bool:
+        return any(p.name == name and p.nonnegative for p in self.params)
 
     def unit(self, name: str) -> str:
         return next((p.unit for p in self.params if p.name == name), "1")
@@ -269,15 +275,25 @@ def _sat_apply(v, ctx, p, g):
     return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
 
 
-def _sat_cols(ctx, p, g):
+def _output_x(ctx, g) -> np.ndarray:
+    """V − V0 at the blocks as the output stage sees it: the prediction of the rest of the model (the
+    baseline and every other term: the amplifier compresses the whole signal), or else the baseline's."""
     from bench.physics import GyroParams, gyro_mean_mv
 
+    pred = getattr(ctx, "prediction_mv", None)
+    if pred is not None:
+        return np.asarray(pred, dtype=float) - g.v0_mv
+    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
+    return gyro_mean_mv(base, ctx) - g.v0_mv
+
+
+def _sat_cols(ctx, p, g):
     if "knee_mv" in p:
         return _sat_knee_cols(ctx, p, g)
-    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
-    x = gyro_mean_mv(base, ctx) - g.v0_mv
-    if p["sharpness"] >= HARD_SHARPNESS:
-        return {"_compression": _hard_clip_mean(x, p["rail_mv"], ctx.white_sigma_mv) - x}
+    x = _output_x(ctx, g)
+    if p["sharpness"] >= HARD_SHARPNESS:  # the limiter's own output clipped, as ``_sat_apply`` does; the
+        # supply rails of the form with rails clip the noisy output (the noise is before them)
+        return {"_compression": np.clip(x, -p["rail_mv"], p["rail_mv"]) - x}
     soft = _softclip(x, p["rail_mv"], p["sharpness"])
     if "rail_high_mv" in p:  # supply rails, absolute and not symmetric about V0, after the soft compression
         mid = 0.5 * (p["rail_high_mv"] + p["rail_low_mv"])
@@ -298,10 +314,7 @@ def _sat_soft_grid(ctx) -> list[dict[str, float]]:
 def _sat_knee_cols(ctx, p, g):
     """Linear up to a knee, then compressed by a quadratic and a cubic in the excess (the onset of any
     smooth limiter), then clipped at the supply rails when they are within reach."""
-    from bench.physics import GyroParams, gyro_mean_mv
-
-    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
-    x = gyro_mean_mv(base, ctx) - g.v0_mv
+    x = _output_x(ctx, g)
     d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
     dt = (np.asarray(ctx.temp_c, dtype=float) - T_REF_C) / 10.0
     out = {"knee_quadratic_mv": -np.sign(x) * d * d, "knee_cubic_mv": -np.sign(x) * d**3,
@@ -572,7 +585,8 @@ EFFECTS: dict[str, Effect] = {
         Effect("saturation", "The output amplifier compresses the signal as it approaches its rails.",
                (Param("rail_mv", "mV", 1500.0, False), Param("sharpness", "1", 6.0, False),
                 Param("rail_high_mv", "mV", 5000.0, False), Param("rail_low_mv", "mV", 0.0, False),
-                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0), Param("knee_cubic_mv", "mV", 0.0),
+                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0, nonnegative=True),
+                Param("knee_cubic_mv", "mV", 0.0, nonnegative=True),
                 Param("knee_tc_per_10c", "mV/(10 °C)", 0.0)),
                _sat_apply, _sat_cols, "near_full_scale",
                (Form("hard", (), ("rail_mv",), _sat_hard_grid, subsets=False, fixed={"sharpness": HARD_SHARPNESS}),
@@ -580,7 +594,8 @@ EFFECTS: dict[str, Effect] = {
                 Form("soft, with supply rails", (), ("rail_mv", "sharpness", "rail_high_mv", "rail_low_mv"),
                      _sat_rails_grid, subsets=False, extends="soft", refine="none"),
                 Form("knee, with supply rails", ("knee_quadratic_mv", "knee_cubic_mv", "knee_tc_per_10c"),
-                     ("knee_mv", "rail_high_mv", "rail_low_mv"), _sat_knee_grid, refine="first"))),
+                     ("knee_mv", "rail_high_mv", "rail_low_mv"), _sat_knee_grid, refine="first")),
+               on_output=True),
         Effect("bias_instability", "Flicker and slow charging processes add correlated bias noise beyond "
                "the white noise floor.",
                (Param("sigma_mv", "mV", 0.0), Param("tau_s", "s", 60.0, False)), _bi_apply, None, "noise_spectrum"),
