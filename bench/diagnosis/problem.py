@@ -25,6 +25,7 @@ from bench.diagnosis.noise import NoiseModel
 from bench.physics.model import GyroParams
 
 K_FOLDS = 5
+WHITENED_CACHE = 1024  # whitened block columns kept (about 64 kB each on a full campaign)
 
 
 def baseline_columns(data: DiagnosisData) -> tuple[np.ndarray, list[str]]:
@@ -53,6 +54,7 @@ class Candidate:
     cols: np.ndarray  # block means, one column per amplitude (may have no columns)
     n_shape: int = 0
     offset: np.ndarray | None = None  # block means of a contribution with no free amplitude
+    about: np.ndarray | None = None  # an output stage's: the predicted output its columns are computed about
 
     @property
     def n_params(self) -> int:
@@ -103,6 +105,7 @@ class Problem:
     cache: dict = field(default_factory=dict)
     walk: float = 0.0  # the noise model's walk variance, mV² per hour (``estimate_walk``)
     walk_evidence: float = 0.0  # ΔBIC of the walk against none, where it was estimated
+    about: np.ndarray | None = None  # the predicted output an output stage's columns are computed about now
 
     @classmethod
     def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> "Problem":
@@ -144,6 +147,7 @@ class Problem:
     def set_walk(self, lam: float) -> None:
         """Every likelihood from now on is at this walk variance (mV² per hour)."""
         self.walk = float(lam)
+        self._whitened = {}
         bw = self.cov.full(self.base_w, self.walk)
         self.base_norms = np.linalg.norm(bw, axis=0)
         self.base_norms[self.base_norms == 0] = 1.0
@@ -156,6 +160,22 @@ class Problem:
     def whiten(self, x: np.ndarray) -> np.ndarray:
         """Block-level columns whitened under the noise model at the screening walk."""
         return self.cov.full(self.cov.within(x), self.walk)
+
+    def whitened(self, cols: list[np.ndarray]) -> list[np.ndarray]:
+        """``whiten`` of each block-level column, remembered by the column's values at this noise
+        model and walk: the search scores the same grid columns (and the same terms) at every step
+        of the forward selection, and its optimisers revisit shapes."""
+        keys = [np.ascontiguousarray(c, dtype=float).tobytes() for c in cols]
+        cache = self._whitened
+        todo = [i for i, k in enumerate(keys) if k not in cache]
+        if todo:
+            if len(cache) + len(todo) > WHITENED_CACHE:
+                cache.clear()
+                todo = list(range(len(keys)))
+            done = self.whiten(np.column_stack([cols[i] for i in todo]))
+            for j, i in enumerate(todo):
+                cache[keys[i]] = done[:, j].copy()
+        return [cache[k] for k in keys]
 
     def dwell_mean(self, x: np.ndarray) -> np.ndarray:
         """Sample-weighted mean of block values per dwell."""
@@ -270,21 +290,24 @@ class Problem:
         """BIC of the current model plus ``cand``, without refitting it."""
         return float(self.score_many(proj, [cand])[0])
 
-    def score_many(self, proj: Projector, cands: list[Candidate]) -> np.ndarray:
+    def score_many(self, proj: Projector, cands: list[Candidate], signs: list | None = None) -> np.ndarray:
         """BIC of the current model plus each candidate (same number of amplitudes), in one batch:
         the candidates' whitened columns are projected on the model's orthonormal basis and the
-        residual regressed on what is left (Frisch–Waugh), so nothing is refitted."""
+        residual regressed on what is left (Frisch–Waugh), so nothing is refitted. ``signs``, when
+        given, receives the sign of every candidate's fitted amplitudes (J × m; Frisch–Waugh gives the
+        full fit's coefficients, scaled by positive norms)."""
         J = len(cands)
         q, r = proj.q, proj.r
         R = np.repeat(r[:, None], J, axis=1)
         offs = [j for j, c in enumerate(cands) if c.offset is not None]
         if offs:
-            O = self.whiten(np.column_stack([cands[j].offset for j in offs]))
+            O = np.column_stack(self.whitened([cands[j].offset for j in offs]))
             R[:, offs] -= O - q @ (q.T @ O)
         m = cands[0].cols.shape[1]
         rss = np.einsum("ij,ij->j", R, R)
         if m:
-            C = self.whiten(np.stack([c.cols for c in cands], axis=2))  # n × m × J
+            wc = self.whitened([c.cols[:, i] for c in cands for i in range(m)])
+            C = np.stack(wc, axis=1).reshape(self.n, J, m).transpose(0, 2, 1)  # n × m × J
             nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
             nrm[nrm == 0] = 1.0
             C = C / nrm[None]
@@ -296,6 +319,8 @@ class Problem:
             G = G + np.eye(m)[None] * 1e-10
             coef = np.linalg.solve(G, b[..., None])[..., 0]
             rss = rss - np.einsum("jm,jm->j", coef, b)
+            if signs is not None:
+                signs.append(np.sign(coef))
         k = np.array([proj.k + c.n_params for c in cands])
         return self.n * np.log(np.maximum(rss, 1e-300) / self.n) + self.cov.logdet(self.walk) + k * np.log(self.n)
 
