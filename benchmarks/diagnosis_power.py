@@ -55,7 +55,7 @@ def speed() -> None:
     """Diagnosis time of a full campaign with all forms, and with each effect's simplest form only."""
     import dataclasses
 
-    from bench.physics.model import effects
+    from bench.physics import effects
     from bench.diagnosis.diagnose import diagnose_recording
 
     case = matrix.Case("speed", matrix.PAPER, {"warmup": matrix.MAGNITUDES["warmup"],
