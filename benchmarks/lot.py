@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # noqa: E402
+sys.path.insert(0, str(ROOT))
 
 TINY = """procedure: lot-bench
 description: short run for the lot benchmark (one DUT, 3 temperatures, 6 rates, 3-s dwells)
@@ -110,9 +110,9 @@ def campaign_formats(run: Path, tmp: Path) -> dict:
     """One campaign's recording as CSV.gz and as Parquet: bytes, write and read time."""
     import pyarrow.parquet  # noqa: F401  (imported before the clock starts, as the CSV reader's modules are)
 
-    from bench.lot.parquet import read_parquet, write_parquet
     from bench.data.recording import read_csv, recording_from_store, write_csv
     from bench.data.store import RunStore
+    from bench.lot.parquet import read_parquet, write_parquet
 
     store = RunStore.open(run, readonly=True, complete=True)
     try:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # noqa: E402
+sys.path.insert(0, str(ROOT))
 
 from bench.data.store import RunStore  # noqa: E402
 

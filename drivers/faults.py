@@ -68,7 +68,7 @@ class FaultPlan:
     bench: object = None
 
     @classmethod
-    def from_config(cls, cfg: dict | None, seed: int, t_start: float = 0.0) -> "FaultPlan":
+    def from_config(cls, cfg: dict | None, seed: int, t_start: float = 0.0) -> FaultPlan:
         """The plan a sim config describes; on a resumed run, events before ``t_start`` already happened."""
         cfg = cfg or {}
         events: list[FaultEvent] = []

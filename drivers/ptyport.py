@@ -12,8 +12,7 @@ import select
 import termios
 import threading
 import tty
-from typing import Callable
-
+from collections.abc import Callable
 
 _DOUBLES = itertools.count(1)
 

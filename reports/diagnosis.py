@@ -10,12 +10,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from bench.diagnosis.noise import M_GRID, gm_avar  # noqa: E402
-from bench.diagnosis.summary import markdown, sections  # noqa: E402
-from reports.figures import png  # noqa: E402
+from bench.diagnosis.noise import M_GRID, gm_avar
+from bench.diagnosis.summary import markdown, sections
+from reports.figures import png
 
 
 def figures(result: dict) -> dict[str, tuple[str, str]]:

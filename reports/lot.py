@@ -24,13 +24,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from bench import __version__  # noqa: E402
-from bench.analysis.pipeline import finite_or_none  # noqa: E402
-from bench.core.markdown import md_cell, md_text  # noqa: E402
-from bench.data.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
+from bench import __version__
+from bench.analysis.pipeline import finite_or_none
+from bench.core.markdown import md_cell, md_text
+from bench.data.outputs import atomic_write_bytes, atomic_write_text
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
 MIN_LOT = 5
@@ -140,7 +140,7 @@ def lot_json(duts: list[DutSummary], source: str) -> dict:
         unit = next((d.coefficients[name]["unit"] for d in duts if name in d.coefficients), "")
         if len(x):
             med = float(np.median(x))
-            stats[name] = {"unit": unit, "n": int(len(x)), "median": med, "mad": float(np.median(np.abs(x - med))),
+            stats[name] = {"unit": unit, "n": len(x), "median": med, "mad": float(np.median(np.abs(x - med))),
                            "mean": float(np.mean(x)), "std": float(np.std(x, ddof=1)) if len(x) > 1 else None,
                            "min": float(np.min(x)), "max": float(np.max(x))}
     verdicts = [d.verdict for d in duts]

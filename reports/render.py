@@ -11,21 +11,21 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from bench.analysis import models as M  # noqa: E402
-from bench.analysis.pipeline import AnalysisResult  # noqa: E402
-from bench.config.spec import summary_line  # noqa: E402
-from bench.core.errors import InputError, Place  # noqa: E402
-from bench.core.markdown import md_cell, md_text  # noqa: E402
-from bench.core.numbers import fmt, fmt_unc, pm  # noqa: E402
-from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
-from bench.diagnosis.summary import markdown as diagnosis_markdown  # noqa: E402
-from reports.diagnosis import figures as diagnosis_figures  # noqa: E402
+from bench.analysis import models as M
+from bench.analysis.pipeline import AnalysisResult
+from bench.config.spec import summary_line
+from bench.core.errors import InputError, Place
+from bench.core.markdown import md_cell, md_text
+from bench.core.numbers import fmt, fmt_unc, pm
+from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us
+from bench.diagnosis.summary import markdown as diagnosis_markdown
+from reports.diagnosis import figures as diagnosis_figures
 from reports.diagnosis import html_section, write_diagnosis_report
-from reports.figures import png  # noqa: E402
-from reports.header import (  # noqa: E402,F401
+from reports.figures import png
+from reports.header import (  # noqa: F401
     c_header_text,
     c_text,
     coefficients_json_text,

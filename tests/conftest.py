@@ -13,8 +13,8 @@ BENCH_EXE = str(Path(os.environ.get("VIRTUAL_ENV", ROOT / ".venv")) / "bin" / "b
 
 @pytest.fixture
 def sim():
-    from bench.core.clock import VirtualClock
     from bench.config.simconfig import load_sim_config
+    from bench.core.clock import VirtualClock
     from bench.sim.simbench import SimulatedBench
 
     clock = VirtualClock()

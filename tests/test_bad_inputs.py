@@ -15,16 +15,15 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import yaml
-
 import pytest
+import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.core.errors import InputError
 from bench.config.procedure import compile_procedure
-from bench.data.recording import read_csv
+from bench.core.errors import InputError
 from bench.core.schema import load_yaml
+from bench.data.recording import read_csv
 from tests.conftest import ROOT, bench_cmd, store_query
 from tests.test_procedures import BAD_PROCEDURES
 
@@ -479,8 +478,8 @@ def test_fit_writes_nothing_when_any_of_its_outputs_is_refused(tmp_path, tiny_st
 # --- runs that never started, and runs killed: never left "running" ------------------------------------
 
 def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
-    from bench.core.clock import VirtualClock
     from bench.config.simconfig import load_sim_config
+    from bench.core.clock import VirtualClock
     from bench.data.store import RunStore
     from bench.sim.simbench import SimulatedBench
 
@@ -753,9 +752,9 @@ effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.samp
 def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
     import numpy as np
 
+    from bench.config.simconfig import load_sim_config
     from bench.physics.gyro import gyro_mean_mv, gyro_noise_mv
     from bench.physics.model import GyroContext
-    from bench.config.simconfig import load_sim_config
 
     f = tmp_path / "s.yaml"
     f.write_text(yaml.safe_dump({"gyro": {"effects": effects}}))

@@ -104,8 +104,8 @@ def test_runs_lists_each_run_with_status_progress_start_and_end_and_writes_nothi
 
 
 def test_a_run_being_driven_shows_running_partial_progress_and_no_end(tmp_path):
-    from bench.data.runlock import RunLock
     from bench.control.runsummary import summarize
+    from bench.data.runlock import RunLock
     from bench.data.store import RunStore
 
     run = tmp_path / "live"
@@ -313,8 +313,8 @@ def test_a_resumed_run_is_running_while_it_is_driven_and_interrupted_if_it_dies(
 def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_path, monkeypatch):
     """The guardian sees a resumed run's dead controller as it sees a new run's: it makes the bench safe and
     sets crashed (not the previous segment's aborted, nor a safe state that 'did not hold')."""
-    from bench.control import guardian
     from bench.cli import main
+    from bench.control import guardian
     from bench.data.store import RunStore
 
     proc = tmp_path / "tiny.yaml"

@@ -13,11 +13,11 @@ import pytest
 import yaml
 
 from bench.config.benchconfig import bench_from_dict
-from bench.core.clock import VirtualClock
-from bench.control.engine import Engine
-from bench.control.instruments import open_instruments
 from bench.config.procedure import load_procedure
 from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import open_instruments
+from bench.core.clock import VirtualClock
 from bench.data.store import RunStore
 from bench.sim.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd

@@ -9,8 +9,8 @@ import struct
 import numpy as np
 import pytest
 
-from bench.core.errors import InputError
 from bench.config.procedure import compile_procedure
+from bench.core.errors import InputError
 from bench.core.schema import load_yaml
 from drivers.daq import protocol as P
 from tests.test_bad_inputs import _cli
@@ -78,8 +78,7 @@ def test_bad_bench_fixture_is_refused_naming_line_key_and_range(tmp_path, daq_ex
 
 
 def test_bench_config_serials_fill_the_procedure_and_a_conflict_or_a_missing_channel_is_refused(tmp_path):
-    from bench.config.benchconfig import load_bench
-    from bench.config.benchconfig import check_against_bench
+    from bench.config.benchconfig import check_against_bench, load_bench
 
     f = tmp_path / "bench.yaml"
     f.write_text(_bench_yaml("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X2}\n"))
@@ -129,11 +128,11 @@ def test_parser_hands_out_v1_and_v2_frames_alike_through_garbage_and_corruption(
 
 
 def test_status_reads_back_each_channel_and_power_beyond_a_smaller_box_is_refused(sim):
+    from bench.config.simconfig import load_sim_config
     from bench.core.clock import VirtualClock
     from bench.core.errors import ProtocolError
-    from bench.config.simconfig import load_sim_config
-    from drivers.daq.driver import DaqDriver
     from bench.sim.simbench import SimulatedBench
+    from drivers.daq.driver import DaqDriver
 
     drv = DaqDriver(sim.daq.path).open()
     try:
@@ -164,8 +163,8 @@ def test_status_reads_back_each_channel_and_power_beyond_a_smaller_box_is_refuse
 # -- the simulated lot --------------------------------------------------------------------------
 
 def test_lot_draws_are_reproducible_per_channel_and_spread_as_configured():
-    from bench.physics.model import GyroParams
     from bench.config.simconfig import LotOutlier, LotSpread
+    from bench.physics.model import GyroParams
 
     nominal, lot = GyroParams(), LotSpread(scale_factor_sd=0.004, bias_sd_mv=6.0, tempco_sd=0.1)
     assert np.array_equal(lot.draw(nominal, 1, 5).d, nominal.d) and lot.draw(nominal, 1, 5).v0_mv == nominal.v0_mv

@@ -44,8 +44,8 @@ int main(void)
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     from bench.config.procedure import load_procedure
-    from bench.data.recording import write_csv
     from bench.config.simconfig import load_sim_config
+    from bench.data.recording import write_csv
     from bench.sim.synth import synthesize
 
     d = tmp_path_factory.mktemp("header")
@@ -123,8 +123,8 @@ def test_the_header_compiles_and_inverts_the_model_in_double_and_float(tmp_path,
 def test_a_fit_that_lacks_data_exits_2_and_writes_no_header(tmp_path, recording):
     rec = tmp_path / "two.csv"
     from bench.config.procedure import load_procedure
-    from bench.data.recording import write_csv
     from bench.config.simconfig import load_sim_config
+    from bench.data.recording import write_csv
     from bench.sim.synth import synthesize
 
     (tmp_path / "p.yaml").write_text(PROC.replace("[-20, 5, 30, 50]", "[0, 40]").replace("40 min", "5 min"))
@@ -164,8 +164,8 @@ def test_a_serial_that_contradicts_the_run_is_refused_and_the_recorded_one_is_re
 
 def _dead_recording(tmp_path):
     from bench.config.procedure import load_procedure
-    from bench.data.recording import write_csv
     from bench.config.simconfig import sim_config_from_dict
+    from bench.data.recording import write_csv
     from bench.sim.synth import synthesize
 
     (tmp_path / "p.yaml").write_text(PROC.replace("[-20, 5, 30, 50]", "[0, 20, 40]").replace("40 min", "5 min"))

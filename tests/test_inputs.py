@@ -179,7 +179,7 @@ def test_a_byte_order_mark_is_accepted_by_every_reader(tmp_path, capsys):
     table = tmp_path / "sum.csv"
     table.write_bytes(b"\xef\xbb\xbftemperature_c,direction,scale_factor\n-20,forward,24.1\n0,forward,24\n20,forward,24.2\n")
     rc, out = _cli(["fit", str(table)], capsys)
-    assert rc == 0 and "k(T)" in out or "forward" in out, out
+    assert (rc == 0 and "k(T)" in out) or "forward" in out, out
 
 
 def test_a_byte_that_is_not_utf8_is_named_by_line_and_column(tmp_path, capsys):

@@ -179,8 +179,8 @@ def test_a_quiet_series_violates_nothing_and_a_shift_is_caught():
 def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
     import pyarrow.parquet as pq
 
-    from bench.lot.parquet import read_parquet
     from bench.data.recording import read_csv
+    from bench.lot.parquet import read_parquet
 
     before = tree_digest(runs[0])
     csv, pq_file = tmp_path / "rec.csv", tmp_path / "rec.parquet"

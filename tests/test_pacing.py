@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 
 from bench.config.benchconfig import bench_from_dict
-from bench.core.clock import PacedClock, VirtualClock, WallClock, dry_run_clock
-from bench.physics.effects import correlated_noise
-from bench.control.engine import Engine
-from bench.control.instruments import open_instruments
 from bench.config.procedure import load_procedure
 from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import open_instruments
+from bench.core.clock import PacedClock, VirtualClock, WallClock, dry_run_clock
 from bench.data.store import RunStore
+from bench.physics.effects import correlated_noise
+from bench.sim.simbench import SimulatedBench
 from benchmarks.pacing import compare, schedule
 from drivers.daq.driver import DaqDriver
-from bench.sim.simbench import SimulatedBench
 from tests.conftest import bench_cmd
 
 TINY = """\

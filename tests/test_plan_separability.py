@@ -69,10 +69,10 @@ def test_the_command_prints_the_table_and_json(capsys):
 # -- the detection amplitude against the diagnosis ------------------------------------------------------
 
 def _diagnosed_with(factor: float) -> tuple[set[str], float]:
-    from bench.diagnosis.diagnose import diagnose_recording
-    from bench.diagnosis.separability import separability_for
     from bench.config.procedure import load_procedure
     from bench.config.simconfig import validate_sim_dict
+    from bench.diagnosis.diagnose import diagnose_recording
+    from bench.diagnosis.separability import separability_for
     from bench.sim.synth import synthesize
 
     r = separability_for(str(SEPARATING))

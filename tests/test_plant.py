@@ -6,22 +6,20 @@ dynamics, and the DAQ's ``DutModel`` (with its 14-bit ADC) sampled in blocks.
 
 from __future__ import annotations
 
-import json
 import math
 import subprocess
 
 import allantools
 import numpy as np
 import pytest
+from conftest import ROOT, bench_cmd
 from scipy.optimize import curve_fit
 
+from bench.config.simconfig import load_sim_config, sim_config_from_dict
 from bench.core.errors import InputError
 from bench.physics.model import PAPER_LIKE_D, AdcSpec, TableDynamics, ThermalPlant, scale_factor
 from bench.physics.plant import PARTS, truth_of
-from bench.config.simconfig import load_sim_config, sim_config_from_dict
 from drivers.daq.sim import dut_model_from_config
-
-from conftest import ROOT, bench_cmd
 
 ADC = AdcSpec()
 EFFECT_NAMES = {"bias_temperature", "warmup_transient", "thermal_lag", "temperature_rate_bias", "sf_asymmetry",

@@ -8,9 +8,9 @@ import subprocess
 import pytest
 
 from bench.config.benchconfig import check_against_bench, default_limits
-from bench.core.errors import InputError
-from bench.control.estimate import estimate
 from bench.config.procedure import SetTemperature, compile_procedure, load_procedure
+from bench.control.estimate import estimate
+from bench.core.errors import InputError
 from bench.core.schema import load_yaml
 from tests.conftest import ROOT, bench_cmd
 
@@ -209,8 +209,8 @@ def test_a_return_temperature_outside_the_chamber_names_return_to_c():
 def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tmp_path):
     """YAML 1.1 reads a plain `1e6` as a string; where a number is expected it is read as one (then range-checked),
     not refused as 'a unit in the value'. A quoted '1e3' stays a string."""
-    from bench.data.importer import load_mapping
     from bench.config.simconfig import load_sim_config
+    from bench.data.importer import load_mapping
 
     sim = tmp_path / "sim.yaml"
     sim.write_text("gyro: {d: [[1e0, 0, 0], [0, 0, 0], [0, 0, 0]], noise_mv: 0}\n")

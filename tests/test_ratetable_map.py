@@ -7,9 +7,9 @@ sends and how the double answers, so a map edit that changes a byte is seen here
 
 from __future__ import annotations
 
-import textwrap
 import time
 
+import numpy as np
 import pytest
 import serial
 
@@ -20,9 +20,6 @@ from drivers.ratetable.commandmap import builtin_maps, load_command_map
 from drivers.ratetable.driver import RateTableDriver
 from drivers.ratetable.sim import TableDouble, TableModel
 from tests.test_drivers_protocol import ScriptedSerialPeer
-
-import numpy as np
-
 
 # -- the driver against scripted peers: what goes on the wire -----------------------------------------
 
@@ -290,10 +287,10 @@ def test_a_map_missing_a_command_names_it(tmp_path):
 
 def _smoke(tmp_path, name: str):
     from bench.config.benchconfig import bench_from_dict
-    from bench.control.engine import Engine
-    from bench.control.instruments import open_instruments
     from bench.config.procedure import load_procedure
     from bench.config.simconfig import load_sim_config
+    from bench.control.engine import Engine
+    from bench.control.instruments import open_instruments
     from bench.data.store import RunStore
     from bench.sim.simbench import SimulatedBench
     from tests.conftest import ROOT
@@ -339,8 +336,8 @@ def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tm
 
 @pytest.mark.slow
 def test_a_dry_run_on_the_scpi_table_from_the_command_line(tmp_path, capsys):
-    from tests.test_bad_inputs import _cli
     from tests.conftest import ROOT
+    from tests.test_bad_inputs import _cli
 
     sim_yaml = tmp_path / "sim.yaml"
     sim_yaml.write_text("table:\n  map: scpi_table\n")
@@ -459,8 +456,8 @@ def test_a_table_speaking_another_map_is_never_driven(configured, spoken):
 
 def test_wrong_identity_on_the_scpi_table_is_refused_after_idn_alone():
     from bench.config.benchconfig import bench_from_dict
-    from bench.control.instruments import IdentityMismatch, open_instruments
     from bench.config.simconfig import load_sim_config
+    from bench.control.instruments import IdentityMismatch, open_instruments
     from bench.sim.simbench import SimulatedBench
 
     clock = VirtualClock()
@@ -509,7 +506,8 @@ def test_a_plain_pyvisa_client_drives_the_scpi_table_double():
 
 # -- what the driver writes, the double reads back ---------------------------------------------------------
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st
 
 
 @settings(max_examples=200, deadline=None)

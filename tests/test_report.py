@@ -100,7 +100,7 @@ def test_the_run_table_is_readable_and_the_smoke_caption_promises_no_fit(tmp_pat
 
 def test_t_sensitivity_is_per_temperature_from_three_on(tmp_path):
     """With the quadratic K(T) of the per-temperature scale factors, each row has its own local (dK/dT)/K."""
-    from bench.analysis.models import ieee_figures, DwellTable
+    from bench.analysis.models import DwellTable, ieee_figures
 
     temps = np.repeat([-20.0, 10.0, 40.0], 5)
     rates = np.tile([-40.0, -20.0, 0.0, 20.0, 40.0], 3)

@@ -26,18 +26,18 @@ import pytest
 import yaml
 
 from bench.config.benchconfig import bench_from_dict, load_bench
-from bench.core.clock import VirtualClock
-from bench.control.engine import Engine
-from bench.core.errors import InputError, InstrumentError
-from bench.control.instruments import IdentityMismatch, open_instruments
 from bench.config.procedure import compile_procedure, load_procedure
-from bench.data.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
-from bench.control.safestate import SafeStateOutcome, apply_safe_state
-from bench.core.schema import load_yaml
 from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import IdentityMismatch, open_instruments
+from bench.control.safestate import SafeStateOutcome, apply_safe_state
+from bench.core.clock import VirtualClock
+from bench.core.errors import InputError, InstrumentError
+from bench.core.schema import load_yaml
+from bench.data.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
 from bench.data.store import RunStore
-from drivers.chamber.registermap import MAPS_DIR, load_map
 from bench.sim.simbench import SimulatedBench
+from drivers.chamber.registermap import MAPS_DIR, load_map
 from tests.conftest import ROOT, bench_cmd, store_query
 
 SHORT = """\
@@ -668,7 +668,8 @@ def test_the_bench_config_example_in_the_docs_is_valid(tmp_path):
 
 def test_the_map_value_check_agrees_with_what_the_driver_would_send():
     """write_problem (bench check, map loading) refuses exactly the values the driver's codec cannot encode."""
-    from hypothesis import given, settings, strategies as st
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
 
     from drivers.chamber.registermap import Register, RegisterMap, write_problem
 

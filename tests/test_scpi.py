@@ -254,8 +254,8 @@ def test_drivers_refuse_out_of_range_before_sending(sim):
 def test_plain_pyvisa_script_reads_the_double():
     """tests/interop/scpi_scan.py (written from the manuals, no project imports) against the scanner
     and supply doubles on a wall clock, as `bench sim` serves them: the powered DUT's outputs read back."""
-    from bench.core.clock import WallClock
     from bench.config.simconfig import load_sim_config
+    from bench.core.clock import WallClock
     from bench.sim.simbench import SimulatedBench
 
     script = ROOT / "tests" / "interop" / "scpi_scan.py"

@@ -9,13 +9,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.config.benchconfig import InstrumentChoice, DaqKind, PowerKind, bench_from_dict, instrument_choice, load_bench
-from bench.core.clock import VirtualClock
-from bench.control.engine import Engine
-from bench.core.errors import InputError
-from bench.control.instruments import open_instruments
+from bench.config.benchconfig import (
+    DaqKind,
+    InstrumentChoice,
+    PowerKind,
+    bench_from_dict,
+    instrument_choice,
+    load_bench,
+)
 from bench.config.procedure import load_procedure
 from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import open_instruments
+from bench.core.clock import VirtualClock
+from bench.core.errors import InputError
 from bench.data.store import RunStore
 from bench.sim.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd

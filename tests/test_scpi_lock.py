@@ -10,8 +10,8 @@ import pyvisa
 import yaml
 
 from bench.config.benchconfig import bench_from_dict, instrument_choice
-from bench.core.errors import InputError
 from bench.control.instruments import open_instruments, open_scpi_daq
+from bench.core.errors import InputError
 from drivers.scpi.visa import InstrumentLocked
 
 LOCK_COMMANDS = ("SYST:LOCK:REQ?", "SYST:LOCK:OWN?", "SYST:LOCK:REL")

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.serve import create_app
 from bench.data.store import RunStore
+from bench.serve import create_app
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -128,10 +128,10 @@ def test_a_run_links_to_its_own_reports_only(site):
 
 def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
     """A controller holds the store open (WAL) and keeps writing: each poll sees what it committed."""
-    from bench.data.runlock import RunLock
-    from bench.control.estimate import estimate, step_durations
     from bench.config.procedure import load_procedure
+    from bench.control.estimate import estimate, step_durations
     from bench.core.states import EventKind
+    from bench.data.runlock import RunLock
 
     runs, _ = site
     done = RunStore.open(runs / "done", readonly=True)
@@ -372,6 +372,7 @@ def test_a_token_file_that_is_not_a_small_regular_text_file_is_refused(site, tmp
     """--token-file is an input like any other (bench/core/inputs.py): /dev/zero would be read forever, a FIFO
     would block; a token is a few dozen characters, so more than 1 kB is refused unread."""
     import os
+
     import waitress
 
     def never_listen(*args, **kwargs):

@@ -53,7 +53,7 @@ CHAMBER_RGB = (0xC0, 0x39, 0x2B)  # the chamber trace's colour in run.js
 def _browser():
     """(chromium, chromedriver) paths, or skip (fail under CI, which installs them)."""
     try:
-        import selenium  # noqa: F401
+        import selenium
     except ImportError:
         selenium = None
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")

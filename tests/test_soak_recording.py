@@ -17,17 +17,17 @@ import pytest
 
 from bench.analysis.dwells import dwells_from_recording, dwells_from_store, soaks_from_recording, soaks_from_store
 from bench.config.benchconfig import bench_from_dict
-from bench.core.clock import VirtualClock
-from bench.diagnosis.data import prepare
+from bench.config.procedure import compile_procedure
+from bench.config.simconfig import load_sim_config
 from bench.control.engine import Engine
 from bench.control.instruments import open_instruments
-from bench.config.procedure import compile_procedure
-from bench.data.recording import read_csv, recording_from_store, write_csv
+from bench.core.clock import VirtualClock
 from bench.core.schema import load_yaml
-from bench.config.simconfig import load_sim_config
+from bench.data.recording import read_csv, recording_from_store, write_csv
 from bench.data.store import RunStore
-from bench.sim.synth import synthesize
+from bench.diagnosis.data import prepare
 from bench.sim.simbench import SimulatedBench
+from bench.sim.synth import synthesize
 from tests.test_pacing import TINY, run_in_process
 
 SOAK_S = 720.0  # two pieces: 600 s and 120 s

@@ -9,8 +9,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from bench.core.errors import InputError
 from bench.config.spec import Limit, Outcome, Quantity, judge, load_spec, verdict
+from bench.core.errors import InputError
 from tests.conftest import ROOT, bench_cmd
 
 PROC = """procedure: spec-test
@@ -27,8 +27,8 @@ sweep:
 def recording(tmp_path_factory):
     """A four-temperature recording of the default simulated DUT (white noise 2 mV per sample at 10 Hz)."""
     from bench.config.procedure import load_procedure
-    from bench.data.recording import write_csv
     from bench.config.simconfig import load_sim_config
+    from bench.data.recording import write_csv
     from bench.sim.synth import synthesize
 
     d = tmp_path_factory.mktemp("spec")

@@ -80,7 +80,7 @@ def allan_rows(zero: dict[float, tuple[float, np.ndarray]], scale_factor: dict[f
         err = adev * relative_error(taus, rate_hz, len(x))
         arw, arw_u = read_arw(taus, adev, err)
         bi, bi_u, bound = read_bias_instability(taus, adev, err)
-        rows.append({"setpoint_c": float(sp), "sample_rate_hz": float(rate_hz), "n_samples": int(len(x)),
+        rows.append({"setpoint_c": float(sp), "sample_rate_hz": float(rate_hz), "n_samples": len(x),
                      "duration_s": float(len(x) / rate_hz), "scale_factor_mv_per_dps": float(k),
                      "tau_s": taus.tolist(), "adev_dps": adev.tolist(), "adev_err_dps": err.tolist(),
                      "arw_deg_per_sqrt_h": None if arw is None else arw * 60.0,

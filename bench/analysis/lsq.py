@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 MAX_CONDITION = 1e10  # of the centred, scaled, weighted design; beyond it the coefficients are rounding noise
 
 

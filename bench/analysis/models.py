@@ -33,12 +33,12 @@ class DwellTable:
     sp: np.ndarray
 
     @classmethod
-    def from_stats(cls, stats: list[DwellStats]) -> "DwellTable":
+    def from_stats(cls, stats: list[DwellStats]) -> DwellTable:
         return cls(np.array([s.temp_c for s in stats]), np.array([s.rate_dps for s in stats]),
                    np.array([s.mean_mv for s in stats]), np.array([s.se_mv for s in stats]),
                    np.array([s.temperature_sp_c for s in stats]))
 
-    def subset(self, mask: np.ndarray) -> "DwellTable":
+    def subset(self, mask: np.ndarray) -> DwellTable:
         return DwellTable(self.temp[mask], self.rate[mask], self.v[mask], self.se[mask], self.sp[mask])
 
 
@@ -212,7 +212,7 @@ def compare_compensation(tab: DwellTable) -> list[dict]:
         r = np.concatenate(rel)
         rows.append({"method": kind, "label": label, "rms_dps": float(np.sqrt(np.mean(e ** 2))),
                      "max_dps": float(np.max(np.abs(e))), "rms_pct": float(np.sqrt(np.mean(r ** 2))),
-                     "max_pct": float(np.max(np.abs(r))), "n": int(len(e))})
+                     "max_pct": float(np.max(np.abs(r))), "n": len(e)})
     return rows
 
 

@@ -212,7 +212,7 @@ class RichDisplay:
         t.add_column(style="bold")
         t.add_column()
         for k, v in ending_lines(outcome, status, reason, run_dir, counts, ended_by):
-            t.add_row(k, v, style="red" if k == "safe state" and not (outcome and outcome.verified) or k == "ended by"
+            t.add_row(k, v, style="red" if (k == "safe state" and not (outcome and outcome.verified)) or k == "ended by"
                       else None)
         self._live.update(t, refresh=True)
 

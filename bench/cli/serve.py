@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import sys
 from pathlib import Path
 
 from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, console, number

@@ -16,10 +16,11 @@ an error: the commands still exit 0 (docs/report.md, "Acceptance limits").
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable
+from typing import TYPE_CHECKING
 
 from bench.core.errors import InputError, Place
 from bench.core.numbers import fmt, pm
@@ -54,7 +55,7 @@ class Quantity(Enum):
         self.magnitude = magnitude
 
     @classmethod
-    def from_key(cls, key: str) -> "Quantity":
+    def from_key(cls, key: str) -> Quantity:
         for q in cls:
             if q.key == key:
                 return q
@@ -265,7 +266,7 @@ def _at(sp: float) -> str:
     return f"at {sp:g} °C"
 
 
-def evaluate(result: "AnalysisResult", spec: Spec | None) -> list[Measurement]:
+def evaluate(result: AnalysisResult, spec: Spec | None) -> list[Measurement]:
     """Every quantity of ``Quantity`` measured on ``result`` and judged against ``spec`` (None: no limits)."""
     limits = spec.limits if spec is not None else {}
     ieee = result.ieee or []

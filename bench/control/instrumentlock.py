@@ -211,7 +211,7 @@ class InstrumentLocks:
                 pass
         self.fds.clear()
 
-    def __enter__(self) -> "InstrumentLocks":
+    def __enter__(self) -> InstrumentLocks:
         return self
 
     def __exit__(self, *exc) -> None:

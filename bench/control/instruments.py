@@ -13,9 +13,9 @@ import math
 import os
 import re
 import socket
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from bench.config.benchconfig import DaqKind, InstrumentChoice, instrument_choice
 from bench.control.instrumentlock import InstrumentLocks, addresses

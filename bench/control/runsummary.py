@@ -97,7 +97,7 @@ def is_run_dir(path: Path) -> bool:
 
 
 def list_runs(runs_dir: str | Path, now: float | None = None,
-              read: "Callable[[Path], RunSummary] | None" = None) -> list[RunSummary]:
+              read: Callable[[Path], RunSummary] | None = None) -> list[RunSummary]:
     """Every run under ``runs_dir`` (one level), newest first; an unreadable store is listed with its error.
 
     ``read`` summarizes one run directory (default ``summarize``; the dashboard passes its cache)."""

@@ -13,8 +13,8 @@ Only a verified outcome counts as safe; the guardian keeps trying on anything le
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 from bench.control.instruments import Instruments
 from bench.core.errors import CommTimeout
@@ -86,7 +86,7 @@ class SafeStateOutcome:
         return d
 
     @classmethod
-    def from_context(cls, ctx: dict | None) -> "SafeStateOutcome | None":
+    def from_context(cls, ctx: dict | None) -> SafeStateOutcome | None:
         """The outcome recorded in an event's context; None if the event holds none (older stores)."""
         if not ctx or "actions" not in ctx:
             return None

@@ -62,7 +62,7 @@ def criterion_met(mode: str, c: dict, times: np.ndarray, temps: np.ndarray, elap
     return None
 
 
-def run_stability_soak(engine: "Engine", step: "Soak") -> None:
+def run_stability_soak(engine: Engine, step: Soak) -> None:
     """Soak until the criterion holds (or its time-out); watches the DUT or the chamber."""
     c = step.criterion
     start = engine.clock.now()

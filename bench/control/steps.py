@@ -34,13 +34,13 @@ class StepHandler:
     def describe(self, step) -> str:
         return step.kind
 
-    def run(self, engine: "Engine", step, attempt: int) -> None:
+    def run(self, engine: Engine, step, attempt: int) -> None:
         raise NotImplementedError
 
-    def duration(self, model: "DurationModel", step) -> float:
+    def duration(self, model: DurationModel, step) -> float:
         raise NotImplementedError
 
-    def synthesize(self, synth: "Synthesis", step) -> None:
+    def synthesize(self, synth: Synthesis, step) -> None:
         raise NotImplementedError
 
 
@@ -73,7 +73,7 @@ class SetTemperatureHandler(StepHandler):
     def describe(self, step: SetTemperature) -> str:
         return f"set chamber to {step.temperature_c:g} °C"
 
-    def run(self, engine: "Engine", step: SetTemperature, attempt: int) -> None:
+    def run(self, engine: Engine, step: SetTemperature, attempt: int) -> None:
         engine.setpoint = step.temperature_c
         engine.setpoint_reached = False
         engine.chamber.set_setpoint(step.temperature_c)
@@ -90,10 +90,10 @@ class SetTemperatureHandler(StepHandler):
         engine.log(EventKind.SETPOINT_REACHED, f"chamber at {pv:.2f} °C (setpoint {step.temperature_c} °C)",
                    step.index, seconds=engine.clock.now() - start)
 
-    def duration(self, model: "DurationModel", step: SetTemperature) -> float:
+    def duration(self, model: DurationModel, step: SetTemperature) -> float:
         return model.reach(step.temperature_c, step.tolerance_c, step.timeout_s)
 
-    def synthesize(self, synth: "Synthesis", step: SetTemperature) -> None:
+    def synthesize(self, synth: Synthesis, step: SetTemperature) -> None:
         synth.reach(step.temperature_c, step.tolerance_c, step.timeout_s)
 
 
@@ -107,7 +107,7 @@ class SoakHandler(StepHandler):
         return f"soak at {step.temperature_c:g} °C ({step.mode}" + \
             (f", {step.duration_s / 60:g} min)" if step.duration_s else ")")
 
-    def run(self, engine: "Engine", step: Soak, attempt: int) -> None:
+    def run(self, engine: Engine, step: Soak, attempt: int) -> None:
         if step.mode == "fixed":
             seconds = engine.soak_override.pop(step.index, step.duration_s or 0.0)
             if engine.streaming:  # soak.power_dut: the DUT's output during the soak is recorded
@@ -118,10 +118,10 @@ class SoakHandler(StepHandler):
 
         run_stability_soak(engine, step)
 
-    def duration(self, model: "DurationModel", step: Soak) -> float:
+    def duration(self, model: DurationModel, step: Soak) -> float:
         return model.soak(step)
 
-    def synthesize(self, synth: "Synthesis", step: Soak) -> None:
+    def synthesize(self, synth: Synthesis, step: Soak) -> None:
         if step.mode != "fixed":
             raise ValueError("synthesize() supports fixed soaks only; run adaptive soaks through the engine")
         if synth.powered:
@@ -139,7 +139,7 @@ class DutPowerHandler(StepHandler):
     def describe(self, step: DutPower) -> str:
         return f"DUT power {'on' if step.on else 'off'}"
 
-    def run(self, engine: "Engine", step: DutPower, attempt: int) -> None:
+    def run(self, engine: Engine, step: DutPower, attempt: int) -> None:
         if step.on:
             engine.start_stream(step.channels)
             engine.log(EventKind.DUT_POWER, f"DUT channel(s) {list(step.channels)} powered, streaming at "
@@ -150,11 +150,11 @@ class DutPowerHandler(StepHandler):
             engine.dut_powered_since = None
             engine.log(EventKind.DUT_POWER, "DUT power off", step.index)
 
-    def duration(self, model: "DurationModel", step: DutPower) -> float:
+    def duration(self, model: DurationModel, step: DutPower) -> float:
         model.power(step.on)
         return 0.0
 
-    def synthesize(self, synth: "Synthesis", step: DutPower) -> None:
+    def synthesize(self, synth: Synthesis, step: DutPower) -> None:
         synth.power(step.channels if step.on else ())
 
 
@@ -167,7 +167,7 @@ class DwellHandler(StepHandler):
     def describe(self, step: Dwell) -> str:
         return f"dwell {step.rate_dps:+g} °/s at {step.temperature_c:g} °C ({step.dwell_s / 60:g} min)"
 
-    def run(self, engine: "Engine", step: Dwell, attempt: int) -> None:
+    def run(self, engine: Engine, step: Dwell, attempt: int) -> None:
         if not engine.streaming:
             raise InstrumentError("daq", "dwell requested while the DAQ is not streaming")
         table = engine.table
@@ -189,12 +189,12 @@ class DwellHandler(StepHandler):
         rate_meas = table.rate()
         engine.store_dwell(step, attempt, t_command, t_at_rate, t_dwell_start, t_end, pv_start, pv_end, rate_meas)
 
-    def duration(self, model: "DurationModel", step: Dwell) -> float:
+    def duration(self, model: DurationModel, step: Dwell) -> float:
         d = model.table_to(step.rate_dps) + step.settle_s + step.dwell_s
         model.advance(d)
         return d
 
-    def synthesize(self, synth: "Synthesis", step: Dwell) -> None:
+    def synthesize(self, synth: Synthesis, step: Dwell) -> None:
         synth.dwell(step)
 
 
@@ -207,19 +207,19 @@ class TableStopHandler(StepHandler):
     def describe(self, step: TableStop) -> str:
         return "stop the table"
 
-    def run(self, engine: "Engine", step: TableStop, attempt: int) -> None:
+    def run(self, engine: Engine, step: TableStop, attempt: int) -> None:
         engine.table.stop()
         acc = engine.settings["table"]["acceleration_dps2"]
         engine.table.wait_at_rate(0.0, engine.settings["table"]["rate_tolerance_dps"],
                                   engine.settings["table"]["at_rate_timeout"], engine.sleep, engine.clock.now, acc)
         engine.current_rate = 0.0
 
-    def duration(self, model: "DurationModel", step: TableStop) -> float:
+    def duration(self, model: DurationModel, step: TableStop) -> float:
         d = model.table_to(0.0)
         model.advance(d)
         return d
 
-    def synthesize(self, synth: "Synthesis", step: TableStop) -> None:
+    def synthesize(self, synth: Synthesis, step: TableStop) -> None:
         synth.table_to(0.0)
 
 
@@ -232,12 +232,12 @@ class StandHandler(StepHandler):
     def describe(self, step: Stand) -> str:
         return f"stand {step.duration_s / 60:g} min"
 
-    def run(self, engine: "Engine", step: Stand, attempt: int) -> None:
+    def run(self, engine: Engine, step: Stand, attempt: int) -> None:
         engine.wait(step.duration_s, "stand")
 
-    def duration(self, model: "DurationModel", step: Stand) -> float:
+    def duration(self, model: DurationModel, step: Stand) -> float:
         model.advance(step.duration_s)
         return step.duration_s
 
-    def synthesize(self, synth: "Synthesis", step: Stand) -> None:
+    def synthesize(self, synth: Synthesis, step: Stand) -> None:
         synth.advance(step.duration_s)

@@ -16,7 +16,8 @@ import sys
 import threading
 import time
 import traceback
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 Subscriber = Callable[[float, float], None]
 

@@ -9,9 +9,10 @@ from __future__ import annotations
 import difflib
 import math
 import re
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import yaml
 
@@ -227,7 +228,7 @@ def parse_duration(value: Any) -> float | None:
 class F:
     """One field: its kind, bounds, default, and a short doc used in error messages."""
 
-    kind: str | "Schema" | "ListOf" | "OneOf"  # 'float' 'int' 'str' 'bool' 'duration' 'any'
+    kind: str | Schema | ListOf | OneOf  # 'float' 'int' 'str' 'bool' 'duration' 'any'
     required: bool = False
     default: Any = None
     min: float | None = None

@@ -67,7 +67,7 @@ class Recording:
             return np.zeros(len(self), dtype=bool)
         return self.columns["soak"] > 0.5
 
-    def for_dut(self, dut: int) -> "Recording":
+    def for_dut(self, dut: int) -> Recording:
         if "dut" not in self.columns:
             return self
         sel = self.columns["dut"] == dut

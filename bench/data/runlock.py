@@ -18,9 +18,9 @@ import json
 import os
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 from bench.core.errors import BenchError
 
@@ -162,7 +162,7 @@ class RunLock:
         self.stale = stale  # a record left behind by a holder that died, reported by the caller
 
     @classmethod
-    def acquire(cls, run_dir: str | Path, command: str, guardian_wait_s: float = GUARDIAN_WAIT_S) -> "RunLock":
+    def acquire(cls, run_dir: str | Path, command: str, guardian_wait_s: float = GUARDIAN_WAIT_S) -> RunLock:
         """Take the run's lock or raise RunLocked naming the holder.
 
         A guardian whose controller has already ended is waited on (bounded): it lets go as soon
@@ -217,7 +217,7 @@ class RunLock:
         os.close(self.fd)
         self.fd = -1
 
-    def __enter__(self) -> "RunLock":
+    def __enter__(self) -> RunLock:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -15,9 +15,9 @@ from __future__ import annotations
 import dataclasses
 import errno
 import os
+from collections.abc import Iterable
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterable
 
 from bench.core.errors import InputError, Place
 from bench.data.store import STORE_FILE
@@ -28,7 +28,7 @@ SCHEMA_VERSION = 1
 DUCKDB_MAGIC = b"DUCK"  # at offset 8 of every DuckDB database file
 ALLOWED = "a lot database written by `bench lot add` (or a new path for `bench lot add`)"
 
-DDL = f"""
+DDL = """
 CREATE TABLE IF NOT EXISTS lot_meta (key VARCHAR PRIMARY KEY, value VARCHAR NOT NULL);
 CREATE TABLE IF NOT EXISTS dut_runs (
   run_id VARCHAR NOT NULL, dut INTEGER NOT NULL, serial VARCHAR, lot VARCHAR, run_name VARCHAR NOT NULL,
@@ -113,7 +113,7 @@ class LotDB:
         self.path, self.con, self.readonly = path, con, readonly
 
     @classmethod
-    def open(cls, path: str | Path, readonly: bool = False, create: bool = False) -> "LotDB":
+    def open(cls, path: str | Path, readonly: bool = False, create: bool = False) -> LotDB:
         import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
 
         p = Path(path)
@@ -181,7 +181,7 @@ class LotDB:
     def close(self) -> None:
         self.con.close()
 
-    def __enter__(self) -> "LotDB":
+    def __enter__(self) -> LotDB:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -15,9 +15,9 @@ import concurrent.futures as cf
 import multiprocessing
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from bench.core.errors import InputError, Place
 from bench.lot.db import LotDB

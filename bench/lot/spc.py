@@ -144,7 +144,7 @@ class Chart:
 
     def to_json(self) -> dict:
         lim = self.limits
-        return {"n": int(len(self.values)), "centre": lim.centre, "sigma": lim.sigma, "ucl": lim.ucl, "lcl": lim.lcl,
+        return {"n": len(self.values), "centre": lim.centre, "sigma": lim.sigma, "ucl": lim.ucl, "lcl": lim.lcl,
                 "mr_bar": lim.mr_bar, "mr_ucl": lim.mr_ucl,
                 "violations": [{"rule": int(r), "text": r.text, "points": idx} for r, idx in self.violations.items() if idx],
                 "mr_violations": self.mr_violations}

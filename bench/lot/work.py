@@ -14,7 +14,7 @@ import hashlib
 import time
 import traceback
 from datetime import datetime, timezone
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 from bench import __version__
@@ -41,7 +41,7 @@ _SOURCES = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def analysis_version(kind: AnalysisKind) -> str:
     """``bench.__version__`` plus a hash of the source of the code that makes a ``kind`` result.
 
@@ -93,7 +93,7 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
                                     _number(f.get("heldout_gain")), _number(f.get("delta_bic"))) for f in j["findings"]]
     except InputError as exc:
         out.outcome, out.error = Outcome.REFUSED, str(exc)
-    except Exception as exc:  # noqa: BLE001  (a defect in one analysis must not lose the batch's other results)
+    except Exception as exc:  # a defect in one analysis must not lose the batch's other results
         out.outcome = Outcome.ERROR
         out.error = f"{type(exc).__name__}: {exc} ({traceback.extract_tb(exc.__traceback__)[-1].filename.rsplit('/', 1)[-1]})"
     return out

@@ -92,7 +92,7 @@ def runs_json(runs_dir: Path, cache: SummaryCache | None = None) -> list[dict]:
 
 
 def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
-             reports: "ReportIndex | None" = None) -> dict:
+             reports: ReportIndex | None = None) -> dict:
     """One run for its page: the summary, the monitor readings after ``since_t`` (bench s), the events
     from index ``events_from`` on, the dwells that lost frames, DUT power and report links.
 

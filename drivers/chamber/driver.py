@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
@@ -72,7 +72,7 @@ class ChamberDriver:
             raise InputError("bench config", "chamber.transport", transport, "tcp | rtu")
 
     # -- connection ---------------------------------------------------------------------------
-    def open(self) -> "ChamberDriver":
+    def open(self) -> ChamberDriver:
         if not self.client.connect():
             raise InstrumentError(self.name, f"cannot connect to {self.transport} {self.endpoint}")
         self.configuration = self.read_configuration()  # read-only: identification comes before any write

@@ -7,9 +7,9 @@ decimals read from the map's decimals register"), units and access. Only registe
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from bench.core.errors import InputError
 from bench.core.schema import F, ListOf, OneOf, Schema, load_validated, validate

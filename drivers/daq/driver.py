@@ -18,8 +18,8 @@ from __future__ import annotations
 import re
 import struct
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import serial
@@ -98,7 +98,7 @@ class DaqDriver:
         self._lost = False
 
     # -- connection ---------------------------------------------------------------------------
-    def open(self) -> "DaqDriver":
+    def open(self) -> DaqDriver:
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05, exclusive=True)
         except (*PORT_ERRORS, ValueError) as exc:

@@ -6,7 +6,6 @@ the interval holds (sample k of a stream taken at t_start + k / rate).
 
 from __future__ import annotations
 
-import copy
 import struct
 import threading
 from dataclasses import dataclass, field

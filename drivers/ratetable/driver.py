@@ -12,7 +12,7 @@ identified again (``drivers.serialport.may_reopen``: a lost pty is never reopene
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import serial
 
@@ -44,7 +44,7 @@ class RateTableDriver:
         self.identity: str | None = None
         self.comm_faults = 0
 
-    def open(self) -> "RateTableDriver":
+    def open(self) -> RateTableDriver:
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s, exclusive=True)
             self._ser.reset_input_buffer()

@@ -123,7 +123,7 @@ class ScannerDouble(ScpiInstrument):
         for c in chans:
             self.configured[c] = rng
         self.scan_list = chans  # CONFigure redefines the scan list
-        self.fmt = {k: False for k in self.fmt}  # and turns the reading format fields off
+        self.fmt = dict.fromkeys(self.fmt, False)  # and turns the reading format fields off
         self._changed()
 
     def _route_scan(self, m: Message) -> str | None:

@@ -27,8 +27,8 @@ import socket
 import socketserver
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from drivers.scpi.scpi import NO_ERROR, Message, ScpiError, header_regex, parse_command, split_commands
 

@@ -11,7 +11,7 @@ its terminals measure below ``off_below_v``.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 from bench.core.errors import InstrumentError
 from drivers.scpi.commands import SUPPLY

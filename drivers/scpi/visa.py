@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Callable, TypeVar
+from collections.abc import Callable
+from typing import TypeVar
 
 import pyvisa
 from pyvisa import constants
@@ -100,7 +101,7 @@ class ScpiSession:
         self.sent: list[str] = []  # every command text written, in order
 
     # -- connection ---------------------------------------------------------------------------
-    def open(self) -> "ScpiSession":
+    def open(self) -> ScpiSession:
         """Open the connection (nothing is sent)."""
         try:
             self._inst = resource_manager().open_resource(

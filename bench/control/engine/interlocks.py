@@ -47,7 +47,7 @@ class Readings:
 class Trip:
     """One interlock trip: who, why, and what the interlock remembers to judge its clearing."""
 
-    interlock: "Interlock"
+    interlock: Interlock
     reason: str
     context: dict = field(default_factory=dict)
 

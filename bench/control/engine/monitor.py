@@ -14,7 +14,7 @@ a bench running after the operator asked to stop it, whatever loop it waits in.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -46,7 +46,7 @@ class Guarded:
     shorter than ``interlocks.comm_loss``, and beyond it the comm-loss interlock acts.
     """
 
-    def __init__(self, engine: "Monitor", name: str, driver: object):
+    def __init__(self, engine: Monitor, name: str, driver: object):
         self._engine = engine
         self._name = name
         self._driver = driver

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from bench.config.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Step
 from bench.control.engine.interlocks import default_interlocks
