@@ -40,12 +40,12 @@ def k_error_ppm(run: Path) -> tuple[float, float, float]:
 
     r = analyse(run)
     d, _se, cov = M.d_matrix(r.combined)
-    T, O = np.meshgrid(np.linspace(-20, 50, 15), np.concatenate([np.linspace(-48, -3, 16), np.linspace(3, 48, 16)]))
-    k_fit = scale_factor(d, O.ravel(), T.ravel())
-    k_true = scale_factor(PAPER_LIKE_D, O.ravel(), T.ravel())
+    T, Om = np.meshgrid(np.linspace(-20, 50, 15), np.concatenate([np.linspace(-48, -3, 16), np.linspace(3, 48, 16)]))
+    k_fit = scale_factor(d, Om.ravel(), T.ravel())
+    k_true = scale_factor(PAPER_LIKE_D, Om.ravel(), T.ravel())
     rel = (k_fit - k_true) / k_true
     # standard error of k at each grid point from the d covariance
-    J = np.stack([O.ravel() ** i * T.ravel() ** j for i in range(3) for j in range(3)], axis=1)
+    J = np.stack([Om.ravel() ** i * T.ravel() ** j for i in range(3) for j in range(3)], axis=1)
     se = np.sqrt(np.einsum("ij,jk,ik->i", J, cov, J))
     return (float(np.sqrt(np.mean(rel**2)) * 1e6), float(np.sqrt(np.mean(((k_fit - k_true) / se) ** 2))),
             float(np.sqrt(np.mean((se / k_true) ** 2)) * 1e6))

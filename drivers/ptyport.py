@@ -6,6 +6,7 @@ would open ``/dev/ttyUSB0``.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import select
@@ -89,10 +90,8 @@ class PtyEndpoint:
         self._stop.set()
         self._thread.join(timeout=1.0)
         for fd in (self.master, self._slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
 
 class PtyBridge:
@@ -132,7 +131,5 @@ class PtyBridge:
         self._thread.join(timeout=1.0)
         for pair in self._pairs:
             for fd in pair:
-                try:
+                with contextlib.suppress(OSError):
                     os.close(fd)
-                except OSError:
-                    pass

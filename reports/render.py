@@ -58,7 +58,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.legend(fontsize=8)
         figs["k_vs_t"] = png(fig)
     if r.k_points is not None and r.k_of_omega is not None:
-        rate, temp, k, se = r.k_points
+        rate, temp, k, _se = r.k_points
         fig, ax = plt.subplots(figsize=(6.4, 4))
         sc = ax.scatter(rate, k, c=temp if np.ptp(temp) > 0 else None, s=14, cmap="coolwarm", label="per dwell")
         if np.ptp(temp) > 0:

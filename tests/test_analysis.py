@@ -91,7 +91,7 @@ def test_report_renders_with_plots_and_header(tmp_path):
 
     run = _dry_run(tmp_path, 3)
     r = analyse(run)
-    paths = write_report(r, tmp_path / "report")
+    write_report(r, tmp_path / "report")
     html = (tmp_path / "report" / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 6
     for title in ("Combined model", "Compensation comparison", "IEEE 1431", "Provenance"):

@@ -7,6 +7,7 @@ in-code procedure cases of test_procedures.py this is the corpus the reliability
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import json
 import math
@@ -182,10 +183,8 @@ yaml_text = st.one_of(
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(yaml_text)
 def test_procedure_loader_never_crashes(text):
-    try:
+    with contextlib.suppress(InputError):
         compile_procedure(load_yaml(text, "h.yaml"))
-    except InputError:
-        pass
 
 
 csv_cell = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6),
@@ -205,10 +204,8 @@ def test_recording_reader_never_crashes(tmp_path, text, gz):
     f = tmp_path / ("h.csv.gz" if gz else "h.csv")
     data = text.encode("utf-8", "surrogatepass") if not gz else gzip.compress(text.encode("utf-8", "surrogatepass"))
     f.write_bytes(data)
-    try:
+    with contextlib.suppress(InputError):
         read_csv(f)
-    except InputError:
-        pass
 
 
 # --- numeric command-line options: every number has a range, named with the option (exit 2) ----------
@@ -471,7 +468,7 @@ def test_fit_writes_nothing_when_any_of_its_outputs_is_refused(tmp_path, tiny_st
     assert _cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
     header = tmp_path / "sf.h"
     header.write_text("/* someone's header */")
-    rc, err = _cli(["fit", str(rec), "--json", str(tmp_path / "new.json"), "--header", str(header)], capsys)
+    rc, _err = _cli(["fit", str(rec), "--json", str(tmp_path / "new.json"), "--header", str(header)], capsys)
     assert rc == 2 and not (tmp_path / "new.json").exists() and header.read_text() == "/* someone's header */"
 
 
@@ -547,11 +544,8 @@ def test_a_full_disk_is_a_clear_error_and_the_run_never_reads_as_running(small_t
 
 def test_outputs_on_a_full_disk_leave_no_partial_file(small_tmpfs, tiny_store, capsys):
     filler = small_tmpfs / "filler"
-    with open(filler, "wb") as fh:
-        try:
-            fh.write(b"\0" * 400_000)
-        except OSError:
-            pass
+    with open(filler, "wb") as fh, contextlib.suppress(OSError):
+        fh.write(b"\0" * 400_000)
     rc, err = _cli(["export", str(tiny_store), "--csv", str(small_tmpfs / "r.csv")], capsys)
     assert rc == 2 and "r.csv" in err and "allowed" in err, err
     assert not (small_tmpfs / "r.csv").exists()

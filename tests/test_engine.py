@@ -81,7 +81,7 @@ def test_smoke_dry_run_end_to_end(tmp_path):
     assert kinds.count("step_start") == len(engine.plan.steps) and "safe_state" in kinds
     assert_safe(state)
     # samples carry the physics: the +30 °/s dwell reads about V0 + 24·30 mV
-    d = [d for d in dwells if d.rate_cmd_dps == 30.0][0]
+    d = next(d for d in dwells if d.rate_cmd_dps == 30.0)
     seq, raw, _ = store.samples(d.step)
     t = d.stream_t0 + seq / d.sample_rate_hz
     sel = t >= d.t_dwell_start
@@ -401,7 +401,7 @@ def test_pause_interlock_holds_a_soak_until_the_chamber_answers_then_redoes_the_
     assert len(clear) == 1 and clear[0]["t_bench"] >= 540.0  # held until the chamber came back, not at once
     redo = _events(store, "redo")
     assert [e["step"] for e in redo] == [1]
-    soak_end = [e for e in _events(store, "step_end") if e["step"] == 1][0]
+    soak_end = next(e for e in _events(store, "step_end") if e["step"] == 1)
     assert soak_end["t_bench"] >= clear[0]["t_bench"] + 120.0 - 1e-6  # the whole 2-min soak done again
     assert len(store.dwells()) == 10 and engine.interlock_trips == 1
     assert_safe(state)
@@ -418,7 +418,7 @@ def test_pause_interlock_in_a_dwell_holds_then_measures_the_dwell_again(tmp_path
     assert clear[0]["t_bench"] - trip["t_bench"] >= 100.0  # a hold, not an immediate retry
     dwells = store.dwells()
     assert len(dwells) == 10 and len({d.step for d in dwells}) == 10  # each dwell stored once
-    redone = [d for d in dwells if d.step == trip["step"]][0]
+    redone = next(d for d in dwells if d.step == trip["step"])
     assert redone.t_command >= clear[0]["t_bench"]  # measured after the hold, from its rate command on
     assert_safe(state)
 
@@ -461,7 +461,7 @@ def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
         engine_ref.append(engine)
         engine.install(OnceAtThirdDwell())
 
-    status, store, state, _ = run_smoke(tmp_path, "r", before=arm)
+    status, store, _state, _ = run_smoke(tmp_path, "r", before=arm)
     assert status == "completed"
     trip = _events(store, "interlock")
     assert len(trip) == 1 and trip[0]["context"] == {"action": "redo", "interlock": "test_once"}
@@ -509,7 +509,7 @@ def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_int
     assert status == "unsafe" and store.meta("status_before_alarm") == "aborted"
     message = store.meta("status_message")
     assert "comm loss: rate table silent" in message and "internal error" not in message
-    assert not [e for e in _events(store, "error")]
+    assert not list(_events(store, "error"))
     port_faults = [e for e in _events(store, "fault") if e["context"].get("fault") == "table_port"]
     assert port_faults  # each failed attempt on the lost port is in the log
     assert not any(state["dut_powered"])
@@ -560,7 +560,7 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_i
             time.sleep(0.2)
         sim_a.kill()
         sim_a.wait(10)
-        out, err = ctl.communicate(timeout=120)
+        _out, err = ctl.communicate(timeout=120)
         assert ctl.returncode == 3, err  # nothing answers, so the safe state cannot be verified: the alarm
         store = RunStore.open(runs / "hw")
         try:
@@ -675,7 +675,7 @@ def test_a_hold_does_not_hide_a_condition_that_aborts(tmp_path):
         engine.install(ChamberTooWarmWhileHeld())
         _unplug_chamber(470.0, 150.0)(engine, sim)
 
-    status, store, state, _ = run_smoke(tmp_path, "h", before=arm, settings=PAUSE)
+    status, store, _state, _ = run_smoke(tmp_path, "h", before=arm, settings=PAUSE)
     assert status == "aborted" and store.meta("status_message") == "a condition that aborts"
     assert not store.events("interlock_clear")
 

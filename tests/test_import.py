@@ -75,7 +75,7 @@ def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_
     m = re.search(r"filled row (\d+)\+i of ETUColdTest3_7_20.csv", err.replace("\n", " "))
     assert m and "|r| =" in err and "next best" in err, err
     first = int(m.group(1)) - 1
-    log = [r for r in csv.reader(io.StringIO((psim.parent / "ETUColdTest3_7_20.csv").read_text(encoding="utf-8-sig")))][1:]
+    log = list(csv.reader(io.StringIO((psim.parent / "ETUColdTest3_7_20.csv").read_text(encoding="utf-8-sig"))))[1:]
     filled = [r for r in log if r[3].strip() and r[4].strip()]
     burst = np.concatenate([[0], np.cumsum(np.diff(t_ms) > 60_000)])[kept]
     assert burst[-1] + 1 == 25
@@ -140,7 +140,7 @@ def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_noth
     flat = err.replace("\n", "")
     assert rc == 2, err
     for e in expected:
-        assert re.search(e, flat) if e.startswith("psim") or e.startswith("TVC") else e in flat, (e, err)
+        assert re.search(e, flat) if e.startswith(("psim", "TVC")) else e in flat, (e, err)
     assert not out.exists() and _digest(tmp_path) == before
 
 
@@ -301,7 +301,7 @@ def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psi
     import json
 
     js = psim_rec.parent / "static.json"
-    rc, out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
+    _rc, _out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
     result = json.loads(js.read_text())
     doc = " ".join((ROOT / "docs" / "import.md").read_text().split())
     slope, slope_se = re.search(r"bias rises by ([0-9.]+) ± ([0-9.]+) °/s per °C", doc).groups()

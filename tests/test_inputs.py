@@ -6,6 +6,7 @@ naming the file (and line, key or option) and writes nothing."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import warnings
@@ -59,10 +60,8 @@ def _run_against_fifo(fifo: Path, args: list[str], capsys) -> tuple[int, str]:
     t.join(20)
     if t.is_alive():
         while t.is_alive():  # release every open of the read end: a writer that closes at once is EOF
-            try:
+            with contextlib.suppress(OSError):
                 os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
-            except OSError:
-                pass
             t.join(0.05)
         pytest.fail(f"{args[0]} opened the FIFO {fifo} and blocked on it")
     return result[0]
@@ -70,7 +69,7 @@ def _run_against_fifo(fifo: Path, args: list[str], capsys) -> tuple[int, str]:
 
 def _commands(bad: Path, tmp: Path) -> list[tuple[list[str], Path | None]]:
     """Every reader of a delimited file, given ``bad``: (command, the output it must not write)."""
-    src, log = _source(tmp)
+    src, _log = _source(tmp)
     (tmp / "m.yaml").write_text(MAP)
     (tmp / "ml.yaml").write_text(LOG_MAP.replace("FILE", "log.csv"))
     return [(["fit", str(bad), "--json", str(tmp / "f.json")], tmp / "f.json"),
@@ -222,7 +221,7 @@ def test_a_summary_header_that_matches_none_lists_the_summary_headers(tmp_path, 
 def test_a_mapping_may_not_name_a_log_outside_its_folder(name, tmp_path, capsys):
     folder = tmp_path / "maps"
     folder.mkdir()
-    src, log = _source(tmp_path)
+    src, _log = _source(tmp_path)
     (tmp_path / "outside.csv").write_text("t,c\nsecret first line,1\n")
     (folder / "link.csv").symlink_to(tmp_path / "outside.csv")
     mapping = folder / "m.yaml"

@@ -255,7 +255,7 @@ def test_table_wobble_is_periodic_in_table_angle():
     w = _powered({"table_wobble": {"once_mv": 2.0, "twice_mv": 1.0}}, noise_mv=0.3)
     w.wait(3 * 3600)
     w.spin(6.0)  # one revolution per minute
-    t, v, _ = w.record(1200)
+    _t, v, _ = w.record(1200)
     spec = np.abs(np.fft.rfft(v - v.mean()))
     f = np.fft.rfftfreq(len(v), 0.1)
     once, twice = np.argmin(np.abs(f - 6.0 / 360)), np.argmin(np.abs(f - 12.0 / 360))

@@ -8,10 +8,13 @@ sends and how the double answers, so a map edit that changes a byte is seen here
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bench.core.clock import VirtualClock
 from bench.core.errors import InputError, InstrumentError, ProtocolError
@@ -247,7 +250,7 @@ def test_builtin_maps_load_and_unknown_names_are_listed():
 
 
 def _with(tmp_path, old: str, new: str):
-    text = (load_command_map("aerosmith").source and open(load_command_map("aerosmith").source).read())
+    text = Path(load_command_map("aerosmith").source).read_text()
     assert old in text
     path = tmp_path / "bad.yaml"
     path.write_text(text.replace(old, new, 1))
@@ -317,7 +320,7 @@ def _smoke(tmp_path, name: str):
 @pytest.mark.slow
 def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tmp_path):
     runs = {name: _smoke(tmp_path, name) for name in ("aerosmith", "scpi_table")}
-    for name, (status, dwells, state, lines, cmap) in runs.items():
+    for name, (status, _dwells, state, lines, cmap) in runs.items():
         assert status == "completed", name
         assert abs(state["table_rate_dps"]) < 1e-6 and not state["table_servo"]
         assert lines[0] == cmap.line("identify")  # identified before anything else was sent
@@ -330,7 +333,10 @@ def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tm
         assert all(line in safe for line in (cmap.setting_line(r, *a.values()) for r, a in cmap.stop_sequence))
     (_, a, _, a_lines, _), (_, b, _, b_lines, _) = runs["aerosmith"], runs["scpi_table"]
     assert a_lines != b_lines  # two command styles on the wire …
-    strip = lambda d: (d.temperature_sp_c, d.rate_cmd_dps, d.n_samples, d.lost_frames, d.table_rate_meas_dps)
+
+    def strip(d):
+        return d.temperature_sp_c, d.rate_cmd_dps, d.n_samples, d.lost_frames, d.table_rate_meas_dps
+
     assert [strip(d) for d in a] == [strip(d) for d in b]  # … and the same campaign recorded
 
 
@@ -382,7 +388,7 @@ def test_bench_config_selects_a_map_by_name_or_by_a_path_beside_it(tmp_path):
     assert load_bench(path)["rate_table"]["map"] == "aerosmith"
     own = tmp_path / "maps" / "ours.yaml"
     own.parent.mkdir()
-    own.write_text(open(load_command_map("scpi_table").source).read().replace("name: scpi_table", "name: ours"))
+    own.write_text(Path(load_command_map("scpi_table").source).read_text().replace("name: scpi_table", "name: ours"))
     path.write_text(BENCH % ", map: maps/ours.yaml")
     loaded = load_bench(path)["rate_table"]["map"]
     assert loaded == str(own) and load_command_map(loaded).name == "ours"
@@ -484,7 +490,7 @@ def test_a_plain_pyvisa_client_drives_the_scpi_table_double():
     rm = pyvisa.ResourceManager("@py")
     inst = rm.open_resource(f"ASRL{double.path}::INSTR", write_termination="\n", read_termination="\n", timeout=1000)
     try:
-        maker, model, serial_no, firmware = inst.query("*IDN?").split(",")
+        maker, model, _serial_no, _firmware = inst.query("*IDN?").split(",")
         assert (maker, model) == ("GYROBENCH", "SIM-RATE-TABLE-SCPI")
         inst.write("SOUR:RATE 10")
         assert inst.query("SYST:ERR?") == '-221,"Settings conflict;servo off"'
@@ -506,8 +512,6 @@ def test_a_plain_pyvisa_client_drives_the_scpi_table_double():
 
 # -- what the driver writes, the double reads back ---------------------------------------------------------
 
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st
 
 
 @settings(max_examples=200, deadline=None)

@@ -274,7 +274,9 @@ def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
     sim, bench_yaml, state = _standalone_bench(tmp_path, watchdogs=False)
     try:
         run = _kill_controller_mid_dwell(tmp_path, bench_yaml, state, [])
-        safe = lambda s: s["table_rate_dps"] == 0 and not any(s["dut_powered"]) and s["chamber_setpoint_c"] == 25.0
+        def safe(s):
+            return s["table_rate_dps"] == 0 and not any(s["dut_powered"]) and s["chamber_setpoint_c"] == 25.0
+
         s = _wait_state(state, safe)
         assert safe(s), s
         t0 = time.monotonic()

@@ -8,6 +8,7 @@ with bytes hypothesis chooses. Whatever the bytes, nothing but the driver's own 
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import socketserver
 import struct
@@ -84,10 +85,8 @@ def fixed(size: int):
 def only_driver_errors(calls) -> None:
     """Each call may raise the driver's own errors and nothing else."""
     for call in calls:
-        try:
+        with contextlib.suppress(InstrumentError):
             call()
-        except InstrumentError:
-            pass
 
 
 # -- Modbus (chamber) ------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ In-process tests run the doubles on the virtual clock; the subprocess tests are 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -164,7 +165,7 @@ def test_bench_check_refuses_a_map_value_that_does_not_fit_with_the_instruments_
     from bench.cli import main
 
     path = _map_with_stop_sequence(tmp_path, [{"register": "profile_setpoint", "value": 4000}], PROFILE_SP)
-    clock, sim, bench = _bench(str(path))
+    _clock, sim, _sim_bench = _bench(str(path))
     try:
         cfg = sim.bench_config()
         cfg["chamber"]["map"] = path.name
@@ -320,7 +321,7 @@ def test_a_wrong_identity_is_refused_before_anything_is_sent():
 def test_swapped_or_silent_ports_are_refused(tmp_path):
     from bench.cli import main
 
-    clock, sim, bench = _bench()
+    clock, sim, _sim_bench = _bench()
     try:
         cfg = sim.bench_config()
         cfg["rate_table"]["port"], cfg["daq"]["port"] = cfg["daq"]["port"], cfg["rate_table"]["port"]
@@ -591,10 +592,8 @@ def test_the_guardian_does_not_accept_a_frozen_chamber_and_alarms_until_it_is_sa
         if p.poll() is None:
             p.kill()
         if guardian:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(guardian, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
         sim.send_signal(signal.SIGINT)
         try:
             sim.wait(10)

@@ -81,7 +81,7 @@ def test_box_samples_with_the_supply_powering_the_duts(tmp_path):
     def watch(engine, sim):
         sim.clock.subscribe(lambda t0, t1: seen.add(sim.dut_model.channels[0].powered))
     seen: set = set()
-    status, store, state, engine, counts = run_smoke(tmp_path, "mixed", "box", "scpi", before=watch)
+    status, store, _state, engine, counts = run_smoke(tmp_path, "mixed", "box", "scpi", before=watch)
     assert status == "completed" and engine.safe_outcome.verified
     assert True in seen  # the DUT was powered during the run, by the supply
     assert any(t.startswith("OUTP ON") for t in counts["supply"]) and counts["box"] > 0
@@ -93,7 +93,7 @@ def test_supply_output_that_stays_on_is_not_verified_safe(tmp_path):
     """The safe state reads the DUT power back from the supply: an output whose relay sticks is reported."""
     def stick(engine, sim):
         sim.supply.stuck_on = {1}
-    status, store, state, engine, _ = run_smoke(tmp_path, "stuck", "scpi", "scpi", before=stick)
+    _status, _store, state, engine, _ = run_smoke(tmp_path, "stuck", "scpi", "scpi", before=stick)
     assert not engine.safe_outcome.verified
     power = next(a for a in engine.safe_outcome.actions if a.name == "DUT power")
     assert not power.verified and "ch1" in power.readback
@@ -222,7 +222,7 @@ def test_a_supply_answering_non_ascii_bytes_is_retried_then_comm_loss_never_a_cr
 
     def garble(engine, sim):
         sim.faults.events.append(FaultEvent("psu_garbage", 600.0, None, count))
-    result, store, state, engine, _ = run_smoke(tmp_path, "garbled", "box", "scpi", before=garble)
+    result, store, _state, engine, _ = run_smoke(tmp_path, "garbled", "box", "scpi", before=garble)
     assert result == status, store.meta("status_message")
     faults = [e for e in store.events("fault") if "garbled" in e["message"]]
     assert faults, [e["message"] for e in store.events("fault")][:5]

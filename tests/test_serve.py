@@ -151,7 +151,7 @@ def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
             store.monitor(30.0 * i, 25.0, 23.0 + 0.1 * i, None, None)
         store.flush_monitor()
         assert (live_runs / "live" / "run.sqlite-wal").exists()
-        before = set(p.name for p in (live_runs / "live").iterdir())
+        before = {p.name for p in (live_runs / "live").iterdir()}
         client = create_app(live_runs).test_client()
         first = _get(client, "/api/runs/live").get_json()
         s = first["summary"]
@@ -168,7 +168,7 @@ def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
         assert nxt["monitor"]["t"] == [360.0] and [e["kind"] for e in nxt["events"]] == ["setpoint_reached"]
         assert nxt["summary"]["steps_done"] == 1 and 0 < nxt["summary"]["progress"] < 1
         assert nxt["summary"]["eta_bench_s"] < s["eta_bench_s"]
-        assert set(p.name for p in (live_runs / "live").iterdir()) == before  # the server added no file
+        assert {p.name for p in (live_runs / "live").iterdir()} == before  # the server added no file
     finally:
         store.close()
         lock.release()
@@ -223,7 +223,7 @@ def test_the_docs_examples_parse_and_its_options_table_is_the_commands():
     from bench.cli import build_parser
 
     text = (ROOT / "docs" / "serve.md").read_text()
-    lines = [line for line in re.findall(r"^(bench serve[^\n]*)$", text, flags=re.M)]
+    lines = list(re.findall(r"^(bench serve[^\n]*)$", text, flags=re.M))
     assert len(lines) >= 2
     for line in lines:
         args = build_parser().parse_args(shlex.split(line)[1:])

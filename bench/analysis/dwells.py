@@ -198,7 +198,6 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
         power_cycle = np.concatenate([[0], np.cumsum(gap)])
         soak = r.soak_mask()  # a powered soak: the power-on is its first sample, but it is no dwell
         change = np.concatenate([[True], (np.diff(cmd) != 0) | (np.diff(sp) != 0) | gap | (np.diff(soak) != 0)])
-        seg_id = np.cumsum(change) - 1
         starts = np.flatnonzero(change)
         ends = np.append(starts[1:], len(t))
         power_on = {}
@@ -218,7 +217,7 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
             prev_rate = cmd[a]
             if sel.sum() < 3:
                 continue
-            expected = int(round((seg_t[-1] - seg_t[0]) / period)) + 1
+            expected = int(round((seg_t[-1] - seg_t[0]) / period)) + 1  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
             lost = max(expected - len(seg_t), 0)
             mv = r["gyro_mv"][a:b][sel]
             if "raw_rate" in r.columns:

@@ -135,7 +135,7 @@ class Trend:
                 if mean is None:
                     chars.append(" ")
                     continue
-                level = 0 if hi - lo < 1e-9 else int(round((mean - lo) / (hi - lo) * (len(SPARK) - 1)))
+                level = 0 if hi - lo < 1e-9 else int(round((mean - lo) / (hi - lo) * (len(SPARK) - 1)))  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
                 chars.append(SPARK[level])
             lines.append("".join(chars))
         return lines[0], lines[1], lo, hi

@@ -153,7 +153,7 @@ def cmd_sim(args) -> int:
     outputs = check_outputs(wanted, [args.sim_config] if args.sim_config else [], args.overwrite)
 
     clock = WallClock(speed=args.speed)
-    cfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, None)
+    _cfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, None)
     try:
         if args.transport == "rtu":
             from drivers.chamber.sim import ChamberDouble

@@ -11,7 +11,6 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Union
 
 from bench.config.spec import SPEC_SCHEMA, spec_from_document
 from bench.core.errors import InputError
@@ -203,7 +202,7 @@ class Stand:
     kind: str = "stand"
 
 
-Step = Union[SetTemperature, Soak, DutPower, Dwell, TableStop, Stand]
+Step = SetTemperature | Soak | DutPower | Dwell | TableStop | Stand
 
 
 @dataclass
@@ -251,7 +250,7 @@ def _expand(doc: Document, value, path: tuple) -> list[float]:
         shown = f"{count + 1:,.0f} values" if math.isfinite(count) else f"a step of {step} (too many values)"
         raise InputError(where, ".".join(map(str, path)) + ".range", shown, f"at most {MAX_STEPS_IN_RANGE} values",
                          "range too long")
-    n = int(math.floor(count + 1e-9)) + 1
+    n = math.floor(count + 1e-9) + 1
     return [round(start + i * step, 9) for i in range(n)]
 
 

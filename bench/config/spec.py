@@ -312,7 +312,7 @@ def evaluate(result: AnalysisResult, spec: Spec | None) -> list[Measurement]:
         add(Quantity.BIAS_VARIATION, None, "", "needs zero-rate dwells at two temperatures")
 
     allan = result.allan or []
-    for q, key, missing in ((Quantity.ARW, "arw", ""), (Quantity.BIAS_INSTABILITY, "bias_instability", "")):
+    for q, key in ((Quantity.ARW, "arw"), (Quantity.BIAS_INSTABILITY, "bias_instability")):
         unit_key = "deg_per_sqrt_h" if q is Quantity.ARW else "deg_per_h"
         rows = [a for a in allan if a.get(f"{key}_{unit_key}") is not None]
         if not rows:

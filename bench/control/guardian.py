@@ -149,7 +149,7 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
             rounds += 1
             faults: list[str] = []
             try:
-                inst = open_instruments(bench, clock, lambda kind, msg: faults.append(msg), partial=True)
+                inst = open_instruments(bench, clock, lambda kind, msg, faults=faults: faults.append(msg), partial=True)
             except SimulatorGone as exc:  # the simulated instruments no longer exist: nothing is left to make safe
                 store.event(clock.now(), EventKind.GUARDIAN, f"the guardian stops: {exc}", None)
                 return outcome

@@ -16,6 +16,7 @@ Only this host is covered: a controller on another host can still reach a networ
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import ipaddress
 import json
@@ -90,7 +91,7 @@ def lock_keys(address: str) -> list[str]:
     m = re.fullmatch(r"(?i)ASRL(/.+)::INSTR", text)
     if m:
         return [os.path.realpath(m.group(1))]
-    if text.startswith("/") or text.startswith("."):
+    if text.startswith(("/", ".")):
         return [os.path.realpath(text)]
     return [text.upper()]
 
@@ -170,10 +171,8 @@ class InstrumentLocks:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o666)
         deadline = time.monotonic() + guardian_wait_s
         try:
-            try:
+            with contextlib.suppress(OSError):
                 os.fchmod(fd, 0o666)  # another user's controller must be able to lock it too
-            except OSError:
-                pass
             held = flock_unless_held(fd, lambda: _holder(_read(fd)), deadline)
             if held is not None:
                 rec = held[0]
@@ -205,10 +204,8 @@ class InstrumentLocks:
         for path, fd in self.fds.items():
             if _INHERITED.get(path) == fd:
                 del _INHERITED[path]
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
         self.fds.clear()
 
     def __enter__(self) -> InstrumentLocks:
@@ -233,7 +230,5 @@ def lock_bench(bench: dict, run: str | None = None) -> InstrumentLocks:
 def adopt(fds: list[int]) -> None:
     """The guardian's side: register the instrument locks inherited from its controller."""
     for fd in fds:
-        try:
+        with contextlib.suppress(OSError):
             _INHERITED[os.path.realpath(os.readlink(f"/proc/self/fd/{fd}"))] = fd
-        except OSError:
-            pass

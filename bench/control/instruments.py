@@ -69,7 +69,7 @@ class Instruments:
         to it as often would be stopped by it.
         """
         self.table.set_watchdog(float(bench["rate_table"]["watchdog"] or 0.0))
-        self.daq.set_watchdog(int(math.ceil(bench["daq"]["watchdog"] or 0.0)))
+        self.daq.set_watchdog(math.ceil(bench["daq"]["watchdog"] or 0.0))
 
 
 # -- before anything is opened: are these ports still what the config says? ---------------------------

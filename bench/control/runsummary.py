@@ -287,7 +287,7 @@ def format_duration(seconds: float | None) -> str:
         return "?"
     if seconds < 60:
         return f"{seconds:.1f} s" if seconds < 10 else f"{seconds:.0f} s"
-    total = int(round(seconds))
+    total = int(round(seconds))  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
     h, rest = divmod(total, 3600)
     m, s = divmod(rest, 60)
     if h:

@@ -44,7 +44,7 @@ def predicted_residual(times: np.ndarray, temps: np.ndarray) -> tuple[float, flo
     best = (math.inf, math.nan, math.nan, math.inf)
     for tau in np.geomspace(60.0, 20000.0, 40):
         X = np.column_stack([np.ones_like(t), np.exp(-t / tau)])
-        coef, res, *_ = np.linalg.lstsq(X, temps, rcond=None)
+        coef, _res, *_ = np.linalg.lstsq(X, temps, rcond=None)
         sse = float(np.sum((X @ coef - temps) ** 2))
         if sse < best[3]:
             best = (abs(coef[1]), tau, coef[0], sse)
@@ -86,7 +86,7 @@ def run_stability_soak(engine: Engine, step: Soak) -> None:
             pv = engine.tick()
             now = engine.clock.now()
             if use_dut:
-                seq_to = int(math.floor((now - t0) * rate))
+                seq_to = math.floor((now - t0) * rate)
                 block = engine.collect(seq_next, seq_to)
                 seq_next = seq_to + 1
                 daq.discard_before(seq_next)

@@ -16,7 +16,7 @@ PLAIN_RANGE = (1e-4, 1e6)  # magnitudes written as plain decimals; outside, a sh
 
 
 def _exponent(x: float) -> int:
-    return int(math.floor(math.log10(abs(x)))) if x != 0 and math.isfinite(x) else 0
+    return math.floor(math.log10(abs(x))) if x != 0 and math.isfinite(x) else 0
 
 
 def _plain(x: float) -> bool:

@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import codecs
+import contextlib
 import json
 import os
 import tempfile
@@ -188,10 +189,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 def _unlink(p: str | None) -> None:
     if p is None:
         return
-    try:
+    with contextlib.suppress(OSError):
         os.unlink(p)
-    except OSError:
-        pass
 
 
 def _undecodable_as_escapes(exc: UnicodeError) -> tuple[str, int]:

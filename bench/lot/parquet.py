@@ -29,10 +29,7 @@ def recording_table(rec: Recording):
     arrays = []
     for name in names:
         values = np.asarray(rec.columns[name])
-        if name in INTEGER_COLUMNS:
-            values = np.rint(values).astype(INTEGER_COLUMNS[name])
-        else:
-            values = values.astype(np.float64)
+        values = np.rint(values).astype(INTEGER_COLUMNS[name]) if name in INTEGER_COLUMNS else values.astype(np.float64)
         arrays.append(pa.array(values))
     meta = {b"gyrobench.source": utf8(rec.source), b"gyrobench.sample_rate_hz": repr(float(rec.sample_rate_hz)).encode(),
             b"gyrobench.format": b"recording (docs/recording-csv.md columns)"}

@@ -138,10 +138,8 @@ def reanalyse(db_path: str | Path, kinds: tuple[AnalysisKind, ...] = (AnalysisKi
             futures = [executor.submit(analyse_run, t) for t in tasks]
             pending: list[RunOutcome] = []
             last = time.monotonic()
-            done = 0
-            for fut in cf.as_completed(futures):
+            for done, fut in enumerate(cf.as_completed(futures), 1):
                 pending.append(fut.result())
-                done += 1
                 if len(pending) >= BATCH or time.monotonic() - last > BATCH_S:
                     _commit(db, pending, summary)
                     pending, last = [], time.monotonic()

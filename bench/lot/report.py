@@ -95,7 +95,7 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
             lot["with_verdict"] += 1
             lot[judged] += 1
     yields = []
-    for name, lot in lots.items():
+    for lot in lots.values():
         lot["duts"] = len(lot["duts"])
         lot["yield"] = lot["passed"] / lot["with_verdict"] if lot["with_verdict"] else None
         lot["first"], lot["last"] = _iso(lot["first"]), _iso(lot["last"])
@@ -212,7 +212,7 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
     fig, axes = plt.subplots(nrows, ncols, figsize=(10, 2.0 * nrows), squeeze=False)
     fig.subplots_adjust(left=0.08, right=0.98, top=0.97, bottom=0.04, hspace=0.55, wspace=0.35)
     for ax, c in zip(axes.flat, charts):
-        pairs, chart = draw[f"reference {serial}/{c['coefficient']}"]
+        _pairs, chart = draw[f"reference {serial}/{c['coefficient']}"]
         v = np.array([p["value"] for p in c["points"]])
         se = np.array([p["std_error"] for p in c["points"]])
         ax.errorbar(np.arange(len(v)), v, yerr=se, fmt="o-", ms=3, lw=0.8, capsize=2)

@@ -248,10 +248,15 @@ class ThermalNetwork:
         else:  # the sense element tied to the die: a tiny, fast node that follows it exactly
             cs, r_ds = cd * 1e-3, None
         g = np.zeros((3, 3))
-        g[0, 0] = -(1 / r_ap + 1 / r_pd); g[0, 1] = 1 / r_pd
-        g[1, 0] = 1 / r_pd; g[1, 1] = -1 / r_pd
+        g[0, 0] = -(1 / r_ap + 1 / r_pd)
+        g[0, 1] = 1 / r_pd
+        g[1, 0] = 1 / r_pd
+        g[1, 1] = -1 / r_pd
         if r_ds is not None:
-            g[1, 1] -= 1 / r_ds; g[1, 2] = 1 / r_ds; g[2, 1] = 1 / r_ds; g[2, 2] = -1 / r_ds
+            g[1, 1] -= 1 / r_ds
+            g[1, 2] = 1 / r_ds
+            g[2, 1] = 1 / r_ds
+            g[2, 2] = -1 / r_ds
         c = np.array([cp, cd, cs])
         b = np.zeros((3, 2))
         b[0, 0] = 1 / r_ap
@@ -416,7 +421,7 @@ def flicker_bank(p: dict[str, float], rng: np.random.Generator) -> GaussMarkovBa
     i.e. h₋₁ = q²/ln r, and the Allan floor is √(2 ln 2 · h₋₁).
     """
     decades = math.log10(p["tau_max_s"] / p["tau_min_s"])
-    n = max(int(round(2 * decades)) + 1, 2)
+    n = max(round(2 * decades) + 1, 2)
     taus = np.geomspace(p["tau_min_s"], p["tau_max_s"], n)
     ln_r = math.log(taus[1] / taus[0])
     q = p["sigma_mv"] * math.sqrt(ln_r / (2 * math.log(2)))

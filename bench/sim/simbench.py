@@ -7,6 +7,7 @@ cannot tell them from hardware.
 
 from __future__ import annotations
 
+import contextlib
 import re
 import threading
 
@@ -120,10 +121,8 @@ class SimulatedBench:
 
     def close(self) -> None:
         for part in (self.supply, self.scanner, self.daq, self.table, self.chamber):
-            try:
+            with contextlib.suppress(Exception):
                 part.close()
-            except Exception:
-                pass
         close = getattr(self.clock, "close", None)
         if close:
             close()

@@ -132,7 +132,7 @@ class Synthesis:
 
     def dwell(self, step: Dwell) -> None:
         """Samples from the rate command to the dwell's end (``in_dwell`` from the settle's end)."""
-        plant, out = self.plant, self.out
+        plant = self.plant
         t, rate_hz = self.t, self.rate_hz
         t_cmd = t
         self.table.command(t, step.rate_dps, self.acc)

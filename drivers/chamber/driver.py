@@ -10,6 +10,7 @@ and tests; the wall clock when the driver has none).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable
@@ -79,10 +80,8 @@ class ChamberDriver:
         return self
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):
             self.client.close()
-        except Exception:
-            pass
 
     # -- raw access with retries ------------------------------------------------------------------
     def _keep_message_gap(self) -> None:

@@ -11,6 +11,7 @@ exception 6 (busy) and counted in ``gap_violations``.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import threading
 
@@ -186,10 +187,8 @@ class ChamberDouble:
     def _drop_connections(self) -> None:
         server = self._server
         for conn in list(getattr(server, "active_connections", {}).values()):
-            try:
+            with contextlib.suppress(Exception):
                 conn.transport.close()
-            except Exception:
-                pass
 
     def _run(self, ready: threading.Event) -> None:
         loop = asyncio.new_event_loop()
@@ -244,10 +243,8 @@ class ChamberDouble:
             if self._server is not None:
                 await self._server.shutdown()
 
-        try:
+        with contextlib.suppress(Exception):
             asyncio.run_coroutine_threadsafe(stop(), loop).result(timeout=5)
-        except Exception:
-            pass
         loop.call_soon_threadsafe(loop.stop)
         self._thread.join(timeout=5)
         if self._bridge is not None:

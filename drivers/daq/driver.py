@@ -15,6 +15,7 @@ again (``drivers.serialport.may_reopen``: a lost pty is never reopened); if it s
 
 from __future__ import annotations
 
+import contextlib
 import re
 import struct
 import threading
@@ -114,10 +115,8 @@ class DaqDriver:
         if self._thread is not None:
             self._thread.join(timeout=1.0)
         if self._ser is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._ser.close()
-            except Exception:
-                pass
         self._ser = None
 
     def _reader(self) -> None:

@@ -172,7 +172,7 @@ def encode_samples(seq: np.ndarray, rate1: np.ndarray, temp1: np.ndarray, rate2:
 
 def encode_samples_n(seq: np.ndarray, raw: np.ndarray, power: np.ndarray, clip: np.ndarray) -> bytes:
     """Encode v2 sample frames at once: ``raw`` is (k, 2n) counts (rate, temp per channel), masks per frame."""
-    k, width = raw.shape
+    _k, width = raw.shape
     n = width // 2
     if not 1 <= n <= MAX_CHANNELS or width != 2 * n:
         raise ValueError(f"{width} raw columns: 2 × 1…{MAX_CHANNELS} channels expected")

@@ -12,6 +12,7 @@ identified again (``drivers.serialport.may_reopen``: a lost pty is never reopene
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 
 import serial
@@ -60,10 +61,8 @@ class RateTableDriver:
 
     def close(self) -> None:
         if self._ser is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._ser.close()
-            except Exception:
-                pass
         self._ser = None
 
     # -- transactions -------------------------------------------------------------------------

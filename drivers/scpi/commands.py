@@ -39,9 +39,8 @@ class Arg:
                 raise ValueError(f"{command}: {self.name} {value!r} not one of {', '.join(self.choices)}")
             return word
         number = float(value)
-        if self.kind == "int":
-            if number != int(number):
-                raise ValueError(f"{command}: {self.name} {value!r} is not an integer")
+        if self.kind == "int" and number != int(number):
+            raise ValueError(f"{command}: {self.name} {value!r} is not an integer")
         if number not in Range(self.min, self.max):
             raise ValueError(f"{command}: {self.name} {value!r} {self.unit} outside [{self.min}, {self.max}]")
         return str(int(number)) if self.kind == "int" else f"{number:.6g}"

@@ -8,6 +8,8 @@ are unchanged.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from bench.physics.model import ADC_MAX
@@ -48,10 +50,8 @@ class DaqFront:
 
     def close(self) -> None:
         for part in (self.sampler, self.power_device):
-            try:
+            with contextlib.suppress(Exception):
                 part.close()
-            except Exception:
-                pass
 
     def report_faults(self) -> None:
         self.sampler.report_faults()

@@ -23,6 +23,7 @@ connection closed by ``close()``. pyvisa with the pyvisa-py backend talks to it 
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import socketserver
 import threading
@@ -287,10 +288,8 @@ class ScpiServer(socketserver.ThreadingTCPServer):
         self.shutdown()
         with self.conn_lock:
             for c in list(self.connections):
-                try:
+                with contextlib.suppress(OSError):
                     c.shutdown(socket.SHUT_RDWR)
-                except OSError:
-                    pass
                 c.close()
         self.server_close()
         self._thread.join(timeout=1.0)

@@ -20,6 +20,7 @@ communication failure (the engine's comm-loss path), never a crash.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 from collections.abc import Callable
@@ -126,10 +127,8 @@ class ScpiSession:
 
     def _disconnect(self) -> None:
         if self._inst is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._inst.close()
-            except Exception:
-                pass
         self._inst = None
 
     # -- identification -----------------------------------------------------------------------

@@ -285,7 +285,7 @@ class Engine(Monitor):
 
     def seq_at(self, t: float) -> int:
         """The DAQ sequence number of the first sample at or after bench time ``t``."""
-        return int(math.ceil((t - self.stream_t0) * self.settings["sample_rate_hz"] - 1e-9))
+        return math.ceil((t - self.stream_t0) * self.settings["sample_rate_hz"] - 1e-9)
 
     def store_dwell(self, step: Dwell, attempt: int, t_command: float, t_at_rate: float, t_dwell_start: float,
                     t_end: float, pv_start: float | None, pv_end: float | None, rate_meas: float) -> None:
