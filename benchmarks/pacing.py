@@ -60,7 +60,8 @@ def compare(a: dict, b: dict) -> dict:
     settle = [(db[s]["t_dwell_start"] - db[s]["t_at_rate"]) - (da[s]["t_dwell_start"] - da[s]["t_at_rate"]) for s in both]
     dwell = [(db[s]["t_end"] - db[s]["t_dwell_start"]) - (da[s]["t_end"] - da[s]["t_dwell_start"]) for s in both]
     dn = [db[s]["n"] - da[s]["n"] for s in both]
-    same_data = all(all(np.array_equal(x, y) for x, y in zip(da[s]["data"], db[s]["data"])) for s in both)
+    same_data = all(len(da[s]["data"]) == len(db[s]["data"])
+                    and all(np.array_equal(x, y) for x, y in zip(da[s]["data"], db[s]["data"], strict=True)) for s in both)
     return {"bench_h": (a["bench_s"] / 3600, b["bench_s"] / 3600), "status": (a["status"], b["status"]),
             "steps": (len(a["steps"]), len(b["steps"])), "dwells": (len(da), len(db)),
             "max_step_dt_s": max(step_dt, default=0.0), "max_dwell_dt_s": max(dwell_dt, default=0.0),

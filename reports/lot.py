@@ -167,7 +167,7 @@ def _strip_grid(duts: list[DutSummary], what: str, flags: dict[str, dict[str, fl
     cols = min(4, len(names))
     rows = (len(names) + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.5 * rows), squeeze=False)
-    for ax, name in zip(axes.flat, names):
+    for ax, name in zip(axes.flat, names, strict=False):
         x = _values(duts, what, name)
         ok = np.isfinite(x)
         ax.hist(x[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
@@ -232,7 +232,7 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     cells = "".join(
         "<tr" + (' class="outlier"' if flags[d.label] else "") + ">" + "".join(
             f"<td>{esc(c)}</td>" if j != 1 else f'<td><a href="{esc(d.report)}">{esc(c)}</a></td>' for j, c in enumerate(r))
-        + "</tr>" for d, r in zip(duts, rows))
+        + "</tr>" for d, r in zip(duts, rows, strict=True))
     imgs = "".join(f'<p><img src="data:image/png;base64,{base64.b64encode(png).decode()}" alt="{n}"></p>'
                    for n, png in figs.items() if png is not None)
     page = ("<!doctype html><html><head><meta charset='utf-8'><title>Lot summary</title><style>"

@@ -145,7 +145,7 @@ COEF_HEAD = ("coefficient", "value", "std error", "unit")
 
 def _coef_rows(res) -> list[tuple[str, ...]]:
     """Each coefficient with value and standard error to the same decimal place (numbers.fmt_unc)."""
-    return [(n, *fmt_unc(float(v), float(e)), u) for n, v, e, u in zip(res.names, res.coef, res.se, res.units)]
+    return [(n, *fmt_unc(float(v), float(e)), u) for n, v, e, u in zip(res.names, res.coef, res.se, res.units, strict=True)]
 
 
 def _duration(seconds: float | None) -> str:
@@ -344,7 +344,7 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
         md_page += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
             f"\n![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in dfigs.items())
     texts[0], texts[1] = html_text, md_page
-    for p, text in zip(paths, texts):
+    for p, text in zip(paths, texts, strict=False):
         if text is not None:
             atomic_write_text(p, text)
     if firmware is None:
@@ -414,7 +414,7 @@ def _html_table(sec: Section) -> list[str]:
 
     first = body[0] if body else head
     out = [f"<div class='scroll'><table{' class=kv' if sec.kind == 'kv' else ''}><thead><tr>"
-           + "".join(f"<th class='{cls(j, c)}'>{esc(h)}</th>" for j, (h, c) in enumerate(zip(head, first)))
+           + "".join(f"<th class='{cls(j, c)}'>{esc(h)}</th>" for j, (h, c) in enumerate(zip(head, first, strict=False)))
            + "</tr></thead><tbody>"]
     for row in body:
         cells = []

@@ -98,7 +98,7 @@ def test_same_seed_same_run_store_sample_for_sample(tmp_path):
     _, a, _, _ = run_smoke(tmp_path, "a", seed=5)
     _, b, _, _ = run_smoke(tmp_path, "b", seed=5)
     _, c, _, _ = run_smoke(tmp_path, "c", seed=6)
-    for da, db, dc in zip(a.dwells(), b.dwells(), c.dwells()):
+    for da, db, dc in zip(a.dwells(), b.dwells(), c.dwells(), strict=True):
         ra, rb, rc = a.samples(da.step)[1], b.samples(db.step)[1], c.samples(dc.step)[1]
         assert np.array_equal(ra, rb)
         assert not np.array_equal(ra, rc)

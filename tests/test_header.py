@@ -97,7 +97,7 @@ def test_the_header_compiles_and_inverts_the_model_in_double_and_float(tmp_path,
     m = firmware_model(analyse(recording))
     tt, ww = np.meshgrid(np.linspace(*m.t_range_c, 9), np.linspace(*m.rate_range_dps, 41))
     v = m.voltage(ww.ravel(), tt.ravel())
-    stdin = "".join(f"{a:.12f} {b:.9f}\n" for a, b in zip(v, tt.ravel()))
+    stdin = "".join(f"{a:.12f} {b:.9f}\n" for a, b in zip(v, tt.ravel(), strict=True))
     res = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, timeout=60)
     got = np.array([[float(x) for x in line.split()] for line in res.stdout.splitlines()])
     assert got.shape == (v.size, 2)

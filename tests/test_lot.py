@@ -433,7 +433,7 @@ def synthetic_lot(db: Path, d00: list[float], lots: list[str], verdicts: list[st
 
     t0 = datetime(2026, 1, 1)
     with LotDB.open(db, create=True) as lot, lot.transaction():
-        for i, (v, name) in enumerate(zip(d00, lots)):
+        for i, (v, name) in enumerate(zip(d00, lots, strict=True)):
             run_id = f"run{i:03d}"
             lot.put_dut_run(DutRun(run_id, 1, f"SN{i:03d}", name, run_id, "lab-2", None, "paper-2014", "0" * 64, "hardware",
                                    "completed", t0 + timedelta(hours=i), t0 + timedelta(hours=i, minutes=40),

@@ -530,8 +530,8 @@ def test_every_value_within_the_map_reads_back_as_sent(name, data):
     parts = line.split(cmap.framing.compound) if cmap.framing.compound else [line]
     cmd, arg_text = cmap.match(parts[0].strip())
     assert cmd.name == role
-    back = [a.decode(t) for a, t in zip(cmd.args, arg_text.split(","))]
-    for a, sent, got in zip(cmd.args, values, back):
+    back = [a.decode(t) for a, t in zip(cmd.args, arg_text.split(","), strict=True)]
+    for a, sent, got in zip(cmd.args, values, back, strict=True):
         if a.true_word:
             assert got is sent
         else:

@@ -68,7 +68,7 @@ def test_scpi_scanner_and_supply_record_the_box_runs_samples(tmp_path):
     assert any(t.startswith("OUTP ON") for t in c_scpi["supply"])
     dwells = scpi.dwells()
     assert len(dwells) == 10 and all(d.lost_frames == 0 for d in dwells)
-    for a, b in zip(box.dwells(), dwells):
+    for a, b in zip(box.dwells(), dwells, strict=True):
         sa, sb = box.samples(a.step), scpi.samples(b.step)
         assert np.array_equal(sa[0], sb[0]) and np.array_equal(sa[1], sb[1]) and np.array_equal(sa[2], sb[2])
     assert engine.safe_outcome.verified and not any(state["dut_powered"]) and not state["daq_streaming"]

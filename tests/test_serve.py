@@ -77,9 +77,9 @@ def test_the_run_api_gives_readings_events_and_counts_incrementally(site):
     # the DUT's temperature only while it is powered: not the engine's stale value after power-off,
     # nor the previous stage's value it still holds after power-on until the DUT's first samples
     powered = [any(a <= t and (b is None or t <= b) for a, b in full["dut_power"]) for t in mon["t"]]
-    assert all(d is None for d, on in zip(mon["dut"], powered) if not on)
+    assert all(d is None for d, on in zip(mon["dut"], powered, strict=True) if not on)
     stored = [None if r[4] != r[4] else float(r[4]) for r in rows]
-    assert any(v is not None for v, on in zip(stored, powered) if not on)  # the store does hold stale values there
+    assert any(v is not None for v, on in zip(stored, powered, strict=True) if not on)  # the store does hold stale values there
     carried_masked = 0
     for a, b in full["dut_power"]:
         inside = [i for i, t in enumerate(mon["t"]) if a <= t <= b]

@@ -69,7 +69,7 @@ def test_a_powered_soak_is_stored_and_exported_from_the_true_power_on(powered_ru
         assert store.meta("schema_version") == 2
         pieces = store.soak_pieces()
         assert len(pieces) == 4  # two stages, each 600 s + 120 s
-        for (_, a), (_, b) in zip(pieces[::2], pieces[1::2]):
+        for (_, a), (_, b) in zip(pieces[::2], pieces[1::2], strict=True):
             assert a.step == b.step and b.t_start == a.t_end and b.t_end - a.t_start == pytest.approx(SOAK_S)
             assert a.seq_to + 1 == b.seq_from and a.n_samples + b.n_samples == SOAK_S * 10
             assert a.t_start == a.power_on_t == a.stream_t0  # the soak starts at the power-on

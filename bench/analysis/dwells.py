@@ -204,7 +204,7 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
         for pc in np.unique(power_cycle):
             power_on[int(pc)] = float(t[np.argmax(power_cycle == pc)])
         prev_rate = 0.0
-        for a, b in zip(starts, ends):
+        for a, b in zip(starts, ends, strict=True):
             if soak[a]:
                 prev_rate = 0.0
                 continue

@@ -39,7 +39,7 @@ class LsqResult:
     def to_json(self) -> dict:
         return {
             "coefficients": [{"name": n, "value": float(v), "std_error": float(s), "unit": u}
-                             for n, v, s, u in zip(self.names, self.coef, self.se, self.units)],
+                             for n, v, s, u in zip(self.names, self.coef, self.se, self.units, strict=True)],
             "covariance": self.cov.tolist(), "dof": self.dof, "chi2": self.chi2,
             "reduced_chi2": self.chi2 / self.dof if self.dof > 0 else None, "r2": self.r2,
             "condition_number": self.cond_scaled, "condition_number_unscaled": self.cond_raw,

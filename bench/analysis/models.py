@@ -256,6 +256,6 @@ def _temperature_sensitivity(rows: list[dict]) -> None:
     coef = np.polyfit(t, k, degree)
     slope = np.polyval(np.polyder(coef), t)
     norm = np.polyval(coef, t) if degree == 2 else np.full_like(t, np.mean(k))  # a line: one figure, over the mean K
-    for x, s, kk in zip(rows, slope, norm):
+    for x, s, kk in zip(rows, slope, norm, strict=True):
         x["temperature_sensitivity_ppm_per_c"] = float(s / kk * 1e6)
         x["temperature_sensitivity_basis"] = "quadratic K(T), local slope" if degree == 2 else "line through two temperatures"

@@ -153,7 +153,7 @@ def _noise(rec, stats) -> dict:
         if len(x) < MIN_SAMPLES_ALLAN or fs <= 0:
             continue
         taus, adev, _, _ = allantools.oadev(x, rate=fs, data_type="freq", taus="octave")
-        curves.append(dict(zip(np.round(taus, 9), adev)))
+        curves.append(dict(zip(np.round(taus, 9), adev, strict=True)))
     if curves:
         common = sorted(set.intersection(*(set(c) for c in curves)))
         tau = np.array(common)

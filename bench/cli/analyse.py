@@ -321,7 +321,7 @@ def report_lot(args, duts: list) -> int:
     lot_paths = write_lot_report(summaries, outdir, str(args.input))
     outputs.record(*lot_paths)
     if not args.quiet:
-        for s, (_, rel_paths, _) in zip(summaries, done):
+        for s, (_, rel_paths, _) in zip(summaries, done, strict=True):
             console.print(f"wrote {outdir / s.label}/: {len(rel_paths)} files, verdict {s.verdict}")
         for p in lot_paths:
             console.print(f"wrote {p}")
@@ -356,7 +356,7 @@ def cmd_diagnose(args) -> int:
         results = diagnose_every(parts, model, slots)
     else:
         results = [diagnose_recording(parts[slots[0].channel], model, slots[0].channel)]
-    for result, slot in zip(results, slots):
+    for result, slot in zip(results, slots, strict=False):
         result["json"]["dut_serial"] = slot.serial
     jsons = [r["json"] for r in results]
     if args.json_stdout:

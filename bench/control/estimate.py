@@ -109,8 +109,8 @@ def step_durations(plan: Plan, bench: dict, start_c: float = 23.0) -> list[float
 def estimate(plan: Plan, bench: dict, start_c: float = 23.0) -> dict:
     durations = step_durations(plan, bench, start_c)
     rate_hz = plan.settings["sample_rate_hz"]
-    sampled_s = sum(d for s, d in zip(plan.steps, durations) if isinstance(s, Dwell) and s.record)
-    sampled_s += sum(d for prev, s, d in zip(plan.steps, plan.steps[1:], durations[1:])  # powered soaks are recorded
+    sampled_s = sum(d for s, d in zip(plan.steps, durations, strict=True) if isinstance(s, Dwell) and s.record)
+    sampled_s += sum(d for prev, s, d in zip(plan.steps, plan.steps[1:], durations[1:], strict=False)  # powered soaks are recorded
                      if isinstance(s, Soak) and s.mode == "fixed" and isinstance(prev, DutPower) and prev.on)
     samples = int(sampled_s * rate_hz)
     return {

@@ -195,7 +195,7 @@ class LotDB:
     def existing_run(self, run_id: str, dut: int) -> dict | None:
         row = self.con.execute(f"SELECT {', '.join(DUT_RUN_COLUMNS)} FROM dut_runs WHERE run_id = ? AND dut = ?",
                                [run_id, dut]).fetchone()
-        return dict(zip(DUT_RUN_COLUMNS, row)) if row else None
+        return dict(zip(DUT_RUN_COLUMNS, row, strict=True)) if row else None
 
     def put_dut_run(self, row: DutRun) -> str:
         """Insert or update a DUT and run; returns 'added', 'updated' or 'unchanged' (nothing written).
@@ -235,13 +235,13 @@ class LotDB:
     # -- reading ----------------------------------------------------------------------------------
     def dut_runs(self) -> list[dict]:
         cur = self.con.execute(f"SELECT {', '.join(DUT_RUN_COLUMNS)} FROM dut_runs ORDER BY started_at, run_id, dut")
-        return [dict(zip(DUT_RUN_COLUMNS, r)) for r in cur.fetchall()]
+        return [dict(zip(DUT_RUN_COLUMNS, r, strict=True)) for r in cur.fetchall()]
 
     def lot_rows(self) -> list[dict]:
         """The ``lot`` view in time order: one dict per DUT and run with its latest fit and diagnosis."""
         cur = self.con.execute("SELECT * FROM lot ORDER BY started_at, run_id, dut")
         names = [d[0] for d in cur.description]
-        return [dict(zip(names, r)) for r in cur.fetchall()]
+        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
 
 class _Transaction:

@@ -211,7 +211,7 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
     nrows = max(1, math.ceil(len(charts) / ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(10, 2.0 * nrows), squeeze=False)
     fig.subplots_adjust(left=0.08, right=0.98, top=0.97, bottom=0.04, hspace=0.55, wspace=0.35)
-    for ax, c in zip(axes.flat, charts):
+    for ax, c in zip(axes.flat, charts, strict=False):
         _pairs, chart = draw[f"reference {serial}/{c['coefficient']}"]
         v = np.array([p["value"] for p in c["points"]])
         se = np.array([p["std_error"] for p in c["points"]])

@@ -67,7 +67,7 @@ def fit_coefficients(result) -> list[Coefficient]:
         [(f"k_of_t.{d}", r) for d, r in sorted(result.k_of_t.items())]
     return [Coefficient(model, str(n), float(v), float(s), str(u))
             for model, res in fits if res is not None
-            for n, v, s, u in zip(res.names, res.coef, res.se, res.units)]
+            for n, v, s, u in zip(res.names, res.coef, res.se, res.units, strict=True)]
 
 
 def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fingerprint: str) -> Analysis:

@@ -386,7 +386,7 @@ class GaussMarkovBank:
         gap = 0.0 if self.t is None else max(float(times[0]) - self.t, 0.0)
         dt = (float(times[-1]) - float(times[0])) / (n - 1) if n > 1 else 0.0
         out = np.zeros(n)
-        for i, (tau, q) in enumerate(zip(self.taus, self.q)):
+        for i, (tau, q) in enumerate(zip(self.taus, self.q, strict=True)):
             ag = math.exp(-gap / tau)
             x0 = ag * self.x[i] + math.sqrt(max(1 - ag * ag, 0.0)) * q * w[0, i]
             y = np.empty(n)

@@ -108,7 +108,7 @@ def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
     dut_shown = dut_readings(view.monitor, powered)
     keep = slice(None) if since_t is None else view.monitor[:, 0] > since_t
     mon = out["monitor"]
-    for (t, sp, pv, rate, _), dut in zip(view.monitor[keep].tolist(), dut_shown[keep].tolist()):
+    for (t, sp, pv, rate, _), dut in zip(view.monitor[keep].tolist(), dut_shown[keep].tolist(), strict=True):
         mon["t"].append(_num(t))
         mon["sp"].append(_num(sp))
         mon["pv"].append(_num(pv))

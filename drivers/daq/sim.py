@@ -64,7 +64,7 @@ class DutModel:
     def set_power(self, t: float, *on: bool) -> None:
         """Power channel 1, 2, … by flag; channels without a flag are switched off."""
         flags = list(on) + [False] * (len(self.channels) - len(on))
-        for ch, on in zip(self.channels, flags):
+        for ch, on in zip(self.channels, flags, strict=False):
             if on and not ch.powered:
                 ch.power_on_t = t
             if ch.plant is not None and on != ch.powered:

@@ -306,14 +306,14 @@ class CommandMap:
         if len(values) != len(cmd.args):
             raise InputError(f"command map {self.name}", f"commands.{role}", f"{len(values)} values",
                              f"{len(cmd.args)} ({', '.join(a.name for a in cmd.args) or 'none'})", "wrong number of arguments")
-        for arg, value in zip(cmd.args, values):
+        for arg, value in zip(cmd.args, values, strict=True):
             problem = arg.problem(value)
             if problem:
                 raise InputError(f"command map {self.name}", f"commands.{role}.{arg.name}", value, arg.range_text(),
                                  f"outside what the table accepts ({problem}); nothing was sent")
         text = cmd.header
         if cmd.args:
-            text += self.framing.arg_separator + ",".join(a.encode(v) for a, v in zip(cmd.args, values))
+            text += self.framing.arg_separator + ",".join(a.encode(v) for a, v in zip(cmd.args, values, strict=True))
         return text
 
     def setting_line(self, role: str, *values: float | bool) -> str:

@@ -292,8 +292,8 @@ class ScannerDouble(ScpiInstrument):
             columns.append(volts)
         values = np.stack(columns, axis=1)[keep]
         t_rel = (ks * period)[keep]
-        for row, t in zip(values, t_rel):
-            for v, ch in zip(row, self.scan_list):
+        for row, t in zip(values, t_rel, strict=True):
+            for v, ch in zip(row, self.scan_list, strict=True):
                 self.memory.append((float(v), float(t), ch))
         self.readings_taken += values.size
         overflow = len(self.memory) - MEMORY
