@@ -124,11 +124,11 @@ def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp
     import sqlite3
 
     from tests.conftest import ROOT
-    from tests.test_bad_inputs import _cli
+    from tests.test_bad_inputs import call_cli
 
     proc = tmp_path / "three.yaml"  # three temperatures: the least a firmware header is written from
     proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text().replace("[25, 30]", "[20, 25, 30]"))
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "f", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "f", "--quiet"], capsys)
     assert rc == 0, err
     db = sqlite3.connect(tmp_path / "f" / "run.sqlite")
     db.execute("UPDATE meta SET value = ? WHERE key = 'status'", ('"failed"',))
@@ -136,10 +136,10 @@ def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp
     db.close()
     h, j = tmp_path / "sf.h", tmp_path / "fit.json"
     for cmd in (["fit", str(tmp_path / "f"), "--header", str(h)], ["report", str(tmp_path / "f"), "-o", str(tmp_path / "rep")]):
-        rc, err = _cli(cmd, capsys)
+        rc, err = call_cli(cmd, capsys)
         assert rc == 2 and "--allow-incomplete" in err and "failed" in err, err
     assert not h.exists() and not (tmp_path / "rep").exists()
-    rc, err = _cli(["fit", str(tmp_path / "f"), "--header", str(h), "--json", str(j), "--allow-incomplete"], capsys)
+    rc, err = call_cli(["fit", str(tmp_path / "f"), "--header", str(h), "--json", str(j), "--allow-incomplete"], capsys)
     assert rc == 0 and "INCOMPLETE CAMPAIGN" in err, err
     assert "INCOMPLETE CAMPAIGN" in h.read_text() and '"failed"' in h.read_text()
     out = json.loads(j.read_text())
@@ -151,18 +151,18 @@ def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp
 def test_a_two_dut_run_needs_dut_and_names_it_in_json_and_header(tmp_path, capsys):
     """Two DUTs and no --dut: exit 2 listing them; with --dut 2 the JSON and header say channel 2."""
     from tests.conftest import ROOT
-    from tests.test_bad_inputs import _cli
+    from tests.test_bad_inputs import call_cli
 
     proc = tmp_path / "two.yaml"
     proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text().replace("channels: [1]", "channels: [1, 2]")
                     .replace("[25, 30]", "[20, 25, 30]"))  # three temperatures: the least a header is written from
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "two", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "two", "--quiet"], capsys)
     assert rc == 0, err
     run, h, j = tmp_path / "two", tmp_path / "sf.h", tmp_path / "fit.json"
-    rc, err = _cli(["fit", str(run), "--header", str(h)], capsys)
+    rc, err = call_cli(["fit", str(run), "--header", str(h)], capsys)
     assert rc == 2 and "--dut" in err and "1, 2" in err, err
     assert not h.exists()
-    rc, err = _cli(["fit", str(run), "--dut", "2", "--header", str(h), "--json", str(j)], capsys)
+    rc, err = call_cli(["fit", str(run), "--dut", "2", "--header", str(h), "--json", str(j)], capsys)
     assert rc == 0, err
     assert json.loads(j.read_text())["dut"] == 2 and "DUT: channel 2" in h.read_text()
     assert all(d["dut"] == 2 for d in json.loads(j.read_text())["dwells"])

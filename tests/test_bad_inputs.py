@@ -91,7 +91,7 @@ def test_the_corpus_is_at_least_forty_inputs():
                                                "store_not_a_run"}
 
 
-def _cli(args: list[str], capsys) -> tuple[int, str]:
+def call_cli(args: list[str], capsys) -> tuple[int, str]:
     """The command line in-process (the same main() as the `bench` script, without an interpreter start)."""
     from bench.cli import console, main
 
@@ -109,7 +109,7 @@ def _cli(args: list[str], capsys) -> tuple[int, str]:
 @pytest.mark.slow
 def test_corpus_file_is_refused_with_the_place_exit_2_and_nothing_written(path, tmp_path, capsys):
     for args, outputs in commands(path, tmp_path):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc == 2, (args, err)
         assert path.name in err.replace("\n", ""), (args, err)
         assert "allowed" in err, err
@@ -131,7 +131,7 @@ def test_huge_inputs_are_refused_before_they_are_read(tmp_path, kind, capsys):
         with open(f, "wb") as fh:  # a sparse file: its size is what is checked, not its bytes
             fh.truncate(3_000_000_000)
         args = ["fit", str(f)]
-    rc, err = _cli(args, capsys)
+    rc, err = call_cli(args, capsys)
     assert rc == 2, err
     assert "at most" in err and f.name in err
 
@@ -228,7 +228,7 @@ NUMERIC_CASES = [
 def test_numeric_option_out_of_range_exits_2_naming_option_and_range(base, option, value, tmp_path, capsys):
     args = base + (["--runs", str(tmp_path / "runs")] if base[0] == "run" else []) + [f"{option}={value}"]
     with pytest.raises(SystemExit) as exc:
-        _cli(args, capsys)
+        call_cli(args, capsys)
     err = capsys.readouterr().err.replace("\n", " ")
     assert exc.value.code == 2, err
     assert option in err and "allowed" in err and re.search(r"in \[[-0-9.e+]+, [-0-9.e+]+\]", err), err
@@ -272,7 +272,7 @@ def _every_store_command_refuses(run: Path, tmp_path: Path, capsys, *must_say: s
     """Every command that reads a store exits 2 naming the rule, says ``must_say``, writes nothing, leaves the store."""
     before = _snapshot(run)
     for args, outputs in _store_commands(run, tmp_path):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         flat = err.replace("\n", "")
         assert rc == 2, (args, err)
         assert "Traceback" not in flat and "allowed" in flat, (args, err)
@@ -318,7 +318,7 @@ def test_a_store_with_inconsistent_rows_is_refused_by_every_command_naming_the_c
     (tmp_path / "o").mkdir()
     _every_store_command_refuses(run, tmp_path, capsys, "run.sqlite", *must_say)
     if case == "procedure_damaged":  # the store is blamed, not the intact procedure file it was run from
-        rc, err = _cli(["fit", str(run)], capsys)
+        rc, err = call_cli(["fit", str(run)], capsys)
         assert rc == 2 and "tiny.yaml" not in err.replace("\n", "")
 
 
@@ -375,7 +375,7 @@ def test_a_randomly_damaged_store_is_read_or_refused_never_a_crash(tiny_store, t
     (run / "run.sqlite").write_bytes(bytes(data[: max(cut, 1)] if cut < len(data) // 2 else data))
     before = _snapshot(run)
     for args in (["status", str(run), "--json"], ["fit", str(run)]):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc in (0, 2), (args, err)
         assert _snapshot(run) == before
 
@@ -402,7 +402,7 @@ def test_replace_refuses_a_directory_that_is_not_a_run_store(tmp_path, capsys):
     (docs / "thesis.txt").write_text("years of work")
     (runs / "afile").write_text("not a directory")
     for name in ("Documents", "afile"):
-        rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", name, "--replace"], capsys)
+        rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", name, "--replace"], capsys)
         assert rc == 2 and "--replace" in err and name in err and "allowed" in err, err
     assert (docs / "thesis.txt").read_text() == "years of work" and (runs / "afile").read_text() == "not a directory"
 
@@ -411,11 +411,11 @@ def test_replace_refuses_a_run_store_holding_a_users_file_and_replaces_a_plain_o
     runs = tmp_path / "runs"
     shutil.copytree(tiny_store, runs / "mine")
     (runs / "mine" / "notes.txt").write_text("my notes")
-    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
     assert rc == 2 and "notes.txt" in err, err
     assert (runs / "mine" / "notes.txt").exists() and (runs / "mine" / "run.sqlite").exists()
     (runs / "mine" / "notes.txt").unlink()
-    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
     assert rc == 0, err
     from bench.data.store import RunStore
 
@@ -431,7 +431,7 @@ def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, ti
     shutil.copytree(tiny_store, run)
     before = _snapshot(run)
     rec = tmp_path / "rec.csv"
-    assert _cli(["export", str(run), "--csv", str(rec)], capsys)[0] == 0
+    assert call_cli(["export", str(run), "--csv", str(rec)], capsys)[0] == 0
     rec_bytes = rec.read_bytes()
     cases = [["export", str(run), "--csv", str(run / "run.sqlite")], ["export", str(run), "--csv", str(run / "x.csv")],
              ["export", str(run), "--csv", str(run / "run.sqlite"), "--overwrite"],
@@ -442,33 +442,33 @@ def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, ti
              ["run", str(SMOKE), "--sim", "--runs", str(run), "--name", "nested", "--quiet"],
              ["export", str(run), "--csv", "/dev/null", "--overwrite"]]
     for args in cases:
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc == 2 and "allowed" in err, (args, err)
         assert _snapshot(run) == before and rec.read_bytes() == rec_bytes, args
 
 
 def test_an_output_replaces_only_a_file_this_tool_wrote_unless_overwrite_says_so(tmp_path, tiny_store, capsys):
     rec = tmp_path / "rec.csv"
-    assert _cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
+    assert call_cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
     theirs = tmp_path / "theirs.json"
     theirs.write_text('{"mine": true}')
-    rc, err = _cli(["fit", str(rec), "--json", str(theirs)], capsys)
+    rc, err = call_cli(["fit", str(rec), "--json", str(theirs)], capsys)
     assert rc == 2 and "--overwrite" in err and theirs.read_text() == '{"mine": true}', err
     ours = tmp_path / "fit.json"
-    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0
-    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0  # its own earlier output: replaced
+    assert call_cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0
+    assert call_cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0  # its own earlier output: replaced
     ours.write_text(ours.read_text() + " ")  # edited by someone since: no longer replaced silently
-    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 2
-    assert _cli(["fit", str(rec), "--json", str(theirs), "--overwrite"], capsys)[0] == 0
+    assert call_cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 2
+    assert call_cli(["fit", str(rec), "--json", str(theirs), "--overwrite"], capsys)[0] == 0
     assert json.loads(theirs.read_text())["generator"].startswith("gyrobench")
 
 
 def test_fit_writes_nothing_when_any_of_its_outputs_is_refused(tmp_path, tiny_store, capsys):
     rec = tmp_path / "rec.csv"
-    assert _cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
+    assert call_cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
     header = tmp_path / "sf.h"
     header.write_text("/* someone's header */")
-    rc, _err = _cli(["fit", str(rec), "--json", str(tmp_path / "new.json"), "--header", str(header)], capsys)
+    rc, _err = call_cli(["fit", str(rec), "--json", str(tmp_path / "new.json"), "--header", str(header)], capsys)
     assert rc == 2 and not (tmp_path / "new.json").exists() and header.read_text() == "/* someone's header */"
 
 
@@ -485,7 +485,7 @@ def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
     sim.close()  # the instruments are gone: unreachable
     bench = tmp_path / "bench.yaml"
     bench.write_text(yaml.safe_dump(cfg))
-    rc, err = _cli(["run", str(SMOKE), "--bench", str(bench), "--runs", str(tmp_path / "runs"), "--name", "r",
+    rc, err = call_cli(["run", str(SMOKE), "--bench", str(bench), "--runs", str(tmp_path / "runs"), "--name", "r",
                     "--no-guard", "--quiet"], capsys)
     assert rc == 2, err
     run = tmp_path / "runs" / "r"
@@ -496,7 +496,7 @@ def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
             assert "never started" in store.meta("status_message")
         finally:
             store.close()
-    rc, out = _cli(["status", str(run), "--json"], capsys) if run.exists() else (2, "")
+    rc, out = call_cli(["status", str(run), "--json"], capsys) if run.exists() else (2, "")
     assert "running" not in out
 
 
@@ -509,7 +509,7 @@ def test_a_running_store_that_nobody_holds_reads_as_interrupted(tmp_path, tiny_s
     con.execute("UPDATE meta SET value = ? WHERE key = 'status'", (json.dumps("running"),))
     con.commit()
     con.close()
-    rc, out = _cli(["status", str(run), "--json"], capsys)
+    rc, out = call_cli(["status", str(run), "--json"], capsys)
     info = json.loads(out[out.index("{"):])
     assert rc == 0 and info["status"] == "interrupted" and "bench resume" in info["message"], out
 
@@ -536,9 +536,9 @@ def _status_of(run: Path) -> str | None:
 
 
 def test_a_full_disk_is_a_clear_error_and_the_run_never_reads_as_running(small_tmpfs, capsys):
-    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r", "--quiet"], capsys)
     assert rc == 2 and ("full" in err or "space" in err) and "allowed" in err, err
-    rc, out = _cli(["status", str(small_tmpfs / "runs" / "r"), "--json"], capsys)
+    rc, out = call_cli(["status", str(small_tmpfs / "runs" / "r"), "--json"], capsys)
     assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "interrupted", out
 
 
@@ -546,7 +546,7 @@ def test_outputs_on_a_full_disk_leave_no_partial_file(small_tmpfs, tiny_store, c
     filler = small_tmpfs / "filler"
     with open(filler, "wb") as fh, contextlib.suppress(OSError):
         fh.write(b"\0" * 400_000)
-    rc, err = _cli(["export", str(tiny_store), "--csv", str(small_tmpfs / "r.csv")], capsys)
+    rc, err = call_cli(["export", str(tiny_store), "--csv", str(small_tmpfs / "r.csv")], capsys)
     assert rc == 2 and "r.csv" in err and "allowed" in err, err
     assert not (small_tmpfs / "r.csv").exists()
     assert [p.name for p in small_tmpfs.iterdir()] == ["filler"]  # no temporary file left either
@@ -557,12 +557,12 @@ def test_a_read_only_mount_is_refused_with_the_path(small_tmpfs, tiny_store, cap
     r = subprocess.run(["mount", "-o", "remount,ro", str(small_tmpfs)], capture_output=True, text=True)
     if r.returncode != 0:
         pytest.skip(f"cannot remount read-only ({r.stderr.strip()})")
-    rc, out = _cli(["status", str(small_tmpfs / "run"), "--json"], capsys)
+    rc, out = call_cli(["status", str(small_tmpfs / "run"), "--json"], capsys)
     assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "completed", out  # reading needs no write
     for args in (["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--quiet"],
                  ["export", str(small_tmpfs / "run"), "--csv", str(small_tmpfs / "r.csv")],
                  ["resume", str(small_tmpfs / "run")]):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc in (0, 2) and "Traceback" not in err, (args, err)
         if args[0] != "resume":  # a completed run has nothing to resume
             assert rc == 2 and "allowed" in err, (args, err)
@@ -729,7 +729,7 @@ def test_resume_of_a_completed_run_says_so_and_changes_nothing(tmp_path, tiny_st
     run = tmp_path / "run"
     shutil.copytree(tiny_store, run)
     before = (run / "run.sqlite").read_bytes()
-    rc, err = _cli(["resume", str(run)], capsys)
+    rc, err = call_cli(["resume", str(run)], capsys)
     assert rc == 0 and "already completed" in err, err
     assert (run / "run.sqlite").read_bytes() == before
 
@@ -774,7 +774,7 @@ def test_the_c_header_of_any_accepted_fit_compiles(tmp_path, scale, capsys):
     table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
         f"{t},{r},{scale * (24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r)}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
     header = tmp_path / "sf.h"
-    rc, err = _cli(["fit", str(table), "--header", str(header)], capsys)
+    rc, err = call_cli(["fit", str(table), "--header", str(header)], capsys)
     assert rc == 0, err
     (tmp_path / "use.c").write_text('#include "sf.h"\nint main(void) { return GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')
     r = subprocess.run([cc, "-Wall", "-Werror", "-o", str(tmp_path / "use"), str(tmp_path / "use.c")], capture_output=True,
@@ -799,7 +799,7 @@ def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
         f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
     header = tmp_path / "inj.h"
-    rc, err = _cli(["fit", str(table), "--header", str(header)], capsys)
+    rc, err = call_cli(["fit", str(table), "--header", str(header)], capsys)
     assert rc == 0, err
     text = header.read_text(encoding="ascii")  # pure ASCII whatever the path
     assert "DUT: not identified (summary table)" in text  # a table names no DUT: none is invented
@@ -817,7 +817,7 @@ def test_two_outputs_on_one_path_are_refused_naming_both_options(tmp_path, capsy
     table = tmp_path / "t.csv"
     table.write_text("temperature_c,direction,scale_factor\n-20,forward,24.1\n25,forward,24.0\n70,forward,23.8\n")
     same = tmp_path / "same.out"
-    rc, err = _cli(["fit", str(table), "--json", str(same), "--header", str(tmp_path / "." / "same.out")], capsys)
+    rc, err = call_cli(["fit", str(table), "--json", str(same), "--header", str(tmp_path / "." / "same.out")], capsys)
     assert rc == 2 and "--json" in err and "--header" in err, err
     assert not same.exists()
 
@@ -855,7 +855,7 @@ def test_nearly_identical_temperatures_or_rates_are_refused(tmp_path, header, ro
     """Values closer than the physical resolution (0.5 °C, 0.1 °/s) are one value: the fit is refused, nothing written."""
     table = tmp_path / "t.csv"
     table.write_text(header + "\n" + "\n".join(rows) + "\n")
-    rc, err = _cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
+    rc, err = call_cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
     assert rc == 2 and column in err and "apart" in err, err
     assert not (tmp_path / "f.json").exists()
 
@@ -886,10 +886,10 @@ def test_read_only_commands_create_no_file_whatever_the_run_name(name, tiny_stor
     before = _tree(tmp_path)
     for args in (["status", str(runs / name)], ["status", str(runs / name), "--json"], ["fit", str(runs / name)],
                  ["runs", str(runs)]):
-        rc, out = _cli(args, capsys)
+        rc, out = call_cli(args, capsys)
         assert rc == 0 and "Traceback" not in out, (args, out)
         assert _tree(tmp_path) == before, f"{args[0]} created or changed a file"
-    rc, out = _cli(["status", str(runs / name), "--json"], capsys)
+    rc, out = call_cli(["status", str(runs / name), "--json"], capsys)
     assert json.loads(out[out.index("{"):])["status"] == "completed"
 
 
@@ -905,7 +905,7 @@ def test_a_run_directory_whose_name_is_not_utf8_is_read_and_its_outputs_are_utf8
                 ["fit", str(run), "--json", str(out / "f.json")], ["report", str(run), "-o", str(out / "rep")],
                 ["export", str(run), "--csv", str(out / "r.csv"), "--parquet", str(out / "r.parquet")]]
     for args in commands:
-        rc, text = _cli(args, capsys)
+        rc, text = call_cli(args, capsys)
         assert rc == 0 and "Traceback" not in text and "UnicodeEncodeError" not in text, (args, text)
     for f in [out / "f.json", out / "r.csv"] + sorted((out / "rep").glob("*.md")) + sorted((out / "rep").glob("*.html")):
         f.read_bytes().decode("utf-8")  # every text output is UTF-8
@@ -943,13 +943,13 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
     out = tmp_path / "o"
     out.mkdir()
     before = _snapshot(run)
-    rc, text = _cli(["status", str(run), "--json"], capsys)
+    rc, text = call_cli(["status", str(run), "--json"], capsys)
     info = json.loads(text[text.index("{"):])
     assert rc == 0 and info["status"] == "not_started" and info["stored_status"] is None, text
     assert "bench run" in info["message"]
-    rc, text = _cli(["status", str(run)], capsys)
+    rc, text = call_cli(["status", str(run)], capsys)
     assert rc == 0 and "not_started" in text and "Traceback" not in text, text
-    rc, text = _cli(["runs", str(runs)], capsys)
+    rc, text = call_cli(["runs", str(runs)], capsys)
     assert rc == 0 and "not_started" in text, text
     assert summarize(run).status == "not_started"  # the dashboard's summary
     refusing = [["lot", "add", str(out / "lot.duckdb"), str(run)],
@@ -958,7 +958,7 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
     if keys < 8:  # with everything but its status it resumes, as any not_started run does
         refusing += [["resume", str(run)], ["resume", str(run), "--bench", str(tmp_path / "bench.yaml")]]
     for args in refusing:
-        rc, text = _cli(args, capsys)
+        rc, text = call_cli(args, capsys)
         flat = " ".join(text.split())
         assert rc == 2 and "not_started" in flat and "allowed" in flat and "Traceback" not in flat, (args, text)
         assert _snapshot(run) == before, f"{args[0]} changed the store"

@@ -9,7 +9,7 @@ import pytest
 
 from bench.cli import build_parser
 from bench.cli.common import EXIT_CODES_HELP
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 
 def _subcommands() -> dict[str, argparse.ArgumentParser]:
@@ -94,7 +94,7 @@ def test_fault_list_names_every_setup_with_what_it_does(capsys):
 
 def test_an_unknown_fault_setup_is_refused_with_the_closest_name(tmp_path, capsys):
     runs = tmp_path / "runs"
-    rc, err = _cli(["run", "procedures/smoke.yaml", "--sim", "--runs", str(runs), "--fault", "lossy-dq"], capsys)
+    rc, err = call_cli(["run", "procedures/smoke.yaml", "--sim", "--runs", str(runs), "--fault", "lossy-dq"], capsys)
     assert rc == 2
     assert "did you mean 'lossy-daq'?" in err and "--fault list" in err, err
     assert not runs.exists()
@@ -102,15 +102,15 @@ def test_an_unknown_fault_setup_is_refused_with_the_closest_name(tmp_path, capsy
 
 def test_a_mistyped_subcommand_or_option_gets_a_did_you_mean(capsys):
     with pytest.raises(SystemExit) as exc:
-        _cli(["stauts", "x"], capsys)
+        call_cli(["stauts", "x"], capsys)
     assert exc.value.code == 2
     assert "did you mean 'status'?" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
-        _cli(["plan", "procedures/smoke.yaml", "--josn"], capsys)
+        call_cli(["plan", "procedures/smoke.yaml", "--josn"], capsys)
     assert exc.value.code == 2
     assert "did you mean '--json'?" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        _cli(["plan", "procedures/smoke.yaml", "--zzzzzz"], capsys)
+        call_cli(["plan", "procedures/smoke.yaml", "--zzzzzz"], capsys)
     assert "did you mean" not in capsys.readouterr().err  # nothing close: no guess
 
 
@@ -123,7 +123,7 @@ def test_a_mistyped_subcommand_or_option_gets_a_did_you_mean(capsys):
 def test_an_unknown_procedure_key_gets_the_closest_known_key(text, typo, meant, tmp_path, capsys):
     proc = tmp_path / "p.yaml"
     proc.write_text(text)
-    rc, err = _cli(["plan", str(proc)], capsys)
+    rc, err = call_cli(["plan", str(proc)], capsys)
     assert rc == 2
     assert f"unknown key '{typo}'" in err and f"did you mean '{meant}'?" in err, err
     assert "p.yaml:" in err

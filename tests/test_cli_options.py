@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tests.conftest import ROOT
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 SMOKE = ROOT / "procedures" / "smoke.yaml"
 BENCH = ROOT / "tests" / "bad_inputs" / "bench_unknown_key.yaml"  # never read: the option is refused first
@@ -15,7 +15,7 @@ BENCH = ROOT / "tests" / "bad_inputs" / "bench_unknown_key.yaml"  # never read: 
                                     ["--fault-rate", "50"], ["--sim-bench", "x.yaml"]])
 def test_a_sim_only_option_on_a_hardware_run_is_refused_before_anything_is_written(option, tmp_path, capsys):
     runs = tmp_path / "runs"
-    rc, err = _cli(["run", str(SMOKE), "--bench", str(BENCH), "--runs", str(runs), *option], capsys)
+    rc, err = call_cli(["run", str(SMOKE), "--bench", str(BENCH), "--runs", str(runs), *option], capsys)
     assert rc == 2, err
     assert f"option {option[0]} is only for dry runs (--sim)" in err, err
     assert not runs.exists()
@@ -56,7 +56,7 @@ def test_two_dry_runs_with_the_default_name_in_one_second_both_complete(tmp_path
                     "sweep: {rates_dps: [0], settle: 1 s, dwell: 2 s}\n")
     runs = tmp_path / "runs"
     for _ in range(2):
-        rc, err = _cli(["run", str(proc), "--sim", "--runs", str(runs), "--quiet"], capsys)
+        rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--quiet"], capsys)
         assert rc == 0, err
         assert "--replace" not in err
     assert sorted(p.name for p in runs.iterdir()) == ["same-second", "same-second-2"]
@@ -94,7 +94,7 @@ def test_a_signal_while_a_run_is_set_up_is_a_clean_stop_with_the_exit_code_of_it
     proc = tmp_path / "tiny.yaml"
     proc.write_text(TINY)
     runs = tmp_path / "runs"
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"], capsys)
     assert "Traceback" not in err and "the run did not start" in err, err
     if where == "procedure":
         assert rc == 128 + signal.SIGTERM and not runs.exists()
@@ -124,7 +124,7 @@ def test_a_signal_after_the_run_completed_does_not_change_its_exit_code(tmp_path
     monkeypatch.setattr(Engine, "run", run_then_signal)
     proc = tmp_path / "tiny.yaml"
     proc.write_text(TINY)
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "r", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "r", "--quiet"], capsys)
     store = RunStore.open(tmp_path / "runs" / "r", readonly=True)
     try:
         assert store.meta("status") == "completed"
@@ -168,7 +168,7 @@ def test_fit_into_a_closed_pipe_still_writes_its_outputs_and_exits_0(tmp_path, c
 def test_an_option_given_an_empty_value_is_refused_not_taken_as_left_out(argv, option, tmp_path, capsys):
     runs, db = tmp_path / "runs", tmp_path / "lot.duckdb"
     with pytest.raises(SystemExit) as exc:
-        _cli([a.format(runs=runs, db=db) for a in argv], capsys)
+        call_cli([a.format(runs=runs, db=db) for a in argv], capsys)
     err = capsys.readouterr().err
     assert exc.value.code == 2 and f"argument {option}: found an empty value" in err and "allowed:" in err, err
     assert not runs.exists() and not db.exists()

@@ -6,7 +6,7 @@ import pytest
 
 from bench.cli.common import resolve_run
 from bench.core.errors import InputError
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 TINY = ("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
         "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n")
@@ -56,7 +56,7 @@ def test_a_missing_name_says_what_was_tried_and_the_closest_run(tmp_path):
 
 
 def test_status_of_a_bare_name_reads_the_run_in_runs(tiny_runs, capsys):
-    rc, out = _cli(["status", "alpha", "--runs", str(tiny_runs), "--json"], capsys)
+    rc, out = call_cli(["status", "alpha", "--runs", str(tiny_runs), "--json"], capsys)
     assert rc == 0, out
     assert '"status": "completed"' in out and "alpha-tiny" in out
 
@@ -64,7 +64,7 @@ def test_status_of_a_bare_name_reads_the_run_in_runs(tiny_runs, capsys):
 def test_fit_and_status_of_an_unknown_name_exit_2_naming_what_was_tried(tiny_runs, capsys):
     for command in ("status", "fit", "export"):
         extra = ["--csv", str(tiny_runs.parent / "x.csv")] if command == "export" else []
-        rc, err = _cli([command, "beta", "--runs", str(tiny_runs), *extra], capsys)
+        rc, err = call_cli([command, "beta", "--runs", str(tiny_runs), *extra], capsys)
         assert rc == 2, err
         assert "no such run or file" in err and f"{tiny_runs}/beta" in err, err
     assert not (tiny_runs.parent / "x.csv").exists()
@@ -89,7 +89,7 @@ def test_runs_lists_each_run_with_status_progress_start_and_end_and_writes_nothi
     (runs / "broken" / "run.sqlite").write_text("not a database")
     (runs / "notes").mkdir()  # not a run: not listed
     before = _tree(runs)
-    rc, out = _cli(["runs", str(runs), "--json"], capsys)
+    rc, out = call_cli(["runs", str(runs), "--json"], capsys)
     assert rc == 0, out
     listed = {r["name"]: r for r in json.loads(out)}
     assert set(listed) == {"alpha-tiny", "broken"}
@@ -98,7 +98,7 @@ def test_runs_lists_each_run_with_status_progress_start_and_end_and_writes_nothi
     assert alpha["progress"] == 1.0 and alpha["started_wall"] <= alpha["ended_wall"] and alpha["ended_iso"].endswith("Z")
     assert alpha["store_bytes"] > 0 and set(alpha["instruments"]) == {"chamber", "rate_table", "daq"}
     assert listed["broken"]["status"] == "unreadable" and "not an SQLite database" in listed["broken"]["error"]
-    rc, out = _cli(["runs", str(runs)], capsys)
+    rc, out = call_cli(["runs", str(runs)], capsys)
     assert rc == 0 and "alpha-tiny" in out and "completed" in out and "2/2" in out and "unreadable" in out, out
     assert _tree(runs) == before
 
@@ -125,12 +125,12 @@ def test_a_run_being_driven_shows_running_partial_progress_and_no_end(tmp_path):
 
 
 def test_runs_of_a_missing_directory_is_exit_2_naming_it(tmp_path, capsys):
-    rc, err = _cli(["runs", str(tmp_path / "nowhere")], capsys)
+    rc, err = call_cli(["runs", str(tmp_path / "nowhere")], capsys)
     assert rc == 2 and "nowhere" in err and "no such directory" in err
 
 
 def test_status_reads_as_times_durations_megabytes_and_an_instrument_table(tiny_runs, capsys):
-    rc, out = _cli(["status", str(tiny_runs / "alpha-tiny")], capsys)
+    rc, out = call_cli(["status", str(tiny_runs / "alpha-tiny")], capsys)
     assert rc == 0, out
     assert "started" in out and "UTC" in out and " MB" in out and "of bench time" in out
     assert "2 of 2 dwells" in out and "(100 %)" in out
@@ -146,18 +146,18 @@ def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close
     from tests.conftest import ROOT
 
     runs = tmp_path / "runs"
-    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "s",
+    rc, err = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "s",
                     "--quiet"], capsys)
     assert rc == 0, err
     completion = re.search(r"store ([0-9.<]+ MB)\)", err).group(1)
-    rc, status = _cli(["status", "s", "--runs", str(runs)], capsys)
+    rc, status = call_cli(["status", "s", "--runs", str(runs)], capsys)
     assert re.search(r"store\s+([0-9.<]+ MB)", status).group(1) == completion, status
-    rc, listed = _cli(["runs", str(runs)], capsys)
+    rc, listed = call_cli(["runs", str(runs)], capsys)
     assert completion in listed, listed
-    rc, plan = _cli(["plan", str(ROOT / "procedures" / "smoke.yaml")], capsys)
+    rc, plan = call_cli(["plan", str(ROOT / "procedures" / "smoke.yaml")], capsys)
     assert f"about {completion} in the run store" in plan, plan  # the estimate, in the same format
-    rc, info = _cli(["status", "s", "--runs", str(runs), "--json"], capsys)
-    rc, est = _cli(["plan", str(ROOT / "procedures" / "smoke.yaml"), "--json"], capsys)
+    rc, info = call_cli(["status", "s", "--runs", str(runs), "--json"], capsys)
+    rc, est = call_cli(["plan", str(ROOT / "procedures" / "smoke.yaml"), "--json"], capsys)
     actual, estimated = json.loads(info)["store_bytes"], json.loads(est)["estimated_store_bytes"]
     assert abs(estimated - actual) <= 0.1 * actual, (estimated, actual)
 
@@ -214,16 +214,16 @@ def test_resume_of_an_unsafe_run_the_guardian_holds_exits_3_with_the_alarm(tiny_
     run = _unsafe_copy(tiny_runs, tmp_path)
     lock = RunLock.acquire(run, "guardian")
     try:
-        rc, err = _cli(["resume", str(run)], capsys)
+        rc, err = call_cli(["resume", str(run)], capsys)
     finally:
         lock.release()
     assert rc == 3 and "error:" in err and "ALARM:" in err and "table still turning" in err, err
-    rc, err = _cli(["resume", str(run), "--bench", str(tmp_path / "b.yaml")], capsys)  # refused: a dry run
+    rc, err = call_cli(["resume", str(run), "--bench", str(tmp_path / "b.yaml")], capsys)  # refused: a dry run
     assert rc == 3 and "--bench" in err and "ALARM:" in err, err
 
 
 def test_a_400_byte_run_name_is_an_error_not_a_traceback(tmp_path, capsys):
-    rc, err = _cli(["status", "a" * 400], capsys)
+    rc, err = call_cli(["status", "a" * 400], capsys)
     assert rc == 2 and "File name too long" in err and "at most 255 bytes" in err and "Traceback" not in err, err
 
 
@@ -232,7 +232,7 @@ def test_a_directory_given_as_an_input_file_is_told_a_file_is_allowed(tmp_path, 
 
     folder, out = tmp_path / "log.csv", tmp_path / "rec.csv"
     folder.mkdir()
-    rc, err = _cli(["import", str(folder), "--map", str(ROOT / "docs" / "import" / "psim-tvc.yaml"),
+    rc, err = call_cli(["import", str(folder), "--map", str(ROOT / "docs" / "import" / "psim-tvc.yaml"),
                     "--log", str(folder), "-o", str(out)], capsys)
     err = " ".join(err.split())
     assert rc == 2 and str(folder) in err and "found a directory" in err and "allowed: a regular file" in err, err
@@ -246,14 +246,14 @@ def test_a_runs_path_too_deep_for_the_store_is_refused_before_anything_is_made(t
 
     top = tmp_path / "deep"
     runs = top.joinpath(*["d" * 200] * 18)  # 3.6 kB: a directory can be made there, SQLite opens no store
-    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "x",
+    rc, err = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "x",
                     "--quiet"], capsys)
     assert rc == 2 and "--runs" in err and "too long" in err and "at most 488 bytes" in err, err
     assert not top.exists()
     left = 488 - len(str(tmp_path)) - len("/x") - 2  # the longest run directory allowed (488 bytes) still runs
     shallow = tmp_path / ("e" * (left // 2)) / ("f" * (left - left // 2))
     assert len(str(shallow / "x")) == 488
-    rc, err = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(shallow), "--name", "x",
+    rc, err = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(shallow), "--name", "x",
                     "--quiet"], capsys)
     assert rc == 0, err
 
@@ -422,7 +422,7 @@ def test_a_procedure_name_that_is_no_run_name_is_refused_where_it_is_written(tmp
     proc = tmp_path / "p.yaml"
     proc.write_text(TINY.replace("procedure: tiny", f"procedure: {name}"))
     for argv in (["plan", str(proc)], ["run", str(proc), "--sim", "--runs", str(tmp_path / "runs")]):
-        rc, err = _cli(argv, capsys)
+        rc, err = call_cli(argv, capsys)
         err = " ".join(err.split())
         assert rc == 2 and f"{proc}:1:" in err and "key 'procedure'" in err and problem in err, err
         assert "1 to 200 bytes" in err and "--name" not in err and "Traceback" not in err, err
@@ -432,5 +432,5 @@ def test_a_procedure_name_that_is_no_run_name_is_refused_where_it_is_written(tmp
 def test_a_run_name_follows_the_same_rule(tmp_path, capsys):
     proc = tmp_path / "p.yaml"
     proc.write_text(TINY)
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "y" * 201], capsys)
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "y" * 201], capsys)
     assert rc == 2 and "option '--name'" in err and "1 to 200 bytes" in " ".join(err.split()), err

@@ -313,10 +313,10 @@ def test_pause_holds_between_steps_then_resumes(tmp_path):
         orig = engine.monitor
 
         def monitor(check_rate=False):
-            if engine.progress.dwells_done == 2 and ticks["paused"] == 0 and not engine._pause.is_set():
+            if engine.progress.dwells_done == 2 and ticks["paused"] == 0 and not engine.paused:
                 engine.pause()
                 ticks["paused"] = 1
-            elif engine._pause.is_set():
+            elif engine.paused:
                 ticks["paused"] += 1
                 if ticks["paused"] > 10:  # ten monitor ticks on hold, then the operator resumes
                     engine.resume()

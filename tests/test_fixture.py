@@ -13,13 +13,13 @@ from bench.config.procedure import compile_procedure
 from bench.core.errors import InputError
 from bench.core.schema import load_yaml
 from drivers.daq import protocol as P
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 BODY = ("temperatures_c: [25]\nsoak: {duration: 1 min}\n"
         "sweep: {rates_dps: [-20, -10, 0, 10, 20], settle: 2 s, dwell: 10 s}\ntable: {acceleration_dps2: 50}\n")
 
 
-def _procedure(channels_yaml: str) -> str:
+def fixture_procedure(channels_yaml: str) -> str:
     return "procedure: lot\ndut:\n  channels:\n" + channels_yaml + BODY
 
 
@@ -30,7 +30,7 @@ def _slots(n: int, first: int = 1) -> str:
 # -- the channel model --------------------------------------------------------------------------
 
 def test_sixteen_named_channels_compile_in_channel_order_with_their_serials():
-    text = _procedure("".join(f"    - {{channel: {c}, serial: SN-{c:04d}}}\n" for c in range(16, 0, -1)))
+    text = fixture_procedure("".join(f"    - {{channel: {c}, serial: SN-{c:04d}}}\n" for c in range(16, 0, -1)))
     plan = compile_procedure(load_yaml(text, "lot.yaml"))
     assert plan.channels == tuple(range(1, 17))
     assert [d.serial for d in plan.duts] == [f"SN-{c:04d}" for c in range(1, 17)]
@@ -49,7 +49,7 @@ def test_sixteen_named_channels_compile_in_channel_order_with_their_serials():
 ])
 def test_bad_fixture_channels_are_refused_naming_line_key_and_range(channels, line, key, allowed):
     with pytest.raises(InputError) as exc:
-        compile_procedure(load_yaml(_procedure(channels), "lot.yaml"))
+        compile_procedure(load_yaml(fixture_procedure(channels), "lot.yaml"))
     msg = str(exc.value)
     assert re.search(line + r"\b", msg) and f"key '{key}'" in msg and re.search(allowed, msg), msg
 
@@ -83,13 +83,13 @@ def test_bench_config_serials_fill_the_procedure_and_a_conflict_or_a_missing_cha
     f = tmp_path / "bench.yaml"
     f.write_text(_bench_yaml("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X2}\n"))
     bench = load_bench(f)
-    plan = compile_procedure(load_yaml(_procedure("    - 1\n    - {channel: 2}\n    - {channel: 3, serial: P3}\n"), "lot.yaml"))
+    plan = compile_procedure(load_yaml(fixture_procedure("    - 1\n    - {channel: 2}\n    - {channel: 3, serial: P3}\n"), "lot.yaml"))
     check_against_bench(plan, bench)
     assert [(d.channel, d.serial) for d in plan.duts] == [(1, "X1"), (2, "X2"), (3, "P3")]
-    clash = compile_procedure(load_yaml(_procedure("    - {channel: 2, serial: OTHER}\n"), "lot.yaml"))
+    clash = compile_procedure(load_yaml(fixture_procedure("    - {channel: 2, serial: OTHER}\n"), "lot.yaml"))
     with pytest.raises(InputError, match=r"lot.yaml:4.*two serial numbers for one DUT.*X2"):
         check_against_bench(clash, bench)
-    beyond = compile_procedure(load_yaml(_procedure("    - 1\n    - 5\n"), "lot.yaml"))
+    beyond = compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 5\n"), "lot.yaml"))
     with pytest.raises(InputError, match=r"lot.yaml:5.*channel 5.*channels 1–4"):
         check_against_bench(beyond, bench)
 
@@ -189,13 +189,13 @@ def test_a_dut_records_the_same_whichever_dut_channels_3_to_16_are_powered_besid
     from bench.sim.synth import synthesize
 
     cfg = load_sim_config(None)
-    alone = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n"), "a.yaml")), cfg).for_dut(3)
-    among = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n    - 9\n    - 16\n"), "b.yaml")),
+    alone = synthesize(compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 3\n"), "a.yaml")), cfg).for_dut(3)
+    among = synthesize(compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 3\n    - 9\n    - 16\n"), "b.yaml")),
                        cfg).for_dut(3)
     assert len(alone) > 500 and np.array_equal(alone["gyro_mv"], among["gyro_mv"])
-    first = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n    - 3\n"), "c.yaml")), cfg).for_dut(1)
+    first = synthesize(compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 3\n"), "c.yaml")), cfg).for_dut(1)
     assert not np.allclose(first["gyro_mv"], alone["gyro_mv"])  # each DUT its own parameters and noise
-    one = synthesize(compile_procedure(load_yaml(_procedure("    - 1\n"), "d.yaml")), cfg).for_dut(1)
+    one = synthesize(compile_procedure(load_yaml(fixture_procedure("    - 1\n"), "d.yaml")), cfg).for_dut(1)
     assert np.array_equal(one["gyro_mv"], first["gyro_mv"])  # channel 1 as before the fixture
 
 
@@ -206,9 +206,9 @@ def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fi
     from bench.data.store import RunStore
 
     proc, sim = tmp_path / "lot.yaml", tmp_path / "sim.yaml"
-    proc.write_text(_procedure("    - {channel: 7, serial: SN-0007}\n    - {channel: 1, serial: SN-0001}\n    - 2\n"))
+    proc.write_text(fixture_procedure("    - {channel: 7, serial: SN-0007}\n    - {channel: 1, serial: SN-0001}\n    - 2\n"))
     sim.write_text("lot: {outlier: {channel: 7, scale_factor: 1.05}}\n")
-    rc, err = _cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
+    rc, err = call_cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
                     "--quiet"], capsys)
     assert rc == 0, err
     run = tmp_path / "lot"
@@ -223,14 +223,14 @@ def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fi
     finally:
         store.close()
     csv = tmp_path / "lot.csv"
-    rc, err = _cli(["export", str(run), "--csv", str(csv)], capsys)
+    rc, err = call_cli(["export", str(run), "--csv", str(csv)], capsys)
     assert rc == 0, err
     duts = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=6)
     assert sorted(set(duts.tolist())) == [1.0, 2.0, 7.0] and np.sum(duts == 7) == np.sum(duts == 1)
     fits = {}
     for dut in ("SN-0007", "1", "2"):
         out = tmp_path / f"fit-{dut}.json"
-        rc, err = _cli(["fit", str(run), "--dut", dut, "--json", str(out)], capsys)
+        rc, err = call_cli(["fit", str(run), "--dut", dut, "--json", str(out)], capsys)
         assert rc == 0, err
         fits[dut] = json.loads(out.read_text())
     assert (fits["SN-0007"]["dut"], fits["SN-0007"]["dut_serial"]) == (7, "SN-0007")
@@ -238,12 +238,12 @@ def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fi
     a0 = {k: v["k_of_omega"]["fit"]["coefficients"][0]["value"] for k, v in fits.items()}
     assert 1.03 < a0["SN-0007"] / a0["1"] < 1.07  # the outlier's +5 %, within the lot's spread
     assert abs(a0["2"] / a0["1"] - 1) < 0.02
-    rc, err = _cli(["fit", str(run), "--dut", "SN-0003"], capsys)
+    rc, err = call_cli(["fit", str(run), "--dut", "SN-0003"], capsys)
     assert rc == 2 and "no such DUT" in err and "1 (SN-0001), 2, 7 (SN-0007)" in err, err
-    rc, err = _cli(["fit", str(run)], capsys)
+    rc, err = call_cli(["fit", str(run)], capsys)
     assert rc == 2 and "several DUTs" in err, err
     with pytest.raises(SystemExit) as exc:
-        _cli(["fit", str(run), "--dut", "bad/serial"], capsys)
+        call_cli(["fit", str(run), "--dut", "bad/serial"], capsys)
     assert exc.value.code == 2 and "--dut" in capsys.readouterr().err
 
 
@@ -323,11 +323,11 @@ def test_bench_report_of_a_lot_writes_each_dut_and_the_summary_deterministically
     proc, sim = tmp_path / "lot.yaml", tmp_path / "sim.yaml"
     proc.write_text(LOT_PROCEDURE)
     sim.write_text("lot: {outlier: {channel: 4, scale_factor: 1.05}}\n")
-    rc, err = _cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
+    rc, err = call_cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
                     "--quiet"], capsys)
     assert rc == 0, err
     out = tmp_path / "rep"
-    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(out)], capsys)
+    rc, err = call_cli(["report", str(tmp_path / "lot"), "-o", str(out)], capsys)
     assert rc == 0, err
     for c in range(1, 9):
         fit = json.loads((out / f"SN-{c:04d}" / "fit.json").read_text())
@@ -339,7 +339,7 @@ def test_bench_report_of_a_lot_writes_each_dut_and_the_summary_deterministically
     assert "d00" in lot["dut_list"][3]["outlier_coefficients"]
     assert not [p for p in out.iterdir() if p.name.startswith(".staging")]
     first = {p.relative_to(out): p.read_bytes() for p in out.rglob("*.json") if p.name != ".gyrobench-outputs.json"}
-    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(out)], capsys)  # again, over its own output
+    rc, err = call_cli(["report", str(tmp_path / "lot"), "-o", str(out)], capsys)  # again, over its own output
     assert rc == 0, err
     again = {p.relative_to(out): p.read_bytes() for p in out.rglob("*.json") if p.name != ".gyrobench-outputs.json"}
     assert again == first  # the same files, byte for byte, however the processes finished
@@ -351,12 +351,12 @@ def test_a_lot_report_refused_for_one_reason_writes_nothing(tmp_path, capsys):
 
     proc = tmp_path / "lot.yaml"
     proc.write_text(LOT_PROCEDURE)
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
     assert rc == 0, err
     store = RunStore.open(tmp_path / "lot")
     store.set_meta("status", "aborted")  # as if stopped after its last dwell: every DUT's report is refused
     store.close()
-    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(tmp_path / "rep")], capsys)
+    rc, err = call_cli(["report", str(tmp_path / "lot"), "-o", str(tmp_path / "rep")], capsys)
     assert rc == 2 and "--allow-incomplete" in err, err
     assert not (tmp_path / "rep").exists()
 
@@ -365,15 +365,15 @@ def test_a_lot_report_refused_for_one_reason_writes_nothing(tmp_path, capsys):
 def test_a_lot_report_with_diagnose_diagnoses_every_dut_in_its_own_folder(tmp_path, capsys):
     proc = tmp_path / "lot.yaml"
     proc.write_text(LOT_PROCEDURE.replace(_slots(8), _slots(5)))
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
     assert rc == 0, err
     out = tmp_path / "rep"
-    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(out), "--diagnose"], capsys)
+    rc, err = call_cli(["report", str(tmp_path / "lot"), "-o", str(out), "--diagnose"], capsys)
     assert rc == 0, err
     for c in range(1, 6):
         diag = json.loads((out / f"SN-{c:04d}" / "diagnosis.json").read_text())
         assert diag["dut"] == c  # each DUT's own recording, not the first one's
         assert "Mismatch diagnosis" in (out / f"SN-{c:04d}" / "report.html").read_text()
-    rc, err = _cli(["diagnose", str(tmp_path / "lot"), "--dut", "SN-0003", "--json", str(tmp_path / "d3.json")], capsys)
+    rc, err = call_cli(["diagnose", str(tmp_path / "lot"), "--dut", "SN-0003", "--json", str(tmp_path / "d3.json")], capsys)
     assert rc == 0, err
     assert json.loads((tmp_path / "d3.json").read_text())["dut"] == 3

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import ROOT
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 DATA = ROOT / "tests" / "data" / "psim-tvc"
 MAPPING = ROOT / "docs" / "import" / "psim-tvc.yaml"
@@ -53,7 +53,7 @@ def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_
     out = tmp_path / "out" / "psim.csv.gz"
     out.parent.mkdir()
     before = _digest(psim.parent)
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
     assert rc == 0, err
     assert _digest(psim.parent) == before  # inputs untouched, nothing added beside them
     rec = read_csv(out)  # the project's own reader accepts it
@@ -92,11 +92,11 @@ def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_
 
 def test_the_psim_import_through_a_fixed_pairing_matches_the_automatic_one(psim, tmp_path, capsys):
     auto, fixed = tmp_path / "auto.csv", tmp_path / "fixed.csv"
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(auto)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(auto)], capsys)
     first = re.search(r"filled row (\d+)\+i", err.replace("\n", " ")).group(1)
     mapping = tmp_path / "fixed.yaml"
     mapping.write_text(MAPPING.read_text().replace("first_row: auto", f"first_row: {first}"))
-    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(fixed),
+    rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(fixed),
                     "--log", str(psim.parent / "ETUColdTest3_7_20.csv")], capsys)
     assert rc == 0 and "first_row given in the mapping" in err, err
     assert auto.read_bytes() == fixed.read_bytes()
@@ -136,7 +136,7 @@ def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_noth
     mapping.write_text(text.replace(edit[0], edit[1]))
     out = tmp_path / "out.csv"
     before = _digest(tmp_path)
-    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
     flat = err.replace("\n", "")
     assert rc == 2, err
     for e in expected:
@@ -146,7 +146,7 @@ def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_noth
 
 def test_import_never_writes_onto_its_input(psim, capsys):
     before = _digest(psim.parent)
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(psim), "--overwrite"], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(psim), "--overwrite"], capsys)
     assert rc == 2 and "input" in err, err
     assert _digest(psim.parent) == before
 
@@ -180,7 +180,7 @@ log:
   pairing: {by: time, offset_s: 10}
 """)
     out = tmp_path / "rec.csv"
-    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(out)], capsys)
     assert rc == 0, err
     rec = read_csv(out)
     s = np.arange(60)
@@ -204,7 +204,7 @@ columns:
   chamber_setpoint: {column: temp, unit: °C}
   rate: {constant: 0, unit: °/s}
 """)
-    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:3:2" in err and "'oops'" in err and "columns.gyro" in err, err
     assert not (tmp_path / "o.csv").exists()
 
@@ -220,7 +220,7 @@ columns:
   chamber_setpoint: {constant: 25, unit: °C}
   rate: {constant: 0, unit: °/s}
 """)
-    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:3" in err and "time going backwards" in err, err
 
 
@@ -232,7 +232,7 @@ def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
     argv = shlex.split(line)[1:]
     argv[argv.index("-o") + 1] = str(tmp_path / "psim.csv.gz")
     monkeypatch.chdir(ROOT)
-    rc, err = _cli(argv, capsys)
+    rc, err = call_cli(argv, capsys)
     assert rc == 0 and "wrote 6,247 rows" in err, err
 
 
@@ -244,7 +244,7 @@ def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
 def psim_rec(psim, tmp_path, capsys) -> Path:
     out = tmp_path / "rec" / "psim.csv.gz"
     out.parent.mkdir()
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
     assert rc == 0, err
     return out
 
@@ -255,7 +255,7 @@ def test_fit_of_a_static_recording_reports_bias_against_temperature_and_noise_an
     from bench.data.recording import read_csv
 
     js = psim_rec.parent / "static.json"
-    rc, out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
+    rc, out = call_cli(["fit", str(psim_rec), "--json", str(js)], capsys)
     assert rc == 0, out
     flat = " ".join(out.split())
     assert "bias (zero-rate output) against DUT temperature" in flat and "angle random walk" in flat
@@ -290,7 +290,7 @@ def test_outputs_that_need_a_scale_factor_are_refused_for_a_static_recording(com
     d = tmp_path / "outs"
     d.mkdir()
     argv = [command[0], str(psim_rec)] + [a.format(d=d) for a in command[1:]]
-    rc, err = _cli(argv, capsys)
+    rc, err = call_cli(argv, capsys)
     flat = " ".join(err.split())
     assert rc == 2, err
     assert "static recording" in flat and "scale factor" in flat and "bias against temperature and noise" in flat
@@ -301,7 +301,7 @@ def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psi
     import json
 
     js = psim_rec.parent / "static.json"
-    _rc, _out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
+    _rc, _out = call_cli(["fit", str(psim_rec), "--json", str(js)], capsys)
     result = json.loads(js.read_text())
     doc = " ".join((ROOT / "docs" / "import.md").read_text().split())
     slope, slope_se = re.search(r"bias rises by ([0-9.]+) ± ([0-9.]+) °/s per °C", doc).groups()
@@ -329,7 +329,7 @@ def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path
         for a in "xyz")
     mapping.write_text(text.replace(gyro, axes))
     out = tmp_path / "xyz.csv"
-    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
     assert rc == 0, err
     rec = read_csv(out)
     assert rec.duts() == [1, 2, 3]
@@ -338,7 +338,7 @@ def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path
         np.testing.assert_allclose(rec.for_dut(dut)["gyro_mv"], [float(r[col]) * 0.5 * 180 / math.pi for r in rows],
                                    atol=6e-5)
     assert len(rec.for_dut(1)) == len(rows) - 3
-    rc, out_text = _cli(["fit", str(out)], capsys)
+    rc, out_text = call_cli(["fit", str(out)], capsys)
     assert rc == 2 and "--dut" in out_text  # three DUTs: say which
-    rc, out_text = _cli(["fit", str(out), "--dut", "3"], capsys)
+    rc, out_text = call_cli(["fit", str(out), "--dut", "3"], capsys)
     assert rc == 0 and "DUT 3" in out_text and "not determined: scale factor" in " ".join(out_text.split())

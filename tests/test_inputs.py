@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from bench.core.errors import InputError
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 HEADER = "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c\n"
 MAP = """
@@ -52,10 +52,10 @@ def _source(folder: Path) -> tuple[Path, Path]:
 
 
 def _run_against_fifo(fifo: Path, args: list[str], capsys) -> tuple[int, str]:
-    """``_cli(args)`` in a thread; a reader that opens the FIFO blocks there, so after 20 s the FIFO is
+    """``call_cli(args)`` in a thread; a reader that opens the FIFO blocks there, so after 20 s the FIFO is
     fed EOF until the command returns, and the test fails saying it blocked (instead of hanging)."""
     result: list = []
-    t = threading.Thread(target=lambda: result.append(_cli(args, capsys)), daemon=True)
+    t = threading.Thread(target=lambda: result.append(call_cli(args, capsys)), daemon=True)
     t.start()
     t.join(20)
     if t.is_alive():
@@ -85,7 +85,7 @@ def _commands(bad: Path, tmp: Path) -> list[tuple[list[str], Path | None]]:
 def test_a_device_is_refused_by_every_reader_before_it_is_read(tmp_path, capsys):
     """/dev/null stands in for /dev/zero: a device, but one that ends if a reader does read it."""
     for args, out in _commands(Path("/dev/null"), tmp_path):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         flat = " ".join(err.split())
         assert rc == 2 and "/dev/null" in flat and "not a regular file" in flat and "a device" in flat, (args, err)
         assert out is None or not out.exists()
@@ -144,14 +144,14 @@ def test_a_cell_that_is_not_a_plain_decimal_is_refused_by_every_reader(cell, tmp
     table = tmp_path / "sum.csv"
     table.write_text(f"temperature_c,direction,scale_factor\n-20,forward,24.1\n0,forward,{cell}\n20,forward,24.2\n",
                      encoding="utf-8")
-    rc, err = _cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
+    rc, err = call_cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
     assert rc == 2 and "sum.csv:3:3" in err and "plain decimal" in err, err
     assert not (tmp_path / "f.json").exists()
 
     src = tmp_path / "src.csv"
     src.write_text(f"t,w,temp\n0,0.1,25\n1,{cell},25\n", encoding="utf-8")
     (tmp_path / "m.yaml").write_text(MAP)
-    rc, err = _cli(["import", str(src), "--map", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "src.csv:3:2" in err and "plain decimal" in err and "columns.gyro" in err, err
     assert not (tmp_path / "o.csv").exists()
 
@@ -177,7 +177,7 @@ def test_a_byte_order_mark_is_accepted_by_every_reader(tmp_path, capsys):
     assert len(read_csv(rec)) == 5
     table = tmp_path / "sum.csv"
     table.write_bytes(b"\xef\xbb\xbftemperature_c,direction,scale_factor\n-20,forward,24.1\n0,forward,24\n20,forward,24.2\n")
-    rc, out = _cli(["fit", str(table)], capsys)
+    rc, out = call_cli(["fit", str(table)], capsys)
     assert (rc == 0 and "k(T)" in out) or "forward" in out, out
 
 
@@ -189,11 +189,11 @@ def test_a_byte_that_is_not_utf8_is_named_by_line_and_column(tmp_path, capsys):
     with pytest.raises(InputError) as e:
         read_csv(f)
     assert "r.csv:3:13" in str(e.value) and "0xff" in str(e.value) and "UTF-8" in str(e.value)
-    rc, err = _cli(["fit", str(f)], capsys)  # the header check reads only line 1: the reader names line 3
+    rc, err = call_cli(["fit", str(f)], capsys)  # the header check reads only line 1: the reader names line 3
     assert rc == 2 and "r.csv:3:13" in err, err
     head = tmp_path / "h.csv"
     head.write_bytes(b"time_s,chamber\xe9\n")
-    rc, err = _cli(["fit", str(head)], capsys)
+    rc, err = call_cli(["fit", str(head)], capsys)
     assert rc == 2 and "h.csv:1:15" in err and "0xe9" in err, err
 
 
@@ -202,14 +202,14 @@ def test_a_one_row_recording_is_a_clean_error_without_warnings(tmp_path, capsys)
     for args in (["fit", str(one)], ["report", str(one), "-o", str(tmp_path / "rep")]):
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # a numpy RuntimeWarning would be raised here
-            rc, err = _cli(args, capsys)
+            rc, err = call_cli(args, capsys)
         assert rc == 2 and "one.csv" in err and "Warning" not in err and "Traceback" not in err, (args, err)
 
 
 def test_a_summary_header_that_matches_none_lists_the_summary_headers(tmp_path, capsys):
     table = tmp_path / "sum.csv"
     table.write_text("temperature_c,direction,scale_factr\n-20,forward,24.1\n")
-    rc, err = _cli(["fit", str(table)], capsys)
+    rc, err = call_cli(["fit", str(table)], capsys)
     flat = " ".join(err.split())
     assert rc == 2 and "sum.csv:1" in flat and "temperature_c,direction,scale_factor" in flat, err
     assert "time_s" not in flat and "gyro_mv" not in flat
@@ -226,7 +226,7 @@ def test_a_mapping_may_not_name_a_log_outside_its_folder(name, tmp_path, capsys)
     (folder / "link.csv").symlink_to(tmp_path / "outside.csv")
     mapping = folder / "m.yaml"
     mapping.write_text(LOG_MAP.replace("FILE", name))
-    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
     flat = " ".join(err.split())
     assert rc == 2 and "m.yaml:" in flat and "log.file" in flat and "outside the mapping's folder" in flat, err
     assert "root:" not in flat and "secret" not in flat  # nothing of that file is echoed
@@ -241,15 +241,15 @@ def test_a_log_inside_the_mapping_folder_or_given_on_the_command_line_is_read(tm
     (folder / "logs").mkdir(parents=True)
     (folder / "logs" / "log.csv").write_text(log.read_text())
     (folder / "m.yaml").write_text(LOG_MAP.replace("FILE", "logs/log.csv"))
-    rc, err = _cli(["import", str(src), "--map", str(folder / "m.yaml"), "-o", str(tmp_path / "a.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(folder / "m.yaml"), "-o", str(tmp_path / "a.csv")], capsys)
     assert rc == 0, err
     (folder / "far.yaml").write_text(LOG_MAP.replace("FILE", "../../elsewhere.csv"))
-    rc, err = _cli(["import", str(src), "--map", str(folder / "far.yaml"), "--log", str(log), "-o", str(tmp_path / "b.csv")],
+    rc, err = call_cli(["import", str(src), "--map", str(folder / "far.yaml"), "--log", str(log), "-o", str(tmp_path / "b.csv")],
                    capsys)
     assert rc == 0, err  # --log names the file: it may be anywhere
     assert (read_csv(tmp_path / "a.csv").columns["chamber_temp_c"] == 24).all()
     (folder / "beside.yaml").write_text(LOG_MAP.replace("FILE", "log.csv"))  # log.csv is beside SRC, not the mapping
-    rc, err = _cli(["import", str(src), "--map", str(folder / "beside.yaml"), "-o", str(tmp_path / "c.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(folder / "beside.yaml"), "-o", str(tmp_path / "c.csv")], capsys)
     flat = " ".join(err.split())
     assert rc == 2 and "log.file" in flat and f"give --log {log}" in flat, err
 
@@ -259,12 +259,12 @@ def test_line_numbers_of_a_crlf_file_are_the_editors(end, tmp_path, capsys):
     src = tmp_path / "s.csv"
     src.write_bytes(end.join(["t,w,temp", "0,0.1,25", "1,0.1,25", "2,oops,25", ""]).encode())
     (tmp_path / "m.yaml").write_text(MAP)
-    rc, err = _cli(["import", str(src), "--map", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:4:2" in err, err
     src.write_bytes(end.join(["t,w,temp", "0,0.1,25", "1,0.1,25", "2,0.1,500", ""]).encode())
-    rc, err = _cli(["import", str(src), "--map", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(tmp_path / "m.yaml"), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:4:" in err and "500" in err, err
     rec = tmp_path / "r.csv"
     rec.write_bytes(_recording(tmp_path / "lf.csv", cell="x").read_bytes().replace(b"\n", end.encode()))
-    rc, err = _cli(["fit", str(rec)], capsys)
+    rc, err = call_cli(["fit", str(rec)], capsys)
     assert rc == 2 and "r.csv:3:5" in err, err

@@ -10,7 +10,7 @@ import json
 import pytest
 
 from tests.conftest import ROOT
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 PAPER = ROOT / "procedures" / "paper-2014.yaml"
 SEPARATING = ROOT / "procedures" / "paper-2014-separating.yaml"
@@ -21,7 +21,7 @@ SEPARATING = ROOT / "procedures" / "paper-2014-separating.yaml"
                                           (["--separability", "--noise-mv", "x"], "--noise-mv")])
 def test_bad_options_exit_2_naming_the_option(args, option, capsys):
     try:
-        rc, err = _cli(["plan", str(PAPER), *args], capsys)
+        rc, err = call_cli(["plan", str(PAPER), *args], capsys)
     except SystemExit as exc:  # argparse refuses a value outside the option's range
         rc, err = exc.code, capsys.readouterr().err
     assert rc == 2, err

@@ -343,11 +343,11 @@ def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tm
 @pytest.mark.slow
 def test_a_dry_run_on_the_scpi_table_from_the_command_line(tmp_path, capsys):
     from tests.conftest import ROOT
-    from tests.test_bad_inputs import _cli
+    from tests.test_bad_inputs import call_cli
 
     sim_yaml = tmp_path / "sim.yaml"
     sim_yaml.write_text("table:\n  map: scpi_table\n")
-    rc, out = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--sim-config", str(sim_yaml),
+    rc, out = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--sim-config", str(sim_yaml),
                     "--runs", str(tmp_path / "runs"), "--name", "s", "--quiet"], capsys)
     assert rc == 0 and "VERIFIED by read-back" in out, out
     from bench.data.store import RunStore

@@ -160,10 +160,10 @@ def test_the_page_reads_at_800_px_and_prints_on_a4(tmp_path, smoke_run):
 
 @pytest.mark.slow
 def test_report_md_shows_serial_and_operator_as_text_never_as_html(tmp_path, smoke_run, capsys):
-    from tests.test_bad_inputs import _cli
+    from tests.test_bad_inputs import call_cli
 
     serial, operator = "<img src=x onerror=alert(1)>", "<script>alert(1)</script> & | co"
-    rc, err = _cli(["report", str(smoke_run), "-o", str(tmp_path / "rep"), "--serial", serial, "--operator", operator],
+    rc, err = call_cli(["report", str(smoke_run), "-o", str(tmp_path / "rep"), "--serial", serial, "--operator", operator],
                    capsys)
     assert rc == 0, err
     md = (tmp_path / "rep" / "report.md").read_text()
@@ -176,19 +176,19 @@ def test_report_md_shows_serial_and_operator_as_text_never_as_html(tmp_path, smo
 def test_a_lot_report_names_the_operator_in_every_dut_and_refuses_one_serial_for_all(tmp_path, capsys):
     import json
 
-    from tests.test_bad_inputs import _cli
-    from tests.test_fixture import _procedure
+    from tests.test_bad_inputs import call_cli
+    from tests.test_fixture import fixture_procedure
 
     proc = tmp_path / "lot.yaml"
-    proc.write_text(_procedure("    - {channel: 1, serial: SN-0001}\n    - 2\n"))
-    rc, err = _cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
+    proc.write_text(fixture_procedure("    - {channel: 1, serial: SN-0001}\n    - 2\n"))
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "lot", "--quiet"], capsys)
     assert rc == 0, err
     out = tmp_path / "rep"
-    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(out), "--operator", "A. <b>Tester</b>"], capsys)
+    rc, err = call_cli(["report", str(tmp_path / "lot"), "-o", str(out), "--operator", "A. <b>Tester</b>"], capsys)
     assert rc == 0, err
     for label in ("SN-0001", "ch02"):
         assert json.loads((out / label / "fit.json").read_text())["run"]["operator"] == "A. <b>Tester</b>"
         assert "| Operator | A. &lt;b&gt;Tester&lt;/b&gt; |" in (out / label / "report.md").read_text()
-    rc, err = _cli(["report", str(tmp_path / "lot"), "-o", str(tmp_path / "rep2"), "--serial", "SN-9"], capsys)
+    rc, err = call_cli(["report", str(tmp_path / "lot"), "-o", str(tmp_path / "rep2"), "--serial", "SN-9"], capsys)
     assert rc == 2 and "--serial" in err and "--dut" in err and "2 DUTs" in err, err
     assert not (tmp_path / "rep2").exists()

@@ -142,7 +142,7 @@ def test_a_dead_controllers_lock_goes_with_its_connection_and_a_reconnect_takes_
     assert sim.scanner.received[-3:] == ["*IDN?", "SYST:LOCK:REQ?", "DATA:POIN?"]
     # the controller dies: its sockets close without a release, and the instruments free the lock
     for part in (run.daq.sampler, run.daq.power_device):
-        part.session._disconnect()
+        part.session.disconnect()
     assert sim.scanner.wait_unlocked(2.0) and sim.supply.wait_unlocked(2.0)
     run.close()  # the rest of the dead controller goes too (its ports, its flocks): nothing is left to release
     assert "SYST:LOCK:REL" not in sim.scanner.received + sim.supply.received
@@ -159,7 +159,9 @@ def test_a_lock_taken_by_another_in_the_reconnect_gap_is_refused(sim, visa):
     run = open_instruments(bench, sim.clock, lambda k, m: None)
     try:
         session = run.daq.power_device.session
-        session._inst.close()  # the connection drops (a cable, a switch): the lock goes with it
+        # the connection drops under the session (a cable, a switch), which does not know it yet: only its
+        # transport can be closed for that, and the lock goes with it
+        session._inst.close()
         assert sim.supply.wait_unlocked(2.0)
         assert visa(sim.supply.resource).query("SYST:LOCK:REQ?").strip() == "+1"  # someone else takes it
         session.timeout_s = 0.3

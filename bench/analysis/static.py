@@ -167,9 +167,8 @@ def _noise(rec, stats) -> dict:
 
 def print_static(result: StaticResult, console) -> None:
     """The static analysis for a person, and what it cannot determine."""
-    from rich.table import (
-        Table,  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
-    )
+    # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.table import Table
 
 
     temps = [d.temp_c for d in result.dwells]

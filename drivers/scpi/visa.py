@@ -123,9 +123,10 @@ class ScpiSession:
             except Exception:
                 pass  # the connection is going anyway, and a dropped one releases the lock too
         self.locked = False
-        self._disconnect()
+        self.disconnect()
 
-    def _disconnect(self) -> None:
+    def disconnect(self) -> None:
+        """Close the connection without giving the lock back (what a controller that dies does)."""
         if self._inst is not None:
             with contextlib.suppress(Exception):
                 self._inst.close()
@@ -172,12 +173,12 @@ class ScpiSession:
         """A fresh connection: identified again, and the lock asked for again if this session held it
         (the old connection's lock went with it)."""
         known = self.identity
-        self._disconnect()
+        self.disconnect()
         self.open()
         if known is not None:
             answer = self._raw_query(self.commands["identify"].render())
             if answer.strip() != known:
-                self._disconnect()
+                self.disconnect()
                 raise ProtocolError(self.name, f"a different instrument answers at {self.resource} after reconnecting",
                                     f"{answer.strip()!r}, expected {known!r}")
         if self.locked:
@@ -189,7 +190,7 @@ class ScpiSession:
             if granted != 1:
                 self.locked = False
                 owner = self._raw_query(self._command("lock_owner").render())
-                self._disconnect()
+                self.disconnect()
                 raise self._refused(owner)
 
     def _command(self, name: str) -> Command:

@@ -92,6 +92,11 @@ class Engine(Monitor):
     def resume(self) -> None:
         self._pause.clear()
 
+    @property
+    def paused(self) -> bool:
+        """The operator has paused the run (it holds between steps until resumed)."""
+        return self._pause.is_set()
+
     # -- logging -------------------------------------------------------------------------------
     def log(self, kind: EventKind, message: str, step: int | None = None, **ctx) -> None:
         self.store.event(self.clock.now(), kind, message, step, **ctx)
