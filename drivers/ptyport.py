@@ -38,7 +38,6 @@ class PtyEndpoint:
         self._on_bytes = on_bytes
         self._stop = threading.Event()
         self._write_lock = threading.Lock()
-        self.overflowed_bytes = 0
         self.silent = False  # fault: the instrument neither reads nor answers
         self._thread = threading.Thread(target=self._run, name=f"pty-{name}", daemon=True)
         self._thread.start()
@@ -74,7 +73,6 @@ class PtyEndpoint:
                 if not ready:
                     stalled += 1
                     if stalled > 20:  # nobody has read for 2 s: drop, as a real UART would overflow
-                        self.overflowed_bytes += len(view)
                         return
                     continue
                 stalled = 0

@@ -15,14 +15,12 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from bench.analysis import models as M
 from bench.analysis.pipeline import AnalysisResult, check_fits
 from bench.core.errors import InputError, Place
-from bench.data.outputs import atomic_write_text
 
 NEWTON_ITERATIONS = 8  # cubic terms are ~1e-3 of the linear one: 3–4 steps reach double precision
 MODEL_FORM = "V = B0 + B1*T + B2*T^2 + W*[1 W W^2]*D*[1 T T^2]^T"
@@ -248,8 +246,3 @@ def coefficients_json_text(r: AnalysisResult) -> str:
     if not all(math.isfinite(x) for x in [*m.d.ravel(), *m.bias]):
         raise InputError(Place(r.source), "d", "a non-finite coefficient", "finite coefficients", "refusing to write")
     return json.dumps(out, indent=2, ensure_ascii=False, allow_nan=False)
-
-
-def write_c_header(r: AnalysisResult, path: Path) -> None:
-    """Write the firmware header (atomically); refused (never written) as ``c_header_text``."""
-    atomic_write_text(path, c_header_text(r))

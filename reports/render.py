@@ -25,13 +25,10 @@ from bench.diagnosis.summary import markdown as diagnosis_markdown
 from reports.diagnosis import figures as diagnosis_figures
 from reports.diagnosis import html_section, write_diagnosis_report
 from reports.figures import png
-from reports.header import (  # noqa: F401
+from reports.header import (
     c_header_text,
-    c_text,
     coefficients_json_text,
-    firmware_model,
     firmware_refusal,
-    write_c_header,
 )
 
 

@@ -804,7 +804,7 @@ def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     text = header.read_text(encoding="ascii")  # pure ASCII whatever the path
     assert "DUT: not identified (summary table)" in text  # a table names no DUT: none is invented
     assert text.count("*/") == text.count("/*") and len([ln for ln in text.splitlines() if "Source:" in ln]) == 1
-    from reports.render import c_text
+    from reports.header import c_text
 
     (tmp_path / "use.c").write_text(f'#include "inj.h"\nstatic const char *src = {c_text(str(table))};\n'
                                     'int main(void) { return src[0] && GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')

@@ -14,8 +14,6 @@ from bench.control.instruments import open_instruments, open_scpi_daq
 from bench.core.errors import InputError
 from drivers.scpi.visa import InstrumentLocked
 
-LOCK_COMMANDS = ("SYST:LOCK:REQ?", "SYST:LOCK:OWN?", "SYST:LOCK:REL")
-
 
 @pytest.fixture
 def visa():

@@ -40,7 +40,6 @@ class DwellStats:
     n: int
     tau_int: float
     temp_c: float
-    t_mid_s: float
     t_start_s: float
     since_power_s: float
     lost_frames: int
@@ -154,7 +153,7 @@ def dwell_stats(dut: int, sp: float, rate: float, t: np.ndarray, mv: np.ndarray,
         flags.append(f"lost_frames={lost}")
     if clipped:
         flags.append(f"clipped={clipped}")
-    return DwellStats(dut, sp, rate, mean, float(se), std, len(mv), tau, float(np.mean(temp)), float(np.mean(t)),
+    return DwellStats(dut, sp, rate, mean, float(se), std, len(mv), tau, float(np.mean(temp)),
                       float(t[0]), float(np.mean(t) - power_on_t), lost, clipped, flags)
 
 

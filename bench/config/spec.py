@@ -54,13 +54,6 @@ class Quantity(Enum):
         self.description = description
         self.magnitude = magnitude
 
-    @classmethod
-    def from_key(cls, key: str) -> Quantity:
-        for q in cls:
-            if q.key == key:
-                return q
-        raise KeyError(key)
-
 
 class Outcome(str, Enum):
     """A measurement's verdict (and a DUT's: the worst of its measurements)."""

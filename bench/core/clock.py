@@ -54,11 +54,6 @@ class VirtualClock:
         with self._lock:
             self._subscribers.append(callback)
 
-    def unsubscribe(self, callback: Subscriber) -> None:
-        with self._lock:
-            if callback in self._subscribers:
-                self._subscribers.remove(callback)
-
     def advance(self, seconds: float) -> None:
         """Move time forward and let every subscriber process the interval (t0, t1]."""
         if seconds < 0:

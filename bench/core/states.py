@@ -22,15 +22,6 @@ class RunStatus(StrEnum):
     UNSAFE = "unsafe"  # alarm: the safe state was not verified by read-back; the guardian keeps trying
     NOT_STARTED = "not_started"  # refused before the engine started (an instrument unreachable, a bad config)
 
-    @property
-    def finished(self) -> bool:
-        """True when the run needs no ``bench resume``."""
-        return self is RunStatus.COMPLETED
-
-    @property
-    def resumable(self) -> bool:
-        return self is not RunStatus.COMPLETED
-
 
 class Request(StrEnum):
     """What an operator (signal, UI) asks of a running engine."""

@@ -63,7 +63,6 @@ class TempSensorSpec:
 
     offset_mv: float = 500.0
     slope_mv_per_c: float = 10.0
-    noise_c: float = 0.03
 
     def to_mv(self, temp_c: np.ndarray) -> np.ndarray:
         return self.offset_mv + self.slope_mv_per_c * np.asarray(temp_c)

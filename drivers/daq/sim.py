@@ -177,7 +177,6 @@ class DaqDouble:
         self._t_start = 0.0
         self._next_k = 0
         self.frames_sent = 0
-        self.frames_dropped = 0
         self.watchdog_s = 0
         self._last_cmd_t = 0.0
         self.watchdog_tripped = False
@@ -298,7 +297,6 @@ class DaqDouble:
         data = P.encode_samples_n(ks[keep].astype(np.uint32), raw[keep], power[keep], clip[keep])
         if self.faults is not None:
             data = self.faults.corrupt_stream("daq", times, data)
-        self.frames_dropped += int((~keep).sum())
         self.frames_sent += int(keep.sum())
         return data
 

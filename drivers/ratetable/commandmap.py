@@ -488,11 +488,6 @@ def builtin_maps() -> list[str]:
     return sorted(p.stem for p in MAPS_DIR.glob("*.yaml"))
 
 
-def stop_lines(cmap: CommandMap) -> list[str]:
-    """The lines the safe state's stop sequence sends, in order."""
-    return [cmap.setting_line(role, *(args[a.name] for a in cmap[role].args)) for role, args in cmap.stop_sequence]
-
-
 MAP_OPTION_DOC = " | ".join(builtin_maps()) + " | path to a command map YAML inside the bench config's folder"
 
 

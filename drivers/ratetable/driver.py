@@ -207,10 +207,6 @@ class RateTableDriver:
         word = self.status_word()
         return bool(word & self.map.status_bits["servo_on"]), bool(word & self.map.status_bits["moving"])
 
-    def servo_on(self) -> bool:
-        """Read back whether the servo is on (status word), for the safe state's verification."""
-        return bool(self.status_word() & self.map.status_bits["servo_on"])
-
     def set_acceleration(self, dps2: float) -> None:
         if not 0 < dps2 <= self.max_accel_dps2:
             raise InputError("rate table", "acceleration_dps2", dps2, f"(0, {self.max_accel_dps2}]",

@@ -63,7 +63,6 @@ class ScannerDriver(SessionInstrument):
             self._column[c.rate] = 2 * (c.dut - 1)
             self._column[c.temp] = 2 * (c.dut - 1) + 1
         self._width = width
-        self.channels_total = width // 2  # DUT channels a sample holds (the engine's daq.channels)
         self.rate_hz = 10
         self.streaming = False
         self.parse_stats = P.ParseStats()
