@@ -87,7 +87,8 @@ def rows(m: dict) -> list[tuple[str, str, str]]:
     ok = lambda good: "met" if good else "NOT met"  # noqa: E731
     return [
         ("16-DUT vs 1-DUT paper campaign dry run (wall)", f"{m['ratio']:.2f}×",
-         f"{m['lot']['wall_s']:.1f} s vs {m['one']['wall_s']:.1f} s; goal ≤ {RATIO_GOAL:g}×: {ok(m['ratio'] <= RATIO_GOAL)}; "
+         f"{m['lot']['wall_s']:.1f} s vs {m['one']['wall_s']:.1f} s; "
+         f"goal ≤ {RATIO_GOAL:g}×: {ok(m['ratio'] <= RATIO_GOAL)}; "
          f"store {m['lot']['store_mb']:.0f} MB vs {m['one']['store_mb']:.0f} MB"),
         ("fit + report of all 16 DUTs (bench report, lot summary)", f"{m['report']['wall_s']:.1f} s",
          f"{m['report']['workers']} processes, CPU {m['report']['cpu_s']:.1f} s; goal ≤ {REPORT_GOAL_S:g} s: "

@@ -125,7 +125,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for (m, k), r in summary.items():
         soaks = f"{min(r['soak_min']):.0f}–{max(r['soak_min']):.0f}" if r["soak_min"] else "60 (fixed)"
-        print(f"| {m} ({MOUNTS[m]:.0f} s) | {k} | {r['hours']:.2f} | {r['estimate_h']:.2f} | {r['k_se_ppm']:.1f} | {r['k_err_ppm']:.1f} | "
+        print(f"| {m} ({MOUNTS[m]:.0f} s) | {k} | {r['hours']:.2f} | {r['estimate_h']:.2f} | "
+              f"{r['k_se_ppm']:.1f} | {r['k_err_ppm']:.1f} | "
               f"{r['k_err_z']:.2f} | {r['lag_k_err_ppm']:.1f} | {soaks} | {r['max_drift_c']:.3f} |")
     for m in MOUNTS:
         f, a = summary[(m, "fixed")], summary[(m, "adaptive")]

@@ -65,7 +65,10 @@ def dead_scale_factor(d: np.ndarray, cov: np.ndarray, temps: list[float]) -> str
 
 
 def firmware_refusal(r: AnalysisResult) -> str | None:
-    """Why the input gives no firmware model (no combined fit, or a scale factor indistinguishable from zero), or None."""
+    """Why the input gives no firmware model, or None.
+
+    No combined fit, or a scale factor indistinguishable from zero.
+    """
     if r.combined is None:
         return "no combined k(Ω,T) fit"
     try:
@@ -170,7 +173,7 @@ static inline {ctype} sf_rate_dps{suffix}({ctype} v_mv, {ctype} temp_c)
     }}
     return w;
 }}
-"""
+"""  # noqa: E501  the generated C, as the firmware header has it
 
 
 def c_header_text(r: AnalysisResult) -> str:
@@ -224,7 +227,7 @@ static const float GYRO_SF_D_F[3][3] = {{
 static const float GYRO_BIAS_MV_F[3] = {{{", ".join(_c_float(v) for v in m.bias)}}};
 {_inversion("", "double", "1e-12", "fabs")}{_inversion("_f", "float", "1e-6f", "fabsf")}
 #endif /* GYRO_SCALE_FACTOR_H */
-"""
+"""  # noqa: E501  the generated header, as written
 
 
 def coefficients_json_text(r: AnalysisResult) -> str:

@@ -131,7 +131,10 @@ def outliers(duts: list[DutSummary]) -> dict[str, dict[str, dict[str, float]]]:
 
 
 def lot_json(duts: list[DutSummary], source: str) -> dict:
-    """The lot summary as JSON: per DUT its coefficients, verdict and outlier flags; per coefficient the lot's statistics."""
+    """The lot summary as JSON.
+
+    Per DUT its coefficients, verdict and outlier flags; per coefficient the lot's statistics.
+    """
     flags = outliers(duts)
     stats = {}
     for name in _columns(duts, "coefficients"):

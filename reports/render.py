@@ -382,7 +382,8 @@ def firmware_note(r: AnalysisResult, firmware: bool) -> str:
                 "machine-readable results: fit.json.")
     reason = firmware_refusal(r)
     if r.combined is not None and reason:
-        return f"No firmware export (no scale_factor.h or scale_factor.json written): {reason}. Machine-readable results: fit.json."
+        return (f"No firmware export (no scale_factor.h or scale_factor.json written): {reason}. "
+                "Machine-readable results: fit.json.")
     return ("No firmware export: the combined k(Ω,T) model needs at least 3 temperatures and 3 rates in each "
             "direction, so no scale_factor.h or scale_factor.json was written. Machine-readable results: fit.json.")
 

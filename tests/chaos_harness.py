@@ -59,8 +59,10 @@ class ChaosReport:
         kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.faults_injected.items()))
         return [
             f"status {self.status}; {self.segments} segments; {self.kills} kill -9; {self.aborts} aborts (interlocks)",
-            f"faults injected: {sum(self.faults_injected.values())} ({kinds}); fault events logged: {self.fault_events}",
-            f"dwells: {self.dwells} of {self.dwells_expected}, each exactly once; redone or re-measured: {self.dwells_redone}",
+            (f"faults injected: {sum(self.faults_injected.values())} ({kinds}); "
+             f"fault events logged: {self.fault_events}"),
+            (f"dwells: {self.dwells} of {self.dwells_expected}, each exactly once; "
+             f"redone or re-measured: {self.dwells_redone}"),
             f"samples of completed dwells lost from the store: {self.samples_lost_from_store}; frames lost on the wire "
             f"(counted per dwell, never filled): {self.frames_lost_on_the_wire}",
             f"unsafe states after an abort: {len(self.unsafe_after_abort)}",

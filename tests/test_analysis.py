@@ -120,7 +120,10 @@ def test_recording_csv_gives_the_same_fit_as_the_store(tmp_path):
 
 @pytest.mark.slow
 def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp_path, capsys):
-    """A failed run's header is refused (exit 2 naming --allow-incomplete); with the flag it says the run was incomplete."""
+    """A failed run's header is refused (exit 2 naming --allow-incomplete).
+
+    With the flag it says the run was incomplete.
+    """
     import sqlite3
 
     from tests.conftest import ROOT

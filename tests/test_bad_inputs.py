@@ -852,7 +852,10 @@ def test_a_half_created_store_or_a_bad_commit_marker_is_refused_by_every_command
                                               for r in (-40, -10, 10, 40)], "temperature_c"),
 ], ids=["k_of_t", "k_of_omega", "combined"])
 def test_nearly_identical_temperatures_or_rates_are_refused(tmp_path, header, rows, column, capsys):
-    """Values closer than the physical resolution (0.5 °C, 0.1 °/s) are one value: the fit is refused, nothing written."""
+    """Values closer than the physical resolution (0.5 °C, 0.1 °/s) are one value.
+
+    The fit is refused, nothing written.
+    """
     table = tmp_path / "t.csv"
     table.write_text(header + "\n" + "\n".join(rows) + "\n")
     rc, err = call_cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)

@@ -115,7 +115,8 @@ def test_a_mistyped_subcommand_or_option_gets_a_did_you_mean(capsys):
 
 
 @pytest.mark.parametrize("text, typo, meant", [
-    ("procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0], setle: 1 s, dwell: 2 s}\n",
+    (("procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+      "sweep: {rates_dps: [0], setle: 1 s, dwell: 2 s}\n"),
      "setle", "settle"),
     ("procedure: p\ntemperature_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0], dwell: 2 s}\n",
      "temperature_c", "temperatures_c"),

@@ -159,7 +159,8 @@ def test_a_cell_that_is_not_a_plain_decimal_is_refused_by_every_reader(cell, tmp
 def test_the_procedure_reader_holds_yaml_numbers_to_the_same_rule(tmp_path):
     from bench.config.procedure import load_procedure
 
-    base = "procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0, RATE], settle: 1 s, dwell: 1 s}\n"
+    base = ("procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+            "sweep: {rates_dps: [0, RATE], settle: 1 s, dwell: 1 s}\n")
     for bad in ("1_0", "0x10", "010"):
         (tmp_path / "p.yaml").write_text(base.replace("RATE", bad))
         with pytest.raises(InputError, match="plain decimal"):

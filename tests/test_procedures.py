@@ -77,10 +77,12 @@ BAD_PROCEDURES = {
                     "sweep: {rates_dps: [1], dwell: 1 min}\n", r"x.yaml:2:\d+", "empty range"),
     "zero_step": ("procedure: x\ntemperatures_c: {range: {start: 0, stop: 10, step: 0}}\nsoak: {duration: 1 min}\n"
                   "sweep: {rates_dps: [1], dwell: 1 min}\n", r"x.yaml:2:\d+", "empty range"),
-    "wrong_type": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min, record: yes please}\n",
+    "wrong_type": (("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n"
+                    "sweep: {rates_dps: [1], dwell: 1 min, record: yes please}\n"),
                    r"x.yaml:4:\d+", "wrong type"),
     "missing_sweep": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n", r"x.yaml:1:\d+", "missing required key"),
-    "bad_channel": ("procedure: x\ndut: {channels: [17]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+    "bad_channel": (("procedure: x\ndut: {channels: [17]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n"
+                     "sweep: {rates_dps: [1], dwell: 1 min}\n"),
                     r"x.yaml:2:\d+", "allowed"),
     "yaml_tag": ("procedure: !!python/object:os.system x\ntemperatures_c: [1]\n", r"x.yaml:1:\d+", "tag"),
     "negative_dwell": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: -1 min}\n",
@@ -88,14 +90,16 @@ BAD_PROCEDURES = {
     "duplicate_key": ("procedure: x\nprocedure: y\n", r"x.yaml:2:\d+", "duplicate"),
     "nan": ("procedure: x\ntemperatures_c: [.nan]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
             r"x.yaml:2:\d+", "finite"),
-    "soak_min_gt_max": ("procedure: x\ntemperatures_c: [1]\nsoak: {mode: stable, min: 2 h, max: 1 h}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+    "soak_min_gt_max": (("procedure: x\ntemperatures_c: [1]\n"
+                         "soak: {mode: stable, min: 2 h, max: 1 h}\nsweep: {rates_dps: [1], dwell: 1 min}\n"),
                         r"x.yaml:3:\d+", "minimum soak"),
     "fixed_without_duration": ("procedure: x\ntemperatures_c: [1]\nsoak: {mode: fixed}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
                                r"x.yaml:3:\d+", "needs a duration"),
     "not_a_mapping": ("- just\n- a list\n", r"x.yaml", "wrong type"),
     "empty": ("", r"x.yaml:1:1", "empty"),
     "alias_bomb": ("a: &a [x,x,x,x,x,x,x,x,x,x]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b]\n"
-                   "d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\ne: &e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nf: [*e,*e,*e,*e,*e,*e,*e,*e,*e,*e]\n",
+                   ("d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\n"
+                    "e: &e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nf: [*e,*e,*e,*e,*e,*e,*e,*e,*e,*e]\n"),
                    r"x.yaml:\d+:\d+", "nodes"),
 }
 
@@ -173,7 +177,8 @@ def test_bad_bench_config_names_the_key(tmp_path):
 
 
 def test_a_channel_listed_twice_is_refused_naming_the_key_and_the_rule():
-    text = "procedure: x\ndut: {channels: [1, 1]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n"
+    text = ("procedure: x\ndut: {channels: [1, 1]}\ntemperatures_c: [1]\n"
+            "soak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n")
     with pytest.raises(InputError) as exc:
         compile_procedure(load_yaml(text, "x.yaml"))
     msg = str(exc.value)
@@ -182,7 +187,8 @@ def test_a_channel_listed_twice_is_refused_naming_the_key_and_the_rule():
 
 @pytest.mark.parametrize("value", ["0x10", "1_000", "010", "0b11", "1_0.5"])
 def test_numbers_that_are_not_plain_decimals_are_refused(value):
-    text = f"procedure: x\ntemperatures_c: [1]\nsoak: {{duration: 1 min}}\nsample_rate_hz: {value}\nsweep: {{rates_dps: [1], dwell: 1 min}}\n"
+    text = (f"procedure: x\ntemperatures_c: [1]\nsoak: {{duration: 1 min}}\n"
+            f"sample_rate_hz: {value}\nsweep: {{rates_dps: [1], dwell: 1 min}}\n")
     with pytest.raises(InputError) as exc:
         compile_procedure(load_yaml(text, "x.yaml"))
     assert re.search(r"x.yaml:4:\d+", str(exc.value)) and "plain decimal" in str(exc.value)
@@ -220,7 +226,8 @@ def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tm
         load_sim_config(sim)
     assert "unit in the value" not in str(e.value) and "sim.yaml:1" in str(e.value)
     proc = tmp_path / "p.yaml"
-    base = "procedure: sci\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0, 10], settle: 1 s, dwell: 1 s}\n"
+    base = ("procedure: sci\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+            "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 1 s}\n")
     proc.write_text(base + "sample_rate_hz: 1e2\n")
     assert load_procedure(proc).settings["sample_rate_hz"] == 100
     proc.write_text(base + "sample_rate_hz: 1e9\n")

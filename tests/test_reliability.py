@@ -117,7 +117,8 @@ def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
         t_start = store_query(r, "SELECT t_bench FROM events WHERE kind='step_start' AND step=? ORDER BY id DESC LIMIT 1",
                          (last[0],))[0][0]
         mon = store_query(r, "SELECT MAX(t) FROM monitor")
-        # monitor readings are committed 10 at a time (5 min of bench time): the first batch in the soak is the kill point
+        # monitor readings are committed 10 at a time (5 min of bench time): the first batch in the soak is the
+        # kill point
         return bool(mon) and mon[0][0] is not None and mon[0][0] - t_start >= 299.0
 
     _wait_for(run, deep_in_second_soak, p)

@@ -127,7 +127,8 @@ def test_choice_is_typed_with_defaults(tmp_path):
     ("daq: {kind: scpi}\ndut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n", "daq.scpi.resource"),
     ("daq: {kind: scpi, scpi: {resource: 'not a resource'}}\n", "daq.scpi.resource"),
     ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::5025::SOCKET'}}\n", "dut_power.kind"),
-    ("daq: {port: /dev/ttyUSB1, watchdog: 10 min}\ndut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n",
+    (("daq: {port: /dev/ttyUSB1, watchdog: 10 min}\n"
+      "dut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n"),
      "daq.watchdog"),
     ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::1::SOCKET', channels: [{dut: 1, rate: 101, temp: 101}]}}\n"
      "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET'}\n", "daq.scpi.channels[0].temp"),

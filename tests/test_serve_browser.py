@@ -121,7 +121,8 @@ def _chamber_pixels(drv, plot_id: str) -> int:
         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
         let n = 0;
         for (let i = 0; i < d.length; i += 4)
-          if (d[i+3] > 200 && Math.abs(d[i]-arguments[1]) < 30 && Math.abs(d[i+1]-arguments[2]) < 30 && Math.abs(d[i+2]-arguments[3]) < 30) n++;
+          if (d[i+3] > 200 && Math.abs(d[i]-arguments[1]) < 30 && Math.abs(d[i+1]-arguments[2]) < 30
+              && Math.abs(d[i+2]-arguments[3]) < 30) n++;
         return n;""", f"#{plot_id}", *CHAMBER_RGB)
 
 

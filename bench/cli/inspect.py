@@ -247,7 +247,8 @@ def _check_instruments(args, bench: dict) -> int:
     def chamber_state(d) -> str:
         check_chamber_writes(bench, None, d.decimals, d.units_c, d.read)
         s = d.status()
-        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, status {s.status}, alarms {s.alarms or 'none'}; "
+        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, "
+                f"status {s.status}, alarms {s.alarms or 'none'}; "
                 "stop sequence, safe setpoint and limits fit the registers")
 
     checks = [
@@ -280,6 +281,15 @@ def _check_instruments(args, bench: dict) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
+# `bench sim --help` examples, as shown
+SIM_EXAMPLES = """
+bench sim --speed 100 --write-bench sim-bench.yaml     # then: bench run … --bench sim-bench.yaml --time-scale 100
+bench sim --transport rtu --fault noisy-serial         # also Modbus RTU on a pty, with serial noise
+bench sim --daq scpi --dut-power scpi --write-bench scpi-bench.yaml   # the bench config names the SCPI scanner and supply
+bench sim --fault list                                 # the named fault setups
+"""  # noqa: E501  help text: a line per example, as shown
+
+
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
     s = add_command(sub, "status", "summary of a run store: status, progress, times, faults, instruments", """
@@ -302,12 +312,8 @@ bench export demo-paper-2014 --parquet rec.parquet    # the same columns as Parq
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_export)
 
-    s = add_command(sub, "sim", "start the simulated instruments (chamber, table, DAQ box, SCPI scanner and supply) as standalone servers on the wall clock", """
-bench sim --speed 100 --write-bench sim-bench.yaml     # then: bench run … --bench sim-bench.yaml --time-scale 100
-bench sim --transport rtu --fault noisy-serial         # also Modbus RTU on a pty, with serial noise
-bench sim --daq scpi --dut-power scpi --write-bench scpi-bench.yaml   # the bench config names the SCPI scanner and supply
-bench sim --fault list                                 # the named fault setups
-""")
+    s = add_command(sub, "sim", "start the simulated instruments (chamber, table, DAQ box, SCPI scanner and supply) "
+                                "as standalone servers on the wall clock", SIM_EXAMPLES)
     s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0, metavar="N",
                    help="physics runs this many times faster than real time (1 to 10000; default 1)")
     s.add_argument("--sim-config", metavar="SIM.yaml", help="physics and faults of the simulated bench (YAML)")

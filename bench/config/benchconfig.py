@@ -104,14 +104,16 @@ BENCH_SCHEMA = Schema({
             "retries": F("int", default=2, min=0, max=10),
             "identity": _identity("answer to *IDN?"),
             "lock": F("bool", default=True,
-                      doc="request the instrument's own lock (SYST:LOCK) where its model has one; false: never"),
+                      doc="request the instrument's own lock (SYST:LOCK) where its model has one; "
+                          "false: never"),
             "range_v": F("float", default=10.0, choices=(0.1, 1.0, 10.0, 100.0, 300.0), doc="DC volts range"),
             "channels": F(ListOf(F(Schema({
                 "dut": F("int", required=True, min=1, max=MAX_CHANNELS),
                 "rate": F("int", required=True, min=101, max=340, doc="scanner channel of the rate output"),
                 "temp": F("int", required=True, min=101, max=340, doc="scanner channel of the temperature output"),
             }, name="scan channels")), max_len=MAX_CHANNELS), default=list,
-                doc="{dut, rate, temp} per DUT channel; unset: DUT n on channels 100+2n-1 and 100+2n, 20 to a slot"),
+                doc="{dut, rate, temp} per DUT channel; "
+                    "unset: DUT n on channels 100+2n-1 and 100+2n, 20 to a slot"),
         }, name="daq.scpi")),
         "baudrate": F("int", default=921600),
         "timeout": F("duration", default=2.0, min=0.05, max=60),
@@ -127,13 +129,15 @@ BENCH_SCHEMA = Schema({
     }, name="daq"), required=True),
     "dut_power": F(Schema({
         "kind": F("str", default="daq", choices=("daq", "scpi"),
-                  doc="daq: the DAQ box's power switches; scpi: a SCPI supply (E36xx style) on dut_power.resource"),
+                  doc="daq: the DAQ box's power switches; "
+                      "scpi: a SCPI supply (E36xx style) on dut_power.resource"),
         "resource": F("str", default=None, check=_resource_problem, doc="VISA resource of the supply"),
         "timeout": F("duration", default=2.0, min=0.05, max=60),
         "retries": F("int", default=2, min=0, max=10),
         "identity": _identity("answer to *IDN?"),
         "lock": F("bool", default=True,
-                  doc="request the instrument's own lock (SYST:LOCK) where its model has one; false: never"),
+                  doc="request the instrument's own lock (SYST:LOCK) where its model has one; "
+                      "false: never"),
         "voltage_v": F("float", default=5.0, min=0.0, max=60.0, doc="DUT supply voltage"),
         "current_limit_a": F("float", default=0.1, min=0.001, max=10.0, doc="current limit of each output"),
         "off_below_v": F("float", default=0.5, min=0.01, max=5.0,

@@ -320,7 +320,10 @@ def compile_procedure(doc: Document) -> Plan:
 
 
 def _check_size(doc: Document, cfg: dict, stages: list) -> None:
-    """Refuse a procedure that asks for more steps or bench time than any campaign (docs/procedure-format.md, "Bounds")."""
+    """Refuse a procedure that asks for more steps or bench time than any campaign.
+
+    The bounds are in docs/procedure-format.md, "Bounds".
+    """
     where = ("stages",) if cfg["stages"] else ("temperatures_c",)
     n_steps = sum(len(rates) + 5 + (1 if stand else 0) for _t, _soak, _sweep, rates, stand, _rec in stages) + 1
     if n_steps > MAX_STEPS:

@@ -1,1 +1,4 @@
-"""The foundation every layer builds on: errors, the clock, the input-file schema and readers, names, states, number format and the consoles."""
+"""The foundation every layer builds on.
+
+Errors, the clock, the input-file schema and readers, names, states, number format and the consoles.
+"""

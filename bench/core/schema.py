@@ -329,7 +329,8 @@ def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
             for i, v in enumerate(items):
                 if v in items[:i]:
                     raise _fail(doc, path + (i,), f"{v!r} a second time", kind.describe(),
-                                f"duplicate value: each {'channel' if path and path[-1] == 'channels' else 'value'} at most once")
+                                ("duplicate value: "
+                                 f"each {'channel' if path and path[-1] == 'channels' else 'value'} at most once"))
         return items
     if isinstance(kind, OneOf):
         for option in kind.options:

@@ -2,8 +2,8 @@
 
 ``dut_runs`` holds one row per DUT and run (who, where, when, which run store); ``analyses`` holds
 every analysis result, keyed by run, DUT, kind and the analysis version that made it; the view
-``lot`` joins each DUT and run with its latest fit and diagnosis (a result before a store error): one row per DUT and run with its
-coefficients, PASS/FAIL results and findings.
+``lot`` joins each DUT and run with its latest fit and diagnosis (a result before a store error): one
+row per DUT and run with its coefficients, PASS/FAIL results and findings.
 
 A path given as a database is checked before anything is opened: it must be a lot database this
 tool created, or not exist yet (``create=True``); anything else (a directory, a run store, another

@@ -132,7 +132,8 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
         "generator": f"gyrobench {__version__}",
         "dut_runs": len(rows), "population_dut_runs": len(population), "reference_duts": sorted(references),
         "fit_versions": sorted({r["fit_version"] for r in rows if r.get("fit_version")}),
-        "rules": "Nelson 1-8 on the individuals chart (Western Electric 1-3 = Nelson 1, 5, 6); MR chart: above 3.267·MR̄",
+        "rules": ("Nelson 1-8 on the individuals chart (Western Electric 1-3 = Nelson 1, 5, 6); "
+                  "MR chart: above 3.267·MR̄"),
         "control_limits": "x̄ ± 2.66·MR̄ (individuals), 3.267·MR̄ (moving range)",
         "yield_per_lot": yields,
         "spread_per_lot": spread,
@@ -285,7 +286,8 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
         if "note" in t:
             parts.append(f"<p>{esc(t['note'])}</p>")
         elif t["coefficients"]:
-            parts.append(f"<img alt='reference DUT {esc(t['serial'])}' src='{_trend_figure(t['serial'], t['coefficients'], draw)}'>")
+            figure = _trend_figure(t["serial"], t["coefficients"], draw)
+            parts.append(f"<img alt='reference DUT {esc(t['serial'])}' src='{figure}'>")
         section(t["coefficients"], f"reference {t['serial']}")
     parts.append("<h2>Control charts, per coefficient across DUTs</h2>")
     section(summary["charts"], "population")

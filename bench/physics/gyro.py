@@ -1,4 +1,7 @@
-"""The gyro's output: the paper's model (``bench.physics.model``) with the effects beyond it (``bench.physics.effects``)."""
+"""The gyro's output.
+
+The paper's model (``bench.physics.model``) with the effects beyond it (``bench.physics.effects``).
+"""
 
 from __future__ import annotations
 

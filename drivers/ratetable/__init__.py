@@ -1,1 +1,4 @@
-"""Single-axis rate table over serial: a driver and a simulated double that both speak a declared command map (maps/*.yaml)."""
+"""Single-axis rate table over serial.
+
+A driver and a simulated double that both speak a declared command map (maps/*.yaml).
+"""

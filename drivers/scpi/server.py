@@ -50,7 +50,10 @@ class Client:
 
 
 class ScpiInstrument:
-    """Error queues, common commands, the lock (``has_lock``) and header dispatch; subclasses register their commands."""
+    """Error queues, common commands, the lock (``has_lock``) and header dispatch.
+
+    Subclasses register their commands.
+    """
 
     identity = "gyrobench,SIM-SCPI,0,1.0"
     error_queue_size = 20
