@@ -13,7 +13,7 @@ INSTALLED_DEV := $(VENV)/.installed-dev
 SOURCES := $(shell find bench drivers reports -path reports/out -prune -o -name __pycache__ -prune -o -type f \
              \( -name '*.py' -o -name '*.yaml' -o -name '*.html' -o -name '*.css' \) -print 2>/dev/null)
 
-.PHONY: demo test test-fast bench install install-dev clean
+.PHONY: demo test test-fast lint bench install install-dev clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -47,6 +47,11 @@ test: install-dev
 
 test-fast: install-dev
 	$(BIN)/python -m pytest -m "not slow"
+
+# the lint and dead-code checks alone (make test runs them too: tests/test_style.py)
+lint: install-dev
+	$(BIN)/python -m ruff check .
+	$(BIN)/python -m vulture bench drivers reports tests benchmarks tests/vulture_whitelist.py
 
 bench: install-dev
 	$(BIN)/python benchmarks/run_all.py
