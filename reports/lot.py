@@ -24,13 +24,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from bench import __version__  # noqa: E402
-from bench.analysis.pipeline import finite_or_none  # noqa: E402
-from bench.core.markdown import md_cell, md_text  # noqa: E402
-from bench.data.outputs import atomic_write_bytes, atomic_write_text  # noqa: E402
+from bench import __version__
+from bench.analysis.pipeline import finite_or_none
+from bench.core.markdown import md_cell, md_text
+from bench.data.outputs import atomic_write_bytes, atomic_write_text
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
 MIN_LOT = 5
@@ -131,7 +131,10 @@ def outliers(duts: list[DutSummary]) -> dict[str, dict[str, dict[str, float]]]:
 
 
 def lot_json(duts: list[DutSummary], source: str) -> dict:
-    """The lot summary as JSON: per DUT its coefficients, verdict and outlier flags; per coefficient the lot's statistics."""
+    """The lot summary as JSON.
+
+    Per DUT its coefficients, verdict and outlier flags; per coefficient the lot's statistics.
+    """
     flags = outliers(duts)
     stats = {}
     for name in _columns(duts, "coefficients"):
@@ -140,7 +143,7 @@ def lot_json(duts: list[DutSummary], source: str) -> dict:
         unit = next((d.coefficients[name]["unit"] for d in duts if name in d.coefficients), "")
         if len(x):
             med = float(np.median(x))
-            stats[name] = {"unit": unit, "n": int(len(x)), "median": med, "mad": float(np.median(np.abs(x - med))),
+            stats[name] = {"unit": unit, "n": len(x), "median": med, "mad": float(np.median(np.abs(x - med))),
                            "mean": float(np.mean(x)), "std": float(np.std(x, ddof=1)) if len(x) > 1 else None,
                            "min": float(np.min(x)), "max": float(np.max(x))}
     verdicts = [d.verdict for d in duts]
@@ -167,7 +170,7 @@ def _strip_grid(duts: list[DutSummary], what: str, flags: dict[str, dict[str, fl
     cols = min(4, len(names))
     rows = (len(names) + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.5 * rows), squeeze=False)
-    for ax, name in zip(axes.flat, names):
+    for ax, name in zip(axes.flat, names, strict=False):
         x = _values(duts, what, name)
         ok = np.isfinite(x)
         ax.hist(x[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
@@ -232,7 +235,7 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     cells = "".join(
         "<tr" + (' class="outlier"' if flags[d.label] else "") + ">" + "".join(
             f"<td>{esc(c)}</td>" if j != 1 else f'<td><a href="{esc(d.report)}">{esc(c)}</a></td>' for j, c in enumerate(r))
-        + "</tr>" for d, r in zip(duts, rows))
+        + "</tr>" for d, r in zip(duts, rows, strict=True))
     imgs = "".join(f'<p><img src="data:image/png;base64,{base64.b64encode(png).decode()}" alt="{n}"></p>'
                    for n, png in figs.items() if png is not None)
     page = ("<!doctype html><html><head><meta charset='utf-8'><title>Lot summary</title><style>"

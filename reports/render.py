@@ -11,27 +11,24 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from bench.analysis import models as M  # noqa: E402
-from bench.analysis.pipeline import AnalysisResult  # noqa: E402
-from bench.config.spec import summary_line  # noqa: E402
-from bench.core.errors import InputError, Place  # noqa: E402
-from bench.core.markdown import md_cell, md_text  # noqa: E402
-from bench.core.numbers import fmt, fmt_unc, pm  # noqa: E402
-from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
-from bench.diagnosis.summary import markdown as diagnosis_markdown  # noqa: E402
-from reports.diagnosis import figures as diagnosis_figures  # noqa: E402
+from bench.analysis import models as M
+from bench.analysis.pipeline import AnalysisResult
+from bench.config.spec import summary_line
+from bench.core.errors import InputError, Place
+from bench.core.markdown import md_cell, md_text
+from bench.core.numbers import fmt, fmt_unc, pm
+from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us
+from bench.diagnosis.summary import markdown as diagnosis_markdown
+from reports.diagnosis import figures as diagnosis_figures
 from reports.diagnosis import html_section, write_diagnosis_report
-from reports.figures import png  # noqa: E402
-from reports.header import (  # noqa: E402,F401
+from reports.figures import png
+from reports.header import (
     c_header_text,
-    c_text,
     coefficients_json_text,
-    firmware_model,
     firmware_refusal,
-    write_c_header,
 )
 
 
@@ -58,7 +55,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.legend(fontsize=8)
         figs["k_vs_t"] = png(fig)
     if r.k_points is not None and r.k_of_omega is not None:
-        rate, temp, k, se = r.k_points
+        rate, temp, k, _se = r.k_points
         fig, ax = plt.subplots(figsize=(6.4, 4))
         sc = ax.scatter(rate, k, c=temp if np.ptp(temp) > 0 else None, s=14, cmap="coolwarm", label="per dwell")
         if np.ptp(temp) > 0:
@@ -145,7 +142,7 @@ COEF_HEAD = ("coefficient", "value", "std error", "unit")
 
 def _coef_rows(res) -> list[tuple[str, ...]]:
     """Each coefficient with value and standard error to the same decimal place (numbers.fmt_unc)."""
-    return [(n, *fmt_unc(float(v), float(e)), u) for n, v, e, u in zip(res.names, res.coef, res.se, res.units)]
+    return [(n, *fmt_unc(float(v), float(e)), u) for n, v, e, u in zip(res.names, res.coef, res.se, res.units, strict=True)]
 
 
 def _duration(seconds: float | None) -> str:
@@ -344,7 +341,7 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
         md_page += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
             f"\n![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in dfigs.items())
     texts[0], texts[1] = html_text, md_page
-    for p, text in zip(paths, texts):
+    for p, text in zip(paths, texts, strict=False):
         if text is not None:
             atomic_write_text(p, text)
     if firmware is None:
@@ -385,7 +382,8 @@ def firmware_note(r: AnalysisResult, firmware: bool) -> str:
                 "machine-readable results: fit.json.")
     reason = firmware_refusal(r)
     if r.combined is not None and reason:
-        return f"No firmware export (no scale_factor.h or scale_factor.json written): {reason}. Machine-readable results: fit.json."
+        return (f"No firmware export (no scale_factor.h or scale_factor.json written): {reason}. "
+                "Machine-readable results: fit.json.")
     return ("No firmware export: the combined k(Ω,T) model needs at least 3 temperatures and 3 rates in each "
             "direction, so no scale_factor.h or scale_factor.json was written. Machine-readable results: fit.json.")
 
@@ -414,7 +412,7 @@ def _html_table(sec: Section) -> list[str]:
 
     first = body[0] if body else head
     out = [f"<div class='scroll'><table{' class=kv' if sec.kind == 'kv' else ''}><thead><tr>"
-           + "".join(f"<th class='{cls(j, c)}'>{esc(h)}</th>" for j, (h, c) in enumerate(zip(head, first)))
+           + "".join(f"<th class='{cls(j, c)}'>{esc(h)}</th>" for j, (h, c) in enumerate(zip(head, first, strict=False)))
            + "</tr></thead><tbody>"]
     for row in body:
         cells = []

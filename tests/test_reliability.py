@@ -117,7 +117,8 @@ def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
         t_start = store_query(r, "SELECT t_bench FROM events WHERE kind='step_start' AND step=? ORDER BY id DESC LIMIT 1",
                          (last[0],))[0][0]
         mon = store_query(r, "SELECT MAX(t) FROM monitor")
-        # monitor readings are committed 10 at a time (5 min of bench time): the first batch in the soak is the kill point
+        # monitor readings are committed 10 at a time (5 min of bench time): the first batch in the soak is the
+        # kill point
         return bool(mon) and mon[0][0] is not None and mon[0][0] - t_start >= 299.0
 
     _wait_for(run, deep_in_second_soak, p)
@@ -274,7 +275,9 @@ def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
     sim, bench_yaml, state = _standalone_bench(tmp_path, watchdogs=False)
     try:
         run = _kill_controller_mid_dwell(tmp_path, bench_yaml, state, [])
-        safe = lambda s: s["table_rate_dps"] == 0 and not any(s["dut_powered"]) and s["chamber_setpoint_c"] == 25.0
+        def safe(s):
+            return s["table_rate_dps"] == 0 and not any(s["dut_powered"]) and s["chamber_setpoint_c"] == 25.0
+
         s = _wait_state(state, safe)
         assert safe(s), s
         t0 = time.monotonic()

@@ -13,6 +13,7 @@ In-process tests run the doubles on the virtual clock; the subprocess tests are 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -26,18 +27,18 @@ import pytest
 import yaml
 
 from bench.config.benchconfig import bench_from_dict, load_bench
-from bench.core.clock import VirtualClock
-from bench.control.engine import Engine
-from bench.core.errors import InputError, InstrumentError
-from bench.control.instruments import IdentityMismatch, open_instruments
 from bench.config.procedure import compile_procedure, load_procedure
-from bench.data.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
-from bench.control.safestate import SafeStateOutcome, apply_safe_state
-from bench.core.schema import load_yaml
 from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import IdentityMismatch, open_instruments
+from bench.control.safestate import SafeStateOutcome, apply_safe_state
+from bench.core.clock import VirtualClock
+from bench.core.errors import InputError, InstrumentError
+from bench.core.schema import load_yaml
+from bench.data.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
 from bench.data.store import RunStore
-from drivers.chamber.registermap import MAPS_DIR, load_map
 from bench.sim.simbench import SimulatedBench
+from drivers.chamber.registermap import MAPS_DIR, load_map
 from tests.conftest import ROOT, bench_cmd, store_query
 
 SHORT = """\
@@ -164,7 +165,7 @@ def test_bench_check_refuses_a_map_value_that_does_not_fit_with_the_instruments_
     from bench.cli import main
 
     path = _map_with_stop_sequence(tmp_path, [{"register": "profile_setpoint", "value": 4000}], PROFILE_SP)
-    clock, sim, bench = _bench(str(path))
+    _clock, sim, _sim_bench = _bench(str(path))
     try:
         cfg = sim.bench_config()
         cfg["chamber"]["map"] = path.name
@@ -320,7 +321,7 @@ def test_a_wrong_identity_is_refused_before_anything_is_sent():
 def test_swapped_or_silent_ports_are_refused(tmp_path):
     from bench.cli import main
 
-    clock, sim, bench = _bench()
+    clock, sim, _sim_bench = _bench()
     try:
         cfg = sim.bench_config()
         cfg["rate_table"]["port"], cfg["daq"]["port"] = cfg["daq"]["port"], cfg["rate_table"]["port"]
@@ -591,10 +592,8 @@ def test_the_guardian_does_not_accept_a_frozen_chamber_and_alarms_until_it_is_sa
         if p.poll() is None:
             p.kill()
         if guardian:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(guardian, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
         sim.send_signal(signal.SIGINT)
         try:
             sim.wait(10)
@@ -668,7 +667,8 @@ def test_the_bench_config_example_in_the_docs_is_valid(tmp_path):
 
 def test_the_map_value_check_agrees_with_what_the_driver_would_send():
     """write_problem (bench check, map loading) refuses exactly the values the driver's codec cannot encode."""
-    from hypothesis import given, settings, strategies as st
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
 
     from drivers.chamber.registermap import Register, RegisterMap, write_problem
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from bench.cli import main
-from bench.serve import create_app
 from bench.data.store import RunStore
+from bench.serve import create_app
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -77,9 +77,9 @@ def test_the_run_api_gives_readings_events_and_counts_incrementally(site):
     # the DUT's temperature only while it is powered: not the engine's stale value after power-off,
     # nor the previous stage's value it still holds after power-on until the DUT's first samples
     powered = [any(a <= t and (b is None or t <= b) for a, b in full["dut_power"]) for t in mon["t"]]
-    assert all(d is None for d, on in zip(mon["dut"], powered) if not on)
+    assert all(d is None for d, on in zip(mon["dut"], powered, strict=True) if not on)
     stored = [None if r[4] != r[4] else float(r[4]) for r in rows]
-    assert any(v is not None for v, on in zip(stored, powered) if not on)  # the store does hold stale values there
+    assert any(v is not None for v, on in zip(stored, powered, strict=True) if not on)  # the store does hold stale values there
     carried_masked = 0
     for a, b in full["dut_power"]:
         inside = [i for i, t in enumerate(mon["t"]) if a <= t <= b]
@@ -128,10 +128,10 @@ def test_a_run_links_to_its_own_reports_only(site):
 
 def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
     """A controller holds the store open (WAL) and keeps writing: each poll sees what it committed."""
-    from bench.data.runlock import RunLock
-    from bench.control.estimate import estimate, step_durations
     from bench.config.procedure import load_procedure
+    from bench.control.estimate import estimate, step_durations
     from bench.core.states import EventKind
+    from bench.data.runlock import RunLock
 
     runs, _ = site
     done = RunStore.open(runs / "done", readonly=True)
@@ -151,7 +151,7 @@ def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
             store.monitor(30.0 * i, 25.0, 23.0 + 0.1 * i, None, None)
         store.flush_monitor()
         assert (live_runs / "live" / "run.sqlite-wal").exists()
-        before = set(p.name for p in (live_runs / "live").iterdir())
+        before = {p.name for p in (live_runs / "live").iterdir()}
         client = create_app(live_runs).test_client()
         first = _get(client, "/api/runs/live").get_json()
         s = first["summary"]
@@ -168,7 +168,7 @@ def test_a_run_being_written_is_read_live_through_its_wal(site, tmp_path):
         assert nxt["monitor"]["t"] == [360.0] and [e["kind"] for e in nxt["events"]] == ["setpoint_reached"]
         assert nxt["summary"]["steps_done"] == 1 and 0 < nxt["summary"]["progress"] < 1
         assert nxt["summary"]["eta_bench_s"] < s["eta_bench_s"]
-        assert set(p.name for p in (live_runs / "live").iterdir()) == before  # the server added no file
+        assert {p.name for p in (live_runs / "live").iterdir()} == before  # the server added no file
     finally:
         store.close()
         lock.release()
@@ -223,7 +223,7 @@ def test_the_docs_examples_parse_and_its_options_table_is_the_commands():
     from bench.cli import build_parser
 
     text = (ROOT / "docs" / "serve.md").read_text()
-    lines = [line for line in re.findall(r"^(bench serve[^\n]*)$", text, flags=re.M)]
+    lines = list(re.findall(r"^(bench serve[^\n]*)$", text, flags=re.M))
     assert len(lines) >= 2
     for line in lines:
         args = build_parser().parse_args(shlex.split(line)[1:])
@@ -372,6 +372,7 @@ def test_a_token_file_that_is_not_a_small_regular_text_file_is_refused(site, tmp
     """--token-file is an input like any other (bench/core/inputs.py): /dev/zero would be read forever, a FIFO
     would block; a token is a few dozen characters, so more than 1 kB is refused unread."""
     import os
+
     import waitress
 
     def never_listen(*args, **kwargs):

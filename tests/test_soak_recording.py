@@ -17,17 +17,17 @@ import pytest
 
 from bench.analysis.dwells import dwells_from_recording, dwells_from_store, soaks_from_recording, soaks_from_store
 from bench.config.benchconfig import bench_from_dict
-from bench.core.clock import VirtualClock
-from bench.diagnosis.data import prepare
+from bench.config.procedure import compile_procedure
+from bench.config.simconfig import load_sim_config
 from bench.control.engine import Engine
 from bench.control.instruments import open_instruments
-from bench.config.procedure import compile_procedure
-from bench.data.recording import read_csv, recording_from_store, write_csv
+from bench.core.clock import VirtualClock
 from bench.core.schema import load_yaml
-from bench.config.simconfig import load_sim_config
+from bench.data.recording import read_csv, recording_from_store, write_csv
 from bench.data.store import RunStore
-from bench.sim.synth import synthesize
+from bench.diagnosis.data import prepare
 from bench.sim.simbench import SimulatedBench
+from bench.sim.synth import synthesize
 from tests.test_pacing import TINY, run_in_process
 
 SOAK_S = 720.0  # two pieces: 600 s and 120 s
@@ -69,7 +69,7 @@ def test_a_powered_soak_is_stored_and_exported_from_the_true_power_on(powered_ru
         assert store.meta("schema_version") == 2
         pieces = store.soak_pieces()
         assert len(pieces) == 4  # two stages, each 600 s + 120 s
-        for (_, a), (_, b) in zip(pieces[::2], pieces[1::2]):
+        for (_, a), (_, b) in zip(pieces[::2], pieces[1::2], strict=True):
             assert a.step == b.step and b.t_start == a.t_end and b.t_end - a.t_start == pytest.approx(SOAK_S)
             assert a.seq_to + 1 == b.seq_from and a.n_samples + b.n_samples == SOAK_S * 10
             assert a.t_start == a.power_on_t == a.stream_t0  # the soak starts at the power-on

@@ -40,7 +40,6 @@ class DwellStats:
     n: int
     tau_int: float
     temp_c: float
-    t_mid_s: float
     t_start_s: float
     since_power_s: float
     lost_frames: int
@@ -154,7 +153,7 @@ def dwell_stats(dut: int, sp: float, rate: float, t: np.ndarray, mv: np.ndarray,
         flags.append(f"lost_frames={lost}")
     if clipped:
         flags.append(f"clipped={clipped}")
-    return DwellStats(dut, sp, rate, mean, float(se), std, len(mv), tau, float(np.mean(temp)), float(np.mean(t)),
+    return DwellStats(dut, sp, rate, mean, float(se), std, len(mv), tau, float(np.mean(temp)),
                       float(t[0]), float(np.mean(t) - power_on_t), lost, clipped, flags)
 
 
@@ -198,14 +197,13 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
         power_cycle = np.concatenate([[0], np.cumsum(gap)])
         soak = r.soak_mask()  # a powered soak: the power-on is its first sample, but it is no dwell
         change = np.concatenate([[True], (np.diff(cmd) != 0) | (np.diff(sp) != 0) | gap | (np.diff(soak) != 0)])
-        seg_id = np.cumsum(change) - 1
         starts = np.flatnonzero(change)
         ends = np.append(starts[1:], len(t))
         power_on = {}
         for pc in np.unique(power_cycle):
             power_on[int(pc)] = float(t[np.argmax(power_cycle == pc)])
         prev_rate = 0.0
-        for a, b in zip(starts, ends):
+        for a, b in zip(starts, ends, strict=True):
             if soak[a]:
                 prev_rate = 0.0
                 continue
@@ -218,7 +216,7 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
             prev_rate = cmd[a]
             if sel.sum() < 3:
                 continue
-            expected = int(round((seg_t[-1] - seg_t[0]) / period)) + 1
+            expected = int(round((seg_t[-1] - seg_t[0]) / period)) + 1  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
             lost = max(expected - len(seg_t), 0)
             mv = r["gyro_mv"][a:b][sel]
             if "raw_rate" in r.columns:

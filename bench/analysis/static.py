@@ -153,7 +153,7 @@ def _noise(rec, stats) -> dict:
         if len(x) < MIN_SAMPLES_ALLAN or fs <= 0:
             continue
         taus, adev, _, _ = allantools.oadev(x, rate=fs, data_type="freq", taus="octave")
-        curves.append(dict(zip(np.round(taus, 9), adev)))
+        curves.append(dict(zip(np.round(taus, 9), adev, strict=True)))
     if curves:
         common = sorted(set.intersection(*(set(c) for c in curves)))
         tau = np.array(common)
@@ -167,7 +167,8 @@ def _noise(rec, stats) -> dict:
 
 def print_static(result: StaticResult, console) -> None:
     """The static analysis for a person, and what it cannot determine."""
-    from rich.table import Table  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.table import Table
 
 
     temps = [d.temp_c for d in result.dwells]

@@ -135,7 +135,7 @@ class Trend:
                 if mean is None:
                     chars.append(" ")
                     continue
-                level = 0 if hi - lo < 1e-9 else int(round((mean - lo) / (hi - lo) * (len(SPARK) - 1)))
+                level = 0 if hi - lo < 1e-9 else int(round((mean - lo) / (hi - lo) * (len(SPARK) - 1)))  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
                 chars.append(SPARK[level])
             lines.append("".join(chars))
         return lines[0], lines[1], lo, hi
@@ -212,7 +212,7 @@ class RichDisplay:
         t.add_column(style="bold")
         t.add_column()
         for k, v in ending_lines(outcome, status, reason, run_dir, counts, ended_by):
-            t.add_row(k, v, style="red" if k == "safe state" and not (outcome and outcome.verified) or k == "ended by"
+            t.add_row(k, v, style="red" if (k == "safe state" and not (outcome and outcome.verified)) or k == "ended by"
                       else None)
         self._live.update(t, refresh=True)
 

@@ -16,10 +16,11 @@ an error: the commands still exit 0 (docs/report.md, "Acceptance limits").
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable
+from typing import TYPE_CHECKING
 
 from bench.core.errors import InputError, Place
 from bench.core.numbers import fmt, pm
@@ -52,13 +53,6 @@ class Quantity(Enum):
         self.units = units
         self.description = description
         self.magnitude = magnitude
-
-    @classmethod
-    def from_key(cls, key: str) -> "Quantity":
-        for q in cls:
-            if q.key == key:
-                return q
-        raise KeyError(key)
 
 
 class Outcome(str, Enum):
@@ -265,7 +259,7 @@ def _at(sp: float) -> str:
     return f"at {sp:g} °C"
 
 
-def evaluate(result: "AnalysisResult", spec: Spec | None) -> list[Measurement]:
+def evaluate(result: AnalysisResult, spec: Spec | None) -> list[Measurement]:
     """Every quantity of ``Quantity`` measured on ``result`` and judged against ``spec`` (None: no limits)."""
     limits = spec.limits if spec is not None else {}
     ieee = result.ieee or []
@@ -311,7 +305,7 @@ def evaluate(result: "AnalysisResult", spec: Spec | None) -> list[Measurement]:
         add(Quantity.BIAS_VARIATION, None, "", "needs zero-rate dwells at two temperatures")
 
     allan = result.allan or []
-    for q, key, missing in ((Quantity.ARW, "arw", ""), (Quantity.BIAS_INSTABILITY, "bias_instability", "")):
+    for q, key in ((Quantity.ARW, "arw"), (Quantity.BIAS_INSTABILITY, "bias_instability")):
         unit_key = "deg_per_sqrt_h" if q is Quantity.ARW else "deg_per_h"
         rows = [a for a in allan if a.get(f"{key}_{unit_key}") is not None]
         if not rows:

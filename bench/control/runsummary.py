@@ -97,7 +97,7 @@ def is_run_dir(path: Path) -> bool:
 
 
 def list_runs(runs_dir: str | Path, now: float | None = None,
-              read: "Callable[[Path], RunSummary] | None" = None) -> list[RunSummary]:
+              read: Callable[[Path], RunSummary] | None = None) -> list[RunSummary]:
     """Every run under ``runs_dir`` (one level), newest first; an unreadable store is listed with its error.
 
     ``read`` summarizes one run directory (default ``summarize``; the dashboard passes its cache)."""
@@ -287,7 +287,7 @@ def format_duration(seconds: float | None) -> str:
         return "?"
     if seconds < 60:
         return f"{seconds:.1f} s" if seconds < 10 else f"{seconds:.0f} s"
-    total = int(round(seconds))
+    total = int(round(seconds))  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
     h, rest = divmod(total, 3600)
     m, s = divmod(rest, 60)
     if h:

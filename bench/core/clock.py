@@ -16,7 +16,8 @@ import sys
 import threading
 import time
 import traceback
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 Subscriber = Callable[[float, float], None]
 
@@ -52,11 +53,6 @@ class VirtualClock:
     def subscribe(self, callback: Subscriber) -> None:
         with self._lock:
             self._subscribers.append(callback)
-
-    def unsubscribe(self, callback: Subscriber) -> None:
-        with self._lock:
-            if callback in self._subscribers:
-                self._subscribers.remove(callback)
 
     def advance(self, seconds: float) -> None:
         """Move time forward and let every subscriber process the interval (t0, t1]."""

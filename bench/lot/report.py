@@ -95,7 +95,7 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
             lot["with_verdict"] += 1
             lot[judged] += 1
     yields = []
-    for name, lot in lots.items():
+    for lot in lots.values():
         lot["duts"] = len(lot["duts"])
         lot["yield"] = lot["passed"] / lot["with_verdict"] if lot["with_verdict"] else None
         lot["first"], lot["last"] = _iso(lot["first"]), _iso(lot["last"])
@@ -132,7 +132,8 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
         "generator": f"gyrobench {__version__}",
         "dut_runs": len(rows), "population_dut_runs": len(population), "reference_duts": sorted(references),
         "fit_versions": sorted({r["fit_version"] for r in rows if r.get("fit_version")}),
-        "rules": "Nelson 1-8 on the individuals chart (Western Electric 1-3 = Nelson 1, 5, 6); MR chart: above 3.267·MR̄",
+        "rules": ("Nelson 1-8 on the individuals chart (Western Electric 1-3 = Nelson 1, 5, 6); "
+                  "MR chart: above 3.267·MR̄"),
         "control_limits": "x̄ ± 2.66·MR̄ (individuals), 3.267·MR̄ (moving range)",
         "yield_per_lot": yields,
         "spread_per_lot": spread,
@@ -211,8 +212,8 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
     nrows = max(1, math.ceil(len(charts) / ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(10, 2.0 * nrows), squeeze=False)
     fig.subplots_adjust(left=0.08, right=0.98, top=0.97, bottom=0.04, hspace=0.55, wspace=0.35)
-    for ax, c in zip(axes.flat, charts):
-        pairs, chart = draw[f"reference {serial}/{c['coefficient']}"]
+    for ax, c in zip(axes.flat, charts, strict=False):
+        _pairs, chart = draw[f"reference {serial}/{c['coefficient']}"]
         v = np.array([p["value"] for p in c["points"]])
         se = np.array([p["std_error"] for p in c["points"]])
         ax.errorbar(np.arange(len(v)), v, yerr=se, fmt="o-", ms=3, lw=0.8, capsize=2)
@@ -285,7 +286,8 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
         if "note" in t:
             parts.append(f"<p>{esc(t['note'])}</p>")
         elif t["coefficients"]:
-            parts.append(f"<img alt='reference DUT {esc(t['serial'])}' src='{_trend_figure(t['serial'], t['coefficients'], draw)}'>")
+            figure = _trend_figure(t["serial"], t["coefficients"], draw)
+            parts.append(f"<img alt='reference DUT {esc(t['serial'])}' src='{figure}'>")
         section(t["coefficients"], f"reference {t['serial']}")
     parts.append("<h2>Control charts, per coefficient across DUTs</h2>")
     section(summary["charts"], "population")

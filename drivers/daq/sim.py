@@ -6,7 +6,6 @@ the interval holds (sample k of a stream taken at t_start + k / rate).
 
 from __future__ import annotations
 
-import copy
 import struct
 import threading
 from dataclasses import dataclass, field
@@ -65,7 +64,7 @@ class DutModel:
     def set_power(self, t: float, *on: bool) -> None:
         """Power channel 1, 2, … by flag; channels without a flag are switched off."""
         flags = list(on) + [False] * (len(self.channels) - len(on))
-        for ch, on in zip(self.channels, flags):
+        for ch, on in zip(self.channels, flags, strict=False):
             if on and not ch.powered:
                 ch.power_on_t = t
             if ch.plant is not None and on != ch.powered:
@@ -179,7 +178,6 @@ class DaqDouble:
         self._t_start = 0.0
         self._next_k = 0
         self.frames_sent = 0
-        self.frames_dropped = 0
         self.watchdog_s = 0
         self._last_cmd_t = 0.0
         self.watchdog_tripped = False
@@ -300,7 +298,6 @@ class DaqDouble:
         data = P.encode_samples_n(ks[keep].astype(np.uint32), raw[keep], power[keep], clip[keep])
         if self.faults is not None:
             data = self.faults.corrupt_stream("daq", times, data)
-        self.frames_dropped += int((~keep).sum())
         self.frames_sent += int(keep.sum())
         return data
 

@@ -306,14 +306,14 @@ class CommandMap:
         if len(values) != len(cmd.args):
             raise InputError(f"command map {self.name}", f"commands.{role}", f"{len(values)} values",
                              f"{len(cmd.args)} ({', '.join(a.name for a in cmd.args) or 'none'})", "wrong number of arguments")
-        for arg, value in zip(cmd.args, values):
+        for arg, value in zip(cmd.args, values, strict=True):
             problem = arg.problem(value)
             if problem:
                 raise InputError(f"command map {self.name}", f"commands.{role}.{arg.name}", value, arg.range_text(),
                                  f"outside what the table accepts ({problem}); nothing was sent")
         text = cmd.header
         if cmd.args:
-            text += self.framing.arg_separator + ",".join(a.encode(v) for a, v in zip(cmd.args, values))
+            text += self.framing.arg_separator + ",".join(a.encode(v) for a, v in zip(cmd.args, values, strict=True))
         return text
 
     def setting_line(self, role: str, *values: float | bool) -> str:
@@ -486,11 +486,6 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
 def builtin_maps() -> list[str]:
     """Names of the maps shipped with the package."""
     return sorted(p.stem for p in MAPS_DIR.glob("*.yaml"))
-
-
-def stop_lines(cmap: CommandMap) -> list[str]:
-    """The lines the safe state's stop sequence sends, in order."""
-    return [cmap.setting_line(role, *(args[a.name] for a in cmap[role].args)) for role, args in cmap.stop_sequence]
 
 
 MAP_OPTION_DOC = " | ".join(builtin_maps()) + " | path to a command map YAML inside the bench config's folder"

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from bench.config.procedure import DutPower, Dwell, Plan, SetTemperature, Soak, Step
 from bench.control.engine.interlocks import default_interlocks
@@ -91,6 +91,11 @@ class Engine(Monitor):
 
     def resume(self) -> None:
         self._pause.clear()
+
+    @property
+    def paused(self) -> bool:
+        """The operator has paused the run (it holds between steps until resumed)."""
+        return self._pause.is_set()
 
     # -- logging -------------------------------------------------------------------------------
     def log(self, kind: EventKind, message: str, step: int | None = None, **ctx) -> None:
@@ -285,7 +290,7 @@ class Engine(Monitor):
 
     def seq_at(self, t: float) -> int:
         """The DAQ sequence number of the first sample at or after bench time ``t``."""
-        return int(math.ceil((t - self.stream_t0) * self.settings["sample_rate_hz"] - 1e-9))
+        return math.ceil((t - self.stream_t0) * self.settings["sample_rate_hz"] - 1e-9)
 
     def store_dwell(self, step: Dwell, attempt: int, t_command: float, t_at_rate: float, t_dwell_start: float,
                     t_end: float, pv_start: float | None, pv_end: float | None, rate_meas: float) -> None:
