@@ -269,13 +269,26 @@ def _sat_apply(v, ctx, p, g):
     return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
 
 
-def _sat_cols(ctx, p, g):
+def _baseline_excess(ctx, g) -> np.ndarray:
+    """The paper model's output above V0 (no effects) at the context: what a compression acts on. The
+    same for every shape, so kept in the context's cache (the diagnosis' blocks) for this baseline."""
     from bench.physics import GyroParams, gyro_mean_mv
 
+    cache = getattr(ctx, "cache", None)
+    key = ("baseline_excess", np.asarray(g.d, dtype=float).tobytes(), float(g.v0_mv))
+    if cache is not None and key in cache:
+        return cache[key]
+    x = gyro_mean_mv(GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={}), ctx) - g.v0_mv
+    if cache is not None:
+        x.flags.writeable = False
+        cache[key] = x
+    return x
+
+
+def _sat_cols(ctx, p, g):
     if "knee_mv" in p:
         return _sat_knee_cols(ctx, p, g)
-    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
-    x = gyro_mean_mv(base, ctx) - g.v0_mv
+    x = _baseline_excess(ctx, g)
     if p["sharpness"] >= HARD_SHARPNESS:
         return {"_compression": _hard_clip_mean(x, p["rail_mv"], ctx.white_sigma_mv) - x}
     soft = _softclip(x, p["rail_mv"], p["sharpness"])
@@ -298,10 +311,7 @@ def _sat_soft_grid(ctx) -> list[dict[str, float]]:
 def _sat_knee_cols(ctx, p, g):
     """Linear up to a knee, then compressed by a quadratic and a cubic in the excess (the onset of any
     smooth limiter), then clipped at the supply rails when they are within reach."""
-    from bench.physics import GyroParams, gyro_mean_mv
-
-    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
-    x = gyro_mean_mv(base, ctx) - g.v0_mv
+    x = _baseline_excess(ctx, g)
     d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
     dt = (np.asarray(ctx.temp_c, dtype=float) - T_REF_C) / 10.0
     out = {"knee_quadratic_mv": -np.sign(x) * d * d, "knee_cubic_mv": -np.sign(x) * d**3,

@@ -63,7 +63,9 @@ class BlockContext(GyroContext):
             s0 = d.since_power[d.block_start]
             dt = 1.0 / d.rate_hz
             r = np.exp(-dt / tau_s)
-            sizes, which = np.unique(d.block_n, return_inverse=True)  # a few block sizes: the factor once each
+            if "sizes" not in self.cache:  # a few block sizes: the factor once each
+                self.cache["sizes"] = np.unique(d.block_n, return_inverse=True)
+            sizes, which = self.cache["sizes"]
             factor = (np.where(sizes > 1, (1.0 - r**sizes) / (sizes * (1.0 - r)), 1.0)[which] if r < 1
                       else np.ones(len(which)))
             self.cache[key] = np.exp(-s0 / tau_s) * factor
