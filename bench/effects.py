@@ -120,11 +120,12 @@ def _softclip(x: np.ndarray, rail: float, sharp: float) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if sharp >= HARD_SHARPNESS:
         return np.clip(x, -rail, rail)
-    u = np.abs(x) / rail
+    ax = np.abs(x)
+    u = ax / rail
     inside = u <= 1.0
-    with np.errstate(divide="ignore"):
-        mag = np.where(inside, np.abs(x) * (1.0 + np.minimum(u, 1.0) ** sharp) ** (-1.0 / sharp),
-                       rail * (1.0 + np.maximum(u, 1.0) ** (-sharp)) ** (-1.0 / sharp))
+    mag = np.empty_like(u)  # each branch computed where it applies only (the powers are the cost)
+    mag[inside] = ax[inside] * (1.0 + u[inside] ** sharp) ** (-1.0 / sharp)
+    mag[~inside] = rail * (1.0 + u[~inside] ** (-sharp)) ** (-1.0 / sharp)
     return np.sign(x) * mag
 
 
