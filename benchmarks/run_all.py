@@ -78,14 +78,22 @@ def fit_and_report(run: Path, out: Path) -> dict:
             "samples": sum(d.n for d in r.dwells)}
 
 
+DIAGNOSE_GOAL_S = 3.0  # issue 19, item 9: a full campaign diagnosed in at most 3 s
+
+
 def diagnosis(run: Path) -> dict:
-    """`bench diagnose` on the campaign's run store, against fit alone on the same store."""
+    """`bench diagnose` on the campaign's run store (read included): wall and CPU seconds, and the load
+    average (the machine is shared: wall time is only comparable at the same load)."""
+    import os
+
     from bench.diagnosis import diagnose_path
 
-    t0 = time.perf_counter()
+    load = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), time.process_time()
     res = diagnose_path(run)
-    t = time.perf_counter() - t0
-    return {"diagnose_s": t, "samples": res["json"]["baseline"]["n_samples"], "mismatch": res["json"]["mismatch"]}
+    t, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"diagnose_s": t, "diagnose_cpu_s": cpu, "load_1min": load, "samples": res["json"]["baseline"]["n_samples"],
+            "mismatch": res["json"]["mismatch"]}
 
 
 def soak() -> dict:
@@ -202,7 +210,9 @@ def main() -> None:
         ("fit, full campaign", f"{fr['fit_s']:.2f} s", f"{fr['samples']:,} samples"),
         ("fit + report, full campaign", f"{fr['fit_report_s']:.2f} s", f"peak traced {fr['peak_traced_mb']:.0f} MB, max RSS {fr['maxrss_mb']:.0f} MB"),
         ("diagnosis, full campaign (run store)", f"{dg['diagnose_s']:.2f} s",
-         f"{dg['samples']:,} settled samples; {dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}"),
+         f"CPU {dg['diagnose_cpu_s']:.2f} s; goal ≤ {DIAGNOSE_GOAL_S:g} s: "
+         f"{'met' if dg['diagnose_s'] <= DIAGNOSE_GOAL_S else 'NOT met'}; {dg['samples']:,} settled samples; "
+         f"{dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}; load average {dg['load_1min']:.1f}"),
         ("adaptive vs fixed soak, nominal mount: campaign time", f"{sk['adaptive_h'] / sk['fixed_h']:.2f}×",
          f"{sk['adaptive_h']:.1f} h vs {sk['fixed_h']:.1f} h; plan estimate {100 * sk['estimate_err']:+.1f} %"),
         ("adaptive vs fixed soak: scale-factor uncertainty", f"{sk['se_ratio']:.2f}×", "RMS SE of k over the calibrated range"),

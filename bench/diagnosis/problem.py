@@ -160,7 +160,7 @@ class Problem:
         return self.cov.full(self.cov.within(x), self.walk)
 
     def whitened(self, cols: list[np.ndarray]) -> list[np.ndarray]:
-        """``whiten`` of each block-level column, remembered by the column's values at this noise
+        """``whiten`` of each block-level column, remembered by its values at this noise
         model and walk: the search scores the same grid columns (and the same terms) at every step
         of the forward selection, and its optimisers revisit shapes."""
         keys = [np.ascontiguousarray(c, dtype=float).tobytes() for c in cols]

@@ -164,8 +164,13 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
     def shaped(x) -> Candidate:
         return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
 
+    seen: dict[tuple[float, ...], float] = {}  # the optimum and the start are scored again below
+
     def cost(x) -> float:
-        return problem.score(proj, shaped(x))
+        key = tuple(float(v) for v in np.atleast_1d(x))
+        if key not in seen:
+            seen[key] = problem.score(proj, shaped(x))
+        return seen[key]
 
     if len(names) == 1:
         res = optimize.minimize_scalar(lambda v: cost([v]), bounds=(max(x0[0] - 0.7, lo[0]), min(x0[0] + 0.7, hi[0])),
