@@ -302,8 +302,8 @@ class Problem:
         m = cands[0].cols.shape[1]
         rss = np.einsum("ij,ij->j", R, R)
         if m:
-            wc = self.whitened([c.cols[:, i] for c in cands for i in range(m)])
-            C = np.stack(wc, axis=1).reshape(self.n, J, m).transpose(0, 2, 1)  # n × m × J
+            wc = self.whitened([c.cols[:, i] for i in range(m) for c in cands])
+            C = np.stack(wc, axis=1).reshape(self.n, m, J)
             nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
             nrm[nrm == 0] = 1.0
             C = C / nrm[None]
