@@ -54,6 +54,7 @@ class Candidate:
     cols: np.ndarray  # block means, one column per amplitude (may have no columns)
     n_shape: int = 0
     offset: np.ndarray | None = None  # block means of a contribution with no free amplitude
+    about: np.ndarray | None = None  # an output stage's: the predicted output its columns are computed about
 
     @property
     def n_params(self) -> int:
@@ -104,6 +105,7 @@ class Problem:
     cache: dict = field(default_factory=dict)
     walk: float = 0.0  # the noise model's walk variance, mV² per hour (``estimate_walk``)
     walk_evidence: float = 0.0  # ΔBIC of the walk against none, where it was estimated
+    about: np.ndarray | None = None  # the predicted output an output stage's columns are computed about now
 
     @classmethod
     def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> "Problem":
@@ -288,10 +290,12 @@ class Problem:
         """BIC of the current model plus ``cand``, without refitting it."""
         return float(self.score_many(proj, [cand])[0])
 
-    def score_many(self, proj: Projector, cands: list[Candidate]) -> np.ndarray:
+    def score_many(self, proj: Projector, cands: list[Candidate], signs: list | None = None) -> np.ndarray:
         """BIC of the current model plus each candidate (same number of amplitudes), in one batch:
         the candidates' whitened columns are projected on the model's orthonormal basis and the
-        residual regressed on what is left (Frisch–Waugh), so nothing is refitted."""
+        residual regressed on what is left (Frisch–Waugh), so nothing is refitted. ``signs``, when
+        given, receives the sign of every candidate's fitted amplitudes (J × m; Frisch–Waugh gives the
+        full fit's coefficients, scaled by positive norms)."""
         J = len(cands)
         q, r = proj.q, proj.r
         R = np.repeat(r[:, None], J, axis=1)
@@ -315,6 +319,8 @@ class Problem:
             G = G + np.eye(m)[None] * 1e-10
             coef = np.linalg.solve(G, b[..., None])[..., 0]
             rss = rss - np.einsum("jm,jm->j", coef, b)
+            if signs is not None:
+                signs.append(np.sign(coef))
         k = np.array([proj.k + c.n_params for c in cands])
         return self.n * np.log(np.maximum(rss, 1e-300) / self.n) + self.cov.logdet(self.walk) + k * np.log(self.n)
 
