@@ -210,9 +210,9 @@ def main() -> None:
         ("fit, full campaign", f"{fr['fit_s']:.2f} s", f"{fr['samples']:,} samples"),
         ("fit + report, full campaign", f"{fr['fit_report_s']:.2f} s", f"peak traced {fr['peak_traced_mb']:.0f} MB, max RSS {fr['maxrss_mb']:.0f} MB"),
         ("diagnosis, full campaign (run store)", f"{dg['diagnose_s']:.2f} s",
-         f"CPU {dg['diagnose_cpu_s']:.2f} s; goal ≤ {DIAGNOSE_GOAL_S:g} s: "
-         f"{'met' if dg['diagnose_s'] <= DIAGNOSE_GOAL_S else 'NOT met'}; {dg['samples']:,} settled samples; "
-         f"{dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}; load average {dg['load_1min']:.1f}"),
+         (f"CPU {dg['diagnose_cpu_s']:.2f} s; goal ≤ {DIAGNOSE_GOAL_S:g} s: "
+          f"{'met' if dg['diagnose_s'] <= DIAGNOSE_GOAL_S else 'NOT met'}; {dg['samples']:,} settled samples; "
+          f"{dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}; load average {dg['load_1min']:.1f}")),
         ("adaptive vs fixed soak, nominal mount: campaign time", f"{sk['adaptive_h'] / sk['fixed_h']:.2f}×",
          f"{sk['adaptive_h']:.1f} h vs {sk['fixed_h']:.1f} h; plan estimate {100 * sk['estimate_err']:+.1f} %"),
         ("adaptive vs fixed soak: scale-factor uncertainty", f"{sk['se_ratio']:.2f}×", "RMS SE of k over the calibrated range"),
