@@ -162,7 +162,7 @@ class Problem:
         return self.cov.full(self.cov.within(x), self.walk)
 
     def whitened(self, cols: list[np.ndarray]) -> list[np.ndarray]:
-        """``whiten`` of each block-level column, remembered by the column's values at this noise
+        """``whiten`` of each block-level column, remembered by its values at this noise
         model and walk: the search scores the same grid columns (and the same terms) at every step
         of the forward selection, and its optimisers revisit shapes."""
         keys = [np.ascontiguousarray(c, dtype=float).tobytes() for c in cols]
@@ -306,8 +306,8 @@ class Problem:
         m = cands[0].cols.shape[1]
         rss = np.einsum("ij,ij->j", R, R)
         if m:
-            wc = self.whitened([c.cols[:, i] for c in cands for i in range(m)])
-            C = np.stack(wc, axis=1).reshape(self.n, J, m).transpose(0, 2, 1)  # n × m × J
+            wc = self.whitened([c.cols[:, i] for i in range(m) for c in cands])
+            C = np.stack(wc, axis=1).reshape(self.n, m, J)
             nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
             nrm[nrm == 0] = 1.0
             C = C / nrm[None]

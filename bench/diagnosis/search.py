@@ -234,8 +234,13 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
     def shaped(x) -> Candidate:
         return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
 
+    seen: dict[tuple[float, ...], float] = {}  # the optimum and the start are scored again below
+
     def cost(x) -> float:
-        return float(_scores(problem, proj, eff, [shaped(x)])[0])
+        key = tuple(float(v) for v in np.atleast_1d(x))
+        if key not in seen:
+            seen[key] = float(_scores(problem, proj, eff, [shaped(x)])[0])
+        return seen[key]
 
     if len(names) == 1:
         # to 10⁻⁵ in log shape: a clip level of 1 V is then placed within 0.01 mV, below a block mean's noise

@@ -126,11 +126,12 @@ def _softclip(x: np.ndarray, rail: float, sharp: float) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if sharp >= HARD_SHARPNESS:
         return np.clip(x, -rail, rail)
-    u = np.abs(x) / rail
+    ax = np.abs(x)
+    u = ax / rail
     inside = u <= 1.0
-    with np.errstate(divide="ignore"):
-        mag = np.where(inside, np.abs(x) * (1.0 + np.minimum(u, 1.0) ** sharp) ** (-1.0 / sharp),
-                       rail * (1.0 + np.maximum(u, 1.0) ** (-sharp)) ** (-1.0 / sharp))
+    mag = np.empty_like(u)  # each branch computed where it applies only (the powers are the cost)
+    mag[inside] = ax[inside] * (1.0 + u[inside] ** sharp) ** (-1.0 / sharp)
+    mag[~inside] = rail * (1.0 + u[~inside] ** (-sharp)) ** (-1.0 / sharp)
     return np.sign(x) * mag
 
 
@@ -275,13 +276,27 @@ def _sat_apply(v, ctx, p, g):
     return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
 
 
+def _baseline_excess(ctx, g) -> np.ndarray:
+    """The paper model's output above V0 (no effects) at the context: what a compression acts on. The
+    same for every shape, so kept in the context's cache (the diagnosis' blocks) for this baseline."""
+    cache = getattr(ctx, "cache", None)
+    key = ("baseline_excess", np.asarray(g.d, dtype=float).tobytes(), float(g.v0_mv))
+    if cache is not None and key in cache:
+        return cache[key]
+    x = ideal_mean_mv(g, ctx) - g.v0_mv
+    if cache is not None:
+        x.flags.writeable = False
+        cache[key] = x
+    return x
+
+
 def _output_x(ctx, g) -> np.ndarray:
     """V − V0 at the blocks as the output stage sees it: the prediction of the rest of the model (the
     baseline and every other term: the amplifier compresses the whole signal), or else the baseline's."""
     pred = getattr(ctx, "prediction_mv", None)
     if pred is not None:
         return np.asarray(pred, dtype=float) - g.v0_mv
-    return ideal_mean_mv(g, ctx) - g.v0_mv
+    return _baseline_excess(ctx, g)
 
 
 def _sat_cols(ctx, p, g):
