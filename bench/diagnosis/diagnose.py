@@ -374,26 +374,22 @@ WALK_ROUNDS = 3  # the walk and the findings estimated in turn; they agree withi
 
 
 def _select_with_walk(problem: Problem, pool: list[str]):
-    """The deterministic findings and the noise model's random walk, estimated in turn: the walk from
-    the wander within power-ons of the current model's residual, the findings under that walk, until
-    the walk no longer changes (a factor 1.5 in variance is within its own uncertainty). A walk the
-    likelihood does not support (ΔBIC against none above −10) is no part of the noise model."""
-    terms: list[Candidate] = []
-    lam = _supported_walk(problem, terms)
+    """The deterministic findings under the noise model's random walk. Every fit maximises its own
+    walk (``Problem.fit``), so every decision compares models each with its walk, in one likelihood;
+    the screening of shapes and forms uses one walk at a time, which the selected model's own then
+    replaces, until it no longer changes (a factor 1.5 in variance is within its own uncertainty).
+    The first screening is without a walk: a deterministic drift is a mean, and its shape is found
+    before any walk can take it for a wander (a walk the model does not need then goes back to 0)."""
+    lam = 0.0
     for _ in range(WALK_ROUNDS):
         problem.set_walk(lam)
         terms, steps, rivals = forward_select(problem, pool)
-        new = _supported_walk(problem, terms)
+        new = problem.fit(terms, with_cv=False).walk
         if new == lam or (lam > 0 and new > 0 and abs(np.log(new / lam)) < np.log(1.5)):
             break
         lam = new
     problem.set_walk(lam)
     return terms, steps, rivals
-
-
-def _supported_walk(problem: Problem, terms: list[Candidate]) -> float:
-    lam = problem.estimate_walk(terms)
-    return lam if problem.walk_evidence < DELTA_BIC else 0.0
 
 
 def _immaterial(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit) -> dict:
@@ -407,12 +403,14 @@ def _immaterial(problem: Problem, c: Candidate, terms: list[Candidate], final: F
 
 
 def _walk_test(problem: Problem, terms: list[Candidate]) -> dict:
-    """The noise model's random walk: its variance against none, on the wander within power-ons of
-    the final model's residual."""
-    lam = problem.estimate_walk(terms)
-    delta = problem.walk_evidence
-    k = float(np.sqrt(max(lam, 0.0)))
-    return {"replaced": [], "confounded": [], "named": bool(lam > 0 and delta < DELTA_BIC),
+    """The noise model's random walk, with every supported term in: named when the likelihood needs it
+    against independent dwell offsets (a nugget: a deterministic leftover at single dwells), the walk
+    continuing through the stands between power-ons as the physics does."""
+    fit = problem.fit(terms, with_cv=False)
+    problem.set_walk(fit.walk)  # the screening walk of what follows is the final model's own
+    lam, delta = problem.estimate_walk(terms, per_power_on=False)
+    k = float(np.sqrt(max(fit.walk, 0.0)))
+    return {"replaced": [], "confounded": [], "named": bool(fit.walk > 0 and lam > 0 and delta < DELTA_BIC),
             "walk_mv_per_sqrt_h": k, "delta_bic": delta,
             "note": "the random walk is part of the noise model: its variance is fitted with every model, and it "
                     "never replaces a deterministic finding"}

@@ -154,13 +154,24 @@ class NoiseCovariance:
         ridge = np.eye(len(G0)) * 1e-12 * (np.trace(G0) / max(len(G0), 1))
         return G0, zw.T @ yw, float(yw @ yw), self.dwell_coords(zw), self.dwell_coords(yw), ridge
 
-    def profile(self, zw: np.ndarray, yw: np.ndarray, walk: float) -> Likelihood:
-        """The model's likelihood maximised over the coefficients and the noise scale, at the walk
-        variance ``walk`` (mV² per hour; estimated by ``walk_against_nugget``)."""
+    def profile(self, zw: np.ndarray, yw: np.ndarray, walk: float | None = None) -> Likelihood:
+        """The model's likelihood maximised over the coefficients and the noise scale, and over the walk
+        variance (mV² per hour) unless ``walk`` fixes it. Maximised, the walk is the model's own: it
+        is kept when it pays for its one parameter (ln n), and every model is compared with its own
+        walk, so a deterministic term and the walk are judged jointly in one likelihood: a drift the
+        walk was standing in for takes the walk's variance with it when it enters."""
         pre = self._pre(zw, yw)
-        m2ll0 = self._at(pre, 0.0)[0]
-        m2ll, quad, beta = self._at(pre, float(walk))
-        return Likelihood(beta, float(walk), m2ll, quad, m2ll0)
+        m2ll0, quad0, beta0 = self._at(pre, 0.0)
+        if walk is not None:
+            m2ll, quad, beta = self._at(pre, float(walk))
+            return Likelihood(beta, float(walk), m2ll, quad, m2ll0)
+        res = optimize.minimize_scalar(lambda x: self._at(pre, float(np.exp(x)))[0], bounds=LOG_LAMBDA_RANGE,
+                                       method="bounded", options={"xatol": 2e-2})
+        lam = float(np.exp(res.x))
+        m2ll, quad, beta = self._at(pre, lam)
+        if m2ll + np.log(self.n) < m2ll0:
+            return Likelihood(beta, lam, m2ll, quad, m2ll0)
+        return Likelihood(beta0, 0.0, m2ll0, quad0, m2ll0)
 
     def walk_against_nugget(self, zw: np.ndarray, yw: np.ndarray) -> tuple[float, float]:
         """The walk's variance by maximum likelihood with a nugget of independent dwell offsets beside

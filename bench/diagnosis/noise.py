@@ -177,12 +177,18 @@ def fit_noise(avar: np.ndarray, count: np.ndarray, dt: float, m_grid=M_GRID) -> 
         if best is None or cost < best[0]:
             best = (cost, tau, coef)
     _, tau, coef = best
-    # the same curve as white + a bank of Gauss–Markov terms over decades: what the criteria use
-    cols = [1.0 / ms] + [np.array([gm_avar(1.0, t, dt, int(m)) for m in ms]) for t in BANK_TAU_S]
+    # the same curve as white + a bank of Gauss–Markov terms over decades: what the criteria use. The
+    # bank reaches one term past the longest averaging time measured: beyond it a term's Allan variance
+    # is a straight rise that fixes only σ²/τ, not σ² (a slow term of any variance would fit it), and a
+    # term's variance is a dwell offset in the within-dwell covariance. Slower wander is between dwells:
+    # the walk's (gls), or the flicker continuation below when the floor is flat.
+    t_max = float(ms[count > 0].max()) * dt
+    taus = [t for t in BANK_TAU_S if t < t_max] + [min(t for t in BANK_TAU_S if t >= t_max)]
+    cols = [1.0 / ms] + [np.array([gm_avar(1.0, t, dt, int(m)) for m in ms]) for t in taus]
     A = np.column_stack(cols)[ok]
     w = 1.0 / avar[ok] * np.sqrt(count[ok] / count[ok].max())
     cb, _ = optimize.nnls(A * w[:, None], avar[ok] * w)
-    bank = tuple((float(np.sqrt(c)), t) for c, t in zip(cb[1:], BANK_TAU_S) if c > 0)
+    bank = tuple((float(np.sqrt(c)), t) for c, t in zip(cb[1:], taus) if c > 0)
     bank = _extend_flicker(bank, avar, count, ms)
     return NoiseModel(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), float(tau), dt, bank)
 

@@ -125,21 +125,22 @@ class Problem:
         self.y_w = self.cov.within(self.y)
         self.set_walk(0.0)
 
-    def estimate_walk(self, terms: list[Candidate]) -> float:
-        """The walk variance (mV² per hour) by maximum likelihood on the residual of ``terms`` with a
-        free offset per power-on and independent dwell offsets (a nugget) beside it: the walk is
-        measured by how the bias wanders, persistently, within power-ons, so offsets between stages (a
-        bias against temperature, a branch, a step) and leftovers at single dwells are never taken for
-        a walk, whatever the model lacks there."""
-        stage = self.data.block_power_on()
-        offsets = [(stage == s).astype(float) for s in np.unique(stage)[1:]]
-        X = np.column_stack([self.design(terms)] + offsets) if offsets else self.design(terms)
+    def estimate_walk(self, terms: list[Candidate], per_power_on: bool = True) -> tuple[float, float]:
+        """The walk variance (mV² per hour) by maximum likelihood on the residual of ``terms`` with
+        independent dwell offsets (a nugget) beside it, and its ΔBIC against the nugget alone. With
+        ``per_power_on`` each power-on has a free offset too, so only the wander within power-ons
+        counts."""
+        X = self.design(terms)
+        if per_power_on:
+            stage = self.data.block_power_on()
+            offsets = [(stage == s).astype(float) for s in np.unique(stage)[1:]]
+            X = np.column_stack([X] + offsets) if offsets else X
         Xw = self.cov.within(X)
         norms = np.linalg.norm(Xw, axis=0)
         norms[norms == 0] = 1.0
         lam, evidence = self.cov.walk_against_nugget(Xw / norms, self.cov.within(self.target(terms)))
-        self.walk_evidence = evidence  # ΔBIC of the walk against independent dwell offsets
-        return lam
+        self.walk_evidence = evidence
+        return lam, evidence
 
     def set_walk(self, lam: float) -> None:
         """Every likelihood from now on is at this walk variance (mV² per hour)."""
@@ -212,7 +213,7 @@ class Problem:
         return float(r @ r)
 
     def fit(self, terms: list[Candidate], with_cv: bool = True, with_cov: bool = False) -> Fit:
-        """The model's exact fit: coefficients, the walk and the noise scale by maximum likelihood;
+        """The model's exact fit: coefficients, its own walk and the noise scale by maximum likelihood;
         held-out residuals of each scheme under the within-dwell noise (folds hold out whole dwells)."""
         X = self.design(terms)
         Xw = self.cov.within(X)
@@ -221,7 +222,7 @@ class Problem:
         Z = Xw / norms
         y = self.target(terms)
         yw = self.cov.within(y)
-        lik = self.cov.profile(Z, yw, self.walk)
+        lik = self.cov.profile(Z, yw)  # the model's own walk, maximised with it
         coef = lik.beta / norms
         r = y - X @ coef
         cvs, judged = [], []
@@ -240,7 +241,7 @@ class Problem:
         else:
             cvs = [np.full_like(r, np.nan)]
         cov = self._cluster_cov(X, r) if with_cov else None
-        k = self.n_params(terms)
+        k = self.n_params(terms) + (lik.lam > 0)  # the walk's variance is a parameter when the model has one
         return Fit(coef, r, lik.quad, lik.m2ll + k * np.log(self.n), cvs[0], cov, cvs[1:], lik.lam, lik.m2ll_no_walk,
                    lik.m2ll, judged)
 
