@@ -394,3 +394,50 @@ def test_a_white_dut_quieter_than_the_adc_step_is_no_mismatch(noise_mv):
     rec = synthesize(plan, sim_config_from_dict({"seed": 3, "gyro": {"noise_mv": noise_mv}}))
     res = diagnose_recording(rec)["json"]
     assert not res["mismatch"], (res["findings"], res["unexplained"])
+
+
+def test_a_drift_and_a_walk_are_judged_in_one_likelihood():
+    """A deterministic drift is a mean, a walk a covariance: each model maximises its own walk, so a
+    model without the drift takes it for a wander, and the drift, once in, takes the walk with it."""
+    from bench.diagnosis.gls import NoiseCovariance
+    from bench.diagnosis.noise import NoiseModel
+
+    rng = np.random.default_rng(11)
+    n_dwell, per = 60, 10
+    dwell = np.repeat(np.arange(n_dwell), per)
+    t_s = np.arange(dwell.size) * 100.0  # 10-s blocks of 1000 samples, 100 s apart
+    cov = NoiseCovariance(dwell, np.arange(dwell.size) * 1000, np.full(dwell.size, 1000), t_s, NoiseModel(2.0, dt_s=0.01))
+    drift = t_s / 3600.0  # 1 mV/h over 16.7 h
+    ones = np.ones(dwell.size)
+    white = rng.normal(0, 2.0 / np.sqrt(1000), dwell.size)
+    for y, drift_is_there in ((0.5 * drift + white, True),
+                              (np.repeat(np.cumsum(rng.normal(0, 0.15, n_dwell)), per) + white, False)):
+        yw = cov.within(y)
+        without = cov.profile(cov.within(ones[:, None]), yw)
+        with_ = cov.profile(cov.within(np.column_stack([ones, drift])), yw)
+        bic_without = without.m2ll + (1 + (without.lam > 0)) * np.log(cov.n)
+        bic_with = with_.m2ll + (2 + (with_.lam > 0)) * np.log(cov.n)
+        assert without.lam > 0  # alone, a drift looks like a wander
+        if drift_is_there:
+            assert with_.lam == 0.0 and bic_with < bic_without - 10, (with_.lam, bic_with - bic_without)
+        else:
+            assert with_.lam > 0.1 * without.lam and bic_with > bic_without - 10, (with_.lam, bic_with - bic_without)
+
+
+def test_the_flicker_bank_reaches_no_further_than_the_allan_variance_measures():
+    """Past the longest averaging time a slow term's Allan variance fixes only σ²/τ; its variance would
+    become an independent offset of every dwell, hundreds of times what the data show. The bank's
+    total variance stays of the order of the correlated Allan variance measured."""
+    from bench.diagnosis.noise import M_GRID, fit_noise, pooled_avar
+
+    rng = np.random.default_rng(12)
+    n_dwell, n = 40, 3000
+    dwell = np.repeat(np.arange(n_dwell), n)
+    slow = np.concatenate([np.cumsum(rng.normal(0, 0.004, n)) for _ in range(n_dwell)])  # wander within dwells
+    v = 2500 + slow + rng.normal(0, 2.0, slow.size)
+    avar, count = pooled_avar(v, dwell, M_GRID)
+    model = fit_noise(avar, count, 0.1, M_GRID)
+    correlated = np.nanmax(avar - avar[0] / np.asarray(M_GRID))
+    assert model.bank and correlated > 0
+    assert sum(s * s for s, _ in model.bank) < 10 * correlated, (model.bank, correlated)
+    assert max(t for _, t in model.bank) <= 1500.0

@@ -31,8 +31,6 @@ matrix = fuzz.matrix
 KNOWN_WRONG = {
     fuzz.SEED0 + 2: "saturation on an output that drifts in time: the library's compression acts on the baseline's "
                     "prediction only, not on the drift's, so a step in time mimics the onset of clipping",
-    fuzz.SEED0 + 6: "a linear drift within power-ons is taken for a random walk of the noise model (the walk is "
-                    "estimated on the wander within power-ons before the drift is modelled)",
 }
 FUZZ_SEEDS = [pytest.param(fuzz.SEED0 + i, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_WRONG[fuzz.SEED0 + i])]
                            if fuzz.SEED0 + i in KNOWN_WRONG else []) for i in (0, 1, 2, 5, 6, 9)]

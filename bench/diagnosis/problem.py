@@ -101,8 +101,8 @@ class Problem:
     gyro: GyroParams | None = None
     fixed: list[Candidate] = field(default_factory=list)  # terms of a given sim model, always in
     cache: dict = field(default_factory=dict)
-    walk: float = 0.0  # the noise model's walk variance, mV² per hour (``estimate_walk``)
-    walk_evidence: float = 0.0  # ΔBIC of the walk against none, where it was estimated
+    walk: float = 0.0  # the screening walk variance, mV² per hour (every fit maximises its own)
+    walk_evidence: float = 0.0  # ΔBIC of the walk against a nugget, where it was last estimated
 
     @classmethod
     def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> "Problem":
