@@ -377,17 +377,24 @@ def _select_with_walk(problem: Problem, pool: list[str]):
     """The deterministic findings under the noise model's random walk. Every fit maximises its own
     walk (``Problem.fit``), so every decision compares models each with its walk, in one likelihood;
     the screening of shapes and forms uses one walk at a time, which the selected model's own then
-    replaces, until it no longer changes (a factor 1.5 in variance is within its own uncertainty).
+    replaces, until it no longer changes (a factor 1.5 in variance is within its own uncertainty);
+    the best of the selected models by BIC is kept.
     The first screening is without a walk: a deterministic drift is a mean, and its shape is found
     before any walk can take it for a wander (a walk the model does not need then goes back to 0)."""
     lam = 0.0
+    found = []
     for _ in range(WALK_ROUNDS):
         problem.set_walk(lam)
         terms, steps, rivals = forward_select(problem, pool)
-        new = problem.fit(terms, with_cv=False).walk
+        fit = problem.fit(terms, with_cv=False)
+        found.append((fit.bic, lam, terms, steps, rivals))
+        new = fit.walk
         if new == lam or (lam > 0 and new > 0 and abs(np.log(new / lam)) < np.log(1.5)):
             break
         lam = new
+    # the rounds are steps towards one maximum of one likelihood: of the models they selected, the
+    # best by that likelihood (each with its own walk) is the answer, not merely the last
+    _, lam, terms, steps, rivals = min(found, key=lambda x: x[0])
     problem.set_walk(lam)
     return terms, steps, rivals
 

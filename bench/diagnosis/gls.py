@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
+from scipy import linalg, optimize
 
 from bench.diagnosis.noise import NoiseModel
 
@@ -73,7 +73,7 @@ class NoiseCovariance:
         ev, self.v = np.linalg.eigh(np.minimum.outer(t_h, t_h) * root[:, None] * root[None, :])
         self.ev = np.maximum(ev, 0.0)
         self.dwell_noise_mv = 1.0 / root  # σ of each dwell's mean offset from the within-dwell noise
-        self.s_mean = float(np.mean(self.s))
+        self._vsv: np.ndarray | None = None  # VᵀSV, for the nugget (``_at_nugget``), made when first needed
 
     # -- the within-dwell factor ------------------------------------------------------------------
     @staticmethod
@@ -132,13 +132,11 @@ class NoiseCovariance:
     def logdet(self, lam: float) -> float:
         return float(np.sum(np.log1p(lam * self.ev))) if lam > 0 else 0.0
 
-    def _at(self, pre, lam: float, nugget: float = 0.0) -> tuple[float, float, np.ndarray]:
-        """−2 log L (scale profiled), the whitened quadratic form and β at walk λ and dwell nugget τ²
-        (independent dwell offsets of variance τ², taken at the median dwell's weight so that the
-        walk's eigenvectors serve both)."""
+    def _at(self, pre, lam: float) -> tuple[float, float, np.ndarray]:
+        """−2 log L (scale profiled), the whitened quadratic form and β at walk λ."""
         G0, h0, yy0, B, b, ridge = pre
-        extra = lam * self.ev + nugget * self.s_mean
-        if lam > 0 or nugget > 0:
+        extra = lam * self.ev
+        if lam > 0:
             w = 1.0 / (1.0 + extra) - 1.0
             G = G0 + (B * w[:, None]).T @ B
             h = h0 + B.T @ (w * b)
@@ -148,6 +146,25 @@ class NoiseCovariance:
         beta = _solve(G + ridge, h)
         quad = max(yy - float(h @ beta), 1e-300)
         return self.n * np.log(quad / self.n) + float(np.sum(np.log1p(extra))), quad, beta
+
+    def _at_nugget(self, pre, lam: float, nugget: float) -> float:
+        """−2 log L (scale profiled) at walk λ and a nugget τ² of independent dwell offsets, exactly:
+        the dwell offsets' covariance λ·T + τ²·I, whose whitened form in the walk's rotated
+        coordinates is diag(λ·ev) + τ²·VᵀSV (a long dwell's offset weighs as much as its length)."""
+        G0, h0, yy0, B, b, ridge = pre
+        if self._vsv is None:
+            self._vsv = self.v.T @ (self.s[:, None] * self.v)
+        c = nugget * self._vsv
+        c[np.diag_indices_from(c)] += 1.0 + lam * self.ev
+        lo = np.linalg.cholesky(c)
+        A = linalg.solve_triangular(lo, B, lower=True)
+        a = linalg.solve_triangular(lo, b, lower=True)
+        G = G0 + A.T @ A - B.T @ B
+        h = h0 + A.T @ a - B.T @ b
+        yy = yy0 + float(a @ a - b @ b)
+        beta = _solve(G + ridge, h)
+        quad = max(yy - float(h @ beta), 1e-300)
+        return self.n * np.log(quad / self.n) + 2.0 * float(np.sum(np.log(np.diag(lo))))
 
     def _pre(self, zw: np.ndarray, yw: np.ndarray):
         G0 = zw.T @ zw
@@ -180,13 +197,13 @@ class NoiseCovariance:
         pre = self._pre(zw, yw)
 
         def nug_only(x: float) -> float:
-            return self._at(pre, 0.0, float(np.exp(x)))[0]
+            return self._at_nugget(pre, 0.0, float(np.exp(x)))
 
         r0 = optimize.minimize_scalar(nug_only, bounds=LOG_LAMBDA_RANGE, method="bounded", options={"xatol": 2e-2})
         m2ll_nug = min(float(r0.fun), self._at(pre, 0.0)[0])
 
         def both(x: np.ndarray) -> float:
-            return self._at(pre, float(np.exp(x[0])), float(np.exp(x[1])))[0]
+            return self._at_nugget(pre, float(np.exp(x[0])), float(np.exp(x[1])))
 
         starts = [np.array([lw, r0.x]) for lw in (-8.0, -4.0, 0.0)]
         res = min((optimize.minimize(both, x0, method="Nelder-Mead", options={"xatol": 2e-2, "fatol": 1e-3,
