@@ -29,8 +29,6 @@ matrix = fuzz.matrix
 # and a 1-effect case on the short one (layout: i % 4 effects, procedure (i // 4) % 3)
 # Known failures of the diagnosis, kept visible (strict: a fix makes them fail until they are moved back):
 KNOWN_WRONG = {
-    fuzz.SEED0 + 6: "a linear drift within power-ons is taken for a random walk of the noise model (the walk is "
-                    "estimated on the wander within power-ons before the drift is modelled)",
 }
 FUZZ_SEEDS = [pytest.param(fuzz.SEED0 + i, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_WRONG[fuzz.SEED0 + i])]
                            if fuzz.SEED0 + i in KNOWN_WRONG else []) for i in (0, 1, 2, 5, 6, 9)]
