@@ -70,6 +70,8 @@ class Effect:
     variable: str = ""
     forms: tuple[Form, ...] = ()
     report: Callable[[np.ndarray, np.ndarray, tuple[str, ...]], dict[str, tuple[float, float | None]]] | None = None
+    on_output: bool = False  # acts on the whole predicted output (an output stage): its columns are computed
+    # about the prediction of the rest of the model (``BlockContext.prediction_mv``), not the baseline alone
 
     def defaults(self) -> dict[str, float]:
         return {p.name: p.default for p in self.params}
@@ -264,15 +266,25 @@ def _sat_apply(v, ctx, p, g):
     return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
 
 
-def _sat_cols(ctx, p, g):
+def _output_x(ctx, g) -> np.ndarray:
+    """V − V0 at the blocks as the output stage sees it: the prediction of the rest of the model (the
+    baseline and every other term: the amplifier compresses the whole signal), or else the baseline's."""
     from bench.physics import GyroParams, gyro_mean_mv
 
+    pred = getattr(ctx, "prediction_mv", None)
+    if pred is not None:
+        return np.asarray(pred, dtype=float) - g.v0_mv
+    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
+    return gyro_mean_mv(base, ctx) - g.v0_mv
+
+
+def _sat_cols(ctx, p, g):
     if "knee_mv" in p:
         return _sat_knee_cols(ctx, p, g)
-    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
-    x = gyro_mean_mv(base, ctx) - g.v0_mv
-    if p["sharpness"] >= HARD_SHARPNESS:
-        return {"_compression": _hard_clip_mean(x, p["rail_mv"], ctx.white_sigma_mv) - x}
+    x = _output_x(ctx, g)
+    if p["sharpness"] >= HARD_SHARPNESS:  # the limiter's own output clipped, as ``_sat_apply`` does; the
+        # supply rails of the form with rails clip the noisy output (the noise is before them)
+        return {"_compression": np.clip(x, -p["rail_mv"], p["rail_mv"]) - x}
     soft = _softclip(x, p["rail_mv"], p["sharpness"])
     if "rail_high_mv" in p:  # supply rails, absolute and not symmetric about V0, after the soft compression
         mid = 0.5 * (p["rail_high_mv"] + p["rail_low_mv"])
@@ -293,10 +305,7 @@ def _sat_soft_grid(ctx) -> list[dict[str, float]]:
 def _sat_knee_cols(ctx, p, g):
     """Linear up to a knee, then compressed by a quadratic and a cubic in the excess (the onset of any
     smooth limiter), then clipped at the supply rails when they are within reach."""
-    from bench.physics import GyroParams, gyro_mean_mv
-
-    base = GyroParams(d=g.d, v0_mv=g.v0_mv, noise_mv=g.noise_mv, effects={})
-    x = gyro_mean_mv(base, ctx) - g.v0_mv
+    x = _output_x(ctx, g)
     d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
     dt = (np.asarray(ctx.temp_c, dtype=float) - T_REF_C) / 10.0
     out = {"knee_quadratic_mv": -np.sign(x) * d * d, "knee_cubic_mv": -np.sign(x) * d**3,
@@ -575,7 +584,8 @@ EFFECTS: dict[str, Effect] = {
                 Form("soft, with supply rails", (), ("rail_mv", "sharpness", "rail_high_mv", "rail_low_mv"),
                      _sat_rails_grid, subsets=False, extends="soft", refine="none"),
                 Form("knee, with supply rails", ("knee_quadratic_mv", "knee_cubic_mv", "knee_tc_per_10c"),
-                     ("knee_mv", "rail_high_mv", "rail_low_mv"), _sat_knee_grid, refine="first"))),
+                     ("knee_mv", "rail_high_mv", "rail_low_mv"), _sat_knee_grid, refine="first")),
+               on_output=True),
         Effect("bias_instability", "Flicker and slow charging processes add correlated bias noise beyond "
                "the white noise floor.",
                (Param("sigma_mv", "mV", 0.0), Param("tau_s", "s", 60.0, False)), _bi_apply, None, "noise_spectrum"),

@@ -53,6 +53,7 @@ class BlockContext(GyroContext):
     white_sigma_mv: float = 1.0
     gyro: object = None  # the calibrated baseline GyroParams (set by the diagnosis)
     data: "DiagnosisData | None" = None
+    prediction_mv: np.ndarray | None = None  # the rest of the model's predicted output (an output stage's input)
     cache: dict = field(default_factory=dict)
 
     def block_exp(self, tau_s: float) -> np.ndarray:

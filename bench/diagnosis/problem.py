@@ -53,6 +53,7 @@ class Candidate:
     cols: np.ndarray  # block means, one column per amplitude (may have no columns)
     n_shape: int = 0
     offset: np.ndarray | None = None  # block means of a contribution with no free amplitude
+    about: np.ndarray | None = None  # an output stage's: the predicted output its columns are computed about
 
     @property
     def n_params(self) -> int:
@@ -103,6 +104,7 @@ class Problem:
     cache: dict = field(default_factory=dict)
     walk: float = 0.0  # the noise model's walk variance, mV² per hour (``estimate_walk``)
     walk_evidence: float = 0.0  # ΔBIC of the walk against none, where it was estimated
+    about: np.ndarray | None = None  # the predicted output an output stage's columns are computed about now
 
     @classmethod
     def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> "Problem":

@@ -15,8 +15,10 @@ from bench.effects import EFFECTS, Effect, Form
 # --- candidate columns --------------------------------------------------------------------------
 
 def effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
-    """Block means of an effect's columns (cached: the baseline they depend on is fixed by then)."""
-    key = (effect, tuple(sorted(shape.items())), id(problem.gyro))
+    """Block means of an effect's columns (cached by the baseline they depend on, and an output stage's by
+    the predicted output it compresses, ``problem.about``)."""
+    about = problem.about if EFFECTS[effect].on_output and problem.about is not None else None
+    key = (effect, tuple(sorted(shape.items())), id(problem.gyro), None if about is None else hash(about.tobytes()))
     hit = problem.cache.get(key)
     if hit is not None:
         return hit
@@ -29,7 +31,11 @@ def effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, n
 def _raw_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
     ctx = problem.data.block_ctx()
     ctx.gyro = problem.gyro
-    return {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(ctx, shape, problem.gyro).items()}
+    ctx.prediction_mv = problem.about if EFFECTS[effect].on_output else None
+    try:
+        return {k: np.asarray(v, dtype=float) for k, v in EFFECTS[effect].columns(ctx, shape, problem.gyro).items()}
+    finally:
+        ctx.prediction_mv = None
 
 
 def amplitude_names(form: Form, cols: dict[str, np.ndarray]) -> list[str]:
@@ -108,6 +114,8 @@ def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, sta
     cand = best[1]
     if form.shapes:
         cand = refine_shape(problem, proj, eff, form, cand)
+    if eff.on_output:
+        cand.about = problem.about
     return cand
 
 
@@ -134,7 +142,10 @@ def form_candidates(problem: Problem, effect: str, terms: list[Candidate], proj:
     for form in eff.forms:
         if needed is not None and form.name not in needed:
             continue
-        c = best_of_form(problem, proj, eff, form, found.get(form.extends) if form.extends else None)
+        if eff.on_output:
+            c = _linearised_best(problem, terms, proj, eff, form, found.get(form.extends) if form.extends else None)
+        else:
+            c = best_of_form(problem, proj, eff, form, found.get(form.extends) if form.extends else None)
         if c is None:
             continue
         found[form.name] = c
@@ -142,6 +153,48 @@ def form_candidates(problem: Problem, effect: str, terms: list[Candidate], proj:
             continue
         scored.append((problem.score(proj, c), c))
     return [c for _, c in sorted(scored, key=lambda x: x[0])]
+
+
+LINEARISE_ROUNDS = 3  # an output stage's columns recomputed about the model's prediction with it; the
+# prediction moves by the leverage of the compressed blocks on the baseline each round (a few % of it)
+
+
+def predicted_output(problem: Problem, terms: list[Candidate], cand: Candidate | None = None) -> np.ndarray:
+    """The block means the model of ``terms`` (with ``cand``, fitted) predicts, without ``cand``'s own part:
+    what an output stage in ``cand`` compresses (the baseline and every other term)."""
+    model = terms + ([cand] if cand is not None else [])
+    f = problem.fit(model, with_cv=False)
+    pred = problem.design(model) @ f.coef
+    if cand is not None and cand.cols.shape[1]:
+        pred = pred - cand.cols @ f.coef[problem.columns_of(model, cand)]
+    for c in problem.fixed + terms:
+        if c.offset is not None:
+            pred = pred + c.offset
+    return pred
+
+
+def _linearised_best(problem: Problem, terms: list[Candidate], proj: Projector, eff: Effect, form: Form,
+                     start: Candidate | None) -> Candidate | None:
+    """The best of one form of an effect that acts on the whole output (saturation): its columns are
+    computed about the predicted output of the model with it, by fixed-point rounds (the compression is
+    fitted about the prediction without it, the model refitted with it, the prediction taken again):
+    the baseline a compression distorts, and the other terms, are what the output stage compresses."""
+    held = problem.about
+    try:
+        problem.about = predicted_output(problem, terms)
+        c = best_of_form(problem, proj, eff, form, start)
+        for _ in range(LINEARISE_ROUNDS):
+            if c is None:
+                break
+            about = predicted_output(problem, terms, c)
+            moved = float(np.max(np.abs(about - problem.about)))
+            problem.about = about
+            c = best_of_form(problem, proj, eff, form, start)
+            if moved < 0.01 * problem.data.white_sigma_mv:
+                break
+        return c
+    finally:
+        problem.about = held
 
 
 def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
@@ -168,9 +221,10 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
         return problem.score(proj, shaped(x))
 
     if len(names) == 1:
+        # to 10⁻⁵ in log shape: a clip level of 1 V is then placed within 0.01 mV, below a block mean's noise
         res = optimize.minimize_scalar(lambda v: cost([v]), bounds=(max(x0[0] - 0.7, lo[0]), min(x0[0] + 0.7, hi[0])),
                                        method="bounded",
-                                       options={"xatol": 0.01, "maxiter": 25})
+                                       options={"xatol": 1e-5, "maxiter": 40})
         x = [res.x]
     else:
         res = optimize.minimize(cost, x0, method="Nelder-Mead",
@@ -246,6 +300,17 @@ def shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Can
     form = eff.form(cand.form)
     dof = max(problem.data.n_blocks - problem.n_params(terms_without + [cand]), 1)
     s2 = fit.rss / dof
+    held = problem.about
+    problem.about = cand.about
+    try:
+        return _shape_uncertainty(problem, cand, terms_without, form, s2)
+    finally:
+        problem.about = held
+
+
+def _shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Candidate], form: Form,
+                       s2: float) -> dict[str, float]:
+    out = {}
     for name in form.shapes:
         val = cand.shape[name]
         h = 0.05
