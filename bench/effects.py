@@ -43,6 +43,7 @@ class Param:
     unit: str
     default: float
     linear: bool = True  # linear amplitude (fitted by least squares) or shape (searched, then refined)
+    nonnegative: bool = False  # a linear amplitude its physics keeps ≥ 0 (an output stage compresses, never expands)
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,9 @@ class Effect:
 
     def defaults(self) -> dict[str, float]:
         return {p.name: p.default for p in self.params}
+
+    def nonnegative(self, name: str) -> bool:
+        return any(p.name == name and p.nonnegative for p in self.params)
 
     def unit(self, name: str) -> str:
         return next((p.unit for p in self.params if p.name == name), "1")
@@ -576,7 +580,8 @@ EFFECTS: dict[str, Effect] = {
         Effect("saturation", "The output amplifier compresses the signal as it approaches its rails.",
                (Param("rail_mv", "mV", 1500.0, False), Param("sharpness", "1", 6.0, False),
                 Param("rail_high_mv", "mV", 5000.0, False), Param("rail_low_mv", "mV", 0.0, False),
-                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0), Param("knee_cubic_mv", "mV", 0.0),
+                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0, nonnegative=True),
+                Param("knee_cubic_mv", "mV", 0.0, nonnegative=True),
                 Param("knee_tc_per_10c", "mV/(10 °C)", 0.0)),
                _sat_apply, _sat_cols, "near_full_scale",
                (Form("hard", (), ("rail_mv",), _sat_hard_grid, subsets=False, fixed={"sharpness": HARD_SHARPNESS}),

@@ -29,8 +29,6 @@ matrix = fuzz.matrix
 # and a 1-effect case on the short one (layout: i % 4 effects, procedure (i // 4) % 3)
 # Known failures of the diagnosis, kept visible (strict: a fix makes them fail until they are moved back):
 KNOWN_WRONG = {
-    fuzz.SEED0 + 2: "saturation on an output that drifts in time: the library's compression acts on the baseline's "
-                    "prediction only, not on the drift's, so a step in time mimics the onset of clipping",
     fuzz.SEED0 + 6: "a linear drift within power-ons is taken for a random walk of the noise model (the walk is "
                     "estimated on the wander within power-ons before the drift is modelled)",
 }

@@ -272,10 +272,12 @@ class Problem:
         """BIC of the current model plus ``cand``, without refitting it."""
         return float(self.score_many(proj, [cand])[0])
 
-    def score_many(self, proj: Projector, cands: list[Candidate]) -> np.ndarray:
+    def score_many(self, proj: Projector, cands: list[Candidate], signs: list | None = None) -> np.ndarray:
         """BIC of the current model plus each candidate (same number of amplitudes), in one batch:
         the candidates' whitened columns are projected on the model's orthonormal basis and the
-        residual regressed on what is left (Frisch–Waugh), so nothing is refitted."""
+        residual regressed on what is left (Frisch–Waugh), so nothing is refitted. ``signs``, when
+        given, receives the sign of every candidate's fitted amplitudes (J × m; Frisch–Waugh gives the
+        full fit's coefficients, scaled by positive norms)."""
         J = len(cands)
         q, r = proj.q, proj.r
         R = np.repeat(r[:, None], J, axis=1)
@@ -298,6 +300,8 @@ class Problem:
             G = G + np.eye(m)[None] * 1e-10
             coef = np.linalg.solve(G, b[..., None])[..., 0]
             rss = rss - np.einsum("jm,jm->j", coef, b)
+            if signs is not None:
+                signs.append(np.sign(coef))
         k = np.array([proj.k + c.n_params for c in cands])
         return self.n * np.log(np.maximum(rss, 1e-300) / self.n) + self.cov.logdet(self.walk) + k * np.log(self.n)
 

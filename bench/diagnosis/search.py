@@ -105,7 +105,9 @@ def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, sta
                 by_size.setdefault(c.cols.shape[1], []).append(c)
     best: tuple[float, Candidate] | None = None
     for group in by_size.values():
-        bics = problem.score_many(proj, group)
+        bics = _scores(problem, proj, eff, group)
+        if not np.isfinite(bics).any():
+            continue
         j = int(np.argmin(bics))
         if best is None or bics[j] < best[0]:
             best = (float(bics[j]), group[j])
@@ -117,6 +119,21 @@ def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, sta
     if eff.on_output:
         cand.about = problem.about
     return cand
+
+
+def _scores(problem: Problem, proj: Projector, eff: Effect, group: list[Candidate]) -> np.ndarray:
+    """BIC of the model plus each candidate; a candidate whose amplitude has the sign its physics excludes
+    (a compression fitted as an expansion) is not one of the effect's shapes (infinite). Every subset of
+    the amplitudes is tried, so the best admissible subset is the sign-constrained least squares."""
+    bound = [[eff.nonnegative(p) for p in c.params] for c in group]
+    if not any(any(b) for b in bound):
+        return problem.score_many(proj, group)
+    signs: list = []
+    bics = problem.score_many(proj, group, signs)
+    if signs:
+        bad = np.any((signs[0] < 0) & np.asarray(bound, dtype=bool), axis=1)
+        bics = np.where(bad, np.inf, bics)
+    return bics
 
 
 def best_candidate(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
@@ -218,7 +235,7 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
         return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
 
     def cost(x) -> float:
-        return problem.score(proj, shaped(x))
+        return float(_scores(problem, proj, eff, [shaped(x)])[0])
 
     if len(names) == 1:
         # to 10⁻⁵ in log shape: a clip level of 1 V is then placed within 0.01 mV, below a block mean's noise
