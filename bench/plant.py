@@ -454,6 +454,7 @@ class PlantChannel:
         self.t0 = float(start_t)
         self.network = ThermalNetwork(cfg.network, self.parts.get("sense_lag"), start_c, start_t, grid_s,
                                       self.parts.get("hysteresis"))
+        self.network_grid_s = float(grid_s)
         rng_flicker, rng_walk = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(2))
         self.flicker = flicker_bank(self.parts["flicker"], rng_flicker) if "flicker" in self.parts else None
         rw = self.parts.get("random_walk")
@@ -462,6 +463,13 @@ class PlantChannel:
     def temperatures(self, times: np.ndarray) -> PlantOutput:
         s = self.network.at(times)
         return PlantOutput(die_c=s[:, 1], sense_c=s[:, 2], package_c=s[:, 0], hysteresis=s[:, 3])
+
+    def die_rate(self, times: np.ndarray) -> np.ndarray:
+        """dT/dt of the die (°C/s) at ``times``: the slope of its temperature over the network's last grid
+        step (the die temperature is linear between grid points)."""
+        dt = self.network_grid_s
+        t = np.asarray(times, dtype=float)
+        return (self.network.at(t)[:, 1] - self.network.at(t - dt)[:, 1]) / dt
 
     def extra_mv(self, times: np.ndarray, temps: PlantOutput, omega: np.ndarray, k_omega: np.ndarray,
                  since_power_s: np.ndarray, table_deg: np.ndarray | None) -> np.ndarray:

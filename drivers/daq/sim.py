@@ -113,6 +113,7 @@ class DutModel:
         """Output of a plant-modelled DUT: the paper's model at the sense element's temperature, the
         plant's parts, white noise, then the output stage (the ADC quantises and clips after)."""
         since = times - ch.power_on_t
+        dtdt = ch.plant.die_rate(times)  # the plant's die, whose temperature is recorded (not the simple thermal model's)
         ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=temps.die_c, since_power_s=since,
                           sense_temp_c=temps.sense_c, dtemp_dt_c_per_s=dtdt, heating_branch=branch)
         k_omega = scale_factor(ch.params.d, omega, temps.sense_c) * omega
