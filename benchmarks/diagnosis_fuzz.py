@@ -28,6 +28,7 @@ Usage: python benchmarks/diagnosis_fuzz.py [--n N] [--workers N] [--only-seed S 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import json
 import math
@@ -93,10 +94,13 @@ class FuzzCase(matrix.Case):
     """A matrix case with library effects (``gyro.effects``) on top of the plant parts."""
 
     effects: dict = field(default_factory=dict)
+    clipped: bool = False  # settled samples reach the ADC's span: the bench itself clips the output
 
     @property
     def truth(self) -> frozenset[str]:
-        return truth_of(list(self.parts)) | frozenset(self.effects)
+        """The drawn effects' names, and saturation when the recording is clipped by the ADC (an expanding
+        scale factor can drive a 40 mV/(°/s) DUT past its 0…5000 mV span at 60 °/s: that clip is in the data)."""
+        return truth_of(list(self.parts)) | frozenset(self.effects) | (frozenset({"saturation"}) if self.clipped else frozenset())
 
     def sim_config(self) -> dict:
         cfg = super().sim_config()
@@ -482,6 +486,8 @@ def make_case(seed: int) -> Made:
             rec = matrix.recording(case)
             r2 = paper_r2(rec)
             if r2 > R2_TARGET:
+                if adc_clipped(rec):
+                    case = dataclasses.replace(case, clipped=True)
                 return Made(case, rec, null, drawn, r2, attempt + 1, time.perf_counter() - t0)
             # scale every magnitude down so that the effects' residual variance fits under the target
             null_res = 1.0 - paper_r2(null)
@@ -494,6 +500,18 @@ def make_case(seed: int) -> Made:
             if any(e.size[0] < e.floor for e in drawn):
                 break  # the R² leaves no room for this draw on this design: draw again
     raise RuntimeError(f"seed {seed}: no draw within the floor and the R² target in {MAX_ATTEMPTS} attempts")
+
+
+def adc_clipped(rec) -> bool:
+    """Whether a settled sample of the recording sits at either end of the ADC's span."""
+    from bench.physics import AdcSpec
+
+    adc = AdcSpec()
+    r = rec.for_dut(rec.duts()[0])
+    v = r["gyro_mv"]
+    settled = r["in_dwell"] > 0.5 if "in_dwell" in r.columns else np.ones(len(v), dtype=bool)
+    v = v[settled]
+    return bool(len(v) and (v.min() <= 0.5 * adc.lsb_mv or v.max() >= adc.full_scale_mv - 0.5 * adc.lsb_mv))
 
 
 def _raise_to_floor(lay: Layout, design: Design, drawn: list[Drawn], null, floor: float) -> bool:

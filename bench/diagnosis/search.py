@@ -234,8 +234,11 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
     def shaped(x) -> Candidate:
         return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
 
+    worst = problem.score(proj, cand) + 1e6  # a shape whose amplitudes leave the physics: worse than any in it
+
     def cost(x) -> float:
-        return float(_scores(problem, proj, eff, [shaped(x)])[0])
+        b = float(_scores(problem, proj, eff, [shaped(x)])[0])
+        return b if np.isfinite(b) else worst
 
     if len(names) == 1:
         # to 10⁻⁵ in log shape: a clip level of 1 V is then placed within 0.01 mV, below a block mean's noise
