@@ -394,3 +394,77 @@ def test_a_white_dut_quieter_than_the_adc_step_is_no_mismatch(noise_mv):
     rec = synthesize(plan, sim_config_from_dict({"seed": 3, "gyro": {"noise_mv": noise_mv}}))
     res = diagnose_recording(rec)["json"]
     assert not res["mismatch"], (res["findings"], res["unexplained"])
+
+
+def test_saturation_compresses_the_whole_predicted_output_not_the_baseline_alone():
+    """An output stage clips what the model predicts there (the baseline and every other term): a
+    drift that takes the output past the rail is clipped, one that takes it back inside is not."""
+    from types import SimpleNamespace
+
+    from bench.effects import EFFECTS
+
+    g = SimpleNamespace(v0_mv=2500.0, d=np.zeros((3, 3)), noise_mv=2.0)
+    pred = 2500.0 + np.array([980.0, 1030.0, -1300.0, 0.0])
+    ctx = SimpleNamespace(prediction_mv=pred, white_sigma_mv=2.0)
+    col = EFFECTS["saturation"].columns(ctx, {"rail_mv": 1000.0, "sharpness": 100.0}, g)["_compression"]
+    assert col == pytest.approx([0.0, -30.0, 300.0, 0.0])
+
+
+def _medium_problem(expansion_mv: float):
+    """A short plant campaign with a cubic change of the output beyond 1000 mV from V0 (an expansion when
+    positive), and its diagnosis problem at the fitted baseline."""
+    from bench.diagnosis.data import prepare
+    from bench.diagnosis.problem import Problem, gyro_from_baseline
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+
+    plan = compile_procedure(load_yaml(MEDIUM, "medium.yaml"))
+    rec = recording("", {}, 3, plan=plan)
+    x = rec["gyro_mv"] - 2500.0
+    e = np.maximum(np.abs(x) - 1000.0, 0.0) / 100.0
+    rec.columns["gyro_mv"] = rec["gyro_mv"] + np.sign(x) * expansion_mv * e**3
+    data = prepare(rec)
+    problem = Problem.build(data)
+    problem.gyro = gyro_from_baseline(problem.fit([], with_cv=False).coef, data.white_sigma_mv)
+    return problem
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("expansion_mv", [0.1, -0.1])
+def test_the_knee_compression_is_never_fitted_as_an_expansion(expansion_mv):
+    """The knee form's quadratic and cubic amplitudes are non-negative (an output stage compresses):
+    an expansion beyond a knee (a pick-off gap's Ω⁵) gets no knee candidate with a negative amplitude,
+    while the same compression is found with its amplitude."""
+    from bench.diagnosis.search import form_candidates
+
+    problem = _medium_problem(expansion_mv)
+    knees = [c for c in form_candidates(problem, "saturation", []) if c.form.startswith("knee")]
+    for c in knees:
+        f = problem.fit([c], with_cv=False)
+        amp = dict(zip(c.params, f.coef[problem.columns_of([c], c)]))
+        assert all(amp[a] >= 0 for a in ("knee_quadratic_mv", "knee_cubic_mv") if a in amp), amp
+    if expansion_mv < 0:  # a compression: the knee form takes it with a positive cubic amplitude
+        assert knees and "knee_cubic_mv" in knees[0].params
+
+
+def test_a_library_effect_on_a_plant_dut_follows_the_recorded_temperature_rate():
+    """temperature_rate_bias on a plant DUT is proportional to the rate of change of the die temperature
+    the recording holds (the plant's die), not to another thermal model's."""
+    from bench.procedure import compile_procedure
+    from bench.schema import load_yaml
+
+    plan = compile_procedure(load_yaml(MEDIUM, "medium.yaml"))
+    coeff = 5.0  # mV per °C/min
+    cfg = {"seed": 3, "gyro": {"noise_mv": 0.0, "plant": {"enabled": True},
+                               "effects": {"temperature_rate_bias": {"coeff_mv_per_c_per_min": coeff}}}}
+    with_trb = synthesize(plan, sim_config_from_dict(cfg))
+    cfg["gyro"].pop("effects")
+    null = synthesize(plan, sim_config_from_dict(cfg))
+    diff = with_trb["gyro_mv"] - null["gyro_mv"]
+    t, temp = null["time_s"], null["gyro_temp_c"]
+    rate = np.gradient(temp, t) * 60.0  # °C/min of the recorded (noisy) temperature
+    ok = np.abs(np.diff(t, prepend=t[0])) < 1.0
+    k = np.ones(301) / 301  # 30 s of samples: the sensor's noise averaged out of the slope
+    smooth = np.convolve(rate * ok, k, "same")
+    a = float(np.sum(diff * smooth) / np.sum(smooth * smooth))
+    assert a == pytest.approx(coeff, rel=0.1)

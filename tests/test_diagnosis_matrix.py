@@ -84,8 +84,9 @@ def test_readme_section_is_replaced_not_duplicated(tmp_path):
                                   "hysteresis / paper-2014-separating", "random_walk / paper-2014",
                                   "output_stage / paper-2014-separating", "mount_slip sf / paper-2014",
                                   pytest.param("output_stage + pickoff_gap / paper-2014", marks=pytest.mark.xfail(
-                                      strict=True, reason="the soft compression absorbs the pick-off gap's Ω⁵ term: the "
-                                      "rival that qualified alone is not reported once absorbed (issue 19, open)"))])
+                                      strict=True, reason="the knee form's cubic is only the leading term of the plant's tanh "
+                                      "compression; the next (+d⁵) is an expansion like the gap's Ω⁵, so rate_high_order "
+                                      "is supported (ΔBIC −231) but improves the held-out prediction by 1 % (issue 19, open)"))])
 def test_diagnosis_is_right_on_plant_cases(name):
     """What the diagnosis gets right today on the plant; the matrix holds the rest of the goal."""
     case = next(c for c in matrix.cases() if c.name == name)
