@@ -14,6 +14,9 @@ only), library effects apply on top of it. Designs: three procedures (the paper'
 one, and `procedures/paper-2014-short.yaml`: a shortened paper campaign with a quarter of the
 data and the temperature still moving in-sweep), 10 or 25 Hz, DUTs of 8, 24 or 40 mV/(°/s).
 
+A recording whose settled samples reach the ADC's span (0 or 5000 mV: an expanding scale factor on a
+40 mV/(°/s) DUT at 60 °/s) is clipped by the bench itself: its truth holds ``saturation`` too.
+
 Scoring is the matrix's (`benchmarks/diagnosis_matrix.py`, ``score``): right when the named set
 equals the truth, or a reported confounded set holds the truth and nothing outside it is named;
 a null is right only with no finding. The truth of a plant part is ``bench.plant.truth_of``, that
