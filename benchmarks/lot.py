@@ -9,7 +9,7 @@
    (CPU time per recording does not depend on what else the machine runs; wall time does).
 2. One full paper campaign (a dry run, or the run store given with ``--campaign RUN``) exported
    as CSV.gz and as Parquet: size on disk, and the time to read each back into a checked
-   recording (``bench.recording.read_csv`` and ``bench.lot.parquet.read_parquet``).
+   recording (``bench.data.recording.read_csv`` and ``bench.lot.parquet.read_parquet``).
 
     python benchmarks/lot.py [--runs N] [--campaign RUN]
 
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # noqa: E402
+sys.path.insert(0, str(ROOT))
 
 TINY = """procedure: lot-bench
 description: short run for the lot benchmark (one DUT, 3 temperatures, 6 rates, 3-s dwells)
@@ -110,9 +110,9 @@ def campaign_formats(run: Path, tmp: Path) -> dict:
     """One campaign's recording as CSV.gz and as Parquet: bytes, write and read time."""
     import pyarrow.parquet  # noqa: F401  (imported before the clock starts, as the CSV reader's modules are)
 
+    from bench.data.recording import read_csv, recording_from_store, write_csv
+    from bench.data.store import RunStore
     from bench.lot.parquet import read_parquet, write_parquet
-    from bench.recording import read_csv, recording_from_store, write_csv
-    from bench.store import RunStore
 
     store = RunStore.open(run, readonly=True, complete=True)
     try:

@@ -36,24 +36,24 @@ def k_error_ppm(run: Path) -> tuple[float, float, float]:
     """(realised RMS error in ppm, the same in standard errors, the fit's predicted RMS error in ppm)."""
     from bench.analysis import models as M
     from bench.analysis.pipeline import analyse
-    from bench.physics import PAPER_LIKE_D, scale_factor
+    from bench.physics.model import PAPER_LIKE_D, scale_factor
 
     r = analyse(run)
     d, _se, cov = M.d_matrix(r.combined)
-    T, O = np.meshgrid(np.linspace(-20, 50, 15), np.concatenate([np.linspace(-48, -3, 16), np.linspace(3, 48, 16)]))
-    k_fit = scale_factor(d, O.ravel(), T.ravel())
-    k_true = scale_factor(PAPER_LIKE_D, O.ravel(), T.ravel())
+    T, Om = np.meshgrid(np.linspace(-20, 50, 15), np.concatenate([np.linspace(-48, -3, 16), np.linspace(3, 48, 16)]))
+    k_fit = scale_factor(d, Om.ravel(), T.ravel())
+    k_true = scale_factor(PAPER_LIKE_D, Om.ravel(), T.ravel())
     rel = (k_fit - k_true) / k_true
     # standard error of k at each grid point from the d covariance
-    J = np.stack([O.ravel() ** i * T.ravel() ** j for i in range(3) for j in range(3)], axis=1)
+    J = np.stack([Om.ravel() ** i * T.ravel() ** j for i in range(3) for j in range(3)], axis=1)
     se = np.sqrt(np.einsum("ij,jk,ik->i", J, cov, J))
     return (float(np.sqrt(np.mean(rel**2)) * 1e6), float(np.sqrt(np.mean(((k_fit - k_true) / se) ** 2))),
             float(np.sqrt(np.mean((se / k_true) ** 2)) * 1e6))
 
 
 def soak_and_drift(run: Path) -> tuple[list[float], list[float]]:
-    from bench.recording import recording_from_store
-    from bench.store import RunStore
+    from bench.data.recording import recording_from_store
+    from bench.data.store import RunStore
 
     store = RunStore.open(run)
     try:
@@ -125,7 +125,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for (m, k), r in summary.items():
         soaks = f"{min(r['soak_min']):.0f}–{max(r['soak_min']):.0f}" if r["soak_min"] else "60 (fixed)"
-        print(f"| {m} ({MOUNTS[m]:.0f} s) | {k} | {r['hours']:.2f} | {r['estimate_h']:.2f} | {r['k_se_ppm']:.1f} | {r['k_err_ppm']:.1f} | "
+        print(f"| {m} ({MOUNTS[m]:.0f} s) | {k} | {r['hours']:.2f} | {r['estimate_h']:.2f} | "
+              f"{r['k_se_ppm']:.1f} | {r['k_err_ppm']:.1f} | "
               f"{r['k_err_z']:.2f} | {r['lag_k_err_ppm']:.1f} | {soaks} | {r['max_drift_c']:.3f} |")
     for m in MOUNTS:
         f, a = summary[(m, "fixed")], summary[(m, "adaptive")]

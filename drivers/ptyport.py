@@ -6,14 +6,14 @@ would open ``/dev/ttyUSB0``.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import select
 import termios
 import threading
 import tty
-from typing import Callable
-
+from collections.abc import Callable
 
 _DOUBLES = itertools.count(1)
 
@@ -38,7 +38,6 @@ class PtyEndpoint:
         self._on_bytes = on_bytes
         self._stop = threading.Event()
         self._write_lock = threading.Lock()
-        self.overflowed_bytes = 0
         self.silent = False  # fault: the instrument neither reads nor answers
         self._thread = threading.Thread(target=self._run, name=f"pty-{name}", daemon=True)
         self._thread.start()
@@ -74,7 +73,6 @@ class PtyEndpoint:
                 if not ready:
                     stalled += 1
                     if stalled > 20:  # nobody has read for 2 s: drop, as a real UART would overflow
-                        self.overflowed_bytes += len(view)
                         return
                     continue
                 stalled = 0
@@ -90,10 +88,8 @@ class PtyEndpoint:
         self._stop.set()
         self._thread.join(timeout=1.0)
         for fd in (self.master, self._slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
 
 class PtyBridge:
@@ -133,7 +129,5 @@ class PtyBridge:
         self._thread.join(timeout=1.0)
         for pair in self._pairs:
             for fd in pair:
-                try:
+                with contextlib.suppress(OSError):
                     os.close(fd)
-                except OSError:
-                    pass

@@ -15,14 +15,12 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from bench.analysis import models as M
 from bench.analysis.pipeline import AnalysisResult, check_fits
-from bench.errors import InputError, Place
-from bench.outputs import atomic_write_text
+from bench.core.errors import InputError, Place
 
 NEWTON_ITERATIONS = 8  # cubic terms are ~1e-3 of the linear one: 3–4 steps reach double precision
 MODEL_FORM = "V = B0 + B1*T + B2*T^2 + W*[1 W W^2]*D*[1 T T^2]^T"
@@ -67,7 +65,10 @@ def dead_scale_factor(d: np.ndarray, cov: np.ndarray, temps: list[float]) -> str
 
 
 def firmware_refusal(r: AnalysisResult) -> str | None:
-    """Why the input gives no firmware model (no combined fit, or a scale factor indistinguishable from zero), or None."""
+    """Why the input gives no firmware model, or None.
+
+    No combined fit, or a scale factor indistinguishable from zero.
+    """
     if r.combined is None:
         return "no combined k(Ω,T) fit"
     try:
@@ -172,7 +173,7 @@ static inline {ctype} sf_rate_dps{suffix}({ctype} v_mv, {ctype} temp_c)
     }}
     return w;
 }}
-"""
+"""  # noqa: E501  the generated C, as the firmware header has it
 
 
 def c_header_text(r: AnalysisResult) -> str:
@@ -226,7 +227,7 @@ static const float GYRO_SF_D_F[3][3] = {{
 static const float GYRO_BIAS_MV_F[3] = {{{", ".join(_c_float(v) for v in m.bias)}}};
 {_inversion("", "double", "1e-12", "fabs")}{_inversion("_f", "float", "1e-6f", "fabsf")}
 #endif /* GYRO_SCALE_FACTOR_H */
-"""
+"""  # noqa: E501  the generated header, as written
 
 
 def coefficients_json_text(r: AnalysisResult) -> str:
@@ -248,8 +249,3 @@ def coefficients_json_text(r: AnalysisResult) -> str:
     if not all(math.isfinite(x) for x in [*m.d.ravel(), *m.bias]):
         raise InputError(Place(r.source), "d", "a non-finite coefficient", "finite coefficients", "refusing to write")
     return json.dumps(out, indent=2, ensure_ascii=False, allow_nan=False)
-
-
-def write_c_header(r: AnalysisResult, path: Path) -> None:
-    """Write the firmware header (atomically); refused (never written) as ``c_header_text``."""
-    atomic_write_text(path, c_header_text(r))

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,23 +11,25 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from bench.analysis import models as M  # noqa: E402
-from bench.analysis.numbers import fmt, fmt_unc, pm  # noqa: E402
-from bench.analysis.pipeline import AnalysisResult  # noqa: E402
-from bench.errors import InputError, Place  # noqa: E402
-from bench.outputs import atomic_write_bytes, atomic_write_text, written_by_us  # noqa: E402
-from reports import md_cell, md_text  # noqa: E402
-from reports.header import c_header_text, c_text, coefficients_json_text, firmware_model, firmware_refusal, write_c_header  # noqa: E402,F401
-
-
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode()
+from bench.analysis import models as M
+from bench.analysis.pipeline import AnalysisResult
+from bench.config.spec import summary_line
+from bench.core.errors import InputError, Place
+from bench.core.markdown import md_cell, md_text
+from bench.core.numbers import fmt, fmt_unc, pm
+from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us
+from bench.diagnosis.summary import markdown as diagnosis_markdown
+from reports.diagnosis import figures as diagnosis_figures
+from reports.diagnosis import html_section, write_diagnosis_report
+from reports.figures import png
+from reports.header import (
+    c_header_text,
+    coefficients_json_text,
+    firmware_refusal,
+)
 
 
 def figures(r: AnalysisResult) -> dict[str, str]:
@@ -52,9 +53,9 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Scale factor vs temperature, per direction")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        figs["k_vs_t"] = _png(fig)
+        figs["k_vs_t"] = png(fig)
     if r.k_points is not None and r.k_of_omega is not None:
-        rate, temp, k, se = r.k_points
+        rate, temp, k, _se = r.k_points
         fig, ax = plt.subplots(figsize=(6.4, 4))
         sc = ax.scatter(rate, k, c=temp if np.ptp(temp) > 0 else None, s=14, cmap="coolwarm", label="per dwell")
         if np.ptp(temp) > 0:
@@ -67,7 +68,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Scale factor vs rate (all temperatures)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        figs["k_vs_omega"] = _png(fig)
+        figs["k_vs_omega"] = png(fig)
     if r.combined is not None and r.dwells and r.kind != "summary":
         tab = M.DwellTable.from_stats([s for s in r.dwells if not any(f.startswith("clipped") for f in s.flags)])
         res = r.combined.residuals
@@ -78,7 +79,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_xlabel("rate (°/s)")
         ax.set_ylabel("chamber setpoint (°C)")
         ax.set_title("Combined-model residuals over (T, Ω)")
-        figs["residual_map"] = _png(fig)
+        figs["residual_map"] = png(fig)
     if r.compensation:
         fig, ax = plt.subplots(figsize=(6.4, 3.6))
         labels = [row["method"] for row in r.compensation]
@@ -93,7 +94,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Compensation methods, leave-one-temperature-out")
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=8)
-        figs["compensation"] = _png(fig)
+        figs["compensation"] = png(fig)
     if r.allan:
         fig, ax = plt.subplots(figsize=(6.4, 4))
         cmap = plt.get_cmap("coolwarm")
@@ -108,7 +109,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_title("Allan deviation of the zero-rate dwell (dotted: ARW line)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7, ncol=2)
-        figs["allan"] = _png(fig)
+        figs["allan"] = png(fig)
     if r.kalman_example:
         ex = r.kalman_example
         raw = np.array(ex["raw_mv"])
@@ -120,7 +121,7 @@ def figures(r: AnalysisResult) -> dict[str, str]:
         ax.set_ylabel("rate output (mV)")
         ax.set_title(f"Signal before/after the Kalman filter (zero-rate dwell, {ex['setpoint_c']:g} °C)")
         ax.legend(fontsize=8)
-        figs["kalman"] = _png(fig)
+        figs["kalman"] = png(fig)
     return figs
 
 
@@ -141,7 +142,7 @@ COEF_HEAD = ("coefficient", "value", "std error", "unit")
 
 def _coef_rows(res) -> list[tuple[str, ...]]:
     """Each coefficient with value and standard error to the same decimal place (numbers.fmt_unc)."""
-    return [(n, *fmt_unc(float(v), float(e)), u) for n, v, e, u in zip(res.names, res.coef, res.se, res.units)]
+    return [(n, *fmt_unc(float(v), float(e)), u) for n, v, e, u in zip(res.names, res.coef, res.se, res.units, strict=True)]
 
 
 def _duration(seconds: float | None) -> str:
@@ -199,8 +200,6 @@ def instruments_section(r: AnalysisResult) -> Section | None:
 
 def acceptance_section(r: AnalysisResult) -> Section:
     """Every measurement with its value, units, limits and outcome, and the DUT's verdict."""
-    from bench.spec import summary_line
-
     if r.spec is None:  # nothing to judge: the measurements alone
         rows = [("measurement", "value", "where / how")] + [
             (m.name, m.value_text(), " ".join(x for x in (m.at, m.note) if x)) for m in r.measurements]
@@ -335,9 +334,6 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
         texts.append(text)
     html_text, md_page = _html(r, figs, secs, firmware is not None), _markdown(r, figs, secs, firmware is not None)
     if diagnosis is not None:
-        from reports.diagnosis import figures as diagnosis_figures, html_section, write_diagnosis_report
-        from bench.diagnosis.summary import markdown as diagnosis_markdown
-
         paths += write_diagnosis_report(diagnosis, outdir)
         dfigs = diagnosis_figures(diagnosis)
         html_text = html_text.replace("</body></html>", "<h1>Mismatch diagnosis</h1>" + html_section(diagnosis, dfigs)
@@ -345,7 +341,7 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
         md_page += "\n# Mismatch diagnosis\n\n" + diagnosis_markdown(diagnosis["json"]) + "".join(
             f"\n![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in dfigs.items())
     texts[0], texts[1] = html_text, md_page
-    for p, text in zip(paths, texts):
+    for p, text in zip(paths, texts, strict=False):
         if text is not None:
             atomic_write_text(p, text)
     if firmware is None:
@@ -386,7 +382,8 @@ def firmware_note(r: AnalysisResult, firmware: bool) -> str:
                 "machine-readable results: fit.json.")
     reason = firmware_refusal(r)
     if r.combined is not None and reason:
-        return f"No firmware export (no scale_factor.h or scale_factor.json written): {reason}. Machine-readable results: fit.json."
+        return (f"No firmware export (no scale_factor.h or scale_factor.json written): {reason}. "
+                "Machine-readable results: fit.json.")
     return ("No firmware export: the combined k(Ω,T) model needs at least 3 temperatures and 3 rates in each "
             "direction, so no scale_factor.h or scale_factor.json was written. Machine-readable results: fit.json.")
 
@@ -415,7 +412,7 @@ def _html_table(sec: Section) -> list[str]:
 
     first = body[0] if body else head
     out = [f"<div class='scroll'><table{' class=kv' if sec.kind == 'kv' else ''}><thead><tr>"
-           + "".join(f"<th class='{cls(j, c)}'>{esc(h)}</th>" for j, (h, c) in enumerate(zip(head, first)))
+           + "".join(f"<th class='{cls(j, c)}'>{esc(h)}</th>" for j, (h, c) in enumerate(zip(head, first, strict=False)))
            + "</tr></thead><tbody>"]
     for row in body:
         cells = []

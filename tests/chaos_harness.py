@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bench.store import RunStore
+from bench.data.store import RunStore
 from tests.conftest import bench_cmd, store_query, stored_dwell_digests
 
 # scheduled faults, one of each kind that random transients do not cover, as fractions of the
@@ -59,8 +59,10 @@ class ChaosReport:
         kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.faults_injected.items()))
         return [
             f"status {self.status}; {self.segments} segments; {self.kills} kill -9; {self.aborts} aborts (interlocks)",
-            f"faults injected: {sum(self.faults_injected.values())} ({kinds}); fault events logged: {self.fault_events}",
-            f"dwells: {self.dwells} of {self.dwells_expected}, each exactly once; redone or re-measured: {self.dwells_redone}",
+            (f"faults injected: {sum(self.faults_injected.values())} ({kinds}); "
+             f"fault events logged: {self.fault_events}"),
+            (f"dwells: {self.dwells} of {self.dwells_expected}, each exactly once; "
+             f"redone or re-measured: {self.dwells_redone}"),
             f"samples of completed dwells lost from the store: {self.samples_lost_from_store}; frames lost on the wire "
             f"(counted per dwell, never filled): {self.frames_lost_on_the_wire}",
             f"unsafe states after an abort: {len(self.unsafe_after_abort)}",
@@ -139,7 +141,7 @@ def run_chaos(tmp: Path, procedure: str, *, seed: int = 5, fault_rate: float = 3
 
 
 def _report(run: Path, proc: Path, cfg: Path, tmp: Path, status, kills, aborts, segments, compare, seed, wall) -> ChaosReport:
-    from bench.procedure import load_procedure
+    from bench.config.procedure import load_procedure
 
     plan = load_procedure(proc)
     store = RunStore.open(run)

@@ -7,6 +7,7 @@ in-code procedure cases of test_procedures.py this is the corpus the reliability
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import json
 import math
@@ -15,16 +16,15 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import yaml
-
 import pytest
+import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.errors import InputError
-from bench.procedure import compile_procedure
-from bench.recording import read_csv
-from bench.schema import load_yaml
+from bench.config.procedure import compile_procedure
+from bench.core.errors import InputError
+from bench.core.schema import load_yaml
+from bench.data.recording import read_csv
 from tests.conftest import ROOT, bench_cmd, store_query
 from tests.test_procedures import BAD_PROCEDURES
 
@@ -91,7 +91,7 @@ def test_the_corpus_is_at_least_forty_inputs():
                                                "store_not_a_run"}
 
 
-def _cli(args: list[str], capsys) -> tuple[int, str]:
+def call_cli(args: list[str], capsys) -> tuple[int, str]:
     """The command line in-process (the same main() as the `bench` script, without an interpreter start)."""
     from bench.cli import console, main
 
@@ -109,7 +109,7 @@ def _cli(args: list[str], capsys) -> tuple[int, str]:
 @pytest.mark.slow
 def test_corpus_file_is_refused_with_the_place_exit_2_and_nothing_written(path, tmp_path, capsys):
     for args, outputs in commands(path, tmp_path):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc == 2, (args, err)
         assert path.name in err.replace("\n", ""), (args, err)
         assert "allowed" in err, err
@@ -131,14 +131,14 @@ def test_huge_inputs_are_refused_before_they_are_read(tmp_path, kind, capsys):
         with open(f, "wb") as fh:  # a sparse file: its size is what is checked, not its bytes
             fh.truncate(3_000_000_000)
         args = ["fit", str(f)]
-    rc, err = _cli(args, capsys)
+    rc, err = call_cli(args, capsys)
     assert rc == 2, err
     assert "at most" in err and f.name in err
 
 
 def test_a_gzip_bomb_is_refused_without_expanding_it(tmp_path, monkeypatch):
     """The decompressed size is bounded while reading (the limit is lowered here to keep the test small)."""
-    import bench.recording as R
+    import bench.data.recording as R
 
     monkeypatch.setattr(R, "MAX_BYTES", 1_000_000)
     f = tmp_path / "bomb.csv.gz"
@@ -183,10 +183,8 @@ yaml_text = st.one_of(
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(yaml_text)
 def test_procedure_loader_never_crashes(text):
-    try:
+    with contextlib.suppress(InputError):
         compile_procedure(load_yaml(text, "h.yaml"))
-    except InputError:
-        pass
 
 
 csv_cell = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6),
@@ -206,10 +204,8 @@ def test_recording_reader_never_crashes(tmp_path, text, gz):
     f = tmp_path / ("h.csv.gz" if gz else "h.csv")
     data = text.encode("utf-8", "surrogatepass") if not gz else gzip.compress(text.encode("utf-8", "surrogatepass"))
     f.write_bytes(data)
-    try:
+    with contextlib.suppress(InputError):
         read_csv(f)
-    except InputError:
-        pass
 
 
 # --- numeric command-line options: every number has a range, named with the option (exit 2) ----------
@@ -232,7 +228,7 @@ NUMERIC_CASES = [
 def test_numeric_option_out_of_range_exits_2_naming_option_and_range(base, option, value, tmp_path, capsys):
     args = base + (["--runs", str(tmp_path / "runs")] if base[0] == "run" else []) + [f"{option}={value}"]
     with pytest.raises(SystemExit) as exc:
-        _cli(args, capsys)
+        call_cli(args, capsys)
     err = capsys.readouterr().err.replace("\n", " ")
     assert exc.value.code == 2, err
     assert option in err and "allowed" in err and re.search(r"in \[[-0-9.e+]+, [-0-9.e+]+\]", err), err
@@ -276,7 +272,7 @@ def _every_store_command_refuses(run: Path, tmp_path: Path, capsys, *must_say: s
     """Every command that reads a store exits 2 naming the rule, says ``must_say``, writes nothing, leaves the store."""
     before = _snapshot(run)
     for args, outputs in _store_commands(run, tmp_path):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         flat = err.replace("\n", "")
         assert rc == 2, (args, err)
         assert "Traceback" not in flat and "allowed" in flat, (args, err)
@@ -322,7 +318,7 @@ def test_a_store_with_inconsistent_rows_is_refused_by_every_command_naming_the_c
     (tmp_path / "o").mkdir()
     _every_store_command_refuses(run, tmp_path, capsys, "run.sqlite", *must_say)
     if case == "procedure_damaged":  # the store is blamed, not the intact procedure file it was run from
-        rc, err = _cli(["fit", str(run)], capsys)
+        rc, err = call_cli(["fit", str(run)], capsys)
         assert rc == 2 and "tiny.yaml" not in err.replace("\n", "")
 
 
@@ -334,8 +330,8 @@ def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path
     """
     import numpy as np
 
-    import bench.store as S
-    from bench.store import DwellRecord, RunStore
+    import bench.data.store as S
+    from bench.data.store import DwellRecord, RunStore
 
     now = [1000.0]
     monkeypatch.setattr(S, "_wall", lambda: now[0])
@@ -379,7 +375,7 @@ def test_a_randomly_damaged_store_is_read_or_refused_never_a_crash(tiny_store, t
     (run / "run.sqlite").write_bytes(bytes(data[: max(cut, 1)] if cut < len(data) // 2 else data))
     before = _snapshot(run)
     for args in (["status", str(run), "--json"], ["fit", str(run)]):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc in (0, 2), (args, err)
         assert _snapshot(run) == before
 
@@ -406,7 +402,7 @@ def test_replace_refuses_a_directory_that_is_not_a_run_store(tmp_path, capsys):
     (docs / "thesis.txt").write_text("years of work")
     (runs / "afile").write_text("not a directory")
     for name in ("Documents", "afile"):
-        rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", name, "--replace"], capsys)
+        rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", name, "--replace"], capsys)
         assert rc == 2 and "--replace" in err and name in err and "allowed" in err, err
     assert (docs / "thesis.txt").read_text() == "years of work" and (runs / "afile").read_text() == "not a directory"
 
@@ -415,13 +411,13 @@ def test_replace_refuses_a_run_store_holding_a_users_file_and_replaces_a_plain_o
     runs = tmp_path / "runs"
     shutil.copytree(tiny_store, runs / "mine")
     (runs / "mine" / "notes.txt").write_text("my notes")
-    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
     assert rc == 2 and "notes.txt" in err, err
     assert (runs / "mine" / "notes.txt").exists() and (runs / "mine" / "run.sqlite").exists()
     (runs / "mine" / "notes.txt").unlink()
-    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
     assert rc == 0, err
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     store = RunStore.open(runs / "mine", readonly=True)
     try:
@@ -435,7 +431,7 @@ def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, ti
     shutil.copytree(tiny_store, run)
     before = _snapshot(run)
     rec = tmp_path / "rec.csv"
-    assert _cli(["export", str(run), "--csv", str(rec)], capsys)[0] == 0
+    assert call_cli(["export", str(run), "--csv", str(rec)], capsys)[0] == 0
     rec_bytes = rec.read_bytes()
     cases = [["export", str(run), "--csv", str(run / "run.sqlite")], ["export", str(run), "--csv", str(run / "x.csv")],
              ["export", str(run), "--csv", str(run / "run.sqlite"), "--overwrite"],
@@ -446,50 +442,50 @@ def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, ti
              ["run", str(SMOKE), "--sim", "--runs", str(run), "--name", "nested", "--quiet"],
              ["export", str(run), "--csv", "/dev/null", "--overwrite"]]
     for args in cases:
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc == 2 and "allowed" in err, (args, err)
         assert _snapshot(run) == before and rec.read_bytes() == rec_bytes, args
 
 
 def test_an_output_replaces_only_a_file_this_tool_wrote_unless_overwrite_says_so(tmp_path, tiny_store, capsys):
     rec = tmp_path / "rec.csv"
-    assert _cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
+    assert call_cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
     theirs = tmp_path / "theirs.json"
     theirs.write_text('{"mine": true}')
-    rc, err = _cli(["fit", str(rec), "--json", str(theirs)], capsys)
+    rc, err = call_cli(["fit", str(rec), "--json", str(theirs)], capsys)
     assert rc == 2 and "--overwrite" in err and theirs.read_text() == '{"mine": true}', err
     ours = tmp_path / "fit.json"
-    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0
-    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0  # its own earlier output: replaced
+    assert call_cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0
+    assert call_cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 0  # its own earlier output: replaced
     ours.write_text(ours.read_text() + " ")  # edited by someone since: no longer replaced silently
-    assert _cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 2
-    assert _cli(["fit", str(rec), "--json", str(theirs), "--overwrite"], capsys)[0] == 0
+    assert call_cli(["fit", str(rec), "--json", str(ours)], capsys)[0] == 2
+    assert call_cli(["fit", str(rec), "--json", str(theirs), "--overwrite"], capsys)[0] == 0
     assert json.loads(theirs.read_text())["generator"].startswith("gyrobench")
 
 
 def test_fit_writes_nothing_when_any_of_its_outputs_is_refused(tmp_path, tiny_store, capsys):
     rec = tmp_path / "rec.csv"
-    assert _cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
+    assert call_cli(["export", str(tiny_store), "--csv", str(rec)], capsys)[0] == 0
     header = tmp_path / "sf.h"
     header.write_text("/* someone's header */")
-    rc, err = _cli(["fit", str(rec), "--json", str(tmp_path / "new.json"), "--header", str(header)], capsys)
+    rc, _err = call_cli(["fit", str(rec), "--json", str(tmp_path / "new.json"), "--header", str(header)], capsys)
     assert rc == 2 and not (tmp_path / "new.json").exists() and header.read_text() == "/* someone's header */"
 
 
 # --- runs that never started, and runs killed: never left "running" ------------------------------------
 
 def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
-    from bench.clock import VirtualClock
-    from bench.simconfig import load_sim_config
-    from bench.store import RunStore
-    from drivers.simbench import SimulatedBench
+    from bench.config.simconfig import load_sim_config
+    from bench.core.clock import VirtualClock
+    from bench.data.store import RunStore
+    from bench.sim.simbench import SimulatedBench
 
     sim = SimulatedBench(load_sim_config(None), VirtualClock())
     cfg = sim.bench_config()
     sim.close()  # the instruments are gone: unreachable
     bench = tmp_path / "bench.yaml"
     bench.write_text(yaml.safe_dump(cfg))
-    rc, err = _cli(["run", str(SMOKE), "--bench", str(bench), "--runs", str(tmp_path / "runs"), "--name", "r",
+    rc, err = call_cli(["run", str(SMOKE), "--bench", str(bench), "--runs", str(tmp_path / "runs"), "--name", "r",
                     "--no-guard", "--quiet"], capsys)
     assert rc == 2, err
     run = tmp_path / "runs" / "r"
@@ -500,7 +496,7 @@ def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
             assert "never started" in store.meta("status_message")
         finally:
             store.close()
-    rc, out = _cli(["status", str(run), "--json"], capsys) if run.exists() else (2, "")
+    rc, out = call_cli(["status", str(run), "--json"], capsys) if run.exists() else (2, "")
     assert "running" not in out
 
 
@@ -513,7 +509,7 @@ def test_a_running_store_that_nobody_holds_reads_as_interrupted(tmp_path, tiny_s
     con.execute("UPDATE meta SET value = ? WHERE key = 'status'", (json.dumps("running"),))
     con.commit()
     con.close()
-    rc, out = _cli(["status", str(run), "--json"], capsys)
+    rc, out = call_cli(["status", str(run), "--json"], capsys)
     info = json.loads(out[out.index("{"):])
     assert rc == 0 and info["status"] == "interrupted" and "bench resume" in info["message"], out
 
@@ -540,20 +536,17 @@ def _status_of(run: Path) -> str | None:
 
 
 def test_a_full_disk_is_a_clear_error_and_the_run_never_reads_as_running(small_tmpfs, capsys):
-    rc, err = _cli(["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r", "--quiet"], capsys)
+    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r", "--quiet"], capsys)
     assert rc == 2 and ("full" in err or "space" in err) and "allowed" in err, err
-    rc, out = _cli(["status", str(small_tmpfs / "runs" / "r"), "--json"], capsys)
+    rc, out = call_cli(["status", str(small_tmpfs / "runs" / "r"), "--json"], capsys)
     assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "interrupted", out
 
 
 def test_outputs_on_a_full_disk_leave_no_partial_file(small_tmpfs, tiny_store, capsys):
     filler = small_tmpfs / "filler"
-    with open(filler, "wb") as fh:
-        try:
-            fh.write(b"\0" * 400_000)
-        except OSError:
-            pass
-    rc, err = _cli(["export", str(tiny_store), "--csv", str(small_tmpfs / "r.csv")], capsys)
+    with open(filler, "wb") as fh, contextlib.suppress(OSError):
+        fh.write(b"\0" * 400_000)
+    rc, err = call_cli(["export", str(tiny_store), "--csv", str(small_tmpfs / "r.csv")], capsys)
     assert rc == 2 and "r.csv" in err and "allowed" in err, err
     assert not (small_tmpfs / "r.csv").exists()
     assert [p.name for p in small_tmpfs.iterdir()] == ["filler"]  # no temporary file left either
@@ -564,12 +557,12 @@ def test_a_read_only_mount_is_refused_with_the_path(small_tmpfs, tiny_store, cap
     r = subprocess.run(["mount", "-o", "remount,ro", str(small_tmpfs)], capture_output=True, text=True)
     if r.returncode != 0:
         pytest.skip(f"cannot remount read-only ({r.stderr.strip()})")
-    rc, out = _cli(["status", str(small_tmpfs / "run"), "--json"], capsys)
+    rc, out = call_cli(["status", str(small_tmpfs / "run"), "--json"], capsys)
     assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "completed", out  # reading needs no write
     for args in (["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--quiet"],
                  ["export", str(small_tmpfs / "run"), "--csv", str(small_tmpfs / "r.csv")],
                  ["resume", str(small_tmpfs / "run")]):
-        rc, err = _cli(args, capsys)
+        rc, err = call_cli(args, capsys)
         assert rc in (0, 2) and "Traceback" not in err, (args, err)
         if args[0] != "resume":  # a completed run has nothing to resume
             assert rc == 2 and "allowed" in err, (args, err)
@@ -606,8 +599,8 @@ duration = st.one_of(st.sampled_from(["1 s", "5 min", "168 h", "169 h", "9999999
 @given(range_spec, range_spec, duration, duration, duration)
 @pytest.mark.slow
 def test_any_size_of_procedure_is_compiled_within_the_bounds_or_refused(temps, rates, soak, dwell, stand):
-    from bench.procedure import MAX_STEPS
-    from bench.schema import MAX_CAMPAIGN_S
+    from bench.config.procedure import MAX_STEPS
+    from bench.core.schema import MAX_CAMPAIGN_S
 
     text = yaml.safe_dump({"procedure": "h", "temperatures_c": {"range": temps}, "soak": {"duration": soak},
                            "sweep": {"rates_dps": {"range": rates}, "dwell": dwell}, "after_sweep": {"stand": stand}})
@@ -736,7 +729,7 @@ def test_resume_of_a_completed_run_says_so_and_changes_nothing(tmp_path, tiny_st
     run = tmp_path / "run"
     shutil.copytree(tiny_store, run)
     before = (run / "run.sqlite").read_bytes()
-    rc, err = _cli(["resume", str(run)], capsys)
+    rc, err = call_cli(["resume", str(run)], capsys)
     assert rc == 0 and "already completed" in err, err
     assert (run / "run.sqlite").read_bytes() == before
 
@@ -745,7 +738,7 @@ effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.samp
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.dictionaries(st.sampled_from(sorted(__import__("bench.effects", fromlist=["EFFECTS"]).EFFECTS)),
+@given(st.dictionaries(st.sampled_from(sorted(__import__("bench.physics.effects", fromlist=["EFFECTS"]).EFFECTS)),
                        st.dictionaries(st.sampled_from(["tau_s", "rail_mv", "sharpness", "amplitude_mv", "sigma_mv",
                                                         "asymmetry", "c3", "e4", "b1_mv_per_c"]), effect_param, max_size=3),
                        max_size=3))
@@ -753,8 +746,9 @@ effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.samp
 def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
     import numpy as np
 
-    from bench.physics import GyroContext, gyro_mean_mv, gyro_noise_mv
-    from bench.simconfig import load_sim_config
+    from bench.config.simconfig import load_sim_config
+    from bench.physics.gyro import gyro_mean_mv, gyro_noise_mv
+    from bench.physics.model import GyroContext
 
     f = tmp_path / "s.yaml"
     f.write_text(yaml.safe_dump({"gyro": {"effects": effects}}))
@@ -780,7 +774,7 @@ def test_the_c_header_of_any_accepted_fit_compiles(tmp_path, scale, capsys):
     table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
         f"{t},{r},{scale * (24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r)}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
     header = tmp_path / "sf.h"
-    rc, err = _cli(["fit", str(table), "--header", str(header)], capsys)
+    rc, err = call_cli(["fit", str(table), "--header", str(header)], capsys)
     assert rc == 0, err
     (tmp_path / "use.c").write_text('#include "sf.h"\nint main(void) { return GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')
     r = subprocess.run([cc, "-Wall", "-Werror", "-o", str(tmp_path / "use"), str(tmp_path / "use.c")], capture_output=True,
@@ -805,12 +799,12 @@ def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
         f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
     header = tmp_path / "inj.h"
-    rc, err = _cli(["fit", str(table), "--header", str(header)], capsys)
+    rc, err = call_cli(["fit", str(table), "--header", str(header)], capsys)
     assert rc == 0, err
     text = header.read_text(encoding="ascii")  # pure ASCII whatever the path
     assert "DUT: not identified (summary table)" in text  # a table names no DUT: none is invented
     assert text.count("*/") == text.count("/*") and len([ln for ln in text.splitlines() if "Source:" in ln]) == 1
-    from reports.render import c_text
+    from reports.header import c_text
 
     (tmp_path / "use.c").write_text(f'#include "inj.h"\nstatic const char *src = {c_text(str(table))};\n'
                                     'int main(void) { return src[0] && GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')
@@ -823,14 +817,14 @@ def test_two_outputs_on_one_path_are_refused_naming_both_options(tmp_path, capsy
     table = tmp_path / "t.csv"
     table.write_text("temperature_c,direction,scale_factor\n-20,forward,24.1\n25,forward,24.0\n70,forward,23.8\n")
     same = tmp_path / "same.out"
-    rc, err = _cli(["fit", str(table), "--json", str(same), "--header", str(tmp_path / "." / "same.out")], capsys)
+    rc, err = call_cli(["fit", str(table), "--json", str(same), "--header", str(tmp_path / "." / "same.out")], capsys)
     assert rc == 2 and "--json" in err and "--header" in err, err
     assert not same.exists()
 
 
 def _half_created(run: Path) -> None:
     """The store `bench run` leaves when stopped while creating it: only its version stamps."""
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     RunStore.create(run).close()
 
@@ -858,10 +852,13 @@ def test_a_half_created_store_or_a_bad_commit_marker_is_refused_by_every_command
                                               for r in (-40, -10, 10, 40)], "temperature_c"),
 ], ids=["k_of_t", "k_of_omega", "combined"])
 def test_nearly_identical_temperatures_or_rates_are_refused(tmp_path, header, rows, column, capsys):
-    """Values closer than the physical resolution (0.5 °C, 0.1 °/s) are one value: the fit is refused, nothing written."""
+    """Values closer than the physical resolution (0.5 °C, 0.1 °/s) are one value.
+
+    The fit is refused, nothing written.
+    """
     table = tmp_path / "t.csv"
     table.write_text(header + "\n" + "\n".join(rows) + "\n")
-    rc, err = _cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
+    rc, err = call_cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
     assert rc == 2 and column in err and "apart" in err, err
     assert not (tmp_path / "f.json").exists()
 
@@ -892,10 +889,10 @@ def test_read_only_commands_create_no_file_whatever_the_run_name(name, tiny_stor
     before = _tree(tmp_path)
     for args in (["status", str(runs / name)], ["status", str(runs / name), "--json"], ["fit", str(runs / name)],
                  ["runs", str(runs)]):
-        rc, out = _cli(args, capsys)
+        rc, out = call_cli(args, capsys)
         assert rc == 0 and "Traceback" not in out, (args, out)
         assert _tree(tmp_path) == before, f"{args[0]} created or changed a file"
-    rc, out = _cli(["status", str(runs / name), "--json"], capsys)
+    rc, out = call_cli(["status", str(runs / name), "--json"], capsys)
     assert json.loads(out[out.index("{"):])["status"] == "completed"
 
 
@@ -911,7 +908,7 @@ def test_a_run_directory_whose_name_is_not_utf8_is_read_and_its_outputs_are_utf8
                 ["fit", str(run), "--json", str(out / "f.json")], ["report", str(run), "-o", str(out / "rep")],
                 ["export", str(run), "--csv", str(out / "r.csv"), "--parquet", str(out / "r.parquet")]]
     for args in commands:
-        rc, text = _cli(args, capsys)
+        rc, text = call_cli(args, capsys)
         assert rc == 0 and "Traceback" not in text and "UnicodeEncodeError" not in text, (args, text)
     for f in [out / "f.json", out / "r.csv"] + sorted((out / "rep").glob("*.md")) + sorted((out / "rep").glob("*.html")):
         f.read_bytes().decode("utf-8")  # every text output is UTF-8
@@ -926,7 +923,7 @@ CREATION_ORDER = ("procedure_text", "procedure_file", "procedure_sha256", "bench
 
 def _stopped_creation(run: Path, tiny: Path, keys: int) -> None:
     """The store a full disk leaves after the first ``keys`` meta writes of `bench run` (no status)."""
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     src = RunStore.open(tiny, readonly=True)
     meta = src.all_meta()
@@ -941,7 +938,7 @@ def _stopped_creation(run: Path, tiny: Path, keys: int) -> None:
 def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(keys, tiny_store, tmp_path, capsys):
     """A 160 KB tmpfs filled during `bench run` left a store with its procedure but no status: `status`
     crashed (TypeError), `resume` too (AttributeError), `lot add` added nothing with exit 0, `runs` a blank."""
-    from bench.runsummary import summarize
+    from bench.control.runsummary import summarize
 
     runs = tmp_path / "runs"
     run = runs / "r"
@@ -949,13 +946,13 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
     out = tmp_path / "o"
     out.mkdir()
     before = _snapshot(run)
-    rc, text = _cli(["status", str(run), "--json"], capsys)
+    rc, text = call_cli(["status", str(run), "--json"], capsys)
     info = json.loads(text[text.index("{"):])
     assert rc == 0 and info["status"] == "not_started" and info["stored_status"] is None, text
     assert "bench run" in info["message"]
-    rc, text = _cli(["status", str(run)], capsys)
+    rc, text = call_cli(["status", str(run)], capsys)
     assert rc == 0 and "not_started" in text and "Traceback" not in text, text
-    rc, text = _cli(["runs", str(runs)], capsys)
+    rc, text = call_cli(["runs", str(runs)], capsys)
     assert rc == 0 and "not_started" in text, text
     assert summarize(run).status == "not_started"  # the dashboard's summary
     refusing = [["lot", "add", str(out / "lot.duckdb"), str(run)],
@@ -964,7 +961,7 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
     if keys < 8:  # with everything but its status it resumes, as any not_started run does
         refusing += [["resume", str(run)], ["resume", str(run), "--bench", str(tmp_path / "bench.yaml")]]
     for args in refusing:
-        rc, text = _cli(args, capsys)
+        rc, text = call_cli(args, capsys)
         flat = " ".join(text.split())
         assert rc == 2 and "not_started" in flat and "allowed" in flat and "Traceback" not in flat, (args, text)
         assert _snapshot(run) == before, f"{args[0]} changed the store"

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import yaml
 
-from bench.benchconfig import bench_from_dict
-from bench.clock import VirtualClock
-from bench.engine import Engine
-from bench.instruments import open_instruments
-from bench.procedure import load_procedure
-from bench.simconfig import load_sim_config
-from bench.store import RunStore
-from drivers.simbench import SimulatedBench
+from bench.config.benchconfig import bench_from_dict
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import open_instruments
+from bench.core.clock import VirtualClock
+from bench.data.store import RunStore
+from bench.sim.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd
 
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -81,13 +81,13 @@ def test_smoke_dry_run_end_to_end(tmp_path):
     assert kinds.count("step_start") == len(engine.plan.steps) and "safe_state" in kinds
     assert_safe(state)
     # samples carry the physics: the +30 °/s dwell reads about V0 + 24·30 mV
-    d = [d for d in dwells if d.rate_cmd_dps == 30.0][0]
+    d = next(d for d in dwells if d.rate_cmd_dps == 30.0)
     seq, raw, _ = store.samples(d.step)
     t = d.stream_t0 + seq / d.sample_rate_hz
     sel = t >= d.t_dwell_start
     mv = raw[sel, 0].astype(float) * 5000 / 16383
     temp = (raw[sel, 1].astype(float) * 5000 / 16383 - 500) / 10
-    from bench.physics import PAPER_LIKE_D, scale_factor
+    from bench.physics.model import PAPER_LIKE_D, scale_factor
 
     expected = 2500 + 30 * scale_factor(PAPER_LIKE_D, np.array([30.0]), np.array([temp.mean()]))[0]
     assert mv.mean() == pytest.approx(expected, abs=0.2)  # 200 samples of 2 mV noise: SE ≈ 0.14 mV
@@ -98,7 +98,7 @@ def test_same_seed_same_run_store_sample_for_sample(tmp_path):
     _, a, _, _ = run_smoke(tmp_path, "a", seed=5)
     _, b, _, _ = run_smoke(tmp_path, "b", seed=5)
     _, c, _, _ = run_smoke(tmp_path, "c", seed=6)
-    for da, db, dc in zip(a.dwells(), b.dwells(), c.dwells()):
+    for da, db, dc in zip(a.dwells(), b.dwells(), c.dwells(), strict=True):
         ra, rb, rc = a.samples(da.step)[1], b.samples(db.step)[1], c.samples(dc.step)[1]
         assert np.array_equal(ra, rb)
         assert not np.array_equal(ra, rc)
@@ -256,7 +256,7 @@ def test_bench_run_sim_cli_and_export_csv(tmp_path):
     csv = tmp_path / "rec.csv.gz"
     out = subprocess.run(bench_cmd() + ["export", str(runs / "s"), "--csv", str(csv)], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     rec = read_csv(csv)
     assert list(rec.columns)[:6] == ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
@@ -313,10 +313,10 @@ def test_pause_holds_between_steps_then_resumes(tmp_path):
         orig = engine.monitor
 
         def monitor(check_rate=False):
-            if engine.progress.dwells_done == 2 and ticks["paused"] == 0 and not engine._pause.is_set():
+            if engine.progress.dwells_done == 2 and ticks["paused"] == 0 and not engine.paused:
                 engine.pause()
                 ticks["paused"] = 1
-            elif engine._pause.is_set():
+            elif engine.paused:
                 ticks["paused"] += 1
                 if ticks["paused"] > 10:  # ten monitor ticks on hold, then the operator resumes
                     engine.resume()
@@ -401,7 +401,7 @@ def test_pause_interlock_holds_a_soak_until_the_chamber_answers_then_redoes_the_
     assert len(clear) == 1 and clear[0]["t_bench"] >= 540.0  # held until the chamber came back, not at once
     redo = _events(store, "redo")
     assert [e["step"] for e in redo] == [1]
-    soak_end = [e for e in _events(store, "step_end") if e["step"] == 1][0]
+    soak_end = next(e for e in _events(store, "step_end") if e["step"] == 1)
     assert soak_end["t_bench"] >= clear[0]["t_bench"] + 120.0 - 1e-6  # the whole 2-min soak done again
     assert len(store.dwells()) == 10 and engine.interlock_trips == 1
     assert_safe(state)
@@ -418,7 +418,7 @@ def test_pause_interlock_in_a_dwell_holds_then_measures_the_dwell_again(tmp_path
     assert clear[0]["t_bench"] - trip["t_bench"] >= 100.0  # a hold, not an immediate retry
     dwells = store.dwells()
     assert len(dwells) == 10 and len({d.step for d in dwells}) == 10  # each dwell stored once
-    redone = [d for d in dwells if d.step == trip["step"]][0]
+    redone = next(d for d in dwells if d.step == trip["step"])
     assert redone.t_command >= clear[0]["t_bench"]  # measured after the hold, from its rate command on
     assert_safe(state)
 
@@ -439,8 +439,8 @@ def test_pause_that_does_not_clear_within_pause_timeout_aborts_with_the_reason(t
 
 @pytest.mark.slow
 def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
-    from bench.engine import Interlock, Trip
-    from bench.states import InterlockAction
+    from bench.control.engine import Interlock, Trip
+    from bench.core.states import InterlockAction
 
     class OnceAtThirdDwell(Interlock):
         name = "test_once"
@@ -461,7 +461,7 @@ def test_an_installed_interlock_with_action_redo_redoes_the_step(tmp_path):
         engine_ref.append(engine)
         engine.install(OnceAtThirdDwell())
 
-    status, store, state, _ = run_smoke(tmp_path, "r", before=arm)
+    status, store, _state, _ = run_smoke(tmp_path, "r", before=arm)
     assert status == "completed"
     trip = _events(store, "interlock")
     assert len(trip) == 1 and trip[0]["context"] == {"action": "redo", "interlock": "test_once"}
@@ -509,7 +509,7 @@ def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_int
     assert status == "unsafe" and store.meta("status_before_alarm") == "aborted"
     message = store.meta("status_message")
     assert "comm loss: rate table silent" in message and "internal error" not in message
-    assert not [e for e in _events(store, "error")]
+    assert not list(_events(store, "error"))
     port_faults = [e for e in _events(store, "fault") if e["context"].get("fault") == "table_port"]
     assert port_faults  # each failed attempt on the lost port is in the log
     assert not any(state["dut_powered"])
@@ -518,8 +518,8 @@ def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_int
 def test_every_step_class_has_one_handler():
     import typing
 
-    from bench.procedure import Step
-    from bench.steps import REGISTRY, handler_for
+    from bench.config.procedure import Step
+    from bench.control.steps import REGISTRY, handler_for
 
     classes = typing.get_args(Step)
     assert set(REGISTRY) == set(classes)
@@ -560,7 +560,7 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_i
             time.sleep(0.2)
         sim_a.kill()
         sim_a.wait(10)
-        out, err = ctl.communicate(timeout=120)
+        _out, err = ctl.communicate(timeout=120)
         assert ctl.returncode == 3, err  # nothing answers, so the safe state cannot be verified: the alarm
         store = RunStore.open(runs / "hw")
         try:
@@ -655,8 +655,8 @@ def test_a_lost_pty_is_never_reopened_a_device_node_is(tmp_path):
 
 @pytest.mark.slow
 def test_a_hold_does_not_hide_a_condition_that_aborts(tmp_path):
-    from bench.engine import Interlock, Trip
-    from bench.states import InterlockAction
+    from bench.control.engine import Interlock, Trip
+    from bench.core.states import InterlockAction
 
     class ChamberTooWarmWhileHeld(Interlock):
         name = "test_abort_while_held"
@@ -675,7 +675,7 @@ def test_a_hold_does_not_hide_a_condition_that_aborts(tmp_path):
         engine.install(ChamberTooWarmWhileHeld())
         _unplug_chamber(470.0, 150.0)(engine, sim)
 
-    status, store, state, _ = run_smoke(tmp_path, "h", before=arm, settings=PAUSE)
+    status, store, _state, _ = run_smoke(tmp_path, "h", before=arm, settings=PAUSE)
     assert status == "aborted" and store.meta("status_message") == "a condition that aborts"
     assert not store.events("interlock_clear")
 
@@ -715,7 +715,7 @@ def test_a_daq_that_goes_silent_ends_the_run_through_the_safe_state(tmp_path, co
 
 
 def test_resumed_instruments_must_be_the_run_s_own_by_model_and_serial():
-    from bench.instruments import IdentityMismatch, check_same_instruments
+    from bench.control.instruments import IdentityMismatch, check_same_instruments
 
     started = {"chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:5020 decimals=1", "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
                "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.0,sn=7-1"}

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import ROOT
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 DATA = ROOT / "tests" / "data" / "psim-tvc"
 MAPPING = ROOT / "docs" / "import" / "psim-tvc.yaml"
@@ -48,12 +48,12 @@ def test_the_test_copy_is_the_shared_recording_byte_for_byte():
 
 
 def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     out = tmp_path / "out" / "psim.csv.gz"
     out.parent.mkdir()
     before = _digest(psim.parent)
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
     assert rc == 0, err
     assert _digest(psim.parent) == before  # inputs untouched, nothing added beside them
     rec = read_csv(out)  # the project's own reader accepts it
@@ -75,7 +75,7 @@ def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_
     m = re.search(r"filled row (\d+)\+i of ETUColdTest3_7_20.csv", err.replace("\n", " "))
     assert m and "|r| =" in err and "next best" in err, err
     first = int(m.group(1)) - 1
-    log = [r for r in csv.reader(io.StringIO((psim.parent / "ETUColdTest3_7_20.csv").read_text(encoding="utf-8-sig")))][1:]
+    log = list(csv.reader(io.StringIO((psim.parent / "ETUColdTest3_7_20.csv").read_text(encoding="utf-8-sig"))))[1:]
     filled = [r for r in log if r[3].strip() and r[4].strip()]
     burst = np.concatenate([[0], np.cumsum(np.diff(t_ms) > 60_000)])[kept]
     assert burst[-1] + 1 == 25
@@ -92,11 +92,11 @@ def test_psim_imports_value_for_value_and_says_which_pairing_it_chose(psim, tmp_
 
 def test_the_psim_import_through_a_fixed_pairing_matches_the_automatic_one(psim, tmp_path, capsys):
     auto, fixed = tmp_path / "auto.csv", tmp_path / "fixed.csv"
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(auto)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(auto)], capsys)
     first = re.search(r"filled row (\d+)\+i", err.replace("\n", " ")).group(1)
     mapping = tmp_path / "fixed.yaml"
     mapping.write_text(MAPPING.read_text().replace("first_row: auto", f"first_row: {first}"))
-    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(fixed),
+    rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(fixed),
                     "--log", str(psim.parent / "ETUColdTest3_7_20.csv")], capsys)
     assert rc == 0 and "first_row given in the mapping" in err, err
     assert auto.read_bytes() == fixed.read_bytes()
@@ -136,17 +136,17 @@ def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_noth
     mapping.write_text(text.replace(edit[0], edit[1]))
     out = tmp_path / "out.csv"
     before = _digest(tmp_path)
-    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
     flat = err.replace("\n", "")
     assert rc == 2, err
     for e in expected:
-        assert re.search(e, flat) if e.startswith("psim") or e.startswith("TVC") else e in flat, (e, err)
+        assert re.search(e, flat) if e.startswith(("psim", "TVC")) else e in flat, (e, err)
     assert not out.exists() and _digest(tmp_path) == before
 
 
 def test_import_never_writes_onto_its_input(psim, capsys):
     before = _digest(psim.parent)
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(psim), "--overwrite"], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(psim), "--overwrite"], capsys)
     assert rc == 2 and "input" in err, err
     assert _digest(psim.parent) == before
 
@@ -158,7 +158,7 @@ def _write(path: Path, text: str) -> Path:
 
 def test_counts_with_a_scale_fahrenheit_a_time_of_day_and_a_log_joined_by_time(tmp_path, capsys):
     """A LabVIEW-style file: ADC counts, °F, HH:MM:SS; chamber readings from a log joined by nearest time."""
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     src = _write(tmp_path / "lv.csv", "Time;ADC;TempF;Rate\n" + "".join(
         f"10:00:{s:02d};{8192 + 10 * s};{77 + s * 0.1:.1f};{5 if s >= 30 else 0}\n" for s in range(60)))
@@ -180,7 +180,7 @@ log:
   pairing: {by: time, offset_s: 10}
 """)
     out = tmp_path / "rec.csv"
-    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(out)], capsys)
     assert rc == 0, err
     rec = read_csv(out)
     s = np.arange(60)
@@ -204,7 +204,7 @@ columns:
   chamber_setpoint: {column: temp, unit: °C}
   rate: {constant: 0, unit: °/s}
 """)
-    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:3:2" in err and "'oops'" in err and "columns.gyro" in err, err
     assert not (tmp_path / "o.csv").exists()
 
@@ -220,7 +220,7 @@ columns:
   chamber_setpoint: {constant: 25, unit: °C}
   rate: {constant: 0, unit: °/s}
 """)
-    rc, err = _cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
+    rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:3" in err and "time going backwards" in err, err
 
 
@@ -232,7 +232,7 @@ def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
     argv = shlex.split(line)[1:]
     argv[argv.index("-o") + 1] = str(tmp_path / "psim.csv.gz")
     monkeypatch.chdir(ROOT)
-    rc, err = _cli(argv, capsys)
+    rc, err = call_cli(argv, capsys)
     assert rc == 0 and "wrote 6,247 rows" in err, err
 
 
@@ -244,7 +244,7 @@ def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
 def psim_rec(psim, tmp_path, capsys) -> Path:
     out = tmp_path / "rec" / "psim.csv.gz"
     out.parent.mkdir()
-    rc, err = _cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(out)], capsys)
     assert rc == 0, err
     return out
 
@@ -252,10 +252,10 @@ def psim_rec(psim, tmp_path, capsys) -> Path:
 def test_fit_of_a_static_recording_reports_bias_against_temperature_and_noise_and_what_it_cannot(psim_rec, capsys):
     import json
 
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     js = psim_rec.parent / "static.json"
-    rc, out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
+    rc, out = call_cli(["fit", str(psim_rec), "--json", str(js)], capsys)
     assert rc == 0, out
     flat = " ".join(out.split())
     assert "bias (zero-rate output) against DUT temperature" in flat and "angle random walk" in flat
@@ -290,7 +290,7 @@ def test_outputs_that_need_a_scale_factor_are_refused_for_a_static_recording(com
     d = tmp_path / "outs"
     d.mkdir()
     argv = [command[0], str(psim_rec)] + [a.format(d=d) for a in command[1:]]
-    rc, err = _cli(argv, capsys)
+    rc, err = call_cli(argv, capsys)
     flat = " ".join(err.split())
     assert rc == 2, err
     assert "static recording" in flat and "scale factor" in flat and "bias against temperature and noise" in flat
@@ -301,7 +301,7 @@ def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psi
     import json
 
     js = psim_rec.parent / "static.json"
-    rc, out = _cli(["fit", str(psim_rec), "--json", str(js)], capsys)
+    _rc, _out = call_cli(["fit", str(psim_rec), "--json", str(js)], capsys)
     result = json.loads(js.read_text())
     doc = " ".join((ROOT / "docs" / "import.md").read_text().split())
     slope, slope_se = re.search(r"bias rises by ([0-9.]+) ± ([0-9.]+) °/s per °C", doc).groups()
@@ -319,7 +319,7 @@ def test_the_numbers_docs_import_md_quotes_for_psim_are_the_ones_fit_reports(psi
 
 @pytest.mark.slow
 def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path, capsys):
-    from bench.recording import read_csv
+    from bench.data.recording import read_csv
 
     mapping = tmp_path / "xyz.yaml"
     text = MAPPING.read_text()
@@ -329,7 +329,7 @@ def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path
         for a in "xyz")
     mapping.write_text(text.replace(gyro, axes))
     out = tmp_path / "xyz.csv"
-    rc, err = _cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
+    rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
     assert rc == 0, err
     rec = read_csv(out)
     assert rec.duts() == [1, 2, 3]
@@ -338,7 +338,7 @@ def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path
         np.testing.assert_allclose(rec.for_dut(dut)["gyro_mv"], [float(r[col]) * 0.5 * 180 / math.pi for r in rows],
                                    atol=6e-5)
     assert len(rec.for_dut(1)) == len(rows) - 3
-    rc, out_text = _cli(["fit", str(out)], capsys)
+    rc, out_text = call_cli(["fit", str(out)], capsys)
     assert rc == 2 and "--dut" in out_text  # three DUTs: say which
-    rc, out_text = _cli(["fit", str(out), "--dut", "3"], capsys)
+    rc, out_text = call_cli(["fit", str(out), "--dut", "3"], capsys)
     assert rc == 0 and "DUT 3" in out_text and "not determined: scale factor" in " ".join(out_text.split())

@@ -179,8 +179,8 @@ def test_a_quiet_series_violates_nothing_and_a_shift_is_caught():
 def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
     import pyarrow.parquet as pq
 
+    from bench.data.recording import read_csv
     from bench.lot.parquet import read_parquet
-    from bench.recording import read_csv
 
     before = tree_digest(runs[0])
     csv, pq_file = tmp_path / "rec.csv", tmp_path / "rec.parquet"
@@ -342,8 +342,8 @@ def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
 
 
 def test_bench_config_reference_dut_is_validated(tmp_path):
-    from bench.benchconfig import load_bench
-    from bench.errors import InputError
+    from bench.config.benchconfig import load_bench
+    from bench.core.errors import InputError
 
     base = "chamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\ndaq: {port: 'loop://'}\n"
     good = tmp_path / "good.yaml"
@@ -433,7 +433,7 @@ def synthetic_lot(db: Path, d00: list[float], lots: list[str], verdicts: list[st
 
     t0 = datetime(2026, 1, 1)
     with LotDB.open(db, create=True) as lot, lot.transaction():
-        for i, (v, name) in enumerate(zip(d00, lots)):
+        for i, (v, name) in enumerate(zip(d00, lots, strict=True)):
             run_id = f"run{i:03d}"
             lot.put_dut_run(DutRun(run_id, 1, f"SN{i:03d}", name, run_id, "lab-2", None, "paper-2014", "0" * 64, "hardware",
                                    "completed", t0 + timedelta(hours=i), t0 + timedelta(hours=i, minutes=40),
@@ -660,8 +660,8 @@ def test_a_read_only_lot_database_is_refused_as_not_writable_and_still_reported(
 
 @pytest.mark.slow
 def test_a_run_still_running_is_refused_and_nothing_is_written(runs, tmp_path, capsys):
-    from bench.runlock import RunLock
-    from bench.store import RunStore
+    from bench.data.runlock import RunLock
+    from bench.data.store import RunStore
 
     live = tmp_path / "live"
     shutil.copytree(runs[0], live)

@@ -10,7 +10,7 @@ import json
 import pytest
 
 from tests.conftest import ROOT
-from tests.test_bad_inputs import _cli
+from tests.test_bad_inputs import call_cli
 
 PAPER = ROOT / "procedures" / "paper-2014.yaml"
 SEPARATING = ROOT / "procedures" / "paper-2014-separating.yaml"
@@ -21,7 +21,7 @@ SEPARATING = ROOT / "procedures" / "paper-2014-separating.yaml"
                                           (["--separability", "--noise-mv", "x"], "--noise-mv")])
 def test_bad_options_exit_2_naming_the_option(args, option, capsys):
     try:
-        rc, err = _cli(["plan", str(PAPER), *args], capsys)
+        rc, err = call_cli(["plan", str(PAPER), *args], capsys)
     except SystemExit as exc:  # argparse refuses a value outside the option's range
         rc, err = exc.code, capsys.readouterr().err
     assert rc == 2, err
@@ -69,11 +69,11 @@ def test_the_command_prints_the_table_and_json(capsys):
 # -- the detection amplitude against the diagnosis ------------------------------------------------------
 
 def _diagnosed_with(factor: float) -> tuple[set[str], float]:
+    from bench.config.procedure import load_procedure
+    from bench.config.simconfig import validate_sim_dict
     from bench.diagnosis.diagnose import diagnose_recording
     from bench.diagnosis.separability import separability_for
-    from bench.procedure import load_procedure
-    from bench.simconfig import validate_sim_dict
-    from bench.synth import synthesize
+    from bench.sim.synth import synthesize
 
     r = separability_for(str(SEPARATING))
     a = next(e for e in r["effects"] if e["effect"] == "bias_temperature")["detection_amplitude"]

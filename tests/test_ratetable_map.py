@@ -7,22 +7,22 @@ sends and how the double answers, so a map edit that changes a byte is seen here
 
 from __future__ import annotations
 
-import textwrap
 import time
+from pathlib import Path
 
+import numpy as np
 import pytest
 import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from bench.clock import VirtualClock
-from bench.errors import InputError, InstrumentError, ProtocolError
-from bench.physics import TableParams
+from bench.core.clock import VirtualClock
+from bench.core.errors import InputError, InstrumentError, ProtocolError
+from bench.physics.model import TableParams
 from drivers.ratetable.commandmap import builtin_maps, load_command_map
 from drivers.ratetable.driver import RateTableDriver
 from drivers.ratetable.sim import TableDouble, TableModel
 from tests.test_drivers_protocol import ScriptedSerialPeer
-
-import numpy as np
-
 
 # -- the driver against scripted peers: what goes on the wire -----------------------------------------
 
@@ -250,7 +250,7 @@ def test_builtin_maps_load_and_unknown_names_are_listed():
 
 
 def _with(tmp_path, old: str, new: str):
-    text = (load_command_map("aerosmith").source and open(load_command_map("aerosmith").source).read())
+    text = Path(load_command_map("aerosmith").source).read_text()
     assert old in text
     path = tmp_path / "bad.yaml"
     path.write_text(text.replace(old, new, 1))
@@ -289,13 +289,13 @@ def test_a_map_missing_a_command_names_it(tmp_path):
 # -- the same driver and double run a full smoke dry run with either map ---------------------------------
 
 def _smoke(tmp_path, name: str):
-    from bench.benchconfig import bench_from_dict
-    from bench.engine import Engine
-    from bench.instruments import open_instruments
-    from bench.procedure import load_procedure
-    from bench.simconfig import load_sim_config
-    from bench.store import RunStore
-    from drivers.simbench import SimulatedBench
+    from bench.config.benchconfig import bench_from_dict
+    from bench.config.procedure import load_procedure
+    from bench.config.simconfig import load_sim_config
+    from bench.control.engine import Engine
+    from bench.control.instruments import open_instruments
+    from bench.data.store import RunStore
+    from bench.sim.simbench import SimulatedBench
     from tests.conftest import ROOT
 
     clock = VirtualClock()
@@ -320,7 +320,7 @@ def _smoke(tmp_path, name: str):
 @pytest.mark.slow
 def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tmp_path):
     runs = {name: _smoke(tmp_path, name) for name in ("aerosmith", "scpi_table")}
-    for name, (status, dwells, state, lines, cmap) in runs.items():
+    for name, (status, _dwells, state, lines, cmap) in runs.items():
         assert status == "completed", name
         assert abs(state["table_rate_dps"]) < 1e-6 and not state["table_servo"]
         assert lines[0] == cmap.line("identify")  # identified before anything else was sent
@@ -333,21 +333,24 @@ def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tm
         assert all(line in safe for line in (cmap.setting_line(r, *a.values()) for r, a in cmap.stop_sequence))
     (_, a, _, a_lines, _), (_, b, _, b_lines, _) = runs["aerosmith"], runs["scpi_table"]
     assert a_lines != b_lines  # two command styles on the wire …
-    strip = lambda d: (d.temperature_sp_c, d.rate_cmd_dps, d.n_samples, d.lost_frames, d.table_rate_meas_dps)
+
+    def strip(d):
+        return d.temperature_sp_c, d.rate_cmd_dps, d.n_samples, d.lost_frames, d.table_rate_meas_dps
+
     assert [strip(d) for d in a] == [strip(d) for d in b]  # … and the same campaign recorded
 
 
 @pytest.mark.slow
 def test_a_dry_run_on_the_scpi_table_from_the_command_line(tmp_path, capsys):
-    from tests.test_bad_inputs import _cli
     from tests.conftest import ROOT
+    from tests.test_bad_inputs import call_cli
 
     sim_yaml = tmp_path / "sim.yaml"
     sim_yaml.write_text("table:\n  map: scpi_table\n")
-    rc, out = _cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--sim-config", str(sim_yaml),
+    rc, out = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--sim-config", str(sim_yaml),
                     "--runs", str(tmp_path / "runs"), "--name", "s", "--quiet"], capsys)
     assert rc == 0 and "VERIFIED by read-back" in out, out
-    from bench.store import RunStore
+    from bench.data.store import RunStore
 
     meta = RunStore.open(tmp_path / "runs" / "s").meta("bench_config")
     assert meta["rate_table"]["map"] == "scpi_table"
@@ -365,7 +368,7 @@ BENCH = "chamber: {transport: tcp, port: 502}\nrate_table: {port: /dev/ttyUSB0%s
     (", watchdog: 48 h", "rate_table.watchdog", "[0, 86400] (map aerosmith"),
 ])
 def test_bench_config_refuses_a_bad_table_map_naming_the_key_and_allowed(tmp_path, extra, key, allowed):
-    from bench.benchconfig import load_bench
+    from bench.config.benchconfig import load_bench
 
     path = tmp_path / "bench.yaml"
     path.write_text(BENCH % extra)
@@ -376,7 +379,7 @@ def test_bench_config_refuses_a_bad_table_map_naming_the_key_and_allowed(tmp_pat
 
 
 def test_bench_config_selects_a_map_by_name_or_by_a_path_beside_it(tmp_path):
-    from bench.benchconfig import load_bench
+    from bench.config.benchconfig import load_bench
 
     path = tmp_path / "bench.yaml"
     path.write_text(BENCH % ", map: scpi_table")
@@ -385,7 +388,7 @@ def test_bench_config_selects_a_map_by_name_or_by_a_path_beside_it(tmp_path):
     assert load_bench(path)["rate_table"]["map"] == "aerosmith"
     own = tmp_path / "maps" / "ours.yaml"
     own.parent.mkdir()
-    own.write_text(open(load_command_map("scpi_table").source).read().replace("name: scpi_table", "name: ours"))
+    own.write_text(Path(load_command_map("scpi_table").source).read_text().replace("name: scpi_table", "name: ours"))
     path.write_text(BENCH % ", map: maps/ours.yaml")
     loaded = load_bench(path)["rate_table"]["map"]
     assert loaded == str(own) and load_command_map(loaded).name == "ours"
@@ -458,10 +461,10 @@ def test_a_table_speaking_another_map_is_never_driven(configured, spoken):
 
 
 def test_wrong_identity_on_the_scpi_table_is_refused_after_idn_alone():
-    from bench.benchconfig import bench_from_dict
-    from bench.instruments import IdentityMismatch, open_instruments
-    from bench.simconfig import load_sim_config
-    from drivers.simbench import SimulatedBench
+    from bench.config.benchconfig import bench_from_dict
+    from bench.config.simconfig import load_sim_config
+    from bench.control.instruments import IdentityMismatch, open_instruments
+    from bench.sim.simbench import SimulatedBench
 
     clock = VirtualClock()
     cfg = load_sim_config(None)
@@ -487,7 +490,7 @@ def test_a_plain_pyvisa_client_drives_the_scpi_table_double():
     rm = pyvisa.ResourceManager("@py")
     inst = rm.open_resource(f"ASRL{double.path}::INSTR", write_termination="\n", read_termination="\n", timeout=1000)
     try:
-        maker, model, serial_no, firmware = inst.query("*IDN?").split(",")
+        maker, model, _serial_no, _firmware = inst.query("*IDN?").split(",")
         assert (maker, model) == ("GYROBENCH", "SIM-RATE-TABLE-SCPI")
         inst.write("SOUR:RATE 10")
         assert inst.query("SYST:ERR?") == '-221,"Settings conflict;servo off"'
@@ -509,7 +512,6 @@ def test_a_plain_pyvisa_client_drives_the_scpi_table_double():
 
 # -- what the driver writes, the double reads back ---------------------------------------------------------
 
-from hypothesis import given, settings, strategies as st  # noqa: E402
 
 
 @settings(max_examples=200, deadline=None)
@@ -528,8 +530,8 @@ def test_every_value_within_the_map_reads_back_as_sent(name, data):
     parts = line.split(cmap.framing.compound) if cmap.framing.compound else [line]
     cmd, arg_text = cmap.match(parts[0].strip())
     assert cmd.name == role
-    back = [a.decode(t) for a, t in zip(cmd.args, arg_text.split(","))]
-    for a, sent, got in zip(cmd.args, values, back):
+    back = [a.decode(t) for a, t in zip(cmd.args, arg_text.split(","), strict=True)]
+    for a, sent, got in zip(cmd.args, values, back, strict=True):
         if a.true_word:
             assert got is sent
         else:

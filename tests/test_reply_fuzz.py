@@ -8,6 +8,7 @@ with bytes hypothesis chooses. Whatever the bytes, nothing but the driver's own 
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import socketserver
 import struct
@@ -17,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.errors import InstrumentError
+from bench.core.errors import InstrumentError
 from drivers.daq import protocol as P
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
@@ -84,10 +85,8 @@ def fixed(size: int):
 def only_driver_errors(calls) -> None:
     """Each call may raise the driver's own errors and nothing else."""
     for call in calls:
-        try:
+        with contextlib.suppress(InstrumentError):
             call()
-        except InstrumentError:
-            pass
 
 
 # -- Modbus (chamber) ------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ In-process tests run the doubles on the virtual clock; the subprocess tests are 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -25,19 +26,19 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bench.benchconfig import bench_from_dict, load_bench
-from bench.clock import VirtualClock
-from bench.engine import Engine
-from bench.errors import InputError, InstrumentError
-from bench.instruments import IdentityMismatch, open_instruments
-from bench.procedure import compile_procedure, load_procedure
-from bench.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
-from bench.safestate import SafeStateOutcome, apply_safe_state
-from bench.schema import load_yaml
-from bench.simconfig import load_sim_config
-from bench.store import RunStore
+from bench.config.benchconfig import bench_from_dict, load_bench
+from bench.config.procedure import compile_procedure, load_procedure
+from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import IdentityMismatch, open_instruments
+from bench.control.safestate import SafeStateOutcome, apply_safe_state
+from bench.core.clock import VirtualClock
+from bench.core.errors import InputError, InstrumentError
+from bench.core.schema import load_yaml
+from bench.data.runlock import LOCK_FILE, RunLock, RunLocked, holder, read_record
+from bench.data.store import RunStore
+from bench.sim.simbench import SimulatedBench
 from drivers.chamber.registermap import MAPS_DIR, load_map
-from drivers.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd, store_query
 
 SHORT = """\
@@ -164,7 +165,7 @@ def test_bench_check_refuses_a_map_value_that_does_not_fit_with_the_instruments_
     from bench.cli import main
 
     path = _map_with_stop_sequence(tmp_path, [{"register": "profile_setpoint", "value": 4000}], PROFILE_SP)
-    clock, sim, bench = _bench(str(path))
+    _clock, sim, _sim_bench = _bench(str(path))
     try:
         cfg = sim.bench_config()
         cfg["chamber"]["map"] = path.name
@@ -237,7 +238,7 @@ def test_the_display_ends_with_the_verified_safe_state_the_reason_and_the_resume
 
     from rich.console import Console
 
-    from bench.display import RichDisplay
+    from bench.cli.display import RichDisplay
 
     clock, sim, bench = _bench()
     inst = open_instruments(bench, clock, lambda k, m: None)
@@ -320,7 +321,7 @@ def test_a_wrong_identity_is_refused_before_anything_is_sent():
 def test_swapped_or_silent_ports_are_refused(tmp_path):
     from bench.cli import main
 
-    clock, sim, bench = _bench()
+    clock, sim, _sim_bench = _bench()
     try:
         cfg = sim.bench_config()
         cfg["rate_table"]["port"], cfg["daq"]["port"] = cfg["daq"]["port"], cfg["rate_table"]["port"]
@@ -591,10 +592,8 @@ def test_the_guardian_does_not_accept_a_frozen_chamber_and_alarms_until_it_is_sa
         if p.poll() is None:
             p.kill()
         if guardian:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(guardian, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
         sim.send_signal(signal.SIGINT)
         try:
             sim.wait(10)
@@ -668,7 +667,8 @@ def test_the_bench_config_example_in_the_docs_is_valid(tmp_path):
 
 def test_the_map_value_check_agrees_with_what_the_driver_would_send():
     """write_problem (bench check, map loading) refuses exactly the values the driver's codec cannot encode."""
-    from hypothesis import given, settings, strategies as st
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
 
     from drivers.chamber.registermap import Register, RegisterMap, write_problem
 
@@ -731,7 +731,7 @@ def test_a_second_controller_sharing_networked_instruments_is_refused_and_sends_
     """Modbus TCP chamber and SCPI scanner/supply accept any client: the host-local instrument lock
     refuses a second controller (another bench config sharing them, another process) with exit 2,
     naming the address and the holder, before it sends anything."""
-    from bench.instrumentlock import BenchInUse, normalise
+    from bench.control.instrumentlock import BenchInUse, normalise
 
     clock = VirtualClock()
     a = SimulatedBench(load_sim_config(None), clock)
@@ -773,7 +773,7 @@ def test_every_name_of_one_instrument_takes_one_lock(tmp_path):
     naming the instrument otherwise is refused all the same."""
     import socket
 
-    from bench.instrumentlock import BenchInUse, InstrumentLocks, lock_keys
+    from bench.control.instrumentlock import BenchInUse, InstrumentLocks, lock_keys
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -9,15 +9,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.benchconfig import InstrumentChoice, DaqKind, PowerKind, bench_from_dict, instrument_choice, load_bench
-from bench.clock import VirtualClock
-from bench.engine import Engine
-from bench.errors import InputError
-from bench.instruments import open_instruments
-from bench.procedure import load_procedure
-from bench.simconfig import load_sim_config
-from bench.store import RunStore
-from drivers.simbench import SimulatedBench
+from bench.config.benchconfig import (
+    DaqKind,
+    InstrumentChoice,
+    PowerKind,
+    bench_from_dict,
+    instrument_choice,
+    load_bench,
+)
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import load_sim_config
+from bench.control.engine import Engine
+from bench.control.instruments import open_instruments
+from bench.core.clock import VirtualClock
+from bench.core.errors import InputError
+from bench.data.store import RunStore
+from bench.sim.simbench import SimulatedBench
 from tests.conftest import ROOT, bench_cmd
 
 SMOKE = ROOT / "procedures" / "smoke.yaml"
@@ -61,7 +68,7 @@ def test_scpi_scanner_and_supply_record_the_box_runs_samples(tmp_path):
     assert any(t.startswith("OUTP ON") for t in c_scpi["supply"])
     dwells = scpi.dwells()
     assert len(dwells) == 10 and all(d.lost_frames == 0 for d in dwells)
-    for a, b in zip(box.dwells(), dwells):
+    for a, b in zip(box.dwells(), dwells, strict=True):
         sa, sb = box.samples(a.step), scpi.samples(b.step)
         assert np.array_equal(sa[0], sb[0]) and np.array_equal(sa[1], sb[1]) and np.array_equal(sa[2], sb[2])
     assert engine.safe_outcome.verified and not any(state["dut_powered"]) and not state["daq_streaming"]
@@ -74,7 +81,7 @@ def test_box_samples_with_the_supply_powering_the_duts(tmp_path):
     def watch(engine, sim):
         sim.clock.subscribe(lambda t0, t1: seen.add(sim.dut_model.channels[0].powered))
     seen: set = set()
-    status, store, state, engine, counts = run_smoke(tmp_path, "mixed", "box", "scpi", before=watch)
+    status, store, _state, engine, counts = run_smoke(tmp_path, "mixed", "box", "scpi", before=watch)
     assert status == "completed" and engine.safe_outcome.verified
     assert True in seen  # the DUT was powered during the run, by the supply
     assert any(t.startswith("OUTP ON") for t in counts["supply"]) and counts["box"] > 0
@@ -86,7 +93,7 @@ def test_supply_output_that_stays_on_is_not_verified_safe(tmp_path):
     """The safe state reads the DUT power back from the supply: an output whose relay sticks is reported."""
     def stick(engine, sim):
         sim.supply.stuck_on = {1}
-    status, store, state, engine, _ = run_smoke(tmp_path, "stuck", "scpi", "scpi", before=stick)
+    _status, _store, state, engine, _ = run_smoke(tmp_path, "stuck", "scpi", "scpi", before=stick)
     assert not engine.safe_outcome.verified
     power = next(a for a in engine.safe_outcome.actions if a.name == "DUT power")
     assert not power.verified and "ch1" in power.readback
@@ -120,7 +127,8 @@ def test_choice_is_typed_with_defaults(tmp_path):
     ("daq: {kind: scpi}\ndut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n", "daq.scpi.resource"),
     ("daq: {kind: scpi, scpi: {resource: 'not a resource'}}\n", "daq.scpi.resource"),
     ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::5025::SOCKET'}}\n", "dut_power.kind"),
-    ("daq: {port: /dev/ttyUSB1, watchdog: 10 min}\ndut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n",
+    (("daq: {port: /dev/ttyUSB1, watchdog: 10 min}\n"
+      "dut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n"),
      "daq.watchdog"),
     ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::1::SOCKET', channels: [{dut: 1, rate: 101, temp: 101}]}}\n"
      "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET'}\n", "daq.scpi.channels[0].temp"),
@@ -215,7 +223,7 @@ def test_a_supply_answering_non_ascii_bytes_is_retried_then_comm_loss_never_a_cr
 
     def garble(engine, sim):
         sim.faults.events.append(FaultEvent("psu_garbage", 600.0, None, count))
-    result, store, state, engine, _ = run_smoke(tmp_path, "garbled", "box", "scpi", before=garble)
+    result, store, _state, engine, _ = run_smoke(tmp_path, "garbled", "box", "scpi", before=garble)
     assert result == status, store.meta("status_message")
     faults = [e for e in store.events("fault") if "garbled" in e["message"]]
     assert faults, [e["message"] for e in store.events("fault")][:5]

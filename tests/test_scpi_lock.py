@@ -9,12 +9,10 @@ import pytest
 import pyvisa
 import yaml
 
-from bench.benchconfig import bench_from_dict, instrument_choice
-from bench.errors import InputError
-from bench.instruments import open_instruments, open_scpi_daq
+from bench.config.benchconfig import bench_from_dict, instrument_choice
+from bench.control.instruments import open_instruments, open_scpi_daq
+from bench.core.errors import InputError
 from drivers.scpi.visa import InstrumentLocked
-
-LOCK_COMMANDS = ("SYST:LOCK:REQ?", "SYST:LOCK:OWN?", "SYST:LOCK:REL")
 
 
 @pytest.fixture
@@ -142,7 +140,7 @@ def test_a_dead_controllers_lock_goes_with_its_connection_and_a_reconnect_takes_
     assert sim.scanner.received[-3:] == ["*IDN?", "SYST:LOCK:REQ?", "DATA:POIN?"]
     # the controller dies: its sockets close without a release, and the instruments free the lock
     for part in (run.daq.sampler, run.daq.power_device):
-        part.session._disconnect()
+        part.session.disconnect()
     assert sim.scanner.wait_unlocked(2.0) and sim.supply.wait_unlocked(2.0)
     run.close()  # the rest of the dead controller goes too (its ports, its flocks): nothing is left to release
     assert "SYST:LOCK:REL" not in sim.scanner.received + sim.supply.received
@@ -159,7 +157,9 @@ def test_a_lock_taken_by_another_in_the_reconnect_gap_is_refused(sim, visa):
     run = open_instruments(bench, sim.clock, lambda k, m: None)
     try:
         session = run.daq.power_device.session
-        session._inst.close()  # the connection drops (a cable, a switch): the lock goes with it
+        # the connection drops under the session (a cable, a switch), which does not know it yet: only its
+        # transport can be closed for that, and the lock goes with it
+        session._inst.close()
         assert sim.supply.wait_unlocked(2.0)
         assert visa(sim.supply.resource).query("SYST:LOCK:REQ?").strip() == "+1"  # someone else takes it
         session.timeout_s = 0.3
@@ -218,8 +218,8 @@ def test_bench_check_exits_2_naming_the_instrument_address_and_owner(sim, visa, 
 def test_the_safe_state_is_written_first_and_the_lock_given_back_last(sim):
     """The guardian's path (and the engine's): open, lock, the safe state's writes and read-back, then
     the release at close: no window in which the bench is unlocked but not yet safe."""
-    from bench.procedure import load_procedure
-    from bench.safestate import apply_safe_state
+    from bench.config.procedure import load_procedure
+    from bench.control.safestate import apply_safe_state
     from tests.conftest import ROOT
 
     bench = scpi_bench(sim)

@@ -53,7 +53,7 @@ CHAMBER_RGB = (0xC0, 0x39, 0x2B)  # the chamber trace's colour in run.js
 def _browser():
     """(chromium, chromedriver) paths, or skip (fail under CI, which installs them)."""
     try:
-        import selenium  # noqa: F401
+        import selenium
     except ImportError:
         selenium = None
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -121,7 +121,8 @@ def _chamber_pixels(drv, plot_id: str) -> int:
         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
         let n = 0;
         for (let i = 0; i < d.length; i += 4)
-          if (d[i+3] > 200 && Math.abs(d[i]-arguments[1]) < 30 && Math.abs(d[i+1]-arguments[2]) < 30 && Math.abs(d[i+2]-arguments[3]) < 30) n++;
+          if (d[i+3] > 200 && Math.abs(d[i]-arguments[1]) < 30 && Math.abs(d[i+1]-arguments[2]) < 30
+              && Math.abs(d[i+2]-arguments[3]) < 30) n++;
         return n;""", f"#{plot_id}", *CHAMBER_RGB)
 
 

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.analysis.kalman import kalman_filter
-from bench.physics import ADC_MAX
+from bench.data.store import mask_channels
+from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
 
 SETTLE_S_CSV = 30.0
 ACCEL_CSV_DPS2 = 10.0
@@ -39,7 +40,6 @@ class DwellStats:
     n: int
     tau_int: float
     temp_c: float
-    t_mid_s: float
     t_start_s: float
     since_power_s: float
     lost_frames: int
@@ -88,9 +88,6 @@ def soak_stats(dut: int, step: int, sp: float, t: np.ndarray, mv: np.ndarray, te
 
 def soaks_from_store(store, dut: int) -> list[SoakStats]:
     """The powered soaks of a run store for one DUT (none in a store without soak samples)."""
-    from bench.physics import AdcSpec, TempSensorSpec
-    from bench.store import mask_channels
-
     daq = (store.meta("bench_config") or {}).get("daq", {})
     adc = AdcSpec(daq.get("adc_full_scale_mv", 5000.0))
     sensor = TempSensorSpec(daq.get("temp_offset_mv", 500.0), daq.get("temp_slope_mv_per_c", 10.0))
@@ -156,15 +153,12 @@ def dwell_stats(dut: int, sp: float, rate: float, t: np.ndarray, mv: np.ndarray,
         flags.append(f"lost_frames={lost}")
     if clipped:
         flags.append(f"clipped={clipped}")
-    return DwellStats(dut, sp, rate, mean, float(se), std, len(mv), tau, float(np.mean(temp)), float(np.mean(t)),
+    return DwellStats(dut, sp, rate, mean, float(se), std, len(mv), tau, float(np.mean(temp)),
                       float(t[0]), float(np.mean(t) - power_on_t), lost, clipped, flags)
 
 
 def dwells_from_store(store, kalman: bool = False, channels=None) -> list[DwellStats]:
     """Per-dwell statistics of a run store's DUTs (``channels``: only those; None: all)."""
-    from bench.physics import AdcSpec, TempSensorSpec
-    from bench.store import mask_channels
-
     bench = store.meta("bench_config") or {}
     daq = bench.get("daq", {})
     adc = AdcSpec(daq.get("adc_full_scale_mv", 5000.0))
@@ -203,14 +197,13 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
         power_cycle = np.concatenate([[0], np.cumsum(gap)])
         soak = r.soak_mask()  # a powered soak: the power-on is its first sample, but it is no dwell
         change = np.concatenate([[True], (np.diff(cmd) != 0) | (np.diff(sp) != 0) | gap | (np.diff(soak) != 0)])
-        seg_id = np.cumsum(change) - 1
         starts = np.flatnonzero(change)
         ends = np.append(starts[1:], len(t))
         power_on = {}
         for pc in np.unique(power_cycle):
             power_on[int(pc)] = float(t[np.argmax(power_cycle == pc)])
         prev_rate = 0.0
-        for a, b in zip(starts, ends):
+        for a, b in zip(starts, ends, strict=True):
             if soak[a]:
                 prev_rate = 0.0
                 continue
@@ -223,7 +216,7 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
             prev_rate = cmd[a]
             if sel.sum() < 3:
                 continue
-            expected = int(round((seg_t[-1] - seg_t[0]) / period)) + 1
+            expected = int(round((seg_t[-1] - seg_t[0]) / period)) + 1  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
             lost = max(expected - len(seg_t), 0)
             mv = r["gyro_mv"][a:b][sel]
             if "raw_rate" in r.columns:

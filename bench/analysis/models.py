@@ -15,7 +15,7 @@ import numpy as np
 
 from bench.analysis.dwells import DwellStats
 from bench.analysis.lsq import LsqResult, fit, poly_basis
-from bench.physics import combined_design_row
+from bench.physics.model import combined_design_row
 
 D_NAMES = [f"d{i}{j}" for i in range(3) for j in range(3)]
 D_UNITS = [f"mV/(°/s){'' if i == 0 else '/(°/s)' if i == 1 else '/(°/s)²'}{'' if j == 0 else '/°C' if j == 1 else '/°C²'}"
@@ -33,12 +33,12 @@ class DwellTable:
     sp: np.ndarray
 
     @classmethod
-    def from_stats(cls, stats: list[DwellStats]) -> "DwellTable":
+    def from_stats(cls, stats: list[DwellStats]) -> DwellTable:
         return cls(np.array([s.temp_c for s in stats]), np.array([s.rate_dps for s in stats]),
                    np.array([s.mean_mv for s in stats]), np.array([s.se_mv for s in stats]),
                    np.array([s.temperature_sp_c for s in stats]))
 
-    def subset(self, mask: np.ndarray) -> "DwellTable":
+    def subset(self, mask: np.ndarray) -> DwellTable:
         return DwellTable(self.temp[mask], self.rate[mask], self.v[mask], self.se[mask], self.sp[mask])
 
 
@@ -212,7 +212,7 @@ def compare_compensation(tab: DwellTable) -> list[dict]:
         r = np.concatenate(rel)
         rows.append({"method": kind, "label": label, "rms_dps": float(np.sqrt(np.mean(e ** 2))),
                      "max_dps": float(np.max(np.abs(e))), "rms_pct": float(np.sqrt(np.mean(r ** 2))),
-                     "max_pct": float(np.max(np.abs(r))), "n": int(len(e))})
+                     "max_pct": float(np.max(np.abs(r))), "n": len(e)})
     return rows
 
 
@@ -256,6 +256,6 @@ def _temperature_sensitivity(rows: list[dict]) -> None:
     coef = np.polyfit(t, k, degree)
     slope = np.polyval(np.polyder(coef), t)
     norm = np.polyval(coef, t) if degree == 2 else np.full_like(t, np.mean(k))  # a line: one figure, over the mean K
-    for x, s, kk in zip(rows, slope, norm):
+    for x, s, kk in zip(rows, slope, norm, strict=True):
         x["temperature_sensitivity_ppm_per_c"] = float(s / kk * 1e6)
         x["temperature_sensitivity_basis"] = "quadratic K(T), local slope" if degree == 2 else "line through two temperatures"

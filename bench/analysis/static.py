@@ -13,6 +13,8 @@ walk directly; an analog output needs its sensitivity, which this recording cann
 
 from __future__ import annotations
 
+import csv
+import gzip
 import json
 import math
 from dataclasses import dataclass, field
@@ -20,7 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.errors import InputError, Place
+from bench.analysis.allan import read_arw
+from bench.analysis.dwells import dwells_from_recording
+from bench.analysis.lsq import FitError, fit, poly_basis
+from bench.analysis.pipeline import finite_or_none
+from bench.core.errors import InputError, Place
+from bench.core.terminal import labelled
+from bench.data.fixture import choose_dut, recording_duts
+from bench.data.recording import MAX_BYTES, REQUIRED, read_csv
 
 NOT_DETERMINED = (
     "scale factor k, k(T) and k(Ω), the d matrix of the combined model, nonlinearity and asymmetry: "
@@ -52,8 +61,6 @@ class StaticResult:
                 "noise": self.noise, "not_determined": self.not_determined, "warnings": self.warnings}
 
     def json_text(self) -> str:
-        from bench.analysis.pipeline import finite_or_none
-
         return json.dumps(finite_or_none(self.to_json()), indent=2, allow_nan=False)
 
 
@@ -62,10 +69,6 @@ def is_static_recording(path: str | Path) -> bool:
 
     Streams the rate column and stops at the first non-zero rate, so an ordinary recording costs a
     few lines; anything unreadable is left to the fit's own reader, which names what is wrong."""
-    import csv
-    import gzip
-
-    from bench.recording import MAX_BYTES, REQUIRED
 
     p = Path(path)
     if not p.is_file() or p.name == "run.sqlite" or p.stat().st_size > MAX_BYTES:
@@ -97,11 +100,6 @@ def is_static_recording(path: str | Path) -> bool:
 
 def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResult:
     """Bias against DUT temperature (weighted least squares over the dwells) and noise of a static recording."""
-    from bench.analysis.dwells import dwells_from_recording
-    from bench.analysis.lsq import FitError, fit, poly_basis
-    from bench.fixture import choose_dut, recording_duts
-    from bench.recording import read_csv
-
     rec = read_csv(path)
     slot = choose_dut(path, recording_duts(rec), dut)
     rec = rec.for_dut(slot.channel)
@@ -137,9 +135,8 @@ def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResu
 
 def _noise(rec, stats) -> dict:
     """Per-sample standard deviation, white-noise density and the Allan deviation over the dwells."""
-    import allantools
+    import allantools  # lazy: start-up time (allantools and its scipy only when an Allan deviation is computed)
 
-    from bench.analysis.allan import read_arw
 
     fs = float(rec.sample_rate_hz or 0.0)
     std = float(np.median([s.std_mv for s in stats]))
@@ -156,7 +153,7 @@ def _noise(rec, stats) -> dict:
         if len(x) < MIN_SAMPLES_ALLAN or fs <= 0:
             continue
         taus, adev, _, _ = allantools.oadev(x, rate=fs, data_type="freq", taus="octave")
-        curves.append(dict(zip(np.round(taus, 9), adev)))
+        curves.append(dict(zip(np.round(taus, 9), adev, strict=True)))
     if curves:
         common = sorted(set.intersection(*(set(c) for c in curves)))
         tau = np.array(common)
@@ -170,9 +167,9 @@ def _noise(rec, stats) -> dict:
 
 def print_static(result: StaticResult, console) -> None:
     """The static analysis for a person, and what it cannot determine."""
+    # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
     from rich.table import Table
 
-    from bench.terminal import labelled
 
     temps = [d.temp_c for d in result.dwells]
     console.print(labelled("static recording", "bold", f"{result.source} (DUT {result.dut}): no commanded rates; "

@@ -6,11 +6,14 @@ from pathlib import Path
 
 from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, console
 
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
+
 
 def cmd_import(args) -> int:
-    from bench.importer import import_recording, load_mapping, resolve_log
-    from bench.outputs import Output, check_outputs
-    from bench.recording import Recording, write_csv
+    from bench.data.importer import import_recording, load_mapping, resolve_log
+    from bench.data.outputs import Output, check_outputs
+    from bench.data.recording import Recording, write_csv
 
     target = Path(args.output)
     mapping = load_mapping(args.map)

@@ -9,20 +9,34 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+import yaml
 from rich.table import Table
 from rich.text import Text
-import yaml
 
-from bench.errors import BenchError, InputError
-from bench.cli.common import (EXIT_OK, MAX_SEED, OVERWRITE_HELP, TIME_SCALE_RANGE, add_command, add_fault_option,
-                              add_run_argument, console, error, number, out)
+from bench.cli.common import (
+    EXIT_OK,
+    MAX_SEED,
+    OVERWRITE_HELP,
+    TIME_SCALE_RANGE,
+    add_command,
+    add_fault_option,
+    add_run_argument,
+    console,
+    error,
+    number,
+    out,
+)
 from bench.cli.run import start_sim
-from bench.runsummary import format_duration, format_mb, format_time, iso_time
+from bench.control.runsummary import format_duration, format_mb, format_time, iso_time
+from bench.core.errors import BenchError, InputError
+
+# Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
+# and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
 
 def cmd_status(args) -> int:
-    from bench.runsummary import read_store
-    from bench.store import INTACT, RunStore
+    from bench.control.runsummary import read_store
+    from bench.data.store import INTACT, RunStore
 
     store = RunStore.open(args.run, readonly=True, complete=True)
     try:
@@ -100,9 +114,9 @@ def _print_status(run, info: dict) -> None:
 
 
 def cmd_export(args) -> int:
-    from bench.outputs import Output, check_outputs
-    from bench.recording import recording_from_store, write_csv
-    from bench.store import RunStore
+    from bench.data.outputs import Output, check_outputs
+    from bench.data.recording import recording_from_store, write_csv
+    from bench.data.store import RunStore
 
     wanted = [Output(o, Path(p)) for o, p in (("--csv", args.csv), ("--parquet", args.parquet)) if p]
     if not wanted:
@@ -132,14 +146,14 @@ def cmd_export(args) -> int:
 
 
 def cmd_sim(args) -> int:
-    from bench.clock import WallClock
-    from bench.outputs import Output, atomic_write_text, check_outputs
+    from bench.core.clock import WallClock
+    from bench.data.outputs import Output, atomic_write_text, check_outputs
 
     wanted = [Output(o, Path(p)) for o, p in (("--write-bench", args.write_bench), ("--state-file", args.state_file)) if p]
     outputs = check_outputs(wanted, [args.sim_config] if args.sim_config else [], args.overwrite)
 
     clock = WallClock(speed=args.speed)
-    cfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, None)
+    _cfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, None)
     try:
         if args.transport == "rtu":
             from drivers.chamber.sim import ChamberDouble
@@ -190,7 +204,7 @@ def _with_simulator_record(bench: dict) -> dict:
     """A bench config written by `bench sim` names this process: its pty paths are valid only while it runs."""
     import socket
 
-    from bench.runlock import process_start_ticks
+    from bench.data.runlock import process_start_ticks
 
     return {**bench, "simulator": {"pid": os.getpid(), "host": socket.gethostname(),
                                    "start_ticks": process_start_ticks(os.getpid()),
@@ -199,7 +213,7 @@ def _with_simulator_record(bench: dict) -> dict:
 
 def _daq_address(bench: dict) -> str:
     """Where the DAQ (and, if it is a separate instrument, the DUT power) is: port or VISA resources."""
-    from bench.benchconfig import instrument_choice
+    from bench.config.benchconfig import instrument_choice
 
     choice = instrument_choice(bench)
     address = choice.scanner.resource if choice.scanner is not None else str(bench["daq"]["port"])
@@ -209,9 +223,9 @@ def _daq_address(bench: dict) -> str:
 def cmd_check(args) -> int:
     """Check the ports, then open and identify each instrument (read-only first), read its state, and
     check every value the chamber will be written against its registers."""
-    from bench.benchconfig import load_bench
-    from bench.instrumentlock import lock_bench
-    from bench.instruments import check_ports
+    from bench.config.benchconfig import load_bench
+    from bench.control.instrumentlock import lock_bench
+    from bench.control.instruments import check_ports
 
     bench = load_bench(args.bench)
     check_ports(bench, args.bench)  # a stale simulator's ptys or someone's terminal: refused, nothing sent
@@ -221,8 +235,8 @@ def cmd_check(args) -> int:
 
 def _check_instruments(args, bench: dict) -> int:
     """The body of `bench check`, with the bench's instrument locks held."""
-    from bench.benchconfig import check_chamber_writes
-    from bench.instruments import open_identified
+    from bench.config.benchconfig import check_chamber_writes
+    from bench.control.instruments import open_identified
 
     t = Table(title=f"bench check: {args.bench}")
     for c in ("instrument", "address", "identity", "state"):
@@ -233,7 +247,8 @@ def _check_instruments(args, bench: dict) -> int:
     def chamber_state(d) -> str:
         check_chamber_writes(bench, None, d.decimals, d.units_c, d.read)
         s = d.status()
-        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, status {s.status}, alarms {s.alarms or 'none'}; "
+        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, "
+                f"status {s.status}, alarms {s.alarms or 'none'}; "
                 "stop sequence, safe setpoint and limits fit the registers")
 
     checks = [
@@ -266,6 +281,15 @@ def _check_instruments(args, bench: dict) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
+# `bench sim --help` examples, as shown
+SIM_EXAMPLES = """
+bench sim --speed 100 --write-bench sim-bench.yaml     # then: bench run … --bench sim-bench.yaml --time-scale 100
+bench sim --transport rtu --fault noisy-serial         # also Modbus RTU on a pty, with serial noise
+bench sim --daq scpi --dut-power scpi --write-bench scpi-bench.yaml   # the bench config names the SCPI scanner and supply
+bench sim --fault list                                 # the named fault setups
+"""  # noqa: E501  help text: a line per example, as shown
+
+
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
     s = add_command(sub, "status", "summary of a run store: status, progress, times, faults, instruments", """
@@ -288,12 +312,8 @@ bench export demo-paper-2014 --parquet rec.parquet    # the same columns as Parq
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_export)
 
-    s = add_command(sub, "sim", "start the simulated instruments (chamber, table, DAQ box, SCPI scanner and supply) as standalone servers on the wall clock", """
-bench sim --speed 100 --write-bench sim-bench.yaml     # then: bench run … --bench sim-bench.yaml --time-scale 100
-bench sim --transport rtu --fault noisy-serial         # also Modbus RTU on a pty, with serial noise
-bench sim --daq scpi --dut-power scpi --write-bench scpi-bench.yaml   # the bench config names the SCPI scanner and supply
-bench sim --fault list                                 # the named fault setups
-""")
+    s = add_command(sub, "sim", "start the simulated instruments (chamber, table, DAQ box, SCPI scanner and supply) "
+                                "as standalone servers on the wall clock", SIM_EXAMPLES)
     s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0, metavar="N",
                    help="physics runs this many times faster than real time (1 to 10000; default 1)")
     s.add_argument("--sim-config", metavar="SIM.yaml", help="physics and faults of the simulated bench (YAML)")

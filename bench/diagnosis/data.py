@@ -25,9 +25,9 @@ import numpy as np
 from scipy.signal import lfilter
 
 from bench.analysis.dwells import csv_settle_s
-from bench.errors import InputError, Place
-from bench.physics import GyroContext
-from bench.recording import Recording
+from bench.core.errors import InputError, Place
+from bench.physics.model import GyroContext
+from bench.data.recording import Recording
 
 POWER_GAP_S = 10.0
 BLOCK_S = 10.0
@@ -64,8 +64,11 @@ class BlockContext(GyroContext):
             s0 = d.since_power[d.block_start]
             dt = 1.0 / d.rate_hz
             r = np.exp(-dt / tau_s)
-            n = d.block_n
-            factor = np.where(n > 1, (1.0 - r**n) / (n * (1.0 - r)), 1.0) if r < 1 else np.ones(len(n))
+            if "sizes" not in self.cache:  # a few block sizes: the factor once each
+                self.cache["sizes"] = np.unique(d.block_n, return_inverse=True)
+            sizes, which = self.cache["sizes"]
+            factor = (np.where(sizes > 1, (1.0 - r**sizes) / (sizes * (1.0 - r)), 1.0)[which] if r < 1
+                      else np.ones(len(which)))
             self.cache[key] = np.exp(-s0 / tau_s) * factor
         return self.cache[key]
 

@@ -1,7 +1,7 @@
 """The diagnosis' regression problem: block means, the baseline, candidate terms and their likelihood.
 
 The baseline is the paper's model, V = Σ d_ij Ω^(i+1) T^j + V0 (eq. 1 with eq. 13), refitted with
-every candidate. A candidate is one form of an effect (``bench.effects``) with its shape fixed:
+every candidate. A candidate is one form of an effect (``bench.physics.effects``) with its shape fixed:
 block-mean columns whose amplitudes are fitted linearly. Every model is scored by one likelihood,
 that of the recording's noise model (``bench.diagnosis.gls``): white and correlated noise within
 dwells, and a random walk between them whose variance each model's fit maximises over.
@@ -22,9 +22,10 @@ from scipy import stats
 from bench.diagnosis.data import DiagnosisData
 from bench.diagnosis.gls import NoiseCovariance
 from bench.diagnosis.noise import NoiseModel
-from bench.physics import GyroParams
+from bench.physics.model import GyroParams
 
 K_FOLDS = 5
+WHITENED_CACHE = 1024  # whitened block columns kept (about 64 kB each on a full campaign)
 
 
 def baseline_columns(data: DiagnosisData) -> tuple[np.ndarray, list[str]]:
@@ -146,6 +147,7 @@ class Problem:
     def set_walk(self, lam: float) -> None:
         """Every likelihood from now on is at this walk variance (mV² per hour)."""
         self.walk = float(lam)
+        self._whitened = {}
         bw = self.cov.full(self.base_w, self.walk)
         self.base_norms = np.linalg.norm(bw, axis=0)
         self.base_norms[self.base_norms == 0] = 1.0
@@ -158,6 +160,22 @@ class Problem:
     def whiten(self, x: np.ndarray) -> np.ndarray:
         """Block-level columns whitened under the noise model at the screening walk."""
         return self.cov.full(self.cov.within(x), self.walk)
+
+    def whitened(self, cols: list[np.ndarray]) -> list[np.ndarray]:
+        """``whiten`` of each block-level column, remembered by its values at this noise
+        model and walk: the search scores the same grid columns (and the same terms) at every step
+        of the forward selection, and its optimisers revisit shapes."""
+        keys = [np.ascontiguousarray(c, dtype=float).tobytes() for c in cols]
+        cache = self._whitened
+        todo = [i for i, k in enumerate(keys) if k not in cache]
+        if todo:
+            if len(cache) + len(todo) > WHITENED_CACHE:
+                cache.clear()
+                todo = list(range(len(keys)))
+            done = self.whiten(np.column_stack([cols[i] for i in todo]))
+            for j, i in enumerate(todo):
+                cache[keys[i]] = done[:, j].copy()
+        return [cache[k] for k in keys]
 
     def dwell_mean(self, x: np.ndarray) -> np.ndarray:
         """Sample-weighted mean of block values per dwell."""
@@ -283,12 +301,13 @@ class Problem:
         R = np.repeat(r[:, None], J, axis=1)
         offs = [j for j, c in enumerate(cands) if c.offset is not None]
         if offs:
-            O = self.whiten(np.column_stack([cands[j].offset for j in offs]))
+            O = np.column_stack(self.whitened([cands[j].offset for j in offs]))
             R[:, offs] -= O - q @ (q.T @ O)
         m = cands[0].cols.shape[1]
         rss = np.einsum("ij,ij->j", R, R)
         if m:
-            C = self.whiten(np.stack([c.cols for c in cands], axis=2))  # n × m × J
+            wc = self.whitened([c.cols[:, i] for i in range(m) for c in cands])
+            C = np.stack(wc, axis=1).reshape(self.n, m, J)
             nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
             nrm[nrm == 0] = 1.0
             C = C / nrm[None]

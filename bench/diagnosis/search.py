@@ -9,7 +9,7 @@ import numpy as np
 from scipy import optimize
 
 from bench.diagnosis.problem import Candidate, Fit, Problem, Projector
-from bench.effects import EFFECTS, Effect, Form
+from bench.physics.effects import EFFECTS, Effect, Form
 
 
 # --- candidate columns --------------------------------------------------------------------------
@@ -235,10 +235,14 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
         return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
 
     worst = problem.score(proj, cand) + 1e6  # a shape whose amplitudes leave the physics: worse than any in it
+    seen: dict[tuple[float, ...], float] = {}  # the optimum and the start are scored again below
 
     def cost(x) -> float:
-        b = float(_scores(problem, proj, eff, [shaped(x)])[0])
-        return b if np.isfinite(b) else worst
+        key = tuple(float(v) for v in np.atleast_1d(x))
+        if key not in seen:
+            b = float(_scores(problem, proj, eff, [shaped(x)])[0])
+            seen[key] = b if np.isfinite(b) else worst
+        return seen[key]
 
     if len(names) == 1:
         # to 10⁻⁵ in log shape: a clip level of 1 V is then placed within 0.01 mV, below a block mean's noise

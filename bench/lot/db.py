@@ -2,8 +2,8 @@
 
 ``dut_runs`` holds one row per DUT and run (who, where, when, which run store); ``analyses`` holds
 every analysis result, keyed by run, DUT, kind and the analysis version that made it; the view
-``lot`` joins each DUT and run with its latest fit and diagnosis (a result before a store error): one row per DUT and run with its
-coefficients, PASS/FAIL results and findings.
+``lot`` joins each DUT and run with its latest fit and diagnosis (a result before a store error): one
+row per DUT and run with its coefficients, PASS/FAIL results and findings.
 
 A path given as a database is checked before anything is opened: it must be a lot database this
 tool created, or not exist yet (``create=True``); anything else (a directory, a run store, another
@@ -15,18 +15,20 @@ from __future__ import annotations
 import dataclasses
 import errno
 import os
+from collections.abc import Iterable
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterable
 
-from bench.errors import InputError, Place
-from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome
+from bench.core.errors import InputError, Place
+from bench.data.store import STORE_FILE
+from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run
+from bench.lot.work import analyse_run, analysis_version
 
 SCHEMA_VERSION = 1
 DUCKDB_MAGIC = b"DUCK"  # at offset 8 of every DuckDB database file
 ALLOWED = "a lot database written by `bench lot add` (or a new path for `bench lot add`)"
 
-DDL = f"""
+DDL = """
 CREATE TABLE IF NOT EXISTS lot_meta (key VARCHAR PRIMARY KEY, value VARCHAR NOT NULL);
 CREATE TABLE IF NOT EXISTS dut_runs (
   run_id VARCHAR NOT NULL, dut INTEGER NOT NULL, serial VARCHAR, lot VARCHAR, run_name VARCHAR NOT NULL,
@@ -70,8 +72,6 @@ def _refuse(path: Path, found: str, message: str) -> InputError:
 
 def check_db_path(path: str | Path, create: bool) -> bool:
     """Refuse (exit 2) a path that is not a lot database (nor, with ``create``, a new file); True if it exists."""
-    from bench.store import STORE_FILE
-
     p = Path(path)
     if p.is_dir():
         raise _refuse(p, "a directory", "not a lot database")
@@ -113,8 +113,8 @@ class LotDB:
         self.path, self.con, self.readonly = path, con, readonly
 
     @classmethod
-    def open(cls, path: str | Path, readonly: bool = False, create: bool = False) -> "LotDB":
-        import duckdb
+    def open(cls, path: str | Path, readonly: bool = False, create: bool = False) -> LotDB:
+        import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
 
         p = Path(path)
         exists = check_db_path(p, create)
@@ -142,7 +142,7 @@ class LotDB:
 
     @staticmethod
     def _connect(p: Path, readonly: bool):
-        import duckdb
+        import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
 
         try:
             return duckdb.connect(str(p), read_only=readonly)
@@ -161,7 +161,7 @@ class LotDB:
 
     @staticmethod
     def _check_schema(con, p: Path) -> None:
-        import duckdb
+        import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
 
         try:
             tables = {r[0] for r in con.execute("SELECT table_name FROM information_schema.tables").fetchall()}
@@ -181,7 +181,7 @@ class LotDB:
     def close(self) -> None:
         self.con.close()
 
-    def __enter__(self) -> "LotDB":
+    def __enter__(self) -> LotDB:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -195,7 +195,7 @@ class LotDB:
     def existing_run(self, run_id: str, dut: int) -> dict | None:
         row = self.con.execute(f"SELECT {', '.join(DUT_RUN_COLUMNS)} FROM dut_runs WHERE run_id = ? AND dut = ?",
                                [run_id, dut]).fetchone()
-        return dict(zip(DUT_RUN_COLUMNS, row)) if row else None
+        return dict(zip(DUT_RUN_COLUMNS, row, strict=True)) if row else None
 
     def put_dut_run(self, row: DutRun) -> str:
         """Insert or update a DUT and run; returns 'added', 'updated' or 'unchanged' (nothing written).
@@ -235,13 +235,13 @@ class LotDB:
     # -- reading ----------------------------------------------------------------------------------
     def dut_runs(self) -> list[dict]:
         cur = self.con.execute(f"SELECT {', '.join(DUT_RUN_COLUMNS)} FROM dut_runs ORDER BY started_at, run_id, dut")
-        return [dict(zip(DUT_RUN_COLUMNS, r)) for r in cur.fetchall()]
+        return [dict(zip(DUT_RUN_COLUMNS, r, strict=True)) for r in cur.fetchall()]
 
     def lot_rows(self) -> list[dict]:
         """The ``lot`` view in time order: one dict per DUT and run with its latest fit and diagnosis."""
         cur = self.con.execute("SELECT * FROM lot ORDER BY started_at, run_id, dut")
         names = [d[0] for d in cur.description]
-        return [dict(zip(names, r)) for r in cur.fetchall()]
+        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
 
 
 class _Transaction:
@@ -265,9 +265,6 @@ def add_runs(db_path: str | Path, runs: Iterable[str | Path], lot: str | None = 
     A bad database path, a damaged store or a path that is not a run store is refused (exit 2)
     before the database is created or changed. Adding a run that is already there, unchanged,
     writes nothing."""
-    from bench.lot.records import RunTask, describe_run
-    from bench.lot.work import analyse_run, analysis_version
-
     runs = [str(r) for r in runs]
     check_db_path(db_path, create=True)
     described, seen = [], set()

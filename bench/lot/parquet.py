@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.errors import InputError, Place
-from bench.outputs import atomic_write_bytes, utf8
-from bench.recording import OPTIONAL, REQUIRED, Recording
+from bench.core.errors import InputError, Place
+from bench.data.outputs import atomic_write_bytes, utf8
+from bench.data.recording import OPTIONAL, REQUIRED, Recording
 
 INTEGER_COLUMNS = {"dut": "int8", "in_dwell": "int8", "raw_rate": "int32", "raw_temp": "int32", "step": "int32", "soak": "int8"}
 COMPRESSION = "zstd"
@@ -23,16 +23,13 @@ COMPRESSION = "zstd"
 
 def recording_table(rec: Recording):
     """The recording as a pyarrow Table with the CSV's columns, in the CSV's order."""
-    import pyarrow as pa
+    import pyarrow as pa  # lazy: start-up time (pyarrow only when Parquet is read or written)
 
     names = REQUIRED + [c for c in OPTIONAL if c in rec.columns]
     arrays = []
     for name in names:
         values = np.asarray(rec.columns[name])
-        if name in INTEGER_COLUMNS:
-            values = np.rint(values).astype(INTEGER_COLUMNS[name])
-        else:
-            values = values.astype(np.float64)
+        values = np.rint(values).astype(INTEGER_COLUMNS[name]) if name in INTEGER_COLUMNS else values.astype(np.float64)
         arrays.append(pa.array(values))
     meta = {b"gyrobench.source": utf8(rec.source), b"gyrobench.sample_rate_hz": repr(float(rec.sample_rate_hz)).encode(),
             b"gyrobench.format": b"recording (docs/recording-csv.md columns)"}
@@ -41,7 +38,7 @@ def recording_table(rec: Recording):
 
 def write_parquet(rec: Recording, path: str | Path) -> int:
     """Write ``rec`` as a Parquet file (atomically: a temporary file renamed into place); return the row count."""
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # lazy: start-up time (pyarrow only when Parquet is read or written)
 
     buf = io.BytesIO()
     pq.write_table(recording_table(rec), buf, compression=COMPRESSION)
@@ -51,8 +48,8 @@ def write_parquet(rec: Recording, path: str | Path) -> int:
 
 def read_parquet(path: str | Path) -> Recording:
     """Read a recording written by ``write_parquet``; columns other than the CSV's are refused, naming them."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # lazy: start-up time (pyarrow only when Parquet is read or written)
+    import pyarrow.parquet as pq  # lazy: start-up time (pyarrow only when Parquet is read or written)
 
     path = Path(path)
     try:

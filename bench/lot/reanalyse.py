@@ -15,12 +15,14 @@ import concurrent.futures as cf
 import multiprocessing
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
-from bench.errors import InputError, Place
+from bench.core.errors import InputError, Place
+from bench.lot.db import LotDB
 from bench.lot.records import AnalysisKind, Outcome, RunOutcome, RunTask
+from bench.lot.work import analyse_run, analysis_version
 
 BATCH = 50  # results committed together
 BATCH_S = 5.0  # or after this many seconds, whichever comes first
@@ -54,8 +56,6 @@ class Summary:
 
 def plan_tasks(db, kinds: tuple[AnalysisKind, ...], force: bool) -> tuple[list[RunTask], int]:
     """One task per run store with the analyses it still lacks at the current version; and how many are current."""
-    from bench.lot.work import analysis_version
-
     by_run: dict[str, list[dict]] = {}
     for r in db.dut_runs():
         by_run.setdefault(r["run_id"], []).append(r)
@@ -95,7 +95,7 @@ def is_dask_address(address: str) -> bool:
 def dask_client(address: str):
     """A client of the Dask scheduler at ``address``; an unreachable one is exit 2 naming --dask."""
     try:
-        from distributed import Client
+        from distributed import Client  # lazy: start-up time (dask only when a Dask scheduler is given)
     except ImportError:  # pragma: no cover - a dependency of the package
         raise InputError(Place("--dask"), "--dask", address, "dask[distributed] installed", "no Dask") from None
     if not is_dask_address(address):
@@ -114,8 +114,6 @@ def reanalyse(db_path: str | Path, kinds: tuple[AnalysisKind, ...] = (AnalysisKi
 
     ``workers`` local processes (default: the machine's cores), or the Dask cluster at ``dask`` (or an
     open ``client``)."""
-    from bench.lot.db import LotDB
-
     t0 = time.perf_counter()
     summary = Summary()
     with LotDB.open(db_path) as db:
@@ -137,15 +135,11 @@ def reanalyse(db_path: str | Path, kinds: tuple[AnalysisKind, ...] = (AnalysisKi
             summary.where = f"{summary.workers} local worker process(es)"
         futures: list[cf.Future] = []
         try:
-            from bench.lot.work import analyse_run
-
             futures = [executor.submit(analyse_run, t) for t in tasks]
             pending: list[RunOutcome] = []
             last = time.monotonic()
-            done = 0
-            for fut in cf.as_completed(futures):
+            for done, fut in enumerate(cf.as_completed(futures), 1):
                 pending.append(fut.result())
-                done += 1
                 if len(pending) >= BATCH or time.monotonic() - last > BATCH_S:
                     _commit(db, pending, summary)
                     pending, last = [], time.monotonic()

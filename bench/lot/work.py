@@ -14,13 +14,24 @@ import hashlib
 import time
 import traceback
 from datetime import datetime, timezone
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 from bench import __version__
-from bench.errors import InputError
-from bench.lot.records import (Analysis, AnalysisKind, Coefficient, Finding, Outcome, Result, RunOutcome, RunTask,
-                               open_run, run_id_of, store_fingerprint)
+from bench.core.errors import InputError
+from bench.lot.records import (
+    Analysis,
+    AnalysisKind,
+    Coefficient,
+    Finding,
+    Outcome,
+    Result,
+    RunOutcome,
+    RunTask,
+    open_run,
+    run_id_of,
+    store_fingerprint,
+)
 
 # the code each kind of result depends on, relative to the bench package: a change to any of it is a new version
 _SOURCES = {
@@ -30,7 +41,7 @@ _SOURCES = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def analysis_version(kind: AnalysisKind) -> str:
     """``bench.__version__`` plus a hash of the source of the code that makes a ``kind`` result.
 
@@ -56,7 +67,7 @@ def fit_coefficients(result) -> list[Coefficient]:
         [(f"k_of_t.{d}", r) for d, r in sorted(result.k_of_t.items())]
     return [Coefficient(model, str(n), float(v), float(s), str(u))
             for model, res in fits if res is not None
-            for n, v, s, u in zip(res.names, res.coef, res.se, res.units)]
+            for n, v, s, u in zip(res.names, res.coef, res.se, res.units, strict=True)]
 
 
 def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fingerprint: str) -> Analysis:
@@ -65,9 +76,8 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
     out = Analysis(run_id, dut, kind, analysis_version(kind), _now(), fingerprint, Outcome.OK)
     try:
         if kind is AnalysisKind.FIT:
-            from bench.analysis.pipeline import analyse
-
-            from bench.spec import Outcome as Judged
+            from bench.analysis.pipeline import analyse  # lazy: a worker imports the analysis it runs (start-up time)
+            from bench.config.spec import Outcome as Judged  # lazy: with the analysis that judges
 
             result = analyse(path, dut=dut)  # judged against the run's own spec (its procedure's spec:), if any
             out.coefficients = fit_coefficients(result)
@@ -75,7 +85,7 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
                            for m in result.measurements]
             out.verdict = None if result.verdict is Judged.NO_LIMIT else result.verdict.value
         else:
-            from bench.diagnosis import diagnose_path
+            from bench.diagnosis import diagnose_path  # lazy: a worker imports the diagnosis it runs (start-up time)
 
             j = diagnose_path(path, dut=dut)["json"]
             out.mismatch = bool(j["mismatch"])
@@ -83,7 +93,7 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
                                     _number(f.get("heldout_gain")), _number(f.get("delta_bic"))) for f in j["findings"]]
     except InputError as exc:
         out.outcome, out.error = Outcome.REFUSED, str(exc)
-    except Exception as exc:  # noqa: BLE001  (a defect in one analysis must not lose the batch's other results)
+    except Exception as exc:  # a defect in one analysis must not lose the batch's other results
         out.outcome = Outcome.ERROR
         out.error = f"{type(exc).__name__}: {exc} ({traceback.extract_tb(exc.__traceback__)[-1].filename.rsplit('/', 1)[-1]})"
     return out

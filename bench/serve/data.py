@@ -1,6 +1,6 @@
 """What the dashboard's pages fetch: run summaries and one run's readings, events and reports, as JSON.
 
-Everything is read through ``bench.runsummary`` (``RunStore.open(readonly=True)``, one short read
+Everything is read through ``bench.control.runsummary`` (``RunStore.open(readonly=True)``, one short read
 per request, so a controller's checkpoints are not held back), and the reports are found by the
 ``source`` their ``fit.json`` / ``diagnosis.json`` name. Nothing here writes a file.
 """
@@ -15,7 +15,10 @@ import threading
 from pathlib import Path
 from urllib.parse import quote
 
-from bench.runsummary import RunSummary, list_runs, read_run
+from bench.control import runsummary
+from bench.control.runsummary import RunSummary, list_runs, read_run
+from bench.data.runlock import LOCK_FILE
+from bench.data.store import COMMITTED_FILE, STORE_FILE
 
 # the events shown as faults (and their recovery) next to the plots
 FAULT_KINDS = ("fault", "comm_loss", "comm_restored", "interlock", "interlock_clear", "error", "remeasure", "redo",
@@ -54,9 +57,6 @@ class SummaryCache:
 
     @staticmethod
     def _key(run_dir: Path) -> tuple:
-        from bench.runlock import LOCK_FILE
-        from bench.store import COMMITTED_FILE, STORE_FILE
-
         out = []
         for name in (STORE_FILE, STORE_FILE + "-wal", COMMITTED_FILE, LOCK_FILE):
             try:
@@ -68,14 +68,12 @@ class SummaryCache:
 
     def summary(self, run_dir: Path) -> RunSummary:
         """The summary of one run directory, from the cache while its files have not changed."""
-        from bench.runsummary import summarize
-
         key = self._key(run_dir)
         with self._lock:
             kept = self._kept.get(run_dir)
         if kept is not None and kept[0] == key and kept[1].status != "running":
             return kept[1]
-        s = summarize(run_dir)
+        s = runsummary.summarize(run_dir)
         with self._lock:
             self._kept[run_dir] = (key, s)
         return s
@@ -94,7 +92,7 @@ def runs_json(runs_dir: Path, cache: SummaryCache | None = None) -> list[dict]:
 
 
 def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
-             reports: "ReportIndex | None" = None) -> dict:
+             reports: ReportIndex | None = None) -> dict:
     """One run for its page: the summary, the monitor readings after ``since_t`` (bench s), the events
     from index ``events_from`` on, the dwells that lost frames, DUT power and report links.
 
@@ -110,7 +108,7 @@ def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
     dut_shown = dut_readings(view.monitor, powered)
     keep = slice(None) if since_t is None else view.monitor[:, 0] > since_t
     mon = out["monitor"]
-    for (t, sp, pv, rate, _), dut in zip(view.monitor[keep].tolist(), dut_shown[keep].tolist()):
+    for (t, sp, pv, rate, _), dut in zip(view.monitor[keep].tolist(), dut_shown[keep].tolist(), strict=True):
         mon["t"].append(_num(t))
         mon["sp"].append(_num(sp))
         mon["pv"].append(_num(pv))
@@ -138,7 +136,7 @@ def dut_readings(monitor, powered: list[tuple[float, float | None]]):
     value of the stage before). Both are masked: outside the powered intervals, and inside one
     until the value first differs from the one carried in.
     """
-    import numpy as np
+    import numpy as np  # lazy: start-up time (numpy only when a run's samples are served, not for the runs list)
 
     t, dut = monitor[:, 0], monitor[:, 4].copy()
     on = np.zeros(len(t), dtype=bool)

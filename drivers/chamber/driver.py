@@ -10,16 +10,17 @@ and tests; the wall clock when the driver has none).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
-from bench.clock import Clock
-from bench.errors import CommTimeout, InputError, InstrumentError, ProtocolError
+from bench.core.clock import Clock
+from bench.core.errors import CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.chamber.registermap import Register, RegisterMap, load_map
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
@@ -72,17 +73,15 @@ class ChamberDriver:
             raise InputError("bench config", "chamber.transport", transport, "tcp | rtu")
 
     # -- connection ---------------------------------------------------------------------------
-    def open(self) -> "ChamberDriver":
+    def open(self) -> ChamberDriver:
         if not self.client.connect():
             raise InstrumentError(self.name, f"cannot connect to {self.transport} {self.endpoint}")
         self.configuration = self.read_configuration()  # read-only: identification comes before any write
         return self
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):
             self.client.close()
-        except Exception:
-            pass
 
     # -- raw access with retries ------------------------------------------------------------------
     def _keep_message_gap(self) -> None:

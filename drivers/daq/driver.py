@@ -15,20 +15,20 @@ again (``drivers.serialport.may_reopen``: a lost pty is never reopened); if it s
 
 from __future__ import annotations
 
+import contextlib
 import re
 import struct
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import serial
 
-from bench.errors import CommLost, CommTimeout, InstrumentError, ProtocolError
-from bench.physics import ADC_MAX, AdcSpec, TempSensorSpec
+from bench.core.errors import CommLost, CommTimeout, InstrumentError, ProtocolError
+from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
 from drivers.serialport import PORT_ERRORS, may_reopen
-
 
 STATUS_CLIP_SHIFT = 16  # a sample's status word: power mask in bits 0–15, clip mask in bits 16–31
 
@@ -99,7 +99,7 @@ class DaqDriver:
         self._lost = False
 
     # -- connection ---------------------------------------------------------------------------
-    def open(self) -> "DaqDriver":
+    def open(self) -> DaqDriver:
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.05, exclusive=True)
         except (*PORT_ERRORS, ValueError) as exc:
@@ -115,10 +115,8 @@ class DaqDriver:
         if self._thread is not None:
             self._thread.join(timeout=1.0)
         if self._ser is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._ser.close()
-            except Exception:
-                pass
         self._ser = None
 
     def _reader(self) -> None:

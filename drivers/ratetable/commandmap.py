@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
-from bench.errors import InputError, Place
-from bench.schema import Document, F, ListOf, OneOf, Schema, load_validated, validate
+from bench.core.errors import InputError, Place
+from bench.core.ranges import Range
+from bench.core.schema import Document, F, ListOf, OneOf, Schema, load_validated, validate
 
 MAPS_DIR = Path(__file__).parent / "maps"
 DEFAULT_MAP = "aerosmith"
@@ -153,20 +154,20 @@ class Arg:
     default: float | None = None
     units: str = ""
 
+    @property
+    def range(self) -> Range:
+        return Range(self.min, self.max, self.min_open)
+
     def range_text(self) -> str:
         if self.type is ArgType.BOOL:
             return f"{self.false_word} or {self.true_word}"
-        lo = "-inf" if self.min is None else f"{self.min:g}"
-        hi = "inf" if self.max is None else f"{self.max:g}"
-        return f"{'(' if self.min_open else '['}{lo}, {hi}]"
+        return self.range.text()
 
     def problem(self, value: float | bool) -> str | None:
         """Why the table would refuse ``value``; None if it accepts it."""
         if self.type is ArgType.BOOL:
             return None if isinstance(value, bool) else f"{value!r} is not true or false"
-        v = float(value)
-        if v != v or (self.min is not None and (v < self.min or (self.min_open and v == self.min))) or \
-                (self.max is not None and v > self.max):
+        if value not in self.range:
             return f"{value:g} outside {self.range_text()}"
         return None
 
@@ -305,14 +306,14 @@ class CommandMap:
         if len(values) != len(cmd.args):
             raise InputError(f"command map {self.name}", f"commands.{role}", f"{len(values)} values",
                              f"{len(cmd.args)} ({', '.join(a.name for a in cmd.args) or 'none'})", "wrong number of arguments")
-        for arg, value in zip(cmd.args, values):
+        for arg, value in zip(cmd.args, values, strict=True):
             problem = arg.problem(value)
             if problem:
                 raise InputError(f"command map {self.name}", f"commands.{role}.{arg.name}", value, arg.range_text(),
                                  f"outside what the table accepts ({problem}); nothing was sent")
         text = cmd.header
         if cmd.args:
-            text += self.framing.arg_separator + ",".join(a.encode(v) for a, v in zip(cmd.args, values))
+            text += self.framing.arg_separator + ",".join(a.encode(v) for a, v in zip(cmd.args, values, strict=True))
         return text
 
     def setting_line(self, role: str, *values: float | bool) -> str:
@@ -485,11 +486,6 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
 def builtin_maps() -> list[str]:
     """Names of the maps shipped with the package."""
     return sorted(p.stem for p in MAPS_DIR.glob("*.yaml"))
-
-
-def stop_lines(cmap: CommandMap) -> list[str]:
-    """The lines the safe state's stop sequence sends, in order."""
-    return [cmap.setting_line(role, *(args[a.name] for a in cmap[role].args)) for role, args in cmap.stop_sequence]
 
 
 MAP_OPTION_DOC = " | ".join(builtin_maps()) + " | path to a command map YAML inside the bench config's folder"

@@ -12,11 +12,12 @@ identified again (``drivers.serialport.may_reopen``: a lost pty is never reopene
 
 from __future__ import annotations
 
-from typing import Callable
+import contextlib
+from collections.abc import Callable
 
 import serial
 
-from bench.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
+from bench.core.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
 from drivers.ratetable.commandmap import DEFAULT_MAP, CommandMap, ErrorStyle, load_command_map
 from drivers.serialport import PORT_ERRORS, may_reopen
 
@@ -44,7 +45,7 @@ class RateTableDriver:
         self.identity: str | None = None
         self.comm_faults = 0
 
-    def open(self) -> "RateTableDriver":
+    def open(self) -> RateTableDriver:
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s, exclusive=True)
             self._ser.reset_input_buffer()
@@ -60,10 +61,8 @@ class RateTableDriver:
 
     def close(self) -> None:
         if self._ser is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._ser.close()
-            except Exception:
-                pass
         self._ser = None
 
     # -- transactions -------------------------------------------------------------------------
@@ -207,10 +206,6 @@ class RateTableDriver:
         """Read back (servo on, moving) from one status word, for the safe state's verification."""
         word = self.status_word()
         return bool(word & self.map.status_bits["servo_on"]), bool(word & self.map.status_bits["moving"])
-
-    def servo_on(self) -> bool:
-        """Read back whether the servo is on (status word), for the safe state's verification."""
-        return bool(self.status_word() & self.map.status_bits["servo_on"])
 
     def set_acceleration(self, dps2: float) -> None:
         if not 0 < dps2 <= self.max_accel_dps2:

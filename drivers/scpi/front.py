@@ -8,9 +8,11 @@ are unchanged.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
-from bench.physics import ADC_MAX
+from bench.physics.model import ADC_MAX
 from drivers.daq.driver import STATUS_CLIP_SHIFT
 
 
@@ -48,10 +50,8 @@ class DaqFront:
 
     def close(self) -> None:
         for part in (self.sampler, self.power_device):
-            try:
+            with contextlib.suppress(Exception):
                 part.close()
-            except Exception:
-                pass
 
     def report_faults(self) -> None:
         self.sampler.report_faults()

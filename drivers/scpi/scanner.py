@@ -13,13 +13,13 @@ never filled in.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from bench.errors import CommTimeout, InstrumentError, ProtocolError
-from bench.physics import AdcSpec, TempSensorSpec
+from bench.core.errors import CommTimeout, InstrumentError, ProtocolError
+from bench.physics.model import AdcSpec, TempSensorSpec
 from drivers.daq import protocol as P
 from drivers.daq.driver import SampleBlock
 from drivers.scpi.commands import SCANNER
@@ -63,7 +63,6 @@ class ScannerDriver(SessionInstrument):
             self._column[c.rate] = 2 * (c.dut - 1)
             self._column[c.temp] = 2 * (c.dut - 1) + 1
         self._width = width
-        self.channels_total = width // 2  # DUT channels a sample holds (the engine's daq.channels)
         self.rate_hz = 10
         self.streaming = False
         self.parse_stats = P.ParseStats()

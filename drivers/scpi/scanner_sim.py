@@ -19,9 +19,9 @@ from collections import deque
 
 import numpy as np
 
-from bench.clock import Clock
+from bench.core.clock import Clock
 from drivers.daq.sim import DutModel
-from drivers.scpi.scpi import (INFINITY, Message, ScpiError, boolean, channel_list, definite_block, nr3, number)
+from drivers.scpi.scpi import INFINITY, Message, ScpiError, boolean, channel_list, definite_block, nr3, number
 from drivers.scpi.server import Client, ScpiInstrument, ScpiServer
 
 IDENT = "gyrobench,SIM-DAQ970A,SIM{sn:06d},A.03.02-sim"
@@ -123,7 +123,7 @@ class ScannerDouble(ScpiInstrument):
         for c in chans:
             self.configured[c] = rng
         self.scan_list = chans  # CONFigure redefines the scan list
-        self.fmt = {k: False for k in self.fmt}  # and turns the reading format fields off
+        self.fmt = dict.fromkeys(self.fmt, False)  # and turns the reading format fields off
         self._changed()
 
     def _route_scan(self, m: Message) -> str | None:
@@ -292,8 +292,8 @@ class ScannerDouble(ScpiInstrument):
             columns.append(volts)
         values = np.stack(columns, axis=1)[keep]
         t_rel = (ks * period)[keep]
-        for row, t in zip(values, t_rel):
-            for v, ch in zip(row, self.scan_list):
+        for row, t in zip(values, t_rel, strict=True):
+            for v, ch in zip(row, self.scan_list, strict=True):
                 self.memory.append((float(v), float(t), ch))
         self.readings_taken += values.size
         overflow = len(self.memory) - MEMORY

@@ -23,12 +23,13 @@ connection closed by ``close()``. pyvisa with the pyvisa-py backend talks to it 
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import socketserver
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from drivers.scpi.scpi import NO_ERROR, Message, ScpiError, header_regex, parse_command, split_commands
 
@@ -49,7 +50,10 @@ class Client:
 
 
 class ScpiInstrument:
-    """Error queues, common commands, the lock (``has_lock``) and header dispatch; subclasses register their commands."""
+    """Error queues, common commands, the lock (``has_lock``) and header dispatch.
+
+    Subclasses register their commands.
+    """
 
     identity = "gyrobench,SIM-SCPI,0,1.0"
     error_queue_size = 20
@@ -287,10 +291,8 @@ class ScpiServer(socketserver.ThreadingTCPServer):
         self.shutdown()
         with self.conn_lock:
             for c in list(self.connections):
-                try:
+                with contextlib.suppress(OSError):
                     c.shutdown(socket.SHUT_RDWR)
-                except OSError:
-                    pass
                 c.close()
         self.server_close()
         self._thread.join(timeout=1.0)

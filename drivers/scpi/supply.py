@@ -11,9 +11,9 @@ its terminals measure below ``off_below_v``.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
-from bench.errors import InstrumentError
+from bench.core.errors import InstrumentError
 from drivers.scpi.commands import SUPPLY
 from drivers.scpi.visa import ScpiSession, SessionInstrument
 

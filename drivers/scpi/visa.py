@@ -20,14 +20,16 @@ communication failure (the engine's comm-loss path), never a crash.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
-from typing import Callable, TypeVar
+from collections.abc import Callable
+from typing import TypeVar
 
 import pyvisa
 from pyvisa import constants
 
-from bench.errors import CommLost, CommTimeout, GarbledReply, InstrumentError, ProtocolError
+from bench.core.errors import CommLost, CommTimeout, GarbledReply, InstrumentError, ProtocolError
 from drivers.scpi.commands import Command, CommandSet, Model
 
 BACKEND = "@py"  # pyvisa-py: pure Python, no vendor VISA library needed
@@ -100,7 +102,7 @@ class ScpiSession:
         self.sent: list[str] = []  # every command text written, in order
 
     # -- connection ---------------------------------------------------------------------------
-    def open(self) -> "ScpiSession":
+    def open(self) -> ScpiSession:
         """Open the connection (nothing is sent)."""
         try:
             self._inst = resource_manager().open_resource(
@@ -121,14 +123,13 @@ class ScpiSession:
             except Exception:
                 pass  # the connection is going anyway, and a dropped one releases the lock too
         self.locked = False
-        self._disconnect()
+        self.disconnect()
 
-    def _disconnect(self) -> None:
+    def disconnect(self) -> None:
+        """Close the connection without giving the lock back (what a controller that dies does)."""
         if self._inst is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._inst.close()
-            except Exception:
-                pass
         self._inst = None
 
     # -- identification -----------------------------------------------------------------------
@@ -172,12 +173,12 @@ class ScpiSession:
         """A fresh connection: identified again, and the lock asked for again if this session held it
         (the old connection's lock went with it)."""
         known = self.identity
-        self._disconnect()
+        self.disconnect()
         self.open()
         if known is not None:
             answer = self._raw_query(self.commands["identify"].render())
             if answer.strip() != known:
-                self._disconnect()
+                self.disconnect()
                 raise ProtocolError(self.name, f"a different instrument answers at {self.resource} after reconnecting",
                                     f"{answer.strip()!r}, expected {known!r}")
         if self.locked:
@@ -189,7 +190,7 @@ class ScpiSession:
             if granted != 1:
                 self.locked = False
                 owner = self._raw_query(self._command("lock_owner").render())
-                self._disconnect()
+                self.disconnect()
                 raise self._refused(owner)
 
     def _command(self, name: str) -> Command:
