@@ -234,12 +234,14 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
     def shaped(x) -> Candidate:
         return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
 
+    worst = problem.score(proj, cand) + 1e6  # a shape whose amplitudes leave the physics: worse than any in it
     seen: dict[tuple[float, ...], float] = {}  # the optimum and the start are scored again below
 
     def cost(x) -> float:
         key = tuple(float(v) for v in np.atleast_1d(x))
         if key not in seen:
-            seen[key] = float(_scores(problem, proj, eff, [shaped(x)])[0])
+            b = float(_scores(problem, proj, eff, [shaped(x)])[0])
+            seen[key] = b if np.isfinite(b) else worst
         return seen[key]
 
     if len(names) == 1:
