@@ -34,8 +34,9 @@ from pathlib import Path
 from bench.config.procedure import compile_procedure
 from bench.control.instrumentlock import InstrumentLocks
 from bench.control.instrumentlock import adopt as adopt_instrument_locks
-from bench.control.instruments import SimulatorGone, open_instruments
-from bench.control.safestate import SafeStateOutcome, apply_safe_state
+from bench.control import instruments, safestate
+from bench.control.instruments import SimulatorGone
+from bench.control.safestate import SafeStateOutcome
 from bench.core.clock import WallClock
 from bench.core.schema import load_yaml
 from bench.core.states import EventKind, RunStatus
@@ -149,7 +150,7 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
             rounds += 1
             faults: list[str] = []
             try:
-                inst = open_instruments(bench, clock, lambda kind, msg: faults.append(msg), partial=True)
+                inst = instruments.open_instruments(bench, clock, lambda kind, msg: faults.append(msg), partial=True)
             except SimulatorGone as exc:  # the simulated instruments no longer exist: nothing is left to make safe
                 store.event(clock.now(), EventKind.GUARDIAN, f"the guardian stops: {exc}", None)
                 return outcome
@@ -159,7 +160,7 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
                 open_error = ""
             if inst is not None:
                 try:
-                    outcome = apply_safe_state(inst, bench, plan.settings, clock.sleep, clock.now, attempts=2)
+                    outcome = safestate.apply_safe_state(inst, bench, plan.settings, clock.sleep, clock.now, attempts=2)
                 finally:
                     inst.close()
             if outcome is not None and outcome.verified:
