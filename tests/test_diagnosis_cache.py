@@ -1,7 +1,7 @@
 """The diagnosis' caches give exactly what computing afresh gives.
 
 The model selection scores thousands of candidate columns; whitened columns (``Problem.whitened``)
-and the baseline output a compression acts on (``bench.effects._baseline_excess``, through the
+and the baseline output a compression acts on (``bench.physics.effects._baseline_excess``, through the
 block context's cache) are remembered between scores. A stale or wrong entry would silently change
 every likelihood after it, so each is checked against the uncached computation, also after the walk
 or the baseline changes: bit for bit where the same products are formed, and to the rounding of the
@@ -21,10 +21,10 @@ from bench.diagnosis.data import prepare
 from bench.diagnosis.noise import NoiseModel
 from bench.diagnosis.problem import Problem, gyro_from_baseline
 from bench.diagnosis.search import best_candidate, effect_block_cols
-from bench.effects import EFFECTS
-from bench.procedure import load_procedure
-from bench.simconfig import sim_config_from_dict
-from bench.synth import synthesize
+from bench.physics.effects import EFFECTS
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import sim_config_from_dict
+from bench.sim.synth import synthesize
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow  # a short campaign synthesized and diagnosed: seconds, not the fast tier
