@@ -38,10 +38,10 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing import Pool
 from pathlib import Path
-from typing import Callable
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # the cases run in parallel processes: one BLAS thread each (set before numpy)
@@ -103,7 +103,11 @@ class FuzzCase(matrix.Case):
     def truth(self) -> frozenset[str]:
         """The drawn effects' names, and saturation when the recording is clipped by the ADC (an expanding
         scale factor can drive a 40 mV/(°/s) DUT past its 0…5000 mV span at 60 °/s: that clip is in the data)."""
-        return truth_of(list(self.parts)) | frozenset(self.effects) | (frozenset({"saturation"}) if self.clipped else frozenset())
+        return (
+            truth_of(list(self.parts))
+            | frozenset(self.effects)
+            | (frozenset({"saturation"}) if self.clipped else frozenset())
+        )
 
     def sim_config(self) -> dict:
         cfg = super().sim_config()
@@ -119,9 +123,11 @@ class Design:
     procedure: str
     rate_hz: int
     sf: float
-    fs_dps: float       # the largest rate the procedure drives (48 or 60 °/s)
-    fs_mv: float        # the largest |V − V0| of a settled sample at that rate, on the null (V0 = 2500 mV; white noise included)
-    campaign_h: float   # campaign length
+    fs_dps: float  # the largest rate the procedure drives (48 or 60 °/s)
+    fs_mv: (
+        float  # the largest |V − V0| of a settled sample at that rate, on the null (V0 = 2500 mV; white noise included)
+    )
+    campaign_h: float  # campaign length
 
 
 @dataclass(frozen=True)
@@ -230,112 +236,308 @@ def _poly_shape(rng: np.random.Generator, names: tuple[str, ...]) -> dict:
 # 24 mV/(°/s) DUT on the paper procedure nears R² = 0.9999 (about 5 mV of unabsorbed RMS), so the
 # R² check, not the bound, decides what is too large on an 8 mV/(°/s) DUT. Draws are log-uniform
 # between them. Shapes stay inside docs/effects.md's ranges and physically sensible (comments).
-SOURCES: dict[str, Source] = {s.key: s for s in [
-    # --- the plant (gyro.plant) -------------------------------------------------------------
-    # s = τ (s): the lag's error grows with τ; matrix 900 s; up to 6000 s (slower never settles in a soak)
-    Source("sense_lag", "plant", 600.0, 6000.0, lambda r, d: {"capacity_ratio": _logu(r, 0.05, 0.5)},
-           lambda s, sh, d: {"tau_s": s, **sh}, cap=20000.0),
-    # s = |A| (mV) at 25 °C; Eₐ 0.1…0.5 eV (leakage; above, the exponential is no longer ≈ quadratic in T)
-    Source("bias_arrhenius", "plant", 0.2, 5.0, lambda r, d: {"sign": _sign(r), "activation_ev": r.uniform(0.1, 0.5)},
-           lambda s, sh, d: {"amplitude_mv": sh["sign"] * s, "activation_ev": sh["activation_ev"]}, cap=500.0),
-    # s = |c/Δf| (1/°C); the T³… rest grows as s³; Δf 50…2000 Hz; cap keeps Δf + c·ΔT well positive
-    Source("sf_mode_split", "plant", 2.5e-3, 8e-3, lambda r, d: {"split_hz": _logu(r, 50.0, 2000.0), "sign": _sign(r)},
-           lambda s, sh, d: {"split_hz": sh["split_hz"], "split_tc_hz_per_c": sh["sign"] * s * sh["split_hz"]},
-           cap=8e-3, power=3.0),
-    # s = |A_e| + |A_d| (mV); electrical τ 15…120 s, drive τ 200…1500 s, a quarter of opposite signs
-    Source("warmup", "plant", 2.0, 30.0,
-           lambda r, d: {"f": r.uniform(0.2, 0.8), "te": _logu(r, 15.0, 120.0), "td": _logu(r, 200.0, 1500.0),
-                         "sign": _sign(r), "opposite": _maybe(r, 0.25)},
-           lambda s, sh, d: {"electrical_mv": sh["sign"] * s * sh["f"], "electrical_tau_s": sh["te"],
-                             "drive_mv": sh["sign"] * (-1 if sh["opposite"] else 1) * s * (1 - sh["f"]),
-                             "drive_tau_s": sh["td"]}, cap=500.0),
-    # s = the compression's deficit at the largest output (mV); knee at 55…90 % of it
-    Source("output_stage", "plant", 1.0, 20.0, lambda r, d: {"knee_frac": r.uniform(0.55, 0.9)}, _output_stage, cap=200.0),
-    # s = the Allan floor σ (mV); corners τ_min 0.2…10 s, τ_max 300…10⁵ × τ_min
-    Source("flicker", "plant", 0.08, 1.0,
-           lambda r, d: (lambda t: {"tau_min_s": t, "tau_max_s": min(t * _logu(r, 300.0, 1e5), 1e7)})(_logu(r, 0.2, 10.0)),
-           lambda s, sh, d: {"sigma_mv": s, **sh}, cap=100.0),
-    # s = K (mV/√h)
-    Source("random_walk", "plant", 0.05, 1.0, lambda r, d: {}, lambda s, sh, d: {"mv_per_sqrt_h": s}, cap=1000.0),
-    # s = |B| (mV per e-fold); τ 0.5…55 h; a third with a scale-factor part
-    Source("aging", "plant", 0.2, 4.0, lambda r, d: {"sign": _sign(r), "tau_s": _logu(r, 1800.0, 2e5), "ppm": _sf_ratio(r)},
-           lambda s, sh, d: {"bias_mv": sh["sign"] * s, "tau_s": sh["tau_s"], "sf_ppm": s * sh["ppm"]}, cap=500.0),
-    # s = |a|; transition 0.3…10 °/s
-    Source("sf_asymmetry", "plant", 2e-3, 2e-2, lambda r, d: {"sign": _sign(r), "transition_dps": _logu(r, 0.3, 10.0)},
-           lambda s, sh, d: {"asymmetry": sh["sign"] * s, "transition_dps": sh["transition_dps"]}, cap=0.2),
-    # s = (48 °/s / Ω_g)⁴, the Ω⁵ rest at the calibrated full scale; Ω_g ≥ 1.5 × the largest rate
-    Source("pickoff_gap", "plant", 8e-4, 2e-2, lambda r, d: {}, lambda s, sh, d: {"gap_rate_dps": 48.0 * s ** -0.25},
-           cap=(48.0 / 90.0) ** 4),
-    # s = |B| (mV); play width 0.5…8 °C; a third with a scale-factor part
-    Source("hysteresis", "plant", 0.2, 4.0, lambda r, d: {"sign": _sign(r), "width_c": _logu(r, 0.5, 8.0), "ppm": _sf_ratio(r)},
-           lambda s, sh, d: {"bias_mv": sh["sign"] * s, "width_c": sh["width_c"], "sf_ppm": s * sh["ppm"]}, cap=500.0),
-    # s = |c| (mV/°C of die − package)
-    Source("gradient_stress", "plant", 1.5, 40.0, lambda r, d: {"sign": _sign(r)},
-           lambda s, sh, d: {"mv_per_c": sh["sign"] * s}, cap=1e4),
-    # s = |A₁| (mV); any phase; half with a twice-per-rev term of 0.2…1 × A₁
-    Source("table_wobble", "plant", 0.2, 4.0,
-           lambda r, d: {"sign": _sign(r), "phase_deg": r.uniform(-180, 180),
-                         "twice": _sign(r) * r.uniform(0.2, 1.0) if _maybe(r, 0.5) else 0.0},
-           lambda s, sh, d: {"once_mv": sh["sign"] * s, "twice_mv": s * sh["twice"], "phase_deg": sh["phase_deg"]},
-           cap=500.0),
-    # s = |B| (mV); at 10…90 % of the campaign; a third with a scale-factor step
-    Source("mount_slip", "plant", 0.2, 4.0,
-           lambda r, d: {"sign": _sign(r), "at": r.uniform(0.1, 0.9), "ppm": _sf_ratio(r)},
-           lambda s, sh, d: {"at_h": sh["at"] * d.campaign_h, "bias_mv": sh["sign"] * s, "sf_ppm": s * sh["ppm"]},
-           cap=500.0),
-    # --- the library (gyro.effects); table_periodic is left out: its simulator form is a no-op
-    # (the simulator's context has no table angle; the plant's table_wobble stands for it) -------
-    # s = the bias at ΔT = 25 °C (mV); b2 always, b3 in a third (the cubic form)
-    Source("bias_temperature", "library", 0.2, 5.0,
-           lambda r, d: {"w1": _sign(r) * r.uniform(0.3, 1.0), "w2": _sign(r) * r.uniform(0.0, 1.0),
-                         "w3": _sign(r) * r.uniform(0.3, 1.0) if _maybe(r, 1 / 3) else 0.0},
-           lambda s, sh, d: {"b1_mv_per_c": s * sh["w1"] / 25, "b2_mv_per_c2": s * sh["w2"] / 25**2,
-                             "b3_mv_per_c3": s * sh["w3"] / 25**3}, cap=1e4),
-    # s = Σ|A_i| (mV); 1–3 exponentials, τ₁ 20…300 s, each next 3…12 × slower (≤ 5000 s)
-    Source("warmup_transient", "library", 2.0, 30.0, _warmup_library_shape, _warmup_library, cap=1e4),
-    # s = τ (s); a power-on offset δ of ±1.5 °C in half the draws
-    Source("thermal_lag", "library", 120.0, 2400.0,
-           lambda r, d: {"initial_offset_c": r.uniform(-1.5, 1.5) if _maybe(r, 0.5) else 0.0},
-           lambda s, sh, d: {"tau_s": s, **sh}, cap=3600.0),
-    # s = |c| (mV per °C/min)
-    Source("temperature_rate_bias", "library", 1.0, 20.0, lambda r, d: {"sign": _sign(r)},
-           lambda s, sh, d: {"coeff_mv_per_c_per_min": sh["sign"] * s}, cap=1e4),
-    # s = |a|
-    Source("sf_asymmetry", "library", 2e-3, 2e-2, lambda r, d: {"sign": _sign(r)},
-           lambda s, sh, d: {"asymmetry": sh["sign"] * s}, cap=0.2),
-    # s = the deficit at the largest output (mV); hard rail, soft (sharpness 2…16) or knee (55…85 %)
-    Source("saturation", "library", 1.0, 20.0,
-           lambda r, d: {"form": ["hard", "soft", "soft", "knee"][int(r.integers(0, 4))], "sharpness": _logu(r, 2.0, 16.0),
-                         "knee_frac": r.uniform(0.55, 0.85), "quadratic_share": r.uniform(0.0, 1.0) if _maybe(r, 0.5) else 1.0},
-           _saturation, cap=200.0),
-    # s = σ (mV) of a Gauss–Markov bias, τ 10…3000 s
-    Source("bias_instability", "library", 0.15, 1.5, lambda r, d: {"tau_s": _logu(r, 10.0, 3000.0)},
-           lambda s, sh, d: {"sigma_mv": s, **sh}, cap=100.0),
-    # linear: s = drift over the campaign (mV), a third with an sf drift; settling: s = A (mV), τ 2…40 h,
-    # a third with a linear part
-    Source("time_drift", "library", 0.3, 5.0,
-           lambda r, d: {"settling": _maybe(r, 0.5), "sign": _sign(r), "tau_h": _logu(r, 2.0, 40.0),
-                         "lin": _sign(r) * r.uniform(0.2, 0.8) if _maybe(r, 1 / 3) else 0.0, "ppm": _sf_ratio(r)},
-           lambda s, sh, d: ({"settle_mv": sh["sign"] * s, "settle_tau_h": sh["tau_h"],
-                              "bias_mv_per_h": s * sh["lin"] / d.campaign_h} if sh["settling"] else
-                             {"bias_mv_per_h": sh["sign"] * s / d.campaign_h, "sf_ppm_per_h": s * sh["ppm"] / d.campaign_h}),
-           cap=1e4),
-    # s = |B| (mV); branch, or step size (scale 2…20 °C); a third with a scale-factor part
-    Source("thermal_hysteresis", "library", 0.2, 4.0,
-           lambda r, d: {"sign": _sign(r), "step": _logu(r, 2.0, 20.0) if _maybe(r, 0.5) else 0.0, "ppm": _sf_ratio(r)},
-           lambda s, sh, d: {"bias_mv": sh["sign"] * s, "sf_ppm": s * sh["ppm"], "step_scale_c": sh["step"]}, cap=1e4),
-    # s = the term at 48 °/s as a fraction of k·48 °/s; Ω⁴, Ω⁵ or both
-    Source("rate_high_order", "library", 3e-4, 8e-3, lambda r, d: _poly_shape(r, ("c3", "c4")),
-           lambda s, sh, d: {"c3": s * sh["c3"] * d.sf / 48.0**3, "c4": s * sh["c4"] * d.sf / 48.0**4}, cap=0.1),
-    # s = the term at ΔT = 25 °C as a fraction of k·Ω; ΔT³, ΔT⁴ or both
-    Source("temperature_high_order", "library", 3e-4, 8e-3, lambda r, d: _poly_shape(r, ("e3", "e4")),
-           lambda s, sh, d: {"e3": s * sh["e3"] * d.sf / 25.0**3, "e4": s * sh["e4"] * d.sf / 25.0**4}, cap=0.1),
-    # s = |B| (mV); at 10…90 % of the campaign; a third with a scale-factor step
-    Source("step_change", "library", 0.2, 4.0,
-           lambda r, d: {"sign": _sign(r), "at": r.uniform(0.1, 0.9), "ppm": _sf_ratio(r)},
-           lambda s, sh, d: {"bias_mv": sh["sign"] * s, "sf_ppm": s * sh["ppm"], "t_h": sh["at"] * d.campaign_h},
-           cap=1e4),
-]}
+SOURCES: dict[str, Source] = {
+    s.key: s
+    for s in [
+        # --- the plant (gyro.plant) -------------------------------------------------------------
+        # s = τ (s): the lag's error grows with τ; matrix 900 s; up to 6000 s (slower never settles in a soak)
+        Source(
+            "sense_lag",
+            "plant",
+            600.0,
+            6000.0,
+            lambda r, d: {"capacity_ratio": _logu(r, 0.05, 0.5)},
+            lambda s, sh, d: {"tau_s": s, **sh},
+            cap=20000.0,
+        ),
+        # s = |A| (mV) at 25 °C; Eₐ 0.1…0.5 eV (leakage; above, the exponential is no longer ≈ quadratic in T)
+        Source(
+            "bias_arrhenius",
+            "plant",
+            0.2,
+            5.0,
+            lambda r, d: {"sign": _sign(r), "activation_ev": r.uniform(0.1, 0.5)},
+            lambda s, sh, d: {"amplitude_mv": sh["sign"] * s, "activation_ev": sh["activation_ev"]},
+            cap=500.0,
+        ),
+        # s = |c/Δf| (1/°C); the T³… rest grows as s³; Δf 50…2000 Hz; cap keeps Δf + c·ΔT well positive
+        Source(
+            "sf_mode_split",
+            "plant",
+            2.5e-3,
+            8e-3,
+            lambda r, d: {"split_hz": _logu(r, 50.0, 2000.0), "sign": _sign(r)},
+            lambda s, sh, d: {"split_hz": sh["split_hz"], "split_tc_hz_per_c": sh["sign"] * s * sh["split_hz"]},
+            cap=8e-3,
+            power=3.0,
+        ),
+        # s = |A_e| + |A_d| (mV); electrical τ 15…120 s, drive τ 200…1500 s, a quarter of opposite signs
+        Source(
+            "warmup",
+            "plant",
+            2.0,
+            30.0,
+            lambda r, d: {
+                "f": r.uniform(0.2, 0.8),
+                "te": _logu(r, 15.0, 120.0),
+                "td": _logu(r, 200.0, 1500.0),
+                "sign": _sign(r),
+                "opposite": _maybe(r, 0.25),
+            },
+            lambda s, sh, d: {
+                "electrical_mv": sh["sign"] * s * sh["f"],
+                "electrical_tau_s": sh["te"],
+                "drive_mv": sh["sign"] * (-1 if sh["opposite"] else 1) * s * (1 - sh["f"]),
+                "drive_tau_s": sh["td"],
+            },
+            cap=500.0,
+        ),
+        # s = the compression's deficit at the largest output (mV); knee at 55…90 % of it
+        Source(
+            "output_stage",
+            "plant",
+            1.0,
+            20.0,
+            lambda r, d: {"knee_frac": r.uniform(0.55, 0.9)},
+            _output_stage,
+            cap=200.0,
+        ),
+        # s = the Allan floor σ (mV); corners τ_min 0.2…10 s, τ_max 300…10⁵ × τ_min
+        Source(
+            "flicker",
+            "plant",
+            0.08,
+            1.0,
+            lambda r, d: (lambda t: {"tau_min_s": t, "tau_max_s": min(t * _logu(r, 300.0, 1e5), 1e7)})(
+                _logu(r, 0.2, 10.0)
+            ),
+            lambda s, sh, d: {"sigma_mv": s, **sh},
+            cap=100.0,
+        ),
+        # s = K (mV/√h)
+        Source("random_walk", "plant", 0.05, 1.0, lambda r, d: {}, lambda s, sh, d: {"mv_per_sqrt_h": s}, cap=1000.0),
+        # s = |B| (mV per e-fold); τ 0.5…55 h; a third with a scale-factor part
+        Source(
+            "aging",
+            "plant",
+            0.2,
+            4.0,
+            lambda r, d: {"sign": _sign(r), "tau_s": _logu(r, 1800.0, 2e5), "ppm": _sf_ratio(r)},
+            lambda s, sh, d: {"bias_mv": sh["sign"] * s, "tau_s": sh["tau_s"], "sf_ppm": s * sh["ppm"]},
+            cap=500.0,
+        ),
+        # s = |a|; transition 0.3…10 °/s
+        Source(
+            "sf_asymmetry",
+            "plant",
+            2e-3,
+            2e-2,
+            lambda r, d: {"sign": _sign(r), "transition_dps": _logu(r, 0.3, 10.0)},
+            lambda s, sh, d: {"asymmetry": sh["sign"] * s, "transition_dps": sh["transition_dps"]},
+            cap=0.2,
+        ),
+        # s = (48 °/s / Ω_g)⁴, the Ω⁵ rest at the calibrated full scale; Ω_g ≥ 1.5 × the largest rate
+        Source(
+            "pickoff_gap",
+            "plant",
+            8e-4,
+            2e-2,
+            lambda r, d: {},
+            lambda s, sh, d: {"gap_rate_dps": 48.0 * s**-0.25},
+            cap=(48.0 / 90.0) ** 4,
+        ),
+        # s = |B| (mV); play width 0.5…8 °C; a third with a scale-factor part
+        Source(
+            "hysteresis",
+            "plant",
+            0.2,
+            4.0,
+            lambda r, d: {"sign": _sign(r), "width_c": _logu(r, 0.5, 8.0), "ppm": _sf_ratio(r)},
+            lambda s, sh, d: {"bias_mv": sh["sign"] * s, "width_c": sh["width_c"], "sf_ppm": s * sh["ppm"]},
+            cap=500.0,
+        ),
+        # s = |c| (mV/°C of die − package)
+        Source(
+            "gradient_stress",
+            "plant",
+            1.5,
+            40.0,
+            lambda r, d: {"sign": _sign(r)},
+            lambda s, sh, d: {"mv_per_c": sh["sign"] * s},
+            cap=1e4,
+        ),
+        # s = |A₁| (mV); any phase; half with a twice-per-rev term of 0.2…1 × A₁
+        Source(
+            "table_wobble",
+            "plant",
+            0.2,
+            4.0,
+            lambda r, d: {
+                "sign": _sign(r),
+                "phase_deg": r.uniform(-180, 180),
+                "twice": _sign(r) * r.uniform(0.2, 1.0) if _maybe(r, 0.5) else 0.0,
+            },
+            lambda s, sh, d: {"once_mv": sh["sign"] * s, "twice_mv": s * sh["twice"], "phase_deg": sh["phase_deg"]},
+            cap=500.0,
+        ),
+        # s = |B| (mV); at 10…90 % of the campaign; a third with a scale-factor step
+        Source(
+            "mount_slip",
+            "plant",
+            0.2,
+            4.0,
+            lambda r, d: {"sign": _sign(r), "at": r.uniform(0.1, 0.9), "ppm": _sf_ratio(r)},
+            lambda s, sh, d: {"at_h": sh["at"] * d.campaign_h, "bias_mv": sh["sign"] * s, "sf_ppm": s * sh["ppm"]},
+            cap=500.0,
+        ),
+        # --- the library (gyro.effects); table_periodic is left out: its simulator form is a no-op
+        # (the simulator's context has no table angle; the plant's table_wobble stands for it) -------
+        # s = the bias at ΔT = 25 °C (mV); b2 always, b3 in a third (the cubic form)
+        Source(
+            "bias_temperature",
+            "library",
+            0.2,
+            5.0,
+            lambda r, d: {
+                "w1": _sign(r) * r.uniform(0.3, 1.0),
+                "w2": _sign(r) * r.uniform(0.0, 1.0),
+                "w3": _sign(r) * r.uniform(0.3, 1.0) if _maybe(r, 1 / 3) else 0.0,
+            },
+            lambda s, sh, d: {
+                "b1_mv_per_c": s * sh["w1"] / 25,
+                "b2_mv_per_c2": s * sh["w2"] / 25**2,
+                "b3_mv_per_c3": s * sh["w3"] / 25**3,
+            },
+            cap=1e4,
+        ),
+        # s = Σ|A_i| (mV); 1–3 exponentials, τ₁ 20…300 s, each next 3…12 × slower (≤ 5000 s)
+        Source("warmup_transient", "library", 2.0, 30.0, _warmup_library_shape, _warmup_library, cap=1e4),
+        # s = τ (s); a power-on offset δ of ±1.5 °C in half the draws
+        Source(
+            "thermal_lag",
+            "library",
+            120.0,
+            2400.0,
+            lambda r, d: {"initial_offset_c": r.uniform(-1.5, 1.5) if _maybe(r, 0.5) else 0.0},
+            lambda s, sh, d: {"tau_s": s, **sh},
+            cap=3600.0,
+        ),
+        # s = |c| (mV per °C/min)
+        Source(
+            "temperature_rate_bias",
+            "library",
+            1.0,
+            20.0,
+            lambda r, d: {"sign": _sign(r)},
+            lambda s, sh, d: {"coeff_mv_per_c_per_min": sh["sign"] * s},
+            cap=1e4,
+        ),
+        # s = |a|
+        Source(
+            "sf_asymmetry",
+            "library",
+            2e-3,
+            2e-2,
+            lambda r, d: {"sign": _sign(r)},
+            lambda s, sh, d: {"asymmetry": sh["sign"] * s},
+            cap=0.2,
+        ),
+        # s = the deficit at the largest output (mV); hard rail, soft (sharpness 2…16) or knee (55…85 %)
+        Source(
+            "saturation",
+            "library",
+            1.0,
+            20.0,
+            lambda r, d: {
+                "form": ["hard", "soft", "soft", "knee"][int(r.integers(0, 4))],
+                "sharpness": _logu(r, 2.0, 16.0),
+                "knee_frac": r.uniform(0.55, 0.85),
+                "quadratic_share": r.uniform(0.0, 1.0) if _maybe(r, 0.5) else 1.0,
+            },
+            _saturation,
+            cap=200.0,
+        ),
+        # s = σ (mV) of a Gauss–Markov bias, τ 10…3000 s
+        Source(
+            "bias_instability",
+            "library",
+            0.15,
+            1.5,
+            lambda r, d: {"tau_s": _logu(r, 10.0, 3000.0)},
+            lambda s, sh, d: {"sigma_mv": s, **sh},
+            cap=100.0,
+        ),
+        # linear: s = drift over the campaign (mV), a third with an sf drift; settling: s = A (mV), τ 2…40 h,
+        # a third with a linear part
+        Source(
+            "time_drift",
+            "library",
+            0.3,
+            5.0,
+            lambda r, d: {
+                "settling": _maybe(r, 0.5),
+                "sign": _sign(r),
+                "tau_h": _logu(r, 2.0, 40.0),
+                "lin": _sign(r) * r.uniform(0.2, 0.8) if _maybe(r, 1 / 3) else 0.0,
+                "ppm": _sf_ratio(r),
+            },
+            lambda s, sh, d: (
+                {
+                    "settle_mv": sh["sign"] * s,
+                    "settle_tau_h": sh["tau_h"],
+                    "bias_mv_per_h": s * sh["lin"] / d.campaign_h,
+                }
+                if sh["settling"]
+                else {"bias_mv_per_h": sh["sign"] * s / d.campaign_h, "sf_ppm_per_h": s * sh["ppm"] / d.campaign_h}
+            ),
+            cap=1e4,
+        ),
+        # s = |B| (mV); branch, or step size (scale 2…20 °C); a third with a scale-factor part
+        Source(
+            "thermal_hysteresis",
+            "library",
+            0.2,
+            4.0,
+            lambda r, d: {
+                "sign": _sign(r),
+                "step": _logu(r, 2.0, 20.0) if _maybe(r, 0.5) else 0.0,
+                "ppm": _sf_ratio(r),
+            },
+            lambda s, sh, d: {"bias_mv": sh["sign"] * s, "sf_ppm": s * sh["ppm"], "step_scale_c": sh["step"]},
+            cap=1e4,
+        ),
+        # s = the term at 48 °/s as a fraction of k·48 °/s; Ω⁴, Ω⁵ or both
+        Source(
+            "rate_high_order",
+            "library",
+            3e-4,
+            8e-3,
+            lambda r, d: _poly_shape(r, ("c3", "c4")),
+            lambda s, sh, d: {"c3": s * sh["c3"] * d.sf / 48.0**3, "c4": s * sh["c4"] * d.sf / 48.0**4},
+            cap=0.1,
+        ),
+        # s = the term at ΔT = 25 °C as a fraction of k·Ω; ΔT³, ΔT⁴ or both
+        Source(
+            "temperature_high_order",
+            "library",
+            3e-4,
+            8e-3,
+            lambda r, d: _poly_shape(r, ("e3", "e4")),
+            lambda s, sh, d: {"e3": s * sh["e3"] * d.sf / 25.0**3, "e4": s * sh["e4"] * d.sf / 25.0**4},
+            cap=0.1,
+        ),
+        # s = |B| (mV); at 10…90 % of the campaign; a third with a scale-factor step
+        Source(
+            "step_change",
+            "library",
+            0.2,
+            4.0,
+            lambda r, d: {"sign": _sign(r), "at": r.uniform(0.1, 0.9), "ppm": _sf_ratio(r)},
+            lambda s, sh, d: {"bias_mv": sh["sign"] * s, "sf_ppm": s * sh["ppm"], "t_h": sh["at"] * d.campaign_h},
+            cap=1e4,
+        ),
+    ]
+}
 
 assert {s.name for s in SOURCES.values() if s.kind == "plant"} == set(PARTS), "every plant part is a source"
 
@@ -343,6 +545,7 @@ assert {s.name for s in SOURCES.values() if s.kind == "plant"} == set(PARTS), "e
 # ---------------------------------------------------------------------------------------------
 # The layout of a case (cheap, from the seed) and its draw (synthesises to check the magnitudes)
 # ---------------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Layout:
@@ -444,8 +647,14 @@ def _design(lay: Layout, null) -> Design:
     v = np.asarray(null["gyro_mv"])[keep]
     fs = float(np.max(np.abs(om)))
     top = np.abs(np.abs(om) - fs) < 1e-6
-    return Design(lay.procedure, lay.rate_hz, lay.sf, fs, float(np.max(np.abs(v[top] - 2500.0))) if top.any() else fs * lay.sf,
-                  float(np.asarray(null["time_s"])[-1]) / 3600.0)
+    return Design(
+        lay.procedure,
+        lay.rate_hz,
+        lay.sf,
+        fs,
+        float(np.max(np.abs(v[top] - 2500.0))) if top.any() else fs * lay.sf,
+        float(np.asarray(null["time_s"])[-1]) / 3600.0,
+    )
 
 
 @dataclass
@@ -474,8 +683,15 @@ def make_case(seed: int) -> Made:
     design = _design(lay, null)
     floor = FLOOR * block_noise_mv(lay.rate_hz)
     if lay.n_effects == 0:
-        return Made(FuzzCase(f"fuzz {seed}", lay.procedure, {}, seed, lay.rate_hz, lay.sf), null, null, [],
-                    paper_r2(null), 1, time.perf_counter() - t0)
+        return Made(
+            FuzzCase(f"fuzz {seed}", lay.procedure, {}, seed, lay.rate_hz, lay.sf),
+            null,
+            null,
+            [],
+            paper_r2(null),
+            1,
+            time.perf_counter() - t0,
+        )
     sources = choose_sources(np.random.default_rng([seed, 19, 1]), lay.n_effects)
     for attempt in range(MAX_ATTEMPTS):
         rng = np.random.default_rng([seed, 19, 2, attempt])
@@ -534,7 +750,9 @@ def _raise_to_floor(lay: Layout, design: Design, drawn: list[Drawn], null, floor
                     break
                 if e.s >= e.source.cap:
                     return False
-                e.s = min(e.s * (1.3 * e.floor / max(e.size[0], 1e-6 * e.floor)) ** (1.0 / e.source.power), e.source.cap)
+                e.s = min(
+                    e.s * (1.3 * e.floor / max(e.size[0], 1e-6 * e.floor)) ** (1.0 / e.source.power), e.source.cap
+                )
             else:
                 return False
     return True
@@ -544,25 +762,61 @@ def _raise_to_floor(lay: Layout, design: Design, drawn: list[Drawn], null, floor
 # Run, score, print
 # ---------------------------------------------------------------------------------------------
 
+
 def run_seed(seed: int) -> dict:
     """Draw, synthesise, diagnose and score one seed's case (an exception is a wrong case that says what it was)."""
     lay = layout(seed)
-    base = {"seed": seed, "procedure": lay.procedure, "rate_hz": lay.rate_hz, "sf_mv_per_dps": lay.sf,
-            "n_effects": lay.n_effects}
+    base = {
+        "seed": seed,
+        "procedure": lay.procedure,
+        "rate_hz": lay.rate_hz,
+        "sf_mv_per_dps": lay.sf,
+        "n_effects": lay.n_effects,
+    }
     try:
         made = make_case(seed)
-        row = matrix.diagnose_row(made.case, made.rec, matrix.unabsorbed_size(made.rec, made.null, lay.rate_hz),
-                                  made.synth_s)
-    except Exception as exc:  # noqa: BLE001 — the scoreboard records it and goes on
-        return {**base, "name": f"fuzz {seed}", "truth": [], "named": [], "confounded": [], "effects": [],
-                "right": False, "null": lay.n_effects == 0, "r2": float("nan"), "r2_check": float("nan"),
-                "attempts": 0, "synth_s": 0.0, "diagnose_s": 0.0, "error": f"{type(exc).__name__}: {exc}"}
+        row = matrix.diagnose_row(
+            made.case, made.rec, matrix.unabsorbed_size(made.rec, made.null, lay.rate_hz), made.synth_s
+        )
+    except Exception as exc:
+        return {
+            **base,
+            "name": f"fuzz {seed}",
+            "truth": [],
+            "named": [],
+            "confounded": [],
+            "effects": [],
+            "right": False,
+            "null": lay.n_effects == 0,
+            "r2": float("nan"),
+            "r2_check": float("nan"),
+            "attempts": 0,
+            "synth_s": 0.0,
+            "diagnose_s": 0.0,
+            "error": f"{type(exc).__name__}: {exc}",
+        }
     design = _design(lay, made.null)
     row.update(base)
-    row.update({"effects": [{"source": e.source.kind, "name": e.source.name, "truth": sorted(e.source.truth),
-                             "magnitude": e.s, "params": e.params(design), "alone_rms_mv": e.size[0],
-                             "alone_peak_mv": e.size[1], "floor_mv": e.floor} for e in made.drawn],
-                "r2_check": made.r2, "attempts": made.attempts, "floor_mv": FLOOR * block_noise_mv(lay.rate_hz)})
+    row.update(
+        {
+            "effects": [
+                {
+                    "source": e.source.kind,
+                    "name": e.source.name,
+                    "truth": sorted(e.source.truth),
+                    "magnitude": e.s,
+                    "params": e.params(design),
+                    "alone_rms_mv": e.size[0],
+                    "alone_peak_mv": e.size[1],
+                    "floor_mv": e.floor,
+                }
+                for e in made.drawn
+            ],
+            "r2_check": made.r2,
+            "attempts": made.attempts,
+            "floor_mv": FLOOR * block_noise_mv(lay.rate_hz),
+        }
+    )
     return row
 
 
@@ -587,9 +841,15 @@ def table(rows: list[dict]) -> str:
     lines = ["| effects | " + " | ".join(procs) + " | all |", "|---" * (len(procs) + 2) + "|"]
     for n in range(MAX_EFFECTS + 1):
         got = [c.get((n, p), (0, 0)) for p in procs]
-        lines.append(f"| {n} | " + " | ".join(_pct(*g) for g in got) + f" | {_pct(sum(g[0] for g in got), sum(g[1] for g in got))} |")
+        lines.append(
+            f"| {n} | "
+            + " | ".join(_pct(*g) for g in got)
+            + f" | {_pct(sum(g[0] for g in got), sum(g[1] for g in got))} |"
+        )
     tot = [(sum(v[0] for k, v in c.items() if k[1] == p), sum(v[1] for k, v in c.items() if k[1] == p)) for p in procs]
-    lines.append("| all | " + " | ".join(_pct(*t) for t in tot) + f" | {_pct(sum(r['right'] for r in rows), len(rows))} |")
+    lines.append(
+        "| all | " + " | ".join(_pct(*t) for t in tot) + f" | {_pct(sum(r['right'] for r in rows), len(rows))} |"
+    )
     return "\n".join(lines)
 
 
@@ -605,12 +865,14 @@ def summary(rows: list[dict], wall_s: float) -> str:
     goals = [right >= GOAL_RIGHT * n, worst[0] >= GOAL_CELL, null_fp <= GOAL_NULL_FP * max(len(nulls), 1)]
     diag = sorted(r["diagnose_s"] for r in rows)
     worst_text = f"; worst cell {100 * worst[0]:.0f} % ({worst[1][0]} effects, {worst[1][1]})" if worst[1] else ""
-    return (f"**Score: {right}/{n} right ({100 * right / max(n, 1):.1f} %)**{worst_text}; nulls with a finding "
-            f"{null_fp}/{len(nulls)}; cases with the diagnosis' R² ≤ {R2_FLOOR}: {r2_bad}; errors {errors}. "
-            f"Goals: ≥ {100 * GOAL_RIGHT:.0f} % right **{'met' if goals[0] else 'not met'}**, "
-            f"≥ {100 * GOAL_CELL:.0f} % in every cell **{'met' if goals[1] else 'not met'}**, "
-            f"≤ {100 * GOAL_NULL_FP:.0f} % of nulls with a finding **{'met' if goals[2] else 'not met'}**. "
-            f"Wall time {wall_s:.0f} s; diagnosis per case median {diag[n // 2] if n else 0:.1f} s.")
+    return (
+        f"**Score: {right}/{n} right ({100 * right / max(n, 1):.1f} %)**{worst_text}; nulls with a finding "
+        f"{null_fp}/{len(nulls)}; cases with the diagnosis' R² ≤ {R2_FLOOR}: {r2_bad}; errors {errors}. "
+        f"Goals: ≥ {100 * GOAL_RIGHT:.0f} % right **{'met' if goals[0] else 'not met'}**, "
+        f"≥ {100 * GOAL_CELL:.0f} % in every cell **{'met' if goals[1] else 'not met'}**, "
+        f"≤ {100 * GOAL_NULL_FP:.0f} % of nulls with a finding **{'met' if goals[2] else 'not met'}**. "
+        f"Wall time {wall_s:.0f} s; diagnosis per case median {diag[n // 2] if n else 0:.1f} s."
+    )
 
 
 def wrong_list(rows: list[dict]) -> str:
@@ -620,9 +882,12 @@ def wrong_list(rows: list[dict]) -> str:
         if r["right"]:
             continue
         drawn = ", ".join(f"{e['source']} {e['name']}" for e in r.get("effects") or [])
-        out.append(f"- seed {r['seed']}: {r['procedure']}, {r['rate_hz']} Hz, {r['sf_mv_per_dps']:g} mV/(°/s); "
-                   f"truth {r['truth'] or '(null)'}; named {r['named']}; confounded {r['confounded']}"
-                   + (f"; drawn {drawn}" if drawn else "") + (f"; error {r['error']}" if r.get("error") else ""))
+        out.append(
+            f"- seed {r['seed']}: {r['procedure']}, {r['rate_hz']} Hz, {r['sf_mv_per_dps']:g} mV/(°/s); "
+            f"truth {r['truth'] or '(null)'}; named {r['named']}; confounded {r['confounded']}"
+            + (f"; drawn {drawn}" if drawn else "")
+            + (f"; error {r['error']}" if r.get("error") else "")
+        )
     return "\n".join(out)
 
 
@@ -652,9 +917,13 @@ def main(argv: list[str] | None = None) -> int:
         with Pool(max(args.workers, 1)) as pool:
             for row in pool.imap(run_seed, todo, chunksize=1):  # in order; progress on stderr
                 rows.append(row)
-                print(f"[{len(rows)}/{len(todo)}] {'right' if row['right'] else 'WRONG'}  seed {row['seed']} "
-                      f"{row['procedure']}: truth {row['truth']}, named {row['named']}"
-                      + (f", error {row['error']}" if row.get("error") else ""), file=sys.stderr, flush=True)
+                print(
+                    f"[{len(rows)}/{len(todo)}] {'right' if row['right'] else 'WRONG'}  seed {row['seed']} "
+                    f"{row['procedure']}: truth {row['truth']}, named {row['named']}"
+                    + (f", error {row['error']}" if row.get("error") else ""),
+                    file=sys.stderr,
+                    flush=True,
+                )
         wall = time.perf_counter() - t0
     text = table(rows) + "\n\n" + summary(rows, wall)
     wrong = wrong_list(rows)
@@ -665,15 +934,18 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
     if args.write_readme:
         stamp = time.strftime("%Y-%m-%d", time.gmtime())
-        head = (f"## Randomised diagnosis proof (diagnosis_fuzz.py, {len(rows)} cases, {stamp})\n\n"
-                f"Seeds {min(r['seed'] for r in rows)}…{max(r['seed'] for r in rows)}: 0–3 effects each, from the "
-                "high-fidelity plant and the effect library, random forms and magnitudes (each effect alone ≥ "
-                f"{FLOOR:g} × the 10-s block noise, with the case's correlated bias noise, after the paper model; "
-                f"R² > {R2_FLOOR}); procedures paper-2014, "
-                "paper-2014-separating, paper-2014-short; 10 and 25 Hz; 8, 24, 40 mV/(°/s). Strict scoring (the "
-                "matrix's). Per cell: right/total.\n")
-        matrix.write_readme(head + "\n" + text + ("\n\nWrong:\n" + wrong if wrong else ""),
-                            start=README_START, end=README_END)
+        head = (
+            f"## Randomised diagnosis proof (diagnosis_fuzz.py, {len(rows)} cases, {stamp})\n\n"
+            f"Seeds {min(r['seed'] for r in rows)}…{max(r['seed'] for r in rows)}: 0–3 effects each, from the "
+            "high-fidelity plant and the effect library, random forms and magnitudes (each effect alone ≥ "
+            f"{FLOOR:g} × the 10-s block noise, with the case's correlated bias noise, after the paper model; "
+            f"R² > {R2_FLOOR}); procedures paper-2014, "
+            "paper-2014-separating, paper-2014-short; 10 and 25 Hz; 8, 24, 40 mV/(°/s). Strict scoring (the "
+            "matrix's). Per cell: right/total.\n"
+        )
+        matrix.write_readme(
+            head + "\n" + text + ("\n\nWrong:\n" + wrong if wrong else ""), start=README_START, end=README_END
+        )
     return 0
 
 

@@ -120,8 +120,11 @@ def magnitude(part: str, procedure: str, sf_mv_per_dps: float = 24.0) -> dict[st
     if part == "output_stage":
         scale = max(abs(d.rate_dps) for d in plan_for(procedure, 10).dwells) / 48.0 * sf_mv_per_dps / 24.0
         v0 = 2500.0
-        mag = {"knee_mv": mag["knee_mv"] * scale, "soft_limit_mv": mag["soft_limit_mv"] * scale,
-               "rail_high_mv": v0 + (mag["rail_high_mv"] - v0) * scale}
+        mag = {
+            "knee_mv": mag["knee_mv"] * scale,
+            "soft_limit_mv": mag["soft_limit_mv"] * scale,
+            "rail_high_mv": v0 + (mag["rail_high_mv"] - v0) * scale,
+        }
     return mag
 
 
@@ -140,13 +143,23 @@ def cases() -> list[Case]:
     for part in ("warmup", "sense_lag", "output_stage", "flicker"):
         out.append(Case(f"{part} / {PAPER} @25 Hz", PAPER, {part: magnitude(part, PAPER)}, 310 + len(out), rate_hz=25))
     # other DUTs: effects proportional to k shrink with it on an 8 mV/(°/s) DUT, so its gap is narrower
-    other = {8.0: {"warmup": MAGNITUDES["warmup"], "pickoff_gap": {"gap_rate_dps": 170.0},
-                   "mount_slip": MAGNITUDES["mount_slip"]},
-             40.0: {"sf_asymmetry": MAGNITUDES["sf_asymmetry"], "bias_arrhenius": MAGNITUDES["bias_arrhenius"],
-                    "warmup": MAGNITUDES["warmup"]}}
+    other = {
+        8.0: {
+            "warmup": MAGNITUDES["warmup"],
+            "pickoff_gap": {"gap_rate_dps": 170.0},
+            "mount_slip": MAGNITUDES["mount_slip"],
+        },
+        40.0: {
+            "sf_asymmetry": MAGNITUDES["sf_asymmetry"],
+            "bias_arrhenius": MAGNITUDES["bias_arrhenius"],
+            "warmup": MAGNITUDES["warmup"],
+        },
+    }
     for sf, parts in other.items():
         for part, mag in parts.items():
-            out.append(Case(f"{part} / {PAPER} / {sf:g} mV/(°/s)", PAPER, {part: dict(mag)}, 330 + len(out), sf_mv_per_dps=sf))
+            out.append(
+                Case(f"{part} / {PAPER} / {sf:g} mV/(°/s)", PAPER, {part: dict(mag)}, 330 + len(out), sf_mv_per_dps=sf)
+            )
     for i in range(40):
         proc = SEPARATING if i % 4 == 3 else PAPER
         rate = 25 if i in (5, 17) else 10
@@ -156,8 +169,14 @@ def cases() -> list[Case]:
     return out
 
 
-QUICK = ("null 0 / paper-2014", "warmup / paper-2014", "sense_lag / paper-2014", "mount_slip / paper-2014",
-         "table_wobble / paper-2014", "warmup + aging / paper-2014")
+QUICK = (
+    "null 0 / paper-2014",
+    "warmup / paper-2014",
+    "sense_lag / paper-2014",
+    "mount_slip / paper-2014",
+    "table_wobble / paper-2014",
+    "warmup + aging / paper-2014",
+)
 
 
 def plan_for(procedure: str, rate_hz: int):
@@ -252,11 +271,24 @@ def run_case(case: Case) -> dict:
     """Synthesize, diagnose, score one case; an exception is a wrong case that says what it was."""
     try:
         return _run_case(case)
-    except Exception as exc:  # noqa: BLE001 — the scoreboard records it and goes on
-        return {"name": case.name, "procedure": case.procedure, "truth": sorted(case.truth), "named": [],
-                "confounded": [], "heldout_gain_pct": [], "r2": float("nan"), "size_rms_mv": 0.0, "size_peak_mv": 0.0,
-                "right": False, "null": not case.parts, "unexplained": False, "synth_s": 0.0, "diagnose_s": 0.0,
-                "error": f"{type(exc).__name__}: {exc}"}
+    except Exception as exc:
+        return {
+            "name": case.name,
+            "procedure": case.procedure,
+            "truth": sorted(case.truth),
+            "named": [],
+            "confounded": [],
+            "heldout_gain_pct": [],
+            "r2": float("nan"),
+            "size_rms_mv": 0.0,
+            "size_peak_mv": 0.0,
+            "right": False,
+            "null": not case.parts,
+            "unexplained": False,
+            "synth_s": 0.0,
+            "diagnose_s": 0.0,
+            "error": f"{type(exc).__name__}: {exc}",
+        }
 
 
 def _run_case(case: Case) -> dict:
@@ -284,24 +316,39 @@ def diagnose_row(case, rec, size: tuple[float, float], t_synth: float = 0.0) -> 
         before, after = f.get("heldout_rms_before"), f.get("heldout_rms_after")
         gains.append(100.0 * (1.0 - after / before) if before else float("nan"))
     conf = confounded_sets(res)
-    return {"name": case.name, "procedure": case.procedure, "truth": sorted(case.truth), "named": named,
-            "confounded": [sorted(c) for c in conf], "heldout_gain_pct": gains,
-            "r2": float(res["baseline"]["r2"]), "size_rms_mv": size[0], "size_peak_mv": size[1], "right": score(case.truth, set(named), conf),
-            "null": not case.truth, "unexplained": bool((res.get("unexplained") or {}).get("present")),
-            "synth_s": t_synth, "diagnose_s": t_diag}
+    return {
+        "name": case.name,
+        "procedure": case.procedure,
+        "truth": sorted(case.truth),
+        "named": named,
+        "confounded": [sorted(c) for c in conf],
+        "heldout_gain_pct": gains,
+        "r2": float(res["baseline"]["r2"]),
+        "size_rms_mv": size[0],
+        "size_peak_mv": size[1],
+        "right": score(case.truth, set(named), conf),
+        "null": not case.truth,
+        "unexplained": bool((res.get("unexplained") or {}).get("present")),
+        "synth_s": t_synth,
+        "diagnose_s": t_diag,
+    }
 
 
 def table(rows: list[dict]) -> str:
     """The matrix as markdown."""
-    lines = ["| case | truth | left by the paper model, RMS / peak (mV) | named | confounded | held-out gain | R² ok | right |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | truth | left by the paper model, RMS / peak (mV) | named | confounded | held-out gain | R² ok | right |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         gain = ", ".join(f"{g:.1f} %" for g in r["heldout_gain_pct"]) or "–"
         conf = "; ".join("{" + ", ".join(c) + "}" for c in r["confounded"]) or "–"
         size = f"{r['size_rms_mv']:.3f} / {r['size_peak_mv']:.2f}" if r.get("size_rms_mv") else "–"
         named = ", ".join(r["named"]) or ("error: " + r["error"] if r.get("error") else "–")
-        lines.append(f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {size} | {named} | {conf} | "
-                     f"{gain} | {'yes' if r['r2'] > R2_FLOOR else 'NO (%.6f)' % r['r2']} | {'right' if r['right'] else 'WRONG'} |")
+        lines.append(
+            f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {size} | {named} | {conf} | "
+            f"{gain} | {'yes' if r['r2'] > R2_FLOOR else 'NO (%.6f)' % r['r2']} | {'right' if r['right'] else 'WRONG'} |"
+        )
     return "\n".join(lines)
 
 
@@ -313,15 +360,18 @@ def summary(rows: list[dict], wall_s: float) -> str:
     effects = [r for r in rows if not r["null"]]
     r2_bad = sum(not r["r2"] > R2_FLOOR for r in rows)
     goal = right >= GOAL_RIGHT * n and null_fp == 0
-    return (f"**Score: {right}/{n} right ({100 * right / max(n, 1):.1f} %)**; effect cases "
-            f"{sum(r['right'] for r in effects)}/{len(effects)}; nulls with a finding {null_fp}/{len(nulls)}; "
-            f"cases with the paper model's R² ≤ {R2_FLOOR}: {r2_bad}. Goal (≥ {100 * GOAL_RIGHT:.0f} % right, "
-            f"no null with a finding): **{'met' if goal else 'not met'}**. Wall time {wall_s:.0f} s; "
-            f"diagnosis per case median {sorted(r['diagnose_s'] for r in rows)[n // 2]:.1f} s.")
+    return (
+        f"**Score: {right}/{n} right ({100 * right / max(n, 1):.1f} %)**; effect cases "
+        f"{sum(r['right'] for r in effects)}/{len(effects)}; nulls with a finding {null_fp}/{len(nulls)}; "
+        f"cases with the paper model's R² ≤ {R2_FLOOR}: {r2_bad}. Goal (≥ {100 * GOAL_RIGHT:.0f} % right, "
+        f"no null with a finding): **{'met' if goal else 'not met'}**. Wall time {wall_s:.0f} s; "
+        f"diagnosis per case median {sorted(r['diagnose_s'] for r in rows)[n // 2]:.1f} s."
+    )
 
 
-def write_readme(text: str, path: Path = ROOT / "benchmarks" / "README.md", start: str = README_START,
-                 end: str = README_END) -> None:
+def write_readme(
+    text: str, path: Path = ROOT / "benchmarks" / "README.md", start: str = README_START, end: str = README_END
+) -> None:
     """Replace the section of benchmarks/README.md between the markers ``start`` and ``end`` (appended the first time)."""
     body = path.read_text()
     block = f"{start}\n{text}\n{end}"
@@ -358,8 +408,12 @@ def main(argv: list[str] | None = None) -> int:
         with Pool(max(args.workers, 1)) as pool:
             for row in pool.imap(run_case, todo, chunksize=1):  # in order; progress on stderr
                 rows.append(row)
-                print(f"[{len(rows)}/{len(todo)}] {'right' if row['right'] else 'WRONG'}  {row['name']}: "
-                      f"named {row['named']}", file=sys.stderr, flush=True)
+                print(
+                    f"[{len(rows)}/{len(todo)}] {'right' if row['right'] else 'WRONG'}  {row['name']}: "
+                    f"named {row['named']}",
+                    file=sys.stderr,
+                    flush=True,
+                )
         wall = time.perf_counter() - t0
     text = table(rows) + "\n\n" + summary(rows, wall)
     print(text)
@@ -367,17 +421,21 @@ def main(argv: list[str] | None = None) -> int:
     if wrong:
         print("\nWrong:")
         for r in wrong:
-            print(f"- {r['name']}: truth {r['truth'] or '(null)'}, named {r['named']}, confounded {r['confounded']}"
-                  + (f", error {r['error']}" if r.get("error") else ""))
+            print(
+                f"- {r['name']}: truth {r['truth'] or '(null)'}, named {r['named']}, confounded {r['confounded']}"
+                + (f", error {r['error']}" if r.get("error") else "")
+            )
     if args.json and not args.from_json:
         Path(args.json).write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
     if args.write_readme:
         stamp = time.strftime("%Y-%m-%d", time.gmtime())
-        head = (f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, {stamp})\n\n"
-                "Recordings from `bench/physics/plant.py` only (no library `apply`); full paper-size campaigns, 2 mV white "
-                "noise. Truth: the library names of the plant parts (`PlantPart.truth`). Strict scoring: the named "
-                "set equals the truth, or a reported confounded set holds the truth and nothing outside it is "
-                "named. Held-out gain: 1 − held-out RMS after / before, per finding.\n")
+        head = (
+            f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, {stamp})\n\n"
+            "Recordings from `bench/physics/plant.py` only (no library `apply`); full paper-size campaigns, 2 mV white "
+            "noise. Truth: the library names of the plant parts (`PlantPart.truth`). Strict scoring: the named "
+            "set equals the truth, or a reported confounded set holds the truth and nothing outside it is "
+            "named. Held-out gain: 1 − held-out RMS after / before, per finding.\n"
+        )
         write_readme(head + "\n" + text)
     return 0
 

@@ -33,7 +33,11 @@ AMPLITUDES = {"sense_lag": (), "pickoff_gap": ()}  # shapes, not amplitudes: not
 def _scaled(part: str, factor: float) -> dict:
     mag = dict(matrix.MAGNITUDES[part])
     for k, v in mag.items():
-        if k.endswith("_mv") or k in ("asymmetry", "mv_per_c", "mv_per_sqrt_h", "split_tc_hz_per_c") or k.endswith("_ppm"):
+        if (
+            k.endswith("_mv")
+            or k in ("asymmetry", "mv_per_c", "mv_per_sqrt_h", "split_tc_hz_per_c")
+            or k.endswith("_ppm")
+        ):
             mag[k] = v * factor
     return mag
 
@@ -55,16 +59,19 @@ def speed() -> None:
     """Diagnosis time of a full campaign with all forms, and with each effect's simplest form only."""
     import dataclasses
 
-    from bench.physics import effects
     from bench.diagnosis.diagnose import diagnose_recording
+    from bench.physics import effects
 
-    case = matrix.Case("speed", matrix.PAPER, {"warmup": matrix.MAGNITUDES["warmup"],
-                                               "sense_lag": matrix.MAGNITUDES["sense_lag"]}, 7)
+    case = matrix.Case(
+        "speed", matrix.PAPER, {"warmup": matrix.MAGNITUDES["warmup"], "sense_lag": matrix.MAGNITUDES["sense_lag"]}, 7
+    )
     rec = matrix.recording(case)
     full = dict(effects.EFFECTS)
     times = {}
-    for label, lib in (("all forms", full),
-                       ("simplest forms", {k: dataclasses.replace(e, forms=e.forms[:1]) for k, e in full.items()})):
+    for label, lib in (
+        ("all forms", full),
+        ("simplest forms", {k: dataclasses.replace(e, forms=e.forms[:1]) for k, e in full.items()}),
+    ):
         effects.EFFECTS.clear()
         effects.EFFECTS.update(lib)
         best = None
@@ -79,8 +86,10 @@ def speed() -> None:
     n = res["baseline"]["n_samples"]
     for label, (t, named) in times.items():
         print(f"{label}: {t:.1f} s for {n:,} settled samples (named {named})")
-    print(f"the flexible forms cost {times['all forms'][0] - times['simplest forms'][0]:.1f} s "
-          f"({times['all forms'][0] / times['simplest forms'][0]:.2f}×)")
+    print(
+        f"the flexible forms cost {times['all forms'][0] - times['simplest forms'][0]:.1f} s "
+        f"({times['all forms'][0] / times['simplest forms'][0]:.2f}×)"
+    )
 
 
 def main() -> None:

@@ -26,8 +26,20 @@ from tests.conftest import bench_cmd  # noqa: E402
 
 
 def one(runs: Path, seed: int, rate: float, time_scale: float | None, procedure: Path) -> dict:
-    args = bench_cmd() + ["run", str(procedure), "--sim", "--fault-rate", str(rate), "--seed", str(seed),
-                          "--runs", str(runs), "--name", f"s{seed}", "--json"]
+    args = bench_cmd() + [
+        "run",
+        str(procedure),
+        "--sim",
+        "--fault-rate",
+        str(rate),
+        "--seed",
+        str(seed),
+        "--runs",
+        str(runs),
+        "--name",
+        f"s{seed}",
+        "--json",
+    ]
     if time_scale:
         args += ["--time-scale", str(time_scale)]
     t0 = time.monotonic()
@@ -43,10 +55,12 @@ def one(runs: Path, seed: int, rate: float, time_scale: float | None, procedure:
 
 
 def line(r: dict) -> str:
-    text = (f"seed {r['seed']}: {r['status']} (exit {r['exit']}), {r.get('bench_time_s', 0) / 3600:.2f} h bench, "
-            f"{r.get('dwells', 0)} dwells, {r.get('comm_faults', '?')} faults retried, {r.get('lost_frames', '?')} frames "
-            f"lost, {r.get('interlock_trips', '?')} interlock trips, {r.get('redos', '?')} redone, "
-            f"{r['wall_s']:.0f} s wall")
+    text = (
+        f"seed {r['seed']}: {r['status']} (exit {r['exit']}), {r.get('bench_time_s', 0) / 3600:.2f} h bench, "
+        f"{r.get('dwells', 0)} dwells, {r.get('comm_faults', '?')} faults retried, {r.get('lost_frames', '?')} frames "
+        f"lost, {r.get('interlock_trips', '?')} interlock trips, {r.get('redos', '?')} redone, "
+        f"{r['wall_s']:.0f} s wall"
+    )
     if r["status"] != "completed" and r.get("message"):
         text += f"\n    {r['message']}"
     return text
@@ -63,8 +77,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d, ThreadPoolExecutor(a.workers) as pool:
         futures = [pool.submit(one, Path(d), s, a.rate, a.time_scale, Path(a.procedure)) for s in a.seeds]
         results = [f.result() for f in futures]
-    print(f"paper campaign, --fault-rate {a.rate:g}" + (f", --time-scale {a.time_scale:g}" if a.time_scale else
-                                                      ", virtual clock"))
+    print(
+        f"paper campaign, --fault-rate {a.rate:g}"
+        + (f", --time-scale {a.time_scale:g}" if a.time_scale else ", virtual clock")
+    )
     for r in results:
         print(line(r))
     done = sum(r["status"] == "completed" for r in results)

@@ -36,23 +36,37 @@ def _cpu_children() -> float:
 def _bench(*args: str) -> tuple[float, float, str]:
     """(wall s, CPU s of the command and its worker processes, stdout) of one `bench` command."""
     t0, c0 = time.perf_counter(), _cpu_children()
-    out = subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True, check=True,
-                         timeout=1800, cwd=ROOT)
+    out = subprocess.run(
+        [sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True, check=True, timeout=1800, cwd=ROOT
+    )
     return time.perf_counter() - t0, _cpu_children() - c0, out.stdout
 
 
 def dry_run(procedure: str, runs: Path, name: str) -> dict:
-    wall, cpu, stdout = _bench("run", str(ROOT / "procedures" / procedure), "--sim", "--runs", str(runs), "--name", name, "--json")
+    wall, cpu, stdout = _bench(
+        "run", str(ROOT / "procedures" / procedure), "--sim", "--runs", str(runs), "--name", name, "--json"
+    )
     end = json.loads(stdout.strip().splitlines()[-1])
-    return {"wall_s": wall, "cpu_s": cpu, "engine_wall_s": end["wall_s"], "bench_h": end["bench_time_s"] / 3600,
-            "store_mb": end["store_bytes"] / 1e6, "dwells": end["dwells"]}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "engine_wall_s": end["wall_s"],
+        "bench_h": end["bench_time_s"] / 3600,
+        "store_mb": end["store_bytes"] / 1e6,
+        "dwells": end["dwells"],
+    }
 
 
 def lot_report(run: Path, out: Path) -> dict:
     wall, cpu, _ = _bench("report", str(run), "-o", str(out), "--quiet")
     lot = json.loads((out / "lot.json").read_text())
-    return {"wall_s": wall, "cpu_s": cpu, "duts": lot["duts"], "outliers": [d["serial"] for d in lot["dut_list"] if d["outlier"]],
-            "workers": os.cpu_count()}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "duts": lot["duts"],
+        "outliers": [d["serial"] for d in lot["dut_list"] if d["outlier"]],
+        "workers": os.cpu_count(),
+    }
 
 
 def diagnose_lot(run: Path, tmp: Path) -> dict:
@@ -78,33 +92,51 @@ def measure(tmp: Path) -> dict:
     lot = dry_run("lot-16.yaml", tmp, "lot")
     rep = lot_report(tmp / "lot", tmp / "report")
     diag = diagnose_lot(tmp / "lot", tmp)
-    return {"load_1min": load, "one": one, "lot": lot, "report": rep, "ratio": lot["wall_s"] / one["wall_s"],
-            "diagnose": diag, "load_after": os.getloadavg()[0]}
+    return {
+        "load_1min": load,
+        "one": one,
+        "lot": lot,
+        "report": rep,
+        "ratio": lot["wall_s"] / one["wall_s"],
+        "diagnose": diag,
+        "load_after": os.getloadavg()[0],
+    }
 
 
 def rows(m: dict) -> list[tuple[str, str, str]]:
     """The `make bench` rows (benchmarks/run_all.py)."""
     ok = lambda good: "met" if good else "NOT met"  # noqa: E731
     return [
-        ("16-DUT vs 1-DUT paper campaign dry run (wall)", f"{m['ratio']:.2f}×",
-         f"{m['lot']['wall_s']:.1f} s vs {m['one']['wall_s']:.1f} s; "
-         f"goal ≤ {RATIO_GOAL:g}×: {ok(m['ratio'] <= RATIO_GOAL)}; "
-         f"store {m['lot']['store_mb']:.0f} MB vs {m['one']['store_mb']:.0f} MB"),
-        ("fit + report of all 16 DUTs (bench report, lot summary)", f"{m['report']['wall_s']:.1f} s",
-         f"{m['report']['workers']} processes, CPU {m['report']['cpu_s']:.1f} s; goal ≤ {REPORT_GOAL_S:g} s: "
-         f"{ok(m['report']['wall_s'] <= REPORT_GOAL_S)}; load average {m['load_1min']:.1f} → {m['load_after']:.1f} "
-         f"on {os.cpu_count()} cores"),
-        *(_diagnose_row(m["diagnose"], kind, what, ok) for kind, what in
-          (("store", "run store"), ("csv", f"recording CSV, {m['diagnose']['csv_mb']:.0f} MB"))),
+        (
+            "16-DUT vs 1-DUT paper campaign dry run (wall)",
+            f"{m['ratio']:.2f}×",
+            f"{m['lot']['wall_s']:.1f} s vs {m['one']['wall_s']:.1f} s; "
+            f"goal ≤ {RATIO_GOAL:g}×: {ok(m['ratio'] <= RATIO_GOAL)}; "
+            f"store {m['lot']['store_mb']:.0f} MB vs {m['one']['store_mb']:.0f} MB",
+        ),
+        (
+            "fit + report of all 16 DUTs (bench report, lot summary)",
+            f"{m['report']['wall_s']:.1f} s",
+            f"{m['report']['workers']} processes, CPU {m['report']['cpu_s']:.1f} s; goal ≤ {REPORT_GOAL_S:g} s: "
+            f"{ok(m['report']['wall_s'] <= REPORT_GOAL_S)}; load average {m['load_1min']:.1f} → {m['load_after']:.1f} "
+            f"on {os.cpu_count()} cores",
+        ),
+        *(
+            _diagnose_row(m["diagnose"], kind, what, ok)
+            for kind, what in (("store", "run store"), ("csv", f"recording CSV, {m['diagnose']['csv_mb']:.0f} MB"))
+        ),
     ]
 
 
 def _diagnose_row(d: dict, kind: str, what: str, ok) -> tuple[str, str, str]:
     one, every = d[f"{kind}_1"], d[f"{kind}_all"]
-    return (f"bench diagnose, 16 DUTs (--dut all) vs one (--dut 1), {what}", f"{d[kind + '_ratio']:.2f}×",
-            f"{every['wall_s']:.1f} s vs {one['wall_s']:.1f} s (CPU {every['cpu_s']:.1f} s vs {one['cpu_s']:.1f} s); "
-            f"goal ≤ {DIAGNOSE_RATIO_GOAL:g}×: {ok(d[kind + '_ratio'] <= DIAGNOSE_RATIO_GOAL)}; "
-            f"load average {one['load_1min']:.1f} / {every['load_1min']:.1f}")
+    return (
+        f"bench diagnose, 16 DUTs (--dut all) vs one (--dut 1), {what}",
+        f"{d[kind + '_ratio']:.2f}×",
+        f"{every['wall_s']:.1f} s vs {one['wall_s']:.1f} s (CPU {every['cpu_s']:.1f} s vs {one['cpu_s']:.1f} s); "
+        f"goal ≤ {DIAGNOSE_RATIO_GOAL:g}×: {ok(d[kind + '_ratio'] <= DIAGNOSE_RATIO_GOAL)}; "
+        f"load average {one['load_1min']:.1f} / {every['load_1min']:.1f}",
+    )
 
 
 def main() -> None:

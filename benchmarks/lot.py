@@ -48,8 +48,23 @@ def _make_runs(args: tuple[Path, list[int]]) -> list[str]:
     out = []
     for seed in seeds:
         name = f"r{seed:04d}"
-        if main(["run", str(tmp / "tiny.yaml"), "--sim", "--runs", str(tmp / "runs"), "--name", name, "--seed",
-                 str(seed), "--quiet"]) != 0:
+        if (
+            main(
+                [
+                    "run",
+                    str(tmp / "tiny.yaml"),
+                    "--sim",
+                    "--runs",
+                    str(tmp / "runs"),
+                    "--name",
+                    name,
+                    "--seed",
+                    str(seed),
+                    "--quiet",
+                ]
+            )
+            != 0
+        ):
             raise RuntimeError(f"dry run {name} failed")
         out.append(str(tmp / "runs" / name))
     return out
@@ -84,15 +99,43 @@ def reanalysis(db: Path, n: int) -> list[dict]:
         for workers in (1, 2):
             s = reanalyse(db, kinds, workers=workers, force=True)
             assert set(s.outcomes) <= {"ok", "refused"} and sum(s.outcomes.values()) == n * len(kinds), s.outcomes
-            rows.append({"what": label, "where": f"{workers} local process{'es' if workers > 1 else ''}",
-                         "workers": workers, "wall_s": s.wall_s, "worker_s": s.worker_s, "cpu_s": s.worker_cpu_s,
-                         "n": n, "load": os.getloadavg()[0]})
-        with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None,
-                          memory_limit="2GiB", silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+            rows.append(
+                {
+                    "what": label,
+                    "where": f"{workers} local process{'es' if workers > 1 else ''}",
+                    "workers": workers,
+                    "wall_s": s.wall_s,
+                    "worker_s": s.worker_s,
+                    "cpu_s": s.worker_cpu_s,
+                    "n": n,
+                    "load": os.getloadavg()[0],
+                }
+            )
+        with (
+            LocalCluster(
+                n_workers=2,
+                processes=True,
+                threads_per_worker=1,
+                dashboard_address=None,
+                memory_limit="2GiB",
+                silence_logs=logging.ERROR,
+            ) as cluster,
+            Client(cluster) as client,
+        ):
             s = reanalyse(db, kinds, client=client, force=True)
             assert set(s.outcomes) <= {"ok", "refused"} and sum(s.outcomes.values()) == n * len(kinds), s.outcomes
-            rows.append({"what": label, "where": "Dask LocalCluster, 2 processes", "workers": 2, "wall_s": s.wall_s,
-                         "worker_s": s.worker_s, "cpu_s": s.worker_cpu_s, "n": n, "load": os.getloadavg()[0]})
+            rows.append(
+                {
+                    "what": label,
+                    "where": "Dask LocalCluster, 2 processes",
+                    "workers": 2,
+                    "wall_s": s.wall_s,
+                    "worker_s": s.worker_s,
+                    "cpu_s": s.worker_cpu_s,
+                    "n": n,
+                    "load": os.getloadavg()[0],
+                }
+            )
     return rows
 
 
@@ -101,8 +144,9 @@ def refusals(db: Path) -> list[tuple[int, str]]:
     from bench.lot.db import LotDB
 
     with LotDB.open(db, readonly=True) as lot:
-        found = lot.con.execute("SELECT kind, error, count(*) FROM analyses WHERE outcome = 'refused' "
-                                "GROUP BY kind, error ORDER BY 3 DESC").fetchall()
+        found = lot.con.execute(
+            "SELECT kind, error, count(*) FROM analyses WHERE outcome = 'refused' GROUP BY kind, error ORDER BY 3 DESC"
+        ).fetchall()
     return [(n, f"{n}× {kind}: {error}") for kind, error, n in found]
 
 
@@ -120,8 +164,10 @@ def campaign_formats(run: Path, tmp: Path) -> dict:
     finally:
         store.close()
     out = {"rows": len(rec), "store_bytes": sum(p.stat().st_size for p in run.iterdir() if p.is_file())}
-    for fmt, write, read, name in (("csv.gz", write_csv, read_csv, "rec.csv.gz"),
-                                   ("parquet", write_parquet, read_parquet, "rec.parquet")):
+    for fmt, write, read, name in (
+        ("csv.gz", write_csv, read_csv, "rec.csv.gz"),
+        ("parquet", write_parquet, read_parquet, "rec.parquet"),
+    ):
         path = tmp / name
         t0 = time.perf_counter()
         write(rec, path)
@@ -134,8 +180,23 @@ def campaign_formats(run: Path, tmp: Path) -> dict:
 
 
 def paper_campaign(tmp: Path) -> Path:
-    subprocess.run([sys.executable, "-m", "bench.cli", "run", str(ROOT / "procedures/paper-2014.yaml"), "--sim",
-                    "--runs", str(tmp), "--name", "paper", "--quiet"], check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bench.cli",
+            "run",
+            str(ROOT / "procedures/paper-2014.yaml"),
+            "--sim",
+            "--runs",
+            str(tmp),
+            "--name",
+            "paper",
+            "--quiet",
+        ],
+        check=True,
+        capture_output=True,
+    )
     return tmp / "paper"
 
 
@@ -152,22 +213,41 @@ def rows(n: int = 200, campaign: Path | None = None) -> list[tuple[str, str, str
     one = {r["what"]: r for r in results if r["workers"] == 1}
     for r in results:
         per_core = r["n"] / r["wall_s"] / r["workers"]
-        detail = (f"{r['n']} recordings in {r['wall_s']:.1f} s wall; in the workers {1e3 * r['worker_s'] / r['n']:.0f} ms "
-                  f"wall and {1e3 * r['cpu_s'] / r['n']:.0f} ms CPU each ({r['n'] / r['cpu_s']:.1f} rec/s per busy "
-                  f"core); load average {r['load']:.1f}")
+        detail = (
+            f"{r['n']} recordings in {r['wall_s']:.1f} s wall; in the workers {1e3 * r['worker_s'] / r['n']:.0f} ms "
+            f"wall and {1e3 * r['cpu_s'] / r['n']:.0f} ms CPU each ({r['n'] / r['cpu_s']:.1f} rec/s per busy "
+            f"core); load average {r['load']:.1f}"
+        )
         if r["workers"] == 2:
             detail += f"; speed-up ×{one[r['what']]['wall_s'] / r['wall_s']:.2f} vs 1 process"
         out.append((f"lot reanalyse ({r['what']}), {r['where']}", f"{per_core:.1f} rec/s/core", detail))
-    out.append(("lot: making the short runs", f"{made_s:.0f} s", f"{n} dry runs on 2 processes, added to one lot database"))
-    out.append(("lot: analyses refused by the data (counted in the throughput)", str(sum(n for n, _ in refused)),
-                "; ".join(text for _, text in refused) or "none"))
+    out.append(
+        ("lot: making the short runs", f"{made_s:.0f} s", f"{n} dry runs on 2 processes, added to one lot database")
+    )
+    out.append(
+        (
+            "lot: analyses refused by the data (counted in the throughput)",
+            str(sum(n for n, _ in refused)),
+            "; ".join(text for _, text in refused) or "none",
+        )
+    )
     c, p = fmt["csv.gz"], fmt["parquet"]
-    out.append(("full campaign recording: Parquet vs CSV.gz size", f"{p['bytes'] / c['bytes']:.2f}×",
-                f"{p['bytes'] / 1e6:.1f} MB vs {c['bytes'] / 1e6:.1f} MB, {fmt['rows']:,} rows (run store "
-                f"{fmt['store_bytes'] / 1e6:.1f} MB)"))
-    out.append(("full campaign recording: Parquet vs CSV.gz read", f"{c['read_s'] / p['read_s']:.0f}× faster",
-                f"{p['read_s']:.2f} s vs {c['read_s']:.2f} s to a checked recording; write {p['write_s']:.2f} s vs "
-                f"{c['write_s']:.2f} s"))
+    out.append(
+        (
+            "full campaign recording: Parquet vs CSV.gz size",
+            f"{p['bytes'] / c['bytes']:.2f}×",
+            f"{p['bytes'] / 1e6:.1f} MB vs {c['bytes'] / 1e6:.1f} MB, {fmt['rows']:,} rows (run store "
+            f"{fmt['store_bytes'] / 1e6:.1f} MB)",
+        )
+    )
+    out.append(
+        (
+            "full campaign recording: Parquet vs CSV.gz read",
+            f"{c['read_s'] / p['read_s']:.0f}× faster",
+            f"{p['read_s']:.2f} s vs {c['read_s']:.2f} s to a checked recording; write {p['write_s']:.2f} s vs "
+            f"{c['write_s']:.2f} s",
+        )
+    )
     return out
 
 

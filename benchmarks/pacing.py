@@ -36,13 +36,28 @@ def schedule(run_dir: str | Path) -> dict:
                 steps.setdefault(e["step"], [float("nan"), float("nan")])[e["kind"] == "step_end"] = e["t_bench"]
         dwells = []
         for rec, seq, raw, status in store.iter_samples():
-            dwells.append({"step": rec.step, "t_command": rec.t_command, "t_at_rate": rec.t_at_rate,
-                           "t_dwell_start": rec.t_dwell_start, "t_end": rec.t_end, "n": rec.n_samples,
-                           "lost": rec.lost_frames, "attempt": rec.attempt, "rate_hz": rec.sample_rate_hz,
-                           "stream_t0": rec.stream_t0,
-                           "data": (seq, raw, status)})
-        return {"steps": steps, "dwells": dwells, "bench_s": store.meta("t_bench_end"),
-                "status": store.meta("status"), "wall_s": store.meta("wall_s")}
+            dwells.append(
+                {
+                    "step": rec.step,
+                    "t_command": rec.t_command,
+                    "t_at_rate": rec.t_at_rate,
+                    "t_dwell_start": rec.t_dwell_start,
+                    "t_end": rec.t_end,
+                    "n": rec.n_samples,
+                    "lost": rec.lost_frames,
+                    "attempt": rec.attempt,
+                    "rate_hz": rec.sample_rate_hz,
+                    "stream_t0": rec.stream_t0,
+                    "data": (seq, raw, status),
+                }
+            )
+        return {
+            "steps": steps,
+            "dwells": dwells,
+            "bench_s": store.meta("t_bench_end"),
+            "status": store.meta("status"),
+            "wall_s": store.meta("wall_s"),
+        }
     finally:
         store.close()
 
@@ -57,28 +72,58 @@ def compare(a: dict, b: dict) -> dict:
     both = sorted(set(da) & set(db))
     keys = ("t_command", "t_at_rate", "t_dwell_start", "t_end")
     dwell_dt = [abs(db[s][k] - da[s][k]) for s in both for k in keys]
-    settle = [(db[s]["t_dwell_start"] - db[s]["t_at_rate"]) - (da[s]["t_dwell_start"] - da[s]["t_at_rate"]) for s in both]
+    settle = [
+        (db[s]["t_dwell_start"] - db[s]["t_at_rate"]) - (da[s]["t_dwell_start"] - da[s]["t_at_rate"]) for s in both
+    ]
     dwell = [(db[s]["t_end"] - db[s]["t_dwell_start"]) - (da[s]["t_end"] - da[s]["t_dwell_start"]) for s in both]
     dn = [db[s]["n"] - da[s]["n"] for s in both]
-    same_data = all(len(da[s]["data"]) == len(db[s]["data"])
-                    and all(np.array_equal(x, y) for x, y in zip(da[s]["data"], db[s]["data"], strict=True)) for s in both)
-    return {"bench_h": (a["bench_s"] / 3600, b["bench_s"] / 3600), "status": (a["status"], b["status"]),
-            "steps": (len(a["steps"]), len(b["steps"])), "dwells": (len(da), len(db)),
-            "max_step_dt_s": max(step_dt, default=0.0), "max_dwell_dt_s": max(dwell_dt, default=0.0),
-            "max_step_dt_samples": max(step_dt, default=0.0) * rate,
-            "settle_diff_s": (min(settle, default=0.0), max(settle, default=0.0)),
-            "dwell_diff_s": (min(dwell, default=0.0), max(dwell, default=0.0)),
-            "samples_per_dwell_diff": (min(dn, default=0), max(dn, default=0)),
-            "samples_per_dwell": (sorted({d["n"] for d in b["dwells"]})[:3], sorted({d["n"] for d in b["dwells"]})[-3:]),
-            "lost": (sum(d["lost"] for d in a["dwells"]), sum(d["lost"] for d in b["dwells"])),
-            "redone": (sum(d["attempt"] > 0 for d in a["dwells"]), sum(d["attempt"] > 0 for d in b["dwells"])),
-            "dwell_data_identical": same_data and set(da) == set(db), "wall_s": (a["wall_s"], b["wall_s"])}
+    same_data = all(
+        len(da[s]["data"]) == len(db[s]["data"])
+        and all(np.array_equal(x, y) for x, y in zip(da[s]["data"], db[s]["data"], strict=True))
+        for s in both
+    )
+    return {
+        "bench_h": (a["bench_s"] / 3600, b["bench_s"] / 3600),
+        "status": (a["status"], b["status"]),
+        "steps": (len(a["steps"]), len(b["steps"])),
+        "dwells": (len(da), len(db)),
+        "max_step_dt_s": max(step_dt, default=0.0),
+        "max_dwell_dt_s": max(dwell_dt, default=0.0),
+        "max_step_dt_samples": max(step_dt, default=0.0) * rate,
+        "settle_diff_s": (min(settle, default=0.0), max(settle, default=0.0)),
+        "dwell_diff_s": (min(dwell, default=0.0), max(dwell, default=0.0)),
+        "samples_per_dwell_diff": (min(dn, default=0), max(dn, default=0)),
+        "samples_per_dwell": (sorted({d["n"] for d in b["dwells"]})[:3], sorted({d["n"] for d in b["dwells"]})[-3:]),
+        "lost": (sum(d["lost"] for d in a["dwells"]), sum(d["lost"] for d in b["dwells"])),
+        "redone": (sum(d["attempt"] > 0 for d in a["dwells"]), sum(d["attempt"] > 0 for d in b["dwells"])),
+        "dwell_data_identical": same_data and set(da) == set(db),
+        "wall_s": (a["wall_s"], b["wall_s"]),
+    }
 
 
-def run(procedure: str, runs: Path, name: str, scale: float | None, seed: int | None, timeout_s: float,
-        fault_rate: float | None = None) -> Path:
-    cmd = [sys.executable, "-m", "bench.cli", "run", procedure, "--sim", "--runs", str(runs), "--name", name, "--replace",
-           "--quiet"]
+def run(
+    procedure: str,
+    runs: Path,
+    name: str,
+    scale: float | None,
+    seed: int | None,
+    timeout_s: float,
+    fault_rate: float | None = None,
+) -> Path:
+    cmd = [
+        sys.executable,
+        "-m",
+        "bench.cli",
+        "run",
+        procedure,
+        "--sim",
+        "--runs",
+        str(runs),
+        "--name",
+        name,
+        "--replace",
+        "--quiet",
+    ]
     if scale is not None:
         cmd += ["--time-scale", str(scale)]
     if seed is not None:
@@ -104,8 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.run:
         runs = Path(args.runs)
         base = run(args.run, runs, "unpaced", None, args.seed, args.timeout, args.fault_rate)
-        paths = [base] + [run(args.run, runs, f"x{s:g}", s, args.seed, args.timeout, args.fault_rate)
-                          for s in args.scales]
+        paths = [base] + [
+            run(args.run, runs, f"x{s:g}", s, args.seed, args.timeout, args.fault_rate) for s in args.scales
+        ]
     else:
         paths = [Path(p) for p in args.runs_to_compare]
     ref = schedule(paths[0])

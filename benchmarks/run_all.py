@@ -28,13 +28,34 @@ sys.path.insert(0, str(ROOT))  # benchmarks/ and tests/ import each other's help
 
 def campaign(tmp: Path) -> dict:
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(ROOT / "procedures/paper-2014.yaml"), "--sim",
-                          "--runs", str(tmp), "--name", "paper", "--json"], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bench.cli",
+            "run",
+            str(ROOT / "procedures/paper-2014.yaml"),
+            "--sim",
+            "--runs",
+            str(tmp),
+            "--name",
+            "paper",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     wall = time.perf_counter() - t0
     result = json.loads(out.stdout.strip().splitlines()[-1])
-    return {"wall_s": wall, "engine_wall_s": result["wall_s"], "bench_s": result["bench_time_s"],
-            "ratio": result["bench_time_s"] / result["wall_s"], "store_mb": result["store_bytes"] / 1e6,
-            "dwells": result["dwells"]}
+    return {
+        "wall_s": wall,
+        "engine_wall_s": result["wall_s"],
+        "bench_s": result["bench_time_s"],
+        "ratio": result["bench_time_s"] / result["wall_s"],
+        "store_mb": result["store_bytes"] / 1e6,
+        "dwells": result["dwells"],
+    }
 
 
 def in_process_baseline() -> float:
@@ -74,9 +95,13 @@ def fit_and_report(run: Path, out: Path) -> dict:
     t_all = time.perf_counter() - t0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return {"fit_s": t_fit, "fit_report_s": t_all, "peak_traced_mb": peak / 1e6,
-            "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "samples": sum(d.n for d in r.dwells)}
+    return {
+        "fit_s": t_fit,
+        "fit_report_s": t_all,
+        "peak_traced_mb": peak / 1e6,
+        "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "samples": sum(d.n for d in r.dwells),
+    }
 
 
 DIAGNOSE_GOAL_S = 3.0  # issue 19, item 9: a full campaign diagnosed in at most 3 s
@@ -93,8 +118,13 @@ def diagnosis(run: Path) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     res = diagnose_path(run)
     t, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return {"diagnose_s": t, "diagnose_cpu_s": cpu, "load_1min": load, "samples": res["json"]["baseline"]["n_samples"],
-            "mismatch": res["json"]["mismatch"]}
+    return {
+        "diagnose_s": t,
+        "diagnose_cpu_s": cpu,
+        "load_1min": load,
+        "samples": res["json"]["baseline"]["n_samples"],
+        "mismatch": res["json"]["mismatch"],
+    }
 
 
 def soak() -> dict:
@@ -104,8 +134,12 @@ def soak() -> dict:
     with tempfile.TemporaryDirectory() as d:
         f = run_one(Path(d), "nominal", "fixed")
         a = run_one(Path(d), "nominal", "adaptive")
-    return {"fixed_h": f["hours"], "adaptive_h": a["hours"], "se_ratio": a["k_se_ppm"] / f["k_se_ppm"],
-            "estimate_err": a["estimate_h"] / a["hours"] - 1}
+    return {
+        "fixed_h": f["hours"],
+        "adaptive_h": a["hours"],
+        "se_ratio": a["k_se_ppm"] / f["k_se_ppm"],
+        "estimate_err": a["estimate_h"] / a["hours"] - 1,
+    }
 
 
 def plant_synthesis() -> dict:
@@ -131,8 +165,12 @@ def plant_matrix() -> dict:
 
     t0 = time.perf_counter()
     rows = [run_case(c) for c in cases() if c.name in QUICK]
-    return {"right": sum(r["right"] for r in rows), "n": len(rows), "wall_s": time.perf_counter() - t0,
-            "wrong": [r["name"] for r in rows if not r["right"]]}
+    return {
+        "right": sum(r["right"] for r in rows),
+        "n": len(rows),
+        "wall_s": time.perf_counter() - t0,
+        "wrong": [r["name"] for r in rows if not r["right"]],
+    }
 
 
 def transports() -> dict:
@@ -182,8 +220,12 @@ def transports() -> dict:
             store.close()
     finally:
         sim.close()
-    return {"chamber_read_ms": chamber_ms, "table_query_ms": table_ms, "daq_frames_per_s": daq_fps,
-            "store_samples_per_s": store_sps}
+    return {
+        "chamber_read_ms": chamber_ms,
+        "table_query_ms": table_ms,
+        "daq_frames_per_s": daq_fps,
+        "store_samples_per_s": store_sps,
+    }
 
 
 def main() -> None:
@@ -206,22 +248,52 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         fx = fixture_measure(Path(d))
     rows = [
-        ("paper campaign dry run: bench time / wall time", f"{c['ratio']:.0f}×", f"{c['bench_s'] / 3600:.1f} h in {c['engine_wall_s']:.1f} s"),
-        ("paper campaign: wall time vs in-process generation", f"{c['engine_wall_s'] / base:.1f}×", f"{c['engine_wall_s']:.1f} s vs {base:.2f} s"),
+        (
+            "paper campaign dry run: bench time / wall time",
+            f"{c['ratio']:.0f}×",
+            f"{c['bench_s'] / 3600:.1f} h in {c['engine_wall_s']:.1f} s",
+        ),
+        (
+            "paper campaign: wall time vs in-process generation",
+            f"{c['engine_wall_s'] / base:.1f}×",
+            f"{c['engine_wall_s']:.1f} s vs {base:.2f} s",
+        ),
         ("paper campaign: run store size", f"{c['store_mb']:.1f} MB", f"{c['dwells']} dwells"),
         ("fit, full campaign", f"{fr['fit_s']:.2f} s", f"{fr['samples']:,} samples"),
-        ("fit + report, full campaign", f"{fr['fit_report_s']:.2f} s", f"peak traced {fr['peak_traced_mb']:.0f} MB, max RSS {fr['maxrss_mb']:.0f} MB"),
-        ("diagnosis, full campaign (run store)", f"{dg['diagnose_s']:.2f} s",
-         (f"CPU {dg['diagnose_cpu_s']:.2f} s; goal ≤ {DIAGNOSE_GOAL_S:g} s: "
-          f"{'met' if dg['diagnose_s'] <= DIAGNOSE_GOAL_S else 'NOT met'}; {dg['samples']:,} settled samples; "
-          f"{dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}; load average {dg['load_1min']:.1f}")),
-        ("adaptive vs fixed soak, nominal mount: campaign time", f"{sk['adaptive_h'] / sk['fixed_h']:.2f}×",
-         f"{sk['adaptive_h']:.1f} h vs {sk['fixed_h']:.1f} h; plan estimate {100 * sk['estimate_err']:+.1f} %"),
-        ("adaptive vs fixed soak: scale-factor uncertainty", f"{sk['se_ratio']:.2f}×", "RMS SE of k over the calibrated range"),
-        ("full campaign synthesized on the high-fidelity plant (all parts on)", f"{ps['plant']:.1f} s",
-         f"{ps['samples']:,} samples; {ps['plant'] / ps['paper']:.2f}× the paper model alone ({ps['paper']:.1f} s)"),
-        ("diagnosis on the high-fidelity plant (quick matrix)", f"{pm['right']}/{pm['n']} right",
-         f"{pm['wall_s']:.0f} s; wrong: {', '.join(pm['wrong']) or 'none'} (diagnosis_matrix.py for all cases)"),
+        (
+            "fit + report, full campaign",
+            f"{fr['fit_report_s']:.2f} s",
+            f"peak traced {fr['peak_traced_mb']:.0f} MB, max RSS {fr['maxrss_mb']:.0f} MB",
+        ),
+        (
+            "diagnosis, full campaign (run store)",
+            f"{dg['diagnose_s']:.2f} s",
+            (
+                f"CPU {dg['diagnose_cpu_s']:.2f} s; goal ≤ {DIAGNOSE_GOAL_S:g} s: "
+                f"{'met' if dg['diagnose_s'] <= DIAGNOSE_GOAL_S else 'NOT met'}; {dg['samples']:,} settled samples; "
+                f"{dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}; load average {dg['load_1min']:.1f}"
+            ),
+        ),
+        (
+            "adaptive vs fixed soak, nominal mount: campaign time",
+            f"{sk['adaptive_h'] / sk['fixed_h']:.2f}×",
+            f"{sk['adaptive_h']:.1f} h vs {sk['fixed_h']:.1f} h; plan estimate {100 * sk['estimate_err']:+.1f} %",
+        ),
+        (
+            "adaptive vs fixed soak: scale-factor uncertainty",
+            f"{sk['se_ratio']:.2f}×",
+            "RMS SE of k over the calibrated range",
+        ),
+        (
+            "full campaign synthesized on the high-fidelity plant (all parts on)",
+            f"{ps['plant']:.1f} s",
+            f"{ps['samples']:,} samples; {ps['plant'] / ps['paper']:.2f}× the paper model alone ({ps['paper']:.1f} s)",
+        ),
+        (
+            "diagnosis on the high-fidelity plant (quick matrix)",
+            f"{pm['right']}/{pm['n']} right",
+            f"{pm['wall_s']:.0f} s; wrong: {', '.join(pm['wrong']) or 'none'} (diagnosis_matrix.py for all cases)",
+        ),
         ("chamber register read (Modbus TCP)", f"{tr['chamber_read_ms']:.2f} ms", "round trip"),
         ("rate-table query (pty)", f"{tr['table_query_ms']:.2f} ms", "round trip"),
         ("DAQ stream over a pty", f"{tr['daq_frames_per_s']:,.0f} frames/s", "generation included"),

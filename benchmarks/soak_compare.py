@@ -47,8 +47,11 @@ def k_error_ppm(run: Path) -> tuple[float, float, float]:
     # standard error of k at each grid point from the d covariance
     J = np.stack([Om.ravel() ** i * T.ravel() ** j for i in range(3) for j in range(3)], axis=1)
     se = np.sqrt(np.einsum("ij,jk,ik->i", J, cov, J))
-    return (float(np.sqrt(np.mean(rel**2)) * 1e6), float(np.sqrt(np.mean(((k_fit - k_true) / se) ** 2))),
-            float(np.sqrt(np.mean((se / k_true) ** 2)) * 1e6))
+    return (
+        float(np.sqrt(np.mean(rel**2)) * 1e6),
+        float(np.sqrt(np.mean(((k_fit - k_true) / se) ** 2))),
+        float(np.sqrt(np.mean((se / k_true) ** 2)) * 1e6),
+    )
 
 
 def soak_and_drift(run: Path) -> tuple[list[float], list[float]]:
@@ -57,7 +60,9 @@ def soak_and_drift(run: Path) -> tuple[list[float], list[float]]:
 
     store = RunStore.open(run)
     try:
-        soaks = [e["context"]["seconds"] / 60 for e in store.events("soak_end") if e["context"].get("seconds") is not None]
+        soaks = [
+            e["context"]["seconds"] / 60 for e in store.events("soak_end") if e["context"].get("seconds") is not None
+        ]
         rec = recording_from_store(store)
         drift = []
         for sp in np.unique(rec["chamber_setpoint_c"]):
@@ -75,17 +80,51 @@ def run_one(tmp: Path, mount: str, kind: str, seed: int = 3, case: str = "noise"
     extra = LAG_CASE if case == "lag" else {}
     cfg.write_text(yaml.safe_dump({"seed": seed, "thermal": {"die_tau_s": MOUNTS[mount]}, **extra}))
     proc = ROOT / "procedures" / PROCEDURES[kind]
-    out = subprocess.run([sys.executable, "-m", "bench.cli", "run", str(proc), "--sim", "--sim-config", str(cfg),
-                          "--runs", str(tmp), "--name", name, "--json"], capture_output=True, text=True, check=True, cwd=ROOT)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bench.cli",
+            "run",
+            str(proc),
+            "--sim",
+            "--sim-config",
+            str(cfg),
+            "--runs",
+            str(tmp),
+            "--name",
+            name,
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
     result = json.loads(out.stdout.strip().splitlines()[-1])
-    plan = subprocess.run([sys.executable, "-m", "bench.cli", "plan", str(proc), "--sim-config", str(cfg), "--json"],
-                          capture_output=True, text=True, check=True, cwd=ROOT)
+    plan = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "plan", str(proc), "--sim-config", str(cfg), "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
     est = json.loads(plan.stdout)["estimated_duration_s"]
     ppm, z, se_ppm = k_error_ppm(tmp / name)
     soaks, drift = soak_and_drift(tmp / name)
-    return {"mount": mount, "kind": kind, "seed": seed, "case": case,
-            "hours": result["bench_time_s"] / 3600, "estimate_h": est / 3600,
-            "k_err_ppm": ppm, "k_err_z": z, "k_se_ppm": se_ppm, "soak_min": soaks, "max_drift_c": max(drift)}
+    return {
+        "mount": mount,
+        "kind": kind,
+        "seed": seed,
+        "case": case,
+        "hours": result["bench_time_s"] / 3600,
+        "estimate_h": est / 3600,
+        "k_err_ppm": ppm,
+        "k_err_z": z,
+        "k_se_ppm": se_ppm,
+        "soak_min": soaks,
+        "max_drift_c": max(drift),
+    }
 
 
 def compare(seeds=SEEDS) -> list[dict]:
@@ -119,22 +158,28 @@ def summarize(rows: list[dict]) -> dict:
 
 def main() -> None:
     summary = summarize(compare())
-    print(f"| mount (die τ) | soak | campaign h | estimate h | k uncertainty ppm (fit SE) | k error ppm, 2 mV noise "
-          f"(RMS over {len(SEEDS)} seeds) | k error / SE | k error ppm, 1-min thermal lag, 0.3 mV noise | soaks (min) | "
-          "DUT drift in sweep °C |")
+    print(
+        f"| mount (die τ) | soak | campaign h | estimate h | k uncertainty ppm (fit SE) | k error ppm, 2 mV noise "
+        f"(RMS over {len(SEEDS)} seeds) | k error / SE | k error ppm, 1-min thermal lag, 0.3 mV noise | soaks (min) | "
+        "DUT drift in sweep °C |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for (m, k), r in summary.items():
         soaks = f"{min(r['soak_min']):.0f}–{max(r['soak_min']):.0f}" if r["soak_min"] else "60 (fixed)"
-        print(f"| {m} ({MOUNTS[m]:.0f} s) | {k} | {r['hours']:.2f} | {r['estimate_h']:.2f} | "
-              f"{r['k_se_ppm']:.1f} | {r['k_err_ppm']:.1f} | "
-              f"{r['k_err_z']:.2f} | {r['lag_k_err_ppm']:.1f} | {soaks} | {r['max_drift_c']:.3f} |")
+        print(
+            f"| {m} ({MOUNTS[m]:.0f} s) | {k} | {r['hours']:.2f} | {r['estimate_h']:.2f} | "
+            f"{r['k_se_ppm']:.1f} | {r['k_err_ppm']:.1f} | "
+            f"{r['k_err_z']:.2f} | {r['lag_k_err_ppm']:.1f} | {soaks} | {r['max_drift_c']:.3f} |"
+        )
     for m in MOUNTS:
         f, a = summary[(m, "fixed")], summary[(m, "adaptive")]
-        print(f"{m}: adaptive saves {100 * (1 - a['hours'] / f['hours']):.1f} % of campaign time; k uncertainty "
-              f"adaptive/fixed {a['k_se_ppm'] / f['k_se_ppm']:.2f}; realised error {a['k_err_ppm'] / f['k_err_ppm']:.2f} "
-              f"(noise), {a['lag_k_err_ppm'] / f['lag_k_err_ppm']:.2f} (thermal lag); "
-              f"estimate off by {100 * (a['estimate_h'] / a['hours'] - 1):+.1f} % (adaptive), "
-              f"{100 * (f['estimate_h'] / f['hours'] - 1):+.1f} % (fixed)")
+        print(
+            f"{m}: adaptive saves {100 * (1 - a['hours'] / f['hours']):.1f} % of campaign time; k uncertainty "
+            f"adaptive/fixed {a['k_se_ppm'] / f['k_se_ppm']:.2f}; realised error {a['k_err_ppm'] / f['k_err_ppm']:.2f} "
+            f"(noise), {a['lag_k_err_ppm'] / f['lag_k_err_ppm']:.2f} (thermal lag); "
+            f"estimate off by {100 * (a['estimate_h'] / a['hours'] - 1):+.1f} % (adaptive), "
+            f"{100 * (f['estimate_h'] / f['hours'] - 1):+.1f} % (fixed)"
+        )
 
 
 if __name__ == "__main__":

@@ -34,8 +34,11 @@ FAULT_KINDS = {
 # named setups: lists of (kind, at_s, duration_s, count)
 NAMED_SETUPS: dict[str, list[tuple[str, float, float | None, int]]] = {
     "flaky-modbus": [("modbus_exception", 600.0, None, 3), ("drop_connection", 1800.0, None, 1)],
-    "noisy-serial": [("serial_garbage", 900.0, None, 3), ("daq_bad_crc", 1200.0, None, 2),
-                     ("stream_garbage", 1500.0, None, 2)],
+    "noisy-serial": [
+        ("serial_garbage", 900.0, None, 3),
+        ("daq_bad_crc", 1200.0, None, 2),
+        ("stream_garbage", 1500.0, None, 2),
+    ],
     "lossy-daq": [("lost_frames", 7300.0, None, 40)],
     "cooling-failure": [("cooling_failure", 60.0, None, 1)],
     "table-trip": [("table_trip", 7300.0, None, 1)],
@@ -46,8 +49,18 @@ NAMED_SETUPS: dict[str, list[tuple[str, float, float | None, int]]] = {
 
 REQUEST_FAULT_WINDOW_S = 120.0  # a request fault hits requests within this long after its time, or none
 
-REQUEST_KINDS = {"modbus_timeout", "modbus_exception", "drop_connection", "serial_garbage", "serial_no_reply",
-                 "table_trip", "daq_bad_crc", "daq_no_reply", "psu_no_reply", "psu_garbage"}
+REQUEST_KINDS = {
+    "modbus_timeout",
+    "modbus_exception",
+    "drop_connection",
+    "serial_garbage",
+    "serial_no_reply",
+    "table_trip",
+    "daq_bad_crc",
+    "daq_no_reply",
+    "psu_no_reply",
+    "psu_garbage",
+}
 
 
 @dataclass
@@ -86,11 +99,26 @@ class FaultPlan:
         if rate > 0:
             horizon_h = float(cfg.get("horizon_h") or 48.0)
             n = int(rng.poisson(rate * horizon_h))
-            transient = ["modbus_exception", "drop_connection", "serial_garbage", "serial_no_reply", "daq_bad_crc",
-                         "daq_no_reply", "lost_frames", "stream_garbage"]
+            transient = [
+                "modbus_exception",
+                "drop_connection",
+                "serial_garbage",
+                "serial_no_reply",
+                "daq_bad_crc",
+                "daq_no_reply",
+                "lost_frames",
+                "stream_garbage",
+            ]
             for _ in range(n):
-                events.append(FaultEvent(str(rng.choice(transient)), float(rng.uniform(0, horizon_h * 3600)), None,
-                                         int(rng.integers(1, 4)), random=True))
+                events.append(
+                    FaultEvent(
+                        str(rng.choice(transient)),
+                        float(rng.uniform(0, horizon_h * 3600)),
+                        None,
+                        int(rng.integers(1, 4)),
+                        random=True,
+                    )
+                )
         events = [e for e in events if e.at_s >= t_start or (e.duration_s and e.at_s + e.duration_s > t_start)]
         events.sort(key=lambda e: e.at_s)
         return cls(events, rng)

@@ -29,17 +29,24 @@ def figures(result: dict) -> dict[str, tuple[str, str]]:
     for f in result["json"]["findings"]:
         var = f["located"]["variable"]
         if var == "noise_spectrum":
-            figs["allan"] = (_allan(plot), "Allan deviation of the settled samples (pooled over dwells) with the white "
-                                           "and the white + Gauss–Markov noise models.")
+            figs["allan"] = (
+                _allan(plot),
+                "Allan deviation of the settled samples (pooled over dwells) with the white "
+                "and the white + Gauss–Markov noise models.",
+            )
             continue
         if var not in before or var not in after:
             continue
-        figs[f"residual_{f['effect']}"] = (_before_after(before[var], after[var], f["effect"]),
-                                           f"Residual against {before[var]['description']}, before (baseline) and "
-                                           f"after adding {f['effect']}.")
+        figs[f"residual_{f['effect']}"] = (
+            _before_after(before[var], after[var], f["effect"]),
+            f"Residual against {before[var]['description']}, before (baseline) and after adding {f['effect']}.",
+        )
     if plot["terms"] or result["json"]["findings"]:
-        figs["overlay"] = (_overlay(plot), "Recording minus the calibrated baseline simulation (dwell means) and what the "
-                                           "augmented simulation adds, over the campaign and in the power-on where it is largest.")
+        figs["overlay"] = (
+            _overlay(plot),
+            "Recording minus the calibrated baseline simulation (dwell means) and what the "
+            "augmented simulation adds, over the campaign and in the power-on where it is largest.",
+        )
     return figs
 
 
@@ -49,10 +56,15 @@ def _before_after(b: dict, a: dict, effect: str) -> str:
     for row, label, off, color in ((b, "baseline", -0.12, "tab:red"), (a, f"with {effect}", 0.12, "tab:blue")):
         mu = [q["mean_mv"] for q in row["bins"]]
         se = [q["se_mv"] for q in row["bins"]]
-        ax.errorbar(x[:len(mu)] + off, mu, yerr=se, fmt="o", ms=4, capsize=2, label=label, color=color)
+        ax.errorbar(x[: len(mu)] + off, mu, yerr=se, fmt="o", ms=4, capsize=2, label=label, color=color)
     ax.axhline(0, color="k", lw=0.6)
-    ax.set_xticks(x, [q["label"] for q in b["bins"]], rotation=45 if len(x) > 6 else 0, ha="right" if len(x) > 6 else "center",
-                  fontsize=7 if len(x) > 12 else 9)
+    ax.set_xticks(
+        x,
+        [q["label"] for q in b["bins"]],
+        rotation=45 if len(x) > 6 else 0,
+        ha="right" if len(x) > 6 else "center",
+        fontsize=7 if len(x) > 12 else 9,
+    )
     ax.set_ylabel("mean residual (mV)")
     ax.set_xlabel(b["description"] + (f" ({b['unit']})" if b.get("unit") else ""))
     ax.legend(fontsize=8)
@@ -92,7 +104,12 @@ def _allan(plot: dict) -> str:
     ax.loglog(ms * dt, np.sqrt(avar), "o", label="recording")
     ax.loglog(ms * dt, noise.white_mv / np.sqrt(ms), "--", label="white noise")
     model = noise.white_mv**2 / ms + np.array([gm_avar(noise.bi_sigma_mv, noise.bi_tau_s, dt, int(m)) for m in ms])
-    ax.loglog(ms * dt, np.sqrt(model), "-", label=f"white + Gauss–Markov (σ {noise.bi_sigma_mv:.2f} mV, τ {noise.bi_tau_s:.0f} s)")
+    ax.loglog(
+        ms * dt,
+        np.sqrt(model),
+        "-",
+        label=f"white + Gauss–Markov (σ {noise.bi_sigma_mv:.2f} mV, τ {noise.bi_tau_s:.0f} s)",
+    )
     ax.set_xlabel("averaging time (s)")
     ax.set_ylabel("Allan deviation (mV)")
     ax.legend(fontsize=8)
@@ -106,8 +123,12 @@ def write_diagnosis_report(result: dict, outdir: Path) -> list[Path]:
     figs = figures(result)
     for name, (data, _cap) in figs.items():
         (outdir / "figures" / f"diagnosis_{name}.png").write_bytes(base64.b64decode(data))
-    md = "# Mismatch diagnosis\n\n" + markdown(result["json"]) + "\n" + "\n".join(
-        f"![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in figs.items())
+    md = (
+        "# Mismatch diagnosis\n\n"
+        + markdown(result["json"])
+        + "\n"
+        + "\n".join(f"![{cap}](figures/diagnosis_{name}.png)\n" for name, (_d, cap) in figs.items())
+    )
     paths = [outdir / "diagnosis.html", outdir / "diagnosis.md", outdir / "diagnosis.json"]
     paths[0].write_text(html_section(result, figs, standalone=True))
     paths[1].write_text(md)
@@ -119,11 +140,13 @@ def html_section(result: dict, figs: dict, standalone: bool = False) -> str:
     esc = html.escape
     parts = []
     if standalone:
-        parts.append("<!doctype html><html><head><meta charset='utf-8'><title>Mismatch diagnosis</title><style>"
-                     "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-                     "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px;"
-                     "font-size:13px;text-align:left}th{background:#f3f3f3}figure{margin:0 0 16px}figure img{max-width:100%}"
-                     "figcaption{font-size:12px;color:#555}</style></head><body><h1>Mismatch diagnosis</h1>")
+        parts.append(
+            "<!doctype html><html><head><meta charset='utf-8'><title>Mismatch diagnosis</title><style>"
+            "body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+            "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #ccc;padding:3px 8px;"
+            "font-size:13px;text-align:left}th{background:#f3f3f3}figure{margin:0 0 16px}figure img{max-width:100%}"
+            "figcaption{font-size:12px;color:#555}</style></head><body><h1>Mismatch diagnosis</h1>"
+        )
     for title, rows, notes in sections(result["json"]):
         if not rows:  # a section in words only (the summary)
             parts.append(f"<h2>{esc(title)}</h2>" + "".join(f"<p><strong>{esc(n)}</strong></p>" for n in notes))
@@ -133,7 +156,9 @@ def html_section(result: dict, figs: dict, standalone: bool = False) -> str:
         parts += ["<tr>" + "".join(f"<td>{esc(c)}</td>" for c in row) + "</tr>" for row in body]
         parts.append("</table>" + "".join(f"<p>{esc(n)}</p>" for n in notes))
     for name, (data, cap) in figs.items():
-        parts.append(f"<figure><img alt='{name}' src='data:image/png;base64,{data}'><figcaption>{esc(cap)}</figcaption></figure>")
+        parts.append(
+            f"<figure><img alt='{name}' src='data:image/png;base64,{data}'><figcaption>{esc(cap)}</figcaption></figure>"
+        )
     if standalone:
         parts.append("</body></html>")
     return "\n".join(parts)

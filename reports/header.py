@@ -43,7 +43,7 @@ class FirmwareModel:
         """V (mV) the model gives for rate and DUT temperature: the reference the C inversion is tested against."""
         rate, t = np.asarray(rate_dps, float), np.asarray(temp_c, float)
         tv = np.stack([np.ones_like(t), t, t * t])
-        k = sum(rate ** i * (self.d[i] @ tv) for i in range(3))
+        k = sum(rate**i * (self.d[i] @ tv) for i in range(3))
         return self.bias @ tv + rate * k
 
 
@@ -59,8 +59,10 @@ def dead_scale_factor(d: np.ndarray, cov: np.ndarray, temps: list[float]) -> str
         k0 = float(d[0] @ basis)
         se = float(np.sqrt(max(basis @ cov[:3, :3] @ basis, 0.0)))
         if not (abs(k0) > K0_SIGNIFICANCE * se and abs(k0) >= K0_FLOOR_MV_PER_DPS):
-            return (f"k0 = {k0:.3g} ± {se:.2g} mV/(°/s) at {t:.2f} °C: a scale factor not distinguishable from zero "
-                    "(a dead or disconnected rate output)")
+            return (
+                f"k0 = {k0:.3g} ± {se:.2g} mV/(°/s) at {t:.2f} °C: a scale factor not distinguishable from zero "
+                "(a dead or disconnected rate output)"
+            )
     return None
 
 
@@ -82,16 +84,23 @@ def firmware_model(r: AnalysisResult) -> FirmwareModel:
     """The combined fit as a FirmwareModel; InputError (exit 2, nothing written) when the fit lacks data."""
     check_fits(r)
     if r.combined is None:
-        raise InputError(Place(r.source), "--header", "no combined k(Ω,T) fit (" + (
-            "; ".join(w for w in r.warnings if w.startswith("only")) or "too few dwells") + ")",
+        raise InputError(
+            Place(r.source),
+            "--header",
+            "no combined k(Ω,T) fit ("
+            + ("; ".join(w for w in r.warnings if w.startswith("only")) or "too few dwells")
+            + ")",
             "an input with at least 3 temperatures and 3 rates in each direction (docs/report.md)",
-            "the fit lacks the data for a firmware model")
+            "the fit lacks the data for a firmware model",
+        )
     d, _, cov = M.d_matrix(r.combined)
     names = r.combined.names
     bias_removed = "bias_t0" not in names
     bias = np.zeros(3) if bias_removed else np.array([r.combined.coef[names.index(f"bias_t{j}")] for j in range(3)])
     if not (np.isfinite(d).all() and np.isfinite(bias).all()):
-        raise InputError(Place(r.source), "d", "a non-finite coefficient", "finite coefficients", "refusing to write the header")
+        raise InputError(
+            Place(r.source), "d", "a non-finite coefficient", "finite coefficients", "refusing to write the header"
+        )
     if r.kind == "summary":
         rows = r.summary_table["rows"]
         temps, rates = [x["temperature_c"] for x in rows], [x["rate_dps"] for x in rows]
@@ -100,12 +109,17 @@ def firmware_model(r: AnalysisResult) -> FirmwareModel:
         temps, rates = [s.temp_c for s in used], [s.rate_dps for s in used]
     dead = dead_scale_factor(d, cov, temps)
     if dead:
-        raise InputError(Place(r.source), "--header/--coefficients", dead,
-                         f"|k0| > {K0_SIGNIFICANCE:g} standard errors and >= {K0_FLOOR_MV_PER_DPS:g} mV/(°/s) over the "
-                         "calibrated temperatures (check the DUT's rate output and wiring)",
-                         "refusing firmware output for a dead scale factor")
-    return FirmwareModel(d, bias, (float(min(temps)), float(max(temps))), (float(min(rates)), float(max(rates))),
-                         bias_removed)
+        raise InputError(
+            Place(r.source),
+            "--header/--coefficients",
+            dead,
+            f"|k0| > {K0_SIGNIFICANCE:g} standard errors and >= {K0_FLOOR_MV_PER_DPS:g} mV/(°/s) over the "
+            "calibrated temperatures (check the DUT's rate output and wiring)",
+            "refusing firmware output for a dead scale factor",
+        )
+    return FirmwareModel(
+        d, bias, (float(min(temps)), float(max(temps))), (float(min(rates)), float(max(rates))), bias_removed
+    )
 
 
 def c_text(value: object) -> str:
@@ -183,12 +197,17 @@ def c_header_text(r: AnalysisResult) -> str:
     campaign = ""
     if r.campaign is not None:
         c = r.campaign
-        campaign = (f" * Run status: {c_text(c['status'])}; dwells stored {c['dwells_stored']} of "
-                    f"{c['dwells_planned'] if c['dwells_planned'] is not None else 'unknown'} planned\n")
+        campaign = (
+            f" * Run status: {c_text(c['status'])}; dwells stored {c['dwells_stored']} of "
+            f"{c['dwells_planned'] if c['dwells_planned'] is not None else 'unknown'} planned\n"
+        )
         if r.incomplete:
             campaign += " * WARNING: INCOMPLETE CAMPAIGN: the coefficients rest on part of the planned data\n"
-    bias_note = (" * The input (a summary table) gives no bias: B = 0, so v_mv must be the output with its bias removed.\n"
-                 if m.bias_removed else "")
+    bias_note = (
+        " * The input (a summary table) gives no bias: B = 0, so v_mv must be the output with its bias removed.\n"
+        if m.bias_removed
+        else ""
+    )
     date = r.run.date or "not recorded"
     serial = r.dut_serial or ("not identified" if r.kind == "summary" else "not recorded")
     return f"""/* Scale-factor calibration of a MEMS gyro: rate output model and its inversion.
@@ -199,8 +218,8 @@ def c_header_text(r: AnalysisResult) -> str:
  * Calibration date (UTC): {c_text(date)}
  * DUT: {dut_text(r)}
  * Source: {c_text(r.source)}
- * Input sha256: {c_text(r.provenance.get('input_sha256'))}
- * Software: gyrobench {c_text(r.provenance.get('software_version'))}
+ * Input sha256: {c_text(r.provenance.get("input_sha256"))}
+ * Software: gyrobench {c_text(r.provenance.get("software_version"))}
 {campaign} */
 #ifndef GYRO_SCALE_FACTOR_H
 #define GYRO_SCALE_FACTOR_H
@@ -235,14 +254,20 @@ def coefficients_json_text(r: AnalysisResult) -> str:
     m = firmware_model(r)
     d_units = np.array(M.D_UNITS).reshape(3, 3).tolist()
     out = {
-        "model_form": MODEL_FORM, "paper_equation": "13/17",
+        "model_form": MODEL_FORM,
+        "paper_equation": "13/17",
         "variables": {"V": "rate output, mV", "W": "rate, °/s", "T": "DUT temperature output, °C"},
         "d": {"values": m.d.tolist(), "units": d_units},
         "bias": {"values": m.bias.tolist(), "units": BIAS_UNITS, "removed_in_input": m.bias_removed},
-        "valid_range": {"dut_temperature_c": {"min": m.t_range_c[0], "max": m.t_range_c[1]},
-                        "rate_dps": {"min": m.rate_range_dps[0], "max": m.rate_range_dps[1]}},
-        "calibration_date_utc": r.run.date, "dut": None if r.kind == "summary" else r.dut, "dut_serial": r.dut_serial,
-        "source": r.source, "input_sha256": r.provenance.get("input_sha256"),
+        "valid_range": {
+            "dut_temperature_c": {"min": m.t_range_c[0], "max": m.t_range_c[1]},
+            "rate_dps": {"min": m.rate_range_dps[0], "max": m.rate_range_dps[1]},
+        },
+        "calibration_date_utc": r.run.date,
+        "dut": None if r.kind == "summary" else r.dut,
+        "dut_serial": r.dut_serial,
+        "source": r.source,
+        "input_sha256": r.provenance.get("input_sha256"),
         "software_version": r.provenance.get("software_version"),
         "campaign_complete": None if r.campaign is None else bool(r.campaign["complete"]),
     }

@@ -52,16 +52,27 @@ class DutSummary:
     warnings: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict:
-        return {"channel": self.channel, "serial": self.serial, "label": self.label, "report": self.report,
-                "verdict": self.verdict, "model": self.model, "coefficients": self.coefficients,
-                "measurements": self.measurements, "warnings": self.warnings}
+        return {
+            "channel": self.channel,
+            "serial": self.serial,
+            "label": self.label,
+            "report": self.report,
+            "verdict": self.verdict,
+            "model": self.model,
+            "coefficients": self.coefficients,
+            "measurements": self.measurements,
+            "warnings": self.warnings,
+        }
 
 
 def dut_summary(result, label: str, report: str) -> DutSummary:
     """The lot-summary row of one DUT's ``AnalysisResult``: the combined k(Ω,T) coefficients when the
     data determine them, else k(Ω)'s; the acceptance measurements and the verdict."""
-    fit, model = (result.combined, "combined k(Ω,T), eq. 13/17") if result.combined is not None \
+    fit, model = (
+        (result.combined, "combined k(Ω,T), eq. 13/17")
+        if result.combined is not None
         else (result.k_of_omega, "k(Ω), eq. 11")
+    )
     coefs = {}
     if fit is not None:
         for c in fit.to_json()["coefficients"]:
@@ -70,8 +81,9 @@ def dut_summary(result, label: str, report: str) -> DutSummary:
     for m in result.measurements:
         j = m.to_json()
         meas[j["name"]] = {"value": j["value"], "units": j["units"], "outcome": j["outcome"]}
-    return DutSummary(result.dut, result.dut_serial, label, report, result.verdict.value, model, coefs, meas,
-                      list(result.warnings))
+    return DutSummary(
+        result.dut, result.dut_serial, label, report, result.verdict.value, model, coefs, meas, list(result.warnings)
+    )
 
 
 def esd_outliers(values: np.ndarray, alpha: float, max_outliers: int | None = None) -> dict[int, tuple[float, float]]:
@@ -143,16 +155,33 @@ def lot_json(duts: list[DutSummary], source: str) -> dict:
         unit = next((d.coefficients[name]["unit"] for d in duts if name in d.coefficients), "")
         if len(x):
             med = float(np.median(x))
-            stats[name] = {"unit": unit, "n": len(x), "median": med, "mad": float(np.median(np.abs(x - med))),
-                           "mean": float(np.mean(x)), "std": float(np.std(x, ddof=1)) if len(x) > 1 else None,
-                           "min": float(np.min(x)), "max": float(np.max(x))}
+            stats[name] = {
+                "unit": unit,
+                "n": len(x),
+                "median": med,
+                "mad": float(np.median(np.abs(x - med))),
+                "mean": float(np.mean(x)),
+                "std": float(np.std(x, ddof=1)) if len(x) > 1 else None,
+                "min": float(np.min(x)),
+                "max": float(np.max(x)),
+            }
     verdicts = [d.verdict for d in duts]
-    return {"generator": f"gyrobench {__version__}", "source": source, "duts": len(duts),
-            "verdicts": {v: verdicts.count(v) for v in sorted(set(verdicts))},
-            "outlier_rule": {"test": "generalized ESD (Rosner) per coefficient, up to n/4 outliers",
-                             "alpha_per_lot": LOT_ALPHA, "min_lot": MIN_LOT, "applied": len(duts) >= MIN_LOT},
-            "coefficient_statistics": stats,
-            "dut_list": [dict(d.to_json(), outlier=bool(flags[d.label]), outlier_coefficients=flags[d.label]) for d in duts]}
+    return {
+        "generator": f"gyrobench {__version__}",
+        "source": source,
+        "duts": len(duts),
+        "verdicts": {v: verdicts.count(v) for v in sorted(set(verdicts))},
+        "outlier_rule": {
+            "test": "generalized ESD (Rosner) per coefficient, up to n/4 outliers",
+            "alpha_per_lot": LOT_ALPHA,
+            "min_lot": MIN_LOT,
+            "applied": len(duts) >= MIN_LOT,
+        },
+        "coefficient_statistics": stats,
+        "dut_list": [
+            dict(d.to_json(), outlier=bool(flags[d.label]), outlier_coefficients=flags[d.label]) for d in duts
+        ],
+    }
 
 
 def _png(fig) -> bytes:
@@ -175,18 +204,28 @@ def _strip_grid(duts: list[DutSummary], what: str, flags: dict[str, dict[str, fl
         ok = np.isfinite(x)
         ax.hist(x[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
         top = ax.get_ylim()[1]
-        bad = np.array([name in flags.get(d.label, {}) for d in duts]) if what == "coefficients" else np.zeros(len(duts), bool)
+        bad = (
+            np.array([name in flags.get(d.label, {}) for d in duts])
+            if what == "coefficients"
+            else np.zeros(len(duts), bool)
+        )
         jitter = np.linspace(-0.08, 0.08, len(x)) * top
         ax.scatter(x[ok & ~bad], (-0.15 * top + jitter)[ok & ~bad], s=12, color="tab:blue", zorder=3)
         if (ok & bad).any():
             ax.scatter(x[ok & bad], (-0.15 * top + jitter)[ok & bad], s=22, color="tab:red", marker="x", zorder=4)
         ax.set_ylim(-0.3 * top, top)
-        unit = next((getattr(d, what)[name].get("unit") or getattr(d, what)[name].get("units") or ""
-                     for d in duts if name in getattr(d, what)), "")
+        unit = next(
+            (
+                getattr(d, what)[name].get("unit") or getattr(d, what)[name].get("units") or ""
+                for d in duts
+                if name in getattr(d, what)
+            ),
+            "",
+        )
         ax.set_title(f"{name}" + (f" ({unit})" if unit else ""), fontsize=8)
         ax.tick_params(labelsize=7)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useOffset=True)
-    for ax in list(axes.flat)[len(names):]:
+    for ax in list(axes.flat)[len(names) :]:
         ax.axis("off")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
@@ -200,9 +239,15 @@ def _fmt(v) -> str:
 def _table_rows(duts: list[DutSummary], names: list[str], flags) -> list[list[str]]:
     rows = []
     for d in duts:
-        mark = "OUTLIER (" + ", ".join(f"{k} R={v['R']:.1f}" for k, v in flags[d.label].items()) + ")" if flags[d.label] else ""
-        rows.append([str(d.channel), d.serial or "–", d.verdict, mark]
-                    + [_fmt(d.coefficients.get(n, {}).get("value")) for n in names])
+        mark = (
+            "OUTLIER (" + ", ".join(f"{k} R={v['R']:.1f}" for k, v in flags[d.label].items()) + ")"
+            if flags[d.label]
+            else ""
+        )
+        rows.append(
+            [str(d.channel), d.serial or "–", d.verdict, mark]
+            + [_fmt(d.coefficients.get(n, {}).get("value")) for n in names]
+        )
     return rows
 
 
@@ -211,8 +256,10 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     data = lot_json(duts, source)
     flags = outliers(duts)
     names = _columns(duts, "coefficients")
-    figs = {"lot_coefficients": _strip_grid(duts, "coefficients", flags, "Coefficients across the lot (red ×: outlier)"),
-            "lot_measurements": _strip_grid(duts, "measurements", flags, "Acceptance measurements across the lot")}
+    figs = {
+        "lot_coefficients": _strip_grid(duts, "coefficients", flags, "Coefficients across the lot (red ×: outlier)"),
+        "lot_measurements": _strip_grid(duts, "measurements", flags, "Acceptance measurements across the lot"),
+    }
     (outdir / "figures").mkdir(parents=True, exist_ok=True)
     written = []
     for name, png in figs.items():
@@ -222,31 +269,62 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     head = ["channel", "serial", "verdict", "outlier"] + names
     rows = _table_rows(duts, names, flags)
     counts = ", ".join(f"{n} {v}" for v, n in data["verdicts"].items())
-    rule = (f"Outliers: generalized ESD test per coefficient (R: studentized deviation), "
-            f"{LOT_ALPHA:.0%} chance of any false flag in a normal lot"
-            + ("" if data["outlier_rule"]["applied"] else f" (not applied: fewer than {MIN_LOT} DUTs)") + ".")
+    rule = (
+        f"Outliers: generalized ESD test per coefficient (R: studentized deviation), "
+        f"{LOT_ALPHA:.0%} chance of any false flag in a normal lot"
+        + ("" if data["outlier_rule"]["applied"] else f" (not applied: fewer than {MIN_LOT} DUTs)")
+        + "."
+    )
     model = duts[0].model if duts and all(d.model == duts[0].model for d in duts) else "per DUT (see its report)"
-    md = [f"# Lot summary: {len(duts)} DUTs", "", f"Source: `{source}`. Verdicts: {counts}. Coefficients: {md_text(model)}.",
-          "", rule, "", "| " + " | ".join(map(md_cell, head)) + " |", "|" + "---|" * len(head)]
+    md = [
+        f"# Lot summary: {len(duts)} DUTs",
+        "",
+        f"Source: `{source}`. Verdicts: {counts}. Coefficients: {md_text(model)}.",
+        "",
+        rule,
+        "",
+        "| " + " | ".join(map(md_cell, head)) + " |",
+        "|" + "---|" * len(head),
+    ]
     md += ["| " + " | ".join(map(md_cell, r)) + " |" for r in rows]
     md += ["", "Each DUT's report: " + ", ".join(f"[{md_text(d.label)}]({d.report})" for d in duts), ""]
     md += [f"![{n}](figures/{n}.png)" for n in figs if figs[n] is not None]
     esc = html.escape
     cells = "".join(
-        "<tr" + (' class="outlier"' if flags[d.label] else "") + ">" + "".join(
-            f"<td>{esc(c)}</td>" if j != 1 else f'<td><a href="{esc(d.report)}">{esc(c)}</a></td>' for j, c in enumerate(r))
-        + "</tr>" for d, r in zip(duts, rows, strict=True))
-    imgs = "".join(f'<p><img src="data:image/png;base64,{base64.b64encode(png).decode()}" alt="{n}"></p>'
-                   for n, png in figs.items() if png is not None)
-    page = ("<!doctype html><html><head><meta charset='utf-8'><title>Lot summary</title><style>"
-            "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;font-size:12px}"
-            "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}tr.outlier{background:#fdd}"
-            "</style></head><body>"
-            f"<h1>Lot summary: {len(duts)} DUTs</h1><p>Source: <code>{esc(source)}</code>. Verdicts: {esc(counts)}. "
-            f"Coefficients: {esc(model)}.</p><p>{esc(rule)}</p><table><tr>" + "".join(f"<th>{esc(h)}</th>" for h in head)
-            + "</tr>" + cells + "</table>" + imgs + "</body></html>")
-    for name, text in (("lot.html", page), ("lot.md", "\n".join(md) + "\n"),
-                       ("lot.json", json.dumps(finite_or_none(data), indent=2, allow_nan=False, default=_json_default))):
+        "<tr"
+        + (' class="outlier"' if flags[d.label] else "")
+        + ">"
+        + "".join(
+            f"<td>{esc(c)}</td>" if j != 1 else f'<td><a href="{esc(d.report)}">{esc(c)}</a></td>'
+            for j, c in enumerate(r)
+        )
+        + "</tr>"
+        for d, r in zip(duts, rows, strict=True)
+    )
+    imgs = "".join(
+        f'<p><img src="data:image/png;base64,{base64.b64encode(png).decode()}" alt="{n}"></p>'
+        for n, png in figs.items()
+        if png is not None
+    )
+    page = (
+        "<!doctype html><html><head><meta charset='utf-8'><title>Lot summary</title><style>"
+        "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;font-size:12px}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}tr.outlier{background:#fdd}"
+        "</style></head><body>"
+        f"<h1>Lot summary: {len(duts)} DUTs</h1><p>Source: <code>{esc(source)}</code>. Verdicts: {esc(counts)}. "
+        f"Coefficients: {esc(model)}.</p><p>{esc(rule)}</p><table><tr>"
+        + "".join(f"<th>{esc(h)}</th>" for h in head)
+        + "</tr>"
+        + cells
+        + "</table>"
+        + imgs
+        + "</body></html>"
+    )
+    for name, text in (
+        ("lot.html", page),
+        ("lot.md", "\n".join(md) + "\n"),
+        ("lot.json", json.dumps(finite_or_none(data), indent=2, allow_nan=False, default=_json_default)),
+    ):
         atomic_write_text(outdir / name, text)
         written.append(outdir / name)
     return written

@@ -59,10 +59,14 @@ class ChaosReport:
         kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.faults_injected.items()))
         return [
             f"status {self.status}; {self.segments} segments; {self.kills} kill -9; {self.aborts} aborts (interlocks)",
-            (f"faults injected: {sum(self.faults_injected.values())} ({kinds}); "
-             f"fault events logged: {self.fault_events}"),
-            (f"dwells: {self.dwells} of {self.dwells_expected}, each exactly once; "
-             f"redone or re-measured: {self.dwells_redone}"),
+            (
+                f"faults injected: {sum(self.faults_injected.values())} ({kinds}); "
+                f"fault events logged: {self.fault_events}"
+            ),
+            (
+                f"dwells: {self.dwells} of {self.dwells_expected}, each exactly once; "
+                f"redone or re-measured: {self.dwells_redone}"
+            ),
             f"samples of completed dwells lost from the store: {self.samples_lost_from_store}; frames lost on the wire "
             f"(counted per dwell, never filled): {self.frames_lost_on_the_wire}",
             f"unsafe states after an abort: {len(self.unsafe_after_abort)}",
@@ -74,8 +78,10 @@ class ChaosReport:
 def sim_config(seed: int, fault_rate: float, horizon_h: float, with_faults: bool = True) -> dict:
     cfg: dict = {"seed": seed}
     if with_faults:
-        events = [{"at": f"{f * horizon_h:.4f} h", "kind": k, "count": c, **({"duration": f"{d} s"} if d else {})}
-                  for k, f, d, c in SCHEDULED]
+        events = [
+            {"at": f"{f * horizon_h:.4f} h", "kind": k, "count": c, **({"duration": f"{d} s"} if d else {})}
+            for k, f, d, c in SCHEDULED
+        ]
         cfg["faults"] = {"random_rate_per_h": fault_rate, "events": events, "seed": seed + 1}
     return cfg
 
@@ -85,8 +91,16 @@ def _bench_time(run: Path) -> float:
     return float(rows[0][0]) if rows and rows[0][0] is not None else 0.0
 
 
-def run_chaos(tmp: Path, procedure: str, *, seed: int = 5, fault_rate: float = 30.0, time_scale: float = 600.0,
-              max_segments: int = 30, compare: bool = True) -> ChaosReport:
+def run_chaos(
+    tmp: Path,
+    procedure: str,
+    *,
+    seed: int = 5,
+    fault_rate: float = 30.0,
+    time_scale: float = 600.0,
+    max_segments: int = 30,
+    compare: bool = True,
+) -> ChaosReport:
     """Run ``procedure`` (YAML text) to completion through faults, aborts and a kill -9 at each KILL_AT."""
     import json
 
@@ -109,8 +123,11 @@ def run_chaos(tmp: Path, procedure: str, *, seed: int = 5, fault_rate: float = 3
             args = ["run", str(proc), "--sim", "--sim-config", str(cfg), "--runs", str(runs), "--name", "chaos"]
         else:
             args = ["resume", str(run)]
-        p = subprocess.Popen(bench_cmd() + args + ["--quiet", "--time-scale", str(time_scale)],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        p = subprocess.Popen(
+            bench_cmd() + args + ["--quiet", "--time-scale", str(time_scale)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         kill_at = kill_points[kills_done] if kills_done < len(kill_points) else None
         while p.poll() is None:
             if kill_at is not None and _bench_time(run) >= kill_at:
@@ -136,11 +153,12 @@ def run_chaos(tmp: Path, procedure: str, *, seed: int = 5, fault_rate: float = 3
         if status == "completed":
             break
         aborts += 1
-    return _report(run, proc, cfg, tmp, status, kills_done, aborts, segments, compare, seed,
-                   time.monotonic() - t_wall)
+    return _report(run, proc, cfg, tmp, status, kills_done, aborts, segments, compare, seed, time.monotonic() - t_wall)
 
 
-def _report(run: Path, proc: Path, cfg: Path, tmp: Path, status, kills, aborts, segments, compare, seed, wall) -> ChaosReport:
+def _report(
+    run: Path, proc: Path, cfg: Path, tmp: Path, status, kills, aborts, segments, compare, seed, wall
+) -> ChaosReport:
     from bench.config.procedure import load_procedure
 
     plan = load_procedure(proc)
@@ -161,19 +179,42 @@ def _report(run: Path, proc: Path, cfg: Path, tmp: Path, status, kills, aborts, 
         lost_wire = sum(d.lost_frames for d in dwells)
         short = sum(max((d.seq_to - d.seq_from + 1) - d.lost_frames - d.n_samples, 0) for d in dwells)
         report = ChaosReport(
-            status=status, kills=kills, aborts=aborts, segments=segments,
+            status=status,
+            kills=kills,
+            aborts=aborts,
+            segments=segments,
             faults_injected=dict(store.meta("faults_injected") or {}),
             fault_events=sum(1 for e in events if e["kind"] == "fault"),
-            dwells=len({d.step for d in dwells}), dwells_expected=len(plan.recorded_dwells),
+            dwells=len({d.step for d in dwells}),
+            dwells_expected=len(plan.recorded_dwells),
             dwells_redone=sum(1 for e in events if e["kind"] in ("redo", "remeasure")) + kills + aborts,
-            samples_lost_from_store=short, frames_lost_on_the_wire=lost_wire, unsafe_after_abort=unsafe, wall_s=wall)
+            samples_lost_from_store=short,
+            frames_lost_on_the_wire=lost_wire,
+            unsafe_after_abort=unsafe,
+            wall_s=wall,
+        )
     finally:
         store.close()
     if compare:
         clean = tmp / "clean-sim.yaml"
         clean.write_text(yaml.safe_dump(sim_config(seed, 0.0, 1.0, with_faults=False)))
-        subprocess.run(bench_cmd() + ["run", str(proc), "--sim", "--sim-config", str(clean), "--runs", str(tmp / "runs"),
-                                      "--name", "clean", "--quiet"], check=True, capture_output=True)
+        subprocess.run(
+            bench_cmd()
+            + [
+                "run",
+                str(proc),
+                "--sim",
+                "--sim-config",
+                str(clean),
+                "--runs",
+                str(tmp / "runs"),
+                "--name",
+                "clean",
+                "--quiet",
+            ],
+            check=True,
+            capture_output=True,
+        )
         report.coefficient_z_max = _coefficient_z(run, tmp / "runs" / "clean")
     report.wall_s = wall
     return report

@@ -10,16 +10,42 @@ import pytest
 
 from bench.analysis.pipeline import analyse
 
-TABLE1 = [(-20, 24.5186, 27.8501), (-10, 24.254, 27.855), (0, 24.029011, 27.835975), (10, 23.840285, 27.821645),
-          (20, 23.721757, 27.737495), (30, 23.576835, 27.688822), (40, 23.542188, 27.589236), (50, 23.5118, 27.4792)]
-TABLE2_SF = [2.169180, 2.238280, 2.140820, 2.019240, 2.205440, 2.293420, 2.346680, 2.351860, 2.577800, 2.838880,
-             2.859560, 3.073980, 3.167700, 3.380020, 3.586440, 3.834720]
+TABLE1 = [
+    (-20, 24.5186, 27.8501),
+    (-10, 24.254, 27.855),
+    (0, 24.029011, 27.835975),
+    (10, 23.840285, 27.821645),
+    (20, 23.721757, 27.737495),
+    (30, 23.576835, 27.688822),
+    (40, 23.542188, 27.589236),
+    (50, 23.5118, 27.4792),
+]
+TABLE2_SF = [
+    2.169180,
+    2.238280,
+    2.140820,
+    2.019240,
+    2.205440,
+    2.293420,
+    2.346680,
+    2.351860,
+    2.577800,
+    2.838880,
+    2.859560,
+    3.073980,
+    3.167700,
+    3.380020,
+    3.586440,
+    3.834720,
+]
 
 
 def test_table1_reproduces_eq14_and_eq15(tmp_path):
     f = tmp_path / "table1.csv"
-    f.write_text("temperature_c,direction,scale_factor\n" + "".join(
-        f"{t},forward,{fw}\n{t},opposite,{op}\n" for t, fw, op in TABLE1))
+    f.write_text(
+        "temperature_c,direction,scale_factor\n"
+        + "".join(f"{t},forward,{fw}\n{t},opposite,{op}\n" for t, fw, op in TABLE1)
+    )
     r = analyse(f)
     fw, op = r.k_of_t["forward"].coef, r.k_of_t["opposite"].coef
     # eq. (15), opposite direction, matches to the printed digits
@@ -57,8 +83,13 @@ def _dry_run(tmp_path, seed):
 
     proc = tmp_path / "coverage.yaml"
     proc.write_text(COVERAGE_PROC)
-    out = subprocess.run(bench_cmd() + ["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", f"s{seed}",
-                                        "--seed", str(seed), "--quiet"], capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        bench_cmd()
+        + ["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", f"s{seed}", "--seed", str(seed), "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     return tmp_path / f"s{seed}"
 
@@ -138,7 +169,10 @@ def test_an_incomplete_run_gives_no_firmware_header_without_allow_incomplete(tmp
     db.commit()
     db.close()
     h, j = tmp_path / "sf.h", tmp_path / "fit.json"
-    for cmd in (["fit", str(tmp_path / "f"), "--header", str(h)], ["report", str(tmp_path / "f"), "-o", str(tmp_path / "rep")]):
+    for cmd in (
+        ["fit", str(tmp_path / "f"), "--header", str(h)],
+        ["report", str(tmp_path / "f"), "-o", str(tmp_path / "rep")],
+    ):
         rc, err = call_cli(cmd, capsys)
         assert rc == 2 and "--allow-incomplete" in err and "failed" in err, err
     assert not h.exists() and not (tmp_path / "rep").exists()
@@ -157,8 +191,12 @@ def test_a_two_dut_run_needs_dut_and_names_it_in_json_and_header(tmp_path, capsy
     from tests.test_bad_inputs import call_cli
 
     proc = tmp_path / "two.yaml"
-    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text().replace("channels: [1]", "channels: [1, 2]")
-                    .replace("[25, 30]", "[20, 25, 30]"))  # three temperatures: the least a header is written from
+    proc.write_text(
+        (ROOT / "procedures" / "smoke.yaml")
+        .read_text()
+        .replace("channels: [1]", "channels: [1, 2]")
+        .replace("[25, 30]", "[20, 25, 30]")
+    )  # three temperatures: the least a header is written from
     rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "two", "--quiet"], capsys)
     assert rc == 0, err
     run, h, j = tmp_path / "two", tmp_path / "sf.h", tmp_path / "fit.json"

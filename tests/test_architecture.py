@@ -86,7 +86,9 @@ def _graph(root: Path) -> tuple[dict[str, Path], list[tuple[str, str, bool, int]
         visitor.visit(ast.parse(path.read_text(encoding="utf-8")))
         for target, in_function, line in visitor.found:
             parts = target.split(".")
-            known = next((".".join(parts[:i]) for i in range(len(parts), 0, -1) if ".".join(parts[:i]) in modules), None)
+            known = next(
+                (".".join(parts[:i]) for i in range(len(parts), 0, -1) if ".".join(parts[:i]) in modules), None
+            )
             if known and known != name:
                 edges.add((name, known, in_function, line))
     return modules, sorted(edges)
@@ -152,18 +154,28 @@ def _unsaid_lazy_imports(root: Path) -> list[str]:
                 continue
             said = "lazy" in lines[line - 1].partition("#")[2].lower() or lines[line - 2].strip().startswith("# lazy")
             if not (said or declared):
-                problems.append(f"{path.relative_to(root)}:{line}: {target} imported inside a function without a reason")
+                problems.append(
+                    f"{path.relative_to(root)}:{line}: {target} imported inside a function without a reason"
+                )
     for a, b, in_function, line in edges:
         la, lb = _layer_of(a, layers), _layer_of(b, layers)
         if in_function and la is not None and lb is not None and lb < la:
-            problems.append(f"{modules[a].relative_to(root)}:{line}: {a} imports {b} (a higher layer) inside a function")
+            problems.append(
+                f"{modules[a].relative_to(root)}:{line}: {a} imports {b} (a higher layer) inside a function"
+            )
     return sorted(set(problems))
 
 
 def _lint(root: Path) -> subprocess.CompletedProcess:
     code = "import sys; from importlinter.cli import lint_imports; sys.exit(lint_imports(no_cache=True, no_logo=True))"
-    return subprocess.run([sys.executable, "-c", code], cwd=root, env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=root,
+        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_the_import_contracts_hold():
@@ -178,7 +190,9 @@ def test_every_layer_and_contract_module_exists():
     for c in _config()["contracts"]:
         named |= set(c.get("source_modules", [])) | set(c.get("forbidden_modules", [])) | set(c.get("modules", []))
     assert sorted(named - set(modules)) == []
-    top = {m for m in modules if m.count(".") == 1 and m.split(".")[0] == "bench" and (ROOT / m.replace(".", "/")).is_dir()}
+    top = {
+        m for m in modules if m.count(".") == 1 and m.split(".")[0] == "bench" and (ROOT / m.replace(".", "/")).is_dir()
+    }
     assert sorted(top - named) == []  # every package of bench/ is in a layer
 
 
@@ -193,7 +207,9 @@ def test_an_import_inside_a_function_says_why_and_goes_down():
 def _tree(tmp_path: Path) -> Path:
     root = tmp_path / "tree"
     for pkg in PACKAGES:
-        shutil.copytree(ROOT / pkg, root / pkg, ignore=shutil.ignore_patterns("__pycache__", "out", "static", "templates"))
+        shutil.copytree(
+            ROOT / pkg, root / pkg, ignore=shutil.ignore_patterns("__pycache__", "out", "static", "templates")
+        )
     shutil.copy(ROOT / "pyproject.toml", root / "pyproject.toml")
     return root
 
@@ -201,8 +217,11 @@ def _tree(tmp_path: Path) -> Path:
 def test_the_checks_catch_an_upward_or_cyclic_import_inside_a_function(tmp_path):
     root = _tree(tmp_path)
     names = root / "bench" / "core" / "names.py"
-    names.write_text(names.read_text(encoding="utf-8") + "\n\ndef _engine():\n"
-                     "    from bench.control.engine.runner import Engine\n\n    return Engine\n", encoding="utf-8")
+    names.write_text(
+        names.read_text(encoding="utf-8") + "\n\ndef _engine():\n"
+        "    from bench.control.engine.runner import Engine\n\n    return Engine\n",
+        encoding="utf-8",
+    )
     assert any("bench/core/names.py" in p and "higher layer" in p for p in _unsaid_lazy_imports(root))
     assert any("bench/core/names.py" in p and "without a reason" in p for p in _unsaid_lazy_imports(root))
     assert any("bench.core.names" in c for c in _cycles(root))  # the engine reads procedures, which use names
@@ -212,9 +231,11 @@ def test_the_checks_catch_an_upward_or_cyclic_import_inside_a_function(tmp_path)
 def test_the_import_linter_catches_an_upward_import_inside_a_function(tmp_path):
     root = _tree(tmp_path)
     names = root / "bench" / "core" / "names.py"
-    names.write_text(names.read_text(encoding="utf-8") + "\n\ndef _engine():\n"
-                     "    from bench.control.engine import runner  # lazy: planted by the test\n\n    return runner\n",
-                     encoding="utf-8")
+    names.write_text(
+        names.read_text(encoding="utf-8") + "\n\ndef _engine():\n"
+        "    from bench.control.engine import runner  # lazy: planted by the test\n\n    return runner\n",
+        encoding="utf-8",
+    )
     proc = _lint(root)
     assert proc.returncode == 1, proc.stdout
     assert "bench.core.names -> bench.control.engine.runner" in proc.stdout and "BROKEN" in proc.stdout

@@ -33,23 +33,60 @@ SMOKE = ROOT / "procedures" / "smoke.yaml"
 
 # where the error must point: file name plus the line for the cases that have one
 LINES = {
-    "proc_unsafe_temperature.yaml": 2, "proc_rate_beyond_table.yaml": 4, "proc_tab_indent.yaml": 3,
-    "proc_rate_not_number.yaml": 5, "proc_negative_settle.yaml": 4, "proc_unknown_unit.yaml": 4,
-    "proc_rate_zero_hz.yaml": 5, "proc_bad_interlock_action.yaml": 5, "proc_python_tag.yaml": 1,
+    "proc_unsafe_temperature.yaml": 2,
+    "proc_rate_beyond_table.yaml": 4,
+    "proc_tab_indent.yaml": 3,
+    "proc_rate_not_number.yaml": 5,
+    "proc_negative_settle.yaml": 4,
+    "proc_unknown_unit.yaml": 4,
+    "proc_rate_zero_hz.yaml": 5,
+    "proc_bad_interlock_action.yaml": 5,
+    "proc_python_tag.yaml": 1,
     "proc_temperatures_string.yaml": 2,
-    "bench_port_out_of_range.yaml": 1, "bench_unknown_key.yaml": 1, "bench_map_outside.yaml": 1,
-    "bench_safe_setpoint_hot.yaml": 1, "bench_watchdog_too_short.yaml": 2, "bench_bad_parity.yaml": 1, "bench_yaml_tag.yaml": 2,
-    "sim_unknown_effect.yaml": 3, "sim_negative_noise.yaml": 1, "sim_bad_matrix.yaml": 1,
-    "rec_misordered.csv": 1, "rec_non_numeric.csv": 52, "rec_nan.csv": 52, "rec_inf.csv": 52,
-    "rec_time_backwards.csv": 52, "rec_wrong_field_count.csv": 52, "rec_empty.csv": 1, "rec_header_only.csv": 2,
-    "rec_missing_column.csv": 1, "rec_duplicate_column.csv": 1, "sum_bad_direction.csv": 3, "sum_non_numeric.csv": 3,
-    "proc_base60_rate.yaml": 4, "proc_400_digit_number.yaml": 4, "proc_huge_range.yaml": 2, "proc_dwell_too_long.yaml": 4,
-    "proc_campaign_too_long.yaml": 2, "proc_rate_unreachable.yaml": 2, "proc_dwell_too_many_samples.yaml": 5,
-    "sim_tau_zero.yaml": 3, "sim_rail_zero.yaml": 3, "sim_negative_seed.yaml": 1,
-    "rec_1e308.csv": 52, "rec_absurd_finite.csv": 52, "rec_nan_dut.csv": 52, "rec_dut_seventeen.csv": 52,
-    "sum_absurd_value.csv": 3, "sum_infinity.csv": 3,
-    "proc_duplicate_channel.yaml": 5, "proc_hex_rate.yaml": 4, "proc_underscore_number.yaml": 4,
-    "proc_hex_temperature.yaml": 2, "bench_inverted_limits.yaml": 4, "rec_unknown_column.csv": 1,
+    "bench_port_out_of_range.yaml": 1,
+    "bench_unknown_key.yaml": 1,
+    "bench_map_outside.yaml": 1,
+    "bench_safe_setpoint_hot.yaml": 1,
+    "bench_watchdog_too_short.yaml": 2,
+    "bench_bad_parity.yaml": 1,
+    "bench_yaml_tag.yaml": 2,
+    "sim_unknown_effect.yaml": 3,
+    "sim_negative_noise.yaml": 1,
+    "sim_bad_matrix.yaml": 1,
+    "rec_misordered.csv": 1,
+    "rec_non_numeric.csv": 52,
+    "rec_nan.csv": 52,
+    "rec_inf.csv": 52,
+    "rec_time_backwards.csv": 52,
+    "rec_wrong_field_count.csv": 52,
+    "rec_empty.csv": 1,
+    "rec_header_only.csv": 2,
+    "rec_missing_column.csv": 1,
+    "rec_duplicate_column.csv": 1,
+    "sum_bad_direction.csv": 3,
+    "sum_non_numeric.csv": 3,
+    "proc_base60_rate.yaml": 4,
+    "proc_400_digit_number.yaml": 4,
+    "proc_huge_range.yaml": 2,
+    "proc_dwell_too_long.yaml": 4,
+    "proc_campaign_too_long.yaml": 2,
+    "proc_rate_unreachable.yaml": 2,
+    "proc_dwell_too_many_samples.yaml": 5,
+    "sim_tau_zero.yaml": 3,
+    "sim_rail_zero.yaml": 3,
+    "sim_negative_seed.yaml": 1,
+    "rec_1e308.csv": 52,
+    "rec_absurd_finite.csv": 52,
+    "rec_nan_dut.csv": 52,
+    "rec_dut_seventeen.csv": 52,
+    "sum_absurd_value.csv": 3,
+    "sum_infinity.csv": 3,
+    "proc_duplicate_channel.yaml": 5,
+    "proc_hex_rate.yaml": 4,
+    "proc_underscore_number.yaml": 4,
+    "proc_hex_temperature.yaml": 2,
+    "bench_inverted_limits.yaml": 4,
+    "rec_unknown_column.csv": 1,
 }
 
 
@@ -61,19 +98,28 @@ def commands(path: Path, tmp: Path) -> list[tuple[list[str], list[Path]]]:
     if name.startswith("proc_"):
         return [(["plan", str(path)], []), (["run", str(path), "--sim", "--runs", str(runs)], [runs])]
     if name.startswith("bench_"):
-        return [(["check", str(path)], []), (["plan", str(SMOKE), "--bench", str(path)], []),
-                (["run", str(SMOKE), "--bench", str(path), "--runs", str(runs)], [runs])]
+        return [
+            (["check", str(path)], []),
+            (["plan", str(SMOKE), "--bench", str(path)], []),
+            (["run", str(SMOKE), "--bench", str(path), "--runs", str(runs)], [runs]),
+        ]
     if name.startswith("sim_"):
-        return [(["run", str(SMOKE), "--sim", "--sim-config", str(path), "--runs", str(runs)], [runs]),
-                (["diagnose", str(CORPUS / "rec_nan.csv"), "--model", str(path), "--json", str(out)], [out])]
+        return [
+            (["run", str(SMOKE), "--sim", "--sim-config", str(path), "--runs", str(runs)], [runs]),
+            (["diagnose", str(CORPUS / "rec_nan.csv"), "--model", str(path), "--json", str(out)], [out]),
+        ]
     report, header = tmp / "report", tmp / "sf.h"
     if name.startswith("rec_"):
-        return [(["fit", str(path), "--json", str(out), "--header", str(header)], [out, header]),
-                (["report", str(path), "-o", str(report)], [report]),
-                (["diagnose", str(path), "--json", str(out), "--save-model", str(tmp / "m.yaml")], [out, tmp / "m.yaml"])]
+        return [
+            (["fit", str(path), "--json", str(out), "--header", str(header)], [out, header]),
+            (["report", str(path), "-o", str(report)], [report]),
+            (["diagnose", str(path), "--json", str(out), "--save-model", str(tmp / "m.yaml")], [out, tmp / "m.yaml"]),
+        ]
     if name.startswith("sum_"):
-        return [(["fit", str(path), "--json", str(out), "--header", str(header)], [out, header]),
-                (["report", str(path), "-o", str(report)], [report])]
+        return [
+            (["fit", str(path), "--json", str(out), "--header", str(header)], [out, header]),
+            (["report", str(path), "-o", str(report)], [report]),
+        ]
     raise AssertionError(f"no command for corpus file {name}")
 
 
@@ -87,8 +133,13 @@ def test_the_corpus_is_at_least_forty_inputs():
     assert len(CORPUS_FILES) + len(BAD_PROCEDURES) >= 40
     kinds = {p.name.split("_")[0] for p in CORPUS_FILES}
     assert kinds == {"proc", "bench", "sim", "rec", "sum"}
-    assert {p.name for p in CORPUS_STORES} >= {"store_empty", "store_garbage", "store_truncated", "store_corrupt",
-                                               "store_not_a_run"}
+    assert {p.name for p in CORPUS_STORES} >= {
+        "store_empty",
+        "store_garbage",
+        "store_truncated",
+        "store_corrupt",
+        "store_not_a_run",
+    }
 
 
 def call_cli(args: list[str], capsys) -> tuple[int, str]:
@@ -153,8 +204,12 @@ def test_a_gzip_bomb_is_refused_without_expanding_it(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_run_names_that_are_paths_are_refused(tmp_path):
     for name in ("../escape", "a/b", ".hidden", "x..y"):
-        r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(tmp_path / "runs"), "--name", name],
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(tmp_path / "runs"), "--name", name],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 2 and "--name" in r.stderr, (name, r.stderr)
     assert not (tmp_path / "runs").exists() and not (tmp_path / "escape").exists()
 
@@ -163,7 +218,9 @@ def test_run_names_that_are_paths_are_refused(tmp_path):
 def test_save_model_cannot_overwrite_its_input(tmp_path):
     f = tmp_path / "r.csv"
     f.write_text((CORPUS / "rec_nan.csv").read_text())
-    r = subprocess.run(bench_cmd() + ["diagnose", str(f), "--save-model", str(f)], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        bench_cmd() + ["diagnose", str(f), "--save-model", str(f)], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 2 and "overwrite" in r.stderr
     assert f.read_text() == (CORPUS / "rec_nan.csv").read_text()
 
@@ -172,11 +229,29 @@ def test_save_model_cannot_overwrite_its_input(tmp_path):
 
 yaml_text = st.one_of(
     st.text(max_size=400),
-    st.lists(st.sampled_from(["procedure: x\n", "temperatures_c: [25, 30]\n", "soak: {duration: 1 min}\n",
-                              "sweep: {rates_dps: [1, -1], dwell: 1 min}\n", "  - 3\n", "sweep:\n", "  dwell: 5\n",
-                              "stages: [{temperature_c: 20}]\n", "&a [*a]\n", "!!binary x\n", "{", "]\n", ": :\n",
-                              "rates_dps: {range: {start: 0, stop: 9, step: 0.0001}}\n", "\t\n", "soak: {mode: adaptive}\n"]),
-             max_size=8).map("".join),
+    st.lists(
+        st.sampled_from(
+            [
+                "procedure: x\n",
+                "temperatures_c: [25, 30]\n",
+                "soak: {duration: 1 min}\n",
+                "sweep: {rates_dps: [1, -1], dwell: 1 min}\n",
+                "  - 3\n",
+                "sweep:\n",
+                "  dwell: 5\n",
+                "stages: [{temperature_c: 20}]\n",
+                "&a [*a]\n",
+                "!!binary x\n",
+                "{",
+                "]\n",
+                ": :\n",
+                "rates_dps: {range: {start: 0, stop: 9, step: 0.0001}}\n",
+                "\t\n",
+                "soak: {mode: adaptive}\n",
+            ]
+        ),
+        max_size=8,
+    ).map("".join),
 )
 
 
@@ -187,17 +262,26 @@ def test_procedure_loader_never_crashes(text):
         compile_procedure(load_yaml(text, "h.yaml"))
 
 
-csv_cell = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6),
-                     st.integers(-10, 10).map(str))
+csv_cell = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr), st.text(max_size=6), st.integers(-10, 10).map(str)
+)
 csv_text = st.tuples(
-    st.sampled_from(["time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c",
-                     "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c,dut,in_dwell",
-                     "time_s,gyro_mv", "", "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c,dut,dut"]),
+    st.sampled_from(
+        [
+            "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c",
+            "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c,dut,in_dwell",
+            "time_s,gyro_mv",
+            "",
+            "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_mv,gyro_temp_c,dut,dut",
+        ]
+    ),
     st.lists(st.lists(csv_cell, min_size=0, max_size=9).map(",".join), max_size=12),
 ).map(lambda hb: hb[0] + "\n" + "\n".join(hb[1]))
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(csv_text, st.booleans())
 @pytest.mark.slow
 def test_recording_reader_never_crashes(tmp_path, text, gz):
@@ -210,18 +294,20 @@ def test_recording_reader_never_crashes(tmp_path, text, gz):
 
 # --- numeric command-line options: every number has a range, named with the option (exit 2) ----------
 
-NUMERIC_CASES = [
-    (["run", str(SMOKE), "--sim"], "--time-scale", v) for v in ("0", "-1", "nan", "1e-9", "inf", "1e9", "abc")
-] + [
-    (["run", str(SMOKE), "--sim"], "--fault-rate", v) for v in ("-5", "nan", "1e9", "inf")
-] + [
-    (["run", str(SMOKE), "--sim"], "--seed", v) for v in ("-1", "4294967296", "1.5", "nan")
-] + [
-    (["resume", "RUN"], "--downtime", v) for v in ("-1e12", "nan", "inf", "1e12")
-] + [
-    (["resume", "RUN"], "--time-scale", "0"), (["sim"], "--speed", "0"), (["sim"], "--speed", "nan"),
-    (["sim"], "--seed", "-1"), (["diagnose", "x.csv"], "--dut", "17"), (["diagnose", "x.csv"], "--dut", "0"),
-]
+NUMERIC_CASES = (
+    [(["run", str(SMOKE), "--sim"], "--time-scale", v) for v in ("0", "-1", "nan", "1e-9", "inf", "1e9", "abc")]
+    + [(["run", str(SMOKE), "--sim"], "--fault-rate", v) for v in ("-5", "nan", "1e9", "inf")]
+    + [(["run", str(SMOKE), "--sim"], "--seed", v) for v in ("-1", "4294967296", "1.5", "nan")]
+    + [(["resume", "RUN"], "--downtime", v) for v in ("-1e12", "nan", "inf", "1e12")]
+    + [
+        (["resume", "RUN"], "--time-scale", "0"),
+        (["sim"], "--speed", "0"),
+        (["sim"], "--speed", "nan"),
+        (["sim"], "--seed", "-1"),
+        (["diagnose", "x.csv"], "--dut", "17"),
+        (["diagnose", "x.csv"], "--dut", "0"),
+    ]
+)
 
 
 @pytest.mark.parametrize("base,option,value", NUMERIC_CASES, ids=lambda x: str(x) if isinstance(x, str) else None)
@@ -254,14 +340,19 @@ def test_number_option_type_accepts_only_finite_values_in_range(text):
 
 # --- damaged and foreign run stores: every command refuses them, naming the file, and changes nothing ---
 
+
 def _store_commands(run: Path, tmp: Path) -> list[tuple[list[str], list[Path]]]:
     out = tmp / "o"
-    return [(["status", str(run)], []), (["status", str(run), "--json"], []), (["resume", str(run)], []),
-            (["report", str(run), "-o", str(out / "rep")], [out / "rep"]),
-            (["export", str(run), "--csv", str(out / "r.csv")], [out / "r.csv"]),
-            (["fit", str(run), "--json", str(out / "f.json")], [out / "f.json"]),
-            (["fit", str(run / "run.sqlite")], []),
-            (["diagnose", str(run), "--json", str(out / "d.json")], [out / "d.json"])]
+    return [
+        (["status", str(run)], []),
+        (["status", str(run), "--json"], []),
+        (["resume", str(run)], []),
+        (["report", str(run), "-o", str(out / "rep")], [out / "rep"]),
+        (["export", str(run), "--csv", str(out / "r.csv")], [out / "r.csv"]),
+        (["fit", str(run), "--json", str(out / "f.json")], [out / "f.json"]),
+        (["fit", str(run / "run.sqlite")], []),
+        (["diagnose", str(run), "--json", str(out / "d.json")], [out / "d.json"]),
+    ]
 
 
 def _snapshot(d: Path) -> dict[str, bytes]:
@@ -299,14 +390,18 @@ INCONSISTENT_STORES = {
     "temperature_infinite": ("UPDATE dwells SET temperature_sp_c = -1e308 * 10", ("dwells.temperature_sp_c", "-inf")),
     "future_schema": ("UPDATE meta SET value = '99' WHERE key = 'schema_version'", ("meta.schema_version", "99")),
     "unknown_layout": ("UPDATE meta SET value = '7' WHERE key = 'sample_layout'", ("meta.sample_layout", "7")),
-    "procedure_damaged": ("UPDATE meta SET value = '\"procedure: [x\"' WHERE key = 'procedure_text'",
-                          ("meta.procedure_text",)),
+    "procedure_damaged": (
+        "UPDATE meta SET value = '\"procedure: [x\"' WHERE key = 'procedure_text'",
+        ("meta.procedure_text",),
+    ),
 }
 
 
 @pytest.mark.parametrize("case", sorted(INCONSISTENT_STORES))
 @pytest.mark.slow
-def test_a_store_with_inconsistent_rows_is_refused_by_every_command_naming_the_column(case, tiny_store, tmp_path, capsys):
+def test_a_store_with_inconsistent_rows_is_refused_by_every_command_naming_the_column(
+    case, tiny_store, tmp_path, capsys
+):
     import sqlite3
 
     sql, must_say = INCONSISTENT_STORES[case]
@@ -338,7 +433,9 @@ def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path
     store = RunStore.create(tmp_path / "run")
     store.set_meta("procedure_text", "x")
     for step in range(5):
-        rec = DwellRecord(step, 0, 1, 25.0, 10.0, 1, 0.0, 1.0, 2.0, 3.0, 0.0, 10.0, 0, 9, 10, 0, 0, 0.0, 25.0, 25.0, 10.0)
+        rec = DwellRecord(
+            step, 0, 1, 25.0, 10.0, 1, 0.0, 1.0, 2.0, 3.0, 0.0, 10.0, 0, 9, 10, 0, 0, 0.0, 25.0, 25.0, 10.0
+        )
         store.add_dwell(rec, np.arange(10), np.zeros((10, 4), np.uint16), np.zeros(10, np.uint8))
         now[0] += 5.0 if step < 2 else 0.1
     copy = tmp_path / "copy"
@@ -364,14 +461,18 @@ def test_a_store_is_checkpointed_so_a_lost_wal_loses_no_committed_dwell(tmp_path
     assert RunStore.open(copy, readonly=True).lost_dwells == 0
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.integers(0, 40959), st.lists(st.tuples(st.integers(0, 40959), st.binary(min_size=1, max_size=64)), max_size=4))
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.integers(0, 40959), st.lists(st.tuples(st.integers(0, 40959), st.binary(min_size=1, max_size=64)), max_size=4)
+)
 @pytest.mark.slow
 def test_a_randomly_damaged_store_is_read_or_refused_never_a_crash(tiny_store, tmp_path_factory, capsys, cut, patches):
     run = tmp_path_factory.mktemp("damaged")
     data = bytearray((tiny_store / "run.sqlite").read_bytes())
     for at, junk in patches:
-        data[at:at + len(junk)] = junk
+        data[at : at + len(junk)] = junk
     (run / "run.sqlite").write_bytes(bytes(data[: max(cut, 1)] if cut < len(data) // 2 else data))
     before = _snapshot(run)
     for args in (["status", str(run), "--json"], ["fit", str(run)]):
@@ -387,13 +488,16 @@ def tiny_store(tmp_path_factory) -> Path:
 
     d = tmp_path_factory.mktemp("tiny")
     proc = d / "tiny.yaml"
-    proc.write_text("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
-                    "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n")
+    proc.write_text(
+        "procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+    )
     assert main(["run", str(proc), "--sim", "--runs", str(d / "runs"), "--name", "t", "--quiet"]) == 0
     return d / "runs" / "t"
 
 
 # --- nothing lost, nothing overwritten: --replace and every output option -------------------------------
+
 
 def test_replace_refuses_a_directory_that_is_not_a_run_store(tmp_path, capsys):
     runs = tmp_path / "runs"
@@ -411,11 +515,15 @@ def test_replace_refuses_a_run_store_holding_a_users_file_and_replaces_a_plain_o
     runs = tmp_path / "runs"
     shutil.copytree(tiny_store, runs / "mine")
     (runs / "mine" / "notes.txt").write_text("my notes")
-    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys
+    )
     assert rc == 2 and "notes.txt" in err, err
     assert (runs / "mine" / "notes.txt").exists() and (runs / "mine" / "run.sqlite").exists()
     (runs / "mine" / "notes.txt").unlink()
-    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "mine", "--replace", "--quiet"], capsys
+    )
     assert rc == 0, err
     from bench.data.store import RunStore
 
@@ -433,14 +541,21 @@ def test_no_output_option_writes_over_its_input_or_into_a_run_store(tmp_path, ti
     rec = tmp_path / "rec.csv"
     assert call_cli(["export", str(run), "--csv", str(rec)], capsys)[0] == 0
     rec_bytes = rec.read_bytes()
-    cases = [["export", str(run), "--csv", str(run / "run.sqlite")], ["export", str(run), "--csv", str(run / "x.csv")],
-             ["export", str(run), "--csv", str(run / "run.sqlite"), "--overwrite"],
-             ["fit", str(rec), "--json", str(rec)], ["fit", str(rec), "--json", str(rec), "--overwrite"],
-             ["fit", str(rec), "--header", str(rec)], ["fit", str(run), "--json", str(run / "fit.json")],
-             ["report", str(run), "-o", str(run)], ["report", str(rec), "-o", str(run / "rep")],
-             ["diagnose", str(rec), "--json", str(rec)], ["diagnose", str(rec), "--save-model", str(rec), "--overwrite"],
-             ["run", str(SMOKE), "--sim", "--runs", str(run), "--name", "nested", "--quiet"],
-             ["export", str(run), "--csv", "/dev/null", "--overwrite"]]
+    cases = [
+        ["export", str(run), "--csv", str(run / "run.sqlite")],
+        ["export", str(run), "--csv", str(run / "x.csv")],
+        ["export", str(run), "--csv", str(run / "run.sqlite"), "--overwrite"],
+        ["fit", str(rec), "--json", str(rec)],
+        ["fit", str(rec), "--json", str(rec), "--overwrite"],
+        ["fit", str(rec), "--header", str(rec)],
+        ["fit", str(run), "--json", str(run / "fit.json")],
+        ["report", str(run), "-o", str(run)],
+        ["report", str(rec), "-o", str(run / "rep")],
+        ["diagnose", str(rec), "--json", str(rec)],
+        ["diagnose", str(rec), "--save-model", str(rec), "--overwrite"],
+        ["run", str(SMOKE), "--sim", "--runs", str(run), "--name", "nested", "--quiet"],
+        ["export", str(run), "--csv", "/dev/null", "--overwrite"],
+    ]
     for args in cases:
         rc, err = call_cli(args, capsys)
         assert rc == 2 and "allowed" in err, (args, err)
@@ -474,6 +589,7 @@ def test_fit_writes_nothing_when_any_of_its_outputs_is_refused(tmp_path, tiny_st
 
 # --- runs that never started, and runs killed: never left "running" ------------------------------------
 
+
 def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
     from bench.config.simconfig import load_sim_config
     from bench.core.clock import VirtualClock
@@ -485,8 +601,21 @@ def test_a_run_refused_before_it_starts_says_not_started(tmp_path, capsys):
     sim.close()  # the instruments are gone: unreachable
     bench = tmp_path / "bench.yaml"
     bench.write_text(yaml.safe_dump(cfg))
-    rc, err = call_cli(["run", str(SMOKE), "--bench", str(bench), "--runs", str(tmp_path / "runs"), "--name", "r",
-                    "--no-guard", "--quiet"], capsys)
+    rc, err = call_cli(
+        [
+            "run",
+            str(SMOKE),
+            "--bench",
+            str(bench),
+            "--runs",
+            str(tmp_path / "runs"),
+            "--name",
+            "r",
+            "--no-guard",
+            "--quiet",
+        ],
+        capsys,
+    )
     assert rc == 2, err
     run = tmp_path / "runs" / "r"
     if (run / "run.sqlite").exists():
@@ -510,11 +639,12 @@ def test_a_running_store_that_nobody_holds_reads_as_interrupted(tmp_path, tiny_s
     con.commit()
     con.close()
     rc, out = call_cli(["status", str(run), "--json"], capsys)
-    info = json.loads(out[out.index("{"):])
+    info = json.loads(out[out.index("{") :])
     assert rc == 0 and info["status"] == "interrupted" and "bench resume" in info["message"], out
 
 
 # --- full and read-only disks -----------------------------------------------------------------------
+
 
 @pytest.fixture
 def small_tmpfs(tmp_path):
@@ -523,7 +653,9 @@ def small_tmpfs(tmp_path):
     mnt.mkdir()
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=320k", "tmpfs", str(mnt)], capture_output=True, text=True)
     if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or 'mount failed'}); covered by the RLIMIT_FSIZE test")
+        pytest.skip(
+            f"cannot mount a tmpfs here ({r.stderr.strip() or 'mount failed'}); covered by the RLIMIT_FSIZE test"
+        )
     try:
         yield mnt
     finally:
@@ -536,10 +668,12 @@ def _status_of(run: Path) -> str | None:
 
 
 def test_a_full_disk_is_a_clear_error_and_the_run_never_reads_as_running(small_tmpfs, capsys):
-    rc, err = call_cli(["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r", "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--name", "r", "--quiet"], capsys
+    )
     assert rc == 2 and ("full" in err or "space" in err) and "allowed" in err, err
     rc, out = call_cli(["status", str(small_tmpfs / "runs" / "r"), "--json"], capsys)
-    assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "interrupted", out
+    assert rc == 0 and json.loads(out[out.index("{") :])["status"] == "interrupted", out
 
 
 def test_outputs_on_a_full_disk_leave_no_partial_file(small_tmpfs, tiny_store, capsys):
@@ -558,10 +692,12 @@ def test_a_read_only_mount_is_refused_with_the_path(small_tmpfs, tiny_store, cap
     if r.returncode != 0:
         pytest.skip(f"cannot remount read-only ({r.stderr.strip()})")
     rc, out = call_cli(["status", str(small_tmpfs / "run"), "--json"], capsys)
-    assert rc == 0 and json.loads(out[out.index("{"):])["status"] == "completed", out  # reading needs no write
-    for args in (["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--quiet"],
-                 ["export", str(small_tmpfs / "run"), "--csv", str(small_tmpfs / "r.csv")],
-                 ["resume", str(small_tmpfs / "run")]):
+    assert rc == 0 and json.loads(out[out.index("{") :])["status"] == "completed", out  # reading needs no write
+    for args in (
+        ["run", str(SMOKE), "--sim", "--runs", str(small_tmpfs / "runs"), "--quiet"],
+        ["export", str(small_tmpfs / "run"), "--csv", str(small_tmpfs / "r.csv")],
+        ["resume", str(small_tmpfs / "run")],
+    ):
         rc, err = call_cli(args, capsys)
         assert rc in (0, 2) and "Traceback" not in err, (args, err)
         if args[0] != "resume":  # a completed run has nothing to resume
@@ -578,21 +714,34 @@ def test_a_file_size_limit_is_a_clear_error_without_mounting(tmp_path):
         sig.signal(sig.SIGXFSZ, sig.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
 
-    r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(tmp_path / "runs"), "--name", "r", "--quiet"],
-                       capture_output=True, text=True, timeout=120, preexec_fn=limit)
+    r = subprocess.run(
+        bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(tmp_path / "runs"), "--name", "r", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=limit,
+    )
     assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
-    s = subprocess.run(bench_cmd() + ["status", str(tmp_path / "runs" / "r"), "--json"], capture_output=True, text=True,
-                       timeout=60)
+    s = subprocess.run(
+        bench_cmd() + ["status", str(tmp_path / "runs" / "r"), "--json"], capture_output=True, text=True, timeout=60
+    )
     assert "Traceback" not in s.stderr, s.stderr
     assert json.loads(s.stdout)["status"] != "running", s.stdout  # the stored 'running' is shown, but not as the status
 
 
 # --- property tests by class: huge and degenerate procedures, summary tables, extreme recordings ---------
 
-range_spec = st.fixed_dictionaries({"start": st.floats(-1e6, 1e6), "stop": st.floats(-1e6, 1e6),
-                                    "step": st.one_of(st.floats(-1e3, 1e3), st.sampled_from([1e-9, 1e-3, 0.01, 0.5]))})
-duration = st.one_of(st.sampled_from(["1 s", "5 min", "168 h", "169 h", "99999999999 h", "0 s", "1e400 s"]),
-                     st.tuples(st.integers(0, 10**12), st.sampled_from(["s", "min", "h"])).map(lambda t: f"{t[0]} {t[1]}"))
+range_spec = st.fixed_dictionaries(
+    {
+        "start": st.floats(-1e6, 1e6),
+        "stop": st.floats(-1e6, 1e6),
+        "step": st.one_of(st.floats(-1e3, 1e3), st.sampled_from([1e-9, 1e-3, 0.01, 0.5])),
+    }
+)
+duration = st.one_of(
+    st.sampled_from(["1 s", "5 min", "168 h", "169 h", "99999999999 h", "0 s", "1e400 s"]),
+    st.tuples(st.integers(0, 10**12), st.sampled_from(["s", "min", "h"])).map(lambda t: f"{t[0]} {t[1]}"),
+)
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -602,25 +751,50 @@ def test_any_size_of_procedure_is_compiled_within_the_bounds_or_refused(temps, r
     from bench.config.procedure import MAX_STEPS
     from bench.core.schema import MAX_CAMPAIGN_S
 
-    text = yaml.safe_dump({"procedure": "h", "temperatures_c": {"range": temps}, "soak": {"duration": soak},
-                           "sweep": {"rates_dps": {"range": rates}, "dwell": dwell}, "after_sweep": {"stand": stand}})
+    text = yaml.safe_dump(
+        {
+            "procedure": "h",
+            "temperatures_c": {"range": temps},
+            "soak": {"duration": soak},
+            "sweep": {"rates_dps": {"range": rates}, "dwell": dwell},
+            "after_sweep": {"stand": stand},
+        }
+    )
     try:
         plan = compile_procedure(load_yaml(text, "h.yaml"))
     except InputError as exc:
         assert "h.yaml" in str(exc) and "allowed" in str(exc)
         return
     assert len(plan.steps) <= MAX_STEPS
-    asked = sum(s.dwell_s + s.settle_s for s in plan.dwells) + sum(s.duration_s or 0 for s in plan.steps if s.kind in ("soak", "stand"))
+    asked = sum(s.dwell_s + s.settle_s for s in plan.dwells) + sum(
+        s.duration_s or 0 for s in plan.steps if s.kind in ("soak", "stand")
+    )
     assert asked <= MAX_CAMPAIGN_S
 
 
-summary_value = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 1e300, -1e300, 5e-324, 25.0]))
+summary_value = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 1e300, -1e300, 5e-324, 25.0])
+)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.sampled_from(["rate_dps,scale_factor", "temperature_c,direction,scale_factor", "temperature_c,rate_dps,scale_factor"]),
-       st.lists(st.tuples(st.sampled_from([-20.0, 25.0, 25.0, 50.0]), summary_value, summary_value,
-                          st.sampled_from(["forward", "opposite"])), min_size=0, max_size=14))
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.sampled_from(
+        ["rate_dps,scale_factor", "temperature_c,direction,scale_factor", "temperature_c,rate_dps,scale_factor"]
+    ),
+    st.lists(
+        st.tuples(
+            st.sampled_from([-20.0, 25.0, 25.0, 50.0]),
+            summary_value,
+            summary_value,
+            st.sampled_from(["forward", "opposite"]),
+        ),
+        min_size=0,
+        max_size=14,
+    ),
+)
 @pytest.mark.slow
 def test_a_summary_table_is_fitted_to_finite_coefficients_or_refused(tmp_path, header, rows):
     from bench.analysis.pipeline import analyse
@@ -641,10 +815,20 @@ def test_a_summary_table_is_fitted_to_finite_coefficients_or_refused(tmp_path, h
     assert "NaN" not in text and "Infinity" not in text
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.lists(st.tuples(st.integers(0, 69), st.sampled_from(["gyro_mv", "gyro_temp_c", "time_s", "dut", "chamber_temp_c"]),
-                          st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e308, -1e308, 1e12, 2.0]))),
-                min_size=1, max_size=3))
+@settings(
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, 69),
+            st.sampled_from(["gyro_mv", "gyro_temp_c", "time_s", "dut", "chamber_temp_c"]),
+            st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e308, -1e308, 1e12, 2.0])),
+        ),
+        min_size=1,
+        max_size=3,
+    )
+)
 @pytest.mark.slow
 def test_a_recording_with_extreme_values_is_fitted_finitely_or_refused(tiny_recording, tmp_path, edits):
     from bench.analysis.pipeline import analyse
@@ -681,9 +865,21 @@ def test_a_dry_run_killed_with_sigkill_reads_as_interrupted(tmp_path):
     import time
 
     run = tmp_path / "runs" / "k"
-    proc = subprocess.Popen(bench_cmd() + ["run", str(ROOT / "procedures" / "paper-2014.yaml"), "--sim", "--runs",
-                                           str(tmp_path / "runs"), "--name", "k", "--quiet"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        bench_cmd()
+        + [
+            "run",
+            str(ROOT / "procedures" / "paper-2014.yaml"),
+            "--sim",
+            "--runs",
+            str(tmp_path / "runs"),
+            "--name",
+            "k",
+            "--quiet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and (store_query(run, "SELECT count(*) FROM dwells") or [(0,)])[0][0] < 1:
@@ -707,10 +903,22 @@ def test_two_sigterms_close_together_abort_through_the_safe_state(tmp_path):
     import time
 
     run = tmp_path / "runs" / "t"
-    proc = subprocess.Popen(bench_cmd() + ["run", str(ROOT / "procedures" / "paper-2014.yaml"), "--sim", "--runs",
-                                           str(tmp_path / "runs"), "--name", "t"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "BENCH_FORCE_LIVE": "1"})  # the live rich display, as at a terminal
+    proc = subprocess.Popen(
+        bench_cmd()
+        + [
+            "run",
+            str(ROOT / "procedures" / "paper-2014.yaml"),
+            "--sim",
+            "--runs",
+            str(tmp_path / "runs"),
+            "--name",
+            "t",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "BENCH_FORCE_LIVE": "1"},
+    )  # the live rich display, as at a terminal
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and (store_query(run, "SELECT count(*) FROM dwells") or [(0,)])[0][0] < 1:
@@ -737,11 +945,22 @@ def test_resume_of_a_completed_run_says_so_and_changes_nothing(tmp_path, tiny_st
 effect_param = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -1.0, 1e-300, 1e300]))
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.dictionaries(st.sampled_from(sorted(__import__("bench.physics.effects", fromlist=["EFFECTS"]).EFFECTS)),
-                       st.dictionaries(st.sampled_from(["tau_s", "rail_mv", "sharpness", "amplitude_mv", "sigma_mv",
-                                                        "asymmetry", "c3", "e4", "b1_mv_per_c"]), effect_param, max_size=3),
-                       max_size=3))
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.dictionaries(
+        st.sampled_from(sorted(__import__("bench.physics.effects", fromlist=["EFFECTS"]).EFFECTS)),
+        st.dictionaries(
+            st.sampled_from(
+                ["tau_s", "rail_mv", "sharpness", "amplitude_mv", "sigma_mv", "asymmetry", "c3", "e4", "b1_mv_per_c"]
+            ),
+            effect_param,
+            max_size=3,
+        ),
+        max_size=3,
+    )
+)
 @pytest.mark.slow
 def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
     import numpy as np
@@ -758,8 +977,14 @@ def test_a_sim_config_is_refused_or_simulates_finite_outputs(tmp_path, effects):
         assert "s.yaml" in str(exc) and "allowed" in str(exc)
         return
     n = 50
-    ctx = GyroContext(np.linspace(0, 3600, n), np.linspace(-300, 300, n), np.linspace(-40, 85, n), np.linspace(0, 600, n),
-                      dtemp_dt_c_per_s=np.full(n, 0.05), heating_branch=np.where(np.arange(n) % 2, 1.0, -1.0))
+    ctx = GyroContext(
+        np.linspace(0, 3600, n),
+        np.linspace(-300, 300, n),
+        np.linspace(-40, 85, n),
+        np.linspace(0, 600, n),
+        dtemp_dt_c_per_s=np.full(n, 0.05),
+        heating_branch=np.where(np.arange(n) % 2, 1.0, -1.0),
+    )
     with np.errstate(all="raise"):
         v = gyro_mean_mv(cfg.gyro, ctx) + gyro_noise_mv(cfg.gyro, np.random.default_rng(1), n, 0.1)
     assert np.isfinite(v).all()
@@ -771,23 +996,36 @@ def test_the_c_header_of_any_accepted_fit_compiles(tmp_path, scale, capsys):
     if cc is None:
         pytest.skip("no C compiler on this machine")
     table = tmp_path / "t.csv"
-    table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
-        f"{t},{r},{scale * (24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r)}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
+    table.write_text(
+        "temperature_c,rate_dps,scale_factor\n"
+        + "".join(
+            f"{t},{r},{scale * (24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r)}\n"
+            for t in (-20, 0, 25, 50)
+            for r in (-48, -24, -6, 6, 24, 48)
+        )
+    )
     header = tmp_path / "sf.h"
     rc, err = call_cli(["fit", str(table), "--header", str(header)], capsys)
     assert rc == 0, err
     (tmp_path / "use.c").write_text('#include "sf.h"\nint main(void) { return GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')
-    r = subprocess.run([cc, "-Wall", "-Werror", "-o", str(tmp_path / "use"), str(tmp_path / "use.c")], capture_output=True,
-                       text=True, timeout=60)
+    r = subprocess.run(
+        [cc, "-Wall", "-Werror", "-o", str(tmp_path / "use"), str(tmp_path / "use.c")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     assert subprocess.run([str(tmp_path / "use")], timeout=10).returncode == 0
 
 
-HOSTILE_NAMES = ["x*", "a\nb", "back\\", "tri??", "q\"uote", "dégradé €", "o/*pen"]
+HOSTILE_NAMES = ["x*", "a\nb", "back\\", "tri??", 'q"uote', "dégradé €", "o/*pen"]
 
 
-@pytest.mark.parametrize("name", HOSTILE_NAMES, ids=["close-comment", "newline", "backslash", "trigraph", "quote",
-                                                     "non-ascii", "open-comment"])
+@pytest.mark.parametrize(
+    "name",
+    HOSTILE_NAMES,
+    ids=["close-comment", "newline", "backslash", "trigraph", "quote", "non-ascii", "open-comment"],
+)
 def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     """A path goes into the header's comment escaped: it can neither close the comment nor splice a line."""
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -796,8 +1034,14 @@ def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     d = tmp_path / name
     d.mkdir(parents=True)
     table = d / "r.csv"
-    table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
-        f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
+    table.write_text(
+        "temperature_c,rate_dps,scale_factor\n"
+        + "".join(
+            f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n"
+            for t in (-20, 0, 25, 50)
+            for r in (-48, -24, -6, 6, 24, 48)
+        )
+    )
     header = tmp_path / "inj.h"
     rc, err = call_cli(["fit", str(table), "--header", str(header)], capsys)
     assert rc == 0, err
@@ -806,10 +1050,17 @@ def test_the_c_header_compiles_whatever_the_source_path(tmp_path, name, capsys):
     assert text.count("*/") == text.count("/*") and len([ln for ln in text.splitlines() if "Source:" in ln]) == 1
     from reports.header import c_text
 
-    (tmp_path / "use.c").write_text(f'#include "inj.h"\nstatic const char *src = {c_text(str(table))};\n'
-                                    'int main(void) { return src[0] && GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n')
-    r = subprocess.run([cc, "-Wall", "-Werror", "-std=c99", "-fsyntax-only", str(tmp_path / "use.c")], capture_output=True,
-                       text=True, timeout=60, cwd=tmp_path)
+    (tmp_path / "use.c").write_text(
+        f'#include "inj.h"\nstatic const char *src = {c_text(str(table))};\n'
+        "int main(void) { return src[0] && GYRO_SF_D[0][0] > 0 ? 0 : 1; }\n"
+    )
+    r = subprocess.run(
+        [cc, "-Wall", "-Werror", "-std=c99", "-fsyntax-only", str(tmp_path / "use.c")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr + text
 
 
@@ -839,18 +1090,31 @@ def test_a_half_created_store_or_a_bad_commit_marker_is_refused_by_every_command
     run = tmp_path / "run"
     _half_created(run) if damage == "half_created" else _bad_committed(run, tiny_store)
     (tmp_path / "o").mkdir()
-    said = ("not a complete run store", "no procedure") if damage == "half_created" else \
-        ("run.sqlite.committed", "damaged run store")
+    said = (
+        ("not a complete run store", "no procedure")
+        if damage == "half_created"
+        else ("run.sqlite.committed", "damaged run store")
+    )
     _every_store_command_refuses(run, tmp_path, capsys, *said)
 
 
-@pytest.mark.parametrize("header,rows,column", [
-    ("temperature_c,direction,scale_factor", ["-20,forward,24.1", "-20.0000001,forward,24.0", "-20.0000002,forward,23.9"],
-     "temperature_c"),
-    ("rate_dps,scale_factor", ["10,24.1", "10.00001,24.0", "10.00002,23.9", "50,23.8"], "rate_dps"),
-    ("temperature_c,rate_dps,scale_factor", [f"{-20 + 1e-7 * i},{r},{24 + 0.01 * i}" for i in range(4)
-                                              for r in (-40, -10, 10, 40)], "temperature_c"),
-], ids=["k_of_t", "k_of_omega", "combined"])
+@pytest.mark.parametrize(
+    "header,rows,column",
+    [
+        (
+            "temperature_c,direction,scale_factor",
+            ["-20,forward,24.1", "-20.0000001,forward,24.0", "-20.0000002,forward,23.9"],
+            "temperature_c",
+        ),
+        ("rate_dps,scale_factor", ["10,24.1", "10.00001,24.0", "10.00002,23.9", "50,23.8"], "rate_dps"),
+        (
+            "temperature_c,rate_dps,scale_factor",
+            [f"{-20 + 1e-7 * i},{r},{24 + 0.01 * i}" for i in range(4) for r in (-40, -10, 10, 40)],
+            "temperature_c",
+        ),
+    ],
+    ids=["k_of_t", "k_of_omega", "combined"],
+)
 def test_nearly_identical_temperatures_or_rates_are_refused(tmp_path, header, rows, column, capsys):
     """Values closer than the physical resolution (0.5 °C, 0.1 °/s) are one value.
 
@@ -876,6 +1140,7 @@ def test_an_ill_conditioned_design_is_refused_by_the_fit():
 
 # --- run names that are URI syntax or not UTF-8: read-only commands read them, and create nothing -------
 
+
 def _tree(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else b"") for p in sorted(root.rglob("*"))}
 
@@ -887,13 +1152,17 @@ def test_read_only_commands_create_no_file_whatever_the_run_name(name, tiny_stor
     runs.mkdir()
     shutil.copytree(tiny_store, runs / name)
     before = _tree(tmp_path)
-    for args in (["status", str(runs / name)], ["status", str(runs / name), "--json"], ["fit", str(runs / name)],
-                 ["runs", str(runs)]):
+    for args in (
+        ["status", str(runs / name)],
+        ["status", str(runs / name), "--json"],
+        ["fit", str(runs / name)],
+        ["runs", str(runs)],
+    ):
         rc, out = call_cli(args, capsys)
         assert rc == 0 and "Traceback" not in out, (args, out)
         assert _tree(tmp_path) == before, f"{args[0]} created or changed a file"
     rc, out = call_cli(["status", str(runs / name), "--json"], capsys)
-    assert json.loads(out[out.index("{"):])["status"] == "completed"
+    assert json.loads(out[out.index("{") :])["status"] == "completed"
 
 
 def test_a_run_directory_whose_name_is_not_utf8_is_read_and_its_outputs_are_utf8(tiny_store, tmp_path, capsys):
@@ -904,21 +1173,35 @@ def test_a_run_directory_whose_name_is_not_utf8_is_read_and_its_outputs_are_utf8
     shutil.copytree(tiny_store, run)
     out = tmp_path / "out"
     out.mkdir()
-    commands = [["status", str(run)], ["status", str(run), "--json"],
-                ["fit", str(run), "--json", str(out / "f.json")], ["report", str(run), "-o", str(out / "rep")],
-                ["export", str(run), "--csv", str(out / "r.csv"), "--parquet", str(out / "r.parquet")]]
+    commands = [
+        ["status", str(run)],
+        ["status", str(run), "--json"],
+        ["fit", str(run), "--json", str(out / "f.json")],
+        ["report", str(run), "-o", str(out / "rep")],
+        ["export", str(run), "--csv", str(out / "r.csv"), "--parquet", str(out / "r.parquet")],
+    ]
     for args in commands:
         rc, text = call_cli(args, capsys)
         assert rc == 0 and "Traceback" not in text and "UnicodeEncodeError" not in text, (args, text)
-    for f in [out / "f.json", out / "r.csv"] + sorted((out / "rep").glob("*.md")) + sorted((out / "rep").glob("*.html")):
+    for f in (
+        [out / "f.json", out / "r.csv"] + sorted((out / "rep").glob("*.md")) + sorted((out / "rep").glob("*.html"))
+    ):
         f.read_bytes().decode("utf-8")  # every text output is UTF-8
     assert "r\\xff" in (out / "rep" / "report.md").read_text()  # the odd byte shown, not dropped
 
 
 # --- a store whose creation stopped (a full disk) before its status was written: not_started everywhere ----
 
-CREATION_ORDER = ("procedure_text", "procedure_file", "procedure_sha256", "bench_config", "mode", "duts",
-                  "sim_config", "seed")  # what `bench run` writes after the version stamps, before 'running'
+CREATION_ORDER = (
+    "procedure_text",
+    "procedure_file",
+    "procedure_sha256",
+    "bench_config",
+    "mode",
+    "duts",
+    "sim_config",
+    "seed",
+)  # what `bench run` writes after the version stamps, before 'running'
 
 
 def _stopped_creation(run: Path, tiny: Path, keys: int) -> None:
@@ -947,7 +1230,7 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
     out.mkdir()
     before = _snapshot(run)
     rc, text = call_cli(["status", str(run), "--json"], capsys)
-    info = json.loads(text[text.index("{"):])
+    info = json.loads(text[text.index("{") :])
     assert rc == 0 and info["status"] == "not_started" and info["stored_status"] is None, text
     assert "bench run" in info["message"]
     rc, text = call_cli(["status", str(run)], capsys)
@@ -955,9 +1238,13 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
     rc, text = call_cli(["runs", str(runs)], capsys)
     assert rc == 0 and "not_started" in text, text
     assert summarize(run).status == "not_started"  # the dashboard's summary
-    refusing = [["lot", "add", str(out / "lot.duckdb"), str(run)],
-                ["fit", str(run), "--json", str(out / "f.json")], ["report", str(run), "-o", str(out / "rep")],
-                ["export", str(run), "--csv", str(out / "r.csv")], ["diagnose", str(run), "--json", str(out / "d.json")]]
+    refusing = [
+        ["lot", "add", str(out / "lot.duckdb"), str(run)],
+        ["fit", str(run), "--json", str(out / "f.json")],
+        ["report", str(run), "-o", str(out / "rep")],
+        ["export", str(run), "--csv", str(out / "r.csv")],
+        ["diagnose", str(run), "--json", str(out / "d.json")],
+    ]
     if keys < 8:  # with everything but its status it resumes, as any not_started run does
         refusing += [["resume", str(run)], ["resume", str(run), "--bench", str(tmp_path / "bench.yaml")]]
     for args in refusing:

@@ -114,13 +114,24 @@ def test_a_mistyped_subcommand_or_option_gets_a_did_you_mean(capsys):
     assert "did you mean" not in capsys.readouterr().err  # nothing close: no guess
 
 
-@pytest.mark.parametrize("text, typo, meant", [
-    (("procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
-      "sweep: {rates_dps: [0], setle: 1 s, dwell: 2 s}\n"),
-     "setle", "settle"),
-    ("procedure: p\ntemperature_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0], dwell: 2 s}\n",
-     "temperature_c", "temperatures_c"),
-])
+@pytest.mark.parametrize(
+    "text, typo, meant",
+    [
+        (
+            (
+                "procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+                "sweep: {rates_dps: [0], setle: 1 s, dwell: 2 s}\n"
+            ),
+            "setle",
+            "settle",
+        ),
+        (
+            "procedure: p\ntemperature_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0], dwell: 2 s}\n",
+            "temperature_c",
+            "temperatures_c",
+        ),
+    ],
+)
 def test_an_unknown_procedure_key_gets_the_closest_known_key(text, typo, meant, tmp_path, capsys):
     proc = tmp_path / "p.yaml"
     proc.write_text(text)

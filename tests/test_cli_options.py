@@ -11,8 +11,16 @@ SMOKE = ROOT / "procedures" / "smoke.yaml"
 BENCH = ROOT / "tests" / "bad_inputs" / "bench_unknown_key.yaml"  # never read: the option is refused first
 
 
-@pytest.mark.parametrize("option", [["--fault", "lossy-daq"], ["--seed", "5"], ["--sim-config", "x.yaml"],
-                                    ["--fault-rate", "50"], ["--sim-bench", "x.yaml"]])
+@pytest.mark.parametrize(
+    "option",
+    [
+        ["--fault", "lossy-daq"],
+        ["--seed", "5"],
+        ["--sim-config", "x.yaml"],
+        ["--fault-rate", "50"],
+        ["--sim-bench", "x.yaml"],
+    ],
+)
 def test_a_sim_only_option_on_a_hardware_run_is_refused_before_anything_is_written(option, tmp_path, capsys):
     runs = tmp_path / "runs"
     rc, err = call_cli(["run", str(SMOKE), "--bench", str(BENCH), "--runs", str(runs), *option], capsys)
@@ -52,8 +60,10 @@ def test_two_dry_runs_with_the_default_name_in_one_second_both_complete(tmp_path
 
     monkeypatch.setattr(cli, "_default_run_name", lambda runs, procedure: "same-second")
     proc = tmp_path / "tiny.yaml"
-    proc.write_text("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
-                    "sweep: {rates_dps: [0], settle: 1 s, dwell: 2 s}\n")
+    proc.write_text(
+        "procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [0], settle: 1 s, dwell: 2 s}\n"
+    )
     runs = tmp_path / "runs"
     for _ in range(2):
         rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--quiet"], capsys)
@@ -62,8 +72,9 @@ def test_two_dry_runs_with_the_default_name_in_one_second_both_complete(tmp_path
     assert sorted(p.name for p in runs.iterdir()) == ["same-second", "same-second-2"]
 
 
-TINY = ("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
-        "sweep: {rates_dps: [0], settle: 1 s, dwell: 2 s}\n")
+TINY = (
+    "procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [0], settle: 1 s, dwell: 2 s}\n"
+)
 
 
 def _signal_during(monkeypatch, module, name, signum=None):
@@ -81,7 +92,9 @@ def _signal_during(monkeypatch, module, name, signum=None):
 
 
 @pytest.mark.parametrize("where", ["procedure", "store"])
-def test_a_signal_while_a_run_is_set_up_is_a_clean_stop_with_the_exit_code_of_its_status(where, tmp_path, capsys, monkeypatch):
+def test_a_signal_while_a_run_is_set_up_is_a_clean_stop_with_the_exit_code_of_its_status(
+    where, tmp_path, capsys, monkeypatch
+):
     import signal
 
     import bench.config.procedure
@@ -150,8 +163,14 @@ def test_fit_into_a_closed_pipe_still_writes_its_outputs_and_exits_0(tmp_path, c
             return False
 
     table = tmp_path / "r.csv"
-    table.write_text("temperature_c,rate_dps,scale_factor\n" + "".join(
-        f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n" for t in (-20, 0, 25, 50) for r in (-48, -24, -6, 6, 24, 48)))
+    table.write_text(
+        "temperature_c,rate_dps,scale_factor\n"
+        + "".join(
+            f"{t},{r},{24 + 0.01 * t - 1e-4 * r + 1e-6 * r * r}\n"
+            for t in (-20, 0, 25, 50)
+            for r in (-48, -24, -6, 6, 24, 48)
+        )
+    )
     monkeypatch.setattr(sys, "stdout", ClosedPipe())
     monkeypatch.setattr(PipeSafeStdout, "gone", False)
     rc = cli.main(["fit", str(table), "--json", str(tmp_path / "f.json"), "--header", str(tmp_path / "sf.h")])
@@ -159,12 +178,15 @@ def test_fit_into_a_closed_pipe_still_writes_its_outputs_and_exits_0(tmp_path, c
     assert (tmp_path / "f.json").stat().st_size > 0 and (tmp_path / "sf.h").stat().st_size > 0
 
 
-@pytest.mark.parametrize("argv, option", [
-    (["run", str(SMOKE), "--sim", "--runs", "{runs}", "--name", ""], "--name"),
-    (["lot", "add", "{db}", "{runs}", "--lot", ""], "--lot"),
-    (["lot", "report", "{db}", "-o", "{runs}", "--reference", " "], "--reference"),
-    (["fit", str(SMOKE), "--json", ""], "--json"),
-])
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["run", str(SMOKE), "--sim", "--runs", "{runs}", "--name", ""], "--name"),
+        (["lot", "add", "{db}", "{runs}", "--lot", ""], "--lot"),
+        (["lot", "report", "{db}", "-o", "{runs}", "--reference", " "], "--reference"),
+        (["fit", str(SMOKE), "--json", ""], "--json"),
+    ],
+)
 def test_an_option_given_an_empty_value_is_refused_not_taken_as_left_out(argv, option, tmp_path, capsys):
     runs, db = tmp_path / "runs", tmp_path / "lot.duckdb"
     with pytest.raises(SystemExit) as exc:

@@ -8,8 +8,10 @@ from bench.cli.common import resolve_run
 from bench.core.errors import InputError
 from tests.test_bad_inputs import call_cli
 
-TINY = ("procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
-        "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n")
+TINY = (
+    "procedure: tiny\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+    "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+)
 
 
 @pytest.fixture(scope="module")
@@ -74,6 +76,7 @@ def test_fit_and_status_of_an_unknown_name_exit_2_naming_what_was_tried(tiny_run
 # bench runs, bench status, and one store size everywhere
 # ---------------------------------------------------------------------------------------------
 
+
 def _tree(root) -> dict:
     """Every file under root with its size and modification time: a reader must change none."""
     return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
@@ -95,7 +98,9 @@ def test_runs_lists_each_run_with_status_progress_start_and_end_and_writes_nothi
     assert set(listed) == {"alpha-tiny", "broken"}
     alpha = listed["alpha-tiny"]
     assert alpha["status"] == "completed" and alpha["dwells_done"] == alpha["dwells_total"] == 2
-    assert alpha["progress"] == 1.0 and alpha["started_wall"] <= alpha["ended_wall"] and alpha["ended_iso"].endswith("Z")
+    assert (
+        alpha["progress"] == 1.0 and alpha["started_wall"] <= alpha["ended_wall"] and alpha["ended_iso"].endswith("Z")
+    )
     assert alpha["store_bytes"] > 0 and set(alpha["instruments"]) == {"chamber", "rate_table", "daq"}
     assert listed["broken"]["status"] == "unreadable" and "not an SQLite database" in listed["broken"]["error"]
     rc, out = call_cli(["runs", str(runs)], capsys)
@@ -146,8 +151,9 @@ def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close
     from tests.conftest import ROOT
 
     runs = tmp_path / "runs"
-    rc, err = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "s",
-                    "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "s", "--quiet"], capsys
+    )
     assert rc == 0, err
     completion = re.search(r"store ([0-9.<]+ MB)\)", err).group(1)
     rc, status = call_cli(["status", "s", "--runs", str(runs)], capsys)
@@ -162,23 +168,27 @@ def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close
     assert abs(estimated - actual) <= 0.1 * actual, (estimated, actual)
 
 
-@pytest.mark.parametrize("nbytes, shown", [(12_136_448, "12.1 MB"), (90_112, "0.09 MB"), (4_000, "<0.01 MB"),
-                                           (0, "0.0 MB"), (None, "?")])
+@pytest.mark.parametrize(
+    "nbytes, shown", [(12_136_448, "12.1 MB"), (90_112, "0.09 MB"), (4_000, "<0.01 MB"), (0, "0.0 MB"), (None, "?")]
+)
 def test_one_size_format(nbytes, shown):
     from bench.control.runsummary import format_mb
 
     assert format_mb(nbytes) == shown
 
 
-@pytest.mark.parametrize("seconds, shown", [(3.24, "3.2 s"), (305, "5 min 05 s"), (2033, "33 min"),
-                                            (151682, "42 h 08 min")])
+@pytest.mark.parametrize(
+    "seconds, shown", [(3.24, "3.2 s"), (305, "5 min 05 s"), (2033, "33 min"), (151682, "42 h 08 min")]
+)
 def test_one_duration_format(seconds, shown):
     from bench.control.runsummary import format_duration
 
     assert format_duration(seconds) == shown
 
 
-def test_an_output_named_dash_and_a_report_into_the_runs_directory_are_refused(tiny_runs, tmp_path, monkeypatch, capsys):
+def test_an_output_named_dash_and_a_report_into_the_runs_directory_are_refused(
+    tiny_runs, tmp_path, monkeypatch, capsys
+):
     """`--csv -` would write a file literally named '-'; `report -o runs/` would write among the run stores: both exit 2
     and write nothing."""
     from bench.cli import main
@@ -232,8 +242,19 @@ def test_a_directory_given_as_an_input_file_is_told_a_file_is_allowed(tmp_path, 
 
     folder, out = tmp_path / "log.csv", tmp_path / "rec.csv"
     folder.mkdir()
-    rc, err = call_cli(["import", str(folder), "--map", str(ROOT / "docs" / "import" / "psim-tvc.yaml"),
-                    "--log", str(folder), "-o", str(out)], capsys)
+    rc, err = call_cli(
+        [
+            "import",
+            str(folder),
+            "--map",
+            str(ROOT / "docs" / "import" / "psim-tvc.yaml"),
+            "--log",
+            str(folder),
+            "-o",
+            str(out),
+        ],
+        capsys,
+    )
     err = " ".join(err.split())
     assert rc == 2 and str(folder) in err and "found a directory" in err and "allowed: a regular file" in err, err
     assert "writable" not in err, err
@@ -246,15 +267,18 @@ def test_a_runs_path_too_deep_for_the_store_is_refused_before_anything_is_made(t
 
     top = tmp_path / "deep"
     runs = top.joinpath(*["d" * 200] * 18)  # 3.6 kB: a directory can be made there, SQLite opens no store
-    rc, err = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "x",
-                    "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "x", "--quiet"], capsys
+    )
     assert rc == 2 and "--runs" in err and "too long" in err and "at most 488 bytes" in err, err
     assert not top.exists()
     left = 488 - len(str(tmp_path)) - len("/x") - 2  # the longest run directory allowed (488 bytes) still runs
     shallow = tmp_path / ("e" * (left // 2)) / ("f" * (left - left // 2))
     assert len(str(shallow / "x")) == 488
-    rc, err = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(shallow), "--name", "x",
-                    "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(shallow), "--name", "x", "--quiet"],
+        capsys,
+    )
     assert rc == 0, err
 
 
@@ -336,6 +360,7 @@ def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_pa
         def then_die():
             identified()
             dies(store)
+
         return orig_execute(plan, bench, clock, store, sim, args, lock, signals, then_die)
 
     monkeypatch.setattr(run_cli, "_execute", execute)
@@ -363,7 +388,9 @@ class _NoInstruments:
 def _verified():
     from bench.control.safestate import ACTIONS, ActionOutcome, SafeStateOutcome
 
-    return SafeStateOutcome([ActionOutcome(a, True, 1, "read back") for a in ACTIONS], 25.0, 0.0, False, (False,), False, 25.0)
+    return SafeStateOutcome(
+        [ActionOutcome(a, True, 1, "read back") for a in ACTIONS], 25.0, 0.0, False, (False,), False, 25.0
+    )
 
 
 @pytest.mark.parametrize("command", ["run", "resume"])
@@ -403,8 +430,11 @@ def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeyp
 
     monkeypatch.setattr(run_cli._Signals, "__exit__", exit_then_signal)
     before = signal.getsignal(signal.SIGINT)
-    argv = ["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"] if command == "run" else \
-        ["resume", str(run), "--quiet"]
+    argv = (
+        ["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"]
+        if command == "run"
+        else ["resume", str(run), "--quiet"]
+    )
     assert main(argv) == 4, capsys.readouterr().err
     assert signal.getsignal(signal.SIGINT) is before
     store = RunStore.open(run)
@@ -414,8 +444,15 @@ def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeyp
         store.close()
 
 
-@pytest.mark.parametrize("name, problem", [('"."', "not a run name"), ('""', "an empty name"), ("'a/b'", "not a run name"),
-                                           ("x" * 600, "600 bytes, too long")])
+@pytest.mark.parametrize(
+    "name, problem",
+    [
+        ('"."', "not a run name"),
+        ('""', "an empty name"),
+        ("'a/b'", "not a run name"),
+        ("x" * 600, "600 bytes, too long"),
+    ],
+)
 def test_a_procedure_name_that_is_no_run_name_is_refused_where_it_is_written(tmp_path, capsys, name, problem):
     """The procedure's name makes the default run name: it follows the run-name rule (bench.core.names), and a
     procedure breaking it is refused when read, naming file:line and the key, by plan and run alike."""

@@ -21,8 +21,9 @@ def _lost_frames_then_chamber_unplugged(engine, sim):
 
 @pytest.mark.slow
 def test_a_comm_loss_trip_is_one_event_and_summary_live_panel_and_status_agree(tmp_path, capsys):
-    status, store, _, engine = run_smoke(tmp_path, "c", before=_lost_frames_then_chamber_unplugged,
-                                         settings={"interlocks": {"comm_loss": 30.0}})
+    status, store, _, engine = run_smoke(
+        tmp_path, "c", before=_lost_frames_then_chamber_unplugged, settings={"interlocks": {"comm_loss": 30.0}}
+    )
     try:
         assert "comm loss: chamber" in store.meta("status_message")
         trips = [e for e in store.events() if e["kind"] == "interlock"]
@@ -31,12 +32,17 @@ def test_a_comm_loss_trip_is_one_event_and_summary_live_panel_and_status_agree(t
         assert counts["interlock trips"] == 1
         assert counts["lost frames"] >= 40 and counts["faults"] >= 1 and counts["steps redone"] >= 1
         # the live panel's counters
-        assert (engine.progress.faults, engine.progress.lost_frames, engine.progress.interlock_trips) == \
-            (counts["faults"], counts["lost frames"], counts["interlock trips"])
+        assert (engine.progress.faults, engine.progress.lost_frames, engine.progress.interlock_trips) == (
+            counts["faults"],
+            counts["lost frames"],
+            counts["interlock trips"],
+        )
         # the end-of-run summary's line
         summary = dict(ending_lines(engine.safe_outcome, status, "", store.dir, counts))["run so far"]
-        assert summary == (f"{counts['faults']} faults, {counts['lost frames']} lost frames, "
-                           f"1 interlock trips, {counts['steps redone']} steps redone")
+        assert summary == (
+            f"{counts['faults']} faults, {counts['lost frames']} lost frames, "
+            f"1 interlock trips, {counts['steps redone']} steps redone"
+        )
         store.set_meta("procedure_text", SMOKE.read_text())  # what `bench run` keeps, for `bench status`
     finally:
         store.close()
@@ -44,8 +50,12 @@ def test_a_comm_loss_trip_is_one_event_and_summary_live_panel_and_status_agree(t
     main(["status", str(tmp_path / "c"), "--json"])  # exits 3: the silent chamber's safe setpoint was not read back
     info = json.loads(capsys.readouterr().out)
     assert info["stored_status"] == status
-    assert (info["faults"], info["lost_frames"], info["interlock_trips"], info["redos"]) == \
-        (counts["faults"], counts["lost frames"], counts["interlock trips"], counts["steps redone"])
+    assert (info["faults"], info["lost_frames"], info["interlock_trips"], info["redos"]) == (
+        counts["faults"],
+        counts["lost frames"],
+        counts["interlock trips"],
+        counts["steps redone"],
+    )
 
 
 def test_a_table_refusing_motion_after_its_watchdog_tripped_says_the_watchdog_tripped(sim):

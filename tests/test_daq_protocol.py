@@ -19,8 +19,14 @@ def test_command_frame_bytes():
 
 
 def test_sample_frame_layout_and_vectorised_crc_match_scalar():
-    data = P.encode_samples(np.array([7, 8]), np.array([8504, 100]), np.array([2000, 1]), np.array([0, 2]),
-                            np.array([0, 3]), np.array([1, 5]))
+    data = P.encode_samples(
+        np.array([7, 8]),
+        np.array([8504, 100]),
+        np.array([2000, 1]),
+        np.array([0, 2]),
+        np.array([0, 3]),
+        np.array([1, 5]),
+    )
     assert len(data) == 2 * P.SAMPLE_FRAME_LEN
     f = data[:18]
     assert f[:3] == b"\xa5\x5a\x01"
@@ -40,7 +46,7 @@ def test_parser_recovers_from_garbage_and_split_reads():
     parser = P.StreamParser()
     got = []
     for i in range(0, len(data), 7):  # arbitrary split points
-        chunks, _ = parser.feed(data[i:i + 7])
+        chunks, _ = parser.feed(data[i : i + 7])
         got += [int(s) for c in chunks for s in c["seq"]]
     assert got == list(range(60))
     assert parser.stats.garbage_bytes >= 11

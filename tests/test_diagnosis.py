@@ -11,17 +11,17 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from bench.diagnosis import diagnose_path, diagnose_recording
 from bench.config.procedure import load_procedure
-from bench.data.recording import write_csv
 from bench.config.simconfig import sim_config_from_dict
+from bench.data.recording import write_csv
+from bench.diagnosis import diagnose_path, diagnose_recording
 from bench.sim.synth import synthesize
 from tests.conftest import bench_cmd
 
@@ -35,18 +35,19 @@ NULL_SEEDS = range(100, 120)
 PLANT_WARMUP = {"warmup": {"electrical_mv": 3.0, "electrical_tau_s": 40.0, "drive_mv": 2.0, "drive_tau_s": 600.0}}
 
 
-@lru_cache(maxsize=None)
+@cache
 def _plan(name: str):
     return load_procedure(ROOT / "procedures" / f"{name}.yaml")
 
 
 def recording(procedure: str, plant: dict, seed: int = 7, plan=None):
     """A campaign of the plant: ``plant`` is its ``gyro.plant`` parts (empty: the network and white noise)."""
-    return synthesize(plan or _plan(procedure),
-                      sim_config_from_dict({"seed": seed, "gyro": {"plant": {"enabled": True, **plant}}}))
+    return synthesize(
+        plan or _plan(procedure), sim_config_from_dict({"seed": seed, "gyro": {"plant": {"enabled": True, **plant}}})
+    )
 
 
-@lru_cache(maxsize=None)
+@cache
 def diagnosed(procedure: str, plant_json: str, seed: int = 7) -> dict:
     return diagnose_recording(recording(procedure, json.loads(plant_json), seed))["json"]
 
@@ -84,15 +85,40 @@ def test_json_contract_and_cli_outputs(tmp_path):
     csv = tmp_path / "rec.csv.gz"
     write_csv(rec, csv)
     out = tmp_path / "d.json"
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "diagnose", str(csv), "--json", str(out),
-                           "--save-model", str(tmp_path / "aug.yaml"), "--report", str(tmp_path / "rep")],
-                          capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bench.cli",
+            "diagnose",
+            str(csv),
+            "--json",
+            str(out),
+            "--save-model",
+            str(tmp_path / "aug.yaml"),
+            "--report",
+            str(tmp_path / "rep"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
     assert set(data) >= {"mismatch", "baseline", "findings", "confounded", "unexplained"}
     f = data["findings"][0]
-    assert set(f) >= {"effect", "where", "located", "physics", "params", "rms_before", "rms_after",
-                      "heldout_rms_before", "heldout_rms_after", "delta_bic"}
+    assert set(f) >= {
+        "effect",
+        "where",
+        "located",
+        "physics",
+        "params",
+        "rms_before",
+        "rms_after",
+        "heldout_rms_before",
+        "heldout_rms_after",
+        "delta_bic",
+    }
     assert f["effect"] == "warmup_transient"
     assert f["params"]["tau_s"]["unit"] == "s" and f["params"]["amplitude_mv"]["unit"] == "mV"
     # a lag of the self-heating also explains much of a warm-up on the paper's order, but at this size the
@@ -112,12 +138,20 @@ def test_json_contract_and_cli_outputs(tmp_path):
     assert "warmup_transient" in md and "figures/diagnosis_overlay.png" in md
     assert (tmp_path / "rep" / "figures" / "diagnosis_residual_warmup_transient.png").stat().st_size > 5000
     cfg = yaml.safe_load((tmp_path / "aug.yaml").read_text())
-    taus = sorted(v for k, v in cfg["gyro"]["effects"]["warmup_transient"].items() if k.startswith("tau")
-                  and cfg["gyro"]["effects"]["warmup_transient"].get(k.replace("tau", "amplitude").replace("_s", "_mv")))
+    taus = sorted(
+        v
+        for k, v in cfg["gyro"]["effects"]["warmup_transient"].items()
+        if k.startswith("tau")
+        and cfg["gyro"]["effects"]["warmup_transient"].get(k.replace("tau", "amplitude").replace("_s", "_mv"))
+    )
     assert 200 < taus[-1] < 1500, taus  # the plant's drive-loop settling, 600 s
     # the calibration report's diagnosis section says what the terminal and diagnosis.md say
-    rep = subprocess.run([sys.executable, "-m", "bench.cli", "report", str(csv), "-o", str(tmp_path / "cal"), "--diagnose"],
-                         capture_output=True, text=True, cwd=ROOT)
+    rep = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "report", str(csv), "-o", str(tmp_path / "cal"), "--diagnose"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert rep.returncode == 0, rep.stderr
     from bench.diagnosis.summary import markdown
 
@@ -191,19 +225,41 @@ def test_saved_model_reproduces_the_recording_through_the_real_bench(tmp_path):
     proc = tmp_path / "rt.yaml"
     proc.write_text(ROUND_TRIP)
     truth = tmp_path / "truth.yaml"
-    truth.write_text(yaml.safe_dump({"seed": 11, "gyro": {"effects": {"warmup_transient": {"amplitude_mv": 4.0, "tau_s": 150.0}}}}))
+    truth.write_text(
+        yaml.safe_dump({"seed": 11, "gyro": {"effects": {"warmup_transient": {"amplitude_mv": 4.0, "tau_s": 150.0}}}})
+    )
     runs = tmp_path / "runs"
 
     def run(name: str, sim_config: Path, seed: int) -> Path:
-        p = subprocess.run(bench_cmd() + ["run", str(proc), "--sim", "--sim-config", str(sim_config), "--runs", str(runs),
-                                        "--name", name, "--seed", str(seed), "--quiet"], capture_output=True, text=True)
+        p = subprocess.run(
+            bench_cmd()
+            + [
+                "run",
+                str(proc),
+                "--sim",
+                "--sim-config",
+                str(sim_config),
+                "--runs",
+                str(runs),
+                "--name",
+                name,
+                "--seed",
+                str(seed),
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+        )
         assert p.returncode == 0, p.stderr + p.stdout
         return runs / name
 
     original = run("original", truth, 11)
     aug = tmp_path / "aug.yaml"
-    p = subprocess.run(bench_cmd() + ["diagnose", str(original), "--save-model", str(aug), "--json", str(tmp_path / "d.json")],
-                       capture_output=True, text=True)
+    p = subprocess.run(
+        bench_cmd() + ["diagnose", str(original), "--save-model", str(aug), "--json", str(tmp_path / "d.json")],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == 0, p.stderr
     found = json.loads((tmp_path / "d.json").read_text())
     assert found["findings"][0]["effect"] == "warmup_transient"
@@ -246,8 +302,8 @@ def test_diagnose_refuses_a_recording_that_cannot_determine_the_baseline(tmp_pat
     """Two temperatures cannot fix k(T)'s quadratic: `bench fit` warns, `bench diagnose` refuses (exit 2),
     with or without --save-model, writing nothing; so do one dwell and two dwells at one temperature."""
     from bench.config.procedure import compile_procedure
-    from bench.data.recording import read_csv
     from bench.core.schema import load_yaml
+    from bench.data.recording import read_csv
 
     plan = compile_procedure(load_yaml(TWO_TEMPERATURES, "two.yaml"))
     csv = tmp_path / "two.csv"
@@ -352,7 +408,9 @@ def test_spectrum_test_allows_for_an_adc_step_the_noise_does_not_dither():
     t = np.arange(n) * 0.1
     dwell = np.repeat(np.arange(n_dwell), n)
     for sigma in (0.0, 0.05):
-        slow = np.concatenate([2500 + 0.03 * np.sin(2 * np.pi * t / (30 + 3 * k)) + rng.uniform(0, q) for k in range(n_dwell)])
+        slow = np.concatenate(
+            [2500 + 0.03 * np.sin(2 * np.pi * t / (30 + 3 * k)) + rng.uniform(0, q) for k in range(n_dwell)]
+        )
         v = q * np.round((slow + rng.normal(0, sigma, slow.size)) / q)
         avar, count = pooled_avar(v, dwell, M_GRID)
         assert white_ratio_test(avar, count, M_GRID, lsb_mv=0.0)["z"] > Z_CRIT  # the old test: "correlated"
@@ -380,7 +438,8 @@ def test_noise_spectrum_row_is_significant_only_above_the_documented_z():
 
 
 MEDIUM = TWO_TEMPERATURES.replace("[0, 40]", "[0, 40, 20]").replace(
-    "{range: {start: -40, stop: 40, step: 10}}", "[0, 20, 40, 60, -20, -40, -60]")
+    "{range: {start: -40, stop: 40, step: 10}}", "[0, 20, 40, 60, -20, -40, -60]"
+)
 
 
 @pytest.mark.parametrize("noise_mv", [0.0, 2.0])
@@ -406,12 +465,16 @@ def test_a_drift_and_a_walk_are_judged_in_one_likelihood():
     n_dwell, per = 60, 10
     dwell = np.repeat(np.arange(n_dwell), per)
     t_s = np.arange(dwell.size) * 100.0  # 10-s blocks of 1000 samples, 100 s apart
-    cov = NoiseCovariance(dwell, np.arange(dwell.size) * 1000, np.full(dwell.size, 1000), t_s, NoiseModel(2.0, dt_s=0.01))
+    cov = NoiseCovariance(
+        dwell, np.arange(dwell.size) * 1000, np.full(dwell.size, 1000), t_s, NoiseModel(2.0, dt_s=0.01)
+    )
     drift = t_s / 3600.0  # 1 mV/h over 16.7 h
     ones = np.ones(dwell.size)
     white = rng.normal(0, 2.0 / np.sqrt(1000), dwell.size)
-    for y, drift_is_there in ((0.5 * drift + white, True),
-                              (np.repeat(np.cumsum(rng.normal(0, 0.15, n_dwell)), per) + white, False)):
+    for y, drift_is_there in (
+        (0.5 * drift + white, True),
+        (np.repeat(np.cumsum(rng.normal(0, 0.15, n_dwell)), per) + white, False),
+    ):
         yw = cov.within(y)
         without = cov.profile(cov.within(ones[:, None]), yw)
         with_ = cov.profile(cov.within(np.column_stack([ones, drift])), yw)
@@ -460,10 +523,10 @@ def test_saturation_compresses_the_whole_predicted_output_not_the_baseline_alone
 def _medium_problem(expansion_mv: float):
     """A short plant campaign with a cubic change of the output beyond 1000 mV from V0 (an expansion when
     positive), and its diagnosis problem at the fitted baseline."""
-    from bench.diagnosis.data import prepare
-    from bench.diagnosis.problem import Problem, gyro_from_baseline
     from bench.config.procedure import compile_procedure
     from bench.core.schema import load_yaml
+    from bench.diagnosis.data import prepare
+    from bench.diagnosis.problem import Problem, gyro_from_baseline
 
     plan = compile_procedure(load_yaml(MEDIUM, "medium.yaml"))
     rec = recording("", {}, 3, plan=plan)
@@ -502,8 +565,14 @@ def test_a_library_effect_on_a_plant_dut_follows_the_recorded_temperature_rate()
 
     plan = compile_procedure(load_yaml(MEDIUM, "medium.yaml"))
     coeff = 5.0  # mV per °C/min
-    cfg = {"seed": 3, "gyro": {"noise_mv": 0.0, "plant": {"enabled": True},
-                               "effects": {"temperature_rate_bias": {"coeff_mv_per_c_per_min": coeff}}}}
+    cfg = {
+        "seed": 3,
+        "gyro": {
+            "noise_mv": 0.0,
+            "plant": {"enabled": True},
+            "effects": {"temperature_rate_bias": {"coeff_mv_per_c_per_min": coeff}},
+        },
+    }
     with_trb = synthesize(plan, sim_config_from_dict(cfg))
     cfg["gyro"].pop("effects")
     null = synthesize(plan, sim_config_from_dict(cfg))

@@ -10,38 +10,45 @@ matrix products where a column was whitened in a batch with others.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import sim_config_from_dict
 from bench.diagnosis import problem as problem_mod
 from bench.diagnosis.data import prepare
 from bench.diagnosis.noise import NoiseModel
 from bench.diagnosis.problem import Problem, gyro_from_baseline
 from bench.diagnosis.search import best_candidate, effect_block_cols
 from bench.physics.effects import EFFECTS
-from bench.config.procedure import load_procedure
-from bench.config.simconfig import sim_config_from_dict
 from bench.sim.synth import synthesize
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow  # a short campaign synthesized and diagnosed: seconds, not the fast tier
 
 
-@lru_cache(maxsize=None)
+@cache
 def _data():
     plan = load_procedure(ROOT / "procedures" / "paper-2014-short.yaml")
-    rec = synthesize(plan, sim_config_from_dict({"seed": 11, "gyro": {"effects": {
-        "warmup_transient": {"amplitude_mv": 3.0, "tau_s": 240}}}}))
+    rec = synthesize(
+        plan,
+        sim_config_from_dict(
+            {"seed": 11, "gyro": {"effects": {"warmup_transient": {"amplitude_mv": 3.0, "tau_s": 240}}}}
+        ),
+    )
     return prepare(rec)
 
 
 def _problem(correlated: bool) -> Problem:
     data = _data()
-    noise = (NoiseModel(data.white_sigma_mv, bi_sigma_mv=0.3 * data.white_sigma_mv, bi_tau_s=30.0, dt_s=1.0 / data.rate_hz)
-             if correlated else None)
+    noise = (
+        NoiseModel(data.white_sigma_mv, bi_sigma_mv=0.3 * data.white_sigma_mv, bi_tau_s=30.0, dt_s=1.0 / data.rate_hz)
+        if correlated
+        else None
+    )
     p = Problem.build(data, noise)
     p.gyro = gyro_from_baseline(p.fit([], with_cv=False).coef, data.white_sigma_mv)
     return p
@@ -70,8 +77,9 @@ def test_whitened_columns_equal_whitening_afresh_at_every_walk(correlated):
         for j, (c, a, b) in enumerate(zip(cols, first, again)):
             assert np.array_equal(a, batch[:, j]) and np.array_equal(b, a)
             assert _close(a, p.whiten(c[:, None])[:, 0])
-    assert not np.array_equal(p.whitened(cols[:1])[0], _problem(correlated).whiten(cols[0][:, None])[:, 0]), \
+    assert not np.array_equal(p.whitened(cols[:1])[0], _problem(correlated).whiten(cols[0][:, None])[:, 0]), (
         "the walk changes the whitening (else this test could not see a stale entry)"
+    )
 
 
 def test_a_full_whitened_cache_starts_again_and_stays_exact(monkeypatch):

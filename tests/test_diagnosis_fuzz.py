@@ -13,7 +13,6 @@ from collections import Counter
 
 import numpy as np
 import pytest
-
 from conftest import ROOT
 
 if "diagnosis_fuzz" in sys.modules:
@@ -28,12 +27,21 @@ matrix = fuzz.matrix
 # a null, 1- and 2-effect cases on the paper procedure, 1- and 2-effect cases on the separating one,
 # and a 1-effect case on the short one (layout: i % 4 effects, procedure (i // 4) % 3)
 # Known failures of the diagnosis, kept visible (strict: a fix makes them fail until they are moved back):
-KNOWN_WRONG = {
+KNOWN_WRONG = {}
+FUZZ_SEEDS = [
+    pytest.param(
+        fuzz.SEED0 + i,
+        marks=[pytest.mark.xfail(strict=True, reason=KNOWN_WRONG[fuzz.SEED0 + i])]
+        if fuzz.SEED0 + i in KNOWN_WRONG
+        else [],
+    )
+    for i in (0, 1, 2, 5, 6, 9)
+]
+DOCS_EXAMPLE = {
+    "gyro": {
+        "effects": {"warmup_transient": {"amplitude_mv": 3.0, "tau_s": 240}, "bias_temperature": {"b1_mv_per_c": 0.02}}
+    }
 }
-FUZZ_SEEDS = [pytest.param(fuzz.SEED0 + i, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_WRONG[fuzz.SEED0 + i])]
-                           if fuzz.SEED0 + i in KNOWN_WRONG else []) for i in (0, 1, 2, 5, 6, 9)]
-DOCS_EXAMPLE = {"gyro": {"effects": {"warmup_transient": {"amplitude_mv": 3.0, "tau_s": 240},
-                                     "bias_temperature": {"b1_mv_per_c": 0.02}}}}
 
 
 def test_fuzz_seeds_are_its_own_and_cover_every_cell():
@@ -65,13 +73,20 @@ def test_every_source_draws_valid_sim_configs():
         design = fuzz.Design(proc, 10, sf, fs, fs * sf, 40.0)
         for key, src in fuzz.SOURCES.items():
             assert 0 < src.lo < src.hi <= src.cap, key
-            assert fuzz._case(fuzz.Layout(fuzz.SEED0, 1, proc, 10, sf), design,
-                              [fuzz.Drawn(src, src.shape(np.random.default_rng(0), design), src.lo)]).truth == src.truth
+            assert (
+                fuzz._case(
+                    fuzz.Layout(fuzz.SEED0, 1, proc, 10, sf),
+                    design,
+                    [fuzz.Drawn(src, src.shape(np.random.default_rng(0), design), src.lo)],
+                ).truth
+                == src.truth
+            )
         rng = np.random.default_rng(len(proc))
         for end in ("lo", "hi"):  # every source at once (plant parts and library effects are separate sections)
             drawn = [fuzz.Drawn(src, src.shape(rng, design), getattr(src, end)) for src in fuzz.SOURCES.values()]
-            validate_sim_dict(fuzz._case(fuzz.Layout(fuzz.SEED0, 3, proc, 10, sf), design, drawn).sim_config(),
-                              f"{proc} {end}")
+            validate_sim_dict(
+                fuzz._case(fuzz.Layout(fuzz.SEED0, 3, proc, 10, sf), design, drawn).sim_config(), f"{proc} {end}"
+            )
 
 
 @pytest.mark.slow
@@ -81,13 +96,15 @@ def test_fuzz_seed_is_diagnosed_right(seed):
     assert not row.get("error"), row["error"]
     assert row["r2"] > matrix.R2_FLOOR
     assert all(e["alone_rms_mv"] >= e["floor_mv"] >= row["floor_mv"] for e in row["effects"])
-    assert row["right"], (f"seed {seed} ({row['procedure']}, {row['rate_hz']} Hz, {row['sf_mv_per_dps']:g} mV/(°/s)): "
-                          f"truth {row['truth']}, named {row['named']}, confounded {row['confounded']}")
+    assert row["right"], (
+        f"seed {seed} ({row['procedure']}, {row['rate_hz']} Hz, {row['sf_mv_per_dps']:g} mV/(°/s)): "
+        f"truth {row['truth']}, named {row['named']}, confounded {row['confounded']}"
+    )
 
 
 def _docs_example(procedure: str) -> dict:
-    from bench.diagnosis.diagnose import diagnose_recording
     from bench.config.simconfig import validate_sim_dict
+    from bench.diagnosis.diagnose import diagnose_recording
     from bench.sim.synth import synthesize
 
     rec = synthesize(matrix.plan_for(procedure, 10), validate_sim_dict(DOCS_EXAMPLE, "docs example"))

@@ -12,11 +12,10 @@ import importlib.util
 import sys
 
 import pytest
+from conftest import ROOT
 
 from bench.physics.effects import EFFECTS
 from bench.physics.plant import PARTS
-
-from conftest import ROOT
 
 _spec = importlib.util.spec_from_file_location("diagnosis_matrix", ROOT / "benchmarks" / "diagnosis_matrix.py")
 matrix = importlib.util.module_from_spec(_spec)
@@ -30,8 +29,11 @@ def test_matrix_covers_what_the_issue_asks():
     cases = matrix.cases()
     names = [c.name for c in cases]
     assert len(set(names)) == len(names)
-    singles = {(next(iter(c.parts)), c.procedure) for c in cases
-               if len(c.parts) == 1 and c.rate_hz == 10 and c.sf_mv_per_dps == 24.0}
+    singles = {
+        (next(iter(c.parts)), c.procedure)
+        for c in cases
+        if len(c.parts) == 1 and c.rate_hz == 10 and c.sf_mv_per_dps == 24.0
+    }
     for part in PARTS:
         assert (part, matrix.PAPER) in singles and (part, matrix.SEPARATING) in singles, part
     assert sum(len(c.parts) == 2 for c in cases) >= 10
@@ -62,8 +64,11 @@ def test_strict_scoring():
     assert s(t({"time_drift"}), {"bias_temperature"}, [t({"bias_temperature", "time_drift"})])
     assert not s(t({"time_drift"}), {"bias_temperature", "saturation"}, [t({"bias_temperature", "time_drift"})])
     assert not s(t({"time_drift"}), {"bias_temperature"}, [t({"bias_temperature", "saturation"})])
-    assert s(t({"warmup_transient", "time_drift"}), {"warmup_transient", "bias_temperature"},
-             [t({"bias_temperature", "time_drift"})])
+    assert s(
+        t({"warmup_transient", "time_drift"}),
+        {"warmup_transient", "bias_temperature"},
+        [t({"bias_temperature", "time_drift"})],
+    )
 
 
 def test_readme_section_is_replaced_not_duplicated(tmp_path):
@@ -77,16 +82,34 @@ def test_readme_section_is_replaced_not_duplicated(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["null 3 / paper-2014-separating", "warmup / paper-2014", "table_wobble / paper-2014",
-                                  "sense_lag / paper-2014 @25 Hz", "sf_asymmetry / paper-2014 / 40 mV/(°/s)",
-                                  "sense_lag / paper-2014", "mount_slip / paper-2014", "hysteresis / paper-2014",
-                                  "flicker / paper-2014", "warmup + aging / paper-2014",
-                                  "hysteresis / paper-2014-separating", "random_walk / paper-2014",
-                                  "output_stage / paper-2014-separating", "mount_slip sf / paper-2014",
-                                  pytest.param("output_stage + pickoff_gap / paper-2014", marks=pytest.mark.xfail(
-                                      strict=True, reason="the knee form's cubic is only the leading term of the plant's tanh "
-                                      "compression; the next (+d⁵) is an expansion like the gap's Ω⁵, so rate_high_order "
-                                      "is supported (ΔBIC −231) but improves the held-out prediction by 1 % (issue 19, open)"))])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "null 3 / paper-2014-separating",
+        "warmup / paper-2014",
+        "table_wobble / paper-2014",
+        "sense_lag / paper-2014 @25 Hz",
+        "sf_asymmetry / paper-2014 / 40 mV/(°/s)",
+        "sense_lag / paper-2014",
+        "mount_slip / paper-2014",
+        "hysteresis / paper-2014",
+        "flicker / paper-2014",
+        "warmup + aging / paper-2014",
+        "hysteresis / paper-2014-separating",
+        "random_walk / paper-2014",
+        "output_stage / paper-2014-separating",
+        "mount_slip sf / paper-2014",
+        pytest.param(
+            "output_stage + pickoff_gap / paper-2014",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="the knee form's cubic is only the leading term of the plant's tanh "
+                "compression; the next (+d⁵) is an expansion like the gap's Ω⁵, so rate_high_order "
+                "is supported (ΔBIC −231) but improves the held-out prediction by 1 % (issue 19, open)",
+            ),
+        ),
+    ],
+)
 def test_diagnosis_is_right_on_plant_cases(name):
     """What the diagnosis gets right today on the plant; the matrix holds the rest of the goal."""
     case = next(c for c in matrix.cases() if c.name == name)

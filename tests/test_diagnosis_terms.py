@@ -6,21 +6,21 @@ from __future__ import annotations
 import io
 import json
 import re
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
 from rich.console import Console
 
-import bench.analysis.pipeline  # noqa: F401  (what the CLI imports when it first runs: at collection, not in a test)
-import bench.analysis.static  # noqa: F401
-import bench.control.guardian  # noqa: F401
+import bench.analysis.pipeline
+import bench.analysis.static
+import bench.control.guardian
 import bench.data.outputs  # noqa: F401
 from bench.cli import main
+from bench.data.recording import Recording, write_csv
 from bench.diagnosis.locate import VARIABLES
 from bench.diagnosis.userterms import add_user_terms, dps_key, fitted_scale_factor
 from bench.physics.model import scale_factor
-from bench.data.recording import Recording, write_csv
 
 D = [[24.0, -0.0144, 2e-05], [-0.002, 1e-06, 0.0], [6e-05, -2e-07, 0.0]]
 
@@ -39,11 +39,26 @@ def _mv_fields_have_dps(res: dict) -> int:
     """Every °/s field beside an mV one equals the mV value / the fitted scale factor; returns how many."""
     k = res["scale_factor"]["mv_per_dps"]
     n = 0
-    rows = [res["baseline"], *res["findings"], *res["located"], *res["unexplained"]["where"],
-            *(f["located"] for f in res["findings"])]
+    rows = [
+        res["baseline"],
+        *res["findings"],
+        *res["located"],
+        *res["unexplained"]["where"],
+        *(f["located"] for f in res["findings"]),
+    ]
     for row in rows:
-        for key in ("size_mv", "se_mv", "rms", "heldout_rms", "residual_rms_sample_mv", "white_noise_mv",
-                    "rms_before", "rms_after", "heldout_rms_before", "heldout_rms_after"):
+        for key in (
+            "size_mv",
+            "se_mv",
+            "rms",
+            "heldout_rms",
+            "residual_rms_sample_mv",
+            "white_noise_mv",
+            "rms_before",
+            "rms_after",
+            "heldout_rms_before",
+            "heldout_rms_after",
+        ):
             if key in row:
                 assert row[dps_key(key)] == pytest.approx(row[key] / k, rel=1e-12), key
                 n += 1
@@ -58,20 +73,42 @@ def _mv_fields_have_dps(res: dict) -> int:
 
 
 def _row(variable: str, worst: str, size: float, se: float = 0.02) -> dict:
-    return {"variable": variable, "description": VARIABLES[variable][1], "worst_bin": worst, "size_mv": size,
-            "se_mv": se, "p_adjusted": 1e-9, "range": [0.0, 1.0], "bins": [{"label": worst, "mean_mv": size}]}
+    return {
+        "variable": variable,
+        "description": VARIABLES[variable][1],
+        "worst_bin": worst,
+        "size_mv": size,
+        "se_mv": se,
+        "p_adjusted": 1e-9,
+        "range": [0.0, 1.0],
+        "bins": [{"label": worst, "mean_mv": size}],
+    }
 
 
 def _result() -> dict:
     """A finished result in the shape `diagnose_recording` returns (no plot data: temperatures 25 °C)."""
     loc = _row("since_power_on", "60…180 s", 0.69)
-    finding = {"effect": "warmup_transient", "where": "", "located": dict(loc, where=""),
-               "params": {"amplitude_mv": {"value": 1.95, "se": 0.03, "unit": "mV"},
-                          "tau_s": {"value": 307.0, "se": 11.0, "unit": "s"}},
-               "rms_before": 0.245, "rms_after": 0.203, "heldout_rms_before": 0.248, "heldout_rms_after": 0.203}
-    json_ = {"mismatch": True, "dut": 1, "baseline": {"d": D, "rms": 0.24, "heldout_rms": 0.25, "white_noise_mv": 2.0},
-             "findings": [finding], "located": [dict(loc, where="")],
-             "unexplained": {"where": [{"variable": "rate", "where": "", "size_mv": 0.3, "p_adjusted": 1e-5}]}}
+    finding = {
+        "effect": "warmup_transient",
+        "where": "",
+        "located": dict(loc, where=""),
+        "params": {
+            "amplitude_mv": {"value": 1.95, "se": 0.03, "unit": "mV"},
+            "tau_s": {"value": 307.0, "se": 11.0, "unit": "s"},
+        },
+        "rms_before": 0.245,
+        "rms_after": 0.203,
+        "heldout_rms_before": 0.248,
+        "heldout_rms_after": 0.203,
+    }
+    json_ = {
+        "mismatch": True,
+        "dut": 1,
+        "baseline": {"d": D, "rms": 0.24, "heldout_rms": 0.25, "white_noise_mv": 2.0},
+        "findings": [finding],
+        "located": [dict(loc, where="")],
+        "unexplained": {"where": [{"variable": "rate", "where": "", "size_mv": 0.3, "p_adjusted": 1e-5}]},
+    }
     return {"json": json_}
 
 
@@ -107,22 +144,33 @@ def test_where_texts_carry_the_unit_of_their_variable():
     rate = _by_edges("temperature_rate", x / 1e4, np.array([-1e9, -0.1, 0.1, 1e9]), "{:g}")
     assert all(lab.endswith(" °C/min") for lab in rate.labels)
     assert all(lab.endswith(" °C") for lab in _quantiles("temperature", np.linspace(-20, 50, 50), 4, "{:.1f}").labels)
-    assert "mV = " in where_text(_row("rate", "+21 °/s", 0.6), 24.0) and "°/s (p" in where_text(_row("rate", "+21 °/s", 0.6), 24.0)
+    assert "mV = " in where_text(_row("rate", "+21 °/s", 0.6), 24.0) and "°/s (p" in where_text(
+        _row("rate", "+21 °/s", 0.6), 24.0
+    )
 
 
 # -- many DUTs ---------------------------------------------------------------------------------
+
 
 def _multi_dut_csv(path, duts=(1, 2, 3)):
     """A small recording of several DUTs (enough for the DUT selection, which runs before any diagnosis)."""
     n = 600
     t = np.arange(n) * 0.1
-    cols = {k: [] for k in ("time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c",
-                            "dut")}
+    cols = {
+        k: []
+        for k in ("time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c", "dut")
+    }
     for d in duts:
         rate = np.where(t < 30, 0.0, 10.0)
-        for k, v in (("time_s", t), ("chamber_setpoint_c", np.full(n, 25.0)), ("chamber_temp_c", np.full(n, 25.0)),
-                     ("rate_cmd_dps", rate), ("gyro_mv", 2500 + 24 * rate), ("gyro_temp_c", np.full(n, 25.0)),
-                     ("dut", np.full(n, float(d)))):
+        for k, v in (
+            ("time_s", t),
+            ("chamber_setpoint_c", np.full(n, 25.0)),
+            ("chamber_temp_c", np.full(n, 25.0)),
+            ("rate_cmd_dps", rate),
+            ("gyro_mv", 2500 + 24 * rate),
+            ("gyro_temp_c", np.full(n, 25.0)),
+            ("dut", np.full(n, float(d))),
+        ):
             cols[k].append(v)
     write_csv(Recording({k: np.concatenate(v) for k, v in cols.items()}, str(path), 10.0), path)
     return path
@@ -144,8 +192,8 @@ def test_dut_is_required_on_a_multi_dut_input(tmp_path, capsys):
 
 
 def test_dut_all_reads_the_recording_once_and_diagnoses_every_dut(tmp_path, monkeypatch, capsys):
-    import bench.diagnosis.diagnose as diagnose
     import bench.data.recording as recording
+    import bench.diagnosis.diagnose as diagnose
 
     csv = _multi_dut_csv(tmp_path / "lot.csv")
     reads = []
@@ -154,8 +202,10 @@ def test_dut_all_reads_the_recording_once_and_diagnoses_every_dut(tmp_path, monk
 
     def fake(rec, model=None, dut=None):  # the diagnosis itself is tested elsewhere: here, what it is given
         assert set(np.unique(rec["dut"])) == {dut}
-        return {"json": {"dut": dut, "rows": len(rec), "summary": {"text": f"summary of {dut}"}},
-                "augmented_sim_config": {}}
+        return {
+            "json": {"dut": dut, "rows": len(rec), "summary": {"text": f"summary of {dut}"}},
+            "augmented_sim_config": {},
+        }
 
     monkeypatch.setattr(diagnose, "diagnose_recording", fake)
     out = tmp_path / "d.json"
@@ -175,7 +225,8 @@ def test_dut_all_reads_the_recording_once_and_diagnoses_every_dut(tmp_path, monk
 
 # -- on a real diagnosis ----------------------------------------------------------------------
 
-@lru_cache(maxsize=None)
+
+@cache
 def _diagnosed() -> dict:
     from bench.diagnosis import diagnose_recording
     from tests.test_diagnosis import PAPER, PLANT_WARMUP, recording

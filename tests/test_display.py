@@ -33,8 +33,12 @@ def utc(monkeypatch):
 
 
 def _display() -> RichDisplay:
-    return RichDisplay("bench run: smoke", virtual=True, console=Console(record=True, width=120, color_system="standard"),
-                       wall_clock=lambda: NOW)
+    return RichDisplay(
+        "bench run: smoke",
+        virtual=True,
+        console=Console(record=True, width=120, color_system="standard"),
+        wall_clock=lambda: NOW,
+    )
 
 
 def _text(d: RichDisplay, p: Progress, styles: bool = False) -> str:
@@ -42,9 +46,23 @@ def _text(d: RichDisplay, p: Progress, styles: bool = False) -> str:
     return d.console.export_text(styles=styles)
 
 
-RUNNING = Progress(step=5, steps=23, step_text="dwell +10 °/s at 25 °C", t_bench=900.0, eta_bench_s=75_400.0,
-                   elapsed_wall_s=9.0, eta_wall_s=754.0, chamber_pv_c=24.9, chamber_sp_c=25.0, table_rate_dps=10.0,
-                   dut_temp_c=26.31, dut_powered=True, dwells_done=2, dwells_total=10, state="running")
+RUNNING = Progress(
+    step=5,
+    steps=23,
+    step_text="dwell +10 °/s at 25 °C",
+    t_bench=900.0,
+    eta_bench_s=75_400.0,
+    elapsed_wall_s=9.0,
+    eta_wall_s=754.0,
+    chamber_pv_c=24.9,
+    chamber_sp_c=25.0,
+    table_rate_dps=10.0,
+    dut_temp_c=26.31,
+    dut_powered=True,
+    dwells_done=2,
+    dwells_total=10,
+    state="running",
+)
 
 
 def test_a_paced_run_shows_when_it_ends_on_the_wall_clock(utc):
@@ -88,7 +106,7 @@ def _trend_rows(text: str) -> tuple[str, str]:
     for line in text.splitlines():
         for key in ("trend chamber", "trend DUT"):
             if key in line:
-                rows[key] = line.split("│")[2][1:1 + TREND_WIDTH]
+                rows[key] = line.split("│")[2][1 : 1 + TREND_WIDTH]
     return rows["trend chamber"], rows["trend DUT"]
 
 
@@ -98,20 +116,29 @@ def test_the_trend_spans_the_whole_run_and_blanks_the_dut_while_unpowered():
     for i in range(hours * 120 + 1):  # a 40-hour run, one update per 30 s: far more than the trend keeps
         t = 30.0 * i
         chamber = -20.0 + 70.0 * t / (hours * 3600)
-        d.observe(replace(RUNNING, t_bench=t, chamber_pv_c=chamber, dut_temp_c=chamber - 0.5,
-                          dut_powered=t >= hours * 3600 / 2))
+        d.observe(
+            replace(
+                RUNNING, t_bench=t, chamber_pv_c=chamber, dut_temp_c=chamber - 0.5, dut_powered=t >= hours * 3600 / 2
+            )
+        )
     assert len(d.trend.points) <= TREND_POINTS and d.trend.points[0][0] == 0.0
     assert d.trend.span_s() >= 0.99 * hours * 3600
     chamber, dut = _trend_rows(_text(d, RUNNING))
     assert chamber[0] == "▁" and chamber[-1] == "█" and list(chamber) == sorted(chamber)  # rising all along
-    assert dut[: TREND_WIDTH // 2 - 1].strip() == "" and dut[TREND_WIDTH // 2 + 1:].strip() != ""
+    assert dut[: TREND_WIDTH // 2 - 1].strip() == "" and dut[TREND_WIDTH // 2 + 1 :].strip() != ""
     assert "-20.0…50.0 °C over 40:00:00" in _text(d, RUNNING)
 
 
 def test_the_final_panel_names_the_event_that_ended_the_run(tmp_path):
     with _display() as d:
-        d.finish(None, "aborted", "DUT 1 temperature sensor stuck", tmp_path / "r", None,
-                 "interlock: DUT 1 temperature sensor stuck at 26.30 °C (255 identical readings)")
+        d.finish(
+            None,
+            "aborted",
+            "DUT 1 temperature sensor stuck",
+            tmp_path / "r",
+            None,
+            "interlock: DUT 1 temperature sensor stuck at 26.30 °C (255 identical readings)",
+        )
     text = d.console.export_text()
     assert "ended by" in text and "interlock: DUT 1 temperature sensor stuck at 26.30" in text
     with _display() as d:
@@ -124,7 +151,9 @@ def test_bench_run_reports_the_interlock_that_aborted_it(tmp_path, capsys):
 
     cfg = tmp_path / "stuck.yaml"
     cfg.write_text("faults:\n  events: [{at: 8 min, kind: stuck_temp_sensor}]\n")
-    code = main(["run", str(SMOKE), "--sim", "--sim-config", str(cfg), "--runs", str(tmp_path), "--name", "s", "--json"])
+    code = main(
+        ["run", str(SMOKE), "--sim", "--sim-config", str(cfg), "--runs", str(tmp_path), "--name", "s", "--json"]
+    )
     assert code == 4
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
     end = next(x for x in lines if x["type"] == "safe_state")

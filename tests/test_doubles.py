@@ -73,8 +73,9 @@ def test_the_ezt570i_message_gap_is_kept_on_the_driver_s_clock(sim):
     no real sleep), and the double rejects a message that comes sooner, as the controller does."""
     double = ChamberDouble(sim.chamber_model, "ezt570i")
     faults = []
-    drv = ChamberDriver("ezt570i", port=double.port, clock=sim.clock, retries=0,
-                        on_fault=lambda k, m: faults.append(m)).open()
+    drv = ChamberDriver(
+        "ezt570i", port=double.port, clock=sim.clock, retries=0, on_fault=lambda k, m: faults.append(m)
+    ).open()
     try:
         t0 = sim.clock.now()
         for _ in range(5):

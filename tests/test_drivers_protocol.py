@@ -83,8 +83,9 @@ def test_chamber_exception_response_is_a_protocol_error_naming_the_register():
 def test_chamber_busy_is_retried_then_succeeds():
     peer = ScriptedTcpPeer([mbap(0, b"\x83\x06"), mbap(0, b"\x03\x02\x00\xfa")])
     faults = []
-    drv = ChamberDriver("watlow_f4", transport="tcp", port=peer.port, timeout_s=1, retries=2,
-                        on_fault=lambda k, m: faults.append(k))
+    drv = ChamberDriver(
+        "watlow_f4", transport="tcp", port=peer.port, timeout_s=1, retries=2, on_fault=lambda k, m: faults.append(k)
+    )
     drv.client.connect()
     drv.decimals = 1
     assert drv.temperature() == pytest.approx(25.0)
@@ -101,7 +102,8 @@ def test_chamber_write_request_bytes_and_readonly_refused_before_sending():
         drv.write("process_value", 10.0)
     assert peer.received == []  # nothing went on the wire
     drv.map.registers["setpoint"] = drv.map.registers["setpoint"].__class__(
-        **{**drv.map.registers["setpoint"].__dict__, "limits": None})
+        **{**drv.map.registers["setpoint"].__dict__, "limits": None}
+    )
     drv.set_setpoint(-20.0)
     assert peer.received[-1][7:] == b"\x06\x01\x2c\xff\x38"  # FC6, address 300, −200 (tenths)
     drv.close()

@@ -25,8 +25,15 @@ from tests.conftest import ROOT, bench_cmd
 SMOKE = ROOT / "procedures" / "smoke.yaml"
 
 
-def run_smoke(tmp_path: Path, name: str, seed: int = 1, before=None, settings: dict | None = None,
-              bench_overrides: dict | None = None, procedure: Path = SMOKE):
+def run_smoke(
+    tmp_path: Path,
+    name: str,
+    seed: int = 1,
+    before=None,
+    settings: dict | None = None,
+    bench_overrides: dict | None = None,
+    procedure: Path = SMOKE,
+):
     """The smoke procedure on the simulated bench, in process; ``settings`` patch the procedure's sections."""
     plan = load_procedure(procedure)
     for section, values in (settings or {}).items():
@@ -68,8 +75,9 @@ def test_smoke_dry_run_end_to_end(tmp_path):
     status, store, state, engine = run_smoke(tmp_path, "a")
     assert status == "completed"
     dwells = store.dwells()
-    assert [(d.temperature_sp_c, d.rate_cmd_dps) for d in dwells] == \
-        [(t, r) for t in (25.0, 30.0) for r in (-30.0, -10.0, 0.0, 10.0, 30.0)]
+    assert [(d.temperature_sp_c, d.rate_cmd_dps) for d in dwells] == [
+        (t, r) for t in (25.0, 30.0) for r in (-30.0, -10.0, 0.0, 10.0, 30.0)
+    ]
     for d in dwells:
         assert d.lost_frames == 0
         assert d.n_samples == d.seq_to - d.seq_from + 1
@@ -124,17 +132,20 @@ def test_abort_mid_dwell_leaves_hardware_safe(tmp_path):
 STABLE_SOAK = {"mode": "stable", "signal": "dut", "min": "1 min", "max": "10 min", "window": "2 min"}
 
 
-@pytest.mark.parametrize("soak, step, offset_s", [
-    (None, 11, 60.0),    # set_temperature: the chamber ramping from 25 to 30 °C
-    (None, 1, 45.0),     # soak (fixed)
-    (STABLE_SOAK, 1, 45.0),  # soak (stability criterion on the DUT signal: the engine collects its stream)
-    (None, 2, None),     # dut_power on
-    (None, 3, 0.5),      # dwell: the table accelerating
-    (None, 3, 12.0),     # dwell: settle and dwell
-    (None, 8, 0.5),      # table_stop: the table decelerating
-    (None, 9, None),     # dut_power off
-    (None, 10, 30.0),    # stand
-])
+@pytest.mark.parametrize(
+    "soak, step, offset_s",
+    [
+        (None, 11, 60.0),  # set_temperature: the chamber ramping from 25 to 30 °C
+        (None, 1, 45.0),  # soak (fixed)
+        (STABLE_SOAK, 1, 45.0),  # soak (stability criterion on the DUT signal: the engine collects its stream)
+        (None, 2, None),  # dut_power on
+        (None, 3, 0.5),  # dwell: the table accelerating
+        (None, 3, 12.0),  # dwell: settle and dwell
+        (None, 8, 0.5),  # table_stop: the table decelerating
+        (None, 9, None),  # dut_power off
+        (None, 10, 30.0),  # stand
+    ],
+)
 @pytest.mark.slow
 def test_an_abort_during_any_step_begins_the_safe_state_within_one_monitor_interval(tmp_path, soak, step, offset_s):
     """Item 1 of issue 20: the wait primitives raise the abort themselves, so no step can wait it out.
@@ -248,8 +259,12 @@ def test_chamber_that_cannot_cool_trips_to_safe_state(tmp_path):
 @pytest.mark.slow
 def test_bench_run_sim_cli_and_export_csv(tmp_path):
     runs = tmp_path / "runs"
-    out = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "s", "--json"],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "s", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["status"] == "completed" and result["dwells"] == 10
@@ -259,7 +274,14 @@ def test_bench_run_sim_cli_and_export_csv(tmp_path):
     from bench.data.recording import read_csv
 
     rec = read_csv(csv)
-    assert list(rec.columns)[:6] == ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"]
+    assert list(rec.columns)[:6] == [
+        "time_s",
+        "chamber_setpoint_c",
+        "chamber_temp_c",
+        "rate_cmd_dps",
+        "gyro_mv",
+        "gyro_temp_c",
+    ]
     t = rec["time_s"]
     gaps = np.flatnonzero(np.diff(t) > 0.15)
     assert len(gaps) == 1  # one DUT power cycle between the two temperatures
@@ -271,8 +293,12 @@ def test_bench_run_sim_cli_and_export_csv(tmp_path):
 def test_hardware_mode_against_bench_sim(tmp_path):
     """smoke.yaml through a bench config, on the wall clock, against `bench sim` in another process."""
     bench_yaml = tmp_path / "bench.yaml"
-    proc = subprocess.Popen(bench_cmd() + ["sim", "--speed", "100", "--write-bench", str(bench_yaml)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        bench_cmd() + ["sim", "--speed", "100", "--write-bench", str(bench_yaml)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()
         info = json.loads(line)
@@ -280,9 +306,25 @@ def test_hardware_mode_against_bench_sim(tmp_path):
         out = subprocess.run(bench_cmd() + ["check", str(bench_yaml)], capture_output=True, text=True, timeout=60)
         assert out.returncode == 0, out.stdout + out.stderr
         assert "watlow_f4" in out.stdout and "SIMDAQ" in out.stdout
-        out = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--bench", str(bench_yaml), "--time-scale", "100",
-                                            "--runs", str(tmp_path / "runs"), "--name", "hw", "--json"],
-                             capture_output=True, text=True, timeout=300)
+        out = subprocess.run(
+            bench_cmd()
+            + [
+                "run",
+                str(SMOKE),
+                "--bench",
+                str(bench_yaml),
+                "--time-scale",
+                "100",
+                "--runs",
+                str(tmp_path / "runs"),
+                "--name",
+                "hw",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert out.returncode == 0, out.stderr
         result = json.loads(out.stdout.strip().splitlines()[-1])
         assert result["status"] == "completed" and result["dwells"] == 10
@@ -298,8 +340,10 @@ def test_hardware_mode_against_bench_sim(tmp_path):
 @pytest.mark.slow
 def test_bench_check_missing_port_fails_clearly(tmp_path):
     bench_yaml = tmp_path / "bench.yaml"
-    bench_yaml.write_text("chamber: {transport: tcp, port: 1}\nrate_table: {port: /dev/does-not-exist}\n"
-                          "daq: {port: /dev/does-not-exist}\n")
+    bench_yaml.write_text(
+        "chamber: {transport: tcp, port: 1}\nrate_table: {port: /dev/does-not-exist}\n"
+        "daq: {port: /dev/does-not-exist}\n"
+    )
     out = subprocess.run(bench_cmd() + ["check", str(bench_yaml)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "/dev/does-not-exist" in out.stderr and "cannot" in out.stderr
@@ -334,8 +378,12 @@ def test_pause_holds_between_steps_then_resumes(tmp_path):
 @pytest.mark.slow
 def test_resume_after_abort_keeps_every_dwell_exactly_once(tmp_path):
     runs = tmp_path / "runs"
-    proc = subprocess.Popen(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "r", "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "r", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     store_file = runs / "r" / "run.sqlite"
     import sqlite3
 
@@ -358,7 +406,9 @@ def test_resume_after_abort_keeps_every_dwell_exactly_once(tmp_path):
     if status == "completed":
         pytest.skip("the run finished before the interrupt arrived")
     assert status == "aborted" and 3 <= len(kept) < 10
-    out = subprocess.run(bench_cmd() + ["resume", str(runs / "r"), "--quiet"], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        bench_cmd() + ["resume", str(runs / "r"), "--quiet"], capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr
     store = RunStore.open(runs / "r")
     dwells = store.dwells()
@@ -492,6 +542,7 @@ def test_daq_command_failures_are_retried_through_comm_loss_and_logged(tmp_path)
 
 def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_internal_error(tmp_path):
     """Item 7: the table's port vanishes mid-dwell (EIO); the run aborts through the comm-loss interlock."""
+
     def arm(engine, sim):
         orig = engine.monitor
 
@@ -503,8 +554,13 @@ def test_an_unplugged_serial_instrument_trips_the_comm_loss_interlock_not_an_int
 
         engine.monitor = monitor
 
-    status, store, state, _ = run_smoke(tmp_path, "u", before=arm, settings={"interlocks": {"comm_loss": 30.0}},
-                                        bench_overrides={"rate_table": {"timeout": "0.1 s"}})
+    status, store, state, _ = run_smoke(
+        tmp_path,
+        "u",
+        before=arm,
+        settings={"interlocks": {"comm_loss": 30.0}},
+        bench_overrides={"rate_table": {"timeout": "0.1 s"}},
+    )
     # the table cannot be read back, so the safe state is not verified: an alarm, over the interlock's abort
     assert status == "unsafe" and store.meta("status_before_alarm") == "aborted"
     message = store.meta("status_message")
@@ -524,8 +580,7 @@ def test_every_step_class_has_one_handler():
     classes = typing.get_args(Step)
     assert set(REGISTRY) == set(classes)
     plan = load_procedure(SMOKE)
-    assert {type(handler_for(s)).__name__ for s in plan.steps} == \
-        {f"{c.__name__}Handler" for c in classes}
+    assert {type(handler_for(s)).__name__ for s in plan.steps} == {f"{c.__name__}Handler" for c in classes}
 
 
 @pytest.mark.slow
@@ -533,23 +588,44 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_i
     """Item 7 end to end: the instruments vanish (kill -9 of `bench sim`); another `bench sim` (other serial
     numbers) is not the run's bench: `bench resume RUN --bench NEW.yaml` refuses it (exit 3: the run is still
     an alarm) and the store keeps the identities the run started on."""
+
     def start_sim(path):
-        p = subprocess.Popen(bench_cmd() + ["sim", "--speed", "100", "--write-bench", str(path)],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        p = subprocess.Popen(
+            bench_cmd() + ["sim", "--speed", "100", "--write-bench", str(path)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         json.loads(p.stdout.readline())
         return p
 
     proc_file = tmp_path / "p.yaml"
-    proc_file.write_text(SMOKE.read_text().replace("return_to_c: 25", "return_to_c: 25\n"
-                                                   "interlocks: {comm_loss: 60 s}"))
+    proc_file.write_text(SMOKE.read_text().replace("return_to_c: 25", "return_to_c: 25\ninterlocks: {comm_loss: 60 s}"))
     a_yaml, b_yaml = tmp_path / "a.yaml", tmp_path / "b.yaml"
     sim_a = start_sim(a_yaml)
     sim_b = None
     runs = tmp_path / "runs"
     try:
-        ctl = subprocess.Popen(bench_cmd() + ["run", str(proc_file), "--bench", str(a_yaml), "--time-scale", "100",
-                                              "--runs", str(runs), "--name", "hw", "--quiet", "--no-guard"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ctl = subprocess.Popen(
+            bench_cmd()
+            + [
+                "run",
+                str(proc_file),
+                "--bench",
+                str(a_yaml),
+                "--time-scale",
+                "100",
+                "--runs",
+                str(runs),
+                "--name",
+                "hw",
+                "--quiet",
+                "--no-guard",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         store_file = runs / "hw" / "run.sqlite"
         deadline = time.monotonic() + 60
         from tests.conftest import store_query
@@ -572,8 +648,13 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_i
         finally:
             store.close()
         sim_b = start_sim(b_yaml)
-        r = subprocess.run(bench_cmd() + ["resume", str(runs / "hw"), "--bench", str(b_yaml), "--time-scale", "100",
-                                          "--quiet", "--no-guard"], capture_output=True, text=True, timeout=300)
+        r = subprocess.run(
+            bench_cmd()
+            + ["resume", str(runs / "hw"), "--bench", str(b_yaml), "--time-scale", "100", "--quiet", "--no-guard"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert r.returncode == 3, r.stderr  # refused, and the run is still an alarm: exit 3 (docs/run-store.md)
         assert "rate_table" in r.stderr and "nothing was sent" in r.stderr and "ALARM:" in r.stderr
         store = RunStore.open(runs / "hw")
@@ -594,12 +675,36 @@ def test_bench_sim_killed_mid_run_aborts_through_comm_loss_and_resume_on_other_i
 @pytest.mark.slow
 def test_the_run_summary_counts_every_fault_lost_frame_and_redo(tmp_path):
     cfg = tmp_path / "sim.yaml"
-    cfg.write_text(yaml.safe_dump({"faults": {"events": [
-        {"at": "460 s", "kind": "lost_frames", "count": 40},
-        {"at": "1 s", "kind": "modbus_exception", "count": 2}]}}))
-    out = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--sim-config", str(cfg), "--runs",
-                                        str(tmp_path / "runs"), "--name", "c", "--json"],
-                         capture_output=True, text=True, timeout=120)
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "faults": {
+                    "events": [
+                        {"at": "460 s", "kind": "lost_frames", "count": 40},
+                        {"at": "1 s", "kind": "modbus_exception", "count": 2},
+                    ]
+                }
+            }
+        )
+    )
+    out = subprocess.run(
+        bench_cmd()
+        + [
+            "run",
+            str(SMOKE),
+            "--sim",
+            "--sim-config",
+            str(cfg),
+            "--runs",
+            str(tmp_path / "runs"),
+            "--name",
+            "c",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout.strip().splitlines()[-1])
     store = RunStore.open(tmp_path / "runs" / "c")
@@ -615,8 +720,12 @@ def test_the_run_summary_counts_every_fault_lost_frame_and_redo(tmp_path):
 @pytest.mark.slow
 def test_resume_with_a_new_bench_config_is_refused_for_a_dry_run(tmp_path):
     runs = tmp_path / "runs"
-    r = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "d", "--quiet"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        bench_cmd() + ["run", str(SMOKE), "--sim", "--runs", str(runs), "--name", "d", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     db = runs / "d" / "run.sqlite"
     import sqlite3
@@ -628,8 +737,12 @@ def test_resume_with_a_new_bench_config_is_refused_for_a_dry_run(tmp_path):
     before = db.read_bytes()
     other = tmp_path / "other.yaml"
     other.write_text("name: x\n")
-    r = subprocess.run(bench_cmd() + ["resume", str(runs / "d"), "--bench", str(other), "--quiet"],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        bench_cmd() + ["resume", str(runs / "d"), "--bench", str(other), "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert "--bench" in r.stderr and "dry run" in r.stderr
     assert db.read_bytes() == before  # refused before anything was written
@@ -698,9 +811,13 @@ def test_a_daq_that_goes_silent_ends_the_run_through_the_safe_state(tmp_path, co
     A short time-out trips the comm-loss interlock; a long one still ends the run once a dwell has
     lost all its frames in every re-measurement. Either way within a bounded bench time, counted.
     """
-    status, store, state, engine = run_smoke(tmp_path, f"s{comm_loss:.0f}", before=_silent_daq(470.0),
-                                             settings={"interlocks": {"comm_loss": comm_loss}},
-                                             bench_overrides={"daq": {"timeout": "0.2 s"}})  # each empty collect waits it
+    status, store, state, engine = run_smoke(
+        tmp_path,
+        f"s{comm_loss:.0f}",
+        before=_silent_daq(470.0),
+        settings={"interlocks": {"comm_loss": comm_loss}},
+        bench_overrides={"daq": {"timeout": "0.2 s"}},
+    )  # each empty collect waits it
     assert status == "aborted", store.meta("status_message")
     message = store.meta("status_message")
     if comm_loss < 100:
@@ -717,10 +834,16 @@ def test_a_daq_that_goes_silent_ends_the_run_through_the_safe_state(tmp_path, co
 def test_resumed_instruments_must_be_the_run_s_own_by_model_and_serial():
     from bench.control.instruments import IdentityMismatch, check_same_instruments
 
-    started = {"chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:5020 decimals=1", "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
-               "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.0,sn=7-1"}
-    moved = {"chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:6020 decimals=1", "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
-             "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.1,sn=7-1"}
+    started = {
+        "chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:5020 decimals=1",
+        "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
+        "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.0,sn=7-1",
+    }
+    moved = {
+        "chamber": "watlow_f4 unit 1 at tcp://127.0.0.1:6020 decimals=1",
+        "daq": "SIMDAQ-2CH,protocol=2,sn=7-2",
+        "rate_table": "SIM-RATE-TABLE 1-axis,fw=1.1,sn=7-1",
+    }
     check_same_instruments(started, moved)  # other ports, newer firmware: the same instruments
     with pytest.raises(IdentityMismatch) as exc:
         check_same_instruments(started, {**moved, "daq": "SIMDAQ-2CH,protocol=2,sn=9-2"})
@@ -732,6 +855,7 @@ def test_the_start_stops_a_stream_power_and_table_left_running_by_a_dead_control
     """A controller killed without its guardian (or a power cut of the PC) leaves the DAQ streaming, the DUT
     powered and the table turning: the engine's start reads them back and brings them to rest before it
     configures anything (a streaming box refuses SET_RATE as busy)."""
+
     def left_running(engine, sim):
         daq, table = engine.inst.daq, engine.inst.table
         daq.set_sample_rate(50)

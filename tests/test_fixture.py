@@ -15,8 +15,10 @@ from bench.core.schema import load_yaml
 from drivers.daq import protocol as P
 from tests.test_bad_inputs import call_cli
 
-BODY = ("temperatures_c: [25]\nsoak: {duration: 1 min}\n"
-        "sweep: {rates_dps: [-20, -10, 0, 10, 20], settle: 2 s, dwell: 10 s}\ntable: {acceleration_dps2: 50}\n")
+BODY = (
+    "temperatures_c: [25]\nsoak: {duration: 1 min}\n"
+    "sweep: {rates_dps: [-20, -10, 0, 10, 20], settle: 2 s, dwell: 10 s}\ntable: {acceleration_dps2: 50}\n"
+)
 
 
 def fixture_procedure(channels_yaml: str) -> str:
@@ -29,6 +31,7 @@ def _slots(n: int, first: int = 1) -> str:
 
 # -- the channel model --------------------------------------------------------------------------
 
+
 def test_sixteen_named_channels_compile_in_channel_order_with_their_serials():
     text = fixture_procedure("".join(f"    - {{channel: {c}, serial: SN-{c:04d}}}\n" for c in range(16, 0, -1)))
     plan = compile_procedure(load_yaml(text, "lot.yaml"))
@@ -38,15 +41,28 @@ def test_sixteen_named_channels_compile_in_channel_order_with_their_serials():
     assert all(s.channels == tuple(range(1, 17)) for s in power)
 
 
-@pytest.mark.parametrize("channels, line, key, allowed", [
-    (_slots(17), r"lot.yaml:3", "dut.channels", "at most 16"),
-    ("    - {channel: 17, serial: A}\n", r"lot.yaml:4", "dut.channels[0].channel", r"\[1, 16\]"),
-    ("    - {channel: 3, serial: A}\n    - {channel: 3, serial: B}\n", r"lot.yaml:5", "dut.channels[1]", "each channel at most once"),
-    ("    - {channel: 1, serial: A}\n    - {channel: 2, serial: A}\n", r"lot.yaml:5", "dut.channels[1].serial", "a different serial"),
-    ("    - {channel: 1, serial: 'A/../../etc'}\n", r"lot.yaml:4", "dut.channels[0].serial", "A–Z a–z 0–9"),
-    ("    - {channel: 1, serial: ''}\n", r"lot.yaml:4", "dut.channels[0].serial", "1–32 characters"),
-    ("    - 0\n", r"lot.yaml:4", "dut.channels[0]", r"\[1, 16\]"),
-])
+@pytest.mark.parametrize(
+    "channels, line, key, allowed",
+    [
+        (_slots(17), r"lot.yaml:3", "dut.channels", "at most 16"),
+        ("    - {channel: 17, serial: A}\n", r"lot.yaml:4", "dut.channels[0].channel", r"\[1, 16\]"),
+        (
+            "    - {channel: 3, serial: A}\n    - {channel: 3, serial: B}\n",
+            r"lot.yaml:5",
+            "dut.channels[1]",
+            "each channel at most once",
+        ),
+        (
+            "    - {channel: 1, serial: A}\n    - {channel: 2, serial: A}\n",
+            r"lot.yaml:5",
+            "dut.channels[1].serial",
+            "a different serial",
+        ),
+        ("    - {channel: 1, serial: 'A/../../etc'}\n", r"lot.yaml:4", "dut.channels[0].serial", "A–Z a–z 0–9"),
+        ("    - {channel: 1, serial: ''}\n", r"lot.yaml:4", "dut.channels[0].serial", "1–32 characters"),
+        ("    - 0\n", r"lot.yaml:4", "dut.channels[0]", r"\[1, 16\]"),
+    ],
+)
 def test_bad_fixture_channels_are_refused_naming_line_key_and_range(channels, line, key, allowed):
     with pytest.raises(InputError) as exc:
         compile_procedure(load_yaml(fixture_procedure(channels), "lot.yaml"))
@@ -55,17 +71,23 @@ def test_bad_fixture_channels_are_refused_naming_line_key_and_range(channels, li
 
 
 def _bench_yaml(daq_extra: str) -> str:
-    return ("chamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\n"
-            "daq:\n  port: 'loop://'\n" + daq_extra)
+    return "chamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\ndaq:\n  port: 'loop://'\n" + daq_extra
 
 
-@pytest.mark.parametrize("daq_extra, line, key, allowed", [
-    ("  channels: 17\n", r"bench.yaml:5", "daq.channels", r"\[1, 16\]"),
-    ("  channels: 4\n  duts:\n    - {channel: 5, serial: X1}\n", r"bench.yaml:7", "daq.duts[0]", "channels 1–4"),
-    ("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X1}\n", r"bench.yaml:8",
-     "daq.duts[1].serial", "a different serial"),
-    ("  channels: 4\n  duts:\n    - {channel: 1, serial: 'x y'}\n", r"bench.yaml:7", "daq.duts[0].serial", "A–Z"),
-])
+@pytest.mark.parametrize(
+    "daq_extra, line, key, allowed",
+    [
+        ("  channels: 17\n", r"bench.yaml:5", "daq.channels", r"\[1, 16\]"),
+        ("  channels: 4\n  duts:\n    - {channel: 5, serial: X1}\n", r"bench.yaml:7", "daq.duts[0]", "channels 1–4"),
+        (
+            "  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X1}\n",
+            r"bench.yaml:8",
+            "daq.duts[1].serial",
+            "a different serial",
+        ),
+        ("  channels: 4\n  duts:\n    - {channel: 1, serial: 'x y'}\n", r"bench.yaml:7", "daq.duts[0].serial", "A–Z"),
+    ],
+)
 def test_bad_bench_fixture_is_refused_naming_line_key_and_range(tmp_path, daq_extra, line, key, allowed):
     from bench.config.benchconfig import load_bench
 
@@ -81,9 +103,13 @@ def test_bench_config_serials_fill_the_procedure_and_a_conflict_or_a_missing_cha
     from bench.config.benchconfig import check_against_bench, load_bench
 
     f = tmp_path / "bench.yaml"
-    f.write_text(_bench_yaml("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X2}\n"))
+    f.write_text(
+        _bench_yaml("  channels: 4\n  duts:\n    - {channel: 1, serial: X1}\n    - {channel: 2, serial: X2}\n")
+    )
     bench = load_bench(f)
-    plan = compile_procedure(load_yaml(fixture_procedure("    - 1\n    - {channel: 2}\n    - {channel: 3, serial: P3}\n"), "lot.yaml"))
+    plan = compile_procedure(
+        load_yaml(fixture_procedure("    - 1\n    - {channel: 2}\n    - {channel: 3, serial: P3}\n"), "lot.yaml")
+    )
     check_against_bench(plan, bench)
     assert [(d.channel, d.serial) for d in plan.duts] == [(1, "X1"), (2, "X2"), (3, "P3")]
     clash = compile_procedure(load_yaml(fixture_procedure("    - {channel: 2, serial: OTHER}\n"), "lot.yaml"))
@@ -95,6 +121,7 @@ def test_bench_config_serials_fill_the_procedure_and_a_conflict_or_a_missing_cha
 
 
 # -- DAQ protocol v2 ----------------------------------------------------------------------------
+
 
 def test_v2_sample_frame_bytes_for_three_channels():
     raw = np.array([[8504, 2000, 1, 2, 16383, 3]], dtype=np.uint16)
@@ -108,8 +135,14 @@ def test_v2_sample_frame_bytes_for_three_channels():
 
 
 def test_parser_hands_out_v1_and_v2_frames_alike_through_garbage_and_corruption():
-    v1 = P.encode_samples(np.array([0]), np.array([10]), np.array([11]), np.array([12]), np.array([13]),
-                          np.array([P.FLAG_CH1_POWER | P.FLAG_CH2_POWER | P.FLAG_CH2_CLIP]))
+    v1 = P.encode_samples(
+        np.array([0]),
+        np.array([10]),
+        np.array([11]),
+        np.array([12]),
+        np.array([13]),
+        np.array([P.FLAG_CH1_POWER | P.FLAG_CH2_POWER | P.FLAG_CH2_CLIP]),
+    )
     parsed = P.StreamParser().feed(v1)[0][0]
     assert parsed["raw"].tolist() == [[10, 11, 12, 13]] and parsed["power"][0] == 3 and parsed["clip"][0] == 2
     seq = np.arange(40)
@@ -123,7 +156,7 @@ def test_parser_hands_out_v1_and_v2_frames_alike_through_garbage_and_corruption(
     assert np.array_equal(rows["raw"], raw[rows["seq"]])
     split, got = P.StreamParser(), []
     for i in range(0, len(stream), 13):  # arbitrary read boundaries
-        got += split.feed(stream[i:i + 13])[0]
+        got += split.feed(stream[i : i + 13])[0]
     assert np.concatenate(got)["seq"].tolist() == rows["seq"].tolist()
 
 
@@ -162,6 +195,7 @@ def test_status_reads_back_each_channel_and_power_beyond_a_smaller_box_is_refuse
 
 # -- the simulated lot --------------------------------------------------------------------------
 
+
 def test_lot_draws_are_reproducible_per_channel_and_spread_as_configured():
     from bench.config.simconfig import LotOutlier, LotSpread
     from bench.physics.model import GyroParams
@@ -190,8 +224,9 @@ def test_a_dut_records_the_same_whichever_dut_channels_3_to_16_are_powered_besid
 
     cfg = load_sim_config(None)
     alone = synthesize(compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 3\n"), "a.yaml")), cfg).for_dut(3)
-    among = synthesize(compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 3\n    - 9\n    - 16\n"), "b.yaml")),
-                       cfg).for_dut(3)
+    among = synthesize(
+        compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 3\n    - 9\n    - 16\n"), "b.yaml")), cfg
+    ).for_dut(3)
     assert len(alone) > 500 and np.array_equal(alone["gyro_mv"], among["gyro_mv"])
     first = synthesize(compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 3\n"), "c.yaml")), cfg).for_dut(1)
     assert not np.allclose(first["gyro_mv"], alone["gyro_mv"])  # each DUT its own parameters and noise
@@ -201,21 +236,29 @@ def test_a_dut_records_the_same_whichever_dut_channels_3_to_16_are_powered_besid
 
 # -- a lot through run, store, export and fit ---------------------------------------------------
 
+
 @pytest.mark.slow
 def test_a_lot_run_records_every_dut_with_its_serial_through_store_export_and_fit(tmp_path, capsys):
     from bench.data.store import RunStore
 
     proc, sim = tmp_path / "lot.yaml", tmp_path / "sim.yaml"
-    proc.write_text(fixture_procedure("    - {channel: 7, serial: SN-0007}\n    - {channel: 1, serial: SN-0001}\n    - 2\n"))
+    proc.write_text(
+        fixture_procedure("    - {channel: 7, serial: SN-0007}\n    - {channel: 1, serial: SN-0001}\n    - 2\n")
+    )
     sim.write_text("lot: {outlier: {channel: 7, scale_factor: 1.05}}\n")
-    rc, err = call_cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
-                    "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot", "--quiet"],
+        capsys,
+    )
     assert rc == 0, err
     run = tmp_path / "lot"
     store = RunStore.open(run, readonly=True)
     try:
-        assert store.meta("duts") == [{"channel": 1, "serial": "SN-0001"}, {"channel": 2, "serial": None},
-                                      {"channel": 7, "serial": "SN-0007"}]
+        assert store.meta("duts") == [
+            {"channel": 1, "serial": "SN-0001"},
+            {"channel": 2, "serial": None},
+            {"channel": 7, "serial": "SN-0007"},
+        ]
         rec = store.dwells()[0]
         seq, raw, status = store.samples(rec.step)
         assert raw.shape == (len(seq), 6)  # three DUTs × (rate, temperature): nothing stored for the 13 others
@@ -262,13 +305,23 @@ def test_docs_lot_sim_config_example_loads_with_its_outlier(tmp_path):
 
 # -- the lot summary ----------------------------------------------------------------------------
 
+
 def _summary(i: int, d00: float, d00_se: float = 0.01, d22: float = 0.0, d22_se: float = 1.0, verdict: str = "PASS"):
     from reports.lot import DutSummary
 
-    return DutSummary(i, f"SN-{i:02d}", f"SN-{i:02d}", f"SN-{i:02d}/report.html", verdict, "combined",
-                      {"d00": {"value": d00, "std_error": d00_se, "unit": "mV/(°/s)"},
-                       "d22": {"value": d22, "std_error": d22_se, "unit": "mV/(°/s)³/°C²"}},
-                      {"bias_mv": {"value": 1.0 + 0.1 * i, "units": "mV", "outcome": verdict}})
+    return DutSummary(
+        i,
+        f"SN-{i:02d}",
+        f"SN-{i:02d}",
+        f"SN-{i:02d}/report.html",
+        verdict,
+        "combined",
+        {
+            "d00": {"value": d00, "std_error": d00_se, "unit": "mV/(°/s)"},
+            "d22": {"value": d22, "std_error": d22_se, "unit": "mV/(°/s)³/°C²"},
+        },
+        {"bias_mv": {"value": 1.0 + 0.1 * i, "units": "mV", "outcome": verdict}},
+    )
 
 
 def test_outliers_are_the_duts_far_outside_the_lot_and_a_normal_lot_is_rarely_flagged():
@@ -277,8 +330,9 @@ def test_outliers_are_the_duts_far_outside_the_lot_and_a_normal_lot_is_rarely_fl
     rng = np.random.default_rng(3)
     false_alarms, trials = 0, 150
     for _ in range(trials):  # lots of 16 normal DUTs, two coefficients each: any flag is a false alarm
-        lot = [_summary(i + 1, 24.0 * (1 + 0.003 * rng.standard_normal()), d22=rng.standard_normal())
-               for i in range(16)]
+        lot = [
+            _summary(i + 1, 24.0 * (1 + 0.003 * rng.standard_normal()), d22=rng.standard_normal()) for i in range(16)
+        ]
         false_alarms += any(outliers(lot).values())
     assert false_alarms / trials < 2 * LOT_ALPHA
     for _ in range(30):  # one DUT 5 % off a lot spread of 0.3 %: always found, and only it
@@ -313,9 +367,11 @@ def test_lot_report_lists_duts_in_channel_order_with_verdicts_distributions_and_
     assert (tmp_path / "figures" / "lot_coefficients.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-LOT_PROCEDURE = ("procedure: lot\ndut:\n  channels:\n" + _slots(8) + "temperatures_c: [0, 25, 50]\nsoak: {duration: 1 min}\n"
-                 "sweep: {rates_dps: [-30, -20, -10, 0, 10, 20, 30], settle: 2 s, dwell: 8 s}\n"
-                 "table: {acceleration_dps2: 50}\n")
+LOT_PROCEDURE = (
+    "procedure: lot\ndut:\n  channels:\n" + _slots(8) + "temperatures_c: [0, 25, 50]\nsoak: {duration: 1 min}\n"
+    "sweep: {rates_dps: [-30, -20, -10, 0, 10, 20, 30], settle: 2 s, dwell: 8 s}\n"
+    "table: {acceleration_dps2: 50}\n"
+)
 
 
 @pytest.mark.slow
@@ -323,8 +379,10 @@ def test_bench_report_of_a_lot_writes_each_dut_and_the_summary_deterministically
     proc, sim = tmp_path / "lot.yaml", tmp_path / "sim.yaml"
     proc.write_text(LOT_PROCEDURE)
     sim.write_text("lot: {outlier: {channel: 4, scale_factor: 1.05}}\n")
-    rc, err = call_cli(["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot",
-                    "--quiet"], capsys)
+    rc, err = call_cli(
+        ["run", str(proc), "--sim", "--sim-config", str(sim), "--runs", str(tmp_path), "--name", "lot", "--quiet"],
+        capsys,
+    )
     assert rc == 0, err
     out = tmp_path / "rep"
     rc, err = call_cli(["report", str(tmp_path / "lot"), "-o", str(out)], capsys)
@@ -374,6 +432,8 @@ def test_a_lot_report_with_diagnose_diagnoses_every_dut_in_its_own_folder(tmp_pa
         diag = json.loads((out / f"SN-{c:04d}" / "diagnosis.json").read_text())
         assert diag["dut"] == c  # each DUT's own recording, not the first one's
         assert "Mismatch diagnosis" in (out / f"SN-{c:04d}" / "report.html").read_text()
-    rc, err = call_cli(["diagnose", str(tmp_path / "lot"), "--dut", "SN-0003", "--json", str(tmp_path / "d3.json")], capsys)
+    rc, err = call_cli(
+        ["diagnose", str(tmp_path / "lot"), "--dut", "SN-0003", "--json", str(tmp_path / "d3.json")], capsys
+    )
     assert rc == 0, err
     assert json.loads((tmp_path / "d3.json").read_text())["dut"] == 3

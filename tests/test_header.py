@@ -76,22 +76,47 @@ def test_the_header_model_is_the_fitted_model(recording):
 def test_the_header_compiles_and_inverts_the_model_in_double_and_float(tmp_path, recording):
     from reports.header import firmware_model
 
-    out = _run("fit", str(recording), "--header", str(tmp_path / "scale_factor.h"), "--serial", "G100-0042 */ x",
-               "--coefficients", str(tmp_path / "sf.json"))
+    out = _run(
+        "fit",
+        str(recording),
+        "--header",
+        str(tmp_path / "scale_factor.h"),
+        "--serial",
+        "G100-0042 */ x",
+        "--coefficients",
+        str(tmp_path / "sf.json"),
+    )
     assert out.returncode == 0, out.stderr
     header = (tmp_path / "scale_factor.h").read_text(encoding="ascii")
-    for needed in ("static const double GYRO_SF_D[3][3]", "static const float GYRO_SF_D_F[3][3]", "GYRO_SF_T_MIN_C",
-                   "GYRO_SF_RATE_MAX_DPS", "GYRO_SF_CAL_DATE", "GYRO_SF_DUT_SERIAL", "Model form: V = B0"):
+    for needed in (
+        "static const double GYRO_SF_D[3][3]",
+        "static const float GYRO_SF_D_F[3][3]",
+        "GYRO_SF_T_MIN_C",
+        "GYRO_SF_RATE_MAX_DPS",
+        "GYRO_SF_CAL_DATE",
+        "GYRO_SF_DUT_SERIAL",
+        "Model form: V = B0",
+    ):
         assert needed in header
     (tmp_path / "main.c").write_text(DRIVER)
     exe = tmp_path / "inv"
-    cc = subprocess.run([CC, "-Wall", "-Werror", "-std=c99", "-o", str(exe), str(tmp_path / "main.c"), "-lm"],
-                        capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    cc = subprocess.run(
+        [CC, "-Wall", "-Werror", "-std=c99", "-o", str(exe), str(tmp_path / "main.c"), "-lm"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert cc.returncode == 0, cc.stderr
     # a second unit that includes the header and uses nothing of it: still no warning (static inline, no unused data)
     (tmp_path / "other.c").write_text('#include "scale_factor.h"\nint other(void);\nint other(void) { return 0; }\n')
-    cc = subprocess.run([CC, "-Wall", "-Werror", "-std=c99", "-c", "-o", str(tmp_path / "other.o"), str(tmp_path / "other.c")],
-                        capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    cc = subprocess.run(
+        [CC, "-Wall", "-Werror", "-std=c99", "-c", "-o", str(tmp_path / "other.o"), str(tmp_path / "other.c")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert cc.returncode == 0, cc.stderr
 
     m = firmware_model(analyse(recording))
@@ -149,8 +174,11 @@ def test_a_serial_that_contradicts_the_run_is_refused_and_the_recorded_one_is_re
     from tests.conftest import ROOT
 
     proc = tmp_path / "sn.yaml"
-    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text()
-                    .replace("channels: [1]", "channels: [{channel: 1, serial: SN-0042}]"))
+    proc.write_text(
+        (ROOT / "procedures" / "smoke.yaml")
+        .read_text()
+        .replace("channels: [1]", "channels: [{channel: 1, serial: SN-0042}]")
+    )
     assert _run("run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "r", "--quiet").returncode == 0
     out = _run("fit", str(tmp_path / "r"), "--serial", "SN-9999", "--json", str(tmp_path / "fit.json"))
     assert out.returncode == 2 and "--serial" in out.stderr and "SN-0042" in out.stderr, out.stderr

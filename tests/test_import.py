@@ -96,8 +96,19 @@ def test_the_psim_import_through_a_fixed_pairing_matches_the_automatic_one(psim,
     first = re.search(r"filled row (\d+)\+i", err.replace("\n", " ")).group(1)
     mapping = tmp_path / "fixed.yaml"
     mapping.write_text(MAPPING.read_text().replace("first_row: auto", f"first_row: {first}"))
-    rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(fixed),
-                    "--log", str(psim.parent / "ETUColdTest3_7_20.csv")], capsys)
+    rc, err = call_cli(
+        [
+            "import",
+            str(psim),
+            "--map",
+            str(mapping),
+            "-o",
+            str(fixed),
+            "--log",
+            str(psim.parent / "ETUColdTest3_7_20.csv"),
+        ],
+        capsys,
+    )
     assert rc == 0 and "first_row given in the mapping" in err, err
     assert auto.read_bytes() == fixed.read_bytes()
 
@@ -108,28 +119,43 @@ def test_the_psim_import_through_a_fixed_pairing_matches_the_automatic_one(psim,
 
 BAD = [
     # (edit of the psim mapping, what the error must say)
-    (('column: "gyrox rad/s"', 'column: "gyrox rad/S"'), [r"psim-bad.yaml:\d+", "columns.gyro", "no such column",
-                                                           "did you mean 'gyrox rad/s'"]),
+    (
+        ('column: "gyrox rad/s"', 'column: "gyrox rad/S"'),
+        [r"psim-bad.yaml:\d+", "columns.gyro", "no such column", "did you mean 'gyrox rad/s'"],
+    ),
     (("unit: rad/s", "unit: rad/sec"), [r"psim-bad.yaml:\d+", "columns.gyro.unit", "rad/s | °/s"]),
-    (("{log: \"F4 (F)\", unit: °F}\n  chamber_setpoint", "{log: \"F4 (F)\", unit: K}\n  chamber_setpoint"),
-     [r"TVCtest3_7_20.csv.gz:2\b", "chamber_temp_c", "columns.chamber_temp", "[-100, 300]"]),
+    (
+        ('{log: "F4 (F)", unit: °F}\n  chamber_setpoint', '{log: "F4 (F)", unit: K}\n  chamber_setpoint'),
+        [r"TVCtest3_7_20.csv.gz:2\b", "chamber_temp_c", "columns.chamber_temp", "[-100, 300]"],
+    ),
     (("first_row: auto", "first_row: 20"), ["log.pairing.first_row", "does not cover"]),
-    (("mv_per_dps: 1 ", "mv_per_dps: 1\n    zero: 8192\n    scale_unit: mV "), ["columns.gyro.scale_unit", "only with unit: counts"]),
-    (("valid: {min: -0.08}", "valid: {min: 5, max: -5}"), [r"psim-bad.yaml:\d+", "columns.gyro.valid",
-                                                                        "min below max"]),
-    (("valid: {min: -0.08}", "valid: {min: 5, max: 10}"), [r"psim-bad.yaml:\d+", "columns.gyro.valid",
-                                                                        "drops every row"]),
+    (
+        ("mv_per_dps: 1 ", "mv_per_dps: 1\n    zero: 8192\n    scale_unit: mV "),
+        ["columns.gyro.scale_unit", "only with unit: counts"],
+    ),
+    (
+        ("valid: {min: -0.08}", "valid: {min: 5, max: -5}"),
+        [r"psim-bad.yaml:\d+", "columns.gyro.valid", "min below max"],
+    ),
+    (
+        ("valid: {min: -0.08}", "valid: {min: 5, max: 10}"),
+        [r"psim-bad.yaml:\d+", "columns.gyro.valid", "drops every row"],
+    ),
     (("scale: 0.5 ", "scale: 0 "), [r"psim-bad.yaml:\d+", "columns.gyro.scale", "non-zero"]),
     (("gap_s: 60", "gap_s: 60\n    offset_s: 5"), ["log.pairing.offset_s", "not used with by: bursts"]),
     (("settle_s: 0", "setle_s: 0"), ["unknown key", "did you mean 'settle_s'"]),
-    (('evidence: {column: temp, log: "C1 (C)"}', 'evidence: {column: temp, log: "C9 (C)"}'), ["C9 (C)", "no such column"]),
+    (
+        ('evidence: {column: temp, log: "C1 (C)"}', 'evidence: {column: temp, log: "C9 (C)"}'),
+        ["C9 (C)", "no such column"],
+    ),
 ]
 
 
 @pytest.mark.parametrize("edit, expected", BAD, ids=[e[1][1] for e in BAD])
 @pytest.mark.slow
-def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_nothing(edit, expected, psim, tmp_path,
-                                                                                  capsys):
+def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_nothing(
+    edit, expected, psim, tmp_path, capsys
+):
     text = MAPPING.read_text()
     assert edit[0] in text
     mapping = tmp_path / "psim-bad.yaml"
@@ -146,7 +172,9 @@ def test_a_mapping_that_does_not_fit_is_refused_naming_the_place_and_writes_noth
 
 def test_import_never_writes_onto_its_input(psim, capsys):
     before = _digest(psim.parent)
-    rc, err = call_cli(["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(psim), "--overwrite"], capsys)
+    rc, err = call_cli(
+        ["import", str(psim), "--map", str(psim.parent / MAPPING.name), "-o", str(psim), "--overwrite"], capsys
+    )
     assert rc == 2 and "input" in err, err
     assert _digest(psim.parent) == before
 
@@ -160,10 +188,15 @@ def test_counts_with_a_scale_fahrenheit_a_time_of_day_and_a_log_joined_by_time(t
     """A LabVIEW-style file: ADC counts, °F, HH:MM:SS; chamber readings from a log joined by nearest time."""
     from bench.data.recording import read_csv
 
-    src = _write(tmp_path / "lv.csv", "Time;ADC;TempF;Rate\n" + "".join(
-        f"10:00:{s:02d};{8192 + 10 * s};{77 + s * 0.1:.1f};{5 if s >= 30 else 0}\n" for s in range(60)))
+    src = _write(
+        tmp_path / "lv.csv",
+        "Time;ADC;TempF;Rate\n"
+        + "".join(f"10:00:{s:02d};{8192 + 10 * s};{77 + s * 0.1:.1f};{5 if s >= 30 else 0}\n" for s in range(60)),
+    )
     _write(tmp_path / "chamber.csv", "t,chamber_F\n09:59:50,68\n10:00:20,70\n10:00:50,72\n")
-    mapping = _write(tmp_path / "lv.yaml", """
+    mapping = _write(
+        tmp_path / "lv.yaml",
+        """
 delimiter: ";"
 time: {column: Time, format: clock}
 columns:
@@ -178,7 +211,8 @@ log:
   file: chamber.csv
   time: {column: t, format: clock}
   pairing: {by: time, offset_s: 10}
-""")
+""",
+    )
     out = tmp_path / "rec.csv"
     rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(out)], capsys)
     assert rc == 0, err
@@ -195,7 +229,9 @@ log:
 
 def test_a_cell_that_is_not_a_number_is_refused_with_its_line_and_column(tmp_path, capsys):
     src = _write(tmp_path / "s.csv", "t,w,temp\n0,0.1,25\n1,oops,25\n")
-    mapping = _write(tmp_path / "m.yaml", """
+    mapping = _write(
+        tmp_path / "m.yaml",
+        """
 time: {column: t, format: s}
 columns:
   gyro: {column: w, unit: °/s}
@@ -203,7 +239,8 @@ columns:
   chamber_temp: {column: temp, unit: °C}
   chamber_setpoint: {column: temp, unit: °C}
   rate: {constant: 0, unit: °/s}
-""")
+""",
+    )
     rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:3:2" in err and "'oops'" in err and "columns.gyro" in err, err
     assert not (tmp_path / "o.csv").exists()
@@ -211,7 +248,9 @@ columns:
 
 def test_time_going_backwards_is_refused_with_its_line(tmp_path, capsys):
     src = _write(tmp_path / "s.csv", "t,w\n2024-01-01T00:00:01,0.1\n2024-01-01T00:00:00,0.1\n")
-    mapping = _write(tmp_path / "m.yaml", """
+    mapping = _write(
+        tmp_path / "m.yaml",
+        """
 time: {column: t, format: iso}
 columns:
   gyro: {column: w, unit: °/s}
@@ -219,7 +258,8 @@ columns:
   chamber_temp: {constant: 25, unit: °C}
   chamber_setpoint: {constant: 25, unit: °C}
   rate: {constant: 0, unit: °/s}
-""")
+""",
+    )
     rc, err = call_cli(["import", str(src), "--map", str(mapping), "-o", str(tmp_path / "o.csv")], capsys)
     assert rc == 2 and "s.csv:3" in err and "time going backwards" in err, err
 
@@ -239,6 +279,7 @@ def test_the_docs_example_runs(tmp_path, capsys, monkeypatch):
 # ---------------------------------------------------------------------------------------------
 # what fit, report and diagnose do with a static recording
 # ---------------------------------------------------------------------------------------------
+
 
 @pytest.fixture
 def psim_rec(psim, tmp_path, capsys) -> Path:
@@ -283,8 +324,15 @@ def test_fit_of_a_static_recording_reports_bias_against_temperature_and_noise_an
     assert arw == pytest.approx(result["noise"]["std_mv_median"] / np.sqrt(50), rel=0.3)
 
 
-@pytest.mark.parametrize("command", [["fit", "--header", "{d}/sf.h"], ["fit", "--coefficients", "{d}/c.json"],
-                                     ["report", "-o", "{d}/report"], ["diagnose", "--report", "{d}/diag"]])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["fit", "--header", "{d}/sf.h"],
+        ["fit", "--coefficients", "{d}/c.json"],
+        ["report", "-o", "{d}/report"],
+        ["diagnose", "--report", "{d}/diag"],
+    ],
+)
 @pytest.mark.slow
 def test_outputs_that_need_a_scale_factor_are_refused_for_a_static_recording(command, psim_rec, tmp_path, capsys):
     d = tmp_path / "outs"
@@ -323,10 +371,11 @@ def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path
 
     mapping = tmp_path / "xyz.yaml"
     text = MAPPING.read_text()
-    gyro = text[text.index("  gyro:\n"):text.index("  rate:")]
+    gyro = text[text.index("  gyro:\n") : text.index("  rate:")]
     axes = "  gyro:\n" + "".join(
         f'    - {{column: "gyro{a} rad/s", unit: rad/s, scale: 0.5{", valid: {min: -0.08}" if a == "x" else ""}}}\n'
-        for a in "xyz")
+        for a in "xyz"
+    )
     mapping.write_text(text.replace(gyro, axes))
     out = tmp_path / "xyz.csv"
     rc, err = call_cli(["import", str(psim), "--map", str(mapping), "-o", str(out)], capsys)
@@ -335,8 +384,9 @@ def test_an_imu_maps_each_axis_to_a_dut_channel_and_fit_takes_one(psim, tmp_path
     assert rec.duts() == [1, 2, 3]
     rows = list(csv.reader(io.StringIO(gzip.decompress(psim.read_bytes()).decode())))[1:]
     for dut, col in ((2, 5), (3, 6)):  # y and z keep every row; x loses its spikes
-        np.testing.assert_allclose(rec.for_dut(dut)["gyro_mv"], [float(r[col]) * 0.5 * 180 / math.pi for r in rows],
-                                   atol=6e-5)
+        np.testing.assert_allclose(
+            rec.for_dut(dut)["gyro_mv"], [float(r[col]) * 0.5 * 180 / math.pi for r in rows], atol=6e-5
+        )
     assert len(rec.for_dut(1)) == len(rows) - 3
     rc, out_text = call_cli(["fit", str(out)], capsys)
     assert rc == 2 and "--dut" in out_text  # three DUTs: say which

@@ -27,12 +27,15 @@ columns:
   chamber_setpoint: {column: temp, unit: °C}
   rate: {constant: 0, unit: °/s}
 """
-LOG_MAP = MAP.replace("chamber_temp: {column: temp, unit: °C}", "chamber_temp: {log: c, unit: °C}") + """
+LOG_MAP = (
+    MAP.replace("chamber_temp: {column: temp, unit: °C}", "chamber_temp: {log: c, unit: °C}")
+    + """
 log:
   file: FILE
   time: {column: t, format: s}
   pairing: {by: time, offset_s: 0}
 """
+)
 
 
 def _recording(path: Path, rows: int = 5, cell: str | None = None) -> Path:
@@ -72,15 +75,20 @@ def _commands(bad: Path, tmp: Path) -> list[tuple[list[str], Path | None]]:
     src, _log = _source(tmp)
     (tmp / "m.yaml").write_text(MAP)
     (tmp / "ml.yaml").write_text(LOG_MAP.replace("FILE", "log.csv"))
-    return [(["fit", str(bad), "--json", str(tmp / "f.json")], tmp / "f.json"),
-            (["report", str(bad), "-o", str(tmp / "rep")], tmp / "rep"),
-            (["import", str(bad), "--map", str(tmp / "m.yaml"), "-o", str(tmp / "i.csv")], tmp / "i.csv"),
-            (["import", str(src), "--map", str(tmp / "ml.yaml"), "--log", str(bad), "-o", str(tmp / "j.csv")],
-             tmp / "j.csv"),
-            (["plan", str(bad)], None)]
+    return [
+        (["fit", str(bad), "--json", str(tmp / "f.json")], tmp / "f.json"),
+        (["report", str(bad), "-o", str(tmp / "rep")], tmp / "rep"),
+        (["import", str(bad), "--map", str(tmp / "m.yaml"), "-o", str(tmp / "i.csv")], tmp / "i.csv"),
+        (
+            ["import", str(src), "--map", str(tmp / "ml.yaml"), "--log", str(bad), "-o", str(tmp / "j.csv")],
+            tmp / "j.csv",
+        ),
+        (["plan", str(bad)], None),
+    ]
 
 
 # --- item 4: only regular files are read, and never more than the limit ------------------------------
+
 
 def test_a_device_is_refused_by_every_reader_before_it_is_read(tmp_path, capsys):
     """/dev/null stands in for /dev/zero: a device, but one that ends if a reader does read it."""
@@ -133,6 +141,7 @@ def test_no_reader_holds_more_than_its_limit(tmp_path, monkeypatch):
 
 # --- item 10: one plain-decimal rule, byte-order marks, line and column of a bad byte ---------------------
 
+
 @pytest.mark.parametrize("cell", ["2_5.00", "0.0_5", "\u0662\u0665", "0x19", "1_000"])
 def test_a_cell_that_is_not_a_plain_decimal_is_refused_by_every_reader(cell, tmp_path, capsys):
     from bench.data.recording import read_csv
@@ -142,8 +151,9 @@ def test_a_cell_that_is_not_a_plain_decimal_is_refused_by_every_reader(cell, tmp
     assert "r.csv:3:5" in str(e.value) and "plain decimal" in str(e.value)
 
     table = tmp_path / "sum.csv"
-    table.write_text(f"temperature_c,direction,scale_factor\n-20,forward,24.1\n0,forward,{cell}\n20,forward,24.2\n",
-                     encoding="utf-8")
+    table.write_text(
+        f"temperature_c,direction,scale_factor\n-20,forward,24.1\n0,forward,{cell}\n20,forward,24.2\n", encoding="utf-8"
+    )
     rc, err = call_cli(["fit", str(table), "--json", str(tmp_path / "f.json")], capsys)
     assert rc == 2 and "sum.csv:3:3" in err and "plain decimal" in err, err
     assert not (tmp_path / "f.json").exists()
@@ -159,8 +169,10 @@ def test_a_cell_that_is_not_a_plain_decimal_is_refused_by_every_reader(cell, tmp
 def test_the_procedure_reader_holds_yaml_numbers_to_the_same_rule(tmp_path):
     from bench.config.procedure import load_procedure
 
-    base = ("procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
-            "sweep: {rates_dps: [0, RATE], settle: 1 s, dwell: 1 s}\n")
+    base = (
+        "procedure: p\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [0, RATE], settle: 1 s, dwell: 1 s}\n"
+    )
     for bad in ("1_0", "0x10", "010"):
         (tmp_path / "p.yaml").write_text(base.replace("RATE", bad))
         with pytest.raises(InputError, match="plain decimal"):
@@ -177,7 +189,9 @@ def test_a_byte_order_mark_is_accepted_by_every_reader(tmp_path, capsys):
     rec.write_bytes(b"\xef\xbb\xbf" + _recording(tmp_path / "plain.csv").read_bytes())
     assert len(read_csv(rec)) == 5
     table = tmp_path / "sum.csv"
-    table.write_bytes(b"\xef\xbb\xbftemperature_c,direction,scale_factor\n-20,forward,24.1\n0,forward,24\n20,forward,24.2\n")
+    table.write_bytes(
+        b"\xef\xbb\xbftemperature_c,direction,scale_factor\n-20,forward,24.1\n0,forward,24\n20,forward,24.2\n"
+    )
     rc, out = call_cli(["fit", str(table)], capsys)
     assert (rc == 0 and "k(T)" in out) or "forward" in out, out
 
@@ -218,6 +232,7 @@ def test_a_summary_header_that_matches_none_lists_the_summary_headers(tmp_path, 
 
 # --- item 11: the import's log, and its line numbers -----------------------------------------------------
 
+
 @pytest.mark.parametrize("name", ["/etc/passwd", "../outside.csv", "link.csv"])
 def test_a_mapping_may_not_name_a_log_outside_its_folder(name, tmp_path, capsys):
     folder = tmp_path / "maps"
@@ -245,12 +260,16 @@ def test_a_log_inside_the_mapping_folder_or_given_on_the_command_line_is_read(tm
     rc, err = call_cli(["import", str(src), "--map", str(folder / "m.yaml"), "-o", str(tmp_path / "a.csv")], capsys)
     assert rc == 0, err
     (folder / "far.yaml").write_text(LOG_MAP.replace("FILE", "../../elsewhere.csv"))
-    rc, err = call_cli(["import", str(src), "--map", str(folder / "far.yaml"), "--log", str(log), "-o", str(tmp_path / "b.csv")],
-                   capsys)
+    rc, err = call_cli(
+        ["import", str(src), "--map", str(folder / "far.yaml"), "--log", str(log), "-o", str(tmp_path / "b.csv")],
+        capsys,
+    )
     assert rc == 0, err  # --log names the file: it may be anywhere
     assert (read_csv(tmp_path / "a.csv").columns["chamber_temp_c"] == 24).all()
     (folder / "beside.yaml").write_text(LOG_MAP.replace("FILE", "log.csv"))  # log.csv is beside SRC, not the mapping
-    rc, err = call_cli(["import", str(src), "--map", str(folder / "beside.yaml"), "-o", str(tmp_path / "c.csv")], capsys)
+    rc, err = call_cli(
+        ["import", str(src), "--map", str(folder / "beside.yaml"), "-o", str(tmp_path / "c.csv")], capsys
+    )
     flat = " ".join(err.split())
     assert rc == 2 and "log.file" in flat and f"give --log {log}" in flat, err
 

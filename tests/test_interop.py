@@ -29,16 +29,28 @@ def _need(tool: str):
 def test_mbpoll_reads_and_writes_simulated_chamber(sim):
     _need("mbpoll")
     port = str(sim.chamber.port)
-    out = subprocess.run(["mbpoll", "-m", "tcp", "-p", port, "-a", "1", "-0", "-r", "100", "-c", "1", "-1", "127.0.0.1"],
-                         capture_output=True, text=True, timeout=20)
+    out = subprocess.run(
+        ["mbpoll", "-m", "tcp", "-p", port, "-a", "1", "-0", "-r", "100", "-c", "1", "-1", "127.0.0.1"],
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert out.returncode == 0, out.stderr
     assert "[100]: \t230" in out.stdout or "[100]:\t230" in out.stdout.replace(" ", "")  # 23.0 °C, 1 decimal
-    out = subprocess.run(["mbpoll", "-m", "tcp", "-p", port, "-a", "1", "-0", "-r", "300", "-1", "127.0.0.1", "--", "350"],
-                         capture_output=True, text=True, timeout=20)
+    out = subprocess.run(
+        ["mbpoll", "-m", "tcp", "-p", port, "-a", "1", "-0", "-r", "300", "-1", "127.0.0.1", "--", "350"],
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert out.returncode == 0, out.stderr
     assert sim.plant.setpoint_c == pytest.approx(35.0)
-    out = subprocess.run(["mbpoll", "-m", "tcp", "-p", port, "-a", "1", "-0", "-r", "100", "-1", "127.0.0.1", "--", "5"],
-                         capture_output=True, text=True, timeout=20)
+    out = subprocess.run(
+        ["mbpoll", "-m", "tcp", "-p", port, "-a", "1", "-0", "-r", "100", "-1", "127.0.0.1", "--", "5"],
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert out.returncode != 0 or "Illegal data address" in out.stdout + out.stderr
 
 
@@ -47,8 +59,11 @@ def test_minimalmodbus_over_socat_pty_pair(sim):
     minimalmodbus = pytest.importorskip("minimalmodbus")
     d = Path(tempfile.mkdtemp())
     a, b = d / "server", d / "client"
-    proc = subprocess.Popen(["socat", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        ["socat", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         for _ in range(100):
             if a.exists() and b.exists():
@@ -82,8 +97,19 @@ def test_driver_reads_a_pymodbustcp_server_with_an_f4_image():
     server.start()
     try:
         db = server.data_bank
-        image = {100: (-405) & 0xFFFF, 101: 0, 103: 0, 107: 0, 200: 0, 300: (-400) & 0xFFFF, 319: 0,
-                 602: (-700) & 0xFFFF, 603: 1800, 606: 1, 901: 1}
+        image = {
+            100: (-405) & 0xFFFF,
+            101: 0,
+            103: 0,
+            107: 0,
+            200: 0,
+            300: (-400) & 0xFFFF,
+            319: 0,
+            602: (-700) & 0xFFFF,
+            603: 1800,
+            606: 1,
+            901: 1,
+        }
         for addr, word in image.items():
             db.set_holding_registers(addr, [word])
         drv = ChamberDriver("watlow_f4", port=port, timeout_s=2).open()

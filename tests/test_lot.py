@@ -46,10 +46,31 @@ def runs(tmp_path_factory) -> list[Path]:
     out = []
     for seed in (1, 2):
         proc = d / f"tiny{seed}.yaml"
-        proc.write_text(TINY if seed == 1 else TINY.replace(
-            "channels: [1, 2]", "channels: [{channel: 1, serial: REF-7}, {channel: 2, serial: SN-0002}]") + SPEC)
-        assert main(["run", str(proc), "--sim", "--runs", str(d / "runs"), "--name", f"r{seed}", "--seed", str(seed),
-                     "--quiet"]) == 0
+        proc.write_text(
+            TINY
+            if seed == 1
+            else TINY.replace(
+                "channels: [1, 2]", "channels: [{channel: 1, serial: REF-7}, {channel: 2, serial: SN-0002}]"
+            )
+            + SPEC
+        )
+        assert (
+            main(
+                [
+                    "run",
+                    str(proc),
+                    "--sim",
+                    "--runs",
+                    str(d / "runs"),
+                    "--name",
+                    f"r{seed}",
+                    "--seed",
+                    str(seed),
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
         out.append(d / "runs" / f"r{seed}")
     return out
 
@@ -74,8 +95,11 @@ def exit_code(args: list[str]) -> int:
 
 
 def tree_digest(path: Path) -> dict[str, str]:
-    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(path.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(path.rglob("*"))
+        if p.is_file()
+    }
 
 
 def db_content(db: Path) -> tuple:
@@ -83,13 +107,16 @@ def db_content(db: Path) -> tuple:
 
     con = duckdb.connect(str(db), read_only=True)
     try:
-        return (con.execute("SELECT * FROM dut_runs ORDER BY run_id, dut").fetchall(),
-                con.execute("SELECT * FROM analyses ORDER BY run_id, dut, kind, analysis_version").fetchall())
+        return (
+            con.execute("SELECT * FROM dut_runs ORDER BY run_id, dut").fetchall(),
+            con.execute("SELECT * FROM analyses ORDER BY run_id, dut, kind, analysis_version").fetchall(),
+        )
     finally:
         con.close()
 
 
 # --- SPC: limits and rules on hand-made series --------------------------------------------------------
+
 
 def test_imr_limits_by_hand():
     # x = 1, 3, 2, 4: moving ranges 2, 1, 2, MR̄ = 5/3, x̄ = 2.5
@@ -175,6 +202,7 @@ def test_a_quiet_series_violates_nothing_and_a_shift_is_caught():
 
 # --- bench export --parquet ----------------------------------------------------------------------------
 
+
 @pytest.mark.slow
 def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
     import pyarrow.parquet as pq
@@ -190,8 +218,14 @@ def test_export_parquet_has_the_csv_columns_and_values(runs, tmp_path):
     assert pq.read_schema(pq_file).names == header
     a, b = read_csv(csv), read_parquet(pq_file)
     assert len(a) == len(b) > 0
-    tol = {"time_s": 5e-4, "chamber_setpoint_c": 5e-3, "chamber_temp_c": 5e-4, "rate_cmd_dps": 5e-5, "gyro_mv": 5e-5,
-           "gyro_temp_c": 5e-5}  # the CSV's rounding
+    tol = {
+        "time_s": 5e-4,
+        "chamber_setpoint_c": 5e-3,
+        "chamber_temp_c": 5e-4,
+        "rate_cmd_dps": 5e-5,
+        "gyro_mv": 5e-5,
+        "gyro_temp_c": 5e-5,
+    }  # the CSV's rounding
     for name in header:
         np.testing.assert_allclose(b[name], a[name], rtol=0, atol=tol.get(name, 0.0), err_msg=name)
     assert b.sample_rate_hz == pytest.approx(10.0)
@@ -207,6 +241,7 @@ def test_export_needs_an_output_and_refuses_one_path_twice(runs, tmp_path, capsy
 
 
 # --- bench lot add ---------------------------------------------------------------------------------------
+
 
 def test_lot_add_one_row_per_dut_and_run_with_the_fit_of_bench_fit(runs, tmp_path):
     from bench.lot.db import LotDB
@@ -225,9 +260,15 @@ def test_lot_add_one_row_per_dut_and_run_with_the_fit_of_bench_fit(runs, tmp_pat
     fit_json = tmp_path / "fit.json"
     assert main(["fit", str(runs[1]), "--dut", "2", "--json", str(fit_json)]) == 0
     fit = json.loads(fit_json.read_text())
-    stored = {(c["model"], c["name"]): c for c in next(r for r in rows if r["run_name"] == "r2" and r["dut"] == 2)["coefficients"]}
-    models = {"combined": fit["combined"]["fit"], **{f"k_of_t.{d}": v["fit"] for d, v in fit["k_of_t"].items()},
-              **({"k_of_omega": fit["k_of_omega"]["fit"]} if "k_of_omega" in fit else {})}
+    stored = {
+        (c["model"], c["name"]): c
+        for c in next(r for r in rows if r["run_name"] == "r2" and r["dut"] == 2)["coefficients"]
+    }
+    models = {
+        "combined": fit["combined"]["fit"],
+        **{f"k_of_t.{d}": v["fit"] for d, v in fit["k_of_t"].items()},
+        **({"k_of_omega": fit["k_of_omega"]["fit"]} if "k_of_omega" in fit else {}),
+    }
     expected = {(m, c["name"]): c for m, f in models.items() for c in f["coefficients"]}
     assert set(stored) == set(expected) and len(expected) >= 12 + 3
     for key, c in expected.items():
@@ -240,9 +281,10 @@ def test_lot_add_one_row_per_dut_and_run_with_the_fit_of_bench_fit(runs, tmp_pat
     judged = next(r for r in rows if r["run_name"] == "r2" and r["dut"] == 2)
     acceptance = fit["acceptance"]
     assert judged["verdict"] == acceptance["verdict"] and judged["verdict"] in ("PASS", "FAIL", "NOT MEASURED")
-    assert [(m["name"], m["value"], m["low"], m["high"], m["unit"], m["outcome"]) for m in judged["results"]] == \
-        [(m["name"], m["value"], m["limits"]["min"], m["limits"]["max"], m["units"], m["outcome"])
-         for m in acceptance["measurements"]]
+    assert [(m["name"], m["value"], m["low"], m["high"], m["unit"], m["outcome"]) for m in judged["results"]] == [
+        (m["name"], m["value"], m["limits"]["min"], m["limits"]["max"], m["units"], m["outcome"])
+        for m in acceptance["measurements"]
+    ]
     assert {m["outcome"] for m in judged["results"] if m["name"] == "bias_mv"} == {"PASS"}
     assert {m["outcome"] for m in judged["results"] if m["name"] == "sf_asymmetry_ppm"} == {"FAIL"}  # 1 ppm: no DUT
     assert judged["verdict"] == "FAIL"
@@ -266,7 +308,7 @@ def test_lot_add_refuses_bad_inputs_and_writes_nothing(runs, tmp_path, capsys):
     damaged = tmp_path / "damaged"
     shutil.copytree(runs[0], damaged)
     raw = bytearray((damaged / "run.sqlite").read_bytes())
-    raw[len(raw) // 2: len(raw) // 2 + 4096] = b"\x5a" * 4096
+    raw[len(raw) // 2 : len(raw) // 2 + 4096] = b"\x5a" * 4096
     (damaged / "run.sqlite").write_bytes(bytes(raw))
     damaged_digest = tree_digest(damaged)
     folder = tmp_path / "folder"
@@ -311,14 +353,22 @@ def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
     from bench.lot.report import lot_summary
 
     db = tmp_path / "lot.duckdb"
-    assert main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-7", "--serial", "2=SN-0001", "--lot", "A"]) == 0
+    assert (
+        main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-7", "--serial", "2=SN-0001", "--lot", "A"]) == 0
+    )
     assert main(["lot", "add", str(db), str(runs[1]), "--lot", "B"]) == 0  # the run's own serials
     before = db_content(db)
     assert sorted((r[1], r[2]) for r in before[0]) == [(1, "REF-7"), (1, "REF-7"), (2, "SN-0001"), (2, "SN-0002")]
     assert main(["lot", "add", str(db), str(runs[1]), "--serial", "2=SN-0009"]) == 2  # contradicts the run's serial
     assert "SN-0002" in capsys.readouterr().err
-    for bad in (["--serial", "3=X"], ["--serial", "1=has space"], ["--serial", "1=A", "--serial", "1=B"],
-                ["--serial", "nonsense"], ["--serial", "17=X"], ["--serial", "1=X", "--serial", "2=X"]):
+    for bad in (
+        ["--serial", "3=X"],
+        ["--serial", "1=has space"],
+        ["--serial", "1=A", "--serial", "1=B"],
+        ["--serial", "nonsense"],
+        ["--serial", "17=X"],
+        ["--serial", "1=X", "--serial", "2=X"],
+    ):
         assert exit_code(["lot", "add", str(db), str(runs[0]), *bad]) == 2, bad
         assert "--serial" in capsys.readouterr().err
     assert main(["lot", "add", str(db), *map(str, runs[:2]), "--serial", "1=X"]) == 2  # which run's DUT?
@@ -332,8 +382,9 @@ def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
     trend = summary["reference_trend"][0]
     assert trend["serial"] == "REF-7" and trend["calibrations"] == 2
     d00 = next(c for c in trend["coefficients"] if c["coefficient"] == "combined.d00")
-    expected = [next(c["value"] for c in r["coefficients"] if c["name"] == "d00")
-                for r in rows if r["serial"] == "REF-7"]
+    expected = [
+        next(c["value"] for c in r["coefficients"] if c["name"] == "d00") for r in rows if r["serial"] == "REF-7"
+    ]
     assert [p["value"] for p in d00["points"]] == expected  # in time order
     assert d00["ucl"] == pytest.approx(np.mean(expected) + 2.66 * np.mean(np.abs(np.diff(expected))))
     lots = {y["lot"]: y for y in summary["yield_per_lot"]}
@@ -357,6 +408,7 @@ def test_bench_config_reference_dut_is_validated(tmp_path):
 
 
 # --- bench lot reanalyse ---------------------------------------------------------------------------------
+
 
 @pytest.mark.slow  # worker processes start (about 4 s)
 def test_reanalyse_on_local_workers_records_the_analysis_version(runs, tmp_path, capsys):
@@ -384,12 +436,15 @@ def test_reanalyse_on_local_workers_records_the_analysis_version(runs, tmp_path,
     assert {r["fit_version"] for r in rows.values()} == {version}
     # the unreadable store keeps the result it gave (a store error is recorded only where there is none)
     assert rows[("r1", 1)]["fit_outcome"] == "ok" and rows[("r2", 1)]["fit_outcome"] == "ok"
-    assert rows[("r2", 1)]["diagnosis_outcome"] == "store_error" and "no such file" in rows[("r2", 1)]["diagnosis_error"]
+    assert (
+        rows[("r2", 1)]["diagnosis_outcome"] == "store_error" and "no such file" in rows[("r2", 1)]["diagnosis_error"]
+    )
     assert rows[("r1", 1)]["diagnosis_outcome"] == "ok"
     # the same coefficients as the fit made when the run was added
     old = {(r[0], r[1]): r for r in before[1]}
-    assert [c["value"] for c in rows[("r1", 1)]["coefficients"]] == \
-        [c["value"] for c in old[(rows[("r1", 1)]["run_id"], 1)][8]]
+    assert [c["value"] for c in rows[("r1", 1)]["coefficients"]] == [
+        c["value"] for c in old[(rows[("r1", 1)]["run_id"], 1)][8]
+    ]
 
 
 @pytest.mark.slow  # a Dask LocalCluster of two worker processes starts (about 5-10 s)
@@ -406,11 +461,19 @@ def test_reanalyse_on_a_dask_cluster(runs, tmp_path, capsys):
     assert main(["lot", "add", str(db), *map(str, runs)]) == 0
     with LotDB.open(db, readonly=True) as lot:
         added = {(r["run_id"], r["dut"]): r["coefficients"] for r in lot.lot_rows()}
-    with LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None,
-                      memory_limit="1GiB", silence_logs=logging.ERROR) as cluster:
+    with LocalCluster(
+        n_workers=2,
+        processes=True,
+        threads_per_worker=1,
+        dashboard_address=None,
+        memory_limit="1GiB",
+        silence_logs=logging.ERROR,
+    ) as cluster:
         capsys.readouterr()
-        assert main(["lot", "reanalyse", str(db), "--dask", cluster.scheduler_address, "--fit", "--diagnose",
-                     "--force"]) == 0
+        assert (
+            main(["lot", "reanalyse", str(db), "--dask", cluster.scheduler_address, "--fit", "--diagnose", "--force"])
+            == 0
+        )
         assert "Dask" in capsys.readouterr().err
     with LotDB.open(db, readonly=True) as lot:
         rows = lot.lot_rows()
@@ -435,12 +498,39 @@ def synthetic_lot(db: Path, d00: list[float], lots: list[str], verdicts: list[st
     with LotDB.open(db, create=True) as lot, lot.transaction():
         for i, (v, name) in enumerate(zip(d00, lots, strict=True)):
             run_id = f"run{i:03d}"
-            lot.put_dut_run(DutRun(run_id, 1, f"SN{i:03d}", name, run_id, "lab-2", None, "paper-2014", "0" * 64, "hardware",
-                                   "completed", t0 + timedelta(hours=i), t0 + timedelta(hours=i, minutes=40),
-                                   f"/runs/{run_id}", "f" * 32, "0.1.0"))
-            lot.put_analysis(Analysis(run_id, 1, AnalysisKind.FIT, "test", t0, "f" * 32, Outcome.OK,
-                                      coefficients=[Coefficient("combined", "d00", v, 0.01, "mV/(°/s)")],
-                                      verdict=verdicts[i] if verdicts else None))
+            lot.put_dut_run(
+                DutRun(
+                    run_id,
+                    1,
+                    f"SN{i:03d}",
+                    name,
+                    run_id,
+                    "lab-2",
+                    None,
+                    "paper-2014",
+                    "0" * 64,
+                    "hardware",
+                    "completed",
+                    t0 + timedelta(hours=i),
+                    t0 + timedelta(hours=i, minutes=40),
+                    f"/runs/{run_id}",
+                    "f" * 32,
+                    "0.1.0",
+                )
+            )
+            lot.put_analysis(
+                Analysis(
+                    run_id,
+                    1,
+                    AnalysisKind.FIT,
+                    "test",
+                    t0,
+                    "f" * 32,
+                    Outcome.OK,
+                    coefficients=[Coefficient("combined", "d00", v, 0.01, "mV/(°/s)")],
+                    verdict=verdicts[i] if verdicts else None,
+                )
+            )
 
 
 def test_lot_report_flags_a_hand_made_shift(tmp_path):
@@ -472,7 +562,9 @@ def test_lot_report_flags_a_hand_made_shift(tmp_path):
     assert violations == {2: [20]}
     assert [w["serial"] for v in chart["violations"] if v["rule"] == 2 for w in v["where"]] == ["SN020"]
     spread = summary["spread_per_lot"]["combined.d00"]
-    assert spread["A"]["std"] == pytest.approx(np.std(a, ddof=1)) and spread["B"]["std"] == pytest.approx(np.std(b, ddof=1))
+    assert spread["A"]["std"] == pytest.approx(np.std(a, ddof=1)) and spread["B"]["std"] == pytest.approx(
+        np.std(b, ddof=1)
+    )
     assert spread["B"]["std"] < spread["A"]["std"]
 
 
@@ -482,8 +574,10 @@ def test_lot_report_writes_html_and_json_and_only_reads_the_database(runs, tmp_p
     assert main(["lot", "add", str(db), str(runs[0]), "--serial", "1=REF-7", "--serial", "2=SN-1", "--lot", "A"]) == 0
     assert main(["lot", "add", str(db), str(runs[1]), "--lot", "B"]) == 0
     bench_yaml = tmp_path / "bench.yaml"
-    bench_yaml.write_text("reference_dut: REF-7\nchamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\n"
-                          "daq: {port: 'loop://'}\n")
+    bench_yaml.write_text(
+        "reference_dut: REF-7\nchamber: {transport: tcp, port: 502}\nrate_table: {port: 'loop://'}\n"
+        "daq: {port: 'loop://'}\n"
+    )
     before = db.read_bytes()
     out = tmp_path / "report"
     assert main(["lot", "report", str(db), "-o", str(out), "--bench", str(bench_yaml)]) == 0
@@ -530,9 +624,17 @@ def test_a_second_writer_is_refused_naming_the_database(runs, tmp_path, capsys):
     import subprocess
     import sys
 
-    holder = subprocess.Popen([sys.executable, "-c", "import duckdb, sys; c = duckdb.connect(sys.argv[1]); "
-                               "print('open', flush=True); sys.stdin.read()", str(db)],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import duckdb, sys; c = duckdb.connect(sys.argv[1]); print('open', flush=True); sys.stdin.read()",
+            str(db),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "open"
         assert main(["lot", "add", str(db), str(runs[1])]) == 2
@@ -553,7 +655,9 @@ def test_the_reference_dut_named_by_a_runs_bench_config(runs, tmp_path):
     shutil.copytree(runs[1], hw)  # REF-7 on channel 1
     con = sqlite3.connect(hw / "run.sqlite")
     bench = json.loads(con.execute("SELECT value FROM meta WHERE key = 'bench_config'").fetchone()[0])
-    con.execute("UPDATE meta SET value = ? WHERE key = 'bench_config'", (json.dumps({**bench, "reference_dut": "REF-7"}),))
+    con.execute(
+        "UPDATE meta SET value = ? WHERE key = 'bench_config'", (json.dumps({**bench, "reference_dut": "REF-7"}),)
+    )
     con.commit()
     con.close()
     db = tmp_path / "lot.duckdb"
@@ -683,7 +787,9 @@ def test_a_run_still_running_is_refused_and_nothing_is_written(runs, tmp_path, c
 
 
 @pytest.mark.parametrize("address", ["notaurl", "tcp://", "http://sched:8786", "sched:8786"])
-def test_reanalyse_refuses_a_dask_option_that_is_no_scheduler_address_even_with_nothing_to_do(tmp_path, capsys, address):
+def test_reanalyse_refuses_a_dask_option_that_is_no_scheduler_address_even_with_nothing_to_do(
+    tmp_path, capsys, address
+):
     from bench.lot.db import LotDB
 
     db = tmp_path / "lot.duckdb"

@@ -20,8 +20,16 @@ pytestmark = pytest.mark.skipif(shutil.which("make") is None, reason="make is no
 def tree(tmp_path):
     """Makefile, pyproject, a source, the procedure, an installed venv, a run store and a report, oldest first."""
     shutil.copy(ROOT / "Makefile", tmp_path / "Makefile")
-    files = ["pyproject.toml", "bench/engine.py", "reports/render.py", "procedures/paper-2014.yaml", ".venv/bin/python",
-             ".venv/.installed", "runs/demo-paper-2014/run.sqlite", "reports/out/paper-2014/report.html"]
+    files = [
+        "pyproject.toml",
+        "bench/engine.py",
+        "reports/render.py",
+        "procedures/paper-2014.yaml",
+        ".venv/bin/python",
+        ".venv/.installed",
+        "runs/demo-paper-2014/run.sqlite",
+        "reports/out/paper-2014/report.html",
+    ]
     for i, name in enumerate(files):
         p = tmp_path / name
         p.parent.mkdir(parents=True, exist_ok=True)

@@ -215,8 +215,13 @@ def test_bench_run_with_time_scale_records_the_unpaced_run_store(tmp_path):
     runs = tmp_path / "runs"
     results = {}
     for name, extra in (("unpaced", []), ("x3000", ["--time-scale", "3000"])):
-        out = subprocess.run(bench_cmd() + ["run", str(proc), "--sim", "--seed", "7", "--runs", str(runs), "--name", name,
-                                            "--json", *extra], capture_output=True, text=True, timeout=120)
+        out = subprocess.run(
+            bench_cmd()
+            + ["run", str(proc), "--sim", "--seed", "7", "--runs", str(runs), "--name", name, "--json", *extra],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert out.returncode == 0, out.stderr
         results[name] = json.loads(out.stdout.strip().splitlines()[-1])
     assert results["x3000"]["bench_time_s"] == results["unpaced"]["bench_time_s"]

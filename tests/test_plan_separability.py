@@ -16,9 +16,14 @@ PAPER = ROOT / "procedures" / "paper-2014.yaml"
 SEPARATING = ROOT / "procedures" / "paper-2014-separating.yaml"
 
 
-@pytest.mark.parametrize("args, option", [(["--noise-mv", "3"], "--noise-mv"),
-                                          (["--separability", "--noise-mv", "-1"], "--noise-mv"),
-                                          (["--separability", "--noise-mv", "x"], "--noise-mv")])
+@pytest.mark.parametrize(
+    "args, option",
+    [
+        (["--noise-mv", "3"], "--noise-mv"),
+        (["--separability", "--noise-mv", "-1"], "--noise-mv"),
+        (["--separability", "--noise-mv", "x"], "--noise-mv"),
+    ],
+)
 def test_bad_options_exit_2_naming_the_option(args, option, capsys):
     try:
         rc, err = call_cli(["plan", str(PAPER), *args], capsys)
@@ -41,7 +46,8 @@ def test_the_docs_table_is_the_commands_output(results):
 
     assert [r["procedure"] for r in results] == ["paper-2014", "paper-2014-separating"]
     assert docs_block(ROOT / "docs" / "effects.md") == render_docs(results), (
-        "docs/effects.md is stale: python -m bench.diagnosis.separability --write-docs")
+        "docs/effects.md is stale: python -m bench.diagnosis.separability --write-docs"
+    )
 
 
 @pytest.mark.slow
@@ -67,6 +73,7 @@ def test_the_command_prints_the_table_and_json(capsys):
 
 
 # -- the detection amplitude against the diagnosis ------------------------------------------------------
+
 
 def _diagnosed_with(factor: float) -> tuple[set[str], float]:
     from bench.config.procedure import load_procedure

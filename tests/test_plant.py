@@ -22,9 +22,21 @@ from bench.physics.plant import PARTS, truth_of
 from drivers.daq.sim import dut_model_from_config
 
 ADC = AdcSpec()
-EFFECT_NAMES = {"bias_temperature", "warmup_transient", "thermal_lag", "temperature_rate_bias", "sf_asymmetry",
-                "saturation", "bias_instability", "time_drift", "thermal_hysteresis", "rate_high_order",
-                "temperature_high_order", "table_periodic", "step_change"}
+EFFECT_NAMES = {
+    "bias_temperature",
+    "warmup_transient",
+    "thermal_lag",
+    "temperature_rate_bias",
+    "sf_asymmetry",
+    "saturation",
+    "bias_instability",
+    "time_drift",
+    "thermal_hysteresis",
+    "rate_high_order",
+    "temperature_high_order",
+    "table_periodic",
+    "step_change",
+}
 
 
 class World:
@@ -34,8 +46,9 @@ class World:
         gyro = {"noise_mv": noise_mv, "plant": plant}
         if d is not None:
             gyro["d"] = d
-        self.cfg = sim_config_from_dict({"seed": seed, "gyro": gyro, "table": {"rate_noise_dps": 0.0},
-                                         "daq": {"temp_noise_c": 0.0}})
+        self.cfg = sim_config_from_dict(
+            {"seed": seed, "gyro": gyro, "table": {"rate_noise_dps": 0.0}, "daq": {"temp_noise_c": 0.0}}
+        )
         self.thermal = ThermalPlant(self.cfg.thermal)
         self.table = TableDynamics(self.cfg.table)
         self.model = dut_model_from_config(self.cfg, self.thermal, self.table, np.random.default_rng(seed))
@@ -52,7 +65,7 @@ class World:
         times = self.t + np.arange(int(seconds * rate_hz)) / rate_hz
         mv, temp = [], []
         for start in range(0, len(times), 20000):
-            raw, _power, _clip = self.model.sample(times[start:start + 20000], 1.0 / rate_hz)
+            raw, _power, _clip = self.model.sample(times[start : start + 20000], 1.0 / rate_hz)
             mv.append(ADC.to_mv(raw[:, 0]))
             temp.append(self.model.sensor.to_c(ADC.to_mv(raw[:, 1])))
         self.t = float(times[-1]) + 1.0 / rate_hz
@@ -111,11 +124,17 @@ def test_config_errors_name_the_key_and_the_range(tmp_path):
 @pytest.mark.slow
 def test_each_part_alone_changes_the_recording(part):
     """Same seed, same schedule: only the part differs, and the recording differs."""
-    params = {"flicker": {"sigma_mv": 1.0}, "random_walk": {"mv_per_sqrt_h": 20.0},
-              "output_stage": {"knee_mv": 300.0, "soft_limit_mv": 900.0},
-              "mount_slip": {"at_h": 1.0, "bias_mv": 5.0}, "bias_arrhenius": {"amplitude_mv": 2.0},
-        "hysteresis": {"bias_mv": 2.0}, "aging": {"bias_mv": 2.0, "tau_s": 600.0}, "sf_asymmetry": {"asymmetry": 0.01},
-        "table_wobble": {"once_mv": 2.0}}
+    params = {
+        "flicker": {"sigma_mv": 1.0},
+        "random_walk": {"mv_per_sqrt_h": 20.0},
+        "output_stage": {"knee_mv": 300.0, "soft_limit_mv": 900.0},
+        "mount_slip": {"at_h": 1.0, "bias_mv": 5.0},
+        "bias_arrhenius": {"amplitude_mv": 2.0},
+        "hysteresis": {"bias_mv": 2.0},
+        "aging": {"bias_mv": 2.0, "tau_s": 600.0},
+        "sf_asymmetry": {"asymmetry": 0.01},
+        "table_wobble": {"once_mv": 2.0},
+    }
     out = []
     for plant in ({"enabled": True}, {part: params.get(part, PARTS[part].defaults())}):
         w = _powered(plant, seed=4)  # powered at 10 min: the warm-up is recorded
@@ -143,8 +162,10 @@ def test_sense_element_lags_the_sensor_after_a_temperature_step():
     assert (die - sense).max() > 2.0  # the sense element is minutes behind while the die heats
     # the recording shows k(Ω, T_sense)·Ω, where the tied DUT shows k(Ω, T_die)·Ω
     die_tied = tied.model.channels[0].plant.network.at(t)[:, 1]
-    expected = (scale_factor(PAPER_LIKE_D, np.full(len(t), 40.0), sense)
-                - scale_factor(PAPER_LIKE_D, np.full(len(t), 40.0), die_tied)) * 40.0
+    expected = (
+        scale_factor(PAPER_LIKE_D, np.full(len(t), 40.0), sense)
+        - scale_factor(PAPER_LIKE_D, np.full(len(t), 40.0), die_tied)
+    ) * 40.0
     late = slice(3000, 3000 + 9000)  # after the table has settled
 
     def blocks(x):
@@ -167,8 +188,10 @@ def test_self_heating_enters_at_power_on():
 
 
 def test_warmup_needs_two_exponentials():
-    w = _powered({"warmup": {"electrical_mv": 6.0, "electrical_tau_s": 40.0, "drive_mv": 4.0, "drive_tau_s": 600.0}},
-                 noise_mv=0.5)
+    w = _powered(
+        {"warmup": {"electrical_mv": 6.0, "electrical_tau_s": 40.0, "drive_mv": 4.0, "drive_tau_s": 600.0}},
+        noise_mv=0.5,
+    )
     w.wait(3 * 3600)  # the die settles: the transient is the warm-up's alone
     w.model.set_power(w.t, False, False)
     w.wait(3 * 3600)
@@ -350,12 +373,16 @@ def test_asymmetry_and_arrhenius_bias():
         w.spin(r)
     kp = (w_pos.record(60)[1].mean() - 2500) / 30.0
     kn = (w_neg.record(60)[1].mean() - 2500) / -30.0
-    paper = (scale_factor(PAPER_LIKE_D, np.array([30.0]), np.array([26.5]))
-             - scale_factor(PAPER_LIKE_D, np.array([-30.0]), np.array([26.5])))[0] / 24.0
+    paper = (
+        scale_factor(PAPER_LIKE_D, np.array([30.0]), np.array([26.5]))
+        - scale_factor(PAPER_LIKE_D, np.array([-30.0]), np.array([26.5]))
+    )[0] / 24.0
     assert (kp - kn) / kp - paper == pytest.approx(0.01 * math.tanh(15.0), rel=0.05)
     bias = {}
     for temp in (-20.0, 25.0, 50.0):
-        w = _powered({"bias_arrhenius": {"amplitude_mv": 2.0, "activation_ev": 0.3}, "network": {"self_heating_c": 0.0}})
+        w = _powered(
+            {"bias_arrhenius": {"amplitude_mv": 2.0, "activation_ev": 0.3}, "network": {"self_heating_c": 0.0}}
+        )
         w.thermal.setpoint_c = temp
         w.wait(5 * 3600)
         bias[temp] = w.record(60)[1].mean() - 2500
@@ -373,11 +400,28 @@ def test_dry_run_through_the_drivers_equals_synthesis(tmp_path):
     from bench.sim.synth import synthesize
 
     sim = tmp_path / "plant.yaml"
-    sim.write_text("seed: 5\ngyro:\n  plant:\n    warmup: {electrical_mv: 30.0, electrical_tau_s: 60, drive_mv: 0}\n"
-                   "    sense_lag: {tau_s: 300}\n    output_stage: {knee_mv: 500, soft_limit_mv: 900}\n")
+    sim.write_text(
+        "seed: 5\ngyro:\n  plant:\n    warmup: {electrical_mv: 30.0, electrical_tau_s: 60, drive_mv: 0}\n"
+        "    sense_lag: {tau_s: 300}\n    output_stage: {knee_mv: 500, soft_limit_mv: 900}\n"
+    )
     runs = tmp_path / "runs"
-    out = subprocess.run(bench_cmd() + ["run", str(ROOT / "procedures/smoke.yaml"), "--sim", "--sim-config", str(sim),
-                                        "--runs", str(runs), "--name", "p", "--json"], capture_output=True, text=True)
+    out = subprocess.run(
+        bench_cmd()
+        + [
+            "run",
+            str(ROOT / "procedures/smoke.yaml"),
+            "--sim",
+            "--sim-config",
+            str(sim),
+            "--runs",
+            str(runs),
+            "--name",
+            "p",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr
     csv = tmp_path / "rec.csv"
     out = subprocess.run(bench_cmd() + ["export", str(runs / "p"), "--csv", str(csv)], capture_output=True, text=True)
@@ -403,7 +447,7 @@ def test_docs_describe_every_part_and_their_example_validates(tmp_path):
     import re
 
     text = (ROOT / "docs" / "effects.md").read_text()
-    section = text[text.index("## The high-fidelity plant"):]
+    section = text[text.index("## The high-fidelity plant") :]
     for part in PARTS.values():
         assert f"`{part.name}`" in section
         for p in part.params:
@@ -442,5 +486,6 @@ def test_thermal_network_does_not_depend_on_how_often_it_is_polled():
             w.t = min(w.t + chunk, end)
             w.thermal.advance_to(w.t)
     times = np.linspace(700.0, coarse.t - 10, 500)
-    np.testing.assert_allclose(coarse.model.channels[0].plant.network.at(times),
-                               fine.model.channels[0].plant.network.at(times), atol=1e-9)
+    np.testing.assert_allclose(
+        coarse.model.channels[0].plant.network.at(times), fine.model.channels[0].plant.network.at(times), atol=1e-9
+    )

@@ -65,42 +65,93 @@ stages:
 
 BAD_PROCEDURES = {
     "syntax": ("procedure: x\nsweep: [1, 2\n", r"x.yaml:\d+:\d+", "YAML syntax"),
-    "unknown_key": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min, dwel: 2}\n",
-                    r"x.yaml:4:\d+", "unknown key"),
-    "bare_number_duration": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 60}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
-                             r"x.yaml:3:\d+", "unit"),
-    "unit_in_value": ("procedure: x\ntemperatures_c: [25 C]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
-                      r"x.yaml:2:\d+", "unit"),
-    "empty_sweep": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [], dwell: 1 min}\n",
-                    r"x.yaml:4:\d+", "too few"),
-    "empty_range": ("procedure: x\ntemperatures_c: {range: {start: 0, stop: 10, step: -1}}\nsoak: {duration: 1 min}\n"
-                    "sweep: {rates_dps: [1], dwell: 1 min}\n", r"x.yaml:2:\d+", "empty range"),
-    "zero_step": ("procedure: x\ntemperatures_c: {range: {start: 0, stop: 10, step: 0}}\nsoak: {duration: 1 min}\n"
-                  "sweep: {rates_dps: [1], dwell: 1 min}\n", r"x.yaml:2:\d+", "empty range"),
-    "wrong_type": (("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n"
-                    "sweep: {rates_dps: [1], dwell: 1 min, record: yes please}\n"),
-                   r"x.yaml:4:\d+", "wrong type"),
-    "missing_sweep": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n", r"x.yaml:1:\d+", "missing required key"),
-    "bad_channel": (("procedure: x\ndut: {channels: [17]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n"
-                     "sweep: {rates_dps: [1], dwell: 1 min}\n"),
-                    r"x.yaml:2:\d+", "allowed"),
+    "unknown_key": (
+        "procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min, dwel: 2}\n",
+        r"x.yaml:4:\d+",
+        "unknown key",
+    ),
+    "bare_number_duration": (
+        "procedure: x\ntemperatures_c: [1]\nsoak: {duration: 60}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+        r"x.yaml:3:\d+",
+        "unit",
+    ),
+    "unit_in_value": (
+        "procedure: x\ntemperatures_c: [25 C]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+        r"x.yaml:2:\d+",
+        "unit",
+    ),
+    "empty_sweep": (
+        "procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [], dwell: 1 min}\n",
+        r"x.yaml:4:\d+",
+        "too few",
+    ),
+    "empty_range": (
+        "procedure: x\ntemperatures_c: {range: {start: 0, stop: 10, step: -1}}\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [1], dwell: 1 min}\n",
+        r"x.yaml:2:\d+",
+        "empty range",
+    ),
+    "zero_step": (
+        "procedure: x\ntemperatures_c: {range: {start: 0, stop: 10, step: 0}}\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [1], dwell: 1 min}\n",
+        r"x.yaml:2:\d+",
+        "empty range",
+    ),
+    "wrong_type": (
+        (
+            "procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n"
+            "sweep: {rates_dps: [1], dwell: 1 min, record: yes please}\n"
+        ),
+        r"x.yaml:4:\d+",
+        "wrong type",
+    ),
+    "missing_sweep": (
+        "procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n",
+        r"x.yaml:1:\d+",
+        "missing required key",
+    ),
+    "bad_channel": (
+        (
+            "procedure: x\ndut: {channels: [17]}\ntemperatures_c: [1]\nsoak: {duration: 1 min}\n"
+            "sweep: {rates_dps: [1], dwell: 1 min}\n"
+        ),
+        r"x.yaml:2:\d+",
+        "allowed",
+    ),
     "yaml_tag": ("procedure: !!python/object:os.system x\ntemperatures_c: [1]\n", r"x.yaml:1:\d+", "tag"),
-    "negative_dwell": ("procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: -1 min}\n",
-                       r"x.yaml:4:\d+", "duration"),
+    "negative_dwell": (
+        "procedure: x\ntemperatures_c: [1]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: -1 min}\n",
+        r"x.yaml:4:\d+",
+        "duration",
+    ),
     "duplicate_key": ("procedure: x\nprocedure: y\n", r"x.yaml:2:\d+", "duplicate"),
-    "nan": ("procedure: x\ntemperatures_c: [.nan]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
-            r"x.yaml:2:\d+", "finite"),
-    "soak_min_gt_max": (("procedure: x\ntemperatures_c: [1]\n"
-                         "soak: {mode: stable, min: 2 h, max: 1 h}\nsweep: {rates_dps: [1], dwell: 1 min}\n"),
-                        r"x.yaml:3:\d+", "minimum soak"),
-    "fixed_without_duration": ("procedure: x\ntemperatures_c: [1]\nsoak: {mode: fixed}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
-                               r"x.yaml:3:\d+", "needs a duration"),
+    "nan": (
+        "procedure: x\ntemperatures_c: [.nan]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+        r"x.yaml:2:\d+",
+        "finite",
+    ),
+    "soak_min_gt_max": (
+        (
+            "procedure: x\ntemperatures_c: [1]\n"
+            "soak: {mode: stable, min: 2 h, max: 1 h}\nsweep: {rates_dps: [1], dwell: 1 min}\n"
+        ),
+        r"x.yaml:3:\d+",
+        "minimum soak",
+    ),
+    "fixed_without_duration": (
+        "procedure: x\ntemperatures_c: [1]\nsoak: {mode: fixed}\nsweep: {rates_dps: [1], dwell: 1 min}\n",
+        r"x.yaml:3:\d+",
+        "needs a duration",
+    ),
     "not_a_mapping": ("- just\n- a list\n", r"x.yaml", "wrong type"),
     "empty": ("", r"x.yaml:1:1", "empty"),
-    "alias_bomb": ("a: &a [x,x,x,x,x,x,x,x,x,x]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b]\n"
-                   "d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\n"
-                   "e: &e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nf: [*e,*e,*e,*e,*e,*e,*e,*e,*e,*e]\n",
-                   r"x.yaml:\d+:\d+", "nodes"),
+    "alias_bomb": (
+        "a: &a [x,x,x,x,x,x,x,x,x,x]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b]\n"
+        "d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\n"
+        "e: &e [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nf: [*e,*e,*e,*e,*e,*e,*e,*e,*e,*e]\n",
+        r"x.yaml:\d+:\d+",
+        "nodes",
+    ),
 }
 
 
@@ -177,8 +228,10 @@ def test_bad_bench_config_names_the_key(tmp_path):
 
 
 def test_a_channel_listed_twice_is_refused_naming_the_key_and_the_rule():
-    text = ("procedure: x\ndut: {channels: [1, 1]}\ntemperatures_c: [1]\n"
-            "soak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n")
+    text = (
+        "procedure: x\ndut: {channels: [1, 1]}\ntemperatures_c: [1]\n"
+        "soak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n"
+    )
     with pytest.raises(InputError) as exc:
         compile_procedure(load_yaml(text, "x.yaml"))
     msg = str(exc.value)
@@ -187,21 +240,27 @@ def test_a_channel_listed_twice_is_refused_naming_the_key_and_the_rule():
 
 @pytest.mark.parametrize("value", ["0x10", "1_000", "010", "0b11", "1_0.5"])
 def test_numbers_that_are_not_plain_decimals_are_refused(value):
-    text = (f"procedure: x\ntemperatures_c: [1]\nsoak: {{duration: 1 min}}\n"
-            f"sample_rate_hz: {value}\nsweep: {{rates_dps: [1], dwell: 1 min}}\n")
+    text = (
+        f"procedure: x\ntemperatures_c: [1]\nsoak: {{duration: 1 min}}\n"
+        f"sample_rate_hz: {value}\nsweep: {{rates_dps: [1], dwell: 1 min}}\n"
+    )
     with pytest.raises(InputError) as exc:
         compile_procedure(load_yaml(text, "x.yaml"))
     assert re.search(r"x.yaml:4:\d+", str(exc.value)) and "plain decimal" in str(exc.value)
 
 
-@pytest.mark.parametrize("value, expected", [("16", 16), ("-40", -40), ("0.5", 0.5), (".5", 0.5), ("1.5e-3", 1.5e-3), ("+3", 3), ("0", 0)])
+@pytest.mark.parametrize(
+    "value, expected", [("16", 16), ("-40", -40), ("0.5", 0.5), (".5", 0.5), ("1.5e-3", 1.5e-3), ("+3", 3), ("0", 0)]
+)
 def test_plain_decimals_still_read(value, expected):
     assert load_yaml(f"a: {value}\n", "x.yaml").data["a"] == expected
 
 
 def test_a_return_temperature_outside_the_chamber_names_return_to_c():
-    text = ("procedure: x\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n"
-            "return_to_c: -273\n")
+    text = (
+        "procedure: x\ntemperatures_c: [25]\nsoak: {duration: 1 min}\nsweep: {rates_dps: [1], dwell: 1 min}\n"
+        "return_to_c: -273\n"
+    )
     plan = compile_procedure(load_yaml(text, "x.yaml"))
     with pytest.raises(InputError) as exc:
         check_against_bench(plan, default_limits())
@@ -226,8 +285,10 @@ def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tm
         load_sim_config(sim)
     assert "unit in the value" not in str(e.value) and "sim.yaml:1" in str(e.value)
     proc = tmp_path / "p.yaml"
-    base = ("procedure: sci\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
-            "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 1 s}\n")
+    base = (
+        "procedure: sci\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 1 s}\n"
+    )
     proc.write_text(base + "sample_rate_hz: 1e2\n")
     assert load_procedure(proc).settings["sample_rate_hz"] == 100
     proc.write_text(base + "sample_rate_hz: 1e9\n")

@@ -67,8 +67,14 @@ def test_aerosmith_driver_session_is_byte_exact():
         drv.close()
     assert peer.received == [sent for sent, _ in AEROSMITH_SESSION]
     assert out["identity"] == "ACME 1-axis" and out["rate"] == -12.499 and out["position"] == 181.25
-    assert out["status"] == {"servo_on": True, "moving": False, "at_rate": True, "fault": False,
-                             "watchdog_tripped": False, "word": 5}
+    assert out["status"] == {
+        "servo_on": True,
+        "moving": False,
+        "at_rate": True,
+        "fault": False,
+        "watchdog_tripped": False,
+        "word": 5,
+    }
     assert out["done"] is True
 
 
@@ -89,8 +95,9 @@ def test_nothing_but_identify_is_sent_before_identification(name):
 @pytest.mark.parametrize("name", ["aerosmith", "scpi_table"])
 def test_values_outside_the_map_are_refused_before_sending(name):
     peer = ScriptedSerialPeer([b"T\r\n>" if name == "aerosmith" else b"T\n"])
-    drv = RateTableDriver(peer.path, timeout_s=0.5, retries=0, max_rate_dps=1e6, max_accel_dps2=1e6,
-                          command_map=name).open()
+    drv = RateTableDriver(
+        peer.path, timeout_s=0.5, retries=0, max_rate_dps=1e6, max_accel_dps2=1e6, command_map=name
+    ).open()
     try:
         drv.identify()
         sent = list(peer.received)
@@ -151,8 +158,9 @@ def test_scpi_refusal_from_the_error_queue_is_raised_with_the_reason_named():
 def test_scpi_setting_answered_by_something_else_is_retried_as_garbled():
     faults = []
     peer = ScriptedSerialPeer([b"ACME\n", b"12.0\n", b'0,"No error"\n'])
-    drv = RateTableDriver(peer.path, timeout_s=0.5, retries=2, command_map="scpi_table",
-                          on_fault=lambda k, m: faults.append(m)).open()
+    drv = RateTableDriver(
+        peer.path, timeout_s=0.5, retries=2, command_map="scpi_table", on_fault=lambda k, m: faults.append(m)
+    ).open()
     try:
         drv.identify()
         drv.stop()
@@ -163,6 +171,7 @@ def test_scpi_setting_answered_by_something_else_is_retried_as_garbled():
 
 
 # -- the double: what it answers, byte for byte --------------------------------------------------------
+
 
 def _double(name: str, clock: VirtualClock) -> TableDouble:
     model = TableModel(TableParams(rate_noise_dps=0.0), clock, np.random.default_rng(1))
@@ -217,7 +226,7 @@ SCPI_DOUBLE = [  # (sent, answered); None: a setting without the error query ans
     (b"STAT:OPER:COND?;MEAS:POS?\n", b"3;0.0000\n"),
     (b"SOUR:RATE:SETT?\n", b"0\n"),
     (b"FOO:BAR 1;:SYST:ERR?\n", None),
-    (b"SYST:ERR?\n", b'-113,"Undefined header;unknown command \'FOO:BAR\'"\n'),
+    (b"SYST:ERR?\n", b"-113,\"Undefined header;unknown command 'FOO:BAR'\"\n"),
     (b"SYST:COMM:WDOG -1;:SYST:ERR?\n", b'-222,"Data out of range;seconds -1 outside [0, 86400]"\n'),
     (b"ABOR;:SYST:ERR?\n", b'0,"No error"\n'),
 ]
@@ -240,6 +249,7 @@ def test_scpi_double_answers_byte_exact_and_keeps_its_error_queue():
 
 # -- the loader: maps are validated, errors name the place ------------------------------------------------
 
+
 def test_builtin_maps_load_and_unknown_names_are_listed():
     assert "aerosmith" in builtin_maps()
     for name in builtin_maps():
@@ -257,19 +267,22 @@ def _with(tmp_path, old: str, new: str):
     return path
 
 
-@pytest.mark.parametrize("old,new,key", [
-    ("header: JOG", "header: STA", "commands.status.header"),
-    ("header: JOG", "header: JOG X", "commands.rate_mode.header"),
-    ("format: \".4f\", min: -10000", "format: \"%f\", min: -10000", "commands.rate_mode.args[0].format"),
-    ("{name: dps, type: float", "{name: rate, type: float", "commands.rate_mode.args"),
-    ("    reply: integer", "    reply: text", "commands.status.reply"),
-    ("moving: 2,", "moving: 3,", "status_bits.moving"),
-    ("- {command: stop}", "- {command: rate}", "stop_sequence[0].command"),
-    ("- {command: stop}", "- {command: servo, args: {enabled: 1}}", "stop_sequence[0].args.enabled"),
-    ("  clear_fault:\n", "  reset:\n", "commands.reset"),
-    ("prompt: \">\"", "prompt: null", "framing.prompt"),
-    ("style: inline", "style: stream", "errors.style"),
-])
+@pytest.mark.parametrize(
+    "old,new,key",
+    [
+        ("header: JOG", "header: STA", "commands.status.header"),
+        ("header: JOG", "header: JOG X", "commands.rate_mode.header"),
+        ('format: ".4f", min: -10000', 'format: "%f", min: -10000', "commands.rate_mode.args[0].format"),
+        ("{name: dps, type: float", "{name: rate, type: float", "commands.rate_mode.args"),
+        ("    reply: integer", "    reply: text", "commands.status.reply"),
+        ("moving: 2,", "moving: 3,", "status_bits.moving"),
+        ("- {command: stop}", "- {command: rate}", "stop_sequence[0].command"),
+        ("- {command: stop}", "- {command: servo, args: {enabled: 1}}", "stop_sequence[0].args.enabled"),
+        ("  clear_fault:\n", "  reset:\n", "commands.reset"),
+        ('prompt: ">"', "prompt: null", "framing.prompt"),
+        ("style: inline", "style: stream", "errors.style"),
+    ],
+)
 def test_a_bad_map_is_refused_naming_file_line_and_key(tmp_path, old, new, key):
     path = _with(tmp_path, old, new)
     with pytest.raises(InputError) as e:
@@ -287,6 +300,7 @@ def test_a_map_missing_a_command_names_it(tmp_path):
 
 
 # -- the same driver and double run a full smoke dry run with either map ---------------------------------
+
 
 def _smoke(tmp_path, name: str):
     from bench.config.benchconfig import bench_from_dict
@@ -329,7 +343,7 @@ def test_either_map_runs_the_smoke_dry_run_sending_only_what_the_map_declares(tm
         assert undeclared == [], name
         roles = {cmap.match(p.strip())[0].name for p in parts}
         assert {"identify", "servo", "acceleration", "rate_mode", "stop", "rate", "status", "watchdog"} <= roles
-        safe = lines[lines.index(cmap.setting_line("servo", False)) - 10:]
+        safe = lines[lines.index(cmap.setting_line("servo", False)) - 10 :]
         assert all(line in safe for line in (cmap.setting_line(r, *a.values()) for r, a in cmap.stop_sequence))
     (_, a, _, a_lines, _), (_, b, _, b_lines, _) = runs["aerosmith"], runs["scpi_table"]
     assert a_lines != b_lines  # two command styles on the wire …
@@ -347,8 +361,21 @@ def test_a_dry_run_on_the_scpi_table_from_the_command_line(tmp_path, capsys):
 
     sim_yaml = tmp_path / "sim.yaml"
     sim_yaml.write_text("table:\n  map: scpi_table\n")
-    rc, out = call_cli(["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--sim-config", str(sim_yaml),
-                    "--runs", str(tmp_path / "runs"), "--name", "s", "--quiet"], capsys)
+    rc, out = call_cli(
+        [
+            "run",
+            str(ROOT / "procedures" / "smoke.yaml"),
+            "--sim",
+            "--sim-config",
+            str(sim_yaml),
+            "--runs",
+            str(tmp_path / "runs"),
+            "--name",
+            "s",
+            "--quiet",
+        ],
+        capsys,
+    )
     assert rc == 0 and "VERIFIED by read-back" in out, out
     from bench.data.store import RunStore
 
@@ -361,12 +388,15 @@ def test_a_dry_run_on_the_scpi_table_from_the_command_line(tmp_path, capsys):
 BENCH = "chamber: {transport: tcp, port: 502}\nrate_table: {port: /dev/ttyUSB0%s}\ndaq: {port: /dev/ttyUSB1}\n"
 
 
-@pytest.mark.parametrize("extra,key,allowed", [
-    (", map: acutrol", "rate_table.map", "aerosmith | scpi_table"),
-    (", map: ../elsewhere/table.yaml", "rate_table.map", "aerosmith | scpi_table"),
-    (", map: scpi_table, max_rate_dps: 20000", "rate_table.max_rate_dps", "[-10000, 10000] (map scpi_table"),
-    (", watchdog: 48 h", "rate_table.watchdog", "[0, 86400] (map aerosmith"),
-])
+@pytest.mark.parametrize(
+    "extra,key,allowed",
+    [
+        (", map: acutrol", "rate_table.map", "aerosmith | scpi_table"),
+        (", map: ../elsewhere/table.yaml", "rate_table.map", "aerosmith | scpi_table"),
+        (", map: scpi_table, max_rate_dps: 20000", "rate_table.max_rate_dps", "[-10000, 10000] (map scpi_table"),
+        (", watchdog: 48 h", "rate_table.watchdog", "[0, 86400] (map aerosmith"),
+    ],
+)
 def test_bench_config_refuses_a_bad_table_map_naming_the_key_and_allowed(tmp_path, extra, key, allowed):
     from bench.config.benchconfig import load_bench
 
@@ -392,19 +422,22 @@ def test_bench_config_selects_a_map_by_name_or_by_a_path_beside_it(tmp_path):
     path.write_text(BENCH % ", map: maps/ours.yaml")
     loaded = load_bench(path)["rate_table"]["map"]
     assert loaded == str(own) and load_command_map(loaded).name == "ours"
-    own.write_text(own.read_text().replace("header: \"ABOR\"", "header: \"AB OR\""))
+    own.write_text(own.read_text().replace('header: "ABOR"', 'header: "AB OR"'))
     with pytest.raises(InputError, match=r"ours.yaml:\d+:\d+: key 'commands.stop.header'"):
         load_bench(path)
 
 
 # -- the protocol doc is the maps -----------------------------------------------------------------------
 
+
 def test_protocol_doc_is_generated_from_the_maps():
     from drivers.ratetable.docgen import render
     from tests.conftest import ROOT
 
     doc = (ROOT / "docs" / "ratetable-protocol.md").read_text()
-    assert doc == render(), "docs/ratetable-protocol.md is stale: python -m drivers.ratetable.docgen > docs/ratetable-protocol.md"
+    assert doc == render(), (
+        "docs/ratetable-protocol.md is stale: python -m drivers.ratetable.docgen > docs/ratetable-protocol.md"
+    )
     for name in builtin_maps():
         cmap = load_command_map(name)
         assert f"## `{name}`" in doc
@@ -413,6 +446,7 @@ def test_protocol_doc_is_generated_from_the_maps():
 
 
 # -- faults, wrong maps, and an independent client ------------------------------------------------------
+
 
 class _OneFault:
     """A fault plan that injects ``kind`` into the table's next request, once."""
@@ -432,8 +466,9 @@ def test_a_garbled_or_lost_answer_is_retried_with_either_map(name, fault):
     clock = VirtualClock()
     double = _double(name, clock)
     seen = []
-    drv = RateTableDriver(double.path, timeout_s=0.2, retries=2, command_map=name,
-                          on_fault=lambda k, m: seen.append(m)).open()
+    drv = RateTableDriver(
+        double.path, timeout_s=0.2, retries=2, command_map=name, on_fault=lambda k, m: seen.append(m)
+    ).open()
     try:
         drv.identify()
         double.faults = _OneFault(fault)
@@ -513,7 +548,6 @@ def test_a_plain_pyvisa_client_drives_the_scpi_table_double():
 # -- what the driver writes, the double reads back ---------------------------------------------------------
 
 
-
 @settings(max_examples=200, deadline=None)
 @given(name=st.sampled_from(["aerosmith", "scpi_table"]), data=st.data())
 @pytest.mark.slow
@@ -536,7 +570,7 @@ def test_every_value_within_the_map_reads_back_as_sent(name, data):
             assert got is sent
         else:
             digits = int(a.format.strip(".f"))
-            assert got == pytest.approx(sent, abs=0.5 * 10 ** -digits + 1e-9)
+            assert got == pytest.approx(sent, abs=0.5 * 10**-digits + 1e-9)
     assert all(cmap.match(p.strip()) is not None for p in parts[1:])
 
 

@@ -40,9 +40,24 @@ def _start(tmp: Path, name: str, scale: float = 300.0, extra=()) -> tuple[subpro
     proc = tmp / "crash.yaml"
     proc.write_text(PROC)
     runs = tmp / "runs"
-    p = subprocess.Popen(bench_cmd() + ["run", str(proc), "--sim", "--runs", str(runs), "--name", name, "--quiet",
-                                        "--time-scale", str(scale), *extra],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen(
+        bench_cmd()
+        + [
+            "run",
+            str(proc),
+            "--sim",
+            "--runs",
+            str(runs),
+            "--name",
+            name,
+            "--quiet",
+            "--time-scale",
+            str(scale),
+            *extra,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     return p, runs / name
 
 
@@ -114,8 +129,9 @@ def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
         last = _last_start(r)
         if last is None or not last[1].startswith("soak at 30"):
             return False
-        t_start = store_query(r, "SELECT t_bench FROM events WHERE kind='step_start' AND step=? ORDER BY id DESC LIMIT 1",
-                         (last[0],))[0][0]
+        t_start = store_query(
+            r, "SELECT t_bench FROM events WHERE kind='step_start' AND step=? ORDER BY id DESC LIMIT 1", (last[0],)
+        )[0][0]
         mon = store_query(r, "SELECT MAX(t) FROM monitor")
         # monitor readings are committed 10 at a time (5 min of bench time): the first batch in the soak is the
         # kill point
@@ -138,7 +154,15 @@ def test_kill9_mid_soak_credits_the_observed_soak(tmp_path):
 @pytest.mark.slow
 def test_sigint_twice_still_reaches_the_safe_state(tmp_path):
     p, run = _start(tmp_path, "sigint", scale=300.0)
-    _wait_for(run, lambda r: bool(store_query(r, "SELECT COUNT(*) FROM dwells")[0][0] >= 1) if store_query(r, "SELECT COUNT(*) FROM dwells") else False, p)
+    _wait_for(
+        run,
+        lambda r: (
+            bool(store_query(r, "SELECT COUNT(*) FROM dwells")[0][0] >= 1)
+            if store_query(r, "SELECT COUNT(*) FROM dwells")
+            else False
+        ),
+        p,
+    )
     p.send_signal(signal.SIGINT)
     time.sleep(0.01)
     p.send_signal(signal.SIGINT)
@@ -160,15 +184,21 @@ def _run_with_faults(tmp: Path, name: str, sim: dict) -> tuple[int, RunStore]:
     proc.write_text(PROC)
     cfg = tmp / f"{name}.yaml"
     cfg.write_text(yaml.safe_dump(sim))
-    r = subprocess.run(bench_cmd() + ["run", str(proc), "--sim", "--sim-config", str(cfg), "--runs", str(tmp / "runs"),
-                                      "--name", name, "--quiet"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        bench_cmd()
+        + ["run", str(proc), "--sim", "--sim-config", str(cfg), "--runs", str(tmp / "runs"), "--name", name, "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     return r.returncode, RunStore.open(tmp / "runs" / name)
 
 
 @pytest.mark.slow
 def test_comm_loss_within_the_timeout_is_ridden_out(tmp_path):
-    rc, store = _run_with_faults(tmp_path, "short", {"faults": {"events": [
-        {"at": "20 min", "kind": "unplugged_chamber", "duration": "90 s"}]}})
+    rc, store = _run_with_faults(
+        tmp_path, "short", {"faults": {"events": [{"at": "20 min", "kind": "unplugged_chamber", "duration": "90 s"}]}}
+    )
     try:
         assert rc == 0
         assert store.events("comm_loss") and store.events("comm_restored")
@@ -179,8 +209,9 @@ def test_comm_loss_within_the_timeout_is_ridden_out(tmp_path):
 
 @pytest.mark.slow
 def test_comm_loss_beyond_the_timeout_trips_to_the_safe_state(tmp_path):
-    rc, store = _run_with_faults(tmp_path, "long", {"faults": {"events": [
-        {"at": "20 min", "kind": "unplugged_chamber", "duration": "10 h"}]}})
+    rc, store = _run_with_faults(
+        tmp_path, "long", {"faults": {"events": [{"at": "20 min", "kind": "unplugged_chamber", "duration": "10 h"}]}}
+    )
     try:
         # the chamber stays unplugged: its safe setpoint cannot be read back, so the run is an alarm (exit 3),
         # not an ordinary abort; the table and the DUT power were still made safe and verified
@@ -196,14 +227,21 @@ def test_comm_loss_beyond_the_timeout_trips_to_the_safe_state(tmp_path):
         store.close()
 
 
-@pytest.mark.parametrize("setup,kind", [("lossy-daq", "lost_frames"), ("noisy-serial", "serial_garbage"),
-                                        ("flaky-modbus", "modbus_exception")])
+@pytest.mark.parametrize(
+    "setup,kind",
+    [("lossy-daq", "lost_frames"), ("noisy-serial", "serial_garbage"), ("flaky-modbus", "modbus_exception")],
+)
 @pytest.mark.slow
 def test_named_fault_setups_from_the_command_line_are_logged_and_survived(tmp_path, setup, kind):
     proc = tmp_path / "crash.yaml"
     proc.write_text(PROC.replace("temperatures_c: [25, 30, 35]", "temperatures_c: [25, 30, 35, 40, 45, 50]"))
-    r = subprocess.run(bench_cmd() + ["run", str(proc), "--sim", "--fault", setup, "--runs", str(tmp_path / "runs"),
-                                      "--name", "f", "--quiet"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        bench_cmd()
+        + ["run", str(proc), "--sim", "--fault", setup, "--runs", str(tmp_path / "runs"), "--name", "f", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     store = RunStore.open(tmp_path / "runs" / "f")
     try:
@@ -218,13 +256,17 @@ def test_named_fault_setups_from_the_command_line_are_logged_and_survived(tmp_pa
 
 # --- the controller dies: watchdogs and the guardian -------------------------------------------------
 
+
 def _standalone_bench(tmp: Path, watchdogs: bool) -> tuple[subprocess.Popen, Path, Path]:
     import json
 
     bench_yaml, state = tmp / "bench.yaml", tmp / "state.json"
-    sim = subprocess.Popen(bench_cmd() + ["sim", "--speed", "50", "--write-bench", str(bench_yaml),
-                                          "--state-file", str(state)],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen(
+        bench_cmd() + ["sim", "--speed", "50", "--write-bench", str(bench_yaml), "--state-file", str(state)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     json.loads(sim.stdout.readline())
     if watchdogs:
         cfg = yaml.safe_load(bench_yaml.read_text())
@@ -259,9 +301,25 @@ def _kill_controller_mid_dwell(tmp: Path, bench_yaml: Path, state: Path, extra: 
     proc = tmp / "crash.yaml"
     proc.write_text(PROC)
     runs = tmp / "runs"
-    p = subprocess.Popen(bench_cmd() + ["run", str(proc), "--bench", str(bench_yaml), "--time-scale", "50", "--runs",
-                                        str(runs), "--name", "hw", "--quiet", *extra],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen(
+        bench_cmd()
+        + [
+            "run",
+            str(proc),
+            "--bench",
+            str(bench_yaml),
+            "--time-scale",
+            "50",
+            "--runs",
+            str(runs),
+            "--name",
+            "hw",
+            "--quiet",
+            *extra,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     s = _wait_state(state, lambda s: abs(s["table_rate_dps"]) > 5 and any(s["dut_powered"]), timeout=120)
     time.sleep(0.3)  # into the dwell, past its commands
     assert abs(s["table_rate_dps"]) > 5 and any(s["dut_powered"]), s
@@ -275,13 +333,17 @@ def test_guardian_makes_the_bench_safe_after_kill9(tmp_path):
     sim, bench_yaml, state = _standalone_bench(tmp_path, watchdogs=False)
     try:
         run = _kill_controller_mid_dwell(tmp_path, bench_yaml, state, [])
+
         def safe(s):
             return s["table_rate_dps"] == 0 and not any(s["dut_powered"]) and s["chamber_setpoint_c"] == 25.0
 
         s = _wait_state(state, safe)
         assert safe(s), s
         t0 = time.monotonic()
-        while not store_query(run, "SELECT 1 FROM events WHERE kind = 'guardian_safe_state'") and time.monotonic() - t0 < 20:
+        while (
+            not store_query(run, "SELECT 1 FROM events WHERE kind = 'guardian_safe_state'")
+            and time.monotonic() - t0 < 20
+        ):
             time.sleep(0.05)
         store = RunStore.open(run)
         try:

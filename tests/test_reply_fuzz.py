@@ -21,8 +21,9 @@ from hypothesis import strategies as st
 from bench.core.errors import InstrumentError
 from drivers.daq import protocol as P
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                       HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 
 
 class Replies(socketserver.ThreadingTCPServer):
@@ -72,13 +73,15 @@ def lines(terminator: bytes):
     def split(buf: bytes):
         *done, rest = buf.split(terminator)
         return done, rest
+
     return split
 
 
 def fixed(size: int):
     def split(buf: bytes):
         n = len(buf) // size * size
-        return [buf[i:i + size] for i in range(0, n, size)], buf[n:]
+        return [buf[i : i + size] for i in range(0, n, size)], buf[n:]
+
     return split
 
 
@@ -90,6 +93,7 @@ def only_driver_errors(calls) -> None:
 
 
 # -- Modbus (chamber) ------------------------------------------------------------------------------
+
 
 def mbap_split(buf: bytes):
     out = []
@@ -111,8 +115,11 @@ def modbus_server():
 
 @pytest.mark.slow
 @FUZZ
-@given(pdus=st.lists(st.binary(max_size=40), min_size=1, max_size=6), framed=st.booleans(),
-       function=st.sampled_from([None, 3, 6, 0x83, 0x86]))
+@given(
+    pdus=st.lists(st.binary(max_size=40), min_size=1, max_size=6),
+    framed=st.booleans(),
+    function=st.sampled_from([None, 3, 6, 0x83, 0x86]),
+)
 def test_modbus_replies_of_random_bytes_raise_only_driver_errors(modbus_server, pdus, framed, function):
     """After a valid open (every register reads 1), replies of a random PDU in a frame with the request's
     transaction id, or raw random bytes and a closed connection."""
@@ -148,6 +155,7 @@ def test_modbus_replies_of_random_bytes_raise_only_driver_errors(modbus_server, 
 
 # -- rate table ----------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def table_server():
     from drivers.ratetable.commandmap import DEFAULT_MAP, load_command_map
@@ -178,13 +186,24 @@ def test_rate_table_replies_of_random_bytes_raise_only_driver_errors(table_serve
     table_server.answer = answer
     drv = RateTableDriver(f"socket://127.0.0.1:{table_server.port}", timeout_s=0.2, retries=1)
     try:
-        only_driver_errors([drv.open, drv.identify, drv.rate, drv.status_word, drv.status, lambda: drv.run(5.0),
-                            drv.stop, drv.position])
+        only_driver_errors(
+            [
+                drv.open,
+                drv.identify,
+                drv.rate,
+                drv.status_word,
+                drv.status,
+                lambda: drv.run(5.0),
+                drv.stop,
+                drv.position,
+            ]
+        )
     finally:
         drv.close()
 
 
 # -- DAQ box -------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def daq_server():
@@ -195,8 +214,11 @@ def daq_server():
 
 @pytest.mark.slow
 @FUZZ
-@given(noise=st.lists(st.binary(max_size=80), min_size=1, max_size=8), status=st.integers(0, 255),
-       payloads=st.lists(st.binary(max_size=40), min_size=1, max_size=8))
+@given(
+    noise=st.lists(st.binary(max_size=80), min_size=1, max_size=8),
+    status=st.integers(0, 255),
+    payloads=st.lists(st.binary(max_size=40), min_size=1, max_size=8),
+)
 def test_daq_box_replies_of_random_bytes_raise_only_driver_errors(daq_server, noise, status, payloads):
     """Random bytes, then a well-framed reply with a random status and payload (so the command is answered)."""
     from drivers.daq.driver import DaqDriver
@@ -208,8 +230,17 @@ def test_daq_box_replies_of_random_bytes_raise_only_driver_errors(daq_server, no
     daq_server.answer = answer
     drv = DaqDriver(f"socket://127.0.0.1:{daq_server.port}", timeout_s=0.2, retries=1)
     try:
-        only_driver_errors([drv.open, drv.identify, drv.status, lambda: drv.power([1]), drv.start,
-                            lambda: drv.collect(0, 9, timeout_s=0.0), drv.stop])
+        only_driver_errors(
+            [
+                drv.open,
+                drv.identify,
+                drv.status,
+                lambda: drv.power([1]),
+                drv.start,
+                lambda: drv.collect(0, 9, timeout_s=0.0),
+                drv.stop,
+            ]
+        )
     finally:
         drv.close()
 
@@ -224,6 +255,7 @@ def test_daq_stream_parser_takes_any_bytes(chunks):
 
 
 # -- SCPI (supply and scanner) ---------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def scpi_server():
@@ -255,8 +287,17 @@ def test_scpi_replies_of_random_bytes_raise_only_driver_errors(scpi_server, repl
     scan = ScannerDriver(resource, [ScanChannels(1, 101, 102)], timeout_s=0.3, retries=1)
     try:
         only_driver_errors([psu.open, psu.identify, psu.readback, lambda: psu.power([1]), psu.powered])
-        only_driver_errors([scan.open, scan.identify, scan.start, scan.status, lambda: scan.last_seq,
-                            lambda: scan.collect(0, 3, timeout_s=0.0), scan.stop])
+        only_driver_errors(
+            [
+                scan.open,
+                scan.identify,
+                scan.start,
+                scan.status,
+                lambda: scan.last_seq,
+                lambda: scan.collect(0, 3, timeout_s=0.0),
+                scan.stop,
+            ]
+        )
     finally:
         psu.close()
         scan.close()

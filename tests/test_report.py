@@ -27,7 +27,7 @@ def _decimals(text: str) -> int:
 def test_a_value_and_its_uncertainty_share_the_decimal_place_and_two_figures(value, unc):
     v, u = fmt_unc(value, unc)
     assert _decimals(v) == _decimals(u) and ("e" in v) == ("e" in u)
-    assert (v.split("e")[1:] == u.split("e")[1:])  # one exponent for both
+    assert v.split("e")[1:] == u.split("e")[1:]  # one exponent for both
     assert float(u) == float(f"{float(u):.2g}")  # the uncertainty to two significant figures
     assert float(u) == pytest.approx(unc, rel=0.05 + 1e-9)
     assert abs(float(v) - value) <= float(u) * 0.05 + 1e-12 + abs(value) * 1e-12  # rounded to the uncertainty
@@ -62,8 +62,13 @@ def smoke_run(tmp_path_factory):
     from tests.conftest import bench_cmd
 
     d = tmp_path_factory.mktemp("rep")
-    out = subprocess.run(bench_cmd() + ["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(d),
-                                        "--name", "s", "--quiet"], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        bench_cmd()
+        + ["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(d), "--name", "s", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     return d / "s"
 
@@ -93,7 +98,7 @@ def test_the_run_table_is_readable_and_the_smoke_caption_promises_no_fit(tmp_pat
     sens = {round(x["temperature_sensitivity_ppm_per_c"], 6) for x in r.ieee}
     assert len(sens) == 1 and "same in every row" in md
     # the noise table: per temperature, in the IEEE 952 units
-    noise = md[md.index("## Noise"):]
+    noise = md[md.index("## Noise") :]
     assert "ARW °/√h" in noise and "bias instability °/h" in noise
     assert len(re.findall(r"^\| (25|30) \| 200 \|", noise, re.M)) == 2
 
@@ -104,13 +109,14 @@ def test_t_sensitivity_is_per_temperature_from_three_on(tmp_path):
 
     temps = np.repeat([-20.0, 10.0, 40.0], 5)
     rates = np.tile([-40.0, -20.0, 0.0, 20.0, 40.0], 3)
-    k = 24.0 - 0.015 * temps + 2e-4 * temps ** 2
+    k = 24.0 - 0.015 * temps + 2e-4 * temps**2
     tab = DwellTable(temps, rates, 2500 + k * rates, np.full(15, 0.01), temps)
     rows = ieee_figures(tab)
     for x in rows:
         t = x["temp_c"]
-        assert x["temperature_sensitivity_ppm_per_c"] == pytest.approx((-0.015 + 4e-4 * t) / (24 - 0.015 * t + 2e-4 * t * t) * 1e6,
-                                                                         rel=1e-6)
+        assert x["temperature_sensitivity_ppm_per_c"] == pytest.approx(
+            (-0.015 + 4e-4 * t) / (24 - 0.015 * t + 2e-4 * t * t) * 1e6, rel=1e-6
+        )
     assert len({round(x["temperature_sensitivity_ppm_per_c"], 3) for x in rows}) == 3
 
 
@@ -153,7 +159,11 @@ def test_the_page_reads_at_800_px_and_prints_on_a4(tmp_path, smoke_run):
         assert d.execute_script("return document.documentElement.scrollWidth") <= 703
         pdf = base64.b64decode(d.execute_cdp_cmd("Page.printToPDF", {"preferCSSPageSize": True})["data"])
         box = re.search(rb"/MediaBox\s*\[\s*0 0 ([0-9.]+) ([0-9.]+)\s*\]", pdf)
-        assert box and math.isclose(float(box.group(1)), 595.3, abs_tol=2) and math.isclose(float(box.group(2)), 841.9, abs_tol=2)
+        assert (
+            box
+            and math.isclose(float(box.group(1)), 595.3, abs_tol=2)
+            and math.isclose(float(box.group(2)), 841.9, abs_tol=2)
+        )
     finally:
         d.quit()
 
@@ -163,8 +173,9 @@ def test_report_md_shows_serial_and_operator_as_text_never_as_html(tmp_path, smo
     from tests.test_bad_inputs import call_cli
 
     serial, operator = "<img src=x onerror=alert(1)>", "<script>alert(1)</script> & | co"
-    rc, err = call_cli(["report", str(smoke_run), "-o", str(tmp_path / "rep"), "--serial", serial, "--operator", operator],
-                   capsys)
+    rc, err = call_cli(
+        ["report", str(smoke_run), "-o", str(tmp_path / "rep"), "--serial", serial, "--operator", operator], capsys
+    )
     assert rc == 0, err
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "<img" not in md and "<script" not in md

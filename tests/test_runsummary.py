@@ -38,8 +38,12 @@ def test_a_completed_run_is_whole_with_no_eta_and_nothing_that_ended_it(runs):
     s = summarize(runs / "done")
     plan = load_procedure(SMOKE)
     assert (s.status, s.procedure, s.mode) == ("completed", plan.name, "sim")
-    assert (s.steps_done, s.steps_total, s.dwells_done, s.dwells_total) == \
-        (len(plan.steps), len(plan.steps), len(plan.dwells), len(plan.dwells))
+    assert (s.steps_done, s.steps_total, s.dwells_done, s.dwells_total) == (
+        len(plan.steps),
+        len(plan.steps),
+        len(plan.dwells),
+        len(plan.dwells),
+    )
     assert s.progress == 1.0 and s.eta_bench_s is None and s.finish_wall is None and s.ended_by is None
     assert s.ended_wall is not None and s.started_wall <= s.ended_wall
 
@@ -69,9 +73,14 @@ def test_the_list_holds_every_store_newest_first_and_a_damaged_one_with_its_erro
 def test_dut_power_intervals_follow_the_procedures_power_steps(runs):
     view = read_run(runs / "done")
     plan = load_procedure(SMOKE)
-    ons = [e["t_bench"] for e in view.events if e["kind"] == "dut_power"
-           and isinstance(plan.steps[e["step"]], DutPower) and plan.steps[e["step"]].on]
-    assert [a for a, _ in view.dut_power] == ons and len(ons) == sum(isinstance(s, DutPower) and s.on for s in plan.steps)
+    ons = [
+        e["t_bench"]
+        for e in view.events
+        if e["kind"] == "dut_power" and isinstance(plan.steps[e["step"]], DutPower) and plan.steps[e["step"]].on
+    ]
+    assert [a for a, _ in view.dut_power] == ons and len(ons) == sum(
+        isinstance(s, DutPower) and s.on for s in plan.steps
+    )
     assert all(b is not None and b > a for a, b in view.dut_power)  # all switched off by the end
     # every dwell (the DUT measured) lies inside a powered interval
     for d in view.dwells:

@@ -81,6 +81,7 @@ def _drive_unsafe(inst, sim, clock) -> None:
 
 # --- the safe state, verified -------------------------------------------------------------------------
 
+
 def test_safe_state_is_read_back_from_the_instruments():
     clock, sim, bench = _bench()
     inst = open_instruments(bench, clock, lambda k, m: None)
@@ -141,8 +142,11 @@ PROFILE_SP = "  profile_setpoint: {address: 4010, type: int16, scale: decimals, 
 
 
 def test_a_refused_stop_sequence_write_does_not_block_the_setpoint_or_the_others(tmp_path):
-    path = _map_with_stop_sequence(tmp_path, [{"register": "profile_setpoint", "value": 4000},
-                                              {"register": "profile_terminate", "value": 1}], PROFILE_SP)
+    path = _map_with_stop_sequence(
+        tmp_path,
+        [{"register": "profile_setpoint", "value": 4000}, {"register": "profile_terminate", "value": 1}],
+        PROFILE_SP,
+    )
     load_map(str(path))  # passes: nothing can tell before the instrument says it has one decimal
     clock, sim, bench = _bench(str(path))
     inst = open_instruments(bench, clock, lambda k, m: None)
@@ -178,8 +182,9 @@ def test_bench_check_refuses_a_map_value_that_does_not_fit_with_the_instruments_
     assert "stop_sequence profile_setpoint" in err and "outside int16" in err and "3276.7" in err, err
 
 
-@pytest.mark.parametrize("reg,value,allowed", [("profile_terminate", 70000, "0 … 65535"),
-                                               ("profile_terminate", -1, "0 … 65535")])
+@pytest.mark.parametrize(
+    "reg,value,allowed", [("profile_terminate", 70000, "0 … 65535"), ("profile_terminate", -1, "0 … 65535")]
+)
 @pytest.mark.slow
 def test_map_loading_refuses_a_stop_value_outside_its_register_type(tmp_path, reg, value, allowed):
     path = _map_with_stop_sequence(tmp_path, [{"register": reg, "value": value}])
@@ -188,17 +193,35 @@ def test_map_loading_refuses_a_stop_value_outside_its_register_type(tmp_path, re
     assert e.value.place.line is not None and "stop_sequence[0].value" in str(e.value) and allowed in str(e.value)
     # and so do `bench check` and `bench plan`, before anything is opened (exit 2)
     bench_yaml = tmp_path / "bench.yaml"
-    bench_yaml.write_text(yaml.safe_dump({"chamber": {"transport": "tcp", "port": 1, "map": path.name},
-                                          "rate_table": {"port": "loop://"}, "daq": {"port": "loop://"}}))
-    for argv in (["check", str(bench_yaml)], ["plan", str(ROOT / "procedures" / "smoke.yaml"), "--bench", str(bench_yaml)]):
+    bench_yaml.write_text(
+        yaml.safe_dump(
+            {
+                "chamber": {"transport": "tcp", "port": 1, "map": path.name},
+                "rate_table": {"port": "loop://"},
+                "daq": {"port": "loop://"},
+            }
+        )
+    )
+    for argv in (
+        ["check", str(bench_yaml)],
+        ["plan", str(ROOT / "procedures" / "smoke.yaml"), "--bench", str(bench_yaml)],
+    ):
         r = subprocess.run(bench_cmd() + argv, capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and "stop_sequence[0].value" in r.stderr, r.stderr
 
 
 def test_a_safe_setpoint_the_register_cannot_hold_is_refused(tmp_path):
-    cfg = {"chamber": {"transport": "tcp", "port": 1, "map": "ezt570i", "safe_setpoint_c": 25,
-                       "limits": {"min_c": -40, "max_c": 4000}},
-           "rate_table": {"port": "loop://"}, "daq": {"port": "loop://"}}
+    cfg = {
+        "chamber": {
+            "transport": "tcp",
+            "port": 1,
+            "map": "ezt570i",
+            "safe_setpoint_c": 25,
+            "limits": {"min_c": -40, "max_c": 4000},
+        },
+        "rate_table": {"port": "loop://"},
+        "daq": {"port": "loop://"},
+    }
     (tmp_path / "b.yaml").write_text(yaml.safe_dump(cfg))
     with pytest.raises(InputError) as e:
         load_bench(tmp_path / "b.yaml")
@@ -250,15 +273,31 @@ def test_the_display_ends_with_the_verified_safe_state_the_reason_and_the_resume
         sim.close()
     buf = StringIO()
     with RichDisplay("bench run: short", True, Console(file=buf, width=200, force_terminal=False)) as d:
-        d.finish(out, "aborted", "interlock: chamber deviates", tmp_path / "r",
-                 {"faults": 3, "lost frames": 12, "interlock trips": 1})
+        d.finish(
+            out,
+            "aborted",
+            "interlock: chamber deviates",
+            tmp_path / "r",
+            {"faults": 3, "lost frames": 12, "interlock trips": 1},
+        )
     text = buf.getvalue()
-    for piece in ("3 faults, 12 lost frames, 1 interlock trips", "VERIFIED by read-back", "table rate", "°/s, servo off", "DUT power", "off",
-                  "chamber setpoint", "25.00 °C", "aborted: interlock: chamber deviates", f"bench resume {tmp_path / 'r'}"):
+    for piece in (
+        "3 faults, 12 lost frames, 1 interlock trips",
+        "VERIFIED by read-back",
+        "table rate",
+        "°/s, servo off",
+        "DUT power",
+        "off",
+        "chamber setpoint",
+        "25.00 °C",
+        "aborted: interlock: chamber deviates",
+        f"bench resume {tmp_path / 'r'}",
+    ):
         assert piece in text, (piece, text)
 
 
 # --- watchdogs ----------------------------------------------------------------------------------------
+
 
 @pytest.mark.slow
 def test_a_watchdog_armed_by_an_earlier_run_is_switched_off_by_the_next(tmp_path):
@@ -297,6 +336,7 @@ def test_a_configured_watchdog_is_set_to_its_value(tmp_path):
 
 # --- identification before anything is sent -----------------------------------------------------------
 
+
 def test_a_wrong_identity_is_refused_before_anything_is_sent():
     clock, sim, bench = _bench()
     try:
@@ -305,7 +345,7 @@ def test_a_wrong_identity_is_refused_before_anything_is_sent():
         with pytest.raises(IdentityMismatch) as e:
             open_instruments(bench, clock, lambda k, m: None)
         assert "SIM-RATE-TABLE" in str(e.value) and "/^ACUTROL/" in str(e.value) and e.value.exit_code == 2
-        sent = [line for _, line in list(sim.table_model.commands)[len(commands_before):]]
+        sent = [line for _, line in list(sim.table_model.commands)[len(commands_before) :]]
         assert sent == [sim.table.map.line("identify")]  # the identify query alone, read-only
         bench["rate_table"]["identity"] = None
         bench["chamber"]["identity"] = {"setpoint_high": 150.0}
@@ -353,6 +393,7 @@ def test_a_second_controller_on_the_same_bench_cannot_open_its_serial_instrument
 
 # --- the run lock -------------------------------------------------------------------------------------
 
+
 def test_a_second_holder_is_refused_and_named(tmp_path):
     run = tmp_path / "r"
     run.mkdir()
@@ -373,8 +414,10 @@ def test_a_record_left_by_a_killed_holder_is_reported_stale_not_trusted(tmp_path
     run.mkdir()
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait(10)
-    for rec, why in (({"pid": dead.pid, "host": socket.gethostname()}, "no longer running"),
-                     ({"pid": os.getpid(), "host": "other-host"}, "written on host other-host")):
+    for rec, why in (
+        ({"pid": dead.pid, "host": socket.gethostname()}, "no longer running"),
+        ({"pid": os.getpid(), "host": "other-host"}, "written on host other-host"),
+    ):
         (run / LOCK_FILE).write_text(json.dumps({**rec, "started_unix": time.time(), "command": "run"}))
         assert holder(run) is None  # a record is not a lock
         lock = RunLock.acquire(run, "resume", guardian_wait_s=0)
@@ -390,8 +433,9 @@ def test_the_guardian_shares_the_lock_while_the_controller_lives(tmp_path):
     run = tmp_path / "r"
     run.mkdir()
     lock = RunLock.acquire(run, "run")
-    child = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.stdin.read()"], stdin=subprocess.PIPE,
-                             pass_fds=(lock.fd,))
+    child = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; sys.stdin.read()"], stdin=subprocess.PIPE, pass_fds=(lock.fd,)
+    )
     try:
         lock.hand_to_guardian(child.pid)
         lock.release()  # the controller ends
@@ -405,6 +449,7 @@ def test_the_guardian_shares_the_lock_while_the_controller_lives(tmp_path):
 
 
 # --- the Modbus double speaks like an F4: coil writes onto holding registers are refused -----------------
+
 
 def test_coil_write_onto_a_holding_register_gets_an_illegal_function_exception(sim):
     from pymodbus.client import ModbusTcpClient
@@ -429,8 +474,29 @@ def test_mbpoll_coil_write_is_refused(sim):
     if not shutil.which("mbpoll"):
         pytest.skip("mbpoll not installed")
     sim.chamber_model.profile_state = 2
-    out = subprocess.run(["mbpoll", "-m", "tcp", "-p", str(sim.chamber.port), "-a", "1", "-0", "-t", "0", "-r", "1217",
-                          "-1", "127.0.0.1", "--", "1"], capture_output=True, text=True, timeout=20)
+    out = subprocess.run(
+        [
+            "mbpoll",
+            "-m",
+            "tcp",
+            "-p",
+            str(sim.chamber.port),
+            "-a",
+            "1",
+            "-0",
+            "-t",
+            "0",
+            "-r",
+            "1217",
+            "-1",
+            "127.0.0.1",
+            "--",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert out.returncode != 0 and "llegal function" in (out.stdout + out.stderr), out.stdout + out.stderr
     assert sim.chamber_model.profile_state == 2
 
@@ -465,9 +531,13 @@ def _wait(cond, timeout: float, what: str, p: subprocess.Popen | None = None):
 def _start_paced(tmp: Path, name: str, extra=()) -> tuple[subprocess.Popen, Path]:
     proc = tmp / "paced.yaml"
     proc.write_text(PACED)
-    p = subprocess.Popen(bench_cmd() + ["run", str(proc), "--sim", "--runs", str(tmp / "runs"), "--name", name,
-                                        "--time-scale", "200", *extra],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        bench_cmd()
+        + ["run", str(proc), "--sim", "--runs", str(tmp / "runs"), "--name", name, "--time-scale", "200", *extra],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     return p, tmp / "runs" / name
 
 
@@ -485,13 +555,30 @@ def test_a_second_controller_on_a_driven_run_is_refused_and_names_the_first(tmp_
         r = subprocess.run(bench_cmd() + ["resume", str(run), "--quiet"], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, r.stderr
         assert f"PID {p.pid} on host {socket.gethostname()}" in r.stderr and "bench run" in r.stderr, r.stderr
-        again = subprocess.run(bench_cmd() + ["run", str(tmp_path / "paced.yaml"), "--sim", "--runs", str(tmp_path / "runs"),
-                                              "--name", "one", "--replace", "--quiet"],
-                               capture_output=True, text=True, timeout=60)
+        again = subprocess.run(
+            bench_cmd()
+            + [
+                "run",
+                str(tmp_path / "paced.yaml"),
+                "--sim",
+                "--runs",
+                str(tmp_path / "runs"),
+                "--name",
+                "one",
+                "--replace",
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert again.returncode == 2 and f"PID {p.pid}" in again.stderr, again.stderr  # --replace cannot take it either
         assert (run / "run.sqlite").exists()
         # the refused controllers wrote nothing into the run
-        assert store_query(run, "SELECT COUNT(*) FROM events WHERE kind IN ('resume_request', 'run_start')") == events_before
+        assert (
+            store_query(run, "SELECT COUNT(*) FROM events WHERE kind IN ('resume_request', 'run_start')")
+            == events_before
+        )
         p.send_signal(signal.SIGINT)
         err = p.communicate(timeout=60)[1]
     finally:
@@ -500,8 +587,14 @@ def test_a_second_controller_on_a_driven_run_is_refused_and_names_the_first(tmp_
             p.wait(10)
     assert p.returncode == 4, err
     # the controller's last words: the verified safe state, the reason, and how to continue
-    for piece in ("safe state: VERIFIED by read-back", "table rate: 0.0", "DUT power: off", "chamber setpoint: 25.00 °C",
-                  "run so far: 0 faults, 0 lost frames, 0 interlock trips", f"to continue: bench resume {run}"):
+    for piece in (
+        "safe state: VERIFIED by read-back",
+        "table rate: 0.0",
+        "DUT power: off",
+        "chamber setpoint: 25.00 °C",
+        "run so far: 0 faults, 0 lost frames, 0 interlock trips",
+        f"to continue: bench resume {run}",
+    ):
         assert piece in err, (piece, err)
     starts = store_query(run, "SELECT COUNT(*) FROM events WHERE kind = 'run_start'")[0][0]
     assert starts == 1
@@ -526,8 +619,12 @@ def test_kill9_leaves_a_stale_record_that_resume_reports_and_overrides(tmp_path)
 
 def _bench_sim(tmp: Path) -> tuple[subprocess.Popen, Path, Path]:
     bench_yaml, state = tmp / "bench.yaml", tmp / "state.json"
-    sim = subprocess.Popen(bench_cmd() + ["sim", "--speed", "50", "--write-bench", str(bench_yaml), "--state-file", str(state)],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen(
+        bench_cmd() + ["sim", "--speed", "50", "--write-bench", str(bench_yaml), "--state-file", str(state)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     info = json.loads(sim.stdout.readline())
     assert info["bench_config"] == str(bench_yaml)
     return sim, bench_yaml, state
@@ -555,9 +652,25 @@ def test_the_guardian_does_not_accept_a_frozen_chamber_and_alarms_until_it_is_sa
     proc = tmp_path / "paced.yaml"
     proc.write_text(PACED.replace("temperatures_c: [25, 30]", "temperatures_c: [30]"))
     run = tmp_path / "runs" / "hw"
-    p = subprocess.Popen(bench_cmd() + ["run", str(proc), "--bench", str(bench_yaml), "--time-scale", "50",
-                                        "--runs", str(tmp_path / "runs"), "--name", "hw", "--quiet"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        bench_cmd()
+        + [
+            "run",
+            str(proc),
+            "--bench",
+            str(bench_yaml),
+            "--time-scale",
+            "50",
+            "--runs",
+            str(tmp_path / "runs"),
+            "--name",
+            "hw",
+            "--quiet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     guardian = None
     try:
         _wait(lambda: abs(_state(state)["table_rate_dps"]) > 5 and any(_state(state)["dut_powered"]), 120, "a dwell", p)
@@ -566,7 +679,9 @@ def test_the_guardian_does_not_accept_a_frozen_chamber_and_alarms_until_it_is_sa
         sim.send_signal(signal.SIGSTOP)
         os.kill(p.pid, signal.SIGKILL)
         p.wait(10)
-        alarm = _wait(lambda: store_query(run, "SELECT message FROM events WHERE kind = 'safe_state_alarm'"), 60, "alarm")
+        alarm = _wait(
+            lambda: store_query(run, "SELECT message FROM events WHERE kind = 'safe_state_alarm'"), 60, "alarm"
+        )
         assert "NOT verified safe" in alarm[0][0]
         assert store_query(run, "SELECT value FROM meta WHERE key = 'status'")[0][0] == '"unsafe"'
         st = subprocess.run(bench_cmd() + ["status", str(run)], capture_output=True, text=True, timeout=60)
@@ -577,11 +692,23 @@ def test_the_guardian_does_not_accept_a_frozen_chamber_and_alarms_until_it_is_sa
         frozen = _state(state)
         assert frozen["chamber_setpoint_c"] == 30.0  # nothing got through while frozen
         sim.send_signal(signal.SIGCONT)
-        done = _wait(lambda: store_query(run, "SELECT context FROM events WHERE kind = 'guardian_safe_state'"), 90,
-                     "guardian safe state after SIGCONT")
+        done = _wait(
+            lambda: store_query(run, "SELECT context FROM events WHERE kind = 'guardian_safe_state'"),
+            90,
+            "guardian safe state after SIGCONT",
+        )
         assert json.loads(done[0][0])["verified"] is True
-        s = _wait(lambda: (lambda s: s if s["table_rate_dps"] == 0 and not any(s["dut_powered"])
-                           and s["chamber_setpoint_c"] == 25.0 else None)(_state(state)), 20, "safe state on the doubles")
+        s = _wait(
+            lambda: (
+                lambda s: (
+                    s
+                    if s["table_rate_dps"] == 0 and not any(s["dut_powered"]) and s["chamber_setpoint_c"] == 25.0
+                    else None
+                )
+            )(_state(state)),
+            20,
+            "safe state on the doubles",
+        )
         assert s["chamber_setpoint_c"] == 25.0
         assert store_query(run, "SELECT value FROM meta WHERE key = 'status'")[0][0] == '"crashed"'
         _wait(lambda: holder(run) is None, 20, "guardian lets go of the run")
@@ -611,9 +738,17 @@ def _own_terminal(index_wanted: set[int], limit: int = 64):
         m, s = os.openpty()
         idx = int(os.ttyname(s).rsplit("/", 1)[1])
         if idx in index_wanted:
-            child = subprocess.Popen([sys.executable, "-c", "import os, sys, time; os.setsid(); "
-                                      "fd = os.open(sys.argv[1], os.O_RDWR); print('ok', flush=True); time.sleep(60)",
-                                      os.ttyname(s)], stdout=subprocess.PIPE, text=True)
+            child = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    "import os, sys, time; os.setsid(); "
+                    "fd = os.open(sys.argv[1], os.O_RDWR); print('ok', flush=True); time.sleep(60)",
+                    os.ttyname(s),
+                ],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
             assert child.stdout.readline().strip() == "ok"
             got[idx] = (m, child)
             os.close(s)
@@ -661,7 +796,10 @@ def test_the_bench_config_example_in_the_docs_is_valid(tmp_path):
     (tmp_path / "bench.yaml").write_text(example)
     bench = load_bench(tmp_path / "bench.yaml")
     assert bench["chamber"]["identity"] == {"units": 1} and bench["daq"]["identity"] == "protocol=2"
-    assert bench["daq"]["channels"] == 16 and [d["serial"] for d in bench["daq"]["duts"]] == ["GX-24-0001", "GX-24-0002"]
+    assert bench["daq"]["channels"] == 16 and [d["serial"] for d in bench["daq"]["duts"]] == [
+        "GX-24-0001",
+        "GX-24-0002",
+    ]
     assert bench["rate_table"]["watchdog"] == 0 and bench["simulator"]["pid"] is None
 
 
@@ -673,8 +811,12 @@ def test_the_map_value_check_agrees_with_what_the_driver_would_send():
     from drivers.chamber.registermap import Register, RegisterMap, write_problem
 
     @settings(max_examples=300, deadline=None)
-    @given(st.floats(-1e6, 1e6, allow_nan=False), st.sampled_from(["int16", "uint16"]),
-           st.sampled_from([1.0, 0.5, 0.1, 0.01, "decimals"]), st.integers(0, 3))
+    @given(
+        st.floats(-1e6, 1e6, allow_nan=False),
+        st.sampled_from(["int16", "uint16"]),
+        st.sampled_from([1.0, 0.5, 0.1, 0.01, "decimals"]),
+        st.integers(0, 3),
+    )
     def check(value, kind, scale, decimals):
         reg = Register("r", 10, kind, scale, "code", "rw")
         rmap = RegisterMap("m", "", 1, {"r": reg}, {}, [])

@@ -44,16 +44,22 @@ def errors(inst) -> list[str]:
 
 # -- the SCPI layer of the doubles -----------------------------------------------------------------
 
+
 def test_idn_and_error_queue(sim, visa):
     dmm = visa(sim.scanner.resource)
     assert re.match(r"^[^,]+,[^,]*DAQ970A,[^,]+,[^,]+$", dmm.query("*IDN?").strip())
     assert errors(dmm) == ['+0,"No error"']
-    dmm.write("CONF:VOLT:XX (@101)")          # no such header
-    dmm.write("CONFIG:VOLT:DC (@101)")       # neither the short nor the long form
-    dmm.write("TRIG:TIM 400000")             # beyond 359,999 s
-    dmm.write("CONF:VOLT:DC 10,(@999)")      # no such channel
-    assert errors(dmm) == ['-113,"Undefined header"', '-113,"Undefined header"', '-222,"Data out of range"',
-                           '-224,"Illegal parameter value"', '+0,"No error"']
+    dmm.write("CONF:VOLT:XX (@101)")  # no such header
+    dmm.write("CONFIG:VOLT:DC (@101)")  # neither the short nor the long form
+    dmm.write("TRIG:TIM 400000")  # beyond 359,999 s
+    dmm.write("CONF:VOLT:DC 10,(@999)")  # no such channel
+    assert errors(dmm) == [
+        '-113,"Undefined header"',
+        '-113,"Undefined header"',
+        '-222,"Data out of range"',
+        '-224,"Illegal parameter value"',
+        '+0,"No error"',
+    ]
     for _ in range(25):
         dmm.write("NOPE")
     queue = errors(dmm)
@@ -145,6 +151,7 @@ def test_supply_powers_the_dut_model_and_reads_back(sim, visa):
 
 # -- the drivers ---------------------------------------------------------------------------------
 
+
 def scanner_driver(sim, **kw):
     from drivers.scpi.scanner import ScanChannels, ScannerDriver
 
@@ -191,8 +198,16 @@ def test_drivers_identify_first_and_send_only_declared_commands(sim):
 def test_every_declared_command_is_accepted_by_the_double(sim, visa):
     from drivers.scpi.commands import SCANNER, SUPPLY
 
-    examples = {"range_v": 10, "channels": [101, 102], "interval_s": 0.1, "count": 1,
-                "volts": 5, "amps": 0.1, "state": "OFF", "outputs": [1, 2]}
+    examples = {
+        "range_v": 10,
+        "channels": [101, 102],
+        "interval_s": 0.1,
+        "count": 1,
+        "volts": 5,
+        "amps": 0.1,
+        "state": "OFF",
+        "outputs": [1, 2],
+    }
     for double, declared in ((sim.scanner, SCANNER), (sim.supply, SUPPLY)):
         inst = visa(double.resource, FAST_MS)
         for c in declared:
@@ -262,8 +277,22 @@ def test_plain_pyvisa_script_reads_the_double():
     assert not re.search(r"^\s*(from|import)\s+(bench|drivers|reports)\b", script.read_text(), re.M)
     sim = SimulatedBench(load_sim_config(None), WallClock(speed=20.0))
     try:
-        out = subprocess.run([sys.executable, str(script), sim.scanner.resource, "--supply", sim.supply.resource,
-                              "--channels", "101,102,103", "--sweeps", "5"], capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            [
+                sys.executable,
+                str(script),
+                sim.scanner.resource,
+                "--supply",
+                sim.supply.resource,
+                "--channels",
+                "101,102,103",
+                "--sweeps",
+                "5",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         left_on = sim.supply.outputs[1].on
     finally:
         sim.close()

@@ -49,8 +49,11 @@ def run_smoke(tmp_path: Path, name: str, daq: str, dut_power: str, seed: int = 3
     try:
         status = engine.run()
         state = sim.state()
-        counts = {"scanner": sim.scanner.readings_taken, "box": sim.daq.frames_sent,
-                  "supply": list(sim.supply.received)}
+        counts = {
+            "scanner": sim.scanner.readings_taken,
+            "box": sim.daq.frames_sent,
+            "supply": list(sim.supply.received),
+        }
     finally:
         inst.close()
         sim.close()
@@ -80,6 +83,7 @@ def test_scpi_scanner_and_supply_record_the_box_runs_samples(tmp_path):
 def test_box_samples_with_the_supply_powering_the_duts(tmp_path):
     def watch(engine, sim):
         sim.clock.subscribe(lambda t0, t1: seen.add(sim.dut_model.channels[0].powered))
+
     seen: set = set()
     status, store, _state, engine, counts = run_smoke(tmp_path, "mixed", "box", "scpi", before=watch)
     assert status == "completed" and engine.safe_outcome.verified
@@ -91,8 +95,10 @@ def test_box_samples_with_the_supply_powering_the_duts(tmp_path):
 @pytest.mark.slow
 def test_supply_output_that_stays_on_is_not_verified_safe(tmp_path):
     """The safe state reads the DUT power back from the supply: an output whose relay sticks is reported."""
+
     def stick(engine, sim):
         sim.supply.stuck_on = {1}
+
     _status, _store, state, engine, _ = run_smoke(tmp_path, "stuck", "scpi", "scpi", before=stick)
     assert not engine.safe_outcome.verified
     power = next(a for a in engine.safe_outcome.actions if a.name == "DUT power")
@@ -112,8 +118,11 @@ def load(tmp_path: Path, text: str) -> dict:
 
 
 def test_choice_is_typed_with_defaults(tmp_path):
-    bench = load(tmp_path, "daq:\n  kind: scpi\n  channels: 3\n  scpi: {resource: 'TCPIP::10.0.0.5::5025::SOCKET'}\n"
-                           "dut_power: {kind: scpi, resource: 'TCPIP::10.0.0.6::5025::SOCKET'}\n")
+    bench = load(
+        tmp_path,
+        "daq:\n  kind: scpi\n  channels: 3\n  scpi: {resource: 'TCPIP::10.0.0.5::5025::SOCKET'}\n"
+        "dut_power: {kind: scpi, resource: 'TCPIP::10.0.0.6::5025::SOCKET'}\n",
+    )
     choice = instrument_choice(bench)
     assert isinstance(choice, InstrumentChoice) and choice.daq is DaqKind.SCPI and choice.power is PowerKind.SCPI
     assert [(w.dut, w.rate, w.temp) for w in choice.scanner.channels] == [(1, 101, 102), (2, 103, 104), (3, 105, 106)]
@@ -122,22 +131,38 @@ def test_choice_is_typed_with_defaults(tmp_path):
     assert box.daq is DaqKind.BOX and box.power is PowerKind.DAQ and box.scanner is None and box.supply is None
 
 
-@pytest.mark.parametrize("text, key", [
-    ("daq: {baudrate: 9600}\n", "daq.port"),
-    ("daq: {kind: scpi}\ndut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n", "daq.scpi.resource"),
-    ("daq: {kind: scpi, scpi: {resource: 'not a resource'}}\n", "daq.scpi.resource"),
-    ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::5025::SOCKET'}}\n", "dut_power.kind"),
-    (("daq: {port: /dev/ttyUSB1, watchdog: 10 min}\n"
-      "dut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n"),
-     "daq.watchdog"),
-    ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::1::SOCKET', channels: [{dut: 1, rate: 101, temp: 101}]}}\n"
-     "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET'}\n", "daq.scpi.channels[0].temp"),
-    ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::1::SOCKET', channels: [{dut: 1, rate: 150, temp: 102}]}}\n"
-     "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET'}\n", "daq.scpi.channels[0].rate"),
-    ("daq: {port: /dev/ttyUSB1}\ndut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET', "
-     "outputs: [{dut: 1, output: 1}, {dut: 2, output: 1}]}\n", "dut_power.outputs[1].output"),
-    ("daq: {port: /dev/ttyUSB1}\ndut_power: {kind: usb}\n", "dut_power.kind"),
-])
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("daq: {baudrate: 9600}\n", "daq.port"),
+        ("daq: {kind: scpi}\ndut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n", "daq.scpi.resource"),
+        ("daq: {kind: scpi, scpi: {resource: 'not a resource'}}\n", "daq.scpi.resource"),
+        ("daq: {kind: scpi, scpi: {resource: 'TCPIP::h::5025::SOCKET'}}\n", "dut_power.kind"),
+        (
+            (
+                "daq: {port: /dev/ttyUSB1, watchdog: 10 min}\n"
+                "dut_power: {kind: scpi, resource: 'TCPIP::h::5025::SOCKET'}\n"
+            ),
+            "daq.watchdog",
+        ),
+        (
+            "daq: {kind: scpi, scpi: {resource: 'TCPIP::h::1::SOCKET', channels: [{dut: 1, rate: 101, temp: 101}]}}\n"
+            "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET'}\n",
+            "daq.scpi.channels[0].temp",
+        ),
+        (
+            "daq: {kind: scpi, scpi: {resource: 'TCPIP::h::1::SOCKET', channels: [{dut: 1, rate: 150, temp: 102}]}}\n"
+            "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET'}\n",
+            "daq.scpi.channels[0].rate",
+        ),
+        (
+            "daq: {port: /dev/ttyUSB1}\ndut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET', "
+            "outputs: [{dut: 1, output: 1}, {dut: 2, output: 1}]}\n",
+            "dut_power.outputs[1].output",
+        ),
+        ("daq: {port: /dev/ttyUSB1}\ndut_power: {kind: usb}\n", "dut_power.kind"),
+    ],
+)
 def test_contradictory_choice_is_refused_naming_the_key(tmp_path, text, key):
     with pytest.raises(InputError) as exc:
         load(tmp_path, text)
@@ -148,10 +173,13 @@ def test_contradictory_choice_is_refused_naming_the_key(tmp_path, text, key):
 @pytest.mark.slow
 def test_procedure_channel_without_a_supply_output_is_refused_by_plan(tmp_path):
     bench = tmp_path / "bench.yaml"
-    bench.write_text(BASE + "daq: {port: /dev/ttyUSB1}\n"
-                     "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET', outputs: [{dut: 2, output: 1}]}\n")
-    out = subprocess.run(bench_cmd() + ["plan", str(SMOKE), "--bench", str(bench)], capture_output=True, text=True,
-                         timeout=60)
+    bench.write_text(
+        BASE + "daq: {port: /dev/ttyUSB1}\n"
+        "dut_power: {kind: scpi, resource: 'TCPIP::h::2::SOCKET', outputs: [{dut: 2, output: 1}]}\n"
+    )
+    out = subprocess.run(
+        bench_cmd() + ["plan", str(SMOKE), "--bench", str(bench)], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 2
     assert "dut.channels" in out.stderr and "dut_power.outputs" in out.stderr
 
@@ -165,9 +193,13 @@ def test_bench_sim_serves_scpi_for_check_run_and_a_plain_script(tmp_path):
     import sys
 
     bench_yaml = tmp_path / "bench.yaml"
-    proc = subprocess.Popen(bench_cmd() + ["sim", "--speed", "200", "--daq", "scpi", "--dut-power", "scpi",
-                                           "--write-bench", str(bench_yaml)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        bench_cmd()
+        + ["sim", "--speed", "200", "--daq", "scpi", "--dut-power", "scpi", "--write-bench", str(bench_yaml)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         info = json.loads(proc.stdout.readline())
         for key in ("scpi_scanner", "scpi_supply"):
@@ -178,9 +210,25 @@ def test_bench_sim_serves_scpi_for_check_run_and_a_plain_script(tmp_path):
         out = subprocess.run(bench_cmd() + ["check", str(bench_yaml)], capture_output=True, text=True, timeout=60)
         assert out.returncode == 0, out.stdout + out.stderr
         assert "SIM-DAQ9" in out.stdout and "DUT power" in out.stdout
-        out = subprocess.run(bench_cmd() + ["run", str(SMOKE), "--bench", str(bench_yaml), "--time-scale", "200",
-                                            "--runs", str(tmp_path / "runs"), "--name", "hw", "--json"],
-                             capture_output=True, text=True, timeout=300)
+        out = subprocess.run(
+            bench_cmd()
+            + [
+                "run",
+                str(SMOKE),
+                "--bench",
+                str(bench_yaml),
+                "--time-scale",
+                "200",
+                "--runs",
+                str(tmp_path / "runs"),
+                "--name",
+                "hw",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert out.returncode == 0, out.stderr
         result = json.loads(out.stdout.strip().splitlines()[-1])
         assert result["status"] == "completed" and result["dwells"] == 10
@@ -188,8 +236,12 @@ def test_bench_sim_serves_scpi_for_check_run_and_a_plain_script(tmp_path):
         assert store.meta("mode") == "hardware"
         assert all(d.n_samples > 0.9 * (d.seq_to - d.seq_from + 1) for d in store.dwells())
         store.close()
-        script = subprocess.run([sys.executable, str(ROOT / "tests" / "interop" / "scpi_scan.py"), info["scpi_scanner"],
-                                 "--sweeps", "3"], capture_output=True, text=True, timeout=60)
+        script = subprocess.run(
+            [sys.executable, str(ROOT / "tests" / "interop" / "scpi_scan.py"), info["scpi_scanner"], "--sweeps", "3"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert script.returncode == 0 and script.stdout.strip().endswith('+0,"No error"'), script.stderr
     finally:
         proc.send_signal(signal.SIGINT)
@@ -223,6 +275,7 @@ def test_a_supply_answering_non_ascii_bytes_is_retried_then_comm_loss_never_a_cr
 
     def garble(engine, sim):
         sim.faults.events.append(FaultEvent("psu_garbage", 600.0, None, count))
+
     result, store, _state, engine, _ = run_smoke(tmp_path, "garbled", "box", "scpi", before=garble)
     assert result == status, store.meta("status_message")
     faults = [e for e in store.events("fault") if "garbled" in e["message"]]

@@ -56,8 +56,11 @@ def test_a_second_controller_is_refused_by_the_instruments_lock_and_changes_noth
         run.daq.power({1})
         run.daq.set_sample_rate(10)
         run.daq.start()
-        before = {"scan": list(sim.scanner.scan_list), "scanning": sim.scanner.scanning,
-                  "outputs": {n: (o.on, o.volts, o.amps) for n, o in sim.supply.outputs.items()}}
+        before = {
+            "scan": list(sim.scanner.scan_list),
+            "scanning": sim.scanner.scanning,
+            "outputs": {n: (o.on, o.volts, o.amps) for n, o in sim.supply.outputs.items()},
+        }
         n_scanner, n_supply = len(sim.scanner.received), len(sim.supply.received)
         with pytest.raises(InstrumentLocked) as exc:
             other_pc(bench)
@@ -81,8 +84,11 @@ def test_a_second_controller_is_refused_by_the_instruments_lock_and_changes_noth
                     attempt()
         finally:
             rogue_scan.close(), rogue_psu.close()
-        after = {"scan": list(sim.scanner.scan_list), "scanning": sim.scanner.scanning,
-                 "outputs": {n: (o.on, o.volts, o.amps) for n, o in sim.supply.outputs.items()}}
+        after = {
+            "scan": list(sim.scanner.scan_list),
+            "scanning": sim.scanner.scanning,
+            "outputs": {n: (o.on, o.volts, o.amps) for n, o in sim.supply.outputs.items()},
+        }
         assert after == before and before["scanning"] and before["outputs"][1][0]
         assert sim.scanner.refused[0] == "ABOR" and sim.supply.refused[0].startswith("OUTP OFF")
         # the run's own sessions see none of the intruder's errors and carry on
@@ -106,7 +112,9 @@ def test_a_plain_pyvisa_client_sees_the_lock_the_run_holds_until_it_ends(sim, vi
             assert other.query("SYST:LOCK:REQ?").strip() == "+0"
             assert other.query("SYST:LOCK:OWN?").strip() != other.query("SYST:LOCK:NAME?").strip()
             other.write("*RST")
-            assert other.query("SYST:ERR?").strip() == '-203,"Command protected; Instrument locked by another I/O session"'
+            assert (
+                other.query("SYST:ERR?").strip() == '-203,"Command protected; Instrument locked by another I/O session"'
+            )
             assert other.query("SYST:ERR?").strip() == '+0,"No error"'
             other.write("SYST:LOCK:REL")  # not its lock: no effect
             assert double.lock_owner is not None
@@ -188,8 +196,10 @@ def test_lock_false_or_a_model_without_a_lock_sends_nothing_of_it(sim):
     assert [t for t in sim.supply.received if t.startswith("SYST:LOCK")] == ["SYST:LOCK:REQ?", "SYST:LOCK:REL"]
 
 
-@pytest.mark.parametrize("where, value, key", [("scanner", "yes", "daq.scpi.lock"), ("supply", 1, "dut_power.lock"),
-                                               ("supply", None, "dut_power.lokc")])
+@pytest.mark.parametrize(
+    "where, value, key",
+    [("scanner", "yes", "daq.scpi.lock"), ("supply", 1, "dut_power.lock"), ("supply", None, "dut_power.lokc")],
+)
 @pytest.mark.slow
 def test_the_lock_switch_is_validated_like_every_key(sim, where, value, key):
     cfg = sim.bench_config(daq="scpi", dut_power="scpi")

@@ -22,7 +22,9 @@ TOKEN = "s3cret-token-for-tests-0123456789"
 
 def _files(d: Path) -> dict[str, str]:
     """Every file under d with the digest of its content."""
-    return {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.rglob("*")) if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +58,15 @@ def test_serving_every_page_of_a_finished_run_leaves_its_store_byte_identical_an
     assert not any(n.endswith(("-wal", "-shm")) for n in before)
     client = create_app(runs, [reports]).test_client()
     for _ in range(2):
-        for url in ("/", "/run/done", "/api/runs", "/api/runs/done", "/api/runs/done?since=600&events_from=10",
-                    "/static/uPlot.iife.min.js", "/static/run.js"):
+        for url in (
+            "/",
+            "/run/done",
+            "/api/runs",
+            "/api/runs/done",
+            "/api/runs/done?since=600&events_from=10",
+            "/static/uPlot.iife.min.js",
+            "/static/run.js",
+        ):
             _get(client, url)
     assert _files(runs) == before  # same files, same bytes: no -wal, no -shm, nothing touched
 
@@ -79,7 +88,9 @@ def test_the_run_api_gives_readings_events_and_counts_incrementally(site):
     powered = [any(a <= t and (b is None or t <= b) for a, b in full["dut_power"]) for t in mon["t"]]
     assert all(d is None for d, on in zip(mon["dut"], powered, strict=True) if not on)
     stored = [None if r[4] != r[4] else float(r[4]) for r in rows]
-    assert any(v is not None for v, on in zip(stored, powered, strict=True) if not on)  # the store does hold stale values there
+    assert any(
+        v is not None for v, on in zip(stored, powered, strict=True) if not on
+    )  # the store does hold stale values there
     carried_masked = 0
     for a, b in full["dut_power"]:
         inside = [i for i, t in enumerate(mon["t"]) if a <= t <= b]
@@ -99,9 +110,17 @@ def test_the_run_api_gives_readings_events_and_counts_incrementally(site):
 def test_unknown_runs_and_paths_outside_the_runs_directory_are_not_found(site):
     runs, reports = site
     client = create_app(runs, [reports]).test_client()
-    for url in ("/run/nope", "/api/runs/nope", "/api/runs/..", "/api/runs/%2E%2E%2Fdone", "/run/.hidden",
-                "/reports/0/done/notes.txt", "/reports/0/../runs/done/run.sqlite", "/reports/1/done/report.html",
-                "/reports/0/done/.gyrobench-outputs.json"):
+    for url in (
+        "/run/nope",
+        "/api/runs/nope",
+        "/api/runs/..",
+        "/api/runs/%2E%2E%2Fdone",
+        "/run/.hidden",
+        "/reports/0/done/notes.txt",
+        "/reports/0/../runs/done/run.sqlite",
+        "/reports/1/done/report.html",
+        "/reports/0/done/.gyrobench-outputs.json",
+    ):
         assert client.get(url).status_code == 404, url
 
 
@@ -282,7 +301,9 @@ def test_a_host_that_is_no_address_of_this_machine_is_refused_with_exit_2(site, 
     runs, _ = site
     monkeypatch.setenv("BENCH_SERVE_TOKEN", TOKEN)
     code, err = _cli(capsys, str(runs), "--host", "bench.invalid", "--port", "0")  # .invalid never resolves (RFC 6761)
-    assert code == 2 and "bench.invalid:0" in err and "cannot listen" in err and "an address of this machine" in err, err
+    assert code == 2 and "bench.invalid:0" in err and "cannot listen" in err and "an address of this machine" in err, (
+        err
+    )
 
 
 def test_a_run_with_many_events_sends_only_the_latest(site, monkeypatch):
@@ -316,8 +337,13 @@ def test_report_files_that_are_symlinks_out_of_the_reports_folder_are_not_served
     (reports / "linked").symlink_to(outside, target_is_directory=True)
     os.mkfifo(rep / "scale_factor.h")  # no regular file: never opened (a FIFO would block the reader)
     client = create_app(runs, [reports]).test_client()
-    for url in ("/reports/0/done/report.html", "/reports/0/done/figures/a.png", "/reports/0/linked/report.html",
-                "/reports/0/linked/fit.json", "/reports/0/done/scale_factor.h"):
+    for url in (
+        "/reports/0/done/report.html",
+        "/reports/0/done/figures/a.png",
+        "/reports/0/linked/report.html",
+        "/reports/0/linked/fit.json",
+        "/reports/0/done/scale_factor.h",
+    ):
         assert client.get(url).status_code == 404, url
     links = _get(client, "/api/runs/done").get_json()["reports"]
     assert sorted(link["href"] for link in links) == ["/reports/0/done/fit.json", "/reports/0/done/report.md"]
@@ -395,6 +421,11 @@ def test_a_token_file_that_is_not_a_small_regular_text_file_is_refused(site, tmp
     code, err = _cli(capsys, str(runs), "--host", "0.0.0.0", "--port", "0", "--token-file", str(path))
     err = " ".join(err.split())
     assert code == 2 and str(path) in err and "--token-file" in err, err
-    expected = {"device": "a device", "fifo": "FIFO", "directory": "a directory", "big": "at most 1,024 bytes",
-                "binary": "not UTF-8"}[kind]
+    expected = {
+        "device": "a device",
+        "fifo": "FIFO",
+        "directory": "a directory",
+        "big": "at most 1,024 bytes",
+        "binary": "not UTF-8",
+    }[kind]
     assert expected in err, err

@@ -86,8 +86,15 @@ def chrome():
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = chromium
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu", "--window-size=1280,1000",
-                "--hide-scrollbars", "--force-device-scale-factor=1"):
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        "--disable-gpu",
+        "--window-size=1280,1000",
+        "--hide-scrollbars",
+        "--force-device-scale-factor=1",
+    ):
         opts.add_argument(arg)
     drv = webdriver.Chrome(service=Service(driver_path), options=opts)
     drv.set_page_load_timeout(WAIT_S)
@@ -115,7 +122,8 @@ def procs():
 
 def _chamber_pixels(drv, plot_id: str) -> int:
     """Pixels of the plot's canvas in the chamber trace's colour: data drawn, not just axes."""
-    return drv.execute_script("""
+    return drv.execute_script(
+        """
         const c = document.querySelector(arguments[0] + ' canvas');
         if (!c || !c.width) return 0;
         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
@@ -123,7 +131,10 @@ def _chamber_pixels(drv, plot_id: str) -> int:
         for (let i = 0; i < d.length; i += 4)
           if (d[i+3] > 200 && Math.abs(d[i]-arguments[1]) < 30 && Math.abs(d[i+1]-arguments[2]) < 30
               && Math.abs(d[i+2]-arguments[3]) < 30) n++;
-        return n;""", f"#{plot_id}", *CHAMBER_RGB)
+        return n;""",
+        f"#{plot_id}",
+        *CHAMBER_RGB,
+    )
 
 
 def test_the_dashboard_follows_a_paced_dry_run_live(tmp_path, chrome, procs):
@@ -134,13 +145,29 @@ def test_the_dashboard_follows_a_paced_dry_run_live(tmp_path, chrome, procs):
     runs.mkdir()
     proc_file = tmp_path / "tiny.yaml"
     proc_file.write_text(TINY)
-    server = subprocess.Popen([*bench_cmd(), "serve", str(runs), "--port", "0"], stdout=subprocess.PIPE,
-                              stderr=subprocess.DEVNULL, text=True)
+    server = subprocess.Popen(
+        [*bench_cmd(), "serve", str(runs), "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
     procs.append(server)
     url = _first_line(server, WAIT_S)
     assert url.startswith("http://127.0.0.1:"), url
-    run = subprocess.Popen([*bench_cmd(), "run", str(proc_file), "--sim", "--runs", str(runs), "--name", "live",
-                            "--time-scale", TIME_SCALE, "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = subprocess.Popen(
+        [
+            *bench_cmd(),
+            "run",
+            str(proc_file),
+            "--sim",
+            "--runs",
+            str(runs),
+            "--name",
+            "live",
+            "--time-scale",
+            TIME_SCALE,
+            "--quiet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     procs.append(run)
     wait = WebDriverWait(chrome, WAIT_S, poll_frequency=0.1)
 

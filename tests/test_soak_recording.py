@@ -31,9 +31,9 @@ from bench.sim.synth import synthesize
 from tests.test_pacing import TINY, run_in_process
 
 SOAK_S = 720.0  # two pieces: 600 s and 120 s
-POWERED = TINY.replace("soak: {mode: fixed, duration: 1 min}",
-                       "soak: {mode: fixed, duration: 12 min, power_dut: true}").replace("temperatures_c: [23]",
-                                                                                       "temperatures_c: [23, 30]")
+POWERED = TINY.replace(
+    "soak: {mode: fixed, duration: 1 min}", "soak: {mode: fixed, duration: 12 min, power_dut: true}"
+).replace("temperatures_c: [23]", "temperatures_c: [23, 30]")
 
 
 def _dry_run(tmp_path: Path, text: str, name: str = "run", seed: int = 3) -> Path:
@@ -224,7 +224,7 @@ def test_the_diagnosis_sees_the_true_power_on_and_the_soak_at_zero_rate(powered_
     for k in power_ons:
         blocks = np.flatnonzero(ctx.power_on == k)
         soak = data.block_mean(data.soak.astype(float))[blocks] > 0.5
-        assert soak[:int(SOAK_S / 10)].all() and not soak[int(SOAK_S / 10):].any()  # the soak first, in 10-s blocks
+        assert soak[: int(SOAK_S / 10)].all() and not soak[int(SOAK_S / 10) :].any()  # the soak first, in 10-s blocks
         assert ctx.since_power_s[blocks][0] < 10.0  # it starts at the power-on
         assert np.all(ctx.omega_dps[blocks][soak] == 0)
         first_dwell = blocks[~soak][0]

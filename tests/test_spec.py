@@ -42,14 +42,17 @@ def _run(*args):
     return subprocess.run(bench_cmd() + list(args), capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("text,line,key,allowed", [
-    ("name: x\nsf_nonlinearity_ppm_fs: {max: -5}\n", 2, "sf_nonlinearity_ppm_fs.max", "[0.0, 1000000.0]"),
-    ("name: x\nbias_mv: {min: 2600, max: 2400}\n", 2, "bias_mv.min", "at most the max"),
-    ("name: x\narw_deg_per_sqrt_h: {min: 0.1, max: 1}\n", 2, "arw_deg_per_sqrt_h.min", "max"),
-    ("name: x\nnoise: {max: 1}\n", 2, "noise", "sf_nonlinearity_ppm_fs"),
-    ("name: x\nresidual_dps: {max: '0.1 dps'}\n", 2, "residual_dps.max", "a number"),
-    ("name: x\n", 1, None, "at least one of"),
-])
+@pytest.mark.parametrize(
+    "text,line,key,allowed",
+    [
+        ("name: x\nsf_nonlinearity_ppm_fs: {max: -5}\n", 2, "sf_nonlinearity_ppm_fs.max", "[0.0, 1000000.0]"),
+        ("name: x\nbias_mv: {min: 2600, max: 2400}\n", 2, "bias_mv.min", "at most the max"),
+        ("name: x\narw_deg_per_sqrt_h: {min: 0.1, max: 1}\n", 2, "arw_deg_per_sqrt_h.min", "max"),
+        ("name: x\nnoise: {max: 1}\n", 2, "noise", "sf_nonlinearity_ppm_fs"),
+        ("name: x\nresidual_dps: {max: '0.1 dps'}\n", 2, "residual_dps.max", "a number"),
+        ("name: x\n", 1, None, "at least one of"),
+    ],
+)
 @pytest.mark.slow
 def test_a_bad_spec_file_names_file_line_key_and_allowed_range(tmp_path, recording, text, line, key, allowed):
     f = tmp_path / "spec.yaml"
@@ -82,10 +85,16 @@ def test_judge_and_verdict_at_the_limits():
     assert judge(Quantity.SF_NONLINEARITY, None, lim).outcome is Outcome.NOT_MEASURED
     assert judge(Quantity.SF_NONLINEARITY, 9e9, None).outcome is Outcome.NO_LIMIT
     both = Limit(2400.0, 2600.0)
-    assert [judge(Quantity.BIAS, v, both).outcome for v in (2399.9, 2400, 2600, 2600.1)] == \
-        [Outcome.FAIL, Outcome.PASS, Outcome.PASS, Outcome.FAIL]
+    assert [judge(Quantity.BIAS, v, both).outcome for v in (2399.9, 2400, 2600, 2600.1)] == [
+        Outcome.FAIL,
+        Outcome.PASS,
+        Outcome.PASS,
+        Outcome.FAIL,
+    ]
     p, f, n = (judge(Quantity.ARW, v, Limit(None, 1.0)) for v in (0.5, 2.0, None))
-    assert verdict([p, n]) is Outcome.NOT_MEASURED and verdict([p, n, f]) is Outcome.FAIL and verdict([p]) is Outcome.PASS
+    assert (
+        verdict([p, n]) is Outcome.NOT_MEASURED and verdict([p, n, f]) is Outcome.FAIL and verdict([p]) is Outcome.PASS
+    )
     assert verdict([judge(Quantity.ARW, 3.0, None)]) is Outcome.NO_LIMIT
 
 
@@ -115,25 +124,35 @@ def test_measurements_follow_the_data_and_the_spec_judges_them(tmp_path, recordi
 @pytest.mark.slow
 def test_a_failing_dut_exits_0_with_every_measurement_in_json_and_the_summary_line(tmp_path, recording):
     spec = tmp_path / "spec.yaml"
-    spec.write_text("name: G-100 acceptance\nsf_nonlinearity_ppm_fs: {max: 1}\nbias_mv: {min: 2400, max: 2600}\n"
-                    "arw_deg_per_sqrt_h: {max: 100}\n")
+    spec.write_text(
+        "name: G-100 acceptance\nsf_nonlinearity_ppm_fs: {max: 1}\nbias_mv: {min: 2400, max: 2600}\n"
+        "arw_deg_per_sqrt_h: {max: 100}\n"
+    )
     out = _run("fit", str(recording), "--spec", str(spec), "--json", str(tmp_path / "fit.json"))
     assert out.returncode == 0, out.stderr
     acc = json.loads((tmp_path / "fit.json").read_text())["acceptance"]
     assert acc["verdict"] == "FAIL" and acc["spec"]["name"] == "G-100 acceptance"
     ms = {m["name"]: m for m in acc["measurements"]}
-    assert ms["sf_nonlinearity_ppm_fs"]["outcome"] == "FAIL" and ms["sf_nonlinearity_ppm_fs"]["limits"] == {"min": None, "max": 1.0}
+    assert ms["sf_nonlinearity_ppm_fs"]["outcome"] == "FAIL" and ms["sf_nonlinearity_ppm_fs"]["limits"] == {
+        "min": None,
+        "max": 1.0,
+    }
     assert ms["bias_mv"]["outcome"] == "PASS" and ms["bias_mv"]["units"] == "mV"
     assert ms["arw_deg_per_sqrt_h"]["outcome"] == "PASS" and ms["arw_deg_per_sqrt_h"]["value"] > 0
     last = out.stdout.strip().splitlines()[-1]
-    assert last.startswith("acceptance 'G-100 acceptance': FAIL, 2 of 3 within limits") and "sf_nonlinearity_ppm_fs" in last
+    assert (
+        last.startswith("acceptance 'G-100 acceptance': FAIL, 2 of 3 within limits")
+        and "sf_nonlinearity_ppm_fs" in last
+    )
 
 
 @pytest.mark.slow
 def test_the_procedure_spec_reaches_the_fit_of_its_run(tmp_path):
     proc = tmp_path / "smoke-spec.yaml"
-    proc.write_text((ROOT / "procedures" / "smoke.yaml").read_text()
-                    + "spec:\n  name: smoke limits\n  bias_variation_dps: {max: 1000}\n")
+    proc.write_text(
+        (ROOT / "procedures" / "smoke.yaml").read_text()
+        + "spec:\n  name: smoke limits\n  bias_variation_dps: {max: 1000}\n"
+    )
     assert _run("run", str(proc), "--sim", "--runs", str(tmp_path), "--name", "r", "--quiet").returncode == 0
     out = _run("fit", str(tmp_path / "r"), "--json", str(tmp_path / "fit.json"))
     assert out.returncode == 0, out.stderr
@@ -158,14 +177,23 @@ def test_the_report_shows_each_measurement_with_limits_and_outcome(tmp_path, rec
     from bench.config.spec import Spec
     from reports.render import write_report
 
-    r = analyse(recording, spec=Spec("G", "test", {Quantity.SF_NONLINEARITY: Limit(None, 1.0), Quantity.ARW: Limit(None, 100.0)}))
+    r = analyse(
+        recording,
+        spec=Spec("G", "test", {Quantity.SF_NONLINEARITY: Limit(None, 1.0), Quantity.ARW: Limit(None, 100.0)}),
+    )
     write_report(r, tmp_path / "rep")
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "## Acceptance: FAIL against G" in md
-    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:6]] for line in md.splitlines()
-            if line.startswith("| ") and line.split("|")[1].strip() in {q.key for q in Quantity}}
+    rows = {
+        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:6]]
+        for line in md.splitlines()
+        if line.startswith("| ") and line.split("|")[1].strip() in {q.key for q in Quantity}
+    }
     assert set(rows) == {q.key for q in Quantity}
-    assert rows["sf_nonlinearity_ppm_fs"][1:3] == ["≤ 1", "FAIL"] and rows["arw_deg_per_sqrt_h"][1:3] == ["≤ 100", "PASS"]
+    assert rows["sf_nonlinearity_ppm_fs"][1:3] == ["≤ 1", "FAIL"] and rows["arw_deg_per_sqrt_h"][1:3] == [
+        "≤ 100",
+        "PASS",
+    ]
     assert rows["bias_mv"][2] == "NO LIMIT" and rows["arw_deg_per_sqrt_h"][0].endswith("°/√h")
     assert "Acceptance: FAIL" in (tmp_path / "rep" / "report.html").read_text()
 
@@ -176,8 +204,10 @@ def test_a_summary_table_is_not_judged_on_what_it_cannot_hold(tmp_path):
     from bench.config.spec import Spec
 
     f = tmp_path / "t.csv"
-    f.write_text("temperature_c,direction,scale_factor\n" + "".join(
-        f"{t},forward,{24 - 0.02 * t}\n{t},opposite,{27.8 - 0.002 * t}\n" for t in (-20, 0, 20, 50)))
+    f.write_text(
+        "temperature_c,direction,scale_factor\n"
+        + "".join(f"{t},forward,{24 - 0.02 * t}\n{t},opposite,{27.8 - 0.002 * t}\n" for t in (-20, 0, 20, 50))
+    )
     r = analyse(f, spec=Spec("G", "test", {Quantity.ARW: Limit(None, 1.0)}))
     assert all(m.value is None and "summary table" in m.note for m in r.measurements)
     assert r.verdict is Outcome.NOT_MEASURED

@@ -16,9 +16,11 @@ from bench.data.store import RunStore
 from tests.conftest import ROOT, bench_cmd
 
 ADAPTIVE = (ROOT / "procedures" / "paper-2014-adaptive.yaml").read_text()
-SHORT = {"temperatures_c:\n  range: {start: -20, stop: 50, step: 10}": "temperatures_c: [10, 40]",
-         "    range: {start: -48, stop: 48, step: 3}": "    range: {start: -40, stop: 40, step: 20}",
-         "  dwell: 5 min": "  dwell: 30 s"}
+SHORT = {
+    "temperatures_c:\n  range: {start: -20, stop: 50, step: 10}": "temperatures_c: [10, 40]",
+    "    range: {start: -48, stop: 48, step: 3}": "    range: {start: -40, stop: 40, step: 20}",
+    "  dwell: 5 min": "  dwell: 30 s",
+}
 
 
 def _procedure(tmp, adaptive: bool) -> str:
@@ -34,11 +36,18 @@ def _procedure(tmp, adaptive: bool) -> str:
 def _run(tmp, proc: str, die_tau: float, name: str) -> tuple[float, list[float], float]:
     cfg = tmp / f"{name}.yaml"
     cfg.write_text(yaml.safe_dump({"seed": 2, "thermal": {"die_tau_s": die_tau}}))
-    r = subprocess.run(bench_cmd() + ["run", proc, "--sim", "--sim-config", str(cfg), "--runs", str(tmp / "runs"),
-                                      "--name", name, "--json"], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        bench_cmd()
+        + ["run", proc, "--sim", "--sim-config", str(cfg), "--runs", str(tmp / "runs"), "--name", name, "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     bench_s = json.loads(r.stdout.strip().splitlines()[-1])["bench_time_s"]
-    plan = subprocess.run(bench_cmd() + ["plan", proc, "--sim-config", str(cfg), "--json"], capture_output=True, text=True)
+    plan = subprocess.run(
+        bench_cmd() + ["plan", proc, "--sim-config", str(cfg), "--json"], capture_output=True, text=True
+    )
     estimate = json.loads(plan.stdout)["estimated_duration_s"]
     store = RunStore.open(tmp / "runs" / name)
     try:

@@ -41,8 +41,7 @@ AFTER_FORMAT = pytest.mark.xfail(reason="format applied after the merge", strict
 def _tool(module: str, *args: str, root: Path = ROOT) -> subprocess.CompletedProcess:
     if importlib.util.find_spec(module) is None:
         pytest.fail(f"{module} is in the dev extras: pip install -e '.[dev]'")
-    return subprocess.run([sys.executable, "-m", module, *args], cwd=root, capture_output=True, text=True,
-                          check=False)
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=root, capture_output=True, text=True, check=False)
 
 
 def ruff_findings(root: Path = ROOT, *args: str, exclude: tuple[str, ...] = ()) -> list[str]:

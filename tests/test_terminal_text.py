@@ -25,9 +25,34 @@ RECORDING_HEADER = "time_s,chamber_setpoint_c,chamber_temp_c,rate_cmd_dps,gyro_m
 CASES = ["[/x]", "[bold]dwell", ":x:", "[red]a[/] :smiley: \\[b]", "[link=http://x]y"]
 
 # text that Rich would read as markup or emoji, among plain characters
-MARKUPISH = st.lists(st.sampled_from(["[/x]", "[bold]", "[/]", "[red]", "[link=http://x]", ":x:", ":smiley:", "[", "]",
-                                      "\\", "\\[", "[[", "x", "é", "-", "dwell", " "]), min_size=1, max_size=8).map("".join)
-WORDS = st.one_of(MARKUPISH, st.text(st.characters(blacklist_categories=("Cs", "Cc", "Zl", "Zp")), min_size=1, max_size=12))
+MARKUPISH = st.lists(
+    st.sampled_from(
+        [
+            "[/x]",
+            "[bold]",
+            "[/]",
+            "[red]",
+            "[link=http://x]",
+            ":x:",
+            ":smiley:",
+            "[",
+            "]",
+            "\\",
+            "\\[",
+            "[[",
+            "x",
+            "é",
+            "-",
+            "dwell",
+            " ",
+        ]
+    ),
+    min_size=1,
+    max_size=8,
+).map("".join)
+WORDS = st.one_of(
+    MARKUPISH, st.text(st.characters(blacklist_categories=("Cs", "Cc", "Zl", "Zp")), min_size=1, max_size=12)
+)
 PROPERTY = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
@@ -53,8 +78,12 @@ def _run_path(capsys, tmp_path: Path, name: str) -> None:
 
 def _procedure_key(capsys, tmp_path: Path, key: str) -> None:
     proc = tmp_path / "p.yaml"
-    proc.write_text(SMOKE.read_text().replace("procedure: smoke\n", f"procedure: smoke\n{json.dumps(key, ensure_ascii=False)}: 3\n"),
-                    encoding="utf-8")
+    proc.write_text(
+        SMOKE.read_text().replace(
+            "procedure: smoke\n", f"procedure: smoke\n{json.dumps(key, ensure_ascii=False)}: 3\n"
+        ),
+        encoding="utf-8",
+    )
     err = _refused(capsys, ["plan", str(proc)], f"key '{key}'")
     if key == "[bold]dwell":  # not "unknown key 'dwell' (did you mean 'dwell'?)"
         assert "key 'dwell'" not in err and "did you mean" not in err
@@ -98,7 +127,7 @@ def test_property_any_unknown_procedure_key_is_shown_as_written(capsys, tmp_path
 
 @pytest.mark.slow
 @PROPERTY
-@given(column=WORDS.filter(lambda s: s.strip() == s and s and not any(c in s for c in ',"\'')))
+@given(column=WORDS.filter(lambda s: s.strip() == s and s and not any(c in s for c in ",\"'")))
 def test_property_any_unknown_recording_column_is_shown_as_written(capsys, tmp_path, column):
     _recording_column(capsys, tmp_path, column)
 

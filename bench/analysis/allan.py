@@ -44,8 +44,9 @@ def read_arw(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None) -
     return n, float(n * err[nearest] / adev[nearest])
 
 
-def read_bias_instability(tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None
-                          ) -> tuple[float | None, float | None, bool]:
+def read_bias_instability(
+    tau: np.ndarray, adev: np.ndarray, err: np.ndarray | None = None
+) -> tuple[float | None, float | None, bool]:
     """(B in °/s, its uncertainty, is_bound): the curve's minimum / 0.664. ``is_bound`` when the minimum is the
     longest τ (the curve still falls: the flat region was not reached, so B is at most this)."""
     adev = np.asarray(adev, float)
@@ -80,12 +81,21 @@ def allan_rows(zero: dict[float, tuple[float, np.ndarray]], scale_factor: dict[f
         err = adev * relative_error(taus, rate_hz, len(x))
         arw, arw_u = read_arw(taus, adev, err)
         bi, bi_u, bound = read_bias_instability(taus, adev, err)
-        rows.append({"setpoint_c": float(sp), "sample_rate_hz": float(rate_hz), "n_samples": len(x),
-                     "duration_s": float(len(x) / rate_hz), "scale_factor_mv_per_dps": float(k),
-                     "tau_s": taus.tolist(), "adev_dps": adev.tolist(), "adev_err_dps": err.tolist(),
-                     "arw_deg_per_sqrt_h": None if arw is None else arw * 60.0,
-                     "arw_uncertainty_deg_per_sqrt_h": None if arw_u is None else arw_u * 60.0,
-                     "bias_instability_deg_per_h": None if bi is None else bi * 3600.0,
-                     "bias_instability_uncertainty_deg_per_h": None if bi_u is None else bi_u * 3600.0,
-                     "bias_instability_is_bound": bound})
+        rows.append(
+            {
+                "setpoint_c": float(sp),
+                "sample_rate_hz": float(rate_hz),
+                "n_samples": len(x),
+                "duration_s": float(len(x) / rate_hz),
+                "scale_factor_mv_per_dps": float(k),
+                "tau_s": taus.tolist(),
+                "adev_dps": adev.tolist(),
+                "adev_err_dps": err.tolist(),
+                "arw_deg_per_sqrt_h": None if arw is None else arw * 60.0,
+                "arw_uncertainty_deg_per_sqrt_h": None if arw_u is None else arw_u * 60.0,
+                "bias_instability_deg_per_h": None if bi is None else bi * 3600.0,
+                "bias_instability_uncertainty_deg_per_h": None if bi_u is None else bi_u * 3600.0,
+                "bias_instability_is_bound": bound,
+            }
+        )
     return rows

@@ -81,9 +81,20 @@ def soak_stats(dut: int, step: int, sp: float, t: np.ndarray, mv: np.ndarray, te
     end = t >= t[-1] - SOAK_END_S
     x = mv[end]
     se = float(np.std(x, ddof=1) * np.sqrt(integrated_autocorr_time(x) / len(x))) if len(x) > 2 else float("nan")
-    return SoakStats(dut, step, sp, float(t[0]), float(t[-1] - t[0]), len(t), float(np.mean(mv[first])),
-                     float(np.mean(x)), se, float(np.mean(x) - np.mean(mv[first])), float(np.mean(temp[first])),
-                     float(np.mean(temp[end])))
+    return SoakStats(
+        dut,
+        step,
+        sp,
+        float(t[0]),
+        float(t[-1] - t[0]),
+        len(t),
+        float(np.mean(mv[first])),
+        float(np.mean(x)),
+        se,
+        float(np.mean(x) - np.mean(mv[first])),
+        float(np.mean(temp[first])),
+        float(np.mean(temp[end])),
+    )
 
 
 def soaks_from_store(store, dut: int) -> list[SoakStats]:
@@ -139,8 +150,19 @@ def integrated_autocorr_time(x: np.ndarray, max_lag: int = 200) -> float:
     return float(tau)
 
 
-def dwell_stats(dut: int, sp: float, rate: float, t: np.ndarray, mv: np.ndarray, temp: np.ndarray,
-                power_on_t: float, lost: int, clipped: int, kalman: bool, extra_flags=()) -> DwellStats | None:
+def dwell_stats(
+    dut: int,
+    sp: float,
+    rate: float,
+    t: np.ndarray,
+    mv: np.ndarray,
+    temp: np.ndarray,
+    power_on_t: float,
+    lost: int,
+    clipped: int,
+    kalman: bool,
+    extra_flags=(),
+) -> DwellStats | None:
     if len(mv) < 3:
         return None
     signal = kalman_filter(mv) if kalman else mv
@@ -153,8 +175,22 @@ def dwell_stats(dut: int, sp: float, rate: float, t: np.ndarray, mv: np.ndarray,
         flags.append(f"lost_frames={lost}")
     if clipped:
         flags.append(f"clipped={clipped}")
-    return DwellStats(dut, sp, rate, mean, float(se), std, len(mv), tau, float(np.mean(temp)),
-                      float(t[0]), float(np.mean(t) - power_on_t), lost, clipped, flags)
+    return DwellStats(
+        dut,
+        sp,
+        rate,
+        mean,
+        float(se),
+        std,
+        len(mv),
+        tau,
+        float(np.mean(temp)),
+        float(t[0]),
+        float(np.mean(t) - power_on_t),
+        lost,
+        clipped,
+        flags,
+    )
 
 
 def dwells_from_store(store, kalman: bool = False, channels=None) -> list[DwellStats]:
@@ -175,9 +211,18 @@ def dwells_from_store(store, kalman: bool = False, channels=None) -> list[DwellS
             rate_counts, temp_counts = store.channel_counts(rec, raw, ch)
             counts = rate_counts[sel]
             clipped = int(np.count_nonzero((counts == 0) | (counts >= ADC_MAX)))
-            s = dwell_stats(ch, rec.temperature_sp_c, rec.rate_cmd_dps, t[sel], adc.to_mv(counts),
-                            sensor.to_c(adc.to_mv(temp_counts[sel])), rec.power_on_t, rec.lost_frames,
-                            clipped, kalman)
+            s = dwell_stats(
+                ch,
+                rec.temperature_sp_c,
+                rec.rate_cmd_dps,
+                t[sel],
+                adc.to_mv(counts),
+                sensor.to_c(adc.to_mv(temp_counts[sel])),
+                rec.power_on_t,
+                rec.lost_frames,
+                clipped,
+                kalman,
+            )
             if s is not None:
                 out.append(s)
     return out
@@ -224,8 +269,18 @@ def dwells_from_recording(rec, kalman: bool = False) -> list[DwellStats]:
                 clipped = int(np.count_nonzero((raw <= 0) | (raw >= ADC_MAX)))
             else:
                 clipped = 0
-            s = dwell_stats(dut, float(sp[a]), float(cmd[a]), seg_t[sel], mv, r["gyro_temp_c"][a:b][sel],
-                            power_on[int(power_cycle[a])], lost, clipped, kalman)
+            s = dwell_stats(
+                dut,
+                float(sp[a]),
+                float(cmd[a]),
+                seg_t[sel],
+                mv,
+                r["gyro_temp_c"][a:b][sel],
+                power_on[int(power_cycle[a])],
+                lost,
+                clipped,
+                kalman,
+            )
             if s is not None:
                 out.append(s)
     return out

@@ -38,17 +38,30 @@ class LsqResult:
 
     def to_json(self) -> dict:
         return {
-            "coefficients": [{"name": n, "value": float(v), "std_error": float(s), "unit": u}
-                             for n, v, s, u in zip(self.names, self.coef, self.se, self.units, strict=True)],
-            "covariance": self.cov.tolist(), "dof": self.dof, "chi2": self.chi2,
-            "reduced_chi2": self.chi2 / self.dof if self.dof > 0 else None, "r2": self.r2,
-            "condition_number": self.cond_scaled, "condition_number_unscaled": self.cond_raw,
+            "coefficients": [
+                {"name": n, "value": float(v), "std_error": float(s), "unit": u}
+                for n, v, s, u in zip(self.names, self.coef, self.se, self.units, strict=True)
+            ],
+            "covariance": self.cov.tolist(),
+            "dof": self.dof,
+            "chi2": self.chi2,
+            "reduced_chi2": self.chi2 / self.dof if self.dof > 0 else None,
+            "r2": self.r2,
+            "condition_number": self.cond_scaled,
+            "condition_number_unscaled": self.cond_raw,
             "rms_residual": self.rms_residual,
         }
 
 
-def fit(X: np.ndarray, y: np.ndarray, sigma: np.ndarray | None, Z: np.ndarray | None = None,
-        names: list[str] | None = None, units: list[str] | None = None, scale_by_chi2: bool = True) -> LsqResult:
+def fit(
+    X: np.ndarray,
+    y: np.ndarray,
+    sigma: np.ndarray | None,
+    Z: np.ndarray | None = None,
+    names: list[str] | None = None,
+    units: list[str] | None = None,
+    scale_by_chi2: bool = True,
+) -> LsqResult:
     """Solve y ≈ X·β. ``Z`` spans the same space as ``X`` in a better-conditioned basis."""
     X = np.asarray(X, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -66,8 +79,10 @@ def fit(X: np.ndarray, y: np.ndarray, sigma: np.ndarray | None, Z: np.ndarray | 
         raise FitError(f"{p} coefficients but the points determine only {min(rank, n)} of them")
     cond = float(np.linalg.cond(Z * w[:, None]))
     if not cond <= MAX_CONDITION:
-        raise FitError(f"the points nearly coincide: condition number {cond:.3g} of the centred, scaled design "
-                       f"(at most {MAX_CONDITION:.0e} determines the coefficients)")
+        raise FitError(
+            f"the points nearly coincide: condition number {cond:.3g} of the centred, scaled design "
+            f"(at most {MAX_CONDITION:.0e} determines the coefficients)"
+        )
     # X = Z·A exactly (same column space): β_X = A⁻¹ β_Z
     A, *_ = np.linalg.lstsq(Z, X, rcond=None)
     Zw = Z * w[:, None]
@@ -87,9 +102,19 @@ def fit(X: np.ndarray, y: np.ndarray, sigma: np.ndarray | None, Z: np.ndarray | 
         cov = cov * (chi2 / dof)
     ss_tot = float(np.sum(((y - np.average(y, weights=w * w)) * w) ** 2))
     r2 = 1.0 - chi2 / ss_tot if ss_tot > 0 else 1.0
-    return LsqResult(coef, cov, names or [f"c{i}" for i in range(p)], units or [""] * p, dof, chi2, r2,
-                     float(np.linalg.cond(Zw)), float(np.linalg.cond(X * w[:, None])),
-                     float(np.sqrt(np.mean(resid ** 2))), resid)
+    return LsqResult(
+        coef,
+        cov,
+        names or [f"c{i}" for i in range(p)],
+        units or [""] * p,
+        dof,
+        chi2,
+        r2,
+        float(np.linalg.cond(Zw)),
+        float(np.linalg.cond(X * w[:, None])),
+        float(np.sqrt(np.mean(resid**2))),
+        resid,
+    )
 
 
 def poly_basis(x: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
@@ -98,6 +123,6 @@ def poly_basis(x: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
     centre = float(np.mean(x))
     scale = float(np.ptp(x) / 2) or 1.0
     u = (x - centre) / scale
-    X = np.column_stack([x ** k for k in range(degree + 1)])
-    Z = np.column_stack([u ** k for k in range(degree + 1)])
+    X = np.column_stack([x**k for k in range(degree + 1)])
+    Z = np.column_stack([u**k for k in range(degree + 1)])
     return X, Z

@@ -18,8 +18,11 @@ from bench.analysis.lsq import LsqResult, fit, poly_basis
 from bench.physics.model import combined_design_row
 
 D_NAMES = [f"d{i}{j}" for i in range(3) for j in range(3)]
-D_UNITS = [f"mV/(°/s){'' if i == 0 else '/(°/s)' if i == 1 else '/(°/s)²'}{'' if j == 0 else '/°C' if j == 1 else '/°C²'}"
-           for i in range(3) for j in range(3)]
+D_UNITS = [
+    f"mV/(°/s){'' if i == 0 else '/(°/s)' if i == 1 else '/(°/s)²'}{'' if j == 0 else '/°C' if j == 1 else '/°C²'}"
+    for i in range(3)
+    for j in range(3)
+]
 
 
 @dataclass
@@ -34,9 +37,13 @@ class DwellTable:
 
     @classmethod
     def from_stats(cls, stats: list[DwellStats]) -> DwellTable:
-        return cls(np.array([s.temp_c for s in stats]), np.array([s.rate_dps for s in stats]),
-                   np.array([s.mean_mv for s in stats]), np.array([s.se_mv for s in stats]),
-                   np.array([s.temperature_sp_c for s in stats]))
+        return cls(
+            np.array([s.temp_c for s in stats]),
+            np.array([s.rate_dps for s in stats]),
+            np.array([s.mean_mv for s in stats]),
+            np.array([s.se_mv for s in stats]),
+            np.array([s.temperature_sp_c for s in stats]),
+        )
 
     def subset(self, mask: np.ndarray) -> DwellTable:
         return DwellTable(self.temp[mask], self.rate[mask], self.v[mask], self.se[mask], self.sp[mask])
@@ -46,6 +53,7 @@ class DwellTable:
 # combined model on voltages
 # ---------------------------------------------------------------------------------------------
 
+
 def _scaled(temp, rate, t_ref, t_scale, r_scale):
     return (np.asarray(temp) - t_ref) / t_scale, np.asarray(rate) / r_scale
 
@@ -54,7 +62,7 @@ def combined_design(temp, rate, bias_degree: int = 2):
     """Columns: bias T^0..T^bias_degree, then Ω·Ω^i·T^j (paper order d00..d22)."""
     temp = np.asarray(temp, dtype=float)
     rate = np.asarray(rate, dtype=float)
-    bias = [temp ** j for j in range(bias_degree + 1)]
+    bias = [temp**j for j in range(bias_degree + 1)]
     sf = [rate * c for c in combined_design_row(rate, temp).T]
     return np.column_stack(bias + sf)
 
@@ -64,8 +72,7 @@ def fit_combined(tab: DwellTable, bias_degree: int = 2) -> LsqResult:
     t_ref, t_scale = float(np.mean(tab.temp)), float(np.ptp(tab.temp) / 2 or 1.0)
     r_scale = float(np.max(np.abs(tab.rate)) or 1.0)
     u, v = _scaled(tab.temp, tab.rate, t_ref, t_scale, r_scale)
-    Z = np.column_stack([u ** j for j in range(bias_degree + 1)] +
-                        [v * v ** i * u ** j for i in range(3) for j in range(3)])
+    Z = np.column_stack([u**j for j in range(bias_degree + 1)] + [v * v**i * u**j for i in range(3) for j in range(3)])
     names = [f"bias_t{j}" for j in range(bias_degree + 1)] + D_NAMES
     units = ["mV" if j == 0 else f"mV/°C{'' if j == 1 else '²'}" for j in range(bias_degree + 1)] + D_UNITS
     return fit(X, tab.v, tab.se, Z, names, units)
@@ -82,6 +89,7 @@ def d_matrix(res: LsqResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------------------------
 # k(T) per direction and k(Ω)
 # ---------------------------------------------------------------------------------------------
+
 
 @dataclass
 class SFPoint:
@@ -113,8 +121,15 @@ def fit_k_of_t(points: list[SFPoint], direction: str) -> LsqResult | None:
     t = np.array([p.temp for p in pts])
     X, Z = poly_basis(t, 2)
     se = np.array([p.se for p in pts])
-    return fit(X, np.array([p.value for p in pts]), se if np.all(se > 0) else None, Z, ["b0", "b1", "b2"],
-               ["mV/(°/s)", "mV/(°/s)/°C", "mV/(°/s)/°C²"], scale_by_chi2=True)
+    return fit(
+        X,
+        np.array([p.value for p in pts]),
+        se if np.all(se > 0) else None,
+        Z,
+        ["b0", "b1", "b2"],
+        ["mV/(°/s)", "mV/(°/s)/°C", "mV/(°/s)/°C²"],
+        scale_by_chi2=True,
+    )
 
 
 def sf_per_dwell(tab: DwellTable) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -146,13 +161,14 @@ def fit_k_of_omega_t(rate: np.ndarray, temp: np.ndarray, k: np.ndarray, se: np.n
     t_ref, t_scale = float(np.mean(temp)), float(np.ptp(temp) / 2 or 1.0)
     r_scale = float(np.max(np.abs(rate)) or 1.0)
     u, v = _scaled(temp, rate, t_ref, t_scale, r_scale)
-    Z = np.column_stack([v ** i * u ** j for i in range(3) for j in range(3)])
+    Z = np.column_stack([v**i * u**j for i in range(3) for j in range(3)])
     return fit(X, k, se, Z, D_NAMES, D_UNITS)
 
 
 # ---------------------------------------------------------------------------------------------
 # compensation comparison (leave one temperature out)
 # ---------------------------------------------------------------------------------------------
+
 
 class Compensator:
     """Predicts V(Ω, T) from a fitted model and inverts it for Ω."""
@@ -169,7 +185,7 @@ class Compensator:
         if self.kind == "temperature":
             return np.column_stack([np.ones_like(t), t, t * t, r, r * t, r * t * t])
         if self.kind == "rate":
-            return np.column_stack([np.ones_like(r), r, r * r, r ** 3])
+            return np.column_stack([np.ones_like(r), r, r * r, r**3])
         return combined_design(t, r)
 
     def predict(self, t, r) -> np.ndarray:
@@ -186,8 +202,12 @@ class Compensator:
         return omega
 
 
-METHODS = [("none", "no compensation (one scale factor and bias)"), ("temperature", "T-only k(T), eq. (12)"),
-           ("rate", "Ω-only k(Ω), eq. (11)"), ("combined", "combined k(Ω,T), eq. (13)")]
+METHODS = [
+    ("none", "no compensation (one scale factor and bias)"),
+    ("temperature", "T-only k(T), eq. (12)"),
+    ("rate", "Ω-only k(Ω), eq. (11)"),
+    ("combined", "combined k(Ω,T), eq. (13)"),
+]
 
 
 def compare_compensation(tab: DwellTable) -> list[dict]:
@@ -210,15 +230,24 @@ def compare_compensation(tab: DwellTable) -> list[dict]:
             continue
         e = np.concatenate(errs)
         r = np.concatenate(rel)
-        rows.append({"method": kind, "label": label, "rms_dps": float(np.sqrt(np.mean(e ** 2))),
-                     "max_dps": float(np.max(np.abs(e))), "rms_pct": float(np.sqrt(np.mean(r ** 2))),
-                     "max_pct": float(np.max(np.abs(r))), "n": len(e)})
+        rows.append(
+            {
+                "method": kind,
+                "label": label,
+                "rms_dps": float(np.sqrt(np.mean(e**2))),
+                "max_dps": float(np.max(np.abs(e))),
+                "rms_pct": float(np.sqrt(np.mean(r**2))),
+                "max_pct": float(np.max(np.abs(r))),
+                "n": len(e),
+            }
+        )
     return rows
 
 
 # ---------------------------------------------------------------------------------------------
 # IEEE 1431-style figures
 # ---------------------------------------------------------------------------------------------
+
 
 def ieee_figures(tab: DwellTable) -> list[dict]:
     rows = []
@@ -232,14 +261,38 @@ def ieee_figures(tab: DwellTable) -> list[dict]:
         fs_out = k * float(np.max(np.abs(r)))
         nonlin_ppm = float(np.max(np.abs(lin.residuals)) / abs(fs_out) * 1e6)
         pos, neg = r > 0, r < 0
-        kp = fit(np.column_stack([np.ones(pos.sum() + 1), np.append(r[pos], 0)]),
-                 np.append(v[pos], v[r == 0].mean() if (r == 0).any() else lin.coef[0]), None).coef[1] if pos.sum() > 1 else np.nan
-        kn = fit(np.column_stack([np.ones(neg.sum() + 1), np.append(r[neg], 0)]),
-                 np.append(v[neg], v[r == 0].mean() if (r == 0).any() else lin.coef[0]), None).coef[1] if neg.sum() > 1 else np.nan
-        rows.append({"setpoint_c": float(sp), "temp_c": float(np.mean(tab.temp[m])), "scale_factor_mv_per_dps": k,
-                     "scale_factor_se": float(lin.se[1]), "bias_mv": float(v[r == 0].mean()) if (r == 0).any() else float(lin.coef[0]),
-                     "bias_se_mv": float(np.sqrt(np.sum(se[r == 0] ** 2)) / (r == 0).sum()) if (r == 0).any() else float(lin.se[0]),
-                     "nonlinearity_ppm_fs": nonlin_ppm, "asymmetry_ppm": float((kp - kn) / ((kp + kn) / 2) * 1e6)})
+        kp = (
+            fit(
+                np.column_stack([np.ones(pos.sum() + 1), np.append(r[pos], 0)]),
+                np.append(v[pos], v[r == 0].mean() if (r == 0).any() else lin.coef[0]),
+                None,
+            ).coef[1]
+            if pos.sum() > 1
+            else np.nan
+        )
+        kn = (
+            fit(
+                np.column_stack([np.ones(neg.sum() + 1), np.append(r[neg], 0)]),
+                np.append(v[neg], v[r == 0].mean() if (r == 0).any() else lin.coef[0]),
+                None,
+            ).coef[1]
+            if neg.sum() > 1
+            else np.nan
+        )
+        rows.append(
+            {
+                "setpoint_c": float(sp),
+                "temp_c": float(np.mean(tab.temp[m])),
+                "scale_factor_mv_per_dps": k,
+                "scale_factor_se": float(lin.se[1]),
+                "bias_mv": float(v[r == 0].mean()) if (r == 0).any() else float(lin.coef[0]),
+                "bias_se_mv": float(np.sqrt(np.sum(se[r == 0] ** 2)) / (r == 0).sum())
+                if (r == 0).any()
+                else float(lin.se[0]),
+                "nonlinearity_ppm_fs": nonlin_ppm,
+                "asymmetry_ppm": float((kp - kn) / ((kp + kn) / 2) * 1e6),
+            }
+        )
     _temperature_sensitivity(rows)
     return rows
 
@@ -258,4 +311,6 @@ def _temperature_sensitivity(rows: list[dict]) -> None:
     norm = np.polyval(coef, t) if degree == 2 else np.full_like(t, np.mean(k))  # a line: one figure, over the mean K
     for x, s, kk in zip(rows, slope, norm, strict=True):
         x["temperature_sensitivity_ppm_per_c"] = float(s / kk * 1e6)
-        x["temperature_sensitivity_basis"] = "quadratic K(T), local slope" if degree == 2 else "line through two temperatures"
+        x["temperature_sensitivity_basis"] = (
+            "quadratic K(T), local slope" if degree == 2 else "line through two temperatures"
+        )

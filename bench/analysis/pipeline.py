@@ -70,9 +70,17 @@ class RunInfo:
         return self.started_utc[:10] if self.started_utc else None
 
     def to_json(self) -> dict:
-        return {"started_utc": self.started_utc, "ended_utc": self.ended_utc, "bench_time_s": self.bench_time_s,
-                "wall_time_s": self.wall_time_s, "mode": self.mode, "bench": self.bench, "procedure": self.procedure,
-                "instruments": dict(self.instruments), "operator": self.operator}
+        return {
+            "started_utc": self.started_utc,
+            "ended_utc": self.ended_utc,
+            "bench_time_s": self.bench_time_s,
+            "wall_time_s": self.wall_time_s,
+            "mode": self.mode,
+            "bench": self.bench,
+            "procedure": self.procedure,
+            "instruments": dict(self.instruments),
+            "operator": self.operator,
+        }
 
 
 def _utc(t_wall: float | None) -> str | None:
@@ -88,10 +96,17 @@ def _run_info(store) -> RunInfo:
     end = events[-1]["t_wall"] if events else None
     bench = store.meta("bench_config") or {}
     t_end = store.meta("t_bench_end")
-    return RunInfo(_utc(start), _utc(end), float(t_end) if isinstance(t_end, (int, float)) else None,
-                   store.meta("wall_s"), store.meta("mode"), bench.get("name") if isinstance(bench, dict) else None,
-                   store.meta("procedure_file"), {str(k): str(v) for k, v in (store.meta("instruments") or {}).items()},
-                   store.meta("operator"))
+    return RunInfo(
+        _utc(start),
+        _utc(end),
+        float(t_end) if isinstance(t_end, (int, float)) else None,
+        store.meta("wall_s"),
+        store.meta("mode"),
+        bench.get("name") if isinstance(bench, dict) else None,
+        store.meta("procedure_file"),
+        {str(k): str(v) for k, v in (store.meta("instruments") or {}).items()},
+        store.meta("operator"),
+    )
 
 
 @dataclass
@@ -135,18 +150,32 @@ class AnalysisResult:
         return json.dumps(finite_or_none(self.to_json()), indent=2, allow_nan=False)
 
     def to_json(self) -> dict:
-        out: dict = {"generator": f"gyrobench {__version__}", "source": self.source, "input_kind": self.kind, "provenance": self.provenance,
-                     "warnings": self.warnings, "dut": self.dut, "dut_serial": self.dut_serial, "run": self.run.to_json()}
+        out: dict = {
+            "generator": f"gyrobench {__version__}",
+            "source": self.source,
+            "input_kind": self.kind,
+            "provenance": self.provenance,
+            "warnings": self.warnings,
+            "dut": self.dut,
+            "dut_serial": self.dut_serial,
+            "run": self.run.to_json(),
+        }
         if self.campaign is not None:
             out["campaign"] = self.campaign
         if self.combined is not None:
             d, se, cov = M.d_matrix(self.combined)
-            out["combined"] = {"model": "V = c0 + c1·T + c2·T² + Ω·[1 Ω Ω²]·d·[1 T T²]ᵀ (eq. 13/17)",
-                               "d": d.tolist(), "d_std_error": se.tolist(), "d_covariance": cov.tolist(),
-                               "d_units": np.array(M.D_UNITS).reshape(3, 3).tolist(),
-                               "fit": self.combined.to_json()}
+            out["combined"] = {
+                "model": "V = c0 + c1·T + c2·T² + Ω·[1 Ω Ω²]·d·[1 T T²]ᵀ (eq. 13/17)",
+                "d": d.tolist(),
+                "d_std_error": se.tolist(),
+                "d_covariance": cov.tolist(),
+                "d_units": np.array(M.D_UNITS).reshape(3, 3).tolist(),
+                "fit": self.combined.to_json(),
+            }
         if self.k_of_t:
-            out["k_of_t"] = {k: {"model": "k = b0 + b1·T + b2·T² (eq. 12)", "fit": v.to_json()} for k, v in self.k_of_t.items()}
+            out["k_of_t"] = {
+                k: {"model": "k = b0 + b1·T + b2·T² (eq. 12)", "fit": v.to_json()} for k, v in self.k_of_t.items()
+            }
         if self.k_of_omega is not None:
             out["k_of_omega"] = {"model": "k = a0 + a1·Ω + a2·Ω² (eq. 11)", "fit": self.k_of_omega.to_json()}
         if self.compensation:
@@ -155,17 +184,42 @@ class AnalysisResult:
             out["ieee1431"] = self.ieee
         if self.allan:
             out["allan_deviation"] = self.allan
-        out["acceptance"] = {"spec": self.spec.to_json() if self.spec is not None else None, "verdict": self.verdict.value,
-                             "measurements": [m.to_json() for m in self.measurements]}
+        out["acceptance"] = {
+            "spec": self.spec.to_json() if self.spec is not None else None,
+            "verdict": self.verdict.value,
+            "measurements": [m.to_json() for m in self.measurements],
+        }
         if self.soaks:
-            out["powered_soaks"] = [{"step": s.step, "setpoint_c": s.temperature_sp_c, "power_on_s": s.power_on_s,
-                                     "duration_s": s.duration_s, "n": s.n, "first_minute_mv": s.first_mv,
-                                     "end_mv": s.end_mv, "end_se_mv": s.end_se_mv, "change_mv": s.change_mv,
-                                     "temp_first_minute_c": s.temp_first_c, "temp_end_c": s.temp_end_c}
-                                    for s in self.soaks]
-        out["dwells"] = [{"dut": s.dut, "setpoint_c": s.temperature_sp_c, "rate_dps": s.rate_dps, "mean_mv": s.mean_mv,
-                          "se_mv": s.se_mv, "n": s.n, "tau_int": s.tau_int, "temp_c": s.temp_c, "flags": s.flags}
-                         for s in self.dwells]
+            out["powered_soaks"] = [
+                {
+                    "step": s.step,
+                    "setpoint_c": s.temperature_sp_c,
+                    "power_on_s": s.power_on_s,
+                    "duration_s": s.duration_s,
+                    "n": s.n,
+                    "first_minute_mv": s.first_mv,
+                    "end_mv": s.end_mv,
+                    "end_se_mv": s.end_se_mv,
+                    "change_mv": s.change_mv,
+                    "temp_first_minute_c": s.temp_first_c,
+                    "temp_end_c": s.temp_end_c,
+                }
+                for s in self.soaks
+            ]
+        out["dwells"] = [
+            {
+                "dut": s.dut,
+                "setpoint_c": s.temperature_sp_c,
+                "rate_dps": s.rate_dps,
+                "mean_mv": s.mean_mv,
+                "se_mv": s.se_mv,
+                "n": s.n,
+                "tau_int": s.tau_int,
+                "temp_c": s.temp_c,
+                "flags": s.flags,
+            }
+            for s in self.dwells
+        ]
         return out
 
 
@@ -220,8 +274,9 @@ def _header(path: Path) -> list[str]:
     return [h.strip() for h in decode_utf8(first, str(path)).strip().split(",")]
 
 
-def analyse(input_path: str | Path, kalman: bool = False, dut: int | str | None = None,
-            spec: Spec | None = None) -> AnalysisResult:
+def analyse(
+    input_path: str | Path, kalman: bool = False, dut: int | str | None = None, spec: Spec | None = None
+) -> AnalysisResult:
     """Fit every model the input determines for one DUT (``dut``: its channel or serial; None: the only one)
     and judge it: against ``spec``, or when None against the run's procedure ``spec:`` (a run store), or
     against nothing (measured, not judged)."""
@@ -237,7 +292,9 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
     if path.name == "run.sqlite" and path.is_file():
         path = path.parent  # a run store named by its database file
     if not path.exists():
-        raise InputError(Place(str(path)), None, "no such file or directory", "a run directory, recording CSV or summary table")
+        raise InputError(
+            Place(str(path)), None, "no such file or directory", "a run directory, recording CSV or summary table"
+        )
     if not path.is_dir():
         _header(path)  # a regular file, its size and readability first: nothing is hashed or parsed from a refused file
     prov = {"input": str(path), "input_sha256": _sha256(path), "software_version": __version__, "kalman": kalman}
@@ -249,8 +306,20 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
             chosen = slot.channel
             stats = dwells_from_store(store, kalman, channels=(chosen,))
             _choose_dut(path, stats, chosen)
-            prov.update({k: store.meta(k) for k in ("procedure_sha256", "procedure_file", "mode", "seed", "instruments",
-                                                    "software_version", "status")})
+            prov.update(
+                {
+                    k: store.meta(k)
+                    for k in (
+                        "procedure_sha256",
+                        "procedure_file",
+                        "mode",
+                        "seed",
+                        "instruments",
+                        "software_version",
+                        "status",
+                    )
+                }
+            )
             prov["status"] = observed_status(path, prov.get("status"))[0]
             prov["run_software_version"] = prov.pop("software_version")
             prov["software_version"] = __version__
@@ -267,8 +336,11 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         if procedure_text:
             result.spec = spec_of_procedure_text(procedure_text, prov.get("procedure_file") or "procedure")
         if campaign["incomplete_reason"]:
-            result.warnings.insert(0, f"INCOMPLETE CAMPAIGN: {campaign['incomplete_reason']}; the coefficients rest on "
-                                      "part of the planned data (`bench resume` completes the run)")
+            result.warnings.insert(
+                0,
+                f"INCOMPLETE CAMPAIGN: {campaign['incomplete_reason']}; the coefficients rest on "
+                "part of the planned data (`bench resume` completes the run)",
+            )
     else:
         header = _header(path)
         kind = SUMMARY_KINDS.get(tuple(header))
@@ -293,8 +365,13 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
     try:
         _fit_all(result, stats, zero)
     except FitError as exc:
-        raise InputError(Place(str(path)), None, str(exc), "dwells that determine every coefficient of the model",
-                         "the fit is not determined by the data") from None
+        raise InputError(
+            Place(str(path)),
+            None,
+            str(exc),
+            "dwells that determine every coefficient of the model",
+            "the fit is not determined by the data",
+        ) from None
     check_fits(result)
     return result
 
@@ -302,15 +379,24 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
 def _campaign(store, status: str | None) -> dict:
     """The run's status and its dwells stored vs planned; ``incomplete_reason`` says why it is not complete."""
     text = store.meta("procedure_text")
-    planned = len(compile_procedure(load_yaml(text, store.meta("procedure_file") or "procedure")).dwells) if text else None
+    planned = (
+        len(compile_procedure(load_yaml(text, store.meta("procedure_file") or "procedure")).dwells) if text else None
+    )
     stored = len(store.dwells())
     reasons = []
     if status != RunStatus.COMPLETED:
         reasons.append(f"run status {status}")
     if planned is None or stored < planned:
-        reasons.append(f"{stored} of {planned if planned is not None else 'an unknown number of'} planned dwells stored")
-    return {"status": status, "dwells_stored": stored, "dwells_planned": planned, "complete": not reasons,
-            "incomplete_reason": "; ".join(reasons) or None}
+        reasons.append(
+            f"{stored} of {planned if planned is not None else 'an unknown number of'} planned dwells stored"
+        )
+    return {
+        "status": status,
+        "dwells_stored": stored,
+        "dwells_planned": planned,
+        "complete": not reasons,
+        "incomplete_reason": "; ".join(reasons) or None,
+    }
 
 
 def _choose_dut(path: Path, stats: list[DwellStats], dut: int | None) -> int:
@@ -319,11 +405,21 @@ def _choose_dut(path: Path, stats: list[DwellStats], dut: int | None) -> int:
     if not duts:
         raise InputError(Place(str(path)), None, "no usable dwells", "recorded dwells with at least 3 samples")
     if dut is None and len(duts) > 1:
-        raise InputError(Place(str(path)), "--dut", f"DUT channels {', '.join(map(str, duts))} in the input",
-                         f"--dut {' or --dut '.join(map(str, duts))} to say which one to fit", "several DUTs")
+        raise InputError(
+            Place(str(path)),
+            "--dut",
+            f"DUT channels {', '.join(map(str, duts))} in the input",
+            f"--dut {' or --dut '.join(map(str, duts))} to say which one to fit",
+            "several DUTs",
+        )
     if dut is not None and dut not in duts:
-        raise InputError(Place(str(path)), "--dut", f"--dut {dut}", f"a DUT channel in the input: {', '.join(map(str, duts))}",
-                         "no such DUT")
+        raise InputError(
+            Place(str(path)),
+            "--dut",
+            f"--dut {dut}",
+            f"a DUT channel in the input: {', '.join(map(str, duts))}",
+            "no such DUT",
+        )
     return duts[0] if dut is None else dut
 
 
@@ -347,28 +443,38 @@ def data_sufficiency(stats: list[DwellStats]) -> list[str]:
     problems = []
     n_temps = distinct_count({s.temperature_sp_c for s in usable}, TEMPERATURE_RESOLUTION_C)
     if n_temps < MIN_TEMPERATURES:
-        problems.append(f"only {n_temps} temperature(s) at least {TEMPERATURE_RESOLUTION_C:g} °C apart: the combined "
-                        f"k(Ω,T) fit needs at least {MIN_TEMPERATURES}")
+        problems.append(
+            f"only {n_temps} temperature(s) at least {TEMPERATURE_RESOLUTION_C:g} °C apart: the combined "
+            f"k(Ω,T) fit needs at least {MIN_TEMPERATURES}"
+        )
     for name, sign in (("positive", 1.0), ("negative", -1.0)):
         n_rates = distinct_count({s.rate_dps for s in usable if s.rate_dps * sign > 0}, RATE_RESOLUTION_DPS)
         if n_rates < MIN_RATES:
-            problems.append(f"only {n_rates} {name} rate(s) at least {RATE_RESOLUTION_DPS:g} °/s apart: k(Ω) in that "
-                            f"direction needs at least {MIN_RATES}")
+            problems.append(
+                f"only {n_rates} {name} rate(s) at least {RATE_RESOLUTION_DPS:g} °/s apart: k(Ω) in that "
+                f"direction needs at least {MIN_RATES}"
+            )
     return problems
 
 
 def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> None:
     flagged = [s for s in stats if s.flags]
     if flagged:
-        result.warnings.append(f"{len(flagged)} dwell(s) flagged (lost frames or clipping): "
-                               + ", ".join(f"{s.rate_dps:+g} °/s at {s.temperature_sp_c:g} °C ({'; '.join(s.flags)})"
-                                           for s in flagged[:5]) + (" …" if len(flagged) > 5 else ""))
+        result.warnings.append(
+            f"{len(flagged)} dwell(s) flagged (lost frames or clipping): "
+            + ", ".join(f"{s.rate_dps:+g} °/s at {s.temperature_sp_c:g} °C ({'; '.join(s.flags)})" for s in flagged[:5])
+            + (" …" if len(flagged) > 5 else "")
+        )
     usable = [s for s in stats if not any(f.startswith("clipped") for f in s.flags)]
     for s in usable:
         if not all(math.isfinite(v) for v in (s.mean_mv, s.se_mv, s.temp_c)):
-            raise InputError(Place(result.source), "gyro_mv", f"dwell {s.rate_dps:+g} °/s at {s.temperature_sp_c:g} °C: mean "
-                             f"{s.mean_mv!r} ± {s.se_mv!r} mV", "samples whose mean and spread are finite",
-                             "the data overflow")
+            raise InputError(
+                Place(result.source),
+                "gyro_mv",
+                f"dwell {s.rate_dps:+g} °/s at {s.temperature_sp_c:g} °C: mean {s.mean_mv!r} ± {s.se_mv!r} mV",
+                "samples whose mean and spread are finite",
+                "the data overflow",
+            )
     tab = M.DwellTable.from_stats(usable)
     n_temps = distinct_count(np.unique(tab.sp), TEMPERATURE_RESOLUTION_C)
     result.warnings += data_sufficiency(stats)
@@ -390,13 +496,19 @@ def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> Non
     ex = next(iter(zero.values()), None)
     if ex is not None:
         x = ex[1][:3000]
-        result.kalman_example = {"setpoint_c": next(iter(zero)), "raw_mv": x.tolist(), "filtered_mv": kalman_filter(x).tolist(),
-                                 "sample_rate_hz": ex[0]}
+        result.kalman_example = {
+            "setpoint_c": next(iter(zero)),
+            "raw_mv": x.tolist(),
+            "filtered_mv": kalman_filter(x).tolist(),
+            "sample_rate_hz": ex[0],
+        }
     if result.combined is not None:
         worst = float(np.max(np.abs(result.combined.residuals)))
         if result.combined.dof > 0 and result.combined.chi2 / result.combined.dof > 4:
-            result.warnings.append(f"combined fit reduced χ² = {result.combined.chi2 / result.combined.dof:.1f}: the model "
-                                   f"leaves structure in the residuals (max {worst:.3f} mV); try `bench diagnose`")
+            result.warnings.append(
+                f"combined fit reduced χ² = {result.combined.chi2 / result.combined.dof:.1f}: the model "
+                f"leaves structure in the residuals (max {worst:.3f} mV); try `bench diagnose`"
+            )
 
 
 def _zero_rate_samples_store(store, dut: int) -> dict:
@@ -430,8 +542,11 @@ def _zero_rate_samples_recording(rec, dut: int) -> dict:
 # summary tables (the paper's Table 1 and Table 2 kind)
 # ---------------------------------------------------------------------------------------------
 
-SUMMARY_RANGES = {"temperature_c": (-100.0, 300.0, "°C"), "rate_dps": (-10000.0, 10000.0, "°/s"),
-                  "scale_factor": (-1e6, 1e6, "mV/(°/s)")}
+SUMMARY_RANGES = {
+    "temperature_c": (-100.0, 300.0, "°C"),
+    "rate_dps": (-10000.0, 10000.0, "°/s"),
+    "scale_factor": (-1e6, 1e6, "mV/(°/s)"),
+}
 
 
 SUMMARY_COLUMNS = {c for kind in SUMMARY_KINDS for c in kind}
@@ -446,12 +561,19 @@ def _refuse_near_summary(path: Path, header: list[str]) -> None:
     kinds = " | ".join(",".join(k) for k in SUMMARY_KINDS)
     shown = ",".join(header)
     hint = did_you_mean(shown, [",".join(k) for k in SUMMARY_KINDS])
-    raise InputError(Place(str(path), 1), None, shown, f"a summary table's header, exactly one of: {kinds}",
-                     "not a summary table header" + hint)
+    raise InputError(
+        Place(str(path), 1),
+        None,
+        shown,
+        f"a summary table's header, exactly one of: {kinds}",
+        "not a summary table header" + hint,
+    )
 
 
 def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
-    text = open_text(path, what="summary table")  # bounded; truncated gzip, non-UTF-8 bytes refused with line and column
+    text = open_text(
+        path, what="summary table"
+    )  # bounded; truncated gzip, non-UTF-8 bytes refused with line and column
     reader = csv.reader(io.StringIO(text))
     header = [h.strip() for h in next(reader)]
     rows = []
@@ -459,7 +581,9 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(header):
-            raise InputError(Place(str(path), lineno), None, f"{len(row)} fields", f"{len(header)} fields: {','.join(header)}")
+            raise InputError(
+                Place(str(path), lineno), None, f"{len(row)} fields", f"{len(header)} fields: {','.join(header)}"
+            )
         vals = {}
         for j, (name, cell) in enumerate(zip(header, row)):
             cell = cell.strip()
@@ -471,11 +595,18 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
             try:
                 v = plain_float(cell)
             except ValueError:
-                raise InputError(Place(str(path), lineno, j + 1), name, repr(cell), PLAIN_DECIMAL_ALLOWED,
-                                 "not a plain decimal number") from None
+                raise InputError(
+                    Place(str(path), lineno, j + 1),
+                    name,
+                    repr(cell),
+                    PLAIN_DECIMAL_ALLOWED,
+                    "not a plain decimal number",
+                ) from None
             lo, hi, unit = SUMMARY_RANGES[name]
             if not math.isfinite(v) or not lo <= v <= hi:
-                raise InputError(Place(str(path), lineno, j + 1), name, cell, f"a finite number in [{lo:g}, {hi:g}] {unit}")
+                raise InputError(
+                    Place(str(path), lineno, j + 1), name, cell, f"a finite number in [{lo:g}, {hi:g}] {unit}"
+                )
             vals[name] = v
         rows.append(vals)
     if len(rows) < 3:
@@ -487,23 +618,38 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
         res, unit = (TEMPERATURE_RESOLUTION_C, "°C") if column == "temperature_c" else (RATE_RESOLUTION_DPS, "°/s")
         n = distinct_count(values, res)
         if n < need:
-            raise InputError(Place(str(path)), column, f"{n} distinct value(s) of {column} (at least {res:g} {unit} apart)",
-                             f"at least {need} values of {column} at least {res:g} {unit} apart {what}",
-                             "the fit is not determined by the table")
+            raise InputError(
+                Place(str(path)),
+                column,
+                f"{n} distinct value(s) of {column} (at least {res:g} {unit} apart)",
+                f"at least {need} values of {column} at least {res:g} {unit} apart {what}",
+                "the fit is not determined by the table",
+            )
 
     try:
         if kind == "k_of_t":
             for direction in ("forward", "opposite"):
-                pts = [M.SFPoint(r["temperature_c"], r["scale_factor"], 0.0, direction) for r in rows if r["direction"] == direction]
+                pts = [
+                    M.SFPoint(r["temperature_c"], r["scale_factor"], 0.0, direction)
+                    for r in rows
+                    if r["direction"] == direction
+                ]
                 if len(pts) >= 3:
-                    distinct("temperature_c", [p.temp for p in pts], 3, f"in the {direction} rows (quadratic k(T), eq. 12)")
+                    distinct(
+                        "temperature_c", [p.temp for p in pts], 3, f"in the {direction} rows (quadratic k(T), eq. 12)"
+                    )
                 result.sf_points += pts
                 r = M.fit_k_of_t(pts, direction)
                 if r is not None:
                     result.k_of_t[direction] = r
             if not result.k_of_t:
-                raise InputError(Place(str(path)), "direction", "fewer than 3 rows in each direction",
-                                 "at least 3 rows of one direction (forward or opposite)", "the fit is not determined by the table")
+                raise InputError(
+                    Place(str(path)),
+                    "direction",
+                    "fewer than 3 rows in each direction",
+                    "at least 3 rows of one direction (forward or opposite)",
+                    "the fit is not determined by the table",
+                )
         elif kind == "k_of_omega":
             rate = np.array([r["rate_dps"] for r in rows])
             k = np.array([r["scale_factor"] for r in rows])
@@ -515,7 +661,9 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
             temp = np.array([r["temperature_c"] for r in rows])
             k = np.array([r["scale_factor"] for r in rows])
             if len(rows) < 10:
-                raise InputError(Place(str(path)), None, f"{len(rows)} rows", "at least 10 rows for the 9-coefficient d matrix")
+                raise InputError(
+                    Place(str(path)), None, f"{len(rows)} rows", "at least 10 rows for the 9-coefficient d matrix"
+                )
             distinct("temperature_c", temp, 3, "(the d matrix is quadratic in T, eq. 13)")
             distinct("rate_dps", rate, 3, "(the d matrix is quadratic in Ω, eq. 13)")
             res = M.fit_k_of_omega_t(rate, temp, k, None)
@@ -523,33 +671,50 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
             result.combined = res
             result.warnings.append("combined fit on scale factors (no bias terms): a summary table has no voltages")
     except FitError as exc:
-        raise InputError(Place(str(path)), None, str(exc), "rows that determine every coefficient of the model",
-                         "the fit is not determined by the table") from None
+        raise InputError(
+            Place(str(path)),
+            None,
+            str(exc),
+            "rows that determine every coefficient of the model",
+            "the fit is not determined by the table",
+        ) from None
     check_fits(result)
     return result
 
 
 def check_fits(result: AnalysisResult) -> None:
     """Refuse a result with a non-finite coefficient, standard error or covariance (never written anywhere)."""
-    fits = [("combined k(Ω,T)", result.combined), ("k(Ω)", result.k_of_omega)] + \
-        [(f"k(T) {d}", r) for d, r in result.k_of_t.items()]
+    fits = [("combined k(Ω,T)", result.combined), ("k(Ω)", result.k_of_omega)] + [
+        (f"k(T) {d}", r) for d, r in result.k_of_t.items()
+    ]
     for label, res in fits:
         if res is None:
             continue
         for name, value, se in zip(res.names, res.coef, res.se):
             if not (math.isfinite(value) and math.isfinite(se)):
-                raise InputError(Place(result.source), name, f"{label} {name} = {value!r} ± {se!r}",
-                                 "finite coefficients: data that determine the model, with values in the documented ranges",
-                                 "the fit gives a non-finite coefficient")
+                raise InputError(
+                    Place(result.source),
+                    name,
+                    f"{label} {name} = {value!r} ± {se!r}",
+                    "finite coefficients: data that determine the model, with values in the documented ranges",
+                    "the fit gives a non-finite coefficient",
+                )
         if not np.isfinite(res.cov).all():
-            raise InputError(Place(result.source), label, "a non-finite covariance", "finite uncertainties",
-                             "the fit gives a non-finite coefficient")
+            raise InputError(
+                Place(result.source),
+                label,
+                "a non-finite covariance",
+                "finite uncertainties",
+                "the fit gives a non-finite coefficient",
+            )
 
 
 def print_fit(result: AnalysisResult, console) -> None:
-    from rich.table import Table  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
-    from rich.text import Text  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.table import Table
 
+    # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.text import Text
 
     def table(title: str, res: LsqResult):
         t = Table(title=title)
@@ -581,8 +746,14 @@ def print_fit(result: AnalysisResult, console) -> None:
         for c in ("setpoint °C", "min", "first min mV", "last 5 min mV", "change mV", "DUT °C first → last"):
             t.add_column(c)
         for s in result.soaks:
-            t.add_row(fmt(s.temperature_sp_c), fmt(s.duration_s / 60.0), fmt(s.first_mv), " ± ".join(fmt_unc(s.end_mv, s.end_se_mv)),
-                      fmt(s.change_mv), f"{fmt(s.temp_first_c)} → {fmt(s.temp_end_c)}")
+            t.add_row(
+                fmt(s.temperature_sp_c),
+                fmt(s.duration_s / 60.0),
+                fmt(s.first_mv),
+                " ± ".join(fmt_unc(s.end_mv, s.end_se_mv)),
+                fmt(s.change_mv),
+                f"{fmt(s.temp_first_c)} → {fmt(s.temp_end_c)}",
+            )
         console.print(t)
     for w in result.warnings:
         console.print(labelled("warning:", "yellow", w))
@@ -591,8 +762,11 @@ def print_fit(result: AnalysisResult, console) -> None:
 
 def print_acceptance(result: AnalysisResult, console) -> None:
     """The measurements against the spec as a table, then the one-line verdict (last line of `bench fit`)."""
-    from rich.table import Table  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
-    from rich.text import Text  # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.table import Table
+
+    # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
+    from rich.text import Text
 
     colour = {Outcome.PASS: "green", Outcome.FAIL: "bold red", Outcome.NOT_MEASURED: "yellow", Outcome.NO_LIMIT: "dim"}
     if result.spec is not None:
@@ -600,8 +774,13 @@ def print_acceptance(result: AnalysisResult, console) -> None:
         for c in ("measurement", "value", "limits", "outcome", "where / how"):
             t.add_column(c)
         for m in result.measurements:
-            t.add_row(m.name, m.value_text(), m.limit.text(), Text(m.outcome.value, style=colour[m.outcome]),
-                      " ".join(x for x in (m.at, m.note) if x))
+            t.add_row(
+                m.name,
+                m.value_text(),
+                m.limit.text(),
+                Text(m.outcome.value, style=colour[m.outcome]),
+                " ".join(x for x in (m.at, m.note) if x),
+            )
         console.print(t)
     line = summary_line(result.measurements, result.spec)
     console.print(Text(line, style=colour[result.verdict] if result.spec is not None else ""), soft_wrap=True)

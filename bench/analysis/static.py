@@ -34,7 +34,8 @@ from bench.data.recording import MAX_BYTES, REQUIRED, read_csv
 NOT_DETERMINED = (
     "scale factor k, k(T) and k(Ω), the d matrix of the combined model, nonlinearity and asymmetry: "
     "the recording commands no rate (record at least 3 rates in each direction at 3 or more temperatures; "
-    "procedures/paper-2014.yaml does)")
+    "procedures/paper-2014.yaml does)"
+)
 MIN_SAMPLES_ALLAN = 50
 
 
@@ -52,13 +53,28 @@ class StaticResult:
     warnings: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict:
-        return {"kind": "static", "source": self.source, "dut": self.dut,
-                "temperature_range_c": [min(d.temp_c for d in self.dwells), max(d.temp_c for d in self.dwells)],
-                "dwells": [{"temperature_c": d.temp_c, "chamber_c": d.temperature_sp_c, "bias_mv": d.mean_mv,
-                            "bias_se_mv": d.se_mv, "std_mv": d.std_mv, "n": d.n, "t_start_s": d.t_start_s}
-                           for d in self.dwells],
-                "bias_vs_temperature": {"linear": self.bias_fit, "quadratic": self.bias_fit_quadratic},
-                "noise": self.noise, "not_determined": self.not_determined, "warnings": self.warnings}
+        return {
+            "kind": "static",
+            "source": self.source,
+            "dut": self.dut,
+            "temperature_range_c": [min(d.temp_c for d in self.dwells), max(d.temp_c for d in self.dwells)],
+            "dwells": [
+                {
+                    "temperature_c": d.temp_c,
+                    "chamber_c": d.temperature_sp_c,
+                    "bias_mv": d.mean_mv,
+                    "bias_se_mv": d.se_mv,
+                    "std_mv": d.std_mv,
+                    "n": d.n,
+                    "t_start_s": d.t_start_s,
+                }
+                for d in self.dwells
+            ],
+            "bias_vs_temperature": {"linear": self.bias_fit, "quadratic": self.bias_fit_quadratic},
+            "noise": self.noise,
+            "not_determined": self.not_determined,
+            "warnings": self.warnings,
+        }
 
     def json_text(self) -> str:
         return json.dumps(finite_or_none(self.to_json()), indent=2, allow_nan=False)
@@ -105,8 +121,12 @@ def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResu
     rec = rec.for_dut(slot.channel)
     stats = [s for s in dwells_from_recording(rec) if s.dut == slot.channel]
     if not stats:
-        raise InputError(Place(str(path)), None, "no dwell of at least 3 samples",
-                         "a static recording with dwells (an in_dwell column, or 30 s of settle per segment)")
+        raise InputError(
+            Place(str(path)),
+            None,
+            "no dwell of at least 3 samples",
+            "a static recording with dwells (an in_dwell column, or 30 s of settle per segment)",
+        )
     result = StaticResult(str(path), slot.channel, stats, not_determined=[NOT_DETERMINED])
     temps = np.array([s.temp_c for s in stats])
     bias = np.array([s.mean_mv for s in stats])
@@ -116,20 +136,33 @@ def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResu
             continue
         X, Z = poly_basis(temps, degree)
         try:
-            r = fit(X, bias, se, Z, names=[f"b{k}" for k in range(degree + 1)],
-                    units=["mV"] + [f"mV/°C^{k}" if k > 1 else "mV/°C" for k in range(1, degree + 1)])
+            r = fit(
+                X,
+                bias,
+                se,
+                Z,
+                names=[f"b{k}" for k in range(degree + 1)],
+                units=["mV"] + [f"mV/°C^{k}" if k > 1 else "mV/°C" for k in range(1, degree + 1)],
+            )
         except FitError as exc:
             result.warnings.append(f"bias against temperature, degree {degree}: {exc}")
             continue
-        setattr(result, attr, {"form": "bias = " + " + ".join(["b0"] + [f"b{k}·T" + (f"^{k}" if k > 1 else "")
-                                                                          for k in range(1, degree + 1)]),
-                               **r.to_json()})
+        setattr(
+            result,
+            attr,
+            {
+                "form": "bias = "
+                + " + ".join(["b0"] + [f"b{k}·T" + (f"^{k}" if k > 1 else "") for k in range(1, degree + 1)]),
+                **r.to_json(),
+            },
+        )
     if len(np.unique(np.round(temps, 1))) < 2:
         result.not_determined.append("bias against temperature: the recording holds one DUT temperature")
     result.noise = _noise(rec, stats)
     longest = max(s.n / (rec.sample_rate_hz or 1.0) for s in stats)
-    result.not_determined.append(f"bias instability beyond the longest dwell ({longest:.0f} s): the Allan "
-                                 "deviation ends there")
+    result.not_determined.append(
+        f"bias instability beyond the longest dwell ({longest:.0f} s): the Allan deviation ends there"
+    )
     return result
 
 
@@ -137,12 +170,14 @@ def _noise(rec, stats) -> dict:
     """Per-sample standard deviation, white-noise density and the Allan deviation over the dwells."""
     import allantools  # lazy: start-up time (allantools and its scipy only when an Allan deviation is computed)
 
-
     fs = float(rec.sample_rate_hz or 0.0)
     std = float(np.median([s.std_mv for s in stats]))
-    out = {"sample_rate_hz": fs, "std_mv_median": std, "std_mv_range": [min(s.std_mv for s in stats),
-                                                                        max(s.std_mv for s in stats)],
-           "density_mv_per_sqrt_hz": std / math.sqrt(fs / 2) if fs > 0 else None}
+    out = {
+        "sample_rate_hz": fs,
+        "std_mv_median": std,
+        "std_mv_range": [min(s.std_mv for s in stats), max(s.std_mv for s in stats)],
+        "density_mv_per_sqrt_hz": std / math.sqrt(fs / 2) if fs > 0 else None,
+    }
     t, mv = rec["time_s"], rec["gyro_mv"]
     sel = rec["in_dwell"] > 0.5 if "in_dwell" in rec.columns else np.ones(len(t), bool)
     period = 1.0 / fs if fs > 0 else 1.0
@@ -159,9 +194,16 @@ def _noise(rec, stats) -> dict:
         tau = np.array(common)
         adev = np.sqrt(np.mean([[c[k] ** 2 for k in common] for c in curves], axis=0))  # mean Allan variance
         n, n_err = read_arw(tau, adev)
-        out.update({"allan_tau_s": tau.tolist(), "allan_dev_mv": adev.tolist(), "segments": len(curves),
-                    "arw_mv_per_sqrt_s": n, "arw_se_mv_per_sqrt_s": n_err,
-                    "arw_if_mv_is_dps_deg_per_sqrt_h": None if n is None else n * 60.0})
+        out.update(
+            {
+                "allan_tau_s": tau.tolist(),
+                "allan_dev_mv": adev.tolist(),
+                "segments": len(curves),
+                "arw_mv_per_sqrt_s": n,
+                "arw_se_mv_per_sqrt_s": n_err,
+                "arw_if_mv_is_dps_deg_per_sqrt_h": None if n is None else n * 60.0,
+            }
+        )
     return out
 
 
@@ -170,29 +212,47 @@ def print_static(result: StaticResult, console) -> None:
     # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
     from rich.table import Table
 
-
     temps = [d.temp_c for d in result.dwells]
-    console.print(labelled("static recording", "bold", f"{result.source} (DUT {result.dut}): no commanded rates; "
-                           f"{len(result.dwells)} dwells, DUT {min(temps):.1f} … {max(temps):.1f} °C"), highlight=False)
+    console.print(
+        labelled(
+            "static recording",
+            "bold",
+            f"{result.source} (DUT {result.dut}): no commanded rates; "
+            f"{len(result.dwells)} dwells, DUT {min(temps):.1f} … {max(temps):.1f} °C",
+        ),
+        highlight=False,
+    )
     t = Table(title="bias (zero-rate output) against DUT temperature")
     for c in ("DUT °C", "chamber °C", "bias mV", "± mV", "std mV", "n"):
         t.add_column(c, justify="right")
     for d in result.dwells:
-        t.add_row(f"{d.temp_c:.2f}", f"{d.temperature_sp_c:.1f}", f"{d.mean_mv:.5f}", f"{d.se_mv:.5f}",
-                  f"{d.std_mv:.5f}", str(d.n))
+        t.add_row(
+            f"{d.temp_c:.2f}",
+            f"{d.temperature_sp_c:.1f}",
+            f"{d.mean_mv:.5f}",
+            f"{d.se_mv:.5f}",
+            f"{d.std_mv:.5f}",
+            str(d.n),
+        )
     console.print(t)
     for name, f in (("linear", result.bias_fit), ("quadratic", result.bias_fit_quadratic)):
         if f:
-            coefs = ", ".join(f"{c['name']} = {c['value']:.6g} ± {c['std_error']:.2g} {c['unit']}" for c in f["coefficients"])
+            coefs = ", ".join(
+                f"{c['name']} = {c['value']:.6g} ± {c['std_error']:.2g} {c['unit']}" for c in f["coefficients"]
+            )
             red = f" (reduced χ² {f['reduced_chi2']:.1f})" if f.get("reduced_chi2") is not None else ""
             console.print(f"bias(T) {name}: {coefs}{red}", highlight=False)
     n = result.noise
-    line = (f"noise: {n['std_mv_median']:.5f} mV rms per sample (median over dwells; {n['std_mv_range'][0]:.5f} … "
-            f"{n['std_mv_range'][1]:.5f}) at {n['sample_rate_hz']:g} Hz")
+    line = (
+        f"noise: {n['std_mv_median']:.5f} mV rms per sample (median over dwells; {n['std_mv_range'][0]:.5f} … "
+        f"{n['std_mv_range'][1]:.5f}) at {n['sample_rate_hz']:g} Hz"
+    )
     if n.get("arw_mv_per_sqrt_s") is not None:
-        line += (f"; angle random walk {n['arw_mv_per_sqrt_s']:.5f} mV·√s from the Allan deviation "
-                 f"({n['arw_if_mv_is_dps_deg_per_sqrt_h']:.3f} °/√h if gyro_mv holds °/s, as a rate output imported "
-                 "with mv_per_dps: 1 does)")
+        line += (
+            f"; angle random walk {n['arw_mv_per_sqrt_s']:.5f} mV·√s from the Allan deviation "
+            f"({n['arw_if_mv_is_dps_deg_per_sqrt_h']:.3f} °/√h if gyro_mv holds °/s, as a rate output imported "
+            "with mv_per_dps: 1 does)"
+        )
     console.print(line, highlight=False)
     for w in result.warnings:
         console.print(labelled("warning:", "yellow", w), highlight=False)

@@ -51,9 +51,16 @@ examples:
 def build_parser() -> argparse.ArgumentParser:
     import textwrap
 
-    p = BenchParser(prog="bench", description=textwrap.fill("Gyro calibration bench controller: procedures, dry runs on "
-                    "simulated instruments, hardware runs, fits, reports and mismatch diagnosis.", 100),
-                    epilog=EXAMPLES + "\n" + EXIT_CODES_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = BenchParser(
+        prog="bench",
+        description=textwrap.fill(
+            "Gyro calibration bench controller: procedures, dry runs on "
+            "simulated instruments, hardware runs, fits, reports and mismatch diagnosis.",
+            100,
+        ),
+        epilog=EXAMPLES + "\n" + EXIT_CODES_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--version", action="version", version=f"bench {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in COMMANDS:
@@ -80,8 +87,10 @@ def parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.N
                 verb = action.choices.get(getattr(args, action.dest, None))
             value = getattr(args, action.dest, None) if action.option_strings else None
             if any(isinstance(v, str) and not v.strip() for v in (value if isinstance(value, list) else [value])):
-                sub.error(f"argument {'/'.join(action.option_strings)}: found an empty value; allowed: a value that "
-                          "is not empty (leave the option out for its default)")
+                sub.error(
+                    f"argument {'/'.join(action.option_strings)}: found an empty value; allowed: a value that "
+                    "is not empty (leave the option out for its default)"
+                )
         sub = verb
     return args
 

@@ -19,8 +19,11 @@ def cmd_fit(args) -> int:
     from bench.analysis.pipeline import analyse, print_fit
     from bench.data.outputs import Output, atomic_write_text, check_outputs
 
-    wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--header", args.header),
-                                              ("--coefficients", args.coefficients)) if p]
+    wanted = [
+        Output(o, Path(p))
+        for o, p in (("--json", args.json), ("--header", args.header), ("--coefficients", args.coefficients))
+        if p
+    ]
     outputs = check_outputs(wanted, [args.input] + ([args.spec] if args.spec else []), args.overwrite)
     if is_static(args.input):
         return fit_static(args, outputs)
@@ -61,10 +64,14 @@ def fit_static(args, outputs) -> int:
 
     for option in ("header", "coefficients"):
         if getattr(args, option, None):
-            raise InputError(Place(str(args.input)), f"--{option}", "a static recording (no commanded rate)",
-                             "a recording with commanded rates, or `bench fit` without --header/--coefficients for "
-                             "what it does determine: bias against temperature and noise",
-                             f"no scale factor to write: {NOT_DETERMINED}")
+            raise InputError(
+                Place(str(args.input)),
+                f"--{option}",
+                "a static recording (no commanded rate)",
+                "a recording with commanded rates, or `bench fit` without --header/--coefficients for "
+                "what it does determine: bias against temperature and noise",
+                f"no scale factor to write: {NOT_DETERMINED}",
+            )
     result = analyse_static(args.input, args.dut)
     print_static(result, out)
     if args.json:
@@ -80,10 +87,14 @@ def refuse_static(args, command: str) -> None:
     from bench.analysis.static import NOT_DETERMINED
 
     if is_static(args.input):
-        raise InputError(Place(str(args.input)), None, "a static recording (no commanded rate)",
-                         f"a recording with commanded rates for `bench {command}`; for a static one, "
-                         f"`bench fit {args.input}` reports what it determines: bias against temperature and noise",
-                         f"`bench {command}` needs the scale-factor model, which it cannot determine: {NOT_DETERMINED}")
+        raise InputError(
+            Place(str(args.input)),
+            None,
+            "a static recording (no commanded rate)",
+            f"a recording with commanded rates for `bench {command}`; for a static one, "
+            f"`bench fit {args.input}` reports what it determines: bias against temperature and noise",
+            f"`bench {command}` needs the scale-factor model, which it cannot determine: {NOT_DETERMINED}",
+        )
 
 
 def identify(result, args) -> None:
@@ -92,9 +103,13 @@ def identify(result, args) -> None:
     A ``--serial`` that contradicts the serial the input records for that DUT is refused (exit 2)."""
     if getattr(args, "serial", None):
         if result.dut_serial and result.dut_serial != args.serial:
-            raise InputError(Place(str(args.input)), "--serial", f"--serial {args.serial}",
-                             f"the serial the input records for DUT {result.dut}: {result.dut_serial} (or no --serial)",
-                             "a serial that contradicts the run's")
+            raise InputError(
+                Place(str(args.input)),
+                "--serial",
+                f"--serial {args.serial}",
+                f"the serial the input records for DUT {result.dut}: {result.dut_serial} (or no --serial)",
+                "a serial that contradicts the run's",
+            )
         result.dut_serial = args.serial
     if getattr(args, "operator", None):
         result.run.operator = args.operator
@@ -123,9 +138,14 @@ def spec_option(args):
 def refuse_incomplete(result, args) -> None:
     """A firmware header from a run that did not complete needs --allow-incomplete (docs/report.md)."""
     if result.incomplete and not args.allow_incomplete:
-        raise InputError(Place(str(args.input)), "--allow-incomplete", result.campaign["incomplete_reason"],
-                         "a completed run (`bench resume` it), or --allow-incomplete to write the header anyway "
-                         "(it then says the campaign was incomplete)", "refusing firmware output from an incomplete run")
+        raise InputError(
+            Place(str(args.input)),
+            "--allow-incomplete",
+            result.campaign["incomplete_reason"],
+            "a completed run (`bench resume` it), or --allow-incomplete to write the header anyway "
+            "(it then says the campaign was incomplete)",
+            "refusing firmware output from an incomplete run",
+        )
 
 
 REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h", "scale_factor.json")
@@ -158,8 +178,11 @@ def cmd_report(args) -> int:
         duts = input_duts(args.input)
         if len(duts) > 1:
             return report_lot(args, duts)
-    outputs = check_outputs([Output("-o/--output", outdir, report_files(outdir, diagnose))],
-                            [args.input] + ([args.spec] if args.spec else []), args.overwrite)
+    outputs = check_outputs(
+        [Output("-o/--output", outdir, report_files(outdir, diagnose))],
+        [args.input] + ([args.spec] if args.spec else []),
+        args.overwrite,
+    )
     refuse_static(args, "report")
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
     identify(result, args)
@@ -209,6 +232,7 @@ def input_duts(path: str | Path) -> list:
 
 # -- a lot: one report per DUT, in parallel processes, then the lot summary ----------------------
 
+
 def _job(func, *args):
     """Run ``func`` in a worker; an InputError comes back as its fields (it does not pickle), anything else as is."""
     try:
@@ -217,8 +241,17 @@ def _job(func, *args):
         return "input_error", (str(exc.place), exc.key, exc.found, exc.allowed, exc.message)
 
 
-def report_dut(input_path: str, channel: int, label: str, kalman: bool, spec, diagnose: bool,
-               allow_incomplete: bool, stage: Path, operator: str | None = None):
+def report_dut(
+    input_path: str,
+    channel: int,
+    label: str,
+    kalman: bool,
+    spec,
+    diagnose: bool,
+    allow_incomplete: bool,
+    stage: Path,
+    operator: str | None = None,
+):
     """Worker: one DUT's fit, diagnosis and report, written into ``stage/label``; returns its lot-summary
     row, the files written (relative to ``stage``) and the incomplete-campaign warning, if any."""
     from types import SimpleNamespace
@@ -278,14 +311,20 @@ def report_lot(args, duts: list) -> int:
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
     if getattr(args, "serial", None):
-        raise InputError(Place(str(args.input)), "--serial", f"--serial {args.serial} for {len(duts)} DUTs",
-                         "--serial with --dut CHANNEL (one DUT's report), or no --serial (each DUT's report "
-                         "names the serial its run store records)", "one serial for several DUTs")
+        raise InputError(
+            Place(str(args.input)),
+            "--serial",
+            f"--serial {args.serial} for {len(duts)} DUTs",
+            "--serial with --dut CHANNEL (one DUT's report), or no --serial (each DUT's report "
+            "names the serial its run store records)",
+            "one serial for several DUTs",
+        )
     files = list(LOT_FILES)
     for d in duts:
         files += [f"{d.label}/{f}" for f in report_files(outdir / d.label, diagnose)]
-    outputs = check_outputs([Output("-o/--output", outdir, tuple(files))],
-                            [args.input] + ([args.spec] if args.spec else []), args.overwrite)
+    outputs = check_outputs(
+        [Output("-o/--output", outdir, tuple(files))], [args.input] + ([args.spec] if args.spec else []), args.overwrite
+    )
     spec = spec_option(args)
     workers = min(LOT_WORKERS or os.cpu_count() or 1, len(duts))
     created = not outdir.exists()
@@ -293,10 +332,27 @@ def report_lot(args, duts: list) -> int:
     try:
         stage.mkdir(parents=True)
     except OSError as exc:
-        raise InputError(Place(str(outdir)), "-o/--output", exc.strerror or str(exc), "a directory that can be created",
-                         "cannot create the report directory") from None
-    jobs = [(str(args.input), d.channel, d.label, args.kalman, spec, diagnose, args.allow_incomplete, stage,
-             getattr(args, "operator", None)) for d in duts]
+        raise InputError(
+            Place(str(outdir)),
+            "-o/--output",
+            exc.strerror or str(exc),
+            "a directory that can be created",
+            "cannot create the report directory",
+        ) from None
+    jobs = [
+        (
+            str(args.input),
+            d.channel,
+            d.label,
+            args.kalman,
+            spec,
+            diagnose,
+            args.allow_incomplete,
+            stage,
+            getattr(args, "operator", None),
+        )
+        for d in duts
+    ]
     try:
         # fork: the workers inherit the imported analysis and matplotlib (no second start-up of each)
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
@@ -339,13 +395,19 @@ def cmd_diagnose(args) -> int:
     every = args.dut == ALL
     for option, value in (("--report", args.report), ("--save-model", args.save_model)):
         if every and value:  # one DUT's report or model: refused before anything is read or written
-            raise InputError(Place(str(args.input)), option, f"{option} with --dut all",
-                             f"--dut CHANNEL or --dut SERIAL with {option} (one DUT's), or --dut all with --json or "
-                             f"--json-stdout; `bench report INPUT -o DIR --diagnose` writes every DUT's report",
-                             f"{option} writes one DUT's file")
+            raise InputError(
+                Place(str(args.input)),
+                option,
+                f"{option} with --dut all",
+                f"--dut CHANNEL or --dut SERIAL with {option} (one DUT's), or --dut all with --json or "
+                f"--json-stdout; `bench report INPUT -o DIR --diagnose` writes every DUT's report",
+                f"{option} writes one DUT's file",
+            )
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--save-model", args.save_model)) if p]
     if args.report:
-        wanted.append(Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report)))))
+        wanted.append(
+            Output("--report", Path(args.report), DIAGNOSIS_FILES + tuple(diagnosis_figures(Path(args.report))))
+        )
     outputs = check_outputs(wanted, [args.input] + ([args.model] if args.model else []), args.overwrite)
     refuse_static(args, "diagnose")
     model = load_model(args.model) if args.model else None
@@ -425,48 +487,87 @@ INPUT_WHAT = "a run store, a recording CSV (docs/recording-csv.md) or a summary 
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
     for name, func, helptext, examples in (
-            ("fit", cmd_fit, "fit the scale-factor models k(T), k(Ω) and k(Ω,T)", FIT_EXAMPLES),
-            ("report", cmd_report, "write the HTML/Markdown/JSON calibration report and C header", REPORT_EXAMPLES)):
+        ("fit", cmd_fit, "fit the scale-factor models k(T), k(Ω) and k(Ω,T)", FIT_EXAMPLES),
+        ("report", cmd_report, "write the HTML/Markdown/JSON calibration report and C header", REPORT_EXAMPLES),
+    ):
         s = add_command(sub, name, helptext, examples)
         add_run_argument(s, "input", INPUT_WHAT)
         s.add_argument("--kalman", action="store_true", help="Kalman-filter the rate signal before averaging (§4.1)")
         s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
-        s.add_argument("--dut", type=dut_option,
-                       help="DUT to fit: its channel (1–16) or serial number (default: the only one; "
-                            + ("required when the input has several)" if name == "fit" else "several: one report each and a lot summary)"))
-        s.add_argument("--allow-incomplete", action="store_true",
-                       help="write the firmware header of a run that did not complete (refused without it)")
-        s.add_argument("--spec", metavar="SPEC.yaml",
-                       help="acceptance limits to judge the DUT against (default: the procedure's spec: key); "
-                            "a failing DUT still exits 0 (docs/report.md)")
-        s.add_argument("--serial", type=label("--serial"), metavar="TEXT",
-                       help="the DUT's serial number, for the report, JSON and header (where the run store has none)")
-        s.add_argument("--operator", type=label("--operator"), metavar="NAME",
-                       help="who ran the calibration, for the report and JSON (where the run store has none)")
+        s.add_argument(
+            "--dut",
+            type=dut_option,
+            help="DUT to fit: its channel (1–16) or serial number (default: the only one; "
+            + (
+                "required when the input has several)"
+                if name == "fit"
+                else "several: one report each and a lot summary)"
+            ),
+        )
+        s.add_argument(
+            "--allow-incomplete",
+            action="store_true",
+            help="write the firmware header of a run that did not complete (refused without it)",
+        )
+        s.add_argument(
+            "--spec",
+            metavar="SPEC.yaml",
+            help="acceptance limits to judge the DUT against (default: the procedure's spec: key); "
+            "a failing DUT still exits 0 (docs/report.md)",
+        )
+        s.add_argument(
+            "--serial",
+            type=label("--serial"),
+            metavar="TEXT",
+            help="the DUT's serial number, for the report, JSON and header (where the run store has none)",
+        )
+        s.add_argument(
+            "--operator",
+            type=label("--operator"),
+            metavar="NAME",
+            help="who ran the calibration, for the report and JSON (where the run store has none)",
+        )
         if name == "fit":
             s.add_argument("--json", metavar="FILE", help="write the fit as JSON")
-            s.add_argument("--header", metavar="FILE.h",
-                           help="write the firmware header: the model in double and float, its valid range and "
-                                "sf_rate_dps(v_mv, temp_c); exit 2 when the fit lacks the data for it")
-            s.add_argument("--coefficients", metavar="FILE.json",
-                           help="write the header's coefficients as JSON with units")
+            s.add_argument(
+                "--header",
+                metavar="FILE.h",
+                help="write the firmware header: the model in double and float, its valid range and "
+                "sf_rate_dps(v_mv, temp_c); exit 2 when the fit lacks the data for it",
+            )
+            s.add_argument(
+                "--coefficients", metavar="FILE.json", help="write the header's coefficients as JSON with units"
+            )
         else:
             s.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory (created if needed)")
-            s.add_argument("--diagnose", action="store_true",
-                           help="add the mismatch diagnosis section (as `bench diagnose --report`)")
-            s.add_argument("--quiet", action="store_true",
-                           help="print only the report's path (not each file written); warnings and errors still show")
+            s.add_argument(
+                "--diagnose",
+                action="store_true",
+                help="add the mismatch diagnosis section (as `bench diagnose --report`)",
+            )
+            s.add_argument(
+                "--quiet",
+                action="store_true",
+                help="print only the report's path (not each file written); warnings and errors still show",
+            )
         s.set_defaults(func=func)
 
-    s = add_command(sub, "diagnose", "locate and explain a mismatch between the model and a recording", DIAGNOSE_EXAMPLES)
+    s = add_command(
+        sub, "diagnose", "locate and explain a mismatch between the model and a recording", DIAGNOSE_EXAMPLES
+    )
     add_run_argument(s, "input", INPUT_WHAT)
     s.add_argument("--json", metavar="FILE", help="write the result (docs/effects.md: JSON contract) to this file")
     s.add_argument("--json-stdout", action="store_true", help="print the JSON result instead of tables")
-    s.add_argument("--model", metavar="SIM.yaml", help="sim config whose physics is the baseline (default: the paper's model)")
+    s.add_argument(
+        "--model", metavar="SIM.yaml", help="sim config whose physics is the baseline (default: the paper's model)"
+    )
     s.add_argument("--save-model", metavar="SIM.yaml", help="write the augmented sim config (baseline + found effects)")
     s.add_argument("--report", metavar="DIR", help="write diagnosis.html/.md/.json with plots into this directory")
-    s.add_argument("--dut", type=dut_all_option,
-                   help="DUT to diagnose: its channel (1–16) or serial number, or all (every DUT: the recording is "
-                        "read once; JSON: a list); default: the only one, required when the input has several")
+    s.add_argument(
+        "--dut",
+        type=dut_all_option,
+        help="DUT to diagnose: its channel (1–16) or serial number, or all (every DUT: the recording is "
+        "read once; JSON: a list); default: the only one, required when the input has several",
+    )
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_diagnose)

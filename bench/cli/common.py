@@ -161,8 +161,13 @@ def add_command(sub, name: str, help: str, examples: str, description: str | Non
 
     epilog = "examples:\n" + "\n".join("  " + line if line else "" for line in examples.strip("\n").splitlines())
     text = "\n\n".join(textwrap.fill(p, 100) for p in (description or help[:1].upper() + help[1:] + ".").split("\n\n"))
-    return sub.add_parser(name, help=help, description=text,
-                          epilog=epilog + "\n\n" + EXIT_CODES_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    return sub.add_parser(
+        name,
+        help=help,
+        description=text,
+        epilog=epilog + "\n\n" + EXIT_CODES_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
 
 
 OVERWRITE_HELP = "replace existing output files this tool did not write (never an input, never a run store)"
@@ -190,8 +195,10 @@ class FaultOption(argparse.Action):
         if value == "list":
             setups = fault_setups()
             width = max(map(len, setups))
-            sys.stdout.write("".join(f"{name:<{width}}  {what}\n" for name, what in setups.items())
-                             + "(times are bench time since the run started; docs/faults.md)\n")
+            sys.stdout.write(
+                "".join(f"{name:<{width}}  {what}\n" for name, what in setups.items())
+                + "(times are bench time since the run started; docs/faults.md)\n"
+            )
             parser.exit(0)
         names = list(getattr(namespace, self.dest, None) or [])
         setattr(namespace, self.dest, names + [value])
@@ -201,10 +208,13 @@ def add_fault_option(s: argparse.ArgumentParser) -> None:
     """The ``--fault`` option of the commands that start simulators."""
     from drivers.faults import NAMED_SETUPS
 
-    s.add_argument("--fault", action=FaultOption, metavar="NAME",
-                   help=f"inject a named fault setup into the simulators (repeatable): {', '.join(NAMED_SETUPS)}; "
-                        "`--fault list` says what each does")
-
+    s.add_argument(
+        "--fault",
+        action=FaultOption,
+        metavar="NAME",
+        help=f"inject a named fault setup into the simulators (repeatable): {', '.join(NAMED_SETUPS)}; "
+        "`--fault list` says what each does",
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -214,14 +224,20 @@ def add_fault_option(s: argparse.ArgumentParser) -> None:
 DEFAULT_RUNS = "runs"
 
 
-def add_run_argument(s: argparse.ArgumentParser, dest: str = "run",
-                     what: str = "a run store directory") -> None:
+def add_run_argument(s: argparse.ArgumentParser, dest: str = "run", what: str = "a run store directory") -> None:
     """The RUN positional and the --runs directory its bare names are looked up in (``resolve_run``)."""
-    s.add_argument(dest, metavar=dest.upper(),
-                   help=f"{what}: a path, or a run name in --runs (its full name, or a unique start or "
-                        "procedure-name end of it: `demo-paper-2014`, `20261214T0630`, `paper-2014`)")
-    s.add_argument("--runs", default=DEFAULT_RUNS, metavar="DIR",
-                   help=f"directory where bare run names are looked up (default: {DEFAULT_RUNS}/)")
+    s.add_argument(
+        dest,
+        metavar=dest.upper(),
+        help=f"{what}: a path, or a run name in --runs (its full name, or a unique start or "
+        "procedure-name end of it: `demo-paper-2014`, `20261214T0630`, `paper-2014`)",
+    )
+    s.add_argument(
+        "--runs",
+        default=DEFAULT_RUNS,
+        metavar="DIR",
+        help=f"directory where bare run names are looked up (default: {DEFAULT_RUNS}/)",
+    )
     s.set_defaults(run_argument=dest)
 
 
@@ -244,10 +260,20 @@ def resolve_run(text: str, runs: str | os.PathLike = DEFAULT_RUNS, option: str =
     tried = f"./{text}, {exact}, and run names in {runs_dir}/ starting with '{text}' or ending with '-{text}'"
     if matches:
         shown = ", ".join(matches[:8]) + (f" and {len(matches) - 8} more" if len(matches) > 8 else "")
-        raise InputError(text, option, f"{len(matches)} runs in {runs_dir}/: {shown}", "the full name (or a path) of one run",
-                         "ambiguous run name")
+        raise InputError(
+            text,
+            option,
+            f"{len(matches)} runs in {runs_dir}/: {shown}",
+            "the full name (or a path) of one run",
+            "ambiguous run name",
+        )
     from bench.core.schema import did_you_mean
 
     where = f"{runs_dir}/ holds no runs" if not names else f"runs in {runs_dir}/: `bench runs {runs_dir}` lists them"
-    raise InputError(text, option, f"nothing; tried {tried}", f"an existing run store or file ({where})",
-                     "no such run or file" + did_you_mean(text, names))
+    raise InputError(
+        text,
+        option,
+        f"nothing; tried {tried}",
+        f"an existing run store or file ({where})",
+        "no such run or file" + did_you_mean(text, names),
+    )

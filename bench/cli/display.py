@@ -26,8 +26,9 @@ from bench.control.engine.progress import run_counts  # noqa: F401  (the run's c
 from bench.core.terminal import plain_console
 
 
-def ending_lines(outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None,
-                 ended_by: str | None = None) -> list[tuple[str, str]]:
+def ending_lines(
+    outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None, ended_by: str | None = None
+) -> list[tuple[str, str]]:
     """What the operator must see when a run ends: the safe state as read back, why, and how to go on.
 
     ``outcome`` is the engine's SafeStateOutcome (None if the safe state never ran); ``ended_by``
@@ -37,15 +38,34 @@ def ending_lines(outcome, status: str, reason: str, run_dir, counts: dict[str, i
     if outcome is None:
         rows.append(("safe state", "NOT APPLIED: check the bench by hand"))
     else:
-        rows.append(("safe state", "VERIFIED by read-back" if outcome.verified else
-                     "NOT VERIFIED: " + "; ".join(a.text() for a in outcome.failed())))
-        rows.append(("table rate", "unknown" if outcome.table_rate_dps is None else
-                     f"{outcome.table_rate_dps:.4f} °/s, servo " +
-                     ("unknown" if outcome.table_servo_on is None else ("on" if outcome.table_servo_on else "off"))))
-        rows.append(("DUT power", "unknown" if outcome.dut_power is None else
-                     ("off" if not any(outcome.dut_power) else "ON")))
-        rows.append(("chamber setpoint", "unknown" if outcome.chamber_setpoint_c is None else
-                     f"{outcome.chamber_setpoint_c:.2f} °C (safe {outcome.safe_setpoint_c:g} °C)"))
+        rows.append(
+            (
+                "safe state",
+                "VERIFIED by read-back"
+                if outcome.verified
+                else "NOT VERIFIED: " + "; ".join(a.text() for a in outcome.failed()),
+            )
+        )
+        rows.append(
+            (
+                "table rate",
+                "unknown"
+                if outcome.table_rate_dps is None
+                else f"{outcome.table_rate_dps:.4f} °/s, servo "
+                + ("unknown" if outcome.table_servo_on is None else ("on" if outcome.table_servo_on else "off")),
+            )
+        )
+        rows.append(
+            ("DUT power", "unknown" if outcome.dut_power is None else ("off" if not any(outcome.dut_power) else "ON"))
+        )
+        rows.append(
+            (
+                "chamber setpoint",
+                "unknown"
+                if outcome.chamber_setpoint_c is None
+                else f"{outcome.chamber_setpoint_c:.2f} °C (safe {outcome.safe_setpoint_c:g} °C)",
+            )
+        )
     rows.append(("ended", f"{status}" + (f": {reason}" if reason else "")))
     if ended_by and status != "completed":
         rows.append(("ended by", ended_by))
@@ -125,7 +145,8 @@ class Trend:
             for p in points:
                 v = p[idx]
                 cols[min(int((p[0] - t0) / span * width), width - 1)].append(
-                    v if v is not None and math.isfinite(v) else None)
+                    v if v is not None and math.isfinite(v) else None
+                )
             chars, held = [], None
             for c in cols:
                 if c:
@@ -159,8 +180,9 @@ class RichDisplay:
     ``wall_clock`` (POSIX seconds) is what the wall-clock ETA is counted from; a test passes its own.
     """
 
-    def __init__(self, title: str, virtual: bool, console: Console | None = None,
-                 wall_clock: Callable[[], float] = time.time):
+    def __init__(
+        self, title: str, virtual: bool, console: Console | None = None, wall_clock: Callable[[], float] = time.time
+    ):
         self.title = title
         self.virtual = virtual
         self.console = console or plain_console(stderr=True)
@@ -204,16 +226,26 @@ class RichDisplay:
         self._last = now
         self._live.update(self.render(p))
 
-    def finish(self, outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None,
-               ended_by: str | None = None) -> None:
+    def finish(
+        self,
+        outcome,
+        status: str,
+        reason: str,
+        run_dir,
+        counts: dict[str, int] | None = None,
+        ended_by: str | None = None,
+    ) -> None:
         """End the live panel with the verified safe state, the reason, the event that ended the run,
         the counts and the resume command."""
         t = Table(title=f"{self.title}: {status}", show_header=False, expand=False)
         t.add_column(style="bold")
         t.add_column()
         for k, v in ending_lines(outcome, status, reason, run_dir, counts, ended_by):
-            t.add_row(k, v, style="red" if (k == "safe state" and not (outcome and outcome.verified)) or k == "ended by"
-                      else None)
+            t.add_row(
+                k,
+                v,
+                style="red" if (k == "safe state" and not (outcome and outcome.verified)) or k == "ended by" else None,
+            )
         self._live.update(t, refresh=True)
 
     def render(self, p: Progress) -> Table:
@@ -231,7 +263,9 @@ class RichDisplay:
         else:
             t.add_row("bench time", f"{_hms(p.t_bench)}  (ETA {_hms(p.eta_bench_s)} bench time)")
             if p.eta_wall_s is not None:
-                t.add_row("ends", f"≈ {finish_time(self.wall_clock(), p.eta_wall_s)}  (in {_hms(p.eta_wall_s)} wall time)")
+                t.add_row(
+                    "ends", f"≈ {finish_time(self.wall_clock(), p.eta_wall_s)}  (in {_hms(p.eta_wall_s)} wall time)"
+                )
         if self.virtual:
             t.add_row("wall time", f"{p.elapsed_wall_s:.1f} s")
         t.add_row("chamber", f"{_fmt(p.chamber_pv_c, '°C')}  setpoint {_fmt(p.chamber_sp_c, '°C', 1)}")
@@ -241,8 +275,15 @@ class RichDisplay:
         elif _powered(p):
             t.add_row("DUT temperature", Text("–  (DUT powered, first samples to come)", style="dim"))
         else:
-            t.add_row("DUT temperature", Text(f"{_fmt(p.dut_temp_c, '°C')}  (DUT unpowered: last reading)"
-                                              if p.dut_temp_c is not None else "–  (DUT unpowered)", style="dim"))
+            t.add_row(
+                "DUT temperature",
+                Text(
+                    f"{_fmt(p.dut_temp_c, '°C')}  (DUT unpowered: last reading)"
+                    if p.dut_temp_c is not None
+                    else "–  (DUT unpowered)",
+                    style="dim",
+                ),
+            )
         lines = self.trend.sparklines()
         if lines is not None:
             chamber, dut, lo, hi = lines
@@ -277,12 +318,29 @@ class JsonDisplay:
         self.stream.write(json.dumps({"type": "progress", **asdict(p)}) + "\n")
         self.stream.flush()
 
-    def finish(self, outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None,
-               ended_by: str | None = None) -> None:
-        self.stream.write(json.dumps({"type": "safe_state", "status": status, "reason": reason, "counts": counts,
-                                      "ended_by": ended_by if status != "completed" else None,
-                                      "resume": f"bench resume {run_dir}" if status != "completed" else None,
-                                      **(outcome.context() if outcome else {"verified": False})}) + "\n")
+    def finish(
+        self,
+        outcome,
+        status: str,
+        reason: str,
+        run_dir,
+        counts: dict[str, int] | None = None,
+        ended_by: str | None = None,
+    ) -> None:
+        self.stream.write(
+            json.dumps(
+                {
+                    "type": "safe_state",
+                    "status": status,
+                    "reason": reason,
+                    "counts": counts,
+                    "ended_by": ended_by if status != "completed" else None,
+                    "resume": f"bench resume {run_dir}" if status != "completed" else None,
+                    **(outcome.context() if outcome else {"verified": False}),
+                }
+            )
+            + "\n"
+        )
         self.stream.flush()
 
 
@@ -296,6 +354,13 @@ class QuietDisplay:
     def __call__(self, p: Progress) -> None:
         pass
 
-    def finish(self, outcome, status: str, reason: str, run_dir, counts: dict[str, int] | None = None,
-               ended_by: str | None = None) -> None:
+    def finish(
+        self,
+        outcome,
+        status: str,
+        reason: str,
+        run_dir,
+        counts: dict[str, int] | None = None,
+        ended_by: str | None = None,
+    ) -> None:
         pass

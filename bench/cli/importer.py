@@ -35,18 +35,33 @@ def cmd_import(args) -> int:
 
 def register(sub) -> None:
     """Add ``bench import`` to the ``bench`` parser."""
-    s = add_command(sub, "import", "convert a recording from another set-up into the recording CSV, through a mapping", """
+    s = add_command(
+        sub,
+        "import",
+        "convert a recording from another set-up into the recording CSV, through a mapping",
+        """
 bench import TVCtest3_7_20.csv --map docs/import/psim-tvc.yaml -o psim.csv.gz
 bench import labview.csv --map my-rig.yaml -o rec.csv --log chamber-log.csv
-""", description="Convert a recording from another set-up (LabVIEW, flight software, a hand log) into the "
-                 "recording CSV that `bench fit`, `report` and `diagnose` read. The mapping (docs/import.md) names "
-                 "the columns, their units and the time format, and how an optional second log pairs with it. "
-                 "A mapping that does not fit the file exits 2 naming the file, line and key, and writes nothing.")
+""",
+        description="Convert a recording from another set-up (LabVIEW, flight software, a hand log) into the "
+        "recording CSV that `bench fit`, `report` and `diagnose` read. The mapping (docs/import.md) names "
+        "the columns, their units and the time format, and how an optional second log pairs with it. "
+        "A mapping that does not fit the file exits 2 naming the file, line and key, and writes nothing.",
+    )
     s.add_argument("source", metavar="SRC", help="the foreign recording (delimited text, .gz allowed); only read")
     s.add_argument("--map", required=True, metavar="MAP.yaml", help="the mapping (docs/import.md)")
-    s.add_argument("-o", "--output", required=True, metavar="REC.csv[.gz]",
-                   help="the recording CSV to write (.csv.gz compresses it); never one of the inputs")
-    s.add_argument("--log", metavar="FILE", help="the second log, instead of the mapping's log.file (which is "
-                                                  "looked up in the mapping's folder, and may not leave it)")
+    s.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        metavar="REC.csv[.gz]",
+        help="the recording CSV to write (.csv.gz compresses it); never one of the inputs",
+    )
+    s.add_argument(
+        "--log",
+        metavar="FILE",
+        help="the second log, instead of the mapping's log.file (which is "
+        "looked up in the mapping's folder, and may not leave it)",
+    )
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_import)

@@ -48,16 +48,34 @@ def cmd_status(args) -> int:
             raise InputError(str(store.file), None, run.error, INTACT, "not a readable run store")
         dwells = store.dwells()
         faults = [e for e in store.events() if e["kind"] in ("fault", "interlock", "error")]
-        info = {"run": str(store.dir), "status": run.status, "stored_status": meta.get("status"),
-                "message": run.note, "procedure": run.procedure, "dwells_done": run.dwells_done,
-                "dwells_total": run.dwells_total, "progress": run.progress, "started": iso_time(run.started_wall),
-                "ended": iso_time(run.ended_wall), "eta_bench_s": run.eta_bench_s, "ended_by": run.ended_by,
-                "bench_time_s": meta.get("t_bench_end"),
-                "wall_s": run.wall_s, "store_bytes": run.store_bytes, "store_mb": round(run.store_bytes / 1e6, 3),
-                "faults": run.faults, "lost_frames": run.lost_frames, "interlock_trips": run.interlock_trips,
-                "redos": run.steps_redone, "samples": sum(d.n_samples for d in dwells), "mode": run.mode,
-                "seed": meta.get("seed"), "procedure_file": meta.get("procedure_file"),
-                "software_version": meta.get("software_version"), "instruments": meta.get("instruments")}
+        info = {
+            "run": str(store.dir),
+            "status": run.status,
+            "stored_status": meta.get("status"),
+            "message": run.note,
+            "procedure": run.procedure,
+            "dwells_done": run.dwells_done,
+            "dwells_total": run.dwells_total,
+            "progress": run.progress,
+            "started": iso_time(run.started_wall),
+            "ended": iso_time(run.ended_wall),
+            "eta_bench_s": run.eta_bench_s,
+            "ended_by": run.ended_by,
+            "bench_time_s": meta.get("t_bench_end"),
+            "wall_s": run.wall_s,
+            "store_bytes": run.store_bytes,
+            "store_mb": round(run.store_bytes / 1e6, 3),
+            "faults": run.faults,
+            "lost_frames": run.lost_frames,
+            "interlock_trips": run.interlock_trips,
+            "redos": run.steps_redone,
+            "samples": sum(d.n_samples for d in dwells),
+            "mode": run.mode,
+            "seed": meta.get("seed"),
+            "procedure_file": meta.get("procedure_file"),
+            "software_version": meta.get("software_version"),
+            "instruments": meta.get("instruments"),
+        }
         if args.json:
             print(json.dumps(info, indent=2, default=str))
             return EXIT_OK
@@ -76,27 +94,50 @@ def _print_status(run, info: dict) -> None:
     from bench.cli.runs import STATUS_STYLE
 
     style = STATUS_STYLE.get(run.status, "")
-    mode = {"sim": f"dry run on the simulators (seed {info['seed']})", "hardware": "hardware run"}.get(run.mode or "", "")
+    mode = {"sim": f"dry run on the simulators (seed {info['seed']})", "hardware": "hardware run"}.get(
+        run.mode or "", ""
+    )
     ran = format_duration(run.t_bench_s) + " of bench time"
     if run.wall_s:
         ran += f" in {format_duration(run.wall_s)} wall"
-    rows = [("status", Text(run.status, style=style)
-             + ("" if info["stored_status"] == run.status else " (no status stored)" if info["stored_status"] is None
-                else f" (stored: {info['stored_status']})")),
-            ("message", run.note or ""),
-            ("ended by", run.ended_by or ""),
-            ("procedure", f"{run.procedure} ({info['procedure_file']})" + (f", {mode}" if mode else "")),
-            ("progress", f"{run.dwells_done} of {run.dwells_total} dwells, {run.steps_done} of {run.steps_total} steps "
-                         f"({100 * run.progress:.0f} %), {info['samples']:,} samples"),
-            ("started", format_time(run.started_wall)),
-            ("ended", format_time(run.ended_wall) if run.ended_wall else "—"),
-            ("ETA", "" if run.eta_bench_s is None else f"{format_duration(run.eta_bench_s)} of bench time left"
-                    + (f", about {format_time(run.finish_wall)}" if run.finish_wall else "")),
-            ("ran", ran),
-            ("store", f"{format_mb(run.store_bytes)}  ({run.path})"),
-            ("counts", f"{run.faults} faults, {run.lost_frames} lost frames, {run.interlock_trips} interlock trips, "
-                       f"{run.steps_redone} steps redone"),
-            ("software", f"gyrobench {info['software_version']}")]
+    rows = [
+        (
+            "status",
+            Text(run.status, style=style)
+            + (
+                ""
+                if info["stored_status"] == run.status
+                else " (no status stored)"
+                if info["stored_status"] is None
+                else f" (stored: {info['stored_status']})"
+            ),
+        ),
+        ("message", run.note or ""),
+        ("ended by", run.ended_by or ""),
+        ("procedure", f"{run.procedure} ({info['procedure_file']})" + (f", {mode}" if mode else "")),
+        (
+            "progress",
+            f"{run.dwells_done} of {run.dwells_total} dwells, {run.steps_done} of {run.steps_total} steps "
+            f"({100 * run.progress:.0f} %), {info['samples']:,} samples",
+        ),
+        ("started", format_time(run.started_wall)),
+        ("ended", format_time(run.ended_wall) if run.ended_wall else "—"),
+        (
+            "ETA",
+            ""
+            if run.eta_bench_s is None
+            else f"{format_duration(run.eta_bench_s)} of bench time left"
+            + (f", about {format_time(run.finish_wall)}" if run.finish_wall else ""),
+        ),
+        ("ran", ran),
+        ("store", f"{format_mb(run.store_bytes)}  ({run.path})"),
+        (
+            "counts",
+            f"{run.faults} faults, {run.lost_frames} lost frames, {run.interlock_trips} interlock trips, "
+            f"{run.steps_redone} steps redone",
+        ),
+        ("software", f"gyrobench {info['software_version']}"),
+    ]
     t = Table(title=f"run {run.name}", show_header=False, box=None, padding=(0, 1), title_justify="left")
     t.add_column(style="bold", no_wrap=True)
     t.add_column()
@@ -120,8 +161,13 @@ def cmd_export(args) -> int:
 
     wanted = [Output(o, Path(p)) for o, p in (("--csv", args.csv), ("--parquet", args.parquet)) if p]
     if not wanted:
-        raise InputError(str(args.run), "--csv", "no output option", "--csv FILE (.csv or .csv.gz), --parquet FILE, or both",
-                         "nothing to export to")
+        raise InputError(
+            str(args.run),
+            "--csv",
+            "no output option",
+            "--csv FILE (.csv or .csv.gz), --parquet FILE, or both",
+            "nothing to export to",
+        )
     outputs = check_outputs(wanted, [args.run], args.overwrite)
     store = RunStore.open(args.run, readonly=True, complete=True)
     try:
@@ -149,7 +195,9 @@ def cmd_sim(args) -> int:
     from bench.core.clock import WallClock
     from bench.data.outputs import Output, atomic_write_text, check_outputs
 
-    wanted = [Output(o, Path(p)) for o, p in (("--write-bench", args.write_bench), ("--state-file", args.state_file)) if p]
+    wanted = [
+        Output(o, Path(p)) for o, p in (("--write-bench", args.write_bench), ("--state-file", args.state_file)) if p
+    ]
     outputs = check_outputs(wanted, [args.sim_config] if args.sim_config else [], args.overwrite)
 
     clock = WallClock(speed=args.speed)
@@ -162,17 +210,29 @@ def cmd_sim(args) -> int:
         else:
             rtu = None
         bench = _with_simulator_record(sim.bench_config(daq=args.daq, dut_power=args.dut_power))
-        info = {"modbus_tcp": f"127.0.0.1:{sim.chamber.port}", "modbus_rtu_pty": rtu.path if rtu else None,
-                "rate_table_pty": sim.table.path, "daq_pty": sim.daq.path, "speed": args.speed,
-                "unit": sim.chamber.unit, "register_map": sim.chamber.map.name, **sim.addresses()}
+        info = {
+            "modbus_tcp": f"127.0.0.1:{sim.chamber.port}",
+            "modbus_rtu_pty": rtu.path if rtu else None,
+            "rate_table_pty": sim.table.path,
+            "daq_pty": sim.daq.path,
+            "speed": args.speed,
+            "unit": sim.chamber.unit,
+            "register_map": sim.chamber.map.name,
+            **sim.addresses(),
+        }
         if args.write_bench:
-            atomic_write_text(Path(args.write_bench), "# Bench config written by `bench sim`: the simulated doubles' ports.\n"
-                              + yaml.safe_dump(bench, sort_keys=False))
+            atomic_write_text(
+                Path(args.write_bench),
+                "# Bench config written by `bench sim`: the simulated doubles' ports.\n"
+                + yaml.safe_dump(bench, sort_keys=False),
+            )
             outputs.record(Path(args.write_bench))
             info["bench_config"] = args.write_bench
         print(json.dumps(info), flush=True)
-        console.print(f"SCPI scanner (DAQ970A style): {sim.scanner.resource}\n"
-                      f"SCPI supply (E36312A style): {sim.supply.resource}", highlight=False)
+        console.print(
+            f"SCPI scanner (DAQ970A style): {sim.scanner.resource}\nSCPI supply (E36312A style): {sim.supply.resource}",
+            highlight=False,
+        )
         console.print(f"simulated bench running (physics ×{args.speed}); Ctrl-C stops it")
         stop = {"flag": False}
 
@@ -206,9 +266,15 @@ def _with_simulator_record(bench: dict) -> dict:
 
     from bench.data.runlock import process_start_ticks
 
-    return {**bench, "simulator": {"pid": os.getpid(), "host": socket.gethostname(),
-                                   "start_ticks": process_start_ticks(os.getpid()),
-                                   "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}}
+    return {
+        **bench,
+        "simulator": {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "start_ticks": process_start_ticks(os.getpid()),
+            "started": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        },
+    }
 
 
 def _daq_address(bench: dict) -> str:
@@ -247,13 +313,19 @@ def _check_instruments(args, bench: dict) -> int:
     def chamber_state(d) -> str:
         check_chamber_writes(bench, None, d.decimals, d.units_c, d.read)
         s = d.status()
-        return (f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, "
-                f"status {s.status}, alarms {s.alarms or 'none'}; "
-                "stop sequence, safe setpoint and limits fit the registers")
+        return (
+            f"{s.temperature_c:.2f} °C, setpoint {s.setpoint_c:.2f} °C, "
+            f"status {s.status}, alarms {s.alarms or 'none'}; "
+            "stop sequence, safe setpoint and limits fit the registers"
+        )
 
     checks = [
-        ("chamber", "chamber", f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
-         chamber_state),
+        (
+            "chamber",
+            "chamber",
+            f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
+            chamber_state,
+        ),
         ("rate table", "rate_table", bench["rate_table"]["port"], lambda d: f"{d.rate():.4f} °/s, status {d.status()}"),
         ("DAQ", "daq", _daq_address(bench), lambda d: str(d.status())),
     ]
@@ -292,50 +364,97 @@ bench sim --fault list                                 # the named fault setups
 
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
-    s = add_command(sub, "status", "summary of a run store: status, progress, times, faults, instruments", """
+    s = add_command(
+        sub,
+        "status",
+        "summary of a run store: status, progress, times, faults, instruments",
+        """
 bench status demo-paper-2014                   # a run name in runs/
 bench status runs/20261214T063000Z-paper-2014
 bench status my-dut --runs /data/runs --json   # as JSON, for scripts
-""")
+""",
+    )
     add_run_argument(s)
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.set_defaults(func=cmd_status)
 
-    s = add_command(sub, "export", "export a run's samples as a recording CSV and/or Parquet (docs/recording-csv.md)", """
+    s = add_command(
+        sub,
+        "export",
+        "export a run's samples as a recording CSV and/or Parquet (docs/recording-csv.md)",
+        """
 bench export demo-paper-2014 --csv rec.csv.gz
 bench export runs/my-dut --csv my-dut.csv --overwrite
 bench export demo-paper-2014 --parquet rec.parquet    # the same columns as Parquet (docs/lot.md)
-""")
+""",
+    )
     add_run_argument(s)
     s.add_argument("--csv", metavar="FILE", help="output file (.csv, or .csv.gz to compress it)")
-    s.add_argument("--parquet", metavar="FILE", help="output Parquet file: the CSV's columns at full precision (docs/lot.md)")
+    s.add_argument(
+        "--parquet", metavar="FILE", help="output Parquet file: the CSV's columns at full precision (docs/lot.md)"
+    )
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_export)
 
-    s = add_command(sub, "sim", "start the simulated instruments (chamber, table, DAQ box, SCPI scanner and supply) "
-                                "as standalone servers on the wall clock", SIM_EXAMPLES)
-    s.add_argument("--speed", type=number("--speed", *TIME_SCALE_RANGE), default=1.0, metavar="N",
-                   help="physics runs this many times faster than real time (1 to 10000; default 1)")
+    s = add_command(
+        sub,
+        "sim",
+        "start the simulated instruments (chamber, table, DAQ box, SCPI scanner and supply) "
+        "as standalone servers on the wall clock",
+        SIM_EXAMPLES,
+    )
+    s.add_argument(
+        "--speed",
+        type=number("--speed", *TIME_SCALE_RANGE),
+        default=1.0,
+        metavar="N",
+        help="physics runs this many times faster than real time (1 to 10000; default 1)",
+    )
     s.add_argument("--sim-config", metavar="SIM.yaml", help="physics and faults of the simulated bench (YAML)")
-    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True),
-                   help=f"override the sim config seed (0 to {MAX_SEED})")
+    s.add_argument(
+        "--seed",
+        type=number("--seed", 0, MAX_SEED, integer=True),
+        help=f"override the sim config seed (0 to {MAX_SEED})",
+    )
     add_fault_option(s)
-    s.add_argument("--transport", choices=("tcp", "rtu"), default="tcp",
-                   help="Modbus TCP on 127.0.0.1 only (tcp, the default), or also Modbus RTU on a pty (rtu)")
-    s.add_argument("--write-bench", metavar="BENCH.yaml", help="write a bench config pointing at the doubles to this file")
-    s.add_argument("--daq", choices=("box", "scpi"), default="box",
-                   help="the sample source the written bench config names: the DAQ box or the SCPI scanner")
-    s.add_argument("--dut-power", choices=("daq", "scpi"), default="daq",
-                   help="the DUT power the written bench config names: the DAQ box's switches or the SCPI supply")
-    s.add_argument("--state-file", metavar="FILE.json",
-                   help="keep the instruments' state (table rate, DUT power, chamber setpoint) in this JSON file, "
-                        "refreshed every 0.1 s")
+    s.add_argument(
+        "--transport",
+        choices=("tcp", "rtu"),
+        default="tcp",
+        help="Modbus TCP on 127.0.0.1 only (tcp, the default), or also Modbus RTU on a pty (rtu)",
+    )
+    s.add_argument(
+        "--write-bench", metavar="BENCH.yaml", help="write a bench config pointing at the doubles to this file"
+    )
+    s.add_argument(
+        "--daq",
+        choices=("box", "scpi"),
+        default="box",
+        help="the sample source the written bench config names: the DAQ box or the SCPI scanner",
+    )
+    s.add_argument(
+        "--dut-power",
+        choices=("daq", "scpi"),
+        default="daq",
+        help="the DUT power the written bench config names: the DAQ box's switches or the SCPI supply",
+    )
+    s.add_argument(
+        "--state-file",
+        metavar="FILE.json",
+        help="keep the instruments' state (table rate, DUT power, chamber setpoint) in this JSON file, "
+        "refreshed every 0.1 s",
+    )
     s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     s.set_defaults(func=cmd_sim)
 
-    s = add_command(sub, "check", "open, identify and read every instrument of a bench config (sends no setpoint)", """
+    s = add_command(
+        sub,
+        "check",
+        "open, identify and read every instrument of a bench config (sends no setpoint)",
+        """
 bench check bench.yaml
 bench check sim-bench.yaml        # the config `bench sim --write-bench sim-bench.yaml` wrote
-""")
+""",
+    )
     s.add_argument("bench", metavar="BENCH.yaml", help="bench config to check (docs/bench-config.md)")
     s.set_defaults(func=cmd_check)

@@ -9,9 +9,9 @@ import signal
 import sqlite3
 import sys
 import time
+from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
 
 from rich.table import Table
 
@@ -53,25 +53,45 @@ def cmd_plan(args) -> int:
         from bench.config.benchconfig import bench_from_dict
         from bench.config.simconfig import bench_limits, load_sim_config
 
-        bench = bench_from_dict(_merge({"chamber": {"transport": "tcp", "port": 502}, "rate_table": {"port": "loop://"},
-                                        "daq": {"port": "loop://"}}, bench_limits(load_sim_config(args.sim_config))))
+        bench = bench_from_dict(
+            _merge(
+                {
+                    "chamber": {"transport": "tcp", "port": 502},
+                    "rate_table": {"port": "loop://"},
+                    "daq": {"port": "loop://"},
+                },
+                bench_limits(load_sim_config(args.sim_config)),
+            )
+        )
     else:
         bench = default_limits()
     check_against_bench(plan, bench)
     if args.noise_mv is not None and not args.separability:
-        raise InputError("--noise-mv", "--noise-mv", f"{args.noise_mv:g}", "--noise-mv together with --separability",
-                         "the DUT noise is only used by the separability table")
+        raise InputError(
+            "--noise-mv",
+            "--noise-mv",
+            f"{args.noise_mv:g}",
+            "--noise-mv together with --separability",
+            "the DUT noise is only used by the separability table",
+        )
     if args.separability:
         return _plan_separability(args, plan)
     est = estimate(plan, bench)
     summary = {
-        "procedure": plan.name, "file": args.procedure, "sha256": plan.sha256,
-        "temperatures_c": plan.temperatures, "stages": len(plan.temperatures),
-        "dwells": len(plan.dwells), "recorded_dwells": len(plan.recorded_dwells),
+        "procedure": plan.name,
+        "file": args.procedure,
+        "sha256": plan.sha256,
+        "temperatures_c": plan.temperatures,
+        "stages": len(plan.temperatures),
+        "dwells": len(plan.dwells),
+        "recorded_dwells": len(plan.recorded_dwells),
         "dwells_per_stage": len(plan.dwells) // max(len(plan.temperatures), 1),
-        "steps": len(plan.steps), "estimated_duration_s": est["duration_s"],
-        "estimated_samples": est["samples"], "estimated_store_bytes": est["store_bytes"],
-        "channels": list(plan.channels), "sample_rate_hz": plan.settings["sample_rate_hz"],
+        "steps": len(plan.steps),
+        "estimated_duration_s": est["duration_s"],
+        "estimated_samples": est["samples"],
+        "estimated_store_bytes": est["store_bytes"],
+        "channels": list(plan.channels),
+        "sample_rate_hz": plan.settings["sample_rate_hz"],
     }
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -89,17 +109,23 @@ def cmd_plan(args) -> int:
     for kind, items in collapsed:
         if kind == "dwell" and len(items) > 1:
             rates = [s.rate_dps for s, _ in items]
-            t.add_row(f"{items[0][0].index}–{items[-1][0].index}",
-                      f"{len(items)} dwells {rates[0]:+g} … {rates[-1]:+g} °/s at {items[0][0].temperature_c:g} °C",
-                      f"{sum(d for _, d in items) / 60:.1f} min")
+            t.add_row(
+                f"{items[0][0].index}–{items[-1][0].index}",
+                f"{len(items)} dwells {rates[0]:+g} … {rates[-1]:+g} °/s at {items[0][0].temperature_c:g} °C",
+                f"{sum(d for _, d in items) / 60:.1f} min",
+            )
         else:
             for s, d in items:
                 t.add_row(str(s.index), describe(s), f"{d / 60:.1f} min")
     out.print(t)
     out.print(f"temperatures: {', '.join(f'{x:g}' for x in plan.temperatures)} °C  ({len(plan.temperatures)})")
-    out.print(f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), recorded: {len(plan.recorded_dwells)}")
+    out.print(
+        f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), recorded: {len(plan.recorded_dwells)}"
+    )
     out.print(f"estimated duration: {est['duration_s'] / 3600:.2f} h of bench time")
-    out.print(f"estimated data: {est['samples']:,} samples per channel, about {format_mb(est['store_bytes'])} in the run store")
+    out.print(
+        f"estimated data: {est['samples']:,} samples per channel, about {format_mb(est['store_bytes'])} in the run store"
+    )
     return EXIT_OK
 
 
@@ -110,13 +136,14 @@ def _plan_separability(args, plan) -> int:
     from bench.diagnosis.separability import planned_problem, separability
 
     sim = load_sim_config(args.sim_config) if args.sim_config else None
-    result = {"procedure": plan.name, "file": args.procedure,
-              **separability(planned_problem(plan, sim, args.noise_mv))}
+    result = {"procedure": plan.name, "file": args.procedure, **separability(planned_problem(plan, sim, args.noise_mv))}
     if args.json:
         print(json.dumps(result, indent=2))
         return EXIT_OK
-    t = Table(title=f"smallest detected amplitude: {plan.name}  (white noise {result['noise_mv']:g} mV, "
-                    f"{result['n_blocks']} blocks, ΔBIC {result['delta_bic']:g})")
+    t = Table(
+        title=f"smallest detected amplitude: {plan.name}  (white noise {result['noise_mv']:g} mV, "
+        f"{result['n_blocks']} blocks, ΔBIC {result['delta_bic']:g})"
+    )
     t.add_column("effect")
     t.add_column("form")
     t.add_column("parameter")
@@ -124,8 +151,10 @@ def _plan_separability(args, plan) -> int:
     for e in result["effects"]:
         t.add_row(e["effect"], e["form"] or "—", e["parameter"], f"{e['detection_amplitude']:.3g} {e['unit']}")
     out.print(t)
-    t = Table(title=f"separability after the baseline: {plan.name}  (separated: correlation below the limit at "
-                    f"{result['interest']:g}× the detection amplitude, margin {result['confound_margin']:g})")
+    t = Table(
+        title=f"separability after the baseline: {plan.name}  (separated: correlation below the limit at "
+        f"{result['interest']:g}× the detection amplitude, margin {result['confound_margin']:g})"
+    )
     t.add_column("effect")
     t.add_column("effect")
     t.add_column("correlation", justify="right")
@@ -133,8 +162,14 @@ def _plan_separability(args, plan) -> int:
     t.add_column("separated")
     t.add_column("table")
     for p in sorted(result["pairs"], key=lambda p: -p["correlation"]):
-        t.add_row(p["effects"][0], p["effects"][1], f"{p['correlation']:.3f}", f"{p['limit']:.3f}",
-                  "yes" if p["separated"] else "[bold red]no[/]", "●" if p["confounding_table"] else "")
+        t.add_row(
+            p["effects"][0],
+            p["effects"][1],
+            f"{p['correlation']:.3f}",
+            f"{p['limit']:.3f}",
+            "yes" if p["separated"] else "[bold red]no[/]",
+            "●" if p["confounding_table"] else "",
+        )
     out.print(t)
     bad = [p["effects"] for p in result["pairs"] if p["confounding_table"] and not p["separated"]]
     out.print("confounding-table pairs not separated: " + (", ".join("/".join(b) for b in bad) if bad else "none"))
@@ -190,8 +225,11 @@ class _Signals:
             text = f"{signal.Signals(signum).name}: stopping before the run starts…"
         else:
             self.engine.request_abort()
-            text = (f"{signal.Signals(signum).name}: aborting through the safe state…" if self.count == 1
-                    else "safe state in progress; it will not be skipped")
+            text = (
+                f"{signal.Signals(signum).name}: aborting through the safe state…"
+                if self.count == 1
+                else "safe state in progress; it will not be skipped"
+            )
         try:
             os.write(2, (text + "\n").encode())
         except OSError:
@@ -210,7 +248,7 @@ def _after_run(signum, frame) -> None:
 
 def restore_signal_handlers(old: dict | None = None) -> None:
     """Put back the handlers a run replaced: ``old``, or those kept after a run until its command returned."""
-    for handlers in ([old] if old is not None else reversed(_AFTER_RUN)):
+    for handlers in [old] if old is not None else reversed(_AFTER_RUN):
         for s, h in handlers.items():
             signal.signal(s, h)
     if old is None:
@@ -222,7 +260,9 @@ class Interrupted(BenchError):
 
     def __init__(self, signum: int, stage: str):
         self.exit_code = 128 + int(signum)
-        super().__init__(f"{signal.Signals(signum).name} {stage}: the run did not start, nothing was sent to the instruments")
+        super().__init__(
+            f"{signal.Signals(signum).name} {stage}: the run did not start, nothing was sent to the instruments"
+        )
 
 
 def _display(args, title: str, virtual: bool):
@@ -230,13 +270,22 @@ def _display(args, title: str, virtual: bool):
 
     if getattr(args, "json", False):
         return JsonDisplay()
-    if getattr(args, "quiet", False) or not sys.stderr.isatty() and not os.environ.get("BENCH_FORCE_LIVE"):
+    if getattr(args, "quiet", False) or (not sys.stderr.isatty() and not os.environ.get("BENCH_FORCE_LIVE")):
         return QuietDisplay()
     return RichDisplay(title, virtual)
 
 
-def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Signals | None = None,
-             identified: Callable[[], None] | None = None) -> int:
+def _execute(
+    plan,
+    bench: dict,
+    clock,
+    store,
+    sim,
+    args,
+    lock=None,
+    signals: _Signals | None = None,
+    identified: Callable[[], None] | None = None,
+) -> int:
     """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are accepted."""
     from bench.cli.display import RichDisplay, ending_lines, run_counts
     from bench.control.engine import Engine
@@ -253,10 +302,14 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
             faults_before.append((kind, msg))
 
     guardian = None
-    instruments = open_instruments(bench, clock, fault, run=str(store.dir))  # locked and identified before anything is sent; a refusal sends nothing
+    instruments = open_instruments(
+        bench, clock, fault, run=str(store.dir)
+    )  # locked and identified before anything is sent; a refusal sends nothing
     recorded = store.meta("instruments")
     try:
-        if sim is None and recorded:  # a hardware run resumed: on its own instruments only (a dry run's doubles are new)
+        if (
+            sim is None and recorded
+        ):  # a hardware run resumed: on its own instruments only (a dry run's doubles are new)
             check_same_instruments(recorded, instruments.identities)
         if identified is not None:
             identified()
@@ -267,23 +320,35 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
         if sim is None and not getattr(args, "no_guard", False):
             from bench.control.guardian import spawn
 
-            guardian = spawn(store.dir, getattr(args, "time_scale", None) or 1.0, lock,
-                             instrument_locks=instruments.locks)
-            store.event(clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}")
+            guardian = spawn(
+                store.dir, getattr(args, "time_scale", None) or 1.0, lock, instrument_locks=instruments.locks
+            )
+            store.event(
+                clock.now(), EventKind.GUARDIAN, f"guardian process {guardian.pid} watches controller {os.getpid()}"
+            )
         if not recorded:  # the run's start: its instruments; a later segment's go alongside, never in their place
             store.set_meta("instruments", instruments.identities)
-        store.set_meta("instrument_segments", (store.meta("instrument_segments") or []) +
-                       [{"t_bench": clock.now(), "instruments": instruments.identities}])
+        store.set_meta(
+            "instrument_segments",
+            (store.meta("instrument_segments") or [])
+            + [{"t_bench": clock.now(), "instruments": instruments.identities}],
+        )
         engine = Engine(plan, bench, clock, store, instruments)
         display = _display(args, f"bench run: {plan.name}", clock.is_virtual)
         engine.on_progress = display if sim is None else _counting_faults(display, store, sim)
         t0 = time.monotonic()
         if signals is not None:
             signals.attach(engine)
-        with display, (contextlib.nullcontext() if signals is not None else _Signals(engine)):
+        with display, contextlib.nullcontext() if signals is not None else _Signals(engine):
             status = engine.run()
-            display.finish(engine.safe_outcome, status, store.meta("status_message") or "", store.dir, run_counts(store),
-                           ending_event(store.events()))
+            display.finish(
+                engine.safe_outcome,
+                status,
+                store.meta("status_message") or "",
+                store.dir,
+                run_counts(store),
+                ending_event(store.events()),
+            )
         wall = time.monotonic() - t0
     finally:
         instruments.close()
@@ -293,19 +358,36 @@ def _execute(plan, bench: dict, clock, store, sim, args, lock=None, signals: _Si
         store.set_meta("sim_state_at_end", state)
         _add_faults(store, sim.faults.injected)
         store.set_meta("faults_injected_live", None)
-        store.event(clock.now(), EventKind.SIM_STATE, f"simulated instruments at the end of this segment ({status})", None,
-                    status=status, **state)
+        store.event(
+            clock.now(),
+            EventKind.SIM_STATE,
+            f"simulated instruments at the end of this segment ({status})",
+            None,
+            status=status,
+            **state,
+        )
     bench_s = clock.now()
-    result = {"run": str(store.dir), "status": status, "message": store.meta("status_message"),
-              "bench_time_s": bench_s, "wall_s": wall, "sim_to_wall": bench_s / wall if wall > 0 else None,
-              "dwells": len(store.dwells()), "store_bytes": store.size_bytes(), "faults": run_counts(store)["faults"],
-              **_run_counts(store, instruments)}
+    result = {
+        "run": str(store.dir),
+        "status": status,
+        "message": store.meta("status_message"),
+        "bench_time_s": bench_s,
+        "wall_s": wall,
+        "sim_to_wall": bench_s / wall if wall > 0 else None,
+        "dwells": len(store.dwells()),
+        "store_bytes": store.size_bytes(),
+        "faults": run_counts(store)["faults"],
+        **_run_counts(store, instruments),
+    }
     if getattr(args, "json", False):
         print(json.dumps({"type": "result", **result}))
     else:
-        console.print(f"run {status}: {store.dir}  ({result['dwells']} dwells, {bench_s / 3600:.2f} h bench time in "
-                      f"{wall:.1f} s wall" + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "") +
-                      f", store {format_mb(result['store_bytes'])})")
+        console.print(
+            f"run {status}: {store.dir}  ({result['dwells']} dwells, {bench_s / 3600:.2f} h bench time in "
+            f"{wall:.1f} s wall"
+            + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "")
+            + f", store {format_mb(result['store_bytes'])})"
+        )
         if result["message"]:
             console.print(f"  {result['message']}", highlight=False)
         if not isinstance(display, RichDisplay):  # the live panel already ended with these lines
@@ -321,16 +403,24 @@ def _run_counts(store, instruments) -> dict:
 
     c = run_counts(store)
     stats = instruments.daq.parse_stats
-    return {"comm_faults": c["faults"], "lost_frames": c["lost frames"], "interlock_trips": c["interlock trips"],
-            "redos": c["steps redone"],
-            "stream_errors": stats.crc_errors + stats.bad_values,  # frames the DAQ parser dropped (this segment)
-            "stream_garbage_bytes": stats.garbage_bytes}
+    return {
+        "comm_faults": c["faults"],
+        "lost_frames": c["lost frames"],
+        "interlock_trips": c["interlock trips"],
+        "redos": c["steps redone"],
+        "stream_errors": stats.crc_errors + stats.bad_values,  # frames the DAQ parser dropped (this segment)
+        "stream_garbage_bytes": stats.garbage_bytes,
+    }
 
 
 def _exit_code(status: RunStatus) -> int:
     """Completed and stopped runs exit 0, aborted ones 4, failed ones 5, not verified safe 3."""
-    return {RunStatus.COMPLETED: EXIT_OK, RunStatus.STOPPED: EXIT_OK, RunStatus.ABORTED: EXIT_ABORTED,
-            RunStatus.UNSAFE: EXIT_UNSAFE}.get(status, EXIT_FAILED)
+    return {
+        RunStatus.COMPLETED: EXIT_OK,
+        RunStatus.STOPPED: EXIT_OK,
+        RunStatus.ABORTED: EXIT_ABORTED,
+        RunStatus.UNSAFE: EXIT_UNSAFE,
+    }.get(status, EXIT_FAILED)
 
 
 def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=None, channels=None):
@@ -352,8 +442,13 @@ def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=N
 
     for name in cfg.faults.get("setups") or []:
         if name not in NAMED_SETUPS:
-            raise InputError("--fault", "faults.setups", name, ", ".join(NAMED_SETUPS) + " (`--fault list` says what each does)",
-                             "unknown fault setup" + did_you_mean(name, NAMED_SETUPS))
+            raise InputError(
+                "--fault",
+                "faults.setups",
+                name,
+                ", ".join(NAMED_SETUPS) + " (`--fault list` says what each does)",
+                "unknown fault setup" + did_you_mean(name, NAMED_SETUPS),
+            )
     return cfg, SimulatedBench(cfg, clock)
 
 
@@ -371,8 +466,12 @@ def _cmd_run(args, signals: _Signals) -> int:
     from bench.data.store import RunStore
 
     if bool(args.sim) == bool(args.bench):
-        raise InputError("command line", "--sim/--bench", "both" if args.sim else "neither",
-                         "exactly one of --sim (dry run on the simulators) or --bench BENCH.yaml (hardware)")
+        raise InputError(
+            "command line",
+            "--sim/--bench",
+            "both" if args.sim else "neither",
+            "exactly one of --sim (dry run on the simulators) or --bench BENCH.yaml (hardware)",
+        )
     if not args.sim:
         _refuse_sim_options(args)
     plan = load_procedure(args.procedure)
@@ -400,8 +499,9 @@ def _cmd_run(args, signals: _Signals) -> int:
     if args.sim:
         # a dry run is as fast as the machine allows, or paced on the wall clock with --time-scale
         clock = dry_run_clock(args.time_scale)
-        simcfg, sim = start_sim(args.sim_config, clock, args.seed, args.fault, args.fault_rate,
-                                channels=max(2, *plan.channels))  # the fixture the procedure needs
+        simcfg, sim = start_sim(
+            args.sim_config, clock, args.seed, args.fault, args.fault_rate, channels=max(2, *plan.channels)
+        )  # the fixture the procedure needs
         overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
         bench = bench_from_dict(_merge(sim.bench_config(**_instruments_from(overrides)), _limits_from(overrides)))
         check_against_bench(plan, bench)
@@ -456,12 +556,22 @@ def lock_new_run(run_dir: Path, default_name: bool = False) -> tuple:
             break
         except FileExistsError:
             if not default_name:
-                raise InputError(str(run_dir), "--name", run_dir.name, "a new run name, or --replace",
-                                 "run directory exists (created by another `bench run` just now)") from None
+                raise InputError(
+                    str(run_dir),
+                    "--name",
+                    run_dir.name,
+                    "a new run name, or --replace",
+                    "run directory exists (created by another `bench run` just now)",
+                ) from None
             run_dir = base.with_name(f"{base.name}-{n}")
     else:
-        raise InputError(str(base), "--name", f"{MAX_NAME_SUFFIX} runs of this name in one second", "a run name (--name)",
-                         "no free default run name")
+        raise InputError(
+            str(base),
+            "--name",
+            f"{MAX_NAME_SUFFIX} runs of this name in one second",
+            "a run name (--name)",
+            "no free default run name",
+        )
     return RunLock.acquire(run_dir, "run"), run_dir
 
 
@@ -486,8 +596,13 @@ def _refuse_sim_options(args) -> None:
     for dest in SIM_ONLY_OPTIONS:
         if getattr(args, dest, None) is not None:
             option = "--" + dest.replace("_", "-")
-            raise InputError("command line", option, f"{option} with --bench", "it only with --sim",
-                             f"option {option} is only for dry runs (--sim)")
+            raise InputError(
+                "command line",
+                option,
+                f"{option} with --bench",
+                "it only with --sim",
+                f"option {option} is only for dry runs (--sim)",
+            )
 
 
 def _lock_run(store):
@@ -509,7 +624,9 @@ def _record_not_started(store, exc: BaseException) -> None:
     try:
         if store.meta("status") == RunStatus.RUNNING and not store.events(EventKind.RUN_START):
             store.set_meta("status", RunStatus.NOT_STARTED)
-            store.set_meta("status_message", f"never started: {exc}" if str(exc) else f"never started ({type(exc).__name__})")
+            store.set_meta(
+                "status_message", f"never started: {exc}" if str(exc) else f"never started ({type(exc).__name__})"
+            )
     except sqlite3.Error:
         pass  # the store itself is unusable (full or read-only disk): its status is inferred when read
 
@@ -519,8 +636,10 @@ def _instruments_from(bench: dict | None) -> dict:
     simulated bench to serve: a dry run drives the same kinds of instrument as the bench will."""
     if not bench:
         return {}
-    return {"daq": (bench.get("daq") or {}).get("kind") or "box",
-            "dut_power": (bench.get("dut_power") or {}).get("kind") or "daq"}
+    return {
+        "daq": (bench.get("daq") or {}).get("kind") or "box",
+        "dut_power": (bench.get("dut_power") or {}).get("kind") or "daq",
+    }
 
 
 def _limits_from(bench: dict | None) -> dict:
@@ -591,8 +710,13 @@ def _cmd_resume(args, signals: _Signals) -> int:
         plan = compile_procedure(load_yaml(store.meta("procedure_text"), store.meta("procedure_file") or "procedure"))
         mode = store.meta("mode")
         if mode == "sim" and getattr(args, "bench", None):
-            raise InputError("--bench", "--bench", args.bench, "a hardware run (this one is a dry run on the simulators)",
-                             "a dry run has no bench config to replace")
+            raise InputError(
+                "--bench",
+                "--bench",
+                args.bench,
+                "a hardware run (this one is a dry run on the simulators)",
+                "a dry run has no bench config to replace",
+            )
         if mode == "sim":
             events = store.events()
             last_t = max([e["t_bench"] for e in events] + [0.0])
@@ -614,8 +738,14 @@ def _cmd_resume(args, signals: _Signals) -> int:
             signals.check("while the instruments were being identified")  # only identification was sent
             if mode != "sim" and getattr(args, "bench", None):
                 store.set_meta("bench_config", bench)  # the guardian and later resumes use the new ports
-                store.event(clock.now(), EventKind.RESUME_REQUEST, f"instruments now at the ports of {args.bench}",
-                            None, bench_file=str(args.bench), ports=_ports(bench))
+                store.event(
+                    clock.now(),
+                    EventKind.RESUME_REQUEST,
+                    f"instruments now at the ports of {args.bench}",
+                    None,
+                    bench_file=str(args.bench),
+                    ports=_ports(bench),
+                )
             store.mark_running()  # as a new run: a live run to readers, a dead controller to the guardian
             store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
 
@@ -644,10 +774,15 @@ def _refuse_half_created(store) -> None:
     if not missing:
         return
     status, _ = observed_status(store.dir, meta.get("status"))
-    raise InputError(str(store.file), None, f"status {status}: no {', '.join('meta.' + k for k in missing)} in the store "
-                     "(its `bench run` stopped while creating it, before the run started; nothing was measured)",
-                     "a run store that `bench run` created completely; start the run again with `bench run` "
-                     "(--replace to reuse the name)", "nothing to resume")
+    raise InputError(
+        str(store.file),
+        None,
+        f"status {status}: no {', '.join('meta.' + k for k in missing)} in the store "
+        "(its `bench run` stopped while creating it, before the run started; nothing was measured)",
+        "a run store that `bench run` created completely; start the run again with `bench run` "
+        "(--replace to reuse the name)",
+        "nothing to resume",
+    )
 
 
 def _ports(bench: dict) -> dict:
@@ -670,15 +805,22 @@ def _replacement_bench(path: str, old: dict, plan) -> dict:
 
     new = load_bench(path)
     if new["chamber"]["map"] != old["chamber"]["map"]:
-        raise InputError(path, "chamber.map", new["chamber"]["map"], f"{old['chamber']['map']} (the run's register map)",
-                         "a resumed run continues on the same instruments")
+        raise InputError(
+            path,
+            "chamber.map",
+            new["chamber"]["map"],
+            f"{old['chamber']['map']} (the run's register map)",
+            "a resumed run continues on the same instruments",
+        )
     check_against_bench(plan, new)
     return new
 
 
 def _sim_dict(d: dict) -> dict:
     g = dict(d.get("gyro", {}))
-    g["effects"] = {k: {p: v for p, v in params.items() if not p.startswith("_")} for k, params in (g.get("effects") or {}).items()}
+    g["effects"] = {
+        k: {p: v for p, v in params.items() if not p.startswith("_")} for k, params in (g.get("effects") or {}).items()
+    }
     return dict(d, gyro=g)
 
 
@@ -690,31 +832,54 @@ def _last_chamber_temp(store) -> float | None:
 
 def register(sub) -> None:
     """Add this module's subcommands to the ``bench`` parser."""
-    s = add_command(sub, "plan", "validate a procedure and show its steps, counts, duration and data volume", """
+    s = add_command(
+        sub,
+        "plan",
+        "validate a procedure and show its steps, counts, duration and data volume",
+        """
 bench plan procedures/paper-2014.yaml                      # against the default limits
 bench plan procedures/paper-2014.yaml --bench bench.yaml   # against your instruments' limits
 bench plan procedures/smoke.yaml --json                    # the summary as JSON
 bench plan procedures/paper-2014.yaml --separability       # which library effects the schedule tells apart
-""")
+""",
+    )
     s.add_argument("procedure", metavar="PROCEDURE", help="procedure YAML file (docs/procedure-format.md)")
-    s.add_argument("--bench", metavar="BENCH.yaml", help="bench config whose instrument limits the procedure must respect")
-    s.add_argument("--sim-config", metavar="SIM.yaml",
-                   help="estimate for this simulated bench (its chamber and DUT-mount constants)")
+    s.add_argument(
+        "--bench", metavar="BENCH.yaml", help="bench config whose instrument limits the procedure must respect"
+    )
+    s.add_argument(
+        "--sim-config",
+        metavar="SIM.yaml",
+        help="estimate for this simulated bench (its chamber and DUT-mount constants)",
+    )
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
-    s.add_argument("--separability", action="store_true",
-                   help="for every pair of library effects, how well the schedule separates them after the baseline, "
-                        "and the smallest amplitude of each that the diagnosis would detect (docs/effects.md)")
-    s.add_argument("--noise-mv", type=number("--noise-mv", 0.001, 1000.0), default=None, metavar="MV",
-                   help="with --separability: the DUT's white noise per sample, mV (0.001 to 1000; default: the sim "
-                        "config's gyro.noise_mv, 2 mV)")
+    s.add_argument(
+        "--separability",
+        action="store_true",
+        help="for every pair of library effects, how well the schedule separates them after the baseline, "
+        "and the smallest amplitude of each that the diagnosis would detect (docs/effects.md)",
+    )
+    s.add_argument(
+        "--noise-mv",
+        type=number("--noise-mv", 0.001, 1000.0),
+        default=None,
+        metavar="MV",
+        help="with --separability: the DUT's white noise per sample, mV (0.001 to 1000; default: the sim "
+        "config's gyro.noise_mv, 2 mV)",
+    )
     s.set_defaults(func=cmd_plan)
 
-    s = add_command(sub, "run", "run a procedure (dry run on the simulators with --sim, or on hardware)", """
+    s = add_command(
+        sub,
+        "run",
+        "run a procedure (dry run on the simulators with --sim, or on hardware)",
+        """
 bench run procedures/smoke.yaml --sim                                  # dry run, as fast as possible
 bench run procedures/paper-2014.yaml --sim --time-scale 600            # dry run paced to watch it
 bench run procedures/paper-2014.yaml --sim --fault lossy-daq --seed 7  # with an injected fault
 bench run procedures/paper-2014.yaml --bench bench.yaml --name dut42   # on the real instruments
-""")
+""",
+    )
     s.add_argument("procedure", metavar="PROCEDURE", help="procedure YAML file (docs/procedure-format.md)")
     s.add_argument("--sim", action="store_true", help="start the simulated doubles and run on a virtual clock")
     s.add_argument("--sim-config", metavar="SIM.yaml", help="physics and faults of the simulated bench (YAML)")
@@ -722,34 +887,70 @@ bench run procedures/paper-2014.yaml --bench bench.yaml --name dut42   # on the 
     s.add_argument("--bench", metavar="BENCH.yaml", help="bench config of real instruments (runs on the wall clock)")
     s.add_argument("--runs", default="runs", metavar="DIR", help="directory of run stores (default: runs/)")
     s.add_argument("--name", help="run name, a directory in --runs (default: UTC timestamp and procedure name)")
-    s.add_argument("--replace", action="store_true",
-                   help="delete an existing run store of that name first (only a run store, never another folder)")
-    s.add_argument("--seed", type=number("--seed", 0, MAX_SEED, integer=True),
-                   help=f"override the sim config seed (0 to {MAX_SEED})")
+    s.add_argument(
+        "--replace",
+        action="store_true",
+        help="delete an existing run store of that name first (only a run store, never another folder)",
+    )
+    s.add_argument(
+        "--seed",
+        type=number("--seed", 0, MAX_SEED, integer=True),
+        help=f"override the sim config seed (0 to {MAX_SEED})",
+    )
     add_fault_option(s)
-    s.add_argument("--fault-rate", type=number("--fault-rate", *FAULT_RATE_RANGE), metavar="PER_HOUR",
-                   help="random transient faults per hour of bench time (0 to 1000)")
-    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None, metavar="N",
-                   help="pace the run on the wall clock N times faster than real time (1 to 10000): with --bench against "
-                        "`bench sim --speed N`; with --sim to watch a dry run (default: as fast as possible)")
+    s.add_argument(
+        "--fault-rate",
+        type=number("--fault-rate", *FAULT_RATE_RANGE),
+        metavar="PER_HOUR",
+        help="random transient faults per hour of bench time (0 to 1000)",
+    )
+    s.add_argument(
+        "--time-scale",
+        type=number("--time-scale", *TIME_SCALE_RANGE),
+        default=None,
+        metavar="N",
+        help="pace the run on the wall clock N times faster than real time (1 to 10000): with --bench against "
+        "`bench sim --speed N`; with --sim to watch a dry run (default: as fast as possible)",
+    )
     s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
     s.add_argument("--quiet", action="store_true", help="no live display")
-    s.add_argument("--no-guard", action="store_true",
-                   help="hardware mode: do not start the guardian that makes the bench safe if this process dies")
+    s.add_argument(
+        "--no-guard",
+        action="store_true",
+        help="hardware mode: do not start the guardian that makes the bench safe if this process dies",
+    )
     s.set_defaults(func=cmd_run)
 
-    s = add_command(sub, "resume", "continue an interrupted run from its last completed dwell", """
+    s = add_command(
+        sub,
+        "resume",
+        "continue an interrupted run from its last completed dwell",
+        """
 bench resume demo-paper-2014                       # a run name in runs/
 bench resume runs/20261214T063000Z-paper-2014 --downtime 3600
 bench resume my-dut --runs /data/runs --bench bench-new-ports.yaml
-""")
+""",
+    )
     add_run_argument(s)
-    s.add_argument("--downtime", type=number("--downtime", *DOWNTIME_RANGE_S), default=60.0, metavar="SECONDS",
-                   help="dry runs: simulated seconds the bench was left alone (0 to 30 days; default 60)")
-    s.add_argument("--bench", metavar="BENCH.yaml",
-                   help="hardware runs: a bench config with the instruments' new ports (same map and limits)")
-    s.add_argument("--time-scale", type=number("--time-scale", *TIME_SCALE_RANGE), default=None, metavar="N",
-                   help="pace on the wall clock N times faster than real time (as for run)")
+    s.add_argument(
+        "--downtime",
+        type=number("--downtime", *DOWNTIME_RANGE_S),
+        default=60.0,
+        metavar="SECONDS",
+        help="dry runs: simulated seconds the bench was left alone (0 to 30 days; default 60)",
+    )
+    s.add_argument(
+        "--bench",
+        metavar="BENCH.yaml",
+        help="hardware runs: a bench config with the instruments' new ports (same map and limits)",
+    )
+    s.add_argument(
+        "--time-scale",
+        type=number("--time-scale", *TIME_SCALE_RANGE),
+        default=None,
+        metavar="N",
+        help="pace on the wall clock N times faster than real time (as for run)",
+    )
     s.add_argument("--no-guard", action="store_true", help="hardware mode: no guardian process")
     s.add_argument("--json", action="store_true", help="progress and result as JSON lines on stdout")
     s.add_argument("--quiet", action="store_true", help="no live display")

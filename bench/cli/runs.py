@@ -13,16 +13,29 @@ from bench.control.runsummary import format_duration, format_mb, format_progress
 from bench.core.errors import InputError
 from bench.core.terminal import labelled
 
-STATUS_STYLE = {"completed": "green", "running": "cyan", "stopped": "yellow", "aborted": "yellow",
-                "interrupted": "yellow", "failed": "red", "crashed": "red", "unsafe": "bold red",
-                "not_started": "dim", "unreadable": "red"}
+STATUS_STYLE = {
+    "completed": "green",
+    "running": "cyan",
+    "stopped": "yellow",
+    "aborted": "yellow",
+    "interrupted": "yellow",
+    "failed": "red",
+    "crashed": "red",
+    "unsafe": "bold red",
+    "not_started": "dim",
+    "unreadable": "red",
+}
 
 
 def cmd_runs(args) -> int:
     root = Path(args.dir)
     if not root.is_dir():
-        raise InputError(str(root), "DIR", "no such directory" if not root.exists() else "not a directory",
-                         "a directory of run stores (`bench run --runs DIR` writes them; default runs/)")
+        raise InputError(
+            str(root),
+            "DIR",
+            "no such directory" if not root.exists() else "not a directory",
+            "a directory of run stores (`bench run --runs DIR` writes them; default runs/)",
+        )
     runs = list_runs(root)
     if args.json:
         print(json.dumps([_json(r) for r in runs], indent=2))
@@ -30,11 +43,22 @@ def cmd_runs(args) -> int:
     if not runs:
         out.print(f"no runs in {root}/")
         return EXIT_OK
-    t = Table(title=f"runs in {root}/ (newest first)", caption="dwells: stored / planned (and steps done, while not "
-              "complete); times UTC", box=None, padding=(0, 1),
-              pad_edge=False)
-    for c, justify in (("run", "left"), ("status", "left"), ("dwells", "right"), ("started", "left"),
-                       ("ended", "left"), ("bench time", "right"), ("store", "right")):
+    t = Table(
+        title=f"runs in {root}/ (newest first)",
+        caption="dwells: stored / planned (and steps done, while not complete); times UTC",
+        box=None,
+        padding=(0, 1),
+        pad_edge=False,
+    )
+    for c, justify in (
+        ("run", "left"),
+        ("status", "left"),
+        ("dwells", "right"),
+        ("started", "left"),
+        ("ended", "left"),
+        ("bench time", "right"),
+        ("store", "right"),
+    ):
         if c == "run":
             t.add_column(c, min_width=12, overflow="fold")
         else:
@@ -44,8 +68,15 @@ def cmd_runs(args) -> int:
         started, ended = format_span(r.started_wall, r.ended_wall)
         if r.running:
             ended = f"ETA {format_span(r.started_wall, r.finish_wall)[1]}" if r.finish_wall else "…"
-        t.add_row(r.name, Text(r.status, style=style), format_progress(r), started, ended,
-                  format_duration(r.t_bench_s) if not r.error else "—", format_mb(r.store_bytes))
+        t.add_row(
+            r.name,
+            Text(r.status, style=style),
+            format_progress(r),
+            started,
+            ended,
+            format_duration(r.t_bench_s) if not r.error else "—",
+            format_mb(r.store_bytes),
+        )
     out.print(t)
     for r in runs:
         if r.error:
@@ -63,12 +94,22 @@ def _json(r) -> dict:
 
 def register(sub) -> None:
     """Add ``bench runs`` to the ``bench`` parser."""
-    s = add_command(sub, "runs", "list the runs in a runs directory with status, progress, start and end", """
+    s = add_command(
+        sub,
+        "runs",
+        "list the runs in a runs directory with status, progress, start and end",
+        """
 bench runs                 # the runs in runs/
 bench runs /data/runs
 bench runs --json          # for scripts
-""")
-    s.add_argument("dir", nargs="?", default=DEFAULT_RUNS, metavar="DIR",
-                   help=f"directory of run stores (default: {DEFAULT_RUNS}/); stores are only read")
+""",
+    )
+    s.add_argument(
+        "dir",
+        nargs="?",
+        default=DEFAULT_RUNS,
+        metavar="DIR",
+        help=f"directory of run stores (default: {DEFAULT_RUNS}/); stores are only read",
+    )
     s.add_argument("--json", action="store_true", help="print the list as JSON (one object per run)")
     s.set_defaults(func=cmd_runs)

@@ -16,9 +16,11 @@ from bench.serve.access import is_loopback
 
 TOKEN_ENV = "BENCH_SERVE_TOKEN"
 MIN_TOKEN_BITS = 128
-TOKEN_RULE = (f"a token of at least {MIN_TOKEN_BITS} bits without spaces, estimated as its length times log2 of the "
-              "number of different characters in it (for example the 43 characters of "
-              "`python3 -c 'import secrets; print(secrets.token_urlsafe())'`, 256 bits)")
+TOKEN_RULE = (
+    f"a token of at least {MIN_TOKEN_BITS} bits without spaces, estimated as its length times log2 of the "
+    "number of different characters in it (for example the 43 characters of "
+    "`python3 -c 'import secrets; print(secrets.token_urlsafe())'`, 256 bits)"
+)
 DEFAULT_PORT = 8765
 TOKEN_FILE_LIMIT = 1024  # bytes: a token is a few dozen characters
 
@@ -37,8 +39,9 @@ def access_token(token_file: str | None) -> str | None:
 
         where = token_file
         try:  # a regular file, read bounded: /dev/zero never ends, a FIFO blocks (bench/core/inputs.py, rule 1)
-            text = decode_utf8(read_bounded(token_file, "text file holding the access token", TOKEN_FILE_LIMIT),
-                               token_file).strip()
+            text = decode_utf8(
+                read_bounded(token_file, "text file holding the access token", TOKEN_FILE_LIMIT), token_file
+            ).strip()
         except InputError as exc:
             raise InputError(exc.place, "--token-file", exc.found, exc.allowed, exc.message) from None
     elif os.environ.get(TOKEN_ENV):
@@ -46,10 +49,14 @@ def access_token(token_file: str | None) -> str | None:
     else:
         return None
     if any(c.isspace() for c in text) or token_bits(text) < MIN_TOKEN_BITS:
-        raise InputError(where, "--token-file" if token_file else TOKEN_ENV,
-                         f"a token of {len(text)} characters, {len(set(text))} different: about {token_bits(text):.0f} bits"
-                         + (" (with spaces)" if any(c.isspace() for c in text) else ""),
-                         TOKEN_RULE, "access token too weak")
+        raise InputError(
+            where,
+            "--token-file" if token_file else TOKEN_ENV,
+            f"a token of {len(text)} characters, {len(set(text))} different: about {token_bits(text):.0f} bits"
+            + (" (with spaces)" if any(c.isspace() for c in text) else ""),
+            TOKEN_RULE,
+            "access token too weak",
+        )
     return text
 
 
@@ -60,23 +67,44 @@ def cmd_serve(args) -> int:
 
     runs = Path(args.runs_dir)
     if not runs.is_dir():
-        raise InputError(str(runs), "RUNS", "not a directory" if runs.exists() else "no such directory",
-                         "the runs directory `bench run --runs` writes into")
+        raise InputError(
+            str(runs),
+            "RUNS",
+            "not a directory" if runs.exists() else "no such directory",
+            "the runs directory `bench run --runs` writes into",
+        )
     for r in args.reports:
         if not Path(r).is_dir():
-            raise InputError(r, "--reports", "not a directory", "a directory holding `bench report`/`bench diagnose` outputs")
+            raise InputError(
+                r, "--reports", "not a directory", "a directory holding `bench report`/`bench diagnose` outputs"
+            )
     token = access_token(args.token_file)
     if not is_loopback(args.host) and token is None:
-        raise InputError(args.host, "--host", "a non-loopback address without an access token",
-                         f"127.0.0.1 (the default), or an access token in --token-file or ${TOKEN_ENV} "
-                         f"(at least {MIN_TOKEN_BITS} bits)", "refusing to open the dashboard to the network")
+        raise InputError(
+            args.host,
+            "--host",
+            "a non-loopback address without an access token",
+            f"127.0.0.1 (the default), or an access token in --token-file or ${TOKEN_ENV} "
+            f"(at least {MIN_TOKEN_BITS} bits)",
+            "refusing to open the dashboard to the network",
+        )
     app = create_app(runs, args.reports, token)
     try:
-        server = create_server(app, host=args.host, port=args.port, threads=4, ident="gyrobench",
-                               clear_untrusted_proxy_headers=True)
-    except (OSError, ValueError) as exc:  # waitress: ValueError "Invalid host/port specified." for a name it cannot resolve
-        raise InputError(f"{args.host}:{args.port}", "--host/--port", getattr(exc, "strerror", None) or str(exc),
-                         "an address of this machine and a free port (0: any free port)", "cannot listen") from None
+        server = create_server(
+            app, host=args.host, port=args.port, threads=4, ident="gyrobench", clear_untrusted_proxy_headers=True
+        )
+    except (
+        OSError,
+        ValueError,
+    ) as exc:  # waitress: ValueError "Invalid host/port specified." for a name it cannot resolve
+        raise InputError(
+            f"{args.host}:{args.port}",
+            "--host/--port",
+            getattr(exc, "strerror", None) or str(exc),
+            "an address of this machine and a free port (0: any free port)",
+            "cannot listen",
+        ) from None
+
     def stop(signum, frame):
         raise KeyboardInterrupt
 
@@ -85,8 +113,12 @@ def cmd_serve(args) -> int:
         host = server.effective_host
         url = f"http://{'[' + host + ']' if ':' in str(host) else host}:{server.effective_port}/"
         print(url, flush=True)  # alone on stdout, for scripts
-        console.print(f"serving {runs}/ read-only at {url}" + (" (open it once as …/?token=TOKEN)" if token else "")
-                      + "; Ctrl-C stops", highlight=False)
+        console.print(
+            f"serving {runs}/ read-only at {url}"
+            + (" (open it once as …/?token=TOKEN)" if token else "")
+            + "; Ctrl-C stops",
+            highlight=False,
+        )
         server.run()
     except KeyboardInterrupt:
         pass
@@ -98,23 +130,48 @@ def cmd_serve(args) -> int:
 
 def register(sub) -> None:
     """Add ``bench serve`` to the ``bench`` parser."""
-    s = add_command(sub, "serve", "a read-only web dashboard of the runs: progress, ETA, plots, events, reports", """
+    s = add_command(
+        sub,
+        "serve",
+        "a read-only web dashboard of the runs: progress, ETA, plots, events, reports",
+        """
 bench serve                                    # runs/ at http://127.0.0.1:8765/
 bench serve /data/runs --reports reports/out   # with links to the reports written there
 bench serve --host 0.0.0.0 --token-file ~/.bench-token   # for desks and phones: the token is required
-""", description="Serve a read-only web dashboard of a runs directory: each run's status, progress and ETA, "
-                 "chamber and DUT temperature and table rate plots, faults, lost frames, events and report links, "
-                 "updated live. It opens every run store read-only and writes nothing (docs/serve.md).")
-    s.add_argument("runs_dir", nargs="?", default=DEFAULT_RUNS, metavar="RUNS",
-                   help=f"the runs directory (default: {DEFAULT_RUNS}/)")
-    s.add_argument("--host", default="127.0.0.1",
-                   help="address to listen on (default 127.0.0.1, this machine only); any other needs an access token")
-    s.add_argument("--port", type=number("--port", 0, 65535, integer=True), default=DEFAULT_PORT,
-                   help=f"TCP port (0 to 65535; 0 picks a free one; default {DEFAULT_PORT})")
-    s.add_argument("--token-file", metavar="FILE",
-                   help=f"file holding the access token every request must carry (or set ${TOKEN_ENV}); "
-                        f"at least {MIN_TOKEN_BITS} bits (e.g. 43 characters of secrets.token_urlsafe())")
-    s.add_argument("--reports", action="append", default=[], metavar="DIR",
-                   help="directory of reports (`bench report -o`, `bench diagnose --report`) to link to their runs "
-                        "(repeatable)")
+""",
+        description="Serve a read-only web dashboard of a runs directory: each run's status, progress and ETA, "
+        "chamber and DUT temperature and table rate plots, faults, lost frames, events and report links, "
+        "updated live. It opens every run store read-only and writes nothing (docs/serve.md).",
+    )
+    s.add_argument(
+        "runs_dir",
+        nargs="?",
+        default=DEFAULT_RUNS,
+        metavar="RUNS",
+        help=f"the runs directory (default: {DEFAULT_RUNS}/)",
+    )
+    s.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1, this machine only); any other needs an access token",
+    )
+    s.add_argument(
+        "--port",
+        type=number("--port", 0, 65535, integer=True),
+        default=DEFAULT_PORT,
+        help=f"TCP port (0 to 65535; 0 picks a free one; default {DEFAULT_PORT})",
+    )
+    s.add_argument(
+        "--token-file",
+        metavar="FILE",
+        help=f"file holding the access token every request must carry (or set ${TOKEN_ENV}); "
+        f"at least {MIN_TOKEN_BITS} bits (e.g. 43 characters of secrets.token_urlsafe())",
+    )
+    s.add_argument(
+        "--reports",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="directory of reports (`bench report -o`, `bench diagnose --report`) to link to their runs (repeatable)",
+    )
     s.set_defaults(func=cmd_serve)

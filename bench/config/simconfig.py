@@ -37,69 +37,156 @@ def effect_param_range(effect: str, param: str) -> tuple[float, float]:
 
 
 _effect_fields = {
-    name: F(Schema({p.name: F("float", min=effect_param_range(name, p.name)[0], max=effect_param_range(name, p.name)[1],
-                              doc=p.unit) for p in e.params}, name=f"{name} parameters"), doc=e.physics)
+    name: F(
+        Schema(
+            {
+                p.name: F(
+                    "float",
+                    min=effect_param_range(name, p.name)[0],
+                    max=effect_param_range(name, p.name)[1],
+                    doc=p.unit,
+                )
+                for p in e.params
+            },
+            name=f"{name} parameters",
+        ),
+        doc=e.physics,
+    )
     for name, e in EFFECTS.items()
 }
 
 from drivers.faults import FAULT_KINDS, NAMED_SETUPS  # noqa: E402  (the doubles' fault names)
 
-FAULT_SCHEMA = Schema({
-    "setups": F(ListOf(F("str", choices=tuple(NAMED_SETUPS)), unique=True), default=list, doc="named fault setups (see docs/faults.md)"),
-    "random_rate_per_h": F("float", default=0.0, min=0.0, max=1000.0),
-    "seed": F("int", default=None, min=0, max=2**32 - 1),
-    "events": F(ListOf(F(Schema({
-        "at": F("duration", required=True, max=MAX_CAMPAIGN_S),
-        "kind": F("str", required=True, choices=tuple(FAULT_KINDS)),
-        "duration": F("duration", default=None, max=MAX_STEP_S),
-        "count": F("int", default=1, min=1, max=100000),
-    }, name="fault event"))), default=list),
-}, name="faults")
+FAULT_SCHEMA = Schema(
+    {
+        "setups": F(
+            ListOf(F("str", choices=tuple(NAMED_SETUPS)), unique=True),
+            default=list,
+            doc="named fault setups (see docs/faults.md)",
+        ),
+        "random_rate_per_h": F("float", default=0.0, min=0.0, max=1000.0),
+        "seed": F("int", default=None, min=0, max=2**32 - 1),
+        "events": F(
+            ListOf(
+                F(
+                    Schema(
+                        {
+                            "at": F("duration", required=True, max=MAX_CAMPAIGN_S),
+                            "kind": F("str", required=True, choices=tuple(FAULT_KINDS)),
+                            "duration": F("duration", default=None, max=MAX_STEP_S),
+                            "count": F("int", default=1, min=1, max=100000),
+                        },
+                        name="fault event",
+                    )
+                )
+            ),
+            default=list,
+        ),
+    },
+    name="faults",
+)
 
-SIM_SCHEMA = Schema({
-    "seed": F("int", default=1, min=0, max=2**32 - 1),
-    "gyro": F(Schema({
-        "d": F(ListOf(F(ListOf(F("float", min=-1e6, max=1e6), 3, 3)), 3, 3), default=None, doc="3×3 matrix of eq. (13), mV/(°/s)"),
-        "v0_mv": F("float", default=2500.0, min=0.0, max=5000.0),
-        "noise_mv": F("float", default=2.0, min=0.0, max=500.0),
-        "effects": F(Schema(_effect_fields, name="effects"), default=None),
-        "plant": F(plant_schema(), default=None, doc="the high-fidelity DUT plant (docs/effects.md)"),
-    }, name="gyro")),
-    "gyro2_scale": F("float", default=1.0, min=0.1, max=10.0, doc="channel 2 DUT's d matrix relative to its lot draw (legacy)"),
-    "lot": F(Schema({
-        "scale_factor_sd": F("float", default=0.003, min=0.0, max=0.5, doc="relative spread of the scale factor (all of d)"),
-        "bias_sd_mv": F("float", default=5.0, min=0.0, max=1000.0, doc="spread of the zero-rate output V0, mV"),
-        "tempco_sd": F("float", default=0.05, min=0.0, max=1.0, doc="relative spread of d's temperature columns"),
-        "outlier": F(Schema({
-            "channel": F("int", required=True, min=1, max=16, doc="the DUT that is off the lot"),
-            "scale_factor": F("float", default=1.0, min=0.1, max=10.0, doc="× its d matrix"),
-            "bias_mv": F("float", default=0.0, min=-2500.0, max=2500.0, doc="+ its V0, mV"),
-            "tempco": F("float", default=1.0, min=-10.0, max=10.0, doc="× d's temperature columns"),
-        }, name="lot outlier"), default=None),
-    }, name="lot"), doc="channel 1 is the gyro above; every other DUT is drawn around it from the seed"),
-    "thermal": F(Schema({
-        "ambient_c": F("float", default=23.0, min=-40, max=60),
-        "chamber_tau_s": F("float", default=240.0, min=1, max=1e5),
-        "heat_rate_c_per_min": F("float", default=3.0, min=0.01, max=100),
-        "cool_rate_c_per_min": F("float", default=2.0, min=0.01, max=100),
-        "die_tau_s": F("float", default=600.0, min=1, max=1e5),
-        "self_heating_c": F("float", default=1.5, min=0, max=50),
-        "self_heating_tau_s": F("float", default=180.0, min=1, max=1e5),
-    }, name="thermal")),
-    "table": F(Schema({
-        "max_rate_dps": F("float", default=300.0, min=1, max=10000),
-        "max_accel_dps2": F("float", default=100.0, min=0.1, max=10000),
-        "rate_noise_dps": F("float", default=0.002, min=0, max=10),
-        "map": F("str", default=DEFAULT_TABLE_MAP, choices=tuple(builtin_maps()),
-                 doc="the command map the simulated table speaks (drivers/ratetable/maps)"),
-    }, name="table")),
-    "daq": F(Schema({
-        "temp_noise_c": F("float", default=0.03, min=0, max=10),
-        "channels": F("int", default=None, min=1, max=16, doc="DUT channels of the simulated DAQ box "
-                      "(unset: a dry run's box has the procedure's highest channel, at least 2; `bench sim`'s 16)"),
-    }, name="daq")),
-    "faults": F(FAULT_SCHEMA),
-}, name="sim config")
+SIM_SCHEMA = Schema(
+    {
+        "seed": F("int", default=1, min=0, max=2**32 - 1),
+        "gyro": F(
+            Schema(
+                {
+                    "d": F(
+                        ListOf(F(ListOf(F("float", min=-1e6, max=1e6), 3, 3)), 3, 3),
+                        default=None,
+                        doc="3×3 matrix of eq. (13), mV/(°/s)",
+                    ),
+                    "v0_mv": F("float", default=2500.0, min=0.0, max=5000.0),
+                    "noise_mv": F("float", default=2.0, min=0.0, max=500.0),
+                    "effects": F(Schema(_effect_fields, name="effects"), default=None),
+                    "plant": F(plant_schema(), default=None, doc="the high-fidelity DUT plant (docs/effects.md)"),
+                },
+                name="gyro",
+            )
+        ),
+        "gyro2_scale": F(
+            "float", default=1.0, min=0.1, max=10.0, doc="channel 2 DUT's d matrix relative to its lot draw (legacy)"
+        ),
+        "lot": F(
+            Schema(
+                {
+                    "scale_factor_sd": F(
+                        "float", default=0.003, min=0.0, max=0.5, doc="relative spread of the scale factor (all of d)"
+                    ),
+                    "bias_sd_mv": F(
+                        "float", default=5.0, min=0.0, max=1000.0, doc="spread of the zero-rate output V0, mV"
+                    ),
+                    "tempco_sd": F(
+                        "float", default=0.05, min=0.0, max=1.0, doc="relative spread of d's temperature columns"
+                    ),
+                    "outlier": F(
+                        Schema(
+                            {
+                                "channel": F("int", required=True, min=1, max=16, doc="the DUT that is off the lot"),
+                                "scale_factor": F("float", default=1.0, min=0.1, max=10.0, doc="× its d matrix"),
+                                "bias_mv": F("float", default=0.0, min=-2500.0, max=2500.0, doc="+ its V0, mV"),
+                                "tempco": F("float", default=1.0, min=-10.0, max=10.0, doc="× d's temperature columns"),
+                            },
+                            name="lot outlier",
+                        ),
+                        default=None,
+                    ),
+                },
+                name="lot",
+            ),
+            doc="channel 1 is the gyro above; every other DUT is drawn around it from the seed",
+        ),
+        "thermal": F(
+            Schema(
+                {
+                    "ambient_c": F("float", default=23.0, min=-40, max=60),
+                    "chamber_tau_s": F("float", default=240.0, min=1, max=1e5),
+                    "heat_rate_c_per_min": F("float", default=3.0, min=0.01, max=100),
+                    "cool_rate_c_per_min": F("float", default=2.0, min=0.01, max=100),
+                    "die_tau_s": F("float", default=600.0, min=1, max=1e5),
+                    "self_heating_c": F("float", default=1.5, min=0, max=50),
+                    "self_heating_tau_s": F("float", default=180.0, min=1, max=1e5),
+                },
+                name="thermal",
+            )
+        ),
+        "table": F(
+            Schema(
+                {
+                    "max_rate_dps": F("float", default=300.0, min=1, max=10000),
+                    "max_accel_dps2": F("float", default=100.0, min=0.1, max=10000),
+                    "rate_noise_dps": F("float", default=0.002, min=0, max=10),
+                    "map": F(
+                        "str",
+                        default=DEFAULT_TABLE_MAP,
+                        choices=tuple(builtin_maps()),
+                        doc="the command map the simulated table speaks (drivers/ratetable/maps)",
+                    ),
+                },
+                name="table",
+            )
+        ),
+        "daq": F(
+            Schema(
+                {
+                    "temp_noise_c": F("float", default=0.03, min=0, max=10),
+                    "channels": F(
+                        "int",
+                        default=None,
+                        min=1,
+                        max=16,
+                        doc="DUT channels of the simulated DAQ box "
+                        "(unset: a dry run's box has the procedure's highest channel, at least 2; `bench sim`'s 16)",
+                    ),
+                },
+                name="daq",
+            )
+        ),
+        "faults": F(FAULT_SCHEMA),
+    },
+    name="sim config",
+)
 
 
 @dataclass
@@ -171,11 +258,24 @@ class SimConfig:
             "gyro": gyro,
             "gyro2_scale": self.gyro2_scale,
             "lot": self.lot.to_dict(),
-            "thermal": {k: getattr(t, k) for k in ("ambient_c", "chamber_tau_s", "heat_rate_c_per_min",
-                                                   "cool_rate_c_per_min", "die_tau_s", "self_heating_c",
-                                                   "self_heating_tau_s")},
-            "table": {"max_rate_dps": self.table.max_rate_dps, "max_accel_dps2": self.table.max_accel_dps2,
-                      "rate_noise_dps": self.table.rate_noise_dps, "map": self.table_map},
+            "thermal": {
+                k: getattr(t, k)
+                for k in (
+                    "ambient_c",
+                    "chamber_tau_s",
+                    "heat_rate_c_per_min",
+                    "cool_rate_c_per_min",
+                    "die_tau_s",
+                    "self_heating_c",
+                    "self_heating_tau_s",
+                )
+            },
+            "table": {
+                "max_rate_dps": self.table.max_rate_dps,
+                "max_accel_dps2": self.table.max_accel_dps2,
+                "rate_noise_dps": self.table.rate_noise_dps,
+                "map": self.table_map,
+            },
             "daq": {"temp_noise_c": self.temp_noise_c, "channels": self.daq_channels},
             "faults": self.faults,
         }
@@ -184,8 +284,11 @@ class SimConfig:
 def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
     gyro = data.get("gyro") or {}
     # an effect is on only when the config gives at least one of its parameters
-    effects = {k: v for k, v in (gyro.get("effects") or {}).items()
-               if isinstance(v, dict) and any(x is not None for x in v.values())}
+    effects = {
+        k: v
+        for k, v in (gyro.get("effects") or {}).items()
+        if isinstance(v, dict) and any(x is not None for x in v.values())
+    }
     for name, params in effects.items():
         full = EFFECTS[name].defaults()
         full.update({k: v for k, v in params.items() if v is not None})
@@ -213,7 +316,11 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
         table=TableParams(**tb),
         table_map=table_map,
         plant=plant,
-        temp_noise_c=float(((data.get("daq") or {}).get("temp_noise_c")) if (data.get("daq") or {}).get("temp_noise_c") is not None else 0.03),
+        temp_noise_c=float(
+            ((data.get("daq") or {}).get("temp_noise_c"))
+            if (data.get("daq") or {}).get("temp_noise_c") is not None
+            else 0.03
+        ),
         faults=data.get("faults") or {"setups": [], "random_rate_per_h": 0.0, "seed": None, "events": []},
         source=source,
     )
@@ -222,8 +329,11 @@ def sim_config_from_dict(data: dict, source: str = "<dict>") -> SimConfig:
 def _lot_from_dict(lot: dict) -> LotSpread:
     given = {k: float(v) for k, v in lot.items() if k != "outlier" and v is not None}
     o = lot.get("outlier")
-    outlier = LotOutlier(int(o["channel"]), **{k: float(v) for k, v in o.items() if k != "channel" and v is not None}) \
-        if o and o.get("channel") is not None else None
+    outlier = (
+        LotOutlier(int(o["channel"]), **{k: float(v) for k, v in o.items() if k != "channel" and v is not None})
+        if o and o.get("channel") is not None
+        else None
+    )
     return LotSpread(**given, outlier=outlier)
 
 
@@ -252,8 +362,18 @@ def bench_limits(config: SimConfig) -> dict:
     constants, as a real bench's config would from its measured ones.
     """
     t = config.thermal
-    return {"chamber": {"limits": {"heat_rate_c_per_min": t.heat_rate_c_per_min, "cool_rate_c_per_min": t.cool_rate_c_per_min,
-                                   "settle_tau_s": t.chamber_tau_s}},
-            "daq": {"channels": config.daq_channels or 16},
-            "engine": {"dut_thermal_tau_s": t.die_tau_s, "dut_self_heating_c": t.self_heating_c,
-                       "dut_self_heating_tau_s": t.self_heating_tau_s}}
+    return {
+        "chamber": {
+            "limits": {
+                "heat_rate_c_per_min": t.heat_rate_c_per_min,
+                "cool_rate_c_per_min": t.cool_rate_c_per_min,
+                "settle_tau_s": t.chamber_tau_s,
+            }
+        },
+        "daq": {"channels": config.daq_channels or 16},
+        "engine": {
+            "dut_thermal_tau_s": t.die_tau_s,
+            "dut_self_heating_c": t.self_heating_c,
+            "dut_self_heating_tau_s": t.self_heating_tau_s,
+        },
+    }

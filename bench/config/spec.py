@@ -33,20 +33,41 @@ if TYPE_CHECKING:  # pragma: no cover
 class Quantity(Enum):
     """What a spec can limit: (key, units, description, magnitude-only)."""
 
-    SF_NONLINEARITY = ("sf_nonlinearity_ppm_fs", "ppm FS",
-                       "scale-factor nonlinearity: largest deviation from the least-squares line, of full-scale output "
-                       "(IEEE 1431), worst temperature", True)
+    SF_NONLINEARITY = (
+        "sf_nonlinearity_ppm_fs",
+        "ppm FS",
+        "scale-factor nonlinearity: largest deviation from the least-squares line, of full-scale output "
+        "(IEEE 1431), worst temperature",
+        True,
+    )
     SF_ASYMMETRY = ("sf_asymmetry_ppm", "ppm", "scale-factor asymmetry |K+ − K−| / K̄, worst temperature", True)
-    SF_TEMPERATURE_SENSITIVITY = ("sf_temperature_sensitivity_ppm_per_c", "ppm/°C",
-                                  "scale-factor temperature sensitivity |dK/dT| / K, worst temperature", True)
-    RESIDUAL = ("residual_dps", "°/s",
-                "largest rate error after combined k(Ω,T) compensation (held out one temperature at a time when "
-                "there are four or more)", True)
+    SF_TEMPERATURE_SENSITIVITY = (
+        "sf_temperature_sensitivity_ppm_per_c",
+        "ppm/°C",
+        "scale-factor temperature sensitivity |dK/dT| / K, worst temperature",
+        True,
+    )
+    RESIDUAL = (
+        "residual_dps",
+        "°/s",
+        "largest rate error after combined k(Ω,T) compensation (held out one temperature at a time when "
+        "there are four or more)",
+        True,
+    )
     BIAS = ("bias_mv", "mV", "zero-rate output, the temperature nearest a limit", False)
     BIAS_VARIATION = ("bias_variation_dps", "°/s", "spread of the zero-rate output over temperature, as rate", True)
-    ARW = ("arw_deg_per_sqrt_h", "°/√h", "angle random walk from the Allan deviation (IEEE 952), worst temperature", True)
-    BIAS_INSTABILITY = ("bias_instability_deg_per_h", "°/h",
-                        "bias instability: Allan-deviation minimum / 0.664 (IEEE 952), worst temperature", True)
+    ARW = (
+        "arw_deg_per_sqrt_h",
+        "°/√h",
+        "angle random walk from the Allan deviation (IEEE 952), worst temperature",
+        True,
+    )
+    BIAS_INSTABILITY = (
+        "bias_instability_deg_per_h",
+        "°/h",
+        "bias instability: Allan-deviation minimum / 0.664 (IEEE 952), worst temperature",
+        True,
+    )
 
     def __init__(self, key: str, units: str, description: str, magnitude: bool):
         self.key = key
@@ -69,9 +90,13 @@ class Outcome(str, Enum):
 
 # the allowed range of each limit: beyond it a number is a typing slip, not a spec
 LIMIT_RANGES = {
-    Quantity.SF_NONLINEARITY: (0.0, 1e6), Quantity.SF_ASYMMETRY: (0.0, 1e6),
-    Quantity.SF_TEMPERATURE_SENSITIVITY: (0.0, 1e5), Quantity.RESIDUAL: (0.0, 1e4),
-    Quantity.BIAS: (-1e5, 1e5), Quantity.BIAS_VARIATION: (0.0, 1e4), Quantity.ARW: (0.0, 1e4),
+    Quantity.SF_NONLINEARITY: (0.0, 1e6),
+    Quantity.SF_ASYMMETRY: (0.0, 1e6),
+    Quantity.SF_TEMPERATURE_SENSITIVITY: (0.0, 1e5),
+    Quantity.RESIDUAL: (0.0, 1e4),
+    Quantity.BIAS: (-1e5, 1e5),
+    Quantity.BIAS_VARIATION: (0.0, 1e4),
+    Quantity.ARW: (0.0, 1e4),
     Quantity.BIAS_INSTABILITY: (0.0, 1e6),
 }
 
@@ -80,13 +105,19 @@ def _limit_schema(q: Quantity) -> Schema:
     lo, hi = LIMIT_RANGES[q]
     if q.magnitude:
         return Schema({"max": F("float", required=True, min=lo, max=hi, doc=q.units)}, name=f"{q.key} limit (max)")
-    return Schema({"min": F("float", min=lo, max=hi, doc=q.units), "max": F("float", min=lo, max=hi, doc=q.units)},
-                  name=f"{q.key} limit (min and/or max)")
+    return Schema(
+        {"min": F("float", min=lo, max=hi, doc=q.units), "max": F("float", min=lo, max=hi, doc=q.units)},
+        name=f"{q.key} limit (min and/or max)",
+    )
 
 
-SPEC_SCHEMA = Schema({"name": F("str", default="", doc="what the spec is, e.g. 'G-100 acceptance'"),
-                      **{q.key: F(_limit_schema(q), default=None, doc=q.description) for q in Quantity}},
-                     name="spec")
+SPEC_SCHEMA = Schema(
+    {
+        "name": F("str", default="", doc="what the spec is, e.g. 'G-100 acceptance'"),
+        **{q.key: F(_limit_schema(q), default=None, doc=q.description) for q in Quantity},
+    },
+    name="spec",
+)
 
 
 @dataclass(frozen=True)
@@ -118,8 +149,11 @@ class Spec:
     limits: dict[Quantity, Limit] = field(default_factory=dict)
 
     def to_json(self) -> dict:
-        return {"name": self.name, "source": self.source,
-                "limits": {q.key: {"min": lim.low, "max": lim.high, "units": q.units} for q, lim in self.limits.items()}}
+        return {
+            "name": self.name,
+            "source": self.source,
+            "limits": {q.key: {"min": lim.low, "max": lim.high, "units": q.units} for q, lim in self.limits.items()},
+        }
 
 
 def spec_from_settings(settings: dict | None, source: str) -> Spec | None:
@@ -145,8 +179,13 @@ def spec_from_document(doc: Document, data: object, path: tuple) -> Spec | None:
         lim = settings.get(q.key) or {}
         if lim.get("min") is not None and lim.get("max") is not None and lim["min"] > lim["max"]:
             key = path + (q.key, "min")
-            raise InputError(doc.place(key), ".".join(map(str, key)), lim["min"],
-                             f"a min at most the max ({lim['max']:g} {q.units})", "inverted limits")
+            raise InputError(
+                doc.place(key),
+                ".".join(map(str, key)),
+                lim["min"],
+                f"a min at most the max ({lim['max']:g} {q.units})",
+                "inverted limits",
+            )
         given = isinstance(data if path else doc.data, dict) and q.key in (data if path else doc.data)
         if not q.magnitude and given and lim.get("min") is None and lim.get("max") is None:
             key = path + (q.key,)
@@ -163,8 +202,13 @@ def load_spec(path: str | Path) -> Spec:
     else:
         spec = spec_from_document(doc, doc.data, ())
     if spec is None or not spec.limits:
-        raise InputError(Place(str(path), 1, 1), None, "no limits", "at least one of: " + ", ".join(q.key for q in Quantity),
-                         "an empty spec")
+        raise InputError(
+            Place(str(path), 1, 1),
+            None,
+            "no limits",
+            "at least one of: " + ", ".join(q.key for q in Quantity),
+            "an empty spec",
+        )
     return spec
 
 
@@ -204,13 +248,27 @@ class Measurement:
         return f"{pm(self.value, self.uncertainty) if self.uncertainty else fmt(self.value)} {self.units}"
 
     def to_json(self) -> dict:
-        return {"name": self.name, "value": self.value, "uncertainty": self.uncertainty, "units": self.units,
-                "limits": {"min": self.limit.low, "max": self.limit.high}, "outcome": self.outcome.value,
-                "at": self.at or None, "note": self.note or None, "description": self.quantity.description}
+        return {
+            "name": self.name,
+            "value": self.value,
+            "uncertainty": self.uncertainty,
+            "units": self.units,
+            "limits": {"min": self.limit.low, "max": self.limit.high},
+            "outcome": self.outcome.value,
+            "at": self.at or None,
+            "note": self.note or None,
+            "description": self.quantity.description,
+        }
 
 
-def judge(q: Quantity, value: float | None, limit: Limit | None, at: str = "", note: str = "",
-          uncertainty: float | None = None) -> Measurement:
+def judge(
+    q: Quantity,
+    value: float | None,
+    limit: Limit | None,
+    at: str = "",
+    note: str = "",
+    uncertainty: float | None = None,
+) -> Measurement:
     """A measurement of ``q`` judged against ``limit`` (None or unbounded: recorded, not judged).
 
     The value itself is judged (as OpenHTF does); its uncertainty is reported beside it, not folded in."""
@@ -241,10 +299,17 @@ def summary_line(measurements: list[Measurement], spec: Spec | None) -> str:
         return "acceptance: no limits (measured, not judged; give a spec with --spec or the procedure's spec: key)"
     judged = [m for m in measurements if m.outcome is not Outcome.NO_LIMIT]
     n_pass = sum(m.outcome is Outcome.PASS for m in judged)
-    bad = [f"{m.name} {m.value_text()}{' ' + m.at if m.at else ''} (limit {m.limit.text()})" if m.value is not None
-           else f"{m.name} not measured ({m.note})" for m in judged if m.outcome is not Outcome.PASS]
+    bad = [
+        f"{m.name} {m.value_text()}{' ' + m.at if m.at else ''} (limit {m.limit.text()})"
+        if m.value is not None
+        else f"{m.name} not measured ({m.note})"
+        for m in judged
+        if m.outcome is not Outcome.PASS
+    ]
     name = f"'{spec.name}'" if spec.name else "spec"
-    return f"acceptance {name}: {v.value}, {n_pass} of {len(judged)} within limits" + ("; " + "; ".join(bad) if bad else "")
+    return f"acceptance {name}: {v.value}, {n_pass} of {len(judged)} within limits" + (
+        "; " + "; ".join(bad) if bad else ""
+    )
 
 
 def _worst(rows: list[tuple[float, str]], magnitude: bool = True) -> tuple[float | None, str]:
@@ -265,7 +330,9 @@ def evaluate(result: AnalysisResult, spec: Spec | None) -> list[Measurement]:
     ieee = result.ieee or []
     out = []
     if result.kind == "summary":  # scale factors only: no voltages, no dwells, no noise
-        return [judge(q, None, limits.get(q), "", "not in a summary table (it holds scale factors only)") for q in Quantity]
+        return [
+            judge(q, None, limits.get(q), "", "not in a summary table (it holds scale factors only)") for q in Quantity
+        ]
 
     def add(q: Quantity, value, at: str = "", note: str = "", uncertainty: float | None = None) -> None:
         out.append(judge(q, value, limits.get(q), at, note, uncertainty))
@@ -312,7 +379,10 @@ def evaluate(result: AnalysisResult, spec: Spec | None) -> list[Measurement]:
             add(q, None, "", "needs a zero-rate dwell long enough for the Allan deviation")
             continue
         worst = max(rows, key=lambda a: a[f"{key}_{unit_key}"])
-        note = ("an upper bound: the Allan deviation still falls at the longest τ"
-                if q is Quantity.BIAS_INSTABILITY and worst.get("bias_instability_is_bound") else "")
+        note = (
+            "an upper bound: the Allan deviation still falls at the longest τ"
+            if q is Quantity.BIAS_INSTABILITY and worst.get("bias_instability_is_bound")
+            else ""
+        )
         add(q, worst[f"{key}_{unit_key}"], _at(worst["setpoint_c"]), note, worst.get(f"{key}_uncertainty_{unit_key}"))
     return out

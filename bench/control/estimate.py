@@ -28,10 +28,15 @@ STORE_BYTES_PER_MONITOR_ROW = 50  # five readings and the row header
 def _plant(bench: dict, start_c: float):
     lim = bench["chamber"]["limits"]
     eng = bench["engine"]
-    params = ThermalParams(ambient_c=start_c, chamber_tau_s=lim["settle_tau_s"],
-                           heat_rate_c_per_min=lim["heat_rate_c_per_min"], cool_rate_c_per_min=lim["cool_rate_c_per_min"],
-                           die_tau_s=eng["dut_thermal_tau_s"], self_heating_c=eng["dut_self_heating_c"],
-                           self_heating_tau_s=eng["dut_self_heating_tau_s"])
+    params = ThermalParams(
+        ambient_c=start_c,
+        chamber_tau_s=lim["settle_tau_s"],
+        heat_rate_c_per_min=lim["heat_rate_c_per_min"],
+        cool_rate_c_per_min=lim["cool_rate_c_per_min"],
+        die_tau_s=eng["dut_thermal_tau_s"],
+        self_heating_c=eng["dut_self_heating_c"],
+        self_heating_tau_s=eng["dut_self_heating_tau_s"],
+    )
     return ThermalPlant(params, start_c=start_c, history_s=4 * 3600.0)
 
 
@@ -110,21 +115,34 @@ def estimate(plan: Plan, bench: dict, start_c: float = 23.0) -> dict:
     durations = step_durations(plan, bench, start_c)
     rate_hz = plan.settings["sample_rate_hz"]
     sampled_s = sum(d for s, d in zip(plan.steps, durations, strict=True) if isinstance(s, Dwell) and s.record)
-    sampled_s += sum(d for prev, s, d in zip(plan.steps, plan.steps[1:], durations[1:], strict=False)  # powered soaks are recorded
-                     if isinstance(s, Soak) and s.mode == "fixed" and isinstance(prev, DutPower) and prev.on)
+    sampled_s += sum(
+        d
+        for prev, s, d in zip(plan.steps, plan.steps[1:], durations[1:], strict=False)  # powered soaks are recorded
+        if isinstance(s, Soak) and s.mode == "fixed" and isinstance(prev, DutPower) and prev.on
+    )
     samples = int(sampled_s * rate_hz)
     return {
         "duration_s": sum(durations),
         "step_durations_s": durations,
         "samples": samples,
-        "store_bytes": expected_store_bytes(samples, len(plan.recorded_dwells), sum(durations),
-                                            float(bench["engine"]["monitor_interval"]), len(plan.channels)),
+        "store_bytes": expected_store_bytes(
+            samples,
+            len(plan.recorded_dwells),
+            sum(durations),
+            float(bench["engine"]["monitor_interval"]),
+            len(plan.channels),
+        ),
     }
 
 
-def expected_store_bytes(samples: int, dwells: int, duration_s: float, monitor_interval_s: float,
-                         channels: int = 1) -> int:
+def expected_store_bytes(
+    samples: int, dwells: int, duration_s: float, monitor_interval_s: float, channels: int = 1
+) -> int:
     """The run store's size at the end of a run of ``channels`` DUTs: what ``RunStore.size_bytes`` then reports."""
     monitor_rows = duration_s / monitor_interval_s if monitor_interval_s > 0 else 0.0
-    return int(STORE_FIXED_BYTES + samples * (BYTES_PER_SAMPLE + BYTES_PER_CHANNEL * channels) + dwells * STORE_BYTES_PER_DWELL
-               + monitor_rows * STORE_BYTES_PER_MONITOR_ROW)
+    return int(
+        STORE_FIXED_BYTES
+        + samples * (BYTES_PER_SAMPLE + BYTES_PER_CHANNEL * channels)
+        + dwells * STORE_BYTES_PER_DWELL
+        + monitor_rows * STORE_BYTES_PER_MONITOR_ROW
+    )

@@ -32,9 +32,9 @@ import time
 from pathlib import Path
 
 from bench.config.procedure import compile_procedure
+from bench.control import instruments, safestate
 from bench.control.instrumentlock import InstrumentLocks
 from bench.control.instrumentlock import adopt as adopt_instrument_locks
-from bench.control import instruments, safestate
 from bench.control.instruments import SimulatorGone
 from bench.control.safestate import SafeStateOutcome
 from bench.core.clock import WallClock
@@ -56,17 +56,37 @@ def controller_alive(pid: int, start_ticks: int | None = None) -> bool:
     return process_alive(pid, start_ticks)
 
 
-def spawn(run_dir: Path, time_scale: float, lock: RunLock | None = None,
-          give_up_s: float = GIVE_UP_S, instrument_locks: InstrumentLocks | None = None) -> subprocess.Popen:
+def spawn(
+    run_dir: Path,
+    time_scale: float,
+    lock: RunLock | None = None,
+    give_up_s: float = GIVE_UP_S,
+    instrument_locks: InstrumentLocks | None = None,
+) -> subprocess.Popen:
     """Start the guardian of this controller's run; it shares ``lock`` and the instrument locks
     (inherits their descriptors), so the bench stays held until it has let go."""
     me = os.getpid()
     extra = tuple(instrument_locks.fds.values()) if instrument_locks else ()
-    argv = [sys.executable, "-m", "bench.control.guardian", str(run_dir), str(me), str(time_scale),
-            str(lock.fd if lock else -1), str(process_start_ticks(me) or 0), str(give_up_s),
-            ",".join(map(str, extra))]
-    p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         start_new_session=True, pass_fds=((lock.fd,) if lock else ()) + extra)
+    argv = [
+        sys.executable,
+        "-m",
+        "bench.control.guardian",
+        str(run_dir),
+        str(me),
+        str(time_scale),
+        str(lock.fd if lock else -1),
+        str(process_start_ticks(me) or 0),
+        str(give_up_s),
+        ",".join(map(str, extra)),
+    ]
+    p = subprocess.Popen(
+        argv,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        pass_fds=((lock.fd,) if lock else ()) + extra,
+    )
     if lock is not None:
         lock.hand_to_guardian(p.pid)
     if instrument_locks is not None:
@@ -76,8 +96,12 @@ def spawn(run_dir: Path, time_scale: float, lock: RunLock | None = None,
 
 def last_segment_events(store) -> list[dict]:
     events = store.events()
-    starts = [i for i, e in enumerate(events) if e["kind"] in (EventKind.RUN_START, EventKind.RESUME_REQUEST, EventKind.RESUME)]
-    return events[starts[-1]:] if starts else events
+    starts = [
+        i
+        for i, e in enumerate(events)
+        if e["kind"] in (EventKind.RUN_START, EventKind.RESUME_REQUEST, EventKind.RESUME)
+    ]
+    return events[starts[-1] :] if starts else events
 
 
 def last_safe_outcome(store) -> SafeStateOutcome | None:
@@ -104,7 +128,9 @@ def run_alarm(path: str | Path) -> str | None:
     except (OSError, ValueError):  # a name too long, a NUL: no run there (the command said what is wrong with it)
         return None
     try:
-        con = sqlite3.connect(readonly_uri(db), uri=True, timeout=1.0)  # escaped: a '?' or '#' in the path is no URI syntax
+        con = sqlite3.connect(
+            readonly_uri(db), uri=True, timeout=1.0
+        )  # escaped: a '?' or '#' in the path is no URI syntax
         try:
             rows = dict(con.execute("SELECT key, value FROM meta WHERE key IN ('status', 'status_message')").fetchall())
         finally:
@@ -121,12 +147,18 @@ def _raise_alarm(store, clock, outcome: SafeStateOutcome | None, text: str, befo
     store.set_meta("status_before_alarm", before)
     store.set_meta("status", UNSAFE)
     store.set_meta("status_message", f"ALARM: the bench is NOT verified safe: {text}")
-    store.event(clock.now(), EventKind.SAFE_STATE_ALARM, f"ALARM: the bench is NOT verified safe: {text}", None,
-                **(outcome.context() if outcome else {}))
+    store.event(
+        clock.now(),
+        EventKind.SAFE_STATE_ALARM,
+        f"ALARM: the bench is NOT verified safe: {text}",
+        None,
+        **(outcome.context() if outcome else {}),
+    )
 
 
-def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
-              pause: tuple[float, float] = ROUND_PAUSE_S) -> SafeStateOutcome | None:
+def make_safe(
+    run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S, pause: tuple[float, float] = ROUND_PAUSE_S
+) -> SafeStateOutcome | None:
     """Open the run's instruments and apply the safe state until its read-back holds; record it.
 
     Returns the last outcome (None if nothing had to be done, or no instrument could be opened).
@@ -150,8 +182,9 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
             rounds += 1
             faults: list[str] = []
             try:
-                inst = instruments.open_instruments(bench, clock, lambda kind, msg, faults=faults: faults.append(msg),
-                                                    partial=True)
+                inst = instruments.open_instruments(
+                    bench, clock, lambda kind, msg, faults=faults: faults.append(msg), partial=True
+                )
             except SimulatorGone as exc:  # the simulated instruments no longer exist: nothing is left to make safe
                 store.event(clock.now(), EventKind.GUARDIAN, f"the guardian stops: {exc}", None)
                 return outcome
@@ -168,13 +201,22 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
                 died = before not in FINAL
                 status = RunStatus.CRASHED if died else before
                 store.set_meta("status", status)
-                store.set_meta("status_message", ("controller died; " if died else "") +
-                               "made safe by the guardian" + (f" after {rounds} rounds" if rounds > 1 else "") +
-                               "; `bench resume` continues")
-                store.event(clock.now(), EventKind.GUARDIAN_SAFE_STATE,
-                            ("controller died; " if died else "the controller's safe state did not hold; ") +
-                            f"the guardian's safe state is {outcome.summary()}", None, rounds=rounds,
-                            **outcome.context())
+                store.set_meta(
+                    "status_message",
+                    ("controller died; " if died else "")
+                    + "made safe by the guardian"
+                    + (f" after {rounds} rounds" if rounds > 1 else "")
+                    + "; `bench resume` continues",
+                )
+                store.event(
+                    clock.now(),
+                    EventKind.GUARDIAN_SAFE_STATE,
+                    ("controller died; " if died else "the controller's safe state did not hold; ")
+                    + f"the guardian's safe state is {outcome.summary()}",
+                    None,
+                    rounds=rounds,
+                    **outcome.context(),
+                )
                 return outcome
             text = open_error or (outcome.summary() if outcome else "no instrument could be opened")
             if not alarmed:
@@ -182,9 +224,14 @@ def make_safe(run_dir: Path, time_scale: float, give_up_s: float = GIVE_UP_S,
                 alarmed = True
             waited = time.monotonic() - t0
             if waited >= give_up_s:
-                store.event(clock.now(), EventKind.SAFE_STATE_ALARM,
-                            f"ALARM: the guardian gave up after {waited:.0f} s and {rounds} rounds; the bench is NOT "
-                            f"verified safe: {text}. Make it safe by hand", None, rounds=rounds)
+                store.event(
+                    clock.now(),
+                    EventKind.SAFE_STATE_ALARM,
+                    f"ALARM: the guardian gave up after {waited:.0f} s and {rounds} rounds; the bench is NOT "
+                    f"verified safe: {text}. Make it safe by hand",
+                    None,
+                    rounds=rounds,
+                )
                 return outcome
             time.sleep(min(pause[0] * 2 ** min(rounds - 1, 10), pause[1], max(give_up_s - waited, 0.0)))
     finally:

@@ -81,8 +81,11 @@ def lock_keys(address: str) -> list[str]:
     any other resource as written (upper-cased, as VISA compares them).
     """
     text = address.strip()
-    m = (re.fullmatch(r"(?i)TCPIP\d*::([^:]+|\[[^\]]+\])::(\d+)::SOCKET", text)
-         or re.fullmatch(r"tcp:(.+):(\d+)", text) or re.fullmatch(r"(?i)(?:socket|rfc2217)://([^/]+|\[[^\]]+\]):(\d+)/?", text))
+    m = (
+        re.fullmatch(r"(?i)TCPIP\d*::([^:]+|\[[^\]]+\])::(\d+)::SOCKET", text)
+        or re.fullmatch(r"tcp:(.+):(\d+)", text)
+        or re.fullmatch(r"(?i)(?:socket|rfc2217)://([^/]+|\[[^\]]+\]):(\d+)/?", text)
+    )
     if m:
         return [f"tcp:{h}:{int(m.group(2))}" for h in host_keys(m.group(1))]
     m = re.fullmatch(r"(?i)TCPIP\d*::([^:]+|\[[^\]]+\])(?:::([^:]+))?::INSTR", text)
@@ -104,8 +107,10 @@ def normalise(address: str) -> str:
 def addresses(bench: dict) -> list[tuple[str, str]]:
     """(instrument, lock key) of every instrument a controller of this bench talks to, each name of it."""
     c = bench["chamber"]
-    configured = [("chamber", f"tcp:{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"])),
-                  ("rate_table", str(bench["rate_table"]["port"]))]
+    configured = [
+        ("chamber", f"tcp:{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"])),
+        ("rate_table", str(bench["rate_table"]["port"])),
+    ]
     choice = instrument_choice(bench)
     if choice.scanner is not None:
         configured.append(("daq", choice.scanner.resource))
@@ -157,8 +162,13 @@ class InstrumentLocks:
     def __init__(self, run: str | None):
         self.run = run
         self.fds: dict[str, int] = {}  # lock path -> fd
-        self.record = LockRecord(os.getpid(), socket.gethostname(), time.time(),
-                                 " ".join(sys.argv[1:2]) or "?", process_start_ticks(os.getpid()))
+        self.record = LockRecord(
+            os.getpid(),
+            socket.gethostname(),
+            time.time(),
+            " ".join(sys.argv[1:2]) or "?",
+            process_start_ticks(os.getpid()),
+        )
 
     def acquire(self, name: str, address: str, guardian_wait_s: float = GUARDIAN_WAIT_S) -> None:
         """Take the lock of one address, or raise BenchInUse naming address and holder."""
@@ -179,8 +189,11 @@ class InstrumentLocks:
                 data = _read(fd)
                 who = rec.describe() if rec else "a process that left no record yet"
                 run = f", run {data['run']}" if data.get("run") else ""
-                raise BenchInUse(name, f"{address} is in use by {who}{run}; one controller per bench "
-                                       "on this host: nothing was sent (wait for that run to end)")
+                raise BenchInUse(
+                    name,
+                    f"{address} is in use by {who}{run}; one controller per bench "
+                    "on this host: nothing was sent (wait for that run to end)",
+                )
         except BaseException:
             os.close(fd)
             raise

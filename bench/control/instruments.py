@@ -74,6 +74,7 @@ class Instruments:
 
 # -- before anything is opened: are these ports still what the config says? ---------------------------
 
+
 def _proc_stat(pid: int) -> list[str] | None:
     try:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -146,31 +147,50 @@ def check_ports(bench: dict, source: str = "bench config") -> None:
     if pid:
         host = sim.get("host") or socket.gethostname()
         if host != socket.gethostname():
-            raise InputError(source, "simulator.host", host, f"this host ({socket.gethostname()})",
-                             "the bench config points at a simulator on another host; its ports are not here")
+            raise InputError(
+                source,
+                "simulator.host",
+                host,
+                f"this host ({socket.gethostname()})",
+                "the bench config points at a simulator on another host; its ports are not here",
+            )
         if not process_alive(pid, sim.get("start_ticks")):
-            raise SimulatorGone(source, "simulator.pid", pid, "a running `bench sim`",
-                             f"the simulator that wrote this bench config (PID {pid}, started {sim.get('started') or '?'}) "
-                             "is no longer running; its pty paths may now belong to other terminals, so nothing was "
-                             "sent. Start `bench sim --write-bench` again")
+            raise SimulatorGone(
+                source,
+                "simulator.pid",
+                pid,
+                "a running `bench sim`",
+                f"the simulator that wrote this bench config (PID {pid}, started {sim.get('started') or '?'}) "
+                "is no longer running; its pty paths may now belong to other terminals, so nothing was "
+                "sent. Start `bench sim --write-bench` again",
+            )
     for key, path in serial_ports(bench):
         real = os.path.realpath(path) if path.startswith("/") else path
         if not real.startswith("/dev/pts/"):
             continue
         owner = terminal_session_of(real)
         if owner is not None:
-            raise InputError(source, key, path, "the instrument's serial device",
-                             f"{real} is the terminal of PID {owner} ({_cmdline(owner)[:60]}), not an instrument; "
-                             "nothing was sent")
+            raise InputError(
+                source,
+                key,
+                path,
+                "the instrument's serial device",
+                f"{real} is the terminal of PID {owner} ({_cmdline(owner)[:60]}), not an instrument; nothing was sent",
+            )
         if pid:
             index = int(real.rsplit("/", 1)[1]) if real.rsplit("/", 1)[1].isdigit() else -1
             if index not in pty_masters_of(pid):
-                raise InputError(source, key, path, f"a pty served by the simulator PID {pid}",
-                                 f"{real} is not one of the simulator's ptys (reused by another program?); "
-                                 "nothing was sent")
+                raise InputError(
+                    source,
+                    key,
+                    path,
+                    f"a pty served by the simulator PID {pid}",
+                    f"{real} is not one of the simulator's ptys (reused by another program?); nothing was sent",
+                )
 
 
 # -- identification ----------------------------------------------------------------------------------
+
 
 def check_identity(name: str, answer: str, pattern: str | None, default: str | None = None) -> None:
     """The identity answer must match the configured pattern (or the default one); raise otherwise."""
@@ -178,52 +198,88 @@ def check_identity(name: str, answer: str, pattern: str | None, default: str | N
     if not answer.strip():
         raise IdentityMismatch(name, "empty identification answer", "a device that identifies itself")
     if want and not re.search(want, answer):
-        raise IdentityMismatch(name, f"identifies as {answer!r}", f"the bench config expects /{want}/; "
-                               "wrong device on this port? nothing else was sent")
+        raise IdentityMismatch(
+            name,
+            f"identifies as {answer!r}",
+            f"the bench config expects /{want}/; wrong device on this port? nothing else was sent",
+        )
 
 
 def check_chamber_identity(info: dict, expected: dict, map_name: str) -> None:
     """Each pinned identify register must read its expected value."""
     for key, want in (expected or {}).items():
         if key not in info:
-            raise InputError("bench config", f"chamber.identity.{key}", key,
-                             ", ".join(k for k in info if k not in ("map", "transport", "endpoint", "unit")),
-                             f"not an identify register of map {map_name}")
+            raise InputError(
+                "bench config",
+                f"chamber.identity.{key}",
+                key,
+                ", ".join(k for k in info if k not in ("map", "transport", "endpoint", "unit")),
+                f"not an identify register of map {map_name}",
+            )
         got = info[key]
         try:
             same = abs(float(got) - float(want)) < 1e-6
         except (TypeError, ValueError):
             same = str(got) == str(want)
         if not same:
-            raise IdentityMismatch("chamber", f"identify register {key} reads {got}",
-                                   f"the bench config expects {want}; wrong device or unit? nothing else was sent")
+            raise IdentityMismatch(
+                "chamber",
+                f"identify register {key} reads {got}",
+                f"the bench config expects {want}; wrong device or unit? nothing else was sent",
+            )
 
 
-def chamber_driver(bench: dict, clock: Clock | None, on_fault: Callable[[str, str], None] | None,
-                   retries: int | None = None) -> ChamberDriver:
+def chamber_driver(
+    bench: dict, clock: Clock | None, on_fault: Callable[[str, str], None] | None, retries: int | None = None
+) -> ChamberDriver:
     c = bench["chamber"]
-    return ChamberDriver(c["map"], transport=c["transport"], host=c["host"], port=c["port"], unit=c["unit"],
-                         baudrate=c["baudrate"], parity=c["parity"], stopbits=c["stopbits"], timeout_s=c["timeout"],
-                         retries=c["retries"] if retries is None else retries,
-                         backoff=clock.sleep if clock else None, on_fault=on_fault, clock=clock)
+    return ChamberDriver(
+        c["map"],
+        transport=c["transport"],
+        host=c["host"],
+        port=c["port"],
+        unit=c["unit"],
+        baudrate=c["baudrate"],
+        parity=c["parity"],
+        stopbits=c["stopbits"],
+        timeout_s=c["timeout"],
+        retries=c["retries"] if retries is None else retries,
+        backoff=clock.sleep if clock else None,
+        on_fault=on_fault,
+        clock=clock,
+    )
 
 
-def table_driver(bench: dict, clock: Clock | None, on_fault: Callable[[str, str], None] | None,
-                 retries: int | None = None) -> RateTableDriver:
+def table_driver(
+    bench: dict, clock: Clock | None, on_fault: Callable[[str, str], None] | None, retries: int | None = None
+) -> RateTableDriver:
     t = bench["rate_table"]
-    return RateTableDriver(t["port"], baudrate=t["baudrate"], timeout_s=t["timeout"],
-                           retries=t["retries"] if retries is None else retries, max_rate_dps=t["max_rate_dps"],
-                           max_accel_dps2=t["max_accel_dps2"], backoff=clock.sleep if clock else None, on_fault=on_fault,
-                           command_map=t["map"])
+    return RateTableDriver(
+        t["port"],
+        baudrate=t["baudrate"],
+        timeout_s=t["timeout"],
+        retries=t["retries"] if retries is None else retries,
+        max_rate_dps=t["max_rate_dps"],
+        max_accel_dps2=t["max_accel_dps2"],
+        backoff=clock.sleep if clock else None,
+        on_fault=on_fault,
+        command_map=t["map"],
+    )
 
 
-def daq_driver(bench: dict, retries: int | None = None,
-               on_fault: Callable[[str, str], None] | None = None) -> DaqDriver:
+def daq_driver(
+    bench: dict, retries: int | None = None, on_fault: Callable[[str, str], None] | None = None
+) -> DaqDriver:
     d = bench["daq"]
-    return DaqDriver(d["port"], baudrate=d["baudrate"], timeout_s=d["timeout"],
-                     retries=d["retries"] if retries is None else retries,
-                     adc=AdcSpec(d["adc_full_scale_mv"]), sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]),
-                     on_fault=on_fault)
+    return DaqDriver(
+        d["port"],
+        baudrate=d["baudrate"],
+        timeout_s=d["timeout"],
+        retries=d["retries"] if retries is None else retries,
+        adc=AdcSpec(d["adc_full_scale_mv"]),
+        sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]),
+        on_fault=on_fault,
+    )
 
 
 def open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retries: int | None = None):
@@ -256,20 +312,34 @@ def open_scpi_daq(bench: dict, choice: InstrumentChoice, on_fault, retries: int 
             opened.append(sampler)
         else:
             sc = choice.scanner
-            sampler = ScannerDriver(sc.resource, [ScanChannels(w.dut, w.rate, w.temp) for w in sc.channels],
-                                    timeout_s=sc.timeout_s, retries=sc.retries if retries is None else retries,
-                                    range_v=sc.range_v, width_channels=d.get("channels", 2),
-                                    adc=AdcSpec(d["adc_full_scale_mv"]),
-                                    sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]), on_fault=on_fault,
-                                    lock=sc.lock)
+            sampler = ScannerDriver(
+                sc.resource,
+                [ScanChannels(w.dut, w.rate, w.temp) for w in sc.channels],
+                timeout_s=sc.timeout_s,
+                retries=sc.retries if retries is None else retries,
+                range_v=sc.range_v,
+                width_channels=d.get("channels", 2),
+                adc=AdcSpec(d["adc_full_scale_mv"]),
+                sensor=TempSensorSpec(d["temp_offset_mv"], d["temp_slope_mv_per_c"]),
+                on_fault=on_fault,
+                lock=sc.lock,
+            )
             opened.append(sampler.open())
             ident = sampler.identify()
             check_identity("daq", ident, sc.identity, SCANNER_IDENTITY)
             sampler.claim()  # its own lock (where the model has one): before anything else is written
         su = choice.supply
-        supply = SupplyDriver(su.resource, su.outputs, su.voltage_v, su.current_limit_a, su.off_below_v,
-                              timeout_s=su.timeout_s, retries=su.retries if retries is None else retries,
-                              on_fault=on_fault, lock=su.lock)
+        supply = SupplyDriver(
+            su.resource,
+            su.outputs,
+            su.voltage_v,
+            su.current_limit_a,
+            su.off_below_v,
+            timeout_s=su.timeout_s,
+            retries=su.retries if retries is None else retries,
+            on_fault=on_fault,
+            lock=su.lock,
+        )
         opened.append(supply.open())
         power_ident = supply.identify()
         check_identity("dut_power", power_ident, su.identity, SUPPLY_IDENTITY)
@@ -293,8 +363,11 @@ def _open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retr
             drv.open()  # the chamber reads its configuration registers here; the others send nothing
         except InstrumentError as exc:
             if "exclusively lock" in str(exc):  # pyserial's flock on the device: one controller per bench
-                raise InstrumentError(name, f"port {getattr(drv, 'port', '?')} is in use by another program "
-                                            "(another controller on this bench?); nothing was sent") from None
+                raise InstrumentError(
+                    name,
+                    f"port {getattr(drv, 'port', '?')} is in use by another program "
+                    "(another controller on this bench?); nothing was sent",
+                ) from None
             raise
         if name == "chamber":
             check_chamber_identity(drv.configuration, bench["chamber"].get("identity") or {}, drv.map.name)
@@ -306,9 +379,11 @@ def _open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retr
             ident = drv.identify()
             check_identity("daq", ident, bench["daq"].get("identity"), DAQ_PROTOCOL)
             if drv.channels < bench["daq"].get("channels", 2):
-                raise IdentityMismatch("daq", f"identifies as {ident!r}: {drv.channels} DUT channels",
-                                       f"a box with the bench config's daq.channels = {bench['daq']['channels']}; "
-                                       "nothing else was sent")
+                raise IdentityMismatch(
+                    "daq",
+                    f"identifies as {ident!r}: {drv.channels} DUT channels",
+                    f"a box with the bench config's daq.channels = {bench['daq']['channels']}; nothing else was sent",
+                )
     except BaseException:
         drv.close()
         raise
@@ -330,13 +405,16 @@ def check_same_instruments(recorded: dict[str, str], identities: dict[str, str])
     for name, was in recorded.items():
         now = identities.get(name)
         if now is not None and identity_key(now) != identity_key(was):
-            raise IdentityMismatch(name, f"identifies as {now!r}, but the run started on {was!r}",
-                                   "a resumed run continues on the same instruments; nothing was sent after "
-                                   "identification")
+            raise IdentityMismatch(
+                name,
+                f"identifies as {now!r}, but the run started on {was!r}",
+                "a resumed run continues on the same instruments; nothing was sent after identification",
+            )
 
 
-def open_instruments(bench: dict, clock: Clock, on_fault: Callable[[str, str], None],
-                     partial: bool = False, run: str | None = None) -> Instruments:
+def open_instruments(
+    bench: dict, clock: Clock, on_fault: Callable[[str, str], None], partial: bool = False, run: str | None = None
+) -> Instruments:
     """Lock, open and identify the three instruments named in a (validated) bench config.
 
     Every instrument address is locked first (host-local, bench/control/instrumentlock.py): one held by

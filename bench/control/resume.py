@@ -25,8 +25,14 @@ from bench.data.store import RunStore
 MIN_RESOAK_S = 600.0
 
 
-def resoak_seconds(store: RunStore, soak: Soak, now: float, settings: dict, pv_at_resume: float | None = None,
-                   setpoint_c: float | None = None) -> float:
+def resoak_seconds(
+    store: RunStore,
+    soak: Soak,
+    now: float,
+    settings: dict,
+    pv_at_resume: float | None = None,
+    setpoint_c: float | None = None,
+) -> float:
     full = soak.duration_s if soak.mode == "fixed" else soak.criterion["max"]
     full = float(full or 0.0)
     rows = store.monitor_rows()
@@ -40,8 +46,9 @@ def resoak_seconds(store: RunStore, soak: Soak, now: float, settings: dict, pv_a
     return min(full, max(MIN_RESOAK_S, downtime))
 
 
-def remaining_soak_seconds(store: RunStore, soak: Soak, settings: dict, setpoint_c: float,
-                           pv_at_resume: float | None) -> float:
+def remaining_soak_seconds(
+    store: RunStore, soak: Soak, settings: dict, setpoint_c: float, pv_at_resume: float | None
+) -> float:
     """Seconds still to soak after a crash during ``soak`` (fixed soaks; see the module rules)."""
     full = float(soak.duration_s or 0.0)
     tol = settings["chamber"]["tolerance_c"]

@@ -96,8 +96,9 @@ def is_run_dir(path: Path) -> bool:
     return path.is_dir() and not path.is_symlink() and (path / STORE_FILE).is_file()
 
 
-def list_runs(runs_dir: str | Path, now: float | None = None,
-              read: Callable[[Path], RunSummary] | None = None) -> list[RunSummary]:
+def list_runs(
+    runs_dir: str | Path, now: float | None = None, read: Callable[[Path], RunSummary] | None = None
+) -> list[RunSummary]:
     """Every run under ``runs_dir`` (one level), newest first; an unreadable store is listed with its error.
 
     ``read`` summarizes one run directory (default ``summarize``; the dashboard passes its cache)."""
@@ -152,8 +153,11 @@ def _plan_and_durations(procedure_text: str, procedure_file: str, bench_json: st
 def _read(store, s: RunSummary, now: float, with_data: bool) -> RunView:
 
     meta = store.all_meta()
-    plan, durations = _plan_and_durations(meta["procedure_text"], meta.get("procedure_file") or "procedure",
-                                          json.dumps(meta.get("bench_config") or {}, sort_keys=True))
+    plan, durations = _plan_and_durations(
+        meta["procedure_text"],
+        meta.get("procedure_file") or "procedure",
+        json.dumps(meta.get("bench_config") or {}, sort_keys=True),
+    )
     events = store.events()
     done = store.steps_done()
     dwells = store.dwells()
@@ -161,8 +165,10 @@ def _read(store, s: RunSummary, now: float, with_data: bool) -> RunView:
     s.status, s.note = observed_status(store.dir, meta.get("status"))
     s.note = s.note or meta.get("status_message") or None
     if store.lost_dwells:
-        s.note = (f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
-                  "`bench resume` measures them again") + (f"; {s.note}" if s.note else "")
+        s.note = (
+            f"{store.lost_dwells} committed dwell(s) are missing: the store's -wal file was lost; "
+            "`bench resume` measures them again"
+        ) + (f"; {s.note}" if s.note else "")
     s.wall_s, s.store_bytes = meta.get("wall_s"), store.size_bytes()
     s.instruments = dict(meta.get("instruments") or {})
     s.procedure, s.mode = plan.name, meta.get("mode") or ""
@@ -255,11 +261,16 @@ def dut_power_intervals(plan, events: list[dict]) -> list[tuple[float, float | N
         plan_step = plan.steps[step] if isinstance(step, int) and 0 <= step < len(plan.steps) else None
         if k == EventKind.DUT_POWER and isinstance(plan_step, DutPower):
             switch(e["t_bench"], plan_step.on)
-        elif k == EventKind.STEP_START and isinstance(plan_step, Soak) and plan_step.criterion.get("signal") == "dut" \
-                and plan_step.mode != "fixed":
+        elif (
+            k == EventKind.STEP_START
+            and isinstance(plan_step, Soak)
+            and plan_step.criterion.get("signal") == "dut"
+            and plan_step.mode != "fixed"
+        ):
             switch(e["t_bench"], True)
-        elif k in (EventKind.SAFE_STATE, EventKind.GUARDIAN_SAFE_STATE, EventKind.RUN_START) or \
-                (k == EventKind.RESUME and "steps_done" in e["context"]):
+        elif k in (EventKind.SAFE_STATE, EventKind.GUARDIAN_SAFE_STATE, EventKind.RUN_START) or (
+            k == EventKind.RESUME and "steps_done" in e["context"]
+        ):
             switch(e["t_bench"], False)
     if on_since is not None:
         out.append((on_since, None))
@@ -302,6 +313,7 @@ def format_time(epoch: float | None) -> str:
 
 def format_span(start: float | None, end: float | None) -> tuple[str, str]:
     """(start, end) compactly in UTC: '12-14 06:36' and '08:12', the end's date only when it differs."""
+
     def fmt(epoch: float, pattern: str) -> str:
         return datetime.fromtimestamp(epoch, timezone.utc).strftime(pattern)
 

@@ -74,10 +74,19 @@ class SafeStateOutcome:
         """What the instruments read back: table rate and servo, DUT power, chamber setpoint."""
         rate = "unknown" if self.table_rate_dps is None else f"{self.table_rate_dps:.4f} °/s"
         servo = "unknown" if self.table_servo_on is None else ("on" if self.table_servo_on else "off")
-        power = "unknown" if self.dut_power is None else \
-            ("off" if not any(self.dut_power) else "ON " + "+".join(str(i + 1) for i, p in enumerate(self.dut_power) if p))
+        power = (
+            "unknown"
+            if self.dut_power is None
+            else (
+                "off"
+                if not any(self.dut_power)
+                else "ON " + "+".join(str(i + 1) for i, p in enumerate(self.dut_power) if p)
+            )
+        )
         sp = "unknown" if self.chamber_setpoint_c is None else f"{self.chamber_setpoint_c:.2f} °C"
-        return f"table {rate}, servo {servo}; DUT power {power}; chamber setpoint {sp} (safe {self.safe_setpoint_c:g} °C)"
+        return (
+            f"table {rate}, servo {servo}; DUT power {power}; chamber setpoint {sp} (safe {self.safe_setpoint_c:g} °C)"
+        )
 
     def context(self) -> dict:
         """JSON-ready form, stored with the ``safe_state`` event and read back by the guardian."""
@@ -92,16 +101,29 @@ class SafeStateOutcome:
             return None
         actions = [ActionOutcome(**a) for a in ctx["actions"]]
         power = ctx.get("dut_power")
-        return cls(actions, ctx["safe_setpoint_c"], ctx.get("table_rate_dps"), ctx.get("table_servo_on"),
-                   tuple(power) if power is not None else None, ctx.get("daq_streaming"), ctx.get("chamber_setpoint_c"))
+        return cls(
+            actions,
+            ctx["safe_setpoint_c"],
+            ctx.get("table_rate_dps"),
+            ctx.get("table_servo_on"),
+            tuple(power) if power is not None else None,
+            ctx.get("daq_streaming"),
+            ctx.get("chamber_setpoint_c"),
+        )
 
 
 def _err(exc: Exception) -> str:
     return str(exc) or type(exc).__name__
 
 
-def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Callable[[float], None],
-                     now: Callable[[], float], attempts: int = SAFE_ATTEMPTS) -> SafeStateOutcome:
+def apply_safe_state(
+    inst: Instruments,
+    bench: dict,
+    settings: dict,
+    sleep: Callable[[float], None],
+    now: Callable[[], float],
+    attempts: int = SAFE_ATTEMPTS,
+) -> SafeStateOutcome:
     """Command the safe state and read it back; retry each action until its read-back holds.
 
     All three actions are commanded first (the table's STO before anything else), then the table
@@ -134,8 +156,9 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
             servo, moving = inst.table.status_flags()
         out.table_rate_dps = inst.table.rate()
         out.table_servo_on = servo
-        by_name["table"].readback = (f"rate {out.table_rate_dps:.4f} °/s, servo {'on' if servo else 'off'}"
-                                     + (", still moving" if moving else ""))
+        by_name["table"].readback = f"rate {out.table_rate_dps:.4f} °/s, servo {'on' if servo else 'off'}" + (
+            ", still moving" if moving else ""
+        )
         return abs(out.table_rate_dps) <= tol and not servo and not moving
 
     def daq_command() -> None:
@@ -150,8 +173,10 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
         out.dut_power = tuple(c in st["powered"] for c in range(1, st["channels"] + 1))
         out.daq_streaming = st["streaming"]
         on = ", ".join(f"ch{c}" for c in st["powered"])
-        by_name["DUT power"].readback = (f"power {'on: ' + on if on else 'off'} ({st['channels']} channels), "
-                                         f"stream {'on' if st['streaming'] else 'off'}")
+        by_name["DUT power"].readback = (
+            f"power {'on: ' + on if on else 'off'} ({st['channels']} channels), "
+            f"stream {'on' if st['streaming'] else 'off'}"
+        )
         return not any(out.dut_power) and not out.daq_streaming
 
     def chamber_command() -> None:
@@ -164,8 +189,11 @@ def apply_safe_state(inst: Instruments, bench: dict, settings: dict, sleep: Call
         by_name["chamber"].readback = f"setpoint {out.chamber_setpoint_c:.2f} °C"
         return abs(out.chamber_setpoint_c - safe_sp) <= inst.chamber.setpoint_resolution_c()
 
-    steps = {"table": (table_command, table_verify), "DUT power": (daq_command, daq_verify),
-             "chamber": (chamber_command, chamber_verify)}
+    steps = {
+        "table": (table_command, table_verify),
+        "DUT power": (daq_command, daq_verify),
+        "chamber": (chamber_command, chamber_verify),
+    }
     drivers = {"table": inst.table, "DUT power": inst.daq, "chamber": inst.chamber}
     opened_as = {"table": "rate_table", "DUT power": "daq", "chamber": "chamber"}
     for a in out.actions:

@@ -57,7 +57,9 @@ def criterion_met(mode: str, c: dict, times: np.ndarray, temps: np.ndarray, elap
         return "stable"
     if mode == "adaptive" and times[-1] - times[0] >= c["window"]:
         residual, tau, _t_inf = predicted_residual(times, temps)
-        if residual <= c["residual_c"] and stable(times, temps, c["band_c"], c["slope_c_per_min"], min(c["window"], elapsed)):
+        if residual <= c["residual_c"] and stable(
+            times, temps, c["band_c"], c["slope_c_per_min"], min(c["window"], elapsed)
+        ):
             return f"predicted residual {residual:.3f} °C (τ {tau:.0f} s)"
     return None
 
@@ -114,5 +116,11 @@ def run_stability_soak(engine: Engine, step: Soak) -> None:
         if use_dut:
             daq.stop()
             engine.note_stream_stop()
-    engine.log(EventKind.SOAK_END, f"soak at {step.temperature_c} °C ended after {(engine.clock.now() - start) / 60:.1f} min: {reason}",
-               step.index, seconds=engine.clock.now() - start, reason=reason, last_temp_c=temps[-1] if temps else None)
+    engine.log(
+        EventKind.SOAK_END,
+        f"soak at {step.temperature_c} °C ended after {(engine.clock.now() - start) / 60:.1f} min: {reason}",
+        step.index,
+        seconds=engine.clock.now() - start,
+        reason=reason,
+        last_temp_c=temps[-1] if temps else None,
+    )

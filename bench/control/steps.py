@@ -83,12 +83,18 @@ class SetTemperatureHandler(StepHandler):
             if pv is not None and abs(pv - step.temperature_c) <= step.tolerance_c:
                 break
             if engine.clock.now() - start > step.timeout_s:
-                raise SafetyTrip(f"chamber did not reach {step.temperature_c} °C within {step.timeout_s / 60:.0f} min "
-                                 f"(at {pv} °C): check cooling/heating")
+                raise SafetyTrip(
+                    f"chamber did not reach {step.temperature_c} °C within {step.timeout_s / 60:.0f} min "
+                    f"(at {pv} °C): check cooling/heating"
+                )
             engine.sleep(engine.monitor_interval)
         engine.setpoint_reached = True
-        engine.log(EventKind.SETPOINT_REACHED, f"chamber at {pv:.2f} °C (setpoint {step.temperature_c} °C)",
-                   step.index, seconds=engine.clock.now() - start)
+        engine.log(
+            EventKind.SETPOINT_REACHED,
+            f"chamber at {pv:.2f} °C (setpoint {step.temperature_c} °C)",
+            step.index,
+            seconds=engine.clock.now() - start,
+        )
 
     def duration(self, model: DurationModel, step: SetTemperature) -> float:
         return model.reach(step.temperature_c, step.tolerance_c, step.timeout_s)
@@ -104,8 +110,9 @@ class SoakHandler(StepHandler):
     step_type = Soak
 
     def describe(self, step: Soak) -> str:
-        return f"soak at {step.temperature_c:g} °C ({step.mode}" + \
-            (f", {step.duration_s / 60:g} min)" if step.duration_s else ")")
+        return f"soak at {step.temperature_c:g} °C ({step.mode}" + (
+            f", {step.duration_s / 60:g} min)" if step.duration_s else ")"
+        )
 
     def run(self, engine: Engine, step: Soak, attempt: int) -> None:
         if step.mode == "fixed":
@@ -142,8 +149,11 @@ class DutPowerHandler(StepHandler):
     def run(self, engine: Engine, step: DutPower, attempt: int) -> None:
         if step.on:
             engine.start_stream(step.channels)
-            engine.log(EventKind.DUT_POWER, f"DUT channel(s) {list(step.channels)} powered, streaming at "
-                                            f"{engine.settings['sample_rate_hz']} Hz", step.index)
+            engine.log(
+                EventKind.DUT_POWER,
+                f"DUT channel(s) {list(step.channels)} powered, streaming at {engine.settings['sample_rate_hz']} Hz",
+                step.index,
+            )
         else:
             engine.stop_stream()
             engine.daq.power(())
@@ -178,8 +188,14 @@ class DwellHandler(StepHandler):
             table.set_acceleration(acc)
         table.run(step.rate_dps)
         engine.current_rate = step.rate_dps
-        table.wait_at_rate(step.rate_dps, engine.settings["table"]["rate_tolerance_dps"],
-                           engine.settings["table"]["at_rate_timeout"], engine.sleep, engine.clock.now, acc)
+        table.wait_at_rate(
+            step.rate_dps,
+            engine.settings["table"]["rate_tolerance_dps"],
+            engine.settings["table"]["at_rate_timeout"],
+            engine.sleep,
+            engine.clock.now,
+            acc,
+        )
         t_at_rate = engine.clock.now()
         pv_start = engine.monitor(check_rate=True)
         # the dwell is its scheduled window of the stream, however long the monitor reads took
@@ -210,8 +226,14 @@ class TableStopHandler(StepHandler):
     def run(self, engine: Engine, step: TableStop, attempt: int) -> None:
         engine.table.stop()
         acc = engine.settings["table"]["acceleration_dps2"]
-        engine.table.wait_at_rate(0.0, engine.settings["table"]["rate_tolerance_dps"],
-                                  engine.settings["table"]["at_rate_timeout"], engine.sleep, engine.clock.now, acc)
+        engine.table.wait_at_rate(
+            0.0,
+            engine.settings["table"]["rate_tolerance_dps"],
+            engine.settings["table"]["at_rate_timeout"],
+            engine.sleep,
+            engine.clock.now,
+            acc,
+        )
         engine.current_rate = 0.0
 
     def duration(self, model: DurationModel, step: TableStop) -> float:

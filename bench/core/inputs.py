@@ -32,7 +32,9 @@ PLAIN_DECIMAL = r"[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?"
 _PLAIN_DECIMAL = re.compile(PLAIN_DECIMAL)
 # what a float() of a non-finite value is spelled as: refused as "not finite" rather than "not a number"
 _NON_FINITE = re.compile(r"[-+]?(?:nan|inf|infinity)", re.IGNORECASE)
-PLAIN_DECIMAL_ALLOWED = "a plain decimal number such as 16, -40, 0.5 or 2.5e-3 (ASCII digits; no digit-group underscores)"
+PLAIN_DECIMAL_ALLOWED = (
+    "a plain decimal number such as 16, -40, 0.5 or 2.5e-3 (ASCII digits; no digit-group underscores)"
+)
 
 
 def is_plain_decimal(text: str) -> bool:
@@ -59,9 +61,17 @@ def regular_file(path: str | Path, what: str) -> os.stat_result:
     except OSError as exc:
         raise InputError(Place(str(p)), None, exc.strerror or str(exc), f"a readable {what}") from None
     if not stat.S_ISREG(st.st_mode):
-        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode)
-                else "a socket" if stat.S_ISSOCK(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or
-                stat.S_ISBLK(st.st_mode) else "not a regular file")
+        kind = (
+            "a directory"
+            if stat.S_ISDIR(st.st_mode)
+            else "a FIFO (named pipe)"
+            if stat.S_ISFIFO(st.st_mode)
+            else "a socket"
+            if stat.S_ISSOCK(st.st_mode)
+            else "a device"
+            if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
+            else "not a regular file"
+        )
         raise InputError(Place(str(p)), None, kind, f"a regular file: {what}", "not a regular file")
     return st
 
@@ -74,7 +84,9 @@ def read_bounded(path: str | Path, what: str, limit: int) -> bytes:
     """
     p = Path(path)
     st = regular_file(p, what)
-    too_big = InputError(Place(str(p)), None, f"{max(st.st_size, limit + 1):,} bytes", f"a {what} of at most {limit:,} bytes")
+    too_big = InputError(
+        Place(str(p)), None, f"{max(st.st_size, limit + 1):,} bytes", f"a {what} of at most {limit:,} bytes"
+    )
     if st.st_size > limit:
         raise too_big
     try:
@@ -101,10 +113,10 @@ def decode_utf8(raw: bytes, file: str) -> str:
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
         start = raw.rfind(b"\n", 0, exc.start) + 1
-        column = len(raw[start:exc.start].decode("utf-8", errors="replace")) + 1
-        raise InputError(Place(file, line, column), None, f"byte 0x{raw[exc.start]:02x}", "UTF-8 text",
-                         "not UTF-8 text") from None
+        column = len(raw[start : exc.start].decode("utf-8", errors="replace")) + 1
+        raise InputError(
+            Place(file, line, column), None, f"byte 0x{raw[exc.start]:02x}", "UTF-8 text", "not UTF-8 text"
+        ) from None
     if "\r\r\n" in text:  # CRLF written again through a Windows text-mode write: one line end, not two
         text = text.replace("\r\r\n", "\r\n")
     return text[1:] if text.startswith(BOM) else text
-

@@ -7,8 +7,10 @@ Light on purpose (no yaml, no numpy): the CLI and the procedure reader both impo
 from __future__ import annotations
 
 RUN_NAME_MAX_BYTES = 200  # UTF-8 bytes; with the timestamp, a '-' and a '-NN' suffix a default name stays within 255
-RUN_NAME_RULE = (f"1 to {RUN_NAME_MAX_BYTES} bytes (UTF-8) of letters, digits, '-', '_' and '.', "
-                 "not starting or ending with '.' or '-', no '..'")
+RUN_NAME_RULE = (
+    f"1 to {RUN_NAME_MAX_BYTES} bytes (UTF-8) of letters, digits, '-', '_' and '.', "
+    "not starting or ending with '.' or '-', no '..'"
+)
 
 
 def run_name_problem(name: str) -> str | None:

@@ -44,7 +44,7 @@ def fmt_unc(value: float, unc: float, sig: int = UNC_SIG) -> tuple[str, str]:
         return f"{round(value, -last):.{decimals}f}", f"{round(unc, -last):.{decimals}f}"
     e = _exponent(big)
     decimals = max(e - last, 0)
-    return f"{value / 10 ** e:.{decimals}f}e{e:+03d}", f"{unc / 10 ** e:.{decimals}f}e{e:+03d}"
+    return f"{value / 10**e:.{decimals}f}e{e:+03d}", f"{unc / 10**e:.{decimals}f}e{e:+03d}"
 
 
 def pm(value: float, unc: float, sig: int = UNC_SIG) -> str:

@@ -60,13 +60,19 @@ def load_yaml(text: str, file: str) -> Document:
     except yaml.reader.ReaderError as exc:
         line = text[: exc.position].count("\n") + 1
         col = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
-        raise InputError(Place(file, line, col), None, f"character U+{exc.character:04X}", "printable text",
-                         "YAML cannot contain this character") from None
+        raise InputError(
+            Place(file, line, col),
+            None,
+            f"character U+{exc.character:04X}",
+            "printable text",
+            "YAML cannot contain this character",
+        ) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line, col = (mark.line + 1, mark.column + 1) if mark else (None, None)
-        raise InputError(Place(file, line, col), None, exc.problem or "unparseable text", "valid YAML",
-                         "YAML syntax error") from None
+        raise InputError(
+            Place(file, line, col), None, exc.problem or "unparseable text", "valid YAML", "YAML syntax error"
+        ) from None
     except yaml.YAMLError as exc:
         raise InputError(Place(file), None, str(exc), "valid YAML", "YAML error") from None
     finally:
@@ -80,8 +86,12 @@ def load_yaml(text: str, file: str) -> Document:
 
     def build(node: yaml.Node, path: tuple) -> Any:
         if id(node) in open_nodes:
-            raise InputError(Place(file, node.start_mark.line + 1, node.start_mark.column + 1),
-                             ".".join(map(str, path)) or None, "an alias that contains itself", "a finite document")
+            raise InputError(
+                Place(file, node.start_mark.line + 1, node.start_mark.column + 1),
+                ".".join(map(str, path)) or None,
+                "an alias that contains itself",
+                "a finite document",
+            )
         if isinstance(node, (yaml.MappingNode, yaml.SequenceNode)):
             open_nodes.add(id(node))
             try:
@@ -93,21 +103,33 @@ def load_yaml(text: str, file: str) -> Document:
     def _build(node: yaml.Node, path: tuple) -> Any:
         counter[0] += 1
         if counter[0] > MAX_NODES:
-            raise InputError(Place(file, node.start_mark.line + 1, node.start_mark.column + 1), ".".join(map(str, path)) or None,
-                             f"more than {MAX_NODES} nodes (alias expansion?)", "a document of ordinary size")
+            raise InputError(
+                Place(file, node.start_mark.line + 1, node.start_mark.column + 1),
+                ".".join(map(str, path)) or None,
+                f"more than {MAX_NODES} nodes (alias expansion?)",
+                "a document of ordinary size",
+            )
         marks.setdefault(path, (node.start_mark.line + 1, node.start_mark.column + 1))
         if isinstance(node, yaml.MappingNode):
             out: dict = {}
             for key_node, value_node in node.value:
                 if not isinstance(key_node, yaml.ScalarNode):
-                    raise InputError(Place(file, key_node.start_mark.line + 1, key_node.start_mark.column + 1),
-                                     None, "a complex key", "plain string keys")
+                    raise InputError(
+                        Place(file, key_node.start_mark.line + 1, key_node.start_mark.column + 1),
+                        None,
+                        "a complex key",
+                        "plain string keys",
+                    )
                 key = _scalar(key_node, file, path)
                 if not isinstance(key, str):
                     key = str(key)
                 if key in out:
-                    raise InputError(Place(file, key_node.start_mark.line + 1, key_node.start_mark.column + 1),
-                                     _dotted(path + (key,)), "a duplicate key", "each key once")
+                    raise InputError(
+                        Place(file, key_node.start_mark.line + 1, key_node.start_mark.column + 1),
+                        _dotted(path + (key,)),
+                        "a duplicate key",
+                        "each key once",
+                    )
                 marks[path + (key,)] = (key_node.start_mark.line + 1, key_node.start_mark.column + 1)
                 out[key] = build(value_node, path + (key,))
             return out
@@ -119,8 +141,11 @@ def load_yaml(text: str, file: str) -> Document:
 
 
 _STANDARD_TAGS = {
-    "tag:yaml.org,2002:str", "tag:yaml.org,2002:int", "tag:yaml.org,2002:float",
-    "tag:yaml.org,2002:bool", "tag:yaml.org,2002:null",
+    "tag:yaml.org,2002:str",
+    "tag:yaml.org,2002:int",
+    "tag:yaml.org,2002:float",
+    "tag:yaml.org,2002:bool",
+    "tag:yaml.org,2002:null",
 }
 
 
@@ -133,8 +158,9 @@ _YAML_NON_FINITE = re.compile(r"[-+]?\.(inf|Inf|INF)|\.(nan|NaN|NAN)")
 
 
 def _plain_yaml_number(text: str) -> bool:
-    return (is_plain_decimal(text) and text == text.strip() and not _YAML_LEADING_ZERO.match(text)) \
-        or _YAML_NON_FINITE.fullmatch(text) is not None
+    return (
+        is_plain_decimal(text) and text == text.strip() and not _YAML_LEADING_ZERO.match(text)
+    ) or _YAML_NON_FINITE.fullmatch(text) is not None
 
 
 # YAML 1.1 resolves a float only with a dot: a plain ``1e6`` or ``2E-3`` is a string to it, though a number to
@@ -155,18 +181,33 @@ def _scalar(node: yaml.ScalarNode, file: str, path: tuple) -> Any:
     if node.tag == "tag:yaml.org,2002:bool":
         return node.value.lower() in ("true", "yes", "on")
     if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and ":" in node.value:
-        raise InputError(place, _dotted(path) or None, node.value,
-                         "a plain number (YAML 1.1 reads digits with colons as base 60; write a list as [1, 30] "
-                         "or a range as {range: {start: 1, stop: 30, step: 1}})", "ambiguous number")
+        raise InputError(
+            place,
+            _dotted(path) or None,
+            node.value,
+            "a plain number (YAML 1.1 reads digits with colons as base 60; write a list as [1, 30] "
+            "or a range as {range: {start: 1, stop: 30, step: 1}})",
+            "ambiguous number",
+        )
     if node.tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float") and not _plain_yaml_number(node.value):
-        raise InputError(place, _dotted(path) or None, node.value,
-                         "a plain decimal number such as 16, -40 or 0.5 (no 0x/0o/0b prefixes, leading zeros "
-                         "or digit-group underscores)", "not a plain decimal number")
+        raise InputError(
+            place,
+            _dotted(path) or None,
+            node.value,
+            "a plain decimal number such as 16, -40 or 0.5 (no 0x/0o/0b prefixes, leading zeros "
+            "or digit-group underscores)",
+            "not a plain decimal number",
+        )
     if node.tag == "tag:yaml.org,2002:int":
         digits = node.value
         if len(digits.lstrip("+-")) > 30:
-            raise InputError(place, _dotted(path) or None, f"a number of {len(digits)} digits",
-                             f"a number of magnitude at most {MAX_NUMBER:g}", "number too large")
+            raise InputError(
+                place,
+                _dotted(path) or None,
+                f"a number of {len(digits)} digits",
+                f"a number of magnitude at most {MAX_NUMBER:g}",
+                "number too large",
+            )
         return int(digits)
     if node.tag == "tag:yaml.org,2002:float":
         v = node.value.lower()
@@ -242,8 +283,14 @@ class F:
             return " | ".join(map(str, self.choices))
         if isinstance(self.kind, (Schema, ListOf, OneOf)):
             return self.kind.describe()
-        base = {"float": "a number", "int": "an integer", "str": "a string", "bool": "true or false",
-                "duration": "a duration with a unit, e.g. '30 s', '5 min', '1 h'", "any": "any value"}[self.kind]
+        base = {
+            "float": "a number",
+            "int": "an integer",
+            "str": "a string",
+            "bool": "true or false",
+            "duration": "a duration with a unit, e.g. '30 s', '5 min', '1 h'",
+            "any": "any value",
+        }[self.kind]
         if self.min is not None and self.max is not None:
             base += f" in [{self.min}, {self.max}]"
         elif self.min is not None:
@@ -261,8 +308,11 @@ class ListOf:
     unique: bool = False  # each value at most once (a set written as a list: channels, named setups)
 
     def describe(self) -> str:
-        return (f"a list of {self.item.allowed()}" + (f" (at least {self.min_len})" if self.min_len else "")
-                + (", each at most once" if self.unique else ""))
+        return (
+            f"a list of {self.item.allowed()}"
+            + (f" (at least {self.min_len})" if self.min_len else "")
+            + (", each at most once" if self.unique else "")
+        )
 
 
 @dataclass
@@ -303,8 +353,13 @@ def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
         out = {}
         for key in value:
             if key not in kind.fields and not kind.extra:
-                raise _fail(doc, path + (key,), f"unknown key '{key}'", ", ".join(kind.fields),
-                            "unknown key" + did_you_mean(key, kind.fields))
+                raise _fail(
+                    doc,
+                    path + (key,),
+                    f"unknown key '{key}'",
+                    ", ".join(kind.fields),
+                    "unknown key" + did_you_mean(key, kind.fields),
+                )
         for key, sub in kind.fields.items():
             if key in value:
                 out[key] = _validate_value(doc, sub, value[key], path + (key,))
@@ -328,9 +383,16 @@ def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
         if kind.unique:
             for i, v in enumerate(items):
                 if v in items[:i]:
-                    raise _fail(doc, path + (i,), f"{v!r} a second time", kind.describe(),
-                                ("duplicate value: "
-                                 f"each {'channel' if path and path[-1] == 'channels' else 'value'} at most once"))
+                    raise _fail(
+                        doc,
+                        path + (i,),
+                        f"{v!r} a second time",
+                        kind.describe(),
+                        (
+                            "duplicate value: "
+                            f"each {'channel' if path and path[-1] == 'channels' else 'value'} at most once"
+                        ),
+                    )
         return items
     if isinstance(kind, OneOf):
         for option in kind.options:
@@ -380,7 +442,8 @@ def _kind_name(value: Any) -> str:
     if value is None:
         return "nothing (null)"
     return {dict: "a mapping", list: "a list", str: f"the string {value!r}", bool: f"boolean {value}"}.get(
-        type(value), f"{type(value).__name__} {value!r}")
+        type(value), f"{type(value).__name__} {value!r}"
+    )
 
 
 def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
@@ -402,8 +465,14 @@ def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
         if isinstance(value, float) and not math.isfinite(value):
             raise _fail(doc, path, value, f.allowed(), "not a finite number")
         if abs(value) > MAX_NUMBER:
-            shown = value if isinstance(value, float) or abs(value) < 10**30 else f"a number of {len(str(abs(value)))} digits"
-            raise _fail(doc, path, shown, f.allowed() + f" (and of magnitude at most {MAX_NUMBER:g})", "number too large")
+            shown = (
+                value
+                if isinstance(value, float) or abs(value) < 10**30
+                else f"a number of {len(str(abs(value)))} digits"
+            )
+            raise _fail(
+                doc, path, shown, f.allowed() + f" (and of magnitude at most {MAX_NUMBER:g})", "number too large"
+            )
         if k == "int":
             if float(value) != int(value):
                 raise _fail(doc, path, value, f.allowed(), "not a whole number")
@@ -412,7 +481,11 @@ def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
     if k == "duration":
         seconds = parse_duration(value)
         if seconds is None:
-            message = "a bare number (write the unit: '30 s', '5 min')" if isinstance(value, (int, float)) else "unparseable duration"
+            message = (
+                "a bare number (write the unit: '30 s', '5 min')"
+                if isinstance(value, (int, float))
+                else "unparseable duration"
+            )
             raise _fail(doc, path, _kind_name(value), f.allowed(), message)
         if f.min is not None and seconds < f.min:
             raise _fail(doc, path, value, f.allowed() + f", at least {f.min} s", "too short")

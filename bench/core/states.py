@@ -74,6 +74,8 @@ class EventKind(StrEnum):
     GUARDIAN_SAFE_STATE = "guardian_safe_state"
     SAFE_STATE_ALARM = "safe_state_alarm"  # the bench is not verified safe: a person must see it
     STALE_LOCK = "stale_lock"  # a lock record left by a holder that died, reported and not trusted
-    KNOWN_STATE = "known_state"  # at the engine's start: an instrument found as a dead controller left it, brought to rest
+    KNOWN_STATE = (
+        "known_state"  # at the engine's start: an instrument found as a dead controller left it, brought to rest
+    )
     SIM_STATE = "sim_state"
     STORE_DAMAGE = "store_damage"  # committed dwells found missing (their -wal file was lost); measured again

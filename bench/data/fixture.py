@@ -63,8 +63,9 @@ def describe(duts: list[DutSlot]) -> str:
     return ", ".join(f"{d.channel} ({d.serial})" if d.serial else str(d.channel) for d in duts)
 
 
-def choose_dut(source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "fit",
-               allow_all: bool = False) -> DutSlot:
+def choose_dut(
+    source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "fit", allow_all: bool = False
+) -> DutSlot:
     """The DUT ``--dut`` names (channel number or serial), or the only one; several DUTs without
     ``--dut`` and a DUT not in the input are refused (exit 2) listing the input's DUTs. With
     ``allow_all`` the refusals also offer ``--dut all`` (see `choose_duts`)."""
@@ -72,20 +73,31 @@ def choose_dut(source: str | Path, duts: list[DutSlot], wanted: str | int | None
         raise InputError(Place(str(source)), None, "no DUT channels", "recorded dwells of at least one DUT")
     if wanted is None:
         if len(duts) > 1:
-            how = (f"--dut CHANNEL, --dut SERIAL or --dut {ALL} to say which one to {what} ({ALL}: every DUT)"
-                   if allow_all else f"--dut CHANNEL or --dut SERIAL to say which one to {what} (or `bench report` for all)")
-            raise InputError(Place(str(source)), "--dut", f"DUT channels {describe(duts)} in the input", how,
-                             "several DUTs")
+            how = (
+                f"--dut CHANNEL, --dut SERIAL or --dut {ALL} to say which one to {what} ({ALL}: every DUT)"
+                if allow_all
+                else f"--dut CHANNEL or --dut SERIAL to say which one to {what} (or `bench report` for all)"
+            )
+            raise InputError(
+                Place(str(source)), "--dut", f"DUT channels {describe(duts)} in the input", how, "several DUTs"
+            )
         return duts[0]
     text = str(wanted).strip()
     for d in duts:
         if (text.isdigit() and d.channel == int(text)) or (d.serial is not None and d.serial == text):
             return d
-    raise InputError(Place(str(source)), "--dut", f"--dut {text}", f"a DUT of the input: channel {describe(duts)}"
-                     + (f", or {ALL}" if allow_all else ""), "no such DUT")
+    raise InputError(
+        Place(str(source)),
+        "--dut",
+        f"--dut {text}",
+        f"a DUT of the input: channel {describe(duts)}" + (f", or {ALL}" if allow_all else ""),
+        "no such DUT",
+    )
 
 
-def choose_duts(source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "diagnose") -> list[DutSlot]:
+def choose_duts(
+    source: str | Path, duts: list[DutSlot], wanted: str | int | None, what: str = "diagnose"
+) -> list[DutSlot]:
     """Every DUT for ``--dut all``, else the one `choose_dut` picks (with the same refusals, offering ``all``)."""
     if wanted is not None and str(wanted).strip().lower() == ALL:
         if not duts:
@@ -99,8 +111,13 @@ def dut_recording(path: str | Path, dut: str | int | None):
     Several DUTs without ``dut`` are refused (exit 2, `choose_dut`)."""
     rec, slots = duts_recording(path, dut)
     if len(slots) > 1:
-        raise InputError(Place(str(path)), "--dut", f"--dut {dut}", f"one DUT of the input: channel {describe(slots)}",
-                         "one DUT's recording asked for")
+        raise InputError(
+            Place(str(path)),
+            "--dut",
+            f"--dut {dut}",
+            f"one DUT of the input: channel {describe(slots)}",
+            "one DUT's recording asked for",
+        )
     return rec, slots[0]
 
 

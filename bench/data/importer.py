@@ -28,7 +28,7 @@ import numpy as np
 from bench.core.errors import InputError, Place
 from bench.core.inputs import PLAIN_DECIMAL_ALLOWED, plain_float
 from bench.core.schema import F, ListOf, OneOf, Schema, did_you_mean, load_validated
-from bench.data.recording import CHOICES, RANGES, open_text
+from bench.data.recording import RANGES, open_text
 
 # units, each to the recording's: rates to °/s, voltages to mV, temperatures to °C
 RATE_UNITS = {"rad/s": 180.0 / math.pi, "°/s": 1.0, "deg/s": 1.0}
@@ -42,8 +42,12 @@ _SOURCE_KEYS = {
     "column": F("str", doc="a column of the recording (its header name)"),
     "log": F("str", doc="a column of the joined log (its header name)"),
     "constant": F("float", min=-1e6, max=1e6, doc="the same value on every row"),
-    "scale": F("float", min=-1e9, max=1e9, doc="multiplies the value (after zero is subtracted); "
-                                                 "for counts: the unit per count"),
+    "scale": F(
+        "float",
+        min=-1e9,
+        max=1e9,
+        doc="multiplies the value (after zero is subtracted); for counts: the unit per count",
+    ),
     "zero": F("float", min=-1e9, max=1e9, default=0.0, doc="subtracted from the value first (counts at zero)"),
 }
 
@@ -52,48 +56,106 @@ def _value_schema(name: str, units: tuple[str, ...], extra: dict | None = None) 
     return F(Schema({**_SOURCE_KEYS, "unit": F("str", required=True, choices=units), **(extra or {})}, name))
 
 
-GYRO = _value_schema("gyro output", tuple(RATE_UNITS) + tuple(VOLT_UNITS) + (COUNTS,), {
-    "scale_unit": F("str", choices=tuple(RATE_UNITS) + tuple(VOLT_UNITS), doc="with unit counts: what scale × counts is"),
-    "mv_per_dps": F("float", min=1e-6, max=1e6, default=1.0, doc="for a rate output: the mV written per °/s"),
-    "valid": F(Schema({"min": F("float"), "max": F("float")}, "valid range"), doc="rows outside it are dropped"),
-})
-TEMP = _value_schema("temperature", TEMP_UNITS + (COUNTS,), {
-    "scale_unit": F("str", choices=TEMP_UNITS, doc="with unit counts: what scale × counts is"),
-})
+GYRO = _value_schema(
+    "gyro output",
+    tuple(RATE_UNITS) + tuple(VOLT_UNITS) + (COUNTS,),
+    {
+        "scale_unit": F(
+            "str", choices=tuple(RATE_UNITS) + tuple(VOLT_UNITS), doc="with unit counts: what scale × counts is"
+        ),
+        "mv_per_dps": F("float", min=1e-6, max=1e6, default=1.0, doc="for a rate output: the mV written per °/s"),
+        "valid": F(Schema({"min": F("float"), "max": F("float")}, "valid range"), doc="rows outside it are dropped"),
+    },
+)
+TEMP = _value_schema(
+    "temperature",
+    TEMP_UNITS + (COUNTS,),
+    {
+        "scale_unit": F("str", choices=TEMP_UNITS, doc="with unit counts: what scale × counts is"),
+    },
+)
 RATE = _value_schema("table rate", tuple(RATE_UNITS))
 RAW = _value_schema("raw ADC counts", (COUNTS,))
-TIME = F(Schema({"column": F("str", required=True), "format": F("str", required=True, choices=tuple(TIME_FORMATS))},
-                "time column"), required=True)
+TIME = F(
+    Schema(
+        {"column": F("str", required=True), "format": F("str", required=True, choices=tuple(TIME_FORMATS))},
+        "time column",
+    ),
+    required=True,
+)
 
-MAPPING_SCHEMA = Schema({
-    "description": F("str", default=""),
-    "delimiter": F("str", default=",", choices=(",", ";", "\t", " ", "|")),
-    "header_line": F("int", min=1, max=1000, default=1, doc="the line of the column names"),
-    "time": TIME,
-    "columns": F(Schema({
-        "gyro": F(OneOf([GYRO, F(ListOf(GYRO, 1, 16))]),
-                  doc="one gyro output, or a list of them (DUT channels 1, 2, …: the axes of an IMU)"),
-        "gyro_temp": TEMP, "chamber_temp": TEMP,
-        "chamber_setpoint": TEMP, "rate": RATE, "raw_rate": RAW, "raw_temp": RAW,
-    }, "columns"), required=True),
-    "settle_s": F("float", min=0.0, max=86400.0, doc="samples this long after a rate change are not dwell samples"),
-    "log": F(Schema({
-        "file": F("str", required=True, doc="path of the log, relative to the mapping's folder and inside it"),
+MAPPING_SCHEMA = Schema(
+    {
+        "description": F("str", default=""),
         "delimiter": F("str", default=",", choices=(",", ";", "\t", " ", "|")),
-        "header_line": F("int", min=1, max=1000, default=1),
+        "header_line": F("int", min=1, max=1000, default=1, doc="the line of the column names"),
         "time": TIME,
-        "pairing": F(Schema({
-            "by": F("str", required=True, choices=("bursts", "time")),
-            "gap_s": F("float", min=1e-3, max=1e6, doc="bursts: rows further apart start a new burst"),
-            "first_row": F(OneOf([F("int", min=1, max=1_000_000), F("str", choices=("auto",))]),
-                           doc="bursts: the filled log row of the first burst (1 = the first), or auto"),
-            "offset_s": F(OneOf([F("float", min=-1e8, max=1e8), F("str", choices=("auto",))]),
-                          doc="time: seconds from the log's first filled row to the recording's first row, or auto"),
-            "tolerance_s": F("float", min=1e-3, max=1e6, doc="time: the farthest a log row may be from its sample"),
-            "evidence": F(Schema({"column": F("str", required=True), "log": F("str", required=True)}, "evidence")),
-        }, "pairing"), required=True),
-    }, "log")),
-}, "import mapping")
+        "columns": F(
+            Schema(
+                {
+                    "gyro": F(
+                        OneOf([GYRO, F(ListOf(GYRO, 1, 16))]),
+                        doc="one gyro output, or a list of them (DUT channels 1, 2, …: the axes of an IMU)",
+                    ),
+                    "gyro_temp": TEMP,
+                    "chamber_temp": TEMP,
+                    "chamber_setpoint": TEMP,
+                    "rate": RATE,
+                    "raw_rate": RAW,
+                    "raw_temp": RAW,
+                },
+                "columns",
+            ),
+            required=True,
+        ),
+        "settle_s": F("float", min=0.0, max=86400.0, doc="samples this long after a rate change are not dwell samples"),
+        "log": F(
+            Schema(
+                {
+                    "file": F(
+                        "str", required=True, doc="path of the log, relative to the mapping's folder and inside it"
+                    ),
+                    "delimiter": F("str", default=",", choices=(",", ";", "\t", " ", "|")),
+                    "header_line": F("int", min=1, max=1000, default=1),
+                    "time": TIME,
+                    "pairing": F(
+                        Schema(
+                            {
+                                "by": F("str", required=True, choices=("bursts", "time")),
+                                "gap_s": F(
+                                    "float", min=1e-3, max=1e6, doc="bursts: rows further apart start a new burst"
+                                ),
+                                "first_row": F(
+                                    OneOf([F("int", min=1, max=1_000_000), F("str", choices=("auto",))]),
+                                    doc="bursts: the filled log row of the first burst (1 = the first), or auto",
+                                ),
+                                "offset_s": F(
+                                    OneOf([F("float", min=-1e8, max=1e8), F("str", choices=("auto",))]),
+                                    doc="time: seconds from the log's first filled row to the recording's first row, or auto",
+                                ),
+                                "tolerance_s": F(
+                                    "float",
+                                    min=1e-3,
+                                    max=1e6,
+                                    doc="time: the farthest a log row may be from its sample",
+                                ),
+                                "evidence": F(
+                                    Schema(
+                                        {"column": F("str", required=True), "log": F("str", required=True)}, "evidence"
+                                    )
+                                ),
+                            },
+                            "pairing",
+                        ),
+                        required=True,
+                    ),
+                },
+                "log",
+            )
+        ),
+    },
+    "import mapping",
+)
 
 
 @dataclass
@@ -108,8 +170,13 @@ class Table:
     def column(self, name: str, place: Place, key: str) -> int:
         if name not in self.header:
             shown = ", ".join(h for h in self.header if h)
-            raise InputError(place, key, f"'{name}', which {self.file} does not have",
-                             f"a column of {self.file}: {shown}", "no such column" + did_you_mean(name, self.header))
+            raise InputError(
+                place,
+                key,
+                f"'{name}', which {self.file} does not have",
+                f"a column of {self.file}: {shown}",
+                "no such column" + did_you_mean(name, self.header),
+            )
         return self.header.index(name)
 
     def numbers(self, name: str, place: Place, key: str, allow_empty: bool = False) -> np.ndarray:
@@ -124,8 +191,13 @@ class Table:
             try:
                 out[i] = plain_float(cell)
             except ValueError:
-                raise InputError(Place(self.file, self.lines[i], j + 1), name, repr(cell),
-                                 f"{PLAIN_DECIMAL_ALLOWED} (mapping key {key})", "not a plain decimal number") from None
+                raise InputError(
+                    Place(self.file, self.lines[i], j + 1),
+                    name,
+                    repr(cell),
+                    f"{PLAIN_DECIMAL_ALLOWED} (mapping key {key})",
+                    "not a plain decimal number",
+                ) from None
             if not math.isfinite(out[i]):
                 raise InputError(Place(self.file, self.lines[i], j + 1), name, cell, "a finite number")
         return out
@@ -247,7 +319,9 @@ def load_mapping(path: str | Path) -> Mapping:
     gyros: list[ValueSpec] = []
     for name, spec in data["columns"].items():
         if name == "gyro" and isinstance(spec, list):
-            gyros = [_value_spec(doc, name, item, f"columns.gyro[{i}]", ("columns", name, i)) for i, item in enumerate(spec)]
+            gyros = [
+                _value_spec(doc, name, item, f"columns.gyro[{i}]", ("columns", name, i)) for i, item in enumerate(spec)
+            ]
             values[name] = gyros[0]
             continue
         v = _value_spec(doc, name, spec, f"columns.{name}", ("columns", name))
@@ -258,24 +332,58 @@ def load_mapping(path: str | Path) -> Mapping:
     pairing = None
     if log is not None:
         p = log["pairing"]
-        evidence = (p["evidence"]["column"], p["evidence"]["log"]) if p["evidence"] and p["evidence"]["column"] else None
-        pairing = Pairing(p["by"], p["gap_s"], p["first_row"], p["offset_s"], p["tolerance_s"], evidence,
-                          doc.place(("log", "pairing")))
+        evidence = (
+            (p["evidence"]["column"], p["evidence"]["log"]) if p["evidence"] and p["evidence"]["column"] else None
+        )
+        pairing = Pairing(
+            p["by"],
+            p["gap_s"],
+            p["first_row"],
+            p["offset_s"],
+            p["tolerance_s"],
+            evidence,
+            doc.place(("log", "pairing")),
+        )
         auto = (p["first_row"] if p["by"] == "bursts" else p["offset_s"]) == "auto"
         if auto and evidence is None:
-            raise InputError(pairing.place, "log.pairing.evidence", "no evidence",
-                             "evidence: {column: RECORDING_COLUMN, log: LOG_COLUMN} whose linear relation decides",
-                             "an automatic pairing needs evidence")
+            raise InputError(
+                pairing.place,
+                "log.pairing.evidence",
+                "no evidence",
+                "evidence: {column: RECORDING_COLUMN, log: LOG_COLUMN} whose linear relation decides",
+                "an automatic pairing needs evidence",
+            )
         wrong = "offset_s" if p["by"] == "bursts" else "first_row"
         if p[wrong] is not None:
-            raise InputError(doc.place(("log", "pairing", wrong)), f"log.pairing.{wrong}", p[wrong],
-                             "first_row with by: bursts, offset_s with by: time", f"not used with by: {p['by']}")
+            raise InputError(
+                doc.place(("log", "pairing", wrong)),
+                f"log.pairing.{wrong}",
+                p[wrong],
+                "first_row with by: bursts, offset_s with by: time",
+                f"not used with by: {p['by']}",
+            )
     uses_log = [v.key for v in values.values() if v.log is not None]
     if uses_log and log is None:
-        raise InputError(values[uses_log[0].split(".")[1]].place, uses_log[0], "a log column but no log",
-                         "a log: section naming the file and its pairing, or a column of the recording", "no log to join")
-    return Mapping(str(path), data["description"], data["delimiter"], data["header_line"], data["time"], values,
-                   data["settle_s"], log, pairing, doc, gyros)
+        raise InputError(
+            values[uses_log[0].split(".")[1]].place,
+            uses_log[0],
+            "a log column but no log",
+            "a log: section naming the file and its pairing, or a column of the recording",
+            "no log to join",
+        )
+    return Mapping(
+        str(path),
+        data["description"],
+        data["delimiter"],
+        data["header_line"],
+        data["time"],
+        values,
+        data["settle_s"],
+        log,
+        pairing,
+        doc,
+        gyros,
+    )
 
 
 def resolve_log(mapping: Mapping, given: str | Path | None = None, src: str | Path | None = None) -> Path | None:
@@ -293,14 +401,25 @@ def resolve_log(mapping: Mapping, given: str | Path | None = None, src: str | Pa
     place = mapping.doc.place(("log", "file"))
     real_folder, real = Path(os.path.realpath(folder)), Path(os.path.realpath(path))  # symlinks followed
     if real_folder not in real.parents:
-        raise InputError(place, "log.file", repr(name), f"a file in the mapping's folder {folder} or below it "
-                         "(a relative path), or --log FILE for a log elsewhere", "outside the mapping's folder")
+        raise InputError(
+            place,
+            "log.file",
+            repr(name),
+            f"a file in the mapping's folder {folder} or below it (a relative path), or --log FILE for a log elsewhere",
+            "outside the mapping's folder",
+        )
     if not path.exists():
         beside = Path(src).parent / name if src is not None else None
-        hint = (f"; {beside} is beside the recording: give --log {beside}" if beside is not None and beside.exists()
-                else "")
-        raise InputError(place, "log.file", f"{name!r}: no {path}", f"a file in the mapping's folder {folder} "
-                         f"(log.file is relative to the mapping), or --log FILE{hint}", "no such log file")
+        hint = (
+            f"; {beside} is beside the recording: give --log {beside}" if beside is not None and beside.exists() else ""
+        )
+        raise InputError(
+            place,
+            "log.file",
+            f"{name!r}: no {path}",
+            f"a file in the mapping's folder {folder} (log.file is relative to the mapping), or --log FILE{hint}",
+            "no such log file",
+        )
     return path
 
 
@@ -309,32 +428,62 @@ def _value_spec(doc, name: str, spec: dict | None, key: str, path: tuple) -> Val
     place = doc.place(path)
     if spec is None or not any(spec.get(k) is not None for k in ("column", "log", "constant")):
         if name in REQUIRED_VALUES:
-            raise InputError(place, key, "nothing", "one of column, log or constant, and its unit",
-                             f"the recording CSV needs {name}")
+            raise InputError(
+                place, key, "nothing", "one of column, log or constant, and its unit", f"the recording CSV needs {name}"
+            )
         return None
     given = [k for k in ("column", "log", "constant") if spec[k] is not None]
     if len(given) > 1:
-        raise InputError(place, key, " and ".join(given), "exactly one of column, log or constant",
-                         "two sources for one column")
+        raise InputError(
+            place, key, " and ".join(given), "exactly one of column, log or constant", "two sources for one column"
+        )
     if spec["unit"] == COUNTS and name not in ("raw_rate", "raw_temp"):
         if spec["scale"] is None or spec.get("scale_unit") is None:
-            raise InputError(place, key, "unit counts without " + ("scale" if spec["scale"] is None else "scale_unit"),
-                             "scale (the unit per count) and scale_unit (what scale × counts is)", "counts need a scale")
+            raise InputError(
+                place,
+                key,
+                "unit counts without " + ("scale" if spec["scale"] is None else "scale_unit"),
+                "scale (the unit per count) and scale_unit (what scale × counts is)",
+                "counts need a scale",
+            )
     elif spec.get("scale_unit") is not None:
-        raise InputError(doc.place(path + ("scale_unit",)), f"{key}.scale_unit", spec["scale_unit"],
-                         "scale_unit only with unit: counts", "not used with this unit")
+        raise InputError(
+            doc.place(path + ("scale_unit",)),
+            f"{key}.scale_unit",
+            spec["scale_unit"],
+            "scale_unit only with unit: counts",
+            "not used with this unit",
+        )
     if spec["scale"] == 0:
-        raise InputError(doc.place(path + ("scale",)), f"{key}.scale", 0,
-                         "a non-zero number from -1e9 to 1e9 (the unit per count)", "a zero scale makes every value zero")
+        raise InputError(
+            doc.place(path + ("scale",)),
+            f"{key}.scale",
+            0,
+            "a non-zero number from -1e9 to 1e9 (the unit per count)",
+            "a zero scale makes every value zero",
+        )
     valid = spec.get("valid")
     if valid and valid["min"] is not None and valid["max"] is not None and not valid["min"] < valid["max"]:
-        raise InputError(doc.place(path + ("valid",)), f"{key}.valid", f"min {valid['min']:g}, max {valid['max']:g}",
-                         "min below max", "an inverted or empty valid range drops every row")
-    return ValueSpec(key, place, spec["column"], spec["log"], spec["constant"], spec["unit"],
-                     1.0 if spec["scale"] is None else spec["scale"], spec["zero"], spec.get("scale_unit"),
-                     spec.get("mv_per_dps", 1.0),
-                     (valid["min"], valid["max"]) if valid and (valid["min"] is not None or valid["max"] is not None)
-                     else None)
+        raise InputError(
+            doc.place(path + ("valid",)),
+            f"{key}.valid",
+            f"min {valid['min']:g}, max {valid['max']:g}",
+            "min below max",
+            "an inverted or empty valid range drops every row",
+        )
+    return ValueSpec(
+        key,
+        place,
+        spec["column"],
+        spec["log"],
+        spec["constant"],
+        spec["unit"],
+        1.0 if spec["scale"] is None else spec["scale"],
+        spec["zero"],
+        spec.get("scale_unit"),
+        spec.get("mv_per_dps", 1.0),
+        (valid["min"], valid["max"]) if valid and (valid["min"] is not None or valid["max"] is not None) else None,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -388,35 +537,50 @@ def import_recording(src: str | Path, mapping: Mapping, log_path: str | Path | N
     back = np.flatnonzero(np.diff(t) <= 0)
     if len(back):
         i = int(back[0]) + 1
-        raise InputError(Place(table.file, table.lines[i]), mapping.time["column"], f"{t[i]:g} s after {t[i - 1]:g} s",
-                         "time increasing strictly from row to row", "time going backwards")
+        raise InputError(
+            Place(table.file, table.lines[i]),
+            mapping.time["column"],
+            f"{t[i]:g} s after {t[i - 1]:g} s",
+            "time increasing strictly from row to row",
+            "time going backwards",
+        )
     raw: dict[str, np.ndarray] = {}
     for name, spec in mapping.values.items():
         if spec.column is not None:
             raw[name] = table.numbers(spec.column, spec.place, spec.key)
     gyro_out, keeps = [], []
     for spec in mapping.gyros:
-        x = raw["gyro"] if spec is mapping.values["gyro"] else (
-            table.numbers(spec.column, spec.place, spec.key) if spec.column is not None else None)
+        x = (
+            raw["gyro"]
+            if spec is mapping.values["gyro"]
+            else (table.numbers(spec.column, spec.place, spec.key) if spec.column is not None else None)
+        )
         keep = np.ones(len(t), bool)
         if x is not None and spec.valid is not None:
             lo, hi = spec.valid
             bad = ((x < lo) if lo is not None else False) | ((x > hi) if hi is not None else False)
             if np.any(bad):
                 shown = ", ".join(str(table.lines[i]) for i in np.flatnonzero(bad)[:5])
-                notes.append(f"dropped {int(np.sum(bad))} row(s) of {src.name} with {spec.column} outside "
-                             f"{spec.key}.valid [{lo}, {hi}] (line {shown})")
+                notes.append(
+                    f"dropped {int(np.sum(bad))} row(s) of {src.name} with {spec.column} outside "
+                    f"{spec.key}.valid [{lo}, {hi}] (line {shown})"
+                )
                 keep = ~bad
                 if not keep.any():
-                    raise InputError(spec.place, f"{spec.key}.valid", f"[{lo}, {hi}], outside which every one of the "
-                                     f"{len(t)} rows of {src.name} lies", f"a range that keeps rows of {spec.column}",
-                                     "the valid range drops every row")
+                    raise InputError(
+                        spec.place,
+                        f"{spec.key}.valid",
+                        f"[{lo}, {hi}], outside which every one of the {len(t)} rows of {src.name} lies",
+                        f"a range that keeps rows of {spec.column}",
+                        "the valid range drops every row",
+                    )
         gyro_out.append((spec, x))
         keeps.append(keep)
     log_rows = None
     pairing_text = None
     if mapping.log is not None:
         log_rows, pairing_text = _join(src, table, t, raw, mapping, log_path)
+
     def source(spec: ValueSpec, x: np.ndarray | None) -> np.ndarray:
         if spec.constant is not None:
             return convert(spec, np.full(len(t), spec.constant))
@@ -424,8 +588,13 @@ def import_recording(src: str | Path, mapping: Mapping, log_path: str | Path | N
 
     out = {name: source(spec, raw.get(name)) for name, spec in mapping.values.items() if name != "gyro"}
     rec_t = t - t[0]
-    common = {"time_s": rec_t, "chamber_setpoint_c": out["chamber_setpoint"], "chamber_temp_c": out["chamber_temp"],
-              "rate_cmd_dps": out["rate"], "gyro_temp_c": out["gyro_temp"]}
+    common = {
+        "time_s": rec_t,
+        "chamber_setpoint_c": out["chamber_setpoint"],
+        "chamber_temp_c": out["chamber_temp"],
+        "rate_cmd_dps": out["rate"],
+        "gyro_temp_c": out["gyro_temp"],
+    }
     if mapping.settle_s is not None:
         common["in_dwell"] = _in_dwell(rec_t, out["rate"], out["chamber_setpoint"], mapping.settle_s)
     for name in ("raw_rate", "raw_temp"):
@@ -440,8 +609,9 @@ def import_recording(src: str | Path, mapping: Mapping, log_path: str | Path | N
         _check_ranges(mapping, cols, lines[keep], table.file, spec)
         parts.append(cols)
         part_lines.append(lines[keep])
-    names = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"] + \
-        [c for c in ("dut", "in_dwell", "raw_rate", "raw_temp") if c in parts[0]]  # the recording CSV's order
+    names = ["time_s", "chamber_setpoint_c", "chamber_temp_c", "rate_cmd_dps", "gyro_mv", "gyro_temp_c"] + [
+        c for c in ("dut", "in_dwell", "raw_rate", "raw_temp") if c in parts[0]
+    ]  # the recording CSV's order
     cols = {k: np.concatenate([p[k] for p in parts]) for k in names}
     return ImportResult(cols, np.concatenate(part_lines), notes, pairing_text)
 
@@ -453,12 +623,20 @@ def _in_dwell(t: np.ndarray, rate: np.ndarray, sp: np.ndarray, settle_s: float) 
     return (t - start >= settle_s).astype(float)
 
 
-COLUMN_KEYS = {"chamber_setpoint_c": "chamber_setpoint", "chamber_temp_c": "chamber_temp", "rate_cmd_dps": "rate",
-               "gyro_mv": "gyro", "gyro_temp_c": "gyro_temp", "raw_rate": "raw_rate", "raw_temp": "raw_temp"}
+COLUMN_KEYS = {
+    "chamber_setpoint_c": "chamber_setpoint",
+    "chamber_temp_c": "chamber_temp",
+    "rate_cmd_dps": "rate",
+    "gyro_mv": "gyro",
+    "gyro_temp_c": "gyro_temp",
+    "raw_rate": "raw_rate",
+    "raw_temp": "raw_temp",
+}
 
 
-def _check_ranges(mapping: Mapping, cols: dict[str, np.ndarray], lines: np.ndarray, src: str,
-                  gyro: ValueSpec | None = None) -> None:
+def _check_ranges(
+    mapping: Mapping, cols: dict[str, np.ndarray], lines: np.ndarray, src: str, gyro: ValueSpec | None = None
+) -> None:
     """What the recording CSV reader would refuse is refused here, naming the source line and the mapping key."""
     for name, v in cols.items():
         if name not in RANGES:
@@ -472,9 +650,15 @@ def _check_ranges(mapping: Mapping, cols: dict[str, np.ndarray], lines: np.ndarr
             key = COLUMN_KEYS.get(name)
             spec = gyro if name == "gyro_mv" and gyro is not None else mapping.values.get(key) if key else None
             where = f"mapping {spec.key} (line {spec.place.line} of {mapping.file})" if spec else "time"
-            raise InputError(Place(src, int(lines[i])), name, f"{v[i]:g} {unit} after {where}",
-                             f"{name} in [{lo:g}, {hi:g}] {unit}" + (" (whole counts)" if name.startswith("raw_") else "")
-                             + "; check the mapping's unit, scale and zero", "value out of the recording CSV's range")
+            raise InputError(
+                Place(src, int(lines[i])),
+                name,
+                f"{v[i]:g} {unit} after {where}",
+                f"{name} in [{lo:g}, {hi:g}] {unit}"
+                + (" (whole counts)" if name.startswith("raw_") else "")
+                + "; check the mapping's unit, scale and zero",
+                "value out of the recording CSV's range",
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -488,8 +672,9 @@ def _join(src: Path, table: Table, t: np.ndarray, raw: dict, mapping: Mapping, l
     path = resolve_log(mapping, log_path, src)
     lt = read_table(path, log["delimiter"], log["header_line"])
     p = mapping.pairing
-    needed = sorted({v.log for v in mapping.values.values() if v.log is not None}
-                    | ({p.evidence[1]} if p.evidence else set()))
+    needed = sorted(
+        {v.log for v in mapping.values.values() if v.log is not None} | ({p.evidence[1]} if p.evidence else set())
+    )
     lplace = mapping.doc.place(("log",))
     cols = {name: lt.numbers(name, lplace, "log column", allow_empty=True) for name in needed}
     full = np.all([np.isfinite(c) for c in cols.values()], axis=0)
@@ -497,8 +682,12 @@ def _join(src: Path, table: Table, t: np.ndarray, raw: dict, mapping: Mapping, l
         raise InputError(Place(lt.file), None, "no row with every needed column filled", ", ".join(needed))
     # rows with a blank needed cell (the log went on after the test) take no part in the join
     lrows = np.flatnonzero(full)
-    ltimes = parse_times(Table(lt.file, lt.header, [lt.rows[i] for i in lrows], [lt.lines[i] for i in lrows]),
-                         log["time"], mapping.doc.place(("log", "time")), "log.time.column")
+    ltimes = parse_times(
+        Table(lt.file, lt.header, [lt.rows[i] for i in lrows], [lt.lines[i] for i in lrows]),
+        log["time"],
+        mapping.doc.place(("log", "time")),
+        "log.time.column",
+    )
     lcols = {k: v[lrows] for k, v in cols.items()}
     llines = [lt.lines[i] for i in lrows]
     skipped = len(lt.rows) - len(lrows)
@@ -510,9 +699,13 @@ def _join(src: Path, table: Table, t: np.ndarray, raw: dict, mapping: Mapping, l
         burst = np.concatenate([[0], np.cumsum(np.diff(t) > gap)])
         n_bursts = int(burst[-1]) + 1
         if n_bursts > len(lrows):
-            raise InputError(p.place, "log.pairing", f"{n_bursts} bursts in {src.name} (gaps over {gap:g} s) but "
-                             f"{len(lrows)} filled rows in {path.name}", "a log row for every burst (check gap_s)",
-                             "the log does not cover the recording")
+            raise InputError(
+                p.place,
+                "log.pairing",
+                f"{n_bursts} bursts in {src.name} (gaps over {gap:g} s) but {len(lrows)} filled rows in {path.name}",
+                "a log row for every burst (check gap_s)",
+                "the log does not cover the recording",
+            )
         candidates = range(len(lrows) - n_bursts + 1)
 
         def rows_for(j: int) -> np.ndarray:
@@ -523,38 +716,63 @@ def _join(src: Path, table: Table, t: np.ndarray, raw: dict, mapping: Mapping, l
         else:
             chosen = int(p.first_row) - 1
             if chosen not in candidates:
-                raise InputError(p.place, "log.pairing.first_row", p.first_row,
-                                 f"1 … {len(lrows) - n_bursts + 1} (the log's filled rows that leave one for each of "
-                                 f"the {n_bursts} bursts)", "the log does not cover the recording from that row")
+                raise InputError(
+                    p.place,
+                    "log.pairing.first_row",
+                    p.first_row,
+                    f"1 … {len(lrows) - n_bursts + 1} (the log's filled rows that leave one for each of "
+                    f"the {n_bursts} bursts)",
+                    "the log does not cover the recording from that row",
+                )
             text = "first_row given in the mapping"
         idx = rows_for(chosen)
-        sentence = (f"pairing: burst i of {src.name} ({n_bursts} bursts, gaps over {gap:g} s) ↔ filled row "
-                    f"{chosen + 1}+i of {path.name} (first burst ↔ line {llines[chosen]}, last ↔ line "
-                    f"{llines[int(idx[-1])]}); {text}")
+        sentence = (
+            f"pairing: burst i of {src.name} ({n_bursts} bursts, gaps over {gap:g} s) ↔ filled row "
+            f"{chosen + 1}+i of {path.name} (first burst ↔ line {llines[chosen]}, last ↔ line "
+            f"{llines[int(idx[-1])]}); {text}"
+        )
     else:
-        tol = p.tolerance_s if p.tolerance_s is not None else 0.5 * float(np.median(np.diff(ltimes))) if len(ltimes) > 1 else 1.0
+        tol = (
+            p.tolerance_s
+            if p.tolerance_s is not None
+            else 0.5 * float(np.median(np.diff(ltimes)))
+            if len(ltimes) > 1
+            else 1.0
+        )
         rel = t - t[0]
 
         def rows_for_offset(offset: float) -> np.ndarray | None:
             target = rel + offset + ltimes[0]
-            k = np.clip(np.searchsorted(ltimes, target), 1, len(ltimes) - 1) if len(ltimes) > 1 else np.zeros(len(t), int)
+            k = (
+                np.clip(np.searchsorted(ltimes, target), 1, len(ltimes) - 1)
+                if len(ltimes) > 1
+                else np.zeros(len(t), int)
+            )
             if len(ltimes) > 1:
                 k = np.where(np.abs(ltimes[k - 1] - target) <= np.abs(ltimes[k] - target), k - 1, k)
             return k if np.all(np.abs(ltimes[k] - target) <= tol) else None
 
         if p.offset_s == "auto":
             offsets = list(ltimes - ltimes[0])
-            j, text = _best(range(len(offsets)), lambda j: rows_for_offset(offsets[j]), evidence,
-                            lcols[p.evidence[1]], None, p)
+            j, text = _best(
+                range(len(offsets)), lambda j: rows_for_offset(offsets[j]), evidence, lcols[p.evidence[1]], None, p
+            )
             offset = offsets[j]
         else:
             offset, text = float(p.offset_s), "offset_s given in the mapping"
         idx = rows_for_offset(offset)
         if idx is None:
-            raise InputError(p.place, "log.pairing.offset_s", offset, f"an offset at which every row of {src.name} has a "
-                             f"log row within {tol:g} s (tolerance_s)", "the log does not cover the recording")
-        sentence = (f"pairing: each row of {src.name} ↔ the row of {path.name} nearest in time, the recording's first "
-                    f"row at {offset:g} s after the log's first filled row (line {llines[0]}), within {tol:g} s; {text}")
+            raise InputError(
+                p.place,
+                "log.pairing.offset_s",
+                offset,
+                f"an offset at which every row of {src.name} has a log row within {tol:g} s (tolerance_s)",
+                "the log does not cover the recording",
+            )
+        sentence = (
+            f"pairing: each row of {src.name} ↔ the row of {path.name} nearest in time, the recording's first "
+            f"row at {offset:g} s after the log's first filled row (line {llines[0]}), within {tol:g} s; {text}"
+        )
     if skipped:
         sentence += f"; {skipped} log row(s) with a blank needed cell left out"
     return {k: v[idx] for k, v in lcols.items()}, sentence
@@ -577,8 +795,13 @@ def _best(candidates, rows_for, evidence: np.ndarray, log_values: np.ndarray, bu
             continue
         scores.append((abs(float(np.corrcoef(x, y)[0, 1])), j))
     if not scores:
-        raise InputError(p.place, "log.pairing", "no pairing that covers the recording with varying evidence",
-                         "a log that covers the recording, and evidence columns that vary", "no pairing found")
+        raise InputError(
+            p.place,
+            "log.pairing",
+            "no pairing that covers the recording with varying evidence",
+            "a log that covers the recording, and evidence columns that vary",
+            "no pairing found",
+        )
     scores.sort(reverse=True)
     best_r, best = scores[0]
     text = f"chosen as the best linear fit of {p.evidence[0]} against {p.evidence[1]}: |r| = {best_r:.5f}"

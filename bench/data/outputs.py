@@ -107,25 +107,44 @@ def check_outputs(outputs: list[Output], inputs: list[str | Path], overwrite: bo
         for target in out.targets():
             r = _resolve(target)
             if r in claimed and claimed[r] != out.option:
-                raise InputError(Place(str(target)), out.option, f"{target}, also given to {claimed[r]}",
-                                 f"a different path for {claimed[r]} and {out.option}",
-                                 "two outputs on one path (the second would replace the first)")
+                raise InputError(
+                    Place(str(target)),
+                    out.option,
+                    f"{target}, also given to {claimed[r]}",
+                    f"a different path for {claimed[r]} and {out.option}",
+                    "two outputs on one path (the second would replace the first)",
+                )
             claimed.setdefault(r, out.option)
     for out in outputs:
         if str(out.path) == "-":
-            raise InputError(Place("-"), out.option, "'-' (standard output is not supported)", "a file path",
-                             "would write a file literally named '-'")
+            raise InputError(
+                Place("-"),
+                out.option,
+                "'-' (standard output is not supported)",
+                "a file path",
+                "would write a file literally named '-'",
+            )
         if out.files is not None:
             base = _resolve(out.path)
             stores = sorted(d.name for d in base.iterdir() if (d / STORE_FILE).is_file()) if base.is_dir() else []
             if stores:
-                raise InputError(Place(str(out.path)), out.option, f"a runs directory holding run stores ({', '.join(stores[:3])}"
-                                 + (", …" if len(stores) > 3 else "") + ")",
-                                 "a directory of its own (e.g. reports/NAME), not the runs directory",
-                                 "output among the run stores")
+                raise InputError(
+                    Place(str(out.path)),
+                    out.option,
+                    f"a runs directory holding run stores ({', '.join(stores[:3])}"
+                    + (", …" if len(stores) > 3 else "")
+                    + ")",
+                    "a directory of its own (e.g. reports/NAME), not the runs directory",
+                    "output among the run stores",
+                )
             if base.exists() and not base.is_dir():
-                raise InputError(Place(str(out.path)), out.option, "an existing file", "a directory (new or existing)",
-                                 "not a directory")
+                raise InputError(
+                    Place(str(out.path)),
+                    out.option,
+                    "an existing file",
+                    "a directory (new or existing)",
+                    "not a directory",
+                )
         for target in out.targets():
             _check_one(out.option, target, ins, overwrite, need_parent=out.files is None)
     return OutputPlan(list(outputs))
@@ -136,24 +155,41 @@ def _check_one(option: str, target: Path, inputs: list[Path], overwrite: bool, n
     for i in inputs:
         if r == i or (i.is_dir() and _inside(r, i)):
             what = "the input" if r == i else f"inside the input run store {i}"
-            raise InputError(Place(str(target)), option, f"{target} ({what})",
-                             "a path that is not an input and not inside a run store", "would overwrite its input")
+            raise InputError(
+                Place(str(target)),
+                option,
+                f"{target} ({what})",
+                "a path that is not an input and not inside a run store",
+                "would overwrite its input",
+            )
     store = _enclosing_store(r.parent)
     if store is not None or r.name.startswith(STORE_FILE):
-        raise InputError(Place(str(target)), option, f"a path inside the run store {store or r.parent}",
-                         "a path outside every run store (run stores hold only what the controller writes)",
-                         "output inside a run store")
+        raise InputError(
+            Place(str(target)),
+            option,
+            f"a path inside the run store {store or r.parent}",
+            "a path outside every run store (run stores hold only what the controller writes)",
+            "output inside a run store",
+        )
     if r.is_dir():
         raise InputError(Place(str(target)), option, "an existing directory", "a file path", "not a file")
     if r.exists() and not r.is_file():  # a device, FIFO or socket is never replaced by a renamed file
-        raise InputError(Place(str(target)), option, "a device, FIFO or socket", "a regular file path", "not a regular file")
+        raise InputError(
+            Place(str(target)), option, "a device, FIFO or socket", "a regular file path", "not a regular file"
+        )
     if r.exists() and not overwrite and not written_by_us(r):
-        raise InputError(Place(str(target)), option, "an existing file this tool did not write (or that changed since)",
-                         f"a new path, or {option} with --overwrite to replace it", "refusing to overwrite")
+        raise InputError(
+            Place(str(target)),
+            option,
+            "an existing file this tool did not write (or that changed since)",
+            f"a new path, or {option} with --overwrite to replace it",
+            "refusing to overwrite",
+        )
     parent = r.parent
     if need_parent and not parent.is_dir():
-        raise InputError(Place(str(target)), option, f"no directory {parent}", "a path in an existing directory",
-                         "no such directory")
+        raise InputError(
+            Place(str(target)), option, f"no directory {parent}", "a path in an existing directory", "no such directory"
+        )
 
 
 def _umask() -> int:
@@ -179,8 +215,13 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         os.replace(tmp, path)
     except OSError as exc:
         _unlink(tmp)
-        raise InputError(Place(str(path)), None, exc.strerror or str(exc),
-                         "a writable directory on a disk with free space", "cannot write the output") from None
+        raise InputError(
+            Place(str(path)),
+            None,
+            exc.strerror or str(exc),
+            "a writable directory on a disk with free space",
+            "cannot write the output",
+        ) from None
     except BaseException:
         _unlink(tmp)
         raise
@@ -198,8 +239,10 @@ def _undecodable_as_escapes(exc: UnicodeError) -> tuple[str, int]:
     Python as a lone surrogate, U+DC80…U+DCFF) is written as ``\\xNN``, any other lone surrogate as ``\\uNNNN``."""
     if not isinstance(exc, UnicodeEncodeError):
         raise exc
-    bad = exc.object[exc.start:exc.end]
-    return "".join(f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF else f"\\u{ord(c):04x}" for c in bad), exc.end
+    bad = exc.object[exc.start : exc.end]
+    return "".join(
+        f"\\x{ord(c) - 0xDC00:02x}" if 0xDC80 <= ord(c) <= 0xDCFF else f"\\u{ord(c):04x}" for c in bad
+    ), exc.end
 
 
 codecs.register_error("gyrobench-escape", _undecodable_as_escapes)
@@ -228,13 +271,22 @@ def check_run_dir(run_dir: Path) -> None:
     SQLite cannot open its store (checked before the directory is made: a refused run leaves nothing)."""
     store = _enclosing_store(_resolve(Path(run_dir)).parent)
     if store is not None:
-        raise InputError(Place(str(run_dir)), "--runs", f"a directory inside the run store {store}",
-                         "a directory of run stores outside every run store (e.g. runs/)", "run inside a run store")
+        raise InputError(
+            Place(str(run_dir)),
+            "--runs",
+            f"a directory inside the run store {store}",
+            "a directory of run stores outside every run store (e.g. runs/)",
+            "run inside a run store",
+        )
     absolute = os.fsencode(os.path.abspath(run_dir))
     longest = len(absolute) + NAME_SUFFIX_RESERVE + len(os.sep + LONGEST_STORE_FILE)
     if longest > SQLITE_MAX_PATH:
         room = SQLITE_MAX_PATH - NAME_SUFFIX_RESERVE - len(os.sep + LONGEST_STORE_FILE)
-        raise InputError(Place(os.fsdecode(absolute[:60]) + "…"), "--runs",
-                         f"a run directory path of {len(absolute)} bytes (absolute, with the run name)",
-                         f"--runs and --name with an absolute path of at most {room} bytes together "
-                         "(SQLite opens no longer store path)", "run directory path too long")
+        raise InputError(
+            Place(os.fsdecode(absolute[:60]) + "…"),
+            "--runs",
+            f"a run directory path of {len(absolute)} bytes (absolute, with the run name)",
+            f"--runs and --name with an absolute path of at most {room} bytes together "
+            "(SQLite opens no longer store path)",
+            "run directory path too long",
+        )

@@ -32,12 +32,20 @@ OPTIONAL = ["dut", "in_dwell", "raw_rate", "raw_temp", "step", "soak"]
 # what a value of each column may be; outside it a recording is refused, since no fit of it can be trusted
 RANGES = {
     "time_s": (0.0, 1e8, "s (about 3 years of bench time)"),
-    "chamber_setpoint_c": (-100.0, 300.0, "°C"), "chamber_temp_c": (-100.0, 300.0, "°C"),
-    "rate_cmd_dps": (-10000.0, 10000.0, "°/s"), "gyro_mv": (-100000.0, 100000.0, "mV"),
-    "gyro_temp_c": (-100.0, 300.0, "°C"), "raw_rate": (0.0, 65535.0, "ADC counts"),
-    "raw_temp": (0.0, 65535.0, "ADC counts"), "step": (0.0, 10_000_000.0, "plan step"),
+    "chamber_setpoint_c": (-100.0, 300.0, "°C"),
+    "chamber_temp_c": (-100.0, 300.0, "°C"),
+    "rate_cmd_dps": (-10000.0, 10000.0, "°/s"),
+    "gyro_mv": (-100000.0, 100000.0, "mV"),
+    "gyro_temp_c": (-100.0, 300.0, "°C"),
+    "raw_rate": (0.0, 65535.0, "ADC counts"),
+    "raw_temp": (0.0, 65535.0, "ADC counts"),
+    "step": (0.0, 10_000_000.0, "plan step"),
 }
-CHOICES = {"dut": tuple(float(c) for c in range(1, 17)), "in_dwell": (0.0, 1.0), "soak": (0.0, 1.0)}  # DUT channels 1…16
+CHOICES = {
+    "dut": tuple(float(c) for c in range(1, 17)),
+    "in_dwell": (0.0, 1.0),
+    "soak": (0.0, 1.0),
+}  # DUT channels 1…16
 MAX_ROWS = 20_000_000
 MAX_BYTES = 2_000_000_000  # text, after decompression: ~10 full paper campaigns
 
@@ -77,6 +85,7 @@ class Recording:
 # ---------------------------------------------------------------------------------------------
 # export from a run store
 # ---------------------------------------------------------------------------------------------
+
 
 def recording_from_store(store: RunStore, channels=None) -> Recording:
     """Every recorded sample of a run store as a Recording (rows in time order, per DUT); ``channels``:
@@ -133,9 +142,20 @@ def write_csv(rec: Recording, path: str | Path) -> int:
     """Write a recording CSV (gzip if the name ends in .gz); return the number of rows."""
     path = Path(path)
     names = REQUIRED + [c for c in OPTIONAL if c in rec.columns]
-    fmt = {"time_s": "%.3f", "chamber_setpoint_c": "%.2f", "chamber_temp_c": "%.3f", "rate_cmd_dps": "%.4f",
-           "gyro_mv": "%.4f", "gyro_temp_c": "%.4f", "dut": "%d", "in_dwell": "%d", "raw_rate": "%d",
-           "raw_temp": "%d", "step": "%d", "soak": "%d"}
+    fmt = {
+        "time_s": "%.3f",
+        "chamber_setpoint_c": "%.2f",
+        "chamber_temp_c": "%.3f",
+        "rate_cmd_dps": "%.4f",
+        "gyro_mv": "%.4f",
+        "gyro_temp_c": "%.4f",
+        "dut": "%d",
+        "in_dwell": "%d",
+        "raw_rate": "%d",
+        "raw_temp": "%d",
+        "step": "%d",
+        "soak": "%d",
+    }
     data = np.column_stack([rec.columns[c] for c in names]) if len(rec) else np.zeros((0, len(names)))
     buf = io.StringIO()
     np.savetxt(buf, data, delimiter=",", fmt=[fmt[c] for c in names], header=",".join(names), comments="")
@@ -147,6 +167,7 @@ def write_csv(rec: Recording, path: str | Path) -> int:
 # ---------------------------------------------------------------------------------------------
 # reading, with errors that name the line and column
 # ---------------------------------------------------------------------------------------------
+
 
 def open_text(path: Path, limit: int | None = None, what: str = "recording CSV (.csv or .csv.gz)") -> str:
     """A CSV or .csv.gz as text (bench.core.inputs: a regular file, size-bounded, UTF-8 with an optional
@@ -160,10 +181,16 @@ def open_text(path: Path, limit: int | None = None, what: str = "recording CSV (
             with gzip.GzipFile(fileobj=io.BytesIO(raw)) as gz:
                 raw = gz.read(limit + 1)  # bounded: a small gzip can expand without limit
         except (EOFError, OSError, zlib.error) as exc:
-            raise InputError(Place(str(path)), None, f"corrupt or truncated gzip ({exc})", "a complete gzip file") from None
+            raise InputError(
+                Place(str(path)), None, f"corrupt or truncated gzip ({exc})", "a complete gzip file"
+            ) from None
         if len(raw) > limit:
-            raise InputError(Place(str(path)), None, f"more than {limit:,} bytes once decompressed",
-                             f"a {what} of at most {limit:,} bytes")
+            raise InputError(
+                Place(str(path)),
+                None,
+                f"more than {limit:,} bytes once decompressed",
+                f"a {what} of at most {limit:,} bytes",
+            )
     return decode_utf8(raw, str(path))
 
 
@@ -182,15 +209,24 @@ def read_csv(path: str | Path) -> Recording:
     for i, name in enumerate(REQUIRED):
         if i >= len(header) or header[i] != name:
             found = header[i] if i < len(header) else "nothing"
-            raise InputError(Place(str(path), 1, i + 1), name, found,
-                             "the columns " + ", ".join(REQUIRED) + " in that order, then optional " + ", ".join(OPTIONAL),
-                             f"column {i + 1} must be {name}")
-    for j, name in enumerate(header[len(REQUIRED):], start=len(REQUIRED)):
+            raise InputError(
+                Place(str(path), 1, i + 1),
+                name,
+                found,
+                "the columns " + ", ".join(REQUIRED) + " in that order, then optional " + ", ".join(OPTIONAL),
+                f"column {i + 1} must be {name}",
+            )
+    for j, name in enumerate(header[len(REQUIRED) :], start=len(REQUIRED)):
         if name in header[:j]:
             raise InputError(Place(str(path), 1, j + 1), name, "a duplicate column", "each column once")
         if name not in OPTIONAL:  # docs/recording-csv.md lists the optional columns: another is a mistake, not data
-            raise InputError(Place(str(path), 1, j + 1), name, f"an unknown column '{name}'",
-                             "after the required columns only " + ", ".join(OPTIONAL), "unknown column")
+            raise InputError(
+                Place(str(path), 1, j + 1),
+                name,
+                f"an unknown column '{name}'",
+                "after the required columns only " + ", ".join(OPTIONAL),
+                "unknown column",
+            )
     width = len(header)
     body = text.split("\n", 1)[1] if "\n" in text else ""
     data = None
@@ -211,14 +247,21 @@ def read_csv(path: str | Path) -> Recording:
             if not row:
                 continue
             if len(row) != width:
-                raise InputError(Place(str(path), lineno), None, f"{len(row)} fields", f"{width} fields as in the header")
+                raise InputError(
+                    Place(str(path), lineno), None, f"{len(row)} fields", f"{width} fields as in the header"
+                )
             vals = []
             for j, cell in enumerate(row):
                 try:
                     v = plain_float(cell)
                 except ValueError:
-                    raise InputError(Place(str(path), lineno, j + 1), header[j], repr(cell), PLAIN_DECIMAL_ALLOWED,
-                                     "not a plain decimal number") from None
+                    raise InputError(
+                        Place(str(path), lineno, j + 1),
+                        header[j],
+                        repr(cell),
+                        PLAIN_DECIMAL_ALLOWED,
+                        "not a plain decimal number",
+                    ) from None
                 if not math.isfinite(v):
                     raise InputError(Place(str(path), lineno, j + 1), header[j], cell, "a finite number (no NaN/inf)")
                 vals.append(v)
@@ -245,8 +288,13 @@ def read_csv(path: str | Path) -> Recording:
         back = np.flatnonzero(np.diff(t) <= 0)
         if len(back):
             line = line_of(int(sel[back[0] + 1]))
-            raise InputError(Place(str(path), line, 1), "time_s", f"{t[back[0] + 1]} after {t[back[0]]}",
-                             "strictly increasing time within each DUT", "time going backwards")
+            raise InputError(
+                Place(str(path), line, 1),
+                "time_s",
+                f"{t[back[0] + 1]} after {t[back[0]]}",
+                "strictly increasing time within each DUT",
+                "time going backwards",
+            )
     dt = np.diff(cols["time_s"][: min(len(data), 1000)])
     dt = dt[dt > 0]
     rec.sample_rate_hz = float(1.0 / np.median(dt)) if len(dt) else 0.0
@@ -280,4 +328,6 @@ def _check_ranges(path: Path, header: list[str], cols: dict[str, np.ndarray], li
         if len(bad):
             i = int(bad[0])
             line = line_of(i)
-            raise InputError(Place(str(path), line, j + 1), name, f"{float(v[i])!r}", allowed, "value outside the allowed range")
+            raise InputError(
+                Place(str(path), line, j + 1), name, f"{float(v[i])!r}", allowed, "value outside the allowed range"
+            )

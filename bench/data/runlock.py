@@ -91,8 +91,9 @@ class LockRecord:
         return f"PID {self.pid} now belongs to another process"
 
 
-def flock_unless_held(fd: int, holder: Callable[[], LockRecord | None],
-                      deadline: float) -> tuple[LockRecord | None, bool] | None:
+def flock_unless_held(
+    fd: int, holder: Callable[[], LockRecord | None], deadline: float
+) -> tuple[LockRecord | None, bool] | None:
     """Take an exclusive ``flock`` on ``fd``: None when taken, else (holder, guardian_busy).
 
     Only a guardian whose controller has ended is waited for, until ``deadline`` (monotonic): it
@@ -117,8 +118,10 @@ class RunLocked(BenchError):
     def __init__(self, run_dir: Path, holder: LockRecord | None, detail: str = ""):
         self.holder = holder
         who = holder.describe() if holder else "a process that left no record yet"
-        super().__init__(f"{run_dir}: run is locked by {who}{detail}; only one controller may drive a run "
-                         "(wait for it to end, or stop it with Ctrl-C / SIGTERM)")
+        super().__init__(
+            f"{run_dir}: run is locked by {who}{detail}; only one controller may drive a run "
+            "(wait for it to end, or stop it with Ctrl-C / SIGTERM)"
+        )
 
 
 def read_record(run_dir: Path) -> LockRecord | None:
@@ -175,10 +178,15 @@ class RunLock:
             held = flock_unless_held(fd, lambda: read_record(run_dir), deadline)
             if held is not None:
                 rec, guardian_busy = held
-                raise RunLocked(run_dir, rec, ": its guardian is still making the bench safe after the controller "
-                                              "ended" if guardian_busy else "")
+                raise RunLocked(
+                    run_dir,
+                    rec,
+                    ": its guardian is still making the bench safe after the controller ended" if guardian_busy else "",
+                )
             stale = read_record(run_dir)
-            record = LockRecord(os.getpid(), socket.gethostname(), time.time(), command, process_start_ticks(os.getpid()))
+            record = LockRecord(
+                os.getpid(), socket.gethostname(), time.time(), command, process_start_ticks(os.getpid())
+            )
             lock = cls(run_dir, fd, record, stale)
             lock._write()
             return lock

@@ -13,9 +13,10 @@ import math
 import os
 import sqlite3
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -150,12 +151,19 @@ class RunStore:
         self._last_checkpoint = -math.inf  # the first dwell is checkpointed at once
         if create:
             if self.file.exists():
-                raise InputError(str(self.file), None, "an existing run store", "a new run directory", "run store exists")
+                raise InputError(
+                    str(self.file), None, "an existing run store", "a new run directory", "run store exists"
+                )
             try:
                 path.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise InputError(str(path), None, exc.strerror or str(exc), "a writable directory for the run store",
-                                 "cannot create the run directory") from None
+                raise InputError(
+                    str(path),
+                    None,
+                    exc.strerror or str(exc),
+                    "a writable directory for the run store",
+                    "cannot create the run directory",
+                ) from None
         else:
             _check_store_file(self.file, path)
         try:
@@ -176,7 +184,9 @@ class RunStore:
                 self.db.execute("PRAGMA synchronous=FULL")
                 self.db.executescript(DDL)
                 if not create and self.meta("schema_version") != SCHEMA_VERSION:
-                    self.set_meta("schema_version", SCHEMA_VERSION)  # a v1 store resumed: DDL just added the soak tables
+                    self.set_meta(
+                        "schema_version", SCHEMA_VERSION
+                    )  # a v1 store resumed: DDL just added the soak tables
             if create:
                 self.set_meta("schema_version", SCHEMA_VERSION)
                 self.set_meta("software_version", __version__)
@@ -207,22 +217,34 @@ class RunStore:
         except FileNotFoundError:
             return 0
         except (OSError, UnicodeDecodeError) as exc:
-            raise InputError(str(marker), None, f"an unreadable file ({exc})", INTACT + f" (its {COMMITTED_FILE} is "
-                             'the JSON {"dwells": N} this tool writes)', "damaged run store") from None
+            raise InputError(
+                str(marker),
+                None,
+                f"an unreadable file ({exc})",
+                INTACT + f' (its {COMMITTED_FILE} is the JSON {{"dwells": N}} this tool writes)',
+                "damaged run store",
+            ) from None
         try:
             expected = json.loads(text)["dwells"]
             if isinstance(expected, bool) or not isinstance(expected, int) or expected < 0:
                 raise TypeError
         except (ValueError, KeyError, TypeError):
-            raise InputError(str(marker), None, f"not the committed-dwell count ({text[:40]!r})",
-                             INTACT + f' (its {COMMITTED_FILE} is the JSON {{"dwells": N}} this tool writes)',
-                             "damaged run store: a lost -wal file could not be detected") from None
+            raise InputError(
+                str(marker),
+                None,
+                f"not the committed-dwell count ({text[:40]!r})",
+                INTACT + f' (its {COMMITTED_FILE} is the JSON {{"dwells": N}} this tool writes)',
+                "damaged run store: a lost -wal file could not be detected",
+            ) from None
         lost = max(expected - self._dwell_count(), 0)
         if lost and not self.readonly:
             self.set_meta("dwells_lost_with_wal", int(self.meta("dwells_lost_with_wal", 0) or 0) + lost)
 
-            self.event(max([e["t_bench"] for e in self.events()] + [0.0]), EventKind.STORE_DAMAGE,
-                       f"{lost} committed dwell(s) were lost with the store's -wal file; they are measured again")
+            self.event(
+                max([e["t_bench"] for e in self.events()] + [0.0]),
+                EventKind.STORE_DAMAGE,
+                f"{lost} committed dwell(s) were lost with the store's -wal file; they are measured again",
+            )
             self._write_committed()
         return lost
 
@@ -239,26 +261,36 @@ class RunStore:
         whose creation stopped before the run started (no status: ``not_started``, nothing measured)."""
         lost = self.lost_dwells
         if lost:
-            raise InputError(str(self.file) + "-wal", None, f"{lost} committed dwell(s) missing: the -wal file that held "
-                             "them is gone", "the store with its -wal file (restore it), or `bench resume RUN` to "
-                             "measure them again", "incomplete run store")
+            raise InputError(
+                str(self.file) + "-wal",
+                None,
+                f"{lost} committed dwell(s) missing: the -wal file that held them is gone",
+                "the store with its -wal file (restore it), or `bench resume RUN` to measure them again",
+                "incomplete run store",
+            )
         if self.meta("status") is None:
             status, note = observed_status(self.dir, None)
-            raise InputError(str(self.file), None, f"status {status}: {note}",
-                             "a run store that `bench run` created completely", "incomplete run store")
+            raise InputError(
+                str(self.file),
+                None,
+                f"status {status}: {note}",
+                "a run store that `bench run` created completely",
+                "incomplete run store",
+            )
 
     def _connect(self, readonly: bool) -> sqlite3.Connection:
         if not readonly:
             return sqlite3.connect(self.file, timeout=30, isolation_level=None, check_same_thread=False)
-        return sqlite3.connect(readonly_uri(self.file), uri=True, timeout=30, isolation_level=None,
-                               check_same_thread=False)
+        return sqlite3.connect(
+            readonly_uri(self.file), uri=True, timeout=30, isolation_level=None, check_same_thread=False
+        )
 
     @classmethod
-    def create(cls, path: str | Path) -> "RunStore":
+    def create(cls, path: str | Path) -> RunStore:
         return cls(Path(path), create=True)
 
     @classmethod
-    def open(cls, path: str | Path, readonly: bool = False, complete: bool = False) -> "RunStore":
+    def open(cls, path: str | Path, readonly: bool = False, complete: bool = False) -> RunStore:
         """Open an existing store; with ``complete`` (what every command asks) it must hold its
         procedure: a store whose ``bench run`` was stopped while creating it holds only its version
         stamps, and is refused as incomplete rather than read as an empty run."""
@@ -274,9 +306,14 @@ class RunStore:
                 raise store_error(store.file, exc) from None
             if not procedure:
                 store.close()
-                raise InputError(str(store.file), None, "no procedure in the store (its `bench run` stopped while "
-                                 "creating it, before the run started: status not_started, nothing to read)", INTACT,
-                                 "not a complete run store")
+                raise InputError(
+                    str(store.file),
+                    None,
+                    "no procedure in the store (its `bench run` stopped while "
+                    "creating it, before the run started: status not_started, nothing to read)",
+                    INTACT,
+                    "not a complete run store",
+                )
             try:
                 store.check_contents()
             except BaseException:
@@ -295,18 +332,24 @@ class RunStore:
         self.sample_layout
         self._check_procedure()
         recs = {rec.step: rec for rec in self.dwells()}
-        rows = self.db.execute("SELECT d.step, s.chunk, s.n, length(s.seq), length(s.raw), length(s.status) "
-                               "FROM samples s JOIN dwells d ON d.id = s.dwell_id").fetchall()
+        rows = self.db.execute(
+            "SELECT d.step, s.chunk, s.n, length(s.seq), length(s.raw), length(s.status) "
+            "FROM samples s JOIN dwells d ON d.id = s.dwell_id"
+        ).fetchall()
         for step, chunk, n, *lengths in rows:
             self._check_chunk(recs[step], chunk, n, *lengths)
         pieces = {rid: rec for rid, rec in self.soak_pieces()}
         if pieces:
-            rows = self.db.execute("SELECT soak_id, chunk, n, length(seq), length(raw), length(status) "
-                                   "FROM soak_samples").fetchall()
+            rows = self.db.execute(
+                "SELECT soak_id, chunk, n, length(seq), length(raw), length(status) FROM soak_samples"
+            ).fetchall()
             for rid, chunk, n, *lengths in rows:
                 if rid not in pieces:
-                    raise self._damage(f"soak_samples (soak piece {rid})", "samples of no soak piece",
-                                       "samples of a row of the soaks table")
+                    raise self._damage(
+                        f"soak_samples (soak piece {rid})",
+                        "samples of no soak piece",
+                        "samples of a row of the soaks table",
+                    )
                 self._check_chunk(pieces[rid], chunk, n, *lengths)
 
     def _damage(self, where: str, found: object, allowed: str) -> InputError:
@@ -319,18 +362,30 @@ class RunStore:
                 raise TypeError(f"a {type(text).__name__}")
             compile_procedure(load_yaml(text, f"{self.file} meta.procedure_text"))
         except (InputError, TypeError) as exc:
-            raise self._damage("meta.procedure_text", f"a procedure that does not compile ({exc})",
-                               "the procedure text `bench run` stored") from None
+            raise self._damage(
+                "meta.procedure_text",
+                f"a procedure that does not compile ({exc})",
+                "the procedure text `bench run` stored",
+            ) from None
 
     def _check_dwell(self, rec: DwellRecord) -> DwellRecord:
         """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and dwell."""
         at = f"dwells.%s (dwell step {rec.step})"
         limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
-        if isinstance(rec.channel_mask, bool) or not isinstance(rec.channel_mask, int) or not 0 < rec.channel_mask <= limit:
+        if (
+            isinstance(rec.channel_mask, bool)
+            or not isinstance(rec.channel_mask, int)
+            or not 0 < rec.channel_mask <= limit
+        ):
             raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
-        ranges = {"sample_rate_hz": SAMPLE_RATE_HZ, "rate_cmd_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
-                  "temperature_sp_c": TEMPERATURE_C, "table_rate_meas_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
-                  "chamber_pv_start_c": TEMPERATURE_C, "chamber_pv_end_c": TEMPERATURE_C}
+        ranges = {
+            "sample_rate_hz": SAMPLE_RATE_HZ,
+            "rate_cmd_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
+            "temperature_sp_c": TEMPERATURE_C,
+            "table_rate_meas_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
+            "chamber_pv_start_c": TEMPERATURE_C,
+            "chamber_pv_end_c": TEMPERATURE_C,
+        }
         for col, (lo, hi) in ranges.items():
             v = getattr(rec, col)
             if v is None and col in ("table_rate_meas_dps", "chamber_pv_start_c", "chamber_pv_end_c"):
@@ -347,7 +402,11 @@ class RunStore:
         """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and piece."""
         at = f"soaks.%s (soak step {rec.step}, piece {rid})"
         limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
-        if isinstance(rec.channel_mask, bool) or not isinstance(rec.channel_mask, int) or not 0 < rec.channel_mask <= limit:
+        if (
+            isinstance(rec.channel_mask, bool)
+            or not isinstance(rec.channel_mask, int)
+            or not 0 < rec.channel_mask <= limit
+        ):
             raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
         for col, (lo, hi) in {"sample_rate_hz": SAMPLE_RATE_HZ, "temperature_sp_c": TEMPERATURE_C}.items():
             v = getattr(rec, col)
@@ -363,18 +422,29 @@ class RunStore:
         """u16 columns of a stored sample frame of dwell ``rec``."""
         return 4 if self.sample_layout == 1 else 2 * len(mask_channels(rec.channel_mask))
 
-    def _check_chunk(self, rec: DwellRecord | SoakRecord, chunk: int, n: Any, seq_len: Any, raw_len: Any,
-                     st_len: Any) -> None:
+    def _check_chunk(
+        self, rec: DwellRecord | SoakRecord, chunk: int, n: Any, seq_len: Any, raw_len: Any, st_len: Any
+    ) -> None:
         """A sample chunk's blobs hold ``n`` frames each: seq u32, raw ``_width`` u16, status u8/u32 (by layout)."""
         st_size = 1 if self.sample_layout == 1 else 4
         want = (4, 2 * self._width(rec), st_size)
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0 or [seq_len, raw_len, st_len] != [n * w for w in want]:
-            where = (f"samples (dwell step {rec.step}, chunk {chunk})" if isinstance(rec, DwellRecord)
-                     else f"soak_samples (soak step {rec.step}, chunk {chunk})")
-            raise self._damage(where,
-                               f"n={n!r} with blobs seq/raw/status of {seq_len}/{raw_len}/{st_len} bytes",
-                               f"n frames of {want[0]}/{want[1]}/{want[2]} bytes each (channel_mask {rec.channel_mask}, "
-                               f"sample_layout {self.sample_layout})")
+        if (
+            isinstance(n, bool)
+            or not isinstance(n, int)
+            or n < 0
+            or [seq_len, raw_len, st_len] != [n * w for w in want]
+        ):
+            where = (
+                f"samples (dwell step {rec.step}, chunk {chunk})"
+                if isinstance(rec, DwellRecord)
+                else f"soak_samples (soak step {rec.step}, chunk {chunk})"
+            )
+            raise self._damage(
+                where,
+                f"n={n!r} with blobs seq/raw/status of {seq_len}/{raw_len}/{st_len} bytes",
+                f"n frames of {want[0]}/{want[1]}/{want[2]} bytes each (channel_mask {rec.channel_mask}, "
+                f"sample_layout {self.sample_layout})",
+            )
 
     def close(self) -> None:
         try:
@@ -429,14 +499,25 @@ class RunStore:
     # -- events and progress --------------------------------------------------------------------
     def event(self, t_bench: float, kind: str, message: str, step: int | None = None, **context: Any) -> None:
         self.flush_monitor()
-        self.db.execute("INSERT INTO events(t_bench, t_wall, kind, step, message, context) VALUES (?,?,?,?,?,?)",
-                        (t_bench, time.time(), kind, step, message, json.dumps(context, default=str) if context else None))
+        self.db.execute(
+            "INSERT INTO events(t_bench, t_wall, kind, step, message, context) VALUES (?,?,?,?,?,?)",
+            (t_bench, time.time(), kind, step, message, json.dumps(context, default=str) if context else None),
+        )
 
     def events(self, kind: str | None = None) -> list[dict]:
         q = "SELECT t_bench, t_wall, kind, step, message, context FROM events"
         rows = self.db.execute(q + (" WHERE kind = ?" if kind else "") + " ORDER BY id", (kind,) if kind else ())
-        return [{"t_bench": r[0], "t_wall": r[1], "kind": r[2], "step": r[3], "message": r[4],
-                 "context": self._json(r[5]) if r[5] else {}} for r in rows]
+        return [
+            {
+                "t_bench": r[0],
+                "t_wall": r[1],
+                "kind": r[2],
+                "step": r[3],
+                "message": r[4],
+                "context": self._json(r[5]) if r[5] else {},
+            }
+            for r in rows
+        ]
 
     def mark_step_done(self, step: int, kind: str, t_end: float) -> None:
         self.db.execute("INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (step, kind, t_end))
@@ -467,7 +548,9 @@ class RunStore:
     def monitor_rows(self, with_chamber_reading: bool = False) -> np.ndarray:
         """(t, setpoint, chamber pv, table rate, DUT temp) rows; optionally only those where the chamber answered."""
         self.flush_monitor()
-        rows = self.db.execute("SELECT t, chamber_sp_c, chamber_pv_c, table_rate_dps, dut_temp_c FROM monitor ORDER BY t").fetchall()
+        rows = self.db.execute(
+            "SELECT t, chamber_sp_c, chamber_pv_c, table_rate_dps, dut_temp_c FROM monitor ORDER BY t"
+        ).fetchall()
         out = np.array(rows, dtype=float).reshape(-1, 5)
         return out[np.isfinite(out[:, 2])] if with_chamber_reading else out
 
@@ -478,23 +561,32 @@ class RunStore:
         if not hasattr(self, "_layout"):
             layout = self.meta("sample_layout", 1)
             if layout not in SAMPLE_LAYOUTS or isinstance(layout, bool):
-                raise InputError(str(self.file), "meta.sample_layout", layout, f"one of {', '.join(map(str, SAMPLE_LAYOUTS))} "
-                                 "(the layouts this version reads; a newer one needs a newer gyrobench)",
-                                 "unknown run store sample layout")
+                raise InputError(
+                    str(self.file),
+                    "meta.sample_layout",
+                    layout,
+                    f"one of {', '.join(map(str, SAMPLE_LAYOUTS))} "
+                    "(the layouts this version reads; a newer one needs a newer gyrobench)",
+                    "unknown run store sample layout",
+                )
             self._layout = int(layout)
         return self._layout
 
-    def _stored_columns(self, rec: DwellRecord | SoakRecord, raw: np.ndarray, status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _stored_columns(
+        self, rec: DwellRecord | SoakRecord, raw: np.ndarray, status: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The box's samples (raw: channel c at columns 2(c-1), 2(c-1)+1; status: power | clip << 16) as this store keeps them."""
         status = np.asarray(status, dtype=np.uint32)
         if self.sample_layout == 1:
             out = np.zeros((len(raw), 4), dtype=np.uint16)
-            out[:, :min(4, raw.shape[1])] = raw[:, :4]
+            out[:, : min(4, raw.shape[1])] = raw[:, :4]
             return out, ((status & 0x3) | (((status >> 16) & 0x3) << 2)).astype(np.uint8)
         cols = [j for c in mask_channels(rec.channel_mask) for j in (2 * (c - 1), 2 * (c - 1) + 1)]
         return np.ascontiguousarray(raw[:, cols]), status
 
-    def channel_counts(self, rec: DwellRecord | SoakRecord, raw: np.ndarray, channel: int) -> tuple[np.ndarray, np.ndarray]:
+    def channel_counts(
+        self, rec: DwellRecord | SoakRecord, raw: np.ndarray, channel: int
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(rate counts, temperature counts) of ``channel`` in a dwell's stored ``raw``, whatever the layout."""
         if self.sample_layout == 1:
             j = 2 * (channel - 1)
@@ -516,13 +608,17 @@ class RunStore:
         self.flush_monitor()
         with self.db:
             self.db.execute("BEGIN")
-            self.db.execute(f"DELETE FROM samples WHERE dwell_id IN (SELECT id FROM dwells WHERE step = ?)", (rec.step,))
+            self.db.execute("DELETE FROM samples WHERE dwell_id IN (SELECT id FROM dwells WHERE step = ?)", (rec.step,))
             self.db.execute("DELETE FROM dwells WHERE step = ?", (rec.step,))
-            cur = self.db.execute(f"INSERT INTO dwells({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
-                                  [getattr(rec, c) for c in cols])
+            cur = self.db.execute(
+                f"INSERT INTO dwells({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                [getattr(rec, c) for c in cols],
+            )
             dwell_id = cur.lastrowid
             self._insert_chunks("samples", dwell_id, seq, raw, status)
-            self.db.execute("INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (rec.step, "dwell", rec.t_end))
+            self.db.execute(
+                "INSERT OR REPLACE INTO steps_done(step, kind, t_end) VALUES (?,?,?)", (rec.step, "dwell", rec.t_end)
+            )
         if _wall() - self._last_checkpoint >= CHECKPOINT_WALL_S:
             self.checkpoint()
         self._write_committed()
@@ -535,9 +631,17 @@ class RunStore:
         st8 = np.ascontiguousarray(status, dtype="u1" if self.sample_layout == 1 else "<u4")
         for chunk, start in enumerate(range(0, max(len(seq32), 1), CHUNK)):
             end = start + CHUNK
-            self.db.execute(f"INSERT INTO {table} VALUES (?,?,?,?,?,?)",
-                            (row_id, chunk, len(seq32[start:end]), seq32[start:end].tobytes(),
-                             raw16[start:end].tobytes(), st8[start:end].tobytes()))
+            self.db.execute(
+                f"INSERT INTO {table} VALUES (?,?,?,?,?,?)",
+                (
+                    row_id,
+                    chunk,
+                    len(seq32[start:end]),
+                    seq32[start:end].tobytes(),
+                    raw16[start:end].tobytes(),
+                    st8[start:end].tobytes(),
+                ),
+            )
 
     def _chunks(self, rec: DwellRecord | SoakRecord | None, rows: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(seq, raw, status) from chunk rows (seq, raw, status, chunk, n), each checked against ``rec``."""
@@ -569,8 +673,10 @@ class RunStore:
         self.flush_monitor()
         with self.db:
             self.db.execute("BEGIN")
-            cur = self.db.execute(f"INSERT INTO soaks({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
-                                  [getattr(rec, c) for c in cols])
+            cur = self.db.execute(
+                f"INSERT INTO soaks({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                [getattr(rec, c) for c in cols],
+            )
             piece_id = int(cur.lastrowid)
             self._insert_chunks("soak_samples", piece_id, seq, raw, status)
         if _wall() - self._last_checkpoint >= CHECKPOINT_WALL_S:
@@ -590,8 +696,9 @@ class RunStore:
         cols = list(SoakRecord.__dataclass_fields__)
         row = self.db.execute(f"SELECT {', '.join(cols)} FROM soaks WHERE id = ?", (piece_id,)).fetchone()
         rec = None if row is None else self._check_soak(piece_id, SoakRecord(*row))
-        rows = self.db.execute("SELECT seq, raw, status, chunk, n FROM soak_samples WHERE soak_id = ? ORDER BY chunk",
-                               (piece_id,)).fetchall()
+        rows = self.db.execute(
+            "SELECT seq, raw, status, chunk, n FROM soak_samples WHERE soak_id = ? ORDER BY chunk", (piece_id,)
+        ).fetchall()
         return self._chunks(rec, rows)
 
     def iter_soak_samples(self) -> Iterator[tuple[SoakRecord, np.ndarray, np.ndarray, np.ndarray]]:
@@ -614,7 +721,9 @@ class RunStore:
         rec = None if row is None else self._check_dwell(DwellRecord(*row))
         rows = self.db.execute(
             "SELECT s.seq, s.raw, s.status, s.chunk, s.n FROM samples s JOIN dwells d ON d.id = s.dwell_id "
-            "WHERE d.step = ? ORDER BY s.chunk", (dwell_step,)).fetchall()
+            "WHERE d.step = ? ORDER BY s.chunk",
+            (dwell_step,),
+        ).fetchall()
         return self._chunks(rec, rows)
 
     def iter_samples(self) -> Iterator[tuple[DwellRecord, np.ndarray, np.ndarray, np.ndarray]]:
@@ -657,7 +766,9 @@ def store_error(file: Path, exc: Exception) -> InputError:
     if "readonly" in text or "read-only" in text:
         return InputError(str(file), None, text, "a run store on a writable disk", "cannot write the run store")
     if "full" in text:
-        return InputError(str(file), None, text, "a disk with free space for the run store", "cannot write the run store")
+        return InputError(
+            str(file), None, text, "a disk with free space for the run store", "cannot write the run store"
+        )
     return InputError(str(file), None, f"a damaged database ({text})", INTACT, "not a usable run store")
 
 
@@ -670,7 +781,9 @@ def _check_store_file(file: Path, directory: Path) -> None:
         with open(file, "rb") as fh:
             head = fh.read(len(SQLITE_MAGIC))
     except OSError as exc:
-        raise InputError(str(file), None, exc.strerror or str(exc), "a readable run store", "cannot read the run store") from None
+        raise InputError(
+            str(file), None, exc.strerror or str(exc), "a readable run store", "cannot read the run store"
+        ) from None
     if len(head) == 0:
         raise InputError(str(file), None, "an empty file (0 bytes)", INTACT, "not a usable run store")
     if head != SQLITE_MAGIC:
@@ -681,11 +794,14 @@ def _check_schema(db: sqlite3.Connection, file: Path) -> None:
     names = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
     missing = [t for t in TABLES if t not in names]
     if missing:
-        raise InputError(str(file), None, f"an SQLite database without the table(s) {', '.join(missing)}", INTACT,
-                         "not a run store")
+        raise InputError(
+            str(file), None, f"an SQLite database without the table(s) {', '.join(missing)}", INTACT, "not a run store"
+        )
     problems = [r[0] for r in db.execute("PRAGMA quick_check(5)")]
     if problems != ["ok"]:
-        raise InputError(str(file), None, "a damaged database (" + "; ".join(problems) + ")", INTACT, "not a usable run store")
+        raise InputError(
+            str(file), None, "a damaged database (" + "; ".join(problems) + ")", INTACT, "not a usable run store"
+        )
     row = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
     if row is None:
         raise InputError(str(file), None, "no schema_version in its meta table", INTACT, "not a run store")
@@ -694,12 +810,23 @@ def _check_schema(db: sqlite3.Connection, file: Path) -> None:
     except (ValueError, TypeError):
         version = row[0]
     if version not in SCHEMA_VERSIONS or isinstance(version, bool):
-        raise InputError(str(file), "meta.schema_version", version, f"{' or '.join(map(str, SCHEMA_VERSIONS))} (the "
-                         "schemas this version reads; a newer one needs a newer gyrobench)", "unknown run store schema")
+        raise InputError(
+            str(file),
+            "meta.schema_version",
+            version,
+            f"{' or '.join(map(str, SCHEMA_VERSIONS))} (the "
+            "schemas this version reads; a newer one needs a newer gyrobench)",
+            "unknown run store schema",
+        )
     missing = [t for t in SOAK_TABLES if t not in names] if version >= 2 else []
     if missing:
-        raise InputError(str(file), None, f"a schema_version {version} store without the table(s) {', '.join(missing)}",
-                         INTACT, "not a run store")
+        raise InputError(
+            str(file),
+            None,
+            f"a schema_version {version} store without the table(s) {', '.join(missing)}",
+            INTACT,
+            "not a run store",
+        )
 
 
 def _store_owned(name: str) -> bool:
@@ -728,14 +855,24 @@ def check_replaceable(path: str | Path) -> list[Path]:
     p = Path(path)
     allowed = f"a run directory holding only {STORE_FILE} (and its -wal/-shm/lock files), as `bench run` creates it"
     if p.is_symlink() or not p.is_dir():
-        raise InputError(str(p), "--replace", "a symlink" if p.is_symlink() else "not a directory", allowed,
-                         "refusing to delete what is not a run store")
+        raise InputError(
+            str(p),
+            "--replace",
+            "a symlink" if p.is_symlink() else "not a directory",
+            allowed,
+            "refusing to delete what is not a run store",
+        )
     entries = sorted(p.iterdir())
     foreign = [e.name for e in entries if not _store_owned(e.name) or e.is_dir() or e.is_symlink()]
     if foreign:
-        raise InputError(str(p), "--replace", f"{len(foreign)} other entr{'y' if len(foreign) == 1 else 'ies'} "
-                         f"({', '.join(foreign[:3])}{' …' if len(foreign) > 3 else ''})", allowed,
-                         "refusing to delete what is not a run store")
+        raise InputError(
+            str(p),
+            "--replace",
+            f"{len(foreign)} other entr{'y' if len(foreign) == 1 else 'ies'} "
+            f"({', '.join(foreign[:3])}{' …' if len(foreign) > 3 else ''})",
+            allowed,
+            "refusing to delete what is not a run store",
+        )
     try:
         RunStore.open(p, readonly=True).close()
     except InputError as exc:
@@ -744,8 +881,10 @@ def check_replaceable(path: str | Path) -> list[Path]:
 
 
 INTERRUPTED = "interrupted"
-NO_STATUS_NOTE = ("the store holds no status: its `bench run` stopped while creating it (a full disk, a kill) before "
-                  "the run started; nothing was measured: start it again with `bench run` (--replace to reuse the name)")
+NO_STATUS_NOTE = (
+    "the store holds no status: its `bench run` stopped while creating it (a full disk, a kill) before "
+    "the run started; nothing was measured: start it again with `bench run` (--replace to reuse the name)"
+)
 
 
 def observed_status(run_dir: str | Path, stored: str | None) -> tuple[str | None, str | None]:
@@ -766,5 +905,7 @@ def observed_status(run_dir: str | Path, stored: str | None) -> tuple[str | None
 
     if holder(Path(run_dir)) is not None:
         return stored, None
-    return INTERRUPTED, ("the store says running, but no controller or guardian holds the run: it was killed, or its "
-                         "disk filled or went read-only before the end was written; `bench resume` continues it")
+    return INTERRUPTED, (
+        "the store says running, but no controller or guardian holds the run: it was killed, or its "
+        "disk filled or went read-only before the end was written; `bench resume` continues it"
+    )

@@ -26,8 +26,8 @@ from scipy.signal import lfilter
 
 from bench.analysis.dwells import csv_settle_s
 from bench.core.errors import InputError, Place
-from bench.physics.model import GyroContext
 from bench.data.recording import Recording
+from bench.physics.model import GyroContext
 
 POWER_GAP_S = 10.0
 BLOCK_S = 10.0
@@ -52,7 +52,7 @@ class BlockContext(GyroContext):
     dwell_start_s: np.ndarray | None = None  # campaign time at which each settled dwell starts
     white_sigma_mv: float = 1.0
     gyro: object = None  # the calibrated baseline GyroParams (set by the diagnosis)
-    data: "DiagnosisData | None" = None
+    data: DiagnosisData | None = None
     prediction_mv: np.ndarray | None = None  # the rest of the model's predicted output (an output stage's input)
     cache: dict = field(default_factory=dict)
 
@@ -67,8 +67,11 @@ class BlockContext(GyroContext):
             if "sizes" not in self.cache:  # a few block sizes: the factor once each
                 self.cache["sizes"] = np.unique(d.block_n, return_inverse=True)
             sizes, which = self.cache["sizes"]
-            factor = (np.where(sizes > 1, (1.0 - r**sizes) / (sizes * (1.0 - r)), 1.0)[which] if r < 1
-                      else np.ones(len(which)))
+            factor = (
+                np.where(sizes > 1, (1.0 - r**sizes) / (sizes * (1.0 - r)), 1.0)[which]
+                if r < 1
+                else np.ones(len(which))
+            )
             self.cache[key] = np.exp(-s0 / tau_s) * factor
         return self.cache[key]
 
@@ -133,8 +136,14 @@ class DiagnosisData:
         return len(self.block_start)
 
     def ctx(self) -> GyroContext:
-        return GyroContext(t_s=self.t, omega_dps=self.omega, temp_c=self.temp, since_power_s=self.since_power,
-                           dtemp_dt_c_per_s=self.dtdt, heating_branch=self.branch)
+        return GyroContext(
+            t_s=self.t,
+            omega_dps=self.omega,
+            temp_c=self.temp,
+            since_power_s=self.since_power,
+            dtemp_dt_c_per_s=self.dtdt,
+            heating_branch=self.branch,
+        )
 
     def block_ctx(self) -> BlockContext:
         """The context at block means: exact for terms that are smooth over 10 s."""
@@ -142,11 +151,18 @@ class DiagnosisData:
             bm = self.block_mean
             d_first = np.flatnonzero(np.concatenate([[True], np.diff(self.dwell) != 0]))
             self._block_ctx = BlockContext(
-                t_s=bm(self.t), omega_dps=bm(self.omega), temp_c=bm(self.temp), since_power_s=bm(self.since_power),
-                dtemp_dt_c_per_s=bm(self.dtdt), heating_branch=bm(self.branch),
+                t_s=bm(self.t),
+                omega_dps=bm(self.omega),
+                temp_c=bm(self.temp),
+                since_power_s=bm(self.since_power),
+                dtemp_dt_c_per_s=bm(self.dtdt),
+                heating_branch=bm(self.branch),
                 temp_step_c=bm(self.temp_step) if self.temp_step is not None else None,
-                power_on=self.block_power_on(), dwell_start_s=self.t[d_first], white_sigma_mv=self.white_sigma_mv,
-                data=self)
+                power_on=self.block_power_on(),
+                dwell_start_s=self.t[d_first],
+                white_sigma_mv=self.white_sigma_mv,
+                data=self,
+            )
         return self._block_ctx
 
     def block_power_on(self) -> np.ndarray:
@@ -299,15 +315,35 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
     if mad > 0:
         white = min(white, float(np.sqrt(np.mean(dv[np.abs(dv) < 6 * mad] ** 2) / 2)) * 1.0)
     return DiagnosisData(
-        source=rec.source, dut=dut, rate_hz=rate_hz, t=t, v=v, omega=cmd[keep], temp=temp_s[keep], dtdt=dtdt[keep],
-        since_power=since[keep], in_dwell_t=in_dwell_t, branch=branch[keep], setpoint=sp[keep], dwell=dwell,
-        seq_in_sweep=seq_in_sweep[keep], block_start=block_start, block_n=block_n, block_dwell=block_dwell,
-        white_sigma_mv=max(white, 1e-6), angle=angle_all[keep], temp_step=temp_step[keep], lag_grid=lag_grid,
-        accel_dps2=accel, soak=soak[keep])
+        source=rec.source,
+        dut=dut,
+        rate_hz=rate_hz,
+        t=t,
+        v=v,
+        omega=cmd[keep],
+        temp=temp_s[keep],
+        dtdt=dtdt[keep],
+        since_power=since[keep],
+        in_dwell_t=in_dwell_t,
+        branch=branch[keep],
+        setpoint=sp[keep],
+        dwell=dwell,
+        seq_in_sweep=seq_in_sweep[keep],
+        block_start=block_start,
+        block_n=block_n,
+        block_dwell=block_dwell,
+        white_sigma_mv=max(white, 1e-6),
+        angle=angle_all[keep],
+        temp_step=temp_step[keep],
+        lag_grid=lag_grid,
+        accel_dps2=accel,
+        soak=soak[keep],
+    )
 
 
-def estimate_acceleration(t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray,
-                          settled: np.ndarray) -> float:
+def estimate_acceleration(
+    t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray, settled: np.ndarray
+) -> float:
     """The table's acceleration from the output's rise at the dwells that start from rest (``seg_start``:
     the first dwell of each power-on, and the first after a powered soak).
 
@@ -325,12 +361,12 @@ def estimate_acceleration(t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start
         done = np.flatnonzero(settled[a:b])
         if len(done) < 10:
             continue
-        v_end = float(np.mean(v[a + done[0]:b]))
+        v_end = float(np.mean(v[a + done[0] : b]))
         v0 = float(v[a])
         if abs(v_end - v0) < 1e-9:
             continue
-        prog = (v[a:a + done[0]] - v0) / (v_end - v0)
-        dt = float(np.median(np.diff(t[a:a + done[0] + 1])))
+        prog = (v[a : a + done[0]] - v0) / (v_end - v0)
+        dt = float(np.median(np.diff(t[a : a + done[0] + 1])))
         # the angle the ramp falls behind an instant step is |Ω|·∫(1 − progress)dt = Ω²/(2a):
         # measured as that integral (left sums, less half a sample), robust to noise and exact for a ramp
         deficit_s = float(np.sum(1.0 - prog)) * dt - 0.5 * dt
@@ -339,8 +375,9 @@ def estimate_acceleration(t: np.ndarray, cmd: np.ndarray, v: np.ndarray, d_start
     return float(np.median(est)) if est else DEFAULT_ACCEL_DPS2
 
 
-def table_angle(t: np.ndarray, cmd: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray, accel: float,
-                period: float = 0.0) -> np.ndarray:
+def table_angle(
+    t: np.ndarray, cmd: np.ndarray, d_start: np.ndarray, seg_start: np.ndarray, accel: float, period: float = 0.0
+) -> np.ndarray:
     """The table angle (°) at each sample: the integral of the rate, commanded at each dwell's first
     sample and reached at ``accel``; the table stops (at ``accel``) when the last dwell of a power-on
     ends, a sample period after its last sample, and rests until the next power-on."""

@@ -16,70 +16,108 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.diagnosis.data import DiagnosisData, prepare
-from bench.diagnosis.locate import bin_variables, locate, where_text
-from bench.diagnosis.noise import (NoiseModel, Z_CRIT, quantisation_allowance, block_innovations, fit_noise, m_grid_for, pooled_avar,
-                                   test_lengths, white_ratio_test)
-from bench.diagnosis.gls import HOUR_S
-from bench.diagnosis.userterms import add_user_terms
-from bench.diagnosis.selection import (CONFOUND_MARGIN, DELTA_BIC, DETERMINISTIC, MATERIAL_GAIN, Candidate, Confounded,
-                                       Fit, Problem, amplitude_names, swap_and_confound, effect_block_cols, eliminate,
-                                       forward_select, gyro_from_baseline, make_candidate, rms, shape_uncertainty,
-                                       verdict)
-from bench.physics.effects import EFFECTS
-from bench.core.errors import InputError, Place
-from bench.data.recording import Recording, read_csv, recording_from_store
 from bench.analysis.dwells import dwells_from_recording
 from bench.analysis.pipeline import data_sufficiency
 from bench.config.simconfig import load_sim_config
+from bench.core.errors import InputError, Place
 from bench.data.fixture import ALL, duts_recording
+from bench.data.recording import Recording, read_csv, recording_from_store
 from bench.data.store import RunStore
+from bench.diagnosis.data import DiagnosisData, prepare
+from bench.diagnosis.gls import HOUR_S
+from bench.diagnosis.locate import bin_variables, locate, where_text
+from bench.diagnosis.noise import (
+    Z_CRIT,
+    NoiseModel,
+    block_innovations,
+    fit_noise,
+    m_grid_for,
+    pooled_avar,
+    quantisation_allowance,
+    test_lengths,
+    white_ratio_test,
+)
+from bench.diagnosis.selection import (
+    CONFOUND_MARGIN,
+    DELTA_BIC,
+    DETERMINISTIC,
+    MATERIAL_GAIN,
+    Candidate,
+    Confounded,
+    Fit,
+    Problem,
+    amplitude_names,
+    effect_block_cols,
+    eliminate,
+    forward_select,
+    gyro_from_baseline,
+    make_candidate,
+    rms,
+    shape_uncertainty,
+    swap_and_confound,
+    verdict,
+)
+from bench.diagnosis.userterms import add_user_terms
+from bench.physics.effects import EFFECTS
 
 WARM_EXCLUDE_S = 1200.0  # dwells this soon after power-on are left out of the noise test
 
 SEPARATING_CHANGE = {
-    frozenset({"bias_temperature", "time_drift"}):
-        "Visit the temperatures in a non-monotonic order (e.g. −20, 50, 0, 30, 10, 40, 20, −10 °C) or repeat the "
-        "first temperature at the end, so that temperature and campaign time no longer rise together.",
-    frozenset({"temperature_high_order", "time_drift"}):
-        "Visit the temperatures in a non-monotonic order or repeat one at the end, so that temperature and "
-        "campaign time no longer rise together.",
-    frozenset({"thermal_hysteresis", "time_drift"}):
-        "Interleave heating and cooling visits (up, down, up again) so that the thermal branch is not tied to "
-        "campaign time.",
-    frozenset({"thermal_hysteresis", "bias_temperature"}):
-        "Visit each temperature on both branches (an up-and-down ladder) so that branch and temperature vary "
-        "independently.",
-    frozenset({"warmup_transient", "temperature_rate_bias"}):
-        "Separate power-on from temperature change: power the DUT before a short soak (soak.power_dut), so that "
-        "dT/dt occurs away from power-on (procedures/paper-2014-separating.yaml).",
-    frozenset({"warmup_transient", "thermal_lag"}):
-        "Power the DUT before a short soak (soak.power_dut), so that the sense element's lag shows in dT/dt away from "
-        "power-on, and start sweeps at zero rate or alternate their direction, so the transient after power-on meets "
-        "both signs and all sizes of rate (procedures/paper-2014-separating.yaml).",
-    frozenset({"thermal_lag", "temperature_rate_bias"}):
-        "Sweep in both directions (alternate between temperatures) so the early, transient dwells cover both signs "
-        "of rate; the lag is odd in rate, a dT/dt bias is not.",
-    frozenset({"saturation", "rate_high_order"}):
-        "Add dwells near full scale at several temperatures, and beyond the calibrated range if the table allows, so "
-        "compression tied to the output voltage separates from a pure rate polynomial.",
-    frozenset({"warmup_transient", "time_drift"}):
-        "Repeat dwells late in a power-on at the start's rate, so a transient after power-on separates from slow drift.",
-    frozenset({"warmup_transient", "bias_temperature"}):
-        "Power the DUT before the soak, so the warm-up is over before the sweep, and visit the temperatures in a "
-        "non-monotonic order, so that a bias changing from stage to stage is not also changing with campaign time.",
-    frozenset({"step_change", "bias_temperature"}):
-        "Visit the temperatures in a non-monotonic order or repeat one at the end: a step in campaign time then no "
-        "longer lines up with a temperature boundary.",
-    frozenset({"step_change", "time_drift"}):
-        "Repeat the first temperature at the end of the campaign, so an abrupt change and a slow drift predict "
-        "different values there.",
+    frozenset(
+        {"bias_temperature", "time_drift"}
+    ): "Visit the temperatures in a non-monotonic order (e.g. −20, 50, 0, 30, 10, 40, 20, −10 °C) or repeat the "
+    "first temperature at the end, so that temperature and campaign time no longer rise together.",
+    frozenset(
+        {"temperature_high_order", "time_drift"}
+    ): "Visit the temperatures in a non-monotonic order or repeat one at the end, so that temperature and "
+    "campaign time no longer rise together.",
+    frozenset(
+        {"thermal_hysteresis", "time_drift"}
+    ): "Interleave heating and cooling visits (up, down, up again) so that the thermal branch is not tied to "
+    "campaign time.",
+    frozenset(
+        {"thermal_hysteresis", "bias_temperature"}
+    ): "Visit each temperature on both branches (an up-and-down ladder) so that branch and temperature vary "
+    "independently.",
+    frozenset(
+        {"warmup_transient", "temperature_rate_bias"}
+    ): "Separate power-on from temperature change: power the DUT before a short soak (soak.power_dut), so that "
+    "dT/dt occurs away from power-on (procedures/paper-2014-separating.yaml).",
+    frozenset(
+        {"warmup_transient", "thermal_lag"}
+    ): "Power the DUT before a short soak (soak.power_dut), so that the sense element's lag shows in dT/dt away from "
+    "power-on, and start sweeps at zero rate or alternate their direction, so the transient after power-on meets "
+    "both signs and all sizes of rate (procedures/paper-2014-separating.yaml).",
+    frozenset(
+        {"thermal_lag", "temperature_rate_bias"}
+    ): "Sweep in both directions (alternate between temperatures) so the early, transient dwells cover both signs "
+    "of rate; the lag is odd in rate, a dT/dt bias is not.",
+    frozenset(
+        {"saturation", "rate_high_order"}
+    ): "Add dwells near full scale at several temperatures, and beyond the calibrated range if the table allows, so "
+    "compression tied to the output voltage separates from a pure rate polynomial.",
+    frozenset(
+        {"warmup_transient", "time_drift"}
+    ): "Repeat dwells late in a power-on at the start's rate, so a transient after power-on separates from slow drift.",
+    frozenset(
+        {"warmup_transient", "bias_temperature"}
+    ): "Power the DUT before the soak, so the warm-up is over before the sweep, and visit the temperatures in a "
+    "non-monotonic order, so that a bias changing from stage to stage is not also changing with campaign time.",
+    frozenset(
+        {"step_change", "bias_temperature"}
+    ): "Visit the temperatures in a non-monotonic order or repeat one at the end: a step in campaign time then no "
+    "longer lines up with a temperature boundary.",
+    frozenset(
+        {"step_change", "time_drift"}
+    ): "Repeat the first temperature at the end of the campaign, so an abrupt change and a slow drift predict "
+    "different values there.",
 }
 
 
 def separating_change(a: str, b: str) -> str:
-    return SEPARATING_CHANGE.get(frozenset({a, b}), f"Vary what {a} and {b} depend on independently in the procedure "
-                                                    f"(see docs/effects.md).")
+    return SEPARATING_CHANGE.get(
+        frozenset({a, b}), f"Vary what {a} and {b} depend on independently in the procedure (see docs/effects.md)."
+    )
 
 
 def _separating(group: list[str]) -> list[dict]:
@@ -160,10 +198,14 @@ def require_determined_baseline(rec: Recording, dut: int | None = None) -> None:
     stats = [s for s in dwells_from_recording(rec) if s.dut == which]
     problems = data_sufficiency(stats) if stats else ["no complete dwell of that DUT"]
     if problems:
-        raise InputError(Place(rec.source), None, "; ".join(problems),
-                         "a recording that determines the baseline model (the checks of `bench fit`: "
-                         "at least 3 temperatures, at least 3 distinct rates in each direction)",
-                         "the baseline d_ij cannot be determined from this design, so nothing is diagnosed")
+        raise InputError(
+            Place(rec.source),
+            None,
+            "; ".join(problems),
+            "a recording that determines the baseline model (the checks of `bench fit`: "
+            "at least 3 temperatures, at least 3 distinct rates in each direction)",
+            "the baseline d_ij cannot be determined from this design, so nothing is diagnosed",
+        )
 
 
 def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | None = None) -> dict:
@@ -227,8 +269,13 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     # 6. what is left
     after_noise = noise if noise_finding is not None or "bias_instability" in given else white
     claimed = problem.fit(terms, with_cv=False) if len(terms) < len(supported) else final
-    located_after = locate(claimed.resid, data, after_noise,
-                           None if (noise_finding is not None or "bias_instability" in given) else noise_test, bins)
+    located_after = locate(
+        claimed.resid,
+        data,
+        after_noise,
+        None if (noise_finding is not None or "bias_instability" in given) else noise_test,
+        bins,
+    )
     unexplained = [r for r in located_after if r["significant"]]
 
     baseline = _baseline_summary(problem, data, base, model)
@@ -239,40 +286,98 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "baseline": baseline,
         "findings": [{k: v for k, v in f.items() if not k.startswith("_")} for f in findings],
         "confounded": [list(g.effects) for g in groups],
-        "confounded_weights": [{"effects": list(g.effects), "bic": [float(b) for b in g.bic],
-                                "weights": dict(zip(g.effects, g.weights))} for g in groups],
+        "confounded_weights": [
+            {"effects": list(g.effects), "bic": [float(b) for b in g.bic], "weights": dict(zip(g.effects, g.weights))}
+            for g in groups
+        ],
         "separating_changes": [s for g in groups for s in _separating(g.effects)],
         "alternatives": [_alternative_text(g) for g in groups],
         "below_materiality": immaterial,
         "unexplained": {
             "present": bool(unexplained),
-            "note": ("nothing in the effect library explains these; shown where they are, nothing claimed"
-                     if unexplained else "nothing significant is left"),
-            "where": [{"variable": r["variable"], "where": where_text(r), "p_adjusted": r["p_adjusted"],
-                       "size_mv": r["size_mv"], "range": r["range"]} for r in unexplained],
+            "note": (
+                "nothing in the effect library explains these; shown where they are, nothing claimed"
+                if unexplained
+                else "nothing significant is left"
+            ),
+            "where": [
+                {
+                    "variable": r["variable"],
+                    "where": where_text(r),
+                    "p_adjusted": r["p_adjusted"],
+                    "size_mv": r["size_mv"],
+                    "range": r["range"],
+                }
+                for r in unexplained
+            ],
         },
-        "augmented": {"d": np.asarray(final.coef[:9]).reshape(3, 3).tolist(), "v0_mv": float(final.coef[9]),
-                      "note": "baseline coefficients refitted jointly with the findings (what --save-model writes)"},
+        "augmented": {
+            "d": np.asarray(final.coef[:9]).reshape(3, 3).tolist(),
+            "v0_mv": float(final.coef[9]),
+            "note": "baseline coefficients refitted jointly with the findings (what --save-model writes)",
+        },
         "located": [_located_public(r) for r in located_before],
         "walk_check": walk,
-        "model_selection": [{"step": i + 1, "chosen": s.chosen.effect, "form": s.chosen.form, "delta_bic": s.delta_bic,
-                             "heldout_gain": s.z, "dropped": s.dropped,
-                             "passing": [{"effect": c.effect, "form": c.form, "delta_bic": db, "heldout_gain": z}
-                                         for c, db, z in s.qualified]}
-                            for i, s in enumerate(steps)],
-        "thresholds": {"delta_bic": DELTA_BIC, "material_gain": MATERIAL_GAIN, "confound_margin": CONFOUND_MARGIN,
-                       "alpha": 0.01, "noise_z": Z_CRIT},
+        "model_selection": [
+            {
+                "step": i + 1,
+                "chosen": s.chosen.effect,
+                "form": s.chosen.form,
+                "delta_bic": s.delta_bic,
+                "heldout_gain": s.z,
+                "dropped": s.dropped,
+                "passing": [
+                    {"effect": c.effect, "form": c.form, "delta_bic": db, "heldout_gain": z} for c, db, z in s.qualified
+                ],
+            }
+            for i, s in enumerate(steps)
+        ],
+        "thresholds": {
+            "delta_bic": DELTA_BIC,
+            "material_gain": MATERIAL_GAIN,
+            "confound_margin": CONFOUND_MARGIN,
+            "alpha": 0.01,
+            "noise_z": Z_CRIT,
+        },
     }
-    plot = {"data": data, "problem": problem, "base": base, "final": final, "bins": bins, "findings": findings,
-            "terms": terms, "located_before": located_before, "located_after": located_after,
-            "avar": avar, "avar_count": count, "avar_m": m_grid_for(fs), "noise": noise, "white": white}
+    plot = {
+        "data": data,
+        "problem": problem,
+        "base": base,
+        "final": final,
+        "bins": bins,
+        "findings": findings,
+        "terms": terms,
+        "located_before": located_before,
+        "located_after": located_after,
+        "avar": avar,
+        "avar_count": count,
+        "avar_m": m_grid_for(fs),
+        "noise": noise,
+        "white": white,
+    }
     # add_user_terms: °/s beside mV, where texts with units, the summary
     return add_user_terms({"json": result, "augmented_sim_config": augmented_sim_config(result, model), "_plot": plot})
 
 
 def _located_public(r: dict) -> dict:
-    return {k: r[k] for k in ("variable", "description", "p", "p_adjusted", "significant", "worst_bin", "range",
-                              "size_mv", "se_mv", "z", "bins") if k in r} | {"where": where_text(r)}
+    return {
+        k: r[k]
+        for k in (
+            "variable",
+            "description",
+            "p",
+            "p_adjusted",
+            "significant",
+            "worst_bin",
+            "range",
+            "size_mv",
+            "se_mv",
+            "z",
+            "bins",
+        )
+        if k in r
+    } | {"where": where_text(r)}
 
 
 def _param_table(problem: Problem, c: Candidate, final: Fit, terms: list[Candidate], others: list[Candidate]) -> dict:
@@ -299,12 +404,18 @@ def _param_table(problem: Problem, c: Candidate, final: Fit, terms: list[Candida
             out[name] = {"value": float(c.shape[name]), "se": su.get(name), "unit": eff.unit(name)}
     for name, v in form.fixed.items():
         if any(p.name == name for p in eff.params):
-            out[name] = {"value": float(v), "se": None, "unit": eff.unit(name), "note": f"fixed by the form ({form.name})"}
+            out[name] = {
+                "value": float(v),
+                "se": None,
+                "unit": eff.unit(name),
+                "note": f"fixed by the form ({form.name})",
+            }
     return out
 
 
-def _finding(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit, without: Fit,
-             located: list[dict]) -> dict:
+def _finding(
+    problem: Problem, c: Candidate, terms: list[Candidate], final: Fit, without: Fit, located: list[dict]
+) -> dict:
     others = [t for t in terms if t is not c]
     var = EFFECTS[c.effect].variable
     row = next((r for r in located if r["variable"] == var), None)
@@ -328,7 +439,9 @@ def _finding(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit,
     }
 
 
-def _noise_finding(problem: Problem, data: DiagnosisData, final: Fit, noise: NoiseModel, select, located, fs) -> dict | None:
+def _noise_finding(
+    problem: Problem, data: DiagnosisData, final: Fit, noise: NoiseModel, select, located, fs
+) -> dict | None:
     """bias_instability: correlated noise fitted to the Allan variance; its gain is one-step prediction."""
     w = problem.w
     nu, s = block_innovations(final.resid, data.block_dwell, data.block_n, noise)
@@ -359,9 +472,11 @@ def _noise_finding(problem: Problem, data: DiagnosisData, final: Fit, noise: Noi
         "where": where_text(row),
         "located": _located_public(row),
         "physics": EFFECTS["bias_instability"].physics,
-        "params": {"sigma_mv": {"value": noise.bi_sigma_mv, "se": None, "unit": "mV"},
-                   "tau_s": {"value": noise.bi_tau_s, "se": None, "unit": "s"},
-                   "white_noise_mv": {"value": noise.white_mv, "se": None, "unit": "mV"}},
+        "params": {
+            "sigma_mv": {"value": noise.bi_sigma_mv, "se": None, "unit": "mV"},
+            "tau_s": {"value": noise.bi_tau_s, "se": None, "unit": "s"},
+            "white_noise_mv": {"value": noise.white_mv, "se": None, "unit": "mV"},
+        },
         "rms_before": rms(final.resid, w),
         "rms_after": rms(nu, w),
         "heldout_rms_before": rms(final.resid, w),
@@ -403,10 +518,15 @@ def _immaterial(problem: Problem, c: Candidate, terms: list[Candidate], final: F
     """A term the likelihood supports but too small to claim (docs/effects.md, "Materiality")."""
     without = problem.fit([t for t in terms if t is not c])
     v = verdict(problem, c, without, final)
-    return {"effect": c.effect, "form": c.form, "delta_bic": float(v.delta_bic),
-            "heldout_gain": float(min(v.gains)) if v.gains else 0.0, "largest_in_dwell_noise": float(v.size),
-            "note": f"supported by the likelihood, but it improves the held-out prediction by less than "
-                    f"{100 * MATERIAL_GAIN:g} % or changes no block by a dwell mean's noise: not claimed"}
+    return {
+        "effect": c.effect,
+        "form": c.form,
+        "delta_bic": float(v.delta_bic),
+        "heldout_gain": float(min(v.gains)) if v.gains else 0.0,
+        "largest_in_dwell_noise": float(v.size),
+        "note": f"supported by the likelihood, but it improves the held-out prediction by less than "
+        f"{100 * MATERIAL_GAIN:g} % or changes no block by a dwell mean's noise: not claimed",
+    }
 
 
 def _walk_test(problem: Problem, terms: list[Candidate]) -> dict:
@@ -417,10 +537,15 @@ def _walk_test(problem: Problem, terms: list[Candidate]) -> dict:
     problem.set_walk(fit.walk)  # the screening walk of what follows is the final model's own
     lam, delta = problem.estimate_walk(terms, per_power_on=False)
     k = float(np.sqrt(max(fit.walk, 0.0)))
-    return {"replaced": [], "confounded": [], "named": bool(fit.walk > 0 and lam > 0 and delta < DELTA_BIC),
-            "walk_mv_per_sqrt_h": k, "delta_bic": delta,
-            "note": "the random walk is part of the noise model: its variance is fitted with every model, and it "
-                    "never replaces a deterministic finding"}
+    return {
+        "replaced": [],
+        "confounded": [],
+        "named": bool(fit.walk > 0 and lam > 0 and delta < DELTA_BIC),
+        "walk_mv_per_sqrt_h": k,
+        "delta_bic": delta,
+        "note": "the random walk is part of the noise model: its variance is fitted with every model, and it "
+        "never replaces a deterministic finding",
+    }
 
 
 def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: dict, located) -> dict:
@@ -443,8 +568,11 @@ def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: d
         "where": where_text(row),
         "located": _located_public(row),
         "physics": EFFECTS["bias_instability"].physics,
-        "params": {**walk_params, "sigma_mv": {"value": float(sigma), "se": None, "unit": "mV"},
-                   "tau_s": {"value": tau_s, "se": None, "unit": "s"}},
+        "params": {
+            **walk_params,
+            "sigma_mv": {"value": float(sigma), "se": None, "unit": "mV"},
+            "tau_s": {"value": tau_s, "se": None, "unit": "s"},
+        },
         "replaces": [],
         "rms_before": rms(final.resid, problem.w),
         "rms_after": rms(final.resid, problem.w),
@@ -456,9 +584,11 @@ def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: d
 
 def _alternative_text(g: Confounded) -> str:
     others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:]))
-    return (f"{g.effects[0]} (weight {g.weights[0]:.2f}) was modelled; {others} fit{'s' if len(g.effects) == 2 else ''} "
-            f"this recording equally well (within {CONFOUND_MARGIN:g} in BIC; confounded on its design): "
-            f"{_separating(g.effects)[0]['procedure_change']}")
+    return (
+        f"{g.effects[0]} (weight {g.weights[0]:.2f}) was modelled; {others} fit{'s' if len(g.effects) == 2 else ''} "
+        f"this recording equally well (within {CONFOUND_MARGIN:g} in BIC; confounded on its design): "
+        f"{_separating(g.effects)[0]['procedure_change']}"
+    )
 
 
 def _baseline_summary(problem: Problem, data: DiagnosisData, base: Fit, model: dict | None) -> dict:
@@ -477,8 +607,11 @@ def _baseline_summary(problem: Problem, data: DiagnosisData, base: Fit, model: d
     se = np.sqrt(np.diag(base.cov)) if base.cov is not None else np.full(len(base.coef), np.nan)
     return {
         "model": "paper eq. (1) with (13): V = Σ d_ij Ω^(i+1) T^j + V0, constant V0, white noise"
-                 + (" + " + ", ".join(sorted(((model or {}).get("gyro", {}).get("effects") or {}))) if model and
-                    (model.get("gyro", {}).get("effects")) else ""),
+        + (
+            " + " + ", ".join(sorted((model or {}).get("gyro", {}).get("effects") or {}))
+            if model and (model.get("gyro", {}).get("effects"))
+            else ""
+        ),
         "d": np.asarray(base.coef[:9]).reshape(3, 3).tolist(),
         "d_se": np.asarray(se[:9]).reshape(3, 3).tolist(),
         "v0_mv": float(base.coef[9]),
@@ -490,7 +623,7 @@ def _baseline_summary(problem: Problem, data: DiagnosisData, base: Fit, model: d
         "rms": rms(base.resid, w),
         "heldout_rms": rms(base.cv_resid, problem.heldout_w[0]),
         "bic": float(base.bic),
-        "n_samples": int(len(data.v)),
+        "n_samples": len(data.v),
         "n_blocks": int(data.n_blocks),
         "n_dwells": int(data.dwell.max() + 1),
         "rms_unit": "mV, RMS of 10-s block-mean residuals",
@@ -501,7 +634,7 @@ def augmented_sim_config(result: dict, model: dict | None) -> dict:
     """A sim config with the calibrated baseline and the found effects (for `bench run --sim-config`)."""
     cfg = {k: v for k, v in (model or {}).items() if k not in ("gyro", "faults")}
     base = result["baseline"]
-    effects = dict(((model or {}).get("gyro", {}).get("effects") or {}))
+    effects = dict((model or {}).get("gyro", {}).get("effects") or {})
     for f in result["findings"]:
         names = {q.name for q in EFFECTS[f["effect"]].params}
         params = {name: float(p["value"]) for name, p in f["params"].items() if name in names}
@@ -527,8 +660,10 @@ def save_model_text(result: dict, source: str) -> str:
     the recording equally well (so whoever runs it knows what it could not tell apart)."""
     import yaml  # lazy: start-up time (with the rest of diagnose_path's inputs)
 
-    head = ["# Sim config written by `bench diagnose` from " + source + ":",
-            "# the calibrated baseline plus every effect it found (docs/effects.md)."]
+    head = [
+        "# Sim config written by `bench diagnose` from " + source + ":",
+        "# the calibrated baseline plus every effect it found (docs/effects.md).",
+    ]
     for line in result["json"].get("alternatives") or []:
         head.append("# " + line)
     return "\n".join(head) + "\n" + yaml.safe_dump(result["augmented_sim_config"], sort_keys=False)
@@ -539,7 +674,8 @@ def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | 
 
     ``dut``: a channel or serial (None: the only DUT; several are refused, exit 2), or ``"all"`` for a list
     of every DUT's result. The input is read once (`bench.data.fixture.duts_recording`) and split by DUT once."""
-    from bench.diagnosis.many import split_by_dut  # lazy: a cycle with many.py (its workers run diagnose_recording) until diagnosis/ is split
+    # lazy: a cycle with many.py (its workers run diagnose_recording) until diagnosis/ is split
+    from bench.diagnosis.many import split_by_dut
 
     model_dict = load_model(model) if model is not None else None
     rec, slots = duts_recording(path, dut)

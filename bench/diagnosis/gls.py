@@ -47,8 +47,14 @@ class Likelihood:
 class NoiseCovariance:
     """The block-mean covariance of one recording: within-dwell factors and the dwell-level walk."""
 
-    def __init__(self, block_dwell: np.ndarray, block_start: np.ndarray, block_n: np.ndarray,
-                 block_t_s: np.ndarray, noise: NoiseModel):
+    def __init__(
+        self,
+        block_dwell: np.ndarray,
+        block_start: np.ndarray,
+        block_n: np.ndarray,
+        block_t_s: np.ndarray,
+        noise: NoiseModel,
+    ):
         self.n = len(block_dwell)
         self.noise = noise
         dwell_first = np.flatnonzero(np.concatenate([[True], np.diff(block_dwell) != 0]))
@@ -192,8 +198,12 @@ class NoiseCovariance:
         if walk is not None:
             m2ll, quad, beta = self._at(pre, float(walk))
             return Likelihood(beta, float(walk), m2ll, quad, m2ll0)
-        res = optimize.minimize_scalar(lambda x: self._at(pre, float(np.exp(x)))[0], bounds=LOG_LAMBDA_RANGE,
-                                       method="bounded", options={"xatol": 2e-2})
+        res = optimize.minimize_scalar(
+            lambda x: self._at(pre, float(np.exp(x)))[0],
+            bounds=LOG_LAMBDA_RANGE,
+            method="bounded",
+            options={"xatol": 2e-2},
+        )
         lam = float(np.exp(res.x))
         m2ll, quad, beta = self._at(pre, lam)
         if m2ll + np.log(self.n) < m2ll0:
@@ -216,9 +226,15 @@ class NoiseCovariance:
             return self._at_nugget(pre, float(np.exp(x[0])), float(np.exp(x[1])))
 
         starts = [np.array([lw, r0.x]) for lw in (-8.0, -4.0, 0.0)]
-        res = min((optimize.minimize(both, x0, method="Nelder-Mead", options={"xatol": 2e-2, "fatol": 1e-3,
-                                                                                 "maxiter": 200}) for x0 in starts),
-                  key=lambda r: r.fun)
+        res = min(
+            (
+                optimize.minimize(
+                    both, x0, method="Nelder-Mead", options={"xatol": 2e-2, "fatol": 1e-3, "maxiter": 200}
+                )
+                for x0 in starts
+            ),
+            key=lambda r: r.fun,
+        )
         lo, hi = LOG_LAMBDA_RANGE
         lam = float(np.exp(np.clip(res.x[0], lo, hi)))
         return lam, float(res.fun - m2ll_nug + np.log(self.n))

@@ -103,15 +103,24 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
         out["rate"] = _quantiles("rate", omega, 10, "{:+.1f}")
     nz = omega != 0
     if np.any(omega > 0) and np.any(omega < 0):
-        out["rate_sign"] = Binned("rate_sign", np.array([-1.0, 0.0, 1.0]), np.array([-1.0, 0.0, 1.0]),
-                                  ["negative", "zero", "positive"], (np.sign(omega) + 1).astype(int))
+        out["rate_sign"] = Binned(
+            "rate_sign",
+            np.array([-1.0, 0.0, 1.0]),
+            np.array([-1.0, 0.0, 1.0]),
+            ["negative", "zero", "positive"],
+            (np.sign(omega) + 1).astype(int),
+        )
     a = np.abs(omega)
     if np.any(nz):
         near = a >= 0.85 * a.max()
         if near.any() and (~near).any():
-            out["near_full_scale"] = Binned("near_full_scale", np.array([0.0, 0.85 * a.max()]),
-                                            np.array([0.85 * a.max(), a.max()]), ["below", "near full scale"],
-                                            near.astype(int))
+            out["near_full_scale"] = Binned(
+                "near_full_scale",
+                np.array([0.0, 0.85 * a.max()]),
+                np.array([0.85 * a.max(), a.max()]),
+                ["below", "near full scale"],
+                near.astype(int),
+            )
     sp_on = bm(data.since_power)
     out["since_power_on"] = _by_edges("since_power_on", sp_on, np.array([0, 60, 180, 600, 1800, 1e12]), "{:g}")
     tin = bm(data.in_dwell_t)
@@ -119,13 +128,15 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
         out["time_in_dwell"] = _quantiles("time_in_dwell", tin, 5, "{:.0f}")
     rate_c_min = bm(data.dtdt) * 60.0
     if np.ptp(rate_c_min) > 0.005:
-        out["temperature_rate"] = _by_edges("temperature_rate", rate_c_min,
-                                            np.array([-1e9, -0.1, -0.02, -0.005, 0.005, 0.02, 0.1, 1e9]), "{:g}")
+        out["temperature_rate"] = _by_edges(
+            "temperature_rate", rate_c_min, np.array([-1e9, -0.1, -0.02, -0.005, 0.005, 0.02, 0.1, 1e9]), "{:g}"
+        )
     out["campaign_time"] = _quantiles("campaign_time", bm(data.t) / 3600.0, 8, "{:.1f}")
     br = bm(data.branch)
     if np.any(br > 0) and np.any(br < 0):
-        out["thermal_branch"] = Binned("thermal_branch", np.array([-1.0, 1.0]), np.array([-1.0, 1.0]),
-                                       ["cooling", "heating"], (br > 0).astype(int))
+        out["thermal_branch"] = Binned(
+            "thermal_branch", np.array([-1.0, 1.0]), np.array([-1.0, 1.0]), ["cooling", "heating"], (br > 0).astype(int)
+        )
     seq = bm(data.seq_in_sweep)
     lv = _levels(seq, 10)
     if lv is not None:
@@ -139,8 +150,9 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
         if np.count_nonzero(slow & (omega != 0)) >= 24:
             idx = np.where(slow & (omega != 0), (mid // 30.0).astype(int), 12)
             lo = np.append(np.arange(0.0, 360.0, 30.0), np.nan)
-            out["table_angle"] = Binned("table_angle", lo, lo + 30.0,
-                                        [f"{a:g}…{a + 30:g}°" for a in lo[:-1]] + ["turning ≥ 90° per block"], idx)
+            out["table_angle"] = Binned(
+                "table_angle", lo, lo + 30.0, [f"{a:g}…{a + 30:g}°" for a in lo[:-1]] + ["turning ≥ 90° per block"], idx
+            )
     # drop empty bins
     for b in out.values():
         used = np.unique(b.index)
@@ -166,8 +178,13 @@ def bin_stats(resid: np.ndarray, b: Binned, data: DiagnosisData, noise: NoiseMod
     return {"mean": mean, "se": se, "z": z, "n": n}
 
 
-def locate(resid: np.ndarray, data: DiagnosisData, noise: NoiseModel, noise_test: dict | None = None,
-           bins: dict[str, Binned] | None = None) -> list[dict]:
+def locate(
+    resid: np.ndarray,
+    data: DiagnosisData,
+    noise: NoiseModel,
+    noise_test: dict | None = None,
+    bins: dict[str, Binned] | None = None,
+) -> list[dict]:
     """Every variable's test of the residuals, Holm-corrected, most significant first."""
     bins = bins if bins is not None else bin_variables(data)
     rows = []
@@ -178,18 +195,43 @@ def locate(resid: np.ndarray, data: DiagnosisData, noise: NoiseModel, noise_test
         p = float(stats.chi2.sf(chi2, dof)) if dof else 1.0
         k = int(np.argmax(np.abs(st["z"]))) if dof else 0
         unit, desc = VARIABLES[name]
-        rows.append({
-            "variable": name, "description": desc, "unit": unit, "chi2": chi2, "dof": dof, "p": p,
-            "worst_bin": b.labels[k], "range": [float(b.lo[k]), float(b.hi[k])],
-            "size_mv": float(st["mean"][k]), "se_mv": float(st["se"][k]), "z": float(st["z"][k]),
-            "bins": [{"label": lab, "mean_mv": float(mu), "se_mv": float(se), "n_samples": int(nn)}
-                     for lab, mu, se, nn in zip(b.labels, st["mean"], st["se"], st["n"])],
-        })
+        rows.append(
+            {
+                "variable": name,
+                "description": desc,
+                "unit": unit,
+                "chi2": chi2,
+                "dof": dof,
+                "p": p,
+                "worst_bin": b.labels[k],
+                "range": [float(b.lo[k]), float(b.hi[k])],
+                "size_mv": float(st["mean"][k]),
+                "se_mv": float(st["se"][k]),
+                "z": float(st["z"][k]),
+                "bins": [
+                    {"label": lab, "mean_mv": float(mu), "se_mv": float(se), "n_samples": int(nn)}
+                    for lab, mu, se, nn in zip(b.labels, st["mean"], st["se"], st["n"])
+                ],
+            }
+        )
     if noise_test is not None:
-        rows.append({"variable": "noise_spectrum", "description": "Allan variance against white noise", "unit": "",
-                     "chi2": float(noise_test["z"] ** 2), "dof": 1, "p": noise_test["p"],
-                     "worst_bin": "", "range": [0.0, 0.0], "size_mv": 0.0, "se_mv": 0.0, "z": noise_test["z"],
-                     "ratios": {str(k): v for k, v in noise_test["ratios"].items()}, "bins": []})
+        rows.append(
+            {
+                "variable": "noise_spectrum",
+                "description": "Allan variance against white noise",
+                "unit": "",
+                "chi2": float(noise_test["z"] ** 2),
+                "dof": 1,
+                "p": noise_test["p"],
+                "worst_bin": "",
+                "range": [0.0, 0.0],
+                "size_mv": 0.0,
+                "se_mv": 0.0,
+                "z": noise_test["z"],
+                "ratios": {str(k): v for k, v in noise_test["ratios"].items()},
+                "bins": [],
+            }
+        )
     _holm(rows)
     for r in rows:  # the spectrum test's documented threshold (z > Z_CRIT) is the one used
         if r["variable"] == "noise_spectrum":

@@ -18,7 +18,7 @@ _SHARED: dict = {}  # set in the parent before the workers fork: {"parts": {chan
 def split_by_dut(rec: Recording, channels: list[int] | None = None) -> dict[int, Recording]:
     """Each DUT's recording (``channels``: those only), in one pass over the ``dut`` column."""
     if "dut" not in rec.columns:
-        return {c: rec for c in (channels or [1])}
+        return dict.fromkeys(channels or [1], rec)
     dut = rec.columns["dut"]
     wanted = channels if channels is not None else rec.duts()
     if len(dut) and np.all(dut[1:] >= dut[:-1]):  # sorted by DUT: slices
@@ -28,19 +28,23 @@ def split_by_dut(rec: Recording, channels: list[int] | None = None) -> dict[int,
             out[c] = Recording({k: v[lo:hi] for k, v in rec.columns.items()}, rec.source, rec.sample_rate_hz)
         return out
     order = np.argsort(dut, kind="stable")
-    return split_by_dut(Recording({k: v[order] for k, v in rec.columns.items()}, rec.source, rec.sample_rate_hz), wanted)
+    return split_by_dut(
+        Recording({k: v[order] for k, v in rec.columns.items()}, rec.source, rec.sample_rate_hz), wanted
+    )
 
 
 def diagnose_shared(channel: int) -> dict:
     """Worker: the diagnosis of one DUT of the shared recording, without what only plots need."""
-    from bench.diagnosis.diagnose import diagnose_recording  # lazy: a cycle with diagnose.py (its diagnose_path splits by DUT here) until diagnosis/ is split
+    # lazy: a cycle with diagnose.py (its diagnose_path splits by DUT here) until diagnosis/ is split
+    from bench.diagnosis.diagnose import diagnose_recording
 
     result = diagnose_recording(_SHARED["parts"][channel], _SHARED["model"], channel)
     return {"json": result["json"], "augmented_sim_config": result["augmented_sim_config"]}
 
 
-def diagnose_parts(parts: dict[int, Recording], model: dict | None, channels: list[int], workers: int,
-                   pool_map) -> list[dict]:
+def diagnose_parts(
+    parts: dict[int, Recording], model: dict | None, channels: list[int], workers: int, pool_map
+) -> list[dict]:
     """Every channel's diagnosis (JSON and augmented sim config), in channel order; ``pool_map(pool, func,
     jobs)`` runs them (bench.cli.analyse._pool_map: a refusal of any DUT is raised as its InputError)."""
     import multiprocessing

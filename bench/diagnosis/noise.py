@@ -26,6 +26,8 @@ def m_grid_for(rate_hz: float) -> tuple[int, ...]:
 
 def test_lengths(rate_hz: float) -> tuple[int, ...]:
     return tuple(max(int(round(s * rate_hz)), 1) for s in TEST_S)
+
+
 TAU_GRID_S = tuple(float(x) for x in np.geomspace(1.0, 3000.0, 25))
 BANK_TAU_S = tuple(float(x) for x in np.geomspace(1.0, 3e4, 14))  # flicker: Gauss–Markov terms over decades
 FLICKER_HORIZON_S = 1500.0  # the bank is continued to about the length of a dwell block of a sweep, not beyond
@@ -58,7 +60,7 @@ class NoiseModel:
             return self.bank
         return ((self.bi_sigma_mv, self.bi_tau_s),) if self.correlated else ()
 
-    def terms(self) -> "NoiseTerms | None":
+    def terms(self) -> NoiseTerms | None:
         """The white variance and the Gauss–Markov terms per sample (None: white noise only)."""
         gm = tuple((s, t) for s, t in self._terms() if s > 0 and t > 0)
         return NoiseTerms(self.white_mv**2, gm, self.dt_s) if gm else None
@@ -103,7 +105,9 @@ def gm_avar(sigma: float, tau: float, dt: float, m: int) -> float:
     return _gm_mean_var(sigma, tau, dt, m) - _gm_lag_cov(sigma, tau, dt, m)
 
 
-def pooled_avar(resid: np.ndarray, dwell: np.ndarray, m_grid=M_GRID, select: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def pooled_avar(
+    resid: np.ndarray, dwell: np.ndarray, m_grid=M_GRID, select: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Allan variance of ``resid`` at each m, pooled over dwells; and the number of differences."""
     starts = np.flatnonzero(np.concatenate([[True], np.diff(dwell) != 0]))
     ends = np.append(starts[1:], len(resid))
@@ -118,7 +122,7 @@ def pooled_avar(resid: np.ndarray, dwell: np.ndarray, m_grid=M_GRID, select: np.
             nb = (b - a) // m
             if nb < 2:
                 continue
-            means = resid[a:a + nb * m].reshape(nb, m).mean(axis=1)
+            means = resid[a : a + nb * m].reshape(nb, m).mean(axis=1)
             d = np.diff(means)
             ss += float(d @ d)
             k += len(d)
@@ -211,7 +215,9 @@ def _extend_flicker(bank: tuple, avar: np.ndarray, count: np.ndarray, ms: np.nda
     return bank + extra
 
 
-def block_innovations(r: np.ndarray, block_dwell: np.ndarray, block_n: np.ndarray, model: NoiseModel) -> tuple[np.ndarray, np.ndarray]:
+def block_innovations(
+    r: np.ndarray, block_dwell: np.ndarray, block_n: np.ndarray, model: NoiseModel
+) -> tuple[np.ndarray, np.ndarray]:
     """One-step-ahead prediction errors of block residuals under the noise model, and their variances.
 
     Each dwell starts from the prior (nothing carried across dwells). With a white model the

@@ -108,7 +108,7 @@ class Problem:
     about: np.ndarray | None = None  # the predicted output an output stage's columns are computed about now
 
     @classmethod
-    def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> "Problem":
+    def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> Problem:
         base, names = baseline_columns(data)
         y = data.block_mean(data.v)
         w = data.block_n / np.mean(data.block_n)
@@ -262,8 +262,19 @@ class Problem:
             cvs = [np.full_like(r, np.nan)]
         cov = self._cluster_cov(X, r) if with_cov else None
         k = self.n_params(terms) + (lik.lam > 0)  # the walk's variance is a parameter when the model has one
-        return Fit(coef, r, lik.quad, lik.m2ll + k * np.log(self.n), cvs[0], cov, cvs[1:], lik.lam, lik.m2ll_no_walk,
-                   lik.m2ll, judged)
+        return Fit(
+            coef,
+            r,
+            lik.quad,
+            lik.m2ll + k * np.log(self.n),
+            cvs[0],
+            cov,
+            cvs[1:],
+            lik.lam,
+            lik.m2ll_no_walk,
+            lik.m2ll,
+            judged,
+        )
 
     def _cluster_cov(self, X: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Cluster-robust (by dwell) covariance of the coefficients: honest under correlated noise."""

@@ -11,8 +11,8 @@ from scipy import optimize
 from bench.diagnosis.problem import Candidate, Fit, Problem, Projector
 from bench.physics.effects import EFFECTS, Effect, Form
 
-
 # --- candidate columns --------------------------------------------------------------------------
+
 
 def effect_block_cols(problem: Problem, effect: str, shape: dict) -> dict[str, np.ndarray]:
     """Block means of an effect's columns (cached by the baseline they depend on, and an output stage's by
@@ -58,7 +58,9 @@ def form_variants(form: Form, cols: dict[str, np.ndarray]) -> list[tuple[str, ..
     return ([()] if has_offset else []) + out
 
 
-def make_candidate(effect: str, form: Form, var: tuple[str, ...], shape: dict, cols: dict[str, np.ndarray]) -> Candidate | None:
+def make_candidate(
+    effect: str, form: Form, var: tuple[str, ...], shape: dict, cols: dict[str, np.ndarray]
+) -> Candidate | None:
     """A candidate from block columns; offsets (names starting with _) enter with a fixed amplitude of 1."""
     offset = None
     for k, v in cols.items():
@@ -79,16 +81,21 @@ def _shape_of(form: Form, s: dict) -> dict:
     return {**form.fixed, **s}
 
 
-def best_of_form(problem: Problem, proj: Projector, eff: Effect, form: Form, start: Candidate | None) -> Candidate | None:
+def best_of_form(
+    problem: Problem, proj: Projector, eff: Effect, form: Form, start: Candidate | None
+) -> Candidate | None:
     """The best variant and shape of one form, given the model (lowest projected BIC)."""
     if form.grid is None:
         grid = [{}]
     elif start is not None and form.extends:
         held = {k: v for k, v in start.shape.items() if k in form.shapes}
         # a new shape within a factor of two of one already held would only duplicate its column
-        grid = [{**held, **g} for g in form.grid(problem.data.block_ctx())
-                if form.refine != "log"
-                or all(abs(np.log(v / h)) > np.log(2.0) for v in g.values() for h in held.values() if v > 0 and h > 0)]
+        grid = [
+            {**held, **g}
+            for g in form.grid(problem.data.block_ctx())
+            if form.refine != "log"
+            or all(abs(np.log(v / h)) > np.log(2.0) for v in g.values() for h in held.values() if v > 0 and h > 0)
+        ]
     else:
         ctx = problem.data.block_ctx()
         ctx.gyro = problem.gyro
@@ -136,15 +143,17 @@ def _scores(problem: Problem, proj: Projector, eff: Effect, group: list[Candidat
     return bics
 
 
-def best_candidate(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
-                   forms: list[str] | None = None) -> Candidate | None:
+def best_candidate(
+    problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None, forms: list[str] | None = None
+) -> Candidate | None:
     """The best form, variant and shape of ``effect`` given the model so far (lowest BIC)."""
     found = form_candidates(problem, effect, terms, proj, forms)
     return found[0] if found else None
 
 
-def form_candidates(problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None,
-                    forms: list[str] | None = None) -> list[Candidate]:
+def form_candidates(
+    problem: Problem, effect: str, terms: list[Candidate], proj: Projector | None = None, forms: list[str] | None = None
+) -> list[Candidate]:
     """The best variant and shape of each form of ``effect`` given the model, best BIC first."""
     eff = EFFECTS[effect]
     proj = proj or problem.projector(terms)
@@ -190,8 +199,9 @@ def predicted_output(problem: Problem, terms: list[Candidate], cand: Candidate |
     return pred
 
 
-def _linearised_best(problem: Problem, terms: list[Candidate], proj: Projector, eff: Effect, form: Form,
-                     start: Candidate | None) -> Candidate | None:
+def _linearised_best(
+    problem: Problem, terms: list[Candidate], proj: Projector, eff: Effect, form: Form, start: Candidate | None
+) -> Candidate | None:
     """The best of one form of an effect that acts on the whole output (saturation): its columns are
     computed about the predicted output of the model with it, by fixed-point rounds (the compression is
     fitted about the prediction without it, the model refitted with it, the prediction taken again):
@@ -221,8 +231,10 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
     def make(shape: dict) -> Candidate:
         cols = effect_block_cols(problem, eff.name, shape)
         wild = any(a.endswith("[*]") for a in form.amplitudes)
-        return make_candidate(eff.name, form, tuple(amplitude_names(form, cols)) if wild else cand.params,
-                              shape, cols) or cand
+        return (
+            make_candidate(eff.name, form, tuple(amplitude_names(form, cols)) if wild else cand.params, shape, cols)
+            or cand
+        )
 
     if form.refine == "steps":
         return scan_change_time(problem, proj, eff, form, cand)
@@ -246,13 +258,17 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
 
     if len(names) == 1:
         # to 10⁻⁵ in log shape: a clip level of 1 V is then placed within 0.01 mV, below a block mean's noise
-        res = optimize.minimize_scalar(lambda v: cost([v]), bounds=(max(x0[0] - 0.7, lo[0]), min(x0[0] + 0.7, hi[0])),
-                                       method="bounded",
-                                       options={"xatol": 1e-5, "maxiter": 40})
+        res = optimize.minimize_scalar(
+            lambda v: cost([v]),
+            bounds=(max(x0[0] - 0.7, lo[0]), min(x0[0] + 0.7, hi[0])),
+            method="bounded",
+            options={"xatol": 1e-5, "maxiter": 40},
+        )
         x = [res.x]
     else:
-        res = optimize.minimize(cost, x0, method="Nelder-Mead",
-                                options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names)})
+        res = optimize.minimize(
+            cost, x0, method="Nelder-Mead", options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names)}
+        )
         x = res.x
     return shaped(x) if cost(x) <= cost(x0) else cand
 
@@ -305,15 +321,22 @@ def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form,
     t0 = 0.5 * (t[i - 1] + t[i]) / 3600.0
     shape = {**cand.shape, name: t0}
     cols = effect_block_cols(problem, eff.name, shape)
-    variants = [c for v in form_variants(form, cols) if all(p in cols for p in v)
-                for c in [make_candidate(eff.name, form, v, shape, cols)] if c is not None]
+    variants = [
+        c
+        for v in form_variants(form, cols)
+        if all(p in cols for p in v)
+        for c in [make_candidate(eff.name, form, v, shape, cols)]
+        if c is not None
+    ]
     if not variants:
         return cand
     by_size: dict[int, list[Candidate]] = {}
     for c in variants:
         by_size.setdefault(c.cols.shape[1], []).append(c)
-    best = min(((float(b), c) for group in by_size.values() for b, c in zip(problem.score_many(proj, group), group)),
-               key=lambda x: x[0])
+    best = min(
+        ((float(b), c) for group in by_size.values() for b, c in zip(problem.score_many(proj, group), group)),
+        key=lambda x: x[0],
+    )
     return best[1]
 
 
@@ -332,8 +355,9 @@ def shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Can
         problem.about = held
 
 
-def _shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Candidate], form: Form,
-                       s2: float) -> dict[str, float]:
+def _shape_uncertainty(
+    problem: Problem, cand: Candidate, terms_without: list[Candidate], form: Form, s2: float
+) -> dict[str, float]:
     out = {}
     for name in form.shapes:
         val = cand.shape[name]

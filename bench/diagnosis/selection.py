@@ -29,11 +29,61 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.diagnosis.problem import (Candidate, Fit, Problem, Projector, baseline_columns, gyro_from_baseline,  # noqa: F401
-                                     heldout_schemes, rms)
-from bench.diagnosis.search import (amplitude_names, best_candidate, effect_block_cols, form_candidates,  # noqa: F401
-                                    make_candidate, shape_uncertainty)
+from bench.diagnosis.problem import (
+    Candidate,
+    Fit,
+    Problem,
+    Projector,
+    baseline_columns,
+    gyro_from_baseline,
+    heldout_schemes,
+    rms,
+)
+from bench.diagnosis.search import (
+    amplitude_names,
+    best_candidate,
+    effect_block_cols,
+    form_candidates,
+    make_candidate,
+    shape_uncertainty,
+)
 from bench.physics.effects import EFFECTS
+
+# The names above from problem.py and search.py are re-exported: the selection's callers import the
+# problem and candidates from here.
+__all__ = [
+    "CONFOUND_MARGIN",
+    "DELTA_BIC",
+    "DETERMINISTIC",
+    "MATERIAL_GAIN",
+    "MAX_EFFECTS",
+    "MAX_STEPS",
+    "Candidate",
+    "Confounded",
+    "Fit",
+    "Problem",
+    "Projector",
+    "Step",
+    "Verdict",
+    "amplitude_names",
+    "baseline_columns",
+    "best_candidate",
+    "effect_block_cols",
+    "eliminate",
+    "flexible",
+    "form_candidates",
+    "forward_select",
+    "gyro_from_baseline",
+    "heldout_schemes",
+    "judge",
+    "make_candidate",
+    "relinearise",
+    "reoptimise",
+    "rms",
+    "shape_uncertainty",
+    "swap_and_confound",
+    "verdict",
+]
 
 DELTA_BIC = -10.0  # "very strong" evidence (Kass & Raftery): a likelihood ratio of e⁵ ≈ 150 after the penalty
 CONFOUND_MARGIN = 10.0  # models this close in BIC are not told apart: the weaker keeps ≥ e⁻⁵ ≈ 0.7 % weight
@@ -76,8 +126,9 @@ def verdict(problem: Problem, cand: Candidate, without: Fit, with_: Fit) -> Verd
     return Verdict(cand, with_, with_.bic - without.bic, gains, problem.largest_contribution(without, with_))
 
 
-def judge(problem: Problem, base_terms: list[Candidate], base_fit: Fit, cand: Candidate,
-          with_cv: bool = True) -> Verdict:
+def judge(
+    problem: Problem, base_terms: list[Candidate], base_fit: Fit, cand: Candidate, with_cv: bool = True
+) -> Verdict:
     """The candidate against a model: the likelihood always, the held-out gains when asked for."""
     return verdict(problem, cand, base_fit, problem.fit(base_terms + [cand], with_cv=with_cv))
 
@@ -117,7 +168,7 @@ def flexible(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
         rich = EFFECTS[t.effect].richest
         if rich.name == t.form and not rich.shapes:
             continue
-        c = best_candidate(problem, t.effect, out[:i] + out[i + 1:], forms=[rich.name])
+        c = best_candidate(problem, t.effect, out[:i] + out[i + 1 :], forms=[rich.name])
         if c is not None:
             out[i] = c
     return out
@@ -129,7 +180,7 @@ def reoptimise(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
     with its shape refitted."""
     out = list(terms)
     for i, t in enumerate(terms):
-        others = out[:i] + out[i + 1:]
+        others = out[:i] + out[i + 1 :]
         proj = problem.projector(others)
         base = problem.fit(others)
         chosen = None
@@ -197,13 +248,22 @@ def forward_select(problem: Problem, pool: list[str]) -> tuple[list[Candidate], 
         terms = relinearise(problem, terms)
         terms, dropped = eliminate(problem, terms)
         current = problem.fit(terms)
-        steps.append(Step(best.cand, current, best.delta_bic, best.gains,
-                          [(v.cand, v.delta_bic, min(v.gains) if v.gains else 0.0) for v in verdicts], dropped))
+        steps.append(
+            Step(
+                best.cand,
+                current,
+                best.delta_bic,
+                best.gains,
+                [(v.cand, v.delta_bic, min(v.gains) if v.gains else 0.0) for v in verdicts],
+                dropped,
+            )
+        )
     return terms, steps, rivals
 
 
-def swap_and_confound(problem: Problem, terms: list[Candidate], rivals: dict[str, set[str]]
-                      ) -> tuple[list[Candidate], list[Confounded]]:
+def swap_and_confound(
+    problem: Problem, terms: list[Candidate], rivals: dict[str, set[str]]
+) -> tuple[list[Candidate], list[Confounded]]:
     """The final model judged against every swap: each finding replaced by each effect that was a
     candidate at the step it was chosen (refitted in its best form, the other findings held). A swap
     with a lower BIC is a better model and is made (a greedy forward path can take a term that

@@ -32,14 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.config.procedure import load_procedure
+from bench.config.simconfig import PlantConfig, validate_sim_dict
+from bench.diagnosis.data import prepare
 from bench.diagnosis.noise import NoiseModel
 from bench.diagnosis.problem import Problem, gyro_from_baseline
 from bench.diagnosis.search import effect_block_cols
 from bench.diagnosis.selection import CONFOUND_MARGIN, DELTA_BIC, DETERMINISTIC
 from bench.physics.effects import EFFECTS, LAG_TAU_GRID
-from bench.config.procedure import load_procedure
-from bench.config.simconfig import PlantConfig, validate_sim_dict
-from bench.diagnosis.data import prepare
 from bench.physics.model import GyroParams
 from bench.sim.synth import synthesize
 
@@ -109,7 +109,11 @@ def representative(problem: Problem, effect: str, t_h: float | None = None) -> R
         k = len(form.shapes)  # the filter alone: τ searched, no amplitude
     else:
         primary = form.amplitudes[0]
-        unit = eff.unit(primary) if any(q.name == primary for q in eff.params) else ("mV" if primary.endswith("_mv") else "1")
+        unit = (
+            eff.unit(primary)
+            if any(q.name == primary for q in eff.params)
+            else ("mV" if primary.endswith("_mv") else "1")
+        )
         names = [a for a in form.amplitudes]
         k = 1 + len(form.shapes)
     mat = np.column_stack([cols[n] if n in cols else np.zeros(problem.n) for n in names])
@@ -159,6 +163,7 @@ def detection_amplitude(problem: Problem, rep: Representative) -> float:
 
 def _lag_detection(problem: Problem, rep: Representative, thr: float) -> float:
     """The smallest τ whose filter term gives Δχ² = threshold (bisection in log τ)."""
+
     def chi2(tau: float) -> float:
         c = effect_block_cols(problem, "thermal_lag", {"tau_s": tau})
         if "_lag" not in c:
@@ -179,13 +184,18 @@ def _lag_detection(problem: Problem, rep: Representative, thr: float) -> float:
 
 # -- the planned design -------------------------------------------------------------------------------
 
+
 def null_config(sim_config=None, noise_mv: float | None = None):
     """The bench without any effect: the sim config's (or the default) chamber, table and DUT, its
     effects and plant removed."""
     cfg = sim_config if sim_config is not None else validate_sim_dict({"seed": 1}, "<null sim config>")
     g = cfg.gyro
-    gyro = GyroParams(d=np.array(g.d, dtype=float), v0_mv=g.v0_mv,
-                      noise_mv=float(noise_mv if noise_mv is not None else g.noise_mv), effects={})
+    gyro = GyroParams(
+        d=np.array(g.d, dtype=float),
+        v0_mv=g.v0_mv,
+        noise_mv=float(noise_mv if noise_mv is not None else g.noise_mv),
+        effects={},
+    )
     return dataclasses.replace(cfg, gyro=gyro, plant=PlantConfig(), seed=1)
 
 
@@ -217,15 +227,25 @@ def separability(problem: Problem) -> dict:
     """Every deterministic library effect's detection amplitude, and every pair's correlation."""
     reps = {e: representative(problem, e) for e in DETERMINISTIC}
     after = {e: _after_baseline(problem, r.cols) for e, r in reps.items()}
-    steps = [_after_baseline(problem, representative(problem, "step_change", t).cols)
-             for t in _stage_boundaries_h(problem)] or [after["step_change"]]
+    steps = [
+        _after_baseline(problem, representative(problem, "step_change", t).cols) for t in _stage_boundaries_h(problem)
+    ] or [after["step_change"]]
     effects = []
     thr = {}
     for e, r in reps.items():
         thr[e] = threshold(problem, r.k)
-        effects.append({"effect": e, "form": r.form, "shape": {k: float(v) for k, v in r.shape.items()},
-                        "parameter": r.primary, "unit": r.unit, "k": r.k, "delta_chi2_threshold": float(thr[e]),
-                        "detection_amplitude": detection_amplitude(problem, r)})
+        effects.append(
+            {
+                "effect": e,
+                "form": r.form,
+                "shape": {k: float(v) for k, v in r.shape.items()},
+                "parameter": r.primary,
+                "unit": r.unit,
+                "k": r.k,
+                "delta_chi2_threshold": float(thr[e]),
+                "detection_amplitude": detection_amplitude(problem, r),
+            }
+        )
     table = {frozenset(p) for p in TABLE_PAIRS}
     pairs = []
     for a, b in itertools.combinations(DETERMINISTIC, 2):
@@ -235,11 +255,24 @@ def separability(problem: Problem) -> dict:
         else:
             rho = canonical_correlation(after[a], after[b])
         limit = separation_limit(min(thr[a], thr[b]))
-        pairs.append({"effects": [a, b], "correlation": rho, "limit": limit, "separated": bool(rho < limit),
-                      "confounding_table": frozenset((a, b)) in table})
-    return {"n_blocks": int(problem.n), "noise_mv": float(problem.planned_noise_mv),
-            "delta_bic": DELTA_BIC, "confound_margin": CONFOUND_MARGIN, "interest": INTEREST,
-            "effects": effects, "pairs": pairs}
+        pairs.append(
+            {
+                "effects": [a, b],
+                "correlation": rho,
+                "limit": limit,
+                "separated": bool(rho < limit),
+                "confounding_table": frozenset((a, b)) in table,
+            }
+        )
+    return {
+        "n_blocks": int(problem.n),
+        "noise_mv": float(problem.planned_noise_mv),
+        "delta_bic": DELTA_BIC,
+        "confound_margin": CONFOUND_MARGIN,
+        "interest": INTEREST,
+        "effects": effects,
+        "pairs": pairs,
+    }
 
 
 def separability_for(path: str, sim_config=None, noise_mv: float | None = None) -> dict:
@@ -254,6 +287,7 @@ def pair(result: dict, a: str, b: str) -> dict:
 
 # -- the docs table -----------------------------------------------------------------------------------
 
+
 def _fmt(x: float) -> str:
     return "∞" if not np.isfinite(x) else f"{x:.3g}"
 
@@ -263,24 +297,41 @@ def render_docs(results: list[dict] | None = None) -> str:
     if results is None:
         results = [separability_for(p) for p in DOC_PROCEDURES]
     names = [f"`{r['procedure']}`" for r in results]
-    lines = [DOC_BEGIN, "",
-             "Correlation after the baseline of the confounding table's pairs (✓ separated, ✗ not), from "
-             f"`bench plan PROC --separability` at the default DUT noise ({results[0]['noise_mv']:g} mV):", "",
-             "| pair | " + " | ".join(names) + " |", "|---|" + "---|" * len(results)]
+    lines = [
+        DOC_BEGIN,
+        "",
+        "Correlation after the baseline of the confounding table's pairs (✓ separated, ✗ not), from "
+        f"`bench plan PROC --separability` at the default DUT noise ({results[0]['noise_mv']:g} mV):",
+        "",
+        "| pair | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(results),
+    ]
     for a, b in TABLE_PAIRS:
         cells = []
         for r in results:
             p = pair(r, a, b)
             cells.append(f"{p['correlation']:.2f} {'✓' if p['separated'] else '✗'}")
         lines.append(f"| `{a}` / `{b}` | " + " | ".join(cells) + " |")
-    lines += ["", "Smallest detected amplitude of each effect (its representative form and first parameter):", "",
-              "| effect | form, parameter | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(results)]
+    lines += [
+        "",
+        "Smallest detected amplitude of each effect (its representative form and first parameter):",
+        "",
+        "| effect | form, parameter | " + " | ".join(names) + " |",
+        "|---|---|" + "---|" * len(results),
+    ]
     for i, e in enumerate(results[0]["effects"]):
         cells = [_fmt(r["effects"][i]["detection_amplitude"]) for r in results]
-        lines.append(f"| `{e['effect']}` | {e['form'] or '—'}, `{e['parameter']}` ({e['unit']}) | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| `{e['effect']}` | {e['form'] or '—'}, `{e['parameter']}` ({e['unit']}) | " + " | ".join(cells) + " |"
+        )
     limits = sorted({round(p["limit"], 3) for r in results for p in r["pairs"]})
-    lines += ["", f"Separated means a correlation below {limits[0]:.3f}…{limits[-1]:.3f} (the limit depends on the pair's "
-              "parameter count; see below).", "", DOC_END]
+    lines += [
+        "",
+        f"Separated means a correlation below {limits[0]:.3f}…{limits[-1]:.3f} (the limit depends on the pair's "
+        "parameter count; see below).",
+        "",
+        DOC_END,
+    ]
     return "\n".join(lines) + "\n"
 
 

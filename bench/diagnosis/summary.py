@@ -5,6 +5,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 from rich.text import Text
+
 from bench.core.markdown import md_cell, md_text
 
 Section = tuple[str, list[tuple[str, ...]], list[str]]
@@ -33,52 +34,117 @@ def sections(result: dict) -> list[Section]:
     if result.get("summary"):  # the plain-language summary opens the terminal output and the report
         out.append((f"Summary (DUT {result['dut']}): {verdict}", [], [result["summary"]["text"]]))
     sf = result.get("scale_factor")
-    out.append(("Diagnosis: " + verdict, [
-        ("quantity", "value"),
-        ("input", f"{result['source']} (DUT {result['dut']})"),
-        ("baseline model", b["model"]),
-        ("samples / dwells / 10-s blocks", f"{b['n_samples']:,} / {b['n_dwells']} / {b['n_blocks']:,}"),
-        ("baseline R² (samples)", f"{b['r2']:.7f}"),
-        ("baseline residual RMS (samples)", f"{b['residual_rms_sample_mv']:.3f} mV (white noise {b['white_noise_mv']:.3f} mV)"),
-        ("largest dwell residual", f"{b['max_residual_percent_of_reading']:.3f} % of reading"),
-        ("baseline block RMS, in sample / held out", f"{b['rms']:.4f} / {b['heldout_rms']:.4f} mV"
-                                                     + (f" = {b['rms'] / sf['mv_per_dps']:.3g} / "
-                                                        f"{b['heldout_rms'] / sf['mv_per_dps']:.3g} °/s" if sf else "")),
-        *([("fitted scale factor at zero rate (mV → °/s)",
-            f"{sf['mv_per_dps']:.4g} mV/(°/s) ({sf['min_mv_per_dps']:.4g}…{sf['max_mv_per_dps']:.4g} over "
-            f"{sf['temperature_c'][0]:.1f}…{sf['temperature_c'][1]:.1f} °C)")] if sf else []),
-    ], [("The recording departs from the baseline model; findings below." if result["mismatch"] else
-         "Nothing significant departs from the baseline model: no finding is claimed.")]))
+    out.append(
+        (
+            "Diagnosis: " + verdict,
+            [
+                ("quantity", "value"),
+                ("input", f"{result['source']} (DUT {result['dut']})"),
+                ("baseline model", b["model"]),
+                ("samples / dwells / 10-s blocks", f"{b['n_samples']:,} / {b['n_dwells']} / {b['n_blocks']:,}"),
+                ("baseline R² (samples)", f"{b['r2']:.7f}"),
+                (
+                    "baseline residual RMS (samples)",
+                    f"{b['residual_rms_sample_mv']:.3f} mV (white noise {b['white_noise_mv']:.3f} mV)",
+                ),
+                ("largest dwell residual", f"{b['max_residual_percent_of_reading']:.3f} % of reading"),
+                (
+                    "baseline block RMS, in sample / held out",
+                    f"{b['rms']:.4f} / {b['heldout_rms']:.4f} mV"
+                    + (
+                        f" = {b['rms'] / sf['mv_per_dps']:.3g} / {b['heldout_rms'] / sf['mv_per_dps']:.3g} °/s"
+                        if sf
+                        else ""
+                    ),
+                ),
+                *(
+                    [
+                        (
+                            "fitted scale factor at zero rate (mV → °/s)",
+                            f"{sf['mv_per_dps']:.4g} mV/(°/s) ({sf['min_mv_per_dps']:.4g}…{sf['max_mv_per_dps']:.4g} over "
+                            f"{sf['temperature_c'][0]:.1f}…{sf['temperature_c'][1]:.1f} °C)",
+                        )
+                    ]
+                    if sf
+                    else []
+                ),
+            ],
+            [
+                (
+                    "The recording departs from the baseline model; findings below."
+                    if result["mismatch"]
+                    else "Nothing significant departs from the baseline model: no finding is claimed."
+                )
+            ],
+        )
+    )
     if result["findings"]:
         unit = "mV; °/s" if sf else "mV"
-        rows = [("effect", "where", "parameters", f"RMS before → after ({unit})", f"held-out before → after ({unit})",
-                 "ΔBIC")]
+        rows = [
+            (
+                "effect",
+                "where",
+                "parameters",
+                f"RMS before → after ({unit})",
+                f"held-out before → after ({unit})",
+                "ΔBIC",
+            )
+        ]
         notes = []
         for f in result["findings"]:
             params = "; ".join(f"{k} = {_fmt_param(v)}" for k, v in f["params"].items() if not v.get("note"))
-            rows.append((f["effect"], f["where"], params, _before_after(f, "rms", sf),
-                         _before_after(f, "heldout_rms", sf), f"{f['delta_bic']:.1f}"))
+            rows.append(
+                (
+                    f["effect"],
+                    f["where"],
+                    params,
+                    _before_after(f, "rms", sf),
+                    _before_after(f, "heldout_rms", sf),
+                    f"{f['delta_bic']:.1f}",
+                )
+            )
             notes.append(f"{f['effect']}: {f['physics']}")
-        notes.append("RMS values are of 10-s block-mean residuals; held-out values come from 5-fold cross-validation "
-                     "with whole dwells held out. Findings are ordered by held-out improvement.")
+        notes.append(
+            "RMS values are of 10-s block-mean residuals; held-out values come from 5-fold cross-validation "
+            "with whole dwells held out. Findings are ordered by held-out improvement."
+        )
         out.append(("Findings", rows, notes))
     if result["confounded"]:
         rows = [("effects", "procedure change that would separate them")]
         for s in result["separating_changes"]:
             rows.append((" vs ".join(s["effects"]), s["procedure_change"]))
-        out.append(("Confounded on this recording", rows,
-                    ["Each pair explains the same part of the data equally well here; the first is reported, the "
-                     "second is not claimed."]))
+        out.append(
+            (
+                "Confounded on this recording",
+                rows,
+                [
+                    "Each pair explains the same part of the data equally well here; the first is reported, the "
+                    "second is not claimed."
+                ],
+            )
+        )
     un = result["unexplained"]
     rows = [("variable", "where")] + [(u["variable"], u["where"]) for u in un["where"]]
-    out.append(("Unexplained", rows if un["where"] else [("variable", "where"), ("—", un["note"])],
-                [un["note"]] if un["where"] else []))
+    out.append(
+        (
+            "Unexplained",
+            rows if un["where"] else [("variable", "where"), ("—", un["note"])],
+            [un["note"]] if un["where"] else [],
+        )
+    )
     rows = [("variable", "largest departure (baseline residuals)", "p (Holm)", "significant")]
     for r in result["located"]:
         rows.append((r["variable"], r["where"], f"{r['p_adjusted']:.2g}", "yes" if r["significant"] else "no"))
-    out.append(("Where the baseline residuals depart", rows,
-                ["Each variable's binned residuals are tested against the noise model (χ² over bins); p-values are "
-                 "corrected together (Holm), family-wise level 1 %."]))
+    out.append(
+        (
+            "Where the baseline residuals depart",
+            rows,
+            [
+                "Each variable's binned residuals are tested against the noise model (χ² over bins); p-values are "
+                "corrected together (Holm), family-wise level 1 %."
+            ],
+        )
+    )
     return out
 
 

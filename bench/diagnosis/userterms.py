@@ -48,10 +48,14 @@ def fitted_scale_factor(d: list | np.ndarray, temp_c: np.ndarray) -> dict:
     its mean (the conversion used) and its range, in mV/(°/s)."""
     temp = np.asarray(temp_c, dtype=float)
     k = scale_factor(np.asarray(d, dtype=float), np.zeros_like(temp), temp)
-    return {"mv_per_dps": float(np.mean(k)), "min_mv_per_dps": float(np.min(k)), "max_mv_per_dps": float(np.max(k)),
-            "temperature_c": [float(np.min(temp)), float(np.max(temp))],
-            "note": "the baseline's k(0,T) = d00 + d01·T + d02·T² (∂V/∂Ω at zero rate), averaged over the settled "
-                    "samples' DUT temperatures; every *_dps value is the mV value divided by mv_per_dps"}
+    return {
+        "mv_per_dps": float(np.mean(k)),
+        "min_mv_per_dps": float(np.min(k)),
+        "max_mv_per_dps": float(np.max(k)),
+        "temperature_c": [float(np.min(temp)), float(np.max(temp))],
+        "note": "the baseline's k(0,T) = d00 + d01·T + d02·T² (∂V/∂Ω at zero rate), averaged over the settled "
+        "samples' DUT temperatures; every *_dps value is the mV value divided by mv_per_dps",
+    }
 
 
 def _param_dps(p: dict, k: float) -> None:
@@ -127,25 +131,38 @@ def summary(res: dict) -> dict:
     for f in res["findings"]:
         what = PLAIN.get(f["effect"], f["effect"])
         if "size_mv" in f:
-            parts.append(f"{what} ({f['effect']}), up to {_size(f['size_mv'], k)} at {f['located']['description']} "
-                         f"{f['located']['worst_bin']}")
+            parts.append(
+                f"{what} ({f['effect']}), up to {_size(f['size_mv'], k)} at {f['located']['description']} "
+                f"{f['located']['worst_bin']}"
+            )
         else:
             parts.append(f"{what} ({f['effect']})")
     un = res["unexplained"]["where"]
     if parts:
         text = "Missing from the simulation: " + "; ".join(parts) + ". "
-        text += (f"The held-out calibrated residual is {before / k:.3g} °/s ({before:.3g} mV) with the paper's model and "
-                 f"{after / k:.3g} °/s ({after:.3g} mV) with {'it' if len(parts) == 1 else 'them'} modelled.")
+        text += (
+            f"The held-out calibrated residual is {before / k:.3g} °/s ({before:.3g} mV) with the paper's model and "
+            f"{after / k:.3g} °/s ({after:.3g} mV) with {'it' if len(parts) == 1 else 'them'} modelled."
+        )
     elif un:
-        text = ("Something is missing from the simulation that no effect of the library explains: it is largest at "
-                f"{un[0]['where'].split(':')[0]}, {_size(un[0]['size_mv'], k)}. The held-out calibrated residual "
-                f"stays {before / k:.3g} °/s ({before:.3g} mV).")
+        text = (
+            "Something is missing from the simulation that no effect of the library explains: it is largest at "
+            f"{un[0]['where'].split(':')[0]}, {_size(un[0]['size_mv'], k)}. The held-out calibrated residual "
+            f"stays {before / k:.3g} °/s ({before:.3g} mV)."
+        )
     else:
-        text = ("Nothing is missing from the simulation: the paper's model explains this recording to within its "
-                f"noise (held-out calibrated residual {before / k:.3g} °/s, {before:.3g} mV).")
+        text = (
+            "Nothing is missing from the simulation: the paper's model explains this recording to within its "
+            f"noise (held-out calibrated residual {before / k:.3g} °/s, {before:.3g} mV)."
+        )
     if parts and un:
-        text += (f" Still unexplained: {un[0]['where'].split(':')[0]}, {_size(un[0]['size_mv'], k)}.")
-    return {"text": text, "missing": [f["effect"] for f in res["findings"]],
-            "heldout_rms_before": before, "heldout_rms_after": after,
-            "heldout_rms_before_dps": before / k, "heldout_rms_after_dps": after / k,
-            "scale_factor_mv_per_dps": k}
+        text += f" Still unexplained: {un[0]['where'].split(':')[0]}, {_size(un[0]['size_mv'], k)}."
+    return {
+        "text": text,
+        "missing": [f["effect"] for f in res["findings"]],
+        "heldout_rms_before": before,
+        "heldout_rms_after": after,
+        "heldout_rms_before_dps": before / k,
+        "heldout_rms_after_dps": after / k,
+        "scale_factor_mv_per_dps": k,
+    }

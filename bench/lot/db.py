@@ -84,8 +84,9 @@ def check_db_path(path: str | Path, create: bool) -> bool:
         if not create:
             raise _refuse(p, "no such file", "no lot database")
         if not p.parent.is_dir():
-            raise InputError(Place(str(p)), None, f"no directory {p.parent}", "a path in an existing directory",
-                             "no such directory")
+            raise InputError(
+                Place(str(p)), None, f"no directory {p.parent}", "a path in an existing directory", "no such directory"
+            )
         return False
     if not p.is_file():
         raise _refuse(p, "a device, FIFO or socket", "not a lot database")
@@ -132,8 +133,10 @@ class LotDB:
             if not exists:
                 con.execute("BEGIN TRANSACTION")
                 con.execute(DDL)
-                con.execute("INSERT INTO lot_meta VALUES ('schema_version', ?), ('created', ?)",
-                            [str(SCHEMA_VERSION), datetime.now(timezone.utc).isoformat(timespec="seconds")])
+                con.execute(
+                    "INSERT INTO lot_meta VALUES ('schema_version', ?), ('created', ?)",
+                    [str(SCHEMA_VERSION), datetime.now(timezone.utc).isoformat(timespec="seconds")],
+                )
                 con.execute("COMMIT")
         except duckdb.Error as exc:
             con.close()
@@ -149,12 +152,22 @@ class LotDB:
         except duckdb.IOException as exc:
             text = str(exc).splitlines()[0]
             if "lock" in text.lower():
-                raise InputError(Place(str(p)), None, text, "a lot database no other process has open for writing "
-                                 "(one `bench lot add`/`reanalyse` at a time)", "lot database in use") from None
+                raise InputError(
+                    Place(str(p)),
+                    None,
+                    text,
+                    "a lot database no other process has open for writing (one `bench lot add`/`reanalyse` at a time)",
+                    "lot database in use",
+                ) from None
             if not readonly and _not_writable(p, text):
-                raise InputError(Place(str(p)), None, text, "a lot database this user may write, in a writable "
-                                 "directory, not on a read-only disk (`bench lot report` reads it as it is)",
-                                 "lot database not writable") from None
+                raise InputError(
+                    Place(str(p)),
+                    None,
+                    text,
+                    "a lot database this user may write, in a writable "
+                    "directory, not on a read-only disk (`bench lot report` reads it as it is)",
+                    "lot database not writable",
+                ) from None
             raise _refuse(p, text, "not a lot database") from None
         except duckdb.Error as exc:
             raise _refuse(p, str(exc).splitlines()[0], "damaged lot database") from None
@@ -176,7 +189,9 @@ class LotDB:
             raise
         if row is None or row[0] != str(SCHEMA_VERSION):
             con.close()
-            raise _refuse(p, f"schema version {row[0] if row else 'none'}", f"a lot database of schema version {SCHEMA_VERSION}")
+            raise _refuse(
+                p, f"schema version {row[0] if row else 'none'}", f"a lot database of schema version {SCHEMA_VERSION}"
+            )
 
     def close(self) -> None:
         self.con.close()
@@ -193,8 +208,9 @@ class LotDB:
         return _Transaction(self.con)
 
     def existing_run(self, run_id: str, dut: int) -> dict | None:
-        row = self.con.execute(f"SELECT {', '.join(DUT_RUN_COLUMNS)} FROM dut_runs WHERE run_id = ? AND dut = ?",
-                               [run_id, dut]).fetchone()
+        row = self.con.execute(
+            f"SELECT {', '.join(DUT_RUN_COLUMNS)} FROM dut_runs WHERE run_id = ? AND dut = ?", [run_id, dut]
+        ).fetchone()
         return dict(zip(DUT_RUN_COLUMNS, row, strict=True)) if row else None
 
     def put_dut_run(self, row: DutRun) -> str:
@@ -212,14 +228,22 @@ class LotDB:
             new["added_at"] = old["added_at"]
         else:
             new["added_at"] = datetime.now(timezone.utc).replace(tzinfo=None)
-        self.con.execute(f"INSERT OR REPLACE INTO dut_runs ({', '.join(DUT_RUN_COLUMNS)}) VALUES "
-                         f"({', '.join('?' * len(DUT_RUN_COLUMNS))})", [new[c] for c in DUT_RUN_COLUMNS])
+        self.con.execute(
+            f"INSERT OR REPLACE INTO dut_runs ({', '.join(DUT_RUN_COLUMNS)}) VALUES "
+            f"({', '.join('?' * len(DUT_RUN_COLUMNS))})",
+            [new[c] for c in DUT_RUN_COLUMNS],
+        )
         return "updated" if old is not None else "added"
 
     def has_analysis(self, run_id: str, dut: int, kind: AnalysisKind, version: str, fingerprint: str) -> bool:
-        return self.con.execute("SELECT count(*) FROM analyses WHERE run_id = ? AND dut = ? AND kind = ? AND "
-                                "analysis_version = ? AND store_fingerprint = ? AND outcome <> 'store_error'",
-                                [run_id, dut, str(kind), version, fingerprint]).fetchone()[0] > 0
+        return (
+            self.con.execute(
+                "SELECT count(*) FROM analyses WHERE run_id = ? AND dut = ? AND kind = ? AND "
+                "analysis_version = ? AND store_fingerprint = ? AND outcome <> 'store_error'",
+                [run_id, dut, str(kind), version, fingerprint],
+            ).fetchone()[0]
+            > 0
+        )
 
     def put_analysis(self, a: Analysis) -> None:
         """Record one analysis (replacing the same run, DUT, kind and version).
@@ -229,8 +253,10 @@ class LotDB:
         row = dataclasses.asdict(a)
         row["kind"], row["outcome"] = str(a.kind), str(a.outcome)
         verb = "INSERT OR IGNORE" if a.outcome is Outcome.STORE_ERROR else "INSERT OR REPLACE"
-        self.con.execute(f"{verb} INTO analyses ({', '.join(ANALYSIS_COLUMNS)}) VALUES "
-                         f"({', '.join('?' * len(ANALYSIS_COLUMNS))})", [row[c] for c in ANALYSIS_COLUMNS])
+        self.con.execute(
+            f"{verb} INTO analyses ({', '.join(ANALYSIS_COLUMNS)}) VALUES ({', '.join('?' * len(ANALYSIS_COLUMNS))})",
+            [row[c] for c in ANALYSIS_COLUMNS],
+        )
 
     # -- reading ----------------------------------------------------------------------------------
     def dut_runs(self) -> list[dict]:
@@ -257,9 +283,13 @@ class _Transaction:
         return False
 
 
-def add_runs(db_path: str | Path, runs: Iterable[str | Path], lot: str | None = None,
-             serials: dict[int, str] | None = None, kinds: tuple[AnalysisKind, ...] = (AnalysisKind.FIT,),
-             ) -> dict[str, int]:
+def add_runs(
+    db_path: str | Path,
+    runs: Iterable[str | Path],
+    lot: str | None = None,
+    serials: dict[int, str] | None = None,
+    kinds: tuple[AnalysisKind, ...] = (AnalysisKind.FIT,),
+) -> dict[str, int]:
     """`bench lot add`: every run described and analysed first, then written in one transaction.
 
     A bad database path, a damaged store or a path that is not a run store is refused (exit 2)
@@ -278,11 +308,15 @@ def add_runs(db_path: str | Path, runs: Iterable[str | Path], lot: str | None = 
         todo = []
         for rows in described:
             first = rows[0]
-            need = tuple(k for k in kinds if any(not db.has_analysis(r.run_id, r.dut, k, analysis_version(k),
-                                                                     r.store_fingerprint) for r in rows))
+            need = tuple(
+                k
+                for k in kinds
+                if any(not db.has_analysis(r.run_id, r.dut, k, analysis_version(k), r.store_fingerprint) for r in rows)
+            )
             if need:
-                todo.append(RunTask(first.run_id, first.store_path, first.store_fingerprint,
-                                    tuple(r.dut for r in rows), need))
+                todo.append(
+                    RunTask(first.run_id, first.store_path, first.store_fingerprint, tuple(r.dut for r in rows), need)
+                )
         outcomes = [analyse_run(t) for t in todo]
         with db.transaction():
             for rows in described:

@@ -17,7 +17,14 @@ from bench.core.errors import InputError, Place
 from bench.data.outputs import atomic_write_bytes, utf8
 from bench.data.recording import OPTIONAL, REQUIRED, Recording
 
-INTEGER_COLUMNS = {"dut": "int8", "in_dwell": "int8", "raw_rate": "int32", "raw_temp": "int32", "step": "int32", "soak": "int8"}
+INTEGER_COLUMNS = {
+    "dut": "int8",
+    "in_dwell": "int8",
+    "raw_rate": "int32",
+    "raw_temp": "int32",
+    "step": "int32",
+    "soak": "int8",
+}
 COMPRESSION = "zstd"
 
 
@@ -31,8 +38,11 @@ def recording_table(rec: Recording):
         values = np.asarray(rec.columns[name])
         values = np.rint(values).astype(INTEGER_COLUMNS[name]) if name in INTEGER_COLUMNS else values.astype(np.float64)
         arrays.append(pa.array(values))
-    meta = {b"gyrobench.source": utf8(rec.source), b"gyrobench.sample_rate_hz": repr(float(rec.sample_rate_hz)).encode(),
-            b"gyrobench.format": b"recording (docs/recording-csv.md columns)"}
+    meta = {
+        b"gyrobench.source": utf8(rec.source),
+        b"gyrobench.sample_rate_hz": repr(float(rec.sample_rate_hz)).encode(),
+        b"gyrobench.format": b"recording (docs/recording-csv.md columns)",
+    }
     return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata(meta)
 
 
@@ -55,19 +65,25 @@ def read_parquet(path: str | Path) -> Recording:
     try:
         table = pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
-        raise InputError(Place(str(path)), None, f"not a readable Parquet file ({exc})",
-                         "a recording written by `bench export RUN --parquet`") from None
+        raise InputError(
+            Place(str(path)),
+            None,
+            f"not a readable Parquet file ({exc})",
+            "a recording written by `bench export RUN --parquet`",
+        ) from None
     names = table.column_names
     allowed = "the columns " + ", ".join(REQUIRED) + " in that order, then optional " + ", ".join(OPTIONAL)
-    if names[:len(REQUIRED)] != REQUIRED:
-        raise InputError(Place(str(path)), "columns", ", ".join(names[:len(REQUIRED)]), allowed, "not a recording")
-    extra = [n for n in names[len(REQUIRED):] if n not in OPTIONAL]
+    if names[: len(REQUIRED)] != REQUIRED:
+        raise InputError(Place(str(path)), "columns", ", ".join(names[: len(REQUIRED)]), allowed, "not a recording")
+    extra = [n for n in names[len(REQUIRED) :] if n not in OPTIONAL]
     if extra:
         raise InputError(Place(str(path)), extra[0], f"an unknown column '{extra[0]}'", allowed, "unknown column")
     cols = {n: table.column(n).to_numpy().astype(float) for n in names}
     bad = [n for n, v in cols.items() if not np.isfinite(v).all()]
     if bad:
-        raise InputError(Place(str(path)), bad[0], "NaN or infinite values", "finite numbers", "value outside the allowed range")
+        raise InputError(
+            Place(str(path)), bad[0], "NaN or infinite values", "finite numbers", "value outside the allowed range"
+        )
     meta = table.schema.metadata or {}
     rate = float(meta.get(b"gyrobench.sample_rate_hz", b"0") or 0)
     return Recording(cols, str(path), rate)

@@ -50,8 +50,10 @@ class Summary:
 
     def text(self) -> str:
         done = ", ".join(f"{n} {k}" for k, n in sorted(self.outcomes.items())) or "nothing to do"
-        return (f"re-analysed {self.tasks} run store(s) on {self.where} ({done}; {self.skipped} DUT result(s) already "
-                f"current) in {self.wall_s:.1f} s; analysis version(s) {', '.join(sorted(self.versions)) or '-'}")
+        return (
+            f"re-analysed {self.tasks} run store(s) on {self.where} ({done}; {self.skipped} DUT result(s) already "
+            f"current) in {self.wall_s:.1f} s; analysis version(s) {', '.join(sorted(self.versions)) or '-'}"
+        )
 
 
 def plan_tasks(db, kinds: tuple[AnalysisKind, ...], force: bool) -> tuple[list[RunTask], int]:
@@ -63,15 +65,21 @@ def plan_tasks(db, kinds: tuple[AnalysisKind, ...], force: bool) -> tuple[list[R
     for run_id, rows in by_run.items():
         need = []
         for k in kinds:
-            missing = [r for r in rows if force or not db.has_analysis(run_id, r["dut"], k, analysis_version(k),
-                                                                       r["store_fingerprint"])]
+            missing = [
+                r
+                for r in rows
+                if force or not db.has_analysis(run_id, r["dut"], k, analysis_version(k), r["store_fingerprint"])
+            ]
             current += len(rows) - len(missing)
             if missing:
                 need.append(k)
         if need:
             first = rows[0]
-            tasks.append(RunTask(run_id, first["store_path"], first["store_fingerprint"],
-                                 tuple(r["dut"] for r in rows), tuple(need)))
+            tasks.append(
+                RunTask(
+                    run_id, first["store_path"], first["store_fingerprint"], tuple(r["dut"] for r in rows), tuple(need)
+                )
+            )
     return tasks, current
 
 
@@ -103,13 +111,24 @@ def dask_client(address: str):
     try:
         return Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(Place("--dask"), "--dask", address, f"a Dask scheduler that answers within {CONNECT_TIMEOUT_S:g} s "
-                         f"(`dask scheduler` on that host; {exc})", "cannot reach the Dask scheduler") from None
+        raise InputError(
+            Place("--dask"),
+            "--dask",
+            address,
+            f"a Dask scheduler that answers within {CONNECT_TIMEOUT_S:g} s (`dask scheduler` on that host; {exc})",
+            "cannot reach the Dask scheduler",
+        ) from None
 
 
-def reanalyse(db_path: str | Path, kinds: tuple[AnalysisKind, ...] = (AnalysisKind.FIT,), workers: int | None = None,
-              dask: str | None = None, force: bool = False, progress: Callable[[str], None] | None = None,
-              client=None) -> Summary:
+def reanalyse(
+    db_path: str | Path,
+    kinds: tuple[AnalysisKind, ...] = (AnalysisKind.FIT,),
+    workers: int | None = None,
+    dask: str | None = None,
+    force: bool = False,
+    progress: Callable[[str], None] | None = None,
+    client=None,
+) -> Summary:
     """Analyse every recording of the lot database again; results go back into it with their analysis version.
 
     ``workers`` local processes (default: the machine's cores), or the Dask cluster at ``dask`` (or an

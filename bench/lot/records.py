@@ -146,6 +146,7 @@ class RunOutcome:
 # a run store's identity
 # ---------------------------------------------------------------------------------------------
 
+
 def _utc(t: float | None) -> datetime | None:
     if t is None or not isinstance(t, (int, float)) or not math.isfinite(t):
         return None
@@ -158,11 +159,21 @@ def open_run(path: str | Path):
     if not p.exists():
         raise InputError(Place(str(p)), None, "no such file or directory", "a run directory written by `bench run`")
     if p.is_dir() and not (p / STORE_FILE).is_file():
-        raise InputError(Place(str(p)), None, f"a directory without {STORE_FILE}", "a run directory written by `bench run`",
-                         "not a run store")
+        raise InputError(
+            Place(str(p)),
+            None,
+            f"a directory without {STORE_FILE}",
+            "a run directory written by `bench run`",
+            "not a run store",
+        )
     if p.is_file() and p.name != STORE_FILE:
-        raise InputError(Place(str(p)), None, "a file", f"a run directory written by `bench run` (or its {STORE_FILE})",
-                         "not a run store")
+        raise InputError(
+            Place(str(p)),
+            None,
+            "a file",
+            f"a run directory written by `bench run` (or its {STORE_FILE})",
+            "not a run store",
+        )
     store = RunStore.open(p, readonly=True, complete=True)
     try:
         store.require_complete()
@@ -183,8 +194,14 @@ def store_fingerprint(store) -> str:
 
 def run_id_of(meta: dict) -> str:
     """A run's identity, fixed when `bench run` created its store (it does not change on resume or move)."""
-    key = json.dumps([meta.get("created_wall"), meta.get("procedure_sha256"), meta.get("seed"),
-                      (meta.get("bench_config") or {}).get("name")])
+    key = json.dumps(
+        [
+            meta.get("created_wall"),
+            meta.get("procedure_sha256"),
+            meta.get("seed"),
+            (meta.get("bench_config") or {}).get("name"),
+        ]
+    )
     return hashlib.sha256(key.encode()).hexdigest()[:20]
 
 
@@ -208,33 +225,69 @@ def describe_run(path: str | Path, lot: str | None = None, serials: dict[int, st
         store.close()
     if not channels:  # a store whose `bench run` stopped while creating it (a full disk): nothing to add
         status = observed_status(run_dir, meta.get("status"))[0]
-        raise InputError(Place(str(path)), None, f"no DUT in the run store (status {status}: its `bench run` stopped "
-                         "before it recorded any)", "a run store that records its DUTs, as `bench run` writes it",
-                         "nothing to add")
+        raise InputError(
+            Place(str(path)),
+            None,
+            f"no DUT in the run store (status {status}: its `bench run` stopped before it recorded any)",
+            "a run store that records its DUTs, as `bench run` writes it",
+            "nothing to add",
+        )
     for ch, serial in (serials or {}).items():
         if ch not in channels:
-            raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
-                             f"a DUT channel of this run: {', '.join(map(str, channels))}", "no such DUT channel")
+            raise InputError(
+                Place(str(path)),
+                "--serial",
+                f"{ch}={serial}",
+                f"a DUT channel of this run: {', '.join(map(str, channels))}",
+                "no such DUT channel",
+            )
         if channels[ch] is not None and channels[ch] != serial:
-            raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
-                             f"the serial the run recorded for channel {ch} ({channels[ch]}), or no --serial",
-                             "contradicts the run's own serial")
+            raise InputError(
+                Place(str(path)),
+                "--serial",
+                f"{ch}={serial}",
+                f"the serial the run recorded for channel {ch} ({channels[ch]}), or no --serial",
+                "contradicts the run's own serial",
+            )
         if serial in channels.values() and channels.get(ch) != serial:
-            raise InputError(Place(str(path)), "--serial", f"{ch}={serial}",
-                             "a different serial on each DUT of the run", "duplicate serial number")
+            raise InputError(
+                Place(str(path)),
+                "--serial",
+                f"{ch}={serial}",
+                "a different serial on each DUT of the run",
+                "duplicate serial number",
+            )
         channels[ch] = serial
     status = observed_status(run_dir, meta.get("status"))[0]
     if status == "running":  # a controller (or its guardian) still holds it: its dwells and status will change
-        raise InputError(Place(str(path)), None, "a run still running (a controller holds its run.lock)",
-                         "a run that has ended (completed, stopped, aborted, failed or interrupted): add it once "
-                         "its `bench run` or `bench resume` is over", "run still running")
+        raise InputError(
+            Place(str(path)),
+            None,
+            "a run still running (a controller holds its run.lock)",
+            "a run that has ended (completed, stopped, aborted, failed or interrupted): add it once "
+            "its `bench run` or `bench resume` is over",
+            "run still running",
+        )
     bench = meta.get("bench_config") or {}
     ended = max((e["t_wall"] for e in events), default=None)
-    return [DutRun(run_id=run_id_of(meta), dut=ch, serial=serial, lot=lot, run_name=run_dir.name,
-                   bench=str(bench.get("name") or "bench"), reference_dut=bench.get("reference_dut"),
-                   procedure=plan.name, procedure_sha256=str(meta.get("procedure_sha256")), mode=meta.get("mode"),
-                   status=status,
-                   started_at=_utc(meta.get("created_wall")) or datetime(1970, 1, 1), ended_at=_utc(ended),
-                   store_path=str(run_dir.resolve()), store_fingerprint=fingerprint,
-                   run_software_version=meta.get("software_version"))
-            for ch, serial in sorted(channels.items())]
+    return [
+        DutRun(
+            run_id=run_id_of(meta),
+            dut=ch,
+            serial=serial,
+            lot=lot,
+            run_name=run_dir.name,
+            bench=str(bench.get("name") or "bench"),
+            reference_dut=bench.get("reference_dut"),
+            procedure=plan.name,
+            procedure_sha256=str(meta.get("procedure_sha256")),
+            mode=meta.get("mode"),
+            status=status,
+            started_at=_utc(meta.get("created_wall")) or datetime(1970, 1, 1),
+            ended_at=_utc(ended),
+            store_path=str(run_dir.resolve()),
+            store_fingerprint=fingerprint,
+            run_software_version=meta.get("software_version"),
+        )
+        for ch, serial in sorted(channels.items())
+    ]

@@ -36,9 +36,17 @@ def _iso(t: datetime | None) -> str | None:
 
 
 def _point(row: dict, coef: dict) -> dict:
-    return {"run_id": row["run_id"], "run_name": row["run_name"], "dut": row["dut"], "serial": row["serial"],
-            "lot": row["lot"], "bench": row["bench"], "started_at": _iso(row["started_at"]),
-            "value": coef["value"], "std_error": coef["std_error"]}
+    return {
+        "run_id": row["run_id"],
+        "run_name": row["run_name"],
+        "dut": row["dut"],
+        "serial": row["serial"],
+        "lot": row["lot"],
+        "bench": row["bench"],
+        "started_at": _iso(row["started_at"]),
+        "value": coef["value"],
+        "std_error": coef["std_error"],
+    }
 
 
 def coefficient_series(rows: list[dict]) -> dict[str, list[tuple[dict, dict]]]:
@@ -55,16 +63,22 @@ def coefficient_series(rows: list[dict]) -> dict[str, list[tuple[dict, dict]]]:
 
 def chart_json(key: str, pairs: list[tuple[dict, dict]]) -> tuple[dict, Chart | None]:
     """One coefficient's I-MR chart as JSON (and the chart), or a note when it has fewer than two points."""
-    out = {"coefficient": key, "unit": pairs[0][1]["unit"] if pairs else "",
-           "points": [_point(r, c) for r, c in pairs]}
+    out = {"coefficient": key, "unit": pairs[0][1]["unit"] if pairs else "", "points": [_point(r, c) for r, c in pairs]}
     if len(pairs) < 2:
         out["note"] = "fewer than two points: no control limits"
         return out, None
     chart = imr_chart([c["value"] for _, c in pairs])
     out.update(chart.to_json())
     for v in out["violations"]:
-        v["where"] = [{"index": i, "run_name": pairs[i][0]["run_name"], "dut": pairs[i][0]["dut"],
-                       "serial": pairs[i][0]["serial"]} for i in v["points"]]
+        v["where"] = [
+            {
+                "index": i,
+                "run_name": pairs[i][0]["run_name"],
+                "dut": pairs[i][0]["dut"],
+                "serial": pairs[i][0]["serial"],
+            }
+            for i in v["points"]
+        ]
     return out, chart
 
 
@@ -83,9 +97,21 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
 
     lots: dict[str, dict] = {}
     for r in population:
-        lot = lots.setdefault(r["lot"] or NO_LOT, {"lot": r["lot"], "dut_runs": 0, "duts": set(), "with_verdict": 0,
-                                                     "passed": 0, "failed": 0, "not_measured": 0, "fit_refused": 0,
-                                                     "first": r["started_at"], "last": r["started_at"]})
+        lot = lots.setdefault(
+            r["lot"] or NO_LOT,
+            {
+                "lot": r["lot"],
+                "dut_runs": 0,
+                "duts": set(),
+                "with_verdict": 0,
+                "passed": 0,
+                "failed": 0,
+                "not_measured": 0,
+                "fit_refused": 0,
+                "first": r["started_at"],
+                "last": r["started_at"],
+            },
+        )
         lot["dut_runs"] += 1
         lot["duts"].add(r["serial"] or f"{r['run_id']}/{r['dut']}")
         lot["last"] = max(lot["last"], r["started_at"])
@@ -108,8 +134,10 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
         per: dict[str, list[float]] = defaultdict(list)
         for r, c in pairs:
             per[r["lot"] or NO_LOT].append(c["value"])
-        spread[key] = {lot: {"n": len(v), "mean": float(np.mean(v)),
-                             "std": float(np.std(v, ddof=1)) if len(v) > 1 else None} for lot, v in per.items()}
+        spread[key] = {
+            lot: {"n": len(v), "mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else None}
+            for lot, v in per.items()
+        }
 
     trend = []
     for serial in sorted(references):
@@ -119,9 +147,15 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
             j, chart = chart_json(key, pairs)
             coefs.append(j)
             draw[f"reference {serial}/{key}"] = (pairs, chart)
-        trend.append({"serial": serial, "calibrations": len(mine),
-                      "benches": sorted({r["bench"] for r in mine}), "coefficients": coefs,
-                      **({} if mine else {"note": "this reference DUT is in no run of the database"})})
+        trend.append(
+            {
+                "serial": serial,
+                "calibrations": len(mine),
+                "benches": sorted({r["bench"] for r in mine}),
+                "coefficients": coefs,
+                **({} if mine else {"note": "this reference DUT is in no run of the database"}),
+            }
+        )
 
     mismatches = [r for r in population if r.get("mismatch")]
     effects: dict[str, int] = defaultdict(int)
@@ -130,17 +164,23 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
             effects[f["effect"]] += 1
     summary = {
         "generator": f"gyrobench {__version__}",
-        "dut_runs": len(rows), "population_dut_runs": len(population), "reference_duts": sorted(references),
+        "dut_runs": len(rows),
+        "population_dut_runs": len(population),
+        "reference_duts": sorted(references),
         "fit_versions": sorted({r["fit_version"] for r in rows if r.get("fit_version")}),
-        "rules": ("Nelson 1-8 on the individuals chart (Western Electric 1-3 = Nelson 1, 5, 6); "
-                  "MR chart: above 3.267·MR̄"),
+        "rules": (
+            "Nelson 1-8 on the individuals chart (Western Electric 1-3 = Nelson 1, 5, 6); MR chart: above 3.267·MR̄"
+        ),
         "control_limits": "x̄ ± 2.66·MR̄ (individuals), 3.267·MR̄ (moving range)",
         "yield_per_lot": yields,
         "spread_per_lot": spread,
         "charts": charts,
         "reference_trend": trend,
-        "diagnosis": {"diagnosed": sum(1 for r in population if r.get("diagnosis_outcome") == "ok"),
-                      "with_mismatch": len(mismatches), "effects": dict(sorted(effects.items()))},
+        "diagnosis": {
+            "diagnosed": sum(1 for r in population if r.get("diagnosis_outcome") == "ok"),
+            "with_mismatch": len(mismatches),
+            "effects": dict(sorted(effects.items())),
+        },
     }
     return summary, draw
 
@@ -167,7 +207,9 @@ def _limits_lines(ax, chart: Chart, n: int) -> None:
     lim = chart.limits
     ax.hlines([lim.centre], -0.5, n - 0.5, colors="k", lw=0.8)
     ax.hlines([lim.ucl, lim.lcl], -0.5, n - 0.5, colors="tab:red", linestyles="--", lw=0.8)
-    ax.hlines([lim.centre + k * lim.sigma for k in (-2, -1, 1, 2)], -0.5, n - 0.5, colors="grey", linestyles=":", lw=0.5)
+    ax.hlines(
+        [lim.centre + k * lim.sigma for k in (-2, -1, 1, 2)], -0.5, n - 0.5, colors="grey", linestyles=":", lw=0.5
+    )
 
 
 def _figure(title: str, unit: str, pairs: list, chart: Chart) -> str:
@@ -184,7 +226,9 @@ def _figure(title: str, unit: str, pairs: list, chart: Chart) -> str:
         if points:
             a1.plot(points, x[points], "o", color="tab:red", ms=7, mfc="none")
             for p in points:
-                a1.annotate(str(int(rule)), (p, x[p]), textcoords="offset points", xytext=(3, 4), fontsize=7, color="tab:red")
+                a1.annotate(
+                    str(int(rule)), (p, x[p]), textcoords="offset points", xytext=(3, 4), fontsize=7, color="tab:red"
+                )
     lots = [r["lot"] or NO_LOT for r, _ in pairs]
     changes = [i - 0.5 for i in range(1, len(lots)) if lots[i] != lots[i - 1]]
     for a in (a1, a2):
@@ -224,32 +268,39 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
                 ax.plot(flagged, v[flagged], "o", color="tab:red", ms=7, mfc="none")
         ax.set_title(c["coefficient"], fontsize=8)
         ax.tick_params(labelsize=6)
-    for ax in list(axes.flat)[len(charts):]:
+    for ax in list(axes.flat)[len(charts) :]:
         ax.set_visible(False)
     return _svg(fig)
 
 
 def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> str:
     esc = html.escape
-    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>Lot report</title><style>"
-             "body{font-family:sans-serif;max-width:70em;margin:auto} table{border-collapse:collapse} "
-             "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%} .bad{color:#b00}</style></head><body>",
-             "<h1>Lot report</h1>",
-             f"<p>{summary['dut_runs']} DUT-runs ({summary['population_dut_runs']} production, reference DUT(s): "
-             f"{esc(', '.join(summary['reference_duts']) or 'none')}); fit version(s) "
-             f"{esc(', '.join(summary['fit_versions']) or 'none')}. Control limits {esc(summary['control_limits'])}; "
-             f"rules: {esc(summary['rules'])}.</p>",
-             "<h2>Yield per lot</h2><table><tr><th>lot</th><th>DUT-runs</th><th>DUTs</th><th>PASS</th><th>FAIL</th>"
-             "<th>not measured</th><th>yield</th><th>fit refused</th><th>first</th><th>last</th></tr>"]
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>Lot report</title><style>"
+        "body{font-family:sans-serif;max-width:70em;margin:auto} table{border-collapse:collapse} "
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%} .bad{color:#b00}</style></head><body>",
+        "<h1>Lot report</h1>",
+        f"<p>{summary['dut_runs']} DUT-runs ({summary['population_dut_runs']} production, reference DUT(s): "
+        f"{esc(', '.join(summary['reference_duts']) or 'none')}); fit version(s) "
+        f"{esc(', '.join(summary['fit_versions']) or 'none')}. Control limits {esc(summary['control_limits'])}; "
+        f"rules: {esc(summary['rules'])}.</p>",
+        "<h2>Yield per lot</h2><table><tr><th>lot</th><th>DUT-runs</th><th>DUTs</th><th>PASS</th><th>FAIL</th>"
+        "<th>not measured</th><th>yield</th><th>fit refused</th><th>first</th><th>last</th></tr>",
+    ]
     for y in summary["yield_per_lot"]:
         yv = f"{100 * y['yield']:.1f} %" if y["yield"] is not None else "— (no limits)"
-        parts.append(f"<tr><td>{esc(y['lot'] or NO_LOT)}</td><td>{y['dut_runs']}</td><td>{y['duts']}</td><td>{y['passed']}</td>"
-                     f"<td>{y['failed']}</td><td>{y['not_measured']}</td><td>{yv}</td><td>{y['fit_refused']}</td><td>{esc(str(y['first']))}</td>"
-                     f"<td>{esc(str(y['last']))}</td></tr>")
+        parts.append(
+            f"<tr><td>{esc(y['lot'] or NO_LOT)}</td><td>{y['dut_runs']}</td><td>{y['duts']}</td><td>{y['passed']}</td>"
+            f"<td>{y['failed']}</td><td>{y['not_measured']}</td><td>{yv}</td><td>{y['fit_refused']}</td><td>{esc(str(y['first']))}</td>"
+            f"<td>{esc(str(y['last']))}</td></tr>"
+        )
     parts.append("</table>")
     d = summary["diagnosis"]
-    parts.append(f"<p>Diagnosis: {d['diagnosed']} DUT-runs diagnosed, {d['with_mismatch']} with a mismatch"
-                 + (": " + esc(", ".join(f"{k} ×{v}" for k, v in d["effects"].items())) if d["effects"] else "") + ".</p>")
+    parts.append(
+        f"<p>Diagnosis: {d['diagnosed']} DUT-runs diagnosed, {d['with_mismatch']} with a mismatch"
+        + (": " + esc(", ".join(f"{k} ×{v}" for k, v in d["effects"].items())) if d["effects"] else "")
+        + ".</p>"
+    )
 
     def section(charts: list[dict], prefix: str) -> None:
         for c in charts:
@@ -258,31 +309,53 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
             if chart is None:
                 parts.append(f"<p>{esc(c['note'])}</p>")
                 continue
-            parts.append(f"<p>centre {c['centre']:.6g}, limits [{c['lcl']:.6g}, {c['ucl']:.6g}], MR̄ {c['mr_bar']:.3g}, "
-                         f"MR UCL {c['mr_ucl']:.3g}; {c['n']} points.</p>")
+            parts.append(
+                f"<p>centre {c['centre']:.6g}, limits [{c['lcl']:.6g}, {c['ucl']:.6g}], MR̄ {c['mr_bar']:.3g}, "
+                f"MR UCL {c['mr_ucl']:.3g}; {c['n']} points.</p>"
+            )
             if prefix == "population":
-                parts.append(f"<img alt='{esc(c['coefficient'])}' src='{_figure(c['coefficient'], c['unit'], pairs, chart)}'>")
+                parts.append(
+                    f"<img alt='{esc(c['coefficient'])}' src='{_figure(c['coefficient'], c['unit'], pairs, chart)}'>"
+                )
             rows = [(v["rule"], v["text"], w) for v in c["violations"] for w in v["where"]]
-            rows += [("MR", "moving range above 3.267·MR̄", {"index": i, "run_name": pairs[i][0]["run_name"],
-                                                             "dut": pairs[i][0]["dut"], "serial": pairs[i][0]["serial"]})
-                     for i in c["mr_violations"]]
+            rows += [
+                (
+                    "MR",
+                    "moving range above 3.267·MR̄",
+                    {
+                        "index": i,
+                        "run_name": pairs[i][0]["run_name"],
+                        "dut": pairs[i][0]["dut"],
+                        "serial": pairs[i][0]["serial"],
+                    },
+                )
+                for i in c["mr_violations"]
+            ]
             if rows:
-                parts.append("<table class='bad'><tr><th>rule</th><th>what</th><th>point</th><th>run</th><th>DUT</th>"
-                             "<th>serial</th></tr>")
+                parts.append(
+                    "<table class='bad'><tr><th>rule</th><th>what</th><th>point</th><th>run</th><th>DUT</th>"
+                    "<th>serial</th></tr>"
+                )
                 for rule, text, w in rows:
-                    parts.append(f"<tr><td>{rule}</td><td>{esc(text)}</td><td>{w['index']}</td><td>{esc(w['run_name'])}</td>"
-                                 f"<td>{w['dut']}</td><td>{esc(str(w['serial']))}</td></tr>")
+                    parts.append(
+                        f"<tr><td>{rule}</td><td>{esc(text)}</td><td>{w['index']}</td><td>{esc(w['run_name'])}</td>"
+                        f"<td>{w['dut']}</td><td>{esc(str(w['serial']))}</td></tr>"
+                    )
                 parts.append("</table>")
             else:
                 parts.append("<p>No rule violated.</p>")
 
     parts.append("<h2>Reference DUT trend</h2>")
     if not summary["reference_trend"]:
-        parts.append("<p>No reference DUT: name one in the bench config (<code>reference_dut: SERIAL</code>) or with "
-                     "<code>--reference</code>.</p>")
+        parts.append(
+            "<p>No reference DUT: name one in the bench config (<code>reference_dut: SERIAL</code>) or with "
+            "<code>--reference</code>.</p>"
+        )
     for t in summary["reference_trend"]:
-        parts.append(f"<h3>reference DUT {esc(t['serial'])}: {t['calibrations']} calibration(s) on "
-                     f"{esc(', '.join(t['benches']) or 'no bench')}</h3>")
+        parts.append(
+            f"<h3>reference DUT {esc(t['serial'])}: {t['calibrations']} calibration(s) on "
+            f"{esc(', '.join(t['benches']) or 'no bench')}</h3>"
+        )
         if "note" in t:
             parts.append(f"<p>{esc(t['note'])}</p>")
         elif t["coefficients"]:

@@ -144,10 +144,19 @@ class Chart:
 
     def to_json(self) -> dict:
         lim = self.limits
-        return {"n": len(self.values), "centre": lim.centre, "sigma": lim.sigma, "ucl": lim.ucl, "lcl": lim.lcl,
-                "mr_bar": lim.mr_bar, "mr_ucl": lim.mr_ucl,
-                "violations": [{"rule": int(r), "text": r.text, "points": idx} for r, idx in self.violations.items() if idx],
-                "mr_violations": self.mr_violations}
+        return {
+            "n": len(self.values),
+            "centre": lim.centre,
+            "sigma": lim.sigma,
+            "ucl": lim.ucl,
+            "lcl": lim.lcl,
+            "mr_bar": lim.mr_bar,
+            "mr_ucl": lim.mr_ucl,
+            "violations": [
+                {"rule": int(r), "text": r.text, "points": idx} for r, idx in self.violations.items() if idx
+            ],
+            "mr_violations": self.mr_violations,
+        }
 
 
 def imr_chart(values) -> Chart:
@@ -155,5 +164,6 @@ def imr_chart(values) -> Chart:
     x = np.asarray(values, dtype=float)
     lim = imr_limits(x)
     mr = moving_ranges(x)
-    return Chart(x, lim, rule_violations(x, lim.centre, lim.sigma),
-                 [int(i) + 1 for i in np.flatnonzero(mr > lim.mr_ucl)])
+    return Chart(
+        x, lim, rule_violations(x, lim.centre, lim.sigma), [int(i) + 1 for i in np.flatnonzero(mr > lim.mr_ucl)]
+    )

@@ -36,8 +36,17 @@ from bench.lot.records import (
 # the code each kind of result depends on, relative to the bench package: a change to any of it is a new version
 _SOURCES = {
     AnalysisKind.FIT: ("analysis", "spec.py", "fixture.py", "recording.py", "store.py", "lot/work.py"),
-    AnalysisKind.DIAGNOSIS: ("analysis", "spec.py", "fixture.py", "recording.py", "store.py", "lot/work.py",
-                             "diagnosis", "effects.py", "physics.py"),
+    AnalysisKind.DIAGNOSIS: (
+        "analysis",
+        "spec.py",
+        "fixture.py",
+        "recording.py",
+        "store.py",
+        "lot/work.py",
+        "diagnosis",
+        "effects.py",
+        "physics.py",
+    ),
 }
 
 
@@ -63,11 +72,15 @@ def _now() -> datetime:
 
 def fit_coefficients(result) -> list[Coefficient]:
     """Every fitted coefficient of a ``bench fit`` result, with its standard error and unit."""
-    fits = [("combined", result.combined), ("k_of_omega", result.k_of_omega)] + \
-        [(f"k_of_t.{d}", r) for d, r in sorted(result.k_of_t.items())]
-    return [Coefficient(model, str(n), float(v), float(s), str(u))
-            for model, res in fits if res is not None
-            for n, v, s, u in zip(res.names, res.coef, res.se, res.units, strict=True)]
+    fits = [("combined", result.combined), ("k_of_omega", result.k_of_omega)] + [
+        (f"k_of_t.{d}", r) for d, r in sorted(result.k_of_t.items())
+    ]
+    return [
+        Coefficient(model, str(n), float(v), float(s), str(u))
+        for model, res in fits
+        if res is not None
+        for n, v, s, u in zip(res.names, res.coef, res.se, res.units, strict=True)
+    ]
 
 
 def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fingerprint: str) -> Analysis:
@@ -81,21 +94,33 @@ def analyse_dut(path: str | Path, dut: int, kind: AnalysisKind, run_id: str, fin
 
             result = analyse(path, dut=dut)  # judged against the run's own spec (its procedure's spec:), if any
             out.coefficients = fit_coefficients(result)
-            out.results = [Result(m.name, m.value, m.limit.low, m.limit.high, m.units, m.outcome.value)
-                           for m in result.measurements]
+            out.results = [
+                Result(m.name, m.value, m.limit.low, m.limit.high, m.units, m.outcome.value)
+                for m in result.measurements
+            ]
             out.verdict = None if result.verdict is Judged.NO_LIMIT else result.verdict.value
         else:
             from bench.diagnosis import diagnose_path  # lazy: a worker imports the diagnosis it runs (start-up time)
 
             j = diagnose_path(path, dut=dut)["json"]
             out.mismatch = bool(j["mismatch"])
-            out.findings = [Finding(str(f["effect"]), str(f.get("form") or ""), str(f.get("where") or ""),
-                                    _number(f.get("heldout_gain")), _number(f.get("delta_bic"))) for f in j["findings"]]
+            out.findings = [
+                Finding(
+                    str(f["effect"]),
+                    str(f.get("form") or ""),
+                    str(f.get("where") or ""),
+                    _number(f.get("heldout_gain")),
+                    _number(f.get("delta_bic")),
+                )
+                for f in j["findings"]
+            ]
     except InputError as exc:
         out.outcome, out.error = Outcome.REFUSED, str(exc)
     except Exception as exc:  # a defect in one analysis must not lose the batch's other results
         out.outcome = Outcome.ERROR
-        out.error = f"{type(exc).__name__}: {exc} ({traceback.extract_tb(exc.__traceback__)[-1].filename.rsplit('/', 1)[-1]})"
+        out.error = (
+            f"{type(exc).__name__}: {exc} ({traceback.extract_tb(exc.__traceback__)[-1].filename.rsplit('/', 1)[-1]})"
+        )
     return out
 
 
@@ -117,15 +142,33 @@ def analyse_run(task: RunTask) -> RunOutcome:
         finally:
             store.close()
         if run_id != task.run_id:
-            raise InputError(task.store_path, None, f"run id {run_id}", f"the run added to the database (run id {task.run_id})",
-                             "another run store now lives at this path")
+            raise InputError(
+                task.store_path,
+                None,
+                f"run id {run_id}",
+                f"the run added to the database (run id {task.run_id})",
+                "another run store now lives at this path",
+            )
         if fingerprint != task.fingerprint:
-            raise InputError(task.store_path, None, "its content changed since it was added (resumed?)",
-                             "the store as added: `bench lot add` it again to record its new content",
-                             "run store changed")
+            raise InputError(
+                task.store_path,
+                None,
+                "its content changed since it was added (resumed?)",
+                "the store as added: `bench lot add` it again to record its new content",
+                "run store changed",
+            )
     except InputError as exc:
-        return RunOutcome(task, [Analysis(task.run_id, d, k, analysis_version(k), _now(), task.fingerprint,
-                                          Outcome.STORE_ERROR, str(exc)) for d in task.duts for k in task.kinds],
-                          time.perf_counter() - t0, time.process_time() - c0)
+        return RunOutcome(
+            task,
+            [
+                Analysis(
+                    task.run_id, d, k, analysis_version(k), _now(), task.fingerprint, Outcome.STORE_ERROR, str(exc)
+                )
+                for d in task.duts
+                for k in task.kinds
+            ],
+            time.perf_counter() - t0,
+            time.process_time() - c0,
+        )
     analyses = [analyse_dut(task.store_path, d, k, task.run_id, fingerprint) for d in task.duts for k in task.kinds]
     return RunOutcome(task, analyses, time.perf_counter() - t0, time.process_time() - c0)

@@ -22,8 +22,9 @@ plant; these forms are approximations of it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import special
@@ -55,7 +56,7 @@ class Form:
     name: str
     amplitudes: tuple[str, ...]
     shapes: tuple[str, ...] = ()
-    grid: Callable[["BlockContext"], list[dict[str, float]]] | None = None
+    grid: Callable[[BlockContext], list[dict[str, float]]] | None = None
     subsets: bool = True  # try every non-empty subset of the amplitudes
     fixed: dict[str, float] = field(default_factory=dict)  # shape values this form holds fixed
     extends: str | None = None  # search the new shapes from the best of this (simpler) form
@@ -68,8 +69,8 @@ class Effect:
     name: str
     physics: str
     params: tuple[Param, ...]
-    apply: Callable[[np.ndarray, "GyroContext", dict, "GyroParams"], np.ndarray]
-    columns: Callable[["BlockContext", dict, "GyroParams"], dict[str, np.ndarray]] | None = None
+    apply: Callable[[np.ndarray, GyroContext, dict, GyroParams], np.ndarray]
+    columns: Callable[[BlockContext, dict, GyroParams], dict[str, np.ndarray]] | None = None
     variable: str = ""
     forms: tuple[Form, ...] = ()
     report: Callable[[np.ndarray, np.ndarray, tuple[str, ...]], dict[str, tuple[float, float | None]]] | None = None
@@ -97,11 +98,12 @@ class Effect:
 
 # --- helpers --------------------------------------------------------------------------------
 
-def _k_nominal(gyro: "GyroParams", ctx) -> np.ndarray:
+
+def _k_nominal(gyro: GyroParams, ctx) -> np.ndarray:
     return scale_factor(gyro.d, ctx.omega_dps, ctx.temp_c)
 
 
-def _dv_dt(gyro: "GyroParams", ctx) -> np.ndarray:
+def _dv_dt(gyro: GyroParams, ctx) -> np.ndarray:
     """∂V/∂T of the paper model at each point: how the output moves per °C of sense temperature."""
     d = np.asarray(gyro.d)
     o = np.asarray(ctx.omega_dps, dtype=float)
@@ -137,7 +139,7 @@ def _softclip(x: np.ndarray, rail: float, sharp: float) -> np.ndarray:
 
 def _norm_pdf(z: np.ndarray) -> np.ndarray:
     """The standard normal density (scipy.stats.norm.pdf's formula, without its per-call overhead)."""
-    return np.exp(-z**2 / 2.0) / np.sqrt(2 * np.pi)
+    return np.exp(-(z**2) / 2.0) / np.sqrt(2 * np.pi)
 
 
 def _hard_clip_mean(x: np.ndarray, rail: float, sigma: float) -> np.ndarray:
@@ -157,9 +159,12 @@ def _geom(lo: float, hi: float, n: int) -> list[float]:
 
 # --- bias_temperature -------------------------------------------------------------------------
 
+
 def _bias_t_apply(v, ctx, p, g):
     dt = np.asarray(ctx.temp_c) - T_REF_C
-    return v + p.get("b1_mv_per_c", 0.0) * dt + p.get("b2_mv_per_c2", 0.0) * dt * dt + p.get("b3_mv_per_c3", 0.0) * dt**3
+    return (
+        v + p.get("b1_mv_per_c", 0.0) * dt + p.get("b2_mv_per_c2", 0.0) * dt * dt + p.get("b3_mv_per_c3", 0.0) * dt**3
+    )
 
 
 def _bias_t_cols(ctx, p, g):
@@ -188,6 +193,7 @@ def _warmup_cols(ctx, p, g):
 def _warm_grid(names: tuple[str, ...]):
     def grid(ctx) -> list[dict[str, float]]:
         return [{names[-1]: t} for t in WARMUP_TAU_GRID]
+
     return grid
 
 
@@ -238,6 +244,7 @@ def _lag_grid(ctx) -> list[dict[str, float]]:
 
 # --- temperature_rate_bias ---------------------------------------------------------------------
 
+
 def _trb_apply(v, ctx, p, g):
     return v + p["coeff_mv_per_c_per_min"] * _dtdt(ctx) * 60.0
 
@@ -247,6 +254,7 @@ def _trb_cols(ctx, p, g):
 
 
 # --- sf_asymmetry -------------------------------------------------------------------------------
+
 
 def _asym_apply(v, ctx, p, g):
     o = np.asarray(ctx.omega_dps, dtype=float)
@@ -269,8 +277,11 @@ def _sat_apply(v, ctx, p, g):
     if p.get("knee_mv", 1e9) < 1e8:
         d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
         dt = (np.asarray(ctx.temp_c, dtype=float) - T_REF_C) / 10.0
-        out = v - np.sign(x) * (p.get("knee_quadratic_mv", 0.0) * d * d + p.get("knee_cubic_mv", 0.0) * d**3
-                                + p.get("knee_tc_per_10c", 0.0) * d * d * dt)
+        out = v - np.sign(x) * (
+            p.get("knee_quadratic_mv", 0.0) * d * d
+            + p.get("knee_cubic_mv", 0.0) * d**3
+            + p.get("knee_tc_per_10c", 0.0) * d * d * dt
+        )
         return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
     out = g.v0_mv + _softclip(x, p["rail_mv"], p["sharpness"])
     return np.clip(out, p.get("rail_low_mv", -np.inf), p.get("rail_high_mv", np.inf))
@@ -329,8 +340,11 @@ def _sat_knee_cols(ctx, p, g):
     x = _output_x(ctx, g)
     d = np.maximum(np.abs(x) - p["knee_mv"], 0.0) / 100.0
     dt = (np.asarray(ctx.temp_c, dtype=float) - T_REF_C) / 10.0
-    out = {"knee_quadratic_mv": -np.sign(x) * d * d, "knee_cubic_mv": -np.sign(x) * d**3,
-           "knee_tc_per_10c": -np.sign(x) * d * d * dt}
+    out = {
+        "knee_quadratic_mv": -np.sign(x) * d * d,
+        "knee_cubic_mv": -np.sign(x) * d**3,
+        "knee_tc_per_10c": -np.sign(x) * d * d * dt,
+    }
     if "rail_high_mv" in p:
         mid = 0.5 * (p["rail_high_mv"] + p["rail_low_mv"])
         half = 0.5 * (p["rail_high_mv"] - p["rail_low_mv"])
@@ -367,7 +381,9 @@ def _sat_rails_grid(ctx) -> list[dict[str, float]]:
     """Rails at the extreme block means (a clipped dwell sits just inside its rail), or none."""
     y = ctx.data.block_mean(ctx.data.v)
     hi, lo = float(np.max(y)), float(np.min(y))
-    return [{"rail_high_mv": hi + a, "rail_low_mv": lo - b} for a in (0.0, 1.0, 2.0, 500.0) for b in (0.0, 1.0, 2.0, 500.0)]
+    return [
+        {"rail_high_mv": hi + a, "rail_low_mv": lo - b} for a in (0.0, 1.0, 2.0, 500.0) for b in (0.0, 1.0, 2.0, 500.0)
+    ]
 
 
 def _sat_hard_grid(ctx) -> list[dict[str, float]]:
@@ -447,6 +463,7 @@ def _hyst_grid(ctx) -> list[dict[str, float]]:
 
 # --- rate_high_order, temperature_high_order -----------------------------------------------------
 
+
 def _rho_apply(v, ctx, p, g):
     o = np.asarray(ctx.omega_dps, dtype=float)
     return v + p.get("c3", 0.0) * o**4 + p.get("c4", 0.0) * o**5
@@ -470,6 +487,7 @@ def _tho_cols(ctx, p, g):
 
 
 # --- bias_instability (a noise model, not a column) ----------------------------------------------
+
 
 def _bi_apply(v, ctx, p, g):
     return v  # noise is added by gyro_noise_mv via correlated_noise
@@ -495,13 +513,17 @@ def correlated_noise(rng: np.random.Generator, n: int, p: dict, sample_period_s:
 
 # --- table_periodic: once and twice per revolution of the table ---------------------------------
 
+
 def _periodic_apply(v, ctx, p, g):
     theta = getattr(ctx, "table_angle_deg", None)
     if theta is None:
         return v  # the simulator's context has no table angle: the plant models wobble itself
     th = np.radians(np.asarray(theta, dtype=float))
-    return (v + p.get("once_mv", 0.0) * np.cos(th - np.radians(p.get("once_phase_deg", 0.0)))
-            + p.get("twice_mv", 0.0) * np.cos(2 * th - np.radians(p.get("twice_phase_deg", 0.0))))
+    return (
+        v
+        + p.get("once_mv", 0.0) * np.cos(th - np.radians(p.get("once_phase_deg", 0.0)))
+        + p.get("twice_mv", 0.0) * np.cos(2 * th - np.radians(p.get("twice_phase_deg", 0.0)))
+    )
 
 
 def _periodic_cols(ctx, p, g):
@@ -510,7 +532,9 @@ def _periodic_cols(ctx, p, g):
     return {"once_cos_mv": c1, "once_sin_mv": s1, "twice_cos_mv": c2, "twice_sin_mv": s2}
 
 
-def _periodic_report(coef: np.ndarray, cov: np.ndarray, names: tuple[str, ...]) -> dict[str, tuple[float, float | None]]:
+def _periodic_report(
+    coef: np.ndarray, cov: np.ndarray, names: tuple[str, ...]
+) -> dict[str, tuple[float, float | None]]:
     """cos/sin amplitudes → amplitude and phase (A·cos(hθ − φ)), standard errors by the delta method."""
     out: dict[str, tuple[float, float | None]] = {}
     idx = {n: i for i, n in enumerate(names)}
@@ -536,6 +560,7 @@ def _periodic_report(coef: np.ndarray, cov: np.ndarray, names: tuple[str, ...]) 
 
 # --- step_change: an abrupt change of bias or scale factor at one time ---------------------------
 
+
 def _step_apply(v, ctx, p, g):
     after = (np.asarray(ctx.t_s, dtype=float) >= p.get("t_h", 0.0) * HOUR_S).astype(float)
     o = np.asarray(ctx.omega_dps, dtype=float)
@@ -555,6 +580,7 @@ def _step_grid(ctx) -> list[dict[str, float]]:
 
 # --- the library ----------------------------------------------------------------------------------
 
+
 def _one(*amps: str) -> tuple[Form, ...]:
     return (Form("", amps),)
 
@@ -562,89 +588,220 @@ def _one(*amps: str) -> tuple[Form, ...]:
 EFFECTS: dict[str, Effect] = {
     e.name: e
     for e in [
-        Effect("bias_temperature", "The zero-rate output drifts with temperature because the sense and "
-               "reference electronics' offsets are temperature dependent.",
-               (Param("b1_mv_per_c", "mV/°C", 0.0), Param("b2_mv_per_c2", "mV/°C²", 0.0),
-                Param("b3_mv_per_c3", "mV/°C³", 0.0)),
-               _bias_t_apply, _bias_t_cols, "temperature",
-               (Form("polynomial", ("b1_mv_per_c", "b2_mv_per_c2")),
-                Form("cubic", ("b1_mv_per_c", "b2_mv_per_c2", "b3_mv_per_c3"), subsets=False))),
-        Effect("warmup_transient", "After power-on the drive loop and die settle thermally and electrically, "
-               "so the bias decays toward its steady value.",
-               (Param("amplitude_mv", "mV", 0.0), Param("tau_s", "s", 120.0, False),
-                Param("amplitude2_mv", "mV", 0.0), Param("tau2_s", "s", 1000.0, False),
-                Param("amplitude3_mv", "mV", 0.0), Param("tau3_s", "s", 3000.0, False)),
-               _warmup_apply, _warmup_cols, "since_power_on",
-               (Form("1 exponential", ("amplitude_mv",), ("tau_s",), _warm_grid(("tau_s",)), subsets=False),
-                Form("2 exponentials", ("amplitude_mv", "amplitude2_mv"), ("tau_s", "tau2_s"),
-                     _warm_grid(("tau_s", "tau2_s")), subsets=False, extends="1 exponential"),
-                Form("3 exponentials", ("amplitude_mv", "amplitude2_mv", "amplitude3_mv"), ("tau_s", "tau2_s", "tau3_s"),
-                     _warm_grid(("tau_s", "tau2_s", "tau3_s")), subsets=False, extends="2 exponentials"))),
-        Effect("thermal_lag", "The sense element sits behind a thermal resistance from the temperature "
-               "sensor, so during transients it is at an earlier temperature than the output says.",
-               (Param("tau_s", "s", 0.0, False), Param("initial_offset_c", "°C", 0.0)),
-               _lag_apply, _lag_cols, "temperature_rate",
-               (Form("filter", ("initial_offset_c",), ("tau_s",), _lag_grid),
-                Form("filter, state per power-on", ("initial_offset_c[*]",), ("tau_s",), _lag_grid,
-                     subsets=False, fixed={"per_power_on": 1.0}))),
-        Effect("temperature_rate_bias", "Temperature gradients across the die while it heats or cools "
-               "stress the suspension and add a bias proportional to dT/dt.",
-               (Param("coeff_mv_per_c_per_min", "mV/(°C/min)", 0.0),), _trb_apply, _trb_cols, "temperature_rate",
-               _one("coeff_mv_per_c_per_min")),
-        Effect("sf_asymmetry", "Asymmetric electrode gaps or drive make the scale factor differ between "
-               "positive and negative rates.",
-               (Param("asymmetry", "1", 0.0),), _asym_apply, _asym_cols, "rate_sign", _one("asymmetry")),
-        Effect("saturation", "The output amplifier compresses the signal as it approaches its rails.",
-               (Param("rail_mv", "mV", 1500.0, False), Param("sharpness", "1", 6.0, False),
-                Param("rail_high_mv", "mV", 5000.0, False), Param("rail_low_mv", "mV", 0.0, False),
-                Param("knee_mv", "mV", 1e9, False), Param("knee_quadratic_mv", "mV", 0.0, nonnegative=True),
+        Effect(
+            "bias_temperature",
+            "The zero-rate output drifts with temperature because the sense and "
+            "reference electronics' offsets are temperature dependent.",
+            (
+                Param("b1_mv_per_c", "mV/°C", 0.0),
+                Param("b2_mv_per_c2", "mV/°C²", 0.0),
+                Param("b3_mv_per_c3", "mV/°C³", 0.0),
+            ),
+            _bias_t_apply,
+            _bias_t_cols,
+            "temperature",
+            (
+                Form("polynomial", ("b1_mv_per_c", "b2_mv_per_c2")),
+                Form("cubic", ("b1_mv_per_c", "b2_mv_per_c2", "b3_mv_per_c3"), subsets=False),
+            ),
+        ),
+        Effect(
+            "warmup_transient",
+            "After power-on the drive loop and die settle thermally and electrically, "
+            "so the bias decays toward its steady value.",
+            (
+                Param("amplitude_mv", "mV", 0.0),
+                Param("tau_s", "s", 120.0, False),
+                Param("amplitude2_mv", "mV", 0.0),
+                Param("tau2_s", "s", 1000.0, False),
+                Param("amplitude3_mv", "mV", 0.0),
+                Param("tau3_s", "s", 3000.0, False),
+            ),
+            _warmup_apply,
+            _warmup_cols,
+            "since_power_on",
+            (
+                Form("1 exponential", ("amplitude_mv",), ("tau_s",), _warm_grid(("tau_s",)), subsets=False),
+                Form(
+                    "2 exponentials",
+                    ("amplitude_mv", "amplitude2_mv"),
+                    ("tau_s", "tau2_s"),
+                    _warm_grid(("tau_s", "tau2_s")),
+                    subsets=False,
+                    extends="1 exponential",
+                ),
+                Form(
+                    "3 exponentials",
+                    ("amplitude_mv", "amplitude2_mv", "amplitude3_mv"),
+                    ("tau_s", "tau2_s", "tau3_s"),
+                    _warm_grid(("tau_s", "tau2_s", "tau3_s")),
+                    subsets=False,
+                    extends="2 exponentials",
+                ),
+            ),
+        ),
+        Effect(
+            "thermal_lag",
+            "The sense element sits behind a thermal resistance from the temperature "
+            "sensor, so during transients it is at an earlier temperature than the output says.",
+            (Param("tau_s", "s", 0.0, False), Param("initial_offset_c", "°C", 0.0)),
+            _lag_apply,
+            _lag_cols,
+            "temperature_rate",
+            (
+                Form("filter", ("initial_offset_c",), ("tau_s",), _lag_grid),
+                Form(
+                    "filter, state per power-on",
+                    ("initial_offset_c[*]",),
+                    ("tau_s",),
+                    _lag_grid,
+                    subsets=False,
+                    fixed={"per_power_on": 1.0},
+                ),
+            ),
+        ),
+        Effect(
+            "temperature_rate_bias",
+            "Temperature gradients across the die while it heats or cools "
+            "stress the suspension and add a bias proportional to dT/dt.",
+            (Param("coeff_mv_per_c_per_min", "mV/(°C/min)", 0.0),),
+            _trb_apply,
+            _trb_cols,
+            "temperature_rate",
+            _one("coeff_mv_per_c_per_min"),
+        ),
+        Effect(
+            "sf_asymmetry",
+            "Asymmetric electrode gaps or drive make the scale factor differ between positive and negative rates.",
+            (Param("asymmetry", "1", 0.0),),
+            _asym_apply,
+            _asym_cols,
+            "rate_sign",
+            _one("asymmetry"),
+        ),
+        Effect(
+            "saturation",
+            "The output amplifier compresses the signal as it approaches its rails.",
+            (
+                Param("rail_mv", "mV", 1500.0, False),
+                Param("sharpness", "1", 6.0, False),
+                Param("rail_high_mv", "mV", 5000.0, False),
+                Param("rail_low_mv", "mV", 0.0, False),
+                Param("knee_mv", "mV", 1e9, False),
+                Param("knee_quadratic_mv", "mV", 0.0, nonnegative=True),
                 Param("knee_cubic_mv", "mV", 0.0, nonnegative=True),
-                Param("knee_tc_per_10c", "mV/(10 °C)", 0.0)),
-               _sat_apply, _sat_cols, "near_full_scale",
-               (Form("hard", (), ("rail_mv",), _sat_hard_grid, subsets=False, fixed={"sharpness": HARD_SHARPNESS}),
+                Param("knee_tc_per_10c", "mV/(10 °C)", 0.0),
+            ),
+            _sat_apply,
+            _sat_cols,
+            "near_full_scale",
+            (
+                Form("hard", (), ("rail_mv",), _sat_hard_grid, subsets=False, fixed={"sharpness": HARD_SHARPNESS}),
                 Form("soft", (), ("rail_mv", "sharpness"), _sat_soft_grid, subsets=False),
-                Form("soft, with supply rails", (), ("rail_mv", "sharpness", "rail_high_mv", "rail_low_mv"),
-                     _sat_rails_grid, subsets=False, extends="soft", refine="none"),
-                Form("knee, with supply rails", ("knee_quadratic_mv", "knee_cubic_mv", "knee_tc_per_10c"),
-                     ("knee_mv", "rail_high_mv", "rail_low_mv"), _sat_knee_grid, refine="first")),
-               on_output=True),
-        Effect("bias_instability", "Flicker and slow charging processes add correlated bias noise beyond "
-               "the white noise floor.",
-               (Param("sigma_mv", "mV", 0.0), Param("tau_s", "s", 60.0, False)), _bi_apply, None, "noise_spectrum"),
-        Effect("time_drift", "Aging, charging and outgassing make bias and scale factor drift slowly over "
-               "campaign time.",
-               (Param("bias_mv_per_h", "mV/h", 0.0), Param("sf_ppm_per_h", "ppm/h", 0.0),
-                Param("settle_mv", "mV", 0.0), Param("settle_tau_h", "h", 10.0, False)),
-               _drift_apply, _drift_cols, "campaign_time",
-               (Form("linear", ("bias_mv_per_h", "sf_ppm_per_h")),
-                Form("settling", ("settle_mv", "bias_mv_per_h", "sf_ppm_per_h"), ("settle_tau_h",), _drift_grid))),
-        Effect("thermal_hysteresis", "Packaging stress relaxes differently on heating and cooling, so the "
-               "output depends on the thermal branch, the more so the larger the temperature step.",
-               (Param("bias_mv", "mV", 0.0), Param("sf_ppm", "ppm", 0.0), Param("step_scale_c", "°C", 0.0, False)),
-               _hyst_apply, _hyst_cols, "thermal_branch",
-               (Form("branch", ("bias_mv", "sf_ppm"), fixed={"step_scale_c": 0.0}),
-                Form("step size", ("bias_mv", "sf_ppm"), ("step_scale_c",), _hyst_grid))),
-        Effect("rate_high_order", "Capacitive pick-off nonlinearity (paper eq. 8) leaves rate terms beyond "
-               "the quadratic scale-factor model.",
-               (Param("c3", "mV/(°/s)⁴", 0.0), Param("c4", "mV/(°/s)⁵", 0.0)), _rho_apply, _rho_cols, "rate",
-               _one("c3", "c4")),
-        Effect("temperature_high_order", "Nonlinear stiffness versus temperature (Green–Lagrange strain) "
-               "leaves scale-factor terms beyond T².",
-               (Param("e3", "mV/(°/s)/°C³", 0.0), Param("e4", "mV/(°/s)/°C⁴", 0.0)), _tho_apply, _tho_cols,
-               "temperature", _one("e3", "e4")),
-        Effect("table_periodic", "Table wobble, axis tilt with g-sensitivity or mount imbalance add a ripple "
-               "once or twice per revolution of the table.",
-               (Param("once_mv", "mV", 0.0), Param("once_phase_deg", "°", 0.0, False),
-                Param("twice_mv", "mV", 0.0), Param("twice_phase_deg", "°", 0.0, False)),
-               _periodic_apply, _periodic_cols, "table_angle",
-               (Form("once per revolution", ("once_cos_mv", "once_sin_mv"), subsets=False),
+                Form(
+                    "soft, with supply rails",
+                    (),
+                    ("rail_mv", "sharpness", "rail_high_mv", "rail_low_mv"),
+                    _sat_rails_grid,
+                    subsets=False,
+                    extends="soft",
+                    refine="none",
+                ),
+                Form(
+                    "knee, with supply rails",
+                    ("knee_quadratic_mv", "knee_cubic_mv", "knee_tc_per_10c"),
+                    ("knee_mv", "rail_high_mv", "rail_low_mv"),
+                    _sat_knee_grid,
+                    refine="first",
+                ),
+            ),
+            on_output=True,
+        ),
+        Effect(
+            "bias_instability",
+            "Flicker and slow charging processes add correlated bias noise beyond the white noise floor.",
+            (Param("sigma_mv", "mV", 0.0), Param("tau_s", "s", 60.0, False)),
+            _bi_apply,
+            None,
+            "noise_spectrum",
+        ),
+        Effect(
+            "time_drift",
+            "Aging, charging and outgassing make bias and scale factor drift slowly over campaign time.",
+            (
+                Param("bias_mv_per_h", "mV/h", 0.0),
+                Param("sf_ppm_per_h", "ppm/h", 0.0),
+                Param("settle_mv", "mV", 0.0),
+                Param("settle_tau_h", "h", 10.0, False),
+            ),
+            _drift_apply,
+            _drift_cols,
+            "campaign_time",
+            (
+                Form("linear", ("bias_mv_per_h", "sf_ppm_per_h")),
+                Form("settling", ("settle_mv", "bias_mv_per_h", "sf_ppm_per_h"), ("settle_tau_h",), _drift_grid),
+            ),
+        ),
+        Effect(
+            "thermal_hysteresis",
+            "Packaging stress relaxes differently on heating and cooling, so the "
+            "output depends on the thermal branch, the more so the larger the temperature step.",
+            (Param("bias_mv", "mV", 0.0), Param("sf_ppm", "ppm", 0.0), Param("step_scale_c", "°C", 0.0, False)),
+            _hyst_apply,
+            _hyst_cols,
+            "thermal_branch",
+            (
+                Form("branch", ("bias_mv", "sf_ppm"), fixed={"step_scale_c": 0.0}),
+                Form("step size", ("bias_mv", "sf_ppm"), ("step_scale_c",), _hyst_grid),
+            ),
+        ),
+        Effect(
+            "rate_high_order",
+            "Capacitive pick-off nonlinearity (paper eq. 8) leaves rate terms beyond the quadratic scale-factor model.",
+            (Param("c3", "mV/(°/s)⁴", 0.0), Param("c4", "mV/(°/s)⁵", 0.0)),
+            _rho_apply,
+            _rho_cols,
+            "rate",
+            _one("c3", "c4"),
+        ),
+        Effect(
+            "temperature_high_order",
+            "Nonlinear stiffness versus temperature (Green–Lagrange strain) leaves scale-factor terms beyond T².",
+            (Param("e3", "mV/(°/s)/°C³", 0.0), Param("e4", "mV/(°/s)/°C⁴", 0.0)),
+            _tho_apply,
+            _tho_cols,
+            "temperature",
+            _one("e3", "e4"),
+        ),
+        Effect(
+            "table_periodic",
+            "Table wobble, axis tilt with g-sensitivity or mount imbalance add a ripple "
+            "once or twice per revolution of the table.",
+            (
+                Param("once_mv", "mV", 0.0),
+                Param("once_phase_deg", "°", 0.0, False),
+                Param("twice_mv", "mV", 0.0),
+                Param("twice_phase_deg", "°", 0.0, False),
+            ),
+            _periodic_apply,
+            _periodic_cols,
+            "table_angle",
+            (
+                Form("once per revolution", ("once_cos_mv", "once_sin_mv"), subsets=False),
                 Form("twice per revolution", ("twice_cos_mv", "twice_sin_mv"), subsets=False),
-                Form("once and twice", ("once_cos_mv", "once_sin_mv", "twice_cos_mv", "twice_sin_mv"), subsets=False)),
-               _periodic_report),
-        Effect("step_change", "A mount slip, a connector or a solder joint changes the bias or the scale "
-               "factor abruptly at one moment of the campaign.",
-               (Param("bias_mv", "mV", 0.0), Param("sf_ppm", "ppm", 0.0), Param("t_h", "h", 0.0, False)),
-               _step_apply, _step_cols, "campaign_time",
-               (Form("step", ("bias_mv", "sf_ppm"), ("t_h",), _step_grid, refine="steps"),)),
+                Form("once and twice", ("once_cos_mv", "once_sin_mv", "twice_cos_mv", "twice_sin_mv"), subsets=False),
+            ),
+            _periodic_report,
+        ),
+        Effect(
+            "step_change",
+            "A mount slip, a connector or a solder joint changes the bias or the scale "
+            "factor abruptly at one moment of the campaign.",
+            (Param("bias_mv", "mV", 0.0), Param("sf_ppm", "ppm", 0.0), Param("t_h", "h", 0.0, False)),
+            _step_apply,
+            _step_cols,
+            "campaign_time",
+            (Form("step", ("bias_mv", "sf_ppm"), ("t_h",), _step_grid, refine="steps"),),
+        ),
     ]
 }

@@ -19,6 +19,7 @@ ADC_MAX = (1 << ADC_BITS) - 1
 # Scale factor model, paper eq. (13)/(17): k(Ω,T) = [1 Ω Ω²] · d · [1 T T²]ᵀ
 # ---------------------------------------------------------------------------------------------
 
+
 def scale_factor(d: np.ndarray, omega_dps: np.ndarray, temp_c: np.ndarray) -> np.ndarray:
     """k(Ω,T) in mV/(°/s) for the 3×3 coefficient matrix d (rows: Ω powers, columns: T powers)."""
     omega = np.asarray(omega_dps, dtype=float)
@@ -126,6 +127,7 @@ def ideal_mean_mv(params: GyroParams, ctx: GyroContext) -> np.ndarray:
 # Thermal plant: chamber air (ramp-limited first order) and DUT die (lag + self-heating)
 # ---------------------------------------------------------------------------------------------
 
+
 @dataclass
 class ThermalParams:
     """Chamber and DUT-mount thermal constants."""
@@ -147,8 +149,9 @@ class ThermalPlant:
     deterministic whatever the polling pattern. Values between grid points are interpolated.
     """
 
-    def __init__(self, params: ThermalParams, start_c: float | None = None, history_s: float = 7200.0,
-                 start_t: float = 0.0):
+    def __init__(
+        self, params: ThermalParams, start_c: float | None = None, history_s: float = 7200.0, start_t: float = 0.0
+    ):
         self.p = params
         start = params.ambient_c if start_c is None else start_c
         self.t = float(start_t)
@@ -226,12 +229,15 @@ class ThermalPlant:
     def die_rate_at(self, times: np.ndarray) -> np.ndarray:
         """dT/dt of the die in °C/s, from the plant's own equation (air + self-heating − die) / τ."""
         t = np.asarray(times, dtype=float)
-        return (self._interp(self._hist_air, t) + self._interp(self._hist_heat, t) - self._interp(self._hist_die, t)) / self.p.die_tau_s
+        return (
+            self._interp(self._hist_air, t) + self._interp(self._hist_heat, t) - self._interp(self._hist_die, t)
+        ) / self.p.die_tau_s
 
 
 # ---------------------------------------------------------------------------------------------
 # Rate table: acceleration-limited rate profile, piecewise analytic
 # ---------------------------------------------------------------------------------------------
+
 
 @dataclass
 class TableParams:

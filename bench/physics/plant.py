@@ -66,111 +66,177 @@ NETWORK = PlantPart(
     "The DUT sits on a fixture/package heated and cooled by the chamber air; the ASIC die (with the "
     "temperature sensor the DAQ reads) sits on the package and dissipates its power there from power-on; "
     "the MEMS sense element hangs off the die.",
-    (P("package_tau_s", "s", 600.0, 1.0, 1e5, "air→package time constant R_ap·C_p"),
-     P("die_tau_s", "s", 120.0, 1.0, 1e5, "package→die time constant R_pd·C_d"),
-     P("die_capacity_ratio", "1", 0.1, 1e-3, 10.0, "C_d / C_p"),
-     P("self_heating_c", "°C", 1.5, 0.0, 50.0, "steady rise of the die above the air when powered")),
-    frozenset(), "infrastructure: with the sense element tied to the die it adds nothing the model misses")
+    (
+        P("package_tau_s", "s", 600.0, 1.0, 1e5, "air→package time constant R_ap·C_p"),
+        P("die_tau_s", "s", 120.0, 1.0, 1e5, "package→die time constant R_pd·C_d"),
+        P("die_capacity_ratio", "1", 0.1, 1e-3, 10.0, "C_d / C_p"),
+        P("self_heating_c", "°C", 1.5, 0.0, 50.0, "steady rise of the die above the air when powered"),
+    ),
+    frozenset(),
+    "infrastructure: with the sense element tied to the die it adds nothing the model misses",
+)
 
-PARTS: dict[str, PlantPart] = {p.name: p for p in [
-    PlantPart("sense_lag",
-              "The sense element is a third thermal node behind a thermal resistance from the die, so after "
-              "power-on and during chamber transients it is at an earlier temperature than the sensor reads, "
-              "and bias and scale factor follow the sense element.",
-              (P("tau_s", "s", 900.0, 1.0, 1e5, "die→sense time constant R_ds·C_s"),
-               P("capacity_ratio", "1", 0.2, 1e-3, 10.0, "C_s / C_d")),
-              frozenset({"thermal_lag"}),
-              "the library's thermal_lag is this node's first-order approximation, T_sense ≈ T − τ·dT/dt"),
-    PlantPart("bias_arrhenius",
-              "Junction leakage into the charge amplifier grows as exp(−Eₐ/k_B·T), so the zero-rate output "
-              "rises exponentially with the sense-element temperature.",
-              (P("amplitude_mv", "mV", 0.5, -500.0, 500.0, "leakage bias at 25 °C"),
-               P("activation_ev", "eV", 0.3, 0.01, 2.0, "activation energy Eₐ")),
-              frozenset({"bias_temperature"}),
-              "over −20…50 °C an exponential is mostly linear + quadratic in T, which bias_temperature fits"),
-    PlantPart("sf_mode_split",
-              "The scale factor of a mode-matched resonator goes as 1/Δf, and the drive/sense frequency split "
-              "Δf moves linearly with temperature through Young's modulus, so k(T) is a rational law.",
-              (P("split_hz", "Hz", 200.0, 1.0, 1e5, "drive/sense frequency split at 25 °C"),
-               P("split_tc_hz_per_c", "Hz/°C", 0.5, -1e3, 1e3, "its temperature coefficient")),
-              frozenset({"temperature_high_order"}),
-              "the paper's d0j absorbs the linear and quadratic part; the T³, T⁴… rest is temperature_high_order"),
-    PlantPart("warmup",
-              "After power-on the charge amplifier's reference settles electrically within a minute, and the "
-              "drive loop's amplitude control settles as the resonator anchor warms over several minutes.",
-              (P("electrical_mv", "mV", 2.0, -500.0, 500.0, "electrical settling amplitude"),
-               P("electrical_tau_s", "s", 40.0, 1.0, 1e5, "its time constant"),
-               P("drive_mv", "mV", 1.5, -500.0, 500.0, "drive-loop settling amplitude"),
-               P("drive_tau_s", "s", 600.0, 1.0, 1e5, "its time constant")),
-              frozenset({"warmup_transient"}),
-              "a decaying transient in time since power-on is warmup_transient, whatever its number of exponentials"),
-    PlantPart("output_stage",
-              "The output buffer compresses the signal smoothly beyond a knee (its gain falls as the output "
-              "transistors leave their linear region) and cannot swing past its supply rails.",
-              (P("knee_mv", "mV", 1000.0, 1.0, 5000.0, "|V − V0| where compression starts"),
-               P("soft_limit_mv", "mV", 1500.0, 1.0, 5000.0, "asymptote of the soft compression, from V0"),
-               P("rail_low_mv", "mV", 20.0, 0.0, 5000.0, "lower supply rail (absolute)"),
-               P("rail_high_mv", "mV", 4980.0, 0.0, 5000.0, "upper supply rail (absolute)")),
-              frozenset({"saturation"}), "compression and clipping near the rails is saturation"),
-    PlantPart("flicker",
-              "Charge trapping in the front-end transistors gives 1/f bias noise, built here as a sum of "
-              "Gauss–Markov processes with log-spaced correlation times (two per decade).",
-              (P("sigma_mv", "mV", 0.1, 0.0, 100.0, "Allan-deviation floor of the flicker"),
-               P("tau_min_s", "s", 1.0, 0.01, 1e5, "shortest correlation time (upper corner 1/(2π τ_min))"),
-               P("tau_max_s", "s", 1e4, 0.1, 1e7, "longest correlation time (lower corner)")),
-              frozenset({"bias_instability"}), "correlated bias noise above the white floor is bias_instability"),
-    PlantPart("random_walk",
-              "Slow charging of dielectric surfaces integrates white current noise into a bias random walk "
-              "(rate random walk, Allan slope +½).",
-              (P("mv_per_sqrt_h", "mV/√h", 0.5, 0.0, 1000.0, "random-walk coefficient K"),),
-              frozenset({"bias_instability"}), "correlated bias noise above the white floor is bias_instability"),
-    PlantPart("aging",
-              "Stress relaxation in the die attach and outgassing in the cavity change bias and scale factor "
-              "logarithmically in time: fast at first, then ever slower.",
-              (P("bias_mv", "mV", 1.0, -500.0, 500.0, "bias change per e-fold of (1 + t/τ)"),
-               P("sf_ppm", "ppm", 0.0, -1e5, 1e5, "scale-factor change per e-fold"),
-               P("tau_s", "s", 36000.0, 1.0, 1e8, "onset time τ of the logarithmic law")),
-              frozenset({"time_drift"}), "a slow monotonic change over campaign time is time_drift"),
-    PlantPart("sf_asymmetry",
-              "Mismatched pick-off electrode gaps give a different scale factor for positive and negative "
-              "rates; the force-rebalance loop makes the change through zero rate smooth, not a step.",
-              (P("asymmetry", "1", 1e-3, -0.5, 0.5, "(k₊ − k₋)/k at large rates"),
-               P("transition_dps", "°/s", 2.0, 0.01, 100.0, "rate over which it turns on, tanh(Ω/Ω_c)")),
-              frozenset({"sf_asymmetry"}), "a scale factor that depends on the sign of rate is sf_asymmetry"),
-    PlantPart("pickoff_gap",
-              "The capacitive pick-off measures the Coriolis displacement x through C ∝ 1/(g₀ − x) − "
-              "1/(g₀ + x), so the output grows as Ω/(1 − (Ω/Ω_g)²) with odd terms beyond Ω³.",
-              (P("gap_rate_dps", "°/s", 400.0, 60.0, 1e6, "rate whose displacement equals the gap"),),
-              frozenset({"rate_high_order"}), "the Ω⁵, Ω⁷… rest after the paper's Ω² scale factor is rate_high_order"),
-    PlantPart("hysteresis",
-              "Die-attach stress follows temperature through friction-like slip, so the output depends on "
-              "where the last temperature reversal was and on the size of the step since (a sum of play "
-              "operators of widths ½w, w and 2w).",
-              (P("bias_mv", "mV", 0.5, -500.0, 500.0, "bias offset between the branches after a large step (half)"),
-               P("sf_ppm", "ppm", 0.0, -1e5, 1e5, "scale-factor offset between the branches (half)"),
-               P("width_c", "°C", 3.0, 0.01, 100.0, "play half-width w: steps much larger saturate the offset")),
-              frozenset({"thermal_hysteresis"}), "an offset that depends on the thermal branch is thermal_hysteresis"),
-    PlantPart("gradient_stress",
-              "A temperature difference between die and package bends the package and stresses the "
-              "suspension, adding bias while the DUT heats or cools (and at power-on as the die self-heats).",
-              (P("mv_per_c", "mV/°C", 1.0, -1e4, 1e4, "bias per °C of die − package difference"),),
-              frozenset({"temperature_rate_bias"}),
-              "die − package ≈ const − τ_d·dT_die/dt, so the stress is a bias proportional to dT/dt"),
-    PlantPart("table_wobble",
-              "A tilted or wobbling table axis turns gravity through the sense axis once per revolution and "
-              "mount imbalance twice, and the DUT's g-sensitivity turns that into bias periodic in table angle.",
-              (P("once_mv", "mV", 0.5, -500.0, 500.0, "once-per-revolution amplitude (tilt × g-sensitivity)"),
-               P("twice_mv", "mV", 0.0, -500.0, 500.0, "twice-per-revolution amplitude"),
-               P("phase_deg", "°", 30.0, -360.0, 360.0, "phase of the once-per-rev term")),
-              frozenset({"table_periodic"}), "a residual periodic in the table angle is table_periodic"),
-    PlantPart("mount_slip",
-              "The DUT's mount slips (or a connector or solder joint shifts) once during the campaign, "
-              "stepping its bias and scale factor from that moment on.",
-              (P("at_h", "h", 20.0, 0.0, 1e4, "campaign time of the slip"),
-               P("bias_mv", "mV", 1.0, -500.0, 500.0, "bias step"),
-               P("sf_ppm", "ppm", 0.0, -1e5, 1e5, "scale-factor step")),
-              frozenset({"step_change"}), "an abrupt change at one campaign time is step_change"),
-]}
+PARTS: dict[str, PlantPart] = {
+    p.name: p
+    for p in [
+        PlantPart(
+            "sense_lag",
+            "The sense element is a third thermal node behind a thermal resistance from the die, so after "
+            "power-on and during chamber transients it is at an earlier temperature than the sensor reads, "
+            "and bias and scale factor follow the sense element.",
+            (
+                P("tau_s", "s", 900.0, 1.0, 1e5, "die→sense time constant R_ds·C_s"),
+                P("capacity_ratio", "1", 0.2, 1e-3, 10.0, "C_s / C_d"),
+            ),
+            frozenset({"thermal_lag"}),
+            "the library's thermal_lag is this node's first-order approximation, T_sense ≈ T − τ·dT/dt",
+        ),
+        PlantPart(
+            "bias_arrhenius",
+            "Junction leakage into the charge amplifier grows as exp(−Eₐ/k_B·T), so the zero-rate output "
+            "rises exponentially with the sense-element temperature.",
+            (
+                P("amplitude_mv", "mV", 0.5, -500.0, 500.0, "leakage bias at 25 °C"),
+                P("activation_ev", "eV", 0.3, 0.01, 2.0, "activation energy Eₐ"),
+            ),
+            frozenset({"bias_temperature"}),
+            "over −20…50 °C an exponential is mostly linear + quadratic in T, which bias_temperature fits",
+        ),
+        PlantPart(
+            "sf_mode_split",
+            "The scale factor of a mode-matched resonator goes as 1/Δf, and the drive/sense frequency split "
+            "Δf moves linearly with temperature through Young's modulus, so k(T) is a rational law.",
+            (
+                P("split_hz", "Hz", 200.0, 1.0, 1e5, "drive/sense frequency split at 25 °C"),
+                P("split_tc_hz_per_c", "Hz/°C", 0.5, -1e3, 1e3, "its temperature coefficient"),
+            ),
+            frozenset({"temperature_high_order"}),
+            "the paper's d0j absorbs the linear and quadratic part; the T³, T⁴… rest is temperature_high_order",
+        ),
+        PlantPart(
+            "warmup",
+            "After power-on the charge amplifier's reference settles electrically within a minute, and the "
+            "drive loop's amplitude control settles as the resonator anchor warms over several minutes.",
+            (
+                P("electrical_mv", "mV", 2.0, -500.0, 500.0, "electrical settling amplitude"),
+                P("electrical_tau_s", "s", 40.0, 1.0, 1e5, "its time constant"),
+                P("drive_mv", "mV", 1.5, -500.0, 500.0, "drive-loop settling amplitude"),
+                P("drive_tau_s", "s", 600.0, 1.0, 1e5, "its time constant"),
+            ),
+            frozenset({"warmup_transient"}),
+            "a decaying transient in time since power-on is warmup_transient, whatever its number of exponentials",
+        ),
+        PlantPart(
+            "output_stage",
+            "The output buffer compresses the signal smoothly beyond a knee (its gain falls as the output "
+            "transistors leave their linear region) and cannot swing past its supply rails.",
+            (
+                P("knee_mv", "mV", 1000.0, 1.0, 5000.0, "|V − V0| where compression starts"),
+                P("soft_limit_mv", "mV", 1500.0, 1.0, 5000.0, "asymptote of the soft compression, from V0"),
+                P("rail_low_mv", "mV", 20.0, 0.0, 5000.0, "lower supply rail (absolute)"),
+                P("rail_high_mv", "mV", 4980.0, 0.0, 5000.0, "upper supply rail (absolute)"),
+            ),
+            frozenset({"saturation"}),
+            "compression and clipping near the rails is saturation",
+        ),
+        PlantPart(
+            "flicker",
+            "Charge trapping in the front-end transistors gives 1/f bias noise, built here as a sum of "
+            "Gauss–Markov processes with log-spaced correlation times (two per decade).",
+            (
+                P("sigma_mv", "mV", 0.1, 0.0, 100.0, "Allan-deviation floor of the flicker"),
+                P("tau_min_s", "s", 1.0, 0.01, 1e5, "shortest correlation time (upper corner 1/(2π τ_min))"),
+                P("tau_max_s", "s", 1e4, 0.1, 1e7, "longest correlation time (lower corner)"),
+            ),
+            frozenset({"bias_instability"}),
+            "correlated bias noise above the white floor is bias_instability",
+        ),
+        PlantPart(
+            "random_walk",
+            "Slow charging of dielectric surfaces integrates white current noise into a bias random walk "
+            "(rate random walk, Allan slope +½).",
+            (P("mv_per_sqrt_h", "mV/√h", 0.5, 0.0, 1000.0, "random-walk coefficient K"),),
+            frozenset({"bias_instability"}),
+            "correlated bias noise above the white floor is bias_instability",
+        ),
+        PlantPart(
+            "aging",
+            "Stress relaxation in the die attach and outgassing in the cavity change bias and scale factor "
+            "logarithmically in time: fast at first, then ever slower.",
+            (
+                P("bias_mv", "mV", 1.0, -500.0, 500.0, "bias change per e-fold of (1 + t/τ)"),
+                P("sf_ppm", "ppm", 0.0, -1e5, 1e5, "scale-factor change per e-fold"),
+                P("tau_s", "s", 36000.0, 1.0, 1e8, "onset time τ of the logarithmic law"),
+            ),
+            frozenset({"time_drift"}),
+            "a slow monotonic change over campaign time is time_drift",
+        ),
+        PlantPart(
+            "sf_asymmetry",
+            "Mismatched pick-off electrode gaps give a different scale factor for positive and negative "
+            "rates; the force-rebalance loop makes the change through zero rate smooth, not a step.",
+            (
+                P("asymmetry", "1", 1e-3, -0.5, 0.5, "(k₊ − k₋)/k at large rates"),
+                P("transition_dps", "°/s", 2.0, 0.01, 100.0, "rate over which it turns on, tanh(Ω/Ω_c)"),
+            ),
+            frozenset({"sf_asymmetry"}),
+            "a scale factor that depends on the sign of rate is sf_asymmetry",
+        ),
+        PlantPart(
+            "pickoff_gap",
+            "The capacitive pick-off measures the Coriolis displacement x through C ∝ 1/(g₀ − x) − "
+            "1/(g₀ + x), so the output grows as Ω/(1 − (Ω/Ω_g)²) with odd terms beyond Ω³.",
+            (P("gap_rate_dps", "°/s", 400.0, 60.0, 1e6, "rate whose displacement equals the gap"),),
+            frozenset({"rate_high_order"}),
+            "the Ω⁵, Ω⁷… rest after the paper's Ω² scale factor is rate_high_order",
+        ),
+        PlantPart(
+            "hysteresis",
+            "Die-attach stress follows temperature through friction-like slip, so the output depends on "
+            "where the last temperature reversal was and on the size of the step since (a sum of play "
+            "operators of widths ½w, w and 2w).",
+            (
+                P("bias_mv", "mV", 0.5, -500.0, 500.0, "bias offset between the branches after a large step (half)"),
+                P("sf_ppm", "ppm", 0.0, -1e5, 1e5, "scale-factor offset between the branches (half)"),
+                P("width_c", "°C", 3.0, 0.01, 100.0, "play half-width w: steps much larger saturate the offset"),
+            ),
+            frozenset({"thermal_hysteresis"}),
+            "an offset that depends on the thermal branch is thermal_hysteresis",
+        ),
+        PlantPart(
+            "gradient_stress",
+            "A temperature difference between die and package bends the package and stresses the "
+            "suspension, adding bias while the DUT heats or cools (and at power-on as the die self-heats).",
+            (P("mv_per_c", "mV/°C", 1.0, -1e4, 1e4, "bias per °C of die − package difference"),),
+            frozenset({"temperature_rate_bias"}),
+            "die − package ≈ const − τ_d·dT_die/dt, so the stress is a bias proportional to dT/dt",
+        ),
+        PlantPart(
+            "table_wobble",
+            "A tilted or wobbling table axis turns gravity through the sense axis once per revolution and "
+            "mount imbalance twice, and the DUT's g-sensitivity turns that into bias periodic in table angle.",
+            (
+                P("once_mv", "mV", 0.5, -500.0, 500.0, "once-per-revolution amplitude (tilt × g-sensitivity)"),
+                P("twice_mv", "mV", 0.0, -500.0, 500.0, "twice-per-revolution amplitude"),
+                P("phase_deg", "°", 30.0, -360.0, 360.0, "phase of the once-per-rev term"),
+            ),
+            frozenset({"table_periodic"}),
+            "a residual periodic in the table angle is table_periodic",
+        ),
+        PlantPart(
+            "mount_slip",
+            "The DUT's mount slips (or a connector or solder joint shifts) once during the campaign, "
+            "stepping its bias and scale factor from that moment on.",
+            (
+                P("at_h", "h", 20.0, 0.0, 1e4, "campaign time of the slip"),
+                P("bias_mv", "mV", 1.0, -500.0, 500.0, "bias step"),
+                P("sf_ppm", "ppm", 0.0, -1e5, 1e5, "scale-factor step"),
+            ),
+            frozenset({"step_change"}),
+            "an abrupt change at one campaign time is step_change",
+        ),
+    ]
+}
 
 
 @dataclass
@@ -189,9 +255,15 @@ class PlantConfig:
 
 def plant_schema():
     """The schema of ``gyro.plant`` (each parameter with its range, so errors name key and range)."""
+
     def part_schema(part: PlantPart) -> Schema:
-        return Schema({p.name: F("float", min=p.min, max=p.max, doc=f"{p.unit}, {p.doc}" if p.doc else p.unit)
-                       for p in part.params}, name=f"{part.name} parameters")
+        return Schema(
+            {
+                p.name: F("float", min=p.min, max=p.max, doc=f"{p.unit}, {p.doc}" if p.doc else p.unit)
+                for p in part.params
+            },
+            name=f"{part.name} parameters",
+        )
 
     fields = {"enabled": F("bool", default=None, doc="on when any part or network parameter is given")}
     fields["network"] = F(part_schema(NETWORK), doc=NETWORK.physics)
@@ -230,6 +302,7 @@ def check_plant(cfg: PlantConfig) -> str | None:
 # Thermal network: package, die (sensor), sense element, integrated exactly (ZOH) in modal form
 # ---------------------------------------------------------------------------------------------
 
+
 class ThermalNetwork:
     """Three nodes, air → package → die → sense; self-heating into the die while powered.
 
@@ -237,8 +310,15 @@ class ThermalNetwork:
     diagonalised and each mode is a first-order recursion run by ``lfilter`` over a chunk.
     """
 
-    def __init__(self, net: dict[str, float], sense: dict[str, float] | None, start_c: float, start_t: float,
-                 dt: float, hysteresis: dict[str, float] | None = None):
+    def __init__(
+        self,
+        net: dict[str, float],
+        sense: dict[str, float] | None,
+        start_c: float,
+        start_t: float,
+        dt: float,
+        hysteresis: dict[str, float] | None = None,
+    ):
         tp, td, rd = net["package_tau_s"], net["die_tau_s"], net["die_capacity_ratio"]
         cp, cd = 1.0, rd
         r_ap, r_pd = tp / cp, td / cd
@@ -295,8 +375,8 @@ class ThermalNetwork:
         need = self._n + len(t)
         if need > len(self._t):
             keep = min(self._n, 16384)  # samples are asked for soon after the grid reaches them (4.5 h kept)
-            self._t[:keep] = self._t[self._n - keep:self._n]
-            self._hist[:keep] = self._hist[self._n - keep:self._n]
+            self._t[:keep] = self._t[self._n - keep : self._n]
+            self._hist[:keep] = self._hist[self._n - keep : self._n]
             self._n = keep
             need = keep + len(t)
             if need > len(self._t):
@@ -304,8 +384,8 @@ class ThermalNetwork:
                 t_new, h_new = np.full(size, np.nan), np.zeros((size, 4))
                 t_new[:keep], h_new[:keep] = self._t[:keep], self._hist[:keep]
                 self._t, self._hist = t_new, h_new
-        self._t[self._n:need] = t
-        self._hist[self._n:need] = rows
+        self._t[self._n : need] = t
+        self._hist[self._n : need] = rows
         self._n = need
 
     def set_power(self, t: float, on: bool) -> None:
@@ -359,13 +439,14 @@ class ThermalNetwork:
     def at(self, times: np.ndarray) -> np.ndarray:
         """(n, 4): package, die, sense temperature (°C) and hysteresis state at ``times``."""
         with self._lock:
-            t = self._t[:self._n]
-            return np.column_stack([np.interp(times, t, self._hist[:self._n, j]) for j in range(4)])
+            t = self._t[: self._n]
+            return np.column_stack([np.interp(times, t, self._hist[: self._n, j]) for j in range(4)])
 
 
 # ---------------------------------------------------------------------------------------------
 # Noise processes carried across sample blocks
 # ---------------------------------------------------------------------------------------------
+
 
 class GaussMarkovBank:
     """Independent first-order Gauss–Markov processes (std ``q``, times ``taus``) summed."""
@@ -432,6 +513,7 @@ def flicker_bank(p: dict[str, float], rng: np.random.Generator) -> GaussMarkovBa
 # The DUT channel
 # ---------------------------------------------------------------------------------------------
 
+
 def soft_compress(x: np.ndarray, knee: float, limit: float) -> np.ndarray:
     """Linear inside ±knee, then knee + (limit − knee)·tanh(…) toward ±limit (slope 1 at the knee)."""
     ax = np.abs(x)
@@ -457,8 +539,9 @@ class PlantChannel:
         self.cfg = cfg
         self.parts = cfg.parts
         self.t0 = float(start_t)
-        self.network = ThermalNetwork(cfg.network, self.parts.get("sense_lag"), start_c, start_t, grid_s,
-                                      self.parts.get("hysteresis"))
+        self.network = ThermalNetwork(
+            cfg.network, self.parts.get("sense_lag"), start_c, start_t, grid_s, self.parts.get("hysteresis")
+        )
         self.network_grid_s = float(grid_s)
         rng_flicker, rng_walk = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(2))
         self.flicker = flicker_bank(self.parts["flicker"], rng_flicker) if "flicker" in self.parts else None
@@ -476,8 +559,15 @@ class PlantChannel:
         t = np.asarray(times, dtype=float)
         return (self.network.at(t)[:, 1] - self.network.at(t - dt)[:, 1]) / dt
 
-    def extra_mv(self, times: np.ndarray, temps: PlantOutput, omega: np.ndarray, k_omega: np.ndarray,
-                 since_power_s: np.ndarray, table_deg: np.ndarray | None) -> np.ndarray:
+    def extra_mv(
+        self,
+        times: np.ndarray,
+        temps: PlantOutput,
+        omega: np.ndarray,
+        k_omega: np.ndarray,
+        since_power_s: np.ndarray,
+        table_deg: np.ndarray | None,
+    ) -> np.ndarray:
         """What the plant's parts add to k(Ω, T_sense)·Ω + V0 (deterministic and coloured noise), in mV.
 
         ``temps`` is ``temperatures(times)``; ``table_deg`` the table angle (needed by ``table_wobble``).
@@ -485,7 +575,7 @@ class PlantChannel:
         p = self.parts
         pkg, die, sense, hyst = temps.package_c, temps.die_c, temps.sense_c, temps.hysteresis
         n = len(times)
-        sf = np.ones(n)        # multiplies k·Ω
+        sf = np.ones(n)  # multiplies k·Ω
         bias = np.zeros(n)
         camp = times - self.t0
         if "sf_mode_split" in p:
@@ -503,7 +593,9 @@ class PlantChannel:
         if "warmup" in p:
             q = p["warmup"]
             tp = np.maximum(since_power_s, 0.0)
-            bias += q["electrical_mv"] * np.exp(-tp / q["electrical_tau_s"]) + q["drive_mv"] * np.exp(-tp / q["drive_tau_s"])
+            bias += q["electrical_mv"] * np.exp(-tp / q["electrical_tau_s"]) + q["drive_mv"] * np.exp(
+                -tp / q["drive_tau_s"]
+            )
         if "aging" in p:
             q = p["aging"]
             law = np.log1p(np.maximum(camp, 0.0) / q["tau_s"])

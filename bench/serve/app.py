@@ -20,8 +20,10 @@ from bench.serve.data import ReportIndex, SummaryCache, run_json, runs_json
 
 TOKEN_COOKIE = "bench_serve_token"
 POLL_MS = 2000  # how often an open page asks for news
-CSP = ("default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; script-src 'self'; "
-       "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'")
+CSP = (
+    "default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; script-src 'self'; "
+    "connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
+)
 
 
 def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, token: str | None = None) -> Flask:
@@ -40,8 +42,11 @@ def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, to
             # rebind its own name to 127.0.0.1 and read the dashboard through the operator's browser
             host = request.host.rsplit(":", 1)[0] if not request.host.endswith("]") else request.host
             if not is_loopback(host):
-                return Response(f"this dashboard answers to 127.0.0.1 or localhost only, not {request.host}\n",
-                                status=403, mimetype="text/plain")
+                return Response(
+                    f"this dashboard answers to 127.0.0.1 or localhost only, not {request.host}\n",
+                    status=403,
+                    mimetype="text/plain",
+                )
             return None
         given = request.args.get("token")
         if given is not None and hmac.compare_digest(given.encode(), token.encode()):
@@ -55,8 +60,12 @@ def create_app(runs_dir: str | Path, reports: list[str | Path] | None = None, to
         offered = header[7:] if header.startswith("Bearer ") else request.cookies.get(TOKEN_COOKIE, "")
         if offered and hmac.compare_digest(offered.encode(), token.encode()):
             return None
-        return Response("this dashboard needs its access token: open it once as …/?token=TOKEN\n", status=401,
-                        mimetype="text/plain", headers={"WWW-Authenticate": "Bearer"})
+        return Response(
+            "this dashboard needs its access token: open it once as …/?token=TOKEN\n",
+            status=401,
+            mimetype="text/plain",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
 
     @app.after_request
     def headers(resp: Response) -> Response:

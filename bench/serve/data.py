@@ -21,10 +21,23 @@ from bench.data.runlock import LOCK_FILE
 from bench.data.store import COMMITTED_FILE, STORE_FILE
 
 # the events shown as faults (and their recovery) next to the plots
-FAULT_KINDS = ("fault", "comm_loss", "comm_restored", "interlock", "interlock_clear", "error", "remeasure", "redo",
-               "safe_state_alarm", "store_damage", "guardian_safe_state")
-REPORT_INDEXES = {"fit.json": ("report.html", "report.md", "fit.json", "scale_factor.h"),
-                  "diagnosis.json": ("diagnosis.html", "diagnosis.md", "diagnosis.json")}
+FAULT_KINDS = (
+    "fault",
+    "comm_loss",
+    "comm_restored",
+    "interlock",
+    "interlock_clear",
+    "error",
+    "remeasure",
+    "redo",
+    "safe_state_alarm",
+    "store_damage",
+    "guardian_safe_state",
+)
+REPORT_INDEXES = {
+    "fit.json": ("report.html", "report.md", "fit.json", "scale_factor.h"),
+    "diagnosis.json": ("diagnosis.html", "diagnosis.md", "diagnosis.json"),
+}
 MAX_EVENTS = 2000  # events sent at most per request (the latest)
 MAX_REPORT_DEPTH = 3  # folders below a --reports directory searched for reports
 MAX_REPORT_ENTRIES = 5000  # directory entries looked at per scan, so a huge tree cannot stall a page
@@ -91,8 +104,9 @@ def runs_json(runs_dir: Path, cache: SummaryCache | None = None) -> list[dict]:
     return [summary_json(s) for s in (cache.runs(runs_dir) if cache else list_runs(runs_dir))]
 
 
-def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
-             reports: ReportIndex | None = None) -> dict:
+def run_json(
+    run_dir: Path, since_t: float | None = None, events_from: int = 0, reports: ReportIndex | None = None
+) -> dict:
     """One run for its page: the summary, the monitor readings after ``since_t`` (bench s), the events
     from index ``events_from`` on, the dwells that lost frames, DUT power and report links.
 
@@ -100,8 +114,15 @@ def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
     last value it read, which is no reading of an unpowered DUT.
     """
     view = read_run(run_dir)
-    out: dict = {"summary": summary_json(view.summary), "monitor": {"t": [], "sp": [], "pv": [], "rate": [], "dut": []},
-                 "events": [], "events_total": 0, "lost_frames": [], "dut_power": [], "reports": []}
+    out: dict = {
+        "summary": summary_json(view.summary),
+        "monitor": {"t": [], "sp": [], "pv": [], "rate": [], "dut": []},
+        "events": [],
+        "events_total": 0,
+        "lost_frames": [],
+        "dut_power": [],
+        "reports": [],
+    }
     if view.summary.error:
         return out
     powered = view.dut_power
@@ -116,12 +137,29 @@ def run_json(run_dir: Path, since_t: float | None = None, events_from: int = 0,
         mon["dut"].append(_num(dut))
     out["events_total"] = total = len(view.events)
     first = max(events_from, total - MAX_EVENTS)  # the page shows the latest; a flaky bus can log tens of thousands
-    out["events"] = [{"i": i, "t_bench": _num(e["t_bench"]), "t_wall": e["t_wall"], "kind": e["kind"], "step": e["step"],
-                      "message": e["message"], "fault": e["kind"] in FAULT_KINDS}
-                     for i, e in enumerate(view.events[first:], start=first)]
-    out["lost_frames"] = [{"step": d.step, "temperature_c": d.temperature_sp_c, "rate_dps": d.rate_cmd_dps,
-                           "lost_frames": d.lost_frames, "samples": d.n_samples}
-                          for d in view.dwells if d.lost_frames]
+    out["events"] = [
+        {
+            "i": i,
+            "t_bench": _num(e["t_bench"]),
+            "t_wall": e["t_wall"],
+            "kind": e["kind"],
+            "step": e["step"],
+            "message": e["message"],
+            "fault": e["kind"] in FAULT_KINDS,
+        }
+        for i, e in enumerate(view.events[first:], start=first)
+    ]
+    out["lost_frames"] = [
+        {
+            "step": d.step,
+            "temperature_c": d.temperature_sp_c,
+            "rate_dps": d.rate_cmd_dps,
+            "lost_frames": d.lost_frames,
+            "samples": d.n_samples,
+        }
+        for d in view.dwells
+        if d.lost_frames
+    ]
     out["dut_power"] = [[_num(a), _num(b)] for a, b in powered]
     if reports is not None:
         out["reports"] = reports.for_run(Path(run_dir))

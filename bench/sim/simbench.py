@@ -33,8 +33,16 @@ class SimulatedBench:
     """Starts the chamber (Modbus TCP or RTU), rate table (pty), DAQ box (pty), SCPI scanner and SCPI
     supply (TCP) doubles on a clock."""
 
-    def __init__(self, config: SimConfig, clock: Clock, chamber_transport: str = "tcp", register_map: str = "watlow_f4",
-                 tcp_port: int = 0, faults: FaultPlan | None = None, start_c: float | None = None):
+    def __init__(
+        self,
+        config: SimConfig,
+        clock: Clock,
+        chamber_transport: str = "tcp",
+        register_map: str = "watlow_f4",
+        tcp_port: int = 0,
+        faults: FaultPlan | None = None,
+        start_c: float | None = None,
+    ):
         self.config = config
         self.clock = clock
         seeds = np.random.SeedSequence(config.seed).spawn(3)
@@ -44,12 +52,16 @@ class SimulatedBench:
         self.world_lock = threading.RLock()
         self.chamber_model = ChamberModel(self.plant, clock, lock=self.world_lock)
         self.table_model = TableModel(config.table, clock, np.random.default_rng(seeds[0]))
-        self.dut_model = dut_model_from_config(config, self.plant, self.table_model.dyn, np.random.default_rng(seeds[1]))
+        self.dut_model = dut_model_from_config(
+            config, self.plant, self.table_model.dyn, np.random.default_rng(seeds[1])
+        )
         self.faults.attach(self)
-        self.chamber = ChamberDouble(self.chamber_model, register_map, transport=chamber_transport, port=tcp_port,
-                                     faults=self.faults)
-        self.table = TableDouble(self.table_model, clock, faults=self.faults, world_lock=self.world_lock,
-                                 command_map=config.table_map)
+        self.chamber = ChamberDouble(
+            self.chamber_model, register_map, transport=chamber_transport, port=tcp_port, faults=self.faults
+        )
+        self.table = TableDouble(
+            self.table_model, clock, faults=self.faults, world_lock=self.world_lock, command_map=config.table_map
+        )
         self.daq = DaqDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
         # the SCPI scanner and supply: the same DUTs, read and powered the way a lab's own instruments do
         self.scanner = ScannerDouble(self.dut_model, clock, faults=self.faults, world_lock=self.world_lock)
@@ -69,8 +81,12 @@ class SimulatedBench:
         ``daq`` (box | scpi) and ``dut_power`` (daq | scpi) choose, as the bench config's ``daq.kind``
         and ``dut_power.kind`` do, which doubles the engine drives: the same DUTs either way.
         """
-        ch = {"transport": self.chamber.transport, "map": self.chamber.map.name, "unit": self.chamber.unit,
-              "identity": self.chamber.identity()}
+        ch = {
+            "transport": self.chamber.transport,
+            "map": self.chamber.map.name,
+            "unit": self.chamber.unit,
+            "identity": self.chamber.identity(),
+        }
         if self.chamber.transport == "tcp":
             ch.update(host=self.chamber.host, port=self.chamber.port)
         else:
@@ -82,9 +98,13 @@ class SimulatedBench:
             "name": "simulated bench",
             "engine": limits["engine"],
             "chamber": ch,
-            "rate_table": {"port": self.table.path, "map": self.table.map.name, "max_rate_dps": self.config.table.max_rate_dps,
-                           "max_accel_dps2": self.config.table.max_accel_dps2,
-                           "identity": _exactly(self.table.ident)},
+            "rate_table": {
+                "port": self.table.path,
+                "map": self.table.map.name,
+                "max_rate_dps": self.config.table.max_rate_dps,
+                "max_accel_dps2": self.config.table.max_accel_dps2,
+                "identity": _exactly(self.table.ident),
+            },
             "daq": self._daq_section(daq, dut_power),
             "dut_power": self._power_section(dut_power),
         }
@@ -100,8 +120,12 @@ class SimulatedBench:
     def _power_section(self, kind: str) -> dict:
         if kind == "daq":
             return {"kind": "daq"}
-        return {"kind": "scpi", "resource": self.supply.resource, "identity": _exactly(self.supply.identity),
-                "outputs": [{"dut": dut + 1, "output": out} for out, dut in sorted(self.supply.wiring.items())]}
+        return {
+            "kind": "scpi",
+            "resource": self.supply.resource,
+            "identity": _exactly(self.supply.identity),
+            "outputs": [{"dut": dut + 1, "output": out} for out, dut in sorted(self.supply.wiring.items())],
+        }
 
     def addresses(self) -> dict:
         """Where each double listens: the SCPI ones as VISA resource strings (for ``bench sim``)."""

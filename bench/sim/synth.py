@@ -33,15 +33,28 @@ def synthesize(plan: Plan, config: SimConfig, seed: int | None = None) -> Record
     plant = ThermalPlant(config.thermal)
     table = TableDynamics(config.table)
 
-    model = dut_model_from_config(config, plant, table, np.random.default_rng(seeds[1]),
-                                  config.daq_channels or max(2, *plan.channels))
+    model = dut_model_from_config(
+        config, plant, table, np.random.default_rng(seeds[1]), config.daq_channels or max(2, *plan.channels)
+    )
     adc, sensor = AdcSpec(), TempSensorSpec()
     rate_hz = float(plan.settings["sample_rate_hz"])
     acc = float(plan.settings["table"]["acceleration_dps2"])
     channels = plan.channels
-    out: dict[str, list[np.ndarray]] = {k: [] for k in ("time_s", "chamber_setpoint_c", "chamber_temp_c",
-                                                        "rate_cmd_dps", "gyro_mv", "gyro_temp_c", "dut",
-                                                        "in_dwell", "step", "soak")}
+    out: dict[str, list[np.ndarray]] = {
+        k: []
+        for k in (
+            "time_s",
+            "chamber_setpoint_c",
+            "chamber_temp_c",
+            "rate_cmd_dps",
+            "gyro_mv",
+            "gyro_temp_c",
+            "dut",
+            "in_dwell",
+            "step",
+            "soak",
+        )
+    }
     synth = Synthesis(plant, table, model, adc, sensor, rate_hz, acc, channels, out)
 
     for step in plan.steps:
@@ -58,8 +71,18 @@ def synthesize(plan: Plan, config: SimConfig, seed: int | None = None) -> Record
 class Synthesis:
     """The simulated bench walked by the step handlers (``bench.control.steps``): time, plant, table, DUT, samples."""
 
-    def __init__(self, plant: ThermalPlant, table: TableDynamics, model, adc: AdcSpec, sensor: TempSensorSpec,
-                 rate_hz: float, acc: float, channels: tuple[int, ...], out: dict[str, list[np.ndarray]]):
+    def __init__(
+        self,
+        plant: ThermalPlant,
+        table: TableDynamics,
+        model,
+        adc: AdcSpec,
+        sensor: TempSensorSpec,
+        rate_hz: float,
+        acc: float,
+        channels: tuple[int, ...],
+        out: dict[str, list[np.ndarray]],
+    ):
         self.plant, self.table, self.model = plant, table, model
         self.adc, self.sensor = adc, sensor
         self.rate_hz, self.acc, self.channels, self.out = rate_hz, acc, channels, out
@@ -97,8 +120,16 @@ class Synthesis:
         k1 = int(np.ceil((t_to - self.stream_t0) * self.rate_hz - 1e-9))
         return self.stream_t0 + np.arange(k0, k1) / self.rate_hz
 
-    def _emit(self, times: np.ndarray, raw: np.ndarray, setpoint_c: float, rate_dps: float, in_dwell: np.ndarray,
-              step: int, soak: bool) -> None:
+    def _emit(
+        self,
+        times: np.ndarray,
+        raw: np.ndarray,
+        setpoint_c: float,
+        rate_dps: float,
+        in_dwell: np.ndarray,
+        step: int,
+        soak: bool,
+    ) -> None:
         out, n = self.out, len(times)
         for ch in self.channels:
             out["time_s"].append(times)

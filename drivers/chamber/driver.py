@@ -25,9 +25,16 @@ from drivers.chamber.registermap import Register, RegisterMap, load_map
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 
-MODBUS_EXCEPTIONS = {1: "illegal function", 2: "illegal data address", 3: "illegal data value",
-                     4: "device failure", 5: "acknowledge", 6: "device busy", 10: "gateway path unavailable",
-                     11: "gateway target failed to respond"}
+MODBUS_EXCEPTIONS = {
+    1: "illegal function",
+    2: "illegal data address",
+    3: "illegal data value",
+    4: "device failure",
+    5: "acknowledge",
+    6: "device busy",
+    10: "gateway path unavailable",
+    11: "gateway target failed to respond",
+}
 TRANSIENT_EXCEPTIONS = {5, 6, 10, 11}
 
 
@@ -44,11 +51,22 @@ class ChamberDriver:
 
     name = "chamber"
 
-    def __init__(self, register_map: str | RegisterMap = "watlow_f4", transport: str = "tcp", host: str = "127.0.0.1",
-                 port: int | str = 502, unit: int | None = None, baudrate: int = 9600, parity: str = "N",
-                 stopbits: int = 1, timeout_s: float = 1.0, retries: int = 3,
-                 backoff: Callable[[float], None] | None = None, on_fault: Callable[[str, str], None] | None = None,
-                 clock: Clock | None = None):
+    def __init__(
+        self,
+        register_map: str | RegisterMap = "watlow_f4",
+        transport: str = "tcp",
+        host: str = "127.0.0.1",
+        port: int | str = 502,
+        unit: int | None = None,
+        baudrate: int = 9600,
+        parity: str = "N",
+        stopbits: int = 1,
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        backoff: Callable[[float], None] | None = None,
+        on_fault: Callable[[str, str], None] | None = None,
+        clock: Clock | None = None,
+    ):
         self.map = register_map if isinstance(register_map, RegisterMap) else load_map(register_map)
         self._now = clock.now if clock is not None else time.monotonic
         self._wait = clock.sleep if clock is not None else time.sleep
@@ -67,8 +85,9 @@ class ChamberDriver:
             self.client = ModbusTcpClient(host, port=int(port), timeout=timeout_s, retries=0)
         elif transport == "rtu":
             self.endpoint = str(port)
-            self.client = ModbusSerialClient(str(port), baudrate=baudrate, parity=parity, stopbits=stopbits,
-                                             timeout=timeout_s, retries=0)
+            self.client = ModbusSerialClient(
+                str(port), baudrate=baudrate, parity=parity, stopbits=stopbits, timeout=timeout_s, retries=0
+            )
         else:
             raise InputError("bench config", "chamber.transport", transport, "tcp | rtu")
 
@@ -108,7 +127,7 @@ class ChamberDriver:
                 self.comm_faults += 1
                 self.on_fault("chamber_comm", f"{what}: {last} (attempt {attempt + 1})")
                 self.client.close()
-                self.backoff(min(0.5 * 2 ** attempt, 5.0))
+                self.backoff(min(0.5 * 2**attempt, 5.0))
                 continue
             if rr.isError():
                 code = getattr(rr, "exception_code", None)
@@ -117,15 +136,17 @@ class ChamberDriver:
                     last = f"exception {code} ({text})"
                     self.comm_faults += 1
                     self.on_fault("chamber_exception", f"{what}: {last} (attempt {attempt + 1})")
-                    self.backoff(min(0.5 * 2 ** attempt, 5.0))
+                    self.backoff(min(0.5 * 2**attempt, 5.0))
                     continue
                 raise ProtocolError(self.name, f"{what} answered Modbus exception {code}", text)
             return rr
         raise CommTimeout(self.name, f"{what} failed after {self.retries + 1} attempts", last)
 
     def read_word(self, reg: Register) -> int:
-        rr = self._call(f"read register {reg.address} ({reg.name})",
-                        lambda: self.client.read_holding_registers(reg.address, count=1, device_id=self.unit))
+        rr = self._call(
+            f"read register {reg.address} ({reg.name})",
+            lambda: self.client.read_holding_registers(reg.address, count=1, device_id=self.unit),
+        )
         if len(rr.registers) != 1:
             raise ProtocolError(self.name, f"read of register {reg.address}", f"{len(rr.registers)} values, expected 1")
         return RegisterMap.from_word(reg, rr.registers[0])
@@ -145,35 +166,54 @@ class ChamberDriver:
         reg = self._reg(name)
         if not reg.writable:
             writable = ", ".join(n for n, r in self.map.registers.items() if r.writable)
-            raise InputError(f"register map {self.map.name}", name, f"register {reg.address} (read-only)", writable,
-                             "write refused: register not declared writable")
+            raise InputError(
+                f"register map {self.map.name}",
+                name,
+                f"register {reg.address} (read-only)",
+                writable,
+                "write refused: register not declared writable",
+            )
         if reg.limits:  # in °C, as read() gives them: compared before any °F conversion
             lo, hi = (self.read(x) if isinstance(x, str) else float(x) for x in reg.limits)
             if not lo <= value <= hi:
-                raise InputError(f"register map {self.map.name}", name, value, f"[{lo}, {hi}]",
-                                 "write refused: outside the instrument's range")
+                raise InputError(
+                    f"register map {self.map.name}",
+                    name,
+                    value,
+                    f"[{lo}, {hi}]",
+                    "write refused: outside the instrument's range",
+                )
         if reg.units == "temperature" and not self.units_c:
             value = value * 9.0 / 5.0 + 32.0
         raw = round(value / self.map.scale_of(reg, self.decimals))
         try:
             word = RegisterMap.to_word(reg, raw)
         except ValueError as exc:
-            raise InputError(f"register map {self.map.name}", name, value, str(exc), "does not fit the register") from None
-        self._call(f"write register {reg.address} ({reg.name})",
-                   lambda: self.client.write_register(reg.address, word, device_id=self.unit))
+            raise InputError(
+                f"register map {self.map.name}", name, value, str(exc), "does not fit the register"
+            ) from None
+        self._call(
+            f"write register {reg.address} ({reg.name})",
+            lambda: self.client.write_register(reg.address, word, device_id=self.unit),
+        )
 
     def _reg(self, name: str) -> Register:
         try:
             return self.map.registers[name]
         except KeyError:
-            raise InputError(f"register map {self.map.name}", name, name, ", ".join(self.map.registers),
-                             "unknown register") from None
+            raise InputError(
+                f"register map {self.map.name}", name, name, ", ".join(self.map.registers), "unknown register"
+            ) from None
 
     # -- operations ---------------------------------------------------------------------------
     def read_configuration(self) -> dict:
         """Identify: read the map's configuration registers (decimals and units first)."""
-        info: dict[str, object] = {"map": self.map.name, "transport": self.transport, "endpoint": self.endpoint,
-                                   "unit": self.unit}
+        info: dict[str, object] = {
+            "map": self.map.name,
+            "transport": self.transport,
+            "endpoint": self.endpoint,
+            "unit": self.unit,
+        }
         dec = self.map.role("decimals")
         if dec is not None:
             d = self.read_word(dec)
@@ -184,7 +224,9 @@ class ChamberDriver:
         if units is not None:
             u = self.read_word(units)
             if u not in (0, 1):
-                raise ProtocolError(self.name, f"register {units.address} (units)", f"value {u}, allowed 0 (°F) or 1 (°C)")
+                raise ProtocolError(
+                    self.name, f"register {units.address} (units)", f"value {u}, allowed 0 (°F) or 1 (°C)"
+                )
             self.units_c = u == 1
         for name in self.map.identify:
             reg = self.map.registers[name]
@@ -198,8 +240,9 @@ class ChamberDriver:
     def identify(self, info: dict | None = None) -> str:
         """Who answers: the map, unit, endpoint and identify registers (read now unless ``info`` is given)."""
         info = self.read_configuration() if info is None else info
-        return f"{self.map.name} unit {self.unit} at {self.transport}://{self.endpoint} " + \
-            ", ".join(f"{k}={v}" for k, v in info.items() if k not in ("map", "transport", "endpoint", "unit"))
+        return f"{self.map.name} unit {self.unit} at {self.transport}://{self.endpoint} " + ", ".join(
+            f"{k}={v}" for k, v in info.items() if k not in ("map", "transport", "endpoint", "unit")
+        )
 
     def temperature(self) -> float:
         return self.read(self.map.roles["temperature"])

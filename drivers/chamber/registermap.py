@@ -16,35 +16,55 @@ from bench.core.schema import F, ListOf, OneOf, Schema, load_validated, validate
 
 MAPS_DIR = Path(__file__).parent / "maps"
 
-REGISTER_SCHEMA = Schema({
-    "address": F("int", required=True, min=0, max=65535),
-    "type": F("str", required=True, choices=("int16", "uint16")),
-    "scale": F(OneOf([F("float", min=1e-6), F("str", choices=("decimals",))]), required=True),
-    "units": F("str", required=True),
-    "access": F("str", required=True, choices=("r", "rw")),
-    "doc": F("str", default=""),
-    "values": F("any", default=None),
-    "bits": F("any", default=None),
-    "limits": F(ListOf(F(OneOf([F("float"), F("str")])), 2, 2), default=None),
-}, name="register")
+REGISTER_SCHEMA = Schema(
+    {
+        "address": F("int", required=True, min=0, max=65535),
+        "type": F("str", required=True, choices=("int16", "uint16")),
+        "scale": F(OneOf([F("float", min=1e-6), F("str", choices=("decimals",))]), required=True),
+        "units": F("str", required=True),
+        "access": F("str", required=True, choices=("r", "rw")),
+        "doc": F("str", default=""),
+        "values": F("any", default=None),
+        "bits": F("any", default=None),
+        "limits": F(ListOf(F(OneOf([F("float"), F("str")])), 2, 2), default=None),
+    },
+    name="register",
+)
 
-MAP_SCHEMA = Schema({
-    "name": F("str", required=True),
-    "description": F("str", default=""),
-    "default_unit": F("int", default=1, min=0, max=247),
-    "min_message_gap_s": F("float", default=0.0, min=0.0, max=5.0),
-    "identify": F(ListOf(F("str")), default=list),
-    "function_codes": F(ListOf(F("int", choices=(1, 2, 3, 4, 5, 6, 15, 16, 23)), 1, 9), default=lambda: [3, 6, 16],
-                        doc="Modbus functions the controller implements; others get exception 1 (illegal function)"),
-    "registers": F(Schema({}, name="register table", extra=True), required=True),
-    "roles": F(Schema({
-        "temperature": F("str", required=True), "setpoint": F("str", required=True),
-        "status": F("str", default=None), "decimals": F("str", default=None), "units": F("str", default=None),
-        "alarms": F("str", default=None),
-    }, name="roles"), required=True),
-    "stop_sequence": F(ListOf(F(Schema({"register": F("str", required=True), "value": F("int", required=True)},
-                                         name="write"))), default=list),
-}, name="register map")
+MAP_SCHEMA = Schema(
+    {
+        "name": F("str", required=True),
+        "description": F("str", default=""),
+        "default_unit": F("int", default=1, min=0, max=247),
+        "min_message_gap_s": F("float", default=0.0, min=0.0, max=5.0),
+        "identify": F(ListOf(F("str")), default=list),
+        "function_codes": F(
+            ListOf(F("int", choices=(1, 2, 3, 4, 5, 6, 15, 16, 23)), 1, 9),
+            default=lambda: [3, 6, 16],
+            doc="Modbus functions the controller implements; others get exception 1 (illegal function)",
+        ),
+        "registers": F(Schema({}, name="register table", extra=True), required=True),
+        "roles": F(
+            Schema(
+                {
+                    "temperature": F("str", required=True),
+                    "setpoint": F("str", required=True),
+                    "status": F("str", default=None),
+                    "decimals": F("str", default=None),
+                    "units": F("str", default=None),
+                    "alarms": F("str", default=None),
+                },
+                name="roles",
+            ),
+            required=True,
+        ),
+        "stop_sequence": F(
+            ListOf(F(Schema({"register": F("str", required=True), "value": F("int", required=True)}, name="write"))),
+            default=list,
+        ),
+    },
+    name="register map",
+)
 
 
 @dataclass(frozen=True)
@@ -120,8 +140,14 @@ TYPE_RANGE = {"int16": (-32768, 32767), "uint16": (0, 65535)}
 DECIMALS_RANGE = (0, 3)  # implied decimals a controller may report (F4 register 606)
 
 
-def write_problem(rmap: RegisterMap, name: str, value: float, decimals: int | None = None,
-                  units_c: bool = True, resolve: Callable[[str], float] | None = None) -> tuple[str, str] | None:
+def write_problem(
+    rmap: RegisterMap,
+    name: str,
+    value: float,
+    decimals: int | None = None,
+    units_c: bool = True,
+    resolve: Callable[[str], float] | None = None,
+) -> tuple[str, str] | None:
     """Why ``value`` (physical units, °C for temperatures) cannot be written to register ``name``, with
     the allowed range; None if it can. The driver's own conversion is applied (°F, scale, rounding).
 
@@ -141,8 +167,10 @@ def write_problem(rmap: RegisterMap, name: str, value: float, decimals: int | No
     scale = rmap.scale_of(reg, dec)
     raw = round(value / scale)
     if not lo_w <= raw <= hi_w:
-        return (f"{value:g} at scale {scale:g} is {raw}, outside {reg.type}",
-                f"{lo_w * scale:g} … {hi_w * scale:g} ({reg.type} at scale {scale:g})")
+        return (
+            f"{value:g} at scale {scale:g} is {raw}, outside {reg.type}",
+            f"{lo_w * scale:g} … {hi_w * scale:g} ({reg.type} at scale {scale:g})",
+        )
     return None
 
 
@@ -161,28 +189,67 @@ def load_map(name_or_path: str) -> RegisterMap:
     for name, spec in data["registers"].items():
         r = validate(doc, REGISTER_SCHEMA, spec, ("registers", name))
         if r["address"] in seen:
-            raise InputError(doc.place(("registers", name, "address")), f"registers.{name}.address", r["address"],
-                             "an address not used by another register", f"already used by {seen[r['address']]}")
+            raise InputError(
+                doc.place(("registers", name, "address")),
+                f"registers.{name}.address",
+                r["address"],
+                "an address not used by another register",
+                f"already used by {seen[r['address']]}",
+            )
         seen[r["address"]] = name
-        registers[name] = Register(name, r["address"], r["type"], r["scale"], r["units"], r["access"], r["doc"],
-                                   r["values"], r["bits"], tuple(r["limits"]) if r["limits"] else None)
+        registers[name] = Register(
+            name,
+            r["address"],
+            r["type"],
+            r["scale"],
+            r["units"],
+            r["access"],
+            r["doc"],
+            r["values"],
+            r["bits"],
+            tuple(r["limits"]) if r["limits"] else None,
+        )
     for role, reg in data["roles"].items():
         if reg is not None and reg not in registers:
             raise InputError(doc.place(("roles", role)), f"roles.{role}", reg, ", ".join(registers), "unknown register")
     stop = []
     for i, w in enumerate(data["stop_sequence"]):
         if w["register"] not in registers or not registers[w["register"]].writable:
-            raise InputError(doc.place(("stop_sequence", i)), f"stop_sequence[{i}].register", w["register"],
-                             ", ".join(n for n, r in registers.items() if r.writable), "not a writable register")
+            raise InputError(
+                doc.place(("stop_sequence", i)),
+                f"stop_sequence[{i}].register",
+                w["register"],
+                ", ".join(n for n, r in registers.items() if r.writable),
+                "not a writable register",
+            )
         stop.append((w["register"], w["value"]))
     rmap_so_far = RegisterMap(data["name"], "", 1, registers, {}, [])
     for i, (name, value) in enumerate(stop):
         problem = write_problem(rmap_so_far, name, value)
         if problem:
-            raise InputError(doc.place(("stop_sequence", i, "value")), f"stop_sequence[{i}].value", value, problem[1],
-                             f"register {name} cannot hold it: {problem[0]}")
+            raise InputError(
+                doc.place(("stop_sequence", i, "value")),
+                f"stop_sequence[{i}].value",
+                value,
+                problem[1],
+                f"register {name} cannot hold it: {problem[0]}",
+            )
     if not registers[data["roles"]["setpoint"]].writable:
-        raise InputError(doc.place(("roles", "setpoint")), "roles.setpoint", data["roles"]["setpoint"],
-                         "a register declared access: rw", "the setpoint must be writable")
-    return RegisterMap(data["name"], data["description"], data["default_unit"], registers, dict(data["roles"]),
-                       stop, list(data["identify"]), data["min_message_gap_s"], tuple(data["function_codes"]))
+        raise InputError(
+            doc.place(("roles", "setpoint")),
+            "roles.setpoint",
+            data["roles"]["setpoint"],
+            "a register declared access: rw",
+            "the setpoint must be writable",
+        )
+    return RegisterMap(
+        data["name"],
+        data["description"],
+        data["default_unit"],
+        registers,
+        dict(data["roles"]),
+        stop,
+        list(data["identify"]),
+        data["min_message_gap_s"],
+        tuple(data["function_codes"]),
+    )

@@ -32,8 +32,14 @@ logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 class ChamberModel:
     """The chamber as its controller sees it: setpoint, air temperature, outputs, profile state."""
 
-    def __init__(self, plant: ThermalPlant, clock: Clock, low_c: float = -70.0, high_c: float = 180.0,
-                 lock: threading.RLock | None = None):
+    def __init__(
+        self,
+        plant: ThermalPlant,
+        clock: Clock,
+        low_c: float = -70.0,
+        high_c: float = 180.0,
+        lock: threading.RLock | None = None,
+    ):
         self.plant = plant
         self.clock = clock
         self.low_c = low_c
@@ -72,9 +78,16 @@ class ChamberRegisterImage:
             return 1.0
         if role == "status":
             return float(m.profile_state)
-        return {"heat_power": p.heat_output * 100.0, "cool_power": p.cool_output * 100.0,
-                "setpoint_low": m.low_c, "setpoint_high": m.high_c, "loop2_setpoint": 0.0,
-                "operating_mode": float(m.operating), "input_error": 0.0, "alarm_status_57": 0.0}.get(name, 0.0)
+        return {
+            "heat_power": p.heat_output * 100.0,
+            "cool_power": p.cool_output * 100.0,
+            "setpoint_low": m.low_c,
+            "setpoint_high": m.high_c,
+            "loop2_setpoint": 0.0,
+            "operating_mode": float(m.operating),
+            "input_error": 0.0,
+            "alarm_status_57": 0.0,
+        }.get(name, 0.0)
 
     def word_of(self, name: str) -> int:
         reg = self.map.registers[name]
@@ -106,9 +119,17 @@ class ChamberRegisterImage:
 class ChamberDouble:
     """Runs a pymodbus server (TCP or RTU over a pty) for a ChamberModel in its own thread."""
 
-    def __init__(self, model: ChamberModel, register_map: str | RegisterMap = "watlow_f4", transport: str = "tcp",
-                 host: str = "127.0.0.1", port: int = 0, unit: int | None = None, faults=None,
-                 serial_port: str | None = None):
+    def __init__(
+        self,
+        model: ChamberModel,
+        register_map: str | RegisterMap = "watlow_f4",
+        transport: str = "tcp",
+        host: str = "127.0.0.1",
+        port: int = 0,
+        unit: int | None = None,
+        faults=None,
+        serial_port: str | None = None,
+    ):
         self.map = register_map if isinstance(register_map, RegisterMap) else load_map(register_map)
         self.model = model
         self.image = ChamberRegisterImage(model, self.map)
@@ -135,8 +156,10 @@ class ChamberDouble:
 
     def _device(self) -> SimDevice:
         by_address = {r.address: r for r in self.map.registers.values()}
-        data = [SimData(a, values=self.image.word_of(r.name), datatype=DataType.REGISTERS, readonly=not r.writable)
-                for a, r in sorted(by_address.items())]
+        data = [
+            SimData(a, values=self.image.word_of(r.name), datatype=DataType.REGISTERS, readonly=not r.writable)
+            for a, r in sorted(by_address.items())
+        ]
         return SimDevice(id=self.unit, simdata=data, action=self._action)
 
     async def _action(self, func_code, start_address, address, count, registers, set_values):
@@ -204,8 +227,14 @@ class ChamberDouble:
                 else:
                     self._bridge = PtyBridge("chamber-rtu")
                     server_port, self.path = self._bridge.server_path, self._bridge.client_path
-                self._server = ModbusSerialServer(self._device(), framer=FramerType.RTU, port=server_port,
-                                                  baudrate=9600, timeout=0.05, reconnect_delay=0.1)
+                self._server = ModbusSerialServer(
+                    self._device(),
+                    framer=FramerType.RTU,
+                    port=server_port,
+                    baudrate=9600,
+                    timeout=0.05,
+                    reconnect_delay=0.1,
+                )
             await self._server.serve_forever(background=True)
             if self.transport == "tcp":
                 self.port = self._server.transport.sockets[0].getsockname()[1]
@@ -227,7 +256,9 @@ class ChamberDouble:
             if reg.writable:
                 continue
             raw = RegisterMap.from_word(reg, self.image.word_of(name))
-            out[name] = round(raw * self.map.scale_of(reg, self.image.decimals), 6) if reg.units == "temperature" else raw
+            out[name] = (
+                round(raw * self.map.scale_of(reg, self.image.decimals), 6) if reg.units == "temperature" else raw
+            )
         return out
 
     @property

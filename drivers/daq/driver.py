@@ -72,9 +72,16 @@ class DaqDriver:
 
     name = "daq"
 
-    def __init__(self, port: str, baudrate: int = 921600, timeout_s: float = 1.0, retries: int = 3,
-                 adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None,
-                 on_fault: Callable[[str, str], None] | None = None):
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = 921600,
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        adc: AdcSpec | None = None,
+        sensor: TempSensorSpec | None = None,
+        on_fault: Callable[[str, str], None] | None = None,
+    ):
         self.port = port
         self.baudrate = baudrate
         self.timeout_s = timeout_s
@@ -162,7 +169,7 @@ class DaqDriver:
     def report_faults(self) -> None:
         """Pass the faults not yet reported to ``on_fault`` (call on the thread that owns the event log)."""
         with self._cond:
-            new = self.comm_faults[self._reported:]
+            new = self.comm_faults[self._reported :]
             self._reported = len(self.comm_faults)
         for message in new:
             self.on_fault("daq_comm", message)
@@ -190,7 +197,7 @@ class DaqDriver:
                     except InstrumentError as exc:
                         last, port_lost = str(exc), True
                         self._fault(f"{name}: port {self.port} lost ({exc}) (attempt {attempt + 1})")
-                        self._stop.wait(min(0.2 * 2 ** attempt, 2.0))
+                        self._stop.wait(min(0.2 * 2**attempt, 2.0))
                         continue
                     self._same_instrument()
                 with self._cmd_lock, self._cond:
@@ -200,13 +207,15 @@ class DaqDriver:
                         self._ser.flush()
                     except PORT_ERRORS as exc:
                         last, port_lost = f"write failed: {exc}", True
-                        self.comm_faults.append(f"{name}: write failed, port {self.port} lost ({exc}) "
-                                                f"(attempt {attempt + 1})")
+                        self.comm_faults.append(
+                            f"{name}: write failed, port {self.port} lost ({exc}) (attempt {attempt + 1})"
+                        )
                         reply = None
                     else:
                         port_lost = False
-                        ok = self._cond.wait_for(lambda: any(r.cmd == cmd for r in self._replies),
-                                                 timeout=self.timeout_s)
+                        ok = self._cond.wait_for(
+                            lambda: any(r.cmd == cmd for r in self._replies), timeout=self.timeout_s
+                        )
                         if not ok:
                             last = "no reply"
                             self.comm_faults.append(f"{name}: no reply (attempt {attempt + 1})")
@@ -223,8 +232,9 @@ class DaqDriver:
                     self._fault(f"{name}: device reported bad CRC (attempt {attempt + 1})")
                     continue
                 if reply.status != P.ST_OK:
-                    raise ProtocolError(self.name, f"{name} refused",
-                                        P.STATUS_NAMES.get(reply.status, f"status {reply.status}"))
+                    raise ProtocolError(
+                        self.name, f"{name} refused", P.STATUS_NAMES.get(reply.status, f"status {reply.status}")
+                    )
                 self.last_attempts = attempt + 1
                 return reply.payload
         finally:
@@ -252,8 +262,11 @@ class DaqDriver:
             self.identity = known
         if answer != known:
             self._port_failed()
-            raise ProtocolError(self.name, f"a different instrument answers on {self.port} after reconnecting",
-                                f"{answer!r}, expected {known!r}")
+            raise ProtocolError(
+                self.name,
+                f"a different instrument answers on {self.port} after reconnecting",
+                f"{answer!r}, expected {known!r}",
+            )
 
     def status(self) -> dict:
         """Sample rate, power mask (``powered``: the channels on), streaming and frames sent, as read back."""
@@ -264,12 +277,22 @@ class DaqDriver:
         elif len(payload) == P.STATUS_V2_LEN:
             rate, power, streaming, sent, channels = struct.unpack("<HHBIB", payload)
         else:
-            raise ProtocolError(self.name, "STATUS payload", f"{len(payload)} bytes, expected "
-                                f"{P.STATUS_V1_LEN} (v1) or {P.STATUS_V2_LEN} (v2)")
+            raise ProtocolError(
+                self.name,
+                "STATUS payload",
+                f"{len(payload)} bytes, expected {P.STATUS_V1_LEN} (v1) or {P.STATUS_V2_LEN} (v2)",
+            )
         powered = tuple(c for c in range(1, P.MAX_CHANNELS + 1) if power & (1 << (c - 1)))
-        return {"sample_rate_hz": rate, "power_mask": power, "powered": powered, "channels": channels,
-                "power_ch1": bool(power & 1), "power_ch2": bool(power & 2),
-                "streaming": bool(streaming), "frames_sent": sent}
+        return {
+            "sample_rate_hz": rate,
+            "power_mask": power,
+            "powered": powered,
+            "channels": channels,
+            "power_ch1": bool(power & 1),
+            "power_ch2": bool(power & 2),
+            "streaming": bool(streaming),
+            "frames_sent": sent,
+        }
 
     def set_sample_rate(self, hz: int) -> None:
         self.command(P.CMD_SET_RATE, int(hz))
@@ -332,8 +355,14 @@ class DaqDriver:
             _, unique = np.unique(block["seq"], return_index=True)
             block = block[np.sort(unique)]
         status = block["power"].astype(np.uint32) | (block["clip"].astype(np.uint32) << STATUS_CLIP_SHIFT)
-        return SampleBlock(block["seq"].astype(np.int64), block["raw"].astype(np.uint16).reshape(len(block), width),
-                           status, seq_to - seq_from + 1, self.adc, self.sensor)
+        return SampleBlock(
+            block["seq"].astype(np.int64),
+            block["raw"].astype(np.uint16).reshape(len(block), width),
+            status,
+            seq_to - seq_from + 1,
+            self.adc,
+            self.sensor,
+        )
 
     def discard_before(self, seq: int) -> None:
         with self._cond:

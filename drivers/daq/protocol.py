@@ -36,8 +36,13 @@ CMD_STATUS = 0x06
 CMD_WATCHDOG = 0x07
 
 COMMAND_NAMES = {
-    CMD_IDENT: "IDENT", CMD_START: "START", CMD_STOP: "STOP", CMD_SET_RATE: "SET_RATE",
-    CMD_POWER: "POWER", CMD_STATUS: "STATUS", CMD_WATCHDOG: "WATCHDOG",
+    CMD_IDENT: "IDENT",
+    CMD_START: "START",
+    CMD_STOP: "STOP",
+    CMD_SET_RATE: "SET_RATE",
+    CMD_POWER: "POWER",
+    CMD_STATUS: "STATUS",
+    CMD_WATCHDOG: "WATCHDOG",
 }
 STATUS_V1_LEN = 8  # rate u16 · power u8 · streaming u8 · frames u32
 STATUS_V2_LEN = 10  # rate u16 · power u16 · streaming u8 · frames u32 · channels u8
@@ -48,8 +53,13 @@ ST_BAD_CRC = 1
 ST_UNKNOWN_CMD = 2
 ST_BAD_ARG = 3
 ST_BUSY = 4
-STATUS_NAMES = {ST_OK: "ok", ST_BAD_CRC: "bad CRC", ST_UNKNOWN_CMD: "unknown command", ST_BAD_ARG: "bad argument",
-                ST_BUSY: "busy"}
+STATUS_NAMES = {
+    ST_OK: "ok",
+    ST_BAD_CRC: "bad CRC",
+    ST_UNKNOWN_CMD: "unknown command",
+    ST_BAD_ARG: "bad argument",
+    ST_BUSY: "busy",
+}
 
 # sample-frame status bits
 FLAG_CH1_POWER = 0x01
@@ -57,11 +67,19 @@ FLAG_CH2_POWER = 0x02
 FLAG_CH1_CLIP = 0x04
 FLAG_CH2_CLIP = 0x08
 
-SAMPLE_DTYPE = np.dtype([
-    ("sync", "<u2"), ("type", "u1"), ("seq", "<u4"),
-    ("rate1", "<u2"), ("temp1", "<u2"), ("rate2", "<u2"), ("temp2", "<u2"),
-    ("status", "u1"), ("crc", "<u2"),
-])
+SAMPLE_DTYPE = np.dtype(
+    [
+        ("sync", "<u2"),
+        ("type", "u1"),
+        ("seq", "<u4"),
+        ("rate1", "<u2"),
+        ("temp1", "<u2"),
+        ("rate2", "<u2"),
+        ("temp2", "<u2"),
+        ("status", "u1"),
+        ("crc", "<u2"),
+    ]
+)
 assert SAMPLE_DTYPE.itemsize == SAMPLE_FRAME_LEN
 
 
@@ -77,8 +95,18 @@ _SAMPLES_DTYPES: dict[int, np.dtype] = {}
 def wire_dtype(n: int) -> np.dtype:
     """The numpy layout of a v2 sample frame with ``n`` channels."""
     if n not in _WIRE_DTYPES:
-        _WIRE_DTYPES[n] = np.dtype([("sync", "<u2"), ("type", "u1"), ("n", "u1"), ("seq", "<u4"),
-                                    ("raw", "<u2", (2 * n,)), ("power", "<u2"), ("clip", "<u2"), ("crc", "<u2")])
+        _WIRE_DTYPES[n] = np.dtype(
+            [
+                ("sync", "<u2"),
+                ("type", "u1"),
+                ("n", "u1"),
+                ("seq", "<u4"),
+                ("raw", "<u2", (2 * n,)),
+                ("power", "<u2"),
+                ("clip", "<u2"),
+                ("crc", "<u2"),
+            ]
+        )
         assert _WIRE_DTYPES[n].itemsize == sample_frame_len(n)
     return _WIRE_DTYPES[n]
 
@@ -98,6 +126,8 @@ def channel_mask(channels) -> int:
             raise ValueError(f"channel {c} outside 1…{MAX_CHANNELS}")
         mask |= 1 << (int(c) - 1)
     return mask
+
+
 SYNC_WORD = 0x5AA5  # b"\xa5\x5a" read little-endian
 CRC_INIT = 0xFFFF
 
@@ -141,7 +171,7 @@ def _frames(dtype: np.dtype, kind: int, **fields: np.ndarray) -> bytes:
     for name, values in fields.items():
         frames[name] = values
     size = dtype.itemsize
-    frames["crc"] = crc16_rows(frames.view(np.uint8).reshape(k, size)[:, 2:size - 2])
+    frames["crc"] = crc16_rows(frames.view(np.uint8).reshape(k, size)[:, 2 : size - 2])
     return frames.tobytes()
 
 
@@ -164,10 +194,13 @@ def encode_reply(cmd: int, status: int, payload: bytes = b"") -> bytes:
     return _frame(struct.pack("<BBBB", TYPE_REPLY, cmd, status, len(payload)) + payload)
 
 
-def encode_samples(seq: np.ndarray, rate1: np.ndarray, temp1: np.ndarray, rate2: np.ndarray, temp2: np.ndarray,
-                   status: np.ndarray) -> bytes:
+def encode_samples(
+    seq: np.ndarray, rate1: np.ndarray, temp1: np.ndarray, rate2: np.ndarray, temp2: np.ndarray, status: np.ndarray
+) -> bytes:
     """Encode n sample frames at once (all arguments are arrays of length n)."""
-    return _frames(SAMPLE_DTYPE, TYPE_SAMPLE, seq=seq, rate1=rate1, temp1=temp1, rate2=rate2, temp2=temp2, status=status)
+    return _frames(
+        SAMPLE_DTYPE, TYPE_SAMPLE, seq=seq, rate1=rate1, temp1=temp1, rate2=rate2, temp2=temp2, status=status
+    )
 
 
 def encode_samples_n(seq: np.ndarray, raw: np.ndarray, power: np.ndarray, clip: np.ndarray) -> bytes:
@@ -257,7 +290,7 @@ class StreamParser:
                 count = (n - pos) // size
                 if count == 0:
                     break
-                block = np.frombuffer(bytes(buf[pos:pos + count * size]), dtype=dtype)
+                block = np.frombuffer(bytes(buf[pos : pos + count * size]), dtype=dtype)
                 aligned = (block["sync"] == SYNC_WORD) & (block["type"] == ftype)
                 if ftype == TYPE_SAMPLE_N:
                     aligned &= block["n"] == n_ch
@@ -266,7 +299,7 @@ class StreamParser:
                     run = 1  # the first looked aligned at the byte level; check it alone below
                 good = block[:run]
                 raw = good.view(np.uint8).reshape(run, size)
-                ok = crc16_rows(raw[:, 2:size - 2]) == good["crc"]
+                ok = crc16_rows(raw[:, 2 : size - 2]) == good["crc"]
                 if not ok.all():
                     bad = int((~ok).sum())
                     self.stats.crc_errors += bad
@@ -288,13 +321,13 @@ class StreamParser:
                 total = REPLY_HEADER_LEN + length + 2
                 if pos + total > n:
                     break
-                frame = bytes(buf[pos:pos + total])
+                frame = bytes(buf[pos : pos + total])
                 (crc,) = struct.unpack("<H", frame[-2:])
                 if crc16(frame[2:-2]) != crc:
                     self.stats.crc_errors += 1
                     pos += 1
                     continue
-                replies.append(Reply(frame[3], frame[4], frame[6:6 + length]))
+                replies.append(Reply(frame[3], frame[4], frame[6 : 6 + length]))
                 pos += total
                 continue
             self.stats.garbage_bytes += 1

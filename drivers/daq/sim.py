@@ -98,8 +98,14 @@ class DutModel:
             if not ch.powered:
                 continue
             if ch.plant is None:
-                ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=die, since_power_s=times - ch.power_on_t,
-                                  dtemp_dt_c_per_s=dtdt, heating_branch=branch)
+                ctx = GyroContext(
+                    t_s=times,
+                    omega_dps=omega,
+                    temp_c=die,
+                    since_power_s=times - ch.power_on_t,
+                    dtemp_dt_c_per_s=dtdt,
+                    heating_branch=branch,
+                )
                 mv = gyro_mean_mv(ch.params, ctx) + gyro_noise_mv(ch.params, rng, n, sample_period_s)
             else:
                 mv = self._plant_mv(ch, times, omega, temps, dtdt, branch, sample_period_s, rng)
@@ -116,14 +122,32 @@ class DutModel:
 
     heating_branch: float = 1.0
 
-    def _plant_mv(self, ch: DutChannel, times: np.ndarray, omega: np.ndarray, temps, dtdt: np.ndarray,
-                  branch: np.ndarray, sample_period_s: float, rng: np.random.Generator) -> np.ndarray:
+    def _plant_mv(
+        self,
+        ch: DutChannel,
+        times: np.ndarray,
+        omega: np.ndarray,
+        temps,
+        dtdt: np.ndarray,
+        branch: np.ndarray,
+        sample_period_s: float,
+        rng: np.random.Generator,
+    ) -> np.ndarray:
         """Output of a plant-modelled DUT: the paper's model at the sense element's temperature, the
         plant's parts, white noise, then the output stage (the ADC quantises and clips after)."""
         since = times - ch.power_on_t
-        dtdt = ch.plant.die_rate(times)  # the plant's die, whose temperature is recorded (not the simple thermal model's)
-        ctx = GyroContext(t_s=times, omega_dps=omega, temp_c=temps.die_c, since_power_s=since,
-                          sense_temp_c=temps.sense_c, dtemp_dt_c_per_s=dtdt, heating_branch=branch)
+        dtdt = ch.plant.die_rate(
+            times
+        )  # the plant's die, whose temperature is recorded (not the simple thermal model's)
+        ctx = GyroContext(
+            t_s=times,
+            omega_dps=omega,
+            temp_c=temps.die_c,
+            since_power_s=since,
+            sense_temp_c=temps.sense_c,
+            dtemp_dt_c_per_s=dtdt,
+            heating_branch=branch,
+        )
         k_omega = scale_factor(ch.params.d, omega, temps.sense_c) * omega
         angle = table_angle_deg(self.table, times) if "table_wobble" in ch.plant.parts else None
         mv = gyro_mean_mv(ch.params, ctx) + ch.plant.extra_mv(times, temps, omega, k_omega, since, angle)
@@ -131,8 +155,9 @@ class DutModel:
         return ch.plant.output_stage(mv, ch.params.v0_mv)
 
 
-def dut_model_from_config(config, thermal: ThermalPlant, table: TableDynamics, rng: np.random.Generator,
-                          channels: int | None = None) -> DutModel:
+def dut_model_from_config(
+    config, thermal: ThermalPlant, table: TableDynamics, rng: np.random.Generator, channels: int | None = None
+) -> DutModel:
     """The DUTs a sim config describes, one per DAQ channel (``daq.channels``): channel 1 is the
     configured gyro, the others are drawn around it from the seed (``lot``; channel 2 also scaled by
     the legacy ``gyro2_scale``). Channels 3–16 each have their own noise stream (a child of ``rng``'s
@@ -203,8 +228,8 @@ class DaqDouble:
                 del self._inbuf[:start]
                 if len(self._inbuf) < P.COMMAND_FRAME_LEN:
                     return
-                frame = bytes(self._inbuf[:P.COMMAND_FRAME_LEN])
-                del self._inbuf[:P.COMMAND_FRAME_LEN]
+                frame = bytes(self._inbuf[: P.COMMAND_FRAME_LEN])
+                del self._inbuf[: P.COMMAND_FRAME_LEN]
                 try:
                     cmd, arg = P.decode_command(frame)
                 except ValueError:
@@ -257,8 +282,14 @@ class DaqDouble:
     def _payload(self, cmd: int) -> bytes:
         if cmd == P.CMD_STATUS:
             power = P.channel_mask(i + 1 for i, c in enumerate(self.model.channels) if c.powered)
-            return struct.pack("<HHBIB", self.rate_hz, power, int(self.streaming), self.frames_sent & 0xFFFFFFFF,
-                               len(self.model.channels))
+            return struct.pack(
+                "<HHBIB",
+                self.rate_hz,
+                power,
+                int(self.streaming),
+                self.frames_sent & 0xFFFFFFFF,
+                len(self.model.channels),
+            )
         if cmd == P.CMD_IDENT:
             return self.ident.encode()
         return b""

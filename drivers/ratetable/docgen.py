@@ -65,31 +65,54 @@ def render_map(cmap: CommandMap) -> str:
     """One map's section: framing, errors, the command table, status bits and the stop sequence."""
     fr, er = cmap.framing, cmap.errors
     lines = [f"## `{cmap.name}`", "", cmap.description + ".", ""]
-    lines.append(f"Each command line ends in {_escaped(fr.terminator)}; a reply line ends in {_escaped(fr.line_end)}; "
-                 f"prompt after every answer: {_escaped(fr.prompt)}. "
-                 f"Between a header and its argument: {('`' + fr.arg_separator + '`') if fr.arg_separator else 'nothing'}.")
+    lines.append(
+        f"Each command line ends in {_escaped(fr.terminator)}; a reply line ends in {_escaped(fr.line_end)}; "
+        f"prompt after every answer: {_escaped(fr.prompt)}. "
+        f"Between a header and its argument: {('`' + fr.arg_separator + '`') if fr.arg_separator else 'nothing'}."
+    )
     lines.append("")
     if er.style is ErrorStyle.INLINE:
         lines.append(f"A refusal is answered in place of the reply: `{er.format}`, then the prompt.")
     else:
         query = cmap["error"].header
-        lines.append(f"Settings answer nothing; a refusal goes into the error queue, read (oldest first) with "
-                     f"`{query}` as `{er.format}`, `{er.render_no_error()}` when empty. The driver sends each "
-                     f"setting joined to it, so that its answer says whether the table accepted it: "
-                     f"`{cmap.setting_line('rate_mode', 12.5)}`. Commands on one line are joined by "
-                     f"`{fr.compound}`; after a command error the rest of the line is not executed.")
+        lines.append(
+            f"Settings answer nothing; a refusal goes into the error queue, read (oldest first) with "
+            f"`{query}` as `{er.format}`, `{er.render_no_error()}` when empty. The driver sends each "
+            f"setting joined to it, so that its answer says whether the table accepted it: "
+            f"`{cmap.setting_line('rate_mode', 12.5)}`. Commands on one line are joined by "
+            f"`{fr.compound}`; after a command error the rest of the line is not executed."
+        )
     lines += ["", "| role | command (example) | arguments | reply | meaning |", "|---|---|---|---|---|"]
     for role, cmd in cmap.commands.items():
-        reply = cmd.reply.describe() if cmd.is_query else (
-            "prompt" if er.style is ErrorStyle.INLINE else "none (error queue)")
+        reply = (
+            cmd.reply.describe()
+            if cmd.is_query
+            else ("prompt" if er.style is ErrorStyle.INLINE else "none (error queue)")
+        )
         lines.append(f"| {role} | `{_example(cmap, role)}` | {_args(cmap, role)} | {reply} | {cmd.doc} |")
-    lines += ["", "Refusals (condition: code):" + ",".join(
-        f" {c} {v.code}" + (f" ({v.title})" if v.title else "") for c, v in er.conditions.items()) + ".", ""]
-    lines.append("Status word (`" + cmap["status"].header + "`): " +
-                 ", ".join(f"{bit} {name}" for name, bit in cmap.status_bits.items()) + ".")
-    lines += ["", "Safe-state stop sequence: " + ", then ".join(
-        f"`{cmap.line(role, *(args[a.name] for a in cmap[role].args))}`" for role, args in cmap.stop_sequence) +
-        " (then, once at rest, the servo off and read back).", ""]
+    lines += [
+        "",
+        "Refusals (condition: code):"
+        + ",".join(f" {c} {v.code}" + (f" ({v.title})" if v.title else "") for c, v in er.conditions.items())
+        + ".",
+        "",
+    ]
+    lines.append(
+        "Status word (`"
+        + cmap["status"].header
+        + "`): "
+        + ", ".join(f"{bit} {name}" for name, bit in cmap.status_bits.items())
+        + "."
+    )
+    lines += [
+        "",
+        "Safe-state stop sequence: "
+        + ", then ".join(
+            f"`{cmap.line(role, *(args[a.name] for a in cmap[role].args))}`" for role, args in cmap.stop_sequence
+        )
+        + " (then, once at rest, the servo off and read back).",
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -27,10 +27,18 @@ class RateTableDriver:
 
     name = "rate_table"
 
-    def __init__(self, port: str, baudrate: int = 9600, timeout_s: float = 1.0, retries: int = 3,
-                 max_rate_dps: float = 300.0, max_accel_dps2: float = 100.0,
-                 backoff: Callable[[float], None] | None = None, on_fault: Callable[[str, str], None] | None = None,
-                 command_map: str | CommandMap = DEFAULT_MAP):
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = 9600,
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        max_rate_dps: float = 300.0,
+        max_accel_dps2: float = 100.0,
+        backoff: Callable[[float], None] | None = None,
+        on_fault: Callable[[str, str], None] | None = None,
+        command_map: str | CommandMap = DEFAULT_MAP,
+    ):
         self.map = command_map if isinstance(command_map, CommandMap) else load_command_map(command_map)
         self.port = port
         self.baudrate = baudrate
@@ -74,13 +82,18 @@ class RateTableDriver:
         ser.write(line.encode("ascii") + self.map.framing.terminator)
         data = ser.read_until(end)
         if not data.endswith(end):
-            raise CommTimeout(self.name, f"{line}: no {'prompt' if self.map.framing.prompt else 'reply'} within "
-                                         f"{self.timeout_s} s", repr(data[-40:]))
-        body = data[:-len(end)]
+            raise CommTimeout(
+                self.name,
+                f"{line}: no {'prompt' if self.map.framing.prompt else 'reply'} within {self.timeout_s} s",
+                repr(data[-40:]),
+            )
+        body = data[: -len(end)]
         try:
             text = body.decode("ascii")
         except UnicodeDecodeError as exc:
-            raise ProtocolError(self.name, f"{line}: garbled reply", f"byte 0x{body[exc.start]:02x} at offset {exc.start}") from None
+            raise ProtocolError(
+                self.name, f"{line}: garbled reply", f"byte 0x{body[exc.start]:02x} at offset {exc.start}"
+            ) from None
         if any(not (c.isprintable() or c in "\r\n") for c in text):
             raise ProtocolError(self.name, f"{line}: garbled reply", repr(text))
         return text.strip()
@@ -125,12 +138,14 @@ class RateTableDriver:
                     self._same_instrument()
                 return self._answer(role, line)
             except _Refusal as exc:
-                raise ProtocolError(self.name, f"{line} refused by controller" + self._why_refused(role), str(exc)) from None
+                raise ProtocolError(
+                    self.name, f"{line} refused by controller" + self._why_refused(role), str(exc)
+                ) from None
             except (CommTimeout, ProtocolError) as exc:
                 last, port_lost = str(exc), False
                 self.comm_faults += 1
                 self.on_fault("table_comm", f"{last} (attempt {attempt + 1})")
-                self.backoff(min(0.2 * 2 ** attempt, 2.0))
+                self.backoff(min(0.2 * 2**attempt, 2.0))
                 continue
             except (*PORT_ERRORS, InstrumentError) as exc:
                 last, port_lost = f"port {self.port}: {exc}", True
@@ -139,7 +154,7 @@ class RateTableDriver:
                 self.on_fault("table_port", f"{line}: {last} (attempt {attempt + 1})")
                 if not may_reopen(self.port):
                     break
-                self.backoff(min(0.2 * 2 ** attempt, 2.0))
+                self.backoff(min(0.2 * 2**attempt, 2.0))
                 continue
         if port_lost:
             raise CommLost(self.name, f"{line}: port {self.port} lost", last)
@@ -158,8 +173,10 @@ class RateTableDriver:
         except (_Refusal, CommTimeout, ProtocolError, ValueError, *PORT_ERRORS, InstrumentError):
             return ""
         if word & self.map.status_bits["watchdog_tripped"]:
-            return (f": the table's watchdog tripped (status word {word}): the controller sent nothing for longer "
-                    "than the watchdog time-out, so the table stopped and turned its servo off")
+            return (
+                f": the table's watchdog tripped (status word {word}): the controller sent nothing for longer "
+                "than the watchdog time-out, so the table stopped and turned its servo off"
+            )
         if word & self.map.status_bits["fault"]:
             return f": the table's drive faulted (status word {word}), servo off"
         return ""
@@ -172,7 +189,9 @@ class RateTableDriver:
                 return float(text)
             except ValueError:
                 self.comm_faults += 1
-                self.on_fault("table_comm", f"{self.map.line(role)}: non-numeric reply {text!r} (attempt {attempt + 1})")
+                self.on_fault(
+                    "table_comm", f"{self.map.line(role)}: non-numeric reply {text!r} (attempt {attempt + 1})"
+                )
         raise ProtocolError(self.name, f"{self.map.line(role)}: non-numeric reply", repr(text))
 
     # -- operations ---------------------------------------------------------------------------
@@ -183,9 +202,12 @@ class RateTableDriver:
         except CommLost:
             raise
         except CommTimeout as exc:  # a table that speaks another command set stays silent or answers garbage
-            raise CommTimeout(self.name, f"no answer to the identify command {self.map.line('identify')!r} of command "
-                                         f"map {self.map.name}: is rate_table.map the table's command set?",
-                              exc.detail or str(exc)) from None
+            raise CommTimeout(
+                self.name,
+                f"no answer to the identify command {self.map.line('identify')!r} of command "
+                f"map {self.map.name}: is rate_table.map the table's command set?",
+                exc.detail or str(exc),
+            ) from None
         self.identity = answer
         return self.identity
 
@@ -196,8 +218,11 @@ class RateTableDriver:
         answer = self._transact_once(self.map.line("identify"))
         if answer != self.identity:
             self.close()
-            raise ProtocolError(self.name, f"a different instrument answers on {self.port} after reconnecting",
-                                f"{answer!r}, expected {self.identity!r}")
+            raise ProtocolError(
+                self.name,
+                f"a different instrument answers on {self.port} after reconnecting",
+                f"{answer!r}, expected {self.identity!r}",
+            )
 
     def servo(self, on: bool) -> None:
         self.command("servo", bool(on))
@@ -209,14 +234,21 @@ class RateTableDriver:
 
     def set_acceleration(self, dps2: float) -> None:
         if not 0 < dps2 <= self.max_accel_dps2:
-            raise InputError("rate table", "acceleration_dps2", dps2, f"(0, {self.max_accel_dps2}]",
-                             "outside the bench's table limit")
+            raise InputError(
+                "rate table",
+                "acceleration_dps2",
+                dps2,
+                f"(0, {self.max_accel_dps2}]",
+                "outside the bench's table limit",
+            )
         self.command("acceleration", dps2)
 
     def run(self, rate_dps: float) -> None:
         """Rate mode at ``rate_dps``."""
         if abs(rate_dps) > self.max_rate_dps:
-            raise InputError("rate table", "rate_dps", rate_dps, f"±{self.max_rate_dps}", "outside the bench's table limit")
+            raise InputError(
+                "rate table", "rate_dps", rate_dps, f"±{self.max_rate_dps}", "outside the bench's table limit"
+            )
         self.command("rate_mode", rate_dps)
 
     def stop(self) -> None:
@@ -251,8 +283,9 @@ class RateTableDriver:
     def clear_fault(self) -> None:
         self.command("clear_fault")
 
-    def wait_at_rest(self, tolerance_dps: float, timeout_s: float, sleep: Callable[[float], None],
-                     now: Callable[[], float]) -> float:
+    def wait_at_rest(
+        self, tolerance_dps: float, timeout_s: float, sleep: Callable[[float], None], now: Callable[[], float]
+    ) -> float:
         """Wait until the measured rate is within ``tolerance_dps`` of zero, whatever the servo or fault bits say.
 
         A tripped or unpowered table reports no at-rate bit; stopped is a matter of the rate itself.
@@ -264,8 +297,15 @@ class RateTableDriver:
             sleep(0.5)
         return now() - start
 
-    def wait_at_rate(self, target_dps: float, tolerance_dps: float, timeout_s: float,
-                     sleep: Callable[[float], None], now: Callable[[], float], accel_dps2: float | None = None) -> float:
+    def wait_at_rate(
+        self,
+        target_dps: float,
+        tolerance_dps: float,
+        timeout_s: float,
+        sleep: Callable[[float], None],
+        now: Callable[[], float],
+        accel_dps2: float | None = None,
+    ) -> float:
         """Wait (on the engine's clock) until the table runs at ``target_dps``; return the time taken."""
         start = now()
         if accel_dps2:
@@ -277,8 +317,9 @@ class RateTableDriver:
             if word & self.map.status_bits["at_rate"] and abs(self.rate() - target_dps) <= tolerance_dps:
                 return now() - start
             if now() - start >= timeout_s:
-                raise InstrumentError(self.name, f"not at {target_dps} °/s within {timeout_s} s",
-                                      f"rate {self.rate():.4f} °/s")
+                raise InstrumentError(
+                    self.name, f"not at {target_dps} °/s within {timeout_s} s", f"rate {self.rate():.4f} °/s"
+                )
             sleep(0.5)
 
 

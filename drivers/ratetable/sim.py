@@ -43,8 +43,13 @@ class TableModel:
         """The status word's flags now, by the names of a command map's ``status_bits``."""
         r = self.rate(self.clock.now(), noisy=False)
         moving = abs(r - self.dyn.target) > 1e-9
-        return {"servo_on": self.servo, "moving": moving, "at_rate": self.servo and not moving, "fault": self.fault,
-                "watchdog_tripped": self.watchdog_latched}
+        return {
+            "servo_on": self.servo,
+            "moving": moving,
+            "at_rate": self.servo and not moving,
+            "fault": self.fault,
+            "watchdog_tripped": self.watchdog_latched,
+        }
 
     def trip(self, reason: str = "overspeed") -> None:
         """A servo trip: the drive faults and the table coasts to a stop at once."""
@@ -68,8 +73,14 @@ class _Refused(Exception):
 class TableDouble:
     """The rate table's ASCII interface on a pty, speaking ``command_map``."""
 
-    def __init__(self, model: TableModel, clock: Clock, faults=None, world_lock: threading.RLock | None = None,
-                 command_map: str | CommandMap = DEFAULT_MAP):
+    def __init__(
+        self,
+        model: TableModel,
+        clock: Clock,
+        faults=None,
+        world_lock: threading.RLock | None = None,
+        command_map: str | CommandMap = DEFAULT_MAP,
+    ):
         self.map = command_map if isinstance(command_map, CommandMap) else load_command_map(command_map)
         self.model = model
         self.clock = clock
@@ -105,7 +116,7 @@ class TableDouble:
             while b"\n" in self._buf or b"\r" in self._buf:
                 idx = min(i for i in (self._buf.find(b"\r"), self._buf.find(b"\n")) if i >= 0)
                 line = bytes(self._buf[:idx]).strip()
-                del self._buf[:idx + 1]
+                del self._buf[: idx + 1]
                 if not line:
                     continue
                 reply = self._handle(line)

@@ -116,7 +116,7 @@ class CommandSet:
 COMMON = [
     Command("identify", "*IDN?", query=True, doc="identification, asked before anything else"),
     Command("clear_status", "*CLS", doc="clear the error queue and event registers"),
-    Command("next_error", "SYST:ERR?", query=True, doc="oldest error of the queue, +0,\"No error\" when empty"),
+    Command("next_error", "SYST:ERR?", query=True, doc='oldest error of the queue, +0,"No error" when empty'),
     Command("operation_complete", "*OPC?", query=True, doc="1 once every command before it has completed"),
 ]
 
@@ -124,10 +124,18 @@ COMMON = [
 # session's lock of the instrument. While it is held, other interfaces may query but not change
 # the state; a LAN (socket) session's lock is released when its connection drops.
 LOCK = (
-    Command("lock_request", "SYST:LOCK:REQ?", query=True,
-            doc="lock the instrument to this session: +1 granted, +0 another interface holds it"),
-    Command("lock_owner", "SYST:LOCK:OWN?", query=True,
-            doc="the interface holding the lock (\"LAN<address>\", \"USB\" …, NONE): named in a refusal"),
+    Command(
+        "lock_request",
+        "SYST:LOCK:REQ?",
+        query=True,
+        doc="lock the instrument to this session: +1 granted, +0 another interface holds it",
+    ),
+    Command(
+        "lock_owner",
+        "SYST:LOCK:OWN?",
+        query=True,
+        doc='the interface holding the lock ("LAN<address>", "USB" …, NONE): named in a refusal',
+    ),
     Command("lock_release", "SYST:LOCK:REL", doc="give the lock back, at close (after the safe state's writes)"),
 )
 
@@ -144,38 +152,87 @@ SUPPLY_MODELS = (
     Model("E3631A/E364xA", r"\bE36\d\dA\b"),  # GPIB/RS-232 supplies without SYSTem:LOCK
 )
 
-SCANNER = CommandSet("scanner", COMMON + [
-    Command("abort", "ABOR", doc="stop a scan in progress"),
-    Command("configure_dcv", "CONF:VOLT:DC {range_v},{channels}",
+SCANNER = CommandSet(
+    "scanner",
+    COMMON
+    + [
+        Command("abort", "ABOR", doc="stop a scan in progress"),
+        Command(
+            "configure_dcv",
+            "CONF:VOLT:DC {range_v},{channels}",
             (Arg("range_v", "float", 0.1, 300.0, unit="V"), SCAN_CHANNEL),
-            doc="DC volts on these channels (redefines the scan list; turns the reading format fields off)"),
-    Command("time_stamps_on", "FORM:READ:TIME ON", doc="each reading carries its time"),
-    Command("relative_time", "FORM:READ:TIME:TYPE REL", doc="time in seconds since the start of the scan"),
-    Command("channel_tags_on", "FORM:READ:CHAN ON", doc="each reading carries its channel number"),
-    Command("scan_list", "ROUT:SCAN {channels}", (SCAN_CHANNEL,), doc="the channels one sweep reads, in order"),
-    Command("scan_list_query", "ROUT:SCAN?", query=True, doc="scan list read back (definite-length block)"),
-    Command("timer_trigger", "TRIG:SOUR TIM", doc="sweeps paced by the internal timer"),
-    Command("trigger_interval", "TRIG:TIM {interval_s}", (Arg("interval_s", "float", 0.001, 359_999.0, unit="s"),),
-            doc="sweep-to-sweep interval, 1 ms resolution"),
-    Command("endless_scan", "TRIG:COUN INF", doc="sweep until ABORt"),
-    Command("initiate", "INIT", doc="start the scan; clears reading memory; sweep 0 at once"),
-    Command("operation_condition", "STAT:OPER:COND?", query=True, doc="bit 4 (16): scan in progress"),
-    Command("points", "DATA:POIN?", query=True, doc="readings in memory"),
-    Command("remove", "DATA:REM? {count}", (Arg("count", "int", 1, 100_000),), query=True,
-            doc="read and erase the oldest readings (error if fewer are in memory)"),
-], SCANNER_MODELS)
+            doc="DC volts on these channels (redefines the scan list; turns the reading format fields off)",
+        ),
+        Command("time_stamps_on", "FORM:READ:TIME ON", doc="each reading carries its time"),
+        Command("relative_time", "FORM:READ:TIME:TYPE REL", doc="time in seconds since the start of the scan"),
+        Command("channel_tags_on", "FORM:READ:CHAN ON", doc="each reading carries its channel number"),
+        Command("scan_list", "ROUT:SCAN {channels}", (SCAN_CHANNEL,), doc="the channels one sweep reads, in order"),
+        Command("scan_list_query", "ROUT:SCAN?", query=True, doc="scan list read back (definite-length block)"),
+        Command("timer_trigger", "TRIG:SOUR TIM", doc="sweeps paced by the internal timer"),
+        Command(
+            "trigger_interval",
+            "TRIG:TIM {interval_s}",
+            (Arg("interval_s", "float", 0.001, 359_999.0, unit="s"),),
+            doc="sweep-to-sweep interval, 1 ms resolution",
+        ),
+        Command("endless_scan", "TRIG:COUN INF", doc="sweep until ABORt"),
+        Command("initiate", "INIT", doc="start the scan; clears reading memory; sweep 0 at once"),
+        Command("operation_condition", "STAT:OPER:COND?", query=True, doc="bit 4 (16): scan in progress"),
+        Command("points", "DATA:POIN?", query=True, doc="readings in memory"),
+        Command(
+            "remove",
+            "DATA:REM? {count}",
+            (Arg("count", "int", 1, 100_000),),
+            query=True,
+            doc="read and erase the oldest readings (error if fewer are in memory)",
+        ),
+    ],
+    SCANNER_MODELS,
+)
 
-SUPPLY = CommandSet("supply", COMMON + [
-    Command("voltage", "VOLT {volts},{outputs}", (Arg("volts", "float", 0.0, 60.0, unit="V"),
-                                                  Arg("outputs", "channels", 1, 16)), doc="voltage setting"),
-    Command("current_limit", "CURR {amps},{outputs}", (Arg("amps", "float", 0.0, 10.0, unit="A"),
-                                                       Arg("outputs", "channels", 1, 16)), doc="current limit"),
-    Command("output", "OUTP {state},{outputs}", (Arg("state", "word", choices=("ON", "OFF")),
-                                                 Arg("outputs", "channels", 1, 16)), doc="outputs on or off"),
-    Command("output_query", "OUTP? {outputs}", (Arg("outputs", "channels", 1, 16),), query=True,
-            doc="1 or 0 for each output"),
-    Command("measure_voltage", "MEAS:VOLT? {outputs}", (Arg("outputs", "channels", 1, 16),), query=True,
-            doc="voltage measured at each output"),
-    Command("measure_current", "MEAS:CURR? {outputs}", (Arg("outputs", "channels", 1, 16),), query=True,
-            doc="current measured at each output"),
-], SUPPLY_MODELS)
+SUPPLY = CommandSet(
+    "supply",
+    COMMON
+    + [
+        Command(
+            "voltage",
+            "VOLT {volts},{outputs}",
+            (Arg("volts", "float", 0.0, 60.0, unit="V"), Arg("outputs", "channels", 1, 16)),
+            doc="voltage setting",
+        ),
+        Command(
+            "current_limit",
+            "CURR {amps},{outputs}",
+            (Arg("amps", "float", 0.0, 10.0, unit="A"), Arg("outputs", "channels", 1, 16)),
+            doc="current limit",
+        ),
+        Command(
+            "output",
+            "OUTP {state},{outputs}",
+            (Arg("state", "word", choices=("ON", "OFF")), Arg("outputs", "channels", 1, 16)),
+            doc="outputs on or off",
+        ),
+        Command(
+            "output_query",
+            "OUTP? {outputs}",
+            (Arg("outputs", "channels", 1, 16),),
+            query=True,
+            doc="1 or 0 for each output",
+        ),
+        Command(
+            "measure_voltage",
+            "MEAS:VOLT? {outputs}",
+            (Arg("outputs", "channels", 1, 16),),
+            query=True,
+            doc="voltage measured at each output",
+        ),
+        Command(
+            "measure_current",
+            "MEAS:CURR? {outputs}",
+            (Arg("outputs", "channels", 1, 16),),
+            query=True,
+            doc="current measured at each output",
+        ),
+    ],
+    SUPPLY_MODELS,
+)

@@ -87,8 +87,13 @@ class DaqFront:
         st = dict(self.sampler.status())
         powered = tuple(sorted(c for c, on in self.power_device.powered().items() if on))
         mask = sum(1 << (c - 1) for c in powered)
-        st.update(powered=powered, power_mask=mask, channels=max(self.channels, *powered) if powered else self.channels,
-                  power_ch1=1 in powered, power_ch2=2 in powered)
+        st.update(
+            powered=powered,
+            power_mask=mask,
+            channels=max(self.channels, *powered) if powered else self.channels,
+            power_ch1=1 in powered,
+            power_ch2=2 in powered,
+        )
         return st
 
     def collect(self, seq_from: int, seq_to: int, timeout_s: float | None = None):

@@ -45,9 +45,19 @@ class ScannerDriver(SessionInstrument):
 
     name = "daq"
 
-    def __init__(self, resource: str, channels: list[ScanChannels], timeout_s: float = 2.0, retries: int = 2,
-                 range_v: float = 10.0, width_channels: int = 2, adc: AdcSpec | None = None, sensor: TempSensorSpec | None = None,
-                 on_fault: Callable[[str, str], None] | None = None, lock: bool = True):
+    def __init__(
+        self,
+        resource: str,
+        channels: list[ScanChannels],
+        timeout_s: float = 2.0,
+        retries: int = 2,
+        range_v: float = 10.0,
+        width_channels: int = 2,
+        adc: AdcSpec | None = None,
+        sensor: TempSensorSpec | None = None,
+        on_fault: Callable[[str, str], None] | None = None,
+        lock: bool = True,
+    ):
         self.session = ScpiSession("daq", resource, SCANNER, timeout_s, retries, on_fault, lock)
         self.resource = resource
         self.port = resource  # what messages about "the port" name
@@ -77,7 +87,9 @@ class ScannerDriver(SessionInstrument):
 
     def set_watchdog(self, seconds: int) -> None:
         if seconds:
-            raise InstrumentError(self.name, "the scanner has no watchdog", "daq.watchdog must be 0 with daq.kind: scpi")
+            raise InstrumentError(
+                self.name, "the scanner has no watchdog", "daq.watchdog must be 0 with daq.kind: scpi"
+            )
 
     def power(self, channels) -> None:
         raise InstrumentError(self.name, "the scanner switches no DUT power", "choose dut_power.kind: scpi")
@@ -86,8 +98,12 @@ class ScannerDriver(SessionInstrument):
     def set_sample_rate(self, hz: int) -> None:
         """Samples per second; the timer has 1 ms resolution, so 1000/hz must be whole milliseconds."""
         if hz < 1 or (1000 % int(hz)) or hz != int(hz):
-            raise InstrumentError(self.name, f"sample rate {hz} Hz", "the scan timer has 1 ms resolution: "
-                                  "a rate that divides 1000 (1, 2, 4, 5, 8, 10, 20, 25, 40, 50, 100 … Hz)")
+            raise InstrumentError(
+                self.name,
+                f"sample rate {hz} Hz",
+                "the scan timer has 1 ms resolution: "
+                "a rate that divides 1000 (1, 2, 4, 5, 8, 10, 20, 25, 40, 50, 100 … Hz)",
+            )
         self.rate_hz = int(hz)
 
     def start(self) -> None:
@@ -121,8 +137,11 @@ class ScannerDriver(SessionInstrument):
         """Whether a scan is in progress (read back from the instrument), the rate, the sweeps received."""
         self._drain()
         condition = self.session.ask("operation_condition", parse=integer)
-        return {"sample_rate_hz": self.rate_hz, "streaming": bool(condition & SCAN_IN_PROGRESS),
-                "frames_sent": self.scans_received}
+        return {
+            "sample_rate_hz": self.rate_hz,
+            "streaming": bool(condition & SCAN_IN_PROGRESS),
+            "frames_sent": self.scans_received,
+        }
 
     def _clear_stream(self) -> None:
         self._chunks.clear()

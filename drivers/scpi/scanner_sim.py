@@ -47,8 +47,16 @@ class ScannerDouble(ScpiInstrument):
     error_queue_size = 20
     has_lock = True  # SYSTem:LOCK, as the DAQ970A has (drivers/scpi/server.py)
 
-    def __init__(self, model: DutModel, clock: Clock, faults=None, world_lock: threading.RLock | None = None,
-                 wiring: dict[int, int] | None = None, port: int = 0, serial: int = 1):
+    def __init__(
+        self,
+        model: DutModel,
+        clock: Clock,
+        faults=None,
+        world_lock: threading.RLock | None = None,
+        wiring: dict[int, int] | None = None,
+        port: int = 0,
+        serial: int = 1,
+    ):
         super().__init__()
         self.model = model
         self.clock = clock
@@ -59,24 +67,28 @@ class ScannerDouble(ScpiInstrument):
         self.reset()
         self.readings_taken = 0
         for pattern, handler, query in (
-                ("CONFigure:VOLTage[:DC]", self._conf_volt, False),
-                ("ROUTe:SCAN", self._route_scan, None),
-                ("ROUTe:SCAN:SIZE", lambda m: str(len(self.scan_list)), True),
-                ("TRIGger:SOURce", self._trig_source, None),
-                ("TRIGger:TIMer", self._trig_timer, None),
-                ("TRIGger:COUNt", self._trig_count, None),
-                ("INITiate[:IMMediate]", self._initiate, False),
-                ("ABORt", self._abort, False),
-                ("FETCh", self._fetch, True),
-                ("DATA:POINts", lambda m: str(len(self.memory)), True),
-                ("FORMat:READing:TIME", lambda m: self._format_flag(m, "time"), None),
-                ("FORMat:READing:TIME:TYPE", self._time_type, None),
-                ("FORMat:READing:CHANnel", lambda m: self._format_flag(m, "channel"), None),
-                ("FORMat:READing:UNIT", lambda m: self._format_flag(m, "unit"), None),
-                ("FORMat:READing:ALARm", lambda m: self._format_flag(m, "alarm"), None),
-                ("STATus:OPERation:CONDition",
-                 lambda m: str((OPER_SCANNING if self.scanning else 0) | self.locked_bit()), True),
-                ("STATus:QUEStionable[:EVENt]", self._questionable, True)):
+            ("CONFigure:VOLTage[:DC]", self._conf_volt, False),
+            ("ROUTe:SCAN", self._route_scan, None),
+            ("ROUTe:SCAN:SIZE", lambda m: str(len(self.scan_list)), True),
+            ("TRIGger:SOURce", self._trig_source, None),
+            ("TRIGger:TIMer", self._trig_timer, None),
+            ("TRIGger:COUNt", self._trig_count, None),
+            ("INITiate[:IMMediate]", self._initiate, False),
+            ("ABORt", self._abort, False),
+            ("FETCh", self._fetch, True),
+            ("DATA:POINts", lambda m: str(len(self.memory)), True),
+            ("FORMat:READing:TIME", lambda m: self._format_flag(m, "time"), None),
+            ("FORMat:READing:TIME:TYPE", self._time_type, None),
+            ("FORMat:READing:CHANnel", lambda m: self._format_flag(m, "channel"), None),
+            ("FORMat:READing:UNIT", lambda m: self._format_flag(m, "unit"), None),
+            ("FORMat:READing:ALARm", lambda m: self._format_flag(m, "alarm"), None),
+            (
+                "STATus:OPERation:CONDition",
+                lambda m: str((OPER_SCANNING if self.scanning else 0) | self.locked_bit()),
+                True,
+            ),
+            ("STATus:QUEStionable[:EVENt]", self._questionable, True),
+        ):
             self.route(pattern, handler, query)
         for pattern, handler in (("R", self._r), ("DATA:REMove", self._data_remove)):
             self.route(pattern, handler, query=True, guard=True)  # they take readings out of memory
@@ -287,8 +299,11 @@ class ScannerDouble(ScpiInstrument):
         columns = []
         for ch in self.scan_list:
             col = self.wiring.get(ch)
-            volts = self.model.adc.to_mv(raw[:, col]) / 1000.0 if col is not None and col < raw.shape[1] \
+            volts = (
+                self.model.adc.to_mv(raw[:, col]) / 1000.0
+                if col is not None and col < raw.shape[1]
                 else np.zeros(len(ks))
+            )
             columns.append(volts)
         values = np.stack(columns, axis=1)[keep]
         t_rel = (ks * period)[keep]

@@ -215,8 +215,8 @@ def parse_definite_block(text: str) -> str:
     digits = int(text[1])
     if digits == 0:
         raise ValueError("indefinite-length block")
-    length = int(text[2:2 + digits])
-    payload = text[2 + digits:2 + digits + length]
+    length = int(text[2 : 2 + digits])
+    payload = text[2 + digits : 2 + digits + length]
     if len(payload.encode()) != length:
         raise ValueError(f"block says {length} bytes, holds {len(payload.encode())}")
     return payload

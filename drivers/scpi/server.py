@@ -82,8 +82,12 @@ class ScpiInstrument:
         if self.has_lock:
             self.route("SYSTem:LOCK:REQuest", self._lock_request, query=True, guard=False)
             self.route("SYSTem:LOCK:RELease", self._lock_release, query=False, guard=False)
-            self.route("SYSTem:LOCK:OWNer", lambda m: _quoted(self.lock_owner.name if self.lock_owner else "NONE"),
-                       query=True, guard=False)
+            self.route(
+                "SYSTem:LOCK:OWNer",
+                lambda m: _quoted(self.lock_owner.name if self.lock_owner else "NONE"),
+                query=True,
+                guard=False,
+            )
             self.route("SYSTem:LOCK:NAME", lambda m: _quoted(self.client.name), query=True, guard=False)
 
     @property
@@ -277,8 +281,9 @@ class ScpiServer(socketserver.ThreadingTCPServer):
         self.connections: set[socket.socket] = set()
         super().__init__((host, port), _Handler)
         self.host, self.port = self.server_address[:2]
-        self._thread = threading.Thread(target=self.serve_forever, kwargs={"poll_interval": 0.05},
-                                        name=f"scpi-{self.port}", daemon=True)
+        self._thread = threading.Thread(
+            target=self.serve_forever, kwargs={"poll_interval": 0.05}, name=f"scpi-{self.port}", daemon=True
+        )
         self._thread.start()
 
     @property

@@ -23,9 +23,18 @@ class SupplyDriver(SessionInstrument):
 
     name = "dut_power"
 
-    def __init__(self, resource: str, outputs: dict[int, int], voltage_v: float = 5.0, current_limit_a: float = 0.1,
-                 off_below_v: float = 0.5, timeout_s: float = 2.0, retries: int = 2,
-                 on_fault: Callable[[str, str], None] | None = None, lock: bool = True):
+    def __init__(
+        self,
+        resource: str,
+        outputs: dict[int, int],
+        voltage_v: float = 5.0,
+        current_limit_a: float = 0.1,
+        off_below_v: float = 0.5,
+        timeout_s: float = 2.0,
+        retries: int = 2,
+        on_fault: Callable[[str, str], None] | None = None,
+        lock: bool = True,
+    ):
         self.session = ScpiSession("dut_power", resource, SUPPLY, timeout_s, retries, on_fault, lock)
         self.resource = resource
         self.port = resource
@@ -54,8 +63,11 @@ class SupplyDriver(SessionInstrument):
         wanted = {ch: ch in chosen for ch in self.outputs}
         extra = sorted(chosen - set(self.outputs))
         if extra:
-            raise InstrumentError(self.name, f"DUT channel(s) {extra} have no supply output",
-                                  f"dut_power.outputs names {sorted(self.outputs)}")
+            raise InstrumentError(
+                self.name,
+                f"DUT channel(s) {extra} have no supply output",
+                f"dut_power.outputs names {sorted(self.outputs)}",
+            )
         on_outs = [self.outputs[ch] for ch, v in wanted.items() if v]
         if on_outs and not self._configured:
             self.configure()  # voltage and limit before any output is switched on
@@ -76,6 +88,7 @@ class SupplyDriver(SessionInstrument):
 
     def _values(self, command: str, outs: list[int]) -> list[float]:
         """One finite number per output (a garbled answer is asked again, then ``GarbledReply``)."""
+
         def parse(text: str) -> list[float]:
             values = [float(x) for x in text.strip().split(",")]
             if len(values) != len(outs) or not all(math.isfinite(v) for v in values):

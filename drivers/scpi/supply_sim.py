@@ -38,9 +38,18 @@ class SupplyDouble(ScpiInstrument):
 
     has_lock = True  # SYSTem:LOCK (drivers/scpi/server.py)
 
-    def __init__(self, model: DutModel, clock: Clock, world_lock: threading.RLock | None = None,
-                 wiring: dict[int, int] | None = None, load_ohm: float = 200.0, dut_min_v: float = 2.7,
-                 port: int = 0, serial: int = 2, faults=None):
+    def __init__(
+        self,
+        model: DutModel,
+        clock: Clock,
+        world_lock: threading.RLock | None = None,
+        wiring: dict[int, int] | None = None,
+        load_ohm: float = 200.0,
+        dut_min_v: float = 2.7,
+        port: int = 0,
+        serial: int = 2,
+        faults=None,
+    ):
         super().__init__()
         self.model = model
         self.clock = clock
@@ -54,11 +63,12 @@ class SupplyDouble(ScpiInstrument):
         self.selected = 1
         self.stuck_on: set[int] = set()  # a fault: outputs whose relay no longer opens (OUTP OFF has no effect)
         for pattern, handler, query in (
-                ("INSTrument[:SELect]", self._inst_select, None),
-                ("INSTrument:NSELect", self._inst_nselect, None),
-                ("[SOURce:]VOLTage[:LEVel][:IMMediate][:AMPLitude]", lambda m: self._level(m, "volts"), None),
-                ("[SOURce:]CURRent[:LEVel][:IMMediate][:AMPLitude]", lambda m: self._level(m, "amps"), None),
-                ("OUTPut[:STATe]", self._output, None)):
+            ("INSTrument[:SELect]", self._inst_select, None),
+            ("INSTrument:NSELect", self._inst_nselect, None),
+            ("[SOURce:]VOLTage[:LEVel][:IMMediate][:AMPLitude]", lambda m: self._level(m, "volts"), None),
+            ("[SOURce:]CURRent[:LEVel][:IMMediate][:AMPLitude]", lambda m: self._level(m, "amps"), None),
+            ("OUTPut[:STATe]", self._output, None),
+        ):
             self.route(pattern, handler, query)
         for pattern, index in (("MEASure[:SCALar]:VOLTage[:DC]", 0), ("MEASure[:SCALar]:CURRent[:DC]", 1)):
             self.route(pattern, lambda m, i=index: self._measure(m, i), query=True, guard=True)  # a measurement
@@ -114,8 +124,8 @@ class SupplyDouble(ScpiInstrument):
             return f"CH{self.selected}"
         word = self._single(m).upper()
         for prefix in ("CH", "OUTPUT", "OUTP", "OUT"):
-            if word.startswith(prefix) and word[len(prefix):].isdigit():
-                n = int(word[len(prefix):])
+            if word.startswith(prefix) and word[len(prefix) :].isdigit():
+                n = int(word[len(prefix) :])
                 if n in self.outputs:
                     self.selected = n
                     return None

@@ -86,8 +86,16 @@ def resource_manager() -> pyvisa.ResourceManager:
 class ScpiSession:
     """A VISA session to one instrument; ``name`` is how errors and faults name it."""
 
-    def __init__(self, name: str, resource: str, commands: CommandSet, timeout_s: float = 2.0, retries: int = 2,
-                 on_fault: Callable[[str, str], None] | None = None, lock: bool = True):
+    def __init__(
+        self,
+        name: str,
+        resource: str,
+        commands: CommandSet,
+        timeout_s: float = 2.0,
+        retries: int = 2,
+        on_fault: Callable[[str, str], None] | None = None,
+        lock: bool = True,
+    ):
         self.name = name
         self.resource = resource
         self.commands = commands
@@ -106,8 +114,12 @@ class ScpiSession:
         """Open the connection (nothing is sent)."""
         try:
             self._inst = resource_manager().open_resource(
-                self.resource, read_termination="\n", write_termination="\n",
-                timeout=int(self.timeout_s * 1000), open_timeout=int(self.timeout_s * 1000))
+                self.resource,
+                read_termination="\n",
+                write_termination="\n",
+                timeout=int(self.timeout_s * 1000),
+                open_timeout=int(self.timeout_s * 1000),
+            )
         except (pyvisa.Error, OSError, ValueError) as exc:
             self._inst = None
             raise InstrumentError(self.name, f"cannot open {self.resource}", str(exc)) from None
@@ -155,9 +167,11 @@ class ScpiSession:
         try:
             granted = self.ask("lock_request", parse=integer)
         except CommTimeout as exc:
-            raise InstrumentError(self.name, f"no answer to SYST:LOCK:REQ? at {self.resource}",
-                                  f"{exc}; if this {self.model.name} has no SYSTem:LOCK, set lock: false "
-                                  "for it in the bench config") from None
+            raise InstrumentError(
+                self.name,
+                f"no answer to SYST:LOCK:REQ? at {self.resource}",
+                f"{exc}; if this {self.model.name} has no SYSTem:LOCK, set lock: false for it in the bench config",
+            ) from None
         if granted != 1:
             raise self._refused(self.ask("lock_owner"))
         self.locked = True
@@ -165,9 +179,12 @@ class ScpiSession:
 
     def _refused(self, owner: str) -> InstrumentLocked:
         owner = owner.strip().strip('"') or "?"
-        return InstrumentLocked(self.name, f"{self.identity or 'the instrument'} at {self.resource} is locked by "
-                                f"another session (SYST:LOCK:OWN? says {owner})",
-                                "another controller on this bench, perhaps on another PC; nothing else was sent")
+        return InstrumentLocked(
+            self.name,
+            f"{self.identity or 'the instrument'} at {self.resource} is locked by "
+            f"another session (SYST:LOCK:OWN? says {owner})",
+            "another controller on this bench, perhaps on another PC; nothing else was sent",
+        )
 
     def _reconnect(self) -> None:
         """A fresh connection: identified again, and the lock asked for again if this session held it
@@ -179,8 +196,11 @@ class ScpiSession:
             answer = self._raw_query(self.commands["identify"].render())
             if answer.strip() != known:
                 self.disconnect()
-                raise ProtocolError(self.name, f"a different instrument answers at {self.resource} after reconnecting",
-                                    f"{answer.strip()!r}, expected {known!r}")
+                raise ProtocolError(
+                    self.name,
+                    f"a different instrument answers at {self.resource} after reconnecting",
+                    f"{answer.strip()!r}, expected {known!r}",
+                )
         if self.locked:
             answer = self._raw_query(self._command("lock_request").render())
             try:
@@ -221,7 +241,9 @@ class ScpiSession:
         if errors:
             raise ProtocolError(self.name, f"{what}: the instrument reported an error", "; ".join(errors))
 
-    def _exchange(self, name: str, values: dict, identifying: bool = False, parse: Callable[[str], object] | None = None):
+    def _exchange(
+        self, name: str, values: dict, identifying: bool = False, parse: Callable[[str], object] | None = None
+    ):
         command = self._command(name)  # KeyError: not a declared command (of this model)
         if self.identity is None and not identifying:
             raise InstrumentError(self.name, f"{name} before identification", "nothing is sent before *IDN?")

@@ -36,8 +36,10 @@ def main() -> int:
             psu.write("VOLT 5,(@1)")
             psu.write("CURR 0.1,(@1)")
             psu.write("OUTP ON,(@1)")
-            print(f"supply output 1: {float(psu.query('MEAS:VOLT? (@1)')):.3f} V, "
-                  f"{float(psu.query('MEAS:CURR? (@1)')) * 1000:.1f} mA")
+            print(
+                f"supply output 1: {float(psu.query('MEAS:VOLT? (@1)')):.3f} V, "
+                f"{float(psu.query('MEAS:CURR? (@1)')) * 1000:.1f} mA"
+            )
         print(dmm.query("*IDN?").strip())
         dmm.write("*RST")
         dmm.write("*CLS")

@@ -10,5 +10,14 @@ from bench.control.engine.progress import Progress
 from bench.control.engine.runner import Engine
 from bench.control.steps import describe
 
-__all__ = ["Engine", "Interlock", "Interrupted", "Progress", "Readings", "Redo", "Trip", "default_interlocks",
-           "describe"]
+__all__ = [
+    "Engine",
+    "Interlock",
+    "Interrupted",
+    "Progress",
+    "Readings",
+    "Redo",
+    "Trip",
+    "default_interlocks",
+    "describe",
+]

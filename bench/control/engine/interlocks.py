@@ -110,8 +110,9 @@ class ChamberDeviation(Interlock):
     def check(self, r: Readings) -> Trip | None:
         pv, sp = r.chamber_c, r.setpoint_c
         if pv is not None and sp is not None and r.setpoint_reached and abs(pv - sp) > self.deviation_c:
-            return Trip(self, f"chamber at {pv:.2f} °C deviates from setpoint {sp} °C by more than "
-                              f"{self.deviation_c} °C")
+            return Trip(
+                self, f"chamber at {pv:.2f} °C deviates from setpoint {sp} °C by more than {self.deviation_c} °C"
+            )
         return None
 
     def _can_judge(self, r: Readings) -> bool:
@@ -130,8 +131,9 @@ class TableRateDeviation(Interlock):
     def check(self, r: Readings) -> Trip | None:
         rate, cmd = r.table_dps, r.table_cmd_dps
         if rate is not None and cmd is not None and abs(rate - cmd) > self.deviation_dps:
-            return Trip(self, f"table at {rate:.3f} °/s deviates from command {cmd} °/s by more than "
-                              f"{self.deviation_dps} °/s")
+            return Trip(
+                self, f"table at {rate:.3f} °/s deviates from command {cmd} °/s by more than {self.deviation_dps} °/s"
+            )
         return None
 
     def _can_judge(self, r: Readings) -> bool:
@@ -169,8 +171,12 @@ class StuckSensor(Interlock):
         for ch in r.channels:
             counts = block.raw[:, 2 * (ch - 1) + 1]
             if int(counts.max()) == int(counts.min()):
-                return Trip(self, f"DUT {ch} temperature sensor stuck at {float(block.temp_c(ch)[0]):.2f} °C "
-                                  f"({len(counts)} identical readings)", {"channel": ch})
+                return Trip(
+                    self,
+                    f"DUT {ch} temperature sensor stuck at {float(block.temp_c(ch)[0]):.2f} °C "
+                    f"({len(counts)} identical readings)",
+                    {"channel": ch},
+                )
         return None
 
     def _can_judge(self, r: Readings) -> bool:
@@ -189,8 +195,11 @@ class CommLoss(Interlock):
     def check(self, r: Readings) -> Trip | None:
         for instrument, s in r.silent.items():
             if r.t - s.since >= self.limit_s:
-                return Trip(self, f"comm loss: {instrument} silent for {r.t - s.since:.0f} s "
-                                  f"(limit {self.limit_s:.0f} s): {s.error}", {"instrument": instrument})
+                return Trip(
+                    self,
+                    f"comm loss: {instrument} silent for {r.t - s.since:.0f} s (limit {self.limit_s:.0f} s): {s.error}",
+                    {"instrument": instrument},
+                )
         return None
 
     def cleared(self, trip: Trip, r: Readings) -> bool | None:

@@ -79,8 +79,14 @@ class Monitor:
 
     def readings(self, **fresh) -> Readings:
         """The engine's current knowledge, with ``fresh`` values read just now."""
-        r = Readings(t=self.clock.now(), setpoint_c=self.setpoint, setpoint_reached=self.setpoint_reached,
-                     table_cmd_dps=self.current_rate, channels=self.plan.channels, silent=dict(self._silent))
+        r = Readings(
+            t=self.clock.now(),
+            setpoint_c=self.setpoint,
+            setpoint_reached=self.setpoint_reached,
+            table_cmd_dps=self.current_rate,
+            channels=self.plan.channels,
+            silent=dict(self._silent),
+        )
         for k, v in fresh.items():
             setattr(r, k, v)
         return r
@@ -95,8 +101,14 @@ class Monitor:
     def _act(self, trip: Trip) -> None:
         self.interlock_trips += 1
         self.progress.interlock_trips = self.interlock_trips
-        self.log(EventKind.INTERLOCK, trip.reason, self.progress.step, action=trip.action.value,
-                 interlock=trip.interlock.name, **trip.context)
+        self.log(
+            EventKind.INTERLOCK,
+            trip.reason,
+            self.progress.step,
+            action=trip.action.value,
+            interlock=trip.interlock.name,
+            **trip.context,
+        )
         if trip.action is InterlockAction.ABORT:
             raise SafetyTrip(trip.reason, logged=True)
         if trip.action is InterlockAction.PAUSE:
@@ -132,9 +144,13 @@ class Monitor:
                     break
         finally:
             self._holding = False
-        self.log(EventKind.INTERLOCK_CLEAR, f"{trip.interlock.name} cleared after {self.clock.now() - start:.0f} s "
-                                            f"on hold; redoing the step", self.progress.step,
-                 interlock=trip.interlock.name, seconds=self.clock.now() - start)
+        self.log(
+            EventKind.INTERLOCK_CLEAR,
+            f"{trip.interlock.name} cleared after {self.clock.now() - start:.0f} s on hold; redoing the step",
+            self.progress.step,
+            interlock=trip.interlock.name,
+            seconds=self.clock.now() - start,
+        )
         self.progress.state = Phase.RUNNING
 
     def _hold_readings(self) -> Readings:
@@ -149,7 +165,9 @@ class Monitor:
                 block = self.collect(max(last - STUCK_SAMPLES + 1, 0), last, timeout_s=0.0)
                 if len(block.seq):
                     dut_c = float(np.median(block.temp_c(self.plan.channels[0])[-50:]))
-        self.store.monitor(self.clock.now(), self.setpoint, pv, rate, dut_c if dut_c is not None else self.last_dut_temp)
+        self.store.monitor(
+            self.clock.now(), self.setpoint, pv, rate, dut_c if dut_c is not None else self.last_dut_temp
+        )
         self.progress.chamber_pv_c, self.progress.table_rate_dps = pv, rate
         self.publish()
         return self.readings(chamber_c=pv, table_dps=rate, dut_temp_c=dut_c, block=block)
@@ -239,8 +257,12 @@ class Monitor:
         s.error = str(exc)
         limit = self.settings["interlocks"]["comm_loss"]
         if s.since == now:
-            self.log(EventKind.COMM_LOSS, f"{instrument} not answering ({exc}); tolerated for {limit:.0f} s",
-                     self.progress.step, instrument=instrument)
+            self.log(
+                EventKind.COMM_LOSS,
+                f"{instrument} not answering ({exc}); tolerated for {limit:.0f} s",
+                self.progress.step,
+                instrument=instrument,
+            )
         if self._holding:
             return
         try:
@@ -275,8 +297,12 @@ class Monitor:
             message = f"daq delivers no frames (none since t = {since:.0f} s)"
             self._silent[STREAM] = Silence(since, message)
             self.on_fault("daq_stream_silent", message)
-            self.log(EventKind.COMM_LOSS, f"{message}; tolerated for {self.settings['interlocks']['comm_loss']:.0f} s",
-                     self.progress.step, instrument=STREAM)
+            self.log(
+                EventKind.COMM_LOSS,
+                f"{message}; tolerated for {self.settings['interlocks']['comm_loss']:.0f} s",
+                self.progress.step,
+                instrument=STREAM,
+            )
         try:
             self.check_interlocks(self.readings())
         except (SafetyTrip, Redo):
@@ -286,8 +312,12 @@ class Monitor:
     def _note_answer(self, instrument: str) -> None:
         s = self._silent.pop(instrument, None)
         if s is not None:
-            self.log(EventKind.COMM_RESTORED, f"{instrument} answering again after {self.clock.now() - s.since:.0f} s",
-                     self.progress.step, instrument=instrument)
+            self.log(
+                EventKind.COMM_RESTORED,
+                f"{instrument} answering again after {self.clock.now() - s.since:.0f} s",
+                self.progress.step,
+                instrument=instrument,
+            )
 
     # -- monitoring ------------------------------------------------------------------------------
     def monitor(self, check_rate: bool = False) -> float | None:

@@ -43,10 +43,12 @@ def run_counts(store) -> dict[str, int]:
     """
     events = store.events()
     remeasured = sum(int(e["context"].get("lost") or 0) for e in events if e["kind"] == EventKind.REMEASURE)
-    return {"faults": sum(e["kind"] == EventKind.FAULT for e in events),
-            "lost frames": sum(d.lost_frames for d in store.dwells()) + remeasured,
-            "interlock trips": sum(e["kind"] == EventKind.INTERLOCK for e in events),
-            "steps redone": sum(e["kind"] == EventKind.REDO for e in events)}
+    return {
+        "faults": sum(e["kind"] == EventKind.FAULT for e in events),
+        "lost frames": sum(d.lost_frames for d in store.dwells()) + remeasured,
+        "interlock trips": sum(e["kind"] == EventKind.INTERLOCK for e in events),
+        "steps redone": sum(e["kind"] == EventKind.REDO for e in events),
+    }
 
 
 class Eta:

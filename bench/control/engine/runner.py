@@ -34,8 +34,15 @@ SOAK_PIECE_S = 600.0  # a powered soak's samples are stored in pieces of at most
 class Engine(Monitor):
     """Runs one plan against one set of instruments, writing one run store."""
 
-    def __init__(self, plan: Plan, bench: dict, clock: Clock, store: RunStore, instruments: Instruments,
-                 on_progress: Callable[[Progress], None] | None = None):
+    def __init__(
+        self,
+        plan: Plan,
+        bench: dict,
+        clock: Clock,
+        store: RunStore,
+        instruments: Instruments,
+        on_progress: Callable[[Progress], None] | None = None,
+    ):
         self.plan = plan
         self.bench = bench
         self.clock = clock
@@ -158,7 +165,9 @@ class Engine(Monitor):
             if not self.safe_outcome.verified:  # an alarm, not an ending: the guardian takes over
                 self.store.set_meta("status_before_alarm", status)
                 status = RunStatus.UNSAFE
-                message = f"safe state NOT verified ({self.safe_outcome.summary()})" + (f"; {message}" if message else "")
+                message = f"safe state NOT verified ({self.safe_outcome.summary()})" + (
+                    f"; {message}" if message else ""
+                )
             self.store.set_meta("status", status)
             self.store.set_meta("status_message", message)
             self.store.set_meta("t_bench_end", self.clock.now())
@@ -181,18 +190,30 @@ class Engine(Monitor):
             self.daq.power(())
             self.daq.stop()
             on = ", ".join(f"ch{c}" for c in st["powered"])
-            self.log(EventKind.KNOWN_STATE, f"daq found {'streaming' if st['streaming'] else 'not streaming'}, DUT power "
-                                            f"{'on: ' + on if on else 'off'}: stream stopped and DUTs unpowered before "
-                                            "configuring it", None, streaming=st["streaming"], powered=list(st["powered"]))
+            self.log(
+                EventKind.KNOWN_STATE,
+                f"daq found {'streaming' if st['streaming'] else 'not streaming'}, DUT power "
+                f"{'on: ' + on if on else 'off'}: stream stopped and DUTs unpowered before "
+                "configuring it",
+                None,
+                streaming=st["streaming"],
+                powered=list(st["powered"]),
+            )
         tol = self.settings["table"]["rate_tolerance_dps"]
         rate = self.table.rate()
         _, moving = self.table.status_flags()
         if moving or abs(rate) > tol:
             acc = self.settings["table"]["acceleration_dps2"]
             self.table.stop()
-            self.table.wait_at_rate(0.0, tol, self.settings["table"]["at_rate_timeout"], self.sleep, self.clock.now, acc)
-            self.log(EventKind.KNOWN_STATE, f"rate table found turning at {rate:+.3f} °/s: brought to rest before "
-                                            "configuring it", None, rate_dps=rate)
+            self.table.wait_at_rate(
+                0.0, tol, self.settings["table"]["at_rate_timeout"], self.sleep, self.clock.now, acc
+            )
+            self.log(
+                EventKind.KNOWN_STATE,
+                f"rate table found turning at {rate:+.3f} °/s: brought to rest before configuring it",
+                None,
+                rate_dps=rate,
+            )
 
     def _prepare_resume(self, done: dict) -> None:
         if not done:
@@ -214,8 +235,13 @@ class Engine(Monitor):
             if power is not None:
                 handler_for(power).run(self, power, 0)
             self.soak_override[first.index] = left
-            self.log(EventKind.RESOAK, f"soak at {first.temperature_c} °C was interrupted: {left:.0f} s of "
-                               f"{first.duration_s:.0f} s still to soak", first.index, seconds=left)
+            self.log(
+                EventKind.RESOAK,
+                f"soak at {first.temperature_c} °C was interrupted: {left:.0f} s of "
+                f"{first.duration_s:.0f} s still to soak",
+                first.index,
+                seconds=left,
+            )
             return
         stage_steps = self._stage_of(first)
         if stage_steps is None:
@@ -226,8 +252,12 @@ class Engine(Monitor):
             self.setpoint = set_t.temperature_c
             handler_for(set_t).run(self, set_t, 0)
             resoak = resoak_seconds(self.store, soak, self.clock.now(), self.settings, pv0, set_t.temperature_c)
-            self.log(EventKind.RESOAK, f"re-soak {resoak:.0f} s at {set_t.temperature_c} °C before resuming", first.index,
-                     seconds=resoak)
+            self.log(
+                EventKind.RESOAK,
+                f"re-soak {resoak:.0f} s at {set_t.temperature_c} °C before resuming",
+                first.index,
+                seconds=resoak,
+            )
             self.wait(resoak, "re-soak")
             handler_for(power).run(self, DutPower(power.index, True, power.channels), 0)
 
@@ -292,8 +322,18 @@ class Engine(Monitor):
         """The DAQ sequence number of the first sample at or after bench time ``t``."""
         return math.ceil((t - self.stream_t0) * self.settings["sample_rate_hz"] - 1e-9)
 
-    def store_dwell(self, step: Dwell, attempt: int, t_command: float, t_at_rate: float, t_dwell_start: float,
-                    t_end: float, pv_start: float | None, pv_end: float | None, rate_meas: float) -> None:
+    def store_dwell(
+        self,
+        step: Dwell,
+        attempt: int,
+        t_command: float,
+        t_at_rate: float,
+        t_dwell_start: float,
+        t_end: float,
+        pv_start: float | None,
+        pv_end: float | None,
+        rate_meas: float,
+    ) -> None:
         """Collect the samples of [t_command, t_end), check them, and store the dwell.
 
         Too many lost frames raise ``Redo`` while re-measure attempts are left; the last attempt is
@@ -309,11 +349,18 @@ class Engine(Monitor):
         self.check_samples(block)
         policy = self.settings["policy"]
         if not len(block.seq) and attempt >= policy["remeasure_attempts"]:
-            raise SafetyTrip(f"{describe(step)}: all {block.lost} frames lost, measured {attempt + 1} times: "
-                             f"the DAQ delivers no frames")
+            raise SafetyTrip(
+                f"{describe(step)}: all {block.lost} frames lost, measured {attempt + 1} times: "
+                f"the DAQ delivers no frames"
+            )
         if block.lost > policy["max_lost_frames_per_dwell"] and attempt < policy["remeasure_attempts"]:
-            self.log(EventKind.REMEASURE, f"dwell lost {block.lost} frames (> {policy['max_lost_frames_per_dwell']}): "
-                                          f"re-measuring", step.index, attempt=attempt, lost=block.lost)
+            self.log(
+                EventKind.REMEASURE,
+                f"dwell lost {block.lost} frames (> {policy['max_lost_frames_per_dwell']}): re-measuring",
+                step.index,
+                attempt=attempt,
+                lost=block.lost,
+            )
             raise Redo(f"{block.lost} frames lost")
         clipped = sum(block.clipped(c) for c in self.plan.channels)
         flags = []
@@ -323,9 +370,30 @@ class Engine(Monitor):
             flags.append(f"clipped:{clipped}")
         if not step.record:
             flags.append("not_recorded")
-        rec = DwellRecord(step.index, step.stage, attempt, step.temperature_c, step.rate_dps, mask, t_command, t_at_rate,
-                          t_dwell_start, t_end, self.stream_t0, float(self.settings["sample_rate_hz"]), seq_from, seq_to,
-                          len(block.seq), block.lost, clipped, self.power_on_t, pv_start, pv_end, rate_meas, ",".join(flags))
+        rec = DwellRecord(
+            step.index,
+            step.stage,
+            attempt,
+            step.temperature_c,
+            step.rate_dps,
+            mask,
+            t_command,
+            t_at_rate,
+            t_dwell_start,
+            t_end,
+            self.stream_t0,
+            float(self.settings["sample_rate_hz"]),
+            seq_from,
+            seq_to,
+            len(block.seq),
+            block.lost,
+            clipped,
+            self.power_on_t,
+            pv_start,
+            pv_end,
+            rate_meas,
+            ",".join(flags),
+        )
         if step.record:
             self.store.add_dwell(rec, block.seq, block.raw, block.status)
         else:
@@ -359,8 +427,23 @@ class Engine(Monitor):
         if len(block.seq):
             mask = sum(1 << (c - 1) for c in self.plan.channels)
             clipped = sum(block.clipped(c) for c in self.plan.channels)
-            rec = SoakRecord(step.index, stage, attempt, step.temperature_c, mask, t_from, t_to, self.stream_t0, rate,
-                             seq_from, seq_to, len(block.seq), block.lost, clipped, self.power_on_t)
+            rec = SoakRecord(
+                step.index,
+                stage,
+                attempt,
+                step.temperature_c,
+                mask,
+                t_from,
+                t_to,
+                self.stream_t0,
+                rate,
+                seq_from,
+                seq_to,
+                len(block.seq),
+                block.lost,
+                clipped,
+                self.power_on_t,
+            )
             self.store.add_soak_piece(rec, block.seq, block.raw, block.status)
         self.inst.daq.discard_before(seq_to + 1)
 
@@ -376,4 +459,3 @@ class Engine(Monitor):
         self.log(EventKind.SAFE_STATE, "safe state " + outcome.summary(), None, **outcome.context())
         if not outcome.verified:
             self.log(EventKind.SAFE_STATE_ALARM, "ALARM: the bench is NOT verified safe: " + outcome.summary(), None)
-
