@@ -82,9 +82,16 @@ def _shape_of(form: Form, s: dict) -> dict:
 
 
 def best_of_form(
-    problem: Problem, proj: Projector, eff: Effect, form: Form, start: Candidate | None
+    problem: Problem,
+    proj: Projector,
+    eff: Effect,
+    form: Form,
+    start: Candidate | None,
+    near: Candidate | None = None,
 ) -> Candidate | None:
-    """The best variant and shape of one form, given the model (lowest projected BIC)."""
+    """The best variant and shape of one form, given the model (lowest projected BIC). With ``near`` (the
+    form's optimum of a slightly different problem), the shapes the refinement places continue from
+    ``near``'s, within ``NEAR_LOG`` of them; the grid alone searches the others (and every variant)."""
     if form.grid is None:
         grid = [{}]
     elif start is not None and form.extends:
@@ -100,6 +107,9 @@ def best_of_form(
         ctx = problem.data.block_ctx()
         ctx.gyro = problem.gyro
         grid = form.grid(ctx)
+    if near is not None and form.grid is not None:
+        placed = {n: near.shape[n] for n in _refined(form) if n in near.shape}
+        grid = list({tuple(sorted({**g, **placed}.items())): {**g, **placed} for g in grid}.values())
     by_size: dict[int, list[Candidate]] = {}
     for g in grid:
         shape = _shape_of(form, g)
@@ -122,7 +132,7 @@ def best_of_form(
         return None
     cand = best[1]
     if form.shapes:
-        cand = refine_shape(problem, proj, eff, form, cand)
+        cand = refine_shape(problem, proj, eff, form, cand, near=near is not None)
     if eff.on_output:
         cand.about = problem.about
     return cand
@@ -214,19 +224,33 @@ def _linearised_best(
             if c is None:
                 break
             about = predicted_output(problem, terms, c)
-            moved = float(np.max(np.abs(about - problem.about)))
+            if float(np.max(np.abs(about - problem.about))) < 0.01 * problem.data.white_sigma_mv:
+                break  # columns about this prediction would be those already fitted, to well below the noise
             problem.about = about
-            c = best_of_form(problem, proj, eff, form, start)
-            if moved < 0.01 * problem.data.white_sigma_mv:
-                break
+            # the prediction moved by a few % of the compressed blocks' excess: the optimum moves as little
+            c = best_of_form(problem, proj, eff, form, start, near=c)
         return c
     finally:
         problem.about = held
 
 
-def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate) -> Candidate:
-    """Continuous refinement of the shape parameters (log scale), or a finer search of a change time."""
-    names = list(form.shapes[:1]) if form.refine == "first" else list(form.shapes)
+NEAR_LOG = 0.05  # the first step (in log shape) of a search from the previous round's optimum: a round moves
+# the prediction by a few % of the compressed excess, so a rail or sharpness by about as much
+
+
+def _refined(form: Form) -> list[str]:
+    """The shapes a form's refinement places continuously (the grid alone chooses the others)."""
+    if form.refine in ("none", "steps"):
+        return []
+    return list(form.shapes[:1]) if form.refine == "first" else list(form.shapes)
+
+
+def refine_shape(
+    problem: Problem, proj: Projector, eff: Effect, form: Form, cand: Candidate, near: bool = False
+) -> Candidate:
+    """Continuous refinement of the shape parameters (log scale), or a finer search of a change time;
+    ``near``: ``cand`` is close to the optimum (a simplex of ``NEAR_LOG`` about it)."""
+    names = _refined(form)
 
     def make(shape: dict) -> Candidate:
         cols = effect_block_cols(problem, eff.name, shape)
@@ -258,6 +282,8 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
 
     if len(names) == 1:
         # to 10⁻⁵ in log shape: a clip level of 1 V is then placed within 0.01 mV, below a block mean's noise
+        # over the whole bracket even from a previous optimum: a clipped output's BIC is rough in the rail at the
+        # scale of the block means' spacing, and a local search would stop in another of its dips
         res = optimize.minimize_scalar(
             lambda v: cost([v]),
             bounds=(max(x0[0] - 0.7, lo[0]), min(x0[0] + 0.7, hi[0])),
@@ -266,8 +292,12 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
         )
         x = [res.x]
     else:
+        simplex = x0 + np.vstack([np.zeros(len(names)), NEAR_LOG * np.eye(len(names))]) if near else None
         res = optimize.minimize(
-            cost, x0, method="Nelder-Mead", options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names)}
+            cost,
+            x0,
+            method="Nelder-Mead",
+            options={"xatol": 0.01, "fatol": 1e-3, "maxiter": 40 * len(names), "initial_simplex": simplex},
         )
         x = res.x
     return shaped(x) if cost(x) <= cost(x0) else cand
