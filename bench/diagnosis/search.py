@@ -91,7 +91,7 @@ def best_of_form(
 ) -> Candidate | None:
     """The best variant and shape of one form, given the model (lowest projected BIC). With ``near`` (the
     form's optimum of a slightly different problem), the shapes the refinement places continue from
-    ``near``'s, within ``NEAR_LOG`` of them; the grid alone searches the others (and every variant)."""
+    ``near``'s; the grid alone searches the others."""
     if form.grid is None:
         grid = [{}]
     elif start is not None and form.extends:
@@ -107,7 +107,8 @@ def best_of_form(
         ctx = problem.data.block_ctx()
         ctx.gyro = problem.gyro
         grid = form.grid(ctx)
-    if near is not None and form.grid is not None:
+    if near is not None and form.grid is not None and not form.subsets:
+        # (a form with amplitude subsets keeps its whole grid: its variant is chosen with the grid's shapes)
         placed = {n: near.shape[n] for n in _refined(form) if n in near.shape}
         grid = list({tuple(sorted({**g, **placed}.items())): {**g, **placed} for g in grid}.values())
     by_size: dict[int, list[Candidate]] = {}
