@@ -7,10 +7,11 @@ the effect library's simulator forms (`bench/physics/effects.py`, ``gyro.effects
 each parameter's documented range (docs/effects.md), and a random magnitude drawn log-uniformly over
 the detectable range (lower and upper bound per effect, justified at ``SOURCES``). Then each
 effect alone must leave, after the paper model, an RMS of at least ``FLOOR`` × the 10-s block
-noise (with the case's correlated bias noise counted in the noise; else its magnitude is raised), and the recording must keep the paper model's R² above
-0.9999 (else every magnitude is scaled down; if that puts an effect under the floor, the case is
-drawn again, deterministically). The plant is on in every recording (nulls: its thermal network
-only), library effects apply on top of it. Designs: three procedures (the paper's, the separating
+noise (with the case's correlated bias noise counted in the noise; else its magnitude is raised),
+and the recording must keep the paper model's R² above 0.9999 (else every magnitude is scaled
+down; if that puts an effect under the floor, the case is drawn again, deterministically). The
+plant is on in every recording (nulls: its thermal network only), library effects apply on top of
+it. Designs: three procedures (the paper's, the separating
 one, and `procedures/paper-2014-short.yaml`: a shortened paper campaign with a quarter of the
 data and the temperature still moving in-sweep), 10 or 25 Hz, DUTs of 8, 24 or 40 mV/(°/s).
 
@@ -85,7 +86,8 @@ NOISE_MV = 2.0  # the sim's white noise (its default), σ of one sample
 FLOOR = 0.5
 NOISE_SOURCES = frozenset({"plant:flicker", "plant:random_walk", "library:bias_instability"})
 R2_FLOOR = matrix.R2_FLOOR
-R2_TARGET = 0.99991  # on the samples with the raw temperature (agrees with the diagnosis JSON's baseline.r2 to ~1e-9): a small margin
+# on the samples with the raw temperature (agrees with the diagnosis JSON's baseline.r2 to ~1e-9): a small margin
+R2_TARGET = 0.99991
 MAX_ATTEMPTS = 8  # draws of a case's forms and magnitudes (from attempt 3 on its effects are chosen again too)
 GOAL_RIGHT, GOAL_CELL, GOAL_NULL_FP = 0.95, 0.90, 0.01
 README_START = "<!-- diagnosis-fuzz:start -->"
@@ -175,7 +177,8 @@ def _sf_ratio(rng: np.random.Generator) -> float:
 
 
 def _tanh_deficit_span(x: float, deficit: float) -> float:
-    """The span S with x − S·tanh(x/S) = deficit (the plant's soft compression ``deficit`` mV short at x mV past the knee)."""
+    """The span S with x − S·tanh(x/S) = deficit (the plant's soft compression ``deficit`` mV short at x mV past
+    the knee)."""
     from scipy.optimize import brentq
 
     deficit = min(deficit, 0.9 * x)
@@ -204,7 +207,7 @@ def _saturation(s: float, sh: dict, d: Design) -> dict:
 
 def _warmup_library(s: float, sh: dict, d: Design) -> dict:
     out = {}
-    for i, (w, tau) in enumerate(zip(sh["weights"], sh["taus"])):
+    for i, (w, tau) in enumerate(zip(sh["weights"], sh["taus"], strict=True)):
         suffix = "" if i == 0 else str(i + 1)
         out[f"amplitude{suffix}_mv"] = s * w
         out[f"tau{suffix}_s"] = tau
@@ -219,7 +222,7 @@ def _warmup_library_shape(rng: np.random.Generator, d: Design) -> dict:
     weights = rng.dirichlet(np.ones(n))
     common = _sign(rng)
     signs = [common] * n if _maybe(rng, 0.75) else [_sign(rng) for _ in range(n)]
-    return {"taus": taus, "weights": [float(w * g) for w, g in zip(weights, signs)]}
+    return {"taus": taus, "weights": [float(w * g) for w, g in zip(weights, signs, strict=True)]}
 
 
 def _poly_shape(rng: np.random.Generator, names: tuple[str, ...]) -> dict:
@@ -227,7 +230,7 @@ def _poly_shape(rng: np.random.Generator, names: tuple[str, ...]) -> dict:
     pick = int(rng.integers(0, 3))
     on = [pick in (0, 2), pick in (1, 2)]
     w = rng.uniform(0.3, 1.0, 2) * np.array([_sign(rng), _sign(rng)])
-    return {n: float(wi) if o else 0.0 for n, wi, o in zip(names, w, on)}
+    return {n: float(wi) if o else 0.0 for n, wi, o in zip(names, w, on, strict=True)}
 
 
 # Magnitude ranges. Each lower bound is about the detection limit: below the matrix magnitude

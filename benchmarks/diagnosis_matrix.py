@@ -203,10 +203,7 @@ def confounded_sets(result: dict) -> list[frozenset[str]]:
     """The reported confounded sets of a diagnosis JSON."""
     out = []
     for c in result.get("confounded") or []:
-        if isinstance(c, dict):
-            names = c.get("effects") or c.get("pair") or c.get("set") or []
-        else:
-            names = c
+        names = (c.get("effects") or c.get("pair") or c.get("set") or []) if isinstance(c, dict) else c
         out.append(frozenset(str(n) for n in names))
     return out
 
@@ -337,7 +334,8 @@ def diagnose_row(case, rec, size: tuple[float, float], t_synth: float = 0.0) -> 
 def table(rows: list[dict]) -> str:
     """The matrix as markdown."""
     lines = [
-        "| case | truth | left by the paper model, RMS / peak (mV) | named | confounded | held-out gain | R² ok | right |",
+        "| case | truth | left by the paper model, RMS / peak (mV) | named | confounded | held-out gain "
+        "| R² ok | right |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -345,9 +343,10 @@ def table(rows: list[dict]) -> str:
         conf = "; ".join("{" + ", ".join(c) + "}" for c in r["confounded"]) or "–"
         size = f"{r['size_rms_mv']:.3f} / {r['size_peak_mv']:.2f}" if r.get("size_rms_mv") else "–"
         named = ", ".join(r["named"]) or ("error: " + r["error"] if r.get("error") else "–")
+        r2_ok = "yes" if r["r2"] > R2_FLOOR else f"NO ({r['r2']:.6f})"
         lines.append(
             f"| {r['name']} | {', '.join(r['truth']) or '(null)'} | {size} | {named} | {conf} | "
-            f"{gain} | {'yes' if r['r2'] > R2_FLOOR else 'NO (%.6f)' % r['r2']} | {'right' if r['right'] else 'WRONG'} |"
+            f"{gain} | {r2_ok} | {'right' if r['right'] else 'WRONG'} |"
         )
     return "\n".join(lines)
 
@@ -372,7 +371,8 @@ def summary(rows: list[dict], wall_s: float) -> str:
 def write_readme(
     text: str, path: Path = ROOT / "benchmarks" / "README.md", start: str = README_START, end: str = README_END
 ) -> None:
-    """Replace the section of benchmarks/README.md between the markers ``start`` and ``end`` (appended the first time)."""
+    """Replace the section of benchmarks/README.md between the markers ``start`` and ``end`` (appended the first
+    time)."""
     body = path.read_text()
     block = f"{start}\n{text}\n{end}"
     if start in body and end in body:
@@ -430,7 +430,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.write_readme:
         stamp = time.strftime("%Y-%m-%d", time.gmtime())
         head = (
-            f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, {stamp})\n\n"
+            f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, "
+            f"{stamp})\n\n"
             "Recordings from `bench/physics/plant.py` only (no library `apply`); full paper-size campaigns, 2 mV white "
             "noise. Truth: the library names of the plant parts (`PlantPart.truth`). Strict scoring: the named "
             "set equals the truth, or a reported confounded set holds the truth and nothing outside it is "

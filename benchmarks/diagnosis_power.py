@@ -33,11 +33,7 @@ AMPLITUDES = {"sense_lag": (), "pickoff_gap": ()}  # shapes, not amplitudes: not
 def _scaled(part: str, factor: float) -> dict:
     mag = dict(matrix.MAGNITUDES[part])
     for k, v in mag.items():
-        if (
-            k.endswith("_mv")
-            or k in ("asymmetry", "mv_per_c", "mv_per_sqrt_h", "split_tc_hz_per_c")
-            or k.endswith("_ppm")
-        ):
+        if k.endswith(("_mv", "_ppm")) or k in ("asymmetry", "mv_per_c", "mv_per_sqrt_h", "split_tc_hz_per_c"):
             mag[k] = v * factor
     return mag
 

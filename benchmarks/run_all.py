@@ -271,7 +271,8 @@ def main() -> None:
             (
                 f"CPU {dg['diagnose_cpu_s']:.2f} s; goal ≤ {DIAGNOSE_GOAL_S:g} s: "
                 f"{'met' if dg['diagnose_s'] <= DIAGNOSE_GOAL_S else 'NOT met'}; {dg['samples']:,} settled samples; "
-                f"{dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}; load average {dg['load_1min']:.1f}"
+                f"{dg['diagnose_s'] / fr['fit_s']:.1f}× the fit; mismatch: {dg['mismatch']}; "
+                f"load average {dg['load_1min']:.1f}"
             ),
         ),
         (

@@ -8,6 +8,7 @@ round-trip test goes through the real engine, drivers and run store.
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -348,7 +349,7 @@ def test_table_angle_is_the_integral_of_the_rate_profile():
     want = set(np.linspace(0, len(data.t) - 1, 300).astype(int).tolist())
     got, truth = [], []
     j = 0
-    for a, b in zip(starts[:-1], starts[1:]):
+    for a, b in itertools.pairwise(starts):
         if a in gaps:  # the sweep before ended with a table stop at the end of its last dwell
             table.command(float(t_all[a - 1]) + 0.1, 0.0, 10.0)
         table.command(float(t_all[a]), float(cmd[a]), 10.0)
@@ -551,7 +552,7 @@ def test_the_knee_compression_is_never_fitted_as_an_expansion(expansion_mv):
     knees = [c for c in form_candidates(problem, "saturation", []) if c.form.startswith("knee")]
     for c in knees:
         f = problem.fit([c], with_cv=False)
-        amp = dict(zip(c.params, f.coef[problem.columns_of([c], c)]))
+        amp = dict(zip(c.params, f.coef[problem.columns_of([c], c)], strict=True))
         assert all(amp[a] >= 0 for a in ("knee_quadratic_mv", "knee_cubic_mv") if a in amp), amp
     if expansion_mv < 0:  # a compression: the knee form takes it with a positive cubic amplitude
         assert knees and "knee_cubic_mv" in knees[0].params

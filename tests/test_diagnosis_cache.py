@@ -74,7 +74,7 @@ def test_whitened_columns_equal_whitening_afresh_at_every_walk(correlated):
         first = p.whitened(cols)  # computed, as one batch
         again = p.whitened(cols[::-1])[::-1]  # remembered (in another order)
         batch = p.whiten(np.column_stack(cols))
-        for j, (c, a, b) in enumerate(zip(cols, first, again)):
+        for j, (c, a, b) in enumerate(zip(cols, first, again, strict=True)):
             assert np.array_equal(a, batch[:, j]) and np.array_equal(b, a)
             assert _close(a, p.whiten(c[:, None])[:, 0])
     assert not np.array_equal(p.whitened(cols[:1])[0], _problem(correlated).whiten(cols[0][:, None])[:, 0]), (

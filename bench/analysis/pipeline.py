@@ -400,7 +400,8 @@ def _campaign(store, status: str | None) -> dict:
 
 
 def _choose_dut(path: Path, stats: list[DwellStats], dut: int | None) -> int:
-    """The DUT channel to fit: ``dut``, or the only one; several without ``--dut`` are refused (exit 2, listing them)."""
+    """The DUT channel to fit: ``dut``, or the only one; several without ``--dut`` are refused (exit 2, listing
+    them)."""
     duts = sorted({s.dut for s in stats})
     if not duts:
         raise InputError(Place(str(path)), None, "no usable dwells", "recorded dwells with at least 3 samples")
@@ -585,7 +586,7 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
                 Place(str(path), lineno), None, f"{len(row)} fields", f"{len(header)} fields: {','.join(header)}"
             )
         vals = {}
-        for j, (name, cell) in enumerate(zip(header, row)):
+        for j, (name, cell) in enumerate(zip(header, row, strict=True)):
             cell = cell.strip()
             if name == "direction":
                 if cell not in ("forward", "opposite"):
@@ -667,7 +668,7 @@ def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
             distinct("temperature_c", temp, 3, "(the d matrix is quadratic in T, eq. 13)")
             distinct("rate_dps", rate, 3, "(the d matrix is quadratic in Ω, eq. 13)")
             res = M.fit_k_of_omega_t(rate, temp, k, None)
-            res.names = [n for n in M.D_NAMES]
+            res.names = list(M.D_NAMES)
             result.combined = res
             result.warnings.append("combined fit on scale factors (no bias terms): a summary table has no voltages")
     except FitError as exc:
@@ -690,7 +691,7 @@ def check_fits(result: AnalysisResult) -> None:
     for label, res in fits:
         if res is None:
             continue
-        for name, value, se in zip(res.names, res.coef, res.se):
+        for name, value, se in zip(res.names, res.coef, res.se, strict=True):
             if not (math.isfinite(value) and math.isfinite(se)):
                 raise InputError(
                     Place(result.source),
@@ -720,7 +721,7 @@ def print_fit(result: AnalysisResult, console) -> None:
         t = Table(title=title)
         for c in ("coefficient", "value", "std error", "unit"):
             t.add_column(c)
-        for n, v, s, u in zip(res.names, res.coef, res.se, res.units):
+        for n, v, s, u in zip(res.names, res.coef, res.se, res.units, strict=True):
             t.add_row(n, *fmt_unc(float(v), float(s)), u)
         t.caption = f"R² {res.r2:.6f}, dof {res.dof}, cond {fmt(res.cond_scaled, 3)} (unscaled {fmt(res.cond_raw, 3)})"
         console.print(t)

@@ -101,7 +101,7 @@ def cmd_plan(args) -> int:
     t.add_column("step")
     t.add_column("expected", justify="right")
     collapsed = []
-    for s, d in zip(plan.steps, est["step_durations_s"]):
+    for s, d in zip(plan.steps, est["step_durations_s"], strict=True):
         if collapsed and s.kind == "dwell" and collapsed[-1][0] == "dwell":
             collapsed[-1][1].append((s, d))
         else:
@@ -120,11 +120,13 @@ def cmd_plan(args) -> int:
     out.print(t)
     out.print(f"temperatures: {', '.join(f'{x:g}' for x in plan.temperatures)} °C  ({len(plan.temperatures)})")
     out.print(
-        f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), recorded: {len(plan.recorded_dwells)}"
+        f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), "
+        f"recorded: {len(plan.recorded_dwells)}"
     )
     out.print(f"estimated duration: {est['duration_s'] / 3600:.2f} h of bench time")
     out.print(
-        f"estimated data: {est['samples']:,} samples per channel, about {format_mb(est['store_bytes'])} in the run store"
+        f"estimated data: {est['samples']:,} samples per channel, "
+        f"about {format_mb(est['store_bytes'])} in the run store"
     )
     return EXIT_OK
 
@@ -230,20 +232,16 @@ class _Signals:
                 if self.count == 1
                 else "safe state in progress; it will not be skipped"
             )
-        try:
+        with contextlib.suppress(OSError):
             os.write(2, (text + "\n").encode())
-        except OSError:
-            pass
 
 
 _AFTER_RUN: list[dict] = []  # the handlers to restore once the command that ran has returned
 
 
 def _after_run(signum, frame) -> None:
-    try:
+    with contextlib.suppress(OSError):
         os.write(2, f"{signal.Signals(signum).name}: the run has ended already; its outcome stands\n".encode())
-    except OSError:
-        pass
 
 
 def restore_signal_handlers(old: dict | None = None) -> None:
@@ -286,7 +284,8 @@ def _execute(
     signals: _Signals | None = None,
     identified: Callable[[], None] | None = None,
 ) -> int:
-    """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are accepted."""
+    """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are
+    accepted."""
     from bench.cli.display import RichDisplay, ending_lines, run_counts
     from bench.control.engine import Engine
     from bench.control.instruments import check_same_instruments, open_instruments

@@ -131,7 +131,8 @@ MAPPING_SCHEMA = Schema(
                                 ),
                                 "offset_s": F(
                                     OneOf([F("float", min=-1e8, max=1e8), F("str", choices=("auto",))]),
-                                    doc="time: seconds from the log's first filled row to the recording's first row, or auto",
+                                    doc="time: seconds from the log's first filled row to the recording's first row, "
+                                    "or auto",
                                 ),
                                 "tolerance_s": F(
                                     "float",
@@ -601,7 +602,7 @@ def import_recording(src: str | Path, mapping: Mapping, log_path: str | Path | N
         if name in out:
             common[name] = out[name]
     parts, part_lines = [], []
-    for channel, ((spec, x), keep) in enumerate(zip(gyro_out, keeps), start=1):
+    for channel, ((spec, x), keep) in enumerate(zip(gyro_out, keeps, strict=True), start=1):
         cols = {**common, "gyro_mv": source(spec, x)}
         if len(mapping.gyros) > 1:
             cols["dut"] = np.full(len(t), float(channel))

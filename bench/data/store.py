@@ -329,7 +329,7 @@ class RunStore:
         value is an InputError naming the store, the table, column and dwell, rather than a crash or
         an export its own reader rejects.
         """
-        self.sample_layout
+        _ = self.sample_layout  # read for its check: an unknown layout is an InputError naming meta.sample_layout
         self._check_procedure()
         recs = {rec.step: rec for rec in self.dwells()}
         rows = self.db.execute(
@@ -338,7 +338,7 @@ class RunStore:
         ).fetchall()
         for step, chunk, n, *lengths in rows:
             self._check_chunk(recs[step], chunk, n, *lengths)
-        pieces = {rid: rec for rid, rec in self.soak_pieces()}
+        pieces = dict(self.soak_pieces())
         if pieces:
             rows = self.db.execute(
                 "SELECT soak_id, chunk, n, length(seq), length(raw), length(status) FROM soak_samples"
@@ -369,7 +369,8 @@ class RunStore:
             ) from None
 
     def _check_dwell(self, rec: DwellRecord) -> DwellRecord:
-        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and dwell."""
+        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and
+        dwell."""
         at = f"dwells.%s (dwell step {rec.step})"
         limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
         if (
@@ -399,7 +400,8 @@ class RunStore:
         return rec
 
     def _check_soak(self, rid: int, rec: SoakRecord) -> SoakRecord:
-        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and piece."""
+        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and
+        piece."""
         at = f"soaks.%s (soak step {rec.step}, piece {rid})"
         limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
         if (
@@ -575,7 +577,8 @@ class RunStore:
     def _stored_columns(
         self, rec: DwellRecord | SoakRecord, raw: np.ndarray, status: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The box's samples (raw: channel c at columns 2(c-1), 2(c-1)+1; status: power | clip << 16) as this store keeps them."""
+        """The box's samples (raw: channel c at columns 2(c-1), 2(c-1)+1; status: power | clip << 16) as this
+        store keeps them."""
         status = np.asarray(status, dtype=np.uint32)
         if self.sample_layout == 1:
             out = np.zeros((len(raw), 4), dtype=np.uint16)

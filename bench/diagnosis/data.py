@@ -181,7 +181,7 @@ class DiagnosisData:
 def _moving_mean(x: np.ndarray, seg_start: np.ndarray, seg_end: np.ndarray, half: int) -> np.ndarray:
     """Centred moving mean within each segment (the window shrinks at segment edges)."""
     out = np.empty_like(x)
-    for a, b in zip(seg_start, seg_end):
+    for a, b in zip(seg_start, seg_end, strict=True):
         c = np.concatenate([[0.0], np.cumsum(x[a:b])])
         i = np.arange(b - a)
         lo = np.maximum(i - half, 0)
@@ -198,7 +198,7 @@ def _slope(t: np.ndarray, x: np.ndarray, seg_start: np.ndarray, seg_end: np.ndar
     over two minutes keeps the noise two orders of magnitude below a typical transient.
     """
     out = np.zeros_like(x)
-    for a, b in zip(seg_start, seg_end):
+    for a, b in zip(seg_start, seg_end, strict=True):
         tt = t[a:b] - t[a]
         xx = x[a:b] - x[a]
         c = [np.concatenate([[0.0], np.cumsum(v)]) for v in (np.ones_like(tt), tt, xx, tt * tt, tt * xx)]
@@ -245,9 +245,9 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         settled = t_all >= (t_all[d_start] + drop)[dwell_all]
     settled = settled | soak  # a powered soak: every sample (the table at rest from its start)
 
-    half = max(int(round(SMOOTH_S * rate_hz / 2)), 1)
+    half = max(int(round(SMOOTH_S * rate_hz / 2)), 1)  # noqa: RUF046  numpy<2 round() returns a float
     temp_s = _moving_mean(r["gyro_temp_c"], seg_start, seg_end, half)
-    dtdt = _slope(t_all, r["gyro_temp_c"], seg_start, seg_end, max(int(round(SLOPE_HALF_S * rate_hz)), 1))
+    dtdt = _slope(t_all, r["gyro_temp_c"], seg_start, seg_end, max(int(round(SLOPE_HALF_S * rate_hz)), 1))  # noqa: RUF046  numpy<2 round() returns a float
     since = t_all - t_all[seg_start][power_id]
 
     # thermal branch per stage (setpoint changes)
@@ -270,7 +270,7 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
         prev = s
     temp_step = step_seg[power_id]
     lag_grid = []
-    for a, b in zip(seg_start, seg_end):
+    for a, b in zip(seg_start, seg_end, strict=True):
         tg = np.arange(t_all[a], t_all[b - 1] + LAG_GRID_S, LAG_GRID_S)
         lag_grid.append((float(t_all[a]), np.interp(tg, t_all[a:b], temp_s[a:b])))
     d_start_all = np.flatnonzero(new_dwell)
@@ -296,7 +296,7 @@ def prepare(rec: Recording, dut: int | None = None) -> DiagnosisData:
     in_dwell_t = t - t[d_first][dwell]
 
     # blocks of BLOCK_S within each dwell
-    bsize = max(int(round(BLOCK_S * rate_hz)), 1)
+    bsize = max(int(round(BLOCK_S * rate_hz)), 1)  # noqa: RUF046  numpy<2 round() returns a float
     pos = np.arange(len(t)) - d_first[dwell]
     d_len = np.diff(np.append(d_first, len(t)))[dwell]
     full_blocks = np.maximum(d_len // bsize, 1)

@@ -233,7 +233,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     # 3. baseline
     base0 = problem.fit([], with_cv=False)
     problem.gyro = gyro_from_baseline(base0.coef, data.white_sigma_mv)
-    given = {n for n in ((model or {}).get("gyro", {}).get("effects") or {})}
+    given = set((model or {}).get("gyro", {}).get("effects") or {})
     problem.fixed = _fixed_terms(problem, model)
     base = problem.fit([], with_cov=True)
     problem.gyro = gyro_from_baseline(base.coef, data.white_sigma_mv)
@@ -287,7 +287,11 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "findings": [{k: v for k, v in f.items() if not k.startswith("_")} for f in findings],
         "confounded": [list(g.effects) for g in groups],
         "confounded_weights": [
-            {"effects": list(g.effects), "bic": [float(b) for b in g.bic], "weights": dict(zip(g.effects, g.weights))}
+            {
+                "effects": list(g.effects),
+                "bic": [float(b) for b in g.bic],
+                "weights": dict(zip(g.effects, g.weights, strict=True)),
+            }
             for g in groups
         ],
         "separating_changes": [s for g in groups for s in _separating(g.effects)],
@@ -393,7 +397,7 @@ def _param_table(problem: Problem, c: Candidate, final: Fit, terms: list[Candida
         for name, (v, s) in eff.report(coef, cov, c.params).items():
             out[name] = {"value": v, "se": s, "unit": eff.unit(name)}
     else:
-        for name, v, s in zip(c.params, coef, se):
+        for name, v, s in zip(c.params, coef, se, strict=True):
             out[name] = {"value": float(v), "se": float(s), "unit": eff.unit(name.split("[")[0])}
         for a in form.amplitudes:
             if not a.endswith("[*]") and a not in c.params:
@@ -462,7 +466,7 @@ def _noise_finding(
         test = problem.folds == f
         nu_f, _ = block_innovations(final.resid[test], data.block_dwell[test], data.block_n[test], nm)
         cv_nu[test] = nu_f
-    z, p = problem.heldout_gain(final.resid, cv_nu)
+    z, _ = problem.heldout_gain(final.resid, cv_nu)
     if not (delta_bic < DELTA_BIC and z > 0):
         return None
     row = next((r for r in located if r["variable"] == "noise_spectrum"), located[0])
@@ -583,7 +587,7 @@ def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: d
 
 
 def _alternative_text(g: Confounded) -> str:
-    others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:]))
+    others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:], strict=True))
     return (
         f"{g.effects[0]} (weight {g.weights[0]:.2f}) was modelled; {others} fit{'s' if len(g.effects) == 2 else ''} "
         f"this recording equally well (within {CONFOUND_MARGIN:g} in BIC; confounded on its design): "

@@ -22,6 +22,7 @@ model's profile likelihood over λ costs a p×p solve per trial λ.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,7 +89,7 @@ class NoiseCovariance:
     def _factors(bounds, block_start, block_n, terms):
         """Inverse Cholesky factors of each dwell's block covariance, grouped by dwell size."""
         groups: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
-        for a, b in zip(bounds[:-1], bounds[1:]):
+        for a, b in itertools.pairwise(bounds):
             m = block_n[a:b].astype(float)
             off = (block_start[a:b] - block_start[a]).astype(float)
             cov = np.diag(terms.white2 / m)
@@ -103,7 +104,7 @@ class NoiseCovariance:
             lo = np.linalg.cholesky(cov)
             groups.setdefault(b - a, []).append((np.arange(a, b), np.linalg.inv(lo)))
         out = []
-        for size, items in groups.items():
+        for items in groups.values():
             out.append((np.stack([i for i, _ in items]), np.stack([w for _, w in items])))
         return out
 

@@ -70,7 +70,7 @@ def _by_edges(name: str, x: np.ndarray, edges: np.ndarray, fmt: str) -> Binned:
             text = f"{fmt.format(a)}…{fmt.format(b)}"
         return f"{text} {unit}" if unit else text
 
-    return Binned(name, lo, hi, [label(a, b) for a, b in zip(lo, hi)], idx)
+    return Binned(name, lo, hi, [label(a, b) for a, b in zip(lo, hi, strict=True)], idx)
 
 
 def _quantiles(name: str, x: np.ndarray, n: int, fmt: str) -> Binned:
@@ -210,7 +210,7 @@ def locate(
                 "z": float(st["z"][k]),
                 "bins": [
                     {"label": lab, "mean_mv": float(mu), "se_mv": float(se), "n_samples": int(nn)}
-                    for lab, mu, se, nn in zip(b.labels, st["mean"], st["se"], st["n"])
+                    for lab, mu, se, nn in zip(b.labels, st["mean"], st["se"], st["n"], strict=True)
                 ],
             }
         )

@@ -21,11 +21,11 @@ TEST_M = (50, 200)  # …as samples at 10 Hz
 
 def m_grid_for(rate_hz: float) -> tuple[int, ...]:
     """The averaging lengths (samples) at a sample rate: the same averaging times as M_GRID at 10 Hz."""
-    return tuple(sorted({1} | {max(int(round(m * rate_hz / 10.0)), 1) for m in M_GRID}))
+    return tuple(sorted({1} | {max(int(round(m * rate_hz / 10.0)), 1) for m in M_GRID}))  # noqa: RUF046  numpy<2 round() returns a float
 
 
 def test_lengths(rate_hz: float) -> tuple[int, ...]:
-    return tuple(max(int(round(s * rate_hz)), 1) for s in TEST_S)
+    return tuple(max(int(round(s * rate_hz)), 1) for s in TEST_S)  # noqa: RUF046  numpy<2 round() returns a float
 
 
 TAU_GRID_S = tuple(float(x) for x in np.geomspace(1.0, 3000.0, 25))
@@ -118,7 +118,7 @@ def pooled_avar(
     count = np.zeros(len(m_grid))
     for i, m in enumerate(m_grid):
         ss, k = 0.0, 0
-        for a, b in zip(starts, ends):
+        for a, b in zip(starts, ends, strict=True):
             nb = (b - a) // m
             if nb < 2:
                 continue
@@ -192,7 +192,7 @@ def fit_noise(avar: np.ndarray, count: np.ndarray, dt: float, m_grid=M_GRID) -> 
     A = np.column_stack(cols)[ok]
     w = 1.0 / avar[ok] * np.sqrt(count[ok] / count[ok].max())
     cb, _ = optimize.nnls(A * w[:, None], avar[ok] * w)
-    bank = tuple((float(np.sqrt(c)), t) for c, t in zip(cb[1:], taus) if c > 0)
+    bank = tuple((float(np.sqrt(c)), t) for c, t in zip(cb[1:], taus, strict=True) if c > 0)
     bank = _extend_flicker(bank, avar, count, ms)
     return NoiseModel(float(np.sqrt(coef[0])), float(np.sqrt(coef[1])), float(tau), dt, bank)
 

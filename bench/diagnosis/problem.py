@@ -313,8 +313,8 @@ class Problem:
         R = np.repeat(r[:, None], J, axis=1)
         offs = [j for j, c in enumerate(cands) if c.offset is not None]
         if offs:
-            O = np.column_stack(self.whitened([cands[j].offset for j in offs]))
-            R[:, offs] -= O - q @ (q.T @ O)
+            off = np.column_stack(self.whitened([cands[j].offset for j in offs]))
+            R[:, offs] -= off - q @ (q.T @ off)
         m = cands[0].cols.shape[1]
         rss = np.einsum("ij,ij->j", R, R)
         if m:
@@ -340,9 +340,11 @@ class Problem:
     def heldout_gains(self, before: Fit, after: Fit) -> list[float]:
         """The fall of the held-out RMS of the block means in each scheme, as a fraction of its value
         without the term: how much better the model predicts 10-s means of data its fit has not seen."""
-        pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other))
+        # strict=False: a fit made without the held-out schemes (with_cv=False) has no other schemes and
+        # is judged in the first scheme only
+        pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other, strict=False))
         out = []
-        for i, (w, (a, b)) in enumerate(zip(self.heldout_w, pairs)):
+        for i, (w, (a, b)) in enumerate(zip(self.heldout_w, pairs, strict=False)):
             if i < len(after.cv_judged):
                 w = w * after.cv_judged[i]  # a fold that cannot learn the term cannot judge it
             if not np.any(w > 0):

@@ -244,7 +244,9 @@ def refine_shape(problem: Problem, proj: Projector, eff: Effect, form: Form, can
     lo, hi = _grid_span(problem, form, names)  # the form's grid spans the shapes its physics allows
 
     def shaped(x) -> Candidate:
-        return make({**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi)}})
+        return make(
+            {**cand.shape, **{n: float(np.exp(np.clip(v, a, b))) for n, v, a, b in zip(names, x, lo, hi, strict=True)}}
+        )
 
     worst = problem.score(proj, cand) + 1e6  # a shape whose amplitudes leave the physics: worse than any in it
     seen: dict[tuple[float, ...], float] = {}  # the optimum and the start are scored again below
@@ -334,7 +336,11 @@ def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form,
     for c in variants:
         by_size.setdefault(c.cols.shape[1], []).append(c)
     best = min(
-        ((float(b), c) for group in by_size.values() for b, c in zip(problem.score_many(proj, group), group)),
+        (
+            (float(b), c)
+            for group in by_size.values()
+            for b, c in zip(problem.score_many(proj, group), group, strict=True)
+        ),
         key=lambda x: x[0],
     )
     return best[1]
@@ -342,7 +348,6 @@ def scan_change_time(problem: Problem, proj: Projector, eff: Effect, form: Form,
 
 def shape_uncertainty(problem: Problem, cand: Candidate, terms_without: list[Candidate], fit: Fit) -> dict[str, float]:
     """1-σ of each shape parameter from the curvature of the profile χ² (Δχ² = 1)."""
-    out = {}
     eff = EFFECTS[cand.effect]
     form = eff.form(cand.form)
     dof = max(problem.data.n_blocks - problem.n_params(terms_without + [cand]), 1)

@@ -114,7 +114,7 @@ def representative(problem: Problem, effect: str, t_h: float | None = None) -> R
             if any(q.name == primary for q in eff.params)
             else ("mV" if primary.endswith("_mv") else "1")
         )
-        names = [a for a in form.amplitudes]
+        names = list(form.amplitudes)
         k = 1 + len(form.shapes)
     mat = np.column_stack([cols[n] if n in cols else np.zeros(problem.n) for n in names])
     return Representative(effect, form.name, shape, primary, unit, mat, k)

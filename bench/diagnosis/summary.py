@@ -61,7 +61,8 @@ def sections(result: dict) -> list[Section]:
                     [
                         (
                             "fitted scale factor at zero rate (mV → °/s)",
-                            f"{sf['mv_per_dps']:.4g} mV/(°/s) ({sf['min_mv_per_dps']:.4g}…{sf['max_mv_per_dps']:.4g} over "
+                            f"{sf['mv_per_dps']:.4g} mV/(°/s) "
+                            f"({sf['min_mv_per_dps']:.4g}…{sf['max_mv_per_dps']:.4g} over "
                             f"{sf['temperature_c'][0]:.1f}…{sf['temperature_c'][1]:.1f} °C)",
                         )
                     ]
@@ -150,7 +151,7 @@ def sections(result: dict) -> list[Section]:
 
 def print_diagnosis(result: dict, console: Console) -> None:
     """Rich rendering of ``sections``."""
-    data = result["json"] if "json" in result else result
+    data = result.get("json", result)
     for title, rows, notes in sections(data):
         if not rows:  # a section in words only (the summary)
             console.print(Text(title, style="bold"))

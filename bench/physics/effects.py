@@ -506,7 +506,7 @@ def correlated_noise(rng: np.random.Generator, n: int, p: dict, sample_period_s:
     from scipy.signal import lfilter  # lazy: start-up time (scipy.signal only when correlated noise is drawn)
 
     state = float(p.get("_state", 0.0))
-    y, zf = lfilter([1.0], [1.0, -a], w, zi=np.array([a * state]))
+    y, _ = lfilter([1.0], [1.0, -a], w, zi=np.array([a * state]))
     p["_state"] = float(y[-1]) if n else state
     return y
 
