@@ -1,11 +1,6 @@
 """Lint and dead code, checked in `make test`: ruff (configured in pyproject.toml) and vulture (with
-tests/vulture_whitelist.py for what it cannot see). Each test fails with the findings shown.
-
-Two things wait for the issue-21 merge, and say so where they are:
-- ``PENDING``: files other branches are rewriting at the same time; they are checked on their own (and may
-  fail) until the coordinator empties the list after the merge;
-- ``AFTER_FORMAT``: `ruff format` is applied to the whole tree once, after the merge; until then the
-  format check and the long lines that only the formatter wraps (E501 in code) may fail.
+tests/vulture_whitelist.py for what it cannot see), over the project's roots only (``PY_ROOTS``: an
+untracked scratch folder does not fail them). Each test fails with the findings shown.
 """
 
 from __future__ import annotations
@@ -22,21 +17,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PY_ROOTS = ("bench", "drivers", "reports", "tests", "benchmarks")
 WHITELIST = "tests/vulture_whitelist.py"
 
-# Owned by other branches during issue 21 (globs from the repository root); emptied after the merge.
-PENDING = (
-    "bench/diagnosis/*",
-    "bench/physics/effects.py",
-    "benchmarks/diagnosis_*.py",
-    "bench/data/store.py",
-    "bench/cli/run.py",
-    "bench/data/importer.py",
-    "bench/cli/importer.py",
-    "bench/analysis/pipeline.py",
-    "tests/test_diagnosis*.py",
-)
-
-AFTER_FORMAT = pytest.mark.xfail(reason="format applied after the merge", strict=False)
-
 
 def _tool(module: str, *args: str, root: Path = ROOT) -> subprocess.CompletedProcess:
     if importlib.util.find_spec(module) is None:
@@ -44,10 +24,9 @@ def _tool(module: str, *args: str, root: Path = ROOT) -> subprocess.CompletedPro
     return subprocess.run([sys.executable, "-m", module, *args], cwd=root, capture_output=True, text=True, check=False)
 
 
-def ruff_findings(root: Path = ROOT, *args: str, exclude: tuple[str, ...] = ()) -> list[str]:
-    """`ruff check` over ``root`` (its pyproject.toml), one line per finding."""
-    extra = ["--extend-exclude", ",".join(exclude)] if exclude else []
-    out = _tool("ruff", "check", "--output-format", "concise", "--no-cache", *extra, *args, root=root)
+def ruff_findings(root: Path = ROOT, *args: str) -> list[str]:
+    """`ruff check` of ``args`` under ``root`` (its pyproject.toml), one line per finding."""
+    out = _tool("ruff", "check", "--output-format", "concise", "--no-cache", *args, root=root)
     if out.returncode not in (0, 1):
         pytest.fail(f"ruff did not run: {out.stderr}")
     return [line for line in out.stdout.splitlines() if ":" in line and not line.startswith("Found ")]
@@ -62,19 +41,14 @@ def vulture_findings(root: Path = ROOT, paths: tuple[str, ...] = PY_ROOTS) -> li
     return out.stdout.splitlines()
 
 
-def _pending(finding: str) -> bool:
-    path = Path(finding.partition(":")[0])
-    return any(path.match(pattern) for pattern in PENDING)
-
-
 def _shown(findings: list[str]) -> str:
     return f"{len(findings)} finding(s):\n" + "\n".join(findings)
 
 
 @functools.cache
 def _tree_ruff() -> tuple[list[str], list[str]]:
-    """The tree's ruff findings outside ``PENDING``: (all but E501, E501 until the format pass wraps the code)."""
-    findings = ruff_findings(ROOT, ".", exclude=PENDING)
+    """The tree's ruff findings: (all but E501, E501)."""
+    findings = ruff_findings(ROOT, *PY_ROOTS)
     return [f for f in findings if " E501 " not in f], [f for f in findings if " E501 " in f]
 
 
@@ -88,28 +62,19 @@ def test_ruff_finds_nothing():
     assert findings == [], _shown(findings)
 
 
-@AFTER_FORMAT
 def test_no_line_is_too_long():
     findings = _tree_ruff()[1]
     assert findings == [], _shown(findings)
 
 
-@AFTER_FORMAT
 def test_the_tree_is_formatted():
-    out = _tool("ruff", "format", "--check", "--no-cache", ".")
+    out = _tool("ruff", "format", "--check", "--no-cache", *PY_ROOTS)
     assert out.returncode == 0, out.stdout + out.stderr
 
 
 def test_vulture_finds_no_dead_code():
-    findings = [f for f in _tree_vulture() if not _pending(f)]
+    findings = _tree_vulture()
     assert findings == [], _shown(findings) + f"\n(remove it, or say in {WHITELIST} who uses it)"
-
-
-@pytest.mark.xfail(reason="files other branches rewrite during issue 21: checked here until the merge", strict=False)
-def test_the_pending_files_are_clean_too():
-    files = sorted({str(p.relative_to(ROOT)) for pattern in PENDING for p in ROOT.glob(pattern) if p.suffix == ".py"})
-    findings = ruff_findings(ROOT, *files) + [f for f in _tree_vulture() if _pending(f)]
-    assert findings == [], _shown(findings)
 
 
 def test_the_checks_fail_on_planted_findings(tmp_path):
