@@ -63,7 +63,6 @@ from bench.physics.plant import PARTS, truth_of  # noqa: E402
 
 PAPER, SEPARATING, SHORT = matrix.PAPER, matrix.SEPARATING, "paper-2014-short"
 PROCEDURES = (PAPER, SEPARATING, SHORT)
-RATES_HZ = (10, 25)
 SCALE_FACTORS = (8.0, 24.0, 40.0)
 MAX_EFFECTS = 3
 # Seeds: every seed written in the tree's tests and benchmarks is below 10 000 (grep -rn seed: the
@@ -125,10 +124,9 @@ class Design:
     procedure: str
     rate_hz: int
     sf: float
-    fs_dps: float  # the largest rate the procedure drives (48 or 60 °/s)
-    fs_mv: (
-        float  # the largest |V − V0| of a settled sample at that rate, on the null (V0 = 2500 mV; white noise included)
-    )
+    # the largest |V − V0| of a settled sample at the procedure's largest rate (48 or 60 °/s), on the null
+    # (V0 = 2500 mV; white noise included)
+    fs_mv: float
     campaign_h: float  # campaign length
 
 
@@ -654,7 +652,6 @@ def _design(lay: Layout, null) -> Design:
         lay.procedure,
         lay.rate_hz,
         lay.sf,
-        fs,
         float(np.max(np.abs(v[top] - 2500.0))) if top.any() else fs * lay.sf,
         float(np.asarray(null["time_s"])[-1]) / 3600.0,
     )

@@ -70,7 +70,7 @@ def test_every_source_draws_valid_sim_configs():
 
     assert {s.name for s in fuzz.SOURCES.values() if s.kind == "plant"} == set(fuzz.PARTS)
     for proc, fs, sf in ((fuzz.PAPER, 48.0, 8.0), (fuzz.SEPARATING, 60.0, 40.0), (fuzz.SHORT, 48.0, 24.0)):
-        design = fuzz.Design(proc, 10, sf, fs, fs * sf, 40.0)
+        design = fuzz.Design(proc, 10, sf, fs * sf, 40.0)
         for key, src in fuzz.SOURCES.items():
             assert 0 < src.lo < src.hi <= src.cap, key
             assert (

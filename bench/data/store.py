@@ -713,9 +713,6 @@ class RunStore:
         rows = self.db.execute(f"SELECT {', '.join(cols)} FROM dwells ORDER BY t_command").fetchall()
         return [self._check_dwell(DwellRecord(*r)) for r in rows]
 
-    def dwell_ids(self) -> list[int]:
-        return [r[0] for r in self.db.execute("SELECT id FROM dwells ORDER BY t_command")]
-
     def samples(self, dwell_step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(seq, raw, status) of one dwell, by its step number, as stored (``sample_layout``;
         ``channel_counts`` picks a channel's columns)."""

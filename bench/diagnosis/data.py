@@ -49,7 +49,6 @@ class BlockContext(GyroContext):
 
     temp_step_c: np.ndarray | None = None  # signed setpoint step of each block's temperature stage
     power_on: np.ndarray | None = None  # power-on (0…) of each block
-    dwell_start_s: np.ndarray | None = None  # campaign time at which each settled dwell starts
     white_sigma_mv: float = 1.0
     gyro: object = None  # the calibrated baseline GyroParams (set by the diagnosis)
     data: DiagnosisData | None = None
@@ -149,7 +148,6 @@ class DiagnosisData:
         """The context at block means: exact for terms that are smooth over 10 s."""
         if getattr(self, "_block_ctx", None) is None:
             bm = self.block_mean
-            d_first = np.flatnonzero(np.concatenate([[True], np.diff(self.dwell) != 0]))
             self._block_ctx = BlockContext(
                 t_s=bm(self.t),
                 omega_dps=bm(self.omega),
@@ -159,7 +157,6 @@ class DiagnosisData:
                 heating_branch=bm(self.branch),
                 temp_step_c=bm(self.temp_step) if self.temp_step is not None else None,
                 power_on=self.block_power_on(),
-                dwell_start_s=self.t[d_first],
                 white_sigma_mv=self.white_sigma_mv,
                 data=self,
             )

@@ -21,8 +21,7 @@ from bench.analysis.pipeline import data_sufficiency
 from bench.config.simconfig import load_sim_config
 from bench.core.errors import InputError, Place
 from bench.data.fixture import ALL, duts_recording
-from bench.data.recording import Recording, read_csv, recording_from_store
-from bench.data.store import RunStore
+from bench.data.recording import Recording
 from bench.diagnosis.data import DiagnosisData, prepare
 from bench.diagnosis.gls import HOUR_S
 from bench.diagnosis.locate import bin_variables, locate, where_text
@@ -123,20 +122,6 @@ def separating_change(a: str, b: str) -> str:
 def _separating(group: list[str]) -> list[dict]:
     first = group[0]
     return [{"effects": [first, other], "procedure_change": separating_change(first, other)} for other in group[1:]]
-
-
-def load_input(path: str | Path) -> Recording:
-    """A run store directory or a recording CSV (.csv or .csv.gz)."""
-    p = Path(path)
-    if p.is_dir():
-        store = RunStore.open(p, readonly=True, complete=True)  # a reader never writes to a store
-        try:
-            return recording_from_store(store)
-        finally:
-            store.close()
-    if not p.exists():
-        raise InputError(Place(str(p)), None, "no such file or run", "a run store directory or a recording CSV")
-    return read_csv(p)
 
 
 def _noise_analysis(data: DiagnosisData, select: np.ndarray | None):

@@ -97,23 +97,21 @@ class Problem:
     y: np.ndarray
     w: np.ndarray  # relative weights of the blocks (their sample counts): for reported RMS values
     base: np.ndarray
-    base_names: list[str]
     folds: np.ndarray  # by dwell (used for the noise model's held-out check)
     schemes: list[np.ndarray]  # held-out schemes for effects: by rate level, by temperature stage
     gyro: GyroParams | None = None
     fixed: list[Candidate] = field(default_factory=list)  # terms of a given sim model, always in
     cache: dict = field(default_factory=dict)
     walk: float = 0.0  # the screening walk variance, mV² per hour (every fit maximises its own)
-    walk_evidence: float = 0.0  # ΔBIC of the walk against a nugget, where it was last estimated
     about: np.ndarray | None = None  # the predicted output an output stage's columns are computed about now
 
     @classmethod
     def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> Problem:
-        base, names = baseline_columns(data)
+        base, _ = baseline_columns(data)
         y = data.block_mean(data.v)
         w = data.block_n / np.mean(data.block_n)
         folds = data.block_dwell % K_FOLDS
-        p = cls(data, y, w, base, names, folds, heldout_schemes(data))
+        p = cls(data, y, w, base, folds, heldout_schemes(data))
         p.fold_masks = [[s == f for f in np.unique(s) if f >= 0] for s in p.schemes]
         p.heldout_w = [np.where(s >= 0, w, 0.0) for s in p.schemes]
         p.set_noise(noise or NoiseModel(data.white_sigma_mv, dt_s=1.0 / data.rate_hz))
@@ -125,7 +123,6 @@ class Problem:
         self.noise = noise
         self.cov = NoiseCovariance(d.block_dwell, d.block_start, d.block_n, d.block_ctx().t_s, noise)
         self.base_w = self.cov.within(self.base)
-        self.y_w = self.cov.within(self.y)
         self.set_walk(0.0)
 
     def estimate_walk(self, terms: list[Candidate], per_power_on: bool = True) -> tuple[float, float]:
@@ -142,7 +139,6 @@ class Problem:
         norms = np.linalg.norm(Xw, axis=0)
         norms[norms == 0] = 1.0
         lam, evidence = self.cov.walk_against_nugget(Xw / norms, self.cov.within(self.target(terms)))
-        self.walk_evidence = evidence
         return lam, evidence
 
     def set_walk(self, lam: float) -> None:
@@ -209,10 +205,6 @@ class Problem:
             if c.offset is not None:
                 y = y - c.offset
         return y
-
-    def bic_from_rss(self, rss: float, k: int) -> float:
-        """BIC at the screening walk from a whitened residual sum of squares."""
-        return self.n * np.log(max(rss, 1e-300) / self.n) + self.cov.logdet(self.walk) + k * np.log(self.n)
 
     def chi2(self, delta_rss: float, rss: float) -> float:
         """An RSS reduction in units of the noise: what the likelihood term sees."""
