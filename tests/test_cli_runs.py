@@ -354,7 +354,7 @@ def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_pa
 
     import bench.cli.run as run_cli
 
-    orig_execute = run_cli._execute
+    orig_execute = run_cli.execute_run
 
     def execute(plan, bench, clock, store, sim, args, lock=None, signals=None, identified=None):
         def then_die():
@@ -363,7 +363,7 @@ def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_pa
 
         return orig_execute(plan, bench, clock, store, sim, args, lock, signals, then_die)
 
-    monkeypatch.setattr(run_cli, "_execute", execute)
+    monkeypatch.setattr(run_cli, "execute_run", execute)
     with pytest.raises(SystemExit):
         main(["resume", str(run), "--quiet"])
     assert seen["status"] == "running"
@@ -421,14 +421,14 @@ def test_a_signal_after_the_aborted_run_made_safe_keeps_exit_4(tmp_path, monkeyp
         os.kill(os.getpid(), signal.SIGINT)
 
     monkeypatch.setattr(Engine, "store_dwell", store_dwell)
-    orig_exit = run_cli._Signals.__exit__
+    orig_exit = run_cli.RunSignals.__exit__
 
     def exit_then_signal(self, *exc):  # the third, just after the run ended
         out = orig_exit(self, *exc)
         os.kill(os.getpid(), signal.SIGINT)
         return out
 
-    monkeypatch.setattr(run_cli._Signals, "__exit__", exit_then_signal)
+    monkeypatch.setattr(run_cli.RunSignals, "__exit__", exit_then_signal)
     before = signal.getsignal(signal.SIGINT)
     argv = (
         ["run", str(proc), "--sim", "--runs", str(runs), "--name", "r", "--quiet"]

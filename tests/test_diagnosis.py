@@ -68,12 +68,12 @@ def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
 
 def test_confounded_models_are_reported_with_their_weights_and_the_change_that_separates_them():
     """A confounded set names each member's BIC weight, in the JSON text, the terminal and the saved model."""
-    from bench.diagnosis.diagnose import _alternative_text, save_model_text
+    from bench.diagnosis.diagnose import alternative_text, save_model_text
     from bench.diagnosis.selection import Confounded
 
     g = Confounded(["time_drift", "bias_temperature"], [100.0, 104.0])
     assert g.weights == pytest.approx([1 / (1 + np.exp(-2.0)), np.exp(-2.0) / (1 + np.exp(-2.0))])
-    text = _alternative_text(g)
+    text = alternative_text(g)
     assert "time_drift (weight 0.88)" in text and "bias_temperature (weight 0.12)" in text
     assert "equally well" in text and "non-monotonic order" in text
     saved = save_model_text({"json": {"alternatives": [text]}, "augmented_sim_config": {"seed": 1}}, "rec.csv")

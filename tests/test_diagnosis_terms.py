@@ -135,15 +135,15 @@ def test_dps_fields_are_mv_over_the_fitted_scale_factor_and_the_summary_says_it(
 
 
 def test_where_texts_carry_the_unit_of_their_variable():
-    from bench.diagnosis.locate import _by_edges, _quantiles, where_text
+    from bench.diagnosis.locate import by_edges, by_quantiles, where_text
 
     x = np.array([10.0, 100.0, 700.0, 5000.0])
-    b = _by_edges("since_power_on", x, np.array([0, 60, 180, 600, 1800, 1e12]), "{:g}")
+    b = by_edges("since_power_on", x, np.array([0, 60, 180, 600, 1800, 1e12]), "{:g}")
     assert b.labels == ["0…60 s", "60…180 s", "180…600 s", "600…1800 s", "≥ 1800 s"]
-    assert _quantiles("campaign_time", np.linspace(0, 40, 50), 4, "{:.1f}").labels[0].endswith(" h")
-    rate = _by_edges("temperature_rate", x / 1e4, np.array([-1e9, -0.1, 0.1, 1e9]), "{:g}")
+    assert by_quantiles("campaign_time", np.linspace(0, 40, 50), 4, "{:.1f}").labels[0].endswith(" h")
+    rate = by_edges("temperature_rate", x / 1e4, np.array([-1e9, -0.1, 0.1, 1e9]), "{:g}")
     assert all(lab.endswith(" °C/min") for lab in rate.labels)
-    assert all(lab.endswith(" °C") for lab in _quantiles("temperature", np.linspace(-20, 50, 50), 4, "{:.1f}").labels)
+    assert all(lab.endswith(" °C") for lab in by_quantiles("temperature", np.linspace(-20, 50, 50), 4, "{:.1f}").labels)
     assert "mV = " in where_text(_row("rate", "+21 °/s", 0.6), 24.0) and "°/s (p" in where_text(
         _row("rate", "+21 °/s", 0.6), 24.0
     )

@@ -183,7 +183,7 @@ def _plan_separability(args, plan) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
-class _Signals:
+class RunSignals:
     """First SIGINT/SIGTERM: abort through the safe state. A second one does not skip it."""
 
     def __init__(self, engine=None):
@@ -273,7 +273,7 @@ def _display(args, title: str, virtual: bool):
     return RichDisplay(title, virtual)
 
 
-def _execute(
+def execute_run(
     plan,
     bench: dict,
     clock,
@@ -281,7 +281,7 @@ def _execute(
     sim,
     args,
     lock=None,
-    signals: _Signals | None = None,
+    signals: RunSignals | None = None,
     identified: Callable[[], None] | None = None,
 ) -> int:
     """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are
@@ -338,7 +338,7 @@ def _execute(
         t0 = time.monotonic()
         if signals is not None:
             signals.attach(engine)
-        with display, contextlib.nullcontext() if signals is not None else _Signals(engine):
+        with display, contextlib.nullcontext() if signals is not None else RunSignals(engine):
             status = engine.run()
             display.finish(
                 engine.safe_outcome,
@@ -454,11 +454,11 @@ def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=N
 def cmd_run(args) -> int:
     """Installs its signal handlers before anything slow (imports, reading inputs, creating the store):
     a signal then never leaves a traceback, and the exit code is the one of the status it stores."""
-    with _Signals() as signals:
+    with RunSignals() as signals:
         return _cmd_run(args, signals)
 
 
-def _cmd_run(args, signals: _Signals) -> int:
+def _cmd_run(args, signals: RunSignals) -> int:
     from bench.config.benchconfig import bench_from_dict, check_against_bench, load_bench
     from bench.config.procedure import load_procedure
     from bench.core.clock import WallClock, dry_run_clock
@@ -528,7 +528,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         store.mark_running()
         try:
             signals.check("while the run store was being created")
-            return _execute(plan, bench, clock, store, sim, args, lock, signals)
+            return execute_run(plan, bench, clock, store, sim, args, lock, signals)
         except BaseException as exc:
             _record_not_started(store, exc)
             raise
@@ -684,11 +684,11 @@ def _counting_faults(display, store, sim):
 
 def cmd_resume(args) -> int:
     """As ``cmd_run``: the signal handlers come first, so a signal's exit code is the one of what was done."""
-    with _Signals() as signals:
+    with RunSignals() as signals:
         return _cmd_resume(args, signals)
 
 
-def _cmd_resume(args, signals: _Signals) -> int:
+def _cmd_resume(args, signals: RunSignals) -> int:
     from bench.config.benchconfig import bench_from_dict
     from bench.config.procedure import compile_procedure
     from bench.config.simconfig import sim_config_from_dict
@@ -749,7 +749,7 @@ def _cmd_resume(args, signals: _Signals) -> int:
             store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
 
         signals.check("while the resume was being prepared")
-        return _execute(plan, bench, clock, store, sim, args, lock, signals, identified=identified)
+        return execute_run(plan, bench, clock, store, sim, args, lock, signals, identified=identified)
     finally:
         store.close()
         if lock is not None:

@@ -280,7 +280,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
             for g in groups
         ],
         "separating_changes": [s for g in groups for s in _separating(g.effects)],
-        "alternatives": [_alternative_text(g) for g in groups],
+        "alternatives": [alternative_text(g) for g in groups],
         "below_materiality": immaterial,
         "unexplained": {
             "present": bool(unexplained),
@@ -571,7 +571,9 @@ def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: d
     }
 
 
-def _alternative_text(g: Confounded) -> str:
+def alternative_text(g: Confounded) -> str:
+    """A confounded set in words: the modelled effect, the rivals with their BIC weights, and the procedure
+    change that would separate them."""
     others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:], strict=True))
     return (
         f"{g.effects[0]} (weight {g.weights[0]:.2f}) was modelled; {others} fit{'s' if len(g.effects) == 2 else ''} "

@@ -55,7 +55,7 @@ def _by_levels(name: str, x: np.ndarray, levels: np.ndarray, fmt: str) -> Binned
     return Binned(name, levels.astype(float), levels.astype(float), [fmt.format(v) for v in levels], idx)
 
 
-def _by_edges(name: str, x: np.ndarray, edges: np.ndarray, fmt: str) -> Binned:
+def by_edges(name: str, x: np.ndarray, edges: np.ndarray, fmt: str) -> Binned:
     """Bins between ``edges``; each label is the range with the variable's unit (VARIABLES)."""
     unit = VARIABLES[name][0]
     idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
@@ -73,12 +73,13 @@ def _by_edges(name: str, x: np.ndarray, edges: np.ndarray, fmt: str) -> Binned:
     return Binned(name, lo, hi, [label(a, b) for a, b in zip(lo, hi, strict=True)], idx)
 
 
-def _quantiles(name: str, x: np.ndarray, n: int, fmt: str) -> Binned:
+def by_quantiles(name: str, x: np.ndarray, n: int, fmt: str) -> Binned:
+    """``n`` bins of about equal counts of ``x`` (fewer where its values repeat), labelled as `by_edges`."""
     edges = np.unique(np.quantile(x, np.linspace(0, 1, n + 1)))
     if len(edges) < 2:
         edges = np.array([x.min(), x.max() + 1e-9])
     edges[-1] += 1e-9
-    return _by_edges(name, x, edges, fmt)
+    return by_edges(name, x, edges, fmt)
 
 
 def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
@@ -95,12 +96,12 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
         b.hi = np.array([temp[b.index == i].max() if np.any(b.index == i) else v for i, v in enumerate(lv)])
         out["temperature"] = b
     elif np.ptp(temp) > 0.5:
-        out["temperature"] = _quantiles("temperature", temp, 8, "{:.1f}")
+        out["temperature"] = by_quantiles("temperature", temp, 8, "{:.1f}")
     lv = _levels(omega, 41)
     if lv is not None and len(lv) > 1:
         out["rate"] = _by_levels("rate", omega, lv, "{:+g} °/s")
     elif np.ptp(omega) > 0:
-        out["rate"] = _quantiles("rate", omega, 10, "{:+.1f}")
+        out["rate"] = by_quantiles("rate", omega, 10, "{:+.1f}")
     nz = omega != 0
     if np.any(omega > 0) and np.any(omega < 0):
         out["rate_sign"] = Binned(
@@ -122,16 +123,16 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
                 near.astype(int),
             )
     sp_on = bm(data.since_power)
-    out["since_power_on"] = _by_edges("since_power_on", sp_on, np.array([0, 60, 180, 600, 1800, 1e12]), "{:g}")
+    out["since_power_on"] = by_edges("since_power_on", sp_on, np.array([0, 60, 180, 600, 1800, 1e12]), "{:g}")
     tin = bm(data.in_dwell_t)
     if np.ptp(tin) > 0:
-        out["time_in_dwell"] = _quantiles("time_in_dwell", tin, 5, "{:.0f}")
+        out["time_in_dwell"] = by_quantiles("time_in_dwell", tin, 5, "{:.0f}")
     rate_c_min = bm(data.dtdt) * 60.0
     if np.ptp(rate_c_min) > 0.005:
-        out["temperature_rate"] = _by_edges(
+        out["temperature_rate"] = by_edges(
             "temperature_rate", rate_c_min, np.array([-1e9, -0.1, -0.02, -0.005, 0.005, 0.02, 0.1, 1e9]), "{:g}"
         )
-    out["campaign_time"] = _quantiles("campaign_time", bm(data.t) / 3600.0, 8, "{:.1f}")
+    out["campaign_time"] = by_quantiles("campaign_time", bm(data.t) / 3600.0, 8, "{:.1f}")
     br = bm(data.branch)
     if np.any(br > 0) and np.any(br < 0):
         out["thermal_branch"] = Binned(
@@ -142,7 +143,7 @@ def bin_variables(data: DiagnosisData) -> dict[str, Binned]:
     if lv is not None:
         out["sequence_order"] = _by_levels("sequence_order", seq, lv, "dwell {:g}")
     else:
-        out["sequence_order"] = _quantiles("sequence_order", seq, 5, "{:.0f}")
+        out["sequence_order"] = by_quantiles("sequence_order", seq, 5, "{:.0f}")
         out["sequence_order"].labels = ["dwells " + lab for lab in out["sequence_order"].labels]
     if data.angle is not None:
         mid = data.angle[data.block_start + data.block_n // 2]
