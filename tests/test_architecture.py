@@ -19,10 +19,9 @@ tomllib = pytest.importorskip("tomllib")
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bench", "drivers", "reports")
 STDLIB = set(sys.stdlib_module_names)
-# The one cycle left, between two modules of bench/diagnosis/ that other work edits now: diagnose_path
-# (diagnose.py) splits a recording by DUT with many.py, whose workers run diagnose_recording. It goes
-# when diagnosis/ is split (issue 21, item 4); a new cycle fails the test.
-KNOWN_CYCLES = [{"bench.diagnosis.diagnose", "bench.diagnosis.many"}]
+# No cycle is left (the last, diagnose.py and many.py, went when splitting a recording by DUT moved to
+# bench.data.recording, where the recording is); a new cycle fails the test.
+KNOWN_CYCLES: list[set[str]] = []
 
 
 def _config(root: Path = ROOT) -> dict:

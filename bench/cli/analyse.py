@@ -388,8 +388,8 @@ def report_lot(args, duts: list) -> int:
 def cmd_diagnose(args) -> int:
     from bench.data.fixture import ALL, duts_recording
     from bench.data.outputs import Output, atomic_write_text, check_outputs
+    from bench.data.recording import split_by_dut
     from bench.diagnosis.diagnose import diagnose_recording, load_model, save_model_text
-    from bench.diagnosis.many import split_by_dut
     from bench.diagnosis.summary import print_diagnosis
 
     every = args.dut == ALL

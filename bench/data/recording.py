@@ -331,3 +331,21 @@ def _check_ranges(path: Path, header: list[str], cols: dict[str, np.ndarray], li
             raise InputError(
                 Place(str(path), line, j + 1), name, f"{float(v[i])!r}", allowed, "value outside the allowed range"
             )
+
+
+def split_by_dut(rec: Recording, channels: list[int] | None = None) -> dict[int, Recording]:
+    """Each DUT's recording (``channels``: those only), in one pass over the ``dut`` column."""
+    if "dut" not in rec.columns:
+        return dict.fromkeys(channels or [1], rec)
+    dut = rec.columns["dut"]
+    wanted = channels if channels is not None else rec.duts()
+    if len(dut) and np.all(dut[1:] >= dut[:-1]):  # sorted by DUT: slices
+        out = {}
+        for c in wanted:
+            lo, hi = np.searchsorted(dut, c, "left"), np.searchsorted(dut, c, "right")
+            out[c] = Recording({k: v[lo:hi] for k, v in rec.columns.items()}, rec.source, rec.sample_rate_hz)
+        return out
+    order = np.argsort(dut, kind="stable")
+    return split_by_dut(
+        Recording({k: v[order] for k, v in rec.columns.items()}, rec.source, rec.sample_rate_hz), wanted
+    )

@@ -21,7 +21,7 @@ from bench.analysis.pipeline import data_sufficiency
 from bench.config.simconfig import load_sim_config
 from bench.core.errors import InputError, Place
 from bench.data.fixture import ALL, duts_recording
-from bench.data.recording import Recording
+from bench.data.recording import Recording, split_by_dut
 from bench.diagnosis.data import DiagnosisData, prepare
 from bench.diagnosis.gls import HOUR_S
 from bench.diagnosis.locate import bin_variables, locate, where_text
@@ -665,9 +665,6 @@ def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | 
 
     ``dut``: a channel or serial (None: the only DUT; several are refused, exit 2), or ``"all"`` for a list
     of every DUT's result. The input is read once (`bench.data.fixture.duts_recording`) and split by DUT once."""
-    # lazy: a cycle with many.py (its workers run diagnose_recording) until diagnosis/ is split
-    from bench.diagnosis.many import split_by_dut
-
     model_dict = load_model(model) if model is not None else None
     rec, slots = duts_recording(path, dut)
     parts = split_by_dut(rec, [s.channel for s in slots])
