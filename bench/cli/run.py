@@ -101,7 +101,7 @@ def cmd_plan(args) -> int:
     t.add_column("step")
     t.add_column("expected", justify="right")
     collapsed = []
-    for s, d in zip(plan.steps, est["step_durations_s"]):
+    for s, d in zip(plan.steps, est["step_durations_s"], strict=True):
         if collapsed and s.kind == "dwell" and collapsed[-1][0] == "dwell":
             collapsed[-1][1].append((s, d))
         else:
@@ -120,11 +120,13 @@ def cmd_plan(args) -> int:
     out.print(t)
     out.print(f"temperatures: {', '.join(f'{x:g}' for x in plan.temperatures)} °C  ({len(plan.temperatures)})")
     out.print(
-        f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), recorded: {len(plan.recorded_dwells)}"
+        f"dwells: {len(plan.dwells)} ({summary['dwells_per_stage']} per temperature), "
+        f"recorded: {len(plan.recorded_dwells)}"
     )
     out.print(f"estimated duration: {est['duration_s'] / 3600:.2f} h of bench time")
     out.print(
-        f"estimated data: {est['samples']:,} samples per channel, about {format_mb(est['store_bytes'])} in the run store"
+        f"estimated data: {est['samples']:,} samples per channel, "
+        f"about {format_mb(est['store_bytes'])} in the run store"
     )
     return EXIT_OK
 
@@ -181,7 +183,7 @@ def _plan_separability(args, plan) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
-class _Signals:
+class RunSignals:
     """First SIGINT/SIGTERM: abort through the safe state. A second one does not skip it."""
 
     def __init__(self, engine=None):
@@ -230,20 +232,16 @@ class _Signals:
                 if self.count == 1
                 else "safe state in progress; it will not be skipped"
             )
-        try:
+        with contextlib.suppress(OSError):
             os.write(2, (text + "\n").encode())
-        except OSError:
-            pass
 
 
 _AFTER_RUN: list[dict] = []  # the handlers to restore once the command that ran has returned
 
 
 def _after_run(signum, frame) -> None:
-    try:
+    with contextlib.suppress(OSError):
         os.write(2, f"{signal.Signals(signum).name}: the run has ended already; its outcome stands\n".encode())
-    except OSError:
-        pass
 
 
 def restore_signal_handlers(old: dict | None = None) -> None:
@@ -275,7 +273,7 @@ def _display(args, title: str, virtual: bool):
     return RichDisplay(title, virtual)
 
 
-def _execute(
+def execute_run(
     plan,
     bench: dict,
     clock,
@@ -283,10 +281,11 @@ def _execute(
     sim,
     args,
     lock=None,
-    signals: _Signals | None = None,
+    signals: RunSignals | None = None,
     identified: Callable[[], None] | None = None,
 ) -> int:
-    """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are accepted."""
+    """Open and identify the instruments, run the plan, record the result; ``identified`` runs once they are
+    accepted."""
     from bench.cli.display import RichDisplay, ending_lines, run_counts
     from bench.control.engine import Engine
     from bench.control.instruments import check_same_instruments, open_instruments
@@ -339,7 +338,7 @@ def _execute(
         t0 = time.monotonic()
         if signals is not None:
             signals.attach(engine)
-        with display, contextlib.nullcontext() if signals is not None else _Signals(engine):
+        with display, contextlib.nullcontext() if signals is not None else RunSignals(engine):
             status = engine.run()
             display.finish(
                 engine.safe_outcome,
@@ -455,11 +454,11 @@ def start_sim(sim_config_path, clock, seed=None, fault_setups=None, fault_rate=N
 def cmd_run(args) -> int:
     """Installs its signal handlers before anything slow (imports, reading inputs, creating the store):
     a signal then never leaves a traceback, and the exit code is the one of the status it stores."""
-    with _Signals() as signals:
+    with RunSignals() as signals:
         return _cmd_run(args, signals)
 
 
-def _cmd_run(args, signals: _Signals) -> int:
+def _cmd_run(args, signals: RunSignals) -> int:
     from bench.config.benchconfig import bench_from_dict, check_against_bench, load_bench
     from bench.config.procedure import load_procedure
     from bench.core.clock import WallClock, dry_run_clock
@@ -529,7 +528,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         store.mark_running()
         try:
             signals.check("while the run store was being created")
-            return _execute(plan, bench, clock, store, sim, args, lock, signals)
+            return execute_run(plan, bench, clock, store, sim, args, lock, signals)
         except BaseException as exc:
             _record_not_started(store, exc)
             raise
@@ -685,11 +684,11 @@ def _counting_faults(display, store, sim):
 
 def cmd_resume(args) -> int:
     """As ``cmd_run``: the signal handlers come first, so a signal's exit code is the one of what was done."""
-    with _Signals() as signals:
+    with RunSignals() as signals:
         return _cmd_resume(args, signals)
 
 
-def _cmd_resume(args, signals: _Signals) -> int:
+def _cmd_resume(args, signals: RunSignals) -> int:
     from bench.config.benchconfig import bench_from_dict
     from bench.config.procedure import compile_procedure
     from bench.config.simconfig import sim_config_from_dict
@@ -750,7 +749,7 @@ def _cmd_resume(args, signals: _Signals) -> int:
             store.event(clock.now(), EventKind.RESUME_REQUEST, f"resume after status {status}")
 
         signals.check("while the resume was being prepared")
-        return _execute(plan, bench, clock, store, sim, args, lock, signals, identified=identified)
+        return execute_run(plan, bench, clock, store, sim, args, lock, signals, identified=identified)
     finally:
         store.close()
         if lock is not None:

@@ -21,8 +21,7 @@ from bench.analysis.pipeline import data_sufficiency
 from bench.config.simconfig import load_sim_config
 from bench.core.errors import InputError, Place
 from bench.data.fixture import ALL, duts_recording
-from bench.data.recording import Recording, read_csv, recording_from_store
-from bench.data.store import RunStore
+from bench.data.recording import Recording, split_by_dut
 from bench.diagnosis.data import DiagnosisData, prepare
 from bench.diagnosis.gls import HOUR_S
 from bench.diagnosis.locate import bin_variables, locate, where_text
@@ -125,20 +124,6 @@ def _separating(group: list[str]) -> list[dict]:
     return [{"effects": [first, other], "procedure_change": separating_change(first, other)} for other in group[1:]]
 
 
-def load_input(path: str | Path) -> Recording:
-    """A run store directory or a recording CSV (.csv or .csv.gz)."""
-    p = Path(path)
-    if p.is_dir():
-        store = RunStore.open(p, readonly=True, complete=True)  # a reader never writes to a store
-        try:
-            return recording_from_store(store)
-        finally:
-            store.close()
-    if not p.exists():
-        raise InputError(Place(str(p)), None, "no such file or run", "a run store directory or a recording CSV")
-    return read_csv(p)
-
-
 def _noise_analysis(data: DiagnosisData, select: np.ndarray | None):
     grid = m_grid_for(data.rate_hz)
     avar, count = pooled_avar(data.v, data.dwell, m_grid=grid, select=select)
@@ -233,7 +218,7 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     # 3. baseline
     base0 = problem.fit([], with_cv=False)
     problem.gyro = gyro_from_baseline(base0.coef, data.white_sigma_mv)
-    given = {n for n in ((model or {}).get("gyro", {}).get("effects") or {})}
+    given = set((model or {}).get("gyro", {}).get("effects") or {})
     problem.fixed = _fixed_terms(problem, model)
     base = problem.fit([], with_cov=True)
     problem.gyro = gyro_from_baseline(base.coef, data.white_sigma_mv)
@@ -287,11 +272,15 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
         "findings": [{k: v for k, v in f.items() if not k.startswith("_")} for f in findings],
         "confounded": [list(g.effects) for g in groups],
         "confounded_weights": [
-            {"effects": list(g.effects), "bic": [float(b) for b in g.bic], "weights": dict(zip(g.effects, g.weights))}
+            {
+                "effects": list(g.effects),
+                "bic": [float(b) for b in g.bic],
+                "weights": dict(zip(g.effects, g.weights, strict=True)),
+            }
             for g in groups
         ],
         "separating_changes": [s for g in groups for s in _separating(g.effects)],
-        "alternatives": [_alternative_text(g) for g in groups],
+        "alternatives": [alternative_text(g) for g in groups],
         "below_materiality": immaterial,
         "unexplained": {
             "present": bool(unexplained),
@@ -393,7 +382,7 @@ def _param_table(problem: Problem, c: Candidate, final: Fit, terms: list[Candida
         for name, (v, s) in eff.report(coef, cov, c.params).items():
             out[name] = {"value": v, "se": s, "unit": eff.unit(name)}
     else:
-        for name, v, s in zip(c.params, coef, se):
+        for name, v, s in zip(c.params, coef, se, strict=True):
             out[name] = {"value": float(v), "se": float(s), "unit": eff.unit(name.split("[")[0])}
         for a in form.amplitudes:
             if not a.endswith("[*]") and a not in c.params:
@@ -462,7 +451,7 @@ def _noise_finding(
         test = problem.folds == f
         nu_f, _ = block_innovations(final.resid[test], data.block_dwell[test], data.block_n[test], nm)
         cv_nu[test] = nu_f
-    z, p = problem.heldout_gain(final.resid, cv_nu)
+    z, _ = problem.heldout_gain(final.resid, cv_nu)
     if not (delta_bic < DELTA_BIC and z > 0):
         return None
     row = next((r for r in located if r["variable"] == "noise_spectrum"), located[0])
@@ -582,8 +571,10 @@ def _with_walk(noise_finding: dict | None, problem: Problem, final: Fit, walk: d
     }
 
 
-def _alternative_text(g: Confounded) -> str:
-    others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:]))
+def alternative_text(g: Confounded) -> str:
+    """A confounded set in words: the modelled effect, the rivals with their BIC weights, and the procedure
+    change that would separate them."""
+    others = ", ".join(f"{e} (weight {w:.2f})" for e, w in zip(g.effects[1:], g.weights[1:], strict=True))
     return (
         f"{g.effects[0]} (weight {g.weights[0]:.2f}) was modelled; {others} fit{'s' if len(g.effects) == 2 else ''} "
         f"this recording equally well (within {CONFOUND_MARGIN:g} in BIC; confounded on its design): "
@@ -674,9 +665,6 @@ def diagnose_path(path: str | Path, model: str | Path | None = None, dut: int | 
 
     ``dut``: a channel or serial (None: the only DUT; several are refused, exit 2), or ``"all"`` for a list
     of every DUT's result. The input is read once (`bench.data.fixture.duts_recording`) and split by DUT once."""
-    # lazy: a cycle with many.py (its workers run diagnose_recording) until diagnosis/ is split
-    from bench.diagnosis.many import split_by_dut
-
     model_dict = load_model(model) if model is not None else None
     rec, slots = duts_recording(path, dut)
     parts = split_by_dut(rec, [s.channel for s in slots])

@@ -97,23 +97,21 @@ class Problem:
     y: np.ndarray
     w: np.ndarray  # relative weights of the blocks (their sample counts): for reported RMS values
     base: np.ndarray
-    base_names: list[str]
     folds: np.ndarray  # by dwell (used for the noise model's held-out check)
     schemes: list[np.ndarray]  # held-out schemes for effects: by rate level, by temperature stage
     gyro: GyroParams | None = None
     fixed: list[Candidate] = field(default_factory=list)  # terms of a given sim model, always in
     cache: dict = field(default_factory=dict)
     walk: float = 0.0  # the screening walk variance, mV² per hour (every fit maximises its own)
-    walk_evidence: float = 0.0  # ΔBIC of the walk against a nugget, where it was last estimated
     about: np.ndarray | None = None  # the predicted output an output stage's columns are computed about now
 
     @classmethod
     def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> Problem:
-        base, names = baseline_columns(data)
+        base, _ = baseline_columns(data)
         y = data.block_mean(data.v)
         w = data.block_n / np.mean(data.block_n)
         folds = data.block_dwell % K_FOLDS
-        p = cls(data, y, w, base, names, folds, heldout_schemes(data))
+        p = cls(data, y, w, base, folds, heldout_schemes(data))
         p.fold_masks = [[s == f for f in np.unique(s) if f >= 0] for s in p.schemes]
         p.heldout_w = [np.where(s >= 0, w, 0.0) for s in p.schemes]
         p.set_noise(noise or NoiseModel(data.white_sigma_mv, dt_s=1.0 / data.rate_hz))
@@ -125,7 +123,6 @@ class Problem:
         self.noise = noise
         self.cov = NoiseCovariance(d.block_dwell, d.block_start, d.block_n, d.block_ctx().t_s, noise)
         self.base_w = self.cov.within(self.base)
-        self.y_w = self.cov.within(self.y)
         self.set_walk(0.0)
 
     def estimate_walk(self, terms: list[Candidate], per_power_on: bool = True) -> tuple[float, float]:
@@ -142,7 +139,6 @@ class Problem:
         norms = np.linalg.norm(Xw, axis=0)
         norms[norms == 0] = 1.0
         lam, evidence = self.cov.walk_against_nugget(Xw / norms, self.cov.within(self.target(terms)))
-        self.walk_evidence = evidence
         return lam, evidence
 
     def set_walk(self, lam: float) -> None:
@@ -209,10 +205,6 @@ class Problem:
             if c.offset is not None:
                 y = y - c.offset
         return y
-
-    def bic_from_rss(self, rss: float, k: int) -> float:
-        """BIC at the screening walk from a whitened residual sum of squares."""
-        return self.n * np.log(max(rss, 1e-300) / self.n) + self.cov.logdet(self.walk) + k * np.log(self.n)
 
     def chi2(self, delta_rss: float, rss: float) -> float:
         """An RSS reduction in units of the noise: what the likelihood term sees."""
@@ -313,8 +305,8 @@ class Problem:
         R = np.repeat(r[:, None], J, axis=1)
         offs = [j for j, c in enumerate(cands) if c.offset is not None]
         if offs:
-            O = np.column_stack(self.whitened([cands[j].offset for j in offs]))
-            R[:, offs] -= O - q @ (q.T @ O)
+            off = np.column_stack(self.whitened([cands[j].offset for j in offs]))
+            R[:, offs] -= off - q @ (q.T @ off)
         m = cands[0].cols.shape[1]
         rss = np.einsum("ij,ij->j", R, R)
         if m:
@@ -340,9 +332,11 @@ class Problem:
     def heldout_gains(self, before: Fit, after: Fit) -> list[float]:
         """The fall of the held-out RMS of the block means in each scheme, as a fraction of its value
         without the term: how much better the model predicts 10-s means of data its fit has not seen."""
-        pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other))
+        # strict=False: a fit made without the held-out schemes (with_cv=False) has no other schemes and
+        # is judged in the first scheme only
+        pairs = [(before.cv_resid, after.cv_resid)] + list(zip(before.cv_other, after.cv_other, strict=False))
         out = []
-        for i, (w, (a, b)) in enumerate(zip(self.heldout_w, pairs)):
+        for i, (w, (a, b)) in enumerate(zip(self.heldout_w, pairs, strict=False)):
             if i < len(after.cv_judged):
                 w = w * after.cv_judged[i]  # a fold that cannot learn the term cannot judge it
             if not np.any(w > 0):
