@@ -491,7 +491,7 @@ def _cmd_run(args, signals: _Signals) -> int:
             from bench.data.runlock import RunLock
 
             RunLock.acquire(run_dir, "run --replace", guardian_wait_s=0.0).release()  # refused while it is driven
-        from bench.data.store import check_replaceable
+        from bench.data.rundir import check_replaceable
 
         check_replaceable(run_dir)  # deleted just before the new store is created, once all else is valid
     sim = None
@@ -508,7 +508,7 @@ def _cmd_run(args, signals: _Signals) -> int:
         clock = WallClock(speed=args.time_scale or 1.0)
         bench = bench_file
     if replacing and run_dir.exists():  # only what --replace was checked for; never a directory made since
-        from bench.data.store import remove_run_store
+        from bench.data.rundir import remove_run_store
 
         remove_run_store(run_dir)
     signals.check("while the run was being prepared")

@@ -1,0 +1,222 @@
+"""Whether a file is an intact run store: the file and its schema when it is opened, then its rows.
+
+A damaged store is an InputError naming the file, and the table, column and dwell where it is
+damaged, rather than a crash or an export its own reader rejects. ``StoreChecks`` is mixed into
+``bench.data.store.RunStore``: it reads through the store's ``db``, ``meta`` and row readers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+from pathlib import Path
+from typing import Any
+
+from bench.config.procedure import compile_procedure
+from bench.core.errors import InputError
+from bench.core.schema import load_yaml
+from bench.data.storeschema import SCHEMA_VERSIONS, SOAK_TABLES, STORE_FILE, TABLES, DwellRecord, SoakRecord
+
+# what a dwell row may hold (a row outside these is store damage, refused rather than analysed)
+SAMPLE_RATE_HZ = (1.0, 1000.0)  # the procedure's sample_rate_hz range
+MAX_ABS_RATE_DPS = 1e5
+TEMPERATURE_C = (-273.15, 1000.0)
+SQLITE_MAGIC = b"SQLite format 3\x00"
+INTACT = "an intact run store written by `bench run` (restore it from a backup, or start a new run)"
+
+
+class StoreChecks:
+    """The run store's own rules on its rows, beyond SQLite's checks."""
+
+    def check_contents(self) -> None:
+        """Refuse a store whose rows pass SQLite's checks but not the run store's own rules.
+
+        The meta ``sample_layout`` and stored procedure, every dwell row (``dwells``) and the length
+        of every sample chunk (read through SQL ``length()``, without loading the samples): a damaged
+        value is an InputError naming the store, the table, column and dwell, rather than a crash or
+        an export its own reader rejects.
+        """
+        _ = self.sample_layout  # read for its check: an unknown layout is an InputError naming meta.sample_layout
+        self._check_procedure()
+        recs = {rec.step: rec for rec in self.dwells()}
+        rows = self.db.execute(
+            "SELECT d.step, s.chunk, s.n, length(s.seq), length(s.raw), length(s.status) "
+            "FROM samples s JOIN dwells d ON d.id = s.dwell_id"
+        ).fetchall()
+        for step, chunk, n, *lengths in rows:
+            self._check_chunk(recs[step], chunk, n, *lengths)
+        pieces = dict(self.soak_pieces())
+        if pieces:
+            rows = self.db.execute(
+                "SELECT soak_id, chunk, n, length(seq), length(raw), length(status) FROM soak_samples"
+            ).fetchall()
+            for rid, chunk, n, *lengths in rows:
+                if rid not in pieces:
+                    raise self._damage(
+                        f"soak_samples (soak piece {rid})",
+                        "samples of no soak piece",
+                        "samples of a row of the soaks table",
+                    )
+                self._check_chunk(pieces[rid], chunk, n, *lengths)
+
+    def _damage(self, where: str, found: object, allowed: str) -> InputError:
+        return InputError(str(self.file), where, found, allowed + " (" + INTACT + ")", "damaged run store")
+
+    def _check_procedure(self) -> None:
+        text = self.meta("procedure_text")
+        try:
+            if not isinstance(text, str):
+                raise TypeError(f"a {type(text).__name__}")
+            compile_procedure(load_yaml(text, f"{self.file} meta.procedure_text"))
+        except (InputError, TypeError) as exc:
+            raise self._damage(
+                "meta.procedure_text",
+                f"a procedure that does not compile ({exc})",
+                "the procedure text `bench run` stored",
+            ) from None
+
+    def _check_dwell(self, rec: DwellRecord) -> DwellRecord:
+        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and
+        dwell."""
+        at = f"dwells.%s (dwell step {rec.step})"
+        limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
+        if (
+            isinstance(rec.channel_mask, bool)
+            or not isinstance(rec.channel_mask, int)
+            or not 0 < rec.channel_mask <= limit
+        ):
+            raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
+        ranges = {
+            "sample_rate_hz": SAMPLE_RATE_HZ,
+            "rate_cmd_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
+            "temperature_sp_c": TEMPERATURE_C,
+            "table_rate_meas_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
+            "chamber_pv_start_c": TEMPERATURE_C,
+            "chamber_pv_end_c": TEMPERATURE_C,
+        }
+        for col, (lo, hi) in ranges.items():
+            v = getattr(rec, col)
+            if v is None and col in ("table_rate_meas_dps", "chamber_pv_start_c", "chamber_pv_end_c"):
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:  # NaN fails too
+                raise self._damage(at % col, v, f"a finite number {lo:g} to {hi:g}")
+        for col in ("t_command", "t_at_rate", "t_dwell_start", "t_end", "stream_t0", "power_on_t"):
+            v = getattr(rec, col)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise self._damage(at % col, v, "a finite time in seconds")
+        return rec
+
+    def _check_soak(self, rid: int, rec: SoakRecord) -> SoakRecord:
+        """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and
+        piece."""
+        at = f"soaks.%s (soak step {rec.step}, piece {rid})"
+        limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
+        if (
+            isinstance(rec.channel_mask, bool)
+            or not isinstance(rec.channel_mask, int)
+            or not 0 < rec.channel_mask <= limit
+        ):
+            raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
+        for col, (lo, hi) in {"sample_rate_hz": SAMPLE_RATE_HZ, "temperature_sp_c": TEMPERATURE_C}.items():
+            v = getattr(rec, col)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise self._damage(at % col, v, f"a finite number {lo:g} to {hi:g}")
+        for col in ("t_start", "t_end", "stream_t0", "power_on_t"):
+            v = getattr(rec, col)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise self._damage(at % col, v, "a finite time in seconds")
+        return rec
+
+    def _check_chunk(
+        self, rec: DwellRecord | SoakRecord, chunk: int, n: Any, seq_len: Any, raw_len: Any, st_len: Any
+    ) -> None:
+        """A sample chunk's blobs hold ``n`` frames each: seq u32, raw ``_width`` u16, status u8/u32 (by layout)."""
+        st_size = 1 if self.sample_layout == 1 else 4
+        want = (4, 2 * self._width(rec), st_size)
+        if (
+            isinstance(n, bool)
+            or not isinstance(n, int)
+            or n < 0
+            or [seq_len, raw_len, st_len] != [n * w for w in want]
+        ):
+            where = (
+                f"samples (dwell step {rec.step}, chunk {chunk})"
+                if isinstance(rec, DwellRecord)
+                else f"soak_samples (soak step {rec.step}, chunk {chunk})"
+            )
+            raise self._damage(
+                where,
+                f"n={n!r} with blobs seq/raw/status of {seq_len}/{raw_len}/{st_len} bytes",
+                f"n frames of {want[0]}/{want[1]}/{want[2]} bytes each (channel_mask {rec.channel_mask}, "
+                f"sample_layout {self.sample_layout})",
+            )
+
+
+def store_error(file: Path, exc: Exception) -> InputError:
+    """A damaged or unusable store as an InputError naming its file."""
+    text = str(exc)
+    if "readonly" in text or "read-only" in text:
+        return InputError(str(file), None, text, "a run store on a writable disk", "cannot write the run store")
+    if "full" in text:
+        return InputError(
+            str(file), None, text, "a disk with free space for the run store", "cannot write the run store"
+        )
+    return InputError(str(file), None, f"a damaged database ({text})", INTACT, "not a usable run store")
+
+
+def _check_store_file(file: Path, directory: Path) -> None:
+    if not file.exists():
+        raise InputError(str(directory), None, "no run store here", f"a run directory containing {STORE_FILE}")
+    if not file.is_file():
+        raise InputError(str(file), None, "not a regular file", INTACT, "not a usable run store")
+    try:
+        with open(file, "rb") as fh:
+            head = fh.read(len(SQLITE_MAGIC))
+    except OSError as exc:
+        raise InputError(
+            str(file), None, exc.strerror or str(exc), "a readable run store", "cannot read the run store"
+        ) from None
+    if len(head) == 0:
+        raise InputError(str(file), None, "an empty file (0 bytes)", INTACT, "not a usable run store")
+    if head != SQLITE_MAGIC:
+        raise InputError(str(file), None, "not an SQLite database", INTACT, "not a usable run store")
+
+
+def _check_schema(db: sqlite3.Connection, file: Path) -> None:
+    names = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    missing = [t for t in TABLES if t not in names]
+    if missing:
+        raise InputError(
+            str(file), None, f"an SQLite database without the table(s) {', '.join(missing)}", INTACT, "not a run store"
+        )
+    problems = [r[0] for r in db.execute("PRAGMA quick_check(5)")]
+    if problems != ["ok"]:
+        raise InputError(
+            str(file), None, "a damaged database (" + "; ".join(problems) + ")", INTACT, "not a usable run store"
+        )
+    row = db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+    if row is None:
+        raise InputError(str(file), None, "no schema_version in its meta table", INTACT, "not a run store")
+    try:
+        version = json.loads(row[0])
+    except (ValueError, TypeError):
+        version = row[0]
+    if version not in SCHEMA_VERSIONS or isinstance(version, bool):
+        raise InputError(
+            str(file),
+            "meta.schema_version",
+            version,
+            f"{' or '.join(map(str, SCHEMA_VERSIONS))} (the "
+            "schemas this version reads; a newer one needs a newer gyrobench)",
+            "unknown run store schema",
+        )
+    missing = [t for t in SOAK_TABLES if t not in names] if version >= 2 else []
+    if missing:
+        raise InputError(
+            str(file),
+            None,
+            f"a schema_version {version} store without the table(s) {', '.join(missing)}",
+            INTACT,
+            "not a run store",
+        )
