@@ -352,7 +352,7 @@ def test_the_guardian_of_a_resumed_run_whose_controller_died_sets_crashed(tmp_pa
         seen["status"] = store.meta("status")
         raise SystemExit(137)
 
-    import bench.cli.run as run_cli
+    import bench.cli.resume as run_cli
 
     orig_execute = run_cli._execute
 

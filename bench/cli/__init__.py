@@ -12,14 +12,14 @@ import sys
 from pathlib import Path
 
 from bench import __version__
-from bench.cli import analyse, importer, inspect, lot, run, runs, serve
+from bench.cli import analyse, importer, inspect, lot, plan, resume, run, runs, serve
 from bench.cli.common import EXIT_CODES_HELP, EXIT_OK, EXIT_UNSAFE, console, error, number, resolve_run, stdout_gone  # noqa: F401 (number, console: for callers)
 from bench.core.errors import BenchError, InputError
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
 # and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
 
-COMMANDS = (run, inspect, runs, importer, analyse, serve, lot)
+COMMANDS = (plan, run, resume, inspect, runs, importer, analyse, serve, lot)
 
 
 class BenchParser(argparse.ArgumentParser):
@@ -128,9 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         stdout_gone()
     code = _unsafe_alarm(args, code)
-    from bench.cli.run import restore_signal_handlers
+    from bench.cli.signals import restore_signal_handlers
 
-    restore_signal_handlers()  # a run's handlers stay until its exit code is decided (bench/cli/run.py)
+    restore_signal_handlers()  # a run's handlers stay until its exit code is decided (bench/cli/signals.py)
     return code
 
 
