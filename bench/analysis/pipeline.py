@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import csv
 import datetime as dt
 import gzip
 import hashlib
-import io
-import json
 import math
 import zlib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +16,6 @@ from bench.analysis import models as M
 from bench.analysis.allan import allan_rows
 from bench.analysis.dwells import (
     DwellStats,
-    SoakStats,
     dwells_from_recording,
     dwells_from_store,
     soaks_from_recording,
@@ -28,59 +23,36 @@ from bench.analysis.dwells import (
 )
 from bench.analysis.kalman import kalman_filter
 from bench.analysis.lsq import FitError, LsqResult
+from bench.analysis.result import AnalysisResult, RunInfo, check_fits, finite_or_none
+from bench.analysis.sufficiency import MIN_TEMPERATURES, TEMPERATURE_RESOLUTION_C, data_sufficiency, distinct_count
+from bench.analysis.summary import SUMMARY_KINDS, _analyse_summary, _refuse_near_summary
 from bench.config.procedure import compile_procedure
-from bench.config.spec import Measurement, Outcome, Spec, evaluate, spec_of_procedure_text, summary_line, verdict
+from bench.config.spec import Outcome, Spec, evaluate, spec_of_procedure_text, summary_line
 from bench.core.errors import InputError, Place
-from bench.core.inputs import PLAIN_DECIMAL_ALLOWED, decode_utf8, plain_float, regular_file
+from bench.core.inputs import decode_utf8, regular_file
 from bench.core.numbers import fmt, fmt_unc
-from bench.core.schema import did_you_mean, load_yaml
+from bench.core.schema import load_yaml
 from bench.core.states import RunStatus
 from bench.core.terminal import labelled
 from bench.data.fixture import choose_dut, recording_duts, store_duts
-from bench.data.recording import MAX_BYTES, open_text, read_csv
+from bench.data.recording import MAX_BYTES, read_csv
 from bench.data.store import RunStore, observed_status
 from bench.physics.model import AdcSpec
 
-SUMMARY_KINDS = {
-    ("temperature_c", "direction", "scale_factor"): "k_of_t",
-    ("rate_dps", "scale_factor"): "k_of_omega",
-    ("temperature_c", "rate_dps", "scale_factor"): "k_of_omega_t",
-}
-
-
-@dataclass
-class RunInfo:
-    """Who calibrated what, when and on which bench: the report's run table and the header's provenance.
-
-    ``None`` is "not recorded" (a recording CSV or a summary table carries none of it)."""
-
-    started_utc: str | None = None  # ISO 8601, the run's start on the wall clock
-    ended_utc: str | None = None
-    bench_time_s: float | None = None  # the campaign's duration in bench time (virtual in a dry run)
-    wall_time_s: float | None = None
-    mode: str | None = None  # sim | hardware
-    bench: str | None = None  # the bench config's name
-    procedure: str | None = None
-    instruments: dict[str, str] = field(default_factory=dict)  # role → identity string as the instrument answered
-    operator: str | None = None
-
-    @property
-    def date(self) -> str | None:
-        """The calibration date (UTC), from the run's start."""
-        return self.started_utc[:10] if self.started_utc else None
-
-    def to_json(self) -> dict:
-        return {
-            "started_utc": self.started_utc,
-            "ended_utc": self.ended_utc,
-            "bench_time_s": self.bench_time_s,
-            "wall_time_s": self.wall_time_s,
-            "mode": self.mode,
-            "bench": self.bench,
-            "procedure": self.procedure,
-            "instruments": dict(self.instruments),
-            "operator": self.operator,
-        }
+# The result, the data sufficiency and the summary tables live beside the pipeline and are re-exported:
+# its callers import them from here.
+__all__ = [
+    "SUMMARY_KINDS",
+    "AnalysisResult",
+    "RunInfo",
+    "analyse",
+    "check_fits",
+    "data_sufficiency",
+    "finite_or_none",
+    "print_acceptance",
+    "print_fit",
+    "read_header",
+]
 
 
 def _utc(t_wall: float | None) -> str | None:
@@ -107,134 +79,6 @@ def _run_info(store) -> RunInfo:
         {str(k): str(v) for k, v in (store.meta("instruments") or {}).items()},
         store.meta("operator"),
     )
-
-
-@dataclass
-class AnalysisResult:
-    source: str
-    kind: str  # run_store | recording | summary
-    provenance: dict
-    dwells: list[DwellStats] = field(default_factory=list)
-    combined: LsqResult | None = None
-    k_of_t: dict[str, LsqResult] = field(default_factory=dict)
-    sf_points: list = field(default_factory=list)
-    k_of_omega: LsqResult | None = None
-    k_points: tuple | None = None
-    compensation: list[dict] = field(default_factory=list)
-    ieee: list[dict] = field(default_factory=list)
-    allan: list[dict] = field(default_factory=list)
-    kalman_example: dict | None = None
-    warnings: list[str] = field(default_factory=list)
-    summary_table: dict | None = None
-    dut: int = 1
-    dut_serial: str | None = None
-    campaign: dict | None = None  # a run store's status and dwells stored vs planned (None: not a run store)
-    run: RunInfo = field(default_factory=RunInfo)
-    spec: Spec | None = None  # the acceptance limits judged (None: measured, not judged)
-    measurements: list[Measurement] = field(default_factory=list)  # bench.config.spec.evaluate of this result
-    soaks: list[SoakStats] = field(default_factory=list)  # powered soaks: reported, never fitted (docs/report.md)
-
-    @property
-    def verdict(self) -> Outcome:
-        """The DUT's acceptance verdict (a FAIL is a result: the commands still exit 0)."""
-        return verdict(self.measurements)
-
-    @property
-    def incomplete(self) -> bool:
-        """True for a run store whose run did not complete (failed, aborted, interrupted, dwells missing)."""
-        return self.campaign is not None and not self.campaign["complete"]
-
-    def json_text(self) -> str:
-        """The JSON of ``to_json``: strict JSON (no NaN/Infinity); a non-finite coefficient is refused."""
-        check_fits(self)
-        return json.dumps(finite_or_none(self.to_json()), indent=2, allow_nan=False)
-
-    def to_json(self) -> dict:
-        out: dict = {
-            "generator": f"gyrobench {__version__}",
-            "source": self.source,
-            "input_kind": self.kind,
-            "provenance": self.provenance,
-            "warnings": self.warnings,
-            "dut": self.dut,
-            "dut_serial": self.dut_serial,
-            "run": self.run.to_json(),
-        }
-        if self.campaign is not None:
-            out["campaign"] = self.campaign
-        if self.combined is not None:
-            d, se, cov = M.d_matrix(self.combined)
-            out["combined"] = {
-                "model": "V = c0 + c1·T + c2·T² + Ω·[1 Ω Ω²]·d·[1 T T²]ᵀ (eq. 13/17)",
-                "d": d.tolist(),
-                "d_std_error": se.tolist(),
-                "d_covariance": cov.tolist(),
-                "d_units": np.array(M.D_UNITS).reshape(3, 3).tolist(),
-                "fit": self.combined.to_json(),
-            }
-        if self.k_of_t:
-            out["k_of_t"] = {
-                k: {"model": "k = b0 + b1·T + b2·T² (eq. 12)", "fit": v.to_json()} for k, v in self.k_of_t.items()
-            }
-        if self.k_of_omega is not None:
-            out["k_of_omega"] = {"model": "k = a0 + a1·Ω + a2·Ω² (eq. 11)", "fit": self.k_of_omega.to_json()}
-        if self.compensation:
-            out["compensation"] = self.compensation
-        if self.ieee:
-            out["ieee1431"] = self.ieee
-        if self.allan:
-            out["allan_deviation"] = self.allan
-        out["acceptance"] = {
-            "spec": self.spec.to_json() if self.spec is not None else None,
-            "verdict": self.verdict.value,
-            "measurements": [m.to_json() for m in self.measurements],
-        }
-        if self.soaks:
-            out["powered_soaks"] = [
-                {
-                    "step": s.step,
-                    "setpoint_c": s.temperature_sp_c,
-                    "power_on_s": s.power_on_s,
-                    "duration_s": s.duration_s,
-                    "n": s.n,
-                    "first_minute_mv": s.first_mv,
-                    "end_mv": s.end_mv,
-                    "end_se_mv": s.end_se_mv,
-                    "change_mv": s.change_mv,
-                    "temp_first_minute_c": s.temp_first_c,
-                    "temp_end_c": s.temp_end_c,
-                }
-                for s in self.soaks
-            ]
-        out["dwells"] = [
-            {
-                "dut": s.dut,
-                "setpoint_c": s.temperature_sp_c,
-                "rate_dps": s.rate_dps,
-                "mean_mv": s.mean_mv,
-                "se_mv": s.se_mv,
-                "n": s.n,
-                "tau_int": s.tau_int,
-                "temp_c": s.temp_c,
-                "flags": s.flags,
-            }
-            for s in self.dwells
-        ]
-        return out
-
-
-def finite_or_none(x):
-    """For strict JSON: undefined secondary statistics (an asymmetry without negative rates) become null.
-
-    Coefficients never get here non-finite: ``check_fits`` refuses them first.
-    """
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: finite_or_none(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [finite_or_none(v) for v in x]
-    return x
 
 
 def _sha256(path: Path) -> str:
@@ -424,40 +268,6 @@ def _choose_dut(path: Path, stats: list[DwellStats], dut: int | None) -> int:
     return duts[0] if dut is None else dut
 
 
-MIN_TEMPERATURES = 3  # k(T) is quadratic in T (eq. 13)
-MIN_RATES = 3  # distinct non-zero rates per direction: k(Ω) is quadratic in Ω
-TEMPERATURE_RESOLUTION_C = 0.5  # temperatures closer than this are one temperature (chamber tolerance scale)
-RATE_RESOLUTION_DPS = 0.1  # rates closer than this are one rate (table rate accuracy scale)
-
-
-def distinct_count(values, resolution: float) -> int:
-    """How many physically distinct values: sorted, a new one starts only ``resolution`` or more above the last."""
-    v = np.sort(np.asarray(list(values), float))
-    return 0 if v.size == 0 else 1 + int(np.sum(np.diff(v) >= resolution))
-
-
-def data_sufficiency(stats: list[DwellStats]) -> list[str]:
-    """What the recording lacks to determine the paper model (temperatures, rates, directions).
-
-    One check for `bench fit` (its warnings) and `bench diagnose --save-model` (which refuses)."""
-    usable = [s for s in stats if not any(f.startswith("clipped") for f in s.flags)]
-    problems = []
-    n_temps = distinct_count({s.temperature_sp_c for s in usable}, TEMPERATURE_RESOLUTION_C)
-    if n_temps < MIN_TEMPERATURES:
-        problems.append(
-            f"only {n_temps} temperature(s) at least {TEMPERATURE_RESOLUTION_C:g} °C apart: the combined "
-            f"k(Ω,T) fit needs at least {MIN_TEMPERATURES}"
-        )
-    for name, sign in (("positive", 1.0), ("negative", -1.0)):
-        n_rates = distinct_count({s.rate_dps for s in usable if s.rate_dps * sign > 0}, RATE_RESOLUTION_DPS)
-        if n_rates < MIN_RATES:
-            problems.append(
-                f"only {n_rates} {name} rate(s) at least {RATE_RESOLUTION_DPS:g} °/s apart: k(Ω) in that "
-                f"direction needs at least {MIN_RATES}"
-            )
-    return problems
-
-
 def _fit_all(result: AnalysisResult, stats: list[DwellStats], zero: dict) -> None:
     flagged = [s for s in stats if s.flags]
     if flagged:
@@ -537,177 +347,6 @@ def _zero_rate_samples_recording(rec, dut: int) -> dict:
         if m.sum() > 100:
             out[float(sp)] = (rec.sample_rate_hz or 10.0, r["gyro_mv"][m])
     return out
-
-
-# ---------------------------------------------------------------------------------------------
-# summary tables (the paper's Table 1 and Table 2 kind)
-# ---------------------------------------------------------------------------------------------
-
-SUMMARY_RANGES = {
-    "temperature_c": (-100.0, 300.0, "°C"),
-    "rate_dps": (-10000.0, 10000.0, "°/s"),
-    "scale_factor": (-1e6, 1e6, "mV/(°/s)"),
-}
-
-
-SUMMARY_COLUMNS = {c for kind in SUMMARY_KINDS for c in kind}
-
-
-def _refuse_near_summary(path: Path, header: list[str]) -> None:
-    """A header that is meant as a summary table (its columns, no ``time_s``) but matches none is refused
-    listing the summary tables' headers, not the recording CSV's columns."""
-    if "time_s" in header or not SUMMARY_COLUMNS & set(header):
-        return
-
-    kinds = " | ".join(",".join(k) for k in SUMMARY_KINDS)
-    shown = ",".join(header)
-    hint = did_you_mean(shown, [",".join(k) for k in SUMMARY_KINDS])
-    raise InputError(
-        Place(str(path), 1),
-        None,
-        shown,
-        f"a summary table's header, exactly one of: {kinds}",
-        "not a summary table header" + hint,
-    )
-
-
-def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
-    text = open_text(
-        path, what="summary table"
-    )  # bounded; truncated gzip, non-UTF-8 bytes refused with line and column
-    reader = csv.reader(io.StringIO(text))
-    header = [h.strip() for h in next(reader)]
-    rows = []
-    for lineno, row in enumerate(reader, start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
-        if len(row) != len(header):
-            raise InputError(
-                Place(str(path), lineno), None, f"{len(row)} fields", f"{len(header)} fields: {','.join(header)}"
-            )
-        vals = {}
-        for j, (name, cell) in enumerate(zip(header, row, strict=True)):
-            cell = cell.strip()
-            if name == "direction":
-                if cell not in ("forward", "opposite"):
-                    raise InputError(Place(str(path), lineno, j + 1), name, repr(cell), "forward | opposite")
-                vals[name] = cell
-                continue
-            try:
-                v = plain_float(cell)
-            except ValueError:
-                raise InputError(
-                    Place(str(path), lineno, j + 1),
-                    name,
-                    repr(cell),
-                    PLAIN_DECIMAL_ALLOWED,
-                    "not a plain decimal number",
-                ) from None
-            lo, hi, unit = SUMMARY_RANGES[name]
-            if not math.isfinite(v) or not lo <= v <= hi:
-                raise InputError(
-                    Place(str(path), lineno, j + 1), name, cell, f"a finite number in [{lo:g}, {hi:g}] {unit}"
-                )
-            vals[name] = v
-        rows.append(vals)
-    if len(rows) < 3:
-        raise InputError(Place(str(path)), None, f"{len(rows)} data rows", "at least 3 rows for a quadratic fit")
-    result = AnalysisResult(str(path), "summary", prov)
-    result.summary_table = {"kind": kind, "rows": rows}
-
-    def distinct(column: str, values, need: int, what: str) -> None:
-        res, unit = (TEMPERATURE_RESOLUTION_C, "°C") if column == "temperature_c" else (RATE_RESOLUTION_DPS, "°/s")
-        n = distinct_count(values, res)
-        if n < need:
-            raise InputError(
-                Place(str(path)),
-                column,
-                f"{n} distinct value(s) of {column} (at least {res:g} {unit} apart)",
-                f"at least {need} values of {column} at least {res:g} {unit} apart {what}",
-                "the fit is not determined by the table",
-            )
-
-    try:
-        if kind == "k_of_t":
-            for direction in ("forward", "opposite"):
-                pts = [
-                    M.SFPoint(r["temperature_c"], r["scale_factor"], 0.0, direction)
-                    for r in rows
-                    if r["direction"] == direction
-                ]
-                if len(pts) >= 3:
-                    distinct(
-                        "temperature_c", [p.temp for p in pts], 3, f"in the {direction} rows (quadratic k(T), eq. 12)"
-                    )
-                result.sf_points += pts
-                r = M.fit_k_of_t(pts, direction)
-                if r is not None:
-                    result.k_of_t[direction] = r
-            if not result.k_of_t:
-                raise InputError(
-                    Place(str(path)),
-                    "direction",
-                    "fewer than 3 rows in each direction",
-                    "at least 3 rows of one direction (forward or opposite)",
-                    "the fit is not determined by the table",
-                )
-        elif kind == "k_of_omega":
-            rate = np.array([r["rate_dps"] for r in rows])
-            k = np.array([r["scale_factor"] for r in rows])
-            distinct("rate_dps", rate, 3, "(quadratic k(Ω), eq. 11)")
-            result.k_of_omega = M.fit_k_of_omega(rate, k, None)
-            result.k_points = (rate, np.zeros_like(rate), k, np.zeros_like(rate))
-        else:
-            rate = np.array([r["rate_dps"] for r in rows])
-            temp = np.array([r["temperature_c"] for r in rows])
-            k = np.array([r["scale_factor"] for r in rows])
-            if len(rows) < 10:
-                raise InputError(
-                    Place(str(path)), None, f"{len(rows)} rows", "at least 10 rows for the 9-coefficient d matrix"
-                )
-            distinct("temperature_c", temp, 3, "(the d matrix is quadratic in T, eq. 13)")
-            distinct("rate_dps", rate, 3, "(the d matrix is quadratic in Ω, eq. 13)")
-            res = M.fit_k_of_omega_t(rate, temp, k, None)
-            res.names = list(M.D_NAMES)
-            result.combined = res
-            result.warnings.append("combined fit on scale factors (no bias terms): a summary table has no voltages")
-    except FitError as exc:
-        raise InputError(
-            Place(str(path)),
-            None,
-            str(exc),
-            "rows that determine every coefficient of the model",
-            "the fit is not determined by the table",
-        ) from None
-    check_fits(result)
-    return result
-
-
-def check_fits(result: AnalysisResult) -> None:
-    """Refuse a result with a non-finite coefficient, standard error or covariance (never written anywhere)."""
-    fits = [("combined k(Ω,T)", result.combined), ("k(Ω)", result.k_of_omega)] + [
-        (f"k(T) {d}", r) for d, r in result.k_of_t.items()
-    ]
-    for label, res in fits:
-        if res is None:
-            continue
-        for name, value, se in zip(res.names, res.coef, res.se, strict=True):
-            if not (math.isfinite(value) and math.isfinite(se)):
-                raise InputError(
-                    Place(result.source),
-                    name,
-                    f"{label} {name} = {value!r} ± {se!r}",
-                    "finite coefficients: data that determine the model, with values in the documented ranges",
-                    "the fit gives a non-finite coefficient",
-                )
-        if not np.isfinite(res.cov).all():
-            raise InputError(
-                Place(result.source),
-                label,
-                "a non-finite covariance",
-                "finite uncertainties",
-                "the fit gives a non-finite coefficient",
-            )
 
 
 def print_fit(result: AnalysisResult, console) -> None:
