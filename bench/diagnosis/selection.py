@@ -162,14 +162,21 @@ class Confounded:
 
 
 def flexible(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
-    """The terms with each one refitted in its most flexible form, the others held."""
+    """The terms with each one refitted in its most flexible form, the others held. A richest form
+    that fits the recording worse than the accepted one (−2 log L, each with its own walk) does not
+    hold that term's form error, so the accepted form is kept: a knee with one supply rail cannot
+    be a symmetric hard clip, and its misfit, taken up by the walk, would stand in for a later term."""
     out = list(terms)
     for i, t in enumerate(terms):
         rich = EFFECTS[t.effect].richest
         if rich.name == t.form and not rich.shapes:
             continue
-        c = best_candidate(problem, t.effect, out[:i] + out[i + 1 :], forms=[rich.name])
-        if c is not None:
+        others = out[:i] + out[i + 1 :]
+        c = best_candidate(problem, t.effect, others, forms=[rich.name])
+        if c is None:
+            continue
+        held = problem.fit(others + [out[i]], with_cv=False).m2ll
+        if problem.fit(others + [c], with_cv=False).m2ll <= held:
             out[i] = c
     return out
 
