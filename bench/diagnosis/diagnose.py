@@ -582,12 +582,23 @@ def alternative_text(g: Confounded) -> str:
     )
 
 
+def _least_squares_resid(problem: Problem) -> np.ndarray:
+    """The paper model's block residuals by least squares with no walk: the R² the paper and the R² design
+    target mean. The baseline's own fit maximises its walk, whose realisation is noise, not model error."""
+    X, y = problem.design([]), problem.target([])
+    zw = problem.cov.within(X)
+    norms = np.linalg.norm(zw, axis=0)
+    norms[norms == 0] = 1.0
+    lik = problem.cov.profile(zw / norms, problem.cov.within(y), walk=0.0)
+    return y - X @ (lik.beta / norms)
+
+
 def _baseline_summary(problem: Problem, data: DiagnosisData, base: Fit, model: dict | None) -> dict:
     w = problem.w
     y_sample_mean = float(np.mean(data.v))
     ss_tot = float(np.sum((data.v - y_sample_mean) ** 2))
     within = float(np.sum((data.v - data.block_of(problem.y)) ** 2))
-    ss_res = float(np.sum(data.block_n * base.resid**2)) + within
+    ss_res = float(np.sum(data.block_n * _least_squares_resid(problem) ** 2)) + within
     # dwell-level residuals relative to the reading (the output's departure from zero-rate)
     g = data.block_dwell
     n_g = np.bincount(g, weights=data.block_n)
