@@ -339,13 +339,13 @@ def split_by_dut(rec: Recording, channels: list[int] | None = None) -> dict[int,
         return dict.fromkeys(channels or [1], rec)
     dut = rec.columns["dut"]
     wanted = channels if channels is not None else rec.duts()
-    if len(dut) and np.all(dut[1:] >= dut[:-1]):  # sorted by DUT: slices
-        out = {}
-        for c in wanted:
-            lo, hi = np.searchsorted(dut, c, "left"), np.searchsorted(dut, c, "right")
-            out[c] = Recording({k: v[lo:hi] for k, v in rec.columns.items()}, rec.source, rec.sample_rate_hz)
-        return out
-    order = np.argsort(dut, kind="stable")
-    return split_by_dut(
-        Recording({k: v[order] for k, v in rec.columns.items()}, rec.source, rec.sample_rate_hz), wanted
-    )
+    columns = rec.columns
+    if not np.all(dut[1:] >= dut[:-1]):  # not sorted by DUT: sorted once (a stable sort keeps time order)
+        order = np.argsort(dut, kind="stable")
+        columns = {k: v[order] for k, v in columns.items()}
+        dut = columns["dut"]
+    out = {}
+    for c in wanted:  # sorted by DUT: each DUT's rows are one slice, a view
+        lo, hi = np.searchsorted(dut, c, "left"), np.searchsorted(dut, c, "right")
+        out[c] = Recording({k: v[lo:hi] for k, v in columns.items()}, rec.source, rec.sample_rate_hz)
+    return out
