@@ -275,7 +275,7 @@ def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tm
     """YAML 1.1 reads a plain `1e6` as a string; where a number is expected it is read as one (then range-checked),
     not refused as 'a unit in the value'. A quoted '1e3' stays a string."""
     from bench.config.simconfig import load_sim_config
-    from bench.data.importer import load_mapping
+    from bench.data.importmapping import load_mapping
 
     sim = tmp_path / "sim.yaml"
     sim.write_text("gyro: {d: [[1e0, 0, 0], [0, 0, 0], [0, 0, 0]], noise_mv: 0}\n")

@@ -11,7 +11,9 @@ from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, console
 
 
 def cmd_import(args) -> int:
-    from bench.data.importer import import_recording, load_mapping, resolve_log
+    from bench.data.importer import import_recording
+    from bench.data.importlog import resolve_log
+    from bench.data.importmapping import load_mapping
     from bench.data.outputs import Output, check_outputs
     from bench.data.recording import Recording, write_csv
 
