@@ -100,7 +100,8 @@ def test_bad_bench_fixture_is_refused_naming_line_key_and_range(tmp_path, daq_ex
 
 
 def test_bench_config_serials_fill_the_procedure_and_a_conflict_or_a_missing_channel_is_refused(tmp_path):
-    from bench.config.benchconfig import check_against_bench, load_bench
+    from bench.config.benchconfig import load_bench
+    from bench.config.benchplan import check_against_bench
 
     f = tmp_path / "bench.yaml"
     f.write_text(

@@ -7,7 +7,8 @@ import subprocess
 
 import pytest
 
-from bench.config.benchconfig import check_against_bench, default_limits
+from bench.config.benchconfig import default_limits
+from bench.config.benchplan import check_against_bench
 from bench.config.procedure import SetTemperature, compile_procedure, load_procedure
 from bench.control.estimate import estimate
 from bench.core.errors import InputError

@@ -9,14 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.config.benchconfig import (
-    DaqKind,
-    InstrumentChoice,
-    PowerKind,
-    bench_from_dict,
-    instrument_choice,
-    load_bench,
-)
+from bench.config.benchconfig import bench_from_dict, load_bench
+from bench.config.instrumentchoice import DaqKind, InstrumentChoice, PowerKind, instrument_choice
 from bench.config.procedure import load_procedure
 from bench.config.simconfig import load_sim_config
 from bench.control.engine import Engine

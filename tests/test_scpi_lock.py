@@ -9,7 +9,8 @@ import pytest
 import pyvisa
 import yaml
 
-from bench.config.benchconfig import bench_from_dict, instrument_choice
+from bench.config.benchconfig import bench_from_dict
+from bench.config.instrumentchoice import instrument_choice
 from bench.control.instruments import open_instruments, open_scpi_daq
 from bench.core.errors import InputError
 from drivers.scpi.visa import InstrumentLocked

@@ -279,7 +279,7 @@ def _with_simulator_record(bench: dict) -> dict:
 
 def _daq_address(bench: dict) -> str:
     """Where the DAQ (and, if it is a separate instrument, the DUT power) is: port or VISA resources."""
-    from bench.config.benchconfig import instrument_choice
+    from bench.config.instrumentchoice import instrument_choice
 
     choice = instrument_choice(bench)
     address = choice.scanner.resource if choice.scanner is not None else str(bench["daq"]["port"])

@@ -17,7 +17,8 @@ from bench.core.errors import InputError
 
 
 def cmd_plan(args) -> int:
-    from bench.config.benchconfig import check_against_bench, default_limits, load_bench
+    from bench.config.benchconfig import default_limits, load_bench
+    from bench.config.benchplan import check_against_bench
     from bench.config.procedure import load_procedure
     from bench.control.estimate import estimate
     from bench.control.steps import describe

@@ -154,7 +154,8 @@ def _replacement_bench(path: str, old: dict, plan) -> dict:
     Ports and addresses may change; the register map and the limits the run was planned against
     may not (the procedure is re-checked against the new limits, and a different map is refused).
     """
-    from bench.config.benchconfig import check_against_bench, load_bench
+    from bench.config.benchconfig import load_bench
+    from bench.config.benchplan import check_against_bench
 
     new = load_bench(path)
     if new["chamber"]["map"] != old["chamber"]["map"]:

@@ -65,7 +65,8 @@ def cmd_run(args) -> int:
 
 
 def _cmd_run(args, signals: RunSignals) -> int:
-    from bench.config.benchconfig import bench_from_dict, check_against_bench, load_bench
+    from bench.config.benchconfig import bench_from_dict, load_bench
+    from bench.config.benchplan import check_against_bench
     from bench.config.procedure import load_procedure
     from bench.core.clock import WallClock, dry_run_clock
     from bench.data.store import RunStore

@@ -29,7 +29,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from bench.config.benchconfig import DaqKind, instrument_choice
+from bench.config.instrumentchoice import DaqKind, instrument_choice
 from bench.core.errors import BenchError, InstrumentError
 from bench.data.runlock import GUARDIAN_WAIT_S, LockRecord, flock_unless_held, process_start_ticks
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bench.config.benchconfig import DaqKind, InstrumentChoice, instrument_choice
+from bench.config.instrumentchoice import DaqKind, InstrumentChoice, instrument_choice
 from bench.control.instrumentlock import InstrumentLocks, addresses
 from bench.core.clock import Clock
 from bench.core.errors import BenchError, InputError, InstrumentError
