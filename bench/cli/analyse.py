@@ -1,4 +1,7 @@
-"""``bench fit``, ``bench report`` and ``bench diagnose``: from a recording to coefficients and findings."""
+"""``bench fit``, ``bench report`` and ``bench diagnose``: from a recording to coefficients and findings.
+
+The checks the three share are ``bench.cli.analysischecks``; a report of several DUTs, written in
+parallel processes, is ``bench.cli.lotreport``."""
 
 from __future__ import annotations
 
@@ -7,7 +10,19 @@ from pathlib import Path
 
 from rich.text import Text
 
+from bench.cli.analysischecks import (
+    DIAGNOSIS_FILES,
+    diagnosis_figures,
+    identify,
+    is_static,
+    label,
+    refuse_incomplete,
+    refuse_static,
+    report_files,
+    spec_option,
+)
 from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out, warning
+from bench.cli.lotreport import pool_map, report_lot, worker_count
 from bench.core.errors import InputError, Place
 from bench.data.fixture import dut_all_option, dut_option
 
@@ -48,13 +63,6 @@ def cmd_fit(args) -> int:
     return EXIT_OK
 
 
-def is_static(path) -> bool:
-    """A recording without commanded rates (bench/analysis/static.py): no scale factor in it."""
-    from bench.analysis.static import is_static_recording
-
-    return is_static_recording(path)
-
-
 def fit_static(args, outputs) -> int:
     """`bench fit` of a static recording: bias against temperature and noise, and what it cannot determine.
 
@@ -79,92 +87,6 @@ def fit_static(args, outputs) -> int:
         outputs.record(Path(args.json))
         console.print(f"wrote {args.json}")
     return EXIT_OK
-
-
-def refuse_static(args, command: str) -> None:
-    """`bench report` and `bench diagnose` need the scale-factor model: a static recording is refused (exit 2)
-    naming what it does determine and where to get it."""
-    from bench.analysis.static import NOT_DETERMINED
-
-    if is_static(args.input):
-        raise InputError(
-            Place(str(args.input)),
-            None,
-            "a static recording (no commanded rate)",
-            f"a recording with commanded rates for `bench {command}`; for a static one, "
-            f"`bench fit {args.input}` reports what it determines: bias against temperature and noise",
-            f"`bench {command}` needs the scale-factor model, which it cannot determine: {NOT_DETERMINED}",
-        )
-
-
-def identify(result, args) -> None:
-    """``--serial`` and ``--operator`` name the DUT and the operator where the run store records neither.
-
-    A ``--serial`` that contradicts the serial the input records for that DUT is refused (exit 2)."""
-    if getattr(args, "serial", None):
-        if result.dut_serial and result.dut_serial != args.serial:
-            raise InputError(
-                Place(str(args.input)),
-                "--serial",
-                f"--serial {args.serial}",
-                f"the serial the input records for DUT {result.dut}: {result.dut_serial} (or no --serial)",
-                "a serial that contradicts the run's",
-            )
-        result.dut_serial = args.serial
-    if getattr(args, "operator", None):
-        result.run.operator = args.operator
-
-
-def label(option: str, max_len: int = 64):
-    """An argparse ``type`` for a short printable label (a serial number, a name): no control characters."""
-    import argparse
-
-    def parse(text: str) -> str:
-        if not text.strip() or len(text) > max_len or not text.isprintable():
-            raise argparse.ArgumentTypeError(f"found {text!r}; allowed: 1 to {max_len} printable characters")
-        return text.strip()
-
-    parse.__name__ = option
-    return parse
-
-
-def spec_option(args):
-    """The ``--spec`` file's limits, validated (exit 2 naming file, line and key), or None."""
-    from bench.config.spec import load_spec
-
-    return load_spec(args.spec) if getattr(args, "spec", None) else None
-
-
-def refuse_incomplete(result, args) -> None:
-    """A firmware header from a run that did not complete needs --allow-incomplete (docs/report.md)."""
-    if result.incomplete and not args.allow_incomplete:
-        raise InputError(
-            Place(str(args.input)),
-            "--allow-incomplete",
-            result.campaign["incomplete_reason"],
-            "a completed run (`bench resume` it), or --allow-incomplete to write the header anyway "
-            "(it then says the campaign was incomplete)",
-            "refusing firmware output from an incomplete run",
-        )
-
-
-REPORT_FILES = ("report.html", "report.md", "fit.json", "scale_factor.h", "scale_factor.json")
-DIAGNOSIS_FILES = ("diagnosis.html", "diagnosis.md", "diagnosis.json")
-
-
-def report_files(outdir: Path, diagnosis: bool) -> tuple[str, ...]:
-    """Every file a report (with its diagnosis section) may write in ``outdir``, relative to it."""
-    from reports.render import CAPTIONS
-
-    names = list(REPORT_FILES) + [f"figures/{n}.png" for n in CAPTIONS]
-    if diagnosis:
-        names += list(DIAGNOSIS_FILES) + diagnosis_figures(outdir)
-    return tuple(names)
-
-
-def diagnosis_figures(outdir: Path) -> list[str]:
-    """The diagnosis figures already in ``outdir`` (their names depend on what is found)."""
-    return sorted(f"figures/{p.name}" for p in (outdir / "figures").glob("diagnosis_*.png")) if outdir.is_dir() else []
 
 
 def cmd_report(args) -> int:
@@ -228,161 +150,6 @@ def input_duts(path: str | Path) -> list:
         if tuple(read_header(p)) not in SUMMARY_KINDS:
             return recording_duts(read_csv(p))
     return []
-
-
-# -- a lot: one report per DUT, in parallel processes, then the lot summary ----------------------
-
-
-def _job(func, *args):
-    """Run ``func`` in a worker; an InputError comes back as its fields (it does not pickle), anything else as is."""
-    try:
-        return "ok", func(*args)
-    except InputError as exc:
-        return "input_error", (str(exc.place), exc.key, exc.found, exc.allowed, exc.message)
-
-
-def report_dut(
-    input_path: str,
-    channel: int,
-    label: str,
-    kalman: bool,
-    spec,
-    diagnose: bool,
-    allow_incomplete: bool,
-    stage: Path,
-    operator: str | None = None,
-):
-    """Worker: one DUT's fit, diagnosis and report, written into ``stage/label``; returns its lot-summary
-    row, the files written (relative to ``stage``) and the incomplete-campaign warning, if any."""
-    from types import SimpleNamespace
-
-    from bench.analysis.pipeline import analyse
-    from reports.lot import dut_summary
-    from reports.render import write_report
-
-    result = analyse(input_path, kalman=kalman, dut=channel, spec=spec)
-    identify(result, SimpleNamespace(input=input_path, serial=None, operator=operator))
-    refuse_incomplete(result, SimpleNamespace(input=input_path, allow_incomplete=allow_incomplete))
-    diagnosis = None
-    if diagnose:
-        from bench.data.fixture import dut_recording
-        from bench.diagnosis.diagnose import diagnose_recording
-
-        rec, slot = dut_recording(input_path, channel)
-        diagnosis = diagnose_recording(rec, None, slot.channel)
-    outdir = stage / label
-    paths = write_report(result, outdir, diagnosis)
-    paths += [outdir / f for f in diagnosis_figures(outdir)] if diagnose else []
-    warning = result.warnings[0] if result.incomplete else None
-    return dut_summary(result, label, f"{label}/report.html"), [str(p.relative_to(stage)) for p in paths], warning
-
-
-def _pool_map(pool, func, jobs: list[tuple]) -> list:
-    """Results of ``func(*job)`` for each job, in job order; the first refusal is raised as the InputError it was."""
-    futures = [pool.submit(_job, func, *job) for job in jobs]
-    out = []
-    for f in futures:
-        kind, value = f.result()
-        if kind == "input_error":
-            for other in futures:
-                other.cancel()
-            raise InputError(*value)
-        out.append(value)
-    return out
-
-
-LOT_WORKERS = None  # None: one per CPU (os.cpu_count()), at most one per DUT
-
-
-def report_lot(args, duts: list) -> int:
-    """`bench report` of a multi-DUT input: ``OUTDIR/<serial or chNN>/`` for each DUT and the lot summary
-    in OUTDIR. The DUTs are fitted, diagnosed and reported in parallel processes into a staging folder
-    inside OUTDIR, moved into place only once every DUT succeeded: a refusal of any DUT writes nothing.
-    The output lists DUTs in channel order, however the processes finish."""
-    import multiprocessing
-    import os
-    import shutil
-    from concurrent.futures import ProcessPoolExecutor
-
-    import reports.render  # noqa: F401  (imported before the workers fork: they start warm)
-    from bench.data.outputs import Output, check_outputs
-    from reports.lot import LOT_FILES, write_lot_report
-
-    diagnose = getattr(args, "diagnose", False)
-    outdir = Path(args.output)
-    if getattr(args, "serial", None):
-        raise InputError(
-            Place(str(args.input)),
-            "--serial",
-            f"--serial {args.serial} for {len(duts)} DUTs",
-            "--serial with --dut CHANNEL (one DUT's report), or no --serial (each DUT's report "
-            "names the serial its run store records)",
-            "one serial for several DUTs",
-        )
-    files = list(LOT_FILES)
-    for d in duts:
-        files += [f"{d.label}/{f}" for f in report_files(outdir / d.label, diagnose)]
-    outputs = check_outputs(
-        [Output("-o/--output", outdir, tuple(files))], [args.input] + ([args.spec] if args.spec else []), args.overwrite
-    )
-    spec = spec_option(args)
-    workers = min(LOT_WORKERS or os.cpu_count() or 1, len(duts))
-    created = not outdir.exists()
-    stage = outdir / f".staging-{os.getpid()}"
-    try:
-        stage.mkdir(parents=True)
-    except OSError as exc:
-        raise InputError(
-            Place(str(outdir)),
-            "-o/--output",
-            exc.strerror or str(exc),
-            "a directory that can be created",
-            "cannot create the report directory",
-        ) from None
-    jobs = [
-        (
-            str(args.input),
-            d.channel,
-            d.label,
-            args.kalman,
-            spec,
-            diagnose,
-            args.allow_incomplete,
-            stage,
-            getattr(args, "operator", None),
-        )
-        for d in duts
-    ]
-    try:
-        # fork: the workers inherit the imported analysis and matplotlib (no second start-up of each)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            done = _pool_map(pool, report_dut, jobs)
-        moved = []
-        for _summary, rel_paths, _warning in done:
-            for rel in rel_paths:
-                (outdir / rel).parent.mkdir(parents=True, exist_ok=True)
-                os.replace(stage / rel, outdir / rel)
-                moved.append(outdir / rel)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        if created:
-            shutil.rmtree(outdir, ignore_errors=True)  # it held nothing but the staging folder
-        raise
-    shutil.rmtree(stage, ignore_errors=True)
-    outputs.record(*moved)
-    first_warning = next((w for _s, _p, w in done if w), None)
-    if first_warning:
-        warning(first_warning)
-    summaries = [s for s, _p, _w in done]
-    lot_paths = write_lot_report(summaries, outdir, str(args.input))
-    outputs.record(*lot_paths)
-    if not args.quiet:
-        for s, (_, rel_paths, _) in zip(summaries, done, strict=True):
-            console.print(f"wrote {outdir / s.label}/: {len(rel_paths)} files, verdict {s.verdict}")
-        for p in lot_paths:
-            console.print(f"wrote {p}")
-    print(str(outdir / "lot.html"))
-    return EXIT_OK
 
 
 def cmd_diagnose(args) -> int:
@@ -458,12 +225,10 @@ def cmd_diagnose(args) -> int:
 def diagnose_every(parts: dict, model: dict | None, slots: list) -> list[dict]:
     """`bench diagnose --dut all`: each DUT of the recording read once, in parallel processes (as `bench report`
     of a lot: one per CPU, at most one per DUT), in channel order; the first refusal is raised (exit 2)."""
-    import os
-
     from bench.diagnosis.many import diagnose_parts
 
-    workers = min(LOT_WORKERS or os.cpu_count() or 1, len(slots))
-    return diagnose_parts(parts, model, [s.channel for s in slots], workers, _pool_map)
+    workers = worker_count(len(slots))
+    return diagnose_parts(parts, model, [s.channel for s in slots], workers, pool_map)
 
 
 FIT_EXAMPLES = """
