@@ -17,11 +17,12 @@ class Range:
 
     def __contains__(self, value: float) -> bool:
         v = float(value)
-        if math.isnan(v):
-            return False
-        if self.low is not None and (v < self.low or (self.low_open and v == self.low)):
-            return False
-        return self.high is None or v <= self.high
+        return not math.isnan(v) and not self.below(v) and (self.high is None or v <= self.high)
+
+    def below(self, value: float) -> bool:
+        """Whether ``value`` lies under the lower limit (or at it, when it is excluded)."""
+        v = float(value)
+        return self.low is not None and (v < self.low or (self.low_open and v == self.low))
 
     def text(self) -> str:
         """``[-20, 85]``, ``(0, inf]``: the limits as an error message writes them."""

@@ -18,6 +18,7 @@ import yaml
 
 from bench.core.errors import InputError, Place
 from bench.core.inputs import decode_utf8, is_plain_decimal, read_bounded
+from bench.core.ranges import Range
 
 MAX_INPUT_BYTES = 1_000_000
 MAX_NODES = 200_000
@@ -278,6 +279,11 @@ class F:
     doc: str = ""
     check: Callable[[Any], str | None] | None = None
 
+    @property
+    def bounds(self) -> Range:
+        """``min`` and ``max`` as the one range check (both included; None: no limit on that side)."""
+        return Range(self.min, self.max)
+
     def allowed(self) -> str:
         if self.choices:
             return " | ".join(map(str, self.choices))
@@ -406,11 +412,9 @@ def _validate_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
     out = _scalar_value(doc, f, value, path)
     if f.choices is not None and out not in f.choices:
         raise _fail(doc, path, repr(out), f.allowed(), "not an allowed value" + did_you_mean(out, f.choices))
-    if isinstance(out, (int, float)) and not isinstance(out, bool):
-        if f.min is not None and out < f.min:
-            raise _fail(doc, path, out, f.allowed(), "below the allowed range")
-        if f.max is not None and out > f.max:
-            raise _fail(doc, path, out, f.allowed(), "above the allowed range")
+    if isinstance(out, (int, float)) and not isinstance(out, bool) and out not in f.bounds:
+        side = "below" if f.bounds.below(out) else "above"
+        raise _fail(doc, path, out, f.allowed(), f"{side} the allowed range")
     if f.check is not None:
         problem = f.check(out)
         if problem:
@@ -487,10 +491,11 @@ def _scalar_value(doc: Document, f: F, value: Any, path: tuple) -> Any:
                 else "unparseable duration"
             )
             raise _fail(doc, path, _kind_name(value), f.allowed(), message)
-        if f.min is not None and seconds < f.min:
-            raise _fail(doc, path, value, f.allowed() + f", at least {f.min} s", "too short")
         longest = f.max if f.max is not None else MAX_STEP_S
-        if not math.isfinite(seconds) or seconds > longest:
+        limits = Range(f.min, longest)
+        if seconds not in limits:  # an overflowing number of digits (inf) is too long
+            if limits.below(seconds):
+                raise _fail(doc, path, value, f.allowed() + f", at least {f.min} s", "too short")
             raise _fail(doc, path, value, f.allowed() + f", at most {_human_s(longest)}", "too long")
         return seconds
     if k == "str":
