@@ -67,7 +67,7 @@ SCALE_FACTORS = (8.0, 24.0, 40.0)
 MAX_EFFECTS = 3
 # Seeds: every seed written in the tree's tests and benchmarks is below 10 000 (grep -rn seed: the
 # matrix uses 101…~400 and 1000…1039, diagnosis_power 21…23 and 2000…, tests 0…~7919). The fuzz
-# uses 19 000 000 + i (issue 19), far from all of them; ``_check_seeds`` asserts it for the matrix.
+# uses 19 000 000 + i (issue 19), far from all of them; ``check_seeds`` asserts it for the matrix.
 SEED0 = 19_000_000
 DEFAULT_N = 300
 NOISE_MV = 2.0  # the sim's white noise (its default), σ of one sample
@@ -628,7 +628,8 @@ class Drawn:
         return {k: float(v) for k, v in self.source.build(self.s, self.shape, design).items()}
 
 
-def _case(lay: Layout, design: Design, drawn: list[Drawn], name: str | None = None) -> FuzzCase:
+def fuzz_case(lay: Layout, design: Design, drawn: list[Drawn], name: str | None = None) -> FuzzCase:
+    """The case that simulates ``drawn`` (plant parts and library effects) on ``lay``'s bench."""
     parts = {e.source.name: e.params(design) for e in drawn if e.source.kind == "plant"}
     effects = {e.source.name: e.params(design) for e in drawn if e.source.kind == "library"}
     return FuzzCase(name or f"fuzz {lay.seed}", lay.procedure, parts, lay.seed, lay.rate_hz, lay.sf, effects)
@@ -638,7 +639,7 @@ def _single_size(lay: Layout, design: Design, e: Drawn, null) -> tuple[float, fl
     if e.source.key == "library:bias_instability":  # it draws from the white noise's generator: no difference to take
         rms = _gauss_markov_block_rms(e.s, e.shape["tau_s"])
         return rms, 3.0 * rms
-    rec = matrix.recording(_case(lay, design, [e], f"fuzz {lay.seed} ({e.source.name} alone)"))
+    rec = matrix.recording(fuzz_case(lay, design, [e], f"fuzz {lay.seed} ({e.source.name} alone)"))
     return matrix.unabsorbed_size(rec, null, lay.rate_hz)
 
 
@@ -701,7 +702,7 @@ def make_case(seed: int) -> Made:
         if not _raise_to_floor(lay, design, drawn, null, floor):
             continue
         for _ in range(4):
-            case = _case(lay, design, drawn)
+            case = fuzz_case(lay, design, drawn)
             rec = matrix.recording(case)
             r2 = paper_r2(rec)
             if r2 > R2_TARGET:
@@ -891,7 +892,8 @@ def wrong_list(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def _check_seeds(todo: list[int]) -> None:
+def check_seeds(todo: list[int]) -> None:
+    """Assert that no fuzz seed is a seed of one of the diagnosis matrix's cases."""
     used = {c.seed for c in matrix.cases()}
     clash = used & set(todo)
     assert not clash, f"fuzz seeds reuse the matrix's: {sorted(clash)}"
@@ -907,7 +909,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write-readme", action="store_true", help="replace the fuzz section of benchmarks/README.md")
     args = ap.parse_args(argv)
     todo = list(args.only_seed) if args.only_seed else seeds(args.n)
-    _check_seeds(todo)
+    check_seeds(todo)
     t0 = time.perf_counter()
     if args.from_json:
         saved = json.loads(Path(args.from_json).read_text())

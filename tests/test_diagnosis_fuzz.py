@@ -46,7 +46,7 @@ DOCS_EXAMPLE = {
 
 def test_fuzz_seeds_are_its_own_and_cover_every_cell():
     todo = fuzz.seeds(fuzz.DEFAULT_N)
-    fuzz._check_seeds(todo)  # asserts they are disjoint from the matrix's cases()
+    fuzz.check_seeds(todo)  # asserts they are disjoint from the matrix's cases()
     assert min(todo) >= fuzz.SEED0 > 10_000
     lays = [fuzz.layout(s) for s in todo]
     assert lays == [fuzz.layout(s) for s in todo]  # the same seed, the same case
@@ -74,7 +74,7 @@ def test_every_source_draws_valid_sim_configs():
         for key, src in fuzz.SOURCES.items():
             assert 0 < src.lo < src.hi <= src.cap, key
             assert (
-                fuzz._case(
+                fuzz.fuzz_case(
                     fuzz.Layout(fuzz.SEED0, 1, proc, 10, sf),
                     design,
                     [fuzz.Drawn(src, src.shape(np.random.default_rng(0), design), src.lo)],
@@ -85,7 +85,7 @@ def test_every_source_draws_valid_sim_configs():
         for end in ("lo", "hi"):  # every source at once (plant parts and library effects are separate sections)
             drawn = [fuzz.Drawn(src, src.shape(rng, design), getattr(src, end)) for src in fuzz.SOURCES.values()]
             validate_sim_dict(
-                fuzz._case(fuzz.Layout(fuzz.SEED0, 3, proc, 10, sf), design, drawn).sim_config(), f"{proc} {end}"
+                fuzz.fuzz_case(fuzz.Layout(fuzz.SEED0, 3, proc, 10, sf), design, drawn).sim_config(), f"{proc} {end}"
             )
 
 
