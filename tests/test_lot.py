@@ -447,6 +447,24 @@ def test_reanalyse_on_local_workers_records_the_analysis_version(runs, tmp_path,
     ]
 
 
+def test_reanalyse_exits_5_when_an_analysis_failed(tmp_path, monkeypatch, capsys):
+    """An analysis that failed on a readable store (a defect in a worker) is not a clean run: exit 5, listed."""
+    import bench.lot.reanalyse as reanalyse_module
+    from bench.lot.reanalyse import Summary
+    from bench.lot.records import Outcome
+
+    outcomes = {"ok": {str(Outcome.OK): 3}, "error": {str(Outcome.OK): 2, str(Outcome.ERROR): 1}}
+    for name, counts in outcomes.items():
+        summary = Summary(tasks=3, outcomes=counts, where="1 local worker process(es)")
+        if name == "error":
+            summary.problems = ["run abc DUT 1 (diagnosis): ValueError: boom"]
+        monkeypatch.setattr(reanalyse_module, "reanalyse", lambda *a, _s=summary, **k: _s)
+        code = main(["lot", "reanalyse", str(tmp_path / "lot.duckdb"), "--diagnose"])
+        err = capsys.readouterr().err
+        assert code == (5 if name == "error" else 0), name
+        assert ("ValueError: boom" in err) == (name == "error")
+
+
 @pytest.mark.slow  # a Dask LocalCluster of two worker processes starts (about 5-10 s)
 def test_reanalyse_on_a_dask_cluster(runs, tmp_path, capsys):
     import logging

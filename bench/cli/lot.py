@@ -112,7 +112,7 @@ def cmd_reanalyse(args) -> int:
     for line in summary.problems[:20]:
         error(line)
     console.print(summary.text(), highlight=False)
-    return EXIT_FAILED if summary.store_errors else EXIT_OK
+    return EXIT_FAILED if summary.failed else EXIT_OK
 
 
 def _db_errors(func):

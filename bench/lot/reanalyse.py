@@ -48,6 +48,11 @@ class Summary:
     def store_errors(self) -> int:
         return self.outcomes.get(str(Outcome.STORE_ERROR), 0)
 
+    @property
+    def failed(self) -> int:
+        """Analyses that gave no result: an unreadable store, or an analysis that failed (a defect)."""
+        return self.store_errors + self.outcomes.get(str(Outcome.ERROR), 0)
+
     def text(self) -> str:
         done = ", ".join(f"{n} {k}" for k, n in sorted(self.outcomes.items())) or "nothing to do"
         return (
