@@ -303,6 +303,35 @@ def test_lot_add_twice_changes_nothing(runs, tmp_path, capsys):
     assert len(db_content(db)[0]) == 4
 
 
+def test_lot_add_refuses_a_second_copy_of_a_run_that_differs(runs, tmp_path, capsys):
+    """Two readable copies of one run that differ: the lot keeps the one it holds and says why; a copy
+    is taken once the held store has moved away, and an identical copy only moves the path."""
+    import sqlite3
+
+    db = tmp_path / "lot.duckdb"
+    held, edited, same = tmp_path / "held", tmp_path / "edited", tmp_path / "same"
+    for d in (held, edited, same):
+        shutil.copytree(runs[0], d)
+    con = sqlite3.connect(edited / "run.sqlite")
+    # a copy that says the run was stopped: as a copy taken before the run was resumed to its end would
+    con.execute("UPDATE meta SET value = '\"stopped\"' WHERE key = 'status'")
+    con.commit()
+    con.close()
+    assert main(["lot", "add", str(db), str(held)]) == 0
+    before = db_content(db)
+    capsys.readouterr()
+    assert main(["lot", "add", str(db), str(edited)]) == 2
+    err = capsys.readouterr().err
+    assert "edited" in err and str(held.resolve()) in err and "two different copies" in err, err
+    assert db_content(db) == before
+    assert main(["lot", "add", str(db), str(same)]) == 0  # the same content elsewhere: the path moves
+    assert "updated" in capsys.readouterr().err
+    shutil.rmtree(held)
+    shutil.rmtree(same)  # the held store is gone: the other copy is the run now
+    assert main(["lot", "add", str(db), str(edited)]) == 0
+    assert "2 updated" in capsys.readouterr().err
+
+
 def test_lot_add_refuses_bad_inputs_and_writes_nothing(runs, tmp_path, capsys):
     db = tmp_path / "lot.duckdb"
     damaged = tmp_path / "damaged"

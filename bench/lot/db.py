@@ -21,7 +21,7 @@ from pathlib import Path
 
 from bench.core.errors import InputError, Place
 from bench.data.store import STORE_FILE
-from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run
+from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run, fingerprint_now
 from bench.lot.work import analyse_run, analysis_version
 
 SCHEMA_VERSION = 1
@@ -305,6 +305,8 @@ def add_runs(
             described.append(rows)
     counts = {"added": 0, "updated": 0, "unchanged": 0, "analysed": 0}
     with LotDB.open(db_path, create=True) as db:
+        for rows in described:
+            _refuse_a_second_copy(db, rows[0])
         todo = []
         for rows in described:
             first = rows[0]
@@ -327,3 +329,24 @@ def add_runs(
                     db.put_analysis(a)
                     counts["analysed"] += 1
     return counts
+
+
+def _refuse_a_second_copy(db: LotDB, new: DutRun) -> None:
+    """A run the lot holds from another path is taken from the new path only where the old store is gone
+    or no longer readable (moved, restored from a backup), or holds the same content. Two readable copies
+    that differ (one truncated, edited or damaged) are refused: which one is the run is the user's call."""
+    old = db.existing_run(new.run_id, new.dut)
+    if old is None or old["store_path"] == new.store_path or old["store_fingerprint"] == new.store_fingerprint:
+        return
+    there = fingerprint_now(old["store_path"])
+    if there is None or there == new.store_fingerprint:
+        return
+    raise InputError(
+        Place(new.store_path),
+        None,
+        f"a copy of run {new.run_id} that differs from the store the lot holds for it at {old['store_path']}, "
+        "which is still there and readable",
+        "the store the lot already holds (add that path again to update it), or this copy once the other is "
+        "moved away or removed",
+        "two different copies of one run",
+    )

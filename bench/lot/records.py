@@ -192,6 +192,21 @@ def store_fingerprint(store) -> str:
     return h.hexdigest()[:32]
 
 
+def fingerprint_now(path: str | Path) -> str | None:
+    """The fingerprint of the run store at ``path`` as it is now; None where it cannot be read as one (gone,
+    moved, damaged)."""
+    try:
+        store = open_run(path)
+    except (InputError, sqlite3.DatabaseError):
+        return None
+    try:
+        return store_fingerprint(store)
+    except sqlite3.DatabaseError:
+        return None
+    finally:
+        store.close()
+
+
 def run_id_of(meta: dict) -> str:
     """A run's identity, fixed when `bench run` created its store (it does not change on resume or move)."""
     key = json.dumps(
