@@ -376,6 +376,28 @@ def test_lot_add_refuses_a_duckdb_file_that_is_not_a_lot(runs, tmp_path, capsys)
     assert other.read_bytes() == before
 
 
+def test_a_lot_database_missing_a_column_is_refused_by_every_command(runs, tmp_path, capsys):
+    """A lot database damaged by hand (a column dropped) is exit 2 naming the column, not a KeyError."""
+    import duckdb
+
+    db = tmp_path / "lot.duckdb"
+    assert main(["lot", "add", str(db), str(runs[0])]) == 0
+    con = duckdb.connect(str(db))
+    con.execute("ALTER TABLE dut_runs DROP COLUMN serial")
+    con.close()
+    before = db.read_bytes()
+    capsys.readouterr()
+    for command in (
+        ["lot", "report", str(db), "-o", str(tmp_path / "rep")],
+        ["lot", "add", str(db), str(runs[1])],
+        ["lot", "reanalyse", str(db), "--workers", "1"],
+    ):
+        assert main(command) == 2, command
+        err = capsys.readouterr().err
+        assert "damaged lot database" in err and "dut_runs.serial" in err and "lot.duckdb" in err, err
+    assert db.read_bytes() == before and not (tmp_path / "rep").exists()
+
+
 @pytest.mark.slow
 def test_lot_add_serials_and_the_reference_dut(runs, tmp_path, capsys):
     from bench.lot.db import LotDB

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import functools
 import os
 from collections.abc import Iterable
 from datetime import datetime, timezone
@@ -107,6 +108,27 @@ def _not_writable(p: Path, error: str) -> bool:
     return refused or not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK)
 
 
+def _columns(con) -> dict[str, set[str]]:
+    """Each table's and view's columns, as the database has them."""
+    found: dict[str, set[str]] = {}
+    for table, column in con.execute("SELECT table_name, column_name FROM information_schema.columns").fetchall():
+        found.setdefault(table, set()).add(column)
+    return found
+
+
+@functools.cache
+def _schema_columns() -> dict[str, set[str]]:
+    """The columns the DDL defines, read from a database made by it (the schema is written once, in DDL)."""
+    import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
+
+    con = duckdb.connect(":memory:")
+    try:
+        con.execute(DDL)
+        return _columns(con)
+    finally:
+        con.close()
+
+
 class LotDB:
     """An open lot database. ``LotDB.open(path)`` for an existing one, ``create=True`` to make it if absent."""
 
@@ -181,6 +203,13 @@ class LotDB:
             if not {"lot_meta", "dut_runs", "analyses", "lot"} <= tables:
                 raise _refuse(p, "a DuckDB database without the lot tables", "not a lot database")
             row = con.execute("SELECT value FROM lot_meta WHERE key = 'schema_version'").fetchone()
+            missing = [
+                f"{table}.{column}"
+                for table, columns in _schema_columns().items()
+                for column in columns - _columns(con).get(table, set())
+            ]
+            if missing:
+                raise _refuse(p, f"no column {', '.join(sorted(missing))}", "damaged lot database")
         except duckdb.Error as exc:
             con.close()
             raise _refuse(p, str(exc).splitlines()[0], "damaged lot database") from None
