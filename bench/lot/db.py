@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import functools
 import os
 from collections.abc import Iterable
 from datetime import datetime, timezone
@@ -21,7 +22,7 @@ from pathlib import Path
 
 from bench.core.errors import InputError, Place
 from bench.data.store import STORE_FILE
-from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run
+from bench.lot.records import Analysis, AnalysisKind, DutRun, Outcome, RunTask, describe_run, fingerprint_now
 from bench.lot.work import analyse_run, analysis_version
 
 SCHEMA_VERSION = 1
@@ -107,6 +108,27 @@ def _not_writable(p: Path, error: str) -> bool:
     return refused or not os.access(p, os.W_OK) or not os.access(p.parent, os.W_OK)
 
 
+def _columns(con) -> dict[str, set[str]]:
+    """Each table's and view's columns, as the database has them."""
+    found: dict[str, set[str]] = {}
+    for table, column in con.execute("SELECT table_name, column_name FROM information_schema.columns").fetchall():
+        found.setdefault(table, set()).add(column)
+    return found
+
+
+@functools.cache
+def _schema_columns() -> dict[str, set[str]]:
+    """The columns the DDL defines, read from a database made by it (the schema is written once, in DDL)."""
+    import duckdb  # lazy: start-up time (duckdb only when the lot database is opened)
+
+    con = duckdb.connect(":memory:")
+    try:
+        con.execute(DDL)
+        return _columns(con)
+    finally:
+        con.close()
+
+
 class LotDB:
     """An open lot database. ``LotDB.open(path)`` for an existing one, ``create=True`` to make it if absent."""
 
@@ -181,6 +203,13 @@ class LotDB:
             if not {"lot_meta", "dut_runs", "analyses", "lot"} <= tables:
                 raise _refuse(p, "a DuckDB database without the lot tables", "not a lot database")
             row = con.execute("SELECT value FROM lot_meta WHERE key = 'schema_version'").fetchone()
+            missing = [
+                f"{table}.{column}"
+                for table, columns in _schema_columns().items()
+                for column in columns - _columns(con).get(table, set())
+            ]
+            if missing:
+                raise _refuse(p, f"no column {', '.join(sorted(missing))}", "damaged lot database")
         except duckdb.Error as exc:
             con.close()
             raise _refuse(p, str(exc).splitlines()[0], "damaged lot database") from None
@@ -305,6 +334,8 @@ def add_runs(
             described.append(rows)
     counts = {"added": 0, "updated": 0, "unchanged": 0, "analysed": 0}
     with LotDB.open(db_path, create=True) as db:
+        for rows in described:
+            _refuse_a_second_copy(db, rows[0])
         todo = []
         for rows in described:
             first = rows[0]
@@ -327,3 +358,24 @@ def add_runs(
                     db.put_analysis(a)
                     counts["analysed"] += 1
     return counts
+
+
+def _refuse_a_second_copy(db: LotDB, new: DutRun) -> None:
+    """A run the lot holds from another path is taken from the new path only where the old store is gone
+    or no longer readable (moved, restored from a backup), or holds the same content. Two readable copies
+    that differ (one truncated, edited or damaged) are refused: which one is the run is the user's call."""
+    old = db.existing_run(new.run_id, new.dut)
+    if old is None or old["store_path"] == new.store_path or old["store_fingerprint"] == new.store_fingerprint:
+        return
+    there = fingerprint_now(old["store_path"])
+    if there is None or there == new.store_fingerprint:
+        return
+    raise InputError(
+        Place(new.store_path),
+        None,
+        f"a copy of run {new.run_id} that differs from the store the lot holds for it at {old['store_path']}, "
+        "which is still there and readable",
+        "the store the lot already holds (add that path again to update it), or this copy once the other is "
+        "moved away or removed",
+        "two different copies of one run",
+    )
