@@ -1,7 +1,7 @@
 """The diagnosis' caches give exactly what computing afresh gives.
 
 The model selection scores thousands of candidate columns; whitened columns (``Problem.whitened``)
-and the baseline output a compression acts on (``bench.physics.effects._baseline_excess``, through the
+and the baseline output a compression acts on (``bench.physics.effects.saturation._baseline_excess``, through the
 block context's cache) are remembered between scores. A stale or wrong entry would silently change
 every likelihood after it, so each is checked against the uncached computation, also after the walk
 or the baseline changes: bit for bit where the same products are formed, and to the rounding of the

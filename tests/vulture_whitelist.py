@@ -72,5 +72,6 @@ _.pytestmark
 # selenium: the browser's executable, an option that selenium reads (tests/test_report.py, test_serve_browser.py).
 _.binary_location
 
-# numpy reads `ndarray.flags.writeable`: the cached baseline excess is made read-only (bench/physics/effects.py).
+# numpy reads `ndarray.flags.writeable`: the cached baseline excess is made read-only
+# (bench/physics/effects/saturation.py).
 _.writeable

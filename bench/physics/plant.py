@@ -1,6 +1,6 @@
 """The high-fidelity DUT plant: the "real gyro" that dry runs and the diagnosis proofs use.
 
-`bench/physics/effects.py` is the diagnosis' vocabulary: small parametric forms that can be fitted. This
+`bench/physics/effects/` is the diagnosis' vocabulary: small parametric forms that can be fitted. This
 module is deliberately *not* built from those forms. Each part below is its own physical law
 (Arrhenius leakage, a mode-split scale factor, a capacitive gap, play-operator hysteresis, a
 three-node thermal network, log-spaced Gauss–Markov flicker…), so a diagnosis that is right here
