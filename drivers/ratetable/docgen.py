@@ -6,7 +6,8 @@ what this prints.
 
 from __future__ import annotations
 
-from drivers.ratetable.commandmap import ArgType, CommandMap, ErrorStyle, builtin_maps, load_command_map
+from drivers.ratetable.commandmap import builtin_maps, load_command_map
+from drivers.ratetable.maptypes import ArgType, CommandMap, ErrorStyle
 
 INTRO = """\
 # Rate-table protocols (command maps)

@@ -18,7 +18,8 @@ from collections.abc import Callable
 import serial
 
 from bench.core.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
-from drivers.ratetable.commandmap import DEFAULT_MAP, CommandMap, ErrorStyle, load_command_map
+from drivers.ratetable.commandmap import DEFAULT_MAP, load_command_map
+from drivers.ratetable.maptypes import CommandMap, ErrorStyle
 from drivers.serialport import PORT_ERRORS, may_reopen
 
 

@@ -15,7 +15,8 @@ import numpy as np
 from bench.core.clock import Clock
 from bench.physics.model import TableDynamics, TableParams
 from drivers.ptyport import PtyEndpoint, serial_number
-from drivers.ratetable.commandmap import DEFAULT_MAP, Command, CommandMap, ErrorStyle, load_command_map
+from drivers.ratetable.commandmap import DEFAULT_MAP, load_command_map
+from drivers.ratetable.maptypes import Command, CommandMap, ErrorStyle
 
 COMMANDS_KEPT = 100_000  # lines the model remembers (tests read them; a long dry run must not grow without end)
 
