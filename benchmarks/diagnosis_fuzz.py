@@ -1,7 +1,7 @@
 """Randomised proof of the mismatch diagnosis: recordings drawn at random, strictly scored.
 
 Each recording (a "case") is drawn from its seed alone (the same seed gives the same case): 0–3
-effects, each taken either from the high-fidelity plant (`bench/physics/plant.py`, ``gyro.plant``) or from
+effects, each taken either from the high-fidelity plant (`bench/physics/plant/`, ``gyro.plant``) or from
 the effect library's simulator forms (`bench/physics/effects/`, ``gyro.effects``), with a random form
 (time constants, number of exponentials, knee, phase, signs, optional scale-factor parts…) inside
 each parameter's documented range (docs/effects.md), and a random magnitude drawn log-uniformly over

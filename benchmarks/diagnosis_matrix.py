@@ -1,6 +1,6 @@
 """The diagnosis scored on the high-fidelity plant: a matrix of concealed physics, strictly scored.
 
-Every recording comes from the plant (`bench/physics/plant.py`), never from the effect library's `apply`,
+Every recording comes from the plant (`bench/physics/plant/`), never from the effect library's `apply`,
 so the diagnosis is judged on shapes it did not generate. Cases: every plant part alone on the
 paper procedure and on the separating one; pairs; DUTs at 25 Hz and of other scale factors; 40
 nulls (the plant with white noise and quantisation only). Magnitudes keep the paper model's R²
@@ -432,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
         head = (
             f"## Diagnosis on the high-fidelity plant (diagnosis_matrix.py{' --quick' if args.quick else ''}, "
             f"{stamp})\n\n"
-            "Recordings from `bench/physics/plant.py` only (no library `apply`); full paper-size campaigns, 2 mV white "
+            "Recordings from `bench/physics/plant/` only (no library `apply`); full paper-size campaigns, 2 mV white "
             "noise. Truth: the library names of the plant parts (`PlantPart.truth`). Strict scoring: the named "
             "set equals the truth, or a reported confounded set holds the truth and nothing outside it is "
             "named. Held-out gain: 1 − held-out RMS after / before, per finding.\n"

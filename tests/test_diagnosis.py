@@ -31,7 +31,7 @@ PAPER = "paper-2014"
 SEPARATING = "paper-2014-separating"
 NULL_SEEDS = range(100, 120)
 
-# recordings come from the high-fidelity plant (bench/physics/plant.py), never from the library's own apply
+# recordings come from the high-fidelity plant (bench/physics/plant/), never from the library's own apply
 # a material warm-up (docs/effects.md, "Materiality": it improves the held-out prediction by more than 5 %)
 PLANT_WARMUP = {"warmup": {"electrical_mv": 3.0, "electrical_tau_s": 40.0, "drive_mv": 2.0, "drive_tau_s": 600.0}}
 

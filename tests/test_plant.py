@@ -1,4 +1,4 @@
-"""The high-fidelity DUT plant (bench/physics/plant.py): each part alone does what its physics says.
+"""The high-fidelity DUT plant (bench/physics/plant/): each part alone does what its physics says.
 
 The plant is driven exactly as in a dry run: a chamber ``ThermalPlant`` on its grid, the table's
 dynamics, and the DAQ's ``DutModel`` (with its 14-bit ADC) sampled in blocks.
