@@ -68,7 +68,8 @@ def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
 
 def test_confounded_models_are_reported_with_their_weights_and_the_change_that_separates_them():
     """A confounded set names each member's BIC weight, in the JSON text, the terminal and the saved model."""
-    from bench.diagnosis.diagnose import alternative_text, save_model_text
+    from bench.diagnosis.advice import alternative_text
+    from bench.diagnosis.diagnose import save_model_text
     from bench.diagnosis.selection import Confounded
 
     g = Confounded(["time_drift", "bias_temperature"], [100.0, 104.0])
