@@ -24,7 +24,14 @@ from bench.data.fixture import ALL, duts_recording
 from bench.data.recording import Recording, split_by_dut
 from bench.diagnosis.advice import alternative_text, separating_pairs
 from bench.diagnosis.data import DiagnosisData, prepare
-from bench.diagnosis.findings import baseline_summary, finding, immaterial, located_public, with_walk
+from bench.diagnosis.findings import (
+    baseline_summary,
+    finding_of,
+    immaterial_of,
+    located_public,
+    noise_finding_of,
+    with_walk,
+)
 from bench.diagnosis.locate import bin_variables, locate, where_text
 from bench.diagnosis.noise import (
     Z_CRIT,
@@ -165,19 +172,19 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
     walk = walk_test(problem, supported)  # the noise model's walk, with every supported term in
     final = problem.fit(supported, with_cov=True)
     terms, _ = eliminate(problem, supported, claims=True)  # what is claimed: supported and material
-    immaterial = [immaterial(problem, c, supported, final) for c in supported if all(c is not t for t in terms)]
+    immaterial = [immaterial_of(problem, c, supported, final) for c in supported if all(c is not t for t in terms)]
     groups = [g for g in groups if any(t.effect == g.effects[0] for t in terms)]
     findings = []
     for c in terms:
         others = [t for t in supported if t is not c]
         without = problem.fit(others)
-        findings.append(finding(problem, c, supported, final, without, located_before))
+        findings.append(finding_of(problem, c, supported, final, without, located_before))
 
     # 5. correlated bias noise: the noise model's own terms, reported when the likelihood needs them
     noise_finding = None
     if "bias_instability" not in given:
         if correlated:
-            noise_finding = noise_finding(problem, data, final, noise, select, located_before, fs)
+            noise_finding = noise_finding_of(problem, data, final, noise, select, located_before, fs)
         if walk["named"]:
             noise_finding = with_walk(noise_finding, problem, final, walk, located_before)
         if noise_finding is not None:

@@ -82,7 +82,7 @@ def param_table(problem: Problem, c: Candidate, final: Fit, terms: list[Candidat
     return out
 
 
-def finding(
+def finding_of(
     problem: Problem, c: Candidate, terms: list[Candidate], final: Fit, without: Fit, located: list[dict]
 ) -> dict:
     """The finding ``c`` in the final model: where it is, its parameters, and what it gains (in and held out)."""
@@ -109,7 +109,7 @@ def finding(
     }
 
 
-def noise_finding(
+def noise_finding_of(
     problem: Problem, data: DiagnosisData, final: Fit, noise: NoiseModel, select, located, fs
 ) -> dict | None:
     """bias_instability: correlated noise fitted to the Allan variance; its gain is one-step prediction."""
@@ -155,7 +155,7 @@ def noise_finding(
     }
 
 
-def immaterial(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit) -> dict:
+def immaterial_of(problem: Problem, c: Candidate, terms: list[Candidate], final: Fit) -> dict:
     """A term the likelihood supports but too small to claim (docs/effects.md, "Materiality")."""
     without = problem.fit([t for t in terms if t is not c])
     v = verdict(problem, c, without, final)
