@@ -104,6 +104,7 @@ class Problem:
     cache: dict = field(default_factory=dict)
     walk: float = 0.0  # the screening walk variance, mV² per hour (every fit maximises its own)
     about: np.ndarray | None = None  # the predicted output an output stage's columns are computed about now
+    _probe: np.ndarray | None = None  # the whitened cache's lookup vector
 
     @classmethod
     def build(cls, data: DiagnosisData, noise: NoiseModel | None = None) -> Problem:
@@ -144,7 +145,8 @@ class Problem:
     def set_walk(self, lam: float) -> None:
         """Every likelihood from now on is at this walk variance (mV² per hour)."""
         self.walk = float(lam)
-        self._whitened = {}
+        self._whitened: dict[float, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._whitened_count = 0
         bw = self.cov.full(self.base_w, self.walk)
         self.base_norms = np.linalg.norm(bw, axis=0)
         self.base_norms[self.base_norms == 0] = 1.0
@@ -161,18 +163,31 @@ class Problem:
     def whitened(self, cols: list[np.ndarray]) -> list[np.ndarray]:
         """``whiten`` of each block-level column, remembered by its values at this noise
         model and walk: the search scores the same grid columns (and the same terms) at every step
-        of the forward selection, and its optimisers revisit shapes."""
-        keys = [np.ascontiguousarray(c, dtype=float).tobytes() for c in cols]
+        of the forward selection, and its optimisers revisit shapes. A column is looked up by its dot
+        product with a fixed probe vector and then compared element by element (hashing its bytes
+        cost more than whitening it)."""
+        cols = [np.asarray(c, dtype=float) for c in cols]
         cache = self._whitened
-        todo = [i for i, k in enumerate(keys) if k not in cache]
+        if self._probe is None or len(self._probe) != self.n:
+            self._probe = np.random.default_rng(0).standard_normal(self.n)
+        keys = [float(c @ self._probe) for c in cols]
+        out: list[np.ndarray | None] = [None] * len(cols)
+        todo = []
+        for i, (c, key) in enumerate(zip(cols, keys, strict=True)):
+            out[i] = next((w for raw, w in cache.get(key, ()) if np.array_equal(raw, c)), None)
+            if out[i] is None:
+                todo.append(i)
         if todo:
-            if len(cache) + len(todo) > WHITENED_CACHE:
+            if self._whitened_count + len(todo) > WHITENED_CACHE:
                 cache.clear()
-                todo = list(range(len(keys)))
+                self._whitened_count = 0
+                todo = list(range(len(cols)))  # the whole batch whitened together, as a cold cache would
             done = self.whiten(np.column_stack([cols[i] for i in todo]))
             for j, i in enumerate(todo):
-                cache[keys[i]] = done[:, j].copy()
-        return [cache[k] for k in keys]
+                out[i] = done[:, j].copy()
+                cache.setdefault(keys[i], []).append((cols[i], out[i]))
+            self._whitened_count += len(todo)
+        return out
 
     def dwell_mean(self, x: np.ndarray) -> np.ndarray:
         """Sample-weighted mean of block values per dwell."""
@@ -299,28 +314,32 @@ class Problem:
         the candidates' whitened columns are projected on the model's orthonormal basis and the
         residual regressed on what is left (Frisch–Waugh), so nothing is refitted. ``signs``, when
         given, receives the sign of every candidate's fitted amplitudes (J × m; Frisch–Waugh gives the
-        full fit's coefficients, scaled by positive norms)."""
+        full fit's coefficients, scaled by positive norms).
+
+        The projection is never formed: with P⊥ = I − QQᵀ and the residual r already orthogonal to Q,
+        a candidate's projected Gram matrix is CᵀC − (QᵀC)ᵀ(QᵀC) and its right-hand side Cᵀr, so the
+        only product of the size of the data is one (J·m) × n by n × k."""
         J = len(cands)
         q, r = proj.q, proj.r
-        R = np.repeat(r[:, None], J, axis=1)
+        rss = np.full(J, float(r @ r))
         offs = [j for j, c in enumerate(cands) if c.offset is not None]
         if offs:
-            off = np.column_stack(self.whitened([cands[j].offset for j in offs]))
-            R[:, offs] -= off - q @ (q.T @ off)
+            off = np.stack(self.whitened([cands[j].offset for j in offs]))
+            perp = off - (off @ q) @ q.T  # P⊥·offset: candidate j's residual is r − P⊥·offset_j
+            rss[offs] += np.einsum("ji,ji->j", perp, perp) - 2.0 * (perp @ r)
         m = cands[0].cols.shape[1]
-        rss = np.einsum("ij,ij->j", R, R)
         if m:
-            wc = self.whitened([c.cols[:, i] for i in range(m) for c in cands])
-            C = np.stack(wc, axis=1).reshape(self.n, m, J)
-            nrm = np.sqrt(np.einsum("imj,imj->mj", C, C))
+            W = np.stack(self.whitened([c.cols[:, i] for c in cands for i in range(m)]))  # rows: candidate-major
+            A = (W @ q).reshape(J, m, -1)
+            b = (W @ r).reshape(J, m)
+            W = W.reshape(J, m, self.n)
+            if offs:
+                b[offs] -= np.einsum("jmi,ji->jm", W[offs], perp)
+            G = W @ W.transpose(0, 2, 1) - A @ A.transpose(0, 2, 1)
+            nrm = np.sqrt(np.einsum("jmi,jmi->jm", W, W))
             nrm[nrm == 0] = 1.0
-            C = C / nrm[None]
-            flat = C.reshape(C.shape[0], -1)
-            flat = flat - q @ (q.T @ flat)
-            C = flat.reshape(C.shape)
-            G = np.einsum("imj,inj->jmn", C, C)
-            b = np.einsum("imj,ij->jm", C, R)
-            G = G + np.eye(m)[None] * 1e-10
+            G = G / (nrm[:, :, None] * nrm[:, None, :]) + np.eye(m)[None] * 1e-10
+            b = b / nrm
             coef = np.linalg.solve(G, b[..., None])[..., 0]
             rss = rss - np.einsum("jm,jm->j", coef, b)
             if signs is not None:
