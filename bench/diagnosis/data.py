@@ -166,6 +166,12 @@ class DiagnosisData:
         """Which power-on (0…) each block belongs to."""
         return np.cumsum(np.concatenate([[1], np.diff(self.block_mean(self.since_power)) < 0])) - 1
 
+    def block_v(self) -> np.ndarray:
+        """Block means of the output, computed once (the output stage's forms ask for them at every shape)."""
+        if getattr(self, "_block_v", None) is None:
+            self._block_v = self.block_mean(self.v)
+        return self._block_v
+
     def block_mean(self, x: np.ndarray) -> np.ndarray:
         """Mean of a per-sample array over each block."""
         return np.add.reduceat(np.asarray(x, dtype=float), self.block_start) / self.block_n

@@ -145,11 +145,13 @@ def _norm_pdf(z: np.ndarray) -> np.ndarray:
 def _hard_clip_mean(x: np.ndarray, rail: float, sigma: float) -> np.ndarray:
     """Mean of clip(x + n, ±rail) for white noise n of std σ: what a block mean of a hard clip shows."""
     s = max(sigma, 1e-6)
-    out = np.asarray(x, dtype=float).copy()
+    x = np.asarray(x, dtype=float)
+    out = x.copy()
     for sign in (1.0, -1.0):
-        z = (sign * x - rail) / s
-        excess = s * _norm_pdf(z) + (sign * x - rail) * special.ndtr(z)
-        out -= sign * excess
+        over = sign * x - rail
+        near = over > -40.0 * s  # 40 σ inside the rail, the density and the tail are exactly 0 in doubles
+        z = over[near] / s
+        out[near] -= sign * (s * _norm_pdf(z) + over[near] * special.ndtr(z))
     return out
 
 
@@ -365,13 +367,13 @@ def _knee_compression(ctx, v: np.ndarray, cols: dict[str, np.ndarray], mid: floa
     if np.count_nonzero(clear) <= C.shape[1] or not np.any(C[clear]):
         return np.zeros_like(v)
     w = np.sqrt(data.block_n[clear])
-    a, *_ = np.linalg.lstsq(C[clear] * w[:, None], (data.block_mean(data.v)[clear] - v[clear]) * w, rcond=None)
+    a, *_ = np.linalg.lstsq(C[clear] * w[:, None], (data.block_v()[clear] - v[clear]) * w, rcond=None)
     return C @ a
 
 
 def _sat_knee_grid(ctx) -> list[dict[str, float]]:
     s = _span(ctx, ctx.gyro)
-    y = ctx.data.block_mean(ctx.data.v)
+    y = ctx.data.block_v()
     hi, lo = float(np.max(y)), float(np.min(y))
     rails = [{"rail_high_mv": hi + a, "rail_low_mv": lo - 500.0} for a in (0.0, 1.5, 500.0)]
     return [{"knee_mv": f * s, **r} for f in (0.6, 0.7, 0.8, 0.87, 0.93) for r in rails]
@@ -379,7 +381,7 @@ def _sat_knee_grid(ctx) -> list[dict[str, float]]:
 
 def _sat_rails_grid(ctx) -> list[dict[str, float]]:
     """Rails at the extreme block means (a clipped dwell sits just inside its rail), or none."""
-    y = ctx.data.block_mean(ctx.data.v)
+    y = ctx.data.block_v()
     hi, lo = float(np.max(y)), float(np.min(y))
     return [
         {"rail_high_mv": hi + a, "rail_low_mv": lo - b} for a in (0.0, 1.0, 2.0, 500.0) for b in (0.0, 1.0, 2.0, 500.0)
