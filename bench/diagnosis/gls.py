@@ -26,7 +26,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, optimize
+from scipy import linalg, optimize, sparse
 
 from bench.diagnosis.noise import NoiseModel
 
@@ -65,6 +65,7 @@ class NoiseCovariance:
         self.dwell_of = np.cumsum(np.concatenate([[0], (np.diff(block_dwell) != 0).astype(int)]))
         self.dwell_size = np.diff(np.append(dwell_first, self.n))  # blocks of each dwell (contiguous)
         self._walk_at = None
+        self._ut = None  # Ũᵀ as a sparse D × n matrix, made when first needed
         bounds = np.append(dwell_first, self.n)
         terms = noise.terms()
         self.white_only = terms is None
@@ -120,30 +121,33 @@ class NoiseCovariance:
         return out.reshape(x.shape)
 
     # -- the dwell-level walk -----------------------------------------------------------------------
+    def _dwell_sums(self, xw: np.ndarray) -> np.ndarray:
+        """Ũᵀ·x: each dwell's ũ-weighted sum of within-whitened columns (D or D × K), as one sparse product
+        (a reduction along the rows of a tall array is slower than it)."""
+        if self._ut is None:
+            self._ut = sparse.csr_matrix((self.u, (self.dwell_of, np.arange(self.n))), shape=(len(self.s), self.n))
+        return self._ut @ xw
+
     def dwell_coords(self, xw: np.ndarray) -> np.ndarray:
         """Rotated dwell coordinates Vᵀ·Ũᵀ·x of within-whitened columns (D or D × K)."""
-        if xw.ndim == 1:
-            return self.v.T @ np.add.reduceat(self.u * xw, self.dwell_first)
-        return self.v.T @ np.add.reduceat(self.u[:, None] * xw, self.dwell_first, axis=0)
+        return self.v.T @ self._dwell_sums(xw)
 
-    def _walk_factor(self, lam: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The slow eigenvectors of the walk and their whitening weights at λ (kept for the last λ:
-        the selection scores thousands of columns at one walk)."""
+    def _walk_factor(self, lam: float) -> np.ndarray:
+        """The walk's correction of the dwell sums at λ, V·(diag(1/√(1 + λ·ev)) − I)·Vᵀ, as one D × D matrix
+        (kept for the last λ: the selection scores thousands of columns at one walk)."""
         if self._walk_at is None or self._walk_at[0] != lam:
             d = 1.0 / np.sqrt(1.0 + lam * self.ev) - 1.0
             keep = np.abs(d) > 1e-6  # the walk's eigenvalues fall as 1/k²: only the slow directions matter
             v = self.v[:, keep]
-            self._walk_at = (lam, v, np.ascontiguousarray(v.T), d[keep][:, None])
-        return self._walk_at[1:]
+            self._walk_at = (lam, (v * d[keep]) @ v.T)
+        return self._walk_at[1]
 
     def full(self, xw: np.ndarray, lam: float) -> np.ndarray:
         """The complete whitening at walk variance λ of within-whitened columns."""
         if lam <= 0:
             return xw
-        v, vt, d = self._walk_factor(lam)
         flat = xw.reshape(self.n, -1)
-        sums = np.add.reduceat(self.u[:, None] * flat, self.dwell_first, axis=0)
-        c = v @ (d * (vt @ sums))
+        c = self._walk_factor(lam) @ self._dwell_sums(flat)
         return (flat + self.u[:, None] * np.repeat(c, self.dwell_size, axis=0)).reshape(xw.shape)
 
     def logdet(self, lam: float) -> float:
