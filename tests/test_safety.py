@@ -30,6 +30,7 @@ from bench.config.benchconfig import bench_from_dict, load_bench
 from bench.config.procedure import compile_procedure, load_procedure
 from bench.config.simconfig import load_sim_config
 from bench.control.engine import Engine
+from bench.control.engine.interlocks import DutTemperature, Readings
 from bench.control.instruments import IdentityMismatch, open_instruments
 from bench.control.safestate import SafeStateOutcome, apply_safe_state
 from bench.core.clock import VirtualClock
@@ -943,3 +944,11 @@ def test_every_name_of_one_instrument_takes_one_lock(tmp_path):
                 second.release()
     finally:
         first.release()
+
+
+def test_the_dut_temperature_interlock_trips_outside_its_limits_not_at_them_and_on_a_reading_that_is_no_number():
+    lock = DutTemperature(-10.0, 60.0)
+    assert [lock.check(Readings(0.0, dut_temp_c=t)) is None for t in (-10.0, 25.0, 60.0, None)] == [True] * 4
+    for t in (-10.01, 60.01, float("nan")):
+        trip = lock.check(Readings(0.0, dut_temp_c=t))
+        assert trip is not None and "outside [-10.0, 60.0] °C" in trip.reason, t

@@ -8,6 +8,7 @@ import os
 import sys
 
 from bench.core.errors import InputError
+from bench.core.ranges import Range
 from bench.core.terminal import labelled, plain_console
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
@@ -127,7 +128,7 @@ def number(option: str, lo: float, hi: float, integer: bool = False):
             value = int(text, 10) if integer else float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"found {text!r}; allowed: {allowed}") from None
-        if not math.isfinite(value) or not lo <= value <= hi:
+        if not math.isfinite(value) or value not in Range(lo, hi):
             raise argparse.ArgumentTypeError(f"{text} is outside the allowed range; allowed: {allowed}")
         return value
 

@@ -21,6 +21,7 @@ from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOEx
 
 from bench.core.clock import Clock
 from bench.core.errors import CommTimeout, InputError, InstrumentError, ProtocolError
+from bench.core.ranges import Range
 from drivers.chamber.registermap import Register, RegisterMap, load_map
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
@@ -175,7 +176,7 @@ class ChamberDriver:
             )
         if reg.limits:  # in °C, as read() gives them: compared before any °F conversion
             lo, hi = (self.read(x) if isinstance(x, str) else float(x) for x in reg.limits)
-            if not lo <= value <= hi:
+            if value not in Range(lo, hi):
                 raise InputError(
                     f"register map {self.map.name}",
                     name,

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench.core.errors import InputError
+from bench.core.ranges import Range
 from bench.core.schema import F, ListOf, OneOf, Schema, load_validated, validate
 
 MAPS_DIR = Path(__file__).parent / "maps"
@@ -158,7 +159,7 @@ def write_problem(
     reg = rmap.registers[name]
     if reg.limits and (resolve is not None or all(not isinstance(x, str) for x in reg.limits)):
         lo, hi = (resolve(x) if isinstance(x, str) else float(x) for x in reg.limits)  # °C, as the driver reads
-        if not lo <= value <= hi:
+        if value not in Range(lo, hi):
             return f"{value:g} outside the register's limits", f"{lo:g} … {hi:g}"
     if reg.units == "temperature" and not units_c:
         value = value * 9.0 / 5.0 + 32.0

@@ -22,6 +22,7 @@ from pymodbus.simulator import SimData, SimDevice
 from pymodbus.simulator.simutils import DataType
 
 from bench.core.clock import Clock
+from bench.core.ranges import Range
 from bench.physics.model import ThermalPlant
 from drivers.chamber.registermap import RegisterMap, load_map
 from drivers.ptyport import PtyBridge
@@ -101,7 +102,7 @@ class ChamberRegisterImage:
         value = RegisterMap.from_word(reg, word) * self.map.scale_of(reg, self.decimals)
         role = {v: k for k, v in self.map.roles.items() if v}.get(name)
         if role == "setpoint":
-            if not self.model.low_c <= value <= self.model.high_c:
+            if value not in Range(self.model.low_c, self.model.high_c):
                 return int(ExcCodes.ILLEGAL_VALUE)
             self.model.set_setpoint(value)
         elif name in ("profile_terminate", "profile_control"):

@@ -18,6 +18,7 @@ from collections.abc import Callable
 import serial
 
 from bench.core.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
+from bench.core.ranges import Range
 from drivers.ratetable.commandmap import DEFAULT_MAP, CommandMap, ErrorStyle, load_command_map
 from drivers.serialport import PORT_ERRORS, may_reopen
 
@@ -233,7 +234,7 @@ class RateTableDriver:
         return bool(word & self.map.status_bits["servo_on"]), bool(word & self.map.status_bits["moving"])
 
     def set_acceleration(self, dps2: float) -> None:
-        if not 0 < dps2 <= self.max_accel_dps2:
+        if dps2 not in Range(0, self.max_accel_dps2, low_open=True):
             raise InputError(
                 "rate table",
                 "acceleration_dps2",

@@ -13,6 +13,7 @@ from collections import deque
 import numpy as np
 
 from bench.core.clock import Clock
+from bench.core.ranges import Range
 from bench.physics.model import TableDynamics, TableParams
 from drivers.ptyport import PtyEndpoint, serial_number
 from drivers.ratetable.commandmap import DEFAULT_MAP, Command, CommandMap, ErrorStyle, load_command_map
@@ -223,7 +224,7 @@ class TableDouble:
 
     def _do_acceleration(self, t: float, a: float) -> None:
         m = self.model
-        if not 0 < a <= m.p.max_accel_dps2:
+        if a not in Range(0, m.p.max_accel_dps2, low_open=True):
             raise _Refused("out_of_range", f"acceleration outside (0, {m.p.max_accel_dps2}]")
         m.dyn.accel = a
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from bench.core.ranges import Range
+
 
 class ScpiError(Exception):
     """A SCPI error: goes to the instrument's error queue as ``<code>,"<message>"``."""
@@ -183,7 +185,7 @@ def number(text: str, lo: float, hi: float, default: float | None = None, allow_
         value = float(word)
     except ValueError:
         raise ScpiError(-104) from None
-    if value != value or not lo <= value <= hi:
+    if value not in Range(lo, hi):  # NaN lies in no range
         raise ScpiError(-222)
     return value
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from bench.core.ranges import Range
 from bench.core.states import InterlockAction
 
 STUCK_SAMPLES = 200  # identical temperature readings in one dwell that mean a stuck sensor
@@ -151,7 +152,7 @@ class DutTemperature(Interlock):
 
     def check(self, r: Readings) -> Trip | None:
         t = r.dut_temp_c
-        if t is not None and not self.min_c <= t <= self.max_c:
+        if t is not None and t not in Range(self.min_c, self.max_c):
             return Trip(self, f"DUT temperature {t:.2f} °C outside [{self.min_c}, {self.max_c}] °C")
         return None
 
