@@ -11,7 +11,7 @@
    decimal: ASCII digits with an optional sign, one decimal point and an exponent (``-40``, ``0.5``,
    ``2.5e-3``). Digit-group underscores (``2_5.00``), other scripts' digits (``٢٥``), hex and words
    are refused where Python's ``float`` would take them. The procedure reader holds YAML numbers to
-   the same rule (``bench.core.schema``).
+   the same rule (``bench.core.yamldoc``).
 
 This module stays light (no numpy, no yaml): every reader imports it.
 """
