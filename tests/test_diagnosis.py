@@ -31,7 +31,7 @@ PAPER = "paper-2014"
 SEPARATING = "paper-2014-separating"
 NULL_SEEDS = range(100, 120)
 
-# recordings come from the high-fidelity plant (bench/physics/plant.py), never from the library's own apply
+# recordings come from the high-fidelity plant (bench/physics/plant/), never from the library's own apply
 # a material warm-up (docs/effects.md, "Materiality": it improves the held-out prediction by more than 5 %)
 PLANT_WARMUP = {"warmup": {"electrical_mv": 3.0, "electrical_tau_s": 40.0, "drive_mv": 2.0, "drive_tau_s": 600.0}}
 
@@ -68,7 +68,8 @@ def test_a_mismatch_outside_the_library_is_located_and_nothing_is_claimed():
 
 def test_confounded_models_are_reported_with_their_weights_and_the_change_that_separates_them():
     """A confounded set names each member's BIC weight, in the JSON text, the terminal and the saved model."""
-    from bench.diagnosis.diagnose import alternative_text, save_model_text
+    from bench.diagnosis.advice import alternative_text
+    from bench.diagnosis.diagnose import save_model_text
     from bench.diagnosis.selection import Confounded
 
     g = Confounded(["time_drift", "bias_temperature"], [100.0, 104.0])

@@ -19,7 +19,8 @@ import serial
 
 from bench.core.errors import CommLost, CommTimeout, InputError, InstrumentError, ProtocolError
 from bench.core.ranges import Range
-from drivers.ratetable.commandmap import DEFAULT_MAP, CommandMap, ErrorStyle, load_command_map
+from drivers.ratetable.commandmap import DEFAULT_MAP, load_command_map
+from drivers.ratetable.maptypes import CommandMap, ErrorStyle
 from drivers.serialport import PORT_ERRORS, may_reopen
 
 
