@@ -461,6 +461,34 @@ def test_bench_config_reference_dut_is_validated(tmp_path):
 # --- bench lot reanalyse ---------------------------------------------------------------------------------
 
 
+def test_an_analysis_version_hashes_every_source_it_names_and_the_physics_its_code_imports():
+    import ast
+
+    from bench.lot.records import AnalysisKind
+    from bench.lot.work import SOURCES, analysis_version
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    for kind, packages in ((AnalysisKind.FIT, ["analysis"]), (AnalysisKind.DIAGNOSIS, ["analysis", "diagnosis"])):
+        assert all((bench / rel).exists() for rel in SOURCES[kind]), [
+            r for r in SOURCES[kind] if not (bench / r).exists()
+        ]
+        assert analysis_version(kind).count("+") == 1
+        imported = {
+            node.module
+            for pkg in packages
+            for f in (bench / pkg).rglob("*.py")
+            for node in ast.walk(ast.parse(f.read_text(encoding="utf-8")))
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("bench.physics.")
+        }
+        assert imported, kind
+        for module in imported:
+            rel = Path(*module.split(".")[1:])
+            assert any(
+                rel.with_suffix(".py") == Path(src) or Path(src) in rel.parents or rel == Path(src)
+                for src in SOURCES[kind]
+            ), (kind, module)
+
+
 @pytest.mark.slow  # worker processes start (about 4 s)
 def test_reanalyse_on_local_workers_records_the_analysis_version(runs, tmp_path, capsys):
     from bench.lot.db import LotDB

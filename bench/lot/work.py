@@ -34,19 +34,20 @@ from bench.lot.records import (
 )
 
 # the code each kind of result depends on, relative to the bench package: a change to any of it is a new version
-_SOURCES = {
-    AnalysisKind.FIT: ("analysis", "spec.py", "fixture.py", "recording.py", "store.py", "lot/work.py"),
-    AnalysisKind.DIAGNOSIS: (
-        "analysis",
-        "spec.py",
-        "fixture.py",
-        "recording.py",
-        "store.py",
-        "lot/work.py",
-        "diagnosis",
-        "effects.py",
-        "physics.py",
-    ),
+_FIT_SOURCES = (
+    "analysis",
+    "config/spec.py",
+    "data/fixture.py",
+    "data/recording.py",
+    "data/store.py",
+    "data/storeschema.py",
+    "data/samplelayout.py",
+    "lot/work.py",
+    "physics/model.py",
+)
+SOURCES = {
+    AnalysisKind.FIT: _FIT_SOURCES,
+    AnalysisKind.DIAGNOSIS: (*_FIT_SOURCES, "diagnosis", "physics/effects"),
 }
 
 
@@ -58,9 +59,9 @@ def analysis_version(kind: AnalysisKind) -> str:
     or to the diagnosis gives a new version, so `bench lot reanalyse` knows what to redo."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
-    for rel in _SOURCES[AnalysisKind(kind)]:
-        p = root / rel
-        files = sorted(p.rglob("*.py")) if p.is_dir() else [p] if p.exists() else []
+    for rel in SOURCES[AnalysisKind(kind)]:
+        p = root / rel  # a source that moved fails here, rather than leaving the version blind to it
+        files = sorted(p.rglob("*.py")) if p.is_dir() else [p]
         for f in files:
             h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
     return f"{__version__}+{h.hexdigest()[:12]}"
