@@ -172,7 +172,7 @@ def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close
     "nbytes, shown", [(12_136_448, "12.1 MB"), (90_112, "0.09 MB"), (4_000, "<0.01 MB"), (0, "0.0 MB"), (None, "?")]
 )
 def test_one_size_format(nbytes, shown):
-    from bench.control.runsummary import format_mb
+    from bench.core.formats import format_mb
 
     assert format_mb(nbytes) == shown
 
@@ -181,7 +181,7 @@ def test_one_size_format(nbytes, shown):
     "seconds, shown", [(3.24, "3.2 s"), (305, "5 min 05 s"), (2033, "33 min"), (151682, "42 h 08 min")]
 )
 def test_one_duration_format(seconds, shown):
-    from bench.control.runsummary import format_duration
+    from bench.core.formats import format_duration
 
     assert format_duration(seconds) == shown
 

@@ -23,8 +23,8 @@ from bench.cli.analysischecks import (
 )
 from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out, warning
 from bench.cli.lotreport import pool_map, report_lot, worker_count
+from bench.config.dutchoice import dut_all_option, dut_option
 from bench.core.errors import InputError, Place
-from bench.data.fixture import dut_all_option, dut_option
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
 # and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).

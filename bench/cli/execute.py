@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 from bench.cli.common import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, console
 from bench.cli.signals import RunSignals
-from bench.control.runsummary import format_mb
+from bench.core.formats import format_mb
 from bench.core.states import EventKind, RunStatus
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`

@@ -27,8 +27,8 @@ from bench.cli.common import (
     out,
 )
 from bench.cli.run import start_sim
-from bench.control.runsummary import format_duration, format_mb, format_time, iso_time
 from bench.core.errors import BenchError, InputError
+from bench.core.formats import format_duration, format_mb, format_time, iso_time
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
 # and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).

@@ -9,8 +9,8 @@ from rich.table import Table
 
 from bench.cli.common import EXIT_OK, add_command, number, out
 from bench.cli.run import _merge
-from bench.control.runsummary import format_mb
 from bench.core.errors import InputError
+from bench.core.formats import format_mb
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
 # and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).

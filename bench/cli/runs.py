@@ -9,8 +9,8 @@ from rich.table import Table
 from rich.text import Text
 
 from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, out
-from bench.control.runsummary import format_duration, format_mb, format_progress, format_span, iso_time, list_runs
 from bench.core.errors import InputError
+from bench.core.formats import format_duration, format_mb, format_span, iso_time
 from bench.core.terminal import labelled
 
 STATUS_STYLE = {
@@ -28,6 +28,8 @@ STATUS_STYLE = {
 
 
 def cmd_runs(args) -> int:
+    from bench.control.runsummary import format_progress, list_runs  # lazy: start-up time (the store reader)
+
     root = Path(args.dir)
     if not root.is_dir():
         raise InputError(
