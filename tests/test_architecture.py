@@ -255,3 +255,31 @@ def test_the_architecture_doc_names_packages_that_exist_and_every_layer_in_order
     assert order == _layers()
     positions = [re.search(rf"(?<![\w.]){re.escape(layer)}(?![\w.])", picture).start() for layer in order]
     assert positions == sorted(positions)
+
+
+def test_parsing_the_command_line_loads_no_layer_above_the_inputs():
+    """`bench --help` and every command's parser load the CLI, the inputs and what they need only: the engine,
+    the instruments, the data layer and the analysis are imported by the command that runs them (start-up time)."""
+    heavy = (
+        "bench.control",
+        "bench.data",
+        "bench.sim",
+        "bench.analysis",
+        "bench.diagnosis",
+        "bench.lot",
+        "reports",
+        "pyvisa",
+        "pymodbus",
+        "matplotlib",
+        "scipy",
+        "duckdb",
+        "distributed",
+    )
+    probe = (
+        "import sys, bench.cli\n"
+        "bench.cli.build_parser()\n"
+        f"heavy = {heavy!r}\n"
+        "print('\\n'.join(sorted(m for m in sys.modules if any(m == h or m.startswith(h + '.') for h in heavy))))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.split() == [], out.stdout
