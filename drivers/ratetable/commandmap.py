@@ -141,13 +141,27 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
                 str(name_or_path), "map", str(name_or_path), ", ".join(builtin_maps()), "unknown rate-table command map"
             )
     data, doc = load_validated(path, MAP_SCHEMA, "rate-table command map")
-    fr = data["framing"]
+    framing = _framing(doc, data["framing"])
+    errors = _errors(doc, data["errors"])
+    commands = _commands(doc, data["commands"], errors.style)
+    _check_error_reading(doc, data["framing"], data["errors"], framing, errors.style)
+    bits = data["status_bits"]
+    _check_status_bits(doc, bits)
+    stop = _stop_sequence(doc, data["stop_sequence"], commands)
+    _check_sim_identity(doc, data["sim_identity"])
+    return CommandMap(
+        data["name"], data["description"], framing, errors, dict(bits), commands, stop, data["sim_identity"], str(path)
+    )
+
+
+def _framing(doc: Document, fr: dict) -> Framing:
+    """The framing, its line ends checked non-empty."""
     for key in ("terminator", "line_end"):
         if not fr[key]:
             raise InputError(
                 _place(doc, ("framing", key)), f"framing.{key}", "an empty string", "at least one character"
             )
-    framing = Framing(
+    return Framing(
         fr["terminator"].encode("ascii"),
         fr["line_end"].encode("ascii"),
         fr["prompt"].encode("ascii") if fr["prompt"] else None,
@@ -155,7 +169,10 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
         fr["compound"],
         fr["root"],
     )
-    er = data["errors"]
+
+
+def _errors(doc: Document, er: dict) -> ErrorSpec:
+    """How refusals are reported, the format checked to carry both the code and the text."""
     style = ErrorStyle(er["style"])
     if "{code}" not in er["format"] or "{text}" not in er["format"]:
         raise InputError(
@@ -166,17 +183,22 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
             "the refusal format must carry both",
         )
     conditions = {c: Condition(v["code"], v["title"]) for c, v in er["conditions"].items()}
-    errors = ErrorSpec(
+    return ErrorSpec(
         style,
         er["format"],
         conditions,
         Condition(er["no_error"]["code"], er["no_error"]["text"]) if er["no_error"] else None,
         er["join"],
     )
+
+
+def _commands(doc: Document, specs: dict, style: ErrorStyle) -> dict[str, Command]:
+    """Every command by role: each a role the driver knows, with the arguments and reply it expects and a
+    header of its own, and none missing."""
     commands: dict[str, Command] = {}
     allowed = list(ROLES) + ([ERROR_QUERY_ROLE] if style is ErrorStyle.QUEUE else [])
     headers: dict[str, str] = {}
-    for role, spec in data["commands"].items():
+    for role, spec in specs.items():
         if role not in allowed:
             raise InputError(
                 _place(doc, ("commands", role)),
@@ -214,6 +236,12 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
             ", ".join(allowed),
             "the map must declare every command the driver uses",
         )
+    return commands
+
+
+def _check_error_reading(doc: Document, fr: dict, er: dict, framing: Framing, style: ErrorStyle) -> None:
+    """A setting's answer can be told from silence: a queue-style map joins the error query to it, an
+    inline one ends every answer with a prompt."""
     if style is ErrorStyle.QUEUE:
         for key in ("join", "no_error"):
             if not er[key]:
@@ -240,7 +268,10 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
             "a prompt, for style: inline",
             "without a prompt or an error query, a setting's answer could not be told from silence",
         )
-    bits = data["status_bits"]
+
+
+def _check_status_bits(doc: Document, bits: dict[str, int]) -> None:
+    """Each status flag is one bit, and a bit of its own."""
     for name, bit in bits.items():
         if bit & (bit - 1):
             raise InputError(
@@ -250,8 +281,12 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
         raise InputError(
             _place(doc, ("status_bits",)), "status_bits", bits, "a different bit for each flag", "bits shared"
         )
+
+
+def _stop_sequence(doc: Document, steps: list[dict], commands: dict[str, Command]) -> list[tuple[str, dict]]:
+    """The safe state's stop sequence: declared settings, each with its arguments once, at values the table accepts."""
     stop: list[tuple[str, dict]] = []
-    for i, s in enumerate(data["stop_sequence"]):
+    for i, s in enumerate(steps):
         role = s["command"]
         if role not in commands or commands[role].is_query:
             raise InputError(
@@ -287,19 +322,21 @@ def load_command_map(name_or_path: str | Path) -> CommandMap:
                     "a value the table would refuse",
                 )
         stop.append((role, given))
+    return stop
+
+
+def _check_sim_identity(doc: Document, text: str) -> None:
+    """The double's identity is a format with at most a {serial} field."""
     try:
-        data["sim_identity"].format(serial="1")
+        text.format(serial="1")
     except (KeyError, IndexError, ValueError) as exc:
         raise InputError(
             _place(doc, ("sim_identity",)),
             "sim_identity",
-            data["sim_identity"],
+            text,
             "text with at most a {serial} field",
             f"bad format ({exc})",
         ) from None
-    return CommandMap(
-        data["name"], data["description"], framing, errors, dict(bits), commands, stop, data["sim_identity"], str(path)
-    )
 
 
 def builtin_maps() -> list[str]:
