@@ -899,6 +899,12 @@ def check_seeds(todo: list[int]) -> None:
     assert not clash, f"fuzz seeds reuse the matrix's: {sorted(clash)}"
 
 
+def _write_rows(path: Path, rows: list[dict], wall_s: float) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"rows": rows, "wall_s": wall_s}, indent=1))
+    tmp.replace(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=DEFAULT_N, help=f"number of cases (seeds {SEED0}…), default {DEFAULT_N}")
@@ -919,6 +925,8 @@ def main(argv: list[str] | None = None) -> int:
         with Pool(max(args.workers, 1)) as pool:
             for row in pool.imap(run_seed, todo, chunksize=1):  # in order; progress on stderr
                 rows.append(row)
+                if args.json:  # after every case: a run stopped part-way keeps its rows (--from-json reads them)
+                    _write_rows(Path(args.json), rows, time.perf_counter() - t0)
                 print(
                     f"[{len(rows)}/{len(todo)}] {'right' if row['right'] else 'WRONG'}  seed {row['seed']} "
                     f"{row['procedure']}: truth {row['truth']}, named {row['named']}"
@@ -933,7 +941,7 @@ def main(argv: list[str] | None = None) -> int:
     if wrong:
         print("\nWrong:\n" + wrong)
     if args.json and not args.from_json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
+        _write_rows(Path(args.json), rows, wall)
     if args.write_readme:
         stamp = time.strftime("%Y-%m-%d", time.gmtime())
         head = (
