@@ -25,7 +25,7 @@ from bench.analysis.kalman import kalman_filter
 from bench.analysis.lsq import FitError, LsqResult
 from bench.analysis.result import AnalysisResult, RunInfo, check_fits, finite_or_none
 from bench.analysis.sufficiency import MIN_TEMPERATURES, TEMPERATURE_RESOLUTION_C, data_sufficiency, distinct_count
-from bench.analysis.summary import SUMMARY_KINDS, _analyse_summary, _refuse_near_summary
+from bench.analysis.summary import SUMMARY_KINDS, analyse_summary, refuse_near_summary
 from bench.config.procedure import compile_procedure
 from bench.config.spec import Outcome, Spec, evaluate, spec_of_procedure_text, summary_line
 from bench.core.errors import InputError, Place
@@ -189,8 +189,8 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         header = _header(path)
         kind = SUMMARY_KINDS.get(tuple(header))
         if kind:
-            return _analyse_summary(path, kind, prov)
-        _refuse_near_summary(path, header)
+            return analyse_summary(path, kind, prov)
+        refuse_near_summary(path, header)
 
         rec = read_csv(path)
         slot = choose_dut(path, recording_duts(rec), dut)

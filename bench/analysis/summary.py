@@ -35,7 +35,7 @@ SUMMARY_RANGES = {
 SUMMARY_COLUMNS = {c for kind in SUMMARY_KINDS for c in kind}
 
 
-def _refuse_near_summary(path: Path, header: list[str]) -> None:
+def refuse_near_summary(path: Path, header: list[str]) -> None:
     """A header that is meant as a summary table (its columns, no ``time_s``) but matches none is refused
     listing the summary tables' headers, not the recording CSV's columns."""
     if "time_s" in header or not SUMMARY_COLUMNS & set(header):
@@ -53,7 +53,8 @@ def _refuse_near_summary(path: Path, header: list[str]) -> None:
     )
 
 
-def _analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
+def analyse_summary(path: Path, kind: str, prov: dict) -> AnalysisResult:
+    """Fit a summary table of ``kind`` (scale factors by temperature and/or rate, the paper's Tables 1 and 2)."""
     text = open_text(
         path, what="summary table"
     )  # bounded; truncated gzip, non-UTF-8 bytes refused with line and column

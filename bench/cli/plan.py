@@ -8,7 +8,7 @@ import json
 from rich.table import Table
 
 from bench.cli.common import EXIT_OK, add_command, number, out
-from bench.cli.run import _merge
+from bench.cli.run import deep_merge
 from bench.core.errors import InputError
 from bench.core.formats import format_mb
 
@@ -31,7 +31,7 @@ def cmd_plan(args) -> int:
         from bench.config.simconfig import bench_limits, load_sim_config
 
         bench = bench_from_dict(
-            _merge(
+            deep_merge(
                 {
                     "chamber": {"transport": "tcp", "port": 502},
                     "rate_table": {"port": "loop://"},

@@ -13,7 +13,7 @@ from bench.cli.common import (
     number,
 )
 from bench.cli.execute import execute_run
-from bench.cli.run import _instruments_from, _limits_from, _merge
+from bench.cli.run import deep_merge, instruments_from, limits_from
 from bench.cli.signals import RunSignals
 from bench.core.errors import InputError
 from bench.core.states import EventKind, RunStatus
@@ -65,7 +65,7 @@ def _cmd_resume(args, signals: RunSignals) -> int:
             cfg.seed = int(store.meta("seed", 1)) + 1000 * (len(store.events(EventKind.RESUME)) + 1)
             sim = SimulatedBench(cfg, clock, start_c=_last_chamber_temp(store))
             stored = store.meta("bench_config")
-            bench = bench_from_dict(_merge(sim.bench_config(**_instruments_from(stored)), _limits_from(stored)))
+            bench = bench_from_dict(deep_merge(sim.bench_config(**instruments_from(stored)), limits_from(stored)))
         else:
             events = store.events()
             clock = WallClock(speed=args.time_scale or 1.0, start=max([e["t_bench"] for e in events] + [0.0]))

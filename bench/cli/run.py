@@ -109,7 +109,7 @@ def _cmd_run(args, signals: RunSignals) -> int:
             args.sim_config, clock, args.seed, args.fault, args.fault_rate, channels=max(2, *plan.channels)
         )  # the fixture the procedure needs
         overrides = load_bench(args.sim_bench) if getattr(args, "sim_bench", None) else None
-        bench = bench_from_dict(_merge(sim.bench_config(**_instruments_from(overrides)), _limits_from(overrides)))
+        bench = bench_from_dict(deep_merge(sim.bench_config(**instruments_from(overrides)), limits_from(overrides)))
         check_against_bench(plan, bench)
     else:
         clock = WallClock(speed=args.time_scale or 1.0)
@@ -223,7 +223,7 @@ def _record_not_started(store, exc: BaseException) -> None:
         pass  # the store itself is unusable (full or read-only disk): its status is inferred when read
 
 
-def _instruments_from(bench: dict | None) -> dict:
+def instruments_from(bench: dict | None) -> dict:
     """The sample source and DUT power a bench config chooses (daq.kind, dut_power.kind), for the
     simulated bench to serve: a dry run drives the same kinds of instrument as the bench will."""
     if not bench:
@@ -234,16 +234,18 @@ def _instruments_from(bench: dict | None) -> dict:
     }
 
 
-def _limits_from(bench: dict | None) -> dict:
+def limits_from(bench: dict | None) -> dict:
+    """The chamber limits and safe setpoint a bench config sets, for the simulated chamber to enforce."""
     if not bench:
         return {}
     return {"chamber": {"limits": bench["chamber"]["limits"], "safe_setpoint_c": bench["chamber"]["safe_setpoint_c"]}}
 
 
-def _merge(a: dict, b: dict) -> dict:
+def deep_merge(a: dict, b: dict) -> dict:
+    """``a`` updated by ``b``, mapping by mapping (a sim config's keys over the defaults)."""
     out = dict(a)
     for k, v in b.items():
-        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
+        out[k] = deep_merge(out.get(k, {}), v) if isinstance(v, dict) else v
     return out
 
 

@@ -29,7 +29,7 @@ from bench.core.errors import InputError
 from bench.core.states import EventKind, RunStatus
 from bench.data.runstatus import observed_status
 from bench.data.samplelayout import SAMPLE_LAYOUT, SampleLayout, mask_channels
-from bench.data.storecheck import INTACT, StoreChecks, _check_schema, _check_store_file, store_error
+from bench.data.storecheck import INTACT, StoreChecks, check_schema, check_store_file, store_error
 from bench.data.storeschema import (
     COMMITTED_FILE,
     DDL,
@@ -90,12 +90,12 @@ class RunStore(SampleLayout, StoreChecks):
                     "cannot create the run directory",
                 ) from None
         else:
-            _check_store_file(self.file, path)
+            check_store_file(self.file, path)
         try:
             if not create:  # checked through a read-only connection first: a damaged store gains no file
                 probe = self._connect(readonly=True)
                 try:
-                    _check_schema(probe, self.file)
+                    check_schema(probe, self.file)
                 except BaseException:
                     probe.close()
                     raise

@@ -165,7 +165,8 @@ def store_error(file: Path, exc: Exception) -> InputError:
     return InputError(str(file), None, f"a damaged database ({text})", INTACT, "not a usable run store")
 
 
-def _check_store_file(file: Path, directory: Path) -> None:
+def check_store_file(file: Path, directory: Path) -> None:
+    """The run store's database file exists, is a regular file and an SQLite database (else exit 2, naming it)."""
     if not file.exists():
         raise InputError(str(directory), None, "no run store here", f"a run directory containing {STORE_FILE}")
     if not file.is_file():
@@ -183,7 +184,8 @@ def _check_store_file(file: Path, directory: Path) -> None:
         raise InputError(str(file), None, "not an SQLite database", INTACT, "not a usable run store")
 
 
-def _check_schema(db: sqlite3.Connection, file: Path) -> None:
+def check_schema(db: sqlite3.Connection, file: Path) -> None:
+    """The store has every table of its schema (else exit 2, naming what is missing)."""
     names = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
     missing = [t for t in TABLES if t not in names]
     if missing:
