@@ -26,7 +26,7 @@ MAX_WORKERS = 256
 
 def _serial(text: str) -> tuple[int, str]:
     """``--serial CH=SERIAL``: a DUT channel and its serial."""
-    from bench.config.procedure import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
+    from bench.config.dutslots import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
 
     ch, sep, serial = text.partition("=")
     if not sep or not ch.strip().isdigit() or not 1 <= int(ch) <= MAX_CHANNELS or not SERIAL_RE.match(serial):

@@ -12,8 +12,8 @@ from pathlib import Path
 import yaml
 
 from bench.config.benchschema import BENCH_SCHEMA
+from bench.config.dutslots import MAX_CHANNELS, parse_duts
 from bench.config.instrumentchoice import instrument_choice
-from bench.config.procedure import MAX_CHANNELS, parse_duts
 from bench.core.errors import InputError, Place
 from bench.core.ranges import Range
 from bench.core.schema import load_validated, load_yaml, validate

@@ -1,12 +1,13 @@
 """A plan judged on a bench: its temperatures, rates and acceleration within the bench config's limits,
-every DUT channel wired to the chosen instruments, and each DUT's serial from the procedure or the bench
-config's mounted DUTs. A plan the bench cannot run is refused naming the procedure's line and key,
-before anything moves."""
+each rate change one the table makes before ``table.at_rate_timeout``, every DUT channel wired to the
+chosen instruments, and each DUT's serial from the procedure or the bench config's mounted DUTs. A plan
+the bench cannot run is refused naming the procedure's line and key, before anything moves."""
 
 from __future__ import annotations
 
+from bench.config.dutslots import MAX_CHANNELS, DutSlot
 from bench.config.instrumentchoice import instrument_choice
-from bench.config.procedure import MAX_CHANNELS, DutSlot, Plan, check_reachable
+from bench.config.procedure import Dwell, Plan, TableStop
 from bench.core.errors import InputError
 from bench.core.ranges import Range
 from bench.core.schema import dotted
@@ -82,6 +83,36 @@ def check_against_bench(plan: Plan, bench: dict) -> None:
             f"< dut_temp_max_c ({il['dut_temp_max_c']})",
             "empty DUT temperature range",
         )
+
+
+def check_reachable(plan: Plan, accel_dps2: float) -> None:
+    """Refuse a rate change the table cannot make within ``table.at_rate_timeout`` at the acceleration it will use."""
+    timeout = plan.settings["table"]["at_rate_timeout"]
+    reach = accel_dps2 * timeout  # the largest rate change possible before the engine gives up waiting
+    previous = 0.0
+    for step in plan.steps:
+        if isinstance(step, TableStop):
+            target = 0.0
+        elif isinstance(step, Dwell):
+            target = step.rate_dps
+        else:
+            continue
+        change = abs(target - previous)
+        if change > reach + 1e-9:
+            key = (
+                ("table", "acceleration_dps2")
+                if "acceleration_dps2" in ((plan.doc.data or {}).get("table") or {})
+                else ("sweep", "rates_dps")
+            )
+            raise InputError(
+                plan.doc.place(key),
+                ".".join(key),
+                f"{previous:+g} → {target:+g} °/s, {change / accel_dps2:,.0f} s at {accel_dps2:g} °/s²",
+                f"rate changes of at most {reach:g} °/s (table.acceleration_dps2 × table.at_rate_timeout = "
+                f"{accel_dps2:g} °/s² × {timeout:g} s), or a higher acceleration or time-out",
+                "the table cannot reach this rate in time",
+            )
+        previous = target
 
 
 def resolve_duts(plan: Plan, bench: dict) -> tuple[DutSlot, ...]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import re
 
-from bench.config.procedure import DUT_ITEM, MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
+from bench.config.dutslots import DUT_ITEM, MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
 from bench.core.schema import F, ListOf, OneOf, Schema
 from drivers.ratetable.commandmap import DEFAULT_MAP as DEFAULT_TABLE_MAP
 from drivers.ratetable.commandmap import MAP_OPTION_DOC as TABLE_MAP_DOC

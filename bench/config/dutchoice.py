@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from bench.config.procedure import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
+from bench.config.dutslots import MAX_CHANNELS, SERIAL_RE, SERIAL_RULE
 
 
 def dut_option(text: str) -> str:

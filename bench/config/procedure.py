@@ -1,224 +1,23 @@
 """Procedures: YAML (safe-loaded, schema-validated) compiled to a plan of typed steps.
 
-The format is declarative and every quantity carries its unit in the key (``_c``, ``_dps``) or in
-the value (durations: ``'5 min'``). See docs/procedure-format.md.
+The file is read and validated through its schema (``bench.config.procedureschema``); this module
+turns it into the steps a run executes, refusing one that is ambiguous, empty or larger than any
+campaign (docs/procedure-format.md, "Bounds"). How a plan fits a bench is ``bench.config.benchplan``.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.config.spec import SPEC_SCHEMA, spec_from_document
+from bench.config.dutslots import DutSlot, parse_duts
+from bench.config.procedureschema import PROCEDURE_SCHEMA, SOAK
+from bench.config.spec import spec_from_document
 from bench.core.errors import InputError
 from bench.core.names import RUN_NAME_RULE, run_name_problem
-from bench.core.schema import MAX_CAMPAIGN_S, Document, F, ListOf, OneOf, Schema, dotted, load_yaml, read_text, validate
-
-RANGE = Schema(
-    {"start": F("float", required=True), "stop": F("float", required=True), "step": F("float", required=True)},
-    name="range (start, stop, step)",
-)
-
-
-def _values_field(unit_doc: str, required: bool = True) -> F:
-    return F(
-        OneOf([F(ListOf(F("float"), min_len=1)), F(Schema({"range": F(RANGE, required=True)}, name="range"))]),
-        required=required,
-        doc=unit_doc,
-    )
-
-
-MAX_CHANNELS = 16  # DUT channels of one fixture (drivers/daq/PROTOCOL.md)
-SERIAL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")
-SERIAL_RULE = "1–32 characters A–Z a–z 0–9 . _ -, starting with a letter or digit"
-
-
-def _serial_problem(text: str) -> str | None:
-    return None if SERIAL_RE.match(text) else "not a serial number"
-
-
-CHANNEL = F("int", min=1, max=MAX_CHANNELS, doc="DAQ channel")
-DUT_ITEM = F(
-    OneOf(
-        [
-            CHANNEL,
-            F(
-                Schema(
-                    {
-                        "channel": F("int", required=True, min=1, max=MAX_CHANNELS, doc="DAQ channel"),
-                        "serial": F("str", default=None, check=_serial_problem, doc=SERIAL_RULE),
-                    },
-                    name="DUT (channel, serial)",
-                )
-            ),
-        ]
-    )
-)
-
-
-@dataclass(frozen=True)
-class DutSlot:
-    """One DUT on the fixture: the DAQ channel it is wired to and its serial number (None: not given)."""
-
-    channel: int
-    serial: str | None = None
-
-    @property
-    def label(self) -> str:
-        """The serial, or ``ch05`` when none was given: a name safe for a folder."""
-        return self.serial or f"ch{self.channel:02d}"
-
-    def to_json(self) -> dict:
-        return {"channel": self.channel, "serial": self.serial}
-
-
-def parse_duts(doc: Document, items: list, path: tuple) -> tuple[DutSlot, ...]:
-    """DUT slots from validated ``channels`` items; a channel or serial given twice is refused naming its line."""
-    slots: list[DutSlot] = []
-    for i, item in enumerate(items):
-        slot = DutSlot(item, None) if isinstance(item, int) else DutSlot(item["channel"], item["serial"])
-        for other in slots:
-            if other.channel == slot.channel:
-                raise InputError(
-                    doc.place(path + (i,)),
-                    dotted(path + (i,)),
-                    f"channel {slot.channel} a second time",
-                    f"each channel at most once (channels 1–{MAX_CHANNELS})",
-                    "duplicate value: each channel at most once",
-                )
-            if slot.serial is not None and other.serial == slot.serial:
-                raise InputError(
-                    doc.place(path + (i,) + ("serial",)),
-                    dotted(path + (i, "serial")),
-                    f"serial {slot.serial} a second time (channel {other.channel} has it)",
-                    "a different serial number on each DUT",
-                    "duplicate serial number",
-                )
-        slots.append(slot)
-    return tuple(sorted(slots, key=lambda s: s.channel))
-
-
-SOAK = Schema(
-    {
-        "mode": F("str", default="fixed", choices=("fixed", "stable", "adaptive")),
-        "duration": F("duration", default=None, min=0, doc="fixed soak time"),
-        "signal": F(
-            "str",
-            default="dut",
-            choices=("dut", "chamber"),
-            doc="what the stability criterion watches (dut powers the DUT during the soak)",
-        ),
-        "band_c": F("float", default=0.1, min=0.001, max=10),
-        "slope_c_per_min": F("float", default=0.005, min=1e-5, max=10),
-        "window": F("duration", default=600.0, min=10),
-        "min": F("duration", default=600.0, min=0),
-        "max": F("duration", default=10800.0, min=60, doc="time-out of the stability criterion"),
-        "residual_c": F("float", default=0.05, min=0.001, max=10, doc="adaptive: predicted residual error bound"),
-        "on_timeout": F("str", default="continue", choices=("continue", "abort")),
-        "power_dut": F(
-            "bool",
-            default=False,
-            doc="fixed soak: power the DUT before the soak (its warm-up and "
-            "self-heating are over when the sweep starts); its output "
-            "during the soak is recorded",
-        ),
-    },
-    name="soak",
-)
-
-SWEEP = Schema(
-    {
-        "rates_dps": _values_field("°/s"),
-        "settle": F("duration", default=30.0, min=0),
-        "dwell": F("duration", required=True, min=1),
-        "record": F("bool", default=True),
-    },
-    name="sweep",
-)
-
-STAGE = Schema(
-    {
-        "temperature_c": F("float", required=True),
-        "soak": F(SOAK, default=None),
-        "sweep": F(SWEEP, default=None),
-        "stand": F("duration", default=None, min=0),
-        "record": F("bool", default=None),
-    },
-    name="stage",
-)
-
-PROCEDURE_SCHEMA = Schema(
-    {
-        "procedure": F("str", required=True, doc="a name"),
-        "description": F("str", default=""),
-        "sample_rate_hz": F("int", default=10, min=1, max=1000),
-        "dut": F(
-            Schema(
-                {
-                    "channels": F(
-                        ListOf(DUT_ITEM, min_len=1, max_len=MAX_CHANNELS),
-                        default=lambda: [1],
-                        doc="DUT channels, each a channel number or {channel: N, serial: ID}",
-                    )
-                },
-                name="dut",
-            )
-        ),
-        "table": F(
-            Schema(
-                {
-                    "acceleration_dps2": F("float", default=10.0, min=0.01),
-                    "rate_tolerance_dps": F("float", default=0.05, min=1e-4, max=10),
-                    "at_rate_timeout": F("duration", default=120.0, min=1),
-                },
-                name="table",
-            )
-        ),
-        "chamber": F(
-            Schema(
-                {
-                    "tolerance_c": F("float", default=0.5, min=0.01, max=10),
-                    "reach_timeout": F("duration", default=14400.0, min=60),
-                },
-                name="chamber",
-            )
-        ),
-        "temperatures_c": _values_field("°C", required=False),
-        "soak": F(SOAK),
-        "sweep": F(SWEEP, required=True),
-        "after_sweep": F(Schema({"stand": F("duration", default=0.0, min=0)}, name="after_sweep")),
-        "stages": F(ListOf(F(STAGE)), default=None, doc="per-temperature overrides, replaces temperatures_c"),
-        "return_to_c": F("float", default=None, doc="a final reference temperature"),
-        "spec": F(SPEC_SCHEMA, default=None, doc="the DUT's acceptance limits (docs/report.md)"),
-        "policy": F(
-            Schema(
-                {
-                    "max_lost_frames_per_dwell": F("int", default=5, min=0),
-                    "remeasure_attempts": F("int", default=2, min=0, max=10),
-                    "interlock_action": F("str", default="abort", choices=("abort", "pause")),
-                    "pause_timeout": F("duration", default=3600.0, min=1),
-                },
-                name="policy",
-            )
-        ),
-        "interlocks": F(
-            Schema(
-                {
-                    "chamber_deviation_c": F("float", default=5.0, min=0.1, doc="after the setpoint was reached"),
-                    "table_rate_deviation_dps": F("float", default=0.5, min=0.001),
-                    "dut_temp_min_c": F("float", default=-45.0),
-                    "dut_temp_max_c": F("float", default=90.0),
-                    "comm_loss": F("duration", default=120.0, min=1),
-                },
-                name="interlocks",
-            )
-        ),
-    },
-    name="procedure",
-)
+from bench.core.schema import MAX_CAMPAIGN_S, Document, load_yaml, read_text, validate
 
 MAX_STEPS_IN_RANGE = 10000
 MAX_STEPS = 100_000  # all steps of a procedure (the paper campaign has 313)
@@ -288,6 +87,8 @@ Step = SetTemperature | Soak | DutPower | Dwell | TableStop | Stand
 
 @dataclass
 class Plan:
+    """A compiled procedure: its steps in order, its validated settings, its text (``sha256`` names it) and its DUTs."""
+
     name: str
     source: str
     text: str
@@ -486,36 +287,6 @@ def _check_size(doc: Document, cfg: dict, stages: list) -> None:
             f"a campaign of at most {MAX_CAMPAIGN_S / 86400:g} days of bench time",
             "procedure too long",
         )
-
-
-def check_reachable(plan: Plan, accel_dps2: float) -> None:
-    """Refuse a rate change the table cannot make within ``table.at_rate_timeout`` at the acceleration it will use."""
-    timeout = plan.settings["table"]["at_rate_timeout"]
-    reach = accel_dps2 * timeout  # the largest rate change possible before the engine gives up waiting
-    previous = 0.0
-    for step in plan.steps:
-        if isinstance(step, TableStop):
-            target = 0.0
-        elif isinstance(step, Dwell):
-            target = step.rate_dps
-        else:
-            continue
-        change = abs(target - previous)
-        if change > reach + 1e-9:
-            key = (
-                ("table", "acceleration_dps2")
-                if "acceleration_dps2" in ((plan.doc.data or {}).get("table") or {})
-                else ("sweep", "rates_dps")
-            )
-            raise InputError(
-                plan.doc.place(key),
-                ".".join(key),
-                f"{previous:+g} → {target:+g} °/s, {change / accel_dps2:,.0f} s at {accel_dps2:g} °/s²",
-                f"rate changes of at most {reach:g} °/s (table.acceleration_dps2 × table.at_rate_timeout = "
-                f"{accel_dps2:g} °/s² × {timeout:g} s), or a higher acceleration or time-out",
-                "the table cannot reach this rate in time",
-            )
-        previous = target
 
 
 def load_procedure(path: str | Path) -> Plan:

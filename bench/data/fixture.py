@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from bench.config.dutchoice import ALL
-from bench.config.procedure import DutSlot
+from bench.config.dutslots import DutSlot
 from bench.core.errors import InputError, Place
 from bench.data import recording
 from bench.data.recording import recording_from_store

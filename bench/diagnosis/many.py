@@ -25,7 +25,7 @@ def diagnose_parts(
     parts: dict[int, Recording], model: dict | None, channels: list[int], workers: int, pool_map
 ) -> list[dict]:
     """Every channel's diagnosis (JSON and augmented sim config), in channel order; ``pool_map(pool, func,
-    jobs)`` runs them (bench.cli.analyse._pool_map: a refusal of any DUT is raised as its InputError)."""
+    jobs)`` runs them (bench.cli.lotreport.pool_map: a refusal of any DUT is raised as its InputError)."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 

@@ -17,7 +17,8 @@ from datetime import datetime, timezone
 from enum import StrEnum
 from pathlib import Path
 
-from bench.config.procedure import SERIAL_RE, SERIAL_RULE, compile_procedure
+from bench.config.dutslots import SERIAL_RE, SERIAL_RULE
+from bench.config.procedure import compile_procedure
 from bench.core.errors import InputError, Place
 from bench.core.schema import load_yaml
 from bench.data.fixture import store_duts
