@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+import bench as _bench_first  # noqa: F401  (before any test imports numpy: one BLAS thread per process, see bench/__init__.py)
+
 ROOT = Path(__file__).resolve().parents[1]
 BENCH_EXE = str(Path(os.environ.get("VIRTUAL_ENV", ROOT / ".venv")) / "bin" / "bench")
 
