@@ -29,7 +29,9 @@ import numpy as np
 
 from bench import __version__
 from bench.analysis.pipeline import finite_or_none
+from bench.config.spec import Limit, Outcome, beyond_limit, yield_of
 from bench.core.markdown import md_cell, md_text
+from bench.core.numbers import fmt, pm
 from bench.data.outputs import atomic_write_bytes, atomic_write_text
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
@@ -80,7 +82,15 @@ def dut_summary(result, label: str, report: str) -> DutSummary:
     meas = {}
     for m in result.measurements:
         j = m.to_json()
-        meas[j["name"]] = {"value": j["value"], "units": j["units"], "outcome": j["outcome"]}
+        meas[j["name"]] = {
+            "value": j["value"],
+            "uncertainty": j["uncertainty"],
+            "units": j["units"],
+            "outcome": j["outcome"],
+            "limits": j["limits"],
+            "at": j["at"],
+            "note": j["note"],
+        }
     return DutSummary(
         result.dut, result.dut_serial, label, report, result.verdict.value, model, coefs, meas, list(result.warnings)
     )
@@ -171,6 +181,8 @@ def lot_json(duts: list[DutSummary], source: str) -> dict:
         "source": source,
         "duts": len(duts),
         "verdicts": {v: verdicts.count(v) for v in sorted(set(verdicts))},
+        "yield": dict(zip(("passed", "judged"), yield_of(verdicts), strict=True)),
+        "failures": failures(duts),
         "outlier_rule": {
             "test": "generalized ESD (Rosner) per coefficient, up to n/4 outliers",
             "alpha_per_lot": LOT_ALPHA,
@@ -184,56 +196,167 @@ def lot_json(duts: list[DutSummary], source: str) -> dict:
     }
 
 
-def _png(fig) -> bytes:
+def failures(duts: list[DutSummary]) -> list[dict]:
+    """Every measurement that failed its limit or could not be measured, per DUT, in measurement then channel
+    order: the value, the limit and how far beyond it (``beyond``, in the measurement's units)."""
+    out = []
+    names = _columns(duts, "measurements")
+    for name in names:
+        for d in duts:
+            m = d.measurements.get(name)
+            if m is None or m["outcome"] not in (Outcome.FAIL.value, Outcome.NOT_MEASURED.value):
+                continue
+            lim = m.get("limits") or {}
+            limit = Limit(lim.get("min"), lim.get("max"))
+            over = beyond_limit(m["value"], limit) if m["value"] is not None else None
+            high = over is not None and limit.high is not None and m["value"] > limit.high
+            bound = limit.high if high else limit.low
+            out.append(
+                {
+                    "measurement": name,
+                    "dut": d.label,
+                    "channel": d.channel,
+                    "report": d.report,
+                    "outcome": m["outcome"],
+                    "value": m["value"],
+                    "uncertainty": m.get("uncertainty"),
+                    "units": m["units"],
+                    "limit": limit.text(),
+                    "beyond": over,
+                    "beyond_fraction": over / abs(bound) if over is not None and bound else None,
+                    "at": m.get("at"),
+                    "note": m.get("note"),
+                }
+            )
+    return out
+
+
+# a value whose magnitude lies outside this range is drawn scaled, the power of ten named in the axis label
+PLAIN_AXIS = (1e-2, 1e4)
+SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _axis_scale(x: np.ndarray) -> int:
+    """The power of ten (a multiple of 3) to divide the values by for readable ticks; 0 when they read as they are."""
+    big = float(np.max(np.abs(x))) if len(x) else 0.0
+    if big == 0 or PLAIN_AXIS[0] <= big < PLAIN_AXIS[1]:
+        return 0
+    return 3 * int(np.floor(np.log10(big) / 3))
+
+
+def _unit_of(duts: list[DutSummary], what: str, name: str) -> str:
+    for d in duts:
+        q = getattr(d, what).get(name)
+        if q is not None:
+            return q.get("unit") or q.get("units") or ""
+    return ""
+
+
+def _limit_of(duts: list[DutSummary], what: str, name: str) -> Limit:
+    """The spec limit of a measurement (the first DUT that has one; a run's DUTs share one spec)."""
+    if what != "measurements":
+        return Limit()
+    for d in duts:
+        lim = (d.measurements.get(name) or {}).get("limits") or {}
+        if lim.get("min") is not None or lim.get("max") is not None:
+            return Limit(lim.get("min"), lim.get("max"))
+    return Limit()
+
+
+def draw_distribution(fig, cell, x: np.ndarray, bad: np.ndarray, name: str, unit: str, limit: Limit) -> None:
+    """One distribution in ``cell`` of ``fig``: the lot's histogram (a labelled count axis) and, in a strip of
+    its own below it, each DUT as a point (outliers a red ×), with the spec limits drawn as red lines."""
+    from matplotlib.ticker import MaxNLocator  # lazy: start-up time (matplotlib only when a plot is drawn)
+
+    grid = cell.subgridspec(2, 1, height_ratios=[4, 1], hspace=0.08)
+    ax = fig.add_subplot(grid[0])
+    strip = fig.add_subplot(grid[1], sharex=ax)
+    ok = np.isfinite(x)
+    bounds = [b for b in (limit.low, limit.high) if b is not None]
+    e = _axis_scale(np.concatenate([x[ok], np.array(bounds, dtype=float)]))
+    k = 10.0**-e
+    v = x * k
+    ax.hist(v[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True, nbins=4))
+    ax.set_ylabel("DUTs", fontsize=8)
+    jitter = np.linspace(0.2, 0.8, len(x))
+    strip.scatter(v[ok & ~bad], jitter[ok & ~bad], s=12, color="tab:blue", zorder=3)
+    if (ok & bad).any():
+        strip.scatter(v[ok & bad], jitter[ok & bad], s=26, color="tab:red", marker="x", zorder=4)
+    strip.set_ylim(0, 1)
+    strip.set_yticks([])
+    strip.set_ylabel("each", fontsize=7, rotation=0, ha="right", va="center")
+    for b in bounds:
+        for a in (ax, strip):
+            a.axvline(b * k, color="tab:red", ls="--", lw=1.2)
+    if bounds:
+        lo, hi = min(np.nanmin(v[ok]), *(b * k for b in bounds)), max(np.nanmax(v[ok]), *(b * k for b in bounds))
+        pad = 0.06 * (hi - lo or abs(hi) or 1.0)
+        ax.set_xlim(lo - pad, hi + pad)
+    ax.tick_params(labelsize=7, labelbottom=False)
+    strip.tick_params(labelsize=7)
+    strip.xaxis.set_major_locator(MaxNLocator(nbins=4))
+    strip.ticklabel_format(axis="x", style="plain", useOffset=False)
+    scale = f"10{str(e).translate(SUPERSCRIPT)} " if e else ""
+    strip.set_xlabel(f"{name} ({scale}{unit})" if unit or scale else name, fontsize=8)
+    ax.set_title(
+        f"{name}: limit {limit.text()} {unit}".rstrip()
+        if bounds
+        else name + (": no spec limit" if limit == Limit() else ""),
+        fontsize=8,
+    )
+
+
+def _panels(duts: list[DutSummary], what: str, flags: dict[str, dict[str, float]]) -> list[tuple]:
+    """(name, values, outlier mask, unit, limit) of each quantity with at least one finite value."""
+    out = []
+    for name in _columns(duts, what):
+        x = _values(duts, what, name)
+        if not np.isfinite(x).any():
+            continue
+        bad = np.array([what == "coefficients" and name in flags.get(d.label, {}) for d in duts])
+        out.append((name, x, bad, _unit_of(duts, what, name), _limit_of(duts, what, name)))
+    return out
+
+
+def _panel_svg(panel: tuple) -> str:
+    """One distribution as an SVG ``<img>`` source, its text as text (small, sharp at any size)."""
+    name, x, bad, unit, limit = panel
+    with plt.rc_context({"svg.fonttype": "none"}):
+        fig = plt.figure(figsize=(3.4, 2.5))
+        draw_distribution(
+            fig, fig.add_gridspec(1, 1, left=0.17, right=0.96, top=0.88, bottom=0.2)[0], x, bad, name, unit, limit
+        )
+        buf = io.BytesIO()
+        fig.savefig(buf, format="svg")
+        plt.close(fig)
+    return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+def _grid_png(panels: list[tuple], title: str) -> bytes | None:
+    """Every distribution of one kind in one PNG (for lot.md), the panels as in the HTML page."""
+    if not panels:
+        return None
+    cols = min(4, len(panels))
+    rows = (len(panels) + cols - 1) // cols
+    fig = plt.figure(figsize=(3.4 * cols, 2.7 * rows))
+    grid = fig.add_gridspec(
+        rows, cols, left=0.05, right=0.99, top=1 - 0.35 / rows, bottom=0.08 / rows, hspace=0.55, wspace=0.3
+    )
+    for i, (name, x, bad, unit, limit) in enumerate(panels):
+        draw_distribution(fig, grid[i // cols, i % cols], x, bad, name, unit, limit)
+    fig.suptitle(title, fontsize=10)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
     return buf.getvalue()
 
 
-def _strip_grid(duts: list[DutSummary], what: str, flags: dict[str, dict[str, float]], title: str) -> bytes | None:
-    """One panel per quantity: a histogram of the lot with each DUT as a point under it (outliers red)."""
-    names = [n for n in _columns(duts, what) if np.isfinite(_values(duts, what, n)).any()]
-    if not names:
-        return None
-    cols = min(4, len(names))
-    rows = (len(names) + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.5 * rows), squeeze=False)
-    for ax, name in zip(axes.flat, names, strict=False):
-        x = _values(duts, what, name)
-        ok = np.isfinite(x)
-        ax.hist(x[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
-        top = ax.get_ylim()[1]
-        bad = (
-            np.array([name in flags.get(d.label, {}) for d in duts])
-            if what == "coefficients"
-            else np.zeros(len(duts), bool)
-        )
-        jitter = np.linspace(-0.08, 0.08, len(x)) * top
-        ax.scatter(x[ok & ~bad], (-0.15 * top + jitter)[ok & ~bad], s=12, color="tab:blue", zorder=3)
-        if (ok & bad).any():
-            ax.scatter(x[ok & bad], (-0.15 * top + jitter)[ok & bad], s=22, color="tab:red", marker="x", zorder=4)
-        ax.set_ylim(-0.3 * top, top)
-        unit = next(
-            (
-                getattr(d, what)[name].get("unit") or getattr(d, what)[name].get("units") or ""
-                for d in duts
-                if name in getattr(d, what)
-            ),
-            "",
-        )
-        ax.set_title(f"{name}" + (f" ({unit})" if unit else ""), fontsize=8)
-        ax.tick_params(labelsize=7)
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4), useOffset=True)
-    for ax in list(axes.flat)[len(names) :]:
-        ax.axis("off")
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return _png(fig)
-
-
-def _fmt(v) -> str:
-    return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.6g}"
+def _coef_cell(c: dict | None) -> str:
+    if c is None or c.get("value") is None:
+        return "–"
+    se = c.get("std_error")
+    return pm(c["value"], se) if se is not None and np.isfinite(se) and se > 0 else fmt(c["value"])
 
 
 def _table_rows(duts: list[DutSummary], names: list[str], flags) -> list[list[str]]:
@@ -244,11 +367,37 @@ def _table_rows(duts: list[DutSummary], names: list[str], flags) -> list[list[st
             if flags[d.label]
             else ""
         )
+        failed = [
+            n for n, m in d.measurements.items() if m["outcome"] in (Outcome.FAIL.value, Outcome.NOT_MEASURED.value)
+        ]
         rows.append(
-            [str(d.channel), d.serial or "–", d.verdict, mark]
-            + [_fmt(d.coefficients.get(n, {}).get("value")) for n in names]
+            [str(d.channel), d.serial or "–", d.verdict, ", ".join(failed), mark]
+            + [_coef_cell(d.coefficients.get(n)) for n in names]
         )
     return rows
+
+
+def _failure_cells(f: dict) -> list[str]:
+    """measurement, DUT, value, limit, beyond the limit by: one failure's row of the verdict summary."""
+    units = f["units"]
+    if f["value"] is None:
+        value, by = "not measured", f["note"] or ""
+    else:
+        u = f["uncertainty"]
+        value = f"{pm(f['value'], u) if u else fmt(f['value'])} {units}" + (f" {f['at']}" if f["at"] else "")
+        by = f"{fmt(f['beyond'])} {units}" + (
+            f" ({fmt(100 * f['beyond_fraction'], 3)} % of the limit)" if f["beyond_fraction"] is not None else ""
+        )
+    return [f["measurement"], f["dut"], value, f"{f['limit']} {units}", by]
+
+
+def verdict_text(data: dict) -> str:
+    """The lot's verdict in one sentence: the yield and the count of each verdict."""
+    passed, judged = data["yield"]["passed"], data["yield"]["judged"]
+    counts = ", ".join(f"{n} {v}" for v, n in data["verdicts"].items())
+    if not judged:
+        return f"No yield: no DUT was judged (no spec limits: give one with --spec or a spec: key). {counts}."
+    return f"Yield {passed} of {judged} judged DUTs pass ({fmt(100 * passed / judged, 3)} %). Verdicts: {counts}."
 
 
 def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[Path]:
@@ -256,19 +405,33 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     data = lot_json(duts, source)
     flags = outliers(duts)
     names = _columns(duts, "coefficients")
-    figs = {
-        "lot_coefficients": _strip_grid(duts, "coefficients", flags, "Coefficients across the lot (red ×: outlier)"),
-        "lot_measurements": _strip_grid(duts, "measurements", flags, "Acceptance measurements across the lot"),
+    panels = {
+        "lot_coefficients": _panels(duts, "coefficients", flags),
+        "lot_measurements": _panels(duts, "measurements", flags),
     }
+    titles = {
+        "lot_coefficients": "Coefficients across the lot (red ×: outlier; coefficients have no spec limits)",
+        "lot_measurements": "Acceptance measurements across the lot (red dashes: spec limits)",
+    }
+    figs = {k: _grid_png(p, titles[k]) for k, p in panels.items()}
     (outdir / "figures").mkdir(parents=True, exist_ok=True)
     written = []
     for name, png in figs.items():
         if png is not None:
             written.append(outdir / "figures" / f"{name}.png")
             atomic_write_bytes(written[-1], png)
-    head = ["channel", "serial", "verdict", "outlier"] + names
+    units = {n: _unit_of(duts, "coefficients", n) for n in names}
+    head = ["channel", "serial", "verdict", "failed", "outlier"] + [
+        f"{n} ({units[n]})" if units[n] else n for n in names
+    ]
     rows = _table_rows(duts, names, flags)
-    counts = ", ".join(f"{n} {v}" for v, n in data["verdicts"].items())
+    fail_head = ["measurement", "DUT", "value", "limit", "beyond the limit by"]
+    fail_rows = [_failure_cells(f) for f in data["failures"]]
+    by_measurement = {}
+    for f in data["failures"]:
+        by_measurement.setdefault(f["measurement"], []).append(f["dut"])
+    per_measurement = "; ".join(f"{m}: {len(v)} DUT{'s' * (len(v) > 1)}" for m, v in by_measurement.items())
+    verdict = verdict_text(data) + (f" Failures by measurement: {per_measurement}." if per_measurement else "")
     rule = (
         f"Outliers: generalized ESD test per coefficient (R: studentized deviation), "
         f"{LOT_ALPHA:.0%} chance of any false flag in a normal lot"
@@ -276,10 +439,13 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
         + "."
     )
     model = duts[0].model if duts and all(d.model == duts[0].model for d in duts) else "per DUT (see its report)"
-    md = [
-        f"# Lot summary: {len(duts)} DUTs",
-        "",
-        f"Source: `{source}`. Verdicts: {counts}. Coefficients: {md_text(model)}.",
+    md = [f"# Lot summary: {len(duts)} DUTs", "", md_text(verdict), ""]
+    if fail_rows:
+        md += ["| " + " | ".join(map(md_cell, fail_head)) + " |", "|" + "---|" * len(fail_head)]
+        md += ["| " + " | ".join(map(md_cell, r)) + " |" for r in fail_rows]
+        md += [""]
+    md += [
+        f"Source: `{source}`. Coefficients: {md_text(model)}, value ± standard error.",
         "",
         rule,
         "",
@@ -290,6 +456,26 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     md += ["", "Each DUT's report: " + ", ".join(f"[{md_text(d.label)}]({d.report})" for d in duts), ""]
     md += [f"![{n}](figures/{n}.png)" for n in figs if figs[n] is not None]
     esc = html.escape
+    link = {d.label: d.report for d in duts}
+
+    def table(header: list[str], body: str, cls: str) -> str:
+        return (
+            f"<div class='scroll'><table class='{cls}'><tr>"
+            + "".join(f"<th>{esc(h)}</th>" for h in header)
+            + "</tr>"
+            + body
+            + "</table></div>"
+        )
+
+    fails = "".join(
+        "<tr>"
+        + "".join(
+            f'<td><a href="{esc(link[f["dut"]])}">{esc(c)}</a></td>' if j == 1 else f"<td>{esc(c)}</td>"
+            for j, c in enumerate(r)
+        )
+        + "</tr>"
+        for f, r in zip(data["failures"], fail_rows, strict=True)
+    )
     cells = "".join(
         "<tr"
         + (' class="outlier"' if flags[d.label] else "")
@@ -301,23 +487,28 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
         + "</tr>"
         for d, r in zip(duts, rows, strict=True)
     )
-    imgs = "".join(
-        f'<p><img src="data:image/png;base64,{base64.b64encode(png).decode()}" alt="{n}"></p>'
-        for n, png in figs.items()
-        if png is not None
+    figures_html = "".join(
+        f"<h2>{esc(titles[k])}</h2><div class='figs'>"
+        + "".join(f"<img class='hist' src='{_panel_svg(p)}' alt='{esc(p[0])}'>" for p in ps)
+        + "</div>"
+        for k, ps in panels.items()
+        if ps
     )
     page = (
-        "<!doctype html><html><head><meta charset='utf-8'><title>Lot summary</title><style>"
-        "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;font-size:12px}"
-        "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}tr.outlier{background:#fdd}"
+        "<!doctype html><html><head><meta charset='utf-8'>"
+        "<meta name='viewport' content='width=device-width, initial-scale=1'><title>Lot summary</title><style>"
+        "body{font-family:sans-serif;margin:1em;max-width:80em}table{border-collapse:collapse;font-size:12px}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right;white-space:nowrap}tr.outlier{background:#fdd}"
+        ".scroll{overflow-x:auto;max-width:100%}.verdict{font-size:110%}table.fail td{color:#900}"
+        ".figs{display:grid;grid-template-columns:repeat(auto-fill,minmax(min(100%,320px),1fr));gap:.5em}"
+        "img.hist{width:100%;height:auto;display:block}"
         "</style></head><body>"
-        f"<h1>Lot summary: {len(duts)} DUTs</h1><p>Source: <code>{esc(source)}</code>. Verdicts: {esc(counts)}. "
-        f"Coefficients: {esc(model)}.</p><p>{esc(rule)}</p><table><tr>"
-        + "".join(f"<th>{esc(h)}</th>" for h in head)
-        + "</tr>"
-        + cells
-        + "</table>"
-        + imgs
+        f"<h1>Lot summary: {len(duts)} DUTs</h1><h2>Verdict</h2><p class='verdict'>{esc(verdict)}</p>"
+        + (table(fail_head, fails, "fail") if fail_rows else "")
+        + f"<h2>Each DUT</h2><p>Source: <code>{esc(source)}</code>. Coefficients: {esc(model)}, value ± standard "
+        f"error, rounded to the error's second significant figure.</p><p>{esc(rule)}</p>"
+        + table(head, cells, "duts")
+        + figures_html
         + "</body></html>"
     )
     for name, text in (

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import struct
@@ -438,3 +439,118 @@ def test_a_lot_report_with_diagnose_diagnoses_every_dut_in_its_own_folder(tmp_pa
     )
     assert rc == 0, err
     assert json.loads((tmp_path / "d3.json").read_text())["dut"] == 3
+
+
+def _judged_lot(n: int = 16) -> list:
+    """A lot whose bias_mv has the limit ≤ 1.2 mV: SN-04 fails it (1.4 mV, 0.2 mV beyond), SN-07 lacks it."""
+    lot = [_summary(i, 24.0 + 0.01 * (i % 3), d22=1e-5 * i, d22_se=1e-6) for i in range(1, n + 1)]
+    for d in lot:
+        d.measurements["bias_mv"].update(value=1.0, uncertainty=0.01, limits={"min": None, "max": 1.2}, outcome="PASS")
+    lot[3].measurements["bias_mv"].update(value=1.4, outcome="FAIL")
+    lot[3].verdict = "FAIL"
+    lot[6].measurements["bias_mv"].update(value=None, outcome="NOT MEASURED", note="no dwell at 0 °/s")
+    lot[6].verdict = "NOT MEASURED"
+    return lot
+
+
+def _cells(page: str, cls: str) -> list[list[str]]:
+    """The text of each body row of the page's table of class ``cls``."""
+    import html as html_mod
+
+    table = re.search(rf"<table class='{cls}'>(.*?)</table>", page, re.S).group(1)
+    rows = re.findall(r"<tr[^>]*>(.*?)</tr>", table, re.S)[1:]
+    return [
+        [html_mod.unescape(re.sub(r"<[^>]+>", "", c)) for c in re.findall(r"<td>(.*?)</td>", r, re.S)] for r in rows
+    ]
+
+
+def test_lot_summary_opens_with_the_yield_and_each_failed_measurement_its_limit_and_excess(tmp_path):
+    from reports.lot import write_lot_report
+
+    write_lot_report(_judged_lot(), tmp_path, "runs/lot")
+    page = (tmp_path / "lot.html").read_text()
+    assert page.index("Yield 14 of 16 judged DUTs pass (87.5 %)") < page.index("<table")
+    assert "Failures by measurement: bias_mv: 2 DUTs" in page
+    fails = _cells(page, "fail")
+    assert fails == [
+        ["bias_mv", "SN-04", "1.400 ± 0.010 mV", "≤ 1.2 mV", "0.2000 mV (16.7 % of the limit)"],
+        ["bias_mv", "SN-07", "not measured", "≤ 1.2 mV", "no dwell at 0 °/s"],
+    ]
+    duts = {r[1]: r for r in _cells(page, "duts")}
+    assert duts["SN-04"][2:4] == ["FAIL", "bias_mv"] and duts["SN-01"][2:4] == ["PASS", ""]
+    data = json.loads((tmp_path / "lot.json").read_text())
+    assert data["yield"] == {"passed": 14, "judged": 16}
+    assert data["failures"][0]["beyond"] == pytest.approx(0.2) and data["failures"][0]["dut"] == "SN-04"
+    assert "| bias_mv | SN-04 | 1.400 ± 0.010 mV |" in (tmp_path / "lot.md").read_text()
+
+
+def test_lot_summary_without_limits_says_no_yield():
+    from reports.lot import lot_json, verdict_text
+
+    assert verdict_text(lot_json([_summary(i, 24.0, verdict="NO LIMIT") for i in range(1, 4)], "x")).startswith(
+        "No yield: no DUT was judged"
+    )
+
+
+def test_lot_summary_coefficients_carry_units_and_the_uncertainty_rounding_rule(tmp_path):
+    from bench.core.numbers import pm
+    from reports.lot import write_lot_report
+
+    lot = _judged_lot(8)
+    lot[0].coefficients["d00"].update(value=-0.000118345, std_error=3.1e-6)
+    write_lot_report(lot, tmp_path, "runs/lot")
+    page = (tmp_path / "lot.html").read_text()
+    head = re.search(r"<table class='duts'><tr>(.*?)</tr>", page, re.S).group(1)
+    assert "<th>d00 (mV/(°/s))</th>" in head and "<th>d22 (mV/(°/s)³/°C²)</th>" in head
+    rows = _cells(page, "duts")
+    assert rows[0][5] == pm(-0.000118345, 3.1e-6) == "-0.0001183 ± 0.0000031"
+    assert rows[1][5] == "24.020 ± 0.010" and rows[1][6] == pm(2e-5, 1e-6)
+    assert "-0.000118345" not in page
+
+
+def test_each_distribution_has_a_count_axis_its_dots_apart_readable_ticks_the_scale_in_its_label_and_its_limits():
+    import matplotlib.pyplot as plt
+
+    from bench.config.spec import Limit
+    from reports.lot import draw_distribution
+
+    x = 1e-6 * np.array([1.0, 2.0, 2.5, 3.0, 3.5, 4.0, 9.0, 2.2])
+    fig = plt.figure(figsize=(3.4, 2.5))
+    draw_distribution(fig, fig.add_gridspec(1, 1)[0], x, x > 8e-6, "d01", "mV/(°/s)²", Limit(None, 5e-6))
+    hist, strip = fig.axes
+    fig.canvas.draw()
+    assert hist.get_ylim()[0] == 0 and hist.get_ylabel() == "DUTs"
+    assert all(float(t).is_integer() for t in hist.get_yticks())
+    dots = np.concatenate([c.get_offsets()[:, 1] for c in strip.collections])
+    assert len(dots) == len(x) and dots.min() > 0  # each DUT in a strip of its own, none at a negative count
+    assert strip.get_xlabel() == "d01 (10⁻⁶ mV/(°/s)²)"
+    assert not strip.xaxis.get_offset_text().get_text() and not hist.xaxis.get_offset_text().get_text()
+    labels = [t for t in strip.get_xticklabels() if t.get_text() and t.get_visible()]
+    boxes = sorted((t.get_window_extent() for t in labels), key=lambda b: b.x0)
+    assert 2 <= len(boxes) <= 6 and all(a.x1 < b.x0 for a, b in itertools.pairwise(boxes))
+    lines = [ln.get_xdata()[0] for ln in hist.get_lines()]
+    assert lines == [pytest.approx(5.0)] and "limit ≤ 5e-06" in hist.get_title()
+    plt.close(fig)
+
+
+@pytest.mark.slow
+def test_lot_summary_fits_a_1280_px_window_and_a_390_px_phone(tmp_path):
+    from reports.lot import write_lot_report
+    from tests.test_report import _browser
+
+    write_lot_report(_judged_lot(), tmp_path, "runs/lot")
+    d = _browser()
+    try:
+        for width, height in ((1280, 800), (390, 844)):
+            d.set_window_size(width, height)
+            d.get((tmp_path / "lot.html").as_uri())
+            inner = d.execute_script("return window.innerWidth")
+            assert d.execute_script("return document.documentElement.scrollWidth") <= inner, width
+            rights = d.execute_script(
+                "return Array.from(document.querySelectorAll('img.hist')).map(i => i.getBoundingClientRect().right)"
+            )
+            assert len(rights) == 3 and max(rights) <= inner, (width, rights)
+            assert d.execute_script("return document.querySelector('img.hist').naturalWidth") > 0
+            d.save_screenshot(str(tmp_path / f"lot-{width}.png"))
+    finally:
+        d.quit()

@@ -292,6 +292,24 @@ def verdict(measurements: Iterable[Measurement]) -> Outcome:
     return Outcome.NO_LIMIT
 
 
+JUDGED = (Outcome.PASS, Outcome.FAIL, Outcome.NOT_MEASURED)  # verdicts that count towards a yield
+
+
+def yield_of(verdicts: Iterable[str]) -> tuple[int, int]:
+    """(passed, judged) of DUT verdicts: a limit not measured is judged and is no pass; NO LIMIT is not judged."""
+    judged = [v for v in verdicts if v in {o.value for o in JUDGED}]
+    return sum(v == Outcome.PASS.value for v in judged), len(judged)
+
+
+def beyond_limit(value: float, limit: Limit) -> float | None:
+    """How far ``value`` lies outside ``limit`` (positive, in the value's units), or None when it holds."""
+    if limit.high is not None and value > limit.high:
+        return value - limit.high
+    if limit.low is not None and value < limit.low:
+        return limit.low - value
+    return None
+
+
 def summary_line(measurements: list[Measurement], spec: Spec | None) -> str:
     """One line for the terminal: the verdict, the counts and every failed or unmeasured limit."""
     v = verdict(measurements)
