@@ -429,3 +429,75 @@ def test_a_token_file_that_is_not_a_small_regular_text_file_is_refused(site, tmp
         "binary": "not UTF-8",
     }[kind]
     assert expected in err, err
+
+
+def _lot_reports(runs: Path, reports: Path) -> None:
+    """A lot run's `bench report` output under ``reports/lotrep``: the lot summary and two DUTs' reports."""
+    rep = reports / "lotrep"
+    for sub, index, page in (
+        ("", "lot.json", "lot.html"),
+        ("SN-0001", "fit.json", "report.html"),
+        ("SN-0002", "fit.json", "report.html"),
+    ):
+        (rep / sub).mkdir(parents=True, exist_ok=True)
+        (rep / sub / index).write_text(json.dumps({"source": str(runs / "done")}))
+        (rep / sub / page).write_text(f"<html>{sub or 'lot'}</html>")
+
+
+def test_a_lot_runs_reports_lead_with_its_lot_summary_and_group_by_dut(site, tmp_path):
+    runs, _ = site
+    reports = tmp_path / "reports"
+    _lot_reports(runs, reports)
+    client = create_app(runs, [reports]).test_client()
+    links = _get(client, "/api/runs/done").get_json()["reports"]
+    assert [(r["kind"], r["folder"], r["title"]) for r in links[:2]] == [
+        ("lot", "lotrep", "lotrep/lot.html"),
+        ("lot", "lotrep", "lotrep/lot.json"),
+    ]
+    assert {r["folder"] for r in links if r["kind"] == "fit"} == {"lotrep/SN-0001", "lotrep/SN-0002"}
+    assert _get(client, links[0]["href"]).data == b"<html>lot</html>"
+
+
+@pytest.mark.slow
+def test_the_run_page_links_the_lot_summary_and_folds_the_duts_reports(site, tmp_path):
+    import subprocess
+
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from tests.conftest import bench_cmd
+    from tests.test_report import _browser
+    from tests.test_serve_browser import WAIT_S, _first_line
+
+    runs, _ = site
+    reports = tmp_path / "reports"
+    _lot_reports(runs, reports)
+    drv = _browser()
+    server = subprocess.Popen(
+        [*bench_cmd(), "serve", str(runs), "--reports", str(reports), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        url = _first_line(server, WAIT_S)
+        drv.get(url + "run/done")
+        wait = WebDriverWait(drv, WAIT_S, poll_frequency=0.1)
+        lot = wait.until(lambda d: d.find_elements(By.CSS_SELECTOR, "#reports li.lot a"))
+        assert [a.text for a in lot] == ["lotrep/lot.html", "lotrep/lot.json"]
+        assert lot[0].is_displayed() and lot[0].get_attribute("href").endswith("/lotrep/lot.html")
+        summary = drv.find_element(By.CSS_SELECTOR, "#reports details summary")
+        assert summary.text == "2 DUT reports"
+        duts = drv.find_elements(By.CSS_SELECTOR, "#reports details li")
+        assert len(duts) == 2 and not any(li.is_displayed() for li in duts)  # folded until asked for
+        summary.click()
+        assert [li.text for li in duts] == [
+            "lotrep/SN-0001: report.html · fit.json",
+            "lotrep/SN-0002: report.html · fit.json",
+        ]
+        drv.save_screenshot(str(tmp_path / "run-lot-reports.png"))
+    finally:
+        drv.quit()
+        server.terminate()
+        server.wait(timeout=WAIT_S)
+        server.stdout.close()

@@ -35,6 +35,7 @@ FAULT_KINDS = (
     "guardian_safe_state",
 )
 REPORT_INDEXES = {
+    "lot.json": ("lot.html", "lot.md", "lot.json"),  # a multi-DUT run's lot summary (reports.lot)
     "fit.json": ("report.html", "report.md", "fit.json", "scale_factor.h"),
     "diagnosis.json": ("diagnosis.html", "diagnosis.md", "diagnosis.json"),
 }
@@ -229,7 +230,8 @@ class ReportIndex:
                     return
 
     def for_run(self, run_dir: Path) -> list[dict]:
-        """Links to every report file of this run, as {"title", "href"} (href under ``/reports/``)."""
+        """Links to every report file of this run, as {"title", "href", "folder", "kind"} (href under
+        ``/reports/``; kind: the index's stem, ``lot``, ``fit`` or ``diagnosis``), folder by folder."""
         links = []
         for root_no, folder, index in self._index_files():
             real_index = self._servable(root_no, folder / index)
@@ -246,7 +248,10 @@ class ReportIndex:
             for name in REPORT_INDEXES[index]:
                 if self._servable(root_no, folder / name) is not None:
                     href = f"/reports/{root_no}/" + "/".join(quote(part) for part in (*rel.parts, name))
-                    links.append({"title": f"{rel.as_posix() if rel.parts else root.name}/{name}", "href": href})
+                    where = rel.as_posix() if rel.parts else root.name
+                    links.append(
+                        {"title": f"{where}/{name}", "href": href, "folder": where, "kind": index.split(".")[0]}
+                    )
         return links
 
     def file(self, root_no: int, rel: str) -> Path | None:

@@ -119,8 +119,25 @@
       bench.el("td", {text: String(l.step)}), bench.el("td", {text: `${l.rate_dps} °/s at ${l.temperature_c} °C`}),
       bench.el("td", {class: "num", text: String(l.lost_frames)}), bench.el("td", {class: "num", text: String(l.samples)})))
       : [bench.el("tr", {}, bench.el("td", {colspan: "4", class: "muted", text: "none"}))]));
-    $("reports").replaceChildren(...(d.reports.length ? d.reports.map((r) => bench.el("li", {}, bench.el("a", {href: r.href, text: r.title})))
+    $("reports").replaceChildren(...(d.reports.length ? reportItems(d.reports)
       : [bench.el("li", {class: "muted", text: "none found" + (d.summary.status === "running" ? " (the run is still going)" : "")})]));
+  }
+
+  // a lot run: its summary first, then one line per DUT folder (its files side by side), folded away
+  function reportItems(reports) {
+    const lot = reports.filter((r) => r.kind === "lot");
+    const folders = new Map();
+    for (const r of reports.filter((r) => r.kind !== "lot")) {
+      if (!folders.has(r.folder)) folders.set(r.folder, []);
+      folders.get(r.folder).push(r);
+    }
+    const line = (folder, rs) => bench.el("li", {}, bench.el("span", {text: folder + ": "}),
+      ...rs.flatMap((r, i) => [i ? " · " : "", bench.el("a", {href: r.href, text: r.title.slice(folder.length + 1)})]));
+    const items = lot.map((r) => bench.el("li", {class: "lot"}, bench.el("a", {href: r.href, text: r.title})));
+    const lines = [...folders].map(([f, rs]) => line(f, rs));
+    if (!lot.length || lines.length < 2) return [...items, ...lines];
+    return [...items, bench.el("li", {}, bench.el("details", {}, bench.el("summary", {text: `${lines.length} DUT reports`}),
+      bench.el("ul", {class: "links"}, ...lines)))];
   }
 
   const url = () => api + "?" + new URLSearchParams(state.since === null ? {events_from: state.eventsFrom}
