@@ -665,6 +665,51 @@ def test_lot_report_flags_a_hand_made_shift(tmp_path):
     assert spread["B"]["std"] < spread["A"]["std"]
 
 
+@pytest.mark.slow  # draws the I-MR chart (about 5 s)
+def test_the_spc_page_opens_with_the_yield_and_each_violation_in_readable_numbers(tmp_path):
+    import html as html_mod
+    import re
+
+    from bench.core.numbers import fmt
+    from bench.lot.db import LotDB
+    from bench.lot.report import lot_summary, render_html
+
+    a = [24.0 + 0.05 * (-1) ** i for i in range(12)]
+    b = [24.06, 24.07, 24.06, 24.08, 24.07, 24.06, 24.07, 24.08, 24.06]
+    db = tmp_path / "lot.duckdb"
+    synthetic_lot(db, a + b, ["A"] * 12 + ["B"] * 9, ["PASS"] * 9 + ["FAIL", "FAIL", "NOT MEASURED"] + ["PASS"] * 9)
+    with LotDB.open(db, readonly=True) as lot:
+        summary, draw = lot_summary(lot.lot_rows())
+    assert summary["yield"] == {"passed": 18, "judged": 21}
+    page = render_html(summary, draw)
+    top = page[: page.index("<h2>Yield per lot</h2>")]
+    assert "Yield 18 of 21 judged production DUT-runs pass (85.7 %)." in top
+    assert "Control-chart violations: 1 flagged point on 1 chart." in top
+    table = re.search(r"<table class='violations'>(.*?)</table>", top, re.S).group(1)
+    rows = [
+        [html_mod.unescape(c) for c in re.findall(r"<td>(.*?)</td>", r)] for r in re.findall(r"<tr>(.*?)</tr>", table)
+    ][1:]
+    x = np.array(a + b)
+    sigma = 2.66 * np.abs(np.diff(x)).mean() / 3
+    assert rows == [
+        [
+            "population",
+            "combined.d00",
+            "2",
+            "nine points in a row on the same side of the centre line",
+            "run020",
+            "1",
+            "SN020",
+            "24.06 mV/(°/s)",
+            f"{fmt((24.06 - x.mean()) / sigma, 2)} σ̂",
+        ]
+    ]
+    c = summary["charts"][0]
+    assert f"centre {fmt(c['centre'])} mV/(°/s), control limits {fmt(c['lcl'])} … {fmt(c['ucl'])} mV/(°/s)" in page
+    assert f"{c['centre']:.6g}" not in page.replace(fmt(c["centre"]), "")
+    assert "<td>75.0 %</td>" in page  # lot A's yield, 9 of 12
+
+
 @pytest.mark.slow  # renders about twenty charts (3-5 s)
 def test_lot_report_writes_html_and_json_and_only_reads_the_database(runs, tmp_path, capsys):
     db = tmp_path / "lot.duckdb"

@@ -21,11 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from bench import __version__
+from bench.config.spec import yield_of
+from bench.core.numbers import fmt
 from bench.data.outputs import atomic_write_text
 from bench.lot.db import LotDB
 from bench.lot.spc import Chart, imr_chart
 
 REPORT_FILES = ("report.html", "lot.json")
+MR_TEXT = "3.267·MR̄"
 # a DUT-run's verdict (bench.config.spec) → its count; yield = PASS / all judged (a limit not measured is no pass)
 VERDICT_COUNTS = {"PASS": "passed", "FAIL": "failed", "NOT MEASURED": "not_measured"}
 NO_LOT = "(no lot)"
@@ -162,8 +165,10 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
     for r in mismatches:
         for f in r.get("findings") or []:
             effects[f["effect"]] += 1
+    passed, judged = yield_of(r.get("verdict") or "" for r in population)
     summary = {
         "generator": f"gyrobench {__version__}",
+        "yield": {"passed": passed, "judged": judged},
         "dut_runs": len(rows),
         "population_dut_runs": len(population),
         "reference_duts": sorted(references),
@@ -182,7 +187,40 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
             "effects": dict(sorted(effects.items())),
         },
     }
+    summary["violations"] = violations(summary)
     return summary, draw
+
+
+def violations(summary: dict) -> list[dict]:
+    """Every flagged point of every chart (the population's, then each reference DUT's), one row each: the
+    chart, the rule, the DUT-run, its value and how far from the centre line in σ̂."""
+    charts = [("population", c) for c in summary["charts"]]
+    charts += [(f"reference {t['serial']}", c) for t in summary["reference_trend"] for c in t["coefficients"]]
+    out = []
+    for where, c in charts:
+        if "ucl" not in c:
+            continue
+        flagged = [(str(v["rule"]), v["text"], i) for v in c["violations"] for i in v["points"]]
+        flagged += [("MR", f"moving range above {MR_TEXT}", i) for i in c["mr_violations"]]
+        for rule, text, i in flagged:
+            p = c["points"][i]
+            out.append(
+                {
+                    "chart": where,
+                    "coefficient": c["coefficient"],
+                    "unit": c["unit"],
+                    "rule": rule,
+                    "text": text,
+                    "index": i,
+                    "run_name": p["run_name"],
+                    "dut": p["dut"],
+                    "serial": p["serial"],
+                    "value": p["value"],
+                    "centre": c["centre"],
+                    "sigmas": (p["value"] - c["centre"]) / c["sigma"] if c["sigma"] > 0 else None,
+                }
+            )
+    return out
 
 
 def _plt():
@@ -276,10 +314,13 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
 def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> str:
     esc = html.escape
     parts = [
-        "<!doctype html><html><head><meta charset='utf-8'><title>Lot report</title><style>"
-        "body{font-family:sans-serif;max-width:70em;margin:auto} table{border-collapse:collapse} "
-        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%} .bad{color:#b00}</style></head><body>",
+        "<!doctype html><html><head><meta charset='utf-8'>"
+        "<meta name='viewport' content='width=device-width, initial-scale=1'><title>Lot report</title><style>"
+        "body{font-family:sans-serif;max-width:70em;margin:auto;padding:0 1em} table{border-collapse:collapse} "
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%} .bad{color:#b00} "
+        ".scroll{overflow-x:auto;max-width:100%} img{max-width:100%;height:auto}</style></head><body>",
         "<h1>Lot report</h1>",
+        *_verdict_html(summary),
         f"<p>{summary['dut_runs']} DUT-runs ({summary['population_dut_runs']} production, reference DUT(s): "
         f"{esc(', '.join(summary['reference_duts']) or 'none')}); fit version(s) "
         f"{esc(', '.join(summary['fit_versions']) or 'none')}. Control limits {esc(summary['control_limits'])}; "
@@ -288,7 +329,7 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
         "<th>not measured</th><th>yield</th><th>fit refused</th><th>first</th><th>last</th></tr>",
     ]
     for y in summary["yield_per_lot"]:
-        yv = f"{100 * y['yield']:.1f} %" if y["yield"] is not None else "— (no limits)"
+        yv = f"{fmt(100 * y['yield'], 3)} %" if y["yield"] is not None else "— (no limits)"
         parts.append(
             f"<tr><td>{esc(y['lot'] or NO_LOT)}</td><td>{y['dut_runs']}</td><td>{y['duts']}</td><td>{y['passed']}</td>"
             f"<td>{y['failed']}</td><td>{y['not_measured']}</td><td>{yv}</td><td>{y['fit_refused']}</td><td>{esc(str(y['first']))}</td>"
@@ -309,9 +350,10 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
             if chart is None:
                 parts.append(f"<p>{esc(c['note'])}</p>")
                 continue
+            u = f" {c['unit']}" if c["unit"] else ""
             parts.append(
-                f"<p>centre {c['centre']:.6g}, limits [{c['lcl']:.6g}, {c['ucl']:.6g}], MR̄ {c['mr_bar']:.3g}, "
-                f"MR UCL {c['mr_ucl']:.3g}; {c['n']} points.</p>"
+                f"<p>centre {fmt(c['centre'])}{esc(u)}, control limits {fmt(c['lcl'])} … {fmt(c['ucl'])}{esc(u)}, "
+                f"MR̄ {fmt(c['mr_bar'])}{esc(u)}, MR UCL {fmt(c['mr_ucl'])}{esc(u)}; {c['n']} points.</p>"
             )
             if prefix == "population":
                 parts.append(
@@ -321,7 +363,7 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
             rows += [
                 (
                     "MR",
-                    "moving range above 3.267·MR̄",
+                    f"moving range above {MR_TEXT}",
                     {
                         "index": i,
                         "run_name": pairs[i][0]["run_name"],
@@ -365,7 +407,43 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
     parts.append("<h2>Control charts, per coefficient across DUTs</h2>")
     section(summary["charts"], "population")
     parts.append("</body></html>")
-    return "\n".join(parts)
+    return "\n".join(parts).replace("<table", "<div class='scroll'><table").replace("</table>", "</table></div>")
+
+
+def _verdict_html(summary: dict) -> list[str]:
+    """The page's top: the yield over every lot and each control-chart violation, one row per flagged point."""
+    esc = html.escape
+    y = summary["yield"]
+    share = fmt(100 * y["passed"] / y["judged"], 3) if y["judged"] else ""
+    text = (
+        f"Yield {y['passed']} of {y['judged']} judged production DUT-runs pass ({share} %)."
+        if y["judged"]
+        else "No yield: no DUT-run was judged (no spec limits)."
+    )
+    rows = summary["violations"]
+    charts = sorted({(v["chart"], v["coefficient"]) for v in rows})
+    text += (
+        f" Control-chart violations: {len(rows)} flagged point{'s' * (len(rows) != 1)} on {len(charts)} chart"
+        f"{'s' * (len(charts) != 1)}."
+        if rows
+        else " No control-chart rule violated."
+    )
+    out = ["<h2>Verdict</h2>", f"<p class='verdict'>{esc(text)}</p>"]
+    if rows:
+        out.append(
+            "<table class='violations'><tr><th>chart</th><th>coefficient</th><th>rule</th><th>what</th><th>run</th>"
+            "<th>DUT</th><th>serial</th><th>value</th><th>from the centre</th></tr>"
+        )
+        for v in rows:
+            u = f" {v['unit']}" if v["unit"] else ""
+            off = f"{fmt(v['sigmas'], 2)} σ̂" if v["sigmas"] is not None else "—"
+            out.append(
+                f"<tr><td>{esc(v['chart'])}</td><td>{esc(v['coefficient'])}</td><td>{esc(v['rule'])}</td>"
+                f"<td>{esc(v['text'])}</td><td>{esc(v['run_name'])}</td><td>{v['dut']}</td>"
+                f"<td>{esc(str(v['serial']))}</td><td>{esc(fmt(v['value']) + u)}</td><td>{esc(off)}</td></tr>"
+            )
+        out.append("</table>")
+    return out
 
 
 def write_lot_report(db_path: str | Path, outdir: Path, reference: str | None = None) -> list[Path]:
