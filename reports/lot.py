@@ -31,7 +31,7 @@ from bench import __version__
 from bench.analysis.pipeline import finite_or_none
 from bench.config.spec import Limit, Outcome, beyond_limit, yield_of
 from bench.core.markdown import md_cell, md_text
-from bench.core.numbers import fmt, pm
+from bench.core.numbers import axis_label, axis_power, fmt, pm
 from bench.data.outputs import atomic_write_bytes, atomic_write_text
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
@@ -231,19 +231,6 @@ def failures(duts: list[DutSummary]) -> list[dict]:
     return out
 
 
-# a value whose magnitude lies outside this range is drawn scaled, the power of ten named in the axis label
-PLAIN_AXIS = (1e-2, 1e4)
-SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
-
-
-def _axis_scale(x: np.ndarray) -> int:
-    """The power of ten (a multiple of 3) to divide the values by for readable ticks; 0 when they read as they are."""
-    big = float(np.max(np.abs(x))) if len(x) else 0.0
-    if big == 0 or PLAIN_AXIS[0] <= big < PLAIN_AXIS[1]:
-        return 0
-    return 3 * int(np.floor(np.log10(big) / 3))
-
-
 def _unit_of(duts: list[DutSummary], what: str, name: str) -> str:
     for d in duts:
         q = getattr(d, what).get(name)
@@ -273,7 +260,7 @@ def draw_distribution(fig, cell, x: np.ndarray, bad: np.ndarray, name: str, unit
     strip = fig.add_subplot(grid[1], sharex=ax)
     ok = np.isfinite(x)
     bounds = [b for b in (limit.low, limit.high) if b is not None]
-    e = _axis_scale(np.concatenate([x[ok], np.array(bounds, dtype=float)]))
+    e = axis_power([*x[ok], *bounds])
     k = 10.0**-e
     v = x * k
     ax.hist(v[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
@@ -297,8 +284,7 @@ def draw_distribution(fig, cell, x: np.ndarray, bad: np.ndarray, name: str, unit
     strip.tick_params(labelsize=7)
     strip.xaxis.set_major_locator(MaxNLocator(nbins=4))
     strip.ticklabel_format(axis="x", style="plain", useOffset=False)
-    scale = f"10{str(e).translate(SUPERSCRIPT)} " if e else ""
-    strip.set_xlabel(f"{name} ({scale}{unit})" if unit or scale else name, fontsize=8)
+    strip.set_xlabel(axis_label(name, unit, e), fontsize=8)
     ax.set_title(
         f"{name}: limit {limit.text()} {unit}".rstrip()
         if bounds

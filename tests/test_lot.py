@@ -687,7 +687,8 @@ def test_the_spc_page_opens_with_the_yield_and_each_violation_in_readable_number
     assert "Control-chart violations: 1 flagged point on 1 chart." in top
     table = re.search(r"<table class='violations'>(.*?)</table>", top, re.S).group(1)
     rows = [
-        [html_mod.unescape(c) for c in re.findall(r"<td>(.*?)</td>", r)] for r in re.findall(r"<tr>(.*?)</tr>", table)
+        [html_mod.unescape(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", r)]
+        for r in re.findall(r"<tr>(.*?)</tr>", table)
     ][1:]
     x = np.array(a + b)
     sigma = 2.66 * np.abs(np.diff(x)).mean() / 3
@@ -708,6 +709,28 @@ def test_the_spc_page_opens_with_the_yield_and_each_violation_in_readable_number
     assert f"centre {fmt(c['centre'])} mV/(°/s), control limits {fmt(c['lcl'])} … {fmt(c['ucl'])} mV/(°/s)" in page
     assert f"{c['centre']:.6g}" not in page.replace(fmt(c["centre"]), "")
     assert "<td>75.0 %</td>" in page  # lot A's yield, 9 of 12
+
+
+@pytest.mark.slow
+def test_the_spc_page_fits_a_1280_px_window_and_a_390_px_phone(tmp_path):
+    from bench.lot.report import write_lot_report
+    from tests.test_report import _browser
+
+    db = tmp_path / "lot.duckdb"
+    synthetic_lot(db, [24.0 + 0.05 * (-1) ** i for i in range(12)] + [24.07] * 9, ["A"] * 12 + ["B"] * 9)
+    write_lot_report(db, tmp_path / "rep")
+    d = _browser()
+    try:
+        for width, height in ((1280, 800), (390, 844)):
+            d.set_window_size(width, height)
+            d.get((tmp_path / "rep" / "report.html").as_uri())
+            inner = d.execute_script("return window.innerWidth")
+            assert d.execute_script("return document.documentElement.scrollWidth") <= inner, width
+            rights = d.execute_script("return Array.from(document.images).map(i => i.getBoundingClientRect().right)")
+            assert rights and max(rights) <= inner, (width, rights)
+            d.save_screenshot(str(tmp_path / f"spc-{width}.png"))
+    finally:
+        d.quit()
 
 
 @pytest.mark.slow  # renders about twenty charts (3-5 s)

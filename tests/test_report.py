@@ -40,6 +40,17 @@ def test_the_paper_d00_prints_its_digits_not_24():
     assert fmt(4504.87) == "4505" and fmt(0.0063548) == "0.006355" and fmt(None) == "—"
 
 
+def test_a_plot_axis_names_its_power_of_ten_in_its_label():
+    from bench.core.numbers import axis_label, axis_power
+
+    assert axis_power([1.2e-6, -3.4e-6]) == -6 and axis_power([-1.18e-4, 2e-5]) == -6
+    assert axis_power([24.0, 23.9]) == 0 and axis_power([0.05]) == 0 and axis_power([0.0, None]) == 0
+    assert axis_power([2.5e5, float("nan")]) == 3
+    assert axis_label("d01", "mV/(°/s)²", -6) == "d01 (10⁻⁶ mV/(°/s)²)"
+    assert axis_label("value", "", 3) == "value (10³)" and axis_label("d00", "mV", 0) == "d00 (mV)"
+    assert axis_label("count", "", 0) == "count"
+
+
 def test_arw_and_bias_instability_read_off_an_ideal_curve():
     """IEEE 952: σ(τ) = N/√τ gives N at τ = 1 s; a flat floor σ_min gives B = σ_min / 0.664."""
     tau = 2.0 ** np.arange(-3, 10)

@@ -53,3 +53,24 @@ def pm(value: float, unc: float, sig: int = UNC_SIG) -> str:
     if "e" in v and "e" in u and v.split("e")[1] == u.split("e")[1]:
         return f"({v.split('e')[0]} ± {u.split('e')[0]})e{v.split('e')[1]}"
     return f"{v} ± {u}"
+
+
+PLAIN_AXIS = (1e-2, 1e4)  # an axis whose largest magnitude lies outside is drawn scaled by a power of ten
+SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def axis_power(values) -> int:
+    """The power of ten (a multiple of 3) to divide a plot axis's values by for readable ticks; 0 when they
+    read as they are. The label names it (``axis_label``), never a ×1e−4 in the axis's corner."""
+    finite = [abs(float(v)) for v in values if v is not None and math.isfinite(v)]
+    big = max(finite, default=0.0)
+    if big == 0 or PLAIN_AXIS[0] <= big < PLAIN_AXIS[1]:
+        return 0
+    return 3 * math.floor(math.log10(big) / 3)
+
+
+def axis_label(name: str, unit: str, power: int) -> str:
+    """``name (10⁻⁶ unit)``: an axis label with the power of ten its values were divided by."""
+    scale = f"10{str(power).translate(SUPERSCRIPT)}" if power else ""
+    inner = " ".join(p for p in (scale, unit) if p)
+    return f"{name} ({inner})" if inner else name

@@ -22,7 +22,7 @@ import numpy as np
 
 from bench import __version__
 from bench.config.spec import yield_of
-from bench.core.numbers import fmt
+from bench.core.numbers import axis_label, axis_power, fmt
 from bench.data.outputs import atomic_write_text
 from bench.lot.db import LotDB
 from bench.lot.spc import Chart, imr_chart
@@ -241,25 +241,28 @@ def _svg(fig) -> str:
     return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
-def _limits_lines(ax, chart: Chart, n: int) -> None:
+def _limits_lines(ax, chart: Chart, n: int, k: float = 1.0) -> None:
+    """The centre line, the control limits and the 1σ̂ and 2σ̂ lines, the values multiplied by ``k``."""
     lim = chart.limits
-    ax.hlines([lim.centre], -0.5, n - 0.5, colors="k", lw=0.8)
-    ax.hlines([lim.ucl, lim.lcl], -0.5, n - 0.5, colors="tab:red", linestyles="--", lw=0.8)
+    ax.hlines([k * lim.centre], -0.5, n - 0.5, colors="k", lw=0.8)
+    ax.hlines([k * lim.ucl, k * lim.lcl], -0.5, n - 0.5, colors="tab:red", linestyles="--", lw=0.8)
     ax.hlines(
-        [lim.centre + k * lim.sigma for k in (-2, -1, 1, 2)], -0.5, n - 0.5, colors="grey", linestyles=":", lw=0.5
+        [k * (lim.centre + j * lim.sigma) for j in (-2, -1, 1, 2)], -0.5, n - 0.5, colors="grey", linestyles=":", lw=0.5
     )
 
 
 def _figure(title: str, unit: str, pairs: list, chart: Chart) -> str:
     """An I-MR chart: individuals above, moving ranges below, flagged points circled in red with the rule number."""
     plt = _plt()
-    x = chart.values
+    e = axis_power([*chart.values, chart.limits.ucl, chart.limits.lcl])
+    k = 10.0**-e
+    x = chart.values * k
     idx = np.arange(len(x))
     lim = chart.limits
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 4.6), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     fig.subplots_adjust(left=0.12, right=0.98, top=0.93, bottom=0.1, hspace=0.08)
     a1.plot(idx, x, "-o", color="tab:blue", ms=3, lw=0.8)
-    _limits_lines(a1, chart, len(x))
+    _limits_lines(a1, chart, len(x), k)
     for rule, points in chart.violations.items():
         if points:
             a1.plot(points, x[points], "o", color="tab:red", ms=7, mfc="none")
@@ -274,15 +277,17 @@ def _figure(title: str, unit: str, pairs: list, chart: Chart) -> str:
             a.vlines(changes, 0, 1, transform=a.get_xaxis_transform(), colors="tab:green", lw=0.8, alpha=0.6)
         a.tick_params(labelsize=7)
         a.grid(alpha=0.2)
-    a1.set_ylabel(unit or "value", fontsize=8)
+    a1.set_ylabel(axis_label("value", unit, e), fontsize=8)
     a1.set_title(title + ("  (green: lot boundaries)" if changes else ""), fontsize=9)
-    mr = chart.moving_ranges
+    mr = chart.moving_ranges * k
     a2.plot(idx[1:], mr, "-o", color="tab:purple", ms=3, lw=0.8)
-    a2.hlines([lim.mr_bar], -0.5, len(x) - 0.5, colors="k", lw=0.8)
-    a2.hlines([lim.mr_ucl], -0.5, len(x) - 0.5, colors="tab:red", linestyles="--", lw=0.8)
+    a2.hlines([k * lim.mr_bar], -0.5, len(x) - 0.5, colors="k", lw=0.8)
+    a2.hlines([k * lim.mr_ucl], -0.5, len(x) - 0.5, colors="tab:red", linestyles="--", lw=0.8)
     if chart.mr_violations:
         a2.plot(chart.mr_violations, mr[np.array(chart.mr_violations) - 1], "o", color="tab:red", ms=7, mfc="none")
-    a2.set_ylabel("moving range", fontsize=8)
+    a2.set_ylabel(axis_label("moving range", unit, e), fontsize=8)
+    for a in (a1, a2):
+        a.ticklabel_format(axis="y", style="plain", useOffset=False)
     a2.set_xlabel("DUT-run, in time order", fontsize=8)
     return _svg(fig)
 
@@ -297,14 +302,18 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
     for ax, c in zip(axes.flat, charts, strict=False):
         _pairs, chart = draw[f"reference {serial}/{c['coefficient']}"]
         v = np.array([p["value"] for p in c["points"]])
-        se = np.array([p["std_error"] for p in c["points"]])
+        se = np.array([p["std_error"] or 0.0 for p in c["points"]])
+        e = axis_power([*v, *((chart.limits.ucl, chart.limits.lcl) if chart is not None else ())])
+        k = 10.0**-e
+        v, se = v * k, se * k
         ax.errorbar(np.arange(len(v)), v, yerr=se, fmt="o-", ms=3, lw=0.8, capsize=2)
+        ax.ticklabel_format(axis="y", style="plain", useOffset=False)
         if chart is not None:
-            _limits_lines(ax, chart, len(v))
+            _limits_lines(ax, chart, len(v), k)
             flagged = chart.flagged
             if flagged:
                 ax.plot(flagged, v[flagged], "o", color="tab:red", ms=7, mfc="none")
-        ax.set_title(c["coefficient"], fontsize=8)
+        ax.set_title(axis_label(c["coefficient"], c["unit"], e), fontsize=8)
         ax.tick_params(labelsize=6)
     for ax in list(axes.flat)[len(charts) :]:
         ax.set_visible(False)
@@ -318,7 +327,8 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
         "<meta name='viewport' content='width=device-width, initial-scale=1'><title>Lot report</title><style>"
         "body{font-family:sans-serif;max-width:70em;margin:auto;padding:0 1em} table{border-collapse:collapse} "
         "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%} .bad{color:#b00} "
-        ".scroll{overflow-x:auto;max-width:100%} img{max-width:100%;height:auto}</style></head><body>",
+        ".scroll{overflow-x:auto;max-width:100%} img{max-width:100%;height:auto} td.what{min-width:14em}"
+        "</style></head><body>",
         "<h1>Lot report</h1>",
         *_verdict_html(summary),
         f"<p>{summary['dut_runs']} DUT-runs ({summary['population_dut_runs']} production, reference DUT(s): "
@@ -439,7 +449,7 @@ def _verdict_html(summary: dict) -> list[str]:
             off = f"{fmt(v['sigmas'], 2)} σ̂" if v["sigmas"] is not None else "—"
             out.append(
                 f"<tr><td>{esc(v['chart'])}</td><td>{esc(v['coefficient'])}</td><td>{esc(v['rule'])}</td>"
-                f"<td>{esc(v['text'])}</td><td>{esc(v['run_name'])}</td><td>{v['dut']}</td>"
+                f"<td class='what'>{esc(v['text'])}</td><td>{esc(v['run_name'])}</td><td>{v['dut']}</td>"
                 f"<td>{esc(str(v['serial']))}</td><td>{esc(fmt(v['value']) + u)}</td><td>{esc(off)}</td></tr>"
             )
         out.append("</table>")
