@@ -36,6 +36,8 @@ from bench.data.outputs import atomic_write_bytes, atomic_write_text
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
 MIN_LOT = 5
+LIMIT_REACH = 3.0  # a limit within this many spans of the lot's values is drawn in the plot; beyond, an arrow
+OPEN_FAILURES = 16  # the per-DUT failure table is shown open up to this many rows, folded beyond
 LOT_FILES = ("lot.html", "lot.md", "lot.json", "figures/lot_coefficients.png", "figures/lot_measurements.png")
 
 
@@ -260,7 +262,11 @@ def draw_distribution(fig, cell, x: np.ndarray, bad: np.ndarray, name: str, unit
     strip = fig.add_subplot(grid[1], sharex=ax)
     ok = np.isfinite(x)
     bounds = [b for b in (limit.low, limit.high) if b is not None]
-    e = axis_power([*x[ok], *bounds])
+    lo, hi = float(np.nanmin(x[ok])), float(np.nanmax(x[ok]))
+    span = hi - lo or abs(hi) * 0.1 or 1.0
+    near = [b for b in bounds if lo - LIMIT_REACH * span <= b <= hi + LIMIT_REACH * span]
+    far = [b for b in bounds if b not in near]
+    e = axis_power([*x[ok], *near])
     k = 10.0**-e
     v = x * k
     ax.hist(v[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
@@ -273,24 +279,31 @@ def draw_distribution(fig, cell, x: np.ndarray, bad: np.ndarray, name: str, unit
     strip.set_ylim(0, 1)
     strip.set_yticks([])
     strip.set_ylabel("each", fontsize=7, rotation=0, ha="right", va="center")
-    for b in bounds:
+    for b in near:
         for a in (ax, strip):
             a.axvline(b * k, color="tab:red", ls="--", lw=1.2)
-    if bounds:
-        lo, hi = min(np.nanmin(v[ok]), *(b * k for b in bounds)), max(np.nanmax(v[ok]), *(b * k for b in bounds))
-        pad = 0.06 * (hi - lo or abs(hi) or 1.0)
-        ax.set_xlim(lo - pad, hi + pad)
+    lo, hi = min([lo, *near]) * k, max([hi, *near]) * k
+    pad = 0.06 * (hi - lo or span * k)
+    ax.set_xlim(lo - pad, hi + pad)
+    if far:
+        ax.set_ylim(0, ax.get_ylim()[1] * 1.3)  # room for the arrows above the bars
+    for b in far:  # far off: an arrow at the edge pointing to it, the limit in the quantity's unit
+        left = b * k < lo
+        ax.annotate(
+            ("◀ " if left else "") + f"limit {fmt(b)}" + ("" if left else " ▶"),
+            (0.02 if left else 0.98, 0.9),
+            xycoords="axes fraction",
+            ha="left" if left else "right",
+            va="top",
+            color="tab:red",
+            fontsize=7,
+        )
     ax.tick_params(labelsize=7, labelbottom=False)
     strip.tick_params(labelsize=7)
     strip.xaxis.set_major_locator(MaxNLocator(nbins=4))
     strip.ticklabel_format(axis="x", style="plain", useOffset=False)
     strip.set_xlabel(axis_label(name, unit, e), fontsize=8)
-    ax.set_title(
-        f"{name}: limit {limit.text()} {unit}".rstrip()
-        if bounds
-        else name + (": no spec limit" if limit == Limit() else ""),
-        fontsize=8,
-    )
+    ax.set_title(f"limit {limit.text()} {unit}".rstrip() if bounds else "no spec limit", fontsize=8)
 
 
 def _panels(duts: list[DutSummary], what: str, flags: dict[str, dict[str, float]]) -> list[tuple]:
@@ -372,9 +385,25 @@ def _failure_cells(f: dict) -> list[str]:
         u = f["uncertainty"]
         value = f"{pm(f['value'], u) if u else fmt(f['value'])} {units}" + (f" {f['at']}" if f["at"] else "")
         by = f"{fmt(f['beyond'])} {units}" + (
-            f" ({fmt(100 * f['beyond_fraction'], 3)} % of the limit)" if f["beyond_fraction"] is not None else ""
+            f" ({fmt(100 * f['beyond_fraction'], 3)} % over)" if f["beyond_fraction"] is not None else ""
         )
     return [f["measurement"], f["dut"], value, f"{f['limit']} {units}", by]
+
+
+def _measurement_rows(failures: list[dict], n_duts: int) -> list[list[str]]:
+    """One row per failed measurement: its limit, how many DUTs fail it, and the worst of them."""
+    rows = []
+    for name in dict.fromkeys(f["measurement"] for f in failures):
+        mine = [f for f in failures if f["measurement"] == name]
+        measured = [f for f in mine if f["beyond"] is not None]
+        worst = max(measured, key=lambda f: f["beyond"], default=None)
+        unmeasured = len(mine) - len(measured)
+        count = f"{len(measured)} of {n_duts} fail" + (f", {unmeasured} not measured" if unmeasured else "")
+        rows.append(
+            [name, f"{mine[0]['limit']} {mine[0]['units']}", count]
+            + (_failure_cells(worst)[1:3] + _failure_cells(worst)[4:] if worst else ["–", "–", "–"])
+        )
+    return rows
 
 
 def verdict_text(data: dict) -> str:
@@ -413,6 +442,8 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     rows = _table_rows(duts, names, flags)
     fail_head = ["measurement", "DUT", "value", "limit", "beyond the limit by"]
     fail_rows = [_failure_cells(f) for f in data["failures"]]
+    meas_head = ["measurement", "limit", "DUTs", "worst DUT", "its value", "beyond the limit by"]
+    meas_rows = _measurement_rows(data["failures"], len(duts))
     by_measurement = {}
     for f in data["failures"]:
         by_measurement.setdefault(f["measurement"], []).append(f["dut"])
@@ -427,6 +458,8 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     model = duts[0].model if duts and all(d.model == duts[0].model for d in duts) else "per DUT (see its report)"
     md = [f"# Lot summary: {len(duts)} DUTs", "", md_text(verdict), ""]
     if fail_rows:
+        md += ["| " + " | ".join(map(md_cell, meas_head)) + " |", "|" + "---|" * len(meas_head)]
+        md += ["| " + " | ".join(map(md_cell, r)) + " |" for r in meas_rows] + [""]
         md += ["| " + " | ".join(map(md_cell, fail_head)) + " |", "|" + "---|" * len(fail_head)]
         md += ["| " + " | ".join(map(md_cell, r)) + " |" for r in fail_rows]
         md += [""]
@@ -443,6 +476,9 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     md += [f"![{n}](figures/{n}.png)" for n in figs if figs[n] is not None]
     esc = html.escape
     link = {d.label: d.report for d in duts}
+
+    def _row(cells: list[str]) -> str:
+        return "<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>"
 
     def table(header: list[str], body: str, cls: str) -> str:
         return (
@@ -490,7 +526,13 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
         "img.hist{width:100%;height:auto;display:block}"
         "</style></head><body>"
         f"<h1>Lot summary: {len(duts)} DUTs</h1><h2>Verdict</h2><p class='verdict'>{esc(verdict)}</p>"
-        + (table(fail_head, fails, "fail") if fail_rows else "")
+        + (
+            table(meas_head, "".join(_row(r) for r in meas_rows), "bymeasurement")
+            + f"<details{' open' if len(fail_rows) <= OPEN_FAILURES else ''}><summary>Each failure, per DUT "
+            f"({len(fail_rows)})</summary>" + table(fail_head, fails, "fail") + "</details>"
+            if fail_rows
+            else ""
+        )
         + f"<h2>Each DUT</h2><p>Source: <code>{esc(source)}</code>. Coefficients: {esc(model)}, value ± standard "
         f"error, rounded to the error's second significant figure.</p><p>{esc(rule)}</p>"
         + table(head, cells, "duts")

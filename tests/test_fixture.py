@@ -473,8 +473,11 @@ def test_lot_summary_opens_with_the_yield_and_each_failed_measurement_its_limit_
     assert "Failures by measurement: bias_mv: 2 DUTs" in page
     fails = _cells(page, "fail")
     assert fails == [
-        ["bias_mv", "SN-04", "1.400 ± 0.010 mV", "≤ 1.2 mV", "0.2000 mV (16.7 % of the limit)"],
+        ["bias_mv", "SN-04", "1.400 ± 0.010 mV", "≤ 1.2 mV", "0.2000 mV (16.7 % over)"],
         ["bias_mv", "SN-07", "not measured", "≤ 1.2 mV", "no dwell at 0 °/s"],
+    ]
+    assert _cells(page, "bymeasurement") == [
+        ["bias_mv", "≤ 1.2 mV", "1 of 16 fail, 1 not measured", "SN-04", "1.400 ± 0.010 mV", "0.2000 mV (16.7 % over)"]
     ]
     duts = {r[1]: r for r in _cells(page, "duts")}
     assert duts["SN-04"][2:4] == ["FAIL", "bias_mv"] and duts["SN-01"][2:4] == ["PASS", ""]
@@ -529,7 +532,14 @@ def test_each_distribution_has_a_count_axis_its_dots_apart_readable_ticks_the_sc
     boxes = sorted((t.get_window_extent() for t in labels), key=lambda b: b.x0)
     assert 2 <= len(boxes) <= 6 and all(a.x1 < b.x0 for a, b in itertools.pairwise(boxes))
     lines = [ln.get_xdata()[0] for ln in hist.get_lines()]
-    assert lines == [pytest.approx(5.0)] and "limit ≤ 5e-06" in hist.get_title()
+    assert lines == [pytest.approx(5.0)] and hist.get_title() == "limit ≤ 5e-06 mV/(°/s)²"
+    plt.close(fig)
+    fig = plt.figure(figsize=(3.4, 2.5))  # a limit far from the lot: the lot keeps the axis, an arrow points to it
+    draw_distribution(fig, fig.add_gridspec(1, 1)[0], x, x > 8e-6, "d01", "mV/(°/s)²", Limit(-1e-3, 1e-3))
+    hist, strip = fig.axes
+    assert not hist.get_lines() and hist.get_xlim()[0] > 0
+    assert sorted(t.get_text() for t in hist.texts) == ["limit 0.001000 ▶", "◀ limit -0.001000"]
+    assert strip.get_xlabel() == "d01 (10⁻⁶ mV/(°/s)²)"  # the scale of the lot, not of the far limits
     plt.close(fig)
 
 
