@@ -8,9 +8,9 @@ import json
 from rich.table import Table
 
 from bench.cli.common import EXIT_OK, add_command, number, out
-from bench.cli.run import _merge
-from bench.control.runsummary import format_mb
+from bench.cli.run import deep_merge
 from bench.core.errors import InputError
+from bench.core.formats import format_mb
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
 # and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
@@ -31,7 +31,7 @@ def cmd_plan(args) -> int:
         from bench.config.simconfig import bench_limits, load_sim_config
 
         bench = bench_from_dict(
-            _merge(
+            deep_merge(
                 {
                     "chamber": {"transport": "tcp", "port": 502},
                     "rate_table": {"port": "loop://"},
