@@ -21,11 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from bench import __version__
+from bench.config.spec import yield_of
+from bench.core.numbers import axis_label, axis_power, fmt
 from bench.data.outputs import atomic_write_text
 from bench.lot.db import LotDB
 from bench.lot.spc import Chart, imr_chart
 
 REPORT_FILES = ("report.html", "lot.json")
+MR_TEXT = "3.267·MR̄"
 # a DUT-run's verdict (bench.config.spec) → its count; yield = PASS / all judged (a limit not measured is no pass)
 VERDICT_COUNTS = {"PASS": "passed", "FAIL": "failed", "NOT MEASURED": "not_measured"}
 NO_LOT = "(no lot)"
@@ -162,8 +165,10 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
     for r in mismatches:
         for f in r.get("findings") or []:
             effects[f["effect"]] += 1
+    passed, judged = yield_of(r.get("verdict") or "" for r in population)
     summary = {
         "generator": f"gyrobench {__version__}",
+        "yield": {"passed": passed, "judged": judged},
         "dut_runs": len(rows),
         "population_dut_runs": len(population),
         "reference_duts": sorted(references),
@@ -182,7 +187,40 @@ def lot_summary(rows: list[dict], reference: str | None = None) -> tuple[dict, d
             "effects": dict(sorted(effects.items())),
         },
     }
+    summary["violations"] = violations(summary)
     return summary, draw
+
+
+def violations(summary: dict) -> list[dict]:
+    """Every flagged point of every chart (the population's, then each reference DUT's), one row each: the
+    chart, the rule, the DUT-run, its value and how far from the centre line in σ̂."""
+    charts = [("population", c) for c in summary["charts"]]
+    charts += [(f"reference {t['serial']}", c) for t in summary["reference_trend"] for c in t["coefficients"]]
+    out = []
+    for where, c in charts:
+        if "ucl" not in c:
+            continue
+        flagged = [(str(v["rule"]), v["text"], i) for v in c["violations"] for i in v["points"]]
+        flagged += [("MR", f"moving range above {MR_TEXT}", i) for i in c["mr_violations"]]
+        for rule, text, i in flagged:
+            p = c["points"][i]
+            out.append(
+                {
+                    "chart": where,
+                    "coefficient": c["coefficient"],
+                    "unit": c["unit"],
+                    "rule": rule,
+                    "text": text,
+                    "index": i,
+                    "run_name": p["run_name"],
+                    "dut": p["dut"],
+                    "serial": p["serial"],
+                    "value": p["value"],
+                    "centre": c["centre"],
+                    "sigmas": (p["value"] - c["centre"]) / c["sigma"] if c["sigma"] > 0 else None,
+                }
+            )
+    return out
 
 
 def _plt():
@@ -203,25 +241,28 @@ def _svg(fig) -> str:
     return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
-def _limits_lines(ax, chart: Chart, n: int) -> None:
+def _limits_lines(ax, chart: Chart, n: int, k: float = 1.0) -> None:
+    """The centre line, the control limits and the 1σ̂ and 2σ̂ lines, the values multiplied by ``k``."""
     lim = chart.limits
-    ax.hlines([lim.centre], -0.5, n - 0.5, colors="k", lw=0.8)
-    ax.hlines([lim.ucl, lim.lcl], -0.5, n - 0.5, colors="tab:red", linestyles="--", lw=0.8)
+    ax.hlines([k * lim.centre], -0.5, n - 0.5, colors="k", lw=0.8)
+    ax.hlines([k * lim.ucl, k * lim.lcl], -0.5, n - 0.5, colors="tab:red", linestyles="--", lw=0.8)
     ax.hlines(
-        [lim.centre + k * lim.sigma for k in (-2, -1, 1, 2)], -0.5, n - 0.5, colors="grey", linestyles=":", lw=0.5
+        [k * (lim.centre + j * lim.sigma) for j in (-2, -1, 1, 2)], -0.5, n - 0.5, colors="grey", linestyles=":", lw=0.5
     )
 
 
 def _figure(title: str, unit: str, pairs: list, chart: Chart) -> str:
     """An I-MR chart: individuals above, moving ranges below, flagged points circled in red with the rule number."""
     plt = _plt()
-    x = chart.values
+    e = axis_power([*chart.values, chart.limits.ucl, chart.limits.lcl])
+    k = 10.0**-e
+    x = chart.values * k
     idx = np.arange(len(x))
     lim = chart.limits
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 4.6), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     fig.subplots_adjust(left=0.12, right=0.98, top=0.93, bottom=0.1, hspace=0.08)
     a1.plot(idx, x, "-o", color="tab:blue", ms=3, lw=0.8)
-    _limits_lines(a1, chart, len(x))
+    _limits_lines(a1, chart, len(x), k)
     for rule, points in chart.violations.items():
         if points:
             a1.plot(points, x[points], "o", color="tab:red", ms=7, mfc="none")
@@ -236,15 +277,17 @@ def _figure(title: str, unit: str, pairs: list, chart: Chart) -> str:
             a.vlines(changes, 0, 1, transform=a.get_xaxis_transform(), colors="tab:green", lw=0.8, alpha=0.6)
         a.tick_params(labelsize=7)
         a.grid(alpha=0.2)
-    a1.set_ylabel(unit or "value", fontsize=8)
+    a1.set_ylabel(axis_label("value", unit, e), fontsize=8)
     a1.set_title(title + ("  (green: lot boundaries)" if changes else ""), fontsize=9)
-    mr = chart.moving_ranges
+    mr = chart.moving_ranges * k
     a2.plot(idx[1:], mr, "-o", color="tab:purple", ms=3, lw=0.8)
-    a2.hlines([lim.mr_bar], -0.5, len(x) - 0.5, colors="k", lw=0.8)
-    a2.hlines([lim.mr_ucl], -0.5, len(x) - 0.5, colors="tab:red", linestyles="--", lw=0.8)
+    a2.hlines([k * lim.mr_bar], -0.5, len(x) - 0.5, colors="k", lw=0.8)
+    a2.hlines([k * lim.mr_ucl], -0.5, len(x) - 0.5, colors="tab:red", linestyles="--", lw=0.8)
     if chart.mr_violations:
         a2.plot(chart.mr_violations, mr[np.array(chart.mr_violations) - 1], "o", color="tab:red", ms=7, mfc="none")
-    a2.set_ylabel("moving range", fontsize=8)
+    a2.set_ylabel(axis_label("moving range", unit, e), fontsize=8)
+    for a in (a1, a2):
+        a.ticklabel_format(axis="y", style="plain", useOffset=False)
     a2.set_xlabel("DUT-run, in time order", fontsize=8)
     return _svg(fig)
 
@@ -259,14 +302,18 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
     for ax, c in zip(axes.flat, charts, strict=False):
         _pairs, chart = draw[f"reference {serial}/{c['coefficient']}"]
         v = np.array([p["value"] for p in c["points"]])
-        se = np.array([p["std_error"] for p in c["points"]])
+        se = np.array([p["std_error"] or 0.0 for p in c["points"]])
+        e = axis_power([*v, *((chart.limits.ucl, chart.limits.lcl) if chart is not None else ())])
+        k = 10.0**-e
+        v, se = v * k, se * k
         ax.errorbar(np.arange(len(v)), v, yerr=se, fmt="o-", ms=3, lw=0.8, capsize=2)
+        ax.ticklabel_format(axis="y", style="plain", useOffset=False)
         if chart is not None:
-            _limits_lines(ax, chart, len(v))
+            _limits_lines(ax, chart, len(v), k)
             flagged = chart.flagged
             if flagged:
                 ax.plot(flagged, v[flagged], "o", color="tab:red", ms=7, mfc="none")
-        ax.set_title(c["coefficient"], fontsize=8)
+        ax.set_title(axis_label(c["coefficient"], c["unit"], e), fontsize=8)
         ax.tick_params(labelsize=6)
     for ax in list(axes.flat)[len(charts) :]:
         ax.set_visible(False)
@@ -276,10 +323,14 @@ def _trend_figure(serial: str, charts: list[dict], draw: dict) -> str:
 def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> str:
     esc = html.escape
     parts = [
-        "<!doctype html><html><head><meta charset='utf-8'><title>Lot report</title><style>"
-        "body{font-family:sans-serif;max-width:70em;margin:auto} table{border-collapse:collapse} "
-        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%} .bad{color:#b00}</style></head><body>",
+        "<!doctype html><html><head><meta charset='utf-8'>"
+        "<meta name='viewport' content='width=device-width, initial-scale=1'><title>Lot report</title><style>"
+        "body{font-family:sans-serif;max-width:70em;margin:auto;padding:0 1em} table{border-collapse:collapse} "
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%} .bad{color:#b00} "
+        ".scroll{overflow-x:auto;max-width:100%} img{max-width:100%;height:auto} td.what{min-width:14em}"
+        "</style></head><body>",
         "<h1>Lot report</h1>",
+        *_verdict_html(summary),
         f"<p>{summary['dut_runs']} DUT-runs ({summary['population_dut_runs']} production, reference DUT(s): "
         f"{esc(', '.join(summary['reference_duts']) or 'none')}); fit version(s) "
         f"{esc(', '.join(summary['fit_versions']) or 'none')}. Control limits {esc(summary['control_limits'])}; "
@@ -288,7 +339,7 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
         "<th>not measured</th><th>yield</th><th>fit refused</th><th>first</th><th>last</th></tr>",
     ]
     for y in summary["yield_per_lot"]:
-        yv = f"{100 * y['yield']:.1f} %" if y["yield"] is not None else "— (no limits)"
+        yv = f"{fmt(100 * y['yield'], 3)} %" if y["yield"] is not None else "— (no limits)"
         parts.append(
             f"<tr><td>{esc(y['lot'] or NO_LOT)}</td><td>{y['dut_runs']}</td><td>{y['duts']}</td><td>{y['passed']}</td>"
             f"<td>{y['failed']}</td><td>{y['not_measured']}</td><td>{yv}</td><td>{y['fit_refused']}</td><td>{esc(str(y['first']))}</td>"
@@ -309,9 +360,10 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
             if chart is None:
                 parts.append(f"<p>{esc(c['note'])}</p>")
                 continue
+            u = f" {c['unit']}" if c["unit"] else ""
             parts.append(
-                f"<p>centre {c['centre']:.6g}, limits [{c['lcl']:.6g}, {c['ucl']:.6g}], MR̄ {c['mr_bar']:.3g}, "
-                f"MR UCL {c['mr_ucl']:.3g}; {c['n']} points.</p>"
+                f"<p>centre {fmt(c['centre'])}{esc(u)}, control limits {fmt(c['lcl'])} … {fmt(c['ucl'])}{esc(u)}, "
+                f"MR̄ {fmt(c['mr_bar'])}{esc(u)}, MR UCL {fmt(c['mr_ucl'])}{esc(u)}; {c['n']} points.</p>"
             )
             if prefix == "population":
                 parts.append(
@@ -321,7 +373,7 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
             rows += [
                 (
                     "MR",
-                    "moving range above 3.267·MR̄",
+                    f"moving range above {MR_TEXT}",
                     {
                         "index": i,
                         "run_name": pairs[i][0]["run_name"],
@@ -365,7 +417,43 @@ def render_html(summary: dict, draw: dict[str, tuple[list, Chart | None]]) -> st
     parts.append("<h2>Control charts, per coefficient across DUTs</h2>")
     section(summary["charts"], "population")
     parts.append("</body></html>")
-    return "\n".join(parts)
+    return "\n".join(parts).replace("<table", "<div class='scroll'><table").replace("</table>", "</table></div>")
+
+
+def _verdict_html(summary: dict) -> list[str]:
+    """The page's top: the yield over every lot and each control-chart violation, one row per flagged point."""
+    esc = html.escape
+    y = summary["yield"]
+    share = fmt(100 * y["passed"] / y["judged"], 3) if y["judged"] else ""
+    text = (
+        f"Yield {y['passed']} of {y['judged']} judged production DUT-runs pass ({share} %)."
+        if y["judged"]
+        else "No yield: no DUT-run was judged (no spec limits)."
+    )
+    rows = summary["violations"]
+    charts = sorted({(v["chart"], v["coefficient"]) for v in rows})
+    text += (
+        f" Control-chart violations: {len(rows)} flagged point{'s' * (len(rows) != 1)} on {len(charts)} chart"
+        f"{'s' * (len(charts) != 1)}."
+        if rows
+        else " No control-chart rule violated."
+    )
+    out = ["<h2>Verdict</h2>", f"<p class='verdict'>{esc(text)}</p>"]
+    if rows:
+        out.append(
+            "<table class='violations'><tr><th>chart</th><th>coefficient</th><th>rule</th><th>what</th><th>run</th>"
+            "<th>DUT</th><th>serial</th><th>value</th><th>from the centre</th></tr>"
+        )
+        for v in rows:
+            u = f" {v['unit']}" if v["unit"] else ""
+            off = f"{fmt(v['sigmas'], 2)} σ̂" if v["sigmas"] is not None else "—"
+            out.append(
+                f"<tr><td>{esc(v['chart'])}</td><td>{esc(v['coefficient'])}</td><td>{esc(v['rule'])}</td>"
+                f"<td class='what'>{esc(v['text'])}</td><td>{esc(v['run_name'])}</td><td>{v['dut']}</td>"
+                f"<td>{esc(str(v['serial']))}</td><td>{esc(fmt(v['value']) + u)}</td><td>{esc(off)}</td></tr>"
+            )
+        out.append("</table>")
+    return out
 
 
 def write_lot_report(db_path: str | Path, outdir: Path, reference: str | None = None) -> list[Path]:
