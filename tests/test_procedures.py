@@ -153,6 +153,25 @@ BAD_PROCEDURES = {
         r"x.yaml:\d+:\d+",
         "nodes",
     ),
+    # a stage's own soak is checked as the top-level one is, naming the stage's key (line 6 and 7)
+    "stage_soak_min_over_max": (
+        "procedure: x\nsoak: {mode: adaptive, max: 2 h}\nsweep: {rates_dps: [1], dwell: 1 min}\nstages:\n"
+        "  - {temperature_c: 20}\n  - {temperature_c: 30, soak: {min: 3 h}}\n",
+        r"x.yaml:6:\d+: key 'stages.1.soak.min'",
+        "minimum soak longer than its time-out",
+    ),
+    "stage_soak_max_under_min": (
+        "procedure: x\nsoak: {mode: adaptive, min: 1 h}\nsweep: {rates_dps: [1], dwell: 1 min}\nstages:\n"
+        "  - {temperature_c: 20}\n  - {temperature_c: 30}\n  - {temperature_c: 40, soak: {max: 30 min}}\n",
+        r"x.yaml:7:\d+: key 'stages.2.soak.max'",
+        "minimum soak longer than its time-out",
+    ),
+    "stage_fixed_soak_without_duration": (
+        "procedure: x\nsoak: {mode: adaptive}\nsweep: {rates_dps: [1], dwell: 1 min}\nstages:\n"
+        "  - {temperature_c: 20, soak: {mode: fixed}}\n",
+        r"x.yaml:5:\d+: key 'stages.0.soak.duration'",
+        "a fixed soak needs a duration",
+    ),
 }
 
 

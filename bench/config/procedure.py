@@ -148,22 +148,7 @@ def compile_procedure(doc: Document) -> Plan:
     if isinstance(doc.data, dict) and doc.data.get("spec") is not None:
         spec_from_document(doc, doc.data["spec"], ("spec",))  # its limits' consistency (min ≤ max), as fit will
     base_soak = cfg["soak"]
-    if base_soak["mode"] == "fixed" and base_soak["duration"] is None:
-        raise InputError(
-            doc.place(("soak",)),
-            "soak.duration",
-            "no duration",
-            "a duration such as '60 min'",
-            "a fixed soak needs a duration",
-        )
-    if base_soak["min"] > base_soak["max"]:
-        raise InputError(
-            doc.place(("soak", "min")),
-            "soak.min",
-            base_soak["min"],
-            f"≤ soak.max ({base_soak['max']} s)",
-            "minimum soak longer than its time-out",
-        )
+    _check_soak(doc, base_soak, ("soak",), {})
     stages = []
     if cfg["stages"]:
         if "temperatures_c" in (doc.data or {}):
@@ -180,6 +165,7 @@ def compile_procedure(doc: Document) -> Plan:
             if "soak" in raw_stage:
                 merged = dict(doc.data.get("soak") or {}, **(raw_stage.get("soak") or {}))
                 soak = validate(doc, SOAK, merged, ("stages", i, "soak"))
+                _check_soak(doc, soak, ("stages", i, "soak"), raw_stage.get("soak") or {})
             own_sweep = "sweep" in raw_stage
             sweep_raw = st["sweep"] if own_sweep else cfg["sweep"]
             rates = _expand(
@@ -230,6 +216,33 @@ def compile_procedure(doc: Document) -> Plan:
     if cfg["return_to_c"] is not None:
         add(SetTemperature, cfg["return_to_c"], cfg["chamber"]["tolerance_c"], cfg["chamber"]["reach_timeout"])
     return Plan(cfg["procedure"], doc.file, doc.text, cfg, steps, [s[0] for s in stages], doc, duts)
+
+
+def _check_soak(doc: Document, soak: dict, where: tuple, own: dict) -> None:
+    """A soak that can be run: a fixed one has a duration, an adaptive one's minimum is within its time-out.
+    ``where`` is the soak's key; a stage's soak (``own``: the keys it sets itself) names its own key where it
+    sets one, else the top-level ``soak`` key it takes."""
+
+    def key(name: str) -> tuple:
+        return (*where, name) if name in own or where == ("soak",) else ("soak", name)
+
+    if soak["mode"] == "fixed" and soak["duration"] is None:
+        raise InputError(
+            doc.place(where),
+            ".".join(map(str, (*where, "duration"))),
+            "no duration",
+            "a duration such as '60 min'",
+            "a fixed soak needs a duration",
+        )
+    if soak["min"] > soak["max"]:
+        at = key("max") if "max" in own and "min" not in own else key("min")  # the key this soak sets itself
+        raise InputError(
+            doc.place(at),
+            ".".join(map(str, at)),
+            soak[at[-1]],
+            f"≤ soak.max ({soak['max']} s)" if at[-1] == "min" else f"≥ soak.min ({soak['min']} s)",
+            "minimum soak longer than its time-out",
+        )
 
 
 def _check_size(doc: Document, cfg: dict, stages: list) -> None:
