@@ -586,3 +586,20 @@ def test_a_library_effect_on_a_plant_dut_follows_the_recorded_temperature_rate()
     smooth = np.convolve(rate * ok, k, "same")
     a = float(np.sum(diff * smooth) / np.sum(smooth * smooth))
     assert a == pytest.approx(coeff, rel=0.1)
+
+
+@pytest.mark.slow  # a short dry run and its diagnosis (about 10 s)
+def test_a_finding_no_held_out_scheme_can_judge_is_reported_without_a_gain(tmp_path):
+    """The lot benchmark's three-temperature run (seed 9) claims a term whose held-out schemes cannot judge
+    it with every supported term in: it is a finding with `heldout_gain` null, not a crash (min of nothing)."""
+    from bench.cli import main
+    from benchmarks.lot import TINY
+
+    (tmp_path / "tiny.yaml").write_text(TINY)
+    args = ["run", str(tmp_path / "tiny.yaml"), "--sim", "--runs", str(tmp_path), "--name", "r9", "--seed", "9"]
+    assert main([*args, "--quiet"]) == 0
+    findings = diagnose_path(tmp_path / "r9")["json"]["findings"]
+    assert findings, "the case this test was made from claims a term"
+    gains = [f["heldout_gain"] for f in findings if f["effect"] != "bias_instability"]
+    assert None in gains  # the case itself: a claimed term that no scheme judges
+    assert all(g is None or -1.0 <= g <= 1.0 for g in gains)

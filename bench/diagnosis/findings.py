@@ -103,7 +103,7 @@ def finding_of(
         "rms_after": rms(final.resid, w),
         "heldout_rms_before": rms(without.cv_resid, problem.heldout_w[0]),
         "heldout_rms_after": rms(final.cv_resid, problem.heldout_w[0]),
-        "heldout_gain": min(problem.heldout_gains(without, final)),
+        "heldout_gain": min(gains) if (gains := problem.heldout_gains(without, final)) else None,
         "delta_bic": float(final.bic - without.bic),
         "_candidate": c,
     }
