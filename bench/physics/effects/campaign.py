@@ -1,6 +1,6 @@
 """The effects of campaign time: slow drift, an abrupt step, and correlated bias noise.
 
-Bias and scale factor drifting linearly or settling over the campaign; a step of either at one
+Bias and scale factor drifting linearly, logarithmically (aging) or settling over the campaign; a step of either at one
 moment; and bias instability, a Gauss–Markov noise that the simulator draws (``correlated_noise``)
 and the diagnosis reads from the noise spectrum, not from a column.
 """
@@ -11,7 +11,7 @@ import numpy as np
 
 from bench.physics.effects.base import HOUR_S, Effect, Form, Param, geom, k_nominal
 
-# --- time_drift: linear, or exponential settling ------------------------------------------------
+# --- time_drift: linear, logarithmic aging, or exponential settling ---------------------------
 
 DRIFT_TAU_H = geom(0.5, 40.0, 9)
 
@@ -22,7 +22,15 @@ def _drift_apply(v, ctx, p, g):
     v = v + p.get("bias_mv_per_h", 0.0) * th + p.get("sf_ppm_per_h", 0.0) * 1e-6 * th * o * k_nominal(g, ctx)
     if p.get("settle_mv"):
         v = v + p["settle_mv"] * np.exp(-th / p["settle_tau_h"])
+    if p.get("log_mv") or p.get("log_sf_ppm"):
+        law = _aging_law(th, p["log_tau_h"])
+        v = v + p.get("log_mv", 0.0) * law + p.get("log_sf_ppm", 0.0) * 1e-6 * law * o * k_nominal(g, ctx)
     return v
+
+
+def _aging_law(th: np.ndarray, tau_h: float) -> np.ndarray:
+    """ln(1 + t/τ): stress relaxation and outgassing, fast at first, then ever slower."""
+    return np.log1p(np.maximum(th, 0.0) / tau_h)
 
 
 def _drift_cols(ctx, p, g):
@@ -31,12 +39,26 @@ def _drift_cols(ctx, p, g):
     out = {"bias_mv_per_h": th, "sf_ppm_per_h": 1e-6 * th * o * k_nominal(g, ctx)}
     if "settle_tau_h" in p:
         out["settle_mv"] = np.exp(-th / p["settle_tau_h"])
+    if "log_tau_h" in p:
+        law = _aging_law(th, p["log_tau_h"])
+        out["log_mv"] = law
+        out["log_sf_ppm"] = 1e-6 * law * o * k_nominal(g, ctx)
     return out
 
 
 def _drift_grid(ctx) -> list[dict[str, float]]:
     """Settling times from half a power-on's length up: a drift is slow over the campaign; a settling
     that is over within the first power-on is that power-on's transient (warm-up, lag), not aging."""
+    return [{"settle_tau_h": x} for x in _drift_taus(ctx)]
+
+
+def _log_grid(ctx) -> list[dict[str, float]]:
+    """Onset times of the logarithmic law, on the settling's grid (the same bound: faster is a transient)."""
+    return [{"log_tau_h": x} for x in _drift_taus(ctx)]
+
+
+def _drift_taus(ctx) -> list[float]:
+    """The drift's time constants (h), from half a power-on's length to 40 h."""
     floor = DRIFT_TAU_H[0]
     data = getattr(ctx, "data", None)
     if data is not None:
@@ -46,7 +68,7 @@ def _drift_grid(ctx) -> list[dict[str, float]]:
         if len(spans) >= 2:
             floor = max(floor, 0.5 * float(np.median(spans)) / HOUR_S)
     taus = [x for x in DRIFT_TAU_H if x >= floor]
-    return [{"settle_tau_h": x} for x in ([floor] if floor not in taus else []) + taus]
+    return ([floor] if floor not in taus else []) + taus
 
 
 TIME_DRIFT = Effect(
@@ -57,12 +79,16 @@ TIME_DRIFT = Effect(
         Param("sf_ppm_per_h", "ppm/h", 0.0),
         Param("settle_mv", "mV", 0.0),
         Param("settle_tau_h", "h", 10.0, False),
+        Param("log_mv", "mV", 0.0),
+        Param("log_sf_ppm", "ppm", 0.0),
+        Param("log_tau_h", "h", 10.0, False),
     ),
     _drift_apply,
     _drift_cols,
     "campaign_time",
     (
         Form("linear", ("bias_mv_per_h", "sf_ppm_per_h")),
+        Form("logarithmic", ("log_mv", "log_sf_ppm"), ("log_tau_h",), _log_grid),
         Form("settling", ("settle_mv", "bias_mv_per_h", "sf_ppm_per_h"), ("settle_tau_h",), _drift_grid),
     ),
 )
