@@ -183,19 +183,26 @@ def flexible(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
 
 def reoptimise(problem: Problem, terms: list[Candidate]) -> list[Candidate]:
     """Each term's form and shape chosen again given the others (they were chosen before the others
-    came): the best-fitting form that still passes against the others, or else the accepted form
-    with its shape refitted."""
+    came): of its forms (each at its best shape), the one whose model has the lowest BIC, each model
+    with its own walk (a richer form that leaves no wander takes the walk's variance with it, which a
+    comparison at one screening walk cannot see), among the accepted form and those that pass against
+    the others."""
     out = list(terms)
     for i, t in enumerate(terms):
         others = out[:i] + out[i + 1 :]
         proj = problem.projector(others)
-        base = problem.fit(others)
-        chosen = None
+        base = None
+        chosen, best = None, problem.fit(others + [t], with_cv=False).bic
         for c in form_candidates(problem, t.effect, others, proj):
-            if c.form == t.form or judge(problem, others, base, c).passes:
-                chosen = c
-                break
-        if chosen is not None and problem.score(proj, chosen) < problem.score(proj, t):
+            bic = problem.fit(others + [c], with_cv=False).bic
+            if bic >= best:
+                continue
+            if c.form != t.form:
+                base = base or problem.fit(others)
+                if not judge(problem, others, base, c).passes:
+                    continue
+            chosen, best = c, bic
+        if chosen is not None:
             out[i] = chosen
     return out
 
