@@ -56,15 +56,7 @@ SEPARATING_CHANGE = {
 }
 
 
-WALK_CHANGE = (
-    "Visit a temperature and a rate again late in the campaign (repeat the first stage at the end): a random "
-    "walk of the bias has moved on by then, a deterministic effect returns to what it was."
-)
-
-
 def separating_change(a: str, b: str) -> str:
-    if "bias_instability" in (a, b):
-        return WALK_CHANGE
     return SEPARATING_CHANGE.get(
         frozenset({a, b}), f"Vary what {a} and {b} depend on independently in the procedure (see docs/effects.md)."
     )

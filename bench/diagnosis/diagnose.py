@@ -58,7 +58,7 @@ from bench.diagnosis.selection import (
     swap_and_confound,
 )
 from bench.diagnosis.userterms import add_user_terms
-from bench.diagnosis.walk import select_with_walk, walk_rivals, walk_test
+from bench.diagnosis.walk import select_with_walk, walk_test
 from bench.physics.effects import EFFECTS
 
 WARM_EXCLUDE_S = 1200.0  # dwells this soon after power-on are left out of the noise test
@@ -187,9 +187,6 @@ def diagnose_recording(rec: Recording, model: dict | None = None, dut: int | Non
             noise_finding = noise_finding_of(problem, data, final, noise, select, located_before, fs)
         if walk["named"]:
             noise_finding = with_walk(noise_finding, problem, final, walk, located_before)
-            rivals_of_walk = walk_rivals(problem, supported, pool)
-            if rivals_of_walk is not None:
-                groups.append(rivals_of_walk)
         if noise_finding is not None:
             findings.append(noise_finding)
     findings.sort(key=lambda f: f["heldout_rms_before"] - f["heldout_rms_after"], reverse=True)

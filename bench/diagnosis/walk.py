@@ -5,12 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from bench.diagnosis.selection import (
-    CONFOUND_MARGIN,
     DELTA_BIC,
     Candidate,
-    Confounded,
     Problem,
-    best_candidate,
     forward_select,
 )
 
@@ -60,32 +57,3 @@ def walk_test(problem: Problem, terms: list[Candidate]) -> dict:
         "note": "the random walk is part of the noise model: its variance is fitted with every model, and it "
         "never replaces a deterministic finding",
     }
-
-
-def walk_rivals(problem: Problem, terms: list[Candidate], pool: list[str]) -> Confounded | None:
-    """The effects the named walk may stand in for, as a confounded set with the walk first: each is
-    strongly supported by the likelihood without a walk (ΔBIC < −10 with the walk held at 0 in both
-    models: it explains the wander), and its model, with its own walk, is within ``CONFOUND_MARGIN``
-    of the chosen one's BIC. On such a design one realisation of a wander and a deterministic law
-    predict the recording about as well; a design that separates them (a temperature or a rate
-    visited again late in the campaign, where a walk has moved on) gives the wrong one a worse BIC."""
-    final = problem.fit(terms, with_cv=False)
-    if final.walk <= 0:
-        return None
-    ln_n = np.log(problem.n)
-    bic0 = final.m2ll_no_walk + problem.n_params(terms) * ln_n
-    near = []
-    for effect in pool:
-        if any(t.effect == effect for t in terms):
-            continue
-        c = best_candidate(problem, effect, terms)
-        if c is None:
-            continue
-        f = problem.fit(terms + [c], with_cv=False)
-        without_walk = f.m2ll_no_walk + problem.n_params(terms + [c]) * ln_n - bic0
-        if without_walk < DELTA_BIC and f.bic - final.bic < CONFOUND_MARGIN:
-            near.append((f.bic, effect))
-    if not near:
-        return None
-    near.sort()
-    return Confounded(["bias_instability"] + [e for _, e in near], [final.bic] + [b for b, _ in near])
