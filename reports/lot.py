@@ -14,9 +14,7 @@ stays what its own acceptance limits say.
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,19 +22,18 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from bench import __version__
 from bench.analysis.pipeline import finite_or_none
 from bench.config.spec import Limit, Outcome, beyond_limit, yield_of
 from bench.core.markdown import md_cell, md_text
-from bench.core.numbers import axis_label, axis_power, fmt, pm
+from bench.core.numbers import fmt, pm
 from bench.data.outputs import atomic_write_bytes, atomic_write_text
+from reports.lotfigures import column_names, grid_png, panel_svg, panels_of, unit_of, values_of
 
 LOT_ALPHA = 0.05  # chance that a lot of normal DUTs shows any outlier, shared among the coefficients
 MIN_LOT = 5
-LIMIT_REACH = 3.0  # a limit within this many spans of the lot's values is drawn in the plot; beyond, an arrow
 OPEN_FAILURES = 16  # the per-DUT failure table is shown open up to this many rows, folded beyond
 LOT_FILES = ("lot.html", "lot.md", "lot.json", "figures/lot_coefficients.png", "figures/lot_measurements.png")
 
@@ -125,31 +122,14 @@ def esd_outliers(values: np.ndarray, alpha: float, max_outliers: int | None = No
     return {i: (dev, lam) for i, dev, lam in tested[:found]}
 
 
-def _columns(duts: list[DutSummary], what: str) -> list[str]:
-    names: list[str] = []
-    for d in duts:
-        for n in getattr(d, what):
-            if n not in names:
-                names.append(n)
-    return names
-
-
-def _values(duts: list[DutSummary], what: str, name: str, key: str = "value") -> np.ndarray:
-    out = []
-    for d in duts:
-        v = getattr(d, what).get(name, {}).get(key)
-        out.append(float(v) if v is not None else np.nan)
-    return np.array(out)
-
-
 def outliers(duts: list[DutSummary]) -> dict[str, dict[str, dict[str, float]]]:
     """label → {coefficient: {R, critical}} of every coefficient on which the DUT is an outlier of the lot."""
     flagged: dict[str, dict[str, dict[str, float]]] = {d.label: {} for d in duts}
     if len(duts) < MIN_LOT:
         return flagged
-    names = _columns(duts, "coefficients")
+    names = column_names(duts, "coefficients")
     for name in names:
-        for i, (dev, lam) in esd_outliers(_values(duts, "coefficients", name), LOT_ALPHA / len(names)).items():
+        for i, (dev, lam) in esd_outliers(values_of(duts, "coefficients", name), LOT_ALPHA / len(names)).items():
             flagged[duts[i].label][name] = {"R": dev, "critical": lam}
     return flagged
 
@@ -161,8 +141,8 @@ def lot_json(duts: list[DutSummary], source: str) -> dict:
     """
     flags = outliers(duts)
     stats = {}
-    for name in _columns(duts, "coefficients"):
-        x = _values(duts, "coefficients", name)
+    for name in column_names(duts, "coefficients"):
+        x = values_of(duts, "coefficients", name)
         x = x[np.isfinite(x)]
         unit = next((d.coefficients[name]["unit"] for d in duts if name in d.coefficients), "")
         if len(x):
@@ -202,7 +182,7 @@ def failures(duts: list[DutSummary]) -> list[dict]:
     """Every measurement that failed its limit or could not be measured, per DUT, in measurement then channel
     order: the value, the limit and how far beyond it (``beyond``, in the measurement's units)."""
     out = []
-    names = _columns(duts, "measurements")
+    names = column_names(duts, "measurements")
     for name in names:
         for d in duts:
             m = d.measurements.get(name)
@@ -231,124 +211,6 @@ def failures(duts: list[DutSummary]) -> list[dict]:
                 }
             )
     return out
-
-
-def _unit_of(duts: list[DutSummary], what: str, name: str) -> str:
-    for d in duts:
-        q = getattr(d, what).get(name)
-        if q is not None:
-            return q.get("unit") or q.get("units") or ""
-    return ""
-
-
-def _limit_of(duts: list[DutSummary], what: str, name: str) -> Limit:
-    """The spec limit of a measurement (the first DUT that has one; a run's DUTs share one spec)."""
-    if what != "measurements":
-        return Limit()
-    for d in duts:
-        lim = (d.measurements.get(name) or {}).get("limits") or {}
-        if lim.get("min") is not None or lim.get("max") is not None:
-            return Limit(lim.get("min"), lim.get("max"))
-    return Limit()
-
-
-def draw_distribution(fig, cell, x: np.ndarray, bad: np.ndarray, name: str, unit: str, limit: Limit) -> None:
-    """One distribution in ``cell`` of ``fig``: the lot's histogram (a labelled count axis) and, in a strip of
-    its own below it, each DUT as a point (outliers a red ×), with the spec limits drawn as red lines."""
-    from matplotlib.ticker import MaxNLocator  # lazy: start-up time (matplotlib only when a plot is drawn)
-
-    grid = cell.subgridspec(2, 1, height_ratios=[4, 1], hspace=0.08)
-    ax = fig.add_subplot(grid[0])
-    strip = fig.add_subplot(grid[1], sharex=ax)
-    ok = np.isfinite(x)
-    bounds = [b for b in (limit.low, limit.high) if b is not None]
-    lo, hi = float(np.nanmin(x[ok])), float(np.nanmax(x[ok]))
-    span = hi - lo or abs(hi) * 0.1 or 1.0
-    near = [b for b in bounds if lo - LIMIT_REACH * span <= b <= hi + LIMIT_REACH * span]
-    far = [b for b in bounds if b not in near]
-    e = axis_power([*x[ok], *near])
-    k = 10.0**-e
-    v = x * k
-    ax.hist(v[ok], bins=min(10, max(3, int(ok.sum()))), color="0.8", edgecolor="0.5")
-    ax.yaxis.set_major_locator(MaxNLocator(integer=True, nbins=4))
-    ax.set_ylabel("DUTs", fontsize=8)
-    jitter = np.linspace(0.2, 0.8, len(x))
-    strip.scatter(v[ok & ~bad], jitter[ok & ~bad], s=12, color="tab:blue", zorder=3)
-    if (ok & bad).any():
-        strip.scatter(v[ok & bad], jitter[ok & bad], s=26, color="tab:red", marker="x", zorder=4)
-    strip.set_ylim(0, 1)
-    strip.set_yticks([])
-    strip.set_ylabel("each", fontsize=7, rotation=0, ha="right", va="center")
-    for b in near:
-        for a in (ax, strip):
-            a.axvline(b * k, color="tab:red", ls="--", lw=1.2)
-    lo, hi = min([lo, *near]) * k, max([hi, *near]) * k
-    pad = 0.06 * (hi - lo or span * k)
-    ax.set_xlim(lo - pad, hi + pad)
-    if far:
-        ax.set_ylim(0, ax.get_ylim()[1] * 1.3)  # room for the arrows above the bars
-    for b in far:  # far off: an arrow at the edge pointing to it, the limit in the quantity's unit
-        left = b * k < lo
-        ax.annotate(
-            ("◀ " if left else "") + f"limit {fmt(b)}" + ("" if left else " ▶"),
-            (0.02 if left else 0.98, 0.9),
-            xycoords="axes fraction",
-            ha="left" if left else "right",
-            va="top",
-            color="tab:red",
-            fontsize=7,
-        )
-    ax.tick_params(labelsize=7, labelbottom=False)
-    strip.tick_params(labelsize=7)
-    strip.xaxis.set_major_locator(MaxNLocator(nbins=4))
-    strip.ticklabel_format(axis="x", style="plain", useOffset=False)
-    strip.set_xlabel(axis_label(name, unit, e), fontsize=8)
-    ax.set_title(f"limit {limit.text()} {unit}".rstrip() if bounds else "no spec limit", fontsize=8)
-
-
-def _panels(duts: list[DutSummary], what: str, flags: dict[str, dict[str, float]]) -> list[tuple]:
-    """(name, values, outlier mask, unit, limit) of each quantity with at least one finite value."""
-    out = []
-    for name in _columns(duts, what):
-        x = _values(duts, what, name)
-        if not np.isfinite(x).any():
-            continue
-        bad = np.array([what == "coefficients" and name in flags.get(d.label, {}) for d in duts])
-        out.append((name, x, bad, _unit_of(duts, what, name), _limit_of(duts, what, name)))
-    return out
-
-
-def _panel_svg(panel: tuple) -> str:
-    """One distribution as an SVG ``<img>`` source, its text as text (small, sharp at any size)."""
-    name, x, bad, unit, limit = panel
-    with plt.rc_context({"svg.fonttype": "none"}):
-        fig = plt.figure(figsize=(3.4, 2.5))
-        draw_distribution(
-            fig, fig.add_gridspec(1, 1, left=0.17, right=0.96, top=0.88, bottom=0.2)[0], x, bad, name, unit, limit
-        )
-        buf = io.BytesIO()
-        fig.savefig(buf, format="svg")
-        plt.close(fig)
-    return "data:image/svg+xml;base64," + base64.b64encode(buf.getvalue()).decode()
-
-
-def _grid_png(panels: list[tuple], title: str) -> bytes | None:
-    """Every distribution of one kind in one PNG (for lot.md), the panels as in the HTML page."""
-    if not panels:
-        return None
-    cols = min(4, len(panels))
-    rows = (len(panels) + cols - 1) // cols
-    fig = plt.figure(figsize=(3.4 * cols, 2.7 * rows))
-    grid = fig.add_gridspec(
-        rows, cols, left=0.05, right=0.99, top=1 - 0.35 / rows, bottom=0.08 / rows, hspace=0.55, wspace=0.3
-    )
-    for i, (name, x, bad, unit, limit) in enumerate(panels):
-        draw_distribution(fig, grid[i // cols, i % cols], x, bad, name, unit, limit)
-    fig.suptitle(title, fontsize=10)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return buf.getvalue()
 
 
 def _coef_cell(c: dict | None) -> str:
@@ -419,23 +281,23 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     """lot.html, lot.md, lot.json and the distribution figures in ``outdir``; returns the files written."""
     data = lot_json(duts, source)
     flags = outliers(duts)
-    names = _columns(duts, "coefficients")
+    names = column_names(duts, "coefficients")
     panels = {
-        "lot_coefficients": _panels(duts, "coefficients", flags),
-        "lot_measurements": _panels(duts, "measurements", flags),
+        "lot_coefficients": panels_of(duts, "coefficients", flags),
+        "lot_measurements": panels_of(duts, "measurements", flags),
     }
     titles = {
         "lot_coefficients": "Coefficients across the lot (red ×: outlier; coefficients have no spec limits)",
         "lot_measurements": "Acceptance measurements across the lot (red dashes: spec limits)",
     }
-    figs = {k: _grid_png(p, titles[k]) for k, p in panels.items()}
+    figs = {k: grid_png(p, titles[k]) for k, p in panels.items()}
     (outdir / "figures").mkdir(parents=True, exist_ok=True)
     written = []
     for name, png in figs.items():
         if png is not None:
             written.append(outdir / "figures" / f"{name}.png")
             atomic_write_bytes(written[-1], png)
-    units = {n: _unit_of(duts, "coefficients", n) for n in names}
+    units = {n: unit_of(duts, "coefficients", n) for n in names}
     head = ["channel", "serial", "verdict", "failed", "outlier"] + [
         f"{n} ({units[n]})" if units[n] else n for n in names
     ]
@@ -511,7 +373,7 @@ def write_lot_report(duts: list[DutSummary], outdir: Path, source: str) -> list[
     )
     figures_html = "".join(
         f"<h2>{esc(titles[k])}</h2><div class='figs'>"
-        + "".join(f"<img class='hist' src='{_panel_svg(p)}' alt='{esc(p[0])}'>" for p in ps)
+        + "".join(f"<img class='hist' src='{panel_svg(p)}' alt='{esc(p[0])}'>" for p in ps)
         + "</div>"
         for k, ps in panels.items()
         if ps

@@ -515,7 +515,7 @@ def test_each_distribution_has_a_count_axis_its_dots_apart_readable_ticks_the_sc
     import matplotlib.pyplot as plt
 
     from bench.config.spec import Limit
-    from reports.lot import draw_distribution
+    from reports.lotfigures import draw_distribution
 
     x = 1e-6 * np.array([1.0, 2.0, 2.5, 3.0, 3.5, 4.0, 9.0, 2.2])
     fig = plt.figure(figsize=(3.4, 2.5))
