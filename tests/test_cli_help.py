@@ -146,3 +146,23 @@ def test_did_you_mean_offers_nothing_for_a_word_unlike_any_key():
 
     assert did_you_mean("qqqq", ["settle", "dwell"]) == ""
     assert did_you_mean("dwel", ["settle", "dwell"]) == " (did you mean 'dwell'?)"
+
+
+def test_an_abbreviated_option_is_refused_with_the_option_it_starts(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    with pytest.raises(SystemExit) as exc:
+        call_cli(["run", "procedures/smoke.yaml", "--sim", "--runs", str(runs), "--time-scal", "100"], capsys)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "unrecognized arguments: --time-scal" in err and "did you mean '--time-scale'?" in err, err
+    assert not runs.exists()
+
+
+def test_no_parser_of_any_subcommand_or_verb_takes_abbreviations():
+    parsers, seen = [build_parser()], []
+    while parsers:
+        p = parsers.pop()
+        seen.append(p.prog)
+        assert p.allow_abbrev is False, p.prog
+        parsers += [c for a in p._actions if isinstance(a, argparse._SubParsersAction) for c in a.choices.values()]
+    assert "bench lot add" in seen, seen

@@ -23,7 +23,13 @@ COMMANDS = (plan, run, resume, inspect, runs, importer, analyse, serve, lot)
 
 
 class BenchParser(argparse.ArgumentParser):
-    """argparse with a "did you mean" for a mistyped subcommand or choice."""
+    """argparse with a "did you mean" for a mistyped subcommand or choice, and no abbreviated options: a
+    prefix (``--time-scal``) is refused with its did-you-mean, never taken as the option it starts
+    (subcommands' parsers are of this class too: argparse makes them with the parent's class)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         import re
