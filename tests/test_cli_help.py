@@ -37,7 +37,7 @@ def test_every_argument_and_option_of_every_subcommand_has_help():
 
 @pytest.mark.parametrize("name", sorted(_subcommands()))
 @pytest.mark.slow
-def test_each_subcommand_help_shows_examples_of_itself_that_parse_and_the_exit_codes(name, capsys):
+def test_each_subcommand_help_shows_examples_of_itself_that_parse_and_points_to_the_exit_codes(name, capsys):
     sub = _subcommands()[name]
     examples = _examples(sub)
     assert examples, f"bench {name} --help has no examples"
@@ -52,7 +52,8 @@ def test_each_subcommand_help_shows_examples_of_itself_that_parse_and_the_exit_c
         build_parser().parse_args([name, "--help"])
     assert exc.value.code == 0
     shown = capsys.readouterr().out
-    assert "examples:" in shown and EXIT_CODES_HELP.splitlines()[1] in shown
+    assert "examples:" in shown and "`bench --help`" in shown
+    assert EXIT_CODES_HELP.splitlines()[1] not in shown, "the exit-code table belongs in `bench --help` only"
 
 
 def test_top_level_help_documents_every_exit_code_and_its_examples_parse(capsys):

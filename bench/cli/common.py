@@ -140,7 +140,7 @@ def number(option: str, lo: float, hi: float, integer: bool = False):
 
 
 # ---------------------------------------------------------------------------------------------
-# help: every subcommand says what it does, shows examples and lists the exit codes
+# help: every subcommand says what it does and shows examples; `bench --help` lists the exit codes
 # ---------------------------------------------------------------------------------------------
 
 EXIT_CODES_HELP = """\
@@ -156,8 +156,12 @@ exit codes:
   1      an internal error (a bug: the traceback says where; please report it)"""
 
 
+EXIT_CODES_POINTER = "exit codes: the same for every command, listed in `bench --help`"
+
+
 def add_command(sub, name: str, help: str, examples: str, description: str | None = None) -> argparse.ArgumentParser:
-    """A subcommand whose ``--help`` shows its description, examples and the exit codes, laid out as written."""
+    """A subcommand whose ``--help`` shows its description and examples, laid out as written, and points to
+    ``bench --help`` for the exit codes (listed there once: they are the same for every command)."""
     import textwrap
 
     epilog = "examples:\n" + "\n".join("  " + line if line else "" for line in examples.strip("\n").splitlines())
@@ -166,7 +170,7 @@ def add_command(sub, name: str, help: str, examples: str, description: str | Non
         name,
         help=help,
         description=text,
-        epilog=epilog + "\n\n" + EXIT_CODES_HELP,
+        epilog=epilog + "\n\n" + EXIT_CODES_POINTER,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
 
