@@ -134,6 +134,28 @@ def test_runs_of_a_missing_directory_is_exit_2_naming_it(tmp_path, capsys):
     assert rc == 2 and "nowhere" in err and "no such directory" in err
 
 
+def test_runs_takes_its_directory_as_dir_or_as_runs_like_every_other_command(tiny_runs, tmp_path, capsys):
+    import json
+
+    by_position = call_cli(["runs", str(tiny_runs), "--json"], capsys)
+    by_option = call_cli(["runs", "--runs", str(tiny_runs), "--json"], capsys)
+    assert by_option[0] == 0 and [r["name"] for r in json.loads(by_option[1])] == ["alpha-tiny"], by_option
+    assert by_option == by_position == call_cli(["runs", str(tiny_runs), "--runs", f"{tiny_runs}/", "--json"], capsys)
+
+
+@pytest.mark.parametrize("command", ["runs", "serve"])
+def test_two_different_runs_directories_are_refused_naming_both(command, tiny_runs, tmp_path, capsys):
+    other = tmp_path / "other"
+    other.mkdir()
+    rc, err = call_cli([command, str(tiny_runs), "--runs", str(other)], capsys)
+    assert rc == 2 and "two runs directories" in err and str(tiny_runs) in err and str(other) in err, err
+
+
+def test_serve_takes_its_runs_directory_as_runs_too(tmp_path, capsys):
+    rc, err = call_cli(["serve", "--runs", str(tmp_path / "nowhere")], capsys)  # refused before it listens
+    assert rc == 2 and f"{tmp_path / 'nowhere'}:" in err and "no such directory" in err, err
+
+
 def test_status_reads_as_times_durations_megabytes_and_an_instrument_table(tiny_runs, capsys):
     rc, out = call_cli(["status", str(tiny_runs / "alpha-tiny")], capsys)
     assert rc == 0, out

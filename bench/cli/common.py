@@ -246,6 +246,29 @@ def add_run_argument(s: argparse.ArgumentParser, dest: str = "run", what: str = 
     s.set_defaults(run_argument=dest)
 
 
+def add_runs_directory(s: argparse.ArgumentParser, metavar: str, help: str) -> None:
+    """The runs directory of a command that reads a whole one (``bench runs``, ``bench serve``): a positional
+    ``metavar`` or ``--runs DIR``, as every other command takes it; ``runs_directory`` says which."""
+    s.add_argument("runs_positional", nargs="?", metavar=metavar, help=f"{help} (default: {DEFAULT_RUNS}/)")
+    s.add_argument("--runs", metavar="DIR", help=f"the same as {metavar}, as the other commands take it")
+    s.set_defaults(runs_metavar=metavar)
+
+
+def runs_directory(args: argparse.Namespace) -> str:
+    """The runs directory ``add_runs_directory`` took: the positional, ``--runs``, or the default; both given
+    and different is an input error (exit 2), never one silently taken over the other."""
+    given, option = args.runs_positional, args.runs
+    if given is not None and option is not None and os.path.normpath(given) != os.path.normpath(option):
+        raise InputError(
+            "command line",
+            args.runs_metavar,
+            f"{given} and --runs {option}",
+            f"one runs directory: {args.runs_metavar} or --runs, or both the same",
+            "two runs directories",
+        )
+    return given if given is not None else option if option is not None else DEFAULT_RUNS
+
+
 def resolve_run(text: str, runs: str | os.PathLike = DEFAULT_RUNS, option: str = "RUN") -> str:
     """The path a RUN argument means: an existing path as given; else a bare name (no '/') looked up in
     ``runs``: the directory of that name, or the one run whose name starts with it or ends with

@@ -8,7 +8,7 @@ from pathlib import Path
 from rich.table import Table
 from rich.text import Text
 
-from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, out
+from bench.cli.common import EXIT_OK, add_command, add_runs_directory, out, runs_directory
 from bench.control.runsummary import format_duration, format_mb, format_progress, format_span, iso_time, list_runs
 from bench.core.errors import InputError
 from bench.core.terminal import labelled
@@ -28,7 +28,7 @@ STATUS_STYLE = {
 
 
 def cmd_runs(args) -> int:
-    root = Path(args.dir)
+    root = Path(runs_directory(args))
     if not root.is_dir():
         raise InputError(
             str(root),
@@ -101,15 +101,10 @@ def register(sub) -> None:
         """
 bench runs                 # the runs in runs/
 bench runs /data/runs
+bench runs --runs /data/runs   # the same, as the other commands take it
 bench runs --json          # for scripts
 """,
     )
-    s.add_argument(
-        "dir",
-        nargs="?",
-        default=DEFAULT_RUNS,
-        metavar="DIR",
-        help=f"directory of run stores (default: {DEFAULT_RUNS}/); stores are only read",
-    )
+    add_runs_directory(s, "DIR", "directory of run stores; stores are only read")
     s.add_argument("--json", action="store_true", help="print the list as JSON (one object per run)")
     s.set_defaults(func=cmd_runs)

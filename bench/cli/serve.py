@@ -7,7 +7,7 @@ import os
 import signal
 from pathlib import Path
 
-from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, console, number
+from bench.cli.common import EXIT_OK, add_command, add_runs_directory, console, number, runs_directory
 from bench.core.errors import InputError
 from bench.serve.access import is_loopback
 
@@ -65,7 +65,7 @@ def cmd_serve(args) -> int:
 
     from bench.serve import create_app
 
-    runs = Path(args.runs_dir)
+    runs = Path(runs_directory(args))
     if not runs.is_dir():
         raise InputError(
             str(runs),
@@ -137,19 +137,14 @@ def register(sub) -> None:
         """
 bench serve                                    # runs/ at http://127.0.0.1:8765/
 bench serve /data/runs --reports reports/out   # with links to the reports written there
+bench serve --runs /data/runs                  # the same runs directory, as the other commands take it
 bench serve --host 0.0.0.0 --token-file ~/.bench-token   # for desks and phones: the token is required
 """,
         description="Serve a read-only web dashboard of a runs directory: each run's status, progress and ETA, "
         "chamber and DUT temperature and table rate plots, faults, lost frames, events and report links, "
         "updated live. It opens every run store read-only and writes nothing (docs/serve.md).",
     )
-    s.add_argument(
-        "runs_dir",
-        nargs="?",
-        default=DEFAULT_RUNS,
-        metavar="RUNS",
-        help=f"the runs directory (default: {DEFAULT_RUNS}/)",
-    )
+    add_runs_directory(s, "RUNS", "the runs directory")
     s.add_argument(
         "--host",
         default="127.0.0.1",
