@@ -69,6 +69,8 @@ def test_fit_and_status_of_an_unknown_name_exit_2_naming_what_was_tried(tiny_run
         rc, err = call_cli([command, "beta", "--runs", str(tiny_runs), *extra], capsys)
         assert rc == 2, err
         assert "no such run or file" in err and f"{tiny_runs}/beta" in err, err
+        assert "beta: argument RUN" in err or "beta: argument INPUT" in err, err  # the argument, not "key 'RUN'"
+        assert "key '" not in err, err
     assert not (tiny_runs.parent / "x.csv").exists()
 
 
@@ -132,6 +134,7 @@ def test_a_run_being_driven_shows_running_partial_progress_and_no_end(tmp_path):
 def test_runs_of_a_missing_directory_is_exit_2_naming_it(tmp_path, capsys):
     rc, err = call_cli(["runs", str(tmp_path / "nowhere")], capsys)
     assert rc == 2 and "nowhere" in err and "no such directory" in err
+    assert f"{tmp_path / 'nowhere'}: argument DIR:" in err and "key '" not in err, err
 
 
 def test_runs_takes_its_directory_as_dir_or_as_runs_like_every_other_command(tiny_runs, tmp_path, capsys):

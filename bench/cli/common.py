@@ -7,7 +7,7 @@ import math
 import os
 import sys
 
-from bench.core.errors import InputError
+from bench.core.errors import Argument, InputError
 from bench.core.ranges import Range
 from bench.core.terminal import labelled, plain_console
 
@@ -261,7 +261,7 @@ def runs_directory(args: argparse.Namespace) -> str:
     if given is not None and option is not None and os.path.normpath(given) != os.path.normpath(option):
         raise InputError(
             "command line",
-            args.runs_metavar,
+            Argument(args.runs_metavar),
             f"{given} and --runs {option}",
             f"one runs directory: {args.runs_metavar} or --runs, or both the same",
             "two runs directories",
@@ -275,6 +275,7 @@ def resolve_run(text: str, runs: str | os.PathLike = DEFAULT_RUNS, option: str =
     '-' + it. No match, or several, is an input error that says what was tried (exit 2)."""
     from pathlib import Path
 
+    option = Argument(option) if not option.startswith("-") else option
     if Path(text).exists() or os.sep in text or (os.altsep and os.altsep in text) or text in ("", ".", ".."):
         return text  # a path: the command says what is wrong with it
     runs_dir = Path(runs)

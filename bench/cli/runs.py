@@ -10,7 +10,7 @@ from rich.text import Text
 
 from bench.cli.common import EXIT_OK, add_command, add_runs_directory, out, runs_directory
 from bench.control.runsummary import format_duration, format_mb, format_progress, format_span, iso_time, list_runs
-from bench.core.errors import InputError
+from bench.core.errors import Argument, InputError
 from bench.core.terminal import labelled
 
 STATUS_STYLE = {
@@ -32,7 +32,7 @@ def cmd_runs(args) -> int:
     if not root.is_dir():
         raise InputError(
             str(root),
-            "DIR",
+            Argument("DIR"),
             "no such directory" if not root.exists() else "not a directory",
             "a directory of run stores (`bench run --runs DIR` writes them; default runs/)",
         )

@@ -8,7 +8,7 @@ import signal
 from pathlib import Path
 
 from bench.cli.common import EXIT_OK, add_command, add_runs_directory, console, number, runs_directory
-from bench.core.errors import InputError
+from bench.core.errors import Argument, InputError
 from bench.serve.access import is_loopback
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
@@ -69,7 +69,7 @@ def cmd_serve(args) -> int:
     if not runs.is_dir():
         raise InputError(
             str(runs),
-            "RUNS",
+            Argument("RUNS"),
             "not a directory" if runs.exists() else "no such directory",
             "the runs directory `bench run --runs` writes into",
         )

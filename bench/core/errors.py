@@ -23,6 +23,12 @@ class Place:
         return f"{self.file}:{self.line}:{self.column}"
 
 
+class Argument(str):
+    """The name of a command-line argument (its metavar: ``RUN``, ``DIR``) given as an InputError's key, so
+    the error names the argument (``argument RUN``), as it names an option (``option '--name'``), and not
+    as a key of a file."""
+
+
 class BenchError(Exception):
     """Base of every error the bench reports to the user (exit code 2 from the CLI)."""
 
@@ -43,7 +49,10 @@ class InputError(BenchError):
     def __str__(self) -> str:
         parts = [str(self.place)]
         if self.key:
-            parts.append(f"option '{self.key}'" if self.key.startswith("-") else f"key '{self.key}'")
+            if isinstance(self.key, Argument):
+                parts.append(f"argument {self.key}")
+            else:
+                parts.append(f"option '{self.key}'" if self.key.startswith("-") else f"key '{self.key}'")
         text = ": ".join(parts)
         detail = self.message or "invalid value"
         found = repr(self.found) if not isinstance(self.found, str) else self.found
