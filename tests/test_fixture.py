@@ -438,3 +438,31 @@ def test_a_lot_report_with_diagnose_diagnoses_every_dut_in_its_own_folder(tmp_pa
     )
     assert rc == 0, err
     assert json.loads((tmp_path / "d3.json").read_text())["dut"] == 3
+
+
+@pytest.mark.slow
+def test_fit_and_diagnose_treat_a_multi_dut_input_the_same(tmp_path, capsys):
+    """Both refuse without --dut with the same words, both take --dut all (one JSON list, channel order),
+    and both refuse one DUT's output (--header, --save-model) with --dut all before writing anything."""
+    from bench.config.simconfig import load_sim_config
+    from bench.data.recording import write_csv
+    from bench.sim.synth import synthesize
+
+    csv = tmp_path / "lot.csv"
+    plan = compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 2\n"), "lot.yaml"))
+    write_csv(synthesize(plan, load_sim_config(None)), csv)
+    refusals = {}
+    for command in ("fit", "diagnose"):
+        rc, err = call_cli([command, str(csv)], capsys)
+        refusals[command] = err
+        assert rc == 2 and "several DUTs" in err and "DUT channels 1, 2 in the input" in err, err
+    assert refusals["fit"].replace("one to fit", "one to diagnose") == refusals["diagnose"], refusals
+    assert "--dut all" in refusals["fit"]
+    out = tmp_path / "fit.json"  # (diagnose --dut all: tests/test_diagnosis_terms.py, on a design it can diagnose)
+    rc, err = call_cli(["fit", str(csv), "--dut", "all", "--json", str(out)], capsys)
+    assert rc == 0 and "DUT 1:" in err and "DUT 2:" in err, err
+    assert [j["dut"] for j in json.loads(out.read_text())] == [1, 2]
+    for command, option in (("fit", "--header"), ("diagnose", "--save-model")):
+        target = tmp_path / f"one-{command}"
+        rc, err = call_cli([command, str(csv), "--dut", "all", option, str(target)], capsys)
+        assert rc == 2 and f"{option} with --dut all" in err and not target.exists(), err

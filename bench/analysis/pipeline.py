@@ -146,7 +146,7 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         store = RunStore.open(path, readonly=True, complete=True)
         try:
             store.require_complete()
-            slot = choose_dut(path, store_duts(store), dut)
+            slot = choose_dut(path, store_duts(store), dut, allow_all=True)  # fit, report and diagnose take --dut all
             chosen = slot.channel
             stats = dwells_from_store(store, kalman, channels=(chosen,))
             _choose_dut(path, stats, chosen)
@@ -193,7 +193,7 @@ def _analyse(input_path: str | Path, kalman: bool, dut: int | str | None) -> Ana
         _refuse_near_summary(path, header)
 
         rec = read_csv(path)
-        slot = choose_dut(path, recording_duts(rec), dut)
+        slot = choose_dut(path, recording_duts(rec), dut, allow_all=True)
         chosen = slot.channel
         rec = rec.for_dut(chosen)
         stats = dwells_from_recording(rec, kalman)

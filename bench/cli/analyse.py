@@ -24,7 +24,7 @@ from bench.cli.analysischecks import (
 from bench.cli.common import EXIT_OK, OVERWRITE_HELP, add_command, add_run_argument, console, out, warning
 from bench.cli.lotreport import pool_map, report_lot, worker_count
 from bench.core.errors import InputError, Place
-from bench.data.fixture import dut_all_option, dut_option
+from bench.data.fixture import ALL, dut_all_option
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
 # and every command load only what they use (`bench --help` takes about 2 s; importing every layer, 11 s).
@@ -39,9 +39,14 @@ def cmd_fit(args) -> int:
         for o, p in (("--json", args.json), ("--header", args.header), ("--coefficients", args.coefficients))
         if p
     ]
+    every = args.dut == ALL
+    for option, value in (("--header", args.header), ("--coefficients", args.coefficients), ("--serial", args.serial)):
+        refuse_one_dut_option_with_all(args, option, value, "--json")
     outputs = check_outputs(wanted, [args.input] + ([args.spec] if args.spec else []), args.overwrite)
     if is_static(args.input):
         return fit_static(args, outputs)
+    if every:
+        return fit_every(args, outputs)
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
     identify(result, args)
     texts = {}
@@ -60,6 +65,40 @@ def cmd_fit(args) -> int:
         atomic_write_text(Path(path), text)
         outputs.record(Path(path))
         console.print(f"wrote {path}")
+    return EXIT_OK
+
+
+def refuse_one_dut_option_with_all(args, option: str, value, instead: str) -> None:
+    """An output or option of one DUT (``--header``, ``--report``, ``--serial``) with ``--dut all`` is refused
+    before anything is read or written (exit 2); ``instead`` is what takes every DUT."""
+    if args.dut == ALL and value:
+        raise InputError(
+            Place(str(args.input)),
+            option,
+            f"{option} with --dut all",
+            f"--dut CHANNEL or --dut SERIAL with {option} (one DUT's), or --dut all with {instead}; "
+            "`bench report INPUT -o DIR` writes every DUT's report",
+            f"{option} is one DUT's",
+        )
+
+
+def fit_every(args, outputs) -> int:
+    """`bench fit --dut all`: every DUT of the input fitted and printed, in channel order; ``--json`` is one list."""
+    from bench.analysis.pipeline import analyse, print_fit
+    from bench.data.fixture import choose_duts
+    from bench.data.outputs import atomic_write_text
+
+    slots = choose_duts(args.input, input_duts(args.input), ALL)
+    spec = spec_option(args)
+    results = [analyse(args.input, kalman=args.kalman, dut=str(s.channel), spec=spec) for s in slots]
+    for result in results:
+        name = f"DUT {result.dut}" + (f" ({result.dut_serial})" if result.dut_serial else "")
+        out.print(Text(f"{name}:", style="bold"), highlight=False)
+        print_fit(result, out)
+    if args.json:
+        atomic_write_text(Path(args.json), "[\n" + ",\n".join(r.json_text() for r in results) + "\n]\n")
+        outputs.record(Path(args.json))
+        console.print(f"wrote {args.json}")
     return EXIT_OK
 
 
@@ -96,10 +135,11 @@ def cmd_report(args) -> int:
 
     diagnose = getattr(args, "diagnose", False)
     outdir = Path(args.output)
-    if args.dut is None:
+    if args.dut in (None, ALL):  # several DUTs: one report each and the lot summary
         duts = input_duts(args.input)
         if len(duts) > 1:
             return report_lot(args, duts)
+        args.dut = None
     outputs = check_outputs(
         [Output("-o/--output", outdir, report_files(outdir, diagnose))],
         [args.input] + ([args.spec] if args.spec else []),
@@ -153,7 +193,7 @@ def input_duts(path: str | Path) -> list:
 
 
 def cmd_diagnose(args) -> int:
-    from bench.data.fixture import ALL, duts_recording
+    from bench.data.fixture import duts_recording
     from bench.data.outputs import Output, atomic_write_text, check_outputs
     from bench.data.recording import split_by_dut
     from bench.diagnosis.diagnose import diagnose_recording, load_model, save_model_text
@@ -161,15 +201,7 @@ def cmd_diagnose(args) -> int:
 
     every = args.dut == ALL
     for option, value in (("--report", args.report), ("--save-model", args.save_model)):
-        if every and value:  # one DUT's report or model: refused before anything is read or written
-            raise InputError(
-                Place(str(args.input)),
-                option,
-                f"{option} with --dut all",
-                f"--dut CHANNEL or --dut SERIAL with {option} (one DUT's), or --dut all with --json or "
-                f"--json-stdout; `bench report INPUT -o DIR --diagnose` writes every DUT's report",
-                f"{option} writes one DUT's file",
-            )
+        refuse_one_dut_option_with_all(args, option, value, "--json or --json-stdout")
     wanted = [Output(o, Path(p)) for o, p in (("--json", args.json), ("--save-model", args.save_model)) if p]
     if args.report:
         wanted.append(
@@ -235,6 +267,7 @@ FIT_EXAMPLES = """
 bench fit demo-paper-2014                                   # a run name in runs/
 bench fit runs/my-dut --json fit.json --header scale_factor.h
 bench fit rec.csv.gz --dut 2 --kalman                        # a recording CSV, second DUT
+bench fit runs/lot --dut all --json fits.json               # every DUT of a fixture, one list
 """
 REPORT_EXAMPLES = """
 bench report demo-paper-2014 -o reports/out/demo
@@ -261,12 +294,12 @@ def register(sub) -> None:
         s.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
         s.add_argument(
             "--dut",
-            type=dut_option,
-            help="DUT to fit: its channel (1–16) or serial number (default: the only one; "
+            type=dut_all_option,
+            help="DUT to fit: its channel (1–16), serial number or `all` (default: the only one; "
             + (
-                "required when the input has several)"
+                "required when the input has several, as for `bench diagnose`)"
                 if name == "fit"
-                else "several: one report each and a lot summary)"
+                else "several, or all: one report each and a lot summary)"
             ),
         )
         s.add_argument(
