@@ -304,3 +304,20 @@ def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tm
     assert "unit in the value" not in str(e.value) and "86400" in str(e.value)
     proc.write_text(base.replace("procedure: sci", "procedure: '1e3'"))
     assert load_procedure(proc).name == "1e3"
+
+
+def test_sim_config_doc_is_generated_from_the_schema_and_covers_every_key():
+    from bench.config.simconfig import SIM_SCHEMA
+    from bench.config.simdoc import render, sections
+    from tests.conftest import ROOT
+
+    doc = (ROOT / "docs" / "sim-config.md").read_text()
+    assert doc == render(), "docs/sim-config.md is stale: python -m bench.config.simdoc > docs/sim-config.md"
+    for path, _, schema in sections(SIM_SCHEMA, ""):
+        section = doc.split(f"## `{path}`\n" if path else "## Top level\n", 1)[1].split("\n## ", 1)[0]
+        for key, f in schema.fields.items():
+            row = next((ln for ln in section.splitlines() if ln.startswith(f"| `{key}` |")), None)
+            assert row is not None, f"{path}.{key} is not in docs/sim-config.md"
+            assert f.doc and row.count("|") >= 6, f"{path}.{key} has no doc string in the schema"
+    assert "| `noise_mv` | mV | [0, 500] | 2 |" in doc and "| `tau_s` | s | [1, 1e+06] | 120 |" in doc
+    assert "docs/sim-config.md" in (ROOT / "README.md").read_text()

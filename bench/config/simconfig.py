@@ -44,7 +44,9 @@ _effect_fields = {
                     "float",
                     min=effect_param_range(name, p.name)[0],
                     max=effect_param_range(name, p.name)[1],
-                    doc=p.unit,
+                    unit=p.unit,
+                    doc=f"`{p.name}` of the {name} effect (its place in the form: docs/effects.md)",
+                    filled=p.default,
                 )
                 for p in e.params
             },
@@ -62,25 +64,45 @@ FAULT_SCHEMA = Schema(
         "setups": F(
             ListOf(F("str", choices=tuple(NAMED_SETUPS)), unique=True),
             default=list,
-            doc="named fault setups (see docs/faults.md)",
+            doc="named fault setups (`bench run --fault list` says what each does; docs/faults.md)",
         ),
-        "random_rate_per_h": F("float", default=0.0, min=0.0, max=1000.0),
-        "seed": F("int", default=None, min=0, max=2**32 - 1),
+        "random_rate_per_h": F(
+            "float",
+            default=0.0,
+            min=0.0,
+            max=1000.0,
+            unit="1/h",
+            doc="mean rate of random faults (Poisson in bench time), each of a random kind; 0: none",
+        ),
+        "seed": F(
+            "int", default=None, min=0, max=2**32 - 1, doc="seed of the random faults (unset: the sim config's seed)"
+        ),
         "events": F(
             ListOf(
                 F(
                     Schema(
                         {
-                            "at": F("duration", required=True, max=MAX_CAMPAIGN_S),
-                            "kind": F("str", required=True, choices=tuple(FAULT_KINDS)),
-                            "duration": F("duration", default=None, max=MAX_STEP_S),
-                            "count": F("int", default=1, min=1, max=100000),
+                            "at": F(
+                                "duration",
+                                required=True,
+                                max=MAX_CAMPAIGN_S,
+                                doc="bench time since the run started when the fault begins",
+                            ),
+                            "kind": F("str", required=True, choices=tuple(FAULT_KINDS), doc="what fails"),
+                            "duration": F(
+                                "duration",
+                                default=None,
+                                max=MAX_STEP_S,
+                                doc="how long it lasts (unset: a one-off, such as one lost frame)",
+                            ),
+                            "count": F("int", default=1, min=1, max=100000, doc="how many times it happens in a row"),
                         },
                         name="fault event",
                     )
                 )
             ),
             default=list,
+            doc="faults at given times, one mapping each",
         ),
     },
     name="faults",
@@ -88,49 +110,97 @@ FAULT_SCHEMA = Schema(
 
 SIM_SCHEMA = Schema(
     {
-        "seed": F("int", default=1, min=0, max=2**32 - 1),
+        "seed": F(
+            "int", default=1, min=0, max=2**32 - 1, doc="seed of every random draw: noise, the lot, faults (`--seed`)"
+        ),
         "gyro": F(
             Schema(
                 {
                     "d": F(
                         ListOf(F(ListOf(F("float", min=-1e6, max=1e6), 3, 3)), 3, 3),
                         default=None,
-                        doc="3×3 matrix of eq. (13), mV/(°/s)",
+                        unit="mV/(°/s)^(i+1)/°C^j",
+                        doc="3×3 matrix d_ij of eq. (13): output − V0 = Σ d_ij·Ω^(i+1)·ΔT^j (unset: a paper-like "
+                        "DUT, about 24 mV/(°/s) and −0.06 %/°C)",
                     ),
-                    "v0_mv": F("float", default=2500.0, min=0.0, max=5000.0),
-                    "noise_mv": F("float", default=2.0, min=0.0, max=500.0),
-                    "effects": F(Schema(_effect_fields, name="effects"), default=None),
+                    "v0_mv": F(
+                        "float",
+                        default=2500.0,
+                        min=0.0,
+                        max=5000.0,
+                        unit="mV",
+                        doc="zero-rate output V0 of eq. (13)",
+                    ),
+                    "noise_mv": F(
+                        "float",
+                        default=2.0,
+                        min=0.0,
+                        max=500.0,
+                        unit="mV",
+                        doc="white noise of the output, 1σ per sample",
+                    ),
+                    "effects": F(
+                        Schema(_effect_fields, name="effects"),
+                        default=None,
+                        doc="the effects beyond eq. (13); an effect is on when any of its parameters is given",
+                    ),
                     "plant": F(plant_schema(), default=None, doc="the high-fidelity DUT plant (docs/effects.md)"),
                 },
                 name="gyro",
-            )
+            ),
+            doc="channel 1's DUT: eq. (13) of the paper, its effects and its plant",
         ),
         "gyro2_scale": F(
-            "float", default=1.0, min=0.1, max=10.0, doc="channel 2 DUT's d matrix relative to its lot draw (legacy)"
+            "float",
+            default=1.0,
+            min=0.1,
+            max=10.0,
+            unit="×",
+            doc="channel 2 DUT's d matrix relative to its lot draw (legacy)",
         ),
         "lot": F(
             Schema(
                 {
                     "scale_factor_sd": F(
-                        "float", default=0.003, min=0.0, max=0.5, doc="relative spread of the scale factor (all of d)"
+                        "float",
+                        default=0.003,
+                        min=0.0,
+                        max=0.5,
+                        unit="1 (1σ)",
+                        doc="relative spread of the scale factor (all of d)",
                     ),
                     "bias_sd_mv": F(
-                        "float", default=5.0, min=0.0, max=1000.0, doc="spread of the zero-rate output V0, mV"
+                        "float",
+                        default=5.0,
+                        min=0.0,
+                        max=1000.0,
+                        unit="mV (1σ)",
+                        doc="spread of the zero-rate output V0",
                     ),
                     "tempco_sd": F(
-                        "float", default=0.05, min=0.0, max=1.0, doc="relative spread of d's temperature columns"
+                        "float",
+                        default=0.05,
+                        min=0.0,
+                        max=1.0,
+                        unit="1 (1σ)",
+                        doc="relative spread of d's temperature columns",
                     ),
                     "outlier": F(
                         Schema(
                             {
                                 "channel": F("int", required=True, min=1, max=16, doc="the DUT that is off the lot"),
-                                "scale_factor": F("float", default=1.0, min=0.1, max=10.0, doc="× its d matrix"),
-                                "bias_mv": F("float", default=0.0, min=-2500.0, max=2500.0, doc="+ its V0, mV"),
-                                "tempco": F("float", default=1.0, min=-10.0, max=10.0, doc="× d's temperature columns"),
+                                "scale_factor": F(
+                                    "float", default=1.0, min=0.1, max=10.0, unit="×", doc="× its d matrix"
+                                ),
+                                "bias_mv": F("float", default=0.0, min=-2500.0, max=2500.0, unit="mV", doc="+ its V0"),
+                                "tempco": F(
+                                    "float", default=1.0, min=-10.0, max=10.0, unit="×", doc="× d's temperature columns"
+                                ),
                             },
                             name="lot outlier",
                         ),
                         default=None,
+                        doc="one DUT off the lot's distribution",
                     ),
                 },
                 name="lot",
@@ -140,23 +210,54 @@ SIM_SCHEMA = Schema(
         "thermal": F(
             Schema(
                 {
-                    "ambient_c": F("float", default=23.0, min=-40, max=60),
-                    "chamber_tau_s": F("float", default=240.0, min=1, max=1e5),
-                    "heat_rate_c_per_min": F("float", default=3.0, min=0.01, max=100),
-                    "cool_rate_c_per_min": F("float", default=2.0, min=0.01, max=100),
-                    "die_tau_s": F("float", default=600.0, min=1, max=1e5),
-                    "self_heating_c": F("float", default=1.5, min=0, max=50),
-                    "self_heating_tau_s": F("float", default=180.0, min=1, max=1e5),
+                    "ambient_c": F(
+                        "float", default=23.0, min=-40, max=60, unit="°C", doc="room temperature: the chamber's start"
+                    ),
+                    "chamber_tau_s": F(
+                        "float",
+                        default=240.0,
+                        min=1,
+                        max=1e5,
+                        unit="s",
+                        doc="time constant of the chamber air towards its setpoint",
+                    ),
+                    "heat_rate_c_per_min": F(
+                        "float", default=3.0, min=0.01, max=100, unit="°C/min", doc="fastest the chamber air heats"
+                    ),
+                    "cool_rate_c_per_min": F(
+                        "float", default=2.0, min=0.01, max=100, unit="°C/min", doc="fastest the chamber air cools"
+                    ),
+                    "die_tau_s": F(
+                        "float",
+                        default=600.0,
+                        min=1,
+                        max=1e5,
+                        unit="s",
+                        doc="time constant of the DUT die towards the chamber air",
+                    ),
+                    "self_heating_c": F(
+                        "float", default=1.5, min=0, max=50, unit="°C", doc="die rise above the air while powered"
+                    ),
+                    "self_heating_tau_s": F(
+                        "float", default=180.0, min=1, max=1e5, unit="s", doc="time constant of that rise"
+                    ),
                 },
                 name="thermal",
-            )
+            ),
+            doc="the chamber and the DUT's die temperature",
         ),
         "table": F(
             Schema(
                 {
-                    "max_rate_dps": F("float", default=300.0, min=1, max=10000),
-                    "max_accel_dps2": F("float", default=100.0, min=0.1, max=10000),
-                    "rate_noise_dps": F("float", default=0.002, min=0, max=10),
+                    "max_rate_dps": F(
+                        "float", default=300.0, min=1, max=10000, unit="°/s", doc="highest rate the table accepts"
+                    ),
+                    "max_accel_dps2": F(
+                        "float", default=100.0, min=0.1, max=10000, unit="°/s²", doc="highest acceleration it accepts"
+                    ),
+                    "rate_noise_dps": F(
+                        "float", default=0.002, min=0, max=10, unit="°/s", doc="noise of the table's rate, 1σ"
+                    ),
                     "map": F(
                         "str",
                         default=DEFAULT_TABLE_MAP,
@@ -165,12 +266,15 @@ SIM_SCHEMA = Schema(
                     ),
                 },
                 name="table",
-            )
+            ),
+            doc="the simulated rate table's mechanics and command set",
         ),
         "daq": F(
             Schema(
                 {
-                    "temp_noise_c": F("float", default=0.03, min=0, max=10),
+                    "temp_noise_c": F(
+                        "float", default=0.03, min=0, max=10, unit="°C", doc="noise of the DUT temperature reading, 1σ"
+                    ),
                     "channels": F(
                         "int",
                         default=None,
@@ -181,9 +285,10 @@ SIM_SCHEMA = Schema(
                     ),
                 },
                 name="daq",
-            )
+            ),
+            doc="the simulated DAQ box",
         ),
-        "faults": F(FAULT_SCHEMA),
+        "faults": F(FAULT_SCHEMA, doc="faults the simulated instruments inject (docs/faults.md)"),
     },
     name="sim config",
 )

@@ -55,6 +55,9 @@ class F:
     choices: tuple | None = None
     doc: str = ""
     check: Callable[[Any], str | None] | None = None
+    unit: str = ""  # of a number, for generated references (docs/sim-config.md)
+    filled: Any = None  # the value used when left out, where a later step fills it, not validation (an effect's
+    # or plant part's parameter: its physics default once the section is on); None: ``default`` is what is used
 
     @property
     def bounds(self) -> Range:
@@ -80,7 +83,8 @@ class F:
             base += f" ≥ {self.min}"
         elif self.max is not None:
             base += f" ≤ {self.max}"
-        return base + (f" ({self.doc})" if self.doc else "")
+        about = ", ".join(x for x in (self.unit, self.doc) if x)
+        return base + (f" ({about})" if about else "")
 
 
 @dataclass

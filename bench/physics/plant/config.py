@@ -28,10 +28,7 @@ def plant_schema():
 
     def part_schema(part: PlantPart) -> Schema:
         return Schema(
-            {
-                p.name: F("float", min=p.min, max=p.max, doc=f"{p.unit}, {p.doc}" if p.doc else p.unit)
-                for p in part.params
-            },
+            {p.name: F("float", min=p.min, max=p.max, unit=p.unit, doc=p.doc, filled=p.default) for p in part.params},
             name=f"{part.name} parameters",
         )
 
