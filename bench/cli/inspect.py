@@ -10,6 +10,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import yaml
+from rich import box
 from rich.table import Table
 from rich.text import Text
 
@@ -299,14 +300,33 @@ def cmd_check(args) -> int:
         return _check_instruments(args, bench)
 
 
+def table_readings(table) -> str:
+    """The rate table's rate and status word in words (``bench check``)."""
+    status = table.status()
+    word = status.pop("word")
+    flags = ", ".join(name.replace("_", " ") for name, on in status.items() if on) or "no flag set"
+    return f"{table.rate():.4f} °/s; status word {word}: {flags}"
+
+
+def daq_readings(daq) -> str:
+    """The DAQ box's sample rate, channels, powered DUTs and streaming in words (``bench check``)."""
+    s = daq.status()
+    powered = ", ".join(map(str, s["powered"])) or "none"
+    streaming = "streaming" if s["streaming"] else "not streaming"
+    return (
+        f"{s['sample_rate_hz']} Hz, {s['channels']} DUT channels, powered: {powered}; {streaming}, "
+        f"{s['frames_sent']:,} frames sent"
+    )
+
+
 def _check_instruments(args, bench: dict) -> int:
     """The body of `bench check`, with the bench's instrument locks held."""
     from bench.config.benchconfig import check_chamber_writes
     from bench.control.instruments import open_identified
 
-    t = Table(title=f"bench check: {args.bench}")
-    for c in ("instrument", "address", "identity", "state"):
-        t.add_column(c)
+    t = Table(title=f"bench check: {args.bench}", box=box.SIMPLE_HEAD if out.is_terminal else None)
+    for c in ("instrument", "address", "identity", "readings"):
+        t.add_column(c, overflow="fold")  # an identity or a port is shown whole, never cut to "…"
     problems = []
     c = bench["chamber"]
 
@@ -326,8 +346,8 @@ def _check_instruments(args, bench: dict) -> int:
             f"{c['transport']}://{c['host']}:{c['port']}" if c["transport"] == "tcp" else str(c["port"]),
             chamber_state,
         ),
-        ("rate table", "rate_table", bench["rate_table"]["port"], lambda d: f"{d.rate():.4f} °/s, status {d.status()}"),
-        ("DAQ", "daq", _daq_address(bench), lambda d: str(d.status())),
+        ("rate table", "rate_table", bench["rate_table"]["port"], table_readings),
+        ("DAQ", "daq", _daq_address(bench), daq_readings),
     ]
     for label, name, address, probe in checks:
         drv = None
@@ -341,10 +361,12 @@ def _check_instruments(args, bench: dict) -> int:
             if drv is not None:
                 drv.close()
     out.print(t)
+    for p in problems:
+        error(p)
     if problems:
-        for p in problems:
-            error(p)
+        out.print(Text(f"bench check: FAILED, {len(problems)} of {len(checks)} instruments", style="red"))
         return 2
+    out.print(Text(f"bench check: OK, all {len(checks)} instruments answered, identified and read", style="green"))
     return EXIT_OK
 
 
