@@ -954,8 +954,13 @@ def test_the_dut_temperature_interlock_trips_outside_its_limits_not_at_them_and_
         assert trip is not None and "outside [-10.0, 60.0] °C" in trip.reason, t
 
 
-def test_bench_check_prints_each_instruments_identity_and_readings_in_words_and_one_overall_line(tmp_path, capsys):
+def test_bench_check_prints_each_instruments_identity_and_readings_in_words_and_one_overall_line(
+    tmp_path, capsys, monkeypatch
+):
     from bench.cli import main
+    from bench.cli.common import out
+
+    monkeypatch.setattr(out, "width", 300)  # each row on one line, for matching
 
     _clock, sim, _sim_bench = _bench()
     try:
@@ -966,8 +971,7 @@ def test_bench_check_prints_each_instruments_identity_and_readings_in_words_and_
     shown = capsys.readouterr().out
     assert rc == 0, shown
     assert "{" not in shown and "'servo_on'" not in shown and "False" not in shown, shown  # no Python dicts
-    words = " ".join(shown.split())  # the table wraps its cells at the console's width
-    assert "°/s; status word 0: no flag set" in words and "10 Hz, 16 DUT channels, powered: none" in words, shown
+    assert "°/s; status word 0: no flag set" in shown and "10 Hz, 16 DUT channels, powered: none" in shown, shown
     assert "SIMDAQ" in shown and "…" not in shown, shown  # identities whole, folded, never cut
     last = shown.strip().splitlines()[-1]
     assert last == "bench check: OK, all 3 instruments answered, identified and read", shown
