@@ -203,10 +203,11 @@ def test_one_size_format(nbytes, shown):
 
 
 @pytest.mark.parametrize(
-    "seconds, shown", [(3.24, "3.2 s"), (305, "5 min 05 s"), (2033, "33 min"), (151682, "42 h 08 min")]
+    "seconds, shown",
+    [(3.24, "3.2 s"), (20, "20 s"), (120, "2 min"), (305, "5 min 05 s"), (2033, "33 min"), (151682, "42 h 08 min")],
 )
 def test_one_duration_format(seconds, shown):
-    from bench.control.runsummary import format_duration
+    from bench.core.durations import format_duration
 
     assert format_duration(seconds) == shown
 
@@ -496,3 +497,39 @@ def test_a_run_name_follows_the_same_rule(tmp_path, capsys):
     proc.write_text(TINY)
     rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "y" * 201], capsys)
     assert rc == 2 and "option '--name'" in err and "1 to 200 bytes" in " ".join(err.split()), err
+
+
+@pytest.mark.slow
+def test_at_80_columns_the_end_of_run_line_breaks_between_phrases_and_durations_read_as_durations(tmp_path):
+    import os
+    import subprocess
+
+    from tests.conftest import bench_cmd
+
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY.replace("dwell: 2 s", "dwell: 20 s"))
+    out = subprocess.run(
+        bench_cmd() + ["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "t"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "COLUMNS": "80"},
+    )
+    assert out.returncode == 0, out.stderr
+    lines = out.stderr.splitlines()
+    assert any(line.startswith("run completed: ") for line in lines), lines  # (a long run path on its own line)
+    summary = next(line for line in lines if line.startswith("  2 dwells, "))  # the phrases on one line
+    assert summary.endswith(" MB") and len(summary) <= 80 and "store" in summary, lines
+    assert "min 14 s of bench time in" in summary and " h bench time" not in summary, summary
+
+
+def test_a_step_says_its_duration_in_the_one_duration_format():
+    from bench.config.procedure import compile_procedure
+    from bench.control.steps import describe
+    from bench.core.schema import load_yaml
+
+    plan = compile_procedure(load_yaml(TINY.replace("dwell: 2 s", "dwell: 20 s"), "tiny.yaml"))
+    shown = [describe(s) for s in plan.steps]
+    assert any(text.endswith("(20 s)") and text.startswith("dwell") for text in shown), shown
+    assert any("(fixed, 1 min)" in text for text in shown), shown
+    assert not any("0.333" in text for text in shown), shown

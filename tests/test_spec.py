@@ -211,3 +211,29 @@ def test_a_summary_table_is_not_judged_on_what_it_cannot_hold(tmp_path):
     r = analyse(f, spec=Spec("G", "test", {Quantity.ARW: Limit(None, 1.0)}))
     assert all(m.value is None and "summary table" in m.note for m in r.measurements)
     assert r.verdict is Outcome.NOT_MEASURED
+
+
+@pytest.mark.slow
+def test_at_80_columns_the_acceptance_table_shows_every_measurement_name_whole(tmp_path, recording):
+    import os
+    import re
+
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(
+        "name: G-100\nsf_nonlinearity_ppm_fs: {max: 500}\nsf_temperature_sensitivity_ppm_per_c: {max: 800}\n"
+        "bias_instability_deg_per_h: {max: 50}\nbias_mv: {min: 2400, max: 2600}\n"
+    )
+    out = subprocess.run(
+        bench_cmd() + ["fit", str(recording), "--spec", str(spec)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "COLUMNS": "80"},
+    )
+    assert out.returncode == 0, out.stderr
+    table = out.stdout.split("acceptance: G-100", 1)[1].rsplit("\nacceptance 'G-100'", 1)[0]
+    assert not re.search(r"\S…", table), table  # nothing cut short ("2400 … 2600" is a range)
+    assert all(len(line) <= 80 for line in table.splitlines()), table
+    names = "".join(line.split("│")[1].strip() for line in table.splitlines() if line.count("│") > 2)
+    for name in ("sf_nonlinearity_ppm_fs", "sf_temperature_sensitivity_ppm_per_c", "bias_instability_deg_per_h"):
+        assert name in names, table  # whole, its lines broken after an underscore

@@ -400,6 +400,21 @@ def print_fit(result: AnalysisResult, console) -> None:
     print_acceptance(result, console)
 
 
+WIDE_CONSOLE = 120  # columns from which the acceptance table shows each measurement's name on one line
+NAME_WIDTH = 22  # characters of a name's line below that
+
+
+def break_at_underscores(name: str, width: int) -> str:
+    """``name`` over lines of at most ``width`` characters, each but the last ending in an underscore (a
+    part longer than ``width`` keeps its own line): the whole name, never cut short."""
+    lines = [""]
+    for part in name.replace("_", "_\n").splitlines():
+        if lines[-1] and len(lines[-1]) + len(part) > width:
+            lines.append("")
+        lines[-1] += part
+    return "\n".join(lines)
+
+
 def print_acceptance(result: AnalysisResult, console) -> None:
     """The measurements against the spec as a table, then the one-line verdict (last line of `bench fit`)."""
     # lazy: start-up time (rich only when a table is printed: the analysis is a library first)
@@ -411,15 +426,17 @@ def print_acceptance(result: AnalysisResult, console) -> None:
     colour = {Outcome.PASS: "green", Outcome.FAIL: "bold red", Outcome.NOT_MEASURED: "yellow", Outcome.NO_LIMIT: "dim"}
     if result.spec is not None:
         t = Table(title=f"acceptance: {result.spec.name or 'spec'} ({result.spec.source})")
-        for c in ("measurement", "value", "limits", "outcome", "where / how"):
+        narrow = console.width < WIDE_CONSOLE
+        t.add_column("measurement", no_wrap=True)  # whole, never cut: broken after an underscore when narrow
+        for c in ("value", "limits", "outcome", "where / how"):
             t.add_column(c)
         for m in result.measurements:
             t.add_row(
-                m.name,
+                break_at_underscores(m.name, NAME_WIDTH) if narrow else m.name,
                 m.value_text(),
                 m.limit.text(),
                 Text(m.outcome.value, style=colour[m.outcome]),
-                " ".join(x for x in (m.at, m.note) if x),
+                "; ".join(x for x in (m.at, m.note) if x),
             )
         console.print(t)
     line = summary_line(result.measurements, result.spec)

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from bench.cli.common import EXIT_ABORTED, EXIT_FAILED, EXIT_OK, EXIT_UNSAFE, console
 from bench.cli.signals import RunSignals
 from bench.control.runsummary import format_mb
+from bench.core.durations import format_duration
 from bench.core.states import EventKind, RunStatus
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
@@ -137,12 +138,8 @@ def execute_run(
     if getattr(args, "json", False):
         print(json.dumps({"type": "result", **result}))
     else:
-        console.print(
-            f"run {status}: {store.dir}  ({result['dwells']} dwells, {bench_s / 3600:.2f} h bench time in "
-            f"{wall:.1f} s wall"
-            + (f", ×{result['sim_to_wall']:.0f}" if clock.is_virtual else "")
-            + f", store {format_mb(result['store_bytes'])})"
-        )
+        console.print(f"run {status}: {store.dir}", highlight=False)
+        console.print(f"  {completion_summary(result, bench_s, wall, clock.is_virtual)}", highlight=False)
         if result["message"]:
             console.print(f"  {result['message']}", highlight=False)
         if not isinstance(display, RichDisplay):  # the live panel already ended with these lines
@@ -150,6 +147,16 @@ def execute_run(
                 if k != "ended":
                     console.print(f"  {k}: {v}", highlight=False, soft_wrap=True)
     return _exit_code(status)
+
+
+def completion_summary(result: dict, bench_s: float, wall_s: float, virtual: bool) -> str:
+    """The end-of-run line under the run's name: its phrases joined by commas, so a narrow terminal breaks
+    the line between words, each duration in the CLI's one format (``format_duration``)."""
+    speed = f" (×{result['sim_to_wall']:.0f})" if virtual and result["sim_to_wall"] else ""
+    return (
+        f"{result['dwells']} dwells, {format_duration(bench_s)} of bench time in {format_duration(wall_s)} wall"
+        f"{speed}, store {format_mb(result['store_bytes'])}"
+    )
 
 
 def _run_counts(store, instruments) -> dict:

@@ -28,7 +28,8 @@ from bench.cli.common import (
     out,
 )
 from bench.cli.run import start_sim
-from bench.control.runsummary import format_duration, format_mb, format_time, iso_time
+from bench.control.runsummary import format_mb, format_time, iso_time
+from bench.core.durations import format_duration
 from bench.core.errors import BenchError, InputError
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`

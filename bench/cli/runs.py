@@ -9,7 +9,8 @@ from rich.table import Table
 from rich.text import Text
 
 from bench.cli.common import EXIT_OK, add_command, add_runs_directory, out, runs_directory
-from bench.control.runsummary import format_duration, format_mb, format_progress, format_span, iso_time, list_runs
+from bench.control.runsummary import format_mb, format_progress, format_span, iso_time, list_runs
+from bench.core.durations import format_duration
 from bench.core.errors import Argument, InputError
 from bench.core.terminal import labelled
 

@@ -7,8 +7,8 @@ events, and its wall-clock form uses the bench-to-wall speed observed in the cur
 paced dry run (``--time-scale N``) gets a wall ETA N times shorter than its bench ETA.
 
 `bench runs` and `bench status` show the same summary, so the CLI and the dashboard never disagree.
-The formats at the end (``format_mb``, ``format_duration``, ``format_time``) are the one way the CLI
-shows sizes, durations and times: the end-of-run line, `bench status`, `bench runs` and
+The formats at the end (``format_mb``, ``format_time``) and ``bench.core.durations.format_duration`` are
+the one way the CLI shows sizes, times and durations: the end-of-run line, `bench status`, `bench runs` and
 `bench plan` print a store's size with ``format_mb``.
 """
 
@@ -290,20 +290,6 @@ def format_mb(nbytes: float | None) -> str:
     if mb >= 1 or mb == 0:
         return f"{mb:.1f} MB"
     return f"{mb:.2f} MB" if mb >= 0.01 else "<0.01 MB"
-
-
-def format_duration(seconds: float | None) -> str:
-    """'42 h 08 min', '34 min', '5 min 05 s', '3.2 s' (campaigns are counted in hours, not days); '?' when unknown."""
-    if seconds is None or not math.isfinite(seconds):
-        return "?"
-    if seconds < 60:
-        return f"{seconds:.1f} s" if seconds < 10 else f"{seconds:.0f} s"
-    total = int(round(seconds))  # noqa: RUF046  a numpy float rounds to a float under numpy < 2
-    h, rest = divmod(total, 3600)
-    m, s = divmod(rest, 60)
-    if h:
-        return f"{h} h {m:02d} min"
-    return f"{m} min" if m >= 10 else f"{m} min {s:02d} s"
 
 
 def format_time(epoch: float | None) -> str:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 from bench.config.procedure import DutPower, Dwell, SetTemperature, Soak, Stand, Step, TableStop
 from bench.control.soak import run_stability_soak
+from bench.core.durations import format_duration
 from bench.core.errors import InstrumentError, SafetyTrip
 from bench.core.states import EventKind
 
@@ -111,7 +112,7 @@ class SoakHandler(StepHandler):
 
     def describe(self, step: Soak) -> str:
         return f"soak at {step.temperature_c:g} °C ({step.mode}" + (
-            f", {step.duration_s / 60:g} min)" if step.duration_s else ")"
+            f", {format_duration(step.duration_s)})" if step.duration_s else ")"
         )
 
     def run(self, engine: Engine, step: Soak, attempt: int) -> None:
@@ -175,7 +176,7 @@ class DwellHandler(StepHandler):
     step_type = Dwell
 
     def describe(self, step: Dwell) -> str:
-        return f"dwell {step.rate_dps:+g} °/s at {step.temperature_c:g} °C ({step.dwell_s / 60:g} min)"
+        return f"dwell {step.rate_dps:+g} °/s at {step.temperature_c:g} °C ({format_duration(step.dwell_s)})"
 
     def run(self, engine: Engine, step: Dwell, attempt: int) -> None:
         if not engine.streaming:
@@ -252,7 +253,7 @@ class StandHandler(StepHandler):
     step_type = Stand
 
     def describe(self, step: Stand) -> str:
-        return f"stand {step.duration_s / 60:g} min"
+        return f"stand {format_duration(step.duration_s)}"
 
     def run(self, engine: Engine, step: Stand, attempt: int) -> None:
         engine.wait(step.duration_s, "stand")
