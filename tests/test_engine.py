@@ -880,3 +880,48 @@ def test_the_start_stops_a_stream_power_and_table_left_running_by_a_dead_control
 def test_the_start_sends_nothing_more_to_instruments_already_at_rest(tmp_path):
     status, store, _, _ = run_smoke(tmp_path, "rest")
     assert status == "completed" and not store.events("known_state")
+
+
+def test_a_resumes_re_soak_shows_the_dwells_already_stored_and_the_step_it_resumes_at(tmp_path):
+    """Issue 22: during the re-soak the panel showed "0.0 %, step 1/23, dwells 0/10" with dwells stored."""
+
+    def arm(engine, sim):
+        orig = engine.monitor
+
+        def monitor(check_rate=False):
+            if engine.progress.dwells_done == 3 and check_rate:
+                engine.request_abort()
+            return orig(check_rate)
+
+        engine.monitor = monitor
+
+    status, store, _, _ = run_smoke(tmp_path, "r", before=arm)
+    assert status == "aborted" and len(store.dwells()) == 3
+    last_t = max(e["t_bench"] for e in store.events())
+    store.close()
+    store = RunStore.open(tmp_path / "r")
+    clock = VirtualClock(start=last_t + 1800.0)
+    sim = SimulatedBench(load_sim_config(None), clock)
+    bench = bench_from_dict(sim.bench_config())
+    inst = open_instruments(bench, clock, lambda k, m: None)
+    engine = Engine(load_procedure(SMOKE), bench, clock, store, inst)
+    done = store.steps_done()
+    resumed_at = min(s.index for s in engine.plan.steps if s.index not in done)
+    seen = []
+    wait = engine.wait
+
+    def watched(seconds, phase, *a, **k):
+        if phase == "re-soak":
+            p = engine.progress
+            seen.append((p.dwells_done, p.dwells_total, p.step))
+        return wait(seconds, phase, *a, **k)
+
+    engine.wait = watched
+    try:
+        assert engine.run() == "completed"
+    finally:
+        inst.close()
+        sim.close()
+    assert seen == [(3, 10, resumed_at)], seen
+    assert engine.progress.dwells_done == 10
+    store.close()

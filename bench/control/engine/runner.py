@@ -125,13 +125,11 @@ class Engine(Monitor):
             self._known_state()
             self._arm_watchdogs()
             first = next((s for s in self.plan.steps if s.index not in done), None)
+            self._count_done(done, first)  # before a resume's re-soak, so its progress is what is stored
             if first is not None:
                 self._redoable(lambda attempt: self._prepare_resume(done), first)
             for step in self.plan.steps:
                 if step.index in done:
-                    if isinstance(step, Dwell):
-                        self.progress.dwells_done += 1
-                    self.eta.skip(step.index)
                     continue
                 self.check_requests(between_steps=True)
                 self._run_step(step)
@@ -214,6 +212,18 @@ class Engine(Monitor):
                 None,
                 rate_dps=rate,
             )
+
+    def _count_done(self, done: dict, first: Step | None) -> None:
+        """The steps an earlier segment did: counted in the progress (dwells stored, the step it resumes at)
+        and left out of the ETA's comparison."""
+        for step in self.plan.steps:
+            if step.index in done:
+                if isinstance(step, Dwell):
+                    self.progress.dwells_done += 1
+                self.eta.skip(step.index)
+        if done and first is not None:
+            self.progress.step = first.index
+            self.progress.step_text = f"resuming at step {first.index}: {describe(first)}"
 
     def _prepare_resume(self, done: dict) -> None:
         if not done:
