@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 
 from bench.config.procedure import DutPower, Dwell, SetTemperature, Soak, Stand, Step, TableStop
 from bench.control.soak import run_stability_soak
-from bench.core.durations import format_duration
 from bench.core.errors import InstrumentError, SafetyTrip
+from bench.core.formats import format_duration
 from bench.core.states import EventKind
 
 if TYPE_CHECKING:
