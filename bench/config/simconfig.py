@@ -31,6 +31,55 @@ EFFECT_PARAM_RANGES = {
 }
 
 
+# What each effect parameter means in its effect's form (the forms: docs/effects.md).
+EFFECT_PARAM_DOCS = {
+    ("bias_temperature", "b1_mv_per_c"): "b1 of b1·ΔT + b2·ΔT² + b3·ΔT³ added to the output (ΔT from 25 °C)",
+    ("bias_temperature", "b2_mv_per_c2"): "b2, the quadratic term",
+    ("bias_temperature", "b3_mv_per_c3"): "b3, the cubic term",
+    ("warmup_transient", "amplitude_mv"): "A₁ of Σ A_i·exp(−t_p/τ_i) after each DUT power-on (t_p: time since it)",
+    ("warmup_transient", "tau_s"): "τ₁, its time constant",
+    ("warmup_transient", "amplitude2_mv"): "A₂, a second exponential (0: none)",
+    ("warmup_transient", "tau2_s"): "τ₂",
+    ("warmup_transient", "amplitude3_mv"): "A₃, a third exponential (0: none)",
+    ("warmup_transient", "tau3_s"): "τ₃",
+    ("thermal_lag", "tau_s"): "time constant of the sense element's lag behind the measured temperature",
+    ("thermal_lag", "initial_offset_c"): "the sense element's offset from the measured temperature at each power-on",
+    ("temperature_rate_bias", "coeff_mv_per_c_per_min"): "c of c·dT/dt added to the output",
+    ("sf_asymmetry", "asymmetry"): "a of ½·a·|Ω|·k: the relative scale-factor difference between + and − rates",
+    ("saturation", "rail_mv"): "the output's swing about V0 at which it is clipped (hard) or compressed (soft)",
+    ("saturation", "sharpness"): "how sharply the soft clip bends (≥ 100: a hard clip)",
+    ("saturation", "rail_high_mv"): "the supply's upper rail, an absolute output",
+    ("saturation", "rail_low_mv"): "the supply's lower rail, an absolute output",
+    ("saturation", "knee_mv"): "the swing about V0 beyond which the output stage compresses (1e9: no knee)",
+    ("saturation", "knee_quadratic_mv"): "q of the compression −(q·e² + c·e³), e the swing beyond the knee per 100 mV",
+    ("saturation", "knee_cubic_mv"): "c, the cubic compression",
+    ("saturation", "knee_tc_per_10c"): "t of the compression's temperature term t·e²·ΔT/10",
+    ("bias_instability", "sigma_mv"): "1σ of the first-order Gauss–Markov bias noise",
+    ("bias_instability", "tau_s"): "its correlation time",
+    ("time_drift", "bias_mv_per_h"): "bias drift per hour of campaign time",
+    ("time_drift", "sf_ppm_per_h"): "scale-factor drift per hour of campaign time",
+    ("time_drift", "settle_mv"): "A of a settling drift A·exp(−t_h/τ_h)",
+    ("time_drift", "settle_tau_h"): "τ_h, its time constant",
+    ("thermal_hysteresis", "bias_mv"): "bias difference between the heating and the cooling branch",
+    ("thermal_hysteresis", "sf_ppm"): "scale-factor difference between the branches",
+    (
+        "thermal_hysteresis",
+        "step_scale_c",
+    ): "w of g = 1 − exp(−|ΔT_s|/w): how the hysteresis grows with the temperature step (0: not at all)",
+    ("rate_high_order", "c3"): "c3 of c3·Ω⁴ + c4·Ω⁵ added to the output",
+    ("rate_high_order", "c4"): "c4",
+    ("temperature_high_order", "e3"): "e3 of (e3·ΔT³ + e4·ΔT⁴)·Ω added to the output",
+    ("temperature_high_order", "e4"): "e4",
+    ("table_periodic", "once_mv"): "A₁ of A₁·cos(θ − φ₁): a ripple once per table revolution",
+    ("table_periodic", "once_phase_deg"): "φ₁, its phase",
+    ("table_periodic", "twice_mv"): "A₂ of A₂·cos(2θ − φ₂): a ripple twice per revolution",
+    ("table_periodic", "twice_phase_deg"): "φ₂, its phase",
+    ("step_change", "bias_mv"): "the bias step",
+    ("step_change", "sf_ppm"): "the scale-factor step",
+    ("step_change", "t_h"): "when it happens, in hours of campaign time",
+}
+
+
 def effect_param_range(effect: str, param: str) -> tuple[float, float]:
     """The allowed [min, max] of one effect parameter in a sim config."""
     return EFFECT_PARAM_RANGES.get((effect, param), AMPLITUDE_RANGE)
@@ -45,7 +94,7 @@ _effect_fields = {
                     min=effect_param_range(name, p.name)[0],
                     max=effect_param_range(name, p.name)[1],
                     unit=p.unit,
-                    doc=f"`{p.name}` of the {name} effect (its place in the form: docs/effects.md)",
+                    doc=EFFECT_PARAM_DOCS[name, p.name],
                     filled=p.default,
                 )
                 for p in e.params
