@@ -462,6 +462,13 @@ def test_fit_and_diagnose_treat_a_multi_dut_input_the_same(tmp_path, capsys):
     rc, err = call_cli(["fit", str(csv), "--dut", "all", "--json", str(out)], capsys)
     assert rc == 0 and "DUT 1:" in err and "DUT 2:" in err, err
     assert [j["dut"] for j in json.loads(out.read_text())] == [1, 2]
+    static = tmp_path / "static.csv"  # a static recording of two DUTs: what it determines, for each
+    text = fixture_procedure("    - 1\n    - 2\n").replace("rates_dps: [-20, -10, 0, 10, 20]", "rates_dps: [0]")
+    write_csv(synthesize(compile_procedure(load_yaml(text, "static.yaml")), load_sim_config(None)), static)
+    rc, err = call_cli(["fit", str(static)], capsys)
+    assert rc == 2 and "several DUTs" in err and "--dut all" in err, err
+    rc, err = call_cli(["fit", str(static), "--dut", "all", "--json", str(out)], capsys)
+    assert rc == 0 and [j["dut"] for j in json.loads(out.read_text())] == [1, 2], err
     for command, option in (("fit", "--header"), ("diagnose", "--save-model")):
         target = tmp_path / f"one-{command}"
         rc, err = call_cli([command, str(csv), "--dut", "all", option, str(target)], capsys)

@@ -117,7 +117,7 @@ def is_static_recording(path: str | Path) -> bool:
 def analyse_static(path: str | Path, dut: int | str | None = None) -> StaticResult:
     """Bias against DUT temperature (weighted least squares over the dwells) and noise of a static recording."""
     rec = read_csv(path)
-    slot = choose_dut(path, recording_duts(rec), dut)
+    slot = choose_dut(path, recording_duts(rec), dut, allow_all=True)  # `bench fit --dut all` takes every DUT
     rec = rec.for_dut(slot.channel)
     stats = [s for s in dwells_from_recording(rec) if s.dut == slot.channel]
     if not stats:

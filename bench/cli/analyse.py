@@ -43,10 +43,10 @@ def cmd_fit(args) -> int:
     for option, value in (("--header", args.header), ("--coefficients", args.coefficients), ("--serial", args.serial)):
         refuse_one_dut_option_with_all(args, option, value, "--json")
     outputs = check_outputs(wanted, [args.input] + ([args.spec] if args.spec else []), args.overwrite)
-    if is_static(args.input):
-        return fit_static(args, outputs)
     if every:
         return fit_every(args, outputs)
+    if is_static(args.input):
+        return fit_static(args, outputs)
     result = analyse(args.input, kalman=args.kalman, dut=args.dut, spec=spec_option(args))
     identify(result, args)
     texts = {}
@@ -83,18 +83,27 @@ def refuse_one_dut_option_with_all(args, option: str, value, instead: str) -> No
 
 
 def fit_every(args, outputs) -> int:
-    """`bench fit --dut all`: every DUT of the input fitted and printed, in channel order; ``--json`` is one list."""
+    """`bench fit --dut all`: every DUT of the input fitted and printed, in channel order; ``--json`` is one list.
+    A static recording's DUTs get what a static recording determines (``fit_static``)."""
     from bench.analysis.pipeline import analyse, print_fit
+    from bench.analysis.static import analyse_static, print_static
     from bench.data.fixture import choose_duts
     from bench.data.outputs import atomic_write_text
 
     slots = choose_duts(args.input, input_duts(args.input), ALL)
+    static = is_static(args.input)
     spec = spec_option(args)
-    results = [analyse(args.input, kalman=args.kalman, dut=str(s.channel), spec=spec) for s in slots]
-    for result in results:
-        name = f"DUT {result.dut}" + (f" ({result.dut_serial})" if result.dut_serial else "")
+    results = []
+    for s in slots:
+        name = f"DUT {s.channel}" + (f" ({s.serial})" if s.serial else "")
         out.print(Text(f"{name}:", style="bold"), highlight=False)
-        print_fit(result, out)
+        if static:
+            result = analyse_static(args.input, str(s.channel))
+            print_static(result, out)
+        else:
+            result = analyse(args.input, kalman=args.kalman, dut=str(s.channel), spec=spec)
+            print_fit(result, out)
+        results.append(result)
     if args.json:
         atomic_write_text(Path(args.json), "[\n" + ",\n".join(r.json_text() for r in results) + "\n]\n")
         outputs.record(Path(args.json))
