@@ -180,7 +180,7 @@ def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close
         ["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "s", "--quiet"], capsys
     )
     assert rc == 0, err
-    completion = re.search(r"store ([0-9.<]+ MB)\)", err).group(1)
+    completion = re.search(r"store ([0-9.<]+ MB)$", err, re.M).group(1)  # the end-of-run line's last phrase
     rc, status = call_cli(["status", "s", "--runs", str(runs)], capsys)
     assert re.search(r"store\s+([0-9.<]+ MB)", status).group(1) == completion, status
     rc, listed = call_cli(["runs", str(runs)], capsys)
