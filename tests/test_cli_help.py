@@ -37,7 +37,7 @@ def test_every_argument_and_option_of_every_subcommand_has_help():
 
 @pytest.mark.parametrize("name", sorted(_subcommands()))
 @pytest.mark.slow
-def test_each_subcommand_help_shows_examples_of_itself_that_parse_and_the_exit_codes(name, capsys):
+def test_each_subcommand_help_shows_examples_of_itself_that_parse_and_points_to_the_exit_codes(name, capsys):
     sub = _subcommands()[name]
     examples = _examples(sub)
     assert examples, f"bench {name} --help has no examples"
@@ -52,7 +52,8 @@ def test_each_subcommand_help_shows_examples_of_itself_that_parse_and_the_exit_c
         build_parser().parse_args([name, "--help"])
     assert exc.value.code == 0
     shown = capsys.readouterr().out
-    assert "examples:" in shown and EXIT_CODES_HELP.splitlines()[1] in shown
+    assert "examples:" in shown and "`bench --help`" in shown
+    assert EXIT_CODES_HELP.splitlines()[1] not in shown, "the exit-code table belongs in `bench --help` only"
 
 
 def test_top_level_help_documents_every_exit_code_and_its_examples_parse(capsys):
@@ -146,3 +147,23 @@ def test_did_you_mean_offers_nothing_for_a_word_unlike_any_key():
 
     assert did_you_mean("qqqq", ["settle", "dwell"]) == ""
     assert did_you_mean("dwel", ["settle", "dwell"]) == " (did you mean 'dwell'?)"
+
+
+def test_an_abbreviated_option_is_refused_with_the_option_it_starts(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    with pytest.raises(SystemExit) as exc:
+        call_cli(["run", "procedures/smoke.yaml", "--sim", "--runs", str(runs), "--time-scal", "100"], capsys)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "unrecognized arguments: --time-scal" in err and "did you mean '--time-scale'?" in err, err
+    assert not runs.exists()
+
+
+def test_no_parser_of_any_subcommand_or_verb_takes_abbreviations():
+    parsers, seen = [build_parser()], []
+    while parsers:
+        p = parsers.pop()
+        seen.append(p.prog)
+        assert p.allow_abbrev is False, p.prog
+        parsers += [c for a in p._actions if isinstance(a, argparse._SubParsersAction) for c in a.choices.values()]
+    assert "bench lot add" in seen, seen

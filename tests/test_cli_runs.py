@@ -69,6 +69,8 @@ def test_fit_and_status_of_an_unknown_name_exit_2_naming_what_was_tried(tiny_run
         rc, err = call_cli([command, "beta", "--runs", str(tiny_runs), *extra], capsys)
         assert rc == 2, err
         assert "no such run or file" in err and f"{tiny_runs}/beta" in err, err
+        assert "beta: argument RUN" in err or "beta: argument INPUT" in err, err  # the argument, not "key 'RUN'"
+        assert "key '" not in err, err
     assert not (tiny_runs.parent / "x.csv").exists()
 
 
@@ -132,6 +134,29 @@ def test_a_run_being_driven_shows_running_partial_progress_and_no_end(tmp_path):
 def test_runs_of_a_missing_directory_is_exit_2_naming_it(tmp_path, capsys):
     rc, err = call_cli(["runs", str(tmp_path / "nowhere")], capsys)
     assert rc == 2 and "nowhere" in err and "no such directory" in err
+    assert f"{tmp_path / 'nowhere'}: argument DIR:" in err and "key '" not in err, err
+
+
+def test_runs_takes_its_directory_as_dir_or_as_runs_like_every_other_command(tiny_runs, tmp_path, capsys):
+    import json
+
+    by_position = call_cli(["runs", str(tiny_runs), "--json"], capsys)
+    by_option = call_cli(["runs", "--runs", str(tiny_runs), "--json"], capsys)
+    assert by_option[0] == 0 and [r["name"] for r in json.loads(by_option[1])] == ["alpha-tiny"], by_option
+    assert by_option == by_position == call_cli(["runs", str(tiny_runs), "--runs", f"{tiny_runs}/", "--json"], capsys)
+
+
+@pytest.mark.parametrize("command", ["runs", "serve"])
+def test_two_different_runs_directories_are_refused_naming_both(command, tiny_runs, tmp_path, capsys):
+    other = tmp_path / "other"
+    other.mkdir()
+    rc, err = call_cli([command, str(tiny_runs), "--runs", str(other)], capsys)
+    assert rc == 2 and "two runs directories" in err and str(tiny_runs) in err and str(other) in err, err
+
+
+def test_serve_takes_its_runs_directory_as_runs_too(tmp_path, capsys):
+    rc, err = call_cli(["serve", "--runs", str(tmp_path / "nowhere")], capsys)  # refused before it listens
+    assert rc == 2 and f"{tmp_path / 'nowhere'}:" in err and "no such directory" in err, err
 
 
 def test_status_reads_as_times_durations_megabytes_and_an_instrument_table(tiny_runs, capsys):
@@ -155,7 +180,7 @@ def test_the_store_size_is_the_same_in_the_completion_line_status_runs_and_close
         ["run", str(ROOT / "procedures" / "smoke.yaml"), "--sim", "--runs", str(runs), "--name", "s", "--quiet"], capsys
     )
     assert rc == 0, err
-    completion = re.search(r"store ([0-9.<]+ MB)\)", err).group(1)
+    completion = re.search(r"store ([0-9.<]+ MB)$", err, re.M).group(1)  # the end-of-run line's last phrase
     rc, status = call_cli(["status", "s", "--runs", str(runs)], capsys)
     assert re.search(r"store\s+([0-9.<]+ MB)", status).group(1) == completion, status
     rc, listed = call_cli(["runs", str(runs)], capsys)
@@ -178,7 +203,8 @@ def test_one_size_format(nbytes, shown):
 
 
 @pytest.mark.parametrize(
-    "seconds, shown", [(3.24, "3.2 s"), (305, "5 min 05 s"), (2033, "33 min"), (151682, "42 h 08 min")]
+    "seconds, shown",
+    [(3.24, "3.2 s"), (20, "20 s"), (120, "2 min"), (305, "5 min 05 s"), (2033, "33 min"), (151682, "42 h 08 min")],
 )
 def test_one_duration_format(seconds, shown):
     from bench.core.formats import format_duration
@@ -471,3 +497,39 @@ def test_a_run_name_follows_the_same_rule(tmp_path, capsys):
     proc.write_text(TINY)
     rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "y" * 201], capsys)
     assert rc == 2 and "option '--name'" in err and "1 to 200 bytes" in " ".join(err.split()), err
+
+
+@pytest.mark.slow
+def test_at_80_columns_the_end_of_run_line_breaks_between_phrases_and_durations_read_as_durations(tmp_path):
+    import os
+    import subprocess
+
+    from tests.conftest import bench_cmd
+
+    proc = tmp_path / "tiny.yaml"
+    proc.write_text(TINY.replace("dwell: 2 s", "dwell: 20 s"))
+    out = subprocess.run(
+        bench_cmd() + ["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "t"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "COLUMNS": "80"},
+    )
+    assert out.returncode == 0, out.stderr
+    lines = out.stderr.splitlines()
+    assert any(line.startswith("run completed: ") for line in lines), lines  # (a long run path on its own line)
+    summary = next(line for line in lines if line.startswith("  2 dwells, "))  # the phrases on one line
+    assert summary.endswith(" MB") and len(summary) <= 80 and "store" in summary, lines
+    assert "min 14 s of bench time in" in summary and " h bench time" not in summary, summary
+
+
+def test_a_step_says_its_duration_in_the_one_duration_format():
+    from bench.config.procedure import compile_procedure
+    from bench.control.steps import describe
+    from bench.core.schema import load_yaml
+
+    plan = compile_procedure(load_yaml(TINY.replace("dwell: 2 s", "dwell: 20 s"), "tiny.yaml"))
+    shown = [describe(s) for s in plan.steps]
+    assert any(text.endswith("(20 s)") and text.startswith("dwell") for text in shown), shown
+    assert any("(fixed, 1 min)" in text for text in shown), shown
+    assert not any("0.333" in text for text in shown), shown

@@ -441,6 +441,41 @@ def test_a_lot_report_with_diagnose_diagnoses_every_dut_in_its_own_folder(tmp_pa
     assert json.loads((tmp_path / "d3.json").read_text())["dut"] == 3
 
 
+@pytest.mark.slow
+def test_fit_and_diagnose_treat_a_multi_dut_input_the_same(tmp_path, capsys):
+    """Both refuse without --dut with the same words, both take --dut all (one JSON list, channel order),
+    and both refuse one DUT's output (--header, --save-model) with --dut all before writing anything."""
+    from bench.config.simconfig import load_sim_config
+    from bench.data.recording import write_csv
+    from bench.sim.synth import synthesize
+
+    csv = tmp_path / "lot.csv"
+    plan = compile_procedure(load_yaml(fixture_procedure("    - 1\n    - 2\n"), "lot.yaml"))
+    write_csv(synthesize(plan, load_sim_config(None)), csv)
+    refusals = {}
+    for command in ("fit", "diagnose"):
+        rc, err = call_cli([command, str(csv)], capsys)
+        refusals[command] = err
+        assert rc == 2 and "several DUTs" in err and "DUT channels 1, 2 in the input" in err, err
+    assert refusals["fit"].replace("one to fit", "one to diagnose") == refusals["diagnose"], refusals
+    assert "--dut all" in refusals["fit"]
+    out = tmp_path / "fit.json"  # (diagnose --dut all: tests/test_diagnosis_terms.py, on a design it can diagnose)
+    rc, err = call_cli(["fit", str(csv), "--dut", "all", "--json", str(out)], capsys)
+    assert rc == 0 and "DUT 1:" in err and "DUT 2:" in err, err
+    assert [j["dut"] for j in json.loads(out.read_text())] == [1, 2]
+    static = tmp_path / "static.csv"  # a static recording of two DUTs: what it determines, for each
+    text = fixture_procedure("    - 1\n    - 2\n").replace("rates_dps: [-20, -10, 0, 10, 20]", "rates_dps: [0]")
+    write_csv(synthesize(compile_procedure(load_yaml(text, "static.yaml")), load_sim_config(None)), static)
+    rc, err = call_cli(["fit", str(static)], capsys)
+    assert rc == 2 and "several DUTs" in err and "--dut all" in err, err
+    rc, err = call_cli(["fit", str(static), "--dut", "all", "--json", str(out)], capsys)
+    assert rc == 0 and [j["dut"] for j in json.loads(out.read_text())] == [1, 2], err
+    for command, option in (("fit", "--header"), ("diagnose", "--save-model")):
+        target = tmp_path / f"one-{command}"
+        rc, err = call_cli([command, str(csv), "--dut", "all", option, str(target)], capsys)
+        assert rc == 2 and f"{option} with --dut all" in err and not target.exists(), err
+
+
 def _judged_lot(n: int = 16) -> list:
     """A lot whose bias_mv has the limit ≤ 1.2 mV: SN-04 fails it (1.4 mV, 0.2 mV beyond), SN-07 lacks it."""
     lot = [_summary(i, 24.0 + 0.01 * (i % 3), d22=1e-5 * i, d22_se=1e-6) for i in range(1, n + 1)]

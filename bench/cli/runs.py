@@ -8,8 +8,8 @@ from pathlib import Path
 from rich.table import Table
 from rich.text import Text
 
-from bench.cli.common import DEFAULT_RUNS, EXIT_OK, add_command, out
-from bench.core.errors import InputError
+from bench.cli.common import EXIT_OK, add_command, add_runs_directory, out, runs_directory
+from bench.core.errors import Argument, InputError
 from bench.core.formats import format_duration, format_mb, format_span, iso_time
 from bench.core.terminal import labelled
 
@@ -30,11 +30,11 @@ STATUS_STYLE = {
 def cmd_runs(args) -> int:
     from bench.control.runsummary import format_progress, list_runs  # lazy: start-up time (the store reader)
 
-    root = Path(args.dir)
+    root = Path(runs_directory(args))
     if not root.is_dir():
         raise InputError(
             str(root),
-            "DIR",
+            Argument("DIR"),
             "no such directory" if not root.exists() else "not a directory",
             "a directory of run stores (`bench run --runs DIR` writes them; default runs/)",
         )
@@ -103,15 +103,10 @@ def register(sub) -> None:
         """
 bench runs                 # the runs in runs/
 bench runs /data/runs
+bench runs --runs /data/runs   # the same, as the other commands take it
 bench runs --json          # for scripts
 """,
     )
-    s.add_argument(
-        "dir",
-        nargs="?",
-        default=DEFAULT_RUNS,
-        metavar="DIR",
-        help=f"directory of run stores (default: {DEFAULT_RUNS}/); stores are only read",
-    )
+    add_runs_directory(s, "DIR", "directory of run stores; stores are only read")
     s.add_argument("--json", action="store_true", help="print the list as JSON (one object per run)")
     s.set_defaults(func=cmd_runs)
