@@ -28,6 +28,8 @@ EFFECT_PARAM_RANGES = {
     ("saturation", "sharpness"): (0.1, 100.0),
     ("bias_instability", "sigma_mv"): (0.0, 1e4),
     ("bias_instability", "tau_s"): (0.01, 1e7),
+    ("time_drift", "settle_tau_h"): (0.001, 1e5),  # exp(−t/τ): a τ of zero or below has no settling
+    ("time_drift", "log_tau_h"): (0.001, 1e5),  # ln(1 + t/τ): a τ of zero or below is no aging law
 }
 
 
@@ -60,6 +62,9 @@ EFFECT_PARAM_DOCS = {
     ("time_drift", "sf_ppm_per_h"): "scale-factor drift per hour of campaign time",
     ("time_drift", "settle_mv"): "A of a settling drift A·exp(−t_h/τ_h)",
     ("time_drift", "settle_tau_h"): "τ_h, its time constant",
+    ("time_drift", "log_mv"): "L of a logarithmic (aging) drift L·ln(1 + t_h/τ_h)",
+    ("time_drift", "log_sf_ppm"): "its scale-factor part, in ppm",
+    ("time_drift", "log_tau_h"): "τ_h, the aging law's onset time",
     ("thermal_hysteresis", "bias_mv"): "bias difference between the heating and the cooling branch",
     ("thermal_hysteresis", "sf_ppm"): "scale-factor difference between the branches",
     (
