@@ -394,6 +394,14 @@ INCONSISTENT_STORES = {
         "UPDATE meta SET value = '\"procedure: [x\"' WHERE key = 'procedure_text'",
         ("meta.procedure_text",),
     ),
+    "status_a_number": ("UPDATE meta SET value = '42' WHERE key = 'status'", ("meta.status", "completed")),
+    "status_unknown": ("UPDATE meta SET value = '\"weird\"' WHERE key = 'status'", ("meta.status", "weird")),
+    "created_wall_overflow": ("UPDATE meta SET value = '1e400' WHERE key = 'created_wall'", ("meta.created_wall",)),
+    "faults_not_json": ("UPDATE meta SET value = '[1' WHERE key = 'faults_injected'", ("meta.faults_injected",)),
+    "duts_other_channel": (
+        "UPDATE meta SET value = '[{\"channel\": 7, \"serial\": null}]' WHERE key = 'duts'",
+        ("meta.duts", "channel 7", "channel 1"),
+    ),
 }
 
 

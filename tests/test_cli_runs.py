@@ -6,6 +6,7 @@ import pytest
 
 from bench.cli.common import resolve_run
 from bench.core.errors import InputError
+from bench.serve import create_app
 from tests.test_bad_inputs import call_cli
 
 TINY = (
@@ -471,3 +472,30 @@ def test_a_run_name_follows_the_same_rule(tmp_path, capsys):
     proc.write_text(TINY)
     rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "y" * 201], capsys)
     assert rc == 2 and "option '--name'" in err and "1 to 200 bytes" in " ".join(err.split()), err
+
+
+def test_a_damaged_meta_value_marks_only_that_run_unreadable_in_runs_and_the_dashboard(tiny_runs, tmp_path, capsys):
+    import json
+    import shutil
+    import sqlite3
+
+    runs = tmp_path / "runs"
+    shutil.copytree(tiny_runs, runs)
+    for name, key, value in (("status42", "status", "42"), ("far", "created_wall", "1e400")):
+        shutil.copytree(runs / "alpha-tiny", runs / name)
+        with sqlite3.connect(runs / name / "run.sqlite") as db:
+            assert db.execute("UPDATE meta SET value = ? WHERE key = ?", (value, key)).rowcount == 1
+        db.close()
+    rc, out = call_cli(["runs", str(runs), "--json"], capsys)
+    assert rc == 0, out
+    listed = {r["name"]: r for r in json.loads(out)}
+    assert listed["alpha-tiny"]["status"] == "completed"
+    assert listed["status42"]["status"] == "unreadable" and "meta.status" in listed["status42"]["error"]
+    assert listed["far"]["status"] == "unreadable" and "meta.created_wall" in listed["far"]["error"]
+    rc, out = call_cli(["runs", str(runs)], capsys)
+    assert rc == 0 and "alpha-tiny" in out and "unreadable" in out, out
+    resp = create_app(runs, []).test_client().get("/api/runs")
+    assert resp.status_code == 200
+    served = {r["name"]: r for r in json.loads(resp.data, parse_constant=lambda c: pytest.fail(f"not JSON: {c}"))}
+    assert served["alpha-tiny"]["status"] == "completed"
+    assert served["status42"]["status"] == served["far"]["status"] == "unreadable"

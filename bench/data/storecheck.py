@@ -10,12 +10,16 @@ from __future__ import annotations
 import json
 import math
 import sqlite3
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from bench.config.dutslots import MAX_CHANNELS
 from bench.config.procedure import compile_procedure
 from bench.core.errors import InputError
 from bench.core.schema import load_yaml
+from bench.core.states import RunStatus
 from bench.data.storeschema import SCHEMA_VERSIONS, SOAK_TABLES, STORE_FILE, TABLES, DwellRecord, SoakRecord
 
 # what a dwell row may hold (a row outside these is store damage, refused rather than analysed)
@@ -24,6 +28,67 @@ MAX_ABS_RATE_DPS = 1e5
 TEMPERATURE_C = (-273.15, 1000.0)
 SQLITE_MAGIC = b"SQLite format 3\x00"
 INTACT = "an intact run store written by `bench run` (restore it from a backup, or start a new run)"
+LATEST_WALL = 253402300799.0  # 9999-12-31T23:59:59Z: the latest wall time a date can show
+
+
+def _number(v: Any, lo: float, hi: float) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and lo <= v <= hi  # NaN fails too
+
+
+def _count(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int) and v >= 0
+
+
+def _counts(v: Any) -> bool:
+    return isinstance(v, dict) and all(_count(n) for n in v.values())
+
+
+def _dut(v: Any) -> bool:
+    return (
+        isinstance(v, dict)
+        and not isinstance(v.get("channel"), bool)
+        and isinstance(v.get("channel"), int)
+        and 1 <= v["channel"] <= MAX_CHANNELS
+        and isinstance(v.get("serial"), (str, type(None)))
+    )
+
+
+def _duts(duts: list[dict]) -> str:
+    return (
+        ", ".join(f"channel {d['channel']}" + (f" ({d['serial']})" if d.get("serial") else "") for d in duts) or "none"
+    )
+
+
+STATUSES = ", ".join(RunStatus)
+# what each meta key `bench run` writes may hold: (holds, allowed); a key not listed is not read
+META_RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "status": (lambda v: v in tuple(RunStatus), f"one of {STATUSES}"),
+    "status_before_alarm": (lambda v: v in tuple(RunStatus), f"one of {STATUSES}"),
+    "status_message": (lambda v: v is None or isinstance(v, str), "a text or null"),
+    "created_wall": (lambda v: _number(v, 0.0, LATEST_WALL), f"a POSIX time 0 to {LATEST_WALL:.0f} s"),
+    "t_bench_end": (lambda v: v is None or _number(v, 0.0, sys.float_info.max), "null or a finite time ≥ 0 s"),
+    "wall_s": (lambda v: v is None or _number(v, 0.0, sys.float_info.max), "null or a finite time ≥ 0 s"),
+    "mode": (lambda v: v in ("sim", "hardware"), "sim or hardware"),
+    "procedure_file": (lambda v: isinstance(v, str), "a text"),
+    "procedure_sha256": (lambda v: isinstance(v, str), "a text"),
+    "software_version": (lambda v: isinstance(v, str), "a text"),
+    "seed": (lambda v: not isinstance(v, bool) and isinstance(v, int), "an integer"),
+    "bench_config": (lambda v: isinstance(v, dict), "an object"),
+    "sim_config": (lambda v: isinstance(v, dict), "an object"),
+    "sim_state_at_end": (lambda v: isinstance(v, dict), "an object"),
+    "instruments": (
+        lambda v: isinstance(v, dict) and all(isinstance(x, str) for x in v.values()),
+        "an object of instrument identities (texts)",
+    ),
+    "instrument_segments": (lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v), "a list of objects"),
+    "faults_injected": (_counts, "an object of fault counts (integers ≥ 0)"),
+    "faults_injected_live": (lambda v: v is None or _counts(v), "null or an object of fault counts (integers ≥ 0)"),
+    "dwells_lost_with_wal": (_count, "an integer ≥ 0"),
+    "duts": (
+        lambda v: isinstance(v, list) and all(_dut(d) for d in v),
+        f"a list of DUTs {{channel: 1 to {MAX_CHANNELS}, serial: a text or null}}",
+    ),
+}
 
 
 class StoreChecks:
@@ -38,7 +103,8 @@ class StoreChecks:
         an export its own reader rejects.
         """
         _ = self.sample_layout  # read for its check: an unknown layout is an InputError naming meta.sample_layout
-        self._check_procedure()
+        plan = self._check_procedure()
+        self._check_meta(plan)
         recs = {rec.step: rec for rec in self.dwells()}
         rows = self.db.execute(
             "SELECT d.step, s.chunk, s.n, length(s.seq), length(s.raw), length(s.status) "
@@ -63,12 +129,32 @@ class StoreChecks:
     def _damage(self, where: str, found: object, allowed: str) -> InputError:
         return InputError(str(self.file), where, found, allowed + " (" + INTACT + ")", "damaged run store")
 
-    def _check_procedure(self) -> None:
+    def _check_meta(self, plan: Any) -> None:
+        """Every meta value is JSON of the type and range ``META_RULES`` allow, and ``duts`` are the
+        procedure's DUT channels: the one check of the meta every reader relies on."""
+        for key, text in self.db.execute("SELECT key, value FROM meta ORDER BY key"):
+            try:
+                value = json.loads(text)
+            except (ValueError, TypeError):
+                raise self._damage(f"meta.{key}", f"not JSON ({str(text)[:40]!r})", "a JSON value") from None
+            rule = META_RULES.get(key)
+            if rule is not None and not rule[0](value):
+                raise self._damage(f"meta.{key}", value, rule[1])
+        duts, planned = self.meta("duts"), [d.to_json() for d in plan.duts]
+        if duts is not None and duts != planned:
+            raise self._damage(
+                "meta.duts",
+                f"DUTs {_duts(duts)}",
+                f"the stored procedure's dut.channels: {_duts(planned)}",
+            )
+
+    def _check_procedure(self) -> Any:
+        """The stored procedure, compiled (a procedure that does not compile is store damage)."""
         text = self.meta("procedure_text")
         try:
             if not isinstance(text, str):
                 raise TypeError(f"a {type(text).__name__}")
-            compile_procedure(load_yaml(text, f"{self.file} meta.procedure_text"))
+            return compile_procedure(load_yaml(text, f"{self.file} meta.procedure_text"))
         except (InputError, TypeError) as exc:
             raise self._damage(
                 "meta.procedure_text",
