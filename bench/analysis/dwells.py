@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.analysis.kalman import kalman_filter
-from bench.data.store import mask_channels
+from bench.data.store import NOT_RECORDED, mask_channels
 from bench.physics.model import ADC_MAX, AdcSpec, TempSensorSpec
 
 SETTLE_S_CSV = 30.0
@@ -201,7 +201,7 @@ def dwells_from_store(store, kalman: bool = False, channels=None) -> list[DwellS
     sensor = TempSensorSpec(daq.get("temp_offset_mv", 500.0), daq.get("temp_slope_mv_per_c", 10.0))
     out = []
     for rec, seq, raw, _status in store.iter_samples():
-        if "not_recorded" in rec.flags or len(seq) == 0:
+        if NOT_RECORDED in rec.flags or len(seq) == 0:
             continue
         t = rec.stream_t0 + seq / rec.sample_rate_hz
         sel = t >= rec.t_dwell_start - 1e-9

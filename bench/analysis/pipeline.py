@@ -36,7 +36,7 @@ from bench.core.states import RunStatus
 from bench.core.terminal import labelled
 from bench.data.fixture import choose_dut, recording_duts, store_duts
 from bench.data.recording import MAX_BYTES, read_csv
-from bench.data.store import RunStore, observed_status
+from bench.data.store import NOT_RECORDED, RunStore, observed_status
 from bench.physics.model import AdcSpec
 
 # The result, the data sufficiency and the summary tables live beside the pipeline and are re-exported:
@@ -326,7 +326,7 @@ def _zero_rate_samples_store(store, dut: int) -> dict:
     adc = AdcSpec((store.meta("bench_config") or {}).get("daq", {}).get("adc_full_scale_mv", 5000.0))
     out = {}
     for rec in store.dwells():
-        if rec.rate_cmd_dps != 0 or "not_recorded" in rec.flags:
+        if rec.rate_cmd_dps != 0 or NOT_RECORDED in rec.flags:
             continue
         seq, raw, _ = store.samples(rec.step)
         t = rec.stream_t0 + seq / rec.sample_rate_hz

@@ -33,6 +33,7 @@ from bench.data.storecheck import INTACT, StoreChecks, check_schema, check_store
 from bench.data.storeschema import (
     COMMITTED_FILE,
     DDL,
+    NOT_RECORDED,
     SCHEMA_VERSION,
     SOAK_TABLES,
     STORE_FILE,
@@ -45,6 +46,7 @@ from bench.data.storeschema import (
 __all__ = [
     "COMMITTED_FILE",
     "INTACT",
+    "NOT_RECORDED",
     "STORE_FILE",
     "DwellRecord",
     "RunStore",

@@ -7,6 +7,7 @@ damaged, rather than a crash or an export its own reader rejects. ``StoreChecks`
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sqlite3
@@ -20,7 +21,15 @@ from bench.config.procedure import compile_procedure
 from bench.core.errors import InputError
 from bench.core.schema import load_yaml
 from bench.core.states import RunStatus
-from bench.data.storeschema import SCHEMA_VERSIONS, SOAK_TABLES, STORE_FILE, TABLES, DwellRecord, SoakRecord
+from bench.data.storeschema import (
+    NOT_RECORDED,
+    SCHEMA_VERSIONS,
+    SOAK_TABLES,
+    STORE_FILE,
+    TABLES,
+    DwellRecord,
+    SoakRecord,
+)
 
 # what a dwell row may hold (a row outside these is store damage, refused rather than analysed)
 SAMPLE_RATE_HZ = (1.0, 1000.0)  # the procedure's sample_rate_hz range
@@ -110,13 +119,25 @@ class StoreChecks:
             "SELECT d.step, s.chunk, s.n, length(s.seq), length(s.raw), length(s.status) "
             "FROM samples s JOIN dwells d ON d.id = s.dwell_id"
         ).fetchall()
+        stored = dict.fromkeys(recs, 0)
         for step, chunk, n, *lengths in rows:
             self._check_chunk(recs[step], chunk, n, *lengths)
+            stored[step] += n
+        for step, rec in recs.items():
+            want = 0 if NOT_RECORDED in rec.flags.split(",") else rec.n_samples
+            if stored[step] != want:
+                raise self._damage(
+                    f"samples.n (dwell step {step})",
+                    f"{stored[step]} frames in its sample chunks",
+                    f"the {want} frames of its dwells.n_samples"
+                    + (" (a dwell flagged not_recorded keeps none)" if want == 0 else ""),
+                )
         pieces = dict(self.soak_pieces())
         if pieces:
             rows = self.db.execute(
                 "SELECT soak_id, chunk, n, length(seq), length(raw), length(status) FROM soak_samples"
             ).fetchall()
+            in_piece = dict.fromkeys(pieces, 0)
             for rid, chunk, n, *lengths in rows:
                 if rid not in pieces:
                     raise self._damage(
@@ -125,6 +146,14 @@ class StoreChecks:
                         "samples of a row of the soaks table",
                     )
                 self._check_chunk(pieces[rid], chunk, n, *lengths)
+                in_piece[rid] += n
+            for rid, rec in pieces.items():
+                if in_piece[rid] != rec.n_samples:
+                    raise self._damage(
+                        f"soak_samples.n (soak step {rec.step}, piece {rid})",
+                        f"{in_piece[rid]} frames in its sample chunks",
+                        f"the {rec.n_samples} frames of its soaks.n_samples",
+                    )
 
     def _damage(self, where: str, found: object, allowed: str) -> InputError:
         return InputError(str(self.file), where, found, allowed + " (" + INTACT + ")", "damaged run store")
@@ -162,17 +191,35 @@ class StoreChecks:
                 "the procedure text `bench run` stored",
             ) from None
 
+    def _check_frames(self, rec: DwellRecord | SoakRecord, at: str) -> None:
+        """What dwells and soak pieces share: a channel mask within the layout, and frame counts that add
+        up (``n_samples + lost_frames`` are the frames ``seq_from`` to ``seq_to``, as the DAQ counts them)."""
+        limit = 3 if self.sample_layout == 1 else (1 << MAX_CHANNELS) - 1
+        if not (isinstance(rec.channel_mask, int) and _number(rec.channel_mask, 1, limit)):
+            raise self._damage(
+                at % "channel_mask",
+                rec.channel_mask,
+                f"a channel mask 1 to {limit} (channels 1 to {limit.bit_length()})",
+            )
+        for col in ("seq_from", "seq_to", "n_samples", "lost_frames", "clipped"):
+            v = getattr(rec, col)
+            if not _count(v):
+                raise self._damage(at % col, v, "an integer ≥ 0")
+        if rec.seq_to < rec.seq_from:
+            raise self._damage(at % "seq_to", f"{rec.seq_to} before seq_from {rec.seq_from}", "seq_to ≥ seq_from")
+        frames = rec.seq_to - rec.seq_from + 1
+        if rec.n_samples + rec.lost_frames != frames:
+            raise self._damage(
+                at % "n_samples",
+                f"{rec.n_samples} samples and {rec.lost_frames} lost frames",
+                f"n_samples + lost_frames = the {frames} frames seq_from {rec.seq_from} to seq_to {rec.seq_to}",
+            )
+
     def _check_dwell(self, rec: DwellRecord) -> DwellRecord:
         """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and
         dwell."""
         at = f"dwells.%s (dwell step {rec.step})"
-        limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
-        if (
-            isinstance(rec.channel_mask, bool)
-            or not isinstance(rec.channel_mask, int)
-            or not 0 < rec.channel_mask <= limit
-        ):
-            raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
+        self._check_frames(rec, at)
         ranges = {
             "sample_rate_hz": SAMPLE_RATE_HZ,
             "rate_cmd_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
@@ -191,19 +238,24 @@ class StoreChecks:
             v = getattr(rec, col)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise self._damage(at % col, v, "a finite time in seconds")
+        self._check_order(rec, at, ("t_command", "t_at_rate", "t_dwell_start", "t_end"))
         return rec
+
+    def _check_order(self, rec: DwellRecord | SoakRecord, at: str, cols: tuple[str, ...]) -> None:
+        """The times ``cols`` of ``rec`` come in that order (a dwell's phases, a soak piece's span)."""
+        for before, col in itertools.pairwise(cols):
+            if getattr(rec, col) < getattr(rec, before):
+                raise self._damage(
+                    at % col,
+                    f"{getattr(rec, col):g} s, before {before} {getattr(rec, before):g} s",
+                    " ≤ ".join(cols) + " (bench seconds)",
+                )
 
     def _check_soak(self, rid: int, rec: SoakRecord) -> SoakRecord:
         """``rec`` if its values are ones `bench run` writes, else the store's InputError naming the column and
         piece."""
         at = f"soaks.%s (soak step {rec.step}, piece {rid})"
-        limit = 3 if self.sample_layout == 1 else (1 << 32) - 1
-        if (
-            isinstance(rec.channel_mask, bool)
-            or not isinstance(rec.channel_mask, int)
-            or not 0 < rec.channel_mask <= limit
-        ):
-            raise self._damage(at % "channel_mask", rec.channel_mask, f"a channel mask 1 to {limit}")
+        self._check_frames(rec, at)
         for col, (lo, hi) in {"sample_rate_hz": SAMPLE_RATE_HZ, "temperature_sp_c": TEMPERATURE_C}.items():
             v = getattr(rec, col)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
@@ -212,6 +264,7 @@ class StoreChecks:
             v = getattr(rec, col)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise self._damage(at % col, v, "a finite time in seconds")
+        self._check_order(rec, at, ("t_start", "t_end"))
         return rec
 
     def _check_chunk(

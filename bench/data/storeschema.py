@@ -45,6 +45,7 @@ CREATE TABLE IF NOT EXISTS soak_samples (
   seq BLOB NOT NULL, raw BLOB NOT NULL, status BLOB NOT NULL, PRIMARY KEY (soak_id, chunk));
 """
 
+NOT_RECORDED = "not_recorded"  # a dwell's flag: measured without keeping its samples (``record: false``)
 TABLES = ("meta", "events", "steps_done", "dwells", "samples", "monitor")
 SOAK_TABLES = ("soaks", "soak_samples")  # schema_version 2
 

@@ -26,7 +26,7 @@ from bench.control.steps import describe, handler_for
 from bench.core.clock import Clock
 from bench.core.errors import BenchError, SafetyTrip
 from bench.core.states import EventKind, Phase, Request, RunStatus
-from bench.data.store import DwellRecord, RunStore, SoakRecord
+from bench.data.store import NOT_RECORDED, DwellRecord, RunStore, SoakRecord
 
 SOAK_PIECE_S = 600.0  # a powered soak's samples are stored in pieces of at most this much bench time
 
@@ -369,7 +369,7 @@ class Engine(Monitor):
         if clipped:
             flags.append(f"clipped:{clipped}")
         if not step.record:
-            flags.append("not_recorded")
+            flags.append(NOT_RECORDED)
         rec = DwellRecord(
             step.index,
             step.stage,
