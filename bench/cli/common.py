@@ -7,7 +7,7 @@ import math
 import os
 import sys
 
-from bench.core.errors import InputError
+from bench.core.errors import Argument, InputError
 from bench.core.ranges import Range
 from bench.core.terminal import labelled, plain_console
 
@@ -140,7 +140,7 @@ def number(option: str, lo: float, hi: float, integer: bool = False):
 
 
 # ---------------------------------------------------------------------------------------------
-# help: every subcommand says what it does, shows examples and lists the exit codes
+# help: every subcommand says what it does and shows examples; `bench --help` lists the exit codes
 # ---------------------------------------------------------------------------------------------
 
 EXIT_CODES_HELP = """\
@@ -156,8 +156,12 @@ exit codes:
   1      an internal error (a bug: the traceback says where; please report it)"""
 
 
+EXIT_CODES_POINTER = "exit codes: the same for every command, listed in `bench --help`"
+
+
 def add_command(sub, name: str, help: str, examples: str, description: str | None = None) -> argparse.ArgumentParser:
-    """A subcommand whose ``--help`` shows its description, examples and the exit codes, laid out as written."""
+    """A subcommand whose ``--help`` shows its description and examples, laid out as written, and points to
+    ``bench --help`` for the exit codes (listed there once: they are the same for every command)."""
     import textwrap
 
     epilog = "examples:\n" + "\n".join("  " + line if line else "" for line in examples.strip("\n").splitlines())
@@ -166,7 +170,7 @@ def add_command(sub, name: str, help: str, examples: str, description: str | Non
         name,
         help=help,
         description=text,
-        epilog=epilog + "\n\n" + EXIT_CODES_HELP,
+        epilog=epilog + "\n\n" + EXIT_CODES_POINTER,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
 
@@ -242,12 +246,36 @@ def add_run_argument(s: argparse.ArgumentParser, dest: str = "run", what: str = 
     s.set_defaults(run_argument=dest)
 
 
+def add_runs_directory(s: argparse.ArgumentParser, metavar: str, help: str) -> None:
+    """The runs directory of a command that reads a whole one (``bench runs``, ``bench serve``): a positional
+    ``metavar`` or ``--runs DIR``, as every other command takes it; ``runs_directory`` says which."""
+    s.add_argument("runs_positional", nargs="?", metavar=metavar, help=f"{help} (default: {DEFAULT_RUNS}/)")
+    s.add_argument("--runs", metavar="DIR", help=f"the same as {metavar}, as the other commands take it")
+    s.set_defaults(runs_metavar=metavar)
+
+
+def runs_directory(args: argparse.Namespace) -> str:
+    """The runs directory ``add_runs_directory`` took: the positional, ``--runs``, or the default; both given
+    and different is an input error (exit 2), never one silently taken over the other."""
+    given, option = args.runs_positional, args.runs
+    if given is not None and option is not None and os.path.normpath(given) != os.path.normpath(option):
+        raise InputError(
+            "command line",
+            Argument(args.runs_metavar),
+            f"{given} and --runs {option}",
+            f"one runs directory: {args.runs_metavar} or --runs, or both the same",
+            "two runs directories",
+        )
+    return given if given is not None else option if option is not None else DEFAULT_RUNS
+
+
 def resolve_run(text: str, runs: str | os.PathLike = DEFAULT_RUNS, option: str = "RUN") -> str:
     """The path a RUN argument means: an existing path as given; else a bare name (no '/') looked up in
     ``runs``: the directory of that name, or the one run whose name starts with it or ends with
     '-' + it. No match, or several, is an input error that says what was tried (exit 2)."""
     from pathlib import Path
 
+    option = Argument(option) if not option.startswith("-") else option
     if Path(text).exists() or os.sep in text or (os.altsep and os.altsep in text) or text in ("", ".", ".."):
         return text  # a path: the command says what is wrong with it
     runs_dir = Path(runs)

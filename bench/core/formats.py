@@ -18,7 +18,8 @@ def format_mb(nbytes: float | None) -> str:
 
 
 def format_duration(seconds: float | None) -> str:
-    """'42 h 08 min', '34 min', '5 min 05 s', '3.2 s' (campaigns are counted in hours, not days); '?' when unknown."""
+    """'42 h 08 min', '34 min', '5 min 05 s', '2 min', '20 s', '3.2 s' (campaigns are counted in hours, not days);
+    '?' when unknown."""
     if seconds is None or not math.isfinite(seconds):
         return "?"
     if seconds < 60:
@@ -28,7 +29,7 @@ def format_duration(seconds: float | None) -> str:
     m, s = divmod(rest, 60)
     if h:
         return f"{h} h {m:02d} min"
-    return f"{m} min" if m >= 10 else f"{m} min {s:02d} s"
+    return f"{m} min" if m >= 10 or s == 0 else f"{m} min {s:02d} s"
 
 
 def format_time(epoch: float | None) -> str:
