@@ -402,6 +402,7 @@ INCONSISTENT_STORES = {
     "n_samples_negative": ("UPDATE dwells SET n_samples = -3", ("dwells.n_samples", "-3")),
     "n_samples_more_than_frames": ("UPDATE dwells SET n_samples = n_samples + 1", ("dwells.n_samples", "seq_from")),
     "seq_backwards": ("UPDATE dwells SET seq_from = seq_to + 1", ("dwells.seq_to", "seq_from")),
+    "flags_a_blob": ("UPDATE dwells SET flags = x'01'", ("dwells.flags", "dwell step")),
     "t_end_before_command": ("UPDATE dwells SET t_end = t_command - 1", ("dwells.t_end", "t_command")),
     "status_a_number": ("UPDATE meta SET value = '42' WHERE key = 'status'", ("meta.status", "completed")),
     "status_unknown": ("UPDATE meta SET value = '\"weird\"' WHERE key = 'status'", ("meta.status", "weird")),

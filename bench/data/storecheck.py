@@ -220,6 +220,8 @@ class StoreChecks:
         dwell."""
         at = f"dwells.%s (dwell step {rec.step})"
         self._check_frames(rec, at)
+        if not isinstance(rec.flags, str):
+            raise self._damage(at % "flags", rec.flags, "a text of comma-separated flags")
         ranges = {
             "sample_rate_hz": SAMPLE_RATE_HZ,
             "rate_cmd_dps": (-MAX_ABS_RATE_DPS, MAX_ABS_RATE_DPS),
