@@ -394,6 +394,24 @@ INCONSISTENT_STORES = {
         "UPDATE meta SET value = '\"procedure: [x\"' WHERE key = 'procedure_text'",
         ("meta.procedure_text",),
     ),
+    "samples_of_a_dwell_deleted": (
+        "DELETE FROM samples WHERE dwell_id = (SELECT max(id) FROM dwells)",
+        ("samples.n (dwell step", "dwells.n_samples"),
+    ),
+    "channel_mask_channel_19": ("UPDATE dwells SET channel_mask = 262144", ("dwells.channel_mask", "262144")),
+    "n_samples_negative": ("UPDATE dwells SET n_samples = -3", ("dwells.n_samples", "-3")),
+    "n_samples_more_than_frames": ("UPDATE dwells SET n_samples = n_samples + 1", ("dwells.n_samples", "seq_from")),
+    "seq_backwards": ("UPDATE dwells SET seq_from = seq_to + 1", ("dwells.seq_to", "seq_from")),
+    "flags_a_blob": ("UPDATE dwells SET flags = x'01'", ("dwells.flags", "dwell step")),
+    "t_end_before_command": ("UPDATE dwells SET t_end = t_command - 1", ("dwells.t_end", "t_command")),
+    "status_a_number": ("UPDATE meta SET value = '42' WHERE key = 'status'", ("meta.status", "completed")),
+    "status_unknown": ("UPDATE meta SET value = '\"weird\"' WHERE key = 'status'", ("meta.status", "weird")),
+    "created_wall_overflow": ("UPDATE meta SET value = '1e400' WHERE key = 'created_wall'", ("meta.created_wall",)),
+    "faults_not_json": ("UPDATE meta SET value = '[1' WHERE key = 'faults_injected'", ("meta.faults_injected",)),
+    "duts_other_channel": (
+        "UPDATE meta SET value = '[{\"channel\": 7, \"serial\": null}]' WHERE key = 'duts'",
+        ("meta.duts", "channel 7", "channel 1"),
+    ),
 }
 
 
