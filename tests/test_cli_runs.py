@@ -471,3 +471,14 @@ def test_a_run_name_follows_the_same_rule(tmp_path, capsys):
     proc.write_text(TINY)
     rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(tmp_path / "runs"), "--name", "y" * 201], capsys)
     assert rc == 2 and "option '--name'" in err and "1 to 200 bytes" in " ".join(err.split()), err
+
+
+def test_lot_add_of_an_unsafe_run_exits_3_with_the_alarm(tiny_runs, tmp_path, capsys):
+    """`bench lot add` touches its runs as `bench fit` does: an unsafe one among them is the alarm (exit 3)."""
+    run = _unsafe_copy(tiny_runs, tmp_path)
+    db = tmp_path / "lot.duckdb"
+    rc, err = call_cli(
+        ["lot", "add", str(db), str(tiny_runs / "alpha-tiny"), "unsafe-tiny", "--runs", str(tmp_path / "runs")], capsys
+    )
+    assert rc == 3 and "ALARM:" in err and "table still turning" in err and str(run) in err, err
+    assert "alpha-tiny" not in err, err  # the safe run is no alarm

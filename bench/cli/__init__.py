@@ -152,8 +152,11 @@ def os_error_allowed(exc: OSError) -> str:
 def resolve_run_argument(args: argparse.Namespace) -> None:
     """A bare run name (``bench status demo-paper-2014``) becomes its path in the runs directory."""
     dest = getattr(args, "run_argument", None)
-    if dest and isinstance(getattr(args, dest, None), str):
-        setattr(args, dest, resolve_run(getattr(args, dest), args.runs, dest.upper()))
+    value = getattr(args, dest, None) if dest else None
+    if isinstance(value, str):
+        setattr(args, dest, resolve_run(value, args.runs, dest.upper()))
+    elif isinstance(value, list):  # several RUNs (`bench lot add DB RUN...`)
+        setattr(args, dest, [resolve_run(v, args.runs) for v in value])
 
 
 def _unsafe_alarm(args, code: int) -> int:
@@ -161,13 +164,17 @@ def _unsafe_alarm(args, code: int) -> int:
     command's own outcome (a `bench resume` refused while the guardian holds the run is still the alarm)."""
     from bench.control.guardian import run_alarm
 
-    for attr in ("run", "input"):
-        target = getattr(args, attr, None)
+    targets = [getattr(args, attr, None) for attr in ("run", "input")]
+    dest = getattr(args, "run_argument", None)
+    if dest and isinstance(getattr(args, dest, None), list):
+        targets += getattr(args, dest)
+    unsafe = False
+    for target in targets:
         alarm = run_alarm(target) if isinstance(target, str) else None
         if alarm:
             error(f"run {target}: {alarm}", "ALARM:", "bold red")
-            return EXIT_UNSAFE
-    return code
+            unsafe = True
+    return EXIT_UNSAFE if unsafe else code
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ from bench.cli.common import (
     console,
     error,
     number,
-    resolve_run,
 )
 from bench.core.errors import InputError, Place
 
@@ -62,8 +61,7 @@ def cmd_add(args) -> int:
         raise InputError(Place("--serial"), "--serial", "a channel given twice", "each DUT channel once")
     lot = check_label(args.lot, "--lot") if args.lot is not None else None
     kinds = (AnalysisKind.FIT,) + ((AnalysisKind.DIAGNOSIS,) if args.diagnose else ())
-    runs = [resolve_run(r, args.runs) for r in args.run_paths]
-    counts = add_runs(args.db, runs, lot, serials, kinds)
+    counts = add_runs(args.db, args.run_paths, lot, serials, kinds)  # RUN names resolved by the CLI's main
     console.print(
         f"{args.db}: {counts['added']} DUT-run(s) added, {counts['updated']} updated, "
         f"{counts['unchanged']} unchanged; {counts['analysed']} analysis result(s) written"
@@ -180,7 +178,7 @@ bench lot add lot.duckdb runs/old --serial 1=GYR-0042 --serial 2=GYR-0043   # a 
         help="serial of DUT channel CH, for a run that recorded none (one RUN only; repeat per channel)",
     )
     s.add_argument("--diagnose", action="store_true", help="also run the mismatch diagnosis (as `bench diagnose`)")
-    s.set_defaults(func=_db_errors(cmd_add))
+    s.set_defaults(func=_db_errors(cmd_add), run_argument="run_paths")
 
     s = add_command(
         verbs,
