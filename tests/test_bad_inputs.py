@@ -1253,3 +1253,16 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
         assert rc == 2 and "not_started" in flat and "allowed" in flat and "Traceback" not in flat, (args, text)
         assert _snapshot(run) == before, f"{args[0]} changed the store"
     assert list(out.iterdir()) == []  # no lot database, no output
+
+
+@pytest.mark.parametrize("option", ["plan", "--sim-config"])
+def test_a_csv_given_for_a_yaml_file_is_quoted_short_in_the_error(option, tmp_path, capsys):
+    """A text file that is no YAML mapping is one long scalar: the error quotes its start and length, not all of it."""
+    csv = tmp_path / "log.csv"
+    csv.write_text("t,rate\n" + "".join(f"{i},{i * 0.5}\n" for i in range(5000)))
+    runs = tmp_path / "runs"
+    args = ["plan", str(csv)] if option == "plan" else ["run", str(SMOKE), "--sim", "--sim-config", str(csv)]
+    rc, err = call_cli([*args, "--runs", str(runs)] if option != "plan" else args, capsys)
+    assert rc == 2 and str(csv) in err and "found the string 't,rate" in err, err
+    assert "characters); allowed:" in err and len(err) < 1000, err[:2000]
+    assert not runs.exists()

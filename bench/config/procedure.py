@@ -15,7 +15,7 @@ from pathlib import Path
 from bench.config.dutslots import DutSlot, parse_duts
 from bench.config.procedureschema import PROCEDURE_SCHEMA, SOAK
 from bench.config.spec import spec_from_document
-from bench.core.errors import InputError
+from bench.core.errors import InputError, shown
 from bench.core.names import RUN_NAME_RULE, run_name_problem
 from bench.core.schema import MAX_CAMPAIGN_S, Document, load_yaml, read_text, validate
 
@@ -311,6 +311,5 @@ def load_procedure(path: str | Path) -> Plan:
     plan = compile_procedure(doc)
     problem = run_name_problem(plan.name)
     if problem:
-        shown = repr(plan.name) if len(plan.name) <= 60 else f"{plan.name[:40]!r}… ({len(plan.name)} characters)"
-        raise InputError(doc.place(("procedure",)), "procedure", shown, RUN_NAME_RULE, problem)
+        raise InputError(doc.place(("procedure",)), "procedure", shown(plan.name), RUN_NAME_RULE, problem)
     return plan

@@ -23,6 +23,11 @@ class Place:
         return f"{self.file}:{self.line}:{self.column}"
 
 
+def shown(text: str, limit: int = 60, keep: int = 40) -> str:
+    """``text`` quoted for a message: as it is up to ``limit`` characters, else its first ``keep`` and its length."""
+    return repr(text) if len(text) <= limit else f"{text[:keep]!r}… ({len(text)} characters)"
+
+
 class BenchError(Exception):
     """Base of every error the bench reports to the user (exit code 2 from the CLI)."""
 

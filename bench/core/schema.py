@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.core.errors import InputError
+from bench.core.errors import InputError, shown
 from bench.core.ranges import Range
 from bench.core.yamldoc import MAX_NUMBER, Document, SciNumber, did_you_mean, dotted, load_yaml, read_text
 
@@ -222,7 +222,9 @@ def _shape_matches(f: F, value: Any) -> bool:
 def _kind_name(value: Any) -> str:
     if value is None:
         return "nothing (null)"
-    return {dict: "a mapping", list: "a list", str: f"the string {value!r}", bool: f"boolean {value}"}.get(
+    if isinstance(value, str):
+        return f"the string {shown(value)}"  # a whole text file read as one YAML scalar is quoted short
+    return {dict: "a mapping", list: "a list", bool: f"boolean {value}"}.get(
         type(value), f"{type(value).__name__} {value!r}"
     )
 
