@@ -1266,3 +1266,26 @@ def test_a_csv_given_for_a_yaml_file_is_quoted_short_in_the_error(option, tmp_pa
     assert rc == 2 and str(csv) in err and "found the string 't,rate" in err, err
     assert "characters); allowed:" in err and len(err) < 1000, err[:2000]
     assert not runs.exists()
+
+
+def test_a_run_refused_for_an_unreachable_instrument_leaves_no_store_and_names_the_key(tmp_path, capsys):
+    """Nothing was sent, so nothing is kept (the name stays free); the error names the bench config and key."""
+    from bench.config.simconfig import load_sim_config
+    from bench.core.clock import VirtualClock
+    from bench.sim.simbench import SimulatedBench
+
+    sim = SimulatedBench(load_sim_config(None), VirtualClock())
+    cfg = sim.bench_config()
+    sim.close()
+    cfg.pop("simulator", None)
+    cfg["chamber"].update(transport="tcp", host="127.0.0.1", port=1)  # nothing listens on port 1
+    for name in ("rate_table", "daq"):  # the closed simulator's pty paths may be another test's by now
+        cfg[name]["port"] = str(tmp_path / f"no-{name}")
+    bench = tmp_path / "bench.yaml"
+    bench.write_text(yaml.safe_dump(cfg))
+    runs = tmp_path / "runs"
+    args = ["run", str(SMOKE), "--bench", str(bench), "--runs", str(runs), "--name", "deadbench", "--no-guard"]
+    for _ in range(2):  # the same name again: no --replace needed
+        rc, err = call_cli([*args, "--quiet"], capsys)
+        assert rc == 2 and f"{bench}: key 'chamber.port'" in err and "cannot connect" in err, err
+        assert not (runs / "deadbench").exists()

@@ -57,8 +57,9 @@ def execute_run(
             faults_before.append((kind, msg))
 
     guardian = None
+    source = getattr(args, "bench", None) if sim is None else None
     instruments = open_instruments(
-        bench, clock, fault, run=str(store.dir)
+        bench, clock, fault, run=str(store.dir), source=source or "bench config"
     )  # locked and identified before anything is sent; a refusal sends nothing
     recorded = store.meta("instruments")
     try:

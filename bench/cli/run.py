@@ -21,7 +21,7 @@ from bench.cli.common import (
 )
 from bench.cli.execute import execute_run
 from bench.cli.signals import RunSignals
-from bench.core.errors import InputError
+from bench.core.errors import InputError, InstrumentError
 from bench.core.states import EventKind, RunStatus
 
 # Lazy imports (start-up time): each command imports what it runs inside its function, so `bench --help`
@@ -120,6 +120,8 @@ def _cmd_run(args, signals: RunSignals) -> int:
         remove_run_store(run_dir)
     signals.check("while the run was being prepared")
     lock, store = None, None
+    identified: list[bool] = []  # the instruments were accepted: the run store is kept whatever follows
+    discard = False
     try:
         lock, run_dir = lock_new_run(run_dir, default_name=args.name is None)
         store = RunStore.create(run_dir)
@@ -135,15 +137,24 @@ def _cmd_run(args, signals: RunSignals) -> int:
         store.mark_running()
         try:
             signals.check("while the run store was being created")
-            return execute_run(plan, bench, clock, store, sim, args, lock, signals)
+            return execute_run(
+                plan, bench, clock, store, sim, args, lock, signals, identified=lambda: identified.append(True)
+            )
         except BaseException as exc:
-            _record_not_started(store, exc)
+            # an instrument unreachable or not the one named: nothing was sent, nothing is kept (the name stays free)
+            discard = isinstance(exc, InstrumentError) and not identified
+            if not discard:
+                _record_not_started(store, exc)
             raise
     finally:
         if store is not None:
             store.close()
         if lock is not None:
             lock.release()
+        if discard:
+            from bench.data.rundir import remove_run_store
+
+            remove_run_store(run_dir)
         if sim is not None:
             sim.close()
 

@@ -282,6 +282,11 @@ def daq_driver(
     )
 
 
+def address_key(bench: dict, name: str) -> str:
+    """The bench config key that gives instrument ``name``'s address (its section where it has no ``port``)."""
+    return f"{name}.port" if "port" in (bench.get(name) or {}) else name
+
+
 def open_identified(name: str, bench: dict, clock: Clock | None, on_fault, retries: int | None = None):
     """Open one instrument and identify it (read-only) before anything else; return (driver, identity).
 
@@ -413,7 +418,12 @@ def check_same_instruments(recorded: dict[str, str], identities: dict[str, str])
 
 
 def open_instruments(
-    bench: dict, clock: Clock, on_fault: Callable[[str, str], None], partial: bool = False, run: str | None = None
+    bench: dict,
+    clock: Clock,
+    on_fault: Callable[[str, str], None],
+    partial: bool = False,
+    run: str | None = None,
+    source: str = "bench config",
 ) -> Instruments:
     """Lock, open and identify the three instruments named in a (validated) bench config.
 
@@ -421,9 +431,9 @@ def open_instruments(
     another controller is refused before anything is sent (exit 2). With ``partial`` (the
     guardian, which inherited its controller's locks), an instrument that cannot be locked or
     opened is left None and its error kept, so the others can still be made safe; otherwise the
-    first failure is raised.
+    first failure is raised, naming ``source`` (the bench config file) and the key of the address.
     """
-    check_ports(bench)
+    check_ports(bench, source)
     opened: dict[str, object] = {}
     idents: dict[str, str] = {}
     errors: dict[str, str] = {}
@@ -443,6 +453,8 @@ def open_instruments(
                 opened[name], idents[name] = open_identified(name, bench, clock, on_fault)
             except BenchError as exc:
                 if not partial:
+                    if isinstance(exc, InstrumentError):
+                        exc.located(source, address_key(bench, name))
                     raise
                 errors[name] = str(exc)
     except BaseException:

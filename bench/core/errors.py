@@ -63,6 +63,11 @@ class InstrumentError(BenchError):
         self.detail = detail
         super().__init__(f"{instrument}: {message}" + (f" ({detail})" if detail else ""))
 
+    def located(self, source: str, key: str) -> InstrumentError:
+        """This error, its message led by the config file and key that gave the instrument's address."""
+        self.args = (f"{source}: key '{key}': {self.args[0]}",)
+        return self
+
 
 class ProtocolError(InstrumentError):
     """A reply that violates the wire protocol (bad checksum, bad framing, exception frame)."""
