@@ -1289,3 +1289,19 @@ def test_a_run_refused_for_an_unreachable_instrument_leaves_no_store_and_names_t
         rc, err = call_cli([*args, "--quiet"], capsys)
         assert rc == 2 and f"{bench}: key 'chamber.port'" in err and "cannot connect" in err, err
         assert not (runs / "deadbench").exists()
+
+
+def test_a_serial_that_is_another_duts_folder_name_is_refused_naming_its_key(tmp_path, capsys):
+    """A report and an export put each DUT in a folder named by its serial, or ``ch03`` without one: one each."""
+    proc = tmp_path / "clash.yaml"
+    proc.write_text(
+        "procedure: clash\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "dut: {channels: [{channel: 1, serial: ch03}, {channel: 2, serial: B-2}, 3]}\n"
+        "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+    )
+    runs = tmp_path / "runs"
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--quiet"], capsys)
+    assert rc == 2 and f"{proc}:4:" in err and "dut.channels[0].serial" in err and "ch03" in err, err
+    assert not runs.exists()
+    proc.write_text(proc.read_text().replace("serial: ch03", "serial: ch04"))  # no DUT on channel 4: no clash
+    assert call_cli(["plan", str(proc)], capsys)[0] == 0

@@ -12,7 +12,7 @@ from pathlib import Path
 import yaml
 
 from bench.config.benchschema import BENCH_SCHEMA
-from bench.config.dutslots import MAX_CHANNELS, parse_duts
+from bench.config.dutslots import MAX_CHANNELS, check_folder_names, parse_duts
 from bench.config.instrumentchoice import instrument_choice
 from bench.core.errors import InputError, Place
 from bench.core.ranges import Range
@@ -55,6 +55,7 @@ def check_duts(data: dict, doc) -> None:
     """The mounted DUTs: each channel and serial once, every channel within ``daq.channels``;
     stored as ``{channel, serial}`` mappings in channel order."""
     slots = parse_duts(doc, data["daq"]["duts"], ("daq", "duts"))
+    check_folder_names(doc, data["daq"]["duts"], ("daq", "duts"))
     box = data["daq"]["channels"]
     for i, item in enumerate(data["daq"]["duts"]):
         channel = item if isinstance(item, int) else item["channel"]

@@ -56,11 +56,31 @@ class DutSlot:
         return {"channel": self.channel, "serial": self.serial}
 
 
+def _slot(item: int | dict) -> DutSlot:
+    return DutSlot(item, None) if isinstance(item, int) else DutSlot(item["channel"], item["serial"])
+
+
+def check_folder_names(doc: Document, items: list, path: tuple) -> None:
+    """Refuse a serial that is the folder name (``ch03``) of another DUT without one: each DUT's folder in a
+    report or an export is its label. Checked on user input only: a stored run is read as it was."""
+    slots = [_slot(item) for item in items]
+    for i, slot in enumerate(slots):
+        clash = next((o for o in slots if o.serial is None and o.label == slot.serial), None)
+        if clash is not None:
+            raise InputError(
+                doc.place(path + (i, "serial")),
+                dotted(path + (i, "serial")),
+                f"serial {slot.serial} (the folder name of channel {clash.channel}, which has no serial)",
+                f"a serial that is no other DUT's folder name ({clash.label}), or one on channel {clash.channel} too",
+                "serial clashes with another DUT's folder name",
+            )
+
+
 def parse_duts(doc: Document, items: list, path: tuple) -> tuple[DutSlot, ...]:
     """DUT slots from validated ``channels`` items; a channel or serial given twice is refused naming its line."""
     slots: list[DutSlot] = []
     for i, item in enumerate(items):
-        slot = DutSlot(item, None) if isinstance(item, int) else DutSlot(item["channel"], item["serial"])
+        slot = _slot(item)
         for other in slots:
             if other.channel == slot.channel:
                 raise InputError(

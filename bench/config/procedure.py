@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.config.dutslots import DutSlot, parse_duts
+from bench.config.dutslots import DutSlot, check_folder_names, parse_duts
 from bench.config.procedureschema import PROCEDURE_SCHEMA, SOAK
 from bench.config.spec import spec_from_document
 from bench.core.errors import InputError, shown
@@ -309,6 +309,7 @@ def load_procedure(path: str | Path) -> Plan:
     text = read_text(path, "procedure")
     doc = load_yaml(text, str(path))
     plan = compile_procedure(doc)
+    check_folder_names(doc, plan.settings["dut"]["channels"], ("dut", "channels"))
     problem = run_name_problem(plan.name)
     if problem:
         raise InputError(doc.place(("procedure",)), "procedure", shown(plan.name), RUN_NAME_RULE, problem)
