@@ -1305,3 +1305,19 @@ def test_a_serial_that_is_another_duts_folder_name_is_refused_naming_its_key(tmp
     assert not runs.exists()
     proc.write_text(proc.read_text().replace("serial: ch03", "serial: ch04"))  # no DUT on channel 4: no clash
     assert call_cli(["plan", str(proc)], capsys)[0] == 0
+
+
+def test_the_output_ledger_is_no_output_and_a_damaged_one_is_an_error_naming_it(tiny_store, tmp_path, capsys):
+    from bench.data.outputs import MANIFEST
+
+    ledger = tmp_path / MANIFEST
+    rc, err = call_cli(["export", str(tiny_store), "--csv", str(ledger), "--overwrite"], capsys)
+    assert rc == 2 and MANIFEST in err and "--csv" in err, err
+    assert not ledger.exists()
+    csv = tmp_path / "r.csv"
+    assert call_cli(["export", str(tiny_store), "--csv", str(csv)], capsys)[0] == 0 and ledger.is_file()
+    ledger.write_text("{not json")
+    before = csv.read_bytes()
+    rc, err = call_cli(["export", str(tiny_store), "--csv", str(csv)], capsys)
+    assert rc == 2 and str(ledger) in err and "damaged output ledger" in err, err
+    assert ledger.read_text() == "{not json" and csv.read_bytes() == before

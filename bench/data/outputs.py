@@ -6,7 +6,7 @@
 2. An existing file is replaced only if this tool wrote it and nobody changed it since: each
    directory the tool writes into keeps a small manifest (``.gyrobench-outputs.json``) of the
    files it wrote, with their size and modification time. ``--overwrite`` replaces any other
-   existing file (still never an input).
+   existing file (still never an input, nor the manifest itself); a damaged manifest is refused.
 3. Two output options of one command never name the same file (the second would replace the first).
 4. Every output of a command is checked before the first one is written, so a refused command
    writes nothing. Files are written to a temporary name and renamed into place, so a full disk
@@ -60,11 +60,23 @@ class OutputPlan:
 
 
 def _read_manifest(directory: Path) -> dict:
+    """The ledger of ``directory`` ({} where it has none); a damaged one is an input error naming it (exit 2)."""
+    path = directory / MANIFEST
     try:
-        data = json.loads((directory / MANIFEST).read_text())
-        return data if isinstance(data, dict) else {}
-    except (OSError, ValueError):
+        data = json.loads(path.read_text())
+    except OSError:  # none, or unreadable (a directory of that name, no permission): no file here is known as ours
         return {}
+    except ValueError:
+        data = None
+    if not isinstance(data, dict):
+        raise InputError(
+            Place(str(path)),
+            None,
+            "a file that is not the JSON ledger of the files this tool wrote here",
+            f"the ledger as the tool writes it, or no {MANIFEST} (then no file here counts as written by the tool)",
+            "damaged output ledger",
+        )
+    return data
 
 
 def written_by_us(path: Path) -> bool:
@@ -152,6 +164,14 @@ def check_outputs(outputs: list[Output], inputs: list[str | Path], overwrite: bo
 
 def _check_one(option: str, target: Path, inputs: list[Path], overwrite: bool, need_parent: bool) -> None:
     r = _resolve(target)
+    if r.name == MANIFEST:
+        raise InputError(
+            Place(str(target)),
+            option,
+            f"{target} (the ledger of the files this tool wrote in {r.parent})",
+            f"any other file name: {MANIFEST} is the tool's own",
+            "output on the output ledger",
+        )
     for i in inputs:
         if r == i or (i.is_dir() and _inside(r, i)):
             what = "the input" if r == i else f"inside the input run store {i}"
@@ -190,6 +210,7 @@ def _check_one(option: str, target: Path, inputs: list[Path], overwrite: bool, n
         raise InputError(
             Place(str(target)), option, f"no directory {parent}", "a path in an existing directory", "no such directory"
         )
+    _read_manifest(parent)  # the ledger this write will be recorded in: refused now if damaged, before any write
 
 
 def _umask() -> int:
