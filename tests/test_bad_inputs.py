@@ -1321,3 +1321,23 @@ def test_the_output_ledger_is_no_output_and_a_damaged_one_is_an_error_naming_it(
     rc, err = call_cli(["export", str(tiny_store), "--csv", str(csv)], capsys)
     assert rc == 2 and str(ledger) in err and "damaged output ledger" in err, err
     assert ledger.read_text() == "{not json" and csv.read_bytes() == before
+
+
+def test_the_report_of_a_run_whose_dut_folders_clash_is_refused_before_anything_is_written(tmp_path, capsys):
+    """A run recorded before serials were checked against folder names (serial ch03 beside channel 3)."""
+    from bench.data.store import RunStore
+
+    proc = tmp_path / "two.yaml"
+    proc.write_text(
+        "procedure: two\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "dut: {channels: [{channel: 1, serial: A-1}, 3]}\nsweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+    )
+    runs = tmp_path / "runs"
+    assert call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "old", "--quiet"], capsys)[0] == 0
+    store = RunStore.open(runs / "old")
+    store.set_meta("duts", [{"channel": 1, "serial": "ch03"}, {"channel": 3, "serial": None}])
+    store.close()
+    out = tmp_path / "out"
+    rc, err = call_cli(["report", str(runs / "old"), "-o", str(out)], capsys)
+    assert rc == 2 and "folder names clash" in err and "ch03" in err and "--dut" in err, err
+    assert ".staging" not in err and not out.exists(), err

@@ -100,6 +100,16 @@ def report_lot(args, duts: list) -> int:
             "names the serial its run store records)",
             "one serial for several DUTs",
         )
+    labels = [d.label for d in duts]
+    clash = next((d for d in duts if labels.count(d.label) > 1), None)
+    if clash is not None:  # a run recorded before serials were checked against the folder names (ch03)
+        raise InputError(
+            Place(str(args.input)),
+            "--dut",
+            f"two DUTs whose folder is {clash.label} (a serial that is another channel's default name)",
+            "--dut CHANNEL for one DUT's report at a time",
+            "DUT folder names clash",
+        )
     files = list(LOT_FILES)
     for d in duts:
         files += [f"{d.label}/{f}" for f in report_files(outdir / d.label, diagnose)]
