@@ -1341,3 +1341,24 @@ def test_the_report_of_a_run_whose_dut_folders_clash_is_refused_before_anything_
     rc, err = call_cli(["report", str(runs / "old"), "-o", str(out)], capsys)
     assert rc == 2 and "folder names clash" in err and "ch03" in err and "--dut" in err, err
     assert ".staging" not in err and not out.exists(), err
+
+
+def test_a_failed_move_of_a_multi_dut_report_names_the_output_not_the_staging_folder(tmp_path, capsys, monkeypatch):
+    import os
+
+    proc = tmp_path / "two.yaml"
+    proc.write_text(
+        "procedure: two\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "dut: {channels: [1, 3]}\nsweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+    )
+    runs = tmp_path / "runs"
+    assert call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "two", "--quiet"], capsys)[0] == 0
+
+    def refuse(src, dst):
+        raise PermissionError(13, "Permission denied", str(src))
+
+    monkeypatch.setattr(os, "replace", refuse)
+    out = tmp_path / "out"
+    rc, err = call_cli(["report", str(runs / "two"), "-o", str(out)], capsys)
+    assert rc == 2 and ".staging" not in err and f"{out}/ch01/" in err, err
+    assert not out.exists()

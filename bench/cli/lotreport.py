@@ -72,6 +72,18 @@ def pool_map(pool, func, jobs: list[tuple]) -> list:
     return out
 
 
+def _name_the_output(exc: BaseException, stage: Path, outdir: Path) -> None:
+    """An error about a file in the staging folder names the output it was to become (the staging folder is
+    internal, and gone by the time the message is read)."""
+    if isinstance(exc, OSError) and exc.filename and Path(exc.filename).is_relative_to(stage):
+        exc.filename = str(outdir / Path(exc.filename).relative_to(stage))
+    elif isinstance(exc, InputError):
+        exc.place.file = exc.place.file.replace(str(stage), str(outdir))
+        if isinstance(exc.found, str):
+            exc.found = exc.found.replace(str(stage), str(outdir))
+        exc.message = exc.message.replace(str(stage), str(outdir))
+
+
 LOT_WORKERS = None  # None: one per CPU (os.cpu_count()), at most one per DUT
 
 
@@ -154,10 +166,11 @@ def report_lot(args, duts: list) -> int:
                 (outdir / rel).parent.mkdir(parents=True, exist_ok=True)
                 os.replace(stage / rel, outdir / rel)
                 moved.append(outdir / rel)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(stage, ignore_errors=True)
         if created:
             shutil.rmtree(outdir, ignore_errors=True)  # it held nothing but the staging folder
+        _name_the_output(exc, stage, outdir)
         raise
     shutil.rmtree(stage, ignore_errors=True)
     outputs.record(*moved)
