@@ -1271,3 +1271,112 @@ def test_a_store_whose_creation_stopped_reads_as_not_started_in_every_command(ke
         assert rc == 2 and "not_started" in flat and "allowed" in flat and "Traceback" not in flat, (args, text)
         assert _snapshot(run) == before, f"{args[0]} changed the store"
     assert list(out.iterdir()) == []  # no lot database, no output
+
+
+@pytest.mark.parametrize("option", ["plan", "--sim-config"])
+def test_a_csv_given_for_a_yaml_file_is_quoted_short_in_the_error(option, tmp_path, capsys):
+    """A text file that is no YAML mapping is one long scalar: the error quotes its start and length, not all of it."""
+    csv = tmp_path / "log.csv"
+    csv.write_text("t,rate\n" + "".join(f"{i},{i * 0.5}\n" for i in range(5000)))
+    runs = tmp_path / "runs"
+    args = ["plan", str(csv)] if option == "plan" else ["run", str(SMOKE), "--sim", "--sim-config", str(csv)]
+    rc, err = call_cli([*args, "--runs", str(runs)] if option != "plan" else args, capsys)
+    assert rc == 2 and str(csv) in err and "found the string 't,rate" in err, err
+    assert "characters); allowed:" in err and len(err) < 1000, err[:2000]
+    assert not runs.exists()
+
+
+def test_a_run_refused_for_an_unreachable_instrument_leaves_no_store_and_names_the_key(tmp_path, capsys):
+    """Nothing was sent, so nothing is kept (the name stays free); the error names the bench config and key."""
+    from bench.config.simconfig import load_sim_config
+    from bench.core.clock import VirtualClock
+    from bench.sim.simbench import SimulatedBench
+
+    sim = SimulatedBench(load_sim_config(None), VirtualClock())
+    cfg = sim.bench_config()
+    sim.close()
+    cfg.pop("simulator", None)
+    cfg["chamber"].update(transport="tcp", host="127.0.0.1", port=1)  # nothing listens on port 1
+    for name in ("rate_table", "daq"):  # the closed simulator's pty paths may be another test's by now
+        cfg[name]["port"] = str(tmp_path / f"no-{name}")
+    bench = tmp_path / "bench.yaml"
+    bench.write_text(yaml.safe_dump(cfg))
+    runs = tmp_path / "runs"
+    args = ["run", str(SMOKE), "--bench", str(bench), "--runs", str(runs), "--name", "deadbench", "--no-guard"]
+    for _ in range(2):  # the same name again: no --replace needed
+        rc, err = call_cli([*args, "--quiet"], capsys)
+        assert rc == 2 and f"{bench}: key 'chamber.port'" in err and "cannot connect" in err, err
+        assert not (runs / "deadbench").exists()
+
+
+def test_a_serial_that_is_another_duts_folder_name_is_refused_naming_its_key(tmp_path, capsys):
+    """A report and an export put each DUT in a folder named by its serial, or ``ch03`` without one: one each."""
+    proc = tmp_path / "clash.yaml"
+    proc.write_text(
+        "procedure: clash\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "dut: {channels: [{channel: 1, serial: ch03}, {channel: 2, serial: B-2}, 3]}\n"
+        "sweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+    )
+    runs = tmp_path / "runs"
+    rc, err = call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--quiet"], capsys)
+    assert rc == 2 and f"{proc}:4:" in err and "dut.channels[0].serial" in err and "ch03" in err, err
+    assert not runs.exists()
+    proc.write_text(proc.read_text().replace("serial: ch03", "serial: ch04"))  # no DUT on channel 4: no clash
+    assert call_cli(["plan", str(proc)], capsys)[0] == 0
+
+
+def test_the_output_ledger_is_no_output_and_a_damaged_one_is_an_error_naming_it(tiny_store, tmp_path, capsys):
+    from bench.data.outputs import MANIFEST
+
+    ledger = tmp_path / MANIFEST
+    rc, err = call_cli(["export", str(tiny_store), "--csv", str(ledger), "--overwrite"], capsys)
+    assert rc == 2 and MANIFEST in err and "--csv" in err, err
+    assert not ledger.exists()
+    csv = tmp_path / "r.csv"
+    assert call_cli(["export", str(tiny_store), "--csv", str(csv)], capsys)[0] == 0 and ledger.is_file()
+    ledger.write_text("{not json")
+    before = csv.read_bytes()
+    rc, err = call_cli(["export", str(tiny_store), "--csv", str(csv)], capsys)
+    assert rc == 2 and str(ledger) in err and "damaged output ledger" in err, err
+    assert ledger.read_text() == "{not json" and csv.read_bytes() == before
+
+
+def test_the_report_of_a_run_whose_dut_folders_clash_is_refused_before_anything_is_written(tmp_path, capsys):
+    """A run recorded before serials were checked against folder names (serial ch03 beside channel 3)."""
+    from bench.data.store import RunStore
+
+    proc = tmp_path / "two.yaml"
+    proc.write_text(
+        "procedure: two\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "dut: {channels: [{channel: 1, serial: A-1}, 3]}\nsweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+    )
+    runs = tmp_path / "runs"
+    assert call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "old", "--quiet"], capsys)[0] == 0
+    store = RunStore.open(runs / "old")
+    store.set_meta("duts", [{"channel": 1, "serial": "ch03"}, {"channel": 3, "serial": None}])
+    store.close()
+    out = tmp_path / "out"
+    rc, err = call_cli(["report", str(runs / "old"), "-o", str(out)], capsys)
+    assert rc == 2 and "folder names clash" in err and "ch03" in err and "--dut" in err, err
+    assert ".staging" not in err and not out.exists(), err
+
+
+def test_a_failed_move_of_a_multi_dut_report_names_the_output_not_the_staging_folder(tmp_path, capsys, monkeypatch):
+    import os
+
+    proc = tmp_path / "two.yaml"
+    proc.write_text(
+        "procedure: two\ntemperatures_c: [25]\nsoak: {duration: 1 min}\n"
+        "dut: {channels: [1, 3]}\nsweep: {rates_dps: [0, 10], settle: 1 s, dwell: 2 s}\n"
+    )
+    runs = tmp_path / "runs"
+    assert call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "two", "--quiet"], capsys)[0] == 0
+
+    def refuse(src, dst):
+        raise PermissionError(13, "Permission denied", str(src))
+
+    monkeypatch.setattr(os, "replace", refuse)
+    out = tmp_path / "out"
+    rc, err = call_cli(["report", str(runs / "two"), "-o", str(out)], capsys)
+    assert rc == 2 and ".staging" not in err and f"{out}/ch01/" in err, err
+    assert not out.exists()

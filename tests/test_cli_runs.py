@@ -561,3 +561,14 @@ def test_a_step_says_its_duration_in_the_one_duration_format():
     assert any(text.endswith("(20 s)") and text.startswith("dwell") for text in shown), shown
     assert any("(fixed, 1 min)" in text for text in shown), shown
     assert not any("0.333" in text for text in shown), shown
+
+
+def test_lot_add_of_an_unsafe_run_exits_3_with_the_alarm(tiny_runs, tmp_path, capsys):
+    """`bench lot add` touches its runs as `bench fit` does: an unsafe one among them is the alarm (exit 3)."""
+    run = _unsafe_copy(tiny_runs, tmp_path)
+    db = tmp_path / "lot.duckdb"
+    rc, err = call_cli(
+        ["lot", "add", str(db), str(tiny_runs / "alpha-tiny"), "unsafe-tiny", "--runs", str(tmp_path / "runs")], capsys
+    )
+    assert rc == 3 and "ALARM:" in err and "table still turning" in err and str(run) in err, err
+    assert "alpha-tiny" not in err, err  # the safe run is no alarm

@@ -12,10 +12,10 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.config.dutslots import DutSlot, parse_duts
+from bench.config.dutslots import DutSlot, check_folder_names, parse_duts
 from bench.config.procedureschema import PROCEDURE_SCHEMA, SOAK
 from bench.config.spec import spec_from_document
-from bench.core.errors import InputError
+from bench.core.errors import InputError, shown
 from bench.core.names import RUN_NAME_RULE, run_name_problem
 from bench.core.schema import MAX_CAMPAIGN_S, Document, load_yaml, read_text, validate
 
@@ -309,8 +309,8 @@ def load_procedure(path: str | Path) -> Plan:
     text = read_text(path, "procedure")
     doc = load_yaml(text, str(path))
     plan = compile_procedure(doc)
+    check_folder_names(doc, plan.settings["dut"]["channels"], ("dut", "channels"))
     problem = run_name_problem(plan.name)
     if problem:
-        shown = repr(plan.name) if len(plan.name) <= 60 else f"{plan.name[:40]!r}… ({len(plan.name)} characters)"
-        raise InputError(doc.place(("procedure",)), "procedure", shown, RUN_NAME_RULE, problem)
+        raise InputError(doc.place(("procedure",)), "procedure", shown(plan.name), RUN_NAME_RULE, problem)
     return plan

@@ -29,6 +29,11 @@ class Argument(str):
     as a key of a file."""
 
 
+def shown(text: str, limit: int = 60, keep: int = 40) -> str:
+    """``text`` quoted for a message: as it is up to ``limit`` characters, else its first ``keep`` and its length."""
+    return repr(text) if len(text) <= limit else f"{text[:keep]!r}… ({len(text)} characters)"
+
+
 class BenchError(Exception):
     """Base of every error the bench reports to the user (exit code 2 from the CLI)."""
 
@@ -66,6 +71,11 @@ class InstrumentError(BenchError):
         self.instrument = instrument
         self.detail = detail
         super().__init__(f"{instrument}: {message}" + (f" ({detail})" if detail else ""))
+
+    def located(self, source: str, key: str) -> InstrumentError:
+        """This error, its message led by the config file and key that gave the instrument's address."""
+        self.args = (f"{source}: key '{key}': {self.args[0]}",)
+        return self
 
 
 class ProtocolError(InstrumentError):
