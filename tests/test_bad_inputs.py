@@ -1354,6 +1354,7 @@ def test_the_report_of_a_run_whose_dut_folders_clash_is_refused_before_anything_
     assert call_cli(["run", str(proc), "--sim", "--runs", str(runs), "--name", "old", "--quiet"], capsys)[0] == 0
     store = RunStore.open(runs / "old")
     store.set_meta("duts", [{"channel": 1, "serial": "ch03"}, {"channel": 3, "serial": None}])
+    store.set_meta("procedure_text", store.meta("procedure_text").replace("serial: A-1", "serial: ch03"))
     store.close()
     out = tmp_path / "out"
     rc, err = call_cli(["report", str(runs / "old"), "-o", str(out)], capsys)
