@@ -326,8 +326,8 @@ def test_scientific_notation_without_a_dot_is_a_number_range_checked_as_usual(tm
 
 
 def test_sim_config_doc_is_generated_from_the_schema_and_covers_every_key():
-    from bench.config.simconfig import SIM_SCHEMA
     from bench.config.simdoc import render, sections
+    from bench.config.simschema import SIM_SCHEMA
     from tests.conftest import ROOT
 
     doc = (ROOT / "docs" / "sim-config.md").read_text()
