@@ -11,8 +11,7 @@ import base64
 from pathlib import Path
 
 from bench.analysis.pipeline import AnalysisResult
-from bench.core.errors import InputError, Place
-from bench.data.outputs import atomic_write_bytes, atomic_write_text, written_by_us
+from bench.data.outputs import atomic_write_bytes, atomic_write_text, make_report_dir, written_by_us
 from bench.diagnosis.summary import markdown as diagnosis_markdown
 from reports.diagnosis import figures as diagnosis_figures
 from reports.diagnosis import html_section, write_diagnosis_report
@@ -47,16 +46,7 @@ def write_report(r: AnalysisResult, outdir: Path, diagnosis: dict | None = None)
     firmware = firmware_texts(r)
     figs = figures(r)
     secs = sections(r)
-    try:
-        (outdir / "figures").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(
-            Place(str(outdir)),
-            "-o/--output",
-            exc.strerror or str(exc),
-            "a directory that can be created",
-            "cannot create the report directory",
-        ) from None
+    make_report_dir(outdir / "figures", outdir)
     written = []
     for name, data in figs.items():
         written.append(outdir / "figures" / f"{name}.png")

@@ -98,7 +98,7 @@ def report_lot(args, duts: list) -> int:
     from concurrent.futures import ProcessPoolExecutor
 
     import reports.render  # noqa: F401  (imported before the workers fork: they start warm)
-    from bench.data.outputs import Output, check_outputs
+    from bench.data.outputs import Output, check_outputs, make_report_dir
     from reports.lot import LOT_FILES, write_lot_report
 
     diagnose = getattr(args, "diagnose", False)
@@ -132,16 +132,7 @@ def report_lot(args, duts: list) -> int:
     workers = worker_count(len(duts))
     created = not outdir.exists()
     stage = outdir / f".staging-{os.getpid()}"
-    try:
-        stage.mkdir(parents=True)
-    except OSError as exc:
-        raise InputError(
-            Place(str(outdir)),
-            "-o/--output",
-            exc.strerror or str(exc),
-            "a directory that can be created",
-            "cannot create the report directory",
-        ) from None
+    make_report_dir(stage, outdir, exist_ok=False)
     jobs = [
         (
             str(args.input),

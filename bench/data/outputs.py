@@ -287,6 +287,21 @@ LONGEST_STORE_FILE = STORE_FILE + "-journal"
 NAME_SUFFIX_RESERVE = len("-101")
 
 
+def make_report_dir(path: Path, outdir: Path, exist_ok: bool = True) -> None:
+    """Create ``path`` (and its parents) inside the report directory ``outdir``; a failure is exit 2 naming
+    ``-o/--output`` and ``outdir``."""
+    try:
+        path.mkdir(parents=True, exist_ok=exist_ok)
+    except OSError as exc:
+        raise InputError(
+            Place(str(outdir)),
+            "-o/--output",
+            exc.strerror or str(exc),
+            "a directory that can be created",
+            "cannot create the report directory",
+        ) from None
+
+
 def check_run_dir(run_dir: Path) -> None:
     """A new run directory may not be inside another run store (``--runs RUN``), nor so deep that
     SQLite cannot open its store (checked before the directory is made: a refused run leaves nothing)."""
